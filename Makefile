@@ -1,0 +1,88 @@
+# SHASTRA — top-level build.
+#   make               build ./shastra (-O2, warnings on)
+#   make test          install missing Debian packages, build, run every Catch2 test
+#   make test-long     also the slow stress cases (tagged [long])
+#   make demo          install, build, render the embedded Shepp-Logan phantom to demo.png
+#   make bench         benchmarks in bench/ (not tests), printed as tables
+#   make install PREFIX=/usr/local
+# BUILD=dir keeps objects apart (e.g. for a second checkout or a helper's build).
+
+CXX      ?= g++
+BUILD    ?= build
+PREFIX   ?= /usr/local
+OPT      ?= -O2
+CXXFLAGS ?= -g
+WERROR   := $(if $(filter true,$(CI)),-Werror,)
+# -ffp-contract=off: no fused multiply-add, so images are byte-identical on every x86-64 host
+# (render servers on different machines must agree with the client to the bit).
+override CXXFLAGS += -std=c++20 $(OPT) -Wall -Wextra $(WERROR) -ffp-contract=off -pthread \
+  -I. -I/usr/include/tirpc -I/usr/include/nifti -I/usr/include/gdcm-3.0 -MMD -MP
+LDLIBS   := -lpng -lz -lnifti2 -lznz -lgdcmMSFF -lgdcmDSED -lgdcmDICT -lgdcmIOD -lgdcmCommon \
+  -pthread
+
+LIB_DIRS := base volume xs xdr renderd kernel session poly tools
+LIB_SRCS := $(wildcard $(addsuffix /*.cc,$(LIB_DIRS)))
+LIB_OBJS := $(LIB_SRCS:%.cc=$(BUILD)/%.o)
+TEST_SRCS := $(wildcard tests/*.cc)
+TEST_OBJS := $(TEST_SRCS:%.cc=$(BUILD)/%.o)
+BENCH_SRCS := $(wildcard bench/*.cc)
+BENCH_BINS := $(BENCH_SRCS:bench/%.cc=$(BUILD)/bench/%)
+
+.PHONY: all test test-long demo bench install deps clean
+all: shastra
+
+deps:
+	@scripts/deps.sh
+
+$(BUILD)/%.o: %.cc
+	@mkdir -p $(dir $@)
+	$(CXX) $(CXXFLAGS) -c $< -o $@
+
+$(BUILD)/libshastra.a: $(LIB_OBJS)
+	@rm -f $@
+	ar rcs $@ $^
+
+shastra: $(BUILD)/main.o $(BUILD)/libshastra.a
+	$(CXX) $(CXXFLAGS) -o $@ $^ $(LDLIBS)
+
+$(BUILD)/shastra_test: $(TEST_OBJS) $(BUILD)/libshastra.a
+	$(CXX) $(CXXFLAGS) -o $@ $^ $(LDLIBS)
+
+$(BUILD)/bench/%: bench/%.cc $(BUILD)/libshastra.a
+	@mkdir -p $(dir $@)
+	$(CXX) $(CXXFLAGS) -o $@ $< $(BUILD)/libshastra.a $(LDLIBS)
+
+# The test binary runs from the repository root (tests find ./shastra and ../shared/data there).
+# Catch2's XML report is the source of the closing "N passed, N failed" line.
+TEST_ARGS ?= ~[long]
+test: deps
+	@$(MAKE) --no-print-directory shastra $(BUILD)/shastra_test
+	@scripts/run-tests.sh $(BUILD)/shastra_test "$(TEST_ARGS)"
+
+test-long:
+	@$(MAKE) --no-print-directory test TEST_ARGS=
+
+demo: deps
+	@$(MAKE) --no-print-directory shastra
+	./shastra phantom --kind shepp-logan --size 256x256x256 --type u16 -o demo-phantom.nrrd
+	./shastra info demo-phantom.nrrd
+	./shastra render demo-phantom.nrrd -o demo.png --size 512x512 --tf ct-skin --shading gradient --azimuth 30 --elevation 20 --stats
+	@echo "demo: wrote demo.png (open it with any image viewer)"
+
+bench: deps
+	@scripts/deps.sh --bench
+	@$(MAKE) --no-print-directory shastra $(BENCH_BINS)
+	@scripts/run-bench.sh $(BUILD)
+
+install: shastra
+	install -d $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/share/man/man1 \
+	  $(DESTDIR)$(PREFIX)/share/man/man5 $(DESTDIR)$(PREFIX)/share/man/man8
+	install -m 755 shastra $(DESTDIR)$(PREFIX)/bin/shastra
+	for f in man/*.1; do [ -e "$$f" ] && install -m 644 "$$f" $(DESTDIR)$(PREFIX)/share/man/man1/ || true; done
+	for f in man/*.5; do [ -e "$$f" ] && install -m 644 "$$f" $(DESTDIR)$(PREFIX)/share/man/man5/ || true; done
+	for f in man/*.8; do [ -e "$$f" ] && install -m 644 "$$f" $(DESTDIR)$(PREFIX)/share/man/man8/ || true; done
+
+clean:
+	rm -rf $(BUILD) shastra
+
+-include $(LIB_OBJS:.o=.d) $(TEST_OBJS:.o=.d) $(BUILD)/main.d

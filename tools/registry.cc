@@ -1,0 +1,16 @@
+#include "tools/tools.h"
+
+namespace shastra {
+
+const std::vector<Tool>& AllTools() {
+  static const std::vector<Tool> kTools = {
+      {"render", "ray cast a volume file to a PNG image", RunRender},
+      {"phantom", "generate a test volume (Shepp-Logan head, Marschner-Lobb, spheres)", RunPhantom},
+      {"info", "describe a volume file: dims, type, spacing, value range, histogram", RunInfo},
+      {"slice", "cut a cross section (axis-aligned or oblique) to a PNG image", RunSlice},
+      {"iso", "extract an isosurface mesh with marching cubes (PLY, OBJ, STL)", RunIso},
+  };
+  return kTools;
+}
+
+}  // namespace shastra

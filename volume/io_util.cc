@@ -1,0 +1,231 @@
+#include <zlib.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <sys/stat.h>
+
+#include "volume/io_internal.h"
+
+namespace shastra::io {
+
+size_t ElemSize(Elem e) {
+  switch (e) {
+    case Elem::kI8: case Elem::kU8: return 1;
+    case Elem::kI16: case Elem::kU16: return 2;
+    case Elem::kI32: case Elem::kU32: case Elem::kF32: return 4;
+    case Elem::kI64: case Elem::kU64: case Elem::kF64: return 8;
+  }
+  return 1;
+}
+
+const char* ElemName(Elem e) {
+  static const char* kNames[] = {"int8", "uint8", "int16", "uint16", "int32",
+                                 "uint32", "int64", "uint64", "float32", "float64"};
+  return kNames[static_cast<int>(e)];
+}
+
+ScalarType ModelType(Elem e) {
+  switch (e) {
+    case Elem::kU8: return ScalarType::kU8;
+    case Elem::kI8: case Elem::kI16: return ScalarType::kI16;
+    case Elem::kU16: return ScalarType::kU16;
+    default: return ScalarType::kF32;
+  }
+}
+
+bool HostIsBigEndian() {
+  const uint16_t probe = 1;
+  uint8_t first;
+  std::memcpy(&first, &probe, 1);
+  return first == 0;
+}
+
+namespace {
+
+template <typename T>
+T Load(const uint8_t* p, bool swap) {
+  uint8_t b[sizeof(T)];
+  std::memcpy(b, p, sizeof(T));
+  if (swap) std::reverse(b, b + sizeof(T));
+  T v;
+  std::memcpy(&v, b, sizeof(T));
+  return v;
+}
+
+template <typename In, typename Out>
+void ConvertLoop(const uint8_t* src, uint64_t n, bool swap, Out* dst) {
+  for (uint64_t i = 0; i < n; ++i) dst[i] = static_cast<Out>(Load<In>(src + i * sizeof(In), swap));
+}
+
+}  // namespace
+
+void Convert(const uint8_t* src, Elem e, bool big_endian, Volume* out) {
+  const bool swap = big_endian != HostIsBigEndian();
+  const uint64_t n = out->voxel_count();
+  switch (e) {
+    case Elem::kU8: std::memcpy(out->data.data(), src, n); break;
+    case Elem::kI8: ConvertLoop<int8_t>(src, n, false, out->as<int16_t>()); break;
+    case Elem::kI16: ConvertLoop<int16_t>(src, n, swap, out->as<int16_t>()); break;
+    case Elem::kU16: ConvertLoop<uint16_t>(src, n, swap, out->as<uint16_t>()); break;
+    case Elem::kI32: ConvertLoop<int32_t>(src, n, swap, out->as<float>()); break;
+    case Elem::kU32: ConvertLoop<uint32_t>(src, n, swap, out->as<float>()); break;
+    case Elem::kI64: ConvertLoop<int64_t>(src, n, swap, out->as<float>()); break;
+    case Elem::kU64: ConvertLoop<uint64_t>(src, n, swap, out->as<float>()); break;
+    case Elem::kF32: ConvertLoop<float>(src, n, swap, out->as<float>()); break;
+    case Elem::kF64: ConvertLoop<double>(src, n, swap, out->as<float>()); break;
+  }
+}
+
+uint64_t FileSize(const std::string& path) {
+  struct stat st;
+  if (::stat(path.c_str(), &st) != 0 || !S_ISREG(st.st_mode)) return UINT64_MAX;
+  return static_cast<uint64_t>(st.st_size);
+}
+
+Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset, uint64_t length) {
+  struct stat st;
+  if (::stat(path.c_str(), &st) != 0) {
+    return NotFound(path + ": " + std::strerror(errno) + "; check the path");
+  }
+  if (S_ISDIR(st.st_mode)) return InvalidArgument(path + ": is a directory, expected a file");
+  uint64_t size = static_cast<uint64_t>(st.st_size);
+  if (offset > size) {
+    return Corrupt(path + ": file has " + std::to_string(size) + " bytes, fewer than the " +
+                   std::to_string(offset) + "-byte header/skip");
+  }
+  if (length == UINT64_MAX) length = size - offset;
+  if (length > size - offset) {
+    return Corrupt(path + ": file is truncated: " + std::to_string(size - offset) +
+                   " data bytes, expected " + std::to_string(length));
+  }
+  if (length > kMaxVolumeBytes) return TooLarge(path + ": file is larger than 64 GiB");
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return IoError(path + ": cannot open: " + std::strerror(errno));
+  std::vector<uint8_t> buf(length);
+  in.seekg(static_cast<std::streamoff>(offset));
+  in.read(reinterpret_cast<char*>(buf.data()), static_cast<std::streamsize>(length));
+  if (static_cast<uint64_t>(in.gcount()) != length) {
+    return IoError(path + ": read failed after " + std::to_string(in.gcount()) + " bytes");
+  }
+  return buf;
+}
+
+Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t expected,
+                                     const std::string& what) {
+  if (expected > kMaxVolumeBytes) return TooLarge(what + ": decompressed size is larger than 64 GiB");
+  std::vector<uint8_t> out(expected);
+  z_stream zs;
+  std::memset(&zs, 0, sizeof zs);
+  if (inflateInit2(&zs, 15 + 32) != Z_OK) return Internal("zlib inflateInit2 failed");
+  uint64_t produced = 0;
+  size_t consumed = 0;
+  // zlib counts in uInt; feed and drain in chunks so that volumes above 4 GiB work.
+  const uInt kChunk = 1u << 30;
+  uint8_t spill[64];
+  bool overflow = false;
+  std::string damage;
+  while (true) {
+    if (zs.avail_in == 0 && consumed < size) {
+      zs.next_in = const_cast<Bytef*>(data + consumed);
+      zs.avail_in = static_cast<uInt>(std::min<size_t>(kChunk, size - consumed));
+      consumed += zs.avail_in;
+    }
+    const bool into_spill = produced >= expected;
+    if (!into_spill) {
+      zs.next_out = out.data() + produced;
+      zs.avail_out = static_cast<uInt>(std::min<uint64_t>(kChunk, expected - produced));
+    } else {
+      zs.next_out = spill;
+      zs.avail_out = sizeof spill;
+    }
+    const uInt before_out = zs.avail_out;
+    const int rc = inflate(&zs, Z_NO_FLUSH);
+    const uInt got = before_out - zs.avail_out;
+    if (into_spill && got > 0) {
+      overflow = true;
+      break;
+    }
+    produced += got;
+    const bool input_done = zs.avail_in == 0 && consumed >= size;
+    if (rc == Z_STREAM_END) {
+      if (produced >= expected || input_done) break;  // done (bytes after the stream are ignored)
+      if (inflateReset(&zs) != Z_OK) break;           // a further gzip member follows
+      continue;
+    }
+    if (rc == Z_OK && got == 0 && input_done) break;  // input ended mid-stream
+    if (rc == Z_BUF_ERROR && input_done) break;
+    if (rc != Z_OK && rc != Z_BUF_ERROR) {
+      damage = zs.msg ? zs.msg : ("code " + std::to_string(rc));
+      break;
+    }
+  }
+  inflateEnd(&zs);
+  if (!damage.empty()) {
+    return Corrupt(what + ": compressed data is damaged (zlib: " + damage + ") after " +
+                   std::to_string(produced) + " of " + std::to_string(expected) + " bytes");
+  }
+  if (overflow) {
+    return Corrupt(what + ": decompresses to more than the " + std::to_string(expected) +
+                   " bytes that the header's sizes and type give; check the sizes and type");
+  }
+  if (produced < expected) {
+    return Corrupt(what + ": compressed data is truncated: it holds " + std::to_string(produced) +
+                   " of the " + std::to_string(expected) + " bytes expected");
+  }
+  return out;
+}
+
+Result<std::vector<uint8_t>> GzipCompress(const uint8_t* data, size_t size) {
+  z_stream zs;
+  std::memset(&zs, 0, sizeof zs);
+  if (deflateInit2(&zs, 6, Z_DEFLATED, 15 + 16, 8, Z_DEFAULT_STRATEGY) != Z_OK) {
+    return Internal("zlib deflateInit2 failed");
+  }
+  std::vector<uint8_t> out;
+  const size_t kChunk = 1 << 20;
+  size_t fed = 0;
+  int rc;
+  do {
+    if (zs.avail_in == 0 && fed < size) {
+      zs.next_in = const_cast<Bytef*>(data + fed);
+      zs.avail_in = static_cast<uInt>(std::min<size_t>(1u << 30, size - fed));
+      fed += zs.avail_in;
+    }
+    size_t old = out.size();
+    out.resize(old + kChunk);
+    zs.next_out = out.data() + old;
+    zs.avail_out = static_cast<uInt>(kChunk);
+    rc = deflate(&zs, fed >= size ? Z_FINISH : Z_NO_FLUSH);
+    out.resize(old + kChunk - zs.avail_out);
+  } while (rc != Z_STREAM_END && rc != Z_STREAM_ERROR);
+  deflateEnd(&zs);
+  if (rc != Z_STREAM_END) return Internal("zlib deflate failed");
+  return out;
+}
+
+std::string DirName(const std::string& path) {
+  auto slash = path.rfind('/');
+  return slash == std::string::npos ? "" : path.substr(0, slash + 1);
+}
+
+std::string Lower(std::string_view s) {
+  std::string out(s);
+  for (auto& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return out;
+}
+
+std::string Trim(std::string_view s) {
+  size_t a = 0, b = s.size();
+  while (a < b && std::isspace(static_cast<unsigned char>(s[a]))) ++a;
+  while (b > a && std::isspace(static_cast<unsigned char>(s[b - 1]))) --b;
+  return std::string(s.substr(a, b - a));
+}
+
+bool EndsWith(std::string_view s, std::string_view suffix) {
+  return s.size() >= suffix.size() && s.substr(s.size() - suffix.size()) == suffix;
+}
+
+}  // namespace shastra::io

@@ -1,0 +1,201 @@
+// NIfTI-1 and NIfTI-2 (.nii, .nii.gz, and .hdr/.img pairs) through libnifti2 (nifti2_io.h).
+// We read the header ourselves first, only to give precise errors (libnifti's own are printed
+// to stderr and say little); the decoding itself is the library's.
+#include <zlib.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <mutex>
+
+#include <nifti2_io.h>
+
+#include "volume/io_internal.h"
+#include "volume/volume.h"
+
+namespace shastra {
+
+namespace {
+
+std::mutex& NiftiMutex() {  // libnifti keeps global options; serialize our calls into it
+  static std::mutex m;
+  return m;
+}
+
+bool NiftiElem(int datatype, io::Elem* e) {
+  switch (datatype) {
+    case DT_UINT8: *e = io::Elem::kU8; return true;
+    case DT_INT8: *e = io::Elem::kI8; return true;
+    case DT_INT16: *e = io::Elem::kI16; return true;
+    case DT_UINT16: *e = io::Elem::kU16; return true;
+    case DT_INT32: *e = io::Elem::kI32; return true;
+    case DT_UINT32: *e = io::Elem::kU32; return true;
+    case DT_INT64: *e = io::Elem::kI64; return true;
+    case DT_UINT64: *e = io::Elem::kU64; return true;
+    case DT_FLOAT32: *e = io::Elem::kF32; return true;
+    case DT_FLOAT64: *e = io::Elem::kF64; return true;
+    default: return false;
+  }
+}
+
+template <typename T>
+T Swap(T v, bool swap) {
+  if (!swap) return v;
+  uint8_t b[sizeof(T)];
+  std::memcpy(b, &v, sizeof(T));
+  std::reverse(b, b + sizeof(T));
+  std::memcpy(&v, b, sizeof(T));
+  return v;
+}
+
+struct HeaderFacts {
+  int version = 0;          // 1 or 2
+  int64_t dim[8] = {};
+  int datatype = 0;
+  int bitpix = 0;
+  int64_t vox_offset = 0;
+  bool single_file = true;  // "n+1"/"n+2" vs "ni1"/"ni2" (.hdr + .img)
+};
+
+// Reads the first bytes of the (possibly gzipped) file and checks them.
+Status ReadHeader(const std::string& path, HeaderFacts* h) {
+  gzFile gz = gzopen(path.c_str(), "rb");
+  if (!gz) return NotFound(path + ": cannot open (" + std::strerror(errno) + "); check the path");
+  unsigned char buf[540];
+  int got = gzread(gz, buf, sizeof buf);
+  gzclose(gz);
+  if (got < 348) {
+    return Corrupt(path + ": too short for a NIfTI header (" + std::to_string(std::max(got, 0)) +
+                   " bytes, need at least 348)");
+  }
+  int32_t sizeof_hdr;
+  std::memcpy(&sizeof_hdr, buf, 4);
+  bool swap = false;
+  if (sizeof_hdr != 348 && sizeof_hdr != 540) {
+    swap = true;
+    sizeof_hdr = Swap(sizeof_hdr, true);
+  }
+  if (sizeof_hdr == 348) {
+    nifti_1_header n1;
+    std::memcpy(&n1, buf, sizeof n1);
+    if (std::memcmp(n1.magic, "n+1", 4) != 0 && std::memcmp(n1.magic, "ni1", 4) != 0) {
+      return Corrupt(path + ": NIfTI-1 header has no 'n+1' magic (ANALYZE 7.5 files are not supported)");
+    }
+    h->version = 1;
+    h->single_file = std::memcmp(n1.magic, "n+1", 4) == 0;
+    for (int i = 0; i < 8; ++i) h->dim[i] = Swap(n1.dim[i], swap);
+    h->datatype = Swap(n1.datatype, swap);
+    h->bitpix = Swap(n1.bitpix, swap);
+    h->vox_offset = static_cast<int64_t>(Swap(n1.vox_offset, swap));
+  } else if (sizeof_hdr == 540) {
+    if (got < 540) return Corrupt(path + ": NIfTI-2 header is truncated (" + std::to_string(got) + " of 540 bytes)");
+    nifti_2_header n2;
+    std::memcpy(&n2, buf, sizeof n2);
+    if (std::memcmp(n2.magic, "n+2", 3) != 0 && std::memcmp(n2.magic, "ni2", 3) != 0) {
+      return Corrupt(path + ": NIfTI-2 header has no 'n+2' magic");
+    }
+    h->version = 2;
+    h->single_file = std::memcmp(n2.magic, "n+2", 3) == 0;
+    for (int i = 0; i < 8; ++i) h->dim[i] = Swap(n2.dim[i], swap);
+    h->datatype = Swap(n2.datatype, swap);
+    h->bitpix = Swap(n2.bitpix, swap);
+    h->vox_offset = Swap(n2.vox_offset, swap);
+  } else {
+    return Corrupt(path + ": not a NIfTI file (header size field is " + std::to_string(sizeof_hdr) +
+                   ", expected 348 or 540)");
+  }
+  if (h->dim[0] < 1 || h->dim[0] > 7) {
+    return Corrupt(path + ": dim[0] is " + std::to_string(h->dim[0]) + ", must be 1..7");
+  }
+  for (int i = 1; i <= h->dim[0]; ++i) {
+    if (h->dim[i] < 1) {
+      return Corrupt(path + ": dim[" + std::to_string(i) + "] is " + std::to_string(h->dim[i]) +
+                     "; every size must be at least 1");
+    }
+  }
+  return Status::Ok();
+}
+
+}  // namespace
+
+Result<Volume> ReadNifti(const std::string& path) {
+  HeaderFacts h;
+  SHASTRA_RETURN_IF_ERROR(ReadHeader(path, &h));
+  io::Elem elem;
+  if (!NiftiElem(h.datatype, &elem)) {
+    return Unsupported(path + ": NIfTI datatype " + std::to_string(h.datatype) +
+                       " is not supported; use an integer or float scalar type");
+  }
+  for (int i = 4; i <= h.dim[0]; ++i) {
+    if (h.dim[i] > 1) {
+      return Unsupported(path + ": has " + std::to_string(h.dim[0]) + " dimensions (dim[" + std::to_string(i) +
+                         "] = " + std::to_string(h.dim[i]) + "); extract one 3D volume first (e.g. fslroi)");
+    }
+  }
+  Dims dims{h.dim[1], h.dim[0] >= 2 ? h.dim[2] : 1, h.dim[0] >= 3 ? h.dim[3] : 1};
+  {
+    auto probe = MakeVolume(ScalarType::kU8, dims, {1, 1, 1}, path + ": dim");
+    if (!probe.ok() && probe.status().code() == Code::kTooLarge) return probe.status();
+  }
+  const uint64_t payload = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem);
+  if (!io::EndsWith(io::Lower(path), ".gz") && h.single_file) {
+    uint64_t size = io::FileSize(path);
+    if (size != UINT64_MAX && size < static_cast<uint64_t>(h.vox_offset) + payload) {
+      return Corrupt(path + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
+                     std::to_string(h.vox_offset + payload) + " (vox_offset " + std::to_string(h.vox_offset) + " + data)");
+    }
+  }
+
+  std::lock_guard<std::mutex> lock(NiftiMutex());
+  nifti_set_debug_level(0);
+  nifti_image* nim = nifti_image_read(path.c_str(), 1);
+  if (!nim || !nim->data) {
+    if (nim) nifti_image_free(nim);
+    return Corrupt(path + ": libnifti could not read the image data; the file is truncated or damaged" +
+                   std::string(h.single_file ? "" : " (or its .img data file is missing)"));
+  }
+  struct Free {
+    nifti_image* p;
+    ~Free() { nifti_image_free(p); }
+  } guard{nim};
+  Vec3d spacing{std::fabs(nim->dx), std::fabs(nim->dy), std::fabs(nim->dz)};
+  for (auto& s : spacing) if (!(s > 0) || !std::isfinite(s)) s = 1;
+  if (dims[2] == 1) spacing[2] = 1;
+
+  const double slope = nim->scl_slope, inter = nim->scl_inter;
+  const bool scaled = std::isfinite(slope) && slope != 0 && !(slope == 1 && inter == 0);
+  auto raw = MakeVolume(io::ModelType(elem), dims, spacing, path + ": dim");
+  if (!raw.ok()) return raw.status();
+  io::Convert(static_cast<const uint8_t*>(nim->data), elem, io::HostIsBigEndian(), &raw.value());
+  raw->origin = {nim->qoffset_x, nim->qoffset_y, nim->qoffset_z};
+  if (!scaled) return raw;
+
+  // Apply scl_slope/scl_inter. Keep an integer type when the scaled values are whole numbers
+  // that fit (CT stored as u16 with inter -1024 becomes i16 HU); otherwise f32.
+  double lo, hi;
+  ComputeRange(raw.value(), &lo, &hi);
+  double a = lo * slope + inter, b = hi * slope + inter;
+  double smin = std::min(a, b), smax = std::max(a, b);
+  const bool integral = raw->type != ScalarType::kF32 && slope == std::floor(slope) && inter == std::floor(inter);
+  ScalarType out_type = ScalarType::kF32;
+  if (integral && smin >= 0 && smax <= 65535) out_type = ScalarType::kU16;
+  if (integral && smin >= -32768 && smax <= 32767) out_type = ScalarType::kI16;
+  if (integral && smin >= 0 && smax <= 255 && raw->type == ScalarType::kU8) out_type = ScalarType::kU8;
+  auto out = MakeVolume(out_type, dims, spacing, path + ": dim");
+  if (!out.ok()) return out.status();
+  out->origin = raw->origin;
+  const uint64_t n = out->voxel_count();
+  for (uint64_t i = 0; i < n; ++i) {
+    double v = raw->value(i) * slope + inter;
+    switch (out_type) {
+      case ScalarType::kU8: out->data[i] = static_cast<uint8_t>(std::lround(v)); break;
+      case ScalarType::kU16: out->as<uint16_t>()[i] = static_cast<uint16_t>(std::lround(v)); break;
+      case ScalarType::kI16: out->as<int16_t>()[i] = static_cast<int16_t>(std::lround(v)); break;
+      case ScalarType::kF32: out->as<float>()[i] = static_cast<float>(v); break;
+    }
+  }
+  return out;
+}
+
+}  // namespace shastra

@@ -1,0 +1,375 @@
+// NRRD (teem's "nearly raw raster data"), attached (.nrrd) and detached (.nhdr) headers.
+// Follows http://teem.sourceforge.net/nrrd/format.html for the fields that describe a 3D scalar
+// volume; anything we cannot honour exactly is an error, never a guess.
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include "volume/io_internal.h"
+#include "volume/volume.h"
+
+namespace shastra {
+
+namespace {
+
+bool NrrdElem(const std::string& raw, io::Elem* e) {
+  static const std::map<std::string, io::Elem> kTypes = {
+      {"signed char", io::Elem::kI8}, {"int8", io::Elem::kI8}, {"int8_t", io::Elem::kI8},
+      {"uchar", io::Elem::kU8}, {"unsigned char", io::Elem::kU8}, {"uint8", io::Elem::kU8},
+      {"uint8_t", io::Elem::kU8},
+      {"short", io::Elem::kI16}, {"short int", io::Elem::kI16}, {"signed short", io::Elem::kI16},
+      {"signed short int", io::Elem::kI16}, {"int16", io::Elem::kI16}, {"int16_t", io::Elem::kI16},
+      {"ushort", io::Elem::kU16}, {"unsigned short", io::Elem::kU16},
+      {"unsigned short int", io::Elem::kU16}, {"uint16", io::Elem::kU16},
+      {"uint16_t", io::Elem::kU16},
+      {"int", io::Elem::kI32}, {"signed int", io::Elem::kI32}, {"int32", io::Elem::kI32},
+      {"int32_t", io::Elem::kI32},
+      {"uint", io::Elem::kU32}, {"unsigned int", io::Elem::kU32}, {"uint32", io::Elem::kU32},
+      {"uint32_t", io::Elem::kU32},
+      {"longlong", io::Elem::kI64}, {"long long", io::Elem::kI64}, {"long long int", io::Elem::kI64},
+      {"signed long long", io::Elem::kI64}, {"signed long long int", io::Elem::kI64},
+      {"int64", io::Elem::kI64}, {"int64_t", io::Elem::kI64},
+      {"ulonglong", io::Elem::kU64}, {"unsigned long long", io::Elem::kU64},
+      {"unsigned long long int", io::Elem::kU64}, {"uint64", io::Elem::kU64},
+      {"uint64_t", io::Elem::kU64},
+      {"float", io::Elem::kF32}, {"double", io::Elem::kF64},
+  };
+  auto it = kTypes.find(io::Lower(raw));
+  if (it == kTypes.end()) return false;
+  *e = it->second;
+  return true;
+}
+
+std::vector<std::string> Words(const std::string& s) {
+  std::istringstream in(s);
+  std::vector<std::string> out;
+  for (std::string w; in >> w;) out.push_back(w);
+  return out;
+}
+
+// Parses "(a,b,c)" vectors separated by spaces; "none" gives an empty vector.
+bool ParseVectors(const std::string& s, std::vector<std::vector<double>>* out) {
+  size_t i = 0;
+  while (i < s.size()) {
+    while (i < s.size() && std::isspace(static_cast<unsigned char>(s[i]))) ++i;
+    if (i >= s.size()) break;
+    if (s.compare(i, 4, "none") == 0) {
+      out->push_back({});
+      i += 4;
+      continue;
+    }
+    if (s[i] != '(') return false;
+    size_t close = s.find(')', i);
+    if (close == std::string::npos) return false;
+    std::vector<double> v;
+    std::string inner = s.substr(i + 1, close - i - 1);
+    std::stringstream ss(inner);
+    for (std::string item; std::getline(ss, item, ',');) {
+      char* end = nullptr;
+      std::string t = io::Trim(item);
+      double d = std::strtod(t.c_str(), &end);
+      if (t.empty() || *end) return false;
+      v.push_back(d);
+    }
+    out->push_back(v);
+    i = close + 1;
+  }
+  return true;
+}
+
+std::string FormatDouble(double v) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+
+}  // namespace
+
+Result<Volume> ReadNrrd(const std::string& path) {
+  auto file = io::ReadFile(path);
+  if (!file.ok()) return file.status();
+  const std::vector<uint8_t>& bytes = file.value();
+  if (bytes.size() < 8 || std::memcmp(bytes.data(), "NRRD000", 7) != 0) {
+    return Corrupt(path + ": not a NRRD file (it does not start with 'NRRD000')");
+  }
+  // Header: lines up to the first empty line (or end of file for a detached header).
+  std::map<std::string, std::string> fields;
+  size_t pos = 0, data_start = bytes.size();
+  int line_no = 0;
+  bool first = true;
+  while (pos < bytes.size()) {
+    size_t nl = pos;
+    while (nl < bytes.size() && bytes[nl] != '\n') ++nl;
+    std::string line(reinterpret_cast<const char*>(&bytes[pos]), nl - pos);
+    ++line_no;
+    pos = nl + 1;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (first) {
+      first = false;
+      continue;
+    }
+    if (line.empty()) {
+      data_start = std::min(pos, bytes.size());
+      break;
+    }
+    if (line[0] == '#') continue;
+    if (line.find(":=") != std::string::npos) continue;  // key/value pairs: not needed here
+    auto colon = line.find(": ");
+    if (colon == std::string::npos) {
+      return Corrupt(path + ":" + std::to_string(line_no) + ": header line " + Quote(line) +
+                     " is not 'field: value'");
+    }
+    std::string key = io::Lower(line.substr(0, colon));
+    std::string value = io::Trim(line.substr(colon + 2));
+    if (key == "datafile") key = "data file";
+    if (key == "byteskip") key = "byte skip";
+    if (key == "lineskip") key = "line skip";
+    if (key == "data file" && value == "LIST") {
+      return Unsupported(path + ": 'data file: LIST' (many data files) is not supported; "
+                                "join the slices into one file");
+    }
+    fields[key] = value;
+    if (pos >= bytes.size()) data_start = bytes.size();
+  }
+  auto need = [&](const char* key) -> Result<std::string> {
+    auto it = fields.find(key);
+    if (it == fields.end()) return Corrupt(path + ": the header has no '" + key + ":' field");
+    return it->second;
+  };
+
+  auto type_text = need("type");
+  if (!type_text.ok()) return type_text.status();
+  io::Elem elem;
+  if (!NrrdElem(type_text.value(), &elem)) {
+    return Unsupported(path + ": type " + Quote(type_text.value()) +
+                       " is not supported; use an integer or float scalar type");
+  }
+  auto dim_text = need("dimension");
+  if (!dim_text.ok()) return dim_text.status();
+  int dimension = std::atoi(dim_text->c_str());
+  if (dimension != 3 && dimension != 2) {
+    return Unsupported(path + ": dimension " + Quote(dim_text.value()) +
+                       " is not supported; SHASTRA reads 3D scalar volumes (or one 2D slice)");
+  }
+  auto sizes_text = need("sizes");
+  if (!sizes_text.ok()) return sizes_text.status();
+  auto sizes = Words(sizes_text.value());
+  if (static_cast<int>(sizes.size()) != dimension) {
+    return Corrupt(path + ": 'sizes' has " + std::to_string(sizes.size()) + " numbers but dimension is " +
+                   std::to_string(dimension));
+  }
+  Dims dims{1, 1, 1};
+  for (int a = 0; a < dimension; ++a) {
+    char* end = nullptr;
+    long long v = std::strtoll(sizes[a].c_str(), &end, 10);
+    if (*end || v < 1) return Corrupt(path + ": sizes: " + Quote(sizes[a]) + " is not a positive whole number");
+    dims[a] = v;
+  }
+  Vec3d spacing{1, 1, 1}, origin{0, 0, 0};
+  if (auto it = fields.find("spacings"); it != fields.end()) {
+    auto w = Words(it->second);
+    if (static_cast<int>(w.size()) != dimension) {
+      return Corrupt(path + ": 'spacings' has " + std::to_string(w.size()) + " numbers, expected " +
+                     std::to_string(dimension));
+    }
+    for (int a = 0; a < dimension; ++a) {
+      double d = std::strtod(w[a].c_str(), nullptr);
+      if (std::isfinite(d) && d != 0) spacing[a] = std::fabs(d);
+    }
+  } else if (auto it2 = fields.find("space directions"); it2 != fields.end()) {
+    std::vector<std::vector<double>> dirs;
+    if (!ParseVectors(it2->second, &dirs) || static_cast<int>(dirs.size()) != dimension) {
+      return Corrupt(path + ": 'space directions' " + Quote(it2->second) + " is not " +
+                     std::to_string(dimension) + " vectors like (1,0,0)");
+    }
+    for (int a = 0; a < dimension; ++a) {
+      double n = 0;
+      for (double c : dirs[a]) n += c * c;
+      if (n > 0) spacing[a] = std::sqrt(n);
+    }
+  }
+  if (auto it = fields.find("space origin"); it != fields.end()) {
+    std::vector<std::vector<double>> o;
+    if (ParseVectors(it->second, &o) && o.size() == 1 && o[0].size() == 3) origin = {o[0][0], o[0][1], o[0][2]};
+  }
+  auto vol = MakeVolume(io::ModelType(elem), dims, spacing, path + ": sizes");
+  if (!vol.ok()) return vol.status();
+  vol->origin = origin;
+  const uint64_t count = vol->voxel_count();
+  const uint64_t payload = count * io::ElemSize(elem);
+
+  std::string encoding = io::Lower(fields.count("encoding") ? fields["encoding"] : "");
+  if (encoding.empty()) return Corrupt(path + ": the header has no 'encoding:' field");
+  if (encoding == "gz") encoding = "gzip";
+  if (encoding == "text" || encoding == "txt") encoding = "ascii";
+  if (encoding != "raw" && encoding != "gzip" && encoding != "ascii") {
+    return Unsupported(path + ": encoding " + Quote(encoding) +
+                       " is not supported; use raw, gzip or ascii (e.g. 'unu save -e gzip')");
+  }
+  bool big = false;
+  if (io::ElemSize(elem) > 1 && encoding != "ascii") {
+    auto it = fields.find("endian");
+    if (it == fields.end()) {
+      return Corrupt(path + ": the header has no 'endian:' field, needed for " +
+                     std::string(io::ElemName(elem)) + " data");
+    }
+    std::string e = io::Lower(it->second);
+    if (e == "big") big = true;
+    else if (e != "little") return Corrupt(path + ": endian " + Quote(it->second) + " is not little or big");
+  }
+  long long byte_skip = 0, line_skip = 0;
+  if (fields.count("byte skip")) byte_skip = std::atoll(fields["byte skip"].c_str());
+  if (fields.count("line skip")) line_skip = std::atoll(fields["line skip"].c_str());
+  if (byte_skip < -1 || line_skip < 0) return Corrupt(path + ": negative byte skip or line skip");
+  if (byte_skip == -1 && encoding != "raw") {
+    return Corrupt(path + ": 'byte skip: -1' is only allowed with raw encoding");
+  }
+
+  // The payload bytes, from the attached data or the detached data file.
+  std::vector<uint8_t> storage;
+  const uint8_t* data = nullptr;
+  size_t data_size = 0;
+  std::string data_name = path;
+  if (auto it = fields.find("data file"); it != fields.end()) {
+    if (it->second.find('%') != std::string::npos || Words(it->second).size() > 1) {
+      return Unsupported(path + ": data file " + Quote(it->second) +
+                         " names several files; join them into one data file");
+    }
+    data_name = it->second[0] == '/' ? it->second : io::DirName(path) + it->second;
+    auto df = io::ReadFile(data_name);
+    if (!df.ok()) {
+      if (df.status().code() == Code::kNotFound) {
+        return NotFound(path + ": its data file " + Quote(data_name) + " does not exist; " +
+                        "keep the .nhdr next to its data or fix 'data file:'");
+      }
+      return df.status();
+    }
+    storage = std::move(df.value());
+    data = storage.data();
+    data_size = storage.size();
+  } else {
+    if (io::EndsWith(io::Lower(path), ".nhdr")) {
+      return Corrupt(path + ": a detached header (.nhdr) needs a 'data file:' field");
+    }
+    data = bytes.data() + data_start;
+    data_size = bytes.size() - data_start;
+  }
+  for (long long l = 0; l < line_skip; ++l) {
+    const void* nl = std::memchr(data, '\n', data_size);
+    if (!nl) return Corrupt(data_name + ": fewer lines than 'line skip' says");
+    size_t adv = static_cast<const uint8_t*>(nl) - data + 1;
+    data += adv, data_size -= adv;
+  }
+  if (byte_skip > 0) {
+    if (static_cast<uint64_t>(byte_skip) > data_size) return Corrupt(data_name + ": shorter than 'byte skip'");
+    data += byte_skip, data_size -= byte_skip;
+  }
+
+  if (encoding == "ascii") {
+    std::string text(reinterpret_cast<const char*>(data), data_size);
+    const char* p = text.c_str();
+    std::vector<double> values;
+    values.reserve(count);
+    while (values.size() < count) {
+      while (*p && (std::isspace(static_cast<unsigned char>(*p)) || *p == ',')) ++p;
+      if (!*p) break;
+      char* end = nullptr;
+      double d = std::strtod(p, &end);
+      if (end == p) return Corrupt(data_name + ": ascii data has a non-number after " + std::to_string(values.size()) + " values");
+      values.push_back(d);
+      p = end;
+    }
+    if (values.size() < count) {
+      return Corrupt(data_name + ": ascii data is truncated: " + std::to_string(values.size()) + " of " +
+                     std::to_string(count) + " values");
+    }
+    Volume& v = vol.value();
+    for (uint64_t i = 0; i < count; ++i) {
+      switch (v.type) {
+        case ScalarType::kU8: v.data[i] = static_cast<uint8_t>(values[i]); break;
+        case ScalarType::kU16: v.as<uint16_t>()[i] = static_cast<uint16_t>(values[i]); break;
+        case ScalarType::kI16: v.as<int16_t>()[i] = static_cast<int16_t>(values[i]); break;
+        case ScalarType::kF32: v.as<float>()[i] = static_cast<float>(values[i]); break;
+      }
+    }
+    return vol;
+  }
+  if (encoding == "gzip") {
+    auto raw = io::Inflate(data, data_size, payload, data_name);
+    if (!raw.ok()) return raw.status();
+    io::Convert(raw->data(), elem, big, &vol.value());
+    return vol;
+  }
+  if (byte_skip == -1) {
+    if (data_size < payload) {
+      return Corrupt(data_name + ": data is truncated: " + std::to_string(data_size) + " bytes, expected " +
+                     std::to_string(payload));
+    }
+    data += data_size - payload;
+    data_size = payload;
+  }
+  if (data_size < payload) {
+    return Corrupt(data_name + ": data is truncated: " + std::to_string(data_size) + " bytes, the sizes and type need " +
+                   std::to_string(payload));
+  }
+  if (data_size > payload) {
+    return Corrupt(data_name + ": data has " + std::to_string(data_size) + " bytes, more than the " +
+                   std::to_string(payload) + " the sizes and type give; check sizes/type (or use 'byte skip: -1')");
+  }
+  io::Convert(data, elem, big, &vol.value());
+  return vol;
+}
+
+Status WriteNrrd(const Volume& v, const std::string& path, bool gzip) {
+  const char* type = v.type == ScalarType::kU8    ? "uint8"
+                     : v.type == ScalarType::kU16 ? "uint16"
+                     : v.type == ScalarType::kI16 ? "int16"
+                                                  : "float";
+  const bool detached = io::EndsWith(io::Lower(path), ".nhdr");
+  std::string header = "NRRD0004\n# written by shastra\n";
+  header += std::string("type: ") + type + "\ndimension: 3\n";
+  header += "sizes: " + std::to_string(v.dims[0]) + " " + std::to_string(v.dims[1]) + " " +
+            std::to_string(v.dims[2]) + "\n";
+  header += "spacings: " + FormatDouble(v.spacing[0]) + " " + FormatDouble(v.spacing[1]) + " " +
+            FormatDouble(v.spacing[2]) + "\n";
+  header += std::string("encoding: ") + (gzip ? "gzip" : "raw") + "\n";
+  header += std::string("endian: ") + (io::HostIsBigEndian() ? "big" : "little") + "\n";
+  std::string data_path;
+  if (detached) {
+    std::string base = path.substr(0, path.size() - 5);
+    data_path = base + (gzip ? ".raw.gz" : ".raw");
+    auto slash = data_path.rfind('/');
+    header += "data file: " + (slash == std::string::npos ? data_path : data_path.substr(slash + 1)) + "\n";
+  } else {
+    header += "\n";
+  }
+  std::vector<uint8_t> compressed;
+  const uint8_t* payload = v.data.data();
+  size_t payload_size = v.data.size();
+  if (gzip) {
+    auto c = io::GzipCompress(v.data.data(), v.data.size());
+    if (!c.ok()) return c.status();
+    compressed = std::move(c.value());
+    payload = compressed.data();
+    payload_size = compressed.size();
+  }
+  auto write = [](const std::string& p, const std::string& head, const uint8_t* d, size_t n) -> Status {
+    std::ofstream out(p, std::ios::binary | std::ios::trunc);
+    if (!out) return IoError(p + ": cannot create file: " + std::strerror(errno) + "; check the directory");
+    out.write(head.data(), static_cast<std::streamsize>(head.size()));
+    if (d) out.write(reinterpret_cast<const char*>(d), static_cast<std::streamsize>(n));
+    out.close();
+    if (!out) return IoError(p + ": write failed (disk full?)");
+    return Status::Ok();
+  };
+  if (detached) {
+    SHASTRA_RETURN_IF_ERROR(write(data_path, "", payload, payload_size));
+    return write(path, header, nullptr, 0);
+  }
+  return write(path, header, payload, payload_size);
+}
+
+}  // namespace shastra

@@ -1,0 +1,248 @@
+#include "volume/volume.h"
+
+#include <sys/stat.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "volume/io_internal.h"
+
+namespace shastra {
+
+const char* ScalarTypeName(ScalarType type) {
+  switch (type) {
+    case ScalarType::kU8: return "u8";
+    case ScalarType::kU16: return "u16";
+    case ScalarType::kI16: return "i16";
+    case ScalarType::kF32: return "f32";
+  }
+  return "?";
+}
+
+size_t ScalarSize(ScalarType type) {
+  switch (type) {
+    case ScalarType::kU8: return 1;
+    case ScalarType::kU16: case ScalarType::kI16: return 2;
+    case ScalarType::kF32: return 4;
+  }
+  return 1;
+}
+
+bool ParseScalarType(std::string_view text, ScalarType* type) {
+  std::string t = io::Lower(text);
+  if (t == "u8" || t == "uint8" || t == "uchar") *type = ScalarType::kU8;
+  else if (t == "u16" || t == "uint16" || t == "ushort") *type = ScalarType::kU16;
+  else if (t == "i16" || t == "int16" || t == "short") *type = ScalarType::kI16;
+  else if (t == "f32" || t == "float" || t == "float32") *type = ScalarType::kF32;
+  else return false;
+  return true;
+}
+
+double Volume::value(uint64_t i) const {
+  switch (type) {
+    case ScalarType::kU8: return data[i];
+    case ScalarType::kU16: return as<uint16_t>()[i];
+    case ScalarType::kI16: return as<int16_t>()[i];
+    case ScalarType::kF32: return as<float>()[i];
+  }
+  return 0;
+}
+
+double Volume::value(int64_t x, int64_t y, int64_t z) const {
+  return value((static_cast<uint64_t>(z) * dims[1] + y) * dims[0] + x);
+}
+
+Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
+                          std::string_view what) {
+  uint64_t count = 1;
+  for (int a = 0; a < 3; ++a) {
+    if (dims[a] < 1) {
+      return Corrupt(std::string(what) + ": dimension " + std::to_string(a) + " is " +
+                     std::to_string(dims[a]) + "; every size must be at least 1");
+    }
+    if (count > kMaxVolumeBytes / static_cast<uint64_t>(dims[a])) {
+      return TooLarge(std::string(what) + ": sizes " + std::to_string(dims[0]) + "x" +
+                      std::to_string(dims[1]) + "x" + std::to_string(dims[2]) +
+                      " overflow the 64 GiB volume limit");
+    }
+    count *= static_cast<uint64_t>(dims[a]);
+  }
+  if (count * ScalarSize(type) > kMaxVolumeBytes) {
+    return TooLarge(std::string(what) + ": volume would need more than 64 GiB");
+  }
+  for (int a = 0; a < 3; ++a) {
+    if (!(spacing[a] > 0) || !std::isfinite(spacing[a])) {
+      return Corrupt(std::string(what) + ": spacing " + std::to_string(a) + " is " +
+                     std::to_string(spacing[a]) + "; spacings must be positive");
+    }
+  }
+  Volume v;
+  v.type = type;
+  v.dims = dims;
+  v.spacing = spacing;
+  v.data.assign(count * ScalarSize(type), 0);
+  return v;
+}
+
+namespace {
+
+template <typename T>
+void RangeOf(const T* p, uint64_t n, double* lo, double* hi) {
+  T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
+  for (uint64_t i = 0; i < n; ++i) {
+    mn = std::min(mn, p[i]);
+    mx = std::max(mx, p[i]);
+  }
+  *lo = static_cast<double>(mn);
+  *hi = static_cast<double>(mx);
+}
+
+}  // namespace
+
+void ComputeRange(const Volume& v, double* lo, double* hi) {
+  const uint64_t n = v.voxel_count();
+  if (n == 0) {
+    *lo = *hi = 0;
+    return;
+  }
+  switch (v.type) {
+    case ScalarType::kU8: RangeOf(v.as<uint8_t>(), n, lo, hi); break;
+    case ScalarType::kU16: RangeOf(v.as<uint16_t>(), n, lo, hi); break;
+    case ScalarType::kI16: RangeOf(v.as<int16_t>(), n, lo, hi); break;
+    case ScalarType::kF32: RangeOf(v.as<float>(), n, lo, hi); break;
+  }
+}
+
+ValueStats ComputeStats(const Volume& v, int bins) {
+  ValueStats s;
+  ComputeRange(v, &s.min, &s.max);
+  s.histogram.assign(std::max(1, bins), 0);
+  const uint64_t n = v.voxel_count();
+  if (n == 0) return s;
+  const double scale = s.max > s.min ? bins / (s.max - s.min) : 0;
+  double sum = 0;
+  uint64_t zeros = 0;
+  for (uint64_t i = 0; i < n; ++i) {
+    double x = v.value(i);
+    sum += x;
+    zeros += x == 0;
+    int b = static_cast<int>((x - s.min) * scale);
+    s.histogram[std::clamp(b, 0, bins - 1)]++;
+  }
+  s.mean = sum / static_cast<double>(n);
+  s.zero_fraction = static_cast<double>(zeros) / static_cast<double>(n);
+  return s;
+}
+
+Result<RawLayout> ParseRawLayout(std::string_view text) {
+  RawLayout layout;
+  const std::string example = "; expected e.g. 512x512x113:u16:be";
+  auto colon = text.find(':');
+  if (colon == std::string_view::npos) {
+    return InvalidArgument("--raw " + Quote(text) + ": missing ':TYPE'" + example);
+  }
+  std::string_view size = text.substr(0, colon), rest = text.substr(colon + 1);
+  std::string_view type = rest, endian = "le";
+  if (auto c2 = rest.find(':'); c2 != std::string_view::npos) {
+    type = rest.substr(0, c2);
+    endian = rest.substr(c2 + 1);
+  }
+  int part = 0;
+  size_t start = 0;
+  while (part < 3) {
+    size_t x = size.find('x', start);
+    std::string piece(size.substr(start, x == std::string_view::npos ? std::string_view::npos : x - start));
+    char* end = nullptr;
+    long long v = std::strtoll(piece.c_str(), &end, 10);
+    if (piece.empty() || *end || v < 1) {
+      return InvalidArgument("--raw " + Quote(text) + ": size " + Quote(piece) +
+                             " is not a positive whole number" + example);
+    }
+    layout.dims[part++] = v;
+    if (x == std::string_view::npos) break;
+    start = x + 1;
+  }
+  if (part != 3 || size.find('x', start) != std::string_view::npos) {
+    return InvalidArgument("--raw " + Quote(text) + ": needs three sizes WxHxD" + example);
+  }
+  if (!ParseScalarType(type, &layout.type)) {
+    return InvalidArgument("--raw " + Quote(text) + ": type " + Quote(type) +
+                           " is not one of u8, u16, i16, f32");
+  }
+  if (endian == "be") layout.big_endian = true;
+  else if (endian == "le") layout.big_endian = false;
+  else return InvalidArgument("--raw " + Quote(text) + ": byte order " + Quote(endian) + " is not le or be");
+  return layout;
+}
+
+Result<Vec3d> ParseSpacing(std::string_view text) {
+  Vec3d s{};
+  int n = 0;
+  size_t start = 0;
+  while (true) {
+    size_t c = text.find(',', start);
+    std::string piece(text.substr(start, c == std::string_view::npos ? std::string_view::npos : c - start));
+    char* end = nullptr;
+    double v = std::strtod(piece.c_str(), &end);
+    if (n == 3 || piece.empty() || *end || !(v > 0) || !std::isfinite(v)) {
+      return InvalidArgument("--spacing " + Quote(text) + ": expected three positive numbers like 0.5,0.5,2");
+    }
+    s[n++] = v;
+    if (c == std::string_view::npos) break;
+    start = c + 1;
+  }
+  if (n != 3) return InvalidArgument("--spacing " + Quote(text) + ": expected three positive numbers like 0.5,0.5,2");
+  return s;
+}
+
+Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout) {
+  auto vol = MakeVolume(layout.type, layout.dims, {1, 1, 1}, path + ": --raw sizes");
+  if (!vol.ok()) return vol.status();
+  const uint64_t need = vol->data.size();
+  const uint64_t have = io::FileSize(path);
+  if (have == UINT64_MAX) {
+    auto probe = io::ReadFile(path, 0, 0);
+    return probe.ok() ? IoError(path + ": cannot read") : probe.status();
+  }
+  if (have != need + layout.header_bytes) {
+    return Corrupt(path + ": wrong size for --raw " + std::to_string(layout.dims[0]) + "x" +
+                   std::to_string(layout.dims[1]) + "x" + std::to_string(layout.dims[2]) + ":" +
+                   ScalarTypeName(layout.type) + ": the file has " + std::to_string(have) +
+                   " bytes, the layout needs " + std::to_string(need + layout.header_bytes) +
+                   "; check the sizes and type");
+  }
+  auto bytes = io::ReadFile(path, layout.header_bytes, need);
+  if (!bytes.ok()) return bytes.status();
+  io::Elem e = layout.type == ScalarType::kU8    ? io::Elem::kU8
+               : layout.type == ScalarType::kU16 ? io::Elem::kU16
+               : layout.type == ScalarType::kI16 ? io::Elem::kI16
+                                                 : io::Elem::kF32;
+  io::Convert(bytes->data(), e, layout.big_endian, &vol.value());
+  return vol;
+}
+
+Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
+  Result<Volume> result = Internal("no reader");
+  struct stat st;
+  if (options.raw) {
+    result = ReadRaw(path, options.raw_layout);
+  } else if (::stat(path.c_str(), &st) == 0 && S_ISDIR(st.st_mode)) {
+    result = ReadDicomSeries(path);
+  } else {
+    std::string lower = io::Lower(path);
+    if (io::EndsWith(lower, ".nii") || io::EndsWith(lower, ".nii.gz")) result = ReadNifti(path);
+    else if (io::EndsWith(lower, ".nrrd") || io::EndsWith(lower, ".nhdr")) result = ReadNrrd(path);
+    else if (io::EndsWith(lower, ".mhd") || io::EndsWith(lower, ".mha")) result = ReadMetaImage(path);
+    else if (::stat(path.c_str(), &st) != 0) return NotFound(path + ": no such file; check the path");
+    else if (io::EndsWith(lower, ".dcm")) result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path));
+    else {
+      return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .nrrd/.nhdr, .mhd/.mha, "
+                                "a DICOM directory, or --raw WxHxD:TYPE[:le|be] for a headerless file");
+    }
+  }
+  if (result.ok() && options.has_spacing) result->spacing = options.spacing;
+  return result;
+}
+
+}  // namespace shastra

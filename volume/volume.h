@@ -1,0 +1,127 @@
+// volume/volume.h — the application engine's core: the volume model and its files.
+//
+// Open this header first for anything about voxels. It offers:
+//   * Volume: a dense 3D grid of u8/u16/i16/f32 scalars with anisotropic spacing and an origin;
+//   * ReadVolume / WriteNrrd: every supported file format, with errors that name the file and
+//     the field that was wrong (never a crash, never a silently wrong volume);
+//   * MakePhantom: deterministic generated test volumes (Shepp–Logan head, Marschner–Lobb, spheres);
+//   * Histogram and value statistics for `shastra info`.
+// The transfer function, camera and ray caster are in volume/render.h; cross sections and
+// isosurfaces in volume/extract.h.
+//
+// Thread safety: a const Volume may be read from any number of threads. Nothing here keeps global
+// state except the libraries' own (libnifti, GDCM), which are called under an internal lock.
+#ifndef SHASTRA_VOLUME_VOLUME_H_
+#define SHASTRA_VOLUME_VOLUME_H_
+
+#include <array>
+#include <cstdint>
+#include <cstring>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "base/status.h"
+
+namespace shastra {
+
+enum class ScalarType : uint8_t { kU8 = 0, kU16 = 1, kI16 = 2, kF32 = 3 };
+
+const char* ScalarTypeName(ScalarType type);  // "u8", "u16", "i16", "f32"
+size_t ScalarSize(ScalarType type);
+// Accepts "u8", "u16", "i16", "f32" (and the synonyms uint8, uint16, int16, float).
+bool ParseScalarType(std::string_view text, ScalarType* type);
+
+// Largest volume we agree to allocate (bytes); readers check this before allocating.
+constexpr uint64_t kMaxVolumeBytes = uint64_t{1} << 36;  // 64 GiB
+
+using Dims = std::array<int64_t, 3>;
+using Vec3d = std::array<double, 3>;
+
+struct Volume {
+  ScalarType type = ScalarType::kU8;
+  Dims dims{0, 0, 0};         // x, y, z; voxel (x,y,z) is data[(z*dims[1] + y)*dims[0] + x]
+  Vec3d spacing{1, 1, 1};     // millimetres (or the file's unit) between voxel centres
+  Vec3d origin{0, 0, 0};      // position of voxel (0,0,0); kept for writers, not used to render
+  std::vector<uint8_t> data;  // native byte order, ScalarSize(type) bytes per voxel
+
+  uint64_t voxel_count() const {
+    return static_cast<uint64_t>(dims[0]) * static_cast<uint64_t>(dims[1]) *
+           static_cast<uint64_t>(dims[2]);
+  }
+  template <typename T>
+  const T* as() const { return reinterpret_cast<const T*>(data.data()); }
+  template <typename T>
+  T* as() { return reinterpret_cast<T*>(data.data()); }
+  // Slow, bounds-unchecked accessor for tools and tests; the renderer uses typed loops.
+  double value(int64_t x, int64_t y, int64_t z) const;
+  double value(uint64_t index) const;
+};
+
+// Checks dims (each >= 1, product and byte size within kMaxVolumeBytes) and allocates a zeroed
+// volume. `what` names the source in the error, e.g. "head.nrrd: sizes".
+Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
+                          std::string_view what);
+
+struct ValueStats {
+  double min = 0, max = 0;
+  double mean = 0;
+  double zero_fraction = 0;       // voxels exactly 0
+  std::vector<uint64_t> histogram;  // `bins` equal bins over [min, max]
+};
+ValueStats ComputeStats(const Volume& volume, int bins);
+// Min and max only (one pass); cheaper than ComputeStats.
+void ComputeRange(const Volume& volume, double* min, double* max);
+
+// ---- Files -------------------------------------------------------------------------------------
+
+// A headerless brick described on the command line: "512x512x113:u16:be".
+struct RawLayout {
+  Dims dims{0, 0, 0};
+  ScalarType type = ScalarType::kU16;
+  bool big_endian = false;
+  uint64_t header_bytes = 0;  // bytes to skip at the start of the file
+};
+// Parses "WxHxD:TYPE[:le|:be]" (endian defaults to le). Error names the part that is wrong.
+Result<RawLayout> ParseRawLayout(std::string_view text);
+// Parses "sx,sy,sz" (all > 0).
+Result<Vec3d> ParseSpacing(std::string_view text);
+
+struct ReadOptions {
+  bool raw = false;        // treat the file as a raw brick with `raw_layout`
+  RawLayout raw_layout;
+  bool has_spacing = false;  // override the file's spacing
+  Vec3d spacing{1, 1, 1};
+};
+
+// Reads a volume, choosing the format by name: *.nii, *.nii.gz (NIfTI-1/2), *.nrrd, *.nhdr (NRRD),
+// *.mhd, *.mha (MetaImage), a directory (DICOM series), or a raw brick when options.raw.
+// Errors are kNotFound (missing file / data file), kCorrupt (truncated, inconsistent sizes,
+// malformed header), kUnsupported (type, encoding, dimension), kTooLarge (dims overflow).
+Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options = {});
+
+// The individual readers, for tests and for callers that know the format.
+Result<Volume> ReadNrrd(const std::string& path);
+Result<Volume> ReadNifti(const std::string& path);
+Result<Volume> ReadMetaImage(const std::string& path);
+Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout);
+Result<Volume> ReadDicomSeries(const std::string& directory);
+
+// Writes NRRD with an attached header (".nrrd") or a detached one (".nhdr" + "<base>.raw[.gz]").
+// gzip selects the gzip encoding. The file round-trips through ReadNrrd exactly.
+Status WriteNrrd(const Volume& volume, const std::string& path, bool gzip = true);
+
+// ---- Generated volumes -------------------------------------------------------------------------
+
+enum class PhantomKind { kSheppLogan, kMarschnerLobb, kSpheres };
+bool ParsePhantomKind(std::string_view text, PhantomKind* kind);
+// Deterministic for given arguments on every machine. Values:
+//   shepp-logan: CT-like, air/background 0, soft tissue ~1000, bone 2000-3000 (u8: scaled to 0..255);
+//   marschner-lobb: the standard test signal in [0,1], scaled to the type's range for integers;
+//   spheres: a few nested and separate spheres of distinct values on a zero background.
+// f32 keeps the natural units (shepp-logan 0..3000, marschner-lobb 0..1).
+Result<Volume> MakePhantom(PhantomKind kind, const Dims& dims, ScalarType type);
+
+}  // namespace shastra
+
+#endif  // SHASTRA_VOLUME_VOLUME_H_

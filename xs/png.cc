@@ -1,0 +1,93 @@
+// PNG files through libpng's simplified API (png_image_*), which does its own error handling
+// without setjmp in our code.
+#include <png.h>
+
+#include <algorithm>
+#include <cstring>
+
+#include "xs/xs.h"
+
+namespace shastra::xs {
+
+void DrawRectOutline(Canvas* c, int x, int y, int w, int h, const uint8_t rgb[3]) {
+  auto put = [&](int px, int py) {
+    if (px < 0 || py < 0 || px >= c->width || py >= c->height) return;
+    uint8_t* p = c->pixel(px, py);
+    p[0] = rgb[0], p[1] = rgb[1], p[2] = rgb[2], p[3] = 255;
+  };
+  for (int i = x; i < x + w; ++i) put(i, y), put(i, y + h - 1);
+  for (int j = y; j < y + h; ++j) put(x, j), put(x + w - 1, j);
+}
+
+void TintRect(Canvas* c, int x, int y, int w, int h, const uint8_t rgb[3], float amount) {
+  int x0 = std::max(0, x), y0 = std::max(0, y);
+  int x1 = std::min(c->width, x + w), y1 = std::min(c->height, y + h);
+  for (int j = y0; j < y1; ++j) {
+    for (int i = x0; i < x1; ++i) {
+      uint8_t* p = c->pixel(i, j);
+      for (int k = 0; k < 3; ++k) {
+        p[k] = static_cast<uint8_t>(p[k] * (1 - amount) + rgb[k] * amount + 0.5f);
+      }
+      p[3] = 255;
+    }
+  }
+}
+
+Status WritePng(const Canvas& canvas, const std::string& path, bool alpha) {
+  if (canvas.width <= 0 || canvas.height <= 0) {
+    return InvalidArgument(path + ": cannot write an empty image");
+  }
+  png_image image;
+  std::memset(&image, 0, sizeof image);
+  image.version = PNG_IMAGE_VERSION;
+  image.width = static_cast<png_uint_32>(canvas.width);
+  image.height = static_cast<png_uint_32>(canvas.height);
+  std::vector<uint8_t> rgb;
+  const void* buffer = canvas.rgba.data();
+  if (alpha) {
+    image.format = PNG_FORMAT_RGBA;
+  } else {
+    image.format = PNG_FORMAT_RGB;
+    rgb.resize(static_cast<size_t>(canvas.width) * canvas.height * 3);
+    for (size_t i = 0, n = rgb.size() / 3; i < n; ++i) {
+      std::memcpy(&rgb[i * 3], &canvas.rgba[i * 4], 3);
+    }
+    buffer = rgb.data();
+  }
+  if (!png_image_write_to_file(&image, path.c_str(), 0, buffer, 0, nullptr)) {
+    return IoError(path + ": cannot write PNG (" + image.message + "); check the directory exists and is writable");
+  }
+  return Status::Ok();
+}
+
+Status WritePng16(const std::vector<uint16_t>& values, int width, int height,
+                  const std::string& path) {
+  png_image image;
+  std::memset(&image, 0, sizeof image);
+  image.version = PNG_IMAGE_VERSION;
+  image.width = static_cast<png_uint_32>(width);
+  image.height = static_cast<png_uint_32>(height);
+  image.format = PNG_FORMAT_LINEAR_Y;  // 16-bit grey; libpng writes it without gamma change
+  if (!png_image_write_to_file(&image, path.c_str(), 0, values.data(), 0, nullptr)) {
+    return IoError(path + ": cannot write PNG (" + image.message + ")");
+  }
+  return Status::Ok();
+}
+
+Result<Canvas> ReadPng(const std::string& path) {
+  png_image image;
+  std::memset(&image, 0, sizeof image);
+  image.version = PNG_IMAGE_VERSION;
+  if (!png_image_begin_read_from_file(&image, path.c_str())) {
+    return Corrupt(path + ": not a readable PNG (" + image.message + ")");
+  }
+  image.format = PNG_FORMAT_RGBA;
+  Canvas canvas(static_cast<int>(image.width), static_cast<int>(image.height));
+  if (!png_image_finish_read(&image, nullptr, canvas.rgba.data(), 0, nullptr)) {
+    png_image_free(&image);
+    return Corrupt(path + ": PNG data is damaged (" + image.message + ")");
+  }
+  return canvas;
+}
+
+}  // namespace shastra::xs
