@@ -1,4 +1,227 @@
+// `shastra render`: the scriptable front door to the ray caster.
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <thread>
+
 #include "tools/tools.h"
+#include "volume/render.h"
+#include "volume/volume.h"
+#include "xs/xs.h"
+
 namespace shastra {
-int RunRender(int, char**) { return Fail("render", "not built yet"); }
+
+namespace {
+
+const ToolSpec& Spec() {
+  static const ToolSpec kSpec = [] {
+    ToolSpec s = {
+        "render", "FILE -o OUT.png [options]",
+        "Ray cast a volume (NIfTI, NRRD, MetaImage, DICOM directory or --raw brick) to a PNG:\n"
+        "front-to-back compositing with early ray termination, empty-space skipping, and\n"
+        "z-buffer or gradient shading. The image does not depend on --threads.",
+        {
+            {"output", "OUT.png", "output PNG; with --frames, a printf pattern like out-%03d.png writes every frame"},
+            {"size", "WxH", "image size (default 512x512)"},
+            {"tf", "NAME|FILE", "transfer function: ct-bone (default), ct-skin, ct-soft, mri-head, grey, or a file"},
+            {"hu-offset", "N", "CT presets: the file stores HU + N (default: 0 if the data goes below -200, else 1024)"},
+            {"sampler", "KIND", "nearest (3D DDA through voxels, as the paper) or trilinear (default)"},
+            {"step", "S", "trilinear sample distance in voxels (default 0.5)"},
+            {"shading", "KIND", "none, zbuffer (the paper's depth-image normals) or gradient (default)"},
+            {"termination", "T", "stop a ray when its transmittance falls below T (default 0.02)"},
+            {"cutaway", "SPEC", "plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1 (voxel coordinates)", true},
+            {"azimuth", "DEG", "turn the camera about the volume's z axis"},
+            {"elevation", "DEG", "raise the camera towards +z"},
+            {"roll", "DEG", "turn the image about the view direction"},
+            {"zoom", "Z", "magnify (default 1: the whole volume fits)"},
+            {"fov", "DEG", "vertical field of view for perspective (default 30)"},
+            {"ortho", nullptr, "orthographic instead of perspective projection"},
+            {"eye", "X,Y,Z", "camera position in mm, volume centre at 0 (with --at, --up)"},
+            {"at", "X,Y,Z", "point looked at (default 0,0,0)"},
+            {"up", "X,Y,Z", "up direction (default 0,0,1)"},
+            {"background", "R,G,B[,A]", "background colour 0..1 (default 0,0,0); A < 1 writes RGBA"},
+            {"threads", "N", "worker threads (default: all cores)"},
+            {"depth", "FILE.png", "also write the depth image (16-bit grey; 65535 = nothing hit)"},
+            {"stats", nullptr, "print rays, samples, skipped samples, early-terminated rays, time"},
+            {"frames", "N", "render N frames, turning the azimuth by --rotate each; prints per-frame times"},
+            {"rotate", "DEG", "azimuth step between frames (default 3)"},
+            {"no-skip", nullptr, "disable empty-space skipping (to measure what it saves)"},
+        },
+        1, 1, "output"};
+    for (const auto& f : VolumeFlags()) s.flags.push_back(f);
+    return s;
+  }();
+  return kSpec;
+}
+
+Status ParseVec(const ParsedArgs& args, const char* name, Vec3* out) {
+  if (!args.has(name)) return Status::Ok();
+  auto v = ParseList(std::string("--") + name, args.get(name), 3);
+  if (!v.ok()) return v.status();
+  *out = {v.value()[0], v.value()[1], v.value()[2]};
+  return Status::Ok();
+}
+
+Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, std::string* tf_note) {
+  auto size = ParseSize("--size", args.get("size", "512x512"), 2);
+  if (!size.ok()) return size.status();
+  s->width = static_cast<int>(size.value()[0]);
+  s->height = static_cast<int>(size.value()[1]);
+  auto num = [&](const char* name, double* dst) -> Status {
+    if (!args.has(name)) return Status::Ok();
+    auto v = ParseDouble(std::string("--") + name, args.get(name));
+    if (!v.ok()) return v.status();
+    *dst = v.value();
+    return Status::Ok();
+  };
+  SHASTRA_RETURN_IF_ERROR(num("azimuth", &s->camera.azimuth));
+  SHASTRA_RETURN_IF_ERROR(num("elevation", &s->camera.elevation));
+  SHASTRA_RETURN_IF_ERROR(num("roll", &s->camera.roll));
+  SHASTRA_RETURN_IF_ERROR(num("zoom", &s->camera.zoom));
+  SHASTRA_RETURN_IF_ERROR(num("fov", &s->camera.fov));
+  SHASTRA_RETURN_IF_ERROR(num("step", &s->step));
+  SHASTRA_RETURN_IF_ERROR(num("termination", &s->termination));
+  if (args.has("ortho")) s->camera.projection = Projection::kOrthographic;
+  if (args.has("eye")) {
+    s->camera.explicit_eye = true;
+    SHASTRA_RETURN_IF_ERROR(ParseVec(args, "eye", &s->camera.eye));
+    SHASTRA_RETURN_IF_ERROR(ParseVec(args, "at", &s->camera.at));
+    SHASTRA_RETURN_IF_ERROR(ParseVec(args, "up", &s->camera.up));
+  } else if (args.has("at") || args.has("up")) {
+    return InvalidArgument("--at and --up need --eye");
+  }
+  if (args.has("sampler") && !ParseSampler(args.get("sampler"), &s->sampler)) {
+    return InvalidArgument("--sampler " + Quote(args.get("sampler")) + " is not nearest or trilinear");
+  }
+  if (args.has("shading") && !ParseShading(args.get("shading"), &s->shading)) {
+    return InvalidArgument("--shading " + Quote(args.get("shading")) + " is not none, zbuffer or gradient");
+  }
+  for (const auto& c : args.all("cutaway")) {
+    auto cut = ParseCutaway(c);
+    if (!cut.ok()) return cut.status();
+    s->cutaways.push_back(cut.value());
+  }
+  if (args.has("background")) {
+    auto bg = ParseList("--background", args.get("background"), 0);
+    if (!bg.ok()) return bg.status();
+    if (bg->size() != 3 && bg->size() != 4) return InvalidArgument("--background needs R,G,B or R,G,B,A");
+    for (size_t i = 0; i < bg->size(); ++i) {
+      if (bg.value()[i] < 0 || bg.value()[i] > 1) return InvalidArgument("--background components must be in 0..1");
+      s->background[i] = static_cast<float>(bg.value()[i]);
+    }
+  }
+  s->empty_space_skipping = !args.has("no-skip");
+  TfContext ctx;
+  ComputeRange(vol, &ctx.data_min, &ctx.data_max);
+  if (args.has("hu-offset")) {
+    auto o = ParseDouble("--hu-offset", args.get("hu-offset"));
+    if (!o.ok()) return o.status();
+    ctx.has_hu_offset = true;
+    ctx.hu_offset = o.value();
+  }
+  const std::string tf_name = args.get("tf", "ct-bone");
+  auto tf = ResolveTransferFunction(tf_name, ctx);
+  if (!tf.ok()) {
+    return tf.status().code() == Code::kNotFound ? InvalidArgument("--tf: " + tf.status().message()) : tf.status();
+  }
+  s->tf = std::move(tf.value());
+  if (tf_name.rfind("ct-", 0) == 0) {
+    const double off = ctx.has_hu_offset ? ctx.hu_offset : (ctx.data_min < -200 ? 0 : 1024);
+    *tf_note = "tf " + tf_name + " (HU offset " + std::to_string(static_cast<int>(off)) + ")";
+  } else {
+    *tf_note = "tf " + tf_name;
+  }
+  return ValidateSettings(*s);
+}
+
+std::string FramePath(const std::string& pattern, int frame) {
+  if (pattern.find('%') == std::string::npos) return pattern;
+  char buf[4096];
+  std::snprintf(buf, sizeof buf, pattern.c_str(), frame);
+  return buf;
+}
+
+Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const Renderer& r, const std::string& out,
+                    const std::string& depth_path) {
+  xs::Canvas canvas(img.width, img.height);
+  canvas.rgba = img.rgba;
+  SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, out, s.background[3] < 1.0f));
+  if (!depth_path.empty()) {
+    SHASTRA_RETURN_IF_ERROR(xs::WritePng16(DepthTo16(img.depth, r.geometry()), img.width, img.height, depth_path));
+  }
+  return Status::Ok();
+}
+
+}  // namespace
+
+int RunRender(int argc, char** argv) {
+  ParsedArgs args;
+  if (auto rc = ParseArgs(Spec(), argc, argv, &args)) return *rc;
+  if (!args.has("output")) return UsageError("render", "missing -o OUT.png");
+  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  auto threads = ParseInt("--threads", args.get("threads", std::to_string(cores)), 1, 1024);
+  if (!threads.ok()) return Fail("render", threads.status());
+  auto frames = ParseInt("--frames", args.get("frames", "1"), 1, 100000);
+  if (!frames.ok()) return Fail("render", frames.status());
+  auto rotate = ParseDouble("--rotate", args.get("rotate", "3"));
+  if (!rotate.ok()) return Fail("render", rotate.status());
+
+  const std::string path = args.positional()[0];
+  const auto t_load = std::chrono::steady_clock::now();
+  auto vol = LoadVolume(args, path);
+  if (!vol.ok()) return Fail("render", vol.status());
+  const double load_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_load).count();
+
+  RenderSettings settings;
+  std::string tf_note;
+  Status st = Settings(args, vol.value(), &settings, &tf_note);
+  if (!st.ok()) return Fail("render", st);
+
+  const Brick brick = WholeBrick(vol.value());
+  const auto t_grid = std::chrono::steady_clock::now();
+  auto grid = BlockGrid::Build(brick, static_cast<int>(threads.value()));
+  const double grid_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_grid).count();
+  const Rect whole{0, 0, settings.width, settings.height};
+  std::vector<double> times;
+  RenderStats total;
+  const double azimuth0 = settings.camera.azimuth;
+  for (int f = 0; f < frames.value(); ++f) {
+    settings.camera.azimuth = azimuth0 + f * rotate.value();
+    const auto t0 = std::chrono::steady_clock::now();
+    auto renderer = Renderer::Create(brick, settings, grid);
+    if (!renderer.ok()) return Fail("render", renderer.status());
+    RenderedImage img = renderer.value()->Render(whole, static_cast<int>(threads.value()));
+    times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    total.Add(img.stats);
+    const std::string out = FramePath(args.get("output"), f);
+    const bool last = f + 1 == frames.value();
+    if (last || out != args.get("output")) {
+      st = WriteOutputs(img, settings, *renderer.value(), out,
+                        args.has("depth") ? FramePath(args.get("depth"), f) : "");
+      if (!st.ok()) return Fail("render", st);
+    }
+    if (isatty(2) && frames.value() > 1) std::fprintf(stderr, "\rframe %d/%lld", f + 1, frames.value());
+  }
+  if (isatty(2) && frames.value() > 1) std::fprintf(stderr, "\n");
+  std::printf("wrote %s (%dx%d, %s, %s, %s)\n", args.get("output").c_str(), settings.width, settings.height,
+              SamplerName(settings.sampler), ShadingName(settings.shading), tf_note.c_str());
+  if (frames.value() > 1) {
+    std::vector<double> sorted = times;
+    std::sort(sorted.begin(), sorted.end());
+    std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms\n", frames.value(),
+                1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back());
+  }
+  if (args.has("stats")) {
+    const double secs = total.seconds;
+    std::printf("load %.3f s, block grid %.3f s\n", load_s, grid_s);
+    std::printf("rays %llu  samples %llu  skipped %llu  terminated %llu  time %.3f s  (%.1f Msamples/s)\n",
+                static_cast<unsigned long long>(total.rays), static_cast<unsigned long long>(total.samples),
+                static_cast<unsigned long long>(total.skipped), static_cast<unsigned long long>(total.terminated),
+                secs, secs > 0 ? total.samples / secs / 1e6 : 0.0);
+  }
+  return kExitOk;
+}
+
 }  // namespace shastra

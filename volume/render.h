@@ -1,0 +1,271 @@
+// volume/render.h — transfer functions, cameras and the ray caster (paper §2.1).
+//
+// The pipeline for one image:
+//   1. ResolveTransferFunction(): a preset name or a file becomes absolute control points.
+//   2. Renderer::Create(brick, settings): builds the opacity/colour table (corrected for the
+//      sample distance) and the min/max block grid for empty-space skipping. Cheap after the
+//      first call for the same brick (the block grid is kept in the Brick's PreparedVolume).
+//   3. Renderer::Cast(rect): casts the rays of any rectangle of the image — front to back, early
+//      termination, depth and value of the termination point per pixel. The result for a pixel
+//      depends only on the pixel, the view and the voxels it samples: never on the rectangle, on
+//      the thread count, or on which server cast it. This is what the distributed renderer
+//      relies on (image cells rendered elsewhere are byte-identical to the local render).
+//   4. ShadeZBuffer() (the paper's method: normals from the depth image of neighbouring pixels)
+//      and Composite() over the background give the final RGBA8 pixels.
+// RenderImage() and RenderRegion() run the whole pipeline.
+//
+// Thread safety: a Renderer is immutable after Create and may Cast from many threads; Cast with
+// threads > 1 runs its own pool for the duration of the call.
+#ifndef SHASTRA_VOLUME_RENDER_H_
+#define SHASTRA_VOLUME_RENDER_H_
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "base/status.h"
+#include "volume/volume.h"
+
+namespace shastra {
+
+// ---- Transfer functions --------------------------------------------------------------------------
+
+// Piecewise-linear opacity and colour over the scalar value. Opacity is "per voxel length": the
+// opacity a sample contributes when samples are one (smallest) voxel spacing apart; the renderer
+// corrects it for the actual step: a' = 1 - (1 - a)^(step / spacing).
+struct TransferFunction {
+  struct OpacityPoint { double value; double alpha; };
+  struct ColorPoint { double value; double r, g, b; };
+  std::vector<OpacityPoint> opacity;  // sorted by value, at least one point
+  std::vector<ColorPoint> color;      // sorted by value, at least one point
+  std::string name;                   // preset name or file, for messages
+
+  double Alpha(double v) const;
+  std::array<double, 3> Color(double v) const;
+};
+
+// The named presets: "ct-bone", "ct-skin", "ct-soft", "mri-head", "grey".
+std::vector<std::string> TransferFunctionPresets();
+
+// Resolves a preset name or a transfer-function file (see man shastra-render: lines
+// "opacity VALUE ALPHA", "color VALUE R G B", '#' comments; values in data units, or in percent
+// of the data range when the file says "units percent") against a volume's value range.
+// CT presets are defined in Hounsfield units: a volume whose minimum is below -200 is taken as
+// HU; otherwise as HU + 1024 (the unsigned CT convention; CThead, the Shepp-Logan phantom), unless
+// hu_offset is given explicitly (then value = HU + hu_offset).
+struct TfContext {
+  double data_min = 0, data_max = 1;
+  bool has_hu_offset = false;
+  double hu_offset = 0;
+};
+Result<TransferFunction> ResolveTransferFunction(const std::string& name_or_file, const TfContext& ctx);
+Result<TransferFunction> ParseTransferFunction(const std::string& text, const std::string& what,
+                                               const TfContext& ctx);
+
+// ---- View ------------------------------------------------------------------------------------------
+
+enum class Projection : uint8_t { kPerspective = 0, kOrthographic = 1 };
+enum class Sampler : uint8_t { kNearest = 0, kTrilinear = 1 };
+enum class Shading : uint8_t { kNone = 0, kZBuffer = 1, kGradient = 2 };
+
+const char* SamplerName(Sampler s);
+const char* ShadingName(Shading s);
+bool ParseSampler(std::string_view text, Sampler* s);
+bool ParseShading(std::string_view text, Shading* s);
+
+using Vec3 = std::array<double, 3>;
+
+// The orbit camera looks at the volume's centre. With azimuth = elevation = roll = 0 the eye is
+// on the -y side of the volume looking towards +y, with +z up on the screen and +x to the right.
+// Azimuth turns about z, elevation lifts the eye towards +z, roll turns the image about the view
+// direction, zoom > 1 magnifies. With explicit eye/at/up (world millimetres, volume centre at 0)
+// the orbit angles are ignored.
+struct Camera {
+  Projection projection = Projection::kPerspective;
+  double azimuth = 0, elevation = 0, roll = 0;  // degrees
+  double zoom = 1;
+  double fov = 30;  // vertical field of view in degrees (perspective)
+  bool explicit_eye = false;
+  Vec3 eye{0, 0, 0}, at{0, 0, 0}, up{0, 0, 1};
+};
+
+// A cutaway removes part of the volume from rendering: a box removes its inside; a plane
+// removes the points p with n·p > d (its positive side). Coordinates are voxel indices.
+struct Cutaway {
+  enum class Kind : uint8_t { kPlane = 0, kBox = 1 } kind = Kind::kPlane;
+  std::array<double, 6> v{};  // plane: nx ny nz d; box: x0 y0 z0 x1 y1 z1
+  bool Removes(double x, double y, double z) const;
+};
+// Parses "plane:nx,ny,nz,d" or "box:x0,y0,z0,x1,y1,z1".
+Result<Cutaway> ParseCutaway(std::string_view text);
+
+struct Lighting {
+  float ambient = 0.3f, diffuse = 0.7f, specular = 0.25f, shininess = 32.0f;
+};
+
+struct RenderSettings {
+  int width = 512, height = 512;
+  Camera camera;
+  Sampler sampler = Sampler::kTrilinear;
+  Shading shading = Shading::kGradient;
+  double step = 0.5;          // trilinear sample distance in voxels (of the smallest spacing)
+  double termination = 0.02;  // stop a ray when its transmittance falls below this
+  std::vector<Cutaway> cutaways;
+  TransferFunction tf;
+  Lighting light;
+  std::array<float, 4> background{0, 0, 0, 1};  // RGBA in 0..1; alpha 0 gives a transparent PNG
+  bool empty_space_skipping = true;             // off only to measure what it saves
+};
+
+// Checks sizes, step, termination, the transfer function; names the setting that is wrong.
+Status ValidateSettings(const RenderSettings& s);
+
+// Geometry of one view of a volume: rays in voxel-index space, with t in world millimetres
+// from the eye (orthographic: from the image plane). Shared by the caster, the z-buffer shader
+// and the image/volume partitioner.
+struct Ray {
+  Vec3 origin;     // voxel index space
+  Vec3 dir;        // voxel index space; |dir * spacing| == 1
+  double t0, t1;   // entry and exit of the volume box [-0.5, n-0.5]^3; t0 >= t1 when missed
+};
+class ViewGeometry {
+ public:
+  ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera& camera, int width, int height);
+  Ray PixelRay(int px, int py) const;
+  // World position (mm, volume centre at 0) of the point at distance t along pixel's ray.
+  Vec3 WorldPoint(int px, int py, double t) const;
+  Vec3 ViewDirection(int px, int py) const;  // unit, world space
+  const Vec3& eye() const { return eye_; }
+  // Distance range that covers the volume's bounding sphere (used to scale the depth image).
+  double near_distance() const { return near_; }
+  double far_distance() const { return far_; }
+
+ private:
+  Dims dims_;
+  Vec3d spacing_;
+  Projection projection_;
+  int width_, height_;
+  Vec3 eye_, forward_, right_, up_;
+  double half_height_;  // tan(fov/2)/zoom (perspective) or half extent in mm (orthographic)
+  double near_, far_;
+};
+
+// ---- Rendering -----------------------------------------------------------------------------------
+
+struct Rect {
+  int x = 0, y = 0, w = 0, h = 0;
+  bool operator==(const Rect&) const = default;
+};
+
+// What the ray caster produces for a rectangle of the image, before z-buffer shading.
+// rgba is premultiplied (colour already multiplied by accumulated opacity), 8 bits per channel.
+// depth is the distance of the termination point (or, for rays that never terminate, where
+// their accumulated opacity first reached 0.5); kNoDepth when there is none.
+struct CellImage {
+  Rect rect;
+  std::vector<uint8_t> rgba;  // 4 * w * h
+  std::vector<float> depth;   // w * h
+  std::vector<float> value;   // w * h: the scalar at the depth point (0 where none)
+};
+constexpr float kNoDepth = 3.0e38f;
+
+struct RenderStats {
+  uint64_t rays = 0;             // rays that hit the volume box
+  uint64_t samples = 0;          // samples classified (trilinear) or voxels visited (nearest)
+  uint64_t skipped = 0;          // samples skipped as empty space
+  uint64_t terminated = 0;       // rays stopped early by the termination threshold
+  double seconds = 0;
+  void Add(const RenderStats& o) {
+    rays += o.rays, samples += o.samples, skipped += o.skipped, terminated += o.terminated;
+    seconds += o.seconds;
+  }
+};
+
+// A region of voxels of a volume held in memory: the whole volume, or on a render server only
+// the part a cell needs. `full_dims` is the whole volume's size (it defines the geometry);
+// the voxels held are [offset, offset + dims) of it. Voxels outside are never read by a
+// correctly partitioned cell; reads outside are clamped into the brick, never out of bounds.
+struct Brick {
+  ScalarType type = ScalarType::kU8;
+  Dims full_dims{0, 0, 0};
+  Vec3d spacing{1, 1, 1};
+  Dims offset{0, 0, 0};
+  Dims dims{0, 0, 0};
+  const void* data = nullptr;  // dims voxels, x fastest; must outlive the Renderer
+};
+Brick WholeBrick(const Volume& v);
+
+struct RenderedImage {
+  int width = 0, height = 0;
+  std::vector<uint8_t> rgba;  // final, straight alpha
+  std::vector<float> depth;   // per pixel, kNoDepth where nothing was hit
+  RenderStats stats;
+};
+
+// Min/max of every 8x8x8 block of a brick (with a one-voxel apron on the high side, the
+// trilinear footprint), for empty-space skipping. Depends only on the voxels, so one grid serves
+// every frame and transfer function of the same brick. Immutable; share it freely.
+class BlockGrid {
+ public:
+  static constexpr int kBlock = 8;
+  static std::shared_ptr<const BlockGrid> Build(const Brick& brick, int threads);
+  Dims blocks{0, 0, 0};
+  std::vector<float> min, max;  // per block, x fastest
+};
+
+class Renderer {
+ public:
+  // `grid` may be null (it is then built); pass the same grid for the frames of an animation.
+  static Result<std::unique_ptr<Renderer>> Create(const Brick& brick, const RenderSettings& settings,
+                                                  std::shared_ptr<const BlockGrid> grid = nullptr);
+  ~Renderer();
+
+  // Casts the rays of `rect` (inside the image) with `threads` worker threads (>= 1).
+  CellImage Cast(const Rect& rect, int threads, RenderStats* stats = nullptr) const;
+  // Cast + z-buffer shading (when chosen) + compositing: final pixels of `rect`.
+  RenderedImage Render(const Rect& rect, int threads) const;
+
+  const RenderSettings& settings() const;
+  const ViewGeometry& geometry() const;
+
+ private:
+  struct Impl;
+  explicit Renderer(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// Shades `region` of a cast image with the paper's z-buffer method: each pixel's normal comes
+// from the world positions of its neighbours' depth points (the nearer of the two neighbours on
+// each axis, so silhouettes do not smear), then ambient + diffuse + specular with a headlight.
+// `cast` must cover `region` grown by one pixel on every side (clipped to the image).
+// Pixels without depth are left unshaded. Returns premultiplied RGBA8 for `region`.
+std::vector<uint8_t> ShadeZBuffer(const CellImage& cast, const Rect& region, const ViewGeometry& geometry,
+                                  const Lighting& light);
+
+// Composites premultiplied RGBA8 over the background: opaque RGB when background alpha is 1,
+// else straight-alpha RGBA (transparent where nothing was hit).
+std::vector<uint8_t> Composite(const std::vector<uint8_t>& premultiplied, const std::array<float, 4>& background);
+
+
+// The whole pipeline for the whole image (threads >= 1).
+Result<RenderedImage> RenderImage(const Volume& volume, const RenderSettings& settings, int threads);
+// The same pixels for one rectangle only: byte-identical to those pixels of RenderImage.
+Result<RenderedImage> RenderRegion(const Brick& brick, const RenderSettings& settings, const Rect& rect,
+                                   int threads);
+
+// Converts depth to a 16-bit image over the view's near..far range (65535 = nothing hit).
+std::vector<uint16_t> DepthTo16(const std::vector<float>& depth, const ViewGeometry& geometry);
+
+// 3D DDA (Amanatides & Woo) through the voxels of `dims` that the segment [t0, t1] of the ray
+// crosses, in order; voxel i covers [i-0.5, i+0.5). Calls visit(x, y, z, t_enter, t_exit) for
+// each and stops early when visit returns false. Exposed for tests and the partitioner.
+template <typename Visit>
+void TraverseVoxels(const Ray& ray, const Dims& dims, Visit&& visit);
+
+}  // namespace shastra
+
+#include "volume/dda_inl.h"
+
+#endif  // SHASTRA_VOLUME_RENDER_H_

@@ -1,0 +1,665 @@
+// The ray caster. The inner loops are templates over the voxel type and the shading mode, chosen
+// once per Cast; no virtual calls and no allocation per ray.
+//
+// Determinism: every sample position is computed from the pixel's ray alone (entry point plus k
+// steps, never by accumulation across skipped regions), the transfer-function table is built
+// identically from the settings, and skipping only ever skips samples whose opacity is exactly
+// zero. So a pixel's bytes do not depend on the tile, the thread, the brick or the skip grid.
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <thread>
+
+#include "volume/render.h"
+
+namespace shastra {
+
+namespace {
+
+constexpr int kTableSize = 4096;
+constexpr int kTile = 32;
+
+struct TableEntry {
+  float r, g, b, a;  // colour and step-corrected opacity (trilinear)
+};
+
+template <typename T>
+struct VoxelAccess {
+  const T* data;
+  int64_t off[3];   // brick offset in the full volume
+  int64_t bdim[3];  // brick dims
+  int64_t fdim[3];  // full dims
+  int64_t sy, sz;   // strides
+
+  float At(int64_t x, int64_t y, int64_t z) const {  // full-volume index, clamped into the brick
+    x = std::clamp<int64_t>(x - off[0], 0, bdim[0] - 1);
+    y = std::clamp<int64_t>(y - off[1], 0, bdim[1] - 1);
+    z = std::clamp<int64_t>(z - off[2], 0, bdim[2] - 1);
+    return static_cast<float>(data[z * sz + y * sy + x]);
+  }
+
+  // Trilinear sample at a full-volume position (clamp to edge).
+  float Sample(float px, float py, float pz) const {
+    px = std::clamp(px, 0.0f, static_cast<float>(fdim[0] - 1));
+    py = std::clamp(py, 0.0f, static_cast<float>(fdim[1] - 1));
+    pz = std::clamp(pz, 0.0f, static_cast<float>(fdim[2] - 1));
+    const int64_t ix = static_cast<int64_t>(px), iy = static_cast<int64_t>(py), iz = static_cast<int64_t>(pz);
+    const float fx = px - static_cast<float>(ix), fy = py - static_cast<float>(iy), fz = pz - static_cast<float>(iz);
+    const int64_t x0 = std::clamp<int64_t>(ix - off[0], 0, bdim[0] - 1), x1 = std::min(x0 + 1, bdim[0] - 1);
+    const int64_t y0 = std::clamp<int64_t>(iy - off[1], 0, bdim[1] - 1), y1 = std::min(y0 + 1, bdim[1] - 1);
+    const int64_t z0 = std::clamp<int64_t>(iz - off[2], 0, bdim[2] - 1), z1 = std::min(z0 + 1, bdim[2] - 1);
+    const T* p00 = data + z0 * sz + y0 * sy;
+    const T* p01 = data + z0 * sz + y1 * sy;
+    const T* p10 = data + z1 * sz + y0 * sy;
+    const T* p11 = data + z1 * sz + y1 * sy;
+    const float c00 = p00[x0] + fx * (static_cast<float>(p00[x1]) - p00[x0]);
+    const float c01 = p01[x0] + fx * (static_cast<float>(p01[x1]) - p01[x0]);
+    const float c10 = p10[x0] + fx * (static_cast<float>(p10[x1]) - p10[x0]);
+    const float c11 = p11[x0] + fx * (static_cast<float>(p11[x1]) - p11[x0]);
+    const float c0 = c00 + fy * (c01 - c00);
+    const float c1 = c10 + fy * (c11 - c10);
+    return c0 + fz * (c1 - c0);
+  }
+};
+
+struct PixelResult {
+  float r = 0, g = 0, b = 0, transmittance = 1;
+  float depth = kNoDepth, value = 0;
+};
+
+struct LocalStats {
+  uint64_t rays = 0, samples = 0, skipped = 0, terminated = 0;
+};
+
+}  // namespace
+
+struct Renderer::Impl {
+  RenderSettings s;
+  Brick brick;
+  ViewGeometry geo;
+  std::shared_ptr<const BlockGrid> grid;
+  std::vector<TableEntry> table;  // trilinear: opacity corrected for the step
+  std::vector<float> sigma;       // nearest: extinction per millimetre
+  std::vector<uint8_t> block_empty;
+  std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
+  float lo = 0, scale = 1;        // table index = (v - lo) * scale + 0.5
+  double dt = 0.5;                // sample distance in mm
+  float term = 0.02f;
+  Vec3 inv_spacing2{};            // 1 / (2 * spacing): central-difference scale
+  Impl(const Brick& b, const RenderSettings& st)
+      : s(st), brick(b), geo(b.full_dims, b.spacing, st.camera, st.width, st.height) {}
+
+  int Index(float v) const {
+    const int i = static_cast<int>((v - lo) * scale + 0.5f);
+    return std::clamp(i, 0, kTableSize - 1);
+  }
+
+  template <typename T>
+  VoxelAccess<T> Access() const {
+    VoxelAccess<T> a;
+    a.data = static_cast<const T*>(brick.data);
+    for (int k = 0; k < 3; ++k) a.off[k] = brick.offset[k], a.bdim[k] = brick.dims[k], a.fdim[k] = brick.full_dims[k];
+    a.sy = brick.dims[0];
+    a.sz = brick.dims[0] * brick.dims[1];
+    return a;
+  }
+
+  bool Cut(float x, float y, float z) const {
+    for (const auto& c : s.cutaways) if (c.Removes(x, y, z)) return true;
+    return false;
+  }
+
+  // Block index of a full-volume voxel, or -1 when it is outside the brick.
+  int64_t BlockOf(int64_t x, int64_t y, int64_t z) const {
+    x -= brick.offset[0], y -= brick.offset[1], z -= brick.offset[2];
+    if (x < 0 || y < 0 || z < 0 || x >= brick.dims[0] || y >= brick.dims[1] || z >= brick.dims[2]) return -1;
+    const auto& nb = grid->blocks;
+    return ((z / BlockGrid::kBlock) * nb[1] + y / BlockGrid::kBlock) * nb[0] + x / BlockGrid::kBlock;
+  }
+
+  // Where, between the transparent sample value `prev` and the opaque one `cur`, the ray enters
+  // the material: the fraction (0..1) at which the linearly interpolated value first reaches a
+  // table entry with opacity. Gives sub-step surface depths for the z-buffer shader.
+  float EntryFraction(float prev, float cur) const {
+    const int ip = Index(prev), ic = Index(cur);
+    float threshold;
+    if (ic > ip) {
+      const int j = nonzero_up[ip];
+      if (j > ic) return 1.0f;
+      threshold = lo + (static_cast<float>(j) - 0.5f) / scale;
+    } else if (ic < ip) {
+      const int j = nonzero_down[ip];
+      if (j < ic) return 1.0f;
+      threshold = lo + (static_cast<float>(j) + 0.5f) / scale;
+    } else {
+      return 1.0f;
+    }
+    if (cur == prev) return 1.0f;
+    return std::clamp((threshold - prev) / (cur - prev), 0.0f, 1.0f);
+  }
+
+  // Blinn-Phong with a headlight (light and eye along -dir): two-sided, so h == l.
+  void Light(float nx, float ny, float nz, const float l[3], float* r, float* g, float* b) const {
+    const float len = std::sqrt(nx * nx + ny * ny + nz * nz);
+    float diffuse = 1.0f, spec = 0.0f;
+    if (len > 1e-6f) {
+      diffuse = std::fabs(nx * l[0] + ny * l[1] + nz * l[2]) / len;
+      spec = std::pow(diffuse, s.light.shininess);
+    }
+    const float f = s.light.ambient + s.light.diffuse * diffuse;
+    const float add = s.light.specular * spec;
+    *r = std::min(1.0f, *r * f + add);
+    *g = std::min(1.0f, *g * f + add);
+    *b = std::min(1.0f, *b * f + add);
+  }
+
+  template <typename T, bool kGradient>
+  void CastTrilinear(const VoxelAccess<T>& vox, const Ray& ray, const float l[3], PixelResult* out,
+                     LocalStats* st) const {
+    const double span = ray.t1 - ray.t0;
+    if (!(span > 0)) return;
+    ++st->rays;
+    const int64_t n = static_cast<int64_t>(std::floor(span / dt - 0.5)) + 1;
+    const float ex = static_cast<float>(ray.origin[0] + ray.t0 * ray.dir[0]);
+    const float ey = static_cast<float>(ray.origin[1] + ray.t0 * ray.dir[1]);
+    const float ez = static_cast<float>(ray.origin[2] + ray.t0 * ray.dir[2]);
+    const float dx = static_cast<float>(ray.dir[0] * dt), dy = static_cast<float>(ray.dir[1] * dt),
+                dz = static_cast<float>(ray.dir[2] * dt);
+    const bool skip = s.empty_space_skipping;
+    const bool any_cut = !s.cutaways.empty();
+    float cr = 0, cg = 0, cb = 0, tr = 1;
+    bool in_run = false;     // inside a run of samples with opacity
+    double run_entry = 0;    // where that run began (refined between samples)
+    for (int64_t k = 0; k < n; ++k) {
+      const float kk = static_cast<float>(k) + 0.5f;
+      const float px = ex + kk * dx, py = ey + kk * dy, pz = ez + kk * dz;
+      if (skip) {
+        const int64_t b = BlockOf(static_cast<int64_t>(std::floor(px)), static_cast<int64_t>(std::floor(py)),
+                                  static_cast<int64_t>(std::floor(pz)));
+        if (b >= 0 && block_empty[b]) {
+          // Jump to the last sample that is surely still inside this block.
+          const int64_t bx = (static_cast<int64_t>(std::floor(px)) - brick.offset[0]) / BlockGrid::kBlock;
+          const int64_t by = (static_cast<int64_t>(std::floor(py)) - brick.offset[1]) / BlockGrid::kBlock;
+          const int64_t bz = (static_cast<int64_t>(std::floor(pz)) - brick.offset[2]) / BlockGrid::kBlock;
+          const double lo3[3] = {static_cast<double>(brick.offset[0] + bx * BlockGrid::kBlock),
+                                 static_cast<double>(brick.offset[1] + by * BlockGrid::kBlock),
+                                 static_cast<double>(brick.offset[2] + bz * BlockGrid::kBlock)};
+          const double e3[3] = {ex, ey, ez}, d3[3] = {dx, dy, dz};
+          double k_exit = 1e300;
+          for (int a = 0; a < 3; ++a) {
+            if (d3[a] > 0) k_exit = std::min(k_exit, (lo3[a] + BlockGrid::kBlock - e3[a]) / d3[a] - 0.5);
+            else if (d3[a] < 0) k_exit = std::min(k_exit, (lo3[a] - e3[a]) / d3[a] - 0.5);
+          }
+          const int64_t last = static_cast<int64_t>(std::floor(k_exit - 0.05));
+          if (last > k) {
+            const int64_t to = std::min(last, n - 1);
+            st->skipped += static_cast<uint64_t>(to - k + 1);
+            k = to;
+          } else {
+            ++st->skipped;
+          }
+          in_run = false;
+          continue;
+        }
+      }
+      if (any_cut && Cut(px, py, pz)) {
+        in_run = false;
+        continue;
+      }
+      ++st->samples;
+      const float v = vox.Sample(px, py, pz);
+      const TableEntry& e = table[Index(v)];
+      if (e.a <= 0.0f) {
+        in_run = false;
+        continue;
+      }
+      if (!in_run) {
+        in_run = true;
+        run_entry = ray.t0 + kk * dt;
+        if (k > 0) {
+          // Re-sample the previous position (it may have been skipped) to place the entry.
+          const float qk = kk - 1.0f;
+          const float qx = ex + qk * dx, qy = ey + qk * dy, qz = ez + qk * dz;
+          if (!(any_cut && Cut(qx, qy, qz))) {
+            run_entry -= dt * (1.0 - EntryFraction(vox.Sample(qx, qy, qz), v));
+          }
+        }
+      }
+      float r = e.r, g = e.g, b = e.b;
+      if constexpr (kGradient) {
+        const float gx = (vox.Sample(px + 1, py, pz) - vox.Sample(px - 1, py, pz)) * static_cast<float>(inv_spacing2[0]);
+        const float gy = (vox.Sample(px, py + 1, pz) - vox.Sample(px, py - 1, pz)) * static_cast<float>(inv_spacing2[1]);
+        const float gz = (vox.Sample(px, py, pz + 1) - vox.Sample(px, py, pz - 1)) * static_cast<float>(inv_spacing2[2]);
+        Light(gx, gy, gz, l, &r, &g, &b);
+      }
+      const float w = tr * e.a;
+      cr += w * r, cg += w * g, cb += w * b;
+      tr *= 1.0f - e.a;
+      if (out->depth == kNoDepth && tr <= 0.5f) {
+        out->depth = static_cast<float>(run_entry);
+        out->value = v;
+      }
+      if (tr < term) {
+        out->depth = static_cast<float>(run_entry);
+        out->value = v;
+        ++st->terminated;
+        break;
+      }
+    }
+    out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
+  }
+
+  template <typename T, bool kGradient>
+  void CastNearest(const VoxelAccess<T>& vox, const Ray& ray, const float l[3], PixelResult* out,
+                   LocalStats* st) const {
+    if (!(ray.t1 > ray.t0)) return;
+    ++st->rays;
+    const bool skip = s.empty_space_skipping;
+    const bool any_cut = !s.cutaways.empty();
+    float cr = 0, cg = 0, cb = 0, tr = 1;
+    bool in_run = false;
+    double run_entry = 0;
+    TraverseVoxels(ray, brick.full_dims, [&](int64_t x, int64_t y, int64_t z, double tin, double tout) {
+      if (skip) {
+        const int64_t b = BlockOf(x, y, z);
+        if (b >= 0 && block_empty[b]) {
+          ++st->skipped;
+          in_run = false;
+          return true;
+        }
+      }
+      if (any_cut && Cut(static_cast<float>(x), static_cast<float>(y), static_cast<float>(z))) {
+        in_run = false;
+        return true;
+      }
+      ++st->samples;
+      const float v = vox.At(x, y, z);
+      const int idx = Index(v);
+      const float sg = sigma[idx];
+      if (sg <= 0.0f) {
+        in_run = false;
+        return true;
+      }
+      if (!in_run) in_run = true, run_entry = tin;
+      const float a = 1.0f - std::exp(-sg * static_cast<float>(tout - tin));
+      float r = table[idx].r, g = table[idx].g, b = table[idx].b;
+      if constexpr (kGradient) {
+        const float gx = (vox.At(x + 1, y, z) - vox.At(x - 1, y, z)) * static_cast<float>(inv_spacing2[0]);
+        const float gy = (vox.At(x, y + 1, z) - vox.At(x, y - 1, z)) * static_cast<float>(inv_spacing2[1]);
+        const float gz = (vox.At(x, y, z + 1) - vox.At(x, y, z - 1)) * static_cast<float>(inv_spacing2[2]);
+        Light(gx, gy, gz, l, &r, &g, &b);
+      }
+      const float w = tr * a;
+      cr += w * r, cg += w * g, cb += w * b;
+      tr *= 1.0f - a;
+      if (out->depth == kNoDepth && tr <= 0.5f) {
+        out->depth = static_cast<float>(run_entry);
+        out->value = v;
+      }
+      if (tr < term) {
+        out->depth = static_cast<float>(run_entry);
+        out->value = v;
+        ++st->terminated;
+        return false;
+      }
+      return true;
+    });
+    out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
+  }
+
+  template <typename T, bool kGradient, bool kNearest>
+  void CastTile(const Rect& tile, const Rect& rect, CellImage* img, LocalStats* st) const {
+    const VoxelAccess<T> vox = Access<T>();
+    for (int y = tile.y; y < tile.y + tile.h; ++y) {
+      for (int x = tile.x; x < tile.x + tile.w; ++x) {
+        const Ray ray = geo.PixelRay(x, y);
+        const Vec3 d = geo.ViewDirection(x, y);
+        const float l[3] = {static_cast<float>(-d[0]), static_cast<float>(-d[1]), static_cast<float>(-d[2])};
+        PixelResult p;
+        if constexpr (kNearest) CastNearest<T, kGradient>(vox, ray, l, &p, st);
+        else CastTrilinear<T, kGradient>(vox, ray, l, &p, st);
+        const size_t i = static_cast<size_t>(y - rect.y) * rect.w + (x - rect.x);
+        auto q = [](float c) { return static_cast<uint8_t>(std::clamp(c, 0.0f, 1.0f) * 255.0f + 0.5f); };
+        img->rgba[i * 4 + 0] = q(p.r);
+        img->rgba[i * 4 + 1] = q(p.g);
+        img->rgba[i * 4 + 2] = q(p.b);
+        img->rgba[i * 4 + 3] = q(1.0f - p.transmittance);
+        img->depth[i] = p.depth;
+        img->value[i] = p.value;
+      }
+    }
+  }
+
+  template <typename T>
+  void CastTileTyped(const Rect& tile, const Rect& rect, CellImage* img, LocalStats* st) const {
+    const bool g = s.shading == Shading::kGradient;
+    if (s.sampler == Sampler::kNearest) {
+      g ? CastTile<T, true, true>(tile, rect, img, st) : CastTile<T, false, true>(tile, rect, img, st);
+    } else {
+      g ? CastTile<T, true, false>(tile, rect, img, st) : CastTile<T, false, false>(tile, rect, img, st);
+    }
+  }
+
+  void CastAnyTile(const Rect& tile, const Rect& rect, CellImage* img, LocalStats* st) const {
+    switch (brick.type) {
+      case ScalarType::kU8: CastTileTyped<uint8_t>(tile, rect, img, st); break;
+      case ScalarType::kU16: CastTileTyped<uint16_t>(tile, rect, img, st); break;
+      case ScalarType::kI16: CastTileTyped<int16_t>(tile, rect, img, st); break;
+      case ScalarType::kF32: CastTileTyped<float>(tile, rect, img, st); break;
+    }
+  }
+};
+
+// ---- BlockGrid -------------------------------------------------------------------------------------
+
+namespace {
+
+template <typename T>
+void BlockMinMax(const Brick& b, BlockGrid* g, int64_t z_block_begin, int64_t z_block_end) {
+  const T* data = static_cast<const T*>(b.data);
+  const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
+  const int B = BlockGrid::kBlock;
+  for (int64_t bz = z_block_begin; bz < z_block_end; ++bz) {
+    for (int64_t by = 0; by < g->blocks[1]; ++by) {
+      for (int64_t bx = 0; bx < g->blocks[0]; ++bx) {
+        T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
+        const int64_t x1 = std::min(nx - 1, bx * B + B), y1 = std::min(ny - 1, by * B + B),
+                      z1 = std::min(nz - 1, bz * B + B);
+        for (int64_t z = bz * B; z <= z1; ++z) {
+          for (int64_t y = by * B; y <= y1; ++y) {
+            const T* row = data + (z * ny + y) * nx;
+            for (int64_t x = bx * B; x <= x1; ++x) {
+              mn = std::min(mn, row[x]);
+              mx = std::max(mx, row[x]);
+            }
+          }
+        }
+        const size_t i = static_cast<size_t>((bz * g->blocks[1] + by) * g->blocks[0] + bx);
+        g->min[i] = static_cast<float>(mn);
+        g->max[i] = static_cast<float>(mx);
+      }
+    }
+  }
+}
+
+void RunParallel(int threads, int64_t count, const std::function<void(int64_t)>& fn) {
+  std::atomic<int64_t> next{0};
+  auto worker = [&] {
+    for (int64_t i; (i = next.fetch_add(1)) < count;) fn(i);
+  };
+  const int n = static_cast<int>(std::min<int64_t>(std::max(1, threads), count));
+  std::vector<std::thread> pool;
+  for (int t = 1; t < n; ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+}
+
+}  // namespace
+
+std::shared_ptr<const BlockGrid> BlockGrid::Build(const Brick& b, int threads) {
+  auto g = std::make_shared<BlockGrid>();
+  for (int a = 0; a < 3; ++a) g->blocks[a] = (b.dims[a] + kBlock - 1) / kBlock;
+  const size_t n = static_cast<size_t>(g->blocks[0] * g->blocks[1] * g->blocks[2]);
+  g->min.assign(n, 0);
+  g->max.assign(n, 0);
+  RunParallel(threads, g->blocks[2], [&](int64_t bz) {
+    switch (b.type) {
+      case ScalarType::kU8: BlockMinMax<uint8_t>(b, g.get(), bz, bz + 1); break;
+      case ScalarType::kU16: BlockMinMax<uint16_t>(b, g.get(), bz, bz + 1); break;
+      case ScalarType::kI16: BlockMinMax<int16_t>(b, g.get(), bz, bz + 1); break;
+      case ScalarType::kF32: BlockMinMax<float>(b, g.get(), bz, bz + 1); break;
+    }
+  });
+  return g;
+}
+
+// ---- Renderer ---------------------------------------------------------------------------------------
+
+Brick WholeBrick(const Volume& v) {
+  Brick b;
+  b.type = v.type;
+  b.full_dims = v.dims;
+  b.spacing = v.spacing;
+  b.dims = v.dims;
+  b.data = v.data.data();
+  return b;
+}
+
+Renderer::Renderer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+Renderer::~Renderer() = default;
+const RenderSettings& Renderer::settings() const { return impl_->s; }
+const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
+
+Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const RenderSettings& settings,
+                                                   std::shared_ptr<const BlockGrid> grid) {
+  SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
+  for (int a = 0; a < 3; ++a) {
+    if (brick.dims[a] < 1 || brick.full_dims[a] < 1 || brick.offset[a] < 0 ||
+        brick.offset[a] + brick.dims[a] > brick.full_dims[a]) {
+      return InvalidArgument("brick does not lie inside the volume on axis " + std::to_string(a));
+    }
+  }
+  if (!brick.data) return InvalidArgument("brick has no data");
+  auto impl = std::make_unique<Impl>(brick, settings);
+  Impl& m = *impl;
+  m.grid = grid ? std::move(grid) : BlockGrid::Build(brick, 1);
+  const double ref = std::min({brick.spacing[0], brick.spacing[1], brick.spacing[2]});
+  m.dt = settings.step * ref;
+  m.term = static_cast<float>(settings.termination);
+  for (int a = 0; a < 3; ++a) m.inv_spacing2[a] = 0.5 / brick.spacing[a];
+
+  // The table spans the transfer function's control points; values beyond take the end entries.
+  double lo = settings.tf.opacity.front().value, hi = settings.tf.opacity.back().value;
+  if (!settings.tf.color.empty()) {
+    lo = std::min(lo, settings.tf.color.front().value);
+    hi = std::max(hi, settings.tf.color.back().value);
+  }
+  if (!(hi > lo)) hi = lo + 1;
+  m.lo = static_cast<float>(lo);
+  m.scale = static_cast<float>((kTableSize - 1) / (hi - lo));
+  m.table.resize(kTableSize);
+  m.sigma.resize(kTableSize);
+  std::vector<uint32_t> nonzero(kTableSize + 1, 0);
+  for (int i = 0; i < kTableSize; ++i) {
+    const double v = lo + (hi - lo) * i / (kTableSize - 1);
+    const double a = std::clamp(settings.tf.Alpha(v), 0.0, 1.0);
+    const auto c = settings.tf.Color(v);
+    const double corrected = a >= 1.0 ? 1.0 : 1.0 - std::pow(1.0 - a, settings.step);
+    m.table[i] = {static_cast<float>(c[0]), static_cast<float>(c[1]), static_cast<float>(c[2]),
+                  static_cast<float>(corrected)};
+    m.sigma[i] = a <= 0 ? 0.0f : a >= 1.0 ? 1e30f : static_cast<float>(-std::log1p(-a) / ref);
+    nonzero[i + 1] = nonzero[i] + (a > 0 ? 1 : 0);
+  }
+  m.nonzero_up.assign(kTableSize, kTableSize);
+  m.nonzero_down.assign(kTableSize, -1);
+  for (int i = kTableSize - 1, next = kTableSize; i >= 0; --i) {
+    if (m.table[i].a > 0) next = i;
+    m.nonzero_up[i] = next;
+  }
+  for (int i = 0, prev = -1; i < kTableSize; ++i) {
+    if (m.table[i].a > 0) prev = i;
+    m.nonzero_down[i] = prev;
+  }
+  const size_t nb = m.grid->min.size();
+  m.block_empty.assign(nb, 0);
+  for (size_t b = 0; b < nb; ++b) {
+    const int i0 = m.Index(m.grid->min[b]), i1 = m.Index(m.grid->max[b]);
+    m.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
+  }
+  return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
+}
+
+CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats) const {
+  const auto start = std::chrono::steady_clock::now();
+  CellImage img;
+  img.rect = rect;
+  const size_t n = static_cast<size_t>(rect.w) * rect.h;
+  img.rgba.assign(n * 4, 0);
+  img.depth.assign(n, kNoDepth);
+  img.value.assign(n, 0);
+  const int tx = (rect.w + kTile - 1) / kTile, ty = (rect.h + kTile - 1) / kTile;
+  const int64_t tiles = static_cast<int64_t>(tx) * ty;
+  std::vector<LocalStats> per_tile(static_cast<size_t>(tiles));
+  RunParallel(threads, tiles, [&](int64_t t) {
+    Rect tile;
+    tile.x = rect.x + static_cast<int>(t % tx) * kTile;
+    tile.y = rect.y + static_cast<int>(t / tx) * kTile;
+    tile.w = std::min(kTile, rect.x + rect.w - tile.x);
+    tile.h = std::min(kTile, rect.y + rect.h - tile.y);
+    impl_->CastAnyTile(tile, rect, &img, &per_tile[static_cast<size_t>(t)]);
+  });
+  if (stats) {
+    for (const auto& s : per_tile) {
+      stats->rays += s.rays, stats->samples += s.samples, stats->skipped += s.skipped,
+          stats->terminated += s.terminated;
+    }
+    stats->seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  }
+  return img;
+}
+
+// ---- Z-buffer shading and compositing --------------------------------------------------------------
+
+std::vector<uint8_t> ShadeZBuffer(const CellImage& cast, const Rect& region, const ViewGeometry& geo,
+                                  const Lighting& light) {
+  std::vector<uint8_t> out(static_cast<size_t>(region.w) * region.h * 4);
+  const Rect& c = cast.rect;
+  auto depth_at = [&](int x, int y) -> float {
+    if (x < c.x || y < c.y || x >= c.x + c.w || y >= c.y + c.h) return kNoDepth;
+    return cast.depth[static_cast<size_t>(y - c.y) * c.w + (x - c.x)];
+  };
+  for (int y = region.y; y < region.y + region.h; ++y) {
+    for (int x = region.x; x < region.x + region.w; ++x) {
+      const size_t ci = static_cast<size_t>(y - c.y) * c.w + (x - c.x);
+      const size_t oi = static_cast<size_t>(y - region.y) * region.w + (x - region.x);
+      const uint8_t* src = &cast.rgba[ci * 4];
+      uint8_t* dst = &out[oi * 4];
+      const float d = cast.depth[ci];
+      if (d == kNoDepth) {
+        std::copy(src, src + 4, dst);
+        continue;
+      }
+      const Vec3 p = geo.WorldPoint(x, y, d);
+      // On each axis take the neighbour whose depth is closest (one-sided difference), so that a
+      // silhouette does not bend the normal of the surface in front of it.
+      auto tangent = [&](int dx, int dy, Vec3* t) -> bool {
+        const float da = depth_at(x - dx, y - dy), db = depth_at(x + dx, y + dy);
+        const bool ha = da != kNoDepth, hb = db != kNoDepth;
+        if (!ha && !hb) return false;
+        const bool use_b = hb && (!ha || std::fabs(db - d) <= std::fabs(da - d));
+        if (use_b) {
+          const Vec3 q = geo.WorldPoint(x + dx, y + dy, db);
+          *t = {q[0] - p[0], q[1] - p[1], q[2] - p[2]};
+        } else {
+          const Vec3 q = geo.WorldPoint(x - dx, y - dy, da);
+          *t = {p[0] - q[0], p[1] - q[1], p[2] - q[2]};
+        }
+        return true;
+      };
+      Vec3 tx, ty;
+      const Vec3 view = geo.ViewDirection(x, y);
+      float diffuse = 1.0f;
+      if (tangent(1, 0, &tx) && tangent(0, 1, &ty)) {
+        const Vec3 n = {tx[1] * ty[2] - tx[2] * ty[1], tx[2] * ty[0] - tx[0] * ty[2], tx[0] * ty[1] - tx[1] * ty[0]};
+        const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+        if (len > 0) diffuse = static_cast<float>(std::fabs(n[0] * view[0] + n[1] * view[1] + n[2] * view[2]) / len);
+      }
+      const float spec = std::pow(diffuse, light.shininess);
+      const float f = light.ambient + light.diffuse * diffuse;
+      const float alpha = src[3] / 255.0f;
+      for (int k = 0; k < 3; ++k) {
+        const float v = src[k] / 255.0f * f + light.specular * spec * alpha;
+        dst[k] = static_cast<uint8_t>(std::clamp(v, 0.0f, alpha) * 255.0f + 0.5f);
+      }
+      dst[3] = src[3];
+    }
+  }
+  return out;
+}
+
+std::vector<uint8_t> Composite(const std::vector<uint8_t>& pre, const std::array<float, 4>& bg) {
+  std::vector<uint8_t> out(pre.size());
+  const bool opaque = bg[3] >= 1.0f;
+  for (size_t i = 0; i < pre.size(); i += 4) {
+    const float a = pre[i + 3] / 255.0f;
+    if (opaque) {
+      for (int k = 0; k < 3; ++k) {
+        const float v = pre[i + k] / 255.0f + (1.0f - a) * bg[k];
+        out[i + k] = static_cast<uint8_t>(std::clamp(v, 0.0f, 1.0f) * 255.0f + 0.5f);
+      }
+      out[i + 3] = 255;
+    } else {
+      const float ba = bg[3] * (1.0f - a);
+      const float oa = a + ba;
+      for (int k = 0; k < 3; ++k) {
+        const float v = oa > 0 ? (pre[i + k] / 255.0f + ba * bg[k]) / oa : 0.0f;
+        out[i + k] = static_cast<uint8_t>(std::clamp(v, 0.0f, 1.0f) * 255.0f + 0.5f);
+      }
+      out[i + 3] = static_cast<uint8_t>(std::clamp(oa, 0.0f, 1.0f) * 255.0f + 0.5f);
+    }
+  }
+  return out;
+}
+
+std::vector<uint16_t> DepthTo16(const std::vector<float>& depth, const ViewGeometry& geo) {
+  std::vector<uint16_t> out(depth.size());
+  const double lo = geo.near_distance(), range = std::max(1e-9, geo.far_distance() - lo);
+  for (size_t i = 0; i < depth.size(); ++i) {
+    if (depth[i] == kNoDepth) {
+      out[i] = 65535;
+    } else {
+      out[i] = static_cast<uint16_t>(std::clamp((depth[i] - lo) / range, 0.0, 1.0) * 65534.0 + 0.5);
+    }
+  }
+  return out;
+}
+
+RenderedImage Renderer::Render(const Rect& rect, int threads) const {
+  const RenderSettings& settings = impl_->s;
+  RenderedImage out;
+  out.width = rect.w;
+  out.height = rect.h;
+  if (settings.shading == Shading::kZBuffer) {
+    // The shader needs the depth of the pixels around the region: cast one pixel more each side.
+    Rect grown;
+    grown.x = std::max(0, rect.x - 1);
+    grown.y = std::max(0, rect.y - 1);
+    grown.w = std::min(settings.width, rect.x + rect.w + 1) - grown.x;
+    grown.h = std::min(settings.height, rect.y + rect.h + 1) - grown.y;
+    CellImage cast = Cast(grown, threads, &out.stats);
+    out.rgba = Composite(ShadeZBuffer(cast, rect, impl_->geo, settings.light), settings.background);
+    out.depth.resize(static_cast<size_t>(rect.w) * rect.h);
+    for (int y = 0; y < rect.h; ++y) {
+      for (int x = 0; x < rect.w; ++x) {
+        out.depth[static_cast<size_t>(y) * rect.w + x] =
+            cast.depth[static_cast<size_t>(y + rect.y - grown.y) * grown.w + (x + rect.x - grown.x)];
+      }
+    }
+  } else {
+    CellImage cast = Cast(rect, threads, &out.stats);
+    out.rgba = Composite(cast.rgba, settings.background);
+    out.depth = std::move(cast.depth);
+  }
+  return out;
+}
+
+Result<RenderedImage> RenderRegion(const Brick& brick, const RenderSettings& settings, const Rect& rect,
+                                   int threads) {
+  if (rect.w < 1 || rect.h < 1 || rect.x < 0 || rect.y < 0 || rect.x + rect.w > settings.width ||
+      rect.y + rect.h > settings.height) {
+    return InvalidArgument("region " + std::to_string(rect.w) + "x" + std::to_string(rect.h) + "+" +
+                           std::to_string(rect.x) + "+" + std::to_string(rect.y) + " is not inside the image");
+  }
+  auto renderer = Renderer::Create(brick, settings, BlockGrid::Build(brick, threads));
+  if (!renderer.ok()) return renderer.status();
+  return renderer.value()->Render(rect, threads);
+}
+
+Result<RenderedImage> RenderImage(const Volume& volume, const RenderSettings& settings, int threads) {
+  return RenderRegion(WholeBrick(volume), settings, Rect{0, 0, settings.width, settings.height}, threads);
+}
+
+}  // namespace shastra

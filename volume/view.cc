@@ -1,0 +1,180 @@
+// Camera geometry, cutaways and settings checks.
+#include <algorithm>
+#include <cmath>
+
+#include "volume/render.h"
+
+namespace shastra {
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+Vec3 Cross(const Vec3& a, const Vec3& b) {
+  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+}
+double Dot(const Vec3& a, const Vec3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+Vec3 Normalize(const Vec3& a) {
+  double n = std::sqrt(Dot(a, a));
+  return n > 0 ? Vec3{a[0] / n, a[1] / n, a[2] / n} : a;
+}
+Vec3 Add(const Vec3& a, const Vec3& b, double s) { return {a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]}; }
+
+}  // namespace
+
+const char* SamplerName(Sampler s) { return s == Sampler::kNearest ? "nearest" : "trilinear"; }
+const char* ShadingName(Shading s) {
+  return s == Shading::kNone ? "none" : s == Shading::kZBuffer ? "zbuffer" : "gradient";
+}
+bool ParseSampler(std::string_view t, Sampler* s) {
+  if (t == "nearest") *s = Sampler::kNearest;
+  else if (t == "trilinear") *s = Sampler::kTrilinear;
+  else return false;
+  return true;
+}
+bool ParseShading(std::string_view t, Shading* s) {
+  if (t == "none") *s = Shading::kNone;
+  else if (t == "zbuffer") *s = Shading::kZBuffer;
+  else if (t == "gradient") *s = Shading::kGradient;
+  else return false;
+  return true;
+}
+
+bool Cutaway::Removes(double x, double y, double z) const {
+  if (kind == Kind::kPlane) return v[0] * x + v[1] * y + v[2] * z > v[3];
+  return x >= v[0] && x <= v[3] && y >= v[1] && y <= v[4] && z >= v[2] && z <= v[5];
+}
+
+Result<Cutaway> ParseCutaway(std::string_view text) {
+  Cutaway c;
+  int need;
+  std::string_view rest;
+  if (text.rfind("plane:", 0) == 0) {
+    c.kind = Cutaway::Kind::kPlane, need = 4, rest = text.substr(6);
+  } else if (text.rfind("box:", 0) == 0) {
+    c.kind = Cutaway::Kind::kBox, need = 6, rest = text.substr(4);
+  } else {
+    return InvalidArgument("--cutaway " + Quote(text) + ": expected plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1");
+  }
+  int n = 0;
+  size_t start = 0;
+  while (true) {
+    size_t comma = rest.find(',', start);
+    std::string piece(rest.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start));
+    char* end = nullptr;
+    double d = std::strtod(piece.c_str(), &end);
+    if (n >= need || piece.empty() || *end || !std::isfinite(d)) {
+      return InvalidArgument("--cutaway " + Quote(text) + ": needs exactly " + std::to_string(need) + " numbers");
+    }
+    c.v[n++] = d;
+    if (comma == std::string_view::npos) break;
+    start = comma + 1;
+  }
+  if (n != need) return InvalidArgument("--cutaway " + Quote(text) + ": needs exactly " + std::to_string(need) + " numbers");
+  if (c.kind == Cutaway::Kind::kPlane && c.v[0] == 0 && c.v[1] == 0 && c.v[2] == 0) {
+    return InvalidArgument("--cutaway " + Quote(text) + ": the plane normal is zero");
+  }
+  if (c.kind == Cutaway::Kind::kBox) {
+    for (int a = 0; a < 3; ++a) if (c.v[a] > c.v[a + 3]) std::swap(c.v[a], c.v[a + 3]);
+  }
+  return c;
+}
+
+Status ValidateSettings(const RenderSettings& s) {
+  if (s.width < 1 || s.height < 1 || s.width > 16384 || s.height > 16384) {
+    return InvalidArgument("--size " + std::to_string(s.width) + "x" + std::to_string(s.height) +
+                           ": each side must be 1..16384");
+  }
+  if (!(s.step >= 0.01 && s.step <= 16)) return InvalidArgument("--step " + std::to_string(s.step) + ": must be 0.01..16 voxels");
+  if (!(s.termination >= 0 && s.termination < 1)) {
+    return InvalidArgument("--termination " + std::to_string(s.termination) + ": must be in [0, 1)");
+  }
+  if (!(s.camera.zoom > 0) || !std::isfinite(s.camera.zoom)) return InvalidArgument("--zoom must be positive");
+  if (!(s.camera.fov > 0 && s.camera.fov < 170)) return InvalidArgument("--fov must be in (0, 170) degrees");
+  if (s.tf.opacity.empty()) return InvalidArgument("the transfer function has no opacity points");
+  if (s.camera.explicit_eye) {
+    Vec3 f = {s.camera.at[0] - s.camera.eye[0], s.camera.at[1] - s.camera.eye[1], s.camera.at[2] - s.camera.eye[2]};
+    if (Dot(f, f) == 0) return InvalidArgument("--eye and --at are the same point");
+    Vec3 r = Cross(f, s.camera.up);
+    if (Dot(r, r) < 1e-12 * Dot(f, f)) return InvalidArgument("--up is parallel to the view direction (--at minus --eye)");
+  }
+  return Status::Ok();
+}
+
+ViewGeometry::ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera& cam, int width, int height)
+    : dims_(dims), spacing_(spacing), projection_(cam.projection), width_(width), height_(height) {
+  const Vec3 extent{dims[0] * spacing[0], dims[1] * spacing[1], dims[2] * spacing[2]};
+  const double radius = 0.5 * std::sqrt(Dot(extent, extent));
+  const double half_fov = 0.5 * cam.fov * kPi / 180.0;
+  double distance;
+  if (cam.explicit_eye) {
+    eye_ = cam.eye;
+    forward_ = Normalize(Add(cam.at, cam.eye, -1));
+    right_ = Normalize(Cross(forward_, cam.up));
+    up_ = Cross(right_, forward_);
+    distance = std::sqrt(Dot(Add(cam.at, cam.eye, -1), Add(cam.at, cam.eye, -1)));
+  } else {
+    const double az = cam.azimuth * kPi / 180.0, el = cam.elevation * kPi / 180.0;
+    distance = radius / std::sin(half_fov);
+    const Vec3 back{std::cos(el) * std::sin(az), -std::cos(el) * std::cos(az), std::sin(el)};
+    eye_ = {distance * back[0], distance * back[1], distance * back[2]};
+    forward_ = {-back[0], -back[1], -back[2]};
+    // Right stays horizontal while the eye orbits; up follows from it.
+    right_ = {std::cos(az), std::sin(az), 0};
+    up_ = Cross(right_, forward_);
+  }
+  if (cam.roll != 0) {
+    const double r = cam.roll * kPi / 180.0, c = std::cos(r), s = std::sin(r);
+    const Vec3 nr = Add({c * right_[0], c * right_[1], c * right_[2]}, up_, -s);
+    const Vec3 nu = Add({s * right_[0], s * right_[1], s * right_[2]}, up_, c);
+    right_ = nr, up_ = nu;
+  }
+  half_height_ = projection_ == Projection::kPerspective ? std::tan(half_fov) / cam.zoom : radius / cam.zoom;
+  const double centre_distance = cam.explicit_eye ? std::sqrt(Dot(eye_, eye_)) : distance;
+  near_ = std::max(0.0, centre_distance - radius);
+  far_ = centre_distance + radius;
+}
+
+Vec3 ViewGeometry::ViewDirection(int px, int py) const {
+  const double aspect = static_cast<double>(width_) / height_;
+  const double sx = ((px + 0.5) / width_ * 2.0 - 1.0) * aspect * half_height_;
+  const double sy = (1.0 - (py + 0.5) / height_ * 2.0) * half_height_;
+  if (projection_ == Projection::kOrthographic) return forward_;
+  return Normalize({forward_[0] + sx * right_[0] + sy * up_[0], forward_[1] + sx * right_[1] + sy * up_[1],
+                    forward_[2] + sx * right_[2] + sy * up_[2]});
+}
+
+Vec3 ViewGeometry::WorldPoint(int px, int py, double t) const {
+  const double aspect = static_cast<double>(width_) / height_;
+  const double sx = ((px + 0.5) / width_ * 2.0 - 1.0) * aspect * half_height_;
+  const double sy = (1.0 - (py + 0.5) / height_ * 2.0) * half_height_;
+  Vec3 origin = eye_;
+  if (projection_ == Projection::kOrthographic) origin = Add(Add(eye_, right_, sx), up_, sy);
+  return Add(origin, ViewDirection(px, py), t);
+}
+
+Ray ViewGeometry::PixelRay(int px, int py) const {
+  const Vec3 dir_w = ViewDirection(px, py);
+  const Vec3 origin_w = WorldPoint(px, py, 0.0);
+  Ray ray;
+  double t0 = 0, t1 = 1e300;
+  for (int a = 0; a < 3; ++a) {
+    const double c = 0.5 * (dims_[a] - 1);
+    ray.origin[a] = origin_w[a] / spacing_[a] + c;
+    ray.dir[a] = dir_w[a] / spacing_[a];
+    const double lo = -0.5, hi = dims_[a] - 0.5;
+    if (ray.dir[a] == 0) {
+      if (ray.origin[a] < lo || ray.origin[a] > hi) t0 = 1, t1 = 0;
+      continue;
+    }
+    double ta = (lo - ray.origin[a]) / ray.dir[a], tb = (hi - ray.origin[a]) / ray.dir[a];
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta);
+    t1 = std::min(t1, tb);
+  }
+  ray.t0 = t0;
+  ray.t1 = t1;
+  return ray;
+}
+
+}  // namespace shastra
