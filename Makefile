@@ -62,12 +62,17 @@ test: deps
 test-long:
 	@$(MAKE) --no-print-directory test TEST_ARGS=
 
+# The main job on the embedded default: a generated Shepp-Logan head, a cutaway, soft tissue and
+# bone shaded. DEMO_SIZE and DEMO_DIR let the test suite run the same recipe small and elsewhere.
+DEMO_SIZE ?= 256x256x256
+DEMO_DIR  ?= .
 demo: deps
 	@$(MAKE) --no-print-directory shastra
-	./shastra phantom --kind shepp-logan --size 256x256x256 --type u16 -o demo-phantom.nrrd
-	./shastra info demo-phantom.nrrd
-	./shastra render demo-phantom.nrrd -o demo.png --size 512x512 --tf ct-skin --shading gradient --azimuth 30 --elevation 20 --stats
-	@echo "demo: wrote demo.png (open it with any image viewer)"
+	./shastra phantom --kind shepp-logan --size $(DEMO_SIZE) --type u16 -o $(DEMO_DIR)/demo-phantom.nrrd
+	./shastra info $(DEMO_DIR)/demo-phantom.nrrd
+	./shastra render $(DEMO_DIR)/demo-phantom.nrrd -o $(DEMO_DIR)/demo.png --size 512x512 --tf ct-soft \
+	  --shading gradient --azimuth 30 --elevation 20 --zoom 1.3 --cutaway box:50%,0%,50%,100%,50%,100% --stats
+	@echo "demo: wrote $(DEMO_DIR)/demo.png (open it with any image viewer)"
 
 bench: deps
 	@scripts/deps.sh --bench

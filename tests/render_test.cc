@@ -428,6 +428,13 @@ TEST_CASE("ParseCutaway accepts planes and boxes and names what is wrong", "[ren
   CHECK_FALSE(ParseCutaway("plane:0,0,0,1").ok());
   CHECK_FALSE(ParseCutaway("sphere:1,2,3,4").ok());
   CHECK_THAT(ParseCutaway("box:1,2,3").status().message(), Catch::Contains("6 numbers"));
+  auto pct = ParseCutaway("box:50%,0%,0,100%,100%,10", {10, 20, 30});
+  REQUIRE(pct.ok());
+  CHECK(pct->v[0] == 4.5);
+  CHECK(pct->v[1] == -0.5);
+  CHECK(pct->v[4] == 19.5);
+  CHECK(pct->v[5] == 10);
+  CHECK_FALSE(ParseCutaway("plane:1,0,0,50%", {10, 10, 10}).ok());
 }
 
 TEST_CASE("ValidateSettings names the setting that is wrong", "[render]") {

@@ -31,7 +31,7 @@ const ToolSpec& Spec() {
             {"step", "S", "trilinear sample distance in voxels (default 0.5)"},
             {"shading", "KIND", "none, zbuffer (the paper's depth-image normals) or gradient (default)"},
             {"termination", "T", "stop a ray when its transmittance falls below T (default 0.02)"},
-            {"cutaway", "SPEC", "plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1 (voxel coordinates)", true},
+            {"cutaway", "SPEC", "plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1 (voxel coordinates; box values may be N%)", true},
             {"azimuth", "DEG", "turn the camera about the volume's z axis"},
             {"elevation", "DEG", "raise the camera towards +z"},
             {"roll", "DEG", "turn the image about the view direction"},
@@ -99,7 +99,7 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
     return InvalidArgument("--shading " + Quote(args.get("shading")) + " is not none, zbuffer or gradient");
   }
   for (const auto& c : args.all("cutaway")) {
-    auto cut = ParseCutaway(c);
+    auto cut = ParseCutaway(c, vol.dims);
     if (!cut.ok()) return cut.status();
     s->cutaways.push_back(cut.value());
   }

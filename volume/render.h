@@ -98,8 +98,10 @@ struct Cutaway {
   std::array<double, 6> v{};  // plane: nx ny nz d; box: x0 y0 z0 x1 y1 z1
   bool Removes(double x, double y, double z) const;
 };
-// Parses "plane:nx,ny,nz,d" or "box:x0,y0,z0,x1,y1,z1".
-Result<Cutaway> ParseCutaway(std::string_view text);
+// Parses "plane:nx,ny,nz,d" or "box:x0,y0,z0,x1,y1,z1". Box coordinates may be given in percent
+// of the volume ("box:50%,-1,50%,100%,50%,100%" removes the front-right-top octant): they are
+// converted with `dims` (voxel i is at i; 0% is -0.5, 100% is n-0.5).
+Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims = {0, 0, 0});
 
 struct Lighting {
   float ambient = 0.3f, diffuse = 0.7f, specular = 0.25f, shininess = 32.0f;

@@ -84,6 +84,10 @@ struct Renderer::Impl {
   std::vector<TableEntry> table;  // trilinear: opacity corrected for the step
   std::vector<float> sigma;       // nearest: extinction per millimetre
   std::vector<uint8_t> block_empty;
+  // Chebyshev distance, in blocks, from each empty block to the nearest non-empty one (0 for
+  // non-empty blocks): every block within distance-1 of an empty block is empty too, so a ray
+  // can leap across that whole cube of blocks at once.
+  std::vector<uint8_t> block_dist;
   std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
   float lo = 0, scale = 1;        // table index = (v - lo) * scale + 0.5
   double dt = 0.5;                // sample distance in mm
@@ -177,32 +181,31 @@ struct Renderer::Impl {
       const float kk = static_cast<float>(k) + 0.5f;
       const float px = ex + kk * dx, py = ey + kk * dy, pz = ez + kk * dz;
       if (skip) {
-        const int64_t b = BlockOf(static_cast<int64_t>(std::floor(px)), static_cast<int64_t>(std::floor(py)),
-                                  static_cast<int64_t>(std::floor(pz)));
-        if (b >= 0 && block_empty[b]) {
-          // Jump to the last sample that is surely still inside this block.
-          const int64_t bx = (static_cast<int64_t>(std::floor(px)) - brick.offset[0]) / BlockGrid::kBlock;
-          const int64_t by = (static_cast<int64_t>(std::floor(py)) - brick.offset[1]) / BlockGrid::kBlock;
-          const int64_t bz = (static_cast<int64_t>(std::floor(pz)) - brick.offset[2]) / BlockGrid::kBlock;
-          const double lo3[3] = {static_cast<double>(brick.offset[0] + bx * BlockGrid::kBlock),
-                                 static_cast<double>(brick.offset[1] + by * BlockGrid::kBlock),
-                                 static_cast<double>(brick.offset[2] + bz * BlockGrid::kBlock)};
-          const double e3[3] = {ex, ey, ez}, d3[3] = {dx, dy, dz};
-          double k_exit = 1e300;
-          for (int a = 0; a < 3; ++a) {
-            if (d3[a] > 0) k_exit = std::min(k_exit, (lo3[a] + BlockGrid::kBlock - e3[a]) / d3[a] - 0.5);
-            else if (d3[a] < 0) k_exit = std::min(k_exit, (lo3[a] - e3[a]) / d3[a] - 0.5);
-          }
-          const int64_t last = static_cast<int64_t>(std::floor(k_exit - 0.05));
-          if (last > k) {
-            const int64_t to = std::min(last, n - 1);
+        // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
+        const int64_t ix = static_cast<int64_t>(px + 1.0f) - 1 - brick.offset[0];
+        const int64_t iy = static_cast<int64_t>(py + 1.0f) - 1 - brick.offset[1];
+        const int64_t iz = static_cast<int64_t>(pz + 1.0f) - 1 - brick.offset[2];
+        if (ix >= 0 && iy >= 0 && iz >= 0 && ix < brick.dims[0] && iy < brick.dims[1] && iz < brick.dims[2]) {
+          const int64_t bi[3] = {ix / BlockGrid::kBlock, iy / BlockGrid::kBlock, iz / BlockGrid::kBlock};
+          const auto& nb = grid->blocks;
+          const int dist = block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
+          if (dist > 0) {
+            // Leap to the last sample that is surely inside the empty cube around this block.
+            const double e3[3] = {ex, ey, ez}, d3[3] = {dx, dy, dz};
+            double k_exit = 1e300;
+            for (int a = 0; a < 3; ++a) {
+              const double lo_a = static_cast<double>(brick.offset[a] + (bi[a] - (dist - 1)) * BlockGrid::kBlock);
+              const double hi_a = static_cast<double>(brick.offset[a] + (bi[a] + dist) * BlockGrid::kBlock);
+              if (d3[a] > 0) k_exit = std::min(k_exit, (hi_a - e3[a]) / d3[a] - 0.5);
+              else if (d3[a] < 0) k_exit = std::min(k_exit, (lo_a - e3[a]) / d3[a] - 0.5);
+            }
+            const int64_t last = static_cast<int64_t>(std::floor(k_exit - 0.05));
+            const int64_t to = std::min(std::max(last, k), n - 1);
             st->skipped += static_cast<uint64_t>(to - k + 1);
             k = to;
-          } else {
-            ++st->skipped;
+            in_run = false;
+            continue;
           }
-          in_run = false;
-          continue;
         }
       }
       if (any_cut && Cut(px, py, pz)) {
@@ -416,6 +419,41 @@ std::shared_ptr<const BlockGrid> BlockGrid::Build(const Brick& b, int threads) {
   return g;
 }
 
+// Exact chessboard distance transform over the block grid (two chamfer passes with the 26
+// neighbours); blocks outside the grid count as empty. Saturates at 255.
+static std::vector<uint8_t> ChebyshevDistance(const std::vector<uint8_t>& empty, const Dims& nb) {
+  const int64_t nx = nb[0], ny = nb[1], nz = nb[2];
+  std::vector<int> d(empty.size());
+  const int kFar = 255;
+  for (size_t i = 0; i < empty.size(); ++i) d[i] = empty[i] ? kFar : 0;
+  auto at = [&](int64_t x, int64_t y, int64_t z) -> int {
+    if (x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz) return kFar;
+    return d[static_cast<size_t>((z * ny + y) * nx + x)];
+  };
+  for (int pass = 0; pass < 2; ++pass) {
+    const int s = pass == 0 ? 1 : -1;
+    for (int64_t zi = 0; zi < nz; ++zi) {
+      const int64_t z = pass == 0 ? zi : nz - 1 - zi;
+      for (int64_t yi = 0; yi < ny; ++yi) {
+        const int64_t y = pass == 0 ? yi : ny - 1 - yi;
+        for (int64_t xi = 0; xi < nx; ++xi) {
+          const int64_t x = pass == 0 ? xi : nx - 1 - xi;
+          int& v = d[static_cast<size_t>((z * ny + y) * nx + x)];
+          if (v == 0) continue;
+          // The 13 neighbours already visited in this pass's scan order.
+          for (int dz = -1; dz <= 0; ++dz)
+            for (int dy = -1; dy <= 1; ++dy)
+              for (int dx = -1; dx <= 1; ++dx) {
+                if (dz == 0 && (dy > 0 || (dy == 0 && dx >= 0))) continue;
+                v = std::min(v, at(x + s * dx, y + s * dy, z + s * dz) + 1);
+              }
+        }
+      }
+    }
+  }
+  return std::vector<uint8_t>(d.begin(), d.end());
+}
+
 // ---- Renderer ---------------------------------------------------------------------------------------
 
 Brick WholeBrick(const Volume& v) {
@@ -489,6 +527,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     const int i0 = m.Index(m.grid->min[b]), i1 = m.Index(m.grid->max[b]);
     m.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
   }
+  m.block_dist = ChebyshevDistance(m.block_empty, m.grid->blocks);
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 

@@ -45,7 +45,7 @@ bool Cutaway::Removes(double x, double y, double z) const {
   return x >= v[0] && x <= v[3] && y >= v[1] && y <= v[4] && z >= v[2] && z <= v[5];
 }
 
-Result<Cutaway> ParseCutaway(std::string_view text) {
+Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims) {
   Cutaway c;
   int need;
   std::string_view rest;
@@ -61,10 +61,18 @@ Result<Cutaway> ParseCutaway(std::string_view text) {
   while (true) {
     size_t comma = rest.find(',', start);
     std::string piece(rest.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start));
+    const bool percent = !piece.empty() && piece.back() == '%';
+    if (percent) piece.pop_back();
     char* end = nullptr;
     double d = std::strtod(piece.c_str(), &end);
     if (n >= need || piece.empty() || *end || !std::isfinite(d)) {
       return InvalidArgument("--cutaway " + Quote(text) + ": needs exactly " + std::to_string(need) + " numbers");
+    }
+    if (percent) {
+      if (c.kind != Cutaway::Kind::kBox) return InvalidArgument("--cutaway " + Quote(text) + ": percent is only for boxes");
+      const int64_t size = dims[n % 3];
+      if (size < 1) return InvalidArgument("--cutaway " + Quote(text) + ": percent needs the volume's size");
+      d = -0.5 + size * d / 100.0;
     }
     c.v[n++] = d;
     if (comma == std::string_view::npos) break;
