@@ -455,3 +455,30 @@ TEST_CASE("ValidateSettings names the setting that is wrong", "[render]") {
 
 }  // namespace
 }  // namespace shastra
+
+namespace shastra {
+namespace {
+
+TEST_CASE("Renderer reuses the previous frame's classification without changing pixels", "[render]") {
+  RenderSettings s = Scene(Sampler::kTrilinear, Shading::kGradient);
+  const Brick brick = WholeBrick(Phantom());
+  auto grid = BlockGrid::Build(brick, 2);
+  auto first = Renderer::Create(brick, s, grid);
+  REQUIRE(first.ok());
+  s.camera.azimuth += 40;
+  auto reused = Renderer::Create(brick, s, grid, first.value().get());
+  auto fresh = Renderer::Create(brick, s, grid);
+  REQUIRE(reused.ok());
+  REQUIRE(fresh.ok());
+  const Rect all{0, 0, s.width, s.height};
+  CHECK(reused.value()->Render(all, 2).rgba == fresh.value()->Render(all, 2).rgba);
+  // A changed transfer function must not be served from the previous classification.
+  s.tf.opacity.back().alpha = 0.01;
+  auto changed = Renderer::Create(brick, s, grid, first.value().get());
+  auto changed_fresh = Renderer::Create(brick, s, grid);
+  CHECK(changed.value()->Render(all, 1).rgba == changed_fresh.value()->Render(all, 1).rgba);
+  CHECK(changed.value()->Render(all, 1).rgba != fresh.value()->Render(all, 1).rgba);
+}
+
+}  // namespace
+}  // namespace shastra

@@ -187,10 +187,11 @@ int RunRender(int argc, char** argv) {
   std::vector<double> times;
   RenderStats total;
   const double azimuth0 = settings.camera.azimuth;
+  std::unique_ptr<Renderer> previous;
   for (int f = 0; f < frames.value(); ++f) {
     settings.camera.azimuth = azimuth0 + f * rotate.value();
     const auto t0 = std::chrono::steady_clock::now();
-    auto renderer = Renderer::Create(brick, settings, grid);
+    auto renderer = Renderer::Create(brick, settings, grid, previous.get());
     if (!renderer.ok()) return Fail("render", renderer.status());
     RenderedImage img = renderer.value()->Render(whole, static_cast<int>(threads.value()));
     times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -203,6 +204,7 @@ int RunRender(int argc, char** argv) {
       if (!st.ok()) return Fail("render", st);
     }
     if (isatty(2) && frames.value() > 1) std::fprintf(stderr, "\rframe %d/%lld", f + 1, frames.value());
+    previous = std::move(renderer.value());
   }
   if (isatty(2) && frames.value() > 1) std::fprintf(stderr, "\n");
   std::printf("wrote %s (%dx%d, %s, %s, %s)\n", args.get("output").c_str(), settings.width, settings.height,

@@ -219,9 +219,12 @@ class BlockGrid {
 
 class Renderer {
  public:
-  // `grid` may be null (it is then built); pass the same grid for the frames of an animation.
+  // `grid` may be null (it is then built, or taken from `previous`). Pass the previous frame's
+  // renderer as `previous`: when the brick's grid, transfer function and step are unchanged its
+  // classification (tables, empty-block distances) is shared instead of rebuilt.
   static Result<std::unique_ptr<Renderer>> Create(const Brick& brick, const RenderSettings& settings,
-                                                  std::shared_ptr<const BlockGrid> grid = nullptr);
+                                                  std::shared_ptr<const BlockGrid> grid = nullptr,
+                                                  const Renderer* previous = nullptr);
   ~Renderer();
 
   // Casts the rays of `rect` (inside the image) with `threads` worker threads (>= 1).
@@ -234,6 +237,7 @@ class Renderer {
 
  private:
   struct Impl;
+  struct Classification;
   explicit Renderer(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cstring>
 #include <cmath>
 #include <functional>
 #include <limits>
@@ -76,11 +77,12 @@ struct LocalStats {
 
 }  // namespace
 
-struct Renderer::Impl {
-  RenderSettings s;
-  Brick brick;
-  ViewGeometry geo;
+// Everything that depends on the transfer function, the step and the block grid but not on the
+// camera: shared between the renderers of an animation's frames.
+struct Renderer::Classification {
   std::shared_ptr<const BlockGrid> grid;
+  TransferFunction tf;
+  double step = 0, ref = 0;
   std::vector<TableEntry> table;  // trilinear: opacity corrected for the step
   std::vector<float> sigma;       // nearest: extinction per millimetre
   std::vector<uint8_t> block_empty;
@@ -89,7 +91,14 @@ struct Renderer::Impl {
   // can leap across that whole cube of blocks at once.
   std::vector<uint8_t> block_dist;
   std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
-  float lo = 0, scale = 1;        // table index = (v - lo) * scale + 0.5
+  float lo = 0, scale = 1;                    // table index = (v - lo) * scale + 0.5
+};
+
+struct Renderer::Impl {
+  RenderSettings s;
+  Brick brick;
+  ViewGeometry geo;
+  std::shared_ptr<const Classification> cls;
   double dt = 0.5;                // sample distance in mm
   float term = 0.02f;
   Vec3 inv_spacing2{};            // 1 / (2 * spacing): central-difference scale
@@ -97,7 +106,7 @@ struct Renderer::Impl {
       : s(st), brick(b), geo(b.full_dims, b.spacing, st.camera, st.width, st.height) {}
 
   int Index(float v) const {
-    const int i = static_cast<int>((v - lo) * scale + 0.5f);
+    const int i = static_cast<int>((v - cls->lo) * cls->scale + 0.5f);
     return std::clamp(i, 0, kTableSize - 1);
   }
 
@@ -120,7 +129,7 @@ struct Renderer::Impl {
   int64_t BlockOf(int64_t x, int64_t y, int64_t z) const {
     x -= brick.offset[0], y -= brick.offset[1], z -= brick.offset[2];
     if (x < 0 || y < 0 || z < 0 || x >= brick.dims[0] || y >= brick.dims[1] || z >= brick.dims[2]) return -1;
-    const auto& nb = grid->blocks;
+    const auto& nb = cls->grid->blocks;
     return ((z / BlockGrid::kBlock) * nb[1] + y / BlockGrid::kBlock) * nb[0] + x / BlockGrid::kBlock;
   }
 
@@ -131,13 +140,13 @@ struct Renderer::Impl {
     const int ip = Index(prev), ic = Index(cur);
     float threshold;
     if (ic > ip) {
-      const int j = nonzero_up[ip];
+      const int j = cls->nonzero_up[ip];
       if (j > ic) return 1.0f;
-      threshold = lo + (static_cast<float>(j) - 0.5f) / scale;
+      threshold = cls->lo + (static_cast<float>(j) - 0.5f) / cls->scale;
     } else if (ic < ip) {
-      const int j = nonzero_down[ip];
+      const int j = cls->nonzero_down[ip];
       if (j < ic) return 1.0f;
-      threshold = lo + (static_cast<float>(j) + 0.5f) / scale;
+      threshold = cls->lo + (static_cast<float>(j) + 0.5f) / cls->scale;
     } else {
       return 1.0f;
     }
@@ -187,8 +196,8 @@ struct Renderer::Impl {
         const int64_t iz = static_cast<int64_t>(pz + 1.0f) - 1 - brick.offset[2];
         if (ix >= 0 && iy >= 0 && iz >= 0 && ix < brick.dims[0] && iy < brick.dims[1] && iz < brick.dims[2]) {
           const int64_t bi[3] = {ix / BlockGrid::kBlock, iy / BlockGrid::kBlock, iz / BlockGrid::kBlock};
-          const auto& nb = grid->blocks;
-          const int dist = block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
+          const auto& nb = cls->grid->blocks;
+          const int dist = cls->block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
           if (dist > 0) {
             // Leap to the last sample that is surely inside the empty cube around this block.
             const double e3[3] = {ex, ey, ez}, d3[3] = {dx, dy, dz};
@@ -214,7 +223,7 @@ struct Renderer::Impl {
       }
       ++st->samples;
       const float v = vox.Sample(px, py, pz);
-      const TableEntry& e = table[Index(v)];
+      const TableEntry& e = cls->table[Index(v)];
       if (e.a <= 0.0f) {
         in_run = false;
         continue;
@@ -268,7 +277,7 @@ struct Renderer::Impl {
     TraverseVoxels(ray, brick.full_dims, [&](int64_t x, int64_t y, int64_t z, double tin, double tout) {
       if (skip) {
         const int64_t b = BlockOf(x, y, z);
-        if (b >= 0 && block_empty[b]) {
+        if (b >= 0 && cls->block_empty[b]) {
           ++st->skipped;
           in_run = false;
           return true;
@@ -281,14 +290,14 @@ struct Renderer::Impl {
       ++st->samples;
       const float v = vox.At(x, y, z);
       const int idx = Index(v);
-      const float sg = sigma[idx];
+      const float sg = cls->sigma[idx];
       if (sg <= 0.0f) {
         in_run = false;
         return true;
       }
       if (!in_run) in_run = true, run_entry = tin;
       const float a = 1.0f - std::exp(-sg * static_cast<float>(tout - tin));
-      float r = table[idx].r, g = table[idx].g, b = table[idx].b;
+      float r = cls->table[idx].r, g = cls->table[idx].g, b = cls->table[idx].b;
       if constexpr (kGradient) {
         const float gx = (vox.At(x + 1, y, z) - vox.At(x - 1, y, z)) * static_cast<float>(inv_spacing2[0]);
         const float gy = (vox.At(x, y + 1, z) - vox.At(x, y - 1, z)) * static_cast<float>(inv_spacing2[1]);
@@ -472,7 +481,7 @@ const RenderSettings& Renderer::settings() const { return impl_->s; }
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const RenderSettings& settings,
-                                                   std::shared_ptr<const BlockGrid> grid) {
+                                                   std::shared_ptr<const BlockGrid> grid, const Renderer* previous) {
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
   for (int a = 0; a < 3; ++a) {
     if (brick.dims[a] < 1 || brick.full_dims[a] < 1 || brick.offset[a] < 0 ||
@@ -483,12 +492,30 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   if (!brick.data) return InvalidArgument("brick has no data");
   auto impl = std::make_unique<Impl>(brick, settings);
   Impl& m = *impl;
-  m.grid = grid ? std::move(grid) : BlockGrid::Build(brick, 1);
   const double ref = std::min({brick.spacing[0], brick.spacing[1], brick.spacing[2]});
   m.dt = settings.step * ref;
   m.term = static_cast<float>(settings.termination);
   for (int a = 0; a < 3; ++a) m.inv_spacing2[a] = 0.5 / brick.spacing[a];
-
+  if (!grid) grid = previous ? previous->impl_->cls->grid : BlockGrid::Build(brick, 1);
+  if (previous) {
+    const Classification& p = *previous->impl_->cls;
+    auto same_o = [](const auto& a, const auto& b) {
+      return a.size() == b.size() && std::equal(a.begin(), a.end(), b.begin(), [](const auto& x, const auto& y) {
+               return std::memcmp(&x, &y, sizeof x) == 0;
+             });
+    };
+    if (p.grid == grid && p.step == settings.step && p.ref == ref && same_o(p.tf.opacity, settings.tf.opacity) &&
+        same_o(p.tf.color, settings.tf.color)) {
+      m.cls = previous->impl_->cls;
+      return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
+    }
+  }
+  auto cls = std::make_shared<Classification>();
+  Classification& c = *cls;
+  c.grid = std::move(grid);
+  c.tf = settings.tf;
+  c.step = settings.step;
+  c.ref = ref;
   // The table spans the transfer function's control points; values beyond take the end entries.
   double lo = settings.tf.opacity.front().value, hi = settings.tf.opacity.back().value;
   if (!settings.tf.color.empty()) {
@@ -496,38 +523,39 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     hi = std::max(hi, settings.tf.color.back().value);
   }
   if (!(hi > lo)) hi = lo + 1;
-  m.lo = static_cast<float>(lo);
-  m.scale = static_cast<float>((kTableSize - 1) / (hi - lo));
-  m.table.resize(kTableSize);
-  m.sigma.resize(kTableSize);
+  c.lo = static_cast<float>(lo);
+  c.scale = static_cast<float>((kTableSize - 1) / (hi - lo));
+  c.table.resize(kTableSize);
+  c.sigma.resize(kTableSize);
   std::vector<uint32_t> nonzero(kTableSize + 1, 0);
   for (int i = 0; i < kTableSize; ++i) {
     const double v = lo + (hi - lo) * i / (kTableSize - 1);
     const double a = std::clamp(settings.tf.Alpha(v), 0.0, 1.0);
-    const auto c = settings.tf.Color(v);
+    const auto col = settings.tf.Color(v);
     const double corrected = a >= 1.0 ? 1.0 : 1.0 - std::pow(1.0 - a, settings.step);
-    m.table[i] = {static_cast<float>(c[0]), static_cast<float>(c[1]), static_cast<float>(c[2]),
+    c.table[i] = {static_cast<float>(col[0]), static_cast<float>(col[1]), static_cast<float>(col[2]),
                   static_cast<float>(corrected)};
-    m.sigma[i] = a <= 0 ? 0.0f : a >= 1.0 ? 1e30f : static_cast<float>(-std::log1p(-a) / ref);
+    c.sigma[i] = a <= 0 ? 0.0f : a >= 1.0 ? 1e30f : static_cast<float>(-std::log1p(-a) / ref);
     nonzero[i + 1] = nonzero[i] + (a > 0 ? 1 : 0);
   }
-  m.nonzero_up.assign(kTableSize, kTableSize);
-  m.nonzero_down.assign(kTableSize, -1);
+  c.nonzero_up.assign(kTableSize, kTableSize);
+  c.nonzero_down.assign(kTableSize, -1);
   for (int i = kTableSize - 1, next = kTableSize; i >= 0; --i) {
-    if (m.table[i].a > 0) next = i;
-    m.nonzero_up[i] = next;
+    if (c.table[i].a > 0) next = i;
+    c.nonzero_up[i] = next;
   }
   for (int i = 0, prev = -1; i < kTableSize; ++i) {
-    if (m.table[i].a > 0) prev = i;
-    m.nonzero_down[i] = prev;
+    if (c.table[i].a > 0) prev = i;
+    c.nonzero_down[i] = prev;
   }
-  const size_t nb = m.grid->min.size();
-  m.block_empty.assign(nb, 0);
+  m.cls = cls;  // Index() reads the table range through cls
+  const size_t nb = c.grid->min.size();
+  c.block_empty.assign(nb, 0);
   for (size_t b = 0; b < nb; ++b) {
-    const int i0 = m.Index(m.grid->min[b]), i1 = m.Index(m.grid->max[b]);
-    m.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
+    const int i0 = m.Index(c.grid->min[b]), i1 = m.Index(c.grid->max[b]);
+    c.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
   }
-  m.block_dist = ChebyshevDistance(m.block_empty, m.grid->blocks);
+  c.block_dist = ChebyshevDistance(c.block_empty, c.grid->blocks);
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 
