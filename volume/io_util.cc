@@ -116,7 +116,9 @@ Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset, 
 Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t expected,
                                      const std::string& what) {
   if (expected > kMaxVolumeBytes) return TooLarge(what + ": decompressed size is larger than 64 GiB");
-  std::vector<uint8_t> out(expected);
+  // The output grows as data arrive rather than trusting `expected` up front: a few bytes whose
+  // header claims a huge volume must fail as truncated, not allocate (or die of bad_alloc).
+  std::vector<uint8_t> out(std::min<uint64_t>(expected, uint64_t{size} * 4 + (1u << 20)));
   z_stream zs;
   std::memset(&zs, 0, sizeof zs);
   if (inflateInit2(&zs, 15 + 32) != Z_OK) return Internal("zlib inflateInit2 failed");
@@ -135,8 +137,9 @@ Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t 
     }
     const bool into_spill = produced >= expected;
     if (!into_spill) {
+      if (produced == out.size()) out.resize(std::min<uint64_t>(expected, uint64_t{out.size()} * 2));
       zs.next_out = out.data() + produced;
-      zs.avail_out = static_cast<uInt>(std::min<uint64_t>(kChunk, expected - produced));
+      zs.avail_out = static_cast<uInt>(std::min<uint64_t>(kChunk, out.size() - produced));
     } else {
       zs.next_out = spill;
       zs.avail_out = sizeof spill;

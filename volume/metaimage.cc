@@ -37,6 +37,17 @@ std::vector<double> Numbers(const std::string& s) {
   return out;
 }
 
+// Voxel count of dims, or 0 when the volume would exceed kMaxVolumeBytes. Lets the reader check
+// the sizes before it allocates anything.
+uint64_t CountWithinLimit(const Dims& dims, ScalarType type) {
+  uint64_t count = 1;
+  for (int64_t d : dims) {
+    if (d < 1 || count > kMaxVolumeBytes / static_cast<uint64_t>(d)) return 0;
+    count *= static_cast<uint64_t>(d);
+  }
+  return count * ScalarSize(type) > kMaxVolumeBytes ? 0 : count;
+}
+
 }  // namespace
 
 Result<Volume> ReadMetaImage(const std::string& path) {
@@ -104,10 +115,16 @@ Result<Volume> ReadMetaImage(const std::string& path) {
   bool big = IsTrue(f.count("BinaryDataByteOrderMSB") ? f["BinaryDataByteOrderMSB"] : f["ElementByteOrderMSB"]);
   bool compressed = f.count("CompressedData") && IsTrue(f["CompressedData"]);
 
-  auto vol = MakeVolume(io::ModelType(elem), dims, spacing, path + ": DimSize");
-  if (!vol.ok()) return vol.status();
-  vol->origin = origin;
-  const uint64_t payload = vol->voxel_count() * io::ElemSize(elem);
+  // The volume is allocated only once its data are known to be there: a few bytes whose header
+  // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
+  const uint64_t count = CountWithinLimit(dims, io::ModelType(elem));
+  auto make_volume = [&]() -> Result<Volume> {
+    auto v = MakeVolume(io::ModelType(elem), dims, spacing, path + ": DimSize");
+    if (v.ok()) v->origin = origin;
+    return v;
+  };
+  if (count == 0) return make_volume();  // kTooLarge, before allocating
+  const uint64_t payload = count * io::ElemSize(elem);
 
   std::string df = f["ElementDataFile"];
   std::vector<uint8_t> storage;
@@ -125,7 +142,8 @@ Result<Volume> ReadMetaImage(const std::string& path) {
     auto d = io::ReadFile(data_name);
     if (!d.ok()) {
       if (d.status().code() == Code::kNotFound) {
-        return NotFound(path + ": its data file " + Quote(data_name) + " does not exist; fix ElementDataFile");
+        // The name as the header gives it: Quote cuts the joined path under a long directory.
+        return NotFound(path + ": its data file " + Quote(df) + " does not exist; fix ElementDataFile");
       }
       return d.status();
     }
@@ -145,6 +163,8 @@ Result<Volume> ReadMetaImage(const std::string& path) {
   if (compressed) {
     auto raw = io::Inflate(data, size, payload, data_name);
     if (!raw.ok()) return raw.status();
+    auto vol = make_volume();
+    if (!vol.ok()) return vol.status();
     io::Convert(raw->data(), elem, big, &vol.value());
     return vol;
   }
@@ -152,6 +172,8 @@ Result<Volume> ReadMetaImage(const std::string& path) {
     return Corrupt(data_name + ": " + (size < payload ? "data is truncated: " : "data is too long: ") +
                    std::to_string(size) + " bytes, DimSize and ElementType need " + std::to_string(payload));
   }
+  auto vol = make_volume();
+  if (!vol.ok()) return vol.status();
   io::Convert(data, elem, big, &vol.value());
   return vol;
 }

@@ -135,8 +135,17 @@ Result<Volume> ReadNifti(const std::string& path) {
   }
   Dims dims{h.dim[1], h.dim[0] >= 2 ? h.dim[2] : 1, h.dim[0] >= 3 ? h.dim[3] : 1};
   {
-    auto probe = MakeVolume(ScalarType::kU8, dims, {1, 1, 1}, path + ": dim");
-    if (!probe.ok() && probe.status().code() == Code::kTooLarge) return probe.status();
+    // Check the sizes without allocating: a short file whose header claims 4000^3 voxels must
+    // fail as truncated below, not allocate 64 GB (or die of bad_alloc) here.
+    uint64_t count = 1;
+    bool too_large = false;
+    for (int64_t d : dims) {
+      too_large = too_large || count > kMaxVolumeBytes / static_cast<uint64_t>(d);
+      if (!too_large) count *= static_cast<uint64_t>(d);
+    }
+    if (too_large || count * ScalarSize(io::ModelType(elem)) > kMaxVolumeBytes) {
+      return MakeVolume(io::ModelType(elem), dims, {1, 1, 1}, path + ": dim").status();  // kTooLarge
+    }
   }
   const uint64_t payload = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem);
   if (!io::EndsWith(io::Lower(path), ".gz") && h.single_file) {

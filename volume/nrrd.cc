@@ -80,6 +80,17 @@ bool ParseVectors(const std::string& s, std::vector<std::vector<double>>* out) {
   return true;
 }
 
+// Voxel count of dims, or 0 when the volume would exceed kMaxVolumeBytes. Lets the reader check
+// the sizes before it allocates anything.
+uint64_t CountWithinLimit(const Dims& dims, ScalarType type) {
+  uint64_t count = 1;
+  for (int64_t d : dims) {
+    if (d < 1 || count > kMaxVolumeBytes / static_cast<uint64_t>(d)) return 0;
+    count *= static_cast<uint64_t>(d);
+  }
+  return count * ScalarSize(type) > kMaxVolumeBytes ? 0 : count;
+}
+
 std::string FormatDouble(double v) {
   char buf[64];
   std::snprintf(buf, sizeof buf, "%.17g", v);
@@ -195,10 +206,15 @@ Result<Volume> ReadNrrd(const std::string& path) {
     std::vector<std::vector<double>> o;
     if (ParseVectors(it->second, &o) && o.size() == 1 && o[0].size() == 3) origin = {o[0][0], o[0][1], o[0][2]};
   }
-  auto vol = MakeVolume(io::ModelType(elem), dims, spacing, path + ": sizes");
-  if (!vol.ok()) return vol.status();
-  vol->origin = origin;
-  const uint64_t count = vol->voxel_count();
+  // The volume is allocated only once its data are known to be there: a few bytes whose header
+  // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
+  const uint64_t count = CountWithinLimit(dims, io::ModelType(elem));
+  auto make_volume = [&]() -> Result<Volume> {
+    auto v = MakeVolume(io::ModelType(elem), dims, spacing, path + ": sizes");
+    if (v.ok()) v->origin = origin;
+    return v;
+  };
+  if (count == 0) return make_volume();  // kTooLarge, before allocating
   const uint64_t payload = count * io::ElemSize(elem);
 
   std::string encoding = io::Lower(fields.count("encoding") ? fields["encoding"] : "");
@@ -242,7 +258,9 @@ Result<Volume> ReadNrrd(const std::string& path) {
     auto df = io::ReadFile(data_name);
     if (!df.ok()) {
       if (df.status().code() == Code::kNotFound) {
-        return NotFound(path + ": its data file " + Quote(data_name) + " does not exist; " +
+        // Quote the name as the header gives it: Quote cuts long text, and the joined path
+        // would lose the file name under a long directory.
+        return NotFound(path + ": its data file " + Quote(it->second) + " does not exist; " +
                         "keep the .nhdr next to its data or fix 'data file:'");
       }
       return df.status();
@@ -272,7 +290,7 @@ Result<Volume> ReadNrrd(const std::string& path) {
     std::string text(reinterpret_cast<const char*>(data), data_size);
     const char* p = text.c_str();
     std::vector<double> values;
-    values.reserve(count);
+    values.reserve(std::min<uint64_t>(count, data_size / 2 + 1));  // each value takes >= 2 chars
     while (values.size() < count) {
       while (*p && (std::isspace(static_cast<unsigned char>(*p)) || *p == ',')) ++p;
       if (!*p) break;
@@ -286,6 +304,8 @@ Result<Volume> ReadNrrd(const std::string& path) {
       return Corrupt(data_name + ": ascii data is truncated: " + std::to_string(values.size()) + " of " +
                      std::to_string(count) + " values");
     }
+    auto vol = make_volume();
+    if (!vol.ok()) return vol.status();
     Volume& v = vol.value();
     for (uint64_t i = 0; i < count; ++i) {
       switch (v.type) {
@@ -300,6 +320,8 @@ Result<Volume> ReadNrrd(const std::string& path) {
   if (encoding == "gzip") {
     auto raw = io::Inflate(data, data_size, payload, data_name);
     if (!raw.ok()) return raw.status();
+    auto vol = make_volume();
+    if (!vol.ok()) return vol.status();
     io::Convert(raw->data(), elem, big, &vol.value());
     return vol;
   }
@@ -319,6 +341,8 @@ Result<Volume> ReadNrrd(const std::string& path) {
     return Corrupt(data_name + ": data has " + std::to_string(data_size) + " bytes, more than the " +
                    std::to_string(payload) + " the sizes and type give; check sizes/type (or use 'byte skip: -1')");
   }
+  auto vol = make_volume();
+  if (!vol.ok()) return vol.status();
   io::Convert(data, elem, big, &vol.value());
   return vol;
 }

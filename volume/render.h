@@ -131,6 +131,7 @@ struct Ray {
   Vec3 origin;     // voxel index space
   Vec3 dir;        // voxel index space; |dir * spacing| == 1
   double t0, t1;   // entry and exit of the volume box [-0.5, n-0.5]^3; t0 >= t1 when missed
+  Vec3 world_dir;  // unit direction in world space (the headlight shines back along it)
 };
 class ViewGeometry {
  public:

@@ -328,7 +328,7 @@ struct Renderer::Impl {
     for (int y = tile.y; y < tile.y + tile.h; ++y) {
       for (int x = tile.x; x < tile.x + tile.w; ++x) {
         const Ray ray = geo.PixelRay(x, y);
-        const Vec3 d = geo.ViewDirection(x, y);
+        const Vec3& d = ray.world_dir;
         const float l[3] = {static_cast<float>(-d[0]), static_cast<float>(-d[1]), static_cast<float>(-d[2])};
         PixelResult p;
         if constexpr (kNearest) CastNearest<T, kGradient>(vox, ray, l, &p, st);

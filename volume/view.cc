@@ -162,9 +162,18 @@ Vec3 ViewGeometry::WorldPoint(int px, int py, double t) const {
 }
 
 Ray ViewGeometry::PixelRay(int px, int py) const {
-  const Vec3 dir_w = ViewDirection(px, py);
-  const Vec3 origin_w = WorldPoint(px, py, 0.0);
+  const double aspect = static_cast<double>(width_) / height_;
+  const double sx = ((px + 0.5) / width_ * 2.0 - 1.0) * aspect * half_height_;
+  const double sy = (1.0 - (py + 0.5) / height_ * 2.0) * half_height_;
+  Vec3 dir_w = forward_, origin_w = eye_;
+  if (projection_ == Projection::kOrthographic) {
+    origin_w = Add(Add(eye_, right_, sx), up_, sy);
+  } else {
+    dir_w = Normalize({forward_[0] + sx * right_[0] + sy * up_[0], forward_[1] + sx * right_[1] + sy * up_[1],
+                       forward_[2] + sx * right_[2] + sy * up_[2]});
+  }
   Ray ray;
+  ray.world_dir = dir_w;
   double t0 = 0, t1 = 1e300;
   for (int a = 0; a < 3; ++a) {
     const double c = 0.5 * (dims_[a] - 1);

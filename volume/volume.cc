@@ -150,6 +150,7 @@ Result<RawLayout> ParseRawLayout(std::string_view text) {
   }
   int part = 0;
   size_t start = 0;
+  bool more = false;  // an 'x' follows the last size read: too many sizes
   while (part < 3) {
     size_t x = size.find('x', start);
     std::string piece(size.substr(start, x == std::string_view::npos ? std::string_view::npos : x - start));
@@ -160,10 +161,11 @@ Result<RawLayout> ParseRawLayout(std::string_view text) {
                              " is not a positive whole number" + example);
     }
     layout.dims[part++] = v;
-    if (x == std::string_view::npos) break;
+    more = x != std::string_view::npos;
+    if (!more) break;
     start = x + 1;
   }
-  if (part != 3 || size.find('x', start) != std::string_view::npos) {
+  if (part != 3 || more) {
     return InvalidArgument("--raw " + Quote(text) + ": needs three sizes WxHxD" + example);
   }
   if (!ParseScalarType(type, &layout.type)) {
