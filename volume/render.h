@@ -152,6 +152,8 @@ class ViewGeometry {
   int width_, height_;
   Vec3 eye_, forward_, right_, up_;
   double half_height_;  // tan(fov/2)/zoom (perspective) or half extent in mm (orthographic)
+  double aspect_half_, pixel_x_, pixel_y_;  // image-plane half width and pixel pitch
+  Vec3 inv_spacing_, centre_;               // world mm -> voxel index
   double near_, far_;
 };
 

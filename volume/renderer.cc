@@ -30,10 +30,10 @@ struct TableEntry {
 template <typename T>
 struct VoxelAccess {
   const T* data;
-  int64_t off[3];   // brick offset in the full volume
-  int64_t bdim[3];  // brick dims
-  int64_t fdim[3];  // full dims
-  int64_t sy, sz;   // strides
+  int off[3];     // brick offset in the full volume
+  int bdim[3];    // brick dims
+  float fmax[3];  // full dims - 1: the clamp-to-edge limits
+  int64_t sy, sz; // strides
 
   float At(int64_t x, int64_t y, int64_t z) const {  // full-volume index, clamped into the brick
     x = std::clamp<int64_t>(x - off[0], 0, bdim[0] - 1);
@@ -42,24 +42,36 @@ struct VoxelAccess {
     return static_cast<float>(data[z * sz + y * sy + x]);
   }
 
-  // Trilinear sample at a full-volume position (clamp to edge).
+  // Trilinear sample at a full-volume position (clamp to edge). The common case — all eight
+  // neighbours inside the brick — takes one branch and no clamps.
   float Sample(float px, float py, float pz) const {
-    px = std::clamp(px, 0.0f, static_cast<float>(fdim[0] - 1));
-    py = std::clamp(py, 0.0f, static_cast<float>(fdim[1] - 1));
-    pz = std::clamp(pz, 0.0f, static_cast<float>(fdim[2] - 1));
-    const int64_t ix = static_cast<int64_t>(px), iy = static_cast<int64_t>(py), iz = static_cast<int64_t>(pz);
+    px = std::min(std::max(px, 0.0f), fmax[0]);
+    py = std::min(std::max(py, 0.0f), fmax[1]);
+    pz = std::min(std::max(pz, 0.0f), fmax[2]);
+    const int ix = static_cast<int>(px), iy = static_cast<int>(py), iz = static_cast<int>(pz);
     const float fx = px - static_cast<float>(ix), fy = py - static_cast<float>(iy), fz = pz - static_cast<float>(iz);
-    const int64_t x0 = std::clamp<int64_t>(ix - off[0], 0, bdim[0] - 1), x1 = std::min(x0 + 1, bdim[0] - 1);
-    const int64_t y0 = std::clamp<int64_t>(iy - off[1], 0, bdim[1] - 1), y1 = std::min(y0 + 1, bdim[1] - 1);
-    const int64_t z0 = std::clamp<int64_t>(iz - off[2], 0, bdim[2] - 1), z1 = std::min(z0 + 1, bdim[2] - 1);
-    const T* p00 = data + z0 * sz + y0 * sy;
-    const T* p01 = data + z0 * sz + y1 * sy;
-    const T* p10 = data + z1 * sz + y0 * sy;
-    const T* p11 = data + z1 * sz + y1 * sy;
-    const float c00 = p00[x0] + fx * (static_cast<float>(p00[x1]) - p00[x0]);
-    const float c01 = p01[x0] + fx * (static_cast<float>(p01[x1]) - p01[x0]);
-    const float c10 = p10[x0] + fx * (static_cast<float>(p10[x1]) - p10[x0]);
-    const float c11 = p11[x0] + fx * (static_cast<float>(p11[x1]) - p11[x0]);
+    int x0 = ix - off[0], y0 = iy - off[1], z0 = iz - off[2];
+    float c000, c100, c010, c110, c001, c101, c011, c111;
+    if (static_cast<unsigned>(x0) < static_cast<unsigned>(bdim[0] - 1) &&
+        static_cast<unsigned>(y0) < static_cast<unsigned>(bdim[1] - 1) &&
+        static_cast<unsigned>(z0) < static_cast<unsigned>(bdim[2] - 1)) {
+      const T* p = data + z0 * sz + y0 * sy + x0;
+      c000 = p[0], c100 = p[1], c010 = p[sy], c110 = p[sy + 1];
+      p += sz;
+      c001 = p[0], c101 = p[1], c011 = p[sy], c111 = p[sy + 1];
+    } else {
+      x0 = std::clamp(x0, 0, bdim[0] - 1), y0 = std::clamp(y0, 0, bdim[1] - 1), z0 = std::clamp(z0, 0, bdim[2] - 1);
+      const int64_t x1 = std::min(x0 + 1, bdim[0] - 1), y1 = std::min(y0 + 1, bdim[1] - 1),
+                    z1 = std::min(z0 + 1, bdim[2] - 1);
+      const T* p0 = data + z0 * sz;
+      const T* p1 = data + z1 * sz;
+      c000 = p0[y0 * sy + x0], c100 = p0[y0 * sy + x1], c010 = p0[y1 * sy + x0], c110 = p0[y1 * sy + x1];
+      c001 = p1[y0 * sy + x0], c101 = p1[y0 * sy + x1], c011 = p1[y1 * sy + x0], c111 = p1[y1 * sy + x1];
+    }
+    const float c00 = c000 + fx * (c100 - c000);
+    const float c01 = c010 + fx * (c110 - c010);
+    const float c10 = c001 + fx * (c101 - c001);
+    const float c11 = c011 + fx * (c111 - c011);
     const float c0 = c00 + fy * (c01 - c00);
     const float c1 = c10 + fy * (c11 - c10);
     return c0 + fz * (c1 - c0);
@@ -114,7 +126,11 @@ struct Renderer::Impl {
   VoxelAccess<T> Access() const {
     VoxelAccess<T> a;
     a.data = static_cast<const T*>(brick.data);
-    for (int k = 0; k < 3; ++k) a.off[k] = brick.offset[k], a.bdim[k] = brick.dims[k], a.fdim[k] = brick.full_dims[k];
+    for (int k = 0; k < 3; ++k) {
+      a.off[k] = static_cast<int>(brick.offset[k]);
+      a.bdim[k] = static_cast<int>(brick.dims[k]);
+      a.fmax[k] = static_cast<float>(brick.full_dims[k] - 1);
+    }
     a.sy = brick.dims[0];
     a.sz = brick.dims[0] * brick.dims[1];
     return a;
@@ -191,11 +207,14 @@ struct Renderer::Impl {
       const float px = ex + kk * dx, py = ey + kk * dy, pz = ez + kk * dz;
       if (skip) {
         // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
-        const int64_t ix = static_cast<int64_t>(px + 1.0f) - 1 - brick.offset[0];
-        const int64_t iy = static_cast<int64_t>(py + 1.0f) - 1 - brick.offset[1];
-        const int64_t iz = static_cast<int64_t>(pz + 1.0f) - 1 - brick.offset[2];
-        if (ix >= 0 && iy >= 0 && iz >= 0 && ix < brick.dims[0] && iy < brick.dims[1] && iz < brick.dims[2]) {
-          const int64_t bi[3] = {ix / BlockGrid::kBlock, iy / BlockGrid::kBlock, iz / BlockGrid::kBlock};
+        const int ix = static_cast<int>(px + 1.0f) - 1 - static_cast<int>(brick.offset[0]);
+        const int iy = static_cast<int>(py + 1.0f) - 1 - static_cast<int>(brick.offset[1]);
+        const int iz = static_cast<int>(pz + 1.0f) - 1 - static_cast<int>(brick.offset[2]);
+        if (static_cast<unsigned>(ix) < static_cast<unsigned>(brick.dims[0]) &&
+            static_cast<unsigned>(iy) < static_cast<unsigned>(brick.dims[1]) &&
+            static_cast<unsigned>(iz) < static_cast<unsigned>(brick.dims[2])) {
+          static_assert(BlockGrid::kBlock == 8, "the shifts below assume 8-voxel blocks");
+          const int64_t bi[3] = {ix >> 3, iy >> 3, iz >> 3};
           const auto& nb = cls->grid->blocks;
           const int dist = cls->block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
           if (dist > 0) {

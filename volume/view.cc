@@ -138,53 +138,53 @@ ViewGeometry::ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera&
     right_ = nr, up_ = nu;
   }
   half_height_ = projection_ == Projection::kPerspective ? std::tan(half_fov) / cam.zoom : radius / cam.zoom;
+  const double aspect = static_cast<double>(width_) / height_;
+  aspect_half_ = aspect * half_height_;
+  pixel_x_ = 2.0 * aspect_half_ / width_;
+  pixel_y_ = 2.0 * half_height_ / height_;
+  for (int a = 0; a < 3; ++a) inv_spacing_[a] = 1.0 / spacing_[a], centre_[a] = 0.5 * (dims_[a] - 1);
   const double centre_distance = cam.explicit_eye ? std::sqrt(Dot(eye_, eye_)) : distance;
   near_ = std::max(0.0, centre_distance - radius);
   far_ = centre_distance + radius;
 }
 
-Vec3 ViewGeometry::ViewDirection(int px, int py) const {
-  const double aspect = static_cast<double>(width_) / height_;
-  const double sx = ((px + 0.5) / width_ * 2.0 - 1.0) * aspect * half_height_;
-  const double sy = (1.0 - (py + 0.5) / height_ * 2.0) * half_height_;
-  if (projection_ == Projection::kOrthographic) return forward_;
-  return Normalize({forward_[0] + sx * right_[0] + sy * up_[0], forward_[1] + sx * right_[1] + sy * up_[1],
-                    forward_[2] + sx * right_[2] + sy * up_[2]});
-}
+Vec3 ViewGeometry::ViewDirection(int px, int py) const { return PixelRay(px, py).world_dir; }
 
 Vec3 ViewGeometry::WorldPoint(int px, int py, double t) const {
-  const double aspect = static_cast<double>(width_) / height_;
-  const double sx = ((px + 0.5) / width_ * 2.0 - 1.0) * aspect * half_height_;
-  const double sy = (1.0 - (py + 0.5) / height_ * 2.0) * half_height_;
+  const double sx = (px + 0.5) * pixel_x_ - aspect_half_;
+  const double sy = half_height_ - (py + 0.5) * pixel_y_;
   Vec3 origin = eye_;
   if (projection_ == Projection::kOrthographic) origin = Add(Add(eye_, right_, sx), up_, sy);
   return Add(origin, ViewDirection(px, py), t);
 }
 
 Ray ViewGeometry::PixelRay(int px, int py) const {
-  const double aspect = static_cast<double>(width_) / height_;
-  const double sx = ((px + 0.5) / width_ * 2.0 - 1.0) * aspect * half_height_;
-  const double sy = (1.0 - (py + 0.5) / height_ * 2.0) * half_height_;
-  Vec3 dir_w = forward_, origin_w = eye_;
-  if (projection_ == Projection::kOrthographic) {
-    origin_w = Add(Add(eye_, right_, sx), up_, sy);
-  } else {
-    dir_w = Normalize({forward_[0] + sx * right_[0] + sy * up_[0], forward_[1] + sx * right_[1] + sy * up_[1],
-                       forward_[2] + sx * right_[2] + sy * up_[2]});
-  }
+  // Called once per pixel: precomputed scales, one square root, three divisions.
+  const double sx = (px + 0.5) * pixel_x_ - aspect_half_;
+  const double sy = half_height_ - (py + 0.5) * pixel_y_;
   Ray ray;
+  Vec3 dir_w, origin_w;
+  if (projection_ == Projection::kOrthographic) {
+    dir_w = forward_;
+    for (int a = 0; a < 3; ++a) origin_w[a] = eye_[a] + sx * right_[a] + sy * up_[a];
+  } else {
+    for (int a = 0; a < 3; ++a) dir_w[a] = forward_[a] + sx * right_[a] + sy * up_[a];
+    const double inv = 1.0 / std::sqrt(dir_w[0] * dir_w[0] + dir_w[1] * dir_w[1] + dir_w[2] * dir_w[2]);
+    for (int a = 0; a < 3; ++a) dir_w[a] *= inv;
+    origin_w = eye_;
+  }
   ray.world_dir = dir_w;
   double t0 = 0, t1 = 1e300;
   for (int a = 0; a < 3; ++a) {
-    const double c = 0.5 * (dims_[a] - 1);
-    ray.origin[a] = origin_w[a] / spacing_[a] + c;
-    ray.dir[a] = dir_w[a] / spacing_[a];
+    ray.origin[a] = origin_w[a] * inv_spacing_[a] + centre_[a];
+    ray.dir[a] = dir_w[a] * inv_spacing_[a];
     const double lo = -0.5, hi = dims_[a] - 0.5;
     if (ray.dir[a] == 0) {
       if (ray.origin[a] < lo || ray.origin[a] > hi) t0 = 1, t1 = 0;
       continue;
     }
-    double ta = (lo - ray.origin[a]) / ray.dir[a], tb = (hi - ray.origin[a]) / ray.dir[a];
+    const double inv = 1.0 / ray.dir[a];
+    double ta = (lo - ray.origin[a]) * inv, tb = (hi - ray.origin[a]) * inv;
     if (ta > tb) std::swap(ta, tb);
     t0 = std::max(t0, ta);
     t1 = std::min(t1, tb);
