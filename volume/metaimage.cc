@@ -37,17 +37,6 @@ std::vector<double> Numbers(const std::string& s) {
   return out;
 }
 
-// Voxel count of dims, or 0 when the volume would exceed kMaxVolumeBytes. Lets the reader check
-// the sizes before it allocates anything.
-uint64_t CountWithinLimit(const Dims& dims, ScalarType type) {
-  uint64_t count = 1;
-  for (int64_t d : dims) {
-    if (d < 1 || count > kMaxVolumeBytes / static_cast<uint64_t>(d)) return 0;
-    count *= static_cast<uint64_t>(d);
-  }
-  return count * ScalarSize(type) > kMaxVolumeBytes ? 0 : count;
-}
-
 }  // namespace
 
 Result<Volume> ReadMetaImage(const std::string& path) {
@@ -117,13 +106,13 @@ Result<Volume> ReadMetaImage(const std::string& path) {
 
   // The volume is allocated only once its data are known to be there: a few bytes whose header
   // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
-  const uint64_t count = CountWithinLimit(dims, io::ModelType(elem));
+  SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": DimSize"));
+  const uint64_t count = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2];
   auto make_volume = [&]() -> Result<Volume> {
     auto v = MakeVolume(io::ModelType(elem), dims, spacing, path + ": DimSize");
     if (v.ok()) v->origin = origin;
     return v;
   };
-  if (count == 0) return make_volume();  // kTooLarge, before allocating
   const uint64_t payload = count * io::ElemSize(elem);
 
   std::string df = f["ElementDataFile"];

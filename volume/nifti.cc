@@ -134,19 +134,9 @@ Result<Volume> ReadNifti(const std::string& path) {
     }
   }
   Dims dims{h.dim[1], h.dim[0] >= 2 ? h.dim[2] : 1, h.dim[0] >= 3 ? h.dim[3] : 1};
-  {
-    // Check the sizes without allocating: a short file whose header claims 4000^3 voxels must
-    // fail as truncated below, not allocate 64 GB (or die of bad_alloc) here.
-    uint64_t count = 1;
-    bool too_large = false;
-    for (int64_t d : dims) {
-      too_large = too_large || count > kMaxVolumeBytes / static_cast<uint64_t>(d);
-      if (!too_large) count *= static_cast<uint64_t>(d);
-    }
-    if (too_large || count * ScalarSize(io::ModelType(elem)) > kMaxVolumeBytes) {
-      return MakeVolume(io::ModelType(elem), dims, {1, 1, 1}, path + ": dim").status();  // kTooLarge
-    }
-  }
+  // Check the sizes without allocating: a short file whose header claims 4000^3 voxels must
+  // fail as truncated below, not allocate 64 GB (or die of bad_alloc) here.
+  SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": dim"));
   const uint64_t payload = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem);
   if (!io::EndsWith(io::Lower(path), ".gz") && h.single_file) {
     uint64_t size = io::FileSize(path);

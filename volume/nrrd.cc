@@ -1,6 +1,7 @@
 // NRRD (teem's "nearly raw raster data"), attached (.nrrd) and detached (.nhdr) headers.
 // Follows http://teem.sourceforge.net/nrrd/format.html for the fields that describe a 3D scalar
 // volume; anything we cannot honour exactly is an error, never a guess.
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -80,17 +81,6 @@ bool ParseVectors(const std::string& s, std::vector<std::vector<double>>* out) {
   return true;
 }
 
-// Voxel count of dims, or 0 when the volume would exceed kMaxVolumeBytes. Lets the reader check
-// the sizes before it allocates anything.
-uint64_t CountWithinLimit(const Dims& dims, ScalarType type) {
-  uint64_t count = 1;
-  for (int64_t d : dims) {
-    if (d < 1 || count > kMaxVolumeBytes / static_cast<uint64_t>(d)) return 0;
-    count *= static_cast<uint64_t>(d);
-  }
-  return count * ScalarSize(type) > kMaxVolumeBytes ? 0 : count;
-}
-
 std::string FormatDouble(double v) {
   char buf[64];
   std::snprintf(buf, sizeof buf, "%.17g", v);
@@ -160,7 +150,8 @@ Result<Volume> ReadNrrd(const std::string& path) {
   }
   auto dim_text = need("dimension");
   if (!dim_text.ok()) return dim_text.status();
-  int dimension = std::atoi(dim_text->c_str());
+  int dimension = 0;
+  if (dim_text.value() == "2" || dim_text.value() == "3") dimension = dim_text.value()[0] - '0';
   if (dimension != 3 && dimension != 2) {
     return Unsupported(path + ": dimension " + Quote(dim_text.value()) +
                        " is not supported; SHASTRA reads 3D scalar volumes (or one 2D slice)");
@@ -208,13 +199,13 @@ Result<Volume> ReadNrrd(const std::string& path) {
   }
   // The volume is allocated only once its data are known to be there: a few bytes whose header
   // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
-  const uint64_t count = CountWithinLimit(dims, io::ModelType(elem));
+  SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": sizes"));
+  const uint64_t count = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2];
   auto make_volume = [&]() -> Result<Volume> {
     auto v = MakeVolume(io::ModelType(elem), dims, spacing, path + ": sizes");
     if (v.ok()) v->origin = origin;
     return v;
   };
-  if (count == 0) return make_volume();  // kTooLarge, before allocating
   const uint64_t payload = count * io::ElemSize(elem);
 
   std::string encoding = io::Lower(fields.count("encoding") ? fields["encoding"] : "");
@@ -309,9 +300,10 @@ Result<Volume> ReadNrrd(const std::string& path) {
     Volume& v = vol.value();
     for (uint64_t i = 0; i < count; ++i) {
       switch (v.type) {
-        case ScalarType::kU8: v.data[i] = static_cast<uint8_t>(values[i]); break;
-        case ScalarType::kU16: v.as<uint16_t>()[i] = static_cast<uint16_t>(values[i]); break;
-        case ScalarType::kI16: v.as<int16_t>()[i] = static_cast<int16_t>(values[i]); break;
+        // Out-of-range text values saturate instead of wrapping (a cast would be undefined).
+        case ScalarType::kU8: v.data[i] = static_cast<uint8_t>(std::clamp(values[i], 0.0, 255.0)); break;
+        case ScalarType::kU16: v.as<uint16_t>()[i] = static_cast<uint16_t>(std::clamp(values[i], 0.0, 65535.0)); break;
+        case ScalarType::kI16: v.as<int16_t>()[i] = static_cast<int16_t>(std::clamp(values[i], -32768.0, 32767.0)); break;
         case ScalarType::kF32: v.as<float>()[i] = static_cast<float>(values[i]); break;
       }
     }
@@ -357,8 +349,13 @@ Status WriteNrrd(const Volume& v, const std::string& path, bool gzip) {
   header += std::string("type: ") + type + "\ndimension: 3\n";
   header += "sizes: " + std::to_string(v.dims[0]) + " " + std::to_string(v.dims[1]) + " " +
             std::to_string(v.dims[2]) + "\n";
-  header += "spacings: " + FormatDouble(v.spacing[0]) + " " + FormatDouble(v.spacing[1]) + " " +
-            FormatDouble(v.spacing[2]) + "\n";
+  // Spacing and origin as a 3D space (so that the origin round-trips; readers such as teem,
+  // ITK and Slicer take the spacing from the direction vectors).
+  header += "space dimension: 3\n";
+  header += "space directions: (" + FormatDouble(v.spacing[0]) + ",0,0) (0," + FormatDouble(v.spacing[1]) +
+            ",0) (0,0," + FormatDouble(v.spacing[2]) + ")\n";
+  header += "space origin: (" + FormatDouble(v.origin[0]) + "," + FormatDouble(v.origin[1]) + "," +
+            FormatDouble(v.origin[2]) + ")\n";
   header += std::string("encoding: ") + (gzip ? "gzip" : "raw") + "\n";
   header += std::string("endian: ") + (io::HostIsBigEndian() ? "big" : "little") + "\n";
   std::string data_path;

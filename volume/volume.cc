@@ -53,8 +53,7 @@ double Volume::value(int64_t x, int64_t y, int64_t z) const {
   return value((static_cast<uint64_t>(z) * dims[1] + y) * dims[0] + x);
 }
 
-Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
-                          std::string_view what) {
+Status CheckVolumeSize(ScalarType type, const Dims& dims, std::string_view what) {
   uint64_t count = 1;
   for (int a = 0; a < 3; ++a) {
     if (dims[a] < 1) {
@@ -71,6 +70,12 @@ Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacin
   if (count * ScalarSize(type) > kMaxVolumeBytes) {
     return TooLarge(std::string(what) + ": volume would need more than 64 GiB");
   }
+  return Status::Ok();
+}
+
+Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
+                          std::string_view what) {
+  SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(type, dims, what));
   for (int a = 0; a < 3; ++a) {
     if (!(spacing[a] > 0) || !std::isfinite(spacing[a])) {
       return Corrupt(std::string(what) + ": spacing " + std::to_string(a) + " is " +
@@ -81,7 +86,7 @@ Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacin
   v.type = type;
   v.dims = dims;
   v.spacing = spacing;
-  v.data.assign(count * ScalarSize(type), 0);
+  v.data.assign(v.voxel_count() * ScalarSize(type), 0);
   return v;
 }
 
@@ -117,7 +122,8 @@ void ComputeRange(const Volume& v, double* lo, double* hi) {
 ValueStats ComputeStats(const Volume& v, int bins) {
   ValueStats s;
   ComputeRange(v, &s.min, &s.max);
-  s.histogram.assign(std::max(1, bins), 0);
+  bins = std::max(1, bins);
+  s.histogram.assign(bins, 0);
   const uint64_t n = v.voxel_count();
   if (n == 0) return s;
   const double scale = s.max > s.min ? bins / (s.max - s.min) : 0;

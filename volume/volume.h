@@ -58,6 +58,9 @@ struct Volume {
   double value(uint64_t index) const;
 };
 
+// Checks dims (each >= 1, product and byte size within kMaxVolumeBytes) without allocating:
+// readers call it before they trust a header's sizes. `what` names the source in the error.
+Status CheckVolumeSize(ScalarType type, const Dims& dims, std::string_view what);
 // Checks dims (each >= 1, product and byte size within kMaxVolumeBytes) and allocates a zeroed
 // volume. `what` names the source in the error, e.g. "head.nrrd: sizes".
 Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,

@@ -1,0 +1,211 @@
+// Tests for the command-line front end: the real ./shastra binary (or $SHASTRA_BIN) is run as a
+// child process, and its exit code, stdout and stderr are checked.
+#include <algorithm>
+#include <string>
+#include <vector>
+
+#include <catch2/catch.hpp>
+
+#include "tests/test_util.h"
+
+namespace shastra {
+namespace {
+
+using test::RunResult;
+using test::RunShastra;
+using test::TempDir;
+
+const std::vector<std::string> kToolNames = {"render", "phantom", "info", "slice", "iso"};
+
+size_t LineCount(const std::string& s) { return static_cast<size_t>(std::count(s.begin(), s.end(), '\n')); }
+
+#define INFO_RUN(r) INFO("exit " << (r).exit_code << "\nstdout:\n" << (r).out << "\nstderr:\n" << (r).err)
+
+TEST_CASE("shastra --help exits 0 and lists every tool", "[cli]") {
+  RunResult r = RunShastra({"--help"});
+  INFO_RUN(r);
+  REQUIRE(r.exit_code == 0);
+  CHECK_THAT(r.out, Catch::Contains("usage: shastra"));
+  for (const auto& name : kToolNames) {
+    INFO(name);
+    CHECK_THAT(r.out, Catch::Contains("  " + name + " "));
+  }
+}
+
+TEST_CASE("shastra without arguments exits 2 with the usage on stderr", "[cli]") {
+  RunResult r = RunShastra({});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 2);
+  CHECK_THAT(r.err, Catch::Contains("usage: shastra"));
+  CHECK(r.out.empty());
+}
+
+TEST_CASE("shastra with an unknown tool exits 2 and suggests the closest", "[cli]") {
+  RunResult r = RunShastra({"rendr", "x.nrrd"});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 2);
+  CHECK_THAT(r.err, Catch::Contains("'rendr'"));
+  CHECK_THAT(r.err, Catch::Contains("did you mean 'render'"));
+
+  RunResult far = RunShastra({"zzzzzzzz"});
+  INFO_RUN(far);
+  CHECK(far.exit_code == 2);
+  CHECK_THAT(far.err, !Catch::Contains("did you mean"));
+}
+
+TEST_CASE("every tool's --help exits 0 and prints its usage", "[cli]") {
+  for (const auto& name : kToolNames) {
+    RunResult r = RunShastra({name, "--help"});
+    INFO(name);
+    INFO_RUN(r);
+    CHECK(r.exit_code == 0);
+    CHECK_THAT(r.out, Catch::StartsWith("usage: shastra " + name + " "));
+  }
+}
+
+TEST_CASE("shastra info with an unknown flag exits 2 and suggests the closest", "[cli]") {
+  RunResult r = RunShastra({"info", "--bisn", "4", "x.nrrd"});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 2);
+  CHECK_THAT(r.err, Catch::StartsWith("shastra info: error: unknown option --bisn"));
+  CHECK_THAT(r.err, Catch::Contains("did you mean --bins"));
+  CHECK_THAT(r.err, Catch::Contains("shastra info --help"));
+}
+
+TEST_CASE("shastra info with a flag missing its value exits 2", "[cli]") {
+  RunResult r = RunShastra({"info", "x.nrrd", "--bins"});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 2);
+  CHECK_THAT(r.err, Catch::Contains("--bins needs a value"));
+
+  RunResult bad = RunShastra({"info", "x.nrrd", "--bins", "zero"});
+  INFO_RUN(bad);
+  CHECK(bad.exit_code == 2);
+  CHECK_THAT(bad.err, Catch::Contains("--bins: 'zero' is not a whole number"));
+
+  RunResult two = RunShastra({"info", "a.nrrd", "b.nrrd"});
+  INFO_RUN(two);
+  CHECK(two.exit_code == 2);
+  CHECK_THAT(two.err, Catch::Contains("unexpected argument 'b.nrrd'"));
+
+  RunResult none = RunShastra({"info"});
+  INFO_RUN(none);
+  CHECK(none.exit_code == 2);
+  CHECK_THAT(none.err, Catch::Contains("missing argument"));
+}
+
+TEST_CASE("shastra info on a missing file exits 1 naming the file", "[cli]") {
+  RunResult r = RunShastra({"info", "missing.nrrd"});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 1);
+  CHECK_THAT(r.err, Catch::StartsWith("shastra info: error:"));
+  CHECK_THAT(r.err, Catch::Contains("missing.nrrd"));
+  CHECK(r.out.empty());
+}
+
+TEST_CASE("shastra phantom with an unknown kind exits 2 naming the valid kinds", "[cli]") {
+  TempDir dir;
+  RunResult r = RunShastra({"phantom", "--kind", "cube", "-o", dir.file("c.nrrd")});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 2);
+  CHECK_THAT(r.err, Catch::Contains("'cube'"));
+  for (const char* kind : {"shepp-logan", "marschner-lobb", "spheres"}) CHECK_THAT(r.err, Catch::Contains(kind));
+  CHECK(test::ReadFileBytes(dir.file("c.nrrd")).empty());
+
+  RunResult size = RunShastra({"phantom", "--size", "16x16", "-o", dir.file("c.nrrd")});
+  INFO_RUN(size);
+  CHECK(size.exit_code == 2);
+  CHECK_THAT(size.err, Catch::Contains("--size"));
+
+  RunResult no_out = RunShastra({"phantom", "--size", "8x8x8"});
+  INFO_RUN(no_out);
+  CHECK(no_out.exit_code == 2);
+  CHECK_THAT(no_out.err, Catch::Contains("-o"));
+}
+
+TEST_CASE("shastra phantom writes a volume that shastra info describes", "[cli]") {
+  TempDir dir;
+  const std::string file = dir.file("F.nrrd");
+  RunResult p = RunShastra({"phantom", "--size", "16x16x16", "-o", file});
+  INFO_RUN(p);
+  REQUIRE(p.exit_code == 0);
+  CHECK_THAT(p.out, Catch::Contains("wrote " + file));
+
+  RunResult r = RunShastra({"info", file});
+  INFO_RUN(r);
+  REQUIRE(r.exit_code == 0);
+  CHECK_THAT(r.out, Catch::Contains("dims:      16 x 16 x 16"));
+  CHECK_THAT(r.out, Catch::Contains("type:      u16"));
+  CHECK_THAT(r.out, Catch::Contains("spacing:   1 1 1"));
+  CHECK(r.err.empty());
+
+  // Detached, raw, u8, with --spacing and --bins honoured by info.
+  const std::string nhdr = dir.file("G.nhdr");
+  RunResult q = RunShastra({"phantom", "--kind", "spheres", "--size", "8x6x4", "--type", "u8",
+                            "--raw-encoding", "--output", nhdr});
+  INFO_RUN(q);
+  REQUIRE(q.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("G.raw")).size() == 8 * 6 * 4);
+  RunResult s = RunShastra({"info", nhdr, "--spacing", "0.5,0.5,2", "--bins", "4"});
+  INFO_RUN(s);
+  REQUIRE(s.exit_code == 0);
+  CHECK_THAT(s.out, Catch::Contains("dims:      8 x 6 x 4"));
+  CHECK_THAT(s.out, Catch::Contains("type:      u8"));
+  CHECK_THAT(s.out, Catch::Contains("spacing:   0.5 0.5 2"));
+  CHECK_THAT(s.out, Catch::Contains("extent:    4 x 3 x 8"));
+  const auto hist = s.out.find("histogram:\n");
+  REQUIRE(hist != std::string::npos);
+  CHECK(LineCount(s.out.substr(hist)) == 1 + 4);
+}
+
+TEST_CASE("shastra info --raw reads a brick of the right size and rejects a wrong one", "[cli]") {
+  TempDir dir;
+  const std::string good = dir.file("brick.bin"), bad = dir.file("short.bin");
+  std::string bytes(64, '\0');
+  for (int i = 0; i < 64; ++i) bytes[i] = static_cast<char>(i);
+  test::WriteFile(good, bytes);
+  test::WriteFile(bad, bytes.substr(0, 63));
+
+  RunResult r = RunShastra({"info", "--raw", "4x4x4:u8", good});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 0);
+  CHECK_THAT(r.out, Catch::Contains("dims:      4 x 4 x 4"));
+  CHECK_THAT(r.out, Catch::Contains("range:     0 .. 63"));
+
+  RunResult s = RunShastra({"info", "--raw", "4x4x4:u8", bad});
+  INFO_RUN(s);
+  CHECK(s.exit_code == 1);
+  CHECK_THAT(s.err, Catch::StartsWith("shastra info: error:"));
+  CHECK_THAT(s.err, Catch::Contains("short.bin"));
+  CHECK_THAT(s.err, Catch::Contains("63 bytes"));
+  CHECK_THAT(s.err, Catch::Contains("64"));
+
+  RunResult layout = RunShastra({"info", "--raw", "4x4:u8", good});
+  INFO_RUN(layout);
+  CHECK(layout.exit_code == 2);
+  CHECK_THAT(layout.err, Catch::Contains("--raw '4x4:u8'"));
+}
+
+TEST_CASE("shastra info on a corrupt NRRD exits 1 with a one-line error", "[cli]") {
+  TempDir dir;
+  const std::string file = dir.file("corrupt.nrrd");
+  SECTION("truncated data") {
+    test::WriteFile(file, "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 4 4 4\nencoding: raw\n\nshort");
+  }
+  SECTION("a header line with control characters") {
+    test::WriteFile(file, std::string("NRRD0004\ntype\r\x1b[2J uint8\ndimension: 3\n\n") + std::string(64, '\0'));
+  }
+  SECTION("damaged gzip") {
+    test::WriteFile(file, "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 4 4 4\nencoding: gzip\n\nnot gzip at all");
+  }
+  RunResult r = RunShastra({"info", file});
+  INFO_RUN(r);
+  CHECK(r.exit_code == 1);
+  CHECK_THAT(r.err, Catch::StartsWith("shastra info: error: " + file));
+  CHECK(LineCount(r.err) == 1);
+  CHECK(r.err.back() == '\n');
+  CHECK(r.out.empty());
+}
+
+}  // namespace
+}  // namespace shastra

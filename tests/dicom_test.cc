@@ -1,0 +1,425 @@
+// ReadDicomSeries against series written here with GDCM's own writer: known voxels, known
+// geometry, and the damaged or ambiguous directories a user really has.
+#include <catch2/catch.hpp>
+
+#include <array>
+#include <cstdint>
+#include <cstring>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <gdcmAttribute.h>
+#include <gdcmDataElement.h>
+#include <gdcmImage.h>
+#include <gdcmImageChangeTransferSyntax.h>
+#include <gdcmImageWriter.h>
+#include <gdcmReader.h>
+#include <gdcmTag.h>
+#include <gdcmWriter.h>
+
+#include "tests/test_util.h"
+#include "volume/volume.h"
+
+namespace shastra {
+namespace {
+
+constexpr const char* kSeriesA = "1.2.826.0.1.3680043.2.1125.7.1";
+constexpr const char* kSeriesB = "1.2.826.0.1.3680043.2.1125.7.2";
+constexpr const char* kCtImageStorage = "1.2.840.10008.5.1.4.1.1.2";
+
+struct SliceSpec {
+  int cols = 4, rows = 3;
+  bool is_signed = false;  // 16-bit pixels, signed or not
+  std::vector<int32_t> values;                    // rows*cols, row by row
+  Vec3d ipp{0, 0, 0};
+  std::array<double, 6> iop{1, 0, 0, 0, 1, 0};
+  double row_spacing = 0.7, col_spacing = 0.5;    // PixelSpacing = row\col
+  int instance = 1;
+  std::string series = kSeriesA;
+  double slope = 1, intercept = 0;
+  gdcm::TransferSyntax::TSType syntax = gdcm::TransferSyntax::ExplicitVRLittleEndian;
+};
+
+// The value this suite stores at (x, y) of the slice that belongs at z.
+int32_t Pattern(int x, int y, int z, int cols) { return 100 * z + y * cols + x; }
+
+SliceSpec PatternSlice(int z, double z_mm) {
+  SliceSpec s;
+  s.ipp = {-10, 20, z_mm};
+  for (int y = 0; y < s.rows; ++y)
+    for (int x = 0; x < s.cols; ++x) s.values.push_back(Pattern(x, y, z, s.cols));
+  return s;
+}
+
+void InsertText(gdcm::DataSet& ds, uint16_t group, uint16_t element, gdcm::VR vr, const std::string& text) {
+  gdcm::DataElement de(gdcm::Tag(group, element));
+  de.SetVR(vr);
+  std::string padded = text.size() % 2 ? text + (vr == gdcm::VR::UI ? '\0' : ' ') : text;
+  de.SetByteValue(padded.data(), static_cast<uint32_t>(padded.size()));
+  ds.Replace(de);
+}
+
+void WriteSlice(const std::string& path, const SliceSpec& s) {
+  REQUIRE(s.values.size() == static_cast<size_t>(s.rows * s.cols));
+  gdcm::ImageWriter writer;
+  gdcm::Image& image = writer.GetImage();
+  image.SetNumberOfDimensions(2);
+  image.SetDimension(0, s.cols);
+  image.SetDimension(1, s.rows);
+  image.SetPixelFormat(s.is_signed ? gdcm::PixelFormat::INT16 : gdcm::PixelFormat::UINT16);
+  image.SetPhotometricInterpretation(gdcm::PhotometricInterpretation::MONOCHROME2);
+  image.SetTransferSyntax(gdcm::TransferSyntax::ExplicitVRLittleEndian);
+  std::vector<uint8_t> bytes(s.values.size() * 2);
+  for (size_t i = 0; i < s.values.size(); ++i) {
+    if (s.is_signed) {
+      int16_t v = static_cast<int16_t>(s.values[i]);
+      std::memcpy(&bytes[2 * i], &v, 2);
+    } else {
+      uint16_t v = static_cast<uint16_t>(s.values[i]);
+      std::memcpy(&bytes[2 * i], &v, 2);
+    }
+  }
+  gdcm::DataElement pixels(gdcm::Tag(0x7FE0, 0x0010));
+  pixels.SetByteValue(reinterpret_cast<const char*>(bytes.data()), static_cast<uint32_t>(bytes.size()));
+  image.SetDataElement(pixels);
+  for (unsigned i = 0; i < 3; ++i) image.SetOrigin(i, s.ipp[i]);
+  image.SetDirectionCosines(s.iop.data());
+  image.SetSpacing(0, s.col_spacing);
+  image.SetSpacing(1, s.row_spacing);
+  image.SetSpacing(2, 1);
+  image.SetSlope(s.slope);
+  image.SetIntercept(s.intercept);
+
+  gdcm::DataSet& ds = writer.GetFile().GetDataSet();
+  InsertText(ds, 0x0008, 0x0016, gdcm::VR::UI, kCtImageStorage);
+  InsertText(ds, 0x0008, 0x0060, gdcm::VR::CS, "CT");
+  InsertText(ds, 0x0028, 0x0004, gdcm::VR::CS, "MONOCHROME2");
+  InsertText(ds, 0x0020, 0x000E, gdcm::VR::UI, s.series);
+  InsertText(ds, 0x0020, 0x0013, gdcm::VR::IS, std::to_string(s.instance));
+
+  if (s.syntax != gdcm::TransferSyntax::ExplicitVRLittleEndian) {
+    gdcm::ImageChangeTransferSyntax change;
+    change.SetTransferSyntax(s.syntax);
+    change.SetInput(image);
+    REQUIRE(change.Change());
+    writer.SetImage(change.GetOutput());
+  }
+  writer.SetFileName(path.c_str());
+  REQUIRE(writer.Write());
+}
+
+// Rewrites a file without the given top-level elements (what some exporters leave out).
+void RemoveElements(const std::string& path, const std::vector<gdcm::Tag>& tags) {
+  gdcm::Reader reader;
+  reader.SetFileName(path.c_str());
+  REQUIRE(reader.Read());
+  for (const gdcm::Tag& t : tags) reader.GetFile().GetDataSet().Remove(t);
+  gdcm::Writer writer;
+  writer.SetFile(reader.GetFile());
+  writer.SetFileName(path.c_str());
+  REQUIRE(writer.Write());
+}
+
+bool Contains(const std::string& text, const std::string& part) { return text.find(part) != std::string::npos; }
+
+void CheckPattern(const Volume& v, int depth) {
+  REQUIRE(v.dims == Dims{4, 3, depth});
+  for (int z = 0; z < depth; ++z)
+    for (int y = 0; y < 3; ++y)
+      for (int x = 0; x < 4; ++x) REQUIRE(v.value(x, y, z) == Pattern(x, y, z, 4));
+}
+
+TEST_CASE("DicomSeries orders slices by position", "[dicom]") {
+  test::TempDir dir;
+  // Slice z belongs at 5 + 2.5*z mm; the file names and InstanceNumbers both lie about the order.
+  const int kNameOf[5] = {3, 0, 4, 1, 2};
+  const int kInstanceOf[5] = {2, 5, 1, 4, 3};
+  for (int z = 0; z < 5; ++z) {
+    SliceSpec s = PatternSlice(z, 5 + 2.5 * z);
+    s.instance = kInstanceOf[z];
+    WriteSlice(dir.file("IM" + std::to_string(kNameOf[z]) + ".dcm"), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kU16);
+  CheckPattern(v.value(), 5);
+  CHECK(v->spacing[0] == Approx(0.5));  // column spacing: PixelSpacing[1]
+  CHECK(v->spacing[1] == Approx(0.7));  // row spacing: PixelSpacing[0]
+  CHECK(v->spacing[2] == Approx(2.5));  // from the IPP gaps, not SliceThickness
+  CHECK(v->origin[0] == Approx(-10));
+  CHECK(v->origin[1] == Approx(20));
+  CHECK(v->origin[2] == Approx(5));
+}
+
+TEST_CASE("DicomSeries sorts along the normal of a coronal orientation", "[dicom]") {
+  test::TempDir dir;
+  // Rows run along +x, columns along -z: the normal is +y. z is constant, y carries the order.
+  for (int z = 0; z < 4; ++z) {
+    SliceSpec s = PatternSlice(z, 0);
+    s.iop = {1, 0, 0, 0, 0, -1};
+    s.ipp = {0, -30.0 + 1.25 * z, 40};
+    s.instance = 4 - z;
+    WriteSlice(dir.file("s" + std::to_string(3 - z) + ".dcm"), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CheckPattern(v.value(), 4);
+  CHECK(v->spacing[2] == Approx(1.25));
+  CHECK(v->origin[1] == Approx(-30));
+}
+
+TEST_CASE("DicomSeries falls back to InstanceNumber without ImagePositionPatient", "[dicom]") {
+  test::TempDir dir;
+  const int kNameOf[3] = {2, 0, 1};
+  for (int z = 0; z < 3; ++z) {
+    SliceSpec s = PatternSlice(z, 0);  // same IPP everywhere, but it is removed below
+    s.instance = 10 + z;
+    const std::string path = dir.file("n" + std::to_string(kNameOf[z]));
+    WriteSlice(path, s);
+    RemoveElements(path, {gdcm::Tag(0x0020, 0x0032)});
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CheckPattern(v.value(), 3);
+  CHECK(v->origin == Vec3d{0, 0, 0});
+}
+
+TEST_CASE("DicomSeries applies rescale slope and intercept as i16 Hounsfield units", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 3; ++z) {
+    SliceSpec s = PatternSlice(z, 1.0 * z);
+    s.intercept = -1024;
+    s.slope = z == 2 ? 2 : 1;  // slopes may differ per slice
+    WriteSlice(dir.file("ct" + std::to_string(z) + ".dcm"), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kI16);
+  CHECK(v->value(0, 0, 0) == -1024);
+  CHECK(v->value(3, 2, 1) == Pattern(3, 2, 1, 4) - 1024);
+  CHECK(v->value(1, 1, 2) == 2 * Pattern(1, 1, 2, 4) - 1024);
+  CHECK(v->spacing[2] == Approx(1));
+}
+
+TEST_CASE("DicomSeries gives f32 for a fractional rescale slope", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 2; ++z) {
+    SliceSpec s = PatternSlice(z, 3.0 * z);
+    s.slope = 0.25;
+    s.intercept = -1.5;
+    WriteSlice(dir.file("pet" + std::to_string(z) + ".dcm"), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kF32);
+  CHECK(v->value(2, 1, 1) == Approx(0.25 * Pattern(2, 1, 1, 4) - 1.5));
+  CHECK(v->spacing[2] == Approx(3));
+}
+
+TEST_CASE("DicomSeries keeps signed pixels as i16", "[dicom]") {
+  test::TempDir dir;
+  SliceSpec s = PatternSlice(0, 0);
+  s.is_signed = true;
+  s.values[5] = -2000;
+  WriteSlice(dir.file("one.dcm"), s);
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kI16);
+  CHECK(v->dims == Dims{4, 3, 1});
+  CHECK(v->value(1, 1, 0) == -2000);
+  CHECK(v->value(2, 1, 0) == Pattern(2, 1, 0, 4));
+}
+
+TEST_CASE("DicomSeries decodes compressed transfer syntaxes", "[dicom]") {
+  const auto syntax = GENERATE(gdcm::TransferSyntax::RLELossless, gdcm::TransferSyntax::JPEGLosslessProcess14_1);
+  test::TempDir dir;
+  for (int z = 0; z < 3; ++z) {
+    SliceSpec s = PatternSlice(z, 2.0 * z);
+    s.syntax = syntax;
+    WriteSlice(dir.file("c" + std::to_string(z) + ".dcm"), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CheckPattern(v.value(), 3);
+}
+
+TEST_CASE("DicomSeries ignores files that are not DICOM", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 3; ++z) WriteSlice(dir.file("slice" + std::to_string(z) + ".dcm"), PatternSlice(z, 1.5 * z));
+  test::WriteFile(dir.file("README.txt"), "exported by the scanner console\n");
+  test::WriteFile(dir.file("thumbs.db"), std::string(300, '\x7f'));
+  test::WriteFile(dir.file("empty"), "");
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CheckPattern(v.value(), 3);
+  CHECK(v->spacing[2] == Approx(1.5));
+}
+
+TEST_CASE("DicomSeries picks the series with the most slices", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 3; ++z) WriteSlice(dir.file("a" + std::to_string(z)), PatternSlice(z, z));
+  for (int z = 0; z < 2; ++z) {
+    SliceSpec s = PatternSlice(z + 7, z);
+    s.series = kSeriesB;
+    WriteSlice(dir.file("b" + std::to_string(z)), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CheckPattern(v.value(), 3);
+}
+
+TEST_CASE("DicomSeries rejects two series of equal size", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 2; ++z) {
+    WriteSlice(dir.file("a" + std::to_string(z)), PatternSlice(z, z));
+    SliceSpec s = PatternSlice(z, z);
+    s.series = kSeriesB;
+    WriteSlice(dir.file("b" + std::to_string(z)), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kUnsupported);
+  const std::string& m = v.status().message();
+  CHECK(Contains(m, std::string(kSeriesA) + " (2 slices)"));
+  CHECK(Contains(m, std::string(kSeriesB) + " (2 slices)"));
+  CHECK(Contains(m, "put one series per directory"));
+}
+
+TEST_CASE("DicomSeries reads through ReadVolume given a directory", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 2; ++z) WriteSlice(dir.file(std::to_string(z) + ".dcm"), PatternSlice(z, 4.0 * z));
+  auto v = ReadVolume(dir.path());
+  REQUIRE(v.ok());
+  CheckPattern(v.value(), 2);
+  CHECK(v->spacing[2] == Approx(4));
+  // A single .dcm file stands for its directory.
+  auto w = ReadVolume(dir.file("1.dcm"));
+  REQUIRE(w.ok());
+  CHECK(w->dims == Dims{4, 3, 2});
+}
+
+TEST_CASE("DicomSeries rejects an empty directory", "[dicom]") {
+  test::TempDir dir;
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kNotFound);
+  CHECK(v.status().message() == dir.path() + ": no DICOM images found (0 files looked at)");
+}
+
+TEST_CASE("DicomSeries rejects a directory of non-DICOM files", "[dicom]") {
+  test::TempDir dir;
+  test::WriteFile(dir.file("notes.txt"), "hello\n");
+  test::WriteFile(dir.file("blob.bin"), std::string(4096, '\0'));
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kNotFound);
+  CHECK(Contains(v.status().message(), dir.path() + ": no DICOM images found (2 files looked at)"));
+}
+
+TEST_CASE("DicomSeries rejects a missing directory", "[dicom]") {
+  test::TempDir dir;
+  auto v = ReadDicomSeries(dir.file("nope"));
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kNotFound);
+  CHECK(Contains(v.status().message(), "no such directory"));
+}
+
+TEST_CASE("DicomSeries rejects slices of different sizes", "[dicom]") {
+  test::TempDir dir;
+  WriteSlice(dir.file("a.dcm"), PatternSlice(0, 0));
+  SliceSpec big;
+  big.cols = 5;
+  big.rows = 3;
+  big.values.assign(15, 7);
+  big.ipp = {-10, 20, 1};
+  WriteSlice(dir.file("b.dcm"), big);
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kUnsupported);
+  const std::string& m = v.status().message();
+  CHECK(Contains(m, dir.file("b.dcm") + ": is 5x3 (Columns x Rows) but a.dcm is 4x3"));
+  CHECK(Contains(m, "remove the odd file"));
+}
+
+TEST_CASE("DicomSeries rejects duplicate slice positions", "[dicom]") {
+  test::TempDir dir;
+  WriteSlice(dir.file("a.dcm"), PatternSlice(0, 0));
+  WriteSlice(dir.file("b.dcm"), PatternSlice(1, 2));
+  WriteSlice(dir.file("c.dcm"), PatternSlice(2, 2));
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kCorrupt);
+  const std::string& m = v.status().message();
+  CHECK(Contains(m, "b.dcm and c.dcm are at the same position (2 mm"));
+  CHECK(Contains(m, "own directory"));
+}
+
+TEST_CASE("DicomSeries rejects non-uniform slice gaps", "[dicom]") {
+  test::TempDir dir;
+  const double kZ[5] = {0, 2, 4, 8, 10};  // the slice at 6 mm is missing
+  for (int z = 0; z < 5; ++z) WriteSlice(dir.file("g" + std::to_string(z) + ".dcm"), PatternSlice(z, kZ[z]));
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kUnsupported);
+  const std::string& m = v.status().message();
+  CHECK(Contains(m, "not uniform (median gap 2 mm)"));
+  CHECK(Contains(m, "slices 2 and 3 (g2.dcm, g3.dcm) are 4 mm apart"));
+  CHECK_FALSE(Contains(m, "slices 1 and 2"));
+}
+
+TEST_CASE("DicomSeries rejects a truncated DICOM file without crashing", "[dicom]") {
+  test::TempDir source;
+  SliceSpec s = PatternSlice(0, 0);
+  WriteSlice(source.file("whole.dcm"), s);
+  const std::string whole = test::ReadFileBytes(source.file("whole.dcm"));
+  REQUIRE(whole.size() > 200);
+
+  test::TempDir dir;
+  SECTION("cut inside the pixel data") {
+    test::WriteFile(dir.file("cut.dcm"), whole.substr(0, whole.size() - 5));
+    auto v = ReadDicomSeries(dir.path());
+    REQUIRE_FALSE(v.ok());
+    CHECK(v.status().code() == Code::kCorrupt);
+    CHECK(Contains(v.status().message(), dir.file("cut.dcm") + ": DICOM file is truncated or damaged"));
+    CHECK(Contains(v.status().message(), "(7FE0,0010)"));
+  }
+  SECTION("cut at every length") {
+    // GDCM aborts on many of these when handed them directly.
+    for (size_t n = 0; n < whole.size(); ++n) {
+      test::WriteFile(dir.file("cut.dcm"), whole.substr(0, n));
+      auto v = ReadDicomSeries(dir.path());
+      INFO("length " << n);
+      REQUIRE_FALSE(v.ok());
+      if (n >= 132) {  // has the DICM magic: reported, not skipped
+        // Cut between two elements, the file is sound DICOM that holds no image.
+        CHECK((v.status().code() == Code::kCorrupt || v.status().code() == Code::kNotFound));
+        CHECK(Contains(v.status().message(), "cut.dcm"));
+      } else {
+        CHECK(v.status().code() == Code::kNotFound);
+      }
+    }
+  }
+}
+
+TEST_CASE("DicomSeries survives damaged bytes anywhere in a file", "[dicom]") {
+  test::TempDir source;
+  WriteSlice(source.file("whole.dcm"), PatternSlice(0, 0));
+  const std::string whole = test::ReadFileBytes(source.file("whole.dcm"));
+  test::TempDir dir;
+  const unsigned char kJunk[] = {0xFF, 0x00, 0x7F, 0x80};
+  for (size_t at = 128; at < whole.size(); ++at) {
+    for (unsigned char junk : kJunk) {
+      std::string bad = whole;
+      bad[at] = static_cast<char>(junk);
+      test::WriteFile(dir.file("bad.dcm"), bad);
+      auto v = ReadDicomSeries(dir.path());  // any answer but a crash; an error must name the file
+      INFO("byte " << at << " = " << int{junk});
+      if (!v.ok()) CHECK(Contains(v.status().message(), dir.path()));
+      if (v.ok()) CHECK(v->voxel_count() >= 1);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace shastra

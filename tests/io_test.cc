@@ -1,0 +1,1206 @@
+// Tests for the volume readers and the NRRD writer (volume/volume.h): round trips, hand-written
+// headers of every format with known answers, and the errors a person sees for broken files.
+// Every file is written by the test itself into a TempDir, except the real scans in ../shared/data.
+#include <nifti1.h>
+#include <nifti2.h>
+#include <zlib.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <filesystem>
+#include <initializer_list>
+#include <set>
+#include <string>
+#include <vector>
+
+#include <catch2/catch.hpp>
+
+#include "base/status.h"
+#include "tests/test_util.h"
+#include "volume/volume.h"
+
+namespace Catch {
+template <>
+struct StringMaker<shastra::Code> {
+  static std::string convert(shastra::Code c) { return shastra::CodeName(c); }
+};
+template <>
+struct StringMaker<shastra::ScalarType> {
+  static std::string convert(shastra::ScalarType t) { return shastra::ScalarTypeName(t); }
+};
+}  // namespace Catch
+
+namespace shastra {
+namespace {
+
+using test::TempDir;
+using test::WriteFile;
+
+// Checks that `result` failed with `code` and that its message holds every one of `words`.
+#define CHECK_FAILS_WITH(result, want_code, ...)                              \
+  do {                                                                        \
+    const auto& r_ = (result);                                                \
+    REQUIRE_FALSE(r_.ok());                                                   \
+    INFO("message: " << r_.status().message());                              \
+    CHECK(r_.status().code() == (want_code));                                 \
+    for (const std::string& w_ : std::initializer_list<std::string>{__VA_ARGS__}) \
+      CHECK_THAT(r_.status().message(), Catch::Contains(w_));                 \
+  } while (0)
+
+std::string Bytes(std::initializer_list<int> bytes) {
+  std::string s;
+  for (int b : bytes) s.push_back(static_cast<char>(b));
+  return s;
+}
+
+template <typename T>
+std::string AsBytes(const std::vector<T>& v, bool big_endian = false) {
+  std::string s;
+  for (const T& x : v) {
+    char b[sizeof(T)];
+    std::memcpy(b, &x, sizeof(T));
+    if (big_endian) std::reverse(b, b + sizeof(T));  // the tests run on little-endian hosts
+    s.append(b, sizeof(T));
+  }
+  return s;
+}
+
+std::string Gzip(const std::string& raw) {
+  uLongf bound = compressBound(static_cast<uLong>(raw.size())) + 64;
+  std::string out(bound, '\0');
+  z_stream zs{};
+  REQUIRE(deflateInit2(&zs, 6, Z_DEFLATED, 15 + 16, 8, Z_DEFAULT_STRATEGY) == Z_OK);
+  zs.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(raw.data()));
+  zs.avail_in = static_cast<uInt>(raw.size());
+  zs.next_out = reinterpret_cast<Bytef*>(out.data());
+  zs.avail_out = static_cast<uInt>(out.size());
+  REQUIRE(deflate(&zs, Z_FINISH) == Z_STREAM_END);
+  out.resize(zs.total_out);
+  deflateEnd(&zs);
+  return out;
+}
+
+std::string Zlib(const std::string& raw) {
+  uLongf size = compressBound(static_cast<uLong>(raw.size()));
+  std::string out(size, '\0');
+  REQUIRE(compress2(reinterpret_cast<Bytef*>(out.data()), &size,
+                    reinterpret_cast<const Bytef*>(raw.data()), static_cast<uLong>(raw.size()),
+                    6) == Z_OK);
+  out.resize(size);
+  return out;
+}
+
+// A volume with a pattern that uses each type's range: negatives for i16 and f32, high bytes.
+Volume Pattern(ScalarType type, const Dims& dims, const Vec3d& spacing) {
+  auto made = MakeVolume(type, dims, spacing, "test");
+  REQUIRE(made.ok());
+  Volume v = std::move(made.value());
+  for (uint64_t i = 0; i < v.voxel_count(); ++i) {
+    const uint32_t h = static_cast<uint32_t>(i * 2654435761u);
+    switch (type) {
+      case ScalarType::kU8: v.data[i] = static_cast<uint8_t>(h >> 24); break;
+      case ScalarType::kU16: v.as<uint16_t>()[i] = static_cast<uint16_t>(h >> 16); break;
+      case ScalarType::kI16: v.as<int16_t>()[i] = static_cast<int16_t>(h >> 16); break;
+      case ScalarType::kF32:
+        v.as<float>()[i] = static_cast<float>(std::sin(static_cast<double>(i)) * 1234.5678);
+        break;
+    }
+  }
+  return v;
+}
+
+void RequireSameVolume(const Volume& got, const Volume& want) {
+  REQUIRE(got.type == want.type);
+  REQUIRE(got.dims == want.dims);
+  CHECK(got.spacing == want.spacing);
+  REQUIRE(got.data.size() == want.data.size());
+  uint64_t first_diff = UINT64_MAX;
+  for (uint64_t i = 0; i < want.voxel_count(); ++i) {
+    if (std::memcmp(&got.data[i * ScalarSize(got.type)], &want.data[i * ScalarSize(want.type)],
+                    ScalarSize(want.type)) != 0) {
+      first_diff = i;
+      break;
+    }
+  }
+  INFO("first differing voxel " << first_diff);
+  CHECK(first_diff == UINT64_MAX);
+}
+
+std::string Nrrd(const std::string& fields, const std::string& data) {
+  return "NRRD0004\n" + fields + "\n" + data;
+}
+
+std::string MetaHeader(const std::string& type, const std::string& extra, const std::string& data_file) {
+  return "ObjectType = Image\nNDims = 3\nDimSize = 3 2 2\nElementType = " + type + "\n" + extra +
+         "ElementDataFile = " + data_file + "\n";
+}
+
+// ---- NRRD ----------------------------------------------------------------------------------------
+
+TEST_CASE("WriteNrrd then ReadNrrd round-trips every type, attached and detached, raw and gzip",
+          "[io]") {
+  TempDir dir;
+  const Dims dims{7, 5, 3};
+  const Vec3d spacing{0.1, 0.7, 2.3};  // not exact in binary: the header must keep every digit
+  for (ScalarType type : {ScalarType::kU8, ScalarType::kU16, ScalarType::kI16, ScalarType::kF32}) {
+    const Volume want = Pattern(type, dims, spacing);
+    for (const char* ext : {".nrrd", ".nhdr"}) {
+      for (bool gzip : {false, true}) {
+        const std::string name = std::string("v_") + ScalarTypeName(type) + (gzip ? "_gz" : "_raw") + ext;
+        INFO(name);
+        const std::string path = dir.file(name);
+        Status st = WriteNrrd(want, path, gzip);
+        REQUIRE(st.ok());
+        if (std::string(ext) == ".nhdr") {
+          // The data lies next to the header as <base>.raw or <base>.raw.gz.
+          const std::string base = path.substr(0, path.size() - 5);
+          CHECK_FALSE(test::ReadFileBytes(base + (gzip ? ".raw.gz" : ".raw")).empty());
+        }
+        auto got = ReadNrrd(path);
+        INFO(got.status().message());
+        REQUIRE(got.ok());
+        RequireSameVolume(got.value(), want);
+      }
+    }
+  }
+}
+
+TEST_CASE("ReadNrrd decodes big-endian int16 (0x0102 is 258)", "[io]") {
+  TempDir dir;
+  const std::string fields = "type: int16\ndimension: 3\nsizes: 3 1 1\nencoding: raw\n";
+  const std::string data = Bytes({0x01, 0x02, 0xff, 0xfe, 0x80, 0x00});
+  WriteFile(dir.file("be.nrrd"), Nrrd(fields + "endian: big\n", data));
+  WriteFile(dir.file("le.nrrd"), Nrrd(fields + "endian: little\n", data));
+  auto be = ReadNrrd(dir.file("be.nrrd"));
+  REQUIRE(be.ok());
+  CHECK(be->type == ScalarType::kI16);
+  CHECK(be->value(0) == 258);
+  CHECK(be->value(1) == -2);
+  CHECK(be->value(2) == -32768);
+  auto le = ReadNrrd(dir.file("le.nrrd"));
+  REQUIRE(le.ok());
+  CHECK(le->value(0) == 0x0201);
+  CHECK(le->value(1) == static_cast<int16_t>(0xfeff));
+  CHECK(le->value(2) == 128);
+}
+
+TEST_CASE("ReadNrrd takes the spacing from 'space directions'", "[io]") {
+  TempDir dir;
+  WriteFile(dir.file("sd.nrrd"),
+            Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nspace dimension: 3\n"
+                 "space directions: (0.3,0.4,0) (0,0.25,0) (0,0,-3)\n"
+                 "space origin: (10,-20,30.5)\nencoding: raw\n",
+                 std::string(8, '\x07')));
+  auto v = ReadNrrd(dir.file("sd.nrrd"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->spacing[0] == Approx(0.5));
+  CHECK(v->spacing[1] == Approx(0.25));
+  CHECK(v->spacing[2] == Approx(3.0));
+  CHECK(v->origin == Vec3d{10, -20, 30.5});
+  CHECK(v->value(7) == 7);
+}
+
+TEST_CASE("ReadNrrd honours 'byte skip', including -1 for raw data", "[io]") {
+  TempDir dir;
+  const std::string fields = "type: uint16\ndimension: 3\nsizes: 2 1 1\nencoding: raw\nendian: little\n";
+  const std::string payload = AsBytes(std::vector<uint16_t>{1000, 65535});
+  WriteFile(dir.file("skip.nrrd"), Nrrd(fields + "byte skip: 5\n", "JUNK!" + payload));
+  auto v = ReadNrrd(dir.file("skip.nrrd"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->value(0) == 1000);
+  CHECK(v->value(1) == 65535);
+
+  // -1: the data are the last bytes of the file, whatever precedes them.
+  WriteFile(dir.file("tail.raw"), "some header of unknown length" + payload);
+  WriteFile(dir.file("tail.nhdr"), Nrrd(fields + "byte skip: -1\ndata file: tail.raw\n", ""));
+  auto t = ReadNrrd(dir.file("tail.nhdr"));
+  INFO(t.status().message());
+  REQUIRE(t.ok());
+  CHECK(t->value(0) == 1000);
+  CHECK(t->value(1) == 65535);
+}
+
+TEST_CASE("ReadNrrd honours 'line skip' in a detached data file", "[io]") {
+  TempDir dir;
+  const std::string payload = Bytes({9, 8, 7, 6});
+  WriteFile(dir.file("lines.dat"), "P5\n# comment line\n" + payload);
+  WriteFile(dir.file("lines.nhdr"),
+            Nrrd("type: uchar\ndimension: 2\nsizes: 2 2\nencoding: raw\nline skip: 2\n"
+                 "data file: ./lines.dat\n",
+                 ""));
+  auto v = ReadNrrd(dir.file("lines.nhdr"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->dims == Dims{2, 2, 1});
+  CHECK(v->type == ScalarType::kU8);
+  CHECK(v->value(0) == 9);
+  CHECK(v->value(3) == 6);
+}
+
+TEST_CASE("ReadNrrd reads ascii encoding", "[io]") {
+  TempDir dir;
+  WriteFile(dir.file("a.nrrd"),
+            Nrrd("type: float\ndimension: 3\nsizes: 2 2 1\nencoding: ascii\n", "1.5 -2\n3\t4e2\n"));
+  auto v = ReadNrrd(dir.file("a.nrrd"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kF32);
+  CHECK(v->value(0) == 1.5);
+  CHECK(v->value(1) == -2);
+  CHECK(v->value(2) == 3);
+  CHECK(v->value(3) == 400);
+
+  WriteFile(dir.file("s.nrrd"),
+            Nrrd("type: short\ndimension: 3\nsizes: 3 1 1\nencoding: text\n", "-1024, 0, 3071\n"));
+  auto s = ReadNrrd(dir.file("s.nrrd"));
+  INFO(s.status().message());
+  REQUIRE(s.ok());
+  CHECK(s->type == ScalarType::kI16);
+  CHECK(s->value(0) == -1024);
+  CHECK(s->value(2) == 3071);
+
+  WriteFile(dir.file("short.nrrd"),
+            Nrrd("type: short\ndimension: 3\nsizes: 3 1 1\nencoding: ascii\n", "1 2\n"));
+  CHECK_FAILS_WITH(ReadNrrd(dir.file("short.nrrd")), Code::kCorrupt, "truncated", "2 of 3",
+                   dir.file("short.nrrd"));
+}
+
+TEST_CASE("ReadNrrd widens int8 to i16", "[io]") {
+  TempDir dir;
+  WriteFile(dir.file("i8.nrrd"),
+            Nrrd("type: signed char\ndimension: 3\nsizes: 3 1 1\nencoding: raw\n",
+                 Bytes({0xff, 0x80, 0x7f})));
+  auto v = ReadNrrd(dir.file("i8.nrrd"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kI16);
+  CHECK(v->value(0) == -1);
+  CHECK(v->value(1) == -128);
+  CHECK(v->value(2) == 127);
+}
+
+TEST_CASE("ReadNrrd converts uint32 and double to f32", "[io]") {
+  TempDir dir;
+  WriteFile(dir.file("u32.nrrd"),
+            Nrrd("type: uint32\ndimension: 3\nsizes: 3 1 1\nencoding: raw\nendian: big\n",
+                 AsBytes(std::vector<uint32_t>{0, 4000000000u, 7}, /*big_endian=*/true)));
+  auto u = ReadNrrd(dir.file("u32.nrrd"));
+  INFO(u.status().message());
+  REQUIRE(u.ok());
+  CHECK(u->type == ScalarType::kF32);
+  CHECK(u->value(0) == 0);
+  CHECK(u->value(1) == Approx(4e9));
+  CHECK(u->value(2) == 7);
+
+  WriteFile(dir.file("f64.nrrd"),
+            Nrrd("type: double\ndimension: 3\nsizes: 1 1 3\nencoding: gzip\nendian: little\n",
+                 Gzip(AsBytes(std::vector<double>{-1.5, 1e10, 0.25}))));
+  auto d = ReadNrrd(dir.file("f64.nrrd"));
+  INFO(d.status().message());
+  REQUIRE(d.ok());
+  CHECK(d->type == ScalarType::kF32);
+  CHECK(d->dims == Dims{1, 1, 3});
+  CHECK(d->value(0) == -1.5);
+  CHECK(d->value(1) == Approx(1e10));
+  CHECK(d->value(2) == 0.25);
+}
+
+TEST_CASE("ReadNrrd rejects headers that are not NRRD or lack a required field", "[io]") {
+  TempDir dir;
+  const std::string path = dir.file("bad.nrrd");
+  const std::string data = std::string(8, '\0');
+  SECTION("not NRRD magic") {
+    WriteFile(path, "P5\n2 2\n255\n" + data);
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "not a NRRD file", "NRRD000", path);
+  }
+  SECTION("missing type") {
+    WriteFile(path, Nrrd("dimension: 3\nsizes: 2 2 2\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "no 'type:' field", path);
+  }
+  SECTION("missing sizes") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 3\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "no 'sizes:' field", path);
+  }
+  SECTION("missing encoding") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "no 'encoding:' field", path);
+  }
+  SECTION("missing endian for a 2-byte type") {
+    WriteFile(path, Nrrd("type: int16\ndimension: 3\nsizes: 2 2 1\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "no 'endian:' field", "int16", path);
+  }
+  SECTION("a header line without ': '") {
+    WriteFile(path, Nrrd("type uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, path + ":2:", "'type uint8'", "field: value");
+  }
+  SECTION("a size that is not a positive number") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 0 2\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "sizes", "'0'", "positive", path);
+  }
+}
+
+TEST_CASE("ReadNrrd rejects unsupported types, encodings and dimensions", "[io]") {
+  TempDir dir;
+  const std::string path = dir.file("u.nrrd");
+  const std::string data = std::string(8, '\0');
+  SECTION("type block") {
+    WriteFile(path, Nrrd("type: block\nblock size: 4\ndimension: 3\nsizes: 2 1 1\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "type 'block'", "not supported", path);
+  }
+  SECTION("bzip2 encoding") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: bzip2\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "encoding 'bzip2'", "gzip", path);
+  }
+  SECTION("dimension 4") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 4\nsizes: 2 2 1 2\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "dimension '4'", "3D", path);
+  }
+  SECTION("sizes count differs from dimension") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 4 2\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "'sizes' has 2 numbers", "dimension is 3", path);
+  }
+  SECTION("data file: LIST") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\ndata file: LIST\n",
+                         "a.raw\nb.raw\n"));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "LIST", "one file", path);
+  }
+  SECTION("data file with a %d pattern") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n"
+                         "data file: slice%03d.raw 1 2 1\n", ""));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "several files", path);
+  }
+}
+
+TEST_CASE("ReadNrrd reports a missing detached data file as not found, naming it", "[io]") {
+  TempDir dir;
+  const std::string path = dir.file("head.nhdr");
+  WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n"
+                       "data file: head_data.raw\n", ""));
+  CHECK_FAILS_WITH(ReadNrrd(path), Code::kNotFound, path, "'head_data.raw'", "does not exist");
+
+  // A .nhdr without a 'data file:' cannot be read either.
+  WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n", ""));
+  CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "data file:", path);
+}
+
+// Bug: the message quoted the joined path "<header dir>/<data file>", and Quote cuts text at 60
+// characters, so under a long directory the name of the missing file was cut off.
+TEST_CASE("ReadNrrd and ReadMetaImage name a missing data file under a long directory (Quote cut it off)",
+          "[io]") {
+  TempDir tmp;
+  const std::string dir = tmp.file("patient_0042_series_0003_axial_bone_kernel_thin_slices_for_surgery");
+  std::filesystem::create_directory(dir);
+  WriteFile(dir + "/head.nhdr", Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n"
+                                     "data file: head_data.raw\n", ""));
+  CHECK_FAILS_WITH(ReadNrrd(dir + "/head.nhdr"), Code::kNotFound, dir + "/head.nhdr", "'head_data.raw'");
+  WriteFile(dir + "/head.mhd", MetaHeader("MET_UCHAR", "", "head_data.raw"));
+  CHECK_FAILS_WITH(ReadMetaImage(dir + "/head.mhd"), Code::kNotFound, dir + "/head.mhd", "'head_data.raw'");
+}
+
+TEST_CASE("ReadNrrd rejects raw data that is truncated or too long", "[io]") {
+  TempDir dir;
+  const std::string fields = "type: uint16\ndimension: 3\nsizes: 2 2 2\nencoding: raw\nendian: little\n";
+  SECTION("attached, truncated") {
+    const std::string path = dir.file("t.nrrd");
+    WriteFile(path, Nrrd(fields, std::string(15, '\1')));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "truncated", "15 bytes", "16", path);
+  }
+  SECTION("attached, too long") {
+    const std::string path = dir.file("l.nrrd");
+    WriteFile(path, Nrrd(fields, std::string(17, '\1')));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "17 bytes", "more than", "16", path);
+  }
+  SECTION("detached, truncated: the message names the data file") {
+    WriteFile(dir.file("d.raw"), std::string(10, '\1'));
+    WriteFile(dir.file("d.nhdr"), Nrrd(fields + "data file: d.raw\n", ""));
+    CHECK_FAILS_WITH(ReadNrrd(dir.file("d.nhdr")), Code::kCorrupt, dir.file("d.raw"), "truncated",
+                     "10 bytes");
+  }
+  SECTION("byte skip longer than the data") {
+    const std::string path = dir.file("bs.nrrd");
+    WriteFile(path, Nrrd(fields + "byte skip: 100\n", std::string(16, '\1')));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "byte skip", path);
+  }
+}
+
+TEST_CASE("ReadNrrd inflates gzip data that compress far beyond the first output guess", "[io]") {
+  TempDir dir;
+  std::string raw(256 * 256 * 64, '\0');  // 4 MiB that deflate to a few KB
+  raw[1000] = 3;
+  raw.back() = 7;
+  const std::string path = dir.file("zeros.nrrd");
+  WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 256 256 64\nencoding: gzip\n", Gzip(raw)));
+  REQUIRE(test::ReadFileBytes(path).size() < 64 * 1024);
+  auto v = ReadNrrd(path);
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->value(1000) == 3);
+  CHECK(v->value(255, 255, 63) == 7);
+  CHECK(ComputeStats(v.value(), 4).zero_fraction == Approx(1 - 2.0 / raw.size()));
+}
+
+TEST_CASE("ReadNrrd rejects a truncated gzip payload", "[io]") {
+  TempDir dir;
+  const std::string raw = AsBytes(std::vector<uint16_t>(1000, 0)) + AsBytes(Pattern(ScalarType::kU8, {1000, 1, 1}, {1, 1, 1}).data);
+  const std::string gz = Gzip(raw);
+  const std::string path = dir.file("t.nrrd");
+  WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 3000 1 1\nencoding: gzip\n",
+                       gz.substr(0, gz.size() / 2)));
+  CHECK_FAILS_WITH(ReadNrrd(path), Code::kCorrupt, "truncated", "3000", path);
+}
+
+TEST_CASE("ReadNrrd rejects a damaged gzip payload", "[io]") {
+  TempDir dir;
+  const std::string raw = AsBytes(Pattern(ScalarType::kU16, {500, 1, 1}, {1, 1, 1}).data);
+  std::string gz = Gzip(raw);
+  const std::string fields = "type: uint16\ndimension: 3\nsizes: 500 1 1\nencoding: gzip\nendian: little\n";
+  SECTION("wrong CRC in the gzip trailer") {
+    gz[gz.size() - 8] = static_cast<char>(gz[gz.size() - 8] ^ 0x5a);
+    WriteFile(dir.file("crc.nrrd"), Nrrd(fields, gz));
+    CHECK_FAILS_WITH(ReadNrrd(dir.file("crc.nrrd")), Code::kCorrupt, "damaged", "zlib",
+                     dir.file("crc.nrrd"));
+  }
+  SECTION("bad compression method in the gzip header") {
+    gz[2] = 7;
+    WriteFile(dir.file("cm.nrrd"), Nrrd(fields, gz));
+    CHECK_FAILS_WITH(ReadNrrd(dir.file("cm.nrrd")), Code::kCorrupt, "damaged", dir.file("cm.nrrd"));
+  }
+  SECTION("more data than the sizes give") {
+    WriteFile(dir.file("big.nrrd"),
+              Nrrd("type: uint16\ndimension: 3\nsizes: 400 1 1\nencoding: gzip\nendian: little\n", gz));
+    CHECK_FAILS_WITH(ReadNrrd(dir.file("big.nrrd")), Code::kCorrupt, "more than", "800",
+                     dir.file("big.nrrd"));
+  }
+}
+
+TEST_CASE("ReadNrrd rejects sizes beyond 64 GiB at once, without allocating", "[io]") {
+  TempDir dir;
+  const std::string path = dir.file("huge.nrrd");
+  for (const char* sizes : {"100000 100000 100000", "4294967296 4294967296 4294967296",
+                            "99999999999999999999 2 2"}) {
+    INFO(sizes);
+    WriteFile(path, Nrrd(std::string("type: uint8\ndimension: 3\nsizes: ") + sizes + "\nencoding: raw\n", "x"));
+    const auto start = std::chrono::steady_clock::now();
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kTooLarge, "64 GiB", path);
+    CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(1));
+  }
+  // Just over the limit because of the type's size (2^36 voxels of 2 bytes).
+  WriteFile(path, Nrrd("type: int16\ndimension: 3\nsizes: 4096 4096 4096\nencoding: raw\nendian: little\n", "x"));
+  CHECK_FAILS_WITH(ReadNrrd(path), Code::kTooLarge, "64 GiB", path);
+}
+
+// Bug: the readers allocated (and zeroed) the whole volume the header describes before looking
+// at the data, so a 200-byte file claiming 4000^3 voxels died of std::bad_alloc (or zeroed 64 GB).
+TEST_CASE("ReadNrrd rejects a tiny payload for huge sizes without allocating the volume (bad_alloc bug)",
+          "[io]") {
+  TempDir dir;
+  const std::string fields = "type: uint8\ndimension: 3\nsizes: 4000 4000 4000\n";
+  const auto start = std::chrono::steady_clock::now();
+  WriteFile(dir.file("raw.nrrd"), Nrrd(fields + "encoding: raw\n", "tiny"));
+  CHECK_FAILS_WITH(ReadNrrd(dir.file("raw.nrrd")), Code::kCorrupt, "truncated", "64000000000");
+  WriteFile(dir.file("gz.nrrd"), Nrrd(fields + "encoding: gzip\n", Gzip(std::string(1000, 'a'))));
+  CHECK_FAILS_WITH(ReadNrrd(dir.file("gz.nrrd")), Code::kCorrupt, "truncated", "64000000000");
+  WriteFile(dir.file("txt.nrrd"), Nrrd(fields + "encoding: ascii\n", "1 2 3\n"));
+  CHECK_FAILS_WITH(ReadNrrd(dir.file("txt.nrrd")), Code::kCorrupt, "truncated", "3 of 64000000000");
+  CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(2));
+}
+
+// ---- MetaImage -----------------------------------------------------------------------------------
+
+TEST_CASE("ReadMetaImage reads .mha with LOCAL data and .mhd with a separate .raw", "[io]") {
+  TempDir dir;
+  std::vector<uint16_t> values(12);
+  for (int i = 0; i < 12; ++i) values[i] = static_cast<uint16_t>(1000 * i + 7);
+  SECTION(".mha, LOCAL") {
+    WriteFile(dir.file("a.mha"),
+              MetaHeader("MET_USHORT", "ElementSpacing = 0.5 0.75 2.5\nBinaryData = True\n", "LOCAL") +
+                  AsBytes(values));
+    auto v = ReadMetaImage(dir.file("a.mha"));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kU16);
+    CHECK(v->dims == Dims{3, 2, 2});
+    CHECK(v->spacing == Vec3d{0.5, 0.75, 2.5});
+    CHECK(v->value(0) == 7);
+    CHECK(v->value(2, 1, 1) == 11007);
+  }
+  SECTION(".mhd + .raw, CRLF lines") {
+    WriteFile(dir.file("b.raw"), AsBytes(values));
+    WriteFile(dir.file("b.mhd"),
+              "ObjectType = Image\r\nNDims = 3\r\nDimSize = 3 2 2\r\nElementSpacing = 1 1 3\r\n"
+              "ElementType = MET_USHORT\r\nElementDataFile = b.raw\r\n");
+    auto v = ReadMetaImage(dir.file("b.mhd"));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->dims == Dims{3, 2, 2});
+    CHECK(v->spacing == Vec3d{1, 1, 3});
+    CHECK(v->value(11) == 11007);
+  }
+}
+
+TEST_CASE("ReadMetaImage decodes MET_SHORT big-endian (BinaryDataByteOrderMSB = True)", "[io]") {
+  TempDir dir;
+  std::string data = Bytes({0x01, 0x02, 0xfc, 0x00});  // 258, -1024
+  data += std::string(20, '\0');
+  WriteFile(dir.file("be.mha"), MetaHeader("MET_SHORT", "BinaryDataByteOrderMSB = True\n", "LOCAL") + data);
+  auto v = ReadMetaImage(dir.file("be.mha"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kI16);
+  CHECK(v->value(0) == 258);
+  CHECK(v->value(1) == -1024);
+  // The same bytes little-endian give other numbers.
+  WriteFile(dir.file("le.mha"), MetaHeader("MET_SHORT", "BinaryDataByteOrderMSB = False\n", "LOCAL") + data);
+  auto le = ReadMetaImage(dir.file("le.mha"));
+  REQUIRE(le.ok());
+  CHECK(le->value(0) == 0x0201);
+  CHECK(le->value(1) == 0x00fc);
+}
+
+TEST_CASE("ReadMetaImage inflates CompressedData = True (zlib stream)", "[io]") {
+  TempDir dir;
+  std::vector<float> values(12);
+  for (int i = 0; i < 12; ++i) values[i] = -3.25f + static_cast<float>(i);
+  const std::string z = Zlib(AsBytes(values));
+  WriteFile(dir.file("c.mha"),
+            MetaHeader("MET_FLOAT",
+                       "ElementSpacing = 0.9 0.9 1.5\nCompressedData = True\nCompressedDataSize = " +
+                           std::to_string(z.size()) + "\n",
+                       "LOCAL") +
+                z);
+  auto v = ReadMetaImage(dir.file("c.mha"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kF32);
+  CHECK(v->spacing == Vec3d{0.9, 0.9, 1.5});
+  for (int i = 0; i < 12; ++i) CHECK(v->value(static_cast<uint64_t>(i)) == values[i]);
+
+  // Cut short, the same stream is an error that names the file.
+  WriteFile(dir.file("cut.mha"),
+            MetaHeader("MET_FLOAT", "CompressedData = True\n", "LOCAL") + z.substr(0, z.size() / 2));
+  CHECK_FAILS_WITH(ReadMetaImage(dir.file("cut.mha")), Code::kCorrupt, dir.file("cut.mha"));
+}
+
+TEST_CASE("ReadMetaImage errors name the file and what is wrong", "[io]") {
+  TempDir dir;
+  const std::string data(24, '\0');
+  SECTION("missing ElementDataFile line") {
+    const std::string path = dir.file("nodf.mhd");
+    WriteFile(path, "ObjectType = Image\nNDims = 3\nDimSize = 3 2 2\nElementType = MET_SHORT\n");
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kCorrupt, "ElementDataFile", path);
+  }
+  SECTION("bad ElementType") {
+    const std::string path = dir.file("type.mha");
+    WriteFile(path, MetaHeader("MET_COMPLEX", "", "LOCAL") + data);
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kUnsupported, "ElementType 'MET_COMPLEX'", path);
+  }
+  SECTION("NDims 4") {
+    const std::string path = dir.file("4d.mha");
+    WriteFile(path, "NDims = 4\nDimSize = 3 2 2 2\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n" + data);
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kUnsupported, "NDims '4'", path);
+  }
+  SECTION("truncated data") {
+    const std::string path = dir.file("short.mha");
+    WriteFile(path, MetaHeader("MET_SHORT", "", "LOCAL") + data.substr(0, 23));
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kCorrupt, "truncated", "23 bytes", "24", path);
+  }
+  SECTION("too much data") {
+    const std::string path = dir.file("long.mha");
+    WriteFile(path, MetaHeader("MET_SHORT", "", "LOCAL") + data + "x");
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kCorrupt, "too long", "25 bytes", path);
+  }
+  SECTION("missing data file") {
+    const std::string path = dir.file("gone.mhd");
+    WriteFile(path, MetaHeader("MET_SHORT", "", "gone.raw"));
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kNotFound, path, "'gone.raw'", "does not exist");
+  }
+  SECTION("a header line without '='") {
+    const std::string path = dir.file("eq.mhd");
+    WriteFile(path, "NDims 3\nElementDataFile = x.raw\n");
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kCorrupt, path + ":1:", "'NDims 3'");
+  }
+}
+
+// Same bug as in ReadNrrd: the volume was allocated before the data size was checked.
+TEST_CASE("ReadMetaImage rejects a tiny payload for huge DimSize without allocating (bad_alloc bug)",
+          "[io]") {
+  TempDir dir;
+  const std::string header = "NDims = 3\nDimSize = 4000 4000 4000\nElementType = MET_UCHAR\n";
+  const auto start = std::chrono::steady_clock::now();
+  WriteFile(dir.file("raw.mha"), header + "ElementDataFile = LOCAL\ntiny");
+  CHECK_FAILS_WITH(ReadMetaImage(dir.file("raw.mha")), Code::kCorrupt, "truncated", "64000000000");
+  WriteFile(dir.file("z.mha"), header + "CompressedData = True\nElementDataFile = LOCAL\n" +
+                                   Zlib(std::string(1000, 'a')));
+  CHECK_FAILS_WITH(ReadMetaImage(dir.file("z.mha")), Code::kCorrupt, "truncated", "64000000000");
+  CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(2));
+}
+
+// ---- NIfTI ---------------------------------------------------------------------------------------
+
+template <typename T>
+void SwapInPlace(T* v) {
+  char b[sizeof(T)];
+  std::memcpy(b, v, sizeof(T));
+  std::reverse(b, b + sizeof(T));
+  std::memcpy(v, b, sizeof(T));
+}
+
+nifti_1_header Nifti1(const std::array<short, 4>& dim, short datatype, short bitpix,
+                      const Vec3d& spacing) {
+  nifti_1_header h;
+  std::memset(&h, 0, sizeof h);
+  h.sizeof_hdr = 348;
+  for (int i = 0; i < 4; ++i) h.dim[i] = dim[i];
+  for (int i = 4; i < 8; ++i) h.dim[i] = 1;
+  h.datatype = datatype;
+  h.bitpix = bitpix;
+  h.pixdim[0] = 1;
+  for (int i = 0; i < 3; ++i) h.pixdim[i + 1] = static_cast<float>(spacing[i]);
+  h.vox_offset = 352;
+  h.scl_slope = 1;
+  h.scl_inter = 0;
+  std::memcpy(h.magic, "n+1\0", 4);
+  return h;
+}
+
+// Header, the 4 zero bytes of the (empty) extension flag, then the data.
+std::string NiiFile(const nifti_1_header& h, const std::string& data) {
+  std::string out(reinterpret_cast<const char*>(&h), sizeof h);
+  out += std::string(4, '\0');
+  return out + data;
+}
+
+nifti_2_header Nifti2(const std::array<int64_t, 4>& dim, short datatype, short bitpix,
+                      const Vec3d& spacing) {
+  nifti_2_header h;
+  std::memset(&h, 0, sizeof h);
+  h.sizeof_hdr = 540;
+  std::memcpy(h.magic, "n+2\0\r\n\032\n", 8);
+  for (int i = 0; i < 4; ++i) h.dim[i] = dim[i];
+  for (int i = 4; i < 8; ++i) h.dim[i] = 1;
+  h.datatype = datatype;
+  h.bitpix = bitpix;
+  h.pixdim[0] = 1;
+  for (int i = 0; i < 3; ++i) h.pixdim[i + 1] = spacing[i];
+  h.vox_offset = 544;
+  h.scl_slope = 1;
+  h.scl_inter = 0;
+  return h;
+}
+
+std::string Nii2File(const nifti_2_header& h, const std::string& data) {
+  static_assert(sizeof(nifti_2_header) == 540);
+  std::string out(reinterpret_cast<const char*>(&h), sizeof h);
+  out += std::string(4, '\0');
+  return out + data;
+}
+
+void WriteGz(const std::string& path, const std::string& bytes) {
+  gzFile gz = gzopen(path.c_str(), "wb");
+  REQUIRE(gz != nullptr);
+  REQUIRE(gzwrite(gz, bytes.data(), static_cast<unsigned>(bytes.size())) == static_cast<int>(bytes.size()));
+  REQUIRE(gzclose(gz) == Z_OK);
+}
+
+TEST_CASE("ReadNifti reads NIfTI-1 int16, uint8 and float with spacing from pixdim", "[io]") {
+  TempDir dir;
+  SECTION("int16 stays i16") {
+    std::vector<int16_t> values = {-1024, -1, 0, 1, 3071, 32767};
+    WriteFile(dir.file("i16.nii"),
+              NiiFile(Nifti1({3, 3, 2, 1}, DT_INT16, 16, {0.8, 0.9, 2.5}), AsBytes(values)));
+    auto v = ReadNifti(dir.file("i16.nii"));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kI16);
+    CHECK(v->dims == Dims{3, 2, 1});
+    CHECK(v->spacing[0] == Approx(0.8));
+    CHECK(v->spacing[1] == Approx(0.9));
+    CHECK(v->spacing[2] == 1);  // a single slice has no z spacing
+    for (size_t i = 0; i < values.size(); ++i) CHECK(v->value(static_cast<uint64_t>(i)) == values[i]);
+  }
+  SECTION("uint8 stays u8") {
+    std::vector<uint8_t> values = {0, 1, 128, 255, 17, 42, 99, 200};
+    WriteFile(dir.file("u8.nii"), NiiFile(Nifti1({3, 2, 2, 2}, DT_UINT8, 8, {1, 2, 3}), AsBytes(values)));
+    auto v = ReadNifti(dir.file("u8.nii"));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kU8);
+    CHECK(v->dims == Dims{2, 2, 2});
+    CHECK(v->spacing == Vec3d{1, 2, 3});
+    CHECK(v->value(1, 1, 1) == 200);
+    CHECK(v->value(1, 1, 0) == 255);
+  }
+  SECTION("float stays f32") {
+    std::vector<float> values = {-0.5f, 1e-3f, 123456.75f, 0.f};
+    WriteFile(dir.file("f.nii"), NiiFile(Nifti1({3, 1, 2, 2}, DT_FLOAT32, 32, {1, 1, 0.5}), AsBytes(values)));
+    auto v = ReadNifti(dir.file("f.nii"));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kF32);
+    CHECK(v->dims == Dims{1, 2, 2});
+    CHECK(v->spacing[2] == 0.5);
+    for (size_t i = 0; i < values.size(); ++i) CHECK(v->value(static_cast<uint64_t>(i)) == values[i]);
+  }
+}
+
+TEST_CASE("ReadNifti reads NIfTI-2 (vox_offset 544) and gzipped .nii.gz", "[io]") {
+  TempDir dir;
+  std::vector<uint16_t> values(4 * 3 * 2);
+  for (size_t i = 0; i < values.size(); ++i) values[i] = static_cast<uint16_t>(i * 1000);
+  const std::string n2 = Nii2File(Nifti2({3, 4, 3, 2}, DT_UINT16, 16, {0.25, 0.5, 4}), AsBytes(values));
+  WriteFile(dir.file("two.nii"), n2);
+  WriteGz(dir.file("two.nii.gz"), n2);
+  const std::string n1 = NiiFile(Nifti1({3, 4, 3, 2}, DT_UINT16, 16, {0.25, 0.5, 4}), AsBytes(values));
+  WriteGz(dir.file("one.nii.gz"), n1);
+  for (const char* name : {"two.nii", "two.nii.gz", "one.nii.gz"}) {
+    INFO(name);
+    auto v = ReadNifti(dir.file(name));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kU16);
+    CHECK(v->dims == Dims{4, 3, 2});
+    CHECK(v->spacing == Vec3d{0.25, 0.5, 4});
+    CHECK(v->value(3, 2, 1) == 23000);
+    CHECK(v->value(1, 0, 0) == 1000);
+  }
+}
+
+TEST_CASE("ReadNifti applies scl_slope and scl_inter", "[io]") {
+  TempDir dir;
+  SECTION("slope 1, inter -1024 on uint16 gives i16 with negative values") {
+    nifti_1_header h = Nifti1({3, 2, 2, 1}, DT_UINT16, 16, {1, 1, 1});
+    h.scl_slope = 1;
+    h.scl_inter = -1024;
+    WriteFile(dir.file("ct.nii"), NiiFile(h, AsBytes(std::vector<uint16_t>{0, 1024, 2048, 4095})));
+    auto v = ReadNifti(dir.file("ct.nii"));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kI16);
+    CHECK(v->value(0) == -1024);
+    CHECK(v->value(1) == 0);
+    CHECK(v->value(2) == 1024);
+    CHECK(v->value(3) == 3071);
+  }
+  SECTION("a non-integer slope gives f32 scaled values") {
+    nifti_1_header h = Nifti1({3, 2, 2, 1}, DT_INT16, 16, {1, 1, 1});
+    h.scl_slope = 0.5f;
+    h.scl_inter = 10;
+    WriteFile(dir.file("s.nii"), NiiFile(h, AsBytes(std::vector<int16_t>{0, 1, -3, 1000})));
+    auto v = ReadNifti(dir.file("s.nii"));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kF32);
+    CHECK(v->value(0) == 10);
+    CHECK(v->value(1) == 10.5);
+    CHECK(v->value(2) == 8.5);
+    CHECK(v->value(3) == 510);
+  }
+  SECTION("slope 0 means no scaling") {
+    nifti_1_header h = Nifti1({3, 2, 1, 1}, DT_UINT16, 16, {1, 1, 1});
+    h.scl_slope = 0;
+    h.scl_inter = 5;
+    WriteFile(dir.file("z.nii"), NiiFile(h, AsBytes(std::vector<uint16_t>{3, 60000})));
+    auto v = ReadNifti(dir.file("z.nii"));
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kU16);
+    CHECK(v->value(1) == 60000);
+  }
+}
+
+TEST_CASE("ReadNifti reads a byte-swapped (big-endian) header and data", "[io]") {
+  TempDir dir;
+  nifti_1_header h = Nifti1({3, 3, 1, 2}, DT_INT16, 16, {0.5, 0.75, 3});
+  h.scl_slope = 1;
+  SwapInPlace(&h.sizeof_hdr);
+  for (auto& d : h.dim) SwapInPlace(&d);
+  SwapInPlace(&h.datatype);
+  SwapInPlace(&h.bitpix);
+  for (auto& p : h.pixdim) SwapInPlace(&p);
+  SwapInPlace(&h.vox_offset);
+  SwapInPlace(&h.scl_slope);
+  SwapInPlace(&h.scl_inter);
+  const std::vector<int16_t> values = {258, -1024, 0, 1, -2, 3000};
+  WriteFile(dir.file("be.nii"), NiiFile(h, AsBytes(values, /*big_endian=*/true)));
+  auto v = ReadNifti(dir.file("be.nii"));
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kI16);
+  CHECK(v->dims == Dims{3, 1, 2});
+  CHECK(v->spacing[0] == Approx(0.5));
+  CHECK(v->spacing[2] == Approx(3));
+  for (size_t i = 0; i < values.size(); ++i) CHECK(v->value(static_cast<uint64_t>(i)) == values[i]);
+}
+
+TEST_CASE("ReadNifti errors name the file and what is wrong", "[io]") {
+  TempDir dir;
+  const std::string data(2 * 2 * 2 * 2, '\0');
+  const std::string path = dir.file("bad.nii");
+  SECTION("truncated data") {
+    WriteFile(path, NiiFile(Nifti1({3, 2, 2, 2}, DT_INT16, 16, {1, 1, 1}), data.substr(0, 15)));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kCorrupt, "truncated", "367", "368", path);
+  }
+  SECTION("truncated .nii.gz") {
+    const std::string gzpath = dir.file("bad.nii.gz");
+    WriteGz(gzpath, NiiFile(Nifti1({3, 2, 2, 2}, DT_INT16, 16, {1, 1, 1}), data.substr(0, 15)));
+    CHECK_FAILS_WITH(ReadNifti(gzpath), Code::kCorrupt, "truncated", gzpath);
+  }
+  SECTION("bad magic") {
+    nifti_1_header h = Nifti1({3, 2, 2, 2}, DT_INT16, 16, {1, 1, 1});
+    std::memcpy(h.magic, "abc\0", 4);
+    WriteFile(path, NiiFile(h, data));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kCorrupt, "magic", path);
+  }
+  SECTION("bad NIfTI-2 magic") {
+    nifti_2_header h = Nifti2({3, 2, 2, 2}, DT_INT16, 16, {1, 1, 1});
+    std::memcpy(h.magic, "xyz\0\0\0\0\0", 8);
+    WriteFile(path, Nii2File(h, data));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kCorrupt, "n+2", path);
+  }
+  SECTION("header too short") {
+    WriteFile(path, std::string(100, '\0'));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kCorrupt, "too short", "100 bytes", "348", path);
+  }
+  SECTION("not a NIfTI header size") {
+    WriteFile(path, std::string(400, 'x'));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kCorrupt, "not a NIfTI file", path);
+  }
+  SECTION("unsupported datatype DT_COMPLEX64") {
+    WriteFile(path, NiiFile(Nifti1({3, 2, 2, 2}, DT_COMPLEX64, 64, {1, 1, 1}), data + data + data + data));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kUnsupported, "datatype 32", path);
+  }
+  SECTION("4D with nt = 3") {
+    nifti_1_header h = Nifti1({4, 2, 2, 2}, DT_INT16, 16, {1, 1, 1});
+    h.dim[4] = 3;
+    WriteFile(path, NiiFile(h, data + data + data));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kUnsupported, "dim[4] = 3", path);
+  }
+  SECTION("dim[1] = 0") {
+    WriteFile(path, NiiFile(Nifti1({3, 0, 2, 2}, DT_INT16, 16, {1, 1, 1}), data));
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kCorrupt, "dim[1] is 0", path);
+  }
+  SECTION("missing file") {
+    CHECK_FAILS_WITH(ReadNifti(dir.file("none.nii")), Code::kNotFound, dir.file("none.nii"));
+  }
+}
+
+// Same bug as in ReadNrrd: a "probe" volume of the full size was allocated to check the sizes.
+TEST_CASE("ReadNifti rejects a short file with huge dims without allocating (bad_alloc bug)", "[io]") {
+  TempDir dir;
+  nifti_2_header h = Nifti2({3, 4000, 4000, 4000}, DT_UINT8, 8, {1, 1, 1});
+  const auto start = std::chrono::steady_clock::now();
+  WriteFile(dir.file("huge.nii"), Nii2File(h, "tiny"));
+  CHECK_FAILS_WITH(ReadNifti(dir.file("huge.nii")), Code::kCorrupt, "truncated", "64000000544");
+  CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(2));
+  // Beyond 64 GiB it is kTooLarge.
+  h.dim[1] = h.dim[2] = h.dim[3] = 100000;
+  WriteFile(dir.file("huger.nii"), Nii2File(h, "tiny"));
+  CHECK_FAILS_WITH(ReadNifti(dir.file("huger.nii")), Code::kTooLarge, "64 GiB");
+}
+
+// ---- Raw bricks ----------------------------------------------------------------------------------
+
+TEST_CASE("ParseRawLayout parses WxHxD:TYPE[:le|be]", "[io]") {
+  auto a = ParseRawLayout("512x512x113:u16:be");
+  REQUIRE(a.ok());
+  CHECK(a->dims == Dims{512, 512, 113});
+  CHECK(a->type == ScalarType::kU16);
+  CHECK(a->big_endian);
+  auto b = ParseRawLayout("4x5x6:f32");
+  REQUIRE(b.ok());
+  CHECK(b->dims == Dims{4, 5, 6});
+  CHECK(b->type == ScalarType::kF32);
+  CHECK_FALSE(b->big_endian);
+  auto c = ParseRawLayout("1x1x1:int16:le");
+  REQUIRE(c.ok());
+  CHECK(c->type == ScalarType::kI16);
+}
+
+TEST_CASE("ParseRawLayout rejects bad layouts, naming the part that is wrong", "[io]") {
+  CHECK_FAILS_WITH(ParseRawLayout("512x512x113"), Code::kInvalidArgument, "'512x512x113'",
+                   "missing ':TYPE'", "512x512x113:u16:be");
+  CHECK_FAILS_WITH(ParseRawLayout("512x512x113:u12"), Code::kInvalidArgument, "type 'u12'",
+                   "u8, u16, i16, f32");
+  CHECK_FAILS_WITH(ParseRawLayout("512x512x113:u16:middle"), Code::kInvalidArgument,
+                   "byte order 'middle'", "le or be");
+  CHECK_FAILS_WITH(ParseRawLayout("512x512:u16"), Code::kInvalidArgument, "three sizes");
+  CHECK_FAILS_WITH(ParseRawLayout("512x0x113:u16"), Code::kInvalidArgument, "size '0'", "positive");
+  CHECK_FAILS_WITH(ParseRawLayout("512xx113:u16"), Code::kInvalidArgument, "size ''");
+  CHECK_FAILS_WITH(ParseRawLayout("axbxc:u8"), Code::kInvalidArgument, "size 'a'");
+}
+
+// Bug: a fourth size was ignored, so "4x4x4x4:u8" read a 4x4x4 brick without complaint.
+TEST_CASE("ParseRawLayout rejects four sizes (4x4x4x4 was read as 4x4x4)", "[io]") {
+  CHECK_FAILS_WITH(ParseRawLayout("4x4x4x4:u8"), Code::kInvalidArgument, "three sizes");
+  CHECK_FAILS_WITH(ParseRawLayout("4x4x4x:u8"), Code::kInvalidArgument, "'4x4x4x:u8'");
+}
+
+TEST_CASE("ParseSpacing accepts three positive numbers only", "[io]") {
+  auto s = ParseSpacing("0.5,0.5,2");
+  REQUIRE(s.ok());
+  CHECK(s.value() == Vec3d{0.5, 0.5, 2});
+  for (const char* bad : {"1,2", "1,2,3,4", "1,0,2", "1,-1,2", "a,b,c", "1,,2", "", "1,2,inf", "1,2,nan"}) {
+    INFO(bad);
+    CHECK_FAILS_WITH(ParseSpacing(bad), Code::kInvalidArgument, "--spacing", "three positive numbers");
+  }
+}
+
+TEST_CASE("ReadRaw reads little- and big-endian u16 and f32", "[io]") {
+  TempDir dir;
+  const std::vector<uint16_t> u = {1, 258, 65535, 0, 4000, 7, 8, 9};
+  WriteFile(dir.file("le.raw"), AsBytes(u));
+  WriteFile(dir.file("be.raw"), AsBytes(u, /*big_endian=*/true));
+  for (bool big : {false, true}) {
+    INFO((big ? "be" : "le"));
+    auto layout = ParseRawLayout(big ? "2x2x2:u16:be" : "2x2x2:u16:le");
+    REQUIRE(layout.ok());
+    auto v = ReadRaw(dir.file(big ? "be.raw" : "le.raw"), layout.value());
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kU16);
+    CHECK(v->dims == Dims{2, 2, 2});
+    for (size_t i = 0; i < u.size(); ++i) CHECK(v->value(static_cast<uint64_t>(i)) == u[i]);
+  }
+  const std::vector<float> f = {-1.5f, 3.25f, 1e6f, 0.f};
+  WriteFile(dir.file("f_be.raw"), AsBytes(f, /*big_endian=*/true));
+  auto layout = ParseRawLayout("4x1x1:f32:be");
+  REQUIRE(layout.ok());
+  auto v = ReadRaw(dir.file("f_be.raw"), layout.value());
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->type == ScalarType::kF32);
+  for (size_t i = 0; i < f.size(); ++i) CHECK(v->value(static_cast<uint64_t>(i)) == f[i]);
+  layout->big_endian = false;
+  WriteFile(dir.file("f_le.raw"), AsBytes(f));
+  auto w = ReadRaw(dir.file("f_le.raw"), layout.value());
+  REQUIRE(w.ok());
+  CHECK(w->value(2) == 1e6);
+}
+
+TEST_CASE("ReadRaw rejects a file of the wrong size, naming both sizes", "[io]") {
+  TempDir dir;
+  auto layout = ParseRawLayout("4x4x4:u16");
+  REQUIRE(layout.ok());
+  WriteFile(dir.file("short.raw"), std::string(127, '\0'));
+  CHECK_FAILS_WITH(ReadRaw(dir.file("short.raw"), layout.value()), Code::kCorrupt,
+                   dir.file("short.raw"), "127 bytes", "needs 128", "4x4x4:u16");
+  WriteFile(dir.file("long.raw"), std::string(129, '\0'));
+  CHECK_FAILS_WITH(ReadRaw(dir.file("long.raw"), layout.value()), Code::kCorrupt, "129 bytes", "128");
+  CHECK_FAILS_WITH(ReadRaw(dir.file("none.raw"), layout.value()), Code::kNotFound, dir.file("none.raw"));
+}
+
+// ---- ReadVolume ----------------------------------------------------------------------------------
+
+TEST_CASE("ReadVolume chooses the reader by extension", "[io]") {
+  TempDir dir;
+  const Volume want = Pattern(ScalarType::kI16, {3, 2, 2}, {0.5, 1, 2});
+  REQUIRE(WriteNrrd(want, dir.file("a.nrrd"), true).ok());
+  REQUIRE(WriteNrrd(want, dir.file("b.nhdr"), false).ok());
+  // The same voxels in every other format.
+  const std::string raw(want.data.begin(), want.data.end());
+  WriteFile(dir.file("c.mha"), MetaHeader("MET_SHORT", "ElementSpacing = 0.5 1 2\n", "LOCAL") + raw);
+  WriteFile(dir.file("d.raw"), raw);
+  WriteFile(dir.file("d.mhd"), MetaHeader("MET_SHORT", "ElementSpacing = 0.5 1 2\n", "d.raw"));
+  const std::string nii = NiiFile(Nifti1({3, 3, 2, 2}, DT_INT16, 16, {0.5, 1, 2}), raw);
+  WriteFile(dir.file("e.nii"), nii);
+  WriteGz(dir.file("f.nii.gz"), nii);
+  WriteFile(dir.file("G.NRRD"), test::ReadFileBytes(dir.file("a.nrrd")));
+  for (const char* name : {"a.nrrd", "b.nhdr", "c.mha", "d.mhd", "e.nii", "f.nii.gz", "G.NRRD"}) {
+    INFO(name);
+    auto v = ReadVolume(dir.file(name));
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    RequireSameVolume(v.value(), want);
+  }
+}
+
+TEST_CASE("ReadVolume rejects an unknown extension with a hint listing the formats", "[io]") {
+  TempDir dir;
+  WriteFile(dir.file("head.vol"), std::string(64, '\0'));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("head.vol")), Code::kUnsupported, dir.file("head.vol"),
+                   "unknown volume format", ".nii", ".nrrd", ".mhd", "DICOM", "--raw");
+}
+
+TEST_CASE("ReadVolume reports a missing file as not found", "[io]") {
+  TempDir dir;
+  for (const char* name : {"none.vol", "none.nrrd", "none.nhdr", "none.mha", "none.nii", "none.nii.gz"}) {
+    INFO(name);
+    CHECK_FAILS_WITH(ReadVolume(dir.file(name)), Code::kNotFound, dir.file(name));
+  }
+}
+
+TEST_CASE("ReadVolume applies the ReadOptions spacing override and raw layout", "[io]") {
+  TempDir dir;
+  const Volume want = Pattern(ScalarType::kU8, {4, 4, 4}, {1, 1, 1});
+  REQUIRE(WriteNrrd(want, dir.file("a.nrrd")).ok());
+  ReadOptions options;
+  options.has_spacing = true;
+  options.spacing = {0.3, 0.4, 5};
+  auto v = ReadVolume(dir.file("a.nrrd"), options);
+  REQUIRE(v.ok());
+  CHECK(v->spacing == Vec3d{0.3, 0.4, 5});
+
+  WriteFile(dir.file("brick.bin"), std::string(want.data.begin(), want.data.end()));
+  options.raw = true;
+  options.raw_layout = ParseRawLayout("4x4x4:u8").value();
+  auto r = ReadVolume(dir.file("brick.bin"), options);
+  INFO(r.status().message());
+  REQUIRE(r.ok());
+  CHECK(r->spacing == Vec3d{0.3, 0.4, 5});
+  CHECK(r->data == want.data);
+}
+
+// ---- Phantoms and statistics ---------------------------------------------------------------------
+
+TEST_CASE("MakePhantom is deterministic", "[io]") {
+  for (PhantomKind kind : {PhantomKind::kSheppLogan, PhantomKind::kMarschnerLobb, PhantomKind::kSpheres}) {
+    auto a = MakePhantom(kind, {17, 12, 9}, ScalarType::kF32);
+    auto b = MakePhantom(kind, {17, 12, 9}, ScalarType::kF32);
+    REQUIRE(a.ok());
+    REQUIRE(b.ok());
+    CHECK(a->data == b->data);
+  }
+}
+
+TEST_CASE("MakePhantom shepp-logan u16 has air, brain and skull at the right places", "[io]") {
+  // Odd y and z sizes put a row of voxel centres exactly on the x axis; 257 voxels across make the
+  // skull shell (0.6624..0.69 of the half width) several voxels thick.
+  auto made = MakePhantom(PhantomKind::kSheppLogan, {257, 9, 9}, ScalarType::kU16);
+  REQUIRE(made.ok());
+  const Volume& v = made.value();
+  CHECK(v.type == ScalarType::kU16);
+  CHECK(v.value(0, 0, 0) == 0);
+  CHECK(v.value(256, 8, 8) == 0);
+  CHECK(v.value(128, 4, 4) == Approx(1000).margin(5));  // brain at the centre
+  // x = (2*215+1)/257 - 1 = 0.677: inside the outer ellipsoid (0.69), outside the inner (0.6624).
+  CHECK(v.value(215, 4, 4) == 2500);
+  CHECK(v.value(257 - 1 - 215, 4, 4) == 2500);  // and on the other side
+  CHECK(v.value(250, 4, 4) == 0);               // x = 0.949: outside the head
+  CHECK(ComputeStats(v, 16).max <= 3000);
+
+  auto cube = MakePhantom(PhantomKind::kSheppLogan, {32, 32, 32}, ScalarType::kU16);
+  REQUIRE(cube.ok());
+  CHECK(ComputeStats(cube.value(), 16).zero_fraction > 0.5);
+}
+
+TEST_CASE("MakePhantom shepp-logan u8 scales to 0..255", "[io]") {
+  auto made = MakePhantom(PhantomKind::kSheppLogan, {257, 9, 9}, ScalarType::kU8);
+  REQUIRE(made.ok());
+  const Volume& v = made.value();
+  CHECK(v.type == ScalarType::kU8);
+  CHECK(v.value(128, 4, 4) == 85);   // 1000 * 255 / 3000
+  CHECK(v.value(215, 4, 4) == 213);  // 2500 * 255 / 3000 = 212.5, rounded
+  const ValueStats s = ComputeStats(v, 8);
+  CHECK(s.min == 0);
+  CHECK(s.max <= 255);
+  CHECK(s.max >= 200);
+}
+
+TEST_CASE("MakePhantom marschner-lobb f32 stays within [0,1]", "[io]") {
+  auto made = MakePhantom(PhantomKind::kMarschnerLobb, {24, 24, 24}, ScalarType::kF32);
+  REQUIRE(made.ok());
+  const ValueStats s = ComputeStats(made.value(), 8);
+  CHECK(s.min >= 0);
+  CHECK(s.max <= 1);
+  CHECK(s.max - s.min > 0.8);  // the signal spans most of the range
+  auto u16 = MakePhantom(PhantomKind::kMarschnerLobb, {24, 24, 24}, ScalarType::kU16);
+  REQUIRE(u16.ok());
+  CHECK(ComputeStats(u16.value(), 8).max > 50000);  // scaled to the type's range
+}
+
+TEST_CASE("MakePhantom spheres hold several distinct values on a zero background", "[io]") {
+  auto made = MakePhantom(PhantomKind::kSpheres, {40, 40, 40}, ScalarType::kU16);
+  REQUIRE(made.ok());
+  const Volume& v = made.value();
+  std::set<double> values;
+  for (uint64_t i = 0; i < v.voxel_count(); ++i) values.insert(v.value(i));
+  CHECK(values.count(0) == 1);
+  CHECK(v.value(0, 39, 0) == 0);
+  // Plateaus of the nested and separate spheres (partial-volume edges add more values).
+  for (double plateau : {1000.0, 2000.0, 3000.0}) {
+    INFO(plateau);
+    CHECK(values.count(plateau) == 1);
+  }
+  CHECK(values.size() >= 5);
+}
+
+TEST_CASE("MakePhantom rejects bad sizes", "[io]") {
+  CHECK_FAILS_WITH(MakePhantom(PhantomKind::kSpheres, {0, 4, 4}, ScalarType::kU8), Code::kCorrupt,
+                   "phantom --size");
+  CHECK_FAILS_WITH(MakePhantom(PhantomKind::kSpheres, {1 << 20, 1 << 20, 1 << 20}, ScalarType::kU8),
+                   Code::kTooLarge, "64 GiB");
+}
+
+TEST_CASE("ComputeStats gives min, max, mean, zero fraction and histogram", "[io]") {
+  auto made = MakeVolume(ScalarType::kI16, {4, 1, 1}, {1, 1, 1}, "test");
+  REQUIRE(made.ok());
+  Volume& v = made.value();
+  const int16_t values[] = {-10, 0, 10, 30};
+  std::memcpy(v.data.data(), values, sizeof values);
+  ValueStats s = ComputeStats(v, 4);
+  CHECK(s.min == -10);
+  CHECK(s.max == 30);
+  CHECK(s.mean == 7.5);
+  CHECK(s.zero_fraction == 0.25);
+  CHECK(s.histogram == std::vector<uint64_t>{1, 1, 1, 1});  // the maximum falls in the last bin
+
+  ValueStats two = ComputeStats(v, 2);  // bins [-10,10) and [10,30]
+  CHECK(two.histogram == std::vector<uint64_t>{2, 2});
+
+  auto flat = MakeVolume(ScalarType::kU8, {3, 2, 1}, {1, 1, 1}, "test");
+  REQUIRE(flat.ok());
+  std::fill(flat->data.begin(), flat->data.end(), uint8_t{5});
+  ValueStats f = ComputeStats(flat.value(), 3);
+  CHECK(f.min == 5);
+  CHECK(f.max == 5);
+  CHECK(f.mean == 5);
+  CHECK(f.zero_fraction == 0);
+  CHECK(f.histogram == std::vector<uint64_t>{6, 0, 0});
+}
+
+// ---- Real scans ----------------------------------------------------------------------------------
+
+TEST_CASE("ReadVolume loads the real CThead scan (big-endian int16) right", "[io][data]") {
+  const std::string data = test::SharedDataDir();
+  if (data.empty()) {
+    WARN("../shared/data not found: skipping real-scan checks");
+    return;
+  }
+  auto v = ReadVolume(data + "/CThead.nhdr");
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->dims == Dims{256, 256, 113});
+  CHECK(v->type == ScalarType::kI16);
+  CHECK(v->spacing == Vec3d{1, 1, 2});
+  double lo, hi;
+  ComputeRange(v.value(), &lo, &hi);
+  CHECK(lo == 0);     // read little-endian, the data would be noise from -32768 up
+  CHECK(hi == 3272);
+}
+
+TEST_CASE("ReadVolume loads the real InVesalius cranium scan right", "[io][data]") {
+  const std::string data = test::SharedDataDir();
+  if (data.empty()) {
+    WARN("../shared/data not found: skipping real-scan checks");
+    return;
+  }
+  auto v = ReadVolume(data + "/InVesalius_Cranium.nhdr");
+  INFO(v.status().message());
+  REQUIRE(v.ok());
+  CHECK(v->dims == Dims{256, 256, 108});
+  CHECK(v->type == ScalarType::kI16);
+  CHECK(v->spacing[0] == Approx(0.9570312));
+  CHECK(v->spacing[1] == Approx(0.9570312));
+  CHECK(v->spacing[2] == 1.5);
+  double lo, hi;
+  ComputeRange(v.value(), &lo, &hi);
+  CHECK(lo == -1024);
+  CHECK(hi == 2986);
+}
+
+}  // namespace
+}  // namespace shastra
