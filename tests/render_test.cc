@@ -482,3 +482,32 @@ TEST_CASE("Renderer reuses the previous frame's classification without changing 
 
 }  // namespace
 }  // namespace shastra
+
+namespace shastra {
+namespace {
+
+TEST_CASE("ViewGeometry footprint holds every pixel whose ray meets the volume", "[render]") {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> angle(-180, 180), zoom(0.3, 4);
+  int tight = 0;
+  for (int trial = 0; trial < 40; ++trial) {
+    Camera cam;
+    cam.azimuth = angle(rng), cam.elevation = angle(rng) / 2, cam.roll = angle(rng), cam.zoom = zoom(rng);
+    cam.projection = trial % 2 ? Projection::kOrthographic : Projection::kPerspective;
+    const ViewGeometry geo({40, 30, 20}, {1, 1.5, 2}, cam, 64, 48);
+    int x0, y0, x1, y1;
+    geo.Footprint(&x0, &y0, &x1, &y1);
+    int missed = 0;
+    for (int y = 0; y < 48; ++y)
+      for (int x = 0; x < 64; ++x) {
+        const Ray r = geo.PixelRay(x, y);
+        if (r.t1 > r.t0 && (x < x0 || x >= x1 || y < y0 || y >= y1)) ++missed;
+      }
+    CHECK(missed == 0);
+    tight += (x1 - x0) * (y1 - y0) < 64 * 48;
+  }
+  CHECK(tight > 10);  // the bound actually excludes pixels in most views
+}
+
+}  // namespace
+}  // namespace shastra

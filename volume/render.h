@@ -137,6 +137,9 @@ class ViewGeometry {
  public:
   ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera& camera, int width, int height);
   Ray PixelRay(int px, int py) const;
+  // Pixels outside [x0, x1) x [y0, y1) surely miss the volume box (the projected box corners,
+  // grown by two pixels); the whole image when the eye is too close to tell.
+  void Footprint(int* x0, int* y0, int* x1, int* y1) const;
   // World position (mm, volume centre at 0) of the point at distance t along pixel's ray.
   Vec3 WorldPoint(int px, int py, double t) const;
   Vec3 ViewDirection(int px, int py) const;  // unit, world space

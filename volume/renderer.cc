@@ -114,8 +114,11 @@ struct Renderer::Impl {
   double dt = 0.5;                // sample distance in mm
   float term = 0.02f;
   Vec3 inv_spacing2{};            // 1 / (2 * spacing): central-difference scale
+  int foot_x0 = 0, foot_y0 = 0, foot_x1 = 0, foot_y1 = 0;  // see ViewGeometry::Footprint
   Impl(const Brick& b, const RenderSettings& st)
-      : s(st), brick(b), geo(b.full_dims, b.spacing, st.camera, st.width, st.height) {}
+      : s(st), brick(b), geo(b.full_dims, b.spacing, st.camera, st.width, st.height) {
+    geo.Footprint(&foot_x0, &foot_y0, &foot_x1, &foot_y1);
+  }
 
   int Index(float v) const {
     const int i = static_cast<int>((v - cls->lo) * cls->scale + 0.5f);
@@ -344,8 +347,11 @@ struct Renderer::Impl {
   template <typename T, bool kGradient, bool kNearest>
   void CastTile(const Rect& tile, const Rect& rect, CellImage* img, LocalStats* st) const {
     const VoxelAccess<T> vox = Access<T>();
-    for (int y = tile.y; y < tile.y + tile.h; ++y) {
-      for (int x = tile.x; x < tile.x + tile.w; ++x) {
+    // Pixels outside the volume's footprint keep the "nothing hit" the image starts with.
+    const int y_begin = std::max(tile.y, foot_y0), y_end = std::min(tile.y + tile.h, foot_y1);
+    const int x_begin = std::max(tile.x, foot_x0), x_end = std::min(tile.x + tile.w, foot_x1);
+    for (int y = y_begin; y < y_end; ++y) {
+      for (int x = x_begin; x < x_end; ++x) {
         const Ray ray = geo.PixelRay(x, y);
         const Vec3& d = ray.world_dir;
         const float l[3] = {static_cast<float>(-d[0]), static_cast<float>(-d[1]), static_cast<float>(-d[2])};

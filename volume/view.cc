@@ -148,6 +148,29 @@ ViewGeometry::ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera&
   far_ = centre_distance + radius;
 }
 
+void ViewGeometry::Footprint(int* x0, int* y0, int* x1, int* y1) const {
+  *x0 = 0, *y0 = 0, *x1 = width_, *y1 = height_;
+  double lo_x = 1e300, hi_x = -1e300, lo_y = 1e300, hi_y = -1e300;
+  for (int c = 0; c < 8; ++c) {
+    Vec3 v;
+    for (int a = 0; a < 3; ++a) {
+      const double idx = (c >> a) & 1 ? dims_[a] - 0.5 : -0.5;
+      v[a] = (idx - centre_[a]) * spacing_[a] - eye_[a];
+    }
+    double sx = Dot(v, right_), sy = Dot(v, up_);
+    if (projection_ == Projection::kPerspective) {
+      const double z = Dot(v, forward_);
+      if (z < 1e-6) return;  // a corner beside or behind the eye: no safe bound
+      sx /= z, sy /= z;
+    }
+    const double px = (sx + aspect_half_) / pixel_x_ - 0.5, py = (half_height_ - sy) / pixel_y_ - 0.5;
+    lo_x = std::min(lo_x, px), hi_x = std::max(hi_x, px), lo_y = std::min(lo_y, py), hi_y = std::max(hi_y, py);
+  }
+  auto clampi = [](double v, int hi) { return static_cast<int>(std::clamp(v, 0.0, static_cast<double>(hi))); };
+  *x0 = clampi(std::floor(lo_x) - 2, width_), *x1 = clampi(std::ceil(hi_x) + 3, width_);
+  *y0 = clampi(std::floor(lo_y) - 2, height_), *y1 = clampi(std::ceil(hi_y) + 3, height_);
+}
+
 Vec3 ViewGeometry::ViewDirection(int px, int py) const { return PixelRay(px, py).world_dir; }
 
 Vec3 ViewGeometry::WorldPoint(int px, int py, double t) const {
