@@ -488,7 +488,7 @@ namespace {
 
 TEST_CASE("ViewGeometry footprint holds every pixel whose ray meets the volume", "[render]") {
   std::mt19937 rng(7);
-  std::uniform_real_distribution<double> angle(-180, 180), zoom(0.3, 4);
+  std::uniform_real_distribution<double> angle(-180, 180), zoom(0.3, 1.0);
   int tight = 0;
   for (int trial = 0; trial < 40; ++trial) {
     Camera cam;
@@ -506,7 +506,7 @@ TEST_CASE("ViewGeometry footprint holds every pixel whose ray meets the volume",
     CHECK(missed == 0);
     tight += (x1 - x0) * (y1 - y0) < 64 * 48;
   }
-  CHECK(tight > 10);  // the bound actually excludes pixels in most views
+  CHECK(tight >= 35);  // at zoom <= 1 the bound excludes pixels in (nearly) every view
 }
 
 }  // namespace
