@@ -188,6 +188,21 @@ struct Renderer::Impl {
     *b = std::min(1.0f, *b * f + add);
   }
 
+  // Front-to-back compositing of one sample of opacity `a` and colour (r,g,b). Records the
+  // surface depth (the entry of the current run) when the ray first reaches 50% opacity and when
+  // it terminates; returns true when transmittance has fallen below the threshold.
+  bool Accumulate(float a, float r, float g, float b, double run_entry, float v, float* cr, float* cg, float* cb,
+                  float* tr, PixelResult* out) const {
+    const float w = *tr * a;
+    *cr += w * r, *cg += w * g, *cb += w * b;
+    *tr *= 1.0f - a;
+    if ((out->depth == kNoDepth && *tr <= 0.5f) || *tr < term) {
+      out->depth = static_cast<float>(run_entry);
+      out->value = v;
+    }
+    return *tr < term;
+  }
+
   template <typename T, bool kGradient>
   void CastTrilinear(const VoxelAccess<T>& vox, const Ray& ray, const float l[3], PixelResult* out,
                      LocalStats* st) const {
@@ -269,16 +284,7 @@ struct Renderer::Impl {
         const float gz = (vox.Sample(px, py, pz + 1) - vox.Sample(px, py, pz - 1)) * static_cast<float>(inv_spacing2[2]);
         Light(gx, gy, gz, l, &r, &g, &b);
       }
-      const float w = tr * e.a;
-      cr += w * r, cg += w * g, cb += w * b;
-      tr *= 1.0f - e.a;
-      if (out->depth == kNoDepth && tr <= 0.5f) {
-        out->depth = static_cast<float>(run_entry);
-        out->value = v;
-      }
-      if (tr < term) {
-        out->depth = static_cast<float>(run_entry);
-        out->value = v;
+      if (Accumulate(e.a, r, g, b, run_entry, v, &cr, &cg, &cb, &tr, out)) {
         ++st->terminated;
         break;
       }
@@ -326,16 +332,7 @@ struct Renderer::Impl {
         const float gz = (vox.At(x, y, z + 1) - vox.At(x, y, z - 1)) * static_cast<float>(inv_spacing2[2]);
         Light(gx, gy, gz, l, &r, &g, &b);
       }
-      const float w = tr * a;
-      cr += w * r, cg += w * g, cb += w * b;
-      tr *= 1.0f - a;
-      if (out->depth == kNoDepth && tr <= 0.5f) {
-        out->depth = static_cast<float>(run_entry);
-        out->value = v;
-      }
-      if (tr < term) {
-        out->depth = static_cast<float>(run_entry);
-        out->value = v;
+      if (Accumulate(a, r, g, b, run_entry, v, &cr, &cg, &cb, &tr, out)) {
         ++st->terminated;
         return false;
       }
