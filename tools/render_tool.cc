@@ -193,7 +193,18 @@ int RunRender(int argc, char** argv) {
     const auto t0 = std::chrono::steady_clock::now();
     auto renderer = Renderer::Create(brick, settings, grid, previous.get());
     if (!renderer.ok()) return Fail("render", renderer.status());
-    RenderedImage img = renderer.value()->Render(whole, static_cast<int>(threads.value()));
+    // Progress on a terminal only: tiles done / total, at most ~20 updates a second.
+    Renderer::Progress progress;
+    if (isatty(2) && frames.value() == 1) {
+      progress = [last = std::chrono::steady_clock::time_point()](int64_t done, int64_t total) mutable {
+        const auto now = std::chrono::steady_clock::now();
+        if (done < total && now - last < std::chrono::milliseconds(50)) return;
+        last = now;
+        std::fprintf(stderr, "\rrendering: %lld/%lld tiles%s", static_cast<long long>(done),
+                     static_cast<long long>(total), done == total ? "\n" : "");
+      };
+    }
+    RenderedImage img = renderer.value()->Render(whole, static_cast<int>(threads.value()), progress);
     times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     total.Add(img.stats);
     const std::string out = FramePath(args.get("output"), f);

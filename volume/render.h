@@ -21,6 +21,7 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -234,9 +235,11 @@ class Renderer {
   ~Renderer();
 
   // Casts the rays of `rect` (inside the image) with `threads` worker threads (>= 1).
-  CellImage Cast(const Rect& rect, int threads, RenderStats* stats = nullptr) const;
+  // progress(tiles done, tiles total) is called on the calling thread as tiles finish.
+  using Progress = std::function<void(int64_t done, int64_t total)>;
+  CellImage Cast(const Rect& rect, int threads, RenderStats* stats = nullptr, const Progress& progress = nullptr) const;
   // Cast + z-buffer shading (when chosen) + compositing: final pixels of `rect`.
-  RenderedImage Render(const Rect& rect, int threads) const;
+  RenderedImage Render(const Rect& rect, int threads, const Progress& progress = nullptr) const;
 
   const RenderSettings& settings() const;
   const ViewGeometry& geometry() const;

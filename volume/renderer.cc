@@ -419,16 +419,24 @@ void BlockMinMax(const Brick& b, BlockGrid* g, int64_t z_block_begin, int64_t z_
   }
 }
 
-void RunParallel(int threads, int64_t count, const std::function<void(int64_t)>& fn) {
-  std::atomic<int64_t> next{0};
-  auto worker = [&] {
-    for (int64_t i; (i = next.fetch_add(1)) < count;) fn(i);
+// Runs fn(0..count-1) on `threads` threads (the caller is one of them). `progress`, when set, is
+// called by the calling thread only, with the number of items finished so far.
+void RunParallel(int threads, int64_t count, const std::function<void(int64_t)>& fn,
+                 const std::function<void(int64_t, int64_t)>& progress = nullptr) {
+  std::atomic<int64_t> next{0}, done{0};
+  auto worker = [&](bool caller) {
+    for (int64_t i; (i = next.fetch_add(1)) < count;) {
+      fn(i);
+      const int64_t d = done.fetch_add(1) + 1;
+      if (caller && progress) progress(d, count);
+    }
   };
   const int n = static_cast<int>(std::min<int64_t>(std::max(1, threads), count));
   std::vector<std::thread> pool;
-  for (int t = 1; t < n; ++t) pool.emplace_back(worker);
-  worker();
+  for (int t = 1; t < n; ++t) pool.emplace_back(worker, false);
+  worker(true);
   for (auto& t : pool) t.join();
+  if (progress) progress(count, count);
 }
 
 }  // namespace
@@ -581,7 +589,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 
-CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats) const {
+CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats, const Progress& progress) const {
   const auto start = std::chrono::steady_clock::now();
   CellImage img;
   img.rect = rect;
@@ -599,7 +607,7 @@ CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats) cons
     tile.w = std::min(kTile, rect.x + rect.w - tile.x);
     tile.h = std::min(kTile, rect.y + rect.h - tile.y);
     impl_->CastAnyTile(tile, rect, &img, &per_tile[static_cast<size_t>(t)]);
-  });
+  }, progress);
   if (stats) {
     for (const auto& s : per_tile) {
       stats->rays += s.rays, stats->samples += s.samples, stats->skipped += s.skipped,
@@ -706,7 +714,7 @@ std::vector<uint16_t> DepthTo16(const std::vector<float>& depth, const ViewGeome
   return out;
 }
 
-RenderedImage Renderer::Render(const Rect& rect, int threads) const {
+RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& progress) const {
   const RenderSettings& settings = impl_->s;
   RenderedImage out;
   out.width = rect.w;
@@ -718,7 +726,7 @@ RenderedImage Renderer::Render(const Rect& rect, int threads) const {
     grown.y = std::max(0, rect.y - 1);
     grown.w = std::min(settings.width, rect.x + rect.w + 1) - grown.x;
     grown.h = std::min(settings.height, rect.y + rect.h + 1) - grown.y;
-    CellImage cast = Cast(grown, threads, &out.stats);
+    CellImage cast = Cast(grown, threads, &out.stats, progress);
     out.rgba = Composite(ShadeZBuffer(cast, rect, impl_->geo, settings.light), settings.background);
     out.depth.resize(static_cast<size_t>(rect.w) * rect.h);
     for (int y = 0; y < rect.h; ++y) {
@@ -728,7 +736,7 @@ RenderedImage Renderer::Render(const Rect& rect, int threads) const {
       }
     }
   } else {
-    CellImage cast = Cast(rect, threads, &out.stats);
+    CellImage cast = Cast(rect, threads, &out.stats, progress);
     out.rgba = Composite(cast.rgba, settings.background);
     out.depth = std::move(cast.depth);
   }
