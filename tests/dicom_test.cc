@@ -5,11 +5,9 @@
 #include <array>
 #include <cstdint>
 #include <cstring>
-#include <optional>
 #include <string>
 #include <vector>
 
-#include <gdcmAttribute.h>
 #include <gdcmDataElement.h>
 #include <gdcmImage.h>
 #include <gdcmImageChangeTransferSyntax.h>
@@ -44,8 +42,10 @@ struct SliceSpec {
 // The value this suite stores at (x, y) of the slice that belongs at z.
 int32_t Pattern(int x, int y, int z, int cols) { return 100 * z + y * cols + x; }
 
-SliceSpec PatternSlice(int z, double z_mm) {
+SliceSpec PatternSlice(int z, double z_mm, int cols = 4, int rows = 3) {
   SliceSpec s;
+  s.cols = cols;
+  s.rows = rows;
   s.ipp = {-10, 20, z_mm};
   for (int y = 0; y < s.rows; ++y)
     for (int x = 0; x < s.cols; ++x) s.values.push_back(Pattern(x, y, z, s.cols));
@@ -109,12 +109,21 @@ void WriteSlice(const std::string& path, const SliceSpec& s) {
   REQUIRE(writer.Write());
 }
 
-// Rewrites a file without the given top-level elements (what some exporters leave out).
-void RemoveElements(const std::string& path, const std::vector<gdcm::Tag>& tags) {
+struct TextElement {
+  uint16_t group, element;
+  gdcm::VR vr;
+  std::string text;
+};
+
+// Rewrites a file without some top-level elements (what some exporters leave out) and with others
+// added or replaced.
+void EditElements(const std::string& path, const std::vector<gdcm::Tag>& remove,
+                  const std::vector<TextElement>& set = {}) {
   gdcm::Reader reader;
   reader.SetFileName(path.c_str());
   REQUIRE(reader.Read());
-  for (const gdcm::Tag& t : tags) reader.GetFile().GetDataSet().Remove(t);
+  for (const gdcm::Tag& t : remove) reader.GetFile().GetDataSet().Remove(t);
+  for (const TextElement& e : set) InsertText(reader.GetFile().GetDataSet(), e.group, e.element, e.vr, e.text);
   gdcm::Writer writer;
   writer.SetFile(reader.GetFile());
   writer.SetFileName(path.c_str());
@@ -123,11 +132,11 @@ void RemoveElements(const std::string& path, const std::vector<gdcm::Tag>& tags)
 
 bool Contains(const std::string& text, const std::string& part) { return text.find(part) != std::string::npos; }
 
-void CheckPattern(const Volume& v, int depth) {
-  REQUIRE(v.dims == Dims{4, 3, depth});
+void CheckPattern(const Volume& v, int depth, int cols = 4, int rows = 3) {
+  REQUIRE(v.dims == Dims{cols, rows, depth});
   for (int z = 0; z < depth; ++z)
-    for (int y = 0; y < 3; ++y)
-      for (int x = 0; x < 4; ++x) REQUIRE(v.value(x, y, z) == Pattern(x, y, z, 4));
+    for (int y = 0; y < rows; ++y)
+      for (int x = 0; x < cols; ++x) REQUIRE(v.value(x, y, z) == Pattern(x, y, z, cols));
 }
 
 TEST_CASE("DicomSeries orders slices by position", "[dicom]") {
@@ -169,7 +178,7 @@ TEST_CASE("DicomSeries sorts along the normal of a coronal orientation", "[dicom
   CHECK(v->origin[1] == Approx(-30));
 }
 
-TEST_CASE("DicomSeries falls back to InstanceNumber without ImagePositionPatient", "[dicom]") {
+TEST_CASE("DicomSeries orders by InstanceNumber without ImagePositionPatient", "[dicom]") {
   test::TempDir dir;
   const int kNameOf[3] = {2, 0, 1};
   for (int z = 0; z < 3; ++z) {
@@ -177,11 +186,12 @@ TEST_CASE("DicomSeries falls back to InstanceNumber without ImagePositionPatient
     s.instance = 10 + z;
     const std::string path = dir.file("n" + std::to_string(kNameOf[z]));
     WriteSlice(path, s);
-    RemoveElements(path, {gdcm::Tag(0x0020, 0x0032)});
+    EditElements(path, {gdcm::Tag(0x0020, 0x0032)}, {{0x0018, 0x0088, gdcm::VR::DS, "3.5"}});
   }
   auto v = ReadDicomSeries(dir.path());
   REQUIRE(v.ok());
   CheckPattern(v.value(), 3);
+  CHECK(v->spacing[2] == Approx(3.5));  // SpacingBetweenSlices, as there are no positions
   CHECK(v->origin == Vec3d{0, 0, 0});
 }
 
@@ -231,17 +241,48 @@ TEST_CASE("DicomSeries keeps signed pixels as i16", "[dicom]") {
   CHECK(v->value(2, 1, 0) == Pattern(2, 1, 0, 4));
 }
 
-TEST_CASE("DicomSeries decodes compressed transfer syntaxes", "[dicom]") {
-  const auto syntax = GENERATE(gdcm::TransferSyntax::RLELossless, gdcm::TransferSyntax::JPEGLosslessProcess14_1);
+TEST_CASE("DicomSeries decodes the common transfer syntaxes", "[dicom]") {
+  const auto syntax = GENERATE(gdcm::TransferSyntax::ImplicitVRLittleEndian, gdcm::TransferSyntax::ExplicitVRBigEndian,
+                               gdcm::TransferSyntax::RLELossless, gdcm::TransferSyntax::JPEGLosslessProcess14_1,
+                               gdcm::TransferSyntax::JPEGLSLossless, gdcm::TransferSyntax::JPEG2000Lossless);
+  INFO("transfer syntax " << gdcm::TransferSyntax::GetTSString(syntax));
   test::TempDir dir;
   for (int z = 0; z < 3; ++z) {
-    SliceSpec s = PatternSlice(z, 2.0 * z);
+    SliceSpec s = PatternSlice(z, 2.0 * z, 32, 24);  // OpenJPEG needs more than a few pixels
     s.syntax = syntax;
     WriteSlice(dir.file("c" + std::to_string(z) + ".dcm"), s);
   }
   auto v = ReadDicomSeries(dir.path());
   REQUIRE(v.ok());
-  CheckPattern(v.value(), 3);
+  CheckPattern(v.value(), 3, 32, 24);
+}
+
+TEST_CASE("DicomSeries reads files without the DICM preamble", "[dicom]") {
+  // Old exports hold a bare implicit-VR data set: no 128-byte preamble, no meta header.
+  test::TempDir dir;
+  for (int z = 0; z < 2; ++z) {
+    SliceSpec s = PatternSlice(z, 2.0 * z);
+    s.syntax = gdcm::TransferSyntax::ImplicitVRLittleEndian;
+    const std::string path = dir.file("bare" + std::to_string(z));
+    WriteSlice(path, s);
+    const std::string whole = test::ReadFileBytes(path);
+    size_t at = 132;  // skip the group 0002 elements (explicit VR little endian)
+    while (at + 8 <= whole.size() && whole[at] == 2 && whole[at + 1] == 0) {
+      const std::string vr = whole.substr(at + 4, 2);
+      auto u = [&](size_t i) { return static_cast<uint32_t>(static_cast<uint8_t>(whole[i])); };
+      if (vr == "OB" || vr == "UN" || vr == "SQ" || vr == "UT") {
+        at += 12 + (u(at + 8) | u(at + 9) << 8 | u(at + 10) << 16 | u(at + 11) << 24);
+      } else {
+        at += 8 + (u(at + 6) | u(at + 7) << 8);
+      }
+    }
+    REQUIRE(whole.substr(at, 2) == std::string("\x08\x00", 2));
+    test::WriteFile(path, whole.substr(at));
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CheckPattern(v.value(), 2);
+  CHECK(v->spacing[2] == Approx(2));
 }
 
 TEST_CASE("DicomSeries ignores files that are not DICOM", "[dicom]") {
@@ -402,13 +443,86 @@ TEST_CASE("DicomSeries rejects a truncated DICOM file without crashing", "[dicom
   }
 }
 
-TEST_CASE("DicomSeries survives damaged bytes anywhere in a file", "[dicom]") {
+TEST_CASE("DicomSeries reports a file that breaks GDCM's decoder as an error", "[dicom]") {
+  // An RLE header claiming 0xAB02 segments: Debian's GDCM asserts (or worse) on it, which the
+  // helper process must turn into an error naming the file.
+  test::TempDir source;
+  SliceSpec s = PatternSlice(0, 0);
+  s.syntax = gdcm::TransferSyntax::RLELossless;
+  WriteSlice(source.file("rle.dcm"), s);
+  std::string bytes = test::ReadFileBytes(source.file("rle.dcm"));
+  const size_t pixel_tag = bytes.rfind(std::string("\xE0\x7F\x10\x00OB", 6));
+  REQUIRE(pixel_tag != std::string::npos);
+  const size_t rle_header = pixel_tag + 12 + 8 + 8;  // element header, offset table item, fragment item
+  REQUIRE(bytes.size() > rle_header + 64);
+  REQUIRE(bytes[rle_header] == 2);  // two segments for 16-bit pixels
+  bytes[rle_header + 1] = static_cast<char>(0xAB);
+  test::TempDir dir;
+  WriteSlice(dir.file("good.dcm"), PatternSlice(1, 1));
+  test::WriteFile(dir.file("rle.dcm"), bytes);
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kCorrupt);
+  CHECK(Contains(v.status().message(), dir.file("rle.dcm") + ": "));
+  CHECK(Contains(v.status().message(), "remove it from the directory"));
+  // The reader still works afterwards.
+  test::WriteFile(dir.file("rle.dcm"), test::ReadFileBytes(source.file("rle.dcm")));
+  auto w = ReadDicomSeries(dir.path());
+  REQUIRE(w.ok());
+  CHECK(w->value(3, 2, 1) == Pattern(3, 2, 1, 4));
+}
+
+TEST_CASE("DicomSeries reads a multi-frame file as the z stack", "[dicom]") {
+  // Enhanced CT: spacing, origin and rescale live in functional groups, which GDCM interprets.
+  test::TempDir dir;
+  gdcm::ImageWriter writer;
+  gdcm::Image& image = writer.GetImage();
+  image.SetNumberOfDimensions(3);
+  image.SetDimension(0, 4);
+  image.SetDimension(1, 3);
+  image.SetDimension(2, 5);
+  image.SetPixelFormat(gdcm::PixelFormat::UINT16);
+  image.SetPhotometricInterpretation(gdcm::PhotometricInterpretation::MONOCHROME2);
+  image.SetTransferSyntax(gdcm::TransferSyntax::ExplicitVRLittleEndian);
+  std::vector<uint16_t> values;
+  for (int z = 0; z < 5; ++z)
+    for (int y = 0; y < 3; ++y)
+      for (int x = 0; x < 4; ++x) values.push_back(static_cast<uint16_t>(Pattern(x, y, z, 4)));
+  gdcm::DataElement pixels(gdcm::Tag(0x7FE0, 0x0010));
+  pixels.SetByteValue(reinterpret_cast<const char*>(values.data()), static_cast<uint32_t>(values.size() * 2));
+  image.SetDataElement(pixels);
+  const double origin[3] = {-5, 6, 7}, spacing[3] = {0.5, 0.7, 2.5};
+  for (unsigned i = 0; i < 3; ++i) {
+    image.SetOrigin(i, origin[i]);
+    image.SetSpacing(i, spacing[i]);
+  }
+  image.SetIntercept(-1024);
+  image.SetSlope(1);
+  InsertText(writer.GetFile().GetDataSet(), 0x0008, 0x0016, gdcm::VR::UI, "1.2.840.10008.5.1.4.1.1.2.1");
+  InsertText(writer.GetFile().GetDataSet(), 0x0028, 0x0004, gdcm::VR::CS, "MONOCHROME2");
+  writer.SetFileName(dir.file("enhanced.dcm").c_str());
+  REQUIRE(writer.Write());
+
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  REQUIRE(v->dims == Dims{4, 3, 5});
+  CHECK(v->type == ScalarType::kI16);
+  for (int z = 0; z < 5; ++z) CHECK(v->value(1, 2, z) == Pattern(1, 2, z, 4) - 1024);
+  CHECK(v->spacing[0] == Approx(0.5));
+  CHECK(v->spacing[1] == Approx(0.7));
+  CHECK(v->spacing[2] == Approx(2.5));
+  CHECK(v->origin[0] == Approx(-5));
+  CHECK(v->origin[2] == Approx(7));
+}
+
+// Overwrites bytes of a sound file one at a time (every `stride`-th byte) and reads it.
+void DamageEachByte(size_t stride) {
   test::TempDir source;
   WriteSlice(source.file("whole.dcm"), PatternSlice(0, 0));
   const std::string whole = test::ReadFileBytes(source.file("whole.dcm"));
   test::TempDir dir;
   const unsigned char kJunk[] = {0xFF, 0x00, 0x7F, 0x80};
-  for (size_t at = 128; at < whole.size(); ++at) {
+  for (size_t at = 128; at < whole.size(); at += stride) {
     for (unsigned char junk : kJunk) {
       std::string bad = whole;
       bad[at] = static_cast<char>(junk);
@@ -420,6 +534,10 @@ TEST_CASE("DicomSeries survives damaged bytes anywhere in a file", "[dicom]") {
     }
   }
 }
+
+TEST_CASE("DicomSeries survives damaged bytes in a file", "[dicom]") { DamageEachByte(29); }
+
+TEST_CASE("DicomSeries survives damaged bytes anywhere in a file", "[dicom][long]") { DamageEachByte(1); }
 
 }  // namespace
 }  // namespace shastra

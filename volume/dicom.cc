@@ -1,115 +1,58 @@
-// DICOM series: one directory of single-frame slices (or one multi-frame file), read with GDCM.
+// DICOM series: one directory of single-frame slices (or one multi-frame file).
 //
-// GDCM as Debian builds it keeps its assert()s: a truncated or damaged file aborts the whole
-// process instead of making Read() return false. So no file reaches GDCM before our own walk of
-// its element structure (CheckStructure) has shown that every element, sequence, item and
-// fragment fits inside the file; GDCM then parses and decodes that same in-memory copy, so the
-// file cannot change between the check and the parse.
+// GDCM decodes the pixels, but never inside this process. Debian builds GDCM with its assert()s
+// on, and fuzzing showed that damaged files abort it (in the parser and in the codecs) and that
+// its RLE decoder writes out of bounds. So:
+//   * headers are read here, by our own walk of the element structure (Walker), which checks that
+//     every element, sequence, item and fragment fits in the file before any value is used;
+//   * pixel data is decoded by GDCM in a helper process (Decoder below): this same executable,
+//     started through /proc/self/exe with SHASTRA_GDCM_WORKER_FD set, which turns into a decode
+//     server before main() runs. A file that makes GDCM abort or crash costs an error naming the
+//     file, not the caller's process.
+// The first pass reads every file's header, groups by series and orders the slices; the second
+// decodes only the chosen slices, one file at a time, straight into the volume.
 //
-// Two passes: the first reads every file's header (up to the pixel data) to group slices by
-// series and to order them; the second decodes only the chosen series' slices, straight into the
-// volume, so memory is one volume plus one file at a time.
+// Thread safety: nothing is shared; concurrent calls each start their own helper.
+#include <fcntl.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/time.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
-#include <istream>
+#include <iostream>
 #include <limits>
 #include <map>
-#include <mutex>
+#include <memory>
 #include <sstream>
 #include <streambuf>
 #include <type_traits>
 
-#include <gdcmDataSet.h>
-#include <gdcmDict.h>
-#include <gdcmDicts.h>
-#include <gdcmGlobal.h>
 #include <gdcmImage.h>
-#include <gdcmImageHelper.h>
 #include <gdcmImageReader.h>
-#include <gdcmReader.h>
-#include <gdcmStringFilter.h>
+#include <gdcmPixelFormat.h>
 #include <gdcmTrace.h>
+#include <gdcmTransferSyntax.h>
 
 #include "volume/io_internal.h"
 #include "volume/volume.h"
+
+extern char** environ;
 
 namespace shastra {
 
 namespace {
 
-// GDCM keeps global state (its trace streams, lazily filled dictionaries); we serialize every
-// call into it. Held for one file's parse or decode at a time.
-std::mutex& GdcmMutex() {
-  static std::mutex m;
-  return m;
-}
-
-// While alive, GDCM's warnings and errors (stderr by default) go into a string instead, so a
-// damaged file does not spray the terminal; the last line can be quoted in our error.
-// Construct only under GdcmMutex().
-class GdcmLogCapture {
- public:
-  GdcmLogCapture()
-      : debug_(&gdcm::Trace::GetDebugStream()),
-        warning_(&gdcm::Trace::GetWarningStream()),
-        error_(&gdcm::Trace::GetErrorStream()) {
-    gdcm::Trace::SetDebugStream(log_);
-    gdcm::Trace::SetWarningStream(log_);
-    gdcm::Trace::SetErrorStream(log_);
-  }
-  ~GdcmLogCapture() {
-    gdcm::Trace::SetDebugStream(*debug_);
-    gdcm::Trace::SetWarningStream(*warning_);
-    gdcm::Trace::SetErrorStream(*error_);
-  }
-  GdcmLogCapture(const GdcmLogCapture&) = delete;
-  GdcmLogCapture& operator=(const GdcmLogCapture&) = delete;
-
-  // " (GDCM: '...')" with GDCM's last message line, or "" when it said nothing.
-  std::string Suffix() const {
-    std::istringstream in(log_.str());
-    std::string line, last;
-    while (std::getline(in, line)) {
-      std::string t = io::Trim(line);
-      if (!t.empty()) last = t;
-    }
-    return last.empty() ? "" : " (GDCM: " + Quote(last, 120) + ")";
-  }
-
- private:
-  std::ostringstream log_;
-  std::ostream* debug_;
-  std::ostream* warning_;
-  std::ostream* error_;
-};
-
-// A read-only seekable istream buffer over bytes we own, for gdcm::Reader::SetStream.
-class MemoryBuf : public std::streambuf {
- public:
-  MemoryBuf(const uint8_t* data, size_t size) {
-    char* p = const_cast<char*>(reinterpret_cast<const char*>(data));
-    setg(p, p, p + size);
-  }
-
- protected:
-  pos_type seekoff(off_type off, std::ios_base::seekdir dir, std::ios_base::openmode which) override {
-    if (!(which & std::ios_base::in)) return pos_type(off_type(-1));
-    off_type base = dir == std::ios_base::beg ? 0 : dir == std::ios_base::cur ? gptr() - eback() : egptr() - eback();
-    off_type to = base + off;
-    if (to < 0 || to > egptr() - eback()) return pos_type(off_type(-1));
-    setg(eback(), eback() + to, egptr());
-    return pos_type(to);
-  }
-  pos_type seekpos(pos_type pos, std::ios_base::openmode which) override {
-    return seekoff(off_type(pos), std::ios_base::beg, which);
-  }
-};
-
-// ---- Structural check ---------------------------------------------------------------------------
+// ---- Structural walk ----------------------------------------------------------------------------
 
 constexpr uint32_t kPixelDataTag = 0x7FE00010;
 constexpr uint32_t kItemTag = 0xFFFEE000;
@@ -117,6 +60,10 @@ constexpr uint32_t kItemDelimTag = 0xFFFEE00D;
 constexpr uint32_t kSeqDelimTag = 0xFFFEE0DD;
 constexpr uint32_t kUndefinedLength = 0xFFFFFFFF;
 constexpr int kMaxNesting = 16;  // sequences within sequences; real files use 3 or 4
+
+constexpr const char* kImplicitLittle = "1.2.840.10008.1.2";
+constexpr const char* kExplicitBig = "1.2.840.10008.1.2.2";
+constexpr const char* kDeflated = "1.2.840.10008.1.2.1.99";
 
 std::string TagText(uint32_t tag) {
   char buf[16];
@@ -132,21 +79,33 @@ bool IsVr(const uint8_t* p, const char* list) {
 }
 constexpr const char* kShortVrs = "AE AS AT CS DA DS DT FL FD IS LO LT PN SH SL SS ST TM UI UL US ";
 constexpr const char* kLongVrs = "OB OD OF OL OV OW SQ SV UC UN UR UT UV ";
+constexpr const char* kTextVrs = "AE AS CS DA DS DT IS LO LT PN SH ST TM UC UI UR UT ";
 
-struct Layout {
-  std::string transfer_syntax;  // from (0002,0010), "" when the file has no meta header
-  bool has_pixel_data = false;  // (7FE0,0010) in the top-level data set
-  bool encapsulated = false;    // compressed: pixel data in fragments
-  uint64_t pixel_bytes = 0;     // length of native pixel data
+struct Element {
+  uint64_t offset = 0;  // of the value
+  uint32_t length = 0;
+  char vr[2] = {0, 0};  // {0, 0} in implicit VR
 };
 
-// Walks the encoding of a DICOM file without interpreting values: every length must fit in its
-// container, sequences and items must be terminated, nesting is bounded. Errors say where.
+// What the walk learned about a file.
+struct Layout {
+  std::string transfer_syntax;  // from (0002,0010); "" when the file has no meta header
+  bool explicit_vr = true;      // of the data set (the meta header is always explicit)
+  bool big_endian = false;
+  bool has_pixel_data = false;  // (7FE0,0010) in the top-level data set
+  bool encapsulated = false;    // compressed: pixel data in fragments
+  bool deflated = false;        // deflated transfer syntax: the data set was not walked
+  uint64_t pixel_bytes = 0;     // length of native pixel data
+  std::map<uint32_t, Element> elements;  // top-level data set, pixel data excluded
+};
+
+// Walks the encoding of a DICOM file: every length must fit in its container, sequences and items
+// must be terminated, nesting is bounded. Records where the top-level values are.
 class Walker {
  public:
   Walker(const uint8_t* data, uint64_t size) : d_(data), size_(size) {}
 
-  // Returns "" when the file is sound, else what is wrong.
+  // Returns "" when the file is sound, else what is wrong (and where).
   std::string Check(bool part10, Layout* layout) {
     layout_ = layout;
     pos_ = part10 ? 132 : 0;
@@ -158,36 +117,38 @@ class Walker {
       meta_ = false;
     }
     const std::string& ts = layout->transfer_syntax;
-    if (ts == "1.2.840.10008.1.2.1.99") {
-      return "uses the deflated transfer syntax, which SHASTRA does not read; "
-             "decompress it first (gdcmconv --raw)";
+    if (ts == kDeflated) {
+      layout->deflated = true;
+      return "uses the deflated transfer syntax";
     }
     const uint64_t start = pos_;
-    bool guessed = ts.empty();
-    if (guessed) {
+    if (ts.empty()) {
       explicit_ = size_ - pos_ >= 6 && (IsVr(d_ + pos_ + 4, kShortVrs) || IsVr(d_ + pos_ + 4, kLongVrs));
     } else {
-      explicit_ = ts != "1.2.840.10008.1.2";
-      big_ = ts == "1.2.840.10008.1.2.2";
+      explicit_ = ts != kImplicitLittle;
+      big_ = ts == kExplicitBig;
     }
-    if (DataSet(size_, false, 0, true)) return "";
+    if (DataSet(size_, false, 0, true)) return Done();
     // Some writers declare one VR encoding and use the other; GDCM copes, so do we.
-    std::string first_error = error_;
+    const std::string first_error = error_;
     if (big_) return first_error;
-    Layout saved = *layout;
+    const std::string declared = layout->transfer_syntax;
     *layout = Layout{};
-    layout->transfer_syntax = saved.transfer_syntax;
+    layout->transfer_syntax = declared;
     pos_ = start;
     explicit_ = !explicit_;
-    if (DataSet(size_, false, 0, true)) return "";
-    *layout = saved;
+    if (DataSet(size_, false, 0, true)) return Done();
     return first_error;
   }
 
  private:
+  std::string Done() {
+    layout_->explicit_vr = explicit_;
+    layout_->big_endian = big_;
+    return "";
+  }
   uint16_t U16(uint64_t at) const {
-    return big_ ? static_cast<uint16_t>(d_[at] << 8 | d_[at + 1])
-                : static_cast<uint16_t>(d_[at] | d_[at + 1] << 8);
+    return big_ ? static_cast<uint16_t>(d_[at] << 8 | d_[at + 1]) : static_cast<uint16_t>(d_[at] | d_[at + 1] << 8);
   }
   uint32_t U32(uint64_t at) const {
     return big_ ? (uint32_t{d_[at]} << 24 | uint32_t{d_[at + 1]} << 16 | uint32_t{d_[at + 2]} << 8 | d_[at + 3])
@@ -199,23 +160,16 @@ class Walker {
     error_ = std::move(what);
     return false;
   }
-  std::string At(uint64_t at) const { return " at byte " + std::to_string(at); }
+  static std::string At(uint64_t at) { return " at byte " + std::to_string(at); }
 
-  static bool DictSaysSequence(uint32_t tag) {
-    if ((tag >> 16) & 1) return false;  // private: the dictionary needs the creator to know
-    const gdcm::DictEntry& e =
-        gdcm::Global::GetInstance().GetDicts().GetPublicDict().GetDictEntry(gdcm::Tag(tag >> 16, tag & 0xFFFF));
-    return e.GetVR() == gdcm::VR::SQ;
-  }
-
-  // Elements from pos_ up to `end` (or up to an item delimiter when `in_item`).
+  // Elements from pos_ up to `end`, or up to an item delimiter when `until_delimiter`.
   bool DataSet(uint64_t end, bool until_delimiter, int depth, bool top) {
     while (true) {
       if (pos_ == end) {
         if (until_delimiter) return Fail("an item of undefined length has no delimiter (FFFE,E00D)");
         return true;
       }
-      if (top && std::all_of(d_ + pos_, d_ + end, [](uint8_t b) { return b == 0; })) return true;
+      if (top && std::all_of(d_ + pos_, d_ + end, [](uint8_t b) { return b == 0; })) return true;  // padding
       const uint64_t start = pos_;
       if (end - pos_ < 8) return Fail("element header" + At(start) + " is cut short");
       if (meta_ && U16(pos_) != 0x0002) return true;
@@ -228,8 +182,11 @@ class Walker {
       if ((tag >> 16) == 0xFFFE) return Fail("unexpected " + TagText(tag) + At(start) + " inside a data set");
       uint32_t length;
       bool sq = false, un = false;
+      Element element;
       if (explicit_) {
         const uint8_t* vr = d_ + pos_ + 4;
+        element.vr[0] = static_cast<char>(vr[0]);
+        element.vr[1] = static_cast<char>(vr[1]);
         if (IsVr(vr, kLongVrs)) {
           if (end - pos_ < 12) return Fail("element " + TagText(tag) + " header" + At(start) + " is cut short");
           length = U32(pos_ + 8);
@@ -246,12 +203,6 @@ class Walker {
         length = U32(pos_ + 4);
         pos_ += 8;
       }
-      if (meta_ && tag == 0x00020010) {
-        if (length > end - pos_) return Fail("transfer syntax (0002,0010) is cut short");
-        std::string ts(reinterpret_cast<const char*>(d_ + pos_), length);
-        while (!ts.empty() && (ts.back() == '\0' || ts.back() == ' ')) ts.pop_back();
-        layout_->transfer_syntax = ts;
-      }
       if (length == kUndefinedLength) {
         if (tag == kPixelDataTag) {
           if (!Fragments(end)) return false;
@@ -264,17 +215,7 @@ class Walker {
         if (explicit_ && !sq && !un) {
           return Fail("element " + TagText(tag) + At(start) + " has undefined length but is not a sequence");
         }
-        if (un) {  // an undefined-length UN is a sequence in implicit little endian (CP-246)
-          const bool e = explicit_, b = big_;
-          explicit_ = false;
-          big_ = false;
-          const bool ok = Sequence(end, true, depth + 1);
-          explicit_ = e;
-          big_ = b;
-          if (!ok) return false;
-        } else if (!Sequence(end, true, depth + 1)) {
-          return false;
-        }
+        if (!SequenceIn(un, end, true, depth + 1)) return false;
         continue;
       }
       if (length > end - pos_) {
@@ -282,25 +223,41 @@ class Walker {
                     std::to_string(end - pos_) + " are left");
       }
       const uint64_t value_end = pos_ + length;
+      if (meta_ && tag == 0x00020010) {
+        std::string ts(reinterpret_cast<const char*>(d_ + pos_), length);
+        while (!ts.empty() && (ts.back() == '\0' || ts.back() == ' ')) ts.pop_back();
+        layout_->transfer_syntax = ts;
+      }
       const bool starts_with_item = length >= 8 && TagAt(pos_) == kItemTag;
-      if (sq || (!explicit_ && tag != kPixelDataTag && (starts_with_item || DictSaysSequence(tag)))) {
+      if (sq || (!explicit_ && tag != kPixelDataTag && starts_with_item)) {
         if (!Sequence(value_end, false, depth + 1)) return false;
-      } else if (un && starts_with_item) {
-        const bool e = explicit_, b = big_;
-        explicit_ = false;
-        big_ = false;
-        const bool ok = Sequence(value_end, false, depth + 1);
-        explicit_ = e;
-        big_ = b;
-        if (!ok) return false;
+      } else if (un && length >= 8 && (uint32_t{d_[pos_ + 1]} << 24 | uint32_t{d_[pos_]} << 16 |
+                                       uint32_t{d_[pos_ + 3]} << 8 | d_[pos_ + 2]) == kItemTag) {
+        if (!SequenceIn(true, value_end, false, depth + 1)) return false;
       }
       if (top && tag == kPixelDataTag) {
         layout_->has_pixel_data = true;
         layout_->encapsulated = false;
         layout_->pixel_bytes = length;
+      } else if (top) {
+        element.offset = pos_;
+        element.length = length;
+        layout_->elements.emplace(tag, element);
       }
       pos_ = value_end;
     }
+  }
+
+  // A sequence; one inside a UN element is encoded in implicit little endian (CP-246).
+  bool SequenceIn(bool implicit_little, uint64_t end, bool undefined, int depth) {
+    if (!implicit_little) return Sequence(end, undefined, depth);
+    const bool e = explicit_, b = big_;
+    explicit_ = false;
+    big_ = false;
+    const bool ok = Sequence(end, undefined, depth);
+    explicit_ = e;
+    big_ = b;
+    return ok;
   }
 
   // Items up to `end` (defined length) or up to the sequence delimiter.
@@ -337,16 +294,16 @@ class Walker {
   bool Fragments(uint64_t end) {
     while (true) {
       const uint64_t start = pos_;
-      if (end - pos_ < 8) return Fail("compressed pixel data" + At(start) + " is cut short (no delimiter)");
+      if (end - pos_ < 8) return Fail("compressed pixel data (7FE0,0010)" + At(start) + " is cut short");
       const uint32_t tag = TagAt(pos_);
       const uint32_t length = U32(pos_ + 4);
       pos_ += 8;
       if (tag == kSeqDelimTag) return true;
       if (tag != kItemTag || length == kUndefinedLength) {
-        return Fail("compressed pixel data has a malformed fragment" + At(start));
+        return Fail("compressed pixel data (7FE0,0010) has a malformed fragment" + At(start));
       }
       if (length > end - pos_) {
-        return Fail("compressed pixel data fragment" + At(start) + " needs " + std::to_string(length) +
+        return Fail("compressed pixel data (7FE0,0010) fragment" + At(start) + " needs " + std::to_string(length) +
                     " bytes, only " + std::to_string(end - pos_) + " are left");
       }
       pos_ += length;
@@ -376,7 +333,7 @@ bool LooksLikeBareDataSet(const uint8_t* d, uint64_t size) {
 // ---- Header facts -------------------------------------------------------------------------------
 
 struct Slice {
-  std::string path;  // for messages and the second pass
+  std::string path;  // for messages and for the decode pass
   std::string name;  // file name alone
   std::string series;
   bool has_ipp = false;
@@ -384,18 +341,15 @@ struct Slice {
   bool has_iop = false;
   std::array<double, 6> iop{};
   bool has_instance = false;
-  long long instance = 0;
+  int64_t instance = 0;
   bool has_pixel_spacing = false;
   double row_spacing = 1, col_spacing = 1;  // PixelSpacing[0], [1]
   double thickness = 0, between = 0;        // 0 = absent
   int64_t rows = 0, cols = 0, frames = 1;
-  int bits = 0, pixel_rep = 0, samples = 1;
+  int bits = 0, pixel_rep = 0;
   bool has_rescale = false;
   double slope = 1, intercept = 0;
   Layout layout;
-  // Multi-frame files: geometry as GDCM derives it (it knows the functional groups).
-  Vec3d mf_spacing{1, 1, 1};
-  Vec3d mf_origin{0, 0, 0};
   double key = 0;  // sort key along the slice normal (or InstanceNumber)
 };
 
@@ -406,19 +360,19 @@ std::string Stripped(std::string s) {
   return s.substr(i);
 }
 
-// Parses a backslash-separated list of decimal numbers (DS, IS, or US turned into text).
+// Parses a backslash-separated list of decimal numbers (DS, IS).
 bool ParseNumbers(const std::string& text, std::vector<double>* out) {
   out->clear();
-  std::string s = Stripped(text);
+  const std::string s = Stripped(text);
   if (s.empty()) return false;
   size_t start = 0;
   while (true) {
-    size_t bs = s.find('\\', start);
-    std::string part = Stripped(s.substr(start, bs == std::string::npos ? std::string::npos : bs - start));
+    const size_t bs = s.find('\\', start);
+    const std::string part = Stripped(s.substr(start, bs == std::string::npos ? std::string::npos : bs - start));
     if (part.empty()) return false;
     char* endp = nullptr;
     errno = 0;
-    double v = std::strtod(part.c_str(), &endp);
+    const double v = std::strtod(part.c_str(), &endp);
     if (endp != part.c_str() + part.size() || errno == ERANGE || !std::isfinite(v)) return false;
     out->push_back(v);
     if (bs == std::string::npos) return true;
@@ -426,60 +380,101 @@ bool ParseNumbers(const std::string& text, std::vector<double>* out) {
   }
 }
 
-class HeaderReader {
+// Typed access to the top-level values the walk located. Errors name the file and the element.
+class Header {
  public:
-  HeaderReader(const Slice& slice, const gdcm::File& file) : slice_(slice) { filter_.SetFile(file); }
+  Header(const std::vector<uint8_t>& bytes, const Slice& slice) : bytes_(bytes), slice_(slice) {}
 
-  bool Present(uint16_t g, uint16_t e) const { return !Stripped(filter_.ToString(gdcm::Tag(g, e))).empty(); }
-  std::string Text(uint16_t g, uint16_t e) const { return Stripped(filter_.ToString(gdcm::Tag(g, e))); }
+  const Element* Find(uint32_t tag) const {
+    auto it = slice_.layout.elements.find(tag);
+    return it == slice_.layout.elements.end() || it->second.length == 0 ? nullptr : &it->second;
+  }
+  bool Has(uint32_t tag) const { return Find(tag) != nullptr && !Text(tag).empty(); }
+  std::string Text(uint32_t tag) const {
+    const Element* e = Find(tag);
+    if (!e) return "";
+    return Stripped(std::string(reinterpret_cast<const char*>(bytes_.data() + e->offset), e->length));
+  }
 
-  // Numbers of a present element; `count` values exactly (0 = at least one).
-  Status Numbers(uint16_t g, uint16_t e, const char* name, size_t count, std::vector<double>* out) const {
-    std::string text = Text(g, e);
-    if (!ParseNumbers(text, out) || (count != 0 && out->size() != count)) {
-      char tag[16];
-      std::snprintf(tag, sizeof tag, "(%04X,%04X)", g, e);
-      std::string want = count == 0 ? "a number" : count == 1 ? "one number" : std::to_string(count) + " numbers";
-      return Corrupt(slice_.path + ": " + name + " " + tag + " is " + Quote(text) + ", expected " + want +
+  // `count` numbers exactly (DS/IS text).
+  Status Numbers(uint32_t tag, const char* name, size_t count, std::vector<double>* out) const {
+    const std::string text = Text(tag);
+    if (!ParseNumbers(text, out) || out->size() != count) {
+      const std::string want = count == 1 ? "one number" : std::to_string(count) + " numbers";
+      return Corrupt(slice_.path + ": " + name + " " + TagText(tag) + " is " + Quote(text) + ", expected " + want +
                      "; the file is damaged or was written by a faulty exporter");
     }
     return Status::Ok();
   }
-  Status Integer(uint16_t g, uint16_t e, const char* name, int64_t lo, int64_t hi, int64_t* out) const {
-    std::vector<double> v;
-    SHASTRA_RETURN_IF_ERROR(Numbers(g, e, name, 1, &v));
-    if (v[0] != std::floor(v[0]) || v[0] < static_cast<double>(lo) || v[0] > static_cast<double>(hi)) {
-      char tag[16];
-      std::snprintf(tag, sizeof tag, "(%04X,%04X)", g, e);
-      return Corrupt(slice_.path + ": " + name + " " + tag + " is " + Quote(Text(g, e)) + ", must be a whole number in " +
-                     std::to_string(lo) + ".." + std::to_string(hi));
+
+  // A whole number in [lo, hi], stored as text (IS) or binary (US, SS, UL, SL). `text` says which
+  // the dictionary expects, for implicit-VR files; explicit ones say it themselves.
+  Status Integer(uint32_t tag, const char* name, bool text, int64_t lo, int64_t hi, int64_t* out) const {
+    const Element* e = Find(tag);
+    std::string shown;
+    bool ok = false;
+    double v = 0;
+    if (e && e->vr[0]) text = IsVr(reinterpret_cast<const uint8_t*>(e->vr), kTextVrs);
+    if (e && text) {
+      std::vector<double> values;
+      shown = Quote(Text(tag));
+      ok = ParseNumbers(Text(tag), &values) && values.size() == 1;
+      if (ok) v = values[0];
+    } else if (e && (e->length == 2 || e->length == 4)) {
+      const uint8_t* p = bytes_.data() + e->offset;
+      const bool big = slice_.layout.big_endian;
+      const bool is_signed = e->vr[0] == 'S';
+      if (e->length == 2) {
+        const uint16_t u = big ? static_cast<uint16_t>(p[0] << 8 | p[1]) : static_cast<uint16_t>(p[0] | p[1] << 8);
+        v = is_signed ? static_cast<int16_t>(u) : u;
+      } else {
+        const uint32_t u = big ? (uint32_t{p[0]} << 24 | uint32_t{p[1]} << 16 | uint32_t{p[2]} << 8 | p[3])
+                               : (uint32_t{p[3]} << 24 | uint32_t{p[2]} << 16 | uint32_t{p[1]} << 8 | p[0]);
+        v = is_signed ? static_cast<int32_t>(u) : u;
+      }
+      ok = true;
+      shown = Num(v);
+    } else {
+      shown = e ? std::to_string(e->length) + " bytes" : "missing";
     }
-    *out = static_cast<int64_t>(v[0]);
+    if (!ok || v != std::floor(v) || v < static_cast<double>(lo) || v > static_cast<double>(hi)) {
+      return Corrupt(slice_.path + ": " + name + " " + TagText(tag) + " is " + shown + ", must be a whole number in " +
+                     std::to_string(lo) + ".." + std::to_string(hi) + "; the file is damaged");
+    }
+    *out = static_cast<int64_t>(v);
     return Status::Ok();
   }
 
+  static std::string Num(double v) {
+    std::ostringstream o;
+    o << v;
+    return o.str();
+  }
+
  private:
+  const std::vector<uint8_t>& bytes_;
   const Slice& slice_;
-  gdcm::StringFilter filter_;
 };
 
-// Fills everything but path/name/layout from a header GDCM has parsed.
-Status ExtractHeader(const gdcm::File& file, Slice* s) {
-  HeaderReader h(*s, file);
+std::string Num(double v) { return Header::Num(v); }
+
+// Fills the geometry and pixel description of `s` from its header.
+Status ExtractHeader(const std::vector<uint8_t>& bytes, Slice* s) {
+  const Header h(bytes, *s);
   std::vector<double> v;
-  s->series = h.Text(0x0020, 0x000E);
-  if (h.Present(0x0020, 0x0032)) {
-    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x0020, 0x0032, "ImagePositionPatient", 3, &v));
+  s->series = h.Text(0x0020000E);
+  if (h.Has(0x00200032)) {
+    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x00200032, "ImagePositionPatient", 3, &v));
     s->has_ipp = true;
     s->ipp = {v[0], v[1], v[2]};
   }
-  if (h.Present(0x0020, 0x0037)) {
-    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x0020, 0x0037, "ImageOrientationPatient", 6, &v));
-    double nr = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
-    double nc = std::sqrt(v[3] * v[3] + v[4] * v[4] + v[5] * v[5]);
+  if (h.Has(0x00200037)) {
+    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x00200037, "ImageOrientationPatient", 6, &v));
+    const double nr = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    const double nc = std::sqrt(v[3] * v[3] + v[4] * v[4] + v[5] * v[5]);
     if (!(nr > 1e-6) || !(nc > 1e-6)) {
-      return Corrupt(s->path + ": ImageOrientationPatient (0020,0037) is " + Quote(h.Text(0x0020, 0x0037)) +
-                     ", a zero direction; the file is damaged");
+      return Corrupt(s->path + ": ImageOrientationPatient (0020,0037) is " + Quote(h.Text(0x00200037)) +
+                     ", which has a zero direction; the file is damaged");
     }
     s->has_iop = true;
     for (int i = 0; i < 3; ++i) {
@@ -487,96 +482,63 @@ Status ExtractHeader(const gdcm::File& file, Slice* s) {
       s->iop[i + 3] = v[i + 3] / nc;
     }
   }
-  if (h.Present(0x0020, 0x0013)) {
-    int64_t n;
-    SHASTRA_RETURN_IF_ERROR(h.Integer(0x0020, 0x0013, "InstanceNumber", -(int64_t{1} << 40), int64_t{1} << 40, &n));
+  if (h.Has(0x00200013)) {
+    SHASTRA_RETURN_IF_ERROR(h.Integer(0x00200013, "InstanceNumber", true, -(int64_t{1} << 40), int64_t{1} << 40,
+                                      &s->instance));
     s->has_instance = true;
-    s->instance = n;
   }
-  if (h.Present(0x0028, 0x0030)) {
-    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x0028, 0x0030, "PixelSpacing", 2, &v));
+  if (h.Has(0x00280030)) {
+    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x00280030, "PixelSpacing", 2, &v));
     if (!(v[0] > 0) || !(v[1] > 0)) {
-      return Corrupt(s->path + ": PixelSpacing (0028,0030) is " + Quote(h.Text(0x0028, 0x0030)) +
-                     ", both values must be positive; pass --spacing to override");
+      return Corrupt(s->path + ": PixelSpacing (0028,0030) is " + Quote(h.Text(0x00280030)) +
+                     "; both values must be positive (pass --spacing to override)");
     }
     s->has_pixel_spacing = true;
     s->row_spacing = v[0];
     s->col_spacing = v[1];
   }
-  if (h.Present(0x0018, 0x0050) && ParseNumbers(h.Text(0x0018, 0x0050), &v) && v[0] > 0) s->thickness = v[0];
-  if (h.Present(0x0018, 0x0088) && ParseNumbers(h.Text(0x0018, 0x0088), &v) && v[0] > 0) s->between = std::fabs(v[0]);
+  // Optional hints for z; ignored when malformed since positions usually decide.
+  if (ParseNumbers(h.Text(0x00180050), &v) && v[0] > 0) s->thickness = v[0];
+  if (ParseNumbers(h.Text(0x00180088), &v) && v[0] != 0) s->between = std::fabs(v[0]);
 
   int64_t n;
-  if (!h.Present(0x0028, 0x0010) || !h.Present(0x0028, 0x0011) || !h.Present(0x0028, 0x0100)) {
-    return Corrupt(s->path + ": has pixel data but lacks Rows (0028,0010), Columns (0028,0011) or BitsAllocated "
-                             "(0028,0100); the file is damaged");
-  }
-  SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0010, "Rows", 1, 65535, &s->rows));
-  SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0011, "Columns", 1, 65535, &s->cols));
-  SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0100, "BitsAllocated", 1, 64, &n));
+  SHASTRA_RETURN_IF_ERROR(h.Integer(0x00280010, "Rows", false, 1, 65535, &s->rows));
+  SHASTRA_RETURN_IF_ERROR(h.Integer(0x00280011, "Columns", false, 1, 65535, &s->cols));
+  SHASTRA_RETURN_IF_ERROR(h.Integer(0x00280100, "BitsAllocated", false, 1, 64, &n));
   s->bits = static_cast<int>(n);
-  if (h.Present(0x0028, 0x0103)) {
-    SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0103, "PixelRepresentation", 0, 1, &n));
+  if (h.Find(0x00280103)) {
+    SHASTRA_RETURN_IF_ERROR(h.Integer(0x00280103, "PixelRepresentation", false, 0, 1, &n));
     s->pixel_rep = static_cast<int>(n);
   }
-  if (h.Present(0x0028, 0x0002)) {
-    SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0002, "SamplesPerPixel", 1, 4, &n));
-    s->samples = static_cast<int>(n);
+  int64_t samples = 1;
+  if (h.Find(0x00280002)) SHASTRA_RETURN_IF_ERROR(h.Integer(0x00280002, "SamplesPerPixel", false, 1, 4, &samples));
+  if (h.Has(0x00280008)) SHASTRA_RETURN_IF_ERROR(h.Integer(0x00280008, "NumberOfFrames", true, 1, 1 << 20, &s->frames));
+  const std::string photometric = h.Text(0x00280004);
+  if (samples != 1) {
+    return Unsupported(s->path + ": has " + std::to_string(samples) + " samples per pixel (" + Quote(photometric) +
+                       "); SHASTRA reads grey-scale images (SamplesPerPixel 1) only");
   }
-  if (h.Present(0x0028, 0x0008)) {
-    SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0008, "NumberOfFrames", 1, 1 << 20, &s->frames));
-  }
-  if (h.Present(0x0028, 0x0101)) {  // GDCM asserts on a BitsStored it cannot hold
-    SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0101, "BitsStored", 1, s->bits, &n));
-    if (h.Present(0x0028, 0x0102)) {
-      int64_t high;
-      SHASTRA_RETURN_IF_ERROR(h.Integer(0x0028, 0x0102, "HighBit", n - 1, s->bits - 1, &high));
-    }
-  }
-  if (s->samples != 1) {
-    return Unsupported(s->path + ": has " + std::to_string(s->samples) + " samples per pixel (" +
-                       Quote(h.Text(0x0028, 0x0004)) + " colour); SHASTRA reads grey-scale (SamplesPerPixel 1) only");
-  }
-  if (h.Text(0x0028, 0x0004) == "PALETTE COLOR") {
+  if (photometric == "PALETTE COLOR") {
     return Unsupported(s->path + ": is a PALETTE COLOR image; SHASTRA reads grey-scale images only");
   }
   if (s->bits != 8 && s->bits != 16 && s->bits != 32) {
-    return Unsupported(s->path + ": BitsAllocated is " + std::to_string(s->bits) +
+    return Unsupported(s->path + ": BitsAllocated (0028,0100) is " + std::to_string(s->bits) +
                        "; SHASTRA reads 8, 16 and 32-bit pixels");
   }
 
-  const bool has_slope = h.Present(0x0028, 0x1053), has_intercept = h.Present(0x0028, 0x1052);
-  if (has_slope) {
-    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x0028, 0x1053, "RescaleSlope", 1, &v));
+  if (h.Has(0x00281053)) {
+    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x00281053, "RescaleSlope", 1, &v));
     if (v[0] == 0) {
       return Corrupt(s->path + ": RescaleSlope (0028,1053) is 0, which would make every voxel the same; "
                                "the file is damaged");
     }
     s->slope = v[0];
+    s->has_rescale = true;
   }
-  if (has_intercept) {
-    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x0028, 0x1052, "RescaleIntercept", 1, &v));
+  if (h.Has(0x00281052)) {
+    SHASTRA_RETURN_IF_ERROR(h.Numbers(0x00281052, "RescaleIntercept", 1, &v));
     s->intercept = v[0];
-  }
-  s->has_rescale = has_slope || has_intercept;
-
-  if (s->frames > 1) {
-    std::vector<double> sp = gdcm::ImageHelper::GetSpacingValue(file);
-    std::vector<double> org = gdcm::ImageHelper::GetOriginValue(file);
-    if (sp.size() >= 3) s->mf_spacing = {sp[0], sp[1], sp[2]};
-    if (org.size() >= 3) s->mf_origin = {org[0], org[1], org[2]};
-    for (double& x : s->mf_spacing) {
-      if (!(x > 0) || !std::isfinite(x)) x = 1;
-    }
-    if (!s->has_rescale) {
-      std::vector<double> is = gdcm::ImageHelper::GetRescaleInterceptSlopeValue(file);
-      if (is.size() == 2 && std::isfinite(is[0]) && std::isfinite(is[1]) && is[1] != 0 &&
-          !(is[0] == 0 && is[1] == 1)) {
-        s->has_rescale = true;
-        s->intercept = is[0];
-        s->slope = is[1];
-      }
-    }
+    s->has_rescale = true;
   }
   return Status::Ok();
 }
@@ -588,11 +550,11 @@ uint64_t SliceBytes(const Slice& s) {
 
 enum class Probe { kImage, kNotDicom, kNoPixels };
 
-// Reads one file; checks its structure and, when it is an image, its header.
+// Reads one file's header. A file that is not DICOM is no error (*probe says so); a damaged one is.
 Status ProbeFile(const std::string& path, const std::string& name, Slice* slice, Probe* probe) {
   *probe = Probe::kNotDicom;
   const uint64_t size = io::FileSize(path);
-  if (size == UINT64_MAX) return IoError(path + ": cannot read (" + std::strerror(errno) + "); check its permissions");
+  if (size == UINT64_MAX) return IoError(path + ": cannot be examined; check that it is a readable file");
   {
     auto head = io::ReadFile(path, 0, std::min<uint64_t>(size, 132));
     if (!head.ok()) return head.status();
@@ -600,20 +562,15 @@ Status ProbeFile(const std::string& path, const std::string& name, Slice* slice,
       return Status::Ok();
     }
   }
-  if (size > kMaxVolumeBytes) {
-    return TooLarge(path + ": file is " + std::to_string(size) + " bytes, more than SHASTRA reads (" +
-                    std::to_string(kMaxVolumeBytes) + ")");
-  }
   auto bytes = io::ReadFile(path);
   if (!bytes.ok()) return bytes.status();
   const bool part10 = HasDicmMagic(bytes->data(), bytes->size());
   slice->path = path;
   slice->name = name;
-  Walker walker(bytes->data(), bytes->size());
-  std::string problem;
-  {
-    std::lock_guard<std::mutex> lock(GdcmMutex());  // the walker consults GDCM's dictionary
-    problem = walker.Check(part10, &slice->layout);
+  const std::string problem = Walker(bytes->data(), bytes->size()).Check(part10, &slice->layout);
+  if (slice->layout.deflated) {
+    return Unsupported(path + ": uses the deflated transfer syntax, which SHASTRA does not read; "
+                              "decompress it first (gdcmconv --raw)");
   }
   if (!problem.empty()) {
     if (!part10) return Status::Ok();  // no magic and no sound structure: not DICOM after all
@@ -624,23 +581,7 @@ Status ProbeFile(const std::string& path, const std::string& name, Slice* slice,
     *probe = Probe::kNoPixels;
     return Status::Ok();
   }
-
-  std::lock_guard<std::mutex> lock(GdcmMutex());
-  GdcmLogCapture log;
-  try {
-    MemoryBuf buf(bytes->data(), bytes->size());
-    std::istream in(&buf);
-    gdcm::Reader reader;
-    reader.SetStream(in);
-    if (!reader.ReadUpToTag(gdcm::Tag(0x7FE0, 0x0010), {gdcm::Tag(0x7FE0, 0x0010)})) {
-      if (!part10) return Status::Ok();
-      return Corrupt(path + ": GDCM could not parse the DICOM header" + log.Suffix() +
-                     "; copy or export the file again, or remove it from the directory");
-    }
-    SHASTRA_RETURN_IF_ERROR(ExtractHeader(reader.GetFile(), slice));
-  } catch (const std::exception& e) {
-    return Corrupt(path + ": GDCM failed on the header: " + Quote(e.what(), 120) + "; the file is damaged");
-  }
+  SHASTRA_RETURN_IF_ERROR(ExtractHeader(bytes.value(), slice));
   if (!slice->layout.encapsulated && slice->layout.pixel_bytes < SliceBytes(*slice)) {
     return Corrupt(path + ": pixel data (7FE0,0010) holds " + std::to_string(slice->layout.pixel_bytes) +
                    " bytes, but " + std::to_string(slice->cols) + " columns x " + std::to_string(slice->rows) +
@@ -651,17 +592,127 @@ Status ProbeFile(const std::string& path, const std::string& name, Slice* slice,
   return Status::Ok();
 }
 
-// Decodes one file's pixels (all frames) in native byte order; exactly SliceBytes(s) bytes.
-Status DecodePixels(const Slice& s, std::vector<uint8_t>* pixels) {
-  auto bytes = io::ReadFile(s.path);
+// ---- The GDCM helper process --------------------------------------------------------------------
+//
+// Protocol on a socket pair, both ends this same binary: the reader sends a DecodeRequest and the
+// file's path; the helper answers with a DecodeReply, the error message (if any) and the pixels.
+// One request at a time; the helper exits when the socket closes.
+
+constexpr const char* kWorkerEnv = "SHASTRA_GDCM_WORKER_FD";
+constexpr uint32_t kWireMagic = 0x57474853;  // "SHGW"
+constexpr uint32_t kMaxWireText = 4096;
+constexpr int kDecodeTimeoutSeconds = 300;
+
+struct DecodeRequest {
+  uint32_t magic = kWireMagic;
+  uint32_t path_bytes = 0;
+  int64_t cols = 0, rows = 0, frames = 0;
+  int32_t bits = 0, pixel_rep = 0;
+  uint64_t pixel_bytes = 0;  // what the header promises: cols*rows*frames*bits/8
+};
+
+struct DecodeReply {
+  uint32_t magic = kWireMagic;
+  int32_t code = 0;  // Code
+  uint32_t message_bytes = 0;
+  uint32_t reserved = 0;
+  uint64_t pixel_bytes = 0;
+  // GDCM's geometry for the file (it understands multi-frame functional groups).
+  double spacing[3] = {1, 1, 1};
+  double origin[3] = {0, 0, 0};
+  double slope = 1, intercept = 0;
+};
+
+bool SendAll(int fd, const void* data, size_t n) {
+  const char* p = static_cast<const char*>(data);
+  while (n > 0) {
+    const ssize_t k = ::send(fd, p, n, MSG_NOSIGNAL);
+    if (k < 0 && errno == EINTR) continue;
+    if (k <= 0) return false;
+    p += k;
+    n -= static_cast<size_t>(k);
+  }
+  return true;
+}
+
+// False on end of stream (errno 0), error, or the receive timeout (errno EAGAIN).
+bool RecvAll(int fd, void* data, size_t n) {
+  char* p = static_cast<char*>(data);
+  while (n > 0) {
+    const ssize_t k = ::recv(fd, p, n, 0);
+    if (k < 0 && errno == EINTR) continue;
+    if (k == 0) errno = 0;
+    if (k <= 0) return false;
+    p += k;
+    n -= static_cast<size_t>(k);
+  }
+  return true;
+}
+
+// GDCM's warnings and errors (stderr by default) go into a string while this lives, so a damaged
+// file does not spray the terminal and its last message can be quoted.
+class GdcmLogCapture {
+ public:
+  GdcmLogCapture() {
+    gdcm::Trace::SetDebugStream(log_);
+    gdcm::Trace::SetWarningStream(log_);
+    gdcm::Trace::SetErrorStream(log_);
+  }
+  ~GdcmLogCapture() {
+    gdcm::Trace::SetDebugStream(std::cerr);
+    gdcm::Trace::SetWarningStream(std::cerr);
+    gdcm::Trace::SetErrorStream(std::cerr);
+  }
+  GdcmLogCapture(const GdcmLogCapture&) = delete;
+  GdcmLogCapture& operator=(const GdcmLogCapture&) = delete;
+
+  // " (GDCM: '...')" with GDCM's last message line, or "".
+  std::string Suffix() const {
+    std::istringstream in(log_.str());
+    std::string line, last;
+    while (std::getline(in, line)) {
+      const std::string t = io::Trim(line);
+      if (!t.empty()) last = t;
+    }
+    return last.empty() ? "" : " (GDCM: " + Quote(last, 120) + ")";
+  }
+
+ private:
+  std::ostringstream log_;
+};
+
+// A read-only seekable stream buffer over bytes we hold, for gdcm::Reader::SetStream.
+class MemoryBuf : public std::streambuf {
+ public:
+  MemoryBuf(const uint8_t* data, size_t size) {
+    char* p = const_cast<char*>(reinterpret_cast<const char*>(data));
+    setg(p, p, p + size);
+  }
+
+ protected:
+  pos_type seekoff(off_type off, std::ios_base::seekdir dir, std::ios_base::openmode which) override {
+    if (!(which & std::ios_base::in)) return pos_type(off_type(-1));
+    const off_type base = dir == std::ios_base::beg ? 0 : dir == std::ios_base::cur ? gptr() - eback() : egptr() - eback();
+    const off_type to = base + off;
+    if (to < 0 || to > egptr() - eback()) return pos_type(off_type(-1));
+    setg(eback(), eback() + to, egptr());
+    return pos_type(to);
+  }
+  pos_type seekpos(pos_type pos, std::ios_base::openmode which) override {
+    return seekoff(off_type(pos), std::ios_base::beg, which);
+  }
+};
+
+// In the helper: decodes one file with GDCM, checking that it agrees with the header we read.
+Status DecodeInHelper(const std::string& path, const DecodeRequest& rq, std::vector<uint8_t>* pixels,
+                      DecodeReply* reply) {
+  auto bytes = io::ReadFile(path);
   if (!bytes.ok()) return bytes.status();
   Layout layout;
-  Walker walker(bytes->data(), bytes->size());
-  std::lock_guard<std::mutex> lock(GdcmMutex());
-  std::string problem = walker.Check(HasDicmMagic(bytes->data(), bytes->size()), &layout);
-  if (!problem.empty() || !layout.has_pixel_data || layout.encapsulated != s.layout.encapsulated ||
-      layout.pixel_bytes != s.layout.pixel_bytes) {
-    return Corrupt(s.path + ": file changed while the series was read" + (problem.empty() ? "" : " (" + problem + ")") +
+  const std::string problem =
+      Walker(bytes->data(), bytes->size()).Check(HasDicmMagic(bytes->data(), bytes->size()), &layout);
+  if (!problem.empty() || !layout.has_pixel_data) {
+    return Corrupt(path + ": file changed while the series was read" + (problem.empty() ? "" : " (" + problem + ")") +
                    "; try again when nothing is writing to the directory");
   }
   GdcmLogCapture log;
@@ -671,35 +722,226 @@ Status DecodePixels(const Slice& s, std::vector<uint8_t>* pixels) {
     gdcm::ImageReader reader;
     reader.SetStream(in);
     if (!reader.Read()) {
-      return Corrupt(s.path + ": GDCM could not read the image" + log.Suffix() +
+      return Corrupt(path + ": GDCM could not read the image" + log.Suffix() +
                      "; copy or export the file again, or remove it from the directory");
     }
     const gdcm::Image& image = reader.GetImage();
     const gdcm::PixelFormat& pf = image.GetPixelFormat();
     const unsigned* dims = image.GetDimensions();
-    const uint64_t frames = image.GetNumberOfDimensions() >= 3 ? dims[2] : 1;
-    if (dims[0] != s.cols || dims[1] != s.rows || frames != static_cast<uint64_t>(s.frames) ||
-        pf.GetBitsAllocated() != s.bits || pf.GetPixelRepresentation() != s.pixel_rep ||
-        pf.GetSamplesPerPixel() != 1 || image.GetBufferLength() != SliceBytes(s)) {
-      return Corrupt(s.path + ": GDCM decodes the image as " + std::to_string(dims[0]) + "x" + std::to_string(dims[1]) +
-                     "x" + std::to_string(frames) + ", " + std::to_string(pf.GetBitsAllocated()) +
-                     " bits, which disagrees with its header (" + std::to_string(s.cols) + "x" +
-                     std::to_string(s.rows) + "x" + std::to_string(s.frames) + ", " + std::to_string(s.bits) +
-                     " bits); the file is inconsistent");
+    const int64_t frames = image.GetNumberOfDimensions() >= 3 ? dims[2] : 1;
+    if (dims[0] != rq.cols || dims[1] != rq.rows || frames != rq.frames || pf.GetBitsAllocated() != rq.bits ||
+        pf.GetPixelRepresentation() != rq.pixel_rep || pf.GetSamplesPerPixel() != 1 ||
+        image.GetBufferLength() != rq.pixel_bytes) {
+      return Corrupt(path + ": GDCM decodes the image as " + std::to_string(dims[0]) + "x" + std::to_string(dims[1]) +
+                     "x" + std::to_string(frames) + " with " + std::to_string(pf.GetBitsAllocated()) +
+                     "-bit pixels, which disagrees with its header (" + std::to_string(rq.cols) + "x" +
+                     std::to_string(rq.rows) + "x" + std::to_string(rq.frames) + ", " + std::to_string(rq.bits) +
+                     "-bit); the file is inconsistent");
     }
-    pixels->assign(SliceBytes(s), 0);
+    pixels->assign(rq.pixel_bytes, 0);
     if (!image.GetBuffer(reinterpret_cast<char*>(pixels->data()))) {
-      gdcm::TransferSyntax::TSType ts = image.GetTransferSyntax();
-      const char* ts_name = gdcm::TransferSyntax::GetTSString(ts);
-      return Corrupt(s.path + ": the pixel data could not be decoded (transfer syntax " +
-                     Quote(ts_name ? ts_name : "unknown") + ")" + log.Suffix() +
-                     "; the data is damaged or the codec is missing; convert it with gdcmconv --raw");
+      const char* ts = gdcm::TransferSyntax::GetTSString(image.GetTransferSyntax());
+      return Corrupt(path + ": the pixel data could not be decoded (transfer syntax " + Quote(ts ? ts : "?") + ")" +
+                     log.Suffix() + "; the data is damaged or its codec is not available: convert it with "
+                                    "gdcmconv --raw");
     }
+    for (int i = 0; i < 3; ++i) {
+      reply->spacing[i] = image.GetSpacing(i);
+      reply->origin[i] = image.GetOrigin(i);
+    }
+    reply->slope = image.GetSlope();
+    reply->intercept = image.GetIntercept();
   } catch (const std::exception& e) {
-    return Corrupt(s.path + ": GDCM failed on the pixel data: " + Quote(e.what(), 120) + "; the file is damaged");
+    return Corrupt(path + ": GDCM failed: " + Quote(e.what(), 120) + "; the file is damaged");
+  } catch (...) {
+    return Corrupt(path + ": GDCM failed with an unknown exception; the file is damaged");
   }
   return Status::Ok();
 }
+
+// The helper's loop: one request, one reply, until the reader closes the socket.
+void ServeDecodeRequests(int fd) {
+  while (true) {
+    DecodeRequest rq;
+    if (!RecvAll(fd, &rq, sizeof rq) || rq.magic != kWireMagic || rq.path_bytes > kMaxWireText) return;
+    std::string path(rq.path_bytes, '\0');
+    if (!RecvAll(fd, path.data(), path.size())) return;
+    std::vector<uint8_t> pixels;
+    DecodeReply reply;
+    const Status st = DecodeInHelper(path, rq, &pixels, &reply);
+    const std::string message = st.message().substr(0, kMaxWireText);
+    reply.code = static_cast<int32_t>(st.code());
+    reply.message_bytes = static_cast<uint32_t>(message.size());
+    reply.pixel_bytes = st.ok() ? pixels.size() : 0;
+    if (!SendAll(fd, &reply, sizeof reply) || !SendAll(fd, message.data(), message.size()) ||
+        !SendAll(fd, pixels.data(), reply.pixel_bytes)) {
+      return;
+    }
+  }
+}
+
+// Runs before main() in every binary that links this file. In a process started by Decoder it
+// serves requests and exits, so the helper never reaches the host program's main(); anywhere
+// else it does nothing.
+[[maybe_unused]] const bool kHelperHook = [] {
+  const char* value = std::getenv(kWorkerEnv);
+  struct stat st;
+  if (value == nullptr || std::strcmp(value, "3") != 0 || ::fstat(3, &st) != 0 || !S_ISSOCK(st.st_mode)) {
+    return false;  // an ordinary start (or a stray variable): carry on to main()
+  }
+  ServeDecodeRequests(3);
+  std::_Exit(0);
+}();
+
+// The reader's side: starts the helper, sends requests, and turns a helper that died into an
+// error naming the file it died on.
+class Decoder {
+ public:
+  static Result<std::unique_ptr<Decoder>> Start(const std::string& dir) {
+    int sv[2];
+    if (::socketpair(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0, sv) != 0) return SpawnError(dir, errno);
+    int err[2];
+    if (::pipe2(err, O_CLOEXEC) != 0) {
+      const int e = errno;
+      ::close(sv[0]);
+      ::close(sv[1]);
+      return SpawnError(dir, e);
+    }
+    // The helper's stderr (where an assert() prints) must never block it: a full pipe drops text.
+    // Neither may reading it block us.
+    ::fcntl(err[1], F_SETFL, O_NONBLOCK);
+    ::fcntl(err[0], F_SETFL, O_NONBLOCK);
+    std::unique_ptr<Decoder> d(new Decoder(sv[0], err[0]));
+    // Above 2 and 3, so that the dup2s below never map a descriptor onto itself.
+    const int child_sock = ::fcntl(sv[1], F_DUPFD_CLOEXEC, 10);
+    const int child_err = ::fcntl(err[1], F_DUPFD_CLOEXEC, 10);
+    ::close(sv[1]);
+    ::close(err[1]);
+    if (child_sock < 0 || child_err < 0) {
+      const int e = errno;
+      if (child_sock >= 0) ::close(child_sock);
+      if (child_err >= 0) ::close(child_err);
+      return SpawnError(dir, e);
+    }
+    std::vector<std::string> env_store;
+    const std::string key = std::string(kWorkerEnv) + "=";
+    for (char** e = environ; e && *e; ++e) {
+      if (std::strncmp(*e, key.c_str(), key.size()) != 0) env_store.push_back(*e);
+    }
+    env_store.push_back(key + "3");
+    std::vector<char*> envp;
+    for (auto& s : env_store) envp.push_back(s.data());
+    envp.push_back(nullptr);
+    char arg0[] = "shastra-gdcm-helper";
+    char* argv[] = {arg0, nullptr};
+    posix_spawn_file_actions_t fa;
+    posix_spawn_file_actions_init(&fa);
+    posix_spawn_file_actions_addopen(&fa, 0, "/dev/null", O_RDONLY, 0);
+    posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
+    posix_spawn_file_actions_adddup2(&fa, child_err, 2);
+    posix_spawn_file_actions_adddup2(&fa, child_sock, 3);
+    pid_t pid = -1;
+    const int rc = ::posix_spawn(&pid, "/proc/self/exe", &fa, nullptr, argv, envp.data());
+    posix_spawn_file_actions_destroy(&fa);
+    ::close(child_sock);
+    ::close(child_err);
+    if (rc != 0) return SpawnError(dir, rc);
+    d->pid_ = pid;
+    timeval tv{kDecodeTimeoutSeconds, 0};
+    ::setsockopt(d->sock_, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
+    return d;
+  }
+
+  ~Decoder() {
+    ::close(sock_);  // the helper sees the end of the stream and exits
+    Reap(false);
+    ::close(err_);
+  }
+  Decoder(const Decoder&) = delete;
+  Decoder& operator=(const Decoder&) = delete;
+
+  // Decodes all of s's frames into dst (SliceBytes(s) bytes, native byte order).
+  Status Decode(const Slice& s, uint8_t* dst, DecodeReply* reply) {
+    if (pid_ < 0) return Internal(s.path + ": the GDCM helper is gone");
+    if (s.path.size() > kMaxWireText) return Unsupported(s.path.substr(0, 80) + "...: path is too long");
+    DecodeRequest rq;
+    rq.path_bytes = static_cast<uint32_t>(s.path.size());
+    rq.cols = s.cols;
+    rq.rows = s.rows;
+    rq.frames = s.frames;
+    rq.bits = s.bits;
+    rq.pixel_rep = s.pixel_rep;
+    rq.pixel_bytes = SliceBytes(s);
+    if (!SendAll(sock_, &rq, sizeof rq) || !SendAll(sock_, s.path.data(), s.path.size()) ||
+        !RecvAll(sock_, reply, sizeof *reply)) {
+      return Died(s);
+    }
+    const bool ok = reply->code == static_cast<int32_t>(Code::kOk);
+    if (reply->magic != kWireMagic || reply->message_bytes > kMaxWireText || reply->code < 0 ||
+        reply->code > static_cast<int32_t>(Code::kInternal) || reply->pixel_bytes != (ok ? rq.pixel_bytes : 0)) {
+      return Died(s);
+    }
+    std::string message(reply->message_bytes, '\0');
+    if (!RecvAll(sock_, message.data(), message.size())) return Died(s);
+    if (!ok) return Status(static_cast<Code>(reply->code), message);
+    if (!RecvAll(sock_, dst, rq.pixel_bytes)) return Died(s);
+    return Status::Ok();
+  }
+
+ private:
+  Decoder(int sock, int err) : sock_(sock), err_(err) {}
+
+  static Status SpawnError(const std::string& dir, int e) {
+    return IoError(dir + ": cannot start the GDCM helper process (" + std::strerror(e) +
+                   "); DICOM decoding needs /proc/self/exe and a free process slot");
+  }
+
+  // Waits for the helper (killing it first when `kill`: a helper that crashed is already a
+  // zombie and keeps its own cause of death); returns how it ended, or "".
+  std::string Reap(bool kill) {
+    if (pid_ < 0) return "";
+    if (kill) ::kill(pid_, SIGKILL);
+    int status = 0;
+    pid_t r;
+    do {
+      r = ::waitpid(pid_, &status, 0);
+    } while (r < 0 && errno == EINTR);
+    pid_ = -1;
+    if (r < 0) return "";
+    if (WIFSIGNALED(status)) {
+      const int sig = WTERMSIG(status);
+      const char* name = strsignal(sig);
+      return "signal " + std::to_string(sig) + (name ? std::string(", ") + name : "");
+    }
+    if (WIFEXITED(status)) return "exit status " + std::to_string(WEXITSTATUS(status));
+    return "";
+  }
+
+  // The helper stopped answering: it crashed (GDCM assert or fault) or timed out on this file.
+  Status Died(const Slice& s) {
+    const bool timed_out = errno == EAGAIN || errno == EWOULDBLOCK;
+    const std::string how = Reap(true);
+    std::string said, last;
+    char buf[4096];
+    ssize_t k;
+    while ((k = ::read(err_, buf, sizeof buf)) > 0 && said.size() < 65536) said.append(buf, static_cast<size_t>(k));
+    std::istringstream lines(said);
+    for (std::string line; std::getline(lines, line);) {
+      if (!io::Trim(line).empty()) last = io::Trim(line);
+    }
+    if (timed_out) {
+      return Corrupt(s.path + ": GDCM did not finish decoding it within " + std::to_string(kDecodeTimeoutSeconds) +
+                     " s; the file is probably damaged: copy or export it again, or remove it from the directory");
+    }
+    return Corrupt(s.path + ": GDCM crashed while decoding it" + (how.empty() ? "" : " (" + how + ")") +
+                   (last.empty() ? "" : ": " + Quote(last, 160)) +
+                   "; the file is damaged: copy or export it again, or remove it from the directory");
+  }
+
+  int sock_;
+  int err_;
+  pid_t pid_ = -1;
+};
 
 // ---- Pixel conversion ---------------------------------------------------------------------------
 
@@ -726,7 +968,8 @@ void CopyAs(const uint8_t* src, uint64_t n, Out* dst, double* lo, double* hi) {
   *hi = mx;
 }
 
-// Stores n decoded elements at voxel offset `at` of `out` (of type ModelType(e)); returns their range.
+// Stores n decoded elements at voxel offset `at` of `out` (of type ModelType(e)); returns their
+// range. `src` may be where they go already.
 void StorePixels(const uint8_t* src, io::Elem e, uint64_t n, uint64_t at, Volume* out, double* lo, double* hi) {
   switch (e) {
     case io::Elem::kU8: CopyAs<uint8_t>(src, n, out->as<uint8_t>() + at, lo, hi); break;
@@ -770,12 +1013,6 @@ void RescaleFrom(ScalarType in, const uint8_t* src, uint8_t* dst, uint64_t begin
 
 // ---- Series assembly ----------------------------------------------------------------------------
 
-std::string Num(double v) {
-  std::ostringstream o;
-  o << v;
-  return o.str();
-}
-
 // All slices must agree with the first on what makes them one grid.
 Status CheckConsistent(const std::vector<Slice>& slices) {
   const Slice& a = slices[0];
@@ -786,7 +1023,7 @@ Status CheckConsistent(const std::vector<Slice>& slices) {
              " is " + std::to_string(a.cols) + "x" + std::to_string(a.rows);
     } else if (b.bits != a.bits || b.pixel_rep != a.pixel_rep) {
       what = "has " + std::to_string(b.bits) + "-bit " + (b.pixel_rep ? "signed" : "unsigned") + " pixels but " +
-             a.name + " has " + std::to_string(a.bits) + "-bit " + (a.pixel_rep ? "signed" : "unsigned");
+             a.name + " has " + std::to_string(a.bits) + "-bit " + (a.pixel_rep ? "signed" : "unsigned") + " ones";
     } else if (b.has_pixel_spacing != a.has_pixel_spacing ||
                std::fabs(b.row_spacing - a.row_spacing) > 1e-4 * a.row_spacing ||
                std::fabs(b.col_spacing - a.col_spacing) > 1e-4 * a.col_spacing) {
@@ -800,8 +1037,8 @@ Status CheckConsistent(const std::vector<Slice>& slices) {
       }
     }
     if (!what.empty()) {
-      return Unsupported(b.path + ": " + what + "; all slices of a series must share size, pixel type, spacing and "
-                                            "orientation; remove the odd file from the directory");
+      return Unsupported(b.path + ": " + what + "; all slices of a series must share size, pixel type, spacing "
+                                                "and orientation; remove the odd file from the directory");
     }
   }
   return Status::Ok();
@@ -843,7 +1080,7 @@ Status SortSlices(const std::string& dir, std::vector<Slice>* slices, bool* posi
   return Status::Ok();
 }
 
-// Median gap between sorted positions; errors if a gap deviates from it by more than 1%.
+// Median gap between sorted positions; an error if a gap deviates from it by more than 1%.
 Status CheckGaps(const std::string& dir, const std::vector<Slice>& slices, double* median) {
   std::vector<double> gaps;
   for (size_t i = 0; i + 1 < slices.size(); ++i) gaps.push_back(slices[i + 1].key - slices[i].key);
@@ -854,11 +1091,9 @@ Status CheckGaps(const std::string& dir, const std::vector<Slice>& slices, doubl
   std::string bad;
   int count = 0;
   for (size_t i = 0; i < gaps.size(); ++i) {
-    if (std::fabs(gaps[i] - *median) > 0.01 * *median) {
-      if (++count <= 5) {
-        bad += std::string(bad.empty() ? "" : "; ") + "slices " + std::to_string(i) + " and " + std::to_string(i + 1) +
-               " (" + slices[i].name + ", " + slices[i + 1].name + ") are " + Num(gaps[i]) + " mm apart";
-      }
+    if (std::fabs(gaps[i] - *median) > 0.01 * *median && ++count <= 5) {
+      bad += std::string(bad.empty() ? "" : "; ") + "slices " + std::to_string(i) + " and " + std::to_string(i + 1) +
+             " (" + slices[i].name + ", " + slices[i + 1].name + ") are " + Num(gaps[i]) + " mm apart";
     }
   }
   if (count == 0) return Status::Ok();
@@ -876,7 +1111,9 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
   std::error_code ec;
   const fs::file_status st = fs::status(dir, ec);
   if (ec || !fs::exists(st)) return NotFound(dir + ": no such directory; check the path");
-  if (!fs::is_directory(st)) return InvalidArgument(dir + ": is not a directory; pass the directory holding the DICOM slices");
+  if (!fs::is_directory(st)) {
+    return InvalidArgument(dir + ": is not a directory; pass the directory that holds the DICOM slices");
+  }
 
   std::vector<std::string> names;
   bool has_subdirs = false;
@@ -916,13 +1153,12 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
   }
 
   // The series with the most slices wins; a tie is the user's to settle.
-  auto count = [](const std::vector<Slice>& v) {
-    int64_t c = 0;
-    for (const Slice& s : v) c += s.frames;
-    return c;
-  };
   std::vector<std::pair<int64_t, std::string>> ranked;
-  for (const auto& [uid, v] : series) ranked.push_back({count(v), uid});
+  for (const auto& [uid, v] : series) {
+    int64_t count = 0;
+    for (const Slice& s : v) count += s.frames;
+    ranked.push_back({count, uid});
+  }
   std::stable_sort(ranked.begin(), ranked.end(), [](const auto& a, const auto& b) { return a.first > b.first; });
   if (ranked.size() > 1 && ranked[0].first == ranked[1].first) {
     std::string list;
@@ -938,21 +1174,16 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
 
   const bool multi_frame = std::any_of(slices.begin(), slices.end(), [](const Slice& s) { return s.frames > 1; });
   if (multi_frame && slices.size() > 1) {
-    return Unsupported(dir + ": series mixes a multi-frame file with other files (" + slices[0].name + " and " +
+    return Unsupported(dir + ": the series mixes a multi-frame file with other files (" + slices[0].name + ", " +
                        slices[1].name + "); put one multi-frame file per directory");
   }
   SHASTRA_RETURN_IF_ERROR(CheckConsistent(slices));
 
-  Vec3d spacing{1, 1, 1}, origin{0, 0, 0};
-  if (multi_frame) {
-    spacing = slices[0].mf_spacing;
-    origin = slices[0].mf_origin;
-  } else {
+  Vec3d spacing{slices[0].col_spacing, slices[0].row_spacing, 1}, origin{0, 0, 0};
+  if (!multi_frame) {  // (a multi-frame file's geometry comes from GDCM, after decoding)
     bool positions = false;
     SHASTRA_RETURN_IF_ERROR(SortSlices(dir, &slices, &positions));
     const Slice& first = slices[0];
-    spacing[0] = first.col_spacing;
-    spacing[1] = first.row_spacing;
     if (positions && slices.size() > 1) {
       SHASTRA_RETURN_IF_ERROR(CheckGaps(dir, slices, &spacing[2]));
     } else if (slices.size() > 1 && first.between > 0) {
@@ -971,22 +1202,39 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
   if (!raw.ok()) return raw.status();
   raw->origin = origin;
 
-  // Decode straight into the volume, noting each slice's value range for the rescale decision.
+  // Decode straight into the volume, noting each file's value range for the rescale decision.
+  auto decoder = Decoder::Start(dir);
+  if (!decoder.ok()) return decoder.status();
   const uint64_t file_voxels = static_cast<uint64_t>(dims[0]) * dims[1] * slices[0].frames;
   bool rescale = false, integral = true;
   double out_lo = std::numeric_limits<double>::infinity(), out_hi = -out_lo;
-  std::vector<uint8_t> pixels;
+  // Pixels that keep their type go straight into the volume; the others through `converted`.
+  const bool direct = io::ElemSize(elem) == ScalarSize(raw->type);
+  std::vector<uint8_t> converted(direct ? 0 : SliceBytes(slices[0]));
   for (size_t z = 0; z < slices.size(); ++z) {
-    const Slice& s = slices[z];
-    SHASTRA_RETURN_IF_ERROR(DecodePixels(s, &pixels));
+    Slice& s = slices[z];
+    DecodeReply reply;
+    uint8_t* at = direct ? raw->data.data() + z * file_voxels * ScalarSize(raw->type) : converted.data();
+    SHASTRA_RETURN_IF_ERROR(decoder.value()->Decode(s, at, &reply));
+    if (multi_frame) {
+      for (int i = 0; i < 3; ++i) {
+        raw->spacing[i] = reply.spacing[i] > 0 && std::isfinite(reply.spacing[i]) ? reply.spacing[i] : 1;
+        raw->origin[i] = std::isfinite(reply.origin[i]) ? reply.origin[i] : 0;
+      }
+      if (!s.has_rescale && std::isfinite(reply.slope) && reply.slope != 0 && std::isfinite(reply.intercept)) {
+        s.slope = reply.slope;  // enhanced multi-frame files keep it in a functional group
+        s.intercept = reply.intercept;
+      }
+    }
     double lo, hi;
-    StorePixels(pixels.data(), elem, file_voxels, z * file_voxels, &raw.value(), &lo, &hi);
+    StorePixels(at, elem, file_voxels, z * file_voxels, &raw.value(), &lo, &hi);
     if (s.slope != 1 || s.intercept != 0) rescale = true;
     integral = integral && s.slope == std::floor(s.slope) && s.intercept == std::floor(s.intercept);
     const double a = lo * s.slope + s.intercept, b = hi * s.slope + s.intercept;
     out_lo = std::min({out_lo, a, b});
     out_hi = std::max({out_hi, a, b});
   }
+  decoder.value().reset();  // the helper exits now, not after the rescale
   if (!rescale) return raw;
 
   // Whole-number slopes and intercepts that land in int16 are CT Hounsfield units: keep them
@@ -994,13 +1242,13 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
   const ScalarType out_type = integral && raw->type != ScalarType::kF32 && out_lo >= -32768 && out_hi <= 32767
                                   ? ScalarType::kI16
                                   : ScalarType::kF32;
-  // i16 from a 16-bit raw volume is done in place, saving a second copy of a large CT.
+  // i16 from a 16-bit volume is done in place, sparing a second copy of a large CT.
   const bool in_place = ScalarSize(out_type) == ScalarSize(raw->type);
   Result<Volume> fresh = Internal("unused");
   if (!in_place) {
-    fresh = MakeVolume(out_type, dims, spacing, dir + ": DICOM series");
+    fresh = MakeVolume(out_type, dims, raw->spacing, dir + ": DICOM series");
     if (!fresh.ok()) return fresh.status();
-    fresh->origin = origin;
+    fresh->origin = raw->origin;
   }
   const uint8_t* src = raw->data.data();
   uint8_t* dst = in_place ? raw->data.data() : fresh->data.data();

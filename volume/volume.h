@@ -10,7 +10,9 @@
 // isosurfaces in volume/extract.h.
 //
 // Thread safety: a const Volume may be read from any number of threads. Nothing here keeps global
-// state except the libraries' own (libnifti, GDCM), which are called under an internal lock.
+// state except libnifti's own, which is called under an internal lock. GDCM (DICOM pixel
+// decoding) runs in a helper process of the same binary, started per read, because Debian's GDCM
+// aborts the process on damaged files; a crash there becomes a kCorrupt error here.
 #ifndef SHASTRA_VOLUME_VOLUME_H_
 #define SHASTRA_VOLUME_VOLUME_H_
 
