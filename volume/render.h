@@ -213,12 +213,12 @@ struct RenderedImage {
   RenderStats stats;
 };
 
-// Min/max of every 8x8x8 block of a brick (with a one-voxel apron on the high side, the
+// Min/max of every 4x4x4 block of a brick (with a one-voxel apron on the high side, the
 // trilinear footprint), for empty-space skipping. Depends only on the voxels, so one grid serves
 // every frame and transfer function of the same brick. Immutable; share it freely.
 class BlockGrid {
  public:
-  static constexpr int kBlock = 8;
+  static constexpr int kBlock = 4;
   static std::shared_ptr<const BlockGrid> Build(const Brick& brick, int threads);
   Dims blocks{0, 0, 0};
   std::vector<float> min, max;  // per block, x fastest

@@ -7,6 +7,7 @@
 // zero. So a pixel's bytes do not depend on the tile, the thread, the brick or the skip grid.
 #include <algorithm>
 #include <atomic>
+#include <bit>
 #include <chrono>
 #include <cstring>
 #include <cmath>
@@ -231,8 +232,9 @@ struct Renderer::Impl {
         if (static_cast<unsigned>(ix) < static_cast<unsigned>(brick.dims[0]) &&
             static_cast<unsigned>(iy) < static_cast<unsigned>(brick.dims[1]) &&
             static_cast<unsigned>(iz) < static_cast<unsigned>(brick.dims[2])) {
-          static_assert(BlockGrid::kBlock == 8, "the shifts below assume 8-voxel blocks");
-          const int64_t bi[3] = {ix >> 3, iy >> 3, iz >> 3};
+          constexpr int kShift = std::countr_zero(static_cast<unsigned>(BlockGrid::kBlock));
+          static_assert((1 << kShift) == BlockGrid::kBlock, "blocks must be a power of two");
+          const int64_t bi[3] = {ix >> kShift, iy >> kShift, iz >> kShift};
           const auto& nb = cls->grid->blocks;
           const int dist = cls->block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
           if (dist > 0) {
@@ -391,30 +393,49 @@ struct Renderer::Impl {
 
 namespace {
 
+// Min/max of the voxels [bB, bB+B] (one voxel of apron on the high side) of every block, for the
+// blocks of one z-slab `bz`: first per row over x, then over the rows of each block.
 template <typename T>
-void BlockMinMax(const Brick& b, BlockGrid* g, int64_t z_block_begin, int64_t z_block_end) {
+void BlockMinMax(const Brick& b, BlockGrid* g, int64_t bz) {
   const T* data = static_cast<const T*>(b.data);
   const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
-  const int B = BlockGrid::kBlock;
-  for (int64_t bz = z_block_begin; bz < z_block_end; ++bz) {
-    for (int64_t by = 0; by < g->blocks[1]; ++by) {
-      for (int64_t bx = 0; bx < g->blocks[0]; ++bx) {
-        T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
-        const int64_t x1 = std::min(nx - 1, bx * B + B), y1 = std::min(ny - 1, by * B + B),
-                      z1 = std::min(nz - 1, bz * B + B);
-        for (int64_t z = bz * B; z <= z1; ++z) {
-          for (int64_t y = by * B; y <= y1; ++y) {
-            const T* row = data + (z * ny + y) * nx;
-            for (int64_t x = bx * B; x <= x1; ++x) {
-              mn = std::min(mn, row[x]);
-              mx = std::max(mx, row[x]);
-            }
-          }
+  const int64_t gx = g->blocks[0], gy = g->blocks[1];
+  constexpr int B = BlockGrid::kBlock;
+  const int64_t z0 = bz * B, z1 = std::min(nz - 1, bz * B + B);
+  // Row pass: per (z, y) row and block column, the min/max over x in [bx*B, bx*B+B].
+  const int64_t rows = (z1 - z0 + 1) * ny;
+  std::vector<T> rmin(static_cast<size_t>(rows * gx)), rmax(static_cast<size_t>(rows * gx));
+  for (int64_t z = z0; z <= z1; ++z) {
+    for (int64_t y = 0; y < ny; ++y) {
+      const T* row = data + (z * ny + y) * nx;
+      const size_t r = static_cast<size_t>(((z - z0) * ny + y) * gx);
+      for (int64_t bx = 0; bx < gx; ++bx) {
+        const int64_t x_end = std::min(nx - 1, bx * B + B);
+        T mn = row[bx * B], mx = row[bx * B];
+        for (int64_t x = bx * B + 1; x <= x_end; ++x) {
+          mn = std::min(mn, row[x]);
+          mx = std::max(mx, row[x]);
         }
-        const size_t i = static_cast<size_t>((bz * g->blocks[1] + by) * g->blocks[0] + bx);
-        g->min[i] = static_cast<float>(mn);
-        g->max[i] = static_cast<float>(mx);
+        rmin[r + bx] = mn;
+        rmax[r + bx] = mx;
       }
+    }
+  }
+  // Block pass: combine the rows y in [by*B, by*B+B] of every z in the slab.
+  for (int64_t by = 0; by < gy; ++by) {
+    const int64_t y_end = std::min(ny - 1, by * B + B);
+    for (int64_t bx = 0; bx < gx; ++bx) {
+      T mn = rmin[static_cast<size_t>(by * B * gx + bx)], mx = rmax[static_cast<size_t>(by * B * gx + bx)];
+      for (int64_t z = 0; z <= z1 - z0; ++z) {
+        for (int64_t y = by * B; y <= y_end; ++y) {
+          const size_t r = static_cast<size_t>((z * ny + y) * gx + bx);
+          mn = std::min(mn, rmin[r]);
+          mx = std::max(mx, rmax[r]);
+        }
+      }
+      const size_t i = static_cast<size_t>((bz * gy + by) * gx + bx);
+      g->min[i] = static_cast<float>(mn);
+      g->max[i] = static_cast<float>(mx);
     }
   }
 }
@@ -449,48 +470,54 @@ std::shared_ptr<const BlockGrid> BlockGrid::Build(const Brick& b, int threads) {
   g->max.assign(n, 0);
   RunParallel(threads, g->blocks[2], [&](int64_t bz) {
     switch (b.type) {
-      case ScalarType::kU8: BlockMinMax<uint8_t>(b, g.get(), bz, bz + 1); break;
-      case ScalarType::kU16: BlockMinMax<uint16_t>(b, g.get(), bz, bz + 1); break;
-      case ScalarType::kI16: BlockMinMax<int16_t>(b, g.get(), bz, bz + 1); break;
-      case ScalarType::kF32: BlockMinMax<float>(b, g.get(), bz, bz + 1); break;
+      case ScalarType::kU8: BlockMinMax<uint8_t>(b, g.get(), bz); break;
+      case ScalarType::kU16: BlockMinMax<uint16_t>(b, g.get(), bz); break;
+      case ScalarType::kI16: BlockMinMax<int16_t>(b, g.get(), bz); break;
+      case ScalarType::kF32: BlockMinMax<float>(b, g.get(), bz); break;
     }
   });
   return g;
 }
 
 // Exact chessboard distance transform over the block grid (two chamfer passes with the 26
-// neighbours); blocks outside the grid count as empty. Saturates at 255.
+// neighbours); blocks outside the grid count as empty. Saturates at 255. The grid is padded by
+// one block of "far" on every side so that the inner loops need no bounds checks.
 static std::vector<uint8_t> ChebyshevDistance(const std::vector<uint8_t>& empty, const Dims& nb) {
   const int64_t nx = nb[0], ny = nb[1], nz = nb[2];
-  std::vector<int> d(empty.size());
-  const int kFar = 255;
-  for (size_t i = 0; i < empty.size(); ++i) d[i] = empty[i] ? kFar : 0;
-  auto at = [&](int64_t x, int64_t y, int64_t z) -> int {
-    if (x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz) return kFar;
-    return d[static_cast<size_t>((z * ny + y) * nx + x)];
-  };
-  for (int pass = 0; pass < 2; ++pass) {
-    const int s = pass == 0 ? 1 : -1;
-    for (int64_t zi = 0; zi < nz; ++zi) {
-      const int64_t z = pass == 0 ? zi : nz - 1 - zi;
-      for (int64_t yi = 0; yi < ny; ++yi) {
-        const int64_t y = pass == 0 ? yi : ny - 1 - yi;
-        for (int64_t xi = 0; xi < nx; ++xi) {
-          const int64_t x = pass == 0 ? xi : nx - 1 - xi;
-          int& v = d[static_cast<size_t>((z * ny + y) * nx + x)];
-          if (v == 0) continue;
-          // The 13 neighbours already visited in this pass's scan order.
-          for (int dz = -1; dz <= 0; ++dz)
-            for (int dy = -1; dy <= 1; ++dy)
-              for (int dx = -1; dx <= 1; ++dx) {
-                if (dz == 0 && (dy > 0 || (dy == 0 && dx >= 0))) continue;
-                v = std::min(v, at(x + s * dx, y + s * dy, z + s * dz) + 1);
-              }
-        }
-      }
+  const int64_t px = nx + 2, py = ny + 2, pz = nz + 2;
+  constexpr uint8_t kFar = 255;
+  std::vector<uint8_t> d(static_cast<size_t>(px * py * pz), kFar);
+  auto at = [&](int64_t x, int64_t y, int64_t z) { return static_cast<size_t>(((z + 1) * py + (y + 1)) * px + (x + 1)); };
+  for (int64_t z = 0; z < nz; ++z)
+    for (int64_t y = 0; y < ny; ++y)
+      for (int64_t x = 0; x < nx; ++x) d[at(x, y, z)] = empty[static_cast<size_t>((z * ny + y) * nx + x)] ? kFar : 0;
+  // Offsets of the 13 neighbours that precede a block in raster order (z, then y, then x).
+  int64_t before[13];
+  int n = 0;
+  for (int dz = -1; dz <= 0; ++dz)
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx)
+        if (dz < 0 || dy < 0 || (dy == 0 && dx < 0)) before[n++] = (dz * py + dy) * px + dx;
+  auto relax = [&](size_t i, int sign) {
+    uint8_t v = d[i];
+    if (v == 0) return;
+    for (int64_t o : before) {
+      const uint8_t q = d[static_cast<size_t>(static_cast<int64_t>(i) + sign * o)];
+      if (q + 1 < v) v = static_cast<uint8_t>(q + 1);
     }
-  }
-  return std::vector<uint8_t>(d.begin(), d.end());
+    d[i] = v;
+  };
+  for (int64_t z = 0; z < nz; ++z)
+    for (int64_t y = 0; y < ny; ++y)
+      for (int64_t x = 0; x < nx; ++x) relax(at(x, y, z), 1);
+  for (int64_t z = nz - 1; z >= 0; --z)
+    for (int64_t y = ny - 1; y >= 0; --y)
+      for (int64_t x = nx - 1; x >= 0; --x) relax(at(x, y, z), -1);
+  std::vector<uint8_t> out(empty.size());
+  for (int64_t z = 0; z < nz; ++z)
+    for (int64_t y = 0; y < ny; ++y)
+      for (int64_t x = 0; x < nx; ++x) out[static_cast<size_t>((z * ny + y) * nx + x)] = d[at(x, y, z)];
+  return out;
 }
 
 // ---- Renderer ---------------------------------------------------------------------------------------
