@@ -48,6 +48,7 @@ const ToolSpec& Spec() {
             {"frames", "N", "render N frames, turning the azimuth by --rotate each; prints per-frame times"},
             {"rotate", "DEG", "azimuth step between frames (default 3)"},
             {"no-skip", nullptr, "disable empty-space skipping (to measure what it saves)"},
+            {"no-jitter", nullptr, "trilinear: sample every ray at the same lattice (shows wood-grain rings)"},
         },
         1, 1, "output"};
     for (const auto& f : VolumeFlags()) s.flags.push_back(f);
@@ -113,6 +114,7 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
     }
   }
   s->empty_space_skipping = !args.has("no-skip");
+  s->jitter = !args.has("no-jitter");
   TfContext ctx;
   ComputeRange(vol, &ctx.data_min, &ctx.data_max);
   if (args.has("hu-offset")) {

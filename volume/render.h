@@ -120,6 +120,7 @@ struct RenderSettings {
   Lighting light;
   std::array<float, 4> background{0, 0, 0, 1};  // RGBA in 0..1; alpha 0 gives a transparent PNG
   bool empty_space_skipping = true;             // off only to measure what it saves
+  bool jitter = true;  // trilinear: offset each pixel's samples by a hash of the pixel (no rings)
 };
 
 // Checks sizes, step, termination, the transfer function; names the setting that is wrong.

@@ -79,6 +79,19 @@ struct VoxelAccess {
   }
 };
 
+// A per-pixel sample offset in [0, 1) from a hash of the pixel's image coordinates: it breaks the
+// "wood grain" rings that a fixed sample lattice draws on smooth surfaces, and it is the same on
+// every machine, thread and cell.
+float Jitter(int x, int y) {
+  uint32_t h = static_cast<uint32_t>(x) * 0x9E3779B1u ^ (static_cast<uint32_t>(y) * 0x85EBCA77u + 0x165667B1u);
+  h ^= h >> 15;
+  h *= 0x2C1B3C6Du;
+  h ^= h >> 12;
+  h *= 0x297A2D39u;
+  h ^= h >> 15;
+  return static_cast<float>(h >> 8) * (1.0f / 16777216.0f);
+}
+
 struct PixelResult {
   float r = 0, g = 0, b = 0, transmittance = 1;
   float depth = kNoDepth, value = 0;
@@ -205,12 +218,13 @@ struct Renderer::Impl {
   }
 
   template <typename T, bool kGradient>
-  void CastTrilinear(const VoxelAccess<T>& vox, const Ray& ray, const float l[3], PixelResult* out,
+  void CastTrilinear(const VoxelAccess<T>& vox, const Ray& ray, const float l[3], float offset, PixelResult* out,
                      LocalStats* st) const {
     const double span = ray.t1 - ray.t0;
     if (!(span > 0)) return;
     ++st->rays;
-    const int64_t n = static_cast<int64_t>(std::floor(span / dt - 0.5)) + 1;
+    // Sample k lies at t0 + (k + offset) * dt; offset is 0.5, or a per-pixel jitter in [0, 1).
+    const int64_t n = static_cast<int64_t>(std::floor(span / dt - offset)) + 1;
     const float ex = static_cast<float>(ray.origin[0] + ray.t0 * ray.dir[0]);
     const float ey = static_cast<float>(ray.origin[1] + ray.t0 * ray.dir[1]);
     const float ez = static_cast<float>(ray.origin[2] + ray.t0 * ray.dir[2]);
@@ -222,7 +236,7 @@ struct Renderer::Impl {
     bool in_run = false;     // inside a run of samples with opacity
     double run_entry = 0;    // where that run began (refined between samples)
     for (int64_t k = 0; k < n; ++k) {
-      const float kk = static_cast<float>(k) + 0.5f;
+      const float kk = static_cast<float>(k) + offset;
       const float px = ex + kk * dx, py = ey + kk * dy, pz = ez + kk * dz;
       if (skip) {
         // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
@@ -244,8 +258,8 @@ struct Renderer::Impl {
             for (int a = 0; a < 3; ++a) {
               const double lo_a = static_cast<double>(brick.offset[a] + (bi[a] - (dist - 1)) * BlockGrid::kBlock);
               const double hi_a = static_cast<double>(brick.offset[a] + (bi[a] + dist) * BlockGrid::kBlock);
-              if (d3[a] > 0) k_exit = std::min(k_exit, (hi_a - e3[a]) / d3[a] - 0.5);
-              else if (d3[a] < 0) k_exit = std::min(k_exit, (lo_a - e3[a]) / d3[a] - 0.5);
+              if (d3[a] > 0) k_exit = std::min(k_exit, (hi_a - e3[a]) / d3[a] - offset);
+              else if (d3[a] < 0) k_exit = std::min(k_exit, (lo_a - e3[a]) / d3[a] - offset);
             }
             const int64_t last = static_cast<int64_t>(std::floor(k_exit - 0.05));
             const int64_t to = std::min(std::max(last, k), n - 1);
@@ -356,7 +370,7 @@ struct Renderer::Impl {
         const float l[3] = {static_cast<float>(-d[0]), static_cast<float>(-d[1]), static_cast<float>(-d[2])};
         PixelResult p;
         if constexpr (kNearest) CastNearest<T, kGradient>(vox, ray, l, &p, st);
-        else CastTrilinear<T, kGradient>(vox, ray, l, &p, st);
+        else CastTrilinear<T, kGradient>(vox, ray, l, s.jitter ? Jitter(x, y) : 0.5f, &p, st);
         const size_t i = static_cast<size_t>(y - rect.y) * rect.w + (x - rect.x);
         auto q = [](float c) { return static_cast<uint8_t>(std::clamp(c, 0.0f, 1.0f) * 255.0f + 0.5f); };
         img->rgba[i * 4 + 0] = q(p.r);
