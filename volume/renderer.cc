@@ -232,13 +232,33 @@ struct Renderer::Impl {
                 dz = static_cast<float>(ray.dir[2] * dt);
     const bool skip = s.empty_space_skipping;
     const bool any_cut = !s.cutaways.empty();
+    // Per-ray constants of the leap computation: sample index k where the ray crosses the
+    // plane x_a = c is (c - e_a) * inv_a - offset.
+    const double e3[3] = {ex, ey, ez};
+    double inv3[3];
+    const float d3f[3] = {dx, dy, dz};
+    for (int a = 0; a < 3; ++a) inv3[a] = d3f[a] != 0 ? 1.0 / d3f[a] : 0.0;
+    // First sample index after the cube [lo, lo + size) of voxels (per axis), minus a safety
+    // margin, so that every sample before it surely lies inside the cube.
+    auto last_inside = [&](const int64_t lo[3], int64_t size) -> int64_t {
+      double k_exit = 1e300;
+      for (int a = 0; a < 3; ++a) {
+        if (d3f[a] > 0) k_exit = std::min(k_exit, (static_cast<double>(lo[a] + size) - e3[a]) * inv3[a]);
+        else if (d3f[a] < 0) k_exit = std::min(k_exit, (static_cast<double>(lo[a]) - e3[a]) * inv3[a]);
+      }
+      const double last = k_exit - offset - 0.05;
+      return last >= 0 ? static_cast<int64_t>(last) : -1;
+    };
+    constexpr int kShift = std::countr_zero(static_cast<unsigned>(BlockGrid::kBlock));
+    static_assert((1 << kShift) == BlockGrid::kBlock, "blocks must be a power of two");
+    int64_t known_full_until = -1;  // samples <= this lie in a block already found non-empty
     float cr = 0, cg = 0, cb = 0, tr = 1;
     bool in_run = false;     // inside a run of samples with opacity
     double run_entry = 0;    // where that run began (refined between samples)
     for (int64_t k = 0; k < n; ++k) {
       const float kk = static_cast<float>(k) + offset;
       const float px = ex + kk * dx, py = ey + kk * dy, pz = ez + kk * dz;
-      if (skip) {
+      if (skip && k > known_full_until) {
         // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
         const int ix = static_cast<int>(px + 1.0f) - 1 - static_cast<int>(brick.offset[0]);
         const int iy = static_cast<int>(py + 1.0f) - 1 - static_cast<int>(brick.offset[1]);
@@ -246,28 +266,24 @@ struct Renderer::Impl {
         if (static_cast<unsigned>(ix) < static_cast<unsigned>(brick.dims[0]) &&
             static_cast<unsigned>(iy) < static_cast<unsigned>(brick.dims[1]) &&
             static_cast<unsigned>(iz) < static_cast<unsigned>(brick.dims[2])) {
-          constexpr int kShift = std::countr_zero(static_cast<unsigned>(BlockGrid::kBlock));
-          static_assert((1 << kShift) == BlockGrid::kBlock, "blocks must be a power of two");
           const int64_t bi[3] = {ix >> kShift, iy >> kShift, iz >> kShift};
           const auto& nb = cls->grid->blocks;
           const int dist = cls->block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
+          // The cube of blocks around this one that is all empty (dist > 0), or this block alone.
+          const int64_t radius = dist > 0 ? dist - 1 : 0;
+          const int64_t lo[3] = {brick.offset[0] + (bi[0] - radius) * BlockGrid::kBlock,
+                                 brick.offset[1] + (bi[1] - radius) * BlockGrid::kBlock,
+                                 brick.offset[2] + (bi[2] - radius) * BlockGrid::kBlock};
+          const int64_t last = last_inside(lo, (2 * radius + 1) * BlockGrid::kBlock);
           if (dist > 0) {
-            // Leap to the last sample that is surely inside the empty cube around this block.
-            const double e3[3] = {ex, ey, ez}, d3[3] = {dx, dy, dz};
-            double k_exit = 1e300;
-            for (int a = 0; a < 3; ++a) {
-              const double lo_a = static_cast<double>(brick.offset[a] + (bi[a] - (dist - 1)) * BlockGrid::kBlock);
-              const double hi_a = static_cast<double>(brick.offset[a] + (bi[a] + dist) * BlockGrid::kBlock);
-              if (d3[a] > 0) k_exit = std::min(k_exit, (hi_a - e3[a]) / d3[a] - offset);
-              else if (d3[a] < 0) k_exit = std::min(k_exit, (lo_a - e3[a]) / d3[a] - offset);
-            }
-            const int64_t last = static_cast<int64_t>(std::floor(k_exit - 0.05));
+            // Leap to the last sample that is surely inside the empty cube.
             const int64_t to = std::min(std::max(last, k), n - 1);
             st->skipped += static_cast<uint64_t>(to - k + 1);
             k = to;
             in_run = false;
             continue;
           }
+          known_full_until = last;  // the next samples share this non-empty block: no lookups
         }
       }
       if (any_cut && Cut(px, py, pz)) {
@@ -760,27 +776,44 @@ RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& pr
   RenderedImage out;
   out.width = rect.w;
   out.height = rect.h;
-  if (settings.shading == Shading::kZBuffer) {
-    // The shader needs the depth of the pixels around the region: cast one pixel more each side.
-    Rect grown;
-    grown.x = std::max(0, rect.x - 1);
-    grown.y = std::max(0, rect.y - 1);
-    grown.w = std::min(settings.width, rect.x + rect.w + 1) - grown.x;
-    grown.h = std::min(settings.height, rect.y + rect.h + 1) - grown.y;
-    CellImage cast = Cast(grown, threads, &out.stats, progress);
-    out.rgba = Composite(ShadeZBuffer(cast, rect, impl_->geo, settings.light), settings.background);
-    out.depth.resize(static_cast<size_t>(rect.w) * rect.h);
-    for (int y = 0; y < rect.h; ++y) {
-      for (int x = 0; x < rect.w; ++x) {
-        out.depth[static_cast<size_t>(y) * rect.w + x] =
-            cast.depth[static_cast<size_t>(y + rect.y - grown.y) * grown.w + (x + rect.x - grown.x)];
+  out.rgba.resize(static_cast<size_t>(rect.w) * rect.h * 4);
+  out.depth.resize(static_cast<size_t>(rect.w) * rect.h);
+  const bool zbuffer = settings.shading == Shading::kZBuffer;
+  // The z-buffer shader needs the depth of the pixels around the region: cast one more each side.
+  Rect cast_rect = rect;
+  if (zbuffer) {
+    cast_rect.x = std::max(0, rect.x - 1);
+    cast_rect.y = std::max(0, rect.y - 1);
+    cast_rect.w = std::min(settings.width, rect.x + rect.w + 1) - cast_rect.x;
+    cast_rect.h = std::min(settings.height, rect.y + rect.h + 1) - cast_rect.y;
+  }
+  const CellImage cast = Cast(cast_rect, threads, &out.stats, progress);
+  // Shading and compositing in bands of rows, on the same threads (per pixel, so the bytes do
+  // not depend on the banding).
+  constexpr int kBand = 16;
+  const int bands = (rect.h + kBand - 1) / kBand;
+  RunParallel(threads, bands, [&](int64_t band) {
+    Rect r = rect;
+    r.y = rect.y + static_cast<int>(band) * kBand;
+    r.h = std::min(kBand, rect.y + rect.h - r.y);
+    std::vector<uint8_t> pre;
+    if (zbuffer) {
+      pre = ShadeZBuffer(cast, r, impl_->geo, settings.light);
+    } else {
+      pre.resize(static_cast<size_t>(r.w) * r.h * 4);
+      for (int y = 0; y < r.h; ++y) {
+        const size_t from = (static_cast<size_t>(r.y + y - cast_rect.y) * cast_rect.w + (r.x - cast_rect.x)) * 4;
+        std::copy_n(&cast.rgba[from], static_cast<size_t>(r.w) * 4, &pre[static_cast<size_t>(y) * r.w * 4]);
       }
     }
-  } else {
-    CellImage cast = Cast(rect, threads, &out.stats, progress);
-    out.rgba = Composite(cast.rgba, settings.background);
-    out.depth = std::move(cast.depth);
-  }
+    const std::vector<uint8_t> final_rgba = Composite(pre, settings.background);
+    for (int y = 0; y < r.h; ++y) {
+      const size_t row = static_cast<size_t>(r.y - rect.y + y) * rect.w;
+      std::copy_n(&final_rgba[static_cast<size_t>(y) * r.w * 4], static_cast<size_t>(r.w) * 4, &out.rgba[row * 4]);
+      const size_t from = static_cast<size_t>(r.y + y - cast_rect.y) * cast_rect.w + (r.x - cast_rect.x);
+      std::copy_n(&cast.depth[from], static_cast<size_t>(r.w), &out.depth[row]);
+    }
+  });
   return out;
 }
 
