@@ -158,13 +158,6 @@ struct Renderer::Impl {
     return false;
   }
 
-  // Block index of a full-volume voxel, or -1 when it is outside the brick.
-  int64_t BlockOf(int64_t x, int64_t y, int64_t z) const {
-    x -= brick.offset[0], y -= brick.offset[1], z -= brick.offset[2];
-    if (x < 0 || y < 0 || z < 0 || x >= brick.dims[0] || y >= brick.dims[1] || z >= brick.dims[2]) return -1;
-    const auto& nb = cls->grid->blocks;
-    return ((z / BlockGrid::kBlock) * nb[1] + y / BlockGrid::kBlock) * nb[0] + x / BlockGrid::kBlock;
-  }
 
   // Where, between the transparent sample value `prev` and the opaque one `cur`, the ray enters
   // the material: the fraction (0..1) at which the linearly interpolated value first reaches a
@@ -334,18 +327,34 @@ struct Renderer::Impl {
     float cr = 0, cg = 0, cb = 0, tr = 1;
     bool in_run = false;
     double run_entry = 0;
-    TraverseVoxels(ray, brick.full_dims, [&](int64_t x, int64_t y, int64_t z, double tin, double tout) {
+    constexpr int kShift = std::countr_zero(static_cast<unsigned>(BlockGrid::kBlock));
+    const double margin = 1e-3 * std::min({brick.spacing[0], brick.spacing[1], brick.spacing[2]});
+    TraverseVoxelsLeaping(ray, brick.full_dims, [&](int64_t x, int64_t y, int64_t z, double tin, double tout) -> double {
       if (skip) {
-        const int64_t b = BlockOf(x, y, z);
-        if (b >= 0 && cls->block_empty[b]) {
-          ++st->skipped;
-          in_run = false;
-          return true;
+        const int64_t lx = x - brick.offset[0], ly = y - brick.offset[1], lz = z - brick.offset[2];
+        if (lx >= 0 && ly >= 0 && lz >= 0 && lx < brick.dims[0] && ly < brick.dims[1] && lz < brick.dims[2]) {
+          const int64_t bi[3] = {lx >> kShift, ly >> kShift, lz >> kShift};
+          const auto& nb = cls->grid->blocks;
+          const int dist = cls->block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
+          if (dist > 0) {
+            // Leap to just before the ray leaves the empty cube of blocks around this voxel
+            // (voxel i spans [i - 0.5, i + 0.5)).
+            in_run = false;
+            ++st->skipped;
+            double t_exit = ray.t1;
+            for (int a = 0; a < 3; ++a) {
+              const double lo = static_cast<double>(brick.offset[a] + (bi[a] - (dist - 1)) * BlockGrid::kBlock) - 0.5;
+              const double hi = lo + static_cast<double>((2 * dist - 1) * BlockGrid::kBlock);
+              if (ray.dir[a] > 0) t_exit = std::min(t_exit, (hi - ray.origin[a]) / ray.dir[a]);
+              else if (ray.dir[a] < 0) t_exit = std::min(t_exit, (lo - ray.origin[a]) / ray.dir[a]);
+            }
+            return t_exit - margin;
+          }
         }
       }
       if (any_cut && Cut(static_cast<float>(x), static_cast<float>(y), static_cast<float>(z))) {
         in_run = false;
-        return true;
+        return 0.0;
       }
       ++st->samples;
       const float v = vox.At(x, y, z);
@@ -353,7 +362,7 @@ struct Renderer::Impl {
       const float sg = cls->sigma[idx];
       if (sg <= 0.0f) {
         in_run = false;
-        return true;
+        return 0.0;
       }
       if (!in_run) in_run = true, run_entry = tin;
       const float a = 1.0f - std::exp(-sg * static_cast<float>(tout - tin));
@@ -366,9 +375,9 @@ struct Renderer::Impl {
       }
       if (Accumulate(a, r, g, b, run_entry, v, &cr, &cg, &cb, &tr, out)) {
         ++st->terminated;
-        return false;
+        return -1.0;
       }
-      return true;
+      return 0.0;
     });
     out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
   }
