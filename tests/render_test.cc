@@ -511,3 +511,68 @@ TEST_CASE("ViewGeometry footprint holds every pixel whose ray meets the volume",
 
 }  // namespace
 }  // namespace shastra
+
+namespace shastra {
+namespace {
+
+TEST_CASE("TraverseVoxelsLeaping resumes on exactly the voxels and distances of the plain walk", "[render]") {
+  const Dims dims{20, 16, 12};
+  std::mt19937 rng(4321);
+  std::uniform_real_distribution<double> u(-1, 1), f(0, 1);
+  int leaps = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    Ray ray;
+    ray.origin = {u(rng) * 40, u(rng) * 40, u(rng) * 40};
+    const Vec3 target{9.5 + u(rng) * 8, 7.5 + u(rng) * 6, 5.5 + u(rng) * 5};
+    Vec3 d{target[0] - ray.origin[0], target[1] - ray.origin[1], target[2] - ray.origin[2]};
+    const double len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    for (auto& c : d) c /= len;
+    ray.dir = d;
+    double t0 = 0, t1 = 1e9;
+    for (int a = 0; a < 3; ++a) {
+      double ta = (-0.5 - ray.origin[a]) / d[a], tb = (dims[a] - 0.5 - ray.origin[a]) / d[a];
+      if (ta > tb) std::swap(ta, tb);
+      t0 = std::max(t0, ta), t1 = std::min(t1, tb);
+    }
+    ray.t0 = t0, ray.t1 = t1;
+    if (!(t1 > t0)) continue;
+    struct Visit { int64_t x, y, z; double tin, tout; };
+    std::vector<Visit> plain;
+    TraverseVoxels(ray, dims, [&](int64_t x, int64_t y, int64_t z, double tin, double tout) {
+      plain.push_back({x, y, z, tin, tout});
+      return true;
+    });
+    if (plain.size() < 4) continue;
+    // Leap once, from a random voxel to a random later distance.
+    const size_t from = rng() % (plain.size() - 2);
+    const double leap_to = plain[from].tout + f(rng) * (t1 - plain[from].tout) * 0.9;
+    std::vector<Visit> leaping;
+    bool leapt = false;
+    TraverseVoxelsLeaping(ray, dims, [&](int64_t x, int64_t y, int64_t z, double tin, double tout) -> double {
+      leaping.push_back({x, y, z, tin, tout});
+      if (!leapt && leaping.size() == from + 1) {
+        leapt = true;
+        return leap_to;
+      }
+      return 0.0;
+    });
+    REQUIRE(leapt);
+    ++leaps;
+    // Before the leap: identical. After it: the plain voxels whose exit lies beyond the leap.
+    std::vector<Visit> expected(plain.begin(), plain.begin() + from + 1);
+    for (const auto& v : plain) if (v.tout > leap_to) expected.push_back(v);
+    REQUIRE(leaping.size() == expected.size());
+    for (size_t i = 0; i < expected.size(); ++i) {
+      INFO("trial " << trial << " visit " << i << " of " << expected.size() << ", leap after " << from);
+      CHECK(leaping[i].x == expected[i].x);
+      CHECK(leaping[i].y == expected[i].y);
+      CHECK(leaping[i].z == expected[i].z);
+      CHECK(leaping[i].tout == expected[i].tout);
+      if (i != from + 1) CHECK(leaping[i].tin == expected[i].tin);
+    }
+  }
+  CHECK(leaps > 100);
+}
+
+}  // namespace
+}  // namespace shastra
