@@ -1,0 +1,226 @@
+// The SHASTRA layer's codec: XDR primitives, record marking, messages, payload codecs.
+#include <catch2/catch.hpp>
+
+#include <cstring>
+#include <random>
+
+#include "xdr/codec.h"
+#include "xdr/messages.h"
+#include "xdr/xdr.h"
+
+namespace shastra::xdr {
+namespace {
+
+TEST_CASE("XdrEncoder writes big-endian XDR that the Decoder reads back", "[xdr]") {
+  Encoder e;
+  e.U32(0x01020304);
+  e.I32(-5);
+  e.U64(0x1122334455667788ull);
+  e.I64(-1234567890123ll);
+  e.F32(1.5f);
+  e.F64(-2.25);
+  e.Bool(true);
+  e.String("abc");
+  const uint8_t blob[5] = {1, 2, 3, 4, 5};
+  e.Opaque(blob, 5);
+  const auto& b = e.bytes();
+  // RFC 4506: u32 big-endian; strings padded to 4 bytes with zeros.
+  CHECK(b[0] == 1);
+  CHECK(b[3] == 4);
+  CHECK(b.size() == 4 + 4 + 8 + 8 + 4 + 8 + 4 + (4 + 4) + (4 + 8));
+  Decoder d(b.data(), b.size());
+  uint32_t u;
+  int32_t i;
+  uint64_t u64;
+  int64_t i64;
+  float f;
+  double g;
+  bool t;
+  std::string s;
+  std::vector<uint8_t> o;
+  REQUIRE(d.U32(&u, "u"));
+  REQUIRE(d.I32(&i, "i"));
+  REQUIRE(d.U64(&u64, "u64"));
+  REQUIRE(d.I64(&i64, "i64"));
+  REQUIRE(d.F32(&f, "f"));
+  REQUIRE(d.F64(&g, "g"));
+  REQUIRE(d.Bool(&t, "t"));
+  REQUIRE(d.String(&s, 10, "s"));
+  REQUIRE(d.Opaque(&o, 10, "o"));
+  CHECK(d.End("test"));
+  CHECK(u == 0x01020304);
+  CHECK(i == -5);
+  CHECK(u64 == 0x1122334455667788ull);
+  CHECK(i64 == -1234567890123ll);
+  CHECK(f == 1.5f);
+  CHECK(g == -2.25);
+  CHECK(t);
+  CHECK(s == "abc");
+  CHECK(o == std::vector<uint8_t>(blob, blob + 5));
+}
+
+TEST_CASE("XdrDecoder names the field that is truncated, too long or left over", "[xdr]") {
+  Encoder e;
+  e.String("hello world");
+  auto bytes = e.Take();
+  {
+    Decoder d(bytes.data(), bytes.size() - 3);
+    std::string s;
+    CHECK_FALSE(d.String(&s, 100, "greeting"));
+    CHECK_THAT(d.status().message(), Catch::Contains("greeting") && Catch::Contains("remain"));
+  }
+  {
+    Decoder d(bytes.data(), bytes.size());
+    std::string s;
+    CHECK_FALSE(d.String(&s, 5, "greeting"));
+    CHECK_THAT(d.status().message(), Catch::Contains("greeting: length 11 exceeds 5"));
+  }
+  {
+    Decoder d(bytes.data(), bytes.size());
+    uint32_t n;
+    CHECK(d.U32(&n, "n"));
+    CHECK_FALSE(d.End("msg"));
+    CHECK_THAT(d.status().message(), Catch::Contains("trailing bytes"));
+  }
+  {
+    // A count larger than what the remaining bytes could hold fails before any allocation.
+    Encoder c;
+    c.U32(1000000);
+    auto cb = c.Take();
+    Decoder d(cb.data(), cb.size());
+    uint32_t n;
+    CHECK_FALSE(d.Count(&n, 2000000, 8, "cell.chunks"));
+    CHECK_THAT(d.status().message(), Catch::Contains("cell.chunks") && Catch::Contains("does not fit"));
+  }
+  {
+    // Non-zero padding is malformed.
+    std::vector<uint8_t> bad = {0, 0, 0, 1, 'x', 1, 0, 0};
+    Decoder d(bad.data(), bad.size());
+    std::string s;
+    CHECK_FALSE(d.String(&s, 10, "s"));
+    CHECK_THAT(d.status().message(), Catch::Contains("padding"));
+  }
+}
+
+TEST_CASE("RecordReader reassembles records fed byte by byte and in fragments", "[xdr]") {
+  std::vector<uint8_t> body(1000);
+  for (size_t i = 0; i < body.size(); ++i) body[i] = static_cast<uint8_t>(i * 7);
+  auto rec = FrameRecord(body);
+  CHECK(rec[0] == 0x80);  // last-fragment bit
+  RecordReader r;
+  for (uint8_t b : rec) {
+    CHECK(r.Feed(&b, 1) == 1);
+  }
+  REQUIRE(r.has_record());
+  CHECK(r.TakeRecord() == body);
+  // Two fragments: 0x00000003 "abc", 0x80000002 "de".
+  std::vector<uint8_t> frags = {0, 0, 0, 3, 'a', 'b', 'c', 0x80, 0, 0, 2, 'd', 'e'};
+  RecordReader r2;
+  CHECK(r2.Feed(frags.data(), frags.size()) == frags.size());
+  REQUIRE(r2.has_record());
+  auto got = r2.TakeRecord();
+  CHECK(std::string(got.begin(), got.end()) == "abcde");
+}
+
+TEST_CASE("RecordReader rejects a length above the limit before allocating", "[xdr]") {
+  RecordReader r(1024);
+  const uint8_t mark[4] = {0xff, 0xff, 0xff, 0xff};  // 2 GiB fragment
+  r.Feed(mark, 4);
+  CHECK_FALSE(r.status().ok());
+  CHECK(r.status().code() == Code::kTooLarge);
+  CHECK_THAT(r.status().message(), Catch::Contains("exceeds the limit of 1024"));
+}
+
+TEST_CASE("Hello and Error round-trip and re-encode to the same bytes", "[xdr]") {
+  Hello h;
+  h.min_version = 1;
+  h.max_version = 3;
+  h.role = "renderd";
+  h.name = "host:123";
+  auto bytes = EncodeHello(h, 42);
+  Decoder d(bytes.data(), bytes.size());
+  Header hdr;
+  REQUIRE(DecodeHeader(&d, &hdr));
+  CHECK(hdr.type == static_cast<uint32_t>(MsgType::kHello));
+  CHECK(hdr.request_id == 42);
+  Hello back;
+  REQUIRE(DecodeHello(&d, &back));
+  CHECK(EncodeHello(back, 42) == bytes);
+  // Every truncation fails cleanly.
+  for (size_t n = 0; n < bytes.size(); ++n) {
+    Decoder t(bytes.data(), n);
+    Header th;
+    Hello tm;
+    CHECK_FALSE((DecodeHeader(&t, &th) && DecodeHello(&t, &tm)));
+  }
+  Error e{static_cast<uint32_t>(WireError::kVersion), "no common version"};
+  auto eb = EncodeError(e, 7);
+  Decoder ed(eb.data(), eb.size());
+  Header eh;
+  Error eback;
+  REQUIRE(DecodeHeader(&ed, &eh));
+  REQUIRE(DecodeError(&ed, &eback));
+  CHECK(eback.text == e.text);
+  CHECK(EncodeError(eback, 7) == eb);
+}
+
+TEST_CASE("DecodeHeader rejects a wrong magic naming it", "[xdr]") {
+  std::vector<uint8_t> junk = {'G', 'E', 'T', ' ', 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0};
+  Decoder d(junk.data(), junk.size());
+  Header h;
+  CHECK_FALSE(DecodeHeader(&d, &h));
+  CHECK_THAT(d.status().message(), Catch::Contains("0x47455420") && Catch::Contains("not a SHASTRA peer"));
+}
+
+TEST_CASE("NegotiateVersion picks the highest common version or none", "[xdr]") {
+  CHECK(NegotiateVersion(1, 3, 2, 5) == 3);
+  CHECK(NegotiateVersion(1, 1, 1, 1) == 1);
+  CHECK(NegotiateVersion(1, 2, 3, 4) == 0);
+}
+
+TEST_CASE("Rle0 codes only zeros, doubles an isolated zero, and round-trips", "[xdr]") {
+  SECTION("16-bit values") {
+    std::vector<uint16_t> v = {5, 0, 7, 0, 0, 0, 0, 9};
+    auto enc = Encode(Codec::kRle0, reinterpret_cast<const uint8_t*>(v.data()), v.size() * 2, 2);
+    // 5 | 0 1 | 7 | 0 4 | 9  -> 7 values
+    CHECK(enc.size() == 7 * 2);
+    auto dec = Decode(Codec::kRle0, enc.data(), enc.size(), v.size() * 2, 2);
+    REQUIRE(dec.ok());
+    CHECK(std::memcmp(dec->data(), v.data(), v.size() * 2) == 0);
+  }
+  SECTION("long runs split at the count's width (u8)") {
+    std::vector<uint8_t> v(1000, 0);
+    v[500] = 3;
+    auto enc = Encode(Codec::kRle0, v.data(), v.size(), 1);
+    auto dec = Decode(Codec::kRle0, enc.data(), enc.size(), v.size(), 1);
+    REQUIRE(dec.ok());
+    CHECK(dec.value() == v);
+    CHECK(enc.size() < 20);
+  }
+  SECTION("every codec round-trips random and empty data") {
+    std::mt19937 rng(3);
+    for (Codec c : {Codec::kNone, Codec::kRle0, Codec::kZstd}) {
+      for (size_t n : {size_t{0}, size_t{2}, size_t{4096}}) {
+        std::vector<uint8_t> v(n);
+        for (auto& x : v) x = rng() % 4 == 0 ? static_cast<uint8_t>(rng()) : 0;
+        auto enc = Encode(c, v.data(), v.size(), 2);
+        auto dec = Decode(c, enc.data(), enc.size(), v.size(), 2);
+        INFO(CodecName(c) << " " << n);
+        REQUIRE(dec.ok());
+        CHECK(dec.value() == v);
+      }
+    }
+  }
+  SECTION("malformed input is an error, never an overflow") {
+    std::vector<uint16_t> bad = {0, 60000};  // a run longer than declared
+    CHECK_FALSE(Decode(Codec::kRle0, reinterpret_cast<const uint8_t*>(bad.data()), 4, 100, 2).ok());
+    std::vector<uint16_t> dangling = {4, 0};  // zero without a count
+    CHECK_FALSE(Decode(Codec::kRle0, reinterpret_cast<const uint8_t*>(dangling.data()), 4, 100, 2).ok());
+    std::vector<uint8_t> junk = {1, 2, 3, 4, 5, 6, 7, 8};
+    CHECK_FALSE(Decode(Codec::kZstd, junk.data(), junk.size(), 100, 1).ok());
+    CHECK_FALSE(Decode(Codec::kNone, junk.data(), junk.size(), 9, 1).ok());
+  }
+}
+
+}  // namespace
+}  // namespace shastra::xdr
