@@ -139,6 +139,9 @@ class ViewGeometry {
  public:
   ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera& camera, int width, int height);
   Ray PixelRay(int px, int py) const;
+  // The ray through continuous image coordinates (u, v): pixel (px, py) has its centre at
+  // (px + 0.5, py + 0.5). Origin and direction in voxel index space, not clipped (t0 = t1 = 0).
+  Ray ImageRay(double u, double v) const;
   // Pixels outside [x0, x1) x [y0, y1) surely miss the volume box (the projected box corners,
   // grown by two pixels); the whole image when the eye is too close to tell.
   void Footprint(int* x0, int* y0, int* x1, int* y1) const;

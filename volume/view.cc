@@ -148,6 +148,26 @@ ViewGeometry::ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera&
   far_ = centre_distance + radius;
 }
 
+Ray ViewGeometry::ImageRay(double u, double v) const {
+  const double sx = u * pixel_x_ - aspect_half_;
+  const double sy = half_height_ - v * pixel_y_;
+  Vec3 dir_w = forward_, origin_w = eye_;
+  if (projection_ == Projection::kOrthographic) {
+    for (int a = 0; a < 3; ++a) origin_w[a] = eye_[a] + sx * right_[a] + sy * up_[a];
+  } else {
+    for (int a = 0; a < 3; ++a) dir_w[a] = forward_[a] + sx * right_[a] + sy * up_[a];
+    dir_w = Normalize(dir_w);
+  }
+  Ray ray;
+  ray.world_dir = dir_w;
+  for (int a = 0; a < 3; ++a) {
+    ray.origin[a] = origin_w[a] * inv_spacing_[a] + centre_[a];
+    ray.dir[a] = dir_w[a] * inv_spacing_[a];
+  }
+  ray.t0 = ray.t1 = 0;
+  return ray;
+}
+
 void ViewGeometry::Footprint(int* x0, int* y0, int* x1, int* y1) const {
   *x0 = 0, *y0 = 0, *x1 = width_, *y1 = height_;
   double lo_x = 1e300, hi_x = -1e300, lo_y = 1e300, hi_y = -1e300;

@@ -1,0 +1,193 @@
+#include "volume/partition.h"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+
+namespace shastra {
+
+namespace {
+
+struct HalfSpace {
+  Vec3 a;    // a . p <= b
+  double b;
+};
+
+Vec3 Cross(const Vec3& a, const Vec3& b) {
+  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+}
+double Dot(const Vec3& a, const Vec3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+// The four half-spaces bounding the rays of `cell` (a hair wider than its pixel centres).
+std::array<HalfSpace, 4> Frustum(const ViewGeometry& geo, const Rect& cell) {
+  const double m = 1e-3;
+  const double u0 = cell.x + 0.5 - m, u1 = cell.x + cell.w - 0.5 + m;
+  const double v0 = cell.y + 0.5 - m, v1 = cell.y + cell.h - 0.5 + m;
+  const Ray c[4] = {geo.ImageRay(u0, v0), geo.ImageRay(u1, v0), geo.ImageRay(u1, v1), geo.ImageRay(u0, v1)};
+  const Ray centre = geo.ImageRay(0.5 * (u0 + u1), 0.5 * (v0 + v1));
+  std::array<HalfSpace, 4> out;
+  for (int i = 0; i < 4; ++i) {
+    const Ray& p = c[i];
+    const Ray& q = c[(i + 1) % 4];
+    Vec3 edge{q.origin[0] - p.origin[0], q.origin[1] - p.origin[1], q.origin[2] - p.origin[2]};
+    // Perspective: the plane through the eye spanned by the two corner directions; orthographic
+    // (shared direction): the plane spanned by the direction and the edge between the origins.
+    Vec3 n = Dot(edge, edge) < 1e-18 ? Cross(p.dir, q.dir) : Cross(p.dir, edge);
+    const double len = std::sqrt(Dot(n, n));
+    for (auto& x : n) x /= len > 0 ? len : 1;
+    // Orient the normal towards the cell's centre ray.
+    Vec3 probe{centre.origin[0] + 10 * centre.dir[0] - p.origin[0], centre.origin[1] + 10 * centre.dir[1] - p.origin[1],
+               centre.origin[2] + 10 * centre.dir[2] - p.origin[2]};
+    if (Dot(n, probe) < 0) for (auto& x : n) x = -x;
+    // n . (x - p.origin) >= 0  <=>  -n . x <= -n . p.origin
+    out[i].a = {-n[0], -n[1], -n[2]};
+    out[i].b = -Dot(n, p.origin);
+  }
+  return out;
+}
+
+// The x/y bounding box of { p : every constraint holds } by enumerating the vertices of the
+// polytope (intersections of three constraint planes that satisfy all constraints).
+bool BoundXY(const std::vector<HalfSpace>& cs, double* xmin, double* xmax, double* ymin, double* ymax) {
+  bool any = false;
+  const size_t n = cs.size();
+  for (size_t i = 0; i < n; ++i)
+    for (size_t j = i + 1; j < n; ++j)
+      for (size_t k = j + 1; k < n; ++k) {
+        const Vec3 &a = cs[i].a, &b = cs[j].a, &c = cs[k].a;
+        const Vec3 bc = Cross(b, c);
+        const double det = Dot(a, bc);
+        if (std::fabs(det) < 1e-12) continue;
+        // Cramer: p = (bi (b x c) + bj (c x a) + bk (a x b)) / det
+        const Vec3 ca = Cross(c, a), ab = Cross(a, b);
+        Vec3 p;
+        for (int t = 0; t < 3; ++t) p[t] = (cs[i].b * bc[t] + cs[j].b * ca[t] + cs[k].b * ab[t]) / det;
+        bool inside = true;
+        for (const auto& h : cs) {
+          if (Dot(h.a, p) > h.b + 1e-7 * (1 + std::fabs(h.b))) {
+            inside = false;
+            break;
+          }
+        }
+        if (!inside) continue;
+        if (!any) {
+          *xmin = *xmax = p[0], *ymin = *ymax = p[1];
+          any = true;
+        } else {
+          *xmin = std::min(*xmin, p[0]), *xmax = std::max(*xmax, p[0]);
+          *ymin = std::min(*ymin, p[1]), *ymax = std::max(*ymax, p[1]);
+        }
+      }
+  return any;
+}
+
+}  // namespace
+
+uint64_t CellFootprint::voxels() const {
+  uint64_t n = 0;
+  for (const auto& s : slices) n += s.voxels();
+  return n;
+}
+
+Dims CellFootprint::box_offset() const {
+  Dims o{0, 0, z0};
+  bool first = true;
+  for (const auto& s : slices) {
+    if (s.empty()) continue;
+    if (first) o[0] = s.x0, o[1] = s.y0, first = false;
+    o[0] = std::min(o[0], s.x0), o[1] = std::min(o[1], s.y0);
+  }
+  return o;
+}
+
+Dims CellFootprint::box_dims() const {
+  const Dims o = box_offset();
+  Dims hi{o[0], o[1], z1};
+  for (const auto& s : slices) {
+    if (s.empty()) continue;
+    hi[0] = std::max(hi[0], s.x1), hi[1] = std::max(hi[1], s.y1);
+  }
+  return {hi[0] - o[0], hi[1] - o[1], z1 - z0};
+}
+
+int StencilRadius(const RenderSettings& settings) { return settings.shading == Shading::kGradient ? 2 : 1; }
+
+CellFootprint ComputeFootprint(const ViewGeometry& geo, const Dims& dims, const Rect& cell, int stencil) {
+  const auto frustum = Frustum(geo, cell);
+  CellFootprint fp;
+  std::vector<SliceRect> all(static_cast<size_t>(dims[2]));
+  int64_t first = -1, last = -1;
+  for (int64_t k = 0; k < dims[2]; ++k) {
+    // Sample positions whose (clamped) stencil reads slice k: z within `stencil` of k, and any z
+    // beyond the volume's edge when k is within reach of that edge.
+    const double zlo = k - stencil <= 0 ? -0.5 : static_cast<double>(k - stencil);
+    const double zhi = k + stencil >= dims[2] - 1 ? dims[2] - 0.5 : static_cast<double>(k + stencil);
+    std::vector<HalfSpace> cs(frustum.begin(), frustum.end());
+    cs.push_back({{-1, 0, 0}, 0.5});
+    cs.push_back({{1, 0, 0}, dims[0] - 0.5});
+    cs.push_back({{0, -1, 0}, 0.5});
+    cs.push_back({{0, 1, 0}, dims[1] - 0.5});
+    cs.push_back({{0, 0, -1}, -zlo});
+    cs.push_back({{0, 0, 1}, zhi});
+    double xmin, xmax, ymin, ymax;
+    if (!BoundXY(cs, &xmin, &xmax, &ymin, &ymax)) continue;
+    SliceRect r;
+    r.x0 = std::clamp<int64_t>(static_cast<int64_t>(std::floor(xmin)) - (stencil - 1), 0, dims[0]);
+    r.x1 = std::clamp<int64_t>(static_cast<int64_t>(std::floor(xmax)) + stencil + 1, 0, dims[0]);
+    r.y0 = std::clamp<int64_t>(static_cast<int64_t>(std::floor(ymin)) - (stencil - 1), 0, dims[1]);
+    r.y1 = std::clamp<int64_t>(static_cast<int64_t>(std::floor(ymax)) + stencil + 1, 0, dims[1]);
+    if (r.empty()) continue;
+    all[static_cast<size_t>(k)] = r;
+    if (first < 0) first = k;
+    last = k;
+  }
+  if (first < 0) return fp;
+  fp.z0 = first;
+  fp.z1 = last + 1;
+  fp.slices.assign(all.begin() + first, all.begin() + last + 1);
+  return fp;
+}
+
+std::vector<Rect> PartitionEqual(int width, int height, int cell) {
+  std::vector<Rect> out;
+  cell = std::max(1, cell);
+  for (int y = 0; y < height; y += cell)
+    for (int x = 0; x < width; x += cell) out.push_back({x, y, std::min(cell, width - x), std::min(cell, height - y)});
+  return out;
+}
+
+std::vector<Rect> PartitionAdaptive(const ViewGeometry& geo, const Dims& dims, ScalarType type, int width, int height,
+                                    int stencil, const AdaptiveBounds& bounds) {
+  std::vector<Rect> out;
+  const uint64_t vsize = ScalarSize(type);
+  auto weight = [&](const Rect& r) { return ComputeFootprint(geo, dims, r, stencil).voxels() * vsize; };
+  std::vector<Rect> todo = {{0, 0, width, height}};
+  while (!todo.empty()) {
+    const Rect r = todo.back();
+    todo.pop_back();
+    const uint64_t w = weight(r);
+    if (w == 0) continue;  // no ray of this cell meets the volume: nothing to render
+    const bool can_split = r.w >= 2 * bounds.min_side && r.h >= 2 * bounds.min_side;
+    if (w > bounds.max_bytes && can_split) {
+      const int hw = r.w / 2, hh = r.h / 2;
+      const Rect kids[4] = {{r.x, r.y, hw, hh}, {r.x + hw, r.y, r.w - hw, hh}, {r.x, r.y + hh, hw, r.h - hh},
+                            {r.x + hw, r.y + hh, r.w - hw, r.h - hh}};
+      // The lower bound: do not split into children that would each carry too little to be
+      // worth a round trip.
+      uint64_t lightest = UINT64_MAX;
+      for (const Rect& k : kids) {
+        const uint64_t kw = weight(k);
+        if (kw > 0) lightest = std::min(lightest, kw);
+      }
+      if (lightest != UINT64_MAX && lightest >= bounds.min_bytes) {
+        for (int i = 3; i >= 0; --i) todo.push_back(kids[i]);
+        continue;
+      }
+    }
+    out.push_back(r);
+  }
+  std::sort(out.begin(), out.end(), [](const Rect& a, const Rect& b) { return a.y != b.y ? a.y < b.y : a.x < b.x; });
+  return out;
+}
+
+}  // namespace shastra
