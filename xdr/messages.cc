@@ -8,6 +8,8 @@ const char* MsgTypeName(uint32_t type) {
   switch (static_cast<MsgType>(type)) {
     case MsgType::kHello: return "HELLO";
     case MsgType::kError: return "ERROR";
+    case MsgType::kCellRequest: return "CELL_REQUEST";
+    case MsgType::kCellResult: return "CELL_RESULT";
   }
   return "unknown";
 }
@@ -55,6 +57,155 @@ std::vector<uint8_t> EncodeError(const Error& m, uint32_t request_id) {
 
 bool DecodeError(Decoder* d, Error* m) {
   return d->U32(&m->code, "error.code") && d->String(&m->text, kMaxErrorText, "error.text") && d->End("error");
+}
+
+std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kCellRequest, request_id);
+  e.U32(m.width), e.U32(m.height), e.U32(m.projection), e.U32(m.explicit_eye);
+  for (double v : {m.azimuth, m.elevation, m.roll, m.zoom, m.fov}) e.F64(v);
+  for (const double* v : {m.eye, m.at, m.up})
+    for (int i = 0; i < 3; ++i) e.F64(v[i]);
+  e.U32(m.sampler), e.U32(m.shading), e.U32(m.jitter), e.U32(m.skipping);
+  e.F64(m.step), e.F64(m.termination);
+  for (float f : m.light) e.F32(f);
+  e.U32(static_cast<uint32_t>(m.cutaways.size()));
+  for (const auto& c : m.cutaways) {
+    e.U32(c.kind);
+    for (double v : c.v) e.F64(v);
+  }
+  e.U32(static_cast<uint32_t>(m.opacity.size()));
+  for (const auto& o : m.opacity) e.F64(o.value), e.F64(o.alpha);
+  e.U32(static_cast<uint32_t>(m.color.size()));
+  for (const auto& c : m.color) e.F64(c.value), e.F64(c.r), e.F64(c.g), e.F64(c.b);
+  e.U32(m.scalar_type);
+  for (int64_t d : m.dims) e.I64(d);
+  for (double s : m.spacing) e.F64(s);
+  e.I32(m.x), e.I32(m.y), e.I32(m.w), e.I32(m.h);
+  e.I64(m.z0);
+  e.U32(static_cast<uint32_t>(m.slices.size()));
+  for (const auto& s : m.slices) e.I64(s.x0), e.I64(s.y0), e.I64(s.x1), e.I64(s.y1);
+  e.U32(m.codec);
+  e.U64(m.raw_size);
+  e.Opaque(m.data.data(), m.data.size());
+  return e.Take();
+}
+
+bool DecodeCellRequest(Decoder* d, CellRequest* m) {
+  bool ok = d->U32(&m->width, "cell.width") && d->U32(&m->height, "cell.height") &&
+            d->U32(&m->projection, "cell.projection") && d->U32(&m->explicit_eye, "cell.explicit_eye");
+  for (double* v : {&m->azimuth, &m->elevation, &m->roll, &m->zoom, &m->fov}) ok = ok && d->F64(v, "cell.camera");
+  for (double* v : {m->eye, m->at, m->up})
+    for (int i = 0; i < 3; ++i) ok = ok && d->F64(&v[i], "cell.camera.vectors");
+  ok = ok && d->U32(&m->sampler, "cell.sampler") && d->U32(&m->shading, "cell.shading") &&
+       d->U32(&m->jitter, "cell.jitter") && d->U32(&m->skipping, "cell.skipping") && d->F64(&m->step, "cell.step") &&
+       d->F64(&m->termination, "cell.termination");
+  for (float& f : m->light) ok = ok && d->F32(&f, "cell.light");
+  if (!ok) return false;
+  if (m->width == 0 || m->height == 0 || m->width > kMaxImageSide || m->height > kMaxImageSide) {
+    return d->Fail("cell.width/height: " + std::to_string(m->width) + "x" + std::to_string(m->height) +
+                   " is outside 1.." + std::to_string(kMaxImageSide));
+  }
+  if (m->projection > 1 || m->sampler > 1 || m->shading > 2) return d->Fail("cell: projection, sampler or shading out of range");
+  uint32_t n;
+  if (!d->Count(&n, kMaxCutaways, 4 + 48, "cell.cutaways")) return false;
+  m->cutaways.resize(n);
+  for (auto& c : m->cutaways) {
+    ok = d->U32(&c.kind, "cell.cutaways.kind");
+    for (double& v : c.v) ok = ok && d->F64(&v, "cell.cutaways.v");
+    if (!ok) return false;
+    if (c.kind > 1) return d->Fail("cell.cutaways.kind: " + std::to_string(c.kind) + " is not 0 (plane) or 1 (box)");
+  }
+  if (!d->Count(&n, kMaxTfPoints, 16, "cell.opacity")) return false;
+  if (n == 0) return d->Fail("cell.opacity: a transfer function needs at least one point");
+  m->opacity.resize(n);
+  for (auto& o : m->opacity) {
+    if (!(d->F64(&o.value, "cell.opacity.value") && d->F64(&o.alpha, "cell.opacity.alpha"))) return false;
+  }
+  if (!d->Count(&n, kMaxTfPoints, 32, "cell.color")) return false;
+  m->color.resize(n);
+  for (auto& c : m->color) {
+    if (!(d->F64(&c.value, "cell.color") && d->F64(&c.r, "cell.color") && d->F64(&c.g, "cell.color") &&
+          d->F64(&c.b, "cell.color"))) {
+      return false;
+    }
+  }
+  if (!d->U32(&m->scalar_type, "cell.scalar_type")) return false;
+  if (m->scalar_type > 3) return d->Fail("cell.scalar_type: " + std::to_string(m->scalar_type) + " is not 0..3");
+  for (int64_t& v : m->dims) {
+    if (!d->I64(&v, "cell.dims")) return false;
+    if (v < 1 || v > (int64_t{1} << 20)) return d->Fail("cell.dims: " + std::to_string(v) + " is outside 1..2^20");
+  }
+  for (double& v : m->spacing) {
+    if (!d->F64(&v, "cell.spacing")) return false;
+    if (!(v > 0)) return d->Fail("cell.spacing: must be positive");
+  }
+  if (!(d->I32(&m->x, "cell.rect") && d->I32(&m->y, "cell.rect") && d->I32(&m->w, "cell.rect") &&
+        d->I32(&m->h, "cell.rect"))) {
+    return false;
+  }
+  if (m->w < 1 || m->h < 1 || m->x < 0 || m->y < 0 || static_cast<uint32_t>(m->x + m->w) > m->width ||
+      static_cast<uint32_t>(m->y + m->h) > m->height) {
+    return d->Fail("cell.rect: " + std::to_string(m->w) + "x" + std::to_string(m->h) + "+" + std::to_string(m->x) +
+                   "+" + std::to_string(m->y) + " is not inside the " + std::to_string(m->width) + "x" +
+                   std::to_string(m->height) + " image");
+  }
+  if (!d->I64(&m->z0, "cell.z0")) return false;
+  if (!d->Count(&n, kMaxSlices, 32, "cell.slices")) return false;
+  if (m->z0 < 0 || m->z0 + n > m->dims[2]) return d->Fail("cell.z0/slices: slices run past the volume's depth");
+  m->slices.resize(n);
+  uint64_t voxels = 0;
+  for (auto& s : m->slices) {
+    if (!(d->I64(&s.x0, "cell.slices") && d->I64(&s.y0, "cell.slices") && d->I64(&s.x1, "cell.slices") &&
+          d->I64(&s.y1, "cell.slices"))) {
+      return false;
+    }
+    if (s.x0 < 0 || s.y0 < 0 || s.x1 > m->dims[0] || s.y1 > m->dims[1] || s.x1 < s.x0 || s.y1 < s.y0) {
+      return d->Fail("cell.slices: rectangle " + std::to_string(s.x0) + "," + std::to_string(s.y0) + ".." +
+                     std::to_string(s.x1) + "," + std::to_string(s.y1) + " is not inside the slice");
+    }
+    voxels += static_cast<uint64_t>(s.x1 - s.x0) * static_cast<uint64_t>(s.y1 - s.y0);
+  }
+  if (!(d->U32(&m->codec, "cell.codec") && d->U64(&m->raw_size, "cell.raw_size"))) return false;
+  if (m->codec > 2) return d->Fail("cell.codec: " + std::to_string(m->codec) + " is not 0 (none), 1 (rle0) or 2 (zstd)");
+  const uint64_t vsize = m->scalar_type == 0 ? 1 : m->scalar_type == 3 ? 4 : 2;
+  if (m->raw_size != voxels * vsize || m->raw_size > kMaxCellVoxelBytes) {
+    return d->Fail("cell.raw_size: " + std::to_string(m->raw_size) + " bytes, the slices hold " +
+                   std::to_string(voxels * vsize));
+  }
+  return d->Opaque(&m->data, kMaxCellVoxelBytes, "cell.data") && d->End("cell request");
+}
+
+std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kCellResult, request_id);
+  e.I32(m.x), e.I32(m.y), e.I32(m.w), e.I32(m.h);
+  e.Opaque(m.rgba.data(), m.rgba.size());
+  e.U32(static_cast<uint32_t>(m.depth.size()));
+  for (float f : m.depth) e.F32(f);
+  e.U64(m.rays), e.U64(m.samples), e.U64(m.skipped), e.U64(m.terminated);
+  e.F64(m.seconds);
+  return e.Take();
+}
+
+bool DecodeCellResult(Decoder* d, CellResult* m) {
+  if (!(d->I32(&m->x, "result.rect") && d->I32(&m->y, "result.rect") && d->I32(&m->w, "result.rect") &&
+        d->I32(&m->h, "result.rect"))) {
+    return false;
+  }
+  if (m->w < 1 || m->h < 1 || m->w > static_cast<int32_t>(kMaxImageSide) || m->h > static_cast<int32_t>(kMaxImageSide)) {
+    return d->Fail("result.rect: size out of range");
+  }
+  const size_t pixels = static_cast<size_t>(m->w) * static_cast<size_t>(m->h);
+  if (!d->Opaque(&m->rgba, pixels * 4, "result.rgba")) return false;
+  if (m->rgba.size() != pixels * 4) return d->Fail("result.rgba: " + std::to_string(m->rgba.size()) + " bytes for " + std::to_string(pixels) + " pixels");
+  uint32_t n;
+  if (!d->Count(&n, static_cast<uint32_t>(pixels), 4, "result.depth")) return false;
+  if (n != pixels) return d->Fail("result.depth: " + std::to_string(n) + " values for " + std::to_string(pixels) + " pixels");
+  m->depth.resize(n);
+  for (float& f : m->depth) {
+    if (!d->F32(&f, "result.depth")) return false;
+  }
+  return d->U64(&m->rays, "result.stats") && d->U64(&m->samples, "result.stats") && d->U64(&m->skipped, "result.stats") &&
+         d->U64(&m->terminated, "result.stats") && d->F64(&m->seconds, "result.stats") && d->End("cell result");
 }
 
 uint32_t NegotiateVersion(uint32_t a_min, uint32_t a_max, uint32_t b_min, uint32_t b_max) {

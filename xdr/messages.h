@@ -17,6 +17,8 @@ namespace shastra::xdr {
 enum class MsgType : uint32_t {
   kHello = 1,
   kError = 2,
+  kCellRequest = 3,
+  kCellResult = 4,
 };
 const char* MsgTypeName(uint32_t type);  // "HELLO", ... or "unknown"
 
@@ -42,6 +44,70 @@ struct Error {
 };
 std::vector<uint8_t> EncodeError(const Error& m, uint32_t request_id);
 bool DecodeError(Decoder* d, Error* m);
+
+// ---- Cells (distributed rendering) ---------------------------------------------------------------
+// A cell request carries everything a render server needs and nothing it must remember: the
+// view, the classification, the volume's geometry, the cell's rectangle, and the voxels of the
+// cell's footprint as per-slice rectangles (paper §2.4), concatenated slice by slice, row by row,
+// and coded with `codec`. Plain numbers only: renderd/cell.h converts to and from the engine.
+
+constexpr uint32_t kMaxImageSide = 16384;
+constexpr uint32_t kMaxCutaways = 64;
+constexpr uint32_t kMaxTfPoints = 4096;
+constexpr uint32_t kMaxSlices = 1 << 16;
+constexpr uint64_t kMaxCellVoxelBytes = uint64_t{4} << 30;
+
+struct WireCutaway {
+  uint32_t kind = 0;  // 0 plane, 1 box
+  double v[6] = {};
+};
+struct WireOpacity {
+  double value = 0, alpha = 0;
+};
+struct WireColor {
+  double value = 0, r = 0, g = 0, b = 0;
+};
+struct WireSlice {
+  int64_t x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+};
+
+struct CellRequest {
+  // view
+  uint32_t width = 0, height = 0;
+  uint32_t projection = 0, explicit_eye = 0;
+  double azimuth = 0, elevation = 0, roll = 0, zoom = 1, fov = 30;
+  double eye[3] = {}, at[3] = {}, up[3] = {0, 0, 1};
+  uint32_t sampler = 1, shading = 2, jitter = 1, skipping = 1;
+  double step = 0.5, termination = 0.02;
+  float light[4] = {};       // ambient, diffuse, specular, shininess
+  std::vector<WireCutaway> cutaways;
+  std::vector<WireOpacity> opacity;
+  std::vector<WireColor> color;
+  // volume
+  uint32_t scalar_type = 0;  // ScalarType
+  int64_t dims[3] = {};
+  double spacing[3] = {1, 1, 1};
+  // cell
+  int32_t x = 0, y = 0, w = 0, h = 0;
+  // footprint: slices [z0, z0 + slices.size())
+  int64_t z0 = 0;
+  std::vector<WireSlice> slices;
+  uint32_t codec = 0;        // Codec
+  uint64_t raw_size = 0;     // bytes of voxels before coding
+  std::vector<uint8_t> data;
+};
+std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id);
+bool DecodeCellRequest(Decoder* d, CellRequest* m);
+
+struct CellResult {
+  int32_t x = 0, y = 0, w = 0, h = 0;
+  std::vector<uint8_t> rgba;  // premultiplied RGBA8, 4*w*h
+  std::vector<float> depth;   // w*h
+  uint64_t rays = 0, samples = 0, skipped = 0, terminated = 0;
+  double seconds = 0;
+};
+std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id);
+bool DecodeCellResult(Decoder* d, CellResult* m);
 
 // Picks the highest version in both [a_min, a_max] and [b_min, b_max]; 0 when none.
 uint32_t NegotiateVersion(uint32_t a_min, uint32_t a_max, uint32_t b_min, uint32_t b_max);
