@@ -4,7 +4,8 @@ namespace shastra {
 
 const std::vector<Tool>& AllTools() {
   static const std::vector<Tool> kTools = {
-      {"render", "ray cast a volume file to a PNG image", RunRender},
+      {"render", "ray cast a volume file to a PNG image, locally or on render servers", RunRender},
+      {"renderd", "render server: casts the image cells that clients send it over TCP", RunRenderd},
       {"phantom", "generate a test volume (Shepp-Logan head, Marschner-Lobb, spheres)", RunPhantom},
       {"info", "describe a volume file: dims, type, spacing, value range, histogram", RunInfo},
       {"slice", "cut a cross section (axis-aligned or oblique) to a PNG image", RunSlice},

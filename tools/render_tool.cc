@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <thread>
 
+#include "poly/coordinator.h"
 #include "tools/tools.h"
 #include "volume/render.h"
 #include "volume/volume.h"
@@ -49,6 +50,12 @@ const ToolSpec& Spec() {
             {"rotate", "DEG", "azimuth step between frames (default 3)"},
             {"no-skip", nullptr, "disable empty-space skipping (to measure what it saves)"},
             {"no-jitter", nullptr, "trilinear: sample every ray at the same lattice (shows wood-grain rings)"},
+            {"servers", "H:P,H:P", "render on these render servers (shastra renderd) instead of locally"},
+            {"partition", "SPEC", "image cells: equal:SIZE (default equal:64) or adaptive:MIN_KB,MAX_KB"},
+            {"codec", "C", "voxel coding on the wire: rle0 (default), zstd or none"},
+            {"in-flight", "N", "cells outstanding per server (default 2)"},
+            {"timeout", "MS", "give up on a server that does not answer for MS milliseconds (default 30000)"},
+            {"show-partition", "FILE.png", "also write the image with cell borders, tinted by server"},
         },
         1, 1, "output"};
     for (const auto& f : VolumeFlags()) s.flags.push_back(f);
@@ -180,6 +187,76 @@ int RunRender(int argc, char** argv) {
   std::string tf_note;
   Status st = Settings(args, vol.value(), &settings, &tf_note);
   if (!st.ok()) return Fail("render", st);
+
+  if (args.has("servers")) {
+    DistributedOptions opt;
+    auto servers = ParseServerList(args.get("servers"));
+    if (!servers.ok()) return Fail("render", servers.status());
+    opt.servers = servers.value();
+    const std::string part = args.get("partition", "equal:64");
+    if (part.rfind("equal:", 0) == 0) {
+      auto size = ParseInt("--partition equal", part.substr(6), 1, 16384);
+      if (!size.ok()) return Fail("render", size.status());
+      opt.cell_size = static_cast<int>(size.value());
+    } else if (part.rfind("adaptive:", 0) == 0) {
+      auto kb = ParseList("--partition adaptive", part.substr(9), 2);
+      if (!kb.ok()) return Fail("render", kb.status());
+      if (!(kb.value()[0] >= 0 && kb.value()[1] > kb.value()[0])) {
+        return UsageError("render", "--partition adaptive:MIN_KB,MAX_KB needs 0 <= MIN_KB < MAX_KB");
+      }
+      opt.partition = DistributedOptions::Partition::kAdaptive;
+      opt.bounds.min_bytes = static_cast<uint64_t>(kb.value()[0] * 1024);
+      opt.bounds.max_bytes = static_cast<uint64_t>(kb.value()[1] * 1024);
+    } else {
+      return UsageError("render", "--partition " + Quote(part) + " is not equal:SIZE or adaptive:MIN_KB,MAX_KB");
+    }
+    if (args.has("codec") && !xdr::ParseCodec(args.get("codec"), &opt.codec)) {
+      return UsageError("render", "--codec " + Quote(args.get("codec")) + " is not rle0, zstd or none");
+    }
+    auto in_flight = ParseInt("--in-flight", args.get("in-flight", "2"), 1, 64);
+    if (!in_flight.ok()) return Fail("render", in_flight.status());
+    opt.in_flight = static_cast<int>(in_flight.value());
+    auto timeout = ParseInt("--timeout", args.get("timeout", "30000"), 100, 3600000);
+    if (!timeout.ok()) return Fail("render", timeout.status());
+    opt.timeout_ms = static_cast<int>(timeout.value());
+    if (isatty(2)) {
+      opt.progress = [](size_t done, size_t total, uint64_t bytes) {
+        std::fprintf(stderr, "\rcells %zu/%zu, %.1f MB sent%s", done, total, bytes / 1e6, done == total ? "\n" : "");
+      };
+    }
+    DistributedStats ds;
+    const auto t0 = std::chrono::steady_clock::now();
+    auto img = RenderDistributed(vol.value(), settings, opt, &ds);
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (!img.ok()) return Fail("render", img.status());
+    const ViewGeometry geo(vol->dims, vol->spacing, settings.camera, settings.width, settings.height);
+    xs::Canvas canvas(img->width, img->height);
+    canvas.rgba = img->rgba;
+    st = xs::WritePng(canvas, args.get("output"), settings.background[3] < 1.0f);
+    if (st.ok() && args.has("depth")) st = xs::WritePng16(DepthTo16(img->depth, geo), img->width, img->height, args.get("depth"));
+    if (st.ok() && args.has("show-partition")) {
+      xs::Canvas shown = canvas;
+      static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
+                                          {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
+      for (size_t i = 0; i < ds.cell_rects.size(); ++i) {
+        const Rect& r = ds.cell_rects[i];
+        const uint8_t* tint = kTints[static_cast<size_t>(std::max(0, ds.cell_server[i])) % 8];
+        xs::TintRect(&shown, r.x, r.y, r.w, r.h, tint, 0.3f);
+        xs::DrawRectOutline(&shown, r.x, r.y, r.w, r.h, tint);
+      }
+      st = xs::WritePng(shown, args.get("show-partition"), false);
+    }
+    if (!st.ok()) return Fail("render", st);
+    std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.1f MB sent (%.1f MB of voxels, %s %.2f:1), "
+                "%zu re-queued, %.3f s\n",
+                args.get("output").c_str(), settings.width, settings.height, SamplerName(settings.sampler),
+                ShadingName(settings.shading), tf_note.c_str(), opt.servers.size(), ds.cells, ds.bytes_sent / 1e6,
+                ds.raw_bytes / 1e6, xdr::CodecName(opt.codec),
+                ds.bytes_sent ? static_cast<double>(ds.raw_bytes) / static_cast<double>(ds.bytes_sent) : 0.0,
+                ds.requeued, secs);
+    for (const auto& f : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", f.c_str());
+    return kExitOk;
+  }
 
   const Brick brick = WholeBrick(vol.value());
   const auto t_grid = std::chrono::steady_clock::now();

@@ -30,6 +30,7 @@ int RunInfo(int argc, char** argv);
 int RunRender(int argc, char** argv);
 int RunSlice(int argc, char** argv);
 int RunIso(int argc, char** argv);
+int RunRenderd(int argc, char** argv);
 
 // ---- argument parsing --------------------------------------------------------------------------
 
