@@ -5,6 +5,7 @@
 #include <spawn.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <cstdlib>
@@ -84,6 +85,67 @@ RunResult RunShastra(const std::vector<std::string>& args) {
   waitpid(pid, &status, 0);
   r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
   return r;
+}
+
+Process::~Process() {
+  if (pid_ > 0) {
+    ::kill(pid_, SIGKILL);
+    int st;
+    ::waitpid(pid_, &st, 0);
+  }
+  if (out_fd_ >= 0) ::close(out_fd_);
+}
+
+void Process::Kill(int sig) {
+  if (pid_ <= 0) return;
+  ::kill(pid_, sig);
+  int st;
+  ::waitpid(pid_, &st, 0);
+  pid_ = -1;
+}
+
+std::string Process::Start(const std::vector<std::string>& args, const std::string& ready_prefix,
+                           const std::string& log_path) {
+  int out_pipe[2];
+  if (pipe(out_pipe) != 0) throw std::runtime_error("pipe failed");
+  const int log_fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_t fa;
+  posix_spawn_file_actions_init(&fa);
+  posix_spawn_file_actions_adddup2(&fa, out_pipe[1], 1);
+  if (log_fd >= 0) posix_spawn_file_actions_adddup2(&fa, log_fd, 2);
+  posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
+  std::string bin = ShastraBinary();
+  std::vector<std::string> copy = args;
+  std::vector<char*> argv;
+  argv.push_back(bin.data());
+  for (auto& a : copy) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  const int rc = posix_spawn(&pid_, bin.c_str(), &fa, nullptr, argv.data(), environ);
+  posix_spawn_file_actions_destroy(&fa);
+  ::close(out_pipe[1]);
+  if (log_fd >= 0) ::close(log_fd);
+  if (rc != 0) {
+    pid_ = -1;
+    ::close(out_pipe[0]);
+    return "";
+  }
+  out_fd_ = out_pipe[0];
+  std::string line;
+  char c;
+  while (::read(out_fd_, &c, 1) == 1) {
+    if (c == '\n') {
+      if (line.rfind(ready_prefix, 0) == 0) return line;
+      line.clear();
+    } else {
+      line += c;
+    }
+  }
+  return "";
+}
+
+int PortOf(const std::string& line) {
+  const auto colon = line.rfind(':');
+  return colon == std::string::npos ? -1 : std::atoi(line.c_str() + colon + 1);
 }
 
 std::string SharedDataDir() {

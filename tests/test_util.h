@@ -33,6 +33,28 @@ struct RunResult {
 // Runs ShastraBinary() with args (no shell), capturing stdout and stderr.
 RunResult RunShastra(const std::vector<std::string>& args);
 
+// A real ./shastra process running in the background (a daemon under test). Start() waits for
+// the readiness line that begins with `ready_prefix` on its stdout (no sleeps) and returns its
+// text; stderr goes to `log_path`. The destructor kills the process (SIGKILL) and reaps it.
+class Process {
+ public:
+  Process() = default;
+  ~Process();
+  Process(const Process&) = delete;
+  Process& operator=(const Process&) = delete;
+  // Returns the readiness line, or "" when the process exited before printing it.
+  std::string Start(const std::vector<std::string>& args, const std::string& ready_prefix, const std::string& log_path);
+  void Kill(int sig);
+  int pid() const { return pid_; }
+
+ private:
+  int pid_ = -1;
+  int out_fd_ = -1;
+};
+
+// The port at the end of "… HOST:PORT".
+int PortOf(const std::string& ready_line);
+
 // Directory of the real scans (../shared/data), or "" when absent (a user's fresh clone).
 std::string SharedDataDir();
 
