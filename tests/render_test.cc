@@ -110,25 +110,35 @@ TEST_CASE("RayCaster sphere silhouette lands where the projection says", "[rende
   }
 }
 
+// A ray from a random point around the grid towards a random point inside it, clipped to the
+// grid's box [-0.5, n-0.5]^3 (t0 >= t1 when it misses).
+Ray RandomRayInto(const Dims& dims, std::mt19937& rng, double reach) {
+  std::uniform_real_distribution<double> u(-1, 1);
+  Ray ray;
+  ray.origin = {u(rng) * reach, u(rng) * reach, u(rng) * reach};
+  Vec3 target;
+  for (int a = 0; a < 3; ++a) target[a] = (dims[a] - 1) / 2.0 + u(rng) * (dims[a] / 2.0 - 1);
+  Vec3 d{target[0] - ray.origin[0], target[1] - ray.origin[1], target[2] - ray.origin[2]};
+  const double len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+  for (auto& c : d) c /= len;
+  ray.dir = d;
+  double t0 = 0, t1 = 1e9;
+  for (int a = 0; a < 3; ++a) {
+    double ta = (-0.5 - ray.origin[a]) / d[a], tb = (dims[a] - 0.5 - ray.origin[a]) / d[a];
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta), t1 = std::min(t1, tb);
+  }
+  ray.t0 = t0, ray.t1 = t1;
+  return ray;
+}
+
 TEST_CASE("TraverseVoxels visits exactly the voxels a supersampled line crosses", "[render]") {
   const Dims dims{16, 12, 10};
   std::mt19937 rng(1234);
-  std::uniform_real_distribution<double> u(-1, 1);
   for (int trial = 0; trial < 30; ++trial) {
-    Ray ray;
-    ray.origin = {u(rng) * 30, u(rng) * 30, u(rng) * 30};
-    const Vec3 target{7.5 + u(rng) * 6, 5.5 + u(rng) * 5, 4.5 + u(rng) * 4};
-    Vec3 d{target[0] - ray.origin[0], target[1] - ray.origin[1], target[2] - ray.origin[2]};
-    const double len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-    for (auto& c : d) c /= len;
-    ray.dir = d;
-    double t0 = 0, t1 = 1e9;
-    for (int a = 0; a < 3; ++a) {
-      double ta = (-0.5 - ray.origin[a]) / d[a], tb = (dims[a] - 0.5 - ray.origin[a]) / d[a];
-      if (ta > tb) std::swap(ta, tb);
-      t0 = std::max(t0, ta), t1 = std::min(t1, tb);
-    }
-    ray.t0 = t0, ray.t1 = t1;
+    const Ray ray = RandomRayInto(dims, rng, 30);
+    const double t0 = ray.t0, t1 = ray.t1;
+    const Vec3& d = ray.dir;
     REQUIRE(t1 > t0);
     std::vector<std::tuple<int64_t, int64_t, int64_t>> dda;
     std::vector<double> seg;
@@ -518,24 +528,12 @@ namespace {
 TEST_CASE("TraverseVoxelsLeaping resumes on exactly the voxels and distances of the plain walk", "[render]") {
   const Dims dims{20, 16, 12};
   std::mt19937 rng(4321);
-  std::uniform_real_distribution<double> u(-1, 1), f(0, 1);
+  std::uniform_real_distribution<double> f(0, 1);
   int leaps = 0;
   for (int trial = 0; trial < 200; ++trial) {
-    Ray ray;
-    ray.origin = {u(rng) * 40, u(rng) * 40, u(rng) * 40};
-    const Vec3 target{9.5 + u(rng) * 8, 7.5 + u(rng) * 6, 5.5 + u(rng) * 5};
-    Vec3 d{target[0] - ray.origin[0], target[1] - ray.origin[1], target[2] - ray.origin[2]};
-    const double len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-    for (auto& c : d) c /= len;
-    ray.dir = d;
-    double t0 = 0, t1 = 1e9;
-    for (int a = 0; a < 3; ++a) {
-      double ta = (-0.5 - ray.origin[a]) / d[a], tb = (dims[a] - 0.5 - ray.origin[a]) / d[a];
-      if (ta > tb) std::swap(ta, tb);
-      t0 = std::max(t0, ta), t1 = std::min(t1, tb);
-    }
-    ray.t0 = t0, ray.t1 = t1;
-    if (!(t1 > t0)) continue;
+    const Ray ray = RandomRayInto(dims, rng, 40);
+    const double t1 = ray.t1;
+    if (!(ray.t1 > ray.t0)) continue;
     struct Visit { int64_t x, y, z; double tin, tout; };
     std::vector<Visit> plain;
     TraverseVoxels(ray, dims, [&](int64_t x, int64_t y, int64_t z, double tin, double tout) {

@@ -97,25 +97,30 @@ bool Decoder::I32(int32_t* v, const char* field) { SHASTRA_XDR_DECODE(4, xdr_int
 bool Decoder::F32(float* v, const char* field) { SHASTRA_XDR_DECODE(4, xdr_float) }
 bool Decoder::F64(double* v, const char* field) { SHASTRA_XDR_DECODE(8, xdr_double) }
 
+// 64-bit items go through libtirpc's quad types, then into our fixed-width integers.
+template <typename Quad, typename Out, typename Fn>
+bool DecodeQuad(const uint8_t* at, Out* v, Fn&& fn) {
+  Quad q = 0;
+  if (!DecodeWith(at, 8, &q, fn)) return false;
+  *v = static_cast<Out>(q);
+  return true;
+}
+
 bool Decoder::U64(uint64_t* v, const char* field) {
-  u_quad_t q = 0;
   if (!Take(8, field)) return false;
-  if (!DecodeWith(data_ + pos_, 8, &q, [](XDR* x, u_quad_t* p) { return xdr_u_quad_t(x, p); })) {
+  if (!DecodeQuad<u_quad_t>(data_ + pos_, v, [](XDR* x, u_quad_t* p) { return xdr_u_quad_t(x, p); })) {
     return Fail(std::string(field) + ": cannot decode");
   }
   pos_ += 8;
-  *v = q;
   return true;
 }
 
 bool Decoder::I64(int64_t* v, const char* field) {
-  quad_t q = 0;
   if (!Take(8, field)) return false;
-  if (!DecodeWith(data_ + pos_, 8, &q, [](XDR* x, quad_t* p) { return xdr_quad_t(x, p); })) {
+  if (!DecodeQuad<quad_t>(data_ + pos_, v, [](XDR* x, quad_t* p) { return xdr_quad_t(x, p); })) {
     return Fail(std::string(field) + ": cannot decode");
   }
   pos_ += 8;
-  *v = q;
   return true;
 }
 
