@@ -4,6 +4,7 @@
 #   make test-long     also the slow stress cases (tagged [long])
 #   make demo          install, build, render the embedded Shepp-Logan phantom to demo.png
 #   make bench         benchmarks in bench/ (not tests), printed as tables
+#   make fuzz          libFuzzer on the frame + message decoder for FUZZ_SECONDS (default 60)
 #   make install PREFIX=/usr/local
 # BUILD=dir keeps objects apart (e.g. for a second checkout or a helper's build).
 
@@ -28,7 +29,7 @@ TEST_OBJS := $(TEST_SRCS:%.cc=$(BUILD)/%.o)
 BENCH_SRCS := $(wildcard bench/*.cc)
 BENCH_BINS := $(BENCH_SRCS:bench/%.cc=$(BUILD)/bench/%)
 
-.PHONY: all test test-long demo bench install deps clean
+.PHONY: all test test-long demo bench fuzz install deps clean
 all: shastra
 
 deps:
@@ -78,6 +79,19 @@ bench: deps
 	@scripts/deps.sh --bench
 	@$(MAKE) --no-print-directory shastra $(BENCH_BINS)
 	@scripts/run-bench.sh $(BUILD)
+
+# libFuzzer on the frame + message decoder (clang 14 with -fsanitize=fuzzer,address,undefined).
+FUZZ_SECONDS ?= 60
+FUZZ_SRCS := fuzz/frame_fuzz.cc xdr/xdr.cc xdr/messages.cc xdr/codec.cc base/status.cc
+$(BUILD)/fuzz/frame_fuzz: $(FUZZ_SRCS) $(wildcard xdr/*.h base/*.h)
+	@mkdir -p $(dir $@)
+	clang++ -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -I. -I/usr/include/tirpc -o $@ $(FUZZ_SRCS) \
+	  -ltirpc -lzstd
+fuzz: deps $(BUILD)/fuzz/frame_fuzz
+	@mkdir -p $(BUILD)/fuzz/corpus $(BUILD)/fuzz/seeds
+	$(BUILD)/fuzz/frame_fuzz --write-seeds $(BUILD)/fuzz/seeds
+	$(BUILD)/fuzz/frame_fuzz -max_total_time=$(FUZZ_SECONDS) -max_len=65536 -timeout=10 \
+	  $(BUILD)/fuzz/corpus $(BUILD)/fuzz/seeds
 
 install: shastra
 	install -d $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/share/man/man1 \

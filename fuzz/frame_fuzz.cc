@@ -1,0 +1,98 @@
+// libFuzzer target: a byte stream as a peer would send it, through the record reader and every
+// message decoder (make fuzz; FUZZ_SECONDS bounds the run). It must never crash, hang, leak or
+// read out of bounds; the seed corpus (written by `frame_fuzz --write-seeds DIR`) holds one valid
+// message of each type.
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <string>
+
+#include "xdr/codec.h"
+#include "xdr/messages.h"
+#include "xdr/xdr.h"
+
+using namespace shastra::xdr;
+
+namespace {
+
+void DecodeBody(const std::vector<uint8_t>& body) {
+  Decoder d(body.data(), body.size());
+  Header h;
+  if (!DecodeHeader(&d, &h)) return;
+  switch (static_cast<MsgType>(h.type)) {
+    case MsgType::kHello: {
+      Hello m;
+      if (DecodeHello(&d, &m)) (void)EncodeHello(m, h.request_id);
+      break;
+    }
+    case MsgType::kError: {
+      Error m;
+      if (DecodeError(&d, &m)) (void)EncodeError(m, h.request_id);
+      break;
+    }
+    case MsgType::kCellRequest: {
+      CellRequest m;
+      if (DecodeCellRequest(&d, &m)) {
+        const int vs = m.scalar_type == 0 ? 1 : m.scalar_type == 3 ? 4 : 2;
+        (void)Decode(static_cast<Codec>(m.codec), m.data.data(), m.data.size(), m.raw_size, vs);
+      }
+      break;
+    }
+    case MsgType::kCellResult: {
+      CellResult m;
+      if (DecodeCellResult(&d, &m)) (void)EncodeCellResult(m, h.request_id);
+      break;
+    }
+  }
+}
+
+}  // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  RecordReader reader(1 << 20);
+  size_t used = 0;
+  while (used < size && reader.status().ok()) {
+    used += reader.Feed(data + used, size - used);
+    if (reader.has_record()) DecodeBody(reader.TakeRecord());
+  }
+  return 0;
+}
+
+// `frame_fuzz --write-seeds DIR` writes the seed corpus (libFuzzer ignores our flag otherwise).
+extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
+  for (int i = 1; i + 1 < *argc; ++i) {
+    if (std::strcmp((*argv)[i], "--write-seeds") != 0) continue;
+    const std::string dir = (*argv)[i + 1];
+    auto write = [&](const char* name, const std::vector<uint8_t>& body) {
+      const auto rec = FrameRecord(body);
+      FILE* f = std::fopen((dir + "/" + name).c_str(), "wb");
+      if (!f) return;
+      std::fwrite(rec.data(), 1, rec.size(), f);
+      std::fclose(f);
+    };
+    write("hello", EncodeHello({1, 1, "client", "seed"}, 1));
+    write("error", EncodeError({5, "malformed"}, 2));
+    CellRequest req;
+    req.width = req.height = 8;
+    req.opacity = {{0, 0}, {100, 1}};
+    req.color = {{0, 1, 1, 1}};
+    req.dims[0] = req.dims[1] = req.dims[2] = 4;
+    req.w = req.h = 8;
+    req.slices = {{0, 0, 4, 4}, {0, 0, 4, 4}};
+    std::vector<uint8_t> voxels(32, 0);
+    voxels[3] = 7;
+    req.scalar_type = 0;
+    req.codec = 1;
+    req.raw_size = voxels.size();
+    req.data = Encode(Codec::kRle0, voxels.data(), voxels.size(), 1);
+    write("cell_request", EncodeCellRequest(req, 3));
+    CellResult res;
+    res.w = res.h = 2;
+    res.rgba.assign(16, 9);
+    res.depth.assign(4, 1.5f);
+    write("cell_result", EncodeCellResult(res, 3));
+    std::printf("wrote seeds to %s\n", dir.c_str());
+    std::exit(0);
+  }
+  return 0;
+}
