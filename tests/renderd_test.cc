@@ -141,6 +141,25 @@ TEST_CASE("A renderd killed mid-frame has its cells re-queued and the image is u
   CHECK_THAT(stats.server_failures[0], Catch::Contains(sb));
 }
 
+TEST_CASE("A renderd that stops answering times out and its cells go to the other server", "[renderd][integration]") {
+  TempDir dir;
+  Process a, b;
+  const std::string sa = StartRenderd(&a, dir, "a"), sb = StartRenderd(&b, dir, "b");
+  ::kill(b.pid(), SIGSTOP);  // alive, connected, silent
+  Scene scene = MakeScene(Shading::kZBuffer);
+  DistributedOptions opt;
+  opt.servers = {sa, sb};
+  opt.cell_size = 16;
+  opt.timeout_ms = 300;
+  DistributedStats stats;
+  auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
+  REQUIRE(img.ok());
+  CHECK(img->rgba == RenderImage(scene.volume, scene.settings, 1)->rgba);
+  REQUIRE(stats.server_failures.size() == 1);
+  CHECK_THAT(stats.server_failures[0], Catch::Contains(sb) && Catch::Contains("no answer for 300 ms"));
+  for (int owner : stats.cell_server) CHECK(owner == 0);
+}
+
 TEST_CASE("With no render server left the render fails naming every server", "[renderd][integration]") {
   Scene scene = MakeScene(Shading::kNone);
   DistributedOptions opt;
