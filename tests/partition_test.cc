@@ -166,9 +166,15 @@ TEST_CASE("PartitionAdaptive splits heavy cells, keeps light ones, and covers ev
     const uint64_t bytes = ComputeFootprint(geo, v.dims, r, 1).voxels() * 2;
     if (r.w >= 2 * bounds.min_side && r.h >= 2 * bounds.min_side && bytes > bounds.max_bytes) {
       // Left whole only because a child would have been lighter than the lower bound.
-      CHECK(r.w * r.h > 0);
-    } else {
-      CHECK((bytes <= bounds.max_bytes || r.w < 2 * bounds.min_side || r.h < 2 * bounds.min_side));
+      const int hw = r.w / 2, hh = r.h / 2;
+      const Rect kids[4] = {{r.x, r.y, hw, hh}, {r.x + hw, r.y, r.w - hw, hh}, {r.x, r.y + hh, hw, r.h - hh},
+                            {r.x + hw, r.y + hh, r.w - hw, r.h - hh}};
+      uint64_t lightest = UINT64_MAX;
+      for (const Rect& k : kids) {
+        const uint64_t kb = ComputeFootprint(geo, v.dims, k, 1).voxels() * 2;
+        if (kb > 0) lightest = std::min(lightest, kb);
+      }
+      CHECK(lightest < bounds.min_bytes);
     }
     widths.insert(r.w);
     ++sizes;

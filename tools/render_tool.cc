@@ -137,8 +137,7 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
   }
   s->tf = std::move(tf.value());
   if (tf_name.rfind("ct-", 0) == 0) {
-    const double off = ctx.has_hu_offset ? ctx.hu_offset : (ctx.data_min < -200 ? 0 : 1024);
-    *tf_note = "tf " + tf_name + " (HU offset " + std::to_string(static_cast<int>(off)) + ")";
+    *tf_note = "tf " + tf_name + " (HU offset " + std::to_string(static_cast<int>(HuOffset(ctx))) + ")";
   } else {
     *tf_note = "tf " + tf_name;
   }
@@ -152,13 +151,13 @@ std::string FramePath(const std::string& pattern, int frame) {
   return buf;
 }
 
-Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const Renderer& r, const std::string& out,
-                    const std::string& depth_path) {
+Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const ViewGeometry& geometry,
+                    const std::string& out, const std::string& depth_path) {
   xs::Canvas canvas(img.width, img.height);
   canvas.rgba = img.rgba;
   SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, out, s.background[3] < 1.0f));
   if (!depth_path.empty()) {
-    SHASTRA_RETURN_IF_ERROR(xs::WritePng16(DepthTo16(img.depth, r.geometry()), img.width, img.height, depth_path));
+    SHASTRA_RETURN_IF_ERROR(xs::WritePng16(DepthTo16(img.depth, geometry), img.width, img.height, depth_path));
   }
   return Status::Ok();
 }
@@ -230,12 +229,10 @@ int RunRender(int argc, char** argv) {
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (!img.ok()) return Fail("render", img.status());
     const ViewGeometry geo(vol->dims, vol->spacing, settings.camera, settings.width, settings.height);
-    xs::Canvas canvas(img->width, img->height);
-    canvas.rgba = img->rgba;
-    st = xs::WritePng(canvas, args.get("output"), settings.background[3] < 1.0f);
-    if (st.ok() && args.has("depth")) st = xs::WritePng16(DepthTo16(img->depth, geo), img->width, img->height, args.get("depth"));
+    st = WriteOutputs(img.value(), settings, geo, args.get("output"), args.get("depth", ""));
     if (st.ok() && args.has("show-partition")) {
-      xs::Canvas shown = canvas;
+      xs::Canvas shown(img->width, img->height);
+      shown.rgba = img->rgba;
       static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
                                           {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
       for (size_t i = 0; i < ds.cell_rects.size(); ++i) {
@@ -289,7 +286,7 @@ int RunRender(int argc, char** argv) {
     const std::string out = FramePath(args.get("output"), f);
     const bool last = f + 1 == frames.value();
     if (last || out != args.get("output")) {
-      st = WriteOutputs(img, settings, *renderer.value(), out,
+      st = WriteOutputs(img, settings, renderer.value()->geometry(), out,
                         args.has("depth") ? FramePath(args.get("depth"), f) : "");
       if (!st.ok()) return Fail("render", st);
     }

@@ -62,6 +62,8 @@ struct TfContext {
   double hu_offset = 0;
 };
 Result<TransferFunction> ResolveTransferFunction(const std::string& name_or_file, const TfContext& ctx);
+// The HU offset the CT presets use for ctx (the rule above).
+double HuOffset(const TfContext& ctx);
 Result<TransferFunction> ParseTransferFunction(const std::string& text, const std::string& what,
                                                const TfContext& ctx);
 

@@ -48,11 +48,6 @@ const std::vector<Preset>& Presets() {
   return kPresets;
 }
 
-double HuOffset(const TfContext& ctx) {
-  if (ctx.has_hu_offset) return ctx.hu_offset;
-  return ctx.data_min < -200 ? 0.0 : 1024.0;
-}
-
 double ToData(Units u, double v, const TfContext& ctx) {
   switch (u) {
     case Units::kData: return v;
@@ -68,6 +63,11 @@ void SortPoints(std::vector<P>* pts) {
 }
 
 }  // namespace
+
+double HuOffset(const TfContext& ctx) {
+  if (ctx.has_hu_offset) return ctx.hu_offset;
+  return ctx.data_min < -200 ? 0.0 : 1024.0;
+}
 
 double TransferFunction::Alpha(double v) const {
   if (opacity.empty()) return 0;
@@ -170,7 +170,6 @@ Result<TransferFunction> ResolveTransferFunction(const std::string& name, const 
   if (!in) {
     std::string list;
     for (const auto& p : Presets()) list += (list.empty() ? "" : ", ") + std::string(p.name);
-    std::string hint = "";
     return NotFound("transfer function " + Quote(name) + " is neither a preset (" + list +
                     ") nor a readable file");
   }
