@@ -1,9 +1,11 @@
 #include "poly/coordinator.h"
 
+#include <fcntl.h>
 #include <netdb.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <poll.h>
+#include <sys/eventfd.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -12,9 +14,11 @@
 #include <condition_variable>
 #include <cstring>
 #include <deque>
+#include <list>
 #include <map>
 #include <mutex>
 #include <thread>
+#include <unordered_map>
 
 #include "renderd/cell.h"
 #include "xdr/messages.h"
@@ -24,7 +28,8 @@ namespace shastra {
 
 namespace {
 
-// A blocking TCP connection with a deadline on every read.
+// A blocking TCP connection with a deadline on every read; a read also returns early (woken)
+// when `wake_fd` becomes readable, which is how a finished frame releases its server threads.
 class Conn {
  public:
   ~Conn() {
@@ -40,13 +45,25 @@ class Conn {
     if (rc != 0) return NotFound(hostport + ": " + gai_strerror(rc));
     Status st = IoError(hostport + ": no address");
     for (addrinfo* a = res; a; a = a->ai_next) {
-      fd_ = ::socket(a->ai_family, a->ai_socktype, a->ai_protocol);
+      fd_ = ::socket(a->ai_family, a->ai_socktype | SOCK_NONBLOCK, a->ai_protocol);
       if (fd_ < 0) continue;
-      if (::connect(fd_, a->ai_addr, a->ai_addrlen) == 0) {
+      int err = 0;
+      if (::connect(fd_, a->ai_addr, a->ai_addrlen) != 0) {
+        err = errno;
+        if (err == EINPROGRESS) {
+          pollfd p{fd_, POLLOUT, 0};
+          const int r = ::poll(&p, 1, timeout_ms);
+          socklen_t len = sizeof err;
+          if (r == 0) err = ETIMEDOUT;
+          else if (r < 0 || getsockopt(fd_, SOL_SOCKET, SO_ERROR, &err, &len) != 0) err = errno;
+        }
+      }
+      if (err == 0) {
+        ::fcntl(fd_, F_SETFL, ::fcntl(fd_, F_GETFL) & ~O_NONBLOCK);
         st = Status::Ok();
         break;
       }
-      st = IoError(hostport + ": connect: " + std::strerror(errno));
+      st = IoError(hostport + ": connect: " + std::strerror(err));
       ::close(fd_);
       fd_ = -1;
     }
@@ -67,7 +84,9 @@ class Conn {
     }
     return Status::Ok();
   }
-  Result<std::vector<uint8_t>> Receive() {
+  // One whole message body; *woken is set (and an error returned) when wake_fd fired first.
+  Result<std::vector<uint8_t>> Receive(int wake_fd, bool* woken) {
+    *woken = false;
     xdr::RecordReader reader;
     uint8_t buf[1 << 16];
     while (true) {
@@ -77,10 +96,14 @@ class Conn {
         if (reader.has_record()) return reader.TakeRecord();
         continue;
       }
-      pollfd p{fd_, POLLIN, 0};
-      const int r = ::poll(&p, 1, timeout_ms_);
+      pollfd p[2] = {{fd_, POLLIN, 0}, {wake_fd, POLLIN, 0}};
+      const int r = ::poll(p, wake_fd >= 0 ? 2 : 1, timeout_ms_);
       if (r == 0) return IoError("no answer for " + std::to_string(timeout_ms_) + " ms");
       if (r < 0) return IoError(std::string("poll: ") + std::strerror(errno));
+      if (wake_fd >= 0 && (p[1].revents & POLLIN) && !(p[0].revents & POLLIN)) {
+        *woken = true;
+        return IoError("the frame finished without this server");
+      }
       const ssize_t n = ::recv(fd_, buf, sizeof buf, 0);
       if (n == 0) return IoError("connection closed by the server");
       if (n < 0) return IoError(std::string("recv: ") + std::strerror(errno));
@@ -94,6 +117,51 @@ class Conn {
   int timeout_ms_ = 30000;
   std::vector<uint8_t> pending_;
   size_t pending_off_ = 0;
+};
+
+// What the client believes a server's block cache holds: a mirror of its LRU with the capacity
+// the server reported. Wrong beliefs cost one round trip (ERROR kMissingData, then the data).
+class HeldSet {
+ public:
+  void Reset(uint64_t capacity) {
+    capacity_ = capacity;
+    used_ = 0;
+    lru_.clear();
+    map_.clear();
+  }
+  bool Touch(const xdr::BlockHash& h) {
+    auto it = map_.find(h);
+    if (it == map_.end()) return false;
+    lru_.splice(lru_.begin(), lru_, it->second);
+    return true;
+  }
+  void Insert(const xdr::BlockHash& h, uint64_t bytes) {
+    if (Touch(h) || bytes > capacity_) return;
+    while (used_ + bytes > capacity_ && !lru_.empty()) Erase(lru_.back().first);
+    lru_.emplace_front(h, bytes);
+    map_[h] = lru_.begin();
+    used_ += bytes;
+  }
+  void Erase(const xdr::BlockHash& h) {
+    auto it = map_.find(h);
+    if (it == map_.end()) return;
+    used_ -= it->second->second;
+    lru_.erase(it->second);
+    map_.erase(it);
+  }
+
+ private:
+  struct HashOf {
+    size_t operator()(const xdr::BlockHash& h) const {
+      size_t v;
+      std::memcpy(&v, h.data(), sizeof v);
+      return v;
+    }
+  };
+  using Lru = std::list<std::pair<xdr::BlockHash, uint64_t>>;
+  uint64_t capacity_ = 0, used_ = 0;
+  Lru lru_;
+  std::unordered_map<xdr::BlockHash, Lru::iterator, HashOf> map_;
 };
 
 // Decodes an ERROR body (after its header) into a sentence.
@@ -121,10 +189,113 @@ Result<std::vector<std::string>> ParseServerList(const std::string& text) {
   return out;
 }
 
-Result<RenderedImage> RenderDistributed(const Volume& volume, const RenderSettings& settings,
-                                        const DistributedOptions& options, DistributedStats* stats) {
+struct Coordinator::Impl {
+  struct Server {
+    std::string name;
+    std::unique_ptr<Conn> conn;
+    uint32_t version = 0;
+    const Volume* queried = nullptr;  // the volume whose blocks `held` was last synchronized for
+    HeldSet held;
+    uint32_t next_id = 1;
+  };
+  DistributedOptions options;
+  std::vector<Server> servers;
+  std::shared_ptr<const Volume> volume;
+  BlockIndex index;
+  int wake_fd = -1;
+
+  // Connects and says HELLO, recording the negotiated version. *woken: the frame ended first.
+  Status Open(Server* sv, bool* woken) {
+    auto conn = std::make_unique<Conn>();
+    SHASTRA_RETURN_IF_ERROR(conn->Connect(sv->name, options.timeout_ms));
+    xdr::Hello hello;
+    hello.role = "client";
+    hello.name = "shastra-render:" + std::to_string(::getpid());
+    SHASTRA_RETURN_IF_ERROR(conn->Send(xdr::EncodeHello(hello, 0)));
+    auto reply = conn->Receive(wake_fd, woken);
+    if (!reply.ok()) return reply.status();
+    xdr::Decoder d(reply->data(), reply->size());
+    xdr::Header h;
+    xdr::Hello back;
+    if (!xdr::DecodeHeader(&d, &h)) return d.status();
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return IoError(ErrorText(&d));
+    if (h.type != static_cast<uint32_t>(xdr::MsgType::kHello) || !xdr::DecodeHello(&d, &back) ||
+        back.max_version < xdr::kMinVersion || back.max_version > xdr::kMaxVersion) {
+      return Corrupt("bad HELLO reply");
+    }
+    sv->conn = std::move(conn);
+    sv->version = back.max_version;
+    sv->queried = nullptr;
+    sv->held.Reset(0);
+    return Status::Ok();
+  }
+
+  // Asks the server which of the volume's blocks it already holds (version 2).
+  Status Synchronize(Server* sv, bool* woken) {
+    xdr::CacheQuery q;
+    q.block_side = index.side;
+    q.hashes = index.hashes;
+    SHASTRA_RETURN_IF_ERROR(sv->conn->Send(xdr::EncodeCacheQuery(q, sv->next_id++)));
+    auto reply = sv->conn->Receive(wake_fd, woken);
+    if (!reply.ok()) return reply.status();
+    xdr::Decoder d(reply->data(), reply->size());
+    xdr::Header h;
+    xdr::CacheState state;
+    if (!xdr::DecodeHeader(&d, &h)) return d.status();
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return IoError(ErrorText(&d));
+    if (h.type != static_cast<uint32_t>(xdr::MsgType::kCacheState) || !xdr::DecodeCacheState(&d, &state) ||
+        state.held.size() != q.hashes.size()) {
+      return Corrupt("bad CACHE_STATE reply: " + d.status().message());
+    }
+    sv->held.Reset(state.capacity);
+    for (size_t i = 0; i < state.held.size(); ++i) {
+      if (state.held[i]) sv->held.Insert(index.hashes[i], BlockBytes(i));
+    }
+    sv->queried = volume.get();
+    return Status::Ok();
+  }
+
+  uint64_t BlockBytes(size_t i) const {
+    const int64_t dims[3] = {volume->dims[0], volume->dims[1], volume->dims[2]};
+    const auto e = xdr::BlockExtent(dims, index.side, static_cast<uint32_t>(static_cast<int64_t>(i) % index.grid[0]),
+                                    static_cast<uint32_t>(static_cast<int64_t>(i) / index.grid[0] % index.grid[1]),
+                                    static_cast<uint32_t>(static_cast<int64_t>(i) / (index.grid[0] * index.grid[1])));
+    return static_cast<uint64_t>(e[0] * e[1] * e[2]) * ScalarSize(volume->type);
+  }
+};
+
+Coordinator::Coordinator(DistributedOptions options) : impl_(std::make_unique<Impl>()) {
+  impl_->options = std::move(options);
+  for (const auto& name : impl_->options.servers) {
+    impl_->servers.emplace_back();
+    impl_->servers.back().name = name;
+  }
+  impl_->wake_fd = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+}
+
+Coordinator::~Coordinator() {
+  if (impl_->wake_fd >= 0) ::close(impl_->wake_fd);
+}
+
+Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
+                                          DistributedStats* stats) {
+  Impl& im = *impl_;
+  const DistributedOptions& options = im.options;
+  const Volume& volume = *volume_ptr;
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
   if (options.servers.empty()) return InvalidArgument("--servers: no render server given");
+  if (im.wake_fd < 0) return IoError(std::string("eventfd: ") + std::strerror(errno));
+  *stats = DistributedStats();
+  if (im.volume != volume_ptr) {
+    im.volume = volume_ptr;
+    if (options.cache) {
+      const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+      im.index = BuildBlockIndex(volume, kBlockSide, cores);
+    }
+  }
+  uint64_t drain;
+  while (::read(im.wake_fd, &drain, sizeof drain) > 0) {
+  }
   const ViewGeometry geo(volume.dims, volume.spacing, settings.camera, settings.width, settings.height);
   const int stencil = StencilRadius(settings);
   std::vector<Rect> cells = options.partition == DistributedOptions::Partition::kEqual
@@ -140,122 +311,236 @@ Result<RenderedImage> RenderDistributed(const Volume& volume, const RenderSettin
     work.push_back(c);
     footprints.push_back(std::move(fp));
   }
+  const size_t nservers = im.servers.size();
   stats->cells = work.size();
   stats->cell_rects = work;
   stats->cell_server.assign(work.size(), -1);
 
-  // Shared state (guarded by mu): the queue of cell indices, the results, the live servers.
+  // Shared state, guarded by mu.
   std::mutex mu;
   std::condition_variable cv;
   std::deque<size_t> queue;
   for (size_t i = 0; i < work.size(); ++i) queue.push_back(i);
-  std::vector<xdr::CellResult> results(work.size());
-  std::vector<bool> done(work.size(), false);
-  size_t done_count = 0, live = options.servers.size();
+  std::vector<std::vector<char>> refused(work.size(), std::vector<char>(nservers, 0));
+  std::vector<std::vector<std::string>> cell_why(work.size());
+  std::vector<char> alive(nservers, 1), done(work.size(), 0);
+  size_t done_count = 0, live = nservers;
+  std::string abort_reason;
+  bool woke = false;
+  ImageAssembler assembler(settings, geo, work);
 
-  auto serve = [&](size_t server_index) {
-    const std::string& name = options.servers[server_index];
-    std::deque<std::pair<uint32_t, size_t>> outstanding;  // request id -> cell
+  const auto cell_name = [&](size_t c) {
+    const Rect& r = work[c];
+    return "cell " + std::to_string(r.w) + "x" + std::to_string(r.h) + "+" + std::to_string(r.x) + "+" +
+           std::to_string(r.y);
+  };
+  // Under mu: has the frame ended (all in, no server left, or a cell no live server will take)?
+  const auto check_end = [&] {
+    if (abort_reason.empty()) {
+      for (size_t c : queue) {
+        bool someone = false;
+        for (size_t s = 0; s < nservers; ++s) someone = someone || (alive[s] && !refused[c][s]);
+        if (someone || live == 0) continue;
+        std::string why;
+        for (const auto& w : cell_why[c]) why += (why.empty() ? "" : "; ") + w;
+        abort_reason = cell_name(c) + " was refused by every render server (" + why + ")";
+        break;
+      }
+    }
+    const bool over = done_count == work.size() || live == 0 || !abort_reason.empty();
+    if (over && !woke) {
+      woke = true;
+      const uint64_t one = 1;
+      if (::write(im.wake_fd, &one, sizeof one) < 0) {
+      }
+    }
+    cv.notify_all();
+  };
+  // Under mu: the next queued cell this server has not refused.
+  const auto take = [&](size_t s, size_t* cell) {
+    for (auto it = queue.begin(); it != queue.end(); ++it) {
+      if (refused[*it][s]) continue;
+      *cell = *it;
+      queue.erase(it);
+      return true;
+    }
+    return false;
+  };
+
+  auto serve = [&](size_t si) {
+    Impl::Server& sv = im.servers[si];
+    struct Sent {
+      uint32_t id;
+      size_t cell;
+      bool all_data;
+    };
+    std::deque<Sent> outstanding;
+    const auto drop = [&] {
+      sv.conn.reset();
+      sv.queried = nullptr;
+    };
     auto fail = [&](const std::string& why) {
+      drop();
       std::lock_guard<std::mutex> lock(mu);
       for (const auto& o : outstanding) {
-        if (!done[o.second]) queue.push_front(o.second), ++stats->requeued;
+        if (!done[o.cell]) queue.push_front(o.cell), ++stats->requeued;
       }
-      stats->server_failures.push_back(name + ": " + why);
+      stats->server_failures.push_back(sv.name + ": " + why);
+      alive[si] = 0;
       --live;
-      cv.notify_all();
+      check_end();
     };
-    Conn conn;
-    Status st = conn.Connect(name, options.timeout_ms);
-    if (st.ok()) {
-      xdr::Hello hello;
-      hello.role = "client";
-      hello.name = "shastra-render:" + std::to_string(::getpid());
-      st = conn.Send(xdr::EncodeHello(hello, 0));
-    }
-    if (st.ok()) {
-      auto reply = conn.Receive();
-      if (!reply.ok()) {
-        st = reply.status();
-      } else {
-        xdr::Decoder d(reply->data(), reply->size());
-        xdr::Header h;
-        xdr::Hello back;
-        if (!xdr::DecodeHeader(&d, &h)) st = d.status();
-        else if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) st = IoError(ErrorText(&d));
-        else if (h.type != static_cast<uint32_t>(xdr::MsgType::kHello) || !xdr::DecodeHello(&d, &back)) st = Corrupt("bad HELLO reply");
+    // Leaves this frame without blame (it ended without needing this server).
+    auto leave = [&] {
+      if (!outstanding.empty()) drop();  // their answers would arrive in the next frame
+      std::lock_guard<std::mutex> lock(mu);
+      alive[si] = 0;
+      --live;
+      check_end();
+    };
+    bool woken = false;
+    if (!sv.conn) {
+      if (Status st = im.Open(&sv, &woken); !st.ok()) {
+        // A server that has not even said HELLO when the others are done is noted, not waited for.
+        return fail(woken ? "no answer to HELLO before the frame was done" : st.message());
       }
     }
-    if (!st.ok()) return fail(st.message());
-    uint32_t next_id = 1;
+    const bool blocks = options.cache && sv.version >= 2;
+    if (blocks && sv.queried != &volume) {
+      if (Status st = im.Synchronize(&sv, &woken); !st.ok()) {
+        drop();
+        return woken ? leave() : fail(st.message());
+      }
+    }
+    const size_t vs = ScalarSize(volume.type);
+    auto send_cell = [&](size_t cell, bool all_data) -> Status {
+      xdr::CellRequest req;
+      size_t nsent = 0, nref = 0;
+      if (blocks) {
+        const std::vector<size_t> need = FootprintBlocks(footprints[cell], im.index);
+        std::vector<bool> send(need.size());
+        for (size_t k = 0; k < need.size(); ++k) {
+          send[k] = all_data || !sv.held.Touch(im.index.hashes[need[k]]);
+          if (send[k]) sv.held.Insert(im.index.hashes[need[k]], im.BlockBytes(need[k]));
+          (send[k] ? nsent : nref) += 1;
+        }
+        req = MakeBlockCellRequest(volume, settings, work[cell], footprints[cell], im.index, need, send, options.codec);
+      } else {
+        req = MakeCellRequest(volume, settings, work[cell], footprints[cell], options.codec);
+      }
+      uint64_t raw = req.raw_size;
+      for (const auto& b : req.blocks) raw += b.raw_size;
+      const uint32_t id = sv.next_id++;
+      const auto body = xdr::EncodeCellRequest(req, id, sv.version);
+      outstanding.push_back({id, cell, all_data || !blocks});
+      {
+        std::lock_guard<std::mutex> lock(mu);
+        stats->bytes_sent += body.size() + 4;
+        stats->raw_bytes += raw;
+        stats->blocks_sent += nsent;
+        stats->blocks_referenced += nref;
+        if (!all_data) stats->footprint_bytes += footprints[cell].voxels() * vs;
+      }
+      return sv.conn->Send(body);
+    };
     while (true) {
       // Top up to `in_flight` outstanding cells.
       while (static_cast<int>(outstanding.size()) < std::max(1, options.in_flight)) {
         size_t cell;
         {
           std::lock_guard<std::mutex> lock(mu);
-          if (queue.empty()) break;
-          cell = queue.front();
-          queue.pop_front();
+          if (!abort_reason.empty() || !take(si, &cell)) break;
         }
-        const xdr::CellRequest req = MakeCellRequest(volume, settings, work[cell], footprints[cell], options.codec);
-        const auto body = xdr::EncodeCellRequest(req, next_id);
-        outstanding.emplace_back(next_id++, cell);
-        {
-          std::lock_guard<std::mutex> lock(mu);
-          stats->bytes_sent += body.size() + 4;
-          stats->raw_bytes += req.raw_size;
-        }
-        if (Status s = conn.Send(body); !s.ok()) return fail(s.message());
+        if (Status s = send_cell(cell, false); !s.ok()) return fail(s.message());
       }
       if (outstanding.empty()) {
-        // Nothing to send now: wait until the queue refills (a failed server's cells) or all is done.
+        // Nothing to send now: wait until the queue has a cell for us (a failed server's or a
+        // refused one), or the frame is over.
         std::unique_lock<std::mutex> lock(mu);
-        cv.wait(lock, [&] { return !queue.empty() || done_count == work.size() || live == 0; });
-        if (queue.empty()) return;
+        cv.wait(lock, [&] {
+          if (done_count == work.size() || live == 0 || !abort_reason.empty()) return true;
+          for (size_t c : queue) {
+            if (!refused[c][si]) return true;
+          }
+          return false;
+        });
+        if (done_count == work.size() || !abort_reason.empty()) {
+          lock.unlock();
+          return leave();
+        }
         continue;
       }
-      auto reply = conn.Receive();
+      auto reply = sv.conn->Receive(im.wake_fd, &woken);
+      if (woken) return leave();
       if (!reply.ok()) return fail(reply.status().message());
       xdr::Decoder d(reply->data(), reply->size());
       xdr::Header h;
       if (!xdr::DecodeHeader(&d, &h)) return fail(d.status().message());
       // Results come back in the order the server finished them, not the order they were sent.
-      auto it = std::find_if(outstanding.begin(), outstanding.end(),
-                             [&](const auto& o) { return o.first == h.request_id; });
+      auto it = std::find_if(outstanding.begin(), outstanding.end(), [&](const Sent& o) { return o.id == h.request_id; });
       if (it == outstanding.end()) return fail("answer to unknown request " + std::to_string(h.request_id));
-      const size_t cell = it->second;
-      if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return fail(ErrorText(&d));
+      const Sent sent = *it;
+      outstanding.erase(it);
+      if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+        xdr::Error e;
+        if (!xdr::DecodeError(&d, &e)) return fail("malformed ERROR message");
+        if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
+          // The server evicted (or never had) blocks we named: send this cell again with all its data.
+          for (size_t b : FootprintBlocks(footprints[sent.cell], im.index)) sv.held.Erase(im.index.hashes[b]);
+          {
+            std::lock_guard<std::mutex> lock(mu);
+            ++stats->resent;
+          }
+          if (Status s = send_cell(sent.cell, true); !s.ok()) return fail(s.message());
+          continue;
+        }
+        // This cell failed on this server only: another server gets it; this one goes on.
+        std::lock_guard<std::mutex> lock(mu);
+        const std::string why = sv.name + ": " + cell_name(sent.cell) + ": ERROR " + std::to_string(e.code) + ": " + e.text;
+        stats->cell_errors.push_back(why);
+        cell_why[sent.cell].push_back(why);
+        refused[sent.cell][si] = 1;
+        if (!done[sent.cell]) queue.push_back(sent.cell), ++stats->requeued;
+        check_end();
+        continue;
+      }
       xdr::CellResult res;
       if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res)) {
         return fail("malformed CELL_RESULT: " + d.status().message());
       }
-      const Rect& want = work[cell];
+      const Rect& want = work[sent.cell];
       if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return fail("result for the wrong cell");
-      outstanding.erase(it);
       std::lock_guard<std::mutex> lock(mu);
       stats->bytes_received += reply->size() + 4;
-      if (!done[cell]) {
-        done[cell] = true;
+      if (!done[sent.cell]) {
+        done[sent.cell] = 1;
         ++done_count;
-        results[cell] = std::move(res);
-        stats->cell_server[cell] = static_cast<int>(server_index);
+        assembler.Add(res);
+        stats->cell_server[sent.cell] = static_cast<int>(si);
         if (options.progress) options.progress(done_count, work.size(), stats->bytes_sent);
       }
-      cv.notify_all();
+      check_end();
     }
   };
 
   std::vector<std::thread> threads;
-  for (size_t i = 0; i < options.servers.size(); ++i) threads.emplace_back(serve, i);
+  for (size_t i = 0; i < nservers; ++i) threads.emplace_back(serve, i);
   for (auto& t : threads) t.join();
+  if (!abort_reason.empty()) return IoError("distributed render failed: " + abort_reason);
   if (done_count != work.size()) {
     std::string why;
     for (const auto& f : stats->server_failures) why += (why.empty() ? "" : "; ") + f;
     return IoError("distributed render failed: " + std::to_string(work.size() - done_count) + " of " +
                    std::to_string(work.size()) + " cells unrendered, no render server left (" + why + ")");
   }
-  return AssembleImage(results, settings, geo);
+  return assembler.Finish();
+}
+
+Result<RenderedImage> RenderDistributed(const Volume& volume, const RenderSettings& settings,
+                                        const DistributedOptions& options, DistributedStats* stats) {
+  Coordinator coordinator(options);
+  // Not owned: the volume outlives this one frame.
+  return coordinator.Render(std::shared_ptr<const Volume>(&volume, [](const Volume*) {}), settings, stats);
 }
 
 }  // namespace shastra

@@ -3,8 +3,10 @@
 // Cells go to whichever render server is free: a shared work queue, each server keeping up to
 // `in_flight` cells outstanding so that transfer and rendering overlap. A server that fails (the
 // connection drops, it stops answering for `timeout_ms`, or it answers ERROR) has its cells put
-// back in the queue for the others; when no server is left the render fails naming every server
-// and why. The image is byte-identical to the local render of the same view.
+// back in the queue for the others; a server that answers ERROR for one cell keeps its other cells
+// and that cell goes to another server; when no server is left (or every server refused a cell)
+// the render fails naming every server and why. Cells are shaded as they arrive (ImageAssembler).
+// The image is byte-identical to the local render of the same view.
 //
 // Threads: one per server, each owning its socket; the queue and the results are shared under one
 // mutex (annotated below). RenderDistributed returns when every cell is in or all servers failed.
@@ -12,6 +14,7 @@
 #define SHASTRA_POLY_COORDINATOR_H_
 
 #include <functional>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -30,22 +33,49 @@ struct DistributedOptions {
   xdr::Codec codec = xdr::Codec::kRle0;
   int in_flight = 2;
   int timeout_ms = 30000;
+  // Send the volume as content-hashed blocks that servers cache (protocol version 2); false sends
+  // each cell's exact footprint every time (the paper's scheme, version 1).
+  bool cache = true;
   // Called (from server threads, serialized) as cells arrive: done, total, bytes sent so far.
   std::function<void(size_t, size_t, uint64_t)> progress;
 };
 
+// Per frame.
 struct DistributedStats {
   size_t cells = 0;
-  uint64_t bytes_sent = 0, raw_bytes = 0, bytes_received = 0;
+  uint64_t bytes_sent = 0, raw_bytes = 0, bytes_received = 0;  // raw: voxel bytes before coding
+  uint64_t footprint_bytes = 0;                // voxel bytes of the cells' exact footprints
+  size_t blocks_sent = 0, blocks_referenced = 0;  // cache mode: data sent vs named as held
+  size_t resent = 0;                           // cells sent again because a server lacked blocks
   size_t requeued = 0;
   std::vector<Rect> cell_rects;
   std::vector<int> cell_server;                // index into servers, per cell
   std::vector<std::string> server_failures;    // "host:port: why", for servers that dropped out
+  std::vector<std::string> cell_errors;        // "host:port: cell WxH+X+Y: why", re-queued elsewhere
 };
 
 // Parses "h:p,h:p".
 Result<std::vector<std::string>> ParseServerList(const std::string& text);
 
+// Renders frames on a set of servers, keeping the connections and the knowledge of which volume
+// blocks each server holds from one frame to the next (so a rotating view sends only what a
+// server lacks). A server that failed in one frame is tried again in the next. The volume must not
+// change while the Coordinator holds it; pass another shared_ptr for new data.
+class Coordinator {
+ public:
+  explicit Coordinator(DistributedOptions options);
+  ~Coordinator();
+  Coordinator(const Coordinator&) = delete;
+  Coordinator& operator=(const Coordinator&) = delete;
+  Result<RenderedImage> Render(std::shared_ptr<const Volume> volume, const RenderSettings& settings,
+                               DistributedStats* stats);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// One frame with a fresh Coordinator.
 Result<RenderedImage> RenderDistributed(const Volume& volume, const RenderSettings& settings,
                                         const DistributedOptions& options, DistributedStats* stats);
 

@@ -1,7 +1,11 @@
 #include "renderd/cell.h"
 
+#include <openssl/evp.h>
+
 #include <algorithm>
+#include <atomic>
 #include <cstring>
+#include <thread>
 
 namespace shastra {
 
@@ -90,48 +94,287 @@ xdr::CellRequest MakeCellRequest(const Volume& v, const RenderSettings& settings
   return m;
 }
 
-Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& m, int threads) {
-  auto settings = SettingsFromWire(m);
+xdr::BlockHash HashBlock(ScalarType type, const std::array<int64_t, 3>& extent, const uint8_t* data, size_t size) {
+  uint8_t prefix[16];
+  const uint32_t words[4] = {static_cast<uint32_t>(type), static_cast<uint32_t>(extent[0]),
+                             static_cast<uint32_t>(extent[1]), static_cast<uint32_t>(extent[2])};
+  for (int i = 0; i < 4; ++i)
+    for (int b = 0; b < 4; ++b) prefix[4 * i + b] = static_cast<uint8_t>(words[i] >> (24 - 8 * b));
+  xdr::BlockHash h{};
+  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
+  unsigned int len = 0;
+  EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr);
+  EVP_DigestUpdate(ctx, prefix, sizeof prefix);
+  EVP_DigestUpdate(ctx, data, size);
+  EVP_DigestFinal_ex(ctx, h.data(), &len);
+  EVP_MD_CTX_free(ctx);
+  return h;
+}
+
+std::vector<uint8_t> ExtractBlock(const Volume& v, uint32_t side, int64_t bx, int64_t by, int64_t bz) {
+  const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
+  const auto ext = xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
+                                    static_cast<uint32_t>(bz));
+  const size_t vs = ScalarSize(v.type);
+  std::vector<uint8_t> out(static_cast<size_t>(ext[0] * ext[1] * ext[2]) * vs);
+  size_t at = 0;
+  const size_t row = static_cast<size_t>(ext[0]) * vs;
+  for (int64_t z = 0; z < ext[2]; ++z) {
+    for (int64_t y = 0; y < ext[1]; ++y) {
+      const size_t src = ((static_cast<size_t>(bz * side + z) * v.dims[1] + by * side + y) * v.dims[0] + bx * side) * vs;
+      std::memcpy(&out[at], &v.data[src], row);
+      at += row;
+    }
+  }
+  return out;
+}
+
+BlockIndex BuildBlockIndex(const Volume& v, uint32_t side, int threads) {
+  BlockIndex index;
+  index.side = side;
+  for (int a = 0; a < 3; ++a) index.grid[a] = (v.dims[a] + side - 1) / side;
+  index.hashes.resize(static_cast<size_t>(index.grid[0] * index.grid[1] * index.grid[2]));
+  const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
+  std::atomic<size_t> next{0};
+  auto work = [&] {
+    for (size_t i = next++; i < index.hashes.size(); i = next++) {
+      const int64_t bx = static_cast<int64_t>(i) % index.grid[0];
+      const int64_t by = static_cast<int64_t>(i) / index.grid[0] % index.grid[1];
+      const int64_t bz = static_cast<int64_t>(i) / (index.grid[0] * index.grid[1]);
+      const auto block = ExtractBlock(v, side, bx, by, bz);
+      index.hashes[i] = HashBlock(v.type,
+                                  xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
+                                                   static_cast<uint32_t>(bz)),
+                                  block.data(), block.size());
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < threads; ++t) pool.emplace_back(work);
+  work();
+  for (auto& t : pool) t.join();
+  return index;
+}
+
+std::vector<size_t> FootprintBlocks(const CellFootprint& fp, const BlockIndex& index) {
+  std::vector<size_t> out;
+  const int64_t side = index.side;
+  for (int64_t k = fp.z0; k < fp.z1; ++k) {
+    const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
+    if (r.empty()) continue;
+    for (int64_t by = r.y0 / side; by <= (r.y1 - 1) / side; ++by)
+      for (int64_t bx = r.x0 / side; bx <= (r.x1 - 1) / side; ++bx) out.push_back(index.at(bx, by, k / side));
+  }
+  std::sort(out.begin(), out.end());
+  out.erase(std::unique(out.begin(), out.end()), out.end());
+  return out;
+}
+
+xdr::CellRequest MakeBlockCellRequest(const Volume& v, const RenderSettings& settings, const Rect& cell,
+                                      const CellFootprint& fp, const BlockIndex& index,
+                                      const std::vector<size_t>& blocks, const std::vector<bool>& send_data,
+                                      xdr::Codec codec) {
+  xdr::CellRequest m;
+  SettingsToWire(settings, &m);
+  m.scalar_type = static_cast<uint32_t>(v.type);
+  for (int a = 0; a < 3; ++a) m.dims[a] = v.dims[a], m.spacing[a] = v.spacing[a];
+  m.x = cell.x, m.y = cell.y, m.w = cell.w, m.h = cell.h;
+  m.codec = static_cast<uint32_t>(codec);
+  m.mode = 1;
+  const Dims off = fp.box_offset(), dims = fp.box_dims();
+  for (int a = 0; a < 3; ++a) m.box[a] = off[a], m.box[a + 3] = off[a] + dims[a];
+  m.block_side = index.side;
+  const int vs = static_cast<int>(ScalarSize(v.type));
+  for (size_t k = 0; k < blocks.size(); ++k) {
+    const size_t i = blocks[k];
+    xdr::WireBlock b;
+    b.bx = static_cast<uint32_t>(static_cast<int64_t>(i) % index.grid[0]);
+    b.by = static_cast<uint32_t>(static_cast<int64_t>(i) / index.grid[0] % index.grid[1]);
+    b.bz = static_cast<uint32_t>(static_cast<int64_t>(i) / (index.grid[0] * index.grid[1]));
+    b.hash = index.hashes[i];
+    if (send_data[k]) {
+      const auto raw = ExtractBlock(v, index.side, b.bx, b.by, b.bz);
+      b.has_data = 1;
+      b.raw_size = raw.size();
+      b.data = xdr::Encode(codec, raw.data(), raw.size(), vs);
+    }
+    m.blocks.push_back(std::move(b));
+  }
+  return m;
+}
+
+size_t BlockCache::HashOf::operator()(const xdr::BlockHash& h) const {
+  size_t v;
+  std::memcpy(&v, h.data(), sizeof v);
+  return v;
+}
+
+BlockData BlockCache::Get(const xdr::BlockHash& hash) {
+  std::lock_guard<std::mutex> lock(mu_);
+  auto it = map_.find(hash);
+  if (it == map_.end()) return nullptr;
+  lru_.splice(lru_.begin(), lru_, it->second);
+  return it->second->second;
+}
+
+void BlockCache::Put(const xdr::BlockHash& hash, BlockData data) {
+  const uint64_t bytes = data->size();
+  if (bytes > capacity_) return;
+  std::lock_guard<std::mutex> lock(mu_);
+  auto it = map_.find(hash);
+  if (it != map_.end()) {
+    lru_.splice(lru_.begin(), lru_, it->second);
+    return;
+  }
+  while (used_ + bytes > capacity_ && !lru_.empty()) {
+    used_ -= lru_.back().second->size();
+    map_.erase(lru_.back().first);
+    lru_.pop_back();
+  }
+  lru_.emplace_front(hash, std::move(data));
+  map_[hash] = lru_.begin();
+  used_ += bytes;
+}
+
+uint64_t BlockCache::used() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return used_;
+}
+
+size_t BlockCache::size() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return map_.size();
+}
+
+Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes) {
+  auto settings = SettingsFromWire(request);
   if (!settings.ok()) return settings.status();
+  PreparedCell p;
+  p.settings = std::move(settings.value());
+  const ScalarType type = static_cast<ScalarType>(request.scalar_type);
+  const size_t vs = ScalarSize(type);
+  uint64_t brick_voxels = 1;
+  if (request.mode == 1) {
+    for (int a = 0; a < 3; ++a) brick_voxels *= static_cast<uint64_t>(request.box[a + 3] - request.box[a]);
+  } else {
+    CellFootprint fp;
+    fp.z0 = request.z0;
+    fp.z1 = request.z0 + static_cast<int64_t>(request.slices.size());
+    for (const auto& s : request.slices) fp.slices.push_back({s.x0, s.y0, s.x1, s.y1});
+    if (fp.voxels() > 0) {
+      const Dims d = fp.box_dims();
+      brick_voxels = static_cast<uint64_t>(d[0] * d[1] * d[2]);
+    }
+  }
+  if (max_brick_bytes > 0 && brick_voxels * vs > max_brick_bytes) {
+    return TooLarge("cell " + std::to_string(request.w) + "x" + std::to_string(request.h) + "+" +
+                    std::to_string(request.x) + "+" + std::to_string(request.y) + " needs a brick of " +
+                    std::to_string(brick_voxels * vs >> 20) + " MiB, above this server's --max-cell-mb " +
+                    std::to_string(max_brick_bytes >> 20) + "; use smaller cells or another server");
+  }
+  if (request.mode == 1) {
+    size_t missing = 0;
+    p.blocks.resize(request.blocks.size());
+    for (size_t k = 0; k < request.blocks.size(); ++k) {
+      xdr::WireBlock& b = request.blocks[k];
+      if (!b.has_data) {
+        p.blocks[k] = cache ? cache->Get(b.hash) : nullptr;
+        if (p.blocks[k]) ++p.blocks_cached;
+        else ++missing;
+        continue;
+      }
+      auto raw = xdr::Decode(static_cast<xdr::Codec>(request.codec), b.data.data(), b.data.size(), b.raw_size,
+                             static_cast<int>(vs));
+      if (!raw.ok()) return Corrupt("cell.blocks.data: " + raw.status().message());
+      const auto ext = xdr::BlockExtent(request.dims, request.block_side, b.bx, b.by, b.bz);
+      if (HashBlock(type, ext, raw->data(), raw->size()) != b.hash) {
+        return Corrupt("cell.blocks: block " + std::to_string(b.bx) + "," + std::to_string(b.by) + "," +
+                       std::to_string(b.bz) + " does not match its SHA-256; the data was damaged on the way");
+      }
+      auto data = std::make_shared<const std::vector<uint8_t>>(std::move(raw.value()));
+      if (cache) cache->Put(b.hash, data);
+      p.blocks[k] = std::move(data);
+      ++p.blocks_received;
+      std::vector<uint8_t>().swap(b.data);
+    }
+    if (missing > 0) {
+      return NotFound(std::to_string(missing) + " of the cell's " + std::to_string(request.blocks.size()) +
+                      " volume blocks are not in this server's cache; send them");
+    }
+  }
+  p.request = std::move(request);
+  return p;
+}
+
+Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
+  const xdr::CellRequest& m = p.request;
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
   const size_t vs = ScalarSize(type);
-  auto raw = xdr::Decode(static_cast<xdr::Codec>(m.codec), m.data.data(), m.data.size(), m.raw_size,
-                         static_cast<int>(vs));
-  if (!raw.ok()) return Corrupt("cell.data: " + raw.status().message());
-  // Assemble the slice rectangles into their bounding box; the rest stays zero and is never read.
-  CellFootprint fp;
-  fp.z0 = m.z0;
-  fp.z1 = m.z0 + static_cast<int64_t>(m.slices.size());
-  for (const auto& s : m.slices) fp.slices.push_back({s.x0, s.y0, s.x1, s.y1});
   Brick brick;
   brick.type = type;
   brick.full_dims = {m.dims[0], m.dims[1], m.dims[2]};
   brick.spacing = {m.spacing[0], m.spacing[1], m.spacing[2]};
   std::vector<uint8_t> box;
-  if (fp.voxels() == 0) {
-    // Nothing of the volume is in this cell's frustum: every ray misses. A one-voxel brick keeps
-    // the renderer's contract; it is never read.
-    brick.offset = {0, 0, 0};
-    brick.dims = {1, 1, 1};
-    box.assign(vs, 0);
+  auto alloc = [&](const Dims& offset, const Dims& dims) {
+    brick.offset = offset;
+    brick.dims = dims;
+    box.assign(static_cast<size_t>(dims[0] * dims[1] * dims[2]) * vs, 0);
+  };
+  if (m.mode == 1) {
+    // Copy each block's part inside the box; box voxels no block covers are never read.
+    alloc({m.box[0], m.box[1], m.box[2]}, {m.box[3] - m.box[0], m.box[4] - m.box[1], m.box[5] - m.box[2]});
+    const int64_t side = m.block_side;
+    for (size_t k = 0; k < m.blocks.size(); ++k) {
+      const xdr::WireBlock& b = m.blocks[k];
+      const auto ext = xdr::BlockExtent(m.dims, m.block_side, b.bx, b.by, b.bz);
+      const int64_t org[3] = {b.bx * side, b.by * side, b.bz * side};
+      int64_t lo[3], hi[3];
+      bool empty = false;
+      for (int a = 0; a < 3; ++a) {
+        lo[a] = std::max(org[a], m.box[a]);
+        hi[a] = std::min(org[a] + ext[a], m.box[a + 3]);
+        empty = empty || lo[a] >= hi[a];
+      }
+      if (empty) continue;
+      const std::vector<uint8_t>& data = *p.blocks[k];
+      const size_t n = static_cast<size_t>(hi[0] - lo[0]) * vs;
+      for (int64_t z = lo[2]; z < hi[2]; ++z) {
+        for (int64_t y = lo[1]; y < hi[1]; ++y) {
+          const size_t src = (((z - org[2]) * ext[1] + (y - org[1])) * ext[0] + (lo[0] - org[0])) * vs;
+          const size_t dst = (((z - m.box[2]) * brick.dims[1] + (y - m.box[1])) * brick.dims[0] + (lo[0] - m.box[0])) * vs;
+          std::memcpy(&box[dst], &data[src], n);
+        }
+      }
+    }
   } else {
-    brick.offset = fp.box_offset();
-    brick.dims = fp.box_dims();
-    box.assign(static_cast<size_t>(brick.dims[0] * brick.dims[1] * brick.dims[2]) * vs, 0);
-    size_t at = 0;
-    for (int64_t k = fp.z0; k < fp.z1; ++k) {
-      const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
-      for (int64_t y = r.y0; y < r.y1; ++y) {
-        const size_t n = static_cast<size_t>(r.x1 - r.x0) * vs;
-        const size_t dst = (((k - brick.offset[2]) * brick.dims[1] + (y - brick.offset[1])) * brick.dims[0] +
-                            (r.x0 - brick.offset[0])) * vs;
-        std::memcpy(&box[dst], &raw.value()[at], n);
-        at += n;
+    auto raw = xdr::Decode(static_cast<xdr::Codec>(m.codec), m.data.data(), m.data.size(), m.raw_size,
+                           static_cast<int>(vs));
+    if (!raw.ok()) return Corrupt("cell.data: " + raw.status().message());
+    // Assemble the slice rectangles into their bounding box; the rest stays zero and is never read.
+    CellFootprint fp;
+    fp.z0 = m.z0;
+    fp.z1 = m.z0 + static_cast<int64_t>(m.slices.size());
+    for (const auto& s : m.slices) fp.slices.push_back({s.x0, s.y0, s.x1, s.y1});
+    if (fp.voxels() == 0) {
+      // Nothing of the volume is in this cell's frustum: every ray misses. A one-voxel brick keeps
+      // the renderer's contract; it is never read.
+      alloc({0, 0, 0}, {1, 1, 1});
+    } else {
+      alloc(fp.box_offset(), fp.box_dims());
+      size_t at = 0;
+      for (int64_t k = fp.z0; k < fp.z1; ++k) {
+        const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
+        for (int64_t y = r.y0; y < r.y1; ++y) {
+          const size_t n = static_cast<size_t>(r.x1 - r.x0) * vs;
+          const size_t dst = (((k - brick.offset[2]) * brick.dims[1] + (y - brick.offset[1])) * brick.dims[0] +
+                              (r.x0 - brick.offset[0])) * vs;
+          std::memcpy(&box[dst], &raw.value()[at], n);
+          at += n;
+        }
       }
     }
   }
   brick.data = box.data();
-  auto renderer = Renderer::Create(brick, settings.value());
+  auto renderer = Renderer::Create(brick, p.settings);
   if (!renderer.ok()) return renderer.status();
   RenderStats stats;
   CellImage cast = renderer.value()->Cast({m.x, m.y, m.w, m.h}, threads, &stats);
@@ -144,31 +387,96 @@ Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& m, int threads
   return r;
 }
 
+Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int threads) {
+  auto prepared = PrepareCell(request, nullptr, 0);
+  if (!prepared.ok()) return prepared.status();
+  return RenderPreparedCell(prepared.value(), threads);
+}
+
+ImageAssembler::ImageAssembler(const RenderSettings& s, const ViewGeometry& geo, const std::vector<Rect>& expected)
+    : settings_(s), geometry_(geo) {
+  whole_.rect = {0, 0, s.width, s.height};
+  const size_t n = static_cast<size_t>(s.width) * s.height;
+  whole_.rgba.assign(n * 4, 0);
+  whole_.depth.assign(n, kNoDepth);
+  shaded_rgba_.assign(n * 4, 0);
+  known_.assign(n, 1);
+  shaded_.assign(n, 1);
+  for (const Rect& r : expected) {
+    for (int y = r.y; y < r.y + r.h; ++y) {
+      std::fill_n(&known_[static_cast<size_t>(y) * s.width + r.x], r.w, 0);
+      std::fill_n(&shaded_[static_cast<size_t>(y) * s.width + r.x], r.w, 0);
+    }
+  }
+  shaded_count_ = static_cast<size_t>(std::count(shaded_.begin(), shaded_.end(), 1));
+}
+
+bool ImageAssembler::Ready(int x, int y) const {
+  // ShadeZBuffer reads the pixel and its four neighbours.
+  const int w = settings_.width, h = settings_.height;
+  auto known = [&](int px, int py) {
+    return px < 0 || py < 0 || px >= w || py >= h || known_[static_cast<size_t>(py) * w + px];
+  };
+  if (settings_.shading != Shading::kZBuffer) return known(x, y);
+  return known(x, y) && known(x - 1, y) && known(x + 1, y) && known(x, y - 1) && known(x, y + 1);
+}
+
+void ImageAssembler::ShadeRun(int y, int x0, int x1) {
+  const size_t at = static_cast<size_t>(y) * settings_.width + x0;
+  const size_t n = static_cast<size_t>(x1 - x0);
+  if (settings_.shading == Shading::kZBuffer) {
+    const auto px = ShadeZBuffer(whole_, {x0, y, x1 - x0, 1}, geometry_, settings_.light);
+    std::memcpy(&shaded_rgba_[at * 4], px.data(), n * 4);
+  } else {
+    std::memcpy(&shaded_rgba_[at * 4], &whole_.rgba[at * 4], n * 4);
+  }
+  std::fill_n(&shaded_[at], n, 1);
+  shaded_count_ += n;
+}
+
+void ImageAssembler::Add(const xdr::CellResult& c) {
+  const int w = settings_.width;
+  for (int y = 0; y < c.h; ++y) {
+    const size_t dst = static_cast<size_t>(c.y + y) * w + c.x;
+    std::memcpy(&whole_.rgba[dst * 4], &c.rgba[static_cast<size_t>(y) * c.w * 4], static_cast<size_t>(c.w) * 4);
+    std::memcpy(&whole_.depth[dst], &c.depth[static_cast<size_t>(y) * c.w], static_cast<size_t>(c.w) * sizeof(float));
+    std::fill_n(&known_[dst], c.w, 1);
+  }
+  stats_.rays += c.rays, stats_.samples += c.samples, stats_.skipped += c.skipped;
+  stats_.terminated += c.terminated, stats_.seconds += c.seconds;
+  // Candidates: the cell and the one-pixel ring around it (neighbours waiting for this cell).
+  const int x0 = std::max(0, c.x - 1), x1 = std::min(w, c.x + c.w + 1);
+  const int y0 = std::max(0, c.y - 1), y1 = std::min(settings_.height, c.y + c.h + 1);
+  for (int y = y0; y < y1; ++y) {
+    int run = -1;
+    for (int x = x0; x <= x1; ++x) {
+      const bool go = x < x1 && !shaded_[static_cast<size_t>(y) * w + x] && Ready(x, y);
+      if (go && run < 0) run = x;
+      if (!go && run >= 0) {
+        ShadeRun(y, run, x);
+        run = -1;
+      }
+    }
+  }
+}
+
+RenderedImage ImageAssembler::Finish() {
+  RenderedImage out;
+  out.width = settings_.width;
+  out.height = settings_.height;
+  out.stats = stats_;
+  out.rgba = Composite(shaded_rgba_, settings_.background);
+  out.depth = std::move(whole_.depth);
+  return out;
+}
+
 RenderedImage AssembleImage(const std::vector<xdr::CellResult>& cells, const RenderSettings& s,
                             const ViewGeometry& geo) {
-  CellImage whole;
-  whole.rect = {0, 0, s.width, s.height};
-  const size_t n = static_cast<size_t>(s.width) * s.height;
-  whole.rgba.assign(n * 4, 0);
-  whole.depth.assign(n, kNoDepth);
-  whole.value.assign(n, 0);
-  RenderedImage out;
-  out.width = s.width;
-  out.height = s.height;
-  for (const auto& c : cells) {
-    for (int y = 0; y < c.h; ++y) {
-      const size_t dst = static_cast<size_t>(c.y + y) * s.width + c.x;
-      std::memcpy(&whole.rgba[dst * 4], &c.rgba[static_cast<size_t>(y) * c.w * 4], static_cast<size_t>(c.w) * 4);
-      std::memcpy(&whole.depth[dst], &c.depth[static_cast<size_t>(y) * c.w], static_cast<size_t>(c.w) * sizeof(float));
-    }
-    out.stats.rays += c.rays, out.stats.samples += c.samples, out.stats.skipped += c.skipped;
-    out.stats.terminated += c.terminated, out.stats.seconds += c.seconds;
-  }
-  const std::vector<uint8_t> pre =
-      s.shading == Shading::kZBuffer ? ShadeZBuffer(whole, whole.rect, geo, s.light) : whole.rgba;
-  out.rgba = Composite(pre, s.background);
-  out.depth = std::move(whole.depth);
-  return out;
+  std::vector<Rect> rects;
+  for (const auto& c : cells) rects.push_back({c.x, c.y, c.w, c.h});
+  ImageAssembler a(s, geo, rects);
+  for (const auto& c : cells) a.Add(c);
+  return a.Finish();
 }
 
 }  // namespace shastra

@@ -9,6 +9,11 @@
 #ifndef SHASTRA_RENDERD_CELL_H_
 #define SHASTRA_RENDERD_CELL_H_
 
+#include <cstdint>
+#include <list>
+#include <memory>
+#include <mutex>
+#include <unordered_map>
 #include <vector>
 
 #include "volume/partition.h"
@@ -19,18 +24,111 @@
 
 namespace shastra {
 
+// Mode 0 (protocol version 1 and up): the footprint's voxels travel inline, slice by slice.
 xdr::CellRequest MakeCellRequest(const Volume& volume, const RenderSettings& settings, const Rect& cell,
                                  const CellFootprint& footprint, xdr::Codec codec);
 
-// Checks and converts the request (errors name the field), decodes the voxels, casts the cell.
+// ---- Volume blocks by content hash (protocol version 2) ---------------------------------------------
+constexpr uint32_t kBlockSide = 32;
+
+// SHA-256 over the scalar type, the block's extent and its bytes (so equal bytes of a different
+// shape or type are different blocks).
+xdr::BlockHash HashBlock(ScalarType type, const std::array<int64_t, 3>& extent, const uint8_t* data, size_t size);
+
+// A volume cut into blocks of `side` voxels (x fastest), each with its hash; built once per volume.
+struct BlockIndex {
+  uint32_t side = kBlockSide;
+  int64_t grid[3] = {};
+  std::vector<xdr::BlockHash> hashes;
+  size_t count() const { return hashes.size(); }
+  size_t at(int64_t bx, int64_t by, int64_t bz) const {
+    return static_cast<size_t>((bz * grid[1] + by) * grid[0] + bx);
+  }
+};
+BlockIndex BuildBlockIndex(const Volume& volume, uint32_t side, int threads);
+// A block's voxels, x fastest.
+std::vector<uint8_t> ExtractBlock(const Volume& volume, uint32_t side, int64_t bx, int64_t by, int64_t bz);
+// The blocks (indices into the BlockIndex, ascending) that hold any voxel of the footprint.
+std::vector<size_t> FootprintBlocks(const CellFootprint& footprint, const BlockIndex& index);
+// Mode 1: the footprint's bounding box and the blocks covering it; the data of block i travels
+// only when send_data[k] is true for its position k in `blocks`.
+xdr::CellRequest MakeBlockCellRequest(const Volume& volume, const RenderSettings& settings, const Rect& cell,
+                                      const CellFootprint& footprint, const BlockIndex& index,
+                                      const std::vector<size_t>& blocks, const std::vector<bool>& send_data,
+                                      xdr::Codec codec);
+
+using BlockData = std::shared_ptr<const std::vector<uint8_t>>;
+
+// The render server's block store: bounded by bytes, least recently used evicted first. A block in
+// use by a cell being rendered stays alive (shared_ptr) even if evicted meanwhile. Thread-safe.
+class BlockCache {
+ public:
+  explicit BlockCache(uint64_t capacity_bytes) : capacity_(capacity_bytes) {}
+  BlockData Get(const xdr::BlockHash& hash);          // nullptr when absent; marks it recently used
+  void Put(const xdr::BlockHash& hash, BlockData data);  // no-op when larger than the capacity
+  uint64_t capacity() const { return capacity_; }
+  uint64_t used() const;
+  size_t size() const;
+
+ private:
+  struct HashOf {
+    size_t operator()(const xdr::BlockHash& h) const;
+  };
+  using Lru = std::list<std::pair<xdr::BlockHash, BlockData>>;
+  const uint64_t capacity_;
+  mutable std::mutex mu_;
+  uint64_t used_ = 0;          // guarded by mu_
+  Lru lru_;                    // guarded by mu_; front = most recent
+  std::unordered_map<xdr::BlockHash, Lru::iterator, HashOf> map_;  // guarded by mu_
+};
+
+// A checked request with its volume blocks in hand, ready for the worker pool.
+struct PreparedCell {
+  xdr::CellRequest request;
+  RenderSettings settings;
+  std::vector<BlockData> blocks;  // mode 1: aligned with request.blocks
+  size_t blocks_cached = 0, blocks_received = 0;
+};
+// Validates the settings, checks the brick against max_brick_bytes (0: no limit; kTooLarge),
+// and for mode 1 decodes and verifies each inline block against its hash (kCorrupt), stores it in
+// `cache` (may be null) and looks referenced blocks up (kNotFound names how many are missing:
+// the client must send them). Call in message order, so a block sent in one request is there for
+// the next.
+Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes);
+// Assembles the brick (decoding mode 0 data) and casts the cell.
+Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& cell, int threads);
+// Both, without a cache.
 Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int threads);
 
 // Settings as they travel; SettingsFromWire validates.
 void SettingsToWire(const RenderSettings& s, xdr::CellRequest* m);
 Result<RenderSettings> SettingsFromWire(const xdr::CellRequest& m);
 
-// Pastes cast cells into a whole image (pixels of no cell stay "nothing hit"), then z-buffer
-// shading (when chosen) and compositing: the same pixels as RenderImage.
+// Builds the image as cells arrive in any order: each cell is pasted and, with z-buffer shading,
+// every pixel whose own and neighbours' depths are now all known is shaded at once — a cell's
+// interior on arrival, its border pixels when the neighbouring cells are in (paper §2.6). Pixels
+// of no expected cell are "nothing hit" from the start. Finish() composites; the result is the
+// same pixels as RenderImage. Not thread-safe: the caller serializes Add.
+class ImageAssembler {
+ public:
+  ImageAssembler(const RenderSettings& settings, const ViewGeometry& geometry, const std::vector<Rect>& expected);
+  void Add(const xdr::CellResult& cell);
+  size_t shaded_pixels() const { return shaded_count_; }  // pixels final so far
+  RenderedImage Finish();
+
+ private:
+  bool Ready(int x, int y) const;
+  void ShadeRun(int y, int x0, int x1);
+  const RenderSettings& settings_;
+  const ViewGeometry& geometry_;
+  CellImage whole_;
+  std::vector<uint8_t> shaded_rgba_;          // premultiplied, after shading
+  std::vector<uint8_t> known_, shaded_;       // per pixel
+  size_t shaded_count_ = 0;
+  RenderStats stats_;
+};
+
+// One call: all cells at once.
 RenderedImage AssembleImage(const std::vector<xdr::CellResult>& cells, const RenderSettings& settings,
                             const ViewGeometry& geometry);
 

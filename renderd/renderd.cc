@@ -7,6 +7,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <cstdarg>
@@ -50,7 +51,17 @@ struct Server {
   asio::thread_pool* pool = nullptr;
   int threads_per_cell = 1;
   uint32_t max_record = xdr::kDefaultMaxRecord;
+  uint64_t max_brick_bytes = 0;  // 0: no limit
+  BlockCache* cache = nullptr;   // shared by every connection: equal blocks are stored once
 };
+
+xdr::WireError WireErrorFor(Code code) {
+  switch (code) {
+    case Code::kTooLarge: return xdr::WireError::kTooLarge;
+    case Code::kNotFound: return xdr::WireError::kMissingData;
+    default: return xdr::WireError::kRenderFailed;
+  }
+}
 
 class Session : public std::enable_shared_from_this<Session> {
  public:
@@ -70,6 +81,12 @@ class Session : public std::enable_shared_from_this<Session> {
   void Read() {
     auto self = shared_from_this();
     socket_.async_read_some(asio::buffer(buf_), [this, self](boost::system::error_code ec, size_t n) {
+      if (ec == asio::error::eof) {
+        // The client is done sending; answers to what it sent are still delivered, and the socket
+        // closes when the last of them is written (the session's last reference goes).
+        Log("disconnect %s (end of stream)", peer_.c_str());
+        return;
+      }
       if (ec) {
         if (ec != asio::error::operation_aborted) Log("disconnect %s (%s)", peer_.c_str(), ec.message().c_str());
         closed_ = true;
@@ -131,33 +148,66 @@ class Session : public std::enable_shared_from_this<Session> {
                  std::to_string(version_));
       return;
     }
-    if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
-      Reject(xdr::WireError::kUnknownType, h.request_id,
-             "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) + ") is not served by renderd");
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && version_ >= 2) {
+      xdr::CacheQuery q;
+      if (!xdr::DecodeCacheQuery(&d, &q)) {
+        Reject(xdr::WireError::kMalformed, h.request_id, d.status().message());
+        return;
+      }
+      xdr::CacheState state;
+      state.capacity = server_->cache->capacity();
+      for (const auto& hash : q.hashes) state.held.push_back(server_->cache->Get(hash) ? 1 : 0);
+      state.used = server_->cache->used();
+      const size_t held = static_cast<size_t>(std::count(state.held.begin(), state.held.end(), 1));
+      Log("cache query %s: %zu of %zu blocks held (%.1f of %.1f MiB used)", peer_.c_str(), held, q.hashes.size(),
+          state.used / 1048576.0, state.capacity / 1048576.0);
+      Send(xdr::EncodeCacheState(state, h.request_id));
       return;
     }
-    auto req = std::make_shared<xdr::CellRequest>();
-    if (!xdr::DecodeCellRequest(&d, req.get())) {
+    if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
+      Reject(xdr::WireError::kUnknownType, h.request_id,
+             "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) + ") is not served by renderd" +
+                 (version_ < 2 ? " at protocol version " + std::to_string(version_) : ""));
+      return;
+    }
+    xdr::CellRequest req;
+    if (!xdr::DecodeCellRequest(&d, &req, version_)) {
       Reject(xdr::WireError::kMalformed, h.request_id, d.status().message());
       return;
     }
+    const uint32_t id = h.request_id;
+    // In message order (on this loop thread), so a block sent with one request is cached before
+    // the next request refers to it. A cell-level failure is answered; the connection stays.
+    auto prepared = PrepareCell(std::move(req), server_->cache, server_->max_brick_bytes);
+    if (!prepared.ok()) {
+      const xdr::WireError code = WireErrorFor(prepared.status().code());
+      Log("cell %u from %s refused (%s): %s", id, peer_.c_str(),
+          code == xdr::WireError::kMissingData ? "missing data" : "error", prepared.status().message().c_str());
+      Send(xdr::EncodeError({static_cast<uint32_t>(code), prepared.status().message()}, id));
+      return;
+    }
+    auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
     const size_t in_bytes = record.size();
     auto self = shared_from_this();
-    const uint32_t id = h.request_id;
-    asio::post(*server_->pool, [this, self, req, id, in_bytes] {
+    asio::post(*server_->pool, [this, self, cell, id, in_bytes] {
       const auto t0 = std::chrono::steady_clock::now();
-      auto result = RenderCellRequest(*req, server_->threads_per_cell);
+      auto result = RenderPreparedCell(*cell, server_->threads_per_cell);
       const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       std::vector<uint8_t> reply;
       if (result.ok()) {
         reply = xdr::EncodeCellResult(result.value(), id);
       } else {
-        reply = xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kRenderFailed), result.status().message()}, id);
+        reply = xdr::EncodeError({static_cast<uint32_t>(WireErrorFor(result.status().code())), result.status().message()}, id);
       }
+      const xdr::CellRequest& m = cell->request;
       asio::post(server_->io, [this, self, reply = std::move(reply), ok = result.ok(), id, secs, in_bytes,
-                               w = req->w, h = req->h, x = req->x, y = req->y,
+                               w = m.w, h = m.h, x = m.x, y = m.y, cached = cell->blocks_cached,
+                               received = cell->blocks_received, blocks = m.mode == 1,
                                msg = result.ok() ? std::string() : result.status().message()]() mutable {
-        if (ok) {
+        if (ok && blocks) {
+          Log("cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in (%zu blocks received, %zu cached), %zu bytes out",
+              id, w, h, x, y, peer_.c_str(), secs * 1e3, in_bytes, received, cached, reply.size());
+        } else if (ok) {
           Log("cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in, %zu bytes out", id, w, h, x, y, peer_.c_str(),
               secs * 1e3, in_bytes, reply.size());
         } else {
@@ -177,6 +227,7 @@ class Session : public std::enable_shared_from_this<Session> {
 
   void Send(std::vector<uint8_t> body) {
     if (closed_) return;
+    if (version_ != 0) xdr::StampVersion(&body, version_);
     out_.push_back(xdr::FrameRecord(body));
     if (out_.size() == 1) Write();
   }
@@ -232,6 +283,8 @@ int RunRenderd(int argc, char** argv) {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:0, an ephemeral port)"},
           {"threads", "N", "cells rendered at once (default: all cores)"},
           {"max-record", "BYTES", "largest message accepted (default 512 MiB)"},
+          {"cache-mb", "MB", "memory for cached volume blocks, shared by all clients (default 1024; 0 disables)"},
+          {"max-cell-mb", "MB", "refuse cells whose brick needs more than MB MiB (default: no limit)"},
       },
       0, 0};
   ParsedArgs args;
@@ -248,8 +301,16 @@ int RunRenderd(int argc, char** argv) {
                              0x7fffffff);
   if (!max_record.ok()) return Fail("renderd", max_record.status());
 
+  auto cache_mb = ParseInt("--cache-mb", args.get("cache-mb", "1024"), 0, 1 << 24);
+  if (!cache_mb.ok()) return Fail("renderd", cache_mb.status());
+  auto max_cell_mb = ParseInt("--max-cell-mb", args.get("max-cell-mb", "0"), 0, 1 << 24);
+  if (!max_cell_mb.ok()) return Fail("renderd", max_cell_mb.status());
+
   Server server;
   server.max_record = static_cast<uint32_t>(max_record.value());
+  server.max_brick_bytes = static_cast<uint64_t>(max_cell_mb.value()) << 20;
+  BlockCache cache(static_cast<uint64_t>(cache_mb.value()) << 20);
+  server.cache = &cache;
   asio::thread_pool pool(static_cast<size_t>(threads.value()));
   server.pool = &pool;
   boost::system::error_code ec;
@@ -265,7 +326,8 @@ int RunRenderd(int argc, char** argv) {
   const auto bound = acceptor.local_endpoint();
   std::printf("renderd listening on %s:%u\n", bound.address().to_string().c_str(), bound.port());
   std::fflush(stdout);
-  Log("listening on %s:%u, %lld worker threads", bound.address().to_string().c_str(), bound.port(), threads.value());
+  Log("listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB", bound.address().to_string().c_str(),
+      bound.port(), threads.value(), xdr::kMinVersion, xdr::kMaxVersion, cache_mb.value());
   asio::signal_set signals(server.io, SIGINT, SIGTERM);
   signals.async_wait([&](boost::system::error_code, int sig) {
     Log("signal %d: stopping", sig);

@@ -51,8 +51,10 @@ TEST_CASE("Distributed cells assemble to the local render's bytes", "[cell]") {
         std::vector<xdr::CellResult> results;
         for (const Rect& cell : cells) {
           const CellFootprint fp = ComputeFootprint(geo, vol->dims, cell, StencilRadius(s));
-          const xdr::CellRequest req = RoundTrip(MakeCellRequest(vol.value(), s, cell, fp, codec),
-                                                 xdr::EncodeCellRequest, xdr::DecodeCellRequest);
+          const xdr::CellRequest req = RoundTrip(
+              MakeCellRequest(vol.value(), s, cell, fp, codec),
+              [](const xdr::CellRequest& m, uint32_t id) { return xdr::EncodeCellRequest(m, id); },
+              [](xdr::Decoder* d, xdr::CellRequest* m) { return xdr::DecodeCellRequest(d, m); });
           auto res = RenderCellRequest(req, 1);
           REQUIRE(res.ok());
           results.push_back(RoundTrip(res.value(), xdr::EncodeCellResult, xdr::DecodeCellResult));
@@ -67,6 +69,181 @@ TEST_CASE("Distributed cells assemble to the local render's bytes", "[cell]") {
     }
   }
   CHECK(images == 18);
+}
+
+// The version-2 path: blocks by content hash, first sent, then named from the server's cache.
+TEST_CASE("Cells sent as cached blocks render the local bytes; a second frame sends no voxels", "[cell]") {
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {70, 66, 40}, ScalarType::kI16);
+  REQUIRE(vol.ok());
+  vol->spacing = {1, 1, 1.25};
+  TfContext ctx;
+  ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
+  RenderSettings s;
+  s.width = 96, s.height = 80;
+  s.camera.azimuth = 20, s.camera.elevation = 25;
+  s.tf = ResolveTransferFunction("ct-soft", ctx).value();
+  const BlockIndex index = BuildBlockIndex(vol.value(), 16, 2);
+  CHECK(index.grid[0] == 5);
+  CHECK(index.grid[2] == 3);
+  BlockCache cache(64 << 20);
+  for (Shading shading : {Shading::kZBuffer, Shading::kGradient}) {
+    s.shading = shading;
+    for (int frame = 0; frame < 2; ++frame) {
+      s.camera.azimuth += 7;
+      auto local = RenderImage(vol.value(), s, 1);
+      REQUIRE(local.ok());
+      const ViewGeometry geo(vol->dims, vol->spacing, s.camera, s.width, s.height);
+      std::vector<xdr::CellResult> results;
+      size_t with_data = 0, referenced = 0;
+      for (const Rect& cell : PartitionEqual(s.width, s.height, 24)) {
+        const CellFootprint fp = ComputeFootprint(geo, vol->dims, cell, StencilRadius(s));
+        if (fp.voxels() == 0) continue;
+        const std::vector<size_t> blocks = FootprintBlocks(fp, index);
+        // Every footprint voxel lies in one of the named blocks.
+        for (int64_t k = fp.z0; k < fp.z1; ++k) {
+          const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
+          for (int64_t y : {r.y0, r.y1 - 1})
+            for (int64_t x : {r.x0, r.x1 - 1}) {
+              if (r.empty()) continue;
+              CHECK(std::binary_search(blocks.begin(), blocks.end(), index.at(x / 16, y / 16, k / 16)));
+            }
+        }
+        std::vector<bool> send(blocks.size());
+        for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+        with_data += static_cast<size_t>(std::count(send.begin(), send.end(), true));
+        referenced += static_cast<size_t>(std::count(send.begin(), send.end(), false));
+        const xdr::CellRequest req = RoundTrip(
+            MakeBlockCellRequest(vol.value(), s, cell, fp, index, blocks, send, xdr::Codec::kZstd),
+            [](const xdr::CellRequest& m, uint32_t id) { return xdr::EncodeCellRequest(m, id, 2); },
+            [](xdr::Decoder* d, xdr::CellRequest* m) { return xdr::DecodeCellRequest(d, m, 2); });
+        auto prepared = PrepareCell(req, &cache, 0);
+        REQUIRE(prepared.ok());
+        auto res = RenderPreparedCell(prepared.value(), 1);
+        REQUIRE(res.ok());
+        results.push_back(std::move(res.value()));
+      }
+      const RenderedImage assembled = AssembleImage(results, s, geo);
+      INFO(ShadingName(shading) << " frame " << frame);
+      CHECK(assembled.rgba == local->rgba);
+      CHECK(assembled.depth == local->depth);
+      if (frame == 1 || shading == Shading::kGradient) {
+        CHECK(with_data == 0);  // everything this view needs was cached by the frame before
+        CHECK(referenced > 0);
+      } else {
+        CHECK(with_data > 0);
+      }
+    }
+  }
+  CHECK(cache.size() <= index.count());
+}
+
+TEST_CASE("PrepareCell names missing blocks, damaged blocks and oversized bricks", "[cell]") {
+  auto vol = MakePhantom(PhantomKind::kSpheres, {40, 40, 40}, ScalarType::kU8);
+  RenderSettings s;
+  s.width = s.height = 32;
+  TfContext ctx;
+  ctx.data_max = 255;
+  s.tf = ResolveTransferFunction("grey", ctx).value();
+  const ViewGeometry geo(vol->dims, vol->spacing, s.camera, 32, 32);
+  const Rect cell{8, 8, 16, 16};
+  const CellFootprint fp = ComputeFootprint(geo, vol->dims, cell, 1);
+  const BlockIndex index = BuildBlockIndex(vol.value(), 8, 1);
+  const std::vector<size_t> blocks = FootprintBlocks(fp, index);
+  REQUIRE(blocks.size() > 1);
+  BlockCache cache(1 << 20);
+  SECTION("referenced blocks the cache lacks") {
+    auto req = MakeBlockCellRequest(vol.value(), s, cell, fp, index, blocks, std::vector<bool>(blocks.size(), false),
+                                    xdr::Codec::kNone);
+    auto r = PrepareCell(req, &cache, 0);
+    REQUIRE_FALSE(r.ok());
+    CHECK(r.status().code() == Code::kNotFound);
+    CHECK_THAT(r.status().message(), Catch::Contains(std::to_string(blocks.size()) + " of the cell's"));
+  }
+  SECTION("a block whose bytes do not match its hash is refused and not cached") {
+    auto req = MakeBlockCellRequest(vol.value(), s, cell, fp, index, blocks, std::vector<bool>(blocks.size(), true),
+                                    xdr::Codec::kNone);
+    req.blocks[1].data[3] ^= 0x40;
+    auto r = PrepareCell(req, &cache, 0);
+    REQUIRE_FALSE(r.ok());
+    CHECK(r.status().code() == Code::kCorrupt);
+    CHECK_THAT(r.status().message(), Catch::Contains("SHA-256"));
+    CHECK(cache.Get(req.blocks[1].hash) == nullptr);
+  }
+  SECTION("a brick above the server's limit") {
+    auto req = MakeCellRequest(vol.value(), s, cell, fp, xdr::Codec::kRle0);
+    auto r = PrepareCell(req, &cache, 1024);
+    REQUIRE_FALSE(r.ok());
+    CHECK(r.status().code() == Code::kTooLarge);
+    CHECK_THAT(r.status().message(), Catch::Contains("--max-cell-mb"));
+  }
+}
+
+TEST_CASE("BlockCache evicts the least recently used blocks to stay within its bytes", "[cell]") {
+  BlockCache cache(3000);
+  auto block = [](uint8_t v) { return std::make_shared<const std::vector<uint8_t>>(1000, v); };
+  auto hash = [](uint8_t v) {
+    xdr::BlockHash h{};
+    h[0] = v;
+    h[31] = v;
+    return h;
+  };
+  cache.Put(hash(1), block(1));
+  cache.Put(hash(2), block(2));
+  cache.Put(hash(3), block(3));
+  CHECK(cache.used() == 3000);
+  REQUIRE(cache.Get(hash(1)) != nullptr);  // 1 is now the most recent; 2 the least
+  cache.Put(hash(4), block(4));
+  CHECK(cache.Get(hash(2)) == nullptr);
+  CHECK(cache.Get(hash(1)) != nullptr);
+  CHECK(cache.Get(hash(3)) != nullptr);
+  CHECK((*cache.Get(hash(4)))[0] == 4);
+  CHECK(cache.used() == 3000);
+  cache.Put(hash(9), std::make_shared<const std::vector<uint8_t>>(5000, 9));  // larger than it all
+  CHECK(cache.Get(hash(9)) == nullptr);
+  CHECK(cache.size() == 3);
+  // A block handed out stays valid after eviction.
+  BlockData held = cache.Get(hash(3));
+  for (uint8_t v = 10; v < 14; ++v) cache.Put(hash(v), block(v));
+  CHECK(cache.Get(hash(3)) == nullptr);
+  CHECK((*held)[999] == 3);
+}
+
+TEST_CASE("ImageAssembler shades cells as they arrive, borders once neighbours are in", "[cell]") {
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {40, 40, 30}, ScalarType::kU16);
+  TfContext ctx;
+  ctx.data_min = 0, ctx.data_max = 2500;
+  RenderSettings s;
+  s.width = 64, s.height = 48;
+  s.shading = Shading::kZBuffer;
+  s.camera.zoom = 1.6;  // the volume fills the image: every cell has work
+  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  auto local = RenderImage(vol.value(), s, 1);
+  REQUIRE(local.ok());
+  const ViewGeometry geo(vol->dims, vol->spacing, s.camera, s.width, s.height);
+  const std::vector<Rect> cells = PartitionEqual(s.width, s.height, 16);
+  REQUIRE(cells.size() == 12);
+  std::vector<xdr::CellResult> results;
+  for (const Rect& c : cells) {
+    auto res = RenderCellRequest(MakeCellRequest(vol.value(), s, c, ComputeFootprint(geo, vol->dims, c, 1), xdr::Codec::kNone), 1);
+    REQUIRE(res.ok());
+    results.push_back(std::move(res.value()));
+  }
+  // Arrival order: a reversed checkerboard, so most cells come before their neighbours.
+  std::vector<size_t> order;
+  for (int pass = 0; pass < 2; ++pass)
+    for (size_t i = cells.size(); i-- > 0;)
+      if (static_cast<int>((cells[i].x / 16 + cells[i].y / 16) % 2) == pass) order.push_back(i);
+  ImageAssembler a(s, geo, cells);
+  CHECK(a.shaded_pixels() == 0);
+  a.Add(results[order[0]]);
+  // The first cell's interior (16x16 less what touches an unknown neighbour) is final at once.
+  CHECK(a.shaded_pixels() >= 14 * 14);
+  CHECK(a.shaded_pixels() < 16 * 16);
+  for (size_t k = 1; k < order.size(); ++k) a.Add(results[order[k]]);
+  CHECK(a.shaded_pixels() == static_cast<size_t>(s.width) * s.height);
+  const RenderedImage img = a.Finish();
+  CHECK(img.rgba == local->rgba);
+  CHECK(img.depth == local->depth);
 }
 
 TEST_CASE("RenderCellRequest rejects inconsistent requests naming the field", "[cell]") {

@@ -8,9 +8,13 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstring>
+#include <memory>
 
 #include "poly/coordinator.h"
+#include "renderd/cell.h"
+#include "volume/partition.h"
 #include "tests/test_util.h"
 #include "volume/render.h"
 #include "xdr/messages.h"
@@ -22,10 +26,11 @@ namespace {
 using test::Process;
 using test::TempDir;
 
-std::string StartRenderd(Process* p, const TempDir& dir, const std::string& name, int threads = 1) {
-  const std::string line =
-      p->Start({"renderd", "--listen", "127.0.0.1:0", "--threads", std::to_string(threads)}, "renderd listening on ",
-               dir.file(name + ".log"));
+std::string StartRenderd(Process* p, const TempDir& dir, const std::string& name, int threads = 1,
+                         const std::vector<std::string>& extra = {}) {
+  std::vector<std::string> args = {"renderd", "--listen", "127.0.0.1:0", "--threads", std::to_string(threads)};
+  args.insert(args.end(), extra.begin(), extra.end());
+  const std::string line = p->Start(args, "renderd listening on ", dir.file(name + ".log"));
   REQUIRE(!line.empty());
   return "127.0.0.1:" + std::to_string(test::PortOf(line));
 }
@@ -70,6 +75,46 @@ std::string RawExchange(int port, const std::vector<uint8_t>& bytes, bool close_
   }
   ::close(fd);
   return got;
+}
+
+// A blocking client socket that reads whole framed messages.
+class RawConn {
+ public:
+  explicit RawConn(int port) {
+    fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_port = htons(static_cast<uint16_t>(port));
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    REQUIRE(::connect(fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0);
+  }
+  ~RawConn() { ::close(fd_); }
+  void Send(const std::vector<uint8_t>& body) {
+    const auto rec = xdr::FrameRecord(body);
+    REQUIRE(::send(fd_, rec.data(), rec.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(rec.size()));
+  }
+  // The next message body, or empty when the server closed the connection.
+  std::vector<uint8_t> Receive() {
+    xdr::RecordReader reader;
+    uint8_t c;
+    while (!reader.has_record()) {
+      pollfd p{fd_, POLLIN, 0};
+      if (::poll(&p, 1, 20000) <= 0 || ::recv(fd_, &c, 1, 0) != 1) return {};
+      reader.Feed(&c, 1);
+      REQUIRE(reader.status().ok());
+    }
+    return reader.TakeRecord();
+  }
+
+ private:
+  int fd_ = -1;
+};
+
+xdr::Header HeaderOf(const std::vector<uint8_t>& body) {
+  xdr::Decoder d(body.data(), body.size());
+  xdr::Header h;
+  REQUIRE(xdr::DecodeHeader(&d, &h));
+  return h;
 }
 
 // The text of the ERROR message inside a framed reply, or "" when there is none.
@@ -145,19 +190,38 @@ TEST_CASE("A renderd that stops answering times out and its cells go to the othe
   TempDir dir;
   Process a, b;
   const std::string sa = StartRenderd(&a, dir, "a"), sb = StartRenderd(&b, dir, "b");
-  ::kill(b.pid(), SIGSTOP);  // alive, connected, silent
   Scene scene = MakeScene(Shading::kZBuffer);
+  const auto local = RenderImage(scene.volume, scene.settings, 1);
   DistributedOptions opt;
   opt.servers = {sa, sb};
-  opt.cell_size = 16;
+  opt.cell_size = 8;
+  opt.in_flight = 1;
   opt.timeout_ms = 300;
+  bool stopped = false;
+  opt.progress = [&](size_t done, size_t, uint64_t) {
+    if (!stopped && done >= 3) {
+      stopped = true;
+      ::kill(b.pid(), SIGSTOP);  // alive, connected, silent, while it holds a cell
+    }
+  };
   DistributedStats stats;
   auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
   REQUIRE(img.ok());
-  CHECK(img->rgba == RenderImage(scene.volume, scene.settings, 1)->rgba);
+  CHECK(img->rgba == local->rgba);
   REQUIRE(stats.server_failures.size() == 1);
   CHECK_THAT(stats.server_failures[0], Catch::Contains(sb) && Catch::Contains("no answer for 300 ms"));
+  CHECK(stats.requeued >= 1);
+  // Still stopped: the next frame does not wait for it — the other server does the work and the
+  // frame ends as soon as its cells are in, with a note about the silent one.
+  opt.progress = nullptr;
+  opt.timeout_ms = 60000;
+  img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
+  REQUIRE(img.ok());
+  CHECK(img->rgba == local->rgba);
   for (int owner : stats.cell_server) CHECK(owner == 0);
+  REQUIRE(stats.server_failures.size() == 1);
+  CHECK_THAT(stats.server_failures[0], Catch::Contains(sb) && Catch::Contains("before the frame was done"));
+  ::kill(b.pid(), SIGCONT);
 }
 
 TEST_CASE("With no render server left the render fails naming every server", "[renderd][integration]") {
@@ -194,7 +258,8 @@ TEST_CASE("renderd answers garbage, oversized and truncated frames with ERROR an
   CHECK(reply.size() >= 8);  // the HELLO reply arrived
   // A HELLO with no common version gets an ERROR naming both ranges.
   reply = RawExchange(port, xdr::FrameRecord(xdr::EncodeHello({7, 9, "client", "future"}, 1)), false);
-  CHECK_THAT(ErrorIn(reply), Catch::Contains("7..9") && Catch::Contains("1..1"));
+  const std::string ours = std::to_string(xdr::kMinVersion) + ".." + std::to_string(xdr::kMaxVersion);
+  CHECK_THAT(ErrorIn(reply), Catch::Contains("7..9") && Catch::Contains(ours));
   // And a normal render through the same server still succeeds.
   Scene scene = MakeScene(Shading::kNone);
   DistributedOptions opt;
@@ -203,6 +268,177 @@ TEST_CASE("renderd answers garbage, oversized and truncated frames with ERROR an
   auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
   REQUIRE(img.ok());
   CHECK(img->rgba == RenderImage(scene.volume, scene.settings, 1)->rgba);
+}
+
+TEST_CASE("A version-1 client is served at version 1; version-2 messages are refused to it", "[renderd][integration]") {
+  TempDir dir;
+  Process a;
+  const int port = test::PortOf(StartRenderd(&a, dir, "a"));
+  Scene scene = MakeScene(Shading::kZBuffer);
+  const ViewGeometry geo(scene.volume.dims, scene.volume.spacing, scene.settings.camera, scene.settings.width,
+                         scene.settings.height);
+  const Rect cell{32, 24, 32, 32};
+  const auto req = MakeCellRequest(scene.volume, scene.settings, cell, ComputeFootprint(geo, scene.volume.dims, cell, 1),
+                                   xdr::Codec::kRle0);
+  {
+    RawConn c(port);
+    c.Send(xdr::EncodeHello({1, 1, "client", "old"}, 1));
+    auto hello = c.Receive();
+    REQUIRE(!hello.empty());
+    CHECK(HeaderOf(hello).version == 1);
+    c.Send(xdr::EncodeCellRequest(req, 2, 1));
+    const auto result = c.Receive();
+    REQUIRE(!result.empty());
+    const xdr::Header h = HeaderOf(result);
+    CHECK(h.version == 1);
+    CHECK(h.type == static_cast<uint32_t>(xdr::MsgType::kCellResult));
+    CHECK(h.request_id == 2);
+  }
+  {
+    RawConn c(port);
+    c.Send(xdr::EncodeHello({1, 1, "client", "old"}, 1));
+    REQUIRE(!c.Receive().empty());
+    auto query = xdr::EncodeCacheQuery({32, {}}, 3);
+    xdr::StampVersion(&query, 1);
+    c.Send(query);
+    const auto reply = c.Receive();
+    std::string framed(4, '\0');
+    framed.append(reply.begin(), reply.end());
+    CHECK_THAT(ErrorIn(framed), Catch::Contains("CACHE_QUERY") && Catch::Contains("protocol version 1"));
+    CHECK(c.Receive().empty());  // and the connection is closed
+  }
+}
+
+TEST_CASE("The block cache: later frames of a rotating view send a fraction of the first", "[renderd][integration]") {
+  TempDir dir;
+  Process a, b;
+  const std::string sa = StartRenderd(&a, dir, "a"), sb = StartRenderd(&b, dir, "b");
+  Scene scene = MakeScene(Shading::kGradient);
+  auto volume = std::make_shared<const Volume>(scene.volume);
+  std::vector<uint64_t> bytes[2];
+  for (int cache = 0; cache < 2; ++cache) {
+    DistributedOptions opt;
+    opt.servers = {sa, sb};
+    opt.cell_size = 24;
+    opt.cache = cache == 1;
+    Coordinator coordinator(opt);
+    RenderSettings s = scene.settings;
+    for (int frame = 0; frame < 4; ++frame) {
+      s.camera.azimuth = 30 + 4 * frame;
+      DistributedStats stats;
+      auto img = coordinator.Render(volume, s, &stats);
+      REQUIRE(img.ok());
+      INFO("cache " << cache << " frame " << frame);
+      CHECK(img->rgba == RenderImage(scene.volume, s, 1)->rgba);
+      CHECK(stats.server_failures.empty());
+      bytes[cache].push_back(stats.bytes_sent);
+      if (cache == 1 && frame > 0) CHECK(stats.blocks_referenced > 0);
+    }
+  }
+  for (int frame = 1; frame < 4; ++frame) {
+    INFO("frame " << frame << ": " << bytes[1][frame] << " bytes with the cache, " << bytes[0][frame] << " without");
+    CHECK(bytes[1][frame] * 5 < bytes[0][frame]);
+    CHECK(bytes[0][frame] * 2 > bytes[0][0]);  // without the cache every frame costs about the same
+  }
+  // A new client of the same data (a second `shastra render`) learns what the servers hold.
+  DistributedOptions opt;
+  opt.servers = {sa, sb};
+  opt.cell_size = 24;
+  DistributedStats stats;
+  RenderSettings s = scene.settings;
+  s.camera.azimuth = 30;
+  auto img = RenderDistributed(*volume, s, opt, &stats);
+  REQUIRE(img.ok());
+  CHECK(img->rgba == RenderImage(scene.volume, s, 1)->rgba);
+  CHECK(stats.blocks_sent == 0);
+  CHECK(stats.bytes_sent * 5 < bytes[0][0]);
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("cache query") && Catch::Contains("blocks held"));
+}
+
+TEST_CASE("A server that evicted blocks asks for them and the cell is sent again", "[renderd][integration]") {
+  TempDir dir;
+  Process a;
+  const std::string sa = StartRenderd(&a, dir, "a", 1, {"--cache-mb", "1"});
+  Scene scene = MakeScene(Shading::kZBuffer);  // 64x64x48 u16: 384 KiB
+  auto first = std::make_shared<const Volume>(scene.volume);
+  auto other = std::make_shared<Volume>(MakePhantom(PhantomKind::kSpheres, {128, 128, 64}, ScalarType::kU8).value());
+  DistributedOptions opt;
+  opt.servers = {sa};
+  opt.cell_size = 32;
+  Coordinator one(opt), two(opt);
+  DistributedStats stats;
+  REQUIRE(one.Render(first, scene.settings, &stats).ok());
+  CHECK(stats.resent == 0);
+  // Another client's 1 MiB volume pushes the first one's blocks out of the 1 MiB cache.
+  RenderSettings wide = scene.settings;
+  wide.camera.zoom = 1.5;
+  REQUIRE(two.Render(other, wide, &stats).ok());
+  auto img = one.Render(first, scene.settings, &stats);
+  REQUIRE(img.ok());
+  CHECK(stats.resent > 0);
+  CHECK(img->rgba == RenderImage(scene.volume, scene.settings, 1)->rgba);
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("missing data"));
+}
+
+TEST_CASE("A cell one server refuses (ERROR) goes to another; a cell every server refuses fails the render", "[renderd][integration]") {
+  TempDir dir;
+  Process a, b, c;
+  // a refuses cells whose brick needs more than 1 MiB; b takes anything.
+  const std::string sa = StartRenderd(&a, dir, "a", 1, {"--max-cell-mb", "1"}), sb = StartRenderd(&b, dir, "b");
+  Scene scene = MakeScene(Shading::kGradient);
+  scene.volume = MakePhantom(PhantomKind::kSheppLogan, {128, 128, 96}, ScalarType::kU16).value();  // 3 MiB
+  scene.settings.width = scene.settings.height = 128;
+  auto local = RenderImage(scene.volume, scene.settings, 1);
+  REQUIRE(local.ok());
+  DistributedOptions opt;
+  opt.servers = {sa, sb};
+  opt.partition = DistributedOptions::Partition::kAdaptive;
+  opt.bounds.min_bytes = 1 << 10, opt.bounds.max_bytes = 1 << 20, opt.bounds.min_side = 8;
+  opt.in_flight = 1;
+  DistributedStats stats;
+  auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
+  REQUIRE(img.ok());
+  CHECK(img->rgba == local->rgba);
+  CHECK(stats.server_failures.empty());  // a refused cell does not drop the server
+  REQUIRE_FALSE(stats.cell_errors.empty());
+  CHECK_THAT(stats.cell_errors[0], Catch::Contains(sa) && Catch::Contains("--max-cell-mb"));
+  CHECK(std::count(stats.cell_server.begin(), stats.cell_server.end(), 0) > 0);  // a still rendered the small ones
+  CHECK(std::count(stats.cell_server.begin(), stats.cell_server.end(), 1) > 0);
+  // With only refusing servers, the render stops with the reason: no hang.
+  const std::string sc = StartRenderd(&c, dir, "c", 1, {"--max-cell-mb", "1"});
+  opt.servers = {sa, sc};
+  img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
+  REQUIRE_FALSE(img.ok());
+  CHECK_THAT(img.status().message(), Catch::Contains("refused by every render server") && Catch::Contains(sa) &&
+                                         Catch::Contains(sc) && Catch::Contains("--max-cell-mb"));
+}
+
+TEST_CASE("shastra render --servers writes the local render's PNG, the partition image and a summary", "[renderd][integration][cli]") {
+  TempDir dir;
+  Process a, b;
+  const std::string sa = StartRenderd(&a, dir, "a"), sb = StartRenderd(&b, dir, "b");
+  auto ph = test::RunShastra({"phantom", "--size", "64x64x40", "-o", dir.file("p.nrrd")});
+  REQUIRE(ph.exit_code == 0);
+  const std::vector<std::string> view = {"--size", "120x100", "--azimuth", "20", "--shading", "zbuffer"};
+  auto args = [&](std::vector<std::string> a) {
+    a.insert(a.end(), view.begin(), view.end());
+    return a;
+  };
+  auto local = test::RunShastra(args({"render", dir.file("p.nrrd"), "-o", dir.file("local.png")}));
+  REQUIRE(local.exit_code == 0);
+  auto dist = test::RunShastra(args({"render", dir.file("p.nrrd"), "-o", dir.file("dist-%d.png"), "--servers", sa + "," + sb,
+                                     "--partition", "adaptive:4,64", "--codec", "zstd", "--frames", "3", "--rotate", "0",
+                                     "--stats", "--show-partition", dir.file("cells.png")}));
+  INFO(dist.err);
+  REQUIRE(dist.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("dist-2.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK(test::ReadFileBytes(dir.file("dist-0.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK(test::ReadFileBytes(dir.file("cells.png")) != test::ReadFileBytes(dir.file("local.png")));
+  CHECK_THAT(dist.out, Catch::Contains("on 2 servers") && Catch::Contains("frame 1:") &&
+                           Catch::Contains("later median") && Catch::Contains("block cache on"));
+  auto bad = test::RunShastra({"render", dir.file("p.nrrd"), "-o", dir.file("x.png"), "--servers", "127.0.0.1:1"});
+  CHECK(bad.exit_code == 1);
+  CHECK_THAT(bad.err, Catch::Contains("127.0.0.1:1") && Catch::Contains("no render server left"));
 }
 
 }  // namespace

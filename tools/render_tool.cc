@@ -56,6 +56,7 @@ const ToolSpec& Spec() {
             {"in-flight", "N", "cells outstanding per server (default 2)"},
             {"timeout", "MS", "give up on a server that does not answer for MS milliseconds (default 30000)"},
             {"show-partition", "FILE.png", "also write the image with cell borders, tinted by server"},
+            {"no-cache", nullptr, "send each cell's exact voxels every frame instead of cached volume blocks"},
         },
         1, 1, "output"};
     for (const auto& f : VolumeFlags()) s.flags.push_back(f);
@@ -223,35 +224,67 @@ int RunRender(int argc, char** argv) {
         std::fprintf(stderr, "\rcells %zu/%zu, %.1f MB sent%s", done, total, bytes / 1e6, done == total ? "\n" : "");
       };
     }
-    DistributedStats ds;
-    const auto t0 = std::chrono::steady_clock::now();
-    auto img = RenderDistributed(vol.value(), settings, opt, &ds);
-    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (!img.ok()) return Fail("render", img.status());
-    const ViewGeometry geo(vol->dims, vol->spacing, settings.camera, settings.width, settings.height);
-    st = WriteOutputs(img.value(), settings, geo, args.get("output"), args.get("depth", ""));
-    if (st.ok() && args.has("show-partition")) {
-      xs::Canvas shown(img->width, img->height);
-      shown.rgba = img->rgba;
-      static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
-                                          {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
-      for (size_t i = 0; i < ds.cell_rects.size(); ++i) {
-        const Rect& r = ds.cell_rects[i];
-        const uint8_t* tint = kTints[static_cast<size_t>(std::max(0, ds.cell_server[i])) % 8];
-        xs::TintRect(&shown, r.x, r.y, r.w, r.h, tint, 0.3f);
-        xs::DrawRectOutline(&shown, r.x, r.y, r.w, r.h, tint);
+    opt.cache = !args.has("no-cache");
+    const auto volume = std::make_shared<const Volume>(std::move(vol.value()));
+    Coordinator coordinator(opt);
+    const double azimuth0 = settings.camera.azimuth;
+    std::vector<double> times, mbytes;
+    DistributedStats ds, total;
+    for (int f = 0; f < frames.value(); ++f) {
+      settings.camera.azimuth = azimuth0 + f * rotate.value();
+      const auto t0 = std::chrono::steady_clock::now();
+      auto img = coordinator.Render(volume, settings, &ds);
+      times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+      if (!img.ok()) return Fail("render", img.status());
+      mbytes.push_back(ds.bytes_sent / 1e6);
+      total.bytes_sent += ds.bytes_sent, total.raw_bytes += ds.raw_bytes, total.requeued += ds.requeued;
+      total.resent += ds.resent;
+      for (const auto& e : ds.cell_errors) std::fprintf(stderr, "shastra render: warning: %s (re-queued)\n", e.c_str());
+      for (const auto& e : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", e.c_str());
+      if (frames.value() > 1 && args.has("stats")) {
+        std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %zu blocks sent, %zu named from the cache\n", f,
+                    times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.blocks_sent, ds.blocks_referenced);
       }
-      st = xs::WritePng(shown, args.get("show-partition"), false);
+      const std::string out = FramePath(args.get("output"), f);
+      const bool last = f + 1 == frames.value();
+      if (!last && out == args.get("output")) continue;
+      const ViewGeometry geo(volume->dims, volume->spacing, settings.camera, settings.width, settings.height);
+      st = WriteOutputs(img.value(), settings, geo, out, args.has("depth") ? FramePath(args.get("depth"), f) : "");
+      if (st.ok() && last && args.has("show-partition")) {
+        xs::Canvas shown(img->width, img->height);
+        shown.rgba = img->rgba;
+        static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
+                                            {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
+        for (size_t i = 0; i < ds.cell_rects.size(); ++i) {
+          const Rect& r = ds.cell_rects[i];
+          const uint8_t* tint = kTints[static_cast<size_t>(std::max(0, ds.cell_server[i])) % 8];
+          xs::TintRect(&shown, r.x, r.y, r.w, r.h, tint, 0.3f);
+          xs::DrawRectOutline(&shown, r.x, r.y, r.w, r.h, tint);
+        }
+        st = xs::WritePng(shown, args.get("show-partition"), false);
+      }
+      if (!st.ok()) return Fail("render", st);
     }
-    if (!st.ok()) return Fail("render", st);
-    std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.1f MB sent (%.1f MB of voxels, %s %.2f:1), "
-                "%zu re-queued, %.3f s\n",
+    char voxels[160];
+    if (ds.raw_bytes > 0) {
+      std::snprintf(voxels, sizeof voxels, "%.1f MB of voxels, %s %.2f:1", ds.raw_bytes / 1e6, xdr::CodecName(opt.codec),
+                    static_cast<double>(ds.raw_bytes) / static_cast<double>(ds.bytes_sent));
+    } else {
+      std::snprintf(voxels, sizeof voxels, "every voxel already cached on the servers");
+    }
+    std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.2f MB sent (%s), %zu re-queued, %.3f s\n",
                 args.get("output").c_str(), settings.width, settings.height, SamplerName(settings.sampler),
-                ShadingName(settings.shading), tf_note.c_str(), opt.servers.size(), ds.cells, ds.bytes_sent / 1e6,
-                ds.raw_bytes / 1e6, xdr::CodecName(opt.codec),
-                ds.bytes_sent ? static_cast<double>(ds.raw_bytes) / static_cast<double>(ds.bytes_sent) : 0.0,
-                ds.requeued, secs);
-    for (const auto& f : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", f.c_str());
+                ShadingName(settings.shading), tf_note.c_str(), opt.servers.size(), ds.cells, ds.bytes_sent / 1e6, voxels,
+                ds.requeued, times.back());
+    if (frames.value() > 1) {
+      std::vector<double> sorted = times, later(mbytes.begin() + 1, mbytes.end());
+      std::sort(sorted.begin(), sorted.end());
+      std::sort(later.begin(), later.end());
+      std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms; MB sent: first frame %.3f, later median %.3f "
+                  "(block cache %s)\n",
+                  frames.value(), 1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back(),
+                  mbytes.front(), later[later.size() / 2], opt.cache ? "on" : "off");
+    }
     return kExitOk;
   }
 

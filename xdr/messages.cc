@@ -10,6 +10,8 @@ const char* MsgTypeName(uint32_t type) {
     case MsgType::kError: return "ERROR";
     case MsgType::kCellRequest: return "CELL_REQUEST";
     case MsgType::kCellResult: return "CELL_RESULT";
+    case MsgType::kCacheQuery: return "CACHE_QUERY";
+    case MsgType::kCacheState: return "CACHE_STATE";
   }
   return "unknown";
 }
@@ -59,7 +61,18 @@ bool DecodeError(Decoder* d, Error* m) {
   return d->U32(&m->code, "error.code") && d->String(&m->text, kMaxErrorText, "error.text") && d->End("error");
 }
 
-std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id) {
+std::array<int64_t, 3> BlockExtent(const int64_t dims[3], uint32_t side, uint32_t bx, uint32_t by, uint32_t bz) {
+  std::array<int64_t, 3> e{};
+  const uint32_t b[3] = {bx, by, bz};
+  for (int a = 0; a < 3; ++a) {
+    const int64_t lo = static_cast<int64_t>(b[a]) * side;
+    e[a] = lo >= dims[a] ? 0 : std::min<int64_t>(side, dims[a] - lo);
+  }
+  if (e[0] == 0 || e[1] == 0 || e[2] == 0) e = {0, 0, 0};
+  return e;
+}
+
+std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id, uint32_t version) {
   Encoder e = Start(MsgType::kCellRequest, request_id);
   e.U32(m.width), e.U32(m.height), e.U32(m.projection), e.U32(m.explicit_eye);
   for (double v : {m.azimuth, m.elevation, m.roll, m.zoom, m.fov}) e.F64(v);
@@ -87,10 +100,80 @@ std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id
   e.U32(m.codec);
   e.U64(m.raw_size);
   e.Opaque(m.data.data(), m.data.size());
-  return e.Take();
+  if (version >= 2) {
+    e.U32(m.mode);
+    if (m.mode == 1) {
+      for (int64_t v : m.box) e.I64(v);
+      e.U32(m.block_side);
+      e.U32(static_cast<uint32_t>(m.blocks.size()));
+      for (const auto& b : m.blocks) {
+        e.U32(b.bx), e.U32(b.by), e.U32(b.bz);
+        e.FixedOpaque(b.hash.data(), b.hash.size());
+        e.U32(b.has_data);
+        if (b.has_data) {
+          e.U64(b.raw_size);
+          e.Opaque(b.data.data(), b.data.size());
+        }
+      }
+    }
+  }
+  std::vector<uint8_t> body = e.Take();
+  StampVersion(&body, version);
+  return body;
 }
 
-bool DecodeCellRequest(Decoder* d, CellRequest* m) {
+namespace {
+
+uint64_t ScalarBytes(uint32_t scalar_type) { return scalar_type == 0 ? 1 : scalar_type == 3 ? 4 : 2; }
+
+bool DecodeBlocks(Decoder* d, CellRequest* m) {
+  for (int64_t& v : m->box) {
+    if (!d->I64(&v, "cell.box")) return false;
+  }
+  for (int a = 0; a < 3; ++a) {
+    if (m->box[a] < 0 || m->box[a + 3] > m->dims[a] || m->box[a] >= m->box[a + 3]) {
+      return d->Fail("cell.box: " + std::to_string(m->box[a]) + ".." + std::to_string(m->box[a + 3]) + " on axis " +
+                     std::to_string(a) + " is empty or outside the volume");
+    }
+  }
+  if (!d->U32(&m->block_side, "cell.block_side")) return false;
+  if (m->block_side < kMinBlockSide || m->block_side > kMaxBlockSide) {
+    return d->Fail("cell.block_side: " + std::to_string(m->block_side) + " is outside " +
+                   std::to_string(kMinBlockSide) + ".." + std::to_string(kMaxBlockSide));
+  }
+  uint32_t n;
+  if (!d->Count(&n, kMaxBlocks, 12 + kHashSize + 4, "cell.blocks")) return false;
+  m->blocks.resize(n);
+  uint64_t total = 0;
+  const uint64_t vs = ScalarBytes(m->scalar_type);
+  for (auto& b : m->blocks) {
+    if (!(d->U32(&b.bx, "cell.blocks.b") && d->U32(&b.by, "cell.blocks.b") && d->U32(&b.bz, "cell.blocks.b") &&
+          d->FixedOpaque(b.hash.data(), b.hash.size(), "cell.blocks.hash") && d->U32(&b.has_data, "cell.blocks.has_data"))) {
+      return false;
+    }
+    const auto ext = BlockExtent(m->dims, m->block_side, b.bx, b.by, b.bz);
+    if (ext[0] == 0) {
+      return d->Fail("cell.blocks: block " + std::to_string(b.bx) + "," + std::to_string(b.by) + "," +
+                     std::to_string(b.bz) + " lies outside the volume");
+    }
+    if (b.has_data > 1) return d->Fail("cell.blocks.has_data: " + std::to_string(b.has_data) + " is not 0 or 1");
+    if (!b.has_data) continue;
+    if (!d->U64(&b.raw_size, "cell.blocks.raw_size")) return false;
+    const uint64_t want = static_cast<uint64_t>(ext[0] * ext[1] * ext[2]) * vs;
+    if (b.raw_size != want) {
+      return d->Fail("cell.blocks.raw_size: " + std::to_string(b.raw_size) + " bytes, the block holds " +
+                     std::to_string(want));
+    }
+    total += want;
+    if (total > kMaxCellVoxelBytes) return d->Fail("cell.blocks: more than " + std::to_string(kMaxCellVoxelBytes) + " bytes of voxels");
+    if (!d->Opaque(&b.data, kMaxCellVoxelBytes, "cell.blocks.data")) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
   bool ok = d->U32(&m->width, "cell.width") && d->U32(&m->height, "cell.height") &&
             d->U32(&m->projection, "cell.projection") && d->U32(&m->explicit_eye, "cell.explicit_eye");
   for (double* v : {&m->azimuth, &m->elevation, &m->roll, &m->zoom, &m->fov}) ok = ok && d->F64(v, "cell.camera");
@@ -167,12 +250,63 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m) {
   }
   if (!(d->U32(&m->codec, "cell.codec") && d->U64(&m->raw_size, "cell.raw_size"))) return false;
   if (m->codec > 2) return d->Fail("cell.codec: " + std::to_string(m->codec) + " is not 0 (none), 1 (rle0) or 2 (zstd)");
-  const uint64_t vsize = m->scalar_type == 0 ? 1 : m->scalar_type == 3 ? 4 : 2;
+  const uint64_t vsize = ScalarBytes(m->scalar_type);
   if (m->raw_size != voxels * vsize || m->raw_size > kMaxCellVoxelBytes) {
     return d->Fail("cell.raw_size: " + std::to_string(m->raw_size) + " bytes, the slices hold " +
                    std::to_string(voxels * vsize));
   }
-  return d->Opaque(&m->data, kMaxCellVoxelBytes, "cell.data") && d->End("cell request");
+  if (!d->Opaque(&m->data, kMaxCellVoxelBytes, "cell.data")) return false;
+  m->mode = 0;
+  if (version >= 2) {
+    if (!d->U32(&m->mode, "cell.mode")) return false;
+    if (m->mode > 1) return d->Fail("cell.mode: " + std::to_string(m->mode) + " is not 0 (footprint) or 1 (blocks)");
+    if (m->mode == 1) {
+      if (!m->slices.empty() || m->raw_size != 0) return d->Fail("cell.mode 1: slices and data must be empty");
+      if (!DecodeBlocks(d, m)) return false;
+    }
+  }
+  return d->End("cell request");
+}
+
+std::vector<uint8_t> EncodeCacheQuery(const CacheQuery& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kCacheQuery, request_id);
+  e.U32(m.block_side);
+  e.U32(static_cast<uint32_t>(m.hashes.size()));
+  for (const auto& h : m.hashes) e.FixedOpaque(h.data(), h.size());
+  return e.Take();
+}
+
+bool DecodeCacheQuery(Decoder* d, CacheQuery* m) {
+  if (!d->U32(&m->block_side, "cache_query.block_side")) return false;
+  if (m->block_side < kMinBlockSide || m->block_side > kMaxBlockSide) {
+    return d->Fail("cache_query.block_side: " + std::to_string(m->block_side) + " is outside " +
+                   std::to_string(kMinBlockSide) + ".." + std::to_string(kMaxBlockSide));
+  }
+  uint32_t n;
+  if (!d->Count(&n, kMaxBlocks, kHashSize, "cache_query.hashes")) return false;
+  m->hashes.resize(n);
+  for (auto& h : m->hashes) {
+    if (!d->FixedOpaque(h.data(), h.size(), "cache_query.hashes")) return false;
+  }
+  return d->End("cache query");
+}
+
+std::vector<uint8_t> EncodeCacheState(const CacheState& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kCacheState, request_id);
+  e.U64(m.capacity), e.U64(m.used);
+  e.Opaque(m.held.data(), m.held.size());
+  return e.Take();
+}
+
+bool DecodeCacheState(Decoder* d, CacheState* m) {
+  if (!(d->U64(&m->capacity, "cache_state.capacity") && d->U64(&m->used, "cache_state.used") &&
+        d->Opaque(&m->held, kMaxBlocks, "cache_state.held"))) {
+    return false;
+  }
+  for (uint8_t b : m->held) {
+    if (b > 1) return d->Fail("cache_state.held: " + std::to_string(b) + " is not 0 or 1");
+  }
+  return d->End("cache state");
 }
 
 std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id) {

@@ -6,6 +6,7 @@
 #ifndef SHASTRA_XDR_MESSAGES_H_
 #define SHASTRA_XDR_MESSAGES_H_
 
+#include <array>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -19,6 +20,8 @@ enum class MsgType : uint32_t {
   kError = 2,
   kCellRequest = 3,
   kCellResult = 4,
+  kCacheQuery = 5,   // version 2
+  kCacheState = 6,   // version 2
 };
 const char* MsgTypeName(uint32_t type);  // "HELLO", ... or "unknown"
 
@@ -71,6 +74,27 @@ struct WireSlice {
   int64_t x0 = 0, y0 = 0, x1 = 0, y1 = 0;
 };
 
+// Version 2: the volume travels as cubes of `block_side` voxels (edge blocks are smaller), each
+// named by the SHA-256 of its type, extent and bytes. A server keeps the blocks it received in a
+// bounded LRU cache; a request names the blocks its cell needs and carries the data only of those
+// the client believes the server lacks.
+constexpr size_t kHashSize = 32;
+using BlockHash = std::array<uint8_t, kHashSize>;
+constexpr uint32_t kMinBlockSide = 4;
+constexpr uint32_t kMaxBlockSide = 256;
+constexpr uint32_t kMaxBlocks = 1u << 20;  // per CACHE_QUERY and per cell
+
+struct WireBlock {
+  uint32_t bx = 0, by = 0, bz = 0;  // block coordinates (voxel origin = b * block_side)
+  BlockHash hash{};
+  uint32_t has_data = 0;            // 1: raw_size + data follow (coded with the cell's codec)
+  uint64_t raw_size = 0;
+  std::vector<uint8_t> data;
+};
+
+// The voxel extent of block (bx, by, bz) of a volume of `dims`; zero when it lies outside.
+std::array<int64_t, 3> BlockExtent(const int64_t dims[3], uint32_t side, uint32_t bx, uint32_t by, uint32_t bz);
+
 struct CellRequest {
   // view
   uint32_t width = 0, height = 0;
@@ -89,15 +113,37 @@ struct CellRequest {
   double spacing[3] = {1, 1, 1};
   // cell
   int32_t x = 0, y = 0, w = 0, h = 0;
-  // footprint: slices [z0, z0 + slices.size())
+  // mode 0 footprint: slices [z0, z0 + slices.size()), their voxels in `data`
   int64_t z0 = 0;
   std::vector<WireSlice> slices;
   uint32_t codec = 0;        // Codec
   uint64_t raw_size = 0;     // bytes of voxels before coding
   std::vector<uint8_t> data;
+  // version 2 only: mode 1 leaves slices/data empty and sends the brick's box and its blocks.
+  uint32_t mode = 0;         // 0 footprint inline, 1 blocks
+  int64_t box[6] = {};       // x0, y0, z0, x1, y1, z1: the brick the server assembles
+  uint32_t block_side = 0;
+  std::vector<WireBlock> blocks;
 };
-std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id);
-bool DecodeCellRequest(Decoder* d, CellRequest* m);
+// `version` is the connection's: version 1 has no mode field (and so no blocks).
+std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id, uint32_t version = kMaxVersion);
+bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version = kMaxVersion);
+
+// Version 2: which of these blocks do you hold? Sent once per connection and volume, so that a
+// client that reconnects (or a second client of the same data) sends only what is missing.
+struct CacheQuery {
+  uint32_t block_side = 0;
+  std::vector<BlockHash> hashes;
+};
+std::vector<uint8_t> EncodeCacheQuery(const CacheQuery& m, uint32_t request_id);
+bool DecodeCacheQuery(Decoder* d, CacheQuery* m);
+
+struct CacheState {
+  uint64_t capacity = 0, used = 0;  // bytes of the server's block cache
+  std::vector<uint8_t> held;        // one 0/1 per queried hash, in query order
+};
+std::vector<uint8_t> EncodeCacheState(const CacheState& m, uint32_t request_id);
+bool DecodeCacheState(Decoder* d, CacheState* m);
 
 struct CellResult {
   int32_t x = 0, y = 0, w = 0, h = 0;

@@ -253,6 +253,11 @@ void EncodeHeader(const Header& h, Encoder* e) {
   e->U32(h.request_id);
 }
 
+void StampVersion(std::vector<uint8_t>* body, uint32_t version) {
+  if (body->size() < 8) return;
+  for (int i = 0; i < 4; ++i) (*body)[4 + i] = static_cast<uint8_t>(version >> (24 - 8 * i));
+}
+
 bool DecodeHeader(Decoder* d, Header* h) {
   uint32_t magic;
   if (!d->U32(&magic, "header.magic")) return false;

@@ -24,8 +24,10 @@ namespace shastra::xdr {
 
 constexpr uint32_t kMagic = 0x53485354;  // "SHST"
 // Protocol versions this build speaks; HELLO negotiates the highest common one.
+//   1: HELLO, ERROR, CELL_REQUEST with the footprint's voxels inline, CELL_RESULT.
+//   2: adds CACHE_QUERY / CACHE_STATE and CELL_REQUEST mode 1 (volume blocks by content hash).
 constexpr uint32_t kMinVersion = 1;
-constexpr uint32_t kMaxVersion = 1;
+constexpr uint32_t kMaxVersion = 2;
 // Default ceiling on one record (all fragments together); daemons may lower or raise it.
 constexpr uint32_t kDefaultMaxRecord = 512u << 20;
 
@@ -40,6 +42,8 @@ enum class WireError : uint32_t {
   kAuth = 7,
   kRenderFailed = 8,
   kInternal = 9,
+  kTooLarge = 10,       // the request exceeds a limit of this server (e.g. renderd --max-cell-mb)
+  kMissingData = 11,    // a referenced volume block is not (or no longer) cached: send it inline
 };
 
 // Appends XDR items to a growing buffer through libtirpc's xdrmem streams.
@@ -137,6 +141,9 @@ struct Header {
   uint32_t request_id = 0;
 };
 void EncodeHeader(const Header& h, Encoder* e);
+// Sets the version field of an encoded message body (Encode* stamp kMaxVersion; a connection that
+// agreed on an older version stamps that one before sending).
+void StampVersion(std::vector<uint8_t>* body, uint32_t version);
 // Checks the magic; leaves version/type checks to the caller (who knows the negotiated version).
 bool DecodeHeader(Decoder* d, Header* h);
 
