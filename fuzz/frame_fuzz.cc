@@ -31,11 +31,26 @@ void DecodeBody(const std::vector<uint8_t>& body) {
       break;
     }
     case MsgType::kCellRequest: {
+      // The header's version picks the layout (1: no mode field), as a server would after HELLO.
       CellRequest m;
-      if (DecodeCellRequest(&d, &m)) {
+      if (DecodeCellRequest(&d, &m, h.version == 1 ? 1 : 2)) {
         const int vs = m.scalar_type == 0 ? 1 : m.scalar_type == 3 ? 4 : 2;
         (void)Decode(static_cast<Codec>(m.codec), m.data.data(), m.data.size(), m.raw_size, vs);
+        for (const auto& b : m.blocks) {
+          if (b.has_data) (void)Decode(static_cast<Codec>(m.codec), b.data.data(), b.data.size(), b.raw_size, vs);
+        }
+        (void)EncodeCellRequest(m, h.request_id, h.version == 1 ? 1 : 2);
       }
+      break;
+    }
+    case MsgType::kCacheQuery: {
+      CacheQuery m;
+      if (DecodeCacheQuery(&d, &m)) (void)EncodeCacheQuery(m, h.request_id);
+      break;
+    }
+    case MsgType::kCacheState: {
+      CacheState m;
+      if (DecodeCacheState(&d, &m)) (void)EncodeCacheState(m, h.request_id);
       break;
     }
     case MsgType::kCellResult: {
@@ -85,7 +100,31 @@ extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
     req.codec = 1;
     req.raw_size = voxels.size();
     req.data = Encode(Codec::kRle0, voxels.data(), voxels.size(), 1);
+    write("cell_request_v1", EncodeCellRequest(req, 3, 1));
     write("cell_request", EncodeCellRequest(req, 3));
+    CellRequest blocks = req;
+    blocks.slices.clear();
+    blocks.raw_size = 0;
+    blocks.data.clear();
+    blocks.mode = 1;
+    blocks.box[3] = blocks.box[4] = blocks.box[5] = 4;
+    blocks.block_side = 4;
+    WireBlock with;
+    with.hash[0] = 1;
+    with.has_data = 1;
+    with.raw_size = 64;
+    with.data = Encode(Codec::kRle0, std::vector<uint8_t>(64, 3).data(), 64, 1);
+    WireBlock without;
+    without.bx = 0;
+    without.hash[0] = 2;
+    blocks.blocks = {with, without};
+    write("cell_request_blocks", EncodeCellRequest(blocks, 4));
+    CacheQuery q;
+    q.block_side = 32;
+    q.hashes.resize(3);
+    q.hashes[1][5] = 9;
+    write("cache_query", EncodeCacheQuery(q, 5));
+    write("cache_state", EncodeCacheState({1 << 20, 4096, {1, 0, 1}}, 5));
     CellResult res;
     res.w = res.h = 2;
     res.rgba.assign(16, 9);
