@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <cstring>
@@ -203,6 +204,12 @@ struct Coordinator::Impl {
   std::shared_ptr<const Volume> volume;
   BlockIndex index;
   int wake_fd = -1;
+  // Seconds each cell took last frame (by rectangle): the next frame's scheduling order.
+  static uint64_t Key(const Rect& r) {
+    return (static_cast<uint64_t>(r.x) << 48) ^ (static_cast<uint64_t>(r.y) << 32) ^ (static_cast<uint64_t>(r.w) << 16) ^
+           static_cast<uint64_t>(r.h);
+  }
+  std::unordered_map<uint64_t, double> last_seconds;
 
   // Connects and says HELLO, recording the negotiated version. *woken: the frame ended first.
   Status Open(Server* sv, bool* woken) {
@@ -303,13 +310,35 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
                                 : PartitionAdaptive(geo, volume.dims, volume.type, settings.width, settings.height,
                                                     stencil, options.bounds);
   // Cells whose frustum misses the volume need no server: their pixels are "nothing hit".
+  std::vector<CellFootprint> all(cells.size());
+  {
+    const unsigned n = std::max(1u, std::min<unsigned>(std::thread::hardware_concurrency(), 8));
+    std::atomic<size_t> next{0};
+    auto fill = [&] {
+      for (size_t i = next++; i < cells.size(); i = next++) all[i] = ComputeFootprint(geo, volume.dims, cells[i], stencil);
+    };
+    std::vector<std::thread> helpers;
+    for (unsigned t = 1; t < n; ++t) helpers.emplace_back(fill);
+    fill();
+    for (auto& t : helpers) t.join();
+  }
+  // Heaviest first (longest-processing-time order), so that no server is left with a big cell
+  // while the others idle at the end of the frame: the cost is what the cell took last frame,
+  // else its footprint's voxels.
+  std::vector<size_t> order;
+  for (size_t i = 0; i < cells.size(); ++i) {
+    if (all[i].voxels() > 0) order.push_back(i);
+  }
+  auto cost = [&](size_t i) {
+    auto it = im.last_seconds.find(Impl::Key(cells[i]));
+    return it != im.last_seconds.end() ? it->second : 1e-9 * static_cast<double>(all[i].voxels());
+  };
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return cost(a) > cost(b); });
   std::vector<Rect> work;
   std::vector<CellFootprint> footprints;
-  for (const Rect& c : cells) {
-    CellFootprint fp = ComputeFootprint(geo, volume.dims, c, stencil);
-    if (fp.voxels() == 0) continue;
-    work.push_back(c);
-    footprints.push_back(std::move(fp));
+  for (size_t i : order) {
+    work.push_back(cells[i]);
+    footprints.push_back(std::move(all[i]));
   }
   const size_t nservers = im.servers.size();
   stats->cells = work.size();
@@ -328,6 +357,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   std::string abort_reason;
   bool woke = false;
   ImageAssembler assembler(settings, geo, work);
+  std::vector<double> seconds(work.size(), 0);
 
   const auto cell_name = [&](size_t c) {
     const Rect& r = work[c];
@@ -516,6 +546,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
         done[sent.cell] = 1;
         ++done_count;
         assembler.Add(res);
+        seconds[sent.cell] = res.seconds;
         stats->cell_server[sent.cell] = static_cast<int>(si);
         if (options.progress) options.progress(done_count, work.size(), stats->bytes_sent);
       }
@@ -526,6 +557,10 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   std::vector<std::thread> threads;
   for (size_t i = 0; i < nservers; ++i) threads.emplace_back(serve, i);
   for (auto& t : threads) t.join();
+  im.last_seconds.clear();
+  for (size_t i = 0; i < work.size(); ++i) {
+    if (done[i]) im.last_seconds[Impl::Key(work[i])] = seconds[i];
+  }
   if (!abort_reason.empty()) return IoError("distributed render failed: " + abort_reason);
   if (done_count != work.size()) {
     std::string why;

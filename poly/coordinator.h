@@ -31,7 +31,7 @@ struct DistributedOptions {
   int cell_size = 64;                // kEqual
   AdaptiveBounds bounds;             // kAdaptive
   xdr::Codec codec = xdr::Codec::kRle0;
-  int in_flight = 2;
+  int in_flight = 3;
   int timeout_ms = 30000;
   // Send the volume as content-hashed blocks that servers cache (protocol version 2); false sends
   // each cell's exact footprint every time (the paper's scheme, version 1).

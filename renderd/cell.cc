@@ -245,7 +245,146 @@ size_t BlockCache::size() const {
   return map_.size();
 }
 
-Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes) {
+struct VolumeStore::Slot {
+  ScalarType type = ScalarType::kU8;
+  int64_t dims[3] = {};
+  double spacing[3] = {};
+  uint32_t side = 0;
+  int64_t grid[3] = {};              // cache blocks per axis
+  std::vector<uint8_t> voxels;       // whole volume, x fastest
+  std::vector<xdr::BlockHash> hash;  // per cache block
+  std::vector<uint8_t> known;        // per cache block
+  std::vector<uint8_t> in_grid;      // per cache block: its voxels are in `block_grid`
+  std::vector<size_t> dirty;         // known blocks not yet in `block_grid`
+  size_t clean = 0;                  // known blocks in `block_grid`
+  std::shared_ptr<const BlockGrid> block_grid;
+  uint64_t last_use = 0;
+  std::mutex mu;
+  std::shared_ptr<const Renderer> last;  // guarded by mu
+
+  size_t at(uint32_t bx, uint32_t by, uint32_t bz) const {
+    return static_cast<size_t>((bz * grid[1] + by) * grid[0] + bx);
+  }
+  Brick brick() const {
+    Brick b;
+    b.type = type;
+    b.full_dims = b.dims = {dims[0], dims[1], dims[2]};
+    b.spacing = {spacing[0], spacing[1], spacing[2]};
+    b.data = voxels.data();
+    return b;
+  }
+};
+
+VolumeStore::~VolumeStore() = default;
+
+bool VolumeStore::InGrid(const Slot& slot, const xdr::WireBlock& b) { return slot.in_grid[slot.at(b.bx, b.by, b.bz)]; }
+
+bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
+  const size_t p = slot.at(b.bx, b.by, b.bz);
+  return slot.known[p] && slot.hash[p] == b.hash;
+}
+
+std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) {
+  const ScalarType type = static_cast<ScalarType>(m.scalar_type);
+  const uint64_t bytes = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]) * ScalarSize(type);
+  if (bytes > capacity_) return nullptr;
+  for (auto& slot : slots_) {
+    if (slot->type != type || slot->side != m.block_side ||
+        !std::equal(slot->dims, slot->dims + 3, m.dims) || !std::equal(slot->spacing, slot->spacing + 3, m.spacing)) {
+      continue;
+    }
+    bool conflict = false;
+    for (const auto& b : m.blocks) {
+      const size_t p = slot->at(b.bx, b.by, b.bz);
+      conflict = conflict || (slot->known[p] && slot->hash[p] != b.hash);
+    }
+    if (conflict) continue;  // the same place holds other data: another volume of this shape
+    slot->last_use = ++clock_;
+    return slot;
+  }
+  // A new slot, making room by dropping the least recently used (cells rendering from a dropped
+  // slot keep it alive until they finish).
+  while (used_ + bytes > capacity_ && !slots_.empty()) {
+    auto oldest = std::min_element(slots_.begin(), slots_.end(),
+                                   [](const auto& a, const auto& b) { return a->last_use < b->last_use; });
+    used_ -= (*oldest)->voxels.size();
+    slots_.erase(oldest);
+  }
+  auto slot = std::make_shared<Slot>();
+  slot->type = type;
+  std::copy(m.dims, m.dims + 3, slot->dims);
+  std::copy(m.spacing, m.spacing + 3, slot->spacing);
+  slot->side = m.block_side;
+  for (int a = 0; a < 3; ++a) slot->grid[a] = (m.dims[a] + m.block_side - 1) / m.block_side;
+  const size_t nblocks = static_cast<size_t>(slot->grid[0] * slot->grid[1] * slot->grid[2]);
+  slot->voxels.assign(bytes, 0);
+  slot->hash.resize(nblocks);
+  slot->known.assign(nblocks, 0);
+  slot->in_grid.assign(nblocks, 0);
+  slot->block_grid = BlockGrid::Unknown(slot->brick());
+  slot->last_use = ++clock_;
+  used_ += bytes;
+  slots_.push_back(slot);
+  return slot;
+}
+
+std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellRequest& m,
+                                                    const std::vector<BlockData>& data) {
+  const size_t vs = ScalarSize(slot->type);
+  size_t added = 0;
+  for (size_t k = 0; k < m.blocks.size(); ++k) {
+    const xdr::WireBlock& b = m.blocks[k];
+    const size_t p = slot->at(b.bx, b.by, b.bz);
+    if (slot->known[p]) continue;
+    const auto ext = xdr::BlockExtent(m.dims, m.block_side, b.bx, b.by, b.bz);
+    const uint8_t* src = data[k]->data();
+    const size_t row = static_cast<size_t>(ext[0]) * vs;
+    for (int64_t z = 0; z < ext[2]; ++z)
+      for (int64_t y = 0; y < ext[1]; ++y) {
+        const size_t dst = ((static_cast<size_t>(b.bz * m.block_side + z) * m.dims[1] + b.by * m.block_side + y) * m.dims[0] +
+                            static_cast<size_t>(b.bx) * m.block_side) * vs;
+        std::memcpy(&slot->voxels[dst], src, row);
+        src += row;
+      }
+    slot->known[p] = 1;
+    slot->hash[p] = b.hash;
+    slot->dirty.push_back(p);
+    ++added;
+  }
+  // Refresh the grid when a request brings nothing new (the volume has settled) or when the new
+  // blocks outnumber those already in the grid: a few refreshes while a volume streams in, then
+  // none. Until then the new blocks' grid entries span the whole range (never skipped): exact.
+  const bool due = !slot->dirty.empty() && (added == 0 || slot->dirty.size() >= std::max<size_t>(8, slot->clean));
+  if (due) {
+    auto grid = std::make_shared<BlockGrid>(*slot->block_grid);
+    const Brick brick = slot->brick();
+    const int64_t side = slot->side;
+    auto known = [&](const Dims& first, const Dims& last) {
+      for (int64_t bz = first[2] / side; bz <= last[2] / side; ++bz)
+        for (int64_t by = first[1] / side; by <= last[1] / side; ++by)
+          for (int64_t bx = first[0] / side; bx <= last[0] / side; ++bx) {
+            if (!slot->known[static_cast<size_t>((bz * slot->grid[1] + by) * slot->grid[0] + bx)]) return false;
+          }
+      return true;
+    };
+    for (size_t p : slot->dirty) {
+      const int64_t bx = static_cast<int64_t>(p) % slot->grid[0];
+      const int64_t by = static_cast<int64_t>(p) / slot->grid[0] % slot->grid[1];
+      const int64_t bz = static_cast<int64_t>(p) / (slot->grid[0] * slot->grid[1]);
+      const Dims lo = {bx * side, by * side, bz * side};
+      const Dims hi = {std::min(lo[0] + side, m.dims[0]), std::min(lo[1] + side, m.dims[1]), std::min(lo[2] + side, m.dims[2])};
+      grid->Refresh(brick, lo, hi, known);
+    }
+    slot->clean += slot->dirty.size();
+    for (size_t p : slot->dirty) slot->in_grid[p] = 1;
+    slot->dirty.clear();
+    slot->block_grid = std::move(grid);
+  }
+  return slot->block_grid;
+}
+
+Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
+                                 VolumeStore* volumes) {
   auto settings = SettingsFromWire(request);
   if (!settings.ok()) return settings.status();
   PreparedCell p;
@@ -274,9 +413,14 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
   if (request.mode == 1) {
     size_t missing = 0;
     p.blocks.resize(request.blocks.size());
+    if (volumes) p.slot = volumes->Find(request);
     for (size_t k = 0; k < request.blocks.size(); ++k) {
       xdr::WireBlock& b = request.blocks[k];
       if (!b.has_data) {
+        if (p.slot && VolumeStore::Holds(*p.slot, b)) {
+          ++p.blocks_cached;  // already in the assembled volume
+          continue;
+        }
         p.blocks[k] = cache ? cache->Get(b.hash) : nullptr;
         if (p.blocks[k]) ++p.blocks_cached;
         else ++missing;
@@ -300,6 +444,12 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
       return NotFound(std::to_string(missing) + " of the cell's " + std::to_string(request.blocks.size()) +
                       " volume blocks are not in this server's cache; send them");
     }
+    if (p.slot) {
+      p.grid = volumes->Admit(p.slot.get(), request, p.blocks);
+      p.whole = std::all_of(request.blocks.begin(), request.blocks.end(),
+                            [&](const xdr::WireBlock& b) { return VolumeStore::InGrid(*p.slot, b); });
+      if (p.whole) p.blocks.clear();
+    }
   }
   p.request = std::move(request);
   return p;
@@ -319,6 +469,31 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
     brick.dims = dims;
     box.assign(static_cast<size_t>(dims[0] * dims[1] * dims[2]) * vs, 0);
   };
+  if (p.slot && p.whole) {
+    // The assembled volume: no copy, its grid, and the classification of the slot's last cell
+    // when the transfer function and grid are the same.
+    std::shared_ptr<const Renderer> previous;
+    {
+      std::lock_guard<std::mutex> lock(p.slot->mu);
+      previous = p.slot->last;
+    }
+    auto renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get());
+    if (!renderer.ok()) return renderer.status();
+    std::shared_ptr<const Renderer> r(std::move(renderer.value()));
+    {
+      std::lock_guard<std::mutex> lock(p.slot->mu);
+      p.slot->last = r;
+    }
+    RenderStats stats;
+    CellImage cast = r->Cast({m.x, m.y, m.w, m.h}, threads, &stats);
+    xdr::CellResult out;
+    out.x = m.x, out.y = m.y, out.w = m.w, out.h = m.h;
+    out.rgba = std::move(cast.rgba);
+    out.depth = std::move(cast.depth);
+    out.rays = stats.rays, out.samples = stats.samples, out.skipped = stats.skipped, out.terminated = stats.terminated;
+    out.seconds = stats.seconds;
+    return out;
+  }
   if (m.mode == 1) {
     // Copy each block's part inside the box; box voxels no block covers are never read.
     alloc({m.box[0], m.box[1], m.box[2]}, {m.box[3] - m.box[0], m.box[4] - m.box[1], m.box[5] - m.box[2]});
@@ -335,13 +510,16 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
         empty = empty || lo[a] >= hi[a];
       }
       if (empty) continue;
-      const std::vector<uint8_t>& data = *p.blocks[k];
+      // From the block's own bytes, or (already in a slot, which never rewrites a known block)
+      // from the assembled volume.
+      const uint8_t* data = p.blocks[k] ? p.blocks[k]->data() : p.slot->voxels.data();
       const size_t n = static_cast<size_t>(hi[0] - lo[0]) * vs;
       for (int64_t z = lo[2]; z < hi[2]; ++z) {
         for (int64_t y = lo[1]; y < hi[1]; ++y) {
-          const size_t src = (((z - org[2]) * ext[1] + (y - org[1])) * ext[0] + (lo[0] - org[0])) * vs;
+          const size_t src = p.blocks[k] ? (((z - org[2]) * ext[1] + (y - org[1])) * ext[0] + (lo[0] - org[0])) * vs
+                                         : ((z * m.dims[1] + y) * m.dims[0] + lo[0]) * vs;
           const size_t dst = (((z - m.box[2]) * brick.dims[1] + (y - m.box[1])) * brick.dims[0] + (lo[0] - m.box[0])) * vs;
-          std::memcpy(&box[dst], &data[src], n);
+          std::memcpy(&box[dst], data + src, n);
         }
       }
     }

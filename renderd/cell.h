@@ -82,19 +82,51 @@ class BlockCache {
   std::unordered_map<xdr::BlockHash, Lru::iterator, HashOf> map_;  // guarded by mu_
 };
 
+// The render server's assembled volumes: for each volume (type, size, spacing, block side) that
+// clients send as blocks, one whole-size array into which every block received is copied once,
+// with a BlockGrid kept current block by block and the last renderer (whose classification the
+// next cell of the same transfer function shares). A cell of such a volume then costs only its
+// rays: no per-cell brick, grid or classification. Blocks not yet received are zero and never
+// read (the footprint guarantee); their grid blocks span the type's range, so nothing is skipped
+// on a guess. Volumes that differ in a block at the same place get separate slots. Bounded by
+// bytes, least recently used first. Call Admit in message order from one thread.
+class VolumeStore {
+ public:
+  struct Slot;
+  explicit VolumeStore(uint64_t capacity_bytes) : capacity_(capacity_bytes) {}
+  ~VolumeStore();
+  // The slot holding (or able to hold) the request's blocks, or null when the volume exceeds the
+  // capacity. `have(k)` says whether block k's data is available to copy (`data[k]`).
+  std::shared_ptr<Slot> Find(const xdr::CellRequest& request);
+  // Copies the blocks the slot lacks, refreshes its grid when due; returns the grid to render with.
+  std::shared_ptr<const BlockGrid> Admit(Slot* slot, const xdr::CellRequest& request, const std::vector<BlockData>& data);
+  static bool Holds(const Slot& slot, const xdr::WireBlock& block);
+  static bool InGrid(const Slot& slot, const xdr::WireBlock& block);
+  size_t slots() const { return slots_.size(); }
+
+ private:
+  uint64_t capacity_, used_ = 0, clock_ = 0;
+  std::vector<std::shared_ptr<Slot>> slots_;
+};
+
 // A checked request with its volume blocks in hand, ready for the worker pool.
 struct PreparedCell {
   xdr::CellRequest request;
   RenderSettings settings;
-  std::vector<BlockData> blocks;  // mode 1: aligned with request.blocks
+  std::vector<BlockData> blocks;  // mode 1 without a slot: aligned with request.blocks
+  std::shared_ptr<VolumeStore::Slot> slot;  // mode 1 with a slot: render from the whole volume
+  std::shared_ptr<const BlockGrid> grid;    // the slot's grid as of this request
+  bool whole = false;  // the grid is exact over this cell's blocks: render from the whole slot;
+                       // else (a volume still streaming in) from a brick of the cell's own
   size_t blocks_cached = 0, blocks_received = 0;
 };
 // Validates the settings, checks the brick against max_brick_bytes (0: no limit; kTooLarge),
 // and for mode 1 decodes and verifies each inline block against its hash (kCorrupt), stores it in
-// `cache` (may be null) and looks referenced blocks up (kNotFound names how many are missing:
-// the client must send them). Call in message order, so a block sent in one request is there for
-// the next.
-Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes);
+// `cache` (may be null) and looks referenced blocks up in `volumes` and `cache` (kNotFound names
+// how many are missing: the client must send them). Call in message order, so a block sent in one
+// request is there for the next.
+Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
+                                 VolumeStore* volumes = nullptr);
 // Assembles the brick (decoding mode 0 data) and casts the cell.
 Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& cell, int threads);
 // Both, without a cache.

@@ -53,6 +53,7 @@ struct Server {
   uint32_t max_record = xdr::kDefaultMaxRecord;
   uint64_t max_brick_bytes = 0;  // 0: no limit
   BlockCache* cache = nullptr;   // shared by every connection: equal blocks are stored once
+  VolumeStore* volumes = nullptr;  // the volumes assembled from those blocks (loop thread only)
 };
 
 xdr::WireError WireErrorFor(Code code) {
@@ -178,7 +179,7 @@ class Session : public std::enable_shared_from_this<Session> {
     const uint32_t id = h.request_id;
     // In message order (on this loop thread), so a block sent with one request is cached before
     // the next request refers to it. A cell-level failure is answered; the connection stays.
-    auto prepared = PrepareCell(std::move(req), server_->cache, server_->max_brick_bytes);
+    auto prepared = PrepareCell(std::move(req), server_->cache, server_->max_brick_bytes, server_->volumes);
     if (!prepared.ok()) {
       const xdr::WireError code = WireErrorFor(prepared.status().code());
       Log("cell %u from %s refused (%s): %s", id, peer_.c_str(),
@@ -283,7 +284,7 @@ int RunRenderd(int argc, char** argv) {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:0, an ephemeral port)"},
           {"threads", "N", "cells rendered at once (default: all cores)"},
           {"max-record", "BYTES", "largest message accepted (default 512 MiB)"},
-          {"cache-mb", "MB", "memory for cached volume blocks, shared by all clients (default 1024; 0 disables)"},
+          {"cache-mb", "MB", "memory for cached volume blocks, and as much again for the volumes assembled from them (default 1024; 0 disables)"},
           {"max-cell-mb", "MB", "refuse cells whose brick needs more than MB MiB (default: no limit)"},
       },
       0, 0};
@@ -311,6 +312,8 @@ int RunRenderd(int argc, char** argv) {
   server.max_brick_bytes = static_cast<uint64_t>(max_cell_mb.value()) << 20;
   BlockCache cache(static_cast<uint64_t>(cache_mb.value()) << 20);
   server.cache = &cache;
+  VolumeStore volumes(static_cast<uint64_t>(cache_mb.value()) << 20);
+  server.volumes = &volumes;
   asio::thread_pool pool(static_cast<size_t>(threads.value()));
   server.pool = &pool;
   boost::system::error_code ec;

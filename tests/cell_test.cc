@@ -137,6 +137,81 @@ TEST_CASE("Cells sent as cached blocks render the local bytes; a second frame se
   CHECK(cache.size() <= index.count());
 }
 
+TEST_CASE("A server's assembled volumes render cells byte-identically, one slot per distinct volume", "[cell]") {
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {60, 52, 44}, ScalarType::kU16);
+  REQUIRE(vol.ok());
+  Volume other = vol.value();
+  for (size_t i = 0; i < other.data.size(); i += 7) other.data[i] ^= 0x5;  // same shape, other voxels
+  TfContext ctx;
+  ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
+  RenderSettings s;
+  s.width = 72, s.height = 64;
+  s.camera.azimuth = 40, s.camera.elevation = 20;
+  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  BlockCache cache(64 << 20);
+  VolumeStore volumes(64 << 20);
+  size_t whole = 0;
+  for (int pass = 0; pass < 3; ++pass) {
+    const Volume& v = pass == 1 ? other : vol.value();
+    const BlockIndex index = BuildBlockIndex(v, 16, 1);
+    for (Shading shading : {Shading::kZBuffer, Shading::kGradient}) {
+      s.shading = shading;
+      auto local = RenderImage(v, s, 1);
+      REQUIRE(local.ok());
+      const ViewGeometry geo(v.dims, v.spacing, s.camera, s.width, s.height);
+      std::vector<xdr::CellResult> results;
+      for (const Rect& cell : PartitionEqual(s.width, s.height, 16)) {
+        const CellFootprint fp = ComputeFootprint(geo, v.dims, cell, StencilRadius(s));
+        if (fp.voxels() == 0) continue;
+        const std::vector<size_t> blocks = FootprintBlocks(fp, index);
+        std::vector<bool> send(blocks.size());
+        for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+        auto prepared = PrepareCell(MakeBlockCellRequest(v, s, cell, fp, index, blocks, send, xdr::Codec::kRle0),
+                                    &cache, 0, &volumes);
+        REQUIRE(prepared.ok());
+        REQUIRE(prepared->slot != nullptr);
+        whole += prepared->whole ? 1 : 0;
+        auto res = RenderPreparedCell(prepared.value(), 1);
+        REQUIRE(res.ok());
+        results.push_back(std::move(res.value()));
+      }
+      const RenderedImage img = AssembleImage(results, s, geo);
+      INFO("pass " << pass << " " << ShadingName(shading));
+      CHECK(img.rgba == local->rgba);
+      CHECK(img.depth == local->depth);
+    }
+  }
+  CHECK(volumes.slots() == 2);  // the altered volume could not share the first one's slot
+  CHECK(whole > 0);             // settled volumes render from the whole slot
+}
+
+TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and the type's range elsewhere", "[cell]") {
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {37, 30, 21}, ScalarType::kI16);
+  const Brick brick = WholeBrick(vol.value());
+  const auto built = BlockGrid::Build(brick, 1);
+  auto grid = BlockGrid::Unknown(brick);
+  CHECK(grid->blocks == built->blocks);
+  CHECK(grid->min[0] == -32768.0f);
+  CHECK(grid->max[0] == 32767.0f);
+  auto all = [](const Dims&, const Dims&) { return true; };
+  grid->Refresh(brick, {0, 0, 0}, {37, 15, 21}, all);
+  grid->Refresh(brick, {0, 15, 0}, {37, 30, 21}, all);
+  CHECK(grid->min == built->min);
+  CHECK(grid->max == built->max);
+  // Voxels x >= 20 unknown: blocks reading them span the range; the others are exact.
+  auto left = [](const Dims&, const Dims& last) { return last[0] < 20; };
+  auto part = BlockGrid::Unknown(brick);
+  part->Refresh(brick, {0, 0, 0}, {37, 30, 21}, left);
+  for (int64_t bx = 0; bx < part->blocks[0]; ++bx) {
+    const size_t i = static_cast<size_t>(bx);
+    if (bx * 4 + 4 < 20) {
+      CHECK(part->min[i] == built->min[i]);
+    } else {
+      CHECK(part->max[i] == 32767.0f);
+    }
+  }
+}
+
 TEST_CASE("PrepareCell names missing blocks, damaged blocks and oversized bricks", "[cell]") {
   auto vol = MakePhantom(PhantomKind::kSpheres, {40, 40, 40}, ScalarType::kU8);
   RenderSettings s;

@@ -53,7 +53,7 @@ const ToolSpec& Spec() {
             {"servers", "H:P,H:P", "render on these render servers (shastra renderd) instead of locally"},
             {"partition", "SPEC", "image cells: equal:SIZE (default equal:64) or adaptive:MIN_KB,MAX_KB"},
             {"codec", "C", "voxel coding on the wire: rle0 (default), zstd or none"},
-            {"in-flight", "N", "cells outstanding per server (default 2)"},
+            {"in-flight", "N", "cells outstanding per server (default 3)"},
             {"timeout", "MS", "give up on a server that does not answer for MS milliseconds (default 30000)"},
             {"show-partition", "FILE.png", "also write the image with cell borders, tinted by server"},
             {"no-cache", nullptr, "send each cell's exact voxels every frame instead of cached volume blocks"},
@@ -213,7 +213,7 @@ int RunRender(int argc, char** argv) {
     if (args.has("codec") && !xdr::ParseCodec(args.get("codec"), &opt.codec)) {
       return UsageError("render", "--codec " + Quote(args.get("codec")) + " is not rle0, zstd or none");
     }
-    auto in_flight = ParseInt("--in-flight", args.get("in-flight", "2"), 1, 64);
+    auto in_flight = ParseInt("--in-flight", args.get("in-flight", "3"), 1, 64);
     if (!in_flight.ok()) return Fail("render", in_flight.status());
     opt.in_flight = static_cast<int>(in_flight.value());
     auto timeout = ParseInt("--timeout", args.get("timeout", "30000"), 100, 3600000);

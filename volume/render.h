@@ -226,6 +226,14 @@ class BlockGrid {
  public:
   static constexpr int kBlock = 4;
   static std::shared_ptr<const BlockGrid> Build(const Brick& brick, int threads);
+  // For a brick whose voxels arrive over time (a render server's assembled volume): every block
+  // starts with the whole range of the scalar type, so it is never skipped.
+  static std::shared_ptr<BlockGrid> Unknown(const Brick& brick);
+  // Recomputes the blocks whose voxels (apron included) meet the voxel box [lo, hi): from the
+  // brick's data when known(first, last) says every voxel of the inclusive range is there, else
+  // the whole range again. The same values Build gives for blocks whose voxels are all known.
+  using KnownFn = std::function<bool(const Dims& first, const Dims& last)>;
+  void Refresh(const Brick& brick, const Dims& lo, const Dims& hi, const KnownFn& known);
   Dims blocks{0, 0, 0};
   std::vector<float> min, max;  // per block, x fastest
 };

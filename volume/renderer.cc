@@ -479,6 +479,29 @@ void BlockMinMax(const Brick& b, BlockGrid* g, int64_t bz) {
   }
 }
 
+// Min/max of one block over the same voxels BlockMinMax reads: [b*B, b*B+B] clipped, per axis.
+template <typename T>
+void OneBlockMinMax(const Brick& b, const Dims& first, const Dims& last, float* mn_out, float* mx_out) {
+  const T* data = static_cast<const T*>(b.data);
+  T mn = data[(first[2] * b.dims[1] + first[1]) * b.dims[0] + first[0]], mx = mn;
+  for (int64_t z = first[2]; z <= last[2]; ++z)
+    for (int64_t y = first[1]; y <= last[1]; ++y) {
+      const T* row = data + (z * b.dims[1] + y) * b.dims[0];
+      for (int64_t x = first[0]; x <= last[0]; ++x) mn = std::min(mn, row[x]), mx = std::max(mx, row[x]);
+    }
+  *mn_out = static_cast<float>(mn);
+  *mx_out = static_cast<float>(mx);
+}
+
+void TypeRange(ScalarType type, float* lo, float* hi) {
+  switch (type) {
+    case ScalarType::kU8: *lo = 0, *hi = 255; return;
+    case ScalarType::kU16: *lo = 0, *hi = 65535; return;
+    case ScalarType::kI16: *lo = -32768, *hi = 32767; return;
+    case ScalarType::kF32: *lo = -std::numeric_limits<float>::max(), *hi = std::numeric_limits<float>::max(); return;
+  }
+}
+
 // Runs fn(0..count-1) on `threads` threads (the caller is one of them). `progress`, when set, is
 // called by the calling thread only, with the number of items finished so far.
 void RunParallel(int threads, int64_t count, const std::function<void(int64_t)>& fn,
@@ -516,6 +539,47 @@ std::shared_ptr<const BlockGrid> BlockGrid::Build(const Brick& b, int threads) {
     }
   });
   return g;
+}
+
+std::shared_ptr<BlockGrid> BlockGrid::Unknown(const Brick& b) {
+  auto g = std::make_shared<BlockGrid>();
+  for (int a = 0; a < 3; ++a) g->blocks[a] = (b.dims[a] + kBlock - 1) / kBlock;
+  const size_t n = static_cast<size_t>(g->blocks[0] * g->blocks[1] * g->blocks[2]);
+  float lo, hi;
+  TypeRange(b.type, &lo, &hi);
+  g->min.assign(n, lo);
+  g->max.assign(n, hi);
+  return g;
+}
+
+void BlockGrid::Refresh(const Brick& b, const Dims& lo, const Dims& hi, const KnownFn& known) {
+  // Block k reads voxels [k*B, k*B+B]: it meets [lo, hi) when k*B < hi and k*B+B >= lo.
+  Dims k0, k1;
+  for (int a = 0; a < 3; ++a) {
+    k0[a] = std::max<int64_t>(0, (lo[a] - 1) / kBlock);
+    if (lo[a] == 0) k0[a] = 0;
+    k1[a] = std::min<int64_t>(blocks[a] - 1, (hi[a] - 1) / kBlock);
+  }
+  float tlo, thi;
+  TypeRange(b.type, &tlo, &thi);
+  for (int64_t bz = k0[2]; bz <= k1[2]; ++bz)
+    for (int64_t by = k0[1]; by <= k1[1]; ++by)
+      for (int64_t bx = k0[0]; bx <= k1[0]; ++bx) {
+        const Dims first = {bx * kBlock, by * kBlock, bz * kBlock};
+        const Dims last = {std::min(b.dims[0] - 1, first[0] + kBlock), std::min(b.dims[1] - 1, first[1] + kBlock),
+                           std::min(b.dims[2] - 1, first[2] + kBlock)};
+        const size_t i = static_cast<size_t>((bz * blocks[1] + by) * blocks[0] + bx);
+        if (!known(first, last)) {
+          min[i] = tlo, max[i] = thi;
+          continue;
+        }
+        switch (b.type) {
+          case ScalarType::kU8: OneBlockMinMax<uint8_t>(b, first, last, &min[i], &max[i]); break;
+          case ScalarType::kU16: OneBlockMinMax<uint16_t>(b, first, last, &min[i], &max[i]); break;
+          case ScalarType::kI16: OneBlockMinMax<int16_t>(b, first, last, &min[i], &max[i]); break;
+          case ScalarType::kF32: OneBlockMinMax<float>(b, first, last, &min[i], &max[i]); break;
+        }
+      }
 }
 
 // Exact chessboard distance transform over the block grid (two chamfer passes with the 26
@@ -648,7 +712,12 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   const size_t nb = c.grid->min.size();
   c.block_empty.assign(nb, 0);
   for (size_t b = 0; b < nb; ++b) {
-    const int i0 = m.Index(c.grid->min[b]), i1 = m.Index(c.grid->max[b]);
+    // Clamped as floats first: a grid may hold the whole range of float (BlockGrid::Unknown).
+    auto index = [&](float v) {
+      const float f = (v - c.lo) * c.scale + 0.5f;
+      return !(f > 0) ? 0 : f >= kTableSize - 1 ? kTableSize - 1 : static_cast<int>(f);
+    };
+    const int i0 = index(c.grid->min[b]), i1 = index(c.grid->max[b]);
     c.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
   }
   c.block_dist = ChebyshevDistance(c.block_empty, c.grid->blocks);
