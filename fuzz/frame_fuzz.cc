@@ -55,7 +55,7 @@ void DecodeBody(const std::vector<uint8_t>& body) {
     }
     case MsgType::kCellResult: {
       CellResult m;
-      if (DecodeCellResult(&d, &m)) (void)EncodeCellResult(m, h.request_id);
+      if (DecodeCellResult(&d, &m, h.version == 1 ? 1 : 2)) (void)EncodeCellResult(m, h.request_id, h.version == 1 ? 1 : 2);
       break;
     }
   }
@@ -129,6 +129,8 @@ extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
     res.w = res.h = 2;
     res.rgba.assign(16, 9);
     res.depth.assign(4, 1.5f);
+    write("cell_result_v1", EncodeCellResult(res, 3, 1));
+    res.codec = 1;
     write("cell_result", EncodeCellResult(res, 3));
     std::printf("wrote seeds to %s\n", dir.c_str());
     std::exit(0);

@@ -535,7 +535,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
         continue;
       }
       xdr::CellResult res;
-      if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res)) {
+      if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res, sv.version)) {
         return fail("malformed CELL_RESULT: " + d.status().message());
       }
       const Rect& want = work[sent.cell];

@@ -190,13 +190,14 @@ class Session : public std::enable_shared_from_this<Session> {
     auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
     const size_t in_bytes = record.size();
     auto self = shared_from_this();
-    asio::post(*server_->pool, [this, self, cell, id, in_bytes] {
+    asio::post(*server_->pool, [this, self, cell, id, in_bytes, version = version_] {
       const auto t0 = std::chrono::steady_clock::now();
       auto result = RenderPreparedCell(*cell, server_->threads_per_cell);
       const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       std::vector<uint8_t> reply;
       if (result.ok()) {
-        reply = xdr::EncodeCellResult(result.value(), id);
+        result.value().codec = cell->request.codec;  // the pixels go back coded as the voxels came
+        reply = xdr::EncodeCellResult(result.value(), id, version);
       } else {
         reply = xdr::EncodeError({static_cast<uint32_t>(WireErrorFor(result.status().code())), result.status().message()}, id);
       }

@@ -138,27 +138,29 @@ parse() {
       return k % 2 ? a[(k+1)/2] : (a[k/2] + a[k/2+1]) / 2
     }
     $1 == "frame" && $2 ~ /^[0-9]+:$/ && $4 == "ms," {
-      mb = "-"; for (i = 5; i < NF; i++) if ($(i+1) == "MB") mb = $i
-      if ($2 == "0:") { fms = $3; fmb = mb } else { ms[++k] = $3 + 0; mbs[k] = mb + 0 }
+      mb = "-"; back = "-"
+      for (i = 5; i + 2 <= NF; i++) if ($(i+1) == "MB") { if ($(i+2) ~ /^sent/) mb = $i; else if ($(i+2) ~ /^back/) back = $i }
+      if ($2 == "0:") { fms = $3; fmb = mb } else { ms[++k] = $3 + 0; mbs[k] = mb + 0; backs[k] = back + 0 }
     }
     END {
-      if (fms == "") { print "failed - - -"; exit }
-      lms = median(ms, k); lmb = median(mbs, k)
-      printf "%s %s %s %s\n", fms, (lms == "-" ? lms : sprintf("%.1f", lms)), fmb, (lmb == "-" ? lmb : sprintf("%.3f", lmb))
+      if (fms == "") { print "failed - - - -"; exit }
+      lms = median(ms, k); lmb = median(mbs, k); lbk = median(backs, k)
+      printf "%s %s %s %s %s\n", fms, (lms == "-" ? lms : sprintf("%.1f", lms)), fmb,
+        (lmb == "-" ? lmb : sprintf("%.3f", lmb)), (lbk == "-" ? lbk : sprintf("%.3f", lbk))
     }' "$1"
 }
 
 "$shastra" phantom --size "$size" --type u16 -o "$tmp/phantom.nrrd" >"$tmp/phantom.log" 2>&1 || {
   echo "net-bench: phantom generation failed:" >&2; cat "$tmp/phantom.log" >&2; exit 1; }
 mkdir -p "$(dirname "$csv")" || exit 1
-echo "rate,servers,partition,cache,first_ms,later_median_ms,first_mb,later_median_mb" >"$csv"
+echo "rate,servers,partition,cache,first_ms,later_median_ms,first_mb,later_median_mb,later_median_mb_back" >"$csv"
 
 commit=$(git describe --always --dirty 2>/dev/null || echo unknown)
 echo "net-bench: commit $commit, $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg)," \
   "$(date -u +%Y-%m-%dT%H:%MZ); phantom $size, $frames frames, 512x512 image, tbf burst 32kbit latency 50ms"
-fmt='%-7s %7s  %-17s %-5s %10s %10s %9s %9s\n'
+fmt='%-7s %7s  %-17s %-5s %10s %10s %9s %9s %9s\n'
 # shellcheck disable=SC2059  # the format is ours
-printf "$fmt" rate servers partition cache "first ms" "later ms" "first MB" "later MB"
+printf "$fmt" rate servers partition cache "first ms" "later ms" "first MB" "later MB" "back MB"
 rc=0 first_rate=1
 for rate in "${rates[@]}"; do
   if ((first_rate == 0)); then
@@ -180,13 +182,13 @@ for rate in "${rates[@]}"; do
             --frames "$frames" --rotate 3 --stats "${cache_arg[@]}" --codec rle0 --timeout 600000 \
             >"$log" 2>&1
           st=$?
-          if ((st == 124)); then read -r f1 f2 f3 f4 <<<"timeout - - -"
+          if ((st == 124)); then read -r f1 f2 f3 f4 f5 <<<"timeout - - - -"
           else
-            read -r f1 f2 f3 f4 < <(parse "$log")
+            read -r f1 f2 f3 f4 f5 < <(parse "$log")
             ((st == 0)) || f1=failed
           fi
         else
-          f1=failed f2=- f3=- f4=-
+          f1=failed f2=- f3=- f4=- f5=-
         fi
         stop_servers
         if [[ $f1 == failed ]]; then
@@ -195,8 +197,8 @@ for rate in "${rates[@]}"; do
           tail -n 20 "$log" >&2 2>/dev/null
         fi
         # shellcheck disable=SC2059
-        printf "$fmt" "$rate" "$servers" "$part" "$cache" "$f1" "$f2" "$f3" "$f4"
-        echo "$rate,$servers,\"$part\",$cache,$f1,$f2,$f3,$f4" >>"$csv"
+        printf "$fmt" "$rate" "$servers" "$part" "$cache" "$f1" "$f2" "$f3" "$f4" "$f5"
+        echo "$rate,$servers,\"$part\",$cache,$f1,$f2,$f3,$f4,$f5" >>"$csv"
       done
     done
   done

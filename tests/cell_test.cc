@@ -57,7 +57,11 @@ TEST_CASE("Distributed cells assemble to the local render's bytes", "[cell]") {
               [](xdr::Decoder* d, xdr::CellRequest* m) { return xdr::DecodeCellRequest(d, m); });
           auto res = RenderCellRequest(req, 1);
           REQUIRE(res.ok());
-          results.push_back(RoundTrip(res.value(), xdr::EncodeCellResult, xdr::DecodeCellResult));
+          res->codec = static_cast<uint32_t>(codec);
+          const uint32_t version = p == 2 ? 1 : 2;  // version 1 sends the pixels plain
+          results.push_back(RoundTrip(
+              res.value(), [&](const xdr::CellResult& m, uint32_t id) { return xdr::EncodeCellResult(m, id, version); },
+              [&](xdr::Decoder* d, xdr::CellResult* m) { return xdr::DecodeCellResult(d, m, version); }));
         }
         const RenderedImage assembled = AssembleImage(results, s, geo);
         INFO(SamplerName(sampler) << " " << ShadingName(shading) << " partition " << p << " codec "

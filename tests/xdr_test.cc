@@ -164,6 +164,52 @@ TEST_CASE("Hello and Error round-trip and re-encode to the same bytes", "[xdr]")
   CHECK(EncodeError(eback, 7) == eb);
 }
 
+TEST_CASE("CELL_RESULT at version 2 codes the pixels losslessly; version 1 sends them plain", "[xdr]") {
+  CellResult r;
+  r.x = 3, r.y = 4, r.w = 40, r.h = 30;
+  r.rgba.assign(40 * 30 * 4, 0);
+  r.depth.assign(40 * 30, 3.0e38f);  // nothing hit, except a small object
+  for (int i = 500; i < 540; ++i) {
+    r.rgba[4 * i] = static_cast<uint8_t>(i), r.rgba[4 * i + 3] = 255;
+    r.depth[i] = 100.0f + 0.37f * static_cast<float>(i);
+  }
+  r.depth[541] = 0.0f;  // a real depth of zero stays distinct from "nothing hit"
+  r.depth[542] = -0.0f;
+  const size_t plain = EncodeCellResult(r, 1, 1).size();
+  for (uint32_t codec : {0u, 1u, 2u}) {
+    r.codec = codec;
+    for (uint32_t version : {1u, 2u}) {
+      const auto bytes = EncodeCellResult(r, 9, version);
+      Decoder d(bytes.data(), bytes.size());
+      Header h;
+      REQUIRE(DecodeHeader(&d, &h));
+      CHECK(h.version == version);
+      CellResult back;
+      REQUIRE(DecodeCellResult(&d, &back, version));
+      CHECK(back.rgba == r.rgba);
+      REQUIRE(back.depth.size() == r.depth.size());
+      CHECK(std::memcmp(back.depth.data(), r.depth.data(), r.depth.size() * 4) == 0);  // bit for bit, -0 too
+      if (version == 2 && codec != 0) CHECK(bytes.size() * 20 < plain);
+      // Truncations and a damaged coded payload fail naming the field.
+      for (size_t n = 0; n < bytes.size(); n += 97) {
+        Decoder t(bytes.data(), n);
+        Header th;
+        CellResult tm;
+        CHECK_FALSE((DecodeHeader(&t, &th) && DecodeCellResult(&t, &tm, version)));
+      }
+    }
+  }
+  r.codec = 1;
+  auto bytes = EncodeCellResult(r, 9, 2);
+  bytes[16 + 16 + 4 + 4] ^= 0xff;  // inside the coded RGBA, after rect, codec and its length
+  Decoder d(bytes.data(), bytes.size());
+  Header h;
+  REQUIRE(DecodeHeader(&d, &h));
+  CellResult back;
+  CHECK_FALSE(DecodeCellResult(&d, &back, 2));
+  CHECK_THAT(d.status().message(), Catch::Contains("result.rgba"));
+}
+
 TEST_CASE("DecodeHeader rejects a wrong magic naming it", "[xdr]") {
   std::vector<uint8_t> junk = {'G', 'E', 'T', ' ', 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0};
   Decoder d(junk.data(), junk.size());

@@ -242,8 +242,9 @@ int RunRender(int argc, char** argv) {
       for (const auto& e : ds.cell_errors) std::fprintf(stderr, "shastra render: warning: %s (re-queued)\n", e.c_str());
       for (const auto& e : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", e.c_str());
       if (frames.value() > 1 && args.has("stats")) {
-        std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %zu blocks sent, %zu named from the cache\n", f,
-                    times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.blocks_sent, ds.blocks_referenced);
+        std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache\n",
+                    f, times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.bytes_received / 1e6, ds.blocks_sent,
+                    ds.blocks_referenced);
       }
       const std::string out = FramePath(args.get("output"), f);
       const bool last = f + 1 == frames.value();
@@ -272,10 +273,11 @@ int RunRender(int argc, char** argv) {
     } else {
       std::snprintf(voxels, sizeof voxels, "every voxel already cached on the servers");
     }
-    std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.2f MB sent (%s), %zu re-queued, %.3f s\n",
+    std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.2f MB sent (%s), %.2f MB back, "
+                "%zu re-queued, %.3f s\n",
                 args.get("output").c_str(), settings.width, settings.height, SamplerName(settings.sampler),
                 ShadingName(settings.shading), tf_note.c_str(), opt.servers.size(), ds.cells, ds.bytes_sent / 1e6, voxels,
-                ds.requeued, times.back());
+                ds.bytes_received / 1e6, ds.requeued, times.back());
     if (frames.value() > 1) {
       std::vector<double> sorted = times, later(mbytes.begin() + 1, mbytes.end());
       std::sort(sorted.begin(), sorted.end());

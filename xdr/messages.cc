@@ -1,6 +1,10 @@
 #include "xdr/messages.h"
 
 #include <algorithm>
+#include <bit>
+#include <cstring>
+
+#include "xdr/codec.h"
 
 namespace shastra::xdr {
 
@@ -309,18 +313,59 @@ bool DecodeCacheState(Decoder* d, CacheState* m) {
   return d->End("cache state");
 }
 
-std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id) {
-  Encoder e = Start(MsgType::kCellResult, request_id);
-  e.I32(m.x), e.I32(m.y), e.I32(m.w), e.I32(m.h);
-  e.Opaque(m.rgba.data(), m.rgba.size());
-  e.U32(static_cast<uint32_t>(m.depth.size()));
-  for (float f : m.depth) e.F32(f);
-  e.U64(m.rays), e.U64(m.samples), e.U64(m.skipped), e.U64(m.terminated);
-  e.F64(m.seconds);
-  return e.Take();
+namespace {
+
+// The bits of "nothing hit" (3.0e38f, volume/render.h's kNoDepth).
+constexpr uint32_t kNoDepthBits = std::bit_cast<uint32_t>(3.0e38f);
+static_assert(kNoDepthBits == 0x7f61b1e6u);
+
+std::vector<uint8_t> DepthBytes(const std::vector<float>& depth) {
+  std::vector<uint8_t> out(depth.size() * 4);
+  for (size_t i = 0; i < depth.size(); ++i) {
+    uint32_t bits;
+    std::memcpy(&bits, &depth[i], 4);
+    bits ^= kNoDepthBits;
+    for (int b = 0; b < 4; ++b) out[4 * i + b] = static_cast<uint8_t>(bits >> (24 - 8 * b));
+  }
+  return out;
 }
 
-bool DecodeCellResult(Decoder* d, CellResult* m) {
+void DepthFromBytes(const std::vector<uint8_t>& in, std::vector<float>* depth) {
+  depth->resize(in.size() / 4);
+  for (size_t i = 0; i < depth->size(); ++i) {
+    uint32_t bits = 0;
+    for (int b = 0; b < 4; ++b) bits = (bits << 8) | in[4 * i + b];
+    bits ^= kNoDepthBits;
+    std::memcpy(&(*depth)[i], &bits, 4);
+  }
+}
+
+}  // namespace
+
+std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id, uint32_t version) {
+  Encoder e = Start(MsgType::kCellResult, request_id);
+  e.I32(m.x), e.I32(m.y), e.I32(m.w), e.I32(m.h);
+  if (version >= 2) {
+    const Codec codec = static_cast<Codec>(m.codec);
+    e.U32(m.codec);
+    const auto rgba = Encode(codec, m.rgba.data(), m.rgba.size(), 1);
+    e.Opaque(rgba.data(), rgba.size());
+    const auto raw = DepthBytes(m.depth);
+    const auto depth = Encode(codec, raw.data(), raw.size(), 4);
+    e.Opaque(depth.data(), depth.size());
+  } else {
+    e.Opaque(m.rgba.data(), m.rgba.size());
+    e.U32(static_cast<uint32_t>(m.depth.size()));
+    for (float f : m.depth) e.F32(f);
+  }
+  e.U64(m.rays), e.U64(m.samples), e.U64(m.skipped), e.U64(m.terminated);
+  e.F64(m.seconds);
+  std::vector<uint8_t> body = e.Take();
+  StampVersion(&body, version);
+  return body;
+}
+
+bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version) {
   if (!(d->I32(&m->x, "result.rect") && d->I32(&m->y, "result.rect") && d->I32(&m->w, "result.rect") &&
         d->I32(&m->h, "result.rect"))) {
     return false;
@@ -329,14 +374,31 @@ bool DecodeCellResult(Decoder* d, CellResult* m) {
     return d->Fail("result.rect: size out of range");
   }
   const size_t pixels = static_cast<size_t>(m->w) * static_cast<size_t>(m->h);
-  if (!d->Opaque(&m->rgba, pixels * 4, "result.rgba")) return false;
-  if (m->rgba.size() != pixels * 4) return d->Fail("result.rgba: " + std::to_string(m->rgba.size()) + " bytes for " + std::to_string(pixels) + " pixels");
-  uint32_t n;
-  if (!d->Count(&n, static_cast<uint32_t>(pixels), 4, "result.depth")) return false;
-  if (n != pixels) return d->Fail("result.depth: " + std::to_string(n) + " values for " + std::to_string(pixels) + " pixels");
-  m->depth.resize(n);
-  for (float& f : m->depth) {
-    if (!d->F32(&f, "result.depth")) return false;
+  if (version >= 2) {
+    if (!d->U32(&m->codec, "result.codec")) return false;
+    if (m->codec > 2) return d->Fail("result.codec: " + std::to_string(m->codec) + " is not 0 (none), 1 (rle0) or 2 (zstd)");
+    const Codec codec = static_cast<Codec>(m->codec);
+    // Coded sizes: rle0 at worst doubles, zstd's bound is a little above the input.
+    const size_t bound = 2 * pixels * 4 + 1024;
+    std::vector<uint8_t> coded;
+    if (!d->Opaque(&coded, bound, "result.rgba")) return false;
+    auto rgba = Decode(codec, coded.data(), coded.size(), pixels * 4, 1);
+    if (!rgba.ok()) return d->Fail("result.rgba: " + rgba.status().message());
+    m->rgba = std::move(rgba.value());
+    if (!d->Opaque(&coded, bound, "result.depth")) return false;
+    auto depth = Decode(codec, coded.data(), coded.size(), pixels * 4, 4);
+    if (!depth.ok()) return d->Fail("result.depth: " + depth.status().message());
+    DepthFromBytes(depth.value(), &m->depth);
+  } else {
+    if (!d->Opaque(&m->rgba, pixels * 4, "result.rgba")) return false;
+    if (m->rgba.size() != pixels * 4) return d->Fail("result.rgba: " + std::to_string(m->rgba.size()) + " bytes for " + std::to_string(pixels) + " pixels");
+    uint32_t n;
+    if (!d->Count(&n, static_cast<uint32_t>(pixels), 4, "result.depth")) return false;
+    if (n != pixels) return d->Fail("result.depth: " + std::to_string(n) + " values for " + std::to_string(pixels) + " pixels");
+    m->depth.resize(n);
+    for (float& f : m->depth) {
+      if (!d->F32(&f, "result.depth")) return false;
+    }
   }
   return d->U64(&m->rays, "result.stats") && d->U64(&m->samples, "result.stats") && d->U64(&m->skipped, "result.stats") &&
          d->U64(&m->terminated, "result.stats") && d->F64(&m->seconds, "result.stats") && d->End("cell result");

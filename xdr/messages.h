@@ -145,15 +145,20 @@ struct CacheState {
 std::vector<uint8_t> EncodeCacheState(const CacheState& m, uint32_t request_id);
 bool DecodeCacheState(Decoder* d, CacheState* m);
 
+// Version 1 sends the pixels as they are (8 bytes a pixel). Version 2 codes them with `codec` (the
+// request's): the RGBA bytes, and the depths as big-endian float bits XORed with those of
+// "nothing hit" (3e38), so that empty pixels are zeros for rle0 and zstd. Lossless: the z-buffer
+// shading needs the exact depths.
 struct CellResult {
   int32_t x = 0, y = 0, w = 0, h = 0;
   std::vector<uint8_t> rgba;  // premultiplied RGBA8, 4*w*h
   std::vector<float> depth;   // w*h
   uint64_t rays = 0, samples = 0, skipped = 0, terminated = 0;
   double seconds = 0;
+  uint32_t codec = 0;         // version 2: how the pixels travel (Codec)
 };
-std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id);
-bool DecodeCellResult(Decoder* d, CellResult* m);
+std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id, uint32_t version = kMaxVersion);
+bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version = kMaxVersion);
 
 // Picks the highest version in both [a_min, a_max] and [b_min, b_max]; 0 when none.
 uint32_t NegotiateVersion(uint32_t a_min, uint32_t a_max, uint32_t b_min, uint32_t b_max);
