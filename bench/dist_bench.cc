@@ -273,6 +273,14 @@ int Main(int argc, char** argv) {
   if (s1 && s2) {
     std::printf("parallel efficiency, 2 servers x 1 thread vs 1 server x 1 thread: %.0f%% (speedup %.2fx)\n",
                 100.0 * s1->later_ms / (2 * s2->later_ms), s1->later_ms / s2->later_ms);
+    // What this machine's cores give the local renderer itself (vCPUs may share a core).
+    const Row *l1 = find("local-t1"), *l2 = find("local-t2");
+    if (l1 && l2 && cores >= 2) {
+      const double local_speedup = l1->later_ms / l2->later_ms;
+      std::printf("the local renderer's own speedup, 1 -> 2 threads, on this machine: %.2fx; the 2 servers reach %.0f%% "
+                  "of it\n",
+                  local_speedup, 100.0 * (s1->later_ms / s2->later_ms) / local_speedup);
+    }
   }
   if (loc && one) {
     std::printf("distributed overhead, 1 server x %d threads vs local x %d threads: %+.0f%% (first frame %+.0f%%)\n",

@@ -455,6 +455,22 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
   return p;
 }
 
+namespace {
+
+xdr::CellResult CastCell(const Renderer& renderer, const xdr::CellRequest& m, int threads) {
+  RenderStats stats;
+  CellImage cast = renderer.Cast({m.x, m.y, m.w, m.h}, threads, &stats);
+  xdr::CellResult r;
+  r.x = m.x, r.y = m.y, r.w = m.w, r.h = m.h;
+  r.rgba = std::move(cast.rgba);
+  r.depth = std::move(cast.depth);
+  r.rays = stats.rays, r.samples = stats.samples, r.skipped = stats.skipped, r.terminated = stats.terminated;
+  r.seconds = stats.seconds;
+  return r;
+}
+
+}  // namespace
+
 Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
   const xdr::CellRequest& m = p.request;
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
@@ -484,15 +500,7 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
       std::lock_guard<std::mutex> lock(p.slot->mu);
       p.slot->last = r;
     }
-    RenderStats stats;
-    CellImage cast = r->Cast({m.x, m.y, m.w, m.h}, threads, &stats);
-    xdr::CellResult out;
-    out.x = m.x, out.y = m.y, out.w = m.w, out.h = m.h;
-    out.rgba = std::move(cast.rgba);
-    out.depth = std::move(cast.depth);
-    out.rays = stats.rays, out.samples = stats.samples, out.skipped = stats.skipped, out.terminated = stats.terminated;
-    out.seconds = stats.seconds;
-    return out;
+    return CastCell(*r, m, threads);
   }
   if (m.mode == 1) {
     // Copy each block's part inside the box; box voxels no block covers are never read.
@@ -554,15 +562,7 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
   brick.data = box.data();
   auto renderer = Renderer::Create(brick, p.settings);
   if (!renderer.ok()) return renderer.status();
-  RenderStats stats;
-  CellImage cast = renderer.value()->Cast({m.x, m.y, m.w, m.h}, threads, &stats);
-  xdr::CellResult r;
-  r.x = m.x, r.y = m.y, r.w = m.w, r.h = m.h;
-  r.rgba = std::move(cast.rgba);
-  r.depth = std::move(cast.depth);
-  r.rays = stats.rays, r.samples = stats.samples, r.skipped = stats.skipped, r.terminated = stats.terminated;
-  r.seconds = stats.seconds;
-  return r;
+  return CastCell(*renderer.value(), m, threads);
 }
 
 Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int threads) {

@@ -216,14 +216,24 @@ TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and th
   }
 }
 
-TEST_CASE("PrepareCell names missing blocks, damaged blocks and oversized bricks", "[cell]") {
-  auto vol = MakePhantom(PhantomKind::kSpheres, {40, 40, 40}, ScalarType::kU8);
+// A u8 spheres phantom of side n viewed whole in a side x side image with the grey preset.
+struct GreyScene {
+  Volume vol;
   RenderSettings s;
-  s.width = s.height = 32;
-  TfContext ctx;
-  ctx.data_max = 255;
-  s.tf = ResolveTransferFunction("grey", ctx).value();
-  const ViewGeometry geo(vol->dims, vol->spacing, s.camera, 32, 32);
+  GreyScene(int64_t n, int side) : vol(MakePhantom(PhantomKind::kSpheres, {n, n, n}, ScalarType::kU8).value()) {
+    s.width = s.height = side;
+    TfContext ctx;
+    ctx.data_max = 255;
+    s.tf = ResolveTransferFunction("grey", ctx).value();
+  }
+  ViewGeometry geometry() const { return ViewGeometry(vol.dims, vol.spacing, s.camera, s.width, s.height); }
+};
+
+TEST_CASE("PrepareCell names missing blocks, damaged blocks and oversized bricks", "[cell]") {
+  GreyScene scene(40, 32);
+  auto vol = Result<Volume>(scene.vol);
+  const RenderSettings& s = scene.s;
+  const ViewGeometry geo = scene.geometry();
   const Rect cell{8, 8, 16, 16};
   const CellFootprint fp = ComputeFootprint(geo, vol->dims, cell, 1);
   const BlockIndex index = BuildBlockIndex(vol.value(), 8, 1);
@@ -326,13 +336,10 @@ TEST_CASE("ImageAssembler shades cells as they arrive, borders once neighbours a
 }
 
 TEST_CASE("RenderCellRequest rejects inconsistent requests naming the field", "[cell]") {
-  auto vol = MakePhantom(PhantomKind::kSpheres, {16, 16, 16}, ScalarType::kU8);
-  RenderSettings s;
-  s.width = s.height = 16;
-  TfContext ctx;
-  ctx.data_max = 255;
-  s.tf = ResolveTransferFunction("grey", ctx).value();
-  const ViewGeometry geo(vol->dims, vol->spacing, s.camera, 16, 16);
+  GreyScene scene(16, 16);
+  auto vol = Result<Volume>(scene.vol);
+  const RenderSettings& s = scene.s;
+  const ViewGeometry geo = scene.geometry();
   const Rect cell{0, 0, 16, 16};
   xdr::CellRequest req = MakeCellRequest(vol.value(), s, cell, ComputeFootprint(geo, vol->dims, cell, 2), xdr::Codec::kRle0);
   SECTION("damaged voxel payload") {
