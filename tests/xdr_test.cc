@@ -210,6 +210,100 @@ TEST_CASE("CELL_RESULT at version 2 codes the pixels losslessly; version 1 sends
   CHECK_THAT(d.status().message(), Catch::Contains("result.rgba"));
 }
 
+// Decodes a body with `decode` after its header; returns the decoder's status message ("" if ok).
+template <typename M, typename Dec>
+std::string DecodeBody(const std::vector<uint8_t>& bytes, M* m, Dec decode) {
+  Decoder d(bytes.data(), bytes.size());
+  Header h;
+  if (!DecodeHeader(&d, &h)) return d.status().message();
+  return decode(&d, m) ? "" : d.status().message();
+}
+
+TEST_CASE("CACHE_QUERY and CACHE_STATE round-trip, empty and full, and reject what does not fit", "[xdr]") {
+  CacheQuery q;
+  q.block_side = 32;
+  for (int i = 0; i < 300; ++i) {
+    BlockHash h{};
+    h[0] = static_cast<uint8_t>(i), h[31] = static_cast<uint8_t>(i >> 8);
+    q.hashes.push_back(h);
+  }
+  for (size_t n : {size_t{0}, size_t{1}, q.hashes.size()}) {
+    CacheQuery sub{32, std::vector<BlockHash>(q.hashes.begin(), q.hashes.begin() + static_cast<long>(n))};
+    const auto bytes = EncodeCacheQuery(sub, 5);
+    CacheQuery back;
+    REQUIRE(DecodeBody(bytes, &back, DecodeCacheQuery) == "");
+    CHECK(back.hashes == sub.hashes);
+    CHECK(EncodeCacheQuery(back, 5) == bytes);
+    for (size_t cut = 0; cut < bytes.size(); cut += 13) {
+      CacheQuery t;
+      CHECK(DecodeBody(std::vector<uint8_t>(bytes.begin(), bytes.begin() + static_cast<long>(cut)), &t, DecodeCacheQuery) != "");
+    }
+  }
+  CacheQuery bad{2, {}};
+  CacheQuery back;
+  CHECK_THAT(DecodeBody(EncodeCacheQuery(bad, 1), &back, DecodeCacheQuery), Catch::Contains("block_side"));
+  auto lying = EncodeCacheQuery(q, 1);
+  lying[16 + 4 + 3] = 0xff;  // count 300 -> 511 hashes, more than the bytes that follow
+  CHECK_THAT(DecodeBody(lying, &back, DecodeCacheQuery), Catch::Contains("does not fit"));
+
+  CacheState st{uint64_t{1} << 40, 12345, {1, 0, 0, 1}};
+  const auto sb = EncodeCacheState(st, 5);
+  CacheState sback;
+  REQUIRE(DecodeBody(sb, &sback, DecodeCacheState) == "");
+  CHECK(sback.capacity == st.capacity);
+  CHECK(sback.held == st.held);
+  CHECK(EncodeCacheState(sback, 5) == sb);
+  CacheState two{1, 0, {0, 2}};
+  CHECK_THAT(DecodeBody(EncodeCacheState(two, 5), &sback, DecodeCacheState), Catch::Contains("is not 0 or 1"));
+}
+
+TEST_CASE("CELL_REQUEST mode 1 round-trips and rejects inconsistent blocks naming the field", "[xdr]") {
+  CellRequest m;
+  m.width = m.height = 16;
+  m.opacity = {{0, 0}, {100, 1}};
+  m.dims[0] = 40, m.dims[1] = 20, m.dims[2] = 10;
+  m.w = m.h = 8;
+  m.scalar_type = 1;  // u16
+  m.codec = 0;
+  m.mode = 1;
+  m.box[0] = 0, m.box[1] = 0, m.box[2] = 0, m.box[3] = 40, m.box[4] = 20, m.box[5] = 10;
+  m.block_side = 16;
+  WireBlock edge;  // block (2,1,0) of a 40x20x10 volume: 8x4x10 voxels
+  edge.bx = 2, edge.by = 1;
+  edge.hash[3] = 7;
+  edge.has_data = 1;
+  edge.raw_size = 8 * 4 * 10 * 2;
+  edge.data.assign(edge.raw_size, 9);
+  WireBlock named;
+  named.hash[9] = 1;
+  m.blocks = {edge, named};
+  auto enc = [](const CellRequest& r) { return EncodeCellRequest(r, 3, 2); };
+  auto dec = [](Decoder* d, CellRequest* r) { return DecodeCellRequest(d, r, 2); };
+  CellRequest back;
+  REQUIRE(DecodeBody(enc(m), &back, dec) == "");
+  REQUIRE(back.blocks.size() == 2);
+  CHECK(back.blocks[0].data == edge.data);
+  CHECK(back.blocks[1].hash == named.hash);
+  CHECK(back.blocks[1].has_data == 0);
+  CHECK(enc(back) == enc(m));
+  // Version 1 has no mode field: the same request encodes without its blocks.
+  CHECK(EncodeCellRequest(m, 3, 1).size() < enc(m).size());
+  auto broken = [&](auto change) {
+    CellRequest b = m;
+    change(&b);
+    CellRequest out;
+    return DecodeBody(enc(b), &out, dec);
+  };
+  CHECK_THAT(broken([](CellRequest* b) { b->blocks[0].raw_size -= 2; }), Catch::Contains("cell.blocks.raw_size"));
+  CHECK_THAT(broken([](CellRequest* b) { b->blocks[1].bx = 3; }), Catch::Contains("outside the volume"));
+  CHECK_THAT(broken([](CellRequest* b) { b->box[3] = 41; }), Catch::Contains("cell.box"));
+  CHECK_THAT(broken([](CellRequest* b) { b->block_side = 1000; }), Catch::Contains("cell.block_side"));
+  CHECK_THAT(broken([](CellRequest* b) { b->mode = 2; }), Catch::Contains("cell.mode"));
+  CHECK_THAT(broken([](CellRequest* b) { b->slices = {{0, 0, 1, 1}}; b->z0 = 0; b->raw_size = 2; b->data = {0, 0}; }),
+             Catch::Contains("must be empty"));
+  CHECK_THAT(broken([](CellRequest* b) { b->blocks[1].has_data = 2; }), Catch::Contains("has_data"));
+}
+
 TEST_CASE("DecodeHeader rejects a wrong magic naming it", "[xdr]") {
   std::vector<uint8_t> junk = {'G', 'E', 'T', ' ', 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0};
   Decoder d(junk.data(), junk.size());
