@@ -545,7 +545,7 @@ std::shared_ptr<BlockGrid> BlockGrid::Unknown(const Brick& b) {
   auto g = std::make_shared<BlockGrid>();
   for (int a = 0; a < 3; ++a) g->blocks[a] = (b.dims[a] + kBlock - 1) / kBlock;
   const size_t n = static_cast<size_t>(g->blocks[0] * g->blocks[1] * g->blocks[2]);
-  float lo, hi;
+  float lo = 0, hi = 0;
   TypeRange(b.type, &lo, &hi);
   g->min.assign(n, lo);
   g->max.assign(n, hi);
@@ -560,7 +560,7 @@ void BlockGrid::Refresh(const Brick& b, const Dims& lo, const Dims& hi, const Kn
     if (lo[a] == 0) k0[a] = 0;
     k1[a] = std::min<int64_t>(blocks[a] - 1, (hi[a] - 1) / kBlock);
   }
-  float tlo, thi;
+  float tlo = 0, thi = 0;
   TypeRange(b.type, &tlo, &thi);
   for (int64_t bz = k0[2]; bz <= k1[2]; ++bz)
     for (int64_t by = k0[1]; by <= k1[1]; ++by)
