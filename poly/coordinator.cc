@@ -1,12 +1,6 @@
 #include "poly/coordinator.h"
 
-#include <fcntl.h>
-#include <netdb.h>
-#include <netinet/in.h>
-#include <netinet/tcp.h>
-#include <poll.h>
 #include <sys/eventfd.h>
-#include <sys/socket.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -22,103 +16,13 @@
 #include <unordered_map>
 
 #include "renderd/cell.h"
+#include "xdr/conn.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
 
 namespace shastra {
 
 namespace {
-
-// A blocking TCP connection with a deadline on every read; a read also returns early (woken)
-// when `wake_fd` becomes readable, which is how a finished frame releases its server threads.
-class Conn {
- public:
-  ~Conn() {
-    if (fd_ >= 0) ::close(fd_);
-  }
-  Status Connect(const std::string& hostport, int timeout_ms) {
-    timeout_ms_ = timeout_ms;
-    const auto colon = hostport.rfind(':');
-    if (colon == std::string::npos) return InvalidArgument(Quote(hostport) + " is not HOST:PORT");
-    addrinfo hints{}, *res = nullptr;
-    hints.ai_socktype = SOCK_STREAM;
-    const int rc = getaddrinfo(hostport.substr(0, colon).c_str(), hostport.substr(colon + 1).c_str(), &hints, &res);
-    if (rc != 0) return NotFound(hostport + ": " + gai_strerror(rc));
-    Status st = IoError(hostport + ": no address");
-    for (addrinfo* a = res; a; a = a->ai_next) {
-      fd_ = ::socket(a->ai_family, a->ai_socktype | SOCK_NONBLOCK, a->ai_protocol);
-      if (fd_ < 0) continue;
-      int err = 0;
-      if (::connect(fd_, a->ai_addr, a->ai_addrlen) != 0) {
-        err = errno;
-        if (err == EINPROGRESS) {
-          pollfd p{fd_, POLLOUT, 0};
-          const int r = ::poll(&p, 1, timeout_ms);
-          socklen_t len = sizeof err;
-          if (r == 0) err = ETIMEDOUT;
-          else if (r < 0 || getsockopt(fd_, SOL_SOCKET, SO_ERROR, &err, &len) != 0) err = errno;
-        }
-      }
-      if (err == 0) {
-        ::fcntl(fd_, F_SETFL, ::fcntl(fd_, F_GETFL) & ~O_NONBLOCK);
-        st = Status::Ok();
-        break;
-      }
-      st = IoError(hostport + ": connect: " + std::strerror(err));
-      ::close(fd_);
-      fd_ = -1;
-    }
-    freeaddrinfo(res);
-    if (st.ok()) {
-      int one = 1;
-      setsockopt(fd_, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-    }
-    return st;
-  }
-  Status Send(const std::vector<uint8_t>& body) {
-    const auto rec = xdr::FrameRecord(body);
-    size_t off = 0;
-    while (off < rec.size()) {
-      const ssize_t n = ::send(fd_, rec.data() + off, rec.size() - off, MSG_NOSIGNAL);
-      if (n <= 0) return IoError(std::string("send: ") + std::strerror(errno));
-      off += static_cast<size_t>(n);
-    }
-    return Status::Ok();
-  }
-  // One whole message body; *woken is set (and an error returned) when wake_fd fired first.
-  Result<std::vector<uint8_t>> Receive(int wake_fd, bool* woken) {
-    *woken = false;
-    xdr::RecordReader reader;
-    uint8_t buf[1 << 16];
-    while (true) {
-      if (pending_off_ < pending_.size()) {
-        pending_off_ += reader.Feed(pending_.data() + pending_off_, pending_.size() - pending_off_);
-        if (!reader.status().ok()) return reader.status();
-        if (reader.has_record()) return reader.TakeRecord();
-        continue;
-      }
-      pollfd p[2] = {{fd_, POLLIN, 0}, {wake_fd, POLLIN, 0}};
-      const int r = ::poll(p, wake_fd >= 0 ? 2 : 1, timeout_ms_);
-      if (r == 0) return IoError("no answer for " + std::to_string(timeout_ms_) + " ms");
-      if (r < 0) return IoError(std::string("poll: ") + std::strerror(errno));
-      if (wake_fd >= 0 && (p[1].revents & POLLIN) && !(p[0].revents & POLLIN)) {
-        *woken = true;
-        return IoError("the frame finished without this server");
-      }
-      const ssize_t n = ::recv(fd_, buf, sizeof buf, 0);
-      if (n == 0) return IoError("connection closed by the server");
-      if (n < 0) return IoError(std::string("recv: ") + std::strerror(errno));
-      pending_.assign(buf, buf + n);
-      pending_off_ = 0;
-    }
-  }
-
- private:
-  int fd_ = -1;
-  int timeout_ms_ = 30000;
-  std::vector<uint8_t> pending_;
-  size_t pending_off_ = 0;
-};
 
 // What the client believes a server's block cache holds: a mirror of its LRU with the capacity
 // the server reported. Wrong beliefs cost one round trip (ERROR kMissingData, then the data).
@@ -165,13 +69,6 @@ class HeldSet {
   std::unordered_map<xdr::BlockHash, Lru::iterator, HashOf> map_;
 };
 
-// Decodes an ERROR body (after its header) into a sentence.
-std::string ErrorText(xdr::Decoder* d) {
-  xdr::Error e;
-  if (!xdr::DecodeError(d, &e)) return "malformed ERROR message";
-  return "ERROR " + std::to_string(e.code) + ": " + e.text;
-}
-
 }  // namespace
 
 Result<std::vector<std::string>> ParseServerList(const std::string& text) {
@@ -193,7 +90,7 @@ Result<std::vector<std::string>> ParseServerList(const std::string& text) {
 struct Coordinator::Impl {
   struct Server {
     std::string name;
-    std::unique_ptr<Conn> conn;
+    std::unique_ptr<xdr::Client> conn;
     uint32_t version = 0;
     const Volume* queried = nullptr;  // the volume whose blocks `held` was last synchronized for
     HeldSet held;
@@ -211,27 +108,13 @@ struct Coordinator::Impl {
   }
   std::unordered_map<uint64_t, double> last_seconds;
 
-  // Connects and says HELLO, recording the negotiated version. *woken: the frame ended first.
+  // Connects, says HELLO and authenticates, recording the negotiated version. *woken: the frame
+  // ended first.
   Status Open(Server* sv, bool* woken) {
-    auto conn = std::make_unique<Conn>();
-    SHASTRA_RETURN_IF_ERROR(conn->Connect(sv->name, options.timeout_ms));
-    xdr::Hello hello;
-    hello.role = "client";
-    hello.name = "shastra-render:" + std::to_string(::getpid());
-    SHASTRA_RETURN_IF_ERROR(conn->Send(xdr::EncodeHello(hello, 0)));
-    auto reply = conn->Receive(wake_fd, woken);
-    if (!reply.ok()) return reply.status();
-    xdr::Decoder d(reply->data(), reply->size());
-    xdr::Header h;
-    xdr::Hello back;
-    if (!xdr::DecodeHeader(&d, &h)) return d.status();
-    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return IoError(ErrorText(&d));
-    if (h.type != static_cast<uint32_t>(xdr::MsgType::kHello) || !xdr::DecodeHello(&d, &back) ||
-        back.max_version < xdr::kMinVersion || back.max_version > xdr::kMaxVersion) {
-      return Corrupt("bad HELLO reply");
-    }
+    auto conn = std::make_unique<xdr::Client>();
+    SHASTRA_RETURN_IF_ERROR(conn->Open(sv->name, "client", options.secret, options.timeout_ms, wake_fd, woken));
     sv->conn = std::move(conn);
-    sv->version = back.max_version;
+    sv->version = sv->conn->version();
     sv->queried = nullptr;
     sv->held.Reset(0);
     return Status::Ok();
@@ -249,7 +132,7 @@ struct Coordinator::Impl {
     xdr::Header h;
     xdr::CacheState state;
     if (!xdr::DecodeHeader(&d, &h)) return d.status();
-    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return IoError(ErrorText(&d));
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return IoError(xdr::ErrorText(&d));
     if (h.type != static_cast<uint32_t>(xdr::MsgType::kCacheState) || !xdr::DecodeCacheState(&d, &state) ||
         state.held.size() != q.hashes.size()) {
       return Corrupt("bad CACHE_STATE reply: " + d.status().message());

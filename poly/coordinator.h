@@ -36,6 +36,7 @@ struct DistributedOptions {
   // Send the volume as content-hashed blocks that servers cache (protocol version 2); false sends
   // each cell's exact footprint every time (the paper's scheme, version 1).
   bool cache = true;
+  std::string secret;                // shared secret the servers require (empty: none)
   // Called (from server threads, serialized) as cells arrive: done, total, bytes sent so far.
   std::function<void(size_t, size_t, uint64_t)> progress;
 };

@@ -1,23 +1,21 @@
 // `shastra renderd`: the headless render server. One Boost.Asio event-loop thread owns every
-// connection; cell rendering runs on a worker pool and its result is posted back to the loop.
-// A connection that sends a bad frame gets an ERROR and is closed; every other connection goes on.
-#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange under C++20
+// connection (xdr::Connection: handshake, framing, ERROR-and-close); cell rendering runs on a worker
+// pool and its result is posted back to the loop. With --kernel the server registers with its
+// host's kernel and reports how many cells it is rendering.
+#include "xdr/conn.h"  // first: it includes <utility> before Asio
 
-#include <boost/asio.hpp>
-
+#include <sys/prctl.h>
 #include <unistd.h>
 
 #include <algorithm>
-#include <array>
 #include <chrono>
-#include <cstdarg>
+#include <csignal>
 #include <cstdio>
-#include <ctime>
-#include <deque>
 #include <memory>
 #include <string>
 #include <thread>
 
+#include "base/log.h"
 #include "renderd/cell.h"
 #include "tools/tools.h"
 #include "xdr/messages.h"
@@ -30,31 +28,7 @@ namespace {
 namespace asio = boost::asio;
 using asio::ip::tcp;
 
-void Log(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
-void Log(const char* fmt, ...) {
-  char when[32];
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t t = std::chrono::system_clock::to_time_t(now);
-  std::tm tm;
-  gmtime_r(&t, &tm);
-  std::strftime(when, sizeof when, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  char line[1024];
-  va_list ap;
-  va_start(ap, fmt);
-  std::vsnprintf(line, sizeof line, fmt, ap);
-  va_end(ap);
-  std::fprintf(stderr, "%s renderd: %s\n", when, line);
-}
-
-struct Server {
-  asio::io_context io;
-  asio::thread_pool* pool = nullptr;
-  int threads_per_cell = 1;
-  uint32_t max_record = xdr::kDefaultMaxRecord;
-  uint64_t max_brick_bytes = 0;  // 0: no limit
-  BlockCache* cache = nullptr;   // shared by every connection: equal blocks are stored once
-  VolumeStore* volumes = nullptr;  // the volumes assembled from those blocks (loop thread only)
-};
+void Log(const std::string& text) { LogEvent("renderd", "%s", text.c_str()); }
 
 xdr::WireError WireErrorFor(Code code) {
   switch (code) {
@@ -64,210 +38,159 @@ xdr::WireError WireErrorFor(Code code) {
   }
 }
 
-class Session : public std::enable_shared_from_this<Session> {
- public:
-  Session(Server* server, tcp::socket socket)
-      : server_(server), socket_(std::move(socket)), reader_(server->max_record) {
-    boost::system::error_code ec;
-    auto ep = socket_.remote_endpoint(ec);
-    peer_ = ec ? "?" : ep.address().to_string() + ":" + std::to_string(ep.port());
-  }
+bool IsLoopback(const asio::ip::address& a) { return a.is_loopback(); }
 
-  void Start() {
-    Log("connect %s", peer_.c_str());
-    Read();
-  }
+struct Server {
+  asio::io_context io;
+  asio::thread_pool* pool = nullptr;
+  int threads_per_cell = 1;
+  xdr::ConnOptions conn;
+  uint64_t max_brick_bytes = 0;    // 0: no limit
+  BlockCache* cache = nullptr;     // shared by every connection: equal blocks are stored once
+  VolumeStore* volumes = nullptr;  // the volumes assembled from those blocks (loop thread only)
+  // The kernel link (loop thread only).
+  std::string kernel;
+  std::string listen_host;
+  uint16_t port = 0;
+  std::shared_ptr<xdr::Connection> kernel_conn;
+  uint32_t running = 0, reported = 0;
+  bool load_pending = false;
+  int kernel_backoff_ms = 500;
+  std::unique_ptr<asio::steady_timer> load_timer, retry_timer;
 
- private:
-  void Read() {
-    auto self = shared_from_this();
-    socket_.async_read_some(asio::buffer(buf_), [this, self](boost::system::error_code ec, size_t n) {
-      if (ec == asio::error::eof) {
-        // The client is done sending; answers to what it sent are still delivered, and the socket
-        // closes when the last of them is written (the session's last reference goes).
-        Log("disconnect %s (end of stream)", peer_.c_str());
-        return;
-      }
-      if (ec) {
-        if (ec != asio::error::operation_aborted) Log("disconnect %s (%s)", peer_.c_str(), ec.message().c_str());
-        closed_ = true;
-        return;
-      }
-      size_t used = 0;
-      while (used < n && !closing_) {
-        used += reader_.Feed(buf_.data() + used, n - used);
-        if (!reader_.status().ok()) {
-          Reject(xdr::WireError::kBadFrame, 0, reader_.status().message());
-          return;
-        }
-        if (reader_.has_record()) Handle(reader_.TakeRecord());
-      }
-      if (!closing_) Read();
-    });
-  }
-
-  void Handle(const std::vector<uint8_t>& record) {
-    xdr::Decoder d(record.data(), record.size());
-    xdr::Header h;
-    if (!xdr::DecodeHeader(&d, &h)) {
-      Reject(xdr::WireError::kBadMagic, 0, d.status().message());
-      return;
-    }
-    if (!hello_) {
-      if (h.type != static_cast<uint32_t>(xdr::MsgType::kHello)) {
-        Reject(xdr::WireError::kUnexpected, h.request_id,
-               std::string("the first message must be HELLO, got ") + xdr::MsgTypeName(h.type));
-        return;
-      }
-      xdr::Hello hello;
-      if (!xdr::DecodeHello(&d, &hello)) {
-        Reject(xdr::WireError::kMalformed, h.request_id, d.status().message());
-        return;
-      }
-      const uint32_t v = xdr::NegotiateVersion(hello.min_version, hello.max_version, xdr::kMinVersion, xdr::kMaxVersion);
-      if (v == 0) {
-        Reject(xdr::WireError::kVersion, h.request_id,
-               "no common protocol version: you speak " + std::to_string(hello.min_version) + ".." +
-                   std::to_string(hello.max_version) + ", this renderd speaks " + std::to_string(xdr::kMinVersion) +
-                   ".." + std::to_string(xdr::kMaxVersion) + "; upgrade the older side");
-        return;
-      }
-      hello_ = true;
-      version_ = v;
-      Log("hello %s role=%s name=%s version=%u", peer_.c_str(), Quote(hello.role, 32).c_str(),
-          Quote(hello.name, 64).c_str(), v);
-      xdr::Hello reply;
-      reply.min_version = reply.max_version = v;
-      reply.role = "renderd";
-      reply.name = "renderd:" + std::to_string(::getpid());
-      Send(xdr::EncodeHello(reply, h.request_id));
-      return;
-    }
-    if (h.version != version_) {
-      Reject(xdr::WireError::kVersion, h.request_id,
-             "message of version " + std::to_string(h.version) + " on a connection that agreed on " +
-                 std::to_string(version_));
-      return;
-    }
-    if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && version_ >= 2) {
-      xdr::CacheQuery q;
-      if (!xdr::DecodeCacheQuery(&d, &q)) {
-        Reject(xdr::WireError::kMalformed, h.request_id, d.status().message());
-        return;
-      }
-      xdr::CacheState state;
-      state.capacity = server_->cache->capacity();
-      for (const auto& hash : q.hashes) state.held.push_back(server_->cache->Get(hash) ? 1 : 0);
-      state.used = server_->cache->used();
-      const size_t held = static_cast<size_t>(std::count(state.held.begin(), state.held.end(), 1));
-      Log("cache query %s: %zu of %zu blocks held (%.1f of %.1f MiB used)", peer_.c_str(), held, q.hashes.size(),
-          state.used / 1048576.0, state.capacity / 1048576.0);
-      Send(xdr::EncodeCacheState(state, h.request_id));
-      return;
-    }
-    if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
-      Reject(xdr::WireError::kUnknownType, h.request_id,
-             "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) + ") is not served by renderd" +
-                 (version_ < 2 ? " at protocol version " + std::to_string(version_) : ""));
-      return;
-    }
-    xdr::CellRequest req;
-    if (!xdr::DecodeCellRequest(&d, &req, version_)) {
-      Reject(xdr::WireError::kMalformed, h.request_id, d.status().message());
-      return;
-    }
-    const uint32_t id = h.request_id;
-    // In message order (on this loop thread), so a block sent with one request is cached before
-    // the next request refers to it. A cell-level failure is answered; the connection stays.
-    auto prepared = PrepareCell(std::move(req), server_->cache, server_->max_brick_bytes, server_->volumes);
-    if (!prepared.ok()) {
-      const xdr::WireError code = WireErrorFor(prepared.status().code());
-      Log("cell %u from %s refused (%s): %s", id, peer_.c_str(),
-          code == xdr::WireError::kMissingData ? "missing data" : "error", prepared.status().message().c_str());
-      Send(xdr::EncodeError({static_cast<uint32_t>(code), prepared.status().message()}, id));
-      return;
-    }
-    auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
-    const size_t in_bytes = record.size();
-    auto self = shared_from_this();
-    asio::post(*server_->pool, [this, self, cell, id, in_bytes, version = version_] {
-      const auto t0 = std::chrono::steady_clock::now();
-      auto result = RenderPreparedCell(*cell, server_->threads_per_cell);
-      const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      std::vector<uint8_t> reply;
-      if (result.ok()) {
-        result.value().codec = cell->request.codec;  // the pixels go back coded as the voxels came
-        reply = xdr::EncodeCellResult(result.value(), id, version);
-      } else {
-        reply = xdr::EncodeError({static_cast<uint32_t>(WireErrorFor(result.status().code())), result.status().message()}, id);
-      }
-      const xdr::CellRequest& m = cell->request;
-      asio::post(server_->io, [this, self, reply = std::move(reply), ok = result.ok(), id, secs, in_bytes,
-                               w = m.w, h = m.h, x = m.x, y = m.y, cached = cell->blocks_cached,
-                               received = cell->blocks_received, blocks = m.mode == 1,
-                               msg = result.ok() ? std::string() : result.status().message()]() mutable {
-        if (ok && blocks) {
-          Log("cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in (%zu blocks received, %zu cached), %zu bytes out",
-              id, w, h, x, y, peer_.c_str(), secs * 1e3, in_bytes, received, cached, reply.size());
-        } else if (ok) {
-          Log("cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in, %zu bytes out", id, w, h, x, y, peer_.c_str(),
-              secs * 1e3, in_bytes, reply.size());
-        } else {
-          Log("cell %u from %s failed: %s", id, peer_.c_str(), msg.c_str());
-        }
-        Send(std::move(reply));
-      });
-    });
-  }
-
-  // Replies ERROR, then closes this connection only.
-  void Reject(xdr::WireError code, uint32_t request_id, const std::string& text) {
-    Log("error %s: %s (closing this connection)", peer_.c_str(), text.c_str());
-    closing_ = true;
-    Send(xdr::EncodeError({static_cast<uint32_t>(code), text}, request_id));
-  }
-
-  void Send(std::vector<uint8_t> body) {
-    if (closed_) return;
-    if (version_ != 0) xdr::StampVersion(&body, version_);
-    out_.push_back(xdr::FrameRecord(body));
-    if (out_.size() == 1) Write();
-  }
-
-  void Write() {
-    auto self = shared_from_this();
-    asio::async_write(socket_, asio::buffer(out_.front()), [this, self](boost::system::error_code ec, size_t) {
-      if (ec) {
-        closed_ = true;
-        return;
-      }
-      out_.pop_front();
-      if (!out_.empty()) {
-        Write();
-      } else if (closing_) {
-        boost::system::error_code ignored;
-        socket_.shutdown(tcp::socket::shutdown_both, ignored);
-        socket_.close(ignored);
-        closed_ = true;
-      }
-    });
-  }
-
-  Server* server_;
-  tcp::socket socket_;
-  std::string peer_;
-  xdr::RecordReader reader_;
-  std::array<uint8_t, 1 << 16> buf_;
-  std::deque<std::vector<uint8_t>> out_;
-  bool hello_ = false, closing_ = false, closed_ = false;
-  uint32_t version_ = 0;
+  void ConnectKernel();
+  void LoadChanged();
 };
+
+void Server::ConnectKernel() {
+  kernel_conn = xdr::Connection::Outgoing(io, conn);
+  kernel_conn->on_ready = [this](xdr::Connection* c) {
+    kernel_backoff_ms = 500;
+    xdr::Register r;
+    r.entry.service = "renderd";
+    r.entry.host = listen_host;
+    r.entry.port = port;
+    r.entry.pid = static_cast<uint32_t>(::getpid());
+    r.entry.load = running;
+    r.entry.cpus = std::max(1u, std::thread::hardware_concurrency());
+    reported = running;
+    c->Send(xdr::EncodeRegister(r, 1));
+    Log("registered with kernel " + kernel);
+  };
+  kernel_conn->on_message = [](xdr::Connection*, const xdr::Header&, xdr::Decoder*) {};  // OK replies
+  kernel_conn->on_close = [this](xdr::Connection*, const std::string& why) {
+    Log("kernel " + kernel + " link lost (" + why + "); retrying in " + std::to_string(kernel_backoff_ms) + " ms");
+    retry_timer->expires_after(std::chrono::milliseconds(kernel_backoff_ms));
+    kernel_backoff_ms = std::min(kernel_backoff_ms * 2, 10000);
+    retry_timer->async_wait([this](boost::system::error_code ec) {
+      if (!ec) ConnectKernel();
+    });
+  };
+  kernel_conn->Connect(kernel, 10000);
+}
+
+// Coalesces load reports: at most one LOAD every 100 ms, always the latest value.
+void Server::LoadChanged() {
+  if (!kernel_conn || load_pending) return;
+  load_pending = true;
+  load_timer->expires_after(std::chrono::milliseconds(100));
+  load_timer->async_wait([this](boost::system::error_code) {
+    load_pending = false;
+    if (kernel_conn && kernel_conn->ready() && running != reported) {
+      reported = running;
+      kernel_conn->Send(xdr::EncodeLoad({running}, 0));
+    }
+  });
+}
+
+void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  xdr::CacheQuery q;
+  if (!xdr::DecodeCacheQuery(d, &q)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  xdr::CacheState state;
+  state.capacity = server->cache->capacity();
+  for (const auto& hash : q.hashes) state.held.push_back(server->cache->Get(hash) ? 1 : 0);
+  state.used = server->cache->used();
+  const size_t held = static_cast<size_t>(std::count(state.held.begin(), state.held.end(), 1));
+  char line[160];
+  std::snprintf(line, sizeof line, "cache query %s: %zu of %zu blocks held (%.1f of %.1f MiB used)", c->peer().c_str(),
+                held, q.hashes.size(), state.used / 1048576.0, state.capacity / 1048576.0);
+  Log(line);
+  c->Send(xdr::EncodeCacheState(state, h.request_id));
+}
+
+void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d, size_t in_bytes) {
+  xdr::CellRequest req;
+  if (!xdr::DecodeCellRequest(d, &req, c->version())) {
+    return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  }
+  const uint32_t id = h.request_id;
+  // In message order (on this loop thread), so a block sent with one request is cached before
+  // the next request refers to it. A cell-level failure is answered; the connection stays.
+  auto prepared = PrepareCell(std::move(req), server->cache, server->max_brick_bytes, server->volumes);
+  if (!prepared.ok()) {
+    const xdr::WireError code = WireErrorFor(prepared.status().code());
+    Log("cell " + std::to_string(id) + " from " + c->peer() + " refused (" +
+        (code == xdr::WireError::kMissingData ? "missing data" : "error") + "): " + prepared.status().message());
+    c->Send(xdr::EncodeError({static_cast<uint32_t>(code), prepared.status().message()}, id));
+    return;
+  }
+  auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
+  auto conn = c->shared_from_this();
+  ++server->running;
+  server->LoadChanged();
+  asio::post(*server->pool, [server, conn, cell, id, in_bytes, version = c->version()] {
+    const auto t0 = std::chrono::steady_clock::now();
+    auto result = RenderPreparedCell(*cell, server->threads_per_cell);
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    std::vector<uint8_t> reply;
+    std::string line;
+    const xdr::CellRequest& m = cell->request;
+    char text[256];
+    if (result.ok()) {
+      result.value().codec = m.codec;  // the pixels go back coded as the voxels came
+      reply = xdr::EncodeCellResult(result.value(), id, version);
+      if (m.mode == 1) {
+        std::snprintf(text, sizeof text,
+                      "cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in (%zu blocks received, %zu cached), %zu bytes out",
+                      id, m.w, m.h, m.x, m.y, conn->peer().c_str(), secs * 1e3, in_bytes, cell->blocks_received,
+                      cell->blocks_cached, reply.size());
+      } else {
+        std::snprintf(text, sizeof text, "cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in, %zu bytes out", id, m.w,
+                      m.h, m.x, m.y, conn->peer().c_str(), secs * 1e3, in_bytes, reply.size());
+      }
+      line = text;
+    } else {
+      reply = xdr::EncodeError({static_cast<uint32_t>(WireErrorFor(result.status().code())), result.status().message()}, id);
+      line = "cell " + std::to_string(id) + " from " + conn->peer() + " failed: " + result.status().message();
+    }
+    asio::post(server->io, [server, conn, reply = std::move(reply), line = std::move(line)]() mutable {
+      Log(line);
+      conn->Send(std::move(reply));
+      --server->running;
+      server->LoadChanged();
+    });
+  });
+}
 
 void Accept(Server* server, tcp::acceptor* acceptor) {
   acceptor->async_accept([server, acceptor](boost::system::error_code ec, tcp::socket socket) {
     if (!ec) {
-      socket.set_option(tcp::no_delay(true));
-      std::make_shared<Session>(server, std::move(socket))->Start();
+      auto c = xdr::Connection::Accepted(std::move(socket), server->conn);
+      Log("connect " + c->peer());
+      c->on_message = [server](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) {
+        if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && conn->version() >= 2) {
+          return HandleCacheQuery(server, conn, h, d);
+        }
+        if (h.type == static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
+          return HandleCell(server, conn, h, d, d->remaining() + 16);
+        }
+        conn->Reject(xdr::WireError::kUnknownType, h.request_id,
+                     "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) +
+                         ") is not served by renderd" +
+                         (conn->version() < 2 ? " at protocol version " + std::to_string(conn->version()) : ""));
+      };
+      c->on_close = [](xdr::Connection* conn, const std::string& why) { Log("disconnect " + conn->peer() + " (" + why + ")"); };
+      c->Start();
     }
     if (acceptor->is_open()) Accept(server, acceptor);
   });
@@ -277,7 +200,7 @@ void Accept(Server* server, tcp::acceptor* acceptor) {
 
 int RunRenderd(int argc, char** argv) {
   static const ToolSpec kSpec = {
-      "renderd", "[--listen HOST:PORT] [--threads N]",
+      "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT]",
       "The headless render server: casts the image cells that clients (shastra render --servers)\n"
       "send it. Prints 'renderd listening on HOST:PORT' when ready; logs one line per event to\n"
       "stderr; stops on SIGTERM or SIGINT.",
@@ -287,10 +210,15 @@ int RunRenderd(int argc, char** argv) {
           {"max-record", "BYTES", "largest message accepted (default 512 MiB)"},
           {"cache-mb", "MB", "memory for cached volume blocks, and as much again for the volumes assembled from them (default 1024; 0 disables)"},
           {"max-cell-mb", "MB", "refuse cells whose brick needs more than MB MiB (default: no limit)"},
+          {"secret-file", "F", "require every client to prove this shared secret (HMAC-SHA256 challenge-response)"},
+          {"insecure", nullptr, "allow listening on a non-loopback address without --secret-file"},
+          {"kernel", "HOST:PORT", "register with this kernel and report the cells being rendered"},
+          {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
       },
       0, 0};
   ParsedArgs args;
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
   const std::string listen = args.get("listen", "127.0.0.1:0");
   const auto colon = listen.rfind(':');
   if (colon == std::string::npos) return UsageError("renderd", "--listen " + Quote(listen) + " needs HOST:PORT");
@@ -302,14 +230,23 @@ int RunRenderd(int argc, char** argv) {
   auto max_record = ParseInt("--max-record", args.get("max-record", std::to_string(xdr::kDefaultMaxRecord)), 1024,
                              0x7fffffff);
   if (!max_record.ok()) return Fail("renderd", max_record.status());
-
   auto cache_mb = ParseInt("--cache-mb", args.get("cache-mb", "1024"), 0, 1 << 24);
   if (!cache_mb.ok()) return Fail("renderd", cache_mb.status());
   auto max_cell_mb = ParseInt("--max-cell-mb", args.get("max-cell-mb", "0"), 0, 1 << 24);
   if (!max_cell_mb.ok()) return Fail("renderd", max_cell_mb.status());
+  std::string secret;
+  if (args.has("secret-file")) {
+    auto s = xdr::ReadSecretFile(args.get("secret-file"));
+    if (!s.ok()) return Fail("renderd", s.status());
+    secret = std::move(s.value());
+  }
 
   Server server;
-  server.max_record = static_cast<uint32_t>(max_record.value());
+  server.conn.role = "renderd";
+  server.conn.name = "renderd:" + std::to_string(::getpid());
+  server.conn.secret = secret;
+  server.conn.max_record = static_cast<uint32_t>(max_record.value());
+  server.conn.log = [](const std::string& text) { Log(text); };
   server.max_brick_bytes = static_cast<uint64_t>(max_cell_mb.value()) << 20;
   BlockCache cache(static_cast<uint64_t>(cache_mb.value()) << 20);
   server.cache = &cache;
@@ -320,6 +257,12 @@ int RunRenderd(int argc, char** argv) {
   boost::system::error_code ec;
   const auto address = asio::ip::make_address(listen.substr(0, colon), ec);
   if (ec) return UsageError("renderd", "--listen " + Quote(listen) + ": " + ec.message());
+  if (!IsLoopback(address) && secret.empty() && !args.has("insecure")) {
+    return UsageError("renderd", "--listen " + listen +
+                                     " reaches other hosts, and without --secret-file anyone there could use this "
+                                     "server; give --secret-file F (the same file on every host), or --insecure on a "
+                                     "trusted network");
+  }
   tcp::acceptor acceptor(server.io);
   const tcp::endpoint ep(address, static_cast<unsigned short>(port.value()));
   acceptor.open(ep.protocol(), ec);
@@ -328,13 +271,22 @@ int RunRenderd(int argc, char** argv) {
   if (!ec) acceptor.listen(asio::socket_base::max_listen_connections, ec);
   if (ec) return Fail("renderd", "cannot listen on " + listen + ": " + ec.message() + "; pick another --listen");
   const auto bound = acceptor.local_endpoint();
-  std::printf("renderd listening on %s:%u\n", bound.address().to_string().c_str(), bound.port());
+  server.listen_host = bound.address().to_string();
+  server.port = bound.port();
+  std::printf("renderd listening on %s:%u\n", server.listen_host.c_str(), server.port);
   std::fflush(stdout);
-  Log("listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB", bound.address().to_string().c_str(),
-      bound.port(), threads.value(), xdr::kMinVersion, xdr::kMaxVersion, cache_mb.value());
+  LogEvent("renderd", "listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB%s",
+           server.listen_host.c_str(), server.port, threads.value(), xdr::kMinVersion, xdr::kMaxVersion, cache_mb.value(),
+           secret.empty() ? "" : ", shared secret required");
+  server.load_timer = std::make_unique<asio::steady_timer>(server.io);
+  server.retry_timer = std::make_unique<asio::steady_timer>(server.io);
+  if (args.has("kernel")) {
+    server.kernel = args.get("kernel");
+    server.ConnectKernel();
+  }
   asio::signal_set signals(server.io, SIGINT, SIGTERM);
   signals.async_wait([&](boost::system::error_code, int sig) {
-    Log("signal %d: stopping", sig);
+    LogEvent("renderd", "signal %d: stopping", sig);
     acceptor.close();
     server.io.stop();
   });

@@ -112,7 +112,7 @@ shape add "${rates[0]}" 2>"$tmp/err" || skip "tc tbf does not work here: $(cat "
 start_server() {
   local n=$1 out=$tmp/renderd-$1.out line="" i
   : >"$out"
-  ip netns exec "${ns_s[n]}" "$shastra" renderd --listen "10.77.$n.2:0" --threads 1 \
+  ip netns exec "${ns_s[n]}" "$shastra" renderd --listen "10.77.$n.2:0" --threads 1 --insecure \
     >"$out" 2>>"$tmp/renderd-$n.log" &
   pids+=($!)
   for ((i = 0; i < 200; i++)); do  # wait for the readiness line, at most 20 s

@@ -16,6 +16,19 @@ const char* MsgTypeName(uint32_t type) {
     case MsgType::kCellResult: return "CELL_RESULT";
     case MsgType::kCacheQuery: return "CACHE_QUERY";
     case MsgType::kCacheState: return "CACHE_STATE";
+    case MsgType::kAuthBegin: return "AUTH_BEGIN";
+    case MsgType::kAuthChallenge: return "AUTH_CHALLENGE";
+    case MsgType::kAuthResponse: return "AUTH_RESPONSE";
+    case MsgType::kAuthOk: return "AUTH_OK";
+    case MsgType::kRegister: return "REGISTER";
+    case MsgType::kLoad: return "LOAD";
+    case MsgType::kList: return "LIST";
+    case MsgType::kDirectory: return "DIRECTORY";
+    case MsgType::kSpawn: return "SPAWN";
+    case MsgType::kSpawnReply: return "SPAWN_REPLY";
+    case MsgType::kBroker: return "BROKER";
+    case MsgType::kHeartbeat: return "HEARTBEAT";
+    case MsgType::kOk: return "OK";
   }
   return "unknown";
 }
@@ -402,6 +415,175 @@ bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version) {
   }
   return d->U64(&m->rays, "result.stats") && d->U64(&m->samples, "result.stats") && d->U64(&m->skipped, "result.stats") &&
          d->U64(&m->terminated, "result.stats") && d->F64(&m->seconds, "result.stats") && d->End("cell result");
+}
+
+// ---- Authentication ---------------------------------------------------------------------------------
+
+std::vector<uint8_t> EncodeAuthBegin(const AuthBegin& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kAuthBegin, request_id);
+  e.FixedOpaque(m.nonce.data(), m.nonce.size());
+  return e.Take();
+}
+bool DecodeAuthBegin(Decoder* d, AuthBegin* m) {
+  return d->FixedOpaque(m->nonce.data(), m->nonce.size(), "auth_begin.nonce") && d->End("auth begin");
+}
+
+std::vector<uint8_t> EncodeAuthChallenge(const AuthChallenge& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kAuthChallenge, request_id);
+  e.FixedOpaque(m.nonce.data(), m.nonce.size());
+  e.FixedOpaque(m.proof.data(), m.proof.size());
+  return e.Take();
+}
+bool DecodeAuthChallenge(Decoder* d, AuthChallenge* m) {
+  return d->FixedOpaque(m->nonce.data(), m->nonce.size(), "auth_challenge.nonce") &&
+         d->FixedOpaque(m->proof.data(), m->proof.size(), "auth_challenge.proof") && d->End("auth challenge");
+}
+
+std::vector<uint8_t> EncodeAuthResponse(const AuthResponse& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kAuthResponse, request_id);
+  e.FixedOpaque(m.mac.data(), m.mac.size());
+  return e.Take();
+}
+bool DecodeAuthResponse(Decoder* d, AuthResponse* m) {
+  return d->FixedOpaque(m->mac.data(), m->mac.size(), "auth_response.mac") && d->End("auth response");
+}
+
+std::vector<uint8_t> EncodeOk(const Ok& m, uint32_t request_id, MsgType type) {
+  Encoder e = Start(type, request_id);
+  e.String(m.text.size() > kMaxErrorText ? m.text.substr(0, kMaxErrorText) : m.text);
+  return e.Take();
+}
+bool DecodeOk(Decoder* d, Ok* m) { return d->String(&m->text, kMaxErrorText, "ok.text") && d->End("ok"); }
+
+// ---- The kernel -------------------------------------------------------------------------------------
+
+namespace {
+
+void EncodeService(const WireService& s, Encoder* e) {
+  e->String(s.service), e->String(s.host);
+  e->U32(s.port), e->U32(s.pid), e->U32(s.load), e->U32(s.cpus);
+  e->U64(s.since);
+  e->String(s.user), e->String(s.kernel);
+}
+
+bool DecodeService(Decoder* d, WireService* s) {
+  if (!(d->String(&s->service, kMaxRoleLength, "service.service") && d->String(&s->host, kMaxNameLength, "service.host") &&
+        d->U32(&s->port, "service.port") && d->U32(&s->pid, "service.pid") && d->U32(&s->load, "service.load") &&
+        d->U32(&s->cpus, "service.cpus") && d->U64(&s->since, "service.since") &&
+        d->String(&s->user, kMaxNameLength, "service.user") && d->String(&s->kernel, kMaxNameLength, "service.kernel"))) {
+    return false;
+  }
+  if (s->port > 65535) return d->Fail("service.port: " + std::to_string(s->port) + " is not a TCP port");
+  if (s->service.empty()) return d->Fail("service.service: empty");
+  return true;
+}
+
+void EncodeServices(const std::vector<WireService>& v, Encoder* e) {
+  e->U32(static_cast<uint32_t>(v.size()));
+  for (const auto& s : v) EncodeService(s, e);
+}
+
+bool DecodeServices(Decoder* d, std::vector<WireService>* v, const char* field) {
+  uint32_t n;
+  // The smallest entry: 4 empty strings (4 bytes each) + 4 u32 + u64 + ... = 44 bytes.
+  if (!d->Count(&n, kMaxEntries, 44, field)) return false;
+  v->resize(n);
+  for (auto& s : *v) {
+    if (!DecodeService(d, &s)) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+std::vector<uint8_t> EncodeRegister(const Register& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kRegister, request_id);
+  EncodeService(m.entry, &e);
+  return e.Take();
+}
+bool DecodeRegister(Decoder* d, Register* m) { return DecodeService(d, &m->entry) && d->End("register"); }
+
+std::vector<uint8_t> EncodeLoad(const Load& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kLoad, request_id);
+  e.U32(m.load);
+  return e.Take();
+}
+bool DecodeLoad(Decoder* d, Load* m) { return d->U32(&m->load, "load.load") && d->End("load"); }
+
+std::vector<uint8_t> EncodeList(uint32_t request_id) { return Start(MsgType::kList, request_id).Take(); }
+bool DecodeList(Decoder* d) { return d->End("list"); }
+
+std::vector<uint8_t> EncodeDirectory(const Directory& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kDirectory, request_id);
+  e.String(m.kernel);
+  e.U32(m.cpus);
+  EncodeServices(m.entries, &e);
+  e.U32(static_cast<uint32_t>(m.peers.size()));
+  for (const auto& p : m.peers) e.String(p);
+  return e.Take();
+}
+bool DecodeDirectory(Decoder* d, Directory* m) {
+  if (!(d->String(&m->kernel, kMaxNameLength, "directory.kernel") && d->U32(&m->cpus, "directory.cpus") &&
+        DecodeServices(d, &m->entries, "directory.entries"))) {
+    return false;
+  }
+  uint32_t n;
+  if (!d->Count(&n, kMaxPeers, 4, "directory.peers")) return false;
+  m->peers.resize(n);
+  for (auto& p : m->peers) {
+    if (!d->String(&p, kMaxNameLength, "directory.peers")) return false;
+  }
+  return d->End("directory");
+}
+
+std::vector<uint8_t> EncodeSpawn(const Spawn& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kSpawn, request_id);
+  e.String(m.role);
+  e.U32(m.count);
+  e.String(m.host);
+  return e.Take();
+}
+bool DecodeSpawn(Decoder* d, Spawn* m) {
+  if (!(d->String(&m->role, kMaxRoleLength, "spawn.role") && d->U32(&m->count, "spawn.count") &&
+        d->String(&m->host, kMaxNameLength, "spawn.host"))) {
+    return false;
+  }
+  if (m->count < 1 || m->count > kMaxSpawn) {
+    return d->Fail("spawn.count: " + std::to_string(m->count) + " is outside 1.." + std::to_string(kMaxSpawn));
+  }
+  return d->End("spawn");
+}
+
+std::vector<uint8_t> EncodeSpawnReply(const SpawnReply& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kSpawnReply, request_id);
+  EncodeServices(m.entries, &e);
+  return e.Take();
+}
+bool DecodeSpawnReply(Decoder* d, SpawnReply* m) {
+  return DecodeServices(d, &m->entries, "spawn_reply.entries") && d->End("spawn reply");
+}
+
+std::vector<uint8_t> EncodeBroker(const Broker& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kBroker, request_id);
+  e.String(m.role);
+  e.U32(m.count);
+  return e.Take();
+}
+bool DecodeBroker(Decoder* d, Broker* m) {
+  if (!(d->String(&m->role, kMaxRoleLength, "broker.role") && d->U32(&m->count, "broker.count"))) return false;
+  if (m->count < 1 || m->count > kMaxSpawn) {
+    return d->Fail("broker.count: " + std::to_string(m->count) + " is outside 1.." + std::to_string(kMaxSpawn));
+  }
+  return d->End("broker");
+}
+
+std::vector<uint8_t> EncodeHeartbeat(const Heartbeat& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kHeartbeat, request_id);
+  e.U32(m.cpus), e.U32(m.load);
+  return e.Take();
+}
+bool DecodeHeartbeat(Decoder* d, Heartbeat* m) {
+  return d->U32(&m->cpus, "heartbeat.cpus") && d->U32(&m->load, "heartbeat.load") && d->End("heartbeat");
 }
 
 uint32_t NegotiateVersion(uint32_t a_min, uint32_t a_max, uint32_t b_min, uint32_t b_max) {

@@ -22,6 +22,21 @@ enum class MsgType : uint32_t {
   kCellResult = 4,
   kCacheQuery = 5,   // version 2
   kCacheState = 6,   // version 2
+  // Authentication (version 2): shared-secret HMAC-SHA256 challenge-response, both ways.
+  kAuthBegin = 7,
+  kAuthChallenge = 8,
+  kAuthResponse = 9,
+  kAuthOk = 10,
+  // The kernel (version 2): directory, location, distribution, peering, brokering.
+  kRegister = 11,
+  kLoad = 12,
+  kList = 13,
+  kDirectory = 14,
+  kSpawn = 15,
+  kSpawnReply = 16,
+  kBroker = 17,
+  kHeartbeat = 18,
+  kOk = 19,
 };
 const char* MsgTypeName(uint32_t type);  // "HELLO", ... or "unknown"
 
@@ -159,6 +174,114 @@ struct CellResult {
 };
 std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id, uint32_t version = kMaxVersion);
 bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version = kMaxVersion);
+
+// ---- Authentication (version 2) ------------------------------------------------------------------
+// After HELLO a client that holds the secret sends AUTH_BEGIN with a fresh nonce; the server
+// answers AUTH_CHALLENGE with its own fresh nonce and proof = HMAC(secret, "shastra server" |
+// client nonce | server nonce); the client checks the proof (the server knows the secret too) and
+// sends AUTH_RESPONSE mac = HMAC(secret, "shastra client" | server nonce | client nonce); the
+// server checks it and answers AUTH_OK. A server with a secret accepts nothing else before that; a
+// replayed response fails because the server's nonce is new on every connection.
+using Digest = std::array<uint8_t, 32>;
+struct AuthBegin {
+  Digest nonce{};
+};
+std::vector<uint8_t> EncodeAuthBegin(const AuthBegin& m, uint32_t request_id);
+bool DecodeAuthBegin(Decoder* d, AuthBegin* m);
+struct AuthChallenge {
+  Digest nonce{}, proof{};
+};
+std::vector<uint8_t> EncodeAuthChallenge(const AuthChallenge& m, uint32_t request_id);
+bool DecodeAuthChallenge(Decoder* d, AuthChallenge* m);
+struct AuthResponse {
+  Digest mac{};
+};
+std::vector<uint8_t> EncodeAuthResponse(const AuthResponse& m, uint32_t request_id);
+bool DecodeAuthResponse(Decoder* d, AuthResponse* m);
+// AUTH_OK and OK carry a sentence only (OK acknowledges REGISTER and the like).
+struct Ok {
+  std::string text;
+};
+std::vector<uint8_t> EncodeOk(const Ok& m, uint32_t request_id, MsgType type = MsgType::kOk);
+bool DecodeOk(Decoder* d, Ok* m);
+
+// ---- The kernel (version 2) -----------------------------------------------------------------------
+constexpr uint32_t kMaxEntries = 4096;
+constexpr uint32_t kMaxPeers = 64;
+constexpr uint32_t kMaxSpawn = 64;
+
+// One service in a directory: where to reach it and how busy it is.
+struct WireService {
+  std::string service;   // "renderd", "session", "poly", "kernel"
+  std::string host;      // address to connect to
+  uint32_t port = 0;
+  uint32_t pid = 0;
+  uint32_t load = 0;     // renderd: cells being rendered
+  uint32_t cpus = 0;     // of its host
+  uint64_t since = 0;    // Unix seconds when it registered
+  std::string user;      // poly: the user's name
+  std::string kernel;    // the kernel it belongs to ("host:port")
+};
+
+// A service announces itself to its host's kernel and keeps the connection open: the kernel drops
+// the entry when the connection or the process goes. Answered with OK.
+struct Register {
+  WireService entry;
+};
+std::vector<uint8_t> EncodeRegister(const Register& m, uint32_t request_id);
+bool DecodeRegister(Decoder* d, Register* m);
+
+// A registered service's load changed (no answer).
+struct Load {
+  uint32_t load = 0;
+};
+std::vector<uint8_t> EncodeLoad(const Load& m, uint32_t request_id);
+bool DecodeLoad(Decoder* d, Load* m);
+
+// LIST (empty body) asks for the environment's directory; answered with DIRECTORY. Kernels also
+// send each other DIRECTORY (id 0) with their own services whenever these change, and the
+// kernels they are peered with (so that the environment becomes a full mesh).
+std::vector<uint8_t> EncodeList(uint32_t request_id);
+bool DecodeList(Decoder* d);
+struct Directory {
+  std::string kernel;                // who sends it
+  uint32_t cpus = 0;
+  std::vector<WireService> entries;
+  std::vector<std::string> peers;    // kernels the sender is peered with
+};
+std::vector<uint8_t> EncodeDirectory(const Directory& m, uint32_t request_id);
+bool DecodeDirectory(Decoder* d, Directory* m);
+
+// Start `count` processes of `role` ("renderd" or "session") on kernel `host` ("" = this one;
+// another kernel of the environment = forwarded). Answered with SPAWN_REPLY: their entries.
+struct Spawn {
+  std::string role;
+  uint32_t count = 1;
+  std::string host;
+};
+std::vector<uint8_t> EncodeSpawn(const Spawn& m, uint32_t request_id);
+bool DecodeSpawn(Decoder* d, Spawn* m);
+struct SpawnReply {
+  std::vector<WireService> entries;
+};
+std::vector<uint8_t> EncodeSpawnReply(const SpawnReply& m, uint32_t request_id);
+bool DecodeSpawnReply(Decoder* d, SpawnReply* m);
+
+// Find `count` services of `role` for a job: idle ones first, then new ones spawned on the
+// least loaded hosts of the environment. Answered with SPAWN_REPLY.
+struct Broker {
+  std::string role;
+  uint32_t count = 1;
+};
+std::vector<uint8_t> EncodeBroker(const Broker& m, uint32_t request_id);
+bool DecodeBroker(Decoder* d, Broker* m);
+
+// Between peered kernels, every heartbeat interval: alive, and how busy the host is.
+struct Heartbeat {
+  uint32_t cpus = 0, load = 0;
+};
+std::vector<uint8_t> EncodeHeartbeat(const Heartbeat& m, uint32_t request_id);
+bool DecodeHeartbeat(Decoder* d, Heartbeat* m);
 
 // Picks the highest version in both [a_min, a_max] and [b_min, b_max]; 0 when none.
 uint32_t NegotiateVersion(uint32_t a_min, uint32_t a_max, uint32_t b_min, uint32_t b_max);

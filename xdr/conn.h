@@ -1,0 +1,142 @@
+// xdr/conn.h — connections that carry SHASTRA messages: the handshake (HELLO, then the shared-secret
+// challenge-response when a secret is set) and framed records, for daemons and for clients.
+//
+// Connection is the daemons' side: Boost.Asio, one io_context thread owns it (every callback runs
+// there), kept alive by shared_from_this while reads or writes are pending. It serves the
+// handshake itself (Accepted) or performs it (Connect), then hands each message to on_message.
+// A bad frame, a wrong version or an unauthenticated message gets ERROR and only this connection
+// closes. Writes are queued; a peer that lets more than max_queued_bytes pile up is dropped.
+//
+// Client is the tools' side (shastra render/ls/spawn, the render coordinator): blocking sockets
+// with a deadline on every read, and an optional wake-up fd that ends a wait early.
+#ifndef SHASTRA_XDR_CONN_H_
+#define SHASTRA_XDR_CONN_H_
+
+#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange under C++20
+
+#include <boost/asio.hpp>
+
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "base/status.h"
+#include "xdr/messages.h"
+#include "xdr/xdr.h"
+
+namespace shastra::xdr {
+
+// ---- The shared secret --------------------------------------------------------------------------------
+// The file's first line (trailing whitespace dropped); at least 16 bytes; refused when others may
+// read it (mode & 077), with the chmod to run.
+Result<std::string> ReadSecretFile(const std::string& path);
+Digest RandomNonce();  // from OpenSSL's RAND_bytes
+Digest Hmac(const std::string& secret, const char* label, const Digest& a, const Digest& b);
+bool SameDigest(const Digest& a, const Digest& b);  // constant time
+
+// "ERROR code: text" from an ERROR body positioned after its header.
+std::string ErrorText(Decoder* d);
+
+struct ConnOptions {
+  std::string role;        // this side's HELLO role: "renderd", "kernel", "client", ...
+  std::string name;        // this side's HELLO name, for the peer's logs
+  std::string secret;      // empty: no authentication
+  uint32_t max_record = kDefaultMaxRecord;
+  size_t max_queued_bytes = size_t{256} << 20;
+  std::function<void(const std::string&)> log;  // one event per call; may be empty
+};
+
+class Connection : public std::enable_shared_from_this<Connection> {
+ public:
+  using MessageFn = std::function<void(Connection*, const Header&, Decoder*)>;
+  using ReadyFn = std::function<void(Connection*)>;
+  using CloseFn = std::function<void(Connection*, const std::string& why)>;
+
+  // A socket from an acceptor: Start() serves the peer's HELLO (and authentication).
+  static std::shared_ptr<Connection> Accepted(boost::asio::ip::tcp::socket socket, ConnOptions options);
+  // An outgoing connection: Connect() resolves, connects, says HELLO (and authenticates).
+  static std::shared_ptr<Connection> Outgoing(boost::asio::io_context& io, ConnOptions options);
+
+  // Set before Start/Connect. on_ready: the handshake is done. on_close: called once, with why.
+  MessageFn on_message;
+  ReadyFn on_ready;
+  CloseFn on_close;
+
+  void Start();
+  void Connect(const std::string& host_port, int timeout_ms);
+  void Send(std::vector<uint8_t> body);  // stamped with the agreed version; dropped once closed
+  // Replies ERROR, then closes this connection (after the ERROR is written).
+  void Reject(WireError code, uint32_t request_id, const std::string& text);
+  void Close(const std::string& why);
+
+  const std::string& peer() const { return peer_; }            // "address:port"
+  const std::string& peer_role() const { return peer_role_; }  // from its HELLO
+  const std::string& peer_name() const { return peer_name_; }
+  uint32_t version() const { return version_; }
+  bool ready() const { return state_ == State::kReady; }
+  bool closed() const { return closed_; }
+  boost::asio::ip::tcp::socket& socket() { return socket_; }
+
+ private:
+  enum class State { kHello, kAuthBegin, kAuthResponse, kChallenge, kAuthOk, kReady };
+  Connection(boost::asio::ip::tcp::socket socket, ConnOptions options, bool outgoing);
+  void Log(const std::string& text) const;
+  void Read();
+  void Handle(const std::vector<uint8_t>& record);
+  void Handshake(const Header& h, Decoder* d);
+  void BecomeReady();
+  void Write();
+  void Finish(const std::string& why);
+
+  boost::asio::ip::tcp::socket socket_;
+  boost::asio::steady_timer timer_;
+  ConnOptions options_;
+  bool outgoing_;
+  std::string peer_, peer_role_, peer_name_;
+  RecordReader reader_;
+  std::vector<uint8_t> buf_;
+  std::deque<std::vector<uint8_t>> out_;
+  size_t queued_ = 0;
+  State state_ = State::kHello;
+  Digest my_nonce_{}, their_nonce_{};
+  uint32_t version_ = 0;
+  bool closing_ = false, closed_ = false, notified_ = false;
+};
+
+class Client {
+ public:
+  Client() = default;
+  ~Client();
+  Client(const Client&) = delete;
+  Client& operator=(const Client&) = delete;
+
+  // Connects (within timeout_ms) and performs the handshake as `role`; with a secret,
+  // authenticates both ways. Every later read waits at most timeout_ms.
+  Status Open(const std::string& host_port, const std::string& role, const std::string& secret, int timeout_ms,
+              int wake_fd = -1, bool* woken = nullptr);
+  Status Send(std::vector<uint8_t> body);  // stamped with the agreed version
+  // One message body. When wake_fd (>= 0) becomes readable first, *woken is set and an error
+  // returned.
+  Result<std::vector<uint8_t>> Receive(int wake_fd = -1, bool* woken = nullptr);
+  // Sends a request and returns the reply's body; an ERROR reply becomes a Status with its text.
+  Result<std::vector<uint8_t>> Call(std::vector<uint8_t> body);
+  uint32_t version() const { return version_; }
+  uint32_t NextId() { return next_id_++; }
+  int fd() const { return fd_; }
+
+ private:
+  Status Connect(const std::string& host_port, int timeout_ms);
+  int fd_ = -1;
+  int timeout_ms_ = 30000;
+  uint32_t version_ = 0;
+  uint32_t next_id_ = 1;
+  std::vector<uint8_t> pending_;
+  size_t pending_off_ = 0;
+};
+
+}  // namespace shastra::xdr
+
+#endif  // SHASTRA_XDR_CONN_H_
