@@ -6,10 +6,12 @@
 #include <cstdio>
 #include <thread>
 
+#include "kernel/kernel.h"
 #include "poly/coordinator.h"
 #include "tools/tools.h"
 #include "volume/render.h"
 #include "volume/volume.h"
+#include "xdr/conn.h"
 #include "xs/xs.h"
 
 namespace shastra {
@@ -51,6 +53,9 @@ const ToolSpec& Spec() {
             {"no-skip", nullptr, "disable empty-space skipping (to measure what it saves)"},
             {"no-jitter", nullptr, "trilinear: sample every ray at the same lattice (shows wood-grain rings)"},
             {"servers", "H:P,H:P", "render on these render servers (shastra renderd) instead of locally"},
+            {"kernel", "H:P", "ask this kernel for render servers (--nservers), reusing idle ones, spawning the rest"},
+            {"nservers", "N", "with --kernel: how many render servers (default 2)"},
+            {"secret-file", "F", "the shared secret of the kernel and its servers"},
             {"partition", "SPEC", "image cells: equal:SIZE (default equal:64) or adaptive:MIN_KB,MAX_KB"},
             {"codec", "C", "voxel coding on the wire: rle0 (default), zstd or none"},
             {"in-flight", "N", "cells outstanding per server (default 3)"},
@@ -188,11 +193,29 @@ int RunRender(int argc, char** argv) {
   Status st = Settings(args, vol.value(), &settings, &tf_note);
   if (!st.ok()) return Fail("render", st);
 
-  if (args.has("servers")) {
+  if (args.has("servers") && args.has("kernel")) return UsageError("render", "give --servers or --kernel, not both");
+  if (args.has("servers") || args.has("kernel")) {
     DistributedOptions opt;
-    auto servers = ParseServerList(args.get("servers"));
-    if (!servers.ok()) return Fail("render", servers.status());
-    opt.servers = servers.value();
+    if (args.has("secret-file")) {
+      auto secret = xdr::ReadSecretFile(args.get("secret-file"));
+      if (!secret.ok()) return Fail("render", secret.status());
+      opt.secret = secret.value();
+    }
+    if (args.has("kernel")) {
+      auto n = ParseInt("--nservers", args.get("nservers", "2"), 1, 64);
+      if (!n.ok()) return Fail("render", n.status());
+      auto got = kernel::Broker(args.get("kernel"), "renderd", static_cast<uint32_t>(n.value()), opt.secret, 60000);
+      if (!got.ok()) return Fail("render", got.status());
+      for (const auto& e : got.value()) opt.servers.push_back(kernel::Location(e));
+      if (opt.servers.size() < static_cast<size_t>(n.value())) {
+        std::fprintf(stderr, "shastra render: warning: the kernel found %zu of %lld render servers\n", opt.servers.size(),
+                     n.value());
+      }
+    } else {
+      auto servers = ParseServerList(args.get("servers"));
+      if (!servers.ok()) return Fail("render", servers.status());
+      opt.servers = servers.value();
+    }
     const std::string part = args.get("partition", "equal:64");
     if (part.rfind("equal:", 0) == 0) {
       auto size = ParseInt("--partition equal", part.substr(6), 1, 16384);

@@ -31,6 +31,9 @@ int RunRender(int argc, char** argv);
 int RunSlice(int argc, char** argv);
 int RunIso(int argc, char** argv);
 int RunRenderd(int argc, char** argv);
+int RunKernel(int argc, char** argv);
+int RunLs(int argc, char** argv);
+int RunSpawn(int argc, char** argv);
 
 // ---- argument parsing --------------------------------------------------------------------------
 

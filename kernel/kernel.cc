@@ -1,0 +1,819 @@
+// `shastra kernel`: the per-host directory, location, distribution and brokering daemon, and the
+// client calls of kernel/kernel.h. See the header for the contract.
+#include "kernel/kernel.h"
+
+#include "xdr/conn.h"  // includes <utility> before Asio
+
+#include <fcntl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <ctime>
+#include <functional>
+#include <map>
+#include <memory>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "base/log.h"
+#include "tools/tools.h"
+
+namespace shastra {
+
+namespace kernel {
+
+namespace {
+
+Result<xdr::Client*> OpenKernel(xdr::Client* c, const std::string& kernel, const std::string& secret, int timeout_ms) {
+  Status st = c->Open(kernel, "client", secret, timeout_ms);
+  if (!st.ok()) return IoError("kernel " + kernel + ": " + st.message());
+  return c;
+}
+
+Result<std::vector<xdr::WireService>> SpawnLike(const std::string& kernel, const std::vector<uint8_t>& body,
+                                                const std::string& secret, int timeout_ms) {
+  xdr::Client c;
+  auto open = OpenKernel(&c, kernel, secret, timeout_ms);
+  if (!open.ok()) return open.status();
+  auto reply = c.Call(body);
+  if (!reply.ok()) return IoError("kernel " + kernel + ": " + reply.status().message());
+  xdr::Decoder d(reply->data(), reply->size());
+  xdr::Header h;
+  xdr::SpawnReply r;
+  if (!xdr::DecodeHeader(&d, &h) || h.type != static_cast<uint32_t>(xdr::MsgType::kSpawnReply) ||
+      !xdr::DecodeSpawnReply(&d, &r)) {
+    return Corrupt("kernel " + kernel + ": bad SPAWN_REPLY: " + d.status().message());
+  }
+  return r.entries;
+}
+
+}  // namespace
+
+Result<xdr::Directory> List(const std::string& kernel, const std::string& secret, int timeout_ms) {
+  xdr::Client c;
+  auto open = OpenKernel(&c, kernel, secret, timeout_ms);
+  if (!open.ok()) return open.status();
+  auto reply = c.Call(xdr::EncodeList(c.NextId()));
+  if (!reply.ok()) return IoError("kernel " + kernel + ": " + reply.status().message());
+  xdr::Decoder d(reply->data(), reply->size());
+  xdr::Header h;
+  xdr::Directory dir;
+  if (!xdr::DecodeHeader(&d, &h) || h.type != static_cast<uint32_t>(xdr::MsgType::kDirectory) ||
+      !xdr::DecodeDirectory(&d, &dir)) {
+    return Corrupt("kernel " + kernel + ": bad DIRECTORY: " + d.status().message());
+  }
+  return dir;
+}
+
+Result<std::vector<xdr::WireService>> Spawn(const std::string& kernel, const std::string& role, uint32_t count,
+                                            const std::string& host, const std::string& secret, int timeout_ms) {
+  return SpawnLike(kernel, xdr::EncodeSpawn({role, count, host}, 1), secret, timeout_ms);
+}
+
+Result<std::vector<xdr::WireService>> Broker(const std::string& kernel, const std::string& role, uint32_t count,
+                                             const std::string& secret, int timeout_ms) {
+  return SpawnLike(kernel, xdr::EncodeBroker({role, count}, 1), secret, timeout_ms);
+}
+
+std::string Location(const xdr::WireService& s) { return s.host + ":" + std::to_string(s.port); }
+
+}  // namespace kernel
+
+namespace {
+
+namespace asio = boost::asio;
+using asio::ip::tcp;
+using Clock = std::chrono::steady_clock;
+using ConnPtr = std::shared_ptr<xdr::Connection>;
+using Entries = std::vector<xdr::WireService>;
+using Done = std::function<void(Result<Entries>)>;
+
+void Log(const std::string& text) { LogEvent("kernel", "%s", text.c_str()); }
+
+bool Is(const xdr::Header& h, xdr::MsgType t) { return h.type == static_cast<uint32_t>(t); }
+
+uint64_t UnixNow() { return static_cast<uint64_t>(std::time(nullptr)); }
+
+std::string Describe(const xdr::WireService& s) {
+  return s.service + " " + kernel::Location(s) + " (pid " + std::to_string(s.pid) + ")";
+}
+
+struct KernelConfig {
+  std::string listen;
+  std::string advertise;
+  std::vector<std::string> peers;
+  std::string secret, secret_file;
+  bool insecure = false;
+  int heartbeat_ms = 1000;
+  int spawn_timeout_ms = 20000;
+  int renderd_threads = 0;
+  std::string self_exe;
+};
+
+class Kernel {
+ public:
+  explicit Kernel(KernelConfig config) : cfg_(std::move(config)), heartbeat_(io_), broadcast_(io_), sigchld_(io_, SIGCHLD) {}
+  int Run();
+
+ private:
+  struct Local {
+    xdr::WireService s;
+    xdr::Connection* owner = nullptr;  // the registering connection (null: the kernel itself)
+  };
+  struct PendingSpawn {
+    uint32_t wanted = 0;
+    Entries got;
+    std::set<pid_t> pids;
+    Done done;
+    std::unique_ptr<asio::steady_timer> timer;
+    bool finished = false;
+  };
+  struct Peer {
+    std::set<xdr::Connection*> conns;
+    xdr::Directory dir;
+    uint32_t cpus = 1, load = 0;
+  };
+  struct Link {
+    std::string address;
+    ConnPtr conn;
+    int backoff_ms = 250;
+    std::unique_ptr<asio::steady_timer> timer;
+  };
+  struct Forward {
+    xdr::Connection* via = nullptr;
+    std::function<void(const xdr::Header&, xdr::Decoder*)> reply;
+    std::function<void(const std::string&)> fail;
+    std::unique_ptr<asio::steady_timer> timer;
+  };
+
+  xdr::ConnOptions Options() const;
+  void Accept();
+  void Serve(const ConnPtr& c);
+  void OnMessage(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
+  void OnClose(xdr::Connection* c, const std::string& why);
+  void PeerReady(xdr::Connection* c);
+  void AddLink(const std::string& address);
+  void ConnectLink(Link* link);
+  void Refuse(xdr::Connection* c, uint32_t id, const std::string& text);
+  void HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
+  void HandleSpawn(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
+  void HandleBroker(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
+  void HandleDirectory(xdr::Connection* c, xdr::Decoder* d);
+  void SpawnLocal(const std::string& role, uint32_t count, Done done);
+  void SpawnOn(const std::string& kernel, const std::string& role, uint32_t count, Done done);
+  void ChildExited(pid_t pid, int status);
+  void FinishSpawn(const std::shared_ptr<PendingSpawn>& p, Result<Entries> r);
+  void Heartbeat();
+  void ScheduleBroadcast();
+  xdr::Directory OwnDirectory() const;
+  xdr::Directory Environment() const;
+  uint32_t LocalLoad() const;
+  void Reap();
+  void Shutdown();
+
+  KernelConfig cfg_;
+  asio::io_context io_;
+  std::unique_ptr<tcp::acceptor> acceptor_;
+  asio::steady_timer heartbeat_, broadcast_;
+  asio::signal_set sigchld_;
+  bool broadcast_pending_ = false;
+  std::string name_, host_;
+  uint16_t port_ = 0;
+  uint32_t cpus_ = 1;
+  uint64_t started_ = 0;
+  std::map<uint64_t, Local> locals_;
+  uint64_t next_local_ = 1;
+  std::map<xdr::Connection*, uint64_t> registered_by_;
+  std::map<xdr::Connection*, ConnPtr> conns_;                // every open connection
+  std::map<xdr::Connection*, Clock::time_point> last_seen_;  // peer kernels only
+  std::map<xdr::Connection*, std::string> kernel_of_;        // peer connection -> kernel name
+  std::map<std::string, Peer> peers_;
+  std::map<std::string, std::unique_ptr<Link>> links_;       // outgoing, by address
+  std::map<pid_t, std::string> children_;                    // pid -> role
+  std::vector<std::shared_ptr<PendingSpawn>> spawns_;
+  std::map<uint32_t, Forward> forwards_;
+  uint32_t next_forward_ = 1;
+};
+
+xdr::ConnOptions Kernel::Options() const {
+  xdr::ConnOptions o;
+  o.role = "kernel";
+  o.name = name_;
+  o.secret = cfg_.secret;
+  o.log = [](const std::string& text) { Log(text); };
+  return o;
+}
+
+uint32_t Kernel::LocalLoad() const {
+  uint32_t load = 0;
+  for (const auto& [id, l] : locals_) {
+    if (l.s.service == "renderd") load += l.s.load;
+  }
+  return load;
+}
+
+xdr::Directory Kernel::OwnDirectory() const {
+  xdr::Directory dir;
+  dir.kernel = name_;
+  dir.cpus = cpus_;
+  xdr::WireService self;
+  self.service = "kernel";
+  self.host = host_;
+  self.port = port_;
+  self.pid = static_cast<uint32_t>(::getpid());
+  self.load = LocalLoad();
+  self.cpus = cpus_;
+  self.since = started_;
+  self.kernel = name_;
+  dir.entries.push_back(self);
+  for (const auto& [id, l] : locals_) dir.entries.push_back(l.s);
+  for (const auto& [name, p] : peers_) dir.peers.push_back(name);
+  return dir;
+}
+
+xdr::Directory Kernel::Environment() const {
+  xdr::Directory dir = OwnDirectory();
+  for (const auto& [name, p] : peers_) {
+    for (const auto& e : p.dir.entries) dir.entries.push_back(e);
+  }
+  return dir;
+}
+
+void Kernel::ScheduleBroadcast() {
+  if (broadcast_pending_) return;
+  broadcast_pending_ = true;
+  broadcast_.expires_after(std::chrono::milliseconds(50));
+  broadcast_.async_wait([this](boost::system::error_code ec) {
+    broadcast_pending_ = false;
+    if (ec) return;
+    const auto body = xdr::EncodeDirectory(OwnDirectory(), 0);
+    for (const auto& [c, name] : kernel_of_) conns_[c]->Send(body);
+    // Peers whose name we do not know yet (their DIRECTORY has not arrived) get it too.
+    for (const auto& [c, t] : last_seen_) {
+      if (!kernel_of_.count(c)) conns_[c]->Send(body);
+    }
+  });
+}
+
+void Kernel::Refuse(xdr::Connection* c, uint32_t id, const std::string& text) {
+  Log("refused " + c->peer() + ": " + text);
+  c->Send(xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kRefused), text}, id));
+}
+
+void Kernel::Accept() {
+  acceptor_->async_accept([this](boost::system::error_code ec, tcp::socket socket) {
+    if (!ec) {
+      auto c = xdr::Connection::Accepted(std::move(socket), Options());
+      Serve(c);
+      c->Start();
+    }
+    if (acceptor_->is_open()) Accept();
+  });
+}
+
+void Kernel::Serve(const ConnPtr& c) {
+  conns_[c.get()] = c;
+  c->on_ready = [this](xdr::Connection* conn) {
+    if (conn->peer_role() == "kernel") PeerReady(conn);
+  };
+  c->on_message = [this](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) { OnMessage(conn, h, d); };
+  c->on_close = [this](xdr::Connection* conn, const std::string& why) { OnClose(conn, why); };
+}
+
+void Kernel::PeerReady(xdr::Connection* c) {
+  last_seen_[c] = Clock::now();
+  c->Send(xdr::EncodeDirectory(OwnDirectory(), 0));
+  Log("peer link up " + c->peer());
+}
+
+void Kernel::OnMessage(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  const bool from_kernel = last_seen_.count(c) != 0;
+  if (from_kernel) last_seen_[c] = Clock::now();
+  using T = xdr::MsgType;
+  if (Is(h, T::kRegister)) return HandleRegister(c, h, d);
+  if (Is(h, T::kLoad)) {
+    xdr::Load m;
+    if (!xdr::DecodeLoad(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+    auto it = registered_by_.find(c);
+    if (it == registered_by_.end()) return Refuse(c, h.request_id, "LOAD from a connection that has not registered");
+    locals_[it->second].s.load = m.load;
+    return ScheduleBroadcast();
+  }
+  if (Is(h, T::kList)) {
+    if (!xdr::DecodeList(d)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+    return c->Send(xdr::EncodeDirectory(Environment(), h.request_id));
+  }
+  if (Is(h, T::kSpawn)) return HandleSpawn(c, h, d);
+  if (Is(h, T::kBroker)) return HandleBroker(c, h, d);
+  if (from_kernel && Is(h, T::kDirectory)) return HandleDirectory(c, d);
+  if (from_kernel && Is(h, T::kHeartbeat)) {
+    xdr::Heartbeat m;
+    if (!xdr::DecodeHeartbeat(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+    auto it = kernel_of_.find(c);
+    if (it != kernel_of_.end()) peers_[it->second].cpus = std::max(1u, m.cpus), peers_[it->second].load = m.load;
+    return;
+  }
+  if (from_kernel && (Is(h, T::kSpawnReply) || Is(h, T::kError))) {
+    auto it = forwards_.find(h.request_id);
+    if (it == forwards_.end()) return;  // answer to a request that timed out
+    auto reply = std::move(it->second.reply);
+    forwards_.erase(it);
+    return reply(h, d);
+  }
+  c->Reject(xdr::WireError::kUnknownType, h.request_id,
+            "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) + ") is not served by the kernel");
+}
+
+void Kernel::OnClose(xdr::Connection* c, const std::string& why) {
+  auto reg = registered_by_.find(c);
+  if (reg != registered_by_.end()) {
+    auto it = locals_.find(reg->second);
+    if (it != locals_.end()) {
+      Log(Describe(it->second.s) + " left the directory (" + why + ")");
+      locals_.erase(it);
+    }
+    registered_by_.erase(reg);
+    ScheduleBroadcast();
+  }
+  if (last_seen_.erase(c)) {
+    auto k = kernel_of_.find(c);
+    if (k != kernel_of_.end()) {
+      const std::string name = k->second;
+      kernel_of_.erase(k);
+      Peer& p = peers_[name];
+      p.conns.erase(c);
+      if (p.conns.empty()) {
+        Log("peer " + name + " left (" + why + "); its " + std::to_string(p.dir.entries.size()) +
+            " services leave the directory");
+        peers_.erase(name);
+        ScheduleBroadcast();
+      }
+    } else {
+      Log("peer link down " + c->peer() + " (" + why + ")");
+    }
+    for (auto it = forwards_.begin(); it != forwards_.end();) {
+      if (it->second.via != c) {
+        ++it;
+        continue;
+      }
+      auto fail = std::move(it->second.fail);
+      it = forwards_.erase(it);
+      fail("the link to that kernel dropped (" + why + ")");
+    }
+  }
+  // Outgoing links reconnect with backoff.
+  for (auto& [address, link] : links_) {
+    if (link->conn.get() != c) continue;
+    link->conn.reset();
+    Link* l = link.get();
+    l->timer->expires_after(std::chrono::milliseconds(l->backoff_ms));
+    l->backoff_ms = std::min(l->backoff_ms * 2, 5000);
+    l->timer->async_wait([this, l](boost::system::error_code ec) {
+      if (!ec) ConnectLink(l);
+    });
+  }
+  // Last: this may destroy the connection.
+  asio::post(io_, [this, c] { conns_.erase(c); });
+}
+
+void Kernel::AddLink(const std::string& address) {
+  if (address == name_ || links_.count(address)) return;
+  auto link = std::make_unique<Link>();
+  link->address = address;
+  link->timer = std::make_unique<asio::steady_timer>(io_);
+  Link* l = link.get();
+  links_[address] = std::move(link);
+  ConnectLink(l);
+}
+
+void Kernel::ConnectLink(Link* l) {
+  // Already peered through a connection the other side opened: nothing to do.
+  auto p = peers_.find(l->address);
+  if (p != peers_.end() && !p->second.conns.empty()) {
+    l->timer->expires_after(std::chrono::milliseconds(cfg_.heartbeat_ms * 3));
+    l->timer->async_wait([this, l](boost::system::error_code ec) {
+      if (!ec && !l->conn) ConnectLink(l);
+    });
+    return;
+  }
+  auto c = xdr::Connection::Outgoing(io_, Options());
+  l->conn = c;
+  Serve(c);
+  auto ready = c->on_ready;
+  c->on_ready = [this, l, ready](xdr::Connection* conn) {
+    l->backoff_ms = 250;
+    if (conn->peer_role() != "kernel") {
+      conn->Close("--peer " + l->address + " is a " + conn->peer_role() + ", not a kernel");
+      return;
+    }
+    ready(conn);
+  };
+  c->Connect(l->address, std::max(1000, cfg_.heartbeat_ms * 3));
+}
+
+void Kernel::HandleDirectory(xdr::Connection* c, xdr::Decoder* d) {
+  xdr::Directory dir;
+  if (!xdr::DecodeDirectory(d, &dir)) return c->Reject(xdr::WireError::kMalformed, 0, d->status().message());
+  if (dir.kernel.empty() || dir.kernel == name_) {
+    return c->Close("peer announced itself as " + Quote(dir.kernel) + " (this kernel's own name, or none)");
+  }
+  const bool is_new = !peers_.count(dir.kernel);
+  kernel_of_[c] = dir.kernel;
+  Peer& p = peers_[dir.kernel];
+  p.conns.insert(c);
+  p.cpus = std::max(1u, dir.cpus);
+  p.dir = std::move(dir);
+  if (is_new) {
+    Log("peer " + p.dir.kernel + " joined with " + std::to_string(p.dir.entries.size()) + " services");
+    ScheduleBroadcast();  // our peer list changed
+  }
+  // The kernels our peer knows become ours too: the environment is a full mesh.
+  for (const auto& other : p.dir.peers) {
+    if (other != name_ && !peers_.count(other)) AddLink(other);
+  }
+}
+
+void Kernel::HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  xdr::Register m;
+  if (!xdr::DecodeRegister(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  if (registered_by_.count(c)) return Refuse(c, h.request_id, "this connection has already registered a service");
+  xdr::WireService s = m.entry;
+  if (s.host.empty() || s.host == "0.0.0.0" || s.host == "::") s.host = host_;
+  s.kernel = name_;
+  s.since = UnixNow();
+  if (s.cpus == 0) s.cpus = cpus_;
+  const uint64_t id = next_local_++;
+  locals_[id] = {s, c};
+  registered_by_[c] = id;
+  Log(Describe(s) + (s.user.empty() ? "" : " user " + Quote(s.user, 64)) + " registered");
+  c->Send(xdr::EncodeOk({"registered"}, h.request_id));
+  ScheduleBroadcast();
+  for (const auto& p : spawns_) {
+    if (p->finished || !p->pids.count(static_cast<pid_t>(s.pid))) continue;
+    p->got.push_back(s);
+    if (p->got.size() == p->wanted) FinishSpawn(p, p->got);
+    break;
+  }
+}
+
+void Kernel::FinishSpawn(const std::shared_ptr<PendingSpawn>& p, Result<Entries> r) {
+  if (p->finished) return;
+  p->finished = true;
+  p->timer->cancel();
+  if (!r.ok()) {
+    // Do not leave half-started servers behind.
+    for (pid_t pid : p->pids) {
+      const bool registered = std::any_of(p->got.begin(), p->got.end(), [&](const auto& s) { return s.pid == static_cast<uint32_t>(pid); });
+      if (!registered && children_.count(pid)) ::kill(pid, SIGTERM);
+    }
+  }
+  spawns_.erase(std::remove(spawns_.begin(), spawns_.end(), p), spawns_.end());
+  p->done(std::move(r));
+}
+
+void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
+  auto p = std::make_shared<PendingSpawn>();
+  p->wanted = count;
+  p->done = std::move(done);
+  p->timer = std::make_unique<asio::steady_timer>(io_);
+  spawns_.push_back(p);
+  for (uint32_t i = 0; i < count; ++i) {
+    std::vector<std::string> args = {cfg_.self_exe, role, "--listen", host_ + ":0", "--kernel", name_,
+                                      "--exit-with-parent"};
+    if (cfg_.renderd_threads > 0) args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});
+    if (!cfg_.secret_file.empty()) args.insert(args.end(), {"--secret-file", cfg_.secret_file});
+    if (cfg_.insecure) args.push_back("--insecure");
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    const pid_t pid = ::fork();
+    if (pid == 0) {
+      ::close_range(3, ~0U, 0);  // none of the kernel's sockets
+      const int devnull = ::open("/dev/null", O_WRONLY);
+      if (devnull >= 0) ::dup2(devnull, 1);  // its readiness line: the kernel waits for REGISTER instead
+      ::execv(argv[0], argv.data());
+      std::fprintf(stderr, "shastra kernel: error: exec %s failed\n", argv[0]);
+      ::_exit(127);
+    }
+    if (pid < 0) {
+      FinishSpawn(p, IoError(std::string("fork: ") + std::strerror(errno)));
+      return;
+    }
+    children_[pid] = role;
+    p->pids.insert(pid);
+    Log("spawned " + role + " pid " + std::to_string(pid));
+  }
+  p->timer->expires_after(std::chrono::milliseconds(cfg_.spawn_timeout_ms));
+  p->timer->async_wait([this, p, role](boost::system::error_code ec) {
+    if (ec) return;
+    FinishSpawn(p, IoError(std::to_string(p->wanted - p->got.size()) + " of " + std::to_string(p->wanted) + " " + role +
+                           " did not register within " + std::to_string(cfg_.spawn_timeout_ms) +
+                           " ms; see this kernel's log"));
+  });
+}
+
+void Kernel::SpawnOn(const std::string& kernel, const std::string& role, uint32_t count, Done done) {
+  if (kernel.empty() || kernel == name_) return SpawnLocal(role, count, std::move(done));
+  auto p = peers_.find(kernel);
+  if (p == peers_.end() || p->second.conns.empty()) {
+    std::string known = name_;
+    for (const auto& [n, peer] : peers_) known += ", " + n;
+    return done(NotFound("no kernel " + Quote(kernel) + " in this environment (known: " + known + ")"));
+  }
+  xdr::Connection* via = *p->second.conns.begin();
+  const uint32_t id = next_forward_++;
+  Forward& f = forwards_[id];
+  f.via = via;
+  auto shared = std::make_shared<Done>(std::move(done));
+  f.reply = [this, shared, kernel](const xdr::Header& h, xdr::Decoder* d) {
+    if (Is(h, xdr::MsgType::kError)) return (*shared)(IoError("kernel " + kernel + ": " + xdr::ErrorText(d)));
+    xdr::SpawnReply r;
+    if (!xdr::DecodeSpawnReply(d, &r)) return (*shared)(Corrupt("kernel " + kernel + ": " + d->status().message()));
+    // Known here at once, before the peer's next DIRECTORY says so.
+    auto p = peers_.find(kernel);
+    if (p != peers_.end()) {
+      for (const auto& e : r.entries) {
+        const bool known = std::any_of(p->second.dir.entries.begin(), p->second.dir.entries.end(),
+                                       [&](const auto& x) { return x.pid == e.pid && x.port == e.port; });
+        if (!known) p->second.dir.entries.push_back(e);
+      }
+    }
+    (*shared)(r.entries);
+  };
+  f.fail = [shared, kernel](const std::string& why) { (*shared)(IoError("kernel " + kernel + ": " + why)); };
+  f.timer = std::make_unique<asio::steady_timer>(io_);
+  f.timer->expires_after(std::chrono::milliseconds(cfg_.spawn_timeout_ms + 5000));
+  f.timer->async_wait([this, id](boost::system::error_code ec) {
+    auto it = forwards_.find(id);
+    if (ec || it == forwards_.end()) return;
+    auto fail = std::move(it->second.fail);
+    forwards_.erase(it);
+    fail("no answer to the forwarded SPAWN");
+  });
+  Log("forwarding spawn of " + std::to_string(count) + " " + role + " to " + kernel);
+  conns_[via]->Send(xdr::EncodeSpawn({role, count, ""}, id));
+}
+
+void Kernel::HandleSpawn(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  xdr::Spawn m;
+  if (!xdr::DecodeSpawn(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  if (m.role == "session") {
+    return Refuse(c, h.request_id, "spawning session managers comes with the collaboration release; only renderd now");
+  }
+  if (m.role != "renderd") return Refuse(c, h.request_id, "unknown role " + Quote(m.role, 32) + "; the kernel spawns renderd");
+  auto conn = conns_[c];
+  const uint32_t id = h.request_id;
+  SpawnOn(m.host, m.role, m.count, [this, conn, id](Result<Entries> r) {
+    if (conn->closed()) return;
+    if (!r.ok()) return Refuse(conn.get(), id, r.status().message());
+    conn->Send(xdr::EncodeSpawnReply({r.value()}, id));
+  });
+}
+
+void Kernel::HandleBroker(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  xdr::Broker m;
+  if (!xdr::DecodeBroker(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  if (m.role != "renderd") return Refuse(c, h.request_id, "the kernel brokers renderd only, not " + Quote(m.role, 32));
+  // Idle servers first, on the least loaded hosts.
+  struct Host {
+    std::string kernel;
+    double load = 0, cpus = 1;
+  };
+  std::map<std::string, Host> hosts;
+  hosts[name_] = {name_, static_cast<double>(LocalLoad()), static_cast<double>(cpus_)};
+  for (const auto& [n, p] : peers_) {
+    if (!p.conns.empty()) hosts[n] = {n, static_cast<double>(p.load), static_cast<double>(p.cpus)};
+  }
+  const xdr::Directory env = Environment();
+  Entries idle;
+  for (const auto& e : env.entries) {
+    if (e.service == "renderd" && e.load == 0 && hosts.count(e.kernel)) idle.push_back(e);
+  }
+  std::stable_sort(idle.begin(), idle.end(), [&](const auto& a, const auto& b) {
+    return hosts[a.kernel].load / hosts[a.kernel].cpus < hosts[b.kernel].load / hosts[b.kernel].cpus;
+  });
+  if (idle.size() > m.count) idle.resize(m.count);
+  // The rest are spawned, each on the host with the least (load + new servers) per CPU.
+  std::map<std::string, uint32_t> plan;
+  for (const auto& e : idle) hosts[e.kernel].load += 1;
+  for (uint32_t i = static_cast<uint32_t>(idle.size()); i < m.count; ++i) {
+    auto best = std::min_element(hosts.begin(), hosts.end(), [](const auto& a, const auto& b) {
+      return a.second.load / a.second.cpus < b.second.load / b.second.cpus;
+    });
+    best->second.load += 1;
+    ++plan[best->first];
+  }
+  auto conn = conns_[c];
+  struct Job {
+    Entries got;
+    std::vector<std::string> errors;
+    size_t outstanding = 0;
+  };
+  auto job = std::make_shared<Job>();
+  job->got = idle;
+  job->outstanding = plan.size();
+  const uint32_t id = h.request_id, wanted = m.count;
+  auto finish = [this, conn, id, job, wanted] {
+    if (conn->closed()) return;
+    std::string why;
+    for (const auto& e : job->errors) why += (why.empty() ? "" : "; ") + e;
+    if (job->got.empty()) return Refuse(conn.get(), id, "no render server could be found or started: " + why);
+    Log("brokered " + std::to_string(job->got.size()) + " of " + std::to_string(wanted) + " renderd for " + conn->peer() +
+        (why.empty() ? "" : " (" + why + ")"));
+    conn->Send(xdr::EncodeSpawnReply({job->got}, id));
+  };
+  if (plan.empty()) return finish();
+  for (const auto& [kernel, count] : plan) {
+    SpawnOn(kernel, "renderd", count, [job, finish](Result<Entries> r) {
+      if (r.ok()) job->got.insert(job->got.end(), r->begin(), r->end());
+      else job->errors.push_back(r.status().message());
+      if (--job->outstanding == 0) finish();
+    });
+  }
+}
+
+void Kernel::ChildExited(pid_t pid, int status) {
+  auto it = children_.find(pid);
+  if (it == children_.end()) return;
+  const std::string role = it->second;
+  children_.erase(it);
+  const std::string how = WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
+                                              : "exited with status " + std::to_string(WEXITSTATUS(status));
+  Log(role + " pid " + std::to_string(pid) + " " + how);
+  for (auto l = locals_.begin(); l != locals_.end();) {
+    if (l->second.s.pid != static_cast<uint32_t>(pid)) {
+      ++l;
+      continue;
+    }
+    Log(Describe(l->second.s) + " left the directory (process gone)");
+    if (l->second.owner) registered_by_.erase(l->second.owner);
+    l = locals_.erase(l);
+    ScheduleBroadcast();
+  }
+  for (const auto& p : std::vector<std::shared_ptr<PendingSpawn>>(spawns_)) {
+    if (!p->pids.count(pid)) continue;
+    const bool registered = std::any_of(p->got.begin(), p->got.end(), [&](const auto& s) { return s.pid == static_cast<uint32_t>(pid); });
+    if (!registered) FinishSpawn(p, IoError(role + " pid " + std::to_string(pid) + " " + how + " before registering; see this kernel's log"));
+  }
+}
+
+void Kernel::Reap() {
+  sigchld_.async_wait([this](boost::system::error_code ec, int) {
+    if (ec) return;
+    int status;
+    for (pid_t pid; (pid = ::waitpid(-1, &status, WNOHANG)) > 0;) ChildExited(pid, status);
+    Reap();
+  });
+}
+
+void Kernel::Heartbeat() {
+  heartbeat_.expires_after(std::chrono::milliseconds(cfg_.heartbeat_ms));
+  heartbeat_.async_wait([this](boost::system::error_code ec) {
+    if (ec) return;
+    const auto now = Clock::now();
+    const auto limit = std::chrono::milliseconds(3 * cfg_.heartbeat_ms);
+    const auto body = xdr::EncodeHeartbeat({cpus_, LocalLoad()}, 0);
+    std::vector<xdr::Connection*> silent;
+    for (const auto& [c, seen] : last_seen_) {
+      if (now - seen > limit) silent.push_back(c);
+      else conns_[c]->Send(body);
+    }
+    for (auto* c : silent) {
+      c->Close("no heartbeat for " + std::to_string(3 * cfg_.heartbeat_ms) + " ms");
+    }
+    Heartbeat();
+  });
+}
+
+void Kernel::Shutdown() {
+  acceptor_->close();
+  for (const auto& [pid, role] : children_) ::kill(pid, SIGTERM);
+  // Give the children a moment to exit cleanly, then make sure.
+  const auto deadline = Clock::now() + std::chrono::seconds(3);
+  while (!children_.empty() && Clock::now() < deadline) {
+    int status;
+    const pid_t pid = ::waitpid(-1, &status, WNOHANG);
+    if (pid > 0) {
+      children_.erase(pid);
+      continue;
+    }
+    if (pid < 0) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  for (const auto& [pid, role] : children_) {
+    ::kill(pid, SIGKILL);
+    ::waitpid(pid, nullptr, 0);
+  }
+  io_.stop();
+}
+
+int Kernel::Run() {
+  const auto colon = cfg_.listen.rfind(':');
+  if (colon == std::string::npos) return UsageError("kernel", "--listen " + Quote(cfg_.listen) + " needs HOST:PORT");
+  auto port = ParseInt("--listen port", cfg_.listen.substr(colon + 1), 0, 65535);
+  if (!port.ok()) return Fail("kernel", port.status());
+  boost::system::error_code ec;
+  const auto address = asio::ip::make_address(cfg_.listen.substr(0, colon), ec);
+  if (ec) return UsageError("kernel", "--listen " + Quote(cfg_.listen) + ": " + ec.message());
+  if (!address.is_loopback() && cfg_.secret.empty() && !cfg_.insecure) {
+    return UsageError("kernel", "--listen " + cfg_.listen +
+                                    " reaches other hosts, and without --secret-file anyone there could spawn processes "
+                                    "as this user; give --secret-file F (the same file on every host), or --insecure "
+                                    "on a trusted network");
+  }
+  acceptor_ = std::make_unique<tcp::acceptor>(io_);
+  const tcp::endpoint ep(address, static_cast<unsigned short>(port.value()));
+  acceptor_->open(ep.protocol(), ec);
+  if (!ec) acceptor_->set_option(tcp::acceptor::reuse_address(true), ec);
+  if (!ec) acceptor_->bind(ep, ec);
+  if (!ec) acceptor_->listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) return Fail("kernel", "cannot listen on " + cfg_.listen + ": " + ec.message() + "; pick another --listen");
+  port_ = acceptor_->local_endpoint().port();
+  host_ = cfg_.advertise.empty() ? address.to_string() : cfg_.advertise;
+  if (cfg_.advertise.empty() && address.is_unspecified()) {
+    char hostname[256] = {};
+    ::gethostname(hostname, sizeof hostname - 1);
+    host_ = hostname;
+  }
+  name_ = host_ + ":" + std::to_string(port_);
+  cpus_ = std::max(1u, std::thread::hardware_concurrency());
+  started_ = UnixNow();
+  std::printf("kernel listening on %s:%u\n", address.to_string().c_str(), port_);
+  std::fflush(stdout);
+  Log("listening on " + address.to_string() + ":" + std::to_string(port_) + " as " + name_ + ", " +
+      std::to_string(cpus_) + " cpus, protocol " + std::to_string(xdr::kMinVersion) + ".." +
+      std::to_string(xdr::kMaxVersion) + (cfg_.secret.empty() ? ", no shared secret" : ", shared secret required") +
+      ", heartbeat " + std::to_string(cfg_.heartbeat_ms) + " ms");
+  asio::signal_set stop(io_, SIGINT, SIGTERM);
+  stop.async_wait([this](boost::system::error_code, int sig) {
+    Log("signal " + std::to_string(sig) + ": stopping " + std::to_string(children_.size()) + " children");
+    Shutdown();
+  });
+  Reap();
+  Accept();
+  Heartbeat();
+  for (const auto& p : cfg_.peers) AddLink(p);
+  io_.run();
+  Log("stopped");
+  return kExitOk;
+}
+
+}  // namespace
+
+int RunKernel(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "kernel", "[--listen HOST:PORT] [--peer HOST:PORT]... [--secret-file F]",
+      "The per-host SHASTRA daemon: directory and location of the services on this host,\n"
+      "distribution (spawns render servers on request), peering with the kernels of other hosts\n"
+      "into one environment, and brokering of render servers by load. Prints 'kernel listening on\n"
+      "HOST:PORT' when ready; logs one line per event to stderr; SIGTERM or SIGINT stops it and\n"
+      "the processes it spawned.",
+      {
+          {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:7207; port 0 picks one)"},
+          {"peer", "HOST:PORT", "another host's kernel to join (repeatable; theirs are joined too)", true},
+          {"secret-file", "F", "require the HMAC-SHA256 challenge-response on this shared secret (mode 600)"},
+          {"insecure", nullptr, "allow a non-loopback --listen without --secret-file (trusted networks only)"},
+          {"advertise", "HOST", "address other hosts use to reach this one (default: the --listen host)"},
+          {"heartbeat-ms", "MS", "heartbeat to peers; one silent for 3 heartbeats leaves (default 1000)"},
+          {"spawn-timeout-ms", "MS", "how long a spawned server may take to register (default 20000)"},
+          {"renderd-threads", "N", "--threads for the render servers it spawns (default: all cores)"},
+      },
+      0, 0};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  KernelConfig cfg;
+  cfg.listen = args.get("listen", "127.0.0.1:7207");
+  cfg.peers = args.all("peer");
+  cfg.advertise = args.get("advertise", "");
+  cfg.insecure = args.has("insecure");
+  if (args.has("secret-file")) {
+    auto s = xdr::ReadSecretFile(args.get("secret-file"));
+    if (!s.ok()) return Fail("kernel", s.status());
+    cfg.secret = std::move(s.value());
+    char resolved[4096];
+    cfg.secret_file = ::realpath(args.get("secret-file").c_str(), resolved) ? resolved : args.get("secret-file");
+  }
+  auto hb = ParseInt("--heartbeat-ms", args.get("heartbeat-ms", "1000"), 50, 600000);
+  if (!hb.ok()) return Fail("kernel", hb.status());
+  cfg.heartbeat_ms = static_cast<int>(hb.value());
+  auto st = ParseInt("--spawn-timeout-ms", args.get("spawn-timeout-ms", "20000"), 100, 600000);
+  if (!st.ok()) return Fail("kernel", st.status());
+  cfg.spawn_timeout_ms = static_cast<int>(st.value());
+  auto rt = ParseInt("--renderd-threads", args.get("renderd-threads", "0"), 0, 1024);
+  if (!rt.ok()) return Fail("kernel", rt.status());
+  cfg.renderd_threads = static_cast<int>(rt.value());
+  char exe[4096];
+  const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
+  if (n <= 0) return Fail("kernel", "cannot find its own binary (/proc/self/exe) to spawn servers with");
+  cfg.self_exe.assign(exe, static_cast<size_t>(n));
+  Kernel kernel(std::move(cfg));
+  return kernel.Run();
+}
+
+}  // namespace shastra

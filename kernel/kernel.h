@@ -1,0 +1,42 @@
+// kernel/kernel.h — the per-host kernel daemon (`shastra kernel`, paper §2.5, §3) and the calls
+// tools make to it.
+//
+// The daemon (RunKernel in kernel.cc) keeps the host's Directory and Location service: every
+// service (renderd, session, poly) registers over a connection it keeps open, and leaves the
+// directory when that connection or its process goes. It Distributes: on SPAWN it execs its own
+// binary as `renderd` (with --kernel pointing back at it, the kernel's secret and
+// --exit-with-parent), waits for the child to register, and answers with where to reach it. It
+// Peers with the kernels named by --peer (and, transitively, with theirs: the environment becomes a
+// full mesh): each kernel sends its own services to the others whenever they change and a
+// heartbeat every --heartbeat-ms; a peer silent for three heartbeats, or whose connection drops,
+// leaves with its services, and an outgoing peer link reconnects with backoff. It Brokers: BROKER
+// picks idle render servers of the environment first and spawns the rest on the hosts with the
+// least load per CPU, forwarding SPAWN to peers. With --secret-file every connection must pass the
+// HMAC-SHA256 challenge-response (xdr/conn.h) before anything else.
+//
+// One Asio event-loop thread owns all state; child processes are reaped on SIGCHLD; SIGTERM and
+// SIGINT stop the children, then the kernel.
+#ifndef SHASTRA_KERNEL_KERNEL_H_
+#define SHASTRA_KERNEL_KERNEL_H_
+
+#include <string>
+#include <vector>
+
+#include "base/status.h"
+#include "xdr/messages.h"
+
+namespace shastra::kernel {
+
+// Blocking calls for tools; `secret` empty when the kernel has none. Errors name the kernel.
+Result<xdr::Directory> List(const std::string& kernel, const std::string& secret, int timeout_ms);
+Result<std::vector<xdr::WireService>> Spawn(const std::string& kernel, const std::string& role, uint32_t count,
+                                            const std::string& host, const std::string& secret, int timeout_ms);
+Result<std::vector<xdr::WireService>> Broker(const std::string& kernel, const std::string& role, uint32_t count,
+                                             const std::string& secret, int timeout_ms);
+
+// "HOST:PORT" of an entry.
+std::string Location(const xdr::WireService& s);
+
+}  // namespace shastra::kernel
+
+#endif  // SHASTRA_KERNEL_KERNEL_H_

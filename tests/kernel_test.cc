@@ -1,0 +1,282 @@
+// Integration: real `shastra kernel` processes on 127.0.0.1 (different ports standing in for
+// hosts), the servers they spawn, the tools that talk to them.
+#include <catch2/catch.hpp>
+
+#include <signal.h>
+#include <sys/stat.h>
+
+#include <algorithm>
+#include <chrono>
+#include <functional>
+#include <thread>
+
+#include "kernel/kernel.h"
+#include "tests/test_util.h"
+#include "xdr/conn.h"
+#include "xdr/messages.h"
+
+namespace shastra {
+namespace {
+
+using test::Process;
+using test::TempDir;
+
+std::string StartKernel(Process* p, const TempDir& dir, const std::string& name, std::vector<std::string> extra = {},
+                        const std::string& listen = "127.0.0.1:0") {
+  std::vector<std::string> args = {"kernel", "--listen", listen, "--heartbeat-ms", "200", "--renderd-threads", "1"};
+  args.insert(args.end(), extra.begin(), extra.end());
+  const std::string line = p->Start(args, "kernel listening on ", dir.file(name + ".log"));
+  REQUIRE(!line.empty());
+  return "127.0.0.1:" + std::to_string(test::PortOf(line));
+}
+
+std::vector<xdr::WireService> Services(const std::string& kernel, const std::string& role, const std::string& secret = "") {
+  auto dir = kernel::List(kernel, secret, 5000);
+  REQUIRE(dir.ok());
+  std::vector<xdr::WireService> out;
+  for (const auto& e : dir->entries) {
+    if (e.service == role) out.push_back(e);
+  }
+  return out;
+}
+
+// Waits until `done` holds, asking again as the kernels converge; fails after `seconds`.
+bool Eventually(const std::function<bool()>& done, double seconds = 10) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < deadline) {
+    if (done()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // between polls, not as synchronisation
+  }
+  return done();
+}
+
+bool ProcessAlive(int pid) { return ::kill(pid, 0) == 0; }
+
+TEST_CASE("A kernel spawns render servers, lists them, and drops one that is killed", "[kernel][integration]") {
+  TempDir dir;
+  Process k;
+  const std::string ka = StartKernel(&k, dir, "k");
+  auto spawned = test::RunShastra({"spawn", "renderd", "--kernel", ka, "--count", "2"});
+  INFO(spawned.err);
+  REQUIRE(spawned.exit_code == 0);
+  CHECK(std::count(spawned.out.begin(), spawned.out.end(), '\n') == 2);
+  CHECK_THAT(spawned.out, Catch::Contains("renderd 127.0.0.1:") && Catch::Contains("on kernel " + ka));
+  auto servers = Services(ka, "renderd");
+  REQUIRE(servers.size() == 2);
+  auto ls = test::RunShastra({"ls", "--kernel", ka});
+  REQUIRE(ls.exit_code == 0);
+  CHECK_THAT(ls.out, Catch::Contains("SERVICE") && Catch::Contains("kernel") &&
+                         Catch::Contains(std::to_string(servers[0].pid)) && Catch::Contains(std::to_string(servers[1].pid)));
+  // SIGKILL one: it leaves the directory; the other stays.
+  ::kill(static_cast<int>(servers[0].pid), SIGKILL);
+  CHECK(Eventually([&] { return Services(ka, "renderd").size() == 1; }));
+  CHECK(Services(ka, "renderd")[0].pid == servers[1].pid);
+  const std::string log = test::ReadFileBytes(dir.file("k.log"));
+  CHECK_THAT(log, Catch::Contains("spawned renderd pid") && Catch::Contains("registered") &&
+                      Catch::Contains("killed by signal 9") && Catch::Contains("left the directory"));
+  // SIGTERM stops the kernel and takes its children down.
+  k.Kill(SIGTERM);
+  CHECK(Eventually([&] { return !ProcessAlive(static_cast<int>(servers[1].pid)); }));
+}
+
+TEST_CASE("Kernels peer into one environment: spawn through a peer, convergence after join, loss and return",
+          "[kernel][integration]") {
+  TempDir dir;
+  Process a, b, c;
+  const std::string ka = StartKernel(&a, dir, "a");
+  const std::string kb = StartKernel(&b, dir, "b", {"--peer", ka});
+  CHECK(Eventually([&] { return Services(ka, "kernel").size() == 2 && Services(kb, "kernel").size() == 2; }));
+  // C joins through B only; A learns it from B's peer list (full mesh).
+  const std::string kc = StartKernel(&c, dir, "c", {"--peer", kb});
+  CHECK(Eventually([&] { return Services(ka, "kernel").size() == 3; }));
+  // Spawn on C by asking A: forwarded, and A knows the new server at once.
+  auto got = kernel::Spawn(ka, "renderd", 1, kc, "", 20000);
+  REQUIRE(got.ok());
+  REQUIRE(got->size() == 1);
+  CHECK(got.value()[0].kernel == kc);
+  auto on_a = Services(ka, "renderd");
+  REQUIRE(on_a.size() == 1);
+  CHECK(on_a[0].pid == got.value()[0].pid);
+  CHECK(Eventually([&] { return Services(kb, "renderd").size() == 1; }));
+  // A spawn for a kernel nobody knows names the known ones.
+  auto bad = kernel::Spawn(ka, "renderd", 1, "127.0.0.1:1", "", 5000);
+  REQUIRE_FALSE(bad.ok());
+  CHECK_THAT(bad.status().message(), Catch::Contains("no kernel") && Catch::Contains(kb) && Catch::Contains(kc));
+  // C dies: its services leave everyone's directory (its renderd dies with it).
+  const int c_port = test::PortOf(kc);
+  c.Kill(SIGKILL);
+  CHECK(Eventually([&] { return Services(ka, "kernel").size() == 2 && Services(ka, "renderd").empty(); }));
+  CHECK(Eventually([&] { return !ProcessAlive(static_cast<int>(got.value()[0].pid)); }));
+  // C comes back on its port and rejoins.
+  Process c2;
+  StartKernel(&c2, dir, "c2", {"--peer", kb}, "127.0.0.1:" + std::to_string(c_port));
+  CHECK(Eventually([&] { return Services(ka, "kernel").size() == 3; }));
+  // B stops answering (SIGSTOP): after three missed heartbeats A drops it, and takes it back when it resumes.
+  ::kill(b.pid(), SIGSTOP);
+  CHECK(Eventually([&] {
+    auto k = Services(ka, "kernel");
+    return std::none_of(k.begin(), k.end(), [&](const auto& e) { return e.kernel == kb; });
+  }));
+  ::kill(b.pid(), SIGCONT);
+  CHECK(Eventually([&] { return Services(ka, "kernel").size() == 3; }));
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("no heartbeat for 600 ms") && Catch::Contains("joined"));
+}
+
+TEST_CASE("A brokered render equals the local render, and still works after a spawned server is killed",
+          "[kernel][integration]") {
+  TempDir dir;
+  Process a, b;
+  const std::string ka = StartKernel(&a, dir, "a");
+  const std::string kb = StartKernel(&b, dir, "b", {"--peer", ka});
+  CHECK(Eventually([&] { return Services(ka, "kernel").size() == 2; }));
+  REQUIRE(test::RunShastra({"phantom", "--size", "48x48x32", "-o", dir.file("p.nrrd")}).exit_code == 0);
+  const std::vector<std::string> view = {"--size", "96x80", "--azimuth", "25", "--shading", "zbuffer"};
+  auto with = [&](std::vector<std::string> args) {
+    args.insert(args.end(), view.begin(), view.end());
+    return args;
+  };
+  REQUIRE(test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("local.png")})).exit_code == 0);
+  auto r = test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("b1.png"), "--kernel", ka, "--nservers", "2",
+                                  "--partition", "equal:16"}));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK_THAT(r.out, Catch::Contains("on 2 servers"));
+  CHECK(test::ReadFileBytes(dir.file("b1.png")) == test::ReadFileBytes(dir.file("local.png")));
+  // The two servers were spread over both hosts (each had no load), and are reused next time.
+  auto servers = Services(ka, "renderd");
+  REQUIRE(servers.size() == 2);
+  CHECK(servers[0].kernel != servers[1].kernel);
+  ::kill(static_cast<int>(servers[0].pid), SIGKILL);
+  CHECK(Eventually([&] { return Services(ka, "renderd").size() == 1; }));
+  r = test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("b2.png"), "--kernel", ka, "--nservers", "2"}));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("b2.png")) == test::ReadFileBytes(dir.file("local.png")));
+  auto now = Services(ka, "renderd");
+  CHECK(now.size() == 2);  // the survivor reused, one new spawned
+  CHECK(std::any_of(now.begin(), now.end(), [&](const auto& e) { return e.pid == servers[1].pid; }));
+}
+
+TEST_CASE("Kernel authentication: the right secret passes; a wrong, missing or replayed one is refused",
+          "[kernel][integration]") {
+  TempDir dir;
+  const std::string secret_file = dir.file("secret");
+  test::WriteFile(secret_file, "correct horse battery staple 42\n");
+  ::chmod(secret_file.c_str(), 0600);
+  const std::string wrong_file = dir.file("wrong");
+  test::WriteFile(wrong_file, "an entirely different secret!!\n");
+  ::chmod(wrong_file.c_str(), 0600);
+  Process k;
+  const std::string ka = StartKernel(&k, dir, "k", {"--secret-file", secret_file});
+  const std::string secret = xdr::ReadSecretFile(secret_file).value();
+
+  auto ok = test::RunShastra({"spawn", "renderd", "--kernel", ka, "--secret-file", secret_file});
+  INFO(ok.err);
+  REQUIRE(ok.exit_code == 0);
+  auto none = test::RunShastra({"ls", "--kernel", ka});
+  CHECK(none.exit_code == 1);
+  CHECK_THAT(none.err, Catch::Contains("authentication required") && Catch::Contains("--secret-file"));
+  auto wrong = test::RunShastra({"ls", "--kernel", ka, "--secret-file", wrong_file});
+  CHECK(wrong.exit_code == 1);
+  CHECK_THAT(wrong.err, Catch::Contains("could not prove the shared secret"));
+  // The spawned server inherited the secret: without it, it refuses too; with it, it serves.
+  auto servers = Services(ka, "renderd", secret);
+  REQUIRE(servers.size() == 1);
+  {
+    xdr::Client c;
+    REQUIRE(c.Open(kernel::Location(servers[0]), "client", "", 5000).ok());
+    auto reply = c.Call(xdr::EncodeList(1));
+    REQUIRE_FALSE(reply.ok());
+    CHECK_THAT(reply.status().message(), Catch::Contains("authentication required"));
+    xdr::Client d;
+    CHECK(d.Open(kernel::Location(servers[0]), "client", secret, 5000).ok());
+  }
+  // A replayed handshake: the response of one connection does not open another.
+  auto handshake = [&](xdr::Client* c, const xdr::Digest& client_nonce, xdr::Digest* server_nonce) {
+    REQUIRE(c->Open(ka, "client", "", 5000).ok());  // HELLO only
+    REQUIRE(c->Send(xdr::EncodeAuthBegin({client_nonce}, 0)).ok());
+    auto body = c->Receive();
+    REQUIRE(body.ok());
+    xdr::Decoder d(body->data(), body->size());
+    xdr::Header h;
+    xdr::AuthChallenge ch;
+    REQUIRE(xdr::DecodeHeader(&d, &h));
+    REQUIRE(xdr::DecodeAuthChallenge(&d, &ch));
+    *server_nonce = ch.nonce;
+  };
+  const xdr::Digest nonce = xdr::RandomNonce();
+  xdr::Digest s1, s2;
+  xdr::Client first;
+  handshake(&first, nonce, &s1);
+  const xdr::Digest mac = xdr::Hmac(secret, "shastra client", s1, nonce);
+  REQUIRE(first.Send(xdr::EncodeAuthResponse({mac}, 0)).ok());
+  auto accepted = first.Receive();
+  REQUIRE(accepted.ok());
+  CHECK(xdr::MsgTypeName([&] {
+          xdr::Decoder d(accepted->data(), accepted->size());
+          xdr::Header h;
+          xdr::DecodeHeader(&d, &h);
+          return h.type;
+        }()) == std::string("AUTH_OK"));
+  xdr::Client second;
+  handshake(&second, nonce, &s2);
+  CHECK_FALSE(xdr::SameDigest(s1, s2));  // a fresh challenge every time
+  REQUIRE(second.Send(xdr::EncodeAuthResponse({mac}, 0)).ok());
+  auto replayed = second.Receive();
+  REQUIRE(replayed.ok());
+  xdr::Decoder d(replayed->data(), replayed->size());
+  xdr::Header h;
+  REQUIRE(xdr::DecodeHeader(&d, &h));
+  CHECK(h.type == static_cast<uint32_t>(xdr::MsgType::kError));
+  CHECK_THAT(xdr::ErrorText(&d), Catch::Contains("wrong shared secret"));
+  const std::string log = test::ReadFileBytes(dir.file("k.log"));
+  CHECK_THAT(log, Catch::Contains("auth ok") && Catch::Contains("auth refused") && Catch::Contains("wrong secret"));
+  // Listening beyond loopback without a secret is refused at start-up, with the way out.
+  auto open = test::RunShastra({"kernel", "--listen", "0.0.0.0:0"});
+  CHECK(open.exit_code == 2);
+  CHECK_THAT(open.err, Catch::Contains("--secret-file") && Catch::Contains("--insecure"));
+  auto loose = test::RunShastra({"kernel", "--secret-file", dir.file("missing")});
+  CHECK(loose.exit_code == 1);
+  test::WriteFile(dir.file("open"), "readable by everyone, long enough\n");
+  ::chmod(dir.file("open").c_str(), 0644);
+  auto readable = test::RunShastra({"ls", "--secret-file", dir.file("open")});
+  CHECK(readable.exit_code == 2);  // a usage problem: the fix is a chmod
+  CHECK_THAT(readable.err, Catch::Contains("chmod 600"));
+}
+
+TEST_CASE("A kernel answers bad requests with ERROR and keeps serving", "[kernel][integration]") {
+  TempDir dir;
+  Process k;
+  const std::string ka = StartKernel(&k, dir, "k");
+  auto role = test::RunShastra({"spawn", "paint", "--kernel", ka});
+  CHECK(role.exit_code == 1);
+  CHECK_THAT(role.err, Catch::Contains("unknown role") && Catch::Contains("renderd"));
+  auto session = test::RunShastra({"spawn", "session", "--kernel", ka});
+  CHECK(session.exit_code == 1);
+  CHECK_THAT(session.err, Catch::Contains("collaboration"));
+  {
+    // Garbage after a valid HELLO: ERROR, this connection closes.
+    xdr::Client c;
+    REQUIRE(c.Open(ka, "client", "", 5000).ok());
+    std::vector<uint8_t> junk = {'S', 'H', 'S', 'T', 0, 0, 0, 2, 0, 0, 0, 99, 0, 0, 0, 1};
+    auto reply = c.Call(junk);
+    REQUIRE_FALSE(reply.ok());
+    CHECK_THAT(reply.status().message(), Catch::Contains("is not served by the kernel"));
+    // A LOAD from a connection that never registered is refused, and the connection stays.
+    xdr::Client d;
+    REQUIRE(d.Open(ka, "client", "", 5000).ok());
+    auto load = d.Call(xdr::EncodeLoad({3}, 5));
+    REQUIRE_FALSE(load.ok());
+    CHECK_THAT(load.status().message(), Catch::Contains("not registered"));
+    CHECK(d.Call(xdr::EncodeList(6)).ok());
+  }
+  // And it still serves everyone.
+  auto ls = test::RunShastra({"ls", "--kernel", ka});
+  CHECK(ls.exit_code == 0);
+  auto nothing = test::RunShastra({"ls", "--kernel", "127.0.0.1:1"});
+  CHECK(nothing.exit_code == 1);
+  CHECK_THAT(nothing.err, Catch::Contains("kernel 127.0.0.1:1"));
+}
+
+}  // namespace
+}  // namespace shastra

@@ -1,0 +1,101 @@
+// `shastra ls` and `shastra spawn`: the admin's view of, and hand on, a kernel's environment.
+#include <algorithm>
+#include <optional>
+#include <cstdio>
+#include <ctime>
+#include <string>
+
+#include "kernel/kernel.h"
+#include "tools/tools.h"
+#include "xdr/conn.h"
+
+namespace shastra {
+
+namespace {
+
+const FlagSpec kKernelFlag = {"kernel", "HOST:PORT", "the kernel to ask (default 127.0.0.1:7207)"};
+const FlagSpec kSecretFlag = {"secret-file", "F", "the kernel's shared secret"};
+const FlagSpec kTimeoutFlag = {"timeout", "MS", "give up after MS milliseconds without an answer (default 30000)"};
+
+// The secret (empty without --secret-file) and the timeout, or an exit code.
+std::optional<int> Common(const char* tool, const ParsedArgs& args, std::string* secret, int* timeout_ms) {
+  if (args.has("secret-file")) {
+    auto s = xdr::ReadSecretFile(args.get("secret-file"));
+    if (!s.ok()) return Fail(tool, s.status());
+    *secret = s.value();
+  }
+  auto t = ParseInt("--timeout", args.get("timeout", "30000"), 100, 3600000);
+  if (!t.ok()) return Fail(tool, t.status());
+  *timeout_ms = static_cast<int>(t.value());
+  return std::nullopt;
+}
+
+std::string Age(uint64_t since) {
+  const long long s = static_cast<long long>(std::time(nullptr)) - static_cast<long long>(since);
+  char buf[32];
+  if (s < 120) std::snprintf(buf, sizeof buf, "%llds", std::max(0LL, s));
+  else if (s < 7200) std::snprintf(buf, sizeof buf, "%lldm", s / 60);
+  else std::snprintf(buf, sizeof buf, "%lldh", s / 3600);
+  return buf;
+}
+
+}  // namespace
+
+int RunLs(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "ls", "[--kernel HOST:PORT] [--secret-file F]",
+      "List every service of the kernel's environment (its own host and its peers'): service,\n"
+      "address, pid, load (cells being rendered), CPUs of its host, how long it has been up, user\n"
+      "and the kernel it belongs to.",
+      {kKernelFlag, kSecretFlag, kTimeoutFlag}, 0, 0};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  std::string secret;
+  int timeout = 0;
+  if (auto rc = Common("ls", args, &secret, &timeout)) return *rc;
+  auto dir = kernel::List(args.get("kernel", "127.0.0.1:7207"), secret, timeout);
+  if (!dir.ok()) return Fail("ls", dir.status());
+  auto entries = dir->entries;
+  // By kernel, each kernel's own line first.
+  std::stable_sort(entries.begin(), entries.end(), [](const xdr::WireService& a, const xdr::WireService& b) {
+    if (a.kernel != b.kernel) return a.kernel < b.kernel;
+    return (a.service == "kernel") && (b.service != "kernel");
+  });
+  std::printf("%-8s %-22s %7s %5s %5s %6s %-12s %s\n", "SERVICE", "ADDRESS", "PID", "LOAD", "CPUS", "SINCE", "USER",
+              "KERNEL");
+  for (const auto& e : entries) {
+    std::printf("%-8s %-22s %7u %5u %5u %6s %-12s %s\n", e.service.c_str(), kernel::Location(e).c_str(), e.pid, e.load,
+                e.cpus, Age(e.since).c_str(), e.user.empty() ? "-" : e.user.c_str(), e.kernel.c_str());
+  }
+  return kExitOk;
+}
+
+int RunSpawn(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "spawn", "ROLE [--kernel HOST:PORT] [--count N] [--host KERNEL] [--secret-file F]",
+      "Ask a kernel to start ROLE processes (renderd) and print where to reach them, one per\n"
+      "line. --host names another kernel of the environment (as `shastra ls` shows it) to start\n"
+      "them there; the kernel forwards the request.",
+      {kKernelFlag,
+       {"count", "N", "how many (default 1, at most 64)"},
+       {"host", "KERNEL", "the kernel (HOST:PORT) to start them on (default: the one asked)"},
+       kSecretFlag,
+       kTimeoutFlag},
+      1, 1};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  std::string secret;
+  int timeout = 0;
+  if (auto rc = Common("spawn", args, &secret, &timeout)) return *rc;
+  auto count = ParseInt("--count", args.get("count", "1"), 1, 64);
+  if (!count.ok()) return Fail("spawn", count.status());
+  auto got = kernel::Spawn(args.get("kernel", "127.0.0.1:7207"), args.positional()[0],
+                           static_cast<uint32_t>(count.value()), args.get("host", ""), secret, timeout);
+  if (!got.ok()) return Fail("spawn", got.status());
+  for (const auto& e : got.value()) {
+    std::printf("%s %s pid %u on kernel %s\n", e.service.c_str(), kernel::Location(e).c_str(), e.pid, e.kernel.c_str());
+  }
+  return kExitOk;
+}
+
+}  // namespace shastra
