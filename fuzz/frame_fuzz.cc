@@ -53,6 +53,65 @@ void DecodeBody(const std::vector<uint8_t>& body) {
       if (DecodeCacheState(&d, &m)) (void)EncodeCacheState(m, h.request_id);
       break;
     }
+    case MsgType::kAuthBegin: {
+      AuthBegin m;
+      if (DecodeAuthBegin(&d, &m)) (void)EncodeAuthBegin(m, h.request_id);
+      break;
+    }
+    case MsgType::kAuthChallenge: {
+      AuthChallenge m;
+      if (DecodeAuthChallenge(&d, &m)) (void)EncodeAuthChallenge(m, h.request_id);
+      break;
+    }
+    case MsgType::kAuthResponse: {
+      AuthResponse m;
+      if (DecodeAuthResponse(&d, &m)) (void)EncodeAuthResponse(m, h.request_id);
+      break;
+    }
+    case MsgType::kAuthOk:
+    case MsgType::kOk: {
+      Ok m;
+      if (DecodeOk(&d, &m)) (void)EncodeOk(m, h.request_id);
+      break;
+    }
+    case MsgType::kRegister: {
+      Register m;
+      if (DecodeRegister(&d, &m)) (void)EncodeRegister(m, h.request_id);
+      break;
+    }
+    case MsgType::kLoad: {
+      Load m;
+      if (DecodeLoad(&d, &m)) (void)EncodeLoad(m, h.request_id);
+      break;
+    }
+    case MsgType::kList:
+      (void)DecodeList(&d);
+      break;
+    case MsgType::kDirectory: {
+      Directory m;
+      if (DecodeDirectory(&d, &m)) (void)EncodeDirectory(m, h.request_id);
+      break;
+    }
+    case MsgType::kSpawn: {
+      Spawn m;
+      if (DecodeSpawn(&d, &m)) (void)EncodeSpawn(m, h.request_id);
+      break;
+    }
+    case MsgType::kSpawnReply: {
+      SpawnReply m;
+      if (DecodeSpawnReply(&d, &m)) (void)EncodeSpawnReply(m, h.request_id);
+      break;
+    }
+    case MsgType::kBroker: {
+      Broker m;
+      if (DecodeBroker(&d, &m)) (void)EncodeBroker(m, h.request_id);
+      break;
+    }
+    case MsgType::kHeartbeat: {
+      Heartbeat m;
+      if (DecodeHeartbeat(&d, &m)) (void)EncodeHeartbeat(m, h.request_id);
+      break;
+    }
     case MsgType::kCellResult: {
       CellResult m;
       if (DecodeCellResult(&d, &m, h.version == 1 ? 1 : 2)) (void)EncodeCellResult(m, h.request_id, h.version == 1 ? 1 : 2);
@@ -125,6 +184,23 @@ extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
     q.hashes[1][5] = 9;
     write("cache_query", EncodeCacheQuery(q, 5));
     write("cache_state", EncodeCacheState({1 << 20, 4096, {1, 0, 1}}, 5));
+    Digest nonce{};
+    nonce[7] = 7;
+    write("auth_begin", EncodeAuthBegin({nonce}, 0));
+    write("auth_challenge", EncodeAuthChallenge({nonce, nonce}, 0));
+    write("auth_response", EncodeAuthResponse({nonce}, 0));
+    write("auth_ok", EncodeOk({"authenticated"}, 0, MsgType::kAuthOk));
+    WireService svc;
+    svc.service = "renderd", svc.host = "127.0.0.1", svc.port = 7300, svc.pid = 9, svc.kernel = "127.0.0.1:7207";
+    write("register", EncodeRegister({svc}, 1));
+    write("load", EncodeLoad({2}, 0));
+    write("list", EncodeList(3));
+    write("directory", EncodeDirectory({"127.0.0.1:7207", 2, {svc, svc}, {"127.0.0.1:7208"}}, 3));
+    write("spawn", EncodeSpawn({"renderd", 2, "127.0.0.1:7208"}, 4));
+    write("spawn_reply", EncodeSpawnReply({{svc}}, 4));
+    write("broker", EncodeBroker({"renderd", 3}, 5));
+    write("heartbeat", EncodeHeartbeat({2, 1}, 0));
+    write("ok", EncodeOk({"registered"}, 1));
     CellResult res;
     res.w = res.h = 2;
     res.rgba.assign(16, 9);

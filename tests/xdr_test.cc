@@ -5,6 +5,7 @@
 #include <random>
 
 #include "xdr/codec.h"
+#include "xdr/conn.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
 
@@ -302,6 +303,89 @@ TEST_CASE("CELL_REQUEST mode 1 round-trips and rejects inconsistent blocks namin
   CHECK_THAT(broken([](CellRequest* b) { b->slices = {{0, 0, 1, 1}}; b->z0 = 0; b->raw_size = 2; b->data = {0, 0}; }),
              Catch::Contains("must be empty"));
   CHECK_THAT(broken([](CellRequest* b) { b->blocks[1].has_data = 2; }), Catch::Contains("has_data"));
+  // Found by make fuzz: x + w overflowed int32 (undefined behaviour) before the range check.
+  CHECK_THAT(broken([](CellRequest* b) { b->x = 0x7ffffff0; b->w = 0x7ffffff0; }), Catch::Contains("cell.rect"));
+}
+
+// Round trip + re-encode + every truncation for one message.
+template <typename M, typename Enc, typename Dec>
+M RoundTripAll(const M& m, Enc encode, Dec decode) {
+  const auto bytes = encode(m);
+  M back;
+  REQUIRE(DecodeBody(bytes, &back, decode) == "");
+  CHECK(encode(back) == bytes);
+  for (size_t cut = 0; cut < bytes.size(); ++cut) {
+    M t;
+    CHECK(DecodeBody(std::vector<uint8_t>(bytes.begin(), bytes.begin() + static_cast<long>(cut)), &t, decode) != "");
+  }
+  return back;
+}
+
+TEST_CASE("Authentication and kernel messages round-trip and reject what is out of range", "[xdr]") {
+  const Digest n1 = RandomNonce(), n2 = RandomNonce();
+  CHECK(RoundTripAll(AuthBegin{n1}, [](const AuthBegin& m) { return EncodeAuthBegin(m, 1); }, DecodeAuthBegin).nonce == n1);
+  auto ch = RoundTripAll(AuthChallenge{n1, n2}, [](const AuthChallenge& m) { return EncodeAuthChallenge(m, 1); },
+                         DecodeAuthChallenge);
+  CHECK((ch.nonce == n1 && ch.proof == n2));
+  CHECK(RoundTripAll(AuthResponse{n2}, [](const AuthResponse& m) { return EncodeAuthResponse(m, 1); }, DecodeAuthResponse).mac == n2);
+  CHECK(RoundTripAll(Ok{"registered"}, [](const Ok& m) { return EncodeOk(m, 1); }, DecodeOk).text == "registered");
+  WireService s;
+  s.service = "renderd", s.host = "10.0.0.2", s.port = 7300, s.pid = 4242, s.load = 3, s.cpus = 16;
+  s.since = 1765500000, s.user = "", s.kernel = "10.0.0.2:7207";
+  auto reg = RoundTripAll(Register{s}, [](const Register& m) { return EncodeRegister(m, 2); }, DecodeRegister);
+  CHECK(reg.entry.kernel == s.kernel);
+  CHECK(reg.entry.since == s.since);
+  CHECK(RoundTripAll(Load{7}, [](const Load& m) { return EncodeLoad(m, 0); }, DecodeLoad).load == 7);
+  Directory dir;
+  dir.kernel = "10.0.0.2:7207", dir.cpus = 16;
+  for (int i = 0; i < 3; ++i) dir.entries.push_back(s), dir.entries.back().port += i;
+  dir.peers = {"10.0.0.3:7207", "10.0.0.4:7207"};
+  auto dback = RoundTripAll(dir, [](const Directory& m) { return EncodeDirectory(m, 3); }, DecodeDirectory);
+  CHECK(dback.entries.size() == 3);
+  CHECK(dback.peers == dir.peers);
+  RoundTripAll(Directory{}, [](const Directory& m) { return EncodeDirectory(m, 3); }, DecodeDirectory);  // empty
+  CHECK(RoundTripAll(Spawn{"renderd", 4, "h:1"}, [](const Spawn& m) { return EncodeSpawn(m, 4); }, DecodeSpawn).count == 4);
+  CHECK(RoundTripAll(SpawnReply{{s, s}}, [](const SpawnReply& m) { return EncodeSpawnReply(m, 4); }, DecodeSpawnReply)
+            .entries.size() == 2);
+  CHECK(RoundTripAll(Broker{"renderd", 2}, [](const Broker& m) { return EncodeBroker(m, 5); }, DecodeBroker).count == 2);
+  CHECK(RoundTripAll(Heartbeat{16, 5}, [](const Heartbeat& m) { return EncodeHeartbeat(m, 0); }, DecodeHeartbeat).load == 5);
+  {
+    const auto list = EncodeList(9);
+    Decoder d(list.data(), list.size());
+    Header h;
+    REQUIRE(DecodeHeader(&d, &h));
+    CHECK(DecodeList(&d));
+  }
+  // Out of range: counts, ports, empty names.
+  Spawn many{"renderd", 65, ""};
+  Spawn back;
+  CHECK_THAT(DecodeBody(EncodeSpawn(many, 1), &back, DecodeSpawn), Catch::Contains("spawn.count"));
+  Broker zero{"renderd", 0};
+  Broker bback;
+  CHECK_THAT(DecodeBody(EncodeBroker(zero, 1), &bback, DecodeBroker), Catch::Contains("broker.count"));
+  WireService bad = s;
+  bad.port = 70000;
+  Register rback;
+  CHECK_THAT(DecodeBody(EncodeRegister({bad}, 1), &rback, DecodeRegister), Catch::Contains("service.port"));
+  bad = s;
+  bad.service = "";
+  CHECK_THAT(DecodeBody(EncodeRegister({bad}, 1), &rback, DecodeRegister), Catch::Contains("service.service"));
+  auto lying = EncodeDirectory(dir, 1);
+  // The entry count (after header 16, kernel string 4+16, cpus 4) claims more entries than follow.
+  lying[16 + 4 + 16 + 4 + 3] = 200;
+  Directory lback;
+  CHECK_THAT(DecodeBody(lying, &lback, DecodeDirectory), Catch::Contains("does not fit"));
+  CHECK(std::string(MsgTypeName(static_cast<uint32_t>(MsgType::kBroker))) == "BROKER");
+}
+
+TEST_CASE("HMAC challenge values differ by label and order, and compare in constant time", "[xdr]") {
+  const Digest a = RandomNonce(), b = RandomNonce();
+  CHECK_FALSE(SameDigest(a, b));
+  const Digest server = Hmac("secret-secret-secret", "shastra server", a, b);
+  CHECK(SameDigest(server, Hmac("secret-secret-secret", "shastra server", a, b)));
+  CHECK_FALSE(SameDigest(server, Hmac("secret-secret-secret", "shastra client", a, b)));  // labels bind the direction
+  CHECK_FALSE(SameDigest(server, Hmac("secret-secret-secret", "shastra server", b, a)));  // order matters
+  CHECK_FALSE(SameDigest(server, Hmac("secret-secret-secreT", "shastra server", a, b)));
 }
 
 TEST_CASE("DecodeHeader rejects a wrong magic naming it", "[xdr]") {

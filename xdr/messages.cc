@@ -243,8 +243,8 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
         d->I32(&m->h, "cell.rect"))) {
     return false;
   }
-  if (m->w < 1 || m->h < 1 || m->x < 0 || m->y < 0 || static_cast<uint32_t>(m->x + m->w) > m->width ||
-      static_cast<uint32_t>(m->y + m->h) > m->height) {
+  if (m->w < 1 || m->h < 1 || m->x < 0 || m->y < 0 || int64_t{m->x} + m->w > int64_t{m->width} ||
+      int64_t{m->y} + m->h > int64_t{m->height}) {
     return d->Fail("cell.rect: " + std::to_string(m->w) + "x" + std::to_string(m->h) + "+" + std::to_string(m->x) +
                    "+" + std::to_string(m->y) + " is not inside the " + std::to_string(m->width) + "x" +
                    std::to_string(m->height) + " image");

@@ -137,7 +137,7 @@ bool Decoder::Bool(bool* v, const char* field) {
 bool Decoder::FixedOpaque(void* out, size_t size, const char* field) {
   const size_t padded = Padded(size);
   if (!Take(padded, field)) return false;
-  std::memcpy(out, data_ + pos_, size);
+  if (size > 0) std::memcpy(out, data_ + pos_, size);  // an empty vector's data() may be null
   for (size_t i = size; i < padded; ++i) {
     if (data_[pos_ + i] != 0) return Fail(std::string(field) + ": padding bytes are not zero");
   }
