@@ -183,7 +183,8 @@ class Kernel {
   asio::steady_timer heartbeat_, broadcast_;
   asio::signal_set sigchld_;
   bool broadcast_pending_ = false;
-  std::string name_, host_;
+  std::string name_, host_;   // host_: the address others reach this host by (--advertise)
+  std::string listen_ip_;     // the address listened on; spawned servers listen there too
   uint16_t port_ = 0;
   uint32_t cpus_ = 1;
   uint64_t started_ = 0;
@@ -484,7 +485,10 @@ void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
   p->timer = std::make_unique<asio::steady_timer>(io_);
   spawns_.push_back(p);
   for (uint32_t i = 0; i < count; ++i) {
-    std::vector<std::string> args = {cfg_.self_exe, role, "--listen", host_ + ":0", "--kernel", name_,
+    // The child registers from the address it listens on; an unspecified one (0.0.0.0) is
+    // replaced by this kernel's advertised host when it registers.
+    const std::string self = (listen_ip_ == "0.0.0.0" ? "127.0.0.1" : listen_ip_) + ":" + std::to_string(port_);
+    std::vector<std::string> args = {cfg_.self_exe, role, "--listen", listen_ip_ + ":0", "--kernel", self,
                                       "--exit-with-parent"};
     if (cfg_.renderd_threads > 0) args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});
     if (!cfg_.secret_file.empty()) args.insert(args.end(), {"--secret-file", cfg_.secret_file});
@@ -735,6 +739,7 @@ int Kernel::Run() {
   if (!ec) acceptor_->listen(asio::socket_base::max_listen_connections, ec);
   if (ec) return Fail("kernel", "cannot listen on " + cfg_.listen + ": " + ec.message() + "; pick another --listen");
   port_ = acceptor_->local_endpoint().port();
+  listen_ip_ = address.to_string();
   host_ = cfg_.advertise.empty() ? address.to_string() : cfg_.advertise;
   if (cfg_.advertise.empty() && address.is_unspecified()) {
     char hostname[256] = {};

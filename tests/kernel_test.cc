@@ -4,6 +4,9 @@
 
 #include <signal.h>
 #include <sys/stat.h>
+#include <unistd.h>
+
+#include <cstdlib>
 
 #include <algorithm>
 #include <chrono>
@@ -276,6 +279,81 @@ TEST_CASE("A kernel answers bad requests with ERROR and keeps serving", "[kernel
   auto nothing = test::RunShastra({"ls", "--kernel", "127.0.0.1:1"});
   CHECK(nothing.exit_code == 1);
   CHECK_THAT(nothing.err, Catch::Contains("kernel 127.0.0.1:1"));
+}
+
+// Two network namespaces joined by a veth pair: two hosts with their own addresses. Removed
+// (with everything in them) on destruction. ok() is false where namespaces cannot be made.
+class TwoHosts {
+ public:
+  TwoHosts() {
+    const std::string id = std::to_string(::getpid() % 100000);
+    a_ = "shk-a-" + id, b_ = "shk-b-" + id;
+    const std::string va = "shka" + id, vb = "shkb" + id;
+    ok_ = Sh("ip netns add " + a_) && Sh("ip netns add " + b_) && Sh("ip link add " + va + " type veth peer name " + vb) &&
+          Sh("ip link set " + va + " netns " + a_) && Sh("ip link set " + vb + " netns " + b_) &&
+          Sh("ip -n " + a_ + " addr add 10.79.0.1/24 dev " + va) && Sh("ip -n " + b_ + " addr add 10.79.0.2/24 dev " + vb) &&
+          Sh("ip -n " + a_ + " link set " + va + " up") && Sh("ip -n " + b_ + " link set " + vb + " up") &&
+          Sh("ip -n " + a_ + " link set lo up") && Sh("ip -n " + b_ + " link set lo up");
+  }
+  ~TwoHosts() {
+    Sh("ip netns del " + a_);
+    Sh("ip netns del " + b_);
+  }
+  bool ok() const { return ok_; }
+  std::vector<std::string> In(int host) const { return {"/usr/sbin/ip", "netns", "exec", host == 0 ? a_ : b_}; }
+
+ private:
+  static bool Sh(const std::string& cmd) { return std::system((cmd + " 2>/dev/null").c_str()) == 0; }
+  std::string a_, b_;
+  bool ok_ = false;
+};
+
+TEST_CASE("Kernels on two hosts (network namespaces) broker a render across both, authenticated",
+          "[kernel][integration][netns]") {
+  TwoHosts hosts;
+  if (!hosts.ok() || ::access("/usr/sbin/ip", X_OK) != 0) {
+    WARN("network namespaces cannot be made here (needs root and ip); the loopback tests cover the same code");
+    return;
+  }
+  TempDir dir;
+  ::chmod(dir.path().c_str(), 0755);
+  const std::string secret_file = dir.file("secret");
+  test::WriteFile(secret_file, "two hosts share this secret 0123456789\n");
+  ::chmod(secret_file.c_str(), 0600);
+  Process a, b;
+  std::string line = a.Start({"kernel", "--listen", "10.79.0.1:0", "--secret-file", secret_file, "--heartbeat-ms", "200",
+                              "--renderd-threads", "1"},
+                             "kernel listening on ", dir.file("a.log"), hosts.In(0));
+  REQUIRE(!line.empty());
+  const std::string ka = "10.79.0.1:" + std::to_string(test::PortOf(line));
+  line = b.Start({"kernel", "--listen", "10.79.0.2:0", "--secret-file", secret_file, "--peer", ka, "--heartbeat-ms", "200",
+                  "--renderd-threads", "1"},
+                 "kernel listening on ", dir.file("b.log"), hosts.In(1));
+  REQUIRE(!line.empty());
+  const std::string kb = "10.79.0.2:" + std::to_string(test::PortOf(line));
+  auto ls = [&] { return test::RunShastra({"ls", "--kernel", ka, "--secret-file", secret_file}, hosts.In(0)); };
+  CHECK(Eventually([&] { return ls().out.find(kb) != std::string::npos; }));
+  REQUIRE(test::RunShastra({"phantom", "--size", "40x40x30", "-o", dir.file("p.nrrd")}).exit_code == 0);
+  const std::vector<std::string> view = {"--size", "80x64", "--azimuth", "30", "--partition", "equal:16"};
+  auto with = [&](std::vector<std::string> args) {
+    args.insert(args.end(), view.begin(), view.end());
+    return args;
+  };
+  REQUIRE(test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("local.png")})).exit_code == 0);
+  auto r = test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("two.png"), "--kernel", ka, "--nservers",
+                                  "2", "--secret-file", secret_file, "--show-partition", dir.file("cells.png")}),
+                            hosts.In(0));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("two.png")) == test::ReadFileBytes(dir.file("local.png")));
+  const std::string listing = ls().out;
+  CHECK_THAT(listing, Catch::Contains("10.79.0.1:") && Catch::Contains("10.79.0.2:"));
+  // One server on each host, each reached at its own address.
+  CHECK(std::count(listing.begin(), listing.end(), '\n') == 5);  // header, 2 kernels, 2 renderd
+  // Without the secret, the other host's kernel refuses.
+  auto refused = test::RunShastra({"ls", "--kernel", kb}, hosts.In(0));
+  CHECK(refused.exit_code == 1);
+  CHECK_THAT(refused.err, Catch::Contains("authentication required"));
 }
 
 }  // namespace

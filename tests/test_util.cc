@@ -37,7 +37,22 @@ std::string ShastraBinary() {
   return env && *env ? env : "./shastra";
 }
 
-RunResult RunShastra(const std::vector<std::string>& args) {
+namespace {
+
+// argv for ShastraBinary() + args, under `prefix` when given; returns the program to exec.
+std::string Command(const std::vector<std::string>& args, const std::vector<std::string>& prefix,
+                    std::vector<std::string>* storage, std::vector<char*>* argv) {
+  *storage = prefix;
+  storage->push_back(ShastraBinary());
+  storage->insert(storage->end(), args.begin(), args.end());
+  for (auto& a : *storage) argv->push_back(a.data());
+  argv->push_back(nullptr);
+  return storage->front();
+}
+
+}  // namespace
+
+RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std::string>& prefix) {
   int out_pipe[2], err_pipe[2];
   if (pipe(out_pipe) != 0 || pipe(err_pipe) != 0) throw std::runtime_error("pipe failed");
   posix_spawn_file_actions_t fa;
@@ -46,12 +61,9 @@ RunResult RunShastra(const std::vector<std::string>& args) {
   posix_spawn_file_actions_adddup2(&fa, err_pipe[1], 2);
   posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
   posix_spawn_file_actions_addclose(&fa, err_pipe[0]);
-  std::string bin = ShastraBinary();
+  std::vector<std::string> storage;
   std::vector<char*> argv;
-  argv.push_back(bin.data());
-  std::vector<std::string> copy = args;
-  for (auto& a : copy) argv.push_back(a.data());
-  argv.push_back(nullptr);
+  const std::string bin = Command(args, prefix, &storage, &argv);
   pid_t pid;
   int rc = posix_spawn(&pid, bin.c_str(), &fa, nullptr, argv.data(), environ);
   posix_spawn_file_actions_destroy(&fa);
@@ -105,7 +117,7 @@ void Process::Kill(int sig) {
 }
 
 std::string Process::Start(const std::vector<std::string>& args, const std::string& ready_prefix,
-                           const std::string& log_path) {
+                           const std::string& log_path, const std::vector<std::string>& prefix) {
   int out_pipe[2];
   if (pipe(out_pipe) != 0) throw std::runtime_error("pipe failed");
   const int log_fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
@@ -114,12 +126,9 @@ std::string Process::Start(const std::vector<std::string>& args, const std::stri
   posix_spawn_file_actions_adddup2(&fa, out_pipe[1], 1);
   if (log_fd >= 0) posix_spawn_file_actions_adddup2(&fa, log_fd, 2);
   posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
-  std::string bin = ShastraBinary();
-  std::vector<std::string> copy = args;
+  std::vector<std::string> storage;
   std::vector<char*> argv;
-  argv.push_back(bin.data());
-  for (auto& a : copy) argv.push_back(a.data());
-  argv.push_back(nullptr);
+  const std::string bin = Command(args, prefix, &storage, &argv);
   const int rc = posix_spawn(&pid_, bin.c_str(), &fa, nullptr, argv.data(), environ);
   posix_spawn_file_actions_destroy(&fa);
   ::close(out_pipe[1]);

@@ -30,8 +30,9 @@ struct RunResult {
   std::string out;     // stdout
   std::string err;     // stderr
 };
-// Runs ShastraBinary() with args (no shell), capturing stdout and stderr.
-RunResult RunShastra(const std::vector<std::string>& args);
+// Runs ShastraBinary() with args (no shell), capturing stdout and stderr. A non-empty `prefix`
+// (absolute program path first) runs it under that, e.g. {"/usr/sbin/ip", "netns", "exec", NS}.
+RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std::string>& prefix = {});
 
 // A real ./shastra process running in the background (a daemon under test). Start() waits for
 // the readiness line that begins with `ready_prefix` on its stdout (no sleeps) and returns its
@@ -43,7 +44,8 @@ class Process {
   Process(const Process&) = delete;
   Process& operator=(const Process&) = delete;
   // Returns the readiness line, or "" when the process exited before printing it.
-  std::string Start(const std::vector<std::string>& args, const std::string& ready_prefix, const std::string& log_path);
+  std::string Start(const std::vector<std::string>& args, const std::string& ready_prefix, const std::string& log_path,
+                    const std::vector<std::string>& prefix = {});
   void Kill(int sig);
   int pid() const { return pid_; }
 
