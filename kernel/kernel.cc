@@ -373,6 +373,7 @@ void Kernel::OnClose(xdr::Connection* c, const std::string& why) {
     if (link->conn.get() != c) continue;
     link->conn.reset();
     Link* l = link.get();
+    Log("peer link to " + address + " down (" + why + "); retrying in " + std::to_string(l->backoff_ms) + " ms");
     l->timer->expires_after(std::chrono::milliseconds(l->backoff_ms));
     l->backoff_ms = std::min(l->backoff_ms * 2, 5000);
     l->timer->async_wait([this, l](boost::system::error_code ec) {
@@ -407,12 +408,13 @@ void Kernel::ConnectLink(Link* l) {
   l->conn = c;
   Serve(c);
   auto ready = c->on_ready;
-  c->on_ready = [this, l, ready](xdr::Connection* conn) {
-    l->backoff_ms = 250;
+  c->on_ready = [l, ready](xdr::Connection* conn) {
     if (conn->peer_role() != "kernel") {
-      conn->Close("--peer " + l->address + " is a " + conn->peer_role() + ", not a kernel");
+      l->backoff_ms = 5000;  // a wrong address stays wrong: do not hammer it
+      conn->Close("--peer " + l->address + " is a " + Quote(conn->peer_role(), 32) + ", not a kernel");
       return;
     }
+    l->backoff_ms = 250;
     ready(conn);
   };
   c->Connect(l->address, std::max(1000, cfg_.heartbeat_ms * 3));
@@ -445,7 +447,9 @@ void Kernel::HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decod
   if (!xdr::DecodeRegister(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   if (registered_by_.count(c)) return Refuse(c, h.request_id, "this connection has already registered a service");
   xdr::WireService s = m.entry;
-  if (s.host.empty() || s.host == "0.0.0.0" || s.host == "::") s.host = host_;
+  // A service listening on every address (or on this kernel's own) is announced by the host name
+  // this kernel advertises.
+  if (s.host.empty() || s.host == "0.0.0.0" || s.host == "::" || s.host == listen_ip_) s.host = host_;
   s.kernel = name_;
   s.since = UnixNow();
   if (s.cpus == 0) s.cpus = cpus_;
@@ -468,10 +472,9 @@ void Kernel::FinishSpawn(const std::shared_ptr<PendingSpawn>& p, Result<Entries>
   p->finished = true;
   p->timer->cancel();
   if (!r.ok()) {
-    // Do not leave half-started servers behind.
+    // All or nothing: do not leave servers behind that the requester was told nothing about.
     for (pid_t pid : p->pids) {
-      const bool registered = std::any_of(p->got.begin(), p->got.end(), [&](const auto& s) { return s.pid == static_cast<uint32_t>(pid); });
-      if (!registered && children_.count(pid)) ::kill(pid, SIGTERM);
+      if (children_.count(pid)) ::kill(pid, SIGTERM);
     }
   }
   spawns_.erase(std::remove(spawns_.begin(), spawns_.end(), p), spawns_.end());
@@ -487,7 +490,8 @@ void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
   for (uint32_t i = 0; i < count; ++i) {
     // The child registers from the address it listens on; an unspecified one (0.0.0.0) is
     // replaced by this kernel's advertised host when it registers.
-    const std::string self = (listen_ip_ == "0.0.0.0" ? "127.0.0.1" : listen_ip_) + ":" + std::to_string(port_);
+    const bool any = listen_ip_ == "0.0.0.0" || listen_ip_ == "::";
+    const std::string self = (any ? "127.0.0.1" : listen_ip_) + ":" + std::to_string(port_);
     std::vector<std::string> args = {cfg_.self_exe, role, "--listen", listen_ip_ + ":0", "--kernel", self,
                                       "--exit-with-parent"};
     if (cfg_.renderd_threads > 0) args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});

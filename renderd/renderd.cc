@@ -75,9 +75,14 @@ void Server::ConnectKernel() {
     r.entry.cpus = std::max(1u, std::thread::hardware_concurrency());
     reported = running;
     c->Send(xdr::EncodeRegister(r, 1));
-    Log("registered with kernel " + kernel);
   };
-  kernel_conn->on_message = [](xdr::Connection*, const xdr::Header&, xdr::Decoder*) {};  // OK replies
+  kernel_conn->on_message = [this](xdr::Connection*, const xdr::Header& h, xdr::Decoder* d) {
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kOk)) {
+      Log("registered with kernel " + kernel);
+    } else if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+      Log("kernel " + kernel + " refused: " + xdr::ErrorText(d));
+    }
+  };
   kernel_conn->on_close = [this](xdr::Connection*, const std::string& why) {
     Log("kernel " + kernel + " link lost (" + why + "); retrying in " + std::to_string(kernel_backoff_ms) + " ms");
     retry_timer->expires_after(std::chrono::milliseconds(kernel_backoff_ms));

@@ -194,6 +194,10 @@ int RunRender(int argc, char** argv) {
   if (!st.ok()) return Fail("render", st);
 
   if (args.has("servers") && args.has("kernel")) return UsageError("render", "give --servers or --kernel, not both");
+  if (args.has("nservers") && !args.has("kernel")) return UsageError("render", "--nservers needs --kernel HOST:PORT");
+  if (args.has("secret-file") && !args.has("kernel") && !args.has("servers")) {
+    return UsageError("render", "--secret-file is for --kernel or --servers; a local render needs none");
+  }
   if (args.has("servers") || args.has("kernel")) {
     DistributedOptions opt;
     if (args.has("secret-file")) {

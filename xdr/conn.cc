@@ -15,6 +15,7 @@
 #include <cerrno>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 
@@ -50,9 +51,13 @@ Result<std::string> ReadSecretFile(const std::string& path) {
 Digest RandomNonce() {
   Digest d{};
   if (RAND_bytes(d.data(), static_cast<int>(d.size())) != 1) {
-    // RAND_bytes fails only without an entropy source; /dev/urandom is the fallback.
+    // RAND_bytes fails only without an entropy source; /dev/urandom is the fallback. A predictable
+    // nonce would make every handshake replayable, so without either there is no going on.
     std::ifstream u("/dev/urandom", std::ios::binary);
-    u.read(reinterpret_cast<char*>(d.data()), static_cast<std::streamsize>(d.size()));
+    if (!u.read(reinterpret_cast<char*>(d.data()), static_cast<std::streamsize>(d.size()))) {
+      std::fprintf(stderr, "shastra: fatal: no source of random numbers (OpenSSL RAND_bytes and /dev/urandom failed)\n");
+      std::abort();
+    }
   }
   return d;
 }
@@ -187,6 +192,11 @@ void Connection::Handle(const std::vector<uint8_t>& record) {
                   "message of version " + std::to_string(h.version) + " on a connection that agreed on " +
                       std::to_string(version_));
   }
+  if (version_ < 2 && h.type >= static_cast<uint32_t>(MsgType::kCacheQuery)) {
+    return Reject(WireError::kUnknownType, h.request_id,
+                  std::string(MsgTypeName(h.type)) + " needs protocol version 2; this connection agreed on protocol version " +
+                      std::to_string(version_));
+  }
   if (Is(h, MsgType::kAuthBegin)) {
     return Reject(WireError::kAuth, h.request_id,
                   options_.secret.empty()
@@ -252,8 +262,11 @@ void Connection::Handshake(const Header& h, Decoder* d) {
     }
     case State::kAuthResponse: {
       AuthResponse r;
-      if (!Is(h, MsgType::kAuthResponse) || !DecodeAuthResponse(d, &r) ||
-          !SameDigest(r.mac, Hmac(options_.secret, kClientLabel, my_nonce_, their_nonce_))) {
+      if (!Is(h, MsgType::kAuthResponse) || !DecodeAuthResponse(d, &r)) {
+        Log("auth refused " + peer_ + ": " + MsgTypeName(h.type) + " instead of AUTH_RESPONSE");
+        return Reject(WireError::kAuth, h.request_id, std::string("expected AUTH_RESPONSE, got ") + MsgTypeName(h.type));
+      }
+      if (!SameDigest(r.mac, Hmac(options_.secret, kClientLabel, my_nonce_, their_nonce_))) {
         Log("auth refused " + peer_ + ": wrong secret");
         return Reject(WireError::kAuth, h.request_id, "authentication failed: wrong shared secret");
       }
@@ -421,6 +434,9 @@ Status Client::Open(const std::string& host_port, const std::string& role, const
     version_ = back.max_version;
   }
   if (secret.empty()) return Status::Ok();
+  if (version_ < 2) {
+    return Unsupported(host_port + " speaks only protocol version 1, which has no authentication; upgrade it");
+  }
   const Digest mine = RandomNonce();
   SHASTRA_RETURN_IF_ERROR(Send(EncodeAuthBegin({mine}, 0)));
   SHASTRA_RETURN_IF_ERROR(expect(MsgType::kAuthChallenge, &body, &h));
