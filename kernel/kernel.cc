@@ -722,26 +722,13 @@ void Kernel::Shutdown() {
 }
 
 int Kernel::Run() {
-  const auto colon = cfg_.listen.rfind(':');
-  if (colon == std::string::npos) return UsageError("kernel", "--listen " + Quote(cfg_.listen) + " needs HOST:PORT");
-  auto port = ParseInt("--listen port", cfg_.listen.substr(colon + 1), 0, 65535);
-  if (!port.ok()) return Fail("kernel", port.status());
-  boost::system::error_code ec;
-  const auto address = asio::ip::make_address(cfg_.listen.substr(0, colon), ec);
-  if (ec) return UsageError("kernel", "--listen " + Quote(cfg_.listen) + ": " + ec.message());
-  if (!address.is_loopback() && cfg_.secret.empty() && !cfg_.insecure) {
-    return UsageError("kernel", "--listen " + cfg_.listen +
-                                    " reaches other hosts, and without --secret-file anyone there could spawn processes "
-                                    "as this user; give --secret-file F (the same file on every host), or --insecure "
-                                    "on a trusted network");
+  auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "spawn processes as this user");
+  if (!acceptor.ok()) {
+    return acceptor.status().code() == Code::kInvalidArgument ? UsageError("kernel", acceptor.status().message())
+                                                              : Fail("kernel", acceptor.status());
   }
-  acceptor_ = std::make_unique<tcp::acceptor>(io_);
-  const tcp::endpoint ep(address, static_cast<unsigned short>(port.value()));
-  acceptor_->open(ep.protocol(), ec);
-  if (!ec) acceptor_->set_option(tcp::acceptor::reuse_address(true), ec);
-  if (!ec) acceptor_->bind(ep, ec);
-  if (!ec) acceptor_->listen(asio::socket_base::max_listen_connections, ec);
-  if (ec) return Fail("kernel", "cannot listen on " + cfg_.listen + ": " + ec.message() + "; pick another --listen");
+  acceptor_ = std::move(acceptor.value());
+  const auto address = acceptor_->local_endpoint().address();
   port_ = acceptor_->local_endpoint().port();
   listen_ip_ = address.to_string();
   host_ = cfg_.advertise.empty() ? address.to_string() : cfg_.advertise;

@@ -38,8 +38,6 @@ xdr::WireError WireErrorFor(Code code) {
   }
 }
 
-bool IsLoopback(const asio::ip::address& a) { return a.is_loopback(); }
-
 struct Server {
   asio::io_context io;
   asio::thread_pool* pool = nullptr;
@@ -225,10 +223,6 @@ int RunRenderd(int argc, char** argv) {
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
   const std::string listen = args.get("listen", "127.0.0.1:0");
-  const auto colon = listen.rfind(':');
-  if (colon == std::string::npos) return UsageError("renderd", "--listen " + Quote(listen) + " needs HOST:PORT");
-  auto port = ParseInt("--listen port", listen.substr(colon + 1), 0, 65535);
-  if (!port.ok()) return Fail("renderd", port.status());
   const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   auto threads = ParseInt("--threads", args.get("threads", std::to_string(cores)), 1, 1024);
   if (!threads.ok()) return Fail("renderd", threads.status());
@@ -259,22 +253,12 @@ int RunRenderd(int argc, char** argv) {
   server.volumes = &volumes;
   asio::thread_pool pool(static_cast<size_t>(threads.value()));
   server.pool = &pool;
-  boost::system::error_code ec;
-  const auto address = asio::ip::make_address(listen.substr(0, colon), ec);
-  if (ec) return UsageError("renderd", "--listen " + Quote(listen) + ": " + ec.message());
-  if (!IsLoopback(address) && secret.empty() && !args.has("insecure")) {
-    return UsageError("renderd", "--listen " + listen +
-                                     " reaches other hosts, and without --secret-file anyone there could use this "
-                                     "server; give --secret-file F (the same file on every host), or --insecure on a "
-                                     "trusted network");
+  auto listening = xdr::Listen(server.io, listen, !secret.empty(), args.has("insecure"), "use this server");
+  if (!listening.ok()) {
+    return listening.status().code() == Code::kInvalidArgument ? UsageError("renderd", listening.status().message())
+                                                               : Fail("renderd", listening.status());
   }
-  tcp::acceptor acceptor(server.io);
-  const tcp::endpoint ep(address, static_cast<unsigned short>(port.value()));
-  acceptor.open(ep.protocol(), ec);
-  if (!ec) acceptor.set_option(tcp::acceptor::reuse_address(true), ec);
-  if (!ec) acceptor.bind(ep, ec);
-  if (!ec) acceptor.listen(asio::socket_base::max_listen_connections, ec);
-  if (ec) return Fail("renderd", "cannot listen on " + listen + ": " + ec.message() + "; pick another --listen");
+  tcp::acceptor& acceptor = *listening.value();
   const auto bound = acceptor.local_endpoint();
   server.listen_host = bound.address().to_string();
   server.port = bound.port();

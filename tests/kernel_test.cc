@@ -238,6 +238,9 @@ TEST_CASE("Kernel authentication: the right secret passes; a wrong, missing or r
   auto open = test::RunShastra({"kernel", "--listen", "0.0.0.0:0"});
   CHECK(open.exit_code == 2);
   CHECK_THAT(open.err, Catch::Contains("--secret-file") && Catch::Contains("--insecure"));
+  auto open_renderd = test::RunShastra({"renderd", "--listen", "0.0.0.0:0"});
+  CHECK(open_renderd.exit_code == 2);
+  CHECK_THAT(open_renderd.err, Catch::Contains("use this server") && Catch::Contains("--insecure"));
   auto loose = test::RunShastra({"kernel", "--secret-file", dir.file("missing")});
   CHECK(loose.exit_code == 1);
   test::WriteFile(dir.file("open"), "readable by everyone, long enough\n");

@@ -80,6 +80,32 @@ std::string ErrorText(Decoder* d) {
   return "ERROR " + std::to_string(e.code) + ": " + e.text;
 }
 
+Result<std::unique_ptr<tcp::acceptor>> Listen(asio::io_context& io, const std::string& listen, bool have_secret,
+                                              bool insecure, const std::string& what) {
+  const auto colon = listen.rfind(':');
+  if (colon == std::string::npos) return InvalidArgument("--listen " + Quote(listen) + " needs IP:PORT");
+  char* end = nullptr;
+  const long port = std::strtol(listen.c_str() + colon + 1, &end, 10);
+  if (colon + 1 == listen.size() || *end != '\0' || port < 0 || port > 65535) {
+    return InvalidArgument("--listen " + Quote(listen) + ": the port must be 0..65535");
+  }
+  boost::system::error_code ec;
+  const auto address = asio::ip::make_address(listen.substr(0, colon), ec);
+  if (ec) return InvalidArgument("--listen " + Quote(listen) + ": " + ec.message() + " (give an IP address)");
+  if (!address.is_loopback() && !have_secret && !insecure) {
+    return InvalidArgument("--listen " + listen + " reaches other hosts, and without --secret-file anyone there could " +
+                           what + "; give --secret-file F (the same file on every host), or --insecure on a trusted network");
+  }
+  auto acceptor = std::make_unique<tcp::acceptor>(io);
+  const tcp::endpoint ep(address, static_cast<unsigned short>(port));
+  acceptor->open(ep.protocol(), ec);
+  if (!ec) acceptor->set_option(tcp::acceptor::reuse_address(true), ec);
+  if (!ec) acceptor->bind(ep, ec);
+  if (!ec) acceptor->listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) return IoError("cannot listen on " + listen + ": " + ec.message() + "; pick another --listen");
+  return acceptor;
+}
+
 namespace {
 
 constexpr const char* kServerLabel = "shastra server";

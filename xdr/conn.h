@@ -40,6 +40,12 @@ bool SameDigest(const Digest& a, const Digest& b);  // constant time
 // "ERROR code: text" from an ERROR body positioned after its header.
 std::string ErrorText(Decoder* d);
 
+// A listening socket on "IP:PORT" (port 0: the system picks). An address that reaches other hosts
+// is refused without a secret unless `insecure` (kInvalidArgument saying what to do); `what` names
+// what others could do with it ("spawn processes as this user").
+Result<std::unique_ptr<boost::asio::ip::tcp::acceptor>> Listen(boost::asio::io_context& io, const std::string& listen,
+                                                               bool have_secret, bool insecure, const std::string& what);
+
 struct ConnOptions {
   std::string role;        // this side's HELLO role: "renderd", "kernel", "client", ...
   std::string name;        // this side's HELLO name, for the peer's logs
