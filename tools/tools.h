@@ -34,6 +34,7 @@ int RunRenderd(int argc, char** argv);
 int RunKernel(int argc, char** argv);
 int RunLs(int argc, char** argv);
 int RunSpawn(int argc, char** argv);
+int RunPoly(int argc, char** argv);
 
 // ---- argument parsing --------------------------------------------------------------------------
 

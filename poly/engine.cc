@@ -1,0 +1,399 @@
+#include "poly/engine.h"
+
+#include <openssl/evp.h>
+
+#include <boost/archive/text_iarchive.hpp>
+#include <boost/archive/text_oarchive.hpp>
+#include <boost/serialization/map.hpp>
+#include <boost/serialization/string.hpp>
+
+#include <cctype>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <set>
+#include <sstream>
+#include <thread>
+
+#include "xs/xs.h"
+
+namespace shastra::poly {
+
+namespace {
+
+// Attributes a view may have, with what their values must be.
+enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kText };
+const std::map<std::string, Kind>& ViewAttributes() {
+  static const std::map<std::string, Kind> k = {
+      {"azimuth", Kind::kNumber}, {"elevation", Kind::kNumber}, {"roll", Kind::kNumber},   {"zoom", Kind::kNumber},
+      {"fov", Kind::kNumber},     {"step", Kind::kNumber},      {"tf", Kind::kPreset},      {"mode", Kind::kMode},
+      {"cutaways", Kind::kCutaways}, {"sampler", Kind::kSampler}, {"shading", Kind::kShading}, {"iso", Kind::kNumber},
+  };
+  return k;
+}
+
+bool ValidName(const std::string& s) {
+  if (s.empty() || s.size() > 64) return false;
+  for (char c : s) {
+    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_' || c == '.')) return false;
+  }
+  return true;
+}
+
+bool IsNumber(const std::string& s, double* out = nullptr) {
+  if (s.empty()) return false;
+  char* end = nullptr;
+  const double v = std::strtod(s.c_str(), &end);
+  if (*end != '\0' || !std::isfinite(v)) return false;
+  if (out) *out = v;
+  return true;
+}
+
+std::vector<std::string> Split(const std::string& s, char sep) {
+  std::vector<std::string> out;
+  std::string cur;
+  for (char c : s) {
+    if (c == sep) {
+      out.push_back(cur);
+      cur.clear();
+    } else {
+      cur += c;
+    }
+  }
+  if (!cur.empty()) out.push_back(cur);
+  return out;
+}
+
+}  // namespace
+
+// ---- SharedState ----------------------------------------------------------------------------------------
+
+std::string SharedState::Digest() const {
+  // Canonical: objects and attributes in map order, each string length-prefixed.
+  std::string canon;
+  auto put = [&](const std::string& s) {
+    canon += std::to_string(s.size());
+    canon += ':';
+    canon += s;
+  };
+  for (const auto& [name, attrs] : objects) {
+    put(name);
+    for (const auto& [k, v] : attrs) put(k), put(v);
+    canon += ';';
+  }
+  unsigned char md[32];
+  unsigned int len = 0;
+  EVP_Digest(canon.data(), canon.size(), md, &len, EVP_sha256(), nullptr);
+  char hex[65];
+  for (int i = 0; i < 32; ++i) std::snprintf(hex + 2 * i, 3, "%02x", md[i]);
+  return std::string(hex, 64);
+}
+
+std::string SharedState::Save() const {
+  std::ostringstream out;
+  {
+    boost::archive::text_oarchive ar(out);
+    ar << objects << seq;
+  }
+  return out.str();
+}
+
+Result<SharedState> SharedState::Load(const std::string& archive) {
+  SharedState s;
+  try {
+    std::istringstream in(archive);
+    boost::archive::text_iarchive ar(in);
+    ar >> s.objects >> s.seq;
+  } catch (const std::exception& e) {
+    return Corrupt(std::string("session state: ") + e.what());
+  }
+  return s;
+}
+
+std::string SharedState::Get(const std::string& object, const std::string& attr, const std::string& fallback) const {
+  auto o = objects.find(object);
+  if (o == objects.end()) return fallback;
+  auto a = o->second.find(attr);
+  return a == o->second.end() ? fallback : a->second;
+}
+
+// ---- Engine ---------------------------------------------------------------------------------------------
+
+Status Engine::Apply(const Action& a) {
+  const auto slash = a.object.find('/');
+  const std::string kind = slash == std::string::npos ? "" : a.object.substr(0, slash);
+  const std::string name = slash == std::string::npos ? "" : a.object.substr(slash + 1);
+  if ((kind != "volume" && kind != "view") || !ValidName(name)) {
+    return InvalidArgument("object " + Quote(a.object, 80) + " is not volume/NAME or view/NAME (NAME: letters, digits, - _ .)");
+  }
+  if (a.attr == "*" && a.value.empty()) {
+    state_.objects.erase(a.object);
+    if (kind == "volume") loaded_.erase(name);
+  } else if (kind == "volume") {
+    if (a.attr != "path") return InvalidArgument("a volume has only a path, not " + Quote(a.attr, 32));
+    state_.objects[a.object][a.attr] = a.value;
+    loaded_.erase(name);
+  } else {
+    auto k = ViewAttributes().find(a.attr);
+    if (k == ViewAttributes().end()) {
+      std::string names;
+      for (const auto& [n, kk] : ViewAttributes()) names += (names.empty() ? "" : ", ") + n;
+      return InvalidArgument("a view has no attribute " + Quote(a.attr, 32) + "; it has " + names);
+    }
+    if (!a.value.empty()) {
+      switch (k->second) {
+        case Kind::kNumber:
+          if (!IsNumber(a.value)) return InvalidArgument(a.attr + ": " + Quote(a.value, 32) + " is not a number");
+          break;
+        case Kind::kPreset: {
+          static const std::set<std::string> presets = {"ct-bone", "ct-skin", "ct-soft", "mri-head", "grey"};
+          if (!presets.count(a.value)) return InvalidArgument("tf: " + Quote(a.value, 32) + " is not ct-bone, ct-skin, ct-soft, mri-head or grey");
+          break;
+        }
+        case Kind::kMode:
+          if (a.value != "volume" && a.value != "iso" && a.value != "slice") {
+            return InvalidArgument("mode: " + Quote(a.value, 32) + " is not volume, iso or slice");
+          }
+          break;
+        case Kind::kCutaways:
+          for (const auto& c : Split(a.value, ';')) {
+            // Syntax only: percentages resolve against the volume when rendering.
+            auto cut = ParseCutaway(c, {100, 100, 100});
+            if (!cut.ok()) return InvalidArgument("cutaway: " + cut.status().message());
+          }
+          break;
+        case Kind::kSampler: {
+          Sampler s;
+          if (!ParseSampler(a.value, &s)) return InvalidArgument("sampler: " + Quote(a.value, 32) + " is not nearest or trilinear");
+          break;
+        }
+        case Kind::kShading: {
+          Shading s;
+          if (!ParseShading(a.value, &s)) return InvalidArgument("shading: " + Quote(a.value, 32) + " is not none, zbuffer or gradient");
+          break;
+        }
+        case Kind::kText:
+          break;
+      }
+      state_.objects[a.object][a.attr] = a.value;
+    } else {
+      auto o = state_.objects.find(a.object);
+      if (o != state_.objects.end()) o->second.erase(a.attr);
+    }
+  }
+  if (a.seq != 0) state_.seq = a.seq;
+  return Status::Ok();
+}
+
+void Engine::Reset(SharedState state) {
+  state_ = std::move(state);
+  loaded_.clear();
+}
+
+Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& name) {
+  const std::string path = state_.Get("volume/" + name, "path");
+  if (path.empty()) return NotFound("no volume " + Quote(name, 64) + " is loaded; load it with: load " + name + " PATH");
+  auto it = loaded_.find(name);
+  if (it != loaded_.end() && it->second.first == path) return it->second.second;
+  auto v = ReadVolume(path);
+  if (!v.ok()) return v.status();
+  auto shared = std::make_shared<const Volume>(std::move(v.value()));
+  loaded_[name] = {path, shared};
+  return shared;
+}
+
+Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, int height) {
+  auto vol = VolumeOf(name);
+  if (!vol.ok()) return vol.status();
+  const std::string view = "view/" + name;
+  RenderSettings s;
+  s.width = width, s.height = height;
+  auto num = [&](const char* attr, double fallback) {
+    double v = fallback;
+    IsNumber(state_.Get(view, attr), &v);
+    return v;
+  };
+  s.camera.azimuth = num("azimuth", 0);
+  s.camera.elevation = num("elevation", 0);
+  s.camera.roll = num("roll", 0);
+  s.camera.zoom = num("zoom", 1);
+  s.camera.fov = num("fov", 30);
+  s.step = num("step", 0.5);
+  if (!ParseSampler(state_.Get(view, "sampler", "trilinear"), &s.sampler)) s.sampler = Sampler::kTrilinear;
+  if (!ParseShading(state_.Get(view, "shading", "gradient"), &s.shading)) s.shading = Shading::kGradient;
+  for (const auto& c : Split(state_.Get(view, "cutaways"), ';')) {
+    auto cut = ParseCutaway(c, vol.value()->dims);
+    if (!cut.ok()) return cut.status();
+    s.cutaways.push_back(cut.value());
+  }
+  TfContext ctx;
+  ComputeRange(*vol.value(), &ctx.data_min, &ctx.data_max);
+  auto tf = ResolveTransferFunction(state_.Get(view, "tf", "ct-bone"), ctx);
+  if (!tf.ok()) return tf.status();
+  s.tf = std::move(tf.value());
+  SHASTRA_RETURN_IF_ERROR(ValidateSettings(s));
+  return s;
+}
+
+Result<RenderedImage> Engine::Render(const std::string& name, int width, int height, int threads) {
+  const std::string mode = state_.Get("view/" + name, "mode", "volume");
+  if (mode != "volume") {
+    return Unsupported("view " + name + " is in " + mode + " mode; the ASCII interface renders volume mode (set: mode " +
+                       name + " volume)");
+  }
+  auto s = ViewSettings(name, width, height);
+  if (!s.ok()) return s.status();
+  auto vol = VolumeOf(name);
+  if (!vol.ok()) return vol.status();
+  return RenderImage(*vol.value(), s.value(), threads);
+}
+
+// ---- Interpreter ----------------------------------------------------------------------------------------
+
+const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() {
+  static const std::vector<std::pair<std::string, std::string>> k = {
+      {"help", "list the commands"},
+      {"load NAME PATH", "load a volume file (NIfTI, NRRD, MetaImage, DICOM directory) as NAME"},
+      {"unload NAME", "forget volume NAME and its view"},
+      {"view NAME azimuth|elevation|roll|zoom|fov|step VALUE", "set a camera attribute of NAME's view"},
+      {"view NAME reset", "the default camera again"},
+      {"tf NAME preset ct-bone|ct-skin|ct-soft|mri-head|grey", "the view's transfer function"},
+      {"mode NAME volume|iso|slice", "render mode of the view"},
+      {"shading NAME none|zbuffer|gradient", "shading of the view"},
+      {"sampler NAME nearest|trilinear", "sampler of the view"},
+      {"cutaway NAME add box:x0,y0,z0,x1,y1,z1|plane:nx,ny,nz,d", "add a cutaway (voxel coordinates, box values may be N%)"},
+      {"cutaway NAME clear", "remove the view's cutaways"},
+      {"render NAME OUT.png [WxH]", "render the view to a PNG (default 512x512)"},
+      {"show NAME", "print the view's attributes"},
+      {"state", "print the state's sequence number and digest"},
+      {"quit", "end the session of commands"},
+  };
+  return k;
+}
+
+Interpreter::Interpreter(Engine* engine, std::string user, Submit submit)
+    : engine_(engine), user_(std::move(user)), submit_(std::move(submit)) {
+  if (!submit_) submit_ = [this](const Action& a) { return engine_->Apply(a); };
+}
+
+Status Interpreter::Change(const std::string& object, const std::string& attr, const std::string& value) {
+  Action a;
+  a.user = user_;
+  a.object = object;
+  a.attr = attr;
+  a.value = value;
+  return submit_(a);
+}
+
+std::string Interpreter::Execute(const std::string& line) {
+  std::vector<std::string> words;
+  std::istringstream in(line);
+  for (std::string w; in >> w;) words.push_back(w);
+  if (words.empty() || words[0][0] == '#') return "ok";
+  auto r = Run(words);
+  if (!r.ok()) return "error: " + r.status().message();
+  return r.value().empty() ? "ok" : "ok " + r.value();
+}
+
+Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
+  const std::string& cmd = w[0];
+  auto need = [&](size_t n, const char* usage) -> Status {
+    if (w.size() != n) return InvalidArgument("usage: " + std::string(usage));
+    return Status::Ok();
+  };
+  auto name_ok = [&](const std::string& name) -> Status {
+    if (!ValidName(name)) return InvalidArgument(Quote(name, 64) + " is not a name (letters, digits, - _ .; 64 at most)");
+    return Status::Ok();
+  };
+  if (cmd == "help") {
+    std::string out;
+    for (const auto& [usage, what] : Commands()) out += (out.empty() ? "" : " | ") + usage;
+    return out;
+  }
+  if (cmd == "quit") {
+    done_ = true;
+    return std::string("bye");
+  }
+  if (cmd == "state") {
+    return "seq " + std::to_string(engine_->state().seq) + " digest " + engine_->state().Digest();
+  }
+  if (cmd == "load") {
+    SHASTRA_RETURN_IF_ERROR(need(3, "load NAME PATH"));
+    SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
+    // Read it here first: a bad file is this user's error, before anyone else sees the action.
+    auto v = ReadVolume(w[2]);
+    if (!v.ok()) return v.status();
+    SHASTRA_RETURN_IF_ERROR(Change("volume/" + w[1], "path", w[2]));
+    char info[128];
+    std::snprintf(info, sizeof info, "%s %lldx%lldx%lld %s", w[1].c_str(), static_cast<long long>(v->dims[0]),
+                  static_cast<long long>(v->dims[1]), static_cast<long long>(v->dims[2]), ScalarTypeName(v->type));
+    return std::string(info);
+  }
+  if (cmd == "unload") {
+    SHASTRA_RETURN_IF_ERROR(need(2, "unload NAME"));
+    SHASTRA_RETURN_IF_ERROR(Change("volume/" + w[1], "*", ""));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "*", ""));
+    return std::string();
+  }
+  if (cmd == "view") {
+    if (w.size() == 3 && w[2] == "reset") {
+      for (const char* a : {"azimuth", "elevation", "roll", "zoom", "fov"}) SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], a, ""));
+      return std::string();
+    }
+    SHASTRA_RETURN_IF_ERROR(need(4, "view NAME azimuth|elevation|roll|zoom|fov|step VALUE"));
+    static const std::set<std::string> camera = {"azimuth", "elevation", "roll", "zoom", "fov", "step"};
+    if (!camera.count(w[2])) return InvalidArgument("view: " + Quote(w[2], 32) + " is not azimuth, elevation, roll, zoom, fov or step");
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], w[2], w[3]));
+    return std::string();
+  }
+  if (cmd == "tf") {
+    SHASTRA_RETURN_IF_ERROR(need(4, "tf NAME preset PRESET"));
+    if (w[2] != "preset") return InvalidArgument("tf: only presets for now: tf NAME preset ct-bone");
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "tf", w[3]));
+    return std::string();
+  }
+  if (cmd == "mode" || cmd == "shading" || cmd == "sampler") {
+    SHASTRA_RETURN_IF_ERROR(need(3, (cmd + " NAME VALUE").c_str()));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], cmd, w[2]));
+    return std::string();
+  }
+  if (cmd == "cutaway") {
+    if (w.size() == 3 && w[2] == "clear") {
+      SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "cutaways", ""));
+      return std::string();
+    }
+    SHASTRA_RETURN_IF_ERROR(need(4, "cutaway NAME add box:...|plane:..."));
+    if (w[2] != "add") return InvalidArgument("cutaway: " + Quote(w[2], 32) + " is not add or clear");
+    std::string cuts = engine_->state().Get("view/" + w[1], "cutaways");
+    cuts += (cuts.empty() ? "" : ";") + w[3];
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "cutaways", cuts));
+    return std::string();
+  }
+  if (cmd == "show") {
+    SHASTRA_RETURN_IF_ERROR(need(2, "show NAME"));
+    auto o = engine_->state().objects.find("view/" + w[1]);
+    std::string out = "view " + w[1];
+    if (o != engine_->state().objects.end()) {
+      for (const auto& [k, v] : o->second) out += " " + k + "=" + v;
+    }
+    return out;
+  }
+  if (cmd == "render") {
+    if (w.size() != 3 && w.size() != 4) return InvalidArgument("usage: render NAME OUT.png [WxH]");
+    int width = 512, height = 512;
+    if (w.size() == 4 && std::sscanf(w[3].c_str(), "%dx%d", &width, &height) != 2) {
+      return InvalidArgument("render: " + Quote(w[3], 32) + " is not WxH");
+    }
+    auto img = engine_->Render(w[1], width, height, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+    if (!img.ok()) return img.status();
+    xs::Canvas canvas(img->width, img->height);
+    canvas.rgba = img->rgba;
+    SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, w[2], false));
+    return "wrote " + w[2];
+  }
+  std::vector<std::string> names;
+  for (const auto& [usage, what] : Commands()) names.push_back(usage.substr(0, usage.find(' ')));
+  return InvalidArgument("unknown command " + Quote(cmd, 32) + "; 'help' lists them");
+}
+
+}  // namespace shastra::poly

@@ -1,0 +1,87 @@
+// poly/engine.h — POLY's application engine and interface mapper (paper §2.5: Application Engine,
+// Interface Mapper, ASCII/GUI/Network interfaces).
+//
+// The shared state is plain data: objects ("volume/head", "view/head") of string attributes
+// ("path", "azimuth", "tf", ...). Every change is an Action (object, attribute, value) applied in
+// order; so two engines that apply the same actions in the same order hold identical state
+// (Digest() compares them), and a session manager can keep, order, log and snapshot the state
+// without knowing what a volume is. The engine turns that state into renders: a view's attributes
+// become RenderSettings for the volume of the same name, loaded from its path on first use.
+//
+// Interpreter is the interface mapper: one command line in, one result line out ("ok ..." or
+// "error: ..."), for the ASCII interface (`shastra poly --ascii`), scripts, and later the GUI and
+// the network interface, which issue the same commands. Not thread-safe: one caller.
+#ifndef SHASTRA_POLY_ENGINE_H_
+#define SHASTRA_POLY_ENGINE_H_
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "base/status.h"
+#include "volume/render.h"
+#include "volume/volume.h"
+
+namespace shastra::poly {
+
+// One modifying action. An empty value removes the attribute; attribute "*" with an empty value
+// removes the whole object.
+struct Action {
+  uint64_t seq = 0;       // given by whoever orders actions (the session manager); 0 locally
+  std::string user;       // who did it
+  std::string object, attr, value;
+};
+
+struct SharedState {
+  std::map<std::string, std::map<std::string, std::string>> objects;
+  uint64_t seq = 0;  // of the last action applied
+  // SHA-256 (hex) of the canonical encoding of `objects`: equal state, equal digest.
+  std::string Digest() const;
+  // Boost.Serialization text archive of the whole state (snapshots, session files).
+  std::string Save() const;
+  static Result<SharedState> Load(const std::string& archive);
+  std::string Get(const std::string& object, const std::string& attr, const std::string& fallback = "") const;
+};
+
+class Engine {
+ public:
+  // Validates (names, numbers, presets, cutaways) and applies; the state is unchanged on error.
+  Status Apply(const Action& action);
+  const SharedState& state() const { return state_; }
+  void Reset(SharedState state);
+  // The render settings of view `name` at `width` x `height`, with its volume loaded.
+  Result<RenderSettings> ViewSettings(const std::string& name, int width, int height);
+  Result<std::shared_ptr<const Volume>> VolumeOf(const std::string& name);
+  Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
+
+ private:
+  SharedState state_;
+  std::map<std::string, std::pair<std::string, std::shared_ptr<const Volume>>> loaded_;  // name -> (path, data)
+};
+
+// The command language (man shastra-poly(1)). Modifying commands become Actions, given to
+// `submit` (locally: applied at once; in a session: sent to the manager, applied when ordered).
+class Interpreter {
+ public:
+  using Submit = std::function<Status(const Action&)>;
+  Interpreter(Engine* engine, std::string user, Submit submit = nullptr);
+  // One line in; the result line out (without a newline). Sets done() after "quit".
+  std::string Execute(const std::string& line);
+  bool done() const { return done_; }
+  static const std::vector<std::pair<std::string, std::string>>& Commands();  // usage, summary
+
+ private:
+  Result<std::string> Run(const std::vector<std::string>& words);
+  Status Change(const std::string& object, const std::string& attr, const std::string& value);
+  Engine* engine_;
+  std::string user_;
+  Submit submit_;
+  bool done_ = false;
+};
+
+}  // namespace shastra::poly
+
+#endif  // SHASTRA_POLY_ENGINE_H_

@@ -1,0 +1,173 @@
+// POLY's engine and command language, and `shastra poly --ascii` as a process.
+#include <catch2/catch.hpp>
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <thread>
+
+#include "kernel/kernel.h"
+#include "poly/engine.h"
+#include "tests/test_util.h"
+#include "volume/render.h"
+#include "volume/volume.h"
+
+namespace shastra {
+namespace {
+
+using test::TempDir;
+
+std::string PhantomFile(const TempDir& dir) {
+  const std::string path = dir.file("head.nrrd");
+  auto v = MakePhantom(PhantomKind::kSheppLogan, {40, 36, 30}, ScalarType::kU16);
+  REQUIRE(v.ok());
+  REQUIRE(WriteNrrd(v.value(), path).ok());
+  return path;
+}
+
+TEST_CASE("Interpreter commands change the view and render what shastra render renders", "[poly]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  CHECK_THAT(in.Execute("load head " + path), Catch::StartsWith("ok head 40x36x30 u16"));
+  CHECK(in.Execute("view head azimuth 35") == "ok");
+  CHECK(in.Execute("view head elevation -10") == "ok");
+  CHECK(in.Execute("tf head preset ct-skin") == "ok");
+  CHECK(in.Execute("shading head zbuffer") == "ok");
+  CHECK(in.Execute("cutaway head add box:50%,-1,50%,101%,50%,101%") == "ok");
+  CHECK_THAT(in.Execute("show head"), Catch::Contains("azimuth=35") && Catch::Contains("tf=ct-skin") &&
+                                          Catch::Contains("cutaways=box:"));
+  CHECK_THAT(in.Execute("render head " + dir.file("poly.png") + " 64x48"), Catch::StartsWith("ok wrote"));
+  // The same view through the engine's settings and straight through the renderer.
+  auto vol = ReadVolume(path);
+  REQUIRE(vol.ok());
+  RenderSettings s;
+  s.width = 64, s.height = 48;
+  s.camera.azimuth = 35, s.camera.elevation = -10;
+  s.shading = Shading::kZBuffer;
+  TfContext ctx;
+  ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
+  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  s.cutaways = {ParseCutaway("box:50%,-1,50%,101%,50%,101%", vol->dims).value()};
+  auto direct = RenderImage(vol.value(), s, 1);
+  auto via = engine.Render("head", 64, 48, 1);
+  REQUIRE(direct.ok());
+  REQUIRE(via.ok());
+  CHECK(via->rgba == direct->rgba);
+}
+
+TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]") {
+  TempDir dir;
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  const std::string before = engine.state().Digest();
+  CHECK_THAT(in.Execute("load head " + dir.file("missing.nrrd")), Catch::StartsWith("error:") && Catch::Contains("missing.nrrd"));
+  CHECK_THAT(in.Execute("view head spin 3"), Catch::Contains("not azimuth, elevation"));
+  CHECK_THAT(in.Execute("view head azimuth lots"), Catch::Contains("azimuth: 'lots' is not a number"));
+  CHECK_THAT(in.Execute("tf head preset rainbow"), Catch::Contains("not ct-bone"));
+  CHECK_THAT(in.Execute("cutaway head add box:1,2"), Catch::StartsWith("error: cutaway:"));
+  CHECK_THAT(in.Execute("mode head hologram"), Catch::Contains("not volume, iso or slice"));
+  CHECK_THAT(in.Execute("render head " + dir.file("x.png")), Catch::Contains("no volume 'head' is loaded"));
+  CHECK_THAT(in.Execute("frobnicate"), Catch::Contains("unknown command") && Catch::Contains("help"));
+  CHECK_THAT(in.Execute("load bad/name " + dir.file("x")), Catch::Contains("is not a name"));
+  CHECK(engine.state().Digest() == before);
+  CHECK(in.Execute("# a comment") == "ok");
+  CHECK(in.Execute("") == "ok");
+  CHECK_THAT(in.Execute("help"), Catch::Contains("load NAME PATH") && Catch::Contains("render NAME OUT.png"));
+  CHECK_FALSE(in.done());
+  CHECK(in.Execute("quit") == "ok bye");
+  CHECK(in.done());
+}
+
+TEST_CASE("SharedState: the same actions in the same order give the same digest; snapshots round-trip", "[poly]") {
+  poly::Engine a, b;
+  std::vector<poly::Action> actions;
+  for (int i = 0; i < 50; ++i) {
+    poly::Action act;
+    act.seq = static_cast<uint64_t>(i + 1);
+    act.user = i % 2 ? "ana" : "bo";
+    act.object = "view/v" + std::to_string(i % 3);
+    act.attr = i % 4 ? "azimuth" : "zoom";
+    act.value = std::to_string(1 + i);
+    actions.push_back(act);
+  }
+  for (const auto& act : actions) {
+    REQUIRE(a.Apply(act).ok());
+    REQUIRE(b.Apply(act).ok());
+  }
+  CHECK(a.state().Digest() == b.state().Digest());
+  CHECK(a.state().seq == 50);
+  // Another order, another state.
+  poly::Engine c;
+  for (auto it = actions.rbegin(); it != actions.rend(); ++it) REQUIRE(c.Apply(*it).ok());
+  CHECK(c.state().Digest() != a.state().Digest());
+  // A snapshot restores the same state.
+  auto restored = poly::SharedState::Load(a.state().Save());
+  REQUIRE(restored.ok());
+  CHECK(restored->Digest() == a.state().Digest());
+  CHECK(restored->seq == 50);
+  auto broken = poly::SharedState::Load("22 serialization::archive 19 garbage");
+  REQUIRE_FALSE(broken.ok());
+  CHECK(broken.status().code() == Code::kCorrupt);
+  // Removing an object.
+  poly::Action rm;
+  rm.object = "view/v0", rm.attr = "*";
+  REQUIRE(a.Apply(rm).ok());
+  CHECK(a.state().objects.count("view/v0") == 0);
+}
+
+TEST_CASE("shastra poly --ascii answers one line per command and registers with a kernel", "[poly][integration]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  test::WriteFile(dir.file("script"), "load head " + path + "\nview head azimuth 20\nrender head " + dir.file("s.png") +
+                                          " 32x32\nview head tilt 3\nstate\nquit\nview head azimuth 99\n");
+  auto r = test::RunShastra({"poly", "--ascii", "--script", dir.file("script"), "--user", "ana"});
+  CHECK(r.exit_code == 1);  // the script had an error
+  const auto lines = std::count(r.out.begin(), r.out.end(), '\n');
+  CHECK(lines == 6);  // nothing after quit
+  CHECK_THAT(r.out, Catch::Contains("ok wrote") && Catch::Contains("error: view: 'tilt'") && Catch::Contains("ok seq 0 digest"));
+  auto gui = test::RunShastra({"poly"});
+  CHECK(gui.exit_code == 2);
+  CHECK_THAT(gui.err, Catch::Contains("--ascii"));
+  // Registered in the kernel's directory under the user's name while it runs.
+  test::Process k;
+  const std::string line = k.Start({"kernel", "--listen", "127.0.0.1:0"}, "kernel listening on ", dir.file("k.log"));
+  REQUIRE(!line.empty());
+  const std::string ka = "127.0.0.1:" + std::to_string(test::PortOf(line));
+  // A POLY reading its commands from a FIFO: registered (its readiness line) while it waits.
+  const std::string fifo = dir.file("in");
+  REQUIRE(::mkfifo(fifo.c_str(), 0600) == 0);
+  test::Process p;
+  const std::string ready = p.Start({"poly", "--ascii", "--script", fifo, "--user", "ana", "--kernel", ka},
+                                    "poly registered", dir.file("p.log"));
+  REQUIRE(!ready.empty());
+  auto dir_now = kernel::List(ka, "", 5000);
+  REQUIRE(dir_now.ok());
+  CHECK(std::any_of(dir_now->entries.begin(), dir_now->entries.end(),
+                    [](const auto& e) { return e.service == "poly" && e.user == "ana"; }));
+  CHECK_THAT(test::RunShastra({"ls", "--kernel", ka}).out, Catch::Contains("poly") && Catch::Contains("ana"));
+  {
+    const int w = ::open(fifo.c_str(), O_WRONLY);
+    REQUIRE(w >= 0);
+    const std::string quit = "quit\n";
+    REQUIRE(::write(w, quit.data(), quit.size()) == static_cast<ssize_t>(quit.size()));
+    ::close(w);
+  }
+  // Gone from the directory once it has quit.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+  bool gone = false;
+  while (!gone && std::chrono::steady_clock::now() < deadline) {
+    auto d = kernel::List(ka, "", 5000);
+    REQUIRE(d.ok());
+    gone = std::none_of(d->entries.begin(), d->entries.end(), [](const auto& e) { return e.service == "poly"; });
+    if (!gone) std::this_thread::sleep_for(std::chrono::milliseconds(20));  // between polls
+  }
+  CHECK(gone);
+}
+
+}  // namespace
+}  // namespace shastra

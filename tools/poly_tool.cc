@@ -1,0 +1,84 @@
+// `shastra poly`: the POLY client. The ASCII interface reads one command per line (stdin or
+// --script) and prints one result line per command; the Motif GUI comes with a later release.
+#include <unistd.h>
+
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <string>
+
+#include "kernel/kernel.h"
+#include "poly/engine.h"
+#include "tools/tools.h"
+#include "xdr/conn.h"
+
+namespace shastra {
+
+int RunPoly(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "poly", "--ascii [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F]",
+      "POLY, the SHASTRA client: load volumes, set views, render. With --ascii it reads one\n"
+      "command per line from standard input (or --script FILE) and prints one result line per\n"
+      "command, 'ok ...' or 'error: ...'; 'help' lists the commands (man shastra-poly). With\n"
+      "--kernel it registers in the kernel's directory under --user, so others can find it.",
+      {
+          {"ascii", nullptr, "the ASCII interface (the Motif GUI comes with a later release)"},
+          {"script", "FILE", "read the commands from FILE instead of standard input"},
+          {"user", "NAME", "the user's name (default: $USER)"},
+          {"kernel", "HOST:PORT", "register this POLY in that kernel's directory"},
+          {"secret-file", "F", "the kernel's shared secret"},
+          {"echo", nullptr, "print each command before its result (for transcripts)"},
+      },
+      0, 0};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  if (!args.has("ascii")) {
+    return UsageError("poly", "the Motif GUI is not in this release; run: shastra poly --ascii");
+  }
+  const char* env_user = std::getenv("USER");
+  const std::string user = args.get("user", env_user ? env_user : "user");
+  std::unique_ptr<xdr::Client> kernel_link;
+  if (args.has("kernel")) {
+    std::string secret;
+    if (args.has("secret-file")) {
+      auto s = xdr::ReadSecretFile(args.get("secret-file"));
+      if (!s.ok()) return Fail("poly", s.status());
+      secret = s.value();
+    }
+    kernel_link = std::make_unique<xdr::Client>();
+    Status st = kernel_link->Open(args.get("kernel"), "poly", secret, 10000);
+    xdr::Register r;
+    r.entry.service = "poly";
+    r.entry.pid = static_cast<uint32_t>(::getpid());
+    r.entry.user = user;
+    if (st.ok()) {
+      auto reply = kernel_link->Call(xdr::EncodeRegister(r, kernel_link->NextId()));
+      if (!reply.ok()) st = reply.status();
+    }
+    if (!st.ok()) return Fail("poly", "kernel " + args.get("kernel") + ": " + st.message());
+    std::printf("poly registered with kernel %s as %s\n", args.get("kernel").c_str(), user.c_str());
+    std::fflush(stdout);
+  }
+  std::ifstream script;
+  std::istream* in = &std::cin;
+  if (args.has("script")) {
+    script.open(args.get("script"));
+    if (!script) return Fail("poly", "--script " + Quote(args.get("script")) + ": cannot open it");
+    in = &script;
+  }
+  poly::Engine engine;
+  poly::Interpreter interp(&engine, user);
+  int errors = 0;
+  for (std::string line; !interp.done() && std::getline(*in, line);) {
+    if (args.has("echo")) std::printf("> %s\n", line.c_str());
+    const std::string result = interp.Execute(line);
+    if (result.rfind("error:", 0) == 0) ++errors;
+    std::printf("%s\n", result.c_str());
+    std::fflush(stdout);
+  }
+  // A script that hit errors says so in its exit status; an interactive session does not.
+  return args.has("script") && errors > 0 ? kExitFailure : kExitOk;
+}
+
+}  // namespace shastra
