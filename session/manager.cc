@@ -1,0 +1,389 @@
+// The session manager's decision logic (session/session.h).
+#include <boost/archive/text_iarchive.hpp>
+#include <boost/archive/text_oarchive.hpp>
+#include <boost/serialization/map.hpp>
+#include <boost/serialization/set.hpp>
+#include <boost/serialization/string.hpp>
+
+#include <algorithm>
+#include <sstream>
+
+#include "session/session.h"
+
+namespace boost::serialization {
+
+template <class Ar>
+void serialize(Ar& ar, shastra::session::Member& m, unsigned) {
+  ar & m.user & m.perms & m.has_override & m.present & m.order;
+}
+
+template <class Ar>
+void serialize(Ar& ar, shastra::poly::SharedState& s, unsigned) {
+  ar & s.objects & s.seq;
+}
+
+template <class Ar>
+void serialize(Ar& ar, shastra::session::Manager::State& s, unsigned) {
+  ar & s.leader & s.designees & s.members & s.invited & s.asking & s.regulated & s.baton & s.default_perms & s.hotspots &
+      s.shared & s.next_order;
+}
+
+}  // namespace boost::serialization
+
+namespace shastra::session {
+
+std::string PermissionNames(uint32_t p) {
+  std::string out;
+  for (auto [bit, name] : {std::pair{kAccess, "access"}, {kBrowse, "browse"}, {kModify, "modify"}, {kCopy, "copy"}}) {
+    if (p & bit) out += (out.empty() ? "" : ",") + std::string(name);
+  }
+  return out.empty() ? "none" : out;
+}
+
+Result<uint32_t> ParsePermissions(const std::string& text) {
+  if (text == "all") return static_cast<uint32_t>(kAll);
+  if (text == "none") return 0u;
+  uint32_t p = 0;
+  std::stringstream in(text);
+  for (std::string w; std::getline(in, w, ',');) {
+    if (w == "access") p |= kAccess;
+    else if (w == "browse") p |= kBrowse;
+    else if (w == "modify") p |= kModify;
+    else if (w == "copy") p |= kCopy;
+    else return InvalidArgument("permission " + Quote(w, 32) + " is not access, browse, modify or copy (or all, none)");
+  }
+  return p;
+}
+
+std::string SaveState(const Manager::State& s) {
+  std::ostringstream out;
+  {
+    boost::archive::text_oarchive ar(out);
+    ar << s;
+  }
+  return out.str();
+}
+
+Result<Manager::State> LoadState(const std::string& archive) {
+  Manager::State s;
+  try {
+    std::istringstream in(archive);
+    boost::archive::text_iarchive ar(in);
+    ar >> s;
+  } catch (const std::exception& e) {
+    return Corrupt(std::string("session state: ") + e.what());
+  }
+  return s;
+}
+
+Manager::Manager(State restored) : state_(std::move(restored)) {
+  engine_.Reset(state_.shared);
+  state_.shared = {};
+}
+
+Manager::State Manager::Snapshot() const {
+  State s = state_;
+  s.shared = engine_.state();
+  return s;
+}
+
+uint32_t Manager::PermsOf(const std::string& user) const {
+  auto m = state_.members.find(user);
+  if (m == state_.members.end()) return 0;
+  if (user == state_.leader) return kAll;
+  return m->second.has_override ? m->second.perms : state_.default_perms;
+}
+
+bool Manager::CanManage(const std::string& user) const {
+  return user == state_.leader || state_.designees.count(user) != 0;
+}
+
+std::string Manager::NextLeader(const std::string& leaving) const {
+  for (const auto& d : state_.designees) {
+    auto m = state_.members.find(d);
+    if (d != leaving && m != state_.members.end() && m->second.present) return d;
+  }
+  std::string best;
+  uint64_t order = UINT64_MAX;
+  for (const auto& [u, m] : state_.members) {
+    if (u != leaving && m.present && m.order < order) best = u, order = m.order;
+  }
+  return best;
+}
+
+std::vector<Event> Manager::Depart(const std::string& user, const std::string& why) {
+  std::vector<Event> ev;
+  ev.push_back({"", "left", user, why, "", "", 0});
+  for (auto it = state_.hotspots.begin(); it != state_.hotspots.end();) {
+    if (it->second == user) {
+      ev.push_back({"", "hotspot", user, it->first, "released", "", 0});
+      it = state_.hotspots.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  const bool was_leader = user == state_.leader;
+  const std::string next = was_leader ? NextLeader(user) : state_.leader;
+  state_.members.erase(user);
+  state_.designees.erase(user);
+  if (was_leader) {
+    state_.leader = next;
+    ev.push_back({"", "leader", next, "", "", "", 0});
+  }
+  if (state_.baton == user) {
+    state_.baton = state_.leader;
+    ev.push_back({"", "baton", state_.leader, "returned", "", "", 0});
+  }
+  return ev;
+}
+
+std::vector<Event> Manager::Away(const std::string& user) {
+  auto m = state_.members.find(user);
+  if (m == state_.members.end() || !m->second.present) return {};
+  m->second.present = false;
+  return {{"", "away", user, "", "", "", 0}};
+}
+
+std::vector<Event> Manager::Expire(const std::string& user) {
+  auto m = state_.members.find(user);
+  if (m == state_.members.end() || m->second.present) return {};
+  std::vector<Event> ev;
+  if (state_.baton == user && !state_.leader.empty() && state_.leader != user) {
+    state_.baton = state_.leader;
+    ev.push_back({"", "baton", state_.leader, "returned", "", "", 0});
+  }
+  for (auto it = state_.hotspots.begin(); it != state_.hotspots.end();) {
+    if (it->second == user) {
+      ev.push_back({"", "hotspot", user, it->first, "released", "", 0});
+      it = state_.hotspots.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  ev.push_back({"", "expired", user, "", "", "", 0});
+  return ev;
+}
+
+bool Manager::ActionsSince(uint64_t seq, std::vector<poly::Action>* out) const {
+  out->clear();
+  if (seq == shared().seq) return true;
+  if (seq > shared().seq) return false;
+  if (log_.empty() || log_.front().seq > seq + 1) return false;  // the tail does not reach back that far
+  for (const auto& a : log_) {
+    if (a.seq > seq) out->push_back(a);
+  }
+  return true;
+}
+
+void Manager::Replay(const poly::Action& a) {
+  engine_.Apply(a);
+  log_.push_back(a);
+  if (log_.size() > kLogTail) log_.pop_front();
+}
+
+std::string Manager::Who() const {
+  std::string out;
+  for (const auto& [u, m] : state_.members) {
+    std::string role = u == state_.leader ? "leader" : state_.designees.count(u) ? "designee" : "participant";
+    std::string holds;
+    for (const auto& [item, who] : state_.hotspots) {
+      if (who == u) holds += (holds.empty() ? "" : ",") + item;
+    }
+    out += (out.empty() ? "" : "; ") + u + " " + role + " " + PermissionNames(PermsOf(u)) + (m.present ? "" : " away") +
+           (state_.regulated && state_.baton == u ? " baton" : "") + (holds.empty() ? "" : " holds " + holds);
+  }
+  return (state_.regulated ? "REGULATED: " : "UNREGULATED: ") + out;
+}
+
+Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::string& op, const std::string& a,
+                                           const std::string& b, const std::string& c) {
+  last_action_ = false;
+  State& s = state_;
+  std::vector<Event> ev;
+  auto member = [&](const std::string& u) -> Status {
+    if (!s.members.count(u)) return InvalidArgument(Quote(u, 64) + " is not in this session");
+    return Status::Ok();
+  };
+  auto manager = [&]() -> Status {
+    if (!CanManage(user)) return InvalidArgument(op + ": only the leader (" + s.leader + ") or a designee may do that");
+    return Status::Ok();
+  };
+  auto add_member = [&](const std::string& u) {
+    Member m;
+    m.user = u;
+    m.order = s.next_order++;
+    s.members[u] = m;
+  };
+  if (op == "create") {
+    if (!s.leader.empty()) return InvalidArgument("the session already has a leader, " + s.leader + "; join it instead");
+    add_member(user);
+    s.leader = user;
+    s.baton = user;
+    ev.push_back({"", "joined", user, "leader", "", "", 0});
+    return ev;
+  }
+  if (op == "accept" || op == "decline") {
+    if (!s.invited.count(user)) return InvalidArgument("you (" + user + ") have not been invited to this session");
+    s.invited.erase(user);
+    if (op == "decline") {
+      ev.push_back({s.leader, "declined", user, "", "", "", 0});
+      return ev;
+    }
+    add_member(user);
+    ev.push_back({"", "joined", user, "invited", "", "", 0});
+    return ev;
+  }
+  if (op == "request") {
+    if (s.members.count(user)) return InvalidArgument("you are already in this session");
+    s.asking.insert(user);
+    ev.push_back({s.leader, "asks", user, "", "", "", 0});
+    for (const auto& d : s.designees) ev.push_back({d, "asks", user, "", "", "", 0});
+    return ev;
+  }
+  if (op == "rejoin") {
+    auto m = s.members.find(user);
+    if (m == s.members.end()) return InvalidArgument("you (" + user + ") are not a member of this session; ask with: session request");
+    m->second.present = true;
+    ev.push_back({"", "back", user, "", "", "", 0});
+    return ev;
+  }
+  // Everything else needs membership.
+  SHASTRA_RETURN_IF_ERROR(member(user));
+  if (op == "invite") {
+    SHASTRA_RETURN_IF_ERROR(manager());
+    if (s.members.count(a)) return InvalidArgument(Quote(a, 64) + " is already in the session");
+    if (a.empty()) return InvalidArgument("invite: whom?");
+    s.invited.insert(a);
+    ev.push_back({a, "invited", user, "", "", "", 0});
+    ev.push_back({user, "note", user, "invited " + a, "", "", 0});
+    return ev;
+  }
+  if (op == "admit" || op == "refuse") {
+    SHASTRA_RETURN_IF_ERROR(manager());
+    if (!s.asking.count(a)) return InvalidArgument(Quote(a, 64) + " has not asked to join");
+    s.asking.erase(a);
+    if (op == "refuse") {
+      ev.push_back({a, "refused", user, "", "", "", 0});
+      return ev;
+    }
+    add_member(a);
+    ev.push_back({"", "joined", a, "admitted by " + user, "", "", 0});
+    return ev;
+  }
+  if (op == "leave") return Depart(user, "left");
+  if (op == "remove") {
+    SHASTRA_RETURN_IF_ERROR(manager());
+    SHASTRA_RETURN_IF_ERROR(member(a));
+    if (a == s.leader) return InvalidArgument("the leader cannot be removed; the leader may leave");
+    return Depart(a, "removed by " + user);
+  }
+  if (op == "designee") {
+    if (user != s.leader) return InvalidArgument("designee: only the leader (" + s.leader + ") names designees");
+    SHASTRA_RETURN_IF_ERROR(member(a));
+    s.designees.insert(a);
+    ev.push_back({"", "designee", a, "", "", "", 0});
+    return ev;
+  }
+  if (op == "mode") {
+    SHASTRA_RETURN_IF_ERROR(manager());
+    if (a != "regulated" && a != "unregulated") return InvalidArgument("mode: " + Quote(a, 32) + " is not regulated or unregulated");
+    s.regulated = a == "regulated";
+    if (s.regulated && (s.baton.empty() || !s.members.count(s.baton))) s.baton = s.leader;
+    ev.push_back({"", "mode", user, a, s.regulated ? s.baton : "", "", 0});
+    return ev;
+  }
+  if (op == "baton") {
+    if (a == "pass") {
+      if (user != s.baton && user != s.leader) {
+        return InvalidArgument("baton: " + s.baton + " holds it; only the holder or the leader passes it");
+      }
+      SHASTRA_RETURN_IF_ERROR(member(b));
+      s.baton = b;
+      ev.push_back({"", "baton", b, "passed by " + user, "", "", 0});
+      return ev;
+    }
+    if (a == "request") {
+      if (user == s.baton) return InvalidArgument("you already hold the baton");
+      ev.push_back({s.baton, "baton-request", user, "", "", "", 0});
+      return ev;
+    }
+    return InvalidArgument("baton: " + Quote(a, 32) + " is not pass USER or request");
+  }
+  if (op == "permit" || op == "default") {
+    SHASTRA_RETURN_IF_ERROR(manager());
+    auto p = ParsePermissions(op == "permit" ? b : a);
+    if (!p.ok()) return p.status();
+    if (op == "default") {
+      s.default_perms = p.value();
+      ev.push_back({"", "perms", user, "default", PermissionNames(p.value()), "", 0});
+      return ev;
+    }
+    SHASTRA_RETURN_IF_ERROR(member(a));
+    s.members[a].perms = p.value();
+    s.members[a].has_override = true;
+    ev.push_back({"", "perms", user, a, PermissionNames(p.value()), "", 0});
+    return ev;
+  }
+  if (op == "take") {
+    if (a.empty()) return InvalidArgument("take: which item? (e.g. view/head.tf)");
+    auto held = s.hotspots.find(a);
+    if (held != s.hotspots.end() && held->second != user) return InvalidArgument("hot spot " + a + " is held by " + held->second);
+    s.hotspots[a] = user;
+    ev.push_back({"", "hotspot", user, a, "taken", "", 0});
+    return ev;
+  }
+  if (op == "release") {
+    auto held = s.hotspots.find(a);
+    if (held == s.hotspots.end() || held->second != user) return InvalidArgument("you do not hold hot spot " + Quote(a, 64));
+    s.hotspots.erase(held);
+    ev.push_back({"", "hotspot", user, a, "released", "", 0});
+    return ev;
+  }
+  if (op == "copy") {
+    if (!(PermsOf(user) & kCopy)) return InvalidArgument("you lack Copy permission (ask the leader: permit " + user + " ...,copy)");
+    return ev;
+  }
+  if (op == "action") {
+    const uint32_t perms = PermsOf(user);
+    if (!(perms & kModify)) {
+      return InvalidArgument("you lack Modify permission (you have " + PermissionNames(perms) + "); nothing was changed");
+    }
+    if (s.regulated && s.baton != user) {
+      return InvalidArgument("REGULATED mode: only the baton holder (" + s.baton +
+                             ") may change shared state; ask for it with: baton request");
+    }
+    for (const std::string& item : {a, a + "." + b}) {
+      auto held = s.hotspots.find(item);
+      if (held != s.hotspots.end() && held->second != user) {
+        return InvalidArgument("hot spot " + item + " is held by " + held->second + "; nothing was changed");
+      }
+    }
+    poly::Action act;
+    act.seq = shared().seq + 1;
+    act.user = user;
+    act.object = a;
+    act.attr = b;
+    act.value = c;
+    SHASTRA_RETURN_IF_ERROR(engine_.Apply(act));
+    log_.push_back(act);
+    if (log_.size() > kLogTail) log_.pop_front();
+    last_action_ = true;
+    ev.push_back({"", "action", user, a, b, c, act.seq});
+    return ev;
+  }
+  if (op == "say") {
+    ev.push_back({"", "say", user, a, "", "", 0});
+    return ev;
+  }
+  if (op == "pointer" || op == "viewpos") {
+    ev.push_back({"", op, user, a, b, c, 0});
+    return ev;
+  }
+  if (op == "who") {
+    ev.push_back({user, "who", user, Who(), "", "", 0});
+    return ev;
+  }
+  return InvalidArgument("unknown session request " + Quote(op, 32));
+}
+
+}  // namespace shastra::session

@@ -1,0 +1,100 @@
+// session/session.h — the collaboration session manager (paper §3): membership, modes, the baton,
+// permissions, hot spots, and the one order of every modifying action.
+//
+// Manager is the decision logic, free of sockets and clocks so it can be tested on its own: each
+// request from a user yields the events to send (to whom), or an error naming what was missing;
+// nothing of a refused request is applied. The daemon (`shastra session`, session.cc) feeds it
+// requests from connections in arrival order, sends the events, and keeps the durable part
+// (Manager::State) on disk: a snapshot plus a journal of the actions since, fsync'ed before an
+// action is acknowledged, so a restart after SIGKILL loses nothing that was acknowledged.
+#ifndef SHASTRA_SESSION_SESSION_H_
+#define SHASTRA_SESSION_SESSION_H_
+
+#include <cstdint>
+#include <deque>
+#include <map>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "base/status.h"
+#include "poly/engine.h"
+
+namespace shastra::session {
+
+enum Permission : uint32_t { kAccess = 1, kBrowse = 2, kModify = 4, kCopy = 8, kAll = 15 };
+std::string PermissionNames(uint32_t perms);           // "access,browse,modify"
+Result<uint32_t> ParsePermissions(const std::string& text);  // "access,browse" or "all" or "none"
+
+// What the manager tells participants. `to` empty: everyone present with Access.
+struct Event {
+  std::string to;      // one user, or "" for all
+  std::string kind;    // "action", "snapshot", "joined", "left", "invited", "asks", "baton", "mode", ...
+  std::string user;    // who caused it
+  std::string a, b, c; // kind-specific
+  uint64_t seq = 0;    // for "action" and "snapshot"
+};
+
+struct Member {
+  std::string user;
+  uint32_t perms = 0;       // 0 with has_override false: the session default applies
+  bool has_override = false;
+  bool present = true;      // false: away (connection lost) or not yet joined
+  uint64_t order = 0;       // when they joined (longest present = smallest)
+};
+
+class Manager {
+ public:
+  struct State {
+    std::string leader;
+    std::set<std::string> designees;
+    std::map<std::string, Member> members;
+    std::set<std::string> invited, asking;
+    bool regulated = true;
+    std::string baton;                          // holder in REGULATED mode
+    uint32_t default_perms = kAccess | kBrowse | kModify | kCopy;
+    std::map<std::string, std::string> hotspots;  // item -> holder
+    poly::SharedState shared;                   // only in snapshots: live, the engine holds it
+    uint64_t next_order = 1;
+  };
+
+  Manager() = default;
+  explicit Manager(State restored);  // from a snapshot
+  // Requests: op and up to three arguments, from `user` (who is connected). Returns the events to
+  // send, or the error for the requester.
+  Result<std::vector<Event>> Handle(const std::string& user, const std::string& op, const std::string& a = "",
+                                    const std::string& b = "", const std::string& c = "");
+  // The connection of `user` dropped: away; after the timeout (Expire) the baton and hot spots go.
+  std::vector<Event> Away(const std::string& user);
+  std::vector<Event> Expire(const std::string& user);
+  // The actions after `seq` still in the log tail, or nothing when a snapshot is needed.
+  bool ActionsSince(uint64_t seq, std::vector<poly::Action>* out) const;
+  uint32_t PermsOf(const std::string& user) const;
+  bool IsMember(const std::string& user) const { return state_.members.count(user) != 0; }
+  const State& state() const { return state_; }
+  // The repository of shared objects, with the sequence number of the last action.
+  const poly::SharedState& shared() const { return engine_.state(); }
+  State Snapshot() const;  // state() with the shared objects, for SaveState
+  std::string Who() const;  // one line per participant
+  // For the journal: the last action applied by Handle (when it applied one).
+  const poly::Action* last_action() const { return last_action_ ? &log_.back() : nullptr; }
+  void Replay(const poly::Action& a);  // from the journal: apply without checks
+  static constexpr size_t kLogTail = 100000;
+
+ private:
+  bool CanManage(const std::string& user) const;
+  std::string NextLeader(const std::string& leaving) const;
+  std::vector<Event> Depart(const std::string& user, const std::string& why);
+  State state_;
+  poly::Engine engine_;  // validates and applies actions to state_.shared
+  std::deque<poly::Action> log_;
+  bool last_action_ = false;
+};
+
+// Serializes State (Boost.Serialization, text) for snapshots; Load fails with kCorrupt.
+std::string SaveState(const Manager::State& s);
+Result<Manager::State> LoadState(const std::string& archive);
+
+}  // namespace shastra::session
+
+#endif  // SHASTRA_SESSION_SESSION_H_
