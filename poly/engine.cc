@@ -142,9 +142,15 @@ Status Engine::Apply(const Action& a) {
     }
     if (!a.value.empty()) {
       switch (k->second) {
-        case Kind::kNumber:
-          if (!IsNumber(a.value)) return InvalidArgument(a.attr + ": " + Quote(a.value, 32) + " is not a number");
+        case Kind::kNumber: {
+          double v = 0;
+          if (!IsNumber(a.value, &v)) return InvalidArgument(a.attr + ": " + Quote(a.value, 32) + " is not a number");
+          // The renderer's own limits, checked here so that a bad value never enters the state.
+          if (a.attr == "zoom" && !(v > 0 && v <= 1000)) return InvalidArgument("zoom: must be in (0, 1000]");
+          if (a.attr == "fov" && !(v > 0 && v < 170)) return InvalidArgument("fov: must be in (0, 170) degrees");
+          if (a.attr == "step" && !(v >= 0.01 && v <= 16)) return InvalidArgument("step: must be 0.01..16 voxels");
           break;
+        }
         case Kind::kPreset: {
           static const std::set<std::string> presets = {"ct-bone", "ct-skin", "ct-soft", "mri-head", "grey"};
           if (!presets.count(a.value)) return InvalidArgument("tf: " + Quote(a.value, 32) + " is not ct-bone, ct-skin, ct-soft, mri-head or grey");
@@ -156,6 +162,9 @@ Status Engine::Apply(const Action& a) {
           }
           break;
         case Kind::kCutaways:
+          if (a.value.front() == ';' || a.value.back() == ';' || a.value.find(";;") != std::string::npos) {
+            return InvalidArgument("cutaways: " + Quote(a.value, 64) + " has an empty entry");
+          }
           for (const auto& c : Split(a.value, ';')) {
             // Syntax only: percentages resolve against the volume when rendering.
             auto cut = ParseCutaway(c, {100, 100, 100});
@@ -364,6 +373,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     }
     SHASTRA_RETURN_IF_ERROR(need(4, "cutaway NAME add box:...|plane:..."));
     if (w[2] != "add") return InvalidArgument("cutaway: " + Quote(w[2], 32) + " is not add or clear");
+    if (w[3].find(';') != std::string::npos) return InvalidArgument("cutaway: add one at a time (no ';')");
     std::string cuts = engine_->state().Get("view/" + w[1], "cutaways");
     cuts += (cuts.empty() ? "" : ";") + w[3];
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "cutaways", cuts));
@@ -371,6 +381,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
   }
   if (cmd == "show") {
     SHASTRA_RETURN_IF_ERROR(need(2, "show NAME"));
+    SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
     auto o = engine_->state().objects.find("view/" + w[1]);
     std::string out = "view " + w[1];
     if (o != engine_->state().objects.end()) {
@@ -381,8 +392,11 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
   if (cmd == "render") {
     if (w.size() != 3 && w.size() != 4) return InvalidArgument("usage: render NAME OUT.png [WxH]");
     int width = 512, height = 512;
-    if (w.size() == 4 && std::sscanf(w[3].c_str(), "%dx%d", &width, &height) != 2) {
-      return InvalidArgument("render: " + Quote(w[3], 32) + " is not WxH");
+    int used = 0;
+    if (w.size() == 4 && (std::sscanf(w[3].c_str(), "%dx%d%n", &width, &height, &used) != 2 ||
+                          used != static_cast<int>(w[3].size()) || width < 1 || height < 1 || width > 16384 ||
+                          height > 16384)) {
+      return InvalidArgument("render: " + Quote(w[3], 32) + " is not WxH (1..16384 each)");
     }
     auto img = engine_->Render(w[1], width, height, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
     if (!img.ok()) return img.status();
@@ -391,8 +405,6 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, w[2], false));
     return "wrote " + w[2];
   }
-  std::vector<std::string> names;
-  for (const auto& [usage, what] : Commands()) names.push_back(usage.substr(0, usage.find(' ')));
   return InvalidArgument("unknown command " + Quote(cmd, 32) + "; 'help' lists them");
 }
 

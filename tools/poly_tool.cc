@@ -17,7 +17,7 @@ namespace shastra {
 
 int RunPoly(int argc, char** argv) {
   static const ToolSpec kSpec = {
-      "poly", "--ascii [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F]",
+      "poly", "--ascii [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F] [--echo]",
       "POLY, the SHASTRA client: load volumes, set views, render. With --ascii it reads one\n"
       "command per line from standard input (or --script FILE) and prints one result line per\n"
       "command, 'ok ...' or 'error: ...'; 'help' lists the commands (man shastra-poly). With\n"
@@ -36,6 +36,7 @@ int RunPoly(int argc, char** argv) {
   if (!args.has("ascii")) {
     return UsageError("poly", "the Motif GUI is not in this release; run: shastra poly --ascii");
   }
+  if (args.has("secret-file") && !args.has("kernel")) return UsageError("poly", "--secret-file is for --kernel HOST:PORT");
   const char* env_user = std::getenv("USER");
   const std::string user = args.get("user", env_user ? env_user : "user");
   std::unique_ptr<xdr::Client> kernel_link;

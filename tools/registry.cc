@@ -9,6 +9,7 @@ const std::vector<Tool>& AllTools() {
       {"kernel", "per-host daemon: directory, spawning of servers, peering between hosts, brokering", RunKernel},
       {"ls", "list the services of a kernel's environment (host, port, pid, load, since)", RunLs},
       {"spawn", "ask a kernel to start render servers, here or on a peer host", RunSpawn},
+      {"session", "collaboration session manager: members, baton, permissions, hot spots, ordered changes", RunSession},
       {"poly", "the POLY client: load volumes, set views, render (ASCII command interface)", RunPoly},
       {"phantom", "generate a test volume (Shepp-Logan head, Marschner-Lobb, spheres)", RunPhantom},
       {"info", "describe a volume file: dims, type, spacing, value range, histogram", RunInfo},

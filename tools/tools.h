@@ -35,6 +35,7 @@ int RunKernel(int argc, char** argv);
 int RunLs(int argc, char** argv);
 int RunSpawn(int argc, char** argv);
 int RunPoly(int argc, char** argv);
+int RunSession(int argc, char** argv);
 
 // ---- argument parsing --------------------------------------------------------------------------
 

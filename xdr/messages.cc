@@ -29,6 +29,8 @@ const char* MsgTypeName(uint32_t type) {
     case MsgType::kBroker: return "BROKER";
     case MsgType::kHeartbeat: return "HEARTBEAT";
     case MsgType::kOk: return "OK";
+    case MsgType::kSessionRequest: return "SESSION_REQUEST";
+    case MsgType::kSessionEvent: return "SESSION_EVENT";
   }
   return "unknown";
 }
@@ -584,6 +586,30 @@ std::vector<uint8_t> EncodeHeartbeat(const Heartbeat& m, uint32_t request_id) {
 }
 bool DecodeHeartbeat(Decoder* d, Heartbeat* m) {
   return d->U32(&m->cpus, "heartbeat.cpus") && d->U32(&m->load, "heartbeat.load") && d->End("heartbeat");
+}
+
+std::vector<uint8_t> EncodeSessionRequest(const SessionRequest& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kSessionRequest, request_id);
+  e.String(m.op), e.String(m.a), e.String(m.b), e.String(m.c);
+  return e.Take();
+}
+bool DecodeSessionRequest(Decoder* d, SessionRequest* m) {
+  return d->String(&m->op, kMaxRoleLength, "session_request.op") && d->String(&m->a, kMaxSessionField, "session_request.a") &&
+         d->String(&m->b, kMaxSessionField, "session_request.b") && d->String(&m->c, kMaxSessionField, "session_request.c") &&
+         d->End("session request");
+}
+
+std::vector<uint8_t> EncodeSessionEvent(const SessionEvent& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kSessionEvent, request_id);
+  e.U64(m.seq);
+  e.String(m.kind), e.String(m.user), e.String(m.a), e.String(m.b), e.String(m.c);
+  return e.Take();
+}
+bool DecodeSessionEvent(Decoder* d, SessionEvent* m) {
+  return d->U64(&m->seq, "session_event.seq") && d->String(&m->kind, kMaxRoleLength, "session_event.kind") &&
+         d->String(&m->user, kMaxNameLength, "session_event.user") && d->String(&m->a, kMaxSessionField, "session_event.a") &&
+         d->String(&m->b, kMaxSessionField, "session_event.b") && d->String(&m->c, kMaxSessionField, "session_event.c") &&
+         d->End("session event");
 }
 
 uint32_t NegotiateVersion(uint32_t a_min, uint32_t a_max, uint32_t b_min, uint32_t b_max) {

@@ -37,6 +37,9 @@ enum class MsgType : uint32_t {
   kBroker = 17,
   kHeartbeat = 18,
   kOk = 19,
+  // The session manager (version 2).
+  kSessionRequest = 20,
+  kSessionEvent = 21,
 };
 const char* MsgTypeName(uint32_t type);  // "HELLO", ... or "unknown"
 
@@ -282,6 +285,27 @@ struct Heartbeat {
 };
 std::vector<uint8_t> EncodeHeartbeat(const Heartbeat& m, uint32_t request_id);
 bool DecodeHeartbeat(Decoder* d, Heartbeat* m);
+
+// ---- The session manager (version 2) -------------------------------------------------------------
+// A POLY's request to its session manager: an operation and up to three arguments (see
+// session/session.h). The first on a connection is "hello" with a = the user's name. Answered with
+// OK (text) or ERROR 12 (refused, naming what is missing; nothing applied) — except "pointer" and
+// "viewpos", which are not answered (they are sent at high rate and coalesced).
+constexpr size_t kMaxSessionField = size_t{16} << 20;
+struct SessionRequest {
+  std::string op, a, b, c;
+};
+std::vector<uint8_t> EncodeSessionRequest(const SessionRequest& m, uint32_t request_id);
+bool DecodeSessionRequest(Decoder* d, SessionRequest* m);
+
+// From the manager: an ordered action (seq > 0), a snapshot of the shared objects (a = the
+// archive, seq = the last action in it), or a notice (joined, left, baton, mode, say, pointer, ...).
+struct SessionEvent {
+  uint64_t seq = 0;
+  std::string kind, user, a, b, c;
+};
+std::vector<uint8_t> EncodeSessionEvent(const SessionEvent& m, uint32_t request_id);
+bool DecodeSessionEvent(Decoder* d, SessionEvent* m);
 
 // Picks the highest version in both [a_min, a_max] and [b_min, b_max]; 0 when none.
 uint32_t NegotiateVersion(uint32_t a_min, uint32_t a_max, uint32_t b_min, uint32_t b_max);

@@ -1,0 +1,472 @@
+// `shastra session`: the session manager daemon around session::Manager. One Asio loop thread owns
+// everything. Requests are decided in arrival order; those that change state are appended to the
+// journal and made durable with one fdatasync per batch (group commit) before anyone hears of
+// them: the requester's OK and everyone's events go out after the batch is on disk.
+#include "xdr/conn.h"  // first: <utility> before Asio
+
+#include <fcntl.h>
+#include <sys/prctl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#include <zlib.h>
+
+#include <cerrno>
+#include <csignal>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <set>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "base/log.h"
+#include "session/session.h"
+#include "tools/tools.h"
+
+namespace shastra {
+
+namespace {
+
+namespace asio = boost::asio;
+using asio::ip::tcp;
+using ConnPtr = std::shared_ptr<xdr::Connection>;
+
+void Log(const std::string& text) { LogEvent("session", "%s", text.c_str()); }
+
+// Requests that change durable state, and so go to the journal.
+bool Durable(const std::string& op) {
+  static const std::set<std::string> k = {"create", "accept", "decline", "request", "invite", "admit", "refuse", "leave",
+                                          "remove", "designee", "mode", "permit", "default", "take", "release", "action"};
+  return k.count(op) != 0;
+}
+
+struct Record {
+  uint64_t number = 0;
+  std::string user, op, a, b, c;
+};
+
+// Journal record: u32 length | u32 crc32 | XDR(number, user, op, a, b, c).
+std::vector<uint8_t> EncodeRecord(const Record& r) {
+  xdr::Encoder e;
+  e.U64(r.number);
+  e.String(r.user), e.String(r.op), e.String(r.a), e.String(r.b), e.String(r.c);
+  const auto body = e.Take();
+  std::vector<uint8_t> out(8);
+  const uint32_t len = static_cast<uint32_t>(body.size());
+  const uint32_t crc = static_cast<uint32_t>(crc32(0, body.data(), static_cast<uInt>(body.size())));
+  for (int i = 0; i < 4; ++i) out[i] = static_cast<uint8_t>(len >> (24 - 8 * i)), out[4 + i] = static_cast<uint8_t>(crc >> (24 - 8 * i));
+  out.insert(out.end(), body.begin(), body.end());
+  return out;
+}
+
+// Reads records until the end or the first torn/corrupt one (never acknowledged: written last).
+std::vector<Record> ReadJournal(const std::string& path, size_t* good_bytes) {
+  std::vector<Record> out;
+  *good_bytes = 0;
+  std::ifstream in(path, std::ios::binary);
+  std::vector<uint8_t> all((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  size_t at = 0;
+  while (at + 8 <= all.size()) {
+    uint32_t len = 0, crc = 0;
+    for (int i = 0; i < 4; ++i) len = (len << 8) | all[at + i], crc = (crc << 8) | all[at + 4 + i];
+    if (at + 8 + len > all.size()) break;
+    const uint8_t* body = all.data() + at + 8;
+    if (static_cast<uint32_t>(crc32(0, body, len)) != crc) break;
+    xdr::Decoder d(body, len);
+    Record r;
+    const size_t max = xdr::kMaxSessionField;
+    if (!(d.U64(&r.number, "n") && d.String(&r.user, max, "u") && d.String(&r.op, max, "o") && d.String(&r.a, max, "a") &&
+          d.String(&r.b, max, "b") && d.String(&r.c, max, "c") && d.End("record"))) {
+      break;
+    }
+    out.push_back(std::move(r));
+    at += 8 + len;
+    *good_bytes = at;
+  }
+  return out;
+}
+
+class Daemon {
+ public:
+  struct Config {
+    std::string listen, state_path, secret, secret_file, kernel, name;
+    bool insecure = false;
+    int away_timeout_ms = 30000;
+    size_t snapshot_every = 10000;
+  };
+  explicit Daemon(Config cfg) : cfg_(std::move(cfg)), flush_timer_(io_), pointer_timer_(io_) {}
+  int Run();
+
+ private:
+  struct Pending {
+    std::vector<session::Event> events;
+    ConnPtr reply_to;
+    uint32_t id = 0;
+    std::string ok_text;
+    std::string joined;  // a user who became a member: send the catch-up
+    uint64_t since = 0;
+  };
+  Status Recover();
+  Status WriteSnapshot();
+  void OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
+  void Schedule(Pending p);
+  void Flush();
+  void Deliver(const session::Event& e);
+  void SendTo(const std::string& user, const xdr::SessionEvent& e);
+  void CatchUp(const std::string& user, uint64_t since);
+  void OnClose(xdr::Connection* c);
+  void FlushPointers();
+
+  Config cfg_;
+  asio::io_context io_;
+  asio::steady_timer flush_timer_, pointer_timer_;
+  std::unique_ptr<tcp::acceptor> acceptor_;
+  session::Manager manager_;
+  int journal_fd_ = -1;
+  uint64_t record_ = 0, snapshot_record_ = 0;
+  std::vector<std::vector<uint8_t>> unwritten_;
+  std::vector<Pending> pending_;
+  bool flush_scheduled_ = false;
+  std::map<xdr::Connection*, ConnPtr> conns_;
+  std::map<xdr::Connection*, std::string> user_of_;
+  std::map<std::string, xdr::Connection*> conn_of_;
+  std::map<std::string, std::unique_ptr<asio::steady_timer>> away_;
+  std::map<std::string, session::Event> pointers_;  // latest per user and kind: coalesced
+  bool pointer_scheduled_ = false;
+  std::unique_ptr<xdr::Client> kernel_link_;
+};
+
+Status Daemon::Recover() {
+  if (cfg_.state_path.empty()) return Status::Ok();
+  std::ifstream snap(cfg_.state_path, std::ios::binary);
+  if (snap) {
+    std::string header;
+    std::getline(snap, header);
+    unsigned long long last = 0;
+    if (std::sscanf(header.c_str(), "shastra-session 1 %llu", &last) != 1) {
+      return Corrupt("--state " + Quote(cfg_.state_path) + " is not a session file (first line " + Quote(header, 40) + ")");
+    }
+    std::string archive((std::istreambuf_iterator<char>(snap)), std::istreambuf_iterator<char>());
+    auto state = session::LoadState(archive);
+    if (!state.ok()) return Corrupt("--state " + cfg_.state_path + ": " + state.status().message());
+    manager_ = session::Manager(std::move(state.value()));
+    snapshot_record_ = record_ = last;
+  }
+  size_t good = 0;
+  const std::string journal = cfg_.state_path + ".journal";
+  size_t replayed = 0;
+  for (const Record& r : ReadJournal(journal, &good)) {
+    if (r.number <= snapshot_record_) continue;  // already in the snapshot
+    auto done = manager_.Handle(r.user, r.op, r.a, r.b, r.c);
+    (void)done;  // decided once already; the same decision again (the manager is deterministic)
+    record_ = r.number;
+    ++replayed;
+  }
+  journal_fd_ = ::open(journal.c_str(), O_WRONLY | O_CREAT | O_CLOEXEC, 0600);
+  if (journal_fd_ < 0) return IoError(journal + ": " + std::strerror(errno));
+  if (::ftruncate(journal_fd_, static_cast<off_t>(good)) != 0 || ::lseek(journal_fd_, 0, SEEK_END) < 0) {
+    return IoError(journal + ": " + std::strerror(errno));
+  }
+  // Nobody is connected after a restart: everyone is away until they reconnect.
+  for (const auto& [user, m] : manager_.state().members) manager_.Away(user);
+  Log("recovered " + cfg_.state_path + ": " + std::to_string(manager_.state().members.size()) + " members, action seq " +
+      std::to_string(manager_.shared().seq) + ", " + std::to_string(replayed) + " journal records replayed");
+  return Status::Ok();
+}
+
+Status Daemon::WriteSnapshot() {
+  const std::string tmp = cfg_.state_path + ".tmp";
+  const std::string body = "shastra-session 1 " + std::to_string(record_) + "\n" + session::SaveState(manager_.Snapshot());
+  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
+  if (fd < 0) return IoError(tmp + ": " + std::strerror(errno));
+  const bool ok = ::write(fd, body.data(), body.size()) == static_cast<ssize_t>(body.size()) && ::fsync(fd) == 0;
+  ::close(fd);
+  if (!ok || ::rename(tmp.c_str(), cfg_.state_path.c_str()) != 0) return IoError(tmp + ": " + std::strerror(errno));
+  // Records up to record_ are in the snapshot; replay skips them, so the journal may go.
+  snapshot_record_ = record_;
+  if (::ftruncate(journal_fd_, 0) != 0 || ::lseek(journal_fd_, 0, SEEK_SET) < 0) return IoError("journal truncate failed");
+  return Status::Ok();
+}
+
+void Daemon::SendTo(const std::string& user, const xdr::SessionEvent& e) {
+  auto c = conn_of_.find(user);
+  if (c == conn_of_.end()) return;
+  conns_[c->second]->Send(xdr::EncodeSessionEvent(e, 0));
+}
+
+void Daemon::Deliver(const session::Event& e) {
+  xdr::SessionEvent m{e.seq, e.kind, e.user, e.a, e.b, e.c};
+  if (!e.to.empty()) return SendTo(e.to, m);
+  const auto body = xdr::EncodeSessionEvent(m, 0);
+  for (const auto& [user, member] : manager_.state().members) {
+    if (!(manager_.PermsOf(user) & session::kAccess)) continue;
+    auto c = conn_of_.find(user);
+    if (c != conn_of_.end()) conns_[c->second]->Send(body);
+  }
+}
+
+void Daemon::CatchUp(const std::string& user, uint64_t since) {
+  std::vector<poly::Action> tail;
+  if (since > 0 && manager_.ActionsSince(since, &tail)) {
+    for (const auto& a : tail) SendTo(user, {a.seq, "action", a.user, a.object, a.attr, a.value});
+    Log(user + " caught up with " + std::to_string(tail.size()) + " actions after " + std::to_string(since));
+    return;
+  }
+  SendTo(user, {manager_.shared().seq, "snapshot", "", manager_.shared().Save(), "", ""});
+  Log(user + " caught up with a snapshot at seq " + std::to_string(manager_.shared().seq));
+}
+
+void Daemon::Schedule(Pending p) {
+  pending_.push_back(std::move(p));
+  if (flush_scheduled_) return;
+  flush_scheduled_ = true;
+  // After the requests already read are decided: one fdatasync for all of them.
+  asio::post(io_, [this] { Flush(); });
+}
+
+void Daemon::Flush() {
+  flush_scheduled_ = false;
+  if (!unwritten_.empty()) {
+    std::vector<uint8_t> all;
+    for (const auto& r : unwritten_) all.insert(all.end(), r.begin(), r.end());
+    unwritten_.clear();
+    size_t off = 0;
+    while (off < all.size()) {
+      const ssize_t n = ::write(journal_fd_, all.data() + off, all.size() - off);
+      if (n <= 0) {
+        Log(std::string("journal write failed: ") + std::strerror(errno) + "; stopping so that nothing unsaved is acknowledged");
+        std::exit(1);
+      }
+      off += static_cast<size_t>(n);
+    }
+    if (::fdatasync(journal_fd_) != 0) {
+      Log(std::string("journal fdatasync failed: ") + std::strerror(errno) + "; stopping");
+      std::exit(1);
+    }
+  }
+  for (auto& p : pending_) {
+    for (const auto& e : p.events) Deliver(e);
+    if (!p.joined.empty()) CatchUp(p.joined, p.since);
+    if (p.reply_to && !p.reply_to->closed()) p.reply_to->Send(xdr::EncodeOk({p.ok_text}, p.id));
+  }
+  pending_.clear();
+  if (!cfg_.state_path.empty() && record_ - snapshot_record_ >= cfg_.snapshot_every) {
+    if (Status st = WriteSnapshot(); !st.ok()) Log("snapshot failed: " + st.message());
+  }
+}
+
+void Daemon::FlushPointers() {
+  pointer_scheduled_ = false;
+  for (const auto& [key, e] : pointers_) {
+    xdr::SessionEvent m{0, e.kind, e.user, e.a, e.b, e.c};
+    const auto body = xdr::EncodeSessionEvent(m, 0);
+    for (const auto& [user, member] : manager_.state().members) {
+      if (user == e.user || !(manager_.PermsOf(user) & session::kAccess)) continue;
+      auto c = conn_of_.find(user);
+      if (c != conn_of_.end()) conns_[c->second]->Send(body);
+    }
+  }
+  pointers_.clear();
+}
+
+void Daemon::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  if (h.type != static_cast<uint32_t>(xdr::MsgType::kSessionRequest)) {
+    return c->Reject(xdr::WireError::kUnknownType, h.request_id,
+                     std::string(xdr::MsgTypeName(h.type)) + " is not served by the session manager");
+  }
+  xdr::SessionRequest r;
+  if (!xdr::DecodeSessionRequest(d, &r)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  auto refuse = [&](const std::string& text) {
+    c->Send(xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kRefused), text}, h.request_id));
+  };
+  auto who = user_of_.find(c);
+  if (r.op == "hello") {
+    if (who != user_of_.end()) return refuse("already said hello as " + who->second);
+    if (r.a.empty() || r.a.size() > 64) return refuse("hello: a user name of 1..64 characters, please");
+    auto other = conn_of_.find(r.a);
+    if (other != conn_of_.end()) {
+      // The same user again (a reconnect after a blip the old connection has not noticed yet).
+      conns_[other->second]->Close("replaced by a new connection of " + r.a);
+    }
+    user_of_[c] = r.a;
+    conn_of_[r.a] = c;
+    auto timer = away_.find(r.a);
+    if (timer != away_.end()) timer->second->cancel();
+    Log("hello " + r.a + " from " + c->peer());
+    c->Send(xdr::EncodeOk({manager_.IsMember(r.a) ? "member" : "visitor"}, h.request_id));
+    return;
+  }
+  if (who == user_of_.end()) return refuse("say hello (with your user name) first");
+  const std::string user = who->second;
+  if (r.op == "pointer" || r.op == "viewpos") {
+    if (!manager_.IsMember(user)) return;
+    // Latest wins; never logged, never journaled.
+    pointers_[r.op + "/" + user] = {"", r.op, user, r.a, r.b, r.c, 0};
+    if (!pointer_scheduled_) {
+      pointer_scheduled_ = true;
+      pointer_timer_.expires_after(std::chrono::milliseconds(20));
+      pointer_timer_.async_wait([this](boost::system::error_code ec) {
+        if (!ec) FlushPointers();
+      });
+    }
+    return;
+  }
+  const bool was_member = manager_.IsMember(user);
+  std::set<std::string> members_before;
+  for (const auto& [u, m] : manager_.state().members) members_before.insert(u);
+  auto result = manager_.Handle(user, r.op, r.a, r.b, r.c);
+  if (!result.ok()) {
+    if (r.op == "action" || r.op == "take") Log("refused " + r.op + " of " + user + ": " + result.status().message());
+    return refuse(result.status().message());
+  }
+  Pending p;
+  p.events = std::move(result.value());
+  p.reply_to = conns_[c];
+  p.id = h.request_id;
+  p.ok_text = r.op == "action" ? "seq " + std::to_string(manager_.shared().seq) : r.op == "who" ? manager_.Who() : r.op;
+  if (r.op == "rejoin") {
+    p.joined = user;
+    p.since = std::strtoull(r.c.c_str(), nullptr, 10);
+  }
+  // Whoever became a member with this request gets the shared state first.
+  for (const auto& [u, m] : manager_.state().members) {
+    if (!members_before.count(u) && !(u == user && was_member)) p.joined = u;
+  }
+  if (Durable(r.op)) {
+    Record rec{++record_, user, r.op, r.a, r.b, r.c};
+    if (journal_fd_ >= 0) unwritten_.push_back(EncodeRecord(rec));
+  }
+  if (r.op != "action") Log(user + ": " + r.op + (r.a.empty() ? "" : " " + Quote(r.a, 64)) + (r.b.empty() ? "" : " " + Quote(r.b, 64)));
+  Schedule(std::move(p));
+}
+
+void Daemon::OnClose(xdr::Connection* c) {
+  auto it = user_of_.find(c);
+  if (it != user_of_.end()) {
+    const std::string user = it->second;
+    user_of_.erase(it);
+    auto cur = conn_of_.find(user);
+    if (cur != conn_of_.end() && cur->second == c) {
+      conn_of_.erase(cur);
+      Log(user + " disconnected; away for up to " + std::to_string(cfg_.away_timeout_ms) + " ms");
+      for (const auto& e : manager_.Away(user)) Deliver(e);
+      auto& timer = away_[user];
+      timer = std::make_unique<asio::steady_timer>(io_);
+      timer->expires_after(std::chrono::milliseconds(cfg_.away_timeout_ms));
+      timer->async_wait([this, user](boost::system::error_code ec) {
+        if (ec || conn_of_.count(user)) return;
+        Log(user + " did not come back: baton and hot spots released");
+        for (const auto& e : manager_.Expire(user)) Deliver(e);
+      });
+    }
+  }
+  asio::post(io_, [this, c] { conns_.erase(c); });
+}
+
+int Daemon::Run() {
+  if (Status st = Recover(); !st.ok()) return Fail("session", st);
+  auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "join and change this session");
+  if (!acceptor.ok()) {
+    return acceptor.status().code() == Code::kInvalidArgument ? UsageError("session", acceptor.status().message())
+                                                              : Fail("session", acceptor.status());
+  }
+  acceptor_ = std::move(acceptor.value());
+  const auto ep = acceptor_->local_endpoint();
+  std::printf("session listening on %s:%u\n", ep.address().to_string().c_str(), ep.port());
+  std::fflush(stdout);
+  Log("listening on " + ep.address().to_string() + ":" + std::to_string(ep.port()) +
+      (cfg_.state_path.empty() ? ", no --state: nothing survives a restart" : ", state in " + cfg_.state_path));
+  if (!cfg_.kernel.empty()) {
+    kernel_link_ = std::make_unique<xdr::Client>();
+    xdr::Register reg;
+    reg.entry.service = "session";
+    reg.entry.host = ep.address().to_string();
+    reg.entry.port = ep.port();
+    reg.entry.pid = static_cast<uint32_t>(::getpid());
+    reg.entry.user = cfg_.name;
+    Status st = kernel_link_->Open(cfg_.kernel, "session", cfg_.secret, 10000);
+    if (st.ok()) {
+      auto reply = kernel_link_->Call(xdr::EncodeRegister(reg, 1));
+      if (!reply.ok()) st = reply.status();
+    }
+    if (!st.ok()) Log("kernel " + cfg_.kernel + ": " + st.message() + " (serving without it)");
+  }
+  xdr::ConnOptions opt;
+  opt.role = "session";
+  opt.name = cfg_.name.empty() ? "session:" + std::to_string(::getpid()) : cfg_.name;
+  opt.secret = cfg_.secret;
+  opt.log = [](const std::string& text) { Log(text); };
+  std::function<void()> accept = [&] {
+    acceptor_->async_accept([&, opt](boost::system::error_code ec, tcp::socket socket) {
+      if (!ec) {
+        auto c = xdr::Connection::Accepted(std::move(socket), opt);
+        conns_[c.get()] = c;
+        c->on_message = [this](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) { OnRequest(conn, h, d); };
+        c->on_close = [this](xdr::Connection* conn, const std::string&) { OnClose(conn); };
+        c->Start();
+      }
+      if (acceptor_->is_open()) accept();
+    });
+  };
+  accept();
+  asio::signal_set signals(io_, SIGINT, SIGTERM);
+  signals.async_wait([this](boost::system::error_code, int sig) {
+    Log("signal " + std::to_string(sig) + ": stopping");
+    Flush();
+    if (!cfg_.state_path.empty()) WriteSnapshot();
+    io_.stop();
+  });
+  io_.run();
+  return kExitOk;
+}
+
+}  // namespace
+
+int RunSession(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "session", "[--listen IP:PORT] [--state FILE] [--kernel HOST:PORT] [--secret-file F]",
+      "The collaboration session manager: members, modes and the baton, permissions, hot spots, and\n"
+      "the one order of every change to the shared objects, which it keeps. With --state every\n"
+      "acknowledged change is on disk first; restarted with the same file it resumes. Usually\n"
+      "spawned by a kernel for `session create`. Prints 'session listening on IP:PORT' when ready.",
+      {
+          {"listen", "IP:PORT", "address to listen on (default 127.0.0.1:0)"},
+          {"state", "FILE", "session file (snapshot; FILE.journal holds the changes since)"},
+          {"name", "NAME", "the session's name, shown in the kernel's directory"},
+          {"kernel", "HOST:PORT", "register in this kernel's directory"},
+          {"secret-file", "F", "require the shared secret of every client"},
+          {"insecure", nullptr, "allow a non-loopback --listen without --secret-file"},
+          {"away-timeout-ms", "MS", "how long a disconnected member keeps the baton and hot spots (default 30000)"},
+          {"snapshot-every", "N", "rewrite the session file after N journal records (default 10000)"},
+          {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
+      },
+      0, 0};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
+  Daemon::Config cfg;
+  cfg.listen = args.get("listen", "127.0.0.1:0");
+  cfg.state_path = args.get("state", "");
+  cfg.kernel = args.get("kernel", "");
+  cfg.name = args.get("name", "");
+  cfg.insecure = args.has("insecure");
+  if (args.has("secret-file")) {
+    auto s = xdr::ReadSecretFile(args.get("secret-file"));
+    if (!s.ok()) return Fail("session", s.status());
+    cfg.secret = s.value();
+  }
+  auto away = ParseInt("--away-timeout-ms", args.get("away-timeout-ms", "30000"), 10, 86400000);
+  if (!away.ok()) return Fail("session", away.status());
+  cfg.away_timeout_ms = static_cast<int>(away.value());
+  auto every = ParseInt("--snapshot-every", args.get("snapshot-every", "10000"), 1, 100000000);
+  if (!every.ok()) return Fail("session", every.status());
+  cfg.snapshot_every = static_cast<size_t>(every.value());
+  Daemon daemon(std::move(cfg));
+  return daemon.Run();
+}
+
+}  // namespace shastra
