@@ -113,6 +113,7 @@ struct KernelConfig {
   int heartbeat_ms = 1000;
   int spawn_timeout_ms = 20000;
   int renderd_threads = 0;
+  std::string state_dir = "/tmp";
   std::string self_exe;
 };
 
@@ -200,6 +201,7 @@ class Kernel {
   std::vector<std::shared_ptr<PendingSpawn>> spawns_;
   std::map<uint32_t, Forward> forwards_;
   uint32_t next_forward_ = 1;
+  uint64_t next_session_ = 1;
 };
 
 xdr::ConnOptions Kernel::Options() const {
@@ -494,7 +496,15 @@ void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
     const std::string self = (any ? "127.0.0.1" : listen_ip_) + ":" + std::to_string(port_);
     std::vector<std::string> args = {cfg_.self_exe, role, "--listen", listen_ip_ + ":0", "--kernel", self,
                                       "--exit-with-parent"};
-    if (cfg_.renderd_threads > 0) args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});
+    if (role == "renderd" && cfg_.renderd_threads > 0) {
+      args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});
+    }
+    if (role == "session") {
+      // Each manager keeps its session file in --state-dir, named so that none collide.
+      const std::string name = "session-" + std::to_string(port_) + "-" + std::to_string(UnixNow()) + "-" +
+                               std::to_string(next_session_++);
+      args.insert(args.end(), {"--state", cfg_.state_dir + "/" + name + ".state", "--name", name});
+    }
     if (!cfg_.secret_file.empty()) args.insert(args.end(), {"--secret-file", cfg_.secret_file});
     if (cfg_.insecure) args.push_back("--insecure");
     std::vector<char*> argv;
@@ -571,10 +581,9 @@ void Kernel::SpawnOn(const std::string& kernel, const std::string& role, uint32_
 void Kernel::HandleSpawn(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
   xdr::Spawn m;
   if (!xdr::DecodeSpawn(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
-  if (m.role == "session") {
-    return Refuse(c, h.request_id, "spawning session managers comes with the collaboration release; only renderd now");
+  if (m.role != "renderd" && m.role != "session") {
+    return Refuse(c, h.request_id, "unknown role " + Quote(m.role, 32) + "; the kernel spawns renderd and session");
   }
-  if (m.role != "renderd") return Refuse(c, h.request_id, "unknown role " + Quote(m.role, 32) + "; the kernel spawns renderd");
   auto conn = conns_[c];
   const uint32_t id = h.request_id;
   SpawnOn(m.host, m.role, m.count, [this, conn, id](Result<Entries> r) {
@@ -779,6 +788,7 @@ int RunKernel(int argc, char** argv) {
           {"heartbeat-ms", "MS", "heartbeat to peers; one silent for 3 heartbeats leaves (default 1000)"},
           {"spawn-timeout-ms", "MS", "how long a spawned server may take to register (default 20000)"},
           {"renderd-threads", "N", "--threads for the render servers it spawns (default: all cores)"},
+          {"state-dir", "DIR", "where spawned session managers keep their session files (default /tmp)"},
       },
       0, 0};
   ParsedArgs args;
@@ -804,6 +814,7 @@ int RunKernel(int argc, char** argv) {
   auto rt = ParseInt("--renderd-threads", args.get("renderd-threads", "0"), 0, 1024);
   if (!rt.ok()) return Fail("kernel", rt.status());
   cfg.renderd_threads = static_cast<int>(rt.value());
+  cfg.state_dir = args.get("state-dir", "/tmp");
   char exe[4096];
   const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
   if (n <= 0) return Fail("kernel", "cannot find its own binary (/proc/self/exe) to spawn servers with");

@@ -8,6 +8,7 @@
 #include <boost/serialization/string.hpp>
 
 #include <cctype>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -15,6 +16,8 @@
 #include <sstream>
 #include <thread>
 
+#include "kernel/kernel.h"
+#include "poly/network.h"
 #include "xs/xs.h"
 
 namespace shastra::poly {
@@ -191,12 +194,24 @@ Status Engine::Apply(const Action& a) {
     }
   }
   if (a.seq != 0) state_.seq = a.seq;
+  std::string link(reinterpret_cast<const char*>(chain_.data()), chain_.size());
+  for (const std::string* f : {&a.user, &a.object, &a.attr, &a.value}) link += std::to_string(f->size()) + ":" + *f;
+  link += std::to_string(a.seq);
+  unsigned int len = 0;
+  EVP_Digest(link.data(), link.size(), chain_.data(), &len, EVP_sha256(), nullptr);
   return Status::Ok();
 }
 
 void Engine::Reset(SharedState state) {
   state_ = std::move(state);
   loaded_.clear();
+  chain_ = {};
+}
+
+std::string Engine::History() const {
+  char hex[65];
+  for (int i = 0; i < 32; ++i) std::snprintf(hex + 2 * i, 3, "%02x", chain_[static_cast<size_t>(i)]);
+  return std::string(hex, 64);
 }
 
 Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& name) {
@@ -275,23 +290,174 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"render NAME OUT.png [WxH]", "render the view to a PNG (default 512x512)"},
       {"show NAME", "print the view's attributes"},
       {"state", "print the state's sequence number and digest"},
+      {"session create [HOST:PORT]", "start a session (a manager spawned by --kernel, or the one at HOST:PORT); you lead it"},
+      {"session join|request|rejoin HOST:PORT", "join when invited, ask to be admitted, or come back as a member"},
+      {"session leave", "leave the session"},
+      {"session invite|admit|refuse|remove|designee USER", "leader (or designee): manage participants"},
+      {"session mode regulated|unregulated", "leader: turn-taking with the baton, or free interaction"},
+      {"session permit USER PERMS | session default PERMS", "leader: access,browse,modify,copy (or all, none)"},
+      {"baton pass USER | baton request", "REGULATED mode: hand over or ask for the baton"},
+      {"take ITEM | release ITEM", "a hot spot: exclusive control of a shared item, e.g. view/head.tf"},
+      {"say TEXT", "a message to the session (TALK)"},
+      {"pointer X Y", "move your telepointer (sent coalesced, not logged)"},
+      {"who", "participants with role, permissions, baton and hot spots"},
+      {"sync", "wait until everything ordered so far is applied; print seq and digest"},
+      {"wait EVENT [USER]", "wait (10 s at most) for a session event, e.g. wait joined bo"},
       {"quit", "end the session of commands"},
   };
   return k;
 }
 
-Interpreter::Interpreter(Engine* engine, std::string user, Submit submit)
-    : engine_(engine), user_(std::move(user)), submit_(std::move(submit)) {
-  if (!submit_) submit_ = [this](const Action& a) { return engine_->Apply(a); };
+Interpreter::Interpreter(Engine* engine, std::string user) : engine_(engine), user_(std::move(user)) {}
+
+Interpreter::~Interpreter() = default;
+
+void Interpreter::SetKernel(std::string kernel, std::string secret) {
+  kernel_ = std::move(kernel);
+  secret_ = std::move(secret);
+}
+
+int Interpreter::session_fd() const { return link_ ? link_->fd() : -1; }
+
+std::vector<std::string> Interpreter::TakeNotices(int wait_ms) {
+  std::vector<std::string> out;
+  out.swap(waiting_);
+  if (link_) {
+    for (auto& n : link_->Poll(wait_ms)) out.push_back(std::move(n));
+  }
+  return out;
 }
 
 Status Interpreter::Change(const std::string& object, const std::string& attr, const std::string& value) {
+  if (link_) {
+    auto r = link_->Call("action", object, attr, value);
+    return r.ok() ? Status::Ok() : r.status();
+  }
   Action a;
   a.user = user_;
   a.object = object;
   a.attr = attr;
   a.value = value;
-  return submit_(a);
+  return engine_->Apply(a);
+}
+
+Result<std::string> Interpreter::RunSession(const std::vector<std::string>& w) {
+  const std::string& cmd = w[0];
+  auto call = [&](const std::string& op, const std::string& a = "", const std::string& b = "") -> Result<std::string> {
+    if (!link_) return InvalidArgument("not in a session; use: session create | session join HOST:PORT");
+    return link_->Call(op, a, b);
+  };
+  auto argn = [&](size_t n, const char* usage) -> Status {
+    if (w.size() != n) return InvalidArgument("usage: " + std::string(usage));
+    return Status::Ok();
+  };
+  if (cmd == "session") {
+    if (w.size() < 2) return InvalidArgument("usage: session create|join|request|rejoin|leave|invite|admit|...");
+    const std::string& sub = w[1];
+    if (sub == "create" || sub == "join" || sub == "request" || sub == "rejoin") {
+      if (link_) return InvalidArgument("already in the session at " + link_->address() + "; session leave first");
+      std::string address;
+      if (w.size() == 3) {
+        address = w[2];
+      } else if (sub == "create" && !kernel_.empty()) {
+        auto got = kernel::Spawn(kernel_, "session", 1, "", secret_, 30000);
+        if (!got.ok()) return got.status();
+        address = kernel::Location(got.value().front());
+      } else {
+        return InvalidArgument("usage: session " + sub + " HOST:PORT" +
+                               (sub == "create" ? " (or start poly with --kernel to have one spawned)" : ""));
+      }
+      auto link = std::make_unique<SessionLink>(engine_, user_, secret_);
+      SHASTRA_RETURN_IF_ERROR(link->Open(address));
+      // What the leader has open becomes the session's starting state.
+      const SharedState local = engine_->state();
+      const char* op = sub == "create" ? "create" : sub == "join" ? "accept" : sub == "request" ? "request" : "rejoin";
+      auto r = link->Call(op, "", "", "0");
+      if (!r.ok()) return r.status();
+      link_ = std::move(link);
+      if (sub == "create") {
+        for (const auto& [object, attrs] : local.objects) {
+          for (const auto& [attr, value] : attrs) SHASTRA_RETURN_IF_ERROR(Change(object, attr, value));
+        }
+        return "session " + address + " created; you lead it";
+      }
+      if (sub == "request") return "asked to join " + address + "; waiting for the leader";
+      return "joined " + address + " at seq " + std::to_string(link_->applied());
+    }
+    if (sub == "leave") {
+      auto r = call("leave");
+      link_.reset();
+      if (!r.ok()) return r.status();
+      return std::string("left the session");
+    }
+    static const std::set<std::string> one_user = {"invite", "admit", "refuse", "remove", "designee"};
+    if (one_user.count(sub)) {
+      SHASTRA_RETURN_IF_ERROR(argn(3, ("session " + sub + " USER").c_str()));
+      return call(sub, w[2]);
+    }
+    if (sub == "mode") {
+      SHASTRA_RETURN_IF_ERROR(argn(3, "session mode regulated|unregulated"));
+      return call("mode", w[2]);
+    }
+    if (sub == "permit") {
+      SHASTRA_RETURN_IF_ERROR(argn(4, "session permit USER access,browse,modify,copy|all|none"));
+      return call("permit", w[2], w[3]);
+    }
+    if (sub == "default") {
+      SHASTRA_RETURN_IF_ERROR(argn(3, "session default access,browse,modify,copy|all|none"));
+      return call("default", w[2]);
+    }
+    return InvalidArgument("session: " + Quote(sub, 32) + " is not create, join, request, rejoin, leave, invite, admit, "
+                           "refuse, remove, designee, mode, permit or default");
+  }
+  if (cmd == "baton") {
+    if (w.size() == 3 && w[1] == "pass") return call("baton", "pass", w[2]);
+    if (w.size() == 2 && w[1] == "request") return call("baton", "request");
+    return InvalidArgument("usage: baton pass USER | baton request");
+  }
+  if (cmd == "take" || cmd == "release") {
+    SHASTRA_RETURN_IF_ERROR(argn(2, (cmd + " ITEM (e.g. view/head.tf)").c_str()));
+    return call(cmd, w[1]);
+  }
+  if (cmd == "say") {
+    std::string text;
+    for (size_t i = 1; i < w.size(); ++i) text += (i > 1 ? " " : "") + w[i];
+    if (text.empty()) return InvalidArgument("usage: say TEXT");
+    return call("say", text);
+  }
+  if (cmd == "pointer") {
+    SHASTRA_RETURN_IF_ERROR(argn(3, "pointer X Y"));
+    if (!IsNumber(w[1]) || !IsNumber(w[2])) return InvalidArgument("pointer: X and Y are numbers");
+    if (!link_) return InvalidArgument("not in a session");
+    SHASTRA_RETURN_IF_ERROR(link_->Post("pointer", w[1], w[2]));
+    return std::string();
+  }
+  if (cmd == "who") return call("who");
+  if (cmd == "sync") {
+    // A round trip: everything ordered before it has been applied here when it returns.
+    auto r = call("who");
+    if (!r.ok()) return r.status();
+    return "seq " + std::to_string(engine_->state().seq) + " digest " + engine_->state().Digest() + " order " +
+           engine_->History();
+  }
+  if (cmd == "wait") {
+    // wait KIND [USER]: until the session reports such an event (10 s at most).
+    if (w.size() < 2 || w.size() > 3) return InvalidArgument("usage: wait EVENT [USER]");
+    if (!link_) return InvalidArgument("not in a session");
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+    while (std::chrono::steady_clock::now() < deadline) {
+      for (auto& n : link_->Poll(100)) {
+        std::istringstream in(n);
+        std::string ev, kind, who;
+        in >> ev >> kind >> who;
+        const bool match = kind == w[1] && (w.size() == 2 || who == w[2]);
+        waiting_.push_back(std::move(n));
+        if (match) return w[1] + (w.size() == 3 ? " " + w[2] : "");
+      }
+    }
+    return IoError("wait: no " + w[1] + " event within 10 s");
+  }
+  return InvalidArgument("unknown command " + Quote(cmd, 32) + "; 'help' lists them");
 }
 
 std::string Interpreter::Execute(const std::string& line) {
@@ -398,6 +564,10 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
                           height > 16384)) {
       return InvalidArgument("render: " + Quote(w[3], 32) + " is not WxH (1..16384 each)");
     }
+    if (link_) {
+      auto copy = link_->Call("copy");  // saving shared objects needs the Copy permission
+      if (!copy.ok()) return copy.status();
+    }
     auto img = engine_->Render(w[1], width, height, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
     if (!img.ok()) return img.status();
     xs::Canvas canvas(img->width, img->height);
@@ -405,6 +575,9 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, w[2], false));
     return "wrote " + w[2];
   }
+  static const std::set<std::string> session_words = {"session", "baton", "take", "release", "say",
+                                                      "pointer", "who",     "sync", "wait"};
+  if (session_words.count(cmd)) return RunSession(w);
   return InvalidArgument("unknown command " + Quote(cmd, 32) + "; 'help' lists them");
 }
 

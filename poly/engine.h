@@ -14,6 +14,7 @@
 #ifndef SHASTRA_POLY_ENGINE_H_
 #define SHASTRA_POLY_ENGINE_H_
 
+#include <array>
 #include <cstdint>
 #include <functional>
 #include <map>
@@ -56,29 +57,43 @@ class Engine {
   Result<RenderSettings> ViewSettings(const std::string& name, int width, int height);
   Result<std::shared_ptr<const Volume>> VolumeOf(const std::string& name);
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
+  // A hash chain over every action applied since the last Reset, in order (hex): two engines
+  // that applied the same actions in the same order agree.
+  std::string History() const;
 
  private:
   SharedState state_;
+  std::array<uint8_t, 32> chain_{};
   std::map<std::string, std::pair<std::string, std::shared_ptr<const Volume>>> loaded_;  // name -> (path, data)
 };
 
-// The command language (man shastra-poly(1)). Modifying commands become Actions, given to
-// `submit` (locally: applied at once; in a session: sent to the manager, applied when ordered).
+class SessionLink;  // poly/network.h
+
+// The command language (man shastra-poly(1)). Modifying commands become Actions: locally applied
+// at once; in a session (after "session create|join|request") sent to the manager and applied
+// when it has ordered them, like everyone else's.
 class Interpreter {
  public:
-  using Submit = std::function<Status(const Action&)>;
-  Interpreter(Engine* engine, std::string user, Submit submit = nullptr);
+  Interpreter(Engine* engine, std::string user);
+  ~Interpreter();
+  // For "session create" without an address: the kernel that spawns the manager, and the secret.
+  void SetKernel(std::string kernel, std::string secret);
   // One line in; the result line out (without a newline). Sets done() after "quit".
   std::string Execute(const std::string& line);
   bool done() const { return done_; }
+  // Notices from the session (joined, invited, baton, say, ...), one line each, to show the user.
+  std::vector<std::string> TakeNotices(int wait_ms = 0);
+  int session_fd() const;  // -1 outside a session
   static const std::vector<std::pair<std::string, std::string>>& Commands();  // usage, summary
 
  private:
   Result<std::string> Run(const std::vector<std::string>& words);
+  Result<std::string> RunSession(const std::vector<std::string>& words);
   Status Change(const std::string& object, const std::string& attr, const std::string& value);
   Engine* engine_;
-  std::string user_;
-  Submit submit_;
+  std::string user_, kernel_, secret_;
+  std::unique_ptr<SessionLink> link_;
+  std::vector<std::string> waiting_;  // notices kept while "wait" looks for one
   bool done_ = false;
 };
 

@@ -113,7 +113,8 @@ std::string Manager::NextLeader(const std::string& leaving) const {
 
 std::vector<Event> Manager::Depart(const std::string& user, const std::string& why) {
   std::vector<Event> ev;
-  ev.push_back({"", "left", user, why, "", "", 0});
+  ev.push_back({user, "left", user, why, "", "", 0});  // to the one leaving (no longer a member when sent)
+  ev.push_back({"", "left", user, why, "", "", 0});    // to everyone who stays
   for (auto it = state_.hotspots.begin(); it != state_.hotspots.end();) {
     if (it->second == user) {
       ev.push_back({"", "hotspot", user, it->first, "released", "", 0});

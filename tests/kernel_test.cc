@@ -253,13 +253,14 @@ TEST_CASE("Kernel authentication: the right secret passes; a wrong, missing or r
 TEST_CASE("A kernel answers bad requests with ERROR and keeps serving", "[kernel][integration]") {
   TempDir dir;
   Process k;
-  const std::string ka = StartKernel(&k, dir, "k");
+  const std::string ka = StartKernel(&k, dir, "k", {"--state-dir", dir.path()});
   auto role = test::RunShastra({"spawn", "paint", "--kernel", ka});
   CHECK(role.exit_code == 1);
   CHECK_THAT(role.err, Catch::Contains("unknown role") && Catch::Contains("renderd"));
   auto session = test::RunShastra({"spawn", "session", "--kernel", ka});
-  CHECK(session.exit_code == 1);
-  CHECK_THAT(session.err, Catch::Contains("collaboration"));
+  INFO(session.err);
+  CHECK(session.exit_code == 0);
+  CHECK_THAT(session.out, Catch::StartsWith("session 127.0.0.1:"));
   {
     // Garbage after a valid HELLO: ERROR, this connection closes.
     xdr::Client c;

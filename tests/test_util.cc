@@ -8,6 +8,7 @@
 #include <signal.h>
 #include <unistd.h>
 
+#include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -40,7 +41,7 @@ std::string ShastraBinary() {
 namespace {
 
 // argv for ShastraBinary() + args, under `prefix` when given; returns the program to exec.
-std::string Command(const std::vector<std::string>& args, const std::vector<std::string>& prefix,
+std::string SpawnCommand(const std::vector<std::string>& args, const std::vector<std::string>& prefix,
                     std::vector<std::string>* storage, std::vector<char*>* argv) {
   *storage = prefix;
   storage->push_back(ShastraBinary());
@@ -63,7 +64,7 @@ RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std
   posix_spawn_file_actions_addclose(&fa, err_pipe[0]);
   std::vector<std::string> storage;
   std::vector<char*> argv;
-  const std::string bin = Command(args, prefix, &storage, &argv);
+  const std::string bin = SpawnCommand(args, prefix, &storage, &argv);
   pid_t pid;
   int rc = posix_spawn(&pid, bin.c_str(), &fa, nullptr, argv.data(), environ);
   posix_spawn_file_actions_destroy(&fa);
@@ -128,7 +129,7 @@ std::string Process::Start(const std::vector<std::string>& args, const std::stri
   posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
   std::vector<std::string> storage;
   std::vector<char*> argv;
-  const std::string bin = Command(args, prefix, &storage, &argv);
+  const std::string bin = SpawnCommand(args, prefix, &storage, &argv);
   const int rc = posix_spawn(&pid_, bin.c_str(), &fa, nullptr, argv.data(), environ);
   posix_spawn_file_actions_destroy(&fa);
   ::close(out_pipe[1]);
@@ -176,6 +177,105 @@ std::string ReadFileBytes(const std::string& path) {
   std::ostringstream ss;
   ss << in.rdbuf();
   return ss.str();
+}
+
+}  // namespace shastra::test
+
+namespace shastra::test {
+
+Interactive::~Interactive() {
+  if (in_fd_ >= 0) ::close(in_fd_);
+  if (out_fd_ >= 0) ::close(out_fd_);
+  if (pid_ > 0) {
+    ::kill(pid_, SIGKILL);
+    ::waitpid(pid_, nullptr, 0);
+  }
+}
+
+bool Interactive::Start(const std::vector<std::string>& args, const std::string& log_path) {
+  int in_pipe[2], out_pipe[2];
+  if (pipe(in_pipe) != 0 || pipe(out_pipe) != 0) return false;
+  const int log_fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_t fa;
+  posix_spawn_file_actions_init(&fa);
+  posix_spawn_file_actions_adddup2(&fa, in_pipe[0], 0);
+  posix_spawn_file_actions_adddup2(&fa, out_pipe[1], 1);
+  if (log_fd >= 0) posix_spawn_file_actions_adddup2(&fa, log_fd, 2);
+  posix_spawn_file_actions_addclose(&fa, in_pipe[1]);
+  posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
+  std::vector<std::string> storage;
+  std::vector<char*> argv;
+  const std::string bin = SpawnCommand(args, {}, &storage, &argv);
+  const int rc = posix_spawn(&pid_, bin.c_str(), &fa, nullptr, argv.data(), environ);
+  posix_spawn_file_actions_destroy(&fa);
+  ::close(in_pipe[0]);
+  ::close(out_pipe[1]);
+  if (log_fd >= 0) ::close(log_fd);
+  in_fd_ = in_pipe[1];
+  out_fd_ = out_pipe[0];
+  if (rc != 0) pid_ = -1;
+  return rc == 0;
+}
+
+void Interactive::Send(const std::string& line) {
+  const std::string l = line + "\n";
+  if (::write(in_fd_, l.data(), l.size()) != static_cast<ssize_t>(l.size())) {
+  }
+}
+
+std::string Interactive::ReadLine(int timeout_ms) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
+  while (true) {
+    const auto nl = buffer_.find('\n');
+    if (nl != std::string::npos) {
+      std::string line = buffer_.substr(0, nl);
+      buffer_.erase(0, nl + 1);
+      return line;
+    }
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    if (left.count() <= 0) return "";
+    pollfd p{out_fd_, POLLIN, 0};
+    if (::poll(&p, 1, static_cast<int>(left.count())) <= 0) return "";
+    char chunk[4096];
+    const ssize_t n = ::read(out_fd_, chunk, sizeof chunk);
+    if (n <= 0) return "";
+    buffer_.append(chunk, static_cast<size_t>(n));
+  }
+}
+
+std::string Interactive::Command(const std::string& line, int timeout_ms) {
+  Send(line);
+  while (true) {
+    std::string l = ReadLine(timeout_ms);
+    if (l.empty()) return "(no answer)";
+    if (l.rfind("event ", 0) == 0) {
+      events.push_back(l);
+      continue;
+    }
+    return l;
+  }
+}
+
+bool Interactive::WaitEvent(const std::string& text, int timeout_ms) {
+  for (auto it = events.begin(); it != events.end(); ++it) {
+    if (it->find(text) != std::string::npos) {
+      events.erase(it);
+      return true;
+    }
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
+  while (std::chrono::steady_clock::now() < deadline) {
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    std::string l = ReadLine(static_cast<int>(std::max<long long>(1, left.count())));
+    if (l.empty()) return false;
+    if (l.find(text) != std::string::npos) return true;
+    events.push_back(l);
+  }
+  return false;
+}
+
+void Interactive::Kill(int sig) {
+  if (pid_ > 0) ::kill(pid_, sig);
 }
 
 }  // namespace shastra::test

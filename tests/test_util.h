@@ -54,6 +54,29 @@ class Process {
   int out_fd_ = -1;
 };
 
+// A shastra process driven line by line (shastra poly --ascii): Send writes a line to its stdin,
+// lines come from its stdout. Lines starting with "event " are session notices: Command skips and
+// keeps them (events), WaitEvent looks for one. Killed (SIGKILL) on destruction.
+class Interactive {
+ public:
+  Interactive() = default;
+  ~Interactive();
+  Interactive(const Interactive&) = delete;
+  Interactive& operator=(const Interactive&) = delete;
+  bool Start(const std::vector<std::string>& args, const std::string& log_path);
+  void Send(const std::string& line);
+  std::string ReadLine(int timeout_ms = 20000);  // "" on timeout or end of output
+  std::string Command(const std::string& line, int timeout_ms = 20000);  // its result line
+  bool WaitEvent(const std::string& text, int timeout_ms = 20000);       // an event line containing text
+  void Kill(int sig);
+  int pid() const { return pid_; }
+  std::vector<std::string> events;
+
+ private:
+  int pid_ = -1, in_fd_ = -1, out_fd_ = -1;
+  std::string buffer_;
+};
+
 // The port at the end of "… HOST:PORT".
 int PortOf(const std::string& ready_line);
 

@@ -1,6 +1,11 @@
 // `shastra poly`: the POLY client. The ASCII interface reads one command per line (stdin or
 // --script) and prints one result line per command; the Motif GUI comes with a later release.
+#include <fcntl.h>
+#include <poll.h>
 #include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
 
 #include <cstdio>
 #include <fstream>
@@ -40,8 +45,8 @@ int RunPoly(int argc, char** argv) {
   const char* env_user = std::getenv("USER");
   const std::string user = args.get("user", env_user ? env_user : "user");
   std::unique_ptr<xdr::Client> kernel_link;
+  std::string secret;
   if (args.has("kernel")) {
-    std::string secret;
     if (args.has("secret-file")) {
       auto s = xdr::ReadSecretFile(args.get("secret-file"));
       if (!s.ok()) return Fail("poly", s.status());
@@ -61,22 +66,49 @@ int RunPoly(int argc, char** argv) {
     std::printf("poly registered with kernel %s as %s\n", args.get("kernel").c_str(), user.c_str());
     std::fflush(stdout);
   }
-  std::ifstream script;
-  std::istream* in = &std::cin;
+  int in_fd = 0;
   if (args.has("script")) {
-    script.open(args.get("script"));
-    if (!script) return Fail("poly", "--script " + Quote(args.get("script")) + ": cannot open it");
-    in = &script;
+    in_fd = ::open(args.get("script").c_str(), O_RDONLY | O_CLOEXEC);
+    if (in_fd < 0) return Fail("poly", "--script " + Quote(args.get("script")) + ": " + std::strerror(errno));
   }
   poly::Engine engine;
   poly::Interpreter interp(&engine, user);
+  if (args.has("kernel")) interp.SetKernel(args.get("kernel"), secret);
+  auto show = [](const std::vector<std::string>& lines) {
+    for (const auto& l : lines) std::printf("%s\n", l.c_str());
+    std::fflush(stdout);
+  };
+  // Lines from the input; while none is ready, the session's events are shown as they come.
+  std::string buffer;
+  bool eof = false;
   int errors = 0;
-  for (std::string line; !interp.done() && std::getline(*in, line);) {
+  while (!interp.done()) {
+    const auto nl = buffer.find('\n');
+    if (nl == std::string::npos) {
+      if (eof) {
+        if (buffer.empty()) break;
+        buffer += '\n';
+        continue;
+      }
+      pollfd fds[2] = {{in_fd, POLLIN, 0}, {interp.session_fd(), POLLIN, 0}};
+      const int n = ::poll(fds, interp.session_fd() >= 0 ? 2 : 1, -1);
+      if (n < 0 && errno != EINTR) break;
+      if (interp.session_fd() >= 0 && (fds[1].revents & (POLLIN | POLLHUP))) show(interp.TakeNotices());
+      if (fds[0].revents & (POLLIN | POLLHUP)) {
+        char chunk[4096];
+        const ssize_t got = ::read(in_fd, chunk, sizeof chunk);
+        if (got <= 0) eof = true;
+        else buffer.append(chunk, static_cast<size_t>(got));
+      }
+      continue;
+    }
+    const std::string line = buffer.substr(0, nl);
+    buffer.erase(0, nl + 1);
     if (args.has("echo")) std::printf("> %s\n", line.c_str());
     const std::string result = interp.Execute(line);
     if (result.rfind("error:", 0) == 0) ++errors;
     std::printf("%s\n", result.c_str());
-    std::fflush(stdout);
+    show(interp.TakeNotices());
   }
   // A script that hit errors says so in its exit status; an interactive session does not.
   return args.has("script") && errors > 0 ? kExitFailure : kExitOk;

@@ -132,6 +132,7 @@ class Client {
   uint32_t version() const { return version_; }
   uint32_t NextId() { return next_id_++; }
   int fd() const { return fd_; }
+  bool Buffered() const { return pending_off_ < pending_.size(); }  // bytes read but not yet returned
 
  private:
   Status Connect(const std::string& host_port, int timeout_ms);

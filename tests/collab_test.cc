@@ -1,0 +1,234 @@
+// Integration: a real `shastra session` manager and several `shastra poly --ascii` processes.
+#include <catch2/catch.hpp>
+
+#include <signal.h>
+
+#include <algorithm>
+#include <memory>
+#include <thread>
+#include <vector>
+
+#include "tests/test_util.h"
+#include "volume/volume.h"
+
+namespace shastra {
+namespace {
+
+using test::Interactive;
+using test::Process;
+using test::TempDir;
+
+std::string StartManager(Process* p, const TempDir& dir, const std::string& log, std::vector<std::string> extra = {},
+                         const std::string& listen = "127.0.0.1:0") {
+  std::vector<std::string> args = {"session", "--listen", listen, "--state", dir.file("s.state")};
+  args.insert(args.end(), extra.begin(), extra.end());
+  const std::string line = p->Start(args, "session listening on ", dir.file(log));
+  REQUIRE(!line.empty());
+  return "127.0.0.1:" + std::to_string(test::PortOf(line));
+}
+
+std::unique_ptr<Interactive> Poly(const TempDir& dir, const std::string& user) {
+  auto p = std::make_unique<Interactive>();
+  REQUIRE(p->Start({"poly", "--ascii", "--user", user}, dir.file(user + ".log")));
+  return p;
+}
+
+bool Ok(const std::string& result) { return result.rfind("ok", 0) == 0; }
+
+// "digest D" of the shared state after everything ordered so far.
+std::string Digest(Interactive* p) {
+  const std::string r = p->Command("sync");
+  REQUIRE(Ok(r));
+  return r.substr(r.find("digest"), r.find(" order") - r.find("digest"));
+}
+
+// "digest D order H": the state and the order of the actions since joining.
+std::string DigestAndOrder(Interactive* p) {
+  const std::string r = p->Command("sync");
+  REQUIRE(Ok(r));
+  return r.substr(r.find("digest"));
+}
+
+TEST_CASE("Session membership through real processes: invite, accept, decline, admittance, leave, remove",
+          "[session][integration]") {
+  TempDir dir;
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo"), cy = Poly(dir, "cy"), dee = Poly(dir, "dee");
+  CHECK_THAT(ana->Command("session create " + addr), Catch::Contains("you lead it"));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(ana->Command("session invite dee")));
+  CHECK_THAT(bo->Command("session join " + addr), Catch::StartsWith("ok joined"));
+  CHECK(ana->WaitEvent("event joined bo"));
+  CHECK_THAT(cy->Command("session join " + addr), Catch::Contains("not been invited"));
+  CHECK(Ok(cy->Command("session request " + addr)));
+  CHECK(ana->WaitEvent("event asks cy"));
+  CHECK(Ok(ana->Command("session admit cy")));
+  CHECK(cy->WaitEvent("event joined cy"));
+  // dee declines: the leader hears of it.
+  CHECK(Ok(dee->Command("session request " + addr)));  // asking is also possible for the invited
+  CHECK(ana->WaitEvent("event asks dee"));
+  CHECK(Ok(ana->Command("session refuse dee")));
+  CHECK(dee->WaitEvent("event refused ana"));
+  const std::string who = ana->Command("who");
+  CHECK_THAT(who, Catch::Contains("ana leader") && Catch::Contains("bo participant") && Catch::Contains("cy participant"));
+  CHECK_THAT(bo->Command("session invite dee"), Catch::Contains("only the leader"));
+  CHECK(Ok(ana->Command("session remove cy")));
+  CHECK(cy->WaitEvent("event left cy removed by ana"));
+  CHECK(Ok(bo->Command("session leave")));
+  CHECK(ana->WaitEvent("event left bo"));
+  CHECK_THAT(ana->Command("who"), !Catch::Contains("bo "));
+}
+
+TEST_CASE("Regulated mode, permissions, hot spots and shared renders through real processes", "[session][integration]") {
+  TempDir dir;
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {40, 40, 30}, ScalarType::kU16);
+  REQUIRE(WriteNrrd(vol.value(), dir.file("head.nrrd")).ok());
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("load head " + dir.file("head.nrrd"))));  // local, before the session
+  CHECK(Ok(ana->Command("session create " + addr)));               // ... becomes the shared start
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  CHECK_THAT(bo->Command("show head"), Catch::StartsWith("ok view head"));
+  // REGULATED (the default): only the baton holder changes anything.
+  CHECK_THAT(bo->Command("view head azimuth 30"), Catch::Contains("only the baton holder (ana)"));
+  CHECK(Ok(bo->Command("baton request")));
+  CHECK(ana->WaitEvent("event baton-request bo"));
+  CHECK(Ok(ana->Command("baton pass bo")));
+  CHECK(Ok(bo->Command("view head azimuth 30")));
+  CHECK_THAT(ana->Command("view head azimuth 40"), Catch::Contains("only the baton holder (bo)"));
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  CHECK_THAT(ana->Command("show head"), Catch::Contains("azimuth=30"));
+  // Permissions: a Browse-only default refuses bo's change, naming what is missing; a grant lets it through.
+  CHECK(Ok(ana->Command("session mode unregulated")));
+  CHECK(Ok(ana->Command("session default access,browse")));
+  CHECK_THAT(bo->Command("view head zoom 2"), Catch::Contains("lack Modify"));
+  CHECK_THAT(bo->Command("render head " + dir.file("bo.png") + " 48x48"), Catch::Contains("lack Copy"));
+  CHECK(Ok(ana->Command("session permit bo all")));
+  CHECK(Ok(bo->Command("view head zoom 1.3")));
+  // Hot spots: first come, first served.
+  CHECK(Ok(bo->Command("take view/head.tf")));
+  CHECK_THAT(ana->Command("take view/head.tf"), Catch::Contains("held by bo"));
+  CHECK_THAT(ana->Command("tf head preset ct-skin"), Catch::Contains("hot spot view/head.tf is held by bo"));
+  CHECK(Ok(bo->Command("tf head preset ct-skin")));
+  CHECK(Ok(bo->Command("release view/head.tf")));
+  CHECK(Ok(ana->Command("take view/head.tf")));
+  // Both render the same shared view to the same bytes.
+  CHECK(Ok(ana->Command("render head " + dir.file("ana.png") + " 48x48")));
+  CHECK(Ok(bo->Command("render head " + dir.file("bo.png") + " 48x48")));
+  CHECK(test::ReadFileBytes(dir.file("ana.png")) == test::ReadFileBytes(dir.file("bo.png")));
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  // TALK and telepointers reach the others.
+  CHECK(Ok(ana->Command("say look at the left orbit")));
+  CHECK(bo->WaitEvent("event say ana look at the left orbit"));
+  CHECK(Ok(ana->Command("pointer 120 64")));
+  CHECK(bo->WaitEvent("event pointer ana 120 64"));
+}
+
+TEST_CASE("Eight clients, 200 changes each, unregulated: identical state and order; a late joiner matches",
+          "[session][integration]") {
+  TempDir dir;
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto lead = Poly(dir, "lead");
+  CHECK(Ok(lead->Command("session create " + addr)));
+  CHECK(Ok(lead->Command("session mode unregulated")));
+  std::vector<std::unique_ptr<Interactive>> clients;
+  for (int i = 0; i < 8; ++i) {
+    const std::string user = "u" + std::to_string(i);
+    CHECK(Ok(lead->Command("session invite " + user)));
+    clients.push_back(Poly(dir, user));
+    REQUIRE(Ok(clients.back()->Command("session join " + addr)));
+  }
+  std::vector<std::thread> threads;
+  std::vector<int> oks(8, 0);
+  for (int i = 0; i < 8; ++i) {
+    threads.emplace_back([&, i] {
+      for (int k = 0; k < 200; ++k) {
+        // Everyone writes the same few attributes: the final values depend on the order.
+        const std::string r = clients[static_cast<size_t>(i)]->Command(
+            "view v" + std::to_string(k % 4) + " azimuth " + std::to_string(i * 1000 + k));
+        if (r == "ok") ++oks[static_cast<size_t>(i)];
+      }
+    });
+  }
+  for (auto& t : threads) t.join();
+  for (int i = 0; i < 8; ++i) CHECK(oks[static_cast<size_t>(i)] == 200);
+  const std::string want = DigestAndOrder(lead.get());
+  CHECK_THAT(lead->Command("sync"), Catch::StartsWith("ok seq 1600 "));
+  for (auto& c : clients) CHECK(DigestAndOrder(c.get()) == want);  // same state and the same order
+  // 1000 more by one client, then a late joiner gets a snapshot and is identical.
+  for (int k = 0; k < 1000; ++k) REQUIRE(clients[0]->Command("view w" + std::to_string(k % 7) + " zoom " + std::to_string(1 + k % 9)) == "ok");
+  CHECK(Ok(lead->Command("session invite late")));
+  auto late = Poly(dir, "late");
+  CHECK_THAT(late->Command("session join " + addr), Catch::StartsWith("ok joined " + addr + " at seq 2600"));
+  const std::string now = lead->Command("sync");
+  const std::string theirs = late->Command("sync");
+  // State equal; the order hash starts at the snapshot for the late joiner, so compare the digest.
+  CHECK(now.substr(0, now.find(" order")) == theirs.substr(0, theirs.find(" order")));
+  CHECK_THAT(test::ReadFileBytes(dir.file("m.log")), Catch::Contains("late caught up with a snapshot at seq 2600"));
+}
+
+TEST_CASE("SIGKILL of the manager loses no acknowledged change; clients reconnect by themselves", "[session][integration]") {
+  TempDir dir;
+  auto m = std::make_unique<Process>();
+  const std::string addr = StartManager(m.get(), dir, "m.log", {"--snapshot-every", "50"});
+  const int port = test::PortOf(addr);
+  auto ana = Poly(dir, "ana");
+  CHECK(Ok(ana->Command("session create " + addr)));
+  std::vector<int> acknowledged;
+  auto change = [&](int k) {
+    const std::string r = ana->Command("view v" + std::to_string(k) + " azimuth " + std::to_string(k), 90000);
+    if (r == "ok") acknowledged.push_back(k);
+    return r;
+  };
+  for (int k = 0; k < 60; ++k) change(k);
+  CHECK(acknowledged.size() == 60);
+  // Killed mid-stream (a snapshot and a journal on disk), back on the same port with the same file.
+  m->Kill(SIGKILL);
+  m = std::make_unique<Process>();
+  const std::string line = m->Start({"session", "--listen", "127.0.0.1:" + std::to_string(port), "--state",
+                                     dir.file("s.state"), "--snapshot-every", "50"},
+                                    "session listening on ", dir.file("m2.log"));
+  REQUIRE(!line.empty());
+  // The next change meets the dropped connection: POLY reconnects by itself and says so; the
+  // change is reported as not done, and is simply done again.
+  const std::string first = change(60);
+  if (first != "ok") {
+    CHECK_THAT(first, Catch::Contains("reconnected"));
+    change(60);
+  }
+  CHECK(ana->WaitEvent("event reconnected", 5000));
+  for (int k = 61; k < 100; ++k) change(k);
+  CHECK(acknowledged.size() == 100);
+  for (int j : acknowledged) {
+    CHECK_THAT(ana->Command("show v" + std::to_string(j)), Catch::Contains("azimuth=" + std::to_string(j)));
+  }
+  CHECK_THAT(ana->Command("sync"), Catch::StartsWith("ok seq 100 "));
+  CHECK_THAT(test::ReadFileBytes(dir.file("m2.log")), Catch::Contains("recovered") && Catch::Contains("journal records replayed"));
+}
+
+TEST_CASE("A client killed while holding the baton and a hot spot releases both after the away timeout",
+          "[session][integration]") {
+  TempDir dir;
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log", {"--away-timeout-ms", "300"});
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  CHECK(Ok(ana->Command("baton pass bo")));
+  CHECK(Ok(bo->Command("take view/head.tf")));
+  CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy baton holds view/head.tf"));
+  bo->Kill(SIGKILL);
+  CHECK(ana->WaitEvent("event away bo"));
+  CHECK(ana->WaitEvent("event baton ana returned"));
+  CHECK(ana->WaitEvent("event hotspot bo view/head.tf released"));
+  CHECK(Ok(ana->Command("take view/head.tf")));
+  CHECK(Ok(ana->Command("view head azimuth 5")));  // ana holds the baton again
+}
+
+}  // namespace
+}  // namespace shastra
