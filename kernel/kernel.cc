@@ -312,6 +312,28 @@ void Kernel::OnMessage(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d
     if (!xdr::DecodeList(d)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
     return c->Send(xdr::EncodeDirectory(Environment(), h.request_id));
   }
+  if (Is(h, T::kSessionRequest)) {
+    // A session manager's notice for a user's POLY (an invitation): delivered to the POLY
+    // registered under that name here, and passed once to the peers for theirs.
+    xdr::SessionRequest m;
+    if (!xdr::DecodeSessionRequest(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+    if (m.op != "notify" && m.op != "notify-local") return Refuse(c, h.request_id, "the kernel relays only notify");
+    const auto space = m.c.find(' ');
+    const xdr::SessionEvent ev{0, m.b, m.c.substr(0, space), space == std::string::npos ? "" : m.c.substr(space + 1), "", ""};
+    size_t delivered = 0;
+    for (const auto& [id, l] : locals_) {
+      if (l.s.service != "poly" || l.s.user != m.a || !l.owner) continue;
+      conns_[l.owner]->Send(xdr::EncodeSessionEvent(ev, 0));
+      ++delivered;
+    }
+    Log("notice " + m.b + " for " + Quote(m.a, 64) + ": delivered to " + std::to_string(delivered) + " POLY here");
+    if (m.op == "notify") {
+      for (const auto& [pc, name] : kernel_of_) {
+        conns_[pc]->Send(xdr::EncodeSessionRequest({"notify-local", m.a, m.b, m.c}, 0));
+      }
+    }
+    return;
+  }
   if (Is(h, T::kSpawn)) return HandleSpawn(c, h, d);
   if (Is(h, T::kBroker)) return HandleBroker(c, h, d);
   if (from_kernel && Is(h, T::kDirectory)) return HandleDirectory(c, d);

@@ -292,6 +292,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"state", "print the state's sequence number and digest"},
       {"session create [HOST:PORT]", "start a session (a manager spawned by --kernel, or the one at HOST:PORT); you lead it"},
       {"session join|request|rejoin HOST:PORT", "join when invited, ask to be admitted, or come back as a member"},
+      {"session decline HOST:PORT", "say no to an invitation"},
       {"session leave", "leave the session"},
       {"session invite|admit|refuse|remove|designee USER", "leader (or designee): manage participants"},
       {"session mode regulated|unregulated", "leader: turn-taking with the baton, or free interaction"},
@@ -383,6 +384,14 @@ Result<std::string> Interpreter::RunSession(const std::vector<std::string>& w) {
       }
       if (sub == "request") return "asked to join " + address + "; waiting for the leader";
       return "joined " + address + " at seq " + std::to_string(link_->applied());
+    }
+    if (sub == "decline") {
+      if (w.size() != 3) return InvalidArgument("usage: session decline HOST:PORT (from the invitation)");
+      SessionLink link(engine_, user_, secret_);
+      SHASTRA_RETURN_IF_ERROR(link.Open(w[2]));
+      auto r = link.Call("decline");
+      if (!r.ok()) return r.status();
+      return "declined " + w[2];
     }
     if (sub == "leave") {
       auto r = call("leave");

@@ -138,6 +138,7 @@ class Daemon {
   std::map<std::string, session::Event> pointers_;  // latest per user and kind: coalesced
   bool pointer_scheduled_ = false;
   std::unique_ptr<xdr::Client> kernel_link_;
+  std::string address_;  // where participants reach this manager
 };
 
 Status Daemon::Recover() {
@@ -200,6 +201,15 @@ void Daemon::SendTo(const std::string& user, const xdr::SessionEvent& e) {
 
 void Daemon::Deliver(const session::Event& e) {
   xdr::SessionEvent m{e.seq, e.kind, e.user, e.a, e.b, e.c};
+  if (e.kind == "invited" && !conn_of_.count(e.to) && kernel_link_) {
+    // The invitee is not connected here: its POLY is found through the kernel's directory.
+    if (kernel_link_->Send(xdr::EncodeSessionRequest({"notify", e.to, "invited", e.user + " " + address_}, 0)).ok()) {
+      Log("invitation for " + e.to + " sent through kernel " + cfg_.kernel);
+    } else {
+      Log("could not reach kernel " + cfg_.kernel + " to deliver the invitation for " + e.to);
+    }
+    return;
+  }
   if (!e.to.empty()) return SendTo(e.to, m);
   const auto body = xdr::EncodeSessionEvent(m, 0);
   for (const auto& [user, member] : manager_.state().members) {
@@ -376,6 +386,7 @@ int Daemon::Run() {
   }
   acceptor_ = std::move(acceptor.value());
   const auto ep = acceptor_->local_endpoint();
+  address_ = ep.address().to_string() + ":" + std::to_string(ep.port());
   std::printf("session listening on %s:%u\n", ep.address().to_string().c_str(), ep.port());
   std::fflush(stdout);
   Log("listening on " + ep.address().to_string() + ":" + std::to_string(ep.port()) +

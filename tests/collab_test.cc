@@ -210,6 +210,35 @@ TEST_CASE("SIGKILL of the manager loses no acknowledged change; clients reconnec
   CHECK_THAT(test::ReadFileBytes(dir.file("m2.log")), Catch::Contains("recovered") && Catch::Contains("journal records replayed"));
 }
 
+TEST_CASE("With a kernel: session create spawns the manager; invitations reach POLYs through the directory",
+          "[session][integration][kernel]") {
+  TempDir dir;
+  Process k;
+  const std::string line = k.Start({"kernel", "--listen", "127.0.0.1:0", "--state-dir", dir.path()}, "kernel listening on ",
+                                   dir.file("k.log"));
+  REQUIRE(!line.empty());
+  const std::string ka = "127.0.0.1:" + std::to_string(test::PortOf(line));
+  auto start = [&](const std::string& user) {
+    auto p = std::make_unique<Interactive>();
+    REQUIRE(p->Start({"poly", "--ascii", "--user", user, "--kernel", ka}, dir.file(user + ".log")));
+    CHECK_THAT(p->ReadLine(), Catch::StartsWith("poly registered with kernel"));
+    return p;
+  };
+  auto ana = start("ana"), bo = start("bo"), cy = start("cy");
+  const std::string created = ana->Command("session create");
+  REQUIRE_THAT(created, Catch::StartsWith("ok session 127.0.0.1:") && Catch::EndsWith("created; you lead it"));
+  const std::string addr = created.substr(11, created.find(' ', 11) - 11);
+  CHECK_THAT(test::RunShastra({"ls", "--kernel", ka}).out, Catch::Contains("session") && Catch::Contains("poly"));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(bo->WaitEvent("event invited ana " + addr));
+  CHECK_THAT(bo->Command("session join " + addr), Catch::StartsWith("ok joined"));
+  CHECK(Ok(ana->Command("session invite cy")));
+  CHECK(cy->WaitEvent("event invited ana " + addr));
+  CHECK_THAT(cy->Command("session decline " + addr), Catch::StartsWith("ok declined"));
+  CHECK(ana->WaitEvent("event declined cy"));
+  CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant") && !Catch::Contains("cy"));
+}
+
 TEST_CASE("A client killed while holding the baton and a hot spot releases both after the away timeout",
           "[session][integration]") {
   TempDir dir;

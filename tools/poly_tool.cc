@@ -90,10 +90,26 @@ int RunPoly(int argc, char** argv) {
         buffer += '\n';
         continue;
       }
-      pollfd fds[2] = {{in_fd, POLLIN, 0}, {interp.session_fd(), POLLIN, 0}};
-      const int n = ::poll(fds, interp.session_fd() >= 0 ? 2 : 1, -1);
+      // Input, the session, and the kernel (which relays invitations to this user).
+      pollfd fds[3] = {{in_fd, POLLIN, 0}, {interp.session_fd(), POLLIN, 0}, {kernel_link ? kernel_link->fd() : -1, POLLIN, 0}};
+      const int n = ::poll(fds, 3, -1);
       if (n < 0 && errno != EINTR) break;
-      if (interp.session_fd() >= 0 && (fds[1].revents & (POLLIN | POLLHUP))) show(interp.TakeNotices());
+      if (fds[1].fd >= 0 && (fds[1].revents & (POLLIN | POLLHUP))) show(interp.TakeNotices());
+      if (fds[2].fd >= 0 && (fds[2].revents & (POLLIN | POLLHUP))) {
+        auto body = kernel_link->Receive();
+        if (!body.ok()) {
+          show({"event lost kernel " + args.get("kernel") + " (" + body.status().message() + ")"});
+          kernel_link.reset();
+        } else {
+          xdr::Decoder d(body->data(), body->size());
+          xdr::Header h;
+          xdr::SessionEvent e;
+          if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kSessionEvent) &&
+              xdr::DecodeSessionEvent(&d, &e)) {
+            show({"event " + e.kind + " " + e.user + " " + e.a});
+          }
+        }
+      }
       if (fds[0].revents & (POLLIN | POLLHUP)) {
         char chunk[4096];
         const ssize_t got = ::read(in_fd, chunk, sizeof chunk);
