@@ -123,6 +123,76 @@ std::string SharedState::Get(const std::string& object, const std::string& attr,
 // ---- Engine ---------------------------------------------------------------------------------------------
 
 Status Engine::Apply(const Action& a) {
+  SHASTRA_RETURN_IF_ERROR(Validate(a));
+  const std::string kind = a.object.substr(0, a.object.find('/'));
+  const std::string name = a.object.substr(a.object.find('/') + 1);
+  if (a.attr == "*" && a.value.empty()) {
+    state_.objects.erase(a.object);
+    if (kind == "volume") loaded_.erase(name);
+  } else if (a.value.empty()) {
+    auto o = state_.objects.find(a.object);
+    if (o != state_.objects.end()) o->second.erase(a.attr);
+  } else {
+    state_.objects[a.object][a.attr] = a.value;
+    if (kind == "volume") loaded_.erase(name);
+  }
+  if (a.seq != 0) state_.seq = a.seq;
+  std::string link(reinterpret_cast<const char*>(chain_.data()), chain_.size());
+  for (const std::string* f : {&a.user, &a.object, &a.attr, &a.value}) link += std::to_string(f->size()) + ":" + *f;
+  link += std::to_string(a.seq);
+  unsigned int len = 0;
+  EVP_Digest(link.data(), link.size(), chain_.data(), &len, EVP_sha256(), nullptr);
+  return Status::Ok();
+}
+
+void Engine::SetPrivate(const std::string& object, const std::string& attr, bool is_private) {
+  if (is_private) {
+    private_attrs_.insert({object, attr});
+    // Start from what everyone sees.
+    const std::string shared = state_.Get(object, attr);
+    if (!shared.empty()) private_[object][attr] = shared;
+  } else {
+    private_attrs_.erase({object, attr});
+    auto o = private_.find(object);
+    if (o != private_.end()) o->second.erase(attr);
+  }
+}
+
+bool Engine::IsPrivate(const std::string& object, const std::string& attr) const {
+  return private_attrs_.count({object, attr}) != 0;
+}
+
+Status Engine::ApplyPrivate(const Action& a) {
+  SHASTRA_RETURN_IF_ERROR(Validate(a));
+  if (a.value.empty()) private_[a.object].erase(a.attr);
+  else private_[a.object][a.attr] = a.value;
+  return Status::Ok();
+}
+
+std::string Engine::Value(const std::string& object, const std::string& attr, const std::string& fallback) const {
+  if (IsPrivate(object, attr)) {
+    auto o = private_.find(object);
+    if (o == private_.end()) return fallback;
+    auto v = o->second.find(attr);
+    return v == o->second.end() ? fallback : v->second;
+  }
+  return state_.Get(object, attr, fallback);
+}
+
+std::map<std::string, std::string> Engine::Attributes(const std::string& object) const {
+  std::map<std::string, std::string> out;
+  auto o = state_.objects.find(object);
+  if (o != state_.objects.end()) out = o->second;
+  for (const auto& [obj, attr] : private_attrs_) {
+    if (obj != object) continue;
+    const std::string v = Value(object, attr);
+    if (v.empty()) out.erase(attr);
+    else out[attr] = v;
+  }
+  return out;
+}
+
+Status Engine::Validate(const Action& a) const {
   const auto slash = a.object.find('/');
   const std::string kind = slash == std::string::npos ? "" : a.object.substr(0, slash);
   const std::string name = slash == std::string::npos ? "" : a.object.substr(slash + 1);
@@ -130,12 +200,9 @@ Status Engine::Apply(const Action& a) {
     return InvalidArgument("object " + Quote(a.object, 80) + " is not volume/NAME or view/NAME (NAME: letters, digits, - _ .)");
   }
   if (a.attr == "*" && a.value.empty()) {
-    state_.objects.erase(a.object);
-    if (kind == "volume") loaded_.erase(name);
+    return Status::Ok();
   } else if (kind == "volume") {
     if (a.attr != "path") return InvalidArgument("a volume has only a path, not " + Quote(a.attr, 32));
-    state_.objects[a.object][a.attr] = a.value;
-    loaded_.erase(name);
   } else {
     auto k = ViewAttributes().find(a.attr);
     if (k == ViewAttributes().end()) {
@@ -187,18 +254,8 @@ Status Engine::Apply(const Action& a) {
         case Kind::kText:
           break;
       }
-      state_.objects[a.object][a.attr] = a.value;
-    } else {
-      auto o = state_.objects.find(a.object);
-      if (o != state_.objects.end()) o->second.erase(a.attr);
     }
   }
-  if (a.seq != 0) state_.seq = a.seq;
-  std::string link(reinterpret_cast<const char*>(chain_.data()), chain_.size());
-  for (const std::string* f : {&a.user, &a.object, &a.attr, &a.value}) link += std::to_string(f->size()) + ":" + *f;
-  link += std::to_string(a.seq);
-  unsigned int len = 0;
-  EVP_Digest(link.data(), link.size(), chain_.data(), &len, EVP_sha256(), nullptr);
   return Status::Ok();
 }
 
@@ -234,7 +291,7 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   s.width = width, s.height = height;
   auto num = [&](const char* attr, double fallback) {
     double v = fallback;
-    IsNumber(state_.Get(view, attr), &v);
+    IsNumber(Value(view, attr), &v);
     return v;
   };
   s.camera.azimuth = num("azimuth", 0);
@@ -243,16 +300,16 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   s.camera.zoom = num("zoom", 1);
   s.camera.fov = num("fov", 30);
   s.step = num("step", 0.5);
-  if (!ParseSampler(state_.Get(view, "sampler", "trilinear"), &s.sampler)) s.sampler = Sampler::kTrilinear;
-  if (!ParseShading(state_.Get(view, "shading", "gradient"), &s.shading)) s.shading = Shading::kGradient;
-  for (const auto& c : Split(state_.Get(view, "cutaways"), ';')) {
+  if (!ParseSampler(Value(view, "sampler", "trilinear"), &s.sampler)) s.sampler = Sampler::kTrilinear;
+  if (!ParseShading(Value(view, "shading", "gradient"), &s.shading)) s.shading = Shading::kGradient;
+  for (const auto& c : Split(Value(view, "cutaways"), ';')) {
     auto cut = ParseCutaway(c, vol.value()->dims);
     if (!cut.ok()) return cut.status();
     s.cutaways.push_back(cut.value());
   }
   TfContext ctx;
   ComputeRange(*vol.value(), &ctx.data_min, &ctx.data_max);
-  auto tf = ResolveTransferFunction(state_.Get(view, "tf", "ct-bone"), ctx);
+  auto tf = ResolveTransferFunction(Value(view, "tf", "ct-bone"), ctx);
   if (!tf.ok()) return tf.status();
   s.tf = std::move(tf.value());
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(s));
@@ -260,7 +317,7 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
 }
 
 Result<RenderedImage> Engine::Render(const std::string& name, int width, int height, int threads) {
-  const std::string mode = state_.Get("view/" + name, "mode", "volume");
+  const std::string mode = Value("view/" + name, "mode", "volume");
   if (mode != "volume") {
     return Unsupported("view " + name + " is in " + mode + " mode; the ASCII interface renders volume mode (set: mode " +
                        name + " volume)");
@@ -288,6 +345,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"cutaway NAME add box:x0,y0,z0,x1,y1,z1|plane:nx,ny,nz,d", "add a cutaway (voxel coordinates, box values may be N%)"},
       {"cutaway NAME clear", "remove the view's cutaways"},
       {"render NAME OUT.png [WxH]", "render the view to a PNG (default 512x512)"},
+      {"private NAME ATTRIBUTE | share NAME ATTRIBUTE", "keep a view attribute (e.g. cutaways) your own, or share it again"},
       {"show NAME", "print the view's attributes"},
       {"state", "print the state's sequence number and digest"},
       {"session create [HOST:PORT]", "start a session (a manager spawned by --kernel, or the one at HOST:PORT); you lead it"},
@@ -330,6 +388,15 @@ std::vector<std::string> Interpreter::TakeNotices(int wait_ms) {
 }
 
 Status Interpreter::Change(const std::string& object, const std::string& attr, const std::string& value) {
+  if (engine_->IsPrivate(object, attr)) {
+    if (link_) {
+      auto browse = link_->Call("browse");  // one's own view of the shared data needs Browse
+      if (!browse.ok()) return browse.status();
+    }
+    Action a;
+    a.user = user_, a.object = object, a.attr = attr, a.value = value;
+    return engine_->ApplyPrivate(a);
+  }
   if (link_) {
     auto r = link_->Call("action", object, attr, value);
     return r.ok() ? Status::Ok() : r.status();
@@ -549,7 +616,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     SHASTRA_RETURN_IF_ERROR(need(4, "cutaway NAME add box:...|plane:..."));
     if (w[2] != "add") return InvalidArgument("cutaway: " + Quote(w[2], 32) + " is not add or clear");
     if (w[3].find(';') != std::string::npos) return InvalidArgument("cutaway: add one at a time (no ';')");
-    std::string cuts = engine_->state().Get("view/" + w[1], "cutaways");
+    std::string cuts = engine_->Value("view/" + w[1], "cutaways");
     cuts += (cuts.empty() ? "" : ";") + w[3];
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "cutaways", cuts));
     return std::string();
@@ -557,10 +624,9 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
   if (cmd == "show") {
     SHASTRA_RETURN_IF_ERROR(need(2, "show NAME"));
     SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
-    auto o = engine_->state().objects.find("view/" + w[1]);
     std::string out = "view " + w[1];
-    if (o != engine_->state().objects.end()) {
-      for (const auto& [k, v] : o->second) out += " " + k + "=" + v;
+    for (const auto& [k, v] : engine_->Attributes("view/" + w[1])) {
+      out += " " + k + "=" + v + (engine_->IsPrivate("view/" + w[1], k) ? "(private)" : "");
     }
     return out;
   }
@@ -583,6 +649,14 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     canvas.rgba = img->rgba;
     SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, w[2], false));
     return "wrote " + w[2];
+  }
+  if (cmd == "private" || cmd == "share") {
+    SHASTRA_RETURN_IF_ERROR(need(3, (cmd + " NAME ATTRIBUTE (e.g. cutaways, azimuth, tf)").c_str()));
+    SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
+    if (!ViewAttributes().count(w[2])) return InvalidArgument(cmd + ": a view has no attribute " + Quote(w[2], 32));
+    engine_->SetPrivate("view/" + w[1], w[2], cmd == "private");
+    return w[2] + (cmd == "private" ? " of " + w[1] + " is private: your changes stay here"
+                                    : " of " + w[1] + " is shared again");
   }
   static const std::set<std::string> session_words = {"session", "baton", "take", "release", "say",
                                                       "pointer", "who",     "sync", "wait"};

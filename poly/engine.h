@@ -19,6 +19,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -51,6 +52,15 @@ class Engine {
  public:
   // Validates (names, numbers, presets, cutaways) and applies; the state is unchanged on error.
   Status Apply(const Action& action);
+  // Shared or private, per attribute and participant (the paper: shared data and viewpoint,
+  // private cutaways). A private attribute's local value masks the shared one for this
+  // participant only; changes to it stay here. Marking it shared again drops the local value.
+  void SetPrivate(const std::string& object, const std::string& attr, bool is_private);
+  bool IsPrivate(const std::string& object, const std::string& attr) const;
+  Status ApplyPrivate(const Action& action);
+  // What this participant sees: the private value when there is one, else the shared one.
+  std::string Value(const std::string& object, const std::string& attr, const std::string& fallback = "") const;
+  std::map<std::string, std::string> Attributes(const std::string& object) const;
   const SharedState& state() const { return state_; }
   void Reset(SharedState state);
   // The render settings of view `name` at `width` x `height`, with its volume loaded.
@@ -62,7 +72,10 @@ class Engine {
   std::string History() const;
 
  private:
+  Status Validate(const Action& a) const;
   SharedState state_;
+  std::map<std::string, std::map<std::string, std::string>> private_;  // object -> attr -> value
+  std::set<std::pair<std::string, std::string>> private_attrs_;
   std::array<uint8_t, 32> chain_{};
   std::map<std::string, std::pair<std::string, std::shared_ptr<const Volume>>> loaded_;  // name -> (path, data)
 };

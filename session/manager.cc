@@ -340,6 +340,10 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     ev.push_back({"", "hotspot", user, a, "released", "", 0});
     return ev;
   }
+  if (op == "browse") {
+    if (!(PermsOf(user) & kBrowse)) return InvalidArgument("you lack Browse permission: you may not move your own view");
+    return ev;
+  }
   if (op == "copy") {
     if (!(PermsOf(user) & kCopy)) return InvalidArgument("you lack Copy permission (ask the leader: permit " + user + " ...,copy)");
     return ev;

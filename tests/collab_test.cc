@@ -127,6 +127,38 @@ TEST_CASE("Regulated mode, permissions, hot spots and shared renders through rea
   CHECK(bo->WaitEvent("event pointer ana 120 64"));
 }
 
+TEST_CASE("Shared and private attributes: a private cutaway stays with its owner while the camera is shared",
+          "[session][integration]") {
+  TempDir dir;
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {40, 40, 30}, ScalarType::kU16);
+  REQUIRE(WriteNrrd(vol.value(), dir.file("head.nrrd")).ok());
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("load head " + dir.file("head.nrrd"))));
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session mode unregulated")));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  CHECK_THAT(bo->Command("private head cutaways"), Catch::Contains("private"));
+  CHECK(Ok(bo->Command("cutaway head add box:50%,-1,50%,101%,50%,101%")));
+  CHECK(Ok(ana->Command("view head azimuth 50")));  // shared: bo's view turns too
+  CHECK(Digest(ana.get()) == Digest(bo.get()));    // the shared state is the same
+  CHECK_THAT(bo->Command("show head"), Catch::Contains("azimuth=50") && Catch::Contains("cutaways=box:") &&
+                                           Catch::Contains("(private)"));
+  CHECK_THAT(ana->Command("show head"), Catch::Contains("azimuth=50") && !Catch::Contains("cutaways"));
+  CHECK(Ok(ana->Command("render head " + dir.file("ana.png") + " 48x48")));
+  CHECK(Ok(bo->Command("render head " + dir.file("bo.png") + " 48x48")));
+  CHECK(test::ReadFileBytes(dir.file("ana.png")) != test::ReadFileBytes(dir.file("bo.png")));
+  CHECK(Ok(bo->Command("share head cutaways")));
+  CHECK(Ok(bo->Command("render head " + dir.file("bo2.png") + " 48x48")));
+  CHECK(test::ReadFileBytes(dir.file("ana.png")) == test::ReadFileBytes(dir.file("bo2.png")));
+  // Moving one's own view needs Browse.
+  CHECK(Ok(ana->Command("session permit bo access")));
+  CHECK(Ok(bo->Command("private head azimuth")));
+  CHECK_THAT(bo->Command("view head azimuth 10"), Catch::Contains("lack Browse"));
+}
+
 TEST_CASE("Eight clients, 200 changes each, unregulated: identical state and order; a late joiner matches",
           "[session][integration]") {
   TempDir dir;
