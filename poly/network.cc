@@ -74,6 +74,7 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
     a.seq = e.seq, a.user = e.user, a.object = e.a, a.attr = e.b, a.value = e.c;
     engine_->Apply(a);  // the manager validated it with the same rules
     applied_ = e.seq;
+    if (on_action) on_action(a);
     return;
   }
   if (e.kind == "snapshot") {
@@ -89,6 +90,10 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
     return;
   }
   if (e.kind == "who") return;
+  if (e.kind == "pointer" && on_pointer) {
+    on_pointer(e.user);
+    return;
+  }
   if (e.kind == "joined" && e.user == user_) member_ = true;
   if (e.kind == "left" && e.user == user_) member_ = false;
   std::string line = "event " + e.kind + " " + e.user;

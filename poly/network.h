@@ -8,6 +8,7 @@
 #ifndef SHASTRA_POLY_NETWORK_H_
 #define SHASTRA_POLY_NETWORK_H_
 
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -36,6 +37,9 @@ class SessionLink {
   std::vector<std::string> Poll(int wait_ms);
   std::vector<std::string> TakeNotices();
   uint64_t applied() const { return applied_; }
+  // Called for each ordered action as it is applied, and for each pointer event (benchmarks, GUI).
+  std::function<void(const Action&)> on_action;
+  std::function<void(const std::string& user)> on_pointer;
   int fd() const;  // for poll() beside stdin; -1 when disconnected
   const std::string& address() const { return address_; }
 

@@ -74,9 +74,11 @@ TEST_CASE("A kernel spawns render servers, lists them, and drops one that is kil
   ::kill(static_cast<int>(servers[0].pid), SIGKILL);
   CHECK(Eventually([&] { return Services(ka, "renderd").size() == 1; }));
   CHECK(Services(ka, "renderd")[0].pid == servers[1].pid);
+  // The connection drops first (the entry goes), the reaping of the process follows.
+  CHECK(Eventually([&] { return test::ReadFileBytes(dir.file("k.log")).find("killed by signal 9") != std::string::npos; }));
   const std::string log = test::ReadFileBytes(dir.file("k.log"));
   CHECK_THAT(log, Catch::Contains("spawned renderd pid") && Catch::Contains("registered") &&
-                      Catch::Contains("killed by signal 9") && Catch::Contains("left the directory"));
+                      Catch::Contains("left the directory"));
   // SIGTERM stops the kernel and takes its children down.
   k.Kill(SIGTERM);
   CHECK(Eventually([&] { return !ProcessAlive(static_cast<int>(servers[1].pid)); }));

@@ -335,17 +335,27 @@ void Connection::Send(std::vector<uint8_t> body) {
     return;
   }
   out_.push_back(std::move(rec));
-  if (out_.size() == 1) Write();
+  Write();
 }
 
 void Connection::Write() {
-  if (out_.empty() || !socket_.is_open()) return;
+  if (out_.empty() || !socket_.is_open() || writing_) return;
+  // Everything queued goes out in one gathered write (a broadcast to many peers queues many
+  // small records; one system call each would dominate).
+  writing_ = true;
+  const size_t n = std::min<size_t>(out_.size(), 64);
+  std::vector<asio::const_buffer> bufs;
+  bufs.reserve(n);
+  for (size_t i = 0; i < n; ++i) bufs.push_back(asio::buffer(out_[i]));
   auto self = shared_from_this();
-  asio::async_write(socket_, asio::buffer(out_.front()), [this, self](boost::system::error_code ec, size_t) {
+  asio::async_write(socket_, bufs, [this, self, n](boost::system::error_code ec, size_t) {
+    writing_ = false;
     if (closed_) return;
     if (ec) return Close("write: " + ec.message());
-    queued_ -= out_.front().size();
-    out_.pop_front();
+    for (size_t i = 0; i < n; ++i) {
+      queued_ -= out_.front().size();
+      out_.pop_front();
+    }
     if (!out_.empty()) {
       Write();
     } else if (closing_) {

@@ -109,7 +109,7 @@ class Connection : public std::enable_shared_from_this<Connection> {
   State state_ = State::kHello;
   Digest my_nonce_{}, their_nonce_{};
   uint32_t version_ = 0;
-  bool closing_ = false, closed_ = false, notified_ = false;
+  bool closing_ = false, closed_ = false, notified_ = false, writing_ = false;
 };
 
 class Client {

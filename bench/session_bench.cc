@@ -1,0 +1,223 @@
+// bench/session_bench.cc — one session manager (a real `shastra session` process with its journal
+// on disk) and 64 headless clients on loopback (poly::SessionLink in threads of this process):
+//   throughput   64 clients each send modifying actions as fast as their answers come back
+//   latency      one client sends 1000 actions/s; the others time each broadcast (same clock)
+//   catch-up     a late joiner after 10 000 actions: from connect to identical state
+//   telepointer  every client moves its pointer as fast as it can; updates delivered per sender
+// Usage: session_bench [--clients N] [--actions N] [--seconds S]
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "poly/engine.h"
+#include "poly/network.h"
+
+namespace shastra {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+class Manager {
+ public:
+  explicit Manager(const std::string& state) {
+    const char* bin = std::getenv("SHASTRA_BIN");
+    const std::string path = bin ? bin : "./shastra";
+    int out[2];
+    if (::pipe(out) != 0) return;
+    pid_ = ::fork();
+    if (pid_ == 0) {
+      ::dup2(out[1], 1);
+      const int devnull = ::open("/dev/null", O_WRONLY);
+      ::dup2(devnull, 2);
+      ::execl(path.c_str(), path.c_str(), "session", "--listen", "127.0.0.1:0", "--state", state.c_str(),
+              static_cast<char*>(nullptr));
+      ::_exit(127);
+    }
+    ::close(out[1]);
+    std::string line;
+    char c;
+    while (::read(out[0], &c, 1) == 1 && c != '\n') line += c;
+    ::close(out[0]);
+    if (line.rfind("session listening on ", 0) == 0) address_ = line.substr(21);
+  }
+  ~Manager() {
+    if (pid_ > 0) ::kill(pid_, SIGKILL), ::waitpid(pid_, nullptr, 0);
+  }
+  const std::string& address() const { return address_; }
+
+ private:
+  pid_t pid_ = -1;
+  std::string address_;
+};
+
+struct Client {
+  poly::Engine engine;
+  std::unique_ptr<poly::SessionLink> link;
+};
+
+double Percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[static_cast<size_t>(p * static_cast<double>(v.size() - 1))];
+}
+
+int Main(int argc, char** argv) {
+  int nclients = 64, per_client = 400, seconds = 2;
+  for (int i = 1; i + 1 < argc; i += 2) {
+    const std::string a = argv[i];
+    if (a == "--clients") nclients = std::max(2, std::atoi(argv[i + 1]));
+    else if (a == "--actions") per_client = std::max(1, std::atoi(argv[i + 1]));
+    else if (a == "--seconds") seconds = std::max(1, std::atoi(argv[i + 1]));
+  }
+  const std::string dir = std::filesystem::temp_directory_path() / ("session_bench." + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  int rc = 0;
+  {
+    Manager m(dir + "/s.state");
+    if (m.address().empty()) {
+      std::fprintf(stderr, "session_bench: the manager did not start (is ./shastra built? set SHASTRA_BIN)\n");
+      return 1;
+    }
+    std::vector<std::unique_ptr<Client>> clients;
+    auto join = [&](const std::string& user, const char* how) -> std::unique_ptr<Client> {
+      auto c = std::make_unique<Client>();
+      c->link = std::make_unique<poly::SessionLink>(&c->engine, user, "");
+      if (!c->link->Open(m.address()).ok() || !c->link->Call(how).ok()) return nullptr;
+      return c;
+    };
+    clients.push_back(join("u0", "create"));
+    if (!clients[0] || !clients[0]->link->Call("mode", "unregulated").ok()) return 1;
+    for (int i = 1; i < nclients; ++i) {
+      if (!clients[0]->link->Call("invite", "u" + std::to_string(i)).ok()) return 1;
+      clients.push_back(join("u" + std::to_string(i), "accept"));
+      if (!clients.back()) return 1;
+    }
+    std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)\n\n",
+                nclients, m.address().c_str(), dir.c_str());
+
+    // Throughput: everyone at once, each waiting for its own answers.
+    std::atomic<int> failures{0};
+    auto t0 = Clock::now();
+    {
+      std::vector<std::thread> th;
+      for (int i = 0; i < nclients; ++i) {
+        th.emplace_back([&, i] {
+          for (int k = 0; k < per_client; ++k) {
+            if (!clients[static_cast<size_t>(i)]->link->Call("action", "view/v" + std::to_string(k % 8), "azimuth",
+                                                             std::to_string(k)).ok()) {
+              ++failures;
+            }
+          }
+        });
+      }
+      for (auto& t : th) t.join();
+    }
+    const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
+    const double total = static_cast<double>(nclients) * per_client;
+    std::printf("throughput: %.0f actions in %.2f s = %.0f actions/s (%d refused or lost)\n", total, secs, total / secs,
+                failures.load());
+    if (failures) rc = 1;
+    // Drain what everyone has not read yet.
+    for (auto& c : clients) c->link->Call("who");
+
+    // Latency at a fixed rate: u0 sends 1000/s; the others time each broadcast.
+    std::mutex mu;
+    std::map<std::string, Clock::time_point> sent;  // by value
+    std::vector<double> latencies;
+    for (int i = 1; i < nclients; ++i) {
+      clients[static_cast<size_t>(i)]->link->on_action = [&](const poly::Action& a) {
+        const auto now = Clock::now();
+        std::lock_guard<std::mutex> lock(mu);
+        auto it = sent.find(a.value);
+        if (a.object == "view/lat" && it != sent.end()) {
+          latencies.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
+        }
+      };
+    }
+    std::atomic<bool> stop{false};
+    std::vector<std::thread> readers;
+    for (int i = 1; i < nclients; ++i) {
+      readers.emplace_back([&, i] {
+        while (!stop) clients[static_cast<size_t>(i)]->link->Poll(20);
+      });
+    }
+    const int rate = 1000, count = rate * seconds;
+    auto next = Clock::now();
+    for (int k = 0; k < count; ++k) {
+      next += std::chrono::microseconds(1000000 / rate);
+      std::this_thread::sleep_until(next);  // the offered load, not synchronisation
+      const std::string v = std::to_string(1 + k % 5) + "." + std::to_string(k);  // distinct values
+      {
+        std::lock_guard<std::mutex> lock(mu);
+        sent[v] = Clock::now();
+      }
+      clients[0]->link->Post("action", "view/lat", "zoom", v);
+      if (k % 64 == 0) clients[0]->link->Poll(0);  // read our own answers now and then
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let the last broadcasts arrive
+    stop = true;
+    for (auto& t : readers) t.join();
+    std::printf("broadcast latency at %d actions/s to %d clients: p50 %.2f ms, p99 %.2f ms (%zu deliveries)\n", rate,
+                nclients - 1, Percentile(latencies, 0.5), Percentile(latencies, 0.99), latencies.size());
+    if (latencies.empty()) rc = 1;
+
+    // Catch-up of a late joiner after 10 000 actions.
+    const uint64_t seq_now = clients[0]->engine.state().seq;
+    for (uint64_t k = seq_now; k < 10000; ++k) {
+      clients[0]->link->Call("action", "view/w" + std::to_string(k % 16), "azimuth", std::to_string(k));
+    }
+    clients[0]->link->Call("invite", "late");
+    auto t1 = Clock::now();
+    auto late = join("late", "accept");
+    const double catch_ms = std::chrono::duration<double, std::milli>(Clock::now() - t1).count();
+    clients[0]->link->Call("who");
+    const bool same = late && late->engine.state().Digest() == clients[0]->engine.state().Digest();
+    std::printf("late joiner after %llu actions: identical state in %.1f ms%s\n",
+                static_cast<unsigned long long>(clients[0]->engine.state().seq), catch_ms, same ? "" : " (STATE DIFFERS)");
+    if (!same) rc = 1;
+
+    // Telepointers: everyone moves as fast as possible; deliveries per sender per second.
+    std::atomic<long> posted{0}, delivered{0};
+    for (auto& c : clients) c->link->on_pointer = [&](const std::string&) { ++delivered; };
+    stop = false;
+    std::vector<std::thread> movers;
+    const auto until = Clock::now() + std::chrono::seconds(seconds);
+    for (int i = 0; i < nclients; ++i) {
+      movers.emplace_back([&, i] {
+        int x = 0;
+        while (Clock::now() < until) {
+          clients[static_cast<size_t>(i)]->link->Post("pointer", std::to_string(x++ % 512), "100");
+          ++posted;
+          clients[static_cast<size_t>(i)]->link->Poll(0);
+          std::this_thread::sleep_for(std::chrono::milliseconds(1));  // a mouse at ~1 kHz at most
+        }
+      });
+    }
+    for (auto& t : movers) t.join();
+    std::printf("telepointers: %.0f updates/s sent per client; %.1f delivered per sender per receiver per second "
+                "(coalesced to the latest every 20 ms)\n",
+                static_cast<double>(posted) / nclients / seconds,
+                static_cast<double>(delivered) / nclients / (nclients - 1) / seconds);
+  }
+  std::filesystem::remove_all(dir);
+  return rc;
+}
+
+}  // namespace
+}  // namespace shastra
+
+int main(int argc, char** argv) { return shastra::Main(argc, argv); }
