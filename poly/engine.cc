@@ -17,6 +17,7 @@
 #include <thread>
 
 #include "kernel/kernel.h"
+#include "volume/extract.h"
 #include "poly/network.h"
 #include "xs/xs.h"
 
@@ -25,12 +26,13 @@ namespace shastra::poly {
 namespace {
 
 // Attributes a view may have, with what their values must be.
-enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kText };
+enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kAxis, kText };
 const std::map<std::string, Kind>& ViewAttributes() {
   static const std::map<std::string, Kind> k = {
       {"azimuth", Kind::kNumber}, {"elevation", Kind::kNumber}, {"roll", Kind::kNumber},   {"zoom", Kind::kNumber},
       {"fov", Kind::kNumber},     {"step", Kind::kNumber},      {"tf", Kind::kPreset},      {"mode", Kind::kMode},
       {"cutaways", Kind::kCutaways}, {"sampler", Kind::kSampler}, {"shading", Kind::kShading}, {"iso", Kind::kNumber},
+      {"axis", Kind::kAxis},      {"index", Kind::kNumber},
   };
   return k;
 }
@@ -251,6 +253,9 @@ Status Engine::Validate(const Action& a) const {
           if (!ParseShading(a.value, &s)) return InvalidArgument("shading: " + Quote(a.value, 32) + " is not none, zbuffer or gradient");
           break;
         }
+        case Kind::kAxis:
+          if (a.value != "x" && a.value != "y" && a.value != "z") return InvalidArgument("axis: " + Quote(a.value, 8) + " is not x, y or z");
+          break;
         case Kind::kText:
           break;
       }
@@ -317,15 +322,44 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
 }
 
 Result<RenderedImage> Engine::Render(const std::string& name, int width, int height, int threads) {
-  const std::string mode = Value("view/" + name, "mode", "volume");
-  if (mode != "volume") {
-    return Unsupported("view " + name + " is in " + mode + " mode; the ASCII interface renders volume mode (set: mode " +
-                       name + " volume)");
+  const std::string view = "view/" + name;
+  const std::string mode = Value(view, "mode", "volume");
+  auto vol = VolumeOf(name);
+  if (!vol.ok()) return vol.status();
+  if (mode == "slice") {
+    // A cross section, windowed to the slice's 1st..99th percentile, grey.
+    SliceSpec spec;
+    const std::string axis = Value(view, "axis", "z");
+    spec.axis = axis == "x" ? 0 : axis == "y" ? 1 : 2;
+    double index = -1;
+    if (IsNumber(Value(view, "index"), &index)) spec.index = static_cast<int64_t>(index);
+    if (spec.index >= vol.value()->dims[spec.axis]) {
+      return InvalidArgument("slice index " + std::to_string(spec.index) + " is outside 0.." +
+                             std::to_string(vol.value()->dims[spec.axis] - 1) + " on axis " + axis);
+    }
+    spec.width = width, spec.height = height;
+    auto slice = ExtractSlice(*vol.value(), spec);
+    if (!slice.ok()) return slice.status();
+    const xs::Canvas canvas = ApplyWindow(slice.value(), PercentileWindow(slice.value()), Colormap::kGrey);
+    RenderedImage img;
+    img.width = canvas.width, img.height = canvas.height;
+    img.rgba = canvas.rgba;
+    img.depth.assign(static_cast<size_t>(img.width) * img.height, kNoDepth);
+    return img;
   }
   auto s = ViewSettings(name, width, height);
   if (!s.ok()) return s.status();
-  auto vol = VolumeOf(name);
-  if (!vol.ok()) return vol.status();
+  if (mode == "iso") {
+    // The isosurface as the ray caster sees it: opaque from the iso value up (the GUI draws the
+    // marching-cubes mesh instead).
+    double lo = 0, hi = 1, iso = 0;
+    ComputeRange(*vol.value(), &lo, &hi);
+    if (!IsNumber(Value(view, "iso"), &iso)) iso = (lo + hi) / 2;
+    const double eps = std::max(1e-6, (hi - lo) * 1e-3);
+    s.value().tf = TransferFunction{};
+    s.value().tf.opacity = {{iso - eps, 0}, {iso, 1}};
+    s.value().tf.color = {{iso, 0.93, 0.9, 0.82}};
+  }
   return RenderImage(*vol.value(), s.value(), threads);
 }
 
@@ -340,6 +374,8 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"view NAME reset", "the default camera again"},
       {"tf NAME preset ct-bone|ct-skin|ct-soft|mri-head|grey", "the view's transfer function"},
       {"mode NAME volume|iso|slice", "render mode of the view"},
+      {"iso NAME VALUE", "the isosurface value (iso mode; default the middle of the data range)"},
+      {"slice NAME x|y|z INDEX", "the cross section (slice mode; default the middle z slice)"},
       {"shading NAME none|zbuffer|gradient", "shading of the view"},
       {"sampler NAME nearest|trilinear", "sampler of the view"},
       {"cutaway NAME add box:x0,y0,z0,x1,y1,z1|plane:nx,ny,nz,d", "add a cutaway (voxel coordinates, box values may be N%)"},
@@ -601,6 +637,17 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     SHASTRA_RETURN_IF_ERROR(need(4, "tf NAME preset PRESET"));
     if (w[2] != "preset") return InvalidArgument("tf: only presets for now: tf NAME preset ct-bone");
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "tf", w[3]));
+    return std::string();
+  }
+  if (cmd == "iso") {
+    SHASTRA_RETURN_IF_ERROR(need(3, "iso NAME VALUE"));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "iso", w[2]));
+    return std::string();
+  }
+  if (cmd == "slice") {
+    SHASTRA_RETURN_IF_ERROR(need(4, "slice NAME x|y|z INDEX"));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "axis", w[2]));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "index", w[3]));
     return std::string();
   }
   if (cmd == "mode" || cmd == "shading" || cmd == "sampler") {

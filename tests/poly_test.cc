@@ -11,6 +11,7 @@
 
 #include "kernel/kernel.h"
 #include "poly/engine.h"
+#include "volume/extract.h"
 #include "tests/test_util.h"
 #include "volume/render.h"
 #include "volume/volume.h"
@@ -19,6 +20,8 @@ namespace shastra {
 namespace {
 
 using test::TempDir;
+
+bool Ok(const std::string& r) { return r.rfind("ok", 0) == 0; }
 
 std::string PhantomFile(const TempDir& dir) {
   const std::string path = dir.file("head.nrrd");
@@ -58,6 +61,37 @@ TEST_CASE("Interpreter commands change the view and render what shastra render r
   REQUIRE(direct.ok());
   REQUIRE(via.ok());
   CHECK(via->rgba == direct->rgba);
+}
+
+TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[poly]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load head " + path)));
+  CHECK(in.Execute("mode head slice") == "ok");
+  CHECK(in.Execute("slice head y 17") == "ok");
+  auto slice = engine.Render("head", 40, 30, 1);
+  REQUIRE(slice.ok());
+  auto vol = ReadVolume(path);
+  SliceSpec spec;
+  spec.axis = 1, spec.index = 17, spec.width = 40, spec.height = 30;
+  auto direct = ExtractSlice(vol.value(), spec);
+  REQUIRE(direct.ok());
+  CHECK(slice->rgba == ApplyWindow(direct.value(), PercentileWindow(direct.value()), Colormap::kGrey).rgba);
+  CHECK_THAT(in.Execute("slice head y 36"), Catch::StartsWith("ok"));
+  CHECK_THAT(in.Execute("render head " + dir.file("x.png") + " 40x30"), Catch::Contains("outside 0..35 on axis y"));
+  CHECK_THAT(in.Execute("slice head w 3"), Catch::Contains("not x, y or z"));
+  CHECK(in.Execute("mode head iso") == "ok");
+  CHECK(in.Execute("iso head 1800") == "ok");
+  auto iso = engine.Render("head", 48, 48, 1);
+  REQUIRE(iso.ok());
+  CHECK(in.Execute("mode head volume") == "ok");
+  auto volume = engine.Render("head", 48, 48, 1);
+  REQUIRE(volume.ok());
+  CHECK(iso->rgba != volume->rgba);
+  const size_t hit = static_cast<size_t>(std::count_if(iso->depth.begin(), iso->depth.end(), [](float d) { return d != kNoDepth; }));
+  CHECK(hit > 48 * 48 / 10);  // an opaque surface covers part of the image
 }
 
 TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]") {
