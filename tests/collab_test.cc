@@ -115,6 +115,18 @@ TEST_CASE("Regulated mode, permissions, hot spots and shared renders through rea
   CHECK(Ok(bo->Command("tf head preset ct-skin")));
   CHECK(Ok(bo->Command("release view/head.tf")));
   CHECK(Ok(ana->Command("take view/head.tf")));
+  // Two take the same item at the same moment: exactly one wins.
+  for (int round = 0; round < 5; ++round) {
+    const std::string item = "view/head.zoom" + std::to_string(round);
+    std::string ra, rb;
+    std::thread ta([&] { ra = ana->Command("take " + item); });
+    std::thread tb([&] { rb = bo->Command("take " + item); });
+    ta.join();
+    tb.join();
+    INFO(ra << " | " << rb);
+    CHECK(Ok(ra) != Ok(rb));
+    CHECK_THAT(Ok(ra) ? rb : ra, Catch::Contains("is held by"));
+  }
   // Both render the same shared view to the same bytes.
   CHECK(Ok(ana->Command("render head " + dir.file("ana.png") + " 48x48")));
   CHECK(Ok(bo->Command("render head " + dir.file("bo.png") + " 48x48")));
