@@ -525,7 +525,7 @@ void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
       // Each manager keeps its session file in --state-dir, named so that none collide.
       const std::string name = "session-" + std::to_string(port_) + "-" + std::to_string(UnixNow()) + "-" +
                                std::to_string(next_session_++);
-      args.insert(args.end(), {"--state", cfg_.state_dir + "/" + name + ".state", "--name", name});
+      args.insert(args.end(), {"--state", cfg_.state_dir + "/" + name + ".state", "--name", name, "--advertise", host_});
     }
     if (!cfg_.secret_file.empty()) args.insert(args.end(), {"--secret-file", cfg_.secret_file});
     if (cfg_.insecure) args.push_back("--insecure");

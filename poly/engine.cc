@@ -498,6 +498,9 @@ Result<std::string> Interpreter::RunSession(const std::vector<std::string>& w) {
     }
     if (sub == "leave") {
       auto r = call("leave");
+      if (link_) {
+        for (auto& n : link_->TakeNotices()) waiting_.push_back(std::move(n));
+      }
       link_.reset();
       if (!r.ok()) return r.status();
       return std::string("left the session");

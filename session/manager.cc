@@ -345,7 +345,9 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     return ev;
   }
   if (op == "copy") {
-    if (!(PermsOf(user) & kCopy)) return InvalidArgument("you lack Copy permission (ask the leader: permit " + user + " ...,copy)");
+    if (!(PermsOf(user) & kCopy)) {
+      return InvalidArgument("you lack Copy permission (ask the leader for: session permit " + user + " ...,copy)");
+    }
     return ev;
   }
   if (op == "action") {

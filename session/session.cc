@@ -39,8 +39,9 @@ void Log(const std::string& text) { LogEvent("session", "%s", text.c_str()); }
 
 // Requests that change durable state, and so go to the journal.
 bool Durable(const std::string& op) {
-  static const std::set<std::string> k = {"create", "accept", "decline", "request", "invite", "admit", "refuse", "leave",
-                                          "remove", "designee", "mode", "permit", "default", "take", "release", "action"};
+  static const std::set<std::string> k = {"create", "accept", "decline", "request", "invite", "admit",
+                                          "refuse", "leave",  "remove",  "designee", "mode",  "permit",
+                                          "default", "take",  "release", "action",  "baton", "rejoin"};
   return k.count(op) != 0;
 }
 
@@ -93,7 +94,7 @@ std::vector<Record> ReadJournal(const std::string& path, size_t* good_bytes) {
 class Daemon {
  public:
   struct Config {
-    std::string listen, state_path, secret, secret_file, kernel, name;
+    std::string listen, state_path, secret, secret_file, kernel, name, advertise;
     bool insecure = false;
     int away_timeout_ms = 30000;
     size_t snapshot_every = 10000;
@@ -120,6 +121,8 @@ class Daemon {
   void CatchUp(const std::string& user, uint64_t since);
   void OnClose(xdr::Connection* c);
   void FlushPointers();
+  void Journal(const std::string& user, const std::string& op);  // a presence change, as a record
+  void StartExpiry(const std::string& user);
 
   Config cfg_;
   asio::io_context io_;
@@ -162,8 +165,15 @@ Status Daemon::Recover() {
   size_t replayed = 0;
   for (const Record& r : ReadJournal(journal, &good)) {
     if (r.number <= snapshot_record_) continue;  // already in the snapshot
-    auto done = manager_.Handle(r.user, r.op, r.a, r.b, r.c);
-    (void)done;  // decided once already; the same decision again (the manager is deterministic)
+    // Decided once already; the same decisions again (the manager is deterministic), including
+    // presence: who was away, who expired, which decides successions and releases.
+    if (r.op == "away") {
+      manager_.Away(r.user);
+    } else if (r.op == "expire") {
+      manager_.Expire(r.user);
+    } else {
+      (void)manager_.Handle(r.user, r.op, r.a, r.b, r.c);
+    }
     record_ = r.number;
     ++replayed;
   }
@@ -172,8 +182,15 @@ Status Daemon::Recover() {
   if (::ftruncate(journal_fd_, static_cast<off_t>(good)) != 0 || ::lseek(journal_fd_, 0, SEEK_END) < 0) {
     return IoError(journal + ": " + std::strerror(errno));
   }
-  // Nobody is connected after a restart: everyone is away until they reconnect.
-  for (const auto& [user, m] : manager_.state().members) manager_.Away(user);
+  // Nobody is connected after a restart: everyone is away until they reconnect (journaled, so
+  // that a later recovery replays the same presence), and expires if they do not.
+  std::vector<std::string> members;
+  for (const auto& [user, m] : manager_.state().members) members.push_back(user);
+  for (const auto& user : members) {
+    if (!manager_.Away(user).empty()) Journal(user, "away");
+    StartExpiry(user);
+  }
+  if (!unwritten_.empty()) Flush();
   Log("recovered " + cfg_.state_path + ": " + std::to_string(manager_.state().members.size()) + " members, action seq " +
       std::to_string(manager_.shared().seq) + ", " + std::to_string(replayed) + " journal records replayed");
   return Status::Ok();
@@ -354,6 +371,26 @@ void Daemon::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d
   Schedule(std::move(p));
 }
 
+void Daemon::Journal(const std::string& user, const std::string& op) {
+  if (journal_fd_ >= 0) unwritten_.push_back(EncodeRecord({++record_, user, op, "", "", ""}));
+}
+
+void Daemon::StartExpiry(const std::string& user) {
+  auto& timer = away_[user];
+  timer = std::make_unique<asio::steady_timer>(io_);
+  timer->expires_after(std::chrono::milliseconds(cfg_.away_timeout_ms));
+  timer->async_wait([this, user](boost::system::error_code ec) {
+    if (ec || conn_of_.count(user)) return;
+    auto expired = manager_.Expire(user);
+    if (expired.empty()) return;
+    Log(user + " did not come back: baton and hot spots released");
+    Journal(user, "expire");
+    Pending p;
+    p.events = std::move(expired);
+    Schedule(std::move(p));
+  });
+}
+
 void Daemon::OnClose(xdr::Connection* c) {
   auto it = user_of_.find(c);
   if (it != user_of_.end()) {
@@ -362,16 +399,15 @@ void Daemon::OnClose(xdr::Connection* c) {
     auto cur = conn_of_.find(user);
     if (cur != conn_of_.end() && cur->second == c) {
       conn_of_.erase(cur);
-      Log(user + " disconnected; away for up to " + std::to_string(cfg_.away_timeout_ms) + " ms");
-      for (const auto& e : manager_.Away(user)) Deliver(e);
-      auto& timer = away_[user];
-      timer = std::make_unique<asio::steady_timer>(io_);
-      timer->expires_after(std::chrono::milliseconds(cfg_.away_timeout_ms));
-      timer->async_wait([this, user](boost::system::error_code ec) {
-        if (ec || conn_of_.count(user)) return;
-        Log(user + " did not come back: baton and hot spots released");
-        for (const auto& e : manager_.Expire(user)) Deliver(e);
-      });
+      if (manager_.IsMember(user)) Log(user + " disconnected; away for up to " + std::to_string(cfg_.away_timeout_ms) + " ms");
+      auto away = manager_.Away(user);
+      if (!away.empty()) {
+        Journal(user, "away");
+        Pending p;
+        p.events = std::move(away);
+        Schedule(std::move(p));
+        StartExpiry(user);
+      }
     }
   }
   asio::post(io_, [this, c] { conns_.erase(c); });
@@ -386,7 +422,7 @@ int Daemon::Run() {
   }
   acceptor_ = std::move(acceptor.value());
   const auto ep = acceptor_->local_endpoint();
-  address_ = ep.address().to_string() + ":" + std::to_string(ep.port());
+  address_ = (cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise) + ":" + std::to_string(ep.port());
   std::printf("session listening on %s:%u\n", ep.address().to_string().c_str(), ep.port());
   std::fflush(stdout);
   Log("listening on " + ep.address().to_string() + ":" + std::to_string(ep.port()) +
@@ -395,7 +431,7 @@ int Daemon::Run() {
     kernel_link_ = std::make_unique<xdr::Client>();
     xdr::Register reg;
     reg.entry.service = "session";
-    reg.entry.host = ep.address().to_string();
+    reg.entry.host = cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise;
     reg.entry.port = ep.port();
     reg.entry.pid = static_cast<uint32_t>(::getpid());
     reg.entry.user = cfg_.name;
@@ -448,6 +484,7 @@ int RunSession(int argc, char** argv) {
           {"listen", "IP:PORT", "address to listen on (default 127.0.0.1:0)"},
           {"state", "FILE", "session file (snapshot; FILE.journal holds the changes since)"},
           {"name", "NAME", "the session's name, shown in the kernel's directory"},
+          {"advertise", "HOST", "the address participants reach this manager by (default: the --listen address)"},
           {"kernel", "HOST:PORT", "register in this kernel's directory"},
           {"secret-file", "F", "require the shared secret of every client"},
           {"insecure", nullptr, "allow a non-loopback --listen without --secret-file"},
@@ -464,6 +501,7 @@ int RunSession(int argc, char** argv) {
   cfg.state_path = args.get("state", "");
   cfg.kernel = args.get("kernel", "");
   cfg.name = args.get("name", "");
+  cfg.advertise = args.get("advertise", "");
   cfg.insecure = args.has("insecure");
   if (args.has("secret-file")) {
     auto s = xdr::ReadSecretFile(args.get("secret-file"));

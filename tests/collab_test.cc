@@ -283,6 +283,42 @@ TEST_CASE("With a kernel: session create spawns the manager; invitations reach P
   CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant") && !Catch::Contains("cy"));
 }
 
+TEST_CASE("After SIGKILL the manager remembers the baton, expiries and hot spots as they were acknowledged",
+          "[session][integration]") {
+  TempDir dir;
+  auto m = std::make_unique<Process>();
+  const std::string addr = StartManager(m.get(), dir, "m.log", {"--away-timeout-ms", "200"});
+  const int port = test::PortOf(addr);
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo"), cy = Poly(dir, "cy");
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(ana->Command("session invite cy")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  CHECK(Ok(cy->Command("session join " + addr)));
+  CHECK(Ok(ana->Command("baton pass bo")));
+  CHECK(Ok(bo->Command("view head azimuth 10")));
+  CHECK(Ok(bo->Command("view head zoom 2")));
+  CHECK(Ok(cy->Command("take view/head.tf")));
+  cy->Kill(SIGKILL);  // its hot spot expires after 200 ms ...
+  CHECK(ana->WaitEvent("event hotspot cy view/head.tf released"));
+  CHECK(Ok(bo->Command("take view/head.tf")));  // ... and bo takes it
+  const std::string before = Digest(ana.get());
+  m->Kill(SIGKILL);
+  m = std::make_unique<Process>();
+  REQUIRE(!m->Start({"session", "--listen", "127.0.0.1:" + std::to_string(port), "--state", dir.file("s.state"),
+                     "--away-timeout-ms", "200"},
+                    "session listening on ", dir.file("m2.log"))
+               .empty());
+  // bo reconnects by itself on its next request; it still holds the baton and the hot spot.
+  std::string r = bo->Command("view head azimuth 20", 90000);
+  if (!Ok(r)) r = bo->Command("view head azimuth 20", 90000);
+  CHECK(Ok(r));
+  const std::string who = bo->Command("who");
+  CHECK_THAT(who, Catch::Contains("bo participant access,browse,modify,copy baton holds view/head.tf"));
+  CHECK(Digest(bo.get()) != before);  // the new change is there ...
+  CHECK_THAT(bo->Command("show head"), Catch::Contains("azimuth=20") && Catch::Contains("zoom=2"));  // ... on top of the old
+}
+
 TEST_CASE("A client killed while holding the baton and a hot spot releases both after the away timeout",
           "[session][integration]") {
   TempDir dir;
