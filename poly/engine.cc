@@ -634,6 +634,12 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     static const std::set<std::string> camera = {"azimuth", "elevation", "roll", "zoom", "fov", "step"};
     if (!camera.count(w[2])) return InvalidArgument("view: " + Quote(w[2], 32) + " is not azimuth, elevation, roll, zoom, fov or step");
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], w[2], w[3]));
+    if (link_) {
+      // Presence: where this participant is looking from (coalesced by the manager, not logged).
+      const std::string v = "view/" + w[1];
+      link_->Post("viewpos", "view " + w[1] + " azimuth " + engine_->Value(v, "azimuth", "0") + " elevation " +
+                                 engine_->Value(v, "elevation", "0") + " zoom " + engine_->Value(v, "zoom", "1"));
+    }
     return std::string();
   }
   if (cmd == "tf") {

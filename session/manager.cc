@@ -190,8 +190,10 @@ std::string Manager::Who() const {
     for (const auto& [item, who] : state_.hotspots) {
       if (who == u) holds += (holds.empty() ? "" : ",") + item;
     }
+    auto at = viewpos_.find(u);
     out += (out.empty() ? "" : "; ") + u + " " + role + " " + PermissionNames(PermsOf(u)) + (m.present ? "" : " away") +
-           (state_.regulated && state_.baton == u ? " baton" : "") + (holds.empty() ? "" : " holds " + holds);
+           (state_.regulated && state_.baton == u ? " baton" : "") + (holds.empty() ? "" : " holds " + holds) +
+           (at == viewpos_.end() ? "" : " at " + at->second);
   }
   return (state_.regulated ? "REGULATED: " : "UNREGULATED: ") + out;
 }

@@ -333,6 +333,7 @@ void Daemon::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d
     if (!manager_.IsMember(user)) return;
     // Latest wins; never logged, never journaled.
     pointers_[r.op + "/" + user] = {"", r.op, user, r.a, r.b, r.c, 0};
+    if (r.op == "viewpos") manager_.SetViewpos(user, r.a);
     if (!pointer_scheduled_) {
       pointer_scheduled_ = true;
       pointer_timer_.expires_after(std::chrono::milliseconds(20));

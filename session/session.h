@@ -76,6 +76,9 @@ class Manager {
   const poly::SharedState& shared() const { return engine_.state(); }
   State Snapshot() const;  // state() with the shared objects, for SaveState
   std::string Who() const;  // one line per participant
+  // The latest viewing position a participant reported ("view head az 30 el 10 zoom 1"): shown
+  // by Who, never logged or journaled.
+  void SetViewpos(const std::string& user, const std::string& where) { viewpos_[user] = where; }
   // For the journal: the last action applied by Handle (when it applied one).
   const poly::Action* last_action() const { return last_action_ ? &log_.back() : nullptr; }
   void Replay(const poly::Action& a);  // from the journal: apply without checks
@@ -88,6 +91,7 @@ class Manager {
   State state_;
   poly::Engine engine_;  // validates and applies actions to state_.shared
   std::deque<poly::Action> log_;
+  std::map<std::string, std::string> viewpos_;
   bool last_action_ = false;
 };
 

@@ -137,6 +137,11 @@ TEST_CASE("Regulated mode, permissions, hot spots and shared renders through rea
   CHECK(bo->WaitEvent("event say ana look at the left orbit"));
   CHECK(Ok(ana->Command("pointer 120 64")));
   CHECK(bo->WaitEvent("event pointer ana 120 64"));
+  // Presence: each participant's viewing position reaches the others and shows in who.
+  CHECK(Ok(bo->Command("private head elevation")));
+  CHECK(Ok(bo->Command("view head elevation 35")));
+  CHECK(ana->WaitEvent("event viewpos bo view head azimuth 30 elevation 35 zoom 1.3"));
+  CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy") && Catch::Contains("at view head azimuth 30 elevation 35"));
 }
 
 TEST_CASE("Shared and private attributes: a private cutaway stays with its owner while the camera is shared",
