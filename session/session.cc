@@ -142,6 +142,9 @@ class Daemon {
   bool pointer_scheduled_ = false;
   std::unique_ptr<xdr::Client> kernel_link_;
   std::string address_;  // where participants reach this manager
+  // Who receives broadcasts (members with Access, connected); rebuilt after any change.
+  std::vector<ConnPtr> recipients_;
+  bool recipients_valid_ = false;
 };
 
 Status Daemon::Recover() {
@@ -228,12 +231,21 @@ void Daemon::Deliver(const session::Event& e) {
     return;
   }
   if (!e.to.empty()) return SendTo(e.to, m);
-  const auto body = xdr::EncodeSessionEvent(m, 0);
-  for (const auto& [user, member] : manager_.state().members) {
-    if (!(manager_.PermsOf(user) & session::kAccess)) continue;
-    auto c = conn_of_.find(user);
-    if (c != conn_of_.end()) conns_[c->second]->Send(body);
+  // One framed record for everyone (all connections here agreed on version 2: the session
+  // messages need it).
+  auto body = xdr::EncodeSessionEvent(m, 0);
+  xdr::StampVersion(&body, 2);
+  const auto record = std::make_shared<const std::vector<uint8_t>>(xdr::FrameRecord(body));
+  if (!recipients_valid_) {
+    recipients_.clear();
+    for (const auto& [user, member] : manager_.state().members) {
+      if (!(manager_.PermsOf(user) & session::kAccess)) continue;
+      auto c = conn_of_.find(user);
+      if (c != conn_of_.end()) recipients_.push_back(conns_[c->second]);
+    }
+    recipients_valid_ = true;
   }
+  for (const auto& c : recipients_) c->SendRecord(record);
 }
 
 void Daemon::CatchUp(const std::string& user, uint64_t since) {
@@ -307,6 +319,8 @@ void Daemon::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d
   }
   xdr::SessionRequest r;
   if (!xdr::DecodeSessionRequest(d, &r)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  // Membership, permissions and connections decide who hears broadcasts; actions and talk do not.
+  if (r.op != "action" && r.op != "say" && r.op != "pointer" && r.op != "viewpos") recipients_valid_ = false;
   auto refuse = [&](const std::string& text) {
     c->Send(xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kRefused), text}, h.request_id));
   };
@@ -393,6 +407,7 @@ void Daemon::StartExpiry(const std::string& user) {
 }
 
 void Daemon::OnClose(xdr::Connection* c) {
+  recipients_valid_ = false;
   auto it = user_of_.find(c);
   if (it != user_of_.end()) {
     const std::string user = it->second;

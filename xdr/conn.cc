@@ -179,8 +179,8 @@ void Connection::Connect(const std::string& host_port, int timeout_ms) {
           Hello hello;
           hello.role = options_.role;
           hello.name = options_.name;
-          out_.push_back(FrameRecord(EncodeHello(hello, 0)));
-          queued_ += out_.back().size();
+          out_.push_back(std::make_shared<const std::vector<uint8_t>>(FrameRecord(EncodeHello(hello, 0))));
+          queued_ += out_.back()->size();
           Write();
           Read();
         });
@@ -328,13 +328,17 @@ void Connection::BecomeReady() {
 void Connection::Send(std::vector<uint8_t> body) {
   if (closed_ || closing_) return;
   if (version_ != 0) StampVersion(&body, version_);
-  auto rec = FrameRecord(body);
-  queued_ += rec.size();
+  SendRecord(std::make_shared<const std::vector<uint8_t>>(FrameRecord(body)));
+}
+
+void Connection::SendRecord(Record record) {
+  if (closed_ || closing_) return;
+  queued_ += record->size();
   if (queued_ > options_.max_queued_bytes) {
     Close("the peer does not read: more than " + std::to_string(options_.max_queued_bytes >> 20) + " MiB queued");
     return;
   }
-  out_.push_back(std::move(rec));
+  out_.push_back(std::move(record));
   Write();
 }
 
@@ -346,14 +350,14 @@ void Connection::Write() {
   const size_t n = std::min<size_t>(out_.size(), 64);
   std::vector<asio::const_buffer> bufs;
   bufs.reserve(n);
-  for (size_t i = 0; i < n; ++i) bufs.push_back(asio::buffer(out_[i]));
+  for (size_t i = 0; i < n; ++i) bufs.push_back(asio::buffer(*out_[i]));
   auto self = shared_from_this();
   asio::async_write(socket_, bufs, [this, self, n](boost::system::error_code ec, size_t) {
     writing_ = false;
     if (closed_) return;
     if (ec) return Close("write: " + ec.message());
     for (size_t i = 0; i < n; ++i) {
-      queued_ -= out_.front().size();
+      queued_ -= out_.front()->size();
       out_.pop_front();
     }
     if (!out_.empty()) {

@@ -74,6 +74,10 @@ class Connection : public std::enable_shared_from_this<Connection> {
   void Start();
   void Connect(const std::string& host_port, int timeout_ms);
   void Send(std::vector<uint8_t> body);  // stamped with the agreed version; dropped once closed
+  // One framed record shared by many connections (a broadcast): no copy per peer. The record
+  // must carry this connection's agreed version already.
+  using Record = std::shared_ptr<const std::vector<uint8_t>>;
+  void SendRecord(Record record);
   // Replies ERROR, then closes this connection (after the ERROR is written).
   void Reject(WireError code, uint32_t request_id, const std::string& text);
   void Close(const std::string& why);
@@ -104,7 +108,7 @@ class Connection : public std::enable_shared_from_this<Connection> {
   std::string peer_, peer_role_, peer_name_;
   RecordReader reader_;
   std::vector<uint8_t> buf_;
-  std::deque<std::vector<uint8_t>> out_;
+  std::deque<Record> out_;
   size_t queued_ = 0;
   State state_ = State::kHello;
   Digest my_nonce_{}, their_nonce_{};
