@@ -15,6 +15,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <map>
 #include <memory>
@@ -58,6 +59,19 @@ class Manager {
     if (pid_ > 0) ::kill(pid_, SIGKILL), ::waitpid(pid_, nullptr, 0);
   }
   const std::string& address() const { return address_; }
+  // CPU seconds (user + system) the manager has used so far.
+  double CpuSeconds() const {
+    FILE* f = std::fopen(("/proc/" + std::to_string(pid_) + "/stat").c_str(), "r");
+    if (!f) return 0;
+    char buf[1024];
+    const size_t n = std::fread(buf, 1, sizeof buf - 1, f);
+    std::fclose(f);
+    buf[n] = 0;
+    const char* p = std::strrchr(buf, ')');  // after "pid (comm)"
+    unsigned long long utime = 0, stime = 0;
+    if (!p || std::sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %llu %llu", &utime, &stime) != 2) return 0;
+    return static_cast<double>(utime + stime) / static_cast<double>(::sysconf(_SC_CLK_TCK));
+  }
 
  private:
   pid_t pid_ = -1;
@@ -109,9 +123,14 @@ int Main(int argc, char** argv) {
     std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)\n\n",
                 nclients, m.address().c_str(), dir.c_str());
 
-    // Throughput: everyone at once, each waiting for its own answers.
+    // Throughput: everyone at once, each waiting for its own answers. Twice: clients that apply
+    // every broadcast (real POLYs), and clients that only read them — the manager's own capacity,
+    // since here the 64 clients share this machine's cores with it.
     std::atomic<int> failures{0};
+    for (int pass = 0; pass < 2; ++pass) {
+    for (size_t i = 1; i < clients.size(); ++i) clients[i]->link->apply_actions = pass == 0;  // u0 always applies
     auto t0 = Clock::now();
+    const double cpu0 = m.CpuSeconds();
     {
       std::vector<std::thread> th;
       for (int i = 0; i < nclients; ++i) {
@@ -128,8 +147,16 @@ int Main(int argc, char** argv) {
     }
     const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
     const double total = static_cast<double>(nclients) * per_client;
-    std::printf("throughput: %.0f actions in %.2f s = %.0f actions/s (%d refused or lost)\n", total, secs, total / secs,
-                failures.load());
+    const double cpu = m.CpuSeconds() - cpu0;
+    std::printf("throughput, clients %s: %.0f actions in %.2f s = %.0f actions/s (%d refused or lost); the manager "
+                "used %.0f%% of one core, i.e. %.0f actions per CPU-second\n",
+                pass == 0 ? "applying every broadcast" : "reading without applying", total, secs, total / secs,
+                failures.load(), 100 * cpu / secs, cpu > 0 ? total / cpu : 0.0);
+    }
+    for (size_t i = 1; i < clients.size(); ++i) {
+      clients[i]->link->apply_actions = true;
+      clients[i]->engine.Reset(clients[0]->engine.state());  // they skipped the second pass's actions
+    }
     if (failures) rc = 1;
     // Drain what everyone has not read yet.
     for (auto& c : clients) c->link->Call("who");

@@ -72,7 +72,7 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
     }
     Action a;
     a.seq = e.seq, a.user = e.user, a.object = e.a, a.attr = e.b, a.value = e.c;
-    engine_->Apply(a);  // the manager validated it with the same rules
+    if (apply_actions) engine_->Apply(a);  // the manager validated it with the same rules
     applied_ = e.seq;
     if (on_action) on_action(a);
     return;

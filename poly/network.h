@@ -40,6 +40,8 @@ class SessionLink {
   // Called for each ordered action as it is applied, and for each pointer event (benchmarks, GUI).
   std::function<void(const Action&)> on_action;
   std::function<void(const std::string& user)> on_pointer;
+  // Benchmarks of the manager alone: keep the sequence but do not apply actions to the engine.
+  bool apply_actions = true;
   int fd() const;  // for poll() beside stdin; -1 when disconnected
   const std::string& address() const { return address_; }
 
