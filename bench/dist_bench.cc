@@ -36,6 +36,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench/daemon.h"
 #include "poly/coordinator.h"
 #include "renderd/cell.h"
 #include "volume/render.h"
@@ -56,44 +57,10 @@ double Median(std::vector<double> v) {
 }
 
 // A renderd child process; killed on destruction.
-class Renderd {
+class Renderd : public bench::Daemon {
  public:
-  explicit Renderd(int threads) {
-    const char* bin = std::getenv("SHASTRA_BIN");
-    const std::string path = bin ? bin : "./shastra";
-    int out[2];
-    if (::pipe(out) != 0) return;
-    pid_ = ::fork();
-    if (pid_ == 0) {
-      ::dup2(out[1], 1);
-      const int devnull = ::open("/dev/null", O_WRONLY);
-      ::dup2(devnull, 2);  // one log line per cell would drown the table
-      ::close(out[0]);
-      const std::string t = std::to_string(threads);
-      ::execl(path.c_str(), path.c_str(), "renderd", "--listen", "127.0.0.1:0", "--threads", t.c_str(),
-              static_cast<char*>(nullptr));
-      ::_exit(127);
-    }
-    ::close(out[1]);
-    // The readiness line: "renderd listening on 127.0.0.1:PORT".
-    std::string line;
-    char c;
-    while (::read(out[0], &c, 1) == 1 && c != '\n') line += c;
-    ::close(out[0]);
-    const auto colon = line.rfind(':');
-    if (line.rfind("renderd listening on ", 0) == 0 && colon != std::string::npos) address_ = line.substr(21);
-  }
-  ~Renderd() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGKILL);
-      ::waitpid(pid_, nullptr, 0);
-    }
-  }
-  const std::string& address() const { return address_; }
-
- private:
-  pid_t pid_ = -1;
-  std::string address_;
+  explicit Renderd(int threads)
+      : bench::Daemon({"renderd", "--listen", "127.0.0.1:0", "--threads", std::to_string(threads)}) {}
 };
 
 struct Row {

@@ -24,6 +24,7 @@
 #include <thread>
 #include <vector>
 
+#include "bench/daemon.h"
 #include "poly/engine.h"
 #include "poly/network.h"
 
@@ -32,50 +33,9 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-class Manager {
+class Manager : public bench::Daemon {
  public:
-  explicit Manager(const std::string& state) {
-    const char* bin = std::getenv("SHASTRA_BIN");
-    const std::string path = bin ? bin : "./shastra";
-    int out[2];
-    if (::pipe(out) != 0) return;
-    pid_ = ::fork();
-    if (pid_ == 0) {
-      ::dup2(out[1], 1);
-      const int devnull = ::open("/dev/null", O_WRONLY);
-      ::dup2(devnull, 2);
-      ::execl(path.c_str(), path.c_str(), "session", "--listen", "127.0.0.1:0", "--state", state.c_str(),
-              static_cast<char*>(nullptr));
-      ::_exit(127);
-    }
-    ::close(out[1]);
-    std::string line;
-    char c;
-    while (::read(out[0], &c, 1) == 1 && c != '\n') line += c;
-    ::close(out[0]);
-    if (line.rfind("session listening on ", 0) == 0) address_ = line.substr(21);
-  }
-  ~Manager() {
-    if (pid_ > 0) ::kill(pid_, SIGKILL), ::waitpid(pid_, nullptr, 0);
-  }
-  const std::string& address() const { return address_; }
-  // CPU seconds (user + system) the manager has used so far.
-  double CpuSeconds() const {
-    FILE* f = std::fopen(("/proc/" + std::to_string(pid_) + "/stat").c_str(), "r");
-    if (!f) return 0;
-    char buf[1024];
-    const size_t n = std::fread(buf, 1, sizeof buf - 1, f);
-    std::fclose(f);
-    buf[n] = 0;
-    const char* p = std::strrchr(buf, ')');  // after "pid (comm)"
-    unsigned long long utime = 0, stime = 0;
-    if (!p || std::sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %llu %llu", &utime, &stime) != 2) return 0;
-    return static_cast<double>(utime + stime) / static_cast<double>(::sysconf(_SC_CLK_TCK));
-  }
-
- private:
-  pid_t pid_ = -1;
-  std::string address_;
+  explicit Manager(const std::string& state) : bench::Daemon({"session", "--listen", "127.0.0.1:0", "--state", state}) {}
 };
 
 struct Client {

@@ -111,18 +111,22 @@ std::string Manager::NextLeader(const std::string& leaving) const {
   return best;
 }
 
-std::vector<Event> Manager::Depart(const std::string& user, const std::string& why) {
-  std::vector<Event> ev;
-  ev.push_back({user, "left", user, why, "", "", 0});  // to the one leaving (no longer a member when sent)
-  ev.push_back({"", "left", user, why, "", "", 0});    // to everyone who stays
+void Manager::ReleaseHotspots(const std::string& user, std::vector<Event>* ev) {
   for (auto it = state_.hotspots.begin(); it != state_.hotspots.end();) {
     if (it->second == user) {
-      ev.push_back({"", "hotspot", user, it->first, "released", "", 0});
+      ev->push_back({"", "hotspot", user, it->first, "released", "", 0});
       it = state_.hotspots.erase(it);
     } else {
       ++it;
     }
   }
+}
+
+std::vector<Event> Manager::Depart(const std::string& user, const std::string& why) {
+  std::vector<Event> ev;
+  ev.push_back({user, "left", user, why, "", "", 0});  // to the one leaving (no longer a member when sent)
+  ev.push_back({"", "left", user, why, "", "", 0});    // to everyone who stays
+  ReleaseHotspots(user, &ev);
   const bool was_leader = user == state_.leader;
   const std::string next = was_leader ? NextLeader(user) : state_.leader;
   state_.members.erase(user);
@@ -153,14 +157,7 @@ std::vector<Event> Manager::Expire(const std::string& user) {
     state_.baton = state_.leader;
     ev.push_back({"", "baton", state_.leader, "returned", "", "", 0});
   }
-  for (auto it = state_.hotspots.begin(); it != state_.hotspots.end();) {
-    if (it->second == user) {
-      ev.push_back({"", "hotspot", user, it->first, "released", "", 0});
-      it = state_.hotspots.erase(it);
-    } else {
-      ++it;
-    }
-  }
+  ReleaseHotspots(user, &ev);
   ev.push_back({"", "expired", user, "", "", "", 0});
   return ev;
 }

@@ -88,6 +88,7 @@ class Manager {
   bool CanManage(const std::string& user) const;
   std::string NextLeader(const std::string& leaving) const;
   std::vector<Event> Depart(const std::string& user, const std::string& why);
+  void ReleaseHotspots(const std::string& user, std::vector<Event>* ev);
   State state_;
   poly::Engine engine_;  // validates and applies actions to state_.shared
   std::deque<poly::Action> log_;

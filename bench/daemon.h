@@ -1,0 +1,78 @@
+// bench/daemon.h — a `shastra` daemon started for a benchmark: its readiness line gives the
+// address; killed on destruction. Header-only: each bench/*.cc is its own program.
+#ifndef SHASTRA_BENCH_DAEMON_H_
+#define SHASTRA_BENCH_DAEMON_H_
+
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <string>
+#include <vector>
+
+namespace shastra::bench {
+
+class Daemon {
+ public:
+  // Runs `$SHASTRA_BIN args...` (default ./shastra) with stderr to /dev/null (a log line per
+  // event would drown the table) and waits for the line "ROLE listening on HOST:PORT".
+  explicit Daemon(std::vector<std::string> args) {
+    const char* bin = std::getenv("SHASTRA_BIN");
+    args.insert(args.begin(), bin ? bin : "./shastra");
+    const std::string ready = args[1] + " listening on ";
+    int out[2];
+    if (::pipe(out) != 0) return;
+    pid_ = ::fork();
+    if (pid_ == 0) {
+      ::dup2(out[1], 1);
+      const int devnull = ::open("/dev/null", O_WRONLY);
+      ::dup2(devnull, 2);
+      ::close(out[0]);
+      std::vector<char*> argv;
+      for (auto& a : args) argv.push_back(a.data());
+      argv.push_back(nullptr);
+      ::execv(argv[0], argv.data());
+      ::_exit(127);
+    }
+    ::close(out[1]);
+    std::string line;
+    char c;
+    while (::read(out[0], &c, 1) == 1 && c != '\n') line += c;
+    ::close(out[0]);
+    if (line.rfind(ready, 0) == 0) address_ = line.substr(ready.size());
+  }
+  ~Daemon() {
+    if (pid_ > 0) {
+      ::kill(pid_, SIGKILL);
+      ::waitpid(pid_, nullptr, 0);
+    }
+  }
+  Daemon(const Daemon&) = delete;
+  Daemon& operator=(const Daemon&) = delete;
+  const std::string& address() const { return address_; }  // "" when it did not start
+  // CPU seconds (user + system) it has used so far.
+  double CpuSeconds() const {
+    FILE* f = std::fopen(("/proc/" + std::to_string(pid_) + "/stat").c_str(), "r");
+    if (!f) return 0;
+    char buf[1024];
+    const size_t n = std::fread(buf, 1, sizeof buf - 1, f);
+    std::fclose(f);
+    buf[n] = 0;
+    const char* p = std::strrchr(buf, ')');  // after "pid (comm)"
+    unsigned long long utime = 0, stime = 0;
+    if (!p || std::sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %llu %llu", &utime, &stime) != 2) return 0;
+    return static_cast<double>(utime + stime) / static_cast<double>(::sysconf(_SC_CLK_TCK));
+  }
+
+ private:
+  pid_t pid_ = -1;
+  std::string address_;
+};
+
+}  // namespace shastra::bench
+
+#endif  // SHASTRA_BENCH_DAEMON_H_
