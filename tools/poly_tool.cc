@@ -15,6 +15,7 @@
 
 #include "kernel/kernel.h"
 #include "poly/engine.h"
+#include "poly/gui.h"
 #include "tools/tools.h"
 #include "xdr/conn.h"
 
@@ -28,7 +29,7 @@ int RunPoly(int argc, char** argv) {
       "command, 'ok ...' or 'error: ...'; 'help' lists the commands (man shastra-poly). With\n"
       "--kernel it registers in the kernel's directory under --user, so others can find it.",
       {
-          {"ascii", nullptr, "the ASCII interface (the Motif GUI comes with a later release)"},
+          {"ascii", nullptr, "the ASCII interface instead of the Motif GUI (the default when DISPLAY is set)"},
           {"script", "FILE", "read the commands from FILE instead of standard input"},
           {"user", "NAME", "the user's name (default: $USER)"},
           {"kernel", "HOST:PORT", "register this POLY in that kernel's directory"},
@@ -39,7 +40,12 @@ int RunPoly(int argc, char** argv) {
   ParsedArgs args;
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   if (!args.has("ascii")) {
-    return UsageError("poly", "the Motif GUI is not in this release; run: shastra poly --ascii");
+    // The GUI, when there is a display.
+    if (!std::getenv("DISPLAY")) {
+      return UsageError("poly", "no X display (DISPLAY is not set): run the GUI under X, or use --ascii");
+    }
+    const char* env = std::getenv("USER");
+    return poly::RunGui(argc, argv, args.get("user", env ? env : "user"), args.get("script", ""));
   }
   if (args.has("secret-file") && !args.has("kernel")) return UsageError("poly", "--secret-file is for --kernel HOST:PORT");
   const char* env_user = std::getenv("USER");

@@ -1,12 +1,14 @@
 // xs/xs.h — SHASTRA's machine-independent graphics layer (the paper's XS library).
 //
-// For now: an RGBA8 canvas with a depth plane, and image files. Later the X11 window backend and
-// the OSMesa off-screen backend draw into the same Canvas. xs/ knows nothing of volumes or the
-// network. Nothing here is shared between threads; a Canvas is a plain value.
+// An RGBA8 canvas with a depth plane that everything draws into; 2D overlay primitives; image
+// files; and the window backend (Surface) that shows a canvas in an X window and reads a
+// window back (screenshots). POLY draws only through XS: it never calls Xlib itself. xs/ knows
+// nothing of volumes or the network. Nothing here is shared between threads.
 #ifndef SHASTRA_XS_XS_H_
 #define SHASTRA_XS_XS_H_
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -29,6 +31,31 @@ struct Canvas {
 // Draws the outline of a rectangle (clipped to the canvas), and blends a tint into its inside.
 void DrawRectOutline(Canvas* canvas, int x, int y, int w, int h, const uint8_t rgb[3]);
 void TintRect(Canvas* canvas, int x, int y, int w, int h, const uint8_t rgb[3], float amount);
+
+// Overlay primitives (clipped to the canvas): a line (Bresenham), a filled rectangle, and a
+// marker (a cross in a circle of radius r) such as a telepointer.
+void DrawLine(Canvas* canvas, int x0, int y0, int x1, int y1, const uint8_t rgb[3]);
+void FillRect(Canvas* canvas, int x, int y, int w, int h, const uint8_t rgb[3]);
+void DrawMarker(Canvas* canvas, int x, int y, int r, const uint8_t rgb[3]);
+
+// Shows canvases in an X window and reads windows back. The display and window are the X
+// ones of the toolkit's widget (XtDisplay, XtWindow), passed opaquely; Surface does the Xlib.
+class Surface {
+ public:
+  static Result<std::unique_ptr<Surface>> Attach(void* display, unsigned long window);
+  ~Surface();
+  Surface(const Surface&) = delete;
+  Surface& operator=(const Surface&) = delete;
+  // Draws the canvas at (x, y) of the window (alpha ignored: composite first).
+  Status Present(const Canvas& canvas, int x = 0, int y = 0);
+  // The window's pixels in (x, y, w, h), as the X server has them.
+  Result<Canvas> Capture(int x, int y, int w, int h);
+
+ private:
+  struct Impl;
+  explicit Surface(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
 
 // Writes the canvas as an 8-bit PNG; with alpha=false the alpha channel is dropped (RGB).
 Status WritePng(const Canvas& canvas, const std::string& path, bool alpha);

@@ -1,0 +1,306 @@
+// POLY's Motif GUI: a front end on the same engine and commands as the ASCII interface (every GUI
+// action is a command line given to the Interpreter), drawing only through XS. This first part
+// has the main window (menu bar, one view panel, status line), mouse rotation with a fast preview
+// while dragging, File > Open, and --script FILE to drive it (with the GUI-only command
+// `screenshot FILE.png`, the view panel as the X server shows it).
+#include <Xm/CascadeB.h>
+#include <Xm/DrawingA.h>
+#include <Xm/FileSB.h>
+#include <Xm/Form.h>
+#include <Xm/Label.h>
+#include <Xm/MainW.h>
+#include <Xm/PushB.h>
+#include <Xm/RowColumn.h>
+#include <Xm/Separator.h>
+#include <Xm/Xm.h>
+// Xlib defines Status as a macro; ours is a class.
+#undef Status
+
+#include <algorithm>
+#include <cctype>
+#include <cstdio>
+#include <cstdlib>
+#include <set>
+#include <fstream>
+#include <memory>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "poly/engine.h"
+#include "poly/gui.h"
+#include "xs/xs.h"
+
+namespace shastra::poly {
+
+namespace {
+
+constexpr int kPanel = 512;
+
+struct Gui {
+  XtAppContext app = nullptr;
+  Widget top = nullptr, panel = nullptr, status = nullptr, file_dialog = nullptr;
+  Engine engine;
+  std::unique_ptr<Interpreter> interp;
+  std::unique_ptr<xs::Surface> surface;
+  xs::Canvas shown;          // what the panel shows (re-presented on expose)
+  std::string view;          // the volume/view the panel shows
+  std::vector<std::string> script;
+  size_t next_line = 0;
+  int errors = 0;
+  bool dragging = false;
+  int drag_x = 0, drag_y = 0;
+  double drag_azimuth = 0, drag_elevation = 0;
+  int exit_code = 0;
+};
+
+Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
+
+void SetStatus(const std::string& text) {
+  XmString s = XmStringCreateLocalized(const_cast<char*>(text.c_str()));
+  XtVaSetValues(g_gui->status, XmNlabelString, s, nullptr);
+  XmStringFree(s);
+}
+
+// Renders the panel's view at full size, or at a quarter of it (scaled up) while dragging.
+void Redraw(bool preview) {
+  Gui& g = *g_gui;
+  if (g.view.empty() || !g.surface) return;
+  const int size = preview ? kPanel / 4 : kPanel;
+  auto img = g.engine.Render(g.view, size, size, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+  if (!img.ok()) {
+    SetStatus("error: " + img.status().message());
+    return;
+  }
+  xs::Canvas c(kPanel, kPanel);
+  const int f = kPanel / size;
+  for (int y = 0; y < kPanel; ++y)
+    for (int x = 0; x < kPanel; ++x) {
+      const uint8_t* src = &img->rgba[(static_cast<size_t>(y / f) * size + x / f) * (img->rgba.size() / (static_cast<size_t>(size) * size))];
+      uint8_t* dst = c.pixel(x, y);
+      dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
+    }
+  g.shown = std::move(c);
+  g.surface->Present(g.shown);
+}
+
+// Runs one command line as the ASCII interface would, and shows its result.
+std::string Command(const std::string& line) {
+  Gui& g = *g_gui;
+  std::istringstream in(line);
+  std::string cmd, name;
+  in >> cmd >> name;
+  if (cmd == "screenshot") {
+    std::string what;
+    in >> what;
+    if (name.empty()) return "error: usage: screenshot FILE.png [window]";
+    if (!g.surface) return "error: the view panel is not on screen yet";
+    if (what == "window") {
+      // The whole main window (menu bar, panel, status line), for documentation.
+      XmUpdateDisplay(g.top);
+      Dimension w = 0, h = 0;
+      XtVaGetValues(g.top, XmNwidth, &w, XmNheight, &h, nullptr);
+      auto whole = xs::Surface::Attach(XtDisplay(g.top), XtWindow(g.top));
+      if (!whole.ok()) return "error: " + whole.status().message();
+      auto shot = whole.value()->Capture(0, 0, w, h);
+      if (!shot.ok()) return "error: " + shot.status().message();
+      Status st = xs::WritePng(shot.value(), name, false);
+      return st.ok() ? "ok wrote " + name : "error: " + st.message();
+    }
+    XmUpdateDisplay(g.panel);
+    auto shot = g.surface->Capture(0, 0, kPanel, kPanel);
+    if (!shot.ok()) return "error: " + shot.status().message();
+    Status st = xs::WritePng(shot.value(), name, false);
+    return st.ok() ? "ok wrote " + name : "error: " + st.message();
+  }
+  const std::string result = g.interp->Execute(line);
+  static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
+                                                      "iso",  "slice"};
+  if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !name.empty()) {
+    g.view = name;
+    Redraw(false);
+  }
+  SetStatus(line + "  ->  " + result);
+  return result;
+}
+
+// Script lines run one per turn of the event loop, so that the window is mapped and drawn first.
+Boolean ScriptStep(XtPointer) {
+  Gui& g = *g_gui;
+  if (!g.surface || !XtIsRealized(g.panel)) return False;
+  if (g.next_line >= g.script.size()) return True;  // done: stop calling
+  const std::string line = g.script[g.next_line++];
+  const std::string result = Command(line);
+  std::printf("%s\n", result.c_str());
+  std::fflush(stdout);
+  if (result.rfind("error:", 0) == 0) ++g.errors;
+  if (g.interp->done()) {
+    g.exit_code = g.errors > 0 ? 1 : 0;
+    XtAppSetExitFlag(g.app);
+    return True;
+  }
+  return False;
+}
+
+void OnExpose(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (!g.surface) {
+    auto s = xs::Surface::Attach(XtDisplay(g.panel), XtWindow(g.panel));
+    if (!s.ok()) {
+      SetStatus("error: " + s.status().message());
+      return;
+    }
+    g.surface = std::move(s.value());
+  }
+  if (g.shown.width > 0) g.surface->Present(g.shown);
+}
+
+// Drag rotates: azimuth with x, elevation with y; a quarter-size preview while the button is down.
+void Input(Widget, XtPointer, XtPointer call) {
+  Gui& g = *g_gui;
+  auto* cb = static_cast<XmDrawingAreaCallbackStruct*>(call);
+  XEvent* ev = cb->event;
+  if (g.view.empty() || !ev) return;
+  const std::string v = "view/" + g.view;
+  if (ev->type == ButtonPress && ev->xbutton.button == Button1) {
+    g.dragging = true;
+    g.drag_x = ev->xbutton.x, g.drag_y = ev->xbutton.y;
+    g.drag_azimuth = std::atof(g.engine.Value(v, "azimuth", "0").c_str());
+    g.drag_elevation = std::atof(g.engine.Value(v, "elevation", "0").c_str());
+  } else if (ev->type == ButtonPress && (ev->xbutton.button == Button4 || ev->xbutton.button == Button5)) {
+    const double zoom = std::atof(g.engine.Value(v, "zoom", "1").c_str()) * (ev->xbutton.button == Button4 ? 1.1 : 1 / 1.1);
+    Command("view " + g.view + " zoom " + std::to_string(zoom));
+  } else if ((ev->type == MotionNotify || ev->type == ButtonRelease) && g.dragging) {
+    const int x = ev->type == MotionNotify ? ev->xmotion.x : ev->xbutton.x;
+    const int y = ev->type == MotionNotify ? ev->xmotion.y : ev->xbutton.y;
+    const double az = g.drag_azimuth + 0.5 * (x - g.drag_x), el = std::clamp(g.drag_elevation + 0.5 * (y - g.drag_y), -89.0, 89.0);
+    const bool done = ev->type == ButtonRelease;
+    g.interp->Execute("view " + g.view + " azimuth " + std::to_string(az));
+    g.interp->Execute("view " + g.view + " elevation " + std::to_string(el));
+    Redraw(!done);
+    if (done) {
+      g.dragging = false;
+      SetStatus("view " + g.view + " azimuth " + std::to_string(az) + " elevation " + std::to_string(el));
+    }
+  }
+}
+
+void OpenChosen(Widget w, XtPointer, XtPointer call) {
+  auto* cb = static_cast<XmFileSelectionBoxCallbackStruct*>(call);
+  char* path = nullptr;
+  if (XmStringGetLtoR(cb->value, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &path) && path) {
+    std::string name = path;
+    name = name.substr(name.find_last_of('/') + 1);
+    name = name.substr(0, name.find('.'));
+    for (char& c : name) {
+      if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_') c = '_';
+    }
+    Command("load " + (name.empty() ? std::string("volume") : name) + " " + path);
+    XtFree(path);
+  }
+  XtUnmanageChild(w);
+}
+
+void MenuOpen(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (!g.file_dialog) {
+    g.file_dialog = XmCreateFileSelectionDialog(g.top, const_cast<char*>("open"), nullptr, 0);
+    XtAddCallback(g.file_dialog, XmNokCallback, OpenChosen, nullptr);
+    XtAddCallback(g.file_dialog, XmNcancelCallback, [](Widget w, XtPointer, XtPointer) { XtUnmanageChild(w); }, nullptr);
+  }
+  XtManageChild(g.file_dialog);
+}
+
+void MenuSave(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (!g.view.empty()) Command("screenshot " + g.view + ".png");
+}
+
+void MenuQuit(Widget, XtPointer, XtPointer) {
+  g_gui->exit_code = 0;
+  XtAppSetExitFlag(g_gui->app);
+}
+
+void MenuCommand(Widget, XtPointer data, XtPointer) {
+  Gui& g = *g_gui;
+  if (g.view.empty()) {
+    SetStatus("open a volume first (File > Open)");
+    return;
+  }
+  std::string line = static_cast<const char*>(data);
+  const auto at = line.find('@');
+  if (at != std::string::npos) line.replace(at, 1, g.view);
+  Command(line);
+}
+
+Widget Menu(Widget bar, const char* title, const std::vector<std::pair<const char*, XtCallbackProc>>& items,
+            const std::vector<const char*>& data = {}) {
+  Widget pulldown = XmCreatePulldownMenu(bar, const_cast<char*>(title), nullptr, 0);
+  Widget cascade = XtVaCreateManagedWidget(title, xmCascadeButtonWidgetClass, bar, XmNsubMenuId, pulldown, nullptr);
+  for (size_t i = 0; i < items.size(); ++i) {
+    Widget b = XtVaCreateManagedWidget(items[i].first, xmPushButtonWidgetClass, pulldown, nullptr);
+    XtAddCallback(b, XmNactivateCallback, items[i].second,
+                  i < data.size() ? const_cast<char*>(data[i]) : nullptr);
+  }
+  return cascade;
+}
+
+}  // namespace
+
+int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path) {
+  Gui g;
+  g_gui = &g;
+  g.interp = std::make_unique<Interpreter>(&g.engine, user);
+  if (!script_path.empty()) {
+    std::ifstream in(script_path);
+    if (!in) {
+      std::fprintf(stderr, "shastra poly: error: --script '%s': cannot open it\n", script_path.c_str());
+      return 1;
+    }
+    for (std::string line; std::getline(in, line);) g.script.push_back(line);
+  }
+  static String fallback[] = {const_cast<char*>("*fontList: fixed"), const_cast<char*>("*background: grey80"),
+                              const_cast<char*>("*panel.background: black"), nullptr};
+  int xt_argc = 1;
+  char* xt_argv[] = {argv[0], nullptr};
+  (void)argc;
+  g.top = XtVaAppInitialize(&g.app, "Poly", nullptr, 0, &xt_argc, xt_argv, fallback, XmNtitle, "SHASTRA POLY",
+                            nullptr);
+  if (!g.top) {
+    std::fprintf(stderr, "shastra poly: error: cannot open the X display; set DISPLAY or use --ascii\n");
+    return 1;
+  }
+  Widget main = XtVaCreateManagedWidget("main", xmMainWindowWidgetClass, g.top, nullptr);
+  Widget bar = XmCreateMenuBar(main, const_cast<char*>("menubar"), nullptr, 0);
+  Menu(bar, "File", {{"Open...", MenuOpen}, {"Save image", MenuSave}, {"Quit", MenuQuit}});
+  Menu(bar, "View", {{"Turn left", MenuCommand}, {"Turn right", MenuCommand}, {"Reset", MenuCommand}},
+       {"view @ azimuth -30", "view @ azimuth 30", "view @ reset"});
+  Menu(bar, "Render", {{"Volume", MenuCommand}, {"Isosurface", MenuCommand}, {"Cross section", MenuCommand},
+                       {"Bone", MenuCommand}, {"Skin", MenuCommand}},
+       {"mode @ volume", "mode @ iso", "mode @ slice", "tf @ preset ct-bone", "tf @ preset ct-skin"});
+  Widget help = Menu(bar, "Help", {{"Commands", MenuCommand}}, {"help"});
+  XtVaSetValues(bar, XmNmenuHelpWidget, help, nullptr);
+  XtManageChild(bar);
+  Widget form = XtVaCreateManagedWidget("form", xmFormWidgetClass, main, nullptr);
+  g.panel = XtVaCreateManagedWidget("panel", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight, kPanel,
+                                    XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_FORM, XmNleftAttachment,
+                                    XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
+  g.status = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
+                                     XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, g.panel, XmNleftAttachment,
+                                     XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment,
+                                     XmATTACH_FORM, nullptr);
+  XtAddCallback(g.panel, XmNexposeCallback, OnExpose, nullptr);
+  XtAddCallback(g.panel, XmNinputCallback, Input, nullptr);
+  // Motion with the button down reaches the input callback too.
+  XtOverrideTranslations(g.panel, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()"));
+  XmMainWindowSetAreas(main, bar, nullptr, nullptr, nullptr, form);
+  SetStatus("File > Open a volume; drag to turn it, wheel to zoom");
+  XtRealizeWidget(g.top);
+  if (!g.script.empty()) XtAppAddWorkProc(g.app, ScriptStep, nullptr);
+  XtAppMainLoop(g.app);
+  g.surface.reset();
+  return g.exit_code;
+}
+
+}  // namespace shastra::poly

@@ -1,0 +1,71 @@
+// POLY's Motif GUI under Xvfb: the view panel shows exactly what the ray caster renders.
+#include <catch2/catch.hpp>
+
+#include <unistd.h>
+
+#include "tests/test_util.h"
+#include "xs/xs.h"
+
+namespace shastra {
+namespace {
+
+using test::TempDir;
+
+const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};
+
+TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; the TF changes it", "[gui][integration]") {
+  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
+    WARN("xvfb-run is not installed (scripts/deps.sh installs xvfb); the GUI is not tested here");
+    return;
+  }
+  TempDir dir;
+  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
+                                          "\nview head azimuth 30\nscreenshot " + dir.file("panel.png") +
+                                          "\ntf head preset ct-skin\nscreenshot " + dir.file("skin.png") +
+                                          "\nscreenshot " + dir.file("window.png") + " window\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script"), "--user", "ana"}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  CHECK_THAT(gui.out, Catch::Contains("ok wrote " + dir.file("panel.png")) && Catch::Contains("ok bye"));
+  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "512x512", "--azimuth",
+                            "30"})
+              .exit_code == 0);
+  auto panel = xs::ReadPng(dir.file("panel.png"));
+  auto ref = xs::ReadPng(dir.file("ref.png"));
+  REQUIRE(panel.ok());
+  REQUIRE(ref.ok());
+  CHECK(panel->rgba == ref->rgba);  // what the X server shows, pixel for pixel
+  auto skin = xs::ReadPng(dir.file("skin.png"));
+  REQUIRE(skin.ok());
+  CHECK(skin->rgba != panel->rgba);  // the transfer function changed the image
+  auto window = xs::ReadPng(dir.file("window.png"));
+  REQUIRE(window.ok());
+  CHECK(window->width >= 512);
+  CHECK(window->height > 512);  // menu bar and status line around the panel
+  // An error in a script is reported and makes the exit status 1; the GUI still quits.
+  test::WriteFile(dir.file("bad"), "view nothing spin 3\nquit\n");
+  auto bad = test::RunShastra({"poly", "--script", dir.file("bad")}, kXvfb);
+  CHECK(bad.exit_code == 1);
+  CHECK_THAT(bad.out, Catch::Contains("error: view: 'spin'"));
+}
+
+TEST_CASE("XS overlay primitives draw where they should", "[gui]") {
+  xs::Canvas c(32, 32);
+  const uint8_t red[3] = {255, 0, 0};
+  xs::DrawLine(&c, 0, 0, 31, 31, red);
+  for (int i = 0; i < 32; ++i) CHECK(c.pixel(i, i)[0] == 255);
+  CHECK(c.pixel(5, 6)[0] == 0);
+  xs::FillRect(&c, 10, 2, 4, 3, red);
+  CHECK(c.pixel(12, 3)[0] == 255);
+  CHECK(c.pixel(14, 3)[0] == 0);
+  xs::Canvas m(21, 21);
+  xs::DrawMarker(&m, 10, 10, 6, red);
+  CHECK(m.pixel(10, 4)[0] == 255);   // the circle's top and the cross
+  CHECK(m.pixel(16, 10)[0] == 255);
+  CHECK(m.pixel(13, 13)[0] == 0);    // inside, off the cross
+  xs::DrawMarker(&m, -50, -50, 3, red);  // clipped, no crash
+}
+
+}  // namespace
+}  // namespace shastra

@@ -1,0 +1,151 @@
+// XS's X11 backend (xs/xs.h: Surface) and the overlay primitives.
+#include <X11/Xlib.h>
+#include <X11/Xutil.h>
+// Xlib defines Status as a macro; ours is a class.
+#undef Status
+
+#include <algorithm>
+#include <cstdlib>
+
+#include "xs/xs.h"
+
+namespace shastra::xs {
+
+namespace {
+
+void Put(Canvas* c, int x, int y, const uint8_t rgb[3]) {
+  if (x < 0 || y < 0 || x >= c->width || y >= c->height) return;
+  uint8_t* p = c->pixel(x, y);
+  p[0] = rgb[0], p[1] = rgb[1], p[2] = rgb[2], p[3] = 255;
+}
+
+// Position of the lowest set bit and the width of a mask (for TrueColor visuals).
+void MaskShift(unsigned long mask, int* shift, int* bits) {
+  *shift = 0, *bits = 0;
+  if (!mask) return;
+  while (!(mask & 1)) mask >>= 1, ++*shift;
+  while (mask & 1) mask >>= 1, ++*bits;
+}
+
+}  // namespace
+
+void DrawLine(Canvas* c, int x0, int y0, int x1, int y1, const uint8_t rgb[3]) {
+  const int dx = std::abs(x1 - x0), sx = x0 < x1 ? 1 : -1;
+  const int dy = -std::abs(y1 - y0), sy = y0 < y1 ? 1 : -1;
+  int err = dx + dy;
+  for (int guard = 0; guard < 1 << 16; ++guard) {
+    Put(c, x0, y0, rgb);
+    if (x0 == x1 && y0 == y1) break;
+    const int e2 = 2 * err;
+    if (e2 >= dy) err += dy, x0 += sx;
+    if (e2 <= dx) err += dx, y0 += sy;
+  }
+}
+
+void FillRect(Canvas* c, int x, int y, int w, int h, const uint8_t rgb[3]) {
+  for (int yy = std::max(0, y); yy < std::min(c->height, y + h); ++yy)
+    for (int xx = std::max(0, x); xx < std::min(c->width, x + w); ++xx) Put(c, xx, yy, rgb);
+}
+
+void DrawMarker(Canvas* c, int x, int y, int r, const uint8_t rgb[3]) {
+  DrawLine(c, x - r, y, x + r, y, rgb);
+  DrawLine(c, x, y - r, x, y + r, rgb);
+  // The circle by the midpoint algorithm.
+  int px = r, py = 0, err = 1 - r;
+  while (px >= py) {
+    for (auto [ox, oy] : {std::pair{px, py}, {py, px}, {-py, px}, {-px, py}, {-px, -py}, {-py, -px}, {py, -px}, {px, -py}}) {
+      Put(c, x + ox, y + oy, rgb);
+    }
+    ++py;
+    if (err < 0) {
+      err += 2 * py + 1;
+    } else {
+      --px;
+      err += 2 * (py - px) + 1;
+    }
+  }
+}
+
+struct Surface::Impl {
+  Display* display = nullptr;
+  ::Window window = 0;
+  GC gc = nullptr;
+  Visual* visual = nullptr;
+  int depth = 0;
+  int rs = 0, rb = 0, gs = 0, gb = 0, bs = 0, bb = 0;
+};
+
+Surface::Surface(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+Surface::~Surface() {
+  if (impl_ && impl_->gc) XFreeGC(impl_->display, impl_->gc);
+}
+
+Result<std::unique_ptr<Surface>> Surface::Attach(void* display, unsigned long window) {
+  auto impl = std::make_unique<Impl>();
+  impl->display = static_cast<Display*>(display);
+  impl->window = window;
+  XWindowAttributes attr;
+  if (!impl->display || !window || !XGetWindowAttributes(impl->display, window, &attr)) {
+    return InvalidArgument("xs: no such X window");
+  }
+  impl->visual = attr.visual;
+  impl->depth = attr.depth;
+  if (attr.visual->c_class != TrueColor || attr.depth < 15) {
+    return Unsupported("xs: the X visual is not TrueColor of 15 bits or more (depth " + std::to_string(attr.depth) +
+                       "); start the X server with 24-bit colour (e.g. Xvfb -screen 0 1280x1024x24)");
+  }
+  MaskShift(attr.visual->red_mask, &impl->rs, &impl->rb);
+  MaskShift(attr.visual->green_mask, &impl->gs, &impl->gb);
+  MaskShift(attr.visual->blue_mask, &impl->bs, &impl->bb);
+  impl->gc = XCreateGC(impl->display, window, 0, nullptr);
+  return std::unique_ptr<Surface>(new Surface(std::move(impl)));
+}
+
+Status Surface::Present(const Canvas& c, int x, int y) {
+  Impl& m = *impl_;
+  XImage* img = XCreateImage(m.display, m.visual, static_cast<unsigned>(m.depth), ZPixmap, 0, nullptr,
+                             static_cast<unsigned>(c.width), static_cast<unsigned>(c.height), 32, 0);
+  if (!img) return Internal("xs: XCreateImage failed");
+  img->data = static_cast<char*>(std::malloc(static_cast<size_t>(img->bytes_per_line) * c.height));
+  if (!img->data) {
+    XDestroyImage(img);
+    return Internal("xs: out of memory for a " + std::to_string(c.width) + "x" + std::to_string(c.height) + " image");
+  }
+  auto scale = [](uint8_t v, int bits) { return static_cast<unsigned long>(v) >> (8 - bits); };
+  for (int yy = 0; yy < c.height; ++yy) {
+    for (int xx = 0; xx < c.width; ++xx) {
+      const uint8_t* p = c.pixel(xx, yy);
+      XPutPixel(img, xx, yy, (scale(p[0], m.rb) << m.rs) | (scale(p[1], m.gb) << m.gs) | (scale(p[2], m.bb) << m.bs));
+    }
+  }
+  XPutImage(m.display, m.window, m.gc, img, 0, 0, x, y, static_cast<unsigned>(c.width), static_cast<unsigned>(c.height));
+  XDestroyImage(img);  // frees data too
+  XFlush(m.display);
+  return Status::Ok();
+}
+
+Result<Canvas> Surface::Capture(int x, int y, int w, int h) {
+  Impl& m = *impl_;
+  XSync(m.display, False);
+  XImage* img = XGetImage(m.display, m.window, x, y, static_cast<unsigned>(w), static_cast<unsigned>(h), AllPlanes, ZPixmap);
+  if (!img) return IoError("xs: XGetImage failed (is the window mapped and on screen?)");
+  Canvas c(w, h);
+  auto expand = [](unsigned long v, int bits) {
+    return static_cast<uint8_t>(bits >= 8 ? v >> (bits - 8) : (v << (8 - bits)) | (v >> (2 * bits - 8 > 0 ? 2 * bits - 8 : 0)));
+  };
+  for (int yy = 0; yy < h; ++yy) {
+    for (int xx = 0; xx < w; ++xx) {
+      const unsigned long px = XGetPixel(img, xx, yy);
+      uint8_t* p = c.pixel(xx, yy);
+      p[0] = expand((px >> m.rs) & ((1ul << m.rb) - 1), m.rb);
+      p[1] = expand((px >> m.gs) & ((1ul << m.gb) - 1), m.gb);
+      p[2] = expand((px >> m.bs) & ((1ul << m.bb) - 1), m.bb);
+      p[3] = 255;
+    }
+  }
+  XDestroyImage(img);
+  return c;
+}
+
+}  // namespace shastra::xs
