@@ -17,6 +17,9 @@
 #undef Status
 
 #include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <map>
 #include <cctype>
 #include <cstdio>
 #include <cstdlib>
@@ -53,6 +56,17 @@ struct Gui {
   int drag_x = 0, drag_y = 0;
   double drag_azimuth = 0, drag_elevation = 0;
   int exit_code = 0;
+  // The other participants of the session: telepointers and viewing positions.
+  struct Remote {
+    bool has_pointer = false, has_view = false;
+    int x = 0, y = 0;
+    double azimuth = 0, elevation = 0;
+  };
+  std::map<std::string, Remote> remotes;
+  int session_fd = -1;
+  XtInputId session_input = 0;
+  std::chrono::steady_clock::time_point last_pointer{};
+  std::vector<std::string> seen;  // notices not yet matched by a script's `wait`
 };
 
 Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
@@ -61,6 +75,52 @@ void SetStatus(const std::string& text) {
   XmString s = XmStringCreateLocalized(const_cast<char*>(text.c_str()));
   XtVaSetValues(g_gui->status, XmNlabelString, s, nullptr);
   XmStringFree(s);
+}
+
+// One colour per participant, from the name.
+void ColourOf(const std::string& user, uint8_t rgb[3]) {
+  static const uint8_t k[][3] = {{255, 80, 80}, {80, 220, 80}, {90, 150, 255}, {255, 210, 60}, {230, 90, 230}, {60, 220, 220}};
+  rgb[0] = k[std::hash<std::string>()(user) % 6][0];
+  rgb[1] = k[std::hash<std::string>()(user) % 6][1];
+  rgb[2] = k[std::hash<std::string>()(user) % 6][2];
+}
+
+// The clean render, then the others' telepointers and camera glyphs over it, with their names.
+void Present() {
+  Gui& g = *g_gui;
+  if (!g.surface || g.shown.width == 0) return;
+  xs::Canvas c = g.shown;
+  const double my_az = std::atof(g.engine.Value("view/" + g.view, "azimuth", "0").c_str());
+  const double my_el = std::atof(g.engine.Value("view/" + g.view, "elevation", "0").c_str());
+  struct Label {
+    int x, y;
+    std::string text;
+    uint8_t rgb[3];
+  };
+  std::vector<Label> labels;
+  for (const auto& [user, r] : g.remotes) {
+    uint8_t rgb[3];
+    ColourOf(user, rgb);
+    if (r.has_pointer) {
+      xs::DrawMarker(&c, r.x, r.y, 7, rgb);
+      labels.push_back({r.x + 10, r.y - 8, user, {rgb[0], rgb[1], rgb[2]}});
+    }
+    if (r.has_view) {
+      // Where that participant's camera is, seen from ours: on an orbit around the volume
+      // (approximate: the difference of the two orbit angles, projected on our image plane).
+      const double pi = 3.14159265358979;
+      const double daz = (r.azimuth - my_az) * pi / 180, del = (r.elevation - my_el) * pi / 180;
+      const int cx = kPanel / 2 + static_cast<int>(0.42 * kPanel * std::sin(daz) * std::cos(del));
+      const int cy = kPanel / 2 - static_cast<int>(0.42 * kPanel * std::sin(del));
+      xs::FillRect(&c, cx - 7, cy - 5, 14, 10, rgb);        // the body
+      xs::DrawLine(&c, cx + 7, cy, cx + 12, cy - 5, rgb);  // the lens
+      xs::DrawLine(&c, cx + 7, cy, cx + 12, cy + 5, rgb);
+      xs::DrawLine(&c, cx + 12, cy - 5, cx + 12, cy + 5, rgb);
+      labels.push_back({cx - 7, cy + 18, user, {rgb[0], rgb[1], rgb[2]}});
+    }
+  }
+  g.surface->Present(c);
+  for (const auto& l : labels) g.surface->DrawText(l.x, l.y, l.text, l.rgb);
 }
 
 // Renders the panel's view at full size, or at a quarter of it (scaled up) while dragging.
@@ -82,7 +142,79 @@ void Redraw(bool preview) {
       dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
     }
   g.shown = std::move(c);
-  g.surface->Present(g.shown);
+  Present();
+}
+
+void WatchSession();
+
+// The session's notices: telepointers and viewing positions go on the panel; the rest to the
+// status line (and to stdout when a script runs, like the ASCII interface).
+void Notices(const std::vector<std::string>& notices) {
+  Gui& g = *g_gui;
+  bool redraw = false;
+  for (const auto& n : notices) {
+    g.seen.push_back(n);
+    std::istringstream in(n);
+    std::string ev, kind, user;
+    in >> ev >> kind >> user;
+    if (kind == "pointer") {
+      auto& r = g.remotes[user];
+      in >> r.x >> r.y;
+      r.has_pointer = true;
+      redraw = true;
+      continue;
+    }
+    if (kind == "viewpos") {
+      std::string word, name;
+      auto& r = g.remotes[user];
+      in >> word >> name;  // "view NAME"
+      while (in >> word) {
+        double v = 0;
+        in >> v;
+        if (word == "azimuth") r.azimuth = v;
+        if (word == "elevation") r.elevation = v;
+      }
+      r.has_view = true;
+      redraw = true;
+      continue;
+    }
+    if (kind == "left") g.remotes.erase(user);
+    if (kind == "action") redraw = true;
+    SetStatus(n);
+    if (!g.script.empty()) {
+      std::printf("%s\n", n.c_str());
+      std::fflush(stdout);
+    }
+  }
+  // Joined a session with a volume open in it: show it.
+  if (g.view.empty()) {
+    for (const auto& [object, attrs] : g.engine.state().objects) {
+      if (object.rfind("volume/", 0) == 0) {
+        g.view = object.substr(7);
+        redraw = true;
+        break;
+      }
+    }
+  }
+  if (redraw && !g.view.empty()) Redraw(false);
+}
+
+void SessionReadable(XtPointer, int*, XtInputId*) {
+  Notices(g_gui->interp->TakeNotices(0));
+  WatchSession();
+}
+
+// Keeps an Xt input on the session's connection (which changes when POLY joins or reconnects).
+void WatchSession() {
+  Gui& g = *g_gui;
+  const int fd = g.interp->session_fd();
+  if (fd == g.session_fd) return;
+  if (g.session_input) XtRemoveInput(g.session_input);
+  g.session_input = 0;
+  g.session_fd = fd;
+  if (fd >= 0) {
+    g.session_input = XtAppAddInput(g.app, fd, reinterpret_cast<XtPointer>(XtInputReadMask), SessionReadable, nullptr);
+  }
 }
 
 // Runs one command line as the ASCII interface would, and shows its result.
@@ -91,6 +223,28 @@ std::string Command(const std::string& line) {
   std::istringstream in(line);
   std::string cmd, name;
   in >> cmd >> name;
+  if (cmd == "wait") {
+    // wait KIND [USER]: the GUI's own (its notices also go to the panel), 10 s at most.
+    std::string user;
+    in >> user;
+    const std::string kind = name;
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+    while (true) {
+      for (auto it = g.seen.begin(); it != g.seen.end(); ++it) {
+        std::istringstream n(*it);
+        std::string ev, k, u;
+        n >> ev >> k >> u;
+        if (k == kind && (user.empty() || u == user)) {
+          g.seen.erase(g.seen.begin(), it + 1);
+          return "ok " + kind + (user.empty() ? "" : " " + user);
+        }
+      }
+      if (std::chrono::steady_clock::now() > deadline) return "error: wait: no " + kind + " event within 10 s";
+      Notices(g.interp->TakeNotices(100));
+      WatchSession();
+      while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);  // keep the window drawn
+    }
+  }
   if (cmd == "screenshot") {
     std::string what;
     in >> what;
@@ -115,6 +269,8 @@ std::string Command(const std::string& line) {
     return st.ok() ? "ok wrote " + name : "error: " + st.message();
   }
   const std::string result = g.interp->Execute(line);
+  Notices(g.interp->TakeNotices(0));
+  WatchSession();
   static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
                                                       "iso",  "slice"};
   if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !name.empty()) {
@@ -153,7 +309,7 @@ void OnExpose(Widget, XtPointer, XtPointer) {
     }
     g.surface = std::move(s.value());
   }
-  if (g.shown.width > 0) g.surface->Present(g.shown);
+  if (g.shown.width > 0) Present();
 }
 
 // Drag rotates: azimuth with x, elevation with y; a quarter-size preview while the button is down.
@@ -171,6 +327,13 @@ void Input(Widget, XtPointer, XtPointer call) {
   } else if (ev->type == ButtonPress && (ev->xbutton.button == Button4 || ev->xbutton.button == Button5)) {
     const double zoom = std::atof(g.engine.Value(v, "zoom", "1").c_str()) * (ev->xbutton.button == Button4 ? 1.1 : 1 / 1.1);
     Command("view " + g.view + " zoom " + std::to_string(zoom));
+  } else if (ev->type == MotionNotify && !g.dragging && g.session_fd >= 0) {
+    // The telepointer: at most one update every 30 ms from here; the manager coalesces further.
+    const auto now = std::chrono::steady_clock::now();
+    if (now - g.last_pointer > std::chrono::milliseconds(30)) {
+      g.last_pointer = now;
+      g.interp->Execute("pointer " + std::to_string(ev->xmotion.x) + " " + std::to_string(ev->xmotion.y));
+    }
   } else if ((ev->type == MotionNotify || ev->type == ButtonRelease) && g.dragging) {
     const int x = ev->type == MotionNotify ? ev->xmotion.x : ev->xbutton.x;
     const int y = ev->type == MotionNotify ? ev->xmotion.y : ev->xbutton.y;
@@ -293,7 +456,7 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   XtAddCallback(g.panel, XmNexposeCallback, OnExpose, nullptr);
   XtAddCallback(g.panel, XmNinputCallback, Input, nullptr);
   // Motion with the button down reaches the input callback too.
-  XtOverrideTranslations(g.panel, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()"));
+  XtOverrideTranslations(g.panel, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()\n<Motion>: DrawingAreaInput()"));
   XmMainWindowSetAreas(main, bar, nullptr, nullptr, nullptr, form);
   SetStatus("File > Open a volume; drag to turn it, wheel to zoom");
   XtRealizeWidget(g.top);

@@ -235,6 +235,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
   }
   if (op == "request") {
     if (s.members.count(user)) return InvalidArgument("you are already in this session");
+    if (s.leader.empty()) return InvalidArgument("this session has no leader yet (nobody has created it); ask again later");
     s.asking.insert(user);
     ev.push_back({s.leader, "asks", user, "", "", "", 0});
     for (const auto& d : s.designees) ev.push_back({d, "asks", user, "", "", "", 0});

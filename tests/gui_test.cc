@@ -3,6 +3,8 @@
 
 #include <unistd.h>
 
+#include <algorithm>
+
 #include "tests/test_util.h"
 #include "xs/xs.h"
 
@@ -48,6 +50,53 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   auto bad = test::RunShastra({"poly", "--script", dir.file("bad")}, kXvfb);
   CHECK(bad.exit_code == 1);
   CHECK_THAT(bad.out, Catch::Contains("error: view: 'spin'"));
+}
+
+// A saturated participant colour (the palette's), not part of a grey-to-white render.
+bool Participant(const xs::Canvas& c, int x, int y) {
+  const uint8_t* p = c.pixel(x, y);
+  const int hi = std::max({p[0], p[1], p[2]}), lo = std::min({p[0], p[1], p[2]});
+  return hi >= 200 && hi - lo >= 100;
+}
+
+TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph", "[gui][integration][session]") {
+  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
+    WARN("xvfb-run is not installed; the GUI is not tested here");
+    return;
+  }
+  TempDir dir;
+  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  test::Process m;
+  const std::string line = m.Start({"session", "--listen", "127.0.0.1:0", "--state", dir.file("s.state")},
+                                   "session listening on ", dir.file("m.log"));
+  REQUIRE(!line.empty());
+  const std::string addr = "127.0.0.1:" + std::to_string(test::PortOf(line));
+  test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\nsession create " + addr +
+                                       "\nsession mode unregulated\nwait asks bo\nsession admit bo\nwait say bo\n"
+                                       "pointer 100 120\nwait viewpos bo\nscreenshot " + dir.file("ana.png") + "\nquit\n");
+  test::WriteFile(dir.file("bo"), "session request " + addr + "\nwait joined bo\nprivate head azimuth\nsay ready\n"
+                                      "wait pointer ana\nscreenshot " + dir.file("bo.png") +
+                                      "\nview head azimuth 40\nquit\n");
+  // Both windows on one X display; bo starts once ana's session exists.
+  const std::string ana_out = dir.file("ana.out"), bo_out = dir.file("bo.out");
+  std::vector<std::string> prefix = kXvfb;
+  prefix.insert(prefix.end(), {"/bin/sh", "-c",
+                               "\"$0\" poly --script " + dir.file("ana") + " --user ana > " + ana_out + " 2>&1 & " +
+                                   "until grep -q created " + ana_out + " 2>/dev/null; do sleep 0.05; done; " + "\"$0\" poly --script " +
+                                   dir.file("bo") + " --user bo > " + bo_out + " 2>&1; wait"});
+  auto run = test::RunShastra({}, prefix);
+  INFO(test::ReadFileBytes(ana_out) << "\n---\n" << test::ReadFileBytes(bo_out));
+  REQUIRE(run.exit_code == 0);
+  auto bo = xs::ReadPng(dir.file("bo.png"));
+  auto ana = xs::ReadPng(dir.file("ana.png"));
+  REQUIRE(bo.ok());
+  REQUIRE(ana.ok());
+  // ana's telepointer in bo's view, where ana put it (the cross's centre).
+  CHECK(Participant(bo.value(), 100, 120));
+  CHECK_FALSE(Participant(bo.value(), 300, 400));
+  // bo's camera (turned 40 degrees privately) drawn in ana's view to the right of the volume.
+  CHECK(Participant(ana.value(), 394, 256));
+  CHECK_FALSE(Participant(ana.value(), 118, 256));
 }
 
 TEST_CASE("XS overlay primitives draw where they should", "[gui]") {

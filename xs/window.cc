@@ -125,6 +125,14 @@ Status Surface::Present(const Canvas& c, int x, int y) {
   return Status::Ok();
 }
 
+void Surface::DrawText(int x, int y, const std::string& text, const uint8_t rgb[3]) {
+  Impl& m = *impl_;
+  auto scale = [](uint8_t v, int bits) { return static_cast<unsigned long>(v) >> (8 - bits); };
+  XSetForeground(m.display, m.gc, (scale(rgb[0], m.rb) << m.rs) | (scale(rgb[1], m.gb) << m.gs) | (scale(rgb[2], m.bb) << m.bs));
+  XDrawString(m.display, m.window, m.gc, x, y, text.c_str(), static_cast<int>(text.size()));
+  XFlush(m.display);
+}
+
 Result<Canvas> Surface::Capture(int x, int y, int w, int h) {
   Impl& m = *impl_;
   XSync(m.display, False);

@@ -50,6 +50,8 @@ class Surface {
   Status Present(const Canvas& canvas, int x = 0, int y = 0);
   // The window's pixels in (x, y, w, h), as the X server has them.
   Result<Canvas> Capture(int x, int y, int w, int h);
+  // A line of text with its baseline at (x, y), in the server's default font (overlay labels).
+  void DrawText(int x, int y, const std::string& text, const uint8_t rgb[3]);
 
  private:
   struct Impl;
