@@ -411,7 +411,7 @@ Widget Menu(Widget bar, const char* title, const std::vector<std::pair<const cha
 
 }  // namespace
 
-int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path) {
+int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path, const std::string& position) {
   Gui g;
   g_gui = &g;
   g.interp = std::make_unique<Interpreter>(&g.engine, user);
@@ -433,6 +433,10 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   if (!g.top) {
     std::fprintf(stderr, "shastra poly: error: cannot open the X display; set DISPLAY or use --ascii\n");
     return 1;
+  }
+  int px = 0, py = 0;
+  if (!position.empty() && std::sscanf(position.c_str(), "+%d+%d", &px, &py) == 2) {
+    XtVaSetValues(g.top, XmNx, px, XmNy, py, nullptr);
   }
   Widget main = XtVaCreateManagedWidget("main", xmMainWindowWidgetClass, g.top, nullptr);
   Widget bar = XmCreateMenuBar(main, const_cast<char*>("menubar"), nullptr, 0);

@@ -7,7 +7,9 @@
 
 namespace shastra::poly {
 
-int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path);
+// `position`: "+X+Y" of the main window on the screen ("" lets the window manager choose).
+int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path,
+           const std::string& position = "");
 
 }  // namespace shastra::poly
 

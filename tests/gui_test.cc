@@ -72,18 +72,20 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   REQUIRE(!line.empty());
   const std::string addr = "127.0.0.1:" + std::to_string(test::PortOf(line));
   test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\nsession create " + addr +
-                                       "\nsession mode unregulated\nwait asks bo\nsession admit bo\nwait say bo\n"
+                                       "\nsession mode unregulated\nsession default access,browse\nwait asks bo\n"
+                                       "session admit bo\nwait say bo\n"
                                        "pointer 100 120\nwait viewpos bo\nscreenshot " + dir.file("ana.png") + "\nquit\n");
   test::WriteFile(dir.file("bo"), "session request " + addr + "\nwait joined bo\nprivate head azimuth\nsay ready\n"
                                       "wait pointer ana\nscreenshot " + dir.file("bo.png") +
-                                      "\nview head azimuth 40\nquit\n");
+                                      "\nview head azimuth 40\ntf head preset ct-skin\nscreenshot " + dir.file("bo-window.png") +
+                                      " window\nquit\n");
   // Both windows on one X display; bo starts once ana's session exists.
   const std::string ana_out = dir.file("ana.out"), bo_out = dir.file("bo.out");
   std::vector<std::string> prefix = kXvfb;
   prefix.insert(prefix.end(), {"/bin/sh", "-c",
-                               "\"$0\" poly --script " + dir.file("ana") + " --user ana > " + ana_out + " 2>&1 & " +
+                               "\"$0\" poly --script " + dir.file("ana") + " --user ana --position +0+0 > " + ana_out + " 2>&1 & " +
                                    "until grep -q created " + ana_out + " 2>/dev/null; do sleep 0.05; done; " + "\"$0\" poly --script " +
-                                   dir.file("bo") + " --user bo > " + bo_out + " 2>&1; wait"});
+                                   dir.file("bo") + " --user bo --position +640+0 > " + bo_out + " 2>&1; wait"});
   auto run = test::RunShastra({}, prefix);
   INFO(test::ReadFileBytes(ana_out) << "\n---\n" << test::ReadFileBytes(bo_out));
   REQUIRE(run.exit_code == 0);
@@ -91,6 +93,8 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   auto ana = xs::ReadPng(dir.file("ana.png"));
   REQUIRE(bo.ok());
   REQUIRE(ana.ok());
+  // bo may browse (turn its own view) but not modify: the refusal is on its status line.
+  CHECK_THAT(test::ReadFileBytes(bo_out), Catch::Contains("error: you lack Modify permission"));
   // ana's telepointer in bo's view, where ana put it (the cross's centre).
   CHECK(Participant(bo.value(), 100, 120));
   CHECK_FALSE(Participant(bo.value(), 300, 400));

@@ -35,6 +35,7 @@ int RunPoly(int argc, char** argv) {
           {"kernel", "HOST:PORT", "register this POLY in that kernel's directory"},
           {"secret-file", "F", "the kernel's shared secret"},
           {"echo", nullptr, "print each command before its result (for transcripts)"},
+          {"position", "+X+Y", "GUI: where the main window goes on the screen"},
       },
       0, 0};
   ParsedArgs args;
@@ -45,7 +46,7 @@ int RunPoly(int argc, char** argv) {
       return UsageError("poly", "no X display (DISPLAY is not set): run the GUI under X, or use --ascii");
     }
     const char* env = std::getenv("USER");
-    return poly::RunGui(argc, argv, args.get("user", env ? env : "user"), args.get("script", ""));
+    return poly::RunGui(argc, argv, args.get("user", env ? env : "user"), args.get("script", ""), args.get("position", ""));
   }
   if (args.has("secret-file") && !args.has("kernel")) return UsageError("poly", "--secret-file is for --kernel HOST:PORT");
   const char* env_user = std::getenv("USER");
