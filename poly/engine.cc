@@ -26,13 +26,13 @@ namespace shastra::poly {
 namespace {
 
 // Attributes a view may have, with what their values must be.
-enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kAxis, kText };
+enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kAxis, kOpacity, kText };
 const std::map<std::string, Kind>& ViewAttributes() {
   static const std::map<std::string, Kind> k = {
       {"azimuth", Kind::kNumber}, {"elevation", Kind::kNumber}, {"roll", Kind::kNumber},   {"zoom", Kind::kNumber},
       {"fov", Kind::kNumber},     {"step", Kind::kNumber},      {"tf", Kind::kPreset},      {"mode", Kind::kMode},
       {"cutaways", Kind::kCutaways}, {"sampler", Kind::kSampler}, {"shading", Kind::kShading}, {"iso", Kind::kNumber},
-      {"axis", Kind::kAxis},      {"index", Kind::kNumber},
+      {"axis", Kind::kAxis},      {"index", Kind::kNumber},    {"opacity", Kind::kOpacity},
   };
   return k;
 }
@@ -66,6 +66,24 @@ std::vector<std::string> Split(const std::string& s, char sep) {
     }
   }
   if (!cur.empty()) out.push_back(cur);
+  return out;
+}
+
+// "v:a;v:a;..." — opacity control points (data value, opacity 0..1), values increasing.
+Result<std::vector<TransferFunction::OpacityPoint>> ParseOpacity(const std::string& text) {
+  std::vector<TransferFunction::OpacityPoint> out;
+  for (const auto& p : Split(text, ';')) {
+    const auto colon = p.find(':');
+    double v = 0, alpha = 0;
+    if (colon == std::string::npos || !IsNumber(p.substr(0, colon), &v) || !IsNumber(p.substr(colon + 1), &alpha) ||
+        alpha < 0 || alpha > 1) {
+      return InvalidArgument("opacity: " + Quote(p, 32) + " is not VALUE:ALPHA with ALPHA in 0..1");
+    }
+    if (!out.empty() && v <= out.back().value) return InvalidArgument("opacity: values must increase (" + Quote(p, 32) + ")");
+    out.push_back({v, alpha});
+  }
+  if (out.empty()) return InvalidArgument("opacity: at least one VALUE:ALPHA point");
+  if (out.size() > 256) return InvalidArgument("opacity: at most 256 points");
   return out;
 }
 
@@ -253,6 +271,11 @@ Status Engine::Validate(const Action& a) const {
           if (!ParseShading(a.value, &s)) return InvalidArgument("shading: " + Quote(a.value, 32) + " is not none, zbuffer or gradient");
           break;
         }
+        case Kind::kOpacity: {
+          auto points = ParseOpacity(a.value);
+          if (!points.ok()) return points.status();
+          break;
+        }
         case Kind::kAxis:
           if (a.value != "x" && a.value != "y" && a.value != "z") return InvalidArgument("axis: " + Quote(a.value, 8) + " is not x, y or z");
           break;
@@ -317,6 +340,13 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   auto tf = ResolveTransferFunction(Value(view, "tf", "ct-bone"), ctx);
   if (!tf.ok()) return tf.status();
   s.tf = std::move(tf.value());
+  // An edited opacity curve (the TF editor) replaces the preset's; its colours stay.
+  const std::string opacity = Value(view, "opacity");
+  if (!opacity.empty()) {
+    auto points = ParseOpacity(opacity);
+    if (!points.ok()) return points.status();
+    s.tf.opacity = std::move(points.value());
+  }
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(s));
   return s;
 }
@@ -373,6 +403,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"view NAME azimuth|elevation|roll|zoom|fov|step VALUE", "set a camera attribute of NAME's view"},
       {"view NAME reset", "the default camera again"},
       {"tf NAME preset ct-bone|ct-skin|ct-soft|mri-head|grey", "the view's transfer function"},
+      {"opacity NAME V:A;V:A;... | opacity NAME preset", "an edited opacity curve over the preset's colours, or the preset's again"},
       {"mode NAME volume|iso|slice", "render mode of the view"},
       {"iso NAME VALUE", "the isosurface value (iso mode; default the middle of the data range)"},
       {"slice NAME x|y|z INDEX", "the cross section (slice mode; default the middle z slice)"},
@@ -646,6 +677,15 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     SHASTRA_RETURN_IF_ERROR(need(4, "tf NAME preset PRESET"));
     if (w[2] != "preset") return InvalidArgument("tf: only presets for now: tf NAME preset ct-bone");
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "tf", w[3]));
+    return std::string();
+  }
+  if (cmd == "opacity") {
+    if (w.size() == 3 && w[2] == "preset") {
+      SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "opacity", ""));
+      return std::string();
+    }
+    SHASTRA_RETURN_IF_ERROR(need(3, "opacity NAME VALUE:ALPHA;VALUE:ALPHA;... | opacity NAME preset"));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "opacity", w[2]));
     return std::string();
   }
   if (cmd == "iso") {

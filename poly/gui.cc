@@ -33,6 +33,7 @@
 
 #include "poly/engine.h"
 #include "poly/gui.h"
+#include "volume/volume.h"
 #include "xs/xs.h"
 
 namespace shastra::poly {
@@ -40,6 +41,7 @@ namespace shastra::poly {
 namespace {
 
 constexpr int kPanel = 512;
+constexpr int kTfHeight = 128;  // the transfer-function editor under the panel
 
 struct Gui {
   XtAppContext app = nullptr;
@@ -67,6 +69,14 @@ struct Gui {
   XtInputId session_input = 0;
   std::chrono::steady_clock::time_point last_pointer{};
   std::vector<std::string> seen;  // notices not yet matched by a script's `wait`
+  // The transfer-function editor: the volume's histogram with the opacity curve over it.
+  Widget tf_area = nullptr;
+  std::unique_ptr<xs::Surface> tf_surface;
+  std::string tf_for;                    // the view whose histogram is below
+  std::vector<double> histogram;         // log counts, normalised to 0..1
+  double lo = 0, hi = 1;                 // the histogram's value range
+  std::vector<std::pair<double, double>> points;  // (value, alpha) being edited
+  int dragging_point = -1;
 };
 
 Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
@@ -217,6 +227,123 @@ void WatchSession() {
   }
 }
 
+std::string Command(const std::string& line);
+
+// ---- The transfer-function editor -----------------------------------------------------------------
+
+int TfX(double v) { return static_cast<int>((v - g_gui->lo) / std::max(1e-9, g_gui->hi - g_gui->lo) * (kPanel - 1)); }
+int TfY(double a) { return static_cast<int>((1 - a) * (kTfHeight - 9)) + 4; }
+double TfValue(int x) { return g_gui->lo + (g_gui->hi - g_gui->lo) * x / (kPanel - 1.0); }
+double TfAlpha(int y) { return std::clamp(1 - (y - 4) / static_cast<double>(kTfHeight - 9), 0.0, 1.0); }
+
+// The points shown: the edited curve, else the preset's (read from the view's settings).
+void LoadTfPoints() {
+  Gui& g = *g_gui;
+  g.points.clear();
+  auto s = g.engine.ViewSettings(g.view, 8, 8);
+  if (!s.ok()) return;
+  for (const auto& p : s->tf.opacity) g.points.push_back({p.value, p.alpha});
+}
+
+void DrawTf() {
+  Gui& g = *g_gui;
+  if (!g.tf_surface || g.view.empty()) return;
+  if (g.tf_for != g.view) {
+    auto vol = g.engine.VolumeOf(g.view);
+    if (!vol.ok()) return;
+    const ValueStats st = ComputeStats(*vol.value(), kPanel);
+    g.lo = st.min, g.hi = st.max > st.min ? st.max : st.min + 1;
+    double top = 0;
+    g.histogram.clear();
+    for (uint64_t c : st.histogram) g.histogram.push_back(std::log1p(static_cast<double>(c))), top = std::max(top, g.histogram.back());
+    for (double& h : g.histogram) h = top > 0 ? h / top : 0;
+    g.tf_for = g.view;
+  }
+  if (g.dragging_point < 0) LoadTfPoints();
+  xs::Canvas c(kPanel, kTfHeight);
+  const uint8_t bg[3] = {40, 40, 48}, bar[3] = {110, 110, 120}, curve[3] = {240, 240, 240}, point[3] = {255, 200, 40};
+  xs::FillRect(&c, 0, 0, kPanel, kTfHeight, bg);
+  for (size_t x = 0; x < g.histogram.size() && x < static_cast<size_t>(kPanel); ++x) {
+    const int h = static_cast<int>(g.histogram[x] * (kTfHeight - 8));
+    xs::FillRect(&c, static_cast<int>(x), kTfHeight - 4 - h, 1, h, bar);
+  }
+  for (size_t i = 0; i + 1 < g.points.size(); ++i) {
+    xs::DrawLine(&c, TfX(g.points[i].first), TfY(g.points[i].second), TfX(g.points[i + 1].first),
+                 TfY(g.points[i + 1].second), curve);
+  }
+  for (const auto& [v, a] : g.points) xs::FillRect(&c, TfX(v) - 2, TfY(a) - 2, 5, 5, point);
+  g.tf_surface->Present(c);
+}
+
+// The edited curve becomes the view's opacity: one command, like every other change.
+void CommitTf() {
+  Gui& g = *g_gui;
+  std::string text;
+  for (const auto& [v, a] : g.points) {
+    char buf[64];
+    std::snprintf(buf, sizeof buf, "%s%.6g:%.4g", text.empty() ? "" : ";", v, a);
+    text += buf;
+  }
+  if (!text.empty()) Command("opacity " + g.view + " " + text);
+}
+
+void TfExpose(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (!g.tf_surface) {
+    auto s = xs::Surface::Attach(XtDisplay(g.tf_area), XtWindow(g.tf_area));
+    if (!s.ok()) return;
+    g.tf_surface = std::move(s.value());
+  }
+  DrawTf();
+}
+
+// Button 1 on a point drags it (between its neighbours), elsewhere adds one; button 3 removes one.
+void TfInput(Widget, XtPointer, XtPointer call) {
+  Gui& g = *g_gui;
+  auto* cb = static_cast<XmDrawingAreaCallbackStruct*>(call);
+  XEvent* ev = cb->event;
+  if (g.view.empty() || !ev) return;
+  auto nearest = [&](int x, int y) {
+    for (size_t i = 0; i < g.points.size(); ++i) {
+      if (std::abs(TfX(g.points[i].first) - x) <= 5 && std::abs(TfY(g.points[i].second) - y) <= 5) return static_cast<int>(i);
+    }
+    return -1;
+  };
+  if (ev->type == ButtonPress) {
+    const int i = nearest(ev->xbutton.x, ev->xbutton.y);
+    if (ev->xbutton.button == Button3) {
+      if (i >= 0 && g.points.size() > 1) {
+        g.points.erase(g.points.begin() + i);
+        CommitTf();
+      }
+      return;
+    }
+    if (ev->xbutton.button != Button1) return;
+    if (i >= 0) {
+      g.dragging_point = i;
+      return;
+    }
+    const double v = TfValue(ev->xbutton.x);
+    auto at = std::lower_bound(g.points.begin(), g.points.end(), std::make_pair(v, 0.0));
+    if (at != g.points.end() && at->first == v) return;
+    g.dragging_point = static_cast<int>(g.points.insert(at, {v, TfAlpha(ev->xbutton.y)}) - g.points.begin());
+    DrawTf();
+  } else if (ev->type == MotionNotify && g.dragging_point >= 0) {
+    auto& p = g.points[static_cast<size_t>(g.dragging_point)];
+    const double step = (g.hi - g.lo) / (kPanel - 1.0);
+    const double left = g.dragging_point > 0 ? g.points[static_cast<size_t>(g.dragging_point) - 1].first + step : g.lo - 1e30;
+    const double right = static_cast<size_t>(g.dragging_point) + 1 < g.points.size()
+                             ? g.points[static_cast<size_t>(g.dragging_point) + 1].first - step
+                             : g.hi + 1e30;
+    p.first = std::clamp(TfValue(ev->xmotion.x), left, right);
+    p.second = TfAlpha(ev->xmotion.y);
+    DrawTf();
+  } else if (ev->type == ButtonRelease && g.dragging_point >= 0) {
+    g.dragging_point = -1;
+    CommitTf();
+  }
+}
+
 // Runs one command line as the ASCII interface would, and shows its result.
 std::string Command(const std::string& line) {
   Gui& g = *g_gui;
@@ -272,10 +399,11 @@ std::string Command(const std::string& line) {
   Notices(g.interp->TakeNotices(0));
   WatchSession();
   static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
-                                                      "iso",  "slice"};
+                                                      "iso",  "slice", "opacity"};
   if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !name.empty()) {
     g.view = name;
     Redraw(false);
+    DrawTf();
   }
   SetStatus(line + "  ->  " + result);
   return result;
@@ -453,8 +581,14 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   g.panel = XtVaCreateManagedWidget("panel", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight, kPanel,
                                     XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_FORM, XmNleftAttachment,
                                     XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
+  g.tf_area = XtVaCreateManagedWidget("tfeditor", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight,
+                                      kTfHeight, XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget,
+                                      g.panel, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
+  XtAddCallback(g.tf_area, XmNexposeCallback, TfExpose, nullptr);
+  XtAddCallback(g.tf_area, XmNinputCallback, TfInput, nullptr);
+  XtOverrideTranslations(g.tf_area, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()"));
   g.status = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
-                                     XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, g.panel, XmNleftAttachment,
+                                     XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, g.tf_area, XmNleftAttachment,
                                      XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment,
                                      XmATTACH_FORM, nullptr);
   XtAddCallback(g.panel, XmNexposeCallback, OnExpose, nullptr);

@@ -25,6 +25,7 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
                                           "\nview head azimuth 30\nscreenshot " + dir.file("panel.png") +
                                           "\ntf head preset ct-skin\nscreenshot " + dir.file("skin.png") +
+                                          "\nopacity head 900:0;1000:0.6;1100:0\nscreenshot " + dir.file("edited.png") +
                                           "\nscreenshot " + dir.file("window.png") + " window\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script"), "--user", "ana"}, kXvfb);
   INFO(gui.out << gui.err);
@@ -41,6 +42,9 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   auto skin = xs::ReadPng(dir.file("skin.png"));
   REQUIRE(skin.ok());
   CHECK(skin->rgba != panel->rgba);  // the transfer function changed the image
+  auto edited = xs::ReadPng(dir.file("edited.png"));
+  REQUIRE(edited.ok());
+  CHECK(edited->rgba != skin->rgba);  // so did the opacity curve the TF editor sets
   auto window = xs::ReadPng(dir.file("window.png"));
   REQUIRE(window.ok());
   CHECK(window->width >= 512);
