@@ -18,6 +18,7 @@
 
 #include "kernel/kernel.h"
 #include "volume/extract.h"
+#include "poly/coordinator.h"
 #include "poly/network.h"
 #include "xs/xs.h"
 
@@ -141,6 +142,25 @@ std::string SharedState::Get(const std::string& object, const std::string& attr,
 }
 
 // ---- Engine ---------------------------------------------------------------------------------------------
+
+Engine::Engine() = default;
+Engine::~Engine() = default;
+Engine::Engine(Engine&&) noexcept = default;
+Engine& Engine::operator=(Engine&&) noexcept = default;
+
+Status Engine::RenderOn(std::vector<std::string> servers, const std::string& secret) {
+  servers_ = std::move(servers);
+  secret_ = secret;
+  coordinator_.reset();
+  last_cells_.clear();
+  last_cell_servers_.clear();
+  if (servers_.empty()) return Status::Ok();
+  DistributedOptions opt;
+  opt.servers = servers_;
+  opt.secret = secret_;
+  coordinator_ = std::make_unique<Coordinator>(opt);
+  return Status::Ok();
+}
 
 Status Engine::Apply(const Action& a) {
   SHASTRA_RETURN_IF_ERROR(Validate(a));
@@ -390,6 +410,15 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     s.value().tf.opacity = {{iso - eps, 0}, {iso, 1}};
     s.value().tf.color = {{iso, 0.93, 0.9, 0.82}};
   }
+  if (coordinator_) {
+    // On the render servers: the same pixels, cells pulled by whichever server is free.
+    DistributedStats stats;
+    auto img = coordinator_->Render(vol.value(), s.value(), &stats);
+    if (!img.ok()) return img.status();
+    last_cells_ = stats.cell_rects;
+    last_cell_servers_ = stats.cell_server;
+    return img;
+  }
   return RenderImage(*vol.value(), s.value(), threads);
 }
 
@@ -412,6 +441,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"cutaway NAME add box:x0,y0,z0,x1,y1,z1|plane:nx,ny,nz,d", "add a cutaway (voxel coordinates, box values may be N%)"},
       {"cutaway NAME clear", "remove the view's cutaways"},
       {"render NAME OUT.png [WxH]", "render the view to a PNG (default 512x512)"},
+      {"render-on local | render-on servers H:P,... | render-on kernel N", "where this POLY's renders run (same image)"},
       {"private NAME ATTRIBUTE | share NAME ATTRIBUTE", "keep a view attribute (e.g. cutaways) your own, or share it again"},
       {"show NAME", "print the view's attributes"},
       {"state", "print the state's sequence number and digest"},
@@ -678,6 +708,31 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     if (w[2] != "preset") return InvalidArgument("tf: only presets for now: tf NAME preset ct-bone");
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "tf", w[3]));
     return std::string();
+  }
+  if (cmd == "render-on") {
+    // Where renders run, for this participant only: local, these servers, or N from the kernel.
+    if (w.size() == 2 && w[1] == "local") {
+      SHASTRA_RETURN_IF_ERROR(engine_->RenderOn({}, ""));
+      return std::string("rendering locally");
+    }
+    if (w.size() == 3 && w[1] == "servers") {
+      auto list = ParseServerList(w[2]);
+      if (!list.ok()) return list.status();
+      SHASTRA_RETURN_IF_ERROR(engine_->RenderOn(list.value(), secret_));
+      return "rendering on " + std::to_string(list->size()) + " servers";
+    }
+    if (w.size() == 3 && w[1] == "kernel") {
+      double n = 0;
+      if (!IsNumber(w[2], &n) || n < 1 || n > 64) return InvalidArgument("render-on kernel N: N is 1..64");
+      if (kernel_.empty()) return InvalidArgument("render-on kernel needs poly --kernel HOST:PORT");
+      auto got = kernel::Broker(kernel_, "renderd", static_cast<uint32_t>(n), secret_, 60000);
+      if (!got.ok()) return got.status();
+      std::vector<std::string> servers;
+      for (const auto& e : got.value()) servers.push_back(kernel::Location(e));
+      SHASTRA_RETURN_IF_ERROR(engine_->RenderOn(servers, secret_));
+      return "rendering on " + std::to_string(servers.size()) + " servers from kernel " + kernel_;
+    }
+    return InvalidArgument("usage: render-on local | render-on servers H:P,H:P | render-on kernel N");
   }
   if (cmd == "opacity") {
     if (w.size() == 3 && w[2] == "preset") {

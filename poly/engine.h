@@ -27,6 +27,10 @@
 #include "volume/render.h"
 #include "volume/volume.h"
 
+namespace shastra {
+class Coordinator;  // poly/coordinator.h
+}
+
 namespace shastra::poly {
 
 // One modifying action. An empty value removes the attribute; attribute "*" with an empty value
@@ -50,6 +54,10 @@ struct SharedState {
 
 class Engine {
  public:
+  Engine();
+  ~Engine();
+  Engine(Engine&&) noexcept;
+  Engine& operator=(Engine&&) noexcept;
   // Validates (names, numbers, presets, cutaways) and applies; the state is unchanged on error.
   Status Apply(const Action& action);
   // Shared or private, per attribute and participant (the paper: shared data and viewpoint,
@@ -70,9 +78,21 @@ class Engine {
   // A hash chain over every action applied since the last Reset, in order (hex): two engines
   // that applied the same actions in the same order agree.
   std::string History() const;
+  // Where volume-mode renders run (this participant's choice, not shared): locally (empty
+  // list), or on these render servers; the image is the same. The cells of the last
+  // distributed render, with the index of the server of each, for the GUI's overlay.
+  Status RenderOn(std::vector<std::string> servers, const std::string& secret);
+  const std::vector<std::string>& servers() const { return servers_; }
+  const std::vector<Rect>& last_cells() const { return last_cells_; }
+  const std::vector<int>& last_cell_servers() const { return last_cell_servers_; }
 
  private:
   Status Validate(const Action& a) const;
+  std::vector<std::string> servers_;
+  std::string secret_;
+  std::unique_ptr<shastra::Coordinator> coordinator_;
+  std::vector<Rect> last_cells_;
+  std::vector<int> last_cell_servers_;
   SharedState state_;
   std::map<std::string, std::map<std::string, std::string>> private_;  // object -> attr -> value
   std::set<std::pair<std::string, std::string>> private_attrs_;

@@ -77,6 +77,8 @@ struct Gui {
   double lo = 0, hi = 1;                 // the histogram's value range
   std::vector<std::pair<double, double>> points;  // (value, alpha) being edited
   int dragging_point = -1;
+  bool overlay = false;  // draw the cells of a distributed render, tinted by server (Figure 3)
+  int scale = 1;         // panel pixels per rendered pixel (4 while dragging)
 };
 
 Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
@@ -129,6 +131,18 @@ void Present() {
       labels.push_back({cx - 7, cy + 18, user, {rgb[0], rgb[1], rgb[2]}});
     }
   }
+  if (g.overlay) {
+    static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
+                                        {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
+    const auto& cells = g.engine.last_cells();
+    const auto& owner = g.engine.last_cell_servers();
+    for (size_t i = 0; i < cells.size(); ++i) {
+      const uint8_t* tint = kTints[static_cast<size_t>(std::max(0, i < owner.size() ? owner[i] : 0)) % 8];
+      const Rect& r = cells[i];
+      xs::TintRect(&c, r.x * g.scale, r.y * g.scale, r.w * g.scale, r.h * g.scale, tint, 0.3f);
+      xs::DrawRectOutline(&c, r.x * g.scale, r.y * g.scale, r.w * g.scale, r.h * g.scale, tint);
+    }
+  }
   g.surface->Present(c);
   for (const auto& l : labels) g.surface->DrawText(l.x, l.y, l.text, l.rgb);
 }
@@ -152,6 +166,7 @@ void Redraw(bool preview) {
       dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
     }
   g.shown = std::move(c);
+  g.scale = f;
   Present();
 }
 
@@ -350,6 +365,20 @@ std::string Command(const std::string& line) {
   std::istringstream in(line);
   std::string cmd, name;
   in >> cmd >> name;
+  if (cmd == "overlay") {
+    if (name != "on" && name != "off") return "error: usage: overlay on|off";
+    g.overlay = name == "on";
+    Present();
+    return g.overlay ? (g.engine.last_cells().empty() ? "ok overlay on (no distributed render yet: render-on servers ...)"
+                                                       : "ok overlay on: " + std::to_string(g.engine.last_cells().size()) + " cells")
+                     : "ok overlay off";
+  }
+  if (cmd == "render-on") {
+    const std::string r = g.interp->Execute(line);
+    if (r.rfind("ok", 0) == 0) Redraw(false);
+    SetStatus(line + "  ->  " + r);
+    return r;
+  }
   if (cmd == "wait") {
     // wait KIND [USER]: the GUI's own (its notices also go to the panel), 10 s at most.
     std::string user;
@@ -539,10 +568,12 @@ Widget Menu(Widget bar, const char* title, const std::vector<std::pair<const cha
 
 }  // namespace
 
-int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path, const std::string& position) {
+int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path, const std::string& position,
+           const std::string& kernel, const std::string& secret) {
   Gui g;
   g_gui = &g;
   g.interp = std::make_unique<Interpreter>(&g.engine, user);
+  if (!kernel.empty()) g.interp->SetKernel(kernel, secret);
   if (!script_path.empty()) {
     std::ifstream in(script_path);
     if (!in) {
@@ -572,8 +603,11 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   Menu(bar, "View", {{"Turn left", MenuCommand}, {"Turn right", MenuCommand}, {"Reset", MenuCommand}},
        {"view @ azimuth -30", "view @ azimuth 30", "view @ reset"});
   Menu(bar, "Render", {{"Volume", MenuCommand}, {"Isosurface", MenuCommand}, {"Cross section", MenuCommand},
-                       {"Bone", MenuCommand}, {"Skin", MenuCommand}},
-       {"mode @ volume", "mode @ iso", "mode @ slice", "tf @ preset ct-bone", "tf @ preset ct-skin"});
+                       {"Bone", MenuCommand}, {"Skin", MenuCommand}, {"Locally", MenuCommand},
+                       {"On 2 servers of the kernel", MenuCommand}, {"On 4 servers of the kernel", MenuCommand},
+                       {"Show cells", MenuCommand}, {"Hide cells", MenuCommand}},
+       {"mode @ volume", "mode @ iso", "mode @ slice", "tf @ preset ct-bone", "tf @ preset ct-skin", "render-on local",
+        "render-on kernel 2", "render-on kernel 4", "overlay on", "overlay off"});
   Widget help = Menu(bar, "Help", {{"Commands", MenuCommand}}, {"help"});
   XtVaSetValues(bar, XmNmenuHelpWidget, help, nullptr);
   XtManageChild(bar);

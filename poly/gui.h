@@ -9,7 +9,7 @@ namespace shastra::poly {
 
 // `position`: "+X+Y" of the main window on the screen ("" lets the window manager choose).
 int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path,
-           const std::string& position = "");
+           const std::string& position = "", const std::string& kernel = "", const std::string& secret = "");
 
 }  // namespace shastra::poly
 

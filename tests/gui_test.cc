@@ -56,6 +56,39 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   CHECK_THAT(bad.out, Catch::Contains("error: view: 'spin'"));
 }
 
+TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {
+  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
+    WARN("xvfb-run is not installed; the GUI is not tested here");
+    return;
+  }
+  TempDir dir;
+  test::Process a, b;
+  std::string servers;
+  for (test::Process* p : {&a, &b}) {
+    const std::string line = p->Start({"renderd", "--listen", "127.0.0.1:0", "--threads", "1"}, "renderd listening on ",
+                                      dir.file("r" + std::to_string(p == &a) + ".log"));
+    REQUIRE(!line.empty());
+    servers += (servers.empty() ? "" : ",") + std::string("127.0.0.1:") + std::to_string(test::PortOf(line));
+  }
+  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nrender-on servers " + servers +
+                                          "\nview head azimuth 30\nscreenshot " + dir.file("dist.png") +
+                                          "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  CHECK_THAT(gui.out, Catch::Contains("ok rendering on 2 servers") && Catch::Contains("ok overlay on:"));
+  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "512x512", "--azimuth",
+                            "30"})
+              .exit_code == 0);
+  auto dist = xs::ReadPng(dir.file("dist.png"));
+  auto ref = xs::ReadPng(dir.file("ref.png"));
+  auto cells = xs::ReadPng(dir.file("cells.png"));
+  REQUIRE((dist.ok() && ref.ok() && cells.ok()));
+  CHECK(dist->rgba == ref->rgba);     // distributed or not, the same pixels
+  CHECK(cells->rgba != dist->rgba);   // the overlay tints the cells
+}
+
 // A saturated participant colour (the palette's), not part of a grey-to-white render.
 bool Participant(const xs::Canvas& c, int x, int y) {
   const uint8_t* p = c.pixel(x, y);

@@ -46,7 +46,14 @@ int RunPoly(int argc, char** argv) {
       return UsageError("poly", "no X display (DISPLAY is not set): run the GUI under X, or use --ascii");
     }
     const char* env = std::getenv("USER");
-    return poly::RunGui(argc, argv, args.get("user", env ? env : "user"), args.get("script", ""), args.get("position", ""));
+    std::string gui_secret;
+    if (args.has("secret-file")) {
+      auto s = xdr::ReadSecretFile(args.get("secret-file"));
+      if (!s.ok()) return Fail("poly", s.status());
+      gui_secret = s.value();
+    }
+    return poly::RunGui(argc, argv, args.get("user", env ? env : "user"), args.get("script", ""), args.get("position", ""),
+                        args.get("kernel", ""), gui_secret);
   }
   if (args.has("secret-file") && !args.has("kernel")) return UsageError("poly", "--secret-file is for --kernel HOST:PORT");
   const char* env_user = std::getenv("USER");
