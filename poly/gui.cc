@@ -8,6 +8,10 @@
 #include <Xm/FileSB.h>
 #include <Xm/Form.h>
 #include <Xm/Label.h>
+#include <Xm/List.h>
+#include <Xm/MessageB.h>
+#include <Xm/Text.h>
+#include <Xm/TextF.h>
 #include <Xm/MainW.h>
 #include <Xm/PushB.h>
 #include <Xm/RowColumn.h>
@@ -78,6 +82,9 @@ struct Gui {
   std::vector<std::pair<double, double>> points;  // (value, alpha) being edited
   int dragging_point = -1;
   bool overlay = false;  // draw the cells of a distributed render, tinted by server (Figure 3)
+  // The collaboration window (Figures 7, 8): participants, baton and hot-spot buttons, chat.
+  Widget collab = nullptr, people = nullptr, chat = nullptr, talk = nullptr;
+  std::string invited_to;  // the session address of a pending invitation
   int scale = 1;         // panel pixels per rendered pixel (4 while dragging)
 };
 
@@ -171,6 +178,10 @@ void Redraw(bool preview) {
 }
 
 void WatchSession();
+void ChatLine(const std::string& line);
+void RefreshPeople();
+void Ask(const std::string& question, const std::string& yes_label, const std::string& yes,
+         const std::string& no_label, const std::string& no);
 
 // The session's notices: telepointers and viewing positions go on the panel; the rest to the
 // status line (and to stdout when a script runs, like the ASCII interface).
@@ -205,6 +216,26 @@ void Notices(const std::vector<std::string>& notices) {
     }
     if (kind == "left") g.remotes.erase(user);
     if (kind == "action") redraw = true;
+    if (kind == "say") {
+      std::string text;
+      std::getline(in, text);
+      ChatLine(user + ":" + text);
+    } else {
+      ChatLine(n.substr(6));
+    }
+    static const std::set<std::string> membership = {"joined", "left", "baton", "mode", "perms", "away", "back",
+                                                     "expired", "hotspot", "leader", "designee"};
+    if (membership.count(kind)) RefreshPeople();
+    if (g.script.empty()) {
+      // Interactive: the paper's dialogs. (A script answers with commands instead.)
+      std::string rest;
+      std::getline(in, rest);
+      rest = rest.empty() ? rest : rest.substr(1);
+      if (kind == "invited") Ask(user + " invites you to the session at " + rest, "Accept", "session join " + rest, "Decline",
+                                 "session decline " + rest);
+      if (kind == "asks") Ask(user + " asks to join the session", "Admit", "session admit " + user, "Refuse",
+                              "session refuse " + user);
+    }
     SetStatus(n);
     if (!g.script.empty()) {
       std::printf("%s\n", n.c_str());
@@ -359,12 +390,172 @@ void TfInput(Widget, XtPointer, XtPointer call) {
   }
 }
 
+// ---- The collaboration window --------------------------------------------------------------------
+
+std::string SelectedParticipant() {
+  Gui& g = *g_gui;
+  if (!g.people) return "";
+  int* pos = nullptr;
+  int count = 0;
+  std::string out;
+  if (XmListGetSelectedPos(g.people, &pos, &count) && count > 0) {
+    XmStringTable items = nullptr;
+    XtVaGetValues(g.people, XmNitems, &items, nullptr);
+    char* text = nullptr;
+    if (items && XmStringGetLtoR(items[pos[0] - 1], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) {
+      out = text;
+      out = out.substr(0, out.find(' '));
+      XtFree(text);
+    }
+  }
+  if (pos) XtFree(reinterpret_cast<char*>(pos));
+  return out;
+}
+
+void ChatLine(const std::string& line) {
+  Gui& g = *g_gui;
+  if (!g.chat) return;
+  XmTextPosition end = XmTextGetLastPosition(g.chat);
+  XmTextInsert(g.chat, end, const_cast<char*>((line + "\n").c_str()));
+  XmTextShowPosition(g.chat, XmTextGetLastPosition(g.chat));
+}
+
+// The participant list from `who` ("MODE: user role perms [away] [baton] [holds ...] [at ...]; ...").
+void RefreshPeople() {
+  Gui& g = *g_gui;
+  if (!g.people || g.interp->session_fd() < 0) return;
+  std::string who = g.interp->Execute("who");
+  if (who.rfind("ok ", 0) != 0) return;
+  who = who.substr(3);
+  const auto colon = who.find(": ");
+  const std::string mode = who.substr(0, colon);
+  std::vector<std::string> rows;
+  std::stringstream in(colon == std::string::npos ? "" : who.substr(colon + 2));
+  for (std::string row; std::getline(in, row, ';');) rows.push_back(row.substr(row.find_first_not_of(' ')));
+  XmListDeleteAllItems(g.people);
+  for (const auto& r : rows) {
+    XmString item = XmStringCreateLocalized(const_cast<char*>(r.c_str()));
+    XmListAddItem(g.people, item, 0);
+    XmStringFree(item);
+  }
+  XtVaSetValues(g.collab, XmNdialogTitle, nullptr, nullptr);
+  XmString title = XmStringCreateLocalized(const_cast<char*>(("Session: " + mode).c_str()));
+  XtVaSetValues(g.collab, XmNdialogTitle, title, nullptr);
+  XmStringFree(title);
+}
+
+void CollabCommand(Widget, XtPointer data, XtPointer) {
+  Gui& g = *g_gui;
+  std::string line = static_cast<const char*>(data);
+  const auto at = line.find('@');
+  if (at != std::string::npos) line.replace(at, 1, g.view.empty() ? "volume" : g.view);
+  const auto who = line.find('%');
+  if (who != std::string::npos) {
+    const std::string user = SelectedParticipant();
+    if (user.empty()) {
+      SetStatus("select a participant in the list first");
+      return;
+    }
+    line.replace(who, 1, user);
+  }
+  const std::string r = Command(line);
+  ChatLine("> " + line + "  ->  " + r);
+  RefreshPeople();
+}
+
+void TalkActivate(Widget w, XtPointer, XtPointer) {
+  char* text = XmTextFieldGetString(w);
+  if (text && *text) {
+    const std::string r = Command(std::string("say ") + text);
+    if (r.rfind("error", 0) == 0) ChatLine(r);
+  }
+  if (text) XtFree(text);
+  XmTextFieldSetString(w, const_cast<char*>(""));
+}
+
+void ShowCollab() {
+  Gui& g = *g_gui;
+  if (!g.collab) {
+    g.collab = XmCreateFormDialog(g.top, const_cast<char*>("collab"), nullptr, 0);
+    XtVaSetValues(g.collab, XmNautoUnmanage, False, XmNwidth, 460, XmNheight, 420, nullptr);
+    Widget buttons = XtVaCreateManagedWidget("buttons", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
+                                             XmNpacking, XmPACK_COLUMN, XmNnumColumns, 2, XmNtopAttachment,
+                                             XmATTACH_FORM, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
+                                             XmATTACH_FORM, nullptr);
+    const std::vector<std::pair<const char*, const char*>> actions = {
+        {"Request baton", "baton request"},     {"Pass baton", "baton pass %"},
+        {"Take TF", "take view/@.tf"},          {"Release TF", "release view/@.tf"},
+        {"Regulated", "session mode regulated"}, {"Unregulated", "session mode unregulated"},
+        {"Make designee", "session designee %"}, {"Remove", "session remove %"},
+        {"Browse only", "session permit % access,browse"}, {"All rights", "session permit % all"},
+        {"Leave", "session leave"},
+    };
+    for (const auto& [label, command] : actions) {
+      Widget b = XtVaCreateManagedWidget(label, xmPushButtonWidgetClass, buttons, nullptr);
+      XtAddCallback(b, XmNactivateCallback, CollabCommand, const_cast<char*>(command));
+    }
+    Arg la[4];
+    XtSetArg(la[0], XmNvisibleItemCount, 5);
+    XtSetArg(la[1], XmNselectionPolicy, XmSINGLE_SELECT);
+    g.people = XmCreateScrolledList(g.collab, const_cast<char*>("participants"), la, 2);
+    XtVaSetValues(XtParent(g.people), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, buttons, XmNleftAttachment,
+                  XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
+    XtManageChild(g.people);
+    g.talk = XtVaCreateManagedWidget("talk", xmTextFieldWidgetClass, g.collab, XmNbottomAttachment, XmATTACH_FORM,
+                                     XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
+    XtAddCallback(g.talk, XmNactivateCallback, TalkActivate, nullptr);
+    Arg ta[3];
+    XtSetArg(ta[0], XmNeditMode, XmMULTI_LINE_EDIT);
+    XtSetArg(ta[1], XmNeditable, False);
+    XtSetArg(ta[2], XmNrows, 8);
+    g.chat = XmCreateScrolledText(g.collab, const_cast<char*>("chat"), ta, 3);
+    XtVaSetValues(XtParent(g.chat), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, XtParent(g.people),
+                  XmNbottomAttachment, XmATTACH_WIDGET, XmNbottomWidget, g.talk, XmNleftAttachment, XmATTACH_FORM,
+                  XmNrightAttachment, XmATTACH_FORM, nullptr);
+    XtManageChild(g.chat);
+  }
+  XtManageChild(g.collab);
+  RefreshPeople();
+}
+
+// An invitation or an admittance request: a question with two answers, each a command.
+void Ask(const std::string& question, const std::string& yes_label, const std::string& yes,
+         const std::string& no_label, const std::string& no) {
+  Gui& g = *g_gui;
+  Widget d = XmCreateQuestionDialog(g.top, const_cast<char*>("question"), nullptr, 0);
+  XmString msg = XmStringCreateLocalized(const_cast<char*>(question.c_str()));
+  XmString ok = XmStringCreateLocalized(const_cast<char*>(yes_label.c_str()));
+  XmString cancel = XmStringCreateLocalized(const_cast<char*>(no_label.c_str()));
+  XtVaSetValues(d, XmNmessageString, msg, XmNokLabelString, ok, XmNcancelLabelString, cancel, nullptr);
+  XmStringFree(msg), XmStringFree(ok), XmStringFree(cancel);
+  XtUnmanageChild(XmMessageBoxGetChild(d, XmDIALOG_HELP_BUTTON));
+  // The commands live as long as the dialog (destroyed after the answer).
+  auto* answers = new std::pair<std::string, std::string>(yes, no);
+  XtAddCallback(d, XmNokCallback, [](Widget w, XtPointer p, XtPointer) {
+    Command(static_cast<std::pair<std::string, std::string>*>(p)->first);
+    XtDestroyWidget(w);
+  }, answers);
+  XtAddCallback(d, XmNcancelCallback, [](Widget w, XtPointer p, XtPointer) {
+    Command(static_cast<std::pair<std::string, std::string>*>(p)->second);
+    XtDestroyWidget(w);
+  }, answers);
+  XtAddCallback(d, XmNdestroyCallback, [](Widget, XtPointer p, XtPointer) {
+    delete static_cast<std::pair<std::string, std::string>*>(p);
+  }, answers);
+  XtManageChild(d);
+}
+
 // Runs one command line as the ASCII interface would, and shows its result.
 std::string Command(const std::string& line) {
   Gui& g = *g_gui;
   std::istringstream in(line);
   std::string cmd, name;
   in >> cmd >> name;
+  if (cmd == "window") {
+    if (name != "collab") return "error: usage: window collab";
+    ShowCollab();
+    return "ok collaboration window";
+  }
   if (cmd == "overlay") {
     if (name != "on" && name != "off") return "error: usage: overlay on|off";
     g.overlay = name == "on";
@@ -406,12 +597,15 @@ std::string Command(const std::string& line) {
     in >> what;
     if (name.empty()) return "error: usage: screenshot FILE.png [window]";
     if (!g.surface) return "error: the view panel is not on screen yet";
-    if (what == "window") {
-      // The whole main window (menu bar, panel, status line), for documentation.
-      XmUpdateDisplay(g.top);
+    if (what == "window" || what == "collab") {
+      // The whole main window (menu bar, panel, status line), or the collaboration window.
+      Widget shell = what == "collab" && g.collab ? XtParent(g.collab) : g.top;
+      XmUpdateDisplay(shell);
+      XSync(XtDisplay(shell), False);
+      while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
       Dimension w = 0, h = 0;
-      XtVaGetValues(g.top, XmNwidth, &w, XmNheight, &h, nullptr);
-      auto whole = xs::Surface::Attach(XtDisplay(g.top), XtWindow(g.top));
+      XtVaGetValues(shell, XmNwidth, &w, XmNheight, &h, nullptr);
+      auto whole = xs::Surface::Attach(XtDisplay(shell), XtWindow(shell));
       if (!whole.ok()) return "error: " + whole.status().message();
       auto shot = whole.value()->Capture(0, 0, w, h);
       if (!shot.ok()) return "error: " + shot.status().message();
@@ -608,6 +802,9 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
                        {"Show cells", MenuCommand}, {"Hide cells", MenuCommand}},
        {"mode @ volume", "mode @ iso", "mode @ slice", "tf @ preset ct-bone", "tf @ preset ct-skin", "render-on local",
         "render-on kernel 2", "render-on kernel 4", "overlay on", "overlay off"});
+  Menu(bar, "Session", {{"Collaboration window", [](Widget, XtPointer, XtPointer) { ShowCollab(); }},
+                        {"Request baton", MenuCommand}, {"Who", MenuCommand}},
+       {nullptr, "baton request", "who"});
   Widget help = Menu(bar, "Help", {{"Commands", MenuCommand}}, {"help"});
   XtVaSetValues(bar, XmNmenuHelpWidget, help, nullptr);
   XtManageChild(bar);

@@ -111,7 +111,8 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\nsession create " + addr +
                                        "\nsession mode unregulated\nsession default access,browse\nwait asks bo\n"
                                        "session admit bo\nwait say bo\n"
-                                       "pointer 100 120\nwait viewpos bo\nscreenshot " + dir.file("ana.png") + "\nquit\n");
+                                       "pointer 100 120\nwait viewpos bo\nscreenshot " + dir.file("ana.png") +
+                                       "\nwindow collab\nscreenshot " + dir.file("collab.png") + " collab\nquit\n");
   test::WriteFile(dir.file("bo"), "session request " + addr + "\nwait joined bo\nprivate head azimuth\nsay ready\n"
                                       "wait pointer ana\nscreenshot " + dir.file("bo.png") +
                                       "\nview head azimuth 40\ntf head preset ct-skin\nscreenshot " + dir.file("bo-window.png") +
@@ -135,6 +136,11 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   // ana's telepointer in bo's view, where ana put it (the cross's centre).
   CHECK(Participant(bo.value(), 100, 120));
   CHECK_FALSE(Participant(bo.value(), 300, 400));
+  // The collaboration window (participants, baton and hot-spot buttons, chat) opened and drew.
+  auto collab = xs::ReadPng(dir.file("collab.png"));
+  REQUIRE(collab.ok());
+  CHECK(collab->width >= 400);
+  CHECK_THAT(test::ReadFileBytes(ana_out), Catch::Contains("ok collaboration window"));
   // bo's camera (turned 40 degrees privately) drawn in ana's view to the right of the volume.
   CHECK(Participant(ana.value(), 394, 256));
   CHECK_FALSE(Participant(ana.value(), 118, 256));
