@@ -15,6 +15,7 @@
 #include <Xm/MainW.h>
 #include <Xm/PushB.h>
 #include <Xm/RowColumn.h>
+#include <Xm/Scale.h>
 #include <Xm/Separator.h>
 #include <Xm/Xm.h>
 // Xlib defines Status as a macro; ours is a class.
@@ -85,6 +86,10 @@ struct Gui {
   // The collaboration window (Figures 7, 8): participants, baton and hot-spot buttons, chat.
   Widget collab = nullptr, people = nullptr, chat = nullptr, talk = nullptr;
   std::string invited_to;  // the session address of a pending invitation
+  // The controls window: a box cutaway in percent of each axis, and the cross section.
+  Widget controls = nullptr;
+  Widget cut[6] = {};     // x0, y0, z0, x1, y1, z1 (percent)
+  Widget slice_index = nullptr;
   int scale = 1;         // panel pixels per rendered pixel (4 while dragging)
 };
 
@@ -390,6 +395,73 @@ void TfInput(Widget, XtPointer, XtPointer call) {
   }
 }
 
+// ---- The controls window: cutaway box and cross section ----------------------------------------
+
+// Every slider change is the command that the ASCII interface would type.
+void CutawayChanged(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (g.view.empty()) return;
+  int v[6];
+  for (int i = 0; i < 6; ++i) XmScaleGetValue(g.cut[i], &v[i]);
+  g.interp->Execute("cutaway " + g.view + " clear");
+  if (v[0] < v[3] && v[1] < v[4] && v[2] < v[5] && !(v[0] == 0 && v[1] == 0 && v[2] == 0 && v[3] == 0)) {
+    char box[128];
+    std::snprintf(box, sizeof box, "box:%d%%,%d%%,%d%%,%d%%,%d%%,%d%%", v[0], v[1], v[2], v[3], v[4], v[5]);
+    Command("cutaway " + g.view + " add " + box);
+  } else {
+    Redraw(false);
+  }
+}
+
+void SliceChanged(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (g.view.empty()) return;
+  int index = 0;
+  XmScaleGetValue(g.slice_index, &index);
+  auto vol = g.engine.VolumeOf(g.view);
+  if (!vol.ok()) return;
+  const std::string axis = g.engine.Value("view/" + g.view, "axis", "z");
+  const int a = axis == "x" ? 0 : axis == "y" ? 1 : 2;
+  Command("slice " + g.view + " " + axis + " " + std::to_string(index * (vol.value()->dims[a] - 1) / 100));
+}
+
+// Beside the main window rather than over it (so that neither hides the other's pixels).
+void PlaceBeside(Widget dialog, int dy) {
+  Gui& g = *g_gui;
+  Position x = 0, y = 0;
+  Dimension w = 0;
+  XtVaGetValues(g.top, XmNx, &x, XmNy, &y, XmNwidth, &w, nullptr);
+  XtVaSetValues(dialog, XmNdefaultPosition, False, XmNx, x + w + 12, XmNy, y + dy, nullptr);
+}
+
+void ShowControls() {
+  Gui& g = *g_gui;
+  if (!g.controls) {
+    g.controls = XmCreateFormDialog(g.top, const_cast<char*>("controls"), nullptr, 0);
+    XtVaSetValues(g.controls, XmNautoUnmanage, False, nullptr);
+    PlaceBeside(g.controls, 0);
+    Widget column = XtVaCreateManagedWidget("column", xmRowColumnWidgetClass, g.controls, XmNtopAttachment, XmATTACH_FORM,
+                                            XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM,
+                                            XmNbottomAttachment, XmATTACH_FORM, nullptr);
+    const char* names[6] = {"cut x from %", "cut y from %", "cut z from %", "cut x to %", "cut y to %", "cut z to %"};
+    for (int i = 0; i < 6; ++i) {
+      XmString title = XmStringCreateLocalized(const_cast<char*>(names[i]));
+      g.cut[i] = XtVaCreateManagedWidget(names[i], xmScaleWidgetClass, column, XmNorientation, XmHORIZONTAL, XmNminimum,
+                                         0, XmNmaximum, 101, XmNvalue, 0, XmNshowValue, True, XmNtitleString, title,
+                                         XmNscaleWidth, 300, nullptr);
+      XmStringFree(title);
+      XtAddCallback(g.cut[i], XmNvalueChangedCallback, CutawayChanged, nullptr);
+    }
+    XmString title = XmStringCreateLocalized(const_cast<char*>("cross section, % of the axis"));
+    g.slice_index = XtVaCreateManagedWidget("slice", xmScaleWidgetClass, column, XmNorientation, XmHORIZONTAL, XmNminimum,
+                                            0, XmNmaximum, 100, XmNvalue, 50, XmNshowValue, True, XmNtitleString, title,
+                                            XmNscaleWidth, 300, nullptr);
+    XmStringFree(title);
+    XtAddCallback(g.slice_index, XmNvalueChangedCallback, SliceChanged, nullptr);
+  }
+  XtManageChild(g.controls);
+}
+
 // ---- The collaboration window --------------------------------------------------------------------
 
 std::string SelectedParticipant() {
@@ -478,6 +550,7 @@ void ShowCollab() {
   if (!g.collab) {
     g.collab = XmCreateFormDialog(g.top, const_cast<char*>("collab"), nullptr, 0);
     XtVaSetValues(g.collab, XmNautoUnmanage, False, XmNwidth, 460, XmNheight, 420, nullptr);
+    PlaceBeside(g.collab, 420);
     Widget buttons = XtVaCreateManagedWidget("buttons", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
                                              XmNpacking, XmPACK_COLUMN, XmNnumColumns, 2, XmNtopAttachment,
                                              XmATTACH_FORM, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
@@ -552,9 +625,33 @@ std::string Command(const std::string& line) {
   std::string cmd, name;
   in >> cmd >> name;
   if (cmd == "window") {
-    if (name != "collab") return "error: usage: window collab";
-    ShowCollab();
-    return "ok collaboration window";
+    if (name == "collab") {
+      ShowCollab();
+      return "ok collaboration window";
+    }
+    if (name == "controls") {
+      ShowControls();
+      return "ok controls window";
+    }
+    return "error: usage: window collab|controls";
+  }
+  if (cmd == "slider") {
+    // slider NAME VALUE: what dragging that slider of the controls window does (for scripts).
+    std::string value;
+    in >> value;
+    if (!g.controls) ShowControls();
+    static const std::map<std::string, int> which = {{"x0", 0}, {"y0", 1}, {"z0", 2}, {"x1", 3}, {"y1", 4}, {"z1", 5}};
+    const int v = std::atoi(value.c_str());
+    if (name == "slice") {
+      XmScaleSetValue(g.slice_index, std::clamp(v, 0, 100));
+      SliceChanged(nullptr, nullptr, nullptr);
+      return "ok slider slice " + value;
+    }
+    auto it = which.find(name);
+    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice VALUE";
+    XmScaleSetValue(g.cut[it->second], std::clamp(v, 0, 101));
+    CutawayChanged(nullptr, nullptr, nullptr);
+    return "ok slider " + name + " " + value;
   }
   if (cmd == "overlay") {
     if (name != "on" && name != "off") return "error: usage: overlay on|off";
@@ -597,9 +694,9 @@ std::string Command(const std::string& line) {
     in >> what;
     if (name.empty()) return "error: usage: screenshot FILE.png [window]";
     if (!g.surface) return "error: the view panel is not on screen yet";
-    if (what == "window" || what == "collab") {
-      // The whole main window (menu bar, panel, status line), or the collaboration window.
-      Widget shell = what == "collab" && g.collab ? XtParent(g.collab) : g.top;
+    if (what == "window" || what == "collab" || what == "controls") {
+      // The whole main window (menu bar, panel, status line), or the collaboration or controls window.
+      Widget shell = what == "collab" && g.collab ? XtParent(g.collab) : what == "controls" && g.controls ? XtParent(g.controls) : g.top;
       XmUpdateDisplay(shell);
       XSync(XtDisplay(shell), False);
       while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
@@ -802,6 +899,8 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
                        {"Show cells", MenuCommand}, {"Hide cells", MenuCommand}},
        {"mode @ volume", "mode @ iso", "mode @ slice", "tf @ preset ct-bone", "tf @ preset ct-skin", "render-on local",
         "render-on kernel 2", "render-on kernel 4", "overlay on", "overlay off"});
+  Menu(bar, "Cutaway", {{"Controls", [](Widget, XtPointer, XtPointer) { ShowControls(); }}, {"Remove cutaways", MenuCommand}},
+       {nullptr, "cutaway @ clear"});
   Menu(bar, "Session", {{"Collaboration window", [](Widget, XtPointer, XtPointer) { ShowCollab(); }},
                         {"Request baton", MenuCommand}, {"Who", MenuCommand}},
        {nullptr, "baton request", "who"});

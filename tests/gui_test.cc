@@ -56,6 +56,31 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   CHECK_THAT(bad.out, Catch::Contains("error: view: 'spin'"));
 }
 
+TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutaway does", "[gui][integration]") {
+  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
+    WARN("xvfb-run is not installed; the GUI is not tested here");
+    return;
+  }
+  TempDir dir;
+  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
+                                          "\nview head azimuth 30\nwindow controls\nslider x0 50\nslider z0 50\n"
+                                          "slider x1 101\nslider y1 101\nslider z1 101\nscreenshot " + dir.file("cut.png") +
+                                          "\nmode head slice\nslider slice 25\nshow head\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "512x512", "--azimuth",
+                            "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%"})
+              .exit_code == 0);
+  auto cut = xs::ReadPng(dir.file("cut.png"));
+  auto ref = xs::ReadPng(dir.file("ref.png"));
+  REQUIRE((cut.ok() && ref.ok()));
+  CHECK(cut->rgba == ref->rgba);
+  // The cross-section slider sets the slice index (25% of 0..47 is 11).
+  CHECK_THAT(gui.out, Catch::Contains("index=11") && Catch::Contains("mode=slice"));
+}
+
 TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {
   if (::access(kXvfb[0].c_str(), X_OK) != 0) {
     WARN("xvfb-run is not installed; the GUI is not tested here");
