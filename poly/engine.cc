@@ -34,6 +34,7 @@ const std::map<std::string, Kind>& ViewAttributes() {
       {"fov", Kind::kNumber},     {"step", Kind::kNumber},      {"tf", Kind::kPreset},      {"mode", Kind::kMode},
       {"cutaways", Kind::kCutaways}, {"sampler", Kind::kSampler}, {"shading", Kind::kShading}, {"iso", Kind::kNumber},
       {"axis", Kind::kAxis},      {"index", Kind::kNumber},    {"opacity", Kind::kOpacity},
+      {"volume", Kind::kText},
   };
   return k;
 }
@@ -300,6 +301,7 @@ Status Engine::Validate(const Action& a) const {
           if (a.value != "x" && a.value != "y" && a.value != "z") return InvalidArgument("axis: " + Quote(a.value, 8) + " is not x, y or z");
           break;
         case Kind::kText:
+          if (a.attr == "volume" && !ValidName(a.value)) return InvalidArgument("volume: " + Quote(a.value, 64) + " is not a name");
           break;
       }
     }
@@ -319,7 +321,10 @@ std::string Engine::History() const {
   return std::string(hex, 64);
 }
 
-Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& name) {
+Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& view) {
+  // A view shows the volume of its own name, unless it was made a view of another (Figure 2:
+  // several views of one volume, each with its own camera and cutaways).
+  const std::string name = Value("view/" + view, "volume", view);
   const std::string path = state_.Get("volume/" + name, "path");
   if (path.empty()) return NotFound("no volume " + Quote(name, 64) + " is loaded; load it with: load " + name + " PATH");
   auto it = loaded_.find(name);
@@ -431,6 +436,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"unload NAME", "forget volume NAME and its view"},
       {"view NAME azimuth|elevation|roll|zoom|fov|step VALUE", "set a camera attribute of NAME's view"},
       {"view NAME reset", "the default camera again"},
+      {"view NAME of VOLUME", "another view of a loaded volume, with its own camera and cutaways"},
       {"tf NAME preset ct-bone|ct-skin|ct-soft|mri-head|grey", "the view's transfer function"},
       {"opacity NAME V:A;V:A;... | opacity NAME preset", "an edited opacity curve over the preset's colours, or the preset's again"},
       {"mode NAME volume|iso|slice", "render mode of the view"},
@@ -690,6 +696,12 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     if (w.size() == 3 && w[2] == "reset") {
       for (const char* a : {"azimuth", "elevation", "roll", "zoom", "fov"}) SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], a, ""));
       return std::string();
+    }
+    if (w.size() == 4 && w[2] == "of") {
+      SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
+      if (engine_->state().Get("volume/" + w[3], "path").empty()) return NotFound("no volume " + Quote(w[3], 64) + " is loaded");
+      SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "volume", w[3]));
+      return "view " + w[1] + " shows " + w[3];
     }
     SHASTRA_RETURN_IF_ERROR(need(4, "view NAME azimuth|elevation|roll|zoom|fov|step VALUE"));
     static const std::set<std::string> camera = {"azimuth", "elevation", "roll", "zoom", "fov", "step"};

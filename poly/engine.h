@@ -73,7 +73,7 @@ class Engine {
   void Reset(SharedState state);
   // The render settings of view `name` at `width` x `height`, with its volume loaded.
   Result<RenderSettings> ViewSettings(const std::string& name, int width, int height);
-  Result<std::shared_ptr<const Volume>> VolumeOf(const std::string& name);
+  Result<std::shared_ptr<const Volume>> VolumeOf(const std::string& view);  // the volume a view shows
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
   // A hash chain over every action applied since the last Reset, in order (hex): two engines
   // that applied the same actions in the same order agree.

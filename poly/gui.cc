@@ -90,6 +90,13 @@ struct Gui {
   Widget controls = nullptr;
   Widget cut[6] = {};     // x0, y0, z0, x1, y1, z1 (percent)
   Widget slice_index = nullptr;
+  // More view panels (Figure 2: several views of one volume with their own cutaways).
+  struct Panel {
+    std::string view;
+    Widget dialog = nullptr, area = nullptr;
+    std::unique_ptr<xs::Surface> surface;
+  };
+  std::vector<std::unique_ptr<Panel>> panels;
   int scale = 1;         // panel pixels per rendered pixel (4 while dragging)
 };
 
@@ -395,6 +402,70 @@ void TfInput(Widget, XtPointer, XtPointer call) {
   }
 }
 
+// ---- More view panels --------------------------------------------------------------------------
+
+void DrawPanel(Gui::Panel* p) {
+  Gui& g = *g_gui;
+  if (!p->surface) {
+    if (!XtIsRealized(p->area)) return;
+    auto s = xs::Surface::Attach(XtDisplay(p->area), XtWindow(p->area));
+    if (!s.ok()) return;
+    p->surface = std::move(s.value());
+  }
+  auto img = g.engine.Render(p->view, kPanel, kPanel, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+  if (!img.ok()) {
+    SetStatus("view " + p->view + ": " + img.status().message());
+    return;
+  }
+  xs::Canvas c(kPanel, kPanel);
+  const size_t channels = img->rgba.size() / (static_cast<size_t>(kPanel) * kPanel);
+  for (int y = 0; y < kPanel; ++y)
+    for (int x = 0; x < kPanel; ++x) {
+      const uint8_t* src = &img->rgba[(static_cast<size_t>(y) * kPanel + x) * channels];
+      uint8_t* dst = c.pixel(x, y);
+      dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
+    }
+  p->surface->Present(c);
+}
+
+void DrawPanels() {
+  for (auto& p : g_gui->panels) DrawPanel(p.get());
+}
+
+void PanelExpose(Widget, XtPointer data, XtPointer) { DrawPanel(static_cast<Gui::Panel*>(data)); }
+
+void PlaceBeside(Widget dialog, int dy);
+
+// A second (third, ...) panel showing view `name`, created as a view of the main panel's volume
+// when it does not exist yet.
+std::string AddPanel(const std::string& name) {
+  Gui& g = *g_gui;
+  if (g.view.empty()) return "error: open a volume first";
+  if (g.engine.state().objects.count("view/" + name) == 0 && g.engine.state().objects.count("volume/" + name) == 0) {
+    const std::string r = g.interp->Execute("view " + name + " of " + g.view);
+    if (r.rfind("ok", 0) != 0) return r;
+  }
+  auto p = std::make_unique<Gui::Panel>();
+  p->view = name;
+  p->dialog = XmCreateFormDialog(g.top, const_cast<char*>(("panel-" + name).c_str()), nullptr, 0);
+  XtVaSetValues(p->dialog, XmNautoUnmanage, False, nullptr);
+  XmString title = XmStringCreateLocalized(const_cast<char*>(("view " + name).c_str()));
+  XtVaSetValues(p->dialog, XmNdialogTitle, title, nullptr);
+  XmStringFree(title);
+  PlaceBeside(p->dialog, 0);
+  p->area = XtVaCreateManagedWidget("panel", xmDrawingAreaWidgetClass, p->dialog, XmNwidth, kPanel, XmNheight, kPanel,
+                                    XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_FORM, XmNleftAttachment,
+                                    XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment, XmATTACH_FORM,
+                                    nullptr);
+  XtAddCallback(p->area, XmNexposeCallback, PanelExpose, p.get());
+  XtManageChild(p->dialog);
+  XmUpdateDisplay(p->dialog);
+  Gui::Panel* raw = p.get();
+  g.panels.push_back(std::move(p));
+  DrawPanel(raw);
+  return "ok panel " + name;
+}
+
 // ---- The controls window: cutaway box and cross section ----------------------------------------
 
 // Every slider change is the command that the ASCII interface would type.
@@ -635,6 +706,10 @@ std::string Command(const std::string& line) {
     }
     return "error: usage: window collab|controls";
   }
+  if (cmd == "panel") {
+    if (name.empty()) return "error: usage: panel NAME (a view shown in its own panel)";
+    return AddPanel(name);
+  }
   if (cmd == "slider") {
     // slider NAME VALUE: what dragging that slider of the controls window does (for scripts).
     std::string value;
@@ -709,6 +784,19 @@ std::string Command(const std::string& line) {
       Status st = xs::WritePng(shot.value(), name, false);
       return st.ok() ? "ok wrote " + name : "error: " + st.message();
     }
+    if (what == "panel") {
+      std::string view;
+      in >> view;
+      for (auto& p : g.panels) {
+        if (p->view != view || !p->surface) continue;
+        XmUpdateDisplay(p->area);
+        auto shot = p->surface->Capture(0, 0, kPanel, kPanel);
+        if (!shot.ok()) return "error: " + shot.status().message();
+        Status st = xs::WritePng(shot.value(), name, false);
+        return st.ok() ? "ok wrote " + name : "error: " + st.message();
+      }
+      return "error: no panel shows view " + Quote(view, 64);
+    }
     XmUpdateDisplay(g.panel);
     auto shot = g.surface->Capture(0, 0, kPanel, kPanel);
     if (!shot.ok()) return "error: " + shot.status().message();
@@ -721,9 +809,14 @@ std::string Command(const std::string& line) {
   static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
                                                       "iso",  "slice", "opacity"};
   if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !name.empty()) {
-    g.view = name;
-    Redraw(false);
-    DrawTf();
+    const bool extra = std::any_of(g.panels.begin(), g.panels.end(), [&](const auto& p) { return p->view == name; }) ||
+                       (cmd == "view" && line.find(" of ") != std::string::npos);
+    if (!extra) {
+      g.view = name;
+      Redraw(false);
+      DrawTf();
+    }
+    DrawPanels();
   }
   SetStatus(line + "  ->  " + result);
   return result;
@@ -891,7 +984,8 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   Widget main = XtVaCreateManagedWidget("main", xmMainWindowWidgetClass, g.top, nullptr);
   Widget bar = XmCreateMenuBar(main, const_cast<char*>("menubar"), nullptr, 0);
   Menu(bar, "File", {{"Open...", MenuOpen}, {"Save image", MenuSave}, {"Quit", MenuQuit}});
-  Menu(bar, "View", {{"Turn left", MenuCommand}, {"Turn right", MenuCommand}, {"Reset", MenuCommand}},
+  Menu(bar, "View", {{"Turn left", MenuCommand}, {"Turn right", MenuCommand}, {"Reset", MenuCommand},
+                     {"Second view", [](Widget, XtPointer, XtPointer) { SetStatus(AddPanel("second")); }}},
        {"view @ azimuth -30", "view @ azimuth 30", "view @ reset"});
   Menu(bar, "Render", {{"Volume", MenuCommand}, {"Isosurface", MenuCommand}, {"Cross section", MenuCommand},
                        {"Bone", MenuCommand}, {"Skin", MenuCommand}, {"Locally", MenuCommand},

@@ -81,6 +81,35 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
   CHECK_THAT(gui.out, Catch::Contains("index=11") && Catch::Contains("mode=slice"));
 }
 
+TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[gui][integration]") {
+  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
+    WARN("xvfb-run is not installed; the GUI is not tested here");
+    return;
+  }
+  TempDir dir;
+  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
+                                          "\nview head azimuth 30\npanel left\ncutaway left add box:50%,-1,50%,101%,50%,101%"
+                                          "\nview left azimuth 60\nscreenshot " + dir.file("main.png") + "\nscreenshot " +
+                                          dir.file("left.png") + " panel left\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("main-ref.png"), "--size", "512x512",
+                            "--azimuth", "30"})
+              .exit_code == 0);
+  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("left-ref.png"), "--size", "512x512",
+                            "--azimuth", "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"})
+              .exit_code == 0);
+  for (const char* which : {"main", "left"}) {
+    auto shot = xs::ReadPng(dir.file(std::string(which) + ".png"));
+    auto ref = xs::ReadPng(dir.file(std::string(which) + "-ref.png"));
+    REQUIRE((shot.ok() && ref.ok()));
+    INFO(which);
+    CHECK(shot->rgba == ref->rgba);
+  }
+}
+
 TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {
   if (::access(kXvfb[0].c_str(), X_OK) != 0) {
     WARN("xvfb-run is not installed; the GUI is not tested here");
