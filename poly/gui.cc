@@ -3,6 +3,10 @@
 // has the main window (menu bar, one view panel, status line), mouse rotation with a fast preview
 // while dragging, File > Open, and --script FILE to drive it (with the GUI-only command
 // `screenshot FILE.png`, the view panel as the X server shows it).
+// Ours before X's: Xlib defines Bool and Status as macros.
+#include "xdr/conn.h"
+#include "xdr/messages.h"
+
 #include <Xm/CascadeB.h>
 #include <Xm/DrawingA.h>
 #include <Xm/FileSB.h>
@@ -190,6 +194,8 @@ void Redraw(bool preview) {
 }
 
 void WatchSession();
+void DrawTf();
+void DrawPanels();
 void ChatLine(const std::string& line);
 void RefreshPeople();
 void Ask(const std::string& question, const std::string& yes_label, const std::string& yes,
@@ -199,7 +205,7 @@ void Ask(const std::string& question, const std::string& yes_label, const std::s
 // status line (and to stdout when a script runs, like the ASCII interface).
 void Notices(const std::vector<std::string>& notices) {
   Gui& g = *g_gui;
-  bool redraw = false;
+  bool redraw = false, recompose = false;
   for (const auto& n : notices) {
     g.seen.push_back(n);
     std::istringstream in(n);
@@ -209,7 +215,7 @@ void Notices(const std::vector<std::string>& notices) {
       auto& r = g.remotes[user];
       in >> r.x >> r.y;
       r.has_pointer = true;
-      redraw = true;
+      recompose = true;  // only the overlay moves: no new render
       continue;
     }
     if (kind == "viewpos") {
@@ -223,7 +229,7 @@ void Notices(const std::vector<std::string>& notices) {
         if (word == "elevation") r.elevation = v;
       }
       r.has_view = true;
-      redraw = true;
+      recompose = true;
       continue;
     }
     if (kind == "left") g.remotes.erase(user);
@@ -264,11 +270,23 @@ void Notices(const std::vector<std::string>& notices) {
       }
     }
   }
-  if (redraw && !g.view.empty()) Redraw(false);
+  if (redraw && !g.view.empty()) {
+    Redraw(false);
+  } else if (recompose) {
+    Present();
+  }
 }
 
 void SessionReadable(XtPointer, int*, XtInputId*) {
-  Notices(g_gui->interp->TakeNotices(0));
+  Gui& g = *g_gui;
+  const uint64_t before = g.engine.state().seq;
+  Notices(g.interp->TakeNotices(0));
+  // Someone else's change to the shared state: render it.
+  if (g.engine.state().seq != before && !g.view.empty()) {
+    Redraw(false);
+    DrawTf();
+    DrawPanels();
+  }
   WatchSession();
 }
 
@@ -880,8 +898,15 @@ void Input(Widget, XtPointer, XtPointer call) {
     const int y = ev->type == MotionNotify ? ev->xmotion.y : ev->xbutton.y;
     const double az = g.drag_azimuth + 0.5 * (x - g.drag_x), el = std::clamp(g.drag_elevation + 0.5 * (y - g.drag_y), -89.0, 89.0);
     const bool done = ev->type == ButtonRelease;
-    g.interp->Execute("view " + g.view + " azimuth " + std::to_string(az));
-    g.interp->Execute("view " + g.view + " elevation " + std::to_string(el));
+    for (const std::string& change : {"view " + g.view + " azimuth " + std::to_string(az),
+                                      "view " + g.view + " elevation " + std::to_string(el)}) {
+      const std::string r = g.interp->Execute(change);
+      if (r.rfind("error", 0) == 0) {
+        SetStatus(r);  // e.g. refused by the session: say so, and stop turning
+        g.dragging = false;
+        return;
+      }
+    }
     Redraw(!done);
     if (done) {
       g.dragging = false;
@@ -953,7 +978,7 @@ Widget Menu(Widget bar, const char* title, const std::vector<std::pair<const cha
 }  // namespace
 
 int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path, const std::string& position,
-           const std::string& kernel, const std::string& secret) {
+           const std::string& kernel, const std::string& secret, xdr::Client* kernel_link) {
   Gui g;
   g_gui = &g;
   g.interp = std::make_unique<Interpreter>(&g.engine, user);
@@ -1023,6 +1048,27 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   SetStatus("File > Open a volume; drag to turn it, wheel to zoom");
   XtRealizeWidget(g.top);
   if (!g.script.empty()) XtAppAddWorkProc(g.app, ScriptStep, nullptr);
+  if (kernel_link) {
+    // Invitations relayed by the kernel ("event invited USER SESSION-ADDRESS").
+    static xdr::Client* link = kernel_link;
+    XtAppAddInput(g.app, kernel_link->fd(), reinterpret_cast<XtPointer>(XtInputReadMask),
+                  [](XtPointer, int*, XtInputId* id) {
+                    auto body = link->Receive();
+                    if (!body.ok()) {
+                      SetStatus("lost the kernel: " + body.status().message());
+                      XtRemoveInput(*id);
+                      return;
+                    }
+                    xdr::Decoder d(body->data(), body->size());
+                    xdr::Header h;
+                    xdr::SessionEvent e;
+                    if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kSessionEvent) &&
+                        xdr::DecodeSessionEvent(&d, &e)) {
+                      Notices({"event " + e.kind + " " + e.user + " " + e.a});
+                    }
+                  },
+                  nullptr);
+  }
   XtAppMainLoop(g.app);
   g.surface.reset();
   return g.exit_code;

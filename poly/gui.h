@@ -5,11 +5,18 @@
 
 #include <string>
 
+namespace shastra::xdr {
+class Client;
+}
+
 namespace shastra::poly {
 
 // `position`: "+X+Y" of the main window on the screen ("" lets the window manager choose).
+// `kernel_link`: this POLY's registration with its kernel (may be null), watched for the
+// invitations the kernel relays.
 int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path,
-           const std::string& position = "", const std::string& kernel = "", const std::string& secret = "");
+           const std::string& position = "", const std::string& kernel = "", const std::string& secret = "",
+           xdr::Client* kernel_link = nullptr);
 
 }  // namespace shastra::poly
 

@@ -1,5 +1,6 @@
-// `shastra poly`: the POLY client. The ASCII interface reads one command per line (stdin or
-// --script) and prints one result line per command; the Motif GUI comes with a later release.
+// `shastra poly`: the POLY client. The Motif GUI when there is a display (poly/gui.h); with
+// --ascii the ASCII interface reads one command per line (stdin or --script) and prints one
+// result line per command.
 #include <fcntl.h>
 #include <poll.h>
 #include <unistd.h>
@@ -23,7 +24,7 @@ namespace shastra {
 
 int RunPoly(int argc, char** argv) {
   static const ToolSpec kSpec = {
-      "poly", "--ascii [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F] [--echo]",
+      "poly", "[--ascii] [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F] [--echo] [--position +X+Y]",
       "POLY, the SHASTRA client: load volumes, set views, render. With --ascii it reads one\n"
       "command per line from standard input (or --script FILE) and prints one result line per\n"
       "command, 'ok ...' or 'error: ...'; 'help' lists the commands (man shastra-poly). With\n"
@@ -40,21 +41,6 @@ int RunPoly(int argc, char** argv) {
       0, 0};
   ParsedArgs args;
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
-  if (!args.has("ascii")) {
-    // The GUI, when there is a display.
-    if (!std::getenv("DISPLAY")) {
-      return UsageError("poly", "no X display (DISPLAY is not set): run the GUI under X, or use --ascii");
-    }
-    const char* env = std::getenv("USER");
-    std::string gui_secret;
-    if (args.has("secret-file")) {
-      auto s = xdr::ReadSecretFile(args.get("secret-file"));
-      if (!s.ok()) return Fail("poly", s.status());
-      gui_secret = s.value();
-    }
-    return poly::RunGui(argc, argv, args.get("user", env ? env : "user"), args.get("script", ""), args.get("position", ""),
-                        args.get("kernel", ""), gui_secret);
-  }
   if (args.has("secret-file") && !args.has("kernel")) return UsageError("poly", "--secret-file is for --kernel HOST:PORT");
   const char* env_user = std::getenv("USER");
   const std::string user = args.get("user", env_user ? env_user : "user");
@@ -79,6 +65,14 @@ int RunPoly(int argc, char** argv) {
     if (!st.ok()) return Fail("poly", "kernel " + args.get("kernel") + ": " + st.message());
     std::printf("poly registered with kernel %s as %s\n", args.get("kernel").c_str(), user.c_str());
     std::fflush(stdout);
+  }
+  if (!args.has("ascii")) {
+    // The GUI, when there is a display; it watches the kernel link for invitations too.
+    if (!std::getenv("DISPLAY")) {
+      return UsageError("poly", "no X display (DISPLAY is not set): run the GUI under X, or use --ascii");
+    }
+    return poly::RunGui(argc, argv, user, args.get("script", ""), args.get("position", ""), args.get("kernel", ""), secret,
+                        kernel_link.get());
   }
   int in_fd = 0;
   if (args.has("script")) {
