@@ -15,13 +15,21 @@ using test::TempDir;
 
 const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};
 
-TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; the TF changes it", "[gui][integration]") {
-  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
-    WARN("xvfb-run is not installed (scripts/deps.sh installs xvfb); the GUI is not tested here");
-    return;
-  }
-  TempDir dir;
+bool HaveXvfb() {
+  if (::access(kXvfb[0].c_str(), X_OK) == 0) return true;
+  WARN("xvfb-run is not installed (scripts/deps.sh installs xvfb); the GUI is not tested here");
+  return false;
+}
+
+// A 64x64x48 phantom as DIR/head.nrrd.
+void MakeHead(const TempDir& dir) {
   REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+}
+
+TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; the TF changes it", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
                                           "\nview head azimuth 30\nscreenshot " + dir.file("panel.png") +
                                           "\ntf head preset ct-skin\nscreenshot " + dir.file("skin.png") +
@@ -57,12 +65,9 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
 }
 
 TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutaway does", "[gui][integration]") {
-  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
-    WARN("xvfb-run is not installed; the GUI is not tested here");
-    return;
-  }
+  if (!HaveXvfb()) return;
   TempDir dir;
-  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  MakeHead(dir);
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
                                           "\nview head azimuth 30\nwindow controls\nslider x0 50\nslider z0 50\n"
                                           "slider x1 101\nslider y1 101\nslider z1 101\nscreenshot " + dir.file("cut.png") +
@@ -82,12 +87,9 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
 }
 
 TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[gui][integration]") {
-  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
-    WARN("xvfb-run is not installed; the GUI is not tested here");
-    return;
-  }
+  if (!HaveXvfb()) return;
   TempDir dir;
-  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  MakeHead(dir);
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
                                           "\nview head azimuth 30\npanel left\ncutaway left add box:50%,-1,50%,101%,50%,101%"
                                           "\nview left azimuth 60\nscreenshot " + dir.file("main.png") + "\nscreenshot " +
@@ -111,10 +113,7 @@ TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[
 }
 
 TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {
-  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
-    WARN("xvfb-run is not installed; the GUI is not tested here");
-    return;
-  }
+  if (!HaveXvfb()) return;
   TempDir dir;
   test::Process a, b;
   std::string servers;
@@ -124,7 +123,7 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
     REQUIRE(!line.empty());
     servers += (servers.empty() ? "" : ",") + std::string("127.0.0.1:") + std::to_string(test::PortOf(line));
   }
-  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  MakeHead(dir);
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nrender-on servers " + servers +
                                           "\nview head azimuth 30\nscreenshot " + dir.file("dist.png") +
                                           "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nquit\n");
@@ -151,12 +150,9 @@ bool Participant(const xs::Canvas& c, int x, int y) {
 }
 
 TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph", "[gui][integration][session]") {
-  if (::access(kXvfb[0].c_str(), X_OK) != 0) {
-    WARN("xvfb-run is not installed; the GUI is not tested here");
-    return;
-  }
+  if (!HaveXvfb()) return;
   TempDir dir;
-  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
+  MakeHead(dir);
   test::Process m;
   const std::string line = m.Start({"session", "--listen", "127.0.0.1:0", "--state", dir.file("s.state")},
                                    "session listening on ", dir.file("m.log"));
