@@ -10,7 +10,7 @@ packages=(
   build-essential pkg-config
   libboost-dev libboost-serialization-dev   # Asio, Boost.Serialization
   libtirpc-dev                              # XDR
-  libmotif-dev libx11-dev libxext-dev       # GUI and XS
+  libmotif-dev libxt-dev libx11-dev libxext-dev  # GUI (Motif, Xt) and XS (Xlib)
   libosmesa6-dev                            # off-screen GL
   catch2                                    # tests (v2)
   libpng-dev zlib1g-dev                     # images, gzip
