@@ -520,7 +520,10 @@ void PlaceBeside(Widget dialog, int dy) {
   Position x = 0, y = 0;
   Dimension w = 0;
   XtVaGetValues(g.top, XmNx, &x, XmNy, &y, XmNwidth, &w, nullptr);
-  XtVaSetValues(dialog, XmNdefaultPosition, False, XmNx, x + w + 12, XmNy, y + dy, nullptr);
+  // Each further window a step lower and to the right, so that none hides another entirely.
+  static int placed = 0;
+  const int step = 24 * placed++;
+  XtVaSetValues(dialog, XmNdefaultPosition, False, XmNx, x + w + 12 + step, XmNy, y + dy + step, nullptr);
 }
 
 void ShowControls() {
@@ -779,7 +782,10 @@ std::string Command(const std::string& line) {
       if (std::chrono::steady_clock::now() > deadline) return "error: wait: no " + kind + " event within 10 s";
       Notices(g.interp->TakeNotices(100));
       WatchSession();
-      while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);  // keep the window drawn
+      // Keep the windows drawn, and hear the kernel's invitations too, while waiting.
+      while (XtAppPending(g.app) & (XtIMXEvent | XtIMAlternateInput)) {
+        XtAppProcessEvent(g.app, XtIMXEvent | XtIMAlternateInput);
+      }
     }
   }
   if (cmd == "screenshot") {
