@@ -405,15 +405,55 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
   auto s = ViewSettings(name, width, height);
   if (!s.ok()) return s.status();
   if (mode == "iso") {
-    // The isosurface as the ray caster sees it: opaque from the iso value up (the GUI draws the
-    // marching-cubes mesh instead).
+    // The marching-cubes mesh, drawn through XS's OSMesa backend with the ray caster's camera.
+    const Volume& v = *vol.value();
     double lo = 0, hi = 1, iso = 0;
-    ComputeRange(*vol.value(), &lo, &hi);
+    ComputeRange(v, &lo, &hi);
     if (!IsNumber(Value(view, "iso"), &iso)) iso = (lo + hi) / 2;
-    const double eps = std::max(1e-6, (hi - lo) * 1e-3);
-    s.value().tf = TransferFunction{};
-    s.value().tf.opacity = {{iso - eps, 0}, {iso, 1}};
-    s.value().tf.color = {{iso, 0.93, 0.9, 0.82}};
+    const std::string key = Value(view, "volume", name) + "@" + std::to_string(iso);
+    if (mesh_key_ != key || mesh_volume_ != vol.value()) {
+      IsoOptions opt;
+      auto mesh = ExtractIsosurface(v, iso, opt);
+      if (!mesh.ok()) return mesh.status();
+      mesh_ = std::move(mesh.value());
+      // Into the camera's world frame: millimetres with the volume's centre at the origin.
+      for (size_t i = 0; i < mesh_.positions.size(); ++i) {
+        const int a = static_cast<int>(i % 3);
+        mesh_.positions[i] -= static_cast<float>(0.5 * (v.dims[a] - 1) * v.spacing[a]);
+      }
+      mesh_key_ = key;
+      mesh_volume_ = vol.value();
+    }
+    const ViewGeometry geo(v.dims, v.spacing, s->camera, width, height);
+    xs::MeshCamera cam;
+    for (int a = 0; a < 3; ++a) {
+      cam.eye[a] = geo.eye()[a], cam.forward[a] = geo.forward()[a], cam.right[a] = geo.right()[a], cam.up[a] = geo.up()[a];
+    }
+    cam.orthographic = geo.projection() == Projection::kOrthographic;
+    cam.half_width = geo.half_width(), cam.half_height = geo.half_height();
+    cam.near = std::max(1e-3, geo.near_distance() * 0.5), cam.far = geo.far_distance() * 1.5 + 1;
+    cam.width = width, cam.height = height;
+    const uint8_t bone[3] = {237, 230, 209}, black[3] = {0, 0, 0};
+    auto canvas = xs::RenderMesh(mesh_.positions, mesh_.normals, mesh_.indices, cam, bone, black);
+    if (!canvas.ok()) return canvas.status();
+    RenderedImage img;
+    img.width = width, img.height = height;
+    img.rgba.resize(static_cast<size_t>(width) * height * 4);
+    img.depth.assign(static_cast<size_t>(width) * height, kNoDepth);
+    for (int y = 0; y < height; ++y)
+      for (int x = 0; x < width; ++x) {
+        const size_t i = static_cast<size_t>(y) * width + x;
+        const uint8_t* p = canvas->pixel(x, y);
+        img.rgba[i * 4] = p[0], img.rgba[i * 4 + 1] = p[1], img.rgba[i * 4 + 2] = p[2], img.rgba[i * 4 + 3] = 255;
+        const float z = canvas->depth[i];
+        if (z < 1e37f) {
+          // Distance along forward -> along this pixel's ray, as the ray caster reports depth.
+          const Vec3 dir = geo.ViewDirection(x, y);
+          const double c = dir[0] * cam.forward[0] + dir[1] * cam.forward[1] + dir[2] * cam.forward[2];
+          img.depth[i] = static_cast<float>(cam.orthographic || c <= 0 ? z : z / c);
+        }
+      }
+    return img;
   }
   if (coordinator_) {
     // On the render servers: the same pixels, cells pulled by whichever server is free.

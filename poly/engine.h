@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "base/status.h"
+#include "volume/extract.h"
 #include "volume/render.h"
 #include "volume/volume.h"
 
@@ -93,6 +94,9 @@ class Engine {
   std::unique_ptr<shastra::Coordinator> coordinator_;
   std::vector<Rect> last_cells_;
   std::vector<int> last_cell_servers_;
+  Mesh mesh_;                              // iso mode: the mesh of mesh_key_ ("volume@iso")
+  std::string mesh_key_;
+  std::shared_ptr<const Volume> mesh_volume_;
   SharedState state_;
   std::map<std::string, std::map<std::string, std::string>> private_;  // object -> attr -> value
   std::set<std::pair<std::string, std::string>> private_attrs_;

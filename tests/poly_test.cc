@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
 #include <chrono>
 #include <thread>
 
@@ -86,6 +87,39 @@ TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[
   CHECK(in.Execute("iso head 1800") == "ok");
   auto iso = engine.Render("head", 48, 48, 1);
   REQUIRE(iso.ok());
+  // The mesh (OSMesa, the ray caster's camera) lines up with the ray caster's own view of the
+  // same isosurface: the same pixels covered, at about the same depth.
+  CHECK(in.Execute("view head azimuth 35") == "ok");
+  CHECK(in.Execute("view head elevation 20") == "ok");
+  CHECK(in.Execute("view head zoom 2.5") == "ok");
+  CHECK(in.Execute("iso head 500") == "ok");  // the head's outside: solid behind it (the skull alone is a thin shell)
+  auto mesh = engine.Render("head", 96, 96, 1);
+  REQUIRE(mesh.ok());
+  auto settings = engine.ViewSettings("head", 96, 96);
+  REQUIRE(settings.ok());
+  settings->tf = TransferFunction{};
+  settings->tf.opacity = {{499, 0}, {500, 1}};
+  settings->tf.color = {{500, 1, 1, 1}};
+  settings->shading = Shading::kNone;
+  settings->jitter = false;
+  auto cast = RenderImage(vol.value(), settings.value(), 1);
+  REQUIRE(cast.ok());
+  size_t agree = 0, both = 0, close = 0, only_mesh = 0;
+  for (size_t i = 0; i < mesh->depth.size(); ++i) {
+    const bool a = mesh->depth[i] != kNoDepth, b = cast->depth[i] != kNoDepth;
+    agree += a == b;
+    only_mesh += a && !b;
+    if (a && b) {
+      ++both;
+      close += std::fabs(mesh->depth[i] - cast->depth[i]) < 2.0f;  // millimetres
+    }
+  }
+  const size_t either = both + (mesh->depth.size() - agree);
+  INFO(agree << " of " << mesh->depth.size() << " agree; " << both << " of " << either << " covered by both; " << close
+             << " within 2 mm; " << only_mesh << " only in the mesh");
+  CHECK(both * 100 > either * 85);  // the silhouettes overlap (intersection over union > 0.85)
+  CHECK(both > 1000);
+  CHECK(close > both * 9 / 10);
   CHECK(in.Execute("mode head volume") == "ok");
   auto volume = engine.Render("head", 48, 48, 1);
   REQUIRE(volume.ok());

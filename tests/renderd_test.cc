@@ -197,15 +197,15 @@ TEST_CASE("A renderd that stops answering times out and its cells go to the othe
   opt.cell_size = 8;
   opt.in_flight = 1;
   opt.timeout_ms = 300;
-  bool stopped = false;
-  opt.progress = [&](size_t done, size_t, uint64_t) {
-    if (!stopped && done >= 3) {
-      stopped = true;
-      ::kill(b.pid(), SIGSTOP);  // alive, connected, silent, while it holds a cell
-    }
-  };
+  // A first frame with both, so that both are connected; then b stops (alive, connected, silent)
+  // and the next frame begins by giving it a cell, which it never answers.
+  Coordinator coordinator(opt);
+  auto volume = std::make_shared<const Volume>(scene.volume);
   DistributedStats stats;
-  auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
+  REQUIRE(coordinator.Render(volume, scene.settings, &stats).ok());
+  REQUIRE(stats.server_failures.empty());
+  ::kill(b.pid(), SIGSTOP);
+  auto img = coordinator.Render(volume, scene.settings, &stats);
   REQUIRE(img.ok());
   CHECK(img->rgba == local->rgba);
   REQUIRE(stats.server_failures.size() == 1);
@@ -213,7 +213,6 @@ TEST_CASE("A renderd that stops answering times out and its cells go to the othe
   CHECK(stats.requeued >= 1);
   // Still stopped: the next frame does not wait for it — the other server does the work and the
   // frame ends as soon as its cells are in, with a note about the silent one.
-  opt.progress = nullptr;
   opt.timeout_ms = 60000;
   img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
   REQUIRE(img.ok());

@@ -151,6 +151,13 @@ class ViewGeometry {
   Vec3 WorldPoint(int px, int py, double t) const;
   Vec3 ViewDirection(int px, int py) const;  // unit, world space
   const Vec3& eye() const { return eye_; }
+  // The camera frame and image plane (for drawing meshes with the same camera, xs::MeshCamera).
+  const Vec3& forward() const { return forward_; }
+  const Vec3& right() const { return right_; }
+  const Vec3& up() const { return up_; }
+  double half_height() const { return half_height_; }  // at distance 1 (perspective) or in mm
+  double half_width() const { return aspect_half_; }
+  Projection projection() const { return projection_; }
   // Distance range that covers the volume's bounding sphere (used to scale the depth image).
   double near_distance() const { return near_; }
   double far_distance() const { return far_; }

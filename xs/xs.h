@@ -59,6 +59,22 @@ class Surface {
   std::unique_ptr<Impl> impl_;
 };
 
+// The OSMesa off-screen 3D backend: triangle meshes with depth and a headlight, through a camera
+// given as the ray caster's (eye, frame, image-plane half extents), so that a mesh and a volume
+// rendering of the same view line up. Positions and normals are in that camera's world frame.
+struct MeshCamera {
+  double eye[3], forward[3], right[3], up[3];
+  bool orthographic = false;
+  double half_width = 1, half_height = 1;  // of the image plane at distance 1, or in world units
+  double near = 0.1, far = 1000;
+  int width = 0, height = 0;
+};
+// Renders into a canvas (opaque background where nothing is drawn); depth holds each pixel's
+// distance along `forward` (3e38 where nothing was drawn).
+Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector<float>& normals,
+                          const std::vector<uint32_t>& indices, const MeshCamera& camera, const uint8_t rgb[3],
+                          const uint8_t background[3]);
+
 // Writes the canvas as an 8-bit PNG; with alpha=false the alpha channel is dropped (RGB).
 Status WritePng(const Canvas& canvas, const std::string& path, bool alpha);
 // Writes a 16-bit greyscale PNG of `values` (width*height, row 0 at the top).
