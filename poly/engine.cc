@@ -34,7 +34,7 @@ const std::map<std::string, Kind>& ViewAttributes() {
       {"fov", Kind::kNumber},     {"step", Kind::kNumber},      {"tf", Kind::kPreset},      {"mode", Kind::kMode},
       {"cutaways", Kind::kCutaways}, {"sampler", Kind::kSampler}, {"shading", Kind::kShading}, {"iso", Kind::kNumber},
       {"axis", Kind::kAxis},      {"index", Kind::kNumber},    {"opacity", Kind::kOpacity},
-      {"volume", Kind::kText},
+      {"volume", Kind::kText},    {"window", Kind::kNumber},   {"level", Kind::kNumber},
   };
   return k;
 }
@@ -395,7 +395,11 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     spec.width = width, spec.height = height;
     auto slice = ExtractSlice(*vol.value(), spec);
     if (!slice.ok()) return slice.status();
-    const xs::Canvas canvas = ApplyWindow(slice.value(), PercentileWindow(slice.value()), Colormap::kGrey);
+    // Window/level when the view has them, else the slice's 1st..99th percentile.
+    Window win = PercentileWindow(slice.value());
+    double wv = 0, lv = 0;
+    if (IsNumber(Value(view, "window"), &wv) && wv > 0 && IsNumber(Value(view, "level"), &lv)) win = {lv, wv};
+    const xs::Canvas canvas = ApplyWindow(slice.value(), win, Colormap::kGrey);
     RenderedImage img;
     img.width = canvas.width, img.height = canvas.height;
     img.rgba = canvas.rgba;
@@ -482,6 +486,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"mode NAME volume|iso|slice", "render mode of the view"},
       {"iso NAME VALUE", "the isosurface value (iso mode; default the middle of the data range)"},
       {"slice NAME x|y|z INDEX", "the cross section (slice mode; default the middle z slice)"},
+      {"windowlevel NAME WIDTH LEVEL", "the cross section's window and level (default: the slice's 1st..99th percentile)"},
       {"shading NAME none|zbuffer|gradient", "shading of the view"},
       {"sampler NAME nearest|trilinear", "sampler of the view"},
       {"cutaway NAME add box:x0,y0,z0,x1,y1,z1|plane:nx,ny,nz,d", "add a cutaway (voxel coordinates, box values may be N%)"},
@@ -798,6 +803,14 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
   if (cmd == "iso") {
     SHASTRA_RETURN_IF_ERROR(need(3, "iso NAME VALUE"));
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "iso", w[2]));
+    return std::string();
+  }
+  if (cmd == "windowlevel") {
+    SHASTRA_RETURN_IF_ERROR(need(4, "windowlevel NAME WIDTH LEVEL (cross sections)"));
+    double width = 0;
+    if (!IsNumber(w[2], &width) || width <= 0) return InvalidArgument("windowlevel: the width must be a positive number");
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "window", w[2]));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "level", w[3]));
     return std::string();
   }
   if (cmd == "slice") {

@@ -93,7 +93,7 @@ struct Gui {
   // The controls window: a box cutaway in percent of each axis, and the cross section.
   Widget controls = nullptr;
   Widget cut[6] = {};     // x0, y0, z0, x1, y1, z1 (percent)
-  Widget slice_index = nullptr;
+  Widget slice_index = nullptr, iso_value = nullptr;
   // More view panels (Figure 2: several views of one volume with their own cutaways).
   struct Panel {
     std::string view;
@@ -526,6 +526,18 @@ void PlaceBeside(Widget dialog, int dy) {
   XtVaSetValues(dialog, XmNdefaultPosition, False, XmNx, x + w + 12 + step, XmNy, y + dy + step, nullptr);
 }
 
+void IsoChanged(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (g.view.empty()) return;
+  int percent = 50;
+  XmScaleGetValue(g.iso_value, &percent);
+  auto vol = g.engine.VolumeOf(g.view);
+  if (!vol.ok()) return;
+  double lo = 0, hi = 1;
+  ComputeRange(*vol.value(), &lo, &hi);
+  Command("iso " + g.view + " " + std::to_string(lo + (hi - lo) * percent / 100.0));
+}
+
 void ShowControls() {
   Gui& g = *g_gui;
   if (!g.controls) {
@@ -550,6 +562,12 @@ void ShowControls() {
                                             XmNscaleWidth, 300, nullptr);
     XmStringFree(title);
     XtAddCallback(g.slice_index, XmNvalueChangedCallback, SliceChanged, nullptr);
+    XmString iso_title = XmStringCreateLocalized(const_cast<char*>("isosurface, % of the value range"));
+    g.iso_value = XtVaCreateManagedWidget("iso", xmScaleWidgetClass, column, XmNorientation, XmHORIZONTAL, XmNminimum, 0,
+                                          XmNmaximum, 100, XmNvalue, 50, XmNshowValue, True, XmNtitleString, iso_title,
+                                          XmNscaleWidth, 300, nullptr);
+    XmStringFree(iso_title);
+    XtAddCallback(g.iso_value, XmNvalueChangedCallback, IsoChanged, nullptr);
   }
   XtManageChild(g.controls);
 }
@@ -743,8 +761,13 @@ std::string Command(const std::string& line) {
       SliceChanged(nullptr, nullptr, nullptr);
       return "ok slider slice " + value;
     }
+    if (name == "iso") {
+      XmScaleSetValue(g.iso_value, std::clamp(v, 0, 100));
+      IsoChanged(nullptr, nullptr, nullptr);
+      return "ok slider iso " + value;
+    }
     auto it = which.find(name);
-    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice VALUE";
+    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice|iso VALUE";
     XmScaleSetValue(g.cut[it->second], std::clamp(v, 0, 101));
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;
@@ -831,7 +854,7 @@ std::string Command(const std::string& line) {
   Notices(g.interp->TakeNotices(0));
   WatchSession();
   static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
-                                                      "iso",  "slice", "opacity"};
+                                                      "iso",  "slice", "opacity", "windowlevel"};
   if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !name.empty()) {
     const bool extra = std::any_of(g.panels.begin(), g.panels.end(), [&](const auto& p) { return p->view == name; }) ||
                        (cmd == "view" && line.find(" of ") != std::string::npos);

@@ -71,7 +71,7 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
                                           "\nview head azimuth 30\nwindow controls\nslider x0 50\nslider z0 50\n"
                                           "slider x1 101\nslider y1 101\nslider z1 101\nscreenshot " + dir.file("cut.png") +
-                                          "\nmode head slice\nslider slice 25\nshow head\nquit\n");
+                                          "\nmode head slice\nslider slice 25\nmode head iso\nslider iso 20\nshow head\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
@@ -83,7 +83,8 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
   REQUIRE((cut.ok() && ref.ok()));
   CHECK(cut->rgba == ref->rgba);
   // The cross-section slider sets the slice index (25% of 0..47 is 11).
-  CHECK_THAT(gui.out, Catch::Contains("index=11") && Catch::Contains("mode=slice"));
+  CHECK_THAT(gui.out, Catch::Contains("index=11") && Catch::Contains("mode=iso"));
+  CHECK_THAT(gui.out, Catch::Contains("iso=500"));  // 20% of the phantom's 0..2500
 }
 
 TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[gui][integration]") {

@@ -80,6 +80,12 @@ TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[
   auto direct = ExtractSlice(vol.value(), spec);
   REQUIRE(direct.ok());
   CHECK(slice->rgba == ApplyWindow(direct.value(), PercentileWindow(direct.value()), Colormap::kGrey).rgba);
+  // Window/level instead of the percentile window.
+  CHECK(in.Execute("windowlevel head 500 1000") == "ok");
+  auto windowed = engine.Render("head", 40, 30, 1);
+  REQUIRE(windowed.ok());
+  CHECK(windowed->rgba == ApplyWindow(direct.value(), Window{1000, 500}, Colormap::kGrey).rgba);
+  CHECK_THAT(in.Execute("windowlevel head 0 1000"), Catch::Contains("positive"));
   CHECK_THAT(in.Execute("slice head y 36"), Catch::StartsWith("ok"));
   CHECK_THAT(in.Execute("render head " + dir.file("x.png") + " 40x30"), Catch::Contains("outside 0..35 on axis y"));
   CHECK_THAT(in.Execute("slice head w 3"), Catch::Contains("not x, y or z"));
