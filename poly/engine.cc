@@ -468,6 +468,13 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     last_cell_servers_ = stats.cell_server;
     return img;
   }
+  if (progress) {
+    // RenderImage's pipeline, with the tiles reported as they finish.
+    const Brick brick = WholeBrick(*vol.value());
+    auto renderer = Renderer::Create(brick, s.value(), BlockGrid::Build(brick, threads));
+    if (!renderer.ok()) return renderer.status();
+    return renderer.value()->Render({0, 0, width, height}, threads, progress);
+  }
   return RenderImage(*vol.value(), s.value(), threads);
 }
 

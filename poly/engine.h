@@ -83,6 +83,9 @@ class Engine {
   // list), or on these render servers; the image is the same. The cells of the last
   // distributed render, with the index of the server of each, for the GUI's overlay.
   Status RenderOn(std::vector<std::string> servers, const std::string& secret);
+  // Called on the rendering thread as tiles of a local render finish (done, total): the GUI's
+  // progress display. Empty: none.
+  std::function<void(int64_t done, int64_t total)> progress;
   const std::vector<std::string>& servers() const { return servers_; }
   const std::vector<Rect>& last_cells() const { return last_cells_; }
   const std::vector<int>& last_cell_servers() const { return last_cell_servers_; }

@@ -1075,6 +1075,19 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   XtOverrideTranslations(g.panel, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()\n<Motion>: DrawingAreaInput()"));
   XmMainWindowSetAreas(main, bar, nullptr, nullptr, nullptr, form);
   SetStatus("File > Open a volume; drag to turn it, wheel to zoom");
+  // Renders in flight show their progress on the status line (tiles done / total).
+  g.engine.progress = [](int64_t done, int64_t total) {
+    static auto last = std::chrono::steady_clock::time_point();
+    const auto now = std::chrono::steady_clock::now();
+    if (done < total && now - last < std::chrono::milliseconds(100)) return;
+    last = now;
+    if (done >= total) return;
+    char text[64];
+    std::snprintf(text, sizeof text, "rendering: %lld/%lld tiles", static_cast<long long>(done),
+                  static_cast<long long>(total));
+    SetStatus(text);
+    XmUpdateDisplay(g_gui->status);
+  };
   XtRealizeWidget(g.top);
   if (!g.script.empty()) XtAppAddWorkProc(g.app, ScriptStep, nullptr);
   if (kernel_link) {
