@@ -820,10 +820,9 @@ int RunKernel(int argc, char** argv) {
   cfg.peers = args.all("peer");
   cfg.advertise = args.get("advertise", "");
   cfg.insecure = args.has("insecure");
+  if (auto rc = ReadSecretFlag("kernel", args, &cfg.secret)) return *rc;
   if (args.has("secret-file")) {
-    auto s = xdr::ReadSecretFile(args.get("secret-file"));
-    if (!s.ok()) return Fail("kernel", s.status());
-    cfg.secret = std::move(s.value());
+    // The servers it spawns read the same file, wherever they start.
     char resolved[4096];
     cfg.secret_file = ::realpath(args.get("secret-file").c_str(), resolved) ? resolved : args.get("secret-file");
   }

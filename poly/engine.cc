@@ -174,8 +174,7 @@ Status Engine::Apply(const Action& a) {
     auto o = state_.objects.find(a.object);
     if (o != state_.objects.end()) o->second.erase(a.attr);
   } else {
-    state_.objects[a.object][a.attr] = a.value;
-    if (kind == "volume") loaded_.erase(name);
+    state_.objects[a.object][a.attr] = a.value;  // a new path: VolumeOf sees it differs and reads again
   }
   if (a.seq != 0) state_.seq = a.seq;
   std::string link(reinterpret_cast<const char*>(chain_.data()), chain_.size());
@@ -328,12 +327,28 @@ Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& view) 
   const std::string path = state_.Get("volume/" + name, "path");
   if (path.empty()) return NotFound("no volume " + Quote(name, 64) + " is loaded; load it with: load " + name + " PATH");
   auto it = loaded_.find(name);
-  if (it != loaded_.end() && it->second.first == path) return it->second.second;
+  if (it != loaded_.end() && it->second.path == path) return it->second.volume;
   auto v = ReadVolume(path);
   if (!v.ok()) return v.status();
   auto shared = std::make_shared<const Volume>(std::move(v.value()));
-  loaded_[name] = {path, shared};
+  Adopt(name, path, shared);
   return shared;
+}
+
+void Engine::Adopt(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume) {
+  Loaded l;
+  l.path = path;
+  ComputeRange(*volume, &l.lo, &l.hi);
+  l.volume = std::move(volume);
+  loaded_[name] = std::move(l);
+}
+
+Status Engine::RangeOf(const std::string& view, double* lo, double* hi) {
+  auto vol = VolumeOf(view);
+  if (!vol.ok()) return vol.status();
+  const Loaded& l = loaded_[Value("view/" + view, "volume", view)];
+  *lo = l.lo, *hi = l.hi;
+  return Status::Ok();
 }
 
 Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, int height) {
@@ -361,7 +376,7 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
     s.cutaways.push_back(cut.value());
   }
   TfContext ctx;
-  ComputeRange(*vol.value(), &ctx.data_min, &ctx.data_max);
+  SHASTRA_RETURN_IF_ERROR(RangeOf(name, &ctx.data_min, &ctx.data_max));
   auto tf = ResolveTransferFunction(Value(view, "tf", "ct-bone"), ctx);
   if (!tf.ok()) return tf.status();
   s.tf = std::move(tf.value());
@@ -412,7 +427,7 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     // The marching-cubes mesh, drawn through XS's OSMesa backend with the ray caster's camera.
     const Volume& v = *vol.value();
     double lo = 0, hi = 1, iso = 0;
-    ComputeRange(v, &lo, &hi);
+    SHASTRA_RETURN_IF_ERROR(RangeOf(name, &lo, &hi));
     if (!IsNumber(Value(view, "iso"), &iso)) iso = (lo + hi) / 2;
     const std::string key = Value(view, "volume", name) + "@" + std::to_string(iso);
     if (mesh_key_ != key || mesh_volume_ != vol.value()) {
@@ -730,9 +745,11 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     SHASTRA_RETURN_IF_ERROR(need(3, "load NAME PATH"));
     SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
     // Read it here first: a bad file is this user's error, before anyone else sees the action.
-    auto v = ReadVolume(w[2]);
-    if (!v.ok()) return v.status();
+    auto read = ReadVolume(w[2]);
+    if (!read.ok()) return read.status();
+    const auto v = std::make_shared<const Volume>(std::move(read.value()));
     SHASTRA_RETURN_IF_ERROR(Change("volume/" + w[1], "path", w[2]));
+    engine_->Adopt(w[1], w[2], v);  // read once, not again at the first render
     char info[128];
     std::snprintf(info, sizeof info, "%s %lldx%lldx%lld %s", w[1].c_str(), static_cast<long long>(v->dims[0]),
                   static_cast<long long>(v->dims[1]), static_cast<long long>(v->dims[2]), ScalarTypeName(v->type));

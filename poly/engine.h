@@ -75,6 +75,10 @@ class Engine {
   // The render settings of view `name` at `width` x `height`, with its volume loaded.
   Result<RenderSettings> ViewSettings(const std::string& name, int width, int height);
   Result<std::shared_ptr<const Volume>> VolumeOf(const std::string& view);  // the volume a view shows
+  // Its value range, computed once per loaded volume (not per render).
+  Status RangeOf(const std::string& view, double* lo, double* hi);
+  // A volume already read (by `load`) for `name` at `path`: kept so it is not read again.
+  void Adopt(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
   // A hash chain over every action applied since the last Reset, in order (hex): two engines
   // that applied the same actions in the same order agree.
@@ -104,7 +108,12 @@ class Engine {
   std::map<std::string, std::map<std::string, std::string>> private_;  // object -> attr -> value
   std::set<std::pair<std::string, std::string>> private_attrs_;
   std::array<uint8_t, 32> chain_{};
-  std::map<std::string, std::pair<std::string, std::shared_ptr<const Volume>>> loaded_;  // name -> (path, data)
+  struct Loaded {
+    std::string path;
+    std::shared_ptr<const Volume> volume;
+    double lo = 0, hi = 0;
+  };
+  std::map<std::string, Loaded> loaded_;  // volume name -> what its path held when read
 };
 
 class SessionLink;  // poly/network.h

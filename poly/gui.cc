@@ -170,26 +170,35 @@ void Present() {
   for (const auto& l : labels) g.surface->DrawText(l.x, l.y, l.text, l.rgb);
 }
 
+// View `view` rendered at size x size and shown on a kPanel canvas (each pixel scale x scale).
+Result<xs::Canvas> RenderPanel(const std::string& view, int size) {
+  Gui& g = *g_gui;
+  auto img = g.engine.Render(view, size, size, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+  if (!img.ok()) return img.status();
+  xs::Canvas c(kPanel, kPanel);
+  const int f = kPanel / size;
+  const size_t channels = img->rgba.size() / (static_cast<size_t>(size) * size);
+  for (int y = 0; y < kPanel; ++y)
+    for (int x = 0; x < kPanel; ++x) {
+      const uint8_t* src = &img->rgba[(static_cast<size_t>(y / f) * size + x / f) * channels];
+      uint8_t* dst = c.pixel(x, y);
+      dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
+    }
+  return c;
+}
+
 // Renders the panel's view at full size, or at a quarter of it (scaled up) while dragging.
 void Redraw(bool preview) {
   Gui& g = *g_gui;
   if (g.view.empty() || !g.surface) return;
   const int size = preview ? kPanel / 4 : kPanel;
-  auto img = g.engine.Render(g.view, size, size, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
-  if (!img.ok()) {
-    SetStatus("error: " + img.status().message());
+  auto c = RenderPanel(g.view, size);
+  if (!c.ok()) {
+    SetStatus("error: " + c.status().message());
     return;
   }
-  xs::Canvas c(kPanel, kPanel);
-  const int f = kPanel / size;
-  for (int y = 0; y < kPanel; ++y)
-    for (int x = 0; x < kPanel; ++x) {
-      const uint8_t* src = &img->rgba[(static_cast<size_t>(y / f) * size + x / f) * (img->rgba.size() / (static_cast<size_t>(size) * size))];
-      uint8_t* dst = c.pixel(x, y);
-      dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
-    }
-  g.shown = std::move(c);
-  g.scale = f;
+  g.shown = std::move(c.value());
+  g.scale = kPanel / size;
   Present();
 }
 
@@ -423,27 +432,18 @@ void TfInput(Widget, XtPointer, XtPointer call) {
 // ---- More view panels --------------------------------------------------------------------------
 
 void DrawPanel(Gui::Panel* p) {
-  Gui& g = *g_gui;
   if (!p->surface) {
     if (!XtIsRealized(p->area)) return;
     auto s = xs::Surface::Attach(XtDisplay(p->area), XtWindow(p->area));
     if (!s.ok()) return;
     p->surface = std::move(s.value());
   }
-  auto img = g.engine.Render(p->view, kPanel, kPanel, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
-  if (!img.ok()) {
-    SetStatus("view " + p->view + ": " + img.status().message());
+  auto c = RenderPanel(p->view, kPanel);
+  if (!c.ok()) {
+    SetStatus("view " + p->view + ": " + c.status().message());
     return;
   }
-  xs::Canvas c(kPanel, kPanel);
-  const size_t channels = img->rgba.size() / (static_cast<size_t>(kPanel) * kPanel);
-  for (int y = 0; y < kPanel; ++y)
-    for (int x = 0; x < kPanel; ++x) {
-      const uint8_t* src = &img->rgba[(static_cast<size_t>(y) * kPanel + x) * channels];
-      uint8_t* dst = c.pixel(x, y);
-      dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
-    }
-  p->surface->Present(c);
+  p->surface->Present(c.value());
 }
 
 void DrawPanels() {
@@ -531,10 +531,8 @@ void IsoChanged(Widget, XtPointer, XtPointer) {
   if (g.view.empty()) return;
   int percent = 50;
   XmScaleGetValue(g.iso_value, &percent);
-  auto vol = g.engine.VolumeOf(g.view);
-  if (!vol.ok()) return;
   double lo = 0, hi = 1;
-  ComputeRange(*vol.value(), &lo, &hi);
+  if (!g.engine.RangeOf(g.view, &lo, &hi).ok()) return;
   Command("iso " + g.view + " " + std::to_string(lo + (hi - lo) * percent / 100.0));
 }
 
@@ -728,6 +726,14 @@ void Ask(const std::string& question, const std::string& yes_label, const std::s
   XtManageChild(d);
 }
 
+// What the X server shows in (0, 0, w, h) of a surface, as a PNG; the result line.
+std::string SaveCapture(xs::Surface* surface, int w, int h, const std::string& path) {
+  auto shot = surface->Capture(0, 0, w, h);
+  if (!shot.ok()) return "error: " + shot.status().message();
+  Status st = xs::WritePng(shot.value(), path, false);
+  return st.ok() ? "ok wrote " + path : "error: " + st.message();
+}
+
 // Runs one command line as the ASCII interface would, and shows its result.
 std::string Command(const std::string& line) {
   Gui& g = *g_gui;
@@ -826,10 +832,7 @@ std::string Command(const std::string& line) {
       XtVaGetValues(shell, XmNwidth, &w, XmNheight, &h, nullptr);
       auto whole = xs::Surface::Attach(XtDisplay(shell), XtWindow(shell));
       if (!whole.ok()) return "error: " + whole.status().message();
-      auto shot = whole.value()->Capture(0, 0, w, h);
-      if (!shot.ok()) return "error: " + shot.status().message();
-      Status st = xs::WritePng(shot.value(), name, false);
-      return st.ok() ? "ok wrote " + name : "error: " + st.message();
+      return SaveCapture(whole.value().get(), w, h, name);
     }
     if (what == "panel") {
       std::string view;
@@ -837,18 +840,12 @@ std::string Command(const std::string& line) {
       for (auto& p : g.panels) {
         if (p->view != view || !p->surface) continue;
         XmUpdateDisplay(p->area);
-        auto shot = p->surface->Capture(0, 0, kPanel, kPanel);
-        if (!shot.ok()) return "error: " + shot.status().message();
-        Status st = xs::WritePng(shot.value(), name, false);
-        return st.ok() ? "ok wrote " + name : "error: " + st.message();
+        return SaveCapture(p->surface.get(), kPanel, kPanel, name);
       }
       return "error: no panel shows view " + Quote(view, 64);
     }
     XmUpdateDisplay(g.panel);
-    auto shot = g.surface->Capture(0, 0, kPanel, kPanel);
-    if (!shot.ok()) return "error: " + shot.status().message();
-    Status st = xs::WritePng(shot.value(), name, false);
-    return st.ok() ? "ok wrote " + name : "error: " + st.message();
+    return SaveCapture(g.surface.get(), kPanel, kPanel, name);
   }
   const std::string result = g.interp->Execute(line);
   Notices(g.interp->TakeNotices(0));

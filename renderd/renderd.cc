@@ -234,11 +234,7 @@ int RunRenderd(int argc, char** argv) {
   auto max_cell_mb = ParseInt("--max-cell-mb", args.get("max-cell-mb", "0"), 0, 1 << 24);
   if (!max_cell_mb.ok()) return Fail("renderd", max_cell_mb.status());
   std::string secret;
-  if (args.has("secret-file")) {
-    auto s = xdr::ReadSecretFile(args.get("secret-file"));
-    if (!s.ok()) return Fail("renderd", s.status());
-    secret = std::move(s.value());
-  }
+  if (auto rc = ReadSecretFlag("renderd", args, &secret)) return *rc;
 
   Server server;
   server.conn.role = "renderd";

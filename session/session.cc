@@ -117,6 +117,7 @@ class Daemon {
   void Schedule(Pending p);
   void Flush();
   void Deliver(const session::Event& e);
+  void Broadcast(const xdr::SessionEvent& m, const xdr::Connection* except);
   void SendTo(const std::string& user, const xdr::SessionEvent& e);
   void CatchUp(const std::string& user, uint64_t since);
   void OnClose(xdr::Connection* c);
@@ -233,6 +234,11 @@ void Daemon::Deliver(const session::Event& e) {
   if (!e.to.empty()) return SendTo(e.to, m);
   // One framed record for everyone (all connections here agreed on version 2: the session
   // messages need it).
+  Broadcast(m, nullptr);
+}
+
+// To every connected member with Access (the list kept until membership changes), but `except`.
+void Daemon::Broadcast(const xdr::SessionEvent& m, const xdr::Connection* except) {
   auto body = xdr::EncodeSessionEvent(m, 0);
   xdr::StampVersion(&body, 2);
   const auto record = std::make_shared<const std::vector<uint8_t>>(xdr::FrameRecord(body));
@@ -245,7 +251,9 @@ void Daemon::Deliver(const session::Event& e) {
     }
     recipients_valid_ = true;
   }
-  for (const auto& c : recipients_) c->SendRecord(record);
+  for (const auto& c : recipients_) {
+    if (c.get() != except) c->SendRecord(record);
+  }
 }
 
 void Daemon::CatchUp(const std::string& user, uint64_t since) {
@@ -301,13 +309,9 @@ void Daemon::Flush() {
 void Daemon::FlushPointers() {
   pointer_scheduled_ = false;
   for (const auto& [key, e] : pointers_) {
-    xdr::SessionEvent m{0, e.kind, e.user, e.a, e.b, e.c};
-    const auto body = xdr::EncodeSessionEvent(m, 0);
-    for (const auto& [user, member] : manager_.state().members) {
-      if (user == e.user || !(manager_.PermsOf(user) & session::kAccess)) continue;
-      auto c = conn_of_.find(user);
-      if (c != conn_of_.end()) conns_[c->second]->Send(body);
-    }
+    // Not back to the one who moved it.
+    auto sender = conn_of_.find(e.user);
+    Broadcast({0, e.kind, e.user, e.a, e.b, e.c}, sender == conn_of_.end() ? nullptr : sender->second);
   }
   pointers_.clear();
 }
@@ -519,11 +523,7 @@ int RunSession(int argc, char** argv) {
   cfg.name = args.get("name", "");
   cfg.advertise = args.get("advertise", "");
   cfg.insecure = args.has("insecure");
-  if (args.has("secret-file")) {
-    auto s = xdr::ReadSecretFile(args.get("secret-file"));
-    if (!s.ok()) return Fail("session", s.status());
-    cfg.secret = s.value();
-  }
+  if (auto rc = ReadSecretFlag("session", args, &cfg.secret)) return *rc;
   auto away = ParseInt("--away-timeout-ms", args.get("away-timeout-ms", "30000"), 10, 86400000);
   if (!away.ok()) return Fail("session", away.status());
   cfg.away_timeout_ms = static_cast<int>(away.value());

@@ -211,7 +211,9 @@ TEST_CASE("XS overlay primitives draw where they should", "[gui]") {
   CHECK(m.pixel(10, 4)[0] == 255);   // the circle's top and the cross
   CHECK(m.pixel(16, 10)[0] == 255);
   CHECK(m.pixel(13, 13)[0] == 0);    // inside, off the cross
-  xs::DrawMarker(&m, -50, -50, 3, red);  // clipped, no crash
+  const auto before = m.rgba;
+  xs::DrawMarker(&m, -50, -50, 3, red);  // wholly outside: clipped, nothing drawn
+  CHECK(m.rgba == before);
 }
 
 }  // namespace

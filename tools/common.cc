@@ -1,5 +1,7 @@
 #include "tools/tools.h"
 
+#include "xdr/conn.h"
+
 namespace shastra {
 
 const std::vector<FlagSpec>& VolumeFlags() {
@@ -25,6 +27,14 @@ Result<Volume> LoadVolume(const ParsedArgs& args, const std::string& path) {
     options.spacing = s.value();
   }
   return ReadVolume(path, options);
+}
+
+std::optional<int> ReadSecretFlag(const char* tool, const ParsedArgs& args, std::string* secret) {
+  if (!args.has("secret-file")) return std::nullopt;
+  auto s = xdr::ReadSecretFile(args.get("secret-file"));
+  if (!s.ok()) return Fail(tool, s.status());
+  *secret = std::move(s.value());
+  return std::nullopt;
 }
 
 }  // namespace shastra

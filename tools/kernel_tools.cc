@@ -19,11 +19,7 @@ const FlagSpec kTimeoutFlag = {"timeout", "MS", "give up after MS milliseconds w
 
 // The secret (empty without --secret-file) and the timeout, or an exit code.
 std::optional<int> Common(const char* tool, const ParsedArgs& args, std::string* secret, int* timeout_ms) {
-  if (args.has("secret-file")) {
-    auto s = xdr::ReadSecretFile(args.get("secret-file"));
-    if (!s.ok()) return Fail(tool, s.status());
-    *secret = s.value();
-  }
+  if (auto rc = ReadSecretFlag(tool, args, secret)) return rc;
   auto t = ParseInt("--timeout", args.get("timeout", "30000"), 100, 3600000);
   if (!t.ok()) return Fail(tool, t.status());
   *timeout_ms = static_cast<int>(t.value());

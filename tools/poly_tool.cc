@@ -47,11 +47,7 @@ int RunPoly(int argc, char** argv) {
   std::unique_ptr<xdr::Client> kernel_link;
   std::string secret;
   if (args.has("kernel")) {
-    if (args.has("secret-file")) {
-      auto s = xdr::ReadSecretFile(args.get("secret-file"));
-      if (!s.ok()) return Fail("poly", s.status());
-      secret = s.value();
-    }
+    if (auto rc = ReadSecretFlag("poly", args, &secret)) return *rc;
     kernel_link = std::make_unique<xdr::Client>();
     Status st = kernel_link->Open(args.get("kernel"), "poly", secret, 10000);
     xdr::Register r;

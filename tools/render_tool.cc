@@ -200,11 +200,7 @@ int RunRender(int argc, char** argv) {
   }
   if (args.has("servers") || args.has("kernel")) {
     DistributedOptions opt;
-    if (args.has("secret-file")) {
-      auto secret = xdr::ReadSecretFile(args.get("secret-file"));
-      if (!secret.ok()) return Fail("render", secret.status());
-      opt.secret = secret.value();
-    }
+    if (auto rc = ReadSecretFlag("render", args, &opt.secret)) return *rc;
     if (args.has("kernel")) {
       auto n = ParseInt("--nservers", args.get("nservers", "2"), 1, 64);
       if (!n.ok()) return Fail("render", n.status());

@@ -92,6 +92,9 @@ Result<std::vector<long long>> ParseSize(std::string_view flag, std::string_view
 // "1,2,3" -> three doubles (count must match `parts`, or any count when parts == 0).
 Result<std::vector<double>> ParseList(std::string_view flag, std::string_view text, int parts);
 
+// --secret-file F read into *secret (left empty without the flag); an exit code on error.
+std::optional<int> ReadSecretFlag(const char* tool, const ParsedArgs& args, std::string* secret);
+
 // The flags every tool that reads a volume accepts: --raw WxHxD:TYPE[:le|be], --spacing sx,sy,sz.
 const std::vector<FlagSpec>& VolumeFlags();
 // Reads the volume named by `path` honouring VolumeFlags() in `args`.

@@ -19,11 +19,11 @@ Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector
   static std::mutex mu;
   std::lock_guard<std::mutex> lock(mu);
   OSMesaContext ctx = OSMesaCreateContextExt(OSMESA_RGBA, 24, 0, 0, nullptr);
-  if (!ctx) return Internal("xs: OSMesaCreateContextExt failed");
+  if (!ctx) return Internal("xs: OSMesa could not create a GL context (libosmesa6 missing or broken? run scripts/deps.sh)");
   std::vector<uint8_t> buffer(static_cast<size_t>(cam.width) * cam.height * 4);
   if (!OSMesaMakeCurrent(ctx, buffer.data(), GL_UNSIGNED_BYTE, cam.width, cam.height)) {
     OSMesaDestroyContext(ctx);
-    return Internal("xs: OSMesaMakeCurrent failed");
+    return Internal("xs: OSMesa could not bind a " + std::to_string(cam.width) + "x" + std::to_string(cam.height) + " image (out of memory?); try a smaller view");
   }
   glViewport(0, 0, cam.width, cam.height);
   glClearColor(background[0] / 255.0f, background[1] / 255.0f, background[2] / 255.0f, 1);

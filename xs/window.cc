@@ -87,7 +87,7 @@ Result<std::unique_ptr<Surface>> Surface::Attach(void* display, unsigned long wi
   impl->window = window;
   XWindowAttributes attr;
   if (!impl->display || !window || !XGetWindowAttributes(impl->display, window, &attr)) {
-    return InvalidArgument("xs: no such X window");
+    return InvalidArgument("xs: no such X window (the widget is not realized yet, or the display is gone)");
   }
   impl->visual = attr.visual;
   impl->depth = attr.depth;
@@ -106,7 +106,7 @@ Status Surface::Present(const Canvas& c, int x, int y) {
   Impl& m = *impl_;
   XImage* img = XCreateImage(m.display, m.visual, static_cast<unsigned>(m.depth), ZPixmap, 0, nullptr,
                              static_cast<unsigned>(c.width), static_cast<unsigned>(c.height), 32, 0);
-  if (!img) return Internal("xs: XCreateImage failed");
+  if (!img) return Internal("xs: the X server refused a " + std::to_string(c.width) + "x" + std::to_string(c.height) + " image (XCreateImage); check the display's depth");
   img->data = static_cast<char*>(std::malloc(static_cast<size_t>(img->bytes_per_line) * c.height));
   if (!img->data) {
     XDestroyImage(img);
