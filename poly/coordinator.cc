@@ -454,6 +454,17 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   return assembler.Finish();
 }
 
+void DrawCellOverlay(xs::Canvas* canvas, const std::vector<Rect>& cells, const std::vector<int>& servers, int scale) {
+  static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
+                                      {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
+  for (size_t i = 0; i < cells.size(); ++i) {
+    const uint8_t* tint = kTints[static_cast<size_t>(std::max(0, i < servers.size() ? servers[i] : 0)) % 8];
+    const Rect& r = cells[i];
+    xs::TintRect(canvas, r.x * scale, r.y * scale, r.w * scale, r.h * scale, tint, 0.3f);
+    xs::DrawRectOutline(canvas, r.x * scale, r.y * scale, r.w * scale, r.h * scale, tint);
+  }
+}
+
 Result<RenderedImage> RenderDistributed(const Volume& volume, const RenderSettings& settings,
                                         const DistributedOptions& options, DistributedStats* stats) {
   Coordinator coordinator(options);

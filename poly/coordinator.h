@@ -22,6 +22,7 @@
 #include "volume/render.h"
 #include "volume/volume.h"
 #include "xdr/codec.h"
+#include "xs/xs.h"
 
 namespace shastra {
 
@@ -75,6 +76,10 @@ class Coordinator {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+// The paper's Figure 3 over an image: each cell outlined and tinted by the server that rendered
+// it (servers[i] indexes a fixed palette of 8), coordinates multiplied by `scale`.
+void DrawCellOverlay(xs::Canvas* canvas, const std::vector<Rect>& cells, const std::vector<int>& servers, int scale = 1);
 
 // One frame with a fresh Coordinator.
 Result<RenderedImage> RenderDistributed(const Volume& volume, const RenderSettings& settings,

@@ -40,6 +40,7 @@
 #include <thread>
 #include <vector>
 
+#include "poly/coordinator.h"
 #include "poly/engine.h"
 #include "poly/gui.h"
 #include "volume/volume.h"
@@ -154,18 +155,7 @@ void Present() {
       labels.push_back({cx - 7, cy + 18, user, {rgb[0], rgb[1], rgb[2]}});
     }
   }
-  if (g.overlay) {
-    static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
-                                        {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
-    const auto& cells = g.engine.last_cells();
-    const auto& owner = g.engine.last_cell_servers();
-    for (size_t i = 0; i < cells.size(); ++i) {
-      const uint8_t* tint = kTints[static_cast<size_t>(std::max(0, i < owner.size() ? owner[i] : 0)) % 8];
-      const Rect& r = cells[i];
-      xs::TintRect(&c, r.x * g.scale, r.y * g.scale, r.w * g.scale, r.h * g.scale, tint, 0.3f);
-      xs::DrawRectOutline(&c, r.x * g.scale, r.y * g.scale, r.w * g.scale, r.h * g.scale, tint);
-    }
-  }
+  if (g.overlay) DrawCellOverlay(&c, g.engine.last_cells(), g.engine.last_cell_servers(), g.scale);
   g.surface->Present(c);
   for (const auto& l : labels) g.surface->DrawText(l.x, l.y, l.text, l.rgb);
 }

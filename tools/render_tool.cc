@@ -277,14 +277,7 @@ int RunRender(int argc, char** argv) {
       if (st.ok() && last && args.has("show-partition")) {
         xs::Canvas shown(img->width, img->height);
         shown.rgba = img->rgba;
-        static const uint8_t kTints[][3] = {{230, 60, 60}, {60, 200, 60}, {70, 110, 240}, {230, 200, 40},
-                                            {200, 80, 220}, {40, 210, 210}, {240, 140, 40}, {150, 150, 150}};
-        for (size_t i = 0; i < ds.cell_rects.size(); ++i) {
-          const Rect& r = ds.cell_rects[i];
-          const uint8_t* tint = kTints[static_cast<size_t>(std::max(0, ds.cell_server[i])) % 8];
-          xs::TintRect(&shown, r.x, r.y, r.w, r.h, tint, 0.3f);
-          xs::DrawRectOutline(&shown, r.x, r.y, r.w, r.h, tint);
-        }
+        DrawCellOverlay(&shown, ds.cell_rects, ds.cell_server);
         st = xs::WritePng(shown, args.get("show-partition"), false);
       }
       if (!st.ok()) return Fail("render", st);
