@@ -1,5 +1,6 @@
 // `shastra kernel`: the per-host directory, location, distribution and brokering daemon, and the
 // client calls of kernel/kernel.h. See the header for the contract.
+#include "base/parallel.h"
 #include "kernel/kernel.h"
 
 #include "xdr/conn.h"  // includes <utility> before Asio
@@ -30,8 +31,9 @@ namespace kernel {
 
 namespace {
 
-Result<xdr::Client*> OpenKernel(xdr::Client* c, const std::string& kernel, const std::string& secret, int timeout_ms) {
-  Status st = c->Open(kernel, "client", secret, timeout_ms);
+Result<xdr::Client*> OpenKernel(xdr::Client* c, const std::string& kernel, const std::string& secret, int timeout_ms,
+                               const std::string& role = "client") {
+  Status st = c->Open(kernel, role, secret, timeout_ms);
   if (!st.ok()) return IoError("kernel " + kernel + ": " + st.message());
   return c;
 }
@@ -79,6 +81,29 @@ Result<std::vector<xdr::WireService>> Spawn(const std::string& kernel, const std
 Result<std::vector<xdr::WireService>> Broker(const std::string& kernel, const std::string& role, uint32_t count,
                                              const std::string& secret, int timeout_ms) {
   return SpawnLike(kernel, xdr::EncodeBroker({role, count}, 1), secret, timeout_ms);
+}
+
+Result<std::unique_ptr<xdr::Client>> Register(const std::string& kernel, const std::string& role,
+                                              const xdr::WireService& entry, const std::string& secret, int timeout_ms) {
+  auto link = std::make_unique<xdr::Client>();
+  auto open = OpenKernel(link.get(), kernel, secret, timeout_ms, role);
+  if (!open.ok()) return open.status();
+  auto reply = link->Call(xdr::EncodeRegister({entry}, link->NextId()));
+  if (!reply.ok()) return IoError("kernel " + kernel + ": " + reply.status().message());
+  return link;
+}
+
+Result<std::string> ReadNotice(xdr::Client* link) {
+  auto body = link->Receive();
+  if (!body.ok()) return body.status();
+  xdr::Decoder d(body->data(), body->size());
+  xdr::Header h;
+  xdr::SessionEvent e;
+  if (!xdr::DecodeHeader(&d, &h) || h.type != static_cast<uint32_t>(xdr::MsgType::kSessionEvent) ||
+      !xdr::DecodeSessionEvent(&d, &e)) {
+    return std::string();
+  }
+  return "event " + e.kind + " " + e.user + " " + e.a;
 }
 
 std::string Location(const xdr::WireService& s) { return s.host + ":" + std::to_string(s.port); }
@@ -754,10 +779,7 @@ void Kernel::Shutdown() {
 
 int Kernel::Run() {
   auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "spawn processes as this user");
-  if (!acceptor.ok()) {
-    return acceptor.status().code() == Code::kInvalidArgument ? UsageError("kernel", acceptor.status().message())
-                                                              : Fail("kernel", acceptor.status());
-  }
+  if (!acceptor.ok()) return Fail("kernel", acceptor.status());  // a bad --listen: exit 2
   acceptor_ = std::move(acceptor.value());
   const auto address = acceptor_->local_endpoint().address();
   port_ = acceptor_->local_endpoint().port();
@@ -769,7 +791,7 @@ int Kernel::Run() {
     host_ = hostname;
   }
   name_ = host_ + ":" + std::to_string(port_);
-  cpus_ = std::max(1u, std::thread::hardware_concurrency());
+  cpus_ = static_cast<uint32_t>(HardwareThreads());
   started_ = UnixNow();
   std::printf("kernel listening on %s:%u\n", address.to_string().c_str(), port_);
   std::fflush(stdout);
@@ -826,13 +848,13 @@ int RunKernel(int argc, char** argv) {
     char resolved[4096];
     cfg.secret_file = ::realpath(args.get("secret-file").c_str(), resolved) ? resolved : args.get("secret-file");
   }
-  auto hb = ParseInt("--heartbeat-ms", args.get("heartbeat-ms", "1000"), 50, 600000);
+  auto hb = args.Int("heartbeat-ms", 1000, 50, 600000);
   if (!hb.ok()) return Fail("kernel", hb.status());
   cfg.heartbeat_ms = static_cast<int>(hb.value());
-  auto st = ParseInt("--spawn-timeout-ms", args.get("spawn-timeout-ms", "20000"), 100, 600000);
+  auto st = args.Int("spawn-timeout-ms", 20000, 100, 600000);
   if (!st.ok()) return Fail("kernel", st.status());
   cfg.spawn_timeout_ms = static_cast<int>(st.value());
-  auto rt = ParseInt("--renderd-threads", args.get("renderd-threads", "0"), 0, 1024);
+  auto rt = args.Int("renderd-threads", 0, 0, 1024);
   if (!rt.ok()) return Fail("kernel", rt.status());
   cfg.renderd_threads = static_cast<int>(rt.value());
   cfg.state_dir = args.get("state-dir", "/tmp");

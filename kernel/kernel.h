@@ -19,11 +19,16 @@
 #ifndef SHASTRA_KERNEL_KERNEL_H_
 #define SHASTRA_KERNEL_KERNEL_H_
 
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "base/status.h"
 #include "xdr/messages.h"
+
+namespace shastra::xdr {
+class Client;
+}
 
 namespace shastra::kernel {
 
@@ -33,6 +38,14 @@ Result<std::vector<xdr::WireService>> Spawn(const std::string& kernel, const std
                                             const std::string& host, const std::string& secret, int timeout_ms);
 Result<std::vector<xdr::WireService>> Broker(const std::string& kernel, const std::string& role, uint32_t count,
                                              const std::string& secret, int timeout_ms);
+
+// Connects to `kernel` as `role` and registers `entry` in its directory: the kernel keeps the
+// entry while the returned connection stays open, and relays notices for the entry on it.
+Result<std::unique_ptr<xdr::Client>> Register(const std::string& kernel, const std::string& role,
+                                              const xdr::WireService& entry, const std::string& secret, int timeout_ms);
+// The next message on a registration's connection: a relayed notice (an invitation) as the line
+// "event KIND USER A", "" for anything else, or an error when the connection failed.
+Result<std::string> ReadNotice(xdr::Client* link);
 
 // "HOST:PORT" of an entry.
 std::string Location(const xdr::WireService& s);

@@ -1,3 +1,4 @@
+#include "base/parallel.h"
 #include "poly/coordinator.h"
 
 #include <sys/eventfd.h>
@@ -56,17 +57,10 @@ class HeldSet {
   }
 
  private:
-  struct HashOf {
-    size_t operator()(const xdr::BlockHash& h) const {
-      size_t v;
-      std::memcpy(&v, h.data(), sizeof v);
-      return v;
-    }
-  };
   using Lru = std::list<std::pair<xdr::BlockHash, uint64_t>>;
   uint64_t capacity_ = 0, used_ = 0;
   Lru lru_;
-  std::unordered_map<xdr::BlockHash, Lru::iterator, HashOf> map_;
+  std::unordered_map<xdr::BlockHash, Lru::iterator, BlockHashOf> map_;
 };
 
 }  // namespace
@@ -147,9 +141,9 @@ struct Coordinator::Impl {
 
   uint64_t BlockBytes(size_t i) const {
     const int64_t dims[3] = {volume->dims[0], volume->dims[1], volume->dims[2]};
-    const auto e = xdr::BlockExtent(dims, index.side, static_cast<uint32_t>(static_cast<int64_t>(i) % index.grid[0]),
-                                    static_cast<uint32_t>(static_cast<int64_t>(i) / index.grid[0] % index.grid[1]),
-                                    static_cast<uint32_t>(static_cast<int64_t>(i) / (index.grid[0] * index.grid[1])));
+    const auto [bx, by, bz] = index.coords(i);
+    const auto e = xdr::BlockExtent(dims, index.side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
+                                    static_cast<uint32_t>(bz));
     return static_cast<uint64_t>(e[0] * e[1] * e[2]) * ScalarSize(volume->type);
   }
 };
@@ -179,8 +173,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   if (im.volume != volume_ptr) {
     im.volume = volume_ptr;
     if (options.cache) {
-      const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-      im.index = BuildBlockIndex(volume, kBlockSide, cores);
+      im.index = BuildBlockIndex(volume, kBlockSide, HardwareThreads());
     }
   }
   uint64_t drain;
@@ -194,17 +187,9 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
                                                     stencil, options.bounds);
   // Cells whose frustum misses the volume need no server: their pixels are "nothing hit".
   std::vector<CellFootprint> all(cells.size());
-  {
-    const unsigned n = std::max(1u, std::min<unsigned>(std::thread::hardware_concurrency(), 8));
-    std::atomic<size_t> next{0};
-    auto fill = [&] {
-      for (size_t i = next++; i < cells.size(); i = next++) all[i] = ComputeFootprint(geo, volume.dims, cells[i], stencil);
-    };
-    std::vector<std::thread> helpers;
-    for (unsigned t = 1; t < n; ++t) helpers.emplace_back(fill);
-    fill();
-    for (auto& t : helpers) t.join();
-  }
+  ParallelFor(std::min(HardwareThreads(), 8), static_cast<int64_t>(cells.size()), [&](int64_t i) {
+    all[static_cast<size_t>(i)] = ComputeFootprint(geo, volume.dims, cells[static_cast<size_t>(i)], stencil);
+  });
   // Heaviest first (longest-processing-time order), so that no server is left with a big cell
   // while the others idle at the end of the frame: the cost is what the cell took last frame,
   // else its footprint's voxels.
@@ -242,11 +227,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   ImageAssembler assembler(settings, geo, work);
   std::vector<double> seconds(work.size(), 0);
 
-  const auto cell_name = [&](size_t c) {
-    const Rect& r = work[c];
-    return "cell " + std::to_string(r.w) + "x" + std::to_string(r.h) + "+" + std::to_string(r.x) + "+" +
-           std::to_string(r.y);
-  };
+  const auto cell_name = [&](size_t c) { return "cell " + RectText(work[c]); };
   // Under mu: has the frame ended (all in, no server left, or a cell no live server will take)?
   const auto check_end = [&] {
     if (abort_reason.empty()) {

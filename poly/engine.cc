@@ -1,3 +1,4 @@
+#include "base/parallel.h"
 #include "poly/engine.h"
 
 #include <openssl/evp.h>
@@ -23,6 +24,8 @@
 #include "xs/xs.h"
 
 namespace shastra::poly {
+
+static_assert(xs::kNoDepth == kNoDepth, "a mesh's empty pixels must read as the ray caster's");
 
 namespace {
 
@@ -71,6 +74,12 @@ std::vector<std::string> Split(const std::string& s, char sep) {
   return out;
 }
 
+std::string Hex(const std::array<uint8_t, 32>& digest) {
+  char hex[65];
+  for (size_t i = 0; i < digest.size(); ++i) std::snprintf(hex + 2 * i, 3, "%02x", digest[i]);
+  return std::string(hex, 64);
+}
+
 // "v:a;v:a;..." — opacity control points (data value, opacity 0..1), values increasing.
 Result<std::vector<TransferFunction::OpacityPoint>> ParseOpacity(const std::string& text) {
   std::vector<TransferFunction::OpacityPoint> out;
@@ -106,12 +115,10 @@ std::string SharedState::Digest() const {
     for (const auto& [k, v] : attrs) put(k), put(v);
     canon += ';';
   }
-  unsigned char md[32];
+  std::array<uint8_t, 32> md{};
   unsigned int len = 0;
-  EVP_Digest(canon.data(), canon.size(), md, &len, EVP_sha256(), nullptr);
-  char hex[65];
-  for (int i = 0; i < 32; ++i) std::snprintf(hex + 2 * i, 3, "%02x", md[i]);
-  return std::string(hex, 64);
+  EVP_Digest(canon.data(), canon.size(), md.data(), &len, EVP_sha256(), nullptr);
+  return Hex(md);
 }
 
 std::string SharedState::Save() const {
@@ -314,11 +321,7 @@ void Engine::Reset(SharedState state) {
   chain_ = {};
 }
 
-std::string Engine::History() const {
-  char hex[65];
-  for (int i = 0; i < 32; ++i) std::snprintf(hex + 2 * i, 3, "%02x", chain_[static_cast<size_t>(i)]);
-  return std::string(hex, 64);
-}
+std::string Engine::History() const { return Hex(chain_); }
 
 Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& view) {
   // A view shows the volume of its own name, unless it was made a view of another (Figure 2:
@@ -465,7 +468,7 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
         const uint8_t* p = canvas->pixel(x, y);
         img.rgba[i * 4] = p[0], img.rgba[i * 4 + 1] = p[1], img.rgba[i * 4 + 2] = p[2], img.rgba[i * 4 + 3] = 255;
         const float z = canvas->depth[i];
-        if (z < 1e37f) {
+        if (z != xs::kNoDepth) {
           // Distance along forward -> along this pixel's ray, as the ray caster reports depth.
           const Vec3 dir = geo.ViewDirection(x, y);
           const double c = dir[0] * cam.forward[0] + dir[1] * cam.forward[1] + dir[2] * cam.forward[2];
@@ -483,14 +486,16 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     last_cell_servers_ = stats.cell_server;
     return img;
   }
-  if (progress) {
-    // RenderImage's pipeline, with the tiles reported as they finish.
-    const Brick brick = WholeBrick(*vol.value());
-    auto renderer = Renderer::Create(brick, s.value(), BlockGrid::Build(brick, threads));
-    if (!renderer.ok()) return renderer.status();
-    return renderer.value()->Render({0, 0, width, height}, threads, progress);
-  }
-  return RenderImage(*vol.value(), s.value(), threads);
+  // Locally: the volume's block grid is built once, and the classification (tables, empty-block
+  // distances) is the previous frame's while the transfer function stays: a turn costs its rays.
+  Loaded& loaded = loaded_[Value(view, "volume", name)];
+  const Brick brick = WholeBrick(*vol.value());
+  if (!loaded.grid) loaded.grid = BlockGrid::Build(brick, threads);
+  auto renderer = Renderer::Create(brick, s.value(), loaded.grid, last_renderer_.get());
+  if (!renderer.ok()) return renderer.status();
+  RenderedImage img = renderer.value()->Render({0, 0, width, height}, threads, progress);
+  last_renderer_ = std::move(renderer.value());
+  return img;
 }
 
 // ---- Interpreter ----------------------------------------------------------------------------------------
@@ -558,24 +563,19 @@ std::vector<std::string> Interpreter::TakeNotices(int wait_ms) {
 }
 
 Status Interpreter::Change(const std::string& object, const std::string& attr, const std::string& value) {
+  Action a;
+  a.user = user_, a.object = object, a.attr = attr, a.value = value;
   if (engine_->IsPrivate(object, attr)) {
     if (link_) {
       auto browse = link_->Call("browse");  // one's own view of the shared data needs Browse
       if (!browse.ok()) return browse.status();
     }
-    Action a;
-    a.user = user_, a.object = object, a.attr = attr, a.value = value;
     return engine_->ApplyPrivate(a);
   }
   if (link_) {
     auto r = link_->Call("action", object, attr, value);
     return r.ok() ? Status::Ok() : r.status();
   }
-  Action a;
-  a.user = user_;
-  a.object = object;
-  a.attr = attr;
-  a.value = value;
   return engine_->Apply(a);
 }
 
@@ -883,7 +883,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
       auto copy = link_->Call("copy");  // saving shared objects needs the Copy permission
       if (!copy.ok()) return copy.status();
     }
-    auto img = engine_->Render(w[1], width, height, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+    auto img = engine_->Render(w[1], width, height, HardwareThreads());
     if (!img.ok()) return img.status();
     xs::Canvas canvas(img->width, img->height);
     canvas.rgba = img->rgba;

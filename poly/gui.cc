@@ -4,6 +4,7 @@
 // while dragging, File > Open, and --script FILE to drive it (with the GUI-only command
 // `screenshot FILE.png`, the view panel as the X server shows it).
 // Ours before X's: Xlib defines Bool and Status as macros.
+#include "base/parallel.h"
 #include "xdr/conn.h"
 #include "xdr/messages.h"
 
@@ -40,6 +41,7 @@
 #include <thread>
 #include <vector>
 
+#include "kernel/kernel.h"
 #include "poly/coordinator.h"
 #include "poly/engine.h"
 #include "poly/gui.h"
@@ -116,9 +118,7 @@ void SetStatus(const std::string& text) {
 // One colour per participant, from the name.
 void ColourOf(const std::string& user, uint8_t rgb[3]) {
   static const uint8_t k[][3] = {{255, 80, 80}, {80, 220, 80}, {90, 150, 255}, {255, 210, 60}, {230, 90, 230}, {60, 220, 220}};
-  rgb[0] = k[std::hash<std::string>()(user) % 6][0];
-  rgb[1] = k[std::hash<std::string>()(user) % 6][1];
-  rgb[2] = k[std::hash<std::string>()(user) % 6][2];
+  std::copy_n(k[std::hash<std::string>()(user) % 6], 3, rgb);
 }
 
 // The clean render, then the others' telepointers and camera glyphs over it, with their names.
@@ -163,7 +163,7 @@ void Present() {
 // View `view` rendered at size x size and shown on a kPanel canvas (each pixel scale x scale).
 Result<xs::Canvas> RenderPanel(const std::string& view, int size) {
   Gui& g = *g_gui;
-  auto img = g.engine.Render(view, size, size, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+  auto img = g.engine.Render(view, size, size, HardwareThreads());
   if (!img.ok()) return img.status();
   xs::Canvas c(kPanel, kPanel);
   const int f = kPanel / size;
@@ -1082,19 +1082,13 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
     static xdr::Client* link = kernel_link;
     XtAppAddInput(g.app, kernel_link->fd(), reinterpret_cast<XtPointer>(XtInputReadMask),
                   [](XtPointer, int*, XtInputId* id) {
-                    auto body = link->Receive();
-                    if (!body.ok()) {
-                      SetStatus("lost the kernel: " + body.status().message());
+                    auto notice = kernel::ReadNotice(link);
+                    if (!notice.ok()) {
+                      SetStatus("lost the kernel: " + notice.status().message());
                       XtRemoveInput(*id);
                       return;
                     }
-                    xdr::Decoder d(body->data(), body->size());
-                    xdr::Header h;
-                    xdr::SessionEvent e;
-                    if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kSessionEvent) &&
-                        xdr::DecodeSessionEvent(&d, &e)) {
-                      Notices({"event " + e.kind + " " + e.user + " " + e.a});
-                    }
+                    if (!notice->empty()) Notices({notice.value()});
                   },
                   nullptr);
   }

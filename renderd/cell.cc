@@ -1,3 +1,4 @@
+#include "base/parallel.h"
 #include "renderd/cell.h"
 
 #include <openssl/evp.h>
@@ -69,13 +70,33 @@ Result<RenderSettings> SettingsFromWire(const xdr::CellRequest& m) {
   return s;
 }
 
-xdr::CellRequest MakeCellRequest(const Volume& v, const RenderSettings& settings, const Rect& cell,
-                                 const CellFootprint& fp, xdr::Codec codec) {
+namespace {
+
+// What both modes of a request carry: the view, the volume's geometry, the cell and the codec.
+xdr::CellRequest RequestFor(const Volume& v, const RenderSettings& settings, const Rect& cell, xdr::Codec codec) {
   xdr::CellRequest m;
   SettingsToWire(settings, &m);
   m.scalar_type = static_cast<uint32_t>(v.type);
   for (int a = 0; a < 3; ++a) m.dims[a] = v.dims[a], m.spacing[a] = v.spacing[a];
   m.x = cell.x, m.y = cell.y, m.w = cell.w, m.h = cell.h;
+  m.codec = static_cast<uint32_t>(codec);
+  return m;
+}
+
+// The footprint a mode 0 request's slice rectangles describe.
+CellFootprint FootprintOf(const xdr::CellRequest& m) {
+  CellFootprint fp;
+  fp.z0 = m.z0;
+  fp.z1 = m.z0 + static_cast<int64_t>(m.slices.size());
+  for (const auto& s : m.slices) fp.slices.push_back({s.x0, s.y0, s.x1, s.y1});
+  return fp;
+}
+
+}  // namespace
+
+xdr::CellRequest MakeCellRequest(const Volume& v, const RenderSettings& settings, const Rect& cell,
+                                 const CellFootprint& fp, xdr::Codec codec) {
+  xdr::CellRequest m = RequestFor(v, settings, cell, codec);
   m.z0 = fp.z0;
   const size_t vs = ScalarSize(v.type);
   std::vector<uint8_t> raw;
@@ -89,7 +110,6 @@ xdr::CellRequest MakeCellRequest(const Volume& v, const RenderSettings& settings
     }
   }
   m.raw_size = raw.size();
-  m.codec = static_cast<uint32_t>(codec);
   m.data = xdr::Encode(codec, raw.data(), raw.size(), static_cast<int>(vs));
   return m;
 }
@@ -135,23 +155,15 @@ BlockIndex BuildBlockIndex(const Volume& v, uint32_t side, int threads) {
   for (int a = 0; a < 3; ++a) index.grid[a] = (v.dims[a] + side - 1) / side;
   index.hashes.resize(static_cast<size_t>(index.grid[0] * index.grid[1] * index.grid[2]));
   const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
-  std::atomic<size_t> next{0};
-  auto work = [&] {
-    for (size_t i = next++; i < index.hashes.size(); i = next++) {
-      const int64_t bx = static_cast<int64_t>(i) % index.grid[0];
-      const int64_t by = static_cast<int64_t>(i) / index.grid[0] % index.grid[1];
-      const int64_t bz = static_cast<int64_t>(i) / (index.grid[0] * index.grid[1]);
+  ParallelFor(threads, static_cast<int64_t>(index.hashes.size()), [&](int64_t item) {
+      const size_t i = static_cast<size_t>(item);
+      const auto [bx, by, bz] = index.coords(i);
       const auto block = ExtractBlock(v, side, bx, by, bz);
       index.hashes[i] = HashBlock(v.type,
                                   xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
                                                    static_cast<uint32_t>(bz)),
                                   block.data(), block.size());
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < threads; ++t) pool.emplace_back(work);
-  work();
-  for (auto& t : pool) t.join();
+  });
   return index;
 }
 
@@ -173,12 +185,7 @@ xdr::CellRequest MakeBlockCellRequest(const Volume& v, const RenderSettings& set
                                       const CellFootprint& fp, const BlockIndex& index,
                                       const std::vector<size_t>& blocks, const std::vector<bool>& send_data,
                                       xdr::Codec codec) {
-  xdr::CellRequest m;
-  SettingsToWire(settings, &m);
-  m.scalar_type = static_cast<uint32_t>(v.type);
-  for (int a = 0; a < 3; ++a) m.dims[a] = v.dims[a], m.spacing[a] = v.spacing[a];
-  m.x = cell.x, m.y = cell.y, m.w = cell.w, m.h = cell.h;
-  m.codec = static_cast<uint32_t>(codec);
+  xdr::CellRequest m = RequestFor(v, settings, cell, codec);
   m.mode = 1;
   const Dims off = fp.box_offset(), dims = fp.box_dims();
   for (int a = 0; a < 3; ++a) m.box[a] = off[a], m.box[a + 3] = off[a] + dims[a];
@@ -187,9 +194,8 @@ xdr::CellRequest MakeBlockCellRequest(const Volume& v, const RenderSettings& set
   for (size_t k = 0; k < blocks.size(); ++k) {
     const size_t i = blocks[k];
     xdr::WireBlock b;
-    b.bx = static_cast<uint32_t>(static_cast<int64_t>(i) % index.grid[0]);
-    b.by = static_cast<uint32_t>(static_cast<int64_t>(i) / index.grid[0] % index.grid[1]);
-    b.bz = static_cast<uint32_t>(static_cast<int64_t>(i) / (index.grid[0] * index.grid[1]));
+    const auto at = index.coords(i);
+    b.bx = static_cast<uint32_t>(at[0]), b.by = static_cast<uint32_t>(at[1]), b.bz = static_cast<uint32_t>(at[2]);
     b.hash = index.hashes[i];
     if (send_data[k]) {
       const auto raw = ExtractBlock(v, index.side, b.bx, b.by, b.bz);
@@ -202,7 +208,7 @@ xdr::CellRequest MakeBlockCellRequest(const Volume& v, const RenderSettings& set
   return m;
 }
 
-size_t BlockCache::HashOf::operator()(const xdr::BlockHash& h) const {
+size_t BlockHashOf::operator()(const xdr::BlockHash& h) const {
   size_t v;
   std::memcpy(&v, h.data(), sizeof v);
   return v;
@@ -262,9 +268,7 @@ struct VolumeStore::Slot {
   std::mutex mu;
   std::shared_ptr<const Renderer> last;  // guarded by mu
 
-  size_t at(uint32_t bx, uint32_t by, uint32_t bz) const {
-    return static_cast<size_t>((bz * grid[1] + by) * grid[0] + bx);
-  }
+  size_t at(int64_t bx, int64_t by, int64_t bz) const { return BlockAt(grid, bx, by, bz); }
   Brick brick() const {
     Brick b;
     b.type = type;
@@ -363,14 +367,12 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
       for (int64_t bz = first[2] / side; bz <= last[2] / side; ++bz)
         for (int64_t by = first[1] / side; by <= last[1] / side; ++by)
           for (int64_t bx = first[0] / side; bx <= last[0] / side; ++bx) {
-            if (!slot->known[static_cast<size_t>((bz * slot->grid[1] + by) * slot->grid[0] + bx)]) return false;
+            if (!slot->known[slot->at(bx, by, bz)]) return false;
           }
       return true;
     };
     for (size_t p : slot->dirty) {
-      const int64_t bx = static_cast<int64_t>(p) % slot->grid[0];
-      const int64_t by = static_cast<int64_t>(p) / slot->grid[0] % slot->grid[1];
-      const int64_t bz = static_cast<int64_t>(p) / (slot->grid[0] * slot->grid[1]);
+      const auto [bx, by, bz] = BlockCoords(slot->grid, p);
       const Dims lo = {bx * side, by * side, bz * side};
       const Dims hi = {std::min(lo[0] + side, m.dims[0]), std::min(lo[1] + side, m.dims[1]), std::min(lo[2] + side, m.dims[2])};
       grid->Refresh(brick, lo, hi, known);
@@ -395,18 +397,14 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
   if (request.mode == 1) {
     for (int a = 0; a < 3; ++a) brick_voxels *= static_cast<uint64_t>(request.box[a + 3] - request.box[a]);
   } else {
-    CellFootprint fp;
-    fp.z0 = request.z0;
-    fp.z1 = request.z0 + static_cast<int64_t>(request.slices.size());
-    for (const auto& s : request.slices) fp.slices.push_back({s.x0, s.y0, s.x1, s.y1});
+    const CellFootprint fp = FootprintOf(request);
     if (fp.voxels() > 0) {
       const Dims d = fp.box_dims();
       brick_voxels = static_cast<uint64_t>(d[0] * d[1] * d[2]);
     }
   }
   if (max_brick_bytes > 0 && brick_voxels * vs > max_brick_bytes) {
-    return TooLarge("cell " + std::to_string(request.w) + "x" + std::to_string(request.h) + "+" +
-                    std::to_string(request.x) + "+" + std::to_string(request.y) + " needs a brick of " +
+    return TooLarge("cell " + RectText({request.x, request.y, request.w, request.h}) + " needs a brick of " +
                     std::to_string(brick_voxels * vs >> 20) + " MiB, above this server's --max-cell-mb " +
                     std::to_string(max_brick_bytes >> 20) + "; use smaller cells or another server");
   }
@@ -536,10 +534,7 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
                            static_cast<int>(vs));
     if (!raw.ok()) return Corrupt("cell.data: " + raw.status().message());
     // Assemble the slice rectangles into their bounding box; the rest stays zero and is never read.
-    CellFootprint fp;
-    fp.z0 = m.z0;
-    fp.z1 = m.z0 + static_cast<int64_t>(m.slices.size());
-    for (const auto& s : m.slices) fp.slices.push_back({s.x0, s.y0, s.x1, s.y1});
+    const CellFootprint fp = FootprintOf(m);
     if (fp.voxels() == 0) {
       // Nothing of the volume is in this cell's frustum: every ray misses. A one-voxel brick keeps
       // the renderer's contract; it is never read.

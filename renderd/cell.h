@@ -9,6 +9,7 @@
 #ifndef SHASTRA_RENDERD_CELL_H_
 #define SHASTRA_RENDERD_CELL_H_
 
+#include <array>
 #include <cstdint>
 #include <list>
 #include <memory>
@@ -35,15 +36,29 @@ constexpr uint32_t kBlockSide = 32;
 // shape or type are different blocks).
 xdr::BlockHash HashBlock(ScalarType type, const std::array<int64_t, 3>& extent, const uint8_t* data, size_t size);
 
+// Position of block (bx, by, bz) in a grid of grid[0] x grid[1] x grid[2] blocks (x fastest), and
+// the block at position i.
+inline size_t BlockAt(const int64_t grid[3], int64_t bx, int64_t by, int64_t bz) {
+  return static_cast<size_t>((bz * grid[1] + by) * grid[0] + bx);
+}
+inline std::array<int64_t, 3> BlockCoords(const int64_t grid[3], size_t i) {
+  const int64_t p = static_cast<int64_t>(i);
+  return {p % grid[0], p / grid[0] % grid[1], p / (grid[0] * grid[1])};
+}
+
+// Hash-table key for block hashes (they are SHA-256: the first bytes are as good as any).
+struct BlockHashOf {
+  size_t operator()(const xdr::BlockHash& h) const;
+};
+
 // A volume cut into blocks of `side` voxels (x fastest), each with its hash; built once per volume.
 struct BlockIndex {
   uint32_t side = kBlockSide;
   int64_t grid[3] = {};
   std::vector<xdr::BlockHash> hashes;
   size_t count() const { return hashes.size(); }
-  size_t at(int64_t bx, int64_t by, int64_t bz) const {
-    return static_cast<size_t>((bz * grid[1] + by) * grid[0] + bx);
-  }
+  size_t at(int64_t bx, int64_t by, int64_t bz) const { return BlockAt(grid, bx, by, bz); }
+  std::array<int64_t, 3> coords(size_t i) const { return BlockCoords(grid, i); }
 };
 BlockIndex BuildBlockIndex(const Volume& volume, uint32_t side, int threads);
 // A block's voxels, x fastest.
@@ -71,15 +86,12 @@ class BlockCache {
   size_t size() const;
 
  private:
-  struct HashOf {
-    size_t operator()(const xdr::BlockHash& h) const;
-  };
   using Lru = std::list<std::pair<xdr::BlockHash, BlockData>>;
   const uint64_t capacity_;
   mutable std::mutex mu_;
   uint64_t used_ = 0;          // guarded by mu_
   Lru lru_;                    // guarded by mu_; front = most recent
-  std::unordered_map<xdr::BlockHash, Lru::iterator, HashOf> map_;  // guarded by mu_
+  std::unordered_map<xdr::BlockHash, Lru::iterator, BlockHashOf> map_;  // guarded by mu_
 };
 
 // The render server's assembled volumes: for each volume (type, size, spacing, block side) that

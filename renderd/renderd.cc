@@ -15,6 +15,7 @@
 #include <string>
 #include <thread>
 
+#include "base/parallel.h"
 #include "base/log.h"
 #include "renderd/cell.h"
 #include "tools/tools.h"
@@ -70,7 +71,7 @@ void Server::ConnectKernel() {
     r.entry.port = port;
     r.entry.pid = static_cast<uint32_t>(::getpid());
     r.entry.load = running;
-    r.entry.cpus = std::max(1u, std::thread::hardware_concurrency());
+    r.entry.cpus = static_cast<uint32_t>(HardwareThreads());
     reported = running;
     c->Send(xdr::EncodeRegister(r, 1));
   };
@@ -148,19 +149,18 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
     std::vector<uint8_t> reply;
     std::string line;
     const xdr::CellRequest& m = cell->request;
-    char text[256];
     if (result.ok()) {
       result.value().codec = m.codec;  // the pixels go back coded as the voxels came
       reply = xdr::EncodeCellResult(result.value(), id, version);
+      char blocks[96] = "";
       if (m.mode == 1) {
-        std::snprintf(text, sizeof text,
-                      "cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in (%zu blocks received, %zu cached), %zu bytes out",
-                      id, m.w, m.h, m.x, m.y, conn->peer().c_str(), secs * 1e3, in_bytes, cell->blocks_received,
-                      cell->blocks_cached, reply.size());
-      } else {
-        std::snprintf(text, sizeof text, "cell %u %dx%d+%d+%d from %s: %.1f ms, %zu bytes in, %zu bytes out", id, m.w,
-                      m.h, m.x, m.y, conn->peer().c_str(), secs * 1e3, in_bytes, reply.size());
+        std::snprintf(blocks, sizeof blocks, " (%zu blocks received, %zu cached)", cell->blocks_received,
+                      cell->blocks_cached);
       }
+      char text[256];
+      std::snprintf(text, sizeof text, "cell %u %s from %s: %.1f ms, %zu bytes in%s, %zu bytes out", id,
+                    RectText({m.x, m.y, m.w, m.h}).c_str(), conn->peer().c_str(), secs * 1e3, in_bytes, blocks,
+                    reply.size());
       line = text;
     } else {
       reply = xdr::EncodeError({static_cast<uint32_t>(WireErrorFor(result.status().code())), result.status().message()}, id);
@@ -223,15 +223,13 @@ int RunRenderd(int argc, char** argv) {
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
   const std::string listen = args.get("listen", "127.0.0.1:0");
-  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  auto threads = ParseInt("--threads", args.get("threads", std::to_string(cores)), 1, 1024);
+  auto threads = args.Int("threads", HardwareThreads(), 1, 1024);
   if (!threads.ok()) return Fail("renderd", threads.status());
-  auto max_record = ParseInt("--max-record", args.get("max-record", std::to_string(xdr::kDefaultMaxRecord)), 1024,
-                             0x7fffffff);
+  auto max_record = args.Int("max-record", xdr::kDefaultMaxRecord, 1024, 0x7fffffff);
   if (!max_record.ok()) return Fail("renderd", max_record.status());
-  auto cache_mb = ParseInt("--cache-mb", args.get("cache-mb", "1024"), 0, 1 << 24);
+  auto cache_mb = args.Int("cache-mb", 1024, 0, 1 << 24);
   if (!cache_mb.ok()) return Fail("renderd", cache_mb.status());
-  auto max_cell_mb = ParseInt("--max-cell-mb", args.get("max-cell-mb", "0"), 0, 1 << 24);
+  auto max_cell_mb = args.Int("max-cell-mb", 0, 0, 1 << 24);
   if (!max_cell_mb.ok()) return Fail("renderd", max_cell_mb.status());
   std::string secret;
   if (auto rc = ReadSecretFlag("renderd", args, &secret)) return *rc;
@@ -250,10 +248,7 @@ int RunRenderd(int argc, char** argv) {
   asio::thread_pool pool(static_cast<size_t>(threads.value()));
   server.pool = &pool;
   auto listening = xdr::Listen(server.io, listen, !secret.empty(), args.has("insecure"), "use this server");
-  if (!listening.ok()) {
-    return listening.status().code() == Code::kInvalidArgument ? UsageError("renderd", listening.status().message())
-                                                               : Fail("renderd", listening.status());
-  }
+  if (!listening.ok()) return Fail("renderd", listening.status());  // a bad --listen: exit 2
   tcp::acceptor& acceptor = *listening.value();
   const auto bound = acceptor.local_endpoint();
   server.listen_host = bound.address().to_string();

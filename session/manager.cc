@@ -173,12 +173,6 @@ bool Manager::ActionsSince(uint64_t seq, std::vector<poly::Action>* out) const {
   return true;
 }
 
-void Manager::Replay(const poly::Action& a) {
-  engine_.Apply(a);
-  log_.push_back(a);
-  if (log_.size() > kLogTail) log_.pop_front();
-}
-
 std::string Manager::Who() const {
   std::string out;
   for (const auto& [u, m] : state_.members) {
@@ -197,7 +191,6 @@ std::string Manager::Who() const {
 
 Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::string& op, const std::string& a,
                                            const std::string& b, const std::string& c) {
-  last_action_ = false;
   State& s = state_;
   std::vector<Event> ev;
   auto member = [&](const std::string& u) -> Status {
@@ -374,7 +367,6 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     SHASTRA_RETURN_IF_ERROR(engine_.Apply(act));
     log_.push_back(act);
     if (log_.size() > kLogTail) log_.pop_front();
-    last_action_ = true;
     ev.push_back({"", "action", user, a, b, c, act.seq});
     return ev;
   }

@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "base/log.h"
+#include "kernel/kernel.h"
 #include "session/session.h"
 #include "tools/tools.h"
 
@@ -436,10 +437,7 @@ void Daemon::OnClose(xdr::Connection* c) {
 int Daemon::Run() {
   if (Status st = Recover(); !st.ok()) return Fail("session", st);
   auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "join and change this session");
-  if (!acceptor.ok()) {
-    return acceptor.status().code() == Code::kInvalidArgument ? UsageError("session", acceptor.status().message())
-                                                              : Fail("session", acceptor.status());
-  }
+  if (!acceptor.ok()) return Fail("session", acceptor.status());  // a bad --listen: exit 2
   acceptor_ = std::move(acceptor.value());
   const auto ep = acceptor_->local_endpoint();
   address_ = (cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise) + ":" + std::to_string(ep.port());
@@ -448,19 +446,15 @@ int Daemon::Run() {
   Log("listening on " + ep.address().to_string() + ":" + std::to_string(ep.port()) +
       (cfg_.state_path.empty() ? ", no --state: nothing survives a restart" : ", state in " + cfg_.state_path));
   if (!cfg_.kernel.empty()) {
-    kernel_link_ = std::make_unique<xdr::Client>();
-    xdr::Register reg;
-    reg.entry.service = "session";
-    reg.entry.host = cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise;
-    reg.entry.port = ep.port();
-    reg.entry.pid = static_cast<uint32_t>(::getpid());
-    reg.entry.user = cfg_.name;
-    Status st = kernel_link_->Open(cfg_.kernel, "session", cfg_.secret, 10000);
-    if (st.ok()) {
-      auto reply = kernel_link_->Call(xdr::EncodeRegister(reg, 1));
-      if (!reply.ok()) st = reply.status();
-    }
-    if (!st.ok()) Log("kernel " + cfg_.kernel + ": " + st.message() + " (serving without it)");
+    xdr::WireService entry;
+    entry.service = "session";
+    entry.host = cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise;
+    entry.port = ep.port();
+    entry.pid = static_cast<uint32_t>(::getpid());
+    entry.user = cfg_.name;
+    auto link = kernel::Register(cfg_.kernel, "session", entry, cfg_.secret, 10000);
+    if (link.ok()) kernel_link_ = std::move(link.value());
+    else Log(link.status().message() + " (serving without it)");
   }
   xdr::ConnOptions opt;
   opt.role = "session";
@@ -524,10 +518,10 @@ int RunSession(int argc, char** argv) {
   cfg.advertise = args.get("advertise", "");
   cfg.insecure = args.has("insecure");
   if (auto rc = ReadSecretFlag("session", args, &cfg.secret)) return *rc;
-  auto away = ParseInt("--away-timeout-ms", args.get("away-timeout-ms", "30000"), 10, 86400000);
+  auto away = args.Int("away-timeout-ms", 30000, 10, 86400000);
   if (!away.ok()) return Fail("session", away.status());
   cfg.away_timeout_ms = static_cast<int>(away.value());
-  auto every = ParseInt("--snapshot-every", args.get("snapshot-every", "10000"), 1, 100000000);
+  auto every = args.Int("snapshot-every", 10000, 1, 100000000);
   if (!every.ok()) return Fail("session", every.status());
   cfg.snapshot_every = static_cast<size_t>(every.value());
   Daemon daemon(std::move(cfg));

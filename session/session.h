@@ -79,9 +79,6 @@ class Manager {
   // The latest viewing position a participant reported ("view head az 30 el 10 zoom 1"): shown
   // by Who, never logged or journaled.
   void SetViewpos(const std::string& user, const std::string& where) { viewpos_[user] = where; }
-  // For the journal: the last action applied by Handle (when it applied one).
-  const poly::Action* last_action() const { return last_action_ ? &log_.back() : nullptr; }
-  void Replay(const poly::Action& a);  // from the journal: apply without checks
   static constexpr size_t kLogTail = 100000;
 
  private:
@@ -93,7 +90,6 @@ class Manager {
   poly::Engine engine_;  // validates and applies actions to state_.shared
   std::deque<poly::Action> log_;
   std::map<std::string, std::string> viewpos_;
-  bool last_action_ = false;
 };
 
 // Serializes State (Boost.Serialization, text) for snapshots; Load fails with kCorrupt.

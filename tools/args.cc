@@ -30,6 +30,16 @@ std::string ParsedArgs::get(const std::string& name, const std::string& fallback
   return it == values_.end() || it->second.empty() ? fallback : it->second.back();
 }
 
+Result<long long> ParsedArgs::Int(const std::string& name, long long fallback, long long lo, long long hi) const {
+  if (!has(name)) return fallback;
+  return ParseInt("--" + name, get(name), lo, hi);
+}
+
+Result<double> ParsedArgs::Double(const std::string& name, double fallback) const {
+  if (!has(name)) return fallback;
+  return ParseDouble("--" + name, get(name));
+}
+
 const std::vector<std::string>& ParsedArgs::all(const std::string& name) const {
   auto it = values_.find(name);
   return it == values_.end() ? kEmpty : it->second;

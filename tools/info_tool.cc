@@ -14,7 +14,7 @@ int RunInfo(int argc, char** argv) {
   spec.flags.push_back({"bins", "N", "histogram bins (default 16)"});
   ParsedArgs args;
   if (auto rc = ParseArgs(spec, argc, argv, &args)) return *rc;
-  auto bins = ParseInt("--bins", args.get("bins", "16"), 1, 256);
+  auto bins = args.Int("bins", 16, 1, 256);
   if (!bins.ok()) return Fail("info", bins.status());
   const std::string path = args.positional()[0];
   auto vol = LoadVolume(args, path);

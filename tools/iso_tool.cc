@@ -21,7 +21,7 @@ int RunIso(int argc, char** argv) {
   if (auto rc = ParseArgs(spec, argc, argv, &args)) return *rc;
 
   if (!args.has("value")) return UsageError("iso", "missing --value V (the iso value)");
-  auto value = ParseDouble("--value", args.get("value"));
+  auto value = args.Double("value", 0);
   if (!value.ok()) return Fail("iso", value.status());
   if (!args.has("output")) return UsageError("iso", "missing -o MESH.ply|.obj|.stl");
   const std::string output = args.get("output");
@@ -31,7 +31,7 @@ int RunIso(int argc, char** argv) {
   }
   IsoOptions options;
   if (args.has("threads")) {
-    auto t = ParseInt("--threads", args.get("threads"), 1, 1024);
+    auto t = args.Int("threads", 0, 1, 1024);
     if (!t.ok()) return Fail("iso", t.status());
     options.threads = static_cast<int>(t.value());
   }

@@ -20,7 +20,7 @@ const FlagSpec kTimeoutFlag = {"timeout", "MS", "give up after MS milliseconds w
 // The secret (empty without --secret-file) and the timeout, or an exit code.
 std::optional<int> Common(const char* tool, const ParsedArgs& args, std::string* secret, int* timeout_ms) {
   if (auto rc = ReadSecretFlag(tool, args, secret)) return rc;
-  auto t = ParseInt("--timeout", args.get("timeout", "30000"), 100, 3600000);
+  auto t = args.Int("timeout", 30000, 100, 3600000);
   if (!t.ok()) return Fail(tool, t.status());
   *timeout_ms = static_cast<int>(t.value());
   return std::nullopt;
@@ -83,7 +83,7 @@ int RunSpawn(int argc, char** argv) {
   std::string secret;
   int timeout = 0;
   if (auto rc = Common("spawn", args, &secret, &timeout)) return *rc;
-  auto count = ParseInt("--count", args.get("count", "1"), 1, 64);
+  auto count = args.Int("count", 1, 1, 64);
   if (!count.ok()) return Fail("spawn", count.status());
   auto got = kernel::Spawn(args.get("kernel", "127.0.0.1:7207"), args.positional()[0],
                            static_cast<uint32_t>(count.value()), args.get("host", ""), secret, timeout);

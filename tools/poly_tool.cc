@@ -48,17 +48,13 @@ int RunPoly(int argc, char** argv) {
   std::string secret;
   if (args.has("kernel")) {
     if (auto rc = ReadSecretFlag("poly", args, &secret)) return *rc;
-    kernel_link = std::make_unique<xdr::Client>();
-    Status st = kernel_link->Open(args.get("kernel"), "poly", secret, 10000);
-    xdr::Register r;
-    r.entry.service = "poly";
-    r.entry.pid = static_cast<uint32_t>(::getpid());
-    r.entry.user = user;
-    if (st.ok()) {
-      auto reply = kernel_link->Call(xdr::EncodeRegister(r, kernel_link->NextId()));
-      if (!reply.ok()) st = reply.status();
-    }
-    if (!st.ok()) return Fail("poly", "kernel " + args.get("kernel") + ": " + st.message());
+    xdr::WireService entry;
+    entry.service = "poly";
+    entry.pid = static_cast<uint32_t>(::getpid());
+    entry.user = user;
+    auto link = kernel::Register(args.get("kernel"), "poly", entry, secret, 10000);
+    if (!link.ok()) return Fail("poly", link.status());
+    kernel_link = std::move(link.value());
     std::printf("poly registered with kernel %s as %s\n", args.get("kernel").c_str(), user.c_str());
     std::fflush(stdout);
   }
@@ -100,18 +96,12 @@ int RunPoly(int argc, char** argv) {
       if (n < 0 && errno != EINTR) break;
       if (fds[1].fd >= 0 && (fds[1].revents & (POLLIN | POLLHUP))) show(interp.TakeNotices());
       if (fds[2].fd >= 0 && (fds[2].revents & (POLLIN | POLLHUP))) {
-        auto body = kernel_link->Receive();
-        if (!body.ok()) {
-          show({"event lost kernel " + args.get("kernel") + " (" + body.status().message() + ")"});
+        auto notice = kernel::ReadNotice(kernel_link.get());
+        if (!notice.ok()) {
+          show({"event lost kernel " + args.get("kernel") + " (" + notice.status().message() + ")"});
           kernel_link.reset();
-        } else {
-          xdr::Decoder d(body->data(), body->size());
-          xdr::Header h;
-          xdr::SessionEvent e;
-          if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kSessionEvent) &&
-              xdr::DecodeSessionEvent(&d, &e)) {
-            show({"event " + e.kind + " " + e.user + " " + e.a});
-          }
+        } else if (!notice->empty()) {
+          show({notice.value()});
         }
       }
       if (fds[0].revents & (POLLIN | POLLHUP)) {

@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <thread>
 
+#include "base/parallel.h"
 #include "kernel/kernel.h"
 #include "poly/coordinator.h"
 #include "tools/tools.h"
@@ -131,7 +132,7 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
   TfContext ctx;
   ComputeRange(vol, &ctx.data_min, &ctx.data_max);
   if (args.has("hu-offset")) {
-    auto o = ParseDouble("--hu-offset", args.get("hu-offset"));
+    auto o = args.Double("hu-offset", 0);
     if (!o.ok()) return o.status();
     ctx.has_hu_offset = true;
     ctx.hu_offset = o.value();
@@ -174,12 +175,11 @@ int RunRender(int argc, char** argv) {
   ParsedArgs args;
   if (auto rc = ParseArgs(Spec(), argc, argv, &args)) return *rc;
   if (!args.has("output")) return UsageError("render", "missing -o OUT.png");
-  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  auto threads = ParseInt("--threads", args.get("threads", std::to_string(cores)), 1, 1024);
+  auto threads = args.Int("threads", HardwareThreads(), 1, 1024);
   if (!threads.ok()) return Fail("render", threads.status());
-  auto frames = ParseInt("--frames", args.get("frames", "1"), 1, 100000);
+  auto frames = args.Int("frames", 1, 1, 100000);
   if (!frames.ok()) return Fail("render", frames.status());
-  auto rotate = ParseDouble("--rotate", args.get("rotate", "3"));
+  auto rotate = args.Double("rotate", 3);
   if (!rotate.ok()) return Fail("render", rotate.status());
 
   const std::string path = args.positional()[0];
@@ -202,7 +202,7 @@ int RunRender(int argc, char** argv) {
     DistributedOptions opt;
     if (auto rc = ReadSecretFlag("render", args, &opt.secret)) return *rc;
     if (args.has("kernel")) {
-      auto n = ParseInt("--nservers", args.get("nservers", "2"), 1, 64);
+      auto n = args.Int("nservers", 2, 1, 64);
       if (!n.ok()) return Fail("render", n.status());
       auto got = kernel::Broker(args.get("kernel"), "renderd", static_cast<uint32_t>(n.value()), opt.secret, 60000);
       if (!got.ok()) return Fail("render", got.status());
@@ -236,10 +236,10 @@ int RunRender(int argc, char** argv) {
     if (args.has("codec") && !xdr::ParseCodec(args.get("codec"), &opt.codec)) {
       return UsageError("render", "--codec " + Quote(args.get("codec")) + " is not rle0, zstd or none");
     }
-    auto in_flight = ParseInt("--in-flight", args.get("in-flight", "3"), 1, 64);
+    auto in_flight = args.Int("in-flight", 3, 1, 64);
     if (!in_flight.ok()) return Fail("render", in_flight.status());
     opt.in_flight = static_cast<int>(in_flight.value());
-    auto timeout = ParseInt("--timeout", args.get("timeout", "30000"), 100, 3600000);
+    auto timeout = args.Int("timeout", 30000, 100, 3600000);
     if (!timeout.ok()) return Fail("render", timeout.status());
     opt.timeout_ms = static_cast<int>(timeout.value());
     if (isatty(2)) {

@@ -52,7 +52,7 @@ int RunSlice(int argc, char** argv) {
   }
   long long index = -1;  // checked against the volume's size once it is read
   if (args.has("index")) {
-    auto i = ParseInt("--index", args.get("index"), -(1LL << 62), 1LL << 62);
+    auto i = args.Int("index", 0, -(1LL << 62), 1LL << 62);
     if (!i.ok()) return Fail("slice", i.status());
     index = i.value();
   }
@@ -61,13 +61,13 @@ int RunSlice(int argc, char** argv) {
   }
   double window = 0, level = 0;
   if (args.has("window")) {
-    auto w = ParseDouble("--window", args.get("window"));
+    auto w = args.Double("window", 0);
     if (!w.ok()) return Fail("slice", w.status());
     if (!(w.value() > 0)) return UsageError("slice", "--window: " + Quote(args.get("window")) + " must be above 0");
     window = w.value();
   }
   if (args.has("level")) {
-    auto l = ParseDouble("--level", args.get("level"));
+    auto l = args.Double("level", 0);
     if (!l.ok()) return Fail("slice", l.status());
     level = l.value();
   }

@@ -62,6 +62,10 @@ class ParsedArgs {
   std::string get(const std::string& name, const std::string& fallback = "") const;
   const std::vector<std::string>& all(const std::string& name) const;
   const std::vector<std::string>& positional() const { return positional_; }
+  // The flag's value as a number (`fallback` without the flag), with errors that name the flag
+  // as ParseInt and ParseDouble do.
+  Result<long long> Int(const std::string& name, long long fallback, long long lo, long long hi) const;
+  Result<double> Double(const std::string& name, double fallback) const;
 
  private:
   friend std::optional<int> ParseArgs(const ToolSpec&, int, char**, ParsedArgs*);

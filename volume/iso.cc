@@ -27,6 +27,7 @@
 #include <thread>
 #include <unordered_map>
 
+#include "base/parallel.h"
 #include "volume/extract.h"
 #include "volume/io_internal.h"
 
@@ -468,26 +469,6 @@ class Extractor {
   Vec3d s_;
 };
 
-// Runs job(i, state) for i in [0, count) on up to `threads` threads (the caller's among them);
-// each thread has its own State, which lives until that thread has no more work.
-template <typename State, typename Job>
-void ParallelFor(int threads, int64_t count, const Job& job) {
-  std::atomic<int64_t> next{0};
-  auto worker = [&] {
-    State state;
-    for (int64_t i; (i = next.fetch_add(1)) < count;) job(i, state);
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < threads && t < count; ++t) {
-    try {
-      pool.emplace_back(worker);
-    } catch (const std::system_error&) {
-      break;  // fewer threads; the work still gets done
-    }
-  }
-  worker();
-  for (auto& th : pool) th.join();
-}
 
 template <typename T>
 void ExtractChunks(const Volume& volume, double iso, int threads, std::vector<ChunkOutput>* chunks) {
@@ -863,7 +844,7 @@ Result<Mesh> ExtractIsosurface(const Volume& volume, double iso, const IsoOption
                            " bytes, fewer than its dims and type need");
   }
   if (d[0] < 2 || d[1] < 2 || d[2] < 2) return mesh;  // no cubes
-  int threads = options.threads > 0 ? options.threads : static_cast<int>(std::thread::hardware_concurrency());
+  int threads = options.threads > 0 ? options.threads : HardwareThreads();
   threads = std::max(1, threads);
   const int64_t layers = d[2] - 1;
   std::vector<ChunkOutput> chunks(static_cast<size_t>((layers + kLayersPerChunk - 1) / kLayersPerChunk));

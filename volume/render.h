@@ -3,8 +3,8 @@
 // The pipeline for one image:
 //   1. ResolveTransferFunction(): a preset name or a file becomes absolute control points.
 //   2. Renderer::Create(brick, settings): builds the opacity/colour table (corrected for the
-//      sample distance) and the min/max block grid for empty-space skipping. Cheap after the
-//      first call for the same brick (the block grid is kept in the Brick's PreparedVolume).
+//      sample distance) and the min/max block grid for empty-space skipping. Cheap for the next
+//      frame of the same brick: pass the grid and the previous frame's renderer.
 //   3. Renderer::Cast(rect): casts the rays of any rectangle of the image — front to back, early
 //      termination, depth and value of the termination point per pixel. The result for a pixel
 //      depends only on the pixel, the view and the voxels it samples: never on the rectangle, on
@@ -180,6 +180,7 @@ struct Rect {
   int x = 0, y = 0, w = 0, h = 0;
   bool operator==(const Rect&) const = default;
 };
+std::string RectText(const Rect& r);  // "WxH+X+Y", as X11 geometry and the logs write it
 
 // What the ray caster produces for a rectangle of the image, before z-buffer shading.
 // rgba is premultiplied (colour already multiplied by accumulated opacity), 8 bits per channel.
@@ -262,7 +263,6 @@ class Renderer {
   // Cast + z-buffer shading (when chosen) + compositing: final pixels of `rect`.
   RenderedImage Render(const Rect& rect, int threads, const Progress& progress = nullptr) const;
 
-  const RenderSettings& settings() const;
   const ViewGeometry& geometry() const;
 
  private:
@@ -296,7 +296,8 @@ std::vector<uint16_t> DepthTo16(const std::vector<float>& depth, const ViewGeome
 
 // 3D DDA (Amanatides & Woo) through the voxels of `dims` that the segment [t0, t1] of the ray
 // crosses, in order; voxel i covers [i-0.5, i+0.5). Calls visit(x, y, z, t_enter, t_exit) for
-// each and stops early when visit returns false. Exposed for tests and the partitioner.
+// each and stops early when visit returns false. Exposed for tests: the reference walk that
+// TraverseVoxelsLeaping is checked against.
 template <typename Visit>
 void TraverseVoxels(const Ray& ray, const Dims& dims, Visit&& visit);
 

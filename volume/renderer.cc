@@ -15,6 +15,7 @@
 #include <limits>
 #include <thread>
 
+#include "base/parallel.h"
 #include "volume/render.h"
 
 namespace shastra {
@@ -97,9 +98,12 @@ struct PixelResult {
   float depth = kNoDepth, value = 0;
 };
 
-struct LocalStats {
-  uint64_t rays = 0, samples = 0, skipped = 0, terminated = 0;
-};
+// The table entry of value v: clamped as a float first, so that every float (the whole range a
+// grid of BlockGrid::Unknown spans, NaN) gives an index inside the table.
+inline int TableIndex(float v, float lo, float scale) {
+  const float f = (v - lo) * scale + 0.5f;
+  return !(f > 0) ? 0 : f >= kTableSize - 1 ? kTableSize - 1 : static_cast<int>(f);
+}
 
 }  // namespace
 
@@ -134,10 +138,7 @@ struct Renderer::Impl {
     geo.Footprint(&foot_x0, &foot_y0, &foot_x1, &foot_y1);
   }
 
-  int Index(float v) const {
-    const int i = static_cast<int>((v - cls->lo) * cls->scale + 0.5f);
-    return std::clamp(i, 0, kTableSize - 1);
-  }
+  int Index(float v) const { return TableIndex(v, cls->lo, cls->scale); }
 
   template <typename T>
   VoxelAccess<T> Access() const {
@@ -212,7 +213,7 @@ struct Renderer::Impl {
 
   template <typename T, bool kGradient>
   void CastTrilinear(const VoxelAccess<T>& vox, const Ray& ray, const float l[3], float offset, PixelResult* out,
-                     LocalStats* st) const {
+                     RenderStats* st) const {
     const double span = ray.t1 - ray.t0;
     if (!(span > 0)) return;
     ++st->rays;
@@ -319,7 +320,7 @@ struct Renderer::Impl {
 
   template <typename T, bool kGradient>
   void CastNearest(const VoxelAccess<T>& vox, const Ray& ray, const float l[3], PixelResult* out,
-                   LocalStats* st) const {
+                   RenderStats* st) const {
     if (!(ray.t1 > ray.t0)) return;
     ++st->rays;
     const bool skip = s.empty_space_skipping;
@@ -383,7 +384,7 @@ struct Renderer::Impl {
   }
 
   template <typename T, bool kGradient, bool kNearest>
-  void CastTile(const Rect& tile, const Rect& rect, CellImage* img, LocalStats* st) const {
+  void CastTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
     const VoxelAccess<T> vox = Access<T>();
     // Pixels outside the volume's footprint keep the "nothing hit" the image starts with.
     const int y_begin = std::max(tile.y, foot_y0), y_end = std::min(tile.y + tile.h, foot_y1);
@@ -409,7 +410,7 @@ struct Renderer::Impl {
   }
 
   template <typename T>
-  void CastTileTyped(const Rect& tile, const Rect& rect, CellImage* img, LocalStats* st) const {
+  void CastTileTyped(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
     const bool g = s.shading == Shading::kGradient;
     if (s.sampler == Sampler::kNearest) {
       g ? CastTile<T, true, true>(tile, rect, img, st) : CastTile<T, false, true>(tile, rect, img, st);
@@ -418,7 +419,7 @@ struct Renderer::Impl {
     }
   }
 
-  void CastAnyTile(const Rect& tile, const Rect& rect, CellImage* img, LocalStats* st) const {
+  void CastAnyTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
     switch (brick.type) {
       case ScalarType::kU8: CastTileTyped<uint8_t>(tile, rect, img, st); break;
       case ScalarType::kU16: CastTileTyped<uint16_t>(tile, rect, img, st); break;
@@ -502,25 +503,6 @@ void TypeRange(ScalarType type, float* lo, float* hi) {
   }
 }
 
-// Runs fn(0..count-1) on `threads` threads (the caller is one of them). `progress`, when set, is
-// called by the calling thread only, with the number of items finished so far.
-void RunParallel(int threads, int64_t count, const std::function<void(int64_t)>& fn,
-                 const std::function<void(int64_t, int64_t)>& progress = nullptr) {
-  std::atomic<int64_t> next{0}, done{0};
-  auto worker = [&](bool caller) {
-    for (int64_t i; (i = next.fetch_add(1)) < count;) {
-      fn(i);
-      const int64_t d = done.fetch_add(1) + 1;
-      if (caller && progress) progress(d, count);
-    }
-  };
-  const int n = static_cast<int>(std::min<int64_t>(std::max(1, threads), count));
-  std::vector<std::thread> pool;
-  for (int t = 1; t < n; ++t) pool.emplace_back(worker, false);
-  worker(true);
-  for (auto& t : pool) t.join();
-  if (progress) progress(count, count);
-}
 
 }  // namespace
 
@@ -530,7 +512,7 @@ std::shared_ptr<const BlockGrid> BlockGrid::Build(const Brick& b, int threads) {
   const size_t n = static_cast<size_t>(g->blocks[0] * g->blocks[1] * g->blocks[2]);
   g->min.assign(n, 0);
   g->max.assign(n, 0);
-  RunParallel(threads, g->blocks[2], [&](int64_t bz) {
+  ParallelFor(threads, g->blocks[2], [&](int64_t bz) {
     switch (b.type) {
       case ScalarType::kU8: BlockMinMax<uint8_t>(b, g.get(), bz); break;
       case ScalarType::kU16: BlockMinMax<uint16_t>(b, g.get(), bz); break;
@@ -637,7 +619,6 @@ Brick WholeBrick(const Volume& v) {
 
 Renderer::Renderer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Renderer::~Renderer() = default;
-const RenderSettings& Renderer::settings() const { return impl_->s; }
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const RenderSettings& settings,
@@ -712,12 +693,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   const size_t nb = c.grid->min.size();
   c.block_empty.assign(nb, 0);
   for (size_t b = 0; b < nb; ++b) {
-    // Clamped as floats first: a grid may hold the whole range of float (BlockGrid::Unknown).
-    auto index = [&](float v) {
-      const float f = (v - c.lo) * c.scale + 0.5f;
-      return !(f > 0) ? 0 : f >= kTableSize - 1 ? kTableSize - 1 : static_cast<int>(f);
-    };
-    const int i0 = index(c.grid->min[b]), i1 = index(c.grid->max[b]);
+    const int i0 = TableIndex(c.grid->min[b], c.lo, c.scale), i1 = TableIndex(c.grid->max[b], c.lo, c.scale);
     c.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
   }
   c.block_dist = ChebyshevDistance(c.block_empty, c.grid->blocks);
@@ -734,8 +710,8 @@ CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats, cons
   img.value.assign(n, 0);
   const int tx = (rect.w + kTile - 1) / kTile, ty = (rect.h + kTile - 1) / kTile;
   const int64_t tiles = static_cast<int64_t>(tx) * ty;
-  std::vector<LocalStats> per_tile(static_cast<size_t>(tiles));
-  RunParallel(threads, tiles, [&](int64_t t) {
+  std::vector<RenderStats> per_tile(static_cast<size_t>(tiles));
+  ParallelFor(threads, tiles, [&](int64_t t) {
     Rect tile;
     tile.x = rect.x + static_cast<int>(t % tx) * kTile;
     tile.y = rect.y + static_cast<int>(t / tx) * kTile;
@@ -744,10 +720,7 @@ CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats, cons
     impl_->CastAnyTile(tile, rect, &img, &per_tile[static_cast<size_t>(t)]);
   }, progress);
   if (stats) {
-    for (const auto& s : per_tile) {
-      stats->rays += s.rays, stats->samples += s.samples, stats->skipped += s.skipped,
-          stats->terminated += s.terminated;
-    }
+    for (const auto& s : per_tile) stats->Add(s);  // per tile: no shared counters while casting
     stats->seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   }
   return img;
@@ -870,7 +843,7 @@ RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& pr
   // not depend on the banding).
   constexpr int kBand = 16;
   const int bands = (rect.h + kBand - 1) / kBand;
-  RunParallel(threads, bands, [&](int64_t band) {
+  ParallelFor(threads, bands, [&](int64_t band) {
     Rect r = rect;
     r.y = rect.y + static_cast<int>(band) * kBand;
     r.h = std::min(kBand, rect.y + rect.h - r.y);
@@ -895,12 +868,16 @@ RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& pr
   return out;
 }
 
+std::string RectText(const Rect& r) {
+  return std::to_string(r.w) + "x" + std::to_string(r.h) + "+" + std::to_string(r.x) + "+" + std::to_string(r.y);
+}
+
 Result<RenderedImage> RenderRegion(const Brick& brick, const RenderSettings& settings, const Rect& rect,
                                    int threads) {
   if (rect.w < 1 || rect.h < 1 || rect.x < 0 || rect.y < 0 || rect.x + rect.w > settings.width ||
       rect.y + rect.h > settings.height) {
-    return InvalidArgument("region " + std::to_string(rect.w) + "x" + std::to_string(rect.h) + "+" +
-                           std::to_string(rect.x) + "+" + std::to_string(rect.y) + " is not inside the image");
+    return InvalidArgument("region " + RectText(rect) + " is not inside the " + std::to_string(settings.width) + "x" +
+                           std::to_string(settings.height) + " image");
   }
   auto renderer = Renderer::Create(brick, settings, BlockGrid::Build(brick, threads));
   if (!renderer.ok()) return renderer.status();

@@ -18,6 +18,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <optional>
 
 namespace shastra::xdr {
 
@@ -179,9 +180,7 @@ void Connection::Connect(const std::string& host_port, int timeout_ms) {
           Hello hello;
           hello.role = options_.role;
           hello.name = options_.name;
-          out_.push_back(std::make_shared<const std::vector<uint8_t>>(FrameRecord(EncodeHello(hello, 0))));
-          queued_ += out_.back()->size();
-          Write();
+          Send(EncodeHello(hello, 0));  // no version agreed yet: sent as encoded
           Read();
         });
       });
@@ -448,48 +447,42 @@ Status Client::Open(const std::string& host_port, const std::string& role, const
   hello.role = role;
   hello.name = role + ":" + std::to_string(::getpid());
   SHASTRA_RETURN_IF_ERROR(Send(EncodeHello(hello, 0)));
-  // Reads the next message, which must be of type `want`; ERROR becomes its text.
-  auto expect = [&](MsgType want, std::vector<uint8_t>* body, Header* h) -> Status {
+  // Reads the next message, which must be of type `want`, into `body`; `d` is left after its
+  // header. ERROR becomes its text.
+  std::vector<uint8_t> body;
+  std::optional<Decoder> d;
+  auto expect = [&](MsgType want) -> Status {
     auto reply = Receive(wake_fd, woken);
     if (!reply.ok()) return reply.status();
-    *body = std::move(reply.value());
-    Decoder d(body->data(), body->size());
-    if (!DecodeHeader(&d, h)) return d.status();
-    if (Is(*h, MsgType::kError)) return IoError(ErrorText(&d));
-    if (!Is(*h, want)) return Corrupt(std::string("expected ") + MsgTypeName(static_cast<uint32_t>(want)) + ", got " +
-                                      MsgTypeName(h->type));
+    body = std::move(reply.value());
+    d.emplace(body.data(), body.size());
+    Header h;
+    if (!DecodeHeader(&*d, &h)) return d->status();
+    if (Is(h, MsgType::kError)) return IoError(ErrorText(&*d));
+    if (!Is(h, want)) return Corrupt(std::string("expected ") + MsgTypeName(static_cast<uint32_t>(want)) + ", got " +
+                                     MsgTypeName(h.type));
     return Status::Ok();
   };
-  std::vector<uint8_t> body;
-  Header h;
-  SHASTRA_RETURN_IF_ERROR(expect(MsgType::kHello, &body, &h));
-  {
-    Decoder d(body.data(), body.size());
-    Header skip;
-    Hello back;
-    DecodeHeader(&d, &skip);
-    if (!DecodeHello(&d, &back) || back.max_version < kMinVersion || back.max_version > kMaxVersion) {
-      return Corrupt("bad HELLO reply");
-    }
-    version_ = back.max_version;
+  SHASTRA_RETURN_IF_ERROR(expect(MsgType::kHello));
+  Hello back;
+  if (!DecodeHello(&*d, &back) || back.max_version < kMinVersion || back.max_version > kMaxVersion) {
+    return Corrupt("bad HELLO reply");
   }
+  version_ = back.max_version;
   if (secret.empty()) return Status::Ok();
   if (version_ < 2) {
     return Unsupported(host_port + " speaks only protocol version 1, which has no authentication; upgrade it");
   }
   const Digest mine = RandomNonce();
   SHASTRA_RETURN_IF_ERROR(Send(EncodeAuthBegin({mine}, 0)));
-  SHASTRA_RETURN_IF_ERROR(expect(MsgType::kAuthChallenge, &body, &h));
-  Decoder d(body.data(), body.size());
-  Header skip;
+  SHASTRA_RETURN_IF_ERROR(expect(MsgType::kAuthChallenge));
   AuthChallenge c;
-  DecodeHeader(&d, &skip);
-  if (!DecodeAuthChallenge(&d, &c)) return d.status();
+  if (!DecodeAuthChallenge(&*d, &c)) return d->status();
   if (!SameDigest(c.proof, Hmac(secret, kServerLabel, mine, c.nonce))) {
     return IoError(host_port + " could not prove the shared secret (a different --secret-file?)");
   }
   SHASTRA_RETURN_IF_ERROR(Send(EncodeAuthResponse({Hmac(secret, kClientLabel, c.nonce, mine)}, 0)));
-  return expect(MsgType::kAuthOk, &body, &h);
+  return expect(MsgType::kAuthOk);
 }
 
 Status Client::Send(std::vector<uint8_t> body) {

@@ -46,6 +46,17 @@ Encoder Start(MsgType type, uint32_t request_id) {
   return e;
 }
 
+bool CheckBlockSide(Decoder* d, uint32_t side, const char* field) {
+  if (side >= kMinBlockSide && side <= kMaxBlockSide) return true;
+  return d->Fail(std::string(field) + ": " + std::to_string(side) + " is outside " + std::to_string(kMinBlockSide) +
+                 ".." + std::to_string(kMaxBlockSide));
+}
+
+bool CheckCodec(Decoder* d, uint32_t codec, const char* field) {
+  if (codec <= 2) return true;
+  return d->Fail(std::string(field) + ": " + std::to_string(codec) + " is not 0 (none), 1 (rle0) or 2 (zstd)");
+}
+
 }  // namespace
 
 std::vector<uint8_t> EncodeHello(const Hello& m, uint32_t request_id) {
@@ -155,11 +166,7 @@ bool DecodeBlocks(Decoder* d, CellRequest* m) {
                      std::to_string(a) + " is empty or outside the volume");
     }
   }
-  if (!d->U32(&m->block_side, "cell.block_side")) return false;
-  if (m->block_side < kMinBlockSide || m->block_side > kMaxBlockSide) {
-    return d->Fail("cell.block_side: " + std::to_string(m->block_side) + " is outside " +
-                   std::to_string(kMinBlockSide) + ".." + std::to_string(kMaxBlockSide));
-  }
+  if (!d->U32(&m->block_side, "cell.block_side") || !CheckBlockSide(d, m->block_side, "cell.block_side")) return false;
   uint32_t n;
   if (!d->Count(&n, kMaxBlocks, 12 + kHashSize + 4, "cell.blocks")) return false;
   m->blocks.resize(n);
@@ -267,8 +274,10 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
     }
     voxels += static_cast<uint64_t>(s.x1 - s.x0) * static_cast<uint64_t>(s.y1 - s.y0);
   }
-  if (!(d->U32(&m->codec, "cell.codec") && d->U64(&m->raw_size, "cell.raw_size"))) return false;
-  if (m->codec > 2) return d->Fail("cell.codec: " + std::to_string(m->codec) + " is not 0 (none), 1 (rle0) or 2 (zstd)");
+  if (!(d->U32(&m->codec, "cell.codec") && CheckCodec(d, m->codec, "cell.codec") &&
+        d->U64(&m->raw_size, "cell.raw_size"))) {
+    return false;
+  }
   const uint64_t vsize = ScalarBytes(m->scalar_type);
   if (m->raw_size != voxels * vsize || m->raw_size > kMaxCellVoxelBytes) {
     return d->Fail("cell.raw_size: " + std::to_string(m->raw_size) + " bytes, the slices hold " +
@@ -296,10 +305,8 @@ std::vector<uint8_t> EncodeCacheQuery(const CacheQuery& m, uint32_t request_id) 
 }
 
 bool DecodeCacheQuery(Decoder* d, CacheQuery* m) {
-  if (!d->U32(&m->block_side, "cache_query.block_side")) return false;
-  if (m->block_side < kMinBlockSide || m->block_side > kMaxBlockSide) {
-    return d->Fail("cache_query.block_side: " + std::to_string(m->block_side) + " is outside " +
-                   std::to_string(kMinBlockSide) + ".." + std::to_string(kMaxBlockSide));
+  if (!d->U32(&m->block_side, "cache_query.block_side") || !CheckBlockSide(d, m->block_side, "cache_query.block_side")) {
+    return false;
   }
   uint32_t n;
   if (!d->Count(&n, kMaxBlocks, kHashSize, "cache_query.hashes")) return false;
@@ -390,8 +397,7 @@ bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version) {
   }
   const size_t pixels = static_cast<size_t>(m->w) * static_cast<size_t>(m->h);
   if (version >= 2) {
-    if (!d->U32(&m->codec, "result.codec")) return false;
-    if (m->codec > 2) return d->Fail("result.codec: " + std::to_string(m->codec) + " is not 0 (none), 1 (rle0) or 2 (zstd)");
+    if (!d->U32(&m->codec, "result.codec") || !CheckCodec(d, m->codec, "result.codec")) return false;
     const Codec codec = static_cast<Codec>(m->codec);
     // Coded sizes: rle0 at worst doubles, zstd's bound is a little above the input.
     const size_t bound = 2 * pixels * 4 + 1024;

@@ -74,57 +74,47 @@ bool Decoder::Take(size_t n, const char* field) {
 
 namespace {
 
-template <typename T, typename Fn>
-bool DecodeWith(const uint8_t* at, size_t size, T* out, Fn&& fn) {
+// Decodes one libtirpc item of type Wire at `at` (`size` bytes) into *out.
+template <typename Wire, typename Out>
+bool DecodeAs(const uint8_t* at, size_t size, Out* out, bool_t (*fn)(XDR*, Wire*)) {
   XDR xdrs;
   xdrmem_create(&xdrs, const_cast<char*>(reinterpret_cast<const char*>(at)), static_cast<u_int>(size), XDR_DECODE);
-  const bool ok = fn(&xdrs, out);
+  Wire w{};
+  const bool ok = fn(&xdrs, &w);
   xdr_destroy(&xdrs);
+  if (ok) *out = static_cast<Out>(w);
   return ok;
 }
 
 }  // namespace
 
-#define SHASTRA_XDR_DECODE(bytes, fn)                                                   \
-  if (!Take(bytes, field)) return false;                                              \
-  if (!DecodeWith(data_ + pos_, bytes, v, [](XDR* x, auto* p) { return fn(x, p); })) \
-    return Fail(std::string(field) + ": cannot decode");                              \
-  pos_ += bytes;                                                                      \
+template <typename Fn>
+bool Decoder::Item(size_t bytes, const char* field, Fn&& fn) {
+  if (!Take(bytes, field)) return false;
+  if (!fn(data_ + pos_)) return Fail(std::string(field) + ": cannot decode");
+  pos_ += bytes;
   return true;
+}
 
-bool Decoder::U32(uint32_t* v, const char* field) { SHASTRA_XDR_DECODE(4, xdr_u_int) }
-bool Decoder::I32(int32_t* v, const char* field) { SHASTRA_XDR_DECODE(4, xdr_int) }
-bool Decoder::F32(float* v, const char* field) { SHASTRA_XDR_DECODE(4, xdr_float) }
-bool Decoder::F64(double* v, const char* field) { SHASTRA_XDR_DECODE(8, xdr_double) }
-
+bool Decoder::U32(uint32_t* v, const char* field) {
+  return Item(4, field, [v](const uint8_t* at) { return DecodeAs<u_int>(at, 4, v, xdr_u_int); });
+}
+bool Decoder::I32(int32_t* v, const char* field) {
+  return Item(4, field, [v](const uint8_t* at) { return DecodeAs<int>(at, 4, v, xdr_int); });
+}
+bool Decoder::F32(float* v, const char* field) {
+  return Item(4, field, [v](const uint8_t* at) { return DecodeAs<float>(at, 4, v, xdr_float); });
+}
+bool Decoder::F64(double* v, const char* field) {
+  return Item(8, field, [v](const uint8_t* at) { return DecodeAs<double>(at, 8, v, xdr_double); });
+}
 // 64-bit items go through libtirpc's quad types, then into our fixed-width integers.
-template <typename Quad, typename Out, typename Fn>
-bool DecodeQuad(const uint8_t* at, Out* v, Fn&& fn) {
-  Quad q = 0;
-  if (!DecodeWith(at, 8, &q, fn)) return false;
-  *v = static_cast<Out>(q);
-  return true;
-}
-
 bool Decoder::U64(uint64_t* v, const char* field) {
-  if (!Take(8, field)) return false;
-  if (!DecodeQuad<u_quad_t>(data_ + pos_, v, [](XDR* x, u_quad_t* p) { return xdr_u_quad_t(x, p); })) {
-    return Fail(std::string(field) + ": cannot decode");
-  }
-  pos_ += 8;
-  return true;
+  return Item(8, field, [v](const uint8_t* at) { return DecodeAs<u_quad_t>(at, 8, v, xdr_u_quad_t); });
 }
-
 bool Decoder::I64(int64_t* v, const char* field) {
-  if (!Take(8, field)) return false;
-  if (!DecodeQuad<quad_t>(data_ + pos_, v, [](XDR* x, quad_t* p) { return xdr_quad_t(x, p); })) {
-    return Fail(std::string(field) + ": cannot decode");
-  }
-  pos_ += 8;
-  return true;
+  return Item(8, field, [v](const uint8_t* at) { return DecodeAs<quad_t>(at, 8, v, xdr_quad_t); });
 }
-
-#undef SHASTRA_XDR_DECODE
 
 bool Decoder::Bool(bool* v, const char* field) {
   uint32_t u;

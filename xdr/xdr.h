@@ -97,6 +97,9 @@ class Decoder {
 
  private:
   bool Take(size_t n, const char* field);
+  // One item of `bytes` wire bytes, decoded by fn(pointer to them): false names `field`.
+  template <typename Fn>
+  bool Item(size_t bytes, const char* field, Fn&& fn);
   const uint8_t* data_;
   size_t size_;
   size_t pos_ = 0;

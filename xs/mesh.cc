@@ -68,7 +68,7 @@ Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector
   OSMesaDestroyContext(ctx);
   // GL's rows run bottom up; the canvas's top down.
   Canvas c(cam.width, cam.height);
-  c.depth.assign(static_cast<size_t>(cam.width) * cam.height, 3.0e38f);
+  c.depth.assign(static_cast<size_t>(cam.width) * cam.height, kNoDepth);
   for (int y = 0; y < cam.height; ++y) {
     const size_t src = static_cast<size_t>(cam.height - 1 - y) * cam.width;
     std::copy(&buffer[src * 4], &buffer[(src + cam.width) * 4], &c.rgba[static_cast<size_t>(y) * cam.width * 4]);

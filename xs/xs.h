@@ -69,8 +69,10 @@ struct MeshCamera {
   double near = 0.1, far = 1000;
   int width = 0, height = 0;
 };
+// A depth plane's "nothing drawn" (the same value as the ray caster's kNoDepth).
+constexpr float kNoDepth = 3.0e38f;
 // Renders into a canvas (opaque background where nothing is drawn); depth holds each pixel's
-// distance along `forward` (3e38 where nothing was drawn).
+// distance along `forward` (kNoDepth where nothing was drawn).
 Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector<float>& normals,
                           const std::vector<uint32_t>& indices, const MeshCamera& camera, const uint8_t rgb[3],
                           const uint8_t background[3]);
