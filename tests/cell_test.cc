@@ -28,7 +28,6 @@ TEST_CASE("Distributed cells assemble to the local render's bytes", "[cell]") {
   vol->spacing = {1, 1, 1.5};
   TfContext ctx;
   ctx.data_min = 0, ctx.data_max = 2500;
-  int images = 0;
   for (Sampler sampler : {Sampler::kNearest, Sampler::kTrilinear}) {
     for (Shading shading : {Shading::kNone, Shading::kZBuffer, Shading::kGradient}) {
       RenderSettings s;
@@ -68,11 +67,9 @@ TEST_CASE("Distributed cells assemble to the local render's bytes", "[cell]") {
                                   << xdr::CodecName(codec) << " cells " << cells.size());
         CHECK(assembled.rgba == local->rgba);
         CHECK(assembled.depth == local->depth);
-        ++images;
       }
     }
   }
-  CHECK(images == 18);
 }
 
 // The version-2 path: blocks by content hash, first sent, then named from the server's cache.

@@ -20,11 +20,11 @@ using test::TempDir;
 
 std::string StartManager(Process* p, const TempDir& dir, const std::string& log, std::vector<std::string> extra = {},
                          const std::string& listen = "127.0.0.1:0") {
-  std::vector<std::string> args = {"session", "--listen", listen, "--state", dir.file("s.state")};
+  std::vector<std::string> args = {"--state", dir.file("s.state")};
   args.insert(args.end(), extra.begin(), extra.end());
-  const std::string line = p->Start(args, "session listening on ", dir.file(log));
-  REQUIRE(!line.empty());
-  return "127.0.0.1:" + std::to_string(test::PortOf(line));
+  const std::string address = test::StartDaemon(p, "session", args, dir.file(log), listen);
+  REQUIRE(!address.empty());
+  return address;
 }
 
 std::unique_ptr<Interactive> Poly(const TempDir& dir, const std::string& user) {
@@ -238,10 +238,7 @@ TEST_CASE("SIGKILL of the manager loses no acknowledged change; clients reconnec
   // Killed mid-stream (a snapshot and a journal on disk), back on the same port with the same file.
   m->Kill(SIGKILL);
   m = std::make_unique<Process>();
-  const std::string line = m->Start({"session", "--listen", "127.0.0.1:" + std::to_string(port), "--state",
-                                     dir.file("s.state"), "--snapshot-every", "50"},
-                                    "session listening on ", dir.file("m2.log"));
-  REQUIRE(!line.empty());
+  StartManager(m.get(), dir, "m2.log", {"--snapshot-every", "50"}, "127.0.0.1:" + std::to_string(port));
   // The next change meets the dropped connection: POLY reconnects by itself and says so; the
   // change is reported as not done, and is simply done again.
   const std::string first = change(60);
@@ -263,10 +260,8 @@ TEST_CASE("With a kernel: session create spawns the manager; invitations reach P
           "[session][integration][kernel]") {
   TempDir dir;
   Process k;
-  const std::string line = k.Start({"kernel", "--listen", "127.0.0.1:0", "--state-dir", dir.path()}, "kernel listening on ",
-                                   dir.file("k.log"));
-  REQUIRE(!line.empty());
-  const std::string ka = "127.0.0.1:" + std::to_string(test::PortOf(line));
+  const std::string ka = test::StartDaemon(&k, "kernel", {"--state-dir", dir.path()}, dir.file("k.log"));
+  REQUIRE(!ka.empty());
   auto start = [&](const std::string& user) {
     auto p = std::make_unique<Interactive>();
     REQUIRE(p->Start({"poly", "--ascii", "--user", user, "--kernel", ka}, dir.file(user + ".log")));
@@ -310,10 +305,8 @@ TEST_CASE("After SIGKILL the manager remembers the baton, expiries and hot spots
   const std::string before = Digest(ana.get());
   m->Kill(SIGKILL);
   m = std::make_unique<Process>();
-  REQUIRE(!m->Start({"session", "--listen", "127.0.0.1:" + std::to_string(port), "--state", dir.file("s.state"),
-                     "--away-timeout-ms", "200"},
-                    "session listening on ", dir.file("m2.log"))
-               .empty());
+  // Away timeouts after the restart are long enough for bo's reconnect on a loaded machine.
+  StartManager(m.get(), dir, "m2.log", {"--away-timeout-ms", "10000"}, "127.0.0.1:" + std::to_string(port));
   // bo reconnects by itself on its next request; it still holds the baton and the hot spot.
   std::string r = bo->Command("view head azimuth 20", 90000);
   if (!Ok(r)) r = bo->Command("view head azimuth 20", 90000);

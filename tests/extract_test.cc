@@ -731,7 +731,7 @@ TEST_CASE("shastra iso prints the triangle count", "[extract]") {
     INFO(r.err);
     REQUIRE(r.exit_code == 0);
     CHECK(r.out.find(std::to_string(m.triangle_count()) + " triangles") != std::string::npos);
-    CHECK(r.out.find(" s") != std::string::npos);
+    CHECK_THAT(r.out, Catch::Contains("; marching cubes ") && Catch::Contains(" s, writing "));
     auto back = ReadMesh(out);
     REQUIRE(back.ok());
     CHECK(back->triangle_count() == m.triangle_count());
@@ -752,7 +752,10 @@ TEST_CASE("shastra iso rejects a missing --value and an unknown mesh extension",
 
 TEST_CASE("MarchingCubes on CThead at 1200 is manifold in the interior", "[extract][long]") {
   const std::string data = test::SharedDataDir();
-  if (data.empty()) return;
+  if (data.empty()) {
+    WARN("../shared/data is absent (a fresh clone): the CThead mesh is not checked");
+    return;
+  }
   auto v = ReadVolume(data + "/CThead.nhdr");
   REQUIRE(v.ok());
   const Mesh m = Extract(v.value(), 1200);

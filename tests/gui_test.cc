@@ -119,10 +119,9 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
   test::Process a, b;
   std::string servers;
   for (test::Process* p : {&a, &b}) {
-    const std::string line = p->Start({"renderd", "--listen", "127.0.0.1:0", "--threads", "1"}, "renderd listening on ",
-                                      dir.file("r" + std::to_string(p == &a) + ".log"));
-    REQUIRE(!line.empty());
-    servers += (servers.empty() ? "" : ",") + std::string("127.0.0.1:") + std::to_string(test::PortOf(line));
+    const std::string address = test::StartDaemon(p, "renderd", {"--threads", "1"}, dir.file("r" + std::to_string(p == &a) + ".log"));
+    REQUIRE(!address.empty());
+    servers += (servers.empty() ? "" : ",") + address;
   }
   MakeHead(dir);
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nrender-on servers " + servers +
@@ -155,10 +154,8 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   TempDir dir;
   MakeHead(dir);
   test::Process m;
-  const std::string line = m.Start({"session", "--listen", "127.0.0.1:0", "--state", dir.file("s.state")},
-                                   "session listening on ", dir.file("m.log"));
-  REQUIRE(!line.empty());
-  const std::string addr = "127.0.0.1:" + std::to_string(test::PortOf(line));
+  const std::string addr = test::StartDaemon(&m, "session", {"--state", dir.file("s.state")}, dir.file("m.log"));
+  REQUIRE(!addr.empty());
   test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\nsession create " + addr +
                                        "\nsession mode unregulated\nsession default access,browse\nwait asks bo\n"
                                        "session admit bo\nwait say bo\n"
@@ -173,7 +170,9 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   std::vector<std::string> prefix = kXvfb;
   prefix.insert(prefix.end(), {"/bin/sh", "-c",
                                "\"$0\" poly --script " + dir.file("ana") + " --user ana --position +0+0 > " + ana_out + " 2>&1 & " +
-                                   "until grep -q created " + ana_out + " 2>/dev/null; do sleep 0.05; done; " + "\"$0\" poly --script " +
+                                   "n=0; until grep -q created " + ana_out + " 2>/dev/null; do n=$((n+1)); " +
+                                   "if [ $n -gt 1200 ]; then echo 'ana never created the session' >&2; kill $!; exit 1; fi; " +
+                                   "sleep 0.05; done; \"$0\" poly --script " +
                                    dir.file("bo") + " --user bo --position +640+0 > " + bo_out + " 2>&1; wait"});
   auto run = test::RunShastra({}, prefix);
   INFO(test::ReadFileBytes(ana_out) << "\n---\n" << test::ReadFileBytes(bo_out));

@@ -6,7 +6,6 @@
 #include <zlib.h>
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -485,9 +484,8 @@ TEST_CASE("ReadNrrd rejects sizes beyond 64 GiB at once, without allocating", "[
                             "99999999999999999999 2 2"}) {
     INFO(sizes);
     WriteFile(path, Nrrd(std::string("type: uint8\ndimension: 3\nsizes: ") + sizes + "\nencoding: raw\n", "x"));
-    const auto start = std::chrono::steady_clock::now();
+    test::AddressSpaceLimit limit(1024);  // an attempt to allocate the volume throws
     CHECK_FAILS_WITH(ReadNrrd(path), Code::kTooLarge, "64 GiB", path);
-    CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(1));
   }
   // Just over the limit because of the type's size (2^36 voxels of 2 bytes).
   WriteFile(path, Nrrd("type: int16\ndimension: 3\nsizes: 4096 4096 4096\nencoding: raw\nendian: little\n", "x"));
@@ -500,14 +498,13 @@ TEST_CASE("ReadNrrd rejects a tiny payload for huge sizes without allocating the
           "[io]") {
   TempDir dir;
   const std::string fields = "type: uint8\ndimension: 3\nsizes: 4000 4000 4000\n";
-  const auto start = std::chrono::steady_clock::now();
+  test::AddressSpaceLimit limit(1024);  // an attempt to allocate the 64 GB volume throws
   WriteFile(dir.file("raw.nrrd"), Nrrd(fields + "encoding: raw\n", "tiny"));
   CHECK_FAILS_WITH(ReadNrrd(dir.file("raw.nrrd")), Code::kCorrupt, "truncated", "64000000000");
   WriteFile(dir.file("gz.nrrd"), Nrrd(fields + "encoding: gzip\n", Gzip(std::string(1000, 'a'))));
   CHECK_FAILS_WITH(ReadNrrd(dir.file("gz.nrrd")), Code::kCorrupt, "truncated", "64000000000");
   WriteFile(dir.file("txt.nrrd"), Nrrd(fields + "encoding: ascii\n", "1 2 3\n"));
   CHECK_FAILS_WITH(ReadNrrd(dir.file("txt.nrrd")), Code::kCorrupt, "truncated", "3 of 64000000000");
-  CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(2));
 }
 
 // ---- MetaImage -----------------------------------------------------------------------------------
@@ -631,13 +628,12 @@ TEST_CASE("ReadMetaImage rejects a tiny payload for huge DimSize without allocat
           "[io]") {
   TempDir dir;
   const std::string header = "NDims = 3\nDimSize = 4000 4000 4000\nElementType = MET_UCHAR\n";
-  const auto start = std::chrono::steady_clock::now();
+  test::AddressSpaceLimit limit(1024);  // an attempt to allocate the 64 GB volume throws
   WriteFile(dir.file("raw.mha"), header + "ElementDataFile = LOCAL\ntiny");
   CHECK_FAILS_WITH(ReadMetaImage(dir.file("raw.mha")), Code::kCorrupt, "truncated", "64000000000");
   WriteFile(dir.file("z.mha"), header + "CompressedData = True\nElementDataFile = LOCAL\n" +
                                    Zlib(std::string(1000, 'a')));
   CHECK_FAILS_WITH(ReadMetaImage(dir.file("z.mha")), Code::kCorrupt, "truncated", "64000000000");
-  CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(2));
 }
 
 // ---- NIfTI ---------------------------------------------------------------------------------------
@@ -892,10 +888,9 @@ TEST_CASE("ReadNifti errors name the file and what is wrong", "[io]") {
 TEST_CASE("ReadNifti rejects a short file with huge dims without allocating (bad_alloc bug)", "[io]") {
   TempDir dir;
   nifti_2_header h = Nifti2({3, 4000, 4000, 4000}, DT_UINT8, 8, {1, 1, 1});
-  const auto start = std::chrono::steady_clock::now();
+  test::AddressSpaceLimit limit(1024);  // an attempt to allocate the 64 GB volume throws
   WriteFile(dir.file("huge.nii"), Nii2File(h, "tiny"));
   CHECK_FAILS_WITH(ReadNifti(dir.file("huge.nii")), Code::kCorrupt, "truncated", "64000000544");
-  CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(2));
   // Beyond 64 GiB it is kTooLarge.
   h.dim[1] = h.dim[2] = h.dim[3] = 100000;
   WriteFile(dir.file("huger.nii"), Nii2File(h, "tiny"));

@@ -26,11 +26,11 @@ using test::TempDir;
 
 std::string StartKernel(Process* p, const TempDir& dir, const std::string& name, std::vector<std::string> extra = {},
                         const std::string& listen = "127.0.0.1:0") {
-  std::vector<std::string> args = {"kernel", "--listen", listen, "--heartbeat-ms", "200", "--renderd-threads", "1"};
+  std::vector<std::string> args = {"--heartbeat-ms", "200", "--renderd-threads", "1"};
   args.insert(args.end(), extra.begin(), extra.end());
-  const std::string line = p->Start(args, "kernel listening on ", dir.file(name + ".log"));
-  REQUIRE(!line.empty());
-  return "127.0.0.1:" + std::to_string(test::PortOf(line));
+  const std::string address = test::StartDaemon(p, "kernel", args, dir.file(name + ".log"), listen);
+  REQUIRE(!address.empty());
+  return address;
 }
 
 std::vector<xdr::WireService> Services(const std::string& kernel, const std::string& role, const std::string& secret = "") {
@@ -43,15 +43,7 @@ std::vector<xdr::WireService> Services(const std::string& kernel, const std::str
   return out;
 }
 
-// Waits until `done` holds, asking again as the kernels converge; fails after `seconds`.
-bool Eventually(const std::function<bool()>& done, double seconds = 10) {
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-  while (std::chrono::steady_clock::now() < deadline) {
-    if (done()) return true;
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // between polls, not as synchronisation
-  }
-  return done();
-}
+using test::Eventually;
 
 bool ProcessAlive(int pid) { return ::kill(pid, 0) == 0; }
 
@@ -243,11 +235,11 @@ TEST_CASE("Kernel authentication: the right secret passes; a wrong, missing or r
   auto open_renderd = test::RunShastra({"renderd", "--listen", "0.0.0.0:0"});
   CHECK(open_renderd.exit_code == 2);
   CHECK_THAT(open_renderd.err, Catch::Contains("use this server") && Catch::Contains("--insecure"));
-  auto loose = test::RunShastra({"kernel", "--secret-file", dir.file("missing")});
+  auto loose = test::RunShastra({"kernel", "--listen", "127.0.0.1:0", "--secret-file", dir.file("missing")});
   CHECK(loose.exit_code == 1);
   test::WriteFile(dir.file("open"), "readable by everyone, long enough\n");
   ::chmod(dir.file("open").c_str(), 0644);
-  auto readable = test::RunShastra({"ls", "--secret-file", dir.file("open")});
+  auto readable = test::RunShastra({"ls", "--kernel", "127.0.0.1:1", "--secret-file", dir.file("open")});
   CHECK(readable.exit_code == 2);  // a usage problem: the fix is a chmod
   CHECK_THAT(readable.err, Catch::Contains("chmod 600"));
 }
@@ -327,16 +319,13 @@ TEST_CASE("Kernels on two hosts (network namespaces) broker a render across both
   test::WriteFile(secret_file, "two hosts share this secret 0123456789\n");
   ::chmod(secret_file.c_str(), 0600);
   Process a, b;
-  std::string line = a.Start({"kernel", "--listen", "10.79.0.1:0", "--secret-file", secret_file, "--heartbeat-ms", "200",
-                              "--renderd-threads", "1"},
-                             "kernel listening on ", dir.file("a.log"), hosts.In(0));
-  REQUIRE(!line.empty());
-  const std::string ka = "10.79.0.1:" + std::to_string(test::PortOf(line));
-  line = b.Start({"kernel", "--listen", "10.79.0.2:0", "--secret-file", secret_file, "--peer", ka, "--heartbeat-ms", "200",
-                  "--renderd-threads", "1"},
-                 "kernel listening on ", dir.file("b.log"), hosts.In(1));
-  REQUIRE(!line.empty());
-  const std::string kb = "10.79.0.2:" + std::to_string(test::PortOf(line));
+  const std::vector<std::string> common = {"--secret-file", secret_file, "--heartbeat-ms", "200", "--renderd-threads", "1"};
+  const std::string ka = test::StartDaemon(&a, "kernel", common, dir.file("a.log"), "10.79.0.1:0", hosts.In(0));
+  REQUIRE(!ka.empty());
+  std::vector<std::string> peer = common;
+  peer.insert(peer.end(), {"--peer", ka});
+  const std::string kb = test::StartDaemon(&b, "kernel", peer, dir.file("b.log"), "10.79.0.2:0", hosts.In(1));
+  REQUIRE(!kb.empty());
   auto ls = [&] { return test::RunShastra({"ls", "--kernel", ka, "--secret-file", secret_file}, hosts.In(0)); };
   CHECK(Eventually([&] { return ls().out.find(kb) != std::string::npos; }));
   REQUIRE(test::RunShastra({"phantom", "--size", "40x40x30", "-o", dir.file("p.nrrd")}).exit_code == 0);
@@ -352,6 +341,7 @@ TEST_CASE("Kernels on two hosts (network namespaces) broker a render across both
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
   CHECK(test::ReadFileBytes(dir.file("two.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK(test::DrawnOver(dir.file("cells.png"), dir.file("local.png")));
   const std::string listing = ls().out;
   CHECK_THAT(listing, Catch::Contains("10.79.0.1:") && Catch::Contains("10.79.0.2:"));
   // One server on each host, each reached at its own address.

@@ -160,7 +160,7 @@ TEST_CASE("PartitionAdaptive splits heavy cells, keeps light ones, and covers ev
   const auto cells = PartitionAdaptive(geo, v.dims, v.type, s.width, s.height, 1, bounds);
   REQUIRE(cells.size() > 4);
   std::vector<int> count(static_cast<size_t>(s.width * s.height), 0);
-  int sizes = 0;
+  int sizes = 0, kept_whole = 0;
   std::set<int> widths;
   for (const Rect& r : cells) {
     const uint64_t bytes = ComputeFootprint(geo, v.dims, r, 1).voxels() * 2;
@@ -175,6 +175,7 @@ TEST_CASE("PartitionAdaptive splits heavy cells, keeps light ones, and covers ev
         if (kb > 0) lightest = std::min(lightest, kb);
       }
       CHECK(lightest < bounds.min_bytes);
+      ++kept_whole;
     }
     widths.insert(r.w);
     ++sizes;
@@ -182,6 +183,7 @@ TEST_CASE("PartitionAdaptive splits heavy cells, keeps light ones, and covers ev
       for (int x = r.x; x < r.x + r.w; ++x) count[static_cast<size_t>(y * s.width + x)]++;
   }
   CHECK(widths.size() > 1);  // adaptive: cells of different sizes
+  CHECK(kept_whole > 0);     // the lower bound did stop some splits (the check above ran)
   for (int y = 0; y < s.height; ++y)
     for (int x = 0; x < s.width; ++x) {
       const Ray ray = geo.PixelRay(x, y);

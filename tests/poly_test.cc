@@ -209,9 +209,8 @@ TEST_CASE("shastra poly --ascii answers one line per command and registers with 
   CHECK_THAT(gui.err, Catch::Contains("--ascii"));
   // Registered in the kernel's directory under the user's name while it runs.
   test::Process k;
-  const std::string line = k.Start({"kernel", "--listen", "127.0.0.1:0"}, "kernel listening on ", dir.file("k.log"));
-  REQUIRE(!line.empty());
-  const std::string ka = "127.0.0.1:" + std::to_string(test::PortOf(line));
+  const std::string ka = test::StartDaemon(&k, "kernel", {}, dir.file("k.log"));
+  REQUIRE(!ka.empty());
   // A POLY reading its commands from a FIFO: registered (its readiness line) while it waits.
   const std::string fifo = dir.file("in");
   REQUIRE(::mkfifo(fifo.c_str(), 0600) == 0);
@@ -232,15 +231,10 @@ TEST_CASE("shastra poly --ascii answers one line per command and registers with 
     ::close(w);
   }
   // Gone from the directory once it has quit.
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
-  bool gone = false;
-  while (!gone && std::chrono::steady_clock::now() < deadline) {
+  CHECK(test::Eventually([&] {
     auto d = kernel::List(ka, "", 5000);
-    REQUIRE(d.ok());
-    gone = std::none_of(d->entries.begin(), d->entries.end(), [](const auto& e) { return e.service == "poly"; });
-    if (!gone) std::this_thread::sleep_for(std::chrono::milliseconds(20));  // between polls
-  }
-  CHECK(gone);
+    return d.ok() && std::none_of(d->entries.begin(), d->entries.end(), [](const auto& e) { return e.service == "poly"; });
+  }));
 }
 
 }  // namespace

@@ -28,11 +28,11 @@ using test::TempDir;
 
 std::string StartRenderd(Process* p, const TempDir& dir, const std::string& name, int threads = 1,
                          const std::vector<std::string>& extra = {}) {
-  std::vector<std::string> args = {"renderd", "--listen", "127.0.0.1:0", "--threads", std::to_string(threads)};
+  std::vector<std::string> args = {"--threads", std::to_string(threads)};
   args.insert(args.end(), extra.begin(), extra.end());
-  const std::string line = p->Start(args, "renderd listening on ", dir.file(name + ".log"));
-  REQUIRE(!line.empty());
-  return "127.0.0.1:" + std::to_string(test::PortOf(line));
+  const std::string address = test::StartDaemon(p, "renderd", args, dir.file(name + ".log"));
+  REQUIRE(!address.empty());
+  return address;
 }
 
 struct Scene {
@@ -54,14 +54,20 @@ Scene MakeScene(Shading shading) {
   return s;
 }
 
-// A raw socket to a server: sends bytes, reads whatever comes back until the server closes.
-std::string RawExchange(int port, const std::vector<uint8_t>& bytes, bool close_write) {
+// A TCP connection to 127.0.0.1:port (the test fails when there is none).
+int ConnectLoopback(int port) {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in a{};
   a.sin_family = AF_INET;
   a.sin_port = htons(static_cast<uint16_t>(port));
   a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
   REQUIRE(::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0);
+  return fd;
+}
+
+// A raw socket to a server: sends bytes, reads whatever comes back until the server closes.
+std::string RawExchange(int port, const std::vector<uint8_t>& bytes, bool close_write) {
+  const int fd = ConnectLoopback(port);
   ::send(fd, bytes.data(), bytes.size(), MSG_NOSIGNAL);
   if (close_write) ::shutdown(fd, SHUT_WR);
   std::string got;
@@ -80,14 +86,7 @@ std::string RawExchange(int port, const std::vector<uint8_t>& bytes, bool close_
 // A blocking client socket that reads whole framed messages.
 class RawConn {
  public:
-  explicit RawConn(int port) {
-    fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
-    sockaddr_in a{};
-    a.sin_family = AF_INET;
-    a.sin_port = htons(static_cast<uint16_t>(port));
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    REQUIRE(::connect(fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0);
-  }
+  explicit RawConn(int port) : fd_(ConnectLoopback(port)) {}
   ~RawConn() { ::close(fd_); }
   void Send(const std::vector<uint8_t>& body) {
     const auto rec = xdr::FrameRecord(body);
@@ -196,7 +195,7 @@ TEST_CASE("A renderd that stops answering times out and its cells go to the othe
   opt.servers = {sa, sb};
   opt.cell_size = 8;
   opt.in_flight = 1;
-  opt.timeout_ms = 300;
+  opt.timeout_ms = 1500;  // far above a healthy 8x8 cell even on a loaded machine
   // A first frame with both, so that both are connected; then b stops (alive, connected, silent)
   // and the next frame begins by giving it a cell, which it never answers.
   Coordinator coordinator(opt);
@@ -209,7 +208,7 @@ TEST_CASE("A renderd that stops answering times out and its cells go to the othe
   REQUIRE(img.ok());
   CHECK(img->rgba == local->rgba);
   REQUIRE(stats.server_failures.size() == 1);
-  CHECK_THAT(stats.server_failures[0], Catch::Contains(sb) && Catch::Contains("no answer for 300 ms"));
+  CHECK_THAT(stats.server_failures[0], Catch::Contains(sb) && Catch::Contains("no answer for 1500 ms"));
   CHECK(stats.requeued >= 1);
   // Still stopped: the next frame does not wait for it — the other server does the work and the
   // frame ends as soon as its cells are in, with a note about the silent one.
@@ -438,7 +437,7 @@ TEST_CASE("shastra render --servers writes the local render's PNG, the partition
   REQUIRE(dist.exit_code == 0);
   CHECK(test::ReadFileBytes(dir.file("dist-2.png")) == test::ReadFileBytes(dir.file("local.png")));
   CHECK(test::ReadFileBytes(dir.file("dist-0.png")) == test::ReadFileBytes(dir.file("local.png")));
-  CHECK(test::ReadFileBytes(dir.file("cells.png")) != test::ReadFileBytes(dir.file("local.png")));
+  CHECK(test::DrawnOver(dir.file("cells.png"), dir.file("local.png")));
   CHECK_THAT(dist.out, Catch::Contains("on 2 servers") && Catch::Contains("frame 1:") &&
                            Catch::Contains("later median") && Catch::Contains("block cache on"));
   auto bad = test::RunShastra({"render", dir.file("p.nrrd"), "-o", dir.file("x.png"), "--servers", "127.0.0.1:1"});

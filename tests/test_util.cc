@@ -3,17 +3,22 @@
 #include <fcntl.h>
 #include <poll.h>
 #include <spawn.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <signal.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <stdexcept>
+#include <thread>
+
+#include "xs/xs.h"
 
 extern char** environ;
 
@@ -80,8 +85,19 @@ RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std
   pollfd fds[2] = {{out_pipe[0], POLLIN, 0}, {err_pipe[0], POLLIN, 0}};
   int open_fds = 2;
   char buf[65536];
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(kRunLimitSeconds);
   while (open_fds > 0) {
-    if (poll(fds, 2, -1) < 0) break;
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    const int ready = poll(fds, 2, static_cast<int>(std::max<long long>(0, left.count())));
+    if (ready == 0) {
+      ::kill(pid, SIGKILL);
+      r.err += "\ntest_util: killed shastra after " + std::to_string(kRunLimitSeconds) + " s without finishing\n";
+      for (auto& f : fds) {
+        if (f.fd >= 0) close(f.fd);
+      }
+      break;
+    }
+    if (ready < 0) break;
     for (int i = 0; i < 2; ++i) {
       if (fds[i].fd < 0 || !(fds[i].revents & (POLLIN | POLLHUP))) continue;
       ssize_t n = read(fds[i].fd, buf, sizeof buf);
@@ -142,7 +158,12 @@ std::string Process::Start(const std::vector<std::string>& args, const std::stri
   out_fd_ = out_pipe[0];
   std::string line;
   char c;
-  while (::read(out_fd_, &c, 1) == 1) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (true) {
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    pollfd p{out_fd_, POLLIN, 0};
+    if (left.count() <= 0 || ::poll(&p, 1, static_cast<int>(left.count())) <= 0) return "";  // no ready line
+    if (::read(out_fd_, &c, 1) != 1) break;
     if (c == '\n') {
       if (line.rfind(ready_prefix, 0) == 0) return line;
       line.clear();
@@ -153,9 +174,48 @@ std::string Process::Start(const std::vector<std::string>& args, const std::stri
   return "";
 }
 
+AddressSpaceLimit::AddressSpaceLimit(size_t headroom_mb) {
+  // VmSize (pages) from /proc/self/statm: what the process maps now.
+  std::ifstream statm("/proc/self/statm");
+  unsigned long long pages = 0;
+  rlimit lim{};
+  if (!(statm >> pages) || ::getrlimit(RLIMIT_AS, &lim) != 0) throw std::runtime_error("cannot read the address space");
+  old_soft_ = lim.rlim_cur;
+  lim.rlim_cur = pages * static_cast<unsigned long long>(::sysconf(_SC_PAGESIZE)) + (headroom_mb << 20);
+  if (lim.rlim_max != RLIM_INFINITY && lim.rlim_cur > lim.rlim_max) lim.rlim_cur = lim.rlim_max;
+  if (::setrlimit(RLIMIT_AS, &lim) != 0) throw std::runtime_error("setrlimit(RLIMIT_AS) failed");
+  set_ = true;
+}
+
+AddressSpaceLimit::~AddressSpaceLimit() {
+  if (!set_) return;
+  rlimit lim{};
+  ::getrlimit(RLIMIT_AS, &lim);
+  lim.rlim_cur = old_soft_;
+  ::setrlimit(RLIMIT_AS, &lim);
+}
+
 int PortOf(const std::string& line) {
   const auto colon = line.rfind(':');
   return colon == std::string::npos ? -1 : std::atoi(line.c_str() + colon + 1);
+}
+
+std::string StartDaemon(Process* p, const std::string& role, const std::vector<std::string>& args,
+                        const std::string& log_path, const std::string& listen, const std::vector<std::string>& prefix) {
+  std::vector<std::string> all = {role, "--listen", listen};
+  all.insert(all.end(), args.begin(), args.end());
+  const std::string line = p->Start(all, role + " listening on ", log_path, prefix);
+  if (line.empty()) return "";
+  return listen.substr(0, listen.rfind(':')) + ":" + std::to_string(PortOf(line));
+}
+
+bool Eventually(const std::function<bool()>& done, double seconds) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < deadline) {
+    if (done()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // between polls
+  }
+  return done();
 }
 
 std::string SharedDataDir() {
@@ -164,6 +224,13 @@ std::string SharedDataDir() {
   struct stat st;
   if (::stat((dir + "/CThead.nhdr").c_str(), &st) == 0) return dir;
   return "";
+}
+
+bool DrawnOver(const std::string& overlay_png, const std::string& base_png) {
+  auto over = xs::ReadPng(overlay_png);
+  auto base = xs::ReadPng(base_png);
+  return over.ok() && base.ok() && over->width == base->width && over->height == base->height &&
+         over->rgba != base->rgba;
 }
 
 void WriteFile(const std::string& path, const std::string& bytes) {

@@ -2,6 +2,8 @@
 #ifndef SHASTRA_TESTS_TEST_UTIL_H_
 #define SHASTRA_TESTS_TEST_UTIL_H_
 
+#include <cstddef>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -32,11 +34,29 @@ struct RunResult {
 };
 // Runs ShastraBinary() with args (no shell), capturing stdout and stderr. A non-empty `prefix`
 // (absolute program path first) runs it under that, e.g. {"/usr/sbin/ip", "netns", "exec", NS}.
+// A run that has not finished after kRunLimitSeconds is killed (exit_code -1, said in err).
+constexpr int kRunLimitSeconds = 300;
 RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std::string>& prefix = {});
 
+// While it lives, this process may map at most `headroom_mb` MiB more than when it was made
+// (RLIMIT_AS): an allocation of the size a bad header claims throws std::bad_alloc at once,
+// instead of succeeding lazily. For tests of "rejects it without allocating".
+class AddressSpaceLimit {
+ public:
+  explicit AddressSpaceLimit(size_t headroom_mb);
+  ~AddressSpaceLimit();
+  AddressSpaceLimit(const AddressSpaceLimit&) = delete;
+  AddressSpaceLimit& operator=(const AddressSpaceLimit&) = delete;
+
+ private:
+  unsigned long long old_soft_ = 0;
+  bool set_ = false;
+};
+
 // A real ./shastra process running in the background (a daemon under test). Start() waits for
-// the readiness line that begins with `ready_prefix` on its stdout (no sleeps) and returns its
-// text; stderr goes to `log_path`. The destructor kills the process (SIGKILL) and reaps it.
+// the readiness line that begins with `ready_prefix` on its stdout (no sleeps; 60 s at most) and
+// returns its text; stderr goes to `log_path`. The destructor kills the process (SIGKILL) and
+// reaps it.
 class Process {
  public:
   Process() = default;
@@ -80,8 +100,23 @@ class Interactive {
 // The port at the end of "… HOST:PORT".
 int PortOf(const std::string& ready_line);
 
+// Starts the daemon `shastra ROLE --listen LISTEN ARGS...` in `p` and waits for its "ROLE
+// listening on" line; returns "HOST:PORT" to reach it (the --listen host, the port it bound), or ""
+// when it did not start. stderr goes to `log_path`; `prefix` as for Process::Start.
+std::string StartDaemon(Process* p, const std::string& role, const std::vector<std::string>& args,
+                        const std::string& log_path, const std::string& listen = "127.0.0.1:0",
+                        const std::vector<std::string>& prefix = {});
+
+// Polls `done` until it holds (daemons converging: directories, heartbeats); false after
+// `seconds`. The pause between polls is not synchronisation: each poll asks the real state.
+bool Eventually(const std::function<bool()>& done, double seconds = 10);
+
 // Directory of the real scans (../shared/data), or "" when absent (a user's fresh clone).
 std::string SharedDataDir();
+
+// Whether `overlay_png` is a PNG of the size of `base_png` whose pixels differ from it (cells
+// drawn over the image): false when either is missing or unreadable.
+bool DrawnOver(const std::string& overlay_png, const std::string& base_png);
 
 void WriteFile(const std::string& path, const std::string& bytes);
 std::string ReadFileBytes(const std::string& path);
