@@ -34,8 +34,12 @@ namespace {
 Result<xdr::Client*> OpenKernel(xdr::Client* c, const std::string& kernel, const std::string& secret, int timeout_ms,
                                const std::string& role = "client") {
   Status st = c->Open(kernel, role, secret, timeout_ms);
-  if (!st.ok()) return IoError("kernel " + kernel + ": " + st.message());
-  return c;
+  if (st.ok()) return c;
+  // Connection errors name the address already; handshake errors (ERROR from it) do not.
+  const std::string& m = st.message();
+  std::string text = "kernel " + (m.rfind(kernel + ":", 0) == 0 ? m : kernel + ": " + m);
+  if (m.find("connect:") != std::string::npos) text += "; is shastra kernel running there? (shastra kernel --listen " + kernel + ")";
+  return IoError(text);
 }
 
 Result<std::vector<xdr::WireService>> SpawnLike(const std::string& kernel, const std::vector<uint8_t>& body,

@@ -677,7 +677,7 @@ Result<std::string> Interpreter::RunSession(const std::vector<std::string>& w) {
   if (cmd == "pointer") {
     SHASTRA_RETURN_IF_ERROR(argn(3, "pointer X Y"));
     if (!IsNumber(w[1]) || !IsNumber(w[2])) return InvalidArgument("pointer: X and Y are numbers");
-    if (!link_) return InvalidArgument("not in a session");
+    if (!link_) return InvalidArgument("not in a session; use: session create | session join HOST:PORT");
     SHASTRA_RETURN_IF_ERROR(link_->Post("pointer", w[1], w[2]));
     return std::string();
   }
@@ -692,7 +692,7 @@ Result<std::string> Interpreter::RunSession(const std::vector<std::string>& w) {
   if (cmd == "wait") {
     // wait KIND [USER]: until the session reports such an event (10 s at most).
     if (w.size() < 2 || w.size() > 3) return InvalidArgument("usage: wait EVENT [USER]");
-    if (!link_) return InvalidArgument("not in a session");
+    if (!link_) return InvalidArgument("not in a session; use: session create | session join HOST:PORT");
     const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
     while (std::chrono::steady_clock::now() < deadline) {
       for (auto& n : link_->Poll(100)) {
@@ -768,7 +768,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     }
     if (w.size() == 4 && w[2] == "of") {
       SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
-      if (engine_->state().Get("volume/" + w[3], "path").empty()) return NotFound("no volume " + Quote(w[3], 64) + " is loaded");
+      if (engine_->state().Get("volume/" + w[3], "path").empty()) return NotFound("no volume " + Quote(w[3], 64) + " is loaded; load it with: load " + w[3] + " PATH");
       SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "volume", w[3]));
       return "view " + w[1] + " shows " + w[3];
     }

@@ -751,7 +751,10 @@ std::string Command(const std::string& line) {
     in >> value;
     if (!g.controls) ShowControls();
     static const std::map<std::string, int> which = {{"x0", 0}, {"y0", 1}, {"z0", 2}, {"x1", 3}, {"y1", 4}, {"z1", 5}};
-    const int v = std::atoi(value.c_str());
+    char* end = nullptr;
+    const long parsed = std::strtol(value.c_str(), &end, 10);
+    if (value.empty() || *end != '\0') return "error: slider " + name + ": " + Quote(value, 32) + " is not a whole number (percent)";
+    const int v = static_cast<int>(std::clamp(parsed, -1000L, 1000L));
     if (name == "slice") {
       XmScaleSetValue(g.slice_index, std::clamp(v, 0, 100));
       SliceChanged(nullptr, nullptr, nullptr);
@@ -810,7 +813,7 @@ std::string Command(const std::string& line) {
   if (cmd == "screenshot") {
     std::string what;
     in >> what;
-    if (name.empty()) return "error: usage: screenshot FILE.png [window]";
+    if (name.empty()) return "error: usage: screenshot FILE.png [window|collab|controls|panel NAME]";
     if (!g.surface) return "error: the view panel is not on screen yet";
     if (what == "window" || what == "collab" || what == "controls") {
       // The whole main window (menu bar, panel, status line), or the collaboration or controls window.

@@ -141,7 +141,7 @@ Result<std::string> SessionLink::Call(const std::string& op, const std::string& 
 }
 
 Status SessionLink::Post(const std::string& op, const std::string& a, const std::string& b, const std::string& c) {
-  if (!client_) return IoError("not connected to a session");
+  if (!client_) return IoError("not connected to a session; use: session join HOST:PORT");
   return client_->Send(xdr::EncodeSessionRequest({op, a, b, c}, client_->NextId()));
 }
 

@@ -216,7 +216,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     return ev;
   }
   if (op == "accept" || op == "decline") {
-    if (!s.invited.count(user)) return InvalidArgument("you (" + user + ") have not been invited to this session");
+    if (!s.invited.count(user)) return InvalidArgument("you (" + user + ") have not been invited to this session; ask to join with: session request HOST:PORT");
     s.invited.erase(user);
     if (op == "decline") {
       ev.push_back({s.leader, "declined", user, "", "", "", 0});
@@ -289,7 +289,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
   if (op == "baton") {
     if (a == "pass") {
       if (user != s.baton && user != s.leader) {
-        return InvalidArgument("baton: " + s.baton + " holds it; only the holder or the leader passes it");
+        return InvalidArgument("baton: " + s.baton + " holds it; only the holder or the leader passes it (ask for it with: baton request)");
       }
       SHASTRA_RETURN_IF_ERROR(member(b));
       s.baton = b;
@@ -321,7 +321,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
   if (op == "take") {
     if (a.empty()) return InvalidArgument("take: which item? (e.g. view/head.tf)");
     auto held = s.hotspots.find(a);
-    if (held != s.hotspots.end() && held->second != user) return InvalidArgument("hot spot " + a + " is held by " + held->second);
+    if (held != s.hotspots.end() && held->second != user) return InvalidArgument("hot spot " + a + " is held by " + held->second + "; wait until it is released (who shows hot spots)");
     s.hotspots[a] = user;
     ev.push_back({"", "hotspot", user, a, "taken", "", 0});
     return ev;
@@ -334,7 +334,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     return ev;
   }
   if (op == "browse") {
-    if (!(PermsOf(user) & kBrowse)) return InvalidArgument("you lack Browse permission: you may not move your own view");
+    if (!(PermsOf(user) & kBrowse)) return InvalidArgument("you lack Browse permission: you may not move your own view (ask the leader for: session permit " + user + " access,browse)");
     return ev;
   }
   if (op == "copy") {
@@ -346,7 +346,8 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
   if (op == "action") {
     const uint32_t perms = PermsOf(user);
     if (!(perms & kModify)) {
-      return InvalidArgument("you lack Modify permission (you have " + PermissionNames(perms) + "); nothing was changed");
+      return InvalidArgument("you lack Modify permission (you have " + PermissionNames(perms) +
+                             "); nothing was changed; ask the leader for: session permit " + user + " all");
     }
     if (s.regulated && s.baton != user) {
       return InvalidArgument("REGULATED mode: only the baton holder (" + s.baton +
@@ -355,7 +356,8 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     for (const std::string& item : {a, a + "." + b}) {
       auto held = s.hotspots.find(item);
       if (held != s.hotspots.end() && held->second != user) {
-        return InvalidArgument("hot spot " + item + " is held by " + held->second + "; nothing was changed");
+        return InvalidArgument("hot spot " + item + " is held by " + held->second +
+                               "; nothing was changed; wait until it is released (who shows hot spots)");
       }
     }
     poly::Action act;

@@ -30,7 +30,7 @@ int RunPoly(int argc, char** argv) {
       "command, 'ok ...' or 'error: ...'; 'help' lists the commands (man shastra-poly). With\n"
       "--kernel it registers in the kernel's directory under --user, so others can find it.",
       {
-          {"ascii", nullptr, "the ASCII interface instead of the Motif GUI (the default when DISPLAY is set)"},
+          {"ascii", nullptr, "the ASCII interface; without it, the Motif GUI (which needs DISPLAY)"},
           {"script", "FILE", "read the commands from FILE instead of standard input"},
           {"user", "NAME", "the user's name (default: $USER)"},
           {"kernel", "HOST:PORT", "register this POLY in that kernel's directory"},

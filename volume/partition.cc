@@ -161,11 +161,12 @@ std::vector<Rect> PartitionAdaptive(const ViewGeometry& geo, const Dims& dims, S
   std::vector<Rect> out;
   const uint64_t vsize = ScalarSize(type);
   auto weight = [&](const Rect& r) { return ComputeFootprint(geo, dims, r, stencil).voxels() * vsize; };
-  std::vector<Rect> todo = {{0, 0, width, height}};
+  // Cells still to decide, each with its weight (a child's is known from its parent's decision).
+  const Rect whole{0, 0, width, height};
+  std::vector<std::pair<Rect, uint64_t>> todo = {{whole, weight(whole)}};
   while (!todo.empty()) {
-    const Rect r = todo.back();
+    const auto [r, w] = todo.back();
     todo.pop_back();
-    const uint64_t w = weight(r);
     if (w == 0) continue;  // no ray of this cell meets the volume: nothing to render
     const bool can_split = r.w >= 2 * bounds.min_side && r.h >= 2 * bounds.min_side;
     if (w > bounds.max_bytes && can_split) {
@@ -174,13 +175,13 @@ std::vector<Rect> PartitionAdaptive(const ViewGeometry& geo, const Dims& dims, S
                             {r.x + hw, r.y + hh, r.w - hw, r.h - hh}};
       // The lower bound: do not split into children that would each carry too little to be
       // worth a round trip.
-      uint64_t lightest = UINT64_MAX;
-      for (const Rect& k : kids) {
-        const uint64_t kw = weight(k);
-        if (kw > 0) lightest = std::min(lightest, kw);
+      uint64_t kid_weight[4], lightest = UINT64_MAX;
+      for (int i = 0; i < 4; ++i) {
+        kid_weight[i] = weight(kids[i]);
+        if (kid_weight[i] > 0) lightest = std::min(lightest, kid_weight[i]);
       }
       if (lightest != UINT64_MAX && lightest >= bounds.min_bytes) {
-        for (int i = 3; i >= 0; --i) todo.push_back(kids[i]);
+        for (int i = 3; i >= 0; --i) todo.push_back({kids[i], kid_weight[i]});
         continue;
       }
     }

@@ -30,7 +30,8 @@ using asio::ip::tcp;
 Result<std::string> ReadSecretFile(const std::string& path) {
   struct stat st;
   if (::stat(path.c_str(), &st) != 0) {
-    return NotFound("--secret-file " + Quote(path) + ": " + std::strerror(errno));
+    return NotFound("--secret-file " + Quote(path) + ": " + std::strerror(errno) +
+                    "; make one with: head -c 32 /dev/urandom | base64 > " + path + "; chmod 600 " + path);
   }
   if (st.st_mode & 077) {
     char mode[8];
@@ -293,7 +294,7 @@ void Connection::Handshake(const Header& h, Decoder* d) {
       }
       if (!SameDigest(r.mac, Hmac(options_.secret, kClientLabel, my_nonce_, their_nonce_))) {
         Log("auth refused " + peer_ + ": wrong secret");
-        return Reject(WireError::kAuth, h.request_id, "authentication failed: wrong shared secret");
+        return Reject(WireError::kAuth, h.request_id, "authentication failed: wrong shared secret; use the same --secret-file as this " + options_.role);
       }
       Log("auth ok " + peer_);
       Send(EncodeOk({"authenticated"}, h.request_id, MsgType::kAuthOk));
@@ -514,14 +515,17 @@ Result<std::vector<uint8_t>> Client::Receive(int wake_fd, bool* woken) {
     }
     pollfd p[2] = {{fd_, POLLIN, 0}, {wake_fd, POLLIN, 0}};
     const int r = ::poll(p, wake_fd >= 0 ? 2 : 1, timeout_ms_);
-    if (r == 0) return IoError("no answer for " + std::to_string(timeout_ms_) + " ms");
+    if (r == 0) {
+      return IoError("no answer for " + std::to_string(timeout_ms_) +
+                     " ms; the peer may be busy or stopped: raise --timeout, or see its log");
+    }
     if (r < 0) return IoError(std::string("poll: ") + std::strerror(errno));
     if (wake_fd >= 0 && (p[1].revents & POLLIN) && !(p[0].revents & POLLIN)) {
       *woken = true;
       return IoError("the wait was ended early");
     }
     const ssize_t n = ::recv(fd_, buf, sizeof buf, 0);
-    if (n == 0) return IoError("connection closed by the peer");
+    if (n == 0) return IoError("connection closed by the peer (its log says why)");
     if (n < 0) return IoError(std::string("recv: ") + std::strerror(errno));
     pending_.assign(buf, buf + n);
     pending_off_ = 0;
