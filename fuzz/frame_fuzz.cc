@@ -15,6 +15,13 @@ using namespace shastra::xdr;
 
 namespace {
 
+// What decodes must encode back to the same bytes: the decoders accept only the canonical form
+// (zero padding, booleans 0 or 1, no trailing bytes). Anything else is a bug to stop on.
+void Same(std::vector<uint8_t> again, const std::vector<uint8_t>& body, uint32_t version) {
+  StampVersion(&again, version);
+  if (again != body) __builtin_trap();
+}
+
 void DecodeBody(const std::vector<uint8_t>& body) {
   Decoder d(body.data(), body.size());
   Header h;
@@ -22,12 +29,12 @@ void DecodeBody(const std::vector<uint8_t>& body) {
   switch (static_cast<MsgType>(h.type)) {
     case MsgType::kHello: {
       Hello m;
-      if (DecodeHello(&d, &m)) (void)EncodeHello(m, h.request_id);
+      if (DecodeHello(&d, &m)) Same(EncodeHello(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kError: {
       Error m;
-      if (DecodeError(&d, &m)) (void)EncodeError(m, h.request_id);
+      if (DecodeError(&d, &m)) Same(EncodeError(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kCellRequest: {
@@ -39,49 +46,49 @@ void DecodeBody(const std::vector<uint8_t>& body) {
         for (const auto& b : m.blocks) {
           if (b.has_data) (void)Decode(static_cast<Codec>(m.codec), b.data.data(), b.data.size(), b.raw_size, vs);
         }
-        (void)EncodeCellRequest(m, h.request_id, h.version == 1 ? 1 : 2);
+        Same(EncodeCellRequest(m, h.request_id, h.version == 1 ? 1 : 2), body, h.version);
       }
       break;
     }
     case MsgType::kCacheQuery: {
       CacheQuery m;
-      if (DecodeCacheQuery(&d, &m)) (void)EncodeCacheQuery(m, h.request_id);
+      if (DecodeCacheQuery(&d, &m)) Same(EncodeCacheQuery(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kCacheState: {
       CacheState m;
-      if (DecodeCacheState(&d, &m)) (void)EncodeCacheState(m, h.request_id);
+      if (DecodeCacheState(&d, &m)) Same(EncodeCacheState(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kAuthBegin: {
       AuthBegin m;
-      if (DecodeAuthBegin(&d, &m)) (void)EncodeAuthBegin(m, h.request_id);
+      if (DecodeAuthBegin(&d, &m)) Same(EncodeAuthBegin(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kAuthChallenge: {
       AuthChallenge m;
-      if (DecodeAuthChallenge(&d, &m)) (void)EncodeAuthChallenge(m, h.request_id);
+      if (DecodeAuthChallenge(&d, &m)) Same(EncodeAuthChallenge(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kAuthResponse: {
       AuthResponse m;
-      if (DecodeAuthResponse(&d, &m)) (void)EncodeAuthResponse(m, h.request_id);
+      if (DecodeAuthResponse(&d, &m)) Same(EncodeAuthResponse(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kAuthOk:
     case MsgType::kOk: {
       Ok m;
-      if (DecodeOk(&d, &m)) (void)EncodeOk(m, h.request_id);
+      if (DecodeOk(&d, &m)) Same(EncodeOk(m, h.request_id, static_cast<MsgType>(h.type)), body, h.version);
       break;
     }
     case MsgType::kRegister: {
       Register m;
-      if (DecodeRegister(&d, &m)) (void)EncodeRegister(m, h.request_id);
+      if (DecodeRegister(&d, &m)) Same(EncodeRegister(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kLoad: {
       Load m;
-      if (DecodeLoad(&d, &m)) (void)EncodeLoad(m, h.request_id);
+      if (DecodeLoad(&d, &m)) Same(EncodeLoad(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kList:
@@ -89,32 +96,36 @@ void DecodeBody(const std::vector<uint8_t>& body) {
       break;
     case MsgType::kDirectory: {
       Directory m;
-      if (DecodeDirectory(&d, &m)) (void)EncodeDirectory(m, h.request_id);
+      if (DecodeDirectory(&d, &m)) Same(EncodeDirectory(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kSpawn: {
       Spawn m;
-      if (DecodeSpawn(&d, &m)) (void)EncodeSpawn(m, h.request_id);
+      if (DecodeSpawn(&d, &m)) Same(EncodeSpawn(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kSpawnReply: {
       SpawnReply m;
-      if (DecodeSpawnReply(&d, &m)) (void)EncodeSpawnReply(m, h.request_id);
+      if (DecodeSpawnReply(&d, &m)) Same(EncodeSpawnReply(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kBroker: {
       Broker m;
-      if (DecodeBroker(&d, &m)) (void)EncodeBroker(m, h.request_id);
+      if (DecodeBroker(&d, &m)) Same(EncodeBroker(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kHeartbeat: {
       Heartbeat m;
-      if (DecodeHeartbeat(&d, &m)) (void)EncodeHeartbeat(m, h.request_id);
+      if (DecodeHeartbeat(&d, &m)) Same(EncodeHeartbeat(m, h.request_id), body, h.version);
       break;
     }
     case MsgType::kCellResult: {
       CellResult m;
-      if (DecodeCellResult(&d, &m, h.version == 1 ? 1 : 2)) (void)EncodeCellResult(m, h.request_id, h.version == 1 ? 1 : 2);
+      if (DecodeCellResult(&d, &m, h.version == 1 ? 1 : 2)) {
+        // Version 2 codes the pixels again, which need not give the sender's bytes; version 1 must.
+        auto again = EncodeCellResult(m, h.request_id, h.version == 1 ? 1 : 2);
+        if (h.version == 1) Same(std::move(again), body, h.version);
+      }
       break;
     }
   }

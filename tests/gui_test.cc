@@ -26,6 +26,17 @@ void MakeHead(const TempDir& dir) {
   REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
 }
 
+// Whether the screenshot `shot` has the pixels of `shastra render head.nrrd --size 512x512 VIEW...`.
+bool SameAsRender(const TempDir& dir, const std::string& shot, const std::vector<std::string>& view) {
+  const std::string ref = shot + ".ref.png";
+  std::vector<std::string> args = {"render", dir.file("head.nrrd"), "-o", ref, "--size", "512x512"};
+  args.insert(args.end(), view.begin(), view.end());
+  REQUIRE(test::RunShastra(args).exit_code == 0);
+  auto a = xs::ReadPng(shot), b = xs::ReadPng(ref);
+  REQUIRE((a.ok() && b.ok()));
+  return a->rgba == b->rgba;
+}
+
 TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; the TF changes it", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;
@@ -39,14 +50,9 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   CHECK_THAT(gui.out, Catch::Contains("ok wrote " + dir.file("panel.png")) && Catch::Contains("ok bye"));
-  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "512x512", "--azimuth",
-                            "30"})
-              .exit_code == 0);
+  CHECK(SameAsRender(dir, dir.file("panel.png"), {"--azimuth", "30"}));  // what the X server shows, pixel for pixel
   auto panel = xs::ReadPng(dir.file("panel.png"));
-  auto ref = xs::ReadPng(dir.file("ref.png"));
   REQUIRE(panel.ok());
-  REQUIRE(ref.ok());
-  CHECK(panel->rgba == ref->rgba);  // what the X server shows, pixel for pixel
   auto skin = xs::ReadPng(dir.file("skin.png"));
   REQUIRE(skin.ok());
   CHECK(skin->rgba != panel->rgba);  // the transfer function changed the image
@@ -75,13 +81,7 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
-  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "512x512", "--azimuth",
-                            "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%"})
-              .exit_code == 0);
-  auto cut = xs::ReadPng(dir.file("cut.png"));
-  auto ref = xs::ReadPng(dir.file("ref.png"));
-  REQUIRE((cut.ok() && ref.ok()));
-  CHECK(cut->rgba == ref->rgba);
+  CHECK(SameAsRender(dir, dir.file("cut.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%"}));
   // The cross-section slider sets the slice index (25% of 0..47 is 11).
   CHECK_THAT(gui.out, Catch::Contains("index=11") && Catch::Contains("mode=iso"));
   CHECK_THAT(gui.out, Catch::Contains("iso=500"));  // 20% of the phantom's 0..2500
@@ -98,19 +98,8 @@ TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
-  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("main-ref.png"), "--size", "512x512",
-                            "--azimuth", "30"})
-              .exit_code == 0);
-  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("left-ref.png"), "--size", "512x512",
-                            "--azimuth", "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"})
-              .exit_code == 0);
-  for (const char* which : {"main", "left"}) {
-    auto shot = xs::ReadPng(dir.file(std::string(which) + ".png"));
-    auto ref = xs::ReadPng(dir.file(std::string(which) + "-ref.png"));
-    REQUIRE((shot.ok() && ref.ok()));
-    INFO(which);
-    CHECK(shot->rgba == ref->rgba);
-  }
+  CHECK(SameAsRender(dir, dir.file("main.png"), {"--azimuth", "30"}));
+  CHECK(SameAsRender(dir, dir.file("left.png"), {"--azimuth", "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}));
 }
 
 TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {
@@ -131,15 +120,8 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   CHECK_THAT(gui.out, Catch::Contains("ok rendering on 2 servers") && Catch::Contains("ok overlay on:"));
-  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "512x512", "--azimuth",
-                            "30"})
-              .exit_code == 0);
-  auto dist = xs::ReadPng(dir.file("dist.png"));
-  auto ref = xs::ReadPng(dir.file("ref.png"));
-  auto cells = xs::ReadPng(dir.file("cells.png"));
-  REQUIRE((dist.ok() && ref.ok() && cells.ok()));
-  CHECK(dist->rgba == ref->rgba);     // distributed or not, the same pixels
-  CHECK(cells->rgba != dist->rgba);   // the overlay tints the cells
+  CHECK(SameAsRender(dir, dir.file("dist.png"), {"--azimuth", "30"}));  // distributed or not, the same pixels
+  CHECK(test::DrawnOver(dir.file("cells.png"), dir.file("dist.png")));  // the overlay tints the cells
 }
 
 // A saturated participant colour (the palette's), not part of a grey-to-white render.

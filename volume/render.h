@@ -197,7 +197,7 @@ constexpr float kNoDepth = 3.0e38f;
 struct RenderStats {
   uint64_t rays = 0;             // rays that hit the volume box
   uint64_t samples = 0;          // samples classified (trilinear) or voxels visited (nearest)
-  uint64_t skipped = 0;          // samples skipped as empty space
+  uint64_t skipped = 0;          // trilinear: samples skipped as empty space; nearest: leaps over empty blocks
   uint64_t terminated = 0;       // rays stopped early by the termination threshold
   double seconds = 0;
   void Add(const RenderStats& o) {

@@ -9,30 +9,6 @@
 
 namespace shastra::xs {
 
-void DrawRectOutline(Canvas* c, int x, int y, int w, int h, const uint8_t rgb[3]) {
-  auto put = [&](int px, int py) {
-    if (px < 0 || py < 0 || px >= c->width || py >= c->height) return;
-    uint8_t* p = c->pixel(px, py);
-    p[0] = rgb[0], p[1] = rgb[1], p[2] = rgb[2], p[3] = 255;
-  };
-  for (int i = x; i < x + w; ++i) put(i, y), put(i, y + h - 1);
-  for (int j = y; j < y + h; ++j) put(x, j), put(x + w - 1, j);
-}
-
-void TintRect(Canvas* c, int x, int y, int w, int h, const uint8_t rgb[3], float amount) {
-  int x0 = std::max(0, x), y0 = std::max(0, y);
-  int x1 = std::min(c->width, x + w), y1 = std::min(c->height, y + h);
-  for (int j = y0; j < y1; ++j) {
-    for (int i = x0; i < x1; ++i) {
-      uint8_t* p = c->pixel(i, j);
-      for (int k = 0; k < 3; ++k) {
-        p[k] = static_cast<uint8_t>(p[k] * (1 - amount) + rgb[k] * amount + 0.5f);
-      }
-      p[3] = 255;
-    }
-  }
-}
-
 Status WritePng(const Canvas& canvas, const std::string& path, bool alpha) {
   if (canvas.width <= 0 || canvas.height <= 0) {
     return InvalidArgument(path + ": cannot write an empty image");

@@ -1,4 +1,4 @@
-// XS's X11 backend (xs/xs.h: Surface) and the overlay primitives.
+// XS's X11 backend (xs/xs.h: Surface).
 #include <X11/Xlib.h>
 #include <X11/Xutil.h>
 // Xlib defines Status as a macro; ours is a class.
@@ -13,12 +13,6 @@ namespace shastra::xs {
 
 namespace {
 
-void Put(Canvas* c, int x, int y, const uint8_t rgb[3]) {
-  if (x < 0 || y < 0 || x >= c->width || y >= c->height) return;
-  uint8_t* p = c->pixel(x, y);
-  p[0] = rgb[0], p[1] = rgb[1], p[2] = rgb[2], p[3] = 255;
-}
-
 // Position of the lowest set bit and the width of a mask (for TrueColor visuals).
 void MaskShift(unsigned long mask, int* shift, int* bits) {
   *shift = 0, *bits = 0;
@@ -29,43 +23,6 @@ void MaskShift(unsigned long mask, int* shift, int* bits) {
 
 }  // namespace
 
-void DrawLine(Canvas* c, int x0, int y0, int x1, int y1, const uint8_t rgb[3]) {
-  const int dx = std::abs(x1 - x0), sx = x0 < x1 ? 1 : -1;
-  const int dy = -std::abs(y1 - y0), sy = y0 < y1 ? 1 : -1;
-  int err = dx + dy;
-  for (int guard = 0; guard < 1 << 16; ++guard) {
-    Put(c, x0, y0, rgb);
-    if (x0 == x1 && y0 == y1) break;
-    const int e2 = 2 * err;
-    if (e2 >= dy) err += dy, x0 += sx;
-    if (e2 <= dx) err += dx, y0 += sy;
-  }
-}
-
-void FillRect(Canvas* c, int x, int y, int w, int h, const uint8_t rgb[3]) {
-  for (int yy = std::max(0, y); yy < std::min(c->height, y + h); ++yy)
-    for (int xx = std::max(0, x); xx < std::min(c->width, x + w); ++xx) Put(c, xx, yy, rgb);
-}
-
-void DrawMarker(Canvas* c, int x, int y, int r, const uint8_t rgb[3]) {
-  DrawLine(c, x - r, y, x + r, y, rgb);
-  DrawLine(c, x, y - r, x, y + r, rgb);
-  // The circle by the midpoint algorithm.
-  int px = r, py = 0, err = 1 - r;
-  while (px >= py) {
-    for (auto [ox, oy] : {std::pair{px, py}, {py, px}, {-py, px}, {-px, py}, {-px, -py}, {-py, -px}, {py, -px}, {px, -py}}) {
-      Put(c, x + ox, y + oy, rgb);
-    }
-    ++py;
-    if (err < 0) {
-      err += 2 * py + 1;
-    } else {
-      --px;
-      err += 2 * (py - px) + 1;
-    }
-  }
-}
-
 struct Surface::Impl {
   Display* display = nullptr;
   ::Window window = 0;
@@ -73,6 +30,11 @@ struct Surface::Impl {
   Visual* visual = nullptr;
   int depth = 0;
   int rs = 0, rb = 0, gs = 0, gb = 0, bs = 0, bb = 0;
+  // An RGB colour as the visual's pixel value.
+  unsigned long Pack(const uint8_t rgb[3]) const {
+    auto scale = [](uint8_t v, int bits) { return static_cast<unsigned long>(v) >> (8 - bits); };
+    return (scale(rgb[0], rb) << rs) | (scale(rgb[1], gb) << gs) | (scale(rgb[2], bb) << bs);
+  }
 };
 
 Surface::Surface(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
@@ -112,12 +74,8 @@ Status Surface::Present(const Canvas& c, int x, int y) {
     XDestroyImage(img);
     return Internal("xs: out of memory for a " + std::to_string(c.width) + "x" + std::to_string(c.height) + " image");
   }
-  auto scale = [](uint8_t v, int bits) { return static_cast<unsigned long>(v) >> (8 - bits); };
   for (int yy = 0; yy < c.height; ++yy) {
-    for (int xx = 0; xx < c.width; ++xx) {
-      const uint8_t* p = c.pixel(xx, yy);
-      XPutPixel(img, xx, yy, (scale(p[0], m.rb) << m.rs) | (scale(p[1], m.gb) << m.gs) | (scale(p[2], m.bb) << m.bs));
-    }
+    for (int xx = 0; xx < c.width; ++xx) XPutPixel(img, xx, yy, m.Pack(c.pixel(xx, yy)));
   }
   XPutImage(m.display, m.window, m.gc, img, 0, 0, x, y, static_cast<unsigned>(c.width), static_cast<unsigned>(c.height));
   XDestroyImage(img);  // frees data too
@@ -127,8 +85,7 @@ Status Surface::Present(const Canvas& c, int x, int y) {
 
 void Surface::DrawText(int x, int y, const std::string& text, const uint8_t rgb[3]) {
   Impl& m = *impl_;
-  auto scale = [](uint8_t v, int bits) { return static_cast<unsigned long>(v) >> (8 - bits); };
-  XSetForeground(m.display, m.gc, (scale(rgb[0], m.rb) << m.rs) | (scale(rgb[1], m.gb) << m.gs) | (scale(rgb[2], m.bb) << m.bs));
+  XSetForeground(m.display, m.gc, m.Pack(rgb));
   XDrawString(m.display, m.window, m.gc, x, y, text.c_str(), static_cast<int>(text.size()));
   XFlush(m.display);
 }
