@@ -181,15 +181,19 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   }
   const ViewGeometry geo(volume.dims, volume.spacing, settings.camera, settings.width, settings.height);
   const int stencil = StencilRadius(settings);
-  std::vector<Rect> cells = options.partition == DistributedOptions::Partition::kEqual
-                                ? PartitionEqual(settings.width, settings.height, options.cell_size)
-                                : PartitionAdaptive(geo, volume.dims, volume.type, settings.width, settings.height,
-                                                    stencil, options.bounds);
+  std::vector<Rect> cells;
+  std::vector<CellFootprint> all;  // each cell's footprint
+  if (options.partition == DistributedOptions::Partition::kEqual) {
+    cells = PartitionEqual(settings.width, settings.height, options.cell_size);
+    all.resize(cells.size());
+    ParallelFor(std::min(HardwareThreads(), 8), static_cast<int64_t>(cells.size()), [&](int64_t i) {
+      all[static_cast<size_t>(i)] = ComputeFootprint(geo, volume.dims, cells[static_cast<size_t>(i)], stencil);
+    });
+  } else {
+    cells = PartitionAdaptive(geo, volume.dims, volume.type, settings.width, settings.height, stencil, options.bounds,
+                              &all);
+  }
   // Cells whose frustum misses the volume need no server: their pixels are "nothing hit".
-  std::vector<CellFootprint> all(cells.size());
-  ParallelFor(std::min(HardwareThreads(), 8), static_cast<int64_t>(cells.size()), [&](int64_t i) {
-    all[static_cast<size_t>(i)] = ComputeFootprint(geo, volume.dims, cells[static_cast<size_t>(i)], stencil);
-  });
   // Heaviest first (longest-processing-time order), so that no server is left with a big cell
   // while the others idle at the end of the frame: the cost is what the cell took last frame,
   // else its footprint's voxels.

@@ -157,8 +157,12 @@ TEST_CASE("PartitionAdaptive splits heavy cells, keeps light ones, and covers ev
   bounds.max_bytes = 8 << 10;
   bounds.min_bytes = 1 << 10;
   bounds.min_side = 4;
-  const auto cells = PartitionAdaptive(geo, v.dims, v.type, s.width, s.height, 1, bounds);
+  std::vector<CellFootprint> footprints;
+  const auto cells = PartitionAdaptive(geo, v.dims, v.type, s.width, s.height, 1, bounds, &footprints);
   REQUIRE(cells.size() > 4);
+  // The footprints it hands back are those of its cells.
+  REQUIRE(footprints.size() == cells.size());
+  for (size_t i = 0; i < cells.size(); ++i) CHECK(footprints[i] == ComputeFootprint(geo, v.dims, cells[i], 1));
   std::vector<int> count(static_cast<size_t>(s.width * s.height), 0);
   int sizes = 0, kept_whole = 0;
   std::set<int> widths;

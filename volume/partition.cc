@@ -157,38 +157,56 @@ std::vector<Rect> PartitionEqual(int width, int height, int cell) {
 }
 
 std::vector<Rect> PartitionAdaptive(const ViewGeometry& geo, const Dims& dims, ScalarType type, int width, int height,
-                                    int stencil, const AdaptiveBounds& bounds) {
-  std::vector<Rect> out;
+                                    int stencil, const AdaptiveBounds& bounds, std::vector<CellFootprint>* footprints) {
+  struct Cell {
+    Rect rect;
+    CellFootprint footprint;
+    uint64_t weight = 0;
+  };
   const uint64_t vsize = ScalarSize(type);
-  auto weight = [&](const Rect& r) { return ComputeFootprint(geo, dims, r, stencil).voxels() * vsize; };
-  // Cells still to decide, each with its weight (a child's is known from its parent's decision).
-  const Rect whole{0, 0, width, height};
-  std::vector<std::pair<Rect, uint64_t>> todo = {{whole, weight(whole)}};
+  auto cell = [&](const Rect& r) {
+    Cell c{r, ComputeFootprint(geo, dims, r, stencil), 0};
+    c.weight = c.footprint.voxels() * vsize;
+    return c;
+  };
+  // Cells still to decide, each with its footprint (a child's is known from its parent's decision).
+  std::vector<Cell> todo, out;
+  todo.push_back(cell({0, 0, width, height}));
   while (!todo.empty()) {
-    const auto [r, w] = todo.back();
+    Cell c = std::move(todo.back());
     todo.pop_back();
-    if (w == 0) continue;  // no ray of this cell meets the volume: nothing to render
+    if (c.weight == 0) continue;  // no ray of this cell meets the volume: nothing to render
+    const Rect& r = c.rect;
     const bool can_split = r.w >= 2 * bounds.min_side && r.h >= 2 * bounds.min_side;
-    if (w > bounds.max_bytes && can_split) {
+    if (c.weight > bounds.max_bytes && can_split) {
       const int hw = r.w / 2, hh = r.h / 2;
-      const Rect kids[4] = {{r.x, r.y, hw, hh}, {r.x + hw, r.y, r.w - hw, hh}, {r.x, r.y + hh, hw, r.h - hh},
-                            {r.x + hw, r.y + hh, r.w - hw, r.h - hh}};
+      std::vector<Cell> kids;
+      for (const Rect& k : {Rect{r.x, r.y, hw, hh}, Rect{r.x + hw, r.y, r.w - hw, hh}, Rect{r.x, r.y + hh, hw, r.h - hh},
+                            Rect{r.x + hw, r.y + hh, r.w - hw, r.h - hh}}) {
+        kids.push_back(cell(k));
+      }
       // The lower bound: do not split into children that would each carry too little to be
       // worth a round trip.
-      uint64_t kid_weight[4], lightest = UINT64_MAX;
-      for (int i = 0; i < 4; ++i) {
-        kid_weight[i] = weight(kids[i]);
-        if (kid_weight[i] > 0) lightest = std::min(lightest, kid_weight[i]);
+      uint64_t lightest = UINT64_MAX;
+      for (const Cell& k : kids) {
+        if (k.weight > 0) lightest = std::min(lightest, k.weight);
       }
       if (lightest != UINT64_MAX && lightest >= bounds.min_bytes) {
-        for (int i = 3; i >= 0; --i) todo.push_back({kids[i], kid_weight[i]});
+        for (int i = 3; i >= 0; --i) todo.push_back(std::move(kids[static_cast<size_t>(i)]));
         continue;
       }
     }
-    out.push_back(r);
+    out.push_back(std::move(c));
   }
-  std::sort(out.begin(), out.end(), [](const Rect& a, const Rect& b) { return a.y != b.y ? a.y < b.y : a.x < b.x; });
-  return out;
+  std::sort(out.begin(), out.end(),
+            [](const Cell& a, const Cell& b) { return a.rect.y != b.rect.y ? a.rect.y < b.rect.y : a.rect.x < b.rect.x; });
+  std::vector<Rect> rects;
+  if (footprints) footprints->clear();
+  for (Cell& c : out) {
+    rects.push_back(c.rect);
+    if (footprints) footprints->push_back(std::move(c.footprint));
+  }
+  return rects;
 }
 
 }  // namespace shastra

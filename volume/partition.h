@@ -28,6 +28,7 @@ struct SliceRect {
   int64_t x0 = 0, y0 = 0, x1 = 0, y1 = 0;
   bool empty() const { return x0 >= x1 || y0 >= y1; }
   uint64_t voxels() const { return empty() ? 0 : static_cast<uint64_t>(x1 - x0) * static_cast<uint64_t>(y1 - y0); }
+  bool operator==(const SliceRect&) const = default;
 };
 
 struct CellFootprint {
@@ -37,6 +38,7 @@ struct CellFootprint {
   // The bounding box of all slice rectangles (the brick a server assembles them into).
   Dims box_offset() const;
   Dims box_dims() const;
+  bool operator==(const CellFootprint&) const = default;
 };
 
 // Stencil radius: 1 for trilinear/nearest sampling, 2 when the gradient is taken at samples.
@@ -51,9 +53,12 @@ struct AdaptiveBounds {
   uint64_t max_bytes = 4 << 20;   // split cells heavier than this (while they are >= 2*min_side)
   int min_side = 8;               // pixels
 };
-// Quadtree subdivision by weight = bytes of the cell's footprint (voxels * voxel size).
+// Quadtree subdivision by weight = bytes of the cell's footprint (voxels * voxel size). The
+// cells come sorted by row, then column; `footprints`, when given, receives each cell's footprint
+// (computed on the way: a caller that needs them need not compute them again).
 std::vector<Rect> PartitionAdaptive(const ViewGeometry& geometry, const Dims& dims, ScalarType type,
-                                    int width, int height, int stencil, const AdaptiveBounds& bounds);
+                                    int width, int height, int stencil, const AdaptiveBounds& bounds,
+                                    std::vector<CellFootprint>* footprints = nullptr);
 
 }  // namespace shastra
 
