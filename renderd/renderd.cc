@@ -17,6 +17,7 @@
 
 #include "base/parallel.h"
 #include "base/log.h"
+#include "kernel/link.h"
 #include "renderd/cell.h"
 #include "tools/tools.h"
 #include "xdr/messages.h"
@@ -47,65 +48,13 @@ struct Server {
   uint64_t max_brick_bytes = 0;    // 0: no limit
   BlockCache* cache = nullptr;     // shared by every connection: equal blocks are stored once
   VolumeStore* volumes = nullptr;  // the volumes assembled from those blocks (loop thread only)
-  // The kernel link (loop thread only).
-  std::string kernel;
-  std::string listen_host;
-  uint16_t port = 0;
-  std::shared_ptr<xdr::Connection> kernel_conn;
-  uint32_t running = 0, reported = 0;
-  bool load_pending = false;
-  int kernel_backoff_ms = 500;
-  std::unique_ptr<asio::steady_timer> load_timer, retry_timer;
+  std::unique_ptr<kernel::Link> kernel;  // with --kernel: the registration (loop thread only)
+  uint32_t running = 0;                  // cells being rendered: the load the kernel is told
 
-  void ConnectKernel();
-  void LoadChanged();
+  void LoadChanged() {
+    if (kernel) kernel->SetLoad(running);
+  }
 };
-
-void Server::ConnectKernel() {
-  kernel_conn = xdr::Connection::Outgoing(io, conn);
-  kernel_conn->on_ready = [this](xdr::Connection* c) {
-    kernel_backoff_ms = 500;
-    xdr::Register r;
-    r.entry.service = "renderd";
-    r.entry.host = listen_host;
-    r.entry.port = port;
-    r.entry.pid = static_cast<uint32_t>(::getpid());
-    r.entry.load = running;
-    r.entry.cpus = static_cast<uint32_t>(HardwareThreads());
-    reported = running;
-    c->Send(xdr::EncodeRegister(r, 1));
-  };
-  kernel_conn->on_message = [this](xdr::Connection*, const xdr::Header& h, xdr::Decoder* d) {
-    if (h.type == static_cast<uint32_t>(xdr::MsgType::kOk)) {
-      Log("registered with kernel " + kernel);
-    } else if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
-      Log("kernel " + kernel + " refused: " + xdr::ErrorText(d));
-    }
-  };
-  kernel_conn->on_close = [this](xdr::Connection*, const std::string& why) {
-    Log("kernel " + kernel + " link lost (" + why + "); retrying in " + std::to_string(kernel_backoff_ms) + " ms");
-    retry_timer->expires_after(std::chrono::milliseconds(kernel_backoff_ms));
-    kernel_backoff_ms = std::min(kernel_backoff_ms * 2, 10000);
-    retry_timer->async_wait([this](boost::system::error_code ec) {
-      if (!ec) ConnectKernel();
-    });
-  };
-  kernel_conn->Connect(kernel, 10000);
-}
-
-// Coalesces load reports: at most one LOAD every 100 ms, always the latest value.
-void Server::LoadChanged() {
-  if (!kernel_conn || load_pending) return;
-  load_pending = true;
-  load_timer->expires_after(std::chrono::milliseconds(100));
-  load_timer->async_wait([this](boost::system::error_code) {
-    load_pending = false;
-    if (kernel_conn && kernel_conn->ready() && running != reported) {
-      reported = running;
-      kernel_conn->Send(xdr::EncodeLoad({running}, 0));
-    }
-  });
-}
 
 void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
   xdr::CacheQuery q;
@@ -251,18 +200,21 @@ int RunRenderd(int argc, char** argv) {
   if (!listening.ok()) return Fail("renderd", listening.status());  // a bad --listen: exit 2
   tcp::acceptor& acceptor = *listening.value();
   const auto bound = acceptor.local_endpoint();
-  server.listen_host = bound.address().to_string();
-  server.port = bound.port();
-  std::printf("renderd listening on %s:%u\n", server.listen_host.c_str(), server.port);
+  const std::string host = bound.address().to_string();
+  std::printf("renderd listening on %s:%u\n", host.c_str(), bound.port());
   std::fflush(stdout);
-  LogEvent("renderd", "listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB%s",
-           server.listen_host.c_str(), server.port, threads.value(), xdr::kMinVersion, xdr::kMaxVersion, cache_mb.value(),
+  LogEvent("renderd", "listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB%s", host.c_str(),
+           bound.port(), threads.value(), xdr::kMinVersion, xdr::kMaxVersion, cache_mb.value(),
            secret.empty() ? "" : ", shared secret required");
-  server.load_timer = std::make_unique<asio::steady_timer>(server.io);
-  server.retry_timer = std::make_unique<asio::steady_timer>(server.io);
   if (args.has("kernel")) {
-    server.kernel = args.get("kernel");
-    server.ConnectKernel();
+    xdr::WireService entry;
+    entry.service = "renderd";
+    entry.host = host;
+    entry.port = bound.port();
+    entry.pid = static_cast<uint32_t>(::getpid());
+    entry.cpus = static_cast<uint32_t>(HardwareThreads());
+    server.kernel = std::make_unique<kernel::Link>(server.io, server.conn, args.get("kernel"), entry);
+    server.kernel->Start();
   }
   asio::signal_set signals(server.io, SIGINT, SIGTERM);
   signals.async_wait([&](boost::system::error_code, int sig) {

@@ -24,7 +24,7 @@
 #include <vector>
 
 #include "base/log.h"
-#include "kernel/kernel.h"
+#include "kernel/link.h"
 #include "session/session.h"
 #include "tools/tools.h"
 
@@ -142,7 +142,7 @@ class Daemon {
   std::map<std::string, std::unique_ptr<asio::steady_timer>> away_;
   std::map<std::string, session::Event> pointers_;  // latest per user and kind: coalesced
   bool pointer_scheduled_ = false;
-  std::unique_ptr<xdr::Client> kernel_link_;
+  std::unique_ptr<kernel::Link> kernel_link_;  // with --kernel
   std::string address_;  // where participants reach this manager
   // Who receives broadcasts (members with Access, connected); rebuilt after any change.
   std::vector<ConnPtr> recipients_;
@@ -225,10 +225,11 @@ void Daemon::Deliver(const session::Event& e) {
   xdr::SessionEvent m{e.seq, e.kind, e.user, e.a, e.b, e.c};
   if (e.kind == "invited" && !conn_of_.count(e.to) && kernel_link_) {
     // The invitee is not connected here: its POLY is found through the kernel's directory.
-    if (kernel_link_->Send(xdr::EncodeSessionRequest({"notify", e.to, "invited", e.user + " " + address_}, 0)).ok()) {
+    if (kernel_link_->Send(xdr::EncodeSessionRequest({"notify", e.to, "invited", e.user + " " + address_}, 0))) {
       Log("invitation for " + e.to + " sent through kernel " + cfg_.kernel);
     } else {
-      Log("could not reach kernel " + cfg_.kernel + " to deliver the invitation for " + e.to);
+      Log("kernel " + cfg_.kernel + " is not reachable now: the invitation for " + e.to +
+          " reaches them only when they connect here (session join " + address_ + ")");
     }
     return;
   }
@@ -445,22 +446,22 @@ int Daemon::Run() {
   std::fflush(stdout);
   Log("listening on " + ep.address().to_string() + ":" + std::to_string(ep.port()) +
       (cfg_.state_path.empty() ? ", no --state: nothing survives a restart" : ", state in " + cfg_.state_path));
+  xdr::ConnOptions opt;
+  opt.role = "session";
+  opt.name = cfg_.name.empty() ? "session:" + std::to_string(::getpid()) : cfg_.name;
+  opt.secret = cfg_.secret;
+  opt.log = [](const std::string& text) { Log(text); };
   if (!cfg_.kernel.empty()) {
+    // Registered from the loop, and again whenever the kernel comes back.
     xdr::WireService entry;
     entry.service = "session";
     entry.host = cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise;
     entry.port = ep.port();
     entry.pid = static_cast<uint32_t>(::getpid());
     entry.user = cfg_.name;
-    auto link = kernel::Register(cfg_.kernel, "session", entry, cfg_.secret, 10000);
-    if (link.ok()) kernel_link_ = std::move(link.value());
-    else Log(link.status().message() + " (serving without it)");
+    kernel_link_ = std::make_unique<kernel::Link>(io_, opt, cfg_.kernel, entry);
+    kernel_link_->Start();
   }
-  xdr::ConnOptions opt;
-  opt.role = "session";
-  opt.name = cfg_.name.empty() ? "session:" + std::to_string(::getpid()) : cfg_.name;
-  opt.secret = cfg_.secret;
-  opt.log = [](const std::string& text) { Log(text); };
   std::function<void()> accept = [&] {
     acceptor_->async_accept([&, opt](boost::system::error_code ec, tcp::socket socket) {
       if (!ec) {

@@ -76,6 +76,37 @@ TEST_CASE("A kernel spawns render servers, lists them, and drops one that is kil
   CHECK(Eventually([&] { return !ProcessAlive(static_cast<int>(servers[1].pid)); }));
 }
 
+TEST_CASE("A kernel restarted on its port lists its host's render server and session manager again",
+          "[kernel][integration]") {
+  TempDir dir;
+  auto k = std::make_unique<Process>();
+  const std::string ka = StartKernel(k.get(), dir, "k1");
+  Process r, m;
+  REQUIRE(!test::StartDaemon(&r, "renderd", {"--threads", "1", "--kernel", ka}, dir.file("r.log")).empty());
+  REQUIRE(!test::StartDaemon(&m, "session", {"--kernel", ka, "--name", "review"}, dir.file("m.log")).empty());
+  auto listed = [&] {
+    auto d = kernel::List(ka, "", 5000);
+    if (!d.ok()) return false;
+    bool renderd = false, session = false;
+    for (const auto& e : d->entries) {
+      renderd = renderd || (e.service == "renderd" && e.pid == static_cast<uint32_t>(r.pid()));
+      session = session || (e.service == "session" && e.user == "review" && e.pid == static_cast<uint32_t>(m.pid()));
+    }
+    return renderd && session;
+  };
+  CHECK(Eventually(listed));
+  k->Kill(SIGKILL);
+  k = std::make_unique<Process>();
+  StartKernel(k.get(), dir, "k2", {}, ka);  // the same address: the links come back by themselves
+  CHECK(Eventually(listed, 30));
+  for (const char* log : {"r.log", "m.log"}) {
+    INFO(log);
+    const std::string text = test::ReadFileBytes(dir.file(log));
+    CHECK_THAT(text, Catch::Contains("link lost"));
+    CHECK(text.find("registered with kernel") != text.rfind("registered with kernel"));  // twice
+  }
+}
+
 TEST_CASE("Kernels peer into one environment: spawn through a peer, convergence after join, loss and return",
           "[kernel][integration]") {
   TempDir dir;
