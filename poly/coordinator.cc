@@ -26,42 +26,9 @@ namespace shastra {
 namespace {
 
 // What the client believes a server's block cache holds: a mirror of its LRU with the capacity
-// the server reported. Wrong beliefs cost one round trip (ERROR kMissingData, then the data).
-class HeldSet {
- public:
-  void Reset(uint64_t capacity) {
-    capacity_ = capacity;
-    used_ = 0;
-    lru_.clear();
-    map_.clear();
-  }
-  bool Touch(const xdr::BlockHash& h) {
-    auto it = map_.find(h);
-    if (it == map_.end()) return false;
-    lru_.splice(lru_.begin(), lru_, it->second);
-    return true;
-  }
-  void Insert(const xdr::BlockHash& h, uint64_t bytes) {
-    if (Touch(h) || bytes > capacity_) return;
-    while (used_ + bytes > capacity_ && !lru_.empty()) Erase(lru_.back().first);
-    lru_.emplace_front(h, bytes);
-    map_[h] = lru_.begin();
-    used_ += bytes;
-  }
-  void Erase(const xdr::BlockHash& h) {
-    auto it = map_.find(h);
-    if (it == map_.end()) return;
-    used_ -= it->second->second;
-    lru_.erase(it->second);
-    map_.erase(it);
-  }
-
- private:
-  using Lru = std::list<std::pair<xdr::BlockHash, uint64_t>>;
-  uint64_t capacity_ = 0, used_ = 0;
-  Lru lru_;
-  std::unordered_map<xdr::BlockHash, Lru::iterator, BlockHashOf> map_;
-};
+// the server reported (only hashes and sizes matter: the value is unused). Wrong beliefs cost one
+// round trip (ERROR kMissingData, then the data).
+using HeldSet = BlockLru<char>;
 
 }  // namespace
 
@@ -133,7 +100,7 @@ struct Coordinator::Impl {
     }
     sv->held.Reset(state.capacity);
     for (size_t i = 0; i < state.held.size(); ++i) {
-      if (state.held[i]) sv->held.Insert(index.hashes[i], BlockBytes(i));
+      if (state.held[i]) sv->held.Insert(index.hashes[i], 0, BlockBytes(i));
     }
     sv->queried = volume.get();
     return Status::Ok();
@@ -318,8 +285,8 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
         const std::vector<size_t> need = FootprintBlocks(footprints[cell], im.index);
         std::vector<bool> send(need.size());
         for (size_t k = 0; k < need.size(); ++k) {
-          send[k] = all_data || !sv.held.Touch(im.index.hashes[need[k]]);
-          if (send[k]) sv.held.Insert(im.index.hashes[need[k]], im.BlockBytes(need[k]));
+          send[k] = all_data || !sv.held.Find(im.index.hashes[need[k]]);
+          if (send[k]) sv.held.Insert(im.index.hashes[need[k]], 0, im.BlockBytes(need[k]));
           (send[k] ? nsent : nref) += 1;
         }
         req = MakeBlockCellRequest(volume, settings, work[cell], footprints[cell], im.index, need, send, options.codec);

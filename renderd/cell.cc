@@ -216,39 +216,24 @@ size_t BlockHashOf::operator()(const xdr::BlockHash& h) const {
 
 BlockData BlockCache::Get(const xdr::BlockHash& hash) {
   std::lock_guard<std::mutex> lock(mu_);
-  auto it = map_.find(hash);
-  if (it == map_.end()) return nullptr;
-  lru_.splice(lru_.begin(), lru_, it->second);
-  return it->second->second;
+  BlockData* data = lru_.Find(hash);
+  return data ? *data : nullptr;
 }
 
 void BlockCache::Put(const xdr::BlockHash& hash, BlockData data) {
   const uint64_t bytes = data->size();
-  if (bytes > capacity_) return;
   std::lock_guard<std::mutex> lock(mu_);
-  auto it = map_.find(hash);
-  if (it != map_.end()) {
-    lru_.splice(lru_.begin(), lru_, it->second);
-    return;
-  }
-  while (used_ + bytes > capacity_ && !lru_.empty()) {
-    used_ -= lru_.back().second->size();
-    map_.erase(lru_.back().first);
-    lru_.pop_back();
-  }
-  lru_.emplace_front(hash, std::move(data));
-  map_[hash] = lru_.begin();
-  used_ += bytes;
+  lru_.Insert(hash, std::move(data), bytes);
 }
 
 uint64_t BlockCache::used() const {
   std::lock_guard<std::mutex> lock(mu_);
-  return used_;
+  return lru_.used();
 }
 
 size_t BlockCache::size() const {
   std::lock_guard<std::mutex> lock(mu_);
-  return map_.size();
+  return lru_.size();
 }
 
 struct VolumeStore::Slot {

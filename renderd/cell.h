@@ -74,24 +74,70 @@ xdr::CellRequest MakeBlockCellRequest(const Volume& volume, const RenderSettings
 
 using BlockData = std::shared_ptr<const std::vector<uint8_t>>;
 
-// The render server's block store: bounded by bytes, least recently used evicted first. A block in
-// use by a cell being rendered stays alive (shared_ptr) even if evicted meanwhile. Thread-safe.
+// Values by block hash, bounded by their bytes, the least recently used evicted first: the
+// server's block cache, and the client's picture of it (HeldSet in poly/coordinator.cc), which
+// must evict in the same order. Not thread-safe.
+template <typename V>
+class BlockLru {
+ public:
+  explicit BlockLru(uint64_t capacity = 0) : capacity_(capacity) {}
+  void Reset(uint64_t capacity) {
+    capacity_ = capacity;
+    used_ = 0;
+    lru_.clear();
+    map_.clear();
+  }
+  // The value (nullptr when absent), marked most recently used.
+  V* Find(const xdr::BlockHash& h) {
+    auto it = map_.find(h);
+    if (it == map_.end()) return nullptr;
+    lru_.splice(lru_.begin(), lru_, it->second);
+    return &it->second->value;
+  }
+  // A hash already held is only marked used; a value larger than the capacity is not kept.
+  void Insert(const xdr::BlockHash& h, V value, uint64_t bytes) {
+    if (Find(h) || bytes > capacity_) return;
+    while (used_ + bytes > capacity_ && !lru_.empty()) Erase(lru_.back().hash);
+    lru_.push_front({h, std::move(value), bytes});
+    map_[h] = lru_.begin();
+    used_ += bytes;
+  }
+  void Erase(const xdr::BlockHash& h) {
+    auto it = map_.find(h);
+    if (it == map_.end()) return;
+    used_ -= it->second->bytes;
+    lru_.erase(it->second);
+    map_.erase(it);
+  }
+  uint64_t capacity() const { return capacity_; }
+  uint64_t used() const { return used_; }
+  size_t size() const { return map_.size(); }
+
+ private:
+  struct Entry {
+    xdr::BlockHash hash;
+    V value;
+    uint64_t bytes;
+  };
+  uint64_t capacity_, used_ = 0;
+  std::list<Entry> lru_;  // front = most recent
+  std::unordered_map<xdr::BlockHash, typename std::list<Entry>::iterator, BlockHashOf> map_;
+};
+
+// The render server's block store. A block in use by a cell being rendered stays alive
+// (shared_ptr) even if evicted meanwhile. Thread-safe.
 class BlockCache {
  public:
-  explicit BlockCache(uint64_t capacity_bytes) : capacity_(capacity_bytes) {}
+  explicit BlockCache(uint64_t capacity_bytes) : lru_(capacity_bytes) {}
   BlockData Get(const xdr::BlockHash& hash);          // nullptr when absent; marks it recently used
   void Put(const xdr::BlockHash& hash, BlockData data);  // no-op when larger than the capacity
-  uint64_t capacity() const { return capacity_; }
+  uint64_t capacity() const { return lru_.capacity(); }
   uint64_t used() const;
   size_t size() const;
 
  private:
-  using Lru = std::list<std::pair<xdr::BlockHash, BlockData>>;
-  const uint64_t capacity_;
   mutable std::mutex mu_;
-  uint64_t used_ = 0;          // guarded by mu_
-  Lru lru_;                    // guarded by mu_; front = most recent
-  std::unordered_map<xdr::BlockHash, Lru::iterator, BlockHashOf> map_;  // guarded by mu_
+  BlockLru<BlockData> lru_;  // guarded by mu_
 };
 
 // The render server's assembled volumes: for each volume (type, size, spacing, block side) that
