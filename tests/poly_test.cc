@@ -101,6 +101,11 @@ TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[
   CHECK(in.Execute("iso head 500") == "ok");  // the head's outside: solid behind it (the skull alone is a thin shell)
   auto mesh = engine.Render("head", 96, 96, 1);
   REQUIRE(mesh.ok());
+  // The process's one GL context, used at another size in between, draws the same frame again.
+  REQUIRE(engine.Render("head", 40, 72, 1).ok());
+  auto again = engine.Render("head", 96, 96, 1);
+  REQUIRE(again.ok());
+  CHECK((again->rgba == mesh->rgba && again->depth == mesh->depth));
   auto settings = engine.ViewSettings("head", 96, 96);
   REQUIRE(settings.ok());
   settings->tf = TransferFunction{};

@@ -15,14 +15,15 @@ Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector
     return InvalidArgument("xs: mesh image size " + std::to_string(cam.width) + "x" + std::to_string(cam.height));
   }
   if (normals.size() != positions.size()) return InvalidArgument("xs: a normal per vertex, please");
-  // One GL context at a time in this process (OSMesa makes it current for the thread).
+  // One GL context for the process, made once and used by one call at a time (OSMesa makes it
+  // current for the calling thread, on this call's buffer). Every state a frame uses is set below.
   static std::mutex mu;
+  static OSMesaContext ctx = nullptr;
   std::lock_guard<std::mutex> lock(mu);
-  OSMesaContext ctx = OSMesaCreateContextExt(OSMESA_RGBA, 24, 0, 0, nullptr);
+  if (!ctx) ctx = OSMesaCreateContextExt(OSMESA_RGBA, 24, 0, 0, nullptr);
   if (!ctx) return Internal("xs: OSMesa could not create a GL context (libosmesa6 missing or broken? run scripts/deps.sh)");
   std::vector<uint8_t> buffer(static_cast<size_t>(cam.width) * cam.height * 4);
   if (!OSMesaMakeCurrent(ctx, buffer.data(), GL_UNSIGNED_BYTE, cam.width, cam.height)) {
-    OSMesaDestroyContext(ctx);
     return Internal("xs: OSMesa could not bind a " + std::to_string(cam.width) + "x" + std::to_string(cam.height) + " image (out of memory?); try a smaller view");
   }
   glViewport(0, 0, cam.width, cam.height);
@@ -65,7 +66,6 @@ Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector
   glFinish();
   std::vector<GLfloat> depth(static_cast<size_t>(cam.width) * cam.height);
   glReadPixels(0, 0, cam.width, cam.height, GL_DEPTH_COMPONENT, GL_FLOAT, depth.data());
-  OSMesaDestroyContext(ctx);
   // GL's rows run bottom up; the canvas's top down.
   Canvas c(cam.width, cam.height);
   c.depth.assign(static_cast<size_t>(cam.width) * cam.height, kNoDepth);
