@@ -13,10 +13,6 @@ struct HalfSpace {
   double b;
 };
 
-Vec3 Cross(const Vec3& a, const Vec3& b) {
-  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
-}
-double Dot(const Vec3& a, const Vec3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
 // The four half-spaces bounding the rays of `cell` (a hair wider than its pixel centres).
 std::array<HalfSpace, 4> Frustum(const ViewGeometry& geo, const Rect& cell) {

@@ -13,10 +13,9 @@ namespace {
 constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
 const char* const kAxisNames[3] = {"x", "y", "z"};
 
-double Dot(const Vec3d& a, const Vec3d& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
-Vec3d Scale(const Vec3d& a, double s) { return {a[0] * s, a[1] * s, a[2] * s}; }
-Vec3d Sub(const Vec3d& a, const Vec3d& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
+// Times the reciprocal (not Normalize's division): the slice planes' axes as they have always been.
 Vec3d Normalized(const Vec3d& a) { return Scale(a, 1.0 / std::sqrt(Dot(a, a))); }
+
 
 // Sample positions that land within rounding error of a voxel centre are put exactly on it, so
 // that an axis slice returns the voxel values themselves whatever the spacing.

@@ -17,6 +17,7 @@
 #define SHASTRA_VOLUME_VOLUME_H_
 
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <string>
@@ -39,6 +40,18 @@ constexpr uint64_t kMaxVolumeBytes = uint64_t{1} << 36;  // 64 GiB
 
 using Dims = std::array<int64_t, 3>;
 using Vec3d = std::array<double, 3>;
+
+inline double Dot(const Vec3d& a, const Vec3d& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+inline Vec3d Cross(const Vec3d& a, const Vec3d& b) {
+  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+}
+inline Vec3d Scale(const Vec3d& a, double s) { return {a[0] * s, a[1] * s, a[2] * s}; }
+inline Vec3d Sub(const Vec3d& a, const Vec3d& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
+// Unit length; a zero vector stays zero.
+inline Vec3d Normalize(const Vec3d& a) {
+  const double n = std::sqrt(Dot(a, a));
+  return n > 0 ? Vec3d{a[0] / n, a[1] / n, a[2] / n} : a;
+}
 
 struct Volume {
   ScalarType type = ScalarType::kU8;
