@@ -129,7 +129,7 @@ Coordinator::~Coordinator() {
 }
 
 Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
-                                          DistributedStats* stats) {
+                                          DistributedStats* stats, const Progress& progress) {
   Impl& im = *impl_;
   const DistributedOptions& options = im.options;
   const Volume& volume = *volume_ptr;
@@ -383,14 +383,40 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
         assembler.Add(res);
         seconds[sent.cell] = res.seconds;
         stats->cell_server[sent.cell] = static_cast<int>(si);
-        if (options.progress) options.progress(done_count, work.size(), stats->bytes_sent);
       }
       check_end();
     }
   };
 
   std::vector<std::thread> threads;
-  for (size_t i = 0; i < nservers; ++i) threads.emplace_back(serve, i);
+  size_t finished = 0;  // server threads done with this frame (guarded by mu)
+  for (size_t i = 0; i < nservers; ++i) {
+    threads.emplace_back([&, i] {
+      serve(i);
+      std::lock_guard<std::mutex> lock(mu);
+      ++finished;
+      cv.notify_all();
+    });
+  }
+  // This thread reports progress as cells arrive (check_end wakes it for each) until every
+  // server thread is done; progress callbacks therefore run on the caller's thread.
+  {
+    const auto& report = progress ? progress : options.progress;
+    std::unique_lock<std::mutex> lock(mu);
+    size_t reported = 0;
+    while (true) {
+      if (report && done_count != reported) {
+        reported = done_count;
+        const uint64_t sent = stats->bytes_sent;
+        lock.unlock();
+        report(reported, work.size(), sent);
+        lock.lock();
+        continue;
+      }
+      if (finished == nservers) break;
+      cv.wait(lock);
+    }
+  }
   for (auto& t : threads) t.join();
   im.last_seconds.clear();
   for (size_t i = 0; i < work.size(); ++i) {

@@ -38,7 +38,7 @@ struct DistributedOptions {
   // each cell's exact footprint every time (the paper's scheme, version 1).
   bool cache = true;
   std::string secret;                // shared secret the servers require (empty: none)
-  // Called (from server threads, serialized) as cells arrive: done, total, bytes sent so far.
+  // Called on the thread that called Render, as cells arrive: done, total, bytes sent so far.
   std::function<void(size_t, size_t, uint64_t)> progress;
 };
 
@@ -69,8 +69,10 @@ class Coordinator {
   ~Coordinator();
   Coordinator(const Coordinator&) = delete;
   Coordinator& operator=(const Coordinator&) = delete;
+  // `progress`, when given, replaces the options' for this frame.
+  using Progress = std::function<void(size_t done, size_t total, uint64_t bytes_sent)>;
   Result<RenderedImage> Render(std::shared_ptr<const Volume> volume, const RenderSettings& settings,
-                               DistributedStats* stats);
+                               DistributedStats* stats, const Progress& progress = nullptr);
 
  private:
   struct Impl;

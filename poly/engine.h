@@ -87,8 +87,8 @@ class Engine {
   // list), or on these render servers; the image is the same. The cells of the last
   // distributed render, with the index of the server of each, for the GUI's overlay.
   Status RenderOn(std::vector<std::string> servers, const std::string& secret);
-  // Called on the rendering thread as tiles of a local render finish (done, total): the GUI's
-  // progress display. Empty: none.
+  // Called on the rendering thread as a volume render advances (done, total): tiles of a local
+  // render, cells of a distributed one (servers() not empty). The GUI's progress bar. Empty: none.
   std::function<void(int64_t done, int64_t total)> progress;
   const std::vector<std::string>& servers() const { return servers_; }
   const std::vector<Rect>& last_cells() const { return last_cells_; }

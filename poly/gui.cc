@@ -105,6 +105,11 @@ struct Gui {
   };
   std::vector<std::unique_ptr<Panel>> panels;
   int scale = 1;         // panel pixels per rendered pixel (4 while dragging)
+  // The progress bar under the TF editor: the render in flight, tiles (local) or cells (servers).
+  Widget progress_area = nullptr;
+  std::unique_ptr<xs::Surface> progress_surface;
+  int64_t progress_done = 0, progress_total = 0;  // the last report (the `progress` command)
+  std::string progress_unit;
 };
 
 Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
@@ -360,6 +365,51 @@ void CommitTf() {
     text += buf;
   }
   if (!text.empty()) Command("opacity " + g.view + " " + text);
+}
+
+// ---- The progress bar --------------------------------------------------------------------------
+
+constexpr int kProgressHeight = 6;
+
+// The bar filled to done/total in blue while a render is in flight, whole in grey once it is done,
+// and empty before the first render.
+void DrawProgress(int64_t done, int64_t total) {
+  Gui& g = *g_gui;
+  if (!g.progress_surface) return;
+  xs::Canvas c(kPanel, kProgressHeight);
+  const uint8_t track[3] = {60, 60, 70}, fill[3] = {80, 140, 230}, finished[3] = {120, 130, 140};
+  xs::FillRect(&c, 0, 0, kPanel, kProgressHeight, track);
+  if (total > 0) {
+    const int64_t shown = std::min(done, total);
+    xs::FillRect(&c, 0, 0, static_cast<int>(kPanel * shown / total), kProgressHeight, shown < total ? fill : finished);
+  }
+  g.progress_surface->Present(c);
+}
+
+void ProgressExpose(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (!g.progress_surface) {
+    auto s = xs::Surface::Attach(XtDisplay(g.progress_area), XtWindow(g.progress_area));
+    if (!s.ok()) return;
+    g.progress_surface = std::move(s.value());
+  }
+  DrawProgress(g.progress_done, g.progress_total);
+}
+
+// The engine's report, on the GUI thread while it renders: the bar and the status line, at most
+// ten times a second (and always the last one).
+void RenderProgress(int64_t done, int64_t total) {
+  Gui& g = *g_gui;
+  g.progress_done = done, g.progress_total = total;
+  g.progress_unit = g.engine.servers().empty() ? "tiles" : "cells on " + std::to_string(g.engine.servers().size()) + " servers";
+  static auto last = std::chrono::steady_clock::time_point();
+  const auto now = std::chrono::steady_clock::now();
+  if (done < total && now - last < std::chrono::milliseconds(100)) return;
+  last = now;
+  DrawProgress(done, total);
+  if (done >= total) return;
+  SetStatus("rendering: " + std::to_string(done) + "/" + std::to_string(total) + " " + g.progress_unit);
+  XmUpdateDisplay(g.status);
 }
 
 void TfExpose(Widget, XtPointer, XtPointer) {
@@ -771,6 +821,11 @@ std::string Command(const std::string& line) {
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;
   }
+  if (cmd == "progress") {
+    // What the progress bar last showed: the render in flight, or the last one finished.
+    if (g.progress_total == 0) return "ok progress none";
+    return "ok progress " + std::to_string(g.progress_done) + "/" + std::to_string(g.progress_total) + " " + g.progress_unit;
+  }
   if (cmd == "overlay") {
     if (name != "on" && name != "off") return "error: usage: overlay on|off";
     g.overlay = name == "on";
@@ -1055,8 +1110,13 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   XtAddCallback(g.tf_area, XmNexposeCallback, TfExpose, nullptr);
   XtAddCallback(g.tf_area, XmNinputCallback, TfInput, nullptr);
   XtOverrideTranslations(g.tf_area, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()"));
+  g.progress_area = XtVaCreateManagedWidget("progress", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight,
+                                            kProgressHeight, XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_WIDGET,
+                                            XmNtopWidget, g.tf_area, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
+                                            XmATTACH_FORM, nullptr);
+  XtAddCallback(g.progress_area, XmNexposeCallback, ProgressExpose, nullptr);
   g.status = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
-                                     XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, g.tf_area, XmNleftAttachment,
+                                     XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, g.progress_area, XmNleftAttachment,
                                      XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment,
                                      XmATTACH_FORM, nullptr);
   XtAddCallback(g.panel, XmNexposeCallback, OnExpose, nullptr);
@@ -1065,19 +1125,8 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   XtOverrideTranslations(g.panel, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()\n<Motion>: DrawingAreaInput()"));
   XmMainWindowSetAreas(main, bar, nullptr, nullptr, nullptr, form);
   SetStatus("File > Open a volume; drag to turn it, wheel to zoom");
-  // Renders in flight show their progress on the status line (tiles done / total).
-  g.engine.progress = [](int64_t done, int64_t total) {
-    static auto last = std::chrono::steady_clock::time_point();
-    const auto now = std::chrono::steady_clock::now();
-    if (done < total && now - last < std::chrono::milliseconds(100)) return;
-    last = now;
-    if (done >= total) return;
-    char text[64];
-    std::snprintf(text, sizeof text, "rendering: %lld/%lld tiles", static_cast<long long>(done),
-                  static_cast<long long>(total));
-    SetStatus(text);
-    XmUpdateDisplay(g_gui->status);
-  };
+  // Renders in flight show their progress (tiles or cells done / total) on the bar and status line.
+  g.engine.progress = RenderProgress;
   XtRealizeWidget(g.top);
   if (!g.script.empty()) XtAppAddWorkProc(g.app, ScriptStep, nullptr);
   if (kernel_link) {

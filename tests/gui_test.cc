@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cstdio>
 
 #include "tests/test_util.h"
 #include "xs/xs.h"
@@ -26,6 +27,17 @@ void MakeHead(const TempDir& dir) {
   REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
 }
 
+// Whether the script's `progress` line says that the last render reported all its parts (done ==
+// total, more than one) in `unit`.
+bool ProgressComplete(const std::string& out, const std::string& unit) {
+  const auto at = out.find("ok progress ");
+  if (at == std::string::npos) return false;
+  long long done = 0, total = 0;
+  char rest[64] = {};
+  if (std::sscanf(out.c_str() + at, "ok progress %lld/%lld %63[^\n]", &done, &total, rest) != 3) return false;
+  return done == total && total > 1 && unit == rest;
+}
+
 // Whether the screenshot `shot` has the pixels of `shastra render head.nrrd --size 512x512 VIEW...`.
 bool SameAsRender(const TempDir& dir, const std::string& shot, const std::vector<std::string>& view) {
   const std::string ref = shot + ".ref.png";
@@ -45,11 +57,12 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
                                           "\nview head azimuth 30\nscreenshot " + dir.file("panel.png") +
                                           "\ntf head preset ct-skin\nscreenshot " + dir.file("skin.png") +
                                           "\nopacity head 900:0;1000:0.6;1100:0\nscreenshot " + dir.file("edited.png") +
-                                          "\nscreenshot " + dir.file("window.png") + " window\nquit\n");
+                                          "\nscreenshot " + dir.file("window.png") + " window\nprogress\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script"), "--user", "ana"}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   CHECK_THAT(gui.out, Catch::Contains("ok wrote " + dir.file("panel.png")) && Catch::Contains("ok bye"));
+  CHECK(ProgressComplete(gui.out, "tiles"));  // local renders report their tiles
   CHECK(SameAsRender(dir, dir.file("panel.png"), {"--azimuth", "30"}));  // what the X server shows, pixel for pixel
   auto panel = xs::ReadPng(dir.file("panel.png"));
   REQUIRE(panel.ok());
@@ -115,11 +128,13 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
   MakeHead(dir);
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nrender-on servers " + servers +
                                           "\nview head azimuth 30\nscreenshot " + dir.file("dist.png") +
-                                          "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nquit\n");
+                                          "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nprogress\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   CHECK_THAT(gui.out, Catch::Contains("ok rendering on 2 servers") && Catch::Contains("ok overlay on:"));
+  // The progress bar followed the cells as the servers sent them, up to all of them.
+  CHECK(ProgressComplete(gui.out, "cells on 2 servers"));
   CHECK(SameAsRender(dir, dir.file("dist.png"), {"--azimuth", "30"}));  // distributed or not, the same pixels
   CHECK(test::DrawnOver(dir.file("cells.png"), dir.file("dist.png")));  // the overlay tints the cells
 }
