@@ -30,7 +30,7 @@ static_assert(xs::kNoDepth == kNoDepth, "a mesh's empty pixels must read as the 
 namespace {
 
 // Attributes a view may have, with what their values must be.
-enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kAxis, kOpacity, kText };
+enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kAxis, kOpacity, kText, kPan };
 const std::map<std::string, Kind>& ViewAttributes() {
   static const std::map<std::string, Kind> k = {
       {"azimuth", Kind::kNumber}, {"elevation", Kind::kNumber}, {"roll", Kind::kNumber},   {"zoom", Kind::kNumber},
@@ -38,6 +38,7 @@ const std::map<std::string, Kind>& ViewAttributes() {
       {"cutaways", Kind::kCutaways}, {"sampler", Kind::kSampler}, {"shading", Kind::kShading}, {"iso", Kind::kNumber},
       {"axis", Kind::kAxis},      {"index", Kind::kNumber},    {"opacity", Kind::kOpacity},
       {"volume", Kind::kText},    {"window", Kind::kNumber},   {"level", Kind::kNumber},
+      {"pan", Kind::kPan},
   };
   return k;
 }
@@ -78,6 +79,12 @@ std::string Hex(const std::array<uint8_t, 32>& digest) {
   char hex[65];
   for (size_t i = 0; i < digest.size(); ++i) std::snprintf(hex + 2 * i, 3, "%02x", digest[i]);
   return std::string(hex, 64);
+}
+
+// "X,Y" — a pan in millimetres (the view's `pan` attribute).
+bool ParsePan(const std::string& text, double* x, double* y) {
+  const auto xy = Split(text, ',');
+  return xy.size() == 2 && text.back() != ',' && IsNumber(xy[0], x) && IsNumber(xy[1], y);
 }
 
 // "v:a;v:a;..." — opacity control points (data value, opacity 0..1), values increasing.
@@ -306,6 +313,11 @@ Status Engine::Validate(const Action& a) const {
         case Kind::kAxis:
           if (a.value != "x" && a.value != "y" && a.value != "z") return InvalidArgument("axis: " + Quote(a.value, 8) + " is not x, y or z");
           break;
+        case Kind::kPan: {
+          double x = 0, y = 0;
+          if (!ParsePan(a.value, &x, &y)) return InvalidArgument("pan: " + Quote(a.value, 32) + " is not X,Y (millimetres right and up, e.g. 10,-5)");
+          break;
+        }
         case Kind::kText:
           if (a.attr == "volume" && !ValidName(a.value)) return InvalidArgument("volume: " + Quote(a.value, 64) + " is not a name");
           break;
@@ -370,6 +382,8 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   s.camera.roll = num("roll", 0);
   s.camera.zoom = num("zoom", 1);
   s.camera.fov = num("fov", 30);
+  double pan_x = 0, pan_y = 0;
+  if (ParsePan(Value(view, "pan"), &pan_x, &pan_y)) s.camera = PanCamera(s.camera, vol.value()->dims, vol.value()->spacing, pan_x, pan_y);
   s.step = num("step", 0.5);
   if (!ParseSampler(Value(view, "sampler", "trilinear"), &s.sampler)) s.sampler = Sampler::kTrilinear;
   if (!ParseShading(Value(view, "shading", "gradient"), &s.shading)) s.shading = Shading::kGradient;
@@ -508,6 +522,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"load NAME PATH", "load a volume file (NIfTI, NRRD, MetaImage, DICOM directory) as NAME"},
       {"unload NAME", "forget volume NAME and its view"},
       {"view NAME azimuth|elevation|roll|zoom|fov|step VALUE", "set a camera attribute of NAME's view"},
+      {"view NAME pan X,Y", "move NAME's camera X mm right and Y mm up in its image (view NAME reset: back)"},
       {"view NAME reset", "the default camera again"},
       {"view NAME of VOLUME", "another view of a loaded volume, with its own camera and cutaways"},
       {"tf NAME preset ct-bone|ct-skin|ct-soft|mri-head|grey", "the view's transfer function"},
@@ -765,7 +780,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
   }
   if (cmd == "view") {
     if (w.size() == 3 && w[2] == "reset") {
-      for (const char* a : {"azimuth", "elevation", "roll", "zoom", "fov"}) SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], a, ""));
+      for (const char* a : {"azimuth", "elevation", "roll", "zoom", "fov", "pan"}) SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], a, ""));
       return std::string();
     }
     if (w.size() == 4 && w[2] == "of") {
@@ -774,15 +789,16 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
       SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "volume", w[3]));
       return "view " + w[1] + " shows " + w[3];
     }
-    SHASTRA_RETURN_IF_ERROR(need(4, "view NAME azimuth|elevation|roll|zoom|fov|step VALUE"));
-    static const std::set<std::string> camera = {"azimuth", "elevation", "roll", "zoom", "fov", "step"};
-    if (!camera.count(w[2])) return InvalidArgument("view: " + Quote(w[2], 32) + " is not azimuth, elevation, roll, zoom, fov or step");
+    SHASTRA_RETURN_IF_ERROR(need(4, "view NAME azimuth|elevation|roll|zoom|fov|step VALUE | view NAME pan X,Y"));
+    static const std::set<std::string> camera = {"azimuth", "elevation", "roll", "zoom", "fov", "step", "pan"};
+    if (!camera.count(w[2])) return InvalidArgument("view: " + Quote(w[2], 32) + " is not azimuth, elevation, roll, zoom, fov, step or pan");
     SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], w[2], w[3]));
     if (link_) {
       // Presence: where this participant is looking from (coalesced by the manager, not logged).
       const std::string v = "view/" + w[1];
       link_->Post("viewpos", "view " + w[1] + " azimuth " + engine_->Value(v, "azimuth", "0") + " elevation " +
-                                 engine_->Value(v, "elevation", "0") + " zoom " + engine_->Value(v, "zoom", "1"));
+                                 engine_->Value(v, "elevation", "0") + " roll " + engine_->Value(v, "roll", "0") +
+                                 " zoom " + engine_->Value(v, "zoom", "1"));
     }
     return std::string();
   }

@@ -66,9 +66,11 @@ struct Gui {
   std::vector<std::string> script;
   size_t next_line = 0;
   int errors = 0;
-  bool dragging = false;
+  // A mouse drag on the view panel and the camera it started from.
+  enum class Drag { kNone, kRotate, kPan, kZoom } drag = Drag::kNone;
   int drag_x = 0, drag_y = 0;
-  double drag_azimuth = 0, drag_elevation = 0;
+  double drag_azimuth = 0, drag_elevation = 0, drag_zoom = 1, drag_pan_x = 0, drag_pan_y = 0;
+  double drag_mm = 0;  // millimetres per pixel of a pan
   int exit_code = 0;
   // The other participants of the session: telepointers and viewing positions.
   struct Remote {
@@ -821,6 +823,30 @@ std::string Command(const std::string& line) {
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;
   }
+  if (cmd == "drag") {
+    // drag X0 Y0 X1 Y1 [left|middle|right] [shift]: a mouse drag on the view panel, sent through
+    // the X server to the panel's own bindings (for scripts and tests).
+    int xy[4] = {};
+    std::string word;
+    xy[0] = std::atoi(name.c_str());
+    bool ok = !name.empty();
+    for (int i = 1; i < 4 && ok; ++i) ok = static_cast<bool>(in >> xy[i]);
+    int button = 1;
+    bool shift = false;
+    while (ok && in >> word) {
+      if (word == "left" || word == "middle" || word == "right") button = word == "left" ? 1 : word == "middle" ? 2 : 3;
+      else if (word == "shift") shift = true;
+      else ok = false;
+    }
+    if (!ok) return "error: usage: drag X0 Y0 X1 Y1 [left|middle|right] [shift]";
+    if (g.view.empty()) return "error: drag: open a volume first (File > Open, or load NAME PATH)";
+    Status st = xs::SendDrag(XtDisplay(g.panel), XtWindow(g.panel), xy[0], xy[1], xy[2], xy[3], button, shift, 8);
+    if (!st.ok()) return "error: " + st.message();
+    while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
+    const std::string v = "view/" + g.view;
+    return "ok drag azimuth=" + g.engine.Value(v, "azimuth", "0") + " elevation=" + g.engine.Value(v, "elevation", "0") +
+           " zoom=" + g.engine.Value(v, "zoom", "1") + " pan=" + g.engine.Value(v, "pan", "0,0");
+  }
   if (cmd == "progress") {
     // What the progress bar last showed: the render in flight, or the last one finished.
     if (g.progress_total == 0) return "ok progress none";
@@ -945,46 +971,71 @@ void OnExpose(Widget, XtPointer, XtPointer) {
   if (g.shown.width > 0) Present();
 }
 
-// Drag rotates: azimuth with x, elevation with y; a quarter-size preview while the button is down.
+// The mouse on the view panel, as in ParaView and VisIt: drag rotates (azimuth with x, elevation
+// with y); shift-drag or middle-drag pans; right-drag zooms (up: closer); the wheel zooms. While
+// a button is down a quarter-size preview follows the mouse; the release renders in full.
 void Input(Widget, XtPointer, XtPointer call) {
   Gui& g = *g_gui;
   auto* cb = static_cast<XmDrawingAreaCallbackStruct*>(call);
   XEvent* ev = cb->event;
   if (g.view.empty() || !ev) return;
   const std::string v = "view/" + g.view;
-  if (ev->type == ButtonPress && ev->xbutton.button == Button1) {
-    g.dragging = true;
+  if (ev->type == ButtonPress && ev->xbutton.button >= Button1 && ev->xbutton.button <= Button3) {
+    const unsigned b = ev->xbutton.button;
+    g.drag = b == Button3 ? Gui::Drag::kZoom : b == Button2 || (ev->xbutton.state & ShiftMask) ? Gui::Drag::kPan : Gui::Drag::kRotate;
     g.drag_x = ev->xbutton.x, g.drag_y = ev->xbutton.y;
     g.drag_azimuth = std::atof(g.engine.Value(v, "azimuth", "0").c_str());
     g.drag_elevation = std::atof(g.engine.Value(v, "elevation", "0").c_str());
+    g.drag_zoom = std::atof(g.engine.Value(v, "zoom", "1").c_str());
+    g.drag_pan_x = g.drag_pan_y = 0;
+    std::sscanf(g.engine.Value(v, "pan", "0,0").c_str(), "%lf,%lf", &g.drag_pan_x, &g.drag_pan_y);
+    g.drag_mm = 0;
+    if (g.drag == Gui::Drag::kPan) {
+      auto s = g.engine.ViewSettings(g.view, kPanel, kPanel);
+      auto vol = g.engine.VolumeOf(g.view);
+      if (s.ok() && vol.ok()) g.drag_mm = PanPerPixel(s->camera, vol.value()->dims, vol.value()->spacing, kPanel);
+    }
   } else if (ev->type == ButtonPress && (ev->xbutton.button == Button4 || ev->xbutton.button == Button5)) {
     const double zoom = std::atof(g.engine.Value(v, "zoom", "1").c_str()) * (ev->xbutton.button == Button4 ? 1.1 : 1 / 1.1);
-    Command("view " + g.view + " zoom " + std::to_string(zoom));
-  } else if (ev->type == MotionNotify && !g.dragging && g.session_fd >= 0) {
+    Command("view " + g.view + " zoom " + std::to_string(std::clamp(zoom, 0.01, 1000.0)));
+  } else if (ev->type == MotionNotify && g.drag == Gui::Drag::kNone && g.session_fd >= 0) {
     // The telepointer: at most one update every 30 ms from here; the manager coalesces further.
     const auto now = std::chrono::steady_clock::now();
     if (now - g.last_pointer > std::chrono::milliseconds(30)) {
       g.last_pointer = now;
       g.interp->Execute("pointer " + std::to_string(ev->xmotion.x) + " " + std::to_string(ev->xmotion.y));
     }
-  } else if ((ev->type == MotionNotify || ev->type == ButtonRelease) && g.dragging) {
-    const int x = ev->type == MotionNotify ? ev->xmotion.x : ev->xbutton.x;
-    const int y = ev->type == MotionNotify ? ev->xmotion.y : ev->xbutton.y;
-    const double az = g.drag_azimuth + 0.5 * (x - g.drag_x), el = std::clamp(g.drag_elevation + 0.5 * (y - g.drag_y), -89.0, 89.0);
+  } else if ((ev->type == MotionNotify || ev->type == ButtonRelease) && g.drag != Gui::Drag::kNone) {
+    const int dx = (ev->type == MotionNotify ? ev->xmotion.x : ev->xbutton.x) - g.drag_x;
+    const int dy = (ev->type == MotionNotify ? ev->xmotion.y : ev->xbutton.y) - g.drag_y;
+    std::vector<std::string> changes;
+    char text[96];
+    if (g.drag == Gui::Drag::kRotate) {
+      const double az = g.drag_azimuth + 0.5 * dx, el = std::clamp(g.drag_elevation + 0.5 * dy, -89.0, 89.0);
+      changes = {"azimuth " + std::to_string(az), "elevation " + std::to_string(el)};
+    } else if (g.drag == Gui::Drag::kPan) {
+      // The volume follows the mouse: the camera moves the other way.
+      std::snprintf(text, sizeof text, "pan %.6g,%.6g", g.drag_pan_x - dx * g.drag_mm, g.drag_pan_y + dy * g.drag_mm);
+      changes = {text};
+    } else {
+      std::snprintf(text, sizeof text, "zoom %.6g", std::clamp(g.drag_zoom * std::exp(-dy / 150.0), 0.01, 1000.0));
+      changes = {text};
+    }
     const bool done = ev->type == ButtonRelease;
-    for (const std::string& change : {"view " + g.view + " azimuth " + std::to_string(az),
-                                      "view " + g.view + " elevation " + std::to_string(el)}) {
-      const std::string r = g.interp->Execute(change);
+    for (const std::string& change : changes) {
+      const std::string r = g.interp->Execute("view " + g.view + " " + change);
       if (r.rfind("error", 0) == 0) {
-        SetStatus(r);  // e.g. refused by the session: say so, and stop turning
-        g.dragging = false;
+        SetStatus(r);  // e.g. refused by the session: say so, and stop
+        g.drag = Gui::Drag::kNone;
         return;
       }
     }
     Redraw(!done);
     if (done) {
-      g.dragging = false;
-      SetStatus("view " + g.view + " azimuth " + std::to_string(az) + " elevation " + std::to_string(el));
+      g.drag = Gui::Drag::kNone;
+      std::string said = "view " + g.view;
+      for (const auto& c : changes) said += " " + c;
+      SetStatus(said);
     }
   }
 }

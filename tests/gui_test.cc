@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <sstream>
 
 #include "tests/test_util.h"
 #include "xs/xs.h"
@@ -137,6 +138,76 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
   CHECK(ProgressComplete(gui.out, "cells on 2 servers"));
   CHECK(SameAsRender(dir, dir.file("dist.png"), {"--azimuth", "30"}));  // distributed or not, the same pixels
   CHECK(test::DrawnOver(dir.file("cells.png"), dir.file("dist.png")));  // the overlay tints the cells
+}
+
+// The centre of the lit pixels of an image and how many there are.
+struct Lit {
+  double x = 0, y = 0;
+  long count = 0;
+};
+Lit LitPixels(const std::string& path) {
+  auto img = xs::ReadPng(path);
+  REQUIRE(img.ok());
+  Lit l;
+  for (int y = 0; y < img->height; ++y)
+    for (int x = 0; x < img->width; ++x) {
+      const uint8_t* p = img->pixel(x, y);
+      if (p[0] + p[1] + p[2] < 30) continue;
+      l.x += x, l.y += y, ++l.count;
+    }
+  if (l.count) l.x /= l.count, l.y /= l.count;
+  return l;
+}
+
+// The camera a script's `drag` line reports: "ok drag azimuth=A elevation=E zoom=Z pan=X,Y" (the
+// n-th such line), as `shastra render` options.
+std::vector<std::string> DragCamera(const std::string& out, int n) {
+  size_t at = 0;
+  for (int i = 0; i <= n; ++i) {
+    at = out.find("ok drag ", i == 0 ? 0 : at + 1);
+    REQUIRE(at != std::string::npos);
+  }
+  std::istringstream line(out.substr(at + 8, out.find('\n', at) - at - 8));
+  std::vector<std::string> args;
+  std::string kv;
+  while (line >> kv) {
+    const auto eq = kv.find('=');
+    args.push_back("--" + kv.substr(0, eq));
+    args.push_back(kv.substr(eq + 1));
+  }
+  return args;
+}
+
+TEST_CASE("The view panel's mouse: drag turns, shift-drag pans with the mouse, right-drag zooms", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nscreenshot " + dir.file("a.png") +
+                                          "\ndrag 256 256 306 256 shift\nscreenshot " + dir.file("panned.png") +
+                                          "\ndrag 256 300 256 250 right\nscreenshot " + dir.file("zoomed.png") +
+                                          "\ndrag 200 200 240 220\nscreenshot " + dir.file("turned.png") +
+                                          "\ndrag 300 300 280 300 middle\nscreenshot " + dir.file("middle.png") + "\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  // Shift-drag 50 pixels right: the volume follows the mouse, 50 pixels right, not up or down.
+  const Lit a = LitPixels(dir.file("a.png")), panned = LitPixels(dir.file("panned.png"));
+  REQUIRE(a.count > 1000);
+  CHECK(panned.x - a.x == Approx(50).margin(1.5));
+  CHECK(panned.y - a.y == Approx(0).margin(1.5));
+  CHECK(SameAsRender(dir, dir.file("panned.png"), DragCamera(gui.out, 0)));
+  // Right-drag 50 pixels up: closer, so more of the panel is lit.
+  CHECK(LitPixels(dir.file("zoomed.png")).count > panned.count * 1.2);
+  CHECK(SameAsRender(dir, dir.file("zoomed.png"), DragCamera(gui.out, 1)));
+  // A plain drag turns it: 0.5 degree per pixel.
+  CHECK_THAT(gui.out, Catch::Contains("ok drag azimuth=20.000000 elevation=10.000000"));
+  CHECK(SameAsRender(dir, dir.file("turned.png"), DragCamera(gui.out, 2)));
+  // The middle button pans too (20 pixels left).
+  CHECK(LitPixels(dir.file("middle.png")).x - LitPixels(dir.file("turned.png")).x == Approx(-20).margin(1.5));
+  // A drag that is not one is refused with its usage.
+  test::WriteFile(dir.file("bad"), "load head " + dir.file("head.nrrd") + "\ndrag 1 2 3\nquit\n");
+  auto bad = test::RunShastra({"poly", "--script", dir.file("bad")}, kXvfb);
+  CHECK_THAT(bad.out, Catch::Contains("error: usage: drag X0 Y0 X1 Y1"));
 }
 
 // A saturated participant colour (the palette's), not part of a grey-to-white render.

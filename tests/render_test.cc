@@ -525,6 +525,51 @@ TEST_CASE("ViewGeometry footprint holds every pixel whose ray meets the volume",
 namespace shastra {
 namespace {
 
+Vec3 Plus(const Vec3& a, const Vec3& b) { return {a[0] + b[0], a[1] + b[1], a[2] + b[2]}; }
+
+// Distance in mm from world point p to the ray through image point (u, v) of `geo`.
+double MissBy(const ViewGeometry& geo, const Dims& dims, const Vec3d& spacing, double u, double v, const Vec3& p) {
+  const Ray r = geo.ImageRay(u, v);
+  Vec3 o;
+  for (int a = 0; a < 3; ++a) o[a] = (r.origin[a] - 0.5 * (dims[a] - 1)) * spacing[a];
+  const Vec3 d = Sub(p, o);
+  const double along = Dot(d, r.world_dir);
+  const Vec3 off = Sub(d, Scale(r.world_dir, along));
+  return std::sqrt(Dot(off, off));
+}
+
+TEST_CASE("PanCamera moves the camera and the point it looks at along the image's right and up", "[render]") {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> angle(-180, 180), zoom(0.5, 3.0), pan(-30, 30);
+  const Dims dims{40, 30, 20};
+  const Vec3d spacing{1, 1.5, 2};
+  for (int trial = 0; trial < 20; ++trial) {
+    Camera cam;
+    cam.azimuth = angle(rng), cam.elevation = angle(rng) / 2, cam.roll = angle(rng), cam.zoom = zoom(rng);
+    cam.projection = trial % 2 ? Projection::kOrthographic : Projection::kPerspective;
+    const double px = pan(rng), py = pan(rng);
+    const ViewGeometry before(dims, spacing, cam, 64, 64);
+    const Camera moved = PanCamera(cam, dims, spacing, px, py);
+    CHECK(moved.explicit_eye);
+    const ViewGeometry after(dims, spacing, moved, 64, 64);
+    // The panned-to point is at the image centre now, seen in the same direction as before.
+    const Vec3 target = Plus(Scale(before.right(), px), Scale(before.up(), py));
+    CHECK(MissBy(after, dims, spacing, 32, 32, target) < 1e-9);
+    for (int a = 0; a < 3; ++a) CHECK(after.forward()[a] == Approx(before.forward()[a]).margin(1e-12));
+    CHECK(after.half_height() == Approx(before.half_height()));
+    // One pixel of drag is PanPerPixel mm at that point: 5 pixels right of the centre is 5 of them.
+    const double mm = PanPerPixel(moved, dims, spacing, 64);
+    CHECK(MissBy(after, dims, spacing, 37, 32, Plus(target, Scale(before.right(), 5 * mm))) < 1e-9);
+    // Panning back by the same amount is the original view.
+    const ViewGeometry back(dims, spacing, PanCamera(moved, dims, spacing, -px, -py), 64, 64);
+    CHECK(MissBy(back, dims, spacing, 32, 32, {0, 0, 0}) < 1e-9);
+  }
+  // No pan is the orbit camera itself (so unpanned renders stay bit-identical).
+  Camera cam;
+  cam.azimuth = 30;
+  CHECK_FALSE(PanCamera(cam, dims, spacing, 0, 0).explicit_eye);
+}
+
 TEST_CASE("TraverseVoxelsLeaping resumes on exactly the voxels and distances of the plain walk", "[render]") {
   const Dims dims{20, 16, 12};
   std::mt19937 rng(4321);

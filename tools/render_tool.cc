@@ -45,6 +45,7 @@ const ToolSpec& Spec() {
             {"eye", "X,Y,Z", "camera position in mm, volume centre at 0 (with --at, --up)"},
             {"at", "X,Y,Z", "point looked at (default 0,0,0)"},
             {"up", "X,Y,Z", "up direction (default 0,0,1)"},
+            {"pan", "X,Y", "move the camera and the point it looks at X mm right and Y mm up in the image"},
             {"background", "R,G,B[,A]", "background colour 0..1 (default 0,0,0); A < 1 writes RGBA"},
             {"threads", "N", "worker threads (default: all cores)"},
             {"depth", "FILE.png", "also write the depth image (16-bit grey; 65535 = nothing hit)"},
@@ -106,6 +107,11 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
     SHASTRA_RETURN_IF_ERROR(ParseVec(args, "up", &s->camera.up));
   } else if (args.has("at") || args.has("up")) {
     return InvalidArgument("--at and --up need --eye");
+  }
+  if (args.has("pan")) {
+    auto pan = ParseList("--pan", args.get("pan"), 2);
+    if (!pan.ok()) return pan.status();
+    s->camera = PanCamera(s->camera, vol.dims, vol.spacing, pan.value()[0], pan.value()[1]);
   }
   if (args.has("sampler") && !ParseSampler(args.get("sampler"), &s->sampler)) {
     return InvalidArgument("--sampler " + Quote(args.get("sampler")) + " is not nearest or trilinear");

@@ -174,6 +174,14 @@ class ViewGeometry {
   double near_, far_;
 };
 
+// The camera moved sideways by (pan_x, pan_y) mm along its own right and up directions, with
+// the point it looks at: what dragging with shift (ParaView's and VisIt's pan) does. The result
+// is an explicit-eye camera (so render servers need nothing new); no pan gives `camera` back.
+Camera PanCamera(const Camera& camera, const Dims& dims, const Vec3d& spacing, double pan_x, double pan_y);
+// Millimetres that one pixel of a `height`-pixel image spans at the point the camera looks at
+// (what a pan drag of one pixel moves).
+double PanPerPixel(const Camera& camera, const Dims& dims, const Vec3d& spacing, int height);
+
 // ---- Rendering -----------------------------------------------------------------------------------
 
 struct Rect {

@@ -101,6 +101,31 @@ Status ValidateSettings(const RenderSettings& s) {
   return Status::Ok();
 }
 
+Camera PanCamera(const Camera& camera, const Dims& dims, const Vec3d& spacing, double pan_x, double pan_y) {
+  if (pan_x == 0 && pan_y == 0) return camera;
+  const ViewGeometry g(dims, spacing, camera, 1, 1);
+  const Vec3 shift = Add(Scale(g.right(), pan_x), g.up(), pan_y);
+  Camera out = camera;
+  const Vec3 at = camera.explicit_eye ? camera.at : Vec3{0, 0, 0};
+  // Orthographic eyes sit on the image plane, perspective ones at the orbit distance: either way
+  // the eye keeps its distance to the point looked at, so zoom and depth range stay the same.
+  const double distance = camera.explicit_eye ? std::sqrt(Dot(Sub(camera.at, camera.eye), Sub(camera.at, camera.eye)))
+                                              : std::sqrt(Dot(g.eye(), g.eye()));
+  out.explicit_eye = true;
+  out.at = Add(at, shift, 1);
+  out.eye = Add(out.at, g.forward(), -distance);
+  out.up = g.up();  // the roll is in it already
+  out.roll = 0;
+  return out;
+}
+
+double PanPerPixel(const Camera& camera, const Dims& dims, const Vec3d& spacing, int height) {
+  const ViewGeometry g(dims, spacing, camera, height, height);
+  if (g.projection() == Projection::kOrthographic) return 2 * g.half_height() / height;
+  const Vec3 at = camera.explicit_eye ? camera.at : Vec3{0, 0, 0};
+  return 2 * g.half_height() * std::sqrt(Dot(Sub(at, g.eye()), Sub(at, g.eye()))) / height;
+}
+
 ViewGeometry::ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera& cam, int width, int height)
     : dims_(dims), spacing_(spacing), projection_(cam.projection), width_(width), height_(height) {
   const Vec3 extent{dims[0] * spacing[0], dims[1] * spacing[1], dims[2] * spacing[2]};

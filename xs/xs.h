@@ -59,6 +59,12 @@ class Surface {
   std::unique_ptr<Impl> impl_;
 };
 
+// Sends a mouse drag to an X window through the X server, as a user's would arrive (scripts
+// and tests drive the GUI's mouse bindings with it): button 1..3 pressed at (x0, y0), `steps`
+// motions on the straight line to (x1, y1), and the release there; Shift held when `shift`.
+// The events are queued when this returns (XSync); the toolkit's loop then dispatches them.
+Status SendDrag(void* display, unsigned long window, int x0, int y0, int x1, int y1, int button, bool shift, int steps);
+
 // The OSMesa off-screen 3D backend: triangle meshes with depth and a headlight, through a camera
 // given as the ray caster's (eye, frame, image-plane half extents), so that a mesh and a volume
 // rendering of the same view line up. Positions and normals are in that camera's world frame.
