@@ -133,8 +133,17 @@ void Present() {
   Gui& g = *g_gui;
   if (!g.surface || g.shown.width == 0) return;
   xs::Canvas c = g.shown;
-  const double my_az = std::atof(g.engine.Value("view/" + g.view, "azimuth", "0").c_str());
-  const double my_el = std::atof(g.engine.Value("view/" + g.view, "elevation", "0").c_str());
+  // Our camera, for placing the others' viewing positions.
+  std::unique_ptr<ViewGeometry> mine;
+  double zoom = 1;
+  {
+    auto s = g.engine.ViewSettings(g.view, kPanel, kPanel);
+    auto vol = g.engine.VolumeOf(g.view);
+    if (s.ok() && vol.ok()) {
+      mine = std::make_unique<ViewGeometry>(vol.value()->dims, vol.value()->spacing, s->camera, kPanel, kPanel);
+      zoom = s->camera.zoom;
+    }
+  }
   struct Label {
     int x, y;
     std::string text;
@@ -148,17 +157,33 @@ void Present() {
       xs::DrawMarker(&c, r.x, r.y, 7, rgb);
       labels.push_back({r.x + 10, r.y - 8, user, {rgb[0], rgb[1], rgb[2]}});
     }
-    if (r.has_view) {
-      // Where that participant's camera is, seen from ours: on an orbit around the volume
-      // (approximate: the difference of the two orbit angles, projected on our image plane).
-      const double pi = 3.14159265358979;
-      const double daz = (r.azimuth - my_az) * pi / 180, del = (r.elevation - my_el) * pi / 180;
-      const int cx = kPanel / 2 + static_cast<int>(0.42 * kPanel * std::sin(daz) * std::cos(del));
-      const int cy = kPanel / 2 - static_cast<int>(0.42 * kPanel * std::sin(del));
-      xs::FillRect(&c, cx - 7, cy - 5, 14, 10, rgb);        // the body
-      xs::DrawLine(&c, cx + 7, cy, cx + 12, cy - 5, rgb);  // the lens
-      xs::DrawLine(&c, cx + 7, cy, cx + 12, cy + 5, rgb);
-      xs::DrawLine(&c, cx + 12, cy - 5, cx + 12, cy + 5, rgb);
+    if (r.has_view && mine) {
+      // That participant's eye direction from the volume's centre, projected on our image plane
+      // (through our own rotation, roll and pan) onto an orbit around the volume: filled when
+      // their camera is on our side of the volume, an outline when it is behind it.
+      const double pi = 3.14159265358979, az = r.azimuth * pi / 180, el = r.elevation * pi / 180;
+      const Vec3 back{std::cos(el) * std::sin(az), -std::cos(el) * std::cos(az), std::sin(el)};
+      double cu = kPanel / 2.0, cv = kPanel / 2.0;
+      mine->Project({0, 0, 0}, &cu, &cv);
+      const double orbit = 0.42 * kPanel * zoom;
+      const int cx = std::clamp(static_cast<int>(std::lround(cu + orbit * Dot(back, mine->right()))), 12, kPanel - 12);
+      const int cy = std::clamp(static_cast<int>(std::lround(cv - orbit * Dot(back, mine->up()))), 12, kPanel - 12);
+      const bool in_front = Dot(back, mine->forward()) <= 0;
+      if (in_front) {
+        xs::FillRect(&c, cx - 7, cy - 5, 14, 10, rgb);  // the body
+      } else {
+        xs::DrawRectOutline(&c, cx - 7, cy - 5, 14, 10, rgb);
+      }
+      // The lens, pointing at the volume's centre.
+      double dx = cu - cx, dy = cv - cy;
+      const double len = std::hypot(dx, dy);
+      if (len < 1) dx = 1, dy = 0; else dx /= len, dy /= len;
+      const int lx = cx + static_cast<int>(std::lround(9 * dx)), ly = cy + static_cast<int>(std::lround(9 * dy));
+      const int tx = cx + static_cast<int>(std::lround(15 * dx)), ty = cy + static_cast<int>(std::lround(15 * dy));
+      const int px = static_cast<int>(std::lround(5 * -dy)), py = static_cast<int>(std::lround(5 * dx));
+      xs::DrawLine(&c, lx, ly, tx + px, ty + py, rgb);
+      xs::DrawLine(&c, lx, ly, tx - px, ty - py, rgb);
+      xs::DrawLine(&c, tx + px, ty + py, tx - px, ty - py, rgb);
       labels.push_back({cx - 7, cy + 18, user, {rgb[0], rgb[1], rgb[2]}});
     }
   }

@@ -228,6 +228,7 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
                                        "\nsession mode unregulated\nsession default access,browse\nwait asks bo\n"
                                        "session admit bo\nwait say bo\n"
                                        "pointer 100 120\nwait viewpos bo\nscreenshot " + dir.file("ana.png") +
+                                       "\nview head roll 90\nscreenshot " + dir.file("ana-rolled.png") +
                                        "\nwindow collab\nscreenshot " + dir.file("collab.png") + " collab\nquit\n");
   test::WriteFile(dir.file("bo"), "session request " + addr + "\nwait joined bo\nprivate head azimuth\nsay ready\n"
                                       "wait pointer ana\nscreenshot " + dir.file("bo.png") +
@@ -262,6 +263,12 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   // bo's camera (turned 40 degrees privately) drawn in ana's view to the right of the volume.
   CHECK(Participant(ana.value(), 394, 256));
   CHECK_FALSE(Participant(ana.value(), 118, 256));
+  // With ana's camera rolled 90 degrees, bo's camera is above the volume in her image: the glyph
+  // is projected through her whole camera, not placed by the difference of angles.
+  auto rolled = xs::ReadPng(dir.file("ana-rolled.png"));
+  REQUIRE(rolled.ok());
+  CHECK(Participant(rolled.value(), 256, 118));
+  CHECK_FALSE(Participant(rolled.value(), 394, 256));
 }
 
 TEST_CASE("XS overlay primitives draw where they should", "[gui]") {

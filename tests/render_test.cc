@@ -538,6 +538,29 @@ double MissBy(const ViewGeometry& geo, const Dims& dims, const Vec3d& spacing, d
   return std::sqrt(Dot(off, off));
 }
 
+TEST_CASE("ViewGeometry::Project puts a point of a pixel's ray back on that pixel", "[render]") {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> angle(-180, 180), image(0, 64), t(1, 80);
+  const Dims dims{40, 30, 20};
+  const Vec3d spacing{1, 1.5, 2};
+  for (int trial = 0; trial < 40; ++trial) {
+    Camera cam;
+    cam.azimuth = angle(rng), cam.elevation = angle(rng) / 2, cam.roll = angle(rng);
+    cam.projection = trial % 2 ? Projection::kOrthographic : Projection::kPerspective;
+    const ViewGeometry geo(dims, spacing, cam, 64, 48);
+    const double u = image(rng), v = image(rng) * 0.75, along = t(rng);
+    const Ray r = geo.ImageRay(u, v);
+    Vec3 p;
+    for (int a = 0; a < 3; ++a) p[a] = (r.origin[a] - 0.5 * (dims[a] - 1)) * spacing[a] + along * r.world_dir[a];
+    double pu = -1, pv = -1;
+    REQUIRE(geo.Project(p, &pu, &pv));
+    CHECK(pu == Approx(u).margin(1e-7));
+    CHECK(pv == Approx(v).margin(1e-7));
+    // Behind a perspective eye there is no image point.
+    if (cam.projection == Projection::kPerspective) CHECK_FALSE(geo.Project(Sub(geo.eye(), geo.forward()), &pu, &pv));
+  }
+}
+
 TEST_CASE("PanCamera moves the camera and the point it looks at along the image's right and up", "[render]") {
   std::mt19937 rng(11);
   std::uniform_real_distribution<double> angle(-180, 180), zoom(0.5, 3.0), pan(-30, 30);
@@ -555,6 +578,10 @@ TEST_CASE("PanCamera moves the camera and the point it looks at along the image'
     // The panned-to point is at the image centre now, seen in the same direction as before.
     const Vec3 target = Plus(Scale(before.right(), px), Scale(before.up(), py));
     CHECK(MissBy(after, dims, spacing, 32, 32, target) < 1e-9);
+    double u = 0, v = 0;
+    CHECK(after.Project(target, &u, &v));  // and Project says so
+    CHECK(u == Approx(32).margin(1e-9));
+    CHECK(v == Approx(32).margin(1e-9));
     for (int a = 0; a < 3; ++a) CHECK(after.forward()[a] == Approx(before.forward()[a]).margin(1e-12));
     CHECK(after.half_height() == Approx(before.half_height()));
     // One pixel of drag is PanPerPixel mm at that point: 5 pixels right of the centre is 5 of them.

@@ -147,6 +147,9 @@ class ViewGeometry {
   // Pixels outside [x0, x1) x [y0, y1) surely miss the volume box (the projected box corners,
   // grown by two pixels); the whole image when the eye is too close to tell.
   void Footprint(int* x0, int* y0, int* x1, int* y1) const;
+  // Where world point `world` (mm, volume centre at 0) is in the image, in ImageRay's continuous
+  // coordinates; false when it is beside or behind a perspective eye.
+  bool Project(const Vec3& world, double* u, double* v) const;
   // World position (mm, volume centre at 0) of the point at distance t along pixel's ray.
   Vec3 WorldPoint(int px, int py, double t) const;
   Vec3 ViewDirection(int px, int py) const;  // unit, world space

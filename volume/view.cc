@@ -185,22 +185,27 @@ Ray ViewGeometry::ImageRay(double u, double v) const {
   return ray;
 }
 
+bool ViewGeometry::Project(const Vec3& world, double* u, double* v) const {
+  const Vec3 d = Sub(world, eye_);
+  double sx = Dot(d, right_), sy = Dot(d, up_);
+  if (projection_ == Projection::kPerspective) {
+    const double z = Dot(d, forward_);
+    if (z < 1e-6) return false;  // beside or behind the eye
+    sx /= z, sy /= z;
+  }
+  *u = (sx + aspect_half_) / pixel_x_, *v = (half_height_ - sy) / pixel_y_;
+  return true;
+}
+
 void ViewGeometry::Footprint(int* x0, int* y0, int* x1, int* y1) const {
   *x0 = 0, *y0 = 0, *x1 = width_, *y1 = height_;
   double lo_x = 1e300, hi_x = -1e300, lo_y = 1e300, hi_y = -1e300;
   for (int c = 0; c < 8; ++c) {
-    Vec3 v;
-    for (int a = 0; a < 3; ++a) {
-      const double idx = (c >> a) & 1 ? dims_[a] - 0.5 : -0.5;
-      v[a] = (idx - centre_[a]) * spacing_[a] - eye_[a];
-    }
-    double sx = Dot(v, right_), sy = Dot(v, up_);
-    if (projection_ == Projection::kPerspective) {
-      const double z = Dot(v, forward_);
-      if (z < 1e-6) return;  // a corner beside or behind the eye: no safe bound
-      sx /= z, sy /= z;
-    }
-    const double px = (sx + aspect_half_) / pixel_x_ - 0.5, py = (half_height_ - sy) / pixel_y_ - 0.5;
+    Vec3 corner;
+    for (int a = 0; a < 3; ++a) corner[a] = (((c >> a) & 1 ? dims_[a] - 0.5 : -0.5) - centre_[a]) * spacing_[a];
+    double u = 0, v = 0;
+    if (!Project(corner, &u, &v)) return;  // no safe bound
+    const double px = u - 0.5, py = v - 0.5;
     lo_x = std::min(lo_x, px), hi_x = std::max(hi_x, px), lo_y = std::min(lo_y, py), hi_y = std::max(hi_y, py);
   }
   auto clampi = [](double v, int hi) { return static_cast<int>(std::clamp(v, 0.0, static_cast<double>(hi))); };
