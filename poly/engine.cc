@@ -87,25 +87,47 @@ bool ParsePan(const std::string& text, double* x, double* y) {
   return xy.size() == 2 && text.back() != ',' && IsNumber(xy[0], x) && IsNumber(xy[1], y);
 }
 
-// "v:a;v:a;..." — opacity control points (data value, opacity 0..1), values increasing.
-Result<std::vector<TransferFunction::OpacityPoint>> ParseOpacity(const std::string& text) {
-  std::vector<TransferFunction::OpacityPoint> out;
+}  // namespace
+
+Result<std::vector<TfPoint>> ParseTfPoints(const std::string& text) {
+  std::vector<TfPoint> out;
+  const char* usage = " is not VALUE:ALPHA or VALUE:ALPHA:#RRGGBB with ALPHA in 0..1 (e.g. 1000:0.6:#ff8040)";
   for (const auto& p : Split(text, ';')) {
-    const auto colon = p.find(':');
-    double v = 0, alpha = 0;
-    if (colon == std::string::npos || !IsNumber(p.substr(0, colon), &v) || !IsNumber(p.substr(colon + 1), &alpha) ||
-        alpha < 0 || alpha > 1) {
-      return InvalidArgument("opacity: " + Quote(p, 32) + " is not VALUE:ALPHA with ALPHA in 0..1");
+    const auto parts = Split(p, ':');
+    TfPoint t;
+    if (parts.size() < 2 || parts.size() > 3 || p.back() == ':' || !IsNumber(parts[0], &t.value) ||
+        !IsNumber(parts[1], &t.alpha) || t.alpha < 0 || t.alpha > 1) {
+      return InvalidArgument("opacity: " + Quote(p, 32) + usage);
     }
-    if (!out.empty() && v <= out.back().value) return InvalidArgument("opacity: values must increase (" + Quote(p, 32) + ")");
-    out.push_back({v, alpha});
+    if (parts.size() == 3) {
+      const std::string& c = parts[2];
+      if (c.size() != 7 || c[0] != '#' || !std::all_of(c.begin() + 1, c.end(), [](char ch) { return std::isxdigit(static_cast<unsigned char>(ch)); })) {
+        return InvalidArgument("opacity: colour " + Quote(c, 16) + " of " + Quote(p, 32) + " is not #RRGGBB (hex, e.g. #ff8040)");
+      }
+      t.has_color = true;
+      for (int i = 0; i < 3; ++i) t.rgb[i] = static_cast<uint8_t>(std::stoi(c.substr(1 + 2 * i, 2), nullptr, 16));
+    }
+    if (!out.empty() && t.value <= out.back().value) return InvalidArgument("opacity: values must increase (" + Quote(p, 32) + ")");
+    out.push_back(t);
   }
   if (out.empty()) return InvalidArgument("opacity: at least one VALUE:ALPHA point");
   if (out.size() > 256) return InvalidArgument("opacity: at most 256 points");
   return out;
 }
 
-}  // namespace
+std::string FormatTfPoints(const std::vector<TfPoint>& points) {
+  std::string text;
+  for (const auto& p : points) {
+    char buf[80];
+    std::snprintf(buf, sizeof buf, "%s%.6g:%.4g", text.empty() ? "" : ";", p.value, p.alpha);
+    text += buf;
+    if (p.has_color) {
+      std::snprintf(buf, sizeof buf, ":#%02x%02x%02x", p.rgb[0], p.rgb[1], p.rgb[2]);
+      text += buf;
+    }
+  }
+  return text;
+}
 
 // ---- SharedState ----------------------------------------------------------------------------------------
 
@@ -306,7 +328,7 @@ Status Engine::Validate(const Action& a) const {
           break;
         }
         case Kind::kOpacity: {
-          auto points = ParseOpacity(a.value);
+          auto points = ParseTfPoints(a.value);
           if (!points.ok()) return points.status();
           break;
         }
@@ -397,12 +419,23 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   auto tf = ResolveTransferFunction(Value(view, "tf", "ct-bone"), ctx);
   if (!tf.ok()) return tf.status();
   s.tf = std::move(tf.value());
-  // An edited opacity curve (the TF editor) replaces the preset's; its colours stay.
+  // An edited curve (the TF editor) replaces the preset's opacity; the preset's colours stay
+  // unless a point has a colour of its own (then every point's colour is the ramp).
   const std::string opacity = Value(view, "opacity");
   if (!opacity.empty()) {
-    auto points = ParseOpacity(opacity);
+    auto points = ParseTfPoints(opacity);
     if (!points.ok()) return points.status();
-    s.tf.opacity = std::move(points.value());
+    const bool coloured = std::any_of(points->begin(), points->end(), [](const TfPoint& p) { return p.has_color; });
+    std::vector<TransferFunction::ColorPoint> colors;
+    s.tf.opacity.clear();
+    for (const auto& p : points.value()) {
+      s.tf.opacity.push_back({p.value, p.alpha});
+      if (!coloured) continue;
+      const auto preset = s.tf.Color(p.value);
+      colors.push_back(p.has_color ? TransferFunction::ColorPoint{p.value, p.rgb[0] / 255.0, p.rgb[1] / 255.0, p.rgb[2] / 255.0}
+                                   : TransferFunction::ColorPoint{p.value, preset[0], preset[1], preset[2]});
+    }
+    if (coloured) s.tf.color = std::move(colors);
   }
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(s));
   return s;

@@ -34,6 +34,18 @@ class Coordinator;  // poly/coordinator.h
 
 namespace shastra::poly {
 
+// One control point of a view's edited transfer function (its `opacity` attribute, points joined
+// by ';'): "VALUE:ALPHA", or "VALUE:ALPHA:#RRGGBB" with a colour of its own. When any point has a
+// colour, the colours are the points' (a point without one takes the preset's colour at its
+// value); otherwise the preset's colours stay. Values increase; 1 to 256 points.
+struct TfPoint {
+  double value = 0, alpha = 0;
+  bool has_color = false;
+  std::array<uint8_t, 3> rgb{};
+};
+Result<std::vector<TfPoint>> ParseTfPoints(const std::string& text);
+std::string FormatTfPoints(const std::vector<TfPoint>& points);
+
 // One modifying action. An empty value removes the attribute; attribute "*" with an empty value
 // removes the whole object.
 struct Action {

@@ -84,6 +84,29 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   CHECK_THAT(bad.out, Catch::Contains("error: view: 'spin'"));
 }
 
+TEST_CASE("The TF editor's point colours render as a transfer-function file's colours do", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nview head azimuth 30" +
+                                          "\nopacity head 900:0;1000:0.6;1100:0\ntfcolor 0 #ff0000\ntfcolor 1 #ff0000"
+                                          "\ntfcolor 2 #00ff00\nscreenshot " + dir.file("coloured.png") +
+                                          "\nscreenshot " + dir.file("dialog.png") + " colour" +
+                                          "\ntfcolor 1 preset\nshow head\ntfcolor 3 #ffffff\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 1);  // the last line is an error
+  test::WriteFile(dir.file("red-green.tf"), "opacity 900 0\nopacity 1000 0.6\nopacity 1100 0\n"
+                                            "color 900 1 0 0\ncolor 1000 1 0 0\ncolor 1100 0 1 0\n");
+  CHECK(SameAsRender(dir, dir.file("coloured.png"), {"--azimuth", "30", "--tf", dir.file("red-green.tf")}));
+  auto dialog = xs::ReadPng(dir.file("dialog.png"));
+  REQUIRE(dialog.ok());
+  CHECK(dialog->width >= 256);  // the colour dialog opened on the point
+  // Back to the preset's colour: that point loses its own, the others keep theirs.
+  CHECK_THAT(gui.out, Catch::Contains("opacity=900:0:#ff0000;1000:0.6;1100:0:#00ff00"));
+  CHECK_THAT(gui.out, Catch::Contains("error: tfcolor: '3' is not a point of the curve (0..2)"));
+}
+
 TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutaway does", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;

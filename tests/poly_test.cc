@@ -139,6 +139,40 @@ TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[
   CHECK(hit > 48 * 48 / 40);  // an opaque surface covers part of the image (the skull, ~5% here)
 }
 
+TEST_CASE("Edited transfer-function points carry their own colours; the others keep the preset's", "[poly]") {
+  auto points = poly::ParseTfPoints("900:0;1000:0.6:#ff8000;1100:0");
+  REQUIRE(points.ok());
+  REQUIRE(points->size() == 3);
+  CHECK_FALSE(points.value()[0].has_color);
+  CHECK(points.value()[1].has_color);
+  CHECK(points.value()[1].rgb == std::array<uint8_t, 3>{255, 128, 0});
+  CHECK(poly::FormatTfPoints(points.value()) == "900:0;1000:0.6:#ff8000;1100:0");
+  for (const char* bad : {"900:0;1000:0.6:#ff80", "900:0:red", "900:2", "900", "1000:0;900:0", "900:0:#ff8000:1", "900:0:"}) {
+    CAPTURE(bad);
+    CHECK_FALSE(poly::ParseTfPoints(bad).ok());
+  }
+  CHECK_THAT(poly::ParseTfPoints("900:0:#12345g").status().message(), Catch::Contains("is not #RRGGBB"));
+  // Through a view: the coloured point's colour, and the preset's colour at the others' values.
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load head " + path)));
+  auto preset = engine.ViewSettings("head", 8, 8);
+  REQUIRE(preset.ok());
+  CHECK(in.Execute("opacity head 900:0;1000:0.6;1100:0") == "ok");
+  auto plain = engine.ViewSettings("head", 8, 8);
+  REQUIRE(plain.ok());
+  CHECK(plain->tf.Color(1000) == preset->tf.Color(1000));  // no colours given: the preset's stay
+  CHECK(in.Execute("opacity head 900:0;1000:0.6:#ff8000;1100:0") == "ok");
+  auto coloured = engine.ViewSettings("head", 8, 8);
+  REQUIRE(coloured.ok());
+  CHECK(coloured->tf.Color(1000) == std::array<double, 3>{1.0, 128 / 255.0, 0.0});
+  CHECK(coloured->tf.Color(900) == preset->tf.Color(900));
+  CHECK(coloured->tf.Color(1100) == preset->tf.Color(1100));
+  CHECK_THAT(in.Execute("opacity head 900:0:#ff80"), Catch::StartsWith("error: opacity: colour '#ff80'"));
+}
+
 TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]") {
   TempDir dir;
   poly::Engine engine;
