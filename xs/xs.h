@@ -40,14 +40,27 @@ void DrawMarker(Canvas* canvas, int x, int y, int r, const uint8_t rgb[3]);
 
 // Shows canvases in an X window and reads windows back. The display and window are the X
 // ones of the toolkit's widget (XtDisplay, XtWindow), passed opaquely; Surface does the Xlib.
+// The display must outlive the Surface.
+//
+// Present puts images through MIT-SHM shared memory when the server has the extension, is
+// reached on a local (Unix) socket and attaches the segment; else, and always when the
+// environment variable SHASTRA_NO_SHM is set (to anything but "" or "0") at Attach, through a
+// plain XImage sent over the connection. Both give the same pixels. A segment that cannot be made
+// or attached (BadAccess is caught, not fatal) turns shared memory off for that Surface for good.
+// The first Present of the process says on stderr which path it takes, as the log line
+// "xs: MIT-SHM on" or "xs: MIT-SHM off (why)", and says it again only when that changes.
 class Surface {
  public:
   static Result<std::unique_ptr<Surface>> Attach(void* display, unsigned long window);
   ~Surface();
   Surface(const Surface&) = delete;
   Surface& operator=(const Surface&) = delete;
-  // Draws the canvas at (x, y) of the window (alpha ignored: composite first).
+  // Draws the canvas at (x, y) of the window (alpha ignored: composite first). Through shared
+  // memory it returns once the server has copied the pixels (a round trip); the segment is kept
+  // for the next canvas of the same size and made again for another size.
   Status Present(const Canvas& canvas, int x = 0, int y = 0);
+  // Whether the last Present went through MIT-SHM (false before the first).
+  bool shared_memory() const;
   // The window's pixels in (x, y, w, h), as the X server has them.
   Result<Canvas> Capture(int x, int y, int w, int h);
   // A line of text with its baseline at (x, y), in the server's default font (overlay labels).
