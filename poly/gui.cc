@@ -8,6 +8,8 @@
 #include "xdr/conn.h"
 #include "xdr/messages.h"
 
+#include <unistd.h>
+
 #include <Xm/CascadeB.h>
 #include <Xm/DrawingA.h>
 #include <Xm/FileSB.h>
@@ -34,6 +36,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <set>
+#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <sstream>
@@ -114,6 +117,7 @@ struct Gui {
   std::unique_ptr<xs::Surface> progress_surface;
   int64_t progress_done = 0, progress_total = 0;  // the last report (the `progress` command)
   std::string progress_unit;
+  Widget recent_menu = nullptr;  // File > Open recent
 };
 
 Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
@@ -417,6 +421,85 @@ void DrawTf() {
 void CommitTf() {
   Gui& g = *g_gui;
   if (!g.points.empty()) Command("opacity " + g.view + " " + FormatTfPoints(g.points));
+}
+
+// ---- Recent files ------------------------------------------------------------------------------
+
+constexpr size_t kRecentMax = 10;
+
+// $XDG_CONFIG_HOME/shastra/recent (~/.config/shastra/recent): one absolute path a line, newest first.
+std::string RecentFile() {
+  const char* xdg = std::getenv("XDG_CONFIG_HOME");
+  const char* home = std::getenv("HOME");
+  const std::string base = xdg && *xdg ? xdg : home && *home ? std::string(home) + "/.config" : "";
+  return base.empty() ? "" : base + "/shastra/recent";
+}
+
+std::vector<std::string> ReadRecent() {
+  std::vector<std::string> out;
+  std::ifstream in(RecentFile());
+  for (std::string line; std::getline(in, line) && out.size() < kRecentMax;) {
+    if (!line.empty()) out.push_back(line);
+  }
+  return out;
+}
+
+void RebuildRecentMenu();
+
+// `path` (as loaded) goes to the top of the list; the file is replaced whole (write, rename), so
+// two POLYs never leave half a list. A list that cannot be written only costs the menu.
+void RememberRecent(const std::string& path) {
+  std::error_code ec;
+  const std::string abs = std::filesystem::absolute(path, ec).lexically_normal().string();
+  const std::string file = RecentFile();
+  if (ec || file.empty()) return;
+  std::vector<std::string> list = ReadRecent();
+  list.erase(std::remove(list.begin(), list.end(), abs), list.end());
+  list.insert(list.begin(), abs);
+  if (list.size() > kRecentMax) list.resize(kRecentMax);
+  std::filesystem::create_directories(std::filesystem::path(file).parent_path(), ec);
+  const std::string tmp = file + ".tmp" + std::to_string(::getpid());
+  {
+    std::ofstream out(tmp, std::ios::trunc);
+    for (const auto& p : list) out << p << "\n";
+    if (!out) return;
+  }
+  std::filesystem::rename(tmp, file, ec);
+  if (ec) std::filesystem::remove(tmp, ec);
+  RebuildRecentMenu();
+}
+
+// A volume name from a path: the file name up to its first dot, letters, digits, - and _ only.
+std::string VolumeName(const std::string& path) {
+  std::string name = path.substr(path.find_last_of('/') + 1);
+  name = name.substr(0, name.find('.'));
+  for (char& c : name) {
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_') c = '_';
+  }
+  return name.empty() ? "volume" : name;
+}
+
+void RebuildRecentMenu() {
+  Gui& g = *g_gui;
+  if (!g.recent_menu) return;
+  WidgetList children = nullptr;
+  Cardinal n = 0;
+  XtVaGetValues(g.recent_menu, XmNchildren, &children, XmNnumChildren, &n, nullptr);
+  std::vector<Widget> old(children, children + n);
+  for (Widget w : old) XtDestroyWidget(w);
+  const auto list = ReadRecent();
+  if (list.empty()) {
+    Widget none = XtVaCreateManagedWidget("(none yet)", xmPushButtonWidgetClass, g.recent_menu, nullptr);
+    XtSetSensitive(none, False);
+  }
+  for (size_t i = 0; i < list.size(); ++i) {
+    XmString label = XmStringCreateLocalized(const_cast<char*>(list[i].c_str()));
+    Widget b = XtVaCreateManagedWidget("recent", xmPushButtonWidgetClass, g.recent_menu, XmNlabelString, label, nullptr);
+    XmStringFree(label);
+    XtAddCallback(b, XmNactivateCallback, [](Widget, XtPointer data, XtPointer) {
+      Command("recent " + std::to_string(reinterpret_cast<intptr_t>(data)));
+    }, reinterpret_cast<XtPointer>(static_cast<intptr_t>(i + 1)));
+  }
 }
 
 // ---- The progress bar --------------------------------------------------------------------------
@@ -968,6 +1051,22 @@ std::string Command(const std::string& line) {
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;
   }
+  if (cmd == "recent") {
+    // recent: the list File > Open recent shows; recent N: open its N-th entry (1 = newest).
+    const auto list = ReadRecent();
+    if (name.empty()) {
+      std::string out = "ok recent " + std::to_string(list.size());
+      for (size_t i = 0; i < list.size(); ++i) out += (i ? "; " : ": ") + std::to_string(i + 1) + " " + list[i];
+      return out;
+    }
+    char* end = nullptr;
+    const long n = std::strtol(name.c_str(), &end, 10);
+    if (*end != '\0' || n < 1 || n > static_cast<long>(list.size())) {
+      return "error: recent: " + Quote(name, 16) + " is not 1.." + std::to_string(list.size()) + " (see: recent)";
+    }
+    const std::string& path = list[static_cast<size_t>(n - 1)];
+    return Command("load " + VolumeName(path) + " " + path);
+  }
   if (cmd == "tfcolor") {
     // tfcolor INDEX #RRGGBB|preset: what the point-colour dialog does to point INDEX (0 = lowest
     // value) of the view's transfer-function curve; the dialog opens on that point.
@@ -1095,6 +1194,11 @@ std::string Command(const std::string& line) {
     return SaveCapture(g.surface.get(), kPanel, kPanel, name);
   }
   const std::string result = g.interp->Execute(line);
+  if (cmd == "load" && result.rfind("ok", 0) == 0) {
+    std::string path;
+    in >> path;
+    RememberRecent(path);
+  }
   Notices(g.interp->TakeNotices(0));
   WatchSession();
   static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
@@ -1217,13 +1321,7 @@ void OpenChosen(Widget w, XtPointer, XtPointer call) {
   auto* cb = static_cast<XmFileSelectionBoxCallbackStruct*>(call);
   char* path = nullptr;
   if (XmStringGetLtoR(cb->value, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &path) && path) {
-    std::string name = path;
-    name = name.substr(name.find_last_of('/') + 1);
-    name = name.substr(0, name.find('.'));
-    for (char& c : name) {
-      if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_') c = '_';
-    }
-    Command("load " + (name.empty() ? std::string("volume") : name) + " " + path);
+    Command("load " + VolumeName(path) + " " + path);
     XtFree(path);
   }
   XtUnmanageChild(w);
@@ -1306,7 +1404,18 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   }
   Widget main = XtVaCreateManagedWidget("main", xmMainWindowWidgetClass, g.top, nullptr);
   Widget bar = XmCreateMenuBar(main, const_cast<char*>("menubar"), nullptr, 0);
-  Menu(bar, "File", {{"Open...", MenuOpen}, {"Save image", MenuSave}, {"Quit", MenuQuit}});
+  Widget file_menu = Menu(bar, "File", {{"Open...", MenuOpen}});
+  {
+    Widget pulldown = nullptr;
+    XtVaGetValues(file_menu, XmNsubMenuId, &pulldown, nullptr);
+    g.recent_menu = XmCreatePulldownMenu(pulldown, const_cast<char*>("recent"), nullptr, 0);
+    XtVaCreateManagedWidget("Open recent", xmCascadeButtonWidgetClass, pulldown, XmNsubMenuId, g.recent_menu, nullptr);
+    RebuildRecentMenu();
+    for (auto [label, proc] : std::vector<std::pair<const char*, XtCallbackProc>>{{"Save image", MenuSave}, {"Quit", MenuQuit}}) {
+      Widget b = XtVaCreateManagedWidget(label, xmPushButtonWidgetClass, pulldown, nullptr);
+      XtAddCallback(b, XmNactivateCallback, proc, nullptr);
+    }
+  }
   Menu(bar, "View", {{"Turn left", MenuCommand}, {"Turn right", MenuCommand}, {"Reset", MenuCommand},
                      {"Second view", [](Widget, XtPointer, XtPointer) { SetStatus(AddPanel("second")); }}},
        {"view @ azimuth -30", "view @ azimuth 30", "view @ reset"});

@@ -107,6 +107,30 @@ TEST_CASE("The TF editor's point colours render as a transfer-function file's co
   CHECK_THAT(gui.out, Catch::Contains("error: tfcolor: '3' is not a point of the curve (0..2)"));
 }
 
+TEST_CASE("File > Open recent lists what was opened, newest first, and opens it again", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  REQUIRE(test::RunShastra({"phantom", "--size", "32x32x24", "-o", dir.file("small.nrrd")}).exit_code == 0);
+  const std::string config = dir.file("config");
+  std::vector<std::string> prefix = {"/usr/bin/env", "XDG_CONFIG_HOME=" + config};
+  prefix.insert(prefix.end(), kXvfb.begin(), kXvfb.end());
+  test::WriteFile(dir.file("first"), "recent\nload head " + dir.file("head.nrrd") + "\nload small " + dir.file("small.nrrd") +
+                                         "\nload head " + dir.file("head.nrrd") + "\nquit\n");
+  auto first = test::RunShastra({"poly", "--script", dir.file("first")}, prefix);
+  INFO(first.out << first.err);
+  REQUIRE(first.exit_code == 0);
+  CHECK_THAT(first.out, Catch::Contains("ok recent 0"));
+  // A later POLY: both files, the one opened last on top and listed once; opening entry 2 loads it.
+  test::WriteFile(dir.file("second"), "recent\nrecent 2\nrecent 3\nquit\n");
+  auto second = test::RunShastra({"poly", "--script", dir.file("second")}, prefix);
+  INFO(second.out << second.err);
+  CHECK_THAT(second.out, Catch::Contains("ok recent 2: 1 " + dir.file("head.nrrd") + "; 2 " + dir.file("small.nrrd")));
+  CHECK_THAT(second.out, Catch::Contains("ok small 32x32x24 u16"));
+  CHECK_THAT(second.out, Catch::Contains("error: recent: '3' is not 1..2"));
+  CHECK(test::ReadFileBytes(config + "/shastra/recent") == dir.file("small.nrrd") + "\n" + dir.file("head.nrrd") + "\n");
+}
+
 TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutaway does", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;

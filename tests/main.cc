@@ -1,3 +1,20 @@
 // The Catch2 runner; kept alone in its own translation unit because it is slow to compile.
-#define CATCH_CONFIG_MAIN
+#define CATCH_CONFIG_RUNNER
 #include <catch2/catch.hpp>
+
+#include <stdlib.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <string>
+
+int main(int argc, char** argv) {
+  // The programs the tests start keep per-user files (POLY's recent list) under
+  // $XDG_CONFIG_HOME: give them a directory of this run's own, never the user's.
+  std::string config = (std::filesystem::temp_directory_path() / ("shastra-test-config." + std::to_string(::getpid()))).string();
+  ::setenv("XDG_CONFIG_HOME", config.c_str(), 1);
+  const int failed = Catch::Session().run(argc, argv);
+  std::error_code ec;
+  std::filesystem::remove_all(config, ec);
+  return failed;
+}
