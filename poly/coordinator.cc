@@ -32,6 +32,37 @@ using HeldSet = BlockLru<char>;
 
 }  // namespace
 
+Status ParsePartition(const std::string& spec, DistributedOptions* options) {
+  const char* usage = " is not equal:SIZE (pixels, 1..16384) or adaptive:MIN_KB,MAX_KB (0 <= MIN_KB < MAX_KB)";
+  char* end = nullptr;
+  if (spec.rfind("equal:", 0) == 0) {
+    const long size = std::strtol(spec.c_str() + 6, &end, 10);
+    if (spec.size() == 6 || *end != '\0' || size < 1 || size > 16384) return InvalidArgument("partition " + Quote(spec, 40) + usage);
+    options->partition = DistributedOptions::Partition::kEqual;
+    options->cell_size = static_cast<int>(size);
+    return Status::Ok();
+  }
+  if (spec.rfind("adaptive:", 0) == 0) {
+    const double lo = std::strtod(spec.c_str() + 9, &end);
+    if (end == spec.c_str() + 9 || *end != ',') return InvalidArgument("partition " + Quote(spec, 40) + usage);
+    const char* second = end + 1;
+    const double hi = std::strtod(second, &end);
+    if (end == second || *end != '\0' || !(lo >= 0 && hi > lo && hi < 1e9)) return InvalidArgument("partition " + Quote(spec, 40) + usage);
+    options->partition = DistributedOptions::Partition::kAdaptive;
+    options->bounds.min_bytes = static_cast<uint64_t>(lo * 1024);
+    options->bounds.max_bytes = static_cast<uint64_t>(hi * 1024);
+    return Status::Ok();
+  }
+  return InvalidArgument("partition " + Quote(spec, 40) + usage);
+}
+
+std::string PartitionSpec(const DistributedOptions& options) {
+  if (options.partition == DistributedOptions::Partition::kEqual) return "equal:" + std::to_string(options.cell_size);
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "adaptive:%.6g,%.6g", options.bounds.min_bytes / 1024.0, options.bounds.max_bytes / 1024.0);
+  return buf;
+}
+
 Result<std::vector<std::string>> ParseServerList(const std::string& text) {
   std::vector<std::string> out;
   size_t start = 0;

@@ -56,6 +56,12 @@ struct DistributedStats {
   std::vector<std::string> cell_errors;        // "host:port: cell WxH+X+Y: why", re-queued elsewhere
 };
 
+// Parses a partition spec into `options`: "equal:SIZE" (square cells of SIZE pixels, 1..16384)
+// or "adaptive:MIN_KB,MAX_KB" (0 <= MIN_KB < MAX_KB); the error says which form was meant.
+Status ParsePartition(const std::string& spec, DistributedOptions* options);
+// The spec of `options`' partition, as ParsePartition reads it.
+std::string PartitionSpec(const DistributedOptions& options);
+
 // Parses "h:p,h:p".
 Result<std::vector<std::string>> ParseServerList(const std::string& text);
 

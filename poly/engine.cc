@@ -192,11 +192,17 @@ Status Engine::RenderOn(std::vector<std::string> servers, const std::string& sec
   last_cells_.clear();
   last_cell_servers_.clear();
   if (servers_.empty()) return Status::Ok();
-  DistributedOptions opt;
+  DistributedOptions opt = options_;
   opt.servers = servers_;
   opt.secret = secret_;
   coordinator_ = std::make_unique<Coordinator>(opt);
   return Status::Ok();
+}
+
+void Engine::SetDistributedOptions(const DistributedOptions& options) {
+  options_ = options;
+  options_.servers.clear(), options_.secret.clear(), options_.progress = nullptr;
+  if (!servers_.empty()) RenderOn(servers_, secret_);  // new connections with the new options
 }
 
 Status Engine::Apply(const Action& a) {
@@ -570,6 +576,8 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"cutaway NAME clear", "remove the view's cutaways"},
       {"render NAME OUT.png [WxH]", "render the view to a PNG (default 512x512)"},
       {"render-on local | render-on servers H:P,... | render-on kernel N", "where this POLY's renders run (same image)"},
+      {"render-options [partition equal:SIZE|adaptive:MIN_KB,MAX_KB] [codec rle0|zstd|none] [in-flight N] [cache on|off]",
+       "how distributed renders split and code their work (no arguments: show them)"},
       {"private NAME ATTRIBUTE | share NAME ATTRIBUTE", "keep a view attribute (e.g. cutaways) your own, or share it again"},
       {"show NAME", "print the view's attributes"},
       {"state", "print the state's sequence number and digest"},
@@ -865,6 +873,34 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
       return "rendering on " + std::to_string(servers.size()) + " servers from kernel " + kernel_;
     }
     return InvalidArgument("usage: render-on local | render-on servers H:P,H:P | render-on kernel N");
+  }
+  if (cmd == "render-options") {
+    // How distributed renders split and code their work: this participant's, not shared.
+    DistributedOptions opt = engine_->distributed_options();
+    const char* usage = "usage: render-options [partition equal:SIZE|adaptive:MIN_KB,MAX_KB] [codec rle0|zstd|none] "
+                        "[in-flight N] [cache on|off]";
+    if (w.size() % 2 != 1) return InvalidArgument(usage);
+    for (size_t i = 1; i + 1 < w.size(); i += 2) {
+      const std::string &key = w[i], &value = w[i + 1];
+      double n = 0;
+      if (key == "partition") {
+        SHASTRA_RETURN_IF_ERROR(ParsePartition(value, &opt));
+      } else if (key == "codec") {
+        if (!xdr::ParseCodec(value, &opt.codec)) return InvalidArgument("codec " + Quote(value, 16) + " is not rle0, zstd or none");
+      } else if (key == "in-flight") {
+        if (!IsNumber(value, &n) || n < 1 || n > 64 || n != std::floor(n)) return InvalidArgument("in-flight " + Quote(value, 16) + " is not a whole number 1..64");
+        opt.in_flight = static_cast<int>(n);
+      } else if (key == "cache") {
+        if (value != "on" && value != "off") return InvalidArgument("cache " + Quote(value, 16) + " is not on or off");
+        opt.cache = value == "on";
+      } else {
+        return InvalidArgument(std::string(usage));
+      }
+    }
+    if (w.size() > 1) engine_->SetDistributedOptions(opt);
+    return "render-options partition=" + PartitionSpec(opt) + " codec=" + xdr::CodecName(opt.codec) +
+           " in-flight=" + std::to_string(opt.in_flight) + " cache=" + (opt.cache ? "on" : "off") + " servers=" +
+           std::to_string(engine_->servers().size());
   }
   if (cmd == "opacity") {
     if (w.size() == 3 && w[2] == "preset") {

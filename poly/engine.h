@@ -24,13 +24,10 @@
 #include <vector>
 
 #include "base/status.h"
+#include "poly/coordinator.h"
 #include "volume/extract.h"
 #include "volume/render.h"
 #include "volume/volume.h"
-
-namespace shastra {
-class Coordinator;  // poly/coordinator.h
-}
 
 namespace shastra::poly {
 
@@ -99,6 +96,10 @@ class Engine {
   // list), or on these render servers; the image is the same. The cells of the last
   // distributed render, with the index of the server of each, for the GUI's overlay.
   Status RenderOn(std::vector<std::string> servers, const std::string& secret);
+  // How distributed renders split and code their work (partition, codec, cells in flight,
+  // block cache); the servers and secret are RenderOn's. Applies from the next render.
+  void SetDistributedOptions(const DistributedOptions& options);
+  const DistributedOptions& distributed_options() const { return options_; }
   // Called on the rendering thread as a volume render advances (done, total): tiles of a local
   // render, cells of a distributed one (servers() not empty). The GUI's progress bar. Empty: none.
   std::function<void(int64_t done, int64_t total)> progress;
@@ -110,6 +111,7 @@ class Engine {
   Status Validate(const Action& a) const;
   std::vector<std::string> servers_;
   std::string secret_;
+  DistributedOptions options_;
   std::unique_ptr<shastra::Coordinator> coordinator_;
   std::vector<Rect> last_cells_;
   std::vector<int> last_cell_servers_;

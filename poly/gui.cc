@@ -18,6 +18,7 @@
 #include <Xm/List.h>
 #include <Xm/MessageB.h>
 #include <Xm/Text.h>
+#include <Xm/ToggleB.h>
 #include <Xm/TextF.h>
 #include <Xm/MainW.h>
 #include <Xm/PushB.h>
@@ -118,6 +119,16 @@ struct Gui {
   int64_t progress_done = 0, progress_total = 0;  // the last report (the `progress` command)
   std::string progress_unit;
   Widget recent_menu = nullptr;  // File > Open recent
+  // Render > Options: where and how renders run.
+  struct RenderDialog {
+    Widget shell = nullptr;
+    Widget local = nullptr, servers = nullptr, kernel = nullptr;  // where (radio)
+    Widget server_list = nullptr, kernel_count = nullptr;
+    Widget equal = nullptr, adaptive = nullptr, cell_size = nullptr, adaptive_kb = nullptr;
+    Widget codec[3] = {};  // rle0, zstd, none
+    Widget in_flight = nullptr, cache = nullptr;
+  } render;
+  std::string render_where = "local";  // the render-on last applied from the dialog
 };
 
 Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
@@ -840,6 +851,131 @@ void ShowControls() {
   XtManageChild(g.controls);
 }
 
+// ---- The render options dialog ----------------------------------------------------------------
+
+Widget Radio(Widget parent, const char* name, const std::vector<const char*>& labels, std::vector<Widget>* toggles) {
+  Widget box = XmCreateRadioBox(parent, const_cast<char*>(name), nullptr, 0);
+  XtVaSetValues(box, XmNorientation, XmHORIZONTAL, nullptr);
+  for (const char* l : labels) toggles->push_back(XtVaCreateManagedWidget(l, xmToggleButtonWidgetClass, box, nullptr));
+  XtManageChild(box);
+  return box;
+}
+
+Widget LabelledScale(Widget parent, const char* title, int lo, int hi, int value) {
+  XmString t = XmStringCreateLocalized(const_cast<char*>(title));
+  Widget w = XtVaCreateManagedWidget(title, xmScaleWidgetClass, parent, XmNorientation, XmHORIZONTAL, XmNminimum, lo,
+                                     XmNmaximum, hi, XmNvalue, value, XmNshowValue, True, XmNtitleString, t,
+                                     XmNscaleWidth, 300, nullptr);
+  XmStringFree(t);
+  return w;
+}
+
+std::string TextOf(Widget w) {
+  char* t = XmTextFieldGetString(w);
+  std::string out = t ? t : "";
+  XtFree(t);
+  return out;
+}
+
+// The dialog's widgets show the engine's options and where renders run now.
+void LoadRenderDialog() {
+  Gui& g = *g_gui;
+  auto& d = g.render;
+  const DistributedOptions& o = g.engine.distributed_options();
+  const bool local = g.engine.servers().empty();
+  const bool from_kernel = !local && g.render_where.rfind("kernel ", 0) == 0;
+  XmToggleButtonSetState(d.local, local, False);
+  XmToggleButtonSetState(d.servers, !local && !from_kernel, False);
+  XmToggleButtonSetState(d.kernel, from_kernel, False);
+  std::string list;
+  for (const auto& s : g.engine.servers()) list += (list.empty() ? "" : ",") + s;
+  if (!from_kernel) XmTextFieldSetString(d.server_list, const_cast<char*>(list.c_str()));
+  if (from_kernel) XmScaleSetValue(d.kernel_count, std::clamp(static_cast<int>(g.engine.servers().size()), 1, 16));
+  const bool equal = o.partition == DistributedOptions::Partition::kEqual;
+  XmToggleButtonSetState(d.equal, equal, False);
+  XmToggleButtonSetState(d.adaptive, !equal, False);
+  XmScaleSetValue(d.cell_size, std::clamp(o.cell_size, 8, 256));
+  if (!equal) {
+    const std::string spec = PartitionSpec(o).substr(9);
+    XmTextFieldSetString(d.adaptive_kb, const_cast<char*>(spec.c_str()));
+  }
+  for (int i = 0; i < 3; ++i) {
+    static const xdr::Codec codecs[3] = {xdr::Codec::kRle0, xdr::Codec::kZstd, xdr::Codec::kNone};
+    XmToggleButtonSetState(d.codec[i], o.codec == codecs[i], False);
+  }
+  XmScaleSetValue(d.in_flight, std::clamp(o.in_flight, 1, 16));
+  XmToggleButtonSetState(d.cache, o.cache, False);
+}
+
+// Apply: the options as one render-options command, then render-on when where changed; the
+// view renders again with them. The result lines, joined.
+std::string ApplyRenderDialog() {
+  Gui& g = *g_gui;
+  auto& d = g.render;
+  int cell = 64, in_flight = 3;
+  XmScaleGetValue(d.cell_size, &cell);
+  XmScaleGetValue(d.in_flight, &in_flight);
+  const char* codec = XmToggleButtonGetState(d.codec[1]) ? "zstd" : XmToggleButtonGetState(d.codec[2]) ? "none" : "rle0";
+  const std::string partition = XmToggleButtonGetState(d.adaptive) ? "adaptive:" + TextOf(d.adaptive_kb) : "equal:" + std::to_string(cell);
+  std::string out = g.interp->Execute("render-options partition " + partition + " codec " + codec + " in-flight " +
+                                      std::to_string(in_flight) + " cache " + (XmToggleButtonGetState(d.cache) ? "on" : "off"));
+  std::string where = "local";
+  if (XmToggleButtonGetState(d.servers)) where = "servers " + TextOf(d.server_list);
+  if (XmToggleButtonGetState(d.kernel)) {
+    int n = 1;
+    XmScaleGetValue(d.kernel_count, &n);
+    where = "kernel " + std::to_string(n);
+  }
+  if (out.rfind("ok", 0) == 0 && where != g.render_where) {
+    const std::string r = g.interp->Execute("render-on " + where);
+    if (r.rfind("ok", 0) == 0) g.render_where = where;
+    out += "; " + r;
+  }
+  SetStatus(out);
+  if (out.find("error") == std::string::npos) Redraw(false);
+  return out;
+}
+
+void ShowRenderDialog() {
+  Gui& g = *g_gui;
+  auto& d = g.render;
+  if (!d.shell) {
+    d.shell = XmCreateFormDialog(g.top, const_cast<char*>("renderoptions"), nullptr, 0);
+    XtVaSetValues(d.shell, XmNautoUnmanage, False, nullptr);
+    XtVaSetValues(XtParent(d.shell), XmNtitle, "Render options", nullptr);
+    PlaceBeside(d.shell, 0);
+    Widget column = XtVaCreateManagedWidget("column", xmRowColumnWidgetClass, d.shell, XmNtopAttachment, XmATTACH_FORM,
+                                            XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM,
+                                            XmNbottomAttachment, XmATTACH_FORM, nullptr);
+    std::vector<Widget> t;
+    XtVaCreateManagedWidget("Render on", xmLabelWidgetClass, column, nullptr);
+    Radio(column, "where", {"Locally", "On servers", "From the kernel"}, &t);
+    d.local = t[0], d.servers = t[1], d.kernel = t[2];
+    d.server_list = XtVaCreateManagedWidget("serverlist", xmTextFieldWidgetClass, column, XmNcolumns, 40, nullptr);
+    d.kernel_count = LabelledScale(column, "servers from the kernel", 1, 16, 2);
+    XtVaCreateManagedWidget("Image cells", xmLabelWidgetClass, column, nullptr);
+    t.clear();
+    Radio(column, "partition", {"Equal", "Adaptive (KB of voxels)"}, &t);
+    d.equal = t[0], d.adaptive = t[1];
+    d.cell_size = LabelledScale(column, "cell size, pixels", 8, 256, 64);
+    d.adaptive_kb = XtVaCreateManagedWidget("adaptivekb", xmTextFieldWidgetClass, column, XmNcolumns, 20, XmNvalue,
+                                            "64,4096", nullptr);
+    XtVaCreateManagedWidget("Voxel coding on the wire", xmLabelWidgetClass, column, nullptr);
+    t.clear();
+    Radio(column, "codec", {"rle0", "zstd", "none"}, &t);
+    std::copy(t.begin(), t.end(), d.codec);
+    d.in_flight = LabelledScale(column, "cells in flight per server", 1, 16, 3);
+    d.cache = XtVaCreateManagedWidget("Servers cache volume blocks", xmToggleButtonWidgetClass, column, nullptr);
+    Widget row = XtVaCreateManagedWidget("buttons", xmRowColumnWidgetClass, column, XmNorientation, XmHORIZONTAL, nullptr);
+    Widget apply = XtVaCreateManagedWidget("Apply", xmPushButtonWidgetClass, row, nullptr);
+    XtAddCallback(apply, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { ApplyRenderDialog(); }, nullptr);
+    Widget close = XtVaCreateManagedWidget("Close", xmPushButtonWidgetClass, row, nullptr);
+    XtAddCallback(close, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { XtUnmanageChild(g_gui->render.shell); }, nullptr);
+  }
+  LoadRenderDialog();
+  XtManageChild(d.shell);
+}
+
 // ---- The collaboration window --------------------------------------------------------------------
 
 std::string SelectedParticipant() {
@@ -1019,7 +1155,11 @@ std::string Command(const std::string& line) {
       ShowControls();
       return "ok controls window";
     }
-    return "error: usage: window collab|controls";
+    if (name == "render") {
+      ShowRenderDialog();
+      return "ok render options window";
+    }
+    return "error: usage: window collab|controls|render";
   }
   if (cmd == "panel") {
     if (name.empty()) return "error: usage: panel NAME (a view shown in its own panel)";
@@ -1050,6 +1190,46 @@ std::string Command(const std::string& line) {
     XmScaleSetValue(g.cut[it->second], std::clamp(v, 0, 101));
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;
+  }
+  if (cmd == "render-dialog") {
+    // render-dialog [where local|servers H:P,...|kernel N] [cells equal:SIZE|adaptive:MIN,MAX]
+    // [codec C] [in-flight N] [cache on|off] apply: set the Render options window's widgets as a
+    // user would, then press Apply (for scripts and tests).
+    ShowRenderDialog();
+    auto& d = g.render;
+    std::string key = name, value;
+    while (!key.empty() && key != "apply") {
+      if (!(in >> value)) return "error: render-dialog: " + key + " needs a value";
+      if (key == "where") {
+        XmToggleButtonSetState(d.local, value == "local", True);
+        XmToggleButtonSetState(d.servers, value == "servers", True);
+        XmToggleButtonSetState(d.kernel, value == "kernel", True);
+        if (value != "local") {
+          std::string arg;
+          in >> arg;
+          if (value == "servers") XmTextFieldSetString(d.server_list, const_cast<char*>(arg.c_str()));
+          if (value == "kernel") XmScaleSetValue(d.kernel_count, std::clamp(std::atoi(arg.c_str()), 1, 16));
+        }
+      } else if (key == "cells") {
+        const bool adaptive = value.rfind("adaptive:", 0) == 0;
+        XmToggleButtonSetState(d.equal, !adaptive, True);
+        XmToggleButtonSetState(d.adaptive, adaptive, True);
+        if (adaptive) XmTextFieldSetString(d.adaptive_kb, const_cast<char*>(value.substr(9).c_str()));
+        else XmScaleSetValue(d.cell_size, std::clamp(std::atoi(value.c_str() + std::min<size_t>(6, value.size())), 8, 256));
+      } else if (key == "codec") {
+        static const char* const kCodecs[3] = {"rle0", "zstd", "none"};
+        for (int i = 0; i < 3; ++i) XmToggleButtonSetState(d.codec[i], value == kCodecs[i], True);
+      } else if (key == "in-flight") {
+        XmScaleSetValue(d.in_flight, std::clamp(std::atoi(value.c_str()), 1, 16));
+      } else if (key == "cache") {
+        XmToggleButtonSetState(d.cache, value == "on", True);
+      } else {
+        return "error: usage: render-dialog [where ...] [cells ...] [codec ...] [in-flight N] [cache on|off] apply";
+      }
+      if (!(in >> key)) key.clear();
+    }
+    if (key != "apply") return "ok render options window (not applied)";
+    return ApplyRenderDialog();
   }
   if (cmd == "recent") {
     // recent: the list File > Open recent shows; recent N: open its N-th entry (1 = newest).
@@ -1163,13 +1343,14 @@ std::string Command(const std::string& line) {
   if (cmd == "screenshot") {
     std::string what;
     in >> what;
-    if (name.empty()) return "error: usage: screenshot FILE.png [window|collab|controls|colour|panel NAME]";
+    if (name.empty()) return "error: usage: screenshot FILE.png [window|collab|controls|colour|render|panel NAME]";
     if (!g.surface) return "error: the view panel is not on screen yet";
-    if (what == "window" || what == "collab" || what == "controls" || what == "colour") {
+    if (what == "window" || what == "collab" || what == "controls" || what == "colour" || what == "render") {
       // The whole main window (menu bar, panel, status line), or the collaboration or controls window.
       Widget shell = what == "collab" && g.collab       ? XtParent(g.collab)
                      : what == "controls" && g.controls ? XtParent(g.controls)
                      : what == "colour" && g.colour_dialog ? XtParent(g.colour_dialog)
+                     : what == "render" && g.render.shell ? XtParent(g.render.shell)
                                                          : g.top;
       XmUpdateDisplay(shell);
       XSync(XtDisplay(shell), False);
@@ -1420,11 +1601,13 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
                      {"Second view", [](Widget, XtPointer, XtPointer) { SetStatus(AddPanel("second")); }}},
        {"view @ azimuth -30", "view @ azimuth 30", "view @ reset"});
   Menu(bar, "Render", {{"Volume", MenuCommand}, {"Isosurface", MenuCommand}, {"Cross section", MenuCommand},
-                       {"Bone", MenuCommand}, {"Skin", MenuCommand}, {"Locally", MenuCommand},
-                       {"On 2 servers of the kernel", MenuCommand}, {"On 4 servers of the kernel", MenuCommand},
+                       {"Preset: CT bone", MenuCommand}, {"Preset: CT skin", MenuCommand}, {"Preset: CT soft tissue", MenuCommand},
+                       {"Preset: MRI head", MenuCommand}, {"Preset: grey ramp", MenuCommand}, {"Edited curve: back to the preset", MenuCommand},
+                       {"Point colour...", [](Widget, XtPointer, XtPointer) { ShowColourDialog(true); }},
+                       {"Options...", [](Widget, XtPointer, XtPointer) { ShowRenderDialog(); }},
                        {"Show cells", MenuCommand}, {"Hide cells", MenuCommand}},
-       {"mode @ volume", "mode @ iso", "mode @ slice", "tf @ preset ct-bone", "tf @ preset ct-skin", "render-on local",
-        "render-on kernel 2", "render-on kernel 4", "overlay on", "overlay off"});
+       {"mode @ volume", "mode @ iso", "mode @ slice", "tf @ preset ct-bone", "tf @ preset ct-skin", "tf @ preset ct-soft",
+        "tf @ preset mri-head", "tf @ preset grey", "opacity @ preset", nullptr, nullptr, "overlay on", "overlay off"});
   Menu(bar, "Cutaway", {{"Controls", [](Widget, XtPointer, XtPointer) { ShowControls(); }}, {"Remove cutaways", MenuCommand}},
        {nullptr, "cutaway @ clear"});
   Menu(bar, "Session", {{"Collaboration window", [](Widget, XtPointer, XtPointer) { ShowCollab(); }},

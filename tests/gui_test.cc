@@ -174,13 +174,18 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
     servers += (servers.empty() ? "" : ",") + address;
   }
   MakeHead(dir);
-  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nrender-on servers " + servers +
+  // Where and how through the Render options window, as a user would set it.
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nrender-dialog where servers " + servers +
+                                          " cells equal:128 codec zstd in-flight 2 apply"
                                           "\nview head azimuth 30\nscreenshot " + dir.file("dist.png") +
-                                          "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nprogress\nquit\n");
+                                          "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nprogress\n"
+                                          "window render\nrender-dialog apply\nrender-options\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
-  CHECK_THAT(gui.out, Catch::Contains("ok rendering on 2 servers") && Catch::Contains("ok overlay on:"));
+  CHECK_THAT(gui.out, Catch::Contains("ok rendering on 2 servers") && Catch::Contains("ok overlay on: 16 cells"));
+  // The window showed the options in force: applying it again changes nothing.
+  CHECK_THAT(gui.out, Catch::EndsWith("ok render-options partition=equal:128 codec=zstd in-flight=2 cache=on servers=2\nok bye\n"));
   // The progress bar followed the cells as the servers sent them, up to all of them.
   CHECK(ProgressComplete(gui.out, "cells on 2 servers"));
   CHECK(SameAsRender(dir, dir.file("dist.png"), {"--azimuth", "30"}));  // distributed or not, the same pixels

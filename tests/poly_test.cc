@@ -187,6 +187,14 @@ TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]")
   CHECK_THAT(in.Execute("render head " + dir.file("x.png")), Catch::Contains("no volume 'head' is loaded"));
   CHECK_THAT(in.Execute("frobnicate"), Catch::Contains("unknown command") && Catch::Contains("help"));
   CHECK_THAT(in.Execute("load bad/name " + dir.file("x")), Catch::Contains("is not a name"));
+  CHECK_THAT(in.Execute("render-options codec lzma"), Catch::Contains("codec 'lzma' is not rle0, zstd or none"));
+  CHECK_THAT(in.Execute("render-options partition equal:0"), Catch::Contains("partition 'equal:0' is not equal:SIZE"));
+  CHECK_THAT(in.Execute("render-options partition adaptive:9,3"), Catch::Contains("0 <= MIN_KB < MAX_KB"));
+  CHECK_THAT(in.Execute("render-options in-flight"), Catch::StartsWith("error: usage: render-options"));
+  CHECK(in.Execute("render-options") == "ok render-options partition=equal:64 codec=rle0 in-flight=3 cache=on servers=0");
+  CHECK(in.Execute("render-options partition adaptive:16,512 cache off") ==
+        "ok render-options partition=adaptive:16,512 codec=rle0 in-flight=3 cache=off servers=0");
+  CHECK_THAT(in.Execute("view head pan 3"), Catch::Contains("pan: '3' is not X,Y"));
   CHECK(engine.state().Digest() == before);
   CHECK(in.Execute("# a comment") == "ok");
   CHECK(in.Execute("") == "ok");

@@ -222,22 +222,8 @@ int RunRender(int argc, char** argv) {
       if (!servers.ok()) return Fail("render", servers.status());
       opt.servers = servers.value();
     }
-    const std::string part = args.get("partition", "equal:64");
-    if (part.rfind("equal:", 0) == 0) {
-      auto size = ParseInt("--partition equal", part.substr(6), 1, 16384);
-      if (!size.ok()) return Fail("render", size.status());
-      opt.cell_size = static_cast<int>(size.value());
-    } else if (part.rfind("adaptive:", 0) == 0) {
-      auto kb = ParseList("--partition adaptive", part.substr(9), 2);
-      if (!kb.ok()) return Fail("render", kb.status());
-      if (!(kb.value()[0] >= 0 && kb.value()[1] > kb.value()[0])) {
-        return UsageError("render", "--partition adaptive:MIN_KB,MAX_KB needs 0 <= MIN_KB < MAX_KB");
-      }
-      opt.partition = DistributedOptions::Partition::kAdaptive;
-      opt.bounds.min_bytes = static_cast<uint64_t>(kb.value()[0] * 1024);
-      opt.bounds.max_bytes = static_cast<uint64_t>(kb.value()[1] * 1024);
-    } else {
-      return UsageError("render", "--partition " + Quote(part) + " is not equal:SIZE or adaptive:MIN_KB,MAX_KB");
+    if (Status st = ParsePartition(args.get("partition", "equal:64"), &opt); !st.ok()) {
+      return UsageError("render", "--" + st.message());
     }
     if (args.has("codec") && !xdr::ParseCodec(args.get("codec"), &opt.codec)) {
       return UsageError("render", "--codec " + Quote(args.get("codec")) + " is not rle0, zstd or none");
