@@ -593,6 +593,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
       {"say TEXT", "a message to the session (TALK)"},
       {"pointer X Y", "move your telepointer (sent coalesced, not logged)"},
       {"who", "participants with role, permissions, baton and hot spots"},
+      {"users", "the users whose POLY is in the kernel directory (whom session invite can reach)"},
       {"sync", "wait until everything ordered so far is applied; print seq and digest"},
       {"wait EVENT [USER]", "wait (10 s at most) for a session event, e.g. wait joined bo"},
       {"quit", "end the session of commands"},
@@ -740,6 +741,19 @@ Result<std::string> Interpreter::RunSession(const std::vector<std::string>& w) {
     return std::string();
   }
   if (cmd == "who") return call("who");
+  if (cmd == "users") {
+    // Who could be invited: the POLYs in the kernel directory of the whole environment.
+    if (kernel_.empty()) return InvalidArgument("users needs poly --kernel HOST:PORT (the directory is the kernel's)");
+    auto dir = kernel::List(kernel_, secret_, 5000);
+    if (!dir.ok()) return dir.status();
+    std::set<std::string> users;
+    for (const auto& e : dir->entries) {
+      if (e.service == "poly" && !e.user.empty()) users.insert(e.user);
+    }
+    std::string out = "users " + std::to_string(users.size());
+    for (const auto& u : users) out += (u == *users.begin() ? ": " : " ") + u;
+    return out;
+  }
   if (cmd == "sync") {
     // A round trip: everything ordered before it has been applied here when it returns.
     auto r = call("who");
@@ -986,7 +1000,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
                                     : " of " + w[1] + " is shared again");
   }
   static const std::set<std::string> session_words = {"session", "baton", "take", "release", "say",
-                                                      "pointer", "who",     "sync", "wait"};
+                                                      "pointer", "who",     "sync", "wait", "users"};
   if (session_words.count(cmd)) return RunSession(w);
   return InvalidArgument("unknown command " + Quote(cmd, 32) + "; 'help' lists them");
 }

@@ -149,6 +149,8 @@ class Interpreter {
   // Notices from the session (joined, invited, baton, say, ...), one line each, to show the user.
   std::vector<std::string> TakeNotices(int wait_ms = 0);
   int session_fd() const;  // -1 outside a session
+  const std::string& user() const { return user_; }
+  const std::string& kernel() const { return kernel_; }  // empty without --kernel
   static const std::vector<std::pair<std::string, std::string>>& Commands();  // usage, summary
 
  private:

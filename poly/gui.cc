@@ -100,7 +100,10 @@ struct Gui {
   bool overlay = false;  // draw the cells of a distributed render, tinted by server (Figure 3)
   // The collaboration window (Figures 7, 8): participants, baton and hot-spot buttons, chat.
   Widget collab = nullptr, people = nullptr, chat = nullptr, talk = nullptr;
-  std::string invited_to;  // the session address of a pending invitation
+  Widget directory = nullptr;  // the kernel directory's users, to invite
+  Widget privacy[4] = {};      // per-attribute shared/private toggles (kPrivacyGroups)
+  // The commands of the last invitation or admittance question (yes, no), for `answer`.
+  std::pair<std::string, std::string> pending;
   // The controls window: a box cutaway in percent of each axis, and the cross section.
   Widget controls = nullptr;
   Widget cut[6] = {};     // x0, y0, z0, x1, y1, z1 (percent)
@@ -292,10 +295,19 @@ void Notices(const std::vector<std::string>& notices) {
     static const std::set<std::string> membership = {"joined", "left", "baton", "mode", "perms", "away", "back",
                                                      "expired", "hotspot", "leader", "designee"};
     if (membership.count(kind)) RefreshPeople();
-    if (g.script.empty()) {
-      // Interactive: the paper's dialogs. (A script answers with commands instead.)
+    {
       std::string rest;
       std::getline(in, rest);
+      rest = rest.empty() ? rest : rest.substr(1);
+      if (kind == "invited") g.pending = {"session join " + rest, "session decline " + rest};
+      if (kind == "asks") g.pending = {"session admit " + user, "session refuse " + user};
+    }
+    if (g.script.empty()) {
+      // Interactive: the paper's dialogs. (A script answers them with `answer yes|no`.)
+      std::string rest;
+      std::istringstream again(n);
+      again >> ev >> kind >> user;
+      std::getline(again, rest);
       rest = rest.empty() ? rest : rest.substr(1);
       if (kind == "invited") Ask(user + " invites you to the session at " + rest, "Accept", "session join " + rest, "Decline",
                                  "session decline " + rest);
@@ -1049,6 +1061,84 @@ void CollabCommand(Widget, XtPointer data, XtPointer) {
   RefreshPeople();
 }
 
+// The users of the kernel directory not in the session (nor this one), to invite.
+std::string RefreshDirectory() {
+  Gui& g = *g_gui;
+  const std::string r = g.interp->Execute("users");
+  if (!g.directory) return r;
+  XmListDeleteAllItems(g.directory);
+  if (r.rfind("ok users", 0) != 0) {
+    XmString item = XmStringCreateLocalized(const_cast<char*>(r.c_str()));
+    XmListAddItem(g.directory, item, 0);
+    XmStringFree(item);
+    return r;
+  }
+  const std::string who = g.interp->session_fd() >= 0 ? g.interp->Execute("who") : "";
+  std::istringstream in(r.substr(r.find(':') == std::string::npos ? r.size() : r.find(':') + 1));
+  for (std::string u; in >> u;) {
+    if (u == g.interp->user() || who.find(" " + u + " ") != std::string::npos || who.find(": " + u + " ") != std::string::npos) continue;
+    XmString item = XmStringCreateLocalized(const_cast<char*>(u.c_str()));
+    XmListAddItem(g.directory, item, 0);
+    XmStringFree(item);
+  }
+  return r;
+}
+
+// Invite: the user selected in the directory list.
+void InviteSelected(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  int* pos = nullptr;
+  int count = 0;
+  std::string user;
+  if (g.directory && XmListGetSelectedPos(g.directory, &pos, &count) && count > 0) {
+    XmStringTable items = nullptr;
+    XtVaGetValues(g.directory, XmNitems, &items, nullptr);
+    char* text = nullptr;
+    if (XmStringGetLtoR(items[pos[0] - 1], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) user = text, XtFree(text);
+    XtFree(reinterpret_cast<char*>(pos));
+  }
+  if (user.empty() || user.find(' ') != std::string::npos) {
+    SetStatus("select a user in the directory list first (Refresh lists the kernel's)");
+    return;
+  }
+  const std::string r = Command("session invite " + user);
+  ChatLine("> session invite " + user + "  ->  " + r);
+}
+
+// Which view attributes each shared/private toggle covers.
+const std::vector<std::pair<const char*, std::vector<const char*>>>& PrivacyGroups() {
+  static const std::vector<std::pair<const char*, std::vector<const char*>>> k = {
+      {"camera", {"azimuth", "elevation", "roll", "zoom", "fov", "pan"}},
+      {"tf", {"tf", "opacity"}},
+      {"cutaways", {"cutaways"}},
+      {"mode", {"mode", "iso", "axis", "index", "window", "level", "shading", "sampler", "step"}},
+  };
+  return k;
+}
+
+void LoadPrivacy() {
+  Gui& g = *g_gui;
+  for (size_t i = 0; i < PrivacyGroups().size(); ++i) {
+    if (!g.privacy[i]) continue;
+    const bool is_private = !g.view.empty() && g.engine.IsPrivate("view/" + g.view, PrivacyGroups()[i].second.front());
+    XmToggleButtonSetState(g.privacy[i], is_private, False);
+  }
+}
+
+// A toggle changed: its attributes become private (kept here, not sent) or shared again.
+void PrivacyChanged(Widget w, XtPointer data, XtPointer) {
+  Gui& g = *g_gui;
+  if (g.view.empty()) {
+    SetStatus("open a volume first");
+    XmToggleButtonSetState(w, False, False);
+    return;
+  }
+  const auto& group = PrivacyGroups()[static_cast<size_t>(reinterpret_cast<intptr_t>(data))];
+  const bool on = XmToggleButtonGetState(w);
+  for (const char* attr : group.second) g.interp->Execute(std::string(on ? "private " : "share ") + g.view + " " + attr);
+  SetStatus(std::string(group.first) + " of " + g.view + (on ? " is private: your changes stay here" : " is shared again"));
+}
+
 void TalkActivate(Widget w, XtPointer, XtPointer) {
   char* text = XmTextFieldGetString(w);
   if (text && *text) {
@@ -1063,7 +1153,7 @@ void ShowCollab() {
   Gui& g = *g_gui;
   if (!g.collab) {
     g.collab = XmCreateFormDialog(g.top, const_cast<char*>("collab"), nullptr, 0);
-    XtVaSetValues(g.collab, XmNautoUnmanage, False, XmNwidth, 460, XmNheight, 420, nullptr);
+    XtVaSetValues(g.collab, XmNautoUnmanage, False, XmNwidth, 460, XmNheight, 560, nullptr);
     PlaceBeside(g.collab, 420);
     Widget buttons = XtVaCreateManagedWidget("buttons", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
                                              XmNpacking, XmPACK_COLUMN, XmNnumColumns, 2, XmNtopAttachment,
@@ -1088,6 +1178,31 @@ void ShowCollab() {
     XtVaSetValues(XtParent(g.people), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, buttons, XmNleftAttachment,
                   XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
     XtManageChild(g.people);
+    // Invite from the kernel's directory.
+    Widget invite_row = XtVaCreateManagedWidget("inviterow", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
+                                                XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, XtParent(g.people),
+                                                XmNleftAttachment, XmATTACH_FORM, nullptr);
+    XtVaCreateManagedWidget("Kernel directory:", xmLabelWidgetClass, invite_row, nullptr);
+    Widget invite = XtVaCreateManagedWidget("Invite", xmPushButtonWidgetClass, invite_row, nullptr);
+    XtAddCallback(invite, XmNactivateCallback, InviteSelected, nullptr);
+    Widget refresh = XtVaCreateManagedWidget("Refresh directory", xmPushButtonWidgetClass, invite_row, nullptr);
+    XtAddCallback(refresh, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { RefreshDirectory(); }, nullptr);
+    Arg da[2];
+    XtSetArg(da[0], XmNvisibleItemCount, 3);
+    XtSetArg(da[1], XmNselectionPolicy, XmSINGLE_SELECT);
+    g.directory = XmCreateScrolledList(g.collab, const_cast<char*>("directory"), da, 2);
+    XtVaSetValues(XtParent(g.directory), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, invite_row, XmNleftAttachment,
+                  XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
+    XtManageChild(g.directory);
+    // Per-attribute shared/private toggles of the view.
+    Widget privacy_row = XtVaCreateManagedWidget("privacy", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
+                                                 XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, XtParent(g.directory),
+                                                 XmNleftAttachment, XmATTACH_FORM, nullptr);
+    XtVaCreateManagedWidget("Private:", xmLabelWidgetClass, privacy_row, nullptr);
+    for (size_t i = 0; i < PrivacyGroups().size(); ++i) {
+      g.privacy[i] = XtVaCreateManagedWidget(PrivacyGroups()[i].first, xmToggleButtonWidgetClass, privacy_row, nullptr);
+      XtAddCallback(g.privacy[i], XmNvalueChangedCallback, PrivacyChanged, reinterpret_cast<XtPointer>(static_cast<intptr_t>(i)));
+    }
     g.talk = XtVaCreateManagedWidget("talk", xmTextFieldWidgetClass, g.collab, XmNbottomAttachment, XmATTACH_FORM,
                                      XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
     XtAddCallback(g.talk, XmNactivateCallback, TalkActivate, nullptr);
@@ -1096,13 +1211,15 @@ void ShowCollab() {
     XtSetArg(ta[1], XmNeditable, False);
     XtSetArg(ta[2], XmNrows, 8);
     g.chat = XmCreateScrolledText(g.collab, const_cast<char*>("chat"), ta, 3);
-    XtVaSetValues(XtParent(g.chat), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, XtParent(g.people),
+    XtVaSetValues(XtParent(g.chat), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, privacy_row,
                   XmNbottomAttachment, XmATTACH_WIDGET, XmNbottomWidget, g.talk, XmNleftAttachment, XmATTACH_FORM,
                   XmNrightAttachment, XmATTACH_FORM, nullptr);
     XtManageChild(g.chat);
   }
   XtManageChild(g.collab);
   RefreshPeople();
+  LoadPrivacy();
+  if (!g.interp->kernel().empty()) RefreshDirectory();
 }
 
 // An invitation or an admittance request: a question with two answers, each a command.
@@ -1190,6 +1307,57 @@ std::string Command(const std::string& line) {
     XmScaleSetValue(g.cut[it->second], std::clamp(v, 0, 101));
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;
+  }
+  if (cmd == "directory") {
+    // directory: refresh the collaboration window's directory list; directory wait USER: until
+    // USER's POLY is in it (10 s at most); directory invite USER: select USER there and press Invite.
+    std::string user;
+    in >> user;
+    if (!g.collab) ShowCollab();
+    if (name.empty()) return RefreshDirectory();
+    if (name == "wait") {
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+      for (;;) {
+        const std::string r = RefreshDirectory();
+        std::istringstream words(r.substr(std::min(r.size(), r.find(':') + 1)));
+        for (std::string u; words >> u;) {
+          if (u == user) return "ok directory has " + user;
+        }
+        if (std::chrono::steady_clock::now() > deadline) return "error: directory wait: " + user + " is not in the directory within 10 s (" + r + ")";
+        Notices(g.interp->TakeNotices(100));  // waits on the session link: not an idle sleep
+        while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
+      }
+    }
+    if (name == "invite") {
+      XmString item = XmStringCreateLocalized(const_cast<char*>(user.c_str()));
+      const bool found = XmListItemExists(g.directory, item);
+      if (found) XmListSelectItem(g.directory, item, False);
+      XmStringFree(item);
+      if (!found) return "error: directory invite: " + Quote(user, 64) + " is not in the directory list (directory wait " + user + ")";
+      InviteSelected(nullptr, nullptr, nullptr);
+      return "ok invited " + user;
+    }
+    return "error: usage: directory [wait USER | invite USER]";
+  }
+  if (cmd == "answer") {
+    // answer yes|no: what the last invitation's or admittance request's dialog buttons do.
+    if (name != "yes" && name != "no") return "error: usage: answer yes|no";
+    if (g.pending.first.empty()) return "error: answer: no invitation or request to answer";
+    const std::string line = name == "yes" ? g.pending.first : g.pending.second;
+    g.pending = {};
+    return Command(line);
+  }
+  if (cmd == "privacy") {
+    // privacy camera|tf|cutaways|mode private|shared: a collaboration-window toggle.
+    std::string state;
+    in >> state;
+    if (!g.collab) ShowCollab();
+    for (size_t i = 0; i < PrivacyGroups().size(); ++i) {
+      if (name != PrivacyGroups()[i].first || (state != "private" && state != "shared")) continue;
+      XmToggleButtonSetState(g.privacy[i], state == "private", True);
+      return "ok privacy " + name + " " + state;
+    }
+    return "error: usage: privacy camera|tf|cutaways|mode private|shared";
   }
   if (cmd == "render-dialog") {
     // render-dialog [where local|servers H:P,...|kernel N] [cells equal:SIZE|adaptive:MIN,MAX]

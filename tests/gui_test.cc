@@ -282,7 +282,7 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
                                        "pointer 100 120\nwait viewpos bo\nscreenshot " + dir.file("ana.png") +
                                        "\nview head roll 90\nscreenshot " + dir.file("ana-rolled.png") +
                                        "\nwindow collab\nscreenshot " + dir.file("collab.png") + " collab\nquit\n");
-  test::WriteFile(dir.file("bo"), "session request " + addr + "\nwait joined bo\nprivate head azimuth\nsay ready\n"
+  test::WriteFile(dir.file("bo"), "session request " + addr + "\nwait joined bo\nprivacy camera private\nsay ready\n"
                                       "wait pointer ana\nscreenshot " + dir.file("bo.png") +
                                       "\nview head azimuth 40\ntf head preset ct-skin\nscreenshot " + dir.file("bo-window.png") +
                                       " window\nquit\n");
@@ -321,6 +321,38 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   REQUIRE(rolled.ok());
   CHECK(Participant(rolled.value(), 256, 118));
   CHECK_FALSE(Participant(rolled.value(), 394, 256));
+}
+
+TEST_CASE("The collaboration window invites from the kernel's directory; the invitee's answer joins", "[gui][integration][session][kernel]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  test::Process k;
+  const std::string ka = test::StartDaemon(&k, "kernel", {"--state-dir", dir.path()}, dir.file("k.log"));
+  REQUIRE(!ka.empty());
+  test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\nsession create\nwindow collab\n"
+                                       "directory wait bo\ndirectory invite bo\nwait joined bo\ndirectory\n"
+                                       "screenshot " + dir.file("collab.png") + " collab\nwait say bo\nquit\n");
+  test::WriteFile(dir.file("bo"), "wait invited ana\nanswer yes\nrender head " + dir.file("bo.png") + " 32x32\nanswer yes\nsay thanks\nquit\n");
+  const std::string ana_out = dir.file("ana.out"), bo_out = dir.file("bo.out");
+  std::vector<std::string> prefix = kXvfb;
+  prefix.insert(prefix.end(), {"/bin/sh", "-c",
+                               "\"$0\" poly --kernel " + ka + " --script " + dir.file("ana") + " --user ana > " + ana_out +
+                                   " 2>&1 & \"$0\" poly --kernel " + ka + " --script " + dir.file("bo") + " --user bo --position +640+0 > " +
+                                   bo_out + " 2>&1; wait $!"});
+  auto run = test::RunShastra({}, prefix);
+  const std::string ana = test::ReadFileBytes(ana_out), bo = test::ReadFileBytes(bo_out);
+  INFO(ana << "\n---\n" << bo);
+  REQUIRE(run.exit_code == 0);
+  CHECK_THAT(ana, Catch::Contains("ok directory has bo") && Catch::Contains("ok invited bo"));
+  CHECK_THAT(bo, Catch::Contains("event invited ana 127.0.0.1:"));
+  // Accepting joined the session and brought ana's volume along.
+  CHECK_THAT(bo, Catch::Contains("ok joined") && Catch::Contains("ok wrote " + dir.file("bo.png")));
+  CHECK_THAT(bo, Catch::Contains("error: answer: no invitation or request to answer"));  // answered once
+  CHECK_THAT(ana, Catch::Contains("event joined bo") && Catch::Contains("ok users 2: ana bo"));
+  auto collab = xs::ReadPng(dir.file("collab.png"));
+  REQUIRE(collab.ok());
+  CHECK(collab->height >= 400);  // participants, directory, privacy toggles and chat
 }
 
 TEST_CASE("XS overlay primitives draw where they should", "[gui]") {
