@@ -140,7 +140,7 @@ TEST_CASE("Regulated mode, permissions, hot spots and shared renders through rea
   // Presence: each participant's viewing position reaches the others and shows in who.
   CHECK(Ok(bo->Command("private head elevation")));
   CHECK(Ok(bo->Command("view head elevation 35")));
-  CHECK(ana->WaitEvent("event viewpos bo view head azimuth 30 elevation 35 zoom 1.3"));
+  CHECK(ana->WaitEvent("event viewpos bo view head azimuth 30 elevation 35 roll 0 zoom 1.3"));
   CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy") && Catch::Contains("at view head azimuth 30 elevation 35"));
 }
 
