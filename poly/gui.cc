@@ -108,6 +108,8 @@ struct Gui {
   Widget controls = nullptr;
   Widget cut[6] = {};     // x0, y0, z0, x1, y1, z1 (percent)
   Widget slice_index = nullptr, iso_value = nullptr;
+  Widget plane_axis[4] = {}, plane_at = nullptr, plane_flip = nullptr;  // off, x, y, z; % of the axis
+  Widget slice_axis[3] = {}, window_width = nullptr, window_level = nullptr;  // % of the value range
   // More view panels (Figure 2: several views of one volume with their own cutaways).
   struct Panel {
     std::string view;
@@ -779,21 +781,64 @@ std::string AddPanel(const std::string& name) {
 
 // ---- The controls window: cutaway box and cross section ----------------------------------------
 
-// Every slider change is the command that the ASCII interface would type.
+Widget Radio(Widget parent, const char* name, const std::vector<const char*>& labels, std::vector<Widget>* toggles);
+Widget LabelledScale(Widget parent, const char* title, int lo, int hi, int value);
+
+// Every slider change is the command that the ASCII interface would type: the box of the six
+// sliders (when it is one) and the plane (when one is on), as the view's one cutaway list.
 void CutawayChanged(Widget, XtPointer, XtPointer) {
   Gui& g = *g_gui;
   if (g.view.empty()) return;
   int v[6];
   for (int i = 0; i < 6; ++i) XmScaleGetValue(g.cut[i], &v[i]);
-  g.interp->Execute("cutaway " + g.view + " clear");
+  std::vector<std::string> cuts;
   if (v[0] < v[3] && v[1] < v[4] && v[2] < v[5] && !(v[0] == 0 && v[1] == 0 && v[2] == 0 && v[3] == 0)) {
     char box[128];
     std::snprintf(box, sizeof box, "box:%d%%,%d%%,%d%%,%d%%,%d%%,%d%%", v[0], v[1], v[2], v[3], v[4], v[5]);
-    Command("cutaway " + g.view + " add " + box);
-  } else {
-    Redraw(false);
+    cuts.push_back(box);
   }
+  int axis = -1;
+  for (int a = 1; a < 4; ++a) {
+    if (g.plane_axis[a] && XmToggleButtonGetState(g.plane_axis[a])) axis = a - 1;
+  }
+  auto vol = g.engine.VolumeOf(g.view);
+  if (axis >= 0 && vol.ok()) {
+    // The plane across `axis` at that percent of it (0% is -0.5, 100% is n-0.5, as for boxes);
+    // it removes the part beyond, or with Flip the part before.
+    int at = 50;
+    XmScaleGetValue(g.plane_at, &at);
+    const double d = at / 100.0 * vol.value()->dims[axis] - 0.5;
+    const bool flip = XmToggleButtonGetState(g.plane_flip);
+    double n[3] = {0, 0, 0};
+    n[axis] = flip ? -1 : 1;
+    char plane[128];
+    std::snprintf(plane, sizeof plane, "plane:%g,%g,%g,%g", n[0], n[1], n[2], flip ? -d : d);
+    cuts.push_back(plane);
+  }
+  g.interp->Execute("cutaway " + g.view + " clear");
+  for (size_t i = 0; i < cuts.size(); ++i) {
+    const std::string line = "cutaway " + g.view + " add " + cuts[i];
+    if (i + 1 < cuts.size()) g.interp->Execute(line); else Command(line);  // the last one renders
+  }
+  if (cuts.empty()) Redraw(false);
 }
+
+// The cross section's window and level, in percent of the volume's value range.
+void WindowChanged(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  if (g.view.empty()) return;
+  int width = 100, level = 50;
+  XmScaleGetValue(g.window_width, &width);
+  XmScaleGetValue(g.window_level, &level);
+  double lo = 0, hi = 1;
+  if (!g.engine.RangeOf(g.view, &lo, &hi).ok()) return;
+  char line[160];
+  std::snprintf(line, sizeof line, "windowlevel %s %.6g %.6g", g.view.c_str(), std::max(1e-6, (hi - lo) * width / 100.0),
+                lo + (hi - lo) * level / 100.0);
+  Command(line);
+}
+
+void SliceChanged(Widget, XtPointer, XtPointer);
 
 void SliceChanged(Widget, XtPointer, XtPointer) {
   Gui& g = *g_gui;
@@ -802,7 +847,10 @@ void SliceChanged(Widget, XtPointer, XtPointer) {
   XmScaleGetValue(g.slice_index, &index);
   auto vol = g.engine.VolumeOf(g.view);
   if (!vol.ok()) return;
-  const std::string axis = g.engine.Value("view/" + g.view, "axis", "z");
+  std::string axis = g.engine.Value("view/" + g.view, "axis", "z");
+  for (int a = 0; a < 3; ++a) {
+    if (g.slice_axis[a] && XmToggleButtonGetState(g.slice_axis[a])) axis = std::string(1, static_cast<char>('x' + a));
+  }
   const int a = axis == "x" ? 0 : axis == "y" ? 1 : 2;
   Command("slice " + g.view + " " + axis + " " + std::to_string(index * (vol.value()->dims[a] - 1) / 100));
 }
@@ -859,6 +907,29 @@ void ShowControls() {
                                           XmNscaleWidth, 300, nullptr);
     XmStringFree(iso_title);
     XtAddCallback(g.iso_value, XmNvalueChangedCallback, IsoChanged, nullptr);
+    // A cutting plane across one axis.
+    std::vector<Widget> t;
+    XtVaCreateManagedWidget("Cutting plane across", xmLabelWidgetClass, column, nullptr);
+    Radio(column, "planeaxis", {"none", "x", "y", "z"}, &t);
+    std::copy(t.begin(), t.end(), g.plane_axis);
+    XmToggleButtonSetState(g.plane_axis[0], True, False);
+    for (Widget w : t) XtAddCallback(w, XmNvalueChangedCallback, CutawayChanged, nullptr);
+    g.plane_at = LabelledScale(column, "plane at % of the axis", 0, 100, 50);
+    XtAddCallback(g.plane_at, XmNvalueChangedCallback, CutawayChanged, nullptr);
+    g.plane_flip = XtVaCreateManagedWidget("Flip: remove the part before the plane", xmToggleButtonWidgetClass, column, nullptr);
+    XtAddCallback(g.plane_flip, XmNvalueChangedCallback, CutawayChanged, nullptr);
+    // The cross section's axis, window and level.
+    t.clear();
+    XtVaCreateManagedWidget("Cross section across", xmLabelWidgetClass, column, nullptr);
+    Radio(column, "sliceaxis", {"x", "y", "z"}, &t);
+    std::copy(t.begin(), t.end(), g.slice_axis);
+    const std::string axis = g.view.empty() ? "z" : g.engine.Value("view/" + g.view, "axis", "z");
+    XmToggleButtonSetState(g.slice_axis[axis == "x" ? 0 : axis == "y" ? 1 : 2], True, False);
+    for (Widget w : t) XtAddCallback(w, XmNvalueChangedCallback, SliceChanged, nullptr);
+    g.window_width = LabelledScale(column, "window width, % of the value range", 1, 100, 100);
+    g.window_level = LabelledScale(column, "window level, % of the value range", 0, 100, 50);
+    XtAddCallback(g.window_width, XmNvalueChangedCallback, WindowChanged, nullptr);
+    XtAddCallback(g.window_level, XmNvalueChangedCallback, WindowChanged, nullptr);
   }
   XtManageChild(g.controls);
 }
@@ -1302,8 +1373,14 @@ std::string Command(const std::string& line) {
       IsoChanged(nullptr, nullptr, nullptr);
       return "ok slider iso " + value;
     }
+    if (name == "plane" || name == "window" || name == "level") {
+      Widget w = name == "plane" ? g.plane_at : name == "window" ? g.window_width : g.window_level;
+      XmScaleSetValue(w, std::clamp(v, name == "window" ? 1 : 0, 100));
+      if (name == "plane") CutawayChanged(nullptr, nullptr, nullptr); else WindowChanged(nullptr, nullptr, nullptr);
+      return "ok slider " + name + " " + value;
+    }
     auto it = which.find(name);
-    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice|iso VALUE";
+    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice|iso|plane|window|level VALUE";
     XmScaleSetValue(g.cut[it->second], std::clamp(v, 0, 101));
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;
@@ -1463,6 +1540,28 @@ std::string Command(const std::string& line) {
     const std::string v = "view/" + g.view;
     return "ok drag azimuth=" + g.engine.Value(v, "azimuth", "0") + " elevation=" + g.engine.Value(v, "elevation", "0") +
            " zoom=" + g.engine.Value(v, "zoom", "1") + " pan=" + g.engine.Value(v, "pan", "0,0");
+  }
+  if (cmd == "choose") {
+    // choose plane none|x|y|z, choose flip on|off, choose axis x|y|z: the controls window's
+    // radio buttons and toggle, pressed as a user would.
+    std::string value;
+    in >> value;
+    if (!g.controls) ShowControls();
+    static const std::vector<std::string> planes = {"none", "x", "y", "z"}, axes = {"x", "y", "z"};
+    if (name == "plane" || name == "axis") {
+      const auto& names = name == "plane" ? planes : axes;
+      const auto at = std::find(names.begin(), names.end(), value);
+      if (at == names.end()) return "error: usage: choose plane none|x|y|z | choose axis x|y|z | choose flip on|off";
+      Widget* toggles = name == "plane" ? g.plane_axis : g.slice_axis;
+      for (size_t i = 0; i < names.size(); ++i) XmToggleButtonSetState(toggles[i], names[i] == value, False);
+      if (name == "plane") CutawayChanged(nullptr, nullptr, nullptr); else SliceChanged(nullptr, nullptr, nullptr);
+      return "ok choose " + name + " " + value;
+    }
+    if (name == "flip" && (value == "on" || value == "off")) {
+      XmToggleButtonSetState(g.plane_flip, value == "on", True);
+      return "ok choose flip " + value;
+    }
+    return "error: usage: choose plane none|x|y|z | choose axis x|y|z | choose flip on|off";
   }
   if (cmd == "progress") {
     // What the progress bar last showed: the render in flight, or the last one finished.

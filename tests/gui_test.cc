@@ -138,13 +138,27 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
                                           "\nview head azimuth 30\nwindow controls\nslider x0 50\nslider z0 50\n"
                                           "slider x1 101\nslider y1 101\nslider z1 101\nscreenshot " + dir.file("cut.png") +
-                                          "\nmode head slice\nslider slice 25\nmode head iso\nslider iso 20\nshow head\nquit\n");
+                                          "\nchoose plane y\nslider plane 75\nscreenshot " + dir.file("plane.png") +
+                                          "\nchoose flip on\nscreenshot " + dir.file("flipped.png") +
+                                          "\nmode head slice\nchoose axis x\nslider slice 25\nslider window 50\nslider level 40"
+                                          "\nscreenshot " + dir.file("slice.png") + "\nmode head iso\nslider iso 20\nshow head\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   CHECK(SameAsRender(dir, dir.file("cut.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%"}));
-  // The cross-section slider sets the slice index (25% of 0..47 is 11).
-  CHECK_THAT(gui.out, Catch::Contains("index=11") && Catch::Contains("mode=iso"));
+  // A plane across y at 75% (0.75 * 64 - 0.5 = 47.5) with the box, then the other side of it.
+  CHECK(SameAsRender(dir, dir.file("plane.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%",
+                                                  "--cutaway", "plane:0,1,0,47.5"}));
+  CHECK(SameAsRender(dir, dir.file("flipped.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%",
+                                                    "--cutaway", "plane:0,-1,0,-47.5"}));
+  // The cross section across x at 25% (of 0..63: 15), with a window of half the value range.
+  CHECK_THAT(gui.out, Catch::Contains("axis=x") && Catch::Contains("index=15") && Catch::Contains("mode=iso"));
+  auto slice = test::RunShastra({"slice", dir.file("head.nrrd"), "--axis", "x", "--index", "15", "--size", "512x512",
+                                 "--window", "1250", "--level", "1000", "-o", dir.file("slice.ref.png")});
+  REQUIRE(slice.exit_code == 0);
+  auto a = xs::ReadPng(dir.file("slice.png")), b = xs::ReadPng(dir.file("slice.ref.png"));
+  REQUIRE((a.ok() && b.ok()));
+  CHECK(a->rgba == b->rgba);
   CHECK_THAT(gui.out, Catch::Contains("iso=500"));  // 20% of the phantom's 0..2500
 }
 
