@@ -101,6 +101,8 @@ struct Gui {
   // The collaboration window (Figures 7, 8): participants, baton and hot-spot buttons, chat.
   Widget collab = nullptr, people = nullptr, chat = nullptr, talk = nullptr;
   Widget directory = nullptr;  // the kernel directory's users, to invite
+  Widget session_address = nullptr;  // HOST:PORT for Create, Join and Request
+  Widget perm[4] = {};               // access, browse, modify, copy of the selected participant
   Widget privacy[4] = {};      // per-attribute shared/private toggles (kPrivacyGroups)
   // The commands of the last invitation or admittance question (yes, no), for `answer`.
   std::pair<std::string, std::string> pending;
@@ -123,6 +125,7 @@ struct Gui {
   std::unique_ptr<xs::Surface> progress_surface;
   int64_t progress_done = 0, progress_total = 0;  // the last report (the `progress` command)
   std::string progress_unit;
+  std::string status_text;       // what the status line says
   Widget recent_menu = nullptr;  // File > Open recent
   // Render > Options: where and how renders run.
   struct RenderDialog {
@@ -139,6 +142,7 @@ struct Gui {
 Gui* g_gui = nullptr;  // Xt callbacks carry client data, but menu callbacks share this one window
 
 void SetStatus(const std::string& text) {
+  g_gui->status_text = text;
   XmString s = XmStringCreateLocalized(const_cast<char*>(text.c_str()));
   XtVaSetValues(g_gui->status, XmNlabelString, s, nullptr);
   XmStringFree(s);
@@ -1210,6 +1214,72 @@ void PrivacyChanged(Widget w, XtPointer data, XtPointer) {
   SetStatus(std::string(group.first) + " of " + g.view + (on ? " is private: your changes stay here" : " is shared again"));
 }
 
+std::string TextOf(Widget w);
+std::string RefreshDirectory();
+const char* const kPermissions[4] = {"access", "browse", "modify", "copy"};
+
+// The selected participant's permissions on the toggles (from the participant list's row).
+void ParticipantSelected(Widget, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  const std::string user = SelectedParticipant();
+  if (user.empty() || !g.people) return;
+  int* pos = nullptr;
+  int count = 0;
+  std::string row;
+  if (XmListGetSelectedPos(g.people, &pos, &count) && count > 0) {
+    XmStringTable items = nullptr;
+    XtVaGetValues(g.people, XmNitems, &items, nullptr);
+    char* text = nullptr;
+    if (XmStringGetLtoR(items[pos[0] - 1], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) row = text, XtFree(text);
+    XtFree(reinterpret_cast<char*>(pos));
+  }
+  std::istringstream words(row);
+  std::string who, role, perms;
+  words >> who >> role >> perms;
+  const auto list = "," + perms + ",";
+  for (int i = 0; i < 4; ++i) XmToggleButtonSetState(g.perm[i], list.find(std::string(",") + kPermissions[i] + ",") != std::string::npos, False);
+}
+
+// The toggles as a permission list ("none" when all are off).
+std::string TogglePermissions() {
+  Gui& g = *g_gui;
+  std::string perms;
+  for (int i = 0; i < 4; ++i) {
+    if (XmToggleButtonGetState(g.perm[i])) perms += (perms.empty() ? "" : ",") + std::string(kPermissions[i]);
+  }
+  return perms.empty() ? "none" : perms;
+}
+
+void SetPermissions(Widget, XtPointer as_default, XtPointer) {
+  Gui& g = *g_gui;
+  std::string line;
+  if (as_default) {
+    line = "session default " + TogglePermissions();
+  } else {
+    const std::string user = SelectedParticipant();
+    if (user.empty()) {
+      SetStatus("select a participant in the list first");
+      return;
+    }
+    line = "session permit " + user + " " + TogglePermissions();
+  }
+  const std::string r = Command(line);
+  ChatLine("> " + line + "  ->  " + r);
+  RefreshPeople();
+}
+
+// Create, Join or Request with the address typed (Create without one: the kernel spawns a manager).
+void SessionButton(Widget, XtPointer data, XtPointer) {
+  Gui& g = *g_gui;
+  const std::string verb = static_cast<const char*>(data);
+  const std::string address = TextOf(g.session_address);
+  const std::string line = "session " + verb + (address.empty() ? "" : " " + address);
+  const std::string r = Command(line);
+  ChatLine("> " + line + "  ->  " + r);
+  RefreshPeople();
+  if (!g.interp->kernel().empty()) RefreshDirectory();
+}
+
 void TalkActivate(Widget w, XtPointer, XtPointer) {
   char* text = XmTextFieldGetString(w);
   if (text && *text) {
@@ -1224,18 +1294,28 @@ void ShowCollab() {
   Gui& g = *g_gui;
   if (!g.collab) {
     g.collab = XmCreateFormDialog(g.top, const_cast<char*>("collab"), nullptr, 0);
-    XtVaSetValues(g.collab, XmNautoUnmanage, False, XmNwidth, 460, XmNheight, 560, nullptr);
+    XtVaSetValues(g.collab, XmNautoUnmanage, False, XmNwidth, 560, XmNheight, 600, nullptr);
     PlaceBeside(g.collab, 420);
+    // Create, join or ask to join a session at an address (Create without one: the kernel's).
+    Widget session_row = XtVaCreateManagedWidget("sessionrow", xmRowColumnWidgetClass, g.collab, XmNorientation,
+                                                 XmHORIZONTAL, XmNtopAttachment, XmATTACH_FORM, XmNleftAttachment,
+                                                 XmATTACH_FORM, nullptr);
+    XtVaCreateManagedWidget("Session at", xmLabelWidgetClass, session_row, nullptr);
+    g.session_address = XtVaCreateManagedWidget("address", xmTextFieldWidgetClass, session_row, XmNcolumns, 21, nullptr);
+    for (const char* verb : {"create", "join", "request"}) {
+      static const std::map<std::string, const char*> labels = {{"create", "Create"}, {"join", "Join"}, {"request", "Ask to join"}};
+      Widget b = XtVaCreateManagedWidget(labels.at(verb), xmPushButtonWidgetClass, session_row, nullptr);
+      XtAddCallback(b, XmNactivateCallback, SessionButton, const_cast<char*>(verb));
+    }
     Widget buttons = XtVaCreateManagedWidget("buttons", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
                                              XmNpacking, XmPACK_COLUMN, XmNnumColumns, 2, XmNtopAttachment,
-                                             XmATTACH_FORM, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
-                                             XmATTACH_FORM, nullptr);
+                                             XmATTACH_WIDGET, XmNtopWidget, session_row, XmNleftAttachment, XmATTACH_FORM,
+                                             XmNrightAttachment, XmATTACH_FORM, nullptr);
     const std::vector<std::pair<const char*, const char*>> actions = {
         {"Request baton", "baton request"},     {"Pass baton", "baton pass %"},
         {"Take TF", "take view/@.tf"},          {"Release TF", "release view/@.tf"},
         {"Regulated", "session mode regulated"}, {"Unregulated", "session mode unregulated"},
         {"Make designee", "session designee %"}, {"Remove", "session remove %"},
-        {"Browse only", "session permit % access,browse"}, {"All rights", "session permit % all"},
         {"Leave", "session leave"},
     };
     for (const auto& [label, command] : actions) {
@@ -1249,9 +1329,19 @@ void ShowCollab() {
     XtVaSetValues(XtParent(g.people), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, buttons, XmNleftAttachment,
                   XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
     XtManageChild(g.people);
+    XtAddCallback(g.people, XmNsingleSelectionCallback, ParticipantSelected, nullptr);
+    // The leader edits the selected participant's permissions, or the session's default.
+    Widget perm_row = XtVaCreateManagedWidget("permissions", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
+                                              XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, XtParent(g.people),
+                                              XmNleftAttachment, XmATTACH_FORM, nullptr);
+    for (int i = 0; i < 4; ++i) g.perm[i] = XtVaCreateManagedWidget(kPermissions[i], xmToggleButtonWidgetClass, perm_row, nullptr);
+    Widget set = XtVaCreateManagedWidget("Set for selected", xmPushButtonWidgetClass, perm_row, nullptr);
+    XtAddCallback(set, XmNactivateCallback, SetPermissions, nullptr);
+    Widget as_default = XtVaCreateManagedWidget("Set as default", xmPushButtonWidgetClass, perm_row, nullptr);
+    XtAddCallback(as_default, XmNactivateCallback, SetPermissions, reinterpret_cast<XtPointer>(1));
     // Invite from the kernel's directory.
     Widget invite_row = XtVaCreateManagedWidget("inviterow", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
-                                                XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, XtParent(g.people),
+                                                XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, perm_row,
                                                 XmNleftAttachment, XmATTACH_FORM, nullptr);
     XtVaCreateManagedWidget("Kernel directory:", xmLabelWidgetClass, invite_row, nullptr);
     Widget invite = XtVaCreateManagedWidget("Invite", xmPushButtonWidgetClass, invite_row, nullptr);
@@ -1415,6 +1505,46 @@ std::string Command(const std::string& line) {
       return "ok invited " + user;
     }
     return "error: usage: directory [wait USER | invite USER]";
+  }
+  if (cmd == "collab") {
+    // collab create|join|request [HOST:PORT]: type the address and press that button of the
+    // collaboration window; collab permit USER PERMS: select USER, set the permission toggles,
+    // press Set for selected; collab default PERMS: the toggles, then Set as default.
+    std::string a, b;
+    in >> a >> b;
+    if (!g.collab) ShowCollab();
+    if (name == "create" || name == "join" || name == "request") {
+      XmTextFieldSetString(g.session_address, const_cast<char*>(a.c_str()));
+      SessionButton(nullptr, const_cast<char*>(name == "create" ? "create" : name == "join" ? "join" : "request"), nullptr);
+      return "ok collab " + name + ": " + g.status_text;
+    }
+    if (name == "permit" || name == "default") {
+      const std::string perms = name == "permit" ? b : a;
+      if (name == "permit") {
+        RefreshPeople();
+        int n = 0;
+        XmStringTable items = nullptr;
+        XtVaGetValues(g.people, XmNitems, &items, XmNitemCount, &n, nullptr);
+        int found = 0;
+        for (int i = 0; i < n && !found; ++i) {
+          char* text = nullptr;
+          if (XmStringGetLtoR(items[i], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) {
+            if (std::string(text).substr(0, std::string(text).find(' ')) == a) found = i + 1;
+            XtFree(text);
+          }
+        }
+        if (!found) return "error: collab permit: " + Quote(a, 64) + " is not in the participant list";
+        XmListSelectPos(g.people, found, True);
+      }
+      const std::string list = "," + perms + ",";
+      for (int i = 0; i < 4; ++i) {
+        const bool on = perms == "all" || list.find(std::string(",") + kPermissions[i] + ",") != std::string::npos;
+        XmToggleButtonSetState(g.perm[i], on, False);
+      }
+      SetPermissions(nullptr, name == "default" ? reinterpret_cast<XtPointer>(1) : nullptr, nullptr);
+      return "ok collab " + name + ": " + g.status_text;
+    }
+    return "error: usage: collab create|join|request [HOST:PORT] | collab permit USER PERMS | collab default PERMS";
   }
   if (cmd == "answer") {
     // answer yes|no: what the last invitation's or admittance request's dialog buttons do.

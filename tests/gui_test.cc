@@ -290,13 +290,13 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
   test::Process m;
   const std::string addr = test::StartDaemon(&m, "session", {"--state", dir.file("s.state")}, dir.file("m.log"));
   REQUIRE(!addr.empty());
-  test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\nsession create " + addr +
+  test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\ncollab create " + addr +
                                        "\nsession mode unregulated\nsession default access,browse\nwait asks bo\n"
                                        "session admit bo\nwait say bo\n"
                                        "pointer 100 120\nwait viewpos bo\nscreenshot " + dir.file("ana.png") +
                                        "\nview head roll 90\nscreenshot " + dir.file("ana-rolled.png") +
                                        "\nwindow collab\nscreenshot " + dir.file("collab.png") + " collab\nquit\n");
-  test::WriteFile(dir.file("bo"), "session request " + addr + "\nwait joined bo\nprivacy camera private\nsay ready\n"
+  test::WriteFile(dir.file("bo"), "collab request " + addr + "\nwait joined bo\nprivacy camera private\nsay ready\n"
                                       "wait pointer ana\nscreenshot " + dir.file("bo.png") +
                                       "\nview head azimuth 40\ntf head preset ct-skin\nscreenshot " + dir.file("bo-window.png") +
                                       " window\nquit\n");
@@ -344,10 +344,11 @@ TEST_CASE("The collaboration window invites from the kernel's directory; the inv
   test::Process k;
   const std::string ka = test::StartDaemon(&k, "kernel", {"--state-dir", dir.path()}, dir.file("k.log"));
   REQUIRE(!ka.empty());
-  test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\nsession create\nwindow collab\n"
+  test::WriteFile(dir.file("ana"), "load head " + dir.file("head.nrrd") + "\ncollab create\n"
                                        "directory wait bo\ndirectory invite bo\nwait joined bo\ndirectory\n"
-                                       "screenshot " + dir.file("collab.png") + " collab\nwait say bo\nquit\n");
-  test::WriteFile(dir.file("bo"), "wait invited ana\nanswer yes\nrender head " + dir.file("bo.png") + " 32x32\nanswer yes\nsay thanks\nquit\n");
+                                       "screenshot " + dir.file("collab.png") + " collab\nwait say bo\n"
+                                       "collab permit bo access,browse\nwho\nquit\n");
+  test::WriteFile(dir.file("bo"), "wait invited ana\nanswer yes\nrender head " + dir.file("bo.png") + " 32x32\nanswer yes\nsay thanks\nwait perms ana\nquit\n");
   const std::string ana_out = dir.file("ana.out"), bo_out = dir.file("bo.out");
   std::vector<std::string> prefix = kXvfb;
   prefix.insert(prefix.end(), {"/bin/sh", "-c",
@@ -358,7 +359,11 @@ TEST_CASE("The collaboration window invites from the kernel's directory; the inv
   const std::string ana = test::ReadFileBytes(ana_out), bo = test::ReadFileBytes(bo_out);
   INFO(ana << "\n---\n" << bo);
   REQUIRE(run.exit_code == 0);
+  CHECK_THAT(ana, Catch::Contains("ok collab create: session create  ->  ok session 127.0.0.1:"));
   CHECK_THAT(ana, Catch::Contains("ok directory has bo") && Catch::Contains("ok invited bo"));
+  // The leader's permission toggles for bo: Browse only now.
+  CHECK_THAT(ana, Catch::Contains("bo participant access,browse\n") || Catch::Contains("bo participant access,browse away\n"));
+  CHECK_THAT(bo, Catch::Contains("event perms ana bo access,browse"));
   CHECK_THAT(bo, Catch::Contains("event invited ana 127.0.0.1:"));
   // Accepting joined the session and brought ana's volume along.
   CHECK_THAT(bo, Catch::Contains("ok joined") && Catch::Contains("ok wrote " + dir.file("bo.png")));
