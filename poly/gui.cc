@@ -1018,8 +1018,8 @@ std::string ApplyRenderDialog() {
     if (r.rfind("ok", 0) == 0) g.render_where = where;
     out += "; " + r;
   }
-  SetStatus(out);
   if (out.find("error") == std::string::npos) Redraw(false);
+  SetStatus(out);  // after the render, whose progress was on the status line
   return out;
 }
 
