@@ -1437,7 +1437,30 @@ std::string Command(const std::string& line) {
       ShowRenderDialog();
       return "ok render options window";
     }
-    return "error: usage: window collab|controls|render";
+    if (name == "help") {
+      static Widget about = nullptr;
+      if (!about) {
+        about = XmCreateInformationDialog(g.top, const_cast<char*>("help"), nullptr, 0);
+        XmString text = XmStringCreateLtoR(const_cast<char*>(
+            "View panel: drag to turn, shift-drag or middle-drag to pan,\n"
+            "right-drag or the wheel to zoom (up: closer).\n"
+            "Transfer-function editor: left button adds or drags a point,\n"
+            "middle button colours it, right button removes it.\n"
+            "Cutaway > Controls: box, cutting plane, cross section, isosurface.\n"
+            "Render > Options: local or distributed rendering.\n"
+            "Session > Collaboration window: create, join, invite, baton, permissions.\n"
+            "Every action is a command: Help > Commands lists them;\n"
+            "shastra poly --script FILE runs them (man shastra-poly)."), const_cast<char*>(XmFONTLIST_DEFAULT_TAG));
+        XtVaSetValues(about, XmNmessageString, text, nullptr);
+        XmStringFree(text);
+        XtUnmanageChild(XmMessageBoxGetChild(about, XmDIALOG_CANCEL_BUTTON));
+        XtUnmanageChild(XmMessageBoxGetChild(about, XmDIALOG_HELP_BUTTON));
+        XtVaSetValues(XtParent(about), XmNtitle, "POLY help", nullptr);
+      }
+      XtManageChild(about);
+      return "ok help window";
+    }
+    return "error: usage: window collab|controls|render|help";
   }
   if (cmd == "panel") {
     if (name.empty()) return "error: usage: panel NAME (a view shown in its own panel)";
@@ -2010,7 +2033,8 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   Menu(bar, "Session", {{"Collaboration window", [](Widget, XtPointer, XtPointer) { ShowCollab(); }},
                         {"Request baton", MenuCommand}, {"Who", MenuCommand}},
        {nullptr, "baton request", "who"});
-  Widget help = Menu(bar, "Help", {{"Commands", MenuCommand}}, {"help"});
+  Widget help = Menu(bar, "Help", {{"Mouse and windows", [](Widget, XtPointer, XtPointer) { Command("window help"); }},
+                                   {"Commands", MenuCommand}}, {nullptr, "help"});
   XtVaSetValues(bar, XmNmenuHelpWidget, help, nullptr);
   XtManageChild(bar);
   Widget form = XtVaCreateManagedWidget("form", xmFormWidgetClass, main, nullptr);
