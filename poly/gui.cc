@@ -56,7 +56,7 @@ namespace shastra::poly {
 
 namespace {
 
-constexpr int kPanel = 512;
+constexpr int kPanel = 512;     // the view panels' size at the start (the main one follows the window)
 constexpr int kTfHeight = 128;  // the transfer-function editor under the panel
 
 struct Gui {
@@ -120,6 +120,8 @@ struct Gui {
   };
   std::vector<std::unique_ptr<Panel>> panels;
   int scale = 1;         // panel pixels per rendered pixel (4 while dragging)
+  int pw = kPanel, ph = kPanel;  // the main view panel's size now
+  int tf_w = kPanel;             // the TF editor's and the progress bar's width now
   // The progress bar under the TF editor: the render in flight, tiles (local) or cells (servers).
   Widget progress_area = nullptr;
   std::unique_ptr<xs::Surface> progress_surface;
@@ -163,10 +165,10 @@ void Present() {
   std::unique_ptr<ViewGeometry> mine;
   double zoom = 1;
   {
-    auto s = g.engine.ViewSettings(g.view, kPanel, kPanel);
+    auto s = g.engine.ViewSettings(g.view, g.pw, g.ph);
     auto vol = g.engine.VolumeOf(g.view);
     if (s.ok() && vol.ok()) {
-      mine = std::make_unique<ViewGeometry>(vol.value()->dims, vol.value()->spacing, s->camera, kPanel, kPanel);
+      mine = std::make_unique<ViewGeometry>(vol.value()->dims, vol.value()->spacing, s->camera, g.pw, g.ph);
       zoom = s->camera.zoom;
     }
   }
@@ -189,11 +191,11 @@ void Present() {
       // their camera is on our side of the volume, an outline when it is behind it.
       const double pi = 3.14159265358979, az = r.azimuth * pi / 180, el = r.elevation * pi / 180;
       const Vec3 back{std::cos(el) * std::sin(az), -std::cos(el) * std::cos(az), std::sin(el)};
-      double cu = kPanel / 2.0, cv = kPanel / 2.0;
+      double cu = g.pw / 2.0, cv = g.ph / 2.0;
       mine->Project({0, 0, 0}, &cu, &cv);
-      const double orbit = 0.42 * kPanel * zoom;
-      const int cx = std::clamp(static_cast<int>(std::lround(cu + orbit * Dot(back, mine->right()))), 12, kPanel - 12);
-      const int cy = std::clamp(static_cast<int>(std::lround(cv - orbit * Dot(back, mine->up()))), 12, kPanel - 12);
+      const double orbit = 0.42 * std::min(g.pw, g.ph) * zoom;
+      const int cx = std::clamp(static_cast<int>(std::lround(cu + orbit * Dot(back, mine->right()))), 12, g.pw - 12);
+      const int cy = std::clamp(static_cast<int>(std::lround(cv - orbit * Dot(back, mine->up()))), 12, g.ph - 12);
       const bool in_front = Dot(back, mine->forward()) <= 0;
       if (in_front) {
         xs::FillRect(&c, cx - 7, cy - 5, 14, 10, rgb);  // the body
@@ -218,35 +220,36 @@ void Present() {
   for (const auto& l : labels) g.surface->DrawText(l.x, l.y, l.text, l.rgb);
 }
 
-// View `view` rendered at size x size and shown on a kPanel canvas (each pixel scale x scale).
-Result<xs::Canvas> RenderPanel(const std::string& view, int size) {
+// View `view` on a width x height canvas, rendered with one ray per f x f pixels (f = 1: every
+// pixel its own ray, the ray caster's image itself).
+Result<xs::Canvas> RenderPanel(const std::string& view, int width, int height, int f) {
   Gui& g = *g_gui;
-  auto img = g.engine.Render(view, size, size, HardwareThreads());
+  const int rw = (width + f - 1) / f, rh = (height + f - 1) / f;
+  auto img = g.engine.Render(view, rw, rh, HardwareThreads());
   if (!img.ok()) return img.status();
-  xs::Canvas c(kPanel, kPanel);
-  const int f = kPanel / size;
-  const size_t channels = img->rgba.size() / (static_cast<size_t>(size) * size);
-  for (int y = 0; y < kPanel; ++y)
-    for (int x = 0; x < kPanel; ++x) {
-      const uint8_t* src = &img->rgba[(static_cast<size_t>(y / f) * size + x / f) * channels];
+  xs::Canvas c(width, height);
+  const size_t channels = img->rgba.size() / (static_cast<size_t>(rw) * rh);
+  for (int y = 0; y < height; ++y)
+    for (int x = 0; x < width; ++x) {
+      const uint8_t* src = &img->rgba[(static_cast<size_t>(y / f) * rw + x / f) * channels];
       uint8_t* dst = c.pixel(x, y);
       dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
     }
   return c;
 }
 
-// Renders the panel's view at full size, or at a quarter of it (scaled up) while dragging.
+// Renders the panel's view at its size, or a quarter of it (scaled up) while dragging.
 void Redraw(bool preview) {
   Gui& g = *g_gui;
   if (g.view.empty() || !g.surface) return;
-  const int size = preview ? kPanel / 4 : kPanel;
-  auto c = RenderPanel(g.view, size);
+  const int f = preview ? 4 : 1;
+  auto c = RenderPanel(g.view, g.pw, g.ph, f);
   if (!c.ok()) {
     SetStatus("error: " + c.status().message());
     return;
   }
   g.shown = std::move(c.value());
-  g.scale = kPanel / size;
+  g.scale = f;
   Present();
 }
 
@@ -373,10 +376,10 @@ std::string Command(const std::string& line);
 
 // ---- The transfer-function editor -----------------------------------------------------------------
 
-int TfX(double v) { return static_cast<int>((v - g_gui->lo) / std::max(1e-9, g_gui->hi - g_gui->lo) * (kPanel - 1)); }
+int TfX(double v) { return static_cast<int>((v - g_gui->lo) / std::max(1e-9, g_gui->hi - g_gui->lo) * (g_gui->tf_w - 1)); }
 constexpr int kTfStrip = 8;  // the colour ramp along the editor's top
 int TfY(double a) { return static_cast<int>((1 - a) * (kTfHeight - kTfStrip - 9)) + kTfStrip + 4; }
-double TfValue(int x) { return g_gui->lo + (g_gui->hi - g_gui->lo) * x / (kPanel - 1.0); }
+double TfValue(int x) { return g_gui->lo + (g_gui->hi - g_gui->lo) * x / (g_gui->tf_w - 1.0); }
 double TfAlpha(int y) { return std::clamp(1 - (y - kTfStrip - 4) / static_cast<double>(kTfHeight - kTfStrip - 9), 0.0, 1.0); }
 
 // The points shown: the edited curve with its colours, else the preset's curve.
@@ -401,7 +404,7 @@ void DrawTf() {
   if (g.tf_for != g.view) {
     auto vol = g.engine.VolumeOf(g.view);
     if (!vol.ok()) return;
-    const ValueStats st = ComputeStats(*vol.value(), kPanel);
+    const ValueStats st = ComputeStats(*vol.value(), g.tf_w);
     g.lo = st.min, g.hi = st.max > st.min ? st.max : st.min + 1;
     double top = 0;
     g.histogram.clear();
@@ -417,16 +420,16 @@ void DrawTf() {
     const auto c = tf.Color(v);
     for (int i = 0; i < 3; ++i) rgb[i] = static_cast<uint8_t>(std::lround(std::clamp(c[i], 0.0, 1.0) * 255));
   };
-  xs::Canvas c(kPanel, kTfHeight);
+  xs::Canvas c(g.tf_w, kTfHeight);
   const uint8_t bg[3] = {40, 40, 48}, bar[3] = {110, 110, 120}, curve[3] = {240, 240, 240}, ring[3] = {20, 20, 20},
                 selected[3] = {255, 255, 255};
-  xs::FillRect(&c, 0, 0, kPanel, kTfHeight, bg);
-  for (int x = 0; x < kPanel; ++x) {
+  xs::FillRect(&c, 0, 0, g.tf_w, kTfHeight, bg);
+  for (int x = 0; x < g.tf_w; ++x) {
     uint8_t rgb[3];
     colour_at(TfValue(x), rgb);
     xs::FillRect(&c, x, 0, 1, kTfStrip, rgb);
   }
-  for (size_t x = 0; x < g.histogram.size() && x < static_cast<size_t>(kPanel); ++x) {
+  for (size_t x = 0; x < g.histogram.size() && x < static_cast<size_t>(g.tf_w); ++x) {
     const int h = static_cast<int>(g.histogram[x] * (kTfHeight - kTfStrip - 8));
     xs::FillRect(&c, static_cast<int>(x), kTfHeight - 4 - h, 1, h, bar);
   }
@@ -540,12 +543,12 @@ constexpr int kProgressHeight = 6;
 void DrawProgress(int64_t done, int64_t total) {
   Gui& g = *g_gui;
   if (!g.progress_surface) return;
-  xs::Canvas c(kPanel, kProgressHeight);
+  xs::Canvas c(g.tf_w, kProgressHeight);
   const uint8_t track[3] = {60, 60, 70}, fill[3] = {80, 140, 230}, finished[3] = {120, 130, 140};
-  xs::FillRect(&c, 0, 0, kPanel, kProgressHeight, track);
+  xs::FillRect(&c, 0, 0, g.tf_w, kProgressHeight, track);
   if (total > 0) {
     const int64_t shown = std::min(done, total);
-    xs::FillRect(&c, 0, 0, static_cast<int>(kPanel * shown / total), kProgressHeight, shown < total ? fill : finished);
+    xs::FillRect(&c, 0, 0, static_cast<int>(g.tf_w * shown / total), kProgressHeight, shown < total ? fill : finished);
   }
   g.progress_surface->Present(c);
 }
@@ -632,7 +635,7 @@ void TfInput(Widget, XtPointer, XtPointer call) {
     DrawTf();
   } else if (ev->type == MotionNotify && g.dragging_point >= 0) {
     auto& p = g.points[static_cast<size_t>(g.dragging_point)];
-    const double step = (g.hi - g.lo) / (kPanel - 1.0);
+    const double step = (g.hi - g.lo) / (g.tf_w - 1.0);
     const double left = g.dragging_point > 0 ? g.points[static_cast<size_t>(g.dragging_point) - 1].value + step : g.lo - 1e30;
     const double right = static_cast<size_t>(g.dragging_point) + 1 < g.points.size()
                              ? g.points[static_cast<size_t>(g.dragging_point) + 1].value - step
@@ -705,7 +708,7 @@ void ShowColourDialog(bool open) {
     g.colour_dialog = XmCreateFormDialog(g.top, const_cast<char*>("pointcolour"), nullptr, 0);
     XtVaSetValues(g.colour_dialog, XmNautoUnmanage, False, nullptr);
     XtVaSetValues(XtParent(g.colour_dialog), XmNtitle, "Point colour", nullptr);
-    PlaceBeside(g.colour_dialog, kPanel);  // beside the TF editor, not over the view
+    PlaceBeside(g.colour_dialog, g.ph);  // beside the TF editor, not over the view
     Widget column = XtVaCreateManagedWidget("column", xmRowColumnWidgetClass, g.colour_dialog, XmNtopAttachment,
                                             XmATTACH_FORM, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
                                             XmATTACH_FORM, XmNbottomAttachment, XmATTACH_FORM, nullptr);
@@ -737,7 +740,7 @@ void DrawPanel(Gui::Panel* p) {
     if (!s.ok()) return;
     p->surface = std::move(s.value());
   }
-  auto c = RenderPanel(p->view, kPanel);
+  auto c = RenderPanel(p->view, kPanel, kPanel, 1);
   if (!c.ok()) {
     SetStatus("view " + p->view + ": " + c.status().message());
     return;
@@ -1694,6 +1697,20 @@ std::string Command(const std::string& line) {
     return "ok drag azimuth=" + g.engine.Value(v, "azimuth", "0") + " elevation=" + g.engine.Value(v, "elevation", "0") +
            " zoom=" + g.engine.Value(v, "zoom", "1") + " pan=" + g.engine.Value(v, "pan", "0,0");
   }
+  if (cmd == "resize") {
+    // resize W H: the main window made as big as a view panel of W x H pixels needs (what
+    // dragging its border does), and the panel's size it then has.
+    int w = 0, h = 0;
+    in >> h;
+    w = std::atoi(name.c_str());
+    if (w < 64 || h < 64 || w > 4096 || h > 4096) return "error: usage: resize WIDTH HEIGHT (64..4096 pixels of view panel)";
+    Dimension tw = 0, th = 0;
+    XtVaGetValues(g.top, XmNwidth, &tw, XmNheight, &th, nullptr);
+    XtVaSetValues(g.top, XmNwidth, tw + (w - g.pw), XmNheight, th + (h - g.ph), nullptr);
+    XSync(XtDisplay(g.top), False);
+    while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
+    return "ok resize " + std::to_string(g.pw) + "x" + std::to_string(g.ph);
+  }
   if (cmd == "choose") {
     // choose plane none|x|y|z, choose flip on|off, choose axis x|y|z: the controls window's
     // radio buttons and toggle, pressed as a user would.
@@ -1792,7 +1809,7 @@ std::string Command(const std::string& line) {
       return "error: no panel shows view " + Quote(view, 64);
     }
     XmUpdateDisplay(g.panel);
-    return SaveCapture(g.surface.get(), kPanel, kPanel, name);
+    return SaveCapture(g.surface.get(), g.pw, g.ph, name);
   }
   const std::string result = g.interp->Execute(line);
   if (cmd == "load" && result.rfind("ok", 0) == 0) {
@@ -1836,6 +1853,30 @@ Boolean ScriptStep(XtPointer) {
   return False;
 }
 
+// The window was resized: the panel renders at its new size (the TF editor and the bar redraw at
+// their new width).
+void PanelResized(Widget w, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  Dimension width = 0, height = 0;
+  XtVaGetValues(w, XmNwidth, &width, XmNheight, &height, nullptr);
+  const int pw = std::max<int>(16, width), ph = std::max<int>(16, height);
+  if (pw == g.pw && ph == g.ph) return;
+  g.pw = pw, g.ph = ph;
+  Redraw(false);
+}
+
+void TfResized(Widget w, XtPointer, XtPointer) {
+  Gui& g = *g_gui;
+  Dimension width = 0;
+  XtVaGetValues(w, XmNwidth, &width, nullptr);
+  const int tf_w = std::max<int>(16, width);
+  if (tf_w == g.tf_w) return;
+  g.tf_w = tf_w;
+  g.tf_for.clear();  // the histogram again, one bin per pixel
+  DrawTf();
+  DrawProgress(g.progress_done, g.progress_total);
+}
+
 void OnExpose(Widget, XtPointer, XtPointer) {
   Gui& g = *g_gui;
   if (!g.surface) {
@@ -1869,9 +1910,9 @@ void Input(Widget, XtPointer, XtPointer call) {
     std::sscanf(g.engine.Value(v, "pan", "0,0").c_str(), "%lf,%lf", &g.drag_pan_x, &g.drag_pan_y);
     g.drag_mm = 0;
     if (g.drag == Gui::Drag::kPan) {
-      auto s = g.engine.ViewSettings(g.view, kPanel, kPanel);
+      auto s = g.engine.ViewSettings(g.view, g.pw, g.ph);
       auto vol = g.engine.VolumeOf(g.view);
-      if (s.ok() && vol.ok()) g.drag_mm = PanPerPixel(s->camera, vol.value()->dims, vol.value()->spacing, kPanel);
+      if (s.ok() && vol.ok()) g.drag_mm = PanPerPixel(s->camera, vol.value()->dims, vol.value()->spacing, g.ph);
     }
   } else if (ev->type == ButtonPress && (ev->xbutton.button == Button4 || ev->xbutton.button == Button5)) {
     const double zoom = std::atof(g.engine.Value(v, "zoom", "1").c_str()) * (ev->xbutton.button == Button4 ? 1.1 : 1 / 1.1);
@@ -2038,24 +2079,29 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   XtVaSetValues(bar, XmNmenuHelpWidget, help, nullptr);
   XtManageChild(bar);
   Widget form = XtVaCreateManagedWidget("form", xmFormWidgetClass, main, nullptr);
-  g.panel = XtVaCreateManagedWidget("panel", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight, kPanel,
-                                    XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_FORM, XmNleftAttachment,
-                                    XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
-  g.tf_area = XtVaCreateManagedWidget("tfeditor", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight,
-                                      kTfHeight, XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget,
-                                      g.panel, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
-  XtAddCallback(g.tf_area, XmNexposeCallback, TfExpose, nullptr);
-  XtAddCallback(g.tf_area, XmNinputCallback, TfInput, nullptr);
-  XtOverrideTranslations(g.tf_area, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()"));
+  // Bottom up: the status line, the progress bar and the TF editor keep their heights, and the
+  // view panel takes what the window has left (it follows when the window is resized).
+  g.status = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
+                                     XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM,
+                                     XmNbottomAttachment, XmATTACH_FORM, nullptr);
   g.progress_area = XtVaCreateManagedWidget("progress", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight,
-                                            kProgressHeight, XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_WIDGET,
-                                            XmNtopWidget, g.tf_area, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
+                                            kProgressHeight, XmNresizePolicy, XmNONE, XmNbottomAttachment, XmATTACH_WIDGET,
+                                            XmNbottomWidget, g.status, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
                                             XmATTACH_FORM, nullptr);
   XtAddCallback(g.progress_area, XmNexposeCallback, ProgressExpose, nullptr);
-  g.status = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
-                                     XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, g.progress_area, XmNleftAttachment,
-                                     XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment,
-                                     XmATTACH_FORM, nullptr);
+  g.tf_area = XtVaCreateManagedWidget("tfeditor", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight,
+                                      kTfHeight, XmNresizePolicy, XmNONE, XmNbottomAttachment, XmATTACH_WIDGET,
+                                      XmNbottomWidget, g.progress_area, XmNleftAttachment, XmATTACH_FORM,
+                                      XmNrightAttachment, XmATTACH_FORM, nullptr);
+  XtAddCallback(g.tf_area, XmNexposeCallback, TfExpose, nullptr);
+  XtAddCallback(g.tf_area, XmNinputCallback, TfInput, nullptr);
+  XtAddCallback(g.tf_area, XmNresizeCallback, TfResized, nullptr);
+  XtOverrideTranslations(g.tf_area, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()"));
+  g.panel = XtVaCreateManagedWidget("panel", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight, kPanel,
+                                    XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_FORM, XmNleftAttachment,
+                                    XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment,
+                                    XmATTACH_WIDGET, XmNbottomWidget, g.tf_area, nullptr);
+  XtAddCallback(g.panel, XmNresizeCallback, PanelResized, nullptr);
   XtAddCallback(g.panel, XmNexposeCallback, OnExpose, nullptr);
   XtAddCallback(g.panel, XmNinputCallback, Input, nullptr);
   // Motion with the button down reaches the input callback too.

@@ -107,6 +107,25 @@ TEST_CASE("The TF editor's point colours render as a transfer-function file's co
   CHECK_THAT(gui.out, Catch::Contains("error: tfcolor: '3' is not a point of the curve (0..2)"));
 }
 
+TEST_CASE("The view panel follows the window's size and still shows the ray caster's pixels", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nview head azimuth 30\nresize 640 400\nscreenshot " +
+                                          dir.file("wide.png") + "\nscreenshot " + dir.file("window.png") + " window\nresize 20 20\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  CHECK(gui.exit_code == 1);  // the last resize is refused
+  CHECK_THAT(gui.out, Catch::Contains("ok resize 640x400") && Catch::Contains("error: usage: resize WIDTH HEIGHT"));
+  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "640x400", "--azimuth", "30"}).exit_code == 0);
+  auto a = xs::ReadPng(dir.file("wide.png")), b = xs::ReadPng(dir.file("ref.png")), w = xs::ReadPng(dir.file("window.png"));
+  REQUIRE((a.ok() && b.ok() && w.ok()));
+  CHECK(a->width == 640);
+  CHECK(a->height == 400);
+  CHECK(a->rgba == b->rgba);
+  CHECK(w->width == 640);  // the TF editor and the status line widened with it
+}
+
 TEST_CASE("File > Open recent lists what was opened, newest first, and opens it again", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;
