@@ -1979,9 +1979,41 @@ void MenuOpen(Widget, XtPointer, XtPointer) {
   XtManageChild(g.file_dialog);
 }
 
+// File > Save image: a file dialog for the PNG (the view panel as shown, overlays included).
 void MenuSave(Widget, XtPointer, XtPointer) {
   Gui& g = *g_gui;
-  if (!g.view.empty()) Command("screenshot " + g.view + ".png");
+  if (g.view.empty()) {
+    SetStatus("open a volume first (File > Open)");
+    return;
+  }
+  static Widget dialog = nullptr;
+  if (!dialog) {
+    dialog = XmCreateFileSelectionDialog(g.top, const_cast<char*>("save"), nullptr, 0);
+    XtVaSetValues(XtParent(dialog), XmNtitle, "Save image (PNG)", nullptr);
+    XtUnmanageChild(XmFileSelectionBoxGetChild(dialog, XmDIALOG_HELP_BUTTON));
+    XtAddCallback(dialog, XmNokCallback, [](Widget w, XtPointer, XtPointer call) {
+      auto* cb = static_cast<XmFileSelectionBoxCallbackStruct*>(call);
+      char* path = nullptr;
+      if (XmStringGetLtoR(cb->value, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &path) && path) {
+        std::string file = path;
+        XtFree(path);
+        if (file.size() < 4 || file.compare(file.size() - 4, 4, ".png") != 0) file += ".png";
+        XtUnmanageChild(w);
+        XmUpdateDisplay(g_gui->top);
+        Command("screenshot " + file);
+      }
+    }, nullptr);
+    XtAddCallback(dialog, XmNcancelCallback, [](Widget w, XtPointer, XtPointer) { XtUnmanageChild(w); }, nullptr);
+  }
+  // Offer VIEW.png in the directory the dialog shows.
+  XmString dir = nullptr;
+  XtVaGetValues(dialog, XmNdirectory, &dir, nullptr);
+  char* d = nullptr;
+  std::string proposed = g.view + ".png";
+  if (dir && XmStringGetLtoR(dir, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &d) && d) proposed = std::string(d) + proposed, XtFree(d);
+  if (dir) XmStringFree(dir);
+  XmTextFieldSetString(XmFileSelectionBoxGetChild(dialog, XmDIALOG_TEXT), const_cast<char*>(proposed.c_str()));
+  XtManageChild(dialog);
 }
 
 void MenuQuit(Widget, XtPointer, XtPointer) {
