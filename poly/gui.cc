@@ -1707,7 +1707,7 @@ std::string Command(const std::string& line) {
     Dimension tw = 0, th = 0;
     XtVaGetValues(g.top, XmNwidth, &tw, XmNheight, &th, nullptr);
     XtVaSetValues(g.top, XmNwidth, tw + (w - g.pw), XmNheight, th + (h - g.ph), nullptr);
-    XSync(XtDisplay(g.top), False);
+    xs::Sync(XtDisplay(g.top));
     while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
     return "ok resize " + std::to_string(g.pw) + "x" + std::to_string(g.ph);
   }
@@ -1790,7 +1790,7 @@ std::string Command(const std::string& line) {
                      : what == "render" && g.render.shell ? XtParent(g.render.shell)
                                                          : g.top;
       XmUpdateDisplay(shell);
-      XSync(XtDisplay(shell), False);
+      xs::Sync(XtDisplay(shell));
       while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
       Dimension w = 0, h = 0;
       XtVaGetValues(shell, XmNwidth, &w, XmNheight, &h, nullptr);

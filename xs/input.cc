@@ -1,4 +1,4 @@
-// XS's synthetic input (xs/xs.h: SendDrag): mouse drags sent through the X server.
+// XS's synthetic input and synchronisation (xs/xs.h: SendDrag, Sync).
 #include <X11/Xlib.h>
 // Xlib defines Status as a macro; ours is a class.
 #undef Status
@@ -8,6 +8,10 @@
 #include "xs/xs.h"
 
 namespace shastra::xs {
+
+void Sync(void* display) {
+  if (display) XSync(static_cast<Display*>(display), False);
+}
 
 Status SendDrag(void* display, unsigned long window, int x0, int y0, int x1, int y1, int button, bool shift, int steps) {
   auto* d = static_cast<Display*>(display);

@@ -72,6 +72,10 @@ class Surface {
   std::unique_ptr<Impl> impl_;
 };
 
+// Waits until the X server has done every request sent so far (and queued its events): what a
+// caller needs before reading back a window it just changed.
+void Sync(void* display);
+
 // Sends a mouse drag to an X window through the X server, as a user's would arrive (scripts
 // and tests drive the GUI's mouse bindings with it): button 1..3 pressed at (x0, y0), `steps`
 // motions on the straight line to (x1, y1), and the release there; Shift held when `shift`.
