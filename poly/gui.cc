@@ -1068,24 +1068,34 @@ void ShowRenderDialog() {
 
 // ---- The collaboration window --------------------------------------------------------------------
 
-std::string SelectedParticipant() {
-  Gui& g = *g_gui;
-  if (!g.people) return "";
+// The text of row `i` (0 first) of a Motif list, or "".
+std::string ListRow(Widget list, int i) {
+  int n = 0;
+  XmStringTable items = nullptr;
+  if (!list) return "";
+  XtVaGetValues(list, XmNitems, &items, XmNitemCount, &n, nullptr);
+  if (!items || i < 0 || i >= n) return "";
+  char* text = nullptr;
+  std::string out;
+  if (XmStringGetLtoR(items[i], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) out = text;
+  if (text) XtFree(text);
+  return out;
+}
+
+// The text of a list's selected row, or "".
+std::string SelectedRow(Widget list) {
   int* pos = nullptr;
   int count = 0;
   std::string out;
-  if (XmListGetSelectedPos(g.people, &pos, &count) && count > 0) {
-    XmStringTable items = nullptr;
-    XtVaGetValues(g.people, XmNitems, &items, nullptr);
-    char* text = nullptr;
-    if (items && XmStringGetLtoR(items[pos[0] - 1], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) {
-      out = text;
-      out = out.substr(0, out.find(' '));
-      XtFree(text);
-    }
-  }
+  if (list && XmListGetSelectedPos(list, &pos, &count) && count > 0) out = ListRow(list, pos[0] - 1);
   if (pos) XtFree(reinterpret_cast<char*>(pos));
   return out;
+}
+
+// The name of the participant selected in the collaboration window's list.
+std::string SelectedParticipant() {
+  const std::string row = SelectedRow(g_gui->people);
+  return row.substr(0, row.find(' '));
 }
 
 void ChatLine(const std::string& line) {
@@ -1165,16 +1175,7 @@ std::string RefreshDirectory() {
 // Invite: the user selected in the directory list.
 void InviteSelected(Widget, XtPointer, XtPointer) {
   Gui& g = *g_gui;
-  int* pos = nullptr;
-  int count = 0;
-  std::string user;
-  if (g.directory && XmListGetSelectedPos(g.directory, &pos, &count) && count > 0) {
-    XmStringTable items = nullptr;
-    XtVaGetValues(g.directory, XmNitems, &items, nullptr);
-    char* text = nullptr;
-    if (XmStringGetLtoR(items[pos[0] - 1], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) user = text, XtFree(text);
-    XtFree(reinterpret_cast<char*>(pos));
-  }
+  const std::string user = SelectedRow(g.directory);
   if (user.empty() || user.find(' ') != std::string::npos) {
     SetStatus("select a user in the directory list first (Refresh lists the kernel's)");
     return;
@@ -1224,18 +1225,8 @@ const char* const kPermissions[4] = {"access", "browse", "modify", "copy"};
 // The selected participant's permissions on the toggles (from the participant list's row).
 void ParticipantSelected(Widget, XtPointer, XtPointer) {
   Gui& g = *g_gui;
-  const std::string user = SelectedParticipant();
-  if (user.empty() || !g.people) return;
-  int* pos = nullptr;
-  int count = 0;
-  std::string row;
-  if (XmListGetSelectedPos(g.people, &pos, &count) && count > 0) {
-    XmStringTable items = nullptr;
-    XtVaGetValues(g.people, XmNitems, &items, nullptr);
-    char* text = nullptr;
-    if (XmStringGetLtoR(items[pos[0] - 1], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) row = text, XtFree(text);
-    XtFree(reinterpret_cast<char*>(pos));
-  }
+  const std::string row = SelectedRow(g.people);
+  if (row.empty()) return;
   std::istringstream words(row);
   std::string who, role, perms;
   words >> who >> role >> perms;
@@ -1325,13 +1316,18 @@ void ShowCollab() {
       Widget b = XtVaCreateManagedWidget(label, xmPushButtonWidgetClass, buttons, nullptr);
       XtAddCallback(b, XmNactivateCallback, CollabCommand, const_cast<char*>(command));
     }
-    Arg la[4];
-    XtSetArg(la[0], XmNvisibleItemCount, 5);
-    XtSetArg(la[1], XmNselectionPolicy, XmSINGLE_SELECT);
-    g.people = XmCreateScrolledList(g.collab, const_cast<char*>("participants"), la, 2);
-    XtVaSetValues(XtParent(g.people), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, buttons, XmNleftAttachment,
-                  XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
-    XtManageChild(g.people);
+    // A single-selection list of `rows` rows under `above`, as wide as the window.
+    auto list = [](const char* name, int rows, Widget above) {
+      Arg a[2];
+      XtSetArg(a[0], XmNvisibleItemCount, rows);
+      XtSetArg(a[1], XmNselectionPolicy, XmSINGLE_SELECT);
+      Widget l = XmCreateScrolledList(g_gui->collab, const_cast<char*>(name), a, 2);
+      XtVaSetValues(XtParent(l), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, above, XmNleftAttachment, XmATTACH_FORM,
+                    XmNrightAttachment, XmATTACH_FORM, nullptr);
+      XtManageChild(l);
+      return l;
+    };
+    g.people = list("participants", 5, buttons);
     XtAddCallback(g.people, XmNsingleSelectionCallback, ParticipantSelected, nullptr);
     // The leader edits the selected participant's permissions, or the session's default.
     Widget perm_row = XtVaCreateManagedWidget("permissions", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
@@ -1351,13 +1347,7 @@ void ShowCollab() {
     XtAddCallback(invite, XmNactivateCallback, InviteSelected, nullptr);
     Widget refresh = XtVaCreateManagedWidget("Refresh directory", xmPushButtonWidgetClass, invite_row, nullptr);
     XtAddCallback(refresh, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { RefreshDirectory(); }, nullptr);
-    Arg da[2];
-    XtSetArg(da[0], XmNvisibleItemCount, 3);
-    XtSetArg(da[1], XmNselectionPolicy, XmSINGLE_SELECT);
-    g.directory = XmCreateScrolledList(g.collab, const_cast<char*>("directory"), da, 2);
-    XtVaSetValues(XtParent(g.directory), XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, invite_row, XmNleftAttachment,
-                  XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, nullptr);
-    XtManageChild(g.directory);
+    g.directory = list("directory", 3, invite_row);
     // Per-attribute shared/private toggles of the view.
     Widget privacy_row = XtVaCreateManagedWidget("privacy", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
                                                  XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, XtParent(g.directory),
@@ -1548,16 +1538,11 @@ std::string Command(const std::string& line) {
       const std::string perms = name == "permit" ? b : a;
       if (name == "permit") {
         RefreshPeople();
-        int n = 0;
-        XmStringTable items = nullptr;
-        XtVaGetValues(g.people, XmNitems, &items, XmNitemCount, &n, nullptr);
         int found = 0;
-        for (int i = 0; i < n && !found; ++i) {
-          char* text = nullptr;
-          if (XmStringGetLtoR(items[i], const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &text) && text) {
-            if (std::string(text).substr(0, std::string(text).find(' ')) == a) found = i + 1;
-            XtFree(text);
-          }
+        for (int i = 0; !found; ++i) {
+          const std::string row = ListRow(g.people, i);
+          if (row.empty()) break;
+          if (row.substr(0, row.find(' ')) == a) found = i + 1;
         }
         if (!found) return "error: collab permit: " + Quote(a, 64) + " is not in the participant list";
         XmListSelectPos(g.people, found, True);

@@ -15,13 +15,8 @@ namespace {
 
 using test::TempDir;
 
-const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};
-
-bool HaveXvfb() {
-  if (::access(kXvfb[0].c_str(), X_OK) == 0) return true;
-  WARN("xvfb-run is not installed (scripts/deps.sh installs xvfb); the GUI is not tested here");
-  return false;
-}
+using test::kXvfb;
+bool HaveXvfb() { return test::HaveXvfb("the GUI"); }
 
 // A 64x64x48 phantom as DIR/head.nrrd.
 void MakeHead(const TempDir& dir) {

@@ -1,5 +1,7 @@
 #include "tests/test_util.h"
 
+#include <catch2/catch.hpp>
+
 #include <fcntl.h>
 #include <poll.h>
 #include <spawn.h>
@@ -343,6 +345,14 @@ bool Interactive::WaitEvent(const std::string& text, int timeout_ms) {
 
 void Interactive::Kill(int sig) {
   if (pid_ > 0) ::kill(pid_, sig);
+}
+
+const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};
+
+bool HaveXvfb(const std::string& what) {
+  if (::access(kXvfb[0].c_str(), X_OK) == 0) return true;
+  WARN("xvfb-run is not installed (scripts/deps.sh installs xvfb); " << what << " is not tested here");
+  return false;
 }
 
 }  // namespace shastra::test

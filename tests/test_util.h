@@ -36,6 +36,10 @@ struct RunResult {
 // (absolute program path first) runs it under that, e.g. {"/usr/sbin/ip", "netns", "exec", NS}.
 // A run that has not finished after kRunLimitSeconds is killed (exit_code -1, said in err).
 constexpr int kRunLimitSeconds = 300;
+// The prefix that runs a program on a fresh virtual X display (1280x1024, 24-bit colour).
+extern const std::vector<std::string> kXvfb;
+// Whether xvfb-run is there; when not, WARNs that `what` is not tested here.
+bool HaveXvfb(const std::string& what);
 RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std::string>& prefix = {});
 
 // While it lives, this process may map at most `headroom_mb` MiB more than when it was made

@@ -19,13 +19,8 @@ namespace {
 
 using test::TempDir;
 
-const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};
-
-bool HaveXvfb() {
-  if (::access(kXvfb[0].c_str(), X_OK) == 0) return true;
-  WARN("xvfb-run is not installed (scripts/deps.sh installs xvfb); XS's window backend is not tested here");
-  return false;
-}
+using test::kXvfb;
+bool HaveXvfb() { return test::HaveXvfb("XS's window backend"); }
 
 // Every value of red and green, most of blue, varying from pixel to pixel.
 xs::Canvas Pattern(int w, int h, int seed) {
