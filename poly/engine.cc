@@ -873,7 +873,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
       auto list = ParseServerList(w[2]);
       if (!list.ok()) return list.status();
       SHASTRA_RETURN_IF_ERROR(engine_->RenderOn(list.value(), secret_));
-      return "rendering on " + std::to_string(list->size()) + " servers";
+      return "rendering on " + std::to_string(list->size()) + (list->size() == 1 ? " server" : " servers");
     }
     if (w.size() == 3 && w[1] == "kernel") {
       double n = 0;
@@ -884,7 +884,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
       std::vector<std::string> servers;
       for (const auto& e : got.value()) servers.push_back(kernel::Location(e));
       SHASTRA_RETURN_IF_ERROR(engine_->RenderOn(servers, secret_));
-      return "rendering on " + std::to_string(servers.size()) + " servers from kernel " + kernel_;
+      return "rendering on " + std::to_string(servers.size()) + (servers.size() == 1 ? " server" : " servers") + " from kernel " + kernel_;
     }
     return InvalidArgument("usage: render-on local | render-on servers H:P,H:P | render-on kernel N");
   }

@@ -568,7 +568,8 @@ void ProgressExpose(Widget, XtPointer, XtPointer) {
 void RenderProgress(int64_t done, int64_t total) {
   Gui& g = *g_gui;
   g.progress_done = done, g.progress_total = total;
-  g.progress_unit = g.engine.servers().empty() ? "tiles" : "cells on " + std::to_string(g.engine.servers().size()) + " servers";
+  const size_t n = g.engine.servers().size();
+  g.progress_unit = n == 0 ? "tiles" : "cells on " + std::to_string(n) + (n == 1 ? " server" : " servers");
   static auto last = std::chrono::steady_clock::time_point();
   const auto now = std::chrono::steady_clock::now();
   if (done < total && now - last < std::chrono::milliseconds(100)) return;
@@ -980,11 +981,11 @@ void LoadRenderDialog() {
   std::string list;
   for (const auto& s : g.engine.servers()) list += (list.empty() ? "" : ",") + s;
   if (!from_kernel) XmTextFieldSetString(d.server_list, const_cast<char*>(list.c_str()));
-  if (from_kernel) XmScaleSetValue(d.kernel_count, std::clamp(static_cast<int>(g.engine.servers().size()), 1, 16));
+  if (from_kernel) XmScaleSetValue(d.kernel_count, std::clamp(static_cast<int>(g.engine.servers().size()), 1, 64));
   const bool equal = o.partition == DistributedOptions::Partition::kEqual;
   XmToggleButtonSetState(d.equal, equal, False);
   XmToggleButtonSetState(d.adaptive, !equal, False);
-  XmScaleSetValue(d.cell_size, std::clamp(o.cell_size, 8, 256));
+  XmScaleSetValue(d.cell_size, std::clamp(o.cell_size, 1, 1024));  // larger cells: render-options
   if (!equal) {
     const std::string spec = PartitionSpec(o).substr(9);
     XmTextFieldSetString(d.adaptive_kb, const_cast<char*>(spec.c_str()));
@@ -993,7 +994,7 @@ void LoadRenderDialog() {
     static const xdr::Codec codecs[3] = {xdr::Codec::kRle0, xdr::Codec::kZstd, xdr::Codec::kNone};
     XmToggleButtonSetState(d.codec[i], o.codec == codecs[i], False);
   }
-  XmScaleSetValue(d.in_flight, std::clamp(o.in_flight, 1, 16));
+  XmScaleSetValue(d.in_flight, std::clamp(o.in_flight, 1, 64));
   XmToggleButtonSetState(d.cache, o.cache, False);
 }
 
@@ -1016,7 +1017,14 @@ std::string ApplyRenderDialog() {
     XmScaleGetValue(d.kernel_count, &n);
     where = "kernel " + std::to_string(n);
   }
-  if (out.rfind("ok", 0) == 0 && where != g.render_where) {
+  // Where renders run now (a script's or a menu's render-on included): only a change reconnects.
+  std::string now = "local";
+  if (!g.engine.servers().empty()) {
+    now = "servers ";
+    for (size_t i = 0; i < g.engine.servers().size(); ++i) now += (i ? "," : "") + g.engine.servers()[i];
+    if (g.render_where.rfind("kernel ", 0) == 0) now = g.render_where;
+  }
+  if (out.rfind("ok", 0) == 0 && where != now) {
     const std::string r = g.interp->Execute("render-on " + where);
     if (r.rfind("ok", 0) == 0) g.render_where = where;
     out += "; " + r;
@@ -1042,19 +1050,19 @@ void ShowRenderDialog() {
     Radio(column, "where", {"Locally", "On servers", "From the kernel"}, &t);
     d.local = t[0], d.servers = t[1], d.kernel = t[2];
     d.server_list = XtVaCreateManagedWidget("serverlist", xmTextFieldWidgetClass, column, XmNcolumns, 40, nullptr);
-    d.kernel_count = LabelledScale(column, "servers from the kernel", 1, 16, 2);
+    d.kernel_count = LabelledScale(column, "servers from the kernel", 1, 64, 2);
     XtVaCreateManagedWidget("Image cells", xmLabelWidgetClass, column, nullptr);
     t.clear();
     Radio(column, "partition", {"Equal", "Adaptive (KB of voxels)"}, &t);
     d.equal = t[0], d.adaptive = t[1];
-    d.cell_size = LabelledScale(column, "cell size, pixels", 8, 256, 64);
+    d.cell_size = LabelledScale(column, "cell size, pixels", 1, 1024, 64);
     d.adaptive_kb = XtVaCreateManagedWidget("adaptivekb", xmTextFieldWidgetClass, column, XmNcolumns, 20, XmNvalue,
                                             "64,4096", nullptr);
     XtVaCreateManagedWidget("Voxel coding on the wire", xmLabelWidgetClass, column, nullptr);
     t.clear();
     Radio(column, "codec", {"rle0", "zstd", "none"}, &t);
     std::copy(t.begin(), t.end(), d.codec);
-    d.in_flight = LabelledScale(column, "cells in flight per server", 1, 16, 3);
+    d.in_flight = LabelledScale(column, "cells in flight per server", 1, 64, 3);
     d.cache = XtVaCreateManagedWidget("Servers cache volume blocks", xmToggleButtonWidgetClass, column, nullptr);
     Widget row = XtVaCreateManagedWidget("buttons", xmRowColumnWidgetClass, column, XmNorientation, XmHORIZONTAL, nullptr);
     Widget apply = XtVaCreateManagedWidget("Apply", xmPushButtonWidgetClass, row, nullptr);
@@ -1172,16 +1180,18 @@ std::string RefreshDirectory() {
   return r;
 }
 
-// Invite: the user selected in the directory list.
-void InviteSelected(Widget, XtPointer, XtPointer) {
+// Invite: the user selected in the directory list; the result line.
+std::string InviteSelected() {
   Gui& g = *g_gui;
   const std::string user = SelectedRow(g.directory);
   if (user.empty() || user.find(' ') != std::string::npos) {
-    SetStatus("select a user in the directory list first (Refresh lists the kernel's)");
-    return;
+    const std::string e = "error: select a user in the directory list first (Refresh directory lists the kernel's)";
+    SetStatus(e);
+    return e;
   }
   const std::string r = Command("session invite " + user);
   ChatLine("> session invite " + user + "  ->  " + r);
+  return r;
 }
 
 // Which view attributes each shared/private toggle covers.
@@ -1244,7 +1254,8 @@ std::string TogglePermissions() {
   return perms.empty() ? "none" : perms;
 }
 
-void SetPermissions(Widget, XtPointer as_default, XtPointer) {
+// Set for selected (or Set as default): the toggles as the participant's permissions; the result.
+std::string SetPermissions(bool as_default) {
   Gui& g = *g_gui;
   std::string line;
   if (as_default) {
@@ -1252,26 +1263,29 @@ void SetPermissions(Widget, XtPointer as_default, XtPointer) {
   } else {
     const std::string user = SelectedParticipant();
     if (user.empty()) {
-      SetStatus("select a participant in the list first");
-      return;
+      const std::string e = "error: select a participant in the list first";
+      SetStatus(e);
+      return e;
     }
     line = "session permit " + user + " " + TogglePermissions();
   }
   const std::string r = Command(line);
   ChatLine("> " + line + "  ->  " + r);
   RefreshPeople();
+  return r;
 }
 
-// Create, Join or Request with the address typed (Create without one: the kernel spawns a manager).
-void SessionButton(Widget, XtPointer data, XtPointer) {
+// Create, Join or Request with the address typed (Create without one: the kernel spawns a
+// manager); the result line.
+std::string SessionButton(const std::string& verb) {
   Gui& g = *g_gui;
-  const std::string verb = static_cast<const char*>(data);
   const std::string address = TextOf(g.session_address);
   const std::string line = "session " + verb + (address.empty() ? "" : " " + address);
   const std::string r = Command(line);
   ChatLine("> " + line + "  ->  " + r);
   RefreshPeople();
   if (!g.interp->kernel().empty()) RefreshDirectory();
+  return r;
 }
 
 void TalkActivate(Widget w, XtPointer, XtPointer) {
@@ -1299,7 +1313,8 @@ void ShowCollab() {
     for (const char* verb : {"create", "join", "request"}) {
       static const std::map<std::string, const char*> labels = {{"create", "Create"}, {"join", "Join"}, {"request", "Ask to join"}};
       Widget b = XtVaCreateManagedWidget(labels.at(verb), xmPushButtonWidgetClass, session_row, nullptr);
-      XtAddCallback(b, XmNactivateCallback, SessionButton, const_cast<char*>(verb));
+      XtAddCallback(b, XmNactivateCallback, [](Widget, XtPointer v, XtPointer) { SessionButton(static_cast<const char*>(v)); },
+                    const_cast<char*>(verb));
     }
     Widget buttons = XtVaCreateManagedWidget("buttons", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
                                              XmNpacking, XmPACK_COLUMN, XmNnumColumns, 2, XmNtopAttachment,
@@ -1335,16 +1350,16 @@ void ShowCollab() {
                                               XmNleftAttachment, XmATTACH_FORM, nullptr);
     for (int i = 0; i < 4; ++i) g.perm[i] = XtVaCreateManagedWidget(kPermissions[i], xmToggleButtonWidgetClass, perm_row, nullptr);
     Widget set = XtVaCreateManagedWidget("Set for selected", xmPushButtonWidgetClass, perm_row, nullptr);
-    XtAddCallback(set, XmNactivateCallback, SetPermissions, nullptr);
+    XtAddCallback(set, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { SetPermissions(false); }, nullptr);
     Widget as_default = XtVaCreateManagedWidget("Set as default", xmPushButtonWidgetClass, perm_row, nullptr);
-    XtAddCallback(as_default, XmNactivateCallback, SetPermissions, reinterpret_cast<XtPointer>(1));
+    XtAddCallback(as_default, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { SetPermissions(true); }, nullptr);
     // Invite from the kernel's directory.
     Widget invite_row = XtVaCreateManagedWidget("inviterow", xmRowColumnWidgetClass, g.collab, XmNorientation, XmHORIZONTAL,
                                                 XmNtopAttachment, XmATTACH_WIDGET, XmNtopWidget, perm_row,
                                                 XmNleftAttachment, XmATTACH_FORM, nullptr);
     XtVaCreateManagedWidget("Kernel directory:", xmLabelWidgetClass, invite_row, nullptr);
     Widget invite = XtVaCreateManagedWidget("Invite", xmPushButtonWidgetClass, invite_row, nullptr);
-    XtAddCallback(invite, XmNactivateCallback, InviteSelected, nullptr);
+    XtAddCallback(invite, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { InviteSelected(); }, nullptr);
     Widget refresh = XtVaCreateManagedWidget("Refresh directory", xmPushButtonWidgetClass, invite_row, nullptr);
     XtAddCallback(refresh, XmNactivateCallback, [](Widget, XtPointer, XtPointer) { RefreshDirectory(); }, nullptr);
     g.directory = list("directory", 3, invite_row);
@@ -1449,6 +1464,7 @@ std::string Command(const std::string& line) {
         XtUnmanageChild(XmMessageBoxGetChild(about, XmDIALOG_CANCEL_BUTTON));
         XtUnmanageChild(XmMessageBoxGetChild(about, XmDIALOG_HELP_BUTTON));
         XtVaSetValues(XtParent(about), XmNtitle, "POLY help", nullptr);
+        PlaceBeside(about, 0);
       }
       XtManageChild(about);
       return "ok help window";
@@ -1502,6 +1518,7 @@ std::string Command(const std::string& line) {
       const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
       for (;;) {
         const std::string r = RefreshDirectory();
+        if (r.rfind("error", 0) == 0) return r;  // no kernel, or it cannot be reached: waiting will not help
         std::istringstream words(r.substr(std::min(r.size(), r.find(':') + 1)));
         for (std::string u; words >> u;) {
           if (u == user) return "ok directory has " + user;
@@ -1517,8 +1534,7 @@ std::string Command(const std::string& line) {
       if (found) XmListSelectItem(g.directory, item, False);
       XmStringFree(item);
       if (!found) return "error: directory invite: " + Quote(user, 64) + " is not in the directory list (directory wait " + user + ")";
-      InviteSelected(nullptr, nullptr, nullptr);
-      return "ok invited " + user;
+      return InviteSelected();
     }
     return "error: usage: directory [wait USER | invite USER]";
   }
@@ -1531,8 +1547,7 @@ std::string Command(const std::string& line) {
     if (!g.collab) ShowCollab();
     if (name == "create" || name == "join" || name == "request") {
       XmTextFieldSetString(g.session_address, const_cast<char*>(a.c_str()));
-      SessionButton(nullptr, const_cast<char*>(name == "create" ? "create" : name == "join" ? "join" : "request"), nullptr);
-      return "ok collab " + name + ": " + g.status_text;
+      return SessionButton(name);
     }
     if (name == "permit" || name == "default") {
       const std::string perms = name == "permit" ? b : a;
@@ -1552,8 +1567,7 @@ std::string Command(const std::string& line) {
         const bool on = perms == "all" || list.find(std::string(",") + kPermissions[i] + ",") != std::string::npos;
         XmToggleButtonSetState(g.perm[i], on, False);
       }
-      SetPermissions(nullptr, name == "default" ? reinterpret_cast<XtPointer>(1) : nullptr, nullptr);
-      return "ok collab " + name + ": " + g.status_text;
+      return SetPermissions(name == "default");
     }
     return "error: usage: collab create|join|request [HOST:PORT] | collab permit USER PERMS | collab default PERMS";
   }
@@ -1583,34 +1597,54 @@ std::string Command(const std::string& line) {
     // user would, then press Apply (for scripts and tests).
     ShowRenderDialog();
     auto& d = g.render;
+    const std::string usage =
+        "error: usage: render-dialog [where local|servers H:P,...|kernel N] [cells equal:SIZE|adaptive:MIN,MAX] "
+        "[codec rle0|zstd|none] [in-flight N] [cache on|off] [apply]";
+    // A whole number lo..hi, or nothing.
+    auto whole = [](const std::string& text, int lo, int hi, int* out) {
+      char* end = nullptr;
+      const long v = std::strtol(text.c_str(), &end, 10);
+      if (text.empty() || *end != '\0' || v < lo || v > hi) return false;
+      *out = static_cast<int>(v);
+      return true;
+    };
     std::string key = name, value;
     while (!key.empty() && key != "apply") {
-      if (!(in >> value)) return "error: render-dialog: " + key + " needs a value";
+      if (!(in >> value)) return "error: render-dialog: " + key + " needs a value; " + usage.substr(7);
+      int n = 0;
       if (key == "where") {
+        if (value != "local" && value != "servers" && value != "kernel") {
+          return "error: render-dialog: where " + Quote(value, 16) + " is not local, servers or kernel";
+        }
+        std::string arg;
+        if (value != "local" && !(in >> arg)) return "error: render-dialog: where " + value + " needs " + (value == "servers" ? "H:P,H:P" : "N");
+        if (value == "kernel" && !whole(arg, 1, 64, &n)) return "error: render-dialog: where kernel " + Quote(arg, 16) + " is not 1..64";
         XmToggleButtonSetState(d.local, value == "local", True);
         XmToggleButtonSetState(d.servers, value == "servers", True);
         XmToggleButtonSetState(d.kernel, value == "kernel", True);
-        if (value != "local") {
-          std::string arg;
-          in >> arg;
-          if (value == "servers") XmTextFieldSetString(d.server_list, const_cast<char*>(arg.c_str()));
-          if (value == "kernel") XmScaleSetValue(d.kernel_count, std::clamp(std::atoi(arg.c_str()), 1, 16));
-        }
+        if (value == "servers") XmTextFieldSetString(d.server_list, const_cast<char*>(arg.c_str()));
+        if (value == "kernel") XmScaleSetValue(d.kernel_count, n);
       } else if (key == "cells") {
         const bool adaptive = value.rfind("adaptive:", 0) == 0;
+        if (!adaptive && !(value.rfind("equal:", 0) == 0 && whole(value.substr(6), 1, 1024, &n))) {
+          return "error: render-dialog: cells " + Quote(value, 32) + " is not equal:1..1024 or adaptive:MIN_KB,MAX_KB";
+        }
         XmToggleButtonSetState(d.equal, !adaptive, True);
         XmToggleButtonSetState(d.adaptive, adaptive, True);
         if (adaptive) XmTextFieldSetString(d.adaptive_kb, const_cast<char*>(value.substr(9).c_str()));
-        else XmScaleSetValue(d.cell_size, std::clamp(std::atoi(value.c_str() + std::min<size_t>(6, value.size())), 8, 256));
+        else XmScaleSetValue(d.cell_size, n);
       } else if (key == "codec") {
         static const char* const kCodecs[3] = {"rle0", "zstd", "none"};
+        if (value != kCodecs[0] && value != kCodecs[1] && value != kCodecs[2]) return "error: render-dialog: codec " + Quote(value, 16) + " is not rle0, zstd or none";
         for (int i = 0; i < 3; ++i) XmToggleButtonSetState(d.codec[i], value == kCodecs[i], True);
       } else if (key == "in-flight") {
-        XmScaleSetValue(d.in_flight, std::clamp(std::atoi(value.c_str()), 1, 16));
+        if (!whole(value, 1, 64, &n)) return "error: render-dialog: in-flight " + Quote(value, 16) + " is not 1..64";
+        XmScaleSetValue(d.in_flight, n);
       } else if (key == "cache") {
+        if (value != "on" && value != "off") return "error: render-dialog: cache " + Quote(value, 16) + " is not on or off";
         XmToggleButtonSetState(d.cache, value == "on", True);
       } else {
-        return "error: usage: render-dialog [where ...] [cells ...] [codec ...] [in-flight N] [cache on|off] apply";
+        return usage;
       }
       if (!(in >> key)) key.clear();
     }
@@ -1733,7 +1767,11 @@ std::string Command(const std::string& line) {
   }
   if (cmd == "render-on") {
     const std::string r = g.interp->Execute(line);
-    if (r.rfind("ok", 0) == 0) Redraw(false);
+    if (r.rfind("ok", 0) == 0) {
+      g.render_where = line.substr(line.find(' ') + 1);
+      if (g.render.shell) LoadRenderDialog();
+      Redraw(false);
+    }
     SetStatus(line + "  ->  " + r);
     return r;
   }

@@ -207,13 +207,18 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
                                           " cells equal:128 codec zstd in-flight 2 apply"
                                           "\nview head azimuth 30\nscreenshot " + dir.file("dist.png") +
                                           "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nprogress\n"
-                                          "window render\nrender-dialog apply\nrender-options\nquit\n");
+                                          "window render\nrender-dialog apply\nrender-options\n"
+                                          "render-dialog codec lzma apply\nrender-dialog where local apply\nprogress\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
-  REQUIRE(gui.exit_code == 0);
+  REQUIRE(gui.exit_code == 1);  // the lzma line is an error, and only it
   CHECK_THAT(gui.out, Catch::Contains("ok rendering on 2 servers") && Catch::Contains("ok overlay on: 16 cells"));
   // The window showed the options in force: applying it again changes nothing.
-  CHECK_THAT(gui.out, Catch::EndsWith("ok render-options partition=equal:128 codec=zstd in-flight=2 cache=on servers=2\nok bye\n"));
+  CHECK_THAT(gui.out, Catch::Contains("ok render-options partition=equal:128 codec=zstd in-flight=2 cache=on servers=2\n"
+                                      "error: render-dialog: codec 'lzma' is not rle0, zstd or none\n"));
+  // Locally again from the window: the next render is a local one (tiles, not cells).
+  CHECK_THAT(gui.out, Catch::Contains("; ok rendering locally\nok progress "));
+  CHECK_THAT(gui.out, Catch::EndsWith(" tiles\nok bye\n"));
   // The progress bar followed the cells as the servers sent them, up to all of them.
   CHECK(ProgressComplete(gui.out, "cells on 2 servers"));
   CHECK(SameAsRender(dir, dir.file("dist.png"), {"--azimuth", "30"}));  // distributed or not, the same pixels
@@ -373,8 +378,8 @@ TEST_CASE("The collaboration window invites from the kernel's directory; the inv
   const std::string ana = test::ReadFileBytes(ana_out), bo = test::ReadFileBytes(bo_out);
   INFO(ana << "\n---\n" << bo);
   REQUIRE(run.exit_code == 0);
-  CHECK_THAT(ana, Catch::Contains("ok collab create: session create  ->  ok session 127.0.0.1:"));
-  CHECK_THAT(ana, Catch::Contains("ok directory has bo") && Catch::Contains("ok invited bo"));
+  CHECK_THAT(ana, Catch::Contains("ok session 127.0.0.1:") && Catch::Contains("created; you lead it"));
+  CHECK_THAT(ana, Catch::Contains("ok directory has bo") && Catch::Contains("event note ana invited bo"));
   // The leader's permission toggles for bo: Browse only now.
   CHECK_THAT(ana, Catch::Contains("bo participant access,browse\n") || Catch::Contains("bo participant access,browse away\n"));
   CHECK_THAT(bo, Catch::Contains("event perms ana bo access,browse"));

@@ -91,6 +91,13 @@ TEST_CASE("shastra render --frames reports per-frame times and writes every fram
   CHECK_THAT(r.out, Catch::Contains("frames: 3") && Catch::Contains("median") && Catch::Contains("max"));
   for (const char* f : {"f-00.png", "f-01.png", "f-02.png"}) CHECK(xs::ReadPng(dir.file(f)).ok());
   CHECK(test::ReadFileBytes(dir.file("f-00.png")) != test::ReadFileBytes(dir.file("f-01.png")));
+  // --pan moves every frame's camera after --rotate has turned it: frame 1 is the 30-degree view panned.
+  REQUIRE(RunShastra({"render", dir.file("p.nrrd"), "-o", dir.file("g-%02d.png"), "--size", "32x32", "--frames", "2",
+                      "--rotate", "30", "--pan", "4,-2"}).exit_code == 0);
+  REQUIRE(RunShastra({"render", dir.file("p.nrrd"), "-o", dir.file("g.png"), "--size", "32x32", "--azimuth", "30",
+                      "--pan", "4,-2"}).exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("g-01.png")) == test::ReadFileBytes(dir.file("g.png")));
+  CHECK(test::ReadFileBytes(dir.file("g-01.png")) != test::ReadFileBytes(dir.file("f-01.png")));
 }
 
 TEST_CASE("shastra render rejects bad options with exit status 2 and names them", "[cli]") {
@@ -106,6 +113,7 @@ TEST_CASE("shastra render rejects bad options with exit status 2 and names them"
       {{"--tf", "no-such-tf"}, "ct-bone"},     {{"--cutaway", "box:1,2"}, "--cutaway"},
       {{"--termination", "2"}, "--termination"}, {{"--azimth", "3"}, "did you mean --azimuth"},
       {{"--at", "1,2,3"}, "--eye"},            {{"--threads", "zero"}, "--threads"},
+      {{"--pan", "5"}, "--pan: '5' needs 2 comma-separated numbers"},
   };
   for (const auto& c : cases) {
     std::vector<std::string> args = {"render", dir.file("p.nrrd"), "-o", dir.file("x.png")};

@@ -80,6 +80,14 @@ Status ParseVec(const ParsedArgs& args, const char* name, Vec3* out) {
   return Status::Ok();
 }
 
+// Frame f's camera: the orbit turned by f * --rotate, then moved by --pan (checked by Settings).
+Camera FrameCamera(const ParsedArgs& args, const Volume& vol, Camera orbit, double azimuth) {
+  orbit.azimuth = azimuth;
+  if (!args.has("pan")) return orbit;
+  auto pan = ParseList("--pan", args.get("pan"), 2);
+  return pan.ok() ? PanCamera(orbit, vol.dims, vol.spacing, pan.value()[0], pan.value()[1]) : orbit;
+}
+
 Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, std::string* tf_note) {
   auto size = ParseSize("--size", args.get("size", "512x512"), 2);
   if (!size.ok()) return size.status();
@@ -111,7 +119,7 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
   if (args.has("pan")) {
     auto pan = ParseList("--pan", args.get("pan"), 2);
     if (!pan.ok()) return pan.status();
-    s->camera = PanCamera(s->camera, vol.dims, vol.spacing, pan.value()[0], pan.value()[1]);
+    // Checked here; applied per frame (FrameCamera), after --rotate has turned the orbit.
   }
   if (args.has("sampler") && !ParseSampler(args.get("sampler"), &s->sampler)) {
     return InvalidArgument("--sampler " + Quote(args.get("sampler")) + " is not nearest or trilinear");
@@ -242,11 +250,11 @@ int RunRender(int argc, char** argv) {
     opt.cache = !args.has("no-cache");
     const auto volume = std::make_shared<const Volume>(std::move(vol.value()));
     Coordinator coordinator(opt);
-    const double azimuth0 = settings.camera.azimuth;
+    const Camera orbit = settings.camera;
     std::vector<double> times, mbytes;
     DistributedStats ds, total;
     for (int f = 0; f < frames.value(); ++f) {
-      settings.camera.azimuth = azimuth0 + f * rotate.value();
+      settings.camera = FrameCamera(args, *volume, orbit, orbit.azimuth + f * rotate.value());
       const auto t0 = std::chrono::steady_clock::now();
       auto img = coordinator.Render(volume, settings, &ds);
       times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -305,10 +313,10 @@ int RunRender(int argc, char** argv) {
   const Rect whole{0, 0, settings.width, settings.height};
   std::vector<double> times;
   RenderStats total;
-  const double azimuth0 = settings.camera.azimuth;
+  const Camera orbit = settings.camera;
   std::unique_ptr<Renderer> previous;
   for (int f = 0; f < frames.value(); ++f) {
-    settings.camera.azimuth = azimuth0 + f * rotate.value();
+    settings.camera = FrameCamera(args, vol.value(), orbit, orbit.azimuth + f * rotate.value());
     const auto t0 = std::chrono::steady_clock::now();
     auto renderer = Renderer::Create(brick, settings, grid, previous.get());
     if (!renderer.ok()) return Fail("render", renderer.status());
