@@ -1256,7 +1256,6 @@ std::string TogglePermissions() {
 
 // Set for selected (or Set as default): the toggles as the participant's permissions; the result.
 std::string SetPermissions(bool as_default) {
-  Gui& g = *g_gui;
   std::string line;
   if (as_default) {
     line = "session default " + TogglePermissions();
