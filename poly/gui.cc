@@ -128,6 +128,9 @@ struct Gui {
   int64_t progress_done = 0, progress_total = 0;  // the last report (the `progress` command)
   std::string progress_unit;
   std::string status_text;       // what the status line says
+  Widget command = nullptr;      // the command field above the status line
+  std::vector<std::string> history;  // its lines, oldest first
+  size_t history_at = 0;             // Up/Down position in it (history.size(): a new line)
   Widget recent_menu = nullptr;  // File > Open recent
   // Render > Options: where and how renders run.
   struct RenderDialog {
@@ -453,6 +456,42 @@ void DrawTf() {
 void CommitTf() {
   Gui& g = *g_gui;
   if (!g.points.empty()) Command("opacity " + g.view + " " + FormatTfPoints(g.points));
+}
+
+// ---- The command field ---------------------------------------------------------------------------
+
+std::string Command(const std::string& line);
+
+// A line entered in the command field: run as a script line would be (its result goes to the
+// status line) and kept in the history; the result.
+std::string RunTyped(const std::string& line) {
+  Gui& g = *g_gui;
+  if (line.find_first_not_of(" \t") == std::string::npos) return "ok";
+  if (g.history.empty() || g.history.back() != line) g.history.push_back(line);
+  g.history_at = g.history.size();
+  XmTextFieldSetString(g.command, const_cast<char*>(""));
+  const std::string result = Command(line);
+  if (line == "quit") XtAppSetExitFlag(g.app);
+  return result;
+}
+
+void CommandTyped(Widget w, XtPointer, XtPointer) {
+  char* text = XmTextFieldGetString(w);
+  const std::string line = text ? text : "";
+  if (text) XtFree(text);
+  RunTyped(line);
+}
+
+// Up and Down in the command field walk its history.
+void HistoryAction(Widget w, XEvent*, String* params, Cardinal* n) {
+  Gui& g = *g_gui;
+  if (!n || *n != 1 || g.history.empty()) return;
+  const bool up = std::string(params[0]) == "up";
+  if (up && g.history_at > 0) --g.history_at;
+  if (!up && g.history_at < g.history.size()) ++g.history_at;
+  const std::string text = g.history_at < g.history.size() ? g.history[g.history_at] : "";
+  XmTextFieldSetString(w, const_cast<char*>(text.c_str()));
+  XmTextFieldSetInsertionPosition(w, static_cast<XmTextPosition>(text.size()));
 }
 
 // ---- Recent files ------------------------------------------------------------------------------
@@ -1715,6 +1754,10 @@ std::string Command(const std::string& line) {
     return "ok drag azimuth=" + g.engine.Value(v, "azimuth", "0") + " elevation=" + g.engine.Value(v, "elevation", "0") +
            " zoom=" + g.engine.Value(v, "zoom", "1") + " pan=" + g.engine.Value(v, "pan", "0,0");
   }
+  if (cmd == "type") {
+    // type LINE: LINE typed into the command field and Return pressed (the field's own path).
+    return RunTyped(line.size() > 5 ? line.substr(5) : "");
+  }
   if (cmd == "resize") {
     // resize W H: the main window made as big as a view panel of W x H pixels needs (what
     // dragging its border does), and the panel's size it then has.
@@ -2138,9 +2181,17 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
   g.status = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
                                      XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM,
                                      XmNbottomAttachment, XmATTACH_FORM, nullptr);
+  // The command field: any command line, as in a script (Up and Down: the ones typed before).
+  g.command = XtVaCreateManagedWidget("command", xmTextFieldWidgetClass, form, XmNbottomAttachment, XmATTACH_WIDGET,
+                                      XmNbottomWidget, g.status, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
+                                      XmATTACH_FORM, nullptr);
+  XtAddCallback(g.command, XmNactivateCallback, CommandTyped, nullptr);
+  static XtActionsRec actions[] = {{const_cast<char*>("poly-history"), HistoryAction}};
+  XtAppAddActions(g.app, actions, 1);
+  XtOverrideTranslations(g.command, XtParseTranslationTable("<Key>osfUp: poly-history(up)\n<Key>osfDown: poly-history(down)"));
   g.progress_area = XtVaCreateManagedWidget("progress", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight,
                                             kProgressHeight, XmNresizePolicy, XmNONE, XmNbottomAttachment, XmATTACH_WIDGET,
-                                            XmNbottomWidget, g.status, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
+                                            XmNbottomWidget, g.command, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
                                             XmATTACH_FORM, nullptr);
   XtAddCallback(g.progress_area, XmNexposeCallback, ProgressExpose, nullptr);
   g.tf_area = XtVaCreateManagedWidget("tfeditor", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight,

@@ -121,6 +121,19 @@ TEST_CASE("The view panel follows the window's size and still shows the ray cast
   CHECK(w->width == 640);  // the TF editor and the status line widened with it
 }
 
+TEST_CASE("A line typed into the command field is run like a script line", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\ntype view head azimuth 30\ntype view head spin 3\n"
+                                          "screenshot " + dir.file("typed.png") + "\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  CHECK(gui.exit_code == 1);  // the typed error counts as the script's
+  CHECK_THAT(gui.out, Catch::Contains("error: view: 'spin' is not azimuth"));
+  CHECK(SameAsRender(dir, dir.file("typed.png"), {"--azimuth", "30"}));
+}
+
 TEST_CASE("File > Open recent lists what was opened, newest first, and opens it again", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;
