@@ -773,6 +773,13 @@ void ShowColourDialog(bool open) {
 
 // ---- More view panels --------------------------------------------------------------------------
 
+// A drawing area's size now (a window's border may have changed it), at least 16 x 16.
+void AreaSize(Widget w, int* width, int* height) {
+  Dimension dw = 0, dh = 0;
+  XtVaGetValues(w, XmNwidth, &dw, XmNheight, &dh, nullptr);
+  *width = std::max<int>(16, dw), *height = std::max<int>(16, dh);
+}
+
 void DrawPanel(Gui::Panel* p) {
   if (!p->surface) {
     if (!XtIsRealized(p->area)) return;
@@ -780,7 +787,9 @@ void DrawPanel(Gui::Panel* p) {
     if (!s.ok()) return;
     p->surface = std::move(s.value());
   }
-  auto c = RenderPanel(p->view, kPanel, kPanel, 1);
+  int w = kPanel, h = kPanel;
+  AreaSize(p->area, &w, &h);
+  auto c = RenderPanel(p->view, w, h, 1);
   if (!c.ok()) {
     SetStatus("view " + p->view + ": " + c.status().message());
     return;
@@ -818,6 +827,7 @@ std::string AddPanel(const std::string& name) {
                                     XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment, XmATTACH_FORM,
                                     nullptr);
   XtAddCallback(p->area, XmNexposeCallback, PanelExpose, p.get());
+  XtAddCallback(p->area, XmNresizeCallback, PanelExpose, p.get());  // its window's border moved
   XtManageChild(p->dialog);
   XmUpdateDisplay(p->dialog);
   Gui::Panel* raw = p.get();
@@ -1759,18 +1769,31 @@ std::string Command(const std::string& line) {
     return RunTyped(line.size() > 5 ? line.substr(5) : "");
   }
   if (cmd == "resize") {
-    // resize W H: the main window made as big as a view panel of W x H pixels needs (what
-    // dragging its border does), and the panel's size it then has.
+    // resize W H [panel NAME]: the main window (or the window of the panel showing view NAME)
+    // made as big as a view panel of W x H pixels needs, as dragging its border does; the size
+    // the panel then has.
     int w = 0, h = 0;
-    in >> h;
+    std::string word, view;
+    in >> h >> word >> view;
     w = std::atoi(name.c_str());
-    if (w < 64 || h < 64 || w > 4096 || h > 4096) return "error: usage: resize WIDTH HEIGHT (64..4096 pixels of view panel)";
+    if (w < 64 || h < 64 || w > 4096 || h > 4096 || (!word.empty() && (word != "panel" || view.empty()))) {
+      return "error: usage: resize WIDTH HEIGHT [panel NAME] (64..4096 pixels of view panel)";
+    }
+    Widget shell = g.top, area = g.panel;
+    if (!word.empty()) {
+      auto p = std::find_if(g.panels.begin(), g.panels.end(), [&](const auto& q) { return q->view == view; });
+      if (p == g.panels.end()) return "error: no panel shows view " + Quote(view, 64);
+      shell = XtParent((*p)->dialog), area = (*p)->area;
+    }
+    int pw = 0, ph = 0;
+    AreaSize(area, &pw, &ph);
     Dimension tw = 0, th = 0;
-    XtVaGetValues(g.top, XmNwidth, &tw, XmNheight, &th, nullptr);
-    XtVaSetValues(g.top, XmNwidth, tw + (w - g.pw), XmNheight, th + (h - g.ph), nullptr);
-    xs::Sync(XtDisplay(g.top));
+    XtVaGetValues(shell, XmNwidth, &tw, XmNheight, &th, nullptr);
+    XtVaSetValues(shell, XmNwidth, tw + (w - pw), XmNheight, th + (h - ph), nullptr);
+    xs::Sync(XtDisplay(shell));
     while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
-    return "ok resize " + std::to_string(g.pw) + "x" + std::to_string(g.ph);
+    AreaSize(area, &pw, &ph);
+    return "ok resize " + std::to_string(pw) + "x" + std::to_string(ph);
   }
   if (cmd == "choose") {
     // choose plane none|x|y|z, choose flip on|off, choose axis x|y|z: the controls window's
@@ -1869,7 +1892,9 @@ std::string Command(const std::string& line) {
       for (auto& p : g.panels) {
         if (p->view != view || !p->surface) continue;
         XmUpdateDisplay(p->area);
-        return SaveCapture(p->surface.get(), kPanel, kPanel, name);
+        int w = kPanel, h = kPanel;
+        AreaSize(p->area, &w, &h);
+        return SaveCapture(p->surface.get(), w, h, name);
       }
       return "error: no panel shows view " + Quote(view, 64);
     }
@@ -1922,9 +1947,8 @@ Boolean ScriptStep(XtPointer) {
 // their new width).
 void PanelResized(Widget w, XtPointer, XtPointer) {
   Gui& g = *g_gui;
-  Dimension width = 0, height = 0;
-  XtVaGetValues(w, XmNwidth, &width, XmNheight, &height, nullptr);
-  const int pw = std::max<int>(16, width), ph = std::max<int>(16, height);
+  int pw = 0, ph = 0;
+  AreaSize(w, &pw, &ph);
   if (pw == g.pw && ph == g.ph) return;
   g.pw = pw, g.ph = ph;
   Redraw(false);
@@ -1932,9 +1956,8 @@ void PanelResized(Widget w, XtPointer, XtPointer) {
 
 void TfResized(Widget w, XtPointer, XtPointer) {
   Gui& g = *g_gui;
-  Dimension width = 0;
-  XtVaGetValues(w, XmNwidth, &width, nullptr);
-  const int tf_w = std::max<int>(16, width);
+  int tf_w = 0, unused = 0;
+  AreaSize(w, &tf_w, &unused);
   if (tf_w == g.tf_w) return;
   g.tf_w = tf_w;
   g.tf_for.clear();  // the histogram again, one bin per pixel

@@ -196,12 +196,20 @@ TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
                                           "\nview head azimuth 30\npanel left\ncutaway left add box:50%,-1,50%,101%,50%,101%"
                                           "\nview left azimuth 60\nscreenshot " + dir.file("main.png") + "\nscreenshot " +
-                                          dir.file("left.png") + " panel left\nquit\n");
+                                          dir.file("left.png") + " panel left\nresize 300 200 panel left\nscreenshot " +
+                                          dir.file("small.png") + " panel left\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   CHECK(SameAsRender(dir, dir.file("main.png"), {"--azimuth", "30"}));
   CHECK(SameAsRender(dir, dir.file("left.png"), {"--azimuth", "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}));
+  // That panel's window made smaller: the panel renders at its new size.
+  CHECK_THAT(gui.out, Catch::Contains("ok resize 300x200"));
+  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("small.ref.png"), "--size", "300x200", "--azimuth",
+                            "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}).exit_code == 0);
+  auto a = xs::ReadPng(dir.file("small.png")), b = xs::ReadPng(dir.file("small.ref.png"));
+  REQUIRE((a.ok() && b.ok()));
+  CHECK(a->rgba == b->rgba);
 }
 
 TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {
