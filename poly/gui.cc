@@ -111,6 +111,7 @@ struct Gui {
   Widget cut[6] = {};     // x0, y0, z0, x1, y1, z1 (percent)
   Widget slice_index = nullptr, iso_value = nullptr;
   Widget plane_axis[4] = {}, plane_at = nullptr, plane_flip = nullptr;  // off, x, y, z; % of the axis
+  Widget plane_tilt[2] = {};  // degrees the plane's normal leans toward the next two axes
   Widget slice_axis[3] = {}, window_width = nullptr, window_level = nullptr;  // % of the value range
   // More view panels (Figure 2: several views of one volume with their own cutaways).
   struct Panel {
@@ -866,10 +867,27 @@ void CutawayChanged(Widget, XtPointer, XtPointer) {
     XmScaleGetValue(g.plane_at, &at);
     const double d = at / 100.0 * vol.value()->dims[axis] - 0.5;
     const bool flip = XmToggleButtonGetState(g.plane_flip);
-    double n[3] = {0, 0, 0};
-    n[axis] = flip ? -1 : 1;
-    char plane[128];
-    std::snprintf(plane, sizeof plane, "plane:%g,%g,%g,%g", n[0], n[1], n[2], flip ? -d : d);
+    int tilt[2] = {0, 0};
+    for (int i = 0; i < 2; ++i) XmScaleGetValue(g.plane_tilt[i], &tilt[i]);
+    char plane[160];
+    if (tilt[0] == 0 && tilt[1] == 0) {
+      double n[3] = {0, 0, 0};
+      n[axis] = flip ? -1 : 1;
+      std::snprintf(plane, sizeof plane, "plane:%g,%g,%g,%g", n[0], n[1], n[2], flip ? -d : d);
+    } else {
+      // Tilted: the normal leans tilt[0] degrees toward the next axis and tilt[1] toward the one
+      // after, in millimetres (so the angles are the ones seen), through the point at `at` on the
+      // axis at the centre of the other two; in voxel indices n_i = n_mm * spacing.
+      const int u = (axis + 1) % 3, v = (axis + 2) % 3;
+      const double pi = 3.14159265358979, a = tilt[0] * pi / 180, b = tilt[1] * pi / 180;
+      double n[3] = {0, 0, 0}, p[3] = {0, 0, 0};
+      n[axis] = std::cos(a) * std::cos(b), n[u] = std::sin(a), n[v] = std::cos(a) * std::sin(b);
+      for (int k = 0; k < 3; ++k) {
+        n[k] *= vol.value()->spacing[k] * (flip ? -1 : 1);
+        p[k] = k == axis ? d : 0.5 * (vol.value()->dims[k] - 1);
+      }
+      std::snprintf(plane, sizeof plane, "plane:%.6g,%.6g,%.6g,%.6g", n[0], n[1], n[2], n[0] * p[0] + n[1] * p[1] + n[2] * p[2]);
+    }
     cuts.push_back(plane);
   }
   g.interp->Execute("cutaway " + g.view + " clear");
@@ -973,6 +991,9 @@ void ShowControls() {
     for (Widget w : t) XtAddCallback(w, XmNvalueChangedCallback, CutawayChanged, nullptr);
     g.plane_at = LabelledScale(column, "plane at % of the axis", 0, 100, 50);
     XtAddCallback(g.plane_at, XmNvalueChangedCallback, CutawayChanged, nullptr);
+    g.plane_tilt[0] = LabelledScale(column, "tilt toward the next axis, degrees", -80, 80, 0);
+    g.plane_tilt[1] = LabelledScale(column, "tilt toward the axis after, degrees", -80, 80, 0);
+    for (Widget w : g.plane_tilt) XtAddCallback(w, XmNvalueChangedCallback, CutawayChanged, nullptr);
     g.plane_flip = XtVaCreateManagedWidget("Flip: remove the part before the plane", xmToggleButtonWidgetClass, column, nullptr);
     XtAddCallback(g.plane_flip, XmNvalueChangedCallback, CutawayChanged, nullptr);
     // The cross section's axis, window and level.
@@ -1543,6 +1564,11 @@ std::string Command(const std::string& line) {
       IsoChanged(nullptr, nullptr, nullptr);
       return "ok slider iso " + value;
     }
+    if (name == "tilt1" || name == "tilt2") {
+      XmScaleSetValue(g.plane_tilt[name == "tilt1" ? 0 : 1], std::clamp(v, -80, 80));
+      CutawayChanged(nullptr, nullptr, nullptr);
+      return "ok slider " + name + " " + value;
+    }
     if (name == "plane" || name == "window" || name == "level") {
       Widget w = name == "plane" ? g.plane_at : name == "window" ? g.window_width : g.window_level;
       XmScaleSetValue(w, std::clamp(v, name == "window" ? 1 : 0, 100));
@@ -1550,7 +1576,7 @@ std::string Command(const std::string& line) {
       return "ok slider " + name + " " + value;
     }
     auto it = which.find(name);
-    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice|iso|plane|window|level VALUE";
+    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice|iso|plane|tilt1|tilt2|window|level VALUE";
     XmScaleSetValue(g.cut[it->second], std::clamp(v, 0, 101));
     CutawayChanged(nullptr, nullptr, nullptr);
     return "ok slider " + name + " " + value;

@@ -167,6 +167,8 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
                                           "slider x1 101\nslider y1 101\nslider z1 101\nscreenshot " + dir.file("cut.png") +
                                           "\nchoose plane y\nslider plane 75\nscreenshot " + dir.file("plane.png") +
                                           "\nchoose flip on\nscreenshot " + dir.file("flipped.png") +
+                                          "\nchoose flip off\nchoose plane x\nslider plane 50\nslider tilt1 30\nscreenshot " +
+                                          dir.file("tilted.png") +
                                           "\nmode head slice\nchoose axis x\nslider slice 25\nslider window 50\nslider level 40"
                                           "\nscreenshot " + dir.file("slice.png") + "\nmode head iso\nslider iso 20\nshow head\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
@@ -178,6 +180,10 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
                                                   "--cutaway", "plane:0,1,0,47.5"}));
   CHECK(SameAsRender(dir, dir.file("flipped.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%",
                                                     "--cutaway", "plane:0,-1,0,-47.5"}));
+  // Tilted 30 degrees from x toward y through the centre (31.5, 31.5, 23.5): n = (cos 30, sin 30, 0).
+  CHECK(SameAsRender(dir, dir.file("tilted.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%",
+                                                   "--cutaway", "plane:0.866025,0.5,0,43.0298"}));
+  CHECK_THAT(gui.out, Catch::Contains("cutaways=box:50%,0%,50%,101%,101%,101%;plane:0.866025,0.5,0,43.0298"));
   // The cross section across x at 25% (of 0..63: 15), with a window of half the value range.
   CHECK_THAT(gui.out, Catch::Contains("axis=x") && Catch::Contains("index=15") && Catch::Contains("mode=iso"));
   auto slice = test::RunShastra({"slice", dir.file("head.nrrd"), "--axis", "x", "--index", "15", "--size", "512x512",
