@@ -10,6 +10,8 @@
 
 #include <cctype>
 #include <chrono>
+#include <filesystem>
+#include <fstream>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -580,6 +582,7 @@ const std::vector<std::pair<std::string, std::string>>& Interpreter::Commands() 
        "how distributed renders split and code their work (no arguments: show them)"},
       {"private NAME ATTRIBUTE | share NAME ATTRIBUTE", "keep a view attribute (e.g. cutaways) your own, or share it again"},
       {"show NAME", "print the view's attributes"},
+      {"save-state FILE | load-state FILE", "write the shared state to a text file, or make a saved one the state"},
       {"state", "print the state's sequence number and digest"},
       {"session create [HOST:PORT]", "start a session (a manager spawned by --kernel, or the one at HOST:PORT); you lead it"},
       {"session join|request|rejoin HOST:PORT", "join when invited, ask to be admitted, or come back as a member"},
@@ -812,6 +815,87 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
   }
   if (cmd == "state") {
     return "seq " + std::to_string(engine_->state().seq) + " digest " + engine_->state().Digest();
+  }
+  if (cmd == "save-state") {
+    // The shared state as text, one "OBJECT ATTRIBUTE VALUE" a line (volume paths made
+    // absolute, so the file loads from anywhere); written whole, then renamed over FILE.
+    SHASTRA_RETURN_IF_ERROR(need(2, "save-state FILE"));
+    std::string text = "# SHASTRA POLY state: OBJECT ATTRIBUTE VALUE (shastra poly: load-state FILE)\n";
+    size_t lines = 0;
+    for (const auto& [object, attrs] : engine_->state().objects) {
+      for (const auto& [attr, value] : attrs) {
+        std::string v = value;
+        std::error_code ec;
+        if (object.rfind("volume/", 0) == 0 && attr == "path") v = std::filesystem::absolute(value, ec).lexically_normal().string();
+        text += object + " " + attr + " " + v + "\n";
+        ++lines;
+      }
+    }
+    const std::string tmp = w[1] + ".tmp";
+    {
+      std::ofstream out(tmp, std::ios::trunc);
+      out << text;
+      if (!out.flush()) return IoError("save-state: cannot write " + Quote(tmp, 200) + "; check the directory exists and is writable");
+    }
+    std::error_code ec;
+    std::filesystem::rename(tmp, w[1], ec);
+    if (ec) {
+      std::filesystem::remove(tmp, ec);
+      return IoError("save-state: cannot replace " + Quote(w[1], 200) + ": " + ec.message());
+    }
+    return "saved " + std::to_string(engine_->state().objects.size()) + " objects (" + std::to_string(lines) +
+           " attributes) to " + w[1];
+  }
+  if (cmd == "load-state") {
+    // A file of save-state's becomes the shared state: every line checked first (nothing is
+    // changed when one is wrong), then the changes as actions (in a session, the manager's).
+    SHASTRA_RETURN_IF_ERROR(need(2, "load-state FILE"));
+    std::ifstream in(w[1]);
+    if (!in) return NotFound("load-state: cannot open " + Quote(w[1], 200) + "; check the path");
+    std::map<std::string, std::map<std::string, std::string>> wanted;
+    std::string line;
+    for (int number = 1; std::getline(in, line); ++number) {
+      if (line.empty() || line[0] == '#') continue;
+      std::istringstream words(line);
+      std::string object, attr, value, extra;
+      words >> object >> attr >> value;
+      const std::string where = "load-state " + w[1] + ":" + std::to_string(number) + ": ";
+      if (value.empty() || (words >> extra)) return InvalidArgument(where + "expected OBJECT ATTRIBUTE VALUE, got " + Quote(line, 80));
+      const auto slash = object.find('/');
+      const std::string kind = object.substr(0, slash);
+      if (slash == std::string::npos || (kind != "volume" && kind != "view") || !ValidName(object.substr(slash + 1))) {
+        return InvalidArgument(where + Quote(object, 80) + " is not volume/NAME or view/NAME");
+      }
+      if (attr == "*") return InvalidArgument(where + "'*' is not an attribute");
+      Action a;
+      a.user = user_, a.object = object, a.attr = attr, a.value = value;
+      if (Status st = engine_->Check(a); !st.ok()) return InvalidArgument(where + st.message());
+      wanted[object][attr] = value;
+    }
+    if (in.bad()) return IoError("load-state: cannot read " + Quote(w[1], 200));
+    size_t changes = 0;
+    // Objects and attributes the file does not have go; then what differs is set.
+    const auto current = engine_->state().objects;
+    for (const auto& [object, attrs] : current) {
+      if (!wanted.count(object)) {
+        SHASTRA_RETURN_IF_ERROR(Change(object, "*", ""));
+        ++changes;
+        continue;
+      }
+      for (const auto& [attr, value] : attrs) {
+        if (wanted[object].count(attr)) continue;
+        SHASTRA_RETURN_IF_ERROR(Change(object, attr, ""));
+        ++changes;
+      }
+    }
+    for (const auto& [object, attrs] : wanted) {
+      for (const auto& [attr, value] : attrs) {
+        if (engine_->state().Get(object, attr) == value) continue;
+        SHASTRA_RETURN_IF_ERROR(Change(object, attr, value));
+        ++changes;
+      }
+    }
+    return "loaded " + std::to_string(wanted.size()) + " objects from " + w[1] + " (" + std::to_string(changes) + " changes)";
   }
   if (cmd == "load") {
     SHASTRA_RETURN_IF_ERROR(need(3, "load NAME PATH"));

@@ -106,6 +106,8 @@ class Engine {
   const std::vector<std::string>& servers() const { return servers_; }
   const std::vector<Rect>& last_cells() const { return last_cells_; }
   const std::vector<int>& last_cell_servers() const { return last_cell_servers_; }
+  // Whether `a` would be accepted (names, attribute kinds and values), without applying it.
+  Status Check(const Action& a) const { return Validate(a); }
 
  private:
   Status Validate(const Action& a) const;

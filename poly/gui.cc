@@ -1933,6 +1933,22 @@ std::string Command(const std::string& line) {
     in >> path;
     RememberRecent(path);
   }
+  if (cmd == "load-state" && result.rfind("ok", 0) == 0) {
+    // The panel keeps its view when the state has it, else shows the state's first volume.
+    if (!g.engine.state().objects.count("volume/" + g.view) && !g.engine.state().objects.count("view/" + g.view)) {
+      g.view.clear();
+      for (const auto& [object, attrs] : g.engine.state().objects) {
+        if (object.rfind("volume/", 0) == 0) {
+          g.view = object.substr(7);
+          break;
+        }
+      }
+    }
+    g.tf_for.clear();
+    Redraw(false);
+    DrawTf();
+    DrawPanels();
+  }
   Notices(g.interp->TakeNotices(0));
   WatchSession();
   static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
@@ -2093,41 +2109,54 @@ void MenuOpen(Widget, XtPointer, XtPointer) {
   XtManageChild(g.file_dialog);
 }
 
-// File > Save image: a file dialog for the PNG (the view panel as shown, overlays included).
+// A file dialog whose OK gives `command` FILE (FILE ending in `suffix`, which is added when it
+// does not), proposing `proposed` in the directory the dialog shows. One dialog per command.
+void AskFile(const std::string& title, const std::string& command, const std::string& suffix, const std::string& proposed) {
+  Gui& g = *g_gui;
+  struct Purpose {
+    std::string command, suffix;
+  };
+  static std::map<std::string, std::pair<Widget, Purpose*>> dialogs;
+  auto& entry = dialogs[command];
+  if (!entry.first) {
+    entry.second = new Purpose{command, suffix};  // lives as long as the dialog: the process
+    entry.first = XmCreateFileSelectionDialog(g.top, const_cast<char*>("file"), nullptr, 0);
+    XtVaSetValues(XtParent(entry.first), XmNtitle, title.c_str(), nullptr);
+    XtUnmanageChild(XmFileSelectionBoxGetChild(entry.first, XmDIALOG_HELP_BUTTON));
+    XtAddCallback(entry.first, XmNokCallback, [](Widget w, XtPointer data, XtPointer call) {
+      const auto* purpose = static_cast<Purpose*>(data);
+      auto* cb = static_cast<XmFileSelectionBoxCallbackStruct*>(call);
+      char* path = nullptr;
+      if (!XmStringGetLtoR(cb->value, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &path) || !path) return;
+      std::string file = path;
+      XtFree(path);
+      const std::string& sfx = purpose->suffix;
+      if (!sfx.empty() && (file.size() < sfx.size() || file.compare(file.size() - sfx.size(), sfx.size(), sfx) != 0)) file += sfx;
+      XtUnmanageChild(w);
+      XmUpdateDisplay(g_gui->top);  // the panel drawn again where the dialog was (Save image reads it back)
+      Command(purpose->command + " " + file);
+    }, entry.second);
+    XtAddCallback(entry.first, XmNcancelCallback, [](Widget w, XtPointer, XtPointer) { XtUnmanageChild(w); }, nullptr);
+  }
+  XmString dir = nullptr;
+  XtVaGetValues(entry.first, XmNdirectory, &dir, nullptr);
+  char* d = nullptr;
+  std::string text = proposed;
+  if (dir && XmStringGetLtoR(dir, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &d) && d) text = std::string(d) + proposed;
+  if (d) XtFree(d);
+  if (dir) XmStringFree(dir);
+  XmTextFieldSetString(XmFileSelectionBoxGetChild(entry.first, XmDIALOG_TEXT), const_cast<char*>(text.c_str()));
+  XtManageChild(entry.first);
+}
+
+// File > Save image: the view panel as shown, overlays included, as a PNG.
 void MenuSave(Widget, XtPointer, XtPointer) {
   Gui& g = *g_gui;
   if (g.view.empty()) {
     SetStatus("open a volume first (File > Open)");
     return;
   }
-  static Widget dialog = nullptr;
-  if (!dialog) {
-    dialog = XmCreateFileSelectionDialog(g.top, const_cast<char*>("save"), nullptr, 0);
-    XtVaSetValues(XtParent(dialog), XmNtitle, "Save image (PNG)", nullptr);
-    XtUnmanageChild(XmFileSelectionBoxGetChild(dialog, XmDIALOG_HELP_BUTTON));
-    XtAddCallback(dialog, XmNokCallback, [](Widget w, XtPointer, XtPointer call) {
-      auto* cb = static_cast<XmFileSelectionBoxCallbackStruct*>(call);
-      char* path = nullptr;
-      if (XmStringGetLtoR(cb->value, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &path) && path) {
-        std::string file = path;
-        XtFree(path);
-        if (file.size() < 4 || file.compare(file.size() - 4, 4, ".png") != 0) file += ".png";
-        XtUnmanageChild(w);
-        XmUpdateDisplay(g_gui->top);
-        Command("screenshot " + file);
-      }
-    }, nullptr);
-    XtAddCallback(dialog, XmNcancelCallback, [](Widget w, XtPointer, XtPointer) { XtUnmanageChild(w); }, nullptr);
-  }
-  // Offer VIEW.png in the directory the dialog shows.
-  XmString dir = nullptr;
-  XtVaGetValues(dialog, XmNdirectory, &dir, nullptr);
-  char* d = nullptr;
-  std::string proposed = g.view + ".png";
-  if (dir && XmStringGetLtoR(dir, const_cast<char*>(XmFONTLIST_DEFAULT_TAG), &d) && d) proposed = std::string(d) + proposed, XtFree(d);
-  if (dir) XmStringFree(dir);
-  XmTextFieldSetString(XmFileSelectionBoxGetChild(dialog, XmDIALOG_TEXT), const_cast<char*>(proposed.c_str()));
-  XtManageChild(dialog);
+  AskFile("Save image (PNG)", "screenshot", ".png", g.view + ".png");
 }
 
 void MenuQuit(Widget, XtPointer, XtPointer) {
@@ -2199,7 +2228,12 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
     g.recent_menu = XmCreatePulldownMenu(pulldown, const_cast<char*>("recent"), nullptr, 0);
     XtVaCreateManagedWidget("Open recent", xmCascadeButtonWidgetClass, pulldown, XmNsubMenuId, g.recent_menu, nullptr);
     RebuildRecentMenu();
-    for (auto [label, proc] : std::vector<std::pair<const char*, XtCallbackProc>>{{"Save image", MenuSave}, {"Quit", MenuQuit}}) {
+    const std::vector<std::pair<const char*, XtCallbackProc>> rest = {
+        {"Save image...", MenuSave},
+        {"Save state...", [](Widget, XtPointer, XtPointer) { AskFile("Save state", "save-state", "", "poly.state"); }},
+        {"Load state...", [](Widget, XtPointer, XtPointer) { AskFile("Load state", "load-state", "", ""); }},
+        {"Quit", MenuQuit}};
+    for (auto [label, proc] : rest) {
       Widget b = XtVaCreateManagedWidget(label, xmPushButtonWidgetClass, pulldown, nullptr);
       XtAddCallback(b, XmNactivateCallback, proc, nullptr);
     }

@@ -80,6 +80,39 @@ TEST_CASE("Session membership through real processes: invite, accept, decline, a
   CHECK_THAT(ana->Command("who"), !Catch::Contains("bo "));
 }
 
+TEST_CASE("load-state in a session changes the shared state for everyone, within the permissions", "[session][integration]") {
+  TempDir dir;
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {24, 24, 16}, ScalarType::kU16);
+  REQUIRE(WriteNrrd(vol.value(), dir.file("head.nrrd")).ok());
+  // The state to restore, saved alone.
+  {
+    auto solo = Poly(dir, "solo");
+    CHECK(Ok(solo->Command("load head " + dir.file("head.nrrd"))));
+    CHECK(Ok(solo->Command("view head azimuth 60")));
+    CHECK(Ok(solo->Command("tf head preset ct-skin")));
+    CHECK(Ok(solo->Command("save-state " + dir.file("saved.state"))));
+  }
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("load head " + dir.file("head.nrrd"))));
+  CHECK(Ok(ana->Command("view head zoom 3")));
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session mode unregulated")));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  // bo may not modify: his load-state is refused at its first change, and nothing changes.
+  CHECK(Ok(ana->Command("session permit bo access,browse")));
+  CHECK(bo->WaitEvent("event perms ana bo access,browse"));
+  const std::string before = Digest(ana.get());
+  CHECK_THAT(bo->Command("load-state " + dir.file("saved.state")), Catch::Contains("lack Modify permission"));
+  CHECK(Digest(ana.get()) == before);
+  // ana's goes through the manager: both hold the saved state (zoom gone, azimuth and tf set).
+  CHECK_THAT(ana->Command("load-state " + dir.file("saved.state")), Catch::StartsWith("ok loaded 2 objects"));
+  CHECK(Digest(bo.get()) == Digest(ana.get()));
+  CHECK_THAT(bo->Command("show head"), Catch::Contains("azimuth=60") && Catch::Contains("tf=ct-skin") && !Catch::Contains("zoom"));
+}
+
 TEST_CASE("Regulated mode, permissions, hot spots and shared renders through real processes", "[session][integration]") {
   TempDir dir;
   auto vol = MakePhantom(PhantomKind::kSheppLogan, {40, 40, 30}, ScalarType::kU16);

@@ -134,6 +134,21 @@ TEST_CASE("A line typed into the command field is run like a script line", "[gui
   CHECK(SameAsRender(dir, dir.file("typed.png"), {"--azimuth", "30"}));
 }
 
+TEST_CASE("A state saved by one GUI shows the same view in another", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  test::WriteFile(dir.file("first"), "load head " + dir.file("head.nrrd") + "\nview head azimuth 30\n"
+                                         "cutaway head add box:50%,-1,50%,101%,50%,101%\nsave-state " + dir.file("s.state") + "\nquit\n");
+  test::WriteFile(dir.file("second"), "load-state " + dir.file("s.state") + "\nscreenshot " + dir.file("restored.png") + "\nquit\n");
+  for (const char* script : {"first", "second"}) {
+    auto gui = test::RunShastra({"poly", "--script", dir.file(script)}, kXvfb);
+    INFO(gui.out << gui.err);
+    REQUIRE(gui.exit_code == 0);
+  }
+  CHECK(SameAsRender(dir, dir.file("restored.png"), {"--azimuth", "30", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}));
+}
+
 TEST_CASE("File > Open recent lists what was opened, newest first, and opens it again", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;

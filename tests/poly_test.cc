@@ -173,6 +173,37 @@ TEST_CASE("Edited transfer-function points carry their own colours; the others k
   CHECK_THAT(in.Execute("opacity head 900:0:#ff80"), Catch::StartsWith("error: opacity: colour '#ff80'"));
 }
 
+TEST_CASE("save-state writes the shared state as text; load-state makes it the state again, or changes nothing", "[poly]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);  // absolute, as save-state writes it
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load head " + path)));
+  REQUIRE(Ok(in.Execute("view head azimuth 35")));
+  REQUIRE(Ok(in.Execute("opacity head 900:0;1000:0.6:#ff8000;1100:0")));
+  REQUIRE(Ok(in.Execute("view side of head")));
+  const std::string before = engine.state().Digest();
+  CHECK(in.Execute("save-state " + dir.file("s.state")) == "ok saved 3 objects (4 attributes) to " + dir.file("s.state"));
+  CHECK_THAT(test::ReadFileBytes(dir.file("s.state")), Catch::Contains("view/head azimuth 35\n") &&
+                                                          Catch::Contains("volume/head path " + path + "\n"));
+  REQUIRE(Ok(in.Execute("unload head")));
+  REQUIRE(Ok(in.Execute("view head zoom 2")));
+  CHECK_THAT(in.Execute("load-state " + dir.file("s.state")), Catch::StartsWith("ok loaded 3 objects from "));
+  CHECK(engine.state().Digest() == before);
+  auto img = engine.Render("head", 16, 16, 1);
+  CHECK(img.ok());
+  // A wrong line names itself, and nothing changes; so does a file that is not there.
+  test::WriteFile(dir.file("bad.state"), "# a comment\nview/head azimuth 10\nview/head zoom lots\n");
+  CHECK_THAT(in.Execute("load-state " + dir.file("bad.state")), Catch::Contains("bad.state:3: zoom: 'lots' is not a number"));
+  test::WriteFile(dir.file("odd.state"), "head azimuth 10\n");
+  CHECK_THAT(in.Execute("load-state " + dir.file("odd.state")), Catch::Contains("odd.state:1: 'head' is not volume/NAME or view/NAME"));
+  test::WriteFile(dir.file("long.state"), "view/head azimuth 10 20\n");
+  CHECK_THAT(in.Execute("load-state " + dir.file("long.state")), Catch::Contains("expected OBJECT ATTRIBUTE VALUE"));
+  CHECK_THAT(in.Execute("load-state " + dir.file("none.state")), Catch::Contains("cannot open"));
+  CHECK(engine.state().Digest() == before);
+  CHECK_THAT(in.Execute("save-state " + dir.file("no/such/dir/s.state")), Catch::StartsWith("error: save-state: cannot write"));
+}
+
 TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]") {
   TempDir dir;
   poly::Engine engine;
