@@ -2164,15 +2164,18 @@ void MenuQuit(Widget, XtPointer, XtPointer) {
   XtAppSetExitFlag(g_gui->app);
 }
 
+// A menu item's command; '@' in it stands for the panel's view (those need an open volume).
 void MenuCommand(Widget, XtPointer data, XtPointer) {
   Gui& g = *g_gui;
-  if (g.view.empty()) {
-    SetStatus("open a volume first (File > Open)");
-    return;
-  }
   std::string line = static_cast<const char*>(data);
   const auto at = line.find('@');
-  if (at != std::string::npos) line.replace(at, 1, g.view);
+  if (at != std::string::npos) {
+    if (g.view.empty()) {
+      SetStatus("open a volume first (File > Open)");
+      return;
+    }
+    line.replace(at, 1, g.view);
+  }
   Command(line);
 }
 
