@@ -11,9 +11,9 @@ mkdir -p "$out"
 [ -x ./shastra ] || make shastra
 S=$(realpath ./shastra)
 T=$(mktemp -d)
-pids=""
+# The daemons' pids go to a file: start() runs in a subshell ($(...)), whose variables are lost.
 cleanup() {
-  for p in $pids; do kill "$p" 2>/dev/null || true; done
+  [ -f "$T/pids" ] && while read -r p; do kill "$p" 2>/dev/null || true; done <"$T/pids"
   rm -rf "$T"
 }
 trap cleanup EXIT INT TERM
@@ -34,7 +34,7 @@ fi
 start() {
   log=$T/$1.$$.$(date +%N).log
   "$S" "$@" >"$log" 2>&1 &
-  pids="$pids $!"
+  echo $! >>"$T/pids"
   n=0
   until grep -q "listening on" "$log" 2>/dev/null; do
     n=$((n + 1))
