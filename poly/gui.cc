@@ -33,6 +33,7 @@
 #include <chrono>
 #include <cmath>
 #include <map>
+#include <numbers>
 #include <cctype>
 #include <cstdio>
 #include <cstdlib>
@@ -165,14 +166,17 @@ void Present() {
   Gui& g = *g_gui;
   if (!g.surface || g.shown.width == 0) return;
   xs::Canvas c = g.shown;
-  // Our camera, for placing the others' viewing positions.
+  // Our camera and the volume's geometry, for placing the others' viewing positions (only when
+  // one is drawn: telepointers alone recompose many times a second).
   std::unique_ptr<ViewGeometry> mine;
+  std::shared_ptr<const Volume> volume;
   double zoom = 1;
-  {
+  if (std::any_of(g.remotes.begin(), g.remotes.end(), [](const auto& r) { return r.second.has_view; })) {
     auto s = g.engine.ViewSettings(g.view, g.pw, g.ph);
     auto vol = g.engine.VolumeOf(g.view);
     if (s.ok() && vol.ok()) {
-      mine = std::make_unique<ViewGeometry>(vol.value()->dims, vol.value()->spacing, s->camera, g.pw, g.ph);
+      volume = vol.value();
+      mine = std::make_unique<ViewGeometry>(volume->dims, volume->spacing, s->camera, g.pw, g.ph);
       zoom = s->camera.zoom;
     }
   }
@@ -193,8 +197,9 @@ void Present() {
       // That participant's eye direction from the volume's centre, projected on our image plane
       // (through our own rotation, roll and pan) onto an orbit around the volume: filled when
       // their camera is on our side of the volume, an outline when it is behind it.
-      const double pi = 3.14159265358979, az = r.azimuth * pi / 180, el = r.elevation * pi / 180;
-      const Vec3 back{std::cos(el) * std::sin(az), -std::cos(el) * std::cos(az), std::sin(el)};
+      Camera theirs;
+      theirs.azimuth = r.azimuth, theirs.elevation = r.elevation;
+      const Vec3 back = Scale(ViewGeometry(volume->dims, volume->spacing, theirs, 1, 1).forward(), -1);
       double cu = g.pw / 2.0, cv = g.ph / 2.0;
       mine->Project({0, 0, 0}, &cu, &cv);
       const double orbit = 0.42 * std::min(g.pw, g.ph) * zoom;
@@ -879,7 +884,7 @@ void CutawayChanged(Widget, XtPointer, XtPointer) {
       // after, in millimetres (so the angles are the ones seen), through the point at `at` on the
       // axis at the centre of the other two; in voxel indices n_i = n_mm * spacing.
       const int u = (axis + 1) % 3, v = (axis + 2) % 3;
-      const double pi = 3.14159265358979, a = tilt[0] * pi / 180, b = tilt[1] * pi / 180;
+      const double a = tilt[0] * std::numbers::pi / 180, b = tilt[1] * std::numbers::pi / 180;
       double n[3] = {0, 0, 0}, p[3] = {0, 0, 0};
       n[axis] = std::cos(a) * std::cos(b), n[u] = std::sin(a), n[v] = std::cos(a) * std::sin(b);
       for (int k = 0; k < 3; ++k) {
@@ -1146,6 +1151,33 @@ void ShowRenderDialog() {
 
 // ---- The collaboration window --------------------------------------------------------------------
 
+// Appends a row to a Motif list.
+void ListAdd(Widget list, const std::string& text) {
+  XmString item = XmStringCreateLocalized(const_cast<char*>(text.c_str()));
+  XmListAddItem(list, item, 0);
+  XmStringFree(item);
+}
+
+// Whether a permission list ("access,browse", "all") has `permission`.
+bool HasPermission(const std::string& list, const std::string& permission) {
+  return list == "all" || ("," + list + ",").find("," + permission + ",") != std::string::npos;
+}
+
+// The session's mode and one row per participant ("ana leader access,... baton"), from `who`;
+// false outside a session.
+bool WhoRows(std::string* mode, std::vector<std::string>* rows) {
+  Gui& g = *g_gui;
+  if (g.interp->session_fd() < 0) return false;
+  std::string who = g.interp->Execute("who");
+  if (who.rfind("ok ", 0) != 0) return false;
+  who = who.substr(3);
+  const auto colon = who.find(": ");
+  *mode = who.substr(0, colon);
+  std::stringstream in(colon == std::string::npos ? "" : who.substr(colon + 2));
+  for (std::string row; std::getline(in, row, ';');) rows->push_back(row.substr(row.find_first_not_of(' ')));
+  return true;
+}
+
 // The text of row `i` (0 first) of a Motif list, or "".
 std::string ListRow(Widget list, int i) {
   int n = 0;
@@ -1187,21 +1219,11 @@ void ChatLine(const std::string& line) {
 // The participant list from `who` ("MODE: user role perms [away] [baton] [holds ...] [at ...]; ...").
 void RefreshPeople() {
   Gui& g = *g_gui;
-  if (!g.people || g.interp->session_fd() < 0) return;
-  std::string who = g.interp->Execute("who");
-  if (who.rfind("ok ", 0) != 0) return;
-  who = who.substr(3);
-  const auto colon = who.find(": ");
-  const std::string mode = who.substr(0, colon);
+  std::string mode;
   std::vector<std::string> rows;
-  std::stringstream in(colon == std::string::npos ? "" : who.substr(colon + 2));
-  for (std::string row; std::getline(in, row, ';');) rows.push_back(row.substr(row.find_first_not_of(' ')));
+  if (!g.people || !WhoRows(&mode, &rows)) return;
   XmListDeleteAllItems(g.people);
-  for (const auto& r : rows) {
-    XmString item = XmStringCreateLocalized(const_cast<char*>(r.c_str()));
-    XmListAddItem(g.people, item, 0);
-    XmStringFree(item);
-  }
+  for (const auto& r : rows) ListAdd(g.people, r);
   XtVaSetValues(g.collab, XmNdialogTitle, nullptr, nullptr);
   XmString title = XmStringCreateLocalized(const_cast<char*>(("Session: " + mode).c_str()));
   XtVaSetValues(g.collab, XmNdialogTitle, title, nullptr);
@@ -1234,18 +1256,17 @@ std::string RefreshDirectory() {
   if (!g.directory) return r;
   XmListDeleteAllItems(g.directory);
   if (r.rfind("ok users", 0) != 0) {
-    XmString item = XmStringCreateLocalized(const_cast<char*>(r.c_str()));
-    XmListAddItem(g.directory, item, 0);
-    XmStringFree(item);
+    ListAdd(g.directory, r);
     return r;
   }
-  const std::string who = g.interp->session_fd() >= 0 ? g.interp->Execute("who") : "";
+  std::string mode;
+  std::vector<std::string> rows;
+  std::set<std::string> members = {g.interp->user()};
+  WhoRows(&mode, &rows);
+  for (const auto& row : rows) members.insert(row.substr(0, row.find(' ')));
   std::istringstream in(r.substr(r.find(':') == std::string::npos ? r.size() : r.find(':') + 1));
   for (std::string u; in >> u;) {
-    if (u == g.interp->user() || who.find(" " + u + " ") != std::string::npos || who.find(": " + u + " ") != std::string::npos) continue;
-    XmString item = XmStringCreateLocalized(const_cast<char*>(u.c_str()));
-    XmListAddItem(g.directory, item, 0);
-    XmStringFree(item);
+    if (!members.count(u)) ListAdd(g.directory, u);
   }
   return r;
 }
@@ -1310,8 +1331,7 @@ void ParticipantSelected(Widget, XtPointer, XtPointer) {
   std::istringstream words(row);
   std::string who, role, perms;
   words >> who >> role >> perms;
-  const auto list = "," + perms + ",";
-  for (int i = 0; i < 4; ++i) XmToggleButtonSetState(g.perm[i], list.find(std::string(",") + kPermissions[i] + ",") != std::string::npos, False);
+  for (int i = 0; i < 4; ++i) XmToggleButtonSetState(g.perm[i], HasPermission(perms, kPermissions[i]), False);
 }
 
 // The toggles as a permission list ("none" when all are off).
@@ -1636,11 +1656,7 @@ std::string Command(const std::string& line) {
         if (!found) return "error: collab permit: " + Quote(a, 64) + " is not in the participant list";
         XmListSelectPos(g.people, found, True);
       }
-      const std::string list = "," + perms + ",";
-      for (int i = 0; i < 4; ++i) {
-        const bool on = perms == "all" || list.find(std::string(",") + kPermissions[i] + ",") != std::string::npos;
-        XmToggleButtonSetState(g.perm[i], on, False);
-      }
+      for (int i = 0; i < 4; ++i) XmToggleButtonSetState(g.perm[i], HasPermission(perms, kPermissions[i]), False);
       return SetPermissions(name == "default");
     }
     return "error: usage: collab create|join|request [HOST:PORT] | collab permit USER PERMS | collab default PERMS";
