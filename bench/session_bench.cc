@@ -86,8 +86,9 @@ int Main(int argc, char** argv) {
     // Throughput: everyone at once, each waiting for its own answers. Twice: clients that apply
     // every broadcast (real POLYs), and clients that only read them — the manager's own capacity,
     // since here the 64 clients share this machine's cores with it.
-    std::atomic<int> failures{0};
+    bool failed = false;
     for (int pass = 0; pass < 2; ++pass) {
+    std::atomic<int> failures{0};  // this pass's
     for (size_t i = 1; i < clients.size(); ++i) clients[i]->link->apply_actions = pass == 0;  // u0 always applies
     auto t0 = Clock::now();
     const double cpu0 = m.CpuSeconds();
@@ -112,12 +113,13 @@ int Main(int argc, char** argv) {
                 "used %.0f%% of one core, i.e. %.0f actions per CPU-second\n",
                 pass == 0 ? "applying every broadcast" : "reading without applying", total, secs, total / secs,
                 failures.load(), 100 * cpu / secs, cpu > 0 ? total / cpu : 0.0);
+    failed = failed || failures > 0;
     }
     for (size_t i = 1; i < clients.size(); ++i) {
       clients[i]->link->apply_actions = true;
       clients[i]->engine.Reset(clients[0]->engine.state());  // they skipped the second pass's actions
     }
-    if (failures) rc = 1;
+    if (failed) rc = 1;
     // Drain what everyone has not read yet.
     for (auto& c : clients) c->link->Call("who");
 

@@ -97,17 +97,20 @@ Result<std::unique_ptr<xdr::Client>> Register(const std::string& kernel, const s
   return link;
 }
 
-Result<std::string> ReadNotice(xdr::Client* link) {
-  auto body = link->Receive();
-  if (!body.ok()) return body.status();
-  xdr::Decoder d(body->data(), body->size());
-  xdr::Header h;
-  xdr::SessionEvent e;
-  if (!xdr::DecodeHeader(&d, &h) || h.type != static_cast<uint32_t>(xdr::MsgType::kSessionEvent) ||
-      !xdr::DecodeSessionEvent(&d, &e)) {
-    return std::string();
-  }
-  return "event " + e.kind + " " + e.user + " " + e.a;
+Result<std::vector<std::string>> ReadNotices(xdr::Client* link) {
+  std::vector<std::string> notices;
+  do {
+    auto body = link->Receive();
+    if (!body.ok()) return body.status();
+    xdr::Decoder d(body->data(), body->size());
+    xdr::Header h;
+    xdr::SessionEvent e;
+    if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kSessionEvent) &&
+        xdr::DecodeSessionEvent(&d, &e)) {
+      notices.push_back("event " + e.kind + " " + e.user + " " + e.a);
+    }
+  } while (link->Buffered());
+  return notices;
 }
 
 std::string Location(const xdr::WireService& s) { return s.host + ":" + std::to_string(s.port); }

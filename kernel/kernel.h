@@ -43,9 +43,11 @@ Result<std::vector<xdr::WireService>> Broker(const std::string& kernel, const st
 // entry while the returned connection stays open, and relays notices for the entry on it.
 Result<std::unique_ptr<xdr::Client>> Register(const std::string& kernel, const std::string& role,
                                               const xdr::WireService& entry, const std::string& secret, int timeout_ms);
-// The next message on a registration's connection: a relayed notice (an invitation) as the line
-// "event KIND USER A", "" for anything else, or an error when the connection failed.
-Result<std::string> ReadNotice(xdr::Client* link);
+// The messages a readable registration connection has: the next one, and every further one
+// already read into the client's buffer (which a poll on the fd would not announce). Each relayed
+// notice (an invitation) is a line "event KIND USER A"; other messages give none. An error when
+// the connection failed.
+Result<std::vector<std::string>> ReadNotices(xdr::Client* link);
 
 // "HOST:PORT" of an entry.
 std::string Location(const xdr::WireService& s);

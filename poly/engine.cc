@@ -8,6 +8,9 @@
 #include <boost/serialization/map.hpp>
 #include <boost/serialization/string.hpp>
 
+#include <unistd.h>
+
+#include <algorithm>
 #include <cctype>
 #include <chrono>
 #include <filesystem>
@@ -306,8 +309,12 @@ Status Engine::Validate(const Action& a) const {
           break;
         }
         case Kind::kPreset: {
-          static const std::set<std::string> presets = {"ct-bone", "ct-skin", "ct-soft", "mri-head", "grey"};
-          if (!presets.count(a.value)) return InvalidArgument("tf: " + Quote(a.value, 32) + " is not ct-bone, ct-skin, ct-soft, mri-head or grey");
+          const std::vector<std::string> presets = TransferFunctionPresets();
+          if (std::find(presets.begin(), presets.end(), a.value) == presets.end()) {
+            std::string names;
+            for (size_t i = 0; i < presets.size(); ++i) names += (i == 0 ? "" : i + 1 == presets.size() ? " or " : ", ") + presets[i];
+            return InvalidArgument("tf: " + Quote(a.value, 32) + " is not " + names);
+          }
           break;
         }
         case Kind::kMode:
@@ -831,7 +838,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
         ++lines;
       }
     }
-    const std::string tmp = w[1] + ".tmp";
+    const std::string tmp = w[1] + ".tmp" + std::to_string(::getpid());  // two POLYs saving at once do not clash
     {
       std::ofstream out(tmp, std::ios::trunc);
       out << text;
@@ -961,7 +968,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
     }
     if (w.size() == 3 && w[1] == "kernel") {
       double n = 0;
-      if (!IsNumber(w[2], &n) || n < 1 || n > 64) return InvalidArgument("render-on kernel N: N is 1..64");
+      if (!IsNumber(w[2], &n) || n < 1 || n > 64 || n != std::floor(n)) return InvalidArgument("render-on kernel N: N is a whole number 1..64");
       if (kernel_.empty()) return InvalidArgument("render-on kernel needs poly --kernel HOST:PORT");
       auto got = kernel::Broker(kernel_, "renderd", static_cast<uint32_t>(n), secret_, 60000);
       if (!got.ok()) return got.status();

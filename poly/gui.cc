@@ -2324,13 +2324,13 @@ int RunGui(int argc, char** argv, const std::string& user, const std::string& sc
     static xdr::Client* link = kernel_link;
     XtAppAddInput(g.app, kernel_link->fd(), reinterpret_cast<XtPointer>(XtInputReadMask),
                   [](XtPointer, int*, XtInputId* id) {
-                    auto notice = kernel::ReadNotice(link);
-                    if (!notice.ok()) {
-                      SetStatus("lost the kernel: " + notice.status().message());
+                    auto notices = kernel::ReadNotices(link);
+                    if (!notices.ok()) {
+                      SetStatus("lost the kernel: " + notices.status().message());
                       XtRemoveInput(*id);
                       return;
                     }
-                    if (!notice->empty()) Notices({notice.value()});
+                    if (!notices->empty()) Notices(notices.value());
                   },
                   nullptr);
   }

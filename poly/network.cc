@@ -89,7 +89,6 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
     }
     return;
   }
-  if (e.kind == "who") return;
   if (e.kind == "pointer" && on_pointer) {
     on_pointer(e.user);
     return;

@@ -113,7 +113,7 @@ quit
 EOF
 export S T
 x sh -c '"$S" poly --script "$T/ana" --user ana --position +0+0 >"$T/ana.out" 2>&1 &
-  n=0; until grep -q created "$T/ana.out" 2>/dev/null; do n=$((n+1)); [ $n -lt 600 ] || exit 1; sleep 0.05; done
+  n=0; until grep -q created "$T/ana.out" 2>/dev/null; do n=$((n+1)); [ $n -lt 600 ] || { echo "screenshots: ana never created the session" >&2; exit 1; }; sleep 0.05; done
   "$S" poly --script "$T/bo" --user bo --position +700+0 >"$T/bo.out" 2>&1; wait' ||
   { cat "$T/ana.out" "$T/bo.out" >&2; exit 1; }
 grep -q "ok wrote $out/poly-collab.png" "$T/ana.out" || { cat "$T/ana.out" "$T/bo.out" >&2; exit 1; }

@@ -376,14 +376,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     ev.push_back({"", "say", user, a, "", "", 0});
     return ev;
   }
-  if (op == "pointer" || op == "viewpos") {
-    ev.push_back({"", op, user, a, b, c, 0});
-    return ev;
-  }
-  if (op == "who") {
-    ev.push_back({user, "who", user, Who(), "", "", 0});
-    return ev;
-  }
+  if (op == "who") return ev;  // answered with Who() in the OK, nothing to tell anyone
   return InvalidArgument("unknown session request " + Quote(op, 32));
 }
 

@@ -14,6 +14,7 @@
 #include <csignal>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <map>
 #include <memory>
@@ -182,6 +183,14 @@ Status Daemon::Recover() {
     record_ = r.number;
     ++replayed;
   }
+  std::error_code size_error;
+  const uintmax_t size = std::filesystem::file_size(journal, size_error);
+  if (!size_error && size > good) {
+    // A crash in the middle of a write leaves a torn last record (never acknowledged); anything
+    // else means damage, and what follows the first bad record is lost: say so.
+    Log(journal + ": " + std::to_string(size - good) + " bytes after offset " + std::to_string(good) +
+        " are torn or corrupt and are dropped (copy the file first if they should not be)");
+  }
   journal_fd_ = ::open(journal.c_str(), O_WRONLY | O_CREAT | O_CLOEXEC, 0600);
   if (journal_fd_ < 0) return IoError(journal + ": " + std::strerror(errno));
   if (::ftruncate(journal_fd_, static_cast<off_t>(good)) != 0 || ::lseek(journal_fd_, 0, SEEK_END) < 0) {
@@ -208,10 +217,21 @@ Status Daemon::WriteSnapshot() {
   if (fd < 0) return IoError(tmp + ": " + std::strerror(errno));
   const bool ok = ::write(fd, body.data(), body.size()) == static_cast<ssize_t>(body.size()) && ::fsync(fd) == 0;
   ::close(fd);
-  if (!ok || ::rename(tmp.c_str(), cfg_.state_path.c_str()) != 0) return IoError(tmp + ": " + std::strerror(errno));
+  if (!ok) return IoError(tmp + ": " + std::strerror(errno) + "; check the disk has room");
+  if (::rename(tmp.c_str(), cfg_.state_path.c_str()) != 0) {
+    return IoError("cannot rename " + tmp + " to " + cfg_.state_path + ": " + std::strerror(errno));
+  }
+  // The rename itself must be on disk before the journal it replaces is emptied.
+  const std::string dir = std::filesystem::path(cfg_.state_path).parent_path().string();
+  const int dfd = ::open(dir.empty() ? "." : dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  const bool synced = dfd >= 0 && ::fsync(dfd) == 0;
+  if (dfd >= 0) ::close(dfd);
+  if (!synced) return IoError((dir.empty() ? std::string(".") : dir) + ": cannot sync the directory: " + std::strerror(errno));
   // Records up to record_ are in the snapshot; replay skips them, so the journal may go.
   snapshot_record_ = record_;
-  if (::ftruncate(journal_fd_, 0) != 0 || ::lseek(journal_fd_, 0, SEEK_SET) < 0) return IoError("journal truncate failed");
+  if (::ftruncate(journal_fd_, 0) != 0 || ::lseek(journal_fd_, 0, SEEK_SET) < 0) {
+    return IoError(cfg_.state_path + ".journal: cannot empty it after the snapshot: " + std::strerror(errno));
+  }
   return Status::Ok();
 }
 

@@ -82,8 +82,7 @@ TEST_CASE("Session membership through real processes: invite, accept, decline, a
 
 TEST_CASE("load-state in a session changes the shared state for everyone, within the permissions", "[session][integration]") {
   TempDir dir;
-  auto vol = MakePhantom(PhantomKind::kSheppLogan, {24, 24, 16}, ScalarType::kU16);
-  REQUIRE(WriteNrrd(vol.value(), dir.file("head.nrrd")).ok());
+  test::WritePhantom(dir.file("head.nrrd"), 24, 24, 16);
   // The state to restore, saved alone.
   {
     auto solo = Poly(dir, "solo");
@@ -115,8 +114,7 @@ TEST_CASE("load-state in a session changes the shared state for everyone, within
 
 TEST_CASE("Regulated mode, permissions, hot spots and shared renders through real processes", "[session][integration]") {
   TempDir dir;
-  auto vol = MakePhantom(PhantomKind::kSheppLogan, {40, 40, 30}, ScalarType::kU16);
-  REQUIRE(WriteNrrd(vol.value(), dir.file("head.nrrd")).ok());
+  test::WritePhantom(dir.file("head.nrrd"), 40, 40, 30);
   Process m;
   const std::string addr = StartManager(&m, dir, "m.log");
   auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
@@ -180,8 +178,7 @@ TEST_CASE("Regulated mode, permissions, hot spots and shared renders through rea
 TEST_CASE("Shared and private attributes: a private cutaway stays with its owner while the camera is shared",
           "[session][integration]") {
   TempDir dir;
-  auto vol = MakePhantom(PhantomKind::kSheppLogan, {40, 40, 30}, ScalarType::kU16);
-  REQUIRE(WriteNrrd(vol.value(), dir.file("head.nrrd")).ok());
+  test::WritePhantom(dir.file("head.nrrd"), 40, 40, 30);
   Process m;
   const std::string addr = StartManager(&m, dir, "m.log");
   auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");

@@ -533,6 +533,8 @@ void DamageEachByte(size_t stride) {
       INFO("byte " << at << " = " << int{junk} << ": " << v.status().message());
       if (!v.ok()) {
         CHECK((Contains(v.status().message(), dir.file("bad.dcm")) || v.status().code() == Code::kNotFound));
+      } else {
+        CHECK(v->voxel_count() >= 1);  // read is read: never an empty volume
       }
     }
   }

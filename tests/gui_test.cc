@@ -19,9 +19,7 @@ using test::kXvfb;
 bool HaveXvfb() { return test::HaveXvfb("the GUI"); }
 
 // A 64x64x48 phantom as DIR/head.nrrd.
-void MakeHead(const TempDir& dir) {
-  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
-}
+void MakeHead(const TempDir& dir) { test::WritePhantom(dir.file("head.nrrd"), 64, 64, 48); }
 
 // Whether the script's `progress` line says that the last render reported all its parts (done ==
 // total, more than one) in `unit`.
@@ -35,14 +33,15 @@ bool ProgressComplete(const std::string& out, const std::string& unit) {
 }
 
 // Whether the screenshot `shot` has the pixels of `shastra render head.nrrd --size 512x512 VIEW...`.
-bool SameAsRender(const TempDir& dir, const std::string& shot, const std::vector<std::string>& view) {
+bool SameAsRender(const TempDir& dir, const std::string& shot, const std::vector<std::string>& view,
+                  const std::string& size = "512x512") {
   const std::string ref = shot + ".ref.png";
-  std::vector<std::string> args = {"render", dir.file("head.nrrd"), "-o", ref, "--size", "512x512"};
+  std::vector<std::string> args = {"render", dir.file("head.nrrd"), "-o", ref, "--size", size};
   args.insert(args.end(), view.begin(), view.end());
   REQUIRE(test::RunShastra(args).exit_code == 0);
   auto a = xs::ReadPng(shot), b = xs::ReadPng(ref);
   REQUIRE((a.ok() && b.ok()));
-  return a->rgba == b->rgba;
+  return a->width == b->width && a->rgba == b->rgba;
 }
 
 TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; the TF changes it", "[gui][integration]") {
@@ -112,12 +111,9 @@ TEST_CASE("The view panel follows the window's size and still shows the ray cast
   INFO(gui.out << gui.err);
   CHECK(gui.exit_code == 1);  // the last resize is refused
   CHECK_THAT(gui.out, Catch::Contains("ok resize 640x400") && Catch::Contains("error: usage: resize WIDTH HEIGHT"));
-  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("ref.png"), "--size", "640x400", "--azimuth", "30"}).exit_code == 0);
-  auto a = xs::ReadPng(dir.file("wide.png")), b = xs::ReadPng(dir.file("ref.png")), w = xs::ReadPng(dir.file("window.png"));
-  REQUIRE((a.ok() && b.ok() && w.ok()));
-  CHECK(a->width == 640);
-  CHECK(a->height == 400);
-  CHECK(a->rgba == b->rgba);
+  CHECK(SameAsRender(dir, dir.file("wide.png"), {"--azimuth", "30"}, "640x400"));
+  auto w = xs::ReadPng(dir.file("window.png"));
+  REQUIRE(w.ok());
   CHECK(w->width == 640);  // the TF editor and the status line widened with it
 }
 
@@ -226,11 +222,7 @@ TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[
   CHECK(SameAsRender(dir, dir.file("left.png"), {"--azimuth", "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}));
   // That panel's window made smaller: the panel renders at its new size.
   CHECK_THAT(gui.out, Catch::Contains("ok resize 300x200"));
-  REQUIRE(test::RunShastra({"render", dir.file("head.nrrd"), "-o", dir.file("small.ref.png"), "--size", "300x200", "--azimuth",
-                            "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}).exit_code == 0);
-  auto a = xs::ReadPng(dir.file("small.png")), b = xs::ReadPng(dir.file("small.ref.png"));
-  REQUIRE((a.ok() && b.ok()));
-  CHECK(a->rgba == b->rgba);
+  CHECK(SameAsRender(dir, dir.file("small.png"), {"--azimuth", "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}, "300x200"));
 }
 
 TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {

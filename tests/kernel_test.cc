@@ -9,9 +9,6 @@
 #include <cstdlib>
 
 #include <algorithm>
-#include <chrono>
-#include <functional>
-#include <thread>
 
 #include "kernel/kernel.h"
 #include "tests/test_util.h"

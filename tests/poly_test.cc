@@ -7,8 +7,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <chrono>
-#include <thread>
 
 #include "kernel/kernel.h"
 #include "poly/engine.h"
@@ -24,13 +22,7 @@ using test::TempDir;
 
 bool Ok(const std::string& r) { return r.rfind("ok", 0) == 0; }
 
-std::string PhantomFile(const TempDir& dir) {
-  const std::string path = dir.file("head.nrrd");
-  auto v = MakePhantom(PhantomKind::kSheppLogan, {40, 36, 30}, ScalarType::kU16);
-  REQUIRE(v.ok());
-  REQUIRE(WriteNrrd(v.value(), path).ok());
-  return path;
-}
+std::string PhantomFile(const TempDir& dir) { return test::WritePhantom(dir.file("head.nrrd"), 40, 36, 30); }
 
 TEST_CASE("Interpreter commands change the view and render what shastra render renders", "[poly]") {
   TempDir dir;

@@ -20,6 +20,7 @@
 #include <stdexcept>
 #include <thread>
 
+#include "volume/volume.h"
 #include "xs/xs.h"
 
 extern char** environ;
@@ -248,10 +249,6 @@ std::string ReadFileBytes(const std::string& path) {
   return ss.str();
 }
 
-}  // namespace shastra::test
-
-namespace shastra::test {
-
 Interactive::~Interactive() {
   if (in_fd_ >= 0) ::close(in_fd_);
   if (out_fd_ >= 0) ::close(out_fd_);
@@ -288,8 +285,8 @@ bool Interactive::Start(const std::vector<std::string>& args, const std::string&
 
 void Interactive::Send(const std::string& line) {
   const std::string l = line + "\n";
-  if (::write(in_fd_, l.data(), l.size()) != static_cast<ssize_t>(l.size())) {
-  }
+  // A process that has gone cannot take it: say so here, not as a puzzling missing answer later.
+  CHECK(::write(in_fd_, l.data(), l.size()) == static_cast<ssize_t>(l.size()));
 }
 
 std::string Interactive::ReadLine(int timeout_ms) {
@@ -345,6 +342,13 @@ bool Interactive::WaitEvent(const std::string& text, int timeout_ms) {
 
 void Interactive::Kill(int sig) {
   if (pid_ > 0) ::kill(pid_, sig);
+}
+
+std::string WritePhantom(const std::string& path, int x, int y, int z) {
+  auto v = MakePhantom(PhantomKind::kSheppLogan, {x, y, z}, ScalarType::kU16);
+  REQUIRE(v.ok());
+  REQUIRE(WriteNrrd(v.value(), path).ok());
+  return path;
 }
 
 const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};

@@ -36,6 +36,9 @@ struct RunResult {
 // (absolute program path first) runs it under that, e.g. {"/usr/sbin/ip", "netns", "exec", NS}.
 // A run that has not finished after kRunLimitSeconds is killed (exit_code -1, said in err).
 constexpr int kRunLimitSeconds = 300;
+// A Shepp-Logan phantom (u16, x,y,z voxels) written as NRRD to `path`, which it returns.
+std::string WritePhantom(const std::string& path, int x, int y, int z);
+
 // The prefix that runs a program on a fresh virtual X display (1280x1024, 24-bit colour).
 extern const std::vector<std::string> kXvfb;
 // Whether xvfb-run is there; when not, WARNs that `what` is not tested here.

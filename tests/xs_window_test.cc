@@ -117,9 +117,7 @@ TEST_CASE("XS Surface shows a canvas pixel for pixel through MIT-SHM and plain X
 }
 
 // A 64x64x48 phantom as DIR/head.nrrd.
-void MakeHead(const TempDir& dir) {
-  REQUIRE(test::RunShastra({"phantom", "--size", "64x64x48", "-o", dir.file("head.nrrd")}).exit_code == 0);
-}
+void MakeHead(const TempDir& dir) { test::WritePhantom(dir.file("head.nrrd"), 64, 64, 48); }
 
 TEST_CASE("POLY's panel is the ray caster's image through MIT-SHM and with SHASTRA_NO_SHM=1 alike", "[gui][integration]") {
   if (!HaveXvfb()) return;

@@ -96,12 +96,12 @@ int RunPoly(int argc, char** argv) {
       if (n < 0 && errno != EINTR) break;
       if (fds[1].fd >= 0 && (fds[1].revents & (POLLIN | POLLHUP))) show(interp.TakeNotices());
       if (fds[2].fd >= 0 && (fds[2].revents & (POLLIN | POLLHUP))) {
-        auto notice = kernel::ReadNotice(kernel_link.get());
-        if (!notice.ok()) {
-          show({"event lost kernel " + args.get("kernel") + " (" + notice.status().message() + ")"});
+        auto notices = kernel::ReadNotices(kernel_link.get());
+        if (!notices.ok()) {
+          show({"event lost kernel " + args.get("kernel") + " (" + notices.status().message() + ")"});
           kernel_link.reset();
-        } else if (!notice->empty()) {
-          show({notice.value()});
+        } else {
+          show(notices.value());
         }
       }
       if (fds[0].revents & (POLLIN | POLLHUP)) {

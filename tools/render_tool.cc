@@ -80,12 +80,11 @@ Status ParseVec(const ParsedArgs& args, const char* name, Vec3* out) {
   return Status::Ok();
 }
 
-// Frame f's camera: the orbit turned by f * --rotate, then moved by --pan (checked by Settings).
-Camera FrameCamera(const ParsedArgs& args, const Volume& vol, Camera orbit, double azimuth) {
+// Frame f's camera: the orbit turned to `azimuth` (f * --rotate), then moved by --pan (X, Y; none
+// when empty).
+Camera FrameCamera(const std::vector<double>& pan, const Volume& vol, Camera orbit, double azimuth) {
   orbit.azimuth = azimuth;
-  if (!args.has("pan")) return orbit;
-  auto pan = ParseList("--pan", args.get("pan"), 2);
-  return pan.ok() ? PanCamera(orbit, vol.dims, vol.spacing, pan.value()[0], pan.value()[1]) : orbit;
+  return pan.empty() ? orbit : PanCamera(orbit, vol.dims, vol.spacing, pan[0], pan[1]);
 }
 
 Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, std::string* tf_note) {
@@ -115,11 +114,6 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
     SHASTRA_RETURN_IF_ERROR(ParseVec(args, "up", &s->camera.up));
   } else if (args.has("at") || args.has("up")) {
     return InvalidArgument("--at and --up need --eye");
-  }
-  if (args.has("pan")) {
-    auto pan = ParseList("--pan", args.get("pan"), 2);
-    if (!pan.ok()) return pan.status();
-    // Checked here; applied per frame (FrameCamera), after --rotate has turned the orbit.
   }
   if (args.has("sampler") && !ParseSampler(args.get("sampler"), &s->sampler)) {
     return InvalidArgument("--sampler " + Quote(args.get("sampler")) + " is not nearest or trilinear");
@@ -206,6 +200,13 @@ int RunRender(int argc, char** argv) {
   std::string tf_note;
   Status st = Settings(args, vol.value(), &settings, &tf_note);
   if (!st.ok()) return Fail("render", st);
+  // Applied per frame (FrameCamera), after --rotate has turned the orbit.
+  std::vector<double> pan;
+  if (args.has("pan")) {
+    auto parsed = ParseList("--pan", args.get("pan"), 2);
+    if (!parsed.ok()) return Fail("render", parsed.status());
+    pan = parsed.value();
+  }
 
   if (args.has("servers") && args.has("kernel")) return UsageError("render", "give --servers or --kernel, not both");
   if (args.has("nservers") && !args.has("kernel")) return UsageError("render", "--nservers needs --kernel HOST:PORT");
@@ -254,7 +255,7 @@ int RunRender(int argc, char** argv) {
     std::vector<double> times, mbytes;
     DistributedStats ds, total;
     for (int f = 0; f < frames.value(); ++f) {
-      settings.camera = FrameCamera(args, *volume, orbit, orbit.azimuth + f * rotate.value());
+      settings.camera = FrameCamera(pan, *volume, orbit, orbit.azimuth + f * rotate.value());
       const auto t0 = std::chrono::steady_clock::now();
       auto img = coordinator.Render(volume, settings, &ds);
       times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -316,7 +317,7 @@ int RunRender(int argc, char** argv) {
   const Camera orbit = settings.camera;
   std::unique_ptr<Renderer> previous;
   for (int f = 0; f < frames.value(); ++f) {
-    settings.camera = FrameCamera(args, vol.value(), orbit, orbit.azimuth + f * rotate.value());
+    settings.camera = FrameCamera(pan, vol.value(), orbit, orbit.azimuth + f * rotate.value());
     const auto t0 = std::chrono::steady_clock::now();
     auto renderer = Renderer::Create(brick, settings, grid, previous.get());
     if (!renderer.ok()) return Fail("render", renderer.status());

@@ -12,9 +12,13 @@ Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector
                           const std::vector<uint32_t>& indices, const MeshCamera& cam, const uint8_t rgb[3],
                           const uint8_t background[3]) {
   if (cam.width < 1 || cam.height < 1 || cam.width > 16384 || cam.height > 16384) {
-    return InvalidArgument("xs: mesh image size " + std::to_string(cam.width) + "x" + std::to_string(cam.height));
+    return InvalidArgument("xs: mesh image size " + std::to_string(cam.width) + "x" + std::to_string(cam.height) +
+                           " is outside 1..16384 on a side; ask for a smaller view");
   }
-  if (normals.size() != positions.size()) return InvalidArgument("xs: a normal per vertex, please");
+  if (normals.size() != positions.size()) {
+    return InvalidArgument("xs: " + std::to_string(positions.size()) + " position and " + std::to_string(normals.size()) +
+                           " normal components: a mesh needs one normal per vertex");
+  }
   // One GL context for the process, made once and used by one call at a time (OSMesa makes it
   // current for the calling thread, on this call's buffer). Every state a frame uses is set below.
   static std::mutex mu;

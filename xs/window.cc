@@ -260,7 +260,7 @@ Status Surface::Present(const Canvas& c, int x, int y) {
   if (m.last_shared) return Status::Ok();
   XImage* img = XCreateImage(m.display, m.visual, static_cast<unsigned>(m.depth), ZPixmap, 0, nullptr,
                              static_cast<unsigned>(c.width), static_cast<unsigned>(c.height), 32, 0);
-  if (!img) return Internal("xs: the X server refused a " + std::to_string(c.width) + "x" + std::to_string(c.height) + " image (XCreateImage); check the display's depth");
+  if (!img) return Internal("xs: Xlib could not make a " + std::to_string(c.width) + "x" + std::to_string(c.height) + " image (XCreateImage); check the display's depth");
   img->data = static_cast<char*>(std::malloc(static_cast<size_t>(img->bytes_per_line) * c.height));
   if (!img->data) {
     XDestroyImage(img);

@@ -3,7 +3,8 @@
 // An RGBA8 canvas with a depth plane that everything draws into; 2D overlay primitives; image
 // files; and the window backend (Surface) that shows a canvas in an X window and reads a
 // window back (screenshots). POLY draws only through XS: it never calls Xlib itself. xs/ knows
-// nothing of volumes or the network. Nothing here is shared between threads.
+// nothing of volumes or the network. Nothing here is shared between threads, except that
+// RenderMesh may be called from any thread (its one GL context serves one call at a time).
 #ifndef SHASTRA_XS_XS_H_
 #define SHASTRA_XS_XS_H_
 
