@@ -87,12 +87,14 @@ Result<Row> RunLocal(const Volume& v, int threads, int frames, std::vector<std::
   const Brick brick = WholeBrick(v);
   std::vector<double> later;
   std::shared_ptr<const BlockGrid> grid;
+  std::shared_ptr<const GradientVolume> gradients;
   std::unique_ptr<Renderer> previous;
   for (int f = 0; f < frames; ++f) {
     const auto t0 = Clock::now();
     if (!grid) grid = BlockGrid::Build(brick, threads);
+    if (!gradients) gradients = GradientVolume::Build(brick, threads);
     const RenderSettings s = View(v, 3.0 * f);
-    auto r = Renderer::Create(brick, s, grid, previous.get());
+    auto r = Renderer::Create(brick, s, grid, previous.get(), gradients);
     if (!r.ok()) return r.status();
     RenderedImage img = r.value()->Render({0, 0, s.width, s.height}, threads);
     const double ms = Ms(t0, Clock::now());

@@ -17,7 +17,7 @@
 // our own renderer makes the exit status non-zero.
 //
 // Usage: render_bench [--frames N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]
-//                     [--only SUBSTRING] [--analysis] [--keep DIR] [--no-vtk]
+//                     [--only S[,S...]] [--analysis] [--keep DIR] [--no-vtk]
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -56,12 +56,21 @@ void Fail(const std::string& message) { std::fprintf(stderr, "render_bench: erro
 // ---- The volumes -----------------------------------------------------------------------------------
 
 struct VolumeCase {
-  std::string key;    // "a", "b": configuration names start with it
+  std::string key;    // "a", "b", "ct", "inv": configuration names start with it
   std::string label;  // for the table
   Dims dims;
   ScalarType type;
   Volume volume;
   TransferFunction tf;
+  // The scene: orbit start, elevation and roll, and the lighting (both renderers get them).
+  double azimuth0 = 0, elevation = 0, roll = 0;
+  Lighting light;
+  // VTK's ScalarOpacityUnitDistance for vtk_opacity (ours is always per smallest spacing):
+  // the real scans give VTK the issue's opacity per millimetre with unit distance 1.
+  double vtk_unit_distance = 0;  // 0: the smallest spacing, with tf's own opacities
+  std::vector<TransferFunction::OpacityPoint> vtk_opacity;
+  bool available = true;         // false: a real scan that is not there (why in `missing`)
+  std::string missing;
 };
 
 // The voxels are made only when `voxels` (a configuration uses the volume); the rest always.
@@ -101,6 +110,52 @@ Result<VolumeCase> MakeCase(const std::string& key, const Dims& dims, ScalarType
   return c;
 }
 
+// The real scans of ../shared/data (issue 11's scene): a translucent CT transfer function with
+// skin faint over bone, the camera 15 degrees above the head's horizon, ambient 0.2 / diffuse
+// 0.7 / specular 0.2 / power 10. Opacities are per millimetre (VTK: unit distance 1); ours are
+// per smallest spacing, so each control point is converted: 1 - (1 - a)^(spacing / 1 mm).
+// `shift` moves the value of every point (InVesalius stores HU, CThead HU + 1024).
+Result<VolumeCase> MakeScanCase(const std::string& key, const std::string& path, double shift, double azimuth0,
+                                double elevation, double roll, bool voxels) {
+  VolumeCase c;
+  c.key = key;
+  c.azimuth0 = azimuth0, c.elevation = elevation, c.roll = roll;
+  c.light = {0.2f, 0.7f, 0.2f, 10.0f};
+  c.vtk_unit_distance = 1.0;
+  c.label = path;
+  if (!voxels) return c;
+  std::error_code ec;
+  if (!std::filesystem::exists(path, ec)) {
+    c.available = false;
+    c.missing = path + " not found (run from the repository root, beside ../shared)";
+    return c;
+  }
+  auto vol = ReadVolume(path);
+  if (!vol.ok()) return vol.status();
+  c.volume = std::move(vol.value());
+  c.dims = c.volume.dims;
+  c.type = c.volume.type;
+  const double ref = std::min({c.volume.spacing[0], c.volume.spacing[1], c.volume.spacing[2]});
+  const std::pair<double, double> opacity[] = {{0, 0},        {900, 0},   {1040, 0.008}, {1300, 0.008},
+                                               {1500, 0.15}, {2500, 0.9}, {4095, 0.9}};
+  for (const auto& [v, a] : opacity) {
+    c.vtk_opacity.push_back({v + shift, a});
+    c.tf.opacity.push_back({v + shift, 1.0 - std::pow(1.0 - a, ref)});
+  }
+  c.tf.color = {{0 + shift, 0, 0, 0},
+                {900 + shift, 0.55, 0.25, 0.15},
+                {1300 + shift, 0.88, 0.6, 0.29},
+                {2000 + shift, 0.95, 0.9, 0.8},
+                {3000 + shift, 1, 1, 1}};
+  c.tf.name = "issue-11 skin over bone";
+  char label[160];
+  std::snprintf(label, sizeof label, "%s %lldx%lldx%lld %s, spacing %g,%g,%g", path.c_str(),
+                static_cast<long long>(c.dims[0]), static_cast<long long>(c.dims[1]), static_cast<long long>(c.dims[2]),
+                ScalarTypeName(c.type), c.volume.spacing[0], c.volume.spacing[1], c.volume.spacing[2]);
+  c.label = label;
+  return c;
+}
+
 // ---- Our renderer ----------------------------------------------------------------------------------
 
 struct Config {
@@ -131,7 +186,7 @@ Timing Summarize(std::vector<double> ms) {
 struct OurResult {
   Timing timing;
   double first_frame_ms = 0;  // warm-up frame: BlockGrid build + classification + render
-  double grid_ms = 0;         // of which the BlockGrid build
+  double grid_ms = 0;         // of which the BlockGrid build and (trilinear) the GradientVolume build
   double classify_ms = 0;     // of which the first Renderer::Create (tables, empty-block distances)
   RenderStats stats;          // summed over the timed frames
   int frames = 0;
@@ -148,14 +203,17 @@ RenderSettings SettingsFor(const Config& c, const VolumeCase& v, double azimuth)
   RenderSettings s;
   s.width = kWidth;
   s.height = kHeight;
-  s.camera.azimuth = azimuth;
+  s.camera.azimuth = v.azimuth0 + azimuth;
+  s.camera.elevation = v.elevation;
+  s.camera.roll = v.roll;
   s.camera.fov = 30;
   s.sampler = c.sampler;
   s.shading = c.shading;
   s.step = kStep;
   s.tf = v.tf;
   s.empty_space_skipping = c.skipping;
-  return s;  // Lighting defaults: ambient 0.3, diffuse 0.7, specular 0.25, shininess 32
+  s.light = v.light;  // the phantoms: our defaults (ambient 0.3, diffuse 0.7, specular 0.25, shininess 32)
+  return s;
 }
 
 double Coverage(const RenderedImage& img) {
@@ -179,8 +237,10 @@ Result<OurResult> RunOurs(const Config& c, const VolumeCase& v, int frames, doub
   // `shastra render --frames` does, by passing the previous frame's renderer.
   const auto t0 = std::chrono::steady_clock::now();
   auto grid = BlockGrid::Build(brick, c.threads);
+  std::shared_ptr<const GradientVolume> gradients;
+  if (c.sampler == Sampler::kTrilinear) gradients = GradientVolume::Build(brick, c.threads);
   const auto t1 = std::chrono::steady_clock::now();
-  auto first = Renderer::Create(brick, SettingsFor(c, v, 0), grid);
+  auto first = Renderer::Create(brick, SettingsFor(c, v, 0), grid, nullptr, gradients);
   if (!first.ok()) return first.status();
   std::unique_ptr<Renderer> previous = std::move(first.value());
   const auto t2 = std::chrono::steady_clock::now();
@@ -197,7 +257,7 @@ Result<OurResult> RunOurs(const Config& c, const VolumeCase& v, int frames, doub
   for (int f = 0; f < frames; ++f) {
     const RenderSettings s = SettingsFor(c, v, f * rotate);
     const auto a = std::chrono::steady_clock::now();
-    auto renderer = Renderer::Create(brick, s, grid, previous.get());
+    auto renderer = Renderer::Create(brick, s, grid, previous.get(), gradients);
     if (!renderer.ok()) return renderer.status();
     RenderedImage img = renderer.value()->Render(whole, c.threads);
     const auto b = std::chrono::steady_clock::now();
@@ -303,9 +363,18 @@ Status WriteCases(const std::string& dir, const std::vector<VolumeCase>& cases, 
     j << "    {\"key\": \"" << c.key << "\", \"file\": \"" << file << "\", \"type\": \"" << ScalarTypeName(c.type)
       << "\", \"dims\": [" << c.dims[0] << ", " << c.dims[1] << ", " << c.dims[2] << "], \"spacing\": ["
       << Num(c.volume.spacing[0]) << ", " << Num(c.volume.spacing[1]) << ", " << Num(c.volume.spacing[2]) << "],\n";
+    // The scene of this volume: camera (view up -z when the image is rolled 180 degrees, as
+    // CThead's z runs from the top of the head down), lighting, opacity unit distance.
+    const double min_spacing = std::min({c.volume.spacing[0], c.volume.spacing[1], c.volume.spacing[2]});
+    j << "     \"azimuth0\": " << Num(c.azimuth0) << ", \"elevation\": " << Num(c.elevation)
+      << ", \"view_up\": [0, 0, " << (std::fabs(c.roll - 180) < 1e-9 ? -1 : 1) << "], \"unit_distance\": "
+      << Num(c.vtk_unit_distance > 0 ? c.vtk_unit_distance : min_spacing) << ",\n";
+    j << "     \"lighting\": {\"ambient\": " << Num(c.light.ambient) << ", \"diffuse\": " << Num(c.light.diffuse)
+      << ", \"specular\": " << Num(c.light.specular) << ", \"specular_power\": " << Num(c.light.shininess) << "},\n";
+    const auto& opacity = c.vtk_opacity.empty() ? c.tf.opacity : c.vtk_opacity;
     j << "     \"opacity\": [";
-    for (size_t k = 0; k < c.tf.opacity.size(); ++k) {
-      j << (k ? ", " : "") << "[" << Num(c.tf.opacity[k].value) << ", " << Num(c.tf.opacity[k].alpha) << "]";
+    for (size_t k = 0; k < opacity.size(); ++k) {
+      j << (k ? ", " : "") << "[" << Num(opacity[k].value) << ", " << Num(opacity[k].alpha) << "]";
     }
     j << "],\n     \"color\": [";
     for (size_t k = 0; k < c.tf.color.size(); ++k) {
@@ -493,38 +562,54 @@ struct Row {
   std::string vtk_id;
 };
 
-void PrintTable(const std::vector<VolumeCase>& cases, const std::vector<Row>& rows, const VtkAnswers* vtk,
-                int frames) {
-  std::printf("\nrender_bench: %dx%d image, ct-bone, step %.1f voxel, %d frames orbiting 3 deg/frame; ms per frame\n",
-              kWidth, kHeight, kStep, frames);
-  for (const auto& c : cases) std::printf("  %s: %s Shepp-Logan\n", c.key.c_str(), c.label.c_str());
-  std::printf("%-30s %7s %7s %7s %8s %7s %7s %6s %6s | %7s %7s %6s\n", "configuration", "median", "min", "max",
-              "Msmp/s", "skipped", "1st fr", "grid", "class", "VTK med", "VTK 1st", "VTK/us");
+void PrintTable(const std::vector<VolumeCase>& cases, const std::vector<bool>& used, const std::vector<Row>& rows,
+                const VtkAnswers* vtk, int frames) {
+  std::printf("\nrender_bench: %dx%d image, step %.1f voxel (of the smallest spacing), %d frames orbiting 3 deg/frame; "
+              "ms per frame\n", kWidth, kHeight, kStep, frames);
+  for (size_t i = 0; i < cases.size(); ++i) {
+    if (!used[i]) continue;
+    const VolumeCase& c = cases[i];
+    if (c.vtk_opacity.empty()) {
+      std::printf("  %s: %s Shepp-Logan, ct-bone, elevation 0, default lighting\n", c.key.c_str(), c.label.c_str());
+    } else {
+      std::printf("  %s: %s, skin over bone (issue 11), azimuth %g+, elevation %g, roll %g, light %.1f/%.1f/%.1f/%g\n",
+                  c.key.c_str(), c.label.c_str(), c.azimuth0, c.elevation, c.roll, c.light.ambient, c.light.diffuse,
+                  c.light.specular, c.light.shininess);
+    }
+  }
+  std::printf("%-28s %7s %7s %7s %9s %7s %7s %6s %6s %6s | %7s %7s %6s %6s\n", "configuration", "median", "min", "max",
+              "Msmp/s/c", "skipped", "1st fr", "grid", "class", "cover", "VTK med", "VTK 1st", "cover", "VTK/us");
   for (const Row& r : rows) {
     const RenderStats& s = r.ours.stats;
     const double total = static_cast<double>(s.samples + s.skipped);
-    std::string vtk_med = "-", vtk_first = "-", ratio = "-";
+    std::string vtk_med = "-", vtk_first = "-", ratio = "-", vtk_cover = "-";
     if (vtk && vtk->unavailable.empty()) {
       auto it = vtk->runs.find(r.vtk_id);
       if (it != vtk->runs.end() && it->second.ok) {
         vtk_med = Fixed(it->second.timing.median_ms, 1);
         vtk_first = Fixed(it->second.first_frame_ms, 0);
         ratio = Fixed(it->second.timing.median_ms / r.ours.timing.median_ms, 2);
+        vtk_cover = Fixed(100 * it->second.coverage, 1) + "%";
+        // The scenes must frame the same amount of volume for the times to compare.
+        if (std::fabs(it->second.coverage - r.ours.coverage) > 0.02) vtk_cover += "!";
       } else {
         vtk_med = "n/a";
       }
     }
-    std::printf("%-30s %7.1f %7.1f %7.1f %8.1f %6.1f%% %7.0f %6.1f %6.1f | %7s %7s %6s\n", r.config->name.c_str(),
-                r.ours.timing.median_ms, r.ours.timing.min_ms, r.ours.timing.max_ms,
-                s.seconds > 0 ? s.samples / s.seconds / 1e6 : 0.0, total > 0 ? 100.0 * s.skipped / total : 0.0,
-                r.ours.first_frame_ms, r.ours.grid_ms, r.ours.classify_ms, vtk_med.c_str(), vtk_first.c_str(),
+    std::printf("%-28s %7.1f %7.1f %7.1f %9.1f %6.1f%% %7.0f %6.1f %6.1f %5.1f%% | %7s %7s %6s %6s\n",
+                r.config->name.c_str(), r.ours.timing.median_ms, r.ours.timing.min_ms, r.ours.timing.max_ms,
+                s.seconds > 0 ? s.samples / s.seconds / 1e6 / r.config->threads : 0.0,
+                total > 0 ? 100.0 * s.skipped / total : 0.0, r.ours.first_frame_ms, r.ours.grid_ms,
+                r.ours.classify_ms, 100 * r.ours.coverage, vtk_med.c_str(), vtk_first.c_str(), vtk_cover.c_str(),
                 ratio.c_str());
   }
-  std::printf("  Msmp/s: samples classified per second of cast time (RenderStats.samples / seconds).\n"
-              "  skipped: share of ray steps skipped as empty space. 1st fr: the warm-up frame, including the\n"
-              "  BlockGrid build (grid) and the classification (class). VTK: vtkFixedPointVolumeRayCastMapper,\n"
-              "  same threads, nearest or linear interpolation to match our sampler, always gradient-shaded;\n"
-              "  VTK 1st includes its gradient precomputation. VTK/us > 1 means we are faster.\n");
+  std::printf("  Msmp/s/c: samples classified per second of cast time per thread (RenderStats.samples / seconds /\n"
+              "  threads). skipped: share of ray steps skipped as empty space. 1st fr: the warm-up frame, including\n"
+              "  the BlockGrid and GradientVolume builds (grid) and the classification (class). cover: share of the image's pixels\n"
+              "  the volume covers in the first frame ('!': ours and VTK's differ by more than 2 points).\n"
+              "  VTK: vtkFixedPointVolumeRayCastMapper, same threads, nearest or linear interpolation to match\n"
+              "  our sampler, always gradient-shaded; VTK 1st includes its gradient precomputation. VTK/us > 1\n"
+              "  means we are faster.\n");
   if (!vtk) {
     std::printf("VTK: not run (no --vtk-command)\n");
   } else if (!vtk->unavailable.empty()) {
@@ -532,20 +617,13 @@ void PrintTable(const std::vector<VolumeCase>& cases, const std::vector<Row>& ro
   } else {
     std::printf("VTK %s:", vtk->version.empty() ? "(version unknown)" : vtk->version.c_str());
     for (const auto& [id, v] : vtk->runs) {
-      if (v.ok) std::printf(" %s %.1f ms (min %.1f, max %.1f; covers %.0f%%)", id.c_str(), v.timing.median_ms,
-                            v.timing.min_ms, v.timing.max_ms, 100 * v.coverage);
+      if (v.ok) std::printf(" %s %.1f ms (min %.1f, max %.1f)", id.c_str(), v.timing.median_ms, v.timing.min_ms,
+                            v.timing.max_ms);
       else std::printf(" %s failed (%s)", id.c_str(), v.reason.c_str());
       std::printf(";");
     }
     std::printf("\n");
   }
-  std::printf("image coverage (pixels with volume, first frame):");
-  for (const Row& r : rows) {
-    if (r.config->threads == 2 && r.config->shading == Shading::kGradient && !r.config->analysis) {
-      std::printf(" %s %.0f%%", r.config->name.c_str(), 100 * r.ours.coverage);
-    }
-  }
-  std::printf("\n");
 }
 
 Status WriteJson(const std::string& path, const std::vector<VolumeCase>& cases, const std::vector<Row>& rows,
@@ -598,12 +676,12 @@ Status WriteJson(const std::string& path, const std::vector<VolumeCase>& cases, 
 void Usage() {
   std::fprintf(stderr,
                "usage: render_bench [--frames N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]\n"
-               "                    [--only SUBSTRING] [--analysis] [--keep DIR] [--no-vtk]\n"
+               "                    [--only S[,S...]] [--analysis] [--keep DIR] [--no-vtk]\n"
                "  --frames N         timed frames per configuration (default 20), after one warm-up frame\n"
                "  --json FILE        also write the results as JSON\n"
                "  --vtk-command CMD  run CMD DIR for the VTK comparison (scripts/run-bench.sh sets it)\n"
                "  --vtk-unavailable WHY  no VTK comparison; the table says why\n"
-               "  --only SUBSTRING   only configurations whose name contains SUBSTRING\n"
+               "  --only S[,S...]    only configurations whose name contains one of these\n"
                "  --analysis         add the analysis configurations (shading none, no skipping)\n"
                "  --keep DIR         write the VTK inputs and first-frame PNGs to DIR and keep them\n"
                "  --no-vtk           skip the VTK comparison\n");
@@ -661,12 +739,17 @@ int Main(int argc, char** argv) {
   }
 
   std::vector<Config> configs;
+  const char* const keys[] = {"a", "b", "ct", "inv"};
   auto add = [&](size_t vol, Sampler sm, Shading sh, int threads, bool skipping = true, bool is_analysis = false) {
-    const std::string key = vol == 0 ? "a" : "b";
+    const std::string key = keys[vol];
     std::string name = key + "-" + SamplerName(sm) + "-" + ShadingName(sh) + (skipping ? "" : "-noskip") + "-t" +
                        std::to_string(threads);
     configs.push_back({name, vol, sm, sh, threads, skipping, is_analysis});
   };
+  // The real scans first: the scenes users look at (issue 11).
+  for (size_t scan : {2, 3}) {
+    for (int t : {2, 1}) add(scan, Sampler::kTrilinear, Shading::kGradient, t);
+  }
   for (int t : {2, 1}) {
     add(0, Sampler::kNearest, Shading::kGradient, t);
     add(0, Sampler::kTrilinear, Shading::kGradient, t);
@@ -681,9 +764,24 @@ int Main(int argc, char** argv) {
     add(0, Sampler::kTrilinear, Shading::kNone, 1, true, true);
     add(0, Sampler::kTrilinear, Shading::kGradient, 1, false, true);
     add(0, Sampler::kNearest, Shading::kNone, 1, true, true);
+    for (size_t scan : {2, 3}) {
+      add(scan, Sampler::kTrilinear, Shading::kNone, 1, true, true);
+      add(scan, Sampler::kTrilinear, Shading::kNone, 2, true, true);
+    }
   }
   if (!only.empty()) {
-    std::erase_if(configs, [&](const Config& c) { return c.name.find(only) == std::string::npos; });
+    // A comma-separated list: configurations whose name contains any of them.
+    std::vector<std::string> wanted;
+    for (size_t start = 0;;) {
+      const size_t comma = only.find(',', start);
+      wanted.push_back(only.substr(start, comma == std::string::npos ? std::string::npos : comma - start));
+      if (comma == std::string::npos) break;
+      start = comma + 1;
+    }
+    std::erase_if(configs, [&](const Config& c) {
+      return std::none_of(wanted.begin(), wanted.end(),
+                          [&](const std::string& w) { return c.name.find(w) != std::string::npos; });
+    });
     if (configs.empty()) {
       Fail("--only " + only.substr(0, 60) + " matches no configuration (names look like a-trilinear-gradient-t2)");
       return kUsage;
@@ -691,21 +789,38 @@ int Main(int argc, char** argv) {
   }
 
   std::vector<VolumeCase> cases;
-  std::vector<bool> used(2, false);
+  std::vector<bool> used(4, false);
   for (const auto& c : configs) used[c.volume] = true;
   {
     const auto t0 = std::chrono::steady_clock::now();
-    auto a = MakeCase("a", {512, 512, 113}, ScalarType::kU16, used[0]);
-    auto b = MakeCase("b", {256, 256, 256}, ScalarType::kU8, used[1]);
-    if (!a.ok() || !b.ok()) {
-      Fail("cannot make the phantoms: " + (!a.ok() ? a.status() : b.status()).message());
-      return kFailure;
+    const std::string data = std::getenv("SHASTRA_DATA") ? std::getenv("SHASTRA_DATA") : "../shared/data";
+    std::vector<Result<VolumeCase>> made;
+    made.push_back(MakeCase("a", {512, 512, 113}, ScalarType::kU16, used[0]));
+    made.push_back(MakeCase("b", {256, 256, 256}, ScalarType::kU8, used[1]));
+    // CThead's z runs from the top of the head down: elevation -15 and a 180 degree roll put
+    // the eye 15 degrees above the head's horizon with the head upright. InVesalius' z runs up
+    // and its rows from the back of the head: azimuth 180 faces it.
+    made.push_back(MakeScanCase("ct", data + "/CThead.nhdr", 0, 0, -15, 180, used[2]));
+    made.push_back(MakeScanCase("inv", data + "/InVesalius_Cranium.nhdr", -1024, 180, 15, 0, used[3]));
+    for (auto& m : made) {
+      if (!m.ok()) {
+        Fail("cannot make the volumes: " + m.status().message());
+        return kFailure;
+      }
+      cases.push_back(std::move(m.value()));
     }
-    cases.push_back(std::move(a.value()));
-    cases.push_back(std::move(b.value()));
-    std::fprintf(stderr, "render_bench: phantoms made in %.1f s\n",
+    std::fprintf(stderr, "render_bench: volumes made or read in %.1f s\n",
                  std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
+  // A real scan that is not there drops its configurations (the table says why).
+  std::vector<std::string> dropped;
+  for (size_t i = 0; i < cases.size(); ++i) {
+    if (used[i] && !cases[i].available) {
+      dropped.push_back(cases[i].key + ": " + cases[i].missing);
+      used[i] = false;
+    }
+  }
+  std::erase_if(configs, [&](const Config& c) { return !cases[c.volume].available; });
 
   auto dir = WorkDir::Make(keep);
   if (!dir.ok()) {
@@ -754,7 +869,8 @@ int Main(int argc, char** argv) {
     }
   }
 
-  PrintTable(cases, rows, vtk.get(), frames);
+  PrintTable(cases, used, rows, vtk.get(), frames);
+  for (const auto& d : dropped) std::printf("skipped %s\n", d.c_str());
   if (!json.empty()) {
     Status st = WriteJson(json, cases, rows, vtk.get(), frames);
     if (!st.ok()) {

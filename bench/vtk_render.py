@@ -17,7 +17,9 @@ benchmark table says "VTK: unavailable (why)" instead of failing. A run that fai
 
 The camera matches volume/view.cc: the volume's centre at the focal point, a perspective camera
 with a 30 degree vertical view angle at the distance where the bounding sphere of the volume box
-(dims * spacing) just fits, eye on the -y side at azimuth 0 turning about +z, +z up.
+(dims * spacing) just fits, eye on the -y side at azimuth 0 turning about +z, raised by the
+volume's elevation, +z up (or -z for a volume rendered with a 180 degree roll). A volume may
+bring its own lighting and opacity unit distance.
 
 Set SHASTRA_BENCH_SNAPSHOTS=1 to write DIR/vtk-ID.png of each run's first timed frame.
 """
@@ -122,7 +124,8 @@ def render_run(vtk, np, numpy_support, run, volume, width, height, frames, rotat
     prop.SetColor(color)
     # Our opacities are per (smallest) voxel spacing, corrected for the step: the same as VTK's
     # unit distance.
-    prop.SetScalarOpacityUnitDistance(min(sx, sy, sz))
+    prop.SetScalarOpacityUnitDistance(v.get("unit_distance", min(sx, sy, sz)))
+    light = v.get("lighting", light)
     if run["interpolation"] == "nearest":
         prop.SetInterpolationTypeToNearest()
     else:
@@ -162,12 +165,17 @@ def render_run(vtk, np, numpy_support, run, volume, width, height, frames, rotat
     camera = renderer.GetActiveCamera()
     camera.SetViewAngle(math.degrees(2 * half_fov))
     camera.SetFocalPoint(*centre)
-    camera.SetViewUp(0, 0, 1)
+    view_up = v.get("view_up", [0, 0, 1])
+    camera.SetViewUp(*view_up)
+    azimuth0 = v.get("azimuth0", 0.0)
+    el = math.radians(v.get("elevation", 0.0))
 
     def place(frame):
-        az = math.radians(frame * rotate)
-        camera.SetPosition(centre[0] + distance * math.sin(az), centre[1] - distance * math.cos(az), centre[2])
-        camera.SetViewUp(0, 0, 1)
+        az = math.radians(azimuth0 + frame * rotate)
+        camera.SetPosition(centre[0] + distance * math.cos(el) * math.sin(az),
+                           centre[1] - distance * math.cos(el) * math.cos(az), centre[2] + distance * math.sin(el))
+        camera.SetViewUp(*view_up)
+        camera.OrthogonalizeViewUp()
         renderer.ResetCameraClippingRange()
 
     place(0)

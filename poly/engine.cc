@@ -555,7 +555,10 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
   Loaded& loaded = loaded_[Value(view, "volume", name)];
   const Brick brick = WholeBrick(*vol.value());
   if (!loaded.grid) loaded.grid = BlockGrid::Build(brick, threads);
-  auto renderer = Renderer::Create(brick, s.value(), loaded.grid, last_renderer_.get());
+  if (!loaded.gradients && s.value().sampler == Sampler::kTrilinear) {
+    loaded.gradients = GradientVolume::Build(brick, threads);
+  }
+  auto renderer = Renderer::Create(brick, s.value(), loaded.grid, last_renderer_.get(), loaded.gradients);
   if (!renderer.ok()) return renderer.status();
   RenderedImage img = renderer.value()->Render({0, 0, width, height}, threads, progress);
   last_renderer_ = std::move(renderer.value());

@@ -129,6 +129,7 @@ class Engine {
     std::shared_ptr<const Volume> volume;
     double lo = 0, hi = 0;
     std::shared_ptr<const BlockGrid> grid;  // built at its first local volume render
+    std::shared_ptr<const GradientVolume> gradients;  // at its first local trilinear render
   };
   std::map<std::string, Loaded> loaded_;  // volume name -> what its path held when read
   std::unique_ptr<Renderer> last_renderer_;  // the last local render's: its classification is reused

@@ -249,6 +249,10 @@ struct VolumeStore::Slot {
   std::vector<size_t> dirty;         // known blocks not yet in `block_grid`
   size_t clean = 0;                  // known blocks in `block_grid`
   std::shared_ptr<const BlockGrid> block_grid;
+  // The trilinear caster's records of `voxels`, refreshed with block_grid (made at the first
+  // Admit). Changed in place only while no cell holds it (use_count 1), else copied.
+  std::shared_ptr<GradientVolume> gradients;
+  uint64_t bytes = 0;  // what this slot counts against the store's capacity
   uint64_t last_use = 0;
   std::mutex mu;
   std::shared_ptr<const Renderer> last;  // guarded by mu
@@ -275,7 +279,10 @@ bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
 
 std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) {
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
-  const uint64_t bytes = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]) * ScalarSize(type);
+  // The voxels and their gradient records: 8 bytes a voxel as int16, 16 as float (f32 volumes;
+  // integer ones whose range turns out wider than int16 grow to it when their blocks arrive).
+  const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
+  const uint64_t bytes = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));
   if (bytes > capacity_) return nullptr;
   for (auto& slot : slots_) {
     if (slot->type != type || slot->side != m.block_side ||
@@ -296,7 +303,7 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   while (used_ + bytes > capacity_ && !slots_.empty()) {
     auto oldest = std::min_element(slots_.begin(), slots_.end(),
                                    [](const auto& a, const auto& b) { return a->last_use < b->last_use; });
-    used_ -= (*oldest)->voxels.size();
+    used_ -= (*oldest)->bytes;
     slots_.erase(oldest);
   }
   auto slot = std::make_shared<Slot>();
@@ -306,7 +313,8 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   slot->side = m.block_side;
   for (int a = 0; a < 3; ++a) slot->grid[a] = (m.dims[a] + m.block_side - 1) / m.block_side;
   const size_t nblocks = static_cast<size_t>(slot->grid[0] * slot->grid[1] * slot->grid[2]);
-  slot->voxels.assign(bytes, 0);
+  slot->voxels.assign(voxels * ScalarSize(type), 0);
+  slot->bytes = bytes;
   slot->hash.resize(nblocks);
   slot->known.assign(nblocks, 0);
   slot->in_grid.assign(nblocks, 0);
@@ -340,6 +348,8 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     slot->dirty.push_back(p);
     ++added;
   }
+  // The gradient records of the whole slot, once (what is not there yet is zeros until refreshed).
+  if (!slot->gradients) slot->gradients = GradientVolume::Build(slot->brick(), 1);
   // Refresh the grid when a request brings nothing new (the volume has settled) or when the new
   // blocks outnumber those already in the grid: a few refreshes while a volume streams in, then
   // none. Until then the new blocks' grid entries span the whole range (never skipped): exact.
@@ -356,12 +366,22 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
           }
       return true;
     };
+    // The dirty blocks' gradient records, in a copy when cells still render with the current one.
+    std::shared_ptr<GradientVolume> gradients = slot->gradients;
+    if (gradients.use_count() > 1) gradients = std::make_shared<GradientVolume>(*slot->gradients);
+    const uint64_t before = gradients->bytes();
     for (size_t p : slot->dirty) {
       const auto [bx, by, bz] = BlockCoords(slot->grid, p);
       const Dims lo = {bx * side, by * side, bz * side};
       const Dims hi = {std::min(lo[0] + side, m.dims[0]), std::min(lo[1] + side, m.dims[1]), std::min(lo[2] + side, m.dims[2])};
       grid->Refresh(brick, lo, hi, known);
+      gradients->Refresh(brick, lo, hi);
     }
+    if (gradients->bytes() > before) {  // int16 records grew to float
+      slot->bytes += gradients->bytes() - before;
+      used_ += gradients->bytes() - before;
+    }
+    slot->gradients = std::move(gradients);
     slot->clean += slot->dirty.size();
     for (size_t p : slot->dirty) slot->in_grid[p] = 1;
     slot->dirty.clear();
@@ -429,6 +449,7 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
     }
     if (p.slot) {
       p.grid = volumes->Admit(p.slot.get(), request, p.blocks);
+      p.gradients = p.slot->gradients;
       p.whole = std::all_of(request.blocks.begin(), request.blocks.end(),
                             [&](const xdr::WireBlock& b) { return VolumeStore::InGrid(*p.slot, b); });
       if (p.whole) p.blocks.clear();
@@ -476,7 +497,7 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
       std::lock_guard<std::mutex> lock(p.slot->mu);
       previous = p.slot->last;
     }
-    auto renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get());
+    auto renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), p.gradients);
     if (!renderer.ok()) return renderer.status();
     std::shared_ptr<const Renderer> r(std::move(renderer.value()));
     {

@@ -174,6 +174,7 @@ struct PreparedCell {
   std::vector<BlockData> blocks;  // mode 1 without a slot: aligned with request.blocks
   std::shared_ptr<VolumeStore::Slot> slot;  // mode 1 with a slot: render from the whole volume
   std::shared_ptr<const BlockGrid> grid;    // the slot's grid as of this request
+  std::shared_ptr<const GradientVolume> gradients;  // and its gradient records
   bool whole = false;  // the grid is exact over this cell's blocks: render from the whole slot;
                        // else (a volume still streaming in) from a brick of the cell's own
   size_t blocks_cached = 0, blocks_received = 0;

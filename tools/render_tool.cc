@@ -310,7 +310,13 @@ int RunRender(int argc, char** argv) {
   const Brick brick = WholeBrick(vol.value());
   const auto t_grid = std::chrono::steady_clock::now();
   auto grid = BlockGrid::Build(brick, static_cast<int>(threads.value()));
-  const double grid_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_grid).count();
+  const auto t_gradients = std::chrono::steady_clock::now();
+  const double grid_s = std::chrono::duration<double>(t_gradients - t_grid).count();
+  // The trilinear caster's voxels with their central differences: once for every frame.
+  std::shared_ptr<const GradientVolume> gradients;
+  if (settings.sampler == Sampler::kTrilinear) gradients = GradientVolume::Build(brick, static_cast<int>(threads.value()));
+  const double gradients_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_gradients).count();
+  double classify_s = 0;
   const Rect whole{0, 0, settings.width, settings.height};
   std::vector<double> times;
   RenderStats total;
@@ -319,8 +325,9 @@ int RunRender(int argc, char** argv) {
   for (int f = 0; f < frames.value(); ++f) {
     settings.camera = FrameCamera(pan, vol.value(), orbit, orbit.azimuth + f * rotate.value());
     const auto t0 = std::chrono::steady_clock::now();
-    auto renderer = Renderer::Create(brick, settings, grid, previous.get());
+    auto renderer = Renderer::Create(brick, settings, grid, previous.get(), gradients);
     if (!renderer.ok()) return Fail("render", renderer.status());
+    classify_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     // Progress on a terminal only: tiles done / total, at most ~20 updates a second.
     Renderer::Progress progress;
     if (isatty(2) && frames.value() == 1) {
@@ -356,11 +363,16 @@ int RunRender(int argc, char** argv) {
   }
   if (args.has("stats")) {
     const double secs = total.seconds;
-    std::printf("load %.3f s, block grid %.3f s\n", load_s, grid_s);
+    std::printf("load %.3f s, block grid %.3f s, gradients %.3f s (%.0f MB)\n", load_s, grid_s, gradients_s,
+                gradients ? gradients->bytes() / 1e6 : 0.0);
     std::printf("rays %llu  samples %llu  skipped %llu  terminated %llu  time %.3f s  (%.1f Msamples/s)\n",
                 static_cast<unsigned long long>(total.rays), static_cast<unsigned long long>(total.samples),
                 static_cast<unsigned long long>(total.skipped), static_cast<unsigned long long>(total.terminated),
                 secs, secs > 0 ? total.samples / secs / 1e6 : 0.0);
+    std::printf("time split over %lld frame%s: classify %.3f s, cast %.3f s (%s), shade %.3f s, composite %.3f s\n",
+                frames.value(), frames.value() == 1 ? "" : "s", classify_s, secs,
+                settings.shading == Shading::kGradient ? "gradient shading per sample included" : "no shading in it",
+                total.shade_seconds, total.composite_seconds);
   }
   return kExitOk;
 }

@@ -210,10 +210,12 @@ struct RenderStats {
   uint64_t samples = 0;          // samples classified (trilinear) or voxels visited (nearest)
   uint64_t skipped = 0;          // trilinear: samples skipped as empty space; nearest: leaps over empty blocks
   uint64_t terminated = 0;       // rays stopped early by the termination threshold
-  double seconds = 0;
+  double seconds = 0;            // casting (gradient shading is done per sample, within it)
+  double shade_seconds = 0;      // Render: z-buffer shading of the cast image
+  double composite_seconds = 0;  // Render: compositing over the background (and copying out)
   void Add(const RenderStats& o) {
     rays += o.rays, samples += o.samples, skipped += o.skipped, terminated += o.terminated;
-    seconds += o.seconds;
+    seconds += o.seconds, shade_seconds += o.shade_seconds, composite_seconds += o.composite_seconds;
   }
 };
 
@@ -257,14 +259,47 @@ class BlockGrid {
   std::vector<float> min, max;  // per block, x fastest
 };
 
+// The voxels of a brick with their central differences, for the trilinear caster: per voxel four
+// numbers, the value and v(i+1) - v(i-1) along x, y and z (a neighbour beyond the brick's face is
+// the face voxel), so that one sample reads its eight corners' values and gradients in four
+// 16-byte rows. Interpolated trilinearly, these differences are exactly the difference of the
+// interpolated volume one voxel either side of the sample (the weights at p - 1 and p + 1 are the
+// same), the gradient the renderer shades with. Kept as int16 when every value and difference fits
+// exactly (u8; i16 and u16 with a range up to 32767, as CT and MRI have), else as float; a
+// renderer's pixels are the same either way. Depends only on the voxels, so one serves every frame
+// and transfer function of the brick (8 or 16 bytes per voxel). Immutable but for Refresh; share it.
+class GradientVolume {
+ public:
+  static std::shared_ptr<GradientVolume> Build(const Brick& brick, int threads);
+  // For a brick whose voxels arrive over time (a render server's assembled volume): after the
+  // voxels in [lo, hi) changed, recomputes every record that reads them (the box grown by one
+  // voxel). Not while a renderer reads this object: refresh a copy.
+  void Refresh(const Brick& brick, const Dims& lo, const Dims& hi);
+  const Dims& dims() const { return dims_; }
+  bool compact() const { return compact_; }
+  const int16_t* records16() const { return s16_.data(); }  // 4 per voxel, x fastest, when compact()
+  const float* records32() const { return f32_.data(); }    // 4 per voxel otherwise
+  size_t bytes() const { return s16_.size() * sizeof(int16_t) + f32_.size() * sizeof(float); }
+
+ private:
+  Dims dims_{0, 0, 0};
+  bool compact_ = true;
+  double min_ = 0, max_ = 0;  // of every voxel seen (the int16 form's bounds)
+  std::vector<int16_t> s16_;
+  std::vector<float> f32_;
+};
+
 class Renderer {
  public:
   // `grid` may be null (it is then built, or taken from `previous`). Pass the previous frame's
   // renderer as `previous`: when the brick's grid, transfer function and step are unchanged its
-  // classification (tables, empty-block distances) is shared instead of rebuilt.
+  // classification (tables, empty-block distances) is shared instead of rebuilt. `gradients`
+  // (trilinear sampling only) may be null: it is then the previous renderer's when that had the
+  // same grid, else built. Grid and gradients must be of this brick's voxels as they are now.
   static Result<std::unique_ptr<Renderer>> Create(const Brick& brick, const RenderSettings& settings,
                                                   std::shared_ptr<const BlockGrid> grid = nullptr,
-                                                  const Renderer* previous = nullptr);
+                                                  const Renderer* previous = nullptr,
+                                                  std::shared_ptr<const GradientVolume> gradients = nullptr);
   ~Renderer();
 
   // Casts the rays of `rect` (inside the image) with `threads` worker threads (>= 1).
