@@ -57,20 +57,26 @@ using S4 = int16_t __attribute__((vector_size(8)));
 
 #define SHASTRA_INLINE inline __attribute__((always_inline))
 
-// Two neighbouring records along x (the corners x0 and x0 + 1 of one row), as floats. The int16
-// conversion is exact, so both forms give the same floats for the same voxels.
+// Records are loaded as floats times kRecordScale<S>: int16 ones as 65536 v, which a 16-bit
+// unpack below a zero half gives without a shift. Scaling by a power of two commutes exactly with
+// the interpolation's +, - and * (no overflow: |v| <= 32768; no subnormals), so the sample times
+// 1 / 65536 is bit for bit the interpolation of v itself.
+template <typename S>
+constexpr float kRecordScale = std::is_same_v<S, int16_t> ? 65536.0f : 1.0f;
+
+// Two neighbouring records along x (the corners x0 and x0 + 1 of one row).
 template <typename S>
 SHASTRA_INLINE void LoadPair(const S* p, F4* lo, F4* hi) {
   if constexpr (std::is_same_v<S, int16_t>) {
 #if defined(__SSE2__)
     const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p));
-    *lo = reinterpret_cast<F4>(_mm_cvtepi32_ps(_mm_srai_epi32(_mm_unpacklo_epi16(v, v), 16)));
-    *hi = reinterpret_cast<F4>(_mm_cvtepi32_ps(_mm_srai_epi32(_mm_unpackhi_epi16(v, v), 16)));
+    *lo = reinterpret_cast<F4>(_mm_cvtepi32_ps(_mm_unpacklo_epi16(_mm_setzero_si128(), v)));
+    *hi = reinterpret_cast<F4>(_mm_cvtepi32_ps(_mm_unpackhi_epi16(_mm_setzero_si128(), v)));
 #else
     S4 a, b;
     std::memcpy(&a, p, sizeof a);
     std::memcpy(&b, p + 4, sizeof b);
-    *lo = __builtin_convertvector(a, F4), *hi = __builtin_convertvector(b, F4);
+    *lo = __builtin_convertvector(a, F4) * kRecordScale<S>, *hi = __builtin_convertvector(b, F4) * kRecordScale<S>;
 #endif
   } else {
     std::memcpy(lo, p, sizeof *lo);
@@ -83,11 +89,11 @@ SHASTRA_INLINE F4 LoadRecord(const S* p) {
   if constexpr (std::is_same_v<S, int16_t>) {
 #if defined(__SSE2__)
     const __m128i w = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(p));
-    return reinterpret_cast<F4>(_mm_cvtepi32_ps(_mm_srai_epi32(_mm_unpacklo_epi16(w, w), 16)));
+    return reinterpret_cast<F4>(_mm_cvtepi32_ps(_mm_unpacklo_epi16(_mm_setzero_si128(), w)));
 #else
     S4 v;
     std::memcpy(&v, p, sizeof v);
-    return __builtin_convertvector(v, F4);
+    return __builtin_convertvector(v, F4) * kRecordScale<S>;
 #endif
   } else {
     F4 v;
@@ -98,50 +104,80 @@ SHASTRA_INLINE F4 LoadRecord(const S* p) {
 
 // Trilinear samples of a GradientVolume at full-volume positions (clamp to edge), four lanes at
 // once. The common case, all eight corners inside the brick, takes one branch and no clamps.
+using I4 = int32_t __attribute__((vector_size(16)));
+
+// Lane-wise max(p, 0) and min(p, m) with std::max / std::min's results for finite positions.
+SHASTRA_INLINE F4 ClampLanes(F4 p, F4 m) {
+#if defined(__SSE2__)
+  return reinterpret_cast<F4>(_mm_min_ps(_mm_max_ps(reinterpret_cast<__m128>(p), _mm_setzero_ps()),
+                                         reinterpret_cast<__m128>(m)));
+#else
+  const F4 zero = {0, 0, 0, 0};
+  p = p < zero ? zero : p;
+  return m < p ? m : p;
+#endif
+}
+
+// True when lanes 0..2 of the mask are all set.
+SHASTRA_INLINE bool All3(I4 mask) {
+#if defined(__SSE2__)
+  return (_mm_movemask_ps(reinterpret_cast<__m128>(mask)) & 7) == 7;
+#else
+  return mask[0] && mask[1] && mask[2];
+#endif
+}
+
+// Trilinear samples of a GradientVolume at full-volume positions (x, y, z, 0) (clamp to edge),
+// four lanes at once. The common case, all eight corners inside the brick, takes one branch and
+// no clamps. Lane for lane the scalar arithmetic: x, then y, then z.
 template <typename S>
 struct RecordAccess {
   const S* data;  // 4 per voxel
-  int off[3];
+  I4 off;         // brick offset in the full volume (lane 3: 0)
+  I4 last;        // brick dims - 1 (lane 3: 1), the fast path's bound
+  F4 fmax;        // full dims - 1: the clamp-to-edge limits (lane 3: 0)
   int bdim[3];
-  float fmax[3];
   int64_t sy, sz;  // strides in elements (4 per voxel)
 
-  SHASTRA_INLINE F4 Sample(float px, float py, float pz) const {
-    px = std::min(std::max(px, 0.0f), fmax[0]);
-    py = std::min(std::max(py, 0.0f), fmax[1]);
-    pz = std::min(std::max(pz, 0.0f), fmax[2]);
-    const int ix = static_cast<int>(px), iy = static_cast<int>(py), iz = static_cast<int>(pz);
-    const float fx = px - static_cast<float>(ix), fy = py - static_cast<float>(iy), fz = pz - static_cast<float>(iz);
-    int x0 = ix - off[0], y0 = iy - off[1], z0 = iz - off[2];
+  SHASTRA_INLINE F4 Sample(F4 p) const {
+    p = ClampLanes(p, fmax);
+    const I4 i = __builtin_convertvector(p, I4);  // truncation: p >= 0
+    const F4 f = p - __builtin_convertvector(i, F4);
+    const I4 local = i - off;
+    const int x0 = local[0], y0 = local[1], z0 = local[2];
     F4 c000, c100, c010, c110, c001, c101, c011, c111;
-    if (static_cast<unsigned>(x0) < static_cast<unsigned>(bdim[0] - 1) &&
-        static_cast<unsigned>(y0) < static_cast<unsigned>(bdim[1] - 1) &&
-        static_cast<unsigned>(z0) < static_cast<unsigned>(bdim[2] - 1)) {
-      const S* p = data + z0 * sz + y0 * sy + 4 * x0;
-      LoadPair(p, &c000, &c100);
-      LoadPair(p + sy, &c010, &c110);
-      p += sz;
-      LoadPair(p, &c001, &c101);
-      LoadPair(p + sy, &c011, &c111);
+    const I4 zero = {0, 0, 0, 0};
+    if (All3((local >= zero) & (local < last))) {
+      const S* q = data + z0 * sz + y0 * sy + 4 * x0;
+      LoadPair(q, &c000, &c100);
+      LoadPair(q + sy, &c010, &c110);
+      q += sz;
+      LoadPair(q, &c001, &c101);
+      LoadPair(q + sy, &c011, &c111);
     } else {
-      x0 = std::clamp(x0, 0, bdim[0] - 1), y0 = std::clamp(y0, 0, bdim[1] - 1), z0 = std::clamp(z0, 0, bdim[2] - 1);
-      const int64_t x1 = std::min(x0 + 1, bdim[0] - 1), y1 = std::min(y0 + 1, bdim[1] - 1),
-                    z1 = std::min(z0 + 1, bdim[2] - 1);
-      const S* p0 = data + z0 * sz;
+      const int64_t cx = std::clamp(x0, 0, bdim[0] - 1), cy = std::clamp(y0, 0, bdim[1] - 1),
+                    cz = std::clamp(z0, 0, bdim[2] - 1);
+      const int64_t x1 = std::min<int64_t>(cx + 1, bdim[0] - 1), y1 = std::min<int64_t>(cy + 1, bdim[1] - 1),
+                    z1 = std::min<int64_t>(cz + 1, bdim[2] - 1);
+      const S* p0 = data + cz * sz;
       const S* p1 = data + z1 * sz;
-      c000 = LoadRecord(p0 + y0 * sy + 4 * x0), c100 = LoadRecord(p0 + y0 * sy + 4 * x1);
-      c010 = LoadRecord(p0 + y1 * sy + 4 * x0), c110 = LoadRecord(p0 + y1 * sy + 4 * x1);
-      c001 = LoadRecord(p1 + y0 * sy + 4 * x0), c101 = LoadRecord(p1 + y0 * sy + 4 * x1);
-      c011 = LoadRecord(p1 + y1 * sy + 4 * x0), c111 = LoadRecord(p1 + y1 * sy + 4 * x1);
+      c000 = LoadRecord(p0 + cy * sy + 4 * cx), c100 = LoadRecord(p0 + cy * sy + 4 * x1);
+      c010 = LoadRecord(p0 + y1 * sy + 4 * cx), c110 = LoadRecord(p0 + y1 * sy + 4 * x1);
+      c001 = LoadRecord(p1 + cy * sy + 4 * cx), c101 = LoadRecord(p1 + cy * sy + 4 * x1);
+      c011 = LoadRecord(p1 + y1 * sy + 4 * cx), c111 = LoadRecord(p1 + y1 * sy + 4 * x1);
     }
-    const F4 vx = {fx, fx, fx, fx}, vy = {fy, fy, fy, fy}, vz = {fz, fz, fz, fz};
+    const F4 vx = __builtin_shuffle(f, I4{0, 0, 0, 0});
+    const F4 vy = __builtin_shuffle(f, I4{1, 1, 1, 1});
+    const F4 vz = __builtin_shuffle(f, I4{2, 2, 2, 2});
     const F4 c00 = c000 + vx * (c100 - c000);
     const F4 c01 = c010 + vx * (c110 - c010);
     const F4 c10 = c001 + vx * (c101 - c001);
     const F4 c11 = c011 + vx * (c111 - c011);
     const F4 c0 = c00 + vy * (c01 - c00);
     const F4 c1 = c10 + vy * (c11 - c10);
-    return c0 + vz * (c1 - c0);
+    const F4 c = c0 + vz * (c1 - c0);
+    if constexpr (std::is_same_v<S, int16_t>) return c * (1.0f / kRecordScale<S>);
+    else return c;
   }
 };
 
@@ -172,6 +208,15 @@ struct PixelResult {
 inline int TableIndex(float v, float lo, float scale) {
   const float f = (v - lo) * scale + 0.5f;
   return !(f > 0) ? 0 : f >= kTableSize - 1 ? kTableSize - 1 : static_cast<int>(f);
+}
+
+// TableIndex with one max and one min: the same index for every float, NaN included (x > 0 ? x :
+// 0 gives 0 for NaN, as maxss does).
+SHASTRA_INLINE int ClampedIndex(float v, float lo, float scale) {
+  float f = (v - lo) * scale + 0.5f;
+  f = f > 0.0f ? f : 0.0f;
+  f = f < static_cast<float>(kTableSize - 1) ? f : static_cast<float>(kTableSize - 1);
+  return static_cast<int>(f);
 }
 
 }  // namespace
@@ -218,19 +263,21 @@ struct Renderer::Impl {
     else a.data = gradients->records32();
     for (int k = 0; k < 3; ++k) {
       a.off[k] = static_cast<int>(brick.offset[k]);
-      a.bdim[k] = static_cast<int>(brick.dims[k]);
+      a.last[k] = static_cast<int>(brick.dims[k]) - 1;
       a.fmax[k] = static_cast<float>(brick.full_dims[k] - 1);
+      a.bdim[k] = static_cast<int>(brick.dims[k]);
     }
+    a.off[3] = 0, a.last[3] = 1, a.fmax[3] = 0;
     a.sy = 4 * brick.dims[0];
     a.sz = 4 * brick.dims[0] * brick.dims[1];
     return a;
   }
 
-  float Specular(float d) const {
+  static SHASTRA_INLINE float Specular(const float* table, float d) {
     const float f = std::min(d, 1.0f) * static_cast<float>(kSpecularTable);
     const int i = std::min(static_cast<int>(f), kSpecularTable - 1);
     const float t = f - static_cast<float>(i);
-    return specular[i] + t * (specular[i + 1] - specular[i]);
+    return table[i] + t * (table[i + 1] - table[i]);
   }
 
   template <typename T>
@@ -273,16 +320,26 @@ struct Renderer::Impl {
     return std::clamp((threshold - prev) / (cur - prev), 0.0f, 1.0f);
   }
 
+  // What Light reads, gathered once per ray so that it stays in registers.
+  struct Shade {
+    float l[3];
+    float ambient, diffuse, specular;
+    const float* table;  // specular, kSpecularTable + 1 entries
+  };
+  Shade ShadeConstants(const float l[3]) const {
+    return {{l[0], l[1], l[2]}, s.light.ambient, s.light.diffuse, s.light.specular, specular.data()};
+  }
+
   // Blinn-Phong with a headlight (light and eye along -dir): two-sided, so h == l.
-  void Light(float nx, float ny, float nz, const float l[3], float* r, float* g, float* b) const {
+  static SHASTRA_INLINE void Light(const Shade& c, float nx, float ny, float nz, float* r, float* g, float* b) {
     const float len = std::sqrt(nx * nx + ny * ny + nz * nz);
     float diffuse = 1.0f, spec = 0.0f;
     if (len > 1e-6f) {
-      diffuse = std::fabs(nx * l[0] + ny * l[1] + nz * l[2]) / len;
-      spec = Specular(diffuse);
+      diffuse = std::fabs(nx * c.l[0] + ny * c.l[1] + nz * c.l[2]) / len;
+      spec = Specular(c.table, diffuse);
     }
-    const float f = s.light.ambient + s.light.diffuse * diffuse;
-    const float add = s.light.specular * spec;
+    const float f = c.ambient + c.diffuse * diffuse;
+    const float add = c.specular * spec;
     *r = std::min(1.0f, *r * f + add);
     *g = std::min(1.0f, *g * f + add);
     *b = std::min(1.0f, *b * f + add);
@@ -341,14 +398,23 @@ struct Renderer::Impl {
     float cr = 0, cg = 0, cb = 0, tr = 1;
     bool in_run = false;     // inside a run of samples with opacity
     double run_entry = 0;    // where that run began (refined between samples)
+    const F4 e4 = {ex, ey, ez, 0}, d4 = {dx, dy, dz, 0};
+    // What every sample reads, in locals (the compiler cannot tell they do not change).
+    const RecordAccess<S> records = vox;
+    const TableEntry* const table = cls->table.data();
+    const float table_lo = cls->lo, table_scale = cls->scale;
+    const F4 gradient_scale = {1.0f, static_cast<float>(inv_spacing2[0]), static_cast<float>(inv_spacing2[1]),
+                               static_cast<float>(inv_spacing2[2])};
+    const Shade shade = ShadeConstants(l);
+    uint64_t samples = 0;
     for (int64_t k = 0; k < n; ++k) {
       const float kk = static_cast<float>(k) + offset;
-      const float px = ex + kk * dx, py = ey + kk * dy, pz = ez + kk * dz;
+      const F4 pos = e4 + F4{kk, kk, kk, kk} * d4;  // lane for lane ex + kk * dx, ...
       if (skip && k > known_full_until) {
         // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
-        const int ix = static_cast<int>(px + 1.0f) - 1 - static_cast<int>(brick.offset[0]);
-        const int iy = static_cast<int>(py + 1.0f) - 1 - static_cast<int>(brick.offset[1]);
-        const int iz = static_cast<int>(pz + 1.0f) - 1 - static_cast<int>(brick.offset[2]);
+        const int ix = static_cast<int>(pos[0] + 1.0f) - 1 - static_cast<int>(brick.offset[0]);
+        const int iy = static_cast<int>(pos[1] + 1.0f) - 1 - static_cast<int>(brick.offset[1]);
+        const int iz = static_cast<int>(pos[2] + 1.0f) - 1 - static_cast<int>(brick.offset[2]);
         if (static_cast<unsigned>(ix) < static_cast<unsigned>(brick.dims[0]) &&
             static_cast<unsigned>(iy) < static_cast<unsigned>(brick.dims[1]) &&
             static_cast<unsigned>(iz) < static_cast<unsigned>(brick.dims[2])) {
@@ -372,14 +438,14 @@ struct Renderer::Impl {
           known_full_until = last;  // the next samples share this non-empty block: no lookups
         }
       }
-      if (any_cut && Cut(px, py, pz)) {
+      if (any_cut && Cut(pos[0], pos[1], pos[2])) {
         in_run = false;
         continue;
       }
-      ++st->samples;
-      const F4 sample = vox.Sample(px, py, pz);
+      ++samples;
+      const F4 sample = records.Sample(pos);
       const float v = sample[0];
-      const TableEntry& e = cls->table[Index(v)];
+      const TableEntry& e = table[ClampedIndex(v, table_lo, table_scale)];
       if (e.a <= 0.0f) {
         in_run = false;
         continue;
@@ -390,25 +456,24 @@ struct Renderer::Impl {
         if (k > 0) {
           // Re-sample the previous position (it may have been skipped) to place the entry.
           const float qk = kk - 1.0f;
-          const float qx = ex + qk * dx, qy = ey + qk * dy, qz = ez + qk * dz;
-          if (!(any_cut && Cut(qx, qy, qz))) {
-            run_entry -= dt * (1.0 - EntryFraction(vox.Sample(qx, qy, qz)[0], v));
+          const F4 q = e4 + F4{qk, qk, qk, qk} * d4;
+          if (!(any_cut && Cut(q[0], q[1], q[2]))) {
+            run_entry -= dt * (1.0 - EntryFraction(records.Sample(q)[0], v));
           }
         }
       }
       float r = e.r, g = e.g, b = e.b;
       if constexpr (kGradient) {
         // The interpolated central differences: the difference of the samples one voxel either side.
-        const float gx = sample[1] * static_cast<float>(inv_spacing2[0]);
-        const float gy = sample[2] * static_cast<float>(inv_spacing2[1]);
-        const float gz = sample[3] * static_cast<float>(inv_spacing2[2]);
-        Light(gx, gy, gz, l, &r, &g, &b);
+        const F4 grad = sample * gradient_scale;
+        Light(shade, grad[1], grad[2], grad[3], &r, &g, &b);
       }
       if (Accumulate(e.a, r, g, b, run_entry, v, &cr, &cg, &cb, &tr, out)) {
         ++st->terminated;
         break;
       }
     }
+    st->samples += samples;
     out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
   }
 
@@ -466,7 +531,7 @@ struct Renderer::Impl {
         const float gx = (vox.At(x + 1, y, z) - vox.At(x - 1, y, z)) * static_cast<float>(inv_spacing2[0]);
         const float gy = (vox.At(x, y + 1, z) - vox.At(x, y - 1, z)) * static_cast<float>(inv_spacing2[1]);
         const float gz = (vox.At(x, y, z + 1) - vox.At(x, y, z - 1)) * static_cast<float>(inv_spacing2[2]);
-        Light(gx, gy, gz, l, &r, &g, &b);
+        Light(ShadeConstants(l), gx, gy, gz, &r, &g, &b);
       }
       if (Accumulate(a, r, g, b, run_entry, v, &cr, &cg, &cb, &tr, out)) {
         ++st->terminated;
