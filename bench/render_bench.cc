@@ -17,7 +17,7 @@
 // our own renderer makes the exit status non-zero.
 //
 // Usage: render_bench [--frames N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]
-//                     [--only S[,S...]] [--analysis] [--keep DIR] [--no-vtk]
+//                     [--only S[,S...]] [--analysis] [--keep DIR] [--reference DIR] [--no-vtk]
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -32,6 +32,7 @@
 #include <ctime>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <memory>
 #include <sstream>
@@ -193,6 +194,9 @@ struct OurResult {
   // Fraction of the image's pixels that the volume covers (alpha > 0) in the first timed frame:
   // the check that VTK's camera frames the same amount of volume.
   double coverage = 0;
+  std::vector<double> frame_ms;  // every timed frame, of every pass
+  std::vector<uint8_t> first_rgba;  // the first timed frame (for --reference)
+  double psnr = -1;                 // against --reference's image of this configuration; -1: none
 };
 
 double Ms(std::chrono::steady_clock::time_point a, std::chrono::steady_clock::time_point b) {
@@ -266,6 +270,7 @@ Result<OurResult> RunOurs(const Config& c, const VolumeCase& v, int frames, doub
     previous = std::move(renderer.value());
     if (f == 0) {
       r.coverage = Coverage(img);
+      r.first_rgba = img.rgba;
       if (!snapshot_png.empty()) {
         xs::Canvas canvas(img.width, img.height);
         canvas.rgba = img.rgba;
@@ -274,8 +279,24 @@ Result<OurResult> RunOurs(const Config& c, const VolumeCase& v, int frames, doub
       }
     }
   }
+  r.frame_ms = ms;
   r.timing = Summarize(ms);
   return r;
+}
+
+// PSNR in dB of two RGB(A) images of the same size over the RGB channels (infinity when equal).
+double Psnr(const std::vector<uint8_t>& a, const std::vector<uint8_t>& b) {
+  double se = 0;
+  size_t n = 0;
+  for (size_t i = 0; i + 3 < a.size() && i + 3 < b.size(); i += 4) {
+    for (int k = 0; k < 3; ++k) {
+      const double d = static_cast<double>(a[i + k]) - b[i + k];
+      se += d * d;
+      ++n;
+    }
+  }
+  if (se == 0 || n == 0) return std::numeric_limits<double>::infinity();
+  return 10 * std::log10(255.0 * 255.0 / (se / n));
 }
 
 // ---- Files for the VTK script ------------------------------------------------------------------------
@@ -676,7 +697,7 @@ Status WriteJson(const std::string& path, const std::vector<VolumeCase>& cases, 
 void Usage() {
   std::fprintf(stderr,
                "usage: render_bench [--frames N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]\n"
-               "                    [--only S[,S...]] [--analysis] [--keep DIR] [--no-vtk]\n"
+               "                    [--only S[,S...]] [--analysis] [--keep DIR] [--reference DIR] [--no-vtk]\n"
                "  --frames N         timed frames per configuration (default 20), after one warm-up frame\n"
                "  --json FILE        also write the results as JSON\n"
                "  --vtk-command CMD  run CMD DIR for the VTK comparison (scripts/run-bench.sh sets it)\n"
@@ -684,6 +705,7 @@ void Usage() {
                "  --only S[,S...]    only configurations whose name contains one of these\n"
                "  --analysis         add the analysis configurations (shading none, no skipping)\n"
                "  --keep DIR         write the VTK inputs and first-frame PNGs to DIR and keep them\n"
+               "  --reference DIR    PSNR of each first frame against DIR/ours-NAME.png (an earlier --keep)\n"
                "  --no-vtk           skip the VTK comparison\n");
 }
 
@@ -692,7 +714,7 @@ void Usage() {
 int Main(int argc, char** argv) {
   int frames = 20;
   const double rotate = 3;
-  std::string json, vtk_command, vtk_unavailable, only, keep;
+  std::string json, vtk_command, vtk_unavailable, only, keep, reference;
   bool analysis = false, no_vtk = false;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -724,6 +746,8 @@ int Main(int argc, char** argv) {
       if (!value(&only)) return kUsage;
     } else if (a == "--keep") {
       if (!value(&keep)) return kUsage;
+    } else if (a == "--reference") {
+      if (!value(&reference)) return kUsage;
     } else if (a == "--analysis") {
       analysis = true;
     } else if (a == "--no-vtk") {
@@ -869,7 +893,44 @@ int Main(int argc, char** argv) {
     }
   }
 
+  // Our second pass, after VTK's: the machine's speed drifts (other tenants of a VM), so our
+  // median is taken over frames before and after VTK's, which ran in between.
+  if (vtk && vtk->unavailable.empty() && !vtk->runs.empty()) {
+    for (Row& row : rows) {
+      std::fprintf(stderr, "render_bench: %s again ...", row.config->name.c_str());
+      std::fflush(stderr);
+      auto r = RunOurs(*row.config, cases[row.config->volume], frames, rotate, "");
+      if (!r.ok()) {
+        std::fprintf(stderr, "\n");
+        Fail(row.config->name + ": " + r.status().message());
+        return kFailure;
+      }
+      std::fprintf(stderr, " median %.1f ms\n", r.value().timing.median_ms);
+      row.ours.frame_ms.insert(row.ours.frame_ms.end(), r.value().frame_ms.begin(), r.value().frame_ms.end());
+      row.ours.timing = Summarize(row.ours.frame_ms);
+      row.ours.stats.Add(r.value().stats);
+    }
+  }
+  if (!reference.empty()) {
+    for (Row& row : rows) {
+      auto ref = xs::ReadPng(reference + "/ours-" + row.config->name + ".png");
+      if (ref.ok() && ref.value().rgba.size() == row.ours.first_rgba.size()) {
+        row.ours.psnr = Psnr(ref.value().rgba, row.ours.first_rgba);
+      }
+    }
+  }
+
   PrintTable(cases, used, rows, vtk.get(), frames);
+  if (!reference.empty()) {
+    std::printf("PSNR of the first frame against %s/ours-NAME.png:", reference.c_str());
+    for (const Row& row : rows) {
+      if (row.ours.psnr < 0) std::printf(" %s (no reference)", row.config->name.c_str());
+      else if (std::isinf(row.ours.psnr)) std::printf(" %s identical", row.config->name.c_str());
+      else std::printf(" %s %.1f dB", row.config->name.c_str(), row.ours.psnr);
+      std::printf(";");
+    }
+    std::printf("\n");
+  }
   for (const auto& d : dropped) std::printf("skipped %s\n", d.c_str());
   if (!json.empty()) {
     Status st = WriteJson(json, cases, rows, vtk.get(), frames);

@@ -7,7 +7,8 @@ order), the transfer-function control points in data units, the image size, samp
 lighting and orbit. For each run it renders one warm-up frame (which includes VTK's gradient
 precomputation) and then the timed frames, timing only vtkRenderWindow.Render().
 
-Prints one JSON object per line on stdout:
+Each run is rendered by a child process of its own (DIR --run ID), tried twice, so that a VTK abort
+loses one run at most. Prints one JSON object per line on stdout:
   {"vtk_version": "9.1.0", "render_window": "vtkXOpenGLRenderWindow"}
   {"id": "a-linear-t2", "ok": true, "median_ms": ..., "min_ms": ..., "max_ms": ...,
    "first_frame_ms": ..., "coverage": ...}
@@ -40,16 +41,51 @@ def unavailable(reason):
     sys.exit(0)
 
 
+def run_each_alone(directory, spec):
+    """Runs every run in a child process of its own (vtk_render.py DIR --run ID), once more when
+    the child dies without an answer: VTK aborts the whole process when its X connection fails
+    ("bad X server connection"), which must cost one run, not the rest."""
+    import subprocess
+    for run in spec["runs"]:
+        answer = None
+        reason = ""
+        for attempt in range(2):
+            child = subprocess.run([sys.executable, os.path.abspath(__file__), directory, "--run", run["id"]],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            sys.stderr.write(child.stderr)
+            for line in child.stdout.splitlines():
+                try:
+                    obj = json.loads(line)
+                except ValueError:
+                    continue
+                if "unavailable" in obj:
+                    emit(obj)
+                    return
+                if obj.get("id") == run["id"]:
+                    answer = obj
+                elif "vtk_version" in obj and attempt == 0:
+                    emit(obj)
+            if answer is not None:
+                break
+            reason = "the VTK process ended with status %d and no answer" % child.returncode
+        emit(answer if answer is not None else {"id": run["id"], "ok": False, "reason": reason})
+
+
 def main():
-    if len(sys.argv) != 2:
-        print("usage: vtk_render.py DIR  (DIR holds cases.json written by render_bench)", file=sys.stderr)
+    if len(sys.argv) not in (2, 4) or (len(sys.argv) == 4 and sys.argv[2] != "--run"):
+        print("usage: vtk_render.py DIR [--run ID]  (DIR holds cases.json written by render_bench)", file=sys.stderr)
         sys.exit(2)
     directory = sys.argv[1]
+    only = sys.argv[3] if len(sys.argv) == 4 else None
     try:
         with open(os.path.join(directory, "cases.json")) as f:
             spec = json.load(f)
     except (OSError, ValueError) as e:
         unavailable("cannot read %s/cases.json: %s" % (directory, e))
+    if only is None:
+        run_each_alone(directory, spec)
+        return
+    spec["runs"] = [r for r in spec["runs"] if r["id"] == only]
 
     try:
         import numpy as np
@@ -82,7 +118,10 @@ def main():
     snapshots = os.environ.get("SHASTRA_BENCH_SNAPSHOTS") == "1"
 
     volumes = {}
+    wanted = set(r["volume"] for r in spec["runs"])
     for v in spec["volumes"]:
+        if v["key"] not in wanted:
+            continue
         dtype = {"u8": np.uint8, "u16": np.uint16, "i16": np.int16, "f32": np.float32}[v["type"]]
         nx, ny, nz = v["dims"]
         voxels = np.fromfile(os.path.join(directory, v["file"]), dtype=dtype)
