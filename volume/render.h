@@ -282,11 +282,18 @@ class GradientVolume {
   size_t bytes() const { return s16_.size() * sizeof(int16_t) + f32_.size() * sizeof(float); }
 
  private:
+  // Records are written whole right after allocation: no zeroing first (hundreds of MB).
+  template <typename T>
+  struct Uninit : std::allocator<T> {
+    template <typename U> struct rebind { using other = Uninit<U>; };
+    template <typename U> void construct(U* p) noexcept { ::new (static_cast<void*>(p)) U; }
+    template <typename U, typename... A> void construct(U* p, A&&... a) { ::new (static_cast<void*>(p)) U(static_cast<A&&>(a)...); }
+  };
   Dims dims_{0, 0, 0};
   bool compact_ = true;
   double min_ = 0, max_ = 0;  // of every voxel seen (the int16 form's bounds)
-  std::vector<int16_t> s16_;
-  std::vector<float> f32_;
+  std::vector<int16_t, Uninit<int16_t>> s16_;
+  std::vector<float, Uninit<float>> f32_;
 };
 
 class Renderer {

@@ -809,14 +809,20 @@ void FillRecords(const Brick& b, S* out, const Dims& lo, const Dims& hi) {
       const T* row_yp = d + (z * ny + yp) * nx;
       const T* row_zm = d + (zm * ny + y) * nx;
       const T* row_zp = d + (zp * ny + y) * nx;
-      S* r = out + 4 * ((z * ny + y) * nx + lo[0]);
-      for (int64_t x = lo[0]; x < hi[0]; ++x, r += 4) {
-        const int64_t xm = std::max<int64_t>(x - 1, 0), xp = std::min(x + 1, nx - 1);
-        r[0] = static_cast<S>(row[x]);
-        r[1] = static_cast<S>(static_cast<Diff>(row[xp]) - static_cast<Diff>(row[xm]));
-        r[2] = static_cast<S>(static_cast<Diff>(row_yp[x]) - static_cast<Diff>(row_ym[x]));
-        r[3] = static_cast<S>(static_cast<Diff>(row_zp[x]) - static_cast<Diff>(row_zm[x]));
-      }
+      S* const r = out + 4 * ((z * ny + y) * nx);
+      auto put = [&](int64_t x, int64_t xm, int64_t xp) {
+        S* q = r + 4 * x;
+        q[0] = static_cast<S>(row[x]);
+        q[1] = static_cast<S>(static_cast<Diff>(row[xp]) - static_cast<Diff>(row[xm]));
+        q[2] = static_cast<S>(static_cast<Diff>(row_yp[x]) - static_cast<Diff>(row_ym[x]));
+        q[3] = static_cast<S>(static_cast<Diff>(row_zp[x]) - static_cast<Diff>(row_zm[x]));
+      };
+      // The faces clamp their neighbour; the run between them needs no clamps.
+      int64_t x = lo[0];
+      const int64_t inner_end = std::min(hi[0], nx - 1);
+      for (; x < hi[0] && x < 1; ++x) put(x, 0, std::min<int64_t>(x + 1, nx - 1));
+      for (; x < inner_end; ++x) put(x, x - 1, x + 1);
+      for (; x < hi[0]; ++x) put(x, std::max<int64_t>(x - 1, 0), nx - 1);
     }
   }
 }
@@ -885,7 +891,7 @@ void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
       // The new voxels leave int16: every record as float from now on (the same samples).
       compact_ = false;
       f32_.assign(s16_.begin(), s16_.end());
-      std::vector<int16_t>().swap(s16_);
+      decltype(s16_)().swap(s16_);
     }
   }
   if (compact_) FillAny(b, s16_.data(), glo, ghi);
