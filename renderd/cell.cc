@@ -561,6 +561,7 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
     }
   }
   brick.data = box.data();
+  // Create makes the gradient records its rays can read: near the blocks they do not leap over.
   auto renderer = Renderer::Create(brick, p.settings);
   if (!renderer.ok()) return renderer.status();
   return CastCell(*renderer.value(), m, threads);

@@ -158,6 +158,39 @@ TEST_CASE("GradientVolume Refresh after voxels change equals a fresh Build", "[r
   CheckSameRecords(*g, *GradientVolume::Build(WholeBrick(v), 2));
 }
 
+TEST_CASE("Renderer without records makes them near the non-empty blocks only, with the same pixels", "[render]") {
+  // What a render server's cell brick gets: records only where the rays can read them.
+  auto v = MakePhantom(PhantomKind::kSheppLogan, {40, 36, 32}, ScalarType::kU16);
+  REQUIRE(v.ok());
+  TfContext ctx;
+  ctx.data_min = 0, ctx.data_max = 3000;
+  auto tf = ResolveTransferFunction("ct-bone", ctx);
+  REQUIRE(tf.ok());
+  RenderSettings s;
+  s.width = s.height = 96;
+  s.camera.azimuth = 30, s.camera.elevation = 20;
+  s.tf = tf.value();
+  const Brick brick = WholeBrick(v.value());
+  auto full = Renderer::Create(brick, s, nullptr, nullptr, GradientVolume::Build(brick, 1));
+  auto partial = Renderer::Create(brick, s);
+  REQUIRE(full.ok());
+  REQUIRE(partial.ok());
+  const Rect all{0, 0, s.width, s.height};
+  const RenderedImage a = full.value()->Render(all, 2), b = partial.value()->Render(all, 2);
+  CHECK(a.rgba == b.rgba);
+  CHECK(a.depth == b.depth);
+  // A later frame that shows soft tissue (blocks that were empty under ct-bone) must not take
+  // the partial records.
+  auto soft = ResolveTransferFunction("ct-soft", ctx);
+  REQUIRE(soft.ok());
+  s.tf = soft.value();
+  auto next = Renderer::Create(brick, s, nullptr, partial.value().get());
+  auto next_full = Renderer::Create(brick, s, nullptr, nullptr, GradientVolume::Build(brick, 1));
+  REQUIRE(next.ok());
+  REQUIRE(next_full.ok());
+  CHECK(next.value()->Render(all, 2).rgba == next_full.value()->Render(all, 2).rgba);
+}
+
 RenderSettings GradientScene(const TransferFunction& tf) {
   RenderSettings s;
   s.width = s.height = 96;

@@ -271,6 +271,11 @@ class BlockGrid {
 class GradientVolume {
  public:
   static std::shared_ptr<GradientVolume> Build(const Brick& brick, int threads);
+  // Only the records near the blocks of a BlockGrid layout (`blocks` per axis) that are not
+  // empty (zeros elsewhere): what rays that leap over the empty blocks can read. Renderer::Create
+  // makes these when it is given no records.
+  static std::shared_ptr<GradientVolume> BuildNearBlocks(const Brick& brick, const Dims& blocks,
+                                                         const std::vector<uint8_t>& block_empty);
   // For a brick whose voxels arrive over time (a render server's assembled volume): after the
   // voxels in [lo, hi) changed, recomputes every record that reads them (the box grown by one
   // voxel). Not while a renderer reads this object: refresh a copy.

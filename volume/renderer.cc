@@ -244,6 +244,7 @@ struct Renderer::Impl {
   ViewGeometry geo;
   std::shared_ptr<const Classification> cls;
   std::shared_ptr<const GradientVolume> gradients;  // trilinear sampling
+  bool gradients_partial = false;  // made near this classification's non-empty blocks only
   std::vector<float> specular;    // kSpecularTable + 1 entries: (i / kSpecularTable)^shininess
   double dt = 0.5;                // sample distance in mm
   float term = 0.02f;
@@ -876,6 +877,36 @@ std::shared_ptr<GradientVolume> GradientVolume::Build(const Brick& b, int thread
   return g;
 }
 
+std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, const Dims& blocks,
+                                                                const std::vector<uint8_t>& block_empty) {
+  auto g = std::make_shared<GradientVolume>();
+  g->dims_ = b.dims;
+  if (b.type == ScalarType::kU8) g->min_ = 0, g->max_ = 255;
+  else if (b.type == ScalarType::kF32) g->min_ = -1e300, g->max_ = 1e300;
+  else RangeAny(b, {0, 0, 0}, b.dims, &g->min_, &g->max_);
+  g->compact_ = FitsInt16(g->min_, g->max_);
+  const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
+  if (g->compact_) g->s16_.assign(n, 0);
+  else g->f32_.assign(n, 0.0f);
+  // A sample taken in block k reads corners up to one voxel past it, and the entry re-sample
+  // half a step before it: the records of [kB - 1, kB + B + 2) on each axis.
+  constexpr int B = BlockGrid::kBlock;
+  for (int64_t bz = 0; bz < blocks[2]; ++bz)
+    for (int64_t by = 0; by < blocks[1]; ++by)
+      for (int64_t bx = 0; bx < blocks[0]; ++bx) {
+        if (block_empty[static_cast<size_t>((bz * blocks[1] + by) * blocks[0] + bx)]) continue;
+        const int64_t k[3] = {bx, by, bz};
+        Dims lo, hi;
+        for (int a = 0; a < 3; ++a) {
+          lo[a] = std::max<int64_t>(0, k[a] * B - 1);
+          hi[a] = std::min<int64_t>(b.dims[a], k[a] * B + B + 2);
+        }
+        if (g->compact_) FillAny(b, g->s16_.data(), lo, hi);
+        else FillAny(b, g->f32_.data(), lo, hi);
+      }
+  return g;
+}
+
 void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
   Dims glo, ghi;  // the records that read [lo, hi): one voxel more on every side
   for (int a = 0; a < 3; ++a) {
@@ -932,14 +963,26 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   m.term = static_cast<float>(settings.termination);
   for (int a = 0; a < 3; ++a) m.inv_spacing2[a] = 0.5 / brick.spacing[a];
   if (!grid) grid = previous ? previous->impl_->cls->grid : BlockGrid::Build(brick, 1);
-  if (settings.sampler == Sampler::kTrilinear) {
-    if (!gradients && previous && previous->impl_->gradients && previous->impl_->cls->grid == grid) {
+  const bool trilinear = settings.sampler == Sampler::kTrilinear;
+  if (trilinear) {
+    if (!gradients && previous && previous->impl_->gradients && !previous->impl_->gradients_partial &&
+        previous->impl_->cls->grid == grid) {
       gradients = previous->impl_->gradients;
     }
-    if (!gradients) gradients = GradientVolume::Build(brick, 1);
-    if (gradients->dims() != brick.dims) return InvalidArgument("the gradient volume is not of this brick");
+    if (gradients && gradients->dims() != brick.dims) return InvalidArgument("the gradient volume is not of this brick");
     m.gradients = std::move(gradients);
   }
+  // Without records given or shared, only those this frame's rays can read are made: near the
+  // blocks its classification leaves non-empty (a render server's cell brick holds many voxels
+  // its rays leap over). They serve this renderer only: its classification chose them.
+  auto make_records = [&m, &brick]() {
+    if (!m.gradients) {
+      m.gradients_partial = m.s.empty_space_skipping;
+      m.gradients = m.s.empty_space_skipping ? GradientVolume::BuildNearBlocks(brick, m.cls->grid->blocks,
+                                                                               m.cls->block_empty)
+                                             : GradientVolume::Build(brick, 1);
+    }
+  };
   if (settings.shading == Shading::kGradient) {
     m.specular.resize(kSpecularTable + 1);
     for (int i = 0; i <= kSpecularTable; ++i) {
@@ -956,6 +999,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     if (p.grid == grid && p.step == settings.step && p.ref == ref && same_o(p.tf.opacity, settings.tf.opacity) &&
         same_o(p.tf.color, settings.tf.color)) {
       m.cls = previous->impl_->cls;
+      if (trilinear) make_records();
       return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
     }
   }
@@ -1005,6 +1049,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     c.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
   }
   c.block_dist = ChebyshevDistance(c.block_empty, c.grid->blocks);
+  if (trilinear) make_records();
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 
