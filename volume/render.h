@@ -3,8 +3,9 @@
 // The pipeline for one image:
 //   1. ResolveTransferFunction(): a preset name or a file becomes absolute control points.
 //   2. Renderer::Create(brick, settings): builds the opacity/colour table (corrected for the
-//      sample distance) and the min/max block grid for empty-space skipping. Cheap for the next
-//      frame of the same brick: pass the grid and the previous frame's renderer.
+//      sample distance), the min/max block grid for empty-space skipping and, for trilinear
+//      sampling, the gradient records (GradientVolume). Cheap for the next frame of the same
+//      brick: pass the grid, the records and the previous frame's renderer.
 //   3. Renderer::Cast(rect): casts the rays of any rectangle of the image — front to back, early
 //      termination, depth and value of the termination point per pixel. The result for a pixel
 //      depends only on the pixel, the view and the voxels it samples: never on the rectangle, on
