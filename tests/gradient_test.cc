@@ -191,6 +191,36 @@ TEST_CASE("Renderer without records makes them near the non-empty blocks only, w
   CHECK(next.value()->Render(all, 2).rgba == next_full.value()->Render(all, 2).rgba);
 }
 
+TEST_CASE("Renderer's own records hold the volume's faces, where rays sample without a block lookup", "[render]") {
+  // Samples in the half voxel before a volume's low face are taken without a block lookup and
+  // read the face voxels: their records must be there even in blocks the transfer function leaves
+  // empty. Here the empty value (1000) is transparent but a zero record would read as opaque.
+  auto v = MakeVolume(ScalarType::kU16, {36, 36, 36}, {1, 1, 1}, "faces");
+  REQUIRE(v.ok());
+  for (int64_t z = 0; z < 36; ++z)
+    for (int64_t y = 0; y < 36; ++y)
+      for (int64_t x = 0; x < 36; ++x) {
+        const double r = std::hypot(x - 17.5, y - 17.5, z - 17.5);
+        Voxels<uint16_t>(v.value())[(z * 36 + y) * 36 + x] = r < 8 ? 2500 : 1000;
+      }
+  TransferFunction tf;
+  tf.opacity = {{0, 0.5}, {500, 0.5}, {600, 0}, {2000, 0}, {2400, 0.9}, {3000, 0.9}};
+  tf.color = {{0, 1, 0, 0}, {3000, 1, 1, 1}};
+  for (double azimuth : {0.0, 37.0, 90.0, 200.0}) {
+    RenderSettings s;
+    s.width = s.height = 80;
+    s.camera.azimuth = azimuth, s.camera.elevation = 25;
+    s.tf = tf;
+    const Brick brick = WholeBrick(v.value());
+    auto full = Renderer::Create(brick, s, nullptr, nullptr, GradientVolume::Build(brick, 1));
+    auto own = Renderer::Create(brick, s);
+    REQUIRE(full.ok());
+    REQUIRE(own.ok());
+    const Rect all{0, 0, s.width, s.height};
+    CHECK(full.value()->Render(all, 1).rgba == own.value()->Render(all, 1).rgba);
+  }
+}
+
 RenderSettings GradientScene(const TransferFunction& tf) {
   RenderSettings s;
   s.width = s.height = 96;

@@ -102,8 +102,6 @@ SHASTRA_INLINE F4 LoadRecord(const S* p) {
   }
 }
 
-// Trilinear samples of a GradientVolume at full-volume positions (clamp to edge), four lanes at
-// once. The common case, all eight corners inside the brick, takes one branch and no clamps.
 using I4 = int32_t __attribute__((vector_size(16)));
 
 // Lane-wise max(p, 0) and min(p, m) with std::max / std::min's results for finite positions.
@@ -204,15 +202,9 @@ struct PixelResult {
 };
 
 // The table entry of value v: clamped as a float first, so that every float (the whole range a
-// grid of BlockGrid::Unknown spans, NaN) gives an index inside the table.
-inline int TableIndex(float v, float lo, float scale) {
-  const float f = (v - lo) * scale + 0.5f;
-  return !(f > 0) ? 0 : f >= kTableSize - 1 ? kTableSize - 1 : static_cast<int>(f);
-}
-
-// TableIndex with one max and one min: the same index for every float, NaN included (x > 0 ? x :
-// 0 gives 0 for NaN, as maxss does).
-SHASTRA_INLINE int ClampedIndex(float v, float lo, float scale) {
+// grid of BlockGrid::Unknown spans, NaN) gives an index inside the table. One max and one min
+// (x > 0 ? x : 0 gives 0 for NaN, as maxss does).
+SHASTRA_INLINE int TableIndex(float v, float lo, float scale) {
   float f = (v - lo) * scale + 0.5f;
   f = f > 0.0f ? f : 0.0f;
   f = f < static_cast<float>(kTableSize - 1) ? f : static_cast<float>(kTableSize - 1);
@@ -446,7 +438,7 @@ struct Renderer::Impl {
       ++samples;
       const F4 sample = records.Sample(pos);
       const float v = sample[0];
-      const TableEntry& e = table[ClampedIndex(v, table_lo, table_scale)];
+      const TableEntry& e = table[TableIndex(v, table_lo, table_scale)];
       if (e.a <= 0.0f) {
         in_run = false;
         continue;
@@ -889,12 +881,16 @@ std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, 
   if (g->compact_) g->s16_.assign(n, 0);
   else g->f32_.assign(n, 0.0f);
   // A sample taken in block k reads corners up to one voxel past it, and the entry re-sample
-  // half a step before it: the records of [kB - 1, kB + B + 2) on each axis.
+  // half a step before it: the records of [kB - 1, kB + B + 2) on each axis. Samples beyond the
+  // brick's faces (the half voxel before a volume's low face) are taken without a block lookup
+  // and read the face voxels: the blocks on the faces are filled whatever they hold.
   constexpr int B = BlockGrid::kBlock;
   for (int64_t bz = 0; bz < blocks[2]; ++bz)
     for (int64_t by = 0; by < blocks[1]; ++by)
       for (int64_t bx = 0; bx < blocks[0]; ++bx) {
-        if (block_empty[static_cast<size_t>((bz * blocks[1] + by) * blocks[0] + bx)]) continue;
+        const bool face = bx == 0 || by == 0 || bz == 0 || bx == blocks[0] - 1 || by == blocks[1] - 1 ||
+                          bz == blocks[2] - 1;
+        if (!face && block_empty[static_cast<size_t>((bz * blocks[1] + by) * blocks[0] + bx)]) continue;
         const int64_t k[3] = {bx, by, bz};
         Dims lo, hi;
         for (int a = 0; a < 3; ++a) {
