@@ -1,0 +1,173 @@
+// GradientVolume (volume/render.h): the trilinear caster's voxels with their central
+// differences, built whole, near a classification's non-empty blocks, or refreshed where a render
+// server's assembled volume received voxels.
+#include <algorithm>
+#include <array>
+#include <cstdint>
+#include <type_traits>
+
+#include "base/parallel.h"
+#include "volume/render.h"
+
+namespace shastra {
+
+// ---- GradientVolume ----------------------------------------------------------------------------------
+
+namespace {
+
+// Whether every value and every difference of two values in [lo, hi] fits an int16 exactly.
+bool FitsInt16(double lo, double hi) { return lo >= -32768 && hi <= 32767 && hi - lo <= 32767; }
+
+// Min and max of the voxels of the z-slabs [z0, z1) of the box [x0,x1) x [y0,y1).
+template <typename T>
+void RangeOf(const Brick& b, const Dims& lo, const Dims& hi, double* mn, double* mx) {
+  const T* d = static_cast<const T*>(b.data);
+  T a = d[(lo[2] * b.dims[1] + lo[1]) * b.dims[0] + lo[0]], z = a;
+  for (int64_t k = lo[2]; k < hi[2]; ++k)
+    for (int64_t j = lo[1]; j < hi[1]; ++j) {
+      const T* row = d + (k * b.dims[1] + j) * b.dims[0];
+      for (int64_t i = lo[0]; i < hi[0]; ++i) a = std::min(a, row[i]), z = std::max(z, row[i]);
+    }
+  *mn = static_cast<double>(a), *mx = static_cast<double>(z);
+}
+
+// The records of the voxels in [lo, hi): value, then v(i+1) - v(i-1) per axis with the neighbours
+// clamped into the brick. Integer differences are exact in both forms (int16 when it fits).
+template <typename T, typename S>
+void FillRecords(const Brick& b, S* out, const Dims& lo, const Dims& hi) {
+  const T* d = static_cast<const T*>(b.data);
+  const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
+  using Diff = std::conditional_t<std::is_floating_point_v<T>, float, int32_t>;
+  for (int64_t z = lo[2]; z < hi[2]; ++z) {
+    const int64_t zm = std::max<int64_t>(z - 1, 0), zp = std::min(z + 1, nz - 1);
+    for (int64_t y = lo[1]; y < hi[1]; ++y) {
+      const int64_t ym = std::max<int64_t>(y - 1, 0), yp = std::min(y + 1, ny - 1);
+      const T* row = d + (z * ny + y) * nx;
+      const T* row_ym = d + (z * ny + ym) * nx;
+      const T* row_yp = d + (z * ny + yp) * nx;
+      const T* row_zm = d + (zm * ny + y) * nx;
+      const T* row_zp = d + (zp * ny + y) * nx;
+      S* const r = out + 4 * ((z * ny + y) * nx);
+      auto put = [&](int64_t x, int64_t xm, int64_t xp) {
+        S* q = r + 4 * x;
+        q[0] = static_cast<S>(row[x]);
+        q[1] = static_cast<S>(static_cast<Diff>(row[xp]) - static_cast<Diff>(row[xm]));
+        q[2] = static_cast<S>(static_cast<Diff>(row_yp[x]) - static_cast<Diff>(row_ym[x]));
+        q[3] = static_cast<S>(static_cast<Diff>(row_zp[x]) - static_cast<Diff>(row_zm[x]));
+      };
+      // The faces clamp their neighbour; the run between them needs no clamps.
+      int64_t x = lo[0];
+      const int64_t inner_end = std::min(hi[0], nx - 1);
+      for (; x < hi[0] && x < 1; ++x) put(x, 0, std::min<int64_t>(x + 1, nx - 1));
+      for (; x < inner_end; ++x) put(x, x - 1, x + 1);
+      for (; x < hi[0]; ++x) put(x, std::max<int64_t>(x - 1, 0), nx - 1);
+    }
+  }
+}
+
+template <typename S>
+void FillAny(const Brick& b, S* out, const Dims& lo, const Dims& hi) {
+  switch (b.type) {
+    case ScalarType::kU8: FillRecords<uint8_t, S>(b, out, lo, hi); break;
+    case ScalarType::kU16: FillRecords<uint16_t, S>(b, out, lo, hi); break;
+    case ScalarType::kI16: FillRecords<int16_t, S>(b, out, lo, hi); break;
+    case ScalarType::kF32: FillRecords<float, S>(b, out, lo, hi); break;
+  }
+}
+
+void RangeAny(const Brick& b, const Dims& lo, const Dims& hi, double* mn, double* mx) {
+  switch (b.type) {
+    case ScalarType::kU8: RangeOf<uint8_t>(b, lo, hi, mn, mx); break;
+    case ScalarType::kU16: RangeOf<uint16_t>(b, lo, hi, mn, mx); break;
+    case ScalarType::kI16: RangeOf<int16_t>(b, lo, hi, mn, mx); break;
+    case ScalarType::kF32: RangeOf<float>(b, lo, hi, mn, mx); break;
+  }
+}
+
+}  // namespace
+
+std::shared_ptr<GradientVolume> GradientVolume::Build(const Brick& b, int threads) {
+  auto g = std::make_shared<GradientVolume>();
+  g->dims_ = b.dims;
+  const int64_t nz = b.dims[2];
+  std::vector<double> mn(static_cast<size_t>(nz)), mx(static_cast<size_t>(nz));
+  if (b.type == ScalarType::kU8) {
+    g->min_ = 0, g->max_ = 255;
+  } else if (b.type == ScalarType::kF32) {
+    g->min_ = -1e300, g->max_ = 1e300;  // never int16
+  } else {
+    ParallelFor(threads, nz, [&](int64_t z) {
+      RangeAny(b, {0, 0, z}, {b.dims[0], b.dims[1], z + 1}, &mn[static_cast<size_t>(z)], &mx[static_cast<size_t>(z)]);
+    });
+    g->min_ = *std::min_element(mn.begin(), mn.end());
+    g->max_ = *std::max_element(mx.begin(), mx.end());
+  }
+  g->compact_ = FitsInt16(g->min_, g->max_);
+  const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
+  if (g->compact_) g->s16_.resize(n);
+  else g->f32_.resize(n);
+  ParallelFor(threads, nz, [&](int64_t z) {
+    const Dims lo = {0, 0, z}, hi = {b.dims[0], b.dims[1], z + 1};
+    if (g->compact_) FillAny(b, g->s16_.data(), lo, hi);
+    else FillAny(b, g->f32_.data(), lo, hi);
+  });
+  return g;
+}
+
+std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, const Dims& blocks,
+                                                                const std::vector<uint8_t>& block_empty) {
+  auto g = std::make_shared<GradientVolume>();
+  g->dims_ = b.dims;
+  if (b.type == ScalarType::kU8) g->min_ = 0, g->max_ = 255;
+  else if (b.type == ScalarType::kF32) g->min_ = -1e300, g->max_ = 1e300;
+  else RangeAny(b, {0, 0, 0}, b.dims, &g->min_, &g->max_);
+  g->compact_ = FitsInt16(g->min_, g->max_);
+  const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
+  if (g->compact_) g->s16_.assign(n, 0);
+  else g->f32_.assign(n, 0.0f);
+  // A sample taken in block k reads corners up to one voxel past it, and the entry re-sample
+  // half a step before it: the records of [kB - 1, kB + B + 2) on each axis. Samples beyond the
+  // brick's faces (the half voxel before a volume's low face) are taken without a block lookup
+  // and read the face voxels: the blocks on the faces are filled whatever they hold.
+  constexpr int B = BlockGrid::kBlock;
+  for (int64_t bz = 0; bz < blocks[2]; ++bz)
+    for (int64_t by = 0; by < blocks[1]; ++by)
+      for (int64_t bx = 0; bx < blocks[0]; ++bx) {
+        const bool face = bx == 0 || by == 0 || bz == 0 || bx == blocks[0] - 1 || by == blocks[1] - 1 ||
+                          bz == blocks[2] - 1;
+        if (!face && block_empty[static_cast<size_t>((bz * blocks[1] + by) * blocks[0] + bx)]) continue;
+        const int64_t k[3] = {bx, by, bz};
+        Dims lo, hi;
+        for (int a = 0; a < 3; ++a) {
+          lo[a] = std::max<int64_t>(0, k[a] * B - 1);
+          hi[a] = std::min<int64_t>(b.dims[a], k[a] * B + B + 2);
+        }
+        if (g->compact_) FillAny(b, g->s16_.data(), lo, hi);
+        else FillAny(b, g->f32_.data(), lo, hi);
+      }
+  return g;
+}
+
+void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
+  Dims glo, ghi;  // the records that read [lo, hi): one voxel more on every side
+  for (int a = 0; a < 3; ++a) {
+    glo[a] = std::max<int64_t>(0, lo[a] - 1);
+    ghi[a] = std::min<int64_t>(dims_[a], hi[a] + 1);
+    if (glo[a] >= ghi[a]) return;
+  }
+  if (compact_) {
+    double mn = 0, mx = 0;
+    RangeAny(b, lo, hi, &mn, &mx);
+    min_ = std::min(min_, mn), max_ = std::max(max_, mx);
+    if (!FitsInt16(min_, max_)) {
+      // The new voxels leave int16: every record as float from now on (the same samples).
+      compact_ = false;
+      f32_.assign(s16_.begin(), s16_.end());
+      decltype(s16_)().swap(s16_);
+    }
+  }
+  if (compact_) FillAny(b, s16_.data(), glo, ghi);
+  else FillAny(b, f32_.data(), glo, ghi);
+}
+
+}  // namespace shastra
