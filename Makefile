@@ -37,7 +37,13 @@ deps:
 
 $(BUILD)/%.o: %.cc
 	@mkdir -p $(dir $@)
-	$(CXX) $(CXXFLAGS) -c $< -o $@
+	$(CXX) $(CXXFLAGS) $(ISA_FLAGS) -c $< -o $@
+
+# The ray caster's batch kernel once more for AVX2 CPUs, chosen at run time (volume/cast_batch.h).
+# No -mfma: a fused multiply-add would change the bytes.
+ifeq ($(shell uname -m),x86_64)
+$(BUILD)/volume/cast_avx2.o: ISA_FLAGS := -mavx2
+endif
 
 $(BUILD)/libshastra.a: $(LIB_OBJS)
 	@rm -f $@

@@ -344,6 +344,17 @@ std::vector<uint8_t> ShadeZBuffer(const CellImage& cast, const Rect& region, con
 std::vector<uint8_t> Composite(const std::vector<uint8_t>& premultiplied, const std::array<float, 4>& background);
 
 
+// The instruction sets the trilinear ray caster has kernels for on this CPU, in order: "sse2"
+// everywhere, then "avx2" where the CPU has it. Every target gives the same bytes.
+std::vector<std::string> SimdTargets();
+// The target that renderers created from now on use: the last of SimdTargets(), unless the
+// environment's SHASTRA_SIMD names another (an unknown name is reported once on stderr and
+// ignored) or ForceSimdTarget chose one.
+std::string SimdTarget();
+// Uses `name` (one of SimdTargets(); "" restores the default) for the renderers created
+// afterwards. False, changing nothing, when this CPU has no such target.
+bool ForceSimdTarget(const std::string& name);
+
 // The whole pipeline for the whole image (threads >= 1).
 Result<RenderedImage> RenderImage(const Volume& volume, const RenderSettings& settings, int threads);
 // The same pixels for one rectangle only: byte-identical to those pixels of RenderImage.

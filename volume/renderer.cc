@@ -9,6 +9,8 @@
 #include <atomic>
 #include <bit>
 #include <chrono>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <cmath>
 #include <functional>
@@ -21,18 +23,17 @@
 #endif
 
 #include "base/parallel.h"
+#include "volume/cast_batch.h"
 #include "volume/render.h"
 
 namespace shastra {
 
 namespace {
 
-constexpr int kTableSize = 4096;
+using cast::kSpecularTable;
+using cast::kTableSize;
+using cast::TableEntry;
 constexpr int kTile = 32;
-
-struct TableEntry {
-  float r, g, b, a;  // colour and step-corrected opacity (trilinear)
-};
 
 template <typename T>
 struct VoxelAccess {
@@ -179,9 +180,9 @@ struct RecordAccess {
   }
 };
 
-// Specular highlight d^shininess through a table over d in [0, 1], linearly interpolated: a
-// powf per shaded sample was a sixth of a frame. The error is below 1e-4 for shininess up to 128.
-constexpr int kSpecularTable = 2048;
+// Specular highlight d^shininess through a table over d in [0, 1] (cast::kSpecularTable steps),
+// linearly interpolated: a powf per shaded sample was a sixth of a frame. The error is below 1e-4
+// for shininess up to 128.
 
 // A per-pixel sample offset in [0, 1) from a hash of the pixel's image coordinates: it breaks the
 // "wood grain" rings that a fixed sample lattice draws on smooth surfaces, and it is the same on
@@ -211,7 +212,61 @@ SHASTRA_INLINE int TableIndex(float v, float lo, float scale) {
   return static_cast<int>(f);
 }
 
+std::atomic<const cast::Kernels*> g_forced_kernels{nullptr};
+
+const cast::Kernels* DefaultKernels() {
+  static const cast::Kernels* const chosen = [] {
+    std::vector<const cast::Kernels*> all = {&cast::Sse2Kernels()};
+#if defined(__x86_64__)
+    if (cast::Avx2Kernels() && __builtin_cpu_supports("avx2")) all.push_back(cast::Avx2Kernels());
+#endif
+    const cast::Kernels* k = all.back();
+    if (const char* env = std::getenv("SHASTRA_SIMD"); env && *env) {
+      const auto it = std::find_if(all.begin(), all.end(), [env](const cast::Kernels* x) {
+        return std::strcmp(x->name, env) == 0;
+      });
+      if (it != all.end()) k = *it;
+      else std::fprintf(stderr, "SHASTRA_SIMD=%s: not a target of this CPU; using %s\n", env, k->name);
+    }
+    return k;
+  }();
+  return chosen;
+}
+
+const cast::Kernels* ActiveKernels() {
+  const cast::Kernels* k = g_forced_kernels.load();
+  return k ? k : DefaultKernels();
+}
+
 }  // namespace
+
+std::vector<std::string> SimdTargets() {
+  std::vector<std::string> out = {cast::Sse2Kernels().name};
+#if defined(__x86_64__)
+  if (cast::Avx2Kernels() && __builtin_cpu_supports("avx2")) out.push_back(cast::Avx2Kernels()->name);
+#endif
+  return out;
+}
+
+std::string SimdTarget() { return ActiveKernels()->name; }
+
+bool ForceSimdTarget(const std::string& name) {
+  if (name.empty()) {
+    g_forced_kernels.store(nullptr);
+    return true;
+  }
+  std::vector<const cast::Kernels*> all = {&cast::Sse2Kernels()};
+#if defined(__x86_64__)
+  if (cast::Avx2Kernels() && __builtin_cpu_supports("avx2")) all.push_back(cast::Avx2Kernels());
+#endif
+  for (const cast::Kernels* k : all) {
+    if (name == k->name) {
+      g_forced_kernels.store(k);
+      return true;
+    }
+  }
+  return false;
+}
 
 // Everything that depends on the transfer function, the step and the block grid but not on the
 // camera: shared between the renderers of an animation's frames.
@@ -226,6 +281,9 @@ struct Renderer::Classification {
   // non-empty blocks): every block within distance-1 of an empty block is empty too, so a ray
   // can leap across that whole cube of blocks at once.
   std::vector<uint8_t> block_dist;
+  // The same from each non-empty block to the nearest empty one (blocks beyond the grid do not
+  // count): a ray needs no block lookups across that cube of non-empty blocks.
+  std::vector<uint8_t> block_full;
   std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
   float lo = 0, scale = 1;                    // table index = (v - lo) * scale + 0.5
 };
@@ -241,6 +299,9 @@ struct Renderer::Impl {
   double dt = 0.5;                // sample distance in mm
   float term = 0.02f;
   Vec3 inv_spacing2{};            // 1 / (2 * spacing): central-difference scale
+  // Trilinear: the batch kernels of the SIMD target chosen at Create, and what they read.
+  cast::BatchFn batch_fn[2][2] = {};
+  cast::Context batch_ctx;
   int foot_x0 = 0, foot_y0 = 0, foot_x1 = 0, foot_y1 = 0;  // see ViewGeometry::Footprint
   Impl(const Brick& b, const RenderSettings& st)
       : s(st), brick(b), geo(b.full_dims, b.spacing, st.camera, st.width, st.height) {
@@ -353,13 +414,39 @@ struct Renderer::Impl {
     return *tr < term;
   }
 
+  // Fills batch_ctx once records, classification and specular table are in place.
+  void PrepareBatch() {
+    const cast::Kernels* k = ActiveKernels();
+    for (int i = 0; i < 2; ++i) for (int j = 0; j < 2; ++j) batch_fn[i][j] = k->fn[i][j];
+    cast::Context& c = batch_ctx;
+    const bool compact = gradients->compact();
+    c.records = compact ? static_cast<const void*>(gradients->records16()) : static_cast<const void*>(gradients->records32());
+    for (int a = 0; a < 3; ++a) {
+      c.off[a] = static_cast<int>(brick.offset[a]);
+      c.last[a] = static_cast<int>(brick.dims[a]) - 1;
+      c.bdim[a] = static_cast<int>(brick.dims[a]);
+      c.fmax[a] = static_cast<float>(brick.full_dims[a] - 1);
+      c.gscale[a] = static_cast<float>(inv_spacing2[a]);
+    }
+    c.sy = 4 * brick.dims[0];
+    c.sz = 4 * brick.dims[0] * brick.dims[1];
+    const int64_t elem = compact ? 2 : 4;
+    c.offsets32 = (c.sz * brick.dims[2] + c.sy + 8) * elem < (int64_t{1} << 31);
+    c.table = cls->table.data();
+    c.lo = cls->lo, c.scale = cls->scale;
+    c.ambient = s.light.ambient, c.diffuse = s.light.diffuse, c.specular = s.light.specular;
+    c.spec = specular.empty() ? nullptr : specular.data();
+  }
+
+  // Sample k of a ray lies at t0 + (k + offset) * dt; offset is 0.5, or a per-pixel jitter in
+  // [0, 1). Samples are computed eight at a time (cast_batch.h) and composited one by one, front
+  // to back; a leap over empty space or the ray's termination drops the rest of a batch.
   template <bool kGradient, typename S>
   void CastTrilinear(const RecordAccess<S>& vox, const Ray& ray, const float l[3], float offset, PixelResult* out,
                      RenderStats* st) const {
     const double span = ray.t1 - ray.t0;
     if (!(span > 0)) return;
     ++st->rays;
-    // Sample k lies at t0 + (k + offset) * dt; offset is 0.5, or a per-pixel jitter in [0, 1).
     const int64_t n = static_cast<int64_t>(std::floor(span / dt - offset)) + 1;
     const float ex = static_cast<float>(ray.origin[0] + ray.t0 * ray.dir[0]);
     const float ey = static_cast<float>(ray.origin[1] + ray.t0 * ray.dir[1]);
@@ -387,84 +474,107 @@ struct Renderer::Impl {
     };
     constexpr int kShift = std::countr_zero(static_cast<unsigned>(BlockGrid::kBlock));
     static_assert((1 << kShift) == BlockGrid::kBlock, "blocks must be a power of two");
-    int64_t known_full_until = -1;  // samples <= this lie in a block already found non-empty
-    float cr = 0, cg = 0, cb = 0, tr = 1;
-    bool in_run = false;     // inside a run of samples with opacity
-    double run_entry = 0;    // where that run began (refined between samples)
     const F4 e4 = {ex, ey, ez, 0}, d4 = {dx, dy, dz, 0};
-    // What every sample reads, in locals (the compiler cannot tell they do not change).
-    const RecordAccess<S> records = vox;
-    const TableEntry* const table = cls->table.data();
-    const float table_lo = cls->lo, table_scale = cls->scale;
-    const F4 gradient_scale = {1.0f, static_cast<float>(inv_spacing2[0]), static_cast<float>(inv_spacing2[1]),
-                               static_cast<float>(inv_spacing2[2])};
-    const Shade shade = ShadeConstants(l);
-    uint64_t samples = 0;
-    for (int64_t k = 0; k < n; ++k) {
+    auto position = [&](int64_t k) {
       const float kk = static_cast<float>(k) + offset;
-      const F4 pos = e4 + F4{kk, kk, kk, kk} * d4;  // lane for lane ex + kk * dx, ...
-      if (skip && k > known_full_until) {
-        // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
-        const int ix = static_cast<int>(pos[0] + 1.0f) - 1 - static_cast<int>(brick.offset[0]);
-        const int iy = static_cast<int>(pos[1] + 1.0f) - 1 - static_cast<int>(brick.offset[1]);
-        const int iz = static_cast<int>(pos[2] + 1.0f) - 1 - static_cast<int>(brick.offset[2]);
-        if (static_cast<unsigned>(ix) < static_cast<unsigned>(brick.dims[0]) &&
-            static_cast<unsigned>(iy) < static_cast<unsigned>(brick.dims[1]) &&
-            static_cast<unsigned>(iz) < static_cast<unsigned>(brick.dims[2])) {
-          const int64_t bi[3] = {ix >> kShift, iy >> kShift, iz >> kShift};
-          const auto& nb = cls->grid->blocks;
-          const int dist = cls->block_dist[static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0])];
-          // The cube of blocks around this one that is all empty (dist > 0), or this block alone.
-          const int64_t radius = dist > 0 ? dist - 1 : 0;
-          const int64_t lo[3] = {brick.offset[0] + (bi[0] - radius) * BlockGrid::kBlock,
-                                 brick.offset[1] + (bi[1] - radius) * BlockGrid::kBlock,
-                                 brick.offset[2] + (bi[2] - radius) * BlockGrid::kBlock};
-          const int64_t last = last_inside(lo, (2 * radius + 1) * BlockGrid::kBlock);
-          if (dist > 0) {
-            // Leap to the last sample that is surely inside the empty cube.
-            const int64_t to = std::min(std::max(last, k), n - 1);
-            st->skipped += static_cast<uint64_t>(to - k + 1);
-            k = to;
+      return e4 + F4{kk, kk, kk, kk} * d4;  // lane for lane ex + kk * dx, ...: the kernel's positions
+    };
+    int64_t known_full_until = -1;  // samples <= this lie in a block already found non-empty
+    // For sample k > known_full_until: true with *to = the last sample of the empty cube of
+    // blocks it lies in (leap to *to + 1); false after noting how far its non-empty block goes.
+    auto empty_at = [&](int64_t k, int64_t* to) -> bool {
+      const F4 pos = position(k);
+      // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
+      const int ix = static_cast<int>(pos[0] + 1.0f) - 1 - static_cast<int>(brick.offset[0]);
+      const int iy = static_cast<int>(pos[1] + 1.0f) - 1 - static_cast<int>(brick.offset[1]);
+      const int iz = static_cast<int>(pos[2] + 1.0f) - 1 - static_cast<int>(brick.offset[2]);
+      if (static_cast<unsigned>(ix) >= static_cast<unsigned>(brick.dims[0]) ||
+          static_cast<unsigned>(iy) >= static_cast<unsigned>(brick.dims[1]) ||
+          static_cast<unsigned>(iz) >= static_cast<unsigned>(brick.dims[2])) {
+        return false;
+      }
+      const int64_t bi[3] = {ix >> kShift, iy >> kShift, iz >> kShift};
+      const auto& nb = cls->grid->blocks;
+      const size_t bix = static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0]);
+      const int dist = cls->block_dist[bix];
+      // The cube of blocks around this one that is all empty (dist > 0), or all non-empty.
+      const int64_t radius = dist > 0 ? dist - 1 : cls->block_full[bix] - 1;
+      const int64_t lo[3] = {brick.offset[0] + (bi[0] - radius) * BlockGrid::kBlock,
+                             brick.offset[1] + (bi[1] - radius) * BlockGrid::kBlock,
+                             brick.offset[2] + (bi[2] - radius) * BlockGrid::kBlock};
+      const int64_t last = last_inside(lo, (2 * radius + 1) * BlockGrid::kBlock);
+      if (dist > 0) {
+        *to = std::min(std::max(last, k), n - 1);
+        return true;
+      }
+      known_full_until = last;  // the next samples lie in non-empty blocks: no lookups
+      return false;
+    };
+    float cr = 0, cg = 0, cb = 0, tr = 1;
+    bool in_run = false;   // inside a run of samples with opacity
+    double run_entry = 0;  // where that run began (refined between samples)
+    cast::RayConsts rc;
+    for (int a = 0; a < 3; ++a) rc.e[a] = e3[a], rc.d[a] = d3f[a], rc.l[a] = l[a];
+    rc.offset = offset;
+    const cast::BatchFn kernel = batch_fn[std::is_same_v<S, float> ? 1 : 0][kGradient ? 1 : 0];
+    cast::Batch b;
+    uint64_t samples = 0;
+    int64_t k = 0;
+    while (k < n) {
+      int64_t to = 0;
+      if (skip && k > known_full_until && empty_at(k, &to)) {
+        st->skipped += static_cast<uint64_t>(to - k + 1);
+        k = to + 1;
+        in_run = false;
+        continue;
+      }
+      kernel(batch_ctx, rc, static_cast<int32_t>(k), &b);
+      const int64_t end = std::min<int64_t>(k + cast::kLanes, n);
+      int64_t next = end;
+      bool done = false;
+      for (int64_t kj = k; kj < end; ++kj) {
+        if (kj > k && skip && kj > known_full_until && empty_at(kj, &to)) {
+          st->skipped += static_cast<uint64_t>(to - kj + 1);
+          next = to + 1;
+          in_run = false;
+          break;
+        }
+        if (any_cut) {
+          const F4 pos = position(kj);
+          if (Cut(pos[0], pos[1], pos[2])) {
             in_run = false;
             continue;
           }
-          known_full_until = last;  // the next samples share this non-empty block: no lookups
         }
-      }
-      if (any_cut && Cut(pos[0], pos[1], pos[2])) {
-        in_run = false;
-        continue;
-      }
-      ++samples;
-      const F4 sample = records.Sample(pos);
-      const float v = sample[0];
-      const TableEntry& e = table[TableIndex(v, table_lo, table_scale)];
-      if (e.a <= 0.0f) {
-        in_run = false;
-        continue;
-      }
-      if (!in_run) {
-        in_run = true;
-        run_entry = ray.t0 + kk * dt;
-        if (k > 0) {
-          // Re-sample the previous position (it may have been skipped) to place the entry.
-          const float qk = kk - 1.0f;
-          const F4 q = e4 + F4{qk, qk, qk, qk} * d4;
-          if (!(any_cut && Cut(q[0], q[1], q[2]))) {
-            run_entry -= dt * (1.0 - EntryFraction(records.Sample(q)[0], v));
+        ++samples;
+        const int j = static_cast<int>(kj - k);
+        const float a = b.a[j];
+        if (a <= 0.0f) {
+          in_run = false;
+          continue;
+        }
+        const float v = b.v[j];
+        const float kk = static_cast<float>(kj) + offset;
+        if (!in_run) {
+          in_run = true;
+          run_entry = ray.t0 + kk * dt;
+          if (kj > 0) {
+            // Re-sample the previous position (it may have been skipped) to place the entry.
+            const float qk = kk - 1.0f;
+            const F4 q = e4 + F4{qk, qk, qk, qk} * d4;
+            if (!(any_cut && Cut(q[0], q[1], q[2]))) {
+              run_entry -= dt * (1.0 - EntryFraction(vox.Sample(q)[0], v));
+            }
           }
         }
+        if (Accumulate(a, b.r[j], b.g[j], b.b[j], run_entry, v, &cr, &cg, &cb, &tr, out)) {
+          ++st->terminated;
+          done = true;
+          break;
+        }
       }
-      float r = e.r, g = e.g, b = e.b;
-      if constexpr (kGradient) {
-        // The interpolated central differences: the difference of the samples one voxel either side.
-        const F4 grad = sample * gradient_scale;
-        Light(shade, grad[1], grad[2], grad[3], &r, &g, &b);
-      }
-      if (Accumulate(e.a, r, g, b, run_entry, v, &cr, &cg, &cb, &tr, out)) {
-        ++st->terminated;
-        break;
-      }
+      if (done) break;
+      k = next;
     }
     st->samples += samples;
     out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
@@ -836,7 +946,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     if (p.grid == grid && p.step == settings.step && p.ref == ref && same_o(p.tf.opacity, settings.tf.opacity) &&
         same_o(p.tf.color, settings.tf.color)) {
       m.cls = previous->impl_->cls;
-      if (trilinear) make_records();
+      if (trilinear) make_records(), m.PrepareBatch();
       return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
     }
   }
@@ -886,7 +996,12 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     c.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
   }
   c.block_dist = ChebyshevDistance(c.block_empty, c.grid->blocks);
-  if (trilinear) make_records();
+  {
+    std::vector<uint8_t> full(nb);
+    for (size_t b = 0; b < nb; ++b) full[b] = !c.block_empty[b];
+    c.block_full = ChebyshevDistance(full, c.grid->blocks);
+  }
+  if (trilinear) make_records(), m.PrepareBatch();
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 

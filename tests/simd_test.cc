@@ -1,0 +1,164 @@
+// The trilinear caster's batch kernels (volume/cast_batch.h) are compiled once per instruction set
+// and chosen at run time. Every target must give the same bytes: render servers on different
+// CPUs assemble one image. Each test forces every target this CPU has and compares the images.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "tests/test_util.h"
+#include "volume/render.h"
+#include "volume/volume.h"
+
+namespace shastra {
+namespace {
+
+// Restores the default target when a test ends, whatever happened.
+struct ForcedTarget {
+  explicit ForcedTarget(const std::string& name) { REQUIRE(ForceSimdTarget(name)); }
+  ~ForcedTarget() { ForceSimdTarget(""); }
+};
+
+struct Scene {
+  std::string name;
+  RenderSettings settings;
+  Rect rect;  // the region rendered (the whole image when w == 0)
+};
+
+RenderedImage RenderScene(const Brick& brick, const Scene& sc) {
+  const RenderSettings& s = sc.settings;
+  const Rect whole{0, 0, s.width, s.height};
+  auto img = RenderRegion(brick, s, sc.rect.w ? sc.rect : whole, 2);
+  REQUIRE(img.ok());
+  return std::move(img.value());
+}
+
+// Every target's image of every scene equals the first target's.
+void CheckTargetsAgree(const Brick& brick, const std::vector<Scene>& scenes) {
+  const std::vector<std::string> targets = SimdTargets();
+  REQUIRE(!targets.empty());
+  CHECK(targets.front() == "sse2");
+  std::vector<RenderedImage> first;
+  for (const std::string& t : targets) {
+    ForcedTarget forced(t);
+    CHECK(SimdTarget() == t);
+    for (size_t i = 0; i < scenes.size(); ++i) {
+      RenderedImage img = RenderScene(brick, scenes[i]);
+      if (t == targets.front()) {
+        first.push_back(std::move(img));
+        continue;
+      }
+      INFO("target " << t << ", scene " << scenes[i].name);
+      CHECK(img.rgba == first[i].rgba);
+      CHECK(img.depth == first[i].depth);
+    }
+  }
+  // Something was drawn: the comparison means something.
+  for (size_t i = 0; i < first.size(); ++i) {
+    size_t lit = 0;
+    for (size_t p = 0; p + 3 < first[i].rgba.size(); p += 4) lit += first[i].rgba[p] + first[i].rgba[p + 1] > 0;
+    INFO("scene " << scenes[i].name);
+    CHECK(lit > first[i].rgba.size() / 4 / 20);
+  }
+}
+
+std::vector<Scene> Scenes(const TransferFunction& soft, const TransferFunction& bone) {
+  std::vector<Scene> out;
+  auto add = [&](const std::string& name, auto&& edit) {
+    Scene sc;
+    sc.name = name;
+    sc.settings.width = 120, sc.settings.height = 100;
+    sc.settings.camera.azimuth = 33, sc.settings.camera.elevation = 21;
+    sc.settings.tf = soft;
+    edit(sc);
+    out.push_back(std::move(sc));
+  };
+  add("soft gradient", [](Scene&) {});
+  add("soft none", [](Scene& sc) { sc.settings.shading = Shading::kNone; });
+  add("bone zbuffer", [&](Scene& sc) { sc.settings.tf = bone, sc.settings.shading = Shading::kZBuffer; });
+  add("no jitter, no skipping", [](Scene& sc) { sc.settings.jitter = false, sc.settings.empty_space_skipping = false; });
+  add("cutaway", [](Scene& sc) {
+    auto c = ParseCutaway("box:0,0,0,50%,60%,100%", Dims{48, 44, 40});
+    REQUIRE(c.ok());
+    sc.settings.cutaways.push_back(c.value());
+  });
+  add("large step, early termination", [](Scene& sc) { sc.settings.step = 3.7, sc.settings.termination = 0.3; });
+  add("zoomed in past the volume's faces", [](Scene& sc) { sc.settings.camera.zoom = 3.0; });
+  add("sub-rectangle", [](Scene& sc) { sc.rect = Rect{17, 23, 41, 37}; });
+  return out;
+}
+
+TEST_CASE("Every SIMD target renders the same bytes (int16 and float records)", "[render]") {
+  auto u16 = MakePhantom(PhantomKind::kSheppLogan, {48, 44, 40}, ScalarType::kU16);
+  REQUIRE(u16.ok());
+  // A float volume with values that are not integers: float records.
+  auto f32 = MakeVolume(ScalarType::kF32, u16->dims, u16->spacing, "phantom with noise");
+  REQUIRE(f32.ok());
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> noise(-0.37f, 0.37f);
+  const int64_t n = u16->dims[0] * u16->dims[1] * u16->dims[2];
+  for (int64_t i = 0; i < n; ++i) {
+    reinterpret_cast<float*>(f32->data.data())[i] = reinterpret_cast<const uint16_t*>(u16->data.data())[i] + noise(rng);
+  }
+  REQUIRE(GradientVolume::Build(WholeBrick(u16.value()), 1)->compact());
+  REQUIRE_FALSE(GradientVolume::Build(WholeBrick(f32.value()), 1)->compact());
+  TfContext ctx;
+  ctx.data_min = 0, ctx.data_max = 3000;
+  auto soft = ResolveTransferFunction("ct-soft", ctx);
+  auto bone = ResolveTransferFunction("ct-bone", ctx);
+  REQUIRE(soft.ok());
+  REQUIRE(bone.ok());
+  const auto scenes = Scenes(soft.value(), bone.value());
+  SECTION("int16 records") { CheckTargetsAgree(WholeBrick(u16.value()), scenes); }
+  SECTION("float records") { CheckTargetsAgree(WholeBrick(f32.value()), scenes); }
+  SECTION("a sub-brick (a render server's cell): lanes clamp at the brick's faces") {
+    Brick b = WholeBrick(u16.value());
+    const Dims lo{9, 5, 7}, hi{41, 40, 33};
+    std::vector<uint8_t> sub;
+    const size_t bpv = 2;
+    for (int64_t z = lo[2]; z < hi[2]; ++z)
+      for (int64_t y = lo[1]; y < hi[1]; ++y) {
+        const uint8_t* row = u16->data.data() + ((z * u16->dims[1] + y) * u16->dims[0] + lo[0]) * bpv;
+        sub.insert(sub.end(), row, row + (hi[0] - lo[0]) * bpv);
+      }
+    b.offset = lo;
+    b.dims = Dims{hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]};
+    b.data = sub.data();
+    CheckTargetsAgree(b, scenes);
+  }
+}
+
+TEST_CASE("Every SIMD target renders the real-scan translucent scene the same", "[render][data]") {
+  const std::string data = test::SharedDataDir();
+  if (data.empty()) {
+    WARN("../shared/data not found (a fresh clone): the CThead scene is not checked");
+    return;
+  }
+  auto v = ReadVolume(data + "/CThead.nhdr");
+  REQUIRE(v.ok());
+  auto tf = ParseTransferFunction(
+      "opacity 0 0\nopacity 900 0\nopacity 1040 0.008\nopacity 1300 0.008\nopacity 1500 0.15\n"
+      "opacity 2500 0.9\nopacity 4095 0.9\ncolor 0 0 0 0\ncolor 900 0.55 0.25 0.15\ncolor 1300 0.88 0.6 0.29\n"
+      "color 2000 0.95 0.9 0.8\ncolor 3000 1 1 1\n",
+      "issue 11", TfContext{});
+  REQUIRE(tf.ok());
+  Scene sc;
+  sc.name = "CThead, skin over bone";
+  sc.settings.width = sc.settings.height = 192;
+  sc.settings.camera.elevation = -15, sc.settings.camera.roll = 180, sc.settings.camera.azimuth = 9;
+  sc.settings.light = {0.2f, 0.7f, 0.2f, 10.0f};
+  sc.settings.tf = tf.value();
+  CheckTargetsAgree(WholeBrick(v.value()), {sc});
+}
+
+TEST_CASE("ForceSimdTarget refuses a target this CPU does not have", "[render]") {
+  const std::string before = SimdTarget();
+  CHECK_FALSE(ForceSimdTarget("avx9000"));
+  CHECK(SimdTarget() == before);
+  CHECK(ForceSimdTarget(""));
+}
+
+}  // namespace
+}  // namespace shastra

@@ -1,0 +1,323 @@
+// The batch kernel of cast_batch.h, included once per target (cast_sse2.cc, cast_avx2.cc): every
+// function here has internal linkage, so no target's code can stand in for another's at link time.
+// Uses no standard-library templates for the same reason.
+#include <cstring>
+
+#if defined(__SSE2__)
+#include <immintrin.h>
+#endif
+
+#include "volume/cast_batch.h"
+
+namespace shastra::cast {
+namespace {
+
+#define SHASTRA_KINLINE inline __attribute__((always_inline))
+
+using V = float __attribute__((vector_size(32)));
+using VI = int32_t __attribute__((vector_size(32)));
+
+SHASTRA_KINLINE V Splat(float x) { return V{x, x, x, x, x, x, x, x}; }
+SHASTRA_KINLINE VI SplatI(int32_t x) { return VI{x, x, x, x, x, x, x, x}; }
+
+SHASTRA_KINLINE V Sqrt(V x) {
+#if defined(__AVX__)
+  return reinterpret_cast<V>(_mm256_sqrt_ps(reinterpret_cast<__m256>(x)));
+#elif defined(__SSE2__)
+  __m128 h[2];
+  std::memcpy(h, &x, sizeof x);
+  h[0] = _mm_sqrt_ps(h[0]), h[1] = _mm_sqrt_ps(h[1]);
+  std::memcpy(&x, h, sizeof x);
+  return x;
+#else
+  for (int i = 0; i < kLanes; ++i) x[i] = __builtin_sqrtf(x[i]);
+  return x;
+#endif
+}
+
+SHASTRA_KINLINE bool AllSet(VI m) {
+#if defined(__AVX__)
+  return _mm256_movemask_ps(reinterpret_cast<__m256>(m)) == 0xFF;
+#elif defined(__SSE2__)
+  __m128 h[2];
+  std::memcpy(h, &m, sizeof m);
+  return (_mm_movemask_ps(h[0]) & _mm_movemask_ps(h[1])) == 0xF;
+#else
+  for (int i = 0; i < kLanes; ++i) if (!m[i]) return false;
+  return true;
+#endif
+}
+
+// The 16 bytes at base + o[i] for each lane i, transposed: d[w] lane i = dword w. Plain loads and
+// shuffles, not vector gathers: those are microcoded on many CPUs (and far slower since the
+// Gather Data Sampling mitigation), and the kernel is mostly these loads.
+template <typename O>
+SHASTRA_KINLINE void Load4(const char* base, const O* o, VI d[4]) {
+#if defined(__AVX2__)
+  auto pair = [&](int j) {
+    const __m128i lo = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + o[j]));
+    const __m128i hi = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + o[j + 4]));
+    return _mm256_inserti128_si256(_mm256_castsi128_si256(lo), hi, 1);
+  };
+  const __m256i y0 = pair(0), y1 = pair(1), y2 = pair(2), y3 = pair(3);
+  const __m256i t0 = _mm256_unpacklo_epi32(y0, y1), t1 = _mm256_unpacklo_epi32(y2, y3);
+  const __m256i t2 = _mm256_unpackhi_epi32(y0, y1), t3 = _mm256_unpackhi_epi32(y2, y3);
+  d[0] = reinterpret_cast<VI>(_mm256_unpacklo_epi64(t0, t1));
+  d[1] = reinterpret_cast<VI>(_mm256_unpackhi_epi64(t0, t1));
+  d[2] = reinterpret_cast<VI>(_mm256_unpacklo_epi64(t2, t3));
+  d[3] = reinterpret_cast<VI>(_mm256_unpackhi_epi64(t2, t3));
+#elif defined(__SSE2__)
+  __m128i h[4][2];
+  for (int half = 0; half < 2; ++half) {
+    const int j = 4 * half;
+    const __m128i x0 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + o[j]));
+    const __m128i x1 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + o[j + 1]));
+    const __m128i x2 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + o[j + 2]));
+    const __m128i x3 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + o[j + 3]));
+    const __m128i t0 = _mm_unpacklo_epi32(x0, x1), t1 = _mm_unpacklo_epi32(x2, x3);
+    const __m128i t2 = _mm_unpackhi_epi32(x0, x1), t3 = _mm_unpackhi_epi32(x2, x3);
+    h[0][half] = _mm_unpacklo_epi64(t0, t1);
+    h[1][half] = _mm_unpackhi_epi64(t0, t1);
+    h[2][half] = _mm_unpacklo_epi64(t2, t3);
+    h[3][half] = _mm_unpackhi_epi64(t2, t3);
+  }
+  for (int w = 0; w < 4; ++w) std::memcpy(&d[w], h[w], sizeof d[w]);
+#else
+  for (int i = 0; i < kLanes; ++i) {
+    int32_t w4[4];
+    std::memcpy(w4, base + o[i], sizeof w4);
+    for (int w = 0; w < 4; ++w) d[w][i] = w4[w];
+  }
+#endif
+}
+
+// The 8 bytes at base + o[i] for each lane, transposed: d[w] lane i = dword w (w < 2).
+SHASTRA_KINLINE void Load2(const char* base, const int32_t* o, VI d[2]) {
+#if defined(__AVX2__)
+  auto pair = [&](int j) {
+    const __m128i lo = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(base + o[j]));
+    const __m128i hi = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(base + o[j + 4]));
+    return _mm256_inserti128_si256(_mm256_castsi128_si256(lo), hi, 1);
+  };
+  const __m256i t0 = _mm256_unpacklo_epi32(pair(0), pair(1)), t1 = _mm256_unpacklo_epi32(pair(2), pair(3));
+  d[0] = reinterpret_cast<VI>(_mm256_unpacklo_epi64(t0, t1));
+  d[1] = reinterpret_cast<VI>(_mm256_unpackhi_epi64(t0, t1));
+#elif defined(__SSE2__)
+  __m128i h[2][2];
+  for (int half = 0; half < 2; ++half) {
+    const int j = 4 * half;
+    auto ld = [&](int i) { return _mm_loadl_epi64(reinterpret_cast<const __m128i*>(base + o[i])); };
+    const __m128i t0 = _mm_unpacklo_epi32(ld(j), ld(j + 1)), t1 = _mm_unpacklo_epi32(ld(j + 2), ld(j + 3));
+    h[0][half] = _mm_unpacklo_epi64(t0, t1);
+    h[1][half] = _mm_unpackhi_epi64(t0, t1);
+  }
+  for (int w = 0; w < 2; ++w) std::memcpy(&d[w], h[w], sizeof d[w]);
+#else
+  for (int i = 0; i < kLanes; ++i) {
+    int32_t w2[2];
+    std::memcpy(w2, base + o[i], sizeof w2);
+    d[0][i] = w2[0], d[1][i] = w2[1];
+  }
+#endif
+}
+
+// One record row of eight lanes, interpolated along x: the corners x0 and x1 (value, dx, dy, dz),
+// as floats times the record scale (int16: 65536 v, exact), then c0 + vx * (c1 - c0).
+template <typename S, int kChannels, typename O>
+SHASTRA_KINLINE void RowX(const char* base, const O* o, V vx, V out[4]) {
+  if constexpr (sizeof(S) == 2) {
+    VI d[4];
+    Load4(base, o, d);
+    // Little-endian: the low half of a dword is the first int16. (d << 16) and (d & 0xFFFF0000)
+    // are 65536 times the halves, exactly; their conversion to float is exact.
+    const VI hi_mask = SplatI(static_cast<int32_t>(0xFFFF0000u));
+    auto lo16 = [](VI x) { return __builtin_convertvector(x << 16, V); };
+    auto hi16 = [&](VI x) { return __builtin_convertvector(x & hi_mask, V); };
+    V c0 = lo16(d[0]), c1 = lo16(d[2]);
+    out[0] = c0 + vx * (c1 - c0);
+    if constexpr (kChannels == 4) {
+      c0 = hi16(d[0]), c1 = hi16(d[2]);
+      out[1] = c0 + vx * (c1 - c0);
+      c0 = lo16(d[1]), c1 = lo16(d[3]);
+      out[2] = c0 + vx * (c1 - c0);
+      c0 = hi16(d[1]), c1 = hi16(d[3]);
+      out[3] = c0 + vx * (c1 - c0);
+    }
+  } else {
+    VI d0[4], d1[4];
+    Load4(base, o, d0);
+    Load4(base + 16, o, d1);
+    for (int w = 0; w < kChannels; ++w) {
+      const V c0 = reinterpret_cast<V>(d0[w]), c1 = reinterpret_cast<V>(d1[w]);
+      out[w] = c0 + vx * (c1 - c0);
+    }
+  }
+}
+
+// The eight samples' channels from rows y0z0, y1z0, y0z1, y1z1 at byte offsets o[i] from base.
+template <typename S, int kChannels, typename O>
+SHASTRA_KINLINE void Trilinear(const char* base, const O* o, const int64_t row[4], V vx, V vy, V vz, V ch[4]) {
+  V a[4], b[4], y0[4];
+  RowX<S, kChannels>(base, o, vx, a);
+  RowX<S, kChannels>(base + row[1], o, vx, b);
+  for (int q = 0; q < kChannels; ++q) y0[q] = a[q] + vy * (b[q] - a[q]);
+  RowX<S, kChannels>(base + row[2], o, vx, a);
+  RowX<S, kChannels>(base + row[3], o, vx, b);
+  for (int q = 0; q < kChannels; ++q) {
+    const V y1 = a[q] + vy * (b[q] - a[q]);
+    ch[q] = y0[q] + vz * (y1 - y0[q]);
+  }
+}
+
+template <typename S>
+constexpr float kScale = sizeof(S) == 2 ? 65536.0f : 1.0f;
+
+// A single sample's four channels with the edge clamps (the slow path of a batch that has a lane
+// whose corners leave the brick): the scalar arithmetic of the fast path, channel by channel.
+template <typename S>
+SHASTRA_KINLINE void SampleOne(const Context& c, const float p[3], float out[4]) {
+  int i[3];
+  float f[3];
+  for (int a = 0; a < 3; ++a) {
+    i[a] = static_cast<int>(p[a]);
+    f[a] = p[a] - static_cast<float>(i[a]);
+  }
+  int lo[3], hi[3];
+  for (int a = 0; a < 3; ++a) {
+    int l = i[a] - c.off[a];
+    l = l < 0 ? 0 : (l > c.bdim[a] - 1 ? c.bdim[a] - 1 : l);
+    lo[a] = l;
+    hi[a] = l + 1 < c.bdim[a] - 1 ? l + 1 : c.bdim[a] - 1;
+  }
+  const S* data = static_cast<const S*>(c.records);
+  auto at = [&](int x, int y, int z, int ch) -> float {
+    const S* q = data + static_cast<int64_t>(z) * c.sz + static_cast<int64_t>(y) * c.sy + 4 * static_cast<int64_t>(x);
+    if constexpr (sizeof(S) == 2) return static_cast<float>(static_cast<int32_t>(q[ch]) * 65536);
+    else return q[ch];
+  };
+  for (int ch = 0; ch < 4; ++ch) {
+    const float c000 = at(lo[0], lo[1], lo[2], ch), c100 = at(hi[0], lo[1], lo[2], ch);
+    const float c010 = at(lo[0], hi[1], lo[2], ch), c110 = at(hi[0], hi[1], lo[2], ch);
+    const float c001 = at(lo[0], lo[1], hi[2], ch), c101 = at(hi[0], lo[1], hi[2], ch);
+    const float c011 = at(lo[0], hi[1], hi[2], ch), c111 = at(hi[0], hi[1], hi[2], ch);
+    const float c00 = c000 + f[0] * (c100 - c000);
+    const float c01 = c010 + f[0] * (c110 - c010);
+    const float c10 = c001 + f[0] * (c101 - c001);
+    const float c11 = c011 + f[0] * (c111 - c011);
+    const float c0 = c00 + f[1] * (c01 - c00);
+    const float c1 = c10 + f[1] * (c11 - c10);
+    out[ch] = c0 + f[2] * (c1 - c0);
+  }
+}
+
+template <typename S, bool kGradient>
+void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
+  const VI lane = {0, 1, 2, 3, 4, 5, 6, 7};
+  const V kk = __builtin_convertvector(lane + k, V) + ray.offset;
+  V p[3];
+  VI li[3];
+  V f[3];
+  VI fast = SplatI(-1);
+  for (int a = 0; a < 3; ++a) {
+    V q = ray.e[a] + kk * ray.d[a];
+    q = q > 0.0f ? q : Splat(0.0f);           // max(q, 0), as maxps
+    q = q < c.fmax[a] ? q : Splat(c.fmax[a]);  // min(q, fmax), as minps
+    p[a] = q;
+    const VI i = __builtin_convertvector(q, VI);  // truncation: q >= 0
+    f[a] = q - __builtin_convertvector(i, V);
+    li[a] = i - c.off[a];
+    fast &= (li[a] >= 0) & (li[a] < c.last[a]);
+  }
+  // Channels: value, then the x, y, z differences (times kScale<S>).
+  V ch[4];
+  if (AllSet(fast)) {
+    const char* data = static_cast<const char*>(c.records);
+    const int64_t row[4] = {0, c.sy * static_cast<int64_t>(sizeof(S)), c.sz * static_cast<int64_t>(sizeof(S)),
+                            (c.sy + c.sz) * static_cast<int64_t>(sizeof(S))};
+    if (c.offsets32) {
+      // Byte offsets of the corners (x0, y0, z0) fit 32 bits: computed on the vector unit.
+      const VI o = (li[2] * static_cast<int32_t>(row[2]) + li[1] * static_cast<int32_t>(row[1])) +
+                   li[0] * static_cast<int32_t>(4 * sizeof(S));
+      int32_t o32[kLanes];
+      std::memcpy(o32, &o, sizeof o32);
+      Trilinear<S, kGradient ? 4 : 1>(data, o32, row, f[0], f[1], f[2], ch);
+    } else {
+      int64_t o64[kLanes];
+      for (int i = 0; i < kLanes; ++i) {
+        o64[i] = static_cast<int64_t>(li[2][i]) * row[2] + static_cast<int64_t>(li[1][i]) * row[1] +
+                 static_cast<int64_t>(li[0][i]) * static_cast<int64_t>(4 * sizeof(S));
+      }
+      Trilinear<S, kGradient ? 4 : 1>(data, o64, row, f[0], f[1], f[2], ch);
+    }
+  } else {
+    for (int i = 0; i < kLanes; ++i) {
+      const float pi[3] = {p[0][i], p[1][i], p[2][i]};
+      float s[4];
+      SampleOne<S>(c, pi, s);
+      for (int q = 0; q < 4; ++q) ch[q][i] = s[q];
+    }
+  }
+  constexpr float inv = 1.0f / kScale<S>;
+  const V v = kScale<S> == 1.0f ? ch[0] : ch[0] * inv;
+  // Table index: (v - lo) * scale + 0.5, then max(., 0) and min(., size - 1) as in TableIndex.
+  V t = (v - c.lo) * c.scale + 0.5f;
+  t = t > 0.0f ? t : Splat(0.0f);
+  t = t < static_cast<float>(kTableSize - 1) ? t : Splat(static_cast<float>(kTableSize - 1));
+  const VI idx = __builtin_convertvector(t, VI);
+  VI te[4];
+  {
+    int32_t o[kLanes];
+    const VI ob = idx * static_cast<int32_t>(sizeof(TableEntry));
+    std::memcpy(o, &ob, sizeof o);
+    Load4(reinterpret_cast<const char*>(c.table), o, te);
+  }
+  V er = reinterpret_cast<V>(te[0]), eg = reinterpret_cast<V>(te[1]), eb = reinterpret_cast<V>(te[2]);
+  const V ea = reinterpret_cast<V>(te[3]);
+  if constexpr (kGradient) {
+    const V nx = (kScale<S> == 1.0f ? ch[1] : ch[1] * inv) * c.gscale[0];
+    const V ny = (kScale<S> == 1.0f ? ch[2] : ch[2] * inv) * c.gscale[1];
+    const V nz = (kScale<S> == 1.0f ? ch[3] : ch[3] * inv) * c.gscale[2];
+    const V len = Sqrt(nx * nx + ny * ny + nz * nz);
+    const VI lit = len > 1e-6f;
+    V dot = nx * ray.l[0] + ny * ray.l[1] + nz * ray.l[2];
+    dot = reinterpret_cast<V>(reinterpret_cast<VI>(dot) & 0x7FFFFFFF);  // fabs
+    const V diffuse = lit ? dot / len : Splat(1.0f);
+    // Specular(d): f = min(d, 1) * steps, i = min(int(f), steps - 1), lerp between entries.
+    const V dm = 1.0f < diffuse ? Splat(1.0f) : diffuse;
+    const V sf = dm * static_cast<float>(kSpecularTable);
+    VI si = __builtin_convertvector(sf, VI);
+    si = kSpecularTable - 1 < si ? SplatI(kSpecularTable - 1) : si;
+    si = si < 0 ? SplatI(0) : si;  // a NaN gradient (non-finite voxels): stay inside the table
+    const V st = sf - __builtin_convertvector(si, V);
+    VI sp[2];
+    {
+      int32_t o[kLanes];
+      const VI ob = si * static_cast<int32_t>(sizeof(float));
+      std::memcpy(o, &ob, sizeof o);
+      Load2(reinterpret_cast<const char*>(c.spec), o, sp);
+    }
+    const V s0 = reinterpret_cast<V>(sp[0]), s1 = reinterpret_cast<V>(sp[1]);
+    const V spec = lit ? s0 + st * (s1 - s0) : Splat(0.0f);
+    const V fk = c.ambient + c.diffuse * diffuse;
+    const V add = c.specular * spec;
+    V x = er * fk + add;
+    er = x < 1.0f ? x : Splat(1.0f);
+    x = eg * fk + add;
+    eg = x < 1.0f ? x : Splat(1.0f);
+    x = eb * fk + add;
+    eb = x < 1.0f ? x : Splat(1.0f);
+  }
+  std::memcpy(out->v, &v, sizeof v);
+  std::memcpy(out->a, &ea, sizeof ea);
+  std::memcpy(out->r, &er, sizeof er);
+  std::memcpy(out->g, &eg, sizeof eg);
+  std::memcpy(out->b, &eb, sizeof eb);
+}
+
+constexpr BatchFn kBatchFns[2][2] = {{BatchKernel<int16_t, false>, BatchKernel<int16_t, true>},
+                                     {BatchKernel<float, false>, BatchKernel<float, true>}};
+
+#undef SHASTRA_KINLINE
+
+}  // namespace
+}  // namespace shastra::cast
