@@ -482,7 +482,7 @@ struct Renderer::Impl {
     int64_t known_full_until = -1;  // samples <= this lie in a block already found non-empty
     // For sample k > known_full_until: true with *to = the last sample of the empty cube of
     // blocks it lies in (leap to *to + 1); false after noting how far its non-empty block goes.
-    auto empty_at = [&](int64_t k, int64_t* to) -> bool {
+    auto empty_at = [&](int64_t k, int64_t* to) __attribute__((always_inline)) -> bool {
       const F4 pos = position(k);
       // Samples lie in [-0.5, n-0.5), so floor(p) == int(p + 1) - 1 without a libm call.
       const int ix = static_cast<int>(pos[0] + 1.0f) - 1 - static_cast<int>(brick.offset[0]);
@@ -511,12 +511,14 @@ struct Renderer::Impl {
       return false;
     };
     float cr = 0, cg = 0, cb = 0, tr = 1;
+    float depth = kNoDepth, depth_value = 0;
     bool in_run = false;   // inside a run of samples with opacity
     double run_entry = 0;  // where that run began (refined between samples)
     cast::RayConsts rc;
     for (int a = 0; a < 3; ++a) rc.e[a] = e3[a], rc.d[a] = d3f[a], rc.l[a] = l[a];
     rc.offset = offset;
     const cast::BatchFn kernel = batch_fn[std::is_same_v<S, float> ? 1 : 0][kGradient ? 1 : 0];
+    const float term_t = term;
     cast::Batch b;
     uint64_t samples = 0;
     int64_t k = 0;
@@ -530,14 +532,19 @@ struct Renderer::Impl {
       }
       kernel(batch_ctx, rc, static_cast<int32_t>(k), &b);
       const int64_t end = std::min<int64_t>(k + cast::kLanes, n);
+      // The first sample that needs a block lookup: past the non-empty blocks known so far.
+      int64_t lookup_from = skip ? std::max(known_full_until + 1, k + 1) : end;
       int64_t next = end;
       bool done = false;
       for (int64_t kj = k; kj < end; ++kj) {
-        if (kj > k && skip && kj > known_full_until && empty_at(kj, &to)) {
-          st->skipped += static_cast<uint64_t>(to - kj + 1);
-          next = to + 1;
-          in_run = false;
-          break;
+        if (kj >= lookup_from) {
+          if (empty_at(kj, &to)) {
+            st->skipped += static_cast<uint64_t>(to - kj + 1);
+            next = to + 1;
+            in_run = false;
+            break;
+          }
+          lookup_from = std::max(known_full_until + 1, kj + 1);
         }
         if (any_cut) {
           const F4 pos = position(kj);
@@ -549,33 +556,38 @@ struct Renderer::Impl {
         ++samples;
         const int j = static_cast<int>(kj - k);
         const float a = b.a[j];
-        if (a <= 0.0f) {
-          in_run = false;
-          continue;
-        }
-        const float v = b.v[j];
-        const float kk = static_cast<float>(kj) + offset;
-        if (!in_run) {
-          in_run = true;
-          run_entry = ray.t0 + kk * dt;
+        if (a > 0.0f && !in_run) {
+          run_entry = ray.t0 + (static_cast<float>(kj) + offset) * dt;
           if (kj > 0) {
             // Re-sample the previous position (it may have been skipped) to place the entry.
-            const float qk = kk - 1.0f;
+            const float qk = static_cast<float>(kj) + offset - 1.0f;
             const F4 q = e4 + F4{qk, qk, qk, qk} * d4;
             if (!(any_cut && Cut(q[0], q[1], q[2]))) {
-              run_entry -= dt * (1.0 - EntryFraction(vox.Sample(q)[0], v));
+              run_entry -= dt * (1.0 - EntryFraction(vox.Sample(q)[0], b.v[j]));
             }
           }
         }
-        if (Accumulate(a, b.r[j], b.g[j], b.b[j], run_entry, v, &cr, &cg, &cb, &tr, out)) {
-          ++st->terminated;
-          done = true;
-          break;
+        in_run = a > 0.0f;
+        // Front to back. A sample without opacity changes nothing (w = 0, tr * 1): no branch.
+        const float w = tr * a;
+        cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
+        tr *= 1.0f - a;
+        // The surface depth (the entry of the current run) when the ray first reaches 50%
+        // opacity and when it terminates.
+        if (tr < term_t || (tr <= 0.5f && depth == kNoDepth)) {
+          depth = static_cast<float>(run_entry);
+          depth_value = b.v[j];
+          if (tr < term_t) {
+            ++st->terminated;
+            done = true;
+            break;
+          }
         }
       }
       if (done) break;
       k = next;
     }
+    out->depth = depth, out->value = depth_value;
     st->samples += samples;
     out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
   }
