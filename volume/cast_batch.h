@@ -52,6 +52,7 @@ struct Batch {
   alignas(32) float r[kLanes];
   alignas(32) float g[kLanes];
   alignas(32) float b[kLanes];
+  unsigned opaque;  // bit i: a[i] > 0
 };
 
 // Samples k .. k + 7 (k + 7 < 2^24). Positions past the ray's end or the brick are clamped, never

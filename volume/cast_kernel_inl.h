@@ -35,6 +35,21 @@ SHASTRA_KINLINE V Sqrt(V x) {
 #endif
 }
 
+// Bit i set when lane i of the mask is.
+SHASTRA_KINLINE unsigned Bits(VI m) {
+#if defined(__AVX__)
+  return static_cast<unsigned>(_mm256_movemask_ps(reinterpret_cast<__m256>(m)));
+#elif defined(__SSE2__)
+  __m128 h[2];
+  std::memcpy(h, &m, sizeof m);
+  return static_cast<unsigned>(_mm_movemask_ps(h[0]) | (_mm_movemask_ps(h[1]) << 4));
+#else
+  unsigned b = 0;
+  for (int i = 0; i < kLanes; ++i) b |= (m[i] ? 1u : 0u) << i;
+  return b;
+#endif
+}
+
 SHASTRA_KINLINE bool AllSet(VI m) {
 #if defined(__AVX__)
   return _mm256_movemask_ps(reinterpret_cast<__m256>(m)) == 0xFF;
@@ -121,52 +136,42 @@ SHASTRA_KINLINE void Load2(const char* base, const int32_t* o, VI d[2]) {
 #endif
 }
 
-// One record row of eight lanes, interpolated along x: the corners x0 and x1 (value, dx, dy, dz),
-// as floats times the record scale (int16: 65536 v, exact), then c0 + vx * (c1 - c0).
-template <typename S, int kChannels, typename O>
-SHASTRA_KINLINE void RowX(const char* base, const O* o, V vx, V out[4]) {
-  if constexpr (sizeof(S) == 2) {
-    VI d[4];
-    Load4(base, o, d);
-    // Little-endian: the low half of a dword is the first int16. (d << 16) and (d & 0xFFFF0000)
-    // are 65536 times the halves, exactly; their conversion to float is exact.
-    const VI hi_mask = SplatI(static_cast<int32_t>(0xFFFF0000u));
-    auto lo16 = [](VI x) { return __builtin_convertvector(x << 16, V); };
-    auto hi16 = [&](VI x) { return __builtin_convertvector(x & hi_mask, V); };
-    V c0 = lo16(d[0]), c1 = lo16(d[2]);
-    out[0] = c0 + vx * (c1 - c0);
-    if constexpr (kChannels == 4) {
-      c0 = hi16(d[0]), c1 = hi16(d[2]);
-      out[1] = c0 + vx * (c1 - c0);
-      c0 = lo16(d[1]), c1 = lo16(d[3]);
-      out[2] = c0 + vx * (c1 - c0);
-      c0 = hi16(d[1]), c1 = hi16(d[3]);
-      out[3] = c0 + vx * (c1 - c0);
-    }
-  } else {
-    VI d0[4], d1[4];
-    Load4(base, o, d0);
-    Load4(base + 16, o, d1);
-    for (int w = 0; w < kChannels; ++w) {
-      const V c0 = reinterpret_cast<V>(d0[w]), c1 = reinterpret_cast<V>(d1[w]);
-      out[w] = c0 + vx * (c1 - c0);
-    }
+// The four record rows (y0z0, y1z0, y0z1, y1z1) of eight lanes, transposed: for int16 records
+// d[w][0..3] are the dwords of corners x0 (0, 1) and x1 (2, 3); for float ones d[w][0..3] are x0's
+// channels and d[w][4..7] x1's.
+template <typename S, typename O>
+SHASTRA_KINLINE void LoadRows(const char* base, const O* o, const int64_t row[4], VI d[4][8]) {
+  for (int w = 0; w < 4; ++w) {
+    Load4(base + row[w], o, d[w]);
+    if constexpr (sizeof(S) == 4) Load4(base + row[w] + 16, o, d[w] + 4);
   }
 }
 
-// The eight samples' channels from rows y0z0, y1z0, y0z1, y1z1 at byte offsets o[i] from base.
-template <typename S, int kChannels, typename O>
-SHASTRA_KINLINE void Trilinear(const char* base, const O* o, const int64_t row[4], V vx, V vy, V vz, V ch[4]) {
-  V a[4], b[4], y0[4];
-  RowX<S, kChannels>(base, o, vx, a);
-  RowX<S, kChannels>(base + row[1], o, vx, b);
-  for (int q = 0; q < kChannels; ++q) y0[q] = a[q] + vy * (b[q] - a[q]);
-  RowX<S, kChannels>(base + row[2], o, vx, a);
-  RowX<S, kChannels>(base + row[3], o, vx, b);
-  for (int q = 0; q < kChannels; ++q) {
-    const V y1 = a[q] + vy * (b[q] - a[q]);
-    ch[q] = y0[q] + vz * (y1 - y0[q]);
+// Channel q of corner x (0: x0, 1: x1) of one row, as floats times the record scale. int16:
+// little-endian, the low half of a dword is the first int16; (d << 16) and (d & 0xFFFF0000) are
+// 65536 times the halves, exactly, and so are their conversions to float.
+template <typename S, int q>
+SHASTRA_KINLINE V Corner(const VI d[8], int x) {
+  if constexpr (sizeof(S) == 2) {
+    const VI dw = d[2 * x + q / 2];
+    if constexpr (q % 2 == 0) return __builtin_convertvector(dw << 16, V);
+    else return __builtin_convertvector(dw & SplatI(static_cast<int32_t>(0xFFFF0000u)), V);
+  } else {
+    return reinterpret_cast<V>(d[4 * x + q]);
   }
+}
+
+// Channel q interpolated: along x in each row, then y, then z (the scalar order).
+template <typename S, int q>
+SHASTRA_KINLINE V Lerp(const VI d[4][8], V vx, V vy, V vz) {
+  V a[4];
+  for (int w = 0; w < 4; ++w) {
+    const V c0 = Corner<S, q>(d[w], 0), c1 = Corner<S, q>(d[w], 1);
+    a[w] = c0 + vx * (c1 - c0);
+  }
+  const V y0 = a[0] + vy * (a[1] - a[0]);
+  const V y1 = a[2] + vy * (a[3] - a[2]);
+  return y0 + vz * (y1 - y0);
 }
 
 template <typename S>
@@ -228,9 +233,13 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
     li[a] = i - c.off[a];
     fast &= (li[a] >= 0) & (li[a] < c.last[a]);
   }
-  // Channels: value, then the x, y, z differences (times kScale<S>).
+  // Channels: value, then the x, y, z differences (times kScale<S>). The differences are
+  // interpolated only when a lane has opacity (below): in the air around a head four batches in
+  // ten have none.
   V ch[4];
-  if (AllSet(fast)) {
+  VI d[4][8];
+  const bool all_fast = AllSet(fast);
+  if (all_fast) {
     const char* data = static_cast<const char*>(c.records);
     const int64_t row[4] = {0, c.sy * static_cast<int64_t>(sizeof(S)), c.sz * static_cast<int64_t>(sizeof(S)),
                             (c.sy + c.sz) * static_cast<int64_t>(sizeof(S))};
@@ -240,15 +249,16 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
                    li[0] * static_cast<int32_t>(4 * sizeof(S));
       int32_t o32[kLanes];
       std::memcpy(o32, &o, sizeof o32);
-      Trilinear<S, kGradient ? 4 : 1>(data, o32, row, f[0], f[1], f[2], ch);
+      LoadRows<S>(data, o32, row, d);
     } else {
       int64_t o64[kLanes];
       for (int i = 0; i < kLanes; ++i) {
         o64[i] = static_cast<int64_t>(li[2][i]) * row[2] + static_cast<int64_t>(li[1][i]) * row[1] +
                  static_cast<int64_t>(li[0][i]) * static_cast<int64_t>(4 * sizeof(S));
       }
-      Trilinear<S, kGradient ? 4 : 1>(data, o64, row, f[0], f[1], f[2], ch);
+      LoadRows<S>(data, o64, row, d);
     }
+    ch[0] = Lerp<S, 0>(d, f[0], f[1], f[2]);
   } else {
     for (int i = 0; i < kLanes; ++i) {
       const float pi[3] = {p[0][i], p[1][i], p[2][i]};
@@ -273,7 +283,15 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
   }
   V er = reinterpret_cast<V>(te[0]), eg = reinterpret_cast<V>(te[1]), eb = reinterpret_cast<V>(te[2]);
   const V ea = reinterpret_cast<V>(te[3]);
-  if constexpr (kGradient) {
+  // Lanes without opacity keep the table's colour: they change nothing when composited.
+  const unsigned opaque = Bits(ea > 0.0f);
+  out->opaque = opaque;
+  if constexpr (kGradient) if (opaque) {
+    if (all_fast) {
+      ch[1] = Lerp<S, 1>(d, f[0], f[1], f[2]);
+      ch[2] = Lerp<S, 2>(d, f[0], f[1], f[2]);
+      ch[3] = Lerp<S, 3>(d, f[0], f[1], f[2]);
+    }
     const V nx = (kScale<S> == 1.0f ? ch[1] : ch[1] * inv) * c.gscale[0];
     const V ny = (kScale<S> == 1.0f ? ch[2] : ch[2] * inv) * c.gscale[1];
     const V nz = (kScale<S> == 1.0f ? ch[3] : ch[3] * inv) * c.gscale[2];

@@ -519,6 +519,19 @@ struct Renderer::Impl {
     rc.offset = offset;
     const cast::BatchFn kernel = batch_fn[std::is_same_v<S, float> ? 1 : 0][kGradient ? 1 : 0];
     const float term_t = term;
+    // tr <= 0.5 is tr < the float after 0.5.
+    float record_below = std::max(term_t, std::nextafter(0.5f, 1.0f));
+    bool cut_in_run = false;  // with cutaways: in_run, sample by sample
+    // A run of samples with opacity begins at sample kj of value v: where it began, refined
+    // between the previous sample (re-sampled: it may have been skipped) and this one.
+    auto begin_run = [&](int64_t kj, float v) {
+      run_entry = ray.t0 + (static_cast<float>(kj) + offset) * dt;
+      if (kj > 0) {
+        const float qk = static_cast<float>(kj) + offset - 1.0f;
+        const F4 q = e4 + F4{qk, qk, qk, qk} * d4;
+        if (!(any_cut && Cut(q[0], q[1], q[2]))) run_entry -= dt * (1.0 - EntryFraction(vox.Sample(q)[0], v));
+      }
+    };
     cast::Batch b;
     uint64_t samples = 0;
     int64_t k = 0;
@@ -536,47 +549,45 @@ struct Renderer::Impl {
       int64_t lookup_from = skip ? std::max(known_full_until + 1, k + 1) : end;
       int64_t next = end;
       bool done = false;
+      // Lanes where a run of samples with opacity begins.
+      const unsigned opaque = b.opaque;
+      const unsigned entries = opaque & ~((opaque << 1) | (in_run ? 1u : 0u));
+      cut_in_run = in_run;
+      in_run = (opaque >> (end - k - 1)) & 1u;  // after the batch, unless it is left early
       for (int64_t kj = k; kj < end; ++kj) {
         if (kj >= lookup_from) {
           if (empty_at(kj, &to)) {
             st->skipped += static_cast<uint64_t>(to - kj + 1);
             next = to + 1;
-            in_run = false;
+            in_run = cut_in_run = false;
             break;
           }
           lookup_from = std::max(known_full_until + 1, kj + 1);
         }
+        const int j = static_cast<int>(kj - k);
         if (any_cut) {
+          // Cut samples end a run like samples without opacity (the slow path).
           const F4 pos = position(kj);
-          if (Cut(pos[0], pos[1], pos[2])) {
-            in_run = false;
-            continue;
-          }
+          const bool cut = Cut(pos[0], pos[1], pos[2]);
+          const bool lit = !cut && b.a[j] > 0.0f;
+          if (lit && !cut_in_run) begin_run(kj, b.v[j]);
+          cut_in_run = lit;
+          if (cut) continue;
+        } else if ((entries >> j) & 1u) {
+          begin_run(kj, b.v[j]);
         }
         ++samples;
-        const int j = static_cast<int>(kj - k);
         const float a = b.a[j];
-        if (a > 0.0f && !in_run) {
-          run_entry = ray.t0 + (static_cast<float>(kj) + offset) * dt;
-          if (kj > 0) {
-            // Re-sample the previous position (it may have been skipped) to place the entry.
-            const float qk = static_cast<float>(kj) + offset - 1.0f;
-            const F4 q = e4 + F4{qk, qk, qk, qk} * d4;
-            if (!(any_cut && Cut(q[0], q[1], q[2]))) {
-              run_entry -= dt * (1.0 - EntryFraction(vox.Sample(q)[0], b.v[j]));
-            }
-          }
-        }
-        in_run = a > 0.0f;
         // Front to back. A sample without opacity changes nothing (w = 0, tr * 1): no branch.
         const float w = tr * a;
         cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
         tr *= 1.0f - a;
         // The surface depth (the entry of the current run) when the ray first reaches 50%
-        // opacity and when it terminates.
-        if (tr < term_t || (tr <= 0.5f && depth == kNoDepth)) {
+        // opacity (tr <= 0.5, i.e. tr < record_below while no depth is set) and when it ends.
+        if (tr < record_below) {
           depth = static_cast<float>(run_entry);
           depth_value = b.v[j];
+          record_below = term_t;
           if (tr < term_t) {
             ++st->terminated;
             done = true;
@@ -584,6 +595,7 @@ struct Renderer::Impl {
           }
         }
       }
+      if (any_cut) in_run = cut_in_run;
       if (done) break;
       k = next;
     }
