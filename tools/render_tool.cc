@@ -373,6 +373,11 @@ int RunRender(int argc, char** argv) {
                 frames.value(), frames.value() == 1 ? "" : "s", classify_s, secs,
                 settings.shading == Shading::kGradient ? "gradient shading per sample included" : "no shading in it",
                 total.shade_seconds, total.composite_seconds);
+    if (settings.sampler == Sampler::kTrilinear) {
+      std::string all;
+      for (const std::string& t : SimdTargets()) all += (all.empty() ? "" : ", ") + t;
+      std::printf("simd %s (this CPU: %s; SHASTRA_SIMD chooses)\n", SimdTarget().c_str(), all.c_str());
+    }
   }
   return kExitOk;
 }

@@ -554,6 +554,28 @@ struct Renderer::Impl {
       const unsigned entries = opaque & ~((opaque << 1) | (in_run ? 1u : 0u));
       cut_in_run = in_run;
       in_run = (opaque >> (end - k - 1)) & 1u;  // after the batch, unless it is left early
+      if (end - k == cast::kLanes && lookup_from >= end && !any_cut) {
+        // The common batch: all eight samples are composited, no block lookup, no cutaway. When
+        // the transmittance after them stays at or above record_below (it never grows), no
+        // depth is recorded and the ray goes on: the same operations without a test per sample.
+        float trs[cast::kLanes];
+        float t = tr;
+        for (int j = 0; j < cast::kLanes; ++j) {
+          trs[j] = t;
+          t *= 1.0f - b.a[j];
+        }
+        if (t >= record_below) {
+          if (entries) begin_run(k + (31 - std::countl_zero(entries)), b.v[31 - std::countl_zero(entries)]);
+          for (int j = 0; j < cast::kLanes; ++j) {
+            const float w = trs[j] * b.a[j];
+            cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
+          }
+          tr = t;
+          samples += cast::kLanes;
+          k = end;
+          continue;
+        }
+      }
       for (int64_t kj = k; kj < end; ++kj) {
         if (kj >= lookup_from) {
           if (empty_at(kj, &to)) {
