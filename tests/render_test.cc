@@ -326,6 +326,40 @@ TEST_CASE("Empty-space skipping changes no pixel and skips samples", "[render]")
   }
 }
 
+TEST_CASE("Trilinear leaps over empty space change no pixel whichever way the rays go", "[render]") {
+  // Scattered opaque and translucent balls in empty space: rays leap between them in every
+  // octant of directions (each has its own leap distances), and along the axes.
+  const Volume v = MakeF32(48, [](int x, int y, int z) {
+    float f = 0;
+    for (int i = 0; i < 9; ++i) {
+      const float cx = 6.0f + (i * 17) % 37, cy = 6.0f + (i * 23) % 37, cz = 6.0f + (i * 29) % 37;
+      const float d2 = (x - cx) * (x - cx) + (y - cy) * (y - cy) + (z - cz) * (z - cz);
+      if (d2 < 16) f = std::max(f, i % 2 ? 1.0f : 0.5f);
+    }
+    return f;
+  });
+  RenderSettings s;
+  s.width = 72, s.height = 64;
+  s.tf.opacity = {{0.0, 0.0}, {0.3, 0.0}, {0.4, 0.05}, {0.8, 0.05}, {0.9, 0.6}, {1.0, 0.6}};
+  s.tf.color = {{0.0, 1, 1, 1}, {1.0, 1, 0.5, 0.2}};
+  int views = 0;
+  for (double azimuth : {0.0, 45.0, 135.0, 225.0, 315.0, 90.0}) {
+    for (double elevation : {-35.0, 0.0, 35.0}) {
+      s.camera.azimuth = azimuth, s.camera.elevation = elevation;
+      s.empty_space_skipping = true;
+      RenderedImage leaping = Render(v, s);
+      s.empty_space_skipping = false;
+      RenderedImage plain = Render(v, s);
+      INFO("azimuth " << azimuth << ", elevation " << elevation);
+      CHECK(leaping.rgba == plain.rgba);
+      CHECK(leaping.depth == plain.depth);
+      CHECK(leaping.stats.skipped > plain.stats.samples / 4);  // most of the volume is empty
+      views += leaping.rgba != std::vector<uint8_t>(leaping.rgba.size(), 0);
+    }
+  }
+  CHECK(views == 18);
+}
+
 TEST_CASE("Renderer renders a sub-brick exactly like the whole volume", "[render]") {
   // Rays of an orthographic view along y with x,z inside [8,24) only touch those columns.
   const Volume& v = Phantom();

@@ -6,6 +6,7 @@
 // identically from the settings, and skipping only ever skips samples whose opacity is exactly
 // zero. So a pixel's bytes do not depend on the tile, the thread, the brick or the skip grid.
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <bit>
 #include <chrono>
@@ -15,6 +16,7 @@
 #include <cmath>
 #include <functional>
 #include <limits>
+#include <mutex>
 #include <thread>
 #include <type_traits>
 
@@ -268,6 +270,8 @@ bool ForceSimdTarget(const std::string& name) {
   return false;
 }
 
+static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims& nb, int octant);
+
 // Everything that depends on the transfer function, the step and the block grid but not on the
 // camera: shared between the renderers of an animation's frames.
 struct Renderer::Classification {
@@ -284,6 +288,16 @@ struct Renderer::Classification {
   // The same from each non-empty block to the nearest empty one (blocks beyond the grid do not
   // count): a ray needs no block lookups across that cube of non-empty blocks.
   std::vector<uint8_t> block_full;
+  // Per octant of ray directions (bit a set: moving towards +a): how many blocks ahead, on every
+  // axis at once, are empty starting at each block (0 for non-empty ones). A ray leaps across
+  // that box, which reaches farther than the cube centred on the block. Made when a ray first
+  // needs its octant (a view uses one to four of them).
+  const uint8_t* Ahead(int octant) const {
+    std::call_once(ahead_once[octant], [&] { ahead[octant] = AheadDistance(block_empty, grid->blocks, octant); });
+    return ahead[octant].data();
+  }
+  mutable std::array<std::once_flag, 8> ahead_once;
+  mutable std::array<std::vector<uint8_t>, 8> ahead;
   std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
   float lo = 0, scale = 1;                    // table index = (v - lo) * scale + 0.5
 };
@@ -480,6 +494,8 @@ struct Renderer::Impl {
       return e4 + F4{kk, kk, kk, kk} * d4;  // lane for lane ex + kk * dx, ...: the kernel's positions
     };
     int64_t known_full_until = -1;  // samples <= this lie in a block already found non-empty
+    const uint8_t* const block_ahead =
+        skip ? cls->Ahead((d3f[0] >= 0 ? 1 : 0) | (d3f[1] >= 0 ? 2 : 0) | (d3f[2] >= 0 ? 4 : 0)) : nullptr;
     // For sample k > known_full_until: true with *to = the last sample of the empty cube of
     // blocks it lies in (leap to *to + 1); false after noting how far its non-empty block goes.
     auto empty_at = [&](int64_t k, int64_t* to) __attribute__((always_inline)) -> bool {
@@ -496,18 +512,22 @@ struct Renderer::Impl {
       const int64_t bi[3] = {ix >> kShift, iy >> kShift, iz >> kShift};
       const auto& nb = cls->grid->blocks;
       const size_t bix = static_cast<size_t>((bi[2] * nb[1] + bi[1]) * nb[0] + bi[0]);
-      const int dist = cls->block_dist[bix];
-      // The cube of blocks around this one that is all empty (dist > 0), or all non-empty.
-      const int64_t radius = dist > 0 ? dist - 1 : cls->block_full[bix] - 1;
+      const int ahead = block_ahead[bix];
+      if (ahead > 0) {
+        // Empty: the box of `ahead` blocks from this one towards where the ray goes.
+        int64_t lo[3];
+        for (int a = 0; a < 3; ++a) {
+          lo[a] = brick.offset[a] + (d3f[a] >= 0 ? bi[a] : bi[a] - ahead + 1) * BlockGrid::kBlock;
+        }
+        *to = std::min(std::max(last_inside(lo, ahead * BlockGrid::kBlock), k), n - 1);
+        return true;
+      }
+      // Non-empty: the cube of blocks around this one that is all non-empty.
+      const int64_t radius = cls->block_full[bix] - 1;
       const int64_t lo[3] = {brick.offset[0] + (bi[0] - radius) * BlockGrid::kBlock,
                              brick.offset[1] + (bi[1] - radius) * BlockGrid::kBlock,
                              brick.offset[2] + (bi[2] - radius) * BlockGrid::kBlock};
-      const int64_t last = last_inside(lo, (2 * radius + 1) * BlockGrid::kBlock);
-      if (dist > 0) {
-        *to = std::min(std::max(last, k), n - 1);
-        return true;
-      }
-      known_full_until = last;  // the next samples lie in non-empty blocks: no lookups
+      known_full_until = last_inside(lo, (2 * radius + 1) * BlockGrid::kBlock);  // no lookups before
       return false;
     };
     float cr = 0, cg = 0, cb = 0, tr = 1;
@@ -915,6 +935,43 @@ static std::vector<uint8_t> ChebyshevDistance(const std::vector<uint8_t>& empty,
   for (int64_t z = nz - 1; z >= 0; --z)
     for (int64_t y = ny - 1; y >= 0; --y)
       for (int64_t x = nx - 1; x >= 0; --x) relax(at(x, y, z), -1);
+  std::vector<uint8_t> out(empty.size());
+  for (int64_t z = 0; z < nz; ++z)
+    for (int64_t y = 0; y < ny; ++y)
+      for (int64_t x = 0; x < nx; ++x) out[static_cast<size_t>((z * ny + y) * nx + x)] = d[at(x, y, z)];
+  return out;
+}
+
+// For each block: the largest r such that the r x r x r box of blocks starting at it and going
+// towards the octant's directions (bit a of `octant`: +a, else -a) is all empty; 0 for non-empty
+// blocks. Blocks beyond the grid count as empty (rays leave the volume there). Capped at 255.
+static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims& nb, int octant) {
+  const int64_t nx = nb[0], ny = nb[1], nz = nb[2];
+  const int64_t px = nx + 2, py = ny + 2, pz = nz + 2;  // a border of 255 all round
+  const int s[3] = {octant & 1 ? 1 : -1, octant & 2 ? 1 : -1, octant & 4 ? 1 : -1};
+  std::vector<uint8_t> d(static_cast<size_t>(px * py * pz), 255);
+  auto at = [&](int64_t x, int64_t y, int64_t z) { return static_cast<size_t>(((z + 1) * py + (y + 1)) * px + (x + 1)); };
+  int64_t ahead[7];
+  for (int k = 1; k < 8; ++k) ahead[k - 1] = ((k & 4 ? s[2] : 0) * py + (k & 2 ? s[1] : 0)) * px + (k & 1 ? s[0] : 0);
+  // Visit blocks so that those ahead come first.
+  for (int64_t iz = 0; iz < nz; ++iz) {
+    const int64_t z = s[2] > 0 ? nz - 1 - iz : iz;
+    for (int64_t iy = 0; iy < ny; ++iy) {
+      const int64_t y = s[1] > 0 ? ny - 1 - iy : iy;
+      const size_t row = static_cast<size_t>((z * ny + y) * nx);
+      for (int64_t ix = 0; ix < nx; ++ix) {
+        const int64_t x = s[0] > 0 ? nx - 1 - ix : ix;
+        const size_t i = at(x, y, z);
+        if (!empty[row + static_cast<size_t>(x)]) {
+          d[i] = 0;
+          continue;
+        }
+        uint8_t m = 255;
+        for (int64_t o : ahead) m = std::min(m, d[static_cast<size_t>(static_cast<int64_t>(i) + o)]);
+        d[i] = static_cast<uint8_t>(m == 255 ? 255 : m + 1);
+      }
+    }
+  }
   std::vector<uint8_t> out(empty.size());
   for (int64_t z = 0; z < nz; ++z)
     for (int64_t y = 0; y < ny; ++y)
