@@ -630,7 +630,8 @@ void PrintTable(const std::vector<VolumeCase>& cases, const std::vector<bool>& u
               "  the volume covers in the first frame ('!': ours and VTK's differ by more than 2 points).\n"
               "  VTK: vtkFixedPointVolumeRayCastMapper, same threads, nearest or linear interpolation to match\n"
               "  our sampler, always gradient-shaded; VTK 1st includes its gradient precomputation. VTK/us > 1\n"
-              "  means we are faster.\n");
+              "  means we are faster. With VTK, both sides run twice, in turns (ours, VTK, ours, VTK): median is\n"
+              "  the faster pass's median (interference on this VM only adds time), min and max over both.\n");
   if (!vtk) {
     std::printf("VTK: not run (no --vtk-command)\n");
   } else if (!vtk->unavailable.empty()) {
@@ -893,9 +894,11 @@ int Main(int argc, char** argv) {
     }
   }
 
-  // Our second pass, after VTK's: the machine's speed drifts (other tenants of a VM), so our
-  // median is taken over frames before and after VTK's, which ran in between.
-  if (vtk && vtk->unavailable.empty() && !vtk->runs.empty()) {
+  // Our second pass, after VTK's, and VTK's second after it. This VM's speed drifts (other
+  // tenants), and at times its second core is taken for a minute (2 threads then run slower than
+  // 1). Interference only ever adds time, so each side's figure is its faster pass's median.
+  const bool two_passes = vtk && vtk->unavailable.empty() && !vtk->runs.empty();
+  if (two_passes) {
     for (Row& row : rows) {
       std::fprintf(stderr, "render_bench: %s again ...", row.config->name.c_str());
       std::fflush(stderr);
@@ -906,9 +909,24 @@ int Main(int argc, char** argv) {
         return kFailure;
       }
       std::fprintf(stderr, " median %.1f ms\n", r.value().timing.median_ms);
+      const double first_median = row.ours.timing.median_ms;
       row.ours.frame_ms.insert(row.ours.frame_ms.end(), r.value().frame_ms.begin(), r.value().frame_ms.end());
       row.ours.timing = Summarize(row.ours.frame_ms);
+      row.ours.timing.median_ms = std::min(first_median, r.value().timing.median_ms);
       row.ours.stats.Add(r.value().stats);
+    }
+    std::fprintf(stderr, "render_bench: VTK comparison again ...\n");
+    const VtkAnswers again = RunVtk(vtk_command, workdir);
+    for (auto& [id, v] : vtk->runs) {
+      const auto it = again.runs.find(id);
+      if (it == again.runs.end() || !it->second.ok) continue;
+      if (!v.ok) {
+        v = it->second;
+        continue;
+      }
+      v.timing.median_ms = std::min(v.timing.median_ms, it->second.timing.median_ms);
+      v.timing.min_ms = std::min(v.timing.min_ms, it->second.timing.min_ms);
+      v.timing.max_ms = std::max(v.timing.max_ms, it->second.timing.max_ms);
     }
   }
   if (!reference.empty()) {
