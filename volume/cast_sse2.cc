@@ -1,10 +1,72 @@
-// The batch kernel for every x86-64 CPU (SSE2), and the portable fallback elsewhere.
-#include "volume/cast_kernel_inl.h"
+// The batch kernel for every x86-64 CPU (SSE2), and the portable one elsewhere. Without AVX2, eight
+// lanes of 256-bit vectors become pairs of SSE2 operations with shuffles between them, slower
+// than sampling one position at a time with its four channels in one register: so this kernel
+// does that, eight times. Each sample is the same arithmetic as a lane of cast_kernel_inl.h's
+// kernel, so the bytes are the same (tests/simd_test.cc compares them).
+#include <cmath>
+
+#include "volume/cast_batch.h"
+#include "volume/record_access_inl.h"
 
 namespace shastra::cast {
+namespace {
+
+template <typename S, bool kGradient>
+void SampleBatch(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
+  RecordAccess<S> vox;
+  vox.data = static_cast<const S*>(c.records);
+  for (int a = 0; a < 3; ++a) {
+    vox.off[a] = c.off[a];
+    vox.last[a] = c.last[a];
+    vox.fmax[a] = c.fmax[a];
+    vox.bdim[a] = c.bdim[a];
+  }
+  vox.off[3] = 0, vox.last[3] = 1, vox.fmax[3] = 0;
+  vox.sy = c.sy, vox.sz = c.sz;
+  const F4 e4 = {ray.e[0], ray.e[1], ray.e[2], 0}, d4 = {ray.d[0], ray.d[1], ray.d[2], 0};
+  const F4 gscale = {1.0f, c.gscale[0], c.gscale[1], c.gscale[2]};
+  unsigned opaque = 0;
+  for (int j = 0; j < kLanes; ++j) {
+    const float kk = static_cast<float>(k + j) + ray.offset;
+    const F4 sample = vox.Sample(e4 + F4{kk, kk, kk, kk} * d4);
+    const float v = sample[0];
+    const TableEntry& e = c.table[TableIndex(v, c.lo, c.scale)];
+    float r = e.r, g = e.g, b = e.b;
+    if (kGradient && e.a > 0.0f) {
+      // Blinn-Phong with a headlight, both sides lit, the specular term from the table.
+      const F4 n = sample * gscale;
+      const float nx = n[1], ny = n[2], nz = n[3];
+      const float len = std::sqrt(nx * nx + ny * ny + nz * nz);
+      float diffuse = 1.0f, spec = 0.0f;
+      if (len > 1e-6f) {
+        diffuse = std::fabs(nx * ray.l[0] + ny * ray.l[1] + nz * ray.l[2]) / len;
+        const float f = (1.0f < diffuse ? 1.0f : diffuse) * static_cast<float>(kSpecularTable);
+        int i = static_cast<int>(f);
+        i = kSpecularTable - 1 < i ? kSpecularTable - 1 : i;
+        i = i < 0 ? 0 : i;  // a NaN gradient (non-finite voxels): stay inside the table
+        const float t = f - static_cast<float>(i);
+        spec = c.spec[i] + t * (c.spec[i + 1] - c.spec[i]);
+      }
+      const float fk = c.ambient + c.diffuse * diffuse;
+      const float add = c.specular * spec;
+      float x = r * fk + add;
+      r = x < 1.0f ? x : 1.0f;
+      x = g * fk + add;
+      g = x < 1.0f ? x : 1.0f;
+      x = b * fk + add;
+      b = x < 1.0f ? x : 1.0f;
+    }
+    out->v[j] = v, out->a[j] = e.a, out->r[j] = r, out->g[j] = g, out->b[j] = b;
+    opaque |= (e.a > 0.0f ? 1u : 0u) << j;
+  }
+  out->opaque = opaque;
+}
+
+}  // namespace
 
 const Kernels& Sse2Kernels() {
-  static const Kernels k = {"sse2", {{kBatchFns[0][0], kBatchFns[0][1]}, {kBatchFns[1][0], kBatchFns[1][1]}}};
+  static const Kernels k = {"sse2", {{SampleBatch<int16_t, false>, SampleBatch<int16_t, true>},
+                                     {SampleBatch<float, false>, SampleBatch<float, true>}}};
   return k;
 }
 
