@@ -3,8 +3,6 @@
 // than sampling one position at a time with its four channels in one register: so this kernel
 // does that, eight times. Each sample is the same arithmetic as a lane of cast_kernel_inl.h's
 // kernel, so the bytes are the same (tests/simd_test.cc compares them).
-#include <cmath>
-
 #include "volume/cast_batch.h"
 #include "volume/record_access_inl.h"
 
@@ -25,6 +23,7 @@ void SampleBatch(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
   vox.sy = c.sy, vox.sz = c.sz;
   const F4 e4 = {ray.e[0], ray.e[1], ray.e[2], 0}, d4 = {ray.d[0], ray.d[1], ray.d[2], 0};
   const F4 gscale = {1.0f, c.gscale[0], c.gscale[1], c.gscale[2]};
+  const Shade shade = {{ray.l[0], ray.l[1], ray.l[2]}, c.ambient, c.diffuse, c.specular, c.spec};
   unsigned opaque = 0;
   for (int j = 0; j < kLanes; ++j) {
     const float kk = static_cast<float>(k + j) + ray.offset;
@@ -33,28 +32,8 @@ void SampleBatch(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
     const TableEntry& e = c.table[TableIndex(v, c.lo, c.scale)];
     float r = e.r, g = e.g, b = e.b;
     if (kGradient && e.a > 0.0f) {
-      // Blinn-Phong with a headlight, both sides lit, the specular term from the table.
       const F4 n = sample * gscale;
-      const float nx = n[1], ny = n[2], nz = n[3];
-      const float len = std::sqrt(nx * nx + ny * ny + nz * nz);
-      float diffuse = 1.0f, spec = 0.0f;
-      if (len > 1e-6f) {
-        diffuse = std::fabs(nx * ray.l[0] + ny * ray.l[1] + nz * ray.l[2]) / len;
-        const float f = (1.0f < diffuse ? 1.0f : diffuse) * static_cast<float>(kSpecularTable);
-        int i = static_cast<int>(f);
-        i = kSpecularTable - 1 < i ? kSpecularTable - 1 : i;
-        i = i < 0 ? 0 : i;  // a NaN gradient (non-finite voxels): stay inside the table
-        const float t = f - static_cast<float>(i);
-        spec = c.spec[i] + t * (c.spec[i + 1] - c.spec[i]);
-      }
-      const float fk = c.ambient + c.diffuse * diffuse;
-      const float add = c.specular * spec;
-      float x = r * fk + add;
-      r = x < 1.0f ? x : 1.0f;
-      x = g * fk + add;
-      g = x < 1.0f ? x : 1.0f;
-      x = b * fk + add;
-      b = x < 1.0f ? x : 1.0f;
+      Light(shade, n[1], n[2], n[3], &r, &g, &b);
     }
     out->v[j] = v, out->a[j] = e.a, out->r[j] = r, out->g[j] = g, out->b[j] = b;
     opaque |= (e.a > 0.0f ? 1u : 0u) << j;

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <type_traits>
@@ -160,6 +161,39 @@ SHASTRA_INLINE int TableIndex(float v, float lo, float scale) {
   f = f > 0.0f ? f : 0.0f;
   f = f < static_cast<float>(cast::kTableSize - 1) ? f : static_cast<float>(cast::kTableSize - 1);
   return static_cast<int>(f);
+}
+
+// What Light reads, gathered once per ray so that it stays in registers.
+struct Shade {
+  float l[3];                          // light direction, towards the eye
+  float ambient, diffuse, specular;
+  const float* table;                  // cast::kSpecularTable + 1 entries: (i / steps)^shininess
+};
+
+// Specular highlight d^shininess through the table over d in [0, 1], linearly interpolated: a
+// powf per shaded sample was a sixth of a frame. The error is below 1e-4 for shininess up to 128.
+SHASTRA_INLINE float Specular(const float* table, float d) {
+  const float f = std::min(d, 1.0f) * static_cast<float>(cast::kSpecularTable);
+  int i = std::min(static_cast<int>(f), cast::kSpecularTable - 1);
+  i = i < 0 ? 0 : i;  // a NaN gradient (non-finite voxels): stay inside the table
+  const float t = f - static_cast<float>(i);
+  return table[i] + t * (table[i + 1] - table[i]);
+}
+
+// Blinn-Phong with a headlight (light and eye along -dir): two-sided, so h == l. Lane for lane
+// the arithmetic of the batch kernels' lighting.
+SHASTRA_INLINE void Light(const Shade& c, float nx, float ny, float nz, float* r, float* g, float* b) {
+  const float len = std::sqrt(nx * nx + ny * ny + nz * nz);
+  float diffuse = 1.0f, spec = 0.0f;
+  if (len > 1e-6f) {
+    diffuse = std::fabs(nx * c.l[0] + ny * c.l[1] + nz * c.l[2]) / len;
+    spec = Specular(c.table, diffuse);
+  }
+  const float f = c.ambient + c.diffuse * diffuse;
+  const float add = c.specular * spec;
+  *r = std::min(1.0f, *r * f + add);
+  *g = std::min(1.0f, *g * f + add);
+  *b = std::min(1.0f, *b * f + add);
 }
 
 }  // namespace

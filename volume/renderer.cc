@@ -53,10 +53,6 @@ struct VoxelAccess {
   }
 };
 
-// Specular highlight d^shininess through a table over d in [0, 1] (cast::kSpecularTable steps),
-// linearly interpolated: a powf per shaded sample was a sixth of a frame. The error is below 1e-4
-// for shininess up to 128.
-
 // A per-pixel sample offset in [0, 1) from a hash of the pixel's image coordinates: it breaks the
 // "wood grain" rings that a fixed sample lattice draws on smooth surfaces, and it is the same on
 // every machine, thread and cell.
@@ -202,12 +198,6 @@ struct Renderer::Impl {
     return a;
   }
 
-  static SHASTRA_INLINE float Specular(const float* table, float d) {
-    const float f = std::min(d, 1.0f) * static_cast<float>(kSpecularTable);
-    const int i = std::min(static_cast<int>(f), kSpecularTable - 1);
-    const float t = f - static_cast<float>(i);
-    return table[i] + t * (table[i + 1] - table[i]);
-  }
 
   template <typename T>
   VoxelAccess<T> Access() const {
@@ -249,29 +239,8 @@ struct Renderer::Impl {
     return std::clamp((threshold - prev) / (cur - prev), 0.0f, 1.0f);
   }
 
-  // What Light reads, gathered once per ray so that it stays in registers.
-  struct Shade {
-    float l[3];
-    float ambient, diffuse, specular;
-    const float* table;  // specular, kSpecularTable + 1 entries
-  };
   Shade ShadeConstants(const float l[3]) const {
     return {{l[0], l[1], l[2]}, s.light.ambient, s.light.diffuse, s.light.specular, specular.data()};
-  }
-
-  // Blinn-Phong with a headlight (light and eye along -dir): two-sided, so h == l.
-  static SHASTRA_INLINE void Light(const Shade& c, float nx, float ny, float nz, float* r, float* g, float* b) {
-    const float len = std::sqrt(nx * nx + ny * ny + nz * nz);
-    float diffuse = 1.0f, spec = 0.0f;
-    if (len > 1e-6f) {
-      diffuse = std::fabs(nx * c.l[0] + ny * c.l[1] + nz * c.l[2]) / len;
-      spec = Specular(c.table, diffuse);
-    }
-    const float f = c.ambient + c.diffuse * diffuse;
-    const float add = c.specular * spec;
-    *r = std::min(1.0f, *r * f + add);
-    *g = std::min(1.0f, *g * f + add);
-    *b = std::min(1.0f, *b * f + add);
   }
 
   // Front-to-back compositing of one sample of opacity `a` and colour (r,g,b). Records the
