@@ -265,18 +265,7 @@ TEST_CASE("The real-scan translucent scene renders the same for any thread count
   }
   auto v = ReadVolume(data + "/CThead.nhdr");
   REQUIRE(v.ok());
-  // Issue 11's scene: skin faint over bone, the camera 15 degrees above the head.
-  auto tf = ParseTransferFunction(
-      "opacity 0 0\nopacity 900 0\nopacity 1040 0.008\nopacity 1300 0.008\nopacity 1500 0.15\n"
-      "opacity 2500 0.9\nopacity 4095 0.9\ncolor 0 0 0 0\ncolor 900 0.55 0.25 0.15\ncolor 1300 0.88 0.6 0.29\n"
-      "color 2000 0.95 0.9 0.8\ncolor 3000 1 1 1\n",
-      "issue 11", TfContext{});
-  REQUIRE(tf.ok());
-  RenderSettings s;
-  s.width = s.height = 160;
-  s.camera.elevation = -15, s.camera.roll = 180, s.camera.azimuth = 21;
-  s.light = {0.2f, 0.7f, 0.2f, 10.0f};
-  s.tf = tf.value();
+  const RenderSettings s = test::SkinOverBoneScene(160, 21);
   auto one = RenderImage(v.value(), s, 1);
   auto two = RenderImage(v.value(), s, 2);
   REQUIRE(one.ok());

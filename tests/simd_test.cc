@@ -138,18 +138,9 @@ TEST_CASE("Every SIMD target renders the real-scan translucent scene the same", 
   }
   auto v = ReadVolume(data + "/CThead.nhdr");
   REQUIRE(v.ok());
-  auto tf = ParseTransferFunction(
-      "opacity 0 0\nopacity 900 0\nopacity 1040 0.008\nopacity 1300 0.008\nopacity 1500 0.15\n"
-      "opacity 2500 0.9\nopacity 4095 0.9\ncolor 0 0 0 0\ncolor 900 0.55 0.25 0.15\ncolor 1300 0.88 0.6 0.29\n"
-      "color 2000 0.95 0.9 0.8\ncolor 3000 1 1 1\n",
-      "issue 11", TfContext{});
-  REQUIRE(tf.ok());
   Scene sc;
   sc.name = "CThead, skin over bone";
-  sc.settings.width = sc.settings.height = 192;
-  sc.settings.camera.elevation = -15, sc.settings.camera.roll = 180, sc.settings.camera.azimuth = 9;
-  sc.settings.light = {0.2f, 0.7f, 0.2f, 10.0f};
-  sc.settings.tf = tf.value();
+  sc.settings = test::SkinOverBoneScene(192, 9);
   CheckTargetsAgree(WholeBrick(v.value()), {sc});
 }
 

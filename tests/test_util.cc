@@ -229,6 +229,21 @@ std::string SharedDataDir() {
   return "";
 }
 
+RenderSettings SkinOverBoneScene(int size, double azimuth) {
+  auto tf = ParseTransferFunction(
+      "opacity 0 0\nopacity 900 0\nopacity 1040 0.008\nopacity 1300 0.008\nopacity 1500 0.15\n"
+      "opacity 2500 0.9\nopacity 4095 0.9\ncolor 0 0 0 0\ncolor 900 0.55 0.25 0.15\ncolor 1300 0.88 0.6 0.29\n"
+      "color 2000 0.95 0.9 0.8\ncolor 3000 1 1 1\n",
+      "issue 11", TfContext{});
+  REQUIRE(tf.ok());
+  RenderSettings s;
+  s.width = s.height = size;
+  s.camera.elevation = -15, s.camera.roll = 180, s.camera.azimuth = azimuth;
+  s.light = {0.2f, 0.7f, 0.2f, 10.0f};
+  s.tf = tf.value();
+  return s;
+}
+
 bool DrawnOver(const std::string& overlay_png, const std::string& base_png) {
   auto over = xs::ReadPng(overlay_png);
   auto base = xs::ReadPng(base_png);

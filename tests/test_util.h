@@ -7,6 +7,8 @@
 #include <string>
 #include <vector>
 
+#include "volume/render.h"
+
 namespace shastra::test {
 
 // A fresh directory under $TMPDIR (or /tmp), removed with everything in it on destruction.
@@ -120,6 +122,11 @@ bool Eventually(const std::function<bool()>& done, double seconds = 10);
 
 // Directory of the real scans (../shared/data), or "" when absent (a user's fresh clone).
 std::string SharedDataDir();
+
+// Issue 11's real-scan scene for CThead (values as stored, HU + 1024): skin faint over bone, the
+// camera 15 degrees above the head (its z runs downward: elevation -15, roll 180), lighting
+// 0.2 / 0.7 / 0.2 / 10, a square image of `size` pixels.
+RenderSettings SkinOverBoneScene(int size, double azimuth);
 
 // Whether `overlay_png` is a PNG of the size of `base_png` whose pixels differ from it (cells
 // drawn over the image): false when either is missing or unreadable.
