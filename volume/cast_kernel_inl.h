@@ -8,6 +8,7 @@
 #endif
 
 #include "volume/cast_batch.h"
+#include "volume/record_access_inl.h"
 
 namespace shastra::cast {
 namespace {
@@ -174,46 +175,6 @@ SHASTRA_KINLINE V Lerp(const VI d[4][8], V vx, V vy, V vz) {
   return y0 + vz * (y1 - y0);
 }
 
-template <typename S>
-constexpr float kScale = sizeof(S) == 2 ? 65536.0f : 1.0f;
-
-// A single sample's four channels with the edge clamps (the slow path of a batch that has a lane
-// whose corners leave the brick): the scalar arithmetic of the fast path, channel by channel.
-template <typename S>
-SHASTRA_KINLINE void SampleOne(const Context& c, const float p[3], float out[4]) {
-  int i[3];
-  float f[3];
-  for (int a = 0; a < 3; ++a) {
-    i[a] = static_cast<int>(p[a]);
-    f[a] = p[a] - static_cast<float>(i[a]);
-  }
-  int lo[3], hi[3];
-  for (int a = 0; a < 3; ++a) {
-    int l = i[a] - c.off[a];
-    l = l < 0 ? 0 : (l > c.bdim[a] - 1 ? c.bdim[a] - 1 : l);
-    lo[a] = l;
-    hi[a] = l + 1 < c.bdim[a] - 1 ? l + 1 : c.bdim[a] - 1;
-  }
-  const S* data = static_cast<const S*>(c.records);
-  auto at = [&](int x, int y, int z, int ch) -> float {
-    const S* q = data + static_cast<int64_t>(z) * c.sz + static_cast<int64_t>(y) * c.sy + 4 * static_cast<int64_t>(x);
-    if constexpr (sizeof(S) == 2) return static_cast<float>(static_cast<int32_t>(q[ch]) * 65536);
-    else return q[ch];
-  };
-  for (int ch = 0; ch < 4; ++ch) {
-    const float c000 = at(lo[0], lo[1], lo[2], ch), c100 = at(hi[0], lo[1], lo[2], ch);
-    const float c010 = at(lo[0], hi[1], lo[2], ch), c110 = at(hi[0], hi[1], lo[2], ch);
-    const float c001 = at(lo[0], lo[1], hi[2], ch), c101 = at(hi[0], lo[1], hi[2], ch);
-    const float c011 = at(lo[0], hi[1], hi[2], ch), c111 = at(hi[0], hi[1], hi[2], ch);
-    const float c00 = c000 + f[0] * (c100 - c000);
-    const float c01 = c010 + f[0] * (c110 - c010);
-    const float c10 = c001 + f[0] * (c101 - c001);
-    const float c11 = c011 + f[0] * (c111 - c011);
-    const float c0 = c00 + f[1] * (c01 - c00);
-    const float c1 = c10 + f[1] * (c11 - c10);
-    out[ch] = c0 + f[2] * (c1 - c0);
-  }
-}
 
 template <typename S, bool kGradient>
 void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
@@ -233,7 +194,7 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
     li[a] = i - c.off[a];
     fast &= (li[a] >= 0) & (li[a] < c.last[a]);
   }
-  // Channels: value, then the x, y, z differences (times kScale<S>). The differences are
+  // Channels: value, then the x, y, z differences (times kRecordScale<S>). The differences are
   // interpolated only when a lane has opacity (below): in the air around a head four batches in
   // ten have none.
   V ch[4];
@@ -260,15 +221,16 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
     }
     ch[0] = Lerp<S, 0>(d, f[0], f[1], f[2]);
   } else {
+    // A lane's corners leave the brick: each sample with the edge clamps, one at a time (the
+    // same arithmetic; RecordAccess returns the channels unscaled, so scale them back).
+    const RecordAccess<S> vox = RecordsOf<S>(c);
     for (int i = 0; i < kLanes; ++i) {
-      const float pi[3] = {p[0][i], p[1][i], p[2][i]};
-      float s[4];
-      SampleOne<S>(c, pi, s);
-      for (int q = 0; q < 4; ++q) ch[q][i] = s[q];
+      const F4 s = vox.Sample(F4{p[0][i], p[1][i], p[2][i], 0.0f});
+      for (int q = 0; q < 4; ++q) ch[q][i] = s[q] * kRecordScale<S>;
     }
   }
-  constexpr float inv = 1.0f / kScale<S>;
-  const V v = kScale<S> == 1.0f ? ch[0] : ch[0] * inv;
+  constexpr float inv = 1.0f / kRecordScale<S>;
+  const V v = kRecordScale<S> == 1.0f ? ch[0] : ch[0] * inv;
   // Table index: (v - lo) * scale + 0.5, then max(., 0) and min(., size - 1) as in TableIndex.
   V t = (v - c.lo) * c.scale + 0.5f;
   t = t > 0.0f ? t : Splat(0.0f);
@@ -292,9 +254,9 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
       ch[2] = Lerp<S, 2>(d, f[0], f[1], f[2]);
       ch[3] = Lerp<S, 3>(d, f[0], f[1], f[2]);
     }
-    const V nx = (kScale<S> == 1.0f ? ch[1] : ch[1] * inv) * c.gscale[0];
-    const V ny = (kScale<S> == 1.0f ? ch[2] : ch[2] * inv) * c.gscale[1];
-    const V nz = (kScale<S> == 1.0f ? ch[3] : ch[3] * inv) * c.gscale[2];
+    const V nx = (kRecordScale<S> == 1.0f ? ch[1] : ch[1] * inv) * c.gscale[0];
+    const V ny = (kRecordScale<S> == 1.0f ? ch[2] : ch[2] * inv) * c.gscale[1];
+    const V nz = (kRecordScale<S> == 1.0f ? ch[3] : ch[3] * inv) * c.gscale[2];
     const V len = Sqrt(nx * nx + ny * ny + nz * nz);
     const VI lit = len > 1e-6f;
     V dot = nx * ray.l[0] + ny * ray.l[1] + nz * ray.l[2];

@@ -11,16 +11,7 @@ namespace {
 
 template <typename S, bool kGradient>
 void SampleBatch(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
-  RecordAccess<S> vox;
-  vox.data = static_cast<const S*>(c.records);
-  for (int a = 0; a < 3; ++a) {
-    vox.off[a] = c.off[a];
-    vox.last[a] = c.last[a];
-    vox.fmax[a] = c.fmax[a];
-    vox.bdim[a] = c.bdim[a];
-  }
-  vox.off[3] = 0, vox.last[3] = 1, vox.fmax[3] = 0;
-  vox.sy = c.sy, vox.sz = c.sz;
+  const RecordAccess<S> vox = RecordsOf<S>(c);
   const F4 e4 = {ray.e[0], ray.e[1], ray.e[2], 0}, d4 = {ray.d[0], ray.d[1], ray.d[2], 0};
   const F4 gscale = {1.0f, c.gscale[0], c.gscale[1], c.gscale[2]};
   const Shade shade = {{ray.l[0], ray.l[1], ray.l[2]}, c.ambient, c.diffuse, c.specular, c.spec};

@@ -153,6 +153,22 @@ struct RecordAccess {
   }
 };
 
+// The records a batch kernel's context describes, for one position at a time.
+template <typename S>
+RecordAccess<S> RecordsOf(const cast::Context& c) {
+  RecordAccess<S> a;
+  a.data = static_cast<const S*>(c.records);
+  for (int k = 0; k < 3; ++k) {
+    a.off[k] = c.off[k];
+    a.last[k] = c.last[k];
+    a.fmax[k] = c.fmax[k];
+    a.bdim[k] = c.bdim[k];
+  }
+  a.off[3] = 0, a.last[3] = 1, a.fmax[3] = 0;
+  a.sy = c.sy, a.sz = c.sz;
+  return a;
+}
+
 // The table entry of value v: clamped as a float first, so that every float (the whole range a
 // grid of BlockGrid::Unknown spans, NaN) gives an index inside the table. One max and one min
 // (x > 0 ? x : 0 gives 0 for NaN, as maxss does).

@@ -182,22 +182,7 @@ struct Renderer::Impl {
   int Index(float v) const { return TableIndex(v, cls->lo, cls->scale); }
 
   template <typename S>
-  RecordAccess<S> Records() const {
-    RecordAccess<S> a;
-    if constexpr (std::is_same_v<S, int16_t>) a.data = gradients->records16();
-    else a.data = gradients->records32();
-    for (int k = 0; k < 3; ++k) {
-      a.off[k] = static_cast<int>(brick.offset[k]);
-      a.last[k] = static_cast<int>(brick.dims[k]) - 1;
-      a.fmax[k] = static_cast<float>(brick.full_dims[k] - 1);
-      a.bdim[k] = static_cast<int>(brick.dims[k]);
-    }
-    a.off[3] = 0, a.last[3] = 1, a.fmax[3] = 0;
-    a.sy = 4 * brick.dims[0];
-    a.sz = 4 * brick.dims[0] * brick.dims[1];
-    return a;
-  }
-
+  RecordAccess<S> Records() const { return RecordsOf<S>(batch_ctx); }
 
   template <typename T>
   VoxelAccess<T> Access() const {
