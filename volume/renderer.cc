@@ -127,7 +127,7 @@ bool ForceSimdTarget(const std::string& name) {
   return false;
 }
 
-static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims& nb, int octant);
+static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims& nb, int octant, bool of_empty);
 
 // Everything that depends on the transfer function, the step and the block grid but not on the
 // camera: shared between the renderers of an animation's frames.
@@ -142,19 +142,20 @@ struct Renderer::Classification {
   // non-empty blocks): every block within distance-1 of an empty block is empty too, so a ray
   // can leap across that whole cube of blocks at once.
   std::vector<uint8_t> block_dist;
-  // The same from each non-empty block to the nearest empty one (blocks beyond the grid do not
-  // count): a ray needs no block lookups across that cube of non-empty blocks.
-  std::vector<uint8_t> block_full;
   // Per octant of ray directions (bit a set: moving towards +a): how many blocks ahead, on every
   // axis at once, are empty starting at each block (0 for non-empty ones). A ray leaps across
   // that box, which reaches farther than the cube centred on the block. Made when a ray first
   // needs its octant (a view uses one to four of them).
-  const uint8_t* Ahead(int octant) const {
-    std::call_once(ahead_once[octant], [&] { ahead[octant] = AheadDistance(block_empty, grid->blocks, octant); });
-    return ahead[octant].data();
+  const uint8_t* Ahead(int octant) const { return AheadOf(octant, true); }
+  // The same for non-empty blocks (0 for empty ones): a ray needs no block lookups across that box.
+  const uint8_t* FullAhead(int octant) const { return AheadOf(octant, false); }
+  const uint8_t* AheadOf(int octant, bool of_empty) const {
+    const int i = octant + (of_empty ? 0 : 8);
+    std::call_once(ahead_once[i], [&] { ahead[i] = AheadDistance(block_empty, grid->blocks, octant, of_empty); });
+    return ahead[i].data();
   }
-  mutable std::array<std::once_flag, 8> ahead_once;
-  mutable std::array<std::vector<uint8_t>, 8> ahead;
+  mutable std::array<std::once_flag, 16> ahead_once;
+  mutable std::array<std::vector<uint8_t>, 16> ahead;
   std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
   float lo = 0, scale = 1;                    // table index = (v - lo) * scale + 0.5
 };
@@ -309,8 +310,9 @@ struct Renderer::Impl {
       return e4 + F4{kk, kk, kk, kk} * d4;  // lane for lane ex + kk * dx, ...: the kernel's positions
     };
     int64_t known_full_until = -1;  // samples <= this lie in a block already found non-empty
-    const uint8_t* const block_ahead =
-        skip ? cls->Ahead((d3f[0] >= 0 ? 1 : 0) | (d3f[1] >= 0 ? 2 : 0) | (d3f[2] >= 0 ? 4 : 0)) : nullptr;
+    const int octant = (d3f[0] >= 0 ? 1 : 0) | (d3f[1] >= 0 ? 2 : 0) | (d3f[2] >= 0 ? 4 : 0);
+    const uint8_t* const block_ahead = skip ? cls->Ahead(octant) : nullptr;
+    const uint8_t* const full_ahead = skip ? cls->FullAhead(octant) : nullptr;
     // For sample k > known_full_until: true with *to = the last sample of the empty cube of
     // blocks it lies in (leap to *to + 1); false after noting how far its non-empty block goes.
     auto empty_at = [&](int64_t k, int64_t* to) __attribute__((always_inline)) -> bool {
@@ -337,12 +339,13 @@ struct Renderer::Impl {
         *to = std::min(std::max(last_inside(lo, ahead * BlockGrid::kBlock), k), n - 1);
         return true;
       }
-      // Non-empty: the cube of blocks around this one that is all non-empty.
-      const int64_t radius = cls->block_full[bix] - 1;
-      const int64_t lo[3] = {brick.offset[0] + (bi[0] - radius) * BlockGrid::kBlock,
-                             brick.offset[1] + (bi[1] - radius) * BlockGrid::kBlock,
-                             brick.offset[2] + (bi[2] - radius) * BlockGrid::kBlock};
-      known_full_until = last_inside(lo, (2 * radius + 1) * BlockGrid::kBlock);  // no lookups before
+      // Non-empty: the box of `full` non-empty blocks from this one towards where the ray goes.
+      const int full = full_ahead[bix];
+      int64_t lo[3];
+      for (int a = 0; a < 3; ++a) {
+        lo[a] = brick.offset[a] + (d3f[a] >= 0 ? bi[a] : bi[a] - full + 1) * BlockGrid::kBlock;
+      }
+      known_full_until = last_inside(lo, full * BlockGrid::kBlock);  // no lookups before
       return false;
     };
     float cr = 0, cg = 0, cb = 0, tr = 1;
@@ -379,82 +382,95 @@ struct Renderer::Impl {
         continue;
       }
       kernel(batch_ctx, rc, static_cast<int32_t>(k), &b);
-      const int64_t end = std::min<int64_t>(k + cast::kLanes, n);
-      // The first sample that needs a block lookup: past the non-empty blocks known so far.
-      int64_t lookup_from = skip ? std::max(known_full_until + 1, k + 1) : end;
-      int64_t next = end;
-      bool done = false;
+      int64_t end = std::min<int64_t>(k + cast::kLanes, n);
+      // The block lookups of the batch's later samples first (they depend on positions only):
+      // the batch ends at the first sample in an empty block, and the ray leaps from there on
+      // unless it terminates before.
+      int64_t leap_to = -1;
+      if (skip) {
+        for (int64_t kj = std::max(known_full_until + 1, k + 1); kj < end; kj = std::max(known_full_until + 1, kj + 1)) {
+          if (empty_at(kj, &to)) {
+            end = kj;
+            leap_to = to;
+            break;
+          }
+        }
+      }
+      const int m = static_cast<int>(end - k);  // samples to composite, 1..8
       // Lanes where a run of samples with opacity begins.
-      const unsigned opaque = b.opaque;
+      const unsigned opaque = b.opaque & ((1u << m) - 1);
       const unsigned entries = opaque & ~((opaque << 1) | (in_run ? 1u : 0u));
       cut_in_run = in_run;
-      in_run = (opaque >> (end - k - 1)) & 1u;  // after the batch, unless it is left early
-      if (end - k == cast::kLanes && lookup_from >= end && !any_cut) {
-        // The common batch: all eight samples are composited, no block lookup, no cutaway. When
-        // the transmittance after them stays at or above record_below (it never grows), no
-        // depth is recorded and the ray goes on: the same operations without a test per sample.
-        float trs[cast::kLanes];
-        float t = tr;
-        for (int j = 0; j < cast::kLanes; ++j) {
-          trs[j] = t;
-          t *= 1.0f - b.a[j];
-        }
-        if (t >= record_below) {
+      in_run = (opaque >> (m - 1)) & 1u;  // after the batch, unless it is left early
+      bool composited = false;
+      if (!any_cut) {
+        // The common batch: no cutaway. When the transmittance after its samples stays at or
+        // above record_below (it never grows), no depth is recorded and the ray goes on: the
+        // same operations as below without a test per sample.
+        auto fast = [&](auto count) __attribute__((always_inline)) {
+          const int c = count;
+          float trs[cast::kLanes];
+          float t = tr;
+          for (int j = 0; j < c; ++j) {
+            trs[j] = t;
+            t *= 1.0f - b.a[j];
+          }
+          if (t < record_below) return false;
           if (entries) begin_run(k + (31 - std::countl_zero(entries)), b.v[31 - std::countl_zero(entries)]);
-          for (int j = 0; j < cast::kLanes; ++j) {
+          for (int j = 0; j < c; ++j) {
             const float w = trs[j] * b.a[j];
             cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
           }
           tr = t;
-          samples += cast::kLanes;
-          k = end;
-          continue;
-        }
+          return true;
+        };
+        composited = m == cast::kLanes ? fast(std::integral_constant<int, cast::kLanes>()) : fast(m);
+        if (composited) samples += static_cast<uint64_t>(m);
       }
-      for (int64_t kj = k; kj < end; ++kj) {
-        if (kj >= lookup_from) {
-          if (empty_at(kj, &to)) {
-            st->skipped += static_cast<uint64_t>(to - kj + 1);
-            next = to + 1;
-            in_run = cut_in_run = false;
-            break;
+      bool done = false;
+      if (!composited) {
+        for (int64_t kj = k; kj < end; ++kj) {
+          const int j = static_cast<int>(kj - k);
+          if (any_cut) {
+            // Cut samples end a run like samples without opacity (the slow path).
+            const F4 pos = position(kj);
+            const bool cut = Cut(pos[0], pos[1], pos[2]);
+            const bool lit = !cut && b.a[j] > 0.0f;
+            if (lit && !cut_in_run) begin_run(kj, b.v[j]);
+            cut_in_run = lit;
+            if (cut) continue;
+          } else if ((entries >> j) & 1u) {
+            begin_run(kj, b.v[j]);
           }
-          lookup_from = std::max(known_full_until + 1, kj + 1);
-        }
-        const int j = static_cast<int>(kj - k);
-        if (any_cut) {
-          // Cut samples end a run like samples without opacity (the slow path).
-          const F4 pos = position(kj);
-          const bool cut = Cut(pos[0], pos[1], pos[2]);
-          const bool lit = !cut && b.a[j] > 0.0f;
-          if (lit && !cut_in_run) begin_run(kj, b.v[j]);
-          cut_in_run = lit;
-          if (cut) continue;
-        } else if ((entries >> j) & 1u) {
-          begin_run(kj, b.v[j]);
-        }
-        ++samples;
-        const float a = b.a[j];
-        // Front to back. A sample without opacity changes nothing (w = 0, tr * 1): no branch.
-        const float w = tr * a;
-        cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
-        tr *= 1.0f - a;
-        // The surface depth (the entry of the current run) when the ray first reaches 50%
-        // opacity (tr <= 0.5, i.e. tr < record_below while no depth is set) and when it ends.
-        if (tr < record_below) {
-          depth = static_cast<float>(run_entry);
-          depth_value = b.v[j];
-          record_below = term_t;
-          if (tr < term_t) {
-            ++st->terminated;
-            done = true;
-            break;
+          ++samples;
+          const float a = b.a[j];
+          // Front to back. A sample without opacity changes nothing (w = 0, tr * 1): no branch.
+          const float w = tr * a;
+          cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
+          tr *= 1.0f - a;
+          // The surface depth (the entry of the current run) when the ray first reaches 50%
+          // opacity (tr <= 0.5, i.e. tr < record_below while no depth is set) and when it ends.
+          if (tr < record_below) {
+            depth = static_cast<float>(run_entry);
+            depth_value = b.v[j];
+            record_below = term_t;
+            if (tr < term_t) {
+              ++st->terminated;
+              done = true;
+              break;
+            }
           }
         }
       }
-      if (any_cut) in_run = cut_in_run;
       if (done) break;
-      k = next;
+      if (any_cut) in_run = cut_in_run;
+      if (leap_to >= 0) {
+        st->skipped += static_cast<uint64_t>(leap_to - end + 1);
+        in_run = false;
+        k = leap_to + 1;
+      } else {
+        k = end;
+      }
     }
     out->depth = depth, out->value = depth_value;
     st->samples += samples;
@@ -758,9 +774,11 @@ static std::vector<uint8_t> ChebyshevDistance(const std::vector<uint8_t>& empty,
 }
 
 // For each block: the largest r such that the r x r x r box of blocks starting at it and going
-// towards the octant's directions (bit a of `octant`: +a, else -a) is all empty; 0 for non-empty
-// blocks. Blocks beyond the grid count as empty (rays leave the volume there). Capped at 255.
-static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims& nb, int octant) {
+// towards the octant's directions (bit a of `octant`: +a, else -a) is all empty (of_empty) or all
+// non-empty; 0 for blocks of the other kind. Blocks beyond the grid count as either (rays leave the
+// brick there: they neither leap nor look blocks up outside it). Capped at 255.
+static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims& nb, int octant,
+                                          bool of_empty) {
   const int64_t nx = nb[0], ny = nb[1], nz = nb[2];
   const int64_t px = nx + 2, py = ny + 2, pz = nz + 2;  // a border of 255 all round
   const int s[3] = {octant & 1 ? 1 : -1, octant & 2 ? 1 : -1, octant & 4 ? 1 : -1};
@@ -777,7 +795,7 @@ static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, con
       for (int64_t ix = 0; ix < nx; ++ix) {
         const int64_t x = s[0] > 0 ? nx - 1 - ix : ix;
         const size_t i = at(x, y, z);
-        if (!empty[row + static_cast<size_t>(x)]) {
+        if ((empty[row + static_cast<size_t>(x)] != 0) != of_empty) {
           d[i] = 0;
           continue;
         }
@@ -914,11 +932,6 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     c.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
   }
   c.block_dist = ChebyshevDistance(c.block_empty, c.grid->blocks);
-  {
-    std::vector<uint8_t> full(nb);
-    for (size_t b = 0; b < nb; ++b) full[b] = !c.block_empty[b];
-    c.block_full = ChebyshevDistance(full, c.grid->blocks);
-  }
   if (trilinear) make_records(), m.PrepareBatch();
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
