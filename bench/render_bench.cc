@@ -16,7 +16,7 @@
 // When VTK cannot run, the table says why and the benchmark still succeeds: only a failure of
 // our own renderer makes the exit status non-zero.
 //
-// Usage: render_bench [--frames N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]
+// Usage: render_bench [--frames N] [--passes N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]
 //                     [--only S[,S...]] [--analysis] [--keep DIR] [--reference DIR] [--no-vtk]
 #include <sys/wait.h>
 #include <unistd.h>
@@ -584,7 +584,7 @@ struct Row {
 };
 
 void PrintTable(const std::vector<VolumeCase>& cases, const std::vector<bool>& used, const std::vector<Row>& rows,
-                const VtkAnswers* vtk, int frames) {
+                const VtkAnswers* vtk, int frames, int passes) {
   std::printf("\nrender_bench: %dx%d image, step %.1f voxel (of the smallest spacing), %d frames orbiting 3 deg/frame; "
               "ms per frame\n", kWidth, kHeight, kStep, frames);
   for (size_t i = 0; i < cases.size(); ++i) {
@@ -630,8 +630,9 @@ void PrintTable(const std::vector<VolumeCase>& cases, const std::vector<bool>& u
               "  the volume covers in the first frame ('!': ours and VTK's differ by more than 2 points).\n"
               "  VTK: vtkFixedPointVolumeRayCastMapper, same threads, nearest or linear interpolation to match\n"
               "  our sampler, always gradient-shaded; VTK 1st includes its gradient precomputation. VTK/us > 1\n"
-              "  means we are faster. With VTK, both sides run twice, in turns (ours, VTK, ours, VTK): median is\n"
-              "  the faster pass's median (interference on this VM only adds time), min and max over both.\n");
+              "  means we are faster. With VTK, both sides run %d times, in turns (ours, VTK, ours, VTK, ...):\n"
+              "  median is the fastest pass's median (interference on this VM only adds time), min and max over all.\n",
+              passes);
   if (!vtk) {
     std::printf("VTK: not run (no --vtk-command)\n");
   } else if (!vtk->unavailable.empty()) {
@@ -697,9 +698,11 @@ Status WriteJson(const std::string& path, const std::vector<VolumeCase>& cases, 
 
 void Usage() {
   std::fprintf(stderr,
-               "usage: render_bench [--frames N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]\n"
+               "usage: render_bench [--frames N] [--passes N] [--json FILE] [--vtk-command CMD | --vtk-unavailable WHY]\n"
                "                    [--only S[,S...]] [--analysis] [--keep DIR] [--reference DIR] [--no-vtk]\n"
                "  --frames N         timed frames per configuration (default 20), after one warm-up frame\n"
+               "  --passes N         with VTK: passes of both sides, in turns (default 3); each side's\n"
+               "                     median is its fastest pass's\n"
                "  --json FILE        also write the results as JSON\n"
                "  --vtk-command CMD  run CMD DIR for the VTK comparison (scripts/run-bench.sh sets it)\n"
                "  --vtk-unavailable WHY  no VTK comparison; the table says why\n"
@@ -713,7 +716,7 @@ void Usage() {
 }  // namespace
 
 int Main(int argc, char** argv) {
-  int frames = 20;
+  int frames = 20, passes = 3;
   const double rotate = 3;
   std::string json, vtk_command, vtk_unavailable, only, keep, reference;
   bool analysis = false, no_vtk = false;
@@ -737,6 +740,15 @@ int Main(int argc, char** argv) {
         return kUsage;
       }
       frames = static_cast<int>(n);
+    } else if (a == "--passes") {
+      if (!value(&v)) return kUsage;
+      char* end = nullptr;
+      const long n = std::strtol(v.c_str(), &end, 10);
+      if (v.empty() || *end || n < 1 || n > 20) {
+        Fail("--passes " + v + ": expected a whole number 1..20");
+        return kUsage;
+      }
+      passes = static_cast<int>(n);
     } else if (a == "--json") {
       if (!value(&json)) return kUsage;
     } else if (a == "--vtk-command") {
@@ -894,13 +906,13 @@ int Main(int argc, char** argv) {
     }
   }
 
-  // Our second pass, after VTK's, and VTK's second after it. This VM's speed drifts (other
-  // tenants), and at times its second core is taken for a minute (2 threads then run slower than
-  // 1). Interference only ever adds time, so each side's figure is its faster pass's median.
-  const bool two_passes = vtk && vtk->unavailable.empty() && !vtk->runs.empty();
-  if (two_passes) {
+  // Further passes in turns: ours, then VTK's, `passes` times in all. This VM's speed drifts
+  // (other tenants), and at times its second core is taken for a minute (2 threads then run slower
+  // than 1). Interference only ever adds time, so each side's figure is its fastest pass's median.
+  const bool more_passes = vtk && vtk->unavailable.empty() && !vtk->runs.empty();
+  for (int pass = 2; more_passes && pass <= passes; ++pass) {
     for (Row& row : rows) {
-      std::fprintf(stderr, "render_bench: %s again ...", row.config->name.c_str());
+      std::fprintf(stderr, "render_bench: %s, pass %d of %d ...", row.config->name.c_str(), pass, passes);
       std::fflush(stderr);
       auto r = RunOurs(*row.config, cases[row.config->volume], frames, rotate, "");
       if (!r.ok()) {
@@ -909,13 +921,13 @@ int Main(int argc, char** argv) {
         return kFailure;
       }
       std::fprintf(stderr, " median %.1f ms\n", r.value().timing.median_ms);
-      const double first_median = row.ours.timing.median_ms;
+      const double best_median = row.ours.timing.median_ms;
       row.ours.frame_ms.insert(row.ours.frame_ms.end(), r.value().frame_ms.begin(), r.value().frame_ms.end());
       row.ours.timing = Summarize(row.ours.frame_ms);
-      row.ours.timing.median_ms = std::min(first_median, r.value().timing.median_ms);
+      row.ours.timing.median_ms = std::min(best_median, r.value().timing.median_ms);
       row.ours.stats.Add(r.value().stats);
     }
-    std::fprintf(stderr, "render_bench: VTK comparison again ...\n");
+    std::fprintf(stderr, "render_bench: VTK comparison, pass %d of %d ...\n", pass, passes);
     const VtkAnswers again = RunVtk(vtk_command, workdir);
     for (auto& [id, v] : vtk->runs) {
       const auto it = again.runs.find(id);
@@ -938,7 +950,7 @@ int Main(int argc, char** argv) {
     }
   }
 
-  PrintTable(cases, used, rows, vtk.get(), frames);
+  PrintTable(cases, used, rows, vtk.get(), frames, passes);
   if (!reference.empty()) {
     std::printf("PSNR of the first frame against %s/ours-NAME.png:", reference.c_str());
     for (const Row& row : rows) {
