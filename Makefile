@@ -1,5 +1,5 @@
 # SHASTRA — top-level build.
-#   make               build ./shastra (-O2, warnings on)
+#   make               build ./shastra (-O2, warnings on; compiles on all cores)
 #   make test          install missing Debian packages, build, run every Catch2 test
 #   make test-long     also the slow stress cases (tagged [long])
 #   make demo          install, build, render the embedded Shepp-Logan phantom to demo.png
@@ -7,6 +7,14 @@
 #   make fuzz          libFuzzer on the frame + message decoder for FUZZ_SECONDS (default 60)
 #   make install PREFIX=/usr/local
 # BUILD=dir keeps objects apart (e.g. for a second checkout or a helper's build).
+
+# Compiles run in parallel on every core unless -j is given (make -j1 for one at a time); the
+# sub-makes of test, demo and bench share the top-level make's job slots.
+ifeq ($(MAKELEVEL),0)
+ifeq ($(filter -j%,$(MAKEFLAGS)),)
+MAKEFLAGS += -j$(shell nproc 2>/dev/null || echo 1)
+endif
+endif
 
 CXX      ?= g++
 BUILD    ?= build

@@ -128,7 +128,7 @@ int Main(int argc, char** argv) {
     std::map<std::string, Clock::time_point> sent;  // by value
     std::vector<double> latencies;
     for (int i = 1; i < nclients; ++i) {
-      clients[static_cast<size_t>(i)]->link->on_action = [&](const poly::Action& a) {
+      clients[static_cast<size_t>(i)]->link->on_action = [&](const session::Action& a) {
         const auto now = Clock::now();
         std::lock_guard<std::mutex> lock(mu);
         auto it = sent.find(a.value);

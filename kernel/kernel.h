@@ -1,7 +1,7 @@
 // kernel/kernel.h — the per-host kernel daemon (`shastra kernel`, paper §2.5, §3) and the calls
 // tools make to it.
 //
-// The daemon (RunKernel in kernel.cc) keeps the host's Directory and Location service: every
+// The daemon (Serve; `shastra kernel` parses its flags in tools/) keeps the host's Directory and Location service: every
 // service (renderd, session, poly) registers over a connection it keeps open, and leaves the
 // directory when that connection or its process goes. It Distributes: on SPAWN it execs its own
 // binary as `renderd` (with --kernel pointing back at it, the kernel's secret and
@@ -51,6 +51,23 @@ Result<std::vector<std::string>> ReadNotices(xdr::Client* link);
 
 // "HOST:PORT" of an entry.
 std::string Location(const xdr::WireService& s);
+
+struct Config {
+  std::string listen;                  // HOST:PORT
+  std::string advertise;               // the address other hosts use; empty: the listen host
+  std::vector<std::string> peers;      // other hosts' kernels to join
+  std::string secret, secret_file;     // the secret, and its file for the servers spawned
+  bool insecure = false;               // allow a non-loopback listen without a secret
+  int heartbeat_ms = 1000;
+  int spawn_timeout_ms = 20000;
+  int renderd_threads = 0;             // --threads for spawned render servers; 0: all cores
+  std::string state_dir = "/tmp";      // where spawned session managers keep their files
+  std::string self_exe;                // this binary, exec'ed to spawn servers
+};
+
+// Runs the daemon until SIGTERM or SIGINT: prints "kernel listening on HOST:PORT" when ready and
+// returns the process exit code (2 for a listen address it cannot use).
+int Serve(Config config);
 
 }  // namespace shastra::kernel
 

@@ -3,11 +3,6 @@
 
 #include <openssl/evp.h>
 
-#include <boost/archive/text_iarchive.hpp>
-#include <boost/archive/text_oarchive.hpp>
-#include <boost/serialization/map.hpp>
-#include <boost/serialization/string.hpp>
-
 #include <unistd.h>
 
 #include <algorithm>
@@ -30,158 +25,16 @@
 
 namespace shastra::poly {
 
+using session::CheckAction;
+using session::Hex;
+using session::IsNumber;
+using session::IsViewAttribute;
+using session::ParsePan;
+using session::SplitList;
+using session::ValidName;
+
 static_assert(xs::kNoDepth == kNoDepth, "a mesh's empty pixels must read as the ray caster's");
 
-namespace {
-
-// Attributes a view may have, with what their values must be.
-enum class Kind { kNumber, kPreset, kMode, kCutaways, kSampler, kShading, kAxis, kOpacity, kText, kPan };
-const std::map<std::string, Kind>& ViewAttributes() {
-  static const std::map<std::string, Kind> k = {
-      {"azimuth", Kind::kNumber}, {"elevation", Kind::kNumber}, {"roll", Kind::kNumber},   {"zoom", Kind::kNumber},
-      {"fov", Kind::kNumber},     {"step", Kind::kNumber},      {"tf", Kind::kPreset},      {"mode", Kind::kMode},
-      {"cutaways", Kind::kCutaways}, {"sampler", Kind::kSampler}, {"shading", Kind::kShading}, {"iso", Kind::kNumber},
-      {"axis", Kind::kAxis},      {"index", Kind::kNumber},    {"opacity", Kind::kOpacity},
-      {"volume", Kind::kText},    {"window", Kind::kNumber},   {"level", Kind::kNumber},
-      {"pan", Kind::kPan},
-  };
-  return k;
-}
-
-bool ValidName(const std::string& s) {
-  if (s.empty() || s.size() > 64) return false;
-  for (char c : s) {
-    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_' || c == '.')) return false;
-  }
-  return true;
-}
-
-bool IsNumber(const std::string& s, double* out = nullptr) {
-  if (s.empty()) return false;
-  char* end = nullptr;
-  const double v = std::strtod(s.c_str(), &end);
-  if (*end != '\0' || !std::isfinite(v)) return false;
-  if (out) *out = v;
-  return true;
-}
-
-std::vector<std::string> Split(const std::string& s, char sep) {
-  std::vector<std::string> out;
-  std::string cur;
-  for (char c : s) {
-    if (c == sep) {
-      out.push_back(cur);
-      cur.clear();
-    } else {
-      cur += c;
-    }
-  }
-  if (!cur.empty()) out.push_back(cur);
-  return out;
-}
-
-std::string Hex(const std::array<uint8_t, 32>& digest) {
-  char hex[65];
-  for (size_t i = 0; i < digest.size(); ++i) std::snprintf(hex + 2 * i, 3, "%02x", digest[i]);
-  return std::string(hex, 64);
-}
-
-// "X,Y" — a pan in millimetres (the view's `pan` attribute).
-bool ParsePan(const std::string& text, double* x, double* y) {
-  const auto xy = Split(text, ',');
-  return xy.size() == 2 && text.back() != ',' && IsNumber(xy[0], x) && IsNumber(xy[1], y);
-}
-
-}  // namespace
-
-Result<std::vector<TfPoint>> ParseTfPoints(const std::string& text) {
-  std::vector<TfPoint> out;
-  const char* usage = " is not VALUE:ALPHA or VALUE:ALPHA:#RRGGBB with ALPHA in 0..1 (e.g. 1000:0.6:#ff8040)";
-  for (const auto& p : Split(text, ';')) {
-    const auto parts = Split(p, ':');
-    TfPoint t;
-    if (parts.size() < 2 || parts.size() > 3 || p.back() == ':' || !IsNumber(parts[0], &t.value) ||
-        !IsNumber(parts[1], &t.alpha) || t.alpha < 0 || t.alpha > 1) {
-      return InvalidArgument("opacity: " + Quote(p, 32) + usage);
-    }
-    if (parts.size() == 3) {
-      const std::string& c = parts[2];
-      if (c.size() != 7 || c[0] != '#' || !std::all_of(c.begin() + 1, c.end(), [](char ch) { return std::isxdigit(static_cast<unsigned char>(ch)); })) {
-        return InvalidArgument("opacity: colour " + Quote(c, 16) + " of " + Quote(p, 32) + " is not #RRGGBB (hex, e.g. #ff8040)");
-      }
-      t.has_color = true;
-      for (int i = 0; i < 3; ++i) t.rgb[i] = static_cast<uint8_t>(std::stoi(c.substr(1 + 2 * i, 2), nullptr, 16));
-    }
-    if (!out.empty() && t.value <= out.back().value) return InvalidArgument("opacity: values must increase (" + Quote(p, 32) + ")");
-    out.push_back(t);
-  }
-  if (out.empty()) return InvalidArgument("opacity: at least one VALUE:ALPHA point");
-  if (out.size() > 256) return InvalidArgument("opacity: at most 256 points");
-  return out;
-}
-
-std::string FormatTfPoints(const std::vector<TfPoint>& points) {
-  std::string text;
-  for (const auto& p : points) {
-    char buf[80];
-    std::snprintf(buf, sizeof buf, "%s%.6g:%.4g", text.empty() ? "" : ";", p.value, p.alpha);
-    text += buf;
-    if (p.has_color) {
-      std::snprintf(buf, sizeof buf, ":#%02x%02x%02x", p.rgb[0], p.rgb[1], p.rgb[2]);
-      text += buf;
-    }
-  }
-  return text;
-}
-
-// ---- SharedState ----------------------------------------------------------------------------------------
-
-std::string SharedState::Digest() const {
-  // Canonical: objects and attributes in map order, each string length-prefixed.
-  std::string canon;
-  auto put = [&](const std::string& s) {
-    canon += std::to_string(s.size());
-    canon += ':';
-    canon += s;
-  };
-  for (const auto& [name, attrs] : objects) {
-    put(name);
-    for (const auto& [k, v] : attrs) put(k), put(v);
-    canon += ';';
-  }
-  std::array<uint8_t, 32> md{};
-  unsigned int len = 0;
-  EVP_Digest(canon.data(), canon.size(), md.data(), &len, EVP_sha256(), nullptr);
-  return Hex(md);
-}
-
-std::string SharedState::Save() const {
-  std::ostringstream out;
-  {
-    boost::archive::text_oarchive ar(out);
-    ar << objects << seq;
-  }
-  return out.str();
-}
-
-Result<SharedState> SharedState::Load(const std::string& archive) {
-  SharedState s;
-  try {
-    std::istringstream in(archive);
-    boost::archive::text_iarchive ar(in);
-    ar >> s.objects >> s.seq;
-  } catch (const std::exception& e) {
-    return Corrupt(std::string("session state: ") + e.what());
-  }
-  return s;
-}
-
-std::string SharedState::Get(const std::string& object, const std::string& attr, const std::string& fallback) const {
-  auto o = objects.find(object);
-  if (o == objects.end()) return fallback;
-  auto a = o->second.find(attr);
-  return a == o->second.end() ? fallback : a->second;
-}
 
 // ---- Engine ---------------------------------------------------------------------------------------------
 
@@ -211,19 +64,9 @@ void Engine::SetDistributedOptions(const DistributedOptions& options) {
 }
 
 Status Engine::Apply(const Action& a) {
-  SHASTRA_RETURN_IF_ERROR(Validate(a));
-  const std::string kind = a.object.substr(0, a.object.find('/'));
-  const std::string name = a.object.substr(a.object.find('/') + 1);
-  if (a.attr == "*" && a.value.empty()) {
-    state_.objects.erase(a.object);
-    if (kind == "volume") loaded_.erase(name);
-  } else if (a.value.empty()) {
-    auto o = state_.objects.find(a.object);
-    if (o != state_.objects.end()) o->second.erase(a.attr);
-  } else {
-    state_.objects[a.object][a.attr] = a.value;  // a new path: VolumeOf sees it differs and reads again
-  }
-  if (a.seq != 0) state_.seq = a.seq;
+  SHASTRA_RETURN_IF_ERROR(state_.Apply(a));
+  // A removed volume is read again if it comes back; a new path: VolumeOf sees it differs.
+  if (a.attr == "*" && a.value.empty() && a.object.rfind("volume/", 0) == 0) loaded_.erase(a.object.substr(7));
   std::string link(reinterpret_cast<const char*>(chain_.data()), chain_.size());
   for (const std::string* f : {&a.user, &a.object, &a.attr, &a.value}) link += std::to_string(f->size()) + ":" + *f;
   link += std::to_string(a.seq);
@@ -250,7 +93,7 @@ bool Engine::IsPrivate(const std::string& object, const std::string& attr) const
 }
 
 Status Engine::ApplyPrivate(const Action& a) {
-  SHASTRA_RETURN_IF_ERROR(Validate(a));
+  SHASTRA_RETURN_IF_ERROR(CheckAction(a));
   if (a.value.empty()) private_[a.object].erase(a.attr);
   else private_[a.object][a.attr] = a.value;
   return Status::Ok();
@@ -277,91 +120,6 @@ std::map<std::string, std::string> Engine::Attributes(const std::string& object)
     else out[attr] = v;
   }
   return out;
-}
-
-Status Engine::Validate(const Action& a) const {
-  const auto slash = a.object.find('/');
-  const std::string kind = slash == std::string::npos ? "" : a.object.substr(0, slash);
-  const std::string name = slash == std::string::npos ? "" : a.object.substr(slash + 1);
-  if ((kind != "volume" && kind != "view") || !ValidName(name)) {
-    return InvalidArgument("object " + Quote(a.object, 80) + " is not volume/NAME or view/NAME (NAME: letters, digits, - _ .)");
-  }
-  if (a.attr == "*" && a.value.empty()) {
-    return Status::Ok();
-  } else if (kind == "volume") {
-    if (a.attr != "path") return InvalidArgument("a volume has only a path, not " + Quote(a.attr, 32));
-  } else {
-    auto k = ViewAttributes().find(a.attr);
-    if (k == ViewAttributes().end()) {
-      std::string names;
-      for (const auto& [n, kk] : ViewAttributes()) names += (names.empty() ? "" : ", ") + n;
-      return InvalidArgument("a view has no attribute " + Quote(a.attr, 32) + "; it has " + names);
-    }
-    if (!a.value.empty()) {
-      switch (k->second) {
-        case Kind::kNumber: {
-          double v = 0;
-          if (!IsNumber(a.value, &v)) return InvalidArgument(a.attr + ": " + Quote(a.value, 32) + " is not a number");
-          // The renderer's own limits, checked here so that a bad value never enters the state.
-          if (a.attr == "zoom" && !(v > 0 && v <= 1000)) return InvalidArgument("zoom: must be in (0, 1000]");
-          if (a.attr == "fov" && !(v > 0 && v < 170)) return InvalidArgument("fov: must be in (0, 170) degrees");
-          if (a.attr == "step" && !(v >= 0.01 && v <= 16)) return InvalidArgument("step: must be 0.01..16 voxels");
-          break;
-        }
-        case Kind::kPreset: {
-          const std::vector<std::string> presets = TransferFunctionPresets();
-          if (std::find(presets.begin(), presets.end(), a.value) == presets.end()) {
-            std::string names;
-            for (size_t i = 0; i < presets.size(); ++i) names += (i == 0 ? "" : i + 1 == presets.size() ? " or " : ", ") + presets[i];
-            return InvalidArgument("tf: " + Quote(a.value, 32) + " is not " + names);
-          }
-          break;
-        }
-        case Kind::kMode:
-          if (a.value != "volume" && a.value != "iso" && a.value != "slice") {
-            return InvalidArgument("mode: " + Quote(a.value, 32) + " is not volume, iso or slice");
-          }
-          break;
-        case Kind::kCutaways:
-          if (a.value.front() == ';' || a.value.back() == ';' || a.value.find(";;") != std::string::npos) {
-            return InvalidArgument("cutaways: " + Quote(a.value, 64) + " has an empty entry");
-          }
-          for (const auto& c : Split(a.value, ';')) {
-            // Syntax only: percentages resolve against the volume when rendering.
-            auto cut = ParseCutaway(c, {100, 100, 100});
-            if (!cut.ok()) return InvalidArgument("cutaway: " + cut.status().message());
-          }
-          break;
-        case Kind::kSampler: {
-          Sampler s;
-          if (!ParseSampler(a.value, &s)) return InvalidArgument("sampler: " + Quote(a.value, 32) + " is not nearest or trilinear");
-          break;
-        }
-        case Kind::kShading: {
-          Shading s;
-          if (!ParseShading(a.value, &s)) return InvalidArgument("shading: " + Quote(a.value, 32) + " is not none, zbuffer or gradient");
-          break;
-        }
-        case Kind::kOpacity: {
-          auto points = ParseTfPoints(a.value);
-          if (!points.ok()) return points.status();
-          break;
-        }
-        case Kind::kAxis:
-          if (a.value != "x" && a.value != "y" && a.value != "z") return InvalidArgument("axis: " + Quote(a.value, 8) + " is not x, y or z");
-          break;
-        case Kind::kPan: {
-          double x = 0, y = 0;
-          if (!ParsePan(a.value, &x, &y)) return InvalidArgument("pan: " + Quote(a.value, 32) + " is not X,Y (millimetres right and up, e.g. 10,-5)");
-          break;
-        }
-        case Kind::kText:
-          if (a.attr == "volume" && !ValidName(a.value)) return InvalidArgument("volume: " + Quote(a.value, 64) + " is not a name");
-          break;
-      }
-    }
-  }
-  return Status::Ok();
 }
 
 void Engine::Reset(SharedState state) {
@@ -424,7 +182,7 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   s.step = num("step", 0.5);
   if (!ParseSampler(Value(view, "sampler", "trilinear"), &s.sampler)) s.sampler = Sampler::kTrilinear;
   if (!ParseShading(Value(view, "shading", "gradient"), &s.shading)) s.shading = Shading::kGradient;
-  for (const auto& c : Split(Value(view, "cutaways"), ';')) {
+  for (const auto& c : SplitList(Value(view, "cutaways"), ';')) {
     auto cut = ParseCutaway(c, vol.value()->dims);
     if (!cut.ok()) return cut.status();
     s.cutaways.push_back(cut.value());
@@ -1088,7 +846,7 @@ Result<std::string> Interpreter::Run(const std::vector<std::string>& w) {
   if (cmd == "private" || cmd == "share") {
     SHASTRA_RETURN_IF_ERROR(need(3, (cmd + " NAME ATTRIBUTE (e.g. cutaways, azimuth, tf)").c_str()));
     SHASTRA_RETURN_IF_ERROR(name_ok(w[1]));
-    if (!ViewAttributes().count(w[2])) return InvalidArgument(cmd + ": a view has no attribute " + Quote(w[2], 32));
+    if (!IsViewAttribute(w[2])) return InvalidArgument(cmd + ": a view has no attribute " + Quote(w[2], 32));
     engine_->SetPrivate("view/" + w[1], w[2], cmd == "private");
     return w[2] + (cmd == "private" ? " of " + w[1] + " is private: your changes stay here"
                                     : " of " + w[1] + " is shared again");

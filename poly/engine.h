@@ -1,12 +1,10 @@
 // poly/engine.h — POLY's application engine and interface mapper (paper §2.5: Application Engine,
 // Interface Mapper, ASCII/GUI/Network interfaces).
 //
-// The shared state is plain data: objects ("volume/head", "view/head") of string attributes
-// ("path", "azimuth", "tf", ...). Every change is an Action (object, attribute, value) applied in
-// order; so two engines that apply the same actions in the same order hold identical state
-// (Digest() compares them), and a session manager can keep, order, log and snapshot the state
-// without knowing what a volume is. The engine turns that state into renders: a view's attributes
-// become RenderSettings for the volume of the same name, loaded from its path on first use.
+// The engine holds the shared state (session/shared_state.h: objects of string attributes,
+// changed by ordered Actions) and this participant's private attributes, and turns them into
+// renders: a view's attributes become RenderSettings for the volume of the same name, loaded from
+// its path on first use.
 //
 // Interpreter is the interface mapper: one command line in, one result line out ("ok ..." or
 // "error: ..."), for the ASCII interface (`shastra poly --ascii`), scripts, and later the GUI and
@@ -25,42 +23,19 @@
 
 #include "base/status.h"
 #include "poly/coordinator.h"
+#include "session/shared_state.h"
 #include "volume/extract.h"
 #include "volume/render.h"
 #include "volume/volume.h"
 
 namespace shastra::poly {
 
-// One control point of a view's edited transfer function (its `opacity` attribute, points joined
-// by ';'): "VALUE:ALPHA", or "VALUE:ALPHA:#RRGGBB" with a colour of its own. When any point has a
-// colour, the colours are the points' (a point without one takes the preset's colour at its
-// value); otherwise the preset's colours stay. Values increase; 1 to 256 points.
-struct TfPoint {
-  double value = 0, alpha = 0;
-  bool has_color = false;
-  std::array<uint8_t, 3> rgb{};
-};
-Result<std::vector<TfPoint>> ParseTfPoints(const std::string& text);
-std::string FormatTfPoints(const std::vector<TfPoint>& points);
-
-// One modifying action. An empty value removes the attribute; attribute "*" with an empty value
-// removes the whole object.
-struct Action {
-  uint64_t seq = 0;       // given by whoever orders actions (the session manager); 0 locally
-  std::string user;       // who did it
-  std::string object, attr, value;
-};
-
-struct SharedState {
-  std::map<std::string, std::map<std::string, std::string>> objects;
-  uint64_t seq = 0;  // of the last action applied
-  // SHA-256 (hex) of the canonical encoding of `objects`: equal state, equal digest.
-  std::string Digest() const;
-  // Boost.Serialization text archive of the whole state (snapshots, session files).
-  std::string Save() const;
-  static Result<SharedState> Load(const std::string& archive);
-  std::string Get(const std::string& object, const std::string& attr, const std::string& fallback = "") const;
-};
+// The shared data model lives with the session manager, which orders it (session/shared_state.h).
+using session::Action;
+using session::FormatTfPoints;
+using session::ParseTfPoints;
+using session::SharedState;
+using session::TfPoint;
 
 class Engine {
  public:
@@ -107,10 +82,9 @@ class Engine {
   const std::vector<Rect>& last_cells() const { return last_cells_; }
   const std::vector<int>& last_cell_servers() const { return last_cell_servers_; }
   // Whether `a` would be accepted (names, attribute kinds and values), without applying it.
-  Status Check(const Action& a) const { return Validate(a); }
+  Status Check(const Action& a) const { return session::CheckAction(a); }
 
  private:
-  Status Validate(const Action& a) const;
   std::vector<std::string> servers_;
   std::string secret_;
   DistributedOptions options_;

@@ -1,10 +1,6 @@
-// `shastra renderd`: the headless render server. One Boost.Asio event-loop thread owns every
-// connection (xdr::Connection: handshake, framing, ERROR-and-close); cell rendering runs on a worker
-// pool and its result is posted back to the loop. With --kernel the server registers with its
-// host's kernel and reports how many cells it is rendering.
+// renderd/renderd.cc — the render server's event loop (renderd/renderd.h).
 #include "xdr/conn.h"  // first: it includes <utility> before Asio
 
-#include <sys/prctl.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -15,11 +11,12 @@
 #include <string>
 #include <thread>
 
-#include "base/parallel.h"
+#include "base/flags.h"
 #include "base/log.h"
+#include "base/parallel.h"
 #include "kernel/link.h"
 #include "renderd/cell.h"
-#include "tools/tools.h"
+#include "renderd/renderd.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
 
@@ -150,53 +147,21 @@ void Accept(Server* server, tcp::acceptor* acceptor) {
 
 }  // namespace
 
-int RunRenderd(int argc, char** argv) {
-  static const ToolSpec kSpec = {
-      "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT]",
-      "The headless render server: casts the image cells that clients (shastra render --servers)\n"
-      "send it. Prints 'renderd listening on HOST:PORT' when ready; logs one line per event to\n"
-      "stderr; stops on SIGTERM or SIGINT.",
-      {
-          {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:0, an ephemeral port)"},
-          {"threads", "N", "cells rendered at once (default: all cores)"},
-          {"max-record", "BYTES", "largest message accepted (default 512 MiB)"},
-          {"cache-mb", "MB", "memory for cached volume blocks, and as much again for the volumes assembled from them (default 1024; 0 disables)"},
-          {"max-cell-mb", "MB", "refuse cells whose brick needs more than MB MiB (default: no limit)"},
-          {"secret-file", "F", "require every client to prove this shared secret (HMAC-SHA256 challenge-response)"},
-          {"insecure", nullptr, "allow listening on a non-loopback address without --secret-file"},
-          {"kernel", "HOST:PORT", "register with this kernel and report the cells being rendered"},
-          {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
-      },
-      0, 0};
-  ParsedArgs args;
-  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
-  if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
-  const std::string listen = args.get("listen", "127.0.0.1:0");
-  auto threads = args.Int("threads", HardwareThreads(), 1, 1024);
-  if (!threads.ok()) return Fail("renderd", threads.status());
-  auto max_record = args.Int("max-record", xdr::kDefaultMaxRecord, 1024, 0x7fffffff);
-  if (!max_record.ok()) return Fail("renderd", max_record.status());
-  auto cache_mb = args.Int("cache-mb", 1024, 0, 1 << 24);
-  if (!cache_mb.ok()) return Fail("renderd", cache_mb.status());
-  auto max_cell_mb = args.Int("max-cell-mb", 0, 0, 1 << 24);
-  if (!max_cell_mb.ok()) return Fail("renderd", max_cell_mb.status());
-  std::string secret;
-  if (auto rc = ReadSecretFlag("renderd", args, &secret)) return *rc;
-
+int renderd::Serve(const Config& config) {
   Server server;
   server.conn.role = "renderd";
   server.conn.name = "renderd:" + std::to_string(::getpid());
-  server.conn.secret = secret;
-  server.conn.max_record = static_cast<uint32_t>(max_record.value());
+  server.conn.secret = config.secret;
+  server.conn.max_record = config.max_record;
   server.conn.log = [](const std::string& text) { Log(text); };
-  server.max_brick_bytes = static_cast<uint64_t>(max_cell_mb.value()) << 20;
-  BlockCache cache(static_cast<uint64_t>(cache_mb.value()) << 20);
+  server.max_brick_bytes = config.max_brick_bytes;
+  BlockCache cache(config.cache_bytes);
   server.cache = &cache;
-  VolumeStore volumes(static_cast<uint64_t>(cache_mb.value()) << 20);
+  VolumeStore volumes(config.cache_bytes);
   server.volumes = &volumes;
-  asio::thread_pool pool(static_cast<size_t>(threads.value()));
+  asio::thread_pool pool(static_cast<size_t>(config.threads));
   server.pool = &pool;
-  auto listening = xdr::Listen(server.io, listen, !secret.empty(), args.has("insecure"), "use this server");
+  auto listening = xdr::Listen(server.io, config.listen, !config.secret.empty(), config.insecure, "use this server");
   if (!listening.ok()) return Fail("renderd", listening.status());  // a bad --listen: exit 2
   tcp::acceptor& acceptor = *listening.value();
   const auto bound = acceptor.local_endpoint();
@@ -204,16 +169,16 @@ int RunRenderd(int argc, char** argv) {
   std::printf("renderd listening on %s:%u\n", host.c_str(), bound.port());
   std::fflush(stdout);
   LogEvent("renderd", "listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB%s", host.c_str(),
-           bound.port(), threads.value(), xdr::kMinVersion, xdr::kMaxVersion, cache_mb.value(),
-           secret.empty() ? "" : ", shared secret required");
-  if (args.has("kernel")) {
+           bound.port(), static_cast<long long>(config.threads), xdr::kMinVersion, xdr::kMaxVersion,
+           static_cast<long long>(config.cache_bytes >> 20), config.secret.empty() ? "" : ", shared secret required");
+  if (!config.kernel.empty()) {
     xdr::WireService entry;
     entry.service = "renderd";
     entry.host = host;
     entry.port = bound.port();
     entry.pid = static_cast<uint32_t>(::getpid());
     entry.cpus = static_cast<uint32_t>(HardwareThreads());
-    server.kernel = std::make_unique<kernel::Link>(server.io, server.conn, args.get("kernel"), entry);
+    server.kernel = std::make_unique<kernel::Link>(server.io, server.conn, config.kernel, entry);
     server.kernel->Start();
   }
   asio::signal_set signals(server.io, SIGINT, SIGTERM);

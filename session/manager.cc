@@ -18,7 +18,7 @@ void serialize(Ar& ar, shastra::session::Member& m, unsigned) {
 }
 
 template <class Ar>
-void serialize(Ar& ar, shastra::poly::SharedState& s, unsigned) {
+void serialize(Ar& ar, shastra::session::SharedState& s, unsigned) {
   ar & s.objects & s.seq;
 }
 
@@ -77,13 +77,13 @@ Result<Manager::State> LoadState(const std::string& archive) {
 }
 
 Manager::Manager(State restored) : state_(std::move(restored)) {
-  engine_.Reset(state_.shared);
+  shared_ = std::move(state_.shared);
   state_.shared = {};
 }
 
 Manager::State Manager::Snapshot() const {
   State s = state_;
-  s.shared = engine_.state();
+  s.shared = shared_;
   return s;
 }
 
@@ -162,7 +162,7 @@ std::vector<Event> Manager::Expire(const std::string& user) {
   return ev;
 }
 
-bool Manager::ActionsSince(uint64_t seq, std::vector<poly::Action>* out) const {
+bool Manager::ActionsSince(uint64_t seq, std::vector<session::Action>* out) const {
   out->clear();
   if (seq == shared().seq) return true;
   if (seq > shared().seq) return false;
@@ -360,13 +360,13 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
                                "; nothing was changed; wait until it is released (who shows hot spots)");
       }
     }
-    poly::Action act;
+    session::Action act;
     act.seq = shared().seq + 1;
     act.user = user;
     act.object = a;
     act.attr = b;
     act.value = c;
-    SHASTRA_RETURN_IF_ERROR(engine_.Apply(act));
+    SHASTRA_RETURN_IF_ERROR(shared_.Apply(act));
     log_.push_back(act);
     if (log_.size() > kLogTail) log_.pop_front();
     ev.push_back({"", "action", user, a, b, c, act.seq});

@@ -1,11 +1,7 @@
-// `shastra session`: the session manager daemon around session::Manager. One Asio loop thread owns
-// everything. Requests are decided in arrival order; those that change state are appended to the
-// journal and made durable with one fdatasync per batch (group commit) before anyone hears of
-// them: the requester's OK and everyone's events go out after the batch is on disk.
+// session/session.cc — the session manager daemon (session/daemon.h).
 #include "xdr/conn.h"  // first: <utility> before Asio
 
 #include <fcntl.h>
-#include <sys/prctl.h>
 #include <sys/stat.h>
 #include <unistd.h>
 #include <zlib.h>
@@ -24,10 +20,11 @@
 #include <thread>
 #include <vector>
 
+#include "base/flags.h"
 #include "base/log.h"
 #include "kernel/link.h"
+#include "session/daemon.h"
 #include "session/session.h"
-#include "tools/tools.h"
 
 namespace shastra {
 
@@ -95,12 +92,7 @@ std::vector<Record> ReadJournal(const std::string& path, size_t* good_bytes) {
 
 class Daemon {
  public:
-  struct Config {
-    std::string listen, state_path, secret, secret_file, kernel, name, advertise;
-    bool insecure = false;
-    int away_timeout_ms = 30000;
-    size_t snapshot_every = 10000;
-  };
+  using Config = session::DaemonConfig;
   explicit Daemon(Config cfg) : cfg_(std::move(cfg)), flush_timer_(io_), pointer_timer_(io_) {}
   int Run();
 
@@ -279,7 +271,7 @@ void Daemon::Broadcast(const xdr::SessionEvent& m, const xdr::Connection* except
 }
 
 void Daemon::CatchUp(const std::string& user, uint64_t since) {
-  std::vector<poly::Action> tail;
+  std::vector<session::Action> tail;
   if (since > 0 && manager_.ActionsSince(since, &tail)) {
     for (const auto& a : tail) SendTo(user, {a.seq, "action", a.user, a.object, a.attr, a.value});
     Log(user + " caught up with " + std::to_string(tail.size()) + " actions after " + std::to_string(since));
@@ -508,44 +500,8 @@ int Daemon::Run() {
 
 }  // namespace
 
-int RunSession(int argc, char** argv) {
-  static const ToolSpec kSpec = {
-      "session", "[--listen IP:PORT] [--state FILE] [--kernel HOST:PORT] [--secret-file F]",
-      "The collaboration session manager: members, modes and the baton, permissions, hot spots, and\n"
-      "the one order of every change to the shared objects, which it keeps. With --state every\n"
-      "acknowledged change is on disk first; restarted with the same file it resumes. Usually\n"
-      "spawned by a kernel for `session create`. Prints 'session listening on IP:PORT' when ready.",
-      {
-          {"listen", "IP:PORT", "address to listen on (default 127.0.0.1:0)"},
-          {"state", "FILE", "session file (snapshot; FILE.journal holds the changes since)"},
-          {"name", "NAME", "the session's name, shown in the kernel's directory"},
-          {"advertise", "HOST", "the address participants reach this manager by (default: the --listen address)"},
-          {"kernel", "HOST:PORT", "register in this kernel's directory"},
-          {"secret-file", "F", "require the shared secret of every client"},
-          {"insecure", nullptr, "allow a non-loopback --listen without --secret-file"},
-          {"away-timeout-ms", "MS", "how long a disconnected member keeps the baton and hot spots (default 30000)"},
-          {"snapshot-every", "N", "rewrite the session file after N journal records (default 10000)"},
-          {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
-      },
-      0, 0};
-  ParsedArgs args;
-  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
-  if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
-  Daemon::Config cfg;
-  cfg.listen = args.get("listen", "127.0.0.1:0");
-  cfg.state_path = args.get("state", "");
-  cfg.kernel = args.get("kernel", "");
-  cfg.name = args.get("name", "");
-  cfg.advertise = args.get("advertise", "");
-  cfg.insecure = args.has("insecure");
-  if (auto rc = ReadSecretFlag("session", args, &cfg.secret)) return *rc;
-  auto away = args.Int("away-timeout-ms", 30000, 10, 86400000);
-  if (!away.ok()) return Fail("session", away.status());
-  cfg.away_timeout_ms = static_cast<int>(away.value());
-  auto every = args.Int("snapshot-every", 10000, 1, 100000000);
-  if (!every.ok()) return Fail("session", every.status());
-  cfg.snapshot_every = static_cast<size_t>(every.value());
-  Daemon daemon(std::move(cfg));
+int session::Serve(DaemonConfig config) {
+  Daemon daemon(std::move(config));
   return daemon.Run();
 }
 

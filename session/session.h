@@ -18,7 +18,7 @@
 #include <vector>
 
 #include "base/status.h"
-#include "poly/engine.h"
+#include "session/shared_state.h"
 
 namespace shastra::session {
 
@@ -54,7 +54,7 @@ class Manager {
     std::string baton;                          // holder in REGULATED mode
     uint32_t default_perms = kAccess | kBrowse | kModify | kCopy;
     std::map<std::string, std::string> hotspots;  // item -> holder
-    poly::SharedState shared;                   // only in snapshots: live, the engine holds it
+    SharedState shared;                   // only in snapshots: live, shared_ holds it
     uint64_t next_order = 1;
   };
 
@@ -68,12 +68,12 @@ class Manager {
   std::vector<Event> Away(const std::string& user);
   std::vector<Event> Expire(const std::string& user);
   // The actions after `seq` still in the log tail, or nothing when a snapshot is needed.
-  bool ActionsSince(uint64_t seq, std::vector<poly::Action>* out) const;
+  bool ActionsSince(uint64_t seq, std::vector<Action>* out) const;
   uint32_t PermsOf(const std::string& user) const;
   bool IsMember(const std::string& user) const { return state_.members.count(user) != 0; }
   const State& state() const { return state_; }
   // The repository of shared objects, with the sequence number of the last action.
-  const poly::SharedState& shared() const { return engine_.state(); }
+  const SharedState& shared() const { return shared_; }
   State Snapshot() const;  // state() with the shared objects, for SaveState
   std::string Who() const;  // one line per participant
   // The latest viewing position a participant reported ("view head az 30 el 10 zoom 1"): shown
@@ -87,8 +87,8 @@ class Manager {
   std::vector<Event> Depart(const std::string& user, const std::string& why);
   void ReleaseHotspots(const std::string& user, std::vector<Event>* ev);
   State state_;
-  poly::Engine engine_;  // validates and applies actions to state_.shared
-  std::deque<poly::Action> log_;
+  SharedState shared_;  // the live shared objects (state_.shared is filled for snapshots only)
+  std::deque<Action> log_;
   std::map<std::string, std::string> viewpos_;
 };
 

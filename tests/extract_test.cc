@@ -753,7 +753,7 @@ TEST_CASE("shastra iso rejects a missing --value and an unknown mesh extension",
 TEST_CASE("MarchingCubes on CThead at 1200 is manifold in the interior", "[extract][long]") {
   const std::string data = test::SharedDataDir();
   if (data.empty()) {
-    WARN("../shared/data is absent (a fresh clone): the CThead mesh is not checked");
+    test::Skip("../shared/data is absent (a fresh clone): the CThead mesh is not checked");
     return;
   }
   auto v = ReadVolume(data + "/CThead.nhdr");

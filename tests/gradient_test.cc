@@ -260,7 +260,7 @@ TEST_CASE("The real-scan translucent scene renders the same for any thread count
           "[render][data]") {
   const std::string data = test::SharedDataDir();
   if (data.empty()) {
-    WARN("../shared/data not found (a fresh clone): the CThead scene is not checked");
+    test::Skip("../shared/data not found (a fresh clone): the CThead scene is not checked");
     return;
   }
   auto v = ReadVolume(data + "/CThead.nhdr");

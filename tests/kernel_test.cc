@@ -338,7 +338,7 @@ TEST_CASE("Kernels on two hosts (network namespaces) broker a render across both
           "[kernel][integration][netns]") {
   TwoHosts hosts;
   if (!hosts.ok() || ::access("/usr/sbin/ip", X_OK) != 0) {
-    WARN("network namespaces cannot be made here (needs root and ip); the loopback tests cover the same code");
+    test::Skip("network namespaces cannot be made here (needs root and ip); the loopback tests cover the same code");
     return;
   }
   TempDir dir;

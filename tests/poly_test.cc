@@ -132,18 +132,18 @@ TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[
 }
 
 TEST_CASE("Edited transfer-function points carry their own colours; the others keep the preset's", "[poly]") {
-  auto points = poly::ParseTfPoints("900:0;1000:0.6:#ff8000;1100:0");
+  auto points = session::ParseTfPoints("900:0;1000:0.6:#ff8000;1100:0");
   REQUIRE(points.ok());
   REQUIRE(points->size() == 3);
   CHECK_FALSE(points.value()[0].has_color);
   CHECK(points.value()[1].has_color);
   CHECK(points.value()[1].rgb == std::array<uint8_t, 3>{255, 128, 0});
-  CHECK(poly::FormatTfPoints(points.value()) == "900:0;1000:0.6:#ff8000;1100:0");
+  CHECK(session::FormatTfPoints(points.value()) == "900:0;1000:0.6:#ff8000;1100:0");
   for (const char* bad : {"900:0;1000:0.6:#ff80", "900:0:red", "900:2", "900", "1000:0;900:0", "900:0:#ff8000:1", "900:0:"}) {
     CAPTURE(bad);
-    CHECK_FALSE(poly::ParseTfPoints(bad).ok());
+    CHECK_FALSE(session::ParseTfPoints(bad).ok());
   }
-  CHECK_THAT(poly::ParseTfPoints("900:0:#12345g").status().message(), Catch::Contains("is not #RRGGBB"));
+  CHECK_THAT(session::ParseTfPoints("900:0:#12345g").status().message(), Catch::Contains("is not #RRGGBB"));
   // Through a view: the coloured point's colour, and the preset's colour at the others' values.
   TempDir dir;
   const std::string path = PhantomFile(dir);
@@ -229,9 +229,9 @@ TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]")
 
 TEST_CASE("SharedState: the same actions in the same order give the same digest; snapshots round-trip", "[poly]") {
   poly::Engine a, b;
-  std::vector<poly::Action> actions;
+  std::vector<session::Action> actions;
   for (int i = 0; i < 50; ++i) {
-    poly::Action act;
+    session::Action act;
     act.seq = static_cast<uint64_t>(i + 1);
     act.user = i % 2 ? "ana" : "bo";
     act.object = "view/v" + std::to_string(i % 3);
@@ -250,15 +250,15 @@ TEST_CASE("SharedState: the same actions in the same order give the same digest;
   for (auto it = actions.rbegin(); it != actions.rend(); ++it) REQUIRE(c.Apply(*it).ok());
   CHECK(c.state().Digest() != a.state().Digest());
   // A snapshot restores the same state.
-  auto restored = poly::SharedState::Load(a.state().Save());
+  auto restored = session::SharedState::Load(a.state().Save());
   REQUIRE(restored.ok());
   CHECK(restored->Digest() == a.state().Digest());
   CHECK(restored->seq == 50);
-  auto broken = poly::SharedState::Load("22 serialization::archive 19 garbage");
+  auto broken = session::SharedState::Load("22 serialization::archive 19 garbage");
   REQUIRE_FALSE(broken.ok());
   CHECK(broken.status().code() == Code::kCorrupt);
   // Removing an object.
-  poly::Action rm;
+  session::Action rm;
   rm.object = "view/v0", rm.attr = "*";
   REQUIRE(a.Apply(rm).ok());
   CHECK(a.state().objects.count("view/v0") == 0);

@@ -134,7 +134,7 @@ TEST_CASE("shastra render rejects bad options with exit status 2 and names them"
 TEST_CASE("Real CT scans render to non-blank shaded images", "[render][data]") {
   const std::string data = test::SharedDataDir();
   if (data.empty()) {
-    WARN("../shared/data not found (a fresh clone has no ../shared): skipping the real-scan renders");
+    test::Skip("../shared/data not found (a fresh clone has no ../shared): skipping the real-scan renders");
     return;
   }
   struct Scan {

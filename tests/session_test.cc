@@ -4,6 +4,7 @@
 
 #include <algorithm>
 
+#include "poly/engine.h"
 #include "session/session.h"
 
 namespace shastra::session {
@@ -157,7 +158,7 @@ TEST_CASE("SessionManager snapshots and the action log let a late joiner catch u
   for (int i = 0; i < 300; ++i) {
     REQUIRE(m.Handle(i % 2 ? "bo" : "cy", "action", "view/v" + std::to_string(i % 5), "azimuth", std::to_string(i)).ok());
   }
-  std::vector<poly::Action> tail;
+  std::vector<session::Action> tail;
   REQUIRE(m.ActionsSince(250, &tail));
   CHECK(tail.size() == 50);
   CHECK(tail.front().seq == 251);
@@ -171,12 +172,12 @@ TEST_CASE("SessionManager snapshots and the action log let a late joiner catch u
   auto next = r.Handle("bo", "action", "view/v0", "zoom", "2");
   REQUIRE(next.ok());
   CHECK(next->front().seq == 301);
-  std::vector<poly::Action> none;
+  std::vector<session::Action> none;
   CHECK_FALSE(r.ActionsSince(10, &none));  // the restored log does not reach back: a snapshot is needed
   CHECK_FALSE(LoadState("not an archive").ok());
   // A replica applying the broadcast actions in order matches the manager.
   poly::Engine replica;
-  std::vector<poly::Action> all;
+  std::vector<session::Action> all;
   REQUIRE(m.ActionsSince(0, &all));
   for (const auto& a : all) REQUIRE(replica.Apply(a).ok());
   CHECK(replica.state().Digest() == m.shared().Digest());

@@ -133,7 +133,7 @@ TEST_CASE("Every SIMD target renders the same bytes (int16 and float records)", 
 TEST_CASE("Every SIMD target renders the real-scan translucent scene the same", "[render][data]") {
   const std::string data = test::SharedDataDir();
   if (data.empty()) {
-    WARN("../shared/data not found (a fresh clone): the CThead scene is not checked");
+    test::Skip("../shared/data not found (a fresh clone): the CThead scene is not checked");
     return;
   }
   auto v = ReadVolume(data + "/CThead.nhdr");

@@ -368,9 +368,11 @@ std::string WritePhantom(const std::string& path, int x, int y, int z) {
 
 const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};
 
+void Skip(const std::string& why) { WARN("SKIPPED: " << why); }
+
 bool HaveXvfb(const std::string& what) {
   if (::access(kXvfb[0].c_str(), X_OK) == 0) return true;
-  WARN("xvfb-run is not installed (scripts/deps.sh installs xvfb); " << what << " is not tested here");
+  Skip("xvfb-run is not installed (scripts/deps.sh installs xvfb); " + what + " is not tested here");
   return false;
 }
 

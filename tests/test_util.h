@@ -4,10 +4,23 @@
 
 #include <cstddef>
 #include <functional>
+#include <initializer_list>
 #include <string>
 #include <vector>
 
 #include "volume/render.h"
+
+// Checks (Catch2) that `result` failed with `want_code` and that its message holds every one of
+// the words that follow.
+#define CHECK_FAILS_WITH(result, want_code, ...)                              \
+  do {                                                                        \
+    const auto& r_ = (result);                                                \
+    REQUIRE_FALSE(r_.ok());                                                   \
+    INFO("message: " << r_.status().message());                              \
+    CHECK(r_.status().code() == (want_code));                                 \
+    for (const std::string& w_ : std::initializer_list<std::string>{__VA_ARGS__}) \
+      CHECK_THAT(r_.status().message(), Catch::Contains(w_));                 \
+  } while (0)
 
 namespace shastra::test {
 
@@ -43,7 +56,10 @@ std::string WritePhantom(const std::string& path, int x, int y, int z);
 
 // The prefix that runs a program on a fresh virtual X display (1280x1024, 24-bit colour).
 extern const std::vector<std::string> kXvfb;
-// Whether xvfb-run is there; when not, WARNs that `what` is not tested here.
+// Says why the running test case checks nothing here (data, a display or privileges missing);
+// scripts/run-tests.sh counts such a case as skipped, not passed. The case returns after it.
+void Skip(const std::string& why);
+// Whether xvfb-run is there; when not, Skip()s saying that `what` is not tested here.
 bool HaveXvfb(const std::string& what);
 RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std::string>& prefix = {});
 

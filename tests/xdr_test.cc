@@ -378,9 +378,16 @@ TEST_CASE("Authentication and kernel messages round-trip and reject what is out 
   CHECK(std::string(MsgTypeName(static_cast<uint32_t>(MsgType::kBroker))) == "BROKER");
 }
 
-TEST_CASE("HMAC challenge values differ by label and order, and compare in constant time", "[xdr]") {
+TEST_CASE("HMAC challenge values differ by label, order and secret; SameDigest compares every byte", "[xdr]") {
+  // (SameDigest is CRYPTO_memcmp, constant time by OpenSSL's contract: a test cannot time it.)
   const Digest a = RandomNonce(), b = RandomNonce();
   CHECK_FALSE(SameDigest(a, b));
+  for (size_t i : {size_t{0}, a.size() / 2, a.size() - 1}) {
+    Digest c = a;
+    c[i] ^= 0x01;
+    CHECK_FALSE(SameDigest(a, c));  // a difference in any one byte, the last included
+  }
+  CHECK(SameDigest(a, Digest(a)));
   const Digest server = Hmac("secret-secret-secret", "shastra server", a, b);
   CHECK(SameDigest(server, Hmac("secret-secret-secret", "shastra server", a, b)));
   CHECK_FALSE(SameDigest(server, Hmac("secret-secret-secret", "shastra client", a, b)));  // labels bind the direction

@@ -1,5 +1,10 @@
-// `shastra ls` and `shastra spawn`: the admin's view of, and hand on, a kernel's environment.
+// `shastra kernel` (flags to kernel::Config, then kernel::Serve), and `shastra ls` and `shastra
+// spawn`: the admin's view of, and hand on, a kernel's environment.
+#include <unistd.h>
+
 #include <algorithm>
+#include <climits>
+#include <cstdlib>
 #include <optional>
 #include <cstdio>
 #include <ctime>
@@ -92,6 +97,56 @@ int RunSpawn(int argc, char** argv) {
     std::printf("%s %s pid %u on kernel %s\n", e.service.c_str(), kernel::Location(e).c_str(), e.pid, e.kernel.c_str());
   }
   return kExitOk;
+}
+
+int RunKernel(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "kernel", "[--listen HOST:PORT] [--peer HOST:PORT]... [--secret-file F]",
+      "The per-host SHASTRA daemon: directory and location of the services on this host,\n"
+      "distribution (spawns render servers on request), peering with the kernels of other hosts\n"
+      "into one environment, and brokering of render servers by load. Prints 'kernel listening on\n"
+      "HOST:PORT' when ready; logs one line per event to stderr; SIGTERM or SIGINT stops it and\n"
+      "the processes it spawned.",
+      {
+          {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:7207; port 0 picks one)"},
+          {"peer", "HOST:PORT", "another host's kernel to join (repeatable; theirs are joined too)", true},
+          {"secret-file", "F", "require the HMAC-SHA256 challenge-response on this shared secret (mode 600)"},
+          {"insecure", nullptr, "allow a non-loopback --listen without --secret-file (trusted networks only)"},
+          {"advertise", "HOST", "address other hosts use to reach this one (default: the --listen host)"},
+          {"heartbeat-ms", "MS", "heartbeat to peers; one silent for 3 heartbeats leaves (default 1000)"},
+          {"spawn-timeout-ms", "MS", "how long a spawned server may take to register (default 20000)"},
+          {"renderd-threads", "N", "--threads for the render servers it spawns (default: all cores)"},
+          {"state-dir", "DIR", "where spawned session managers keep their session files (default /tmp)"},
+      },
+      0, 0};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  kernel::Config cfg;
+  cfg.listen = args.get("listen", "127.0.0.1:7207");
+  cfg.peers = args.all("peer");
+  cfg.advertise = args.get("advertise", "");
+  cfg.insecure = args.has("insecure");
+  if (auto rc = ReadSecretFlag("kernel", args, &cfg.secret)) return *rc;
+  if (args.has("secret-file")) {
+    // The servers it spawns read the same file, wherever they start.
+    char resolved[4096];
+    cfg.secret_file = ::realpath(args.get("secret-file").c_str(), resolved) ? resolved : args.get("secret-file");
+  }
+  auto hb = args.Int("heartbeat-ms", 1000, 50, 600000);
+  if (!hb.ok()) return Fail("kernel", hb.status());
+  cfg.heartbeat_ms = static_cast<int>(hb.value());
+  auto st = args.Int("spawn-timeout-ms", 20000, 100, 600000);
+  if (!st.ok()) return Fail("kernel", st.status());
+  cfg.spawn_timeout_ms = static_cast<int>(st.value());
+  auto rt = args.Int("renderd-threads", 0, 0, 1024);
+  if (!rt.ok()) return Fail("kernel", rt.status());
+  cfg.renderd_threads = static_cast<int>(rt.value());
+  cfg.state_dir = args.get("state-dir", "/tmp");
+  char exe[4096];
+  const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
+  if (n <= 0) return Fail("kernel", "cannot find its own binary (/proc/self/exe) to spawn servers with");
+  cfg.self_exe.assign(exe, static_cast<size_t>(n));
+  return kernel::Serve(std::move(cfg));
 }
 
 }  // namespace shastra

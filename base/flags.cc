@@ -4,7 +4,7 @@
 #include <cstdio>
 #include <cstdlib>
 
-#include "tools/tools.h"
+#include "base/flags.h"
 
 namespace shastra {
 

@@ -1,0 +1,54 @@
+// `shastra renderd`: flags to renderd::Config, then renderd::Serve (renderd/renderd.h).
+#include <sys/prctl.h>
+
+#include <csignal>
+
+#include "base/parallel.h"
+#include "renderd/renderd.h"
+#include "tools/tools.h"
+#include "xdr/xdr.h"
+
+namespace shastra {
+
+int RunRenderd(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT]",
+      "The headless render server: casts the image cells that clients (shastra render --servers)\n"
+      "send it. Prints 'renderd listening on HOST:PORT' when ready; logs one line per event to\n"
+      "stderr; stops on SIGTERM or SIGINT.",
+      {
+          {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:0, an ephemeral port)"},
+          {"threads", "N", "cells rendered at once (default: all cores)"},
+          {"max-record", "BYTES", "largest message accepted (default 512 MiB)"},
+          {"cache-mb", "MB", "memory for cached volume blocks, and as much again for the volumes assembled from them (default 1024; 0 disables)"},
+          {"max-cell-mb", "MB", "refuse cells whose brick needs more than MB MiB (default: no limit)"},
+          {"secret-file", "F", "require every client to prove this shared secret (HMAC-SHA256 challenge-response)"},
+          {"insecure", nullptr, "allow listening on a non-loopback address without --secret-file"},
+          {"kernel", "HOST:PORT", "register with this kernel and report the cells being rendered"},
+          {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
+      },
+      0, 0};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
+  renderd::Config cfg;
+  cfg.listen = args.get("listen", "127.0.0.1:0");
+  auto threads = args.Int("threads", HardwareThreads(), 1, 1024);
+  if (!threads.ok()) return Fail("renderd", threads.status());
+  cfg.threads = static_cast<int>(threads.value());
+  auto max_record = args.Int("max-record", xdr::kDefaultMaxRecord, 1024, 0x7fffffff);
+  if (!max_record.ok()) return Fail("renderd", max_record.status());
+  cfg.max_record = static_cast<uint32_t>(max_record.value());
+  auto cache_mb = args.Int("cache-mb", 1024, 0, 1 << 24);
+  if (!cache_mb.ok()) return Fail("renderd", cache_mb.status());
+  cfg.cache_bytes = static_cast<uint64_t>(cache_mb.value()) << 20;
+  auto max_cell_mb = args.Int("max-cell-mb", 0, 0, 1 << 24);
+  if (!max_cell_mb.ok()) return Fail("renderd", max_cell_mb.status());
+  cfg.max_brick_bytes = static_cast<uint64_t>(max_cell_mb.value()) << 20;
+  if (auto rc = ReadSecretFlag("renderd", args, &cfg.secret)) return *rc;
+  cfg.insecure = args.has("insecure");
+  cfg.kernel = args.get("kernel", "");
+  return renderd::Serve(cfg);
+}
+
+}  // namespace shastra

@@ -1,0 +1,51 @@
+// `shastra session`: flags to session::DaemonConfig, then session::Serve (session/daemon.h).
+#include <sys/prctl.h>
+
+#include <csignal>
+
+#include "session/daemon.h"
+#include "tools/tools.h"
+
+namespace shastra {
+
+int RunSession(int argc, char** argv) {
+  static const ToolSpec kSpec = {
+      "session", "[--listen IP:PORT] [--state FILE] [--kernel HOST:PORT] [--secret-file F]",
+      "The collaboration session manager: members, modes and the baton, permissions, hot spots, and\n"
+      "the one order of every change to the shared objects, which it keeps. With --state every\n"
+      "acknowledged change is on disk first; restarted with the same file it resumes. Usually\n"
+      "spawned by a kernel for `session create`. Prints 'session listening on IP:PORT' when ready.",
+      {
+          {"listen", "IP:PORT", "address to listen on (default 127.0.0.1:0)"},
+          {"state", "FILE", "session file (snapshot; FILE.journal holds the changes since)"},
+          {"name", "NAME", "the session's name, shown in the kernel's directory"},
+          {"advertise", "HOST", "the address participants reach this manager by (default: the --listen address)"},
+          {"kernel", "HOST:PORT", "register in this kernel's directory"},
+          {"secret-file", "F", "require the shared secret of every client"},
+          {"insecure", nullptr, "allow a non-loopback --listen without --secret-file"},
+          {"away-timeout-ms", "MS", "how long a disconnected member keeps the baton and hot spots (default 30000)"},
+          {"snapshot-every", "N", "rewrite the session file after N journal records (default 10000)"},
+          {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
+      },
+      0, 0};
+  ParsedArgs args;
+  if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
+  if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
+  session::DaemonConfig cfg;
+  cfg.listen = args.get("listen", "127.0.0.1:0");
+  cfg.state_path = args.get("state", "");
+  cfg.kernel = args.get("kernel", "");
+  cfg.name = args.get("name", "");
+  cfg.advertise = args.get("advertise", "");
+  cfg.insecure = args.has("insecure");
+  if (auto rc = ReadSecretFlag("session", args, &cfg.secret)) return *rc;
+  auto away = args.Int("away-timeout-ms", 30000, 10, 86400000);
+  if (!away.ok()) return Fail("session", away.status());
+  cfg.away_timeout_ms = static_cast<int>(away.value());
+  auto every = args.Int("snapshot-every", 10000, 1, 100000000);
+  if (!every.ok()) return Fail("session", every.status());
+  cfg.snapshot_every = static_cast<size_t>(every.value());
+  return session::Serve(std::move(cfg));
+}
+
+}  // namespace shastra
