@@ -5,10 +5,7 @@
 // changed by ordered Actions) and this participant's private attributes, and turns them into
 // renders: a view's attributes become RenderSettings for the volume of the same name, loaded from
 // its path on first use.
-//
-// Interpreter is the interface mapper: one command line in, one result line out ("ok ..." or
-// "error: ..."), for the ASCII interface (`shastra poly --ascii`), scripts, and later the GUI and
-// the network interface, which issue the same commands. Not thread-safe: one caller.
+// Not thread-safe: one caller (the Interpreter of poly/commands.h, or a test).
 #ifndef SHASTRA_POLY_ENGINE_H_
 #define SHASTRA_POLY_ENGINE_H_
 
@@ -107,38 +104,6 @@ class Engine {
   };
   std::map<std::string, Loaded> loaded_;  // volume name -> what its path held when read
   std::unique_ptr<Renderer> last_renderer_;  // the last local render's: its classification is reused
-};
-
-class SessionLink;  // poly/network.h
-
-// The command language (man shastra-poly(1)). Modifying commands become Actions: locally applied
-// at once; in a session (after "session create|join|request") sent to the manager and applied
-// when it has ordered them, like everyone else's.
-class Interpreter {
- public:
-  Interpreter(Engine* engine, std::string user);
-  ~Interpreter();
-  // For "session create" without an address: the kernel that spawns the manager, and the secret.
-  void SetKernel(std::string kernel, std::string secret);
-  // One line in; the result line out (without a newline). Sets done() after "quit".
-  std::string Execute(const std::string& line);
-  bool done() const { return done_; }
-  // Notices from the session (joined, invited, baton, say, ...), one line each, to show the user.
-  std::vector<std::string> TakeNotices(int wait_ms = 0);
-  int session_fd() const;  // -1 outside a session
-  const std::string& user() const { return user_; }
-  const std::string& kernel() const { return kernel_; }  // empty without --kernel
-  static const std::vector<std::pair<std::string, std::string>>& Commands();  // usage, summary
-
- private:
-  Result<std::string> Run(const std::vector<std::string>& words);
-  Result<std::string> RunSession(const std::vector<std::string>& words);
-  Status Change(const std::string& object, const std::string& attr, const std::string& value);
-  Engine* engine_;
-  std::string user_, kernel_, secret_;
-  std::unique_ptr<SessionLink> link_;
-  std::vector<std::string> waiting_;  // notices kept while "wait" looks for one
-  bool done_ = false;
 };
 
 }  // namespace shastra::poly

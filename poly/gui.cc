@@ -48,6 +48,7 @@
 
 #include "kernel/kernel.h"
 #include "poly/coordinator.h"
+#include "poly/commands.h"
 #include "poly/engine.h"
 #include "poly/gui.h"
 #include "volume/volume.h"

@@ -9,6 +9,7 @@
 #include <cmath>
 
 #include "kernel/kernel.h"
+#include "poly/commands.h"
 #include "poly/engine.h"
 #include "volume/extract.h"
 #include "tests/test_util.h"

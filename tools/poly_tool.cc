@@ -15,6 +15,7 @@
 #include <string>
 
 #include "kernel/kernel.h"
+#include "poly/commands.h"
 #include "poly/engine.h"
 #include "poly/gui.h"
 #include "tools/tools.h"
