@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <sstream>
 
@@ -87,17 +88,11 @@ std::string FormatDouble(double v) {
   return buf;
 }
 
-}  // namespace
-
-Result<Volume> ReadNrrd(const std::string& path) {
-  auto file = io::ReadFile(path);
-  if (!file.ok()) return file.status();
-  const std::vector<uint8_t>& bytes = file.value();
-  if (bytes.size() < 8 || std::memcmp(bytes.data(), "NRRD000", 7) != 0) {
-    return Corrupt(path + ": not a NRRD file (it does not start with 'NRRD000')");
-  }
-  // Header: lines up to the first empty line (or end of file for a detached header).
-  std::map<std::string, std::string> fields;
+// The header's fields (keys lower case, aliases resolved): the lines up to the first empty line
+// (or the end of the file for a detached header); *data_start is where attached data begins.
+Status ReadHeaderFields(const std::string& path, const std::vector<uint8_t>& bytes,
+                        std::map<std::string, std::string>* out, size_t* out_data_start) {
+  std::map<std::string, std::string>& fields = *out;
   size_t pos = 0, data_start = bytes.size();
   int line_no = 0;
   bool first = true;
@@ -135,6 +130,22 @@ Result<Volume> ReadNrrd(const std::string& path) {
     fields[key] = value;
     if (pos >= bytes.size()) data_start = bytes.size();
   }
+  *out_data_start = data_start;
+  return Status::Ok();
+}
+
+// What the fields say about the data: element type, sizes, geometry, encoding, byte order and
+// skips, each checked (in this order, so the first problem is the one named).
+struct NrrdLayout {
+  io::Elem elem;
+  Dims dims{1, 1, 1};
+  Vec3d spacing{1, 1, 1}, origin{0, 0, 0};
+  std::string encoding;  // raw, gzip or ascii
+  bool big = false;
+  long long byte_skip = 0, line_skip = 0;
+};
+
+Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::string, std::string>& fields) {
   auto need = [&](const char* key) -> Result<std::string> {
     auto it = fields.find(key);
     if (it == fields.end()) return Corrupt(path + ": the header has no '" + key + ":' field");
@@ -200,15 +211,8 @@ Result<Volume> ReadNrrd(const std::string& path) {
   // The volume is allocated only once its data are known to be there: a few bytes whose header
   // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
   SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": sizes"));
-  const uint64_t count = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2];
-  auto make_volume = [&]() -> Result<Volume> {
-    auto v = MakeVolume(io::ModelType(elem), dims, spacing, path + ": sizes");
-    if (v.ok()) v->origin = origin;
-    return v;
-  };
-  const uint64_t payload = count * io::ElemSize(elem);
 
-  std::string encoding = io::Lower(fields.count("encoding") ? fields["encoding"] : "");
+  std::string encoding = io::Lower(fields.count("encoding") ? fields.at("encoding") : "");
   if (encoding.empty()) return Corrupt(path + ": the header has no 'encoding:' field");
   if (encoding == "gz") encoding = "gzip";
   if (encoding == "text" || encoding == "txt") encoding = "ascii";
@@ -228,18 +232,42 @@ Result<Volume> ReadNrrd(const std::string& path) {
     else if (e != "little") return Corrupt(path + ": endian " + Quote(it->second) + " is not little or big");
   }
   long long byte_skip = 0, line_skip = 0;
-  if (fields.count("byte skip")) byte_skip = std::atoll(fields["byte skip"].c_str());
-  if (fields.count("line skip")) line_skip = std::atoll(fields["line skip"].c_str());
+  if (fields.count("byte skip")) byte_skip = std::atoll(fields.at("byte skip").c_str());
+  if (fields.count("line skip")) line_skip = std::atoll(fields.at("line skip").c_str());
   if (byte_skip < -1 || line_skip < 0) return Corrupt(path + ": negative byte skip or line skip");
   if (byte_skip == -1 && encoding != "raw") {
     return Corrupt(path + ": 'byte skip: -1' is only allowed with raw encoding");
   }
 
-  // The payload bytes, from the attached data or the detached data file.
+  NrrdLayout out;
+  out.elem = elem;
+  out.dims = dims;
+  out.spacing = spacing;
+  out.origin = origin;
+  out.encoding = encoding;
+  out.big = big;
+  out.byte_skip = byte_skip;
+  out.line_skip = line_skip;
+  return out;
+}
+
+// The payload bytes, from the attached data or the detached data file (read into *storage),
+// after the line and byte skips (a byte skip of -1 is applied by the caller).
+struct Payload {
   std::vector<uint8_t> storage;
   const uint8_t* data = nullptr;
-  size_t data_size = 0;
-  std::string data_name = path;
+  size_t size = 0;
+  std::string name;  // the file they are in, for messages
+};
+
+Status LocatePayload(const std::string& path, const std::map<std::string, std::string>& fields,
+                     const std::vector<uint8_t>& bytes, size_t data_start, const NrrdLayout& layout, Payload* out) {
+  std::vector<uint8_t>& storage = out->storage;
+  const uint8_t*& data = out->data;
+  size_t& data_size = out->size;
+  std::string& data_name = out->name;
+  data_name = path;
+  const long long line_skip = layout.line_skip, byte_skip = layout.byte_skip;
   if (auto it = fields.find("data file"); it != fields.end()) {
     if (it->second.find('%') != std::string::npos || Words(it->second).size() > 1) {
       return Unsupported(path + ": data file " + Quote(it->second) +
@@ -277,38 +305,75 @@ Result<Volume> ReadNrrd(const std::string& path) {
     data += byte_skip, data_size -= byte_skip;
   }
 
-  if (encoding == "ascii") {
-    std::string text(reinterpret_cast<const char*>(data), data_size);
-    const char* p = text.c_str();
-    std::vector<double> values;
-    values.reserve(std::min<uint64_t>(count, data_size / 2 + 1));  // each value takes >= 2 chars
-    while (values.size() < count) {
-      while (*p && (std::isspace(static_cast<unsigned char>(*p)) || *p == ',')) ++p;
-      if (!*p) break;
-      char* end = nullptr;
-      double d = std::strtod(p, &end);
-      if (end == p) return Corrupt(data_name + ": ascii data has a non-number after " + std::to_string(values.size()) + " values");
-      values.push_back(d);
-      p = end;
-    }
-    if (values.size() < count) {
-      return Corrupt(data_name + ": ascii data is truncated: " + std::to_string(values.size()) + " of " +
-                     std::to_string(count) + " values");
-    }
-    auto vol = make_volume();
-    if (!vol.ok()) return vol.status();
-    Volume& v = vol.value();
-    for (uint64_t i = 0; i < count; ++i) {
-      switch (v.type) {
-        // Out-of-range text values saturate instead of wrapping (a cast would be undefined).
-        case ScalarType::kU8: v.data[i] = static_cast<uint8_t>(std::clamp(values[i], 0.0, 255.0)); break;
-        case ScalarType::kU16: v.as<uint16_t>()[i] = static_cast<uint16_t>(std::clamp(values[i], 0.0, 65535.0)); break;
-        case ScalarType::kI16: v.as<int16_t>()[i] = static_cast<int16_t>(std::clamp(values[i], -32768.0, 32767.0)); break;
-        case ScalarType::kF32: v.as<float>()[i] = static_cast<float>(values[i]); break;
-      }
-    }
-    return vol;
+  return Status::Ok();
+}
+
+// ascii encoding: `count` numbers separated by white space or commas, saturated to the type.
+Result<Volume> DecodeAscii(const uint8_t* data, size_t data_size, const std::string& data_name, uint64_t count,
+                           const std::function<Result<Volume>()>& make_volume) {
+  std::string text(reinterpret_cast<const char*>(data), data_size);
+  const char* p = text.c_str();
+  std::vector<double> values;
+  values.reserve(std::min<uint64_t>(count, data_size / 2 + 1));  // each value takes >= 2 chars
+  while (values.size() < count) {
+    while (*p && (std::isspace(static_cast<unsigned char>(*p)) || *p == ',')) ++p;
+    if (!*p) break;
+    char* end = nullptr;
+    double d = std::strtod(p, &end);
+    if (end == p) return Corrupt(data_name + ": ascii data has a non-number after " + std::to_string(values.size()) + " values");
+    values.push_back(d);
+    p = end;
   }
+  if (values.size() < count) {
+    return Corrupt(data_name + ": ascii data is truncated: " + std::to_string(values.size()) + " of " +
+                   std::to_string(count) + " values");
+  }
+  auto vol = make_volume();
+  if (!vol.ok()) return vol.status();
+  Volume& v = vol.value();
+  for (uint64_t i = 0; i < count; ++i) {
+    switch (v.type) {
+      // Out-of-range text values saturate instead of wrapping (a cast would be undefined).
+      case ScalarType::kU8: v.data[i] = static_cast<uint8_t>(std::clamp(values[i], 0.0, 255.0)); break;
+      case ScalarType::kU16: v.as<uint16_t>()[i] = static_cast<uint16_t>(std::clamp(values[i], 0.0, 65535.0)); break;
+      case ScalarType::kI16: v.as<int16_t>()[i] = static_cast<int16_t>(std::clamp(values[i], -32768.0, 32767.0)); break;
+      case ScalarType::kF32: v.as<float>()[i] = static_cast<float>(values[i]); break;
+    }
+  }
+  return vol;
+}
+
+}  // namespace
+
+Result<Volume> ReadNrrd(const std::string& path) {
+  auto file = io::ReadFile(path);
+  if (!file.ok()) return file.status();
+  const std::vector<uint8_t>& bytes = file.value();
+  if (bytes.size() < 8 || std::memcmp(bytes.data(), "NRRD000", 7) != 0) {
+    return Corrupt(path + ": not a NRRD file (it does not start with 'NRRD000')");
+  }
+  std::map<std::string, std::string> fields;
+  size_t data_start = bytes.size();
+  SHASTRA_RETURN_IF_ERROR(ReadHeaderFields(path, bytes, &fields, &data_start));
+  auto layout = ReadLayout(path, fields);
+  if (!layout.ok()) return layout.status();
+  const NrrdLayout& l = layout.value();
+  const io::Elem elem = l.elem;
+  const bool big = l.big;
+  const std::string& encoding = l.encoding;
+  const uint64_t count = static_cast<uint64_t>(l.dims[0]) * l.dims[1] * l.dims[2];
+  auto make_volume = [&]() -> Result<Volume> {
+    auto v = MakeVolume(io::ModelType(elem), l.dims, l.spacing, path + ": sizes");
+    if (v.ok()) v->origin = l.origin;
+    return v;
+  };
+  const uint64_t payload = count * io::ElemSize(elem);
+  Payload in;
+  SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, bytes, data_start, l, &in));
+  const uint8_t* data = in.data;
+  size_t data_size = in.size;
+  const std::string& data_name = in.name;
+  if (encoding == "ascii") return DecodeAscii(data, data_size, data_name, count, make_volume);
   if (encoding == "gzip") {
     auto raw = io::Inflate(data, data_size, payload, data_name);
     if (!raw.ok()) return raw.status();
@@ -317,7 +382,7 @@ Result<Volume> ReadNrrd(const std::string& path) {
     io::Convert(raw->data(), elem, big, &vol.value());
     return vol;
   }
-  if (byte_skip == -1) {
+  if (l.byte_skip == -1) {
     if (data_size < payload) {
       return Corrupt(data_name + ": data is truncated: " + std::to_string(data_size) + " bytes, expected " +
                      std::to_string(payload));
