@@ -177,6 +177,183 @@ Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const Vie
   return Status::Ok();
 }
 
+// On render servers (--servers, or --kernel's): the frames, their files and the line of what was
+// sent.
+int RenderDistributed(const ParsedArgs& args, Volume loaded, RenderSettings settings, const std::string& tf_note,
+                      const std::vector<double>& pan, long long frame_count, double rotate_deg) {
+  Status st;
+  DistributedOptions opt;
+  if (auto rc = ReadSecretFlag("render", args, &opt.secret)) return *rc;
+  if (args.has("kernel")) {
+    auto n = args.Int("nservers", 2, 1, 64);
+    if (!n.ok()) return Fail("render", n.status());
+    auto got = kernel::Broker(args.get("kernel"), "renderd", static_cast<uint32_t>(n.value()), opt.secret, 60000);
+    if (!got.ok()) return Fail("render", got.status());
+    for (const auto& e : got.value()) opt.servers.push_back(kernel::Location(e));
+    if (opt.servers.size() < static_cast<size_t>(n.value())) {
+      std::fprintf(stderr, "shastra render: warning: the kernel found %zu of %lld render servers\n", opt.servers.size(),
+                   n.value());
+    }
+  } else {
+    auto servers = ParseServerList(args.get("servers"));
+    if (!servers.ok()) return Fail("render", servers.status());
+    opt.servers = servers.value();
+  }
+  if (Status st = ParsePartition(args.get("partition", "equal:64"), &opt); !st.ok()) {
+    return UsageError("render", "--" + st.message());
+  }
+  if (args.has("codec") && !xdr::ParseCodec(args.get("codec"), &opt.codec)) {
+    return UsageError("render", "--codec " + Quote(args.get("codec")) + " is not rle0, zstd or none");
+  }
+  auto in_flight = args.Int("in-flight", 3, 1, 64);
+  if (!in_flight.ok()) return Fail("render", in_flight.status());
+  opt.in_flight = static_cast<int>(in_flight.value());
+  auto timeout = args.Int("timeout", 30000, 100, 3600000);
+  if (!timeout.ok()) return Fail("render", timeout.status());
+  opt.timeout_ms = static_cast<int>(timeout.value());
+  if (isatty(2)) {
+    opt.progress = [](size_t done, size_t total, uint64_t bytes) {
+      std::fprintf(stderr, "\rcells %zu/%zu, %.1f MB sent%s", done, total, bytes / 1e6, done == total ? "\n" : "");
+    };
+  }
+  opt.cache = !args.has("no-cache");
+  const auto volume = std::make_shared<const Volume>(std::move(loaded));
+  Coordinator coordinator(opt);
+  const Camera orbit = settings.camera;
+  std::vector<double> times, mbytes;
+  DistributedStats ds, total;
+  for (int f = 0; f < frame_count; ++f) {
+    settings.camera = FrameCamera(pan, *volume, orbit, orbit.azimuth + f * rotate_deg);
+    const auto t0 = std::chrono::steady_clock::now();
+    auto img = coordinator.Render(volume, settings, &ds);
+    times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    if (!img.ok()) return Fail("render", img.status());
+    mbytes.push_back(ds.bytes_sent / 1e6);
+    total.bytes_sent += ds.bytes_sent, total.raw_bytes += ds.raw_bytes, total.requeued += ds.requeued;
+    total.resent += ds.resent;
+    for (const auto& e : ds.cell_errors) std::fprintf(stderr, "shastra render: warning: %s (re-queued)\n", e.c_str());
+    for (const auto& e : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", e.c_str());
+    if (frame_count > 1 && args.has("stats")) {
+      std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache\n",
+                  f, times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.bytes_received / 1e6, ds.blocks_sent,
+                  ds.blocks_referenced);
+    }
+    const std::string out = FramePath(args.get("output"), f);
+    const bool last = f + 1 == frame_count;
+    if (!last && out == args.get("output")) continue;
+    const ViewGeometry geo(volume->dims, volume->spacing, settings.camera, settings.width, settings.height);
+    st = WriteOutputs(img.value(), settings, geo, out, args.has("depth") ? FramePath(args.get("depth"), f) : "");
+    if (st.ok() && last && args.has("show-partition")) {
+      xs::Canvas shown(img->width, img->height);
+      shown.rgba = img->rgba;
+      DrawCellOverlay(&shown, ds.cell_rects, ds.cell_server);
+      st = xs::WritePng(shown, args.get("show-partition"), false);
+    }
+    if (!st.ok()) return Fail("render", st);
+  }
+  char voxels[160];
+  if (ds.raw_bytes > 0) {
+    std::snprintf(voxels, sizeof voxels, "%.1f MB of voxels, %s %.2f:1", ds.raw_bytes / 1e6, xdr::CodecName(opt.codec),
+                  static_cast<double>(ds.raw_bytes) / static_cast<double>(ds.bytes_sent));
+  } else {
+    std::snprintf(voxels, sizeof voxels, "every voxel already cached on the servers");
+  }
+  std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.2f MB sent (%s), %.2f MB back, "
+              "%zu re-queued, %.3f s\n",
+              args.get("output").c_str(), settings.width, settings.height, SamplerName(settings.sampler),
+              ShadingName(settings.shading), tf_note.c_str(), opt.servers.size(), ds.cells, ds.bytes_sent / 1e6, voxels,
+              ds.bytes_received / 1e6, ds.requeued, times.back());
+  if (frame_count > 1) {
+    std::vector<double> sorted = times, later(mbytes.begin() + 1, mbytes.end());
+    std::sort(sorted.begin(), sorted.end());
+    std::sort(later.begin(), later.end());
+    std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms; MB sent: first frame %.3f, later median %.3f "
+                "(block cache %s)\n",
+                frame_count, 1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back(),
+                mbytes.front(), later[later.size() / 2], opt.cache ? "on" : "off");
+  }
+  return kExitOk;
+}
+
+// Here, on `threads` threads: the frames, their files and, with --stats, where the time went.
+int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings settings, const std::string& tf_note,
+                const std::vector<double>& pan, long long frame_count, double rotate_deg, int threads, double load_s) {
+  Status st;
+  const Brick brick = WholeBrick(volume);
+  const auto t_grid = std::chrono::steady_clock::now();
+  auto grid = BlockGrid::Build(brick, threads);
+  const auto t_gradients = std::chrono::steady_clock::now();
+  const double grid_s = std::chrono::duration<double>(t_gradients - t_grid).count();
+  // The trilinear caster's voxels with their central differences: once for every frame.
+  std::shared_ptr<const GradientVolume> gradients;
+  if (settings.sampler == Sampler::kTrilinear) gradients = GradientVolume::Build(brick, threads);
+  const double gradients_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_gradients).count();
+  double classify_s = 0;
+  const Rect whole{0, 0, settings.width, settings.height};
+  std::vector<double> times;
+  RenderStats total;
+  const Camera orbit = settings.camera;
+  std::unique_ptr<Renderer> previous;
+  for (int f = 0; f < frame_count; ++f) {
+    settings.camera = FrameCamera(pan, volume, orbit, orbit.azimuth + f * rotate_deg);
+    const auto t0 = std::chrono::steady_clock::now();
+    auto renderer = Renderer::Create(brick, settings, grid, previous.get(), gradients);
+    if (!renderer.ok()) return Fail("render", renderer.status());
+    classify_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    // Progress on a terminal only: tiles done / total, at most ~20 updates a second.
+    Renderer::Progress progress;
+    if (isatty(2) && frame_count == 1) {
+      progress = [last = std::chrono::steady_clock::time_point()](int64_t done, int64_t total) mutable {
+        const auto now = std::chrono::steady_clock::now();
+        if (done < total && now - last < std::chrono::milliseconds(50)) return;
+        last = now;
+        std::fprintf(stderr, "\rrendering: %lld/%lld tiles%s", static_cast<long long>(done),
+                     static_cast<long long>(total), done == total ? "\n" : "");
+      };
+    }
+    RenderedImage img = renderer.value()->Render(whole, threads, progress);
+    times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    total.Add(img.stats);
+    const std::string out = FramePath(args.get("output"), f);
+    const bool last = f + 1 == frame_count;
+    if (last || out != args.get("output")) {
+      st = WriteOutputs(img, settings, renderer.value()->geometry(), out,
+                        args.has("depth") ? FramePath(args.get("depth"), f) : "");
+      if (!st.ok()) return Fail("render", st);
+    }
+    if (isatty(2) && frame_count > 1) std::fprintf(stderr, "\rframe %d/%lld", f + 1, frame_count);
+    previous = std::move(renderer.value());
+  }
+  if (isatty(2) && frame_count > 1) std::fprintf(stderr, "\n");
+  std::printf("wrote %s (%dx%d, %s, %s, %s)\n", args.get("output").c_str(), settings.width, settings.height,
+              SamplerName(settings.sampler), ShadingName(settings.shading), tf_note.c_str());
+  if (frame_count > 1) {
+    std::vector<double> sorted = times;
+    std::sort(sorted.begin(), sorted.end());
+    std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms\n", frame_count,
+                1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back());
+  }
+  if (args.has("stats")) {
+    const double secs = total.seconds;
+    std::printf("load %.3f s, block grid %.3f s, gradients %.3f s (%.0f MB)\n", load_s, grid_s, gradients_s,
+                gradients ? gradients->bytes() / 1e6 : 0.0);
+    std::printf("rays %llu  samples %llu  skipped %llu  terminated %llu  time %.3f s  (%.1f Msamples/s)\n",
+                static_cast<unsigned long long>(total.rays), static_cast<unsigned long long>(total.samples),
+                static_cast<unsigned long long>(total.skipped), static_cast<unsigned long long>(total.terminated),
+                secs, secs > 0 ? total.samples / secs / 1e6 : 0.0);
+    std::printf("time split over %lld frame%s: classify %.3f s, cast %.3f s (%s), shade %.3f s, composite %.3f s\n",
+                frame_count, frame_count == 1 ? "" : "s", classify_s, secs,
+                settings.shading == Shading::kGradient ? "gradient shading per sample included" : "no shading in it",
+                total.shade_seconds, total.composite_seconds);
+    if (settings.sampler == Sampler::kTrilinear) {
+      std::string all;
+      for (const std::string& t : SimdTargets()) all += (all.empty() ? "" : ", ") + t;
+      std::printf("simd %s (this CPU: %s; SHASTRA_SIMD chooses)\n", SimdTarget().c_str(), all.c_str());
+    }
+  }
+  return kExitOk;
+}
+
 }  // namespace
 
 int RunRender(int argc, char** argv) {
@@ -214,172 +391,10 @@ int RunRender(int argc, char** argv) {
     return UsageError("render", "--secret-file is for --kernel or --servers; a local render needs none");
   }
   if (args.has("servers") || args.has("kernel")) {
-    DistributedOptions opt;
-    if (auto rc = ReadSecretFlag("render", args, &opt.secret)) return *rc;
-    if (args.has("kernel")) {
-      auto n = args.Int("nservers", 2, 1, 64);
-      if (!n.ok()) return Fail("render", n.status());
-      auto got = kernel::Broker(args.get("kernel"), "renderd", static_cast<uint32_t>(n.value()), opt.secret, 60000);
-      if (!got.ok()) return Fail("render", got.status());
-      for (const auto& e : got.value()) opt.servers.push_back(kernel::Location(e));
-      if (opt.servers.size() < static_cast<size_t>(n.value())) {
-        std::fprintf(stderr, "shastra render: warning: the kernel found %zu of %lld render servers\n", opt.servers.size(),
-                     n.value());
-      }
-    } else {
-      auto servers = ParseServerList(args.get("servers"));
-      if (!servers.ok()) return Fail("render", servers.status());
-      opt.servers = servers.value();
-    }
-    if (Status st = ParsePartition(args.get("partition", "equal:64"), &opt); !st.ok()) {
-      return UsageError("render", "--" + st.message());
-    }
-    if (args.has("codec") && !xdr::ParseCodec(args.get("codec"), &opt.codec)) {
-      return UsageError("render", "--codec " + Quote(args.get("codec")) + " is not rle0, zstd or none");
-    }
-    auto in_flight = args.Int("in-flight", 3, 1, 64);
-    if (!in_flight.ok()) return Fail("render", in_flight.status());
-    opt.in_flight = static_cast<int>(in_flight.value());
-    auto timeout = args.Int("timeout", 30000, 100, 3600000);
-    if (!timeout.ok()) return Fail("render", timeout.status());
-    opt.timeout_ms = static_cast<int>(timeout.value());
-    if (isatty(2)) {
-      opt.progress = [](size_t done, size_t total, uint64_t bytes) {
-        std::fprintf(stderr, "\rcells %zu/%zu, %.1f MB sent%s", done, total, bytes / 1e6, done == total ? "\n" : "");
-      };
-    }
-    opt.cache = !args.has("no-cache");
-    const auto volume = std::make_shared<const Volume>(std::move(vol.value()));
-    Coordinator coordinator(opt);
-    const Camera orbit = settings.camera;
-    std::vector<double> times, mbytes;
-    DistributedStats ds, total;
-    for (int f = 0; f < frames.value(); ++f) {
-      settings.camera = FrameCamera(pan, *volume, orbit, orbit.azimuth + f * rotate.value());
-      const auto t0 = std::chrono::steady_clock::now();
-      auto img = coordinator.Render(volume, settings, &ds);
-      times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-      if (!img.ok()) return Fail("render", img.status());
-      mbytes.push_back(ds.bytes_sent / 1e6);
-      total.bytes_sent += ds.bytes_sent, total.raw_bytes += ds.raw_bytes, total.requeued += ds.requeued;
-      total.resent += ds.resent;
-      for (const auto& e : ds.cell_errors) std::fprintf(stderr, "shastra render: warning: %s (re-queued)\n", e.c_str());
-      for (const auto& e : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", e.c_str());
-      if (frames.value() > 1 && args.has("stats")) {
-        std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache\n",
-                    f, times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.bytes_received / 1e6, ds.blocks_sent,
-                    ds.blocks_referenced);
-      }
-      const std::string out = FramePath(args.get("output"), f);
-      const bool last = f + 1 == frames.value();
-      if (!last && out == args.get("output")) continue;
-      const ViewGeometry geo(volume->dims, volume->spacing, settings.camera, settings.width, settings.height);
-      st = WriteOutputs(img.value(), settings, geo, out, args.has("depth") ? FramePath(args.get("depth"), f) : "");
-      if (st.ok() && last && args.has("show-partition")) {
-        xs::Canvas shown(img->width, img->height);
-        shown.rgba = img->rgba;
-        DrawCellOverlay(&shown, ds.cell_rects, ds.cell_server);
-        st = xs::WritePng(shown, args.get("show-partition"), false);
-      }
-      if (!st.ok()) return Fail("render", st);
-    }
-    char voxels[160];
-    if (ds.raw_bytes > 0) {
-      std::snprintf(voxels, sizeof voxels, "%.1f MB of voxels, %s %.2f:1", ds.raw_bytes / 1e6, xdr::CodecName(opt.codec),
-                    static_cast<double>(ds.raw_bytes) / static_cast<double>(ds.bytes_sent));
-    } else {
-      std::snprintf(voxels, sizeof voxels, "every voxel already cached on the servers");
-    }
-    std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.2f MB sent (%s), %.2f MB back, "
-                "%zu re-queued, %.3f s\n",
-                args.get("output").c_str(), settings.width, settings.height, SamplerName(settings.sampler),
-                ShadingName(settings.shading), tf_note.c_str(), opt.servers.size(), ds.cells, ds.bytes_sent / 1e6, voxels,
-                ds.bytes_received / 1e6, ds.requeued, times.back());
-    if (frames.value() > 1) {
-      std::vector<double> sorted = times, later(mbytes.begin() + 1, mbytes.end());
-      std::sort(sorted.begin(), sorted.end());
-      std::sort(later.begin(), later.end());
-      std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms; MB sent: first frame %.3f, later median %.3f "
-                  "(block cache %s)\n",
-                  frames.value(), 1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back(),
-                  mbytes.front(), later[later.size() / 2], opt.cache ? "on" : "off");
-    }
-    return kExitOk;
+    return RenderDistributed(args, std::move(vol.value()), settings, tf_note, pan, frames.value(), rotate.value());
   }
-
-  const Brick brick = WholeBrick(vol.value());
-  const auto t_grid = std::chrono::steady_clock::now();
-  auto grid = BlockGrid::Build(brick, static_cast<int>(threads.value()));
-  const auto t_gradients = std::chrono::steady_clock::now();
-  const double grid_s = std::chrono::duration<double>(t_gradients - t_grid).count();
-  // The trilinear caster's voxels with their central differences: once for every frame.
-  std::shared_ptr<const GradientVolume> gradients;
-  if (settings.sampler == Sampler::kTrilinear) gradients = GradientVolume::Build(brick, static_cast<int>(threads.value()));
-  const double gradients_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_gradients).count();
-  double classify_s = 0;
-  const Rect whole{0, 0, settings.width, settings.height};
-  std::vector<double> times;
-  RenderStats total;
-  const Camera orbit = settings.camera;
-  std::unique_ptr<Renderer> previous;
-  for (int f = 0; f < frames.value(); ++f) {
-    settings.camera = FrameCamera(pan, vol.value(), orbit, orbit.azimuth + f * rotate.value());
-    const auto t0 = std::chrono::steady_clock::now();
-    auto renderer = Renderer::Create(brick, settings, grid, previous.get(), gradients);
-    if (!renderer.ok()) return Fail("render", renderer.status());
-    classify_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    // Progress on a terminal only: tiles done / total, at most ~20 updates a second.
-    Renderer::Progress progress;
-    if (isatty(2) && frames.value() == 1) {
-      progress = [last = std::chrono::steady_clock::time_point()](int64_t done, int64_t total) mutable {
-        const auto now = std::chrono::steady_clock::now();
-        if (done < total && now - last < std::chrono::milliseconds(50)) return;
-        last = now;
-        std::fprintf(stderr, "\rrendering: %lld/%lld tiles%s", static_cast<long long>(done),
-                     static_cast<long long>(total), done == total ? "\n" : "");
-      };
-    }
-    RenderedImage img = renderer.value()->Render(whole, static_cast<int>(threads.value()), progress);
-    times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-    total.Add(img.stats);
-    const std::string out = FramePath(args.get("output"), f);
-    const bool last = f + 1 == frames.value();
-    if (last || out != args.get("output")) {
-      st = WriteOutputs(img, settings, renderer.value()->geometry(), out,
-                        args.has("depth") ? FramePath(args.get("depth"), f) : "");
-      if (!st.ok()) return Fail("render", st);
-    }
-    if (isatty(2) && frames.value() > 1) std::fprintf(stderr, "\rframe %d/%lld", f + 1, frames.value());
-    previous = std::move(renderer.value());
-  }
-  if (isatty(2) && frames.value() > 1) std::fprintf(stderr, "\n");
-  std::printf("wrote %s (%dx%d, %s, %s, %s)\n", args.get("output").c_str(), settings.width, settings.height,
-              SamplerName(settings.sampler), ShadingName(settings.shading), tf_note.c_str());
-  if (frames.value() > 1) {
-    std::vector<double> sorted = times;
-    std::sort(sorted.begin(), sorted.end());
-    std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms\n", frames.value(),
-                1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back());
-  }
-  if (args.has("stats")) {
-    const double secs = total.seconds;
-    std::printf("load %.3f s, block grid %.3f s, gradients %.3f s (%.0f MB)\n", load_s, grid_s, gradients_s,
-                gradients ? gradients->bytes() / 1e6 : 0.0);
-    std::printf("rays %llu  samples %llu  skipped %llu  terminated %llu  time %.3f s  (%.1f Msamples/s)\n",
-                static_cast<unsigned long long>(total.rays), static_cast<unsigned long long>(total.samples),
-                static_cast<unsigned long long>(total.skipped), static_cast<unsigned long long>(total.terminated),
-                secs, secs > 0 ? total.samples / secs / 1e6 : 0.0);
-    std::printf("time split over %lld frame%s: classify %.3f s, cast %.3f s (%s), shade %.3f s, composite %.3f s\n",
-                frames.value(), frames.value() == 1 ? "" : "s", classify_s, secs,
-                settings.shading == Shading::kGradient ? "gradient shading per sample included" : "no shading in it",
-                total.shade_seconds, total.composite_seconds);
-    if (settings.sampler == Sampler::kTrilinear) {
-      std::string all;
-      for (const std::string& t : SimdTargets()) all += (all.empty() ? "" : ", ") + t;
-      std::printf("simd %s (this CPU: %s; SHASTRA_SIMD chooses)\n", SimdTarget().c_str(), all.c_str());
-    }
-  }
-  return kExitOk;
+  return RenderLocal(args, vol.value(), settings, tf_note, pan, frames.value(), rotate.value(),
+                     static_cast<int>(threads.value()), load_s);
 }
 
 }  // namespace shastra
