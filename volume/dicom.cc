@@ -834,33 +834,9 @@ Status CheckGaps(const std::string& dir, const std::vector<Slice>& slices, doubl
                      "; a slice may be missing or the directory mixes stacks; SHASTRA needs evenly spaced slices");
 }
 
-}  // namespace
-
-Result<Volume> ReadDicomSeries(const std::string& directory) {
-  namespace fs = std::filesystem;
-  std::string dir = directory;
-  while (dir.size() > 1 && dir.back() == '/') dir.pop_back();
-  std::error_code ec;
-  const fs::file_status st = fs::status(dir, ec);
-  if (ec || !fs::exists(st)) return NotFound(dir + ": no such directory; check the path");
-  if (!fs::is_directory(st)) {
-    return InvalidArgument(dir + ": is not a directory; pass the directory that holds the DICOM slices");
-  }
-
-  std::vector<std::string> names;
-  bool has_subdirs = false;
-  fs::directory_iterator it(dir, ec), end;
-  for (; !ec && it != end; it.increment(ec)) {
-    std::error_code e2;
-    if (it->is_regular_file(e2)) {
-      names.push_back(it->path().filename().string());
-    } else if (it->is_directory(e2)) {
-      has_subdirs = true;
-    }
-  }
-  if (ec) return IoError(dir + ": cannot list the directory (" + ec.message() + "); check its permissions");
-  std::sort(names.begin(), names.end());
-
+// Every file's header, and the series with the most slices (a tie is the user's to settle).
+Result<std::vector<Slice>> ChooseSeries(const std::string& dir, const std::vector<std::string>& names,
+                                        bool has_subdirs) {
   std::map<std::string, std::vector<Slice>> series;
   std::vector<std::string> no_pixels;  // DICOM, but not images (DICOMDIR, reports) or cut short
   for (const std::string& name : names) {
@@ -902,7 +878,74 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
     return Unsupported(dir + ": holds " + std::to_string(ranked.size()) + " series and the largest ones tie: " + list +
                        "; put one series per directory");
   }
-  std::vector<Slice> slices = std::move(series[ranked[0].second]);
+  return std::move(series[ranked[0].second]);
+}
+
+// The slices' rescale (slope, intercept) applied to the decoded volume, whose values after it
+// lie in out_lo..out_hi; `integral` when every slope and intercept is a whole number.
+Result<Volume> ApplyRescale(const std::string& dir, const std::vector<Slice>& slices, Volume decoded, bool integral,
+                            double out_lo, double out_hi) {
+  Volume* raw = &decoded;
+  const Dims dims = decoded.dims;
+  const uint64_t file_voxels = static_cast<uint64_t>(dims[0]) * dims[1] * slices[0].frames;
+  // Whole-number slopes and intercepts that land in int16 are CT Hounsfield units: keep them
+  // integral; anything else becomes f32.
+  const ScalarType out_type = integral && raw->type != ScalarType::kF32 && out_lo >= -32768 && out_hi <= 32767
+                                  ? ScalarType::kI16
+                                  : ScalarType::kF32;
+  // i16 from a 16-bit volume is done in place, sparing a second copy of a large CT.
+  const bool in_place = ScalarSize(out_type) == ScalarSize(raw->type);
+  Result<Volume> fresh = Internal("unused");
+  if (!in_place) {
+    fresh = MakeVolume(out_type, dims, raw->spacing, dir + ": DICOM series");
+    if (!fresh.ok()) return fresh.status();
+    fresh->origin = raw->origin;
+  }
+  const uint8_t* src = raw->data.data();
+  uint8_t* dst = in_place ? raw->data.data() : fresh->data.data();
+  for (size_t z = 0; z < slices.size(); ++z) {
+    const uint64_t begin = z * file_voxels, stop = begin + file_voxels;
+    if (out_type == ScalarType::kI16) {
+      RescaleFrom<int16_t>(raw->type, src, dst, begin, stop, slices[z].slope, slices[z].intercept);
+    } else {
+      RescaleFrom<float>(raw->type, src, dst, begin, stop, slices[z].slope, slices[z].intercept);
+    }
+  }
+  if (!in_place) return fresh;
+  raw->type = out_type;
+  return decoded;
+}
+
+}  // namespace
+
+Result<Volume> ReadDicomSeries(const std::string& directory) {
+  namespace fs = std::filesystem;
+  std::string dir = directory;
+  while (dir.size() > 1 && dir.back() == '/') dir.pop_back();
+  std::error_code ec;
+  const fs::file_status st = fs::status(dir, ec);
+  if (ec || !fs::exists(st)) return NotFound(dir + ": no such directory; check the path");
+  if (!fs::is_directory(st)) {
+    return InvalidArgument(dir + ": is not a directory; pass the directory that holds the DICOM slices");
+  }
+
+  std::vector<std::string> names;
+  bool has_subdirs = false;
+  fs::directory_iterator it(dir, ec), end;
+  for (; !ec && it != end; it.increment(ec)) {
+    std::error_code e2;
+    if (it->is_regular_file(e2)) {
+      names.push_back(it->path().filename().string());
+    } else if (it->is_directory(e2)) {
+      has_subdirs = true;
+    }
+  }
+  if (ec) return IoError(dir + ": cannot list the directory (" + ec.message() + "); check its permissions");
+  std::sort(names.begin(), names.end());
+
+  auto chosen = ChooseSeries(dir, names, has_subdirs);
+  if (!chosen.ok()) return chosen.status();
+  std::vector<Slice> slices = std::move(chosen.value());
 
   const bool multi_frame = std::any_of(slices.begin(), slices.end(), [](const Slice& s) { return s.frames > 1; });
   if (multi_frame && slices.size() > 1) {
@@ -968,33 +1011,7 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
   }
   decoder.value().reset();  // the helper exits now, not after the rescale
   if (!rescale) return raw;
-
-  // Whole-number slopes and intercepts that land in int16 are CT Hounsfield units: keep them
-  // integral; anything else becomes f32.
-  const ScalarType out_type = integral && raw->type != ScalarType::kF32 && out_lo >= -32768 && out_hi <= 32767
-                                  ? ScalarType::kI16
-                                  : ScalarType::kF32;
-  // i16 from a 16-bit volume is done in place, sparing a second copy of a large CT.
-  const bool in_place = ScalarSize(out_type) == ScalarSize(raw->type);
-  Result<Volume> fresh = Internal("unused");
-  if (!in_place) {
-    fresh = MakeVolume(out_type, dims, raw->spacing, dir + ": DICOM series");
-    if (!fresh.ok()) return fresh.status();
-    fresh->origin = raw->origin;
-  }
-  const uint8_t* src = raw->data.data();
-  uint8_t* dst = in_place ? raw->data.data() : fresh->data.data();
-  for (size_t z = 0; z < slices.size(); ++z) {
-    const uint64_t begin = z * file_voxels, stop = begin + file_voxels;
-    if (out_type == ScalarType::kI16) {
-      RescaleFrom<int16_t>(raw->type, src, dst, begin, stop, slices[z].slope, slices[z].intercept);
-    } else {
-      RescaleFrom<float>(raw->type, src, dst, begin, stop, slices[z].slope, slices[z].intercept);
-    }
-  }
-  if (!in_place) return fresh;
-  raw->type = out_type;
-  return raw;
+  return ApplyRescale(dir, slices, std::move(raw.value()), integral, out_lo, out_hi);
 }
 
 }  // namespace shastra
