@@ -189,27 +189,30 @@ std::string Manager::Who() const {
   return (state_.regulated ? "REGULATED: " : "UNREGULATED: ") + out;
 }
 
-Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::string& op, const std::string& a,
-                                           const std::string& b, const std::string& c) {
+Status Manager::RequireMember(const std::string& u) const {
+  if (!state_.members.count(u)) return InvalidArgument(Quote(u, 64) + " is not in this session");
+  return Status::Ok();
+}
+
+Status Manager::RequireManager(const std::string& user, const std::string& op) const {
+  if (!CanManage(user)) return InvalidArgument(op + ": only the leader (" + state_.leader + ") or a designee may do that");
+  return Status::Ok();
+}
+
+void Manager::AddMember(const std::string& u) {
+  Member m;
+  m.user = u;
+  m.order = state_.next_order++;
+  state_.members[u] = m;
+}
+
+// create, accept, decline, request, rejoin: the requests of someone not (or no longer) present.
+Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::string& op) {
   State& s = state_;
   std::vector<Event> ev;
-  auto member = [&](const std::string& u) -> Status {
-    if (!s.members.count(u)) return InvalidArgument(Quote(u, 64) + " is not in this session");
-    return Status::Ok();
-  };
-  auto manager = [&]() -> Status {
-    if (!CanManage(user)) return InvalidArgument(op + ": only the leader (" + s.leader + ") or a designee may do that");
-    return Status::Ok();
-  };
-  auto add_member = [&](const std::string& u) {
-    Member m;
-    m.user = u;
-    m.order = s.next_order++;
-    s.members[u] = m;
-  };
   if (op == "create") {
     if (!s.leader.empty()) return InvalidArgument("the session already has a leader, " + s.leader + "; join it instead");
-    add_member(user);
+    AddMember(user);
     s.leader = user;
     s.baton = user;
     ev.push_back({"", "joined", user, "leader", "", "", 0});
@@ -222,7 +225,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
       ev.push_back({s.leader, "declined", user, "", "", "", 0});
       return ev;
     }
-    add_member(user);
+    AddMember(user);
     ev.push_back({"", "joined", user, "invited", "", "", 0});
     return ev;
   }
@@ -241,10 +244,17 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     ev.push_back({"", "back", user, "", "", "", 0});
     return ev;
   }
-  // Everything else needs membership.
-  SHASTRA_RETURN_IF_ERROR(member(user));
+  return InvalidArgument("unknown session request " + Quote(op, 32));
+}
+
+// invite, admit, refuse, leave, remove, designee, mode, baton, permit, default: a member's
+// requests about the session itself.
+Result<std::vector<Event>> Manager::Manage(const std::string& user, const std::string& op, const std::string& a,
+                                           const std::string& b) {
+  State& s = state_;
+  std::vector<Event> ev;
   if (op == "invite") {
-    SHASTRA_RETURN_IF_ERROR(manager());
+    SHASTRA_RETURN_IF_ERROR(RequireManager(user, op));
     if (s.members.count(a)) return InvalidArgument(Quote(a, 64) + " is already in the session");
     if (a.empty()) return InvalidArgument("invite: whom?");
     s.invited.insert(a);
@@ -253,33 +263,33 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     return ev;
   }
   if (op == "admit" || op == "refuse") {
-    SHASTRA_RETURN_IF_ERROR(manager());
+    SHASTRA_RETURN_IF_ERROR(RequireManager(user, op));
     if (!s.asking.count(a)) return InvalidArgument(Quote(a, 64) + " has not asked to join");
     s.asking.erase(a);
     if (op == "refuse") {
       ev.push_back({a, "refused", user, "", "", "", 0});
       return ev;
     }
-    add_member(a);
+    AddMember(a);
     ev.push_back({"", "joined", a, "admitted by " + user, "", "", 0});
     return ev;
   }
   if (op == "leave") return Depart(user, "left");
   if (op == "remove") {
-    SHASTRA_RETURN_IF_ERROR(manager());
-    SHASTRA_RETURN_IF_ERROR(member(a));
+    SHASTRA_RETURN_IF_ERROR(RequireManager(user, op));
+    SHASTRA_RETURN_IF_ERROR(RequireMember(a));
     if (a == s.leader) return InvalidArgument("the leader cannot be removed; the leader may leave");
     return Depart(a, "removed by " + user);
   }
   if (op == "designee") {
     if (user != s.leader) return InvalidArgument("designee: only the leader (" + s.leader + ") names designees");
-    SHASTRA_RETURN_IF_ERROR(member(a));
+    SHASTRA_RETURN_IF_ERROR(RequireMember(a));
     s.designees.insert(a);
     ev.push_back({"", "designee", a, "", "", "", 0});
     return ev;
   }
   if (op == "mode") {
-    SHASTRA_RETURN_IF_ERROR(manager());
+    SHASTRA_RETURN_IF_ERROR(RequireManager(user, op));
     if (a != "regulated" && a != "unregulated") return InvalidArgument("mode: " + Quote(a, 32) + " is not regulated or unregulated");
     s.regulated = a == "regulated";
     if (s.regulated && (s.baton.empty() || !s.members.count(s.baton))) s.baton = s.leader;
@@ -291,7 +301,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
       if (user != s.baton && user != s.leader) {
         return InvalidArgument("baton: " + s.baton + " holds it; only the holder or the leader passes it (ask for it with: baton request)");
       }
-      SHASTRA_RETURN_IF_ERROR(member(b));
+      SHASTRA_RETURN_IF_ERROR(RequireMember(b));
       s.baton = b;
       ev.push_back({"", "baton", b, "passed by " + user, "", "", 0});
       return ev;
@@ -304,7 +314,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     return InvalidArgument("baton: " + Quote(a, 32) + " is not pass USER or request");
   }
   if (op == "permit" || op == "default") {
-    SHASTRA_RETURN_IF_ERROR(manager());
+    SHASTRA_RETURN_IF_ERROR(RequireManager(user, op));
     auto p = ParsePermissions(op == "permit" ? b : a);
     if (!p.ok()) return p.status();
     if (op == "default") {
@@ -312,12 +322,61 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
       ev.push_back({"", "perms", user, "default", PermissionNames(p.value()), "", 0});
       return ev;
     }
-    SHASTRA_RETURN_IF_ERROR(member(a));
+    SHASTRA_RETURN_IF_ERROR(RequireMember(a));
     s.members[a].perms = p.value();
     s.members[a].has_override = true;
     ev.push_back({"", "perms", user, a, PermissionNames(p.value()), "", 0});
     return ev;
   }
+  return InvalidArgument("unknown session request " + Quote(op, 32));
+}
+
+// A change to the shared objects: Modify, the baton in REGULATED mode and the hot spots decide.
+Result<std::vector<Event>> Manager::Act(const std::string& user, const std::string& a, const std::string& b,
+                                        const std::string& c) {
+  State& s = state_;
+  std::vector<Event> ev;
+  const uint32_t perms = PermsOf(user);
+  if (!(perms & kModify)) {
+    return InvalidArgument("you lack Modify permission (you have " + PermissionNames(perms) +
+                           "); nothing was changed; ask the leader for: session permit " + user + " all");
+  }
+  if (s.regulated && s.baton != user) {
+    return InvalidArgument("REGULATED mode: only the baton holder (" + s.baton +
+                           ") may change shared state; ask for it with: baton request");
+  }
+  for (const std::string& item : {a, a + "." + b}) {
+    auto held = s.hotspots.find(item);
+    if (held != s.hotspots.end() && held->second != user) {
+      return InvalidArgument("hot spot " + item + " is held by " + held->second +
+                             "; nothing was changed; wait until it is released (who shows hot spots)");
+    }
+  }
+  session::Action act;
+  act.seq = shared().seq + 1;
+  act.user = user;
+  act.object = a;
+  act.attr = b;
+  act.value = c;
+  SHASTRA_RETURN_IF_ERROR(shared_.Apply(act));
+  log_.push_back(act);
+  if (log_.size() > kLogTail) log_.pop_front();
+  ev.push_back({"", "action", user, a, b, c, act.seq});
+  return ev;
+}
+
+Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::string& op, const std::string& a,
+                                           const std::string& b, const std::string& c) {
+  static const std::set<std::string> entering = {"create", "accept", "decline", "request", "rejoin"};
+  static const std::set<std::string> managing = {"invite", "admit",    "refuse", "leave", "remove",
+                                                 "designee", "mode", "baton", "permit", "default"};
+  if (entering.count(op)) return Enter(user, op);
+  // Everything else needs membership.
+  SHASTRA_RETURN_IF_ERROR(RequireMember(user));
+  if (managing.count(op)) return Manage(user, op, a, b);
+  if (op == "action") return Act(user, a, b, c);
+  State& s = state_;
+  std::vector<Event> ev;
   if (op == "take") {
     if (a.empty()) return InvalidArgument("take: which item? (e.g. view/head.tf)");
     auto held = s.hotspots.find(a);
@@ -341,35 +400,6 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
     if (!(PermsOf(user) & kCopy)) {
       return InvalidArgument("you lack Copy permission (ask the leader for: session permit " + user + " ...,copy)");
     }
-    return ev;
-  }
-  if (op == "action") {
-    const uint32_t perms = PermsOf(user);
-    if (!(perms & kModify)) {
-      return InvalidArgument("you lack Modify permission (you have " + PermissionNames(perms) +
-                             "); nothing was changed; ask the leader for: session permit " + user + " all");
-    }
-    if (s.regulated && s.baton != user) {
-      return InvalidArgument("REGULATED mode: only the baton holder (" + s.baton +
-                             ") may change shared state; ask for it with: baton request");
-    }
-    for (const std::string& item : {a, a + "." + b}) {
-      auto held = s.hotspots.find(item);
-      if (held != s.hotspots.end() && held->second != user) {
-        return InvalidArgument("hot spot " + item + " is held by " + held->second +
-                               "; nothing was changed; wait until it is released (who shows hot spots)");
-      }
-    }
-    session::Action act;
-    act.seq = shared().seq + 1;
-    act.user = user;
-    act.object = a;
-    act.attr = b;
-    act.value = c;
-    SHASTRA_RETURN_IF_ERROR(shared_.Apply(act));
-    log_.push_back(act);
-    if (log_.size() > kLogTail) log_.pop_front();
-    ev.push_back({"", "action", user, a, b, c, act.seq});
     return ev;
   }
   if (op == "say") {

@@ -83,6 +83,15 @@ class Manager {
 
  private:
   bool CanManage(const std::string& user) const;
+  Status RequireMember(const std::string& u) const;
+  Status RequireManager(const std::string& user, const std::string& op) const;
+  void AddMember(const std::string& u);
+  // The parts of Handle: joining, managing the session, changing the shared objects.
+  Result<std::vector<Event>> Enter(const std::string& user, const std::string& op);
+  Result<std::vector<Event>> Manage(const std::string& user, const std::string& op, const std::string& a,
+                                    const std::string& b);
+  Result<std::vector<Event>> Act(const std::string& user, const std::string& a, const std::string& b,
+                                 const std::string& c);
   std::string NextLeader(const std::string& leaving) const;
   std::vector<Event> Depart(const std::string& user, const std::string& why);
   void ReleaseHotspots(const std::string& user, std::vector<Event>* ev);
