@@ -17,6 +17,7 @@
 #include <unordered_map>
 
 #include "renderd/cell.h"
+#include "poly/cell_scheduler.h"
 #include "xdr/conn.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
@@ -144,6 +145,27 @@ struct Coordinator::Impl {
                                     static_cast<uint32_t>(bz));
     return static_cast<uint64_t>(e[0] * e[1] * e[2]) * ScalarSize(volume->type);
   }
+
+  // One frame, as the server threads share it.
+  struct Frame {
+    const RenderSettings& settings;
+    const Volume& volume;
+    const std::vector<Rect>& work;
+    const std::vector<CellFootprint>& footprints;
+    CellScheduler& sched;
+    ImageAssembler& assembler;
+    DistributedStats* stats;
+    std::mutex& mu;                // the byte counters of *stats, the assembler and `seconds`
+    std::vector<double>& seconds;  // what each cell took on its server
+  };
+
+  // The thread of server si for one frame: connects (and synchronizes its cache picture) if
+  // needed, keeps `in_flight` cells outstanding, and hands results, refusals and its own failure
+  // to the scheduler.
+  void Serve(Frame& f, size_t si);
+  // Sends one cell: the blocks its footprint needs, with the data of those the server lacks (or
+  // of all of them: all_data), or its footprint voxels inline (protocol version 1, no cache).
+  Status SendCell(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data);
 };
 
 Coordinator::Coordinator(DistributedOptions options) : impl_(std::make_unique<Impl>()) {
@@ -157,6 +179,136 @@ Coordinator::Coordinator(DistributedOptions options) : impl_(std::make_unique<Im
 
 Coordinator::~Coordinator() {
   if (impl_->wake_fd >= 0) ::close(impl_->wake_fd);
+}
+
+Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data) {
+  xdr::CellRequest req;
+  size_t nsent = 0, nref = 0;
+  if (blocks) {
+    const std::vector<size_t> need = FootprintBlocks(f.footprints[cell], index);
+    std::vector<bool> send(need.size());
+    for (size_t k = 0; k < need.size(); ++k) {
+      send[k] = all_data || !sv.held.Find(index.hashes[need[k]]);
+      if (send[k]) sv.held.Insert(index.hashes[need[k]], 0, BlockBytes(need[k]));
+      (send[k] ? nsent : nref) += 1;
+    }
+    req = MakeBlockCellRequest(f.volume, f.settings, f.work[cell], f.footprints[cell], index, need, send,
+                               options.codec);
+  } else {
+    req = MakeCellRequest(f.volume, f.settings, f.work[cell], f.footprints[cell], options.codec);
+  }
+  uint64_t raw = req.raw_size;
+  for (const auto& b : req.blocks) raw += b.raw_size;
+  const uint32_t id = sv.next_id++;
+  const auto body = xdr::EncodeCellRequest(req, id, sv.version);
+  {
+    std::lock_guard<std::mutex> lock(f.mu);
+    f.stats->bytes_sent += body.size() + 4;
+    f.stats->raw_bytes += raw;
+    f.stats->blocks_sent += nsent;
+    f.stats->blocks_referenced += nref;
+    if (!all_data) f.stats->footprint_bytes += f.footprints[cell].voxels() * ScalarSize(f.volume.type);
+  }
+  return sv.conn->Send(body);
+}
+
+void Coordinator::Impl::Serve(Frame& f, size_t si) {
+  Server& sv = servers[si];
+  struct Sent {
+    uint32_t id;
+    size_t cell;
+    bool all_data;
+  };
+  std::deque<Sent> outstanding;
+  const auto drop = [&] {
+    sv.conn.reset();
+    sv.queried = nullptr;
+  };
+  auto fail = [&](const std::string& why) {
+    drop();
+    std::vector<size_t> cells;
+    for (const auto& o : outstanding) cells.push_back(o.cell);
+    f.sched.Fail(si, cells, sv.name + ": " + why);
+  };
+  // Leaves this frame without blame (it ended without needing this server).
+  auto leave = [&] {
+    if (!outstanding.empty()) drop();  // their answers would arrive in the next frame
+    f.sched.Leave(si);
+  };
+  bool woken = false;
+  if (!sv.conn) {
+    if (Status st = Open(&sv, &woken); !st.ok()) {
+      // A server that has not even said HELLO when the others are done is noted, not waited for.
+      return fail(woken ? "no answer to HELLO before the frame was done" : st.message());
+    }
+  }
+  const bool blocks = options.cache && sv.version >= 2;
+  if (blocks && sv.queried != &f.volume) {
+    if (Status st = Synchronize(&sv, &woken); !st.ok()) {
+      drop();
+      return woken ? leave() : fail(st.message());
+    }
+  }
+  auto send = [&](size_t cell, bool all_data) {
+    outstanding.push_back({sv.next_id, cell, all_data || !blocks});
+    return SendCell(f, sv, blocks, cell, all_data);
+  };
+  while (true) {
+    // Top up to `in_flight` outstanding cells.
+    while (static_cast<int>(outstanding.size()) < std::max(1, options.in_flight)) {
+      size_t cell;
+      if (!f.sched.TryTake(si, &cell)) break;
+      if (Status s = send(cell, false); !s.ok()) return fail(s.message());
+    }
+    if (outstanding.empty()) {
+      // Nothing to send now: wait until the queue has a cell for us (a failed server's or a
+      // refused one), or the frame is over.
+      if (!f.sched.WaitForWork(si)) return leave();
+      continue;
+    }
+    auto reply = sv.conn->Receive(wake_fd, &woken);
+    if (woken) return leave();
+    if (!reply.ok()) return fail(reply.status().message());
+    xdr::Decoder d(reply->data(), reply->size());
+    xdr::Header h;
+    if (!xdr::DecodeHeader(&d, &h)) return fail(d.status().message());
+    // Results come back in the order the server finished them, not the order they were sent.
+    auto it = std::find_if(outstanding.begin(), outstanding.end(), [&](const Sent& o) { return o.id == h.request_id; });
+    if (it == outstanding.end()) return fail("answer to unknown request " + std::to_string(h.request_id));
+    const Sent sent = *it;
+    outstanding.erase(it);
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+      xdr::Error e;
+      if (!xdr::DecodeError(&d, &e)) return fail("malformed ERROR message");
+      if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
+        // The server evicted (or never had) blocks we named: send this cell again with all its data.
+        for (size_t b : FootprintBlocks(f.footprints[sent.cell], index)) sv.held.Erase(index.hashes[b]);
+        {
+          std::lock_guard<std::mutex> lock(f.mu);
+          ++f.stats->resent;
+        }
+        if (Status s = send(sent.cell, true); !s.ok()) return fail(s.message());
+        continue;
+      }
+      // This cell failed on this server only: another server gets it; this one goes on.
+      f.sched.Refuse(sent.cell, si,
+                     sv.name + ": " + "cell " + RectText(f.work[sent.cell]) + ": ERROR " + std::to_string(e.code) +
+                         ": " + e.text);
+      continue;
+    }
+    xdr::CellResult res;
+    if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res, sv.version)) {
+      return fail("malformed CELL_RESULT: " + d.status().message());
+    }
+    const Rect& want = f.work[sent.cell];
+    if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return fail("result for the wrong cell");
+    std::lock_guard<std::mutex> lock(f.mu);
+    f.stats->bytes_received += reply->size() + 4;
+    if (f.sched.Finish(sent.cell, si)) {
+      f.assembler.Add(res);
+      f.seconds[sent.cell] = res.seconds;
+    }
+  }
 }
 
 Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
@@ -215,245 +367,51 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   stats->cell_rects = work;
   stats->cell_server.assign(work.size(), -1);
 
-  // Shared state, guarded by mu.
-  std::mutex mu;
-  std::condition_variable cv;
-  std::deque<size_t> queue;
-  for (size_t i = 0; i < work.size(); ++i) queue.push_back(i);
-  std::vector<std::vector<char>> refused(work.size(), std::vector<char>(nservers, 0));
-  std::vector<std::vector<std::string>> cell_why(work.size());
-  std::vector<char> alive(nservers, 1), done(work.size(), 0);
-  size_t done_count = 0, live = nservers;
-  std::string abort_reason;
-  bool woke = false;
+  std::mutex mu;  // the byte counters of *stats, the assembler and `seconds`
   ImageAssembler assembler(settings, geo, work);
   std::vector<double> seconds(work.size(), 0);
-
-  const auto cell_name = [&](size_t c) { return "cell " + RectText(work[c]); };
-  // Under mu: has the frame ended (all in, no server left, or a cell no live server will take)?
-  const auto check_end = [&] {
-    if (abort_reason.empty()) {
-      for (size_t c : queue) {
-        bool someone = false;
-        for (size_t s = 0; s < nservers; ++s) someone = someone || (alive[s] && !refused[c][s]);
-        if (someone || live == 0) continue;
-        std::string why;
-        for (const auto& w : cell_why[c]) why += (why.empty() ? "" : "; ") + w;
-        abort_reason = cell_name(c) + " was refused by every render server (" + why + ")";
-        break;
-      }
+  std::vector<std::string> names;
+  for (const Rect& r : work) names.push_back("cell " + RectText(r));
+  CellScheduler sched(std::move(names), nservers, [&im] {
+    const uint64_t one = 1;  // wakes server threads blocked on their sockets
+    if (::write(im.wake_fd, &one, sizeof one) < 0) {
     }
-    const bool over = done_count == work.size() || live == 0 || !abort_reason.empty();
-    if (over && !woke) {
-      woke = true;
-      const uint64_t one = 1;
-      if (::write(im.wake_fd, &one, sizeof one) < 0) {
-      }
-    }
-    cv.notify_all();
-  };
-  // Under mu: the next queued cell this server has not refused.
-  const auto take = [&](size_t s, size_t* cell) {
-    for (auto it = queue.begin(); it != queue.end(); ++it) {
-      if (refused[*it][s]) continue;
-      *cell = *it;
-      queue.erase(it);
-      return true;
-    }
-    return false;
-  };
-
-  auto serve = [&](size_t si) {
-    Impl::Server& sv = im.servers[si];
-    struct Sent {
-      uint32_t id;
-      size_t cell;
-      bool all_data;
-    };
-    std::deque<Sent> outstanding;
-    const auto drop = [&] {
-      sv.conn.reset();
-      sv.queried = nullptr;
-    };
-    auto fail = [&](const std::string& why) {
-      drop();
-      std::lock_guard<std::mutex> lock(mu);
-      for (const auto& o : outstanding) {
-        if (!done[o.cell]) queue.push_front(o.cell), ++stats->requeued;
-      }
-      stats->server_failures.push_back(sv.name + ": " + why);
-      alive[si] = 0;
-      --live;
-      check_end();
-    };
-    // Leaves this frame without blame (it ended without needing this server).
-    auto leave = [&] {
-      if (!outstanding.empty()) drop();  // their answers would arrive in the next frame
-      std::lock_guard<std::mutex> lock(mu);
-      alive[si] = 0;
-      --live;
-      check_end();
-    };
-    bool woken = false;
-    if (!sv.conn) {
-      if (Status st = im.Open(&sv, &woken); !st.ok()) {
-        // A server that has not even said HELLO when the others are done is noted, not waited for.
-        return fail(woken ? "no answer to HELLO before the frame was done" : st.message());
-      }
-    }
-    const bool blocks = options.cache && sv.version >= 2;
-    if (blocks && sv.queried != &volume) {
-      if (Status st = im.Synchronize(&sv, &woken); !st.ok()) {
-        drop();
-        return woken ? leave() : fail(st.message());
-      }
-    }
-    const size_t vs = ScalarSize(volume.type);
-    auto send_cell = [&](size_t cell, bool all_data) -> Status {
-      xdr::CellRequest req;
-      size_t nsent = 0, nref = 0;
-      if (blocks) {
-        const std::vector<size_t> need = FootprintBlocks(footprints[cell], im.index);
-        std::vector<bool> send(need.size());
-        for (size_t k = 0; k < need.size(); ++k) {
-          send[k] = all_data || !sv.held.Find(im.index.hashes[need[k]]);
-          if (send[k]) sv.held.Insert(im.index.hashes[need[k]], 0, im.BlockBytes(need[k]));
-          (send[k] ? nsent : nref) += 1;
-        }
-        req = MakeBlockCellRequest(volume, settings, work[cell], footprints[cell], im.index, need, send, options.codec);
-      } else {
-        req = MakeCellRequest(volume, settings, work[cell], footprints[cell], options.codec);
-      }
-      uint64_t raw = req.raw_size;
-      for (const auto& b : req.blocks) raw += b.raw_size;
-      const uint32_t id = sv.next_id++;
-      const auto body = xdr::EncodeCellRequest(req, id, sv.version);
-      outstanding.push_back({id, cell, all_data || !blocks});
-      {
-        std::lock_guard<std::mutex> lock(mu);
-        stats->bytes_sent += body.size() + 4;
-        stats->raw_bytes += raw;
-        stats->blocks_sent += nsent;
-        stats->blocks_referenced += nref;
-        if (!all_data) stats->footprint_bytes += footprints[cell].voxels() * vs;
-      }
-      return sv.conn->Send(body);
-    };
-    while (true) {
-      // Top up to `in_flight` outstanding cells.
-      while (static_cast<int>(outstanding.size()) < std::max(1, options.in_flight)) {
-        size_t cell;
-        {
-          std::lock_guard<std::mutex> lock(mu);
-          if (!abort_reason.empty() || !take(si, &cell)) break;
-        }
-        if (Status s = send_cell(cell, false); !s.ok()) return fail(s.message());
-      }
-      if (outstanding.empty()) {
-        // Nothing to send now: wait until the queue has a cell for us (a failed server's or a
-        // refused one), or the frame is over.
-        std::unique_lock<std::mutex> lock(mu);
-        cv.wait(lock, [&] {
-          if (done_count == work.size() || live == 0 || !abort_reason.empty()) return true;
-          for (size_t c : queue) {
-            if (!refused[c][si]) return true;
-          }
-          return false;
-        });
-        if (done_count == work.size() || !abort_reason.empty()) {
-          lock.unlock();
-          return leave();
-        }
-        continue;
-      }
-      auto reply = sv.conn->Receive(im.wake_fd, &woken);
-      if (woken) return leave();
-      if (!reply.ok()) return fail(reply.status().message());
-      xdr::Decoder d(reply->data(), reply->size());
-      xdr::Header h;
-      if (!xdr::DecodeHeader(&d, &h)) return fail(d.status().message());
-      // Results come back in the order the server finished them, not the order they were sent.
-      auto it = std::find_if(outstanding.begin(), outstanding.end(), [&](const Sent& o) { return o.id == h.request_id; });
-      if (it == outstanding.end()) return fail("answer to unknown request " + std::to_string(h.request_id));
-      const Sent sent = *it;
-      outstanding.erase(it);
-      if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
-        xdr::Error e;
-        if (!xdr::DecodeError(&d, &e)) return fail("malformed ERROR message");
-        if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
-          // The server evicted (or never had) blocks we named: send this cell again with all its data.
-          for (size_t b : FootprintBlocks(footprints[sent.cell], im.index)) sv.held.Erase(im.index.hashes[b]);
-          {
-            std::lock_guard<std::mutex> lock(mu);
-            ++stats->resent;
-          }
-          if (Status s = send_cell(sent.cell, true); !s.ok()) return fail(s.message());
-          continue;
-        }
-        // This cell failed on this server only: another server gets it; this one goes on.
-        std::lock_guard<std::mutex> lock(mu);
-        const std::string why = sv.name + ": " + cell_name(sent.cell) + ": ERROR " + std::to_string(e.code) + ": " + e.text;
-        stats->cell_errors.push_back(why);
-        cell_why[sent.cell].push_back(why);
-        refused[sent.cell][si] = 1;
-        if (!done[sent.cell]) queue.push_back(sent.cell), ++stats->requeued;
-        check_end();
-        continue;
-      }
-      xdr::CellResult res;
-      if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res, sv.version)) {
-        return fail("malformed CELL_RESULT: " + d.status().message());
-      }
-      const Rect& want = work[sent.cell];
-      if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return fail("result for the wrong cell");
-      std::lock_guard<std::mutex> lock(mu);
-      stats->bytes_received += reply->size() + 4;
-      if (!done[sent.cell]) {
-        done[sent.cell] = 1;
-        ++done_count;
-        assembler.Add(res);
-        seconds[sent.cell] = res.seconds;
-        stats->cell_server[sent.cell] = static_cast<int>(si);
-      }
-      check_end();
-    }
-  };
+  });
+  Impl::Frame frame{settings, volume, work, footprints, sched, assembler, stats, mu, seconds};
 
   std::vector<std::thread> threads;
-  size_t finished = 0;  // server threads done with this frame (guarded by mu)
   for (size_t i = 0; i < nservers; ++i) {
     threads.emplace_back([&, i] {
-      serve(i);
-      std::lock_guard<std::mutex> lock(mu);
-      ++finished;
-      cv.notify_all();
+      im.Serve(frame, i);
+      sched.ThreadDone();
     });
   }
-  // This thread reports progress as cells arrive (check_end wakes it for each) until every
-  // server thread is done; progress callbacks therefore run on the caller's thread.
+  // This thread reports progress as cells arrive until every server thread is done; progress
+  // callbacks therefore run on the caller's thread.
   {
     const auto& report = progress ? progress : options.progress;
-    std::unique_lock<std::mutex> lock(mu);
     size_t reported = 0;
-    while (true) {
-      if (report && done_count != reported) {
-        reported = done_count;
-        const uint64_t sent = stats->bytes_sent;
-        lock.unlock();
-        report(reported, work.size(), sent);
-        lock.lock();
-        continue;
+    while (sched.WaitProgress(reported, &reported)) {
+      if (!report) continue;
+      uint64_t sent;
+      {
+        std::lock_guard<std::mutex> lock(mu);
+        sent = stats->bytes_sent;
       }
-      if (finished == nservers) break;
-      cv.wait(lock);
+      report(reported, work.size(), sent);
     }
   }
   for (auto& t : threads) t.join();
+  stats->requeued += sched.requeued();
+  stats->server_failures = sched.failures();
+  stats->cell_errors = sched.cell_errors();
+  const size_t done_count = sched.done_count();
+  for (size_t i = 0; i < work.size(); ++i) stats->cell_server[i] = sched.server_of(i);
   im.last_seconds.clear();
   for (size_t i = 0; i < work.size(); ++i) {
-    if (done[i]) im.last_seconds[Impl::Key(work[i])] = seconds[i];
+    if (sched.done(i)) im.last_seconds[Impl::Key(work[i])] = seconds[i];
   }
-  if (!abort_reason.empty()) return IoError("distributed render failed: " + abort_reason);
+  if (!sched.abort_reason().empty()) return IoError("distributed render failed: " + sched.abort_reason());
   if (done_count != work.size()) {
     std::string why;
     for (const auto& f : stats->server_failures) why += (why.empty() ? "" : "; ") + f;

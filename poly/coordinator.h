@@ -8,8 +8,9 @@
 // the render fails naming every server and why. Cells are shaded as they arrive (ImageAssembler).
 // The image is byte-identical to the local render of the same view.
 //
-// Threads: one per server, each owning its socket; the queue and the results are shared under one
-// mutex (annotated below). RenderDistributed returns when every cell is in or all servers failed.
+// Threads: one per server, each owning its socket; the queue is a CellScheduler
+// (poly/cell_scheduler.h), the results and byte counts are shared under one mutex. Render
+// returns when every cell is in or all servers failed.
 #ifndef SHASTRA_POLY_COORDINATOR_H_
 #define SHASTRA_POLY_COORDINATOR_H_
 

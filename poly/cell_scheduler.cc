@@ -1,0 +1,130 @@
+// poly/cell_scheduler.cc — the queue of a distributed frame's cells (poly/cell_scheduler.h).
+#include "poly/cell_scheduler.h"
+
+namespace shastra {
+
+CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over)
+    : names_(std::move(names)),
+      nservers_(servers),
+      on_over_(std::move(on_over)),
+      refused_(names_.size(), std::vector<char>(servers, 0)),
+      why_(names_.size()),
+      alive_(servers, 1),
+      done_(names_.size(), 0),
+      server_(names_.size(), -1),
+      live_(servers) {
+  for (size_t i = 0; i < names_.size(); ++i) queue_.push_back(i);
+}
+
+void CellScheduler::CheckEnd() {
+  if (abort_reason_.empty()) {
+    for (size_t c : queue_) {
+      bool someone = false;
+      for (size_t s = 0; s < nservers_; ++s) someone = someone || (alive_[s] && !refused_[c][s]);
+      if (someone || live_ == 0) continue;
+      std::string why;
+      for (const auto& w : why_[c]) why += (why.empty() ? "" : "; ") + w;
+      abort_reason_ = names_[c] + " was refused by every render server (" + why + ")";
+      break;
+    }
+  }
+  const bool over = done_count_ == names_.size() || live_ == 0 || !abort_reason_.empty();
+  if (over && !over_signalled_) {
+    over_signalled_ = true;
+    if (on_over_) on_over_();
+  }
+  cv_.notify_all();
+}
+
+bool CellScheduler::TryTake(size_t s, size_t* cell) {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (!abort_reason_.empty()) return false;
+  for (auto it = queue_.begin(); it != queue_.end(); ++it) {
+    if (refused_[*it][s]) continue;
+    *cell = *it;
+    queue_.erase(it);
+    return true;
+  }
+  return false;
+}
+
+bool CellScheduler::WaitForWork(size_t s) {
+  std::unique_lock<std::mutex> lock(mu_);
+  cv_.wait(lock, [&] {
+    if (done_count_ == names_.size() || live_ == 0 || !abort_reason_.empty()) return true;
+    for (size_t c : queue_) {
+      if (!refused_[c][s]) return true;
+    }
+    return false;
+  });
+  return !(done_count_ == names_.size() || !abort_reason_.empty());
+}
+
+bool CellScheduler::Finish(size_t cell, size_t s) {
+  std::lock_guard<std::mutex> lock(mu_);
+  const bool first = !done_[cell];
+  if (first) {
+    done_[cell] = 1;
+    ++done_count_;
+    server_[cell] = static_cast<int>(s);
+  }
+  CheckEnd();
+  return first;
+}
+
+void CellScheduler::Refuse(size_t cell, size_t s, const std::string& why) {
+  std::lock_guard<std::mutex> lock(mu_);
+  cell_errors_.push_back(why);
+  why_[cell].push_back(why);
+  refused_[cell][s] = 1;
+  if (!done_[cell]) queue_.push_back(cell), ++requeued_;
+  CheckEnd();
+}
+
+void CellScheduler::Fail(size_t s, const std::vector<size_t>& outstanding, const std::string& why) {
+  std::lock_guard<std::mutex> lock(mu_);
+  for (size_t c : outstanding) {
+    if (!done_[c]) queue_.push_front(c), ++requeued_;
+  }
+  failures_.push_back(why);
+  alive_[s] = 0;
+  --live_;
+  CheckEnd();
+}
+
+void CellScheduler::Leave(size_t s) {
+  std::lock_guard<std::mutex> lock(mu_);
+  alive_[s] = 0;
+  --live_;
+  CheckEnd();
+}
+
+bool CellScheduler::WaitProgress(size_t reported, size_t* done) {
+  std::unique_lock<std::mutex> lock(mu_);
+  cv_.wait(lock, [&] { return done_count_ != reported || threads_done_ == nservers_; });
+  *done = done_count_;
+  return done_count_ != reported;
+}
+
+void CellScheduler::ThreadDone() {
+  std::lock_guard<std::mutex> lock(mu_);
+  ++threads_done_;
+  cv_.notify_all();
+}
+
+size_t CellScheduler::done_count() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return done_count_;
+}
+
+bool CellScheduler::done(size_t cell) const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return done_[cell] != 0;
+}
+
+int CellScheduler::server_of(size_t cell) const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return server_[cell];
+}
+
+}  // namespace shastra

@@ -1,0 +1,83 @@
+// poly/cell_scheduler.h — which render server renders which cell of a distributed frame (paper
+// §2.6: cells go to whichever server is free). Bookkeeping only, no sockets or clocks, so it is
+// tested on its own (tests/cell_scheduler_test.cc); the Coordinator (poly/coordinator.h) drives it
+// from one thread per server.
+//
+// Cells wait in one queue, in the order given (the Coordinator puts the heaviest first). A server
+// takes the next cell it has not refused; a cell that fails on one server (ERROR) goes to the back
+// of the queue for the others; a server that drops out puts its unfinished cells back at the
+// front. The frame is over when every cell is done, when no server is left, or when a queued cell
+// has been refused by every server still there (the frame then fails naming the cell and why).
+//
+// Thread-safe: every method takes one mutex. `on_over` runs once, under it, when the frame ends
+// (the Coordinator wakes threads blocked on sockets with it); it must not call back in.
+#ifndef SHASTRA_POLY_CELL_SCHEDULER_H_
+#define SHASTRA_POLY_CELL_SCHEDULER_H_
+
+#include <condition_variable>
+#include <cstddef>
+#include <deque>
+#include <functional>
+#include <mutex>
+#include <string>
+#include <vector>
+
+namespace shastra {
+
+class CellScheduler {
+ public:
+  // `names` are the cells' names for messages ("cell 64x64+0+128"), in queue order.
+  CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over);
+
+  // Server `s` takes the next queued cell it has not refused: false when there is none now or
+  // the frame has failed.
+  bool TryTake(size_t s, size_t* cell);
+  // Waits until a cell `s` may take is queued (true), or until the frame is over for it: every
+  // cell done or the frame failed (false).
+  bool WaitForWork(size_t s);
+  // A result for `cell` from `s`: true when it is the first (the caller keeps it).
+  bool Finish(size_t cell, size_t s);
+  // `cell` failed on `s` only: queued again for the others; `why` is kept for the frame's error.
+  void Refuse(size_t cell, size_t s, const std::string& why);
+  // Server `s` dropped out (`why`): its `outstanding` cells that are not done go back to the front.
+  void Fail(size_t s, const std::vector<size_t>& outstanding, const std::string& why);
+  // Server `s` leaves the frame without blame (the frame ended without needing it).
+  void Leave(size_t s);
+  // For the caller's thread: waits until more than `reported` cells are done (true, *done set) or
+  // every server thread has called ThreadDone (false).
+  bool WaitProgress(size_t reported, size_t* done);
+  void ThreadDone();
+
+  // The outcome, once every server thread is done.
+  size_t cells() const { return names_.size(); }
+  size_t done_count() const;
+  bool done(size_t cell) const;
+  int server_of(size_t cell) const;  // -1: not rendered
+  const std::string& abort_reason() const { return abort_reason_; }  // "" unless the frame failed
+  size_t requeued() const { return requeued_; }
+  const std::vector<std::string>& failures() const { return failures_; }    // "host:port: why"
+  const std::vector<std::string>& cell_errors() const { return cell_errors_; }
+
+ private:
+  void CheckEnd();  // under mu_: is the frame over? (wakes everyone either way)
+
+  std::vector<std::string> names_;
+  size_t nservers_;
+  std::function<void()> on_over_;
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  // Guarded by mu_:
+  std::deque<size_t> queue_;
+  std::vector<std::vector<char>> refused_;  // [cell][server]
+  std::vector<std::vector<std::string>> why_;
+  std::vector<char> alive_, done_;
+  std::vector<int> server_;
+  size_t done_count_ = 0, live_ = 0, threads_done_ = 0, requeued_ = 0;
+  std::string abort_reason_;
+  bool over_signalled_ = false;
+  std::vector<std::string> failures_, cell_errors_;
+};
+
+}  // namespace shastra
+
+#endif  // SHASTRA_POLY_CELL_SCHEDULER_H_

@@ -1,0 +1,169 @@
+// CellScheduler (poly/cell_scheduler.h): the queue, re-queueing, refusals and the end of a frame,
+// without sockets.
+#include <catch2/catch.hpp>
+
+#include <atomic>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "poly/cell_scheduler.h"
+
+namespace shastra {
+namespace {
+
+std::vector<std::string> Names(size_t n) {
+  std::vector<std::string> out;
+  for (size_t i = 0; i < n; ++i) out.push_back("cell " + std::to_string(i));
+  return out;
+}
+
+TEST_CASE("CellScheduler hands out cells in queue order and ends the frame when all are done", "[scheduler]") {
+  int overs = 0;
+  CellScheduler s(Names(3), 2, [&] { ++overs; });
+  size_t a = 99, b = 99, c = 99, none = 99;
+  REQUIRE(s.TryTake(0, &a));
+  REQUIRE(s.TryTake(1, &b));
+  REQUIRE(s.TryTake(0, &c));
+  CHECK(std::vector<size_t>{a, b, c} == std::vector<size_t>{0, 1, 2});
+  CHECK_FALSE(s.TryTake(1, &none));
+  CHECK(s.Finish(a, 0));
+  CHECK(s.Finish(b, 1));
+  CHECK_FALSE(s.Finish(b, 0));  // a second result for a cell is not counted
+  CHECK(overs == 0);
+  CHECK(s.Finish(c, 0));
+  CHECK(overs == 1);
+  CHECK(s.done_count() == 3);
+  CHECK(s.server_of(1) == 1);
+  CHECK_FALSE(s.WaitForWork(1));  // the frame is over: no waiting
+  CHECK(s.abort_reason().empty());
+  CHECK(s.requeued() == 0);
+}
+
+TEST_CASE("CellScheduler puts a failed server's unfinished cells back at the front for the others", "[scheduler]") {
+  CellScheduler s(Names(4), 2, nullptr);
+  size_t c0, c1, c2;
+  REQUIRE(s.TryTake(0, &c0));  // 0
+  REQUIRE(s.TryTake(0, &c1));  // 1
+  REQUIRE(s.TryTake(1, &c2));  // 2
+  CHECK(s.Finish(c0, 0));
+  s.Fail(0, {c0, c1}, "h:1: connection reset");  // c0 is done: only c1 goes back
+  CHECK(s.requeued() == 1);
+  CHECK(s.failures() == std::vector<std::string>{"h:1: connection reset"});
+  size_t next;
+  REQUIRE(s.TryTake(1, &next));
+  CHECK(next == c1);  // before cell 3, which was never taken
+  REQUIRE(s.TryTake(1, &next));
+  CHECK(next == 3);
+  for (size_t cell : {c2, c1, size_t{3}}) CHECK(s.Finish(cell, 1));
+  CHECK(s.done_count() == 4);
+  CHECK(s.server_of(c1) == 1);  // rendered by the server that took it over
+  CHECK_FALSE(s.WaitForWork(1));
+  CHECK(s.abort_reason().empty());
+}
+
+TEST_CASE("CellScheduler gives a refused cell to another server, and fails the frame when all refuse it",
+          "[scheduler]") {
+  SECTION("another server takes it") {
+    CellScheduler s(Names(1), 2, nullptr);
+    size_t c;
+    REQUIRE(s.TryTake(0, &c));
+    s.Refuse(c, 0, "h:1: cell 0: ERROR 10: too large");
+    CHECK(s.abort_reason().empty());
+    size_t again;
+    CHECK_FALSE(s.TryTake(0, &again));  // not back to the server that refused it
+    REQUIRE(s.TryTake(1, &again));
+    CHECK(again == c);
+    CHECK(s.Finish(again, 1));
+    CHECK(s.cell_errors().size() == 1);
+    CHECK(s.requeued() == 1);
+  }
+  SECTION("every live server refused it") {
+    int overs = 0;
+    CellScheduler s(Names(2), 2, [&] { ++overs; });
+    size_t c0, c1;
+    REQUIRE(s.TryTake(0, &c0));
+    REQUIRE(s.TryTake(1, &c1));
+    s.Refuse(c0, 0, "a: too large");
+    CHECK(overs == 0);
+    s.Refuse(c0, 1, "b: too large");
+    CHECK(overs == 1);
+    CHECK_THAT(s.abort_reason(), Catch::Contains("cell 0 was refused by every render server") &&
+                                     Catch::Contains("a: too large; b: too large"));
+    size_t any;
+    CHECK_FALSE(s.TryTake(1, &any));  // a failed frame hands out nothing more
+    CHECK_FALSE(s.WaitForWork(1));
+  }
+  SECTION("the only server able to take it left") {
+    CellScheduler s(Names(2), 2, nullptr);
+    size_t c0, c1;
+    REQUIRE(s.TryTake(0, &c0));
+    REQUIRE(s.TryTake(1, &c1));
+    s.Refuse(c0, 0, "a: no");
+    CHECK(s.abort_reason().empty());
+    s.Fail(1, {c1}, "b: gone");
+    CHECK_THAT(s.abort_reason(), Catch::Contains("cell 0 was refused"));
+  }
+}
+
+TEST_CASE("CellScheduler ends the frame when no server is left", "[scheduler]") {
+  int overs = 0;
+  CellScheduler s(Names(3), 2, [&] { ++overs; });
+  size_t c;
+  REQUIRE(s.TryTake(0, &c));
+  s.Fail(0, {c}, "a: refused the connection");
+  CHECK(overs == 0);
+  s.Leave(1);
+  CHECK(overs == 1);
+  CHECK(s.done_count() == 0);
+  CHECK(s.abort_reason().empty());  // the caller reports the cells left unrendered
+}
+
+TEST_CASE("CellScheduler under server threads: every cell once, progress seen to the end", "[scheduler]") {
+  constexpr size_t kCells = 500, kServers = 4;
+  std::atomic<int> overs{0};
+  CellScheduler s(Names(kCells), kServers, [&] { ++overs; });
+  std::vector<std::vector<size_t>> got(kServers);
+  std::vector<std::thread> threads;
+  for (size_t si = 0; si < kServers; ++si) {
+    threads.emplace_back([&, si] {
+      size_t n = 0;
+      while (true) {
+        size_t cell;
+        if (s.TryTake(si, &cell)) {
+          // Server 3 refuses every seventh cell it gets: the others must render those.
+          if (si == 3 && ++n % 7 == 0) {
+            s.Refuse(cell, si, "s3: no");
+            continue;
+          }
+          if (s.Finish(cell, si)) got[si].push_back(cell);
+          continue;
+        }
+        if (!s.WaitForWork(si)) break;
+      }
+      s.Leave(si);
+      s.ThreadDone();
+    });
+  }
+  size_t reported = 0, last = 0;
+  bool increasing = true;
+  while (s.WaitProgress(reported, &reported)) {
+    increasing = increasing && reported > last;
+    last = reported;
+  }
+  for (auto& t : threads) t.join();
+  CHECK(increasing);
+  CHECK(last == kCells);
+  CHECK(overs == 1);
+  std::set<size_t> all;
+  size_t total = 0;
+  for (const auto& g : got) total += g.size(), all.insert(g.begin(), g.end());
+  CHECK(total == kCells);
+  CHECK(all.size() == kCells);
+  for (size_t c = 0; c < kCells; ++c) CHECK(s.done(c));
+  CHECK(s.abort_reason().empty());
+}
+
+}  // namespace
+}  // namespace shastra
