@@ -13,6 +13,7 @@
 #include <set>
 #include <sstream>
 
+#include "base/files.h"
 #include "base/parallel.h"
 #include "kernel/kernel.h"
 #include "poly/network.h"
@@ -358,18 +359,7 @@ Result<std::string> Interpreter::SaveState(const Words& w) {
       ++lines;
     }
   }
-  const std::string tmp = w[1] + ".tmp" + std::to_string(::getpid());  // two POLYs saving at once do not clash
-  {
-    std::ofstream out(tmp, std::ios::trunc);
-    out << text;
-    if (!out.flush()) return IoError("save-state: cannot write " + Quote(tmp, 200) + "; check the directory exists and is writable");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, w[1], ec);
-  if (ec) {
-    std::filesystem::remove(tmp, ec);
-    return IoError("save-state: cannot replace " + Quote(w[1], 200) + ": " + ec.message());
-  }
+  if (Status st = ReplaceFile(w[1], text); !st.ok()) return IoError("save-state: " + st.message());
   return "saved " + std::to_string(engine_->state().objects.size()) + " objects (" + std::to_string(lines) +
          " attributes) to " + w[1];
 }

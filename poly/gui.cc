@@ -3,6 +3,7 @@
 // main window (menu bar, view panels, status line, command field, progress bar, recent files),
 // mouse rotation with a fast preview while dragging, session notices, File > Open, and --script
 // FILE to drive it; the other windows and the GUI-only commands are in poly/gui_*.cc.
+#include "base/files.h"
 #include "poly/gui.h"
 #include "poly/gui_internal.h"
 
@@ -306,14 +307,9 @@ void RememberRecent(const std::string& path) {
   list.insert(list.begin(), abs);
   if (list.size() > kRecentMax) list.resize(kRecentMax);
   std::filesystem::create_directories(std::filesystem::path(file).parent_path(), ec);
-  const std::string tmp = file + ".tmp" + std::to_string(::getpid());
-  {
-    std::ofstream out(tmp, std::ios::trunc);
-    for (const auto& p : list) out << p << "\n";
-    if (!out) return;
-  }
-  std::filesystem::rename(tmp, file, ec);
-  if (ec) std::filesystem::remove(tmp, ec);
+  std::string text;
+  for (const auto& p : list) text += p + "\n";
+  (void)ReplaceFile(file, text);  // when it cannot be written, the menu keeps the list it had
   RebuildRecentMenu();
 }
 

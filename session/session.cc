@@ -20,6 +20,7 @@
 #include <thread>
 #include <vector>
 
+#include "base/files.h"
 #include "base/flags.h"
 #include "base/log.h"
 #include "kernel/link.h"
@@ -203,22 +204,8 @@ Status Daemon::Recover() {
 }
 
 Status Daemon::WriteSnapshot() {
-  const std::string tmp = cfg_.state_path + ".tmp";
   const std::string body = "shastra-session 1 " + std::to_string(record_) + "\n" + session::SaveState(manager_.Snapshot());
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
-  if (fd < 0) return IoError(tmp + ": " + std::strerror(errno));
-  const bool ok = ::write(fd, body.data(), body.size()) == static_cast<ssize_t>(body.size()) && ::fsync(fd) == 0;
-  ::close(fd);
-  if (!ok) return IoError(tmp + ": " + std::strerror(errno) + "; check the disk has room");
-  if (::rename(tmp.c_str(), cfg_.state_path.c_str()) != 0) {
-    return IoError("cannot rename " + tmp + " to " + cfg_.state_path + ": " + std::strerror(errno));
-  }
-  // The rename itself must be on disk before the journal it replaces is emptied.
-  const std::string dir = std::filesystem::path(cfg_.state_path).parent_path().string();
-  const int dfd = ::open(dir.empty() ? "." : dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  const bool synced = dfd >= 0 && ::fsync(dfd) == 0;
-  if (dfd >= 0) ::close(dfd);
-  if (!synced) return IoError((dir.empty() ? std::string(".") : dir) + ": cannot sync the directory: " + std::strerror(errno));
+  SHASTRA_RETURN_IF_ERROR(ReplaceFile(cfg_.state_path, body, 0600));
   // Records up to record_ are in the snapshot; replay skips them, so the journal may go.
   snapshot_record_ = record_;
   if (::ftruncate(journal_fd_, 0) != 0 || ::lseek(journal_fd_, 0, SEEK_SET) < 0) {
