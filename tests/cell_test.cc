@@ -294,33 +294,6 @@ TEST_CASE("BlockCache evicts the least recently used blocks to stay within its b
   CHECK((*held)[999] == 3);
 }
 
-TEST_CASE("A client's mirror of what a server holds (a BlockLru of marks) evicts as the server's cache does", "[cell]") {
-  // The coordinator keeps a BlockLru<char> per server to know which blocks need not be sent; it
-  // is right only while it drops exactly what the server's BlockCache drops.
-  BlockCache server(5000);
-  BlockLru<char> mirror(5000);
-  auto hash = [](int v) {
-    xdr::BlockHash h{};
-    h[0] = static_cast<uint8_t>(v), h[1] = static_cast<uint8_t>(v >> 8);
-    return h;
-  };
-  uint32_t seed = 7;
-  for (int step = 0; step < 400; ++step) {
-    seed = seed * 1103515245u + 12345u;
-    const int v = static_cast<int>((seed >> 16) % 23);
-    const uint64_t bytes = 500 + 250 * (v % 5);  // sizes differ, so evictions take one or several
-    if ((seed >> 8) % 3 == 0) {
-      const bool held = server.Get(hash(v)) != nullptr;  // a use marks both as recent
-      CHECK(held == (mirror.Find(hash(v)) != nullptr));
-    } else {
-      server.Put(hash(v), std::make_shared<const std::vector<uint8_t>>(bytes, 1));
-      mirror.Insert(hash(v), 1, bytes);
-    }
-    CHECK(server.used() == mirror.used());
-  }
-  for (int v = 0; v < 23; ++v) CHECK((server.Get(hash(v)) != nullptr) == (mirror.Find(hash(v)) != nullptr));
-}
-
 TEST_CASE("ImageAssembler shades cells as they arrive, borders once neighbours are in", "[cell]") {
   auto vol = MakePhantom(PhantomKind::kSheppLogan, {40, 40, 30}, ScalarType::kU16);
   TfContext ctx;

@@ -359,6 +359,41 @@ TEST_CASE("The block cache: later frames of a rotating view send a fraction of t
   CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("cache query") && Catch::Contains("blocks held"));
 }
 
+TEST_CASE("The client's picture of a server's cache evicts as the server does: a cache smaller than the volume, "
+          "frames turning, no cell sent twice", "[renderd][integration]") {
+  // The Coordinator names blocks it believes the server holds (its mirror of the server's LRU);
+  // a wrong belief costs an ERROR (missing data) and the cell sent again: `resent`.
+  TempDir dir;
+  Process a;
+  const std::string sa = StartRenderd(&a, dir, "a", 1, {"--cache-mb", "1"});
+  auto volume = std::make_shared<const Volume>(MakePhantom(PhantomKind::kSheppLogan, {176, 176, 64}, ScalarType::kU8).value());
+  RenderSettings s;
+  s.width = 96, s.height = 96;
+  s.camera.elevation = 20;
+  TfContext ctx;
+  ctx.data_max = 255;
+  s.tf = ResolveTransferFunction("ct-soft", ctx).value();
+  s.shading = Shading::kZBuffer;
+  DistributedOptions opt;
+  opt.servers = {sa};
+  opt.cell_size = 24;
+  Coordinator coordinator(opt);
+  size_t sent = 0, referenced = 0;
+  for (int frame = 0; frame < 6; ++frame) {
+    s.camera.azimuth = 20 + 25 * frame;
+    DistributedStats stats;
+    auto img = coordinator.Render(volume, s, &stats);
+    REQUIRE(img.ok());
+    INFO("frame " << frame << ": " << stats.blocks_sent << " blocks sent, " << stats.blocks_referenced << " named");
+    CHECK(stats.resent == 0);
+    CHECK(img->rgba == RenderImage(*volume, s, 1)->rgba);
+    if (frame > 0) sent += stats.blocks_sent, referenced += stats.blocks_referenced;
+  }
+  CHECK(sent > 0);        // the 1.9 MB volume does not fit: blocks were evicted and sent again
+  CHECK(referenced > 0);  // and some stayed, named without their data
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), !Catch::Contains("missing data"));
+}
+
 TEST_CASE("A server that evicted blocks asks for them and the cell is sent again", "[renderd][integration]") {
   TempDir dir;
   Process a;
