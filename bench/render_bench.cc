@@ -35,6 +35,7 @@
 #include <limits>
 #include <map>
 #include <memory>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -715,11 +716,15 @@ void Usage() {
 
 }  // namespace
 
-int Main(int argc, char** argv) {
+// The command line.
+struct Options {
   int frames = 20, passes = 3;
-  const double rotate = 3;
   std::string json, vtk_command, vtk_unavailable, only, keep, reference;
   bool analysis = false, no_vtk = false;
+};
+
+// Parses argv into *o; an exit code when the benchmark must stop (--help, a usage error).
+std::optional<int> ParseOptions(int argc, char** argv, Options* o) {
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto value = [&](std::string* out) -> bool {
@@ -730,41 +735,39 @@ int Main(int argc, char** argv) {
       *out = argv[++i];
       return true;
     };
-    std::string v;
+    // A whole number lo..hi after the flag.
+    auto count = [&](int lo, int hi, int* out) -> bool {
+      std::string v;
+      if (!value(&v)) return false;
+      char* end = nullptr;
+      const long n = std::strtol(v.c_str(), &end, 10);
+      if (v.empty() || *end || n < lo || n > hi) {
+        Fail(a + " " + v + ": expected a whole number " + std::to_string(lo) + ".." + std::to_string(hi));
+        return false;
+      }
+      *out = static_cast<int>(n);
+      return true;
+    };
     if (a == "--frames") {
-      if (!value(&v)) return kUsage;
-      char* end = nullptr;
-      const long n = std::strtol(v.c_str(), &end, 10);
-      if (v.empty() || *end || n < 1 || n > 10000) {
-        Fail("--frames " + v + ": expected a whole number 1..10000");
-        return kUsage;
-      }
-      frames = static_cast<int>(n);
+      if (!count(1, 10000, &o->frames)) return kUsage;
     } else if (a == "--passes") {
-      if (!value(&v)) return kUsage;
-      char* end = nullptr;
-      const long n = std::strtol(v.c_str(), &end, 10);
-      if (v.empty() || *end || n < 1 || n > 20) {
-        Fail("--passes " + v + ": expected a whole number 1..20");
-        return kUsage;
-      }
-      passes = static_cast<int>(n);
+      if (!count(1, 20, &o->passes)) return kUsage;
     } else if (a == "--json") {
-      if (!value(&json)) return kUsage;
+      if (!value(&o->json)) return kUsage;
     } else if (a == "--vtk-command") {
-      if (!value(&vtk_command)) return kUsage;
+      if (!value(&o->vtk_command)) return kUsage;
     } else if (a == "--vtk-unavailable") {
-      if (!value(&vtk_unavailable)) return kUsage;
+      if (!value(&o->vtk_unavailable)) return kUsage;
     } else if (a == "--only") {
-      if (!value(&only)) return kUsage;
+      if (!value(&o->only)) return kUsage;
     } else if (a == "--keep") {
-      if (!value(&keep)) return kUsage;
+      if (!value(&o->keep)) return kUsage;
     } else if (a == "--reference") {
-      if (!value(&reference)) return kUsage;
+      if (!value(&o->reference)) return kUsage;
     } else if (a == "--analysis") {
-      analysis = true;
+      o->analysis = true;
     } else if (a == "--no-vtk") {
-      no_vtk = true;
+      o->no_vtk = true;
     } else if (a == "--help" || a == "-h") {
       Usage();
       return kOk;
@@ -774,7 +777,12 @@ int Main(int argc, char** argv) {
       return kUsage;
     }
   }
+  return std::nullopt;
+}
 
+// The configurations to run: the real scans, the phantoms, with --analysis the analysis rows;
+// with --only those whose name contains one of its comma-separated words (empty: none matched).
+std::vector<Config> MakeConfigs(bool analysis, const std::string& only) {
   std::vector<Config> configs;
   const char* const keys[] = {"a", "b", "ct", "inv"};
   auto add = [&](size_t vol, Sampler sm, Shading sh, int threads, bool skipping = true, bool is_analysis = false) {
@@ -819,10 +827,65 @@ int Main(int argc, char** argv) {
       return std::none_of(wanted.begin(), wanted.end(),
                           [&](const std::string& w) { return c.name.find(w) != std::string::npos; });
     });
-    if (configs.empty()) {
-      Fail("--only " + only.substr(0, 60) + " matches no configuration (names look like a-trilinear-gradient-t2)");
-      return kUsage;
+  }
+
+  return configs;
+}
+
+// Passes 2..passes of both sides, in turns, after the first: ours, then VTK's. This VM's speed
+// drifts (other tenants), and at times its second core is taken for a minute (2 threads then run
+// slower than 1). Interference only ever adds time, so each side's figure is its fastest pass's
+// median; min and max are over all. False when one of our renders failed (said).
+bool MorePasses(int passes, int frames, double rotate, const std::vector<VolumeCase>& cases,
+                const std::string& vtk_command, const std::string& workdir, std::vector<Row>* rows_out,
+                VtkAnswers* vtk) {
+  std::vector<Row>& rows = *rows_out;
+  for (int pass = 2; pass <= passes; ++pass) {
+    for (Row& row : rows) {
+      std::fprintf(stderr, "render_bench: %s, pass %d of %d ...", row.config->name.c_str(), pass, passes);
+      std::fflush(stderr);
+      auto r = RunOurs(*row.config, cases[row.config->volume], frames, rotate, "");
+      if (!r.ok()) {
+        std::fprintf(stderr, "\n");
+        Fail(row.config->name + ": " + r.status().message());
+        return false;
+      }
+      std::fprintf(stderr, " median %.1f ms\n", r.value().timing.median_ms);
+      const double best_median = row.ours.timing.median_ms;
+      row.ours.frame_ms.insert(row.ours.frame_ms.end(), r.value().frame_ms.begin(), r.value().frame_ms.end());
+      row.ours.timing = Summarize(row.ours.frame_ms);
+      row.ours.timing.median_ms = std::min(best_median, r.value().timing.median_ms);
+      row.ours.stats.Add(r.value().stats);
     }
+    std::fprintf(stderr, "render_bench: VTK comparison, pass %d of %d ...\n", pass, passes);
+    const VtkAnswers again = RunVtk(vtk_command, workdir);
+    for (auto& [id, v] : vtk->runs) {
+      const auto it = again.runs.find(id);
+      if (it == again.runs.end() || !it->second.ok) continue;
+      if (!v.ok) {
+        v = it->second;
+        continue;
+      }
+      v.timing.median_ms = std::min(v.timing.median_ms, it->second.timing.median_ms);
+      v.timing.min_ms = std::min(v.timing.min_ms, it->second.timing.min_ms);
+      v.timing.max_ms = std::max(v.timing.max_ms, it->second.timing.max_ms);
+    }
+  }
+  return true;
+}
+
+int Main(int argc, char** argv) {
+  Options opt;
+  if (auto rc = ParseOptions(argc, argv, &opt)) return *rc;
+  const int frames = opt.frames, passes = opt.passes;
+  const double rotate = 3;
+  const std::string &json = opt.json, &vtk_command = opt.vtk_command, &vtk_unavailable = opt.vtk_unavailable,
+                    &keep = opt.keep, &reference = opt.reference;
+  const bool no_vtk = opt.no_vtk;
+  std::vector<Config> configs = MakeConfigs(opt.analysis, opt.only);
+  if (configs.empty()) {
+    Fail("--only " + opt.only.substr(0, 60) + " matches no configuration (names look like a-trilinear-gradient-t2)");
+    return kUsage;
   }
 
   std::vector<VolumeCase> cases;
@@ -906,40 +969,9 @@ int Main(int argc, char** argv) {
     }
   }
 
-  // Further passes in turns: ours, then VTK's, `passes` times in all. This VM's speed drifts
-  // (other tenants), and at times its second core is taken for a minute (2 threads then run slower
-  // than 1). Interference only ever adds time, so each side's figure is its fastest pass's median.
-  const bool more_passes = vtk && vtk->unavailable.empty() && !vtk->runs.empty();
-  for (int pass = 2; more_passes && pass <= passes; ++pass) {
-    for (Row& row : rows) {
-      std::fprintf(stderr, "render_bench: %s, pass %d of %d ...", row.config->name.c_str(), pass, passes);
-      std::fflush(stderr);
-      auto r = RunOurs(*row.config, cases[row.config->volume], frames, rotate, "");
-      if (!r.ok()) {
-        std::fprintf(stderr, "\n");
-        Fail(row.config->name + ": " + r.status().message());
-        return kFailure;
-      }
-      std::fprintf(stderr, " median %.1f ms\n", r.value().timing.median_ms);
-      const double best_median = row.ours.timing.median_ms;
-      row.ours.frame_ms.insert(row.ours.frame_ms.end(), r.value().frame_ms.begin(), r.value().frame_ms.end());
-      row.ours.timing = Summarize(row.ours.frame_ms);
-      row.ours.timing.median_ms = std::min(best_median, r.value().timing.median_ms);
-      row.ours.stats.Add(r.value().stats);
-    }
-    std::fprintf(stderr, "render_bench: VTK comparison, pass %d of %d ...\n", pass, passes);
-    const VtkAnswers again = RunVtk(vtk_command, workdir);
-    for (auto& [id, v] : vtk->runs) {
-      const auto it = again.runs.find(id);
-      if (it == again.runs.end() || !it->second.ok) continue;
-      if (!v.ok) {
-        v = it->second;
-        continue;
-      }
-      v.timing.median_ms = std::min(v.timing.median_ms, it->second.timing.median_ms);
-      v.timing.min_ms = std::min(v.timing.min_ms, it->second.timing.min_ms);
-      v.timing.max_ms = std::max(v.timing.max_ms, it->second.timing.max_ms);
-    }
+  if (vtk && vtk->unavailable.empty() && !vtk->runs.empty() &&
+      !MorePasses(passes, frames, rotate, cases, vtk_command, workdir, &rows, vtk.get())) {
+    return kFailure;
   }
   if (!reference.empty()) {
     for (Row& row : rows) {
