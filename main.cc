@@ -11,7 +11,9 @@ void PrintUsage(FILE* out) {
   std::fprintf(out,
                "usage: shastra ROLE|TOOL [options]\n\n"
                "SHASTRA: distributed and collaborative volume visualization.\n\n");
-  for (const auto& t : shastra::AllTools()) std::fprintf(out, "  %-10s %s\n", t.name, t.summary);
+  for (const auto& t : shastra::AllTools()) {
+    if (!t.hidden) std::fprintf(out, "  %-10s %s\n", t.name, t.summary);
+  }
   std::fprintf(out,
                "\nRun 'shastra TOOL --help' for a tool's options; 'man shastra' for the tour.\n"
                "Exit status: 0 success, 1 failure, 2 bad usage.\n");
@@ -36,7 +38,7 @@ int main(int argc, char** argv) {
   std::vector<std::string> names;
   for (const auto& t : shastra::AllTools()) {
     if (name == t.name) return t.run(argc - 1, argv + 1);
-    names.push_back(t.name);
+    if (!t.hidden) names.push_back(t.name);
   }
   std::string hint = shastra::Closest(name, names);
   std::fprintf(stderr, "shastra: error: unknown role or tool '%s'%s\n  (run 'shastra --help' for the list)\n",

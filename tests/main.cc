@@ -5,10 +5,15 @@
 #include <stdlib.h>
 #include <unistd.h>
 
+#include <cstring>
 #include <filesystem>
 #include <string>
 
+#include "volume/volume.h"
+
 int main(int argc, char** argv) {
+  // Reading a DICOM series starts this binary again as its GDCM helper (volume/volume.h).
+  if (argc >= 2 && std::strcmp(argv[1], "dicom-worker") == 0) return shastra::RunDicomWorker(argc - 1, argv + 1);
   // The programs the tests start keep per-user files (POLY's recent list) under
   // $XDG_CONFIG_HOME: give them a directory of this run's own, never the user's.
   std::string config = (std::filesystem::temp_directory_path() / ("shastra-test-config." + std::to_string(::getpid()))).string();

@@ -20,6 +20,7 @@ struct Tool {
   const char* name;
   const char* summary;
   int (*run)(int argc, char** argv);  // argv[0] is the tool name
+  bool hidden = false;                // started by shastra itself: not listed, no "did you mean"
 };
 const std::vector<Tool>& AllTools();
 

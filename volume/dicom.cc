@@ -512,19 +512,6 @@ void ServeDecodeRequests(int fd) {
   }
 }
 
-// Runs before main() in every binary that links this file. In a process started by Decoder it
-// serves requests and exits, so the helper never reaches the host program's main(); anywhere
-// else it does nothing.
-[[maybe_unused]] const bool kHelperHook = [] {
-  const char* value = std::getenv(kWorkerEnv);
-  struct stat st;
-  if (value == nullptr || std::strcmp(value, "3") != 0 || ::fstat(3, &st) != 0 || !S_ISSOCK(st.st_mode)) {
-    return false;  // an ordinary start (or a stray variable): carry on to main()
-  }
-  ServeDecodeRequests(3);
-  std::_Exit(0);
-}();
-
 // The reader's side: starts the helper, sends requests, and turns a helper that died into an
 // error naming the file it died on.
 class Decoder {
@@ -565,7 +552,8 @@ class Decoder {
     for (auto& s : env_store) envp.push_back(s.data());
     envp.push_back(nullptr);
     char arg0[] = "shastra-gdcm-helper";
-    char* argv[] = {arg0, nullptr};
+    char arg1[] = "dicom-worker";  // the hidden row of the tool table (RunDicomWorker)
+    char* argv[] = {arg0, arg1, nullptr};
     posix_spawn_file_actions_t fa;
     posix_spawn_file_actions_init(&fa);
     posix_spawn_file_actions_addopen(&fa, 0, "/dev/null", O_RDONLY, 0);
@@ -917,6 +905,18 @@ Result<Volume> ApplyRescale(const std::string& dir, const std::vector<Slice>& sl
 }
 
 }  // namespace
+
+int RunDicomWorker(int, char**) {
+  const char* value = std::getenv(kWorkerEnv);
+  struct stat st;
+  if (value == nullptr || std::strcmp(value, "3") != 0 || ::fstat(3, &st) != 0 || !S_ISSOCK(st.st_mode)) {
+    std::fprintf(stderr, "shastra dicom-worker: error: this is the GDCM helper that reading a DICOM series starts by "
+                         "itself, not a command; read a series with e.g. shastra info DIRECTORY\n");
+    return 2;
+  }
+  ServeDecodeRequests(3);
+  return 0;
+}
 
 Result<Volume> ReadDicomSeries(const std::string& directory) {
   namespace fs = std::filesystem;

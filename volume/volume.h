@@ -124,6 +124,11 @@ Result<Volume> ReadNifti(const std::string& path);
 Result<Volume> ReadMetaImage(const std::string& path);
 Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout);
 Result<Volume> ReadDicomSeries(const std::string& directory);
+// The helper process ReadDicomSeries decodes pixels in (GDCM never runs in the caller's process):
+// the same binary started as `BINARY dicom-worker` with its socket on fd 3. Every main() of a
+// binary that reads DICOM dispatches that first argument here (shastra's tool table hides the
+// row; tests/main.cc does the same). Refuses to run (exit 2) when not started so.
+int RunDicomWorker(int argc, char** argv);
 
 // Writes NRRD with an attached header (".nrrd") or a detached one (".nhdr" + "<base>.raw[.gz]").
 // gzip selects the gzip encoding. The file round-trips through ReadNrrd exactly.
