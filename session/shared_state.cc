@@ -14,6 +14,7 @@
 #include <cstdlib>
 #include <sstream>
 
+#include "base/flags.h"
 #include "volume/render.h"
 #include "volume/volume.h"
 
@@ -49,11 +50,9 @@ bool ValidName(const std::string& s) {
 }
 
 bool IsNumber(const std::string& s, double* out) {
-  if (s.empty()) return false;
-  char* end = nullptr;
-  const double v = std::strtod(s.c_str(), &end);
-  if (*end != '\0' || !std::isfinite(v)) return false;
-  if (out) *out = v;
+  const auto v = ParseDouble("", s);  // the flags' number syntax (base/flags.h)
+  if (!v.ok()) return false;
+  if (out) *out = v.value();
   return true;
 }
 
