@@ -508,31 +508,51 @@ std::string Interpreted(const std::string& line, std::istringstream& in, const s
 }
 
 // The GUI's own commands (man shastra-poly(1), THE GUI): each is given the whole line and the
-// stream after its first two words (the command and NAME).
+// stream after its first two words (the command and NAME). Their usage lines follow the
+// Interpreter's in `help` (nullptr: a command of the Interpreter's that the GUI also follows).
 using Handler = std::string (*)(const std::string& line, std::istringstream& in, const std::string& name);
-const std::map<std::string, Handler>& GuiCommands() {
-  static const std::map<std::string, Handler> k = {
-      {"window", GuiWindow},
-      {"panel", GuiPanel},
-      {"slider", GuiSlider},
-      {"directory", GuiDirectory},
-      {"collab", GuiCollab},
-      {"answer", GuiAnswer},
-      {"privacy", GuiPrivacy},
-      {"render-dialog", GuiRenderDialog},
-      {"recent", GuiRecent},
-      {"tfcolor", GuiTfcolor},
-      {"drag", GuiDrag},
-      {"type", GuiType},
-      {"resize", GuiResize},
-      {"choose", GuiChoose},
-      {"progress", GuiProgress},
-      {"overlay", GuiOverlay},
-      {"render-on", GuiRenderOn},
-      {"wait", GuiWait},
-      {"screenshot", GuiScreenshot},
+struct GuiCommand {
+  const char* name;
+  const char* usage;
+  Handler run;
+};
+std::string GuiHelp(const std::string& line, std::istringstream& in, const std::string& name);
+
+const std::vector<GuiCommand>& GuiCommands() {
+  static const std::vector<GuiCommand> k = {
+      {"help", nullptr, GuiHelp},
+      {"window", "window collab|controls|render|help", GuiWindow},
+      {"panel", "panel NAME", GuiPanel},
+      {"slider", "slider x0|y0|z0|x1|y1|z1|slice|iso|plane|tilt1|tilt2|window|level VALUE", GuiSlider},
+      {"directory", "directory [wait USER|invite USER]", GuiDirectory},
+      {"collab", "collab create|join|request [HOST:PORT] | collab permit USER PERMS | collab default PERMS", GuiCollab},
+      {"answer", "answer yes|no", GuiAnswer},
+      {"privacy", "privacy camera|tf|cutaways|mode private|shared", GuiPrivacy},
+      {"render-dialog", "render-dialog [where local|servers H:P,...|kernel N] [cells equal:SIZE|adaptive:MIN,MAX] [codec C] [in-flight N] [cache on|off] apply", GuiRenderDialog},
+      {"recent", "recent [N]", GuiRecent},
+      {"tfcolor", "tfcolor INDEX #RRGGBB|preset", GuiTfcolor},
+      {"drag", "drag X0 Y0 X1 Y1 [left|middle|right] [shift]", GuiDrag},
+      {"type", "type LINE", GuiType},
+      {"resize", "resize W H [panel NAME]", GuiResize},
+      {"choose", "choose plane none|x|y|z | choose axis x|y|z | choose flip on|off", GuiChoose},
+      {"progress", "progress", GuiProgress},
+      {"overlay", "overlay on|off", GuiOverlay},
+      {"render-on", nullptr, GuiRenderOn},
+      {"wait", nullptr, GuiWait},
+      {"screenshot", "screenshot FILE.png [window|collab|controls|colour|render|panel NAME]", GuiScreenshot},
   };
   return k;
+}
+
+// help: the command language's usage lines, then the GUI's own.
+std::string GuiHelp(const std::string& line, std::istringstream&, const std::string&) {
+  Gui& g = *g_gui;
+  std::string result = g.interp->Execute("help");
+  for (const GuiCommand& c : GuiCommands()) {
+    if (c.usage) result += std::string(" | ") + c.usage;
+  }
+  SetStatus(line + "  ->  " + result);
+  return result;
 }
 
 }  // namespace
@@ -541,8 +561,9 @@ std::string Command(const std::string& line) {
   std::istringstream in(line);
   std::string cmd, name;
   in >> cmd >> name;
-  const auto own = GuiCommands().find(cmd);
-  if (own != GuiCommands().end()) return own->second(line, in, name);
+  for (const GuiCommand& c : GuiCommands()) {
+    if (cmd == c.name) return c.run(line, in, name);
+  }
   return Interpreted(line, in, cmd, name);
 }
 
