@@ -53,7 +53,7 @@ Result<std::vector<std::string>> ReadNotices(xdr::Client* link);
 std::string Location(const xdr::WireService& s);
 
 struct Config {
-  std::string listen;                  // HOST:PORT
+  std::string listen = "127.0.0.1:7207";  // HOST:PORT
   std::string advertise;               // the address other hosts use; empty: the listen host
   std::vector<std::string> peers;      // other hosts' kernels to join
   std::string secret, secret_file;     // the secret, and its file for the servers spawned

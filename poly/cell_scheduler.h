@@ -49,7 +49,6 @@ class CellScheduler {
   void ThreadDone();
 
   // The outcome, once every server thread is done.
-  size_t cells() const { return names_.size(); }
   size_t done_count() const;
   bool done(size_t cell) const;
   int server_of(size_t cell) const;  // -1: not rendered

@@ -44,8 +44,8 @@ Status NameOk(const std::string& name) {
 // first row with its name runs it.
 const std::vector<Interpreter::Command>& Interpreter::Table() {
   static const std::vector<Command> k = {
-      {{"help"}, "help",
-       "list the commands", &Interpreter::Help},
+      {{"help"}, "help [COMMAND]",
+       "list the commands, or COMMAND's usage lines with what each does", &Interpreter::Help},
       {{"load"}, "load NAME PATH",
        "load a volume file (NIfTI, NRRD, MetaImage, DICOM directory) as NAME", &Interpreter::Load},
       {{"unload"}, "unload NAME",
@@ -327,10 +327,27 @@ Result<std::string> Interpreter::Run(const Words& w) {
   return InvalidArgument("unknown command " + Quote(w[0], 32) + "; 'help' lists them");
 }
 
-Result<std::string> Interpreter::Help(const Words&) {
+Result<std::string> Interpreter::Help(const Words& w) {
+  // help: every usage line; help NAME: NAME's lines with what each does.
+  if (w.size() > 2) return InvalidArgument("usage: help [COMMAND]");
   std::string out;
   for (const Command& c : Table()) {
-    if (c.usage) out += (out.empty() ? "" : " | ") + std::string(c.usage);
+    if (!c.usage) continue;
+    if (w.size() == 1) {
+      out += (out.empty() ? "" : " | ") + std::string(c.usage);
+    } else if (std::find(c.names.begin(), c.names.end(), w[1]) != c.names.end()) {
+      out += (out.empty() ? "" : " | ") + std::string(c.usage) + ": " + c.summary;
+    }
+  }
+  if (out.empty()) {
+    // A command listed with the row before it (load-state with save-state): that row.
+    for (size_t i = 1; i < Table().size(); ++i) {
+      const Command& c = Table()[i];
+      if (!c.usage && std::find(c.names.begin(), c.names.end(), w[1]) != c.names.end()) {
+        return std::string(Table()[i - 1].usage) + ": " + Table()[i - 1].summary;
+      }
+    }
+    return InvalidArgument("help: no command " + Quote(w[1], 32) + "; 'help' lists them");
   }
   return out;
 }

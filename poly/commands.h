@@ -38,8 +38,8 @@ class Interpreter {
 
  private:
   using Words = std::vector<std::string>;
-  // One usage line of the language: the command names it covers, its usage and summary for
-  // `help` (nullptr: listed with the row before), and what runs it.
+  // One usage line of the language: the command names it covers, its usage for `help` and its
+  // summary for `help NAME` (nullptr: listed with the row before), and what runs it.
   struct Command {
     std::vector<std::string> names;
     const char* usage;

@@ -544,12 +544,16 @@ const std::vector<GuiCommand>& GuiCommands() {
   return k;
 }
 
-// help: the command language's usage lines, then the GUI's own.
-std::string GuiHelp(const std::string& line, std::istringstream&, const std::string&) {
+// help: the command language's usage lines, then the GUI's own; help COMMAND: its usage.
+std::string GuiHelp(const std::string& line, std::istringstream&, const std::string& name) {
   Gui& g = *g_gui;
-  std::string result = g.interp->Execute("help");
+  std::string result;
   for (const GuiCommand& c : GuiCommands()) {
-    if (c.usage) result += std::string(" | ") + c.usage;
+    if (c.usage && name == c.name) result = std::string("ok ") + c.usage;  // help WINDOW-COMMAND
+  }
+  if (result.empty()) result = g.interp->Execute(line);  // help, or help COMMAND of the language
+  for (const GuiCommand& c : GuiCommands()) {
+    if (c.usage && name.empty()) result += std::string(" | ") + c.usage;
   }
   SetStatus(line + "  ->  " + result);
   return result;

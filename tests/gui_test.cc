@@ -133,13 +133,14 @@ TEST_CASE("A line typed into the command field is run like a script line", "[gui
 TEST_CASE("The GUI's help lists the command language and the GUI's own commands", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;
-  test::WriteFile(dir.file("script"), "help\nquit\n");
+  test::WriteFile(dir.file("script"), "help\nhelp slider\nhelp load\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   CHECK(gui.exit_code == 0);
   CHECK_THAT(gui.out, Catch::Contains("load NAME PATH") && Catch::Contains("render NAME OUT.png") &&
                           Catch::Contains("screenshot FILE.png") && Catch::Contains("slider x0|y0|z0") &&
                           Catch::Contains("window collab|controls|render|help"));
+  CHECK_THAT(gui.out, Catch::Contains("ok slider x0|y0|z0|x1|y1|z1") && Catch::Contains("ok load NAME PATH: load a volume"));
 }
 
 TEST_CASE("A state saved by one GUI shows the same view in another", "[gui][integration]") {

@@ -223,6 +223,12 @@ TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]")
   CHECK(in.Execute("# a comment") == "ok");
   CHECK(in.Execute("") == "ok");
   CHECK_THAT(in.Execute("help"), Catch::Contains("load NAME PATH") && Catch::Contains("render NAME OUT.png"));
+  // help NAME: only that command's lines, with what each does.
+  const std::string view = in.Execute("help view");
+  CHECK_THAT(view, Catch::StartsWith("ok view NAME azimuth") && Catch::Contains("view NAME of VOLUME: another view") &&
+                       !Catch::Contains("load NAME PATH"));
+  CHECK_THAT(in.Execute("help load-state"), Catch::Contains("save-state FILE | load-state FILE: write the shared state"));
+  CHECK_THAT(in.Execute("help frob"), Catch::StartsWith("error: help: no command 'frob'"));
   CHECK_FALSE(in.done());
   CHECK(in.Execute("quit") == "ok bye");
   CHECK(in.done());

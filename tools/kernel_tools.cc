@@ -122,7 +122,7 @@ int RunKernel(int argc, char** argv) {
   ParsedArgs args;
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   kernel::Config cfg;
-  cfg.listen = args.get("listen", "127.0.0.1:7207");
+  cfg.listen = args.get("listen", cfg.listen);
   cfg.peers = args.all("peer");
   cfg.advertise = args.get("advertise", "");
   cfg.insecure = args.has("insecure");
@@ -132,16 +132,16 @@ int RunKernel(int argc, char** argv) {
     char resolved[4096];
     cfg.secret_file = ::realpath(args.get("secret-file").c_str(), resolved) ? resolved : args.get("secret-file");
   }
-  auto hb = args.Int("heartbeat-ms", 1000, 50, 600000);
+  auto hb = args.Int("heartbeat-ms", cfg.heartbeat_ms, 50, 600000);
   if (!hb.ok()) return Fail("kernel", hb.status());
   cfg.heartbeat_ms = static_cast<int>(hb.value());
-  auto st = args.Int("spawn-timeout-ms", 20000, 100, 600000);
+  auto st = args.Int("spawn-timeout-ms", cfg.spawn_timeout_ms, 100, 600000);
   if (!st.ok()) return Fail("kernel", st.status());
   cfg.spawn_timeout_ms = static_cast<int>(st.value());
-  auto rt = args.Int("renderd-threads", 0, 0, 1024);
+  auto rt = args.Int("renderd-threads", cfg.renderd_threads, 0, 1024);
   if (!rt.ok()) return Fail("kernel", rt.status());
   cfg.renderd_threads = static_cast<int>(rt.value());
-  cfg.state_dir = args.get("state-dir", "/tmp");
+  cfg.state_dir = args.get("state-dir", cfg.state_dir);
   char exe[4096];
   const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
   if (n <= 0) return Fail("kernel", "cannot find its own binary (/proc/self/exe) to spawn servers with");

@@ -32,7 +32,7 @@ int RunRenderd(int argc, char** argv) {
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
   renderd::Config cfg;
-  cfg.listen = args.get("listen", "127.0.0.1:0");
+  cfg.listen = args.get("listen", cfg.listen);
   auto threads = args.Int("threads", HardwareThreads(), 1, 1024);
   if (!threads.ok()) return Fail("renderd", threads.status());
   cfg.threads = static_cast<int>(threads.value());
