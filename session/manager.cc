@@ -76,16 +76,7 @@ Result<Manager::State> LoadState(const std::string& archive) {
   return s;
 }
 
-Manager::Manager(State restored) : state_(std::move(restored)) {
-  shared_ = std::move(state_.shared);
-  state_.shared = {};
-}
-
-Manager::State Manager::Snapshot() const {
-  State s = state_;
-  s.shared = shared_;
-  return s;
-}
+Manager::Manager(State restored) : state_(std::move(restored)) {}
 
 uint32_t Manager::PermsOf(const std::string& user) const {
   auto m = state_.members.find(user);
@@ -358,7 +349,7 @@ Result<std::vector<Event>> Manager::Act(const std::string& user, const std::stri
   act.object = a;
   act.attr = b;
   act.value = c;
-  SHASTRA_RETURN_IF_ERROR(shared_.Apply(act));
+  SHASTRA_RETURN_IF_ERROR(state_.shared.Apply(act));
   log_.push_back(act);
   if (log_.size() > kLogTail) log_.pop_front();
   ev.push_back({"", "action", user, a, b, c, act.seq});

@@ -204,7 +204,7 @@ Status Daemon::Recover() {
 }
 
 Status Daemon::WriteSnapshot() {
-  const std::string body = "shastra-session 1 " + std::to_string(record_) + "\n" + session::SaveState(manager_.Snapshot());
+  const std::string body = "shastra-session 1 " + std::to_string(record_) + "\n" + session::SaveState(manager_.state());
   SHASTRA_RETURN_IF_ERROR(ReplaceFile(cfg_.state_path, body, 0600));
   // Records up to record_ are in the snapshot; replay skips them, so the journal may go.
   snapshot_record_ = record_;

@@ -54,7 +54,7 @@ class Manager {
     std::string baton;                          // holder in REGULATED mode
     uint32_t default_perms = kAccess | kBrowse | kModify | kCopy;
     std::map<std::string, std::string> hotspots;  // item -> holder
-    SharedState shared;                   // only in snapshots: live, shared_ holds it
+    SharedState shared;                         // the shared objects
     uint64_t next_order = 1;
   };
 
@@ -73,8 +73,7 @@ class Manager {
   bool IsMember(const std::string& user) const { return state_.members.count(user) != 0; }
   const State& state() const { return state_; }
   // The repository of shared objects, with the sequence number of the last action.
-  const SharedState& shared() const { return shared_; }
-  State Snapshot() const;  // state() with the shared objects, for SaveState
+  const SharedState& shared() const { return state_.shared; }
   std::string Who() const;  // one line per participant
   // The latest viewing position a participant reported ("view head az 30 el 10 zoom 1"): shown
   // by Who, never logged or journaled.
@@ -96,7 +95,6 @@ class Manager {
   std::vector<Event> Depart(const std::string& user, const std::string& why);
   void ReleaseHotspots(const std::string& user, std::vector<Event>* ev);
   State state_;
-  SharedState shared_;  // the live shared objects (state_.shared is filled for snapshots only)
   std::deque<Action> log_;
   std::map<std::string, std::string> viewpos_;
 };

@@ -163,7 +163,7 @@ TEST_CASE("SessionManager snapshots and the action log let a late joiner catch u
   CHECK(tail.size() == 50);
   CHECK(tail.front().seq == 251);
   // A snapshot taken now, restored, continues the same sequence with the same state.
-  auto restored = LoadState(SaveState(m.Snapshot()));
+  auto restored = LoadState(SaveState(m.state()));
   REQUIRE(restored.ok());
   Manager r(std::move(restored.value()));
   CHECK(r.shared().Digest() == m.shared().Digest());
