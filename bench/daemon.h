@@ -3,7 +3,6 @@
 #ifndef SHASTRA_BENCH_DAEMON_H_
 #define SHASTRA_BENCH_DAEMON_H_
 
-#include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -13,6 +12,8 @@
 #include <cstring>
 #include <string>
 #include <vector>
+
+#include "base/subprocess.h"
 
 namespace shastra::bench {
 
@@ -26,18 +27,10 @@ class Daemon {
     const std::string ready = args[1] + " listening on ";
     int out[2];
     if (::pipe(out) != 0) return;
-    pid_ = ::fork();
-    if (pid_ == 0) {
-      ::dup2(out[1], 1);
-      const int devnull = ::open("/dev/null", O_WRONLY);
-      ::dup2(devnull, 2);
-      ::close(out[0]);
-      std::vector<char*> argv;
-      for (auto& a : args) argv.push_back(a.data());
-      argv.push_back(nullptr);
-      ::execv(argv[0], argv.data());
-      ::_exit(127);
-    }
+    SpawnOptions options;
+    options.fds = {{1, out[1]}, {2, kDevNull}};
+    auto pid = Spawn(args, options);
+    pid_ = pid.ok() ? pid.value() : -1;
     ::close(out[1]);
     std::string line;
     char c;

@@ -1,11 +1,9 @@
 // `shastra kernel`: the per-host directory, location, distribution and brokering daemon, and the
 // client calls of kernel/kernel.h. See the header for the contract.
-#include "base/parallel.h"
 #include "kernel/kernel.h"
 
 #include "xdr/conn.h"  // includes <utility> before Asio
 
-#include <fcntl.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -13,7 +11,6 @@
 #include <chrono>
 #include <csignal>
 #include <cstdio>
-#include <ctime>
 #include <functional>
 #include <map>
 #include <memory>
@@ -22,7 +19,7 @@
 #include <thread>
 #include <vector>
 
-#include "base/log.h"
+#include "base/env.h"
 #include "base/flags.h"
 
 namespace shastra {
@@ -126,11 +123,7 @@ using ConnPtr = std::shared_ptr<xdr::Connection>;
 using Entries = std::vector<xdr::WireService>;
 using Done = std::function<void(Result<Entries>)>;
 
-void Log(const std::string& text) { LogEvent("kernel", "%s", text.c_str()); }
-
 bool Is(const xdr::Header& h, xdr::MsgType t) { return h.type == static_cast<uint32_t>(t); }
-
-uint64_t UnixNow() { return static_cast<uint64_t>(std::time(nullptr)); }
 
 std::string Describe(const xdr::WireService& s) {
   return s.service + " " + kernel::Location(s) + " (pid " + std::to_string(s.pid) + ")";
@@ -138,10 +131,33 @@ std::string Describe(const xdr::WireService& s) {
 
 using KernelConfig = kernel::Config;
 
-class Kernel {
+}  // namespace
+
+class kernel::Daemon::Impl {
  public:
-  explicit Kernel(KernelConfig config) : cfg_(std::move(config)), heartbeat_(io_), broadcast_(io_), sigchld_(io_, SIGCHLD) {}
+  Impl(KernelConfig config, Env* env)
+      : cfg_(std::move(config)), env_(env), heartbeat_(io_), broadcast_(io_), sigchld_(io_, SIGCHLD) {}
+  Status Start();
   int Run();
+  void Stop(const std::string& why) {
+    asio::post(io_, [this, why] {
+      Log(why + ": stopping " + std::to_string(children_.size()) + " children");
+      Shutdown();
+    });
+  }
+  void StopOnSignals() {
+    signals_ = std::make_unique<asio::signal_set>(io_, SIGINT, SIGTERM);
+    signals_->async_wait([this](boost::system::error_code ec, int sig) {
+      if (!ec) Stop("signal " + std::to_string(sig));
+    });
+  }
+  void ReapChildren() {
+    asio::post(io_, [this] {
+      for (const auto& [pid, status] : env_->Reap()) ChildExited(pid, status);
+    });
+  }
+  const std::string& name() const { return name_; }
+  const std::string& listening() const { return listening_; }
 
  private:
   struct Local {
@@ -198,12 +214,16 @@ class Kernel {
   uint32_t LocalLoad() const;
   void Reap();
   void Shutdown();
+  void Log(const std::string& text) const { env_->Log("kernel", text); }
 
   KernelConfig cfg_;
+  Env* env_;
   asio::io_context io_;
   std::unique_ptr<tcp::acceptor> acceptor_;
   asio::steady_timer heartbeat_, broadcast_;
   asio::signal_set sigchld_;
+  std::unique_ptr<asio::signal_set> signals_;
+  std::string listening_;     // IP:PORT
   bool broadcast_pending_ = false;
   std::string name_, host_;   // host_: the address others reach this host by (--advertise)
   std::string listen_ip_;     // the address listened on; spawned servers listen there too
@@ -225,16 +245,16 @@ class Kernel {
   uint64_t next_session_ = 1;
 };
 
-xdr::ConnOptions Kernel::Options() const {
+xdr::ConnOptions kernel::Daemon::Impl::Options() const {
   xdr::ConnOptions o;
   o.role = "kernel";
   o.name = name_;
   o.secret = cfg_.secret;
-  o.log = [](const std::string& text) { Log(text); };
+  o.log = [this](const std::string& text) { Log(text); };
   return o;
 }
 
-uint32_t Kernel::LocalLoad() const {
+uint32_t kernel::Daemon::Impl::LocalLoad() const {
   uint32_t load = 0;
   for (const auto& [id, l] : locals_) {
     if (l.s.service == "renderd") load += l.s.load;
@@ -242,7 +262,7 @@ uint32_t Kernel::LocalLoad() const {
   return load;
 }
 
-xdr::Directory Kernel::OwnDirectory() const {
+xdr::Directory kernel::Daemon::Impl::OwnDirectory() const {
   xdr::Directory dir;
   dir.kernel = name_;
   dir.cpus = cpus_;
@@ -261,7 +281,7 @@ xdr::Directory Kernel::OwnDirectory() const {
   return dir;
 }
 
-xdr::Directory Kernel::Environment() const {
+xdr::Directory kernel::Daemon::Impl::Environment() const {
   xdr::Directory dir = OwnDirectory();
   for (const auto& [name, p] : peers_) {
     for (const auto& e : p.dir.entries) dir.entries.push_back(e);
@@ -269,7 +289,7 @@ xdr::Directory Kernel::Environment() const {
   return dir;
 }
 
-void Kernel::ScheduleBroadcast() {
+void kernel::Daemon::Impl::ScheduleBroadcast() {
   if (broadcast_pending_) return;
   broadcast_pending_ = true;
   broadcast_.expires_after(std::chrono::milliseconds(50));
@@ -285,12 +305,12 @@ void Kernel::ScheduleBroadcast() {
   });
 }
 
-void Kernel::Refuse(xdr::Connection* c, uint32_t id, const std::string& text) {
+void kernel::Daemon::Impl::Refuse(xdr::Connection* c, uint32_t id, const std::string& text) {
   Log("refused " + c->peer() + ": " + text);
   c->Send(xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kRefused), text}, id));
 }
 
-void Kernel::Accept() {
+void kernel::Daemon::Impl::Accept() {
   acceptor_->async_accept([this](boost::system::error_code ec, tcp::socket socket) {
     if (!ec) {
       auto c = xdr::Connection::Accepted(std::move(socket), Options());
@@ -301,7 +321,7 @@ void Kernel::Accept() {
   });
 }
 
-void Kernel::Serve(const ConnPtr& c) {
+void kernel::Daemon::Impl::Serve(const ConnPtr& c) {
   conns_[c.get()] = c;
   c->on_ready = [this](xdr::Connection* conn) {
     if (conn->peer_role() == "kernel") PeerReady(conn);
@@ -310,13 +330,13 @@ void Kernel::Serve(const ConnPtr& c) {
   c->on_close = [this](xdr::Connection* conn, const std::string& why) { OnClose(conn, why); };
 }
 
-void Kernel::PeerReady(xdr::Connection* c) {
+void kernel::Daemon::Impl::PeerReady(xdr::Connection* c) {
   last_seen_[c] = Clock::now();
   c->Send(xdr::EncodeDirectory(OwnDirectory(), 0));
   Log("peer link up " + c->peer());
 }
 
-void Kernel::OnMessage(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+void kernel::Daemon::Impl::OnMessage(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
   const bool from_kernel = last_seen_.count(c) != 0;
   if (from_kernel) last_seen_[c] = Clock::now();
   using T = xdr::MsgType;
@@ -376,7 +396,7 @@ void Kernel::OnMessage(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d
             "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) + ") is not served by the kernel");
 }
 
-void Kernel::OnClose(xdr::Connection* c, const std::string& why) {
+void kernel::Daemon::Impl::OnClose(xdr::Connection* c, const std::string& why) {
   auto reg = registered_by_.find(c);
   if (reg != registered_by_.end()) {
     auto it = locals_.find(reg->second);
@@ -429,7 +449,7 @@ void Kernel::OnClose(xdr::Connection* c, const std::string& why) {
   asio::post(io_, [this, c] { conns_.erase(c); });
 }
 
-void Kernel::AddLink(const std::string& address) {
+void kernel::Daemon::Impl::AddLink(const std::string& address) {
   if (address == name_ || links_.count(address)) return;
   auto link = std::make_unique<Link>();
   link->address = address;
@@ -439,7 +459,7 @@ void Kernel::AddLink(const std::string& address) {
   ConnectLink(l);
 }
 
-void Kernel::ConnectLink(Link* l) {
+void kernel::Daemon::Impl::ConnectLink(Link* l) {
   // Already peered through a connection the other side opened: nothing to do.
   auto p = peers_.find(l->address);
   if (p != peers_.end() && !p->second.conns.empty()) {
@@ -465,7 +485,7 @@ void Kernel::ConnectLink(Link* l) {
   c->Connect(l->address, std::max(1000, cfg_.heartbeat_ms * 3));
 }
 
-void Kernel::HandleDirectory(xdr::Connection* c, xdr::Decoder* d) {
+void kernel::Daemon::Impl::HandleDirectory(xdr::Connection* c, xdr::Decoder* d) {
   xdr::Directory dir;
   if (!xdr::DecodeDirectory(d, &dir)) return c->Reject(xdr::WireError::kMalformed, 0, d->status().message());
   if (dir.kernel.empty() || dir.kernel == name_) {
@@ -487,7 +507,7 @@ void Kernel::HandleDirectory(xdr::Connection* c, xdr::Decoder* d) {
   }
 }
 
-void Kernel::HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+void kernel::Daemon::Impl::HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
   xdr::Register m;
   if (!xdr::DecodeRegister(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   if (registered_by_.count(c)) return Refuse(c, h.request_id, "this connection has already registered a service");
@@ -496,7 +516,7 @@ void Kernel::HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decod
   // this kernel advertises.
   if (s.host.empty() || s.host == "0.0.0.0" || s.host == "::" || s.host == listen_ip_) s.host = host_;
   s.kernel = name_;
-  s.since = UnixNow();
+  s.since = env_->UnixNow();
   if (s.cpus == 0) s.cpus = cpus_;
   const uint64_t id = next_local_++;
   locals_[id] = {s, c};
@@ -512,21 +532,21 @@ void Kernel::HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decod
   }
 }
 
-void Kernel::FinishSpawn(const std::shared_ptr<PendingSpawn>& p, Result<Entries> r) {
+void kernel::Daemon::Impl::FinishSpawn(const std::shared_ptr<PendingSpawn>& p, Result<Entries> r) {
   if (p->finished) return;
   p->finished = true;
   p->timer->cancel();
   if (!r.ok()) {
     // All or nothing: do not leave servers behind that the requester was told nothing about.
     for (pid_t pid : p->pids) {
-      if (children_.count(pid)) ::kill(pid, SIGTERM);
+      if (children_.count(pid)) env_->Kill(pid, SIGTERM);
     }
   }
   spawns_.erase(std::remove(spawns_.begin(), spawns_.end(), p), spawns_.end());
   p->done(std::move(r));
 }
 
-void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
+void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, Done done) {
   auto p = std::make_shared<PendingSpawn>();
   p->wanted = count;
   p->done = std::move(done);
@@ -544,28 +564,22 @@ void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
     }
     if (role == "session") {
       // Each manager keeps its session file in --state-dir, named so that none collide.
-      const std::string name = "session-" + std::to_string(port_) + "-" + std::to_string(UnixNow()) + "-" +
+      const std::string name = "session-" + std::to_string(port_) + "-" + std::to_string(env_->UnixNow()) + "-" +
                                std::to_string(next_session_++);
       args.insert(args.end(), {"--state", cfg_.state_dir + "/" + name + ".state", "--name", name, "--advertise", host_});
     }
     if (!cfg_.secret_file.empty()) args.insert(args.end(), {"--secret-file", cfg_.secret_file});
     if (cfg_.insecure) args.push_back("--insecure");
-    std::vector<char*> argv;
-    for (auto& a : args) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    const pid_t pid = ::fork();
-    if (pid == 0) {
-      ::close_range(3, ~0U, 0);  // none of the kernel's sockets
-      const int devnull = ::open("/dev/null", O_WRONLY);
-      if (devnull >= 0) ::dup2(devnull, 1);  // its readiness line: the kernel waits for REGISTER instead
-      ::execv(argv[0], argv.data());
-      std::fprintf(stderr, "shastra kernel: error: exec %s failed\n", argv[0]);
-      ::_exit(127);
-    }
-    if (pid < 0) {
-      FinishSpawn(p, IoError(std::string("fork: ") + std::strerror(errno)));
+    // None of the kernel's sockets go with it (Spawn closes them); its readiness line goes to
+    // /dev/null: the kernel waits for REGISTER instead.
+    SpawnOptions options;
+    options.fds = {{1, kDevNull}};
+    auto spawned = env_->Spawn(args, options);
+    if (!spawned.ok()) {
+      FinishSpawn(p, spawned.status());
       return;
     }
+    const pid_t pid = spawned.value();
     children_[pid] = role;
     p->pids.insert(pid);
     Log("spawned " + role + " pid " + std::to_string(pid));
@@ -579,7 +593,7 @@ void Kernel::SpawnLocal(const std::string& role, uint32_t count, Done done) {
   });
 }
 
-void Kernel::SpawnOn(const std::string& kernel, const std::string& role, uint32_t count, Done done) {
+void kernel::Daemon::Impl::SpawnOn(const std::string& kernel, const std::string& role, uint32_t count, Done done) {
   if (kernel.empty() || kernel == name_) return SpawnLocal(role, count, std::move(done));
   auto p = peers_.find(kernel);
   if (p == peers_.end() || p->second.conns.empty()) {
@@ -621,7 +635,7 @@ void Kernel::SpawnOn(const std::string& kernel, const std::string& role, uint32_
   conns_[via]->Send(xdr::EncodeSpawn({role, count, ""}, id));
 }
 
-void Kernel::HandleSpawn(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+void kernel::Daemon::Impl::HandleSpawn(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
   xdr::Spawn m;
   if (!xdr::DecodeSpawn(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   if (m.role != "renderd" && m.role != "session") {
@@ -636,7 +650,7 @@ void Kernel::HandleSpawn(xdr::Connection* c, const xdr::Header& h, xdr::Decoder*
   });
 }
 
-void Kernel::HandleBroker(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+void kernel::Daemon::Impl::HandleBroker(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
   xdr::Broker m;
   if (!xdr::DecodeBroker(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   if (m.role != "renderd") return Refuse(c, h.request_id, "the kernel brokers renderd only, not " + Quote(m.role, 32));
@@ -698,7 +712,7 @@ void Kernel::HandleBroker(xdr::Connection* c, const xdr::Header& h, xdr::Decoder
   }
 }
 
-void Kernel::ChildExited(pid_t pid, int status) {
+void kernel::Daemon::Impl::ChildExited(pid_t pid, int status) {
   auto it = children_.find(pid);
   if (it == children_.end()) return;
   const std::string role = it->second;
@@ -723,16 +737,15 @@ void Kernel::ChildExited(pid_t pid, int status) {
   }
 }
 
-void Kernel::Reap() {
+void kernel::Daemon::Impl::Reap() {
   sigchld_.async_wait([this](boost::system::error_code ec, int) {
     if (ec) return;
-    int status;
-    for (pid_t pid; (pid = ::waitpid(-1, &status, WNOHANG)) > 0;) ChildExited(pid, status);
+    for (const auto& [pid, status] : env_->Reap()) ChildExited(pid, status);
     Reap();
   });
 }
 
-void Kernel::Heartbeat() {
+void kernel::Daemon::Impl::Heartbeat() {
   heartbeat_.expires_after(std::chrono::milliseconds(cfg_.heartbeat_ms));
   heartbeat_.async_wait([this](boost::system::error_code ec) {
     if (ec) return;
@@ -751,31 +764,25 @@ void Kernel::Heartbeat() {
   });
 }
 
-void Kernel::Shutdown() {
+void kernel::Daemon::Impl::Shutdown() {
   acceptor_->close();
-  for (const auto& [pid, role] : children_) ::kill(pid, SIGTERM);
+  for (const auto& [pid, role] : children_) env_->Kill(pid, SIGTERM);
   // Give the children a moment to exit cleanly, then make sure.
-  const auto deadline = Clock::now() + std::chrono::seconds(3);
-  while (!children_.empty() && Clock::now() < deadline) {
-    int status;
-    const pid_t pid = ::waitpid(-1, &status, WNOHANG);
-    if (pid > 0) {
-      children_.erase(pid);
-      continue;
+  for (int round = 0; round < 2 && !children_.empty(); ++round) {
+    const auto deadline = Clock::now() + std::chrono::seconds(round == 0 ? 3 : 1);
+    while (!children_.empty() && Clock::now() < deadline) {
+      const auto exited = env_->Reap();
+      for (const auto& [pid, status] : exited) children_.erase(pid);
+      if (exited.empty()) std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
-    if (pid < 0) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
-  for (const auto& [pid, role] : children_) {
-    ::kill(pid, SIGKILL);
-    ::waitpid(pid, nullptr, 0);
+    for (const auto& [pid, role] : children_) env_->Kill(pid, SIGKILL);
   }
   io_.stop();
 }
 
-int Kernel::Run() {
+Status kernel::Daemon::Impl::Start() {
   auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "spawn processes as this user");
-  if (!acceptor.ok()) return Fail("kernel", acceptor.status());  // a bad --listen: exit 2
+  if (!acceptor.ok()) return acceptor.status();
   acceptor_ = std::move(acceptor.value());
   const auto address = acceptor_->local_endpoint().address();
   port_ = acceptor_->local_endpoint().port();
@@ -787,32 +794,42 @@ int Kernel::Run() {
     host_ = hostname;
   }
   name_ = host_ + ":" + std::to_string(port_);
-  cpus_ = static_cast<uint32_t>(HardwareThreads());
-  started_ = UnixNow();
-  std::printf("kernel listening on %s:%u\n", address.to_string().c_str(), port_);
-  std::fflush(stdout);
+  cpus_ = static_cast<uint32_t>(env_->Cpus());
+  started_ = env_->UnixNow();
+  listening_ = address.to_string() + ":" + std::to_string(port_);
   Log("listening on " + address.to_string() + ":" + std::to_string(port_) + " as " + name_ + ", " +
       std::to_string(cpus_) + " cpus, protocol " + std::to_string(xdr::kMinVersion) + ".." +
       std::to_string(xdr::kMaxVersion) + (cfg_.secret.empty() ? ", no shared secret" : ", shared secret required") +
       ", heartbeat " + std::to_string(cfg_.heartbeat_ms) + " ms");
-  asio::signal_set stop(io_, SIGINT, SIGTERM);
-  stop.async_wait([this](boost::system::error_code, int sig) {
-    Log("signal " + std::to_string(sig) + ": stopping " + std::to_string(children_.size()) + " children");
-    Shutdown();
-  });
   Reap();
   Accept();
   Heartbeat();
   for (const auto& p : cfg_.peers) AddLink(p);
+  return Status::Ok();
+}
+
+int kernel::Daemon::Impl::Run() {
   io_.run();
   Log("stopped");
   return kExitOk;
 }
 
-}  // namespace
+kernel::Daemon::Daemon(Config config, Env* env) : impl_(std::make_unique<Impl>(std::move(config), env)) {}
+kernel::Daemon::~Daemon() = default;
+Status kernel::Daemon::Start() { return impl_->Start(); }
+const std::string& kernel::Daemon::name() const { return impl_->name(); }
+const std::string& kernel::Daemon::listening() const { return impl_->listening(); }
+int kernel::Daemon::Run() { return impl_->Run(); }
+void kernel::Daemon::Stop() { impl_->Stop("asked"); }
+void kernel::Daemon::StopOnSignals() { impl_->StopOnSignals(); }
+void kernel::Daemon::ReapChildren() { impl_->ReapChildren(); }
 
 int kernel::Serve(Config config) {
-  Kernel kernel(std::move(config));
+  Daemon kernel(std::move(config), DefaultEnv());
+  if (Status st = kernel.Start(); !st.ok()) return Fail("kernel", st);  // a bad --listen: exit 2
+  std::printf("kernel listening on %s\n", kernel.listening().c_str());
+  std::fflush(stdout);
+  kernel.StopOnSignals();
   return kernel.Run();
 }
 

@@ -14,8 +14,11 @@
 // least load per CPU, forwarding SPAWN to peers. With --secret-file every connection must pass the
 // HMAC-SHA256 challenge-response (xdr/conn.h) before anything else.
 //
-// One Asio event-loop thread owns all state; child processes are reaped on SIGCHLD; SIGTERM and
-// SIGINT stop the children, then the kernel.
+// Daemon is the kernel built from a Config and an Env (base/env.h: spawning, signalling and
+// reaping children, the clock, the CPU count and the log go through it, so brokering and peering
+// are tested in process with a fake one); Serve runs one with the POSIX Env. One Asio event-loop
+// thread (the one calling Run) owns all state; children are reaped on SIGCHLD; Stop (SIGTERM and
+// SIGINT after StopOnSignals) stops the children, then the kernel.
 #ifndef SHASTRA_KERNEL_KERNEL_H_
 #define SHASTRA_KERNEL_KERNEL_H_
 
@@ -26,6 +29,9 @@
 #include "base/status.h"
 #include "xdr/messages.h"
 
+namespace shastra {
+class Env;
+}
 namespace shastra::xdr {
 class Client;
 }
@@ -63,6 +69,27 @@ struct Config {
   int renderd_threads = 0;             // --threads for spawned render servers; 0: all cores
   std::string state_dir = "/tmp";      // where spawned session managers keep their files
   std::string self_exe;                // this binary, exec'ed to spawn servers
+};
+
+class Daemon {
+ public:
+  Daemon(Config config, Env* env);  // env outlives the daemon
+  ~Daemon();
+  Daemon(const Daemon&) = delete;
+  Daemon& operator=(const Daemon&) = delete;
+
+  Status Start();                         // listens (an error for an address it cannot use)
+  const std::string& name() const;        // "HOST:PORT" other kernels know it by, after Start
+  const std::string& listening() const;   // "IP:PORT" it listens on, after Start
+  int Run();                              // serves until Stop; returns kExitOk
+  void Stop();                            // from any thread: stop the children, then return from Run
+  void StopOnSignals();                   // SIGINT and SIGTERM call Stop
+  void ReapChildren();                    // from any thread: ask the Env for exited children now (SIGCHLD does)
+
+  class Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
 };
 
 // Runs the daemon until SIGTERM or SIGINT: prints "kernel listening on HOST:PORT" when ready and

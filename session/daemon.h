@@ -1,7 +1,10 @@
 // session/daemon.h — the session manager daemon (`shastra session`) around session::Manager
 // (session/session.h).
 //
-// Serve runs it until SIGTERM or SIGINT on one Asio loop thread that owns everything. Requests are
+// Daemon is the manager's server built from a config and an Env (base/env.h: its journal,
+// snapshots, clock and log go through it, so tests fail or cut every write, sync and rename in
+// process); Serve runs one with the POSIX Env until SIGTERM or SIGINT. One Asio loop thread (the
+// one calling Run) owns everything. Requests are
 // decided in arrival order; those that change state are appended to the journal (STATE.journal)
 // and made durable with one fdatasync per batch (group commit) before anyone hears of them: the
 // requester's OK and everyone's events go out after the batch is on disk. Restarted with the same
@@ -11,7 +14,14 @@
 #define SHASTRA_SESSION_DAEMON_H_
 
 #include <cstddef>
+#include <memory>
 #include <string>
+
+#include "base/status.h"
+
+namespace shastra {
+class Env;
+}
 
 namespace shastra::session {
 
@@ -25,6 +35,30 @@ struct DaemonConfig {
   bool insecure = false;               // allow a non-loopback listen without a secret
   int away_timeout_ms = 30000;         // how long a disconnected member keeps baton and hot spots
   size_t snapshot_every = 10000;       // rewrite the session file after this many journal records
+};
+
+class Daemon {
+ public:
+  Daemon(DaemonConfig config, Env* env);  // env outlives the daemon
+  ~Daemon();
+  Daemon(const Daemon&) = delete;
+  Daemon& operator=(const Daemon&) = delete;
+
+  // Recovers the state file (kCorrupt when it is not one) and listens (an error for a listen
+  // address it cannot use).
+  Status Start();
+  const std::string& listening() const;  // "IP:PORT", after Start
+  // Serves until Stop (or SIGINT/SIGTERM after StopOnSignals); returns the exit code: kExitOk, or
+  // kExitFailure when the journal could not be written — then nothing unsaved was acknowledged
+  // and nothing more was done.
+  int Run();
+  void Stop();           // from any thread: flush the journal, write the snapshot, return from Run
+  void StopOnSignals();  // SIGINT and SIGTERM call Stop
+
+  class Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
 };
 
 // Runs the daemon; returns the process exit code (2 for a listen address it cannot use).

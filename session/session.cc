@@ -2,7 +2,6 @@
 #include "xdr/conn.h"  // first: <utility> before Asio
 
 #include <fcntl.h>
-#include <sys/stat.h>
 #include <unistd.h>
 #include <zlib.h>
 
@@ -10,8 +9,6 @@
 #include <csignal>
 #include <cstdio>
 #include <cstring>
-#include <filesystem>
-#include <fstream>
 #include <map>
 #include <memory>
 #include <set>
@@ -20,6 +17,7 @@
 #include <thread>
 #include <vector>
 
+#include "base/env.h"
 #include "base/files.h"
 #include "base/flags.h"
 #include "base/log.h"
@@ -34,8 +32,6 @@ namespace {
 namespace asio = boost::asio;
 using asio::ip::tcp;
 using ConnPtr = std::shared_ptr<xdr::Connection>;
-
-void Log(const std::string& text) { LogEvent("session", "%s", text.c_str()); }
 
 // Requests that change durable state, and so go to the journal.
 bool Durable(const std::string& op) {
@@ -65,17 +61,17 @@ std::vector<uint8_t> EncodeRecord(const Record& r) {
 }
 
 // Reads records until the end or the first torn/corrupt one (never acknowledged: written last).
-std::vector<Record> ReadJournal(const std::string& path, size_t* good_bytes) {
+std::vector<Record> ReadJournal(const std::string& bytes, size_t* good_bytes) {
   std::vector<Record> out;
   *good_bytes = 0;
-  std::ifstream in(path, std::ios::binary);
-  std::vector<uint8_t> all((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const auto* all = reinterpret_cast<const uint8_t*>(bytes.data());
+  const size_t size = bytes.size();
   size_t at = 0;
-  while (at + 8 <= all.size()) {
+  while (at + 8 <= size) {
     uint32_t len = 0, crc = 0;
     for (int i = 0; i < 4; ++i) len = (len << 8) | all[at + i], crc = (crc << 8) | all[at + 4 + i];
-    if (at + 8 + len > all.size()) break;
-    const uint8_t* body = all.data() + at + 8;
+    if (at + 8 + len > size) break;
+    const uint8_t* body = all + at + 8;
     if (static_cast<uint32_t>(crc32(0, body, len)) != crc) break;
     xdr::Decoder d(body, len);
     Record r;
@@ -91,11 +87,22 @@ std::vector<Record> ReadJournal(const std::string& path, size_t* good_bytes) {
   return out;
 }
 
-class Daemon {
+}  // namespace
+
+using session::Daemon;
+
+class Daemon::Impl {
  public:
   using Config = session::DaemonConfig;
-  explicit Daemon(Config cfg) : cfg_(std::move(cfg)), flush_timer_(io_), pointer_timer_(io_) {}
+  Impl(Config cfg, Env* env) : cfg_(std::move(cfg)), env_(env), flush_timer_(io_), pointer_timer_(io_) {}
+  ~Impl() {
+    if (journal_fd_ >= 0) env_->Close(journal_fd_);
+  }
+  Status Start();
   int Run();
+  void Stop(const std::string& why);
+  void StopOnSignals();
+  const std::string& listening() const { return listening_; }
 
  private:
   struct Pending {
@@ -119,8 +126,12 @@ class Daemon {
   void FlushPointers();
   void Journal(const std::string& user, const std::string& op);  // a presence change, as a record
   void StartExpiry(const std::string& user);
+  void Log(const std::string& text) { env_->Log("session", text); }
+  void Accept();
+  void Halt();
 
   Config cfg_;
+  Env* env_;
   asio::io_context io_;
   asio::steady_timer flush_timer_, pointer_timer_;
   std::unique_ptr<tcp::acceptor> acceptor_;
@@ -138,23 +149,25 @@ class Daemon {
   bool pointer_scheduled_ = false;
   std::unique_ptr<kernel::Link> kernel_link_;  // with --kernel
   std::string address_;  // where participants reach this manager
+  std::string listening_;  // IP:PORT listened on
+  xdr::ConnOptions options_;
+  std::unique_ptr<asio::signal_set> signals_;
+  bool failed_ = false;  // the journal could not be written: stopped, nothing more acknowledged
   // Who receives broadcasts (members with Access, connected); rebuilt after any change.
   std::vector<ConnPtr> recipients_;
   bool recipients_valid_ = false;
 };
 
-Status Daemon::Recover() {
+Status Daemon::Impl::Recover() {
   if (cfg_.state_path.empty()) return Status::Ok();
-  std::ifstream snap(cfg_.state_path, std::ios::binary);
-  if (snap) {
-    std::string header;
-    std::getline(snap, header);
+  if (auto snap = env_->ReadFile(cfg_.state_path); snap.ok()) {
+    const size_t eol = snap->find('\n');
+    const std::string header = snap->substr(0, eol);
     unsigned long long last = 0;
     if (std::sscanf(header.c_str(), "shastra-session 1 %llu", &last) != 1) {
       return Corrupt("--state " + Quote(cfg_.state_path) + " is not a session file (first line " + Quote(header, 40) + ")");
     }
-    std::string archive((std::istreambuf_iterator<char>(snap)), std::istreambuf_iterator<char>());
-    auto state = session::LoadState(archive);
+    auto state = session::LoadState(eol == std::string::npos ? std::string() : snap->substr(eol + 1));
     if (!state.ok()) return Corrupt("--state " + cfg_.state_path + ": " + state.status().message());
     manager_ = session::Manager(std::move(state.value()));
     snapshot_record_ = record_ = last;
@@ -162,7 +175,9 @@ Status Daemon::Recover() {
   size_t good = 0;
   const std::string journal = cfg_.state_path + ".journal";
   size_t replayed = 0;
-  for (const Record& r : ReadJournal(journal, &good)) {
+  auto journal_bytes = env_->ReadFile(journal);
+  if (!journal_bytes.ok()) journal_bytes = std::string();
+  for (const Record& r : ReadJournal(journal_bytes.value(), &good)) {
     if (r.number <= snapshot_record_) continue;  // already in the snapshot
     // Decided once already; the same decisions again (the manager is deterministic), including
     // presence: who was away, who expired, which decides successions and releases.
@@ -176,19 +191,17 @@ Status Daemon::Recover() {
     record_ = r.number;
     ++replayed;
   }
-  std::error_code size_error;
-  const uintmax_t size = std::filesystem::file_size(journal, size_error);
-  if (!size_error && size > good) {
+  const size_t size = journal_bytes->size();
+  if (size > good) {
     // A crash in the middle of a write leaves a torn last record (never acknowledged); anything
     // else means damage, and what follows the first bad record is lost: say so.
     Log(journal + ": " + std::to_string(size - good) + " bytes after offset " + std::to_string(good) +
         " are torn or corrupt and are dropped (copy the file first if they should not be)");
   }
-  journal_fd_ = ::open(journal.c_str(), O_WRONLY | O_CREAT | O_CLOEXEC, 0600);
-  if (journal_fd_ < 0) return IoError(journal + ": " + std::strerror(errno));
-  if (::ftruncate(journal_fd_, static_cast<off_t>(good)) != 0 || ::lseek(journal_fd_, 0, SEEK_END) < 0) {
-    return IoError(journal + ": " + std::strerror(errno));
-  }
+  auto fd = env_->Open(journal, O_WRONLY | O_CREAT, 0600);
+  if (!fd.ok()) return IoError(journal + ": " + fd.status().message());
+  journal_fd_ = fd.value();
+  if (Status st = env_->Truncate(journal_fd_, good); !st.ok()) return IoError(journal + ": " + st.message());
   // Nobody is connected after a restart: everyone is away until they reconnect (journaled, so
   // that a later recovery replays the same presence), and expires if they do not.
   std::vector<std::string> members;
@@ -198,29 +211,30 @@ Status Daemon::Recover() {
     StartExpiry(user);
   }
   if (!unwritten_.empty()) Flush();
+  if (failed_) return IoError(journal + ": cannot record who is away after the restart; see the log");
   Log("recovered " + cfg_.state_path + ": " + std::to_string(manager_.state().members.size()) + " members, action seq " +
       std::to_string(manager_.shared().seq) + ", " + std::to_string(replayed) + " journal records replayed");
   return Status::Ok();
 }
 
-Status Daemon::WriteSnapshot() {
+Status Daemon::Impl::WriteSnapshot() {
   const std::string body = "shastra-session 1 " + std::to_string(record_) + "\n" + session::SaveState(manager_.state());
-  SHASTRA_RETURN_IF_ERROR(ReplaceFile(cfg_.state_path, body, 0600));
+  SHASTRA_RETURN_IF_ERROR(ReplaceFile(env_, cfg_.state_path, body, 0600));
   // Records up to record_ are in the snapshot; replay skips them, so the journal may go.
   snapshot_record_ = record_;
-  if (::ftruncate(journal_fd_, 0) != 0 || ::lseek(journal_fd_, 0, SEEK_SET) < 0) {
-    return IoError(cfg_.state_path + ".journal: cannot empty it after the snapshot: " + std::strerror(errno));
+  if (Status st = env_->Truncate(journal_fd_, 0); !st.ok()) {
+    return IoError(cfg_.state_path + ".journal: cannot empty it after the snapshot: " + st.message());
   }
   return Status::Ok();
 }
 
-void Daemon::SendTo(const std::string& user, const xdr::SessionEvent& e) {
+void Daemon::Impl::SendTo(const std::string& user, const xdr::SessionEvent& e) {
   auto c = conn_of_.find(user);
   if (c == conn_of_.end()) return;
   conns_[c->second]->Send(xdr::EncodeSessionEvent(e, 0));
 }
 
-void Daemon::Deliver(const session::Event& e) {
+void Daemon::Impl::Deliver(const session::Event& e) {
   xdr::SessionEvent m{e.seq, e.kind, e.user, e.a, e.b, e.c};
   if (e.kind == "invited" && !conn_of_.count(e.to) && kernel_link_) {
     // The invitee is not connected here: its POLY is found through the kernel's directory.
@@ -239,7 +253,7 @@ void Daemon::Deliver(const session::Event& e) {
 }
 
 // To every connected member with Access (the list kept until membership changes), but `except`.
-void Daemon::Broadcast(const xdr::SessionEvent& m, const xdr::Connection* except) {
+void Daemon::Impl::Broadcast(const xdr::SessionEvent& m, const xdr::Connection* except) {
   auto body = xdr::EncodeSessionEvent(m, 0);
   xdr::StampVersion(&body, 2);
   const auto record = std::make_shared<const std::vector<uint8_t>>(xdr::FrameRecord(body));
@@ -257,7 +271,7 @@ void Daemon::Broadcast(const xdr::SessionEvent& m, const xdr::Connection* except
   }
 }
 
-void Daemon::CatchUp(const std::string& user, uint64_t since) {
+void Daemon::Impl::CatchUp(const std::string& user, uint64_t since) {
   std::vector<session::Action> tail;
   if (since > 0 && manager_.ActionsSince(since, &tail)) {
     for (const auto& a : tail) SendTo(user, {a.seq, "action", a.user, a.object, a.attr, a.value});
@@ -268,7 +282,7 @@ void Daemon::CatchUp(const std::string& user, uint64_t since) {
   Log(user + " caught up with a snapshot at seq " + std::to_string(manager_.shared().seq));
 }
 
-void Daemon::Schedule(Pending p) {
+void Daemon::Impl::Schedule(Pending p) {
   pending_.push_back(std::move(p));
   if (flush_scheduled_) return;
   flush_scheduled_ = true;
@@ -276,25 +290,23 @@ void Daemon::Schedule(Pending p) {
   asio::post(io_, [this] { Flush(); });
 }
 
-void Daemon::Flush() {
+void Daemon::Impl::Flush() {
   flush_scheduled_ = false;
+  if (failed_) return;
   if (!unwritten_.empty()) {
     std::vector<uint8_t> all;
     for (const auto& r : unwritten_) all.insert(all.end(), r.begin(), r.end());
     unwritten_.clear();
-    size_t off = 0;
-    while (off < all.size()) {
-      const ssize_t n = ::write(journal_fd_, all.data() + off, all.size() - off);
-      if (n <= 0) {
-        Log(std::string("journal write failed: ") + std::strerror(errno) + "; stopping so that nothing unsaved is acknowledged");
-        std::exit(1);
-      }
-      off += static_cast<size_t>(n);
+    // A journal that cannot be written stops the manager before anyone hears of what is not on
+    // disk: no reply, no event, no snapshot; the process exits 1.
+    if (Status st = env_->Write(journal_fd_, all.data(), all.size()); !st.ok()) {
+      Log("journal write failed: " + st.message() + "; stopping so that nothing unsaved is acknowledged");
+      failed_ = true;
+    } else if (Status st = env_->SyncData(journal_fd_); !st.ok()) {
+      Log("journal fdatasync failed: " + st.message() + "; stopping");
+      failed_ = true;
     }
-    if (::fdatasync(journal_fd_) != 0) {
-      Log(std::string("journal fdatasync failed: ") + std::strerror(errno) + "; stopping");
-      std::exit(1);
-    }
+    if (failed_) return Halt();
   }
   for (auto& p : pending_) {
     for (const auto& e : p.events) Deliver(e);
@@ -307,7 +319,20 @@ void Daemon::Flush() {
   }
 }
 
-void Daemon::FlushPointers() {
+// After a failed journal write: nobody hears another word (no reply, no event, no snapshot), every
+// connection closes, and Run returns kExitFailure.
+void Daemon::Impl::Halt() {
+  pending_.clear();
+  if (acceptor_) acceptor_->close();
+  for (auto& [p, c] : conns_) {
+    c->on_message = nullptr;
+    c->on_close = nullptr;
+    c->Close("the session journal cannot be written");
+  }
+  io_.stop();
+}
+
+void Daemon::Impl::FlushPointers() {
   pointer_scheduled_ = false;
   for (const auto& [key, e] : pointers_) {
     // Not back to the one who moved it.
@@ -317,7 +342,7 @@ void Daemon::FlushPointers() {
   pointers_.clear();
 }
 
-void Daemon::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+void Daemon::Impl::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
   if (h.type != static_cast<uint32_t>(xdr::MsgType::kSessionRequest)) {
     return c->Reject(xdr::WireError::kUnknownType, h.request_id,
                      std::string(xdr::MsgTypeName(h.type)) + " is not served by the session manager");
@@ -391,11 +416,11 @@ void Daemon::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d
   Schedule(std::move(p));
 }
 
-void Daemon::Journal(const std::string& user, const std::string& op) {
+void Daemon::Impl::Journal(const std::string& user, const std::string& op) {
   if (journal_fd_ >= 0) unwritten_.push_back(EncodeRecord({++record_, user, op, "", "", ""}));
 }
 
-void Daemon::StartExpiry(const std::string& user) {
+void Daemon::Impl::StartExpiry(const std::string& user) {
   auto& timer = away_[user];
   timer = std::make_unique<asio::steady_timer>(io_);
   timer->expires_after(std::chrono::milliseconds(cfg_.away_timeout_ms));
@@ -411,7 +436,7 @@ void Daemon::StartExpiry(const std::string& user) {
   });
 }
 
-void Daemon::OnClose(xdr::Connection* c) {
+void Daemon::Impl::OnClose(xdr::Connection* c) {
   recipients_valid_ = false;
   auto it = user_of_.find(c);
   if (it != user_of_.end()) {
@@ -434,22 +459,20 @@ void Daemon::OnClose(xdr::Connection* c) {
   asio::post(io_, [this, c] { conns_.erase(c); });
 }
 
-int Daemon::Run() {
-  if (Status st = Recover(); !st.ok()) return Fail("session", st);
+Status Daemon::Impl::Start() {
+  SHASTRA_RETURN_IF_ERROR(Recover());
   auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "join and change this session");
-  if (!acceptor.ok()) return Fail("session", acceptor.status());  // a bad --listen: exit 2
+  if (!acceptor.ok()) return acceptor.status();
   acceptor_ = std::move(acceptor.value());
   const auto ep = acceptor_->local_endpoint();
   address_ = (cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise) + ":" + std::to_string(ep.port());
-  std::printf("session listening on %s:%u\n", ep.address().to_string().c_str(), ep.port());
-  std::fflush(stdout);
-  Log("listening on " + ep.address().to_string() + ":" + std::to_string(ep.port()) +
+  listening_ = ep.address().to_string() + ":" + std::to_string(ep.port());
+  Log("listening on " + listening_ +
       (cfg_.state_path.empty() ? ", no --state: nothing survives a restart" : ", state in " + cfg_.state_path));
-  xdr::ConnOptions opt;
-  opt.role = "session";
-  opt.name = cfg_.name.empty() ? "session:" + std::to_string(::getpid()) : cfg_.name;
-  opt.secret = cfg_.secret;
-  opt.log = [](const std::string& text) { Log(text); };
+  options_.role = "session";
+  options_.name = cfg_.name.empty() ? "session:" + std::to_string(::getpid()) : cfg_.name;
+  options_.secret = cfg_.secret;
+  options_.log = [this](const std::string& text) { Log(text); };
   if (!cfg_.kernel.empty()) {
     // Registered from the loop, and again whenever the kernel comes back.
     xdr::WireService entry;
@@ -458,37 +481,61 @@ int Daemon::Run() {
     entry.port = ep.port();
     entry.pid = static_cast<uint32_t>(::getpid());
     entry.user = cfg_.name;
-    kernel_link_ = std::make_unique<kernel::Link>(io_, opt, cfg_.kernel, entry);
+    kernel_link_ = std::make_unique<kernel::Link>(io_, options_, cfg_.kernel, entry);
     kernel_link_->Start();
   }
-  std::function<void()> accept = [&] {
-    acceptor_->async_accept([&, opt](boost::system::error_code ec, tcp::socket socket) {
-      if (!ec) {
-        auto c = xdr::Connection::Accepted(std::move(socket), opt);
-        conns_[c.get()] = c;
-        c->on_message = [this](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) { OnRequest(conn, h, d); };
-        c->on_close = [this](xdr::Connection* conn, const std::string&) { OnClose(conn); };
-        c->Start();
-      }
-      if (acceptor_->is_open()) accept();
-    });
-  };
-  accept();
-  asio::signal_set signals(io_, SIGINT, SIGTERM);
-  signals.async_wait([this](boost::system::error_code, int sig) {
-    Log("signal " + std::to_string(sig) + ": stopping");
-    Flush();
-    if (!cfg_.state_path.empty()) WriteSnapshot();
-    io_.stop();
-  });
-  io_.run();
-  return kExitOk;
+  Accept();
+  return Status::Ok();
 }
 
-}  // namespace
+void Daemon::Impl::Accept() {
+  acceptor_->async_accept([this](boost::system::error_code ec, tcp::socket socket) {
+    if (!ec) {
+      auto c = xdr::Connection::Accepted(std::move(socket), options_);
+      conns_[c.get()] = c;
+      c->on_message = [this](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) { OnRequest(conn, h, d); };
+      c->on_close = [this](xdr::Connection* conn, const std::string&) { OnClose(conn); };
+      c->Start();
+    }
+    if (acceptor_->is_open()) Accept();
+  });
+}
+
+void Daemon::Impl::Stop(const std::string& why) {
+  asio::post(io_, [this, why] {
+    Log(why + ": stopping");
+    Flush();
+    if (!failed_ && !cfg_.state_path.empty()) (void)WriteSnapshot();
+    io_.stop();
+  });
+}
+
+void Daemon::Impl::StopOnSignals() {
+  signals_ = std::make_unique<asio::signal_set>(io_, SIGINT, SIGTERM);
+  signals_->async_wait([this](boost::system::error_code ec, int sig) {
+    if (!ec) Stop("signal " + std::to_string(sig));
+  });
+}
+
+int Daemon::Impl::Run() {
+  io_.run();
+  return failed_ ? kExitFailure : kExitOk;
+}
+
+session::Daemon::Daemon(DaemonConfig config, Env* env) : impl_(std::make_unique<Impl>(std::move(config), env)) {}
+session::Daemon::~Daemon() = default;
+Status session::Daemon::Start() { return impl_->Start(); }
+const std::string& session::Daemon::listening() const { return impl_->listening(); }
+int session::Daemon::Run() { return impl_->Run(); }
+void session::Daemon::Stop() { impl_->Stop("asked"); }
+void session::Daemon::StopOnSignals() { impl_->StopOnSignals(); }
 
 int session::Serve(DaemonConfig config) {
-  Daemon daemon(std::move(config));
+  Daemon daemon(std::move(config), DefaultEnv());
+  if (Status st = daemon.Start(); !st.ok()) return Fail("session", st);  // a bad --listen: exit 2
+  std::printf("session listening on %s\n", daemon.listening().c_str());
+  std::fflush(stdout);
+  daemon.StopOnSignals();
   return daemon.Run();
 }
 

@@ -4,7 +4,6 @@
 
 #include <fcntl.h>
 #include <poll.h>
-#include <spawn.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -20,10 +19,9 @@
 #include <stdexcept>
 #include <thread>
 
+#include "base/subprocess.h"
 #include "volume/volume.h"
 #include "xs/xs.h"
-
-extern char** environ;
 
 namespace shastra::test {
 
@@ -48,15 +46,17 @@ std::string ShastraBinary() {
 
 namespace {
 
-// argv for ShastraBinary() + args, under `prefix` when given; returns the program to exec.
-std::string SpawnCommand(const std::vector<std::string>& args, const std::vector<std::string>& prefix,
-                    std::vector<std::string>* storage, std::vector<char*>* argv) {
-  *storage = prefix;
-  storage->push_back(ShastraBinary());
-  storage->insert(storage->end(), args.begin(), args.end());
-  for (auto& a : *storage) argv->push_back(a.data());
-  argv->push_back(nullptr);
-  return storage->front();
+// ShastraBinary() + args, under `prefix` when given, started with `fds` (base/subprocess.h);
+// -1 when it could not be started.
+pid_t SpawnShastra(const std::vector<std::string>& args, const std::vector<std::string>& prefix,
+                   std::vector<std::pair<int, int>> fds) {
+  std::vector<std::string> argv = prefix;
+  argv.push_back(ShastraBinary());
+  argv.insert(argv.end(), args.begin(), args.end());
+  SpawnOptions options;
+  options.fds = std::move(fds);
+  auto pid = Spawn(argv, options);
+  return pid.ok() ? pid.value() : -1;
 }
 
 }  // namespace
@@ -64,25 +64,14 @@ std::string SpawnCommand(const std::vector<std::string>& args, const std::vector
 RunResult RunShastra(const std::vector<std::string>& args, const std::vector<std::string>& prefix) {
   int out_pipe[2], err_pipe[2];
   if (pipe(out_pipe) != 0 || pipe(err_pipe) != 0) throw std::runtime_error("pipe failed");
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_adddup2(&fa, out_pipe[1], 1);
-  posix_spawn_file_actions_adddup2(&fa, err_pipe[1], 2);
-  posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
-  posix_spawn_file_actions_addclose(&fa, err_pipe[0]);
-  std::vector<std::string> storage;
-  std::vector<char*> argv;
-  const std::string bin = SpawnCommand(args, prefix, &storage, &argv);
-  pid_t pid;
-  int rc = posix_spawn(&pid, bin.c_str(), &fa, nullptr, argv.data(), environ);
-  posix_spawn_file_actions_destroy(&fa);
+  const pid_t pid = SpawnShastra(args, prefix, {{1, out_pipe[1]}, {2, err_pipe[1]}});
   close(out_pipe[1]);
   close(err_pipe[1]);
   RunResult r;
-  if (rc != 0) {
+  if (pid < 0) {
     close(out_pipe[0]);
     close(err_pipe[0]);
-    r.err = "posix_spawn failed for " + bin;
+    r.err = "posix_spawn failed for " + (prefix.empty() ? ShastraBinary() : prefix.front());
     return r;
   }
   pollfd fds[2] = {{out_pipe[0], POLLIN, 0}, {err_pipe[0], POLLIN, 0}};
@@ -141,20 +130,12 @@ std::string Process::Start(const std::vector<std::string>& args, const std::stri
   int out_pipe[2];
   if (pipe(out_pipe) != 0) throw std::runtime_error("pipe failed");
   const int log_fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_adddup2(&fa, out_pipe[1], 1);
-  if (log_fd >= 0) posix_spawn_file_actions_adddup2(&fa, log_fd, 2);
-  posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
-  std::vector<std::string> storage;
-  std::vector<char*> argv;
-  const std::string bin = SpawnCommand(args, prefix, &storage, &argv);
-  const int rc = posix_spawn(&pid_, bin.c_str(), &fa, nullptr, argv.data(), environ);
-  posix_spawn_file_actions_destroy(&fa);
+  std::vector<std::pair<int, int>> fds = {{1, out_pipe[1]}};
+  if (log_fd >= 0) fds.emplace_back(2, log_fd);
+  pid_ = SpawnShastra(args, prefix, fds);
   ::close(out_pipe[1]);
   if (log_fd >= 0) ::close(log_fd);
-  if (rc != 0) {
-    pid_ = -1;
+  if (pid_ < 0) {
     ::close(out_pipe[0]);
     return "";
   }
@@ -277,25 +258,15 @@ bool Interactive::Start(const std::vector<std::string>& args, const std::string&
   int in_pipe[2], out_pipe[2];
   if (pipe(in_pipe) != 0 || pipe(out_pipe) != 0) return false;
   const int log_fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_adddup2(&fa, in_pipe[0], 0);
-  posix_spawn_file_actions_adddup2(&fa, out_pipe[1], 1);
-  if (log_fd >= 0) posix_spawn_file_actions_adddup2(&fa, log_fd, 2);
-  posix_spawn_file_actions_addclose(&fa, in_pipe[1]);
-  posix_spawn_file_actions_addclose(&fa, out_pipe[0]);
-  std::vector<std::string> storage;
-  std::vector<char*> argv;
-  const std::string bin = SpawnCommand(args, {}, &storage, &argv);
-  const int rc = posix_spawn(&pid_, bin.c_str(), &fa, nullptr, argv.data(), environ);
-  posix_spawn_file_actions_destroy(&fa);
+  std::vector<std::pair<int, int>> fds = {{0, in_pipe[0]}, {1, out_pipe[1]}};
+  if (log_fd >= 0) fds.emplace_back(2, log_fd);
+  pid_ = SpawnShastra(args, {}, fds);
   ::close(in_pipe[0]);
   ::close(out_pipe[1]);
   if (log_fd >= 0) ::close(log_fd);
   in_fd_ = in_pipe[1];
   out_fd_ = out_pipe[0];
-  if (rc != 0) pid_ = -1;
-  return rc == 0;
+  return pid_ >= 0;
 }
 
 void Interactive::Send(const std::string& line) {

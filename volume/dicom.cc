@@ -15,7 +15,6 @@
 // Thread safety: nothing is shared; concurrent calls each start their own helper.
 #include <fcntl.h>
 #include <signal.h>
-#include <spawn.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/time.h>
@@ -43,6 +42,7 @@
 #include <gdcmTrace.h>
 #include <gdcmTransferSyntax.h>
 
+#include "base/subprocess.h"
 #include "volume/dicom_walk.h"
 #include "volume/io_internal.h"
 #include "volume/volume.h"
@@ -531,41 +531,22 @@ class Decoder {
     ::fcntl(err[1], F_SETFL, O_NONBLOCK);
     ::fcntl(err[0], F_SETFL, O_NONBLOCK);
     std::unique_ptr<Decoder> d(new Decoder(sv[0], err[0]));
-    // Above 2 and 3, so that the dup2s below never map a descriptor onto itself.
-    const int child_sock = ::fcntl(sv[1], F_DUPFD_CLOEXEC, 10);
-    const int child_err = ::fcntl(err[1], F_DUPFD_CLOEXEC, 10);
-    ::close(sv[1]);
-    ::close(err[1]);
-    if (child_sock < 0 || child_err < 0) {
-      const int e = errno;
-      if (child_sock >= 0) ::close(child_sock);
-      if (child_err >= 0) ::close(child_err);
-      return SpawnError(dir, e);
-    }
-    std::vector<std::string> env_store;
+    std::vector<std::string> env;
     const std::string key = std::string(kWorkerEnv) + "=";
     for (char** e = environ; e && *e; ++e) {
-      if (std::strncmp(*e, key.c_str(), key.size()) != 0) env_store.push_back(*e);
+      if (std::strncmp(*e, key.c_str(), key.size()) != 0) env.push_back(*e);
     }
-    env_store.push_back(key + "3");
-    std::vector<char*> envp;
-    for (auto& s : env_store) envp.push_back(s.data());
-    envp.push_back(nullptr);
-    char arg0[] = "shastra-gdcm-helper";
-    char arg1[] = "dicom-worker";  // the hidden row of the tool table (RunDicomWorker)
-    char* argv[] = {arg0, arg1, nullptr};
-    posix_spawn_file_actions_t fa;
-    posix_spawn_file_actions_init(&fa);
-    posix_spawn_file_actions_addopen(&fa, 0, "/dev/null", O_RDONLY, 0);
-    posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
-    posix_spawn_file_actions_adddup2(&fa, child_err, 2);
-    posix_spawn_file_actions_adddup2(&fa, child_sock, 3);
-    pid_t pid = -1;
-    const int rc = ::posix_spawn(&pid, "/proc/self/exe", &fa, nullptr, argv, envp.data());
-    posix_spawn_file_actions_destroy(&fa);
-    ::close(child_sock);
-    ::close(child_err);
-    if (rc != 0) return SpawnError(dir, rc);
+    env.push_back(key + "3");
+    SpawnOptions options;
+    options.fds = {{0, kDevNull}, {1, kDevNull}, {2, err[1]}, {3, sv[1]}};
+    options.env = &env;
+    options.program = "/proc/self/exe";
+    // argv[1]: the hidden row of the tool table (RunDicomWorker)
+    auto spawned = Spawn({"shastra-gdcm-helper", "dicom-worker"}, options);
+    ::close(sv[1]);
+    ::close(err[1]);
+    if (!spawned.ok()) return SpawnError(dir, spawned.status());
+    const pid_t pid = spawned.value();
     d->pid_ = pid;
     timeval tv{kDecodeTimeoutSeconds, 0};
     ::setsockopt(d->sock_, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
@@ -611,8 +592,9 @@ class Decoder {
  private:
   Decoder(int sock, int err) : sock_(sock), err_(err) {}
 
-  static Status SpawnError(const std::string& dir, int e) {
-    return IoError(dir + ": cannot start the GDCM helper process (" + std::strerror(e) +
+  static Status SpawnError(const std::string& dir, int e) { return SpawnError(dir, IoError(std::strerror(e))); }
+  static Status SpawnError(const std::string& dir, const Status& why) {
+    return IoError(dir + ": cannot start the GDCM helper process (" + why.message() +
                    "); DICOM decoding needs /proc/self/exe and a free process slot");
   }
 

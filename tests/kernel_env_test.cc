@@ -1,0 +1,170 @@
+// The kernel's distribution and brokering logic in process: kernel::Daemon on FakeProcesses
+// (tests/fault_env.h) spawns no real process, so a test decides when each "child" registers (over
+// TCP on 127.0.0.1, as a render server does) or exits. The real-process tests are in kernel_test.cc.
+#include <catch2/catch.hpp>
+
+#include <sys/wait.h>
+
+#include <algorithm>
+#include <csignal>
+#include <future>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "kernel/kernel.h"
+#include "tests/fault_env.h"
+#include "xdr/conn.h"
+
+namespace shastra {
+namespace {
+
+using test::FakeProcesses;
+
+class Running {
+ public:
+  Running(kernel::Config cfg, Env* env) : daemon_(std::move(cfg), env) {
+    started_ = daemon_.Start();
+    if (started_.ok()) thread_ = std::thread([this] { daemon_.Run(); });
+  }
+  ~Running() { Stop(); }
+  void Stop() {
+    if (!thread_.joinable()) return;
+    daemon_.Stop();
+    thread_.join();
+  }
+  const Status& started() const { return started_; }
+  const std::string& address() const { return daemon_.listening(); }
+  const std::string& name() const { return daemon_.name(); }
+  kernel::Daemon& daemon() { return daemon_; }
+
+ private:
+  kernel::Daemon daemon_;
+  Status started_;
+  std::thread thread_;
+};
+
+kernel::Config Config(std::vector<std::string> peers = {}) {
+  kernel::Config cfg;
+  cfg.listen = "127.0.0.1:0";
+  cfg.peers = std::move(peers);
+  cfg.heartbeat_ms = 200;
+  cfg.self_exe = "/nonexistent/shastra";  // never exec'ed: FakeProcesses
+  return cfg;
+}
+
+// Registers spawned child `i` of `env` with `kernel`, as the render server it pretends to be.
+std::unique_ptr<xdr::Client> RegisterChild(FakeProcesses* env, size_t i, const std::string& kernel) {
+  xdr::WireService s;
+  s.service = "renderd";
+  s.host = "127.0.0.1";
+  s.port = static_cast<uint32_t>(41000 + i);
+  s.pid = static_cast<uint32_t>(env->PidOf(i));
+  auto link = kernel::Register(kernel, "renderd", s, "", 5000);
+  REQUIRE(link.ok());
+  return std::move(link.value());
+}
+
+bool Has(const std::vector<std::string>& argv, const std::string& a, const std::string& b) {
+  for (size_t i = 0; i + 1 < argv.size(); ++i) {
+    if (argv[i] == a && argv[i + 1] == b) return true;
+  }
+  return false;
+}
+
+TEST_CASE("In process: BROKER spawns on the least loaded host per CPU across peers, then reuses idle servers",
+          "[kernel][inprocess]") {
+  FakeProcesses env_a(1), env_b(8);
+  Running a(Config(), &env_a);
+  REQUIRE(a.started().ok());
+  Running b(Config({a.address()}), &env_b);
+  REQUIRE(b.started().ok());
+  REQUIRE(env_a.WaitForLog("peer " + b.name() + " joined"));
+  REQUIRE(env_b.WaitForLog("peer " + a.name() + " joined"));
+
+  // 4 servers: the 1-CPU host takes one, the 8-CPU host three (whichever is picked first on the tie).
+  auto brokered = std::async(std::launch::async, [&] { return kernel::Broker(a.address(), "renderd", 4, "", 20000); });
+  const auto first = env_a.Spawned(0);
+  REQUIRE(!first.empty());
+  CHECK(first[0] == "/nonexistent/shastra");
+  CHECK(first[1] == "renderd");
+  CHECK(Has(first, "--kernel", a.address()));
+  CHECK(Has(first, "--listen", "127.0.0.1:0"));
+  CHECK(std::count(first.begin(), first.end(), "--exit-with-parent") == 1);
+  std::vector<std::unique_ptr<xdr::Client>> links;
+  links.push_back(RegisterChild(&env_a, 0, a.address()));
+  for (size_t i = 0; i < 3; ++i) {
+    REQUIRE(!env_b.Spawned(i).empty());
+    CHECK(Has(env_b.Spawned(i), "--kernel", b.address()));
+    links.push_back(RegisterChild(&env_b, i, b.address()));
+  }
+  auto got = brokered.get();
+  REQUIRE(got.ok());
+  REQUIRE(got->size() == 4);
+  CHECK(std::count_if(got->begin(), got->end(), [&](const auto& s) { return s.kernel == a.name(); }) == 1);
+  CHECK(std::count_if(got->begin(), got->end(), [&](const auto& s) { return s.kernel == b.name(); }) == 3);
+  CHECK(env_a.SpawnCount() == 1);
+  CHECK(env_b.SpawnCount() == 3);
+
+  // Idle servers are handed out before anything is spawned: once B's directory has reached A.
+  REQUIRE(env_a.WaitForLog("registered"));
+  auto dir = kernel::List(a.address(), "", 5000);
+  REQUIRE(dir.ok());
+  size_t renderd = 0;
+  for (const auto& e : dir->entries) renderd += e.service == "renderd";
+  if (renderd == 4) {
+    auto again = kernel::Broker(a.address(), "renderd", 2, "", 20000);
+    REQUIRE(again.ok());
+    CHECK(again->size() == 2);
+    CHECK(env_a.SpawnCount() + env_b.SpawnCount() == 4);
+  }
+
+  // A peer that goes takes its services with it.
+  b.Stop();
+  REQUIRE(env_a.WaitForLog("peer " + b.name() + " left"));
+  dir = kernel::List(a.address(), "", 5000);
+  REQUIRE(dir.ok());
+  for (const auto& e : dir->entries) CHECK(e.kernel != b.name());
+  CHECK(dir->peers.empty());
+}
+
+TEST_CASE("In process: a SPAWN is all or nothing — a child that dies before registering fails it and stops the rest",
+          "[kernel][inprocess]") {
+  FakeProcesses env;
+  Running k(Config(), &env);
+  REQUIRE(k.started().ok());
+  auto spawned = std::async(std::launch::async, [&] { return kernel::Spawn(k.address(), "renderd", 2, "", "", 20000); });
+  REQUIRE(!env.Spawned(0).empty());
+  REQUIRE(!env.Spawned(1).empty());
+  auto link = RegisterChild(&env, 0, k.address());
+  env.Exit(env.PidOf(1), 1 << 8);  // exit status 1
+  k.daemon().ReapChildren();
+  auto r = spawned.get();
+  REQUIRE(!r.ok());
+  CHECK(r.status().message().find("renderd pid " + std::to_string(env.PidOf(1)) +
+                                  " exited with status 1 before registering") != std::string::npos);
+  const auto signals = env.Signals();
+  CHECK(std::find(signals.begin(), signals.end(), std::make_pair(env.PidOf(0), SIGTERM)) != signals.end());
+}
+
+TEST_CASE("In process: a child that never registers fails the SPAWN after --spawn-timeout-ms and is stopped",
+          "[kernel][inprocess]") {
+  FakeProcesses env;
+  auto cfg = Config();
+  cfg.spawn_timeout_ms = 300;
+  Running k(cfg, &env);
+  REQUIRE(k.started().ok());
+  auto r = kernel::Spawn(k.address(), "session", 1, "", "", 20000);
+  REQUIRE(!r.ok());
+  CHECK(r.status().message().find("1 of 1 session did not register within 300 ms") != std::string::npos);
+  const auto argv = env.Spawned(0);
+  REQUIRE(!argv.empty());
+  CHECK(argv[1] == "session");
+  CHECK(std::find(argv.begin(), argv.end(), "--state") != argv.end());
+  const auto signals = env.Signals();
+  CHECK(std::find(signals.begin(), signals.end(), std::make_pair(env.PidOf(0), SIGTERM)) != signals.end());
+}
+
+}  // namespace
+}  // namespace shastra
