@@ -4,9 +4,6 @@
 #include <netdb.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
-#include <openssl/crypto.h>
-#include <openssl/hmac.h>
-#include <openssl/rand.h>
 #include <poll.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
@@ -18,7 +15,6 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
-#include <optional>
 
 namespace shastra::xdr {
 
@@ -50,38 +46,6 @@ Result<std::string> ReadSecretFile(const std::string& path) {
   return line;
 }
 
-Digest RandomNonce() {
-  Digest d{};
-  if (RAND_bytes(d.data(), static_cast<int>(d.size())) != 1) {
-    // RAND_bytes fails only without an entropy source; /dev/urandom is the fallback. A predictable
-    // nonce would make every handshake replayable, so without either there is no going on.
-    std::ifstream u("/dev/urandom", std::ios::binary);
-    if (!u.read(reinterpret_cast<char*>(d.data()), static_cast<std::streamsize>(d.size()))) {
-      std::fprintf(stderr, "shastra: fatal: no source of random numbers (OpenSSL RAND_bytes and /dev/urandom failed)\n");
-      std::abort();
-    }
-  }
-  return d;
-}
-
-Digest Hmac(const std::string& secret, const char* label, const Digest& a, const Digest& b) {
-  std::vector<uint8_t> msg(label, label + std::strlen(label));
-  msg.insert(msg.end(), a.begin(), a.end());
-  msg.insert(msg.end(), b.begin(), b.end());
-  Digest out{};
-  unsigned int len = 0;
-  HMAC(EVP_sha256(), secret.data(), static_cast<int>(secret.size()), msg.data(), msg.size(), out.data(), &len);
-  return out;
-}
-
-bool SameDigest(const Digest& a, const Digest& b) { return CRYPTO_memcmp(a.data(), b.data(), a.size()) == 0; }
-
-std::string ErrorText(Decoder* d) {
-  Error e;
-  if (!DecodeError(d, &e)) return "malformed ERROR message";
-  return "ERROR " + std::to_string(e.code) + ": " + e.text;
-}
-
 Result<std::unique_ptr<tcp::acceptor>> Listen(asio::io_context& io, const std::string& listen, bool have_secret,
                                               bool insecure, const std::string& what) {
   const auto colon = listen.rfind(':');
@@ -110,35 +74,38 @@ Result<std::unique_ptr<tcp::acceptor>> Listen(asio::io_context& io, const std::s
 
 namespace {
 
-constexpr const char* kServerLabel = "shastra server";
-constexpr const char* kClientLabel = "shastra client";
 constexpr int kHandshakeMs = 10000;
 
 bool Is(const Header& h, MsgType t) { return h.type == static_cast<uint32_t>(t); }
+
+HandshakeOptions ForHandshake(const ConnOptions& o, const std::string& peer) {
+  return {o.role, o.name, o.secret, peer, o.log};
+}
 
 }  // namespace
 
 // ---- Connection ---------------------------------------------------------------------------------------
 
-Connection::Connection(tcp::socket socket, ConnOptions options, bool outgoing)
+Connection::Connection(tcp::socket socket, ConnOptions options, std::string peer, Handshake::Side side)
     : socket_(std::move(socket)),
       timer_(socket_.get_executor()),
       options_(std::move(options)),
-      outgoing_(outgoing),
+      peer_(std::move(peer)),
       reader_(options_.max_record),
-      buf_(1 << 16) {}
+      buf_(1 << 16),
+      handshake_(side, ForHandshake(options_, peer_)) {}
 
 std::shared_ptr<Connection> Connection::Accepted(tcp::socket socket, ConnOptions options) {
-  auto c = std::shared_ptr<Connection>(new Connection(std::move(socket), std::move(options), false));
   boost::system::error_code ec;
-  auto ep = c->socket_.remote_endpoint(ec);
-  c->peer_ = ec ? "?" : ep.address().to_string() + ":" + std::to_string(ep.port());
-  c->socket_.set_option(tcp::no_delay(true), ec);
-  return c;
+  auto ep = socket.remote_endpoint(ec);
+  std::string peer = ec ? "?" : ep.address().to_string() + ":" + std::to_string(ep.port());
+  socket.set_option(tcp::no_delay(true), ec);
+  return std::shared_ptr<Connection>(
+      new Connection(std::move(socket), std::move(options), std::move(peer), Handshake::Side::kServer));
 }
 
 std::shared_ptr<Connection> Connection::Outgoing(asio::io_context& io, ConnOptions options) {
-  return std::shared_ptr<Connection>(new Connection(tcp::socket(io), std::move(options), true));
+  return std::shared_ptr<Connection>(new Connection(tcp::socket(io), std::move(options), "", Handshake::Side::kClient));
 }
 
 void Connection::Log(const std::string& text) const {
@@ -149,13 +116,14 @@ void Connection::Start() {
   auto self = shared_from_this();
   timer_.expires_after(std::chrono::milliseconds(kHandshakeMs));
   timer_.async_wait([this, self](boost::system::error_code ec) {
-    if (!ec && state_ != State::kReady) Close("no handshake within " + std::to_string(kHandshakeMs) + " ms");
+    if (!ec && !handshake_.done()) Close("no handshake within " + std::to_string(kHandshakeMs) + " ms");
   });
   Read();
 }
 
 void Connection::Connect(const std::string& host_port, int timeout_ms) {
   peer_ = host_port;
+  handshake_ = Handshake(Handshake::Side::kClient, ForHandshake(options_, peer_));
   const auto colon = host_port.rfind(':');
   if (colon == std::string::npos) {
     auto self = shared_from_this();
@@ -165,7 +133,7 @@ void Connection::Connect(const std::string& host_port, int timeout_ms) {
   auto self = shared_from_this();
   timer_.expires_after(std::chrono::milliseconds(timeout_ms));
   timer_.async_wait([this, self, timeout_ms](boost::system::error_code ec) {
-    if (!ec && state_ != State::kReady) Close("no connection and handshake within " + std::to_string(timeout_ms) + " ms");
+    if (!ec && !handshake_.done()) Close("no connection and handshake within " + std::to_string(timeout_ms) + " ms");
   });
   auto resolver = std::make_shared<tcp::resolver>(socket_.get_executor());
   resolver->async_resolve(
@@ -178,10 +146,7 @@ void Connection::Connect(const std::string& host_port, int timeout_ms) {
           if (ec) return Close("connect: " + ec.message());
           boost::system::error_code ignored;
           socket_.set_option(tcp::no_delay(true), ignored);
-          Hello hello;
-          hello.role = options_.role;
-          hello.name = options_.name;
-          Send(EncodeHello(hello, 0));  // no version agreed yet: sent as encoded
+          Send(handshake_.Opening());  // no version agreed yet: sent as encoded
           Read();
         });
       });
@@ -212,122 +177,47 @@ void Connection::Handle(const std::vector<uint8_t>& record) {
   Decoder d(record.data(), record.size());
   Header h;
   if (!DecodeHeader(&d, &h)) return Reject(WireError::kBadMagic, 0, d.status().message());
-  if (state_ != State::kReady) return Handshake(h, &d);
-  if (h.version != version_) {
+  if (!handshake_.done()) return Advance(h, &d);
+  const uint32_t version = handshake_.version();
+  if (h.version != version) {
     return Reject(WireError::kVersion, h.request_id,
                   "message of version " + std::to_string(h.version) + " on a connection that agreed on " +
-                      std::to_string(version_));
+                      std::to_string(version));
   }
-  if (version_ < 2 && h.type >= static_cast<uint32_t>(MsgType::kCacheQuery)) {
+  if (version < 2 && h.type >= static_cast<uint32_t>(MsgType::kCacheQuery)) {
     return Reject(WireError::kUnknownType, h.request_id,
                   std::string(MsgTypeName(h.type)) + " needs protocol version 2; this connection agreed on protocol version " +
-                      std::to_string(version_));
+                      std::to_string(version));
   }
   if (Is(h, MsgType::kAuthBegin)) {
     return Reject(WireError::kAuth, h.request_id,
-                  options_.secret.empty()
+                  !handshake_.authenticated()
                       ? "this " + options_.role + " runs without a shared secret; drop --secret-file, or restart it with one"
                       : "already authenticated");
   }
   if (on_message) on_message(this, h, &d);
 }
 
-void Connection::Handshake(const Header& h, Decoder* d) {
-  if (Is(h, MsgType::kError)) return Close(ErrorText(d));
-  switch (state_) {
-    case State::kHello: {
-      if (!Is(h, MsgType::kHello)) {
-        return Reject(WireError::kUnexpected, h.request_id,
-                      std::string("the first message must be HELLO, got ") + MsgTypeName(h.type));
-      }
-      Hello hello;
-      if (!DecodeHello(d, &hello)) return Reject(WireError::kMalformed, h.request_id, d->status().message());
-      peer_role_ = hello.role;
-      peer_name_ = hello.name;
-      if (outgoing_) {
-        if (hello.max_version < kMinVersion || hello.max_version > kMaxVersion) return Close("bad HELLO reply");
-        version_ = hello.max_version;
-        if (options_.secret.empty()) return BecomeReady();
-        my_nonce_ = RandomNonce();
-        state_ = State::kChallenge;
-        return Send(EncodeAuthBegin({my_nonce_}, 0));
-      }
-      const uint32_t v = NegotiateVersion(hello.min_version, hello.max_version, kMinVersion, kMaxVersion);
-      if (v == 0) {
-        return Reject(WireError::kVersion, h.request_id,
-                      "no common protocol version: you speak " + std::to_string(hello.min_version) + ".." +
-                          std::to_string(hello.max_version) + ", this " + options_.role + " speaks " +
-                          std::to_string(kMinVersion) + ".." + std::to_string(kMaxVersion) + "; upgrade the older side");
-      }
-      version_ = v;
-      Log("hello " + peer_ + " role=" + Quote(hello.role, 32) + " name=" + Quote(hello.name, 64) +
-          " version=" + std::to_string(v));
-      Hello reply;
-      reply.min_version = reply.max_version = v;
-      reply.role = options_.role;
-      reply.name = options_.name;
-      Send(EncodeHello(reply, h.request_id));
-      if (options_.secret.empty()) return BecomeReady();
-      state_ = State::kAuthBegin;
+void Connection::Advance(const Header& h, Decoder* d) {
+  Handshake::Step step = handshake_.Consume(h, d);
+  for (auto& body : step.out) Send(std::move(body));
+  switch (step.kind) {
+    case Handshake::Step::Kind::kContinue:
       return;
-    }
-    case State::kAuthBegin: {
-      if (!Is(h, MsgType::kAuthBegin)) {
-        Log("auth refused " + peer_ + ": " + MsgTypeName(h.type) + " before authenticating");
-        return Reject(WireError::kAuth, h.request_id,
-                      "authentication required: this " + options_.role +
-                          " has a shared secret; pass the same --secret-file");
-      }
-      AuthBegin begin;
-      if (!DecodeAuthBegin(d, &begin)) return Reject(WireError::kMalformed, h.request_id, d->status().message());
-      their_nonce_ = begin.nonce;
-      my_nonce_ = RandomNonce();
-      state_ = State::kAuthResponse;
-      return Send(EncodeAuthChallenge({my_nonce_, Hmac(options_.secret, kServerLabel, their_nonce_, my_nonce_)},
-                                      h.request_id));
-    }
-    case State::kAuthResponse: {
-      AuthResponse r;
-      if (!Is(h, MsgType::kAuthResponse) || !DecodeAuthResponse(d, &r)) {
-        Log("auth refused " + peer_ + ": " + MsgTypeName(h.type) + " instead of AUTH_RESPONSE");
-        return Reject(WireError::kAuth, h.request_id, std::string("expected AUTH_RESPONSE, got ") + MsgTypeName(h.type));
-      }
-      if (!SameDigest(r.mac, Hmac(options_.secret, kClientLabel, my_nonce_, their_nonce_))) {
-        Log("auth refused " + peer_ + ": wrong secret");
-        return Reject(WireError::kAuth, h.request_id, "authentication failed: wrong shared secret; use the same --secret-file as this " + options_.role);
-      }
-      Log("auth ok " + peer_);
-      Send(EncodeOk({"authenticated"}, h.request_id, MsgType::kAuthOk));
-      return BecomeReady();
-    }
-    case State::kChallenge: {
-      AuthChallenge c;
-      if (!Is(h, MsgType::kAuthChallenge) || !DecodeAuthChallenge(d, &c)) return Close("expected AUTH_CHALLENGE");
-      if (!SameDigest(c.proof, Hmac(options_.secret, kServerLabel, my_nonce_, c.nonce))) {
-        return Close("the server could not prove the shared secret (wrong --secret-file on one side)");
-      }
-      state_ = State::kAuthOk;
-      return Send(EncodeAuthResponse({Hmac(options_.secret, kClientLabel, c.nonce, my_nonce_)}, h.request_id));
-    }
-    case State::kAuthOk: {
-      Ok ok;
-      if (!Is(h, MsgType::kAuthOk) || !DecodeOk(d, &ok)) return Close("expected AUTH_OK");
-      return BecomeReady();
-    }
-    case State::kReady:
+    case Handshake::Step::Kind::kDone:
+      timer_.cancel();
+      if (on_ready) on_ready(this);
       return;
+    case Handshake::Step::Kind::kRefuse:
+      return Reject(step.error, step.request_id, step.reason.message());
+    case Handshake::Step::Kind::kClose:
+      return Close(step.reason.message());
   }
-}
-
-void Connection::BecomeReady() {
-  state_ = State::kReady;
-  timer_.cancel();
-  if (on_ready) on_ready(this);
 }
 
 void Connection::Send(std::vector<uint8_t> body) {
   if (closed_ || closing_) return;
-  if (version_ != 0) StampVersion(&body, version_);
+  if (handshake_.version() != 0) StampVersion(&body, handshake_.version());
   SendRecord(std::make_shared<const std::vector<uint8_t>>(FrameRecord(body)));
 }
 
@@ -444,46 +334,20 @@ Status Client::Open(const std::string& host_port, const std::string& role, const
   if (!woken) woken = &ignored;
   *woken = false;
   SHASTRA_RETURN_IF_ERROR(Connect(host_port, timeout_ms));
-  Hello hello;
-  hello.role = role;
-  hello.name = role + ":" + std::to_string(::getpid());
-  SHASTRA_RETURN_IF_ERROR(Send(EncodeHello(hello, 0)));
-  // Reads the next message, which must be of type `want`, into `body`; `d` is left after its
-  // header. ERROR becomes its text.
-  std::vector<uint8_t> body;
-  std::optional<Decoder> d;
-  auto expect = [&](MsgType want) -> Status {
+  Handshake handshake(Handshake::Side::kClient, {role, role + ":" + std::to_string(::getpid()), secret, host_port, {}});
+  SHASTRA_RETURN_IF_ERROR(Send(handshake.Opening()));
+  while (true) {
     auto reply = Receive(wake_fd, woken);
     if (!reply.ok()) return reply.status();
-    body = std::move(reply.value());
-    d.emplace(body.data(), body.size());
+    Decoder d(reply->data(), reply->size());
     Header h;
-    if (!DecodeHeader(&*d, &h)) return d->status();
-    if (Is(h, MsgType::kError)) return IoError(ErrorText(&*d));
-    if (!Is(h, want)) return Corrupt(std::string("expected ") + MsgTypeName(static_cast<uint32_t>(want)) + ", got " +
-                                     MsgTypeName(h.type));
-    return Status::Ok();
-  };
-  SHASTRA_RETURN_IF_ERROR(expect(MsgType::kHello));
-  Hello back;
-  if (!DecodeHello(&*d, &back) || back.max_version < kMinVersion || back.max_version > kMaxVersion) {
-    return Corrupt("bad HELLO reply");
+    if (!DecodeHeader(&d, &h)) return d.status();
+    Handshake::Step step = handshake.Consume(h, &d);
+    version_ = handshake.version();
+    for (auto& body : step.out) SHASTRA_RETURN_IF_ERROR(Send(std::move(body)));
+    // A refusal is returned, not answered: the tools report it and close.
+    if (step.kind != Handshake::Step::Kind::kContinue) return step.reason;
   }
-  version_ = back.max_version;
-  if (secret.empty()) return Status::Ok();
-  if (version_ < 2) {
-    return Unsupported(host_port + " speaks only protocol version 1, which has no authentication; upgrade it");
-  }
-  const Digest mine = RandomNonce();
-  SHASTRA_RETURN_IF_ERROR(Send(EncodeAuthBegin({mine}, 0)));
-  SHASTRA_RETURN_IF_ERROR(expect(MsgType::kAuthChallenge));
-  AuthChallenge c;
-  if (!DecodeAuthChallenge(&*d, &c)) return d->status();
-  if (!SameDigest(c.proof, Hmac(secret, kServerLabel, mine, c.nonce))) {
-    return IoError(host_port + " could not prove the shared secret (a different --secret-file?)");
-  }
-  SHASTRA_RETURN_IF_ERROR(Send(EncodeAuthResponse({Hmac(secret, kClientLabel, c.nonce, mine)}, 0)));
-  return expect(MsgType::kAuthOk);
 }
 
 Status Client::Send(std::vector<uint8_t> body) {

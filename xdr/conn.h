@@ -2,13 +2,15 @@
 // challenge-response when a secret is set) and framed records, for daemons and for clients.
 //
 // Connection is the daemons' side: Boost.Asio, one io_context thread owns it (every callback runs
-// there), kept alive by shared_from_this while reads or writes are pending. It serves the
-// handshake itself (Accepted) or performs it (Connect), then hands each message to on_message.
+// there), kept alive by shared_from_this while reads or writes are pending. It drives the
+// handshake (xdr/handshake.h) as the server (Accepted) or the client (Connect) within a deadline,
+// then hands each message to on_message.
 // A bad frame, a wrong version or an unauthenticated message gets ERROR and only this connection
 // closes. Writes are queued; a peer that lets more than max_queued_bytes pile up is dropped.
 //
 // Client is the tools' side (shastra render/ls/spawn, the render coordinator): blocking sockets
-// with a deadline on every read, and an optional wake-up fd that ends a wait early.
+// with a deadline on every read, and an optional wake-up fd that ends a wait early. It drives the
+// same handshake as a client; a server that breaks it gets no ERROR back: Open returns why.
 #ifndef SHASTRA_XDR_CONN_H_
 #define SHASTRA_XDR_CONN_H_
 
@@ -24,6 +26,7 @@
 #include <vector>
 
 #include "base/status.h"
+#include "xdr/handshake.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
 
@@ -31,14 +34,8 @@ namespace shastra::xdr {
 
 // ---- The shared secret --------------------------------------------------------------------------------
 // The file's first line (trailing whitespace dropped); at least 16 bytes; refused when others may
-// read it (mode & 077), with the chmod to run.
+// read it (mode & 077), with the chmod to run. (The HMAC and the nonces are in xdr/handshake.h.)
 Result<std::string> ReadSecretFile(const std::string& path);
-Digest RandomNonce();  // from OpenSSL's RAND_bytes
-Digest Hmac(const std::string& secret, const char* label, const Digest& a, const Digest& b);
-bool SameDigest(const Digest& a, const Digest& b);  // constant time
-
-// "ERROR code: text" from an ERROR body positioned after its header.
-std::string ErrorText(Decoder* d);
 
 // A listening socket on "IP:PORT" (port 0: the system picks). An address that reaches other hosts
 // is refused without a secret unless `insecure` (kInvalidArgument saying what to do); `what` names
@@ -83,36 +80,31 @@ class Connection : public std::enable_shared_from_this<Connection> {
   void Close(const std::string& why);
 
   const std::string& peer() const { return peer_; }            // "address:port"
-  const std::string& peer_role() const { return peer_role_; }  // from its HELLO
-  const std::string& peer_name() const { return peer_name_; }
-  uint32_t version() const { return version_; }
-  bool ready() const { return state_ == State::kReady; }
+  const std::string& peer_role() const { return handshake_.peer_role(); }  // from its HELLO
+  const std::string& peer_name() const { return handshake_.peer_name(); }
+  uint32_t version() const { return handshake_.version(); }
+  bool ready() const { return handshake_.done(); }
   bool closed() const { return closed_; }
   boost::asio::ip::tcp::socket& socket() { return socket_; }
 
  private:
-  enum class State { kHello, kAuthBegin, kAuthResponse, kChallenge, kAuthOk, kReady };
-  Connection(boost::asio::ip::tcp::socket socket, ConnOptions options, bool outgoing);
+  Connection(boost::asio::ip::tcp::socket socket, ConnOptions options, std::string peer, Handshake::Side side);
   void Log(const std::string& text) const;
   void Read();
   void Handle(const std::vector<uint8_t>& record);
-  void Handshake(const Header& h, Decoder* d);
-  void BecomeReady();
+  void Advance(const Header& h, Decoder* d);  // a message while the handshake runs
   void Write();
   void Finish(const std::string& why);
 
   boost::asio::ip::tcp::socket socket_;
   boost::asio::steady_timer timer_;
   ConnOptions options_;
-  bool outgoing_;
-  std::string peer_, peer_role_, peer_name_;
+  std::string peer_;
   RecordReader reader_;
   std::vector<uint8_t> buf_;
   std::deque<Record> out_;
   size_t queued_ = 0;
-  State state_ = State::kHello;
-  Digest my_nonce_{}, their_nonce_{};
-  uint32_t version_ = 0;
+  Handshake handshake_;
   bool closing_ = false, closed_ = false, notified_ = false, writing_ = false;
 };
 
