@@ -22,7 +22,6 @@
 namespace shastra::poly {
 
 using session::IsNumber;
-using session::IsViewAttribute;
 using session::ValidName;
 
 namespace {
@@ -473,9 +472,11 @@ Result<std::string> Interpreter::View(const Words& w) {
   if (link_) {
     // Presence: where this participant is looking from (coalesced by the manager, not logged).
     const std::string v = "view/" + w[1];
-    link_->Post("viewpos", "view " + w[1] + " azimuth " + engine_->Value(v, "azimuth", "0") + " elevation " +
-                               engine_->Value(v, "elevation", "0") + " roll " + engine_->Value(v, "roll", "0") +
-                               " zoom " + engine_->Value(v, "zoom", "1"));
+    std::string pos = "view " + w[1];
+    for (const char* a : {"azimuth", "elevation", "roll", "zoom"}) {
+      pos += std::string(" ") + a + " " + engine_->Value(v, a, ViewDefault(a));
+    }
+    link_->Post("viewpos", pos);
   }
   return std::string();
 }
@@ -630,7 +631,7 @@ Result<std::string> Interpreter::PrivateOrShare(const Words& w) {
   const std::string& cmd = w[0];
   SHASTRA_RETURN_IF_ERROR(Need(w, 3, (cmd + " NAME ATTRIBUTE (e.g. cutaways, azimuth, tf)").c_str()));
   SHASTRA_RETURN_IF_ERROR(NameOk(w[1]));
-  if (!IsViewAttribute(w[2])) return InvalidArgument(cmd + ": a view has no attribute " + Quote(w[2], 32));
+  if (!FindViewAttribute(w[2])) return InvalidArgument(cmd + ": a view has no attribute " + Quote(w[2], 32));
   engine_->SetPrivate("view/" + w[1], w[2], cmd == "private");
   return w[2] + (cmd == "private" ? " of " + w[1] + " is private: your changes stay here"
                                   : " of " + w[1] + " is shared again");

@@ -16,9 +16,6 @@ namespace shastra::poly {
 using session::CheckAction;
 using session::Hex;
 using session::IsNumber;
-using session::IsViewAttribute;
-using session::ParsePan;
-using session::SplitList;
 using session::ValidName;
 
 static_assert(xs::kNoDepth == kNoDepth, "a mesh's empty pixels must read as the ray caster's");
@@ -155,48 +152,11 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   const std::string view = "view/" + name;
   RenderSettings s;
   s.width = width, s.height = height;
-  auto num = [&](const char* attr, double fallback) {
-    double v = fallback;
-    IsNumber(Value(view, attr), &v);
-    return v;
-  };
-  s.camera.azimuth = num("azimuth", 0);
-  s.camera.elevation = num("elevation", 0);
-  s.camera.roll = num("roll", 0);
-  s.camera.zoom = num("zoom", 1);
-  s.camera.fov = num("fov", 30);
-  double pan_x = 0, pan_y = 0;
-  if (ParsePan(Value(view, "pan"), &pan_x, &pan_y)) s.camera = PanCamera(s.camera, vol.value()->dims, vol.value()->spacing, pan_x, pan_y);
-  s.step = num("step", 0.5);
-  if (!ParseSampler(Value(view, "sampler", "trilinear"), &s.sampler)) s.sampler = Sampler::kTrilinear;
-  if (!ParseShading(Value(view, "shading", "gradient"), &s.shading)) s.shading = Shading::kGradient;
-  for (const auto& c : SplitList(Value(view, "cutaways"), ';')) {
-    auto cut = ParseCutaway(c, vol.value()->dims);
-    if (!cut.ok()) return cut.status();
-    s.cutaways.push_back(cut.value());
-  }
-  TfContext ctx;
-  SHASTRA_RETURN_IF_ERROR(RangeOf(name, &ctx.data_min, &ctx.data_max));
-  auto tf = ResolveTransferFunction(Value(view, "tf", "ct-bone"), ctx);
-  if (!tf.ok()) return tf.status();
-  s.tf = std::move(tf.value());
-  // An edited curve (the TF editor) replaces the preset's opacity; the preset's colours stay
-  // unless a point has a colour of its own (then every point's colour is the ramp).
-  const std::string opacity = Value(view, "opacity");
-  if (!opacity.empty()) {
-    auto points = ParseTfPoints(opacity);
-    if (!points.ok()) return points.status();
-    const bool coloured = std::any_of(points->begin(), points->end(), [](const TfPoint& p) { return p.has_color; });
-    std::vector<TransferFunction::ColorPoint> colors;
-    s.tf.opacity.clear();
-    for (const auto& p : points.value()) {
-      s.tf.opacity.push_back({p.value, p.alpha});
-      if (!coloured) continue;
-      const auto preset = s.tf.Color(p.value);
-      colors.push_back(p.has_color ? TransferFunction::ColorPoint{p.value, p.rgb[0] / 255.0, p.rgb[1] / 255.0, p.rgb[2] / 255.0}
-                                   : TransferFunction::ColorPoint{p.value, preset[0], preset[1], preset[2]});
-    }
-    if (coloured) s.tf.color = std::move(colors);
+  ViewContext ctx;
+  ctx.dims = vol.value()->dims, ctx.spacing = vol.value()->spacing;
+  SHASTRA_RETURN_IF_ERROR(RangeOf(name, &ctx.tf.data_min, &ctx.tf.data_max));
+  for (const ViewAttribute& a : ViewAttributes()) {
+    if (a.name) SHASTRA_RETURN_IF_ERROR(ApplyViewValue(a, Value(view, a.name, a.fallback), ctx, &s));
   }
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(s));
   return s;
@@ -204,13 +164,13 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
 
 Result<RenderedImage> Engine::Render(const std::string& name, int width, int height, int threads) {
   const std::string view = "view/" + name;
-  const std::string mode = Value(view, "mode", "volume");
+  const std::string mode = Value(view, "mode", ViewDefault("mode"));
   auto vol = VolumeOf(name);
   if (!vol.ok()) return vol.status();
   if (mode == "slice") {
     // A cross section, windowed to the slice's 1st..99th percentile, grey.
     SliceSpec spec;
-    const std::string axis = Value(view, "axis", "z");
+    const std::string axis = Value(view, "axis", ViewDefault("axis"));
     spec.axis = axis == "x" ? 0 : axis == "y" ? 1 : 2;
     double index = -1;
     if (IsNumber(Value(view, "index"), &index)) spec.index = static_cast<int64_t>(index);

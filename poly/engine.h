@@ -23,16 +23,14 @@
 #include "session/shared_state.h"
 #include "volume/extract.h"
 #include "volume/render.h"
+#include "volume/view_spec.h"
 #include "volume/volume.h"
 
 namespace shastra::poly {
 
 // The shared data model lives with the session manager, which orders it (session/shared_state.h).
 using session::Action;
-using session::FormatTfPoints;
-using session::ParseTfPoints;
 using session::SharedState;
-using session::TfPoint;
 
 class Engine {
  public:

@@ -528,9 +528,9 @@ void Input(Widget, XtPointer, XtPointer call) {
     const unsigned b = ev->xbutton.button;
     g.drag = b == Button3 ? Gui::Drag::kZoom : b == Button2 || (ev->xbutton.state & ShiftMask) ? Gui::Drag::kPan : Gui::Drag::kRotate;
     g.drag_x = ev->xbutton.x, g.drag_y = ev->xbutton.y;
-    g.drag_azimuth = std::atof(g.engine.Value(v, "azimuth", "0").c_str());
-    g.drag_elevation = std::atof(g.engine.Value(v, "elevation", "0").c_str());
-    g.drag_zoom = std::atof(g.engine.Value(v, "zoom", "1").c_str());
+    g.drag_azimuth = std::atof(g.engine.Value(v, "azimuth", ViewDefault("azimuth")).c_str());
+    g.drag_elevation = std::atof(g.engine.Value(v, "elevation", ViewDefault("elevation")).c_str());
+    g.drag_zoom = std::atof(g.engine.Value(v, "zoom", ViewDefault("zoom")).c_str());
     g.drag_pan_x = g.drag_pan_y = 0;
     std::sscanf(g.engine.Value(v, "pan", "0,0").c_str(), "%lf,%lf", &g.drag_pan_x, &g.drag_pan_y);
     g.drag_mm = 0;
@@ -540,7 +540,8 @@ void Input(Widget, XtPointer, XtPointer call) {
       if (s.ok() && vol.ok()) g.drag_mm = PanPerPixel(s->camera, vol.value()->dims, vol.value()->spacing, g.ph);
     }
   } else if (ev->type == ButtonPress && (ev->xbutton.button == Button4 || ev->xbutton.button == Button5)) {
-    const double zoom = std::atof(g.engine.Value(v, "zoom", "1").c_str()) * (ev->xbutton.button == Button4 ? 1.1 : 1 / 1.1);
+    const double zoom =
+        std::atof(g.engine.Value(v, "zoom", ViewDefault("zoom")).c_str()) * (ev->xbutton.button == Button4 ? 1.1 : 1 / 1.1);
     Command("view " + g.view + " zoom " + std::to_string(std::clamp(zoom, 0.01, 1000.0)));
   } else if (ev->type == MotionNotify && g.drag == Gui::Drag::kNone && g.session_fd >= 0) {
     // The telepointer: at most one update every 30 ms from here; the manager coalesces further.

@@ -306,8 +306,9 @@ std::string GuiDrag(const std::string&, std::istringstream& in, const std::strin
   if (!st.ok()) return "error: " + st.message();
   while (XtAppPending(g.app) & XtIMXEvent) XtAppProcessEvent(g.app, XtIMXEvent);
   const std::string v = "view/" + g.view;
-  return "ok drag azimuth=" + g.engine.Value(v, "azimuth", "0") + " elevation=" + g.engine.Value(v, "elevation", "0") +
-         " zoom=" + g.engine.Value(v, "zoom", "1") + " pan=" + g.engine.Value(v, "pan", "0,0");
+  return "ok drag azimuth=" + g.engine.Value(v, "azimuth", ViewDefault("azimuth")) +
+         " elevation=" + g.engine.Value(v, "elevation", ViewDefault("elevation")) +
+         " zoom=" + g.engine.Value(v, "zoom", ViewDefault("zoom")) + " pan=" + g.engine.Value(v, "pan", "0,0");
 }
 
 std::string GuiType(const std::string& line, std::istringstream&, const std::string&) {

@@ -4,8 +4,9 @@
 // The state is plain data: objects ("volume/head", "view/head") of string attributes ("path",
 // "azimuth", "tf", ...). Every change is an Action (object, attribute, value) applied in order, so
 // two copies that apply the same actions in the same order hold identical state (Digest compares
-// them). The attribute schema (which objects and attributes exist, what their values must be) is
-// here too, so that a session manager can refuse a bad value without knowing what a volume is.
+// them). The schema (which objects exist; a view's attributes and their values are the table of
+// volume/view_spec.h) is checked here, so that a session manager can refuse a bad value without
+// knowing what a volume is.
 // Plain values: no threads, no I/O; errors are kInvalidArgument naming the attribute.
 #ifndef SHASTRA_SESSION_SHARED_STATE_H_
 #define SHASTRA_SESSION_SHARED_STATE_H_
@@ -19,18 +20,6 @@
 #include "base/status.h"
 
 namespace shastra::session {
-
-// One control point of a view's edited transfer function (its `opacity` attribute, points joined
-// by ';'): "VALUE:ALPHA", or "VALUE:ALPHA:#RRGGBB" with a colour of its own. When any point has a
-// colour, the colours are the points' (a point without one takes the preset's colour at its
-// value); otherwise the preset's colours stay. Values increase; 1 to 256 points.
-struct TfPoint {
-  double value = 0, alpha = 0;
-  bool has_color = false;
-  std::array<uint8_t, 3> rgb{};
-};
-Result<std::vector<TfPoint>> ParseTfPoints(const std::string& text);
-std::string FormatTfPoints(const std::vector<TfPoint>& points);
 
 // One modifying action. An empty value removes the attribute; attribute "*" with an empty value
 // removes the whole object.
@@ -61,12 +50,6 @@ struct SharedState {
 bool ValidName(const std::string& s);
 // A number: the whole text, finite.
 bool IsNumber(const std::string& s, double* out = nullptr);
-// `s` cut at `sep` (a trailing empty piece dropped): cutaway lists, TF points.
-std::vector<std::string> SplitList(const std::string& s, char sep);
-// A view's `pan`: "X,Y" in millimetres.
-bool ParsePan(const std::string& text, double* x, double* y);
-// Whether a view has attribute `attr`.
-bool IsViewAttribute(const std::string& attr);
 // SHA-256 as 64 hex digits.
 std::string Hex(const std::array<uint8_t, 32>& digest);
 

@@ -133,18 +133,18 @@ TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[
 }
 
 TEST_CASE("Edited transfer-function points carry their own colours; the others keep the preset's", "[poly]") {
-  auto points = session::ParseTfPoints("900:0;1000:0.6:#ff8000;1100:0");
+  auto points = ParseTfPoints("900:0;1000:0.6:#ff8000;1100:0");
   REQUIRE(points.ok());
   REQUIRE(points->size() == 3);
   CHECK_FALSE(points.value()[0].has_color);
   CHECK(points.value()[1].has_color);
   CHECK(points.value()[1].rgb == std::array<uint8_t, 3>{255, 128, 0});
-  CHECK(session::FormatTfPoints(points.value()) == "900:0;1000:0.6:#ff8000;1100:0");
+  CHECK(FormatTfPoints(points.value()) == "900:0;1000:0.6:#ff8000;1100:0");
   for (const char* bad : {"900:0;1000:0.6:#ff80", "900:0:red", "900:2", "900", "1000:0;900:0", "900:0:#ff8000:1", "900:0:"}) {
     CAPTURE(bad);
-    CHECK_FALSE(session::ParseTfPoints(bad).ok());
+    CHECK_FALSE(ParseTfPoints(bad).ok());
   }
-  CHECK_THAT(session::ParseTfPoints("900:0:#12345g").status().message(), Catch::Contains("is not #RRGGBB"));
+  CHECK_THAT(ParseTfPoints("900:0:#12345g").status().message(), Catch::Contains("is not #RRGGBB"));
   // Through a view: the coloured point's colour, and the preset's colour at the others' values.
   TempDir dir;
   const std::string path = PhantomFile(dir);

@@ -11,6 +11,7 @@
 #include "poly/coordinator.h"
 #include "tools/tools.h"
 #include "volume/render.h"
+#include "volume/view_spec.h"
 #include "volume/volume.h"
 #include "xdr/conn.h"
 #include "xs/xs.h"
@@ -92,20 +93,24 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
   if (!size.ok()) return size.status();
   s->width = static_cast<int>(size.value()[0]);
   s->height = static_cast<int>(size.value()[1]);
-  auto num = [&](const char* name, double* dst) -> Status {
-    if (!args.has(name)) return Status::Ok();
-    auto v = ParseDouble(std::string("--") + name, args.get(name));
-    if (!v.ok()) return v.status();
-    *dst = v.value();
-    return Status::Ok();
-  };
-  SHASTRA_RETURN_IF_ERROR(num("azimuth", &s->camera.azimuth));
-  SHASTRA_RETURN_IF_ERROR(num("elevation", &s->camera.elevation));
-  SHASTRA_RETURN_IF_ERROR(num("roll", &s->camera.roll));
-  SHASTRA_RETURN_IF_ERROR(num("zoom", &s->camera.zoom));
-  SHASTRA_RETURN_IF_ERROR(num("fov", &s->camera.fov));
-  SHASTRA_RETURN_IF_ERROR(num("step", &s->step));
-  SHASTRA_RETURN_IF_ERROR(num("termination", &s->termination));
+  // The view's flags (volume/view_spec.h: the same table as POLY's view attributes), each given
+  // value in turn, or the default; --pan moves each frame's camera (FrameCamera).
+  ViewContext ctx;
+  ctx.dims = vol.dims, ctx.spacing = vol.spacing;
+  ComputeRange(vol, &ctx.tf.data_min, &ctx.tf.data_max);
+  if (args.has("hu-offset")) {
+    auto o = args.Double("hu-offset", 0);
+    if (!o.ok()) return o.status();
+    ctx.tf.has_hu_offset = true;
+    ctx.tf.hu_offset = o.value();
+  }
+  for (const ViewAttribute& a : ViewAttributes()) {
+    if (!a.flag || !a.apply || a.syntax == ViewSyntax::kPan) continue;
+    const std::vector<std::string> given = args.has(a.flag) ? args.all(a.flag) : std::vector<std::string>{a.fallback};
+    for (const std::string& v : given) {
+      if (!v.empty()) SHASTRA_RETURN_IF_ERROR(ApplyViewFlag(a, v, ctx, s));
+    }
+  }
   if (args.has("ortho")) s->camera.projection = Projection::kOrthographic;
   if (args.has("eye")) {
     s->camera.explicit_eye = true;
@@ -114,17 +119,6 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
     SHASTRA_RETURN_IF_ERROR(ParseVec(args, "up", &s->camera.up));
   } else if (args.has("at") || args.has("up")) {
     return InvalidArgument("--at and --up need --eye");
-  }
-  if (args.has("sampler") && !ParseSampler(args.get("sampler"), &s->sampler)) {
-    return InvalidArgument("--sampler " + Quote(args.get("sampler")) + " is not nearest or trilinear");
-  }
-  if (args.has("shading") && !ParseShading(args.get("shading"), &s->shading)) {
-    return InvalidArgument("--shading " + Quote(args.get("shading")) + " is not none, zbuffer or gradient");
-  }
-  for (const auto& c : args.all("cutaway")) {
-    auto cut = ParseCutaway(c, vol.dims);
-    if (!cut.ok()) return cut.status();
-    s->cutaways.push_back(cut.value());
   }
   if (args.has("background")) {
     auto bg = ParseList("--background", args.get("background"), 0);
@@ -137,22 +131,9 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
   }
   s->empty_space_skipping = !args.has("no-skip");
   s->jitter = !args.has("no-jitter");
-  TfContext ctx;
-  ComputeRange(vol, &ctx.data_min, &ctx.data_max);
-  if (args.has("hu-offset")) {
-    auto o = args.Double("hu-offset", 0);
-    if (!o.ok()) return o.status();
-    ctx.has_hu_offset = true;
-    ctx.hu_offset = o.value();
-  }
-  const std::string tf_name = args.get("tf", "ct-bone");
-  auto tf = ResolveTransferFunction(tf_name, ctx);
-  if (!tf.ok()) {
-    return tf.status().code() == Code::kNotFound ? InvalidArgument("--tf: " + tf.status().message()) : tf.status();
-  }
-  s->tf = std::move(tf.value());
+  const std::string tf_name = args.get("tf", ViewDefault("tf"));
   if (tf_name.rfind("ct-", 0) == 0) {
-    *tf_note = "tf " + tf_name + " (HU offset " + std::to_string(static_cast<int>(HuOffset(ctx))) + ")";
+    *tf_note = "tf " + tf_name + " (HU offset " + std::to_string(static_cast<int>(HuOffset(ctx.tf))) + ")";
   } else {
     *tf_note = "tf " + tf_name;
   }
@@ -380,9 +361,9 @@ int RunRender(int argc, char** argv) {
   // Applied per frame (FrameCamera), after --rotate has turned the orbit.
   std::vector<double> pan;
   if (args.has("pan")) {
-    auto parsed = ParseList("--pan", args.get("pan"), 2);
+    auto parsed = ParsePan("--pan", args.get("pan"));
     if (!parsed.ok()) return Fail("render", parsed.status());
-    pan = parsed.value();
+    pan = {parsed.value()[0], parsed.value()[1]};
   }
 
   if (args.has("servers") && args.has("kernel")) return UsageError("render", "give --servers or --kernel, not both");
