@@ -37,8 +37,8 @@
 #include <vector>
 
 #include "bench/daemon.h"
-#include "poly/coordinator.h"
-#include "renderd/cell.h"
+#include "renderd/client.h"
+#include "renderd/protocol.h"
 #include "volume/render.h"
 #include "volume/volume.h"
 #include "xdr/codec.h"

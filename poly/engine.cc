@@ -7,7 +7,7 @@
 #include <cmath>
 #include <cstdio>
 
-#include "poly/coordinator.h"
+#include "renderd/client.h"
 #include "volume/extract.h"
 #include "xs/xs.h"
 

@@ -19,7 +19,7 @@
 #include <vector>
 
 #include "base/status.h"
-#include "poly/coordinator.h"
+#include "renderd/client.h"
 #include "session/shared_state.h"
 #include "volume/extract.h"
 #include "volume/render.h"

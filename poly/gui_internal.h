@@ -49,10 +49,10 @@
 #include <vector>
 
 #include "kernel/kernel.h"
-#include "poly/coordinator.h"
 #include "poly/commands.h"
 #include "poly/engine.h"
 #include "poly/gui.h"
+#include "renderd/client.h"
 #include "volume/volume.h"
 #include "xs/xs.h"
 

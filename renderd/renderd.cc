@@ -15,7 +15,7 @@
 #include "base/log.h"
 #include "base/parallel.h"
 #include "kernel/link.h"
-#include "renderd/cell.h"
+#include "renderd/server.h"
 #include "renderd/renderd.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"

@@ -1,4 +1,4 @@
-// CellScheduler (poly/cell_scheduler.h): the queue, re-queueing, refusals and the end of a frame,
+// CellScheduler (renderd/cell_scheduler.h): the queue, re-queueing, refusals and the end of a frame,
 // without sockets.
 #include <catch2/catch.hpp>
 
@@ -8,7 +8,7 @@
 #include <thread>
 #include <vector>
 
-#include "poly/cell_scheduler.h"
+#include "renderd/cell_scheduler.h"
 
 namespace shastra {
 namespace {

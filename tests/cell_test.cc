@@ -2,7 +2,9 @@
 // to the local render (DESIGN: "byte-identical ... for every partition").
 #include <catch2/catch.hpp>
 
-#include "renderd/cell.h"
+#include "renderd/assemble.h"
+#include "renderd/protocol.h"
+#include "renderd/server.h"
 #include "volume/partition.h"
 #include "xdr/messages.h"
 

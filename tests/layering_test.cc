@@ -25,7 +25,7 @@ const std::map<std::string, std::set<std::string>>& Allowed() {
       {"xdr", {"base"}},
       {"volume", {"base", "xs"}},
       {"kernel", {"base", "xdr"}},
-      {"renderd", {"base", "kernel", "volume", "xdr"}},
+      {"renderd", {"base", "kernel", "volume", "xdr", "xs"}},
       {"session", {"base", "kernel", "volume", "xdr"}},
       {"poly", {"base", "kernel", "renderd", "session", "volume", "xdr", "xs"}},
       {"tools", {"base", "kernel", "poly", "renderd", "session", "volume", "xdr", "xs"}},

@@ -12,8 +12,8 @@
 #include <cstring>
 #include <memory>
 
-#include "poly/coordinator.h"
-#include "renderd/cell.h"
+#include "renderd/client.h"
+#include "renderd/protocol.h"
 #include "volume/partition.h"
 #include "tests/test_util.h"
 #include "volume/render.h"

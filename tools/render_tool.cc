@@ -8,7 +8,7 @@
 
 #include "base/parallel.h"
 #include "kernel/kernel.h"
-#include "poly/coordinator.h"
+#include "renderd/client.h"
 #include "tools/tools.h"
 #include "volume/render.h"
 #include "volume/volume.h"

@@ -70,7 +70,7 @@ bool DecodeError(Decoder* d, Error* m);
 // A cell request carries everything a render server needs and nothing it must remember: the
 // view, the classification, the volume's geometry, the cell's rectangle, and the voxels of the
 // cell's footprint as per-slice rectangles (paper §2.4), concatenated slice by slice, row by row,
-// and coded with `codec`. Plain numbers only: renderd/cell.h converts to and from the engine.
+// and coded with `codec`. Plain numbers only: renderd/protocol.h converts to and from the engine.
 
 constexpr uint32_t kMaxImageSide = 16384;
 constexpr uint32_t kMaxCutaways = 64;

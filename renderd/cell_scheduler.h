@@ -1,6 +1,6 @@
-// poly/cell_scheduler.h — which render server renders which cell of a distributed frame (paper
+// renderd/cell_scheduler.h — which render server renders which cell of a distributed frame (paper
 // §2.6: cells go to whichever server is free). Bookkeeping only, no sockets or clocks, so it is
-// tested on its own (tests/cell_scheduler_test.cc); the Coordinator (poly/coordinator.h) drives it
+// tested on its own (tests/cell_scheduler_test.cc); the Coordinator (renderd/client.h) drives it
 // from one thread per server.
 //
 // Cells wait in one queue, in the order given (the Coordinator puts the heaviest first). A server
@@ -11,8 +11,8 @@
 //
 // Thread-safe: every method takes one mutex. `on_over` runs once, under it, when the frame ends
 // (the Coordinator wakes threads blocked on sockets with it); it must not call back in.
-#ifndef SHASTRA_POLY_CELL_SCHEDULER_H_
-#define SHASTRA_POLY_CELL_SCHEDULER_H_
+#ifndef SHASTRA_RENDERD_CELL_SCHEDULER_H_
+#define SHASTRA_RENDERD_CELL_SCHEDULER_H_
 
 #include <condition_variable>
 #include <cstddef>
@@ -79,4 +79,4 @@ class CellScheduler {
 
 }  // namespace shastra
 
-#endif  // SHASTRA_POLY_CELL_SCHEDULER_H_
+#endif  // SHASTRA_RENDERD_CELL_SCHEDULER_H_

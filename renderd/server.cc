@@ -1,87 +1,13 @@
-#include "base/parallel.h"
-#include "renderd/cell.h"
-
-#include <openssl/evp.h>
+// renderd/server.cc — the render server's block cache, assembled volumes and cell casts
+// (renderd/server.h).
+#include "renderd/server.h"
 
 #include <algorithm>
-#include <atomic>
 #include <cstring>
-#include <thread>
 
 namespace shastra {
 
-void SettingsToWire(const RenderSettings& s, xdr::CellRequest* m) {
-  m->width = static_cast<uint32_t>(s.width);
-  m->height = static_cast<uint32_t>(s.height);
-  m->projection = static_cast<uint32_t>(s.camera.projection);
-  m->explicit_eye = s.camera.explicit_eye ? 1 : 0;
-  m->azimuth = s.camera.azimuth, m->elevation = s.camera.elevation, m->roll = s.camera.roll;
-  m->zoom = s.camera.zoom, m->fov = s.camera.fov;
-  for (int i = 0; i < 3; ++i) m->eye[i] = s.camera.eye[i], m->at[i] = s.camera.at[i], m->up[i] = s.camera.up[i];
-  m->sampler = static_cast<uint32_t>(s.sampler);
-  m->shading = static_cast<uint32_t>(s.shading);
-  m->jitter = s.jitter ? 1 : 0;
-  m->skipping = s.empty_space_skipping ? 1 : 0;
-  m->step = s.step, m->termination = s.termination;
-  m->light[0] = s.light.ambient, m->light[1] = s.light.diffuse, m->light[2] = s.light.specular;
-  m->light[3] = s.light.shininess;
-  m->cutaways.clear();
-  for (const auto& c : s.cutaways) {
-    xdr::WireCutaway w;
-    w.kind = static_cast<uint32_t>(c.kind);
-    std::copy(c.v.begin(), c.v.end(), w.v);
-    m->cutaways.push_back(w);
-  }
-  m->opacity.clear();
-  for (const auto& o : s.tf.opacity) m->opacity.push_back({o.value, o.alpha});
-  m->color.clear();
-  for (const auto& c : s.tf.color) m->color.push_back({c.value, c.r, c.g, c.b});
-}
-
-Result<RenderSettings> SettingsFromWire(const xdr::CellRequest& m) {
-  RenderSettings s;
-  s.width = static_cast<int>(m.width);
-  s.height = static_cast<int>(m.height);
-  s.camera.projection = static_cast<Projection>(m.projection);
-  s.camera.explicit_eye = m.explicit_eye != 0;
-  s.camera.azimuth = m.azimuth, s.camera.elevation = m.elevation, s.camera.roll = m.roll;
-  s.camera.zoom = m.zoom, s.camera.fov = m.fov;
-  for (int i = 0; i < 3; ++i) s.camera.eye[i] = m.eye[i], s.camera.at[i] = m.at[i], s.camera.up[i] = m.up[i];
-  s.sampler = static_cast<Sampler>(m.sampler);
-  s.shading = static_cast<Shading>(m.shading);
-  s.jitter = m.jitter != 0;
-  s.empty_space_skipping = m.skipping != 0;
-  s.step = m.step, s.termination = m.termination;
-  s.light = {m.light[0], m.light[1], m.light[2], m.light[3]};
-  for (const auto& w : m.cutaways) {
-    Cutaway c;
-    c.kind = static_cast<Cutaway::Kind>(w.kind);
-    std::copy(w.v, w.v + 6, c.v.begin());
-    s.cutaways.push_back(c);
-  }
-  for (const auto& o : m.opacity) s.tf.opacity.push_back({o.value, o.alpha});
-  for (const auto& c : m.color) s.tf.color.push_back({c.value, c.r, c.g, c.b});
-  auto by_value = [](const auto& a, const auto& b) { return a.value < b.value; };
-  if (!std::is_sorted(s.tf.opacity.begin(), s.tf.opacity.end(), by_value) ||
-      !std::is_sorted(s.tf.color.begin(), s.tf.color.end(), by_value)) {
-    return InvalidArgument("cell.opacity/color: control points are not sorted by value");
-  }
-  SHASTRA_RETURN_IF_ERROR(ValidateSettings(s));
-  return s;
-}
-
 namespace {
-
-// What both modes of a request carry: the view, the volume's geometry, the cell and the codec.
-xdr::CellRequest RequestFor(const Volume& v, const RenderSettings& settings, const Rect& cell, xdr::Codec codec) {
-  xdr::CellRequest m;
-  SettingsToWire(settings, &m);
-  m.scalar_type = static_cast<uint32_t>(v.type);
-  for (int a = 0; a < 3; ++a) m.dims[a] = v.dims[a], m.spacing[a] = v.spacing[a];
-  m.x = cell.x, m.y = cell.y, m.w = cell.w, m.h = cell.h;
-  m.codec = static_cast<uint32_t>(codec);
-  return m;
-}
 
 // The footprint a mode 0 request's slice rectangles describe.
 CellFootprint FootprintOf(const xdr::CellRequest& m) {
@@ -92,127 +18,19 @@ CellFootprint FootprintOf(const xdr::CellRequest& m) {
   return fp;
 }
 
+xdr::CellResult CastCell(const Renderer& renderer, const xdr::CellRequest& m, int threads) {
+  RenderStats stats;
+  CellImage cast = renderer.Cast({m.x, m.y, m.w, m.h}, threads, &stats);
+  xdr::CellResult r;
+  r.x = m.x, r.y = m.y, r.w = m.w, r.h = m.h;
+  r.rgba = std::move(cast.rgba);
+  r.depth = std::move(cast.depth);
+  r.rays = stats.rays, r.samples = stats.samples, r.skipped = stats.skipped, r.terminated = stats.terminated;
+  r.seconds = stats.seconds;
+  return r;
+}
+
 }  // namespace
-
-xdr::CellRequest MakeCellRequest(const Volume& v, const RenderSettings& settings, const Rect& cell,
-                                 const CellFootprint& fp, xdr::Codec codec) {
-  xdr::CellRequest m = RequestFor(v, settings, cell, codec);
-  m.z0 = fp.z0;
-  const size_t vs = ScalarSize(v.type);
-  std::vector<uint8_t> raw;
-  raw.reserve(fp.voxels() * vs);
-  for (int64_t k = fp.z0; k < fp.z1; ++k) {
-    const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
-    m.slices.push_back({r.x0, r.y0, r.x1, r.y1});
-    for (int64_t y = r.y0; y < r.y1; ++y) {
-      const uint8_t* row = v.data.data() + ((static_cast<size_t>(k) * v.dims[1] + y) * v.dims[0] + r.x0) * vs;
-      raw.insert(raw.end(), row, row + static_cast<size_t>(r.x1 - r.x0) * vs);
-    }
-  }
-  m.raw_size = raw.size();
-  m.data = xdr::Encode(codec, raw.data(), raw.size(), static_cast<int>(vs));
-  return m;
-}
-
-xdr::BlockHash HashBlock(ScalarType type, const std::array<int64_t, 3>& extent, const uint8_t* data, size_t size) {
-  uint8_t prefix[16];
-  const uint32_t words[4] = {static_cast<uint32_t>(type), static_cast<uint32_t>(extent[0]),
-                             static_cast<uint32_t>(extent[1]), static_cast<uint32_t>(extent[2])};
-  for (int i = 0; i < 4; ++i)
-    for (int b = 0; b < 4; ++b) prefix[4 * i + b] = static_cast<uint8_t>(words[i] >> (24 - 8 * b));
-  xdr::BlockHash h{};
-  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
-  unsigned int len = 0;
-  EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr);
-  EVP_DigestUpdate(ctx, prefix, sizeof prefix);
-  EVP_DigestUpdate(ctx, data, size);
-  EVP_DigestFinal_ex(ctx, h.data(), &len);
-  EVP_MD_CTX_free(ctx);
-  return h;
-}
-
-std::vector<uint8_t> ExtractBlock(const Volume& v, uint32_t side, int64_t bx, int64_t by, int64_t bz) {
-  const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
-  const auto ext = xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
-                                    static_cast<uint32_t>(bz));
-  const size_t vs = ScalarSize(v.type);
-  std::vector<uint8_t> out(static_cast<size_t>(ext[0] * ext[1] * ext[2]) * vs);
-  size_t at = 0;
-  const size_t row = static_cast<size_t>(ext[0]) * vs;
-  for (int64_t z = 0; z < ext[2]; ++z) {
-    for (int64_t y = 0; y < ext[1]; ++y) {
-      const size_t src = ((static_cast<size_t>(bz * side + z) * v.dims[1] + by * side + y) * v.dims[0] + bx * side) * vs;
-      std::memcpy(&out[at], &v.data[src], row);
-      at += row;
-    }
-  }
-  return out;
-}
-
-BlockIndex BuildBlockIndex(const Volume& v, uint32_t side, int threads) {
-  BlockIndex index;
-  index.side = side;
-  for (int a = 0; a < 3; ++a) index.grid[a] = (v.dims[a] + side - 1) / side;
-  index.hashes.resize(static_cast<size_t>(index.grid[0] * index.grid[1] * index.grid[2]));
-  const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
-  ParallelFor(threads, static_cast<int64_t>(index.hashes.size()), [&](int64_t item) {
-      const size_t i = static_cast<size_t>(item);
-      const auto [bx, by, bz] = index.coords(i);
-      const auto block = ExtractBlock(v, side, bx, by, bz);
-      index.hashes[i] = HashBlock(v.type,
-                                  xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
-                                                   static_cast<uint32_t>(bz)),
-                                  block.data(), block.size());
-  });
-  return index;
-}
-
-std::vector<size_t> FootprintBlocks(const CellFootprint& fp, const BlockIndex& index) {
-  std::vector<size_t> out;
-  const int64_t side = index.side;
-  for (int64_t k = fp.z0; k < fp.z1; ++k) {
-    const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
-    if (r.empty()) continue;
-    for (int64_t by = r.y0 / side; by <= (r.y1 - 1) / side; ++by)
-      for (int64_t bx = r.x0 / side; bx <= (r.x1 - 1) / side; ++bx) out.push_back(index.at(bx, by, k / side));
-  }
-  std::sort(out.begin(), out.end());
-  out.erase(std::unique(out.begin(), out.end()), out.end());
-  return out;
-}
-
-xdr::CellRequest MakeBlockCellRequest(const Volume& v, const RenderSettings& settings, const Rect& cell,
-                                      const CellFootprint& fp, const BlockIndex& index,
-                                      const std::vector<size_t>& blocks, const std::vector<bool>& send_data,
-                                      xdr::Codec codec) {
-  xdr::CellRequest m = RequestFor(v, settings, cell, codec);
-  m.mode = 1;
-  const Dims off = fp.box_offset(), dims = fp.box_dims();
-  for (int a = 0; a < 3; ++a) m.box[a] = off[a], m.box[a + 3] = off[a] + dims[a];
-  m.block_side = index.side;
-  const int vs = static_cast<int>(ScalarSize(v.type));
-  for (size_t k = 0; k < blocks.size(); ++k) {
-    const size_t i = blocks[k];
-    xdr::WireBlock b;
-    const auto at = index.coords(i);
-    b.bx = static_cast<uint32_t>(at[0]), b.by = static_cast<uint32_t>(at[1]), b.bz = static_cast<uint32_t>(at[2]);
-    b.hash = index.hashes[i];
-    if (send_data[k]) {
-      const auto raw = ExtractBlock(v, index.side, b.bx, b.by, b.bz);
-      b.has_data = 1;
-      b.raw_size = raw.size();
-      b.data = xdr::Encode(codec, raw.data(), raw.size(), vs);
-    }
-    m.blocks.push_back(std::move(b));
-  }
-  return m;
-}
-
-size_t BlockHashOf::operator()(const xdr::BlockHash& h) const {
-  size_t v;
-  std::memcpy(&v, h.data(), sizeof v);
-  return v;
-}
 
 BlockData BlockCache::Get(const xdr::BlockHash& hash) {
   std::lock_guard<std::mutex> lock(mu_);
@@ -459,22 +277,6 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
   return p;
 }
 
-namespace {
-
-xdr::CellResult CastCell(const Renderer& renderer, const xdr::CellRequest& m, int threads) {
-  RenderStats stats;
-  CellImage cast = renderer.Cast({m.x, m.y, m.w, m.h}, threads, &stats);
-  xdr::CellResult r;
-  r.x = m.x, r.y = m.y, r.w = m.w, r.h = m.h;
-  r.rgba = std::move(cast.rgba);
-  r.depth = std::move(cast.depth);
-  r.rays = stats.rays, r.samples = stats.samples, r.skipped = stats.skipped, r.terminated = stats.terminated;
-  r.seconds = stats.seconds;
-  return r;
-}
-
-}  // namespace
-
 Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
   const xdr::CellRequest& m = p.request;
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
@@ -571,92 +373,6 @@ Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int t
   auto prepared = PrepareCell(request, nullptr, 0);
   if (!prepared.ok()) return prepared.status();
   return RenderPreparedCell(prepared.value(), threads);
-}
-
-ImageAssembler::ImageAssembler(const RenderSettings& s, const ViewGeometry& geo, const std::vector<Rect>& expected)
-    : settings_(s), geometry_(geo) {
-  whole_.rect = {0, 0, s.width, s.height};
-  const size_t n = static_cast<size_t>(s.width) * s.height;
-  whole_.rgba.assign(n * 4, 0);
-  whole_.depth.assign(n, kNoDepth);
-  shaded_rgba_.assign(n * 4, 0);
-  known_.assign(n, 1);
-  shaded_.assign(n, 1);
-  for (const Rect& r : expected) {
-    for (int y = r.y; y < r.y + r.h; ++y) {
-      std::fill_n(&known_[static_cast<size_t>(y) * s.width + r.x], r.w, 0);
-      std::fill_n(&shaded_[static_cast<size_t>(y) * s.width + r.x], r.w, 0);
-    }
-  }
-  shaded_count_ = static_cast<size_t>(std::count(shaded_.begin(), shaded_.end(), 1));
-}
-
-bool ImageAssembler::Ready(int x, int y) const {
-  // ShadeZBuffer reads the pixel and its four neighbours.
-  const int w = settings_.width, h = settings_.height;
-  auto known = [&](int px, int py) {
-    return px < 0 || py < 0 || px >= w || py >= h || known_[static_cast<size_t>(py) * w + px];
-  };
-  if (settings_.shading != Shading::kZBuffer) return known(x, y);
-  return known(x, y) && known(x - 1, y) && known(x + 1, y) && known(x, y - 1) && known(x, y + 1);
-}
-
-void ImageAssembler::ShadeRun(int y, int x0, int x1) {
-  const size_t at = static_cast<size_t>(y) * settings_.width + x0;
-  const size_t n = static_cast<size_t>(x1 - x0);
-  if (settings_.shading == Shading::kZBuffer) {
-    const auto px = ShadeZBuffer(whole_, {x0, y, x1 - x0, 1}, geometry_, settings_.light);
-    std::memcpy(&shaded_rgba_[at * 4], px.data(), n * 4);
-  } else {
-    std::memcpy(&shaded_rgba_[at * 4], &whole_.rgba[at * 4], n * 4);
-  }
-  std::fill_n(&shaded_[at], n, 1);
-  shaded_count_ += n;
-}
-
-void ImageAssembler::Add(const xdr::CellResult& c) {
-  const int w = settings_.width;
-  for (int y = 0; y < c.h; ++y) {
-    const size_t dst = static_cast<size_t>(c.y + y) * w + c.x;
-    std::memcpy(&whole_.rgba[dst * 4], &c.rgba[static_cast<size_t>(y) * c.w * 4], static_cast<size_t>(c.w) * 4);
-    std::memcpy(&whole_.depth[dst], &c.depth[static_cast<size_t>(y) * c.w], static_cast<size_t>(c.w) * sizeof(float));
-    std::fill_n(&known_[dst], c.w, 1);
-  }
-  stats_.rays += c.rays, stats_.samples += c.samples, stats_.skipped += c.skipped;
-  stats_.terminated += c.terminated, stats_.seconds += c.seconds;
-  // Candidates: the cell and the one-pixel ring around it (neighbours waiting for this cell).
-  const int x0 = std::max(0, c.x - 1), x1 = std::min(w, c.x + c.w + 1);
-  const int y0 = std::max(0, c.y - 1), y1 = std::min(settings_.height, c.y + c.h + 1);
-  for (int y = y0; y < y1; ++y) {
-    int run = -1;
-    for (int x = x0; x <= x1; ++x) {
-      const bool go = x < x1 && !shaded_[static_cast<size_t>(y) * w + x] && Ready(x, y);
-      if (go && run < 0) run = x;
-      if (!go && run >= 0) {
-        ShadeRun(y, run, x);
-        run = -1;
-      }
-    }
-  }
-}
-
-RenderedImage ImageAssembler::Finish() {
-  RenderedImage out;
-  out.width = settings_.width;
-  out.height = settings_.height;
-  out.stats = stats_;
-  out.rgba = Composite(shaded_rgba_, settings_.background);
-  out.depth = std::move(whole_.depth);
-  return out;
-}
-
-RenderedImage AssembleImage(const std::vector<xdr::CellResult>& cells, const RenderSettings& s,
-                            const ViewGeometry& geo) {
-  std::vector<Rect> rects;
-  for (const auto& c : cells) rects.push_back({c.x, c.y, c.w, c.h});
-  ImageAssembler a(s, geo, rects);
-  for (const auto& c : cells) a.Add(c);
-  return a.Finish();
 }
 
 }  // namespace shastra

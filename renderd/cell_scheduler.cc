@@ -1,5 +1,5 @@
-// poly/cell_scheduler.cc — the queue of a distributed frame's cells (poly/cell_scheduler.h).
-#include "poly/cell_scheduler.h"
+// renderd/cell_scheduler.cc — the queue of a distributed frame's cells (renderd/cell_scheduler.h).
+#include "renderd/cell_scheduler.h"
 
 namespace shastra {
 

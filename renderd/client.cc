@@ -1,23 +1,20 @@
-#include "base/parallel.h"
-#include "poly/coordinator.h"
+// renderd/client.cc — the Coordinator: one frame over a set of render servers (renderd/client.h).
+#include "renderd/client.h"
 
 #include <sys/eventfd.h>
 #include <unistd.h>
 
 #include <algorithm>
-#include <atomic>
-#include <chrono>
-#include <condition_variable>
 #include <cstring>
 #include <deque>
-#include <list>
-#include <map>
 #include <mutex>
 #include <thread>
 #include <unordered_map>
 
-#include "renderd/cell.h"
-#include "poly/cell_scheduler.h"
+#include "base/parallel.h"
+#include "renderd/assemble.h"
+#include "renderd/cell_scheduler.h"
+#include "renderd/protocol.h"
 #include "xdr/conn.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
@@ -166,6 +163,21 @@ struct Coordinator::Impl {
   // Sends one cell: the blocks its footprint needs, with the data of those the server lacks (or
   // of all of them: all_data), or its footprint voxels inline (protocol version 1, no cache).
   Status SendCell(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data);
+  // The frame's cells that need a server (their frustum meets the volume), heaviest first, and
+  // their footprints.
+  void Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo, std::vector<Rect>* work,
+            std::vector<CellFootprint>* footprints) const;
+  // A cell sent and not yet answered.
+  struct Sent {
+    uint32_t id;
+    size_t cell;
+    bool all_data;
+  };
+  // SendCell, noting the cell as outstanding first (so a failed send puts it back in the queue).
+  Status Send(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data, std::deque<Sent>* outstanding);
+  // One reply from server si: a result is pasted, a refusal re-queued, a missing-data answer sent
+  // again with all its data. An error (its message) means the server is to be dropped.
+  Status Answer(Frame& f, size_t si, bool blocks, const std::vector<uint8_t>& reply, std::deque<Sent>* outstanding);
 };
 
 Coordinator::Coordinator(DistributedOptions options) : impl_(std::make_unique<Impl>()) {
@@ -212,13 +224,58 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
   return sv.conn->Send(body);
 }
 
+Status Coordinator::Impl::Send(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data,
+                               std::deque<Sent>* outstanding) {
+  outstanding->push_back({sv.next_id, cell, all_data || !blocks});
+  return SendCell(f, sv, blocks, cell, all_data);
+}
+
+Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::vector<uint8_t>& reply,
+                                 std::deque<Sent>* outstanding) {
+  Server& sv = servers[si];
+  xdr::Decoder d(reply.data(), reply.size());
+  xdr::Header h;
+  if (!xdr::DecodeHeader(&d, &h)) return d.status();
+  // Results come back in the order the server finished them, not the order they were sent.
+  auto it = std::find_if(outstanding->begin(), outstanding->end(), [&](const Sent& o) { return o.id == h.request_id; });
+  if (it == outstanding->end()) return IoError("answer to unknown request " + std::to_string(h.request_id));
+  const Sent sent = *it;
+  outstanding->erase(it);
+  if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+    xdr::Error e;
+    if (!xdr::DecodeError(&d, &e)) return Corrupt("malformed ERROR message");
+    if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
+      // The server evicted (or never had) blocks we named: send this cell again with all its data.
+      for (size_t b : FootprintBlocks(f.footprints[sent.cell], index)) sv.held.Erase(index.hashes[b]);
+      {
+        std::lock_guard<std::mutex> lock(f.mu);
+        ++f.stats->resent;
+      }
+      return Send(f, sv, blocks, sent.cell, true, outstanding);
+    }
+    // This cell failed on this server only: another server gets it; this one goes on.
+    f.sched.Refuse(sent.cell, si,
+                   sv.name + ": " + "cell " + RectText(f.work[sent.cell]) + ": ERROR " + std::to_string(e.code) +
+                       ": " + e.text);
+    return Status::Ok();
+  }
+  xdr::CellResult res;
+  if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res, sv.version)) {
+    return Corrupt("malformed CELL_RESULT: " + d.status().message());
+  }
+  const Rect& want = f.work[sent.cell];
+  if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return Corrupt("result for the wrong cell");
+  std::lock_guard<std::mutex> lock(f.mu);
+  f.stats->bytes_received += reply.size() + 4;
+  if (f.sched.Finish(sent.cell, si)) {
+    f.assembler.Add(res);
+    f.seconds[sent.cell] = res.seconds;
+  }
+  return Status::Ok();
+}
+
 void Coordinator::Impl::Serve(Frame& f, size_t si) {
   Server& sv = servers[si];
-  struct Sent {
-    uint32_t id;
-    size_t cell;
-    bool all_data;
-  };
   std::deque<Sent> outstanding;
   const auto drop = [&] {
     sv.conn.reset();
@@ -249,16 +306,12 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
       return woken ? leave() : fail(st.message());
     }
   }
-  auto send = [&](size_t cell, bool all_data) {
-    outstanding.push_back({sv.next_id, cell, all_data || !blocks});
-    return SendCell(f, sv, blocks, cell, all_data);
-  };
   while (true) {
     // Top up to `in_flight` outstanding cells.
     while (static_cast<int>(outstanding.size()) < std::max(1, options.in_flight)) {
       size_t cell;
       if (!f.sched.TryTake(si, &cell)) break;
-      if (Status s = send(cell, false); !s.ok()) return fail(s.message());
+      if (Status s = Send(f, sv, blocks, cell, false, &outstanding); !s.ok()) return fail(s.message());
     }
     if (outstanding.empty()) {
       // Nothing to send now: wait until the queue has a cell for us (a failed server's or a
@@ -269,67 +322,12 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
     auto reply = sv.conn->Receive(wake_fd, &woken);
     if (woken) return leave();
     if (!reply.ok()) return fail(reply.status().message());
-    xdr::Decoder d(reply->data(), reply->size());
-    xdr::Header h;
-    if (!xdr::DecodeHeader(&d, &h)) return fail(d.status().message());
-    // Results come back in the order the server finished them, not the order they were sent.
-    auto it = std::find_if(outstanding.begin(), outstanding.end(), [&](const Sent& o) { return o.id == h.request_id; });
-    if (it == outstanding.end()) return fail("answer to unknown request " + std::to_string(h.request_id));
-    const Sent sent = *it;
-    outstanding.erase(it);
-    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
-      xdr::Error e;
-      if (!xdr::DecodeError(&d, &e)) return fail("malformed ERROR message");
-      if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
-        // The server evicted (or never had) blocks we named: send this cell again with all its data.
-        for (size_t b : FootprintBlocks(f.footprints[sent.cell], index)) sv.held.Erase(index.hashes[b]);
-        {
-          std::lock_guard<std::mutex> lock(f.mu);
-          ++f.stats->resent;
-        }
-        if (Status s = send(sent.cell, true); !s.ok()) return fail(s.message());
-        continue;
-      }
-      // This cell failed on this server only: another server gets it; this one goes on.
-      f.sched.Refuse(sent.cell, si,
-                     sv.name + ": " + "cell " + RectText(f.work[sent.cell]) + ": ERROR " + std::to_string(e.code) +
-                         ": " + e.text);
-      continue;
-    }
-    xdr::CellResult res;
-    if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res, sv.version)) {
-      return fail("malformed CELL_RESULT: " + d.status().message());
-    }
-    const Rect& want = f.work[sent.cell];
-    if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return fail("result for the wrong cell");
-    std::lock_guard<std::mutex> lock(f.mu);
-    f.stats->bytes_received += reply->size() + 4;
-    if (f.sched.Finish(sent.cell, si)) {
-      f.assembler.Add(res);
-      f.seconds[sent.cell] = res.seconds;
-    }
+    if (Status st = Answer(f, si, blocks, reply.value(), &outstanding); !st.ok()) return fail(st.message());
   }
 }
 
-Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
-                                          DistributedStats* stats, const Progress& progress) {
-  Impl& im = *impl_;
-  const DistributedOptions& options = im.options;
-  const Volume& volume = *volume_ptr;
-  SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
-  if (options.servers.empty()) return InvalidArgument("--servers: no render server given");
-  if (im.wake_fd < 0) return IoError(std::string("eventfd: ") + std::strerror(errno));
-  *stats = DistributedStats();
-  if (im.volume != volume_ptr) {
-    im.volume = volume_ptr;
-    if (options.cache) {
-      im.index = BuildBlockIndex(volume, kBlockSide, HardwareThreads());
-    }
-  }
-  uint64_t drain;
-  while (::read(im.wake_fd, &drain, sizeof drain) > 0) {
-  }
-  const ViewGeometry geo(volume.dims, volume.spacing, settings.camera, settings.width, settings.height);
+void Coordinator::Impl::Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo,
+                             std::vector<Rect>* work, std::vector<CellFootprint>* footprints) const {
   const int stencil = StencilRadius(settings);
   std::vector<Rect> cells;
   std::vector<CellFootprint> all;  // each cell's footprint
@@ -352,16 +350,38 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
     if (all[i].voxels() > 0) order.push_back(i);
   }
   auto cost = [&](size_t i) {
-    auto it = im.last_seconds.find(Impl::Key(cells[i]));
-    return it != im.last_seconds.end() ? it->second : 1e-9 * static_cast<double>(all[i].voxels());
+    auto it = last_seconds.find(Key(cells[i]));
+    return it != last_seconds.end() ? it->second : 1e-9 * static_cast<double>(all[i].voxels());
   };
   std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return cost(a) > cost(b); });
+  for (size_t i : order) {
+    work->push_back(cells[i]);
+    footprints->push_back(std::move(all[i]));
+  }
+}
+
+Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
+                                          DistributedStats* stats, const Progress& progress) {
+  Impl& im = *impl_;
+  const DistributedOptions& options = im.options;
+  const Volume& volume = *volume_ptr;
+  SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
+  if (options.servers.empty()) return InvalidArgument("--servers: no render server given");
+  if (im.wake_fd < 0) return IoError(std::string("eventfd: ") + std::strerror(errno));
+  *stats = DistributedStats();
+  if (im.volume != volume_ptr) {
+    im.volume = volume_ptr;
+    if (options.cache) {
+      im.index = BuildBlockIndex(volume, kBlockSide, HardwareThreads());
+    }
+  }
+  uint64_t drain;
+  while (::read(im.wake_fd, &drain, sizeof drain) > 0) {
+  }
+  const ViewGeometry geo(volume.dims, volume.spacing, settings.camera, settings.width, settings.height);
   std::vector<Rect> work;
   std::vector<CellFootprint> footprints;
-  for (size_t i : order) {
-    work.push_back(cells[i]);
-    footprints.push_back(std::move(all[i]));
-  }
+  im.Plan(volume, settings, geo, &work, &footprints);
   const size_t nservers = im.servers.size();
   stats->cells = work.size();
   stats->cell_rects = work;

@@ -1,18 +1,19 @@
-// poly/coordinator.h — the client side of the distributed algorithm (paper §2.2-2.6).
+// renderd/client.h — the client side of the distributed algorithm (paper §2.2-2.6): what POLY's
+// engine and `shastra render --servers` call to render a frame on a set of render servers.
 //
 // Cells go to whichever render server is free: a shared work queue, each server keeping up to
 // `in_flight` cells outstanding so that transfer and rendering overlap. A server that fails (the
 // connection drops, it stops answering for `timeout_ms`, or it answers ERROR) has its cells put
 // back in the queue for the others; a server that answers ERROR for one cell keeps its other cells
 // and that cell goes to another server; when no server is left (or every server refused a cell)
-// the render fails naming every server and why. Cells are shaded as they arrive (ImageAssembler).
+// the render fails naming every server and why. Cells are shaded as they arrive (ImageAssembler, renderd/assemble.h).
 // The image is byte-identical to the local render of the same view.
 //
 // Threads: one per server, each owning its socket; the queue is a CellScheduler
-// (poly/cell_scheduler.h), the results and byte counts are shared under one mutex. Render
+// (renderd/cell_scheduler.h), the results and byte counts are shared under one mutex. Render
 // returns when every cell is in or all servers failed.
-#ifndef SHASTRA_POLY_COORDINATOR_H_
-#define SHASTRA_POLY_COORDINATOR_H_
+#ifndef SHASTRA_RENDERD_CLIENT_H_
+#define SHASTRA_RENDERD_CLIENT_H_
 
 #include <functional>
 #include <memory>
@@ -96,4 +97,4 @@ Result<RenderedImage> RenderDistributed(const Volume& volume, const RenderSettin
 
 }  // namespace shastra
 
-#endif  // SHASTRA_POLY_COORDINATOR_H_
+#endif  // SHASTRA_RENDERD_CLIENT_H_

@@ -1,0 +1,98 @@
+// renderd/server.h — the render server's cell work, without the event loop (renderd/renderd.h
+// owns that): checking a request and gathering its voxels, then casting it.
+//
+// It owns the server's block store (BlockCache: decoded blocks by hash, shared by every
+// connection) and its assembled volumes (VolumeStore). PrepareCell runs on the loop thread in
+// message order, so a block one request sends is there for the next; RenderPreparedCell runs on
+// a worker of the pool. The cast is byte-identical to the same pixels of a local render (the
+// renderer's guarantee plus the footprint's).
+//
+// Errors are values, each naming the field or the limit: kInvalidArgument (settings), kTooLarge
+// (the brick is above --max-cell-mb), kCorrupt (a block that does not decode or does not match its
+// hash), kNotFound (referenced blocks this server does not hold: the client must send them).
+#ifndef SHASTRA_RENDERD_SERVER_H_
+#define SHASTRA_RENDERD_SERVER_H_
+
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <vector>
+
+#include "renderd/protocol.h"
+#include "volume/render.h"
+#include "xdr/messages.h"
+
+namespace shastra {
+
+using BlockData = std::shared_ptr<const std::vector<uint8_t>>;
+
+// The render server's block store. A block in use by a cell being rendered stays alive
+// (shared_ptr) even if evicted meanwhile. Thread-safe.
+class BlockCache {
+ public:
+  explicit BlockCache(uint64_t capacity_bytes) : lru_(capacity_bytes) {}
+  BlockData Get(const xdr::BlockHash& hash);          // nullptr when absent; marks it recently used
+  void Put(const xdr::BlockHash& hash, BlockData data);  // no-op when larger than the capacity
+  uint64_t capacity() const { return lru_.capacity(); }
+  uint64_t used() const;
+  size_t size() const;
+
+ private:
+  mutable std::mutex mu_;
+  BlockLru<BlockData> lru_;  // guarded by mu_
+};
+
+// The render server's assembled volumes: for each volume (type, size, spacing, block side) that
+// clients send as blocks, one whole-size array into which every block received is copied once,
+// with a BlockGrid kept current block by block and the last renderer (whose classification the
+// next cell of the same transfer function shares). A cell of such a volume then costs only its
+// rays: no per-cell brick, grid or classification. Blocks not yet received are zero and never
+// read (the footprint guarantee); their grid blocks span the type's range, so nothing is skipped
+// on a guess. Volumes that differ in a block at the same place get separate slots. Bounded by
+// bytes, least recently used first. Call Admit in message order from one thread.
+class VolumeStore {
+ public:
+  struct Slot;
+  explicit VolumeStore(uint64_t capacity_bytes) : capacity_(capacity_bytes) {}
+  ~VolumeStore();
+  // The slot holding (or able to hold) the request's blocks, or null when the volume exceeds the
+  // capacity. `have(k)` says whether block k's data is available to copy (`data[k]`).
+  std::shared_ptr<Slot> Find(const xdr::CellRequest& request);
+  // Copies the blocks the slot lacks, refreshes its grid when due; returns the grid to render with.
+  std::shared_ptr<const BlockGrid> Admit(Slot* slot, const xdr::CellRequest& request, const std::vector<BlockData>& data);
+  static bool Holds(const Slot& slot, const xdr::WireBlock& block);
+  static bool InGrid(const Slot& slot, const xdr::WireBlock& block);
+  size_t slots() const { return slots_.size(); }
+
+ private:
+  uint64_t capacity_, used_ = 0, clock_ = 0;
+  std::vector<std::shared_ptr<Slot>> slots_;
+};
+
+// A checked request with its volume blocks in hand, ready for the worker pool.
+struct PreparedCell {
+  xdr::CellRequest request;
+  RenderSettings settings;
+  std::vector<BlockData> blocks;  // mode 1 without a slot: aligned with request.blocks
+  std::shared_ptr<VolumeStore::Slot> slot;  // mode 1 with a slot: render from the whole volume
+  std::shared_ptr<const BlockGrid> grid;    // the slot's grid as of this request
+  std::shared_ptr<const GradientVolume> gradients;  // and its gradient records
+  bool whole = false;  // the grid is exact over this cell's blocks: render from the whole slot;
+                       // else (a volume still streaming in) from a brick of the cell's own
+  size_t blocks_cached = 0, blocks_received = 0;
+};
+// Validates the settings, checks the brick against max_brick_bytes (0: no limit; kTooLarge),
+// and for mode 1 decodes and verifies each inline block against its hash (kCorrupt), stores it in
+// `cache` (may be null) and looks referenced blocks up in `volumes` and `cache` (kNotFound names
+// how many are missing: the client must send them). Call in message order, so a block sent in one
+// request is there for the next.
+Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
+                                 VolumeStore* volumes = nullptr);
+// Assembles the brick (decoding mode 0 data) and casts the cell.
+Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& cell, int threads);
+// Both, without a cache.
+Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int threads);
+
+}  // namespace shastra
+
+#endif  // SHASTRA_RENDERD_SERVER_H_
