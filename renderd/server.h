@@ -56,7 +56,7 @@ class VolumeStore {
   explicit VolumeStore(uint64_t capacity_bytes) : capacity_(capacity_bytes) {}
   ~VolumeStore();
   // The slot holding (or able to hold) the request's blocks, or null when the volume exceeds the
-  // capacity. `have(k)` says whether block k's data is available to copy (`data[k]`).
+  // capacity.
   std::shared_ptr<Slot> Find(const xdr::CellRequest& request);
   // Copies the blocks the slot lacks, refreshes its grid when due; returns the grid to render with.
   std::shared_ptr<const BlockGrid> Admit(Slot* slot, const xdr::CellRequest& request, const std::vector<BlockData>& data);

@@ -2,6 +2,8 @@
 // to the local render (DESIGN: "byte-identical ... for every partition").
 #include <catch2/catch.hpp>
 
+#include <set>
+
 #include "renderd/assemble.h"
 #include "renderd/protocol.h"
 #include "renderd/server.h"
@@ -294,6 +296,42 @@ TEST_CASE("BlockCache evicts the least recently used blocks to stay within its b
   for (uint8_t v = 10; v < 14; ++v) cache.Put(hash(v), block(v));
   CHECK(cache.Get(hash(3)) == nullptr);
   CHECK((*held)[999] == 3);
+}
+
+TEST_CASE("BlockLru as the client's mirror evicts what the server's BlockCache evicts", "[cell]") {
+  // The coordinator names a block without its data when its mirror says the server holds it: the
+  // two must agree after any sequence of sends (and the mirror forgets what the server lacked).
+  BlockCache server(3500);
+  BlockLru<char> mirror(3500);
+  auto hash = [](int v) {
+    xdr::BlockHash h{};
+    h[0] = static_cast<uint8_t>(v);
+    h[7] = static_cast<uint8_t>(v >> 8);
+    return h;
+  };
+  const int sends[] = {1, 2, 3, 1, 4, 2, 5, 5, 6, 1, 7, 3, 8, 2};
+  for (int v : sends) {
+    const uint64_t bytes = 500 + 100 * static_cast<uint64_t>(v % 4);
+    if (!server.Get(hash(v))) server.Put(hash(v), std::make_shared<const std::vector<uint8_t>>(bytes, 0));
+    mirror.Insert(hash(v), 0, bytes);
+    CHECK(mirror.used() == server.used());
+    CHECK(mirror.size() == server.size());
+  }
+  // Worked by hand: 3, 4, 5 and 6 were the least recently used when room was made; 3 came back.
+  const std::set<int> expected = {1, 2, 3, 7, 8};
+  for (int v = 1; v <= 8; ++v) {
+    INFO("block " << v);
+    const bool held = mirror.Find(hash(v)) != nullptr;
+    CHECK(held == (expected.count(v) > 0));
+    CHECK(held == (server.Get(hash(v)) != nullptr));
+  }
+  mirror.Erase(hash(8));
+  CHECK(mirror.Find(hash(8)) == nullptr);
+  CHECK(mirror.used() < server.used());
+  mirror.Reset(100);
+  CHECK(mirror.size() == 0);
+  mirror.Insert(hash(2), 0, 200);  // above the new capacity: not kept
+  CHECK(mirror.Find(hash(2)) == nullptr);
 }
 
 TEST_CASE("ImageAssembler shades cells as they arrive, borders once neighbours are in", "[cell]") {
