@@ -29,7 +29,7 @@ override CXXFLAGS += -std=c++20 $(OPT) -Wall -Wextra $(WERROR) -ffp-contract=off
 LDLIBS   := -ltirpc -lzstd -lcrypto -lpng -lz -lnifti2 -lznz -lgdcmMSFF -lgdcmDSED -lgdcmDICT -lgdcmIOD -lgdcmCommon \
   -lboost_serialization -lXm -lXt -lXext -lX11 -lOSMesa -pthread
 
-LIB_DIRS := base volume xs xdr renderd kernel session poly tools
+LIB_DIRS := base volume xs xdr renderd kernel session poly poly/gui tools
 LIB_SRCS := $(wildcard $(addsuffix /*.cc,$(LIB_DIRS)))
 LIB_OBJS := $(LIB_SRCS:%.cc=$(BUILD)/%.o)
 TEST_SRCS := $(wildcard tests/*.cc)

@@ -97,8 +97,8 @@ Result<std::unique_ptr<xdr::Client>> Register(const std::string& kernel, const s
   return link;
 }
 
-Result<std::vector<std::string>> ReadNotices(xdr::Client* link) {
-  std::vector<std::string> notices;
+Result<std::vector<xdr::SessionEvent>> ReadNotices(xdr::Client* link) {
+  std::vector<xdr::SessionEvent> notices;
   do {
     auto body = link->Receive();
     if (!body.ok()) return body.status();
@@ -107,7 +107,7 @@ Result<std::vector<std::string>> ReadNotices(xdr::Client* link) {
     xdr::SessionEvent e;
     if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kSessionEvent) &&
         xdr::DecodeSessionEvent(&d, &e)) {
-      notices.push_back("event " + e.kind + " " + e.user + " " + e.a);
+      notices.push_back(std::move(e));
     }
   } while (link->Buffered());
   return notices;

@@ -45,9 +45,9 @@ Result<std::unique_ptr<xdr::Client>> Register(const std::string& kernel, const s
                                               const xdr::WireService& entry, const std::string& secret, int timeout_ms);
 // The messages a readable registration connection has: the next one, and every further one
 // already read into the client's buffer (which a poll on the fd would not announce). Each relayed
-// notice (an invitation) is a line "event KIND USER A"; other messages give none. An error when
-// the connection failed.
-Result<std::vector<std::string>> ReadNotices(xdr::Client* link);
+// notice (an invitation: kind "invited", the inviter as user, the session's HOST:PORT as a) is
+// the event as decoded; other messages give none. An error when the connection failed.
+Result<std::vector<xdr::SessionEvent>> ReadNotices(xdr::Client* link);
 
 // "HOST:PORT" of an entry.
 std::string Location(const xdr::WireService& s);

@@ -141,8 +141,8 @@ void Interpreter::SetKernel(std::string kernel, std::string secret) {
 
 int Interpreter::session_fd() const { return link_ ? link_->fd() : -1; }
 
-std::vector<std::string> Interpreter::TakeNotices(int wait_ms) {
-  std::vector<std::string> out;
+std::vector<Notice> Interpreter::TakeNotices(int wait_ms) {
+  std::vector<Notice> out;
   out.swap(waiting_);
   if (link_) {
     for (auto& n : link_->Poll(wait_ms)) out.push_back(std::move(n));
@@ -297,10 +297,7 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
     const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
     while (std::chrono::steady_clock::now() < deadline) {
       for (auto& n : link_->Poll(100)) {
-        std::istringstream in(n);
-        std::string ev, kind, who;
-        in >> ev >> kind >> who;
-        const bool match = kind == w[1] && (w.size() == 2 || who == w[2]);
+        const bool match = n.kind == w[1] && (w.size() == 2 || n.user == w[2]);
         waiting_.push_back(std::move(n));
         if (match) return w[1] + (w.size() == 3 ? " " + w[2] : "");
       }

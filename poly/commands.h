@@ -20,6 +20,7 @@
 namespace shastra::poly {
 
 class SessionLink;  // poly/network.h
+struct Notice;      // poly/network.h
 
 class Interpreter {
  public:
@@ -30,8 +31,8 @@ class Interpreter {
   // One line in; the result line out (without a newline). Sets done() after "quit".
   std::string Execute(const std::string& line);
   bool done() const { return done_; }
-  // Notices from the session (joined, invited, baton, say, ...), one line each, to show the user.
-  std::vector<std::string> TakeNotices(int wait_ms = 0);
+  // Notices from the session (joined, invited, baton, say, ...), typed, to show the user.
+  std::vector<Notice> TakeNotices(int wait_ms = 0);
   int session_fd() const;  // -1 outside a session
   const std::string& user() const { return user_; }
   const std::string& kernel() const { return kernel_; }  // empty without --kernel
@@ -74,7 +75,7 @@ class Interpreter {
   Engine* engine_;
   std::string user_, kernel_, secret_;
   std::unique_ptr<SessionLink> link_;
-  std::vector<std::string> waiting_;  // notices kept while "wait" looks for one
+  std::vector<Notice> waiting_;  // notices kept while "wait" looks for one
   bool done_ = false;
 };
 

@@ -10,6 +10,28 @@
 
 namespace shastra::poly {
 
+std::string Notice::Line() const {
+  switch (type) {
+    case Type::kLost:
+      return "event lost " + user + " (" + a + "); reconnecting";
+    case Type::kReconnected:
+      return "event reconnected " + user + " after seq " + a;
+    case Type::kGaveUp:
+      return "event gave up on " + user;
+    case Type::kBadSnapshot:
+      return "event error: bad snapshot from the manager: " + a;
+    case Type::kEvent:
+      break;
+  }
+  std::string line = "event " + kind + " " + user;
+  for (const std::string* f : {&a, &b, &c}) {
+    if (!f->empty()) line += " " + *f;
+  }
+  return line;
+}
+
+Notice Notice::Of(const xdr::SessionEvent& e) { return {Type::kEvent, e.kind, e.user, e.a, e.b, e.c}; }
+
 SessionLink::SessionLink(Engine* engine, std::string user, std::string secret)
     : engine_(engine), user_(std::move(user)), secret_(std::move(secret)) {}
 
@@ -40,7 +62,7 @@ Status SessionLink::Open(const std::string& host_port) {
 }
 
 Status SessionLink::Reconnect(const std::string& why) {
-  notices_.push_back("event lost " + address_ + " (" + why + "); reconnecting");
+  notices_.push_back({Notice::Type::kLost, "lost", address_, why, "", ""});
   int backoff = 100;
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
   while (std::chrono::steady_clock::now() < deadline) {
@@ -51,11 +73,11 @@ Status SessionLink::Reconnect(const std::string& why) {
       auto r = Call("rejoin", "", "", std::to_string(applied_));
       if (!r.ok()) continue;
     }
-    notices_.push_back("event reconnected " + address_ + " after seq " + std::to_string(applied_));
+    notices_.push_back({Notice::Type::kReconnected, "reconnected", address_, std::to_string(applied_), "", ""});
     return Status::Ok();
   }
   client_.reset();
-  notices_.push_back("event gave up on " + address_);
+  notices_.push_back({Notice::Type::kGaveUp, "gave-up", address_, "", "", ""});
   return IoError("the session manager at " + address_ + " did not come back within 60 s");
 }
 
@@ -80,7 +102,7 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
   if (e.kind == "snapshot") {
     auto state = SharedState::Load(e.a);
     if (!state.ok()) {
-      notices_.push_back("event error: bad snapshot from the manager: " + state.status().message());
+      notices_.push_back({Notice::Type::kBadSnapshot, "error", "", state.status().message(), "", ""});
       return;
     }
     if (e.seq >= applied_) {
@@ -95,11 +117,7 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
   }
   if (e.kind == "joined" && e.user == user_) member_ = true;
   if (e.kind == "left" && e.user == user_) member_ = false;
-  std::string line = "event " + e.kind + " " + e.user;
-  for (const std::string* f : {&e.a, &e.b, &e.c}) {
-    if (!f->empty()) line += " " + *f;
-  }
-  notices_.push_back(line);
+  notices_.push_back(Notice::Of(e));
 }
 
 Result<std::string> SessionLink::Call(const std::string& op, const std::string& a, const std::string& b,
@@ -144,7 +162,7 @@ Status SessionLink::Post(const std::string& op, const std::string& a, const std:
   return client_->Send(xdr::EncodeSessionRequest({op, a, b, c}, client_->NextId()));
 }
 
-std::vector<std::string> SessionLink::Poll(int wait_ms) {
+std::vector<Notice> SessionLink::Poll(int wait_ms) {
   while (client_) {
     if (!client_->Buffered()) {
       pollfd p{client_->fd(), POLLIN, 0};
@@ -161,8 +179,8 @@ std::vector<std::string> SessionLink::Poll(int wait_ms) {
   return TakeNotices();
 }
 
-std::vector<std::string> SessionLink::TakeNotices() {
-  std::vector<std::string> out;
+std::vector<Notice> SessionLink::TakeNotices() {
+  std::vector<Notice> out;
   out.swap(notices_);
   return out;
 }

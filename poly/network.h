@@ -2,8 +2,8 @@
 //
 // A SessionLink keeps one authenticated connection to the manager for one user, applies the
 // manager's ordered actions and snapshots to the Engine (in sequence order: an action already
-// applied is skipped, a gap asks for a catch-up), and turns the other events into notice lines
-// for the user. When the connection drops it reconnects by itself with backoff and rejoins from
+// applied is skipped, a gap asks for a catch-up), and turns the other events into typed Notices
+// for the user (the ASCII interface prints Notice::Line(); the GUI acts on the fields). When the connection drops it reconnects by itself with backoff and rejoins from
 // the last action it applied, and says so. Not thread-safe: one caller (the ASCII loop).
 #ifndef SHASTRA_POLY_NETWORK_H_
 #define SHASTRA_POLY_NETWORK_H_
@@ -18,9 +18,29 @@
 
 namespace shastra::xdr {
 class Client;
+struct SessionEvent;
 }
 
 namespace shastra::poly {
+
+// One thing for the user to hear: an event the session manager sent (or the kernel relayed),
+// with its fields as decoded from the wire, or news about the link itself.
+struct Notice {
+  enum class Type {
+    kEvent,        // kind, user, a, b, c: the SESSION_EVENT's fields (joined, say, baton, invited, ...)
+    kLost,         // kind "lost": the connection to user (HOST:PORT) dropped because of a; reconnecting
+    kReconnected,  // kind "reconnected": back at user (HOST:PORT), rejoined after seq a
+    kGaveUp,       // kind "gave-up": user (HOST:PORT) did not come back
+    kBadSnapshot,  // kind "error": the manager's snapshot a would not load
+  };
+  Type type = Type::kEvent;
+  std::string kind, user, a, b, c;
+  // The line the ASCII interface prints: "event KIND USER A B C" (empty fields left out), or the
+  // link's own sentence ("event lost HOST:PORT (WHY); reconnecting", ...).
+  std::string Line() const;
+  // An event as decoded (from the manager, or relayed by the kernel: kernel::ReadNotices).
+  static Notice Of(const xdr::SessionEvent& e);
+};
 
 class SessionLink {
  public:
@@ -34,8 +54,8 @@ class SessionLink {
   // No answer expected (pointer, viewpos).
   Status Post(const std::string& op, const std::string& a = "", const std::string& b = "", const std::string& c = "");
   // Applies what has arrived, waiting up to wait_ms for the first message; returns new notices.
-  std::vector<std::string> Poll(int wait_ms);
-  std::vector<std::string> TakeNotices();
+  std::vector<Notice> Poll(int wait_ms);
+  std::vector<Notice> TakeNotices();
   uint64_t applied() const { return applied_; }
   // Called for each ordered action as it is applied, and for each pointer event (benchmarks, GUI).
   std::function<void(const Action&)> on_action;
@@ -54,7 +74,7 @@ class SessionLink {
   std::unique_ptr<xdr::Client> client_;
   uint64_t applied_ = 0;
   bool member_ = false;
-  std::vector<std::string> notices_;
+  std::vector<Notice> notices_;
 };
 
 }  // namespace shastra::poly

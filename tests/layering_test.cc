@@ -28,14 +28,16 @@ const std::map<std::string, std::set<std::string>>& Allowed() {
       {"renderd", {"base", "kernel", "volume", "xdr"}},
       {"session", {"base", "kernel", "volume", "xdr"}},
       {"poly", {"base", "kernel", "renderd", "session", "volume", "xdr", "xs"}},
-      {"tools", {"base", "kernel", "poly", "renderd", "session", "volume", "xdr", "xs"}},
+      {"poly/gui", {"base", "kernel", "poly", "renderd", "session", "volume", "xdr", "xs"}},
+      {"tools", {"base", "kernel", "poly", "poly/gui", "renderd", "session", "volume", "xdr", "xs"}},
   };
   return k;
 }
 
-// The rooms `text` includes by a quoted "ROOM/..." path.
+// The rooms `text` includes by a quoted "ROOM/..." path: the header's directory ("poly/gui" for
+// "poly/gui/app.h"), so that poly/ including poly/gui/ is an edge like any other.
 std::set<std::string> IncludedRooms(const std::string& text) {
-  static const std::regex include(R"re(^\s*#\s*include\s*"([a-z_]+)/)re", std::regex::multiline);
+  static const std::regex include(R"re(^\s*#\s*include\s*"([a-z_]+(?:/[a-z_]+)*)/[^/"]+")re", std::regex::multiline);
   std::set<std::string> out;
   for (auto it = std::sregex_iterator(text.begin(), text.end(), include); it != std::sregex_iterator(); ++it) {
     out.insert((*it)[1].str());
@@ -63,6 +65,14 @@ TEST_CASE("IncludedRooms finds quoted room includes only", "[layering]") {
   const auto rooms = IncludedRooms("#include \"base/status.h\"\n  # include \"poly/engine.h\"\n#include <vector>\n"
                                    "// #include \"tools/tools.h\" is not at the line's start\n");
   CHECK(rooms == std::set<std::string>{"base", "poly"});
+}
+
+TEST_CASE("IncludedRooms names a nested room by its directory", "[layering]") {
+  const auto rooms = IncludedRooms("#include \"poly/gui/app.h\"\n#include \"poly/engine.h\"\n");
+  CHECK(rooms == std::set<std::string>{"poly/gui", "poly"});
+  // poly/ may not include the GUI above it; the GUI and tools/ may.
+  CHECK(Allowed().at("poly").count("poly/gui") == 0);
+  CHECK(Allowed().at("tools").count("poly/gui") == 1);
 }
 
 TEST_CASE("No room includes a room above it", "[layering]") {

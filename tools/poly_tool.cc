@@ -17,7 +17,8 @@
 #include "kernel/kernel.h"
 #include "poly/commands.h"
 #include "poly/engine.h"
-#include "poly/gui.h"
+#include "poly/gui/gui.h"
+#include "poly/network.h"
 #include "tools/tools.h"
 #include "xdr/conn.h"
 
@@ -75,8 +76,8 @@ int RunPoly(int argc, char** argv) {
   poly::Engine engine;
   poly::Interpreter interp(&engine, user);
   if (args.has("kernel")) interp.SetKernel(args.get("kernel"), secret);
-  auto show = [](const std::vector<std::string>& lines) {
-    for (const auto& l : lines) std::printf("%s\n", l.c_str());
+  auto show = [](const std::vector<poly::Notice>& notices) {
+    for (const auto& n : notices) std::printf("%s\n", n.Line().c_str());
     std::fflush(stdout);
   };
   // Lines from the input; while none is ready, the session's events are shown as they come.
@@ -99,10 +100,13 @@ int RunPoly(int argc, char** argv) {
       if (fds[2].fd >= 0 && (fds[2].revents & (POLLIN | POLLHUP))) {
         auto notices = kernel::ReadNotices(kernel_link.get());
         if (!notices.ok()) {
-          show({"event lost kernel " + args.get("kernel") + " (" + notices.status().message() + ")"});
+          std::printf("event lost kernel %s (%s)\n", args.get("kernel").c_str(), notices.status().message().c_str());
+          std::fflush(stdout);
           kernel_link.reset();
         } else {
-          show(notices.value());
+          std::vector<poly::Notice> relayed;
+          for (const auto& e : notices.value()) relayed.push_back(poly::Notice::Of(e));
+          show(relayed);
         }
       }
       if (fds[0].revents & (POLLIN | POLLHUP)) {

@@ -1,0 +1,212 @@
+// poly/gui/app.cc — the GUI's application object (poly/gui/app.h): the windows, the event loop,
+// --script, the session's and the kernel's notices; and RunGui (poly/gui/gui.h).
+#include "poly/gui/app.h"
+
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+
+#include "kernel/kernel.h"
+#include "poly/gui/collaboration.h"
+#include "poly/gui/colour_dialog.h"
+#include "poly/gui/controls.h"
+#include "poly/gui/gui.h"
+#include "poly/gui/main_window.h"
+#include "poly/gui/render_options.h"
+#include "poly/gui/tf_editor.h"
+#include "xdr/conn.h"
+
+namespace shastra::poly {
+
+namespace gui {
+
+App::App(const std::string& user, const std::string& kernel, const std::string& secret)
+    : interp_(std::make_unique<Interpreter>(&engine_, user)),
+      main_(std::make_unique<MainWindow>(this)),
+      tf_(std::make_unique<TfEditor>(this)),
+      colour_(std::make_unique<ColourDialog>(this)),
+      controls_(std::make_unique<Controls>(this)),
+      render_(std::make_unique<RenderOptions>(this)),
+      collab_(std::make_unique<Collaboration>(this)) {
+  if (!kernel.empty()) interp_->SetKernel(kernel, secret);
+}
+
+App::~App() = default;
+
+bool App::LoadScript(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) {
+    std::fprintf(stderr, "shastra poly: error: --script '%s': cannot open it\n", path.c_str());
+    return false;
+  }
+  for (std::string line; std::getline(in, line);) script_.push_back(line);
+  return true;
+}
+
+void App::PlaceBeside(Widget dialog, int dy) {
+  Position x = 0, y = 0;
+  Dimension w = 0;
+  XtVaGetValues(top_, XmNx, &x, XmNy, &y, XmNwidth, &w, nullptr);
+  // Each further window a step lower and to the right, so that none hides another entirely.
+  const int step = 24 * placed_++;
+  XtVaSetValues(dialog, XmNdefaultPosition, False, XmNx, x + w + 12 + step, XmNy, y + dy + step, nullptr);
+}
+
+void App::Flush(bool inputs) {
+  const XtInputMask mask = inputs ? (XtIMXEvent | XtIMAlternateInput) : XtIMXEvent;
+  while (XtAppPending(context_) & mask) XtAppProcessEvent(context_, mask);
+}
+
+void App::Quit(int exit_code) {
+  exit_code_ = exit_code;
+  XtAppSetExitFlag(context_);
+}
+
+bool App::ShowFirstVolume() {
+  for (const auto& [object, attrs] : engine_.state().objects) {
+    if (object.rfind("volume/", 0) == 0) {
+      view_ = object.substr(7);
+      return true;
+    }
+  }
+  return false;
+}
+
+void App::Notices(const std::vector<Notice>& notices) {
+  bool redraw = false, recompose = false;
+  for (const Notice& n : notices) {
+    seen_.push_back(n);
+    const bool event = n.type == Notice::Type::kEvent;
+    if (event && n.kind == "pointer") {
+      main_->SetPointer(n.user, std::atoi(n.a.c_str()), std::atoi(n.b.c_str()));
+      recompose = true;  // only the overlay moves: no new render
+      continue;
+    }
+    if (event && n.kind == "viewpos") {
+      // What `view` posts: "view NAME azimuth A elevation E".
+      std::istringstream in(n.a + " " + n.b + " " + n.c);
+      std::string word, name;
+      double azimuth = 0, elevation = 0;
+      in >> word >> name;
+      while (in >> word) {
+        double v = 0;
+        in >> v;
+        if (word == "azimuth") azimuth = v;
+        if (word == "elevation") elevation = v;
+      }
+      main_->SetViewpos(n.user, azimuth, elevation);
+      recompose = true;
+      continue;
+    }
+    if (event && n.kind == "left") main_->Forget(n.user);
+    if (event && n.kind == "action") redraw = true;
+    collab_->Hear(n, !scripted());
+    const std::string line = n.Line();
+    main_->SetStatus(line);
+    if (scripted()) {
+      std::printf("%s\n", line.c_str());
+      std::fflush(stdout);
+    }
+  }
+  // Joined a session with a volume open in it: show it.
+  if (view_.empty() && ShowFirstVolume()) redraw = true;
+  if (redraw && !view_.empty()) {
+    main_->Redraw(false);
+  } else if (recompose) {
+    main_->Present();
+  }
+}
+
+void App::SessionReadable(XtPointer data, int*, XtInputId*) {
+  auto* self = static_cast<App*>(data);
+  const uint64_t before = self->engine_.state().seq;
+  self->Notices(self->interp_->TakeNotices(0));
+  // Someone else's change to the shared state: render it.
+  if (self->engine_.state().seq != before && !self->view_.empty()) {
+    self->main_->Redraw(false);
+    self->tf_->Draw();
+    self->main_->DrawPanels();
+  }
+  self->WatchSession();
+}
+
+void App::WatchSession() {
+  const int fd = interp_->session_fd();
+  if (fd == session_fd_) return;
+  if (session_input_) XtRemoveInput(session_input_);
+  session_input_ = 0;
+  session_fd_ = fd;
+  if (fd >= 0) {
+    session_input_ = XtAppAddInput(context_, fd, reinterpret_cast<XtPointer>(XtInputReadMask), SessionReadable, this);
+  }
+}
+
+// Invitations relayed by the kernel (kind "invited", the inviter, the session's address).
+void App::KernelReadable(XtPointer data, int*, XtInputId* id) {
+  auto* self = static_cast<App*>(data);
+  auto events = kernel::ReadNotices(self->kernel_link_);
+  if (!events.ok()) {
+    self->main_->SetStatus("lost the kernel: " + events.status().message());
+    XtRemoveInput(*id);
+    return;
+  }
+  std::vector<Notice> notices;
+  for (const auto& e : events.value()) notices.push_back(Notice::Of(e));
+  if (!notices.empty()) self->Notices(notices);
+}
+
+// Runs one command line as the ASCII interface would, and shows its result; script lines run
+// one per turn of the event loop, so that the window is mapped and drawn first.
+Boolean App::ScriptStep(XtPointer data) {
+  auto* self = static_cast<App*>(data);
+  if (!self->main_->ready()) return False;
+  if (self->next_line_ >= self->script_.size()) return True;  // done: stop calling
+  const std::string line = self->script_[self->next_line_++];
+  const std::string result = self->Command(line);
+  std::printf("%s\n", result.c_str());
+  std::fflush(stdout);
+  if (result.rfind("error:", 0) == 0) ++self->errors_;
+  if (self->interp_->done()) {
+    self->Quit(self->errors_ > 0 ? 1 : 0);
+    return True;
+  }
+  return False;
+}
+
+int App::Run(char* program, const std::string& position, xdr::Client* kernel_link) {
+  static String fallback[] = {const_cast<char*>("*fontList: fixed"), const_cast<char*>("*background: grey80"),
+                              const_cast<char*>("*panel.background: black"), nullptr};
+  int xt_argc = 1;
+  char* xt_argv[] = {program, nullptr};
+  top_ = XtVaAppInitialize(&context_, "Poly", nullptr, 0, &xt_argc, xt_argv, fallback, XmNtitle, "SHASTRA POLY", nullptr);
+  if (!top_) {
+    std::fprintf(stderr, "shastra poly: error: cannot open the X display; set DISPLAY or use --ascii\n");
+    return 1;
+  }
+  int px = 0, py = 0;
+  if (!position.empty() && std::sscanf(position.c_str(), "+%d+%d", &px, &py) == 2) {
+    XtVaSetValues(top_, XmNx, px, XmNy, py, nullptr);
+  }
+  main_->Create();
+  // Renders in flight show their progress (tiles or cells done / total) on the bar and status line.
+  engine_.progress = [this](int64_t done, int64_t total) { main_->RenderProgress(done, total); };
+  XtRealizeWidget(top_);
+  if (!script_.empty()) XtAppAddWorkProc(context_, ScriptStep, this);
+  kernel_link_ = kernel_link;
+  if (kernel_link_) XtAppAddInput(context_, kernel_link_->fd(), reinterpret_cast<XtPointer>(XtInputReadMask), KernelReadable, this);
+  XtAppMainLoop(context_);
+  return exit_code_;
+}
+
+}  // namespace gui
+
+int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path, const std::string& position,
+           const std::string& kernel, const std::string& secret, xdr::Client* kernel_link) {
+  (void)argc;
+  gui::App app(user, kernel, secret);
+  if (!script_path.empty() && !app.LoadScript(script_path)) return 1;
+  return app.Run(argv[0], position, kernel_link);
+}
+
+}  // namespace shastra::poly
