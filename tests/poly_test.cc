@@ -11,10 +11,12 @@
 #include "kernel/kernel.h"
 #include "poly/commands.h"
 #include "poly/engine.h"
+#include "poly/network.h"
 #include "volume/extract.h"
 #include "tests/test_util.h"
 #include "volume/render.h"
 #include "volume/volume.h"
+#include "xdr/messages.h"
 
 namespace shastra {
 namespace {
@@ -269,6 +271,22 @@ TEST_CASE("SharedState: the same actions in the same order give the same digest;
   rm.object = "view/v0", rm.attr = "*";
   REQUIRE(a.Apply(rm).ok());
   CHECK(a.state().objects.count("view/v0") == 0);
+}
+
+TEST_CASE("Notice::Line prints a typed notice as the ASCII interface's event line", "[poly]") {
+  using T = poly::Notice::Type;
+  // A manager's event: its fields, the empty ones left out.
+  CHECK(poly::Notice::Of(xdr::SessionEvent{7, "say", "ana", "hello there", "", ""}).Line() == "event say ana hello there");
+  CHECK(poly::Notice::Of(xdr::SessionEvent{0, "perms", "bob", "", "access,browse", ""}).Line() ==
+        "event perms bob access,browse");
+  CHECK(poly::Notice::Of(xdr::SessionEvent{0, "joined", "bob", "", "", ""}).Line() == "event joined bob");
+  // The link's own news keeps its sentences (man shastra-poly(1)).
+  CHECK(poly::Notice{T::kLost, "lost", "h:1", "connection reset", "", ""}.Line() ==
+        "event lost h:1 (connection reset); reconnecting");
+  CHECK(poly::Notice{T::kReconnected, "reconnected", "h:1", "42", "", ""}.Line() == "event reconnected h:1 after seq 42");
+  CHECK(poly::Notice{T::kGaveUp, "gave-up", "h:1", "", "", ""}.Line() == "event gave up on h:1");
+  CHECK(poly::Notice{T::kBadSnapshot, "error", "", "line 3: no '='", "", ""}.Line() ==
+        "event error: bad snapshot from the manager: line 3: no '='");
 }
 
 TEST_CASE("shastra poly --ascii answers one line per command and registers with a kernel", "[poly][integration]") {
