@@ -1,4 +1,4 @@
-// `shastra poly`: the POLY client. The Motif GUI when there is a display (poly/gui.h); with
+// `shastra poly`: the POLY client. The Motif GUI when there is a display (poly/gui/gui.h); with
 // --ascii the ASCII interface reads one command per line (stdin or --script) and prints one
 // result line per command.
 #include <fcntl.h>
