@@ -49,45 +49,15 @@ double Percentile(std::vector<double> v, double p) {
   return v[static_cast<size_t>(p * static_cast<double>(v.size() - 1))];
 }
 
-int Main(int argc, char** argv) {
-  int nclients = 64, per_client = 400, seconds = 2;
-  for (int i = 1; i + 1 < argc; i += 2) {
-    const std::string a = argv[i];
-    if (a == "--clients") nclients = std::max(2, std::atoi(argv[i + 1]));
-    else if (a == "--actions") per_client = std::max(1, std::atoi(argv[i + 1]));
-    else if (a == "--seconds") seconds = std::max(1, std::atoi(argv[i + 1]));
-  }
-  const std::string dir = std::filesystem::temp_directory_path() / ("session_bench." + std::to_string(::getpid()));
-  std::filesystem::create_directories(dir);
-  int rc = 0;
-  {
-    Manager m(dir + "/s.state");
-    if (m.address().empty()) {
-      std::fprintf(stderr, "session_bench: the manager did not start (is ./shastra built? set SHASTRA_BIN)\n");
-      return 1;
-    }
-    std::vector<std::unique_ptr<Client>> clients;
-    auto join = [&](const std::string& user, const char* how) -> std::unique_ptr<Client> {
-      auto c = std::make_unique<Client>();
-      c->link = std::make_unique<poly::SessionLink>(&c->engine, user, "");
-      if (!c->link->Open(m.address()).ok() || !c->link->Call(how).ok()) return nullptr;
-      return c;
-    };
-    clients.push_back(join("u0", "create"));
-    if (!clients[0] || !clients[0]->link->Call("mode", "unregulated").ok()) return 1;
-    for (int i = 1; i < nclients; ++i) {
-      if (!clients[0]->link->Call("invite", "u" + std::to_string(i)).ok()) return 1;
-      clients.push_back(join("u" + std::to_string(i), "accept"));
-      if (!clients.back()) return 1;
-    }
-    std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)\n\n",
-                nclients, m.address().c_str(), dir.c_str());
+using Clients = std::vector<std::unique_ptr<Client>>;
 
-    // Throughput: everyone at once, each waiting for its own answers. Twice: clients that apply
-    // every broadcast (real POLYs), and clients that only read them — the manager's own capacity,
-    // since here the 64 clients share this machine's cores with it.
-    bool failed = false;
-    for (int pass = 0; pass < 2; ++pass) {
+// Throughput: everyone at once, each waiting for its own answers. Twice: clients that apply every
+// broadcast (real POLYs), and clients that only read them — the manager's own capacity, since here
+// the clients share this machine's cores with it. False when an action was refused or lost.
+bool Throughput(Clients& clients, Manager& m, int per_client) {
+  const int nclients = static_cast<int>(clients.size());
+  bool failed = false;
+  for (int pass = 0; pass < 2; ++pass) {
     std::atomic<int> failures{0};  // this pass's
     for (size_t i = 1; i < clients.size(); ++i) clients[i]->link->apply_actions = pass == 0;  // u0 always applies
     auto t0 = Clock::now();
@@ -114,55 +84,122 @@ int Main(int argc, char** argv) {
                 pass == 0 ? "applying every broadcast" : "reading without applying", total, secs, total / secs,
                 failures.load(), 100 * cpu / secs, cpu > 0 ? total / cpu : 0.0);
     failed = failed || failures > 0;
-    }
-    for (size_t i = 1; i < clients.size(); ++i) {
-      clients[i]->link->apply_actions = true;
-      clients[i]->engine.Reset(clients[0]->engine.state());  // they skipped the second pass's actions
-    }
-    if (failed) rc = 1;
-    // Drain what everyone has not read yet.
-    for (auto& c : clients) c->link->Call("who");
+  }
+  for (size_t i = 1; i < clients.size(); ++i) {
+    clients[i]->link->apply_actions = true;
+    clients[i]->engine.Reset(clients[0]->engine.state());  // they skipped the second pass's actions
+  }
+  // Drain what everyone has not read yet.
+  for (auto& c : clients) c->link->Call("who");
+  return !failed;
+}
 
-    // Latency at a fixed rate: u0 sends 1000/s; the others time each broadcast.
-    std::mutex mu;
-    std::map<std::string, Clock::time_point> sent;  // by value
-    std::vector<double> latencies;
-    for (int i = 1; i < nclients; ++i) {
-      clients[static_cast<size_t>(i)]->link->on_action = [&](const session::Action& a) {
-        const auto now = Clock::now();
-        std::lock_guard<std::mutex> lock(mu);
-        auto it = sent.find(a.value);
-        if (a.object == "view/lat" && it != sent.end()) {
-          latencies.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
-        }
-      };
-    }
-    std::atomic<bool> stop{false};
-    std::vector<std::thread> readers;
-    for (int i = 1; i < nclients; ++i) {
-      readers.emplace_back([&, i] {
-        while (!stop) clients[static_cast<size_t>(i)]->link->Poll(20);
-      });
-    }
-    const int rate = 1000, count = rate * seconds;
-    auto next = Clock::now();
-    for (int k = 0; k < count; ++k) {
-      next += std::chrono::microseconds(1000000 / rate);
-      std::this_thread::sleep_until(next);  // the offered load, not synchronisation
-      const std::string v = std::to_string(1 + k % 5) + "." + std::to_string(k);  // distinct values
-      {
-        std::lock_guard<std::mutex> lock(mu);
-        sent[v] = Clock::now();
+// Latency at a fixed rate: u0 sends 1000/s; the others time each broadcast. False when none arrived.
+bool Latency(Clients& clients, int seconds) {
+  const int nclients = static_cast<int>(clients.size());
+  std::mutex mu;
+  std::map<std::string, Clock::time_point> sent;  // by value
+  std::vector<double> latencies;
+  for (int i = 1; i < nclients; ++i) {
+    clients[static_cast<size_t>(i)]->link->on_action = [&](const session::Action& a) {
+      const auto now = Clock::now();
+      std::lock_guard<std::mutex> lock(mu);
+      auto it = sent.find(a.value);
+      if (a.object == "view/lat" && it != sent.end()) {
+        latencies.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
       }
-      clients[0]->link->Post("action", "view/lat", "zoom", v);
-      if (k % 64 == 0) clients[0]->link->Poll(0);  // read our own answers now and then
+    };
+  }
+  std::atomic<bool> stop{false};
+  std::vector<std::thread> readers;
+  for (int i = 1; i < nclients; ++i) {
+    readers.emplace_back([&, i] {
+      while (!stop) clients[static_cast<size_t>(i)]->link->Poll(20);
+    });
+  }
+  const int rate = 1000, count = rate * seconds;
+  auto next = Clock::now();
+  for (int k = 0; k < count; ++k) {
+    next += std::chrono::microseconds(1000000 / rate);
+    std::this_thread::sleep_until(next);  // the offered load, not synchronisation
+    const std::string v = std::to_string(1 + k % 5) + "." + std::to_string(k);  // distinct values
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      sent[v] = Clock::now();
     }
-    std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let the last broadcasts arrive
-    stop = true;
-    for (auto& t : readers) t.join();
-    std::printf("broadcast latency at %d actions/s to %d clients: p50 %.2f ms, p99 %.2f ms (%zu deliveries)\n", rate,
-                nclients - 1, Percentile(latencies, 0.5), Percentile(latencies, 0.99), latencies.size());
-    if (latencies.empty()) rc = 1;
+    clients[0]->link->Post("action", "view/lat", "zoom", v);
+    if (k % 64 == 0) clients[0]->link->Poll(0);  // read our own answers now and then
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let the last broadcasts arrive
+  stop = true;
+  for (auto& t : readers) t.join();
+  for (int i = 1; i < nclients; ++i) clients[static_cast<size_t>(i)]->link->on_action = nullptr;
+  std::printf("broadcast latency at %d actions/s to %d clients: p50 %.2f ms, p99 %.2f ms (%zu deliveries)\n", rate,
+              nclients - 1, Percentile(latencies, 0.5), Percentile(latencies, 0.99), latencies.size());
+  return !latencies.empty();
+}
+
+// Telepointers: everyone moves as fast as possible; deliveries per sender per second.
+void Telepointers(Clients& clients, int seconds) {
+  const int nclients = static_cast<int>(clients.size());
+  std::atomic<long> posted{0}, delivered{0};
+  for (auto& c : clients) c->link->on_pointer = [&](const std::string&) { ++delivered; };
+  std::vector<std::thread> movers;
+  const auto until = Clock::now() + std::chrono::seconds(seconds);
+  for (int i = 0; i < nclients; ++i) {
+    movers.emplace_back([&, i] {
+      int x = 0;
+      while (Clock::now() < until) {
+        clients[static_cast<size_t>(i)]->link->Post("pointer", std::to_string(x++ % 512), "100");
+        ++posted;
+        clients[static_cast<size_t>(i)]->link->Poll(0);
+        std::this_thread::sleep_for(std::chrono::milliseconds(1));  // a mouse at ~1 kHz at most
+      }
+    });
+  }
+  for (auto& t : movers) t.join();
+  for (auto& c : clients) c->link->on_pointer = nullptr;
+  std::printf("telepointers: %.0f updates/s sent per client; %.1f delivered per sender per receiver per second "
+              "(coalesced to the latest every 20 ms)\n",
+              static_cast<double>(posted) / nclients / seconds,
+              static_cast<double>(delivered) / nclients / (nclients - 1) / seconds);
+}
+
+int Main(int argc, char** argv) {
+  int nclients = 64, per_client = 400, seconds = 2;
+  for (int i = 1; i + 1 < argc; i += 2) {
+    const std::string a = argv[i];
+    if (a == "--clients") nclients = std::max(2, std::atoi(argv[i + 1]));
+    else if (a == "--actions") per_client = std::max(1, std::atoi(argv[i + 1]));
+    else if (a == "--seconds") seconds = std::max(1, std::atoi(argv[i + 1]));
+  }
+  const std::string dir = std::filesystem::temp_directory_path() / ("session_bench." + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  int rc = 0;
+  {
+    Manager m(dir + "/s.state");
+    if (m.address().empty()) {
+      std::fprintf(stderr, "session_bench: the manager did not start (is ./shastra built? set SHASTRA_BIN)\n");
+      return 1;
+    }
+    Clients clients;
+    auto join = [&](const std::string& user, const char* how) -> std::unique_ptr<Client> {
+      auto c = std::make_unique<Client>();
+      c->link = std::make_unique<poly::SessionLink>(&c->engine, user, "");
+      if (!c->link->Open(m.address()).ok() || !c->link->Call(how).ok()) return nullptr;
+      return c;
+    };
+    clients.push_back(join("u0", "create"));
+    if (!clients[0] || !clients[0]->link->Call("mode", "unregulated").ok()) return 1;
+    for (int i = 1; i < nclients; ++i) {
+      if (!clients[0]->link->Call("invite", "u" + std::to_string(i)).ok()) return 1;
+      clients.push_back(join("u" + std::to_string(i), "accept"));
+      if (!clients.back()) return 1;
+    }
+    std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)\n\n",
+                nclients, m.address().c_str(), dir.c_str());
+    if (!Throughput(clients, m, per_client)) rc = 1;
+    if (!Latency(clients, seconds)) rc = 1;
 
     // Catch-up of a late joiner after 10 000 actions.
     const uint64_t seq_now = clients[0]->engine.state().seq;
@@ -179,28 +216,7 @@ int Main(int argc, char** argv) {
                 static_cast<unsigned long long>(clients[0]->engine.state().seq), catch_ms, same ? "" : " (STATE DIFFERS)");
     if (!same) rc = 1;
 
-    // Telepointers: everyone moves as fast as possible; deliveries per sender per second.
-    std::atomic<long> posted{0}, delivered{0};
-    for (auto& c : clients) c->link->on_pointer = [&](const std::string&) { ++delivered; };
-    stop = false;
-    std::vector<std::thread> movers;
-    const auto until = Clock::now() + std::chrono::seconds(seconds);
-    for (int i = 0; i < nclients; ++i) {
-      movers.emplace_back([&, i] {
-        int x = 0;
-        while (Clock::now() < until) {
-          clients[static_cast<size_t>(i)]->link->Post("pointer", std::to_string(x++ % 512), "100");
-          ++posted;
-          clients[static_cast<size_t>(i)]->link->Poll(0);
-          std::this_thread::sleep_for(std::chrono::milliseconds(1));  // a mouse at ~1 kHz at most
-        }
-      });
-    }
-    for (auto& t : movers) t.join();
-    std::printf("telepointers: %.0f updates/s sent per client; %.1f delivered per sender per receiver per second "
-                "(coalesced to the latest every 20 ms)\n",
-                static_cast<double>(posted) / nclients / seconds,
-                static_cast<double>(delivered) / nclients / (nclients - 1) / seconds);
+    Telepointers(clients, seconds);
   }
   std::filesystem::remove_all(dir);
   return rc;
