@@ -98,23 +98,13 @@ Status FaultEnv::Synced(int fd, Status st) {
   return st;
 }
 
-Status FaultEnv::Sync(int fd) {
-  switch (Next()) {
-    case Hit::kGo: return Synced(fd, Env::Sync(fd));
-    case Hit::kFail: {
-      std::lock_guard<std::mutex> lock(mu_);
-      (void)::ftruncate(fd, static_cast<off_t>(synced_[fd]));
-      return Eio();
-    }
-    case Hit::kCut: PowerLoss(); return Eio();
-    case Hit::kDead: return Eio();
-  }
-  return Eio();
-}
+Status FaultEnv::Sync(int fd) { return SyncBy(fd, false); }
 
-Status FaultEnv::SyncData(int fd) {
+Status FaultEnv::SyncData(int fd) { return SyncBy(fd, true); }
+
+Status FaultEnv::SyncBy(int fd, bool data_only) {
   switch (Next()) {
-    case Hit::kGo: return Synced(fd, Env::SyncData(fd));
+    case Hit::kGo: return Synced(fd, data_only ? Env::SyncData(fd) : Env::Sync(fd));
     case Hit::kFail: {
       std::lock_guard<std::mutex> lock(mu_);
       (void)::ftruncate(fd, static_cast<off_t>(synced_[fd]));

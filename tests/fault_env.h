@@ -49,6 +49,7 @@ class FaultEnv : public Env {
   Hit Next();              // counts one operation
   void PowerLoss();        // every open file back to its synced size
   Status Synced(int fd, Status st);
+  Status SyncBy(int fd, bool data_only);  // Sync or SyncData, faulted
 
   mutable std::mutex mu_;
   std::condition_variable logged_;
