@@ -241,9 +241,15 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
   if (it == outstanding->end()) return IoError("answer to unknown request " + std::to_string(h.request_id));
   const Sent sent = *it;
   outstanding->erase(it);
+  // A bad answer fails this server with the cell still counted as its own, so that the cell goes
+  // back in the queue with the others it had outstanding (and the frame does not wait for it).
+  const auto bad = [&](const std::string& why) {
+    outstanding->push_back(sent);
+    return Corrupt(why);
+  };
   if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
     xdr::Error e;
-    if (!xdr::DecodeError(&d, &e)) return Corrupt("malformed ERROR message");
+    if (!xdr::DecodeError(&d, &e)) return bad("malformed ERROR message");
     if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
       // The server evicted (or never had) blocks we named: send this cell again with all its data.
       for (size_t b : FootprintBlocks(f.footprints[sent.cell], index)) sv.held.Erase(index.hashes[b]);
@@ -261,10 +267,10 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
   }
   xdr::CellResult res;
   if (h.type != static_cast<uint32_t>(xdr::MsgType::kCellResult) || !xdr::DecodeCellResult(&d, &res, sv.version)) {
-    return Corrupt("malformed CELL_RESULT: " + d.status().message());
+    return bad("malformed CELL_RESULT: " + d.status().message());
   }
   const Rect& want = f.work[sent.cell];
-  if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return Corrupt("result for the wrong cell");
+  if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return bad("result for the wrong cell");
   std::lock_guard<std::mutex> lock(f.mu);
   f.stats->bytes_received += reply.size() + 4;
   if (f.sched.Finish(sent.cell, si)) {
