@@ -1,7 +1,7 @@
 // base/env.h — what a daemon asks of the operating system, behind one interface so that tests can
 // put faults and fakes in its place: the wall clock, the CPU count, the log, the file operations a
 // journal and an atomic replacement are made of (open, write, sync, truncate, rename), and child
-// processes (spawn, signal, reap).
+// processes (spawn, signal, reap), and who is at the other end of a socket.
 //
 // Env's own methods are the POSIX ones; DefaultEnv() is that, shared by the whole process. Tests
 // derive from Env and override what they fault or fake (tests/fault_env.h). An Env is used from
@@ -48,6 +48,17 @@ class Env {
   virtual void Kill(pid_t pid, int sig);
   // The children that have exited since the last call, with their wait status; never blocks.
   virtual std::vector<std::pair<pid_t, int>> Reap();
+
+  // The process at the other end of the connected socket `fd`, when it is on this host: the uid
+  // that owns its socket, and whether process `pid` holds that socket. A Unix socket answers by
+  // SO_PEERCRED; a TCP one (where SO_PEERCRED says nothing) by the kernel's own table of this
+  // network namespace's sockets (/proc/net/tcp, tcp6) and /proc/PID/fd. kNotFound when the other
+  // end is not a socket of this host (a remote peer).
+  struct SocketPeer {
+    uid_t uid = 0;
+    bool held_by_pid = false;
+  };
+  virtual Result<SocketPeer> PeerOnHost(int fd, pid_t pid);
 };
 
 Env* DefaultEnv();

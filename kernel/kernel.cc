@@ -163,6 +163,11 @@ class kernel::Daemon::Impl {
   struct Local {
     xdr::WireService s;
     xdr::Connection* owner = nullptr;  // the registering connection (null: the kernel itself)
+    bool on_host = false;              // registered from this host by the process of s.pid
+  };
+  struct Child {
+    std::string role;
+    xdr::Connection* requester = nullptr;  // whose quota it counts in; null once that one closed
   };
   struct PendingSpawn {
     uint32_t wanted = 0;
@@ -172,13 +177,20 @@ class kernel::Daemon::Impl {
     std::unique_ptr<asio::steady_timer> timer;
     bool finished = false;
   };
+  // A peer kernel by name. Its first connection to announce the name speaks for it: its
+  // directory is the one listed, its heartbeats count and forwarded SPAWNs go there; the others
+  // (two kernels that dialled each other at once) take over in turn when it closes.
   struct Peer {
-    std::set<xdr::Connection*> conns;
-    xdr::Directory dir;
+    std::vector<xdr::Connection*> conns;  // never empty while the peer is in peers_
+    std::map<xdr::Connection*, xdr::Directory> dirs;
     uint32_t cpus = 1, load = 0;
+    xdr::Directory& dir() { return dirs[conns.front()]; }
+    const xdr::Directory& dir() const { return dirs.at(conns.front()); }
   };
   struct Link {
     std::string address;
+    bool configured = false;  // a --peer; otherwise learned from a peer's list
+    int failures = 0;         // attempts in a row that did not come up
     ConnPtr conn;
     int backoff_ms = 250;
     std::unique_ptr<asio::steady_timer> timer;
@@ -196,15 +208,20 @@ class kernel::Daemon::Impl {
   void OnMessage(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
   void OnClose(xdr::Connection* c, const std::string& why);
   void PeerReady(xdr::Connection* c);
-  void AddLink(const std::string& address);
+  void AddLink(const std::string& address, bool configured);
+  void DialLearned(const std::string& address, const std::string& listed_by);
+  void LinkDown(xdr::Connection* c, const std::string& why);
+  Status Vouch(xdr::Connection* c, xdr::WireService* s, bool* on_host);
+  Status SpawnQuota(xdr::Connection* requester, uint32_t count) const;
   void ConnectLink(Link* link);
   void Refuse(xdr::Connection* c, uint32_t id, const std::string& text);
   void HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
   void HandleSpawn(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
   void HandleBroker(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
   void HandleDirectory(xdr::Connection* c, xdr::Decoder* d);
-  void SpawnLocal(const std::string& role, uint32_t count, Done done);
-  void SpawnOn(const std::string& kernel, const std::string& role, uint32_t count, Done done);
+  void SpawnLocal(const std::string& role, uint32_t count, xdr::Connection* requester, Done done);
+  void SpawnOn(const std::string& kernel, const std::string& role, uint32_t count, xdr::Connection* requester,
+               Done done);
   void ChildExited(pid_t pid, int status);
   void FinishSpawn(const std::shared_ptr<PendingSpawn>& p, Result<Entries> r);
   void Heartbeat();
@@ -238,7 +255,8 @@ class kernel::Daemon::Impl {
   std::map<xdr::Connection*, std::string> kernel_of_;        // peer connection -> kernel name
   std::map<std::string, Peer> peers_;
   std::map<std::string, std::unique_ptr<Link>> links_;       // outgoing, by address
-  std::map<pid_t, std::string> children_;                    // pid -> role
+  std::set<std::string> undialled_;                          // learned, not dialled (said once)
+  std::map<pid_t, Child> children_;
   std::vector<std::shared_ptr<PendingSpawn>> spawns_;
   std::map<uint32_t, Forward> forwards_;
   uint32_t next_forward_ = 1;
@@ -284,7 +302,7 @@ xdr::Directory kernel::Daemon::Impl::OwnDirectory() const {
 xdr::Directory kernel::Daemon::Impl::Environment() const {
   xdr::Directory dir = OwnDirectory();
   for (const auto& [name, p] : peers_) {
-    for (const auto& e : p.dir.entries) dir.entries.push_back(e);
+    for (const auto& e : p.dir().entries) dir.entries.push_back(e);
   }
   return dir;
 }
@@ -382,7 +400,9 @@ void kernel::Daemon::Impl::OnMessage(xdr::Connection* c, const xdr::Header& h, x
     xdr::Heartbeat m;
     if (!xdr::DecodeHeartbeat(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
     auto it = kernel_of_.find(c);
-    if (it != kernel_of_.end()) peers_[it->second].cpus = std::max(1u, m.cpus), peers_[it->second].load = m.load;
+    if (it == kernel_of_.end()) return;
+    Peer& p = peers_[it->second];
+    if (p.conns.front() == c) p.cpus = std::max(1u, m.cpus), p.load = m.load;
     return;
   }
   if (from_kernel && (Is(h, T::kSpawnReply) || Is(h, T::kError))) {
@@ -396,6 +416,8 @@ void kernel::Daemon::Impl::OnMessage(xdr::Connection* c, const xdr::Header& h, x
             "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) + ") is not served by the kernel");
 }
 
+// Every reference to `c` goes here: its registration, its peer name, its forwarded requests, the
+// children it counts for, the outgoing link it was; conns_ last.
 void kernel::Daemon::Impl::OnClose(xdr::Connection* c, const std::string& why) {
   auto reg = registered_by_.find(c);
   if (reg != registered_by_.end()) {
@@ -407,16 +429,20 @@ void kernel::Daemon::Impl::OnClose(xdr::Connection* c, const std::string& why) {
     registered_by_.erase(reg);
     ScheduleBroadcast();
   }
+  for (auto& [pid, child] : children_) {
+    if (child.requester == c) child.requester = nullptr;
+  }
   if (last_seen_.erase(c)) {
     auto k = kernel_of_.find(c);
     if (k != kernel_of_.end()) {
       const std::string name = k->second;
       kernel_of_.erase(k);
       Peer& p = peers_[name];
-      p.conns.erase(c);
+      const size_t services = p.dir().entries.size();
+      p.conns.erase(std::remove(p.conns.begin(), p.conns.end(), c), p.conns.end());
+      p.dirs.erase(c);
       if (p.conns.empty()) {
-        Log("peer " + name + " left (" + why + "); its " + std::to_string(p.dir.entries.size()) +
-            " services leave the directory");
+        Log("peer " + name + " left (" + why + "); its " + std::to_string(services) + " services leave the directory");
         peers_.erase(name);
         ScheduleBroadcast();
       }
@@ -433,26 +459,40 @@ void kernel::Daemon::Impl::OnClose(xdr::Connection* c, const std::string& why) {
       fail("the link to that kernel dropped (" + why + ")");
     }
   }
-  // Outgoing links reconnect with backoff.
-  for (auto& [address, link] : links_) {
-    if (link->conn.get() != c) continue;
-    link->conn.reset();
-    Link* l = link.get();
-    Log("peer link to " + address + " down (" + why + "); retrying in " + std::to_string(l->backoff_ms) + " ms");
+  LinkDown(c, why);
+  // Last: this may destroy the connection.
+  asio::post(io_, [this, c] { conns_.erase(c); });
+}
+
+// An outgoing link that was `c` reconnects with backoff; one learned from a peer's list is given
+// up after kLearnedAttempts in a row that did not come up (a peer that lists it again revives it).
+void kernel::Daemon::Impl::LinkDown(xdr::Connection* c, const std::string& why) {
+  constexpr int kLearnedAttempts = 5;
+  for (auto it = links_.begin(); it != links_.end(); ++it) {
+    Link* l = it->second.get();
+    if (l->conn.get() != c) continue;
+    l->conn.reset();
+    if (!l->configured && ++l->failures >= kLearnedAttempts) {
+      Log("peer link to " + l->address + " given up after " + std::to_string(l->failures) +
+          " attempts (" + why + "); it was learned from a peer, not given as --peer");
+      links_.erase(it);
+      return;
+    }
+    Log("peer link to " + l->address + " down (" + why + "); retrying in " + std::to_string(l->backoff_ms) + " ms");
     l->timer->expires_after(std::chrono::milliseconds(l->backoff_ms));
     l->backoff_ms = std::min(l->backoff_ms * 2, 5000);
     l->timer->async_wait([this, l](boost::system::error_code ec) {
       if (!ec) ConnectLink(l);
     });
+    return;
   }
-  // Last: this may destroy the connection.
-  asio::post(io_, [this, c] { conns_.erase(c); });
 }
 
-void kernel::Daemon::Impl::AddLink(const std::string& address) {
+void kernel::Daemon::Impl::AddLink(const std::string& address, bool configured) {
   if (address == name_ || links_.count(address)) return;
   auto link = std::make_unique<Link>();
   link->address = address;
+  link->configured = configured;
   link->timer = std::make_unique<asio::steady_timer>(io_);
   Link* l = link.get();
   links_[address] = std::move(link);
@@ -480,6 +520,7 @@ void kernel::Daemon::Impl::ConnectLink(Link* l) {
       return;
     }
     l->backoff_ms = 250;
+    l->failures = 0;
     ready(conn);
   };
   c->Connect(l->address, std::max(1000, cfg_.heartbeat_ms * 3));
@@ -491,20 +532,99 @@ void kernel::Daemon::Impl::HandleDirectory(xdr::Connection* c, xdr::Decoder* d) 
   if (dir.kernel.empty() || dir.kernel == name_) {
     return c->Close("peer announced itself as " + Quote(dir.kernel) + " (this kernel's own name, or none)");
   }
+  auto named = kernel_of_.find(c);
+  if (named != kernel_of_.end() && named->second != dir.kernel) {
+    return c->Reject(xdr::WireError::kRefused, 0,
+                     "this connection announced kernel " + Quote(named->second, 64) + " and now " +
+                         Quote(dir.kernel, 64) + ": a peer's name is fixed by its first DIRECTORY; reconnect to use another");
+  }
+  // A peer speaks for its own services only.
+  const auto others = std::remove_if(dir.entries.begin(), dir.entries.end(),
+                                     [&](const xdr::WireService& e) { return e.kernel != dir.kernel; });
+  if (others != dir.entries.end()) {
+    Log("peer " + Quote(dir.kernel, 64) + " announced " + std::to_string(dir.entries.end() - others) +
+        " services of other kernels; ignored (a peer announces its own only)");
+    dir.entries.erase(others, dir.entries.end());
+  }
   const bool is_new = !peers_.count(dir.kernel);
-  kernel_of_[c] = dir.kernel;
   Peer& p = peers_[dir.kernel];
-  p.conns.insert(c);
-  p.cpus = std::max(1u, dir.cpus);
-  p.dir = std::move(dir);
+  if (named == kernel_of_.end()) {
+    kernel_of_[c] = dir.kernel;
+    p.conns.push_back(c);
+    if (!is_new) Log("peer " + dir.kernel + " announced again on " + c->peer() + "; its first connection is listed");
+  }
+  if (p.conns.front() == c) p.cpus = std::max(1u, dir.cpus);
+  const std::vector<std::string> listed = dir.peers;
+  const std::string name = dir.kernel;
+  p.dirs[c] = std::move(dir);
   if (is_new) {
-    Log("peer " + p.dir.kernel + " joined with " + std::to_string(p.dir.entries.size()) + " services");
+    Log("peer " + name + " joined with " + std::to_string(p.dir().entries.size()) + " services");
     ScheduleBroadcast();  // our peer list changed
   }
   // The kernels our peer knows become ours too: the environment is a full mesh.
-  for (const auto& other : p.dir.peers) {
-    if (other != name_ && !peers_.count(other)) AddLink(other);
+  for (const auto& other : listed) {
+    if (other != name_ && !peers_.count(other)) DialLearned(other, name);
   }
+}
+
+// Only a peer that proved the shared secret may make this kernel dial out; without a secret
+// anyone can claim to be a kernel, so only the --peer addresses are dialled.
+void kernel::Daemon::Impl::DialLearned(const std::string& address, const std::string& listed_by) {
+  if (links_.count(address)) return;
+  const bool configured = std::count(cfg_.peers.begin(), cfg_.peers.end(), address) != 0;
+  const size_t learned = links_.size() - std::min(links_.size(), cfg_.peers.size());
+  if (!cfg_.secret.empty() && !configured && learned >= xdr::kMaxPeers) {
+    if (undialled_.size() < xdr::kMaxPeers && undialled_.insert(address).second) {
+      Log("not dialling " + Quote(address, 64) + " listed by peer " + Quote(listed_by, 64) + ": already " +
+          std::to_string(learned) + " links learned from peers, the most kept");
+    }
+    return;
+  }
+  if (!cfg_.secret.empty() || configured) return AddLink(address, configured);
+  if (undialled_.size() < xdr::kMaxPeers && undialled_.insert(address).second) {
+    Log("not dialling " + Quote(address, 64) + " listed by peer " + Quote(listed_by, 64) +
+        ": without --secret-file only --peer addresses are dialled; give it as --peer to join it");
+  }
+}
+
+// Who may be listed as what. A registration from another host is listed at the address it comes
+// from (a claimed host would let anyone point clients anywhere); one from this host must be a
+// process of this kernel's uid holding the registering socket under the pid it gives.
+Status kernel::Daemon::Impl::Vouch(xdr::Connection* c, xdr::WireService* s, bool* on_host) {
+  boost::system::error_code ec;
+  const auto from = c->socket().remote_endpoint(ec);
+  if (ec) return IoError("cannot tell where the registering connection comes from: " + ec.message());
+  auto peer = env_->PeerOnHost(c->socket().native_handle(), static_cast<pid_t>(s->pid));
+  if (!peer.ok() && peer.status().code() != Code::kNotFound) {
+    return IoError("cannot tell which process registers from " + c->peer() + ": " + peer.status().message());
+  }
+  *on_host = peer.ok();
+  if (!peer.ok()) {
+    auto address = from.address();
+    if (address.is_v6() && address.to_v6().is_v4_mapped()) {
+      address = boost::asio::ip::make_address_v4(boost::asio::ip::v4_mapped, address.to_v6());
+    }
+    if (s->host != address.to_string()) {
+      Log("REGISTER from " + c->peer() + " named host " + Quote(s->host, 64) + "; listed at the address it comes from");
+    }
+    s->host = address.to_string();
+    return Status::Ok();
+  }
+  const uid_t uid = ::geteuid();
+  if (peer->uid != uid) {
+    return InvalidArgument("the process registering from " + c->peer() + " runs as uid " + std::to_string(peer->uid) +
+                           ", not as this kernel's uid " + std::to_string(uid) +
+                           ": only its own user's services register with a kernel; run it as uid " +
+                           std::to_string(uid));
+  }
+  if (!peer->held_by_pid) {
+    return InvalidArgument("pid " + std::to_string(s->pid) + " is not the process registering from " + c->peer() +
+                           " (it does not hold that socket); a service registers with its own pid");
+  }
+  // A service listening on every address (or on this kernel's own) is announced by the host name
+  // this kernel advertises.
+  if (s->host.empty() || s->host == "0.0.0.0" || s->host == "::" || s->host == listen_ip_) s->host = host_;
+  return Status::Ok();
 }
 
 void kernel::Daemon::Impl::HandleRegister(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
@@ -512,21 +632,24 @@ void kernel::Daemon::Impl::HandleRegister(xdr::Connection* c, const xdr::Header&
   if (!xdr::DecodeRegister(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   if (registered_by_.count(c)) return Refuse(c, h.request_id, "this connection has already registered a service");
   xdr::WireService s = m.entry;
-  // A service listening on every address (or on this kernel's own) is announced by the host name
-  // this kernel advertises.
-  if (s.host.empty() || s.host == "0.0.0.0" || s.host == "::" || s.host == listen_ip_) s.host = host_;
+  bool on_host = false;
+  if (Status st = Vouch(c, &s, &on_host); !st.ok()) return Refuse(c, h.request_id, "REGISTER refused: " + st.message());
   s.kernel = name_;
   s.since = env_->UnixNow();
   if (s.cpus == 0) s.cpus = cpus_;
   const uint64_t id = next_local_++;
-  locals_[id] = {s, c};
+  locals_[id] = {s, c, on_host};
   registered_by_[c] = id;
-  Log(Describe(s) + (s.user.empty() ? "" : " user " + Quote(s.user, 64)) + " registered");
+  Log(Describe(s) + (s.user.empty() ? "" : " user " + Quote(s.user, 64)) + " registered" +
+      (on_host ? "" : " from another host"));
   c->Send(xdr::EncodeOk({"registered"}, h.request_id));
   ScheduleBroadcast();
+  // Only the child itself, from this host, completes the SPAWN that waits for it, once.
+  const auto pid = static_cast<pid_t>(s.pid);
   for (const auto& p : spawns_) {
-    if (p->finished || !p->pids.count(static_cast<pid_t>(s.pid))) continue;
-    p->got.push_back(s);
+    if (!on_host || p->finished || !p->pids.count(pid)) continue;
+    const bool seen = std::any_of(p->got.begin(), p->got.end(), [&](const auto& g) { return g.pid == s.pid; });
+    if (!seen) p->got.push_back(s);
     if (p->got.size() == p->wanted) FinishSpawn(p, p->got);
     break;
   }
@@ -546,7 +669,26 @@ void kernel::Daemon::Impl::FinishSpawn(const std::shared_ptr<PendingSpawn>& p, R
   p->done(std::move(r));
 }
 
-void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, Done done) {
+Status kernel::Daemon::Impl::SpawnQuota(xdr::Connection* requester, uint32_t count) const {
+  const size_t all = children_.size();
+  if (all + count > static_cast<size_t>(cfg_.max_children)) {
+    return InvalidArgument("this kernel runs " + std::to_string(all) + " spawned processes of its --max-children " +
+                           std::to_string(cfg_.max_children) + "; " + std::to_string(count) +
+                           " more would exceed it: use idle ones (shastra ls), stop some, or raise --max-children");
+  }
+  const size_t mine = static_cast<size_t>(std::count_if(
+      children_.begin(), children_.end(), [&](const auto& ch) { return requester && ch.second.requester == requester; }));
+  if (mine + count > static_cast<size_t>(cfg_.max_children_per_connection)) {
+    return InvalidArgument("this connection has " + std::to_string(mine) + " spawned processes running of the " +
+                           std::to_string(cfg_.max_children_per_connection) +
+                           " one connection may have (--max-children-per-connection); " + std::to_string(count) +
+                           " more would exceed it");
+  }
+  return Status::Ok();
+}
+
+void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, xdr::Connection* requester, Done done) {
+  if (Status quota = SpawnQuota(requester, count); !quota.ok()) return done(quota);
   auto p = std::make_shared<PendingSpawn>();
   p->wanted = count;
   p->done = std::move(done);
@@ -580,7 +722,7 @@ void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, D
       return;
     }
     const pid_t pid = spawned.value();
-    children_[pid] = role;
+    children_[pid] = {role, requester};
     p->pids.insert(pid);
     Log("spawned " + role + " pid " + std::to_string(pid));
   }
@@ -593,15 +735,16 @@ void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, D
   });
 }
 
-void kernel::Daemon::Impl::SpawnOn(const std::string& kernel, const std::string& role, uint32_t count, Done done) {
-  if (kernel.empty() || kernel == name_) return SpawnLocal(role, count, std::move(done));
+void kernel::Daemon::Impl::SpawnOn(const std::string& kernel, const std::string& role, uint32_t count,
+                                   xdr::Connection* requester, Done done) {
+  if (kernel.empty() || kernel == name_) return SpawnLocal(role, count, requester, std::move(done));
   auto p = peers_.find(kernel);
   if (p == peers_.end() || p->second.conns.empty()) {
     std::string known = name_;
     for (const auto& [n, peer] : peers_) known += ", " + n;
     return done(NotFound("no kernel " + Quote(kernel) + " in this environment (known: " + known + ")"));
   }
-  xdr::Connection* via = *p->second.conns.begin();
+  xdr::Connection* via = p->second.conns.front();
   const uint32_t id = next_forward_++;
   Forward& f = forwards_[id];
   f.via = via;
@@ -614,9 +757,10 @@ void kernel::Daemon::Impl::SpawnOn(const std::string& kernel, const std::string&
     auto p = peers_.find(kernel);
     if (p != peers_.end()) {
       for (const auto& e : r.entries) {
-        const bool known = std::any_of(p->second.dir.entries.begin(), p->second.dir.entries.end(),
+        auto& listed = p->second.dir().entries;
+        const bool known = std::any_of(listed.begin(), listed.end(),
                                        [&](const auto& x) { return x.pid == e.pid && x.port == e.port; });
-        if (!known) p->second.dir.entries.push_back(e);
+        if (!known && e.kernel == kernel) listed.push_back(e);
       }
     }
     (*shared)(r.entries);
@@ -643,7 +787,7 @@ void kernel::Daemon::Impl::HandleSpawn(xdr::Connection* c, const xdr::Header& h,
   }
   auto conn = conns_[c];
   const uint32_t id = h.request_id;
-  SpawnOn(m.host, m.role, m.count, [this, conn, id](Result<Entries> r) {
+  SpawnOn(m.host, m.role, m.count, c, [this, conn, id](Result<Entries> r) {
     if (conn->closed()) return;
     if (!r.ok()) return Refuse(conn.get(), id, r.status().message());
     conn->Send(xdr::EncodeSpawnReply({r.value()}, id));
@@ -704,7 +848,7 @@ void kernel::Daemon::Impl::HandleBroker(xdr::Connection* c, const xdr::Header& h
   };
   if (plan.empty()) return finish();
   for (const auto& [kernel, count] : plan) {
-    SpawnOn(kernel, "renderd", count, [job, finish](Result<Entries> r) {
+    SpawnOn(kernel, "renderd", count, c, [job, finish](Result<Entries> r) {
       if (r.ok()) job->got.insert(job->got.end(), r->begin(), r->end());
       else job->errors.push_back(r.status().message());
       if (--job->outstanding == 0) finish();
@@ -715,13 +859,13 @@ void kernel::Daemon::Impl::HandleBroker(xdr::Connection* c, const xdr::Header& h
 void kernel::Daemon::Impl::ChildExited(pid_t pid, int status) {
   auto it = children_.find(pid);
   if (it == children_.end()) return;
-  const std::string role = it->second;
+  const std::string role = it->second.role;
   children_.erase(it);
   const std::string how = WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
                                               : "exited with status " + std::to_string(WEXITSTATUS(status));
   Log(role + " pid " + std::to_string(pid) + " " + how);
   for (auto l = locals_.begin(); l != locals_.end();) {
-    if (l->second.s.pid != static_cast<uint32_t>(pid)) {
+    if (!l->second.on_host || l->second.s.pid != static_cast<uint32_t>(pid)) {
       ++l;
       continue;
     }
@@ -766,7 +910,7 @@ void kernel::Daemon::Impl::Heartbeat() {
 
 void kernel::Daemon::Impl::Shutdown() {
   acceptor_->close();
-  for (const auto& [pid, role] : children_) env_->Kill(pid, SIGTERM);
+  for (const auto& [pid, child] : children_) env_->Kill(pid, SIGTERM);
   // Give the children a moment to exit cleanly, then make sure.
   for (int round = 0; round < 2 && !children_.empty(); ++round) {
     const auto deadline = Clock::now() + std::chrono::seconds(round == 0 ? 3 : 1);
@@ -775,7 +919,7 @@ void kernel::Daemon::Impl::Shutdown() {
       for (const auto& [pid, status] : exited) children_.erase(pid);
       if (exited.empty()) std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
-    for (const auto& [pid, role] : children_) env_->Kill(pid, SIGKILL);
+    for (const auto& [pid, child] : children_) env_->Kill(pid, SIGKILL);
   }
   io_.stop();
 }
@@ -804,7 +948,7 @@ Status kernel::Daemon::Impl::Start() {
   Reap();
   Accept();
   Heartbeat();
-  for (const auto& p : cfg_.peers) AddLink(p);
+  for (const auto& p : cfg_.peers) AddLink(p, true);
   return Status::Ok();
 }
 

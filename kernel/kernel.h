@@ -14,6 +14,15 @@
 // least load per CPU, forwarding SPAWN to peers. With --secret-file every connection must pass the
 // HMAC-SHA256 challenge-response (xdr/conn.h) before anything else.
 //
+// What a participant may do (every byte from the network is hostile): a peer's name is fixed by
+// its first DIRECTORY on a connection (another one closes it), it announces only services of its
+// own name, and the first connection to announce a name keeps it; the peers a peer lists are
+// dialled only with a shared secret (without one, only --peer addresses are). A REGISTER from
+// another host is listed at the connection's own address; one from this host must come from a
+// process of the kernel's uid that holds the registering socket under the pid it names
+// (Env::PeerOnHost), and only such a child completes a SPAWN. SPAWN and BROKER are bounded by
+// max_children (in all) and max_children_per_connection, refused with ERROR 12 beyond them.
+//
 // Daemon is the kernel built from a Config and an Env (base/env.h: spawning, signalling and
 // reaping children, the clock, the CPU count and the log go through it, so brokering and peering
 // are tested in process with a fake one); Serve runs one with the POSIX Env. One Asio event-loop
@@ -67,6 +76,8 @@ struct Config {
   int heartbeat_ms = 1000;
   int spawn_timeout_ms = 20000;
   int renderd_threads = 0;             // --threads for spawned render servers; 0: all cores
+  int max_children = 64;               // spawned processes alive at once, in all
+  int max_children_per_connection = 32;  // of those, asked for by one connection (a peer's included)
   std::string state_dir = "/tmp";      // where spawned session managers keep their files
   std::string self_exe;                // this binary, exec'ed to spawn servers
 };

@@ -5,6 +5,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstring>
 
@@ -178,6 +179,29 @@ void FakeProcesses::Kill(pid_t pid, int sig) {
 std::vector<std::pair<pid_t, int>> FakeProcesses::Reap() {
   std::lock_guard<std::mutex> lock(mu_);
   return std::exchange(exited_, {});
+}
+
+Result<Env::SocketPeer> FakeProcesses::PeerOnHost(int fd, pid_t pid) {
+  bool remote, impostor, ours;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    remote = remote_, impostor = impostor_;
+    ours = std::any_of(spawned_.begin(), spawned_.end(), [&](const auto& s) { return s.first == pid; });
+  }
+  if (remote) return NotFound("the other end is not a socket of this host");
+  auto peer = Env::PeerOnHost(fd, pid);
+  if (peer.ok() && ours) peer.value().held_by_pid = !impostor;
+  return peer;
+}
+
+void FakeProcesses::SetRemote(bool remote) {
+  std::lock_guard<std::mutex> lock(mu_);
+  remote_ = remote;
+}
+
+void FakeProcesses::SetImpostor(bool impostor) {
+  std::lock_guard<std::mutex> lock(mu_);
+  impostor_ = impostor;
 }
 
 void FakeProcesses::Exit(pid_t pid, int status) {

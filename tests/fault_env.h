@@ -7,8 +7,10 @@
 // was last synced, and every later operation fails). Its log is kept, not printed.
 //
 // FakeProcesses replaces child processes: Spawn records the argv and hands out pids that are not
-// real processes; Exit(pid) queues an exit for Reap, Kill queues one for the signal. Both are
-// thread-safe: a daemon's thread calls them while the test's thread reads them.
+// real processes; Exit(pid) queues an exit for Reap, Kill queues one for the signal. Its
+// PeerOnHost asks the real one (the uid is real: the test's), and says that a pid it handed out
+// holds the socket unless the test made it an impostor; SetRemote makes every peer a remote one.
+// All are thread-safe: a daemon's thread calls them while the test's thread reads them.
 #ifndef SHASTRA_TESTS_FAULT_ENV_H_
 #define SHASTRA_TESTS_FAULT_ENV_H_
 
@@ -68,6 +70,7 @@ class FakeProcesses : public FaultEnv {
   Result<pid_t> Spawn(const std::vector<std::string>& argv, const SpawnOptions& options) override;
   void Kill(pid_t pid, int sig) override;
   std::vector<std::pair<pid_t, int>> Reap() override;
+  Result<SocketPeer> PeerOnHost(int fd, pid_t pid) override;
 
   // The test's side.
   void Exit(pid_t pid, int status);  // the child exits (status as waitpid gives it)
@@ -76,11 +79,14 @@ class FakeProcesses : public FaultEnv {
   pid_t PidOf(size_t i);             // the pid spawn number i was given
   std::vector<std::pair<pid_t, int>> Signals();  // every Kill so far
   size_t SpawnCount();
+  void SetRemote(bool remote);       // every peer is on another host (PeerOnHost: kNotFound)
+  void SetImpostor(bool impostor);   // a pid handed out does not hold the registering socket
 
  private:
   const int cpus_;
   std::mutex mu_;
   std::condition_variable changed_;
+  bool remote_ = false, impostor_ = false;
   pid_t next_pid_ = 4000000;  // above any real pid_max, so never a real process
   std::vector<std::pair<pid_t, std::vector<std::string>>> spawned_;
   std::vector<std::pair<pid_t, int>> exited_, signals_;

@@ -117,6 +117,8 @@ int RunKernel(int argc, char** argv) {
           {"spawn-timeout-ms", "MS", "how long a spawned server may take to register (default 20000)"},
           {"renderd-threads", "N", "--threads for the render servers it spawns (default: all cores)"},
           {"state-dir", "DIR", "where spawned session managers keep their session files (default /tmp)"},
+          {"max-children", "N", "spawned processes alive at once, in all (default 64)"},
+          {"max-children-per-connection", "N", "of those, asked for by one connection (default 32)"},
       },
       0, 0};
   ParsedArgs args;
@@ -142,6 +144,12 @@ int RunKernel(int argc, char** argv) {
   if (!rt.ok()) return Fail("kernel", rt.status());
   cfg.renderd_threads = static_cast<int>(rt.value());
   cfg.state_dir = args.get("state-dir", cfg.state_dir);
+  auto mc = args.Int("max-children", cfg.max_children, 1, 4096);
+  if (!mc.ok()) return Fail("kernel", mc.status());
+  cfg.max_children = static_cast<int>(mc.value());
+  auto mpc = args.Int("max-children-per-connection", cfg.max_children_per_connection, 1, 4096);
+  if (!mpc.ok()) return Fail("kernel", mpc.status());
+  cfg.max_children_per_connection = static_cast<int>(mpc.value());
   char exe[4096];
   const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
   if (n <= 0) return Fail("kernel", "cannot find its own binary (/proc/self/exe) to spawn servers with");
