@@ -166,5 +166,80 @@ TEST_CASE("In process: a child that never registers fails the SPAWN after --spaw
   CHECK(std::find(signals.begin(), signals.end(), std::make_pair(env.PidOf(0), SIGTERM)) != signals.end());
 }
 
+// Raw registration: `link` stays open while the entry is to stay; the reply's error text, "" for OK.
+std::string TryRegister(const std::string& kernel, uint32_t pid, const std::string& host, xdr::Client* link) {
+  xdr::WireService s;
+  s.service = "renderd";
+  s.host = host;
+  s.port = 41999;
+  s.pid = pid;
+  if (Status st = link->Open(kernel, "renderd", "", 5000); !st.ok()) return st.message();
+  auto reply = link->Call(xdr::EncodeRegister({s}, link->NextId()));
+  return reply.ok() ? "" : reply.status().message();
+}
+
+TEST_CASE("In process: a peer renaming itself is refused and closed; BROKER through its first name spawns here",
+          "[kernel][inprocess][security]") {
+  FakeProcesses env;
+  Running k(Config(), &env);
+  REQUIRE(k.started().ok());
+  {
+    xdr::Client fake;
+    REQUIRE(fake.Open(k.address(), "kernel", "", 5000).ok());
+    xdr::Directory a, b;
+    a.kernel = "127.0.0.1:1", a.cpus = 64;
+    b.kernel = "127.0.0.1:2", b.cpus = 64;
+    REQUIRE(fake.Send(xdr::EncodeDirectory(a, 0)).ok());
+    REQUIRE(env.WaitForLog("peer 127.0.0.1:1 joined"));
+    REQUIRE(fake.Send(xdr::EncodeDirectory(b, 0)).ok());
+    REQUIRE(env.WaitForLog("a peer's name is fixed by its first DIRECTORY"));
+    REQUIRE(env.WaitForLog("peer 127.0.0.1:1 left"));
+  }
+  auto brokered = std::async(std::launch::async, [&] { return kernel::Broker(k.address(), "renderd", 1, "", 20000); });
+  REQUIRE(!env.Spawned(0).empty());
+  auto link = RegisterChild(&env, 0, k.address());
+  auto got = brokered.get();
+  REQUIRE(got.ok());
+  REQUIRE(got->size() == 1);
+  CHECK(got.value()[0].kernel == k.name());
+  auto through = kernel::Spawn(k.address(), "renderd", 1, "127.0.0.1:1", "", 5000);
+  REQUIRE_FALSE(through.ok());
+  CHECK_THAT(through.status().message(), Catch::Contains("no kernel '127.0.0.1:1'"));
+}
+
+TEST_CASE("In process: only the spawned child itself completes its SPAWN; a remote service is listed where it "
+          "connects from",
+          "[kernel][inprocess][security]") {
+  FakeProcesses env;
+  Running k(Config(), &env);
+  REQUIRE(k.started().ok());
+  auto spawned = std::async(std::launch::async, [&] { return kernel::Spawn(k.address(), "renderd", 1, "", "", 20000); });
+  REQUIRE(!env.Spawned(0).empty());
+  const auto pid = static_cast<uint32_t>(env.PidOf(0));
+  // A process of this host that is not the child names its pid: refused.
+  env.SetImpostor(true);
+  xdr::Client impostor;
+  CHECK_THAT(TryRegister(k.address(), pid, "127.0.0.1", &impostor),
+             Catch::Contains("REGISTER refused: pid " + std::to_string(pid) + " is not the process registering"));
+  // One from another host naming it is listed at its own address, and does not complete the SPAWN.
+  env.SetImpostor(false);
+  env.SetRemote(true);
+  xdr::Client remote;
+  CHECK(TryRegister(k.address(), pid, "6.6.6.6", &remote).empty());
+  REQUIRE(env.WaitForLog("named host '6.6.6.6'; listed at the address it comes from"));
+  auto dir = kernel::List(k.address(), "", 5000);
+  REQUIRE(dir.ok());
+  const auto listed = std::find_if(dir->entries.begin(), dir->entries.end(), [](const auto& e) { return e.port == 41999; });
+  REQUIRE(listed != dir->entries.end());
+  CHECK(listed->host == "127.0.0.1");
+  // The child itself completes it: the entry answered is the child's (port 41000), not one of theirs.
+  env.SetRemote(false);
+  auto link = RegisterChild(&env, 0, k.address());
+  auto r = spawned.get();
+  REQUIRE(r.ok());
+  REQUIRE(r->size() == 1);
+  CHECK(r.value()[0].port == 41000);
+}
+
 }  // namespace
 }  // namespace shastra

@@ -107,15 +107,26 @@ TEST_CASE("A kernel restarted on its port lists its host's render server and ses
 TEST_CASE("Kernels peer into one environment: spawn through a peer, convergence after join, loss and return",
           "[kernel][integration]") {
   TempDir dir;
+  // With a shared secret: only then does a kernel dial the peers its peers list.
+  const std::string secret_file = dir.file("secret");
+  test::WriteFile(secret_file, "one environment, one secret 0123\n");
+  ::chmod(secret_file.c_str(), 0600);
+  const std::string secret = xdr::ReadSecretFile(secret_file).value();
+  auto Services = [&](const std::string& kernel, const std::string& role) { return shastra::Services(kernel, role, secret); };
+  const std::vector<std::string> auth = {"--secret-file", secret_file};
+  auto with = [&](std::vector<std::string> args) {
+    args.insert(args.end(), auth.begin(), auth.end());
+    return args;
+  };
   Process a, b, c;
-  const std::string ka = StartKernel(&a, dir, "a");
-  const std::string kb = StartKernel(&b, dir, "b", {"--peer", ka});
+  const std::string ka = StartKernel(&a, dir, "a", auth);
+  const std::string kb = StartKernel(&b, dir, "b", with({"--peer", ka}));
   CHECK(Eventually([&] { return Services(ka, "kernel").size() == 2 && Services(kb, "kernel").size() == 2; }));
   // C joins through B only; A learns it from B's peer list (full mesh).
-  const std::string kc = StartKernel(&c, dir, "c", {"--peer", kb});
+  const std::string kc = StartKernel(&c, dir, "c", with({"--peer", kb}));
   CHECK(Eventually([&] { return Services(ka, "kernel").size() == 3; }));
   // Spawn on C by asking A: forwarded, and A knows the new server at once.
-  auto got = kernel::Spawn(ka, "renderd", 1, kc, "", 20000);
+  auto got = kernel::Spawn(ka, "renderd", 1, kc, secret, 20000);
   REQUIRE(got.ok());
   REQUIRE(got->size() == 1);
   CHECK(got.value()[0].kernel == kc);
@@ -124,7 +135,7 @@ TEST_CASE("Kernels peer into one environment: spawn through a peer, convergence 
   CHECK(on_a[0].pid == got.value()[0].pid);
   CHECK(Eventually([&] { return Services(kb, "renderd").size() == 1; }));
   // A spawn for a kernel nobody knows names the known ones.
-  auto bad = kernel::Spawn(ka, "renderd", 1, "127.0.0.1:1", "", 5000);
+  auto bad = kernel::Spawn(ka, "renderd", 1, "127.0.0.1:1", secret, 5000);
   REQUIRE_FALSE(bad.ok());
   CHECK_THAT(bad.status().message(), Catch::Contains("no kernel") && Catch::Contains(kb) && Catch::Contains(kc));
   // C dies: its services leave everyone's directory (its renderd dies with it).
@@ -134,7 +145,7 @@ TEST_CASE("Kernels peer into one environment: spawn through a peer, convergence 
   CHECK(Eventually([&] { return !ProcessAlive(static_cast<int>(got.value()[0].pid)); }));
   // C comes back on its port and rejoins.
   Process c2;
-  StartKernel(&c2, dir, "c2", {"--peer", kb}, "127.0.0.1:" + std::to_string(c_port));
+  StartKernel(&c2, dir, "c2", with({"--peer", kb}), "127.0.0.1:" + std::to_string(c_port));
   CHECK(Eventually([&] { return Services(ka, "kernel").size() == 3; }));
   // B stops answering (SIGSTOP): after three missed heartbeats A drops it, and takes it back when it resumes.
   ::kill(b.pid(), SIGSTOP);
