@@ -16,7 +16,9 @@ Status ReplaceFile(const std::string& path, std::string_view contents, int mode)
 
 Status ReplaceFile(Env* env, const std::string& path, std::string_view contents, int mode) {
   const std::string tmp = path + ".tmp" + std::to_string(::getpid());
-  auto fd = env->Open(tmp, O_WRONLY | O_CREAT | O_TRUNC, mode);
+  // Created afresh, never through a link someone left at the temporary name.
+  env->Unlink(tmp);
+  auto fd = env->Open(tmp, O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW, mode);
   if (!fd.ok()) {
     return IoError("cannot write " + Quote(tmp, 200) + ": " + fd.status().message() +
                    "; check the directory exists and is writable");

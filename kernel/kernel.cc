@@ -4,10 +4,13 @@
 
 #include "xdr/conn.h"  // includes <utility> before Asio
 
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstring>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
@@ -21,6 +24,7 @@
 
 #include "base/env.h"
 #include "base/flags.h"
+#include "xdr/handshake.h"
 
 namespace shastra {
 
@@ -118,6 +122,47 @@ namespace {
 
 namespace asio = boost::asio;
 using asio::ip::tcp;
+
+// 32 hex digits from OpenSSL's RAND_bytes: names of session files nobody can guess in advance.
+std::string RandomHex() {
+  static const char kHex[] = "0123456789abcdef";
+  const auto nonce = xdr::RandomNonce();
+  std::string out;
+  for (size_t i = 0; i < 16; ++i) out += kHex[nonce[i] >> 4], out += kHex[nonce[i] & 15];
+  return out;
+}
+
+// The directory for spawned managers' session files: `dir` (empty: /tmp/shastra-UID, created
+// 0700), which must be a real directory of this user that nobody else may enter.
+Result<std::string> PrivateStateDir(std::string dir) {
+  const uid_t me = ::geteuid();
+  if (dir.empty()) {
+    dir = "/tmp/shastra-" + std::to_string(me);
+    if (::mkdir(dir.c_str(), 0700) != 0 && errno != EEXIST) {
+      return IoError("cannot create the state directory " + dir + ": " + std::strerror(errno) + "; pass --state-dir DIR");
+    }
+  }
+  struct stat st {};
+  if (::lstat(dir.c_str(), &st) != 0) {
+    return IoError("--state-dir " + Quote(dir, 200) + ": " + std::strerror(errno) + "; create it with mode 0700");
+  }
+  if (!S_ISDIR(st.st_mode)) {
+    return IoError("--state-dir " + Quote(dir, 200) +
+                           " is not a directory (a symbolic link or a file); session files need a private directory of yours");
+  }
+  if (st.st_uid != me) {
+    return IoError("--state-dir " + Quote(dir, 200) + " belongs to uid " + std::to_string(st.st_uid) +
+                           ", not to this user (uid " + std::to_string(me) +
+                           "); session files need a private directory of yours: pass another --state-dir");
+  }
+  if (st.st_mode & 077) {
+    char mode[8];
+    std::snprintf(mode, sizeof mode, "%04o", static_cast<unsigned>(st.st_mode & 07777));
+    return IoError("--state-dir " + Quote(dir, 200) + " has mode " + mode +
+                           ": others may enter it; session files need a private directory (chmod 700 it)");
+  }
+  return dir;
+}
 using Clock = std::chrono::steady_clock;
 using ConnPtr = std::shared_ptr<xdr::Connection>;
 using Entries = std::vector<xdr::WireService>;
@@ -242,7 +287,6 @@ class kernel::Daemon::Impl {
   std::vector<std::shared_ptr<PendingSpawn>> spawns_;
   std::map<uint32_t, Forward> forwards_;
   uint32_t next_forward_ = 1;
-  uint64_t next_session_ = 1;
 };
 
 xdr::ConnOptions kernel::Daemon::Impl::Options() const {
@@ -563,10 +607,11 @@ void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, D
       args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});
     }
     if (role == "session") {
-      // Each manager keeps its session file in --state-dir, named so that none collide.
-      const std::string name = "session-" + std::to_string(port_) + "-" + std::to_string(env_->UnixNow()) + "-" +
-                               std::to_string(next_session_++);
-      args.insert(args.end(), {"--state", cfg_.state_dir + "/" + name + ".state", "--name", name, "--advertise", host_});
+      // Each manager keeps its session file in the private --state-dir under a random name that
+      // nobody can guess in advance, and starts it new (--new-state): an existing file is never adopted.
+      const std::string name = "session-" + RandomHex();
+      args.insert(args.end(), {"--state", cfg_.state_dir + "/" + name + ".state", "--new-state", "--name", name,
+                               "--advertise", host_});
     }
     if (!cfg_.secret_file.empty()) args.insert(args.end(), {"--secret-file", cfg_.secret_file});
     if (cfg_.insecure) args.push_back("--insecure");
@@ -781,6 +826,9 @@ void kernel::Daemon::Impl::Shutdown() {
 }
 
 Status kernel::Daemon::Impl::Start() {
+  auto dir = PrivateStateDir(cfg_.state_dir);
+  if (!dir.ok()) return dir.status();
+  cfg_.state_dir = dir.value();
   auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "spawn processes as this user");
   if (!acceptor.ok()) return acceptor.status();
   acceptor_ = std::move(acceptor.value());

@@ -67,7 +67,9 @@ struct Config {
   int heartbeat_ms = 1000;
   int spawn_timeout_ms = 20000;
   int renderd_threads = 0;             // --threads for spawned render servers; 0: all cores
-  std::string state_dir = "/tmp";      // where spawned session managers keep their files
+  // Where spawned session managers keep their files: a private directory (this user's, mode
+  // 0700; Start refuses any other); empty: /tmp/shastra-UID, created so.
+  std::string state_dir;
   std::string self_exe;                // this binary, exec'ed to spawn servers
 };
 

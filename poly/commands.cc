@@ -94,12 +94,14 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "print the state's sequence number and digest", &Interpreter::State},
       {{"session"}, "session create [HOST:PORT]",
        "start a session (a manager spawned by --kernel, or the one at HOST:PORT); you lead it", &Interpreter::RunSession},
-      {{"session"}, "session join|request|rejoin HOST:PORT",
+      {{"session"}, "session join|request|rejoin HOST:PORT [TOKEN]",
        "join when invited, ask to be admitted, or come back as a member", &Interpreter::RunSession},
       {{"session"}, "session decline HOST:PORT",
        "say no to an invitation", &Interpreter::RunSession},
       {{"session"}, "session leave",
        "leave the session", &Interpreter::RunSession},
+      {{"session"}, "session token",
+       "this member's secret token (for session rejoin HOST:PORT TOKEN from a restarted POLY)", &Interpreter::RunSession},
       {{"session"}, "session invite|admit|refuse|remove|designee USER",
        "leader (or designee): manage participants", &Interpreter::RunSession},
       {{"session"}, "session mode regulated|unregulated",
@@ -182,7 +184,8 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
     if (sub == "create" || sub == "join" || sub == "request" || sub == "rejoin") {
       if (link_) return InvalidArgument("already in the session at " + link_->address() + "; session leave first");
       std::string address;
-      if (w.size() == 3) {
+      const bool with_token = sub == "rejoin" && w.size() == 4;  // session rejoin HOST:PORT TOKEN
+      if (w.size() == 3 || with_token) {
         address = w[2];
       } else if (sub == "create" && !kernel_.empty()) {
         auto got = kernel::Spawn(kernel_, "session", 1, "", secret_, 30000);
@@ -193,6 +196,7 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
                                (sub == "create" ? " (or start poly with --kernel to have one spawned)" : ""));
       }
       auto link = std::make_unique<SessionLink>(engine_, user_, secret_);
+      if (with_token) link->set_token(w[3]);
       SHASTRA_RETURN_IF_ERROR(link->Open(address));
       // What the leader has open becomes the session's starting state.
       const SharedState local = engine_->state();
@@ -216,6 +220,11 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
       auto r = link.Call("decline");
       if (!r.ok()) return r.status();
       return "declined " + w[2];
+    }
+    if (sub == "token") {
+      // This member's secret, for a `session rejoin HOST:PORT TOKEN` from a restarted POLY.
+      if (!link_ || link_->token().empty()) return InvalidArgument("session token: not a member of a session here");
+      return link_->token();
     }
     if (sub == "leave") {
       auto r = call("leave");
@@ -243,7 +252,7 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
       SHASTRA_RETURN_IF_ERROR(argn(3, "session default access,browse,modify,copy|all|none"));
       return call("default", w[2]);
     }
-    return InvalidArgument("session: " + Quote(sub, 32) + " is not create, join, request, rejoin, leave, invite, admit, "
+    return InvalidArgument("session: " + Quote(sub, 32) + " is not create, join, request, rejoin, token, leave, invite, admit, "
                            "refuse, remove, designee, mode, permit or default");
   }
   if (cmd == "baton") {
@@ -268,7 +277,11 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
     SHASTRA_RETURN_IF_ERROR(link_->Post("pointer", w[1], w[2]));
     return std::string();
   }
-  if (cmd == "who") return call("who");
+  if (cmd == "who") {
+    auto r = call("who");  // others' names and viewing positions: printed escaped
+    if (!r.ok()) return r.status();
+    return Printable(r.value());
+  }
   if (cmd == "users") {
     // Who could be invited: the POLYs in the kernel directory of the whole environment.
     if (kernel_.empty()) return InvalidArgument("users needs poly --kernel HOST:PORT (the directory is the kernel's)");

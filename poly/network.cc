@@ -10,22 +10,45 @@
 
 namespace shastra::poly {
 
+std::string Printable(const std::string& text) {
+  static const char kHex[] = "0123456789abcdef";
+  std::string out;
+  out.reserve(text.size());
+  auto escape = [&](unsigned char u) {
+    out += "\\x";
+    out += kHex[u >> 4];
+    out += kHex[u & 15];
+  };
+  for (size_t i = 0; i < text.size(); ++i) {
+    const auto u = static_cast<unsigned char>(text[i]);
+    if (u < 0x20 || u == 0x7f) {
+      escape(u);
+    } else if (u == 0xc2 && i + 1 < text.size() && static_cast<unsigned char>(text[i + 1]) >= 0x80 &&
+               static_cast<unsigned char>(text[i + 1]) <= 0x9f) {
+      escape(u), escape(static_cast<unsigned char>(text[++i]));  // U+0080..U+009F: C1 controls
+    } else {
+      out += text[i];
+    }
+  }
+  return out;
+}
+
 std::string Notice::Line() const {
   switch (type) {
     case Type::kLost:
-      return "event lost " + user + " (" + a + "); reconnecting";
+      return "event lost " + Printable(user) + " (" + Printable(a) + "); reconnecting";
     case Type::kReconnected:
-      return "event reconnected " + user + " after seq " + a;
+      return "event reconnected " + Printable(user) + " after seq " + Printable(a);
     case Type::kGaveUp:
-      return "event gave up on " + user;
+      return "event gave up on " + Printable(user);
     case Type::kBadSnapshot:
-      return "event error: bad snapshot from the manager: " + a;
+      return "event error: bad snapshot from the manager: " + Printable(a);
     case Type::kEvent:
       break;
   }
-  std::string line = "event " + kind + " " + user;
+  std::string line = "event " + Printable(kind) + " " + Printable(user);
   for (const std::string* f : {&a, &b, &c}) {
-    if (!f->empty()) line += " " + *f;
+    if (!f->empty()) line += " " + Printable(*f);
   }
   return line;
 }
@@ -46,7 +69,7 @@ Status SessionLink::Connect() {
     client_.reset();
     return IoError("session " + address_ + ": " + st.message());
   }
-  auto hello = Call("hello", user_);
+  auto hello = Call("hello", user_, token_);
   if (!hello.ok()) {
     client_.reset();
     return hello.status();
@@ -85,7 +108,13 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
   xdr::Decoder d(body.data(), body.size());
   xdr::Header h;
   xdr::SessionEvent e;
-  if (!xdr::DecodeHeader(&d, &h) || !xdr::DecodeSessionEvent(&d, &e)) return;
+  if (!xdr::DecodeHeader(&d, &h) || !xdr::DecodeSessionEvent(&d, &e)) {
+    // Said, not dropped: a snapshot over this POLY's limit leaves its state behind the session's.
+    notices_.push_back({Notice::Type::kBadSnapshot, "error", "",
+                        d.status().message() + " (this POLY's state may be behind the session's: session leave, then join again)",
+                        "", ""});
+    return;
+  }
   if (e.kind == "action") {
     if (e.seq <= applied_) return;  // already in our state (a snapshot or catch-up had it)
     if (e.seq != applied_ + 1) {
@@ -113,6 +142,10 @@ void SessionLink::Handle(const std::vector<uint8_t>& body) {
   }
   if (e.kind == "pointer" && on_pointer) {
     on_pointer(e.user);
+    return;
+  }
+  if (e.kind == "token") {
+    if (e.user == user_) token_ = e.a;  // kept for every later hello; never shown
     return;
   }
   if (e.kind == "joined" && e.user == user_) member_ = true;

@@ -4,7 +4,10 @@
 // manager's ordered actions and snapshots to the Engine (in sequence order: an action already
 // applied is skipped, a gap asks for a catch-up), and turns the other events into typed Notices
 // for the user (the ASCII interface prints Notice::Line(); the GUI acts on the fields). When the connection drops it reconnects by itself with backoff and rejoins from
-// the last action it applied, and says so. Not thread-safe: one caller (the ASCII loop).
+// the last action it applied, and says so. The manager gives a member a secret token when it
+// joins (create, accept, admit: a "token" event, never shown); the link keeps it in memory and
+// presents it in every hello (SessionRequest b), which is what lets it rejoin as that member.
+// Not thread-safe: one caller (the ASCII loop).
 #ifndef SHASTRA_POLY_NETWORK_H_
 #define SHASTRA_POLY_NETWORK_H_
 
@@ -23,6 +26,10 @@ struct SessionEvent;
 
 namespace shastra::poly {
 
+// `text` with every control character (C0, DEL, and the C1 ones as UTF-8) written as \xHH, so that
+// text another participant chose cannot drive the terminal or forge lines of a log.
+std::string Printable(const std::string& text);
+
 // One thing for the user to hear: an event the session manager sent (or the kernel relayed),
 // with its fields as decoded from the wire, or news about the link itself.
 struct Notice {
@@ -31,12 +38,12 @@ struct Notice {
     kLost,         // kind "lost": the connection to user (HOST:PORT) dropped because of a; reconnecting
     kReconnected,  // kind "reconnected": back at user (HOST:PORT), rejoined after seq a
     kGaveUp,       // kind "gave-up": user (HOST:PORT) did not come back
-    kBadSnapshot,  // kind "error": the manager's snapshot a would not load
+    kBadSnapshot,  // kind "error": the manager's snapshot (or another message) a would not load
   };
   Type type = Type::kEvent;
   std::string kind, user, a, b, c;
   // The line the ASCII interface prints: "event KIND USER A B C" (empty fields left out), or the
-  // link's own sentence ("event lost HOST:PORT (WHY); reconnecting", ...).
+  // link's own sentence ("event lost HOST:PORT (WHY); reconnecting", ...); fields are Printable.
   std::string Line() const;
   // An event as decoded (from the manager, or relayed by the kernel: kernel::ReadNotices).
   static Notice Of(const xdr::SessionEvent& e);
@@ -64,6 +71,10 @@ class SessionLink {
   bool apply_actions = true;
   int fd() const;  // for poll() beside stdin; -1 when disconnected
   const std::string& address() const { return address_; }
+  // This member's token (empty before it joins); set_token before Open to rejoin with one kept
+  // from an earlier POLY (`session token`).
+  const std::string& token() const { return token_; }
+  void set_token(std::string token) { token_ = std::move(token); }
 
  private:
   Status Connect();
@@ -71,6 +82,7 @@ class SessionLink {
   void Handle(const std::vector<uint8_t>& body);
   Engine* engine_;
   std::string user_, secret_, address_;
+  std::string token_;  // this member's token from the manager; empty until it joins
   std::unique_ptr<xdr::Client> client_;
   uint64_t applied_ = 0;
   bool member_ = false;

@@ -8,7 +8,11 @@
 // decided in arrival order; those that change state are appended to the journal (STATE.journal)
 // and made durable with one fdatasync per batch (group commit) before anyone hears of them: the
 // requester's OK and everyone's events go out after the batch is on disk. Restarted with the same
-// state file it resumes where the last acknowledged change left it. Prints "session listening on
+// state file it resumes where the last acknowledged change left it. A hello names a user (letters,
+// digits, - _ . @) and, for a member, carries its token (SessionRequest b): a member is who holds
+// the token the manager issued at create, accept or admit; a name that is connected is never taken
+// over by a second connection. Session files are opened without following symbolic links, new
+// ones exclusively (O_EXCL). Prints "session listening on
 // IP:PORT" when ready; logs one line per event to stderr.
 #ifndef SHASTRA_SESSION_DAEMON_H_
 #define SHASTRA_SESSION_DAEMON_H_
@@ -35,7 +39,17 @@ struct DaemonConfig {
   bool insecure = false;               // allow a non-loopback listen without a secret
   int away_timeout_ms = 30000;         // how long a disconnected member keeps baton and hot spots
   size_t snapshot_every = 10000;       // rewrite the session file after this many journal records
+  size_t snapshot_bytes = 4 << 20;     // ... or after the journal has grown by this many bytes
+  bool new_state = false;              // state_path must not exist: a new session (the kernel's spawns)
+  double changes_per_s = 500;          // per member: actions, take, release (bursts of 4 s worth)
+  double says_per_s = 5;               // per member: say (bursts of 4 s worth)
 };
+
+// The most a manager reads back of its session file or journal at a restart (a journal stays
+// near snapshot_bytes; one over this is refused, not read).
+constexpr size_t kMaxRecoveryBytes = size_t{256} << 20;
+// The largest request a participant may send (a record over it closes that connection).
+constexpr uint32_t kMaxRequestRecord = 256u << 10;
 
 class Daemon {
  public:

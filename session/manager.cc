@@ -4,17 +4,25 @@
 #include <boost/serialization/map.hpp>
 #include <boost/serialization/set.hpp>
 #include <boost/serialization/string.hpp>
+#include <boost/serialization/version.hpp>
+#include <openssl/crypto.h>
 
 #include <algorithm>
+#include <cctype>
 #include <sstream>
 
 #include "session/session.h"
+#include "xdr/handshake.h"
+
+// Version 1 added the member's token; a version 0 file (no tokens) still loads.
+BOOST_CLASS_VERSION(shastra::session::Member, 1)
 
 namespace boost::serialization {
 
 template <class Ar>
-void serialize(Ar& ar, shastra::session::Member& m, unsigned) {
+void serialize(Ar& ar, shastra::session::Member& m, unsigned version) {
   ar & m.user & m.perms & m.has_override & m.present & m.order;
+  if (version >= 1) ar & m.token;
 }
 
 template <class Ar>
@@ -31,6 +39,59 @@ void serialize(Ar& ar, shastra::session::Manager::State& s, unsigned) {
 }  // namespace boost::serialization
 
 namespace shastra::session {
+
+namespace {
+
+size_t ObjectBytes(const std::string& name, const std::map<std::string, std::string>& attrs) {
+  size_t n = name.size();
+  for (const auto& [k, v] : attrs) n += k.size() + v.size();
+  return n;
+}
+
+size_t ActionBytes(const Action& a) { return a.user.size() + a.object.size() + a.attr.size() + a.value.size(); }
+
+// "OP: WHAT is N bytes, over the cap of M (WORD)".
+Status OverCap(const std::string& op, const std::string& what, size_t n, size_t cap, const char* word) {
+  return InvalidArgument(op + ": " + what + " is " + std::to_string(n) + " bytes, over the cap of " + std::to_string(cap) +
+                         " (" + word + "); nothing was done; send less");
+}
+
+Status Fits(const std::string& op, const std::string& what, const std::string& field, size_t cap, const char* word) {
+  return field.size() > cap ? OverCap(op, what, field.size(), cap, word) : Status::Ok();
+}
+
+}  // namespace
+
+Status CheckFieldCaps(const std::string& op, const std::string& a, const std::string& b, const std::string& c) {
+  const std::string shown = Quote(op, 16);
+  if (op.size() > Caps::kName) return OverCap(shown, "the request's name", op.size(), Caps::kName, "name");
+  if (op == "say") {
+    SHASTRA_RETURN_IF_ERROR(Fits(op, "the message", a, Caps::kSay, "say"));
+  } else if (op == "action") {
+    SHASTRA_RETURN_IF_ERROR(Fits(op, "the object", a, Caps::kName + 8, "name"));
+    SHASTRA_RETURN_IF_ERROR(Fits(op, "the attribute", b, Caps::kName, "name"));
+    return Fits(op, "the value", c, Caps::kValue, "value");
+  } else if (op == "take" || op == "release") {
+    SHASTRA_RETURN_IF_ERROR(Fits(op, "the item", a, Caps::kItem, "item"));
+  } else if (op == "pointer" || op == "viewpos") {
+    for (const std::string* f : {&a, &b, &c}) SHASTRA_RETURN_IF_ERROR(Fits(op, "a field", *f, Caps::kPresence, "presence"));
+    return Status::Ok();
+  } else {
+    SHASTRA_RETURN_IF_ERROR(Fits(shown, "the first word", a, Caps::kName, "name"));
+  }
+  SHASTRA_RETURN_IF_ERROR(Fits(shown, "the second word", b, Caps::kName, "name"));
+  return Fits(shown, "the third word", c, Caps::kName, "name");
+}
+
+bool ValidUserName(const std::string& s) {
+  if (s.empty() || s.size() > Caps::kName) return false;
+  return std::all_of(s.begin(), s.end(), [](char ch) {
+    const auto u = static_cast<unsigned char>(ch);
+    return u < 0x80 && (std::isalnum(u) || ch == '-' || ch == '_' || ch == '.' || ch == '@');
+  });
+}
+
+std::string NewToken() { return Hex(xdr::RandomNonce()); }
 
 std::string PermissionNames(uint32_t p) {
   std::string out;
@@ -76,7 +137,17 @@ Result<Manager::State> LoadState(const std::string& archive) {
   return s;
 }
 
-Manager::Manager(State restored) : state_(std::move(restored)) {}
+Manager::Manager(State restored) : state_(std::move(restored)) {
+  for (const auto& [name, attrs] : state_.shared.objects) state_bytes_ += ObjectBytes(name, attrs);
+}
+
+bool Manager::Authentic(const std::string& user, const std::string& token) const {
+  auto m = state_.members.find(user);
+  if (m == state_.members.end()) return false;
+  const std::string& want = m->second.token;
+  if (want.empty()) return true;  // restored from a file written before members had tokens
+  return token.size() == want.size() && CRYPTO_memcmp(token.data(), want.data(), want.size()) == 0;
+}
 
 uint32_t Manager::PermsOf(const std::string& user) const {
   auto m = state_.members.find(user);
@@ -190,20 +261,27 @@ Status Manager::RequireManager(const std::string& user, const std::string& op) c
   return Status::Ok();
 }
 
-void Manager::AddMember(const std::string& u) {
+Status Manager::AddMember(const std::string& u, const std::string& token, std::vector<Event>* ev) {
+  if (state_.members.size() >= Caps::kMembers) {
+    return InvalidArgument("the session has " + std::to_string(state_.members.size()) +
+                           " members, its cap (members); nobody more can join until someone leaves");
+  }
   Member m;
   m.user = u;
+  m.token = token;
   m.order = state_.next_order++;
   state_.members[u] = m;
+  if (!token.empty()) ev->push_back({u, "token", u, token, "", "", 0});  // to the new member alone
+  return Status::Ok();
 }
 
 // create, accept, decline, request, rejoin: the requests of someone not (or no longer) present.
-Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::string& op) {
+Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::string& op, const std::string& token) {
   State& s = state_;
   std::vector<Event> ev;
   if (op == "create") {
     if (!s.leader.empty()) return InvalidArgument("the session already has a leader, " + s.leader + "; join it instead");
-    AddMember(user);
+    SHASTRA_RETURN_IF_ERROR(AddMember(user, token, &ev));
     s.leader = user;
     s.baton = user;
     ev.push_back({"", "joined", user, "leader", "", "", 0});
@@ -211,18 +289,23 @@ Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::st
   }
   if (op == "accept" || op == "decline") {
     if (!s.invited.count(user)) return InvalidArgument("you (" + user + ") have not been invited to this session; ask to join with: session request HOST:PORT");
-    s.invited.erase(user);
     if (op == "decline") {
+      s.invited.erase(user);
       ev.push_back({s.leader, "declined", user, "", "", "", 0});
       return ev;
     }
-    AddMember(user);
+    SHASTRA_RETURN_IF_ERROR(AddMember(user, token, &ev));
+    s.invited.erase(user);
     ev.push_back({"", "joined", user, "invited", "", "", 0});
     return ev;
   }
   if (op == "request") {
     if (s.members.count(user)) return InvalidArgument("you are already in this session");
     if (s.leader.empty()) return InvalidArgument("this session has no leader yet (nobody has created it); ask again later");
+    if (!s.asking.count(user) && s.asking.size() >= Caps::kAsking) {
+      return InvalidArgument("the session has " + std::to_string(s.asking.size()) +
+                             " pending join requests, its cap (requests); ask again after the leader has answered some");
+    }
     s.asking.insert(user);
     ev.push_back({s.leader, "asks", user, "", "", "", 0});
     for (const auto& d : s.designees) ev.push_back({d, "asks", user, "", "", "", 0});
@@ -248,6 +331,11 @@ Result<std::vector<Event>> Manager::Manage(const std::string& user, const std::s
     SHASTRA_RETURN_IF_ERROR(RequireManager(user, op));
     if (s.members.count(a)) return InvalidArgument(Quote(a, 64) + " is already in the session");
     if (a.empty()) return InvalidArgument("invite: whom?");
+    if (!ValidUserName(a)) return InvalidArgument("invite: " + Quote(a, 64) + " is not a user name (letters, digits, - _ . @; 1 to 64)");
+    if (!s.invited.count(a) && s.invited.size() >= Caps::kInvited) {
+      return InvalidArgument("the session has " + std::to_string(s.invited.size()) +
+                             " pending invitations, its cap (invitations); wait until some are answered");
+    }
     s.invited.insert(a);
     ev.push_back({a, "invited", user, "", "", "", 0});
     ev.push_back({user, "note", user, "invited " + a, "", "", 0});
@@ -256,12 +344,13 @@ Result<std::vector<Event>> Manager::Manage(const std::string& user, const std::s
   if (op == "admit" || op == "refuse") {
     SHASTRA_RETURN_IF_ERROR(RequireManager(user, op));
     if (!s.asking.count(a)) return InvalidArgument(Quote(a, 64) + " has not asked to join");
-    s.asking.erase(a);
     if (op == "refuse") {
+      s.asking.erase(a);
       ev.push_back({a, "refused", user, "", "", "", 0});
       return ev;
     }
-    AddMember(a);
+    SHASTRA_RETURN_IF_ERROR(AddMember(a, b, &ev));
+    s.asking.erase(a);
     ev.push_back({"", "joined", a, "admitted by " + user, "", "", 0});
     return ev;
   }
@@ -349,10 +438,83 @@ Result<std::vector<Event>> Manager::Act(const std::string& user, const std::stri
   act.object = a;
   act.attr = b;
   act.value = c;
+  SHASTRA_RETURN_IF_ERROR(CheckAction(act));
+  auto growth = Growth(act);
+  if (!growth.ok()) return growth.status();
   SHASTRA_RETURN_IF_ERROR(state_.shared.Apply(act));
+  state_bytes_ = static_cast<size_t>(static_cast<long long>(state_bytes_) + growth.value());
   log_.push_back(act);
-  if (log_.size() > kLogTail) log_.pop_front();
+  log_bytes_ += ActionBytes(act);
+  while (log_.size() > Caps::kTailActions || log_bytes_ > Caps::kTailBytes) {
+    log_bytes_ -= ActionBytes(log_.front());
+    log_.pop_front();
+  }
   ev.push_back({"", "action", user, a, b, c, act.seq});
+  return ev;
+}
+
+Result<long long> Manager::Growth(const Action& act) const {
+  const auto& objects = state_.shared.objects;
+  const auto o = objects.find(act.object);
+  if (act.attr == "*" && act.value.empty()) {
+    return o == objects.end() ? 0LL : -static_cast<long long>(ObjectBytes(o->first, o->second));
+  }
+  const bool have_attr = o != objects.end() && o->second.count(act.attr);
+  if (act.value.empty()) {
+    return have_attr ? -static_cast<long long>(act.attr.size() + o->second.at(act.attr).size()) : 0LL;
+  }
+  long long grow = 0;
+  if (o == objects.end()) {
+    if (objects.size() >= Caps::kObjects) {
+      return InvalidArgument("the session holds " + std::to_string(objects.size()) +
+                             " objects, its cap (objects); nothing was changed; remove one before adding " +
+                             Quote(act.object, 80));
+    }
+    grow += static_cast<long long>(act.object.size());
+  }
+  if (!have_attr) {
+    if (o != objects.end() && o->second.size() >= Caps::kAttributes) {
+      return InvalidArgument(act.object + " has " + std::to_string(o->second.size()) +
+                             " attributes, its cap (attributes); nothing was changed");
+    }
+    grow += static_cast<long long>(act.attr.size() + act.value.size());
+  } else {
+    grow += static_cast<long long>(act.value.size()) - static_cast<long long>(o->second.at(act.attr).size());
+  }
+  if (grow > 0 && state_bytes_ + static_cast<size_t>(grow) > Caps::kStateBytes) {
+    return InvalidArgument("the shared objects would hold " + std::to_string(state_bytes_ + static_cast<size_t>(grow)) +
+                           " bytes, over their cap of " + std::to_string(Caps::kStateBytes) +
+                           " (state); nothing was changed; remove or shorten values first");
+  }
+  return grow;
+}
+
+// take and release: a hot spot is taken to change it, so taking needs Modify.
+Result<std::vector<Event>> Manager::Hotspot(const std::string& user, const std::string& op, const std::string& item) {
+  State& s = state_;
+  std::vector<Event> ev;
+  auto held = s.hotspots.find(item);
+  if (op == "release") {
+    if (held == s.hotspots.end() || held->second != user) return InvalidArgument("you do not hold hot spot " + Quote(item, 64));
+    s.hotspots.erase(held);
+    ev.push_back({"", "hotspot", user, item, "released", "", 0});
+    return ev;
+  }
+  if (item.empty()) return InvalidArgument("take: which item? (e.g. view/head.tf)");
+  const uint32_t perms = PermsOf(user);
+  if (!(perms & kModify)) {
+    return InvalidArgument("take: you lack Modify permission (you have " + PermissionNames(perms) +
+                           "); a hot spot is taken to change it; ask the leader for: session permit " + user + " all");
+  }
+  if (held != s.hotspots.end() && held->second != user) {
+    return InvalidArgument("hot spot " + item + " is held by " + held->second + "; wait until it is released (who shows hot spots)");
+  }
+  if (held == s.hotspots.end() && s.hotspots.size() >= Caps::kHotspots) {
+    return InvalidArgument("the session has " + std::to_string(s.hotspots.size()) +
+                           " hot spots taken, its cap (hotspots); release one first");
+  }
+  s.hotspots[item] = user;
+  ev.push_back({"", "hotspot", user, item, "taken", "", 0});
   return ev;
 }
 
@@ -361,28 +523,14 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
   static const std::set<std::string> entering = {"create", "accept", "decline", "request", "rejoin"};
   static const std::set<std::string> managing = {"invite", "admit",    "refuse", "leave", "remove",
                                                  "designee", "mode", "baton", "permit", "default"};
-  if (entering.count(op)) return Enter(user, op);
+  SHASTRA_RETURN_IF_ERROR(CheckFieldCaps(op, a, b, c));
+  if (entering.count(op)) return Enter(user, op, b);
   // Everything else needs membership.
   SHASTRA_RETURN_IF_ERROR(RequireMember(user));
   if (managing.count(op)) return Manage(user, op, a, b);
   if (op == "action") return Act(user, a, b, c);
-  State& s = state_;
+  if (op == "take" || op == "release") return Hotspot(user, op, a);
   std::vector<Event> ev;
-  if (op == "take") {
-    if (a.empty()) return InvalidArgument("take: which item? (e.g. view/head.tf)");
-    auto held = s.hotspots.find(a);
-    if (held != s.hotspots.end() && held->second != user) return InvalidArgument("hot spot " + a + " is held by " + held->second + "; wait until it is released (who shows hot spots)");
-    s.hotspots[a] = user;
-    ev.push_back({"", "hotspot", user, a, "taken", "", 0});
-    return ev;
-  }
-  if (op == "release") {
-    auto held = s.hotspots.find(a);
-    if (held == s.hotspots.end() || held->second != user) return InvalidArgument("you do not hold hot spot " + Quote(a, 64));
-    s.hotspots.erase(held);
-    ev.push_back({"", "hotspot", user, a, "released", "", 0});
-    return ev;
-  }
   if (op == "browse") {
     if (!(PermsOf(user) & kBrowse)) return InvalidArgument("you lack Browse permission: you may not move your own view (ask the leader for: session permit " + user + " access,browse)");
     return ev;

@@ -2,10 +2,13 @@
 #include "xdr/conn.h"  // first: <utility> before Asio
 
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 #include <zlib.h>
 
+#include <algorithm>
 #include <cerrno>
+#include <chrono>
 #include <csignal>
 #include <cstdio>
 #include <cstring>
@@ -39,6 +42,43 @@ bool Durable(const std::string& op) {
                                           "refuse", "leave",  "remove",  "designee", "mode",  "permit",
                                           "default", "take",  "release", "action",  "baton", "rejoin"};
   return k.count(op) != 0;
+}
+
+// Requests that make a member, whose `b` is the new member's token (drawn here, journaled, never logged).
+bool IssuesToken(const std::string& op) { return op == "create" || op == "accept" || op == "admit"; }
+
+// A per-member rate: `rate` requests a second, in bursts of four seconds' worth.
+struct Bucket {
+  double tokens = -1;  // < 0: not used yet (full)
+  std::chrono::steady_clock::time_point last;
+  bool Take(double rate) {
+    const auto now = std::chrono::steady_clock::now();
+    const double burst = std::max(1.0, 4 * rate);
+    tokens = tokens < 0 ? burst : std::min(burst, tokens + rate * std::chrono::duration<double>(now - last).count());
+    last = now;
+    if (tokens < 1) return false;
+    tokens -= 1;
+    return true;
+  }
+};
+
+// Whether `path` may be read back as a session file: none yet, or a regular file (never a link:
+// nobody points the manager at another file) no larger than a recovery reads.
+Status CheckStateFile(const std::string& path, bool* exists) {
+  struct stat st {};
+  *exists = ::lstat(path.c_str(), &st) == 0;
+  if (!*exists) return errno == ENOENT ? Status::Ok() : IoError(path + ": " + std::strerror(errno));
+  if (S_ISLNK(st.st_mode)) {
+    return IoError(Quote(path, 200) + " is a symbolic link; a session file must be a regular file (links are "
+                           "refused so that nobody can point the manager at another file); remove the link");
+  }
+  if (!S_ISREG(st.st_mode)) return IoError(Quote(path, 200) + " is not a regular file");
+  if (static_cast<size_t>(st.st_size) > session::kMaxRecoveryBytes) {
+    return IoError(Quote(path, 200) + " is " + std::to_string(st.st_size) + " bytes, over the " +
+                           std::to_string(session::kMaxRecoveryBytes >> 20) +
+                           " MiB a manager reads back at a restart (recovery); it was not read: move it aside");
+  }
+  return Status::Ok();
 }
 
 struct Record {
@@ -114,6 +154,8 @@ class Daemon::Impl {
     uint64_t since = 0;
   };
   Status Recover();
+  Status CheckRate(const std::string& user, const std::string& op);
+  Status Hello(xdr::Connection* c, const xdr::SessionRequest& r);
   Status WriteSnapshot();
   void OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
   void Schedule(Pending p);
@@ -138,6 +180,8 @@ class Daemon::Impl {
   session::Manager manager_;
   int journal_fd_ = -1;
   uint64_t record_ = 0, snapshot_record_ = 0;
+  size_t journal_bytes_ = 0;  // written since the last snapshot
+  std::map<std::string, Bucket> change_rate_, say_rate_;  // per member
   std::vector<std::vector<uint8_t>> unwritten_;
   std::vector<Pending> pending_;
   bool flush_scheduled_ = false;
@@ -160,7 +204,16 @@ class Daemon::Impl {
 
 Status Daemon::Impl::Recover() {
   if (cfg_.state_path.empty()) return Status::Ok();
-  if (auto snap = env_->ReadFile(cfg_.state_path); snap.ok()) {
+  const std::string journal = cfg_.state_path + ".journal";
+  bool state_exists = false, journal_exists = false;
+  SHASTRA_RETURN_IF_ERROR(CheckStateFile(cfg_.state_path, &state_exists));
+  SHASTRA_RETURN_IF_ERROR(CheckStateFile(journal, &journal_exists));
+  if (cfg_.new_state && (state_exists || journal_exists)) {
+    return IoError("--new-state: " + Quote(state_exists ? cfg_.state_path : journal, 200) +
+                           " exists; a new session never adopts an existing file (remove it, or leave out --new-state "
+                           "to resume the session it holds)");
+  }
+  if (auto snap = env_->ReadFile(cfg_.state_path); state_exists && snap.ok()) {
     const size_t eol = snap->find('\n');
     const std::string header = snap->substr(0, eol);
     unsigned long long last = 0;
@@ -173,9 +226,8 @@ Status Daemon::Impl::Recover() {
     snapshot_record_ = record_ = last;
   }
   size_t good = 0;
-  const std::string journal = cfg_.state_path + ".journal";
   size_t replayed = 0;
-  auto journal_bytes = env_->ReadFile(journal);
+  auto journal_bytes = journal_exists ? env_->ReadFile(journal) : Result<std::string>(std::string());
   if (!journal_bytes.ok()) journal_bytes = std::string();
   for (const Record& r : ReadJournal(journal_bytes.value(), &good)) {
     if (r.number <= snapshot_record_) continue;  // already in the snapshot
@@ -198,10 +250,12 @@ Status Daemon::Impl::Recover() {
     Log(journal + ": " + std::to_string(size - good) + " bytes after offset " + std::to_string(good) +
         " are torn or corrupt and are dropped (copy the file first if they should not be)");
   }
-  auto fd = env_->Open(journal, O_WRONLY | O_CREAT, 0600);
+  // Never through a link; a new journal is created, never an existing one adopted by surprise.
+  auto fd = env_->Open(journal, O_WRONLY | O_NOFOLLOW | (journal_exists ? 0 : O_CREAT | O_EXCL), 0600);
   if (!fd.ok()) return IoError(journal + ": " + fd.status().message());
   journal_fd_ = fd.value();
   if (Status st = env_->Truncate(journal_fd_, good); !st.ok()) return IoError(journal + ": " + st.message());
+  journal_bytes_ = good;
   // Nobody is connected after a restart: everyone is away until they reconnect (journaled, so
   // that a later recovery replays the same presence), and expires if they do not.
   std::vector<std::string> members;
@@ -222,6 +276,7 @@ Status Daemon::Impl::WriteSnapshot() {
   SHASTRA_RETURN_IF_ERROR(ReplaceFile(env_, cfg_.state_path, body, 0600));
   // Records up to record_ are in the snapshot; replay skips them, so the journal may go.
   snapshot_record_ = record_;
+  journal_bytes_ = 0;
   if (Status st = env_->Truncate(journal_fd_, 0); !st.ok()) {
     return IoError(cfg_.state_path + ".journal: cannot empty it after the snapshot: " + st.message());
   }
@@ -306,6 +361,7 @@ void Daemon::Impl::Flush() {
       Log("journal fdatasync failed: " + st.message() + "; stopping");
       failed_ = true;
     }
+    journal_bytes_ += all.size();
     if (failed_) return Halt();
   }
   for (auto& p : pending_) {
@@ -314,8 +370,14 @@ void Daemon::Impl::Flush() {
     if (p.reply_to && !p.reply_to->closed()) p.reply_to->Send(xdr::EncodeOk({p.ok_text}, p.id));
   }
   pending_.clear();
-  if (!cfg_.state_path.empty() && record_ - snapshot_record_ >= cfg_.snapshot_every) {
-    if (Status st = WriteSnapshot(); !st.ok()) Log("snapshot failed: " + st.message());
+  if (!cfg_.state_path.empty() &&
+      (record_ - snapshot_record_ >= cfg_.snapshot_every || journal_bytes_ >= cfg_.snapshot_bytes)) {
+    const size_t grown = journal_bytes_;
+    if (Status st = WriteSnapshot(); !st.ok()) {
+      Log("snapshot failed: " + st.message());
+    } else if (grown >= cfg_.snapshot_bytes) {
+      Log("snapshot at record " + std::to_string(record_) + ": the journal had grown by " + std::to_string(grown) + " bytes");
+    }
   }
 }
 
@@ -357,22 +419,17 @@ void Daemon::Impl::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Deco
   auto who = user_of_.find(c);
   if (r.op == "hello") {
     if (who != user_of_.end()) return refuse("already said hello as " + who->second);
-    if (r.a.empty() || r.a.size() > 64) return refuse("hello: a user name of 1..64 characters, please");
-    auto other = conn_of_.find(r.a);
-    if (other != conn_of_.end()) {
-      // The same user again (a reconnect after a blip the old connection has not noticed yet).
-      conns_[other->second]->Close("replaced by a new connection of " + r.a);
+    Status st = Hello(c, r);
+    if (!st.ok()) {
+      Log("refused hello " + Quote(r.a, 64) + " from " + c->peer() + ": " + st.message());
+      return refuse(st.message());
     }
-    user_of_[c] = r.a;
-    conn_of_[r.a] = c;
-    auto timer = away_.find(r.a);
-    if (timer != away_.end()) timer->second->cancel();
-    Log("hello " + r.a + " from " + c->peer());
     c->Send(xdr::EncodeOk({manager_.IsMember(r.a) ? "member" : "visitor"}, h.request_id));
     return;
   }
   if (who == user_of_.end()) return refuse("say hello (with your user name) first");
   const std::string user = who->second;
+  if (Status st = session::CheckFieldCaps(r.op, r.a, r.b, r.c); !st.ok()) return refuse(st.message());
   if (r.op == "pointer" || r.op == "viewpos") {
     if (!manager_.IsMember(user)) return;
     // Latest wins; never logged, never journaled.
@@ -387,6 +444,9 @@ void Daemon::Impl::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Deco
     }
     return;
   }
+  if (Status st = CheckRate(user, r.op); !st.ok()) return refuse(st.message());
+  // A new member's token is drawn here (what the requester sent in b is not used).
+  if (IssuesToken(r.op)) r.b = session::NewToken();
   const bool was_member = manager_.IsMember(user);
   std::set<std::string> members_before;
   for (const auto& [u, m] : manager_.state().members) members_before.insert(u);
@@ -412,8 +472,51 @@ void Daemon::Impl::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Deco
     Record rec{++record_, user, r.op, r.a, r.b, r.c};
     if (journal_fd_ >= 0) unwritten_.push_back(EncodeRecord(rec));
   }
-  if (r.op != "action") Log(user + ": " + r.op + (r.a.empty() ? "" : " " + Quote(r.a, 64)) + (r.b.empty() ? "" : " " + Quote(r.b, 64)));
+  if (r.op != "action") {
+    const bool show_b = !r.b.empty() && !IssuesToken(r.op) && r.op != "say";
+    Log(user + ": " + r.op + (r.a.empty() || r.op == "say" ? "" : " " + Quote(r.a, 64)) + (show_b ? " " + Quote(r.b, 64) : ""));
+  }
   Schedule(std::move(p));
+}
+
+// A hello names the user and, for a member, proves it with the member's token (b). A name that is
+// connected stays with its connection: a second one is refused, never allowed to evict it.
+Status Daemon::Impl::Hello(xdr::Connection* c, const xdr::SessionRequest& r) {
+  if (!session::ValidUserName(r.a)) {
+    return InvalidArgument("hello: user name " + Quote(r.a, 64) +
+                           " is not 1 to 64 letters, digits, - _ . @; start poly with --user NAME");
+  }
+  if (Status st = session::CheckFieldCaps("hello", r.a, r.b, r.c); !st.ok()) return st;
+  if (auto other = conn_of_.find(r.a); other != conn_of_.end()) {
+    return InvalidArgument("hello: " + r.a + " is already connected to this session (from " + other->second->peer() +
+                           "); a second connection for a connected name is refused and the first one stays; close "
+                           "the other POLY first (or wait until the manager notices it is gone)");
+  }
+  if (manager_.IsMember(r.a) && !manager_.Authentic(r.a, r.b)) {
+    return InvalidArgument("hello: " + r.a + " is a member of this session and this connection did not present " + r.a +
+                           "'s member token; only the POLY that joined as " + r.a +
+                           " (it keeps the token) can rejoin; otherwise ask the leader to remove " + r.a +
+                           " and invite you again");
+  }
+  user_of_[c] = r.a;
+  conn_of_[r.a] = c;
+  auto timer = away_.find(r.a);
+  if (timer != away_.end()) timer->second->cancel();
+  Log("hello " + r.a + " from " + c->peer() + (manager_.IsMember(r.a) ? ", a member (token checked)" : ""));
+  return Status::Ok();
+}
+
+// Changes and talk from one member, each at most at its rate (a token bucket per member).
+Status Daemon::Impl::CheckRate(const std::string& user, const std::string& op) {
+  const bool change = op == "action" || op == "take" || op == "release";
+  if ((!change && op != "say") || !manager_.IsMember(user)) return Status::Ok();
+  const double rate = change ? cfg_.changes_per_s : cfg_.says_per_s;
+  if ((change ? change_rate_ : say_rate_)[user].Take(rate)) return Status::Ok();
+  Log("refused " + op + " of " + user + ": over the rate");
+  return InvalidArgument(op + ": you sent more than " + std::to_string(static_cast<long long>(rate)) + " " +
+                         (change ? "changes" : "say messages") + " a second (the cap " +
+                         (change ? "--max-changes-per-s" : "--max-says-per-s") +
+                         "); this one was not done; slow down and send it again");
 }
 
 void Daemon::Impl::Journal(const std::string& user, const std::string& op) {
@@ -484,6 +587,8 @@ Status Daemon::Impl::Start() {
     kernel_link_ = std::make_unique<kernel::Link>(io_, options_, cfg_.kernel, entry);
     kernel_link_->Start();
   }
+  // Participants' requests are small (the caps of session.h); the kernel link above keeps its own.
+  options_.max_record = session::kMaxRequestRecord;
   Accept();
   return Status::Ok();
 }

@@ -10,6 +10,7 @@
 #ifndef SHASTRA_SESSION_SESSION_H_
 #define SHASTRA_SESSION_SESSION_H_
 
+#include <cstddef>
 #include <cstdint>
 #include <deque>
 #include <map>
@@ -37,11 +38,40 @@ struct Event {
 
 struct Member {
   std::string user;
+  std::string token;        // the member's secret (NewToken), proven at every hello; never sent to others
   uint32_t perms = 0;       // 0 with has_override false: the session default applies
   bool has_override = false;
   bool present = true;      // false: away (connection lost) or not yet joined
   uint64_t order = 0;       // when they joined (longest present = smallest)
 };
+
+// What one participant may put in the session, and how much the session holds: every request
+// over a cap is refused with an error naming the cap (its word in parentheses, e.g. "(say)"), and
+// nothing of it is applied. The caps keep a snapshot well below what a POLY accepts (the 16 MiB of
+// one field, xdr::kMaxSessionField) and the manager's memory bounded.
+struct Caps {
+  static constexpr size_t kName = 64;             // user names, session request words (name)
+  static constexpr size_t kItem = 160;            // a hot spot's item, OBJECT.ATTR (item)
+  static constexpr size_t kValue = 64 << 10;      // an attribute's value (value)
+  static constexpr size_t kSay = 4 << 10;         // one say message (say)
+  static constexpr size_t kPresence = 1 << 10;    // a pointer or viewpos field, never journaled (presence)
+  static constexpr size_t kObjects = 1024;        // shared objects (objects)
+  static constexpr size_t kAttributes = 64;       // attributes of one object (attributes)
+  static constexpr size_t kStateBytes = 8 << 20;  // names, attributes and values of all objects (state)
+  static constexpr size_t kHotspots = 256;        // hot spots held in all (hotspots)
+  static constexpr size_t kAsking = 64;           // pending join requests (requests)
+  static constexpr size_t kInvited = 256;         // pending invitations (invitations)
+  static constexpr size_t kMembers = 256;         // members (members)
+  static constexpr size_t kTailActions = 100000;  // actions kept for catch-up ...
+  static constexpr size_t kTailBytes = 8 << 20;   // ... and their bytes; older: a snapshot
+};
+// Whether the fields of request `op` fit the caps above (kInvalidArgument naming the cap). Manager
+// checks it for every request; the daemon for those it handles itself (pointer, viewpos, hello).
+Status CheckFieldCaps(const std::string& op, const std::string& a, const std::string& b, const std::string& c);
+// A user name: letters, digits, - _ . @, 1 to 64 of them (no spaces, no control characters).
+bool ValidUserName(const std::string& s);
+// A fresh member token: 64 hex digits from OpenSSL's RAND_bytes.
+std::string NewToken();
 
 class Manager {
  public:
@@ -61,7 +91,10 @@ class Manager {
   Manager() = default;
   explicit Manager(State restored);  // from a snapshot
   // Requests: op and up to three arguments, from `user` (who is connected). Returns the events to
-  // send, or the error for the requester.
+  // send, or the error for the requester. create, accept and admit make a member: their `b` is
+  // that member's token, drawn by the daemon (NewToken) and journaled with the request, so that a
+  // replay gives everyone the token they were given; an event of kind "token" (a = the token)
+  // goes to the new member alone.
   Result<std::vector<Event>> Handle(const std::string& user, const std::string& op, const std::string& a = "",
                                     const std::string& b = "", const std::string& c = "");
   // The connection of `user` dropped: away; after the timeout (Expire) the baton and hot spots go.
@@ -71,6 +104,9 @@ class Manager {
   bool ActionsSince(uint64_t seq, std::vector<Action>* out) const;
   uint32_t PermsOf(const std::string& user) const;
   bool IsMember(const std::string& user) const { return state_.members.count(user) != 0; }
+  // Whether `token` is the member's (constant time); true for a member restored from a file that
+  // had no tokens (version 0), false for anyone else.
+  bool Authentic(const std::string& user, const std::string& token) const;
   const State& state() const { return state_; }
   // The repository of shared objects, with the sequence number of the last action.
   const SharedState& shared() const { return state_.shared; }
@@ -78,24 +114,28 @@ class Manager {
   // The latest viewing position a participant reported ("view head az 30 el 10 zoom 1"): shown
   // by Who, never logged or journaled.
   void SetViewpos(const std::string& user, const std::string& where) { viewpos_[user] = where; }
-  static constexpr size_t kLogTail = 100000;
 
  private:
   bool CanManage(const std::string& user) const;
   Status RequireMember(const std::string& u) const;
   Status RequireManager(const std::string& user, const std::string& op) const;
-  void AddMember(const std::string& u);
+  Status AddMember(const std::string& u, const std::string& token, std::vector<Event>* ev);
   // The parts of Handle: joining, managing the session, changing the shared objects.
-  Result<std::vector<Event>> Enter(const std::string& user, const std::string& op);
+  Result<std::vector<Event>> Enter(const std::string& user, const std::string& op, const std::string& token);
   Result<std::vector<Event>> Manage(const std::string& user, const std::string& op, const std::string& a,
                                     const std::string& b);
   Result<std::vector<Event>> Act(const std::string& user, const std::string& a, const std::string& b,
                                  const std::string& c);
+  Result<std::vector<Event>> Hotspot(const std::string& user, const std::string& op, const std::string& item);
+  // The growth of the state's bytes if `act` were applied, or the cap it would break.
+  Result<long long> Growth(const Action& act) const;
   std::string NextLeader(const std::string& leaving) const;
   std::vector<Event> Depart(const std::string& user, const std::string& why);
   void ReleaseHotspots(const std::string& user, std::vector<Event>* ev);
   State state_;
   std::deque<Action> log_;
+  size_t log_bytes_ = 0;    // of the values in log_
+  size_t state_bytes_ = 0;  // of state_.shared.objects: names, attributes, values
   std::map<std::string, std::string> viewpos_;
 };
 

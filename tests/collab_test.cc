@@ -2,9 +2,13 @@
 #include <catch2/catch.hpp>
 
 #include <signal.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <filesystem>
 #include <memory>
+#include <regex>
 #include <thread>
 #include <vector>
 
@@ -27,9 +31,9 @@ std::string StartManager(Process* p, const TempDir& dir, const std::string& log,
   return address;
 }
 
-std::unique_ptr<Interactive> Poly(const TempDir& dir, const std::string& user) {
+std::unique_ptr<Interactive> Poly(const TempDir& dir, const std::string& user, const std::string& log = "") {
   auto p = std::make_unique<Interactive>();
-  REQUIRE(p->Start({"poly", "--ascii", "--user", user}, dir.file(user + ".log")));
+  REQUIRE(p->Start({"poly", "--ascii", "--user", user}, dir.file((log.empty() ? user : log) + ".log")));
   return p;
 }
 
@@ -311,6 +315,36 @@ TEST_CASE("With a kernel: session create spawns the manager; invitations reach P
   CHECK_THAT(cy->Command("session decline " + addr), Catch::StartsWith("ok declined"));
   CHECK(ana->WaitEvent("event declined cy"));
   CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant") && !Catch::Contains("cy"));
+  // The manager's files: in the private --state-dir, under a random name, mode 0600.
+  int files = 0;
+  for (const auto& f : std::filesystem::directory_iterator(dir.path())) {
+    const std::string name = f.path().filename().string();
+    if (name.rfind("session-", 0) != 0) continue;
+    ++files;
+    CHECK(std::regex_match(name, std::regex("session-[0-9a-f]{32}\\.state(\\.journal)?")));
+    struct stat st {};
+    REQUIRE(::lstat(f.path().c_str(), &st) == 0);
+    CHECK((st.st_mode & 0777) == 0600);
+  }
+  CHECK(files >= 1);
+}
+
+TEST_CASE("The kernel keeps session files only in a private directory: an open one or a link is refused",
+          "[security][session][kernel]") {
+  TempDir dir;
+  const std::string open = dir.file("open");
+  REQUIRE(::mkdir(open.c_str(), 0700) == 0);
+  REQUIRE(::chmod(open.c_str(), 0755) == 0);
+  auto r = test::RunShastra({"kernel", "--listen", "127.0.0.1:0", "--state-dir", open});
+  CHECK(r.exit_code != 0);
+  CHECK_THAT(r.err, Catch::Contains("mode 0755") && Catch::Contains("chmod 700"));
+  REQUIRE(::symlink(dir.path().c_str(), dir.file("link").c_str()) == 0);
+  r = test::RunShastra({"kernel", "--listen", "127.0.0.1:0", "--state-dir", dir.file("link")});
+  CHECK(r.exit_code != 0);
+  CHECK_THAT(r.err, Catch::Contains("not a directory"));
+  // A private one is used.
+  Process k;
+  CHECK(!test::StartDaemon(&k, "kernel", {"--state-dir", dir.path()}, dir.file("k.log")).empty());
 }
 
 TEST_CASE("After SIGKILL the manager remembers the baton, expiries and hot spots as they were acknowledged",
@@ -365,6 +399,66 @@ TEST_CASE("A client killed while holding the baton and a hot spot releases both 
   CHECK(ana->WaitEvent("event hotspot bo view/head.tf released"));
   CHECK(Ok(ana->Command("take view/head.tf")));
   CHECK(Ok(ana->Command("view head azimuth 5")));  // ana holds the baton again
+}
+
+
+TEST_CASE("A second POLY claiming a member's name is refused and never evicts her: the real ana stays connected and leader",
+          "[security][session]") {
+  TempDir dir;
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  const std::string who = ana->Command("who");
+  CHECK_THAT(who, Catch::Contains("REGULATED") && Catch::Contains("ana leader"));
+  // The issue's sequence: another `poly --user ana` rejoins and gives leader's orders.
+  auto evil = Poly(dir, "ana", "evil");
+  CHECK_THAT(evil->Command("session rejoin " + addr),
+             Catch::Contains("ana is already connected") && Catch::Contains("refused"));
+  CHECK_THAT(evil->Command("session default none"), Catch::Contains("not in a session"));
+  CHECK_THAT(evil->Command("session mode unregulated"), Catch::Contains("not in a session"));
+  // Nothing changed, and ana's connection was never closed: her next orders work at once.
+  CHECK(ana->Command("who") == who);
+  CHECK(Ok(ana->Command("session mode unregulated")));
+  CHECK(bo->WaitEvent("event mode ana unregulated"));
+  CHECK(Ok(bo->Command("view head azimuth 10")));
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  for (const auto& e : ana->events) CHECK_THAT(e, !Catch::Contains("event lost") && !Catch::Contains("reconnected"));
+  // An away member's name needs its token: a POLY without it is refused.
+  bo->Kill(SIGKILL);
+  CHECK(ana->WaitEvent("event away bo"));
+  auto evil_bo = Poly(dir, "bo", "evil-bo");
+  CHECK_THAT(evil_bo->Command("session rejoin " + addr), Catch::Contains("member token"));
+  CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy away"));
+  CHECK(Ok(ana->Command("view head azimuth 20")));
+  CHECK_THAT(test::ReadFileBytes(dir.file("m.log")), Catch::Contains("refused hello 'ana'") && Catch::Contains("refused hello 'bo'"));
+}
+
+TEST_CASE("Text others chose is printed with control characters escaped; user names are checked; hot spots need Modify",
+          "[security][session]") {
+  TempDir dir;
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  // A say with a terminal escape reaches bo escaped, never raw.
+  CHECK(Ok(ana->Command("say look \x1b[2J\x1b]0;owned\x07 here")));
+  CHECK(bo->WaitEvent("event say ana look \\x1b[2J\\x1b]0;owned\\x07 here"));
+  for (const auto& e : bo->events) CHECK(e.find('\x1b') == std::string::npos);
+  // Names: a control character or a space is refused at hello, and in an invitation.
+  auto odd = Poly(dir, "e\x1b[31mvil", "odd");
+  CHECK_THAT(odd->Command("session request " + addr), Catch::Contains("user name") && Catch::Contains("letters, digits"));
+  CHECK_THAT(ana->Command("session invite a\x07" "b"), Catch::Contains("not a user name"));
+  // Without Modify no hot spot: the leader is never blocked by one.
+  CHECK(Ok(ana->Command("session permit bo access,browse")));
+  CHECK(bo->WaitEvent("event perms ana bo access,browse"));
+  CHECK_THAT(bo->Command("take view/head.tf"), Catch::Contains("lack Modify"));
+  CHECK(Ok(ana->Command("take view/head.tf")));
+  CHECK_THAT(ana->Command("who"), Catch::Contains("ana leader access,browse,modify,copy baton holds view/head.tf"));
 }
 
 }  // namespace

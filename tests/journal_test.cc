@@ -4,11 +4,17 @@
 // change that was acknowledged.
 #include <catch2/catch.hpp>
 
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <fstream>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "session/daemon.h"
+#include "session/session.h"
 #include "session/shared_state.h"
 #include "tests/fault_env.h"
 #include "tests/test_util.h"
@@ -23,10 +29,18 @@ using test::FaultEnv;
 // One participant over a real connection: requests answered in order, events kept.
 class Member {
  public:
-  Status Open(const std::string& address, const std::string& user) {
+  // Says hello as `user`, with the member token `token` (what a member rejoining presents).
+  Status Open(const std::string& address, const std::string& user, const std::string& token = "") {
     SHASTRA_RETURN_IF_ERROR(client_.Open(address, "poly", "", 5000));
-    auto hello = Ask("hello", user);
+    auto hello = Ask("hello", user, token);
     return hello.ok() ? Status::Ok() : hello.status();
+  }
+  // The token the manager gave this member (its "token" event), or "".
+  std::string Token() const {
+    for (const auto& e : events) {
+      if (e.kind == "token") return e.a;
+    }
+    return "";
   }
   // The OK's text, or the refusal (or the connection's end) as an error.
   Result<std::string> Ask(const std::string& op, const std::string& a = "", const std::string& b = "",
@@ -101,13 +115,13 @@ std::vector<int> Change(Member* m, int from, int to) {
   return acked;
 }
 
-// The shared state a rejoining leader is sent.
-Result<session::SharedState> Recovered(const std::string& state) {
+// The shared state a rejoining leader (with her token) is sent.
+Result<session::SharedState> Recovered(const std::string& state, const std::string& token) {
   FaultEnv quiet;
   Running d(Config(state), &quiet);
   if (!d.started().ok()) return d.started();
   Member ana;
-  SHASTRA_RETURN_IF_ERROR(ana.Open(d.address(), "ana"));
+  SHASTRA_RETURN_IF_ERROR(ana.Open(d.address(), "ana", token));
   auto back = ana.Ask("rejoin", "", "", "0");
   if (!back.ok()) return back.status();
   for (const auto& e : ana.events) {
@@ -117,8 +131,9 @@ Result<session::SharedState> Recovered(const std::string& state) {
 }
 
 // Phase 1, clean: ana creates the session and makes changes 0..2. Phase 2, under `env`: the manager
-// recovers it and ana makes changes 3..8 until one is not acknowledged. Returns what was acknowledged.
-std::vector<int> Run(const std::string& state, FaultEnv* env) {
+// recovers it and ana makes changes 3..8 until one is not acknowledged. Returns what was acknowledged;
+// *token is ana's member token.
+std::vector<int> Run(const std::string& state, FaultEnv* env, std::string* token) {
   std::vector<int> acked;
   {
     FaultEnv quiet;
@@ -127,6 +142,8 @@ std::vector<int> Run(const std::string& state, FaultEnv* env) {
     Member ana;
     REQUIRE(ana.Open(d.address(), "ana").ok());
     REQUIRE(ana.Ask("create").ok());
+    *token = ana.Token();
+    REQUIRE(token->size() == 64);
     acked = Change(&ana, 0, 3);
     REQUIRE(acked.size() == 3);
     REQUIRE(d.Stop() == 0);
@@ -134,7 +151,7 @@ std::vector<int> Run(const std::string& state, FaultEnv* env) {
   Running d(Config(state), env);
   if (!d.started().ok()) return acked;  // the fault hit the recovery: nothing new was acknowledged
   Member ana;
-  if (!ana.Open(d.address(), "ana").ok() || !ana.Ask("rejoin", "", "", "0").ok()) return acked;
+  if (!ana.Open(d.address(), "ana", *token).ok() || !ana.Ask("rejoin", "", "", "0").ok()) return acked;
   for (int i : Change(&ana, 3, 9)) acked.push_back(i);
   d.Stop();
   return acked;
@@ -147,10 +164,11 @@ TEST_CASE("The session journal loses no acknowledged change when any write, sync
   {
     test::TempDir dir;
     FaultEnv clean;
-    const auto acked = Run(dir.path() + "/s.state", &clean);
+    std::string token;
+    const auto acked = Run(dir.path() + "/s.state", &clean, &token);
     REQUIRE(acked.size() == 9);
     ops = clean.ops();
-    auto state = Recovered(dir.path() + "/s.state");
+    auto state = Recovered(dir.path() + "/s.state", token);
     REQUIRE(state.ok());
     for (int i = 0; i < 9; ++i) CHECK(state->Get("view/v" + std::to_string(i), "azimuth") == std::to_string(i));
   }
@@ -161,12 +179,13 @@ TEST_CASE("The session journal loses no acknowledged change when any write, sync
       test::TempDir dir;
       const std::string state = dir.path() + "/s.state";
       FaultEnv env(k, mode);
-      const auto acked = Run(state, &env);
+      std::string token;
+      const auto acked = Run(state, &env, &token);
       INFO("fault at file operation " << k << " of " << ops << (mode == FaultEnv::Mode::kCut ? ", cut" : ", failed")
                                       << "; acknowledged " << acked.size());
       REQUIRE(env.faulted());
       if (acked.size() < 9) ++refused;
-      auto recovered = Recovered(state);
+      auto recovered = Recovered(state, token);
       REQUIRE(recovered.ok());
       for (int i : acked) CHECK(recovered->Get("view/v" + std::to_string(i), "azimuth") == std::to_string(i));
       // What was never acknowledged may be there (it reached the disk before the fault), but
@@ -177,6 +196,140 @@ TEST_CASE("The session journal loses no acknowledged change when any write, sync
   }
   // Most faults stop the manager before the last change (a failed snapshot does not).
   CHECK(refused > ops);
+}
+
+
+// The peak resident memory (VmHWM) of process `pid` in KiB, from /proc; 0 when unreadable.
+long PeakRssKb(int pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  for (std::string line; std::getline(in, line);) {
+    if (line.rfind("VmHWM:", 0) == 0) return std::stol(line.substr(6));
+  }
+  return 0;
+}
+
+TEST_CASE("Session caps through a real manager: oversized fields, a say flood, too many objects, too much state, "
+          "hot spots and join requests are refused naming the cap; the manager stays small and goes on",
+          "[security][session]") {
+  test::TempDir dir;
+  test::Process m;
+  const std::string addr = test::StartDaemon(
+      &m, "session", {"--state", dir.file("s.state"), "--max-says-per-s", "1", "--snapshot-bytes", "1048576"},
+      dir.file("m.log"));
+  REQUIRE(!addr.empty());
+  Member ana;
+  REQUIRE(ana.Open(addr, "ana").ok());
+  REQUIRE(ana.Ask("create").ok());
+  REQUIRE(ana.Ask("mode", "unregulated").ok());
+  REQUIRE(ana.Ask("action", "view/v", "azimuth", "10").ok());
+  const auto who = ana.Ask("who");
+  REQUIRE(who.ok());
+  // Fields: each over its cap, refused with the cap's name; nothing changed.
+  auto refused = [&](Result<std::string> r, const std::string& cap) {
+    REQUIRE_FALSE(r.ok());
+    CHECK_THAT(r.status().message(), Catch::Contains("(" + cap + ")") && Catch::Contains("cap"));
+  };
+  refused(ana.Ask("say", std::string(5000, 'x')), "say");
+  refused(ana.Ask("action", "volume/big", "path", std::string(70000, 'p')), "value");
+  refused(ana.Ask("invite", std::string(100, 'b')), "name");
+  // A record over the request cap closes that connection only.
+  {
+    Member evil;
+    REQUIRE(evil.Open(addr, "evil").ok());
+    CHECK_FALSE(evil.Ask("say", std::string(1 << 20, 'x')).ok());
+  }
+  // say at most 1 a second (bursts of 4): 30 in a row cannot all pass.
+  int said = 0;
+  std::string rate;
+  for (int i = 0; i < 30; ++i) {
+    auto r = ana.Ask("say", "hello " + std::to_string(i));
+    if (r.ok()) {
+      ++said;
+    } else {
+      rate = r.status().message();
+    }
+  }
+  CHECK(said >= 4);
+  CHECK(said < 30);
+  CHECK_THAT(rate, Catch::Contains("--max-says-per-s"));
+  CHECK(ana.Ask("who").value() == who.value());  // none of it changed anything
+  // Objects: 1024 at most (one is view/v) ...
+  for (size_t i = 1; i < session::Caps::kObjects; ++i) {
+    REQUIRE(ana.Ask("action", "volume/o" + std::to_string(i), "path", "p").ok());
+  }
+  refused(ana.Ask("action", "volume/one-more", "path", "p"), "objects");
+  // ... and 8 MiB of values in all (the journal snapshotted by size on the way).
+  const std::string big(60000, 'p');
+  std::string state_cap;
+  for (size_t i = 1; i < session::Caps::kObjects && state_cap.empty(); ++i) {
+    auto r = ana.Ask("action", "volume/o" + std::to_string(i), "path", big);
+    if (!r.ok()) state_cap = r.status().message();
+  }
+  CHECK_THAT(state_cap, Catch::Contains("(state)"));
+  // Hot spots and join requests.
+  for (size_t i = 0; i < session::Caps::kHotspots; ++i) REQUIRE(ana.Ask("take", "view/h.x" + std::to_string(i)).ok());
+  const auto holding = ana.Ask("who");
+  REQUIRE(holding.ok());
+  refused(ana.Ask("take", "view/h.tf"), "hotspots");
+  std::vector<std::unique_ptr<Member>> asking;
+  for (size_t i = 0; i < session::Caps::kAsking; ++i) {
+    asking.push_back(std::make_unique<Member>());
+    REQUIRE(asking.back()->Open(addr, "r" + std::to_string(i)).ok());
+    REQUIRE(asking.back()->Ask("request").ok());
+  }
+  Member late;
+  REQUIRE(late.Open(addr, "late").ok());
+  refused(late.Ask("request"), "requests");
+  // Still up, small, and the same: who answers as before, a normal change is acknowledged.
+  CHECK(ana.Ask("who").value() == holding.value());
+  CHECK(ana.Ask("action", "view/v", "azimuth", "20").ok());
+  const long peak_kb = PeakRssKb(m.pid());
+  CHECK(peak_kb > 0);
+  CHECK(peak_kb < 256 * 1024);
+  const std::string log = test::ReadFileBytes(dir.file("m.log"));
+  CHECK_THAT(log, Catch::Contains("the journal had grown by"));
+  struct stat st {};
+  REQUIRE(::stat(dir.file("s.state.journal").c_str(), &st) == 0);
+  CHECK(st.st_size < 4 << 20);  // snapshots by size keep the journal short
+}
+
+TEST_CASE("Session files: a symbolic link or an oversized journal is refused unread; --new-state never adopts a file",
+          "[security][session]") {
+  test::TempDir dir;
+  // A journal larger than a recovery reads (sparse: nothing is written) is refused, not read.
+  const std::string big = dir.file("big.state");
+  {
+    std::ofstream(big + ".journal").close();
+    REQUIRE(::truncate((big + ".journal").c_str(), static_cast<off_t>(session::kMaxRecoveryBytes) + 1) == 0);
+  }
+  auto r = test::RunShastra({"session", "--state", big});
+  CHECK(r.exit_code != 0);
+  CHECK_THAT(r.err, Catch::Contains("(recovery)") && Catch::Contains("was not read"));
+  // Links are not followed, for the session file or its journal.
+  test::WriteFile(dir.file("elsewhere"), "shastra-session 1 0\n");
+  REQUIRE(::symlink(dir.file("elsewhere").c_str(), dir.file("link.state").c_str()) == 0);
+  r = test::RunShastra({"session", "--state", dir.file("link.state")});
+  CHECK(r.exit_code != 0);
+  CHECK_THAT(r.err, Catch::Contains("symbolic link"));
+  REQUIRE(::symlink(dir.file("elsewhere").c_str(), dir.file("j.state.journal").c_str()) == 0);
+  r = test::RunShastra({"session", "--state", dir.file("j.state")});
+  CHECK(r.exit_code != 0);
+  CHECK_THAT(r.err, Catch::Contains("symbolic link"));
+  CHECK(test::ReadFileBytes(dir.file("elsewhere")) == "shastra-session 1 0\n");
+  // --new-state: an existing file at the name is refused; a new one is created private.
+  test::WriteFile(dir.file("planted.state"), "shastra-session 1 0\n");
+  r = test::RunShastra({"session", "--state", dir.file("planted.state"), "--new-state"});
+  CHECK(r.exit_code != 0);
+  CHECK_THAT(r.err, Catch::Contains("never adopts an existing file"));
+  test::Process m;
+  const std::string addr = test::StartDaemon(&m, "session", {"--state", dir.file("new.state"), "--new-state"}, dir.file("m.log"));
+  REQUIRE(!addr.empty());
+  Member ana;
+  REQUIRE(ana.Open(addr, "ana").ok());
+  CHECK(ana.Ask("create").ok());
+  struct stat st {};
+  REQUIRE(::lstat(dir.file("new.state.journal").c_str(), &st) == 0);
+  CHECK((st.st_mode & 0777) == 0600);
 }
 
 }  // namespace

@@ -183,5 +183,82 @@ TEST_CASE("SessionManager snapshots and the action log let a late joiner catch u
   CHECK(replica.state().Digest() == m.shared().Digest());
 }
 
+
+TEST_CASE("SessionManager member tokens: issued at create, accept and admit, to the member alone; kept in a snapshot",
+          "[security][session]") {
+  Manager m;
+  const std::string ta = NewToken(), tb = NewToken(), tc = NewToken();
+  CHECK(ta.size() == 64);
+  CHECK(ta != tb);
+  auto created = m.Handle("ana", "create", "", ta);
+  REQUIRE(created.ok());
+  REQUIRE(created->front().kind == "token");
+  CHECK(created->front().to == "ana");
+  CHECK(created->front().a == ta);
+  REQUIRE(m.Handle("ana", "invite", "bo").ok());
+  auto accepted = m.Handle("bo", "accept", "", tb);
+  REQUIRE(accepted.ok());
+  CHECK(std::count_if(accepted->begin(), accepted->end(), [&](const Event& e) { return e.a == tb; }) == 1);
+  for (const auto& e : accepted.value()) {
+    if (e.a == tb) CHECK(e.to == "bo");  // never broadcast
+  }
+  REQUIRE(m.Handle("cy", "request").ok());
+  auto admitted = m.Handle("ana", "admit", "cy", tc);
+  REQUIRE(admitted.ok());
+  CHECK(Has(admitted.value(), "token", "cy"));
+  CHECK(m.Authentic("ana", ta));
+  CHECK(m.Authentic("cy", tc));
+  CHECK_FALSE(m.Authentic("ana", tb));
+  CHECK_FALSE(m.Authentic("ana", ""));
+  CHECK_FALSE(m.Authentic("ana", ta.substr(0, 63)));
+  CHECK_FALSE(m.Authentic("dee", ""));
+  // A restart (snapshot) keeps them; Who never shows them.
+  auto restored = LoadState(SaveState(m.state()));
+  REQUIRE(restored.ok());
+  Manager back(std::move(restored.value()));
+  CHECK(back.Authentic("bo", tb));
+  CHECK_FALSE(back.Authentic("bo", ta));
+  CHECK_THAT(back.Who(), !Catch::Contains(ta) && !Catch::Contains(tb));
+}
+
+TEST_CASE("SessionManager caps: fields, objects, attributes, state bytes, hot spots, join requests; take needs Modify",
+          "[security][session]") {
+  Manager m = Trio();
+  REQUIRE(m.Handle("ana", "mode", "unregulated").ok());
+  CHECK_THAT(m.Handle("ana", "say", std::string(Caps::kSay + 1, 'x')).status().message(),
+             Catch::Contains("4097 bytes") && Catch::Contains("(say)"));
+  CHECK(m.Handle("ana", "say", std::string(Caps::kSay, 'x')).ok());
+  CHECK_THAT(m.Handle("ana", "action", "volume/v", "path", std::string(Caps::kValue + 1, 'p')).status().message(),
+             Catch::Contains("(value)"));
+  CHECK_THAT(m.Handle("ana", "invite", std::string(65, 'b')).status().message(), Catch::Contains("(name)"));
+  CHECK_THAT(m.Handle("ana", "invite", "b\x1bo").status().message(), Catch::Contains("not a user name"));
+  CHECK(ValidUserName("ana.b-c_d@host"));
+  CHECK_FALSE(ValidUserName("ana bo"));
+  CHECK_FALSE(ValidUserName(""));
+  CHECK_FALSE(ValidUserName(std::string(65, 'a')));
+  // Objects, then the bytes of all values.
+  for (size_t i = 0; i < Caps::kObjects; ++i) REQUIRE(m.Handle("bo", "action", "volume/o" + std::to_string(i), "path", "p").ok());
+  const uint64_t seq = m.shared().seq;
+  CHECK_THAT(m.Handle("bo", "action", "volume/more", "path", "p").status().message(), Catch::Contains("(objects)"));
+  const std::string big(Caps::kValue, 'p');
+  std::string refused;
+  for (size_t i = 0; i < Caps::kObjects && refused.empty(); ++i) {
+    auto r = m.Handle("bo", "action", "volume/o" + std::to_string(i), "path", big);
+    if (!r.ok()) refused = r.status().message();
+  }
+  CHECK_THAT(refused, Catch::Contains("(state)"));
+  CHECK(m.shared().seq < seq + Caps::kStateBytes / Caps::kValue + 1);
+  // Removing makes room again.
+  REQUIRE(m.Handle("bo", "action", "volume/o0", "*", "").ok());
+  CHECK(m.Handle("bo", "action", "volume/more", "path", "p").ok());
+  // Hot spots need Modify, and there are at most kHotspots.
+  REQUIRE(m.Handle("ana", "permit", "cy", "access,browse").ok());
+  CHECK_THAT(m.Handle("cy", "take", "view/head.tf").status().message(), Catch::Contains("lack Modify"));
+  for (size_t i = 0; i < Caps::kHotspots; ++i) REQUIRE(m.Handle("bo", "take", "view/h.x" + std::to_string(i)).ok());
+  CHECK_THAT(m.Handle("ana", "take", "view/head.tf").status().message(), Catch::Contains("(hotspots)"));
+  for (size_t i = 0; i < Caps::kAsking; ++i) REQUIRE(m.Handle("r" + std::to_string(i), "request").ok());
+  CHECK_THAT(m.Handle("late", "request").status().message(), Catch::Contains("(requests)"));
+}
+
 }  // namespace
 }  // namespace shastra::session

@@ -116,7 +116,7 @@ int RunKernel(int argc, char** argv) {
           {"heartbeat-ms", "MS", "heartbeat to peers; one silent for 3 heartbeats leaves (default 1000)"},
           {"spawn-timeout-ms", "MS", "how long a spawned server may take to register (default 20000)"},
           {"renderd-threads", "N", "--threads for the render servers it spawns (default: all cores)"},
-          {"state-dir", "DIR", "where spawned session managers keep their session files (default /tmp)"},
+          {"state-dir", "DIR", "private directory (yours, mode 0700) for spawned managers' session files (default /tmp/shastra-UID)"},
       },
       0, 0};
   ParsedArgs args;

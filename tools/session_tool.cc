@@ -25,6 +25,10 @@ int RunSession(int argc, char** argv) {
           {"insecure", nullptr, "allow a non-loopback --listen without --secret-file"},
           {"away-timeout-ms", "MS", "how long a disconnected member keeps the baton and hot spots (default 30000)"},
           {"snapshot-every", "N", "rewrite the session file after N journal records (default 10000)"},
+          {"snapshot-bytes", "N", "... or after the journal has grown by N bytes (default 4194304)"},
+          {"new-state", nullptr, "the --state file must not exist (a new session; the kernel's spawns use it)"},
+          {"max-changes-per-s", "N", "per member: changes and hot spot requests a second, in bursts of 4 s (default 500)"},
+          {"max-says-per-s", "N", "per member: say messages a second, in bursts of 4 s (default 5)"},
           {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
       },
       0, 0};
@@ -45,6 +49,17 @@ int RunSession(int argc, char** argv) {
   auto every = args.Int("snapshot-every", static_cast<long long>(cfg.snapshot_every), 1, 100000000);
   if (!every.ok()) return Fail("session", every.status());
   cfg.snapshot_every = static_cast<size_t>(every.value());
+  auto bytes = args.Int("snapshot-bytes", static_cast<long long>(cfg.snapshot_bytes), 1024, 1LL << 30);
+  if (!bytes.ok()) return Fail("session", bytes.status());
+  cfg.snapshot_bytes = static_cast<size_t>(bytes.value());
+  cfg.new_state = args.has("new-state");
+  if (cfg.new_state && cfg.state_path.empty()) return Fail("session", InvalidArgument("--new-state needs --state FILE"));
+  auto changes = args.Int("max-changes-per-s", static_cast<long long>(cfg.changes_per_s), 1, 1000000);
+  if (!changes.ok()) return Fail("session", changes.status());
+  cfg.changes_per_s = static_cast<double>(changes.value());
+  auto says = args.Int("max-says-per-s", static_cast<long long>(cfg.says_per_s), 1, 1000000);
+  if (!says.ok()) return Fail("session", says.status());
+  cfg.says_per_s = static_cast<double>(says.value());
   return session::Serve(std::move(cfg));
 }
 
