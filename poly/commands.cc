@@ -292,7 +292,7 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
       if (e.service == "poly" && !e.user.empty()) users.insert(e.user);
     }
     std::string out = "users " + std::to_string(users.size());
-    for (const auto& u : users) out += (u == *users.begin() ? ": " : " ") + u;
+    for (const auto& u : users) out += (u == *users.begin() ? ": " : " ") + Printable(u);  // names others chose
     return out;
   }
   if (cmd == "sync") {
