@@ -148,18 +148,18 @@ Result<std::string> PrivateStateDir(std::string dir) {
   }
   if (!S_ISDIR(st.st_mode)) {
     return IoError("--state-dir " + Quote(dir, 200) +
-                           " is not a directory (a symbolic link or a file); session files need a private directory of yours");
+                   " is not a directory (a symbolic link or a file); session files need a private directory of yours");
   }
   if (st.st_uid != me) {
     return IoError("--state-dir " + Quote(dir, 200) + " belongs to uid " + std::to_string(st.st_uid) +
-                           ", not to this user (uid " + std::to_string(me) +
-                           "); session files need a private directory of yours: pass another --state-dir");
+                   ", not to this user (uid " + std::to_string(me) +
+                   "); session files need a private directory of yours: pass another --state-dir");
   }
   if (st.st_mode & 077) {
     char mode[8];
     std::snprintf(mode, sizeof mode, "%04o", static_cast<unsigned>(st.st_mode & 07777));
     return IoError("--state-dir " + Quote(dir, 200) + " has mode " + mode +
-                           ": others may enter it; session files need a private directory (chmod 700 it)");
+                   ": others may enter it; session files need a private directory (chmod 700 it)");
   }
   return dir;
 }

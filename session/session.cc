@@ -70,13 +70,13 @@ Status CheckStateFile(const std::string& path, bool* exists) {
   if (!*exists) return errno == ENOENT ? Status::Ok() : IoError(path + ": " + std::strerror(errno));
   if (S_ISLNK(st.st_mode)) {
     return IoError(Quote(path, 200) + " is a symbolic link; a session file must be a regular file (links are "
-                           "refused so that nobody can point the manager at another file); remove the link");
+                   "refused so that nobody can point the manager at another file); remove the link");
   }
   if (!S_ISREG(st.st_mode)) return IoError(Quote(path, 200) + " is not a regular file");
   if (static_cast<size_t>(st.st_size) > session::kMaxRecoveryBytes) {
     return IoError(Quote(path, 200) + " is " + std::to_string(st.st_size) + " bytes, over the " +
-                           std::to_string(session::kMaxRecoveryBytes >> 20) +
-                           " MiB a manager reads back at a restart (recovery); it was not read: move it aside");
+                   std::to_string(session::kMaxRecoveryBytes >> 20) +
+                   " MiB a manager reads back at a restart (recovery); it was not read: move it aside");
   }
   return Status::Ok();
 }
@@ -210,8 +210,8 @@ Status Daemon::Impl::Recover() {
   SHASTRA_RETURN_IF_ERROR(CheckStateFile(journal, &journal_exists));
   if (cfg_.new_state && (state_exists || journal_exists)) {
     return IoError("--new-state: " + Quote(state_exists ? cfg_.state_path : journal, 200) +
-                           " exists; a new session never adopts an existing file (remove it, or leave out --new-state "
-                           "to resume the session it holds)");
+                   " exists; a new session never adopts an existing file (remove it, or leave out --new-state "
+                   "to resume the session it holds)");
   }
   if (auto snap = env_->ReadFile(cfg_.state_path); state_exists && snap.ok()) {
     const size_t eol = snap->find('\n');
