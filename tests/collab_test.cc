@@ -426,7 +426,9 @@ TEST_CASE("A second POLY claiming a member's name is refused and never evicts he
   CHECK(Ok(bo->Command("view head azimuth 10")));
   CHECK(Digest(ana.get()) == Digest(bo.get()));
   for (const auto& e : ana->events) CHECK_THAT(e, !Catch::Contains("event lost") && !Catch::Contains("reconnected"));
-  // An away member's name needs its token: a POLY without it is refused.
+  // An away member's name needs its token: a POLY without it is refused, one given it rejoins.
+  const std::string token = bo->Command("session token");
+  REQUIRE_THAT(token, Catch::Matches("ok [0-9a-f]{64}"));
   bo->Kill(SIGKILL);
   CHECK(ana->WaitEvent("event away bo"));
   auto evil_bo = Poly(dir, "bo", "evil-bo");
@@ -434,6 +436,10 @@ TEST_CASE("A second POLY claiming a member's name is refused and never evicts he
   CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy away"));
   CHECK(Ok(ana->Command("view head azimuth 20")));
   CHECK_THAT(test::ReadFileBytes(dir.file("m.log")), Catch::Contains("refused hello 'ana'") && Catch::Contains("refused hello 'bo'"));
+  auto bo_again = Poly(dir, "bo", "bo-again");
+  CHECK_THAT(bo_again->Command("session rejoin " + addr + " " + token.substr(3)), Catch::StartsWith("ok joined"));
+  CHECK(Digest(bo_again.get()) == Digest(ana.get()));
+  CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy") && !Catch::Contains("away"));
 }
 
 TEST_CASE("Text others chose is printed with control characters escaped; user names are checked; hot spots need Modify",
