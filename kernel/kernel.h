@@ -78,7 +78,9 @@ struct Config {
   int renderd_threads = 0;             // --threads for spawned render servers; 0: all cores
   int max_children = 64;               // spawned processes alive at once, in all
   int max_children_per_connection = 32;  // of those, asked for by one connection (a peer's included)
-  std::string state_dir = "/tmp";      // where spawned session managers keep their files
+  // Where spawned session managers keep their files: a private directory (this user's, mode
+  // 0700; Start refuses any other); empty: /tmp/shastra-UID, created so.
+  std::string state_dir;
   std::string self_exe;                // this binary, exec'ed to spawn servers
 };
 
