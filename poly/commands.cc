@@ -37,6 +37,14 @@ Status NameOk(const std::string& name) {
   return Status::Ok();
 }
 
+// "NAME WxHxD TYPE", what load and allow answer.
+std::string Describe(const std::string& name, const Volume& v) {
+  char info[128];
+  std::snprintf(info, sizeof info, "%s %lldx%lldx%lld %s", name.c_str(), static_cast<long long>(v.dims[0]),
+                static_cast<long long>(v.dims[1]), static_cast<long long>(v.dims[2]), ScalarTypeName(v.type));
+  return info;
+}
+
 }  // namespace
 
 // The command language, one row per usage line, in the order `help` lists them: a command's
@@ -49,6 +57,9 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "load a volume file (NIfTI, NRRD, MetaImage, DICOM directory) as NAME", &Interpreter::Load},
       {{"unload"}, "unload NAME",
        "forget volume NAME and its view", &Interpreter::Unload},
+      {{"allow"}, "allow volume NAME",
+       "open volume NAME at the path someone else in the session set (an event volume-refused names it); "
+       "paths under poly --data-root DIR open without asking", &Interpreter::Allow},
       {{"view"}, "view NAME azimuth|elevation|roll|zoom|fov|step VALUE",
        "set a camera attribute of NAME's view", &Interpreter::View},
       {{"view"}, "view NAME pan X,Y",
@@ -145,6 +156,12 @@ std::vector<Notice> Interpreter::TakeNotices(int wait_ms) {
   out.swap(waiting_);
   if (link_) {
     for (auto& n : link_->Poll(wait_ms)) out.push_back(std::move(n));
+  }
+  // Volume paths someone else set and this POLY will not open: said once, with how to allow.
+  for (const Engine::Refusal& r : engine_->TakeRefusals()) {
+    out.push_back({Notice::Type::kEvent, "volume-refused", r.user.empty() ? "session" : r.user, r.name,
+                   Quote(r.path, 200), "not under a data root of yours; to open it: allow volume " + r.name +
+                   " (or start poly with --data-root DIR)"});
   }
   return out;
 }
@@ -403,6 +420,11 @@ Result<std::string> Interpreter::LoadState(const Words& w) {
     if (Status st = engine_->Check(a); !st.ok()) return InvalidArgument(where + st.message());
     wanted[object][attr] = value;
   }
+  // The file is this user's choice, and so are the volume paths in it.
+  for (const auto& [object, attrs] : wanted) {
+    auto p = attrs.find("path");
+    if (object.rfind("volume/", 0) == 0 && p != attrs.end()) engine_->Trust(p->second);
+  }
   if (in.bad()) return IoError("load-state: cannot read " + Quote(w[1], 200));
   size_t changes = 0;
   // Objects and attributes the file does not have go; then what differs is set.
@@ -433,15 +455,32 @@ Result<std::string> Interpreter::Load(const Words& w) {
   SHASTRA_RETURN_IF_ERROR(Need(w, 3, "load NAME PATH"));
   SHASTRA_RETURN_IF_ERROR(NameOk(w[1]));
   // Read it here first: a bad file is this user's error, before anyone else sees the action.
-  auto read = ReadVolume(w[2]);
+  auto read = engine_->Read(w[2]);
   if (!read.ok()) return read.status();
-  const auto v = std::make_shared<const Volume>(std::move(read.value()));
-  SHASTRA_RETURN_IF_ERROR(Change("volume/" + w[1], "path", w[2]));
-  engine_->Adopt(w[1], w[2], v);  // read once, not again at the first render
-  char info[128];
-  std::snprintf(info, sizeof info, "%s %lldx%lldx%lld %s", w[1].c_str(), static_cast<long long>(v->dims[0]),
-                static_cast<long long>(v->dims[1]), static_cast<long long>(v->dims[2]), ScalarTypeName(v->type));
-  return std::string(info);
+  return Loaded(w[1], w[2], std::make_shared<const Volume>(std::move(read.value())));
+}
+
+Result<std::string> Interpreter::Loaded(const std::string& name, const std::string& path,
+                                        std::shared_ptr<const Volume> volume) {
+  SHASTRA_RETURN_IF_ERROR(NameOk(name));
+  engine_->Trust(path);  // this user's own choice: opened as it is, also when it comes back to us
+  SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "path", path));
+  engine_->Adopt(name, path, volume);  // read once, not again at the first render
+  return Describe(name, *volume);
+}
+
+Result<std::string> Interpreter::Allow(const Words& w) {
+  // This user agrees to open the path someone else set for volume NAME (and only that path: a
+  // later change of it is refused again until allowed again).
+  if (w.size() != 3 || w[1] != "volume") return InvalidArgument("usage: allow volume NAME (the NAME of the volume-refused event)");
+  SHASTRA_RETURN_IF_ERROR(NameOk(w[2]));
+  const std::string path = engine_->state().Get("volume/" + w[2], "path");
+  if (path.empty()) return NotFound("allow: no volume " + Quote(w[2], 64) + " in the shared state; 'state' and 'who' show the session");
+  engine_->Trust(path);
+  auto v = engine_->OpenVolume(w[2]);
+  if (!v.ok()) return v.status();
+  const std::string who = engine_->SetterOf(w[2]);
+  return Describe(w[2], *v.value()) + " from " + Quote(path, 200) + (who.empty() ? "" : " (set by " + who + ")");
 }
 
 Result<std::string> Interpreter::Unload(const Words& w) {

@@ -36,6 +36,9 @@ class Interpreter {
   int session_fd() const;  // -1 outside a session
   const std::string& user() const { return user_; }
   const std::string& kernel() const { return kernel_; }  // empty without --kernel
+  // What `load NAME PATH` does once the volume is read (the GUI reads it on a worker thread):
+  // PATH is this user's choice (Engine::Trust), set as volume NAME's path, the volume kept.
+  Result<std::string> Loaded(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
 
  private:
   using Words = std::vector<std::string>;
@@ -57,6 +60,7 @@ class Interpreter {
   Result<std::string> LoadState(const Words& w);
   Result<std::string> Load(const Words& w);
   Result<std::string> Unload(const Words& w);
+  Result<std::string> Allow(const Words& w);
   Result<std::string> View(const Words& w);
   Result<std::string> Tf(const Words& w);
   Result<std::string> RenderOn(const Words& w);

@@ -2,10 +2,12 @@
 #include "poly/engine.h"
 
 #include <openssl/evp.h>
+#include <sys/stat.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 
 #include "renderd/client.h"
 #include "volume/extract.h"
@@ -51,7 +53,11 @@ void Engine::SetDistributedOptions(const DistributedOptions& options) {
 Status Engine::Apply(const Action& a) {
   SHASTRA_RETURN_IF_ERROR(state_.Apply(a));
   // A removed volume is read again if it comes back; a new path: VolumeOf sees it differs.
-  if (a.attr == "*" && a.value.empty() && a.object.rfind("volume/", 0) == 0) loaded_.erase(a.object.substr(7));
+  if (a.object.rfind("volume/", 0) == 0) {
+    const std::string name = a.object.substr(7);
+    if (a.attr == "*" && a.value.empty()) loaded_.erase(name), setter_.erase(name);
+    if (a.attr == "path" && !a.value.empty()) NoteVolumePath(name, a.user);
+  }
   std::string link(reinterpret_cast<const char*>(chain_.data()), chain_.size());
   for (const std::string* f : {&a.user, &a.object, &a.attr, &a.value}) link += std::to_string(f->size()) + ":" + *f;
   link += std::to_string(a.seq);
@@ -110,20 +116,105 @@ std::map<std::string, std::string> Engine::Attributes(const std::string& object)
 void Engine::Reset(SharedState state) {
   state_ = std::move(state);
   loaded_.clear();
+  setter_.clear();
   chain_ = {};
+  for (const auto& [object, attrs] : state_.objects) {
+    if (object.rfind("volume/", 0) == 0 && attrs.count("path")) NoteVolumePath(object.substr(7), "");
+  }
 }
+
+// ---- Whose paths are opened ------------------------------------------------------------------
+
+namespace {
+
+// The canonical absolute name of an existing path ("" when it does not resolve).
+std::string Resolved(const std::string& path) {
+  char* r = ::realpath(path.c_str(), nullptr);
+  if (!r) return "";
+  std::string out(r);
+  std::free(r);
+  return out;
+}
+
+bool Under(const std::string& resolved, const std::string& root) {
+  if (root == "/") return true;
+  return resolved == root || (resolved.size() > root.size() && resolved.compare(0, root.size(), root) == 0 &&
+                              resolved[root.size()] == '/');
+}
+
+}  // namespace
+
+Status Engine::SetDataRoots(const std::vector<std::string>& roots) {
+  std::vector<std::string> resolved;
+  for (const std::string& root : roots) {
+    struct stat st;
+    const std::string r = Resolved(root);
+    if (r.empty() || ::stat(r.c_str(), &st) != 0 || !S_ISDIR(st.st_mode)) {
+      return InvalidArgument("--data-root " + Quote(root, 200) + ": not an existing directory; give the directory "
+                             "that holds the volumes others may open");
+    }
+    resolved.push_back(r);
+  }
+  roots_ = std::move(resolved);
+  return Status::Ok();
+}
+
+Result<std::string> Engine::OpenablePath(const std::string& name) const {
+  const std::string path = state_.Get("volume/" + name, "path");
+  if (path.empty()) return NotFound("no volume " + Quote(name, 64) + " is loaded; load it with: load " + name + " PATH");
+  if (trusted_.count(path)) return path;
+  const std::string resolved = Resolved(path);
+  if (!resolved.empty()) {
+    for (const std::string& root : roots_) {
+      if (Under(resolved, root)) return resolved;
+    }
+  }
+  return InvalidArgument(RefusalText(name, path));
+}
+
+std::string Engine::RefusalText(const std::string& name, const std::string& path) const {
+  const std::string who = SetterOf(name);
+  std::string roots;
+  for (const std::string& r : roots_) roots += (roots.empty() ? "" : ", ") + r;
+  return "volume " + Quote(name, 64) + ": " + (who.empty() ? "the session's snapshot" : Quote(who, 64)) +
+         " set its path to " + Quote(path, 200) + ", which is not under a data root of yours (" +
+         (roots.empty() ? "none given" : roots) + "); to open it: allow volume " + name +
+         " (or start poly with --data-root DIR)";
+}
+
+std::string Engine::SetterOf(const std::string& name) const {
+  auto it = setter_.find(name);
+  return it == setter_.end() ? "" : it->second;
+}
+
+void Engine::NoteVolumePath(const std::string& name, const std::string& user) {
+  setter_[name] = user;
+  if (!OpenablePath(name).ok()) refusals_.push_back({name, state_.Get("volume/" + name, "path"), user});
+}
+
+std::vector<Engine::Refusal> Engine::TakeRefusals() {
+  std::vector<Refusal> out;
+  out.swap(refusals_);
+  return out;
+}
+
 
 std::string Engine::History() const { return Hex(chain_); }
 
 Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& view) {
   // A view shows the volume of its own name, unless it was made a view of another (Figure 2:
   // several views of one volume, each with its own camera and cutaways).
-  const std::string name = Value("view/" + view, "volume", view);
+  return OpenVolume(Value("view/" + view, "volume", view));
+}
+
+Result<std::shared_ptr<const Volume>> Engine::OpenVolume(const std::string& name) {
   const std::string path = state_.Get("volume/" + name, "path");
   if (path.empty()) return NotFound("no volume " + Quote(name, 64) + " is loaded; load it with: load " + name + " PATH");
   auto it = loaded_.find(name);
   if (it != loaded_.end() && it->second.path == path) return it->second.volume;
-  auto v = ReadVolume(path);
+  auto openable = OpenablePath(name);  // someone else's path: under a data root, or agreed to
+  if (!openable.ok()) return openable.status();
+  auto v = Read(openable.value());
   if (!v.ok()) return v.status();
   auto shared = std::make_shared<const Volume>(std::move(v.value()));
   Adopt(name, path, shared);

@@ -54,10 +54,36 @@ class Engine {
   // The render settings of view `name` at `width` x `height`, with its volume loaded.
   Result<RenderSettings> ViewSettings(const std::string& name, int width, int height);
   Result<std::shared_ptr<const Volume>> VolumeOf(const std::string& view);  // the volume a view shows
+  Result<std::shared_ptr<const Volume>> OpenVolume(const std::string& name);  // volume NAME, read if need be
   // Its value range, computed once per loaded volume (not per render).
   Status RangeOf(const std::string& view, double* lo, double* hi);
   // A volume already read (by `load`) for `name` at `path`: kept so it is not read again.
   void Adopt(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
+
+  // ---- Whose paths are opened --------------------------------------------------------------
+  // `volume/NAME path` is shared state: anyone in the session may set it. A path this user chose
+  // (Trust: `load`, `load-state`, `allow volume`, the GUI's Open and its dialog) is opened as it
+  // is. A path someone else set is opened only when it resolves (realpath: `..` and symlinks
+  // cannot leave them) under one of the data roots, and then by its resolved name; otherwise
+  // VolumeOf refuses it, naming who set it and how to allow it. No roots (the default): nothing
+  // someone else sets is opened until this user agrees.
+  // SetDataRoots: each must be an existing directory (the error names the one that is not).
+  Status SetDataRoots(const std::vector<std::string>& roots);
+  const std::vector<std::string>& data_roots() const { return roots_; }
+  void Trust(const std::string& path) { trusted_.insert(path); }
+  // The path to read volume NAME from now: the trusted path itself, or its resolved name under a
+  // data root; the refusal (who set it, the path, `allow volume NAME` and --data-root) otherwise.
+  Result<std::string> OpenablePath(const std::string& name) const;
+  // Who set volume NAME's path last ("" when it came in a snapshot, which does not say).
+  std::string SetterOf(const std::string& name) const;
+  // A path someone else set, refused when it arrived (once per arrival): for the user to hear.
+  struct Refusal {
+    std::string name, path, user;
+  };
+  std::vector<Refusal> TakeRefusals();
+  // The sentence for a refused volume: who set what, and the command and flag that allow it.
+  std::string RefusalText(const std::string& name, const std::string& path) const;
+
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
   // A hash chain over every action applied since the last Reset, in order (hex): two engines
   // that applied the same actions in the same order agree.
@@ -73,6 +99,11 @@ class Engine {
   // Called on the rendering thread as a volume render advances (done, total): tiles of a local
   // render, cells of a distributed one (servers() not empty). The GUI's progress bar. Empty: none.
   std::function<void(int64_t done, int64_t total)> progress;
+  // How volumes are read (load, allow, a view's first render): ReadVolume unless set. The GUI
+  // reads on a worker thread and keeps the X event loop running meanwhile, so other calls may
+  // come in during a read (the engine's state is consistent there); it may refuse to nest.
+  std::function<Result<Volume>(const std::string& path)> reader;
+  Result<Volume> Read(const std::string& path) const { return reader ? reader(path) : ReadVolume(path); }
   const std::vector<std::string>& servers() const { return servers_; }
   const std::vector<Rect>& last_cells() const { return last_cells_; }
   const std::vector<int>& last_cell_servers() const { return last_cell_servers_; }
@@ -101,6 +132,11 @@ class Engine {
     std::shared_ptr<const GradientVolume> gradients;  // at its first local trilinear render
   };
   std::map<std::string, Loaded> loaded_;  // volume name -> what its path held when read
+  std::vector<std::string> roots_;        // realpath'd data roots
+  std::set<std::string> trusted_;         // paths this user chose
+  std::map<std::string, std::string> setter_;  // volume name -> who set its path
+  std::vector<Refusal> refusals_;
+  void NoteVolumePath(const std::string& name, const std::string& user);
   std::unique_ptr<Renderer> last_renderer_;  // the last local render's: its classification is reused
 };
 

@@ -2,8 +2,11 @@
 #include <catch2/catch.hpp>
 
 #include <signal.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cstdlib>
 #include <memory>
 #include <thread>
 #include <vector>
@@ -365,6 +368,85 @@ TEST_CASE("A client killed while holding the baton and a hot spot releases both 
   CHECK(ana->WaitEvent("event hotspot bo view/head.tf released"));
   CHECK(Ok(ana->Command("take view/head.tf")));
   CHECK(Ok(ana->Command("view head azimuth 5")));  // ana holds the baton again
+}
+
+// The peak resident memory of a process, in KiB, from /proc/PID/status (0 when unreadable).
+long PeakRssKb(int pid) {
+  const std::string status = test::ReadFileBytes("/proc/" + std::to_string(pid) + "/status");
+  const auto at = status.find("VmHWM:");
+  return at == std::string::npos ? 0 : std::atol(status.c_str() + at + 6);
+}
+
+// bo points volume x at `path` through a state file (as a hostile member may: no read on his
+// side), keeping ana's own volume `mine` as it is; ana has applied it when this returns.
+void PointAt(Interactive* bo, Interactive* ana, const TempDir& dir, const std::string& path) {
+  test::WriteFile(dir.file("bo.state"), "volume/mine path " + dir.file("mine.nrrd") + "\nvolume/x path " + path + "\n");
+  REQUIRE(Ok(bo->Command("load-state " + dir.file("bo.state"))));
+  REQUIRE(Ok(ana->Command("sync")));
+}
+
+TEST_CASE("A member's volume path opens in another POLY only under its --data-root or after allow volume",
+          "[security][session][integration]") {
+  TempDir dir;
+  REQUIRE(::mkdir(dir.file("root").c_str(), 0700) == 0);
+  REQUIRE(::mkdir(dir.file("root/notes").c_str(), 0700) == 0);
+  REQUIRE(::mkdir(dir.file("private").c_str(), 0700) == 0);
+  test::WritePhantom(dir.file("mine.nrrd"), 24, 24, 16);
+  test::WritePhantom(dir.file("root/head.nrrd"), 20, 20, 12);
+  test::WritePhantom(dir.file("private/secret.nrrd"), 16, 16, 8);
+  test::WriteFile(dir.file("root/notes/a.txt"), "not a slice\n");
+  REQUIRE(::symlink(dir.file("private/secret.nrrd").c_str(), dir.file("root/link.nrrd").c_str()) == 0);
+  REQUIRE(::mkfifo(dir.file("root/pipe.nii").c_str(), 0600) == 0);
+  REQUIRE(::mkfifo(dir.file("private/pipe.nii").c_str(), 0600) == 0);
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = std::make_unique<Interactive>();
+  REQUIRE(ana->Start({"poly", "--ascii", "--user", "ana", "--data-root", dir.file("root")}, dir.file("ana.log")));
+  auto bo = Poly(dir, "bo");
+  // ana's own volume, typed by her, outside her data root: opened as ever; rendered before and after.
+  CHECK(Ok(ana->Command("load mine " + dir.file("mine.nrrd"))));
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session mode unregulated")));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  CHECK(Ok(ana->Command("render mine " + dir.file("before.png") + " 48x48")));
+  // Outside the root, directly, through `..`, through a symlink in the root: refused on arrival
+  // (the event names the volume, the path, bo, and what allows it) and at every render.
+  for (const std::string& path : {dir.file("private/secret.nrrd"), dir.file("root/../private/secret.nrrd"),
+                                  dir.file("root/link.nrrd"), dir.file("private/pipe.nii"), dir.file("private")}) {
+    INFO(path);
+    PointAt(bo.get(), ana.get(), dir, path);
+    CHECK(ana->WaitEvent("event volume-refused bo x '" + path + "' not under a data root of yours; to open it: "
+                         "allow volume x (or start poly with --data-root DIR)"));
+    CHECK_THAT(ana->Command("render x " + dir.file("x.png") + " 32x32"),
+               Catch::Contains("'bo' set its path to '" + path + "'") && Catch::Contains("allow volume x"));
+    CHECK_THAT(ana->Command("state"), Catch::StartsWith("ok seq"));  // still answering
+  }
+  // A FIFO and a directory under the root are refused as what they are, at once.
+  PointAt(bo.get(), ana.get(), dir, dir.file("root/pipe.nii"));
+  CHECK_THAT(ana->Command("render x " + dir.file("x.png") + " 32x32"), Catch::Contains("is a FIFO"));
+  PointAt(bo.get(), ana.get(), dir, dir.file("root/notes"));
+  CHECK_THAT(ana->Command("render x " + dir.file("x.png") + " 32x32"), Catch::Contains("no DICOM images found"));
+  // Refused FIFO outside the root even when allowed: never blocks.
+  PointAt(bo.get(), ana.get(), dir, dir.file("private/pipe.nii"));
+  CHECK_THAT(ana->Command("allow volume x"), Catch::Contains("is a FIFO"));
+  // A regular file under the root opens without asking.
+  PointAt(bo.get(), ana.get(), dir, dir.file("root/head.nrrd"));
+  CHECK(Ok(ana->Command("render x " + dir.file("x.png") + " 32x32")));
+  // Outside it: only after ana agrees, and only that path.
+  PointAt(bo.get(), ana.get(), dir, dir.file("private/secret.nrrd"));
+  CHECK(ana->WaitEvent("event volume-refused bo x '" + dir.file("private/secret.nrrd") + "'"));
+  CHECK_THAT(ana->Command("allow volume x"), Catch::StartsWith("ok x 16x16x8 u16 from '" + dir.file("private/secret.nrrd") + "' (set by bo)"));
+  CHECK(Ok(ana->Command("render x " + dir.file("x.png") + " 32x32")));
+  CHECK_THAT(ana->Command("allow volume nothing"), Catch::Contains("no volume 'nothing'"));
+  CHECK_THAT(ana->Command("allow x"), Catch::Contains("usage: allow volume NAME"));
+  // Normal work goes on identically, within bounded memory.
+  CHECK(Ok(ana->Command("render mine " + dir.file("after.png") + " 48x48")));
+  CHECK(test::ReadFileBytes(dir.file("before.png")) == test::ReadFileBytes(dir.file("after.png")));
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  const long peak = PeakRssKb(ana->pid());
+  INFO("ana's peak RSS " << peak << " KiB");
+  CHECK((peak > 0 && peak < 256 * 1024));
 }
 
 }  // namespace

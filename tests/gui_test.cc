@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <sstream>
+#include <thread>
 
 #include "tests/test_util.h"
 #include "xs/xs.h"
@@ -433,11 +434,51 @@ TEST_CASE("The collaboration window invites from the kernel's directory; the inv
   CHECK_THAT(bo, Catch::Contains("event invited ana 127.0.0.1:"));
   // Accepting joined the session and brought ana's volume along.
   CHECK_THAT(bo, Catch::Contains("ok joined") && Catch::Contains("ok wrote " + dir.file("bo.png")));
-  CHECK_THAT(bo, Catch::Contains("error: answer: no invitation or request to answer"));  // answered once
+  CHECK_THAT(bo, Catch::Contains("error: answer: no invitation, request or refused volume to answer"));  // answered once
   CHECK_THAT(ana, Catch::Contains("event joined bo") && Catch::Contains("ok users 2: ana bo"));
   auto collab = xs::ReadPng(dir.file("collab.png"));
   REQUIRE(collab.ok());
   CHECK(collab->height >= 400);  // participants, directory, privacy toggles and chat
+}
+
+TEST_CASE("The GUI refuses a volume path another member set until its user answers the question", "[gui][integration][session][security]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  const std::string secret = test::WritePhantom(dir.file("secret.nrrd"), 16, 16, 8);
+  test::Process m;
+  const std::string addr = test::StartDaemon(&m, "session", {"--state", dir.file("s.state")}, dir.file("m.log"));
+  REQUIRE(!addr.empty());
+  test::Interactive bo;
+  REQUIRE(bo.Start({"poly", "--ascii", "--user", "bo"}, dir.file("bo.log")));
+  REQUIRE(bo.Command("session create " + addr).rfind("ok", 0) == 0);
+  REQUIRE(bo.Command("session mode unregulated").rfind("ok", 0) == 0);
+  REQUIRE(bo.Command("session invite ana").rfind("ok", 0) == 0);
+  // ana's GUI, no --data-root: bo's path is refused, the GUI keeps answering, then she agrees.
+  test::WriteFile(dir.file("ana"), "collab join " + addr + "\nwait volume-refused bo\nrender x " + dir.file("before.png") +
+                                       " 32x32\nstate\nanswer yes\nrender x " + dir.file("after.png") +
+                                       " 32x32\nsay done\nquit\n");
+  const std::string ana_out = dir.file("ana.out");
+  std::vector<std::string> prefix = kXvfb;
+  prefix.insert(prefix.end(), {"/bin/sh", "-c", "\"$0\" poly --script " + dir.file("ana") + " --user ana > " + ana_out + " 2>&1"});
+  test::RunResult run;
+  std::thread gui([&] { run = test::RunShastra({}, prefix); });
+  const bool joined = bo.WaitEvent("event joined ana", 120000);
+  if (joined) CHECK(bo.Command("load x " + secret).rfind("ok", 0) == 0);
+  const bool done = joined && bo.WaitEvent("event say ana done", 120000);
+  if (!done) bo.Command("session leave");  // ana's script then fails its wait and quits
+  gui.join();
+  const std::string ana = test::ReadFileBytes(ana_out);
+  INFO(ana);
+  REQUIRE(joined);
+  CHECK(done);
+  CHECK(run.exit_code == 1);  // the refused render is an error line of the script
+  CHECK_THAT(ana, Catch::Contains("event volume-refused bo x '" + secret + "'") && Catch::Contains("allow volume x"));
+  CHECK_THAT(ana, Catch::Contains("error: volume 'x': 'bo' set its path to '" + secret + "'"));
+  CHECK_THAT(ana, Catch::Contains("ok seq"));  // answering while refused
+  CHECK_THAT(ana, Catch::Contains("ok x 16x16x8 u16 from '" + secret + "' (set by bo)"));
+  CHECK_THAT(ana, Catch::Contains("ok wrote " + dir.file("after.png")));
+  CHECK(xs::ReadPng(dir.file("after.png")).ok());
+  CHECK_FALSE(xs::ReadPng(dir.file("before.png")).ok());
 }
 
 TEST_CASE("XS overlay primitives draw where they should", "[gui]") {

@@ -273,6 +273,70 @@ TEST_CASE("SharedState: the same actions in the same order give the same digest;
   CHECK(a.state().objects.count("view/v0") == 0);
 }
 
+// bo's action, as the session link applies it in ana's engine.
+Status SetBy(poly::Engine* e, const std::string& user, const std::string& name, const std::string& path) {
+  session::Action a;
+  a.user = user, a.object = "volume/" + name, a.attr = "path", a.value = path;
+  return e->Apply(a);
+}
+
+TEST_CASE("A volume path someone else set opens only under a data root (realpath) or once trusted", "[poly][security]") {
+  TempDir dir;
+  REQUIRE(::mkdir(dir.file("root").c_str(), 0700) == 0);
+  const std::string inside = test::WritePhantom(dir.file("root/in.nrrd"), 8, 8, 8);
+  const std::string outside = test::WritePhantom(dir.file("out.nrrd"), 8, 8, 8);
+  REQUIRE(::symlink(outside.c_str(), dir.file("root/link.nrrd").c_str()) == 0);
+  poly::Engine e;
+  CHECK_THAT(e.SetDataRoots({dir.file("nowhere")}).message(), Catch::Contains("--data-root") && Catch::Contains("nowhere"));
+  REQUIRE(e.SetDataRoots({dir.file("root/")}).ok());
+  // Under the root: opened (by its resolved name), and no refusal is queued.
+  REQUIRE(SetBy(&e, "bo", "x", inside).ok());
+  CHECK(e.TakeRefusals().empty());
+  CHECK(e.OpenVolume("x").ok());
+  // Outside it, by name, by `..` and by a symlink inside the root: refused, naming who and how.
+  for (const std::string& path : {outside, dir.file("root/../out.nrrd"), dir.file("root/link.nrrd")}) {
+    INFO(path);
+    REQUIRE(SetBy(&e, "bo", "x", path).ok());
+    const auto refused = e.TakeRefusals();
+    REQUIRE(refused.size() == 1);
+    CHECK((refused[0].name == "x" && refused[0].user == "bo" && refused[0].path == path));
+    auto v = e.OpenVolume("x");
+    REQUIRE_FALSE(v.ok());
+    CHECK_THAT(v.status().message(), Catch::Contains("'bo' set its path") && Catch::Contains("allow volume x") &&
+                                         Catch::Contains("--data-root"));
+  }
+  // Trusted (this user typed it or agreed to it): opened as it is.
+  e.Trust(dir.file("root/link.nrrd"));
+  CHECK(e.OpenVolume("x").ok());
+  // A snapshot's volumes are checked the same way; it does not say who set them.
+  session::SharedState snap;
+  snap.objects["volume/y"]["path"] = outside;
+  e.Reset(snap);
+  const auto refused = e.TakeRefusals();
+  REQUIRE(refused.size() == 1);
+  CHECK(refused[0].user.empty());
+  CHECK_THAT(e.OpenVolume("y").status().message(), Catch::Contains("snapshot"));
+}
+
+TEST_CASE("A FIFO named *.nii, a device or a socket is refused at once, never read", "[poly][security]") {
+  TempDir dir;
+  REQUIRE(::mkfifo(dir.file("pipe.nii").c_str(), 0600) == 0);
+  REQUIRE(::mkfifo(dir.file("pipe.nrrd").c_str(), 0600) == 0);
+  for (const std::string& path : {dir.file("pipe.nii"), dir.file("pipe.nrrd"), std::string("/dev/zero")}) {
+    INFO(path);
+    auto v = ReadVolume(path);  // no writer on the FIFO: a blocking open would never return
+    REQUIRE_FALSE(v.ok());
+    CHECK(v.status().code() == Code::kUnsupported);
+    CHECK_THAT(v.status().message(), Catch::Contains("only regular files and DICOM directories"));
+  }
+  CHECK_THAT(ReadVolume(dir.file("pipe.nii")).status().message(), Catch::Contains("is a FIFO"));
+  CHECK_THAT(ReadNifti(dir.file("pipe.nii")).status().message(), Catch::Contains("is a FIFO"));
+  CHECK_THAT(ReadVolume("/dev/zero").status().message(), Catch::Contains("character device"));
+  // A directory that is no DICOM series is refused too, after a bounded scan.
+  test::WriteFile(dir.file("notes.txt"), "not a slice\n");
+  CHECK_THAT(ReadVolume(dir.path()).status().message(), Catch::Contains("no DICOM images found"));
+}
+
 TEST_CASE("Notice::Line prints a typed notice as the ASCII interface's event line", "[poly]") {
   using T = poly::Notice::Type;
   // A manager's event: its fields, the empty ones left out.

@@ -26,11 +26,13 @@ namespace shastra {
 
 int RunPoly(int argc, char** argv) {
   static const ToolSpec kSpec = {
-      "poly", "[--ascii] [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F] [--echo] [--position +X+Y]",
+      "poly", "[--ascii] [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F] [--echo] [--position +X+Y] [--data-root DIR]...",
       "POLY, the SHASTRA client: load volumes, set views, render. With --ascii it reads one\n"
       "command per line from standard input (or --script FILE) and prints one result line per\n"
       "command, 'ok ...' or 'error: ...'; 'help' lists the commands (man shastra-poly). With\n"
-      "--kernel it registers in the kernel's directory under --user, so others can find it.",
+      "--kernel it registers in the kernel's directory under --user, so others can find it.\n"
+      "A volume path someone else in a session set is opened only under a --data-root, or\n"
+      "after you agree ('allow volume NAME'; in the GUI, a dialog); your own are opened as typed.",
       {
           {"ascii", nullptr, "the ASCII interface; without it, the Motif GUI (which needs DISPLAY)"},
           {"script", "FILE", "read the commands from FILE instead of standard input"},
@@ -39,6 +41,7 @@ int RunPoly(int argc, char** argv) {
           {"secret-file", "F", "the kernel's shared secret"},
           {"echo", nullptr, "print each command before its result (for transcripts)"},
           {"position", "+X+Y", "GUI: where the main window goes on the screen"},
+          {"data-root", "DIR", "open volume paths others set when they lie under DIR (again for more)", true},
       },
       0, 0};
   ParsedArgs args;
@@ -60,20 +63,23 @@ int RunPoly(int argc, char** argv) {
     std::printf("poly registered with kernel %s as %s\n", args.get("kernel").c_str(), user.c_str());
     std::fflush(stdout);
   }
+  // Checked before anything else runs: a mistyped root is a usage error, not a later refusal.
+  poly::Engine probe;
+  if (Status st = probe.SetDataRoots(args.all("data-root")); !st.ok()) return UsageError("poly", st.message());
   if (!args.has("ascii")) {
     // The GUI, when there is a display; it watches the kernel link for invitations too.
     if (!std::getenv("DISPLAY")) {
       return UsageError("poly", "no X display (DISPLAY is not set): run the GUI under X, or use --ascii");
     }
     return poly::RunGui(argc, argv, user, args.get("script", ""), args.get("position", ""), args.get("kernel", ""), secret,
-                        kernel_link.get());
+                        kernel_link.get(), args.all("data-root"));
   }
   int in_fd = 0;
   if (args.has("script")) {
     in_fd = ::open(args.get("script").c_str(), O_RDONLY | O_CLOEXEC);
     if (in_fd < 0) return Fail("poly", "--script " + Quote(args.get("script")) + ": " + std::strerror(errno));
   }
-  poly::Engine engine;
+  poly::Engine engine = std::move(probe);
   poly::Interpreter interp(&engine, user);
   if (args.has("kernel")) interp.SetKernel(args.get("kernel"), secret);
   auto show = [](const std::vector<poly::Notice>& notices) {

@@ -900,6 +900,9 @@ int RunDicomWorker(int, char**) {
   return 0;
 }
 
+// The most files a series directory may hold (real series: a few thousand slices).
+constexpr size_t kMaxSeriesEntries = 20000;
+
 Result<Volume> ReadDicomSeries(const std::string& directory) {
   namespace fs = std::filesystem;
   std::string dir = directory;
@@ -913,8 +916,14 @@ Result<Volume> ReadDicomSeries(const std::string& directory) {
 
   std::vector<std::string> names;
   bool has_subdirs = false;
+  size_t entries = 0;
   fs::directory_iterator it(dir, ec), end;
   for (; !ec && it != end; it.increment(ec)) {
+    // Bounded: a directory of a million entries (or someone's home) is not a series to probe.
+    if (++entries > kMaxSeriesEntries) {
+      return TooLarge(dir + ": has more than " + std::to_string(kMaxSeriesEntries) +
+                      " entries, more than a DICOM series; pass the directory that holds one series");
+    }
     std::error_code e2;
     if (it->is_regular_file(e2)) {
       names.push_back(it->path().filename().string());

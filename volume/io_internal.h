@@ -24,8 +24,15 @@ void Convert(const uint8_t* src, Elem e, bool big_endian, Volume* out);
 
 bool HostIsBigEndian();
 
-// Reads bytes [offset, offset+length) of a file; length == UINT64_MAX means to the end.
-// Errors name the path: missing file (kNotFound), short file (kCorrupt), I/O error.
+// What `path` is, without blocking and without opening anything but a regular file or a
+// directory: stat first (a device is never opened), then open(O_NONBLOCK) and fstat, so a path
+// replaced by a FIFO in between cannot block either. Ok for a regular file (*is_dir false) or a
+// directory (*is_dir true); a FIFO, socket or device is kUnsupported, naming what it is.
+Status CheckVolumePath(const std::string& path, bool* is_dir);
+
+// Reads bytes [offset, offset+length) of a regular file (opened O_NONBLOCK and checked with
+// fstat: a FIFO, socket or device is refused, never read); length == UINT64_MAX means to the end.
+// Errors name the path: missing file (kNotFound), short file (kCorrupt), not a file, I/O error.
 Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset = 0,
                                       uint64_t length = UINT64_MAX);
 uint64_t FileSize(const std::string& path);  // UINT64_MAX when it cannot be read

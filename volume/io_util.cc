@@ -4,8 +4,9 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
-#include <fstream>
+#include <fcntl.h>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include "volume/io_internal.h"
 
@@ -85,11 +86,56 @@ uint64_t FileSize(const std::string& path) {
   return static_cast<uint64_t>(st.st_size);
 }
 
-Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset, uint64_t length) {
-  struct stat st;
-  if (::stat(path.c_str(), &st) != 0) {
-    return NotFound(path + ": " + std::strerror(errno) + "; check the path");
+namespace {
+
+// A file descriptor closed when it goes out of scope.
+struct Fd {
+  int fd = -1;
+  ~Fd() {
+    if (fd >= 0) ::close(fd);
   }
+};
+
+// "a FIFO", "a socket", ... for an error message; nullptr for the kinds a volume may be.
+const char* RefusedKind(mode_t mode) {
+  if (S_ISREG(mode) || S_ISDIR(mode)) return nullptr;
+  if (S_ISFIFO(mode)) return "a FIFO";
+  if (S_ISSOCK(mode)) return "a socket";
+  if (S_ISCHR(mode)) return "a character device";
+  if (S_ISBLK(mode)) return "a block device";
+  return "not a regular file";
+}
+
+Status RefuseKind(const std::string& path, const char* kind) {
+  return Unsupported(path + ": is " + std::string(kind) +
+                     "; only regular files and DICOM directories are read as volumes");
+}
+
+// Opens a regular file or a directory for reading without blocking (see CheckVolumePath).
+Status OpenChecked(const std::string& path, Fd* fd, struct stat* st) {
+  if (::stat(path.c_str(), st) != 0) return NotFound(path + ": " + std::strerror(errno) + "; check the path");
+  if (const char* kind = RefusedKind(st->st_mode)) return RefuseKind(path, kind);
+  fd->fd = ::open(path.c_str(), O_RDONLY | O_NONBLOCK | O_CLOEXEC | O_NOCTTY);
+  if (fd->fd < 0) return IoError(path + ": cannot open: " + std::strerror(errno));
+  if (::fstat(fd->fd, st) != 0) return IoError(path + ": cannot examine: " + std::strerror(errno));
+  if (const char* kind = RefusedKind(st->st_mode)) return RefuseKind(path, kind);
+  return Status::Ok();
+}
+
+}  // namespace
+
+Status CheckVolumePath(const std::string& path, bool* is_dir) {
+  Fd fd;
+  struct stat st;
+  SHASTRA_RETURN_IF_ERROR(OpenChecked(path, &fd, &st));
+  *is_dir = S_ISDIR(st.st_mode);
+  return Status::Ok();
+}
+
+Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset, uint64_t length) {
+  Fd fd;
+  struct stat st;
+  SHASTRA_RETURN_IF_ERROR(OpenChecked(path, &fd, &st));
   if (S_ISDIR(st.st_mode)) return InvalidArgument(path + ": is a directory, expected a file");
   uint64_t size = static_cast<uint64_t>(st.st_size);
   if (offset > size) {
@@ -102,13 +148,16 @@ Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset, 
                    " data bytes, expected " + std::to_string(length));
   }
   if (length > kMaxVolumeBytes) return TooLarge(path + ": file is larger than 64 GiB");
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return IoError(path + ": cannot open: " + std::strerror(errno));
   std::vector<uint8_t> buf(length);
-  in.seekg(static_cast<std::streamoff>(offset));
-  in.read(reinterpret_cast<char*>(buf.data()), static_cast<std::streamsize>(length));
-  if (static_cast<uint64_t>(in.gcount()) != length) {
-    return IoError(path + ": read failed after " + std::to_string(in.gcount()) + " bytes");
+  uint64_t got = 0;
+  while (got < length) {
+    const ssize_t n = ::pread(fd.fd, buf.data() + got, length - got, static_cast<off_t>(offset + got));
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      return IoError(path + ": read failed after " + std::to_string(got) + " bytes" +
+                     (n < 0 ? std::string(": ") + std::strerror(errno) : std::string(" (the file shrank)")));
+    }
+    got += static_cast<uint64_t>(n);
   }
   return buf;
 }

@@ -120,6 +120,9 @@ Status ReadHeader(const std::string& path, HeaderFacts* h) {
 }  // namespace
 
 Result<Volume> ReadNifti(const std::string& path) {
+  bool is_dir = false;  // libnifti and zlib open by name: a FIFO must not get that far
+  SHASTRA_RETURN_IF_ERROR(io::CheckVolumePath(path, &is_dir));
+  if (is_dir) return InvalidArgument(path + ": is a directory, expected a NIfTI file");
   HeaderFacts h;
   SHASTRA_RETURN_IF_ERROR(ReadHeader(path, &h));
   io::Elem elem;

@@ -1,7 +1,5 @@
 #include "volume/volume.h"
 
-#include <sys/stat.h>
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -232,17 +230,18 @@ Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout) {
 
 Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
   Result<Volume> result = Internal("no reader");
-  struct stat st;
+  // Whatever its name says, a FIFO, socket or device is refused here, before any reader opens it.
+  bool is_dir = false;
+  SHASTRA_RETURN_IF_ERROR(io::CheckVolumePath(path, &is_dir));
   if (options.raw) {
     result = ReadRaw(path, options.raw_layout);
-  } else if (::stat(path.c_str(), &st) == 0 && S_ISDIR(st.st_mode)) {
+  } else if (is_dir) {
     result = ReadDicomSeries(path);
   } else {
     std::string lower = io::Lower(path);
     if (io::EndsWith(lower, ".nii") || io::EndsWith(lower, ".nii.gz")) result = ReadNifti(path);
     else if (io::EndsWith(lower, ".nrrd") || io::EndsWith(lower, ".nhdr")) result = ReadNrrd(path);
     else if (io::EndsWith(lower, ".mhd") || io::EndsWith(lower, ".mha")) result = ReadMetaImage(path);
-    else if (::stat(path.c_str(), &st) != 0) return NotFound(path + ": no such file; check the path");
     else if (io::EndsWith(lower, ".dcm")) result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path));
     else {
       return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .nrrd/.nhdr, .mhd/.mha, "

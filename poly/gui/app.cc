@@ -2,10 +2,16 @@
 // --script, the session's and the kernel's notices; and RunGui (poly/gui/gui.h).
 #include "poly/gui/app.h"
 
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <cerrno>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <fstream>
 #include <sstream>
+#include <thread>
 
 #include "kernel/kernel.h"
 #include "poly/gui/collaboration.h"
@@ -21,7 +27,8 @@ namespace shastra::poly {
 
 namespace gui {
 
-App::App(const std::string& user, const std::string& kernel, const std::string& secret)
+App::App(const std::string& user, const std::string& kernel, const std::string& secret,
+         const std::vector<std::string>& data_roots)
     : interp_(std::make_unique<Interpreter>(&engine_, user)),
       main_(std::make_unique<MainWindow>(this)),
       tf_(std::make_unique<TfEditor>(this)),
@@ -30,6 +37,7 @@ App::App(const std::string& user, const std::string& kernel, const std::string& 
       render_(std::make_unique<RenderOptions>(this)),
       collab_(std::make_unique<Collaboration>(this)) {
   if (!kernel.empty()) interp_->SetKernel(kernel, secret);
+  (void)engine_.SetDataRoots(data_roots);  // checked by poly_tool before the GUI starts
 }
 
 App::~App() = default;
@@ -118,6 +126,65 @@ void App::Notices(const std::vector<Notice>& notices) {
   }
 }
 
+// ---- Reading a volume off the event loop's thread -------------------------------------------
+
+void App::ReadDone(XtPointer done, int* fd, XtInputId*) {
+  char byte = 0;
+  if (::read(*fd, &byte, 1) == 1) *static_cast<bool*>(done) = true;  // the worker's byte: it is done
+}
+
+void App::ReadTick(XtPointer data, XtIntervalId*) {
+  auto* self = static_cast<App*>(data);
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - self->read_started_).count();
+  char elapsed[32];
+  std::snprintf(elapsed, sizeof elapsed, " (%.1f s)", s);
+  self->main_->SetStatus("reading " + Quote(self->reading_path_, 200) + elapsed);
+  self->read_timer_ = XtAppAddTimeOut(self->context_, 250, ReadTick, self);
+}
+
+Result<Volume> App::ReadOffThread(const std::string& path) {
+  if (reading_) {
+    return InvalidArgument("still reading " + Quote(reading_path_, 200) + "; try again when it is open");
+  }
+  int fds[2];
+  if (::pipe2(fds, O_CLOEXEC) != 0) return IoError(std::string("cannot make a pipe for the reader: ") + std::strerror(errno));
+  // While the worker reads, only X events, timers and its pipe are served: the session's and the
+  // kernel's messages wait (the engine and interpreter are in the middle of a command), and so
+  // does the script (ScriptStep).
+  reading_ = true, reading_path_ = path, read_started_ = std::chrono::steady_clock::now();
+  if (session_input_) XtRemoveInput(session_input_);
+  session_input_ = 0, session_fd_ = -1;
+  if (kernel_input_) XtRemoveInput(kernel_input_);
+  kernel_input_ = 0;
+  Result<Volume> result = Internal("the reader thread did not report");
+  std::thread worker([&result, path, out = fds[1]] {
+    result = ReadVolume(path);
+    const char byte = 1;
+    (void)!::write(out, &byte, 1);
+  });
+  bool done = false;
+  const XtInputId input = XtAppAddInput(context_, fds[0], reinterpret_cast<XtPointer>(XtInputReadMask), ReadDone, &done);
+  main_->SetStatus("reading " + Quote(path, 200));
+  read_timer_ = XtAppAddTimeOut(context_, 250, ReadTick, this);
+  while (!done) XtAppProcessEvent(context_, XtIMXEvent | XtIMTimer | XtIMAlternateInput);
+  XtRemoveInput(input);
+  XtRemoveTimeOut(read_timer_);
+  read_timer_ = 0;
+  worker.join();
+  ::close(fds[0]), ::close(fds[1]);
+  reading_ = false;
+  WatchSession();
+  WatchKernel();
+  main_->SetStatus(result.ok() ? "read " + Quote(path, 200) : "error: " + result.status().message());
+  return result;
+}
+
+void App::WatchKernel() {
+  if (kernel_link_ && !kernel_input_) {
+    kernel_input_ = XtAppAddInput(context_, kernel_link_->fd(), reinterpret_cast<XtPointer>(XtInputReadMask), KernelReadable, this);
+  }
+}
+
 void App::SessionReadable(XtPointer data, int*, XtInputId*) {
   auto* self = static_cast<App*>(data);
   const uint64_t before = self->engine_.state().seq;
@@ -149,6 +216,8 @@ void App::KernelReadable(XtPointer data, int*, XtInputId* id) {
   if (!events.ok()) {
     self->main_->SetStatus("lost the kernel: " + events.status().message());
     XtRemoveInput(*id);
+    self->kernel_input_ = 0;
+    self->kernel_link_ = nullptr;
     return;
   }
   std::vector<Notice> notices;
@@ -160,7 +229,7 @@ void App::KernelReadable(XtPointer data, int*, XtInputId* id) {
 // one per turn of the event loop, so that the window is mapped and drawn first.
 Boolean App::ScriptStep(XtPointer data) {
   auto* self = static_cast<App*>(data);
-  if (!self->main_->ready()) return False;
+  if (!self->main_->ready() || self->reading_) return False;  // a line's read is in flight: after it
   if (self->next_line_ >= self->script_.size()) return True;  // done: stop calling
   const std::string line = self->script_[self->next_line_++];
   const std::string result = self->Command(line);
@@ -191,10 +260,13 @@ int App::Run(char* program, const std::string& position, xdr::Client* kernel_lin
   main_->Create();
   // Renders in flight show their progress (tiles or cells done / total) on the bar and status line.
   engine_.progress = [this](int64_t done, int64_t total) { main_->RenderProgress(done, total); };
+  // Every volume read (load, allow, a view's first render, local or someone else's path) runs
+  // on a worker thread: a slow file or a series never freezes the window.
+  engine_.reader = [this](const std::string& path) { return ReadOffThread(path); };
   XtRealizeWidget(top_);
   if (!script_.empty()) XtAppAddWorkProc(context_, ScriptStep, this);
   kernel_link_ = kernel_link;
-  if (kernel_link_) XtAppAddInput(context_, kernel_link_->fd(), reinterpret_cast<XtPointer>(XtInputReadMask), KernelReadable, this);
+  WatchKernel();
   XtAppMainLoop(context_);
   return exit_code_;
 }
@@ -202,9 +274,10 @@ int App::Run(char* program, const std::string& position, xdr::Client* kernel_lin
 }  // namespace gui
 
 int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path, const std::string& position,
-           const std::string& kernel, const std::string& secret, xdr::Client* kernel_link) {
+           const std::string& kernel, const std::string& secret, xdr::Client* kernel_link,
+           const std::vector<std::string>& data_roots) {
   (void)argc;
-  gui::App app(user, kernel, secret);
+  gui::App app(user, kernel, secret, data_roots);
   if (!script_path.empty() && !app.LoadScript(script_path)) return 1;
   return app.Run(argv[0], position, kernel_link);
 }

@@ -6,13 +6,16 @@
 //
 // Every GUI action is a command line (Command: the GUI's own commands first, then the
 // Interpreter's), so a --script drives the same paths the mouse does. The session link's typed
-// Notices come in through Notices(). Everything runs on the Xt event-loop thread; errors are
-// result lines ("error: ...") shown on the status line and, under a script, printed.
+// Notices come in through Notices(). Everything runs on the Xt event-loop thread but reading a
+// volume (ReadOffThread, the engine's reader): a worker thread reads while the event loop goes
+// on, with the session's and the kernel's inputs and the script paused until it is done. Errors
+// are result lines ("error: ...") shown on the status line and, under a script, printed.
 #ifndef SHASTRA_POLY_GUI_APP_H_
 #define SHASTRA_POLY_GUI_APP_H_
 
 #include "poly/gui/widgets.h"
 
+#include <chrono>
 #include <memory>
 #include <string>
 #include <vector>
@@ -36,7 +39,8 @@ class Collaboration;
 
 class App {
  public:
-  App(const std::string& user, const std::string& kernel, const std::string& secret);
+  App(const std::string& user, const std::string& kernel, const std::string& secret,
+      const std::vector<std::string>& data_roots = {});
   ~App();
   App(const App&) = delete;
   App& operator=(const App&) = delete;
@@ -59,6 +63,11 @@ class App {
   // Processes the X events (and, with inputs, the session's and kernel's) pending now.
   void Flush(bool inputs = false);
   void Quit(int exit_code);
+  // Reads a volume on a worker thread while the X event loop runs (the status line says what is
+  // read and for how long); returns when it is read. One at a time: a read asked for during
+  // another (an expose's render, a second Open) is refused with a sentence saying so.
+  Result<Volume> ReadOffThread(const std::string& path);
+  bool reading() const { return reading_; }
 
   Engine& engine() { return engine_; }
   Interpreter& interp() { return *interp_; }
@@ -83,6 +92,9 @@ class App {
   static Boolean ScriptStep(XtPointer self);
   static void SessionReadable(XtPointer self, int*, XtInputId*);
   static void KernelReadable(XtPointer self, int*, XtInputId* id);
+  static void ReadDone(XtPointer done, int* fd, XtInputId*);
+  static void ReadTick(XtPointer self, XtIntervalId*);
+  void WatchKernel();
   // The first volume of the state, when the panel shows none yet (joined a session with one).
   bool ShowFirstVolume();
 
@@ -98,6 +110,12 @@ class App {
   int session_fd_ = -1;
   XtInputId session_input_ = 0;
   xdr::Client* kernel_link_ = nullptr;
+  XtInputId kernel_input_ = 0;
+  // The read in flight (ReadOffThread): its path, when it started, the status-line timer.
+  bool reading_ = false;
+  std::string reading_path_;
+  std::chrono::steady_clock::time_point read_started_{};
+  XtIntervalId read_timer_ = 0;
   std::vector<Notice> seen_;
   int placed_ = 0;  // windows placed beside the main one so far
   std::unique_ptr<MainWindow> main_;

@@ -96,6 +96,8 @@ void Collaboration::Hear(const Notice& n, bool ask) {
   if (!event) return;
   if (n.kind == "invited") pending_ = {"session join " + rest, "session decline " + rest};
   if (n.kind == "asks") pending_ = {"session admit " + n.user, "session refuse " + n.user};
+  // Someone else's volume path outside this user's data roots: opened only if the user agrees.
+  if (n.kind == "volume-refused") pending_ = {"allow volume " + n.a, "# not opened"};
   if (!ask) return;
   // Interactive: the paper's dialogs. (A script answers them with `answer yes|no`.)
   if (n.kind == "invited") {
@@ -104,10 +106,15 @@ void Collaboration::Hear(const Notice& n, bool ask) {
   if (n.kind == "asks") {
     Ask(n.user + " asks to join the session", "Admit", "session admit " + n.user, "Refuse", "session refuse " + n.user);
   }
+  if (n.kind == "volume-refused") {
+    Ask(n.user + " set volume " + n.a + " to open\n" + n.b + "\non this computer, outside your data roots (--data-root).\n"
+        "Open it and show it to the session's render servers too?",
+        "Open it", "allow volume " + n.a, "Do not open", "# not opened");
+  }
 }
 
 std::string Collaboration::Answer(bool yes) {
-  if (pending_.first.empty()) return "error: answer: no invitation or request to answer";
+  if (pending_.first.empty()) return "error: answer: no invitation, request or refused volume to answer";
   const std::string line = yes ? pending_.first : pending_.second;
   pending_ = {};
   return app_.Command(line);

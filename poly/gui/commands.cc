@@ -70,7 +70,8 @@ std::string GuiCollab(App& app, const std::string&, std::istringstream& in, cons
 }
 
 std::string GuiAnswer(App& app, const std::string&, std::istringstream&, const std::string& name) {
-  // answer yes|no: what the last invitation's or admittance request's dialog buttons do.
+  // answer yes|no: what the last invitation's, admittance request's or refused volume's dialog
+  // buttons do.
   if (name != "yes" && name != "no") return "error: usage: answer yes|no";
   return app.collab().Answer(name == "yes");
 }
@@ -265,12 +266,14 @@ std::string Interpreted(App& app, const std::string& line, std::istringstream& i
   }
   app.Notices(app.interp().TakeNotices(0));
   app.WatchSession();
-  static const std::set<std::string> view_commands = {"load", "view", "tf", "mode", "shading", "sampler", "cutaway",
+  static const std::set<std::string> view_commands = {"load", "allow", "view", "tf", "mode", "shading", "sampler", "cutaway",
                                                       "iso",  "slice", "opacity", "windowlevel"};
-  if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !name.empty()) {
-    const bool extra = app.main().ShowsPanel(name) || (cmd == "view" && line.find(" of ") != std::string::npos);
+  std::string shown = name;
+  if (cmd == "allow") in >> shown;  // allow volume NAME
+  if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !shown.empty()) {
+    const bool extra = app.main().ShowsPanel(shown) || (cmd == "view" && line.find(" of ") != std::string::npos);
     if (!extra) {
-      app.set_view(name);
+      app.set_view(shown);
       app.main().Redraw(false);
       app.tf().Draw();
     }

@@ -7,6 +7,7 @@
 #define SHASTRA_POLY_GUI_GUI_H_
 
 #include <string>
+#include <vector>
 
 namespace shastra::xdr {
 class Client;
@@ -16,10 +17,11 @@ namespace shastra::poly {
 
 // `position`: "+X+Y" of the main window on the screen ("" lets the window manager choose).
 // `kernel_link`: this POLY's registration with its kernel (may be null; it must outlive the
-// call), watched for the invitations the kernel relays.
+// call), watched for the invitations the kernel relays. `data_roots`: where volume paths others
+// set may be opened without asking (Engine::SetDataRoots; checked by the caller).
 int RunGui(int argc, char** argv, const std::string& user, const std::string& script_path,
            const std::string& position = "", const std::string& kernel = "", const std::string& secret = "",
-           xdr::Client* kernel_link = nullptr);
+           xdr::Client* kernel_link = nullptr, const std::vector<std::string>& data_roots = {});
 
 }  // namespace shastra::poly
 
