@@ -30,9 +30,10 @@ std::string StartManager(Process* p, const TempDir& dir, const std::string& log,
   return address;
 }
 
+// Each POLY may open the volumes the others set in the test's directory, its data root.
 std::unique_ptr<Interactive> Poly(const TempDir& dir, const std::string& user) {
   auto p = std::make_unique<Interactive>();
-  REQUIRE(p->Start({"poly", "--ascii", "--user", user}, dir.file(user + ".log")));
+  REQUIRE(p->Start({"poly", "--ascii", "--user", user, "--data-root", dir.path()}, dir.file(user + ".log")));
   return p;
 }
 

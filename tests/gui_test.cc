@@ -375,7 +375,7 @@ TEST_CASE("Two GUIs in one session see each other's telepointer and camera glyph
                                    "n=0; until grep -q created " + ana_out + " 2>/dev/null; do n=$((n+1)); " +
                                    "if [ $n -gt 1200 ]; then echo 'ana never created the session' >&2; kill $!; exit 1; fi; " +
                                    "sleep 0.05; done; \"$0\" poly --script " +
-                                   dir.file("bo") + " --user bo --position +640+0 > " + bo_out + " 2>&1; wait"});
+                                   dir.file("bo") + " --user bo --data-root " + dir.path() + " --position +640+0 > " + bo_out + " 2>&1; wait"});
   auto run = test::RunShastra({}, prefix);
   INFO(test::ReadFileBytes(ana_out) << "\n---\n" << test::ReadFileBytes(bo_out));
   REQUIRE(run.exit_code == 0);
@@ -420,7 +420,7 @@ TEST_CASE("The collaboration window invites from the kernel's directory; the inv
   std::vector<std::string> prefix = kXvfb;
   prefix.insert(prefix.end(), {"/bin/sh", "-c",
                                "\"$0\" poly --kernel " + ka + " --script " + dir.file("ana") + " --user ana > " + ana_out +
-                                   " 2>&1 & \"$0\" poly --kernel " + ka + " --script " + dir.file("bo") + " --user bo --position +640+0 > " +
+                                   " 2>&1 & \"$0\" poly --kernel " + ka + " --script " + dir.file("bo") + " --user bo --data-root " + dir.path() + " --position +640+0 > " +
                                    bo_out + " 2>&1; wait $!"});
   auto run = test::RunShastra({}, prefix);
   const std::string ana = test::ReadFileBytes(ana_out), bo = test::ReadFileBytes(bo_out);

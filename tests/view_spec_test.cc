@@ -213,6 +213,7 @@ TEST_CASE("ViewSpec: POLY's engine renders a view with the table's settings", "[
     a.object = object, a.attr = attr, a.value = value;
     REQUIRE_OK(engine.Apply(a));
   };
+  engine.Trust(path);  // this user's own file (a path someone else set needs a data root)
   apply("volume/head", "path", path);
   auto plain = engine.ViewSettings("head", 64, 48);
   REQUIRE(plain.ok());
