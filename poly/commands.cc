@@ -160,8 +160,7 @@ std::vector<Notice> Interpreter::TakeNotices(int wait_ms) {
   // Volume paths someone else set and this POLY will not open: said once, with how to allow.
   for (const Engine::Refusal& r : engine_->TakeRefusals()) {
     out.push_back({Notice::Type::kEvent, "volume-refused", r.user.empty() ? "session" : r.user, r.name,
-                   Quote(r.path, 200), "not under a data root of yours; to open it: allow volume " + r.name +
-                   " (or start poly with --data-root DIR)"});
+                   Quote(r.path, 200), "not under a data root of yours; " + Engine::HowToAllow(r.name)});
   }
   return out;
 }
@@ -420,12 +419,12 @@ Result<std::string> Interpreter::LoadState(const Words& w) {
     if (Status st = engine_->Check(a); !st.ok()) return InvalidArgument(where + st.message());
     wanted[object][attr] = value;
   }
+  if (in.bad()) return IoError("load-state: cannot read " + Quote(w[1], 200));
   // The file is this user's choice, and so are the volume paths in it.
   for (const auto& [object, attrs] : wanted) {
     auto p = attrs.find("path");
     if (object.rfind("volume/", 0) == 0 && p != attrs.end()) engine_->Trust(p->second);
   }
-  if (in.bad()) return IoError("load-state: cannot read " + Quote(w[1], 200));
   size_t changes = 0;
   // Objects and attributes the file does not have go; then what differs is set.
   const auto current = engine_->state().objects;

@@ -36,9 +36,6 @@ class Interpreter {
   int session_fd() const;  // -1 outside a session
   const std::string& user() const { return user_; }
   const std::string& kernel() const { return kernel_; }  // empty without --kernel
-  // What `load NAME PATH` does once the volume is read (the GUI reads it on a worker thread):
-  // PATH is this user's choice (Engine::Trust), set as volume NAME's path, the volume kept.
-  Result<std::string> Loaded(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
 
  private:
   using Words = std::vector<std::string>;
@@ -61,6 +58,9 @@ class Interpreter {
   Result<std::string> Load(const Words& w);
   Result<std::string> Unload(const Words& w);
   Result<std::string> Allow(const Words& w);
+  // What `load NAME PATH` does once the volume is read: PATH is this user's choice
+  // (Engine::Trust), set as volume NAME's path, the volume kept.
+  Result<std::string> Loaded(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
   Result<std::string> View(const Words& w);
   Result<std::string> Tf(const Words& w);
   Result<std::string> RenderOn(const Words& w);

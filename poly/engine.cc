@@ -178,8 +178,7 @@ std::string Engine::RefusalText(const std::string& name, const std::string& path
   for (const std::string& r : roots_) roots += (roots.empty() ? "" : ", ") + r;
   return "volume " + Quote(name, 64) + ": " + (who.empty() ? "the session's snapshot" : Quote(who, 64)) +
          " set its path to " + Quote(path, 200) + ", which is not under a data root of yours (" +
-         (roots.empty() ? "none given" : roots) + "); to open it: allow volume " + name +
-         " (or start poly with --data-root DIR)";
+         (roots.empty() ? "none given" : roots) + "); " + HowToAllow(name);
 }
 
 std::string Engine::SetterOf(const std::string& name) const {
@@ -197,7 +196,6 @@ std::vector<Engine::Refusal> Engine::TakeRefusals() {
   out.swap(refusals_);
   return out;
 }
-
 
 std::string Engine::History() const { return Hex(chain_); }
 

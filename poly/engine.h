@@ -83,6 +83,9 @@ class Engine {
   std::vector<Refusal> TakeRefusals();
   // The sentence for a refused volume: who set what, and the command and flag that allow it.
   std::string RefusalText(const std::string& name, const std::string& path) const;
+  static std::string HowToAllow(const std::string& name) {
+    return "to open it: allow volume " + name + " (or start poly with --data-root DIR)";
+  }
 
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
   // A hash chain over every action applied since the last Reset, in order (hex): two engines

@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <exception>
 #include <fstream>
 #include <sstream>
 #include <thread>
@@ -158,7 +159,11 @@ Result<Volume> App::ReadOffThread(const std::string& path) {
   kernel_input_ = 0;
   Result<Volume> result = Internal("the reader thread did not report");
   std::thread worker([&result, path, out = fds[1]] {
-    result = ReadVolume(path);
+    try {
+      result = ReadVolume(path);
+    } catch (const std::exception& e) {  // bad_alloc of a volume too big for this machine
+      result = Internal(Quote(path, 200) + ": reading it failed: " + e.what());
+    }
     const char byte = 1;
     (void)!::write(out, &byte, 1);
   });
