@@ -57,6 +57,10 @@ class Interpreter {
   Result<std::string> LoadState(const Words& w);
   Result<std::string> Load(const Words& w);
   Result<std::string> Unload(const Words& w);
+  Result<std::string> Allow(const Words& w);
+  // What `load NAME PATH` does once the volume is read: PATH is this user's choice
+  // (Engine::Trust), set as volume NAME's path, the volume kept.
+  Result<std::string> Loaded(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
   Result<std::string> View(const Words& w);
   Result<std::string> Tf(const Words& w);
   Result<std::string> RenderOn(const Words& w);
