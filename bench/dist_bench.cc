@@ -13,8 +13,9 @@
 //   1srv-tN         one renderd with N threads
 //   2srv-t1         two renderd with 1 thread each (this machine has 2 cores)
 //   ...-nocache     the same without the block cache (every frame sends each cell's footprint)
+//   ...-tls         the same with a shared secret: every connection is TLS 1.3 (xdr/conn.h)
 // Figures: parallel efficiency = T(1srv-t1) / (2 * T(2srv-t1)); distributed overhead =
-// T(1srv-tAll) / T(local-tAll) - 1, both on the later frames.
+// T(1srv-tAll) / T(local-tAll) - 1, both on the later frames; the cost of TLS = T(X-tls) / T(X).
 //
 // The codec table: the volume cut into the cache's 32^3 blocks, each coded alone as the wire
 // does; ratio = raw / coded bytes, and single-thread encode and decode throughput. For the
@@ -42,6 +43,7 @@
 #include "volume/render.h"
 #include "volume/volume.h"
 #include "xdr/codec.h"
+#include "xdr/conn.h"
 
 namespace shastra {
 namespace {
@@ -59,8 +61,15 @@ double Median(std::vector<double> v) {
 // A renderd child process; killed on destruction.
 class Renderd : public bench::Daemon {
  public:
-  explicit Renderd(int threads)
-      : bench::Daemon({"renderd", "--listen", "127.0.0.1:0", "--threads", std::to_string(threads)}) {}
+  Renderd(int threads, const std::string& secret_file)
+      : bench::Daemon(Args(threads, secret_file)) {}
+
+ private:
+  static std::vector<std::string> Args(int threads, const std::string& secret_file) {
+    std::vector<std::string> args = {"renderd", "--listen", "127.0.0.1:0", "--threads", std::to_string(threads)};
+    if (!secret_file.empty()) args.insert(args.end(), {"--secret-file", secret_file});
+    return args;
+  }
 };
 
 struct Row {
@@ -108,12 +117,17 @@ Result<Row> RunLocal(const Volume& v, int threads, int frames, std::vector<std::
 }
 
 Result<Row> RunDistributed(const std::string& name, const std::shared_ptr<const Volume>& v, int servers, int threads,
-                           bool cache, int cell, int in_flight, int frames,
+                           bool cache, const std::string& secret_file, int cell, int in_flight, int frames,
                            const std::vector<std::vector<uint8_t>>& reference) {
   std::vector<std::unique_ptr<Renderd>> procs;
   DistributedOptions opt;
+  if (!secret_file.empty()) {
+    auto secret = xdr::ReadSecretFile(secret_file);
+    if (!secret.ok()) return secret.status();
+    opt.secret = secret.value();
+  }
   for (int i = 0; i < servers; ++i) {
-    procs.push_back(std::make_unique<Renderd>(threads));
+    procs.push_back(std::make_unique<Renderd>(threads, secret_file));
     if (procs.back()->address().empty()) return IoError("renderd did not start (is ./shastra built? set SHASTRA_BIN)");
     opt.servers.push_back(procs.back()->address());
   }
@@ -214,17 +228,30 @@ int Main(int argc, char** argv) {
   struct Dist {
     std::string name;
     int servers, threads;
-    bool cache;
+    bool cache, tls;
   };
-  const std::vector<Dist> dists = {{"1srv-t" + std::to_string(cores), 1, cores, true},
-                                   {"1srv-t1", 1, 1, true},
-                                   {"2srv-t1", 2, 1, true},
-                                   {"2srv-t1-nocache", 2, 1, false},
-                                   {"1srv-t" + std::to_string(cores) + "-nocache", 1, cores, false}};
+  const std::vector<Dist> dists = {{"1srv-t" + std::to_string(cores), 1, cores, true, false},
+                                   {"1srv-t1", 1, 1, true, false},
+                                   {"2srv-t1", 2, 1, true, false},
+                                   {"2srv-t1-nocache", 2, 1, false, false},
+                                   {"1srv-t" + std::to_string(cores) + "-nocache", 1, cores, false, false},
+                                   {"2srv-t1-tls", 2, 1, true, true},
+                                   {"2srv-t1-nocache-tls", 2, 1, false, true}};
+  // The secret of the -tls rows, in a private file as the daemons require.
+  const std::string secret_file = std::filesystem::temp_directory_path() / ("dist_bench." + std::to_string(::getpid()));
+  {
+    const int fd = ::open(secret_file.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW, 0600);
+    const char kSecret[] = "dist_bench: a secret for the TLS rows only\n";
+    if (fd < 0 || ::write(fd, kSecret, sizeof kSecret - 1) != static_cast<ssize_t>(sizeof kSecret - 1)) return 1;
+    ::close(fd);
+  }
   for (const auto& d : dists) {
     if (!only.empty() && d.name.find(only) == std::string::npos) continue;
-    keep(RunDistributed(d.name, volume, d.servers, d.threads, d.cache, cell, in_flight, frames, reference), d.name.c_str());
+    keep(RunDistributed(d.name, volume, d.servers, d.threads, d.cache, d.tls ? secret_file : "", cell, in_flight,
+                        frames, reference),
+         d.name.c_str());
   }
+  ::unlink(secret_file.c_str());
   std::printf("%-20s %10s %10s %10s %10s %s\n", "config", "1st ms", "later ms", "1st MB", "later MB", "image");
   auto find = [&](const std::string& n) -> const Row* {
     for (const auto& r : rows)
@@ -254,6 +281,13 @@ int Main(int argc, char** argv) {
   if (loc && one) {
     std::printf("distributed overhead, 1 server x %d threads vs local x %d threads: %+.0f%% (first frame %+.0f%%)\n",
                 cores, cores, 100.0 * (one->later_ms / loc->later_ms - 1), 100.0 * (one->first_ms / loc->first_ms - 1));
+  }
+  for (const char* base : {"2srv-t1", "2srv-t1-nocache"}) {
+    const Row *plain = find(base), *tls = find(std::string(base) + "-tls");
+    if (plain && tls) {
+      std::printf("cost of TLS, %s: later frames x%.3f, first frame x%.3f\n", base, tls->later_ms / plain->later_ms,
+                  tls->first_ms / plain->first_ms);
+    }
   }
   std::printf("\n%-34s %-5s %10s %10s %10s\n", "codec (32^3 blocks, one at a time)", "codec", "ratio", "enc MB/s",
               "dec MB/s");

@@ -4,7 +4,9 @@
 //   latency      one client sends 1000 actions/s; the others time each broadcast (same clock)
 //   catch-up     a late joiner after 10 000 actions: from connect to identical state
 //   telepointer  every client moves its pointer as fast as it can; updates delivered per sender
-// Usage: session_bench [--clients N] [--actions N] [--seconds S]
+// With --secret-file F the manager and every client use the secret: every connection is TLS 1.3
+// (xdr/conn.h); run once with and once without to see what TLS costs the broadcast.
+// Usage: session_bench [--clients N] [--actions N] [--seconds S] [--secret-file F]
 #include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -27,6 +29,7 @@
 #include "bench/daemon.h"
 #include "poly/engine.h"
 #include "poly/network.h"
+#include "xdr/conn.h"
 
 namespace shastra {
 namespace {
@@ -35,7 +38,14 @@ using Clock = std::chrono::steady_clock;
 
 class Manager : public bench::Daemon {
  public:
-  explicit Manager(const std::string& state) : bench::Daemon({"session", "--listen", "127.0.0.1:0", "--state", state}) {}
+  Manager(const std::string& state, const std::string& secret_file) : bench::Daemon(Args(state, secret_file)) {}
+
+ private:
+  static std::vector<std::string> Args(const std::string& state, const std::string& secret_file) {
+    std::vector<std::string> args = {"session", "--listen", "127.0.0.1:0", "--state", state};
+    if (!secret_file.empty()) args.insert(args.end(), {"--secret-file", secret_file});
+    return args;
+  }
 };
 
 struct Client {
@@ -167,17 +177,28 @@ void Telepointers(Clients& clients, int seconds) {
 
 int Main(int argc, char** argv) {
   int nclients = 64, per_client = 400, seconds = 2;
+  std::string secret_file;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i];
     if (a == "--clients") nclients = std::max(2, std::atoi(argv[i + 1]));
     else if (a == "--actions") per_client = std::max(1, std::atoi(argv[i + 1]));
     else if (a == "--seconds") seconds = std::max(1, std::atoi(argv[i + 1]));
+    else if (a == "--secret-file") secret_file = argv[i + 1];
+  }
+  std::string secret;
+  if (!secret_file.empty()) {
+    auto s = xdr::ReadSecretFile(secret_file);
+    if (!s.ok()) {
+      std::fprintf(stderr, "session_bench: %s\n", s.status().message().c_str());
+      return 2;
+    }
+    secret = s.value();
   }
   const std::string dir = std::filesystem::temp_directory_path() / ("session_bench." + std::to_string(::getpid()));
   std::filesystem::create_directories(dir);
   int rc = 0;
   {
-    Manager m(dir + "/s.state");
+    Manager m(dir + "/s.state", secret_file);
     if (m.address().empty()) {
       std::fprintf(stderr, "session_bench: the manager did not start (is ./shastra built? set SHASTRA_BIN)\n");
       return 1;
@@ -185,7 +206,7 @@ int Main(int argc, char** argv) {
     Clients clients;
     auto join = [&](const std::string& user, const char* how) -> std::unique_ptr<Client> {
       auto c = std::make_unique<Client>();
-      c->link = std::make_unique<poly::SessionLink>(&c->engine, user, "");
+      c->link = std::make_unique<poly::SessionLink>(&c->engine, user, secret);
       if (!c->link->Open(m.address()).ok() || !c->link->Call(how).ok()) return nullptr;
       return c;
     };
@@ -196,8 +217,8 @@ int Main(int argc, char** argv) {
       clients.push_back(join("u" + std::to_string(i), "accept"));
       if (!clients.back()) return 1;
     }
-    std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)\n\n",
-                nclients, m.address().c_str(), dir.c_str());
+    std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)%s\n\n",
+                nclients, m.address().c_str(), dir.c_str(), secret.empty() ? "" : ", TLS 1.3 (a shared secret)");
     if (!Throughput(clients, m, per_client)) rc = 1;
     if (!Latency(clients, seconds)) rc = 1;
 

@@ -311,13 +311,9 @@ void kernel::Daemon::Impl::Refuse(xdr::Connection* c, uint32_t id, const std::st
 }
 
 void kernel::Daemon::Impl::Accept() {
-  acceptor_->async_accept([this](boost::system::error_code ec, tcp::socket socket) {
-    if (!ec) {
-      auto c = xdr::Connection::Accepted(std::move(socket), Options());
-      Serve(c);
-      c->Start();
-    }
-    if (acceptor_->is_open()) Accept();
+  xdr::AcceptLoop(acceptor_.get(), Options(), [this](const ConnPtr& c) {
+    Serve(c);
+    c->Start();
   });
 }
 

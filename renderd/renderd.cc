@@ -122,26 +122,22 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
 }
 
 void Accept(Server* server, tcp::acceptor* acceptor) {
-  acceptor->async_accept([server, acceptor](boost::system::error_code ec, tcp::socket socket) {
-    if (!ec) {
-      auto c = xdr::Connection::Accepted(std::move(socket), server->conn);
-      Log("connect " + c->peer());
-      c->on_message = [server](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) {
-        if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && conn->version() >= 2) {
-          return HandleCacheQuery(server, conn, h, d);
-        }
-        if (h.type == static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
-          return HandleCell(server, conn, h, d, d->remaining() + 16);
-        }
-        conn->Reject(xdr::WireError::kUnknownType, h.request_id,
-                     "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) +
-                         ") is not served by renderd" +
-                         (conn->version() < 2 ? " at protocol version " + std::to_string(conn->version()) : ""));
-      };
-      c->on_close = [](xdr::Connection* conn, const std::string& why) { Log("disconnect " + conn->peer() + " (" + why + ")"); };
-      c->Start();
-    }
-    if (acceptor->is_open()) Accept(server, acceptor);
+  xdr::AcceptLoop(acceptor, server->conn, [server](const std::shared_ptr<xdr::Connection>& c) {
+    Log("connect " + c->peer());
+    c->on_message = [server](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) {
+      if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && conn->version() >= 2) {
+        return HandleCacheQuery(server, conn, h, d);
+      }
+      if (h.type == static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
+        return HandleCell(server, conn, h, d, d->remaining() + 16);
+      }
+      conn->Reject(xdr::WireError::kUnknownType, h.request_id,
+                   "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) +
+                       ") is not served by renderd" +
+                       (conn->version() < 2 ? " at protocol version " + std::to_string(conn->version()) : ""));
+    };
+    c->on_close = [](xdr::Connection* conn, const std::string& why) { Log("disconnect " + conn->peer() + " (" + why + ")"); };
+    c->Start();
   });
 }
 

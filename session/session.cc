@@ -489,15 +489,11 @@ Status Daemon::Impl::Start() {
 }
 
 void Daemon::Impl::Accept() {
-  acceptor_->async_accept([this](boost::system::error_code ec, tcp::socket socket) {
-    if (!ec) {
-      auto c = xdr::Connection::Accepted(std::move(socket), options_);
-      conns_[c.get()] = c;
-      c->on_message = [this](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) { OnRequest(conn, h, d); };
-      c->on_close = [this](xdr::Connection* conn, const std::string&) { OnClose(conn); };
-      c->Start();
-    }
-    if (acceptor_->is_open()) Accept();
+  xdr::AcceptLoop(acceptor_.get(), options_, [this](const ConnPtr& c) {
+    conns_[c.get()] = c;
+    c->on_message = [this](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) { OnRequest(conn, h, d); };
+    c->on_close = [this](xdr::Connection* conn, const std::string&) { OnClose(conn); };
+    c->Start();
   });
 }
 

@@ -148,6 +148,25 @@ TEST_CASE("Handshake with a secret: the challenge both ways in protocol order, t
   CHECK(log[1] == "auth ok 10.0.0.2:5000");
 }
 
+TEST_CASE("Handshake MaxRecord is the pre-authentication cap until the peer has authenticated",
+          "[xdr][handshake][security]") {
+  Handshake server = Server(kSecret);
+  CHECK(server.MaxRecord(kDefaultMaxRecord) == kPreAuthMaxRecord);
+  auto hello = Deliver(&server, Client(kSecret).Opening());
+  REQUIRE(hello.kind == Kind::kContinue);
+  CHECK(server.MaxRecord(kDefaultMaxRecord) == kPreAuthMaxRecord);  // HELLO is not authentication
+  Pair p(Client(kSecret), Server(kSecret));
+  p.Run();
+  REQUIRE(p.s.last.kind == Kind::kDone);
+  CHECK(p.server.MaxRecord(kDefaultMaxRecord) == kDefaultMaxRecord);
+  CHECK(p.client.MaxRecord(1 << 20) == 1u << 20);
+  // Without a secret the cap lifts once HELLO is answered.
+  Handshake open = Server("");
+  CHECK(open.MaxRecord(kDefaultMaxRecord) == kPreAuthMaxRecord);
+  REQUIRE(Deliver(&open, Client("").Opening()).kind == Kind::kDone);
+  CHECK(open.MaxRecord(kDefaultMaxRecord) == kDefaultMaxRecord);
+}
+
 TEST_CASE("Handshake with different secrets: the client refuses the server's proof; nothing is sent after",
           "[xdr][handshake]") {
   Pair p(Client("an entirely different secret!!"), Server(kSecret));

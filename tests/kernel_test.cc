@@ -216,44 +216,18 @@ TEST_CASE("Kernel authentication: the right secret passes; a wrong, missing or r
     xdr::Client d;
     CHECK(d.Open(kernel::Location(servers[0]), "client", secret, 5000).ok());
   }
-  // A replayed handshake: the response of one connection does not open another.
-  auto handshake = [&](xdr::Client* c, const xdr::Digest& client_nonce, xdr::Digest* server_nonce) {
-    REQUIRE(c->Open(ka, "client", "", 5000).ok());  // HELLO only
-    REQUIRE(c->Send(xdr::EncodeAuthBegin({client_nonce}, 0)).ok());
-    auto body = c->Receive();
-    REQUIRE(body.ok());
-    xdr::Decoder d(body->data(), body->size());
-    xdr::Header h;
-    xdr::AuthChallenge ch;
-    REQUIRE(xdr::DecodeHeader(&d, &h));
-    REQUIRE(xdr::DecodeAuthChallenge(&d, &ch));
-    *server_nonce = ch.nonce;
-  };
-  const xdr::Digest nonce = xdr::RandomNonce();
-  xdr::Digest s1, s2;
-  xdr::Client first;
-  handshake(&first, nonce, &s1);
-  const xdr::Digest mac = xdr::Hmac(secret, "shastra client", s1, nonce);
-  REQUIRE(first.Send(xdr::EncodeAuthResponse({mac}, 0)).ok());
-  auto accepted = first.Receive();
-  REQUIRE(accepted.ok());
-  CHECK(xdr::MsgTypeName([&] {
-          xdr::Decoder d(accepted->data(), accepted->size());
-          xdr::Header h;
-          xdr::DecodeHeader(&d, &h);
-          return h.type;
-        }()) == std::string("AUTH_OK"));
-  xdr::Client second;
-  handshake(&second, nonce, &s2);
-  CHECK_FALSE(xdr::SameDigest(s1, s2));  // a fresh challenge every time
-  REQUIRE(second.Send(xdr::EncodeAuthResponse({mac}, 0)).ok());
-  auto replayed = second.Receive();
-  REQUIRE(replayed.ok());
-  xdr::Decoder d(replayed->data(), replayed->size());
+  // The challenge-response runs only inside TLS (its replay is refused: tests/handshake_test.cc): a
+  // plaintext AUTH_BEGIN, even with a correct response ready, is refused.
+  xdr::Client plain;
+  REQUIRE(plain.Open(ka, "client", "", 5000).ok());  // HELLO only
+  REQUIRE(plain.Send(xdr::EncodeAuthBegin({xdr::RandomNonce()}, 0)).ok());
+  auto refused = plain.Receive();
+  REQUIRE(refused.ok());
+  xdr::Decoder d(refused->data(), refused->size());
   xdr::Header h;
   REQUIRE(xdr::DecodeHeader(&d, &h));
   CHECK(h.type == static_cast<uint32_t>(xdr::MsgType::kError));
-  CHECK_THAT(xdr::ErrorText(&d), Catch::Contains("wrong shared secret"));
+  CHECK_THAT(xdr::ErrorText(&d), Catch::Contains("authentication required") && Catch::Contains("only TLS"));
   const std::string log = test::ReadFileBytes(dir.file("k.log"));
   CHECK_THAT(log, Catch::Contains("auth ok") && Catch::Contains("auth refused") && Catch::Contains("wrong secret"));
   // Listening beyond loopback without a secret is refused at start-up, with the way out.

@@ -106,7 +106,10 @@ int RunKernel(int argc, char** argv) {
       "distribution (spawns render servers on request), peering with the kernels of other hosts\n"
       "into one environment, and brokering of render servers by load. Prints 'kernel listening on\n"
       "HOST:PORT' when ready; logs one line per event to stderr; SIGTERM or SIGINT stops it and\n"
-      "the processes it spawned.",
+      "the processes it spawned.\n"
+      "With --secret-file every connection is TLS 1.3 keyed by the secret. Connection limits come\n"
+      "from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and SHASTRA_MESSAGE_DEADLINE_MS\n"
+      "(ENVIRONMENT in the man page).",
       {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:7207; port 0 picks one)"},
           {"peer", "HOST:PORT", "another host's kernel to join (repeatable; theirs are joined too)", true},

@@ -15,7 +15,10 @@ int RunRenderd(int argc, char** argv) {
       "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT]",
       "The headless render server: casts the image cells that clients (shastra render --servers)\n"
       "send it. Prints 'renderd listening on HOST:PORT' when ready; logs one line per event to\n"
-      "stderr; stops on SIGTERM or SIGINT.",
+      "stderr; stops on SIGTERM or SIGINT.\n"
+      "With --secret-file every connection is TLS 1.3 keyed by the secret. Connection limits come\n"
+      "from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and SHASTRA_MESSAGE_DEADLINE_MS\n"
+      "(ENVIRONMENT in the man page).",
       {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:0, an ephemeral port)"},
           {"threads", "N", "cells rendered at once (default: all cores)"},

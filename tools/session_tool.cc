@@ -14,7 +14,10 @@ int RunSession(int argc, char** argv) {
       "The collaboration session manager: members, modes and the baton, permissions, hot spots, and\n"
       "the one order of every change to the shared objects, which it keeps. With --state every\n"
       "acknowledged change is on disk first; restarted with the same file it resumes. Usually\n"
-      "spawned by a kernel for `session create`. Prints 'session listening on IP:PORT' when ready.",
+      "spawned by a kernel for `session create`. Prints 'session listening on IP:PORT' when ready.\n"
+      "With --secret-file every connection is TLS 1.3 keyed by the secret. Connection limits come\n"
+      "from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and SHASTRA_MESSAGE_DEADLINE_MS\n"
+      "(ENVIRONMENT in the man page).",
       {
           {"listen", "IP:PORT", "address to listen on (default 127.0.0.1:0)"},
           {"state", "FILE", "session file (snapshot; FILE.journal holds the changes since)"},

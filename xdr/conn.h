@@ -11,6 +11,16 @@
 // Client is the tools' side (shastra render/ls/spawn, the render coordinator): blocking sockets
 // with a deadline on every read, and an optional wake-up fd that ends a wait early. It drives the
 // same handshake as a client; a server that breaks it gets no ERROR back: Open returns why.
+//
+// Hostile peers (shastra-protocol(5), "Threat model"), on both sides: until the handshake is done
+// a record may be at most kPreAuthMaxRecord bytes; a message, once its first byte arrived, must be
+// complete within the message deadline (a peer trickling bytes is dropped); buffers grow with the
+// bytes received, never by a length a peer claims. AcceptLoop caps the connections of a daemon.
+//
+// TLS: with a secret, every connection is TLS 1.3 (OpenSSL) keyed by a PSK derived from the secret
+// (HKDF-SHA256), before HELLO; the HMAC handshake then runs inside it. Without a secret the bytes
+// on the wire are plain SHASTRA records, exactly as before. A plaintext peer of a server with a
+// secret gets its HELLO answered and then "authentication required" (kAuth) for anything else.
 #ifndef SHASTRA_XDR_CONN_H_
 #define SHASTRA_XDR_CONN_H_
 
@@ -18,6 +28,7 @@
 
 #include <boost/asio.hpp>
 
+#include <chrono>
 #include <cstdint>
 #include <deque>
 #include <functional>
@@ -30,12 +41,24 @@
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
 
+struct ssl_st;  // OpenSSL's SSL
+
 namespace shastra::xdr {
 
 // ---- The shared secret --------------------------------------------------------------------------------
 // The file's first line (trailing whitespace dropped); at least 16 bytes; refused when others may
 // read it (mode & 077), with the chmod to run. (The HMAC and the nonces are in xdr/handshake.h.)
 Result<std::string> ReadSecretFile(const std::string& path);
+
+// Limits every daemon applies to its connections, from the environment (read once; a value
+// that does not parse is ignored with a warning on stderr). Documented in shastra-protocol(5).
+struct NetLimits {
+  uint32_t max_connections = 512;    // SHASTRA_MAX_CONNECTIONS: open connections per daemon
+  uint32_t max_per_peer = 128;       // SHASTRA_MAX_CONNECTIONS_PER_PEER: from one IP address
+  int message_deadline_ms = 60000;   // SHASTRA_MESSAGE_DEADLINE_MS: a begun message must complete
+  int accept_backoff_ms = 100;       // after a failed accept (no file descriptors)
+};
+const NetLimits& Limits();
 
 // A listening socket on "IP:PORT" (port 0: the system picks). An address that reaches other hosts
 // is refused without a secret unless `insecure` (kInvalidArgument saying what to do); `what` names
@@ -49,6 +72,7 @@ struct ConnOptions {
   std::string secret;      // empty: no authentication
   uint32_t max_record = kDefaultMaxRecord;
   size_t max_queued_bytes = size_t{256} << 20;
+  int message_deadline_ms = Limits().message_deadline_ms;  // from a message's first byte to its last
   std::function<void(const std::string&)> log;  // one event per call; may be empty
 };
 
@@ -62,6 +86,7 @@ class Connection : public std::enable_shared_from_this<Connection> {
   static std::shared_ptr<Connection> Accepted(boost::asio::ip::tcp::socket socket, ConnOptions options);
   // An outgoing connection: Connect() resolves, connects, says HELLO (and authenticates).
   static std::shared_ptr<Connection> Outgoing(boost::asio::io_context& io, ConnOptions options);
+  ~Connection();
 
   // Set before Start/Connect. on_ready: the handshake is done. on_close: called once, with why.
   MessageFn on_message;
@@ -85,11 +110,20 @@ class Connection : public std::enable_shared_from_this<Connection> {
   uint32_t version() const { return handshake_.version(); }
   bool ready() const { return handshake_.done(); }
   bool closed() const { return closed_; }
+  bool tls() const { return tls_ != nullptr; }  // TLS 1.3 under the records (a secret is set)
   boost::asio::ip::tcp::socket& socket() { return socket_; }
 
  private:
+  friend struct AcceptState;
+  struct Tls;  // the OpenSSL stream over socket_ (conn.cc)
+  using IoFn = std::function<void(boost::system::error_code, size_t)>;
   Connection(boost::asio::ip::tcp::socket socket, ConnOptions options, std::string peer, Handshake::Side side);
   void Log(const std::string& text) const;
+  void StartTls(bool server, std::function<void()> then);  // TLS handshake, then `then`
+  void Sniff();  // a server with a secret: TLS, or a plaintext peer to refuse politely
+  void ReadSome(IoFn fn);
+  void WriteSome(size_t n, IoFn fn);  // the first n queued records
+  void WatchProgress();  // arms or cancels the message deadline after each read
   void Read();
   void Handle(const std::vector<uint8_t>& record);
   void Advance(const Header& h, Decoder* d);  // a message while the handshake runs
@@ -97,7 +131,12 @@ class Connection : public std::enable_shared_from_this<Connection> {
   void Finish(const std::string& why);
 
   boost::asio::ip::tcp::socket socket_;
-  boost::asio::steady_timer timer_;
+  boost::asio::steady_timer timer_, progress_;
+  std::unique_ptr<Tls> tls_;
+  std::shared_ptr<void> slot_;  // this connection's place in its AcceptLoop's count
+  uint64_t progress_gen_ = 0;   // which message the progress_ timer watches
+  bool progress_armed_ = false;
+  bool plaintext_refused_ = false;  // a plaintext peer of a server with a secret
   ConnOptions options_;
   std::string peer_;
   RecordReader reader_;
@@ -108,6 +147,15 @@ class Connection : public std::enable_shared_from_this<Connection> {
   bool closing_ = false, closed_ = false, notified_ = false, writing_ = false;
 };
 
+// Accepts on `acceptor` until it is closed: each socket becomes Connection::Accepted(options) and
+// goes to `serve` (which sets its callbacks and calls Start). Beyond limits.max_connections open, or
+// limits.max_per_peer from one address, the new connection gets ERROR kRefused naming the limit
+// and is closed (one log line through options.log). A failed accept (EMFILE, ENFILE) is retried
+// after limits.accept_backoff_ms on a timer, not at once. Loop thread only.
+using ServeFn = std::function<void(const std::shared_ptr<Connection>&)>;
+void AcceptLoop(boost::asio::ip::tcp::acceptor* acceptor, ConnOptions options, ServeFn serve,
+                const NetLimits& limits = Limits());
+
 class Client {
  public:
   Client() = default;
@@ -116,7 +164,9 @@ class Client {
   Client& operator=(const Client&) = delete;
 
   // Connects (within timeout_ms) and performs the handshake as `role`; with a secret,
-  // authenticates both ways. Every later read waits at most timeout_ms.
+  // authenticates both ways (inside TLS). Every later wait for a message's first byte lasts at
+  // most timeout_ms, and a message, once begun, must be complete within timeout_ms of its first
+  // byte (a server trickling bytes does not hold the caller).
   Status Open(const std::string& host_port, const std::string& role, const std::string& secret, int timeout_ms,
               int wake_fd = -1, bool* woken = nullptr);
   Status Send(std::vector<uint8_t> body);  // stamped with the agreed version
@@ -128,11 +178,21 @@ class Client {
   uint32_t version() const { return version_; }
   uint32_t NextId() { return next_id_++; }
   int fd() const { return fd_; }
-  bool Buffered() const { return pending_off_ < pending_.size(); }  // bytes read but not yet returned
+  bool Buffered() const;  // bytes read (or decrypted) but not yet returned
+  bool tls() const { return ssl_ != nullptr; }
 
  private:
+  using Clock = std::chrono::steady_clock;
   Status Connect(const std::string& host_port, int timeout_ms);
+  Status StartTls(const std::string& host_port, const std::string& secret);
+  // Waits for `events` on fd_ (and wake_fd) until `deadline`: kIoError "timeout" when it passes.
+  Status Wait(short events, Clock::time_point deadline, int wake_fd, bool* woken);
+  // Up to `size` bytes (plain or decrypted) by `deadline`; 0 at the end of the stream.
+  Result<size_t> ReadSome(uint8_t* buf, size_t size, Clock::time_point deadline, int wake_fd, bool* woken);
   int fd_ = -1;
+  ssl_st* ssl_ = nullptr;                  // with a secret: the TLS session over fd_
+  std::shared_ptr<void> tls_context_;      // keeps ssl_'s SSL_CTX alive
+  uint32_t max_record_ = kPreAuthMaxRecord;  // kDefaultMaxRecord once Open succeeded
   int timeout_ms_ = 30000;
   uint32_t version_ = 0;
   uint32_t next_id_ = 1;

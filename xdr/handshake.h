@@ -70,6 +70,9 @@ class Handshake {
   // True once the shared secret was proven both ways; always false without a secret.
   bool authenticated() const { return done() && !options_.secret.empty(); }
   uint32_t version() const { return version_; }  // 0 until HELLO agreed on one
+  // The largest record to accept now: kPreAuthMaxRecord until the handshake is done (with a
+  // secret: until the peer proved it), then `configured`. Drivers ask before each record.
+  uint32_t MaxRecord(uint32_t configured) const { return done() ? configured : kPreAuthMaxRecord; }
   const std::string& peer_role() const { return peer_role_; }  // from the peer's HELLO
   const std::string& peer_name() const { return peer_name_; }
 

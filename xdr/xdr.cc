@@ -212,7 +212,8 @@ size_t RecordReader::Feed(const uint8_t* data, size_t size) {
         status_ = Corrupt("empty non-final fragment");
         break;
       }
-      record_.reserve(record_.size() + frag_left_);
+      // No reserve by the claimed length: a 4-byte mark must not cost 512 MiB. The record grows
+      // with the bytes that came (amortised doubling).
       in_fragment_ = true;
     }
     const size_t n = std::min<size_t>(size - used, frag_left_);

@@ -30,6 +30,10 @@ constexpr uint32_t kMinVersion = 1;
 constexpr uint32_t kMaxVersion = 2;
 // Default ceiling on one record (all fragments together); daemons may lower or raise it.
 constexpr uint32_t kDefaultMaxRecord = 512u << 20;
+// The ceiling until the peer is authenticated (without a secret: until its HELLO is answered):
+// the handshake's messages are a few hundred bytes, so a stranger cannot make a daemon reserve
+// more (xdr/handshake.h, Handshake::MaxRecord).
+constexpr uint32_t kPreAuthMaxRecord = 4096;
 
 // Wire error codes (sent in ERROR messages; stable numbers, documented in shastra-protocol(5)).
 enum class WireError : uint32_t {
@@ -112,10 +116,16 @@ class Decoder {
 std::vector<uint8_t> FrameRecord(const std::vector<uint8_t>& body);
 
 // Incremental record reader for a byte stream: feed bytes as they arrive; complete records
-// come out. Lengths are checked against max_record before any buffer grows.
+// come out. Lengths are checked against max_record before any buffer grows, and the buffer grows
+// with the bytes that arrive, never by what a length claims.
 class RecordReader {
  public:
   explicit RecordReader(uint32_t max_record = kDefaultMaxRecord) : max_(max_record) {}
+  // The ceiling for the records whose first mark is read from now on (the handshake lifts it).
+  void set_max_record(uint32_t max_record) { max_ = max_record; }
+  // True while a record has begun (a byte of it arrived) and is not complete: the span a
+  // read-progress deadline covers.
+  bool in_record() const { return mark_have_ > 0 || in_fragment_ || !record_.empty(); }
   // Consumes up to `size` bytes; returns how many were used. Stops after a complete record
   // (take it with TakeRecord) or on error (status()).
   size_t Feed(const uint8_t* data, size_t size);
