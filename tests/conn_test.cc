@@ -19,6 +19,7 @@
 #include <thread>
 #include <vector>
 
+#include "kernel/kernel.h"
 #include "renderd/client.h"
 #include "tests/test_util.h"
 #include "volume/render.h"
@@ -33,19 +34,22 @@ namespace {
 using test::Process;
 using test::TempDir;
 
-// A daemon's resident memory, from /proc/PID/status.
-long VmRssKb(int pid) {
+// A figure of a daemon's memory from /proc/PID/status: "VmRSS:" (resident) or "VmSize:" (mapped,
+// which a reserve() by a claimed length grows at once, touched or not).
+long ProcKb(int pid, const std::string& field) {
   std::ifstream in("/proc/" + std::to_string(pid) + "/status");
   std::string key;
   long kb = -1;
   while (in >> key) {
-    if (key == "VmRSS:") {
+    if (key == field) {
       in >> kb;
       break;
     }
   }
   return kb;
 }
+long VmRssKb(int pid) { return ProcKb(pid, "VmRSS:"); }
+long VmSizeKb(int pid) { return ProcKb(pid, "VmSize:"); }
 
 // A TCP connection from `source` (any 127.x.y.z: one more peer address) to 127.0.0.1:port.
 int ConnectFrom(const char* source, int port) {
@@ -177,7 +181,7 @@ TEST_CASE("Daemon refuses a 512 MiB record length before the handshake and grows
   const int port = test::PortOf(sa);
   const Scene scene = SmallScene();
   const auto before = RenderThrough(scene, {sa});
-  const long rss0 = VmRssKb(a.pid());
+  const long rss0 = VmRssKb(a.pid()), vm0 = VmSizeKb(a.pid());
   // Before HELLO: refused at the mark, with the reason.
   {
     const int fd = ConnectFrom("127.0.0.1", port);
@@ -195,14 +199,17 @@ TEST_CASE("Daemon refuses a 512 MiB record length before the handshake and grows
     auto body = Mark(512u << 20);
     body.resize(4 + (1 << 20), 0x5a);
     SendAll(fd, body);
-    const long rss1 = VmRssKb(a.pid());
+    const long rss1 = VmRssKb(a.pid()), vm1 = VmSizeKb(a.pid());
     const std::string errors = Errors(ReadToClose(fd));
     ::close(fd);
-    INFO("renderd VmRSS " << rss0 << " kB before, " << rss1 << " kB holding a 1 MiB part of a 512 MiB record");
+    INFO("renderd VmRSS " << rss0 << " -> " << rss1 << " kB, VmSize " << vm0 << " -> " << vm1
+                          << " kB holding a 1 MiB part of a 512 MiB record");
     CHECK(rss1 - rss0 < 32 * 1024);
+    CHECK(vm1 - vm0 < 128 * 1024);  // a reserve of the claimed 512 MiB would map it all
     CHECK_THAT(errors, Catch::Contains("not complete 2000 ms after its first byte"));
   }
   CHECK(VmRssKb(a.pid()) - rss0 < 32 * 1024);
+  CHECK(VmSizeKb(a.pid()) - vm0 < 128 * 1024);
   CHECK(RenderThrough(scene, {sa}) == before);  // the same bytes after the hostile peers
   const std::string log = test::ReadFileBytes(dir.file("a.log"));
   CHECK_THAT(log, Catch::Contains("exceeds the limit of 4096"));
@@ -214,7 +221,7 @@ TEST_CASE("Daemon with a secret refuses a plaintext peer's records beyond HELLO,
   const std::string secret_file = WriteSecret(dir);
   Process a;
   const int port = test::PortOf(StartRenderd(&a, dir, "a", {}, {"--secret-file", secret_file}));
-  const long rss0 = VmRssKb(a.pid());
+  const long rss0 = VmRssKb(a.pid()), vm0 = VmSizeKb(a.pid());
   const int fd = ConnectFrom("127.0.0.1", port);
   SendAll(fd, xdr::FrameRecord(xdr::EncodeHello({1, 2, "client", "plain"}, 1)));
   SendAll(fd, Mark(512u << 20));
@@ -222,6 +229,7 @@ TEST_CASE("Daemon with a secret refuses a plaintext peer's records beyond HELLO,
   ::close(fd);
   CHECK_THAT(errors, Catch::Contains("exceeds the limit of 4096"));
   CHECK(VmRssKb(a.pid()) - rss0 < 16 * 1024);
+  CHECK(VmSizeKb(a.pid()) - vm0 < 128 * 1024);
 }
 
 TEST_CASE("Daemon refuses connections beyond its per-peer cap and keeps serving others", "[security][xdr]") {
@@ -271,6 +279,32 @@ TEST_CASE("Daemon refuses connections beyond its per-peer cap and keeps serving 
   CHECK(RenderThrough(scene, {sa}) == before);
   for (int fd : fds) ::close(fd);
   CHECK_THAT(test::ReadFileBytes(log_path), Catch::Contains("SHASTRA_MAX_CONNECTIONS_PER_PEER=" + std::to_string(cap)));
+}
+
+TEST_CASE("Kernel at its connection cap refuses the next one, logs it, and serves once one closes",
+          "[security][xdr][kernel]") {
+  TempDir dir;
+  Process k;
+  const std::string ka = test::StartDaemon(&k, "kernel", {}, dir.file("k.log"), "127.0.0.1:0",
+                                           {"/usr/bin/env", "SHASTRA_MAX_CONNECTIONS=8"});
+  REQUIRE(!ka.empty());
+  auto listing = [&] {
+    auto d = kernel::List(ka, "", 5000);
+    return d.ok() ? xdr::EncodeDirectory(d.value(), 0) : std::vector<uint8_t>{};
+  };
+  const auto before = listing();
+  REQUIRE(!before.empty());
+  std::vector<int> idle;
+  for (int i = 0; i < 8; ++i) idle.push_back(ConnectFrom("127.0.0.4", test::PortOf(ka)));
+  const int extra = ConnectFrom("127.0.0.5", test::PortOf(ka));
+  CHECK_THAT(Errors(ReadToClose(extra)), Catch::Contains("too many connections: this kernel has 8 open") &&
+                                             Catch::Contains("SHASTRA_MAX_CONNECTIONS=8"));
+  ::close(extra);
+  ::close(idle.back());  // one place comes free
+  idle.pop_back();
+  CHECK(test::Eventually([&] { return listing() == before; }));  // the same directory as before
+  for (int fd : idle) ::close(fd);
+  CHECK_THAT(test::ReadFileBytes(dir.file("k.log")), Catch::Contains("too many connections"));
 }
 
 TEST_CASE("Daemon out of file descriptors backs off on a timer and serves again afterwards", "[security][xdr]") {

@@ -172,13 +172,15 @@ struct TlsContext {
   asio::ssl::context asio;
 };
 
-// One context per secret for the process (daemons, clients and tests share them).
+// One context per secret for the process (daemons, clients and tests share them). Never freed:
+// OpenSSL's own atexit clean-up runs before static destructors would, and an SSL_CTX freed after
+// it crashes the exit.
 std::shared_ptr<TlsContext> TlsContextFor(const std::string& secret) {
   static std::mutex mu;  // guards contexts: Clients open from many threads (the render coordinator)
-  static std::map<Psk, std::shared_ptr<TlsContext>> contexts;
+  static auto* contexts = new std::map<Psk, std::shared_ptr<TlsContext>>;
   const Psk psk = DerivePsk(secret);
   std::lock_guard<std::mutex> lock(mu);
-  auto& c = contexts[psk];
+  auto& c = (*contexts)[psk];
   if (!c) c = std::make_shared<TlsContext>(secret);
   return c;
 }
