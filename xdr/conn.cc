@@ -617,7 +617,8 @@ Client::~Client() {
   if (fd_ >= 0) ::close(fd_);
 }
 
-bool Client::Buffered() const { return pending_off_ < pending_.size() || (ssl_ && SSL_pending(ssl_) > 0); }
+// SSL_has_pending: decrypted bytes, or raw ones read ahead that poll() would not see.
+bool Client::Buffered() const { return pending_off_ < pending_.size() || (ssl_ && SSL_has_pending(ssl_) == 1); }
 
 Status Client::Connect(const std::string& hostport, int timeout_ms) {
   timeout_ms_ = timeout_ms;
@@ -684,6 +685,8 @@ Status Client::StartTls(const std::string& host_port, const std::string& secret)
   ssl_ = SSL_new(context->asio.native_handle());
   if (!ssl_ || SSL_set_fd(ssl_, fd_) != 1) return Internal("SSL_new: " + OpenSslError());
   SSL_set_connect_state(ssl_);
+  // Many small records (a session's broadcasts) in one read, not a read for each header and body.
+  SSL_set_read_ahead(ssl_, 1);
   const auto deadline = Clock::now() + std::chrono::milliseconds(timeout_ms_);
   bool woken = false;
   while (true) {
@@ -762,7 +765,7 @@ Status Client::Send(std::vector<uint8_t> body) {
 
 Result<size_t> Client::ReadSome(uint8_t* buf, size_t size, Clock::time_point deadline, int wake_fd, bool* woken) {
   while (true) {
-    if (!ssl_ || SSL_pending(ssl_) == 0) SHASTRA_RETURN_IF_ERROR(Wait(POLLIN, deadline, wake_fd, woken));
+    if (!ssl_ || SSL_has_pending(ssl_) != 1) SHASTRA_RETURN_IF_ERROR(Wait(POLLIN, deadline, wake_fd, woken));
     if (!ssl_) {
       const ssize_t n = ::recv(fd_, buf, size, 0);
       if (n < 0) return IoError(std::string("recv: ") + std::strerror(errno));
