@@ -4,7 +4,7 @@
 #   make test-long     also the slow stress cases (tagged [long])
 #   make demo          install, build, render the embedded Shepp-Logan phantom to demo.png
 #   make bench         benchmarks in bench/ (not tests), printed as tables
-#   make fuzz          libFuzzer on the frame + message decoder for FUZZ_SECONDS (default 60)
+#   make fuzz          libFuzzer on the message decoders and the render server for FUZZ_SECONDS each (default 60)
 #   make install PREFIX=/usr/local
 # BUILD=dir keeps objects apart (e.g. for a second checkout or a helper's build).
 
@@ -98,18 +98,39 @@ bench: deps
 	@$(MAKE) --no-print-directory shastra $(BENCH_BINS)
 	@scripts/run-bench.sh $(BUILD)
 
-# libFuzzer on the frame + message decoder (clang 14 with -fsanitize=fuzzer,address,undefined).
+# libFuzzer (clang 14 with -fsanitize=fuzzer,address,undefined), FUZZ_SECONDS (default 60) per
+# target: frame_fuzz (the record reader and every message decoder) and renderd_fuzz (sequences of
+# cell requests through the render server's PrepareCell / admit / RenderPreparedCell with a small
+# cache). FUZZ_TARGET=name runs only that one.
 FUZZ_SECONDS ?= 60
-FUZZ_SRCS := fuzz/frame_fuzz.cc xdr/xdr.cc xdr/messages.cc xdr/codec.cc base/status.cc
-$(BUILD)/fuzz/frame_fuzz: $(FUZZ_SRCS) $(wildcard xdr/*.h base/*.h)
+FUZZ_TARGETS := frame_fuzz renderd_fuzz
+FUZZ_TARGET  ?= $(FUZZ_TARGETS)
+FUZZ_FLAGS := -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -ffp-contract=off -I. -I/usr/include/tirpc \
+  -I/usr/include/nifti -I/usr/include/gdcm-3.0
+FUZZ_OBJ_FLAGS := $(subst -fsanitize=fuzzer,-fsanitize=fuzzer-no-link,$(FUZZ_FLAGS))
+FUZZ_LIB_SRCS_frame_fuzz := xdr/xdr.cc xdr/messages.cc xdr/codec.cc base/status.cc
+FUZZ_LIB_SRCS_renderd_fuzz := $(FUZZ_LIB_SRCS_frame_fuzz) renderd/server.cc renderd/protocol.cc base/log.cc \
+  volume/renderer.cc volume/cast_sse2.cc volume/cast_avx2.cc volume/gradients.cc volume/transfer_function.cc \
+  volume/view.cc volume/partition.cc volume/volume.cc volume/io_util.cc volume/nrrd.cc volume/metaimage.cc \
+  volume/nifti.cc volume/dicom.cc base/subprocess.cc
+$(BUILD)/fuzz/obj/%.o: %.cc
 	@mkdir -p $(dir $@)
-	clang++ -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -I. -I/usr/include/tirpc -o $@ $(FUZZ_SRCS) \
-	  -ltirpc -lzstd
-fuzz: deps $(BUILD)/fuzz/frame_fuzz
-	@mkdir -p $(BUILD)/fuzz/corpus $(BUILD)/fuzz/seeds
-	$(BUILD)/fuzz/frame_fuzz --write-seeds $(BUILD)/fuzz/seeds
-	$(BUILD)/fuzz/frame_fuzz -max_total_time=$(FUZZ_SECONDS) -max_len=65536 -timeout=10 \
-	  $(BUILD)/fuzz/corpus $(BUILD)/fuzz/seeds
+	clang++ $(FUZZ_OBJ_FLAGS) $(if $(filter volume/cast_avx2.cc,$<),-mavx2) -MMD -MP -c $< -o $@
+-include $(wildcard $(BUILD)/fuzz/obj/*/*.d)
+fuzz_objs = $(patsubst %.cc,$(BUILD)/fuzz/obj/%.o,$(FUZZ_LIB_SRCS_$(1)))
+$(BUILD)/fuzz/frame_fuzz: fuzz/frame_fuzz.cc $(call fuzz_objs,frame_fuzz)
+$(BUILD)/fuzz/renderd_fuzz: fuzz/renderd_fuzz.cc $(call fuzz_objs,renderd_fuzz)
+$(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGETS)):
+	@mkdir -p $(dir $@)
+	clang++ $(FUZZ_FLAGS) -o $@ $^ -ltirpc -lzstd -lcrypto -lnifti2 -lznz -lz -lgdcmMSFF -lgdcmDSED -lgdcmDICT \
+	  -lgdcmIOD -lgdcmCommon -pthread
+fuzz: deps $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGET))
+	@for t in $(FUZZ_TARGET); do \
+	  mkdir -p $(BUILD)/fuzz/corpus-$$t $(BUILD)/fuzz/seeds-$$t; \
+	  if [ $$t = frame_fuzz ]; then $(BUILD)/fuzz/$$t --write-seeds $(BUILD)/fuzz/seeds-$$t || exit 1; fi; \
+	  $(BUILD)/fuzz/$$t -max_total_time=$(FUZZ_SECONDS) -max_len=65536 -timeout=10 \
+	    $(BUILD)/fuzz/corpus-$$t $(BUILD)/fuzz/seeds-$$t || exit 1; \
+	done
 
 install: shastra
 	install -d $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/share/man/man1 \

@@ -43,6 +43,12 @@ struct Server {
   int threads_per_cell = 1;
   xdr::ConnOptions conn;
   uint64_t max_brick_bytes = 0;    // 0: no limit
+  // Cells queued or rendering: per connection (counted in each connection's own counter), from
+  // every connection, and the bytes they hold (request, decoded blocks, brick). Loop thread only.
+  uint32_t max_queued = 0, max_queued_total = 0;
+  uint64_t max_queued_bytes = 0;
+  uint32_t queued_total = 0;
+  uint64_t queued_bytes = 0;
   BlockCache* cache = nullptr;     // shared by every connection: equal blocks are stored once
   VolumeStore* volumes = nullptr;  // the volumes assembled from those blocks (loop thread only)
   std::unique_ptr<kernel::Link> kernel;  // with --kernel: the registration (loop thread only)
@@ -68,27 +74,54 @@ void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, 
   c->Send(xdr::EncodeCacheState(state, h.request_id));
 }
 
-void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d, size_t in_bytes) {
+// A refusal of the cell (logged, answered as ERROR); the connection stays.
+void RefuseCell(xdr::Connection* c, uint32_t id, xdr::WireError code, const std::string& why) {
+  Log("cell " + std::to_string(id) + " from " + c->peer() + " refused (" +
+      (code == xdr::WireError::kMissingData ? "missing data" : "error") + "): " + why);
+  c->Send(xdr::EncodeError({static_cast<uint32_t>(code), why}, id));
+}
+
+// Why one more cell from this connection may not wait here ("" when it may).
+std::string QueueFull(const Server& server, uint32_t queued, uint64_t bytes) {
+  if (queued >= server.max_queued) {
+    return "this connection already has " + std::to_string(queued) + " cells queued or rendering here (renderd " +
+           "--max-queued " + std::to_string(server.max_queued) + "); wait for their results before sending more";
+  }
+  if (server.queued_total >= server.max_queued_total) {
+    return "this server has " + std::to_string(server.queued_total) + " cells queued or rendering (renderd " +
+           "--max-queued-total " + std::to_string(server.max_queued_total) + "); try again later or use another server";
+  }
+  if (server.queued_total > 0 && server.queued_bytes + bytes > server.max_queued_bytes) {
+    return "this server's queued cells hold " + std::to_string(server.queued_bytes >> 20) + " MiB and this one " +
+           std::to_string(bytes >> 20) + " MiB more (renderd --max-queued-mb " +
+           std::to_string(server.max_queued_bytes >> 20) + "); try again later or use another server";
+  }
+  return "";
+}
+
+void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d, size_t in_bytes,
+                const std::shared_ptr<uint32_t>& queued) {
   xdr::CellRequest req;
   if (!xdr::DecodeCellRequest(d, &req, c->version())) {
     return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   }
   const uint32_t id = h.request_id;
+  std::string full = QueueFull(*server, *queued, 0);
+  if (!full.empty()) return RefuseCell(c, id, xdr::WireError::kRefused, full);
   // In message order (on this loop thread), so a block sent with one request is cached before
   // the next request refers to it. A cell-level failure is answered; the connection stays.
   auto prepared = PrepareCell(std::move(req), server->cache, server->max_brick_bytes, server->volumes);
-  if (!prepared.ok()) {
-    const xdr::WireError code = WireErrorFor(prepared.status().code());
-    Log("cell " + std::to_string(id) + " from " + c->peer() + " refused (" +
-        (code == xdr::WireError::kMissingData ? "missing data" : "error") + "): " + prepared.status().message());
-    c->Send(xdr::EncodeError({static_cast<uint32_t>(code), prepared.status().message()}, id));
-    return;
-  }
+  if (!prepared.ok()) return RefuseCell(c, id, WireErrorFor(prepared.status().code()), prepared.status().message());
   auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
+  uint64_t held = in_bytes + cell->brick_bytes;
+  for (const auto& b : cell->blocks) held += b ? b->size() : 0;  // decoded or cached: held until cast
+  full = QueueFull(*server, *queued, held);
+  if (!full.empty()) return RefuseCell(c, id, xdr::WireError::kRefused, full);
   auto conn = c->shared_from_this();
   ++server->running;
+  ++*queued, ++server->queued_total, server->queued_bytes += held;
   server->LoadChanged();
-  asio::post(*server->pool, [server, conn, cell, id, in_bytes, version = c->version()] {
+  asio::post(*server->pool, [server, conn, cell, id, in_bytes, held, queued, version = c->version()] {
     const auto t0 = std::chrono::steady_clock::now();
     auto result = RenderPreparedCell(*cell, server->threads_per_cell);
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -112,10 +145,11 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
       reply = xdr::EncodeError({static_cast<uint32_t>(WireErrorFor(result.status().code())), result.status().message()}, id);
       line = "cell " + std::to_string(id) + " from " + conn->peer() + " failed: " + result.status().message();
     }
-    asio::post(server->io, [server, conn, reply = std::move(reply), line = std::move(line)]() mutable {
+    asio::post(server->io, [server, conn, held, queued, reply = std::move(reply), line = std::move(line)]() mutable {
       Log(line);
       conn->Send(std::move(reply));
       --server->running;
+      --*queued, --server->queued_total, server->queued_bytes -= held;
       server->LoadChanged();
     });
   });
@@ -126,12 +160,13 @@ void Accept(Server* server, tcp::acceptor* acceptor) {
     if (!ec) {
       auto c = xdr::Connection::Accepted(std::move(socket), server->conn);
       Log("connect " + c->peer());
-      c->on_message = [server](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) {
+      auto queued = std::make_shared<uint32_t>(0);  // this connection's cells queued or rendering
+      c->on_message = [server, queued](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) {
         if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && conn->version() >= 2) {
           return HandleCacheQuery(server, conn, h, d);
         }
         if (h.type == static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
-          return HandleCell(server, conn, h, d, d->remaining() + 16);
+          return HandleCell(server, conn, h, d, d->remaining() + 16, queued);
         }
         conn->Reject(xdr::WireError::kUnknownType, h.request_id,
                      "message type " + std::to_string(h.type) + " (" + xdr::MsgTypeName(h.type) +
@@ -155,6 +190,9 @@ int renderd::Serve(const Config& config) {
   server.conn.max_record = config.max_record;
   server.conn.log = [](const std::string& text) { Log(text); };
   server.max_brick_bytes = config.max_brick_bytes;
+  server.max_queued = config.max_queued;
+  server.max_queued_total = config.max_queued_total;
+  server.max_queued_bytes = config.max_queued_bytes;
   BlockCache cache(config.cache_bytes);
   server.cache = &cache;
   VolumeStore volumes(config.cache_bytes);
@@ -168,9 +206,13 @@ int renderd::Serve(const Config& config) {
   const std::string host = bound.address().to_string();
   std::printf("renderd listening on %s:%u\n", host.c_str(), bound.port());
   std::fflush(stdout);
-  LogEvent("renderd", "listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB%s", host.c_str(),
-           bound.port(), static_cast<long long>(config.threads), xdr::kMinVersion, xdr::kMaxVersion,
-           static_cast<long long>(config.cache_bytes >> 20), config.secret.empty() ? "" : ", shared secret required");
+  LogEvent("renderd",
+           "listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB, cells up to %lld MiB, "
+           "%u queued per connection and %u in all (%lld MiB)%s",
+           host.c_str(), bound.port(), static_cast<long long>(config.threads), xdr::kMinVersion, xdr::kMaxVersion,
+           static_cast<long long>(config.cache_bytes >> 20), static_cast<long long>(config.max_brick_bytes >> 20),
+           config.max_queued, config.max_queued_total, static_cast<long long>(config.max_queued_bytes >> 20),
+           config.secret.empty() ? "" : ", shared secret required");
   if (!config.kernel.empty()) {
     xdr::WireService entry;
     entry.service = "renderd";

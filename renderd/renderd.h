@@ -20,7 +20,12 @@ struct Config {
   int threads = 1;                     // cells rendered at once
   uint32_t max_record = 0;             // largest message accepted (bytes)
   uint64_t cache_bytes = 0;            // block cache, and as much again for assembled volumes
-  uint64_t max_brick_bytes = 0;        // refuse cells whose brick needs more; 0: no limit
+  uint64_t max_brick_bytes = uint64_t{1} << 30;  // refuse cells whose brick needs more; 0: no limit
+  // Cells queued or rendering, refused beyond these (ERROR 12 naming the limit): per connection,
+  // from all connections, and the bytes they hold (request, decoded blocks, brick).
+  uint32_t max_queued = 16;
+  uint32_t max_queued_total = 64;
+  uint64_t max_queued_bytes = uint64_t{4} << 30;
   std::string secret;                  // empty: no challenge-response
   bool insecure = false;               // allow a non-loopback listen without a secret
   std::string kernel;                  // HOST:PORT to register with; empty: none

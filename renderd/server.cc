@@ -4,6 +4,8 @@
 
 #include <algorithm>
 #include <cstring>
+#include <new>
+#include <stdexcept>
 
 namespace shastra {
 
@@ -16,6 +18,106 @@ CellFootprint FootprintOf(const xdr::CellRequest& m) {
   fp.z1 = m.z0 + static_cast<int64_t>(m.slices.size());
   for (const auto& s : m.slices) fp.slices.push_back({s.x0, s.y0, s.x1, s.y1});
   return fp;
+}
+
+BlockShape ShapeOf(const xdr::CellRequest& m, const xdr::WireBlock& b) {
+  return {static_cast<ScalarType>(m.scalar_type), xdr::BlockExtent(m.dims, m.block_side, b.bx, b.by, b.bz)};
+}
+
+std::string BlockName(const xdr::WireBlock& b) {
+  return "block " + std::to_string(b.bx) + "," + std::to_string(b.by) + "," + std::to_string(b.bz);
+}
+
+std::string CellName(const xdr::CellRequest& m) { return "cell " + RectText({m.x, m.y, m.w, m.h}); }
+
+std::string MiB(uint64_t bytes) { return std::to_string(bytes >> 20) + " MiB"; }
+
+// Mode 1: each block once, and the inline blocks' declared voxels within the cap (before any is
+// decoded).
+Status CheckBlocks(const xdr::CellRequest& m, uint64_t max_brick_bytes) {
+  std::vector<uint64_t> at;
+  at.reserve(m.blocks.size());
+  uint64_t inline_bytes = 0;
+  for (const auto& b : m.blocks) {
+    // A block inside the volume has coordinates below 2^20 / kMinBlockSide < 2^21.
+    at.push_back(uint64_t{b.bz} << 42 | uint64_t{b.by} << 21 | b.bx);
+    if (b.has_data) inline_bytes += b.raw_size;
+  }
+  std::sort(at.begin(), at.end());
+  const auto twice = std::adjacent_find(at.begin(), at.end());
+  if (twice != at.end()) {
+    const uint64_t k = *twice, mask = (uint64_t{1} << 21) - 1;
+    xdr::WireBlock b;
+    b.bx = static_cast<uint32_t>(k & mask), b.by = static_cast<uint32_t>(k >> 21 & mask);
+    b.bz = static_cast<uint32_t>(k >> 42);
+    return InvalidArgument("cell.blocks: " + BlockName(b) + " is listed twice; name each block once");
+  }
+  if (max_brick_bytes > 0 && inline_bytes > max_brick_bytes) {
+    return TooLarge(CellName(m) + " carries " + MiB(inline_bytes) + " of block voxels, above this server's --max-cell-mb " +
+                    MiB(max_brick_bytes) + "; send the blocks over several cells");
+  }
+  return Status::Ok();
+}
+
+// The bytes of the brick the request asks for, checked against the cap and against the voxels
+// the request can fill: a brick mostly out of reach of its slice rectangles or blocks is refused
+// before it is allocated.
+Result<uint64_t> CheckBrick(const xdr::CellRequest& m, uint64_t max_brick_bytes) {
+  const uint64_t vs = ScalarSize(static_cast<ScalarType>(m.scalar_type));
+  uint64_t brick = 1, filled = 0;
+  if (m.mode == 1) {
+    for (int a = 0; a < 3; ++a) brick *= static_cast<uint64_t>(m.box[a + 3] - m.box[a]);
+    for (const auto& b : m.blocks) {
+      const auto ext = xdr::BlockExtent(m.dims, m.block_side, b.bx, b.by, b.bz);
+      const int64_t org[3] = {int64_t{b.bx} * m.block_side, int64_t{b.by} * m.block_side, int64_t{b.bz} * m.block_side};
+      uint64_t overlap = 1;
+      for (int a = 0; a < 3; ++a) {
+        const int64_t lo = std::max(org[a], m.box[a]), hi = std::min(org[a] + ext[a], m.box[a + 3]);
+        overlap *= static_cast<uint64_t>(std::max<int64_t>(0, hi - lo));
+      }
+      filled += overlap;
+    }
+  } else {
+    const CellFootprint fp = FootprintOf(m);
+    filled = fp.voxels();
+    if (filled > 0) {
+      const Dims d = fp.box_dims();
+      brick = static_cast<uint64_t>(d[0]) * static_cast<uint64_t>(d[1]) * static_cast<uint64_t>(d[2]);
+    }
+  }
+  if (max_brick_bytes > 0 && brick * vs > max_brick_bytes) {
+    return TooLarge(CellName(m) + " needs a brick of " + MiB(brick * vs) + ", above this server's --max-cell-mb " +
+                    MiB(max_brick_bytes) + "; use smaller cells or another server");
+  }
+  if (brick > kFreeBrickVoxels && brick / kMaxFillRatio > filled) {
+    return TooLarge(CellName(m) + " asks for a brick of " + std::to_string(brick) + " voxels but its " +
+                    (m.mode == 1 ? "blocks" : "slice rectangles") + " fill only " + std::to_string(filled) +
+                    " of them (at most " + std::to_string(kMaxFillRatio) +
+                    " to one is served); the brick must be the bounding box of what the request carries");
+  }
+  return brick * vs;
+}
+
+// Voxels coded with the request's codec; a size the coded bytes cannot hold stays kTooLarge.
+Result<std::vector<uint8_t>> DecodeVoxels(const xdr::CellRequest& m, const std::vector<uint8_t>& coded,
+                                          uint64_t raw_size, const char* field) {
+  auto raw = xdr::Decode(static_cast<xdr::Codec>(m.codec), coded.data(), coded.size(), raw_size,
+                         static_cast<int>(ScalarSize(static_cast<ScalarType>(m.scalar_type))));
+  if (raw.ok()) return raw;
+  const std::string what = std::string(field) + ": " + raw.status().message();
+  return raw.status().code() == Code::kTooLarge ? TooLarge(what) : Corrupt(what);
+}
+
+// Whatever a request makes this server allocate: a failure is an answer, never an abort.
+template <typename T, typename Fn>
+Result<T> WithinMemory(const xdr::CellRequest& m, uint64_t brick_bytes, Fn&& fn) {
+  try {
+    return fn();
+  } catch (const std::bad_alloc&) {
+  } catch (const std::length_error&) {
+  }
+  return TooLarge(CellName(m) + ": this server could not allocate the memory it needs (a brick of " + MiB(brick_bytes) +
+                  "); try again later, or use smaller cells or another server");
 }
 
 xdr::CellResult CastCell(const Renderer& renderer, const xdr::CellRequest& m, int threads) {
@@ -32,16 +134,35 @@ xdr::CellResult CastCell(const Renderer& renderer, const xdr::CellRequest& m, in
 
 }  // namespace
 
-BlockData BlockCache::Get(const xdr::BlockHash& hash) {
-  std::lock_guard<std::mutex> lock(mu_);
-  BlockData* data = lru_.Find(hash);
-  return data ? *data : nullptr;
+uint64_t BlockShape::bytes() const {
+  return static_cast<uint64_t>(extent[0] * extent[1] * extent[2]) * ScalarSize(type);
 }
 
-void BlockCache::Put(const xdr::BlockHash& hash, BlockData data) {
+BlockData BlockCache::Get(const xdr::BlockHash& hash) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Entry* e = lru_.Find(hash);
+  return e ? e->data : nullptr;
+}
+
+Result<BlockData> BlockCache::Get(const xdr::BlockHash& hash, const BlockShape& shape) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Entry* e = lru_.Find(hash);
+  if (!e) return BlockData();
+  if (!(e->shape == shape)) {
+    return InvalidArgument("a cached block was sent as " + std::string(ScalarTypeName(e->shape.type)) + " " +
+                           std::to_string(e->shape.extent[0]) + "x" + std::to_string(e->shape.extent[1]) + "x" +
+                           std::to_string(e->shape.extent[2]) + ", not " + ScalarTypeName(shape.type) + " " +
+                           std::to_string(shape.extent[0]) + "x" + std::to_string(shape.extent[1]) + "x" +
+                           std::to_string(shape.extent[2]) + "; a hash names one block of one shape");
+  }
+  return e->data;
+}
+
+void BlockCache::Put(const xdr::BlockHash& hash, const BlockShape& shape, BlockData data) {
+  if (!data || data->size() != shape.bytes()) return;
   const uint64_t bytes = data->size();
   std::lock_guard<std::mutex> lock(mu_);
-  lru_.Insert(hash, std::move(data), bytes);
+  lru_.Insert(hash, Entry{shape, std::move(data)}, bytes);
 }
 
 uint64_t BlockCache::used() const {
@@ -100,6 +221,7 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   // The voxels and their gradient records: 8 bytes a voxel as int16, 16 as float (f32 volumes;
   // integer ones whose range turns out wider than int16 grow to it when their blocks arrive).
   const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
+  if (voxels > capacity_) return nullptr;  // first: up to 2^60 voxels times 20 bytes would wrap
   const uint64_t bytes = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));
   if (bytes > capacity_) return nullptr;
   for (auto& slot : slots_) {
@@ -152,8 +274,10 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     const size_t p = slot->at(b.bx, b.by, b.bz);
     if (slot->known[p]) continue;
     const auto ext = xdr::BlockExtent(m.dims, m.block_side, b.bx, b.by, b.bz);
-    const uint8_t* src = data[k]->data();
     const size_t row = static_cast<size_t>(ext[0]) * vs;
+    // PrepareCell hands over only blocks of this position's shape; never copy past one that is not.
+    if (!data[k] || data[k]->size() != row * static_cast<size_t>(ext[1] * ext[2])) continue;
+    const uint8_t* src = data[k]->data();
     for (int64_t z = 0; z < ext[2]; ++z)
       for (int64_t y = 0; y < ext[1]; ++y) {
         const size_t dst = ((static_cast<size_t>(b.bz * m.block_side + z) * m.dims[1] + b.by * m.block_side + y) * m.dims[0] +
@@ -208,76 +332,79 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
   return slot->block_grid;
 }
 
+namespace {
+
+// Mode 1: decodes and verifies the inline blocks (caching them), finds the referenced ones in the
+// request's slot or the cache, by hash and shape, and admits them all into the slot.
+Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* volumes, PreparedCell* p) {
+  const ScalarType type = static_cast<ScalarType>(request->scalar_type);
+  size_t missing = 0;
+  p->blocks.resize(request->blocks.size());
+  if (volumes) p->slot = volumes->Find(*request);
+  for (size_t k = 0; k < request->blocks.size(); ++k) {
+    xdr::WireBlock& b = request->blocks[k];
+    const BlockShape shape = ShapeOf(*request, b);
+    if (!b.has_data) {
+      if (p->slot && VolumeStore::Holds(*p->slot, b)) {
+        ++p->blocks_cached;  // already in the assembled volume
+        continue;
+      }
+      if (cache) {
+        auto cached = cache->Get(b.hash, shape);
+        if (!cached.ok()) return InvalidArgument("cell.blocks: " + BlockName(b) + ": " + cached.status().message());
+        p->blocks[k] = std::move(cached.value());
+      }
+      if (p->blocks[k]) ++p->blocks_cached;
+      else ++missing;
+      continue;
+    }
+    auto raw = DecodeVoxels(*request, b.data, b.raw_size, "cell.blocks.data");
+    if (!raw.ok()) return raw.status();
+    if (raw->size() != shape.bytes() || HashBlock(type, shape.extent, raw->data(), raw->size()) != b.hash) {
+      return Corrupt("cell.blocks: " + BlockName(b) + " does not match its SHA-256; the data was damaged on the way");
+    }
+    auto data = std::make_shared<const std::vector<uint8_t>>(std::move(raw.value()));
+    if (cache) cache->Put(b.hash, shape, data);
+    p->blocks[k] = std::move(data);
+    ++p->blocks_received;
+    std::vector<uint8_t>().swap(b.data);
+  }
+  if (missing > 0) {
+    return NotFound(std::to_string(missing) + " of the cell's " + std::to_string(request->blocks.size()) +
+                    " volume blocks are not in this server's cache; send them");
+  }
+  if (p->slot) {
+    p->grid = volumes->Admit(p->slot.get(), *request, p->blocks);
+    p->gradients = p->slot->gradients;
+    p->whole = std::all_of(request->blocks.begin(), request->blocks.end(),
+                           [&](const xdr::WireBlock& b) { return VolumeStore::InGrid(*p->slot, b); });
+    if (p->whole) p->blocks.clear();
+  }
+  return Status::Ok();
+}
+
+}  // namespace
+
 Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
                                  VolumeStore* volumes) {
   auto settings = SettingsFromWire(request);
   if (!settings.ok()) return settings.status();
-  PreparedCell p;
-  p.settings = std::move(settings.value());
-  const ScalarType type = static_cast<ScalarType>(request.scalar_type);
-  const size_t vs = ScalarSize(type);
-  uint64_t brick_voxels = 1;
-  if (request.mode == 1) {
-    for (int a = 0; a < 3; ++a) brick_voxels *= static_cast<uint64_t>(request.box[a + 3] - request.box[a]);
-  } else {
-    const CellFootprint fp = FootprintOf(request);
-    if (fp.voxels() > 0) {
-      const Dims d = fp.box_dims();
-      brick_voxels = static_cast<uint64_t>(d[0] * d[1] * d[2]);
-    }
-  }
-  if (max_brick_bytes > 0 && brick_voxels * vs > max_brick_bytes) {
-    return TooLarge("cell " + RectText({request.x, request.y, request.w, request.h}) + " needs a brick of " +
-                    std::to_string(brick_voxels * vs >> 20) + " MiB, above this server's --max-cell-mb " +
-                    std::to_string(max_brick_bytes >> 20) + "; use smaller cells or another server");
-  }
-  if (request.mode == 1) {
-    size_t missing = 0;
-    p.blocks.resize(request.blocks.size());
-    if (volumes) p.slot = volumes->Find(request);
-    for (size_t k = 0; k < request.blocks.size(); ++k) {
-      xdr::WireBlock& b = request.blocks[k];
-      if (!b.has_data) {
-        if (p.slot && VolumeStore::Holds(*p.slot, b)) {
-          ++p.blocks_cached;  // already in the assembled volume
-          continue;
-        }
-        p.blocks[k] = cache ? cache->Get(b.hash) : nullptr;
-        if (p.blocks[k]) ++p.blocks_cached;
-        else ++missing;
-        continue;
-      }
-      auto raw = xdr::Decode(static_cast<xdr::Codec>(request.codec), b.data.data(), b.data.size(), b.raw_size,
-                             static_cast<int>(vs));
-      if (!raw.ok()) return Corrupt("cell.blocks.data: " + raw.status().message());
-      const auto ext = xdr::BlockExtent(request.dims, request.block_side, b.bx, b.by, b.bz);
-      if (HashBlock(type, ext, raw->data(), raw->size()) != b.hash) {
-        return Corrupt("cell.blocks: block " + std::to_string(b.bx) + "," + std::to_string(b.by) + "," +
-                       std::to_string(b.bz) + " does not match its SHA-256; the data was damaged on the way");
-      }
-      auto data = std::make_shared<const std::vector<uint8_t>>(std::move(raw.value()));
-      if (cache) cache->Put(b.hash, data);
-      p.blocks[k] = std::move(data);
-      ++p.blocks_received;
-      std::vector<uint8_t>().swap(b.data);
-    }
-    if (missing > 0) {
-      return NotFound(std::to_string(missing) + " of the cell's " + std::to_string(request.blocks.size()) +
-                      " volume blocks are not in this server's cache; send them");
-    }
-    if (p.slot) {
-      p.grid = volumes->Admit(p.slot.get(), request, p.blocks);
-      p.gradients = p.slot->gradients;
-      p.whole = std::all_of(request.blocks.begin(), request.blocks.end(),
-                            [&](const xdr::WireBlock& b) { return VolumeStore::InGrid(*p.slot, b); });
-      if (p.whole) p.blocks.clear();
-    }
-  }
-  p.request = std::move(request);
-  return p;
+  if (request.mode == 1) SHASTRA_RETURN_IF_ERROR(CheckBlocks(request, max_brick_bytes));
+  auto brick_bytes = CheckBrick(request, max_brick_bytes);
+  if (!brick_bytes.ok()) return brick_bytes.status();
+  return WithinMemory<PreparedCell>(request, brick_bytes.value(), [&]() -> Result<PreparedCell> {
+    PreparedCell p;
+    p.settings = std::move(settings.value());
+    p.brick_bytes = brick_bytes.value();
+    if (request.mode == 1) SHASTRA_RETURN_IF_ERROR(GatherBlocks(&request, cache, volumes, &p));
+    p.request = std::move(request);
+    return p;
+  });
 }
 
-Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
+namespace {
+
+Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
   const xdr::CellRequest& m = p.request;
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
   const size_t vs = ScalarSize(type);
@@ -338,9 +465,8 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
       }
     }
   } else {
-    auto raw = xdr::Decode(static_cast<xdr::Codec>(m.codec), m.data.data(), m.data.size(), m.raw_size,
-                           static_cast<int>(vs));
-    if (!raw.ok()) return Corrupt("cell.data: " + raw.status().message());
+    auto raw = DecodeVoxels(m, m.data, m.raw_size, "cell.data");
+    if (!raw.ok()) return raw.status();
     // Assemble the slice rectangles into their bounding box; the rest stays zero and is never read.
     const CellFootprint fp = FootprintOf(m);
     if (fp.voxels() == 0) {
@@ -367,6 +493,12 @@ Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
   auto renderer = Renderer::Create(brick, p.settings);
   if (!renderer.ok()) return renderer.status();
   return CastCell(*renderer.value(), m, threads);
+}
+
+}  // namespace
+
+Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
+  return WithinMemory<xdr::CellResult>(p.request, p.brick_bytes, [&] { return AssembleAndCast(p, threads); });
 }
 
 Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int threads) {

@@ -7,12 +7,16 @@
 // a worker of the pool. The cast is byte-identical to the same pixels of a local render (the
 // renderer's guarantee plus the footprint's).
 //
-// Errors are values, each naming the field or the limit: kInvalidArgument (settings), kTooLarge
-// (the brick is above --max-cell-mb), kCorrupt (a block that does not decode or does not match its
-// hash), kNotFound (referenced blocks this server does not hold: the client must send them).
+// Errors are values, each naming the field or the limit: kInvalidArgument (settings; a block
+// listed twice; a cached block named with another type or extent than it was sent with), kTooLarge
+// (the brick is above --max-cell-mb, or far larger than what the request can fill; a declared size
+// its coded bytes cannot hold; memory this server could not allocate — never an abort), kCorrupt
+// (a block that does not decode or does not match its hash), kNotFound (referenced blocks this
+// server does not hold: the client must send them).
 #ifndef SHASTRA_RENDERD_SERVER_H_
 #define SHASTRA_RENDERD_SERVER_H_
 
+#include <array>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -26,21 +30,46 @@ namespace shastra {
 
 using BlockData = std::shared_ptr<const std::vector<uint8_t>>;
 
-// The render server's block store. A block in use by a cell being rendered stays alive
-// (shared_ptr) even if evicted meanwhile. Thread-safe.
+// What a block's hash was taken over besides its bytes (renderd/protocol.h's HashBlock): a block
+// of this shape holds exactly extent[0] * extent[1] * extent[2] values of `type`.
+struct BlockShape {
+  ScalarType type = ScalarType::kU8;
+  std::array<int64_t, 3> extent{};
+  uint64_t bytes() const;
+  bool operator==(const BlockShape&) const = default;
+};
+
+// The render server's block store, by hash, each block with its shape: a reference is served
+// only with the shape the block was sent with, so no copy ever reads past a block's bytes. A block
+// in use by a cell being rendered stays alive (shared_ptr) even if evicted meanwhile. Thread-safe.
 class BlockCache {
  public:
   explicit BlockCache(uint64_t capacity_bytes) : lru_(capacity_bytes) {}
-  BlockData Get(const xdr::BlockHash& hash);          // nullptr when absent; marks it recently used
-  void Put(const xdr::BlockHash& hash, BlockData data);  // no-op when larger than the capacity
+  BlockData Get(const xdr::BlockHash& hash);  // nullptr when absent; marks it recently used
+  // The block when held with `shape` (nullptr when absent); kInvalidArgument when it is held with
+  // another shape: the reference does not match what was sent under that hash.
+  Result<BlockData> Get(const xdr::BlockHash& hash, const BlockShape& shape);
+  // A no-op when larger than the capacity, or when `data` does not hold `shape`'s bytes.
+  void Put(const xdr::BlockHash& hash, const BlockShape& shape, BlockData data);
   uint64_t capacity() const { return lru_.capacity(); }
   uint64_t used() const;
   size_t size() const;
 
  private:
+  struct Entry {
+    BlockShape shape;
+    BlockData data;
+  };
   mutable std::mutex mu_;
-  BlockLru<BlockData> lru_;  // guarded by mu_
+  BlockLru<Entry> lru_;  // guarded by mu_
 };
+
+// Limits on what one request may make this server allocate.
+// A brick above kFreeBrickVoxels must be filled to at least 1 / kMaxFillRatio by the request's
+// slice rectangles (mode 0) or its distinct blocks (mode 1): a legitimate footprint's bounding box
+// is a few hundred times its voxels at most (thin cells seen at a slant).
+constexpr uint64_t kFreeBrickVoxels = uint64_t{16} << 20;
+constexpr uint64_t kMaxFillRatio = 4096;
 
 // The render server's assembled volumes: for each volume (type, size, spacing, block side) that
 // clients send as blocks, one whole-size array into which every block received is copied once,
@@ -80,12 +109,16 @@ struct PreparedCell {
   bool whole = false;  // the grid is exact over this cell's blocks: render from the whole slot;
                        // else (a volume still streaming in) from a brick of the cell's own
   size_t blocks_cached = 0, blocks_received = 0;
+  uint64_t brick_bytes = 0;  // what RenderPreparedCell will allocate for the brick (0: none)
 };
-// Validates the settings, checks the brick against max_brick_bytes (0: no limit; kTooLarge),
-// and for mode 1 decodes and verifies each inline block against its hash (kCorrupt), stores it in
-// `cache` (may be null) and looks referenced blocks up in `volumes` and `cache` (kNotFound names
-// how many are missing: the client must send them). Call in message order, so a block sent in one
-// request is there for the next.
+// Validates the settings, checks the brick against max_brick_bytes (0: no limit; kTooLarge) and
+// against what the request can fill (kMaxFillRatio), and for mode 1 checks that no block is
+// listed twice and that the inline blocks' declared bytes stay within max_brick_bytes, decodes
+// and verifies each inline block against its hash (kCorrupt), stores it in `cache` (may be null)
+// and looks referenced blocks up in `volumes` and `cache` by hash and shape (kInvalidArgument for
+// another shape; kNotFound names how many are missing: the client must send them). Call in
+// message order, so a block sent in one request is there for the next. An allocation that fails
+// is kTooLarge; here and in RenderPreparedCell nothing throws.
 Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
                                  VolumeStore* volumes = nullptr);
 // Assembles the brick (decoding mode 0 data) and casts the cell.

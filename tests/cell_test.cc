@@ -277,23 +277,23 @@ TEST_CASE("BlockCache evicts the least recently used blocks to stay within its b
     h[31] = v;
     return h;
   };
-  cache.Put(hash(1), block(1));
-  cache.Put(hash(2), block(2));
-  cache.Put(hash(3), block(3));
+  cache.Put(hash(1), {ScalarType::kU8, {10, 10, 10}}, block(1));
+  cache.Put(hash(2), {ScalarType::kU8, {10, 10, 10}}, block(2));
+  cache.Put(hash(3), {ScalarType::kU8, {10, 10, 10}}, block(3));
   CHECK(cache.used() == 3000);
   REQUIRE(cache.Get(hash(1)) != nullptr);  // 1 is now the most recent; 2 the least
-  cache.Put(hash(4), block(4));
+  cache.Put(hash(4), {ScalarType::kU8, {10, 10, 10}}, block(4));
   CHECK(cache.Get(hash(2)) == nullptr);
   CHECK(cache.Get(hash(1)) != nullptr);
   CHECK(cache.Get(hash(3)) != nullptr);
   CHECK((*cache.Get(hash(4)))[0] == 4);
   CHECK(cache.used() == 3000);
-  cache.Put(hash(9), std::make_shared<const std::vector<uint8_t>>(5000, 9));  // larger than it all
+  cache.Put(hash(9), {ScalarType::kU8, {10, 10, 50}}, std::make_shared<const std::vector<uint8_t>>(5000, 9));  // larger than it all
   CHECK(cache.Get(hash(9)) == nullptr);
   CHECK(cache.size() == 3);
   // A block handed out stays valid after eviction.
   BlockData held = cache.Get(hash(3));
-  for (uint8_t v = 10; v < 14; ++v) cache.Put(hash(v), block(v));
+  for (uint8_t v = 10; v < 14; ++v) cache.Put(hash(v), {ScalarType::kU8, {10, 10, 10}}, block(v));
   CHECK(cache.Get(hash(3)) == nullptr);
   CHECK((*held)[999] == 3);
 }
@@ -312,7 +312,8 @@ TEST_CASE("BlockLru as the client's mirror evicts what the server's BlockCache e
   const int sends[] = {1, 2, 3, 1, 4, 2, 5, 5, 6, 1, 7, 3, 8, 2};
   for (int v : sends) {
     const uint64_t bytes = 500 + 100 * static_cast<uint64_t>(v % 4);
-    if (!server.Get(hash(v))) server.Put(hash(v), std::make_shared<const std::vector<uint8_t>>(bytes, 0));
+    const BlockShape shape{ScalarType::kU8, {static_cast<int64_t>(bytes), 1, 1}};
+    if (!server.Get(hash(v))) server.Put(hash(v), shape, std::make_shared<const std::vector<uint8_t>>(bytes, 0));
     mirror.Insert(hash(v), 0, bytes);
     CHECK(mirror.used() == server.used());
     CHECK(mirror.size() == server.size());

@@ -8,9 +8,14 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <zstd.h>
+
 #include <algorithm>
+#include <cstdlib>
 #include <cstring>
+#include <fstream>
 #include <memory>
+#include <sstream>
 
 #include "renderd/client.h"
 #include "renderd/protocol.h"
@@ -91,6 +96,9 @@ class RawConn {
   void Send(const std::vector<uint8_t>& body) {
     const auto rec = xdr::FrameRecord(body);
     REQUIRE(::send(fd_, rec.data(), rec.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(rec.size()));
+  }
+  void SendRaw(const std::vector<uint8_t>& bytes) {
+    REQUIRE(::send(fd_, bytes.data(), bytes.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(bytes.size()));
   }
   // The next message body, or empty when the server closed the connection.
   std::vector<uint8_t> Receive() {
@@ -450,6 +458,362 @@ TEST_CASE("A cell one server refuses (ERROR) goes to another; a cell every serve
   REQUIRE_FALSE(img.ok());
   CHECK_THAT(img.status().message(), Catch::Contains("refused by every render server") && Catch::Contains(sa) &&
                                          Catch::Contains(sc) && Catch::Contains("--max-cell-mb"));
+}
+
+// ---- Hostile clients (issue 13, items 1-3) --------------------------------------------------------
+
+// The daemon's resident memory (VmRSS from /proc/PID/status), in MiB.
+long RssMiB(int pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("VmRSS:", 0) == 0) return std::atol(line.c_str() + 6) / 1024;
+  }
+  return -1;
+}
+
+// What runs before ./shastra renderd in these tests: SHASTRA_RENDERD_PREFIX (e.g. "valgrind -q
+// --error-exitcode=99") to run the hostile sequences under a memory checker by hand.
+std::vector<std::string> RenderdPrefix() {
+  std::vector<std::string> out;
+  const char* env = std::getenv("SHASTRA_RENDERD_PREFIX");
+  std::istringstream words(env ? env : "");
+  for (std::string w; words >> w;) out.push_back(w);
+  return out;
+}
+
+// A raw version-2 connection after its HELLO.
+struct Peer {
+  explicit Peer(int port) : conn(port) {
+    conn.Send(xdr::EncodeHello({1, 2, "client", "hostile"}, 1));
+    REQUIRE(!conn.Receive().empty());
+  }
+  // The ERROR a request gets (code 0 and "" when the answer is something else).
+  xdr::Error Ask(const xdr::CellRequest& m, uint32_t id, std::vector<uint8_t>* body = nullptr) {
+    conn.Send(xdr::EncodeCellRequest(m, id));
+    std::vector<uint8_t> reply = conn.Receive();
+    REQUIRE(!reply.empty());
+    REQUIRE(HeaderOf(reply).request_id == id);
+    xdr::Error e;
+    xdr::Decoder d(reply.data(), reply.size());
+    xdr::Header h;
+    if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kError)) REQUIRE(xdr::DecodeError(&d, &e));
+    if (body) *body = std::move(reply);
+    return e;
+  }
+  RawConn conn;
+};
+
+// A one-cell request for a volume of `dims` without voxels yet: the view of a 4x4 image.
+xdr::CellRequest HostileBase(int64_t dx, int64_t dy, int64_t dz, ScalarType type = ScalarType::kU8) {
+  RenderSettings s;
+  s.width = s.height = 4;
+  TfContext ctx;
+  ctx.data_max = 255;
+  s.tf = ResolveTransferFunction("grey", ctx).value();
+  xdr::CellRequest m;
+  SettingsToWire(s, &m);
+  m.scalar_type = static_cast<uint32_t>(type);
+  m.dims[0] = dx, m.dims[1] = dy, m.dims[2] = dz;
+  for (double& v : m.spacing) v = 1;
+  m.x = m.y = 0, m.w = m.h = 4;
+  m.codec = static_cast<uint32_t>(xdr::Codec::kNone);
+  return m;
+}
+
+// A zstd frame of `raw` zero bytes that does not say its content size (a streaming encoder's).
+std::vector<uint8_t> ZstdWithoutSize(size_t raw) {
+  std::vector<uint8_t> zeros(raw, 0), out(ZSTD_compressBound(raw) + 64);
+  ZSTD_CCtx* cctx = ZSTD_createCCtx();
+  ZSTD_CCtx_setParameter(cctx, ZSTD_c_contentSizeFlag, 0);
+  ZSTD_inBuffer in{zeros.data(), zeros.size(), 0};
+  ZSTD_outBuffer o{out.data(), out.size(), 0};
+  REQUIRE(ZSTD_compressStream2(cctx, &o, &in, ZSTD_e_end) == 0);
+  ZSTD_freeCCtx(cctx);
+  out.resize(o.pos);
+  REQUIRE(ZSTD_getFrameContentSize(out.data(), out.size()) == ZSTD_CONTENTSIZE_UNKNOWN);
+  return out;
+}
+
+TEST_CASE("Decode refuses a size its coded bytes cannot hold before allocating; a zstd stream cannot outgrow "
+          "its declared size", "[xdr][security]") {
+  const std::vector<uint8_t> frame = ZstdWithoutSize(1 << 20);
+  {
+    test::AddressSpaceLimit limit(256);  // 4 GiB could not be allocated here
+    auto r = xdr::Decode(xdr::Codec::kZstd, frame.data(), frame.size(), uint64_t{4} << 30, 1);
+    REQUIRE_FALSE(r.ok());
+    CHECK(r.status().code() == Code::kTooLarge);
+    CHECK_THAT(r.status().message(), Catch::Contains("cannot hold") && Catch::Contains("4294967296"));
+    for (xdr::Codec c : {xdr::Codec::kRle0, xdr::Codec::kNone}) {
+      CHECK(xdr::Decode(c, frame.data(), frame.size(), uint64_t{4} << 30, 4).status().code() == Code::kTooLarge);
+    }
+  }
+  auto ok = xdr::Decode(xdr::Codec::kZstd, frame.data(), frame.size(), 1 << 20, 1);
+  REQUIRE(ok.ok());
+  CHECK(ok->size() == size_t{1} << 20);
+  auto shorter = xdr::Decode(xdr::Codec::kZstd, frame.data(), frame.size(), (1 << 20) - 1, 1);
+  REQUIRE_FALSE(shorter.ok());
+  CHECK_THAT(shorter.status().message(), Catch::Contains("more than"));
+  auto longer = xdr::Decode(xdr::Codec::kZstd, frame.data(), frame.size(), (1 << 20) + 100, 1);
+  REQUIRE_FALSE(longer.ok());
+  CHECK_THAT(longer.status().message(), Catch::Contains("decodes to 1048576 bytes"));
+  auto cut = xdr::Decode(xdr::Codec::kZstd, frame.data(), frame.size() - 2, 1 << 20, 1);
+  CHECK_FALSE(cut.ok());
+  // What the encoders write stays within the ratio: 16 MiB of zero floats, and of zero bytes.
+  const std::vector<uint8_t> zeros(16 << 20, 0);
+  for (xdr::Codec c : {xdr::Codec::kRle0, xdr::Codec::kZstd}) {
+    for (int vs : {1, 2, 4}) {
+      const auto enc = xdr::Encode(c, zeros.data(), zeros.size(), vs);
+      CHECK(enc.size() * xdr::kMaxCodecRatio >= zeros.size());
+      auto dec = xdr::Decode(c, enc.data(), enc.size(), zeros.size(), vs);
+      REQUIRE(dec.ok());
+      CHECK(dec.value() == zeros);
+    }
+  }
+}
+
+// A normal distributed render of the test scene through `server`.
+std::vector<uint8_t> NormalRender(const std::string& server) {
+  Scene scene = MakeScene(Shading::kZBuffer);
+  DistributedOptions opt;
+  opt.servers = {server};
+  DistributedStats stats;
+  auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
+  REQUIRE(img.ok());
+  return img->rgba;
+}
+
+TEST_CASE("renderd refuses bricks its request cannot fill and zstd sizes its bytes cannot hold, with ERROR 10, "
+          "in bounded memory", "[renderd][security]") {
+  TempDir dir;
+  Process a;
+  const std::string sa = test::StartDaemon(&a, "renderd", {"--threads", "2"}, dir.file("a.log"), "127.0.0.1:0",
+                                           RenderdPrefix());
+  REQUIRE(!sa.empty());
+  const std::vector<uint8_t> before = NormalRender(sa);
+  Peer peer(test::PortOf(sa));
+  const uint32_t too_large = static_cast<uint32_t>(xdr::WireError::kTooLarge);
+  constexpr int64_t kSide = int64_t{1} << 20;
+  // Mode 0: two one-voxel rectangles at opposite corners of a 2^20 x 2^20 x 2 volume (468 bytes).
+  xdr::CellRequest corners = HostileBase(kSide, kSide, 2);
+  corners.slices = {{0, 0, 1, 1}, {kSide - 1, kSide - 1, kSide, kSide}};
+  corners.raw_size = 2;
+  corners.data = {7, 9};
+  xdr::Error e = peer.Ask(corners, 2);
+  CHECK(e.code == too_large);
+  CHECK_THAT(e.text, Catch::Contains("--max-cell-mb"));
+  // The same corners in a volume whose box fits the cap: refused as far larger than its voxels.
+  xdr::CellRequest sparse = HostileBase(8192, 8192, 2);
+  sparse.slices = {{0, 0, 1, 1}, {8191, 8191, 8192, 8192}};
+  sparse.raw_size = 2;
+  sparse.data = {7, 9};
+  e = peer.Ask(sparse, 3);
+  CHECK(e.code == too_large);
+  CHECK_THAT(e.text, Catch::Contains("fill only 2 of them") && Catch::Contains("bounding box"));
+  // Mode 1: a 2^20-cube box with no blocks at all.
+  xdr::CellRequest empty = HostileBase(kSide, kSide, kSide);
+  empty.mode = 1;
+  empty.block_side = 32;
+  empty.box[3] = empty.box[4] = empty.box[5] = kSide;
+  e = peer.Ask(empty, 4);
+  CHECK(e.code == too_large);
+  CHECK_THAT(e.text, Catch::Contains("--max-cell-mb"));
+  // A 17-byte-class zstd frame without a content size that declares 4 GiB, then 1 GiB.
+  const std::vector<uint8_t> bomb = ZstdWithoutSize(1 << 16);
+  xdr::CellRequest full = HostileBase(1024, 1024, 1024);
+  full.codec = static_cast<uint32_t>(xdr::Codec::kZstd);
+  for (int64_t z = 0; z < 1024; ++z) full.slices.push_back({0, 0, 1024, 1024});
+  full.raw_size = uint64_t{1} << 30;
+  full.data = bomb;
+  e = peer.Ask(full, 5);
+  CHECK(e.code == too_large);
+  CHECK_THAT(e.text, Catch::Contains("cell.data: zstd: " + std::to_string(bomb.size()) + " coded bytes cannot hold"));
+  xdr::CellRequest wide = HostileBase(65536, 65536, 1);
+  wide.codec = static_cast<uint32_t>(xdr::Codec::kZstd);
+  wide.slices = {{0, 0, 65536, 65536}};
+  wide.raw_size = uint64_t{4} << 30;
+  wide.data = bomb;
+  e = peer.Ask(wide, 6);
+  CHECK(e.code == too_large);
+  CHECK_THAT(e.text, Catch::Contains("--max-cell-mb"));
+  // Mode 1 blocks of 256^3 declared by the same small frame.
+  xdr::CellRequest blocks = HostileBase(512, 512, 512);
+  blocks.mode = 1;
+  blocks.codec = static_cast<uint32_t>(xdr::Codec::kZstd);
+  blocks.block_side = 256;
+  blocks.box[3] = blocks.box[4] = blocks.box[5] = 512;
+  for (uint32_t k = 0; k < 8; ++k) {
+    xdr::WireBlock b;
+    b.bx = k & 1, b.by = k >> 1 & 1, b.bz = k >> 2;
+    b.has_data = 1;
+    b.raw_size = 256 * 256 * 256;
+    b.data = bomb;
+    blocks.blocks.push_back(b);
+  }
+  e = peer.Ask(blocks, 7);
+  CHECK(e.code == too_large);
+  CHECK_THAT(e.text, Catch::Contains("cell.blocks.data: zstd:") && Catch::Contains("cannot hold"));
+  // The same connection and the server go on; nothing above was allocated.
+  CHECK(peer.Ask(HostileBase(4, 4, 4), 8).code == 0);  // a cell that sees no voxels: its (empty) result
+  const long rss = RssMiB(a.pid());
+  INFO("renderd VmRSS after the hostile requests: " << rss << " MiB");
+  CHECK(rss > 0);
+  CHECK(rss < 200);
+  CHECK(NormalRender(sa) == before);
+  const std::string log = test::ReadFileBytes(dir.file("a.log"));
+  CHECK_THAT(log, Catch::Contains("cells up to 1024 MiB") && Catch::Contains("refused (error)"));
+}
+
+// Mode 1: the blocks of `box` of a volume of `dims`, block side `side`, each with its data (zeros).
+xdr::CellRequest ZeroBlocks(const int64_t dims[3], uint32_t side, const int64_t box[6], ScalarType type = ScalarType::kU8) {
+  xdr::CellRequest m = HostileBase(dims[0], dims[1], dims[2], type);
+  m.mode = 1;
+  m.block_side = side;
+  std::copy(box, box + 6, m.box);
+  for (int64_t bz = box[2] / side; bz <= (box[5] - 1) / side; ++bz)
+    for (int64_t by = box[1] / side; by <= (box[4] - 1) / side; ++by)
+      for (int64_t bx = box[0] / side; bx <= (box[3] - 1) / side; ++bx) {
+        xdr::WireBlock b;
+        b.bx = static_cast<uint32_t>(bx), b.by = static_cast<uint32_t>(by), b.bz = static_cast<uint32_t>(bz);
+        const auto ext = xdr::BlockExtent(m.dims, side, b.bx, b.by, b.bz);
+        const std::vector<uint8_t> raw(static_cast<size_t>(ext[0] * ext[1] * ext[2]) * ScalarSize(type), 0);
+        b.hash = HashBlock(type, ext, raw.data(), raw.size());
+        b.has_data = 1;
+        b.raw_size = raw.size();
+        b.data = xdr::Encode(xdr::Codec::kNone, raw.data(), raw.size(), static_cast<int>(ScalarSize(type)));
+        m.blocks.push_back(std::move(b));
+      }
+  return m;
+}
+
+TEST_CASE("renderd answers a brick it cannot allocate with ERROR 10 and does not abort", "[renderd][security]") {
+  TempDir dir;
+  Process a;
+  // Started under an address-space limit 400 MiB above what it maps when idle.
+  Process probe;
+  const std::string sp = StartRenderd(&probe, dir, "probe");
+  std::ifstream statm("/proc/" + std::to_string(probe.pid()) + "/statm");
+  unsigned long long pages = 0;
+  REQUIRE(statm >> pages);
+  const unsigned long long limit = pages * static_cast<unsigned long long>(::sysconf(_SC_PAGESIZE)) + (400ull << 20);
+  const std::string sa = test::StartDaemon(&a, "renderd", {"--threads", "1"}, dir.file("a.log"), "127.0.0.1:0",
+                                           {"/usr/bin/prlimit", "--as=" + std::to_string(limit)});
+  REQUIRE(!sa.empty());
+  const std::vector<uint8_t> before = NormalRender(sa);
+  Peer peer(test::PortOf(sa));
+  // A 1024 x 1024 x 960 u8 brick (960 MiB, within --max-cell-mb 1024) whose corner blocks carry
+  // enough voxels to be served: it cannot be allocated under the limit.
+  const int64_t dims[3] = {1024, 1024, 960}, corner[6] = {0, 0, 0, 128, 64, 32};
+  xdr::CellRequest big = ZeroBlocks(dims, 32, corner);
+  for (int a2 = 0; a2 < 3; ++a2) big.box[a2 + 3] = dims[a2];
+  const xdr::Error e = peer.Ask(big, 2);
+  CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kTooLarge));
+  CHECK_THAT(e.text, Catch::Contains("could not allocate") && Catch::Contains("960 MiB"));
+  CHECK(NormalRender(sa) == before);
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("could not allocate"));
+}
+
+TEST_CASE("renderd refuses cells beyond --max-queued per connection with ERROR 12 and answers every request",
+          "[renderd][security]") {
+  TempDir dir;
+  Process a;
+  const std::string sa = StartRenderd(&a, dir, "a", 1, {"--max-queued", "2"});
+  Scene scene = MakeScene(Shading::kGradient);
+  scene.settings.width = scene.settings.height = 256;
+  const ViewGeometry geo(scene.volume.dims, scene.volume.spacing, scene.settings.camera, scene.settings.width,
+                         scene.settings.height);
+  const Rect cell{0, 0, 256, 256};
+  const auto req = MakeCellRequest(scene.volume, scene.settings, cell, ComputeFootprint(geo, scene.volume.dims, cell, 2),
+                                   xdr::Codec::kRle0);
+  Peer peer(test::PortOf(sa));
+  std::vector<uint8_t> first;
+  REQUIRE(peer.Ask(req, 2, &first).code == 0);
+  // 24 requests in one write: the loop reads them before the one worker finishes the first two.
+  std::vector<uint8_t> burst;
+  for (uint32_t id = 10; id < 34; ++id) {
+    const auto rec = xdr::FrameRecord(xdr::EncodeCellRequest(req, id));
+    burst.insert(burst.end(), rec.begin(), rec.end());
+  }
+  peer.conn.SendRaw(burst);
+  int results = 0, refused = 0;
+  for (int k = 0; k < 24; ++k) {
+    const auto reply = peer.conn.Receive();
+    REQUIRE(!reply.empty());
+    xdr::Decoder d(reply.data(), reply.size());
+    xdr::Header h;
+    REQUIRE(xdr::DecodeHeader(&d, &h));
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+      xdr::Error e;
+      REQUIRE(xdr::DecodeError(&d, &e));
+      CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kRefused));
+      CHECK_THAT(e.text, Catch::Contains("--max-queued 2") && Catch::Contains("wait for their results"));
+      ++refused;
+    } else {
+      ++results;
+    }
+  }
+  CHECK(results >= 2);
+  CHECK(refused > 0);
+  CHECK(results + refused == 24);
+  // Afterwards the same request gets the same bytes.
+  std::vector<uint8_t> again;
+  REQUIRE(peer.Ask(req, 40, &again).code == 0);
+  // The result carries the request id and the render's timing: compare the pixels.
+  xdr::CellResult r1, r2;
+  xdr::Decoder d1(first.data(), first.size()), d2(again.data(), again.size());
+  xdr::Header h1, h2;
+  REQUIRE((xdr::DecodeHeader(&d1, &h1) && xdr::DecodeCellResult(&d1, &r1)));
+  REQUIRE((xdr::DecodeHeader(&d2, &h2) && xdr::DecodeCellResult(&d2, &r2)));
+  CHECK(r1.rgba == r2.rgba);
+  CHECK(r1.depth == r2.depth);
+}
+
+TEST_CASE("renderd answers a cached hash named at another position, extent or type with ERROR and copies nothing",
+          "[renderd][security]") {
+  TempDir dir;
+  Process a;
+  // --cache-mb 64: the 257^3 volume has no assembled slot (the mode-1 copy path); the 33^3 one has.
+  const std::string sa = test::StartDaemon(&a, "renderd", {"--threads", "1", "--cache-mb", "64"}, dir.file("a.log"),
+                                           "127.0.0.1:0", RenderdPrefix());
+  REQUIRE(!sa.empty());
+  const std::vector<uint8_t> before = NormalRender(sa);
+  Peer peer(test::PortOf(sa));
+  uint32_t id = 2;
+  for (uint32_t side : {32u, 256u}) {
+    INFO("block side " << side);
+    const int64_t n = side + 1, dims[3] = {n, n, n};
+    // The one-voxel edge block (1,1,1), with its data: served.
+    const int64_t edge_box[6] = {side, side, side, n, n, n};
+    const xdr::CellRequest edge = ZeroBlocks(dims, side, edge_box);
+    REQUIRE(edge.blocks.size() == 1);
+    CHECK(peer.Ask(edge, id++).code == 0);
+    // The same hash named for the inner block (0,0,0), without data.
+    const int64_t inner_box[6] = {0, 0, 0, side, side, side};
+    xdr::CellRequest inner = ZeroBlocks(dims, side, inner_box);
+    inner.blocks[0].hash = edge.blocks[0].hash;
+    inner.blocks[0].has_data = 0, inner.blocks[0].raw_size = 0, inner.blocks[0].data.clear();
+    xdr::Error e = peer.Ask(inner, id++);
+    CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kRenderFailed));
+    CHECK_THAT(e.text, Catch::Contains("block 0,0,0") && Catch::Contains("sent as u8 1x1x1") &&
+                           Catch::Contains("not u8 " + std::to_string(side) + "x"));
+    // The same position, named as another scalar type.
+    xdr::CellRequest typed = edge;
+    typed.scalar_type = static_cast<uint32_t>(ScalarType::kF32);
+    typed.blocks[0].has_data = 0, typed.blocks[0].raw_size = 0, typed.blocks[0].data.clear();
+    e = peer.Ask(typed, id++);
+    CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kRenderFailed));
+    CHECK_THAT(e.text, Catch::Contains("sent as u8 1x1x1, not f32 1x1x1"));
+    // The block named twice in one request.
+    xdr::CellRequest twice = edge;
+    twice.blocks.push_back(twice.blocks[0]);
+    e = peer.Ask(twice, id++);
+    CHECK_THAT(e.text, Catch::Contains("listed twice"));
+    // And the right reference still works.
+    xdr::CellRequest ref = edge;
+    ref.blocks[0].has_data = 0, ref.blocks[0].raw_size = 0, ref.blocks[0].data.clear();
+    CHECK(peer.Ask(ref, id++).code == 0);
+  }
+  CHECK(NormalRender(sa) == before);
 }
 
 TEST_CASE("shastra render --servers writes the local render's PNG, the partition image and a summary", "[renderd][integration][cli]") {

@@ -21,7 +21,10 @@ int RunRenderd(int argc, char** argv) {
           {"threads", "N", "cells rendered at once (default: all cores)"},
           {"max-record", "BYTES", "largest message accepted (default 512 MiB)"},
           {"cache-mb", "MB", "memory for cached volume blocks, and as much again for the volumes assembled from them (default 1024; 0 disables)"},
-          {"max-cell-mb", "MB", "refuse cells whose brick needs more than MB MiB (default: no limit)"},
+          {"max-cell-mb", "MB", "refuse cells whose brick (or whose inline blocks) need more than MB MiB (default 1024)"},
+          {"max-queued", "N", "cells queued or rendering per connection; more are refused with ERROR (default 16)"},
+          {"max-queued-total", "N", "cells queued or rendering from all connections (default 64)"},
+          {"max-queued-mb", "MB", "memory the queued cells may hold: requests, decoded blocks, bricks (default 4096)"},
           {"secret-file", "F", "require every client to prove this shared secret (HMAC-SHA256 challenge-response)"},
           {"insecure", nullptr, "allow listening on a non-loopback address without --secret-file"},
           {"kernel", "HOST:PORT", "register with this kernel and report the cells being rendered"},
@@ -42,9 +45,18 @@ int RunRenderd(int argc, char** argv) {
   auto cache_mb = args.Int("cache-mb", 1024, 0, 1 << 24);
   if (!cache_mb.ok()) return Fail("renderd", cache_mb.status());
   cfg.cache_bytes = static_cast<uint64_t>(cache_mb.value()) << 20;
-  auto max_cell_mb = args.Int("max-cell-mb", 0, 0, 1 << 24);
+  auto max_cell_mb = args.Int("max-cell-mb", static_cast<int64_t>(cfg.max_brick_bytes >> 20), 1, 1 << 24);
   if (!max_cell_mb.ok()) return Fail("renderd", max_cell_mb.status());
   cfg.max_brick_bytes = static_cast<uint64_t>(max_cell_mb.value()) << 20;
+  auto max_queued = args.Int("max-queued", cfg.max_queued, 1, 1 << 16);
+  if (!max_queued.ok()) return Fail("renderd", max_queued.status());
+  cfg.max_queued = static_cast<uint32_t>(max_queued.value());
+  auto max_queued_total = args.Int("max-queued-total", cfg.max_queued_total, 1, 1 << 20);
+  if (!max_queued_total.ok()) return Fail("renderd", max_queued_total.status());
+  cfg.max_queued_total = static_cast<uint32_t>(max_queued_total.value());
+  auto max_queued_mb = args.Int("max-queued-mb", static_cast<int64_t>(cfg.max_queued_bytes >> 20), 1, 1 << 24);
+  if (!max_queued_mb.ok()) return Fail("renderd", max_queued_mb.status());
+  cfg.max_queued_bytes = static_cast<uint64_t>(max_queued_mb.value()) << 20;
   if (auto rc = ReadSecretFlag("renderd", args, &cfg.secret)) return *rc;
   cfg.insecure = args.has("insecure");
   cfg.kernel = args.get("kernel", "");

@@ -138,9 +138,16 @@ struct RecordAccess {
       c001 = LoadRecord(p1 + cy * sy + 4 * cx), c101 = LoadRecord(p1 + cy * sy + 4 * x1);
       c011 = LoadRecord(p1 + y1 * sy + 4 * cx), c111 = LoadRecord(p1 + y1 * sy + 4 * x1);
     }
+    // Lane a of f in every lane (clang, which builds the fuzzers, spells GCC's shuffle otherwise).
+#if defined(__clang__)
+    const F4 vx = __builtin_shufflevector(f, f, 0, 0, 0, 0);
+    const F4 vy = __builtin_shufflevector(f, f, 1, 1, 1, 1);
+    const F4 vz = __builtin_shufflevector(f, f, 2, 2, 2, 2);
+#else
     const F4 vx = __builtin_shuffle(f, I4{0, 0, 0, 0});
     const F4 vy = __builtin_shuffle(f, I4{1, 1, 1, 1});
     const F4 vz = __builtin_shuffle(f, I4{2, 2, 2, 2});
+#endif
     const F4 c00 = c000 + vx * (c100 - c000);
     const F4 c01 = c010 + vx * (c110 - c010);
     const F4 c10 = c001 + vx * (c101 - c001);

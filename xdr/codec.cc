@@ -2,7 +2,9 @@
 
 #include <zstd.h>
 
+#include <algorithm>
 #include <cstring>
+#include <memory>
 
 namespace shastra::xdr {
 
@@ -14,7 +16,9 @@ std::vector<uint8_t> Rle0Encode(const uint8_t* data, size_t size) {
   const size_t n = size / sizeof(U);
   std::vector<U> out;
   out.reserve(n / 2 + 16);
-  constexpr uint64_t kMaxRun = static_cast<U>(~U{0});
+  // A run is 2 values; 65535 values at most keeps 4-byte values within kMaxCodecRatio.
+  constexpr uint64_t kMaxRun = std::min<uint64_t>(static_cast<U>(~U{0}), 65535);
+  static_assert(kMaxRun * sizeof(U) <= kMaxCodecRatio * 2 * sizeof(U));
   size_t i = 0;
   while (i < n) {
     U v;
@@ -73,6 +77,48 @@ Result<std::vector<uint8_t>> Rle0Decode(const uint8_t* data, size_t size, size_t
   return out;
 }
 
+Result<std::vector<uint8_t>> ZstdDecode(const uint8_t* data, size_t size, size_t raw_size) {
+  const unsigned long long content = ZSTD_getFrameContentSize(data, size);
+  if (content == ZSTD_CONTENTSIZE_ERROR) return Corrupt("zstd: not a zstd frame");
+  const auto declared = [&](size_t n) {
+    return Corrupt("zstd: decodes to " + std::string(n > raw_size ? "more than " : "") + std::to_string(n) +
+                   " bytes, " + std::to_string(raw_size) + " declared");
+  };
+  if (content != ZSTD_CONTENTSIZE_UNKNOWN) {
+    if (content != raw_size) {
+      return Corrupt("zstd: frame holds " + std::to_string(content) + " bytes, " + std::to_string(raw_size) + " declared");
+    }
+    std::vector<uint8_t> out(raw_size);
+    const size_t n = ZSTD_decompress(out.data(), out.size(), data, size);
+    if (ZSTD_isError(n)) return Corrupt(std::string("zstd: ") + ZSTD_getErrorName(n));
+    if (n != raw_size) return declared(n);
+    return out;
+  }
+  // No content size in the frame: decode as a stream into a buffer that grows with the output,
+  // never past the declared size; a byte more is an error, not a reallocation.
+  std::unique_ptr<ZSTD_DCtx, size_t (*)(ZSTD_DCtx*)> dctx(ZSTD_createDCtx(), ZSTD_freeDCtx);
+  if (!dctx) return Corrupt("zstd: cannot create a decoder");
+  std::vector<uint8_t> out;
+  ZSTD_inBuffer in{data, size, 0};
+  size_t have = 0, hint = 1;
+  uint8_t spare = 0;
+  while (hint != 0 || in.pos < in.size) {
+    if (have == out.size() && have < raw_size) {
+      out.resize(std::min<size_t>(raw_size, std::max<size_t>(2 * out.size(), size_t{1} << 16)));
+    }
+    const bool full = have == raw_size;
+    ZSTD_outBuffer o = full ? ZSTD_outBuffer{&spare, 1, 0} : ZSTD_outBuffer{out.data(), out.size(), have};
+    const size_t in_before = in.pos, out_before = o.pos;
+    hint = ZSTD_decompressStream(dctx.get(), &o, &in);
+    if (ZSTD_isError(hint)) return Corrupt(std::string("zstd: ") + ZSTD_getErrorName(hint));
+    if (full && o.pos > 0) return declared(raw_size + 1);
+    if (!full) have = o.pos;
+    if (in.pos == in_before && o.pos == out_before) return Corrupt("zstd: the frame is truncated");
+  }
+  if (have != raw_size) return declared(have);
+  return out;
+}
+
 }  // namespace
 
 const char* CodecName(Codec c) {
@@ -111,6 +157,12 @@ std::vector<uint8_t> Encode(Codec codec, const uint8_t* data, size_t size, int v
 }
 
 Result<std::vector<uint8_t>> Decode(Codec codec, const uint8_t* data, size_t size, size_t raw_size, int value_size) {
+  // Before anything is allocated: no codec here stands for more than kMaxCodecRatio bytes a byte.
+  if (raw_size / kMaxCodecRatio > size || (raw_size > 0 && size == 0)) {
+    return TooLarge(std::string(CodecName(codec)) + ": " + std::to_string(size) + " coded bytes cannot hold the " +
+                    std::to_string(raw_size) + " declared (at most " + std::to_string(kMaxCodecRatio) +
+                    " bytes a byte); the sender's sizes are wrong");
+  }
   switch (codec) {
     case Codec::kNone:
       if (size != raw_size) {
@@ -121,18 +173,7 @@ Result<std::vector<uint8_t>> Decode(Codec codec, const uint8_t* data, size_t siz
       if (value_size == 1) return Rle0Decode<uint8_t>(data, size, raw_size);
       if (value_size == 2) return Rle0Decode<uint16_t>(data, size, raw_size);
       return Rle0Decode<uint32_t>(data, size, raw_size);
-    case Codec::kZstd: {
-      const unsigned long long content = ZSTD_getFrameContentSize(data, size);
-      if (content == ZSTD_CONTENTSIZE_ERROR) return Corrupt("zstd: not a zstd frame");
-      if (content != ZSTD_CONTENTSIZE_UNKNOWN && content != raw_size) {
-        return Corrupt("zstd: frame holds " + std::to_string(content) + " bytes, " + std::to_string(raw_size) + " declared");
-      }
-      std::vector<uint8_t> out(raw_size);
-      const size_t n = ZSTD_decompress(out.data(), out.size(), data, size);
-      if (ZSTD_isError(n)) return Corrupt(std::string("zstd: ") + ZSTD_getErrorName(n));
-      if (n != raw_size) return Corrupt("zstd: decodes to " + std::to_string(n) + " bytes, " + std::to_string(raw_size) + " declared");
-      return out;
-    }
+    case Codec::kZstd: return ZstdDecode(data, size, raw_size);
   }
   return Corrupt("unknown codec " + std::to_string(static_cast<uint32_t>(codec)));
 }

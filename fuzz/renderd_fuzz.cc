@@ -1,0 +1,158 @@
+// libFuzzer target: sequences of CELL_REQUESTs through the render server's real path, as
+// renderd serves them (make fuzz FUZZ_TARGET=renderd_fuzz; `make fuzz` runs both targets). Each
+// input is one connection's worth of requests against a fresh small BlockCache and VolumeStore and
+// a small --max-cell-mb: every request is encoded, decoded as the server decodes it
+// (DecodeCellRequest), then PrepareCell (admit into the cache and the assembled volumes) and,
+// when that succeeds, RenderPreparedCell. Blocks reuse hashes sent earlier in the same input, at
+// other positions, with other types and extents; coded data is either right or the fuzzer's
+// bytes. Volumes and images are tiny so that one input costs microseconds. It must never crash,
+// read out of bounds, leak, or return a result of the wrong size.
+#include <fuzzer/FuzzedDataProvider.h>
+
+#include <cstdint>
+#include <vector>
+
+#include "renderd/protocol.h"
+#include "renderd/server.h"
+#include "xdr/codec.h"
+#include "xdr/messages.h"
+#include "xdr/xdr.h"
+
+using namespace shastra;
+
+namespace {
+
+constexpr uint64_t kCache = 16 << 10;     // bytes of blocks, and as much for assembled volumes
+constexpr uint64_t kMaxBrick = 64 << 10;  // this run's --max-cell-mb
+
+struct Sent {
+  xdr::BlockHash hash;
+  std::vector<uint8_t> coded;  // as it was sent (with the codec of its request)
+  uint64_t raw_size;
+};
+
+// The fixed part of a request: a tiny image, one grey transfer function, the fuzzer's camera.
+xdr::CellRequest Base(FuzzedDataProvider& in) {
+  RenderSettings s;
+  s.width = in.ConsumeIntegralInRange(1, 8);
+  s.height = in.ConsumeIntegralInRange(1, 8);
+  s.camera.azimuth = in.ConsumeIntegralInRange(-180, 180);
+  s.camera.elevation = in.ConsumeIntegralInRange(-90, 90);
+  s.camera.projection = in.ConsumeBool() ? Projection::kPerspective : Projection::kOrthographic;
+  s.shading = static_cast<Shading>(in.ConsumeIntegralInRange(0, 2));
+  s.sampler = static_cast<Sampler>(in.ConsumeIntegralInRange(0, 1));
+  s.empty_space_skipping = in.ConsumeBool();
+  s.tf.opacity = {{0, 0}, {100, 0.5}, {255, 1}};
+  s.tf.color = {{0, 0, 0, 0}, {255, 1, 1, 1}};
+  xdr::CellRequest m;
+  SettingsToWire(s, &m);
+  m.x = in.ConsumeIntegralInRange(0, s.width - 1);
+  m.y = in.ConsumeIntegralInRange(0, s.height - 1);
+  m.w = in.ConsumeIntegralInRange(1, s.width - m.x);
+  m.h = in.ConsumeIntegralInRange(1, s.height - m.y);
+  m.scalar_type = in.ConsumeIntegralInRange(0, 3);
+  // Mostly one of two shapes (so that slots and blocks are shared), sometimes any small one.
+  const int shape = in.ConsumeIntegralInRange(0, 3);
+  for (int a = 0; a < 3; ++a) {
+    m.dims[a] = shape == 0 ? 9 : shape == 1 ? 6 : in.ConsumeIntegralInRange(1, 12);
+    m.spacing[a] = 1;
+  }
+  m.codec = in.ConsumeIntegralInRange(0, 2);
+  return m;
+}
+
+std::vector<uint8_t> Voxels(FuzzedDataProvider& in, size_t bytes) {
+  std::vector<uint8_t> v(bytes, 0);
+  const uint8_t fill = in.ConsumeIntegral<uint8_t>();
+  for (size_t i = 0; i < bytes; i += 7) v[i] = fill;
+  return v;
+}
+
+int ValueSize(const xdr::CellRequest& m) { return static_cast<int>(ScalarSize(static_cast<ScalarType>(m.scalar_type))); }
+
+void Footprint(FuzzedDataProvider& in, xdr::CellRequest* m) {
+  m->mode = 0;
+  m->z0 = in.ConsumeIntegralInRange<int64_t>(0, m->dims[2] - 1);
+  const int64_t n = in.ConsumeIntegralInRange<int64_t>(0, m->dims[2] - m->z0);
+  uint64_t voxels = 0;
+  for (int64_t k = 0; k < n; ++k) {
+    xdr::WireSlice r;
+    r.x0 = in.ConsumeIntegralInRange<int64_t>(0, m->dims[0]);
+    r.x1 = in.ConsumeIntegralInRange<int64_t>(r.x0, m->dims[0]);
+    r.y0 = in.ConsumeIntegralInRange<int64_t>(0, m->dims[1]);
+    r.y1 = in.ConsumeIntegralInRange<int64_t>(r.y0, m->dims[1]);
+    voxels += static_cast<uint64_t>((r.x1 - r.x0) * (r.y1 - r.y0));
+    m->slices.push_back(r);
+  }
+  m->raw_size = voxels * static_cast<uint64_t>(ValueSize(*m));
+  if (in.ConsumeBool()) {
+    const auto raw = Voxels(in, m->raw_size);
+    m->data = xdr::Encode(static_cast<xdr::Codec>(m->codec), raw.data(), raw.size(), ValueSize(*m));
+  } else {
+    m->data = in.ConsumeBytes<uint8_t>(in.ConsumeIntegralInRange(0, 64));
+  }
+}
+
+void Blocks(FuzzedDataProvider& in, std::vector<Sent>* sent, xdr::CellRequest* m) {
+  m->mode = 1;
+  for (int a = 0; a < 3; ++a) {
+    m->box[a] = in.ConsumeIntegralInRange<int64_t>(0, m->dims[a] - 1);
+    m->box[a + 3] = in.ConsumeIntegralInRange<int64_t>(m->box[a] + 1, m->dims[a]);
+  }
+  m->block_side = in.ConsumeBool() ? 4 : 8;
+  const int n = in.ConsumeIntegralInRange(0, 6);
+  for (int k = 0; k < n; ++k) {
+    xdr::WireBlock b;
+    b.bx = in.ConsumeIntegralInRange(0, 3), b.by = in.ConsumeIntegralInRange(0, 3), b.bz = in.ConsumeIntegralInRange(0, 3);
+    auto ext = xdr::BlockExtent(m->dims, m->block_side, b.bx, b.by, b.bz);
+    const int how = in.ConsumeIntegralInRange(0, 3);
+    if (how == 0 && !sent->empty()) {  // a hash sent before, named here (maybe elsewhere, maybe with data)
+      const Sent& s = (*sent)[in.ConsumeIntegralInRange<size_t>(0, sent->size() - 1)];
+      b.hash = s.hash;
+      if (in.ConsumeBool()) b.has_data = 1, b.raw_size = s.raw_size, b.data = s.coded;
+    } else {
+      // Data for this position's extent, or (how 3) for a one-voxel block under this position.
+      if (how == 3) ext = {1, 1, 1};
+      const ScalarType type = static_cast<ScalarType>(m->scalar_type);
+      const auto raw = Voxels(in, static_cast<size_t>(ext[0] * ext[1] * ext[2]) * ScalarSize(type));
+      b.hash = HashBlock(type, ext, raw.data(), raw.size());
+      b.has_data = how != 2;
+      if (b.has_data) {
+        b.raw_size = raw.size();
+        b.data = xdr::Encode(static_cast<xdr::Codec>(m->codec), raw.data(), raw.size(), ValueSize(*m));
+        if (in.ConsumeIntegralInRange(0, 7) == 0) b.data = in.ConsumeBytes<uint8_t>(in.ConsumeIntegralInRange(0, 32));
+        sent->push_back({b.hash, b.data, b.raw_size});
+      }
+    }
+    m->blocks.push_back(std::move(b));
+  }
+}
+
+}  // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  FuzzedDataProvider in(data, size);
+  BlockCache cache(kCache);
+  VolumeStore volumes(kCache);
+  std::vector<Sent> sent;
+  for (int step = 0; step < 8 && in.remaining_bytes() > 0; ++step) {
+    xdr::CellRequest m = Base(in);
+    if (in.ConsumeBool()) Blocks(in, &sent, &m);
+    else Footprint(in, &m);
+    // Through the wire as renderd reads it: what the decoder refuses never reaches PrepareCell.
+    const std::vector<uint8_t> body = xdr::EncodeCellRequest(m, 1);
+    xdr::Decoder d(body.data(), body.size());
+    xdr::Header h;
+    xdr::CellRequest got;
+    if (!xdr::DecodeHeader(&d, &h) || !xdr::DecodeCellRequest(&d, &got)) continue;
+    auto prepared = PrepareCell(std::move(got), &cache, kMaxBrick, &volumes);
+    if (!prepared.ok()) continue;
+    auto result = RenderPreparedCell(prepared.value(), 1);
+    if (result.ok() && (result->rgba.size() != static_cast<size_t>(m.w * m.h) * 4 ||
+                        result->depth.size() != static_cast<size_t>(m.w * m.h))) {
+      __builtin_trap();
+    }
+    if (cache.used() > kCache) __builtin_trap();
+  }
+  return 0;
+}
