@@ -103,6 +103,7 @@ bench: deps
 # cell requests through the render server's PrepareCell / admit / RenderPreparedCell with a small
 # cache). FUZZ_TARGET=name runs only that one.
 FUZZ_SECONDS ?= 60
+comma := ,
 FUZZ_TARGETS := frame_fuzz renderd_fuzz
 FUZZ_TARGET  ?= $(FUZZ_TARGETS)
 FUZZ_FLAGS := -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -ffp-contract=off -I. -I/usr/include/tirpc \
@@ -113,9 +114,12 @@ FUZZ_LIB_SRCS_renderd_fuzz := $(FUZZ_LIB_SRCS_frame_fuzz) renderd/server.cc rend
   volume/renderer.cc volume/cast_sse2.cc volume/cast_avx2.cc volume/gradients.cc volume/transfer_function.cc \
   volume/view.cc volume/partition.cc volume/volume.cc volume/io_util.cc volume/nrrd.cc volume/metaimage.cc \
   volume/nifti.cc volume/dicom.cc base/subprocess.cc
+# volume/ (the caster, readers) is checked by the sanitizers but not traced for coverage, at -O2:
+# the fuzzers steer by the decoders' and the server's branches, and a cast costs 50 times less.
 $(BUILD)/fuzz/obj/%.o: %.cc
 	@mkdir -p $(dir $@)
-	clang++ $(FUZZ_OBJ_FLAGS) $(if $(filter volume/cast_avx2.cc,$<),-mavx2) -MMD -MP -c $< -o $@
+	clang++ $(if $(filter volume/%,$<),$(subst -O1,-O2,$(subst -fsanitize=fuzzer-no-link$(comma),-fsanitize=,$(FUZZ_OBJ_FLAGS))),$(FUZZ_OBJ_FLAGS)) \
+	  $(if $(filter volume/cast_avx2.cc,$<),-mavx2) -MMD -MP -c $< -o $@
 -include $(wildcard $(BUILD)/fuzz/obj/*/*.d)
 fuzz_objs = $(patsubst %.cc,$(BUILD)/fuzz/obj/%.o,$(FUZZ_LIB_SRCS_$(1)))
 $(BUILD)/fuzz/frame_fuzz: fuzz/frame_fuzz.cc $(call fuzz_objs,frame_fuzz)

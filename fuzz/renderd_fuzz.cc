@@ -5,8 +5,9 @@
 // (DecodeCellRequest), then PrepareCell (admit into the cache and the assembled volumes) and,
 // when that succeeds, RenderPreparedCell. Blocks reuse hashes sent earlier in the same input, at
 // other positions, with other types and extents; coded data is either right or the fuzzer's
-// bytes. Volumes and images are tiny so that one input costs microseconds. It must never crash,
-// read out of bounds, leak, or return a result of the wrong size.
+// bytes. Volumes and images are tiny, and at most one cell an input (the one it picks) is cast, so
+// that an input costs little more than one small cast. It must never crash, read out of bounds,
+// leak, or return a result of the wrong size.
 #include <fuzzer/FuzzedDataProvider.h>
 
 #include <cstdint>
@@ -135,6 +136,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   BlockCache cache(kCache);
   VolumeStore volumes(kCache);
   std::vector<Sent> sent;
+  bool cast = false;
   for (int step = 0; step < 8 && in.remaining_bytes() > 0; ++step) {
     xdr::CellRequest m = Base(in);
     if (in.ConsumeBool()) Blocks(in, &sent, &m);
@@ -146,7 +148,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     xdr::CellRequest got;
     if (!xdr::DecodeHeader(&d, &h) || !xdr::DecodeCellRequest(&d, &got)) continue;
     auto prepared = PrepareCell(std::move(got), &cache, kMaxBrick, &volumes);
-    if (!prepared.ok()) continue;
+    if (!prepared.ok() || cast || !in.ConsumeBool()) continue;
+    cast = true;
     auto result = RenderPreparedCell(prepared.value(), 1);
     if (result.ok() && (result->rgba.size() != static_cast<size_t>(m.w * m.h) * 4 ||
                         result->depth.size() != static_cast<size_t>(m.w * m.h))) {

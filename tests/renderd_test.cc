@@ -591,6 +591,7 @@ TEST_CASE("renderd refuses bricks its request cannot fill and zstd sizes its byt
                                            RenderdPrefix());
   REQUIRE(!sa.empty());
   const std::vector<uint8_t> before = NormalRender(sa);
+  const long rss_before = RssMiB(a.pid());
   Peer peer(test::PortOf(sa));
   const uint32_t too_large = static_cast<uint32_t>(xdr::WireError::kTooLarge);
   constexpr int64_t kSide = int64_t{1} << 20;
@@ -656,9 +657,9 @@ TEST_CASE("renderd refuses bricks its request cannot fill and zstd sizes its byt
   // The same connection and the server go on; nothing above was allocated.
   CHECK(peer.Ask(HostileBase(4, 4, 4), 8).code == 0);  // a cell that sees no voxels: its (empty) result
   const long rss = RssMiB(a.pid());
-  INFO("renderd VmRSS after the hostile requests: " << rss << " MiB");
-  CHECK(rss > 0);
-  CHECK(rss < 200);
+  INFO("renderd VmRSS " << rss_before << " MiB before the hostile requests, " << rss << " MiB after");
+  CHECK(rss_before > 0);
+  CHECK(rss < rss_before + 64);  // what they declared: 1, 4, 128 MiB and 2^60 voxels
   CHECK(NormalRender(sa) == before);
   const std::string log = test::ReadFileBytes(dir.file("a.log"));
   CHECK_THAT(log, Catch::Contains("cells up to 1024 MiB") && Catch::Contains("refused (error)"));
