@@ -132,7 +132,7 @@ fuzz: deps $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGET))
 	@for t in $(FUZZ_TARGET); do \
 	  mkdir -p $(BUILD)/fuzz/corpus-$$t $(BUILD)/fuzz/seeds-$$t; \
 	  if [ $$t = frame_fuzz ]; then $(BUILD)/fuzz/$$t --write-seeds $(BUILD)/fuzz/seeds-$$t || exit 1; fi; \
-	  $(BUILD)/fuzz/$$t -max_total_time=$(FUZZ_SECONDS) -max_len=65536 -timeout=10 \
+	  UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 $(BUILD)/fuzz/$$t -max_total_time=$(FUZZ_SECONDS) -max_len=65536 -timeout=10 \
 	    $(BUILD)/fuzz/corpus-$$t $(BUILD)/fuzz/seeds-$$t || exit 1; \
 	done
 

@@ -478,6 +478,7 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
       size_t at = 0;
       for (int64_t k = fp.z0; k < fp.z1; ++k) {
         const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
+        if (r.empty()) continue;  // carries no voxels, and may lie outside the box (found by renderd_fuzz)
         for (int64_t y = r.y0; y < r.y1; ++y) {
           const size_t n = static_cast<size_t>(r.x1 - r.x0) * vs;
           const size_t dst = (((k - brick.offset[2]) * brick.dims[1] + (y - brick.offset[1])) * brick.dims[0] +

@@ -40,7 +40,7 @@ std::vector<uint8_t> Rle0Encode(const uint8_t* data, size_t size) {
     i += run;
   }
   std::vector<uint8_t> bytes(out.size() * sizeof(U));
-  std::memcpy(bytes.data(), out.data(), bytes.size());
+  if (!out.empty()) std::memcpy(bytes.data(), out.data(), bytes.size());
   return bytes;
 }
 
