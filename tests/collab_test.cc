@@ -42,6 +42,16 @@ std::unique_ptr<Interactive> Poly(const TempDir& dir, const std::string& user, c
 
 bool Ok(const std::string& result) { return result.rfind("ok", 0) == 0; }
 
+// ana creates a session at `addr` and bo joins it at her invitation.
+std::pair<std::unique_ptr<Interactive>, std::unique_ptr<Interactive>> AnaInvitesBo(const TempDir& dir,
+                                                                                  const std::string& addr) {
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session invite bo")));
+  CHECK(Ok(bo->Command("session join " + addr)));
+  return {std::move(ana), std::move(bo)};
+}
+
 // "digest D" of the shared state after everything ordered so far.
 std::string Digest(Interactive* p) {
   const std::string r = p->Command("sync");
@@ -389,10 +399,7 @@ TEST_CASE("A client killed while holding the baton and a hot spot releases both 
   TempDir dir;
   Process m;
   const std::string addr = StartManager(&m, dir, "m.log", {"--away-timeout-ms", "300"});
-  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
-  CHECK(Ok(ana->Command("session create " + addr)));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  auto [ana, bo] = AnaInvitesBo(dir, addr);
   CHECK(Ok(ana->Command("baton pass bo")));
   CHECK(Ok(bo->Command("take view/head.tf")));
   CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy baton holds view/head.tf"));
@@ -404,16 +411,12 @@ TEST_CASE("A client killed while holding the baton and a hot spot releases both 
   CHECK(Ok(ana->Command("view head azimuth 5")));  // ana holds the baton again
 }
 
-
 TEST_CASE("A second POLY claiming a member's name is refused and never evicts her: the real ana stays connected and leader",
           "[security][session]") {
   TempDir dir;
   Process m;
   const std::string addr = StartManager(&m, dir, "m.log");
-  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
-  CHECK(Ok(ana->Command("session create " + addr)));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  auto [ana, bo] = AnaInvitesBo(dir, addr);
   const std::string who = ana->Command("who");
   CHECK_THAT(who, Catch::Contains("REGULATED") && Catch::Contains("ana leader"));
   // The issue's sequence: another `poly --user ana` rejoins and gives leader's orders.
@@ -450,10 +453,7 @@ TEST_CASE("Text others chose is printed with control characters escaped; user na
   TempDir dir;
   Process m;
   const std::string addr = StartManager(&m, dir, "m.log");
-  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
-  CHECK(Ok(ana->Command("session create " + addr)));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  auto [ana, bo] = AnaInvitesBo(dir, addr);
   // A say with a terminal escape reaches bo escaped, never raw.
   CHECK(Ok(ana->Command("say look \x1b[2J\x1b]0;owned\x07 here")));
   CHECK(bo->WaitEvent("event say ana look \\x1b[2J\\x1b]0;owned\\x07 here"));

@@ -361,15 +361,23 @@ TEST_CASE("Daemon drops a peer that trickles a message after the deadline", "[se
   CHECK(RenderThrough(scene, {sa}) == RenderImage(scene.volume, scene.settings, 1)->rgba);
 }
 
-TEST_CASE("Blocking client gives up on a server that trickles its reply, within its deadline", "[security][xdr]") {
+// A listening socket on 127.0.0.1 at an ephemeral port (in *port).
+int ListenLoopback(int backlog, int* port) {
   const int listener = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in a{};
   a.sin_family = AF_INET;
   a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
   REQUIRE(::bind(listener, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0);
-  REQUIRE(::listen(listener, 1) == 0);
+  REQUIRE(::listen(listener, backlog) == 0);
   socklen_t len = sizeof a;
   REQUIRE(::getsockname(listener, reinterpret_cast<sockaddr*>(&a), &len) == 0);
+  *port = ntohs(a.sin_port);
+  return listener;
+}
+
+TEST_CASE("Blocking client gives up on a server that trickles its reply, within its deadline", "[security][xdr]") {
+  int port = 0;
+  const int listener = ListenLoopback(1, &port);
   const auto reply = xdr::FrameRecord(xdr::EncodeHello({2, 2, "renderd", "a trickling server"}, 1));
   std::atomic<size_t> sent{0};
   std::thread server([&] {
@@ -389,7 +397,7 @@ TEST_CASE("Blocking client gives up on a server that trickles its reply, within 
   size_t sent_when_done = 0;
   {
     xdr::Client c;
-    st = c.Open("127.0.0.1:" + std::to_string(ntohs(a.sin_port)), "client", "", 600);
+    st = c.Open("127.0.0.1:" + std::to_string(port), "client", "", 600);
     sent_when_done = sent;
   }  // closed: the server stops
   server.join();
@@ -407,15 +415,7 @@ TEST_CASE("Blocking client gives up on a server that trickles its reply, within 
 class Relay {
  public:
   explicit Relay(int target_port) : target_(target_port) {
-    listener_ = ::socket(AF_INET, SOCK_STREAM, 0);
-    sockaddr_in a{};
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    REQUIRE(::bind(listener_, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0);
-    REQUIRE(::listen(listener_, 8) == 0);
-    socklen_t len = sizeof a;
-    REQUIRE(::getsockname(listener_, reinterpret_cast<sockaddr*>(&a), &len) == 0);
-    port_ = ntohs(a.sin_port);
+    listener_ = ListenLoopback(8, &port_);
     REQUIRE(::pipe(stop_) == 0);
     thread_ = std::thread([this] { Run(); });
   }
