@@ -18,6 +18,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <map>
 #include <memory>
@@ -104,8 +105,15 @@ bool Throughput(Clients& clients, Manager& m, int per_client) {
   return !failed;
 }
 
+// CPU seconds this process (the clients) has used.
+double SelfCpuSeconds() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
+}
+
 // Latency at a fixed rate: u0 sends 1000/s; the others time each broadcast. False when none arrived.
-bool Latency(Clients& clients, int seconds) {
+bool Latency(Clients& clients, Manager& m, int seconds) {
   const int nclients = static_cast<int>(clients.size());
   std::mutex mu;
   std::map<std::string, Clock::time_point> sent;  // by value
@@ -128,6 +136,8 @@ bool Latency(Clients& clients, int seconds) {
     });
   }
   const int rate = 1000, count = rate * seconds;
+  const double cpu0 = m.CpuSeconds(), self0 = SelfCpuSeconds();
+  const auto t0 = Clock::now();
   auto next = Clock::now();
   for (int k = 0; k < count; ++k) {
     next += std::chrono::microseconds(1000000 / rate);
@@ -143,9 +153,15 @@ bool Latency(Clients& clients, int seconds) {
   std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let the last broadcasts arrive
   stop = true;
   for (auto& t : readers) t.join();
+  const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
+  const double cpu = m.CpuSeconds() - cpu0, self = SelfCpuSeconds() - self0;
   for (int i = 1; i < nclients; ++i) clients[static_cast<size_t>(i)]->link->on_action = nullptr;
-  std::printf("broadcast latency at %d actions/s to %d clients: p50 %.2f ms, p99 %.2f ms (%zu deliveries)\n", rate,
-              nclients - 1, Percentile(latencies, 0.5), Percentile(latencies, 0.99), latencies.size());
+  // Which side saturates first: here the clients share this machine's cores with the manager.
+  std::printf("broadcast latency at %d actions/s to %d clients: p50 %.2f ms, p99 %.2f ms (%zu of %d deliveries); "
+              "the manager used %.0f%% of one core (%.1f us per delivery), the clients %.0f%%\n",
+              rate, nclients - 1, Percentile(latencies, 0.5), Percentile(latencies, 0.99), latencies.size(),
+              count * (nclients - 1), 100 * cpu / secs, latencies.empty() ? 0.0 : 1e6 * cpu / latencies.size(),
+              100 * self / secs);
   return !latencies.empty();
 }
 
@@ -220,7 +236,7 @@ int Main(int argc, char** argv) {
     std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)%s\n\n",
                 nclients, m.address().c_str(), dir.c_str(), secret.empty() ? "" : ", TLS 1.3 (a shared secret)");
     if (!Throughput(clients, m, per_client)) rc = 1;
-    if (!Latency(clients, seconds)) rc = 1;
+    if (!Latency(clients, m, seconds)) rc = 1;
 
     // Catch-up of a late joiner after 10 000 actions.
     const uint64_t seq_now = clients[0]->engine.state().seq;

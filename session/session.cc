@@ -185,6 +185,8 @@ class Daemon::Impl {
   std::vector<std::vector<uint8_t>> unwritten_;
   std::vector<Pending> pending_;
   bool flush_scheduled_ = false;
+  size_t flush_seen_ = 0;                     // pending_.size() when Flush last looked
+  std::chrono::steady_clock::time_point flush_first_;  // when the oldest pending request was decided
   std::map<xdr::Connection*, ConnPtr> conns_;
   std::map<xdr::Connection*, std::string> user_of_;
   std::map<std::string, xdr::Connection*> conn_of_;
@@ -341,13 +343,25 @@ void Daemon::Impl::Schedule(Pending p) {
   pending_.push_back(std::move(p));
   if (flush_scheduled_) return;
   flush_scheduled_ = true;
+  flush_seen_ = 0;
+  flush_first_ = std::chrono::steady_clock::now();
   // After the requests already read are decided: one fdatasync for all of them.
   asio::post(io_, [this] { Flush(); });
 }
 
+// Group commit. A TLS stream hands over one record per read completion, each queued behind this
+// Flush, so Flush waits one more turn of the event loop while the batch is still growing: the
+// requests already received join this fdatasync instead of each paying for its own. The batch is
+// closed at 1024 requests or 2 ms after its first.
 void Daemon::Impl::Flush() {
-  flush_scheduled_ = false;
   if (failed_) return;
+  if (pending_.size() > flush_seen_ && pending_.size() < 1024 &&
+      std::chrono::steady_clock::now() - flush_first_ < std::chrono::milliseconds(2)) {
+    flush_seen_ = pending_.size();
+    asio::post(io_, [this] { Flush(); });
+    return;
+  }
+  flush_scheduled_ = false;
   if (!unwritten_.empty()) {
     std::vector<uint8_t> all;
     for (const auto& r : unwritten_) all.insert(all.end(), r.begin(), r.end());
