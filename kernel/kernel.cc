@@ -313,6 +313,7 @@ xdr::ConnOptions kernel::Daemon::Impl::Options() const {
   o.name = name_;
   o.secret = cfg_.secret;
   o.log = [this](const std::string& text) { Log(text); };
+  o.message_deadline_ms = cfg_.limits.message_deadline_ms;
   return o;
 }
 
@@ -373,10 +374,13 @@ void kernel::Daemon::Impl::Refuse(xdr::Connection* c, uint32_t id, const std::st
 }
 
 void kernel::Daemon::Impl::Accept() {
-  xdr::AcceptLoop(acceptor_.get(), Options(), [this](const ConnPtr& c) {
-    Serve(c);
-    c->Start();
-  });
+  xdr::AcceptLoop(
+      acceptor_.get(), Options(),
+      [this](const ConnPtr& c) {
+        Serve(c);
+        c->Start();
+      },
+      cfg_.limits);
 }
 
 void kernel::Daemon::Impl::Serve(const ConnPtr& c) {

@@ -37,6 +37,7 @@
 
 #include "base/status.h"
 #include "xdr/messages.h"
+#include "xdr/limits.h"
 
 namespace shastra {
 class Env;
@@ -78,6 +79,7 @@ struct Config {
   int renderd_threads = 0;             // --threads for spawned render servers; 0: all cores
   int max_children = 64;               // spawned processes alive at once, in all
   int max_children_per_connection = 32;  // of those, asked for by one connection (a peer's included)
+  xdr::NetLimits limits = xdr::Limits();  // on the connections it accepts, and its message deadline
   // Where spawned session managers keep their files: a private directory (this user's, mode
   // 0700; Start refuses any other); empty: /tmp/shastra-UID, created so.
   std::string state_dir;

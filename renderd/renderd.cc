@@ -155,7 +155,7 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
   });
 }
 
-void Accept(Server* server, tcp::acceptor* acceptor) {
+void Accept(Server* server, tcp::acceptor* acceptor, const xdr::NetLimits& limits) {
   xdr::AcceptLoop(acceptor, server->conn, [server](const std::shared_ptr<xdr::Connection>& c) {
     Log("connect " + c->peer());
     auto queued = std::make_shared<uint32_t>(0);  // this connection's cells queued or rendering
@@ -173,7 +173,7 @@ void Accept(Server* server, tcp::acceptor* acceptor) {
     };
     c->on_close = [](xdr::Connection* conn, const std::string& why) { Log("disconnect " + conn->peer() + " (" + why + ")"); };
     c->Start();
-  });
+  }, limits);
 }
 
 }  // namespace
@@ -185,6 +185,7 @@ int renderd::Serve(const Config& config) {
   server.conn.secret = config.secret;
   server.conn.max_record = config.max_record;
   server.conn.log = [](const std::string& text) { Log(text); };
+  server.conn.message_deadline_ms = config.limits.message_deadline_ms;
   server.max_brick_bytes = config.max_brick_bytes;
   server.max_queued = config.max_queued;
   server.max_queued_total = config.max_queued_total;
@@ -225,7 +226,7 @@ int renderd::Serve(const Config& config) {
     acceptor.close();
     server.io.stop();
   });
-  Accept(&server, &acceptor);
+  Accept(&server, &acceptor, config.limits);
   server.io.run();
   pool.stop();
   pool.join();

@@ -13,6 +13,8 @@
 #include <cstdint>
 #include <string>
 
+#include "xdr/limits.h"
+
 namespace shastra::renderd {
 
 struct Config {
@@ -29,6 +31,7 @@ struct Config {
   std::string secret;                  // empty: no challenge-response
   bool insecure = false;               // allow a non-loopback listen without a secret
   std::string kernel;                  // HOST:PORT to register with; empty: none
+  xdr::NetLimits limits = xdr::Limits();  // on the connections it accepts, and its message deadline
 };
 
 // Runs the server; returns the process exit code (2 for a listen address it cannot use).

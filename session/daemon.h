@@ -22,6 +22,7 @@
 #include <string>
 
 #include "base/status.h"
+#include "xdr/limits.h"
 
 namespace shastra {
 class Env;
@@ -43,6 +44,7 @@ struct DaemonConfig {
   bool new_state = false;              // state_path must not exist: a new session (the kernel's spawns)
   double changes_per_s = 500;          // per member: actions, take, release (bursts of 4 s worth)
   double says_per_s = 5;               // per member: say (bursts of 4 s worth)
+  xdr::NetLimits limits = xdr::Limits();  // on the connections it accepts, and its message deadline
 };
 
 // The most a manager reads back of its session file or journal at a restart (a journal stays

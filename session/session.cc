@@ -159,7 +159,8 @@ class Daemon::Impl {
   Status WriteSnapshot();
   void OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d);
   void Schedule(Pending p);
-  void Flush();
+  void Flush();   // the group commit: Commit once the batch stops growing
+  void Commit();  // journal what is unwritten, one fdatasync, then the replies and events
   void Deliver(const session::Event& e);
   void Broadcast(const xdr::SessionEvent& m, const xdr::Connection* except);
   void SendTo(const std::string& user, const xdr::SessionEvent& e);
@@ -266,7 +267,7 @@ Status Daemon::Impl::Recover() {
     if (!manager_.Away(user).empty()) Journal(user, "away");
     StartExpiry(user);
   }
-  if (!unwritten_.empty()) Flush();
+  if (!unwritten_.empty()) Commit();
   if (failed_) return IoError(journal + ": cannot record who is away after the restart; see the log");
   Log("recovered " + cfg_.state_path + ": " + std::to_string(manager_.state().members.size()) + " members, action seq " +
       std::to_string(manager_.shared().seq) + ", " + std::to_string(replayed) + " journal records replayed");
@@ -361,7 +362,12 @@ void Daemon::Impl::Flush() {
     asio::post(io_, [this] { Flush(); });
     return;
   }
+  Commit();
+}
+
+void Daemon::Impl::Commit() {
   flush_scheduled_ = false;
+  if (failed_) return;
   if (!unwritten_.empty()) {
     std::vector<uint8_t> all;
     for (const auto& r : unwritten_) all.insert(all.end(), r.begin(), r.end());
@@ -590,6 +596,7 @@ Status Daemon::Impl::Start() {
   options_.name = cfg_.name.empty() ? "session:" + std::to_string(::getpid()) : cfg_.name;
   options_.secret = cfg_.secret;
   options_.log = [this](const std::string& text) { Log(text); };
+  options_.message_deadline_ms = cfg_.limits.message_deadline_ms;
   if (!cfg_.kernel.empty()) {
     // Registered from the loop, and again whenever the kernel comes back.
     xdr::WireService entry;
@@ -613,13 +620,13 @@ void Daemon::Impl::Accept() {
     c->on_message = [this](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) { OnRequest(conn, h, d); };
     c->on_close = [this](xdr::Connection* conn, const std::string&) { OnClose(conn); };
     c->Start();
-  });
+  }, cfg_.limits);
 }
 
 void Daemon::Impl::Stop(const std::string& why) {
   asio::post(io_, [this, why] {
     Log(why + ": stopping");
-    Flush();
+    Commit();
     if (!failed_ && !cfg_.state_path.empty()) (void)WriteSnapshot();
     io_.stop();
   });

@@ -235,12 +235,12 @@ TEST_CASE("Daemon with a secret refuses a plaintext peer's records beyond HELLO,
 TEST_CASE("Daemon refuses connections beyond its per-peer cap and keeps serving others", "[security][xdr]") {
   TempDir dir;
   Process a;
-  const std::string sa = StartRenderd(&a, dir, "a");
+  const uint32_t cap = 40;  // --max-connections-per-peer (the default, 128, is tested through the flags' help)
+  const std::string sa = StartRenderd(&a, dir, "a", {}, {"--max-connections-per-peer", std::to_string(cap)});
   const int port = test::PortOf(sa);
   const Scene scene = SmallScene();
   const auto before = RenderThrough(scene, {sa});
-  const uint32_t cap = xdr::Limits().max_per_peer;  // 128 unless the environment says otherwise
-  constexpr int kIdle = 300;
+  constexpr int kIdle = 150;
   REQUIRE(cap < kIdle);
   const long rss0 = VmRssKb(a.pid());
   std::vector<int> fds;
@@ -278,13 +278,14 @@ TEST_CASE("Daemon refuses connections beyond its per-peer cap and keeps serving 
   // While 127.0.0.2 holds its connections, 127.0.0.1 is served, with the same image.
   CHECK(RenderThrough(scene, {sa}) == before);
   for (int fd : fds) ::close(fd);
-  CHECK_THAT(test::ReadFileBytes(log_path), Catch::Contains("SHASTRA_MAX_CONNECTIONS_PER_PEER=" + std::to_string(cap)));
+  CHECK_THAT(test::ReadFileBytes(log_path), Catch::Contains("--max-connections-per-peer " + std::to_string(cap)));
 }
 
 TEST_CASE("Kernel at its connection cap refuses the next one, logs it, and serves once one closes",
           "[security][xdr][kernel]") {
   TempDir dir;
   Process k;
+  // The limit from the environment (the per-peer test above and the session's below use the flags).
   const std::string ka = test::StartDaemon(&k, "kernel", {}, dir.file("k.log"), "127.0.0.1:0",
                                            {"/usr/bin/env", "SHASTRA_MAX_CONNECTIONS=8"});
   REQUIRE(!ka.empty());
@@ -298,13 +299,34 @@ TEST_CASE("Kernel at its connection cap refuses the next one, logs it, and serve
   for (int i = 0; i < 8; ++i) idle.push_back(ConnectFrom("127.0.0.4", test::PortOf(ka)));
   const int extra = ConnectFrom("127.0.0.5", test::PortOf(ka));
   CHECK_THAT(Errors(ReadToClose(extra)), Catch::Contains("too many connections: this kernel has 8 open") &&
-                                             Catch::Contains("SHASTRA_MAX_CONNECTIONS=8"));
+                                             Catch::Contains("--max-connections 8"));
   ::close(extra);
   ::close(idle.back());  // one place comes free
   idle.pop_back();
   CHECK(test::Eventually([&] { return listing() == before; }));  // the same directory as before
   for (int fd : idle) ::close(fd);
   CHECK_THAT(test::ReadFileBytes(dir.file("k.log")), Catch::Contains("too many connections"));
+}
+
+TEST_CASE("Session manager takes its connection cap from --max-connections over the environment",
+          "[security][xdr][session]") {
+  TempDir dir;
+  Process s;
+  const std::string sa = test::StartDaemon(&s, "session", {"--max-connections", "2"}, dir.file("s.log"), "127.0.0.1:0",
+                                           {"/usr/bin/env", "SHASTRA_MAX_CONNECTIONS=100"});
+  REQUIRE(!sa.empty());
+  std::vector<int> idle;
+  for (int i = 0; i < 2; ++i) idle.push_back(ConnectFrom("127.0.0.6", test::PortOf(sa)));
+  const int extra = ConnectFrom("127.0.0.7", test::PortOf(sa));
+  CHECK_THAT(Errors(ReadToClose(extra)), Catch::Contains("too many connections: this session has 2 open") &&
+                                             Catch::Contains("--max-connections 2"));
+  ::close(extra);
+  for (int fd : idle) ::close(fd);
+  // Once they are closed a member is served again.
+  CHECK(test::Eventually([&] {
+    xdr::Client c;
+    return c.Open(sa, "poly", "", 2000).ok() && c.Call(xdr::EncodeSessionRequest({"hello", "ana", "", ""}, 1)).ok();
+  }));
 }
 
 TEST_CASE("Daemon out of file descriptors backs off on a timer and serves again afterwards", "[security][xdr]") {
@@ -335,7 +357,8 @@ TEST_CASE("Daemon out of file descriptors backs off on a timer and serves again 
 TEST_CASE("Daemon drops a peer that trickles a message after the deadline", "[security][xdr]") {
   TempDir dir;
   Process a;
-  const std::string sa = StartRenderd(&a, dir, "a", {"SHASTRA_MESSAGE_DEADLINE_MS=500"});
+  // The flag wins over the environment's 60 s.
+  const std::string sa = StartRenderd(&a, dir, "a", {"SHASTRA_MESSAGE_DEADLINE_MS=60000"}, {"--message-deadline-ms", "500"});
   const int fd = ConnectFrom("127.0.0.1", test::PortOf(sa));
   SendAll(fd, xdr::FrameRecord(xdr::EncodeHello({1, 2, "client", "trickle"}, 1)));
   SendAll(fd, Mark(1000));

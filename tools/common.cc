@@ -29,6 +29,37 @@ Result<Volume> LoadVolume(const ParsedArgs& args, const std::string& path) {
   return ReadVolume(path, options);
 }
 
+const std::vector<FlagSpec>& NetLimitFlags() {
+  static const std::vector<FlagSpec> kFlags = {
+      {"max-connections", "N",
+       "connections open at once; the next is refused with ERROR (default 512, or SHASTRA_MAX_CONNECTIONS)"},
+      {"max-connections-per-peer", "N",
+       "of those, from one IP address (default 128, or SHASTRA_MAX_CONNECTIONS_PER_PEER)"},
+      {"message-deadline-ms", "MS",
+       "a message begun must be complete this long after its first byte, or the connection closes (default "
+       "60000, or SHASTRA_MESSAGE_DEADLINE_MS)"},
+  };
+  return kFlags;
+}
+
+ToolSpec WithNetLimits(ToolSpec spec) {
+  for (const auto& f : NetLimitFlags()) spec.flags.push_back(f);
+  return spec;
+}
+
+std::optional<int> ReadNetLimits(const char* tool, const ParsedArgs& args, xdr::NetLimits* limits) {
+  auto max = args.Int("max-connections", limits->max_connections, 1, 1 << 20);
+  if (!max.ok()) return Fail(tool, max.status());
+  auto per_peer = args.Int("max-connections-per-peer", limits->max_per_peer, 1, 1 << 20);
+  if (!per_peer.ok()) return Fail(tool, per_peer.status());
+  auto deadline = args.Int("message-deadline-ms", limits->message_deadline_ms, 10, 24 * 3600 * 1000);
+  if (!deadline.ok()) return Fail(tool, deadline.status());
+  limits->max_connections = static_cast<uint32_t>(max.value());
+  limits->max_per_peer = static_cast<uint32_t>(per_peer.value());
+  limits->message_deadline_ms = static_cast<int>(deadline.value());
+  return std::nullopt;
+}
+
 std::optional<int> ReadSecretFlag(const char* tool, const ParsedArgs& args, std::string* secret) {
   if (!args.has("secret-file")) return std::nullopt;
   auto s = xdr::ReadSecretFile(args.get("secret-file"));

@@ -100,16 +100,16 @@ int RunSpawn(int argc, char** argv) {
 }
 
 int RunKernel(int argc, char** argv) {
-  static const ToolSpec kSpec = {
+  static const ToolSpec kSpec = WithNetLimits({
       "kernel", "[--listen HOST:PORT] [--peer HOST:PORT]... [--secret-file F]",
       "The per-host SHASTRA daemon: directory and location of the services on this host,\n"
       "distribution (spawns render servers on request), peering with the kernels of other hosts\n"
       "into one environment, and brokering of render servers by load. Prints 'kernel listening on\n"
       "HOST:PORT' when ready; logs one line per event to stderr; SIGTERM or SIGINT stops it and\n"
       "the processes it spawned.\n"
-      "With --secret-file every connection is TLS 1.3 keyed by the secret. Connection limits come\n"
-      "from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and SHASTRA_MESSAGE_DEADLINE_MS\n"
-      "(ENVIRONMENT in the man page).",
+      "With --secret-file every connection is TLS 1.3 keyed by the secret. The connection limits'\n"
+      "defaults come from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and\n"
+      "SHASTRA_MESSAGE_DEADLINE_MS (ENVIRONMENT in the man page); the flags override them.",
       {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:7207; port 0 picks one)"},
           {"peer", "HOST:PORT", "another host's kernel to join (repeatable; theirs are joined too)", true},
@@ -123,7 +123,7 @@ int RunKernel(int argc, char** argv) {
           {"max-children", "N", "spawned processes alive at once, in all (default 64)"},
           {"max-children-per-connection", "N", "of those, asked for by one connection (default 32)"},
       },
-      0, 0};
+      0, 0});
   ParsedArgs args;
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   kernel::Config cfg;
@@ -153,6 +153,7 @@ int RunKernel(int argc, char** argv) {
   auto mpc = args.Int("max-children-per-connection", cfg.max_children_per_connection, 1, 4096);
   if (!mpc.ok()) return Fail("kernel", mpc.status());
   cfg.max_children_per_connection = static_cast<int>(mpc.value());
+  if (auto rc = ReadNetLimits("kernel", args, &cfg.limits)) return *rc;
   char exe[4096];
   const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
   if (n <= 0) return Fail("kernel", "cannot find its own binary (/proc/self/exe) to spawn servers with");

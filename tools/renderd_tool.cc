@@ -11,14 +11,14 @@
 namespace shastra {
 
 int RunRenderd(int argc, char** argv) {
-  static const ToolSpec kSpec = {
+  static const ToolSpec kSpec = WithNetLimits({
       "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT]",
       "The headless render server: casts the image cells that clients (shastra render --servers)\n"
       "send it. Prints 'renderd listening on HOST:PORT' when ready; logs one line per event to\n"
       "stderr; stops on SIGTERM or SIGINT.\n"
-      "With --secret-file every connection is TLS 1.3 keyed by the secret. Connection limits come\n"
-      "from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and SHASTRA_MESSAGE_DEADLINE_MS\n"
-      "(ENVIRONMENT in the man page).",
+      "With --secret-file every connection is TLS 1.3 keyed by the secret. The connection limits'\n"
+      "defaults come from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and\n"
+      "SHASTRA_MESSAGE_DEADLINE_MS (ENVIRONMENT in the man page); the flags override them.",
       {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:0, an ephemeral port)"},
           {"threads", "N", "cells rendered at once (default: all cores)"},
@@ -33,7 +33,7 @@ int RunRenderd(int argc, char** argv) {
           {"kernel", "HOST:PORT", "register with this kernel and report the cells being rendered"},
           {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
       },
-      0, 0};
+      0, 0});
   ParsedArgs args;
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
@@ -63,6 +63,7 @@ int RunRenderd(int argc, char** argv) {
   if (auto rc = ReadSecretFlag("renderd", args, &cfg.secret)) return *rc;
   cfg.insecure = args.has("insecure");
   cfg.kernel = args.get("kernel", "");
+  if (auto rc = ReadNetLimits("renderd", args, &cfg.limits)) return *rc;
   return renderd::Serve(cfg);
 }
 

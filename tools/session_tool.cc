@@ -9,15 +9,15 @@
 namespace shastra {
 
 int RunSession(int argc, char** argv) {
-  static const ToolSpec kSpec = {
+  static const ToolSpec kSpec = WithNetLimits({
       "session", "[--listen IP:PORT] [--state FILE] [--kernel HOST:PORT] [--secret-file F]",
       "The collaboration session manager: members, modes and the baton, permissions, hot spots, and\n"
       "the one order of every change to the shared objects, which it keeps. With --state every\n"
       "acknowledged change is on disk first; restarted with the same file it resumes. Usually\n"
       "spawned by a kernel for `session create`. Prints 'session listening on IP:PORT' when ready.\n"
-      "With --secret-file every connection is TLS 1.3 keyed by the secret. Connection limits come\n"
-      "from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and SHASTRA_MESSAGE_DEADLINE_MS\n"
-      "(ENVIRONMENT in the man page).",
+      "With --secret-file every connection is TLS 1.3 keyed by the secret. The connection limits'\n"
+      "defaults come from SHASTRA_MAX_CONNECTIONS, SHASTRA_MAX_CONNECTIONS_PER_PEER and\n"
+      "SHASTRA_MESSAGE_DEADLINE_MS (ENVIRONMENT in the man page); the flags override them.",
       {
           {"listen", "IP:PORT", "address to listen on (default 127.0.0.1:0)"},
           {"state", "FILE", "session file (snapshot; FILE.journal holds the changes since)"},
@@ -34,7 +34,7 @@ int RunSession(int argc, char** argv) {
           {"max-says-per-s", "N", "per member: say messages a second, in bursts of 4 s (default 5)"},
           {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
       },
-      0, 0};
+      0, 0});
   ParsedArgs args;
   if (auto rc = ParseArgs(kSpec, argc, argv, &args)) return *rc;
   if (args.has("exit-with-parent")) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
@@ -56,6 +56,7 @@ int RunSession(int argc, char** argv) {
   if (!bytes.ok()) return Fail("session", bytes.status());
   cfg.snapshot_bytes = static_cast<size_t>(bytes.value());
   cfg.new_state = args.has("new-state");
+  if (auto rc = ReadNetLimits("session", args, &cfg.limits)) return *rc;
   if (cfg.new_state && cfg.state_path.empty()) return Fail("session", InvalidArgument("--new-state needs --state FILE"));
   auto changes = args.Int("max-changes-per-s", static_cast<long long>(cfg.changes_per_s), 1, 1000000);
   if (!changes.ok()) return Fail("session", changes.status());

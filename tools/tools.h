@@ -12,6 +12,7 @@
 #include "base/flags.h"
 #include "base/status.h"
 #include "volume/volume.h"
+#include "xdr/limits.h"
 
 namespace shastra {
 
@@ -38,6 +39,13 @@ int RunSession(int argc, char** argv);
 
 // --secret-file F read into *secret (left empty without the flag); an exit code on error.
 std::optional<int> ReadSecretFlag(const char* tool, const ParsedArgs& args, std::string* secret);
+
+// The connection limits every daemon (kernel, renderd, session) accepts: --max-connections,
+// --max-connections-per-peer, --message-deadline-ms; ReadNetLimits fills *limits from them
+// (defaults: xdr::Limits(), the environment's). An exit code on error.
+const std::vector<FlagSpec>& NetLimitFlags();
+ToolSpec WithNetLimits(ToolSpec spec);  // spec with NetLimitFlags() added
+std::optional<int> ReadNetLimits(const char* tool, const ParsedArgs& args, xdr::NetLimits* limits);
 
 // The flags every tool that reads a volume accepts: --raw WxHxD:TYPE[:le|be], --spacing sx,sy,sz.
 const std::vector<FlagSpec>& VolumeFlags();

@@ -383,7 +383,7 @@ void Connection::WatchProgress() {
     if (ec || gen != progress_gen_ || !progress_armed_ || closed_) return;
     Reject(WireError::kBadFrame, 0,
            "a message was not complete " + std::to_string(ms) +
-               " ms after its first byte (SHASTRA_MESSAGE_DEADLINE_MS); send each message whole");
+               " ms after its first byte (--message-deadline-ms); send each message whole");
   });
 }
 
@@ -553,7 +553,7 @@ struct AcceptState : std::enable_shared_from_this<AcceptState> {
   void Backoff(const boost::system::error_code& ec) {
     if (!failing && options.log) {
       options.log("accept failed: " + ec.message() + "; retrying every " + std::to_string(limits.accept_backoff_ms) +
-                  " ms (raise ulimit -n, or SHASTRA_MAX_CONNECTIONS below it)");
+                  " ms (raise ulimit -n, or lower --max-connections below it)");
     }
     failing = true;
     auto self = shared_from_this();
@@ -573,10 +573,10 @@ struct AcceptState : std::enable_shared_from_this<AcceptState> {
       std::lock_guard<std::mutex> lock(mu);
       if (open >= limits.max_connections) {
         refusal = "too many connections: this " + options.role + " has " + std::to_string(open) +
-                  " open (SHASTRA_MAX_CONNECTIONS=" + std::to_string(limits.max_connections) + "); try again later";
+                  " open (--max-connections " + std::to_string(limits.max_connections) + "); try again later";
       } else if (per_peer[address] >= limits.max_per_peer) {
         refusal = "too many connections from " + address + ": " + std::to_string(per_peer[address]) +
-                  " open (SHASTRA_MAX_CONNECTIONS_PER_PEER=" + std::to_string(limits.max_per_peer) +
+                  " open (--max-connections-per-peer " + std::to_string(limits.max_per_peer) +
                   "); close some first";
       } else {
         ++open;

@@ -38,6 +38,7 @@
 
 #include "base/status.h"
 #include "xdr/handshake.h"
+#include "xdr/limits.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
 
@@ -49,16 +50,6 @@ namespace shastra::xdr {
 // The file's first line (trailing whitespace dropped); at least 16 bytes; refused when others may
 // read it (mode & 077), with the chmod to run. (The HMAC and the nonces are in xdr/handshake.h.)
 Result<std::string> ReadSecretFile(const std::string& path);
-
-// Limits every daemon applies to its connections, from the environment (read once; a value
-// that does not parse is ignored with a warning on stderr). Documented in shastra-protocol(5).
-struct NetLimits {
-  uint32_t max_connections = 512;    // SHASTRA_MAX_CONNECTIONS: open connections per daemon
-  uint32_t max_per_peer = 128;       // SHASTRA_MAX_CONNECTIONS_PER_PEER: from one IP address
-  int message_deadline_ms = 60000;   // SHASTRA_MESSAGE_DEADLINE_MS: a begun message must complete
-  int accept_backoff_ms = 100;       // after a failed accept (no file descriptors)
-};
-const NetLimits& Limits();
 
 // A listening socket on "IP:PORT" (port 0: the system picks). An address that reaches other hosts
 // is refused without a secret unless `insecure` (kInvalidArgument saying what to do); `what` names
