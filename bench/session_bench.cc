@@ -220,17 +220,25 @@ int Main(int argc, char** argv) {
       return 1;
     }
     Clients clients;
-    auto join = [&](const std::string& user, const char* how) -> std::unique_ptr<Client> {
+    auto join = [&](const std::string& user, const char* how, const std::string& code = "") -> std::unique_ptr<Client> {
       auto c = std::make_unique<Client>();
       c->link = std::make_unique<poly::SessionLink>(&c->engine, user, secret);
-      if (!c->link->Open(m.address()).ok() || !c->link->Call(how).ok()) return nullptr;
+      if (!c->link->Open(m.address()).ok() || !c->link->Call(how, code).ok()) return nullptr;
       return c;
+    };
+    // The leader invites `user`; the invitation code from its answer.
+    auto invite = [&](const std::string& user) -> std::string {
+      auto r = clients[0]->link->Call("invite", user);
+      if (!r.ok()) return "";
+      const auto at = r->find("invitation code ");
+      return at == std::string::npos ? "" : r->substr(at + 16, r->find(' ', at + 16) - at - 16);
     };
     clients.push_back(join("u0", "create"));
     if (!clients[0] || !clients[0]->link->Call("mode", "unregulated").ok()) return 1;
     for (int i = 1; i < nclients; ++i) {
-      if (!clients[0]->link->Call("invite", "u" + std::to_string(i)).ok()) return 1;
-      clients.push_back(join("u" + std::to_string(i), "accept"));
+      const std::string code = invite("u" + std::to_string(i));
+      if (code.empty()) return 1;
+      clients.push_back(join("u" + std::to_string(i), "accept", code));
       if (!clients.back()) return 1;
     }
     std::printf("session_bench: %d clients on loopback, manager at %s, journal in %s (fdatasync per batch)%s\n\n",
@@ -243,9 +251,9 @@ int Main(int argc, char** argv) {
     for (uint64_t k = seq_now; k < 10000; ++k) {
       clients[0]->link->Call("action", "view/w" + std::to_string(k % 16), "azimuth", std::to_string(k));
     }
-    clients[0]->link->Call("invite", "late");
+    const std::string late_code = invite("late");
     auto t1 = Clock::now();
-    auto late = join("late", "accept");
+    auto late = join("late", "accept", late_code);
     const double catch_ms = std::chrono::duration<double, std::milli>(Clock::now() - t1).count();
     clients[0]->link->Call("who");
     const bool same = late && late->engine.state().Digest() == clients[0]->engine.state().Digest();

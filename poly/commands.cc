@@ -105,9 +105,10 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "print the state's sequence number and digest", &Interpreter::State},
       {{"session"}, "session create [HOST:PORT]",
        "start a session (a manager spawned by --kernel, or the one at HOST:PORT); you lead it", &Interpreter::RunSession},
-      {{"session"}, "session join|request|rejoin HOST:PORT [TOKEN]",
-       "join when invited, ask to be admitted, or come back as a member", &Interpreter::RunSession},
-      {{"session"}, "session decline HOST:PORT",
+      {{"session"}, "session join HOST:PORT CODE | request HOST:PORT | rejoin HOST:PORT [TOKEN]",
+       "join when invited (with the invitation code), ask to be admitted, or come back as a member",
+       &Interpreter::RunSession},
+      {{"session"}, "session decline HOST:PORT CODE",
        "say no to an invitation", &Interpreter::RunSession},
       {{"session"}, "session leave",
        "leave the session", &Interpreter::RunSession},
@@ -201,7 +202,8 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
       if (link_) return InvalidArgument("already in the session at " + link_->address() + "; session leave first");
       std::string address;
       const bool with_token = sub == "rejoin" && w.size() == 4;  // session rejoin HOST:PORT TOKEN
-      if (w.size() == 3 || with_token) {
+      const bool with_code = sub == "join" && w.size() == 4;     // session join HOST:PORT CODE
+      if (w.size() == 3 || with_token || with_code) {
         address = w[2];
       } else if (sub == "create" && !kernel_.empty()) {
         auto got = kernel::Spawn(kernel_, "session", 1, "", secret_, 30000);
@@ -217,7 +219,7 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
       // What the leader has open becomes the session's starting state.
       const SharedState local = engine_->state();
       const char* op = sub == "create" ? "create" : sub == "join" ? "accept" : sub == "request" ? "request" : "rejoin";
-      auto r = link->Call(op, "", "", "0");
+      auto r = link->Call(op, with_code ? w[3] : "", "", "0");
       if (!r.ok()) return r.status();
       link_ = std::move(link);
       if (sub == "create") {
@@ -230,10 +232,10 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
       return "joined " + address + " at seq " + std::to_string(link_->applied());
     }
     if (sub == "decline") {
-      if (w.size() != 3) return InvalidArgument("usage: session decline HOST:PORT (from the invitation)");
+      if (w.size() != 3 && w.size() != 4) return InvalidArgument("usage: session decline HOST:PORT CODE (from the invitation)");
       SessionLink link(engine_, user_, secret_);
       SHASTRA_RETURN_IF_ERROR(link.Open(w[2]));
-      auto r = link.Call("decline");
+      auto r = link.Call("decline", w.size() == 4 ? w[3] : "");
       if (!r.ok()) return r.status();
       return "declined " + w[2];
     }

@@ -16,6 +16,7 @@
 
 // Version 1 added the member's token; a version 0 file (no tokens) still loads.
 BOOST_CLASS_VERSION(shastra::session::Member, 1)
+BOOST_CLASS_VERSION(shastra::session::Manager::State, 1)
 
 namespace boost::serialization {
 
@@ -31,9 +32,10 @@ void serialize(Ar& ar, shastra::session::SharedState& s, unsigned) {
 }
 
 template <class Ar>
-void serialize(Ar& ar, shastra::session::Manager::State& s, unsigned) {
+void serialize(Ar& ar, shastra::session::Manager::State& s, unsigned version) {
   ar & s.leader & s.designees & s.members & s.invited & s.asking & s.regulated & s.baton & s.default_perms & s.hotspots &
       s.shared & s.next_order;
+  if (version >= 1) ar & s.invite_codes & s.ask_tokens;
 }
 
 }  // namespace boost::serialization
@@ -141,12 +143,24 @@ Manager::Manager(State restored) : state_(std::move(restored)) {
   for (const auto& [name, attrs] : state_.shared.objects) state_bytes_ += ObjectBytes(name, attrs);
 }
 
+namespace {
+
+// Constant time; an empty `want` (restored from a file written before there were tokens) takes any.
+bool SameSecret(const std::string& want, const std::string& got) {
+  if (want.empty()) return true;
+  return got.size() == want.size() && CRYPTO_memcmp(got.data(), want.data(), want.size()) == 0;
+}
+
+}  // namespace
+
 bool Manager::Authentic(const std::string& user, const std::string& token) const {
   auto m = state_.members.find(user);
-  if (m == state_.members.end()) return false;
-  const std::string& want = m->second.token;
-  if (want.empty()) return true;  // restored from a file written before members had tokens
-  return token.size() == want.size() && CRYPTO_memcmp(token.data(), want.data(), want.size()) == 0;
+  return m != state_.members.end() && SameSecret(m->second.token, token);
+}
+
+bool Manager::MayClaim(const std::string& user, const std::string& token) const {
+  auto t = state_.ask_tokens.find(user);
+  return t == state_.ask_tokens.end() || SameSecret(t->second, token);
 }
 
 uint32_t Manager::PermsOf(const std::string& user) const {
@@ -276,7 +290,8 @@ Status Manager::AddMember(const std::string& u, const std::string& token, std::v
 }
 
 // create, accept, decline, request, rejoin: the requests of someone not (or no longer) present.
-Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::string& op, const std::string& token) {
+Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::string& op, const std::string& code,
+                                          const std::string& token) {
   State& s = state_;
   std::vector<Event> ev;
   if (op == "create") {
@@ -289,13 +304,20 @@ Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::st
   }
   if (op == "accept" || op == "decline") {
     if (!s.invited.count(user)) return InvalidArgument("you (" + user + ") have not been invited to this session; ask to join with: session request HOST:PORT");
+    if (auto want = s.invite_codes.find(user); want != s.invite_codes.end() && !SameSecret(want->second, code)) {
+      return InvalidArgument(op + ": " + (code.empty() ? "no" : "not the") + " invitation code for " + user +
+                             "; give the code that came with the invitation: session " +
+                             (op == "accept" ? "join" : "decline") + " HOST:PORT CODE (the leader's POLY showed it)");
+    }
     if (op == "decline") {
       s.invited.erase(user);
+      s.invite_codes.erase(user);
       ev.push_back({s.leader, "declined", user, "", "", "", 0});
       return ev;
     }
     SHASTRA_RETURN_IF_ERROR(AddMember(user, token, &ev));
     s.invited.erase(user);
+    s.invite_codes.erase(user);
     ev.push_back({"", "joined", user, "invited", "", "", 0});
     return ev;
   }
@@ -307,6 +329,10 @@ Result<std::vector<Event>> Manager::Enter(const std::string& user, const std::st
                              " pending join requests, its cap (requests); ask again after the leader has answered some");
     }
     s.asking.insert(user);
+    // The asker's proof while it waits: the first request's token stays (a hello under this name
+    // needed it to ask again).
+    const std::string& mine = s.ask_tokens.emplace(user, token).first->second;
+    if (!mine.empty()) ev.push_back({user, "token", user, mine, "", "", 0});
     ev.push_back({s.leader, "asks", user, "", "", "", 0});
     for (const auto& d : s.designees) ev.push_back({d, "asks", user, "", "", "", 0});
     return ev;
@@ -337,8 +363,9 @@ Result<std::vector<Event>> Manager::Manage(const std::string& user, const std::s
                              " pending invitations, its cap (invitations); wait until some are answered");
     }
     s.invited.insert(a);
-    ev.push_back({a, "invited", user, "", "", "", 0});
-    ev.push_back({user, "note", user, "invited " + a, "", "", 0});
+    const std::string& code = s.invite_codes.emplace(a, b).first->second;  // an invitation again keeps its code
+    ev.push_back({a, "invited", user, "", code, "", 0});
+    ev.push_back({user, "note", user, "invited " + a, code, "", 0});
     return ev;
   }
   if (op == "admit" || op == "refuse") {
@@ -346,11 +373,13 @@ Result<std::vector<Event>> Manager::Manage(const std::string& user, const std::s
     if (!s.asking.count(a)) return InvalidArgument(Quote(a, 64) + " has not asked to join");
     if (op == "refuse") {
       s.asking.erase(a);
+      s.ask_tokens.erase(a);
       ev.push_back({a, "refused", user, "", "", "", 0});
       return ev;
     }
     SHASTRA_RETURN_IF_ERROR(AddMember(a, b, &ev));
     s.asking.erase(a);
+    s.ask_tokens.erase(a);
     ev.push_back({"", "joined", a, "admitted by " + user, "", "", 0});
     return ev;
   }
@@ -524,7 +553,7 @@ Result<std::vector<Event>> Manager::Handle(const std::string& user, const std::s
   static const std::set<std::string> managing = {"invite", "admit",    "refuse", "leave", "remove",
                                                  "designee", "mode", "baton", "permit", "default"};
   SHASTRA_RETURN_IF_ERROR(CheckFieldCaps(op, a, b, c));
-  if (entering.count(op)) return Enter(user, op, b);
+  if (entering.count(op)) return Enter(user, op, a, b);
   // Everything else needs membership.
   SHASTRA_RETURN_IF_ERROR(RequireMember(user));
   if (managing.count(op)) return Manage(user, op, a, b);

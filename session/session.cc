@@ -44,8 +44,11 @@ bool Durable(const std::string& op) {
   return k.count(op) != 0;
 }
 
-// Requests that make a member, whose `b` is the new member's token (drawn here, journaled, never logged).
-bool IssuesToken(const std::string& op) { return op == "create" || op == "accept" || op == "admit"; }
+// Requests whose `b` is a secret drawn here (journaled, never logged): the new member's token
+// (create, accept, admit), an invitation code (invite), an asker's token (request).
+bool DrawsSecret(const std::string& op) {
+  return op == "create" || op == "accept" || op == "admit" || op == "invite" || op == "request";
+}
 
 // A per-member rate: `rate` requests a second, in bursts of four seconds' worth.
 struct Bucket {
@@ -294,13 +297,25 @@ void Daemon::Impl::SendTo(const std::string& user, const xdr::SessionEvent& e) {
 
 void Daemon::Impl::Deliver(const session::Event& e) {
   xdr::SessionEvent m{e.seq, e.kind, e.user, e.a, e.b, e.c};
-  if (e.kind == "invited" && !conn_of_.count(e.to) && kernel_link_) {
-    // The invitee is not connected here: its POLY is found through the kernel's directory.
-    if (kernel_link_->Send(xdr::EncodeSessionRequest({"notify", e.to, "invited", e.user + " " + address_}, 0))) {
+  if (e.kind == "invited") {
+    // The event says where (a) and the invitation code (b), which only a connection that proved
+    // the name hears: the asker still waiting here (its hello showed the request's token), or,
+    // through the kernel's directory, the POLY registered as the invitee. A visitor that merely
+    // said hello under the name hears of the invitation without the code.
+    m.a = address_;
+    const bool connected = conn_of_.count(e.to) != 0;
+    const bool proven = connected && manager_.state().ask_tokens.count(e.to) != 0;
+    if (connected) {
+      xdr::SessionEvent told = m;
+      if (!proven) told.b.clear();
+      SendTo(e.to, told);
+    }
+    if (proven || !kernel_link_) return;
+    if (kernel_link_->Send(xdr::EncodeSessionRequest({"notify", e.to, "invited", e.user + " " + address_ + " " + e.b}, 0))) {
       Log("invitation for " + e.to + " sent through kernel " + cfg_.kernel);
     } else {
       Log("kernel " + cfg_.kernel + " is not reachable now: the invitation for " + e.to +
-          " reaches them only when they connect here (session join " + address_ + ")");
+          " reaches them only by the code the inviter was given (session join " + address_ + " CODE)");
     }
     return;
   }
@@ -465,8 +480,10 @@ void Daemon::Impl::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Deco
     return;
   }
   if (Status st = CheckRate(user, r.op); !st.ok()) return refuse(st.message());
-  // A new member's token is drawn here (what the requester sent in b is not used).
-  if (IssuesToken(r.op)) r.b = session::NewToken();
+  // A new member's token, an invitation code or an asker's token is drawn here (what the
+  // requester sent in b is not used).
+  // An invitation code is 16 hex digits (64 bits), short enough to read out to someone.
+  if (DrawsSecret(r.op)) r.b = r.op == "invite" ? session::NewToken().substr(0, 16) : session::NewToken();
   const bool was_member = manager_.IsMember(user);
   std::set<std::string> members_before;
   for (const auto& [u, m] : manager_.state().members) members_before.insert(u);
@@ -480,6 +497,14 @@ void Daemon::Impl::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Deco
   p.reply_to = conns_[c];
   p.id = h.request_id;
   p.ok_text = r.op == "action" ? "seq " + std::to_string(manager_.shared().seq) : r.op == "who" ? manager_.Who() : r.op;
+  if (r.op == "invite") {
+    const auto code = manager_.state().invite_codes.find(r.a);
+    if (code != manager_.state().invite_codes.end()) {
+      p.ok_text = "invited " + r.a + "; invitation code " + code->second + " (" + r.a +
+                  "'s POLY gets it with the invitation through the kernel; otherwise " + r.a +
+                  " joins with: session join " + address_ + " CODE)";
+    }
+  }
   if (r.op == "rejoin") {
     p.joined = user;
     p.since = std::strtoull(r.c.c_str(), nullptr, 10);
@@ -493,8 +518,10 @@ void Daemon::Impl::OnRequest(xdr::Connection* c, const xdr::Header& h, xdr::Deco
     if (journal_fd_ >= 0) unwritten_.push_back(EncodeRecord(rec));
   }
   if (r.op != "action") {
-    const bool show_b = !r.b.empty() && !IssuesToken(r.op) && r.op != "say";
-    Log(user + ": " + r.op + (r.a.empty() || r.op == "say" ? "" : " " + Quote(r.a, 64)) + (show_b ? " " + Quote(r.b, 64) : ""));
+    const bool show_b = !r.b.empty() && !DrawsSecret(r.op) && r.op != "say";
+    // accept's and decline's a is the invitation code: never logged.
+    const bool show_a = !r.a.empty() && r.op != "say" && r.op != "accept" && r.op != "decline";
+    Log(user + ": " + r.op + (show_a ? " " + Quote(r.a, 64) : "") + (show_b ? " " + Quote(r.b, 64) : ""));
   }
   Schedule(std::move(p));
 }
@@ -517,6 +544,11 @@ Status Daemon::Impl::Hello(xdr::Connection* c, const xdr::SessionRequest& r) {
                            "'s member token; only the POLY that joined as " + r.a +
                            " (it keeps the token) can rejoin; otherwise ask the leader to remove " + r.a +
                            " and invite you again");
+  }
+  if (!manager_.IsMember(r.a) && !manager_.MayClaim(r.a, r.b)) {
+    return InvalidArgument("hello: " + r.a + " has asked to join this session and this connection did not present the "
+                           "token the manager gave that request; only the POLY that asked can come back while it waits; "
+                           "otherwise ask the leader to refuse the request, then ask again");
   }
   user_of_[c] = r.a;
   conn_of_[r.a] = c;

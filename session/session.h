@@ -80,6 +80,11 @@ class Manager {
     std::set<std::string> designees;
     std::map<std::string, Member> members;
     std::set<std::string> invited, asking;
+    // The secrets of those not yet members (drawn by the daemon, journaled with the request): an
+    // invitee's invitation code, which accept and decline must present, and an asker's token,
+    // which a hello under that name must present while the request is pending. Absent for an
+    // invitation or request restored from a file written before they existed (version 0).
+    std::map<std::string, std::string> invite_codes, ask_tokens;
     bool regulated = true;
     std::string baton;                          // holder in REGULATED mode
     uint32_t default_perms = kAccess | kBrowse | kModify | kCopy;
@@ -94,7 +99,9 @@ class Manager {
   // send, or the error for the requester. create, accept and admit make a member: their `b` is
   // that member's token, drawn by the daemon (NewToken) and journaled with the request, so that a
   // replay gives everyone the token they were given; an event of kind "token" (a = the token)
-  // goes to the new member alone.
+  // goes to the new member alone. invite and request draw one too (b): the invitation code, which
+  // accept and decline must give as `a` (the inviter hears it in the note event's b; the invitee
+  // in the invited event's b), and the asker's token (a "token" event to the asker).
   Result<std::vector<Event>> Handle(const std::string& user, const std::string& op, const std::string& a = "",
                                     const std::string& b = "", const std::string& c = "");
   // The connection of `user` dropped: away; after the timeout (Expire) the baton and hot spots go.
@@ -107,6 +114,9 @@ class Manager {
   // Whether `token` is the member's (constant time); true for a member restored from a file that
   // had no tokens (version 0), false for anyone else.
   bool Authentic(const std::string& user, const std::string& token) const;
+  // Whether a hello under `user`, not a member, may be taken: true unless `user` has asked to join
+  // and `token` is not the asker's token the manager gave it.
+  bool MayClaim(const std::string& user, const std::string& token) const;
   const State& state() const { return state_; }
   // The repository of shared objects, with the sequence number of the last action.
   const SharedState& shared() const { return state_.shared; }
@@ -121,7 +131,8 @@ class Manager {
   Status RequireManager(const std::string& user, const std::string& op) const;
   Status AddMember(const std::string& u, const std::string& token, std::vector<Event>* ev);
   // The parts of Handle: joining, managing the session, changing the shared objects.
-  Result<std::vector<Event>> Enter(const std::string& user, const std::string& op, const std::string& token);
+  Result<std::vector<Event>> Enter(const std::string& user, const std::string& op, const std::string& code,
+                                   const std::string& token);
   Result<std::vector<Event>> Manage(const std::string& user, const std::string& op, const std::string& a,
                                     const std::string& b);
   Result<std::vector<Event>> Act(const std::string& user, const std::string& a, const std::string& b,

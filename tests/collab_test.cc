@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cstring>
 #include <cstdlib>
 #include <filesystem>
 #include <memory>
@@ -42,13 +43,24 @@ std::unique_ptr<Interactive> Poly(const TempDir& dir, const std::string& user, c
 
 bool Ok(const std::string& result) { return result.rfind("ok", 0) == 0; }
 
+// `leader` invites `user` to the session at `addr`; "ADDR CODE", what `session join` takes (the
+// code from the leader's answer).
+std::string Invite(Interactive* leader, const std::string& user, const std::string& addr) {
+  const std::string r = leader->Command("session invite " + user);
+  CHECK(Ok(r));
+  const auto at = r.find("invitation code ");
+  if (at == std::string::npos) return addr;
+  const size_t from = at + std::strlen("invitation code ");
+  return addr + " " + r.substr(from, r.find(' ', from) - from);
+}
+
 // ana creates a session at `addr` and bo joins it at her invitation.
 std::pair<std::unique_ptr<Interactive>, std::unique_ptr<Interactive>> AnaInvitesBo(const TempDir& dir,
                                                                                   const std::string& addr) {
   auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
   CHECK(Ok(ana->Command("session create " + addr)));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
   return {std::move(ana), std::move(bo)};
 }
 
@@ -73,9 +85,12 @@ TEST_CASE("Session membership through real processes: invite, accept, decline, a
   const std::string addr = StartManager(&m, dir, "m.log");
   auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo"), cy = Poly(dir, "cy"), dee = Poly(dir, "dee");
   CHECK_THAT(ana->Command("session create " + addr), Catch::Contains("you lead it"));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(ana->Command("session invite dee")));
-  CHECK_THAT(bo->Command("session join " + addr), Catch::StartsWith("ok joined"));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  Invite(ana.get(), "dee", addr);
+  // The code is needed: none, or another's, is refused.
+  CHECK_THAT(bo->Command("session join " + addr), Catch::Contains("no invitation code for bo"));
+  CHECK_THAT(bo->Command("session join " + addr + " 0123456789abcdef"), Catch::Contains("not the invitation code"));
+  CHECK_THAT(bo->Command("session join " + bo_at), Catch::StartsWith("ok joined"));
   CHECK(ana->WaitEvent("event joined bo"));
   CHECK_THAT(cy->Command("session join " + addr), Catch::Contains("not been invited"));
   CHECK(Ok(cy->Command("session request " + addr)));
@@ -115,8 +130,8 @@ TEST_CASE("load-state in a session changes the shared state for everyone, within
   CHECK(Ok(ana->Command("view head zoom 3")));
   CHECK(Ok(ana->Command("session create " + addr)));
   CHECK(Ok(ana->Command("session mode unregulated")));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
   // bo may not modify: his load-state is refused at its first change, and nothing changes.
   CHECK(Ok(ana->Command("session permit bo access,browse")));
   CHECK(bo->WaitEvent("event perms ana bo access,browse"));
@@ -137,8 +152,8 @@ TEST_CASE("Regulated mode, permissions, hot spots and shared renders through rea
   auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
   CHECK(Ok(ana->Command("load head " + dir.file("head.nrrd"))));  // local, before the session
   CHECK(Ok(ana->Command("session create " + addr)));               // ... becomes the shared start
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
   CHECK_THAT(bo->Command("show head"), Catch::StartsWith("ok view head"));
   // REGULATED (the default): only the baton holder changes anything.
   CHECK_THAT(bo->Command("view head azimuth 30"), Catch::Contains("only the baton holder (ana)"));
@@ -202,8 +217,8 @@ TEST_CASE("Shared and private attributes: a private cutaway stays with its owner
   CHECK(Ok(ana->Command("load head " + dir.file("head.nrrd"))));
   CHECK(Ok(ana->Command("session create " + addr)));
   CHECK(Ok(ana->Command("session mode unregulated")));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
   CHECK_THAT(bo->Command("private head cutaways"), Catch::Contains("private"));
   CHECK(Ok(bo->Command("cutaway head add box:50%,-1,50%,101%,50%,101%")));
   CHECK(Ok(ana->Command("view head azimuth 50")));  // shared: bo's view turns too
@@ -234,9 +249,9 @@ TEST_CASE("Eight clients, 200 changes each, unregulated: identical state and ord
   std::vector<std::unique_ptr<Interactive>> clients;
   for (int i = 0; i < 8; ++i) {
     const std::string user = "u" + std::to_string(i);
-    CHECK(Ok(lead->Command("session invite " + user)));
+    const std::string at = Invite(lead.get(), user, addr);
     clients.push_back(Poly(dir, user));
-    REQUIRE(Ok(clients.back()->Command("session join " + addr)));
+    REQUIRE(Ok(clients.back()->Command("session join " + at)));
   }
   std::vector<std::thread> threads;
   std::vector<int> oks(8, 0);
@@ -257,9 +272,9 @@ TEST_CASE("Eight clients, 200 changes each, unregulated: identical state and ord
   for (auto& c : clients) CHECK(DigestAndOrder(c.get()) == want);  // same state and the same order
   // 1000 more by one client, then a late joiner gets a snapshot and is identical.
   for (int k = 0; k < 1000; ++k) REQUIRE(clients[0]->Command("view w" + std::to_string(k % 7) + " zoom " + std::to_string(1 + k % 9)) == "ok");
-  CHECK(Ok(lead->Command("session invite late")));
+  const std::string late_at = Invite(lead.get(), "late", addr);
   auto late = Poly(dir, "late");
-  CHECK_THAT(late->Command("session join " + addr), Catch::StartsWith("ok joined " + addr + " at seq 2600"));
+  CHECK_THAT(late->Command("session join " + late_at), Catch::StartsWith("ok joined " + addr + " at seq 2600"));
   const std::string now = lead->Command("sync");
   const std::string theirs = late->Command("sync");
   // State equal; the order hash starts at the snapshot for the late joiner, so compare the digest.
@@ -320,12 +335,14 @@ TEST_CASE("With a kernel: session create spawns the manager; invitations reach P
   REQUIRE_THAT(created, Catch::StartsWith("ok session 127.0.0.1:") && Catch::EndsWith("created; you lead it"));
   const std::string addr = created.substr(11, created.find(' ', 11) - 11);
   CHECK_THAT(test::RunShastra({"ls", "--kernel", ka}).out, Catch::Contains("session") && Catch::Contains("poly"));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(bo->WaitEvent("event invited ana " + addr));
-  CHECK_THAT(bo->Command("session join " + addr), Catch::StartsWith("ok joined"));
-  CHECK(Ok(ana->Command("session invite cy")));
-  CHECK(cy->WaitEvent("event invited ana " + addr));
-  CHECK_THAT(cy->Command("session decline " + addr), Catch::StartsWith("ok declined"));
+  // The relayed invitation carries the code; bo's POLY joins with what it was told.
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(bo->WaitEvent("event invited ana " + bo_at));
+  CHECK_THAT(bo->Command("session join " + bo_at), Catch::StartsWith("ok joined"));
+  const std::string cy_at = Invite(ana.get(), "cy", addr);
+  CHECK(cy->WaitEvent("event invited ana " + cy_at));
+  CHECK_THAT(cy->Command("session decline " + addr), Catch::Contains("no invitation code for cy"));
+  CHECK_THAT(cy->Command("session decline " + cy_at), Catch::StartsWith("ok declined"));
   CHECK(ana->WaitEvent("event declined cy"));
   CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant") && !Catch::Contains("cy"));
   // The manager's files: in the private --state-dir, under a random name, mode 0600.
@@ -368,10 +385,9 @@ TEST_CASE("After SIGKILL the manager remembers the baton, expiries and hot spots
   const int port = test::PortOf(addr);
   auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo"), cy = Poly(dir, "cy");
   CHECK(Ok(ana->Command("session create " + addr)));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(ana->Command("session invite cy")));
-  CHECK(Ok(bo->Command("session join " + addr)));
-  CHECK(Ok(cy->Command("session join " + addr)));
+  const std::string bo_at = Invite(ana.get(), "bo", addr), cy_at = Invite(ana.get(), "cy", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
+  CHECK(Ok(cy->Command("session join " + cy_at)));
   CHECK(Ok(ana->Command("baton pass bo")));
   CHECK(Ok(bo->Command("view head azimuth 10")));
   CHECK(Ok(bo->Command("view head zoom 2")));
@@ -507,8 +523,8 @@ TEST_CASE("A member's volume path opens in another POLY only under its --data-ro
   CHECK(Ok(ana->Command("load mine " + dir.file("mine.nrrd"))));
   CHECK(Ok(ana->Command("session create " + addr)));
   CHECK(Ok(ana->Command("session mode unregulated")));
-  CHECK(Ok(ana->Command("session invite bo")));
-  CHECK(Ok(bo->Command("session join " + addr)));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
   CHECK(Ok(ana->Command("render mine " + dir.file("before.png") + " 48x48")));
   // Outside the root, directly, through `..`, through a symlink in the root: refused on arrival
   // (the event names the volume, the path, bo, and what allows it) and at every render.

@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cstring>
 #include <cstdio>
 #include <sstream>
 #include <thread>
@@ -452,9 +453,12 @@ TEST_CASE("The GUI refuses a volume path another member set until its user answe
   REQUIRE(bo.Start({"poly", "--ascii", "--user", "bo"}, dir.file("bo.log")));
   REQUIRE(bo.Command("session create " + addr).rfind("ok", 0) == 0);
   REQUIRE(bo.Command("session mode unregulated").rfind("ok", 0) == 0);
-  REQUIRE(bo.Command("session invite ana").rfind("ok", 0) == 0);
+  const std::string invited = bo.Command("session invite ana");
+  REQUIRE(invited.rfind("ok", 0) == 0);
+  const size_t code_at = invited.find("invitation code ") + std::strlen("invitation code ");
+  const std::string code = invited.substr(code_at, 16);
   // ana's GUI, no --data-root: bo's path is refused, the GUI keeps answering, then she agrees.
-  test::WriteFile(dir.file("ana"), "collab join " + addr + "\nwait volume-refused bo\nrender x " + dir.file("before.png") +
+  test::WriteFile(dir.file("ana"), "collab join " + addr + " " + code + "\nwait volume-refused bo\nrender x " + dir.file("before.png") +
                                        " 32x32\nstate\nanswer yes\nrender x " + dir.file("after.png") +
                                        " 32x32\nsay done\nquit\n");
   const std::string ana_out = dir.file("ana.out");

@@ -65,6 +65,23 @@ class Member {
       return ok.text;
     }
   }
+  // Reads until an event of `kind` has come (the client's deadline: 5 s); whether one did.
+  bool Await(const std::string& kind) {
+    while (true) {
+      for (const auto& e : events) {
+        if (e.kind == kind) return true;
+      }
+      auto body = client_.Receive();
+      if (!body.ok()) return false;
+      xdr::Decoder d(body->data(), body->size());
+      xdr::Header h;
+      xdr::SessionEvent e;
+      if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kSessionEvent) &&
+          xdr::DecodeSessionEvent(&d, &e)) {
+        events.push_back(e);
+      }
+    }
+  }
   std::vector<xdr::SessionEvent> events;
 
  private:
@@ -291,6 +308,95 @@ TEST_CASE("Session caps through a real manager: oversized fields, a say flood, t
   struct stat st {};
   REQUIRE(::stat(dir.file("s.state.journal").c_str(), &st) == 0);
   CHECK(st.st_size < 4 << 20);  // snapshots by size keep the journal short
+}
+
+// The text of what a hello as `user` with `token` got once the manager has seen the name's last
+// connection close (while it is still open the answer is "already connected").
+std::string Claim(const std::string& address, const std::string& user, const std::string& token) {
+  std::string said;
+  test::Eventually([&] {
+    Member m;
+    const Status st = m.Open(address, user, token);
+    said = st.ok() ? "ok" : st.message();
+    return said.find("already connected") == std::string::npos;
+  });
+  return said;
+}
+
+TEST_CASE("Who asked to join or was invited proves it: the asker's token, the invitation code; both survive a restart",
+          "[security][session]") {
+  test::TempDir dir;
+  FaultEnv quiet;
+  const std::string state = dir.file("s.state");
+  std::string ask_token, code;
+  {
+    Running d(Config(state), &quiet);
+    REQUIRE(d.started().ok());
+    Member ana;
+    REQUIRE(ana.Open(d.address(), "ana").ok());
+    REQUIRE(ana.Ask("create").ok());
+    {
+      Member cy;  // asks to join, then its connection drops
+      REQUIRE(cy.Open(d.address(), "cy").ok());
+      REQUIRE(cy.Ask("request").ok());
+      ask_token = cy.Token();
+      REQUIRE(ask_token.size() == 64);
+    }
+    // Someone else saying hello as cy, with no token or a wrong one, is refused; so is asking again.
+    CHECK_THAT(Claim(d.address(), "cy", ""), Catch::Contains("cy has asked to join this session"));
+    CHECK_THAT(Claim(d.address(), "cy", std::string(64, '0')), Catch::Contains("cy has asked to join this session"));
+    // Invited while proven (connected with its token): cy hears the code directly.
+    Member cy;
+    REQUIRE(Claim(d.address(), "cy", ask_token) == "ok");
+    REQUIRE(cy.Open(d.address(), "cy", ask_token).ok());
+    const auto invited = ana.Ask("invite", "cy");
+    REQUIRE(invited.ok());
+    CHECK_THAT(invited.value(), Catch::Matches("invited cy; invitation code [0-9a-f]{16} .*"));
+    REQUIRE(cy.Await("invited"));
+    for (const auto& e : cy.events) {
+      if (e.kind != "invited") continue;
+      code = e.b;
+      CHECK(e.a == d.address());
+    }
+    CHECK(code.size() == 16);
+    CHECK_THAT(invited.value(), Catch::Contains(code));
+    // A visitor who only said hello as eve hears of eve's invitation without its code, and cannot
+    // accept it without the code.
+    Member eve;
+    REQUIRE(eve.Open(d.address(), "eve").ok());
+    const auto eve_invited = ana.Ask("invite", "eve");
+    REQUIRE(eve_invited.ok());
+    REQUIRE(eve.Await("invited"));
+    bool heard = false;
+    for (const auto& e : eve.events) {
+      if (e.kind != "invited") continue;
+      heard = true;
+      CHECK(e.b.empty());
+    }
+    CHECK(heard);
+    CHECK_THAT(eve.Ask("accept", "").status().message(), Catch::Contains("no invitation code for eve"));
+    CHECK_THAT(eve.Ask("decline", code).status().message(), Catch::Contains("not the invitation code for eve"));
+    CHECK(d.Stop() == 0);
+  }
+  // After a restart (snapshots every 3 records, then the journal): the same proofs are asked.
+  Running d(Config(state), &quiet);
+  REQUIRE(d.started().ok());
+  CHECK_THAT(Claim(d.address(), "cy", ""), Catch::Contains("cy has asked to join this session"));
+  Member cy;
+  REQUIRE(cy.Open(d.address(), "cy", ask_token).ok());
+  CHECK_THAT(cy.Ask("accept", "0123456789abcdef").status().message(), Catch::Contains("not the invitation code"));
+  REQUIRE(cy.Ask("accept", code).ok());
+  std::string member_token;
+  for (const auto& e : cy.events) {
+    if (e.kind == "token") member_token = e.a;
+  }
+  CHECK(member_token.size() == 64);
+  CHECK(member_token != ask_token);  // a member's token is drawn afresh
+  // The code was used up; the log never shows a token or a code.
+  for (const auto& line : quiet.log()) {
+    CHECK(line.find(ask_token) == std::string::npos);
+    CHECK(line.find(code) == std::string::npos);
+  }
 }
 
 TEST_CASE("Session files: a symbolic link or an oversized journal is refused unread; --new-state never adopts a file",

@@ -101,7 +101,9 @@ void Collaboration::Hear(const Notice& n, bool ask) {
   if (!ask) return;
   // Interactive: the paper's dialogs. (A script answers them with `answer yes|no`.)
   if (n.kind == "invited") {
-    Ask(n.user + " invites you to the session at " + rest, "Accept", "session join " + rest, "Decline", "session decline " + rest);
+    // rest is "HOST:PORT CODE": the question names the address, the answers carry the code too.
+    Ask(n.user + " invites you to the session at " + rest.substr(0, rest.find(' ')), "Accept", "session join " + rest,
+        "Decline", "session decline " + rest);
   }
   if (n.kind == "asks") {
     Ask(n.user + " asks to join the session", "Admit", "session admit " + n.user, "Refuse", "session refuse " + n.user);
@@ -280,24 +282,27 @@ std::string Collaboration::SetPermissions(bool as_default) {
 }
 
 // Create, Join or Request with the address typed (Create without one: the kernel spawns a
-// manager); the result line.
+// manager; Join with the invitation code typed); the result line. The chat shows the command
+// without the code.
 std::string Collaboration::SessionButton(const std::string& verb) {
   const std::string address = TextOf(session_address_);
+  const std::string code = verb == "join" ? TextOf(session_code_) : "";
   const std::string line = "session " + verb + (address.empty() ? "" : " " + address);
-  const std::string r = app_.Command(line);
+  const std::string r = app_.Command(line + (code.empty() ? "" : " " + code));
   ChatLine("> " + line + "  ->  " + r);
   RefreshPeople();
   if (!app_.interp().kernel().empty()) RefreshDirectory();
   return r;
 }
 
-// collab create|join|request [HOST:PORT]: type the address and press that button; collab permit
+// collab create|join|request [HOST:PORT [CODE]]: type the address (and the invitation code) and press that button; collab permit
 // USER PERMS: select USER, set the permission toggles, press Set for selected; collab default
 // PERMS: the toggles, then Set as default.
 std::string Collaboration::Script(const std::string& verb, const std::string& a, const std::string& b) {
   if (!dialog_) Show();
   if (verb == "create" || verb == "join" || verb == "request") {
     XmTextFieldSetString(session_address_, const_cast<char*>(a.c_str()));
+    XmTextFieldSetString(session_code_, const_cast<char*>(b.c_str()));
     return SessionButton(verb);
   }
   if (verb == "permit" || verb == "default") {
@@ -316,7 +321,7 @@ std::string Collaboration::Script(const std::string& verb, const std::string& a,
     for (int i = 0; i < 4; ++i) XmToggleButtonSetState(perm_[i], HasPermission(perms, kPermissions[i]), False);
     return SetPermissions(verb == "default");
   }
-  return "error: usage: collab create|join|request [HOST:PORT] | collab permit USER PERMS | collab default PERMS";
+  return "error: usage: collab create|join|request [HOST:PORT [CODE]] | collab permit USER PERMS | collab default PERMS";
 }
 
 void Collaboration::TalkActivate(Widget w, XtPointer data, XtPointer) {
@@ -350,6 +355,8 @@ Widget Collaboration::BuildSessionRows() {
                                                XmATTACH_FORM, nullptr);
   XtVaCreateManagedWidget("Session at", xmLabelWidgetClass, session_row, nullptr);
   session_address_ = XtVaCreateManagedWidget("address", xmTextFieldWidgetClass, session_row, XmNcolumns, 21, nullptr);
+  XtVaCreateManagedWidget("invitation code", xmLabelWidgetClass, session_row, nullptr);
+  session_code_ = XtVaCreateManagedWidget("code", xmTextFieldWidgetClass, session_row, XmNcolumns, 16, nullptr);
   static const std::map<std::string, const char*> labels = {{"create", "Create"}, {"join", "Join"}, {"request", "Ask to join"}};
   for (const char* verb : {"create", "join", "request"}) {
     Widget b = XtVaCreateManagedWidget(labels.at(verb), xmPushButtonWidgetClass, session_row, XmNuserData,

@@ -61,6 +61,7 @@ class Collaboration {
   Widget dialog_ = nullptr, people_ = nullptr, chat_ = nullptr, talk_ = nullptr;
   Widget directory_ = nullptr;        // the kernel directory's users, to invite
   Widget session_address_ = nullptr;  // HOST:PORT for Create, Join and Request
+  Widget session_code_ = nullptr;     // the invitation code, for Join
   Widget perm_[4] = {};               // access, browse, modify, copy of the selected participant
   Widget privacy_[4] = {};            // per-attribute shared/private toggles
   // The commands of the last invitation or admittance question (yes, no), for `answer`.

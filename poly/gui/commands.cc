@@ -299,7 +299,7 @@ const std::vector<GuiCommand>& GuiCommands() {
       {"panel", "panel NAME", GuiPanel},
       {"slider", "slider x0|y0|z0|x1|y1|z1|slice|iso|plane|tilt1|tilt2|window|level VALUE", GuiSlider},
       {"directory", "directory [wait USER|invite USER]", GuiDirectory},
-      {"collab", "collab create|join|request [HOST:PORT] | collab permit USER PERMS | collab default PERMS", GuiCollab},
+      {"collab", "collab create|join|request [HOST:PORT [CODE]] | collab permit USER PERMS | collab default PERMS", GuiCollab},
       {"answer", "answer yes|no", GuiAnswer},
       {"privacy", "privacy camera|tf|cutaways|mode private|shared", GuiPrivacy},
       {"render-dialog", "render-dialog [where local|servers H:P,...|kernel N] [cells equal:SIZE|adaptive:MIN,MAX] [codec C] [in-flight N] [cache on|off] apply", GuiRenderDialog},
