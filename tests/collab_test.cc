@@ -486,13 +486,6 @@ TEST_CASE("Text others chose is printed with control characters escaped; user na
   CHECK_THAT(ana->Command("who"), Catch::Contains("ana leader access,browse,modify,copy baton holds view/head.tf"));
 }
 
-// The peak resident memory of a process, in KiB, from /proc/PID/status (0 when unreadable).
-long PeakRssKb(int pid) {
-  const std::string status = test::ReadFileBytes("/proc/" + std::to_string(pid) + "/status");
-  const auto at = status.find("VmHWM:");
-  return at == std::string::npos ? 0 : std::atol(status.c_str() + at + 6);
-}
-
 // bo points volume x at `path` through a state file (as a hostile member may: no read on his
 // side), keeping ana's own volume `mine` as it is; ana has applied it when this returns.
 void PointAt(Interactive* bo, Interactive* ana, const TempDir& dir, const std::string& path) {
@@ -560,7 +553,7 @@ TEST_CASE("A member's volume path opens in another POLY only under its --data-ro
   CHECK(Ok(ana->Command("render mine " + dir.file("after.png") + " 48x48")));
   CHECK(test::ReadFileBytes(dir.file("before.png")) == test::ReadFileBytes(dir.file("after.png")));
   CHECK(Digest(ana.get()) == Digest(bo.get()));
-  const long peak = PeakRssKb(ana->pid());
+  const long peak = test::ProcStatusKb(ana->pid(), "VmHWM");
   INFO("ana's peak RSS " << peak << " KiB");
   CHECK((peak > 0 && peak < 256 * 1024));
 }

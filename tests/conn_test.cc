@@ -34,22 +34,8 @@ namespace {
 using test::Process;
 using test::TempDir;
 
-// A figure of a daemon's memory from /proc/PID/status: "VmRSS:" (resident) or "VmSize:" (mapped,
-// which a reserve() by a claimed length grows at once, touched or not).
-long ProcKb(int pid, const std::string& field) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  std::string key;
-  long kb = -1;
-  while (in >> key) {
-    if (key == field) {
-      in >> kb;
-      break;
-    }
-  }
-  return kb;
-}
-long VmRssKb(int pid) { return ProcKb(pid, "VmRSS:"); }
-long VmSizeKb(int pid) { return ProcKb(pid, "VmSize:"); }
+long VmRssKb(int pid) { return test::ProcStatusKb(pid, "VmRSS"); }
+long VmSizeKb(int pid) { return test::ProcStatusKb(pid, "VmSize"); }
 
 // A TCP connection from `source` (any 127.x.y.z: one more peer address) to 127.0.0.1:port.
 int ConnectFrom(const char* source, int port) {

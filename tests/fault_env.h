@@ -11,6 +11,9 @@
 // PeerOnHost asks the real one (the uid is real: the test's), and says that a pid it handed out
 // holds the socket unless the test made it an impostor; SetRemote makes every peer a remote one.
 // All are thread-safe: a daemon's thread calls them while the test's thread reads them.
+//
+// Running<D> runs a daemon D (kernel::Daemon, session::Daemon: built from a config and an Env) on
+// a thread of its own for the length of a scope.
 #ifndef SHASTRA_TESTS_FAULT_ENV_H_
 #define SHASTRA_TESTS_FAULT_ENV_H_
 
@@ -19,6 +22,7 @@
 #include <map>
 #include <mutex>
 #include <string>
+#include <thread>
 #include <utility>
 #include <vector>
 
@@ -90,6 +94,36 @@ class FakeProcesses : public FaultEnv {
   pid_t next_pid_ = 4000000;  // above any real pid_max, so never a real process
   std::vector<std::pair<pid_t, std::vector<std::string>>> spawned_;
   std::vector<std::pair<pid_t, int>> exited_, signals_;
+};
+
+template <class D>
+class Running {
+ public:
+  template <class Config>
+  Running(Config cfg, Env* env) : daemon_(std::move(cfg), env) {
+    started_ = daemon_.Start();
+    if (started_.ok()) thread_ = std::thread([this] { rc_ = daemon_.Run(); });
+  }
+  ~Running() { Stop(); }
+  Running(const Running&) = delete;
+  Running& operator=(const Running&) = delete;
+  // Stops the daemon and waits for it; its Run's exit code (-1 when it never ran).
+  int Stop() {
+    if (thread_.joinable()) {
+      daemon_.Stop();
+      thread_.join();
+    }
+    return rc_;
+  }
+  const Status& started() const { return started_; }
+  const std::string& address() const { return daemon_.listening(); }
+  D& daemon() { return daemon_; }
+
+ private:
+  D daemon_;
+  Status started_;
+  std::thread thread_;
+  int rc_ = -1;
 };
 
 }  // namespace shastra::test

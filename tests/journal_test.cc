@@ -88,30 +88,7 @@ class Member {
   xdr::Client client_;
 };
 
-// A daemon on its own thread for the length of a scope.
-class Running {
- public:
-  Running(const session::DaemonConfig& cfg, Env* env) : daemon_(cfg, env) {
-    started_ = daemon_.Start();
-    if (started_.ok()) thread_ = std::thread([this] { rc_ = daemon_.Run(); });
-  }
-  ~Running() { Stop(); }
-  int Stop() {
-    if (thread_.joinable()) {
-      daemon_.Stop();
-      thread_.join();
-    }
-    return rc_;
-  }
-  const Status& started() const { return started_; }
-  const std::string& address() const { return daemon_.listening(); }
-
- private:
-  session::Daemon daemon_;
-  Status started_;
-  std::thread thread_;
-  int rc_ = -1;
-};
+using Running = test::Running<session::Daemon>;
 
 session::DaemonConfig Config(const std::string& state) {
   session::DaemonConfig cfg;
@@ -216,15 +193,6 @@ TEST_CASE("The session journal loses no acknowledged change when any write, sync
 }
 
 
-// The peak resident memory (VmHWM) of process `pid` in KiB, from /proc; 0 when unreadable.
-long PeakRssKb(int pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  for (std::string line; std::getline(in, line);) {
-    if (line.rfind("VmHWM:", 0) == 0) return std::stol(line.substr(6));
-  }
-  return 0;
-}
-
 TEST_CASE("Session caps through a real manager: oversized fields, a say flood, too many objects, too much state, "
           "hot spots and join requests are refused naming the cap; the manager stays small and goes on",
           "[security][session]") {
@@ -300,7 +268,7 @@ TEST_CASE("Session caps through a real manager: oversized fields, a say flood, t
   // Still up, small, and the same: who answers as before, a normal change is acknowledged.
   CHECK(ana.Ask("who").value() == holding.value());
   CHECK(ana.Ask("action", "view/v", "azimuth", "20").ok());
-  const long peak_kb = PeakRssKb(m.pid());
+  const long peak_kb = test::ProcStatusKb(m.pid(), "VmHWM");
   CHECK(peak_kb > 0);
   CHECK(peak_kb < 256 * 1024);
   const std::string log = test::ReadFileBytes(dir.file("m.log"));

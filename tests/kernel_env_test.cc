@@ -22,28 +22,7 @@ namespace {
 
 using test::FakeProcesses;
 
-class Running {
- public:
-  Running(kernel::Config cfg, Env* env) : daemon_(std::move(cfg), env) {
-    started_ = daemon_.Start();
-    if (started_.ok()) thread_ = std::thread([this] { daemon_.Run(); });
-  }
-  ~Running() { Stop(); }
-  void Stop() {
-    if (!thread_.joinable()) return;
-    daemon_.Stop();
-    thread_.join();
-  }
-  const Status& started() const { return started_; }
-  const std::string& address() const { return daemon_.listening(); }
-  const std::string& name() const { return daemon_.name(); }
-  kernel::Daemon& daemon() { return daemon_; }
-
- private:
-  kernel::Daemon daemon_;
-  Status started_;
-  std::thread thread_;
-};
+using Running = test::Running<kernel::Daemon>;
 
 kernel::Config Config(std::vector<std::string> peers = {}) {
   kernel::Config cfg;
@@ -80,8 +59,8 @@ TEST_CASE("In process: BROKER spawns on the least loaded host per CPU across pee
   REQUIRE(a.started().ok());
   Running b(Config({a.address()}), &env_b);
   REQUIRE(b.started().ok());
-  REQUIRE(env_a.WaitForLog("peer " + b.name() + " joined"));
-  REQUIRE(env_b.WaitForLog("peer " + a.name() + " joined"));
+  REQUIRE(env_a.WaitForLog("peer " + b.daemon().name() + " joined"));
+  REQUIRE(env_b.WaitForLog("peer " + a.daemon().name() + " joined"));
 
   // 4 servers: the 1-CPU host takes one, the 8-CPU host three (whichever is picked first on the tie).
   auto brokered = std::async(std::launch::async, [&] { return kernel::Broker(a.address(), "renderd", 4, "", 20000); });
@@ -102,8 +81,8 @@ TEST_CASE("In process: BROKER spawns on the least loaded host per CPU across pee
   auto got = brokered.get();
   REQUIRE(got.ok());
   REQUIRE(got->size() == 4);
-  CHECK(std::count_if(got->begin(), got->end(), [&](const auto& s) { return s.kernel == a.name(); }) == 1);
-  CHECK(std::count_if(got->begin(), got->end(), [&](const auto& s) { return s.kernel == b.name(); }) == 3);
+  CHECK(std::count_if(got->begin(), got->end(), [&](const auto& s) { return s.kernel == a.daemon().name(); }) == 1);
+  CHECK(std::count_if(got->begin(), got->end(), [&](const auto& s) { return s.kernel == b.daemon().name(); }) == 3);
   CHECK(env_a.SpawnCount() == 1);
   CHECK(env_b.SpawnCount() == 3);
 
@@ -122,10 +101,10 @@ TEST_CASE("In process: BROKER spawns on the least loaded host per CPU across pee
 
   // A peer that goes takes its services with it.
   b.Stop();
-  REQUIRE(env_a.WaitForLog("peer " + b.name() + " left"));
+  REQUIRE(env_a.WaitForLog("peer " + b.daemon().name() + " left"));
   dir = kernel::List(a.address(), "", 5000);
   REQUIRE(dir.ok());
-  for (const auto& e : dir->entries) CHECK(e.kernel != b.name());
+  for (const auto& e : dir->entries) CHECK(e.kernel != b.daemon().name());
   CHECK(dir->peers.empty());
 }
 
@@ -201,7 +180,7 @@ TEST_CASE("In process: a peer renaming itself is refused and closed; BROKER thro
   auto got = brokered.get();
   REQUIRE(got.ok());
   REQUIRE(got->size() == 1);
-  CHECK(got.value()[0].kernel == k.name());
+  CHECK(got.value()[0].kernel == k.daemon().name());
   auto through = kernel::Spawn(k.address(), "renderd", 1, "127.0.0.1:1", "", 5000);
   REQUIRE_FALSE(through.ok());
   CHECK_THAT(through.status().message(), Catch::Contains("no kernel '127.0.0.1:1'"));

@@ -33,16 +33,9 @@ std::string StartKernel(Process* p, const TempDir& dir, const std::string& name,
   return address;
 }
 
-// The daemon's resident memory in KiB (VmRSS), 0 when it is gone.
-long RssKb(int pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  std::string key;
-  long kb = 0;
-  while (in >> key) {
-    if (key == "VmRSS:" && in >> kb) return kb;
-  }
-  return 0;
-}
+// The daemon's resident memory in KiB (VmRSS); -1 when it is gone, which fails every check below
+// (each is `0 <= RssKb(..) < ...`).
+long RssKb(int pid) { return test::ProcStatusKb(pid, "VmRSS"); }
 
 // What a normal client is told: the environment without the fields that move (load, since).
 std::string Listing(const std::string& kernel) {
@@ -132,6 +125,7 @@ TEST_CASE("Kernel security: a peer renaming itself in DIRECTORY is refused, and 
   REQUIRE(brokered->size() == 1);
   CHECK(brokered.value()[0].kernel == ka);
   CHECK(::kill(k.pid(), 0) == 0);
+  CHECK(RssKb(k.pid()) >= 0);
   CHECK(RssKb(k.pid()) < rss_before + 16 * 1024);
 }
 
@@ -172,6 +166,7 @@ TEST_CASE("Kernel security: a fake peer cannot replace a real peer's services, a
   REQUIRE(via.ok());
   CHECK(via.value()[0].kernel == kb);
   CHECK(::kill(a.pid(), 0) == 0);
+  CHECK(RssKb(a.pid()) >= 0);
   CHECK(RssKb(a.pid()) < rss_before + 16 * 1024);
 }
 
@@ -213,6 +208,7 @@ TEST_CASE("Kernel security: a registration from this host must name its own pid;
     CHECK(Listing(ka) == before);
   }
   CHECK(::kill(k.pid(), 0) == 0);
+  CHECK(RssKb(k.pid()) >= 0);
   CHECK(RssKb(k.pid()) < rss_before + 16 * 1024);
 }
 
@@ -245,6 +241,7 @@ TEST_CASE("Kernel security: SPAWN beyond --max-children-per-connection or --max-
   CHECK(Listing(ka) == full);
   CHECK(std::count(full.begin(), full.end(), '\n') == 4);  // the kernel and its 3 servers
   CHECK(::kill(k.pid(), 0) == 0);
+  CHECK(RssKb(k.pid()) >= 0);
   CHECK(RssKb(k.pid()) < rss_before + 16 * 1024);
 }
 

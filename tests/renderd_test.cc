@@ -462,14 +462,10 @@ TEST_CASE("A cell one server refuses (ERROR) goes to another; a cell every serve
 
 // ---- Hostile clients (issue 13, items 1-3) --------------------------------------------------------
 
-// The daemon's resident memory (VmRSS from /proc/PID/status), in MiB.
+// The daemon's resident memory (VmRSS) in MiB; -1 when it is gone.
 long RssMiB(int pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::atol(line.c_str() + 6) / 1024;
-  }
-  return -1;
+  const long kb = test::ProcStatusKb(pid, "VmRSS");
+  return kb < 0 ? -1 : kb / 1024;
 }
 
 // What runs before ./shastra renderd in these tests: SHASTRA_RENDERD_PREFIX (e.g. "valgrind -q
@@ -659,6 +655,7 @@ TEST_CASE("renderd refuses bricks its request cannot fill and zstd sizes its byt
   const long rss = RssMiB(a.pid());
   INFO("renderd VmRSS " << rss_before << " MiB before the hostile requests, " << rss << " MiB after");
   CHECK(rss_before > 0);
+  CHECK(rss > 0);  // still running
   CHECK(rss < rss_before + 64);  // what they declared: 1, 4, 128 MiB and 2^60 voxels
   CHECK(NormalRender(sa) == before);
   const std::string log = test::ReadFileBytes(dir.file("a.log"));

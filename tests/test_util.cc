@@ -179,6 +179,13 @@ AddressSpaceLimit::~AddressSpaceLimit() {
   ::setrlimit(RLIMIT_AS, &lim);
 }
 
+long ProcStatusKb(int pid, const std::string& field) {
+  const std::string status = ReadFileBytes("/proc/" + std::to_string(pid) + "/status");
+  const std::string key = "\n" + field + ":";
+  const auto at = status.find(key);
+  return at == std::string::npos ? -1 : std::atol(status.c_str() + at + key.size());
+}
+
 int PortOf(const std::string& line) {
   const auto colon = line.rfind(':');
   return colon == std::string::npos ? -1 : std::atoi(line.c_str() + colon + 1);

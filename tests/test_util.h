@@ -122,6 +122,11 @@ class Interactive {
   std::string buffer_;
 };
 
+// A figure of /proc/PID/status in KiB: "VmRSS" (resident), "VmHWM" (peak resident), "VmSize"
+// (mapped, which a reserve() by a claimed length grows at once, touched or not); -1 when the
+// process is gone or the field is missing.
+long ProcStatusKb(int pid, const std::string& field);
+
 // The port at the end of "… HOST:PORT".
 int PortOf(const std::string& ready_line);
 
