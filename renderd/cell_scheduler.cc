@@ -3,7 +3,8 @@
 
 namespace shastra {
 
-CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over)
+CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over,
+                             std::vector<int> owner)
     : names_(std::move(names)),
       nservers_(servers),
       on_over_(std::move(on_over)),
@@ -12,7 +13,12 @@ CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std
       alive_(servers, 1),
       done_(names_.size(), 0),
       server_(names_.size(), -1),
+      owner_(std::move(owner)),
       live_(servers) {
+  owner_.resize(names_.size(), -1);
+  for (int& o : owner_) {
+    if (o < 0 || static_cast<size_t>(o) >= servers) o = -1;
+  }
   for (size_t i = 0; i < names_.size(); ++i) queue_.push_back(i);
 }
 
@@ -39,13 +45,43 @@ void CellScheduler::CheckEnd() {
 bool CellScheduler::TryTake(size_t s, size_t* cell) {
   std::lock_guard<std::mutex> lock(mu_);
   if (!abort_reason_.empty()) return false;
-  for (auto it = queue_.begin(); it != queue_.end(); ++it) {
-    if (refused_[*it][s]) continue;
+  const int me = static_cast<int>(s);
+  auto owner = [&](size_t c) {
+    const int o = owner_[c];
+    return o >= 0 && alive_[static_cast<size_t>(o)] ? o : -1;
+  };
+  auto take = [&](std::deque<size_t>::iterator it) {
     *cell = *it;
     queue_.erase(it);
     return true;
+  };
+  // Its own, in queue order (heaviest first); then anyone's.
+  for (int want : {me, -1}) {
+    for (auto it = queue_.begin(); it != queue_.end(); ++it) {
+      if (!refused_[*it][s] && owner(*it) == want) return take(it);
+    }
+  }
+  // A steal: the lightest queued cell of the server with the most left.
+  std::vector<size_t> left(nservers_, 0);
+  for (size_t c : queue_) {
+    if (!refused_[c][s] && owner(c) >= 0) ++left[static_cast<size_t>(owner(c))];
+  }
+  const auto most = std::max_element(left.begin(), left.end());
+  if (most == left.end() || *most == 0) return false;
+  const int victim = static_cast<int>(most - left.begin());
+  for (auto it = queue_.end(); it != queue_.begin();) {
+    --it;
+    if (!refused_[*it][s] && owner(*it) == victim) {
+      ++stolen_;
+      return take(it);
+    }
   }
   return false;
+}
+
+size_t CellScheduler::stolen() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return stolen_;
 }
 
 bool CellScheduler::WaitForWork(size_t s) {

@@ -3,10 +3,13 @@
 // tested on its own (tests/cell_scheduler_test.cc); the Coordinator (renderd/client.h) drives it
 // from one thread per server.
 //
-// Cells wait in one queue, in the order given (the Coordinator puts the heaviest first). A server
-// takes the next cell it has not refused; a cell that fails on one server (ERROR) goes to the back
-// of the queue for the others; a server that drops out puts its unfinished cells back at the
-// front. The frame is over when every cell is done, when no server is left, or when a queued cell
+// Cells wait in one queue, in the order given (the Coordinator puts the heaviest first). Each cell
+// may have an owner: the server that holds its volume blocks (cache affinity). A server takes the
+// next queued cell it owns; with none left, a cell nobody (alive) owns; with none of those, it
+// steals: the last queued cell (the lightest) of the server with the most cells still queued, so
+// that the paper's dynamic balancing stays while each owner keeps most of its own. A cell that
+// fails on one server (ERROR) goes to the back of the queue for the others; a server that drops
+// out puts its unfinished cells back at the front, owned by nobody. The frame is over when every cell is done, when no server is left, or when a queued cell
 // has been refused by every server still there (the frame then fails naming the cell and why).
 //
 // Thread-safe: every method takes one mutex. `on_over` runs once, under it, when the frame ends
@@ -26,11 +29,13 @@ namespace shastra {
 
 class CellScheduler {
  public:
-  // `names` are the cells' names for messages ("cell 64x64+0+128"), in queue order.
-  CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over);
+  // `names` are the cells' names for messages ("cell 64x64+0+128"), in queue order; `owner`
+  // (empty, or one per cell) each cell's preferred server, -1 for none.
+  CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over,
+                std::vector<int> owner = {});
 
-  // Server `s` takes the next queued cell it has not refused: false when there is none now or
-  // the frame has failed.
+  // Server `s` takes a queued cell it has not refused (its own first, then nobody's, then a
+  // steal; see above): false when there is none now or the frame has failed.
   bool TryTake(size_t s, size_t* cell);
   // Waits until a cell `s` may take is queued (true), or until the frame is over for it: every
   // cell done or the frame failed (false).
@@ -56,6 +61,7 @@ class CellScheduler {
   size_t requeued() const { return requeued_; }
   const std::vector<std::string>& failures() const { return failures_; }    // "host:port: why"
   const std::vector<std::string>& cell_errors() const { return cell_errors_; }
+  size_t stolen() const;  // cells taken by a server other than their live owner
 
  private:
   void CheckEnd();  // under mu_: is the frame over? (wakes everyone either way)
@@ -71,7 +77,8 @@ class CellScheduler {
   std::vector<std::vector<std::string>> why_;
   std::vector<char> alive_, done_;
   std::vector<int> server_;
-  size_t done_count_ = 0, live_ = 0, threads_done_ = 0, requeued_ = 0;
+  std::vector<int> owner_;  // per cell, -1: anyone's
+  size_t done_count_ = 0, live_ = 0, threads_done_ = 0, requeued_ = 0, stolen_ = 0;
   std::string abort_reason_;
   bool over_signalled_ = false;
   std::vector<std::string> failures_, cell_errors_;

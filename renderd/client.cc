@@ -97,6 +97,10 @@ struct Coordinator::Impl {
            static_cast<uint64_t>(r.h);
   }
   std::unordered_map<uint64_t, double> last_seconds;
+  // The server that rendered each cell last frame (by rectangle): it holds that cell's blocks.
+  std::unordered_map<uint64_t, int> last_server;
+  // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc).
+  std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints, int width) const;
 
   // Connects, says HELLO and authenticates, recording the negotiated version. *woken: the frame
   // ended first.
@@ -332,6 +336,41 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
   }
 }
 
+// Cache affinity, so that a turning view moves only the blocks at the edges of each server's part:
+// a cell goes to the server that rendered it last frame; else (a new partition, or a server that
+// was not there) to the server that the client's picture says holds most of its blocks' bytes;
+// else by position, one vertical strip of the image per server, so that each server's blocks are
+// one connected part of the volume. The scheduler still lets a free server steal.
+std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
+                                           int width) const {
+  const size_t n = servers.size();
+  std::vector<int> owner(work.size(), -1);
+  if (n < 2) return owner;
+  for (size_t i = 0; i < work.size(); ++i) {
+    auto last = last_server.find(Key(work[i]));
+    if (last != last_server.end() && last->second >= 0 && static_cast<size_t>(last->second) < n) {
+      owner[i] = last->second;
+      continue;
+    }
+    if (options.cache && !index.hashes.empty()) {
+      const std::vector<size_t> need = FootprintBlocks(footprints[i], index);
+      uint64_t best = 0;
+      for (size_t s = 0; s < n; ++s) {
+        uint64_t held = 0;
+        for (size_t b : need) {
+          if (servers[s].held.Contains(index.hashes[b])) held += BlockBytes(b);
+        }
+        if (held > best) best = held, owner[i] = static_cast<int>(s);
+      }
+      if (owner[i] >= 0) continue;
+    }
+    const int64_t centre = work[i].x + work[i].w / 2;
+    owner[i] = static_cast<int>(std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) /
+                                                                                std::max(1, width)));
+  }
+  return owner;
+}
+
 void Coordinator::Impl::Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo,
                              std::vector<Rect>* work, std::vector<CellFootprint>* footprints) const {
   const int stencil = StencilRadius(settings);
@@ -398,11 +437,14 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   std::vector<double> seconds(work.size(), 0);
   std::vector<std::string> names;
   for (const Rect& r : work) names.push_back("cell " + RectText(r));
-  CellScheduler sched(std::move(names), nservers, [&im] {
-    const uint64_t one = 1;  // wakes server threads blocked on their sockets
-    if (::write(im.wake_fd, &one, sizeof one) < 0) {
-    }
-  });
+  CellScheduler sched(
+      std::move(names), nservers,
+      [&im] {
+        const uint64_t one = 1;  // wakes server threads blocked on their sockets
+        if (::write(im.wake_fd, &one, sizeof one) < 0) {
+        }
+      },
+      im.Owners(work, footprints, settings.width));
   Impl::Frame frame{settings, volume, work, footprints, sched, assembler, stats, mu, seconds};
 
   std::vector<std::thread> threads;
@@ -433,9 +475,13 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   stats->cell_errors = sched.cell_errors();
   const size_t done_count = sched.done_count();
   for (size_t i = 0; i < work.size(); ++i) stats->cell_server[i] = sched.server_of(i);
+  stats->stolen = sched.stolen();
   im.last_seconds.clear();
+  im.last_server.clear();
   for (size_t i = 0; i < work.size(); ++i) {
-    if (sched.done(i)) im.last_seconds[Impl::Key(work[i])] = seconds[i];
+    if (!sched.done(i)) continue;
+    im.last_seconds[Impl::Key(work[i])] = seconds[i];
+    im.last_server[Impl::Key(work[i])] = sched.server_of(i);
   }
   if (!sched.abort_reason().empty()) return IoError("distributed render failed: " + sched.abort_reason());
   if (done_count != work.size()) {

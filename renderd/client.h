@@ -2,7 +2,10 @@
 // engine and `shastra render --servers` call to render a frame on a set of render servers.
 //
 // Cells go to whichever render server is free: a shared work queue, each server keeping up to
-// `in_flight` cells outstanding so that transfer and rendering overlap. A server that fails (the
+// `in_flight` cells outstanding so that transfer and rendering overlap. Each server takes first
+// the cells whose volume blocks it holds (the one that rendered the cell last frame, or by the
+// client's picture of its cache, or by image strip at the start), and steals others' when it has
+// none left: a turning view sends each server only the blocks at the edges of its part. A server that fails (the
 // connection drops, it stops answering for `timeout_ms`, or it answers ERROR) has its cells put
 // back in the queue for the others; a server that answers ERROR for one cell keeps its other cells
 // and that cell goes to another server; when no server is left (or every server refused a cell)
@@ -52,6 +55,7 @@ struct DistributedStats {
   size_t blocks_sent = 0, blocks_referenced = 0;  // cache mode: data sent vs named as held
   size_t resent = 0;                           // cells sent again because a server lacked blocks
   size_t requeued = 0;
+  size_t stolen = 0;                           // cells a free server took from the one holding their blocks
   std::vector<Rect> cell_rects;
   std::vector<int> cell_server;                // index into servers, per cell
   std::vector<std::string> server_failures;    // "host:port: why", for servers that dropped out

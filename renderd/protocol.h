@@ -91,6 +91,8 @@ class BlockLru {
     lru_.clear();
     map_.clear();
   }
+  // Whether it is held, without marking it used.
+  bool Contains(const xdr::BlockHash& h) const { return map_.count(h) != 0; }
   // The value (nullptr when absent), marked most recently used.
   V* Find(const xdr::BlockHash& h) {
     auto it = map_.find(h);

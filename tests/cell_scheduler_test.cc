@@ -41,6 +41,48 @@ TEST_CASE("CellScheduler hands out cells in queue order and ends the frame when 
   CHECK(s.requeued() == 0);
 }
 
+TEST_CASE("CellScheduler gives each server its own cells first, then steals the lightest of the busiest owner",
+          "[scheduler]") {
+  // Six cells, heaviest first: 0, 2, 4 are server 0's, 1 and 3 server 1's, 5 nobody's.
+  CellScheduler s(Names(6), 3, nullptr, {0, 1, 0, 1, 0, -1});
+  size_t c;
+  REQUIRE(s.TryTake(1, &c));
+  CHECK(c == 1);
+  REQUIRE(s.TryTake(0, &c));
+  CHECK(c == 0);
+  REQUIRE(s.TryTake(1, &c));
+  CHECK(c == 3);
+  // Server 1 has none of its own left: nobody's cell next, then a steal.
+  REQUIRE(s.TryTake(1, &c));
+  CHECK(c == 5);
+  CHECK(s.stolen() == 0);
+  // Server 2 owns nothing: it steals from server 0 (two cells left), the last (lightest) one.
+  REQUIRE(s.TryTake(2, &c));
+  CHECK(c == 4);
+  CHECK(s.stolen() == 1);
+  REQUIRE(s.TryTake(0, &c));
+  CHECK(c == 2);  // server 0 still gets its heaviest remaining one
+  size_t none;
+  CHECK_FALSE(s.TryTake(1, &none));
+  for (size_t cell = 0; cell < 6; ++cell) CHECK(s.Finish(cell, cell == 4 ? 2 : cell % 2));
+  CHECK(s.done_count() == 6);
+}
+
+TEST_CASE("CellScheduler: a failed server's cells, and a dead owner's, go to anyone", "[scheduler]") {
+  CellScheduler s(Names(4), 2, nullptr, {0, 0, 0, 0});
+  size_t a, b;
+  REQUIRE(s.TryTake(0, &a));
+  REQUIRE(s.TryTake(0, &b));
+  s.Fail(0, {a, b}, "h:1: connection reset");
+  std::vector<size_t> got;
+  size_t c;
+  while (s.TryTake(1, &c)) got.push_back(c);
+  REQUIRE(got.size() == 4);
+  CHECK(std::set<size_t>{got[0], got[1]} == std::set<size_t>{a, b});  // the failed server's first
+  CHECK(std::vector<size_t>{got[2], got[3]} == std::vector<size_t>{2, 3});  // then the rest in order
+  CHECK(s.stolen() == 0);  // a dead owner's cells are nobody's: not counted as stolen
+}
+
 TEST_CASE("CellScheduler puts a failed server's unfinished cells back at the front for the others", "[scheduler]") {
   CellScheduler s(Names(4), 2, nullptr);
   size_t c0, c1, c2;
