@@ -181,15 +181,17 @@ struct VolumeStore::Slot {
   double spacing[3] = {};
   uint32_t side = 0;
   int64_t grid[3] = {};              // cache blocks per axis
-  std::vector<uint8_t> voxels;       // whole volume, x fastest
+  ZeroedVector<uint8_t> voxels;      // whole volume, x fastest: resident only where blocks arrived
   std::vector<xdr::BlockHash> hash;  // per cache block
   std::vector<uint8_t> known;        // per cache block
   std::vector<uint8_t> in_grid;      // per cache block: its voxels are in `block_grid`
-  std::vector<size_t> dirty;         // known blocks not yet in `block_grid`
+  std::vector<size_t> dirty;         // known blocks (their records made) not yet in `block_grid`
   size_t clean = 0;                  // known blocks in `block_grid`
   std::shared_ptr<const BlockGrid> block_grid;
-  // The trilinear caster's records of `voxels`, refreshed with block_grid (made at the first
-  // Admit). Changed in place only while no cell holds it (use_count 1), else copied.
+  // The trilinear caster's records of `voxels` (blank at first), made for each block as it
+  // arrives, in place: a cell in flight reads only records all of whose voxels it held when it was
+  // prepared, and a new block changes only records that read its voxels. Copied only to widen
+  // int16 records to float while cells hold them.
   std::shared_ptr<GradientVolume> gradients;
   uint64_t bytes = 0;  // what this slot counts against the store's capacity
   uint64_t last_use = 0;
@@ -253,7 +255,7 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   slot->side = m.block_side;
   for (int a = 0; a < 3; ++a) slot->grid[a] = (m.dims[a] + m.block_side - 1) / m.block_side;
   const size_t nblocks = static_cast<size_t>(slot->grid[0] * slot->grid[1] * slot->grid[2]);
-  slot->voxels.assign(voxels * ScalarSize(type), 0);
+  slot->voxels.resize(voxels * ScalarSize(type));  // zeros, untouched
   slot->bytes = bytes;
   slot->hash.resize(nblocks);
   slot->known.assign(nblocks, 0);
@@ -268,6 +270,14 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
 std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellRequest& m,
                                                     const std::vector<BlockData>& data) {
   const size_t vs = ScalarSize(slot->type);
+  const Brick brick = slot->brick();
+  const int64_t side = slot->side;
+  if (!slot->gradients) slot->gradients = GradientVolume::Blank(brick);
+  const auto box_of = [&](size_t p, Dims* lo, Dims* hi) {
+    const auto [bx, by, bz] = BlockCoords(slot->grid, p);
+    *lo = {bx * side, by * side, bz * side};
+    *hi = {std::min(lo->at(0) + side, m.dims[0]), std::min(lo->at(1) + side, m.dims[1]), std::min(lo->at(2) + side, m.dims[2])};
+  };
   size_t added = 0;
   for (size_t k = 0; k < m.blocks.size(); ++k) {
     const xdr::WireBlock& b = m.blocks[k];
@@ -285,21 +295,30 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
         std::memcpy(&slot->voxels[dst], src, row);
         src += row;
       }
+    // Its records now, so that the cell renders from the whole slot at once.
+    Dims lo, hi;
+    box_of(p, &lo, &hi);
+    if (slot->gradients->WouldWiden(brick, lo, hi) && slot->gradients.use_count() > 1) {
+      slot->gradients = std::make_shared<GradientVolume>(*slot->gradients);
+    }
+    const uint64_t before = slot->gradients->bytes();
+    slot->gradients->Refresh(brick, lo, hi);
+    if (slot->gradients->bytes() > before) {  // int16 records grew to float
+      slot->bytes += slot->gradients->bytes() - before;
+      used_ += slot->gradients->bytes() - before;
+    }
     slot->known[p] = 1;
     slot->hash[p] = b.hash;
     slot->dirty.push_back(p);
     ++added;
   }
-  // The gradient records of the whole slot, once (what is not there yet is zeros until refreshed).
-  if (!slot->gradients) slot->gradients = GradientVolume::Build(slot->brick(), 1);
-  // Refresh the grid when a request brings nothing new (the volume has settled) or when the new
-  // blocks outnumber those already in the grid: a few refreshes while a volume streams in, then
-  // none. Until then the new blocks' grid entries span the whole range (never skipped): exact.
-  const bool due = !slot->dirty.empty() && (added == 0 || slot->dirty.size() >= std::max<size_t>(8, slot->clean));
+  // The grid (what empty space is skipped) is refreshed when a request brings nothing new (the
+  // volume has settled) or when the new blocks reach an eighth of those already in it: a copy of
+  // the grid and a new classification for the cells after it, so not for every block. Until then
+  // the new blocks' grid entries span the whole range (never skipped): exact, only slower.
+  const bool due = !slot->dirty.empty() && (added == 0 || 8 * slot->dirty.size() >= std::max<size_t>(64, slot->clean));
   if (due) {
     auto grid = std::make_shared<BlockGrid>(*slot->block_grid);
-    const Brick brick = slot->brick();
-    const int64_t side = slot->side;
     auto known = [&](const Dims& first, const Dims& last) {
       for (int64_t bz = first[2] / side; bz <= last[2] / side; ++bz)
         for (int64_t by = first[1] / side; by <= last[1] / side; ++by)
@@ -308,22 +327,11 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
           }
       return true;
     };
-    // The dirty blocks' gradient records, in a copy when cells still render with the current one.
-    std::shared_ptr<GradientVolume> gradients = slot->gradients;
-    if (gradients.use_count() > 1) gradients = std::make_shared<GradientVolume>(*slot->gradients);
-    const uint64_t before = gradients->bytes();
     for (size_t p : slot->dirty) {
-      const auto [bx, by, bz] = BlockCoords(slot->grid, p);
-      const Dims lo = {bx * side, by * side, bz * side};
-      const Dims hi = {std::min(lo[0] + side, m.dims[0]), std::min(lo[1] + side, m.dims[1]), std::min(lo[2] + side, m.dims[2])};
+      Dims lo, hi;
+      box_of(p, &lo, &hi);
       grid->Refresh(brick, lo, hi, known);
-      gradients->Refresh(brick, lo, hi);
     }
-    if (gradients->bytes() > before) {  // int16 records grew to float
-      slot->bytes += gradients->bytes() - before;
-      used_ += gradients->bytes() - before;
-    }
-    slot->gradients = std::move(gradients);
     slot->clean += slot->dirty.size();
     for (size_t p : slot->dirty) slot->in_grid[p] = 1;
     slot->dirty.clear();
@@ -376,8 +384,9 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
   if (p->slot) {
     p->grid = volumes->Admit(p->slot.get(), *request, p->blocks);
     p->gradients = p->slot->gradients;
+    // Every block of the cell is in the slot with its records: render from the whole volume.
     p->whole = std::all_of(request->blocks.begin(), request->blocks.end(),
-                           [&](const xdr::WireBlock& b) { return VolumeStore::InGrid(*p->slot, b); });
+                           [&](const xdr::WireBlock& b) { return VolumeStore::Holds(*p->slot, b); });
     if (p->whole) p->blocks.clear();
   }
   return Status::Ok();

@@ -123,8 +123,8 @@ std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, 
   else RangeAny(b, {0, 0, 0}, b.dims, &g->min_, &g->max_);
   g->compact_ = FitsInt16(g->min_, g->max_);
   const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
-  if (g->compact_) g->s16_.assign(n, 0);
-  else g->f32_.assign(n, 0.0f);
+  if (g->compact_) g->s16_.resize(n);  // zeros, untouched where no block is filled
+  else g->f32_.resize(n);
   // A sample taken in block k reads corners up to one voxel past it, and the entry re-sample
   // half a step before it: the records of [kB - 1, kB + B + 2) on each axis. Samples beyond the
   // brick's faces (the half voxel before a volume's low face) are taken without a block lookup
@@ -148,12 +148,33 @@ std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, 
   return g;
 }
 
-void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
-  Dims glo, ghi;  // the records that read [lo, hi): one voxel more on every side
+std::shared_ptr<GradientVolume> GradientVolume::Blank(const Brick& b) {
+  auto g = std::make_shared<GradientVolume>();
+  g->dims_ = b.dims;
+  // u8 always fits int16; f32 never (as Build decides); u16 and i16 start compact and widen in
+  // Refresh if their voxels turn out to need it.
+  if (b.type == ScalarType::kU8) g->min_ = 0, g->max_ = 255;
+  else if (b.type == ScalarType::kF32) g->min_ = -1e300, g->max_ = 1e300;
+  g->compact_ = FitsInt16(g->min_, g->max_);
+  const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
+  if (g->compact_) g->s16_.resize(n);
+  else g->f32_.resize(n);
+  return g;
+}
+
+bool GradientVolume::WouldWiden(const Brick& b, const Dims& lo, const Dims& hi) const {
+  if (!compact_) return false;
   for (int a = 0; a < 3; ++a) {
-    glo[a] = std::max<int64_t>(0, lo[a] - 1);
-    ghi[a] = std::min<int64_t>(dims_[a], hi[a] + 1);
-    if (glo[a] >= ghi[a]) return;
+    if (lo[a] >= hi[a]) return false;
+  }
+  double mn = 0, mx = 0;
+  RangeAny(b, lo, hi, &mn, &mx);
+  return !FitsInt16(std::min(min_, mn), std::max(max_, mx));
+}
+
+void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
+  for (int a = 0; a < 3; ++a) {
+    if (lo[a] >= hi[a] || lo[a] < 0 || hi[a] > dims_[a]) return;
   }
   if (compact_) {
     double mn = 0, mx = 0;
@@ -166,8 +187,16 @@ void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
       decltype(s16_)().swap(s16_);
     }
   }
-  if (compact_) FillAny(b, s16_.data(), glo, ghi);
-  else FillAny(b, f32_.data(), glo, ghi);
+  // The records that read [lo, hi): its own, and one voxel beyond each face along that face's
+  // axis (a central difference reaches one voxel along one axis). No other record is written, so
+  // a renderer reading records that do not read [lo, hi) never sees a write.
+  for (int axis = 0; axis < 3; ++axis) {
+    Dims glo = lo, ghi = hi;
+    glo[axis] = std::max<int64_t>(0, lo[axis] - 1);
+    ghi[axis] = std::min<int64_t>(dims_[axis], hi[axis] + 1);
+    if (compact_) FillAny(b, s16_.data(), glo, ghi);
+    else FillAny(b, f32_.data(), glo, ghi);
+  }
 }
 
 }  // namespace shastra

@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "base/status.h"
+#include "base/zeroed.h"
 #include "volume/volume.h"
 
 namespace shastra {
@@ -277,9 +278,17 @@ class GradientVolume {
   // makes these when it is given no records.
   static std::shared_ptr<GradientVolume> BuildNearBlocks(const Brick& brick, const Dims& blocks,
                                                          const std::vector<uint8_t>& block_empty);
+  // Zero records for a brick none of whose voxels are known yet (a render server's assembled
+  // volume): Refresh fills them as voxels arrive; nothing is resident until then.
+  static std::shared_ptr<GradientVolume> Blank(const Brick& brick);
+  // Whether Refresh(brick, lo, hi) would turn int16 records into float (reallocating them: do
+  // that on a copy when renderers hold this one).
+  bool WouldWiden(const Brick& brick, const Dims& lo, const Dims& hi) const;
   // For a brick whose voxels arrive over time (a render server's assembled volume): after the
-  // voxels in [lo, hi) changed, recomputes every record that reads them (the box grown by one
-  // voxel). Not while a renderer reads this object: refresh a copy.
+  // voxels in [lo, hi) changed, recomputes every record that reads them (the box, and one voxel
+  // beyond each face) and no other. While renderers read this object only when none of them
+  // reads those records (a server's cells read only records all of whose voxels they hold) and
+  // !WouldWiden.
   void Refresh(const Brick& brick, const Dims& lo, const Dims& hi);
   const Dims& dims() const { return dims_; }
   bool compact() const { return compact_; }
@@ -288,18 +297,12 @@ class GradientVolume {
   size_t bytes() const { return s16_.size() * sizeof(int16_t) + f32_.size() * sizeof(float); }
 
  private:
-  // Records are written whole right after allocation: no zeroing first (hundreds of MB).
-  template <typename T>
-  struct Uninit : std::allocator<T> {
-    template <typename U> struct rebind { using other = Uninit<U>; };
-    template <typename U> void construct(U* p) noexcept { ::new (static_cast<void*>(p)) U; }
-    template <typename U, typename... A> void construct(U* p, A&&... a) { ::new (static_cast<void*>(p)) U(static_cast<A&&>(a)...); }
-  };
+  // Zeros without a pass over them (hundreds of MB): pages are resident only where written.
   Dims dims_{0, 0, 0};
   bool compact_ = true;
   double min_ = 0, max_ = 0;  // of every voxel seen (the int16 form's bounds)
-  std::vector<int16_t, Uninit<int16_t>> s16_;
-  std::vector<float, Uninit<float>> f32_;
+  ZeroedVector<int16_t> s16_;
+  ZeroedVector<float> f32_;
 };
 
 class Renderer {
