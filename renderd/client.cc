@@ -100,7 +100,7 @@ struct Coordinator::Impl {
   // The server that rendered each cell last frame (by rectangle): it holds that cell's blocks.
   std::unordered_map<uint64_t, int> last_server;
   // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc).
-  std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints, int width) const;
+  std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints, int height) const;
 
   // Connects, says HELLO and authenticates, recording the negotiated version. *woken: the frame
   // ended first.
@@ -339,10 +339,13 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
 // Cache affinity, so that a turning view moves only the blocks at the edges of each server's part:
 // a cell goes to the server that rendered it last frame; else (a new partition, or a server that
 // was not there) to the server that the client's picture says holds most of its blocks' bytes;
-// else by position, one vertical strip of the image per server, so that each server's blocks are
-// one connected part of the volume. The scheduler still lets a free server steal.
+// else by position, one horizontal band of the image per server, so that each server's blocks are
+// one connected part of the volume: with the camera's up near the volume's z (the usual view of
+// a scan), a band is a range of z slices, which is also what a server's memory holds best (its
+// assembled volume is x fastest, resident by the page). The scheduler still lets a free server
+// steal.
 std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
-                                           int width) const {
+                                           int height) const {
   const size_t n = servers.size();
   std::vector<int> owner(work.size(), -1);
   if (n < 2) return owner;
@@ -364,9 +367,9 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
       }
       if (owner[i] >= 0) continue;
     }
-    const int64_t centre = work[i].x + work[i].w / 2;
+    const int64_t centre = work[i].y + work[i].h / 2;
     owner[i] = static_cast<int>(std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) /
-                                                                                std::max(1, width)));
+                                                                                std::max(1, height)));
   }
   return owner;
 }
@@ -444,7 +447,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
         if (::write(im.wake_fd, &one, sizeof one) < 0) {
         }
       },
-      im.Owners(work, footprints, settings.width));
+      im.Owners(work, footprints, settings.height));
   Impl::Frame frame{settings, volume, work, footprints, sched, assembler, stats, mu, seconds};
 
   std::vector<std::thread> threads;

@@ -4,7 +4,7 @@
 // Cells go to whichever render server is free: a shared work queue, each server keeping up to
 // `in_flight` cells outstanding so that transfer and rendering overlap. Each server takes first
 // the cells whose volume blocks it holds (the one that rendered the cell last frame, or by the
-// client's picture of its cache, or by image strip at the start), and steals others' when it has
+// client's picture of its cache, or by image band at the start), and steals others' when it has
 // none left: a turning view sends each server only the blocks at the edges of its part. A server that fails (the
 // connection drops, it stops answering for `timeout_ms`, or it answers ERROR) has its cells put
 // back in the queue for the others; a server that answers ERROR for one cell keeps its other cells

@@ -312,11 +312,14 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     slot->dirty.push_back(p);
     ++added;
   }
-  // The grid (what empty space is skipped) is refreshed when a request brings nothing new (the
-  // volume has settled) or when the new blocks reach an eighth of those already in it: a copy of
-  // the grid and a new classification for the cells after it, so not for every block. Until then
-  // the new blocks' grid entries span the whole range (never skipped): exact, only slower.
-  const bool due = !slot->dirty.empty() && (added == 0 || 8 * slot->dirty.size() >= std::max<size_t>(64, slot->clean));
+  // The grid (what empty space is skipped) is refreshed when the new blocks reach an eighth of
+  // those already in it, or a sixty-fourth once a request brings nothing new (the volume has
+  // settled): each refresh is a copy of the grid and a new classification for the cells after
+  // it (for a big volume, milliseconds), so not for every few blocks at the edge of a turning
+  // view. Until then the new blocks' grid entries span the whole range (never skipped): exact,
+  // only slower there.
+  const size_t dirty = slot->dirty.size();
+  const bool due = dirty > 0 && (8 * dirty >= std::max<size_t>(64, slot->clean) || (added == 0 && 64 * dirty >= slot->clean));
   if (due) {
     auto grid = std::make_shared<BlockGrid>(*slot->block_grid);
     auto known = [&](const Dims& first, const Dims& last) {
