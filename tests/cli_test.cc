@@ -1,6 +1,7 @@
 // Tests for the command-line front end: the real ./shastra binary (or $SHASTRA_BIN) is run as a
 // child process, and its exit code, stdout and stderr are checked.
 #include <algorithm>
+#include <filesystem>
 #include <string>
 #include <vector>
 
@@ -15,7 +16,7 @@ using test::RunResult;
 using test::RunShastra;
 using test::TempDir;
 
-const std::vector<std::string> kToolNames = {"render", "phantom", "info", "slice", "iso"};
+const std::vector<std::string> kToolNames = {"render", "phantom", "info", "slice", "iso", "convert"};
 
 size_t LineCount(const std::string& s) { return static_cast<size_t>(std::count(s.begin(), s.end(), '\n')); }
 
@@ -206,6 +207,47 @@ TEST_CASE("shastra info on a corrupt NRRD exits 1 with a one-line error", "[cli]
   CHECK(r.err.back() == '\n');
   CHECK(r.out.empty());
 }
+
+TEST_CASE("shastra convert writes an uncompressed NRRD, attached or detached, that reads back identically", "[cli]") {
+  test::TempDir dir;
+  const std::string in = test::WritePhantom(dir.file("in.nrrd"), 24, 20, 12);  // gzip-encoded
+  const auto original = ReadVolume(in);
+  REQUIRE(original.ok());
+  for (const std::string out : {dir.file("out.nrrd"), dir.file("out.nhdr")}) {
+    RunResult r = RunShastra({"convert", in, out});
+    INFO_RUN(r);
+    REQUIRE(r.exit_code == 0);
+    CHECK_THAT(r.out, Catch::StartsWith("wrote " + out + ": 24x20x12 u16"));
+    CHECK_THAT(r.err, Catch::Contains("100% ("));
+    const auto back = ReadVolume(out);
+    REQUIRE(back.ok());
+    CHECK(back->dims == original->dims);
+    CHECK(back->spacing == original->spacing);
+    CHECK(back->data == original->data);
+    const std::string header = test::ReadFileBytes(out);
+    CHECK_THAT(header, Catch::Contains("encoding: raw"));
+    // The voxels lie in the file as in memory: the data is the file's (or the .raw's) last bytes.
+    const bool attached = out.compare(out.size() - 5, 5, ".nrrd") == 0;
+    const std::string data = attached ? header : test::ReadFileBytes(dir.file("out.raw"));
+    REQUIRE(data.size() >= original->data.size());
+    CHECK(std::equal(original->data.begin(), original->data.end(),
+                     reinterpret_cast<const uint8_t*>(data.data()) + data.size() - original->data.size()));
+  }
+  // No temporary file is left beside the outputs.
+  size_t files = 0;
+  for (const auto& f : std::filesystem::directory_iterator(dir.path())) files += f.is_regular_file();
+  CHECK(files == 4);  // in.nrrd, out.nrrd, out.nhdr, out.raw
+  // Wrong arguments: an output that is not NRRD (exit 2), an input that is not there (exit 1,
+  // naming it); neither writes anything.
+  RunResult png = RunShastra({"convert", in, dir.file("x.png")});
+  CHECK(png.exit_code == 2);
+  CHECK_THAT(png.err, Catch::Contains("is not a .nrrd or .nhdr name"));
+  RunResult missing = RunShastra({"convert", dir.file("none.nrrd"), dir.file("y.nrrd")});
+  CHECK(missing.exit_code == 1);
+  CHECK_THAT(missing.err, Catch::Contains(dir.file("none.nrrd")));
+  CHECK_FALSE(std::filesystem::exists(dir.file("y.nrrd")));
+}
+
 
 }  // namespace
 }  // namespace shastra

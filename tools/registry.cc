@@ -16,6 +16,7 @@ const std::vector<Tool>& AllTools() {
       {"info", "describe a volume file: dims, type, spacing, value range, histogram", RunInfo},
       {"slice", "cut a cross section (axis-aligned or oblique) to a PNG image", RunSlice},
       {"iso", "extract an isosurface mesh with marching cubes (PLY, OBJ, STL)", RunIso},
+      {"convert", "write any readable volume as an uncompressed, mappable NRRD", RunConvert},
       {"dicom-worker", "the GDCM helper process of DICOM reading", RunDicomWorker, true},
   };
   return kTools;

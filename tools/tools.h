@@ -30,6 +30,7 @@ int RunInfo(int argc, char** argv);
 int RunRender(int argc, char** argv);
 int RunSlice(int argc, char** argv);
 int RunIso(int argc, char** argv);
+int RunConvert(int argc, char** argv);
 int RunRenderd(int argc, char** argv);
 int RunKernel(int argc, char** argv);
 int RunLs(int argc, char** argv);

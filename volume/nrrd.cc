@@ -1,6 +1,8 @@
 // NRRD (teem's "nearly raw raster data"), attached (.nrrd) and detached (.nhdr) headers.
 // Follows http://teem.sourceforge.net/nrrd/format.html for the fields that describe a 3D scalar
 // volume; anything we cannot honour exactly is an error, never a guess.
+#include <unistd.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -404,7 +406,7 @@ Result<Volume> ReadNrrd(const std::string& path) {
   return vol;
 }
 
-Status WriteNrrd(const Volume& v, const std::string& path, bool gzip) {
+Status WriteNrrd(const Volume& v, const std::string& path, bool gzip, const WriteProgress& progress) {
   const char* type = v.type == ScalarType::kU8    ? "uint8"
                      : v.type == ScalarType::kU16 ? "uint16"
                      : v.type == ScalarType::kI16 ? "int16"
@@ -442,13 +444,28 @@ Status WriteNrrd(const Volume& v, const std::string& path, bool gzip) {
     payload = compressed.data();
     payload_size = compressed.size();
   }
-  auto write = [](const std::string& p, const std::string& head, const uint8_t* d, size_t n) -> Status {
-    std::ofstream out(p, std::ios::binary | std::ios::trunc);
+  auto write = [&progress](const std::string& p, const std::string& head, const uint8_t* d, size_t n) -> Status {
+    const std::string tmp = p + ".tmp" + std::to_string(::getpid());
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
     if (!out) return IoError(p + ": cannot create file: " + std::strerror(errno) + "; check the directory");
     out.write(head.data(), static_cast<std::streamsize>(head.size()));
-    if (d) out.write(reinterpret_cast<const char*>(d), static_cast<std::streamsize>(n));
+    // In 16 MiB pieces, so that a big volume shows its progress.
+    constexpr size_t kPiece = size_t{16} << 20;
+    for (size_t at = 0; d && at < n && out; at += kPiece) {
+      const size_t len = std::min(kPiece, n - at);
+      out.write(reinterpret_cast<const char*>(d + at), static_cast<std::streamsize>(len));
+      if (progress) progress(at + len, n);
+    }
     out.close();
-    if (!out) return IoError(p + ": write failed (disk full?)");
+    if (!out) {
+      std::remove(tmp.c_str());
+      return IoError(p + ": write failed (disk full?)");
+    }
+    if (std::rename(tmp.c_str(), p.c_str()) != 0) {
+      const std::string why = std::strerror(errno);
+      std::remove(tmp.c_str());
+      return IoError(p + ": cannot rename the written file into place: " + why);
+    }
     return Status::Ok();
   };
   if (detached) {

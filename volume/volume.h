@@ -20,6 +20,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <functional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -131,8 +132,12 @@ Result<Volume> ReadDicomSeries(const std::string& directory);
 int RunDicomWorker(int argc, char** argv);
 
 // Writes NRRD with an attached header (".nrrd") or a detached one (".nhdr" + "<base>.raw[.gz]").
-// gzip selects the gzip encoding. The file round-trips through ReadNrrd exactly.
-Status WriteNrrd(const Volume& volume, const std::string& path, bool gzip = true);
+// gzip selects the gzip encoding; raw data (uncompressed, in the host's byte order) can be mapped
+// as it lies. The file round-trips through ReadNrrd exactly. Each file is written beside itself
+// and renamed into place, so a failed write leaves any old file as it was. `progress`, when
+// given, is called as the data is written: bytes done, bytes in all.
+using WriteProgress = std::function<void(uint64_t done, uint64_t total)>;
+Status WriteNrrd(const Volume& volume, const std::string& path, bool gzip = true, const WriteProgress& progress = {});
 
 // ---- Generated volumes -------------------------------------------------------------------------
 
