@@ -338,7 +338,11 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     // On the render servers: the same pixels, cells pulled by whichever server is free.
     DistributedStats stats;
     Coordinator::Progress cells;
-    if (progress) cells = [this](size_t done, size_t total, uint64_t) { progress(static_cast<int64_t>(done), static_cast<int64_t>(total)); };
+    if (progress) {
+      cells = [this](const FrameProgress& p) {
+        progress(static_cast<int64_t>(p.cells_done), static_cast<int64_t>(p.cells));
+      };
+    }
     auto img = coordinator_->Render(vol.value(), s.value(), &stats, cells);
     if (!img.ok()) return img.status();
     last_cells_ = stats.cell_rects;

@@ -461,15 +461,24 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   // callbacks therefore run on the caller's thread.
   {
     const auto& report = progress ? progress : options.progress;
+    FrameProgress at;
+    at.cells = work.size();
+    if (report && options.cache && !im.index.hashes.empty()) {
+      std::vector<char> seen(im.index.hashes.size(), 0);
+      for (const auto& fp : footprints) {
+        for (size_t b : FootprintBlocks(fp, im.index)) at.blocks_in_view += seen[b] ? 0 : (seen[b] = 1);
+      }
+    }
     size_t reported = 0;
     while (sched.WaitProgress(reported, &reported)) {
       if (!report) continue;
-      uint64_t sent;
       {
         std::lock_guard<std::mutex> lock(mu);
-        sent = stats->bytes_sent;
+        at.bytes_sent = stats->bytes_sent;
+        at.blocks_sent = stats->blocks_sent;
       }
-      report(reported, work.size(), sent);
+      at.cells_done = reported;
+      report(at);
     }
   }
   for (auto& t : threads) t.join();

@@ -31,6 +31,14 @@
 
 namespace shastra {
 
+// Where a distributed frame stands, as its cells come back.
+struct FrameProgress {
+  size_t cells_done = 0, cells = 0;  // of the frame's cells that need a server
+  uint64_t bytes_sent = 0;           // so far this frame
+  size_t blocks_sent = 0;            // volume blocks whose data went out so far this frame
+  size_t blocks_in_view = 0;         // distinct blocks the frame's cells need (cache mode; 0 without)
+};
+
 struct DistributedOptions {
   std::vector<std::string> servers;  // "host:port"
   enum class Partition { kEqual, kAdaptive } partition = Partition::kEqual;
@@ -43,8 +51,8 @@ struct DistributedOptions {
   // each cell's exact footprint every time (the paper's scheme, version 1).
   bool cache = true;
   std::string secret;                // shared secret the servers require (empty: none)
-  // Called on the thread that called Render, as cells arrive: done, total, bytes sent so far.
-  std::function<void(size_t, size_t, uint64_t)> progress;
+  // Called on the thread that called Render, as cells arrive.
+  std::function<void(const FrameProgress&)> progress;
 };
 
 // Per frame.
@@ -82,7 +90,7 @@ class Coordinator {
   Coordinator(const Coordinator&) = delete;
   Coordinator& operator=(const Coordinator&) = delete;
   // `progress`, when given, replaces the options' for this frame.
-  using Progress = std::function<void(size_t done, size_t total, uint64_t bytes_sent)>;
+  using Progress = std::function<void(const FrameProgress&)>;
   Result<RenderedImage> Render(std::shared_ptr<const Volume> volume, const RenderSettings& settings,
                                DistributedStats* stats, const Progress& progress = nullptr);
 

@@ -166,6 +166,55 @@ TEST_CASE("Distributed render through real renderd processes equals the local re
   CHECK_THAT(log, Catch::Contains("renderd: connect") && Catch::Contains("renderd: cell ") && Catch::Contains("ms,"));
 }
 
+TEST_CASE("Two renderd split a turning view by cache affinity: progress counts blocks, later frames send few",
+          "[renderd][integration]") {
+  TempDir dir;
+  Process a, b;
+  const std::string sa = StartRenderd(&a, dir, "a"), sb = StartRenderd(&b, dir, "b");
+  // Big enough for the servers' parts to differ: 6 x 6 x 4 blocks of 32^3.
+  Scene scene = MakeScene(Shading::kGradient);
+  scene.volume = MakePhantom(PhantomKind::kSheppLogan, {192, 192, 128}, ScalarType::kU16).value();
+  scene.settings.width = scene.settings.height = 128;
+  scene.settings.camera.elevation = 0;
+  DistributedOptions opt;
+  opt.servers = {sa, sb};
+  opt.cell_size = 16;
+  std::vector<FrameProgress> seen;
+  opt.progress = [&](const FrameProgress& p) { seen.push_back(p); };
+  Coordinator coordinator(opt);
+  const auto volume = std::make_shared<const Volume>(scene.volume);
+  std::vector<DistributedStats> frames;
+  for (int f = 0; f < 3; ++f) {
+    RenderSettings s = scene.settings;
+    s.camera.azimuth += 3 * f;
+    DistributedStats stats;
+    seen.clear();
+    auto img = coordinator.Render(volume, s, &stats);
+    REQUIRE(img.ok());
+    auto local = RenderImage(scene.volume, s, 1);
+    REQUIRE(local.ok());
+    CHECK(img->rgba == local->rgba);
+    // Progress: every cell, the blocks sent as they went, the blocks in view.
+    REQUIRE_FALSE(seen.empty());
+    CHECK(seen.back().cells_done == stats.cells);
+    CHECK(seen.back().cells == stats.cells);
+    CHECK(seen.back().blocks_sent <= stats.blocks_sent);
+    CHECK(seen.back().blocks_in_view > 0);
+    for (size_t i = 1; i < seen.size(); ++i) CHECK(seen[i].cells_done > seen[i - 1].cells_done);
+    // Both servers render (each its own band, or by stealing).
+    CHECK(std::count(stats.cell_server.begin(), stats.cell_server.end(), 0) > 0);
+    CHECK(std::count(stats.cell_server.begin(), stats.cell_server.end(), 1) > 0);
+    frames.push_back(stats);
+  }
+  // Frame 0 sends the blocks in view to one server each, mostly (not to both); a 3 degree turn, few.
+  INFO("blocks sent per frame " << frames[0].blocks_sent << ", " << frames[1].blocks_sent << ", " << frames[2].blocks_sent
+                                << "; in view " << seen.back().blocks_in_view);
+  // (Without affinity each server fetches nearly all: twice the blocks in view. Stealing, which
+  // depends on timing, adds some.)
+  CHECK(frames[0].blocks_sent * 4 < 7 * seen.back().blocks_in_view);
+  CHECK(frames[2].blocks_sent * 3 < frames[0].blocks_sent);
+}
+
 TEST_CASE("A renderd killed mid-frame has its cells re-queued and the image is unchanged", "[renderd][integration]") {
   TempDir dir;
   Process a, b;
@@ -178,8 +227,8 @@ TEST_CASE("A renderd killed mid-frame has its cells re-queued and the image is u
   opt.cell_size = 8;
   opt.in_flight = 1;
   bool killed = false;
-  opt.progress = [&](size_t done, size_t, uint64_t) {
-    if (!killed && done >= 3) {
+  opt.progress = [&](const FrameProgress& p) {
+    if (!killed && p.cells_done >= 3) {
       killed = true;
       b.Kill(SIGKILL);  // the second server dies while it holds a cell
     }

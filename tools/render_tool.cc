@@ -193,8 +193,12 @@ int RenderDistributed(const ParsedArgs& args, Volume loaded, RenderSettings sett
   if (!timeout.ok()) return Fail("render", timeout.status());
   opt.timeout_ms = static_cast<int>(timeout.value());
   if (isatty(2)) {
-    opt.progress = [](size_t done, size_t total, uint64_t bytes) {
-      std::fprintf(stderr, "\rcells %zu/%zu, %.1f MB sent%s", done, total, bytes / 1e6, done == total ? "\n" : "");
+    opt.progress = [](const FrameProgress& p) {
+      // Blocks only while they are being sent (the first frame of a volume): later frames send few.
+      char blocks[64] = "";
+      if (p.blocks_sent > 0) std::snprintf(blocks, sizeof blocks, ", blocks sent %zu (%zu in view)", p.blocks_sent, p.blocks_in_view);
+      std::fprintf(stderr, "\rcells %zu/%zu%s, %.1f MB sent%s", p.cells_done, p.cells, blocks, p.bytes_sent / 1e6,
+                   p.cells_done == p.cells ? "\n" : "");
     };
   }
   opt.cache = !args.has("no-cache");
