@@ -194,6 +194,8 @@ struct VolumeStore::Slot {
   // int16 records to float while cells hold them.
   std::shared_ptr<GradientVolume> gradients;
   uint64_t bytes = 0;  // what this slot counts against the store's capacity
+  uint64_t records_charged = 0;  // of `bytes`, for gradient records
+  bool widened = false;          // the records became float: all of them are resident
   uint64_t last_use = 0;
   std::mutex mu;
   std::shared_ptr<const Renderer> last;  // guarded by mu
@@ -211,6 +213,19 @@ struct VolumeStore::Slot {
 
 VolumeStore::~VolumeStore() = default;
 
+bool VolumeStore::MakeRoom(uint64_t bytes, const Slot* keep) {
+  while (used_ + bytes > capacity_) {
+    auto oldest = slots_.end();
+    for (auto it = slots_.begin(); it != slots_.end(); ++it) {
+      if (it->get() != keep && (oldest == slots_.end() || (*it)->last_use < (*oldest)->last_use)) oldest = it;
+    }
+    if (oldest == slots_.end()) return false;
+    used_ -= (*oldest)->bytes;
+    slots_.erase(oldest);
+  }
+  return true;
+}
+
 bool VolumeStore::InGrid(const Slot& slot, const xdr::WireBlock& b) { return slot.in_grid[slot.at(b.bx, b.by, b.bz)]; }
 
 bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
@@ -220,11 +235,18 @@ bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
 
 std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) {
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
-  // The voxels and their gradient records: 8 bytes a voxel as int16, 16 as float (f32 volumes;
-  // integer ones whose range turns out wider than int16 grow to it when their blocks arrive).
+  // The voxels and their gradient records (8 bytes a voxel as int16, 16 as float) are resident
+  // only where blocks arrived, and counted as they arrive (Admit): a slot may stand for a volume
+  // up to kMaxSlotRatio times the capacity, of which this server holds the part it is sent (its
+  // band of the image, by cache affinity). What a slot costs at once is its bookkeeping: per
+  // cache block, and the grid (a min and max per 4^3 voxels).
   const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
-  if (voxels > capacity_) return nullptr;  // first: up to 2^60 voxels times 20 bytes would wrap
-  const uint64_t bytes = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));
+  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 20 bytes would wrap
+  const uint64_t whole = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));
+  if (whole > kMaxSlotRatio * capacity_) return nullptr;
+  uint64_t nblocks64 = 1;
+  for (int a = 0; a < 3; ++a) nblocks64 *= static_cast<uint64_t>((m.dims[a] + m.block_side - 1) / m.block_side);
+  const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3) + voxels / 8 + 4096;
   if (bytes > capacity_) return nullptr;
   for (auto& slot : slots_) {
     if (slot->type != type || slot->side != m.block_side ||
@@ -242,12 +264,7 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   }
   // A new slot, making room by dropping the least recently used (cells rendering from a dropped
   // slot keep it alive until they finish).
-  while (used_ + bytes > capacity_ && !slots_.empty()) {
-    auto oldest = std::min_element(slots_.begin(), slots_.end(),
-                                   [](const auto& a, const auto& b) { return a->last_use < b->last_use; });
-    used_ -= (*oldest)->bytes;
-    slots_.erase(oldest);
-  }
+  MakeRoom(bytes, nullptr);
   auto slot = std::make_shared<Slot>();
   slot->type = type;
   std::copy(m.dims, m.dims + 3, slot->dims);
@@ -287,6 +304,15 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     const size_t row = static_cast<size_t>(ext[0]) * vs;
     // PrepareCell hands over only blocks of this position's shape; never copy past one that is not.
     if (!data[k] || data[k]->size() != row * static_cast<size_t>(ext[1] * ext[2])) continue;
+    // Its voxels and records, counted now; a block for which there is no room (even with the
+    // other slots dropped) stays out: cells that need it are cast from a brick of their own.
+    const uint64_t records = slot->widened ? 0 : static_cast<uint64_t>(ext[0] * ext[1] * ext[2]) *
+                                                     (slot->gradients->compact() ? 8 : 16);
+    const uint64_t cost = data[k]->size() + records;
+    if (!MakeRoom(cost, slot)) continue;
+    slot->bytes += cost;
+    used_ += cost;
+    slot->records_charged += records;
     const uint8_t* src = data[k]->data();
     for (int64_t z = 0; z < ext[2]; ++z)
       for (int64_t y = 0; y < ext[1]; ++y) {
@@ -303,9 +329,12 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     }
     const uint64_t before = slot->gradients->bytes();
     slot->gradients->Refresh(brick, lo, hi);
-    if (slot->gradients->bytes() > before) {  // int16 records grew to float
-      slot->bytes += slot->gradients->bytes() - before;
-      used_ += slot->gradients->bytes() - before;
+    if (slot->gradients->bytes() > before) {  // int16 records grew to float: every one written
+      const uint64_t grown = slot->gradients->bytes() - std::min(slot->records_charged, slot->gradients->bytes());
+      slot->bytes += grown;
+      used_ += grown;
+      slot->records_charged = slot->gradients->bytes();
+      slot->widened = true;
     }
     slot->known[p] = 1;
     slot->hash[p] = b.hash;

@@ -78,7 +78,10 @@ constexpr uint64_t kMaxFillRatio = 4096;
 // rays: no per-cell brick, grid or classification. Blocks not yet received are zero and never
 // read (the footprint guarantee); their grid blocks span the type's range, so nothing is skipped
 // on a guess. Volumes that differ in a block at the same place get separate slots. Bounded by
-// bytes, least recently used first. Call Admit in message order from one thread.
+// bytes: the bookkeeping of each slot and the voxels and records of the blocks it holds (resident
+// only where blocks arrived), least recently used slots dropped first; a block that does not fit
+// even then stays out of its slot, and the cells that need it are cast from a brick of their own.
+// Call Admit in message order from one thread.
 class VolumeStore {
  public:
   struct Slot;
@@ -92,8 +95,14 @@ class VolumeStore {
   static bool Holds(const Slot& slot, const xdr::WireBlock& block);
   static bool InGrid(const Slot& slot, const xdr::WireBlock& block);
   size_t slots() const { return slots_.size(); }
+  uint64_t used() const { return used_; }  // bookkeeping, and the voxels and records of blocks held
+  // A slot stands for a volume whose voxels and records are at most this many times the capacity.
+  static constexpr uint64_t kMaxSlotRatio = 16;
 
  private:
+  // Drops least recently used slots other than `keep` until `bytes` more fit; false when they
+  // cannot.
+  bool MakeRoom(uint64_t bytes, const Slot* keep);
   uint64_t capacity_, used_ = 0, clock_ = 0;
   std::vector<std::shared_ptr<Slot>> slots_;
 };

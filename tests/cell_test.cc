@@ -190,6 +190,51 @@ TEST_CASE("A server's assembled volumes render cells byte-identically, one slot 
   CHECK(whole > 0);             // settled volumes render from the whole slot
 }
 
+TEST_CASE("A volume larger than a server's store is assembled as far as it fits; the rest renders from bricks, identically",
+          "[cell]") {
+  auto vol = MakePhantom(PhantomKind::kSheppLogan, {60, 52, 44}, ScalarType::kU16);
+  REQUIRE(vol.ok());
+  TfContext ctx;
+  ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
+  RenderSettings s;
+  s.width = 72, s.height = 64;
+  s.camera.azimuth = 40, s.camera.elevation = 20;
+  s.shading = Shading::kGradient;
+  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  auto local = RenderImage(vol.value(), s, 1);
+  REQUIRE(local.ok());
+  // Voxels and records: 137 280 voxels x 10 bytes = 1.3 MiB; the store holds 512 KiB of it.
+  constexpr uint64_t kStore = 512 << 10;
+  BlockCache cache(64 << 20);
+  VolumeStore volumes(kStore);
+  const BlockIndex index = BuildBlockIndex(vol.value(), 16, 1);
+  const ViewGeometry geo(vol->dims, vol->spacing, s.camera, s.width, s.height);
+  std::vector<xdr::CellResult> results;
+  size_t whole = 0, bricks = 0;
+  for (const Rect& cell : PartitionEqual(s.width, s.height, 16)) {
+    const CellFootprint fp = ComputeFootprint(geo, vol->dims, cell, StencilRadius(s));
+    if (fp.voxels() == 0) continue;
+    const std::vector<size_t> blocks = FootprintBlocks(fp, index);
+    std::vector<bool> send(blocks.size());
+    for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+    auto prepared = PrepareCell(MakeBlockCellRequest(vol.value(), s, cell, fp, index, blocks, send, xdr::Codec::kRle0),
+                                &cache, 0, &volumes);
+    REQUIRE(prepared.ok());
+    REQUIRE(prepared->slot != nullptr);  // a slot although the whole volume would not fit
+    (prepared->whole ? whole : bricks) += 1;
+    CHECK(volumes.used() <= kStore);
+    auto res = RenderPreparedCell(prepared.value(), 1);
+    REQUIRE(res.ok());
+    results.push_back(std::move(res.value()));
+  }
+  const RenderedImage img = AssembleImage(results, s, geo);
+  CHECK(img.rgba == local->rgba);
+  CHECK(img.depth == local->depth);
+  CHECK(whole > 0);   // the first cells' blocks fitted
+  CHECK(bricks > 0);  // the later ones needed blocks that did not
+  CHECK(volumes.used() > kStore / 2);
+}
+
 TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and the type's range elsewhere", "[cell]") {
   auto vol = MakePhantom(PhantomKind::kSheppLogan, {37, 30, 21}, ScalarType::kI16);
   const Brick brick = WholeBrick(vol.value());
