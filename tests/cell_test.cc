@@ -13,6 +13,13 @@
 namespace shastra {
 namespace {
 
+// For each of `blocks`: whether `cache` lacks it (its data must be sent).
+std::vector<bool> NotIn(BlockCache& cache, const BlockIndex& index, const std::vector<size_t>& blocks) {
+  std::vector<bool> send(blocks.size());
+  for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+  return send;
+}
+
 // Encodes, decodes and re-encodes a message; the bytes must agree (STYLE 9).
 template <typename M, typename Enc, typename Dec>
 M RoundTrip(const M& m, Enc encode, Dec decode) {
@@ -113,8 +120,7 @@ TEST_CASE("Cells sent as cached blocks render the local bytes; a second frame se
               CHECK(std::binary_search(blocks.begin(), blocks.end(), index.at(x / 16, y / 16, k / 16)));
             }
         }
-        std::vector<bool> send(blocks.size());
-        for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+        const std::vector<bool> send = NotIn(cache, index, blocks);
         with_data += static_cast<size_t>(std::count(send.begin(), send.end(), true));
         referenced += static_cast<size_t>(std::count(send.begin(), send.end(), false));
         const xdr::CellRequest req = RoundTrip(
@@ -169,8 +175,7 @@ TEST_CASE("A server's assembled volumes render cells byte-identically, one slot 
         const CellFootprint fp = ComputeFootprint(geo, v.dims, cell, StencilRadius(s));
         if (fp.voxels() == 0) continue;
         const std::vector<size_t> blocks = FootprintBlocks(fp, index);
-        std::vector<bool> send(blocks.size());
-        for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+        const std::vector<bool> send = NotIn(cache, index, blocks);
         auto prepared = PrepareCell(MakeBlockCellRequest(v, s, cell, fp, index, blocks, send, xdr::Codec::kRle0),
                                     &cache, 0, &volumes);
         REQUIRE(prepared.ok());
@@ -215,8 +220,7 @@ TEST_CASE("A volume larger than a server's store is assembled as far as it fits;
     const CellFootprint fp = ComputeFootprint(geo, vol->dims, cell, StencilRadius(s));
     if (fp.voxels() == 0) continue;
     const std::vector<size_t> blocks = FootprintBlocks(fp, index);
-    std::vector<bool> send(blocks.size());
-    for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+    const std::vector<bool> send = NotIn(cache, index, blocks);
     auto prepared = PrepareCell(MakeBlockCellRequest(vol.value(), s, cell, fp, index, blocks, send, xdr::Codec::kRle0),
                                 &cache, 0, &volumes);
     REQUIRE(prepared.ok());
