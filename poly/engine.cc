@@ -334,12 +334,15 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
       }
     return img;
   }
+  progress_detail_.clear();  // this render's, from its first report
   if (coordinator_) {
     // On the render servers: the same pixels, cells pulled by whichever server is free.
     DistributedStats stats;
     Coordinator::Progress cells;
     if (progress) {
       cells = [this](const FrameProgress& p) {
+        progress_detail_ = p.blocks_sent == 0 ? "" : "blocks sent " + std::to_string(p.blocks_sent) + " (" +
+                                                         std::to_string(p.blocks_in_view) + " in view)";
         progress(static_cast<int64_t>(p.cells_done), static_cast<int64_t>(p.cells));
       };
     }

@@ -102,6 +102,9 @@ class Engine {
   // Called on the rendering thread as a volume render advances (done, total): tiles of a local
   // render, cells of a distributed one (servers() not empty). The GUI's progress bar. Empty: none.
   std::function<void(int64_t done, int64_t total)> progress;
+  // While a distributed render sends volume blocks (its first frame): "blocks sent B (V in view)",
+  // as of the last call of `progress`; empty otherwise.
+  const std::string& progress_detail() const { return progress_detail_; }
   // How volumes are read (load, allow, a view's first render): ReadVolume unless set. The GUI
   // reads on a worker thread and keeps the X event loop running meanwhile, so other calls may
   // come in during a read (the engine's state is consistent there); it may refuse to nest.
@@ -114,6 +117,7 @@ class Engine {
   Status Check(const Action& a) const { return session::CheckAction(a); }
 
  private:
+  std::string progress_detail_;
   std::vector<std::string> servers_;
   std::string secret_;
   DistributedOptions options_;

@@ -30,7 +30,7 @@ bool ProgressComplete(const std::string& out, const std::string& unit) {
   if (at == std::string::npos) return false;
   long long done = 0, total = 0;
   char rest[64] = {};
-  if (std::sscanf(out.c_str() + at, "ok progress %lld/%lld %63[^\n]", &done, &total, rest) != 3) return false;
+  if (std::sscanf(out.c_str() + at, "ok progress %lld/%lld %63[^\n;]", &done, &total, rest) != 3) return false;
   return done == total && total > 1 && unit == rest;
 }
 
@@ -255,7 +255,7 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\nrender-dialog where servers " + servers +
                                           " cells equal:128 codec zstd in-flight 2 apply"
                                           "\nview head azimuth 30\nscreenshot " + dir.file("dist.png") +
-                                          "\noverlay on\nscreenshot " + dir.file("cells.png") + "\nprogress\n"
+                                          "\nprogress\noverlay on\nscreenshot " + dir.file("cells.png") + "\nprogress\n"
                                           "window render\nrender-dialog apply\nrender-options\n"
                                           "render-dialog codec lzma apply\nrender-dialog where local apply\nprogress\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
@@ -270,6 +270,9 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
   CHECK_THAT(gui.out, Catch::EndsWith(" tiles\nok bye\n"));
   // The progress bar followed the cells as the servers sent them, up to all of them.
   CHECK(ProgressComplete(gui.out, "cells on 2 servers"));
+  // The first frame sent the volume's blocks, and the progress said how many.
+  CHECK_THAT(gui.out, Catch::Matches("(.|\n)*ok wrote [^\n]*dist.png\nok progress [0-9]+/[0-9]+ cells on 2 servers; "
+                                     "blocks sent [1-9][0-9]* \\([1-9][0-9]* in view\\)\n(.|\n)*"));
   CHECK(SameAsRender(dir, dir.file("dist.png"), {"--azimuth", "30"}));  // distributed or not, the same pixels
   CHECK(test::DrawnOver(dir.file("cells.png"), dir.file("dist.png")));  // the overlay tints the cells
 }

@@ -302,6 +302,7 @@ void MainWindow::ProgressExpose(Widget, XtPointer data, XtPointer) {
 
 void MainWindow::RenderProgress(int64_t done, int64_t total) {
   progress_done_ = done, progress_total_ = total;
+  progress_detail_ = app_.engine().progress_detail();
   const size_t n = app_.engine().servers().size();
   progress_unit_ = n == 0 ? "tiles" : "cells on " + std::to_string(n) + (n == 1 ? " server" : " servers");
   const auto now = std::chrono::steady_clock::now();
@@ -309,13 +310,15 @@ void MainWindow::RenderProgress(int64_t done, int64_t total) {
   last_progress_ = now;
   DrawProgress();
   if (done >= total) return;
-  SetStatus("rendering: " + std::to_string(done) + "/" + std::to_string(total) + " " + progress_unit_);
+  SetStatus("rendering: " + std::to_string(done) + "/" + std::to_string(total) + " " + progress_unit_ +
+            (progress_detail_.empty() ? "" : ", " + progress_detail_));
   XmUpdateDisplay(status_);
 }
 
 std::string MainWindow::Progress() const {
   if (progress_total_ == 0) return "ok progress none";
-  return "ok progress " + std::to_string(progress_done_) + "/" + std::to_string(progress_total_) + " " + progress_unit_;
+  return "ok progress " + std::to_string(progress_done_) + "/" + std::to_string(progress_total_) + " " + progress_unit_ +
+         (progress_detail_.empty() ? "" : "; " + progress_detail_);
 }
 
 // ---- More view panels --------------------------------------------------------------------------
