@@ -341,8 +341,8 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     Coordinator::Progress cells;
     if (progress) {
       cells = [this](const FrameProgress& p) {
-        progress_detail_ = p.blocks_sent == 0 ? "" : "blocks sent " + std::to_string(p.blocks_sent) + " (" +
-                                                         std::to_string(p.blocks_in_view) + " in view)";
+        progress_detail_ = p.blocks_in_view == 0 ? "" : "blocks sent " + std::to_string(p.blocks_sent) + " (" +
+                                                            std::to_string(p.blocks_in_view) + " in view)";
         progress(static_cast<int64_t>(p.cells_done), static_cast<int64_t>(p.cells));
       };
     }

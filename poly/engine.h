@@ -102,8 +102,8 @@ class Engine {
   // Called on the rendering thread as a volume render advances (done, total): tiles of a local
   // render, cells of a distributed one (servers() not empty). The GUI's progress bar. Empty: none.
   std::function<void(int64_t done, int64_t total)> progress;
-  // While a distributed render sends volume blocks (its first frame): "blocks sent B (V in view)",
-  // as of the last call of `progress`; empty otherwise.
+  // A distributed render with the block cache: "blocks sent B (V in view)" so far this frame (its
+  // first frame sends most), as of the last call of `progress`; empty otherwise.
   const std::string& progress_detail() const { return progress_detail_; }
   // How volumes are read (load, allow, a view's first render): ReadVolume unless set. The GUI
   // reads on a worker thread and keeps the X event loop running meanwhile, so other calls may

@@ -270,9 +270,10 @@ TEST_CASE("The GUI renders on render servers to the same pixels and shows their 
   CHECK_THAT(gui.out, Catch::EndsWith(" tiles\nok bye\n"));
   // The progress bar followed the cells as the servers sent them, up to all of them.
   CHECK(ProgressComplete(gui.out, "cells on 2 servers"));
-  // The first frame sent the volume's blocks, and the progress said how many.
+  // The progress said how many volume blocks went out (all of them in the first frame, which may
+  // be the dialog's own render before the screenshot's), of how many in view.
   CHECK_THAT(gui.out, Catch::Matches("(.|\n)*ok wrote [^\n]*dist.png\nok progress [0-9]+/[0-9]+ cells on 2 servers; "
-                                     "blocks sent [1-9][0-9]* \\([1-9][0-9]* in view\\)\n(.|\n)*"));
+                                     "blocks sent [0-9]+ \\([1-9][0-9]* in view\\)\n(.|\n)*"));
   CHECK(SameAsRender(dir, dir.file("dist.png"), {"--azimuth", "30"}));  // distributed or not, the same pixels
   CHECK(test::DrawnOver(dir.file("cells.png"), dir.file("dist.png")));  // the overlay tints the cells
 }

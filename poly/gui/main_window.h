@@ -134,7 +134,7 @@ class MainWindow {
   // The last progress report (the `progress` command).
   int64_t progress_done_ = 0, progress_total_ = 0;
   std::string progress_unit_;
-  std::string progress_detail_;  // blocks sent, while a distributed render sends them
+  std::string progress_detail_;  // blocks sent, of a distributed render with the block cache
   std::vector<std::string> history_;  // the command field's lines, oldest first
   size_t history_at_ = 0;             // Up/Down position in it (history_.size(): a new line)
   std::vector<std::unique_ptr<ViewPanel>> panels_;
