@@ -236,10 +236,10 @@ bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
 std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) {
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
   // The voxels and their gradient records (8 bytes a voxel as int16, 16 as float) are resident
-  // only where blocks arrived, and counted as they arrive (Admit): a slot may stand for a volume
-  // up to kMaxSlotRatio times the capacity, of which this server holds the part it is sent (its
-  // band of the image, by cache affinity). What a slot costs at once is its bookkeeping: per
-  // cache block, and the grid (a min and max per 4^3 voxels).
+  // only where blocks arrived, and counted as they arrive (Admit), so a server holds in memory the
+  // part it is sent (its band of the image, by cache affinity); a slot stands for a volume up to
+  // kMaxSlotRatio times the capacity. What a slot costs at once is its bookkeeping: per cache
+  // block, and the grid (a min and max per 4^3 voxels).
   const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
   if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 20 bytes would wrap
   const uint64_t whole = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));

@@ -97,7 +97,12 @@ class VolumeStore {
   size_t slots() const { return slots_.size(); }
   uint64_t used() const { return used_; }  // bookkeeping, and the voxels and records of blocks held
   // A slot stands for a volume whose voxels and records are at most this many times the capacity.
-  static constexpr uint64_t kMaxSlotRatio = 16;
+  // 1: the whole must fit. Measured with the 482 MB Freddy volume on two servers at the default
+  // --cache-mb 1024 (bench/README.md): letting a slot hold part of a larger volume (16) made later
+  // frames 1.3x faster but the first 1.7x slower and each server 3.5x bigger, because the records
+  // of the blocks admitted are made again in the bricks of every cell that also needs a block
+  // left out. Worth raising once records are made only near what the transfer function shows.
+  static constexpr uint64_t kMaxSlotRatio = 1;
 
  private:
   // Drops least recently used slots other than `keep` until `bytes` more fit; false when they

@@ -195,10 +195,12 @@ TEST_CASE("A server's assembled volumes render cells byte-identically, one slot 
   CHECK(whole > 0);             // settled volumes render from the whole slot
 }
 
-TEST_CASE("A volume larger than a server's store is assembled as far as it fits; the rest renders from bricks, identically",
+TEST_CASE("A server's assembled volume counts the blocks it holds, not the volume; another volume makes room",
           "[cell]") {
   auto vol = MakePhantom(PhantomKind::kSheppLogan, {60, 52, 44}, ScalarType::kU16);
   REQUIRE(vol.ok());
+  Volume other = vol.value();
+  for (size_t i = 0; i < other.data.size(); i += 7) other.data[i] ^= 0x5;  // same shape, other voxels
   TfContext ctx;
   ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
   RenderSettings s;
@@ -206,37 +208,52 @@ TEST_CASE("A volume larger than a server's store is assembled as far as it fits;
   s.camera.azimuth = 40, s.camera.elevation = 20;
   s.shading = Shading::kGradient;
   s.tf = ResolveTransferFunction("ct-skin", ctx).value();
-  auto local = RenderImage(vol.value(), s, 1);
-  REQUIRE(local.ok());
-  // Voxels and records: 137 280 voxels x 10 bytes = 1.3 MiB; the store holds 512 KiB of it.
-  constexpr uint64_t kStore = 512 << 10;
+  // Voxels and records: 137 280 voxels x 10 bytes = 1.3 MiB a volume; the store holds 2 MiB.
+  const uint64_t whole = vol->voxel_count() * 10;
+  constexpr uint64_t kStore = 2 << 20;
   BlockCache cache(64 << 20);
   VolumeStore volumes(kStore);
-  const BlockIndex index = BuildBlockIndex(vol.value(), 16, 1);
   const ViewGeometry geo(vol->dims, vol->spacing, s.camera, s.width, s.height);
-  std::vector<xdr::CellResult> results;
-  size_t whole = 0, bricks = 0;
-  for (const Rect& cell : PartitionEqual(s.width, s.height, 16)) {
-    const CellFootprint fp = ComputeFootprint(geo, vol->dims, cell, StencilRadius(s));
-    if (fp.voxels() == 0) continue;
-    const std::vector<size_t> blocks = FootprintBlocks(fp, index);
-    const std::vector<bool> send = NotIn(cache, index, blocks);
-    auto prepared = PrepareCell(MakeBlockCellRequest(vol.value(), s, cell, fp, index, blocks, send, xdr::Codec::kRle0),
-                                &cache, 0, &volumes);
-    REQUIRE(prepared.ok());
-    REQUIRE(prepared->slot != nullptr);  // a slot although the whole volume would not fit
-    (prepared->whole ? whole : bricks) += 1;
-    CHECK(volumes.used() <= kStore);
-    auto res = RenderPreparedCell(prepared.value(), 1);
-    REQUIRE(res.ok());
-    results.push_back(std::move(res.value()));
-  }
+  // Renders the cells of `v` within the image's rows [y0, y1); returns them.
+  auto render = [&](const Volume& v, int y0, int y1) {
+    const BlockIndex index = BuildBlockIndex(v, 16, 1);
+    std::vector<xdr::CellResult> results;
+    for (const Rect& cell : PartitionEqual(s.width, s.height, 16)) {
+      if (cell.y < y0 || cell.y >= y1) continue;
+      const CellFootprint fp = ComputeFootprint(geo, v.dims, cell, StencilRadius(s));
+      if (fp.voxels() == 0) continue;
+      const std::vector<size_t> blocks = FootprintBlocks(fp, index);
+      const std::vector<bool> send = NotIn(cache, index, blocks);
+      auto prepared = PrepareCell(MakeBlockCellRequest(v, s, cell, fp, index, blocks, send, xdr::Codec::kRle0), &cache,
+                                  0, &volumes);
+      REQUIRE(prepared.ok());
+      REQUIRE(prepared->slot != nullptr);
+      CHECK(prepared->whole);  // every cell from the assembled volume, records made as blocks came
+      CHECK(volumes.used() <= kStore);
+      auto res = RenderPreparedCell(prepared.value(), 1);
+      REQUIRE(res.ok());
+      results.push_back(std::move(res.value()));
+    }
+    return results;
+  };
+  // The top band's blocks only: a part of the volume.
+  render(vol.value(), 0, 16);
+  const uint64_t band = volumes.used();
+  CHECK(band > 0);
+  CHECK(band < whole * 3 / 4);
+  // Then the rest: the whole image, identical to the local render.
+  std::vector<xdr::CellResult> results = render(vol.value(), 0, s.height);
+  auto local = RenderImage(vol.value(), s, 1);
+  REQUIRE(local.ok());
   const RenderedImage img = AssembleImage(results, s, geo);
   CHECK(img.rgba == local->rgba);
   CHECK(img.depth == local->depth);
-  CHECK(whole > 0);   // the first cells' blocks fitted
-  CHECK(bricks > 0);  // the later ones needed blocks that did not
-  CHECK(volumes.used() > kStore / 2);
+  CHECK(volumes.used() > band);
+  CHECK(volumes.used() <= whole + (64 << 10));  // the voxels and records held, and the bookkeeping
+  // Another volume of the same shape needs a slot of its own: the first one makes room.
+  render(other, 0, s.height);
+  CHECK(volumes.slots() == 1);
+  CHECK(volumes.used() <= kStore);
 }
 
 TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and the type's range elsewhere", "[cell]") {
