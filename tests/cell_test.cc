@@ -148,17 +148,29 @@ TEST_CASE("Cells sent as cached blocks render the local bytes; a second frame se
   CHECK(cache.size() <= index.count());
 }
 
-TEST_CASE("A server's assembled volumes render cells byte-identically, one slot per distinct volume", "[cell]") {
-  auto vol = MakePhantom(PhantomKind::kSheppLogan, {60, 52, 44}, ScalarType::kU16);
-  REQUIRE(vol.ok());
-  Volume other = vol.value();
-  for (size_t i = 0; i < other.data.size(); i += 7) other.data[i] ^= 0x5;  // same shape, other voxels
-  TfContext ctx;
-  ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
+// The assembled-volume tests' scene: a 60x52x44 u16 head, a copy of the same shape with other
+// voxels, and a 72x64 view of them in ct-skin.
+struct SlotScene {
+  Result<Volume> vol = MakePhantom(PhantomKind::kSheppLogan, {60, 52, 44}, ScalarType::kU16);
+  Volume other;
   RenderSettings s;
-  s.width = 72, s.height = 64;
-  s.camera.azimuth = 40, s.camera.elevation = 20;
-  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  SlotScene() {
+    REQUIRE(vol.ok());
+    other = vol.value();
+    for (size_t i = 0; i < other.data.size(); i += 7) other.data[i] ^= 0x5;  // same shape, other voxels
+    TfContext ctx;
+    ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
+    s.width = 72, s.height = 64;
+    s.camera.azimuth = 40, s.camera.elevation = 20;
+    s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  }
+};
+
+TEST_CASE("A server's assembled volumes render cells byte-identically, one slot per distinct volume", "[cell]") {
+  SlotScene scene;
+  auto& vol = scene.vol;
+  const Volume& other = scene.other;
+  RenderSettings s = scene.s;
   BlockCache cache(64 << 20);
   VolumeStore volumes(64 << 20);
   size_t whole = 0;
@@ -197,17 +209,11 @@ TEST_CASE("A server's assembled volumes render cells byte-identically, one slot 
 
 TEST_CASE("A server's assembled volume counts the blocks it holds, not the volume; another volume makes room",
           "[cell]") {
-  auto vol = MakePhantom(PhantomKind::kSheppLogan, {60, 52, 44}, ScalarType::kU16);
-  REQUIRE(vol.ok());
-  Volume other = vol.value();
-  for (size_t i = 0; i < other.data.size(); i += 7) other.data[i] ^= 0x5;  // same shape, other voxels
-  TfContext ctx;
-  ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
-  RenderSettings s;
-  s.width = 72, s.height = 64;
-  s.camera.azimuth = 40, s.camera.elevation = 20;
+  SlotScene scene;
+  auto& vol = scene.vol;
+  const Volume& other = scene.other;
+  RenderSettings s = scene.s;
   s.shading = Shading::kGradient;
-  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
   // Voxels and records: 137 280 voxels x 10 bytes = 1.3 MiB a volume; the store holds 2 MiB.
   const uint64_t whole = vol->voxel_count() * 10;
   constexpr uint64_t kStore = 2 << 20;
