@@ -59,6 +59,17 @@ Scene MakeScene(Shading shading) {
   return s;
 }
 
+// A normal distributed render of the test scene through `server`.
+std::vector<uint8_t> NormalRender(const std::string& server) {
+  Scene scene = MakeScene(Shading::kZBuffer);
+  DistributedOptions opt;
+  opt.servers = {server};
+  DistributedStats stats;
+  auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
+  REQUIRE(img.ok());
+  return img->rgba;
+}
+
 // A TCP connection to 127.0.0.1:port (the test fails when there is none).
 int ConnectLoopback(int port) {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
@@ -316,13 +327,8 @@ TEST_CASE("renderd answers garbage, oversized and truncated frames with ERROR an
   const std::string ours = std::to_string(xdr::kMinVersion) + ".." + std::to_string(xdr::kMaxVersion);
   CHECK_THAT(ErrorIn(reply), Catch::Contains("7..9") && Catch::Contains(ours));
   // And a normal render through the same server still succeeds.
-  Scene scene = MakeScene(Shading::kNone);
-  DistributedOptions opt;
-  opt.servers = {sa};
-  DistributedStats stats;
-  auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
-  REQUIRE(img.ok());
-  CHECK(img->rgba == RenderImage(scene.volume, scene.settings, 1)->rgba);
+  const Scene scene = MakeScene(Shading::kZBuffer);
+  CHECK(NormalRender(sa) == RenderImage(scene.volume, scene.settings, 1)->rgba);
 }
 
 TEST_CASE("A version-1 client is served at version 1; version-2 messages are refused to it", "[renderd][integration]") {
@@ -617,16 +623,6 @@ TEST_CASE("Decode refuses a size its coded bytes cannot hold before allocating; 
   }
 }
 
-// A normal distributed render of the test scene through `server`.
-std::vector<uint8_t> NormalRender(const std::string& server) {
-  Scene scene = MakeScene(Shading::kZBuffer);
-  DistributedOptions opt;
-  opt.servers = {server};
-  DistributedStats stats;
-  auto img = RenderDistributed(scene.volume, scene.settings, opt, &stats);
-  REQUIRE(img.ok());
-  return img->rgba;
-}
 
 TEST_CASE("renderd refuses bricks its request cannot fill and zstd sizes its bytes cannot hold, with ERROR 10, "
           "in bounded memory", "[renderd][security]") {
