@@ -100,7 +100,7 @@ struct Coordinator::Impl {
   // The server that rendered each cell last frame (by rectangle): it holds that cell's blocks.
   std::unordered_map<uint64_t, int> last_server;
   // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc).
-  std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints, int height) const;
+  std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<std::vector<size_t>>& blocks, int height) const;
 
   // Connects, says HELLO and authenticates, recording the negotiated version. *woken: the frame
   // ended first.
@@ -153,6 +153,7 @@ struct Coordinator::Impl {
     const Volume& volume;
     const std::vector<Rect>& work;
     const std::vector<CellFootprint>& footprints;
+    const std::vector<std::vector<size_t>>& blocks;  // each cell's cache blocks (cache mode; else empty)
     CellScheduler& sched;
     ImageAssembler& assembler;
     DistributedStats* stats;
@@ -201,7 +202,7 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
   xdr::CellRequest req;
   size_t nsent = 0, nref = 0;
   if (blocks) {
-    const std::vector<size_t> need = FootprintBlocks(f.footprints[cell], index);
+    const std::vector<size_t>& need = f.blocks[cell];
     std::vector<bool> send(need.size());
     for (size_t k = 0; k < need.size(); ++k) {
       send[k] = all_data || !sv.held.Find(index.hashes[need[k]]);
@@ -256,7 +257,7 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
     if (!xdr::DecodeError(&d, &e)) return bad("malformed ERROR message");
     if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
       // The server evicted (or never had) blocks we named: send this cell again with all its data.
-      for (size_t b : FootprintBlocks(f.footprints[sent.cell], index)) sv.held.Erase(index.hashes[b]);
+      for (size_t b : f.blocks[sent.cell]) sv.held.Erase(index.hashes[b]);
       {
         std::lock_guard<std::mutex> lock(f.mu);
         ++f.stats->resent;
@@ -344,7 +345,7 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
 // a scan), a band is a range of z slices, which is also what a server's memory holds best (its
 // assembled volume is x fastest, resident by the page). The scheduler still lets a free server
 // steal.
-std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
+std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<std::vector<size_t>>& blocks,
                                            int height) const {
   const size_t n = servers.size();
   std::vector<int> owner(work.size(), -1);
@@ -355,8 +356,8 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
       owner[i] = last->second;
       continue;
     }
-    if (options.cache && !index.hashes.empty()) {
-      const std::vector<size_t> need = FootprintBlocks(footprints[i], index);
+    if (!blocks.empty()) {
+      const std::vector<size_t>& need = blocks[i];
       uint64_t best = 0;
       for (size_t s = 0; s < n; ++s) {
         uint64_t held = 0;
@@ -430,6 +431,14 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
   std::vector<Rect> work;
   std::vector<CellFootprint> footprints;
   im.Plan(volume, settings, geo, &work, &footprints);
+  // Each cell's cache blocks, once for the frame: its owner, its requests, the progress.
+  std::vector<std::vector<size_t>> blocks;
+  if (options.cache && !im.index.hashes.empty()) {
+    blocks.resize(work.size());
+    ParallelFor(std::min(HardwareThreads(), 8), static_cast<int64_t>(work.size()), [&](int64_t i) {
+      blocks[static_cast<size_t>(i)] = FootprintBlocks(footprints[static_cast<size_t>(i)], im.index);
+    });
+  }
   const size_t nservers = im.servers.size();
   stats->cells = work.size();
   stats->cell_rects = work;
@@ -447,8 +456,8 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
         if (::write(im.wake_fd, &one, sizeof one) < 0) {
         }
       },
-      im.Owners(work, footprints, settings.height));
-  Impl::Frame frame{settings, volume, work, footprints, sched, assembler, stats, mu, seconds};
+      im.Owners(work, blocks, settings.height));
+  Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assembler, stats, mu, seconds};
 
   std::vector<std::thread> threads;
   for (size_t i = 0; i < nservers; ++i) {
@@ -463,10 +472,10 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
     const auto& report = progress ? progress : options.progress;
     FrameProgress at;
     at.cells = work.size();
-    if (report && options.cache && !im.index.hashes.empty()) {
+    if (report && !blocks.empty()) {
       std::vector<char> seen(im.index.hashes.size(), 0);
-      for (const auto& fp : footprints) {
-        for (size_t b : FootprintBlocks(fp, im.index)) at.blocks_in_view += seen[b] ? 0 : (seen[b] = 1);
+      for (const auto& cell : blocks) {
+        for (size_t b : cell) at.blocks_in_view += seen[b] ? 0 : (seen[b] = 1);
       }
     }
     size_t reported = 0;
