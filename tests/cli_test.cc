@@ -213,7 +213,7 @@ TEST_CASE("shastra convert writes an uncompressed NRRD, attached or detached, th
   const std::string in = test::WritePhantom(dir.file("in.nrrd"), 24, 20, 12);  // gzip-encoded
   const auto original = ReadVolume(in);
   REQUIRE(original.ok());
-  for (const std::string out : {dir.file("out.nrrd"), dir.file("out.nhdr")}) {
+  for (const std::string& out : {dir.file("out.nrrd"), dir.file("out.nhdr")}) {
     RunResult r = RunShastra({"convert", in, out});
     INFO_RUN(r);
     REQUIRE(r.exit_code == 0);
