@@ -64,7 +64,10 @@ void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, 
   if (!xdr::DecodeCacheQuery(d, &q)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   xdr::CacheState state;
   state.capacity = server->cache->capacity();
-  for (const auto& hash : q.hashes) state.held.push_back(server->cache->Get(hash) ? 1 : 0);
+  // Held in the block cache, or in an assembled volume (which keeps the only copy of its blocks).
+  for (const auto& hash : q.hashes) {
+    state.held.push_back(server->cache->Get(hash) || server->volumes->HoldsHash(hash) ? 1 : 0);
+  }
   state.used = server->cache->used();
   const size_t held = static_cast<size_t>(std::count(state.held.begin(), state.held.end(), 1));
   char line[160];

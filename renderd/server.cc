@@ -158,6 +158,11 @@ Result<BlockData> BlockCache::Get(const xdr::BlockHash& hash, const BlockShape& 
   return e->data;
 }
 
+void BlockCache::Erase(const xdr::BlockHash& hash) {
+  std::lock_guard<std::mutex> lock(mu_);
+  lru_.Erase(hash);
+}
+
 void BlockCache::Put(const xdr::BlockHash& hash, const BlockShape& shape, BlockData data) {
   if (!data || data->size() != shape.bytes()) return;
   const uint64_t bytes = data->size();
@@ -184,18 +189,28 @@ struct VolumeStore::Slot {
   ZeroedVector<uint8_t> voxels;      // whole volume, x fastest: resident only where blocks arrived
   std::vector<xdr::BlockHash> hash;  // per cache block
   std::vector<uint8_t> known;        // per cache block
+  std::unordered_map<xdr::BlockHash, size_t, BlockHashOf> where;  // a known block of each hash
   std::vector<uint8_t> in_grid;      // per cache block: its voxels are in `block_grid`
-  std::vector<size_t> dirty;         // known blocks (their records made) not yet in `block_grid`
+  std::vector<size_t> dirty;         // known blocks not yet in `block_grid`
   size_t clean = 0;                  // known blocks in `block_grid`
   std::shared_ptr<const BlockGrid> block_grid;
-  // The trilinear caster's records of `voxels` (blank at first), made for each block as it
-  // arrives, in place: a cell in flight reads only records all of whose voxels it held when it was
-  // prepared, and a new block changes only records that read its voxels. Copied only to widen
-  // int16 records to float while cells hold them.
+  // The trilinear caster's records of `voxels` (blank at first), made in place, per block of the
+  // grid's layout (4^3 voxels), only where a cell's rays can read them (EnsureRecords: near the
+  // blocks its transfer function does not leave empty, as the local renderer's BuildNearBlocks),
+  // and made again where a block arrives next to them. A cell in flight reads only records made
+  // before it was prepared whose voxels it held, and those are never written again while it
+  // runs. Replaced by a blank float one (Widened) when voxels leave the int16 form; cells
+  // holding the old one keep it.
   std::shared_ptr<GradientVolume> gradients;
+  int64_t gdims[3] = {};          // grid blocks per axis
+  std::vector<uint8_t> made;      // per grid block: its records are made in `gradients`
+  std::vector<uint32_t> ensured;  // per cache block: `epoch` when every record its cells read was made
+  uint32_t epoch = 0;             // counts the record needs seen: transfer function, skipping
+  std::unique_ptr<OpacityRanges> ranges;  // of the epoch's transfer function
+  TransferFunction epoch_tf;
+  bool epoch_skipping = true;
   uint64_t bytes = 0;  // what this slot counts against the store's capacity
   uint64_t records_charged = 0;  // of `bytes`, for gradient records
-  bool widened = false;          // the records became float: all of them are resident
   uint64_t last_use = 0;
   std::mutex mu;
   std::shared_ptr<const Renderer> last;  // guarded by mu
@@ -235,18 +250,19 @@ bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
 
 std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) {
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
-  // The voxels and their gradient records (8 bytes a voxel as int16, 16 as float) are resident
-  // only where blocks arrived, and counted as they arrive (Admit), so a server holds in memory the
-  // part it is sent (its band of the image, by cache affinity); a slot stands for a volume up to
-  // kMaxSlotRatio times the capacity. What a slot costs at once is its bookkeeping: per cache
-  // block, and the grid (a min and max per 4^3 voxels).
+  // The voxels are resident only where blocks arrived and their gradient records (8 bytes a
+  // voxel as int16, 16 as float) only where cells read them; both are counted as they are made
+  // (Admit, EnsureRecords), so a server holds in memory the part it is sent (its band of the
+  // image, by cache affinity) and the records of what the transfer function shows there. A slot
+  // stands for a volume whose voxels are up to kMaxSlotRatio times the capacity. What a slot costs
+  // at once is its bookkeeping: per cache block, and per 4^3 voxels the grid's min and max and a
+  // flag.
   const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
-  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 20 bytes would wrap
-  const uint64_t whole = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));
-  if (whole > kMaxSlotRatio * capacity_) return nullptr;
+  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 4 bytes would wrap
+  if (voxels * ScalarSize(type) > kMaxSlotRatio * capacity_) return nullptr;
   uint64_t nblocks64 = 1;
   for (int a = 0; a < 3; ++a) nblocks64 *= static_cast<uint64_t>((m.dims[a] + m.block_side - 1) / m.block_side);
-  const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3) + voxels / 8 + 4096;
+  const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + 4096;
   if (bytes > capacity_) return nullptr;
   for (auto& slot : slots_) {
     if (slot->type != type || slot->side != m.block_side ||
@@ -277,12 +293,24 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   slot->hash.resize(nblocks);
   slot->known.assign(nblocks, 0);
   slot->in_grid.assign(nblocks, 0);
+  slot->ensured.assign(nblocks, 0);
   slot->block_grid = BlockGrid::Unknown(slot->brick());
+  for (int a = 0; a < 3; ++a) slot->gdims[a] = slot->block_grid->blocks[a];
+  slot->made.assign(static_cast<size_t>(slot->gdims[0] * slot->gdims[1] * slot->gdims[2]), 0);
   slot->last_use = ++clock_;
   used_ += bytes;
   slots_.push_back(slot);
   return slot;
 }
+
+namespace {
+
+constexpr int64_t kGridBlock = BlockGrid::kBlock;
+
+// The voxel box [lo, hi) of grid block j of the slot.
+void GridBox(const VolumeStore::Slot& slot, size_t j, Dims* lo, Dims* hi);
+
+}  // namespace
 
 std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellRequest& m,
                                                     const std::vector<BlockData>& data) {
@@ -304,15 +332,12 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     const size_t row = static_cast<size_t>(ext[0]) * vs;
     // PrepareCell hands over only blocks of this position's shape; never copy past one that is not.
     if (!data[k] || data[k]->size() != row * static_cast<size_t>(ext[1] * ext[2])) continue;
-    // Its voxels and records, counted now; a block for which there is no room (even with the
-    // other slots dropped) stays out: cells that need it are cast from a brick of their own.
-    const uint64_t records = slot->widened ? 0 : static_cast<uint64_t>(ext[0] * ext[1] * ext[2]) *
-                                                     (slot->gradients->compact() ? 8 : 16);
-    const uint64_t cost = data[k]->size() + records;
+    // Its voxels, counted now; a block for which there is no room (even with the other slots
+    // dropped) stays out: cells that need it are cast from a brick of their own.
+    const uint64_t cost = data[k]->size();
     if (!MakeRoom(cost, slot)) continue;
     slot->bytes += cost;
     used_ += cost;
-    slot->records_charged += records;
     const uint8_t* src = data[k]->data();
     for (int64_t z = 0; z < ext[2]; ++z)
       for (int64_t y = 0; y < ext[1]; ++y) {
@@ -321,34 +346,62 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
         std::memcpy(&slot->voxels[dst], src, row);
         src += row;
       }
-    // Its records now, so that the cell renders from the whole slot at once.
     Dims lo, hi;
     box_of(p, &lo, &hi);
-    if (slot->gradients->WouldWiden(brick, lo, hi) && slot->gradients.use_count() > 1) {
-      slot->gradients = std::make_shared<GradientVolume>(*slot->gradients);
+    if (!slot->gradients->Include(brick, lo, hi)) {
+      // Its values leave the int16 records: float records from now on, made again as cells need
+      // them (cells in flight keep the old ones).
+      slot->gradients = slot->gradients->Widened();
+      slot->gradients->Include(brick, lo, hi);
+      std::fill(slot->made.begin(), slot->made.end(), 0);
+      std::fill(slot->ensured.begin(), slot->ensured.end(), 0);
+      slot->bytes -= slot->records_charged;
+      used_ -= slot->records_charged;
+      slot->records_charged = 0;
     }
-    const uint64_t before = slot->gradients->bytes();
-    slot->gradients->Refresh(brick, lo, hi);
-    if (slot->gradients->bytes() > before) {  // int16 records grew to float: every one written
-      const uint64_t grown = slot->gradients->bytes() - std::min(slot->records_charged, slot->gradients->bytes());
-      slot->bytes += grown;
-      used_ += grown;
-      slot->records_charged = slot->gradients->bytes();
-      slot->widened = true;
+    // The records already made that read the new voxels (the box, and one voxel beyond each
+    // face along that face's axis), and no other: the cells that read them hold this block.
+    Dims g0, g1;
+    for (int a = 0; a < 3; ++a) {
+      g0[a] = std::max<int64_t>(0, lo[a] - 1) / kGridBlock;
+      g1[a] = std::min<int64_t>(m.dims[a] - 1, hi[a]) / kGridBlock;
     }
+    for (int64_t gz = g0[2]; gz <= g1[2]; ++gz)
+      for (int64_t gy = g0[1]; gy <= g1[1]; ++gy)
+        for (int64_t gx = g0[0]; gx <= g1[0]; ++gx) {
+          const size_t j = static_cast<size_t>((gz * slot->gdims[1] + gy) * slot->gdims[0] + gx);
+          if (!slot->made[j]) continue;
+          Dims jlo, jhi;
+          GridBox(*slot, j, &jlo, &jhi);
+          for (int axis = 0; axis < 3; ++axis) {
+            Dims alo = lo, ahi = hi;
+            alo[axis] = std::max<int64_t>(0, lo[axis] - 1);
+            ahi[axis] = std::min<int64_t>(m.dims[axis], hi[axis] + 1);
+            for (int a = 0; a < 3; ++a) alo[a] = std::max(alo[a], jlo[a]), ahi[a] = std::min(ahi[a], jhi[a]);
+            slot->gradients->Fill(brick, alo, ahi);  // nothing when the arm misses the block
+          }
+        }
+    // Its neighbours' cells may now read records next to it: check them again.
+    for (int64_t z = std::max<int64_t>(0, b.bz - 1); z <= std::min<int64_t>(slot->grid[2] - 1, b.bz + 1); ++z)
+      for (int64_t y = std::max<int64_t>(0, b.by - 1); y <= std::min<int64_t>(slot->grid[1] - 1, b.by + 1); ++y)
+        for (int64_t x = std::max<int64_t>(0, b.bx - 1); x <= std::min<int64_t>(slot->grid[0] - 1, b.bx + 1); ++x) {
+          slot->ensured[slot->at(x, y, z)] = 0;
+        }
     slot->known[p] = 1;
     slot->hash[p] = b.hash;
+    slot->where.emplace(b.hash, p);
     slot->dirty.push_back(p);
     ++added;
   }
-  // The grid (what empty space is skipped) is refreshed when the new blocks reach an eighth of
-  // those already in it, or a sixty-fourth once a request brings nothing new (the volume has
-  // settled): each refresh is a copy of the grid and a new classification for the cells after
-  // it (for a big volume, milliseconds), so not for every few blocks at the edge of a turning
-  // view. Until then the new blocks' grid entries span the whole range (never skipped): exact,
-  // only slower there.
+  // The grid (what empty space is skipped) is refreshed when the new blocks reach a sixty-fourth
+  // of those already in it: each refresh is a copy of the grid and a new classification for the
+  // cells after it (for a big volume, milliseconds), so not for every few blocks at the edge of a
+  // turning view. Until then the new blocks' grid entries span the whole range: never skipped,
+  // and their records are made (EnsureRecords) — exact, only slower there. While a volume
+  // arrives (frame 0) that is every request, so that its cells skip what the local renderer
+  // skips and make no records the transfer function hides.
   const size_t dirty = slot->dirty.size();
-  const bool due = dirty > 0 && (8 * dirty >= std::max<size_t>(64, slot->clean) || (added == 0 && 64 * dirty >= slot->clean));
+  const bool due = dirty > 0 && 64 * dirty >= slot->clean;
   if (due) {
     auto grid = std::make_shared<BlockGrid>(*slot->block_grid);
     auto known = [&](const Dims& first, const Dims& last) {
@@ -374,6 +427,153 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
 
 namespace {
 
+void GridBox(const VolumeStore::Slot& slot, size_t j, Dims* lo, Dims* hi) {
+  const int64_t g[3] = {slot.gdims[0], slot.gdims[1], slot.gdims[2]};
+  const auto [gx, gy, gz] = BlockCoords(g, j);
+  const int64_t at[3] = {gx, gy, gz};
+  for (int a = 0; a < 3; ++a) {
+    (*lo)[a] = at[a] * kGridBlock;
+    (*hi)[a] = std::min((*lo)[a] + kGridBlock, slot.dims[a]);
+  }
+}
+
+bool SamePoints(const TransferFunction& a, const TransferFunction& b) {
+  const auto same = [](const auto& x, const auto& y) {
+    return x.size() == y.size() && std::memcmp(x.data(), y.data(), x.size() * sizeof x[0]) == 0;
+  };
+  return same(a.opacity, b.opacity) && same(a.color, b.color);
+}
+
+}  // namespace
+
+bool VolumeStore::HoldsHash(const xdr::BlockHash& hash) const {
+  return std::any_of(slots_.begin(), slots_.end(), [&](const auto& slot) { return slot->where.count(hash) != 0; });
+}
+
+Result<BlockData> VolumeStore::Copy(const xdr::BlockHash& hash, const BlockShape& shape, const Slot* first) const {
+  const Slot* holder = nullptr;
+  size_t p = 0;
+  auto look = [&](const Slot* slot) {
+    auto it = slot->where.find(hash);
+    if (it == slot->where.end()) return false;
+    holder = slot, p = it->second;
+    return true;
+  };
+  if (!(first && look(first))) {
+    for (const auto& slot : slots_) {
+      if (look(slot.get())) break;
+    }
+  }
+  if (!holder) return BlockData();
+  const auto [bx, by, bz] = BlockCoords(holder->grid, p);
+  const int64_t side = holder->side;
+  const int64_t lo[3] = {bx * side, by * side, bz * side};
+  BlockShape held{holder->type, {}};
+  for (int a = 0; a < 3; ++a) held.extent[a] = std::min(lo[a] + side, holder->dims[a]) - lo[a];
+  if (!(held == shape)) {
+    return InvalidArgument("a held block was sent as " + std::string(ScalarTypeName(held.type)) + " " +
+                           std::to_string(held.extent[0]) + "x" + std::to_string(held.extent[1]) + "x" +
+                           std::to_string(held.extent[2]) + ", not " + ScalarTypeName(shape.type) + " " +
+                           std::to_string(shape.extent[0]) + "x" + std::to_string(shape.extent[1]) + "x" +
+                           std::to_string(shape.extent[2]) + "; a hash names one block of one shape");
+  }
+  const size_t vs = ScalarSize(holder->type);
+  const size_t row = static_cast<size_t>(held.extent[0]) * vs;
+  auto out = std::make_shared<std::vector<uint8_t>>(shape.bytes());
+  uint8_t* dst = out->data();
+  for (int64_t z = 0; z < held.extent[2]; ++z)
+    for (int64_t y = 0; y < held.extent[1]; ++y) {
+      const size_t src = ((static_cast<size_t>(lo[2] + z) * holder->dims[1] + lo[1] + y) * holder->dims[0] + lo[0]) * vs;
+      std::memcpy(dst, &holder->voxels[src], row);
+      dst += row;
+    }
+  return BlockData(std::move(out));
+}
+
+bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, const BlockGrid& grid,
+                                const xdr::CellRequest& m) {
+  if (settings.sampler != Sampler::kTrilinear) return true;  // nearest sampling reads the voxels
+  if (!slot->ranges || !SamePoints(slot->epoch_tf, settings.tf) || slot->epoch_skipping != settings.empty_space_skipping) {
+    // Other needs: every cache block is checked again (a grid refresh needs no new epoch: it only
+    // makes blocks emptier than the whole range they spanned).
+    slot->ranges = std::make_unique<OpacityRanges>(settings.tf);
+    slot->epoch_tf = settings.tf;
+    slot->epoch_skipping = settings.empty_space_skipping;
+    if (++slot->epoch == 0) {
+      std::fill(slot->ensured.begin(), slot->ensured.end(), 0);
+      slot->epoch = 1;
+    }
+  }
+  const int64_t* gd = slot->gdims;
+  const int64_t side = slot->side;
+  const uint64_t per_voxel = slot->gradients->compact() ? 8 : 16;
+  std::vector<size_t> todo, checked;
+  uint64_t cost = 0;
+  // Whether any voxel of grid block j is in a block the slot holds (rays read no other).
+  const auto touches_known = [&](size_t j) {
+    Dims lo, hi;
+    GridBox(*slot, j, &lo, &hi);
+    for (int64_t z = lo[2] / side; z <= (hi[2] - 1) / side; ++z)
+      for (int64_t y = lo[1] / side; y <= (hi[1] - 1) / side; ++y)
+        for (int64_t x = lo[0] / side; x <= (hi[0] - 1) / side; ++x) {
+          if (slot->known[slot->at(x, y, z)]) return true;
+        }
+    return false;
+  };
+  for (const auto& b : m.blocks) {
+    const size_t p = slot->at(b.bx, b.by, b.bz);
+    if (slot->ensured[p] == slot->epoch) continue;
+    slot->ensured[p] = slot->epoch;
+    checked.push_back(p);
+    const int64_t at[3] = {int64_t{b.bx}, int64_t{b.by}, int64_t{b.bz}};
+    int64_t k0[3], k1[3];
+    for (int a = 0; a < 3; ++a) {
+      k0[a] = at[a] * side / kGridBlock;
+      k1[a] = (std::min(at[a] * side + side, slot->dims[a]) - 1) / kGridBlock;
+    }
+    for (int64_t kz = k0[2]; kz <= k1[2]; ++kz)
+      for (int64_t ky = k0[1]; ky <= k1[1]; ++ky)
+        for (int64_t kx = k0[0]; kx <= k1[0]; ++kx) {
+          const size_t k = static_cast<size_t>((kz * gd[1] + ky) * gd[0] + kx);
+          // A sample in a block the rays do not leap over reads records up to one voxel before
+          // it and two past it, in the neighbouring grid blocks; the blocks on the volume's
+          // faces are read whatever they hold (GradientVolume::BuildNearBlocks).
+          const bool face = kx == 0 || ky == 0 || kz == 0 || kx == gd[0] - 1 || ky == gd[1] - 1 || kz == gd[2] - 1;
+          if (!face && settings.empty_space_skipping && slot->ranges->Empty(grid.min[k], grid.max[k])) continue;
+          for (int64_t jz = std::max<int64_t>(0, kz - 1); jz <= std::min(gd[2] - 1, kz + 1); ++jz)
+            for (int64_t jy = std::max<int64_t>(0, ky - 1); jy <= std::min(gd[1] - 1, ky + 1); ++jy)
+              for (int64_t jx = std::max<int64_t>(0, kx - 1); jx <= std::min(gd[0] - 1, kx + 1); ++jx) {
+                const size_t j = static_cast<size_t>((jz * gd[1] + jy) * gd[0] + jx);
+                if (slot->made[j] || !touches_known(j)) continue;
+                slot->made[j] = 2;  // to be made (listed once)
+                todo.push_back(j);
+                Dims lo, hi;
+                GridBox(*slot, j, &lo, &hi);
+                cost += static_cast<uint64_t>((hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2])) * per_voxel;
+              }
+        }
+  }
+  if (todo.empty()) return true;
+  if (!MakeRoom(cost, slot)) {
+    for (size_t j : todo) slot->made[j] = 0;
+    for (size_t p : checked) slot->ensured[p] = 0;
+    return false;
+  }
+  slot->bytes += cost;
+  used_ += cost;
+  slot->records_charged += cost;
+  const Brick brick = slot->brick();
+  for (size_t j : todo) {
+    Dims lo, hi;
+    GridBox(*slot, j, &lo, &hi);
+    slot->gradients->Fill(brick, lo, hi);
+    slot->made[j] = 1;
+  }
+  return true;
+}
+
+namespace {
+
 // Mode 1: decodes and verifies the inline blocks (caching them), finds the referenced ones in the
 // request's slot or the cache, by hash and shape, and admits them all into the slot.
 Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* volumes, PreparedCell* p) {
@@ -381,7 +581,14 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
   size_t missing = 0;
   p->blocks.resize(request->blocks.size());
   if (volumes) p->slot = volumes->Find(*request);
-  for (size_t k = 0; k < request->blocks.size(); ++k) {
+  // The first block that cannot be used ends the loop; the blocks verified before it are kept
+  // all the same (the client counts them as held).
+  Status failed = Status::Ok();
+  // This request's blocks with data so far, by hash: equal blocks at other places of the same
+  // request are named without it (a volume's many all-air blocks). Without a slot the cache
+  // already holds them (and must see the reference, to evict as the client's picture does).
+  std::unordered_map<xdr::BlockHash, size_t, BlockHashOf> sent_here;
+  for (size_t k = 0; k < request->blocks.size() && failed.ok(); ++k) {
     xdr::WireBlock& b = request->blocks[k];
     const BlockShape shape = ShapeOf(*request, b);
     if (!b.has_data) {
@@ -389,36 +596,77 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
         ++p->blocks_cached;  // already in the assembled volume
         continue;
       }
+      if (auto it = sent_here.find(b.hash); it != sent_here.end()) {
+        if (!(ShapeOf(*request, request->blocks[it->second]) == shape)) {
+          failed = InvalidArgument("cell.blocks: " + BlockName(b) + ": names a block of this request with another "
+                                   "shape; a hash names one block of one shape");
+          continue;
+        }
+        p->blocks[k] = p->blocks[it->second];
+        ++p->blocks_cached;
+        continue;
+      }
       if (cache) {
         auto cached = cache->Get(b.hash, shape);
-        if (!cached.ok()) return InvalidArgument("cell.blocks: " + BlockName(b) + ": " + cached.status().message());
+        if (!cached.ok()) {
+          failed = InvalidArgument("cell.blocks: " + BlockName(b) + ": " + cached.status().message());
+          continue;
+        }
         p->blocks[k] = std::move(cached.value());
+      }
+      if (!p->blocks[k] && volumes) {
+        // The same voxels elsewhere in an assembled volume (the cache keeps no copy of those).
+        auto copied = volumes->Copy(b.hash, shape, p->slot.get());
+        if (!copied.ok()) {
+          failed = InvalidArgument("cell.blocks: " + BlockName(b) + ": " + copied.status().message());
+          continue;
+        }
+        p->blocks[k] = std::move(copied.value());
       }
       if (p->blocks[k]) ++p->blocks_cached;
       else ++missing;
       continue;
     }
     auto raw = DecodeVoxels(*request, b.data, b.raw_size, "cell.blocks.data");
-    if (!raw.ok()) return raw.status();
-    if (raw->size() != shape.bytes() || HashBlock(type, shape.extent, raw->data(), raw->size()) != b.hash) {
-      return Corrupt("cell.blocks: " + BlockName(b) + " does not match its SHA-256; the data was damaged on the way");
+    if (!raw.ok()) {
+      failed = raw.status();
+      continue;
     }
-    auto data = std::make_shared<const std::vector<uint8_t>>(std::move(raw.value()));
-    if (cache) cache->Put(b.hash, shape, data);
-    p->blocks[k] = std::move(data);
+    if (raw->size() != shape.bytes() || HashBlock(type, shape.extent, raw->data(), raw->size()) != b.hash) {
+      failed = Corrupt("cell.blocks: " + BlockName(b) + " does not match its SHA-256; the data was damaged on the way");
+      continue;
+    }
+    p->blocks[k] = std::make_shared<const std::vector<uint8_t>>(std::move(raw.value()));
+    if (p->slot) sent_here.emplace(b.hash, k);
+    // Without an assembled volume, cached at once, in message order: the client's picture of the
+    // cache evicts in the same order (renderd/protocol.h's BlockLru).
+    if (cache && !p->slot) cache->Put(b.hash, shape, p->blocks[k]);
     ++p->blocks_received;
     std::vector<uint8_t>().swap(b.data);
   }
+  // With one, the blocks go into the request's assembled volume when it has room, else into the
+  // cache: one copy per block. A cached block the volume took leaves the cache.
+  if (p->slot) p->grid = volumes->Admit(p->slot.get(), *request, p->blocks);
+  if (cache && p->slot) {
+    for (size_t k = 0; k < request->blocks.size(); ++k) {
+      const xdr::WireBlock& b = request->blocks[k];
+      if (!p->blocks[k]) continue;
+      if (VolumeStore::Holds(*p->slot, b)) cache->Erase(b.hash);
+      else if (b.has_data) cache->Put(b.hash, ShapeOf(*request, b), p->blocks[k]);
+    }
+  }
+  if (!failed.ok()) return failed;
   if (missing > 0) {
     return NotFound(std::to_string(missing) + " of the cell's " + std::to_string(request->blocks.size()) +
                     " volume blocks are not in this server's cache; send them");
   }
   if (p->slot) {
-    p->grid = volumes->Admit(p->slot.get(), *request, p->blocks);
-    p->gradients = p->slot->gradients;
-    // Every block of the cell is in the slot with its records: render from the whole volume.
+    // Every block of the cell is in the slot, and the records its rays read are made: render
+    // from the whole volume.
     p->whole = std::all_of(request->blocks.begin(), request->blocks.end(),
-                           [&](const xdr::WireBlock& b) { return VolumeStore::Holds(*p->slot, b); });
+                           [&](const xdr::WireBlock& b) { return VolumeStore::Holds(*p->slot, b); }) &&
+               volumes->EnsureRecords(p->slot.get(), p->settings, *p->grid, *request);
+    p->gradients = p->slot->gradients;
     if (p->whole) p->blocks.clear();
   }
   return Status::Ok();

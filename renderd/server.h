@@ -20,6 +20,7 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <unordered_map>
 #include <vector>
 
 #include "renderd/protocol.h"
@@ -51,6 +52,7 @@ class BlockCache {
   Result<BlockData> Get(const xdr::BlockHash& hash, const BlockShape& shape);
   // A no-op when larger than the capacity, or when `data` does not hold `shape`'s bytes.
   void Put(const xdr::BlockHash& hash, const BlockShape& shape, BlockData data);
+  void Erase(const xdr::BlockHash& hash);  // a no-op when absent
   uint64_t capacity() const { return lru_.capacity(); }
   uint64_t used() const;
   size_t size() const;
@@ -92,8 +94,18 @@ class VolumeStore {
   std::shared_ptr<Slot> Find(const xdr::CellRequest& request);
   // Copies the blocks the slot lacks, refreshes its grid when due; returns the grid to render with.
   std::shared_ptr<const BlockGrid> Admit(Slot* slot, const xdr::CellRequest& request, const std::vector<BlockData>& data);
+  // Makes the gradient records that the rays of a cell of these settings can read in the blocks
+  // of `request` (held by the slot), as the local renderer would with `grid`; false when there
+  // is no room for them (the cell must then be cast from a brick of its own).
+  bool EnsureRecords(Slot* slot, const RenderSettings& settings, const BlockGrid& grid, const xdr::CellRequest& request);
   static bool Holds(const Slot& slot, const xdr::WireBlock& block);
   static bool InGrid(const Slot& slot, const xdr::WireBlock& block);
+  // Whether some slot holds a block of this hash (what a cache query counts as held).
+  bool HoldsHash(const xdr::BlockHash& hash) const;
+  // A copy of the voxels a slot holds under this hash (`first` looked in first), for a request
+  // that names them at another place; nullptr when no slot holds them, kInvalidArgument when
+  // they were sent with another shape.
+  Result<BlockData> Copy(const xdr::BlockHash& hash, const BlockShape& shape, const Slot* first) const;
   size_t slots() const { return slots_.size(); }
   uint64_t used() const { return used_; }  // bookkeeping, and the voxels and records of blocks held
   // A slot stands for a volume whose voxels and records are at most this many times the capacity.

@@ -14,9 +14,15 @@ namespace shastra {
 namespace {
 
 // For each of `blocks`: whether `cache` lacks it (its data must be sent).
-std::vector<bool> NotIn(BlockCache& cache, const BlockIndex& index, const std::vector<size_t>& blocks) {
+// Which of `blocks` the server lacks: neither its cache nor (when given) its assembled volumes
+// hold them (what a CACHE_QUERY answers).
+std::vector<bool> NotIn(BlockCache& cache, const BlockIndex& index, const std::vector<size_t>& blocks,
+                        const VolumeStore* volumes = nullptr) {
   std::vector<bool> send(blocks.size());
-  for (size_t k = 0; k < blocks.size(); ++k) send[k] = cache.Get(index.hashes[blocks[k]]) == nullptr;
+  for (size_t k = 0; k < blocks.size(); ++k) {
+    const xdr::BlockHash& h = index.hashes[blocks[k]];
+    send[k] = cache.Get(h) == nullptr && !(volumes && volumes->HoldsHash(h));
+  }
   return send;
 }
 
@@ -187,7 +193,7 @@ TEST_CASE("A server's assembled volumes render cells byte-identically, one slot 
         const CellFootprint fp = ComputeFootprint(geo, v.dims, cell, StencilRadius(s));
         if (fp.voxels() == 0) continue;
         const std::vector<size_t> blocks = FootprintBlocks(fp, index);
-        const std::vector<bool> send = NotIn(cache, index, blocks);
+        const std::vector<bool> send = NotIn(cache, index, blocks, &volumes);
         auto prepared = PrepareCell(MakeBlockCellRequest(v, s, cell, fp, index, blocks, send, xdr::Codec::kRle0),
                                     &cache, 0, &volumes);
         REQUIRE(prepared.ok());
@@ -229,7 +235,7 @@ TEST_CASE("A server's assembled volume counts the blocks it holds, not the volum
       const CellFootprint fp = ComputeFootprint(geo, v.dims, cell, StencilRadius(s));
       if (fp.voxels() == 0) continue;
       const std::vector<size_t> blocks = FootprintBlocks(fp, index);
-      const std::vector<bool> send = NotIn(cache, index, blocks);
+      const std::vector<bool> send = NotIn(cache, index, blocks, &volumes);
       auto prepared = PrepareCell(MakeBlockCellRequest(v, s, cell, fp, index, blocks, send, xdr::Codec::kRle0), &cache,
                                   0, &volumes);
       REQUIRE(prepared.ok());
@@ -260,6 +266,77 @@ TEST_CASE("A server's assembled volume counts the blocks it holds, not the volum
   render(other, 0, s.height);
   CHECK(volumes.slots() == 1);
   CHECK(volumes.used() <= kStore);
+}
+
+TEST_CASE("A server's assembled volume makes records only where the transfer function shows and holds each block once",
+          "[cell]") {
+  // Large enough that the blocks on the volume's faces (whose records are read whatever they
+  // hold) are a small part of it.
+  auto phantom = MakePhantom(PhantomKind::kSheppLogan, {128, 112, 96}, ScalarType::kU16);
+  REQUIRE(phantom.ok());
+  const Volume& vol = phantom.value();
+  RenderSettings s = SlotScene().s;
+  s.shading = Shading::kGradient;
+  TfContext ctx;
+  ComputeRange(vol, &ctx.data_min, &ctx.data_max);
+  BlockCache cache(64 << 20);
+  VolumeStore volumes(64 << 20);
+  const BlockIndex index = BuildBlockIndex(vol, 16, 1);
+  const uint64_t voxels = vol.voxel_count() * 2, records = vol.voxel_count() * 8;
+  std::set<size_t> seen;  // the blocks cells were sent with or named
+  // One frame of every cell, bottom band first (so that blocks arrive beside records already
+  // made); returns how many cells were cast from the whole slot, and checks the image.
+  auto frame = [&]() {
+    const ViewGeometry geo(vol.dims, vol.spacing, s.camera, s.width, s.height);
+    std::vector<Rect> cells = PartitionEqual(s.width, s.height, 16);
+    std::reverse(cells.begin(), cells.end());
+    std::vector<xdr::CellResult> results;
+    size_t whole = 0;
+    for (const Rect& cell : cells) {
+      const CellFootprint fp = ComputeFootprint(geo, vol.dims, cell, StencilRadius(s));
+      if (fp.voxels() == 0) continue;
+      const std::vector<size_t> blocks = FootprintBlocks(fp, index);
+      seen.insert(blocks.begin(), blocks.end());
+      const std::vector<bool> send = NotIn(cache, index, blocks, &volumes);
+      auto prepared = PrepareCell(MakeBlockCellRequest(vol, s, cell, fp, index, blocks, send, xdr::Codec::kRle0),
+                                  &cache, 0, &volumes);
+      INFO(prepared.status().message());
+      REQUIRE(prepared.ok());
+      whole += prepared->whole ? 1 : 0;
+      auto res = RenderPreparedCell(prepared.value(), 1);
+      REQUIRE(res.ok());
+      results.push_back(std::move(res.value()));
+    }
+    auto local = RenderImage(vol, s, 1);
+    REQUIRE(local.ok());
+    const RenderedImage img = AssembleImage(results, s, geo);
+    CHECK(img.rgba == local->rgba);
+    CHECK(img.depth == local->depth);
+    return whole;
+  };
+  // Bone only: a thin shell of the head, so most of the records are never made.
+  s.tf = ResolveTransferFunction("ct-bone", ctx).value();
+  CHECK(frame() > 0);
+  const uint64_t bone = volumes.used();
+  CHECK(bone > voxels * seen.size() / index.count() * 9 / 10);  // the voxels the view reaches...
+  INFO("bone: " << bone << " bytes; voxels " << voxels << ", records " << records);
+  CHECK(bone < voxels + records);  // ...but not every record is made
+  CHECK(cache.used() == 0);             // each block once: in the assembled volume, not the cache too
+  for (size_t b : seen) CHECK(volumes.HoldsHash(index.hashes[b]));
+  // A second frame turned a little: nothing new to send or make for the blocks already checked.
+  s.camera.azimuth += 3;
+  CHECK(frame() > 0);
+  // Another transfer function shows more of the head: its records are made then, and the images
+  // still match.
+  s.tf = ResolveTransferFunction("grey", ctx).value();
+  CHECK(frame() > 0);
+  CHECK(volumes.used() > bone);
+  CHECK(volumes.used() <= voxels + records + (64 << 10));
+  // Nearest sampling reads no records: nothing more to make.
+  const uint64_t before = volumes.used();
+  s.sampler = Sampler::kNearest;
+  CHECK(frame() > 0);
+  CHECK(volumes.used() == before);
 }
 
 TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and the type's range elsewhere", "[cell]") {

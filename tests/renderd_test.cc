@@ -219,7 +219,8 @@ TEST_CASE("Two renderd split a turning view by cache affinity: progress counts b
   }
   // Frame 0 sends the blocks in view to one server each, mostly (not to both); a 3 degree turn, few.
   INFO("blocks sent per frame " << frames[0].blocks_sent << ", " << frames[1].blocks_sent << ", " << frames[2].blocks_sent
-                                << "; in view " << seen.back().blocks_in_view);
+                                << "; in view " << seen.back().blocks_in_view << "; frame 0 resent "
+                                << frames[0].resent << " cells, stole " << frames[0].stolen);
   // (Without affinity each server fetches nearly all: twice the blocks in view. Stealing, which
   // depends on timing, adds some.)
   CHECK(frames[0].blocks_sent * 4 < 7 * seen.back().blocks_in_view);

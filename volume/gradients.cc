@@ -172,6 +172,35 @@ bool GradientVolume::WouldWiden(const Brick& b, const Dims& lo, const Dims& hi) 
   return !FitsInt16(std::min(min_, mn), std::max(max_, mx));
 }
 
+bool GradientVolume::Include(const Brick& b, const Dims& lo, const Dims& hi) {
+  for (int a = 0; a < 3; ++a) {
+    if (lo[a] >= hi[a]) return true;
+  }
+  if (!compact_ || b.type == ScalarType::kU8) return true;  // float holds anything; u8 always fits
+  double mn = 0, mx = 0;
+  RangeAny(b, lo, hi, &mn, &mx);
+  if (!FitsInt16(std::min(min_, mn), std::max(max_, mx))) return false;
+  min_ = std::min(min_, mn), max_ = std::max(max_, mx);
+  return true;
+}
+
+std::shared_ptr<GradientVolume> GradientVolume::Widened() const {
+  auto g = std::make_shared<GradientVolume>();
+  g->dims_ = dims_;
+  g->compact_ = false;
+  g->min_ = min_, g->max_ = max_;
+  g->f32_.resize(4 * static_cast<size_t>(dims_[0] * dims_[1] * dims_[2]));
+  return g;
+}
+
+void GradientVolume::Fill(const Brick& b, const Dims& lo, const Dims& hi) {
+  for (int a = 0; a < 3; ++a) {
+    if (lo[a] >= hi[a] || lo[a] < 0 || hi[a] > dims_[a]) return;
+  }
+  if (compact_) FillAny(b, s16_.data(), lo, hi);
+  else FillAny(b, f32_.data(), lo, hi);
+}
+
 void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
   for (int a = 0; a < 3; ++a) {
     if (lo[a] >= hi[a] || lo[a] < 0 || hi[a] > dims_[a]) return;

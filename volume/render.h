@@ -261,6 +261,23 @@ class BlockGrid {
   std::vector<float> min, max;  // per block, x fastest
 };
 
+// Which value ranges a transfer function leaves fully transparent, as a renderer's classification
+// decides for the blocks of its grid (by its table of the transfer function, whose entries span
+// the opacity and colour points): a render server uses it to make gradient records only near the
+// blocks its cells' rays can read.
+class OpacityRanges {
+ public:
+  explicit OpacityRanges(const TransferFunction& tf);
+  // Every table entry from lo's to hi's has opacity 0: a block with this min and max is empty.
+  bool Empty(float lo, float hi) const;
+  float lo() const { return lo_; }        // the table's first value
+  float scale() const { return scale_; }  // table entries per unit of value
+
+ private:
+  float lo_ = 0, scale_ = 1;
+  std::vector<uint32_t> nonzero_;  // nonzero_[i]: entries below i with opacity > 0
+};
+
 // The voxels of a brick with their central differences, for the trilinear caster: per voxel four
 // numbers, the value and v(i+1) - v(i-1) along x, y and z (a neighbour beyond the brick's face is
 // the face voxel), so that one sample reads its eight corners' values and gradients in four
@@ -284,6 +301,15 @@ class GradientVolume {
   // Whether Refresh(brick, lo, hi) would turn int16 records into float (reallocating them: do
   // that on a copy when renderers hold this one).
   bool WouldWiden(const Brick& brick, const Dims& lo, const Dims& hi) const;
+  // For records made only where they are read (a render server's assembled volume, records
+  // made per block of the grid as cells need them): Include takes the voxels of [lo, hi) into
+  // the bounds that decide the int16 form, or returns false, changing nothing, when they would
+  // leave it; Widened is then a blank float copy of the bounds to start over with (renderers
+  // holding this one keep it). Fill makes exactly the records of [lo, hi) from the brick's
+  // voxels as they are now; its voxels must have been Included.
+  bool Include(const Brick& brick, const Dims& lo, const Dims& hi);
+  std::shared_ptr<GradientVolume> Widened() const;
+  void Fill(const Brick& brick, const Dims& lo, const Dims& hi);
   // For a brick whose voxels arrive over time (a render server's assembled volume): after the
   // voxels in [lo, hi) changed, recomputes every record that reads them (the box, and one voxel
   // beyond each face) and no other. While renderers read this object only when none of them

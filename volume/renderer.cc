@@ -824,6 +824,39 @@ Brick WholeBrick(const Volume& v) {
   return b;
 }
 
+namespace {
+
+// The values the classification table spans: the transfer function's control points (values
+// beyond take the end entries).
+void TableSpan(const TransferFunction& tf, double* lo, double* hi) {
+  *lo = tf.opacity.front().value, *hi = tf.opacity.back().value;
+  if (!tf.color.empty()) {
+    *lo = std::min(*lo, tf.color.front().value);
+    *hi = std::max(*hi, tf.color.back().value);
+  }
+  if (!(*hi > *lo)) *hi = *lo + 1;
+}
+
+}  // namespace
+
+OpacityRanges::OpacityRanges(const TransferFunction& tf) {
+  double lo = 0, hi = 0;
+  TableSpan(tf, &lo, &hi);
+  lo_ = static_cast<float>(lo);
+  scale_ = static_cast<float>((kTableSize - 1) / (hi - lo));
+  nonzero_.assign(kTableSize + 1, 0);
+  for (int i = 0; i < kTableSize; ++i) {
+    const double v = lo + (hi - lo) * i / (kTableSize - 1);
+    const double a = std::clamp(tf.Alpha(v), 0.0, 1.0);
+    nonzero_[i + 1] = nonzero_[i] + (a > 0 ? 1 : 0);
+  }
+}
+
+bool OpacityRanges::Empty(float lo, float hi) const {
+  const int i0 = TableIndex(lo, lo_, scale_), i1 = TableIndex(hi, lo_, scale_);
+  return nonzero_[static_cast<size_t>(i1) + 1] == nonzero_[static_cast<size_t>(i0)];
+}
+
 Renderer::Renderer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Renderer::~Renderer() = default;
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
@@ -892,18 +925,13 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   c.tf = settings.tf;
   c.step = settings.step;
   c.ref = ref;
-  // The table spans the transfer function's control points; values beyond take the end entries.
-  double lo = settings.tf.opacity.front().value, hi = settings.tf.opacity.back().value;
-  if (!settings.tf.color.empty()) {
-    lo = std::min(lo, settings.tf.color.front().value);
-    hi = std::max(hi, settings.tf.color.back().value);
-  }
-  if (!(hi > lo)) hi = lo + 1;
-  c.lo = static_cast<float>(lo);
-  c.scale = static_cast<float>((kTableSize - 1) / (hi - lo));
+  double lo = 0, hi = 0;
+  TableSpan(settings.tf, &lo, &hi);
+  const OpacityRanges ranges(settings.tf);
+  c.lo = ranges.lo();
+  c.scale = ranges.scale();
   c.table.resize(kTableSize);
   c.sigma.resize(kTableSize);
-  std::vector<uint32_t> nonzero(kTableSize + 1, 0);
   for (int i = 0; i < kTableSize; ++i) {
     const double v = lo + (hi - lo) * i / (kTableSize - 1);
     const double a = std::clamp(settings.tf.Alpha(v), 0.0, 1.0);
@@ -912,7 +940,6 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
     c.table[i] = {static_cast<float>(col[0]), static_cast<float>(col[1]), static_cast<float>(col[2]),
                   static_cast<float>(corrected)};
     c.sigma[i] = a <= 0 ? 0.0f : a >= 1.0 ? 1e30f : static_cast<float>(-std::log1p(-a) / ref);
-    nonzero[i + 1] = nonzero[i] + (a > 0 ? 1 : 0);
   }
   c.nonzero_up.assign(kTableSize, kTableSize);
   c.nonzero_down.assign(kTableSize, -1);
@@ -927,10 +954,7 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   m.cls = cls;  // Index() reads the table range through cls
   const size_t nb = c.grid->min.size();
   c.block_empty.assign(nb, 0);
-  for (size_t b = 0; b < nb; ++b) {
-    const int i0 = TableIndex(c.grid->min[b], c.lo, c.scale), i1 = TableIndex(c.grid->max[b], c.lo, c.scale);
-    c.block_empty[b] = nonzero[i1 + 1] == nonzero[i0];
-  }
+  for (size_t b = 0; b < nb; ++b) c.block_empty[b] = ranges.Empty(c.grid->min[b], c.grid->max[b]);
   c.block_dist = ChebyshevDistance(c.block_empty, c.grid->blocks);
   if (trilinear) make_records(), m.PrepareBatch();
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
