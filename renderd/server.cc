@@ -204,6 +204,8 @@ struct VolumeStore::Slot {
   std::shared_ptr<GradientVolume> gradients;
   int64_t gdims[3] = {};          // grid blocks per axis
   std::vector<uint8_t> made;      // per grid block: its records are made in `gradients`
+  std::vector<uint8_t> record_pages;  // per page (kPage bytes) of `gradients`' records: resident
+  uint64_t made_voxels = 0;           // voxels whose records are made
   std::vector<uint32_t> ensured;  // per cache block: `epoch` when every record its cells read was made
   uint32_t epoch = 0;             // counts the record needs seen: transfer function, skipping
   std::unique_ptr<OpacityRanges> ranges;  // of the epoch's transfer function
@@ -262,7 +264,7 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   if (voxels * ScalarSize(type) > kMaxSlotRatio * capacity_) return nullptr;
   uint64_t nblocks64 = 1;
   for (int a = 0; a < 3; ++a) nblocks64 *= static_cast<uint64_t>((m.dims[a] + m.block_side - 1) / m.block_side);
-  const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + 4096;
+  const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;
   if (bytes > capacity_) return nullptr;
   for (auto& slot : slots_) {
     if (slot->type != type || slot->side != m.block_side ||
@@ -306,6 +308,7 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
 namespace {
 
 constexpr int64_t kGridBlock = BlockGrid::kBlock;
+constexpr uint64_t kPage = 4096;  // records are resident, and counted, by the page
 
 // The voxel box [lo, hi) of grid block j of the slot.
 void GridBox(const VolumeStore::Slot& slot, size_t j, Dims* lo, Dims* hi);
@@ -355,6 +358,8 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
       slot->gradients->Include(brick, lo, hi);
       std::fill(slot->made.begin(), slot->made.end(), 0);
       std::fill(slot->ensured.begin(), slot->ensured.end(), 0);
+      slot->record_pages.clear();
+      slot->made_voxels = 0;
       slot->bytes -= slot->records_charged;
       used_ -= slot->records_charged;
       slot->records_charged = 0;
@@ -393,15 +398,17 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     slot->dirty.push_back(p);
     ++added;
   }
-  // The grid (what empty space is skipped) is refreshed when the new blocks reach a sixty-fourth
-  // of those already in it: each refresh is a copy of the grid and a new classification for the
-  // cells after it (for a big volume, milliseconds), so not for every few blocks at the edge of a
-  // turning view. Until then the new blocks' grid entries span the whole range: never skipped,
-  // and their records are made (EnsureRecords) — exact, only slower there. While a volume
-  // arrives (frame 0) that is every request, so that its cells skip what the local renderer
-  // skips and make no records the transfer function hides.
+  // The grid (what empty space is skipped) is refreshed when this request's new blocks reach a
+  // sixty-fourth of those already in it (a volume arriving: frame 0, whose cells then skip what
+  // the local renderer skips and make no records the transfer function hides), or the new blocks
+  // since the last refresh an eighth, or a sixty-fourth once a request brings nothing new (the
+  // volume has settled). Each refresh is a copy of the grid and a new classification for the
+  // cells after it (for a big volume, tens of milliseconds), so not for every few blocks at the
+  // edge of a turning view. Until then the new blocks' grid entries span the whole range: never
+  // skipped, and their records are made (EnsureRecords) — exact, only slower there.
   const size_t dirty = slot->dirty.size();
-  const bool due = dirty > 0 && 64 * dirty >= slot->clean;
+  const bool due = dirty > 0 && (64 * added >= slot->clean || 8 * dirty >= std::max<size_t>(64, slot->clean) ||
+                                 (added == 0 && 64 * dirty >= slot->clean));
   if (due) {
     auto grid = std::make_shared<BlockGrid>(*slot->block_grid);
     auto known = [&](const Dims& first, const Dims& last) {
@@ -445,6 +452,12 @@ bool SamePoints(const TransferFunction& a, const TransferFunction& b) {
 }
 
 }  // namespace
+
+uint64_t VolumeStore::record_voxels() const {
+  uint64_t n = 0;
+  for (const auto& slot : slots_) n += slot->made_voxels;
+  return n;
+}
 
 bool VolumeStore::HoldsHash(const xdr::BlockHash& hash) const {
   return std::any_of(slots_.begin(), slots_.end(), [&](const auto& slot) { return slot->where.count(hash) != 0; });
@@ -507,8 +520,27 @@ bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, cons
   const int64_t* gd = slot->gdims;
   const int64_t side = slot->side;
   const uint64_t per_voxel = slot->gradients->compact() ? 8 : 16;
-  std::vector<size_t> todo, checked;
+  if (slot->record_pages.empty()) {
+    const uint64_t bytes = static_cast<uint64_t>(slot->dims[0] * slot->dims[1] * slot->dims[2]) * per_voxel;
+    slot->record_pages.assign(static_cast<size_t>((bytes + kPage - 1) / kPage), 0);
+  }
+  std::vector<size_t> todo, checked, pages;
   uint64_t cost = 0;
+  // The pages of grid block j's records that become resident: what making them costs.
+  const auto count_pages = [&](size_t j) {
+    Dims lo, hi;
+    GridBox(*slot, j, &lo, &hi);
+    for (int64_t z = lo[2]; z < hi[2]; ++z)
+      for (int64_t y = lo[1]; y < hi[1]; ++y) {
+        const uint64_t row = static_cast<uint64_t>((z * slot->dims[1] + y) * slot->dims[0]);
+        for (uint64_t pg = (row + lo[0]) * per_voxel / kPage; pg <= ((row + hi[0]) * per_voxel - 1) / kPage; ++pg) {
+          if (slot->record_pages[pg]) continue;
+          slot->record_pages[pg] = 1;
+          pages.push_back(pg);
+          cost += kPage;
+        }
+      }
+  };
   // Whether any voxel of grid block j is in a block the slot holds (rays read no other).
   const auto touches_known = [&](size_t j) {
     Dims lo, hi;
@@ -536,20 +568,31 @@ bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, cons
         for (int64_t kx = k0[0]; kx <= k1[0]; ++kx) {
           const size_t k = static_cast<size_t>((kz * gd[1] + ky) * gd[0] + kx);
           // A sample in a block the rays do not leap over reads records up to one voxel before
-          // it and two past it, in the neighbouring grid blocks; the blocks on the volume's
-          // faces are read whatever they hold (GradientVolume::BuildNearBlocks).
+          // it and two past it, in the neighbouring grid blocks (GradientVolume::BuildNearBlocks).
+          // The samples beyond the volume's faces are taken without a block lookup and read the
+          // records of the two voxels nearest the face: those of an empty block on a face, and
+          // of its inward neighbour where it is thinner than that.
+          const int64_t kk[3] = {kx, ky, kz};
           const bool face = kx == 0 || ky == 0 || kz == 0 || kx == gd[0] - 1 || ky == gd[1] - 1 || kz == gd[2] - 1;
-          if (!face && settings.empty_space_skipping && slot->ranges->Empty(grid.min[k], grid.max[k])) continue;
-          for (int64_t jz = std::max<int64_t>(0, kz - 1); jz <= std::min(gd[2] - 1, kz + 1); ++jz)
-            for (int64_t jy = std::max<int64_t>(0, ky - 1); jy <= std::min(gd[1] - 1, ky + 1); ++jy)
-              for (int64_t jx = std::max<int64_t>(0, kx - 1); jx <= std::min(gd[0] - 1, kx + 1); ++jx) {
+          const bool empty = settings.empty_space_skipping && slot->ranges->Empty(grid.min[k], grid.max[k]);
+          if (empty && !face) continue;
+          int64_t j0[3], j1[3];
+          for (int a = 0; a < 3; ++a) {
+            if (!empty) {
+              j0[a] = std::max<int64_t>(0, kk[a] - 1), j1[a] = std::min(gd[a] - 1, kk[a] + 1);
+            } else {
+              const bool thin_high = kk[a] == gd[a] - 1 && slot->dims[a] - kk[a] * kGridBlock < 2;
+              j0[a] = std::max<int64_t>(0, kk[a] - (thin_high ? 1 : 0)), j1[a] = kk[a];
+            }
+          }
+          for (int64_t jz = j0[2]; jz <= j1[2]; ++jz)
+            for (int64_t jy = j0[1]; jy <= j1[1]; ++jy)
+              for (int64_t jx = j0[0]; jx <= j1[0]; ++jx) {
                 const size_t j = static_cast<size_t>((jz * gd[1] + jy) * gd[0] + jx);
                 if (slot->made[j] || !touches_known(j)) continue;
                 slot->made[j] = 2;  // to be made (listed once)
                 todo.push_back(j);
-                Dims lo, hi;
-                GridBox(*slot, j, &lo, &hi);
-                cost += static_cast<uint64_t>((hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2])) * per_voxel;
+                count_pages(j);
               }
         }
   }
@@ -557,6 +600,7 @@ bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, cons
   if (!MakeRoom(cost, slot)) {
     for (size_t j : todo) slot->made[j] = 0;
     for (size_t p : checked) slot->ensured[p] = 0;
+    for (size_t pg : pages) slot->record_pages[pg] = 0;
     return false;
   }
   slot->bytes += cost;
@@ -568,6 +612,7 @@ bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, cons
     GridBox(*slot, j, &lo, &hi);
     slot->gradients->Fill(brick, lo, hi);
     slot->made[j] = 1;
+    slot->made_voxels += static_cast<uint64_t>((hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]));
   }
   return true;
 }

@@ -107,7 +107,8 @@ class VolumeStore {
   // they were sent with another shape.
   Result<BlockData> Copy(const xdr::BlockHash& hash, const BlockShape& shape, const Slot* first) const;
   size_t slots() const { return slots_.size(); }
-  uint64_t used() const { return used_; }  // bookkeeping, and the voxels and records of blocks held
+  uint64_t used() const { return used_; }  // bookkeeping, and the voxels and record pages held
+  uint64_t record_voxels() const;          // voxels whose gradient records are made, in all slots
   // A slot stands for a volume whose voxels and records are at most this many times the capacity.
   // 1: the whole must fit. Measured with the 482 MB Freddy volume on two servers at the default
   // --cache-mb 1024 (bench/README.md): letting a slot hold part of a larger volume (16) made later

@@ -288,7 +288,9 @@ TEST_CASE("A server's assembled volume makes records only where the transfer fun
   // made); returns how many cells were cast from the whole slot, and checks the image.
   auto frame = [&]() {
     const ViewGeometry geo(vol.dims, vol.spacing, s.camera, s.width, s.height);
-    std::vector<Rect> cells = PartitionEqual(s.width, s.height, 16);
+    // Cells as big against the volume as a server's cells of a big one: each brings a good part
+    // of what it needs, and the grid is refreshed before its records are made.
+    std::vector<Rect> cells = PartitionEqual(s.width, s.height, 36);
     std::reverse(cells.begin(), cells.end());
     std::vector<xdr::CellResult> results;
     size_t whole = 0;
@@ -314,14 +316,19 @@ TEST_CASE("A server's assembled volume makes records only where the transfer fun
     CHECK(img.depth == local->depth);
     return whole;
   };
-  // Bone only: a thin shell of the head, so most of the records are never made.
+  // Bone only: a thin shell of the head, so most of the records are never made (they are
+  // resident by the page all the same: a page holds rows of records across the head).
   s.tf = ResolveTransferFunction("ct-bone", ctx).value();
   CHECK(frame() > 0);
-  const uint64_t bone = volumes.used();
-  CHECK(bone > voxels * seen.size() / index.count() * 9 / 10);  // the voxels the view reaches...
-  INFO("bone: " << bone << " bytes; voxels " << voxels << ", records " << records);
-  CHECK(bone < voxels + records);  // ...but not every record is made
-  CHECK(cache.used() == 0);             // each block once: in the assembled volume, not the cache too
+  const uint64_t bone = volumes.used(), bone_records = volumes.record_voxels();
+  INFO("bone: " << bone << " bytes, records of " << bone_records << " of " << vol.voxel_count() << " voxels");
+  CHECK(bone > voxels * seen.size() / index.count() * 9 / 10);  // the voxels the view reaches
+  // Fewer than two thirds of the records are made: those near bone, on the faces, and at the
+  // edges of what had arrived when a cell came (its grid blocks there span the whole range).
+  // BuildNearBlocks with the whole volume makes about a third.
+  CHECK(bone_records < vol.voxel_count() * 2 / 3);
+  CHECK(bone <= voxels + records + (256 << 10));
+  CHECK(cache.used() == 0);  // each block once: in the assembled volume, not the cache too
   for (size_t b : seen) CHECK(volumes.HoldsHash(index.hashes[b]));
   // A second frame turned a little: nothing new to send or make for the blocks already checked.
   s.camera.azimuth += 3;
@@ -330,13 +337,13 @@ TEST_CASE("A server's assembled volume makes records only where the transfer fun
   // still match.
   s.tf = ResolveTransferFunction("grey", ctx).value();
   CHECK(frame() > 0);
-  CHECK(volumes.used() > bone);
-  CHECK(volumes.used() <= voxels + records + (64 << 10));
+  CHECK(volumes.record_voxels() > bone_records);
+  CHECK(volumes.used() <= voxels + records + (256 << 10));  // and the bookkeeping
   // Nearest sampling reads no records: nothing more to make.
-  const uint64_t before = volumes.used();
+  const uint64_t before = volumes.record_voxels();
   s.sampler = Sampler::kNearest;
   CHECK(frame() > 0);
-  CHECK(volumes.used() == before);
+  CHECK(volumes.record_voxels() == before);
 }
 
 TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and the type's range elsewhere", "[cell]") {
