@@ -115,6 +115,11 @@ class BlockLru {
     lru_.erase(it->second);
     map_.erase(it);
   }
+  // A new capacity, evicting the least recently used values down to it.
+  void SetCapacity(uint64_t capacity) {
+    capacity_ = capacity;
+    while (used_ > capacity_ && !lru_.empty()) Erase(lru_.back().hash);
+  }
   uint64_t capacity() const { return capacity_; }
   uint64_t used() const { return used_; }
   size_t size() const { return map_.size(); }

@@ -63,12 +63,13 @@ void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, 
   xdr::CacheQuery q;
   if (!xdr::DecodeCacheQuery(d, &q)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   xdr::CacheState state;
-  state.capacity = server->cache->capacity();
+  state.capacity = server->volumes->capacity();  // the budget: assembled volumes and the cache
+
   // Held in the block cache, or in an assembled volume (which keeps the only copy of its blocks).
   for (const auto& hash : q.hashes) {
     state.held.push_back(server->cache->Get(hash) || server->volumes->HoldsHash(hash) ? 1 : 0);
   }
-  state.used = server->cache->used();
+  state.used = server->cache->used() + server->volumes->used();
   const size_t held = static_cast<size_t>(std::count(state.held.begin(), state.held.end(), 1));
   char line[160];
   std::snprintf(line, sizeof line, "cache query %s: %zu of %zu blocks held (%.1f of %.1f MiB used)", c->peer().c_str(),

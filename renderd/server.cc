@@ -158,6 +158,11 @@ Result<BlockData> BlockCache::Get(const xdr::BlockHash& hash, const BlockShape& 
   return e->data;
 }
 
+void BlockCache::Limit(uint64_t bytes) {
+  std::lock_guard<std::mutex> lock(mu_);
+  lru_.SetCapacity(bytes);
+}
+
 void BlockCache::Erase(const xdr::BlockHash& hash) {
   std::lock_guard<std::mutex> lock(mu_);
   lru_.Erase(hash);
@@ -253,15 +258,17 @@ bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
 std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) {
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
   // The voxels are resident only where blocks arrived and their gradient records (8 bytes a
-  // voxel as int16, 16 as float) only where cells read them; both are counted as they are made
-  // (Admit, EnsureRecords), so a server holds in memory the part it is sent (its band of the
-  // image, by cache affinity) and the records of what the transfer function shows there. A slot
-  // stands for a volume whose voxels are up to kMaxSlotRatio times the capacity. What a slot costs
-  // at once is its bookkeeping: per cache block, and per 4^3 voxels the grid's min and max and a
-  // flag.
+  // voxel as int16, 16 as float) only where cells read them (by the page: rows of records across
+  // the volume); both are counted as they are made (Admit, EnsureRecords), so a server holds in
+  // memory the part it is sent (its band of the image, by cache affinity) and the records near
+  // what the transfer function shows there. A slot stands for a volume whose voxels and records
+  // are up to kMaxSlotRatio times the capacity: records are resident by the page, so a band of
+  // the volume costs about as much as its whole records. What a slot costs at once is its
+  // bookkeeping: per cache block, and per 4^3 voxels the grid's min and max and a flag.
   const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
-  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 4 bytes would wrap
-  if (voxels * ScalarSize(type) > kMaxSlotRatio * capacity_) return nullptr;
+  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 20 bytes would wrap
+  const uint64_t whole = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));
+  if (whole > kMaxSlotRatio * capacity_) return nullptr;
   uint64_t nblocks64 = 1;
   for (int a = 0; a < 3; ++a) nblocks64 *= static_cast<uint64_t>((m.dims[a] + m.block_side - 1) / m.block_side);
   const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;
@@ -700,8 +707,16 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
       else if (b.has_data) cache->Put(b.hash, ShapeOf(*request, b), p->blocks[k]);
     }
   }
-  if (!failed.ok()) return failed;
+  // The cache keeps what the assembled volumes leave of the budget (--cache-mb is the whole).
+  const auto share_budget = [&] {
+    if (cache && volumes) cache->Limit(volumes->capacity() - std::min(volumes->capacity(), volumes->used()));
+  };
+  if (!failed.ok()) {
+    share_budget();
+    return failed;
+  }
   if (missing > 0) {
+    share_budget();
     return NotFound(std::to_string(missing) + " of the cell's " + std::to_string(request->blocks.size()) +
                     " volume blocks are not in this server's cache; send them");
   }
@@ -714,6 +729,7 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
     p->gradients = p->slot->gradients;
     if (p->whole) p->blocks.clear();
   }
+  share_budget();
   return Status::Ok();
 }
 

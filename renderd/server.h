@@ -53,6 +53,9 @@ class BlockCache {
   // A no-op when larger than the capacity, or when `data` does not hold `shape`'s bytes.
   void Put(const xdr::BlockHash& hash, const BlockShape& shape, BlockData data);
   void Erase(const xdr::BlockHash& hash);  // a no-op when absent
+  // Shrinks (or grows) the cache to `bytes`, evicting the least recently used blocks: a render
+  // server's assembled volumes and its cache share one budget.
+  void Limit(uint64_t bytes);
   uint64_t capacity() const { return lru_.capacity(); }
   uint64_t used() const;
   size_t size() const;
@@ -107,6 +110,7 @@ class VolumeStore {
   // they were sent with another shape.
   Result<BlockData> Copy(const xdr::BlockHash& hash, const BlockShape& shape, const Slot* first) const;
   size_t slots() const { return slots_.size(); }
+  uint64_t capacity() const { return capacity_; }
   uint64_t used() const { return used_; }  // bookkeeping, and the voxels and record pages held
   uint64_t record_voxels() const;          // voxels whose gradient records are made, in all slots
   // A slot stands for a volume whose voxels and records are at most this many times the capacity.
