@@ -118,7 +118,9 @@ class VolumeStore {
   // --cache-mb 1024 (bench/README.md): letting a slot hold part of a larger volume (16) made later
   // frames 1.3x faster but the first 1.7x slower and each server 3.5x bigger, because the records
   // of the blocks admitted are made again in the bricks of every cell that also needs a block
-  // left out. Worth raising once records are made only near what the transfer function shows.
+  // left out. Records are now made only near what the transfer function shows, but they are
+  // resident by the page (a page is a row of records across the volume), so a server's band
+  // costs nearly its whole records all the same: raising this needs records stored by block.
   static constexpr uint64_t kMaxSlotRatio = 1;
 
  private:
