@@ -208,7 +208,7 @@ int renderd::Serve(const Config& config) {
   std::printf("renderd listening on %s:%u\n", host.c_str(), bound.port());
   std::fflush(stdout);
   LogEvent("renderd",
-           "listening on %s:%u, %lld worker threads, protocol %u..%u, block cache %lld MiB, cells up to %lld MiB, "
+           "listening on %s:%u, %lld worker threads, protocol %u..%u, volumes and block cache %lld MiB, cells up to %lld MiB, "
            "%u queued per connection and %u in all (%lld MiB)%s",
            host.c_str(), bound.port(), static_cast<long long>(config.threads), xdr::kMinVersion, xdr::kMaxVersion,
            static_cast<long long>(config.cache_bytes >> 20), static_cast<long long>(config.max_brick_bytes >> 20),

@@ -21,7 +21,7 @@ struct Config {
   std::string listen = "127.0.0.1:0";  // HOST:PORT; port 0 picks one
   int threads = 1;                     // cells rendered at once
   uint32_t max_record = 0;             // largest message accepted (bytes)
-  uint64_t cache_bytes = 0;            // block cache, and as much again for assembled volumes
+  uint64_t cache_bytes = 0;            // assembled volumes and the block cache, together
   uint64_t max_brick_bytes = uint64_t{1} << 30;  // refuse cells whose brick needs more; 0: no limit
   // Cells queued or rendering, refused beyond these (ERROR 12 naming the limit): per connection,
   // from all connections, and the bytes they hold (request, decoded blocks, brick).

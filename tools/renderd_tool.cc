@@ -1,7 +1,12 @@
 // `shastra renderd`: flags to renderd::Config, then renderd::Serve (renderd/renderd.h).
 #include <sys/prctl.h>
+#include <unistd.h>
 
+#include <algorithm>
 #include <csignal>
+#include <cstdint>
+#include <fstream>
+#include <string>
 
 #include "base/parallel.h"
 #include "renderd/renderd.h"
@@ -9,6 +14,28 @@
 #include "xdr/xdr.h"
 
 namespace shastra {
+
+namespace {
+
+// --cache-mb's default: half the memory this process may use (the machine's, or its cgroup's
+// limit when lower), at least 1024 MiB. A render server holds what it is sent of a volume, its
+// voxels and gradient records (10 bytes a voxel for 16-bit data), and only a volume that fits is
+// cast from its assembled copy: a budget of a fixed 1 GiB left a 512x512x920 scan on the slow
+// path on machines with 24 GiB.
+int64_t DefaultCacheMb() {
+  uint64_t bytes = static_cast<uint64_t>(::sysconf(_SC_PHYS_PAGES)) * static_cast<uint64_t>(::sysconf(_SC_PAGESIZE));
+  std::ifstream cg("/sys/fs/cgroup/memory.max");  // cgroup v2; "max" when unlimited
+  std::string limit;
+  if (cg >> limit && !limit.empty() && limit != "max") {
+    try {
+      bytes = std::min<uint64_t>(bytes, std::stoull(limit));
+    } catch (const std::exception&) {
+    }
+  }
+  return std::max<int64_t>(1024, static_cast<int64_t>(bytes / 2 >> 20));
+}
+
+}  // namespace
 
 int RunRenderd(int argc, char** argv) {
   static const ToolSpec kSpec = WithNetLimits({
@@ -23,7 +50,7 @@ int RunRenderd(int argc, char** argv) {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:0, an ephemeral port)"},
           {"threads", "N", "cells rendered at once (default: all cores)"},
           {"max-record", "BYTES", "largest message accepted (default 512 MiB)"},
-          {"cache-mb", "MB", "memory for cached volume blocks, and as much again for the volumes assembled from them (default 1024; 0 disables)"},
+          {"cache-mb", "MB", "memory for the volumes assembled from the blocks clients send, and the block cache, together (default: half of this machine's memory, at least 1024; 0 keeps nothing)"},
           {"max-cell-mb", "MB", "refuse cells whose brick (or whose inline blocks) need more than MB MiB (default 1024)"},
           {"max-queued", "N", "cells queued or rendering per connection; more are refused with ERROR (default 16)"},
           {"max-queued-total", "N", "cells queued or rendering from all connections (default 64)"},
@@ -45,7 +72,7 @@ int RunRenderd(int argc, char** argv) {
   auto max_record = args.Int("max-record", xdr::kDefaultMaxRecord, 1024, 0x7fffffff);
   if (!max_record.ok()) return Fail("renderd", max_record.status());
   cfg.max_record = static_cast<uint32_t>(max_record.value());
-  auto cache_mb = args.Int("cache-mb", 1024, 0, 1 << 24);
+  auto cache_mb = args.Int("cache-mb", DefaultCacheMb(), 0, 1 << 24);
   if (!cache_mb.ok()) return Fail("renderd", cache_mb.status());
   cfg.cache_bytes = static_cast<uint64_t>(cache_mb.value()) << 20;
   auto max_cell_mb = args.Int("max-cell-mb", static_cast<int64_t>(cfg.max_brick_bytes >> 20), 1, 1 << 24);
