@@ -119,6 +119,16 @@ void DecodeBody(const std::vector<uint8_t>& body) {
       if (DecodeHeartbeat(&d, &m)) Same(EncodeHeartbeat(m, h.request_id), body, h.version);
       break;
     }
+    case MsgType::kSessionRequest: {
+      SessionRequest m;
+      if (DecodeSessionRequest(&d, &m)) Same(EncodeSessionRequest(m, h.request_id), body, h.version);
+      break;
+    }
+    case MsgType::kSessionEvent: {
+      SessionEvent m;
+      if (DecodeSessionEvent(&d, &m)) Same(EncodeSessionEvent(m, h.request_id), body, h.version);
+      break;
+    }
     case MsgType::kCellResult: {
       CellResult m;
       if (DecodeCellResult(&d, &m, h.version == 1 ? 1 : 2)) {
@@ -216,6 +226,8 @@ extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
     res.w = res.h = 2;
     res.rgba.assign(16, 9);
     res.depth.assign(4, 1.5f);
+    write("session_request", EncodeSessionRequest({"set", "view", "30 20", ""}, 4));
+    write("session_event", EncodeSessionEvent({7, "action", "ana", "set", "view", "30 20"}, 5));
     write("cell_result_v1", EncodeCellResult(res, 3, 1));
     res.codec = 1;
     write("cell_result", EncodeCellResult(res, 3));
