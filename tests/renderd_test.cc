@@ -847,6 +847,17 @@ TEST_CASE("renderd answers a cached hash named at another position, extent or ty
     e = peer.Ask(typed, id++);
     CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kRenderFailed));
     CHECK_THAT(e.text, Catch::Contains("sent as u8 1x1x1, not f32 1x1x1"));
+    // A block of the same request named again, at another place and of another extent: the
+    // whole volume's blocks, the edge block first with its data, the inner one by its hash.
+    const int64_t all_box[6] = {0, 0, 0, n, n, n};
+    xdr::CellRequest mixed = ZeroBlocks(dims, side, all_box);
+    REQUIRE(mixed.blocks.size() == 8);
+    std::swap(mixed.blocks[0], mixed.blocks[7]);  // (1,1,1), 1x1x1, first
+    mixed.blocks[7].hash = mixed.blocks[0].hash;  // (0,0,0) named as the edge block
+    mixed.blocks[7].has_data = 0, mixed.blocks[7].raw_size = 0, mixed.blocks[7].data.clear();
+    e = peer.Ask(mixed, id++);
+    CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kRenderFailed));
+    CHECK_THAT(e.text, Catch::Contains("block 0,0,0") && Catch::Contains("shape"));
     // The block named twice in one request.
     xdr::CellRequest twice = edge;
     twice.blocks.push_back(twice.blocks[0]);
