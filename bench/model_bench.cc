@@ -26,7 +26,7 @@
 //    root and network namespaces work, behind tc-shaped veth links at 1 Gbit and 10 Mbit (as
 //    scripts/net-bench.sh sets them up), each run --passes times (once at 10 Mbit), the fastest
 //    pass kept. The model of a run puts every thread on this machine's 2 vCPUs, less what other
-//    work took of them in that run (/proc/stat), at the speed our threads had in it (the CPU
+//    work took of them in that run (/proc/stat; at least half are ours), at the speed our threads had in it (the CPU
 //    seconds the model charges, at the profile's speed, over those our processes were charged;
 //    this VM drifts by a third within minutes). Predicted / measured for the first frame and the
 //    median later frame, and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
@@ -50,7 +50,6 @@
 #include <sched.h>
 #include <signal.h>
 #include <sys/mount.h>
-#include <sys/resource.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -160,8 +159,8 @@ Result<Scene> MakeScene(const std::string& name, const Dims& dims, int frames) {
 // ---- What else runs here ---------------------------------------------------------------------------
 
 // This VM is shared (other tenants of the host, other work on it): the model of a run here needs
-// to know how much of the 2 vCPUs our processes could have. /proc/stat's CPU time, in seconds:
-// user time at nice <= 0, user time at nice > 0, kernel time, and steal (the host ran another VM).
+// to know how much of the 2 vCPUs our processes had. /proc/stat's CPU time, in seconds: user time
+// at nice <= 0 and at nice > 0, kernel time, and steal (the host ran another VM).
 struct SystemCpu {
   double user = 0, nice = 0, system = 0, steal = 0;
 };
@@ -205,11 +204,8 @@ TaskCpu ReadTaskCpu(pid_t pid, const std::string& tid) {
   return c;
 }
 
-// Over a window: what the others took that ours could not have had, and the CPU seconds ours
-// used. Others at nice <= 0 (tests, benchmarks) and the host's steal take the CPU whether ours
-// want it or not; others at nice > 0 (background builds at 19, the fuzzer) mostly yield it to ours
-// (at nice 10, as they should run, weight 110 against 15), so they only fill what ours leave idle
-// and are not counted. Their kernel time is split in the proportion of their user time.
+// Over a window: the CPUs' worth that other processes (and the host's steal) took, and the CPU
+// seconds that ours used.
 struct CpuUse {
   double others = 0;  // CPUs' worth
   double ours = 0;    // seconds
@@ -233,16 +229,10 @@ struct CpuSnapshot {
 CpuUse Between(const CpuSnapshot& a, const CpuSnapshot& b) {
   CpuUse u;
   u.wall = Seconds(a.t, b.t);
-  const double ours_user = b.ours.user - a.ours.user, ours_system = b.ours.system - a.ours.system;
-  u.ours = ours_user + ours_system;
-  // Our user time is in /proc/stat's user column at nice <= 0, else in its nice column.
-  const bool ours_niced = ::getpriority(PRIO_PROCESS, 0) > 0;
-  const double user = b.system.user - a.system.user - (ours_niced ? 0 : ours_user);
-  const double nice = b.system.nice - a.system.nice - (ours_niced ? ours_user : 0);
-  const double system = std::max(0.0, b.system.system - a.system.system - ours_system);
-  const double share = user + nice > 0 ? std::max(0.0, user) / (std::max(0.0, user) + std::max(0.0, nice)) : 0;
-  const double taken = std::max(0.0, user) + share * system + (b.system.steal - a.system.steal);
-  u.others = std::max(0.0, taken / std::max(u.wall, 1e-3));
+  u.ours = (b.ours.user - a.ours.user) + (b.ours.system - a.ours.system);
+  const double busy = (b.system.user - a.system.user) + (b.system.nice - a.system.nice) +
+                      (b.system.system - a.system.system) + (b.system.steal - a.system.steal);
+  u.others = std::max(0.0, (busy - u.ours) / std::max(u.wall, 1e-3));
   return u;
 }
 
@@ -1490,8 +1480,11 @@ void PrintCheckHeader() {
               "frame", "real ms", "model ms", "(at 1.0)", "ratio", "real MB", "model MB", "verdict");
 }
 
-// The model of a run here: every thread on this machine's CPUs less what the others take, at
-// `speed` (one thread's work per second, against the profile's).
+// The model of a run here: every thread on this machine's CPUs less what the others took, at
+// `speed` (one thread's work per second, against the profile's). The kernel here shares the CPUs
+// fairly between sessions (sched_autogroup), whatever their nice: against the others' work in
+// one other session, ours get at least half of them, however much of the idle time the others
+// filled while ours waited (on a slow link they take most of it).
 ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::string& name, double others,
                              double speed, const Options& opt) {
   ModelConfig c;
@@ -1499,7 +1492,7 @@ ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::st
   c.in_flight = opt.in_flight;
   c.link = {name, link.bytes_per_s, link.rtt / 2, false};
   c.one_machine = true;
-  c.machine.cores = std::max(0.2, HardwareThreads() - others);
+  c.machine.cores = std::max(HardwareThreads() / 2.0, HardwareThreads() - others);
   c.machine.speed = speed;
   c.client_threads = HardwareThreads();
   return c;
@@ -1729,7 +1722,7 @@ int Main(int argc, char** argv) {
 
   // Validation on loopback.
   std::printf("\nvalidation: real renderds (--threads 1) against the model of the same run, every thread on this "
-              "machine, less the CPUs' worth that other processes took whether ours wanted them or not ('others': at nice <= 0, and the host's steal; %.2f during the profile), at the speed our threads had ('speed': the CPU seconds the model charges its threads over those our processes used; '(at 1.0)': the model at the profile's speed)\n",
+              "machine, less the CPUs' worth that other processes took ('others': /proc/stat less our processes, steal included; ours get at least half the CPUs, as the kernel shares them between sessions; %.2f during the profile), at the speed our threads had ('speed': the CPU seconds the model charges its threads over those our processes used; '(at 1.0)': the model at the profile's speed)\n",
               profile->others);
   auto loop_link = ProbeLink("", "", "127.0.0.1", size_t{64} << 20);
   if (!loop_link.ok()) return fail("loopback probe", loop_link.status());
