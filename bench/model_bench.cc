@@ -1565,6 +1565,8 @@ const std::vector<int> kServerCounts = {1, 2, 4, 8, 16, 32, 64};
 
 struct Curve {
   std::string scene, link;
+  size_t blocks = 0;          // in the volume
+  double cell_blocks = 0;     // the mean share of them a cell of frame 0 needs
   std::vector<Summary> by_n;  // per kServerCounts
 };
 
@@ -1622,9 +1624,16 @@ void PrintFlattening(const Curve& c) {
                          "servers (each fetches its own copy of the blocks its cells share with its neighbours')"},
         {f.client_serial, "the client's serial work: the block index, the plan (footprints and their blocks for every "
                           "cell), pasting under its one mutex and the finish do not shrink with more servers"},
-        {f.loop_busiest, "moving blocks: a server that takes (or steals) a cell whose blocks it lacks must be sent them "
-                         "and must decode, check and make records of them before the cast, and cast them unskipped "
-                         "until its grid is refreshed"},
+        {f.loop_busiest,
+         kind == 0 ? "admitting blocks: a server decodes, checks (SHA-256) and makes the gradient records of every block "
+                     "its cells need, on its one loop thread, before it casts them; a cell's frustum crosses the whole "
+                     "depth (a cell needs " + std::to_string(static_cast<int>(100 * c.cell_blocks + 0.5)) +
+                         "% of the volume's blocks on average), so a server's share does not fall as 1/N (the servers "
+                         "were sent " + std::to_string(f.blocks_sent) + " blocks for the volume's " +
+                         std::to_string(c.blocks) + ")"
+                   : "moving blocks: cells change servers every frame (a server that runs out of its own steals the "
+                     "lightest queued cell of the busiest), and the new one must be sent their blocks, decode, check "
+                     "and make records of them, and cast them unskipped until its grid is refreshed"},
         {f.largest_cell, "the costliest cell: a cell is never split, so the frame waits for the slowest one"},
         {f.worker_busiest - f.cast_share, "imbalance: the busiest server casts more than its share (cells owned by "
                                           "bands of the image, and unskipped casts after steals)"},
@@ -1803,6 +1812,9 @@ int Main(int argc, char** argv) {
       Curve c;
       c.scene = p.scene;
       c.link = l.name;
+      c.blocks = p.blocks.size();
+      for (const CellProfile& cell : p.frames[0].cells) c.cell_blocks += static_cast<double>(cell.blocks.size());
+      c.cell_blocks /= static_cast<double>(std::max<size_t>(1, p.frames[0].cells.size()) * std::max<size_t>(1, c.blocks));
       for (int n : kServerCounts) {
         ModelConfig m;
         m.servers = n;
