@@ -116,7 +116,7 @@ constexpr uint32_t kVersion = xdr::kMaxVersion;   // what the renderds here nego
 constexpr double kOffLimit = 0.15;                // the item's tolerance
 
 struct Options {
-  int frames = 8;
+  int frames = 10;
   int cell = 64;
   int in_flight = 3;
   int passes = 3;  // of each validation run (not at 10 Mbit)
@@ -753,6 +753,7 @@ class RunModel {
   size_t done_ = 0;
   std::unordered_map<size_t, int> last_server_;     // by cell id
   std::unordered_map<size_t, double> last_seconds_;  // by cell id
+  std::unordered_map<size_t, double> seconds_;       // this frame's, by cell id
   FramePrediction cur_;
   double serial_ = 0;
   std::vector<FramePrediction> out_;
@@ -965,6 +966,8 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   for (size_t b : c.blocks) unknown += sv.in_grid[b] ? 0 : 1;
   const double u = c.blocks.empty() ? 0 : static_cast<double>(unknown) / static_cast<double>(c.blocks.size());
   double cast = c.cast * (1 + u * (c.noskip - 1)) + c.result_encode;
+  // What its CellResult says it took: the next frame's order (heaviest first) goes by it.
+  seconds_[c.id] = c.cast_seconds * (1 + u * (c.noskip - 1));
   if (sv.grid_version != sv.worker_version) {
     cast += p_.classify;
     sv.worker_version = sv.grid_version;
@@ -1011,7 +1014,7 @@ void RunModel::EndFrame() {
   for (size_t w = 0; w < order_.size(); ++w) {
     const CellProfile& c = fp_->cells[order_[w]];
     last_server_[c.id] = sched_->server_of(w);
-    last_seconds_[c.id] = c.cast_seconds;
+    last_seconds_[c.id] = seconds_.count(c.id) ? seconds_[c.id] : c.cast_seconds;
   }
   // Cells that left the view are forgotten, as the Coordinator's maps are rebuilt every frame.
   std::unordered_map<size_t, int> keep_server;
@@ -1023,6 +1026,7 @@ void RunModel::EndFrame() {
   }
   last_server_ = std::move(keep_server);
   last_seconds_ = std::move(keep_seconds);
+  seconds_.clear();
   if (std::getenv("MODEL_BENCH_DEBUG")) {
     std::printf("  [model %d servers, frame %zu: %.1f ms; main %.1f mutex %.1f;", c_.servers, frame_, cur_.seconds * 1e3,
                 e_.busy(main_[0]) * 1e3, e_.busy(mutex_) * 1e3);
