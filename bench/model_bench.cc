@@ -24,8 +24,7 @@
 //    picture of each server's cache, as in the Coordinator.
 // 3. Validation. Real renderds (--threads 1), 1 and 2 of them, on loopback and, when this runs as
 //    root and network namespaces work, behind tc-shaped veth links at 1 Gbit and 10 Mbit (as
-//    scripts/net-bench.sh sets them up), each run --passes times (once at 10 Mbit), the fastest
-//    pass kept. The model of a run puts every thread on this machine's 2 vCPUs, less what other
+//    scripts/net-bench.sh sets them up), each run --passes times, the fastest pass kept. The model of a run puts every thread on this machine's 2 vCPUs, less what other
 //    work took of them in that run (/proc/stat; at least half are ours), at the speed our threads had in it (the CPU
 //    seconds the model charges, at the profile's speed, over those our processes were charged;
 //    this VM drifts by a third within minutes). Predicted / measured for the first frame and the
@@ -119,7 +118,7 @@ struct Options {
   int frames = 10;
   int cell = 64;
   int in_flight = 3;
-  int passes = 3;  // of each validation run (not at 10 Mbit)
+  int passes = 2;  // of each validation run
   bool net = true;
   bool freddy = true;
   double client_cores = 2, server_cores = 2;
@@ -1773,8 +1772,7 @@ int Main(int argc, char** argv) {
                       link->bytes_per_s / 1e6, link->rtt * 1e6);
           for (int n : {1, 2}) {
             NetLab* l = lab.value().get();
-            // At 10 Mbit the link sets the time: one pass (of about 25 s) is enough.
-            auto c = Validate(rate, n, rate == "10mbit" ? 1 : opt.passes, link.value(), profile.value(), skull.value(), opt, l->client(), [n, l, rate] {
+            auto c = Validate(rate, n, opt.passes, link.value(), profile.value(), skull.value(), opt, l->client(), [n, l, rate] {
               return StartServers(n, rate + "-" + std::to_string(n), [l](size_t k) { return l->server(k); },
                                   [](size_t k) { return NetLab::ServerIp(k); });
             });
