@@ -24,8 +24,9 @@
 //    picture of each server's cache, as in the Coordinator.
 // 3. Validation. Real renderds (--threads 1), 1 and 2 of them, on loopback and, when this runs as
 //    root and network namespaces work, behind tc-shaped veth links at 1 Gbit and 10 Mbit (as
-//    scripts/net-bench.sh sets them up), each run --passes times, the fastest pass kept. The model of a run puts every thread on this machine's 2 vCPUs, less what other
-//    work took of them in that run (/proc/stat; at least half are ours), at the speed our threads had in it (the CPU
+//    scripts/net-bench.sh sets them up), each run --passes times, the fastest pass kept. The model
+//    of a run puts every thread on this machine's 2 vCPUs, less what other work took of them in
+//    that run (/proc/stat; at least half are ours), at the speed our threads had in it (the CPU
 //    seconds the model charges, at the profile's speed, over those our processes were charged;
 //    this VM drifts by a third within minutes). Predicted / measured for the first frame and the
 //    median later frame, and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
@@ -241,18 +242,18 @@ CpuUse Between(const CpuSnapshot& a, const CpuSnapshot& b) {
 struct CellProfile {
   size_t id = 0;  // position in PartitionEqual's order: the same rectangle every frame
   Rect rect;
-  uint64_t voxels = 0;          // footprint voxels: the first frame's order (heaviest first)
-  std::vector<size_t> blocks;   // cache blocks the footprint needs
-  uint64_t request_bytes = 0;   // on the wire, every block named and none sent
-  double encode = 0;            // client: MakeBlockCellRequest + EncodeCellRequest, no block data
-  double prepare = 0;           // server loop: DecodeCellRequest + PrepareCell, every block held
-  double cast = 0;              // server worker: RenderPreparedCell from the assembled volume
-  double cast_seconds = 0;      // the cast's own seconds (CellResult.seconds: the next frame's order)
-  double noskip = 1;            // cast without empty-space skipping / cast (frame 0; later frames by id)
-  double result_encode = 0;     // server worker: EncodeCellResult (rle0)
+  uint64_t voxels = 0;         // footprint voxels: the first frame's order (heaviest first)
+  std::vector<size_t> blocks;  // cache blocks the footprint needs
+  uint64_t request_bytes = 0;  // on the wire, every block named and none sent
+  double encode = 0;           // client: MakeBlockCellRequest + EncodeCellRequest, no block data
+  double prepare = 0;          // server loop: DecodeCellRequest + PrepareCell, every block held
+  double cast = 0;             // server worker: RenderPreparedCell from the assembled volume
+  double cast_seconds = 0;     // the cast's own seconds (CellResult.seconds: the next frame's order)
+  double noskip = 1;           // cast without empty-space skipping / cast (frame 0; later frames by id)
+  double result_encode = 0;    // server worker: EncodeCellResult (rle0)
   uint64_t result_bytes = 0;
-  double result_decode = 0;     // client: DecodeCellResult
-  double add = 0;               // client: ImageAssembler::Add, under the Coordinator's mutex
+  double result_decode = 0;  // client: DecodeCellResult
+  double add = 0;            // client: ImageAssembler::Add, under the Coordinator's mutex
   uint64_t samples = 0;
 };
 
@@ -273,16 +274,16 @@ struct Profile {
   std::string scene;
   std::vector<FrameProfile> frames;
   std::vector<BlockProfile> blocks;
-  double index = 0;            // client: BuildBlockIndex on one thread
-  double classify = 0;         // server worker: a Renderer::Create that classifies anew
-  double grid_copy = 0;        // server loop: the grid copied at a refresh
-  double grid_per_block = 0;   // server loop: BlockGrid::Refresh over one cache block
+  double index = 0;               // client: BuildBlockIndex on one thread
+  double classify = 0;            // server worker: a Renderer::Create that classifies anew
+  double grid_copy = 0;           // server loop: the grid copied at a refresh
+  double grid_per_block = 0;      // server loop: BlockGrid::Refresh over one cache block
   double records_per_mvoxel = 0;  // server loop: copy + gradient records per million voxels (for the report)
-  double admit_all = 0;        // server loop: PrepareCell of the whole volume (for the report)
+  double admit_all = 0;           // server loop: PrepareCell of the whole volume (for the report)
   uint64_t query_bytes = 0, state_bytes = 0;  // CACHE_QUERY and CACHE_STATE on the wire
-  double query_server = 0;     // server loop: answering the CACHE_QUERY
-  double profile_seconds = 0;  // how long profiling took
-  double others = 0;           // CPUs' worth other processes kept busy meanwhile (CpuSnapshot)
+  double query_server = 0;                    // server loop: answering the CACHE_QUERY
+  double profile_seconds = 0;                 // how long profiling took
+  double others = 0;                          // CPUs' worth other processes kept busy meanwhile (CpuSnapshot)
   std::shared_ptr<BlockCache> cache;
   std::shared_ptr<VolumeStore> store;
 };
@@ -365,7 +366,8 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
       for (size_t i = 0; i < nblocks; ++i) {
         const auto [bx, by, bz] = index.coords(i);
         const Dims lo{bx * kBlockSide, by * kBlockSide, bz * kBlockSide};
-        const Dims hi{std::min<int64_t>(lo[0] + kBlockSide, v.dims[0]), std::min<int64_t>(lo[1] + kBlockSide, v.dims[1]),
+        const Dims hi{std::min<int64_t>(lo[0] + kBlockSide, v.dims[0]),
+                      std::min<int64_t>(lo[1] + kBlockSide, v.dims[1]),
                       std::min<int64_t>(lo[2] + kBlockSide, v.dims[2])};
         grid->Refresh(brick, lo, hi, [](const Dims&, const Dims&) { return true; });
       }
@@ -374,8 +376,8 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
     const double rest = std::max(0.0, p.admit_all - sum_decode_hash - refresh - p.grid_copy);
     p.records_per_mvoxel = rest / (static_cast<double>(all_voxels) / 1e6);
     for (size_t i = 0; i < nblocks; ++i) {
-      p.blocks[i].admit += rest * static_cast<double>(p.blocks[i].raw / static_cast<uint64_t>(vs)) /
-                           static_cast<double>(all_voxels);
+      p.blocks[i].admit +=
+          rest * static_cast<double>(p.blocks[i].raw / static_cast<uint64_t>(vs)) / static_cast<double>(all_voxels);
     }
   }
 
@@ -488,8 +490,8 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
     for (CellProfile& c : p.frames[0].cells) {
       const ViewGeometry geo(v.dims, v.spacing, s.camera, s.width, s.height);
       const CellFootprint fp = ComputeFootprint(geo, v.dims, c.rect, stencil);
-      xdr::CellRequest req = MakeBlockCellRequest(v, s, c.rect, fp, index, c.blocks,
-                                                  std::vector<bool>(c.blocks.size(), false), kCodec);
+      xdr::CellRequest req =
+          MakeBlockCellRequest(v, s, c.rect, fp, index, c.blocks, std::vector<bool>(c.blocks.size(), false), kCodec);
       auto prepared = PrepareCell(std::move(req), p.cache.get(), 0, p.store.get());
       if (!prepared.ok()) return prepared.status();
       Status st;
@@ -616,7 +618,8 @@ void Engine::Run() {
     for (auto& r : resources_) r.rate = r.active ? r.capacity(r.active) / r.active : 0;
     double dt = kInf;
     for (const auto& q : queues_) {
-      if (!q.jobs.empty()) dt = std::min(dt, q.jobs.front().remaining / resources_[static_cast<size_t>(q.resource)].rate);
+      if (!q.jobs.empty())
+        dt = std::min(dt, q.jobs.front().remaining / resources_[static_cast<size_t>(q.resource)].rate);
     }
     const bool event_first = !events_.empty() && events_.top().t <= now_ + dt;
     if (!event_first && dt == kInf) return;
@@ -713,9 +716,9 @@ class RunModel {
     int ct = 0, up = 0, down = 0, loop = 0, worker = 0;
     bool connected = false, busy = false;
     int outstanding = 0;
-    std::deque<size_t> inbox;                  // results arrived, not yet read
-    std::unordered_set<size_t> held;           // the client's picture of its cache (= its cache: no eviction)
-    std::vector<char> known, in_grid;          // its assembled volume
+    std::deque<size_t> inbox;          // results arrived, not yet read
+    std::unordered_set<size_t> held;   // the client's picture of its cache (= its cache: no eviction)
+    std::vector<char> known, in_grid;  // its assembled volume
     std::vector<size_t> dirty;
     size_t clean = 0;
     int grid_version = 0, worker_version = -1;  // the grid of the last renderer its worker made
@@ -750,7 +753,7 @@ class RunModel {
   std::vector<size_t> order_;  // work position -> index in fp_->cells
   std::unique_ptr<CellScheduler> sched_;
   size_t done_ = 0;
-  std::unordered_map<size_t, int> last_server_;     // by cell id
+  std::unordered_map<size_t, int> last_server_;      // by cell id
   std::unordered_map<size_t, double> last_seconds_;  // by cell id
   std::unordered_map<size_t, double> seconds_;       // this frame's, by cell id
   FramePrediction cur_;
@@ -849,23 +852,28 @@ void RunModel::StartFrame() {
     }
     if (owner[w] >= 0) continue;
     const int64_t centre = c.rect.y + c.rect.h / 2;
-    owner[w] = static_cast<int>(std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) /
-                                                                               std::max(1, fp_->height)));
+    owner[w] = static_cast<int>(
+        std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) / std::max(1, fp_->height)));
   }
-  sched_ = std::make_unique<CellScheduler>(std::move(names), n, [] {}, owner);
+  sched_ = std::make_unique<CellScheduler>(
+      std::move(names), n, [] {}, owner);
   const double index = frame_ == 0 ? p_.index : 0;
   const double wall_share = 1.0 / static_cast<double>(main_.size());
   serial_ += (index + fp_->plan) * wall_share;
   auto go = [this] {
     Parallel(fp_->plan, [this] {
       for (size_t s = 0; s < servers_.size(); ++s) {
-        if (servers_[s].connected) Step(s);
-        else Connect(s);
+        if (servers_[s].connected)
+          Step(s);
+        else
+          Connect(s);
       }
     });
   };
-  if (index > 0) Parallel(index, go);
-  else go();
+  if (index > 0)
+    Parallel(index, go);
+  else
+    go();
 }
 
 // Open (TCP's handshake and HELLO: two round trips) and Synchronize (CACHE_QUERY, CACHE_STATE).
@@ -1027,8 +1035,8 @@ void RunModel::EndFrame() {
   last_seconds_ = std::move(keep_seconds);
   seconds_.clear();
   if (std::getenv("MODEL_BENCH_DEBUG")) {
-    std::printf("  [model %d servers, frame %zu: %.1f ms; main %.1f mutex %.1f;", c_.servers, frame_, cur_.seconds * 1e3,
-                e_.busy(main_[0]) * 1e3, e_.busy(mutex_) * 1e3);
+    std::printf("  [model %d servers, frame %zu: %.1f ms; main %.1f mutex %.1f;", c_.servers, frame_,
+                cur_.seconds * 1e3, e_.busy(main_[0]) * 1e3, e_.busy(mutex_) * 1e3);
     for (const Server& sv : servers_) {
       std::printf(" | ct %.1f up %.1f loop %.1f worker %.1f down %.1f", e_.busy(sv.ct) * 1e3, e_.busy(sv.up) * 1e3,
                   e_.busy(sv.loop) * 1e3, e_.busy(sv.worker) * 1e3, e_.busy(sv.down) * 1e3);
@@ -1042,8 +1050,8 @@ void RunModel::EndFrame() {
 
 struct Summary {
   double first_charged = 0, later_charged = 0;  // CPU seconds of every thread: frame 0, frames 1..
-  double first = 0, later = 0;           // seconds
-  double first_mb = 0, later_mb = 0;     // sent
+  double first = 0, later = 0;                  // seconds
+  double first_mb = 0, later_mb = 0;            // sent
   double later_back_mb = 0;
   FramePrediction first_frame, later_frame;  // the frames themselves (later: the median one)
 };
@@ -1252,7 +1260,8 @@ class Renderd {
   double WorkerCpuSeconds() const {
     double cpu = 0;
     const std::string dir = "/proc/" + std::to_string(pid_) + "/task";
-    for (const auto& e : std::filesystem::directory_iterator(dir, std::filesystem::directory_options::skip_permission_denied)) {
+    for (const auto& e :
+         std::filesystem::directory_iterator(dir, std::filesystem::directory_options::skip_permission_denied)) {
       const std::string tid = e.path().filename().string();
       if (tid == std::to_string(pid_)) continue;
       cpu += ReadTaskCpu(pid_, tid).total();
@@ -1298,8 +1307,8 @@ class NetLab {
       lab->servers_.push_back(ns);
       const std::string vc = "shm" + pid + "c" + std::to_string(n), vs = "shm" + pid + "s" + std::to_string(n);
       const std::string net = "10.78." + std::to_string(n);
-      SHASTRA_RETURN_IF_ERROR(RunCommand({"ip", "link", "add", vc, "netns", lab->client_, "type", "veth", "peer", "name", vs,
-                                          "netns", ns}));
+      SHASTRA_RETURN_IF_ERROR(RunCommand(
+          {"ip", "link", "add", vc, "netns", lab->client_, "type", "veth", "peer", "name", vs, "netns", ns}));
       SHASTRA_RETURN_IF_ERROR(RunCommand({"ip", "-n", lab->client_, "addr", "add", net + ".1/24", "dev", vc}));
       SHASTRA_RETURN_IF_ERROR(RunCommand({"ip", "-n", lab->client_, "link", "set", vc, "up"}));
       SHASTRA_RETURN_IF_ERROR(RunCommand({"ip", "-n", ns, "addr", "add", net + ".2/24", "dev", vs}));
@@ -1317,9 +1326,10 @@ class NetLab {
   // Both ends of every link at `rate` (tc's syntax, "10mbit"), as net-bench: burst 32kbit latency 50ms.
   Status Shape(const std::string& rate) {
     for (size_t n = 0; n < servers_.size(); ++n) {
-      for (const auto& [ns, dev] : {std::pair{client_, devices_[n].first}, std::pair{servers_[n], devices_[n].second}}) {
-        SHASTRA_RETURN_IF_ERROR(RunCommand({"ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev, "root", "tbf",
-                                            "rate", rate, "burst", "32kbit", "latency", "50ms"}));
+      for (const auto& [ns, dev] :
+           {std::pair{client_, devices_[n].first}, std::pair{servers_[n], devices_[n].second}}) {
+        SHASTRA_RETURN_IF_ERROR(RunCommand({"ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev, "root",
+                                            "tbf", "rate", rate, "burst", "32kbit", "latency", "50ms"}));
       }
     }
     return Status::Ok();
@@ -1399,8 +1409,10 @@ Result<LinkMeasure> ProbeLink(const std::string& client_ns, const std::string& s
       std::vector<uint8_t> buf(1 << 16);
       for (size_t left = bytes; ok && left > 0;) {
         const ssize_t n = ::read(c, buf.data(), std::min(left, buf.size()));
-        if (n <= 0) ok = false;
-        else left -= static_cast<size_t>(n);
+        if (n <= 0)
+          ok = false;
+        else
+          left -= static_cast<size_t>(n);
       }
       ok = ok && WriteAll(c, &b, 1);
       ::close(c);
@@ -1452,7 +1464,7 @@ struct Check {
   struct Figure {
     double real = 0, model = 0, model_profile_speed = 0, real_mb = 0, model_mb = 0;
     double others = 0;
-    double speed = 0;  // 0: not calibrated (the CPUs were not the limit)
+    double speed = 1;  // of our threads, against the profile's (from the other phase)
   };
   Figure first, later;
 };
@@ -1467,11 +1479,11 @@ void PrintCheck(const Check& c) {
       std::snprintf(verdict, sizeof verdict, "MODEL OFF BY %.0f%%", 100 * (ratio - 1));
       g_failed = true;
     }
-    char speed[16] = "-";
-    if (f.speed > 0) std::snprintf(speed, sizeof speed, "%.2f", f.speed);
+    char speed[16];
+    std::snprintf(speed, sizeof speed, "%.2f", f.speed);
     std::printf("%-9s %7d %6d %6.2f %6s  %-6s %9.1f %9.1f %9.1f %7.3f %8.3f %8.3f   %s\n", c.link.c_str(), c.servers,
-                c.passes, f.others, speed, kind, f.real * 1e3, f.model * 1e3, f.model_profile_speed * 1e3, ratio, f.real_mb,
-                f.model_mb, verdict);
+                c.passes, f.others, speed, kind, f.real * 1e3, f.model * 1e3, f.model_profile_speed * 1e3, ratio,
+                f.real_mb, f.model_mb, verdict);
   };
   line("first", c.first);
   line("later", c.later);
@@ -1479,8 +1491,8 @@ void PrintCheck(const Check& c) {
 }
 
 void PrintCheckHeader() {
-  std::printf("%-9s %7s %6s %6s %6s  %-6s %9s %9s %9s %7s %8s %8s   %s\n", "link", "servers", "passes", "others", "speed",
-              "frame", "real ms", "model ms", "(at 1.0)", "ratio", "real MB", "model MB", "verdict");
+  std::printf("%-9s %7s %6s %6s %6s  %-6s %9s %9s %9s %7s %8s %8s   %s\n", "link", "servers", "passes", "others",
+              "speed", "frame", "real ms", "model ms", "(at 1.0)", "ratio", "real MB", "model MB", "verdict");
 }
 
 // The model of a run here: every thread on this machine's CPUs less what the others took, at
@@ -1488,8 +1500,8 @@ void PrintCheckHeader() {
 // fairly between sessions (sched_autogroup), whatever their nice: against the others' work in
 // one other session, ours get at least half of them, however much of the idle time the others
 // filled while ours waited (on a slow link they take most of it).
-ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::string& name, double others,
-                             double speed, const Options& opt) {
+ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::string& name, double others, double speed,
+                             const Options& opt) {
   ModelConfig c;
   c.servers = servers;
   c.in_flight = opt.in_flight;
@@ -1503,11 +1515,12 @@ ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::st
 
 // One validation: `passes` times fresh renderds, the run, and the model of the run. This VM's speed
 // drifts by a third within minutes (other tenants of the host; other work here), so the model of a
-// phase (frame 0; frames 1..) is given what our threads had in it: the CPUs less what the others
-// took (CpuSnapshot), and the speed of our threads: the CPU seconds the model charges its threads
-// for the phase (at the profile's speed) over the CPU seconds our processes (this one and the
-// renderds) used. What is checked is the frame time that the profile's work makes in the pipeline,
-// on those CPUs and the link; '(at 1.0)' is the model at the profile's speed.
+// phase (frame 0; frames 1..) is given what our threads had: the CPUs less what the others took in
+// that phase (CpuSnapshot), and the speed of our threads in the *other* phase of the same run (the
+// CPU seconds the model charges its threads for that phase, at the profile's speed, over those our
+// processes, this one and the renderds, used in it), so that the time a phase is checked against
+// is not what set its speed; the two phases are seconds apart. '(at 1.0)' is the model at the
+// profile's speed.
 Result<Check> Validate(const std::string& link_name, int servers, int passes, const LinkMeasure& link, const Profile& p,
                        const Scene& scene, const Options& opt, const std::string& client_ns,
                        const std::function<Result<std::vector<std::unique_ptr<Renderd>>>()>& start) {
@@ -1531,24 +1544,29 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     if (!m.ok()) return m.status();
     const CpuSnapshot s2 = CpuSnapshot::Take(ours);
     const Summary& real = m->summary;
-    auto model = [&](const CpuUse& cpu, bool first) {
+    const CpuUse cpu_first = Between(s0, s1), cpu_later = Between(s1, s2);
+    // Each phase's CPU seconds at the profile's speed (what the model charges does not depend on
+    // the CPUs it has: work over speed), against what our processes used in it.
+    const Summary at_one = Predict(p, ValidationConfig(servers, link, link_name, cpu_first.others, 1, opt));
+    auto speed_of = [](double charged, const CpuUse& cpu) {
+      return cpu.ours >= 0.1 ? std::clamp(charged / cpu.ours, 0.2, 5.0) : 1.0;  // below, 10 ms ticks say too little
+    };
+    const double speed_first = speed_of(at_one.first_charged, cpu_first);
+    const double speed_later = speed_of(at_one.later_charged, cpu_later);
+    if (std::getenv("MODEL_BENCH_DEBUG")) {
+      std::printf(
+          "  [%s %d: frame 0 ours %.2f s in %.2f s, others %.2f, model %.2f s; later ours %.2f s in %.2f s, "
+          "others %.2f, model %.2f s]\n",
+          link_name.c_str(), servers, cpu_first.ours, cpu_first.wall, cpu_first.others, at_one.first_charged,
+          cpu_later.ours, cpu_later.wall, cpu_later.others, at_one.later_charged);
+    }
+    // A phase's model gets the other phase's speed: the time it is checked against is not what set it.
+    auto model = [&](const CpuUse& cpu, double speed, bool first) {
       Check::Figure fig;
       fig.others = cpu.others;
-      ModelConfig config = ValidationConfig(servers, link, link_name, fig.others, 1, opt);
-      const Summary at_profile_speed = Predict(p, config);
-      Summary calibrated = at_profile_speed;
-      if (cpu.ours >= 0.1) {  // below, the CPU time's 10 ms ticks say too little
-        // The CPU seconds charged go as one over the speed: one step gets it.
-        const double charged = first ? at_profile_speed.first_charged : at_profile_speed.later_charged;
-        fig.speed = std::clamp(charged / std::max(cpu.ours, 1e-3), 0.2, 5.0);
-        config.machine.speed = fig.speed;
-        calibrated = Predict(p, config);
-      }
-      if (std::getenv("MODEL_BENCH_DEBUG")) {
-        std::printf("  [%s %d %s: ours %.2f s in %.2f s, others %.2f, model charged %.2f s]\n", link_name.c_str(), servers,
-                    first ? "first" : "later", cpu.ours, cpu.wall, cpu.others,
-                    first ? at_profile_speed.first_charged : at_profile_speed.later_charged);
-      }
+      fig.speed = speed;
+      const Summary at_profile_speed = Predict(p, ValidationConfig(servers, link, link_name, cpu.others, 1, opt));
+      const Summary calibrated = Predict(p, ValidationConfig(servers, link, link_name, cpu.others, speed, opt));
       fig.real = first ? real.first : real.later;
       fig.real_mb = first ? real.first_mb : real.later_mb;
       fig.model = first ? calibrated.first : calibrated.later;
@@ -1556,8 +1574,8 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
       fig.model_profile_speed = first ? at_profile_speed.first : at_profile_speed.later;
       return fig;
     };
-    if (pass == 0 || real.first < c.first.real) c.first = model(Between(s0, s1), true);
-    if (pass == 0 || real.later < c.later.real) c.later = model(Between(s1, s2), false);
+    if (pass == 0 || real.first < c.first.real) c.first = model(cpu_first, speed_later, true);
+    if (pass == 0 || real.later < c.later.real) c.later = model(cpu_later, speed_first, false);
   }
   return c;
 }
@@ -1613,33 +1631,39 @@ void PrintFlattening(const Curve& c) {
     const FramePrediction& f = kind == 0 ? c.by_n[at].first_frame : c.by_n[at].later_frame;
     const int n0 = kServerCounts[at - 1], n1 = kServerCounts[at];
     const double total = f.seconds;
-    std::printf("flat from %d server%s (%d -> %d: %.2fx). At %d, a %.3f s frame: busiest worker %.3f s (a perfect split "
-                "of the casts: %.3f), busiest loop %.3f s (%zu blocks sent), client serial %.3f s, busiest link %.3f s, "
-                "costliest cell %.3f s. ",
-                n0, n0 == 1 ? "" : "s", n0, n1, t(at - 1) / t(at), n1, total, f.worker_busiest, f.cast_share, f.loop_busiest, f.blocks_sent,
-                f.client_serial, f.link_busiest, f.largest_cell);
+    std::printf(
+        "flat from %d server%s (%d -> %d: %.2fx). At %d, a %.3f s frame: busiest worker %.3f s (a perfect split "
+        "of the casts: %.3f), busiest loop %.3f s (%zu blocks sent), client serial %.3f s, busiest link %.3f s, "
+        "costliest cell %.3f s. ",
+        n0, n0 == 1 ? "" : "s", n0, n1, t(at - 1) / t(at), n1, total, f.worker_busiest, f.cast_share, f.loop_busiest,
+        f.blocks_sent, f.client_serial, f.link_busiest, f.largest_cell);
     struct Part {
       double s;
       std::string why;
     };
     const std::vector<Part> parts = {
-        {f.link_busiest, "the link: the client's one link carries every server's bytes, and they do not shrink with more "
-                         "servers (each fetches its own copy of the blocks its cells share with its neighbours')"},
-        {f.client_serial, "the client's serial work: the block index, the plan (footprints and their blocks for every "
-                          "cell), pasting under its one mutex and the finish do not shrink with more servers"},
+        {f.link_busiest,
+         "the link: the client's one link carries every server's bytes, and they do not shrink with more "
+         "servers (each fetches its own copy of the blocks its cells share with its neighbours')"},
+        {f.client_serial,
+         "the client's serial work: the block index, the plan (footprints and their blocks for every "
+         "cell), pasting under its one mutex and the finish do not shrink with more servers"},
         {f.loop_busiest,
-         kind == 0 ? "admitting blocks: a server decodes, checks (SHA-256) and makes the gradient records of every block "
-                     "its cells need, on its one loop thread, before it casts them; a cell's frustum crosses the whole "
-                     "depth (a cell needs " + std::to_string(static_cast<int>(100 * c.cell_blocks + 0.5)) +
-                         "% of the volume's blocks on average), so a server's share does not fall as 1/N (the servers "
-                         "were sent " + std::to_string(f.blocks_sent) + " blocks for the volume's " +
-                         std::to_string(c.blocks) + ")"
-                   : "moving blocks: cells change servers every frame (a server that runs out of its own steals the "
-                     "lightest queued cell of the busiest), and the new one must be sent their blocks, decode, check "
-                     "and make records of them, and cast them unskipped until its grid is refreshed"},
+         kind == 0
+             ? "admitting blocks: a server decodes, checks (SHA-256) and makes the gradient records of every block "
+               "its cells need, on its one loop thread, before it casts them; a cell's frustum crosses the whole "
+               "depth (a cell needs " +
+                   std::to_string(static_cast<int>(100 * c.cell_blocks + 0.5)) +
+                   "% of the volume's blocks on average), so a server's share does not fall as 1/N (the servers "
+                   "were sent " +
+                   std::to_string(f.blocks_sent) + " blocks for the volume's " + std::to_string(c.blocks) + ")"
+             : "moving blocks: cells change servers every frame (a server that runs out of its own steals the "
+               "lightest queued cell of the busiest), and the new one must be sent their blocks, decode, check "
+               "and make records of them, and cast them unskipped until its grid is refreshed"},
         {f.largest_cell, "the costliest cell: a cell is never split, so the frame waits for the slowest one"},
-        {f.worker_busiest - f.cast_share, "imbalance: the busiest server casts more than its share (cells owned by "
-                                          "bands of the image, and unskipped casts after steals)"},
+        {f.worker_busiest - f.cast_share,
+         "imbalance: the busiest server casts more than its share (cells owned by "
+         "bands of the image, and unskipped casts after steals)"},
     };
     const Part* why = &parts[0];
     for (const Part& p : parts) {
@@ -1670,45 +1694,58 @@ void PrintProfile(const Profile& p) {
   for (const auto& c : p.frames[0].cells) cast0 += c.cast;
   std::printf("profile of %s (%.1f s to measure), one thread, per later frame (mean of %zu):\n", p.scene.c_str(),
               p.profile_seconds, p.frames.size() - 1);
-  std::printf("  %zu cells; casts %.1f ms (%.1f ns a sample), server prepare %.2f ms, result encode %.2f ms; client plan "
-              "%.2f ms, encode %.2f ms, decode %.2f ms, paste %.2f ms, finish %.2f ms; %.3f MB out, %.3f MB back\n",
-              static_cast<size_t>(cells / later), cast / later * 1e3, cast / std::max<uint64_t>(1, samples) * 1e9,
-              prepare / later * 1e3, rencode / later * 1e3, [&] {
-                double s = 0;
-                for (size_t f = 1; f < p.frames.size(); ++f) s += p.frames[f].plan;
-                return s / later * 1e3;
-              }(),
-              encode / later * 1e3, decode / later * 1e3, add / later * 1e3,
-              [&] {
-                double s = 0;
-                for (size_t f = 1; f < p.frames.size(); ++f) s += p.frames[f].finish;
-                return s / later * 1e3;
-              }(),
-              request_bytes / later / 1e6, result_bytes / later / 1e6);
-  std::printf("  first frame: block index %.0f ms; %zu blocks, %.1f MB raw, %.1f MB coded; coding %.0f ms (client), "
-              "admitting %.0f ms (server: decode + SHA-256 + copy + records; PrepareCell of the whole volume took %.0f ms); "
-              "frame 0 casts %.1f ms, %.1f ms without skipping; a new classification %.1f ms; a grid refresh %.2f ms + "
-              "%.3f ms a block\n",
-              p.index * 1e3, p.blocks.size(), raw / 1e6, wire / 1e6, block_encode * 1e3, block_admit * 1e3,
-              p.admit_all * 1e3, cast0 * 1e3, noskip * 1e3, p.classify * 1e3, p.grid_copy * 1e3, p.grid_per_block * 1e3);
+  std::printf(
+      "  %zu cells; casts %.1f ms (%.1f ns a sample), server prepare %.2f ms, result encode %.2f ms; client plan "
+      "%.2f ms, encode %.2f ms, decode %.2f ms, paste %.2f ms, finish %.2f ms; %.3f MB out, %.3f MB back\n",
+      static_cast<size_t>(cells / later), cast / later * 1e3, cast / std::max<uint64_t>(1, samples) * 1e9,
+      prepare / later * 1e3, rencode / later * 1e3,
+      [&] {
+        double s = 0;
+        for (size_t f = 1; f < p.frames.size(); ++f) s += p.frames[f].plan;
+        return s / later * 1e3;
+      }(),
+      encode / later * 1e3, decode / later * 1e3, add / later * 1e3,
+      [&] {
+        double s = 0;
+        for (size_t f = 1; f < p.frames.size(); ++f) s += p.frames[f].finish;
+        return s / later * 1e3;
+      }(),
+      request_bytes / later / 1e6, result_bytes / later / 1e6);
+  std::printf(
+      "  first frame: block index %.0f ms; %zu blocks, %.1f MB raw, %.1f MB coded; coding %.0f ms (client), "
+      "admitting %.0f ms (server: decode + SHA-256 + copy + records; PrepareCell of the whole volume took %.0f ms); "
+      "frame 0 casts %.1f ms, %.1f ms without skipping; a new classification %.1f ms; a grid refresh %.2f ms + "
+      "%.3f ms a block\n",
+      p.index * 1e3, p.blocks.size(), raw / 1e6, wire / 1e6, block_encode * 1e3, block_admit * 1e3, p.admit_all * 1e3,
+      cast0 * 1e3, noskip * 1e3, p.classify * 1e3, p.grid_copy * 1e3, p.grid_per_block * 1e3);
 }
 
 int Main(int argc, char** argv) {
   Options opt;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
-    if (a == "--quick") opt.frames = 4, opt.passes = 1, opt.net = false, opt.freddy = false;
-    else if (a == "--passes" && i + 1 < argc) opt.passes = std::max(1, std::atoi(argv[++i]));
-    else if (a == "--frames" && i + 1 < argc) opt.frames = std::max(2, std::atoi(argv[++i]));
-    else if (a == "--no-net") opt.net = false;
-    else if (a == "--no-freddy") opt.freddy = false;
-    else if (a == "--cells" && i + 1 < argc) opt.cell = std::max(8, std::atoi(argv[++i]));
-    else if (a == "--in-flight" && i + 1 < argc) opt.in_flight = std::max(1, std::atoi(argv[++i]));
-    else if (a == "--client-cores" && i + 1 < argc) opt.client_cores = std::max(1.0, std::atof(argv[++i]));
-    else if (a == "--server-cores" && i + 1 < argc) opt.server_cores = std::max(1.0, std::atof(argv[++i]));
+    if (a == "--quick")
+      opt.frames = 4, opt.passes = 1, opt.net = false, opt.freddy = false;
+    else if (a == "--passes" && i + 1 < argc)
+      opt.passes = std::max(1, std::atoi(argv[++i]));
+    else if (a == "--frames" && i + 1 < argc)
+      opt.frames = std::max(2, std::atoi(argv[++i]));
+    else if (a == "--no-net")
+      opt.net = false;
+    else if (a == "--no-freddy")
+      opt.freddy = false;
+    else if (a == "--cells" && i + 1 < argc)
+      opt.cell = std::max(8, std::atoi(argv[++i]));
+    else if (a == "--in-flight" && i + 1 < argc)
+      opt.in_flight = std::max(1, std::atoi(argv[++i]));
+    else if (a == "--client-cores" && i + 1 < argc)
+      opt.client_cores = std::max(1.0, std::atof(argv[++i]));
+    else if (a == "--server-cores" && i + 1 < argc)
+      opt.server_cores = std::max(1.0, std::atof(argv[++i]));
     else {
       std::fprintf(stderr,
-                   "usage: model_bench [--quick] [--frames N] [--passes N] [--no-net] [--no-freddy] [--cells SIZE] [--in-flight N] "
+                   "usage: model_bench [--quick] [--frames N] [--passes N] [--no-net] [--no-freddy] [--cells SIZE] "
+                   "[--in-flight N] "
                    "[--client-cores N] [--server-cores N]\n");
       return a == "--help" ? 0 : 2;
     }
@@ -1717,9 +1754,10 @@ int Main(int argc, char** argv) {
   ::signal(SIGINT, OnSignal);
   ::signal(SIGTERM, OnSignal);
   ::signal(SIGHUP, OnSignal);
-  std::printf("model_bench: phantoms -> 512x512, trilinear, gradient, ct-bone, %d frames turning 3 deg, equal:%d cells, "
-              "%d in flight per server, renderd --threads 1, %d cores here\n\n",
-              opt.frames, opt.cell, opt.in_flight, HardwareThreads());
+  std::printf(
+      "model_bench: phantoms -> 512x512, trilinear, gradient, ct-bone, %d frames turning 3 deg, equal:%d cells, "
+      "%d in flight per server, renderd --threads 1, %d cores here\n\n",
+      opt.frames, opt.cell, opt.in_flight, HardwareThreads());
   std::fflush(stdout);
   auto fail = [](const std::string& what, const Status& st) {
     std::fprintf(stderr, "model_bench: error: %s: %s\n", what.c_str(), st.message().c_str());
@@ -1733,17 +1771,22 @@ int Main(int argc, char** argv) {
   PrintProfile(profile.value());
 
   // Validation on loopback.
-  std::printf("\nvalidation: real renderds (--threads 1) against the model of the same run, every thread on this "
-              "machine, less the CPUs' worth that other processes took ('others': /proc/stat less our processes, steal included; ours get at least half the CPUs, as the kernel shares them between sessions; %.2f during the profile), at the speed our threads had ('speed': the CPU seconds the model charges its threads over those our processes used; '(at 1.0)': the model at the profile's speed)\n",
-              profile->others);
+  std::printf(
+      "\nvalidation: real renderds (--threads 1) against the model of the same run, every thread on this "
+      "machine, less the CPUs' worth that other processes took ('others': /proc/stat less our processes, steal "
+      "included; ours get at least half the CPUs, as the kernel shares them between sessions; %.2f during the "
+      "profile), at the speed our threads had ('speed': the CPU seconds the model charges its threads over those our "
+      "processes used; '(at 1.0)': the model at the profile's speed)\n",
+      profile->others);
   auto loop_link = ProbeLink("", "", "127.0.0.1", size_t{64} << 20);
   if (!loop_link.ok()) return fail("loopback probe", loop_link.status());
   std::printf("loopback: %.0f MB/s, round trip %.0f us\n", loop_link->bytes_per_s / 1e6, loop_link->rtt * 1e6);
   PrintCheckHeader();
   for (int n : {1, 2}) {
     auto c = Validate("loopback", n, opt.passes, loop_link.value(), profile.value(), skull.value(), opt, "", [n] {
-      return StartServers(n, "loopback-" + std::to_string(n), [](size_t) { return std::string(); },
-                          [](size_t) { return std::string("127.0.0.1"); });
+      return StartServers(
+          n, "loopback-" + std::to_string(n), [](size_t) { return std::string(); },
+          [](size_t) { return std::string("127.0.0.1"); });
     });
     if (!c.ok()) return fail("loopback run", c.status());
     PrintCheck(c.value());
@@ -1772,10 +1815,12 @@ int Main(int argc, char** argv) {
                       link->bytes_per_s / 1e6, link->rtt * 1e6);
           for (int n : {1, 2}) {
             NetLab* l = lab.value().get();
-            auto c = Validate(rate, n, opt.passes, link.value(), profile.value(), skull.value(), opt, l->client(), [n, l, rate] {
-              return StartServers(n, rate + "-" + std::to_string(n), [l](size_t k) { return l->server(k); },
-                                  [](size_t k) { return NetLab::ServerIp(k); });
-            });
+            auto c = Validate(rate, n, opt.passes, link.value(), profile.value(), skull.value(), opt, l->client(),
+                              [n, l, rate] {
+                                return StartServers(
+                                    n, rate + "-" + std::to_string(n), [l](size_t k) { return l->server(k); },
+                                    [](size_t k) { return NetLab::ServerIp(k); });
+                              });
             if (!c.ok()) return fail("run at " + rate, c.status());
             PrintCheck(c.value());
           }
@@ -1816,7 +1861,8 @@ int Main(int argc, char** argv) {
       c.link = l.name;
       c.blocks = p.blocks.size();
       for (const CellProfile& cell : p.frames[0].cells) c.cell_blocks += static_cast<double>(cell.blocks.size());
-      c.cell_blocks /= static_cast<double>(std::max<size_t>(1, p.frames[0].cells.size()) * std::max<size_t>(1, c.blocks));
+      c.cell_blocks /=
+          static_cast<double>(std::max<size_t>(1, p.frames[0].cells.size()) * std::max<size_t>(1, c.blocks));
       for (int n : kServerCounts) {
         ModelConfig m;
         m.servers = n;
@@ -1830,22 +1876,25 @@ int Main(int argc, char** argv) {
       curves.push_back(std::move(c));
     }
   }
-  std::printf("\nframe time by render servers, seconds (* = MODEL only; 1 and 2 are validated above on this machine). Each "
-              "server a machine of its own with %.0f cores of this machine's speed (renderd --threads 1: the cast on one, "
-              "its loop on another), the client on %.0f; one link per machine, so the client's link carries every "
-              "server's traffic: loopback speed (%.0f MB/s), 1 Gbit and 10 Mbit Ethernet (TCP goodput %.1f and %.2f "
-              "MB/s, 0.1 ms round trip). 'first': the first frame, fresh servers, the volume sent as blocks; 'later': the "
-              "median of frames 1..%d, turning 3 degrees a frame.\n",
-              opt.server_cores, opt.client_cores, loop_link->bytes_per_s / 1e6, links[1].bytes_per_s / 1e6,
-              links[2].bytes_per_s / 1e6, opt.frames - 1);
+  std::printf(
+      "\nframe time by render servers, seconds (* = MODEL only; 1 and 2 are validated above on this machine). Each "
+      "server a machine of its own with %.0f cores of this machine's speed (renderd --threads 1: the cast on one, "
+      "its loop on another), the client on %.0f; one link per machine, so the client's link carries every "
+      "server's traffic: loopback speed (%.0f MB/s), 1 Gbit and 10 Mbit Ethernet (TCP goodput %.1f and %.2f "
+      "MB/s, 0.1 ms round trip). 'first': the first frame, fresh servers, the volume sent as blocks; 'later': the "
+      "median of frames 1..%d, turning 3 degrees a frame.\n",
+      opt.server_cores, opt.client_cores, loop_link->bytes_per_s / 1e6, links[1].bytes_per_s / 1e6,
+      links[2].bytes_per_s / 1e6, opt.frames - 1);
   PrintTable(curves);
-  std::printf("(the paper, 1994, 10 Mbit Ethernet, seconds until the image: skull 255 on an Indigo, 195 with 2 IPX "
-              "servers, 165 with 4; Freddy 2340, 1640, 1390)\n");
+  std::printf(
+      "(the paper, 1994, 10 Mbit Ethernet, seconds until the image: skull 255 on an Indigo, 195 with 2 IPX "
+      "servers, 165 with 4; Freddy 2340, 1640, 1390)\n");
   std::printf("\nwhere the curves flatten (doubling the servers saves less than 15%%), from the model's busy times:\n");
   for (const Curve& c : curves) PrintFlattening(c);
   if (g_failed) {
-    std::printf("\nmodel_bench: the model is off by more than %.0f%% on at least one validation run (see MODEL OFF BY above)\n",
-                100 * kOffLimit);
+    std::printf(
+        "\nmodel_bench: the model is off by more than %.0f%% on at least one validation run (see MODEL OFF BY above)\n",
+        100 * kOffLimit);
     return 1;
   }
   return 0;
