@@ -26,9 +26,10 @@
 //    root and network namespaces work, behind tc-shaped veth links at 1 Gbit and 10 Mbit (as
 //    scripts/net-bench.sh sets them up), each run --passes times, the fastest pass kept. The model
 //    of a run puts every thread on this machine's 2 vCPUs, less what other work took of them in
-//    that run (/proc/stat; at least half are ours), at the speed our threads had in it (the CPU
-//    seconds the model charges, at the profile's speed, over those our processes were charged;
-//    this VM drifts by a third within minutes). Predicted / measured for the first frame and the
+//    that run (/proc/stat; at least half are ours), at the speed our threads had in the run's other
+//    phase (frame 0 / frames 1..: the CPU seconds the model charges, at the profile's speed, over
+//    those our processes were charged; this VM drifts by a third within minutes), so that what a
+//    phase is checked against did not set its speed. Predicted / measured for the first frame and the
 //    median later frame, and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
 //    exit status is 1.
 // 4. The table: N = 1, 2, 4, ... 64 servers, each on a machine of its own (--server-cores cores of
@@ -265,9 +266,11 @@ struct FrameProfile {
 };
 
 struct BlockProfile {
+  size_t same = 0;             // the first block with its hash: blocks are sent and cached by hash
   uint64_t raw = 0, wire = 0;  // voxel bytes; bytes its data adds to a request
   double encode = 0;           // client: rle0
   double admit = 0;            // server loop: decode, SHA-256 check, copy and gradient records
+  double admit_cached = 0;     // the same when its hash is in the cache already: copy and records
 };
 
 struct Profile {
@@ -306,6 +309,8 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
 
   // Blocks: their coding on the client, their decoding and check on the server.
   p.blocks.resize(nblocks);
+  std::unordered_map<xdr::BlockHash, size_t, BlockHashOf> first_of;
+  for (size_t i = 0; i < nblocks; ++i) p.blocks[i].same = first_of.emplace(index.hashes[i], i).first->second;
   double sum_decode_hash = 0;
   uint64_t all_voxels = 0;
   for (size_t i = 0; i < nblocks; ++i) {
@@ -376,8 +381,9 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
     const double rest = std::max(0.0, p.admit_all - sum_decode_hash - refresh - p.grid_copy);
     p.records_per_mvoxel = rest / (static_cast<double>(all_voxels) / 1e6);
     for (size_t i = 0; i < nblocks; ++i) {
-      p.blocks[i].admit +=
+      p.blocks[i].admit_cached =
           rest * static_cast<double>(p.blocks[i].raw / static_cast<uint64_t>(vs)) / static_cast<double>(all_voxels);
+      p.blocks[i].admit += p.blocks[i].admit_cached;
     }
   }
 
@@ -717,7 +723,7 @@ class RunModel {
     bool connected = false, busy = false;
     int outstanding = 0;
     std::deque<size_t> inbox;          // results arrived, not yet read
-    std::unordered_set<size_t> held;   // the client's picture of its cache (= its cache: no eviction)
+    std::unordered_set<size_t> held;   // the client's picture of its cache, by hash (= its cache: no eviction)
     std::vector<char> known, in_grid;  // its assembled volume
     std::vector<size_t> dirty;
     size_t clean = 0;
@@ -847,7 +853,7 @@ void RunModel::StartFrame() {
     uint64_t best = 0;
     for (size_t s = 0; s < n; ++s) {
       uint64_t held = 0;
-      for (size_t b : c.blocks) held += servers_[s].held.count(b) ? p_.blocks[b].raw : 0;
+      for (size_t b : c.blocks) held += servers_[s].held.count(p_.blocks[b].same) ? p_.blocks[b].raw : 0;
       if (held > best) best = held, owner[w] = static_cast<int>(s);
     }
     if (owner[w] >= 0) continue;
@@ -927,7 +933,7 @@ void RunModel::Send(size_t s, size_t cell) {
   double encode = c.encode;
   uint64_t bytes = c.request_bytes;
   for (size_t b : c.blocks) {
-    if (sv.held.insert(b).second) {
+    if (sv.held.insert(p_.blocks[b].same).second) {
       fresh.push_back(b);
       encode += p_.blocks[b].encode;
       bytes += p_.blocks[b].wire;
@@ -954,11 +960,14 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   const CellProfile& c = fp_->cells[order_[cell]];
   double prepare = c.prepare;
   size_t added = 0;
-  for (size_t b : fresh) {
+  // Every block of the cell its assembled volume lacks: decoded and checked when its data came with
+  // this request, else (its hash was sent before, for another place) taken from the cache.
+  const std::unordered_set<size_t> sent(fresh.begin(), fresh.end());
+  for (size_t b : c.blocks) {
     if (sv.known[b]) continue;
     sv.known[b] = 1;
     sv.dirty.push_back(b);
-    prepare += p_.blocks[b].admit;
+    prepare += sent.count(b) ? p_.blocks[b].admit : p_.blocks[b].admit_cached;
     ++added;
   }
   const size_t dirty = sv.dirty.size();
@@ -1775,8 +1784,9 @@ int Main(int argc, char** argv) {
       "\nvalidation: real renderds (--threads 1) against the model of the same run, every thread on this "
       "machine, less the CPUs' worth that other processes took ('others': /proc/stat less our processes, steal "
       "included; ours get at least half the CPUs, as the kernel shares them between sessions; %.2f during the "
-      "profile), at the speed our threads had ('speed': the CPU seconds the model charges its threads over those our "
-      "processes used; '(at 1.0)': the model at the profile's speed)\n",
+      "profile), at the speed our threads had in the run's other phase ('speed': the CPU seconds the model charges "
+      "its threads for frames 1.. (or frame 0) over those our processes used in them, given to the model of frame 0 "
+      "(or frames 1..); '(at 1.0)': the model at the profile's speed)\n",
       profile->others);
   auto loop_link = ProbeLink("", "", "127.0.0.1", size_t{64} << 20);
   if (!loop_link.ok()) return fail("loopback probe", loop_link.status());
