@@ -56,7 +56,6 @@
 #include <unistd.h>
 
 #include <algorithm>
-#include <array>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -67,9 +66,7 @@
 #include <functional>
 #include <future>
 #include <limits>
-#include <map>
 #include <memory>
-#include <optional>
 #include <queue>
 #include <string>
 #include <thread>
@@ -689,6 +686,7 @@ struct FramePrediction {
   double seconds = 0;
   uint64_t sent = 0, received = 0;
   size_t blocks_sent = 0, stolen = 0;
+  size_t blocks_admitted = 0;  // places in the servers' assembled volumes filled (sent, or equal to one sent)
   // Where the time went, for the analysis (seconds of this frame):
   double worker_busiest = 0;  // the busiest server's worker: casts (with their unskipped parts, classifications)
   double cast_share = 0;      // the frame's casts (as profiled) / servers: what a perfect split would give each
@@ -969,6 +967,7 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
     sv.dirty.push_back(b);
     prepare += sent.count(b) ? p_.blocks[b].admit : p_.blocks[b].admit_cached;
     ++added;
+    ++cur_.blocks_admitted;
   }
   const size_t dirty = sv.dirty.size();
   if (dirty > 0 && (8 * dirty >= std::max<size_t>(64, sv.clean) || (added == 0 && 64 * dirty >= sv.clean))) {
@@ -1664,8 +1663,8 @@ void PrintFlattening(const Curve& c) {
                "depth (a cell needs " +
                    std::to_string(static_cast<int>(100 * c.cell_blocks + 0.5)) +
                    "% of the volume's blocks on average), so a server's share does not fall as 1/N (the servers "
-                   "were sent " +
-                   std::to_string(f.blocks_sent) + " blocks for the volume's " + std::to_string(c.blocks) + ")"
+                   "admitted " +
+                   std::to_string(f.blocks_admitted) + " blocks for the volume's " + std::to_string(c.blocks) + ")"
              : "moving blocks: cells change servers every frame (a server that runs out of its own steals the "
                "lightest queued cell of the busiest), and the new one must be sent their blocks, decode, check "
                "and make records of them, and cast them unskipped until its grid is refreshed"},
@@ -1803,7 +1802,6 @@ int Main(int argc, char** argv) {
   }
 
   // Validation behind shaped links.
-  std::map<std::string, LinkMeasure> shaped;
   if (opt.net) {
     if (::geteuid() != 0) {
       std::printf("netns: skipped: not root (network namespaces, veth and tc need it); validated on loopback only\n");
@@ -1820,7 +1818,6 @@ int Main(int argc, char** argv) {
           }
           auto link = ProbeLink(lab.value()->client(), lab.value()->server(0), NetLab::ServerIp(0), probe_bytes);
           if (!link.ok()) return fail("probe at " + rate, link.status());
-          shaped[rate] = link.value();
           std::printf("%s (tbf, veth per server): %.3f MB/s, round trip %.0f us\n", rate.c_str(),
                       link->bytes_per_s / 1e6, link->rtt * 1e6);
           for (int n : {1, 2}) {
