@@ -130,9 +130,10 @@ $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGETS)):
 	  -lgdcmIOD -lgdcmCommon -pthread
 fuzz: deps $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGET))
 	@for t in $(FUZZ_TARGET); do \
-	  mkdir -p $(BUILD)/fuzz/corpus-$$t $(BUILD)/fuzz/seeds-$$t; \
+	  mkdir -p $(BUILD)/fuzz/corpus-$$t $(BUILD)/fuzz/seeds-$$t $(BUILD)/fuzz/artifacts-$$t; \
 	  if [ $$t = frame_fuzz ]; then $(BUILD)/fuzz/$$t --write-seeds $(BUILD)/fuzz/seeds-$$t || exit 1; fi; \
 	  UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 $(BUILD)/fuzz/$$t -max_total_time=$(FUZZ_SECONDS) -max_len=65536 -timeout=10 \
+	    -artifact_prefix=$(BUILD)/fuzz/artifacts-$$t/ \
 	    $(BUILD)/fuzz/corpus-$$t $(BUILD)/fuzz/seeds-$$t || exit 1; \
 	done
 
