@@ -17,6 +17,29 @@
 
 namespace shastra::bench {
 
+// User and system CPU seconds of one of a process's threads, or of all of them (tid ""); 0 when gone.
+struct TaskCpu {
+  double user = 0, system = 0;
+  double total() const { return user + system; }
+};
+inline TaskCpu ReadTaskCpu(pid_t pid, const std::string& tid) {
+  TaskCpu c;
+  const std::string path = "/proc/" + std::to_string(pid) + (tid.empty() ? "" : "/task/" + tid) + "/stat";
+  FILE* f = std::fopen(path.c_str(), "r");
+  if (!f) return c;
+  char buf[1024];
+  const size_t n = std::fread(buf, 1, sizeof buf - 1, f);
+  std::fclose(f);
+  buf[n] = 0;
+  const char* p = std::strrchr(buf, ')');  // after "pid (comm)"
+  unsigned long long utime = 0, stime = 0;
+  if (!p || std::sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %llu %llu", &utime, &stime) != 2) return c;
+  const double tick = static_cast<double>(::sysconf(_SC_CLK_TCK));
+  c.user = static_cast<double>(utime) / tick;
+  c.system = static_cast<double>(stime) / tick;
+  return c;
+}
+
 class Daemon {
  public:
   // Runs `$SHASTRA_BIN args...` (default ./shastra) with stderr to /dev/null (a log line per
@@ -48,18 +71,7 @@ class Daemon {
   Daemon& operator=(const Daemon&) = delete;
   const std::string& address() const { return address_; }  // "" when it did not start
   // CPU seconds (user + system) it has used so far.
-  double CpuSeconds() const {
-    FILE* f = std::fopen(("/proc/" + std::to_string(pid_) + "/stat").c_str(), "r");
-    if (!f) return 0;
-    char buf[1024];
-    const size_t n = std::fread(buf, 1, sizeof buf - 1, f);
-    std::fclose(f);
-    buf[n] = 0;
-    const char* p = std::strrchr(buf, ')');  // after "pid (comm)"
-    unsigned long long utime = 0, stime = 0;
-    if (!p || std::sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %llu %llu", &utime, &stime) != 2) return 0;
-    return static_cast<double>(utime + stime) / static_cast<double>(::sysconf(_SC_CLK_TCK));
-  }
+  double CpuSeconds() const { return ReadTaskCpu(pid_, "").total(); }
 
  private:
   pid_t pid_ = -1;

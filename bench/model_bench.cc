@@ -76,6 +76,7 @@
 
 #include "base/parallel.h"
 #include "base/subprocess.h"
+#include "bench/daemon.h"
 #include "renderd/assemble.h"
 #include "renderd/cell_scheduler.h"
 #include "renderd/client.h"
@@ -179,28 +180,8 @@ SystemCpu ReadSystemCpu() {
   return c;
 }
 
-// User and system CPU seconds of one of a process's threads, or of all of them (tid ""); 0 when gone.
-struct TaskCpu {
-  double user = 0, system = 0;
-  double total() const { return user + system; }
-};
-TaskCpu ReadTaskCpu(pid_t pid, const std::string& tid) {
-  TaskCpu c;
-  const std::string path = "/proc/" + std::to_string(pid) + (tid.empty() ? "" : "/task/" + tid) + "/stat";
-  FILE* f = std::fopen(path.c_str(), "r");
-  if (!f) return c;
-  char buf[1024];
-  const size_t n = std::fread(buf, 1, sizeof buf - 1, f);
-  std::fclose(f);
-  buf[n] = 0;
-  const char* p = std::strrchr(buf, ')');  // after "pid (comm)"
-  unsigned long long utime = 0, stime = 0;
-  if (!p || std::sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %llu %llu", &utime, &stime) != 2) return c;
-  const double tick = static_cast<double>(::sysconf(_SC_CLK_TCK));
-  c.user = static_cast<double>(utime) / tick;
-  c.system = static_cast<double>(stime) / tick;
-  return c;
-}
+using bench::ReadTaskCpu;
+using bench::TaskCpu;
 
 // Over a window: the CPUs' worth that other processes (and the host's steal) took, and the CPU
 // seconds that ours used.
