@@ -1,6 +1,6 @@
 // GradientVolume (volume/render.h): the trilinear caster's voxels with their central
-// differences, built whole, near a classification's non-empty blocks, or refreshed where a render
-// server's assembled volume received voxels.
+// differences, built whole, near a classification's non-empty blocks, or filled box by box where
+// a render server's assembled volume needs them.
 #include <algorithm>
 #include <array>
 #include <cstdint>
@@ -151,8 +151,8 @@ std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, 
 std::shared_ptr<GradientVolume> GradientVolume::Blank(const Brick& b) {
   auto g = std::make_shared<GradientVolume>();
   g->dims_ = b.dims;
-  // u8 always fits int16; f32 never (as Build decides); u16 and i16 start compact and widen in
-  // Refresh if their voxels turn out to need it.
+  // u8 always fits int16; f32 never (as Build decides); u16 and i16 start compact, and Include
+  // says when their voxels need float records (Widened).
   if (b.type == ScalarType::kU8) g->min_ = 0, g->max_ = 255;
   else if (b.type == ScalarType::kF32) g->min_ = -1e300, g->max_ = 1e300;
   g->compact_ = FitsInt16(g->min_, g->max_);
@@ -160,16 +160,6 @@ std::shared_ptr<GradientVolume> GradientVolume::Blank(const Brick& b) {
   if (g->compact_) g->s16_.resize(n);
   else g->f32_.resize(n);
   return g;
-}
-
-bool GradientVolume::WouldWiden(const Brick& b, const Dims& lo, const Dims& hi) const {
-  if (!compact_) return false;
-  for (int a = 0; a < 3; ++a) {
-    if (lo[a] >= hi[a]) return false;
-  }
-  double mn = 0, mx = 0;
-  RangeAny(b, lo, hi, &mn, &mx);
-  return !FitsInt16(std::min(min_, mn), std::max(max_, mx));
 }
 
 bool GradientVolume::Include(const Brick& b, const Dims& lo, const Dims& hi) {
@@ -199,33 +189,6 @@ void GradientVolume::Fill(const Brick& b, const Dims& lo, const Dims& hi) {
   }
   if (compact_) FillAny(b, s16_.data(), lo, hi);
   else FillAny(b, f32_.data(), lo, hi);
-}
-
-void GradientVolume::Refresh(const Brick& b, const Dims& lo, const Dims& hi) {
-  for (int a = 0; a < 3; ++a) {
-    if (lo[a] >= hi[a] || lo[a] < 0 || hi[a] > dims_[a]) return;
-  }
-  if (compact_) {
-    double mn = 0, mx = 0;
-    RangeAny(b, lo, hi, &mn, &mx);
-    min_ = std::min(min_, mn), max_ = std::max(max_, mx);
-    if (!FitsInt16(min_, max_)) {
-      // The new voxels leave int16: every record as float from now on (the same samples).
-      compact_ = false;
-      f32_.assign(s16_.begin(), s16_.end());
-      decltype(s16_)().swap(s16_);
-    }
-  }
-  // The records that read [lo, hi): its own, and one voxel beyond each face along that face's
-  // axis (a central difference reaches one voxel along one axis). No other record is written, so
-  // a renderer reading records that do not read [lo, hi) never sees a write.
-  for (int axis = 0; axis < 3; ++axis) {
-    Dims glo = lo, ghi = hi;
-    glo[axis] = std::max<int64_t>(0, lo[axis] - 1);
-    ghi[axis] = std::min<int64_t>(dims_[axis], hi[axis] + 1);
-    if (compact_) FillAny(b, s16_.data(), glo, ghi);
-    else FillAny(b, f32_.data(), glo, ghi);
-  }
 }
 
 }  // namespace shastra

@@ -286,7 +286,7 @@ class OpacityRanges {
 // same), the gradient the renderer shades with. Kept as int16 when every value and difference fits
 // exactly (u8; i16 and u16 with a range up to 32767, as CT and MRI have), else as float; a
 // renderer's pixels are the same either way. Depends only on the voxels, so one serves every frame
-// and transfer function of the brick (8 or 16 bytes per voxel). Immutable but for Refresh; share it.
+// and transfer function of the brick (8 or 16 bytes per voxel). Immutable but for Fill; share it.
 class GradientVolume {
  public:
   static std::shared_ptr<GradientVolume> Build(const Brick& brick, int threads);
@@ -296,11 +296,8 @@ class GradientVolume {
   static std::shared_ptr<GradientVolume> BuildNearBlocks(const Brick& brick, const Dims& blocks,
                                                          const std::vector<uint8_t>& block_empty);
   // Zero records for a brick none of whose voxels are known yet (a render server's assembled
-  // volume): Refresh fills them as voxels arrive; nothing is resident until then.
+  // volume): Fill makes them as they are needed; nothing is resident until then.
   static std::shared_ptr<GradientVolume> Blank(const Brick& brick);
-  // Whether Refresh(brick, lo, hi) would turn int16 records into float (reallocating them: do
-  // that on a copy when renderers hold this one).
-  bool WouldWiden(const Brick& brick, const Dims& lo, const Dims& hi) const;
   // For records made only where they are read (a render server's assembled volume, records
   // made per block of the grid as cells need them): Include takes the voxels of [lo, hi) into
   // the bounds that decide the int16 form, or returns false, changing nothing, when they would
@@ -310,12 +307,6 @@ class GradientVolume {
   bool Include(const Brick& brick, const Dims& lo, const Dims& hi);
   std::shared_ptr<GradientVolume> Widened() const;
   void Fill(const Brick& brick, const Dims& lo, const Dims& hi);
-  // For a brick whose voxels arrive over time (a render server's assembled volume): after the
-  // voxels in [lo, hi) changed, recomputes every record that reads them (the box, and one voxel
-  // beyond each face) and no other. While renderers read this object only when none of them
-  // reads those records (a server's cells read only records all of whose voxels they hold) and
-  // !WouldWiden.
-  void Refresh(const Brick& brick, const Dims& lo, const Dims& hi);
   const Dims& dims() const { return dims_; }
   bool compact() const { return compact_; }
   const int16_t* records16() const { return s16_.data(); }  // 4 per voxel, x fastest, when compact()
