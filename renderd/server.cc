@@ -32,6 +32,17 @@ std::string CellName(const xdr::CellRequest& m) { return "cell " + RectText({m.x
 
 std::string MiB(uint64_t bytes) { return std::to_string(bytes >> 20) + " MiB"; }
 
+std::string ShapeText(const BlockShape& s) {
+  return std::string(ScalarTypeName(s.type)) + " " + std::to_string(s.extent[0]) + "x" + std::to_string(s.extent[1]) +
+         "x" + std::to_string(s.extent[2]);
+}
+
+// A reference by hash to `held` (what `what` was sent as) that names another shape.
+Status OtherShape(const char* what, const BlockShape& held, const BlockShape& named) {
+  return InvalidArgument(std::string(what) + " was sent as " + ShapeText(held) + ", not " + ShapeText(named) +
+                         "; a hash names one block of one shape: send the block's data");
+}
+
 // Mode 1: each block once, and the inline blocks' declared voxels within the cap (before any is
 // decoded).
 Status CheckBlocks(const xdr::CellRequest& m, uint64_t max_brick_bytes) {
@@ -149,11 +160,7 @@ Result<BlockData> BlockCache::Get(const xdr::BlockHash& hash, const BlockShape& 
   Entry* e = lru_.Find(hash);
   if (!e) return BlockData();
   if (!(e->shape == shape)) {
-    return InvalidArgument("a cached block was sent as " + std::string(ScalarTypeName(e->shape.type)) + " " +
-                           std::to_string(e->shape.extent[0]) + "x" + std::to_string(e->shape.extent[1]) + "x" +
-                           std::to_string(e->shape.extent[2]) + ", not " + ScalarTypeName(shape.type) + " " +
-                           std::to_string(shape.extent[0]) + "x" + std::to_string(shape.extent[1]) + "x" +
-                           std::to_string(shape.extent[2]) + "; a hash names one block of one shape");
+    return OtherShape("a cached block", e->shape, shape);
   }
   return e->data;
 }
@@ -491,11 +498,7 @@ Result<BlockData> VolumeStore::Copy(const xdr::BlockHash& hash, const BlockShape
   BlockShape held{holder->type, {}};
   for (int a = 0; a < 3; ++a) held.extent[a] = std::min(lo[a] + side, holder->dims[a]) - lo[a];
   if (!(held == shape)) {
-    return InvalidArgument("a held block was sent as " + std::string(ScalarTypeName(held.type)) + " " +
-                           std::to_string(held.extent[0]) + "x" + std::to_string(held.extent[1]) + "x" +
-                           std::to_string(held.extent[2]) + ", not " + ScalarTypeName(shape.type) + " " +
-                           std::to_string(shape.extent[0]) + "x" + std::to_string(shape.extent[1]) + "x" +
-                           std::to_string(shape.extent[2]) + "; a hash names one block of one shape");
+    return OtherShape("a held block", held, shape);
   }
   const size_t vs = ScalarSize(holder->type);
   const size_t row = static_cast<size_t>(held.extent[0]) * vs;
@@ -650,8 +653,9 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
       }
       if (auto it = sent_here.find(b.hash); it != sent_here.end()) {
         if (!(ShapeOf(*request, request->blocks[it->second]) == shape)) {
-          failed = InvalidArgument("cell.blocks: " + BlockName(b) + ": names a block of this request with another "
-                                   "shape; a hash names one block of one shape");
+          failed = InvalidArgument("cell.blocks: " + BlockName(b) + ": " +
+                                   OtherShape("a block of this request", ShapeOf(*request, request->blocks[it->second]),
+                                              shape).message());
           continue;
         }
         p->blocks[k] = p->blocks[it->second];
