@@ -98,9 +98,14 @@ TEST_CASE("A kernel restarted on its port lists its host's render server and ses
   CHECK(Eventually(listed, 30));
   for (const char* log : {"r.log", "m.log"}) {
     INFO(log);
-    const std::string text = test::ReadFileBytes(dir.file(log));
+    // The kernel lists a daemon when its REGISTER arrives; the daemon logs the line when the
+    // answer comes back, a moment later.
+    std::string text;
+    CHECK(Eventually([&] {
+      text = test::ReadFileBytes(dir.file(log));
+      return text.find("registered with kernel") != text.rfind("registered with kernel");  // twice
+    }));
     CHECK_THAT(text, Catch::Contains("link lost"));
-    CHECK(text.find("registered with kernel") != text.rfind("registered with kernel"));  // twice
   }
 }
 

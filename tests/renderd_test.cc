@@ -857,7 +857,7 @@ TEST_CASE("renderd answers a cached hash named at another position, extent or ty
     mixed.blocks[7].has_data = 0, mixed.blocks[7].raw_size = 0, mixed.blocks[7].data.clear();
     e = peer.Ask(mixed, id++);
     CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kRenderFailed));
-    CHECK_THAT(e.text, Catch::Contains("block 0,0,0") && Catch::Contains("block was sent as u8 1x1x1, not u8 " + std::to_string(side)));
+    CHECK_THAT(e.text, Catch::Contains("block 0,0,0") && Catch::Contains("was sent as u8 1x1x1, not u8 " + std::to_string(side)));
     // The block named twice in one request.
     xdr::CellRequest twice = edge;
     twice.blocks.push_back(twice.blocks[0]);
