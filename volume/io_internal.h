@@ -2,12 +2,19 @@
 #ifndef SHASTRA_VOLUME_IO_INTERNAL_H_
 #define SHASTRA_VOLUME_IO_INTERNAL_H_
 
+#include <sys/stat.h>
+
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <string_view>
 #include <vector>
 
 #include "volume/volume.h"
+
+namespace shastra {
+struct VoxelLayout;  // volume/mapped.h
+}  // namespace shastra
 
 namespace shastra::io {
 
@@ -17,6 +24,10 @@ size_t ElemSize(Elem e);
 const char* ElemName(Elem e);
 // u8 -> u8, i8/i16 -> i16, u16 -> u16, everything wider -> f32.
 ScalarType ModelType(Elem e);
+// The element type that holds `type` as it is (ModelType(ElemOf(t)) == t).
+Elem ElemOf(ScalarType type);
+// Whether elements of `e` are model voxels as they lie (u8, u16, i16, f32): no widening on read.
+bool IsModelElem(Elem e);
 
 // Converts voxel_count elements at src (in the file's byte order) into out->data, which must
 // already be allocated for out->type == ModelType(e).
@@ -36,6 +47,56 @@ Status CheckVolumePath(const std::string& path, bool* is_dir);
 Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset = 0,
                                       uint64_t length = UINT64_MAX);
 uint64_t FileSize(const std::string& path);  // UINT64_MAX when it cannot be read
+
+// Opens a regular file for reading as ReadFile does (stat first, then open with
+// O_RDONLY|O_NONBLOCK|O_CLOEXEC and fstat: a FIFO, socket, device or directory is refused, never
+// read); *fd is then the caller's to close, *st the open file's fstat. Errors name the path:
+// kNotFound, kUnsupported (not a regular file), kIoError.
+Status OpenRegularFile(const std::string& path, int* fd, struct stat* st);
+
+// Reads the first lines of a regular file in growing pieces, for a header parser that must not
+// read the voxels after the header: parse(head, whole, &ended) gets whole lines only (head ends
+// with '\n' unless whole, when it is the entire file) and sets ended once it has seen the end of
+// the header; it is called again with more lines until then or until the file ends. *file_size:
+// the file's size. Errors are ReadFile's and parse's.
+using HeadParser = std::function<Status(const std::vector<uint8_t>& head, bool whole, bool* ended)>;
+Status ParseHead(const std::string& path, const HeadParser& parse, uint64_t* file_size);
+
+// Where a reader finds its payload: `size` bytes of the file `name` from `offset` to its end. A
+// reader that decodes them has them in memory at `data` (its own buffer, or `storage`); one that
+// only locates them (LocateVoxels) has data == nullptr.
+struct Payload {
+  std::string name;
+  uint64_t offset = 0;
+  uint64_t size = 0;
+  const uint8_t* data = nullptr;
+  std::vector<uint8_t> storage;
+  void Skip(uint64_t n) {  // n <= size
+    offset += n;
+    size -= n;
+    if (data) data += n;
+  }
+};
+
+// Geometry only: checks type, dims and spacing as MakeVolume does (the same errors) and returns a
+// volume with them and no data.
+Result<Volume> MakeGeometry(ScalarType type, const Dims& dims, const Vec3d& spacing, std::string_view what);
+
+// The reader ReadVolume chooses for `path` (is_dir from CheckVolumePath), or its error for a name
+// it does not know. kDicomFile: a .dcm file, read as the series in its directory.
+enum class Format { kRaw, kDicomDir, kDicomFile, kNifti, kNrrd, kMetaImage };
+Result<Format> ChooseFormat(const std::string& path, const ReadOptions& options, bool is_dir);
+
+// The readers' halves of LocateVoxels (volume/mapped.h): each parses only the header, with its
+// reader's own code and so its errors, and fills *geometry (no data) and *layout (path as the
+// header names it, not yet resolved; file_size; offset; byte order), or says with NotMappable why
+// the voxels cannot be used as they lie.
+Status LocateRaw(const std::string& path, const RawLayout& raw, Volume* geometry, VoxelLayout* layout);
+Status LocateNrrd(const std::string& path, Volume* geometry, VoxelLayout* layout);
+Status LocateMetaImage(const std::string& path, Volume* geometry, VoxelLayout* layout);
+Status LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* layout);
+// kUnsupported: "PATH: WHY; `shastra convert PATH COPY.nrrd` writes a mappable copy".
+Status NotMappable(const std::string& path, const std::string& why);
 
 // Inflates a gzip or zlib stream that must hold exactly `expected` bytes.
 // `what` names the source in errors ("CThead.raw.gz").

@@ -37,6 +37,18 @@ ScalarType ModelType(Elem e) {
   }
 }
 
+Elem ElemOf(ScalarType type) {
+  switch (type) {
+    case ScalarType::kU8: return Elem::kU8;
+    case ScalarType::kU16: return Elem::kU16;
+    case ScalarType::kI16: return Elem::kI16;
+    case ScalarType::kF32: return Elem::kF32;
+  }
+  return Elem::kU8;
+}
+
+bool IsModelElem(Elem e) { return e == ElemOf(ModelType(e)); }
+
 bool HostIsBigEndian() {
   const uint16_t probe = 1;
   uint8_t first;
@@ -123,6 +135,37 @@ Status OpenChecked(const std::string& path, Fd* fd, struct stat* st) {
 }
 
 }  // namespace
+
+Status OpenRegularFile(const std::string& path, int* fd, struct stat* st) {
+  Fd file;
+  SHASTRA_RETURN_IF_ERROR(OpenChecked(path, &file, st));
+  if (S_ISDIR(st->st_mode)) return Unsupported(path + ": is a directory, not a regular file");
+  *fd = file.fd;
+  file.fd = -1;
+  return Status::Ok();
+}
+
+Status ParseHead(const std::string& path, const HeadParser& parse, uint64_t* file_size) {
+  const uint64_t size = FileSize(path);
+  if (size == UINT64_MAX) {
+    auto probe = ReadFile(path, 0, 0);
+    return probe.ok() ? IoError(path + ": cannot read") : probe.status();
+  }
+  *file_size = size;
+  for (uint64_t want = uint64_t{64} << 10;; want *= 4) {
+    auto head = ReadFile(path, 0, std::min(want, size));
+    if (!head.ok()) return head.status();
+    const bool whole = head->size() == size;
+    if (!whole) {  // whole lines only: cut after the last '\n'
+      size_t keep = head->size();
+      while (keep > 0 && head.value()[keep - 1] != '\n') --keep;
+      head->resize(keep);
+    }
+    bool ended = false;
+    SHASTRA_RETURN_IF_ERROR(parse(head.value(), whole, &ended));
+    if (ended || whole) return Status::Ok();
+  }
+}
 
 Status CheckVolumePath(const std::string& path, bool* is_dir) {
   Fd fd;
@@ -256,6 +299,29 @@ Result<std::vector<uint8_t>> GzipCompress(const uint8_t* data, size_t size) {
   deflateEnd(&zs);
   if (rc != Z_STREAM_END) return Internal("zlib deflate failed");
   return out;
+}
+
+namespace {
+
+// The output NotMappable suggests: beside the input, its extension replaced ("a/scan.nii.gz" ->
+// "a/scan-raw.nrrd"), never the input's own name.
+std::string CopyName(std::string path) {
+  while (path.size() > 1 && path.back() == '/') path.pop_back();
+  const std::string lower = Lower(path);
+  for (const char* ext : {".nii.gz", ".nii", ".nrrd", ".nhdr", ".mhd", ".mha", ".dcm"}) {
+    if (EndsWith(lower, ext)) {
+      path.resize(path.size() - std::strlen(ext));
+      break;
+    }
+  }
+  return path + "-raw.nrrd";
+}
+
+}  // namespace
+
+Status NotMappable(const std::string& path, const std::string& why) {
+  return Unsupported(path + ": " + why + "; `shastra convert " + path + " " + CopyName(path) +
+                     "` writes a mappable copy");
 }
 
 std::string DirName(const std::string& path) {

@@ -1,11 +1,13 @@
 // MetaImage (ITK's .mhd header + data file, or .mha with the data attached after
 // "ElementDataFile = LOCAL"). Keys per https://itk.org/Wiki/ITK/MetaIO/Documentation.
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <map>
 #include <sstream>
 
 #include "volume/io_internal.h"
+#include "volume/mapped.h"
 #include "volume/volume.h"
 
 namespace shastra {
@@ -37,23 +39,24 @@ std::vector<double> Numbers(const std::string& s) {
   return out;
 }
 
-}  // namespace
-
-Result<Volume> ReadMetaImage(const std::string& path) {
-  auto file = io::ReadFile(path);
-  if (!file.ok()) return file.status();
-  const auto& bytes = file.value();
-  std::map<std::string, std::string> f;
+// The header's keys, up to and including ElementDataFile (the last header line); *data_start is
+// where LOCAL data begin. *ended: the header's end was seen (ElementDataFile, or the 200 lines a
+// header may have), so that `bytes` may be only the file's first lines.
+Status ReadMetaFields(const std::string& path, const std::vector<uint8_t>& bytes,
+                      std::map<std::string, std::string>* out, size_t* out_data_start, bool* ended) {
+  std::map<std::string, std::string>& f = *out;
   size_t pos = 0, data_start = bytes.size();
   int line_no = 0;
-  bool saw_data_file = false;
   while (pos < bytes.size()) {
     size_t nl = pos;
     while (nl < bytes.size() && bytes[nl] != '\n') ++nl;
     std::string line(reinterpret_cast<const char*>(&bytes[pos]), nl - pos);
     pos = std::min(nl + 1, bytes.size());
     ++line_no;
-    if (line_no > 200) break;
+    if (line_no > 200) {
+      *ended = true;
+      break;
+    }
     std::string t = io::Trim(line);
     if (t.empty()) continue;
     auto eq = t.find('=');
@@ -64,12 +67,29 @@ Result<Volume> ReadMetaImage(const std::string& path) {
     std::string key = io::Trim(t.substr(0, eq)), value = io::Trim(t.substr(eq + 1));
     f[key] = value;
     if (key == "ElementDataFile") {
-      saw_data_file = true;
+      *ended = true;
       data_start = pos;
       break;
     }
   }
-  if (!saw_data_file) {
+  *out_data_start = data_start;
+  return Status::Ok();
+}
+
+// What the keys say about the data, each checked (in this order, so the first problem is the
+// one named).
+struct MetaLayout {
+  io::Elem elem;
+  Dims dims{1, 1, 1};
+  Vec3d spacing{1, 1, 1}, origin{0, 0, 0};
+  bool big = false;
+  bool compressed = false;
+  long long header_size = 0;
+  std::string data_file;  // ElementDataFile as written: LOCAL or a file name
+};
+
+Result<MetaLayout> ReadMetaLayout(const std::string& path, std::map<std::string, std::string>& f) {
+  if (!f.count("ElementDataFile")) {
     return Corrupt(path + ": no 'ElementDataFile =' line; a MetaImage header must end with it");
   }
   int ndims = f.count("NDims") ? std::atoi(f["NDims"].c_str()) : 0;
@@ -96,75 +116,151 @@ Result<Volume> ReadMetaImage(const std::string& path) {
   if (f.count("BinaryData") && !IsTrue(f["BinaryData"])) {
     return Unsupported(path + ": BinaryData = False (ASCII MetaImage) is not supported");
   }
-  Vec3d spacing{1, 1, 1}, origin{0, 0, 0};
+  MetaLayout l;
+  l.elem = elem;
+  l.dims = dims;
   auto sp = Numbers(f.count("ElementSpacing") ? f["ElementSpacing"] : f["ElementSize"]);
-  for (int a = 0; a < ndims && a < static_cast<int>(sp.size()); ++a) if (sp[a] > 0) spacing[a] = sp[a];
+  for (int a = 0; a < ndims && a < static_cast<int>(sp.size()); ++a) if (sp[a] > 0) l.spacing[a] = sp[a];
   auto off = Numbers(f.count("Offset") ? f["Offset"] : (f.count("Position") ? f["Position"] : f["Origin"]));
-  for (int a = 0; a < 3 && a < static_cast<int>(off.size()); ++a) origin[a] = off[a];
-  bool big = IsTrue(f.count("BinaryDataByteOrderMSB") ? f["BinaryDataByteOrderMSB"] : f["ElementByteOrderMSB"]);
-  bool compressed = f.count("CompressedData") && IsTrue(f["CompressedData"]);
+  for (int a = 0; a < 3 && a < static_cast<int>(off.size()); ++a) l.origin[a] = off[a];
+  l.big = IsTrue(f.count("BinaryDataByteOrderMSB") ? f["BinaryDataByteOrderMSB"] : f["ElementByteOrderMSB"]);
+  l.compressed = f.count("CompressedData") && IsTrue(f["CompressedData"]);
 
   // The volume is allocated only once its data are known to be there: a few bytes whose header
   // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
   SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": DimSize"));
-  const uint64_t count = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2];
-  auto make_volume = [&]() -> Result<Volume> {
-    auto v = MakeVolume(io::ModelType(elem), dims, spacing, path + ": DimSize");
-    if (v.ok()) v->origin = origin;
-    return v;
-  };
-  const uint64_t payload = count * io::ElemSize(elem);
+  l.data_file = f["ElementDataFile"];
+  l.header_size = f.count("HeaderSize") ? std::atoll(f["HeaderSize"].c_str()) : 0;
+  return l;
+}
 
-  std::string df = f["ElementDataFile"];
-  std::vector<uint8_t> storage;
-  const uint8_t* data;
-  size_t size;
-  std::string data_name = path;
+// The payload: LOCAL data after the header (`bytes` from `data_start`: the whole file when
+// `read`, otherwise only its header, of a file of `file_size` bytes) or the ElementDataFile (read
+// into out->storage when `read`), after HeaderSize (-1: the last `payload` bytes, unless
+// compressed).
+Status LocateMetaData(const std::string& path, const MetaLayout& l, const std::vector<uint8_t>& bytes,
+                      size_t data_start, uint64_t file_size, uint64_t payload, bool read, io::Payload* out) {
+  const std::string& df = l.data_file;
+  out->name = path;
   if (df == "LOCAL") {
-    data = bytes.data() + data_start;
-    size = bytes.size() - data_start;
+    out->offset = data_start;
+    out->size = (read ? bytes.size() : file_size) - data_start;
+    if (read) out->data = bytes.data() + data_start;
   } else {
     if (df == "LIST" || df.find('%') != std::string::npos || df.find(' ') != std::string::npos) {
       return Unsupported(path + ": ElementDataFile " + Quote(df) + " names several files; join them into one");
     }
-    data_name = df[0] == '/' ? df : io::DirName(path) + df;
-    auto d = io::ReadFile(data_name);
-    if (!d.ok()) {
-      if (d.status().code() == Code::kNotFound) {
-        // The name as the header gives it: Quote cuts the joined path under a long directory.
-        return NotFound(path + ": its data file " + Quote(df) + " does not exist; fix ElementDataFile");
+    out->name = df[0] == '/' ? df : io::DirName(path) + df;
+    auto missing = [&](const Status& st) -> Status {
+      if (st.code() != Code::kNotFound) return st;
+      // The name as the header gives it: Quote cuts the joined path under a long directory.
+      return NotFound(path + ": its data file " + Quote(df) + " does not exist; fix ElementDataFile");
+    };
+    if (read) {
+      auto d = io::ReadFile(out->name);
+      if (!d.ok()) return missing(d.status());
+      out->storage = std::move(d.value());
+      out->data = out->storage.data();
+      out->size = out->storage.size();
+    } else {
+      const uint64_t size = io::FileSize(out->name);
+      if (size == UINT64_MAX) {
+        auto probe = io::ReadFile(out->name, 0, 0);
+        return missing(probe.ok() ? IoError(out->name + ": cannot read") : probe.status());
       }
-      return d.status();
+      out->size = size;
     }
-    storage = std::move(d.value());
-    data = storage.data();
-    size = storage.size();
   }
-  long long header_size = f.count("HeaderSize") ? std::atoll(f["HeaderSize"].c_str()) : 0;
-  if (header_size == -1 && !compressed) {
-    if (size < payload) return Corrupt(data_name + ": data is truncated");
-    data += size - payload;
-    size = payload;
-  } else if (header_size > 0) {
-    if (static_cast<uint64_t>(header_size) > size) return Corrupt(data_name + ": shorter than HeaderSize");
-    data += header_size, size -= header_size;
+  if (l.header_size == -1 && !l.compressed) {
+    if (out->size < payload) return Corrupt(out->name + ": data is truncated");
+    out->Skip(out->size - payload);
+  } else if (l.header_size > 0) {
+    if (static_cast<uint64_t>(l.header_size) > out->size) return Corrupt(out->name + ": shorter than HeaderSize");
+    out->Skip(static_cast<uint64_t>(l.header_size));
   }
-  if (compressed) {
-    auto raw = io::Inflate(data, size, payload, data_name);
+  return Status::Ok();
+}
+
+// Uncompressed data: exactly `payload` bytes.
+Status CheckMetaSize(const io::Payload& in, uint64_t payload) {
+  if (in.size != payload) {
+    return Corrupt(in.name + ": " + (in.size < payload ? "data is truncated: " : "data is too long: ") +
+                   std::to_string(in.size) + " bytes, DimSize and ElementType need " + std::to_string(payload));
+  }
+  return Status::Ok();
+}
+
+uint64_t PayloadBytes(const MetaLayout& l) {
+  return static_cast<uint64_t>(l.dims[0]) * l.dims[1] * l.dims[2] * io::ElemSize(l.elem);
+}
+
+}  // namespace
+
+Result<Volume> ReadMetaImage(const std::string& path) {
+  auto file = io::ReadFile(path);
+  if (!file.ok()) return file.status();
+  const auto& bytes = file.value();
+  std::map<std::string, std::string> f;
+  size_t data_start = bytes.size();
+  bool ended = false;
+  SHASTRA_RETURN_IF_ERROR(ReadMetaFields(path, bytes, &f, &data_start, &ended));
+  auto layout = ReadMetaLayout(path, f);
+  if (!layout.ok()) return layout.status();
+  const MetaLayout& l = layout.value();
+  auto make_volume = [&]() -> Result<Volume> {
+    auto v = MakeVolume(io::ModelType(l.elem), l.dims, l.spacing, path + ": DimSize");
+    if (v.ok()) v->origin = l.origin;
+    return v;
+  };
+  const uint64_t payload = PayloadBytes(l);
+  io::Payload in;
+  SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, bytes, data_start, bytes.size(), payload, true, &in));
+  if (l.compressed) {
+    auto raw = io::Inflate(in.data, in.size, payload, in.name);
     if (!raw.ok()) return raw.status();
     auto vol = make_volume();
     if (!vol.ok()) return vol.status();
-    io::Convert(raw->data(), elem, big, &vol.value());
+    io::Convert(raw->data(), l.elem, l.big, &vol.value());
     return vol;
   }
-  if (size != payload) {
-    return Corrupt(data_name + ": " + (size < payload ? "data is truncated: " : "data is too long: ") +
-                   std::to_string(size) + " bytes, DimSize and ElementType need " + std::to_string(payload));
-  }
+  SHASTRA_RETURN_IF_ERROR(CheckMetaSize(in, payload));
   auto vol = make_volume();
   if (!vol.ok()) return vol.status();
-  io::Convert(data, elem, big, &vol.value());
+  io::Convert(in.data, l.elem, l.big, &vol.value());
   return vol;
+}
+
+Status io::LocateMetaImage(const std::string& path, Volume* geometry, VoxelLayout* layout) {
+  // The header as ReadMetaImage parses it, read only as far as its end.
+  std::map<std::string, std::string> f;
+  size_t data_start = 0;
+  auto parse = [&](const std::vector<uint8_t>& head, bool, bool* ended) -> Status {
+    f.clear();
+    return ReadMetaFields(path, head, &f, &data_start, ended);
+  };
+  uint64_t file_size = 0;
+  SHASTRA_RETURN_IF_ERROR(io::ParseHead(path, parse, &file_size));
+  auto layout_or = ReadMetaLayout(path, f);
+  if (!layout_or.ok()) return layout_or.status();
+  const MetaLayout& l = layout_or.value();
+  if (l.compressed) return NotMappable(path, "its data is compressed (CompressedData = True)");
+  if (!io::IsModelElem(l.elem)) {
+    return NotMappable(path, "its ElementType " + f["ElementType"] + " is converted to " +
+                                 ScalarTypeName(io::ModelType(l.elem)) + " on read");
+  }
+  const uint64_t payload = PayloadBytes(l);
+  io::Payload in;
+  SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, {}, data_start, file_size, payload, false, &in));
+  SHASTRA_RETURN_IF_ERROR(CheckMetaSize(in, payload));
+  auto geo = io::MakeGeometry(io::ModelType(l.elem), l.dims, l.spacing, path + ": DimSize");
+  if (!geo.ok()) return geo.status();
+  *geometry = std::move(geo.value());
+  geometry->origin = l.origin;
+  layout->path = in.name;
+  layout->file_size = in.offset + in.size;
+  layout->offset = in.offset;
+  layout->big_endian = l.big;
+  return Status::Ok();
 }
 
 }  // namespace shastra

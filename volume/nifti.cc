@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <limits>
 #include <mutex>
@@ -12,6 +13,7 @@
 #include <nifti2_io.h>
 
 #include "volume/io_internal.h"
+#include "volume/mapped.h"
 #include "volume/volume.h"
 
 namespace shastra {
@@ -56,6 +58,7 @@ struct HeaderFacts {
   int bitpix = 0;
   int64_t vox_offset = 0;
   bool single_file = true;  // "n+1"/"n+2" vs "ni1"/"ni2" (.hdr + .img)
+  bool gzipped = false;     // the file is a gzip stream (whatever its name)
 };
 
 // Reads the first bytes of the (possibly gzipped) file and checks them.
@@ -64,6 +67,7 @@ Status ReadHeader(const std::string& path, HeaderFacts* h) {
   if (!gz) return NotFound(path + ": cannot open (" + std::strerror(errno) + "); check the path");
   unsigned char buf[540];
   int got = gzread(gz, buf, sizeof buf);
+  h->gzipped = gzdirect(gz) == 0;
   gzclose(gz);
   if (got < 348) {
     return Corrupt(path + ": too short for a NIfTI header (" + std::to_string(std::max(got, 0)) +
@@ -117,37 +121,69 @@ Status ReadHeader(const std::string& path, HeaderFacts* h) {
   return Status::Ok();
 }
 
-}  // namespace
-
-Result<Volume> ReadNifti(const std::string& path) {
+// The checks ReadNifti makes before libnifti reads the file: a regular file, its header, a
+// supported datatype, at most 3 dimensions, sizes within bounds and (uncompressed single files)
+// no shorter than the header says.
+Status CheckNifti(const std::string& path, HeaderFacts* h, io::Elem* elem, Dims* dims, uint64_t* payload) {
   bool is_dir = false;  // libnifti and zlib open by name: a FIFO must not get that far
   SHASTRA_RETURN_IF_ERROR(io::CheckVolumePath(path, &is_dir));
   if (is_dir) return InvalidArgument(path + ": is a directory, expected a NIfTI file");
-  HeaderFacts h;
-  SHASTRA_RETURN_IF_ERROR(ReadHeader(path, &h));
-  io::Elem elem;
-  if (!NiftiElem(h.datatype, &elem)) {
-    return Unsupported(path + ": NIfTI datatype " + std::to_string(h.datatype) +
+  SHASTRA_RETURN_IF_ERROR(ReadHeader(path, h));
+  if (!NiftiElem(h->datatype, elem)) {
+    return Unsupported(path + ": NIfTI datatype " + std::to_string(h->datatype) +
                        " is not supported; use an integer or float scalar type");
   }
-  for (int i = 4; i <= h.dim[0]; ++i) {
-    if (h.dim[i] > 1) {
-      return Unsupported(path + ": has " + std::to_string(h.dim[0]) + " dimensions (dim[" + std::to_string(i) +
-                         "] = " + std::to_string(h.dim[i]) + "); extract one 3D volume first (e.g. fslroi)");
+  for (int i = 4; i <= h->dim[0]; ++i) {
+    if (h->dim[i] > 1) {
+      return Unsupported(path + ": has " + std::to_string(h->dim[0]) + " dimensions (dim[" + std::to_string(i) +
+                         "] = " + std::to_string(h->dim[i]) + "); extract one 3D volume first (e.g. fslroi)");
     }
   }
-  Dims dims{h.dim[1], h.dim[0] >= 2 ? h.dim[2] : 1, h.dim[0] >= 3 ? h.dim[3] : 1};
+  *dims = Dims{h->dim[1], h->dim[0] >= 2 ? h->dim[2] : 1, h->dim[0] >= 3 ? h->dim[3] : 1};
   // Check the sizes without allocating: a short file whose header claims 4000^3 voxels must
   // fail as truncated below, not allocate 64 GB (or die of bad_alloc) here.
-  SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": dim"));
-  const uint64_t payload = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem);
-  if (!io::EndsWith(io::Lower(path), ".gz") && h.single_file) {
+  SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(*elem), *dims, path + ": dim"));
+  *payload = static_cast<uint64_t>((*dims)[0]) * (*dims)[1] * (*dims)[2] * io::ElemSize(*elem);
+  if (!io::EndsWith(io::Lower(path), ".gz") && h->single_file) {
     uint64_t size = io::FileSize(path);
-    if (size != UINT64_MAX && size < static_cast<uint64_t>(h.vox_offset) + payload) {
+    if (size != UINT64_MAX && size < static_cast<uint64_t>(h->vox_offset) + *payload) {
       return Corrupt(path + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
-                     std::to_string(h.vox_offset + payload) + " (vox_offset " + std::to_string(h.vox_offset) + " + data)");
+                     std::to_string(h->vox_offset + *payload) + " (vox_offset " + std::to_string(h->vox_offset) +
+                     " + data)");
     }
   }
+  return Status::Ok();
+}
+
+// Spacing (|pixdim|, 1 where unusable or for a single slice) and origin (the qform offset) as
+// libnifti gives them.
+void NiftiGeometry(const nifti_image* nim, const Dims& dims, Vec3d* spacing, Vec3d* origin) {
+  *spacing = {std::fabs(nim->dx), std::fabs(nim->dy), std::fabs(nim->dz)};
+  for (auto& s : *spacing) if (!(s > 0) || !std::isfinite(s)) s = 1;
+  if (dims[2] == 1) (*spacing)[2] = 1;
+  *origin = {nim->qoffset_x, nim->qoffset_y, nim->qoffset_z};
+}
+
+// Whether scl_slope/scl_inter change the stored values.
+bool NiftiScaled(const nifti_image* nim) {
+  const double slope = nim->scl_slope, inter = nim->scl_inter;
+  return std::isfinite(slope) && slope != 0 && !(slope == 1 && inter == 0);
+}
+
+// A nifti_image freed when it goes out of scope.
+struct NiftiFree {
+  nifti_image* p;
+  ~NiftiFree() { nifti_image_free(p); }
+};
+
+}  // namespace
+
+Result<Volume> ReadNifti(const std::string& path) {
+  HeaderFacts h;
+  io::Elem elem;
+  Dims dims;
+  uint64_t payload = 0;
+  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload));
 
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
@@ -157,20 +193,16 @@ Result<Volume> ReadNifti(const std::string& path) {
     return Corrupt(path + ": libnifti could not read the image data; the file is truncated or damaged" +
                    std::string(h.single_file ? "" : " (or its .img data file is missing)"));
   }
-  struct Free {
-    nifti_image* p;
-    ~Free() { nifti_image_free(p); }
-  } guard{nim};
-  Vec3d spacing{std::fabs(nim->dx), std::fabs(nim->dy), std::fabs(nim->dz)};
-  for (auto& s : spacing) if (!(s > 0) || !std::isfinite(s)) s = 1;
-  if (dims[2] == 1) spacing[2] = 1;
+  NiftiFree guard{nim};
+  Vec3d spacing, origin;
+  NiftiGeometry(nim, dims, &spacing, &origin);
 
   const double slope = nim->scl_slope, inter = nim->scl_inter;
-  const bool scaled = std::isfinite(slope) && slope != 0 && !(slope == 1 && inter == 0);
+  const bool scaled = NiftiScaled(nim);
   auto raw = MakeVolume(io::ModelType(elem), dims, spacing, path + ": dim");
   if (!raw.ok()) return raw.status();
   io::Convert(static_cast<const uint8_t*>(nim->data), elem, io::HostIsBigEndian(), &raw.value());
-  raw->origin = {nim->qoffset_x, nim->qoffset_y, nim->qoffset_z};
+  raw->origin = origin;
   if (!scaled) return raw;
 
   // Apply scl_slope/scl_inter. Keep an integer type when the scaled values are whole numbers
@@ -198,6 +230,53 @@ Result<Volume> ReadNifti(const std::string& path) {
     }
   }
   return out;
+}
+
+Status io::LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* layout) {
+  HeaderFacts h;
+  io::Elem elem;
+  Dims dims;
+  uint64_t payload = 0;
+  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload));
+  if (io::EndsWith(io::Lower(path), ".gz") || h.gzipped) return NotMappable(path, "its data is gzip-compressed");
+  if (!h.single_file) return NotMappable(path, "its data is in a separate .img file");
+  if (!io::IsModelElem(elem)) {
+    return NotMappable(path, std::string("its datatype ") + io::ElemName(elem) + " is converted to " +
+                                 ScalarTypeName(io::ModelType(elem)) + " on read");
+  }
+  // The header as libnifti reads it for ReadNifti, without the data.
+  std::lock_guard<std::mutex> lock(NiftiMutex());
+  nifti_set_debug_level(0);
+  nifti_image* nim = nifti_image_read(path.c_str(), 0);
+  if (!nim) return Corrupt(path + ": libnifti could not read the header; the file is damaged");
+  NiftiFree guard{nim};
+  if (NiftiScaled(nim)) {
+    char scaling[96];
+    std::snprintf(scaling, sizeof scaling, "scl_slope %g, scl_inter %g", nim->scl_slope, nim->scl_inter);
+    return NotMappable(path, std::string("its values are scaled on read (") + scaling + ")");
+  }
+  const uint64_t size = io::FileSize(path);
+  if (size == UINT64_MAX) return IoError(path + ": cannot examine the file");
+  // As libnifti reads: a negative offset means the data end the file.
+  const uint64_t offset = nim->iname_offset >= 0 ? static_cast<uint64_t>(nim->iname_offset)
+                          : size >= payload     ? size - payload
+                                                : 0;
+  if (size < offset + payload) {
+    return Corrupt(path + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
+                   std::to_string(offset + payload) + " (vox_offset " + std::to_string(offset) + " + data)");
+  }
+  Vec3d spacing, origin;
+  NiftiGeometry(nim, dims, &spacing, &origin);
+  auto geo = io::MakeGeometry(io::ModelType(elem), dims, spacing, path + ": dim");
+  if (!geo.ok()) return geo.status();
+  *geometry = std::move(geo.value());
+  geometry->origin = origin;
+  layout->path = path;
+  layout->file_size = size;
+  layout->offset = offset;
+  // byteorder is the file's, in the library's terms for byte orders (nifti_short_order: the host's).
+  layout->big_endian = nim->byteorder == nifti_short_order() ? io::HostIsBigEndian() : !io::HostIsBigEndian();
+  return Status::Ok();
 }
 
 }  // namespace shastra

@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "volume/io_internal.h"
+#include "volume/mapped.h"
 #include "volume/volume.h"
 
 namespace shastra {
@@ -92,8 +93,10 @@ std::string FormatDouble(double v) {
 
 // The header's fields (keys lower case, aliases resolved): the lines up to the first empty line
 // (or the end of the file for a detached header); *data_start is where attached data begins.
+// *ended (when given): the empty line was seen, so that `bytes` may be only the file's first lines.
 Status ReadHeaderFields(const std::string& path, const std::vector<uint8_t>& bytes,
-                        std::map<std::string, std::string>* out, size_t* out_data_start) {
+                        std::map<std::string, std::string>* out, size_t* out_data_start,
+                        bool* ended = nullptr) {
   std::map<std::string, std::string>& fields = *out;
   size_t pos = 0, data_start = bytes.size();
   int line_no = 0;
@@ -111,6 +114,7 @@ Status ReadHeaderFields(const std::string& path, const std::vector<uint8_t>& byt
     }
     if (line.empty()) {
       data_start = std::min(pos, bytes.size());
+      if (ended) *ended = true;
       break;
     }
     if (line[0] == '#') continue;
@@ -253,60 +257,91 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
   return out;
 }
 
-// The payload bytes, from the attached data or the detached data file (read into *storage),
-// after the line and byte skips (a byte skip of -1 is applied by the caller).
-struct Payload {
-  std::vector<uint8_t> storage;
-  const uint8_t* data = nullptr;
-  size_t size = 0;
-  std::string name;  // the file they are in, for messages
-};
-
+// The payload: the attached data after the header (`bytes` from `data_start`: the whole file when
+// `read`, otherwise only its header, of a file of `file_size` bytes) or the detached data file
+// (read into out->storage when `read`), after the line and byte skips (a byte skip of -1 is
+// applied by FitRawPayload). Located without reading, a line skip reads the data a piece at a time.
 Status LocatePayload(const std::string& path, const std::map<std::string, std::string>& fields,
-                     const std::vector<uint8_t>& bytes, size_t data_start, const NrrdLayout& layout, Payload* out) {
-  std::vector<uint8_t>& storage = out->storage;
-  const uint8_t*& data = out->data;
-  size_t& data_size = out->size;
-  std::string& data_name = out->name;
-  data_name = path;
+                     const std::vector<uint8_t>& bytes, size_t data_start, uint64_t file_size,
+                     const NrrdLayout& layout, bool read, io::Payload* out) {
+  out->name = path;
   const long long line_skip = layout.line_skip, byte_skip = layout.byte_skip;
   if (auto it = fields.find("data file"); it != fields.end()) {
     if (it->second.find('%') != std::string::npos || Words(it->second).size() > 1) {
       return Unsupported(path + ": data file " + Quote(it->second) +
                          " names several files; join them into one data file");
     }
-    data_name = it->second[0] == '/' ? it->second : io::DirName(path) + it->second;
-    auto df = io::ReadFile(data_name);
-    if (!df.ok()) {
-      if (df.status().code() == Code::kNotFound) {
-        // Quote the name as the header gives it: Quote cuts long text, and the joined path
-        // would lose the file name under a long directory.
-        return NotFound(path + ": its data file " + Quote(it->second) + " does not exist; " +
-                        "keep the .nhdr next to its data or fix 'data file:'");
+    out->name = it->second[0] == '/' ? it->second : io::DirName(path) + it->second;
+    auto missing = [&](const Status& st) -> Status {
+      if (st.code() != Code::kNotFound) return st;
+      // Quote the name as the header gives it: Quote cuts long text, and the joined path would
+      // lose the file name under a long directory.
+      return NotFound(path + ": its data file " + Quote(it->second) + " does not exist; " +
+                      "keep the .nhdr next to its data or fix 'data file:'");
+    };
+    if (read) {
+      auto df = io::ReadFile(out->name);
+      if (!df.ok()) return missing(df.status());
+      out->storage = std::move(df.value());
+      out->data = out->storage.data();
+      out->size = out->storage.size();
+    } else {
+      const uint64_t size = io::FileSize(out->name);
+      if (size == UINT64_MAX) {
+        auto probe = io::ReadFile(out->name, 0, 0);
+        return missing(probe.ok() ? IoError(out->name + ": cannot read") : probe.status());
       }
-      return df.status();
+      out->size = size;
     }
-    storage = std::move(df.value());
-    data = storage.data();
-    data_size = storage.size();
   } else {
     if (io::EndsWith(io::Lower(path), ".nhdr")) {
       return Corrupt(path + ": a detached header (.nhdr) needs a 'data file:' field");
     }
-    data = bytes.data() + data_start;
-    data_size = bytes.size() - data_start;
+    out->offset = data_start;
+    out->size = (read ? bytes.size() : file_size) - data_start;
+    if (read) out->data = bytes.data() + data_start;
   }
   for (long long l = 0; l < line_skip; ++l) {
-    const void* nl = std::memchr(data, '\n', data_size);
-    if (!nl) return Corrupt(data_name + ": fewer lines than 'line skip' says");
-    size_t adv = static_cast<const uint8_t*>(nl) - data + 1;
-    data += adv, data_size -= adv;
+    uint64_t line = 0;  // bytes up to and including the next '\n'
+    if (read) {
+      const void* nl = out->size > 0 ? std::memchr(out->data, '\n', out->size) : nullptr;
+      if (nl) line = static_cast<const uint8_t*>(nl) - out->data + 1;
+    } else {
+      constexpr uint64_t kPiece = uint64_t{64} << 10;
+      for (uint64_t at = 0; at < out->size && line == 0; at += kPiece) {
+        auto piece = io::ReadFile(out->name, out->offset + at, std::min(kPiece, out->size - at));
+        if (!piece.ok()) return piece.status();
+        const void* nl = std::memchr(piece->data(), '\n', piece->size());
+        if (nl) line = at + (static_cast<const uint8_t*>(nl) - piece->data()) + 1;
+      }
+    }
+    if (line == 0) return Corrupt(out->name + ": fewer lines than 'line skip' says");
+    out->Skip(line);
   }
   if (byte_skip > 0) {
-    if (static_cast<uint64_t>(byte_skip) > data_size) return Corrupt(data_name + ": shorter than 'byte skip'");
-    data += byte_skip, data_size -= byte_skip;
+    if (static_cast<uint64_t>(byte_skip) > out->size) return Corrupt(out->name + ": shorter than 'byte skip'");
+    out->Skip(static_cast<uint64_t>(byte_skip));
   }
+  return Status::Ok();
+}
 
+// Raw data: exactly `payload` bytes after the skips, or the last `payload` bytes for a byte skip of -1.
+Status FitRawPayload(const NrrdLayout& l, uint64_t payload, io::Payload* in) {
+  if (l.byte_skip == -1) {
+    if (in->size < payload) {
+      return Corrupt(in->name + ": data is truncated: " + std::to_string(in->size) + " bytes, expected " +
+                     std::to_string(payload));
+    }
+    in->Skip(in->size - payload);
+  }
+  if (in->size < payload) {
+    return Corrupt(in->name + ": data is truncated: " + std::to_string(in->size) + " bytes, the sizes and type need " +
+                   std::to_string(payload));
+  }
+  if (in->size > payload) {
+    return Corrupt(in->name + ": data has " + std::to_string(in->size) + " bytes, more than the " +
+                   std::to_string(payload) + " the sizes and type give; check sizes/type (or use 'byte skip: -1')");
+  }
   return Status::Ok();
 }
 
@@ -370,40 +405,62 @@ Result<Volume> ReadNrrd(const std::string& path) {
     return v;
   };
   const uint64_t payload = count * io::ElemSize(elem);
-  Payload in;
-  SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, bytes, data_start, l, &in));
-  const uint8_t* data = in.data;
-  size_t data_size = in.size;
-  const std::string& data_name = in.name;
-  if (encoding == "ascii") return DecodeAscii(data, data_size, data_name, count, make_volume);
+  io::Payload in;
+  SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, bytes, data_start, bytes.size(), l, true, &in));
+  if (encoding == "ascii") return DecodeAscii(in.data, in.size, in.name, count, make_volume);
   if (encoding == "gzip") {
-    auto raw = io::Inflate(data, data_size, payload, data_name);
+    auto raw = io::Inflate(in.data, in.size, payload, in.name);
     if (!raw.ok()) return raw.status();
     auto vol = make_volume();
     if (!vol.ok()) return vol.status();
     io::Convert(raw->data(), elem, big, &vol.value());
     return vol;
   }
-  if (l.byte_skip == -1) {
-    if (data_size < payload) {
-      return Corrupt(data_name + ": data is truncated: " + std::to_string(data_size) + " bytes, expected " +
-                     std::to_string(payload));
-    }
-    data += data_size - payload;
-    data_size = payload;
-  }
-  if (data_size < payload) {
-    return Corrupt(data_name + ": data is truncated: " + std::to_string(data_size) + " bytes, the sizes and type need " +
-                   std::to_string(payload));
-  }
-  if (data_size > payload) {
-    return Corrupt(data_name + ": data has " + std::to_string(data_size) + " bytes, more than the " +
-                   std::to_string(payload) + " the sizes and type give; check sizes/type (or use 'byte skip: -1')");
-  }
+  SHASTRA_RETURN_IF_ERROR(FitRawPayload(l, payload, &in));
   auto vol = make_volume();
   if (!vol.ok()) return vol.status();
-  io::Convert(data, elem, big, &vol.value());
+  io::Convert(in.data, elem, big, &vol.value());
   return vol;
+}
+
+Status io::LocateNrrd(const std::string& path, Volume* geometry, VoxelLayout* layout) {
+  // The header as ReadNrrd parses it, read only as far as its end.
+  std::map<std::string, std::string> fields;
+  size_t data_start = 0;
+  auto parse = [&](const std::vector<uint8_t>& head, bool whole, bool* ended) -> Status {
+    if (head.size() < 8 && !whole) return Status::Ok();  // not yet the magic's 8 bytes
+    if (head.size() < 8 || std::memcmp(head.data(), "NRRD000", 7) != 0) {
+      return Corrupt(path + ": not a NRRD file (it does not start with 'NRRD000')");
+    }
+    fields.clear();
+    data_start = head.size();
+    return ReadHeaderFields(path, head, &fields, &data_start, ended);
+  };
+  uint64_t file_size = 0;
+  SHASTRA_RETURN_IF_ERROR(io::ParseHead(path, parse, &file_size));
+  auto layout_or = ReadLayout(path, fields);
+  if (!layout_or.ok()) return layout_or.status();
+  const NrrdLayout& l = layout_or.value();
+  if (l.encoding != "raw") {
+    return NotMappable(path, l.encoding == "gzip" ? "its data is gzip-compressed" : "its data is ascii text");
+  }
+  if (!io::IsModelElem(l.elem)) {
+    return NotMappable(path, std::string("its type ") + io::ElemName(l.elem) + " is converted to " +
+                                 ScalarTypeName(io::ModelType(l.elem)) + " on read");
+  }
+  const uint64_t payload = static_cast<uint64_t>(l.dims[0]) * l.dims[1] * l.dims[2] * io::ElemSize(l.elem);
+  io::Payload in;
+  SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, {}, data_start, file_size, l, false, &in));
+  SHASTRA_RETURN_IF_ERROR(FitRawPayload(l, payload, &in));
+  auto geo = io::MakeGeometry(io::ModelType(l.elem), l.dims, l.spacing, path + ": sizes");
+  if (!geo.ok()) return geo.status();
+  *geometry = std::move(geo.value());
+  geometry->origin = l.origin;
+  layout->path = in.name;
+  layout->file_size = in.offset + in.size;
+  layout->offset = in.offset;
+  layout->big_endian = l.big;
+  return Status::Ok();
 }
 
 Status WriteNrrd(const Volume& v, const std::string& path, bool gzip, const WriteProgress& progress) {

@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "volume/io_internal.h"
+#include "volume/mapped.h"
 
 namespace shastra {
 
@@ -71,8 +72,7 @@ Status CheckVolumeSize(ScalarType type, const Dims& dims, std::string_view what)
   return Status::Ok();
 }
 
-Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
-                          std::string_view what) {
+Result<Volume> io::MakeGeometry(ScalarType type, const Dims& dims, const Vec3d& spacing, std::string_view what) {
   SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(type, dims, what));
   for (int a = 0; a < 3; ++a) {
     if (!(spacing[a] > 0) || !std::isfinite(spacing[a])) {
@@ -84,7 +84,13 @@ Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacin
   v.type = type;
   v.dims = dims;
   v.spacing = spacing;
-  v.data.assign(v.voxel_count() * ScalarSize(type), 0);
+  return v;
+}
+
+Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
+                          std::string_view what) {
+  auto v = io::MakeGeometry(type, dims, spacing, what);
+  if (v.ok()) v->data.assign(v->voxel_count() * ScalarSize(type), 0);
   return v;
 }
 
@@ -202,10 +208,14 @@ Result<Vec3d> ParseSpacing(std::string_view text) {
   return s;
 }
 
-Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout) {
-  auto vol = MakeVolume(layout.type, layout.dims, {1, 1, 1}, path + ": --raw sizes");
+namespace {
+
+// The checks ReadRaw makes before reading: the layout's sizes, and a file of exactly the size
+// they give. *geometry: the volume's type, dims and spacing, no data; *file_size: that size.
+Status CheckRaw(const std::string& path, const RawLayout& layout, Volume* geometry, uint64_t* file_size) {
+  auto vol = io::MakeGeometry(layout.type, layout.dims, {1, 1, 1}, path + ": --raw sizes");
   if (!vol.ok()) return vol.status();
-  const uint64_t need = vol->data.size();
+  const uint64_t need = vol->voxel_count() * ScalarSize(layout.type);
   const uint64_t have = io::FileSize(path);
   if (have == UINT64_MAX) {
     auto probe = io::ReadFile(path, 0, 0);
@@ -218,14 +228,43 @@ Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout) {
                    " bytes, the layout needs " + std::to_string(need + layout.header_bytes) +
                    "; check the sizes and type");
   }
+  *geometry = std::move(vol.value());
+  *file_size = have;
+  return Status::Ok();
+}
+
+}  // namespace
+
+Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout) {
+  Volume vol;
+  uint64_t file_size = 0;
+  SHASTRA_RETURN_IF_ERROR(CheckRaw(path, layout, &vol, &file_size));
+  const uint64_t need = vol.voxel_count() * ScalarSize(layout.type);
   auto bytes = io::ReadFile(path, layout.header_bytes, need);
   if (!bytes.ok()) return bytes.status();
-  io::Elem e = layout.type == ScalarType::kU8    ? io::Elem::kU8
-               : layout.type == ScalarType::kU16 ? io::Elem::kU16
-               : layout.type == ScalarType::kI16 ? io::Elem::kI16
-                                                 : io::Elem::kF32;
-  io::Convert(bytes->data(), e, layout.big_endian, &vol.value());
+  vol.data.assign(need, 0);
+  io::Convert(bytes->data(), io::ElemOf(layout.type), layout.big_endian, &vol);
   return vol;
+}
+
+Status io::LocateRaw(const std::string& path, const RawLayout& raw, Volume* geometry, VoxelLayout* layout) {
+  SHASTRA_RETURN_IF_ERROR(CheckRaw(path, raw, geometry, &layout->file_size));
+  layout->path = path;
+  layout->offset = raw.header_bytes;
+  layout->big_endian = raw.big_endian;
+  return Status::Ok();
+}
+
+Result<io::Format> io::ChooseFormat(const std::string& path, const ReadOptions& options, bool is_dir) {
+  if (options.raw) return Format::kRaw;
+  if (is_dir) return Format::kDicomDir;
+  std::string lower = io::Lower(path);
+  if (io::EndsWith(lower, ".nii") || io::EndsWith(lower, ".nii.gz")) return Format::kNifti;
+  if (io::EndsWith(lower, ".nrrd") || io::EndsWith(lower, ".nhdr")) return Format::kNrrd;
+  if (io::EndsWith(lower, ".mhd") || io::EndsWith(lower, ".mha")) return Format::kMetaImage;
+  if (io::EndsWith(lower, ".dcm")) return Format::kDicomFile;
+  return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .nrrd/.nhdr, .mhd/.mha, "
+                            "a DICOM directory, or --raw WxHxD:TYPE[:le|be] for a headerless file");
 }
 
 Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
@@ -233,20 +272,17 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
   // Whatever its name says, a FIFO, socket or device is refused here, before any reader opens it.
   bool is_dir = false;
   SHASTRA_RETURN_IF_ERROR(io::CheckVolumePath(path, &is_dir));
-  if (options.raw) {
-    result = ReadRaw(path, options.raw_layout);
-  } else if (is_dir) {
-    result = ReadDicomSeries(path);
-  } else {
-    std::string lower = io::Lower(path);
-    if (io::EndsWith(lower, ".nii") || io::EndsWith(lower, ".nii.gz")) result = ReadNifti(path);
-    else if (io::EndsWith(lower, ".nrrd") || io::EndsWith(lower, ".nhdr")) result = ReadNrrd(path);
-    else if (io::EndsWith(lower, ".mhd") || io::EndsWith(lower, ".mha")) result = ReadMetaImage(path);
-    else if (io::EndsWith(lower, ".dcm")) result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path));
-    else {
-      return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .nrrd/.nhdr, .mhd/.mha, "
-                                "a DICOM directory, or --raw WxHxD:TYPE[:le|be] for a headerless file");
-    }
+  auto format = io::ChooseFormat(path, options, is_dir);
+  if (!format.ok()) return format.status();
+  switch (format.value()) {
+    case io::Format::kRaw: result = ReadRaw(path, options.raw_layout); break;
+    case io::Format::kDicomDir: result = ReadDicomSeries(path); break;
+    case io::Format::kDicomFile:
+      result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path));
+      break;
+    case io::Format::kNifti: result = ReadNifti(path); break;
+    case io::Format::kNrrd: result = ReadNrrd(path); break;
+    case io::Format::kMetaImage: result = ReadMetaImage(path); break;
   }
   if (result.ok() && options.has_spacing) result->spacing = options.spacing;
   return result;
