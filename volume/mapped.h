@@ -35,7 +35,7 @@ struct VoxelLayout {
   std::string path;         // the file holding the voxels: absolute, links resolved (realpath)
   uint64_t file_size = 0;   // its size in bytes when located
   uint64_t offset = 0;      // where the voxels start; voxel_count * ScalarSize(type) bytes follow
-  bool big_endian = false;  // their byte order
+  bool big_endian = false;  // their byte order (false for u8, whatever the header says)
 };
 
 // Fills *geometry (type, dims, spacing, origin; data left empty) and *layout when the voxels of
