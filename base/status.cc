@@ -12,6 +12,7 @@ const char* CodeName(Code code) {
     case Code::kIoError: return "io-error";
     case Code::kTooLarge: return "too-large";
     case Code::kInternal: return "internal";
+    case Code::kUnavailable: return "unavailable";
   }
   return "unknown";
 }

@@ -22,6 +22,7 @@ enum class Code {
   kIoError,          // the operating system refused a read or write
   kTooLarge,         // a size exceeds a configured limit
   kInternal,         // a bug: an invariant did not hold
+  kUnavailable,      // a resource named by a peer cannot be used here (a file a server does not serve)
 };
 
 // Stable lower-case code word, e.g. "corrupt"; used in messages and on the wire.
@@ -51,6 +52,7 @@ inline Status Unsupported(std::string m) { return Status(Code::kUnsupported, std
 inline Status IoError(std::string m) { return Status(Code::kIoError, std::move(m)); }
 inline Status TooLarge(std::string m) { return Status(Code::kTooLarge, std::move(m)); }
 inline Status Internal(std::string m) { return Status(Code::kInternal, std::move(m)); }
+inline Status Unavailable(std::string m) { return Status(Code::kUnavailable, std::move(m)); }
 
 // A value of T or the Status saying why there is none. Access value() only when ok().
 template <typename T>

@@ -5,12 +5,16 @@
 // (DecodeCellRequest), then PrepareCell (admit into the cache and the assembled volumes) and,
 // when that succeeds, RenderPreparedCell. Blocks reuse hashes sent earlier in the same input, at
 // other positions, with other types and extents; coded data is either right or the fuzzer's
-// bytes. Volumes and images are tiny, and at most one cell an input (the one it picks) is cast, so
+// bytes. Mode 2 names a small file under the run's --data-root (right or wrong size, offset and
+// byte order, its blocks' right hashes or others) or a path outside it. Volumes and images are tiny, and at most one cell an input (the one it picks) is cast, so
 // that an input costs little more than one small cast. It must never crash, read out of bounds,
 // leak, or return a result of the wrong size.
 #include <fuzzer/FuzzedDataProvider.h>
+#include <stdlib.h>
 
 #include <cstdint>
+#include <cstdio>
+#include <string>
 #include <vector>
 
 #include "renderd/protocol.h"
@@ -25,6 +29,31 @@ namespace {
 
 constexpr uint64_t kCache = 16 << 10;     // bytes of blocks, and as much for assembled volumes
 constexpr uint64_t kMaxBrick = 64 << 10;  // this run's --max-cell-mb
+
+// The run's data root and the one file in it (12^3 four-byte voxels after up to 64 bytes).
+struct SourceFile {
+  std::string dir, path;
+  std::vector<uint8_t> bytes;
+  SourceFile() {
+    char tmpl[] = "/tmp/renderd_fuzz.XXXXXX";
+    if (!::mkdtemp(tmpl)) __builtin_trap();
+    dir = tmpl;
+    path = dir + "/volume.raw";
+    bytes.resize(12 * 12 * 12 * 4 + 64);
+    for (size_t i = 0; i < bytes.size(); ++i) bytes[i] = static_cast<uint8_t>((i * 31 + 7) >> 3);
+    FILE* f = std::fopen(path.c_str(), "wb");
+    if (!f || std::fwrite(bytes.data(), 1, bytes.size(), f) != bytes.size()) __builtin_trap();
+    std::fclose(f);
+  }
+  ~SourceFile() {
+    std::remove(path.c_str());
+    std::remove(dir.c_str());
+  }
+};
+const SourceFile& Source() {
+  static const SourceFile file;
+  return file;
+}
 
 struct Sent {
   xdr::BlockHash hash;
@@ -95,7 +124,15 @@ void Footprint(FuzzedDataProvider& in, xdr::CellRequest* m) {
 }
 
 void Blocks(FuzzedDataProvider& in, std::vector<Sent>* sent, xdr::CellRequest* m) {
-  m->mode = 1;
+  m->mode = in.ConsumeIntegralInRange(0, 3) == 0 ? 2 : 1;
+  if (m->mode == 2) {
+    const SourceFile& f = Source();
+    const int where = in.ConsumeIntegralInRange(0, 7);
+    m->source.path = where == 0 ? "/etc/passwd" : where == 1 ? f.dir + "/../volume.raw" : where == 2 ? f.dir + "/none" : f.path;
+    m->source.size = f.bytes.size() + (in.ConsumeIntegralInRange(0, 7) == 0 ? 1 : 0);
+    m->source.offset = in.ConsumeIntegralInRange(0, 64);
+    m->source.big_endian = in.ConsumeBool();
+  }
   for (int a = 0; a < 3; ++a) {
     m->box[a] = in.ConsumeIntegralInRange<int64_t>(0, m->dims[a] - 1);
     m->box[a + 3] = in.ConsumeIntegralInRange<int64_t>(m->box[a] + 1, m->dims[a]);
@@ -118,6 +155,15 @@ void Blocks(FuzzedDataProvider& in, std::vector<Sent>* sent, xdr::CellRequest* m
       const auto raw = Voxels(in, static_cast<size_t>(ext[0] * ext[1] * ext[2]) * ScalarSize(type));
       b.hash = HashBlock(type, ext, raw.data(), raw.size());
       b.has_data = how != 2;
+      if (m->mode == 2 && how == 2) {
+        // To be read from the file: mostly with the hash of what is there.
+        b.has_data = 2;
+        if (ext[0] > 0 && m->source.offset + static_cast<uint64_t>(m->dims[0] * m->dims[1] * m->dims[2]) * ScalarSize(type) <=
+                              Source().bytes.size() && in.ConsumeIntegralInRange(0, 3) != 0) {
+          const auto there = ReadSourceBlock(Source().bytes.data() + m->source.offset, *m, b);
+          b.hash = HashBlock(type, ext, there.data(), there.size());
+        }
+      }
       if (b.has_data) {
         b.raw_size = raw.size();
         b.data = xdr::Encode(static_cast<xdr::Codec>(m->codec), raw.data(), raw.size(), ValueSize(*m));
@@ -135,6 +181,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   FuzzedDataProvider in(data, size);
   BlockCache cache(kCache);
   VolumeStore volumes(kCache);
+  SourceFiles sources({Source().dir});
   std::vector<Sent> sent;
   bool cast = false;
   for (int step = 0; step < 8 && in.remaining_bytes() > 0; ++step) {
@@ -147,7 +194,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     xdr::Header h;
     xdr::CellRequest got;
     if (!xdr::DecodeHeader(&d, &h) || !xdr::DecodeCellRequest(&d, &got)) continue;
-    auto prepared = PrepareCell(std::move(got), &cache, kMaxBrick, &volumes);
+    auto prepared = PrepareCell(std::move(got), &cache, kMaxBrick, &volumes, &sources);
     if (!prepared.ok() || cast || !in.ConsumeBool()) continue;
     cast = true;
     auto result = RenderPreparedCell(prepared.value(), 1);

@@ -84,11 +84,15 @@ struct Coordinator::Impl {
     uint32_t version = 0;
     const Volume* queried = nullptr;  // the volume whose blocks `held` was last synchronized for
     HeldSet held;
+    bool no_source = false;           // it said it cannot read the volume's file: send the data
     uint32_t next_id = 1;
   };
   DistributedOptions options;
   std::vector<Server> servers;
-  std::shared_ptr<const Volume> volume;
+  std::shared_ptr<const Volume> volume;      // its geometry (the data is empty for a mapped file)
+  std::shared_ptr<const MappedVolume> mapped;  // data by reference: the file, else null
+  VoxelView voxels;                          // where the voxels lie
+  xdr::WireSource source;                    // with `mapped`: what requests name
   BlockIndex index;
   int wake_fd = -1;
   // Seconds each cell took last frame (by rectangle): the next frame's scheduling order.
@@ -111,6 +115,7 @@ struct Coordinator::Impl {
     sv->version = sv->conn->version();
     sv->queried = nullptr;
     sv->held.Reset(0);
+    sv->no_source = false;
     return Status::Ok();
   }
 
@@ -136,6 +141,7 @@ struct Coordinator::Impl {
       if (state.held[i]) sv->held.Insert(index.hashes[i], 0, BlockBytes(i));
     }
     sv->queried = volume.get();
+    sv->no_source = false;
     return Status::Ok();
   }
 
@@ -150,7 +156,7 @@ struct Coordinator::Impl {
   // One frame, as the server threads share it.
   struct Frame {
     const RenderSettings& settings;
-    const Volume& volume;
+    const Volume& volume;  // the geometry; the voxels are Impl::voxels
     const std::vector<Rect>& work;
     const std::vector<CellFootprint>& footprints;
     const std::vector<std::vector<size_t>>& blocks;  // each cell's cache blocks (cache mode; else empty)
@@ -168,6 +174,8 @@ struct Coordinator::Impl {
   // Sends one cell: the blocks its footprint needs, with the data of those the server lacks (or
   // of all of them: all_data), or its footprint voxels inline (protocol version 1, no cache).
   Status SendCell(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data);
+  // Both Render overloads.
+  Result<RenderedImage> RenderFrame(const RenderSettings& settings, DistributedStats* stats, const Progress& progress);
   // The frame's cells that need a server (their frustum meets the volume), heaviest first, and
   // their footprints.
   void Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo, std::vector<Rect>* work,
@@ -177,6 +185,7 @@ struct Coordinator::Impl {
     uint32_t id;
     size_t cell;
     bool all_data;
+    bool by_file;  // a mode 2 request: the server was to read the blocks it lacks from the file
   };
   // SendCell, noting the cell as outstanding first (so a failed send puts it back in the queue).
   Status Send(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data, std::deque<Sent>* outstanding);
@@ -200,19 +209,28 @@ Coordinator::~Coordinator() {
 
 Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data) {
   xdr::CellRequest req;
-  size_t nsent = 0, nref = 0;
+  size_t nsent = 0, nref = 0, nfile = 0;
   if (blocks) {
     const std::vector<size_t>& need = f.blocks[cell];
+    // By reference, the blocks the server lacks are named for it to read from the file.
+    const bool by_file = mapped && !sv.no_source && !all_data;
     std::vector<bool> send(need.size());
     for (size_t k = 0; k < need.size(); ++k) {
       send[k] = all_data || !sv.held.Find(index.hashes[need[k]]);
       if (send[k]) sv.held.Insert(index.hashes[need[k]], 0, BlockBytes(need[k]));
-      (send[k] ? nsent : nref) += 1;
+      (send[k] ? (by_file ? nfile : nsent) : nref) += 1;
     }
-    req = MakeBlockCellRequest(f.volume, f.settings, f.work[cell], f.footprints[cell], index, need, send,
-                               options.codec);
+    if (by_file) {
+      std::vector<bool> held(need.size());
+      for (size_t k = 0; k < need.size(); ++k) held[k] = !send[k];
+      req = MakeSourceCellRequest(voxels, source, f.settings, f.work[cell], f.footprints[cell], index, need, held,
+                                  options.codec);
+    } else {
+      req = MakeBlockCellRequest(voxels, f.settings, f.work[cell], f.footprints[cell], index, need, send,
+                                 options.codec);
+    }
   } else {
-    req = MakeCellRequest(f.volume, f.settings, f.work[cell], f.footprints[cell], options.codec);
+    req = MakeCellRequest(voxels, f.settings, f.work[cell], f.footprints[cell], options.codec);
   }
   uint64_t raw = req.raw_size;
   for (const auto& b : req.blocks) raw += b.raw_size;
@@ -224,6 +242,7 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
     f.stats->raw_bytes += raw;
     f.stats->blocks_sent += nsent;
     f.stats->blocks_referenced += nref;
+    f.stats->blocks_by_file += nfile;
     if (!all_data) f.stats->footprint_bytes += f.footprints[cell].voxels() * ScalarSize(f.volume.type);
   }
   return sv.conn->Send(body);
@@ -231,7 +250,7 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
 
 Status Coordinator::Impl::Send(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data,
                                std::deque<Sent>* outstanding) {
-  outstanding->push_back({sv.next_id, cell, all_data || !blocks});
+  outstanding->push_back({sv.next_id, cell, all_data || !blocks, blocks && mapped && !sv.no_source && !all_data});
   return SendCell(f, sv, blocks, cell, all_data);
 }
 
@@ -262,6 +281,18 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
         std::lock_guard<std::mutex> lock(f.mu);
         ++f.stats->resent;
       }
+      return Send(f, sv, blocks, sent.cell, true, outstanding);
+    }
+    if (e.code == static_cast<uint32_t>(xdr::WireError::kNoSource) && sent.by_file) {
+      // It cannot read the file (or has another one there): from now on it is sent the data (the
+      // cells already sent by file get the same answer and are sent again too).
+      for (size_t b : f.blocks[sent.cell]) sv.held.Erase(index.hashes[b]);
+      {
+        std::lock_guard<std::mutex> lock(f.mu);
+        if (!sv.no_source) f.stats->source_refused.push_back(sv.name + ": " + e.text);
+        ++f.stats->resent;
+      }
+      sv.no_source = true;
       return Send(f, sv, blocks, sent.cell, true, outstanding);
     }
     // This cell failed on this server only: another server gets it; this one goes on.
@@ -412,18 +443,42 @@ void Coordinator::Impl::Plan(const Volume& volume, const RenderSettings& setting
 Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
                                           DistributedStats* stats, const Progress& progress) {
   Impl& im = *impl_;
-  const DistributedOptions& options = im.options;
-  const Volume& volume = *volume_ptr;
+  if (im.volume != volume_ptr || im.mapped) {
+    im.volume = std::move(volume_ptr);
+    im.mapped.reset();
+    im.voxels = ViewOf(*im.volume);
+    im.index = BlockIndex();
+  }
+  return im.RenderFrame(settings, stats, progress);
+}
+
+Result<RenderedImage> Coordinator::Render(std::shared_ptr<const MappedVolume> mapped, const RenderSettings& settings,
+                                          DistributedStats* stats, const Progress& progress) {
+  Impl& im = *impl_;
+  if (!im.options.cache) return InvalidArgument("a volume named by its file travels as cached blocks: drop --no-cache");
+  if (im.mapped != mapped) {
+    const Volume& g = mapped->geometry();
+    im.volume = std::shared_ptr<const Volume>(mapped, &g);  // shares the mapping's lifetime
+    im.voxels = {g.type, g.dims, g.spacing, mapped->voxels(), mapped->swapped()};
+    im.source.path = mapped->layout().path;
+    im.source.size = mapped->layout().file_size;
+    im.source.offset = mapped->layout().offset;
+    im.source.big_endian = mapped->layout().big_endian ? 1 : 0;
+    im.mapped = std::move(mapped);
+    im.index = BlockIndex();
+  }
+  return im.RenderFrame(settings, stats, progress);
+}
+
+Result<RenderedImage> Coordinator::Impl::RenderFrame(const RenderSettings& settings, DistributedStats* stats,
+                                                     const Progress& progress) {
+  Impl& im = *this;
+  const Volume& volume = *im.volume;
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
   if (options.servers.empty()) return InvalidArgument("--servers: no render server given");
   if (im.wake_fd < 0) return IoError(std::string("eventfd: ") + std::strerror(errno));
   *stats = DistributedStats();
-  if (im.volume != volume_ptr) {
-    im.volume = volume_ptr;
-    if (options.cache) {
-      im.index = BuildBlockIndex(volume, kBlockSide, HardwareThreads());
-    }
-  }
+  if (options.cache && im.index.hashes.empty()) im.index = BuildBlockIndex(im.voxels, kBlockSide, HardwareThreads());
   uint64_t drain;
   while (::read(im.wake_fd, &drain, sizeof drain) > 0) {
   }
@@ -485,6 +540,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
         std::lock_guard<std::mutex> lock(mu);
         at.bytes_sent = stats->bytes_sent;
         at.blocks_sent = stats->blocks_sent;
+        at.blocks_by_file = stats->blocks_by_file;
       }
       at.cells_done = reported;
       report(at);

@@ -23,6 +23,7 @@
 #include <string>
 #include <vector>
 
+#include "volume/mapped.h"
 #include "volume/partition.h"
 #include "volume/render.h"
 #include "volume/volume.h"
@@ -37,6 +38,7 @@ struct FrameProgress {
   uint64_t bytes_sent = 0;           // so far this frame
   size_t blocks_sent = 0;            // volume blocks whose data went out so far this frame
   size_t blocks_in_view = 0;         // distinct blocks the frame's cells need (cache mode; 0 without)
+  size_t blocks_by_file = 0;         // data by reference: blocks named for the servers to read
 };
 
 struct DistributedOptions {
@@ -61,6 +63,8 @@ struct DistributedStats {
   uint64_t bytes_sent = 0, raw_bytes = 0, bytes_received = 0;  // raw: voxel bytes before coding
   uint64_t footprint_bytes = 0;                // voxel bytes of the cells' exact footprints
   size_t blocks_sent = 0, blocks_referenced = 0;  // cache mode: data sent vs named as held
+  size_t blocks_by_file = 0;                   // data by reference: named for the server to read
+  std::vector<std::string> source_refused;     // "host:port: why", servers that could not read the file
   size_t resent = 0;                           // cells sent again because a server lacked blocks
   size_t requeued = 0;
   size_t stolen = 0;                           // cells a free server took from the one holding their blocks
@@ -92,6 +96,13 @@ class Coordinator {
   // `progress`, when given, replaces the options' for this frame.
   using Progress = std::function<void(const FrameProgress&)>;
   Result<RenderedImage> Render(std::shared_ptr<const Volume> volume, const RenderSettings& settings,
+                               DistributedStats* stats, const Progress& progress = nullptr);
+  // The same from a mapped file, named to the servers (data by reference, protocol mode 2): a
+  // server that sees the same file (renderd --data-root) reads the blocks it lacks from it
+  // itself, checking each against its hash; one that cannot (or finds another file there) says
+  // why and is sent the blocks from the mapping, as with a volume in memory. The client holds
+  // only the geometry and the block hashes; the voxels stay in the file. Needs options.cache.
+  Result<RenderedImage> Render(std::shared_ptr<const MappedVolume> volume, const RenderSettings& settings,
                                DistributedStats* stats, const Progress& progress = nullptr);
 
  private:

@@ -4,6 +4,7 @@
 #include <openssl/evp.h>
 
 #include <algorithm>
+#include <bit>
 #include <cstring>
 
 #include "base/parallel.h"
@@ -73,7 +74,7 @@ Result<RenderSettings> SettingsFromWire(const xdr::CellRequest& m) {
 namespace {
 
 // What both modes of a request carry: the view, the volume's geometry, the cell and the codec.
-xdr::CellRequest RequestFor(const Volume& v, const RenderSettings& settings, const Rect& cell, xdr::Codec codec) {
+xdr::CellRequest RequestFor(const VoxelView& v, const RenderSettings& settings, const Rect& cell, xdr::Codec codec) {
   xdr::CellRequest m;
   SettingsToWire(settings, &m);
   m.scalar_type = static_cast<uint32_t>(v.type);
@@ -85,7 +86,7 @@ xdr::CellRequest RequestFor(const Volume& v, const RenderSettings& settings, con
 
 }  // namespace
 
-xdr::CellRequest MakeCellRequest(const Volume& v, const RenderSettings& settings, const Rect& cell,
+xdr::CellRequest MakeCellRequest(const VoxelView& v, const RenderSettings& settings, const Rect& cell,
                                  const CellFootprint& fp, xdr::Codec codec) {
   xdr::CellRequest m = RequestFor(v, settings, cell, codec);
   m.z0 = fp.z0;
@@ -96,10 +97,11 @@ xdr::CellRequest MakeCellRequest(const Volume& v, const RenderSettings& settings
     const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
     m.slices.push_back({r.x0, r.y0, r.x1, r.y1});
     for (int64_t y = r.y0; y < r.y1; ++y) {
-      const uint8_t* row = v.data.data() + ((static_cast<size_t>(k) * v.dims[1] + y) * v.dims[0] + r.x0) * vs;
+      const uint8_t* row = v.data + ((static_cast<size_t>(k) * v.dims[1] + y) * v.dims[0] + r.x0) * vs;
       raw.insert(raw.end(), row, row + static_cast<size_t>(r.x1 - r.x0) * vs);
     }
   }
+  if (v.swapped) SwapBytes(v.type, raw.data(), raw.size() / vs);
   m.raw_size = raw.size();
   m.data = xdr::Encode(codec, raw.data(), raw.size(), static_cast<int>(vs));
   return m;
@@ -122,7 +124,7 @@ xdr::BlockHash HashBlock(ScalarType type, const std::array<int64_t, 3>& extent, 
   return h;
 }
 
-std::vector<uint8_t> ExtractBlock(const Volume& v, uint32_t side, int64_t bx, int64_t by, int64_t bz) {
+std::vector<uint8_t> ExtractBlock(const VoxelView& v, uint32_t side, int64_t bx, int64_t by, int64_t bz) {
   const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
   const auto ext = xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
                                     static_cast<uint32_t>(bz));
@@ -133,14 +135,24 @@ std::vector<uint8_t> ExtractBlock(const Volume& v, uint32_t side, int64_t bx, in
   for (int64_t z = 0; z < ext[2]; ++z) {
     for (int64_t y = 0; y < ext[1]; ++y) {
       const size_t src = ((static_cast<size_t>(bz * side + z) * v.dims[1] + by * side + y) * v.dims[0] + bx * side) * vs;
-      std::memcpy(&out[at], &v.data[src], row);
+      std::memcpy(&out[at], v.data + src, row);
       at += row;
     }
   }
+  if (v.swapped) SwapBytes(v.type, out.data(), out.size() / vs);
   return out;
 }
 
-BlockIndex BuildBlockIndex(const Volume& v, uint32_t side, int threads) {
+std::vector<uint8_t> ReadSourceBlock(const uint8_t* base, const xdr::CellRequest& m, const xdr::WireBlock& b) {
+  VoxelView v;
+  v.type = static_cast<ScalarType>(m.scalar_type);
+  v.dims = {m.dims[0], m.dims[1], m.dims[2]};
+  v.data = base;
+  v.swapped = (m.source.big_endian != 0) != (std::endian::native == std::endian::big);
+  return ExtractBlock(v, m.block_side, b.bx, b.by, b.bz);
+}
+
+BlockIndex BuildBlockIndex(const VoxelView& v, uint32_t side, int threads) {
   BlockIndex index;
   index.side = side;
   for (int a = 0; a < 3; ++a) index.grid[a] = (v.dims[a] + side - 1) / side;
@@ -172,7 +184,7 @@ std::vector<size_t> FootprintBlocks(const CellFootprint& fp, const BlockIndex& i
   return out;
 }
 
-xdr::CellRequest MakeBlockCellRequest(const Volume& v, const RenderSettings& settings, const Rect& cell,
+xdr::CellRequest MakeBlockCellRequest(const VoxelView& v, const RenderSettings& settings, const Rect& cell,
                                       const CellFootprint& fp, const BlockIndex& index,
                                       const std::vector<size_t>& blocks, const std::vector<bool>& send_data,
                                       xdr::Codec codec) {
@@ -196,6 +208,17 @@ xdr::CellRequest MakeBlockCellRequest(const Volume& v, const RenderSettings& set
     }
     m.blocks.push_back(std::move(b));
   }
+  return m;
+}
+
+xdr::CellRequest MakeSourceCellRequest(const VoxelView& v, const xdr::WireSource& source,
+                                       const RenderSettings& settings, const Rect& cell, const CellFootprint& fp,
+                                       const BlockIndex& index, const std::vector<size_t>& blocks,
+                                       const std::vector<bool>& held, xdr::Codec codec) {
+  xdr::CellRequest m = MakeBlockCellRequest(v, settings, cell, fp, index, blocks, std::vector<bool>(blocks.size()), codec);
+  m.mode = 2;
+  m.source = source;
+  for (size_t k = 0; k < blocks.size(); ++k) m.blocks[k].has_data = held[k] ? 0 : 2;
   return m;
 }
 

@@ -32,8 +32,12 @@ void SettingsToWire(const RenderSettings& s, xdr::CellRequest* m);
 Result<RenderSettings> SettingsFromWire(const xdr::CellRequest& m);
 
 // Mode 0 (protocol version 1 and up): the footprint's voxels travel inline, slice by slice.
-xdr::CellRequest MakeCellRequest(const Volume& volume, const RenderSettings& settings, const Rect& cell,
+xdr::CellRequest MakeCellRequest(const VoxelView& voxels, const RenderSettings& settings, const Rect& cell,
                                  const CellFootprint& footprint, xdr::Codec codec);
+inline xdr::CellRequest MakeCellRequest(const Volume& volume, const RenderSettings& settings, const Rect& cell,
+                                        const CellFootprint& footprint, xdr::Codec codec) {
+  return MakeCellRequest(ViewOf(volume), settings, cell, footprint, codec);
+}
 
 // ---- Volume blocks by content hash (protocol version 2) ---------------------------------------------
 constexpr uint32_t kBlockSide = 32;
@@ -66,17 +70,39 @@ struct BlockIndex {
   size_t at(int64_t bx, int64_t by, int64_t bz) const { return BlockAt(grid, bx, by, bz); }
   std::array<int64_t, 3> coords(size_t i) const { return BlockCoords(grid, i); }
 };
-BlockIndex BuildBlockIndex(const Volume& volume, uint32_t side, int threads);
-// A block's voxels, x fastest.
-std::vector<uint8_t> ExtractBlock(const Volume& volume, uint32_t side, int64_t bx, int64_t by, int64_t bz);
+BlockIndex BuildBlockIndex(const VoxelView& voxels, uint32_t side, int threads);
+inline BlockIndex BuildBlockIndex(const Volume& volume, uint32_t side, int threads) {
+  return BuildBlockIndex(ViewOf(volume), side, threads);
+}
+// A block's voxels, x fastest, in the host's byte order.
+std::vector<uint8_t> ExtractBlock(const VoxelView& voxels, uint32_t side, int64_t bx, int64_t by, int64_t bz);
+inline std::vector<uint8_t> ExtractBlock(const Volume& volume, uint32_t side, int64_t bx, int64_t by, int64_t bz) {
+  return ExtractBlock(ViewOf(volume), side, bx, by, bz);
+}
 // The blocks (indices into the BlockIndex, ascending) that hold any voxel of the footprint.
 std::vector<size_t> FootprintBlocks(const CellFootprint& footprint, const BlockIndex& index);
 // Mode 1: the footprint's bounding box and the blocks covering it; the data of block i travels
 // only when send_data[k] is true for its position k in `blocks`.
-xdr::CellRequest MakeBlockCellRequest(const Volume& volume, const RenderSettings& settings, const Rect& cell,
+xdr::CellRequest MakeBlockCellRequest(const VoxelView& voxels, const RenderSettings& settings, const Rect& cell,
                                       const CellFootprint& footprint, const BlockIndex& index,
                                       const std::vector<size_t>& blocks, const std::vector<bool>& send_data,
                                       xdr::Codec codec);
+inline xdr::CellRequest MakeBlockCellRequest(const Volume& volume, const RenderSettings& settings, const Rect& cell,
+                                             const CellFootprint& footprint, const BlockIndex& index,
+                                             const std::vector<size_t>& blocks, const std::vector<bool>& send_data,
+                                             xdr::Codec codec) {
+  return MakeBlockCellRequest(ViewOf(volume), settings, cell, footprint, index, blocks, send_data, codec);
+}
+// Mode 2 (data by reference): as mode 1 without data, naming `source` (the file the voxels lie
+// in, which the server may read itself): block k is named as held (has_data 0) when held[k], else
+// as one to take from the server's cache or to read from the file (has_data 2).
+xdr::CellRequest MakeSourceCellRequest(const VoxelView& voxels, const xdr::WireSource& source,
+                                       const RenderSettings& settings, const Rect& cell, const CellFootprint& footprint,
+                                       const BlockIndex& index, const std::vector<size_t>& blocks,
+                                       const std::vector<bool>& held, xdr::Codec codec);
+// Block (bx, by, bz) of `side` read from a request's source voxels at `base` (the file's bytes
+// from the source offset on), in the host's byte order.
+std::vector<uint8_t> ReadSourceBlock(const uint8_t* base, const xdr::CellRequest& request, const xdr::WireBlock& block);
 
 // Values by block hash, bounded by their bytes, the least recently used evicted first: the
 // server's block cache (renderd/server.h), and the client's picture of it (HeldSet in

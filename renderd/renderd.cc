@@ -29,10 +29,18 @@ using asio::ip::tcp;
 
 void Log(const std::string& text) { LogEvent("renderd", "%s", text.c_str()); }
 
+std::string RootsText(const std::vector<std::string>& roots) {
+  if (roots.empty()) return "";
+  std::string out = ", reads named files under";
+  for (const auto& r : roots) out += " " + r;
+  return out;
+}
+
 xdr::WireError WireErrorFor(Code code) {
   switch (code) {
     case Code::kTooLarge: return xdr::WireError::kTooLarge;
     case Code::kNotFound: return xdr::WireError::kMissingData;
+    case Code::kUnavailable: return xdr::WireError::kNoSource;
     default: return xdr::WireError::kRenderFailed;
   }
 }
@@ -51,6 +59,7 @@ struct Server {
   uint64_t queued_bytes = 0;
   BlockCache* cache = nullptr;     // shared by every connection: equal blocks are stored once
   VolumeStore* volumes = nullptr;  // the volumes assembled from those blocks (loop thread only)
+  SourceFiles* sources = nullptr;  // the files clients may name (--data-root; loop thread only)
   std::unique_ptr<kernel::Link> kernel;  // with --kernel: the registration (loop thread only)
   uint32_t running = 0;                  // cells being rendered: the load the kernel is told
 
@@ -114,7 +123,7 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
   if (!full.empty()) return RefuseCell(c, id, xdr::WireError::kRefused, full);
   // In message order (on this loop thread), so a block sent with one request is cached before
   // the next request refers to it. A cell-level failure is answered; the connection stays.
-  auto prepared = PrepareCell(std::move(req), server->cache, server->max_brick_bytes, server->volumes);
+  auto prepared = PrepareCell(std::move(req), server->cache, server->max_brick_bytes, server->volumes, server->sources);
   if (!prepared.ok()) return RefuseCell(c, id, WireErrorFor(prepared.status().code()), prepared.status().message());
   auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
   uint64_t held = in_bytes + cell->brick_bytes;
@@ -138,6 +147,9 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
       char blocks[96] = "";
       if (m.mode == 1) {
         std::snprintf(blocks, sizeof blocks, " (%zu blocks received, %zu cached)", cell->blocks_received,
+                      cell->blocks_cached);
+      } else if (m.mode == 2) {
+        std::snprintf(blocks, sizeof blocks, " (%zu blocks read from its file, %zu cached)", cell->blocks_read,
                       cell->blocks_cached);
       }
       char text[256];
@@ -198,6 +210,8 @@ int renderd::Serve(const Config& config) {
   server.cache = &cache;
   VolumeStore volumes(config.cache_bytes);
   server.volumes = &volumes;
+  SourceFiles sources(config.data_roots);
+  server.sources = &sources;
   asio::thread_pool pool(static_cast<size_t>(config.threads));
   server.pool = &pool;
   auto listening = xdr::Listen(server.io, config.listen, !config.secret.empty(), config.insecure, "use this server");
@@ -209,11 +223,11 @@ int renderd::Serve(const Config& config) {
   std::fflush(stdout);
   LogEvent("renderd",
            "listening on %s:%u, %lld worker threads, protocol %u..%u, volumes and block cache %lld MiB, cells up to %lld MiB, "
-           "%u queued per connection and %u in all (%lld MiB)%s",
+           "%u queued per connection and %u in all (%lld MiB)%s%s",
            host.c_str(), bound.port(), static_cast<long long>(config.threads), xdr::kMinVersion, xdr::kMaxVersion,
            static_cast<long long>(config.cache_bytes >> 20), static_cast<long long>(config.max_brick_bytes >> 20),
            config.max_queued, config.max_queued_total, static_cast<long long>(config.max_queued_bytes >> 20),
-           config.secret.empty() ? "" : ", shared secret required");
+           config.secret.empty() ? "" : ", shared secret required", RootsText(config.data_roots).c_str());
   if (!config.kernel.empty()) {
     xdr::WireService entry;
     entry.service = "renderd";

@@ -12,6 +12,7 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "xdr/limits.h"
 
@@ -31,6 +32,9 @@ struct Config {
   std::string secret;                  // empty: no challenge-response
   bool insecure = false;               // allow a non-loopback listen without a secret
   std::string kernel;                  // HOST:PORT to register with; empty: none
+  // Real paths of the directories whose files clients may name for this server to read volume
+  // blocks from (renderd/source.h); empty: none.
+  std::vector<std::string> data_roots;
   xdr::NetLimits limits = xdr::Limits();  // on the connections it accepts, and its message deadline
 };
 

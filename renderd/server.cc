@@ -52,7 +52,8 @@ Status CheckBlocks(const xdr::CellRequest& m, uint64_t max_brick_bytes) {
   for (const auto& b : m.blocks) {
     // A block inside the volume has coordinates below 2^20 / kMinBlockSide < 2^21.
     at.push_back(uint64_t{b.bz} << 42 | uint64_t{b.by} << 21 | b.bx);
-    if (b.has_data) inline_bytes += b.raw_size;
+    // Inline data, and blocks this server may read from the source file: bounded alike.
+    if (b.has_data) inline_bytes += ShapeOf(m, b).bytes();
   }
   std::sort(at.begin(), at.end());
   const auto twice = std::adjacent_find(at.begin(), at.end());
@@ -76,7 +77,7 @@ Status CheckBlocks(const xdr::CellRequest& m, uint64_t max_brick_bytes) {
 Result<uint64_t> CheckBrick(const xdr::CellRequest& m, uint64_t max_brick_bytes) {
   const uint64_t vs = ScalarSize(static_cast<ScalarType>(m.scalar_type));
   uint64_t brick = 1, filled = 0;
-  if (m.mode == 1) {
+  if (m.mode != 0) {
     for (int a = 0; a < 3; ++a) brick *= static_cast<uint64_t>(m.box[a + 3] - m.box[a]);
     for (const auto& b : m.blocks) {
       const auto ext = xdr::BlockExtent(m.dims, m.block_side, b.bx, b.by, b.bz);
@@ -102,7 +103,7 @@ Result<uint64_t> CheckBrick(const xdr::CellRequest& m, uint64_t max_brick_bytes)
   }
   if (brick > kFreeBrickVoxels && brick / kMaxFillRatio > filled) {
     return TooLarge(CellName(m) + " asks for a brick of " + std::to_string(brick) + " voxels but its " +
-                    (m.mode == 1 ? "blocks" : "slice rectangles") + " fill only " + std::to_string(filled) +
+                    (m.mode != 0 ? "blocks" : "slice rectangles") + " fill only " + std::to_string(filled) +
                     " of them (at most " + std::to_string(kMaxFillRatio) +
                     " to one is served); the brick must be the bounding box of what the request carries");
   }
@@ -629,12 +630,16 @@ bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, cons
 
 namespace {
 
-// Mode 1: decodes and verifies the inline blocks (caching them), finds the referenced ones in the
-// request's slot or the cache, by hash and shape, and admits them all into the slot.
-Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* volumes, PreparedCell* p) {
+// Modes 1 and 2: decodes and verifies the inline blocks (caching them), finds the referenced ones
+// in the request's slot or the cache, by hash and shape, reads those of the source file it lacks
+// (mode 2) and verifies them, and admits them all into the slot.
+Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* volumes, SourceFiles* sources,
+                    PreparedCell* p) {
   const ScalarType type = static_cast<ScalarType>(request->scalar_type);
   size_t missing = 0;
   p->blocks.resize(request->blocks.size());
+  std::vector<char> fresh(request->blocks.size(), 0);  // decoded or read by this request
+  std::shared_ptr<const MappedFile> source;            // mode 2, once a block must be read
   if (volumes) p->slot = volumes->Find(*request);
   // The first block that cannot be used ends the loop; the blocks verified before it are kept
   // all the same (the client counts them as held).
@@ -646,7 +651,7 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
   for (size_t k = 0; k < request->blocks.size() && failed.ok(); ++k) {
     xdr::WireBlock& b = request->blocks[k];
     const BlockShape shape = ShapeOf(*request, b);
-    if (!b.has_data) {
+    if (b.has_data != 1) {
       if (p->slot && VolumeStore::Holds(*p->slot, b)) {
         ++p->blocks_cached;  // already in the assembled volume
         continue;
@@ -679,8 +684,38 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
         }
         p->blocks[k] = std::move(copied.value());
       }
-      if (p->blocks[k]) ++p->blocks_cached;
-      else ++missing;
+      if (p->blocks[k]) {
+        ++p->blocks_cached;
+        continue;
+      }
+      if (b.has_data == 0) {
+        ++missing;
+        continue;
+      }
+      // Not held here: read it from the file the client named, if this server sees it.
+      if (!source) {
+        auto opened = sources ? sources->Open(request->source)
+                              : Result<std::shared_ptr<const MappedFile>>(Unavailable(
+                                    "this server reads no files; the client sends the blocks"));
+        if (!opened.ok()) {
+          failed = opened.status();
+          continue;
+        }
+        source = std::move(opened.value());
+      }
+      auto read = std::make_shared<const std::vector<uint8_t>>(
+          ReadSourceBlock(source->data() + request->source.offset, *request, b));
+      if (HashBlock(type, shape.extent, read->data(), read->size()) != b.hash) {
+        failed = Unavailable(Quote(request->source.path, 200) + ": " + BlockName(b) +
+                             " differs here from the client's copy of the file (another version of it?); the client "
+                             "sends the blocks");
+        continue;
+      }
+      p->blocks[k] = std::move(read);
+      fresh[k] = 1;
+      if (p->slot) sent_here.emplace(b.hash, k);
+      if (cache && !p->slot) cache->Put(b.hash, shape, p->blocks[k]);
+      ++p->blocks_read;
       continue;
     }
     auto raw = DecodeVoxels(*request, b.data, b.raw_size, "cell.blocks.data");
@@ -693,6 +728,7 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
       continue;
     }
     p->blocks[k] = std::make_shared<const std::vector<uint8_t>>(std::move(raw.value()));
+    fresh[k] = 1;
     if (p->slot) sent_here.emplace(b.hash, k);
     // Without an assembled volume, cached at once, in message order: the client's picture of the
     // cache evicts in the same order (renderd/protocol.h's BlockLru).
@@ -708,7 +744,7 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
       const xdr::WireBlock& b = request->blocks[k];
       if (!p->blocks[k]) continue;
       if (VolumeStore::Holds(*p->slot, b)) cache->Erase(b.hash);
-      else if (b.has_data) cache->Put(b.hash, ShapeOf(*request, b), p->blocks[k]);
+      else if (fresh[k]) cache->Put(b.hash, ShapeOf(*request, b), p->blocks[k]);
     }
   }
   // The cache keeps what the assembled volumes leave of the budget (--cache-mb is the whole).
@@ -740,17 +776,17 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
 }  // namespace
 
 Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
-                                 VolumeStore* volumes) {
+                                 VolumeStore* volumes, SourceFiles* sources) {
   auto settings = SettingsFromWire(request);
   if (!settings.ok()) return settings.status();
-  if (request.mode == 1) SHASTRA_RETURN_IF_ERROR(CheckBlocks(request, max_brick_bytes));
+  if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(CheckBlocks(request, max_brick_bytes));
   auto brick_bytes = CheckBrick(request, max_brick_bytes);
   if (!brick_bytes.ok()) return brick_bytes.status();
   return WithinMemory<PreparedCell>(request, brick_bytes.value(), [&]() -> Result<PreparedCell> {
     PreparedCell p;
     p.settings = std::move(settings.value());
     p.brick_bytes = brick_bytes.value();
-    if (request.mode == 1) SHASTRA_RETURN_IF_ERROR(GatherBlocks(&request, cache, volumes, &p));
+    if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(GatherBlocks(&request, cache, volumes, sources, &p));
     p.request = std::move(request);
     return p;
   });
@@ -789,7 +825,7 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
     }
     return CastCell(*r, m, threads);
   }
-  if (m.mode == 1) {
+  if (m.mode != 0) {
     // Copy each block's part inside the box; box voxels no block covers are never read.
     alloc({m.box[0], m.box[1], m.box[2]}, {m.box[3] - m.box[0], m.box[4] - m.box[1], m.box[5] - m.box[2]});
     const int64_t side = m.block_side;

@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "renderd/protocol.h"
+#include "renderd/source.h"
 #include "volume/render.h"
 #include "xdr/messages.h"
 
@@ -141,7 +142,7 @@ struct PreparedCell {
   std::shared_ptr<const GradientVolume> gradients;  // and its gradient records
   bool whole = false;  // the grid is exact over this cell's blocks: render from the whole slot;
                        // else (a volume still streaming in) from a brick of the cell's own
-  size_t blocks_cached = 0, blocks_received = 0;
+  size_t blocks_cached = 0, blocks_received = 0, blocks_read = 0;  // read: from the source file
   uint64_t brick_bytes = 0;  // what RenderPreparedCell will allocate for the brick (0: none)
 };
 // Validates the settings, checks the brick against max_brick_bytes (0: no limit; kTooLarge) and
@@ -149,11 +150,13 @@ struct PreparedCell {
 // listed twice and that the inline blocks' declared bytes stay within max_brick_bytes, decodes
 // and verifies each inline block against its hash (kCorrupt), stores it in `cache` (may be null)
 // and looks referenced blocks up in `volumes` and `cache` by hash and shape (kInvalidArgument for
-// another shape; kNotFound names how many are missing: the client must send them). Call in
+// another shape; kNotFound names how many are missing: the client must send them); mode 2 reads
+// the blocks it lacks from the source file through `sources` and verifies them (kUnavailable:
+// the file cannot be read here or differs from the client's; the client must send them). Call in
 // message order, so a block sent in one request is there for the next. An allocation that fails
 // is kTooLarge; here and in RenderPreparedCell nothing throws.
 Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
-                                 VolumeStore* volumes = nullptr);
+                                 VolumeStore* volumes = nullptr, SourceFiles* sources = nullptr);
 // Assembles the brick (decoding mode 0 data) and casts the cell.
 Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& cell, int threads);
 // Both, without a cache.

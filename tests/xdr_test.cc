@@ -299,7 +299,7 @@ TEST_CASE("CELL_REQUEST mode 1 round-trips and rejects inconsistent blocks namin
   CHECK_THAT(broken([](CellRequest* b) { b->blocks[1].bx = 3; }), Catch::Contains("outside the volume"));
   CHECK_THAT(broken([](CellRequest* b) { b->box[3] = 41; }), Catch::Contains("cell.box"));
   CHECK_THAT(broken([](CellRequest* b) { b->block_side = 1000; }), Catch::Contains("cell.block_side"));
-  CHECK_THAT(broken([](CellRequest* b) { b->mode = 2; }), Catch::Contains("cell.mode"));
+  CHECK_THAT(broken([](CellRequest* b) { b->mode = 3; }), Catch::Contains("cell.mode"));
   CHECK_THAT(broken([](CellRequest* b) { b->slices = {{0, 0, 1, 1}}; b->z0 = 0; b->raw_size = 2; b->data = {0, 0}; }),
              Catch::Contains("must be empty"));
   CHECK_THAT(broken([](CellRequest* b) { b->blocks[1].has_data = 2; }), Catch::Contains("has_data"));

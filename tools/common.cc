@@ -12,7 +12,7 @@ const std::vector<FlagSpec>& VolumeFlags() {
   return kFlags;
 }
 
-Result<Volume> LoadVolume(const ParsedArgs& args, const std::string& path) {
+Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args) {
   ReadOptions options;
   if (args.has("raw")) {
     auto layout = ParseRawLayout(args.get("raw"));
@@ -26,7 +26,13 @@ Result<Volume> LoadVolume(const ParsedArgs& args, const std::string& path) {
     options.has_spacing = true;
     options.spacing = s.value();
   }
-  return ReadVolume(path, options);
+  return options;
+}
+
+Result<Volume> LoadVolume(const ParsedArgs& args, const std::string& path) {
+  auto options = ReadOptionsFrom(args);
+  if (!options.ok()) return options.status();
+  return ReadVolume(path, options.value());
 }
 
 const std::vector<FlagSpec>& NetLimitFlags() {

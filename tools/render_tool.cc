@@ -10,6 +10,7 @@
 #include "kernel/kernel.h"
 #include "renderd/client.h"
 #include "tools/tools.h"
+#include "volume/mapped.h"
 #include "volume/render.h"
 #include "volume/view_spec.h"
 #include "volume/volume.h"
@@ -65,6 +66,7 @@ const ToolSpec& Spec() {
             {"timeout", "MS", "give up on a server that does not answer for MS milliseconds (default 30000)"},
             {"show-partition", "FILE.png", "also write the image with cell borders, tinted by server"},
             {"no-cache", nullptr, "send each cell's exact voxels every frame instead of cached volume blocks"},
+            {"send-data", nullptr, "send the volume's blocks even to servers that could read its file themselves (--data-root)"},
         },
         1, 1, "output"};
     for (const auto& f : VolumeFlags()) s.flags.push_back(f);
@@ -83,12 +85,12 @@ Status ParseVec(const ParsedArgs& args, const char* name, Vec3* out) {
 
 // Frame f's camera: the orbit turned to `azimuth` (f * --rotate), then moved by --pan (X, Y; none
 // when empty).
-Camera FrameCamera(const std::vector<double>& pan, const Volume& vol, Camera orbit, double azimuth) {
+Camera FrameCamera(const std::vector<double>& pan, const VoxelView& vol, Camera orbit, double azimuth) {
   orbit.azimuth = azimuth;
   return pan.empty() ? orbit : PanCamera(orbit, vol.dims, vol.spacing, pan[0], pan[1]);
 }
 
-Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, std::string* tf_note) {
+Status Settings(const ParsedArgs& args, const VoxelView& vol, RenderSettings* s, std::string* tf_note) {
   auto size = ParseSize("--size", args.get("size", "512x512"), 2);
   if (!size.ok()) return size.status();
   s->width = static_cast<int>(size.value()[0]);
@@ -97,7 +99,7 @@ Status Settings(const ParsedArgs& args, const Volume& vol, RenderSettings* s, st
   // value in turn, or the default; --pan moves each frame's camera (FrameCamera).
   ViewContext ctx;
   ctx.dims = vol.dims, ctx.spacing = vol.spacing;
-  ComputeRange(vol, &ctx.tf.data_min, &ctx.tf.data_max);
+  ComputeRange(vol, &ctx.tf.data_min, &ctx.tf.data_max, HardwareThreads());
   if (args.has("hu-offset")) {
     auto o = args.Double("hu-offset", 0);
     if (!o.ok()) return o.status();
@@ -160,7 +162,9 @@ Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const Vie
 
 // On render servers (--servers, or --kernel's): the frames, their files and the line of what was
 // sent.
-int RenderDistributed(const ParsedArgs& args, Volume loaded, RenderSettings settings, const std::string& tf_note,
+// `mapped`, when set, is the volume named by its file (data by reference); else `volume`.
+int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volume,
+                      std::shared_ptr<const MappedVolume> mapped, RenderSettings settings, const std::string& tf_note,
                       const std::vector<double>& pan, long long frame_count, double rotate_deg) {
   Status st;
   DistributedOptions opt;
@@ -195,22 +199,29 @@ int RenderDistributed(const ParsedArgs& args, Volume loaded, RenderSettings sett
   if (isatty(2)) {
     opt.progress = [](const FrameProgress& p) {
       // Blocks only while they are being sent (the first frame of a volume): later frames send few.
-      char blocks[64] = "";
-      if (p.blocks_sent > 0) std::snprintf(blocks, sizeof blocks, ", blocks sent %zu (%zu in view)", p.blocks_sent, p.blocks_in_view);
+      char blocks[96] = "";
+      if (p.blocks_by_file > 0) {
+        std::snprintf(blocks, sizeof blocks, ", blocks sent %zu, read by the servers %zu (%zu in view)", p.blocks_sent,
+                      p.blocks_by_file, p.blocks_in_view);
+      } else if (p.blocks_sent > 0) {
+        std::snprintf(blocks, sizeof blocks, ", blocks sent %zu (%zu in view)", p.blocks_sent, p.blocks_in_view);
+      }
       std::fprintf(stderr, "\rcells %zu/%zu%s, %.1f MB sent%s", p.cells_done, p.cells, blocks, p.bytes_sent / 1e6,
                    p.cells_done == p.cells ? "\n" : "");
     };
   }
   opt.cache = !args.has("no-cache");
-  const auto volume = std::make_shared<const Volume>(std::move(loaded));
+  const VoxelView view = mapped ? VoxelView{mapped->geometry().type, mapped->geometry().dims, mapped->geometry().spacing,
+                                            mapped->voxels(), mapped->swapped()}
+                                : ViewOf(*volume);
   Coordinator coordinator(opt);
   const Camera orbit = settings.camera;
   std::vector<double> times, mbytes;
   DistributedStats ds, total;
   for (int f = 0; f < frame_count; ++f) {
-    settings.camera = FrameCamera(pan, *volume, orbit, orbit.azimuth + f * rotate_deg);
+    settings.camera = FrameCamera(pan, view, orbit, orbit.azimuth + f * rotate_deg);
     const auto t0 = std::chrono::steady_clock::now();
-    auto img = coordinator.Render(volume, settings, &ds);
+    auto img = mapped ? coordinator.Render(mapped, settings, &ds) : coordinator.Render(volume, settings, &ds);
     times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     if (!img.ok()) return Fail("render", img.status());
     mbytes.push_back(ds.bytes_sent / 1e6);
@@ -218,15 +229,20 @@ int RenderDistributed(const ParsedArgs& args, Volume loaded, RenderSettings sett
     total.resent += ds.resent;
     for (const auto& e : ds.cell_errors) std::fprintf(stderr, "shastra render: warning: %s (re-queued)\n", e.c_str());
     for (const auto& e : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", e.c_str());
+    for (const auto& e : ds.source_refused) {
+      std::fprintf(stderr, "shastra render: note: server %s: sending it the blocks instead\n", e.c_str());
+    }
+    total.blocks_by_file += ds.blocks_by_file;
     if (frame_count > 1 && args.has("stats")) {
-      std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache\n",
+      std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache%s\n",
                   f, times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.bytes_received / 1e6, ds.blocks_sent,
-                  ds.blocks_referenced);
+                  ds.blocks_referenced,
+                  ds.blocks_by_file ? (", " + std::to_string(ds.blocks_by_file) + " read by the servers from the file").c_str() : "");
     }
     const std::string out = FramePath(args.get("output"), f);
     const bool last = f + 1 == frame_count;
     if (!last && out == args.get("output")) continue;
-    const ViewGeometry geo(volume->dims, volume->spacing, settings.camera, settings.width, settings.height);
+    const ViewGeometry geo(view.dims, view.spacing, settings.camera, settings.width, settings.height);
     st = WriteOutputs(img.value(), settings, geo, out, args.has("depth") ? FramePath(args.get("depth"), f) : "");
     if (st.ok() && last && args.has("show-partition")) {
       xs::Canvas shown(img->width, img->height);
@@ -237,7 +253,9 @@ int RenderDistributed(const ParsedArgs& args, Volume loaded, RenderSettings sett
     if (!st.ok()) return Fail("render", st);
   }
   char voxels[160];
-  if (ds.raw_bytes > 0) {
+  if (mapped && ds.raw_bytes == 0 && total.blocks_by_file > 0) {
+    std::snprintf(voxels, sizeof voxels, "the servers read the voxels from %s", mapped->layout().path.c_str());
+  } else if (ds.raw_bytes > 0) {
     std::snprintf(voxels, sizeof voxels, "%.1f MB of voxels, %s %.2f:1", ds.raw_bytes / 1e6, xdr::CodecName(opt.codec),
                   static_cast<double>(ds.raw_bytes) / static_cast<double>(ds.bytes_sent));
   } else {
@@ -280,7 +298,7 @@ int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings set
   const Camera orbit = settings.camera;
   std::unique_ptr<Renderer> previous;
   for (int f = 0; f < frame_count; ++f) {
-    settings.camera = FrameCamera(pan, volume, orbit, orbit.azimuth + f * rotate_deg);
+    settings.camera = FrameCamera(pan, ViewOf(volume), orbit, orbit.azimuth + f * rotate_deg);
     const auto t0 = std::chrono::steady_clock::now();
     auto renderer = Renderer::Create(brick, settings, grid, previous.get(), gradients);
     if (!renderer.ok()) return Fail("render", renderer.status());
@@ -353,14 +371,34 @@ int RunRender(int argc, char** argv) {
   if (!rotate.ok()) return Fail("render", rotate.status());
 
   const std::string path = args.positional()[0];
+  const bool distributed = args.has("servers") || args.has("kernel");
   const auto t_load = std::chrono::steady_clock::now();
-  auto vol = LoadVolume(args, path);
+  // On servers, a file whose voxels can be used as they lie is named to them (data by
+  // reference), mapped here, never read whole.
+  std::shared_ptr<const MappedVolume> mapped;
+  if (distributed && !args.has("no-cache") && !args.has("send-data")) {
+    auto options = ReadOptionsFrom(args);
+    if (!options.ok()) return Fail("render", options.status());
+    auto opened = MappedVolume::Open(path, options.value());
+    if (opened.ok()) {
+      mapped = opened.value();
+    } else if (opened.status().code() != Code::kUnsupported) {
+      return Fail("render", opened.status());
+    } else if (isatty(2)) {
+      std::fprintf(stderr, "shastra render: note: the servers are sent the voxels: %s\n", opened.status().message().c_str());
+    }
+  }
+  Result<Volume> vol = Volume();
+  if (!mapped) vol = LoadVolume(args, path);
   if (!vol.ok()) return Fail("render", vol.status());
   const double load_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_load).count();
+  const VoxelView view = mapped ? VoxelView{mapped->geometry().type, mapped->geometry().dims, mapped->geometry().spacing,
+                                            mapped->voxels(), mapped->swapped()}
+                                : ViewOf(vol.value());
 
   RenderSettings settings;
   std::string tf_note;
-  Status st = Settings(args, vol.value(), &settings, &tf_note);
+  Status st = Settings(args, view, &settings, &tf_note);
   if (!st.ok()) return Fail("render", st);
   // Applied per frame (FrameCamera), after --rotate has turned the orbit.
   std::vector<double> pan;
@@ -375,8 +413,10 @@ int RunRender(int argc, char** argv) {
   if (args.has("secret-file") && !args.has("kernel") && !args.has("servers")) {
     return UsageError("render", "--secret-file is for --kernel or --servers; a local render needs none");
   }
-  if (args.has("servers") || args.has("kernel")) {
-    return RenderDistributed(args, std::move(vol.value()), settings, tf_note, pan, frames.value(), rotate.value());
+  if (args.has("send-data") && !distributed) return UsageError("render", "--send-data is for --servers or --kernel");
+  if (distributed) {
+    return RenderDistributed(args, mapped ? nullptr : std::make_shared<const Volume>(std::move(vol.value())), mapped,
+                             settings, tf_note, pan, frames.value(), rotate.value());
   }
   return RenderLocal(args, vol.value(), settings, tf_note, pan, frames.value(), rotate.value(),
                      static_cast<int>(threads.value()), load_s);

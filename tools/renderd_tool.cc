@@ -10,6 +10,7 @@
 
 #include "base/parallel.h"
 #include "renderd/renderd.h"
+#include "renderd/source.h"
 #include "tools/tools.h"
 #include "xdr/xdr.h"
 
@@ -39,7 +40,7 @@ int64_t DefaultCacheMb() {
 
 int RunRenderd(int argc, char** argv) {
   static const ToolSpec kSpec = WithNetLimits({
-      "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT]",
+      "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT] [--data-root DIR]...",
       "The headless render server: casts the image cells that clients (shastra render --servers)\n"
       "send it. Prints 'renderd listening on HOST:PORT' when ready; logs one line per event to\n"
       "stderr; stops on SIGTERM or SIGINT.\n"
@@ -58,6 +59,7 @@ int RunRenderd(int argc, char** argv) {
           {"secret-file", "F", "require every client to prove this shared secret (HMAC-SHA256 challenge-response)"},
           {"insecure", nullptr, "allow listening on a non-loopback address without --secret-file"},
           {"kernel", "HOST:PORT", "register with this kernel and report the cells being rendered"},
+          {"data-root", "DIR", "read volume blocks that clients name by file from files under DIR (a shared file system; again for more)", true},
           {"exit-with-parent", nullptr, "stop when the process that started this one exits (used by the kernel)"},
       },
       0, 0});
@@ -91,6 +93,11 @@ int RunRenderd(int argc, char** argv) {
   cfg.insecure = args.has("insecure");
   cfg.kernel = args.get("kernel", "");
   if (auto rc = ReadNetLimits("renderd", args, &cfg.limits)) return *rc;
+  if (args.has("data-root")) {
+    auto roots = SourceFiles::Resolve(args.all("data-root"));
+    if (!roots.ok()) return UsageError("renderd", roots.status().message());
+    cfg.data_roots = roots.value();
+  }
   return renderd::Serve(cfg);
 }
 

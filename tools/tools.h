@@ -52,6 +52,8 @@ std::optional<int> ReadNetLimits(const char* tool, const ParsedArgs& args, xdr::
 const std::vector<FlagSpec>& VolumeFlags();
 // Reads the volume named by `path` honouring VolumeFlags() in `args`.
 Result<Volume> LoadVolume(const ParsedArgs& args, const std::string& path);
+// What VolumeFlags() in `args` ask of a reader.
+Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args);
 
 }  // namespace shastra
 

@@ -1,7 +1,7 @@
 // volume/mapped.h — a volume read in place: the voxels of an uncompressed file mapped, not copied.
 //
 // A render client that names a file its render servers can read themselves (a cluster's shared
-// file system; renderd --data-dir) holds only the volume's geometry and its block hashes: the
+// file system; renderd --data-root) holds only the volume's geometry and its block hashes: the
 // voxels stay in the file, mapped read-only, paged in as blocks are hashed or sent and dropped by
 // the kernel under memory pressure. LocateVoxels says where a file's voxels lie when they can be
 // used as they are; MappedFile maps a whole regular file; MappedVolume is the two together.

@@ -74,6 +74,23 @@ struct Volume {
   double value(uint64_t index) const;
 };
 
+// A volume's voxels where they lie (a Volume's own, or a mapped file's, volume/mapped.h): its
+// type, size and spacing and a pointer to voxel_count() * ScalarSize(type) bytes, x fastest, in
+// the host's byte order unless `swapped`.
+struct VoxelView {
+  ScalarType type = ScalarType::kU8;
+  Dims dims{0, 0, 0};
+  Vec3d spacing{1, 1, 1};
+  const uint8_t* data = nullptr;
+  bool swapped = false;
+  uint64_t voxel_count() const {
+    return static_cast<uint64_t>(dims[0]) * static_cast<uint64_t>(dims[1]) * static_cast<uint64_t>(dims[2]);
+  }
+};
+inline VoxelView ViewOf(const Volume& v) { return {v.type, v.dims, v.spacing, v.data.data(), false}; }
+// Swaps the bytes of each of the `count` values of `type` at `data` in place.
+void SwapBytes(ScalarType type, uint8_t* data, uint64_t count);
+
 // Checks dims (each >= 1, product and byte size within kMaxVolumeBytes) without allocating:
 // readers call it before they trust a header's sizes. `what` names the source in the error.
 Status CheckVolumeSize(ScalarType type, const Dims& dims, std::string_view what);
@@ -91,6 +108,8 @@ struct ValueStats {
 ValueStats ComputeStats(const Volume& volume, int bins);
 // Min and max only (one pass); cheaper than ComputeStats.
 void ComputeRange(const Volume& volume, double* min, double* max);
+// The same over voxels where they lie, on up to `threads` threads (the same result).
+void ComputeRange(const VoxelView& voxels, double* min, double* max, int threads = 1);
 
 // ---- Files -------------------------------------------------------------------------------------
 

@@ -132,7 +132,7 @@ std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id
   e.Opaque(m.data.data(), m.data.size());
   if (version >= 2) {
     e.U32(m.mode);
-    if (m.mode == 1) {
+    if (m.mode == 1 || m.mode == 2) {
       for (int64_t v : m.box) e.I64(v);
       e.U32(m.block_side);
       e.U32(static_cast<uint32_t>(m.blocks.size()));
@@ -140,10 +140,14 @@ std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id
         e.U32(b.bx), e.U32(b.by), e.U32(b.bz);
         e.FixedOpaque(b.hash.data(), b.hash.size());
         e.U32(b.has_data);
-        if (b.has_data) {
+        if (b.has_data == 1) {
           e.U64(b.raw_size);
           e.Opaque(b.data.data(), b.data.size());
         }
+      }
+      if (m.mode == 2) {
+        e.String(m.source.path);
+        e.U64(m.source.size), e.U64(m.source.offset), e.U32(m.source.big_endian);
       }
     }
   }
@@ -182,8 +186,12 @@ bool DecodeBlocks(Decoder* d, CellRequest* m) {
       return d->Fail("cell.blocks: block " + std::to_string(b.bx) + "," + std::to_string(b.by) + "," +
                      std::to_string(b.bz) + " lies outside the volume");
     }
-    if (b.has_data > 1) return d->Fail("cell.blocks.has_data: " + std::to_string(b.has_data) + " is not 0 or 1");
-    if (!b.has_data) continue;
+    const uint32_t most = m->mode == 2 ? 2 : 1;
+    if (b.has_data > most) {
+      return d->Fail("cell.blocks.has_data: " + std::to_string(b.has_data) +
+                     (most == 2 ? " is not 0, 1 or 2" : " is not 0 or 1 (2, from the source file, needs mode 2)"));
+    }
+    if (b.has_data != 1) continue;
     if (!d->U64(&b.raw_size, "cell.blocks.raw_size")) return false;
     const uint64_t want = static_cast<uint64_t>(ext[0] * ext[1] * ext[2]) * vs;
     if (b.raw_size != want) {
@@ -287,10 +295,25 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
   m->mode = 0;
   if (version >= 2) {
     if (!d->U32(&m->mode, "cell.mode")) return false;
-    if (m->mode > 1) return d->Fail("cell.mode: " + std::to_string(m->mode) + " is not 0 (footprint) or 1 (blocks)");
-    if (m->mode == 1) {
-      if (!m->slices.empty() || m->raw_size != 0) return d->Fail("cell.mode 1: slices and data must be empty");
+    if (m->mode > 2) {
+      return d->Fail("cell.mode: " + std::to_string(m->mode) + " is not 0 (footprint), 1 (blocks) or 2 (blocks and a file)");
+    }
+    if (m->mode != 0) {
+      if (!m->slices.empty() || m->raw_size != 0) return d->Fail("cell.mode " + std::to_string(m->mode) + ": slices and data must be empty");
       if (!DecodeBlocks(d, m)) return false;
+    }
+    if (m->mode == 2) {
+      if (!(d->String(&m->source.path, kMaxPathLength, "cell.source.path") && d->U64(&m->source.size, "cell.source.size") &&
+            d->U64(&m->source.offset, "cell.source.offset") && d->U32(&m->source.big_endian, "cell.source.big_endian"))) {
+        return false;
+      }
+      if (m->source.path.empty() || m->source.path[0] != '/') return d->Fail("cell.source.path: must be an absolute path");
+      if (m->source.big_endian > 1) return d->Fail("cell.source.big_endian: " + std::to_string(m->source.big_endian) + " is not 0 or 1");
+      const uint64_t bytes = static_cast<uint64_t>(m->dims[0] * m->dims[1] * m->dims[2]) * ScalarBytes(m->scalar_type);
+      if (m->source.offset > m->source.size || m->source.size - m->source.offset < bytes) {
+        return d->Fail("cell.source: a file of " + std::to_string(m->source.size) + " bytes cannot hold " +
+                       std::to_string(bytes) + " bytes of voxels from offset " + std::to_string(m->source.offset));
+      }
     }
   }
   return d->End("cell request");

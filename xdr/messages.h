@@ -105,9 +105,18 @@ constexpr uint32_t kMaxBlocks = 1u << 20;  // per CACHE_QUERY and per cell
 struct WireBlock {
   uint32_t bx = 0, by = 0, bz = 0;  // block coordinates (voxel origin = b * block_side)
   BlockHash hash{};
-  uint32_t has_data = 0;            // 1: raw_size + data follow (coded with the cell's codec)
+  uint32_t has_data = 0;            // 1: raw_size + data follow (coded with the cell's codec);
+                                    // 2 (mode 2 only): nothing follows, read it from the source file
   uint64_t raw_size = 0;
   std::vector<uint8_t> data;
+};
+
+constexpr size_t kMaxPathLength = 4096;
+struct WireSource {
+  std::string path;          // absolute
+  uint64_t size = 0;         // of the whole file
+  uint64_t offset = 0;       // where the voxels start
+  uint32_t big_endian = 0;   // their byte order
 };
 
 // The voxel extent of block (bx, by, bz) of a volume of `dims`; zero when it lies outside.
@@ -138,10 +147,14 @@ struct CellRequest {
   uint64_t raw_size = 0;     // bytes of voxels before coding
   std::vector<uint8_t> data;
   // version 2 only: mode 1 leaves slices/data empty and sends the brick's box and its blocks.
-  uint32_t mode = 0;         // 0 footprint inline, 1 blocks
+  uint32_t mode = 0;         // 0 footprint inline, 1 blocks, 2 blocks and a source file
   int64_t box[6] = {};       // x0, y0, z0, x1, y1, z1: the brick the server assembles
   uint32_t block_side = 0;
   std::vector<WireBlock> blocks;
+  // Mode 2 only (data by reference): the file the client read the volume from, which the server
+  // may see too (a shared file system): its voxels, x fastest, start at `offset` of a file of
+  // `size` bytes. Blocks with has_data 2 are read from it, and checked against their hashes.
+  WireSource source;
 };
 // `version` is the connection's: version 1 has no mode field (and so no blocks).
 std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id, uint32_t version = kMaxVersion);

@@ -49,6 +49,7 @@ enum class WireError : uint32_t {
   kTooLarge = 10,       // the request exceeds a limit of this server (e.g. renderd --max-cell-mb)
   kMissingData = 11,    // a referenced volume block is not (or no longer) cached: send it inline
   kRefused = 12,        // a valid request that cannot be done (unknown role or host, spawn failed)
+  kNoSource = 13,       // the cell's source file cannot be read here (or differs): send its blocks inline
 };
 
 // Appends XDR items to a growing buffer through libtirpc's xdrmem streams.

@@ -1,0 +1,370 @@
+// Data by reference: a client names the file its volume lies in (protocol mode 2), render servers
+// started with --data-root read the blocks they lack from it themselves; real `shastra renderd`
+// processes on 127.0.0.1, real files.
+#include <catch2/catch.hpp>
+
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+
+#include "renderd/client.h"
+#include "renderd/protocol.h"
+#include "tests/test_util.h"
+#include "volume/mapped.h"
+#include "volume/render.h"
+#include "xdr/messages.h"
+#include "xdr/xdr.h"
+
+namespace shastra {
+namespace {
+
+using test::Process;
+using test::TempDir;
+
+std::string StartServer(Process* p, const TempDir& dir, const std::string& name, const std::vector<std::string>& extra) {
+  std::vector<std::string> args = {"--threads", "1"};
+  args.insert(args.end(), extra.begin(), extra.end());
+  const std::string address = test::StartDaemon(p, "renderd", args, dir.file(name + ".log"));
+  REQUIRE(!address.empty());
+  return address;
+}
+
+RenderSettings Scene(double azimuth) {
+  RenderSettings s;
+  s.width = 96;
+  s.height = 80;
+  s.camera.azimuth = azimuth;
+  s.camera.elevation = 15;
+  s.shading = Shading::kGradient;
+  TfContext ctx;
+  ctx.data_max = 2500;
+  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  return s;
+}
+
+// A 80x72x56 u16 phantom (3 x 3 x 2 blocks of 32^3) as raw NRRD in `dir`/data.
+std::string WriteVolume(const TempDir& dir, Volume* volume) {
+  std::filesystem::create_directories(dir.file("data"));
+  *volume = MakePhantom(PhantomKind::kSheppLogan, {80, 72, 56}, ScalarType::kU16).value();
+  const std::string path = dir.file("data/head.nrrd");
+  REQUIRE(WriteNrrd(*volume, path, false).ok());
+  return path;
+}
+
+TEST_CASE("Data by reference: servers with --data-root read the blocks from the file, the client sends no voxels, "
+          "and every frame equals the local render",
+          "[reference][renderd][integration]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  Process a, b;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+  const std::string sb = StartServer(&b, dir, "b", {"--data-root", dir.file("data")});
+  auto mapped = MappedVolume::Open(path);
+  REQUIRE(mapped.ok());
+  DistributedOptions opt;
+  opt.servers = {sa, sb};
+  opt.cell_size = 16;
+  std::vector<FrameProgress> seen;
+  opt.progress = [&](const FrameProgress& p) { seen.push_back(p); };
+  Coordinator coordinator(opt);
+  const uint64_t volume_bytes = volume.data.size();
+  for (int f = 0; f < 3; ++f) {
+    INFO("frame " << f);
+    const RenderSettings s = Scene(20 + 3 * f);
+    DistributedStats stats;
+    seen.clear();
+    auto img = coordinator.Render(mapped.value(), s, &stats);
+    REQUIRE(img.ok());
+    auto local = RenderImage(volume, s, 1);
+    REQUIRE(local.ok());
+    CHECK(img->rgba == local->rgba);
+    CHECK(stats.source_refused.empty());
+    CHECK(stats.blocks_sent == 0);  // no voxel travels
+    CHECK(stats.raw_bytes == 0);
+    CHECK(stats.bytes_sent * 10 < volume_bytes);
+    if (f == 0) {
+      CHECK(stats.blocks_by_file > 0);
+      REQUIRE_FALSE(seen.empty());
+      CHECK(seen.back().blocks_by_file == stats.blocks_by_file);
+    }
+  }
+  const std::string log = test::ReadFileBytes(dir.file("a.log")) + test::ReadFileBytes(dir.file("b.log"));
+  CHECK_THAT(log, Catch::Contains("reads named files under") && Catch::Contains("blocks read from its file"));
+}
+
+TEST_CASE("Data by reference: a server that cannot read the file says why and is sent the blocks; the image is the same",
+          "[reference][renderd][integration]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  std::filesystem::create_directories(dir.file("elsewhere"));
+  Process a, b;
+  const std::string sa = StartServer(&a, dir, "a", {});                                   // reads no file
+  const std::string sb = StartServer(&b, dir, "b", {"--data-root", dir.file("elsewhere")});  // not this one
+  auto mapped = MappedVolume::Open(path);
+  REQUIRE(mapped.ok());
+  DistributedOptions opt;
+  opt.servers = {sa, sb};
+  opt.cell_size = 16;
+  Coordinator coordinator(opt);
+  for (int f = 0; f < 2; ++f) {
+    INFO("frame " << f);
+    const RenderSettings s = Scene(30 + 3 * f);
+    DistributedStats stats;
+    auto img = coordinator.Render(mapped.value(), s, &stats);
+    REQUIRE(img.ok());
+    auto local = RenderImage(volume, s, 1);
+    REQUIRE(local.ok());
+    CHECK(img->rgba == local->rgba);
+    CHECK(stats.requeued == 0);
+    if (f == 0) {
+      // Each server says once why, then gets the data.
+      REQUIRE(stats.source_refused.size() == 2);
+      std::string all = stats.source_refused[0] + "\n" + stats.source_refused[1];
+      CHECK_THAT(all, Catch::Contains("started without --data-root") &&
+                          Catch::Contains("is not under this server's --data-root"));
+      CHECK(stats.blocks_sent > 0);
+    } else {
+      CHECK(stats.source_refused.empty());
+    }
+  }
+}
+
+// A raw version-2 connection after its HELLO.
+class Peer {
+ public:
+  explicit Peer(int port) {
+    fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_port = htons(static_cast<uint16_t>(port));
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    REQUIRE(::connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0);
+    Send(xdr::EncodeHello({1, 2, "client", "hostile"}, 1));
+    REQUIRE(!Receive().empty());
+  }
+  ~Peer() { ::close(fd_); }
+  // The ERROR a request gets (code 0 when the answer is a result).
+  xdr::Error Ask(const xdr::CellRequest& m, uint32_t id) {
+    Send(xdr::EncodeCellRequest(m, id));
+    const std::vector<uint8_t> reply = Receive();
+    REQUIRE(!reply.empty());
+    xdr::Decoder d(reply.data(), reply.size());
+    xdr::Header h;
+    REQUIRE(xdr::DecodeHeader(&d, &h));
+    REQUIRE(h.request_id == id);
+    xdr::Error e;
+    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) REQUIRE(xdr::DecodeError(&d, &e));
+    return e;
+  }
+
+ private:
+  void Send(const std::vector<uint8_t>& body) {
+    const auto rec = xdr::FrameRecord(body);
+    REQUIRE(::send(fd_, rec.data(), rec.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(rec.size()));
+  }
+  std::vector<uint8_t> Receive() {
+    xdr::RecordReader reader;
+    uint8_t c;
+    while (!reader.has_record()) {
+      pollfd p{fd_, POLLIN, 0};
+      if (::poll(&p, 1, 20000) <= 0 || ::recv(fd_, &c, 1, 0) != 1) return {};
+      reader.Feed(&c, 1);
+      REQUIRE(reader.status().ok());
+    }
+    return reader.TakeRecord();
+  }
+  int fd_ = -1;
+};
+
+// One cell of the volume's whole box, every block named to be read from `source`.
+xdr::CellRequest ByFile(const Volume& v, const xdr::WireSource& source) {
+  const RenderSettings s = Scene(0);
+  const ViewGeometry geo(v.dims, v.spacing, s.camera, s.width, s.height);
+  const Rect cell{0, 0, s.width, s.height};
+  const CellFootprint fp = ComputeFootprint(geo, v.dims, cell, StencilRadius(s));
+  const BlockIndex index = BuildBlockIndex(v, kBlockSide, 1);
+  const std::vector<size_t> blocks = FootprintBlocks(fp, index);
+  return MakeSourceCellRequest(ViewOf(v), source, s, cell, fp, index, blocks, std::vector<bool>(blocks.size()),
+                               xdr::Codec::kNone);
+}
+
+TEST_CASE("renderd reads only regular files under its --data-root, of the size the client saw, whose blocks match "
+          "their hashes; every other name is ERROR 13 and the server goes on",
+          "[reference][renderd][security]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  const uint64_t size = std::filesystem::file_size(path);
+  const uint64_t offset = size - volume.data.size();  // an attached header, then the voxels
+  // Outside the root: a copy of the file, a link to it from inside, and a FIFO inside.
+  std::filesystem::create_directories(dir.file("secret"));
+  std::filesystem::copy_file(path, dir.file("secret/head.nrrd"));
+  std::filesystem::create_symlink(dir.file("secret/head.nrrd"), dir.file("data/link.nrrd"));
+  REQUIRE(::mkfifo(dir.file("data/fifo.nrrd").c_str(), 0600) == 0);
+  std::filesystem::create_directories(dir.file("data/sub.nrrd"));
+  Process a;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data"), "--max-cell-mb", "64"});
+  Peer peer(test::PortOf(sa));
+  uint32_t id = 2;
+  const auto ask = [&](const std::string& named, uint64_t named_size) {
+    return peer.Ask(ByFile(volume, {named, named_size, offset, 0}), id++);
+  };
+  const uint32_t kNoSource = static_cast<uint32_t>(xdr::WireError::kNoSource);
+  // (Each refused before a block is read: nothing is held, so every case must read the file.)
+  struct Case {
+    std::string named;
+    uint64_t size;
+    const char* says;
+  };
+  const std::vector<Case> cases = {
+      {dir.file("secret/head.nrrd"), size, "is not under this server's --data-root"},
+      {dir.file("data/../secret/head.nrrd"), size, "is not under this server's --data-root"},
+      {dir.file("data/link.nrrd"), size, "is not under this server's --data-root"},
+      // Whether a path outside exists is not told.
+      {dir.file("secret/none.nrrd"), size, "is not under this server's --data-root"},
+      {"/etc/passwd", std::filesystem::file_size("/etc/passwd") + size, "is not under this server's --data-root"},
+      {dir.file("data/none.nrrd"), size, "cannot open"},
+      {dir.file("data/fifo.nrrd"), size, "cannot read"},
+      {dir.file("data/sub.nrrd"), size, "cannot read"},
+      {path, size + 2, "bytes here"},
+  };
+  for (const Case& c : cases) {
+    INFO(c.named);
+    const xdr::Error e = ask(c.named, c.size);
+    CHECK(e.code == kNoSource);
+    CHECK_THAT(e.text, Catch::Contains(c.says) && Catch::Contains("the client sends the blocks"));
+  }
+  // A block whose hash is not the file's: another version of the file.
+  {
+    xdr::CellRequest m = ByFile(volume, {path, size, offset, 0});
+    m.blocks[0].hash[0] ^= 1;
+    const xdr::Error e = peer.Ask(m, id++);
+    CHECK(e.code == kNoSource);
+    CHECK_THAT(e.text, Catch::Contains("differs here from the client's copy"));
+  }
+  // Blocks to read count against --max-cell-mb as inline data does: 3 x 256^3 u16 blocks.
+  {
+    Volume big;
+    big.type = ScalarType::kU16;
+    big.dims = {600, 256, 256};
+    xdr::CellRequest m = ByFile(volume, {path, size, offset, 0});
+    m.dims[0] = 600, m.dims[1] = 256, m.dims[2] = 256;
+    m.source.size = 600ull * 256 * 256 * 2 + offset;
+    m.block_side = 256;
+    m.box[0] = m.box[1] = m.box[2] = 0, m.box[3] = 600, m.box[4] = 256, m.box[5] = 1;
+    m.blocks.resize(3);
+    for (uint32_t i = 0; i < 3; ++i) m.blocks[i].bx = i, m.blocks[i].by = m.blocks[i].bz = 0, m.blocks[i].has_data = 2;
+    const xdr::Error e = peer.Ask(m, id++);
+    CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kTooLarge));
+    CHECK_THAT(e.text, Catch::Contains("--max-cell-mb"));
+  }
+  // And the server reads the right file, then holds what it read.
+  CHECK(ask(path, size).code == 0);
+  CHECK(ask(dir.file("secret/head.nrrd"), size).code == 0);
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("blocks read from its file"));
+}
+
+TEST_CASE("A mode 2 request round-trips; has_data 2 outside mode 2, a relative path or a file too small for the "
+          "voxels are malformed",
+          "[reference][xdr]") {
+  Volume v = MakePhantom(PhantomKind::kSheppLogan, {40, 36, 20}, ScalarType::kI16).value();
+  const xdr::CellRequest m = ByFile(v, {"/data/head.nrrd", 1000000, 312, 1});
+  const auto body = xdr::EncodeCellRequest(m, 7);
+  const auto decode = [](const std::vector<uint8_t>& b, xdr::CellRequest* out) {
+    xdr::Decoder d(b.data(), b.size());
+    xdr::Header h;
+    REQUIRE(xdr::DecodeHeader(&d, &h));
+    const bool ok = xdr::DecodeCellRequest(&d, out);
+    return ok ? std::string() : d.status().message();
+  };
+  xdr::CellRequest out;
+  REQUIRE(decode(body, &out).empty());
+  CHECK(out.mode == 2);
+  CHECK(out.source.path == "/data/head.nrrd");
+  CHECK(out.source.size == 1000000);
+  CHECK(out.source.offset == 312);
+  CHECK(out.source.big_endian == 1);
+  REQUIRE(out.blocks.size() == m.blocks.size());
+  CHECK(std::all_of(out.blocks.begin(), out.blocks.end(), [](const xdr::WireBlock& b) { return b.has_data == 2; }));
+  CHECK(xdr::EncodeCellRequest(out, 7) == body);
+  const auto broken = [&](auto change) {
+    xdr::CellRequest b = m;
+    change(&b);
+    xdr::CellRequest o;
+    return decode(xdr::EncodeCellRequest(b, 7), &o);
+  };
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->mode = 1; }), Catch::Contains("has_data") && Catch::Contains("mode 2"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->source.path = "data/head.nrrd"; }), Catch::Contains("absolute"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->source.size = 1000; }), Catch::Contains("cannot hold"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->source.offset = 2000000; }), Catch::Contains("cannot hold"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->source.big_endian = 2; }), Catch::Contains("big_endian"));
+}
+
+TEST_CASE("shastra render --servers names a raw NRRD to servers that read it, sends a gzip one, and both equal the "
+          "local render",
+          "[reference][renderd][integration][cli]") {
+  TempDir dir;
+  Volume volume;
+  const std::string raw = WriteVolume(dir, &volume);
+  const std::string gz = dir.file("data/head-gz.nrrd");
+  REQUIRE(WriteNrrd(volume, gz, true).ok());
+  Process a, b;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+  const std::string sb = StartServer(&b, dir, "b", {"--data-root", dir.file("data")});
+  const std::vector<std::string> view = {"--size", "100x90", "--azimuth", "25", "--tf", "ct-skin"};
+  const auto run = [&](std::vector<std::string> args) {
+    args.insert(args.end(), view.begin(), view.end());
+    return test::RunShastra(args);
+  };
+  auto local = run({"render", raw, "-o", dir.file("local.png")});
+  REQUIRE(local.exit_code == 0);
+  auto by_file = run({"render", raw, "-o", dir.file("file.png"), "--servers", sa + "," + sb, "--frames", "2", "--rotate",
+                      "0", "--stats"});
+  INFO(by_file.out << by_file.err);
+  REQUIRE(by_file.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("file.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK_THAT(by_file.out, Catch::Contains("the servers read the voxels from " + std::filesystem::canonical(raw).string()) &&
+                              Catch::Contains("read by the servers from the file"));
+  // A gzip file is read here and sent (what a server holds already, from the same voxels, not).
+  auto sent = run({"render", gz, "-o", dir.file("gz.png"), "--servers", sa + "," + sb});
+  REQUIRE(sent.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("gz.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK_THAT(sent.out, !Catch::Contains("the servers read the voxels"));
+  Process c;  // a fresh server holds nothing: what --send-data sends is seen
+  const std::string sc = StartServer(&c, dir, "c", {"--data-root", dir.file("data")});
+  auto forced = run({"render", raw, "-o", dir.file("forced.png"), "--servers", sc, "--send-data"});
+  REQUIRE(forced.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("forced.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK_THAT(forced.out, Catch::Contains("MB of voxels"));
+  // A big-endian raw brick: the client and the servers swap its bytes alike (a fresh server: the
+  // others hold these voxels already).
+  Process d;
+  const std::string sd = StartServer(&d, dir, "d", {"--data-root", dir.file("data")});
+  std::vector<uint8_t> be = volume.data;
+  SwapBytes(volume.type, be.data(), volume.voxel_count());
+  const std::string brick = dir.file("data/head-be.raw");
+  test::WriteFile(brick, std::string(be.begin(), be.end()));
+  auto be_local = run({"render", brick, "--raw", "80x72x56:u16:be", "-o", dir.file("be-local.png")});
+  REQUIRE(be_local.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("be-local.png")) == test::ReadFileBytes(dir.file("local.png")));
+  auto be_file = run({"render", brick, "--raw", "80x72x56:u16:be", "-o", dir.file("be.png"), "--servers", sd});
+  REQUIRE(be_file.exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("be.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK_THAT(be_file.out, Catch::Contains("the servers read the voxels from"));
+  auto misuse = run({"render", raw, "-o", dir.file("x.png"), "--send-data"});
+  CHECK(misuse.exit_code == 2);
+  CHECK_THAT(misuse.err, Catch::Contains("--send-data is for --servers"));
+}
+
+}  // namespace
+}  // namespace shastra

@@ -1,0 +1,76 @@
+// volume/voxel_view.cc — voxels where they lie (volume/volume.h's VoxelView).
+#include <algorithm>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+#include "base/parallel.h"
+#include "volume/volume.h"
+
+namespace shastra {
+
+namespace {
+
+template <typename T>
+T Load(const uint8_t* p, bool swap) {
+  T v;
+  std::memcpy(&v, p, sizeof v);
+  if (swap && sizeof(T) > 1) {
+    uint8_t b[sizeof(T)];
+    std::memcpy(b, &v, sizeof v);
+    std::reverse(b, b + sizeof(T));
+    std::memcpy(&v, b, sizeof v);
+  }
+  return v;
+}
+
+// As volume.cc's RangeOf over a Volume: std::min and std::max in voxel order, per chunk, the
+// chunks combined in order.
+template <typename T>
+void ViewRange(const VoxelView& v, double* lo, double* hi, int threads) {
+  const uint64_t n = v.voxel_count();
+  constexpr uint64_t kChunk = uint64_t{1} << 20;
+  const int64_t chunks = static_cast<int64_t>((n + kChunk - 1) / kChunk);
+  std::vector<T> mins(static_cast<size_t>(chunks)), maxs(static_cast<size_t>(chunks));
+  ParallelFor(threads, chunks, [&](int64_t c) {
+    const uint64_t first = static_cast<uint64_t>(c) * kChunk, last = std::min(n, first + kChunk);
+    T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
+    if (!v.swapped) {
+      const T* p = reinterpret_cast<const T*>(v.data);
+      for (uint64_t i = first; i < last; ++i) mn = std::min(mn, p[i]), mx = std::max(mx, p[i]);
+    } else {
+      for (uint64_t i = first; i < last; ++i) {
+        const T x = Load<T>(v.data + i * sizeof(T), true);
+        mn = std::min(mn, x), mx = std::max(mx, x);
+      }
+    }
+    mins[static_cast<size_t>(c)] = mn, maxs[static_cast<size_t>(c)] = mx;
+  });
+  T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
+  for (size_t c = 0; c < mins.size(); ++c) mn = std::min(mn, mins[c]), mx = std::max(mx, maxs[c]);
+  *lo = static_cast<double>(mn);
+  *hi = static_cast<double>(mx);
+}
+
+}  // namespace
+
+void SwapBytes(ScalarType type, uint8_t* data, uint64_t count) {
+  const size_t vs = ScalarSize(type);
+  if (vs == 1) return;
+  for (uint64_t i = 0; i < count; ++i) std::reverse(data + i * vs, data + (i + 1) * vs);
+}
+
+void ComputeRange(const VoxelView& v, double* lo, double* hi, int threads) {
+  if (v.voxel_count() == 0) {
+    *lo = *hi = 0;
+    return;
+  }
+  switch (v.type) {
+    case ScalarType::kU8: ViewRange<uint8_t>(v, lo, hi, threads); break;
+    case ScalarType::kU16: ViewRange<uint16_t>(v, lo, hi, threads); break;
+    case ScalarType::kI16: ViewRange<int16_t>(v, lo, hi, threads); break;
+    case ScalarType::kF32: ViewRange<float>(v, lo, hi, threads); break;
+  }
+}
+
+}  // namespace shastra
