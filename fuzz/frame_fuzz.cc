@@ -55,6 +55,11 @@ void DecodeBody(const std::vector<uint8_t>& body) {
       if (DecodeCacheQuery(&d, &m)) Same(EncodeCacheQuery(m, h.request_id), body, h.version);
       break;
     }
+    case MsgType::kSourceQuery: {
+      SourceQuery m;
+      if (DecodeSourceQuery(&d, &m)) Same(EncodeSourceQuery(m, h.request_id), body, h.version);
+      break;
+    }
     case MsgType::kCacheState: {
       CacheState m;
       if (DecodeCacheState(&d, &m)) Same(EncodeCacheState(m, h.request_id), body, h.version);
@@ -204,6 +209,19 @@ extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
     q.hashes.resize(3);
     q.hashes[1][5] = 9;
     write("cache_query", EncodeCacheQuery(q, 5));
+    SourceQuery sq;
+    sq.block_side = 32;
+    sq.scalar_type = 1;
+    sq.dims[0] = 40, sq.dims[1] = 20, sq.dims[2] = 10;
+    sq.source = {"/data/head.nrrd", 40 * 20 * 10 * 2 + 300, 300, 0};
+    sq.hashes.resize(2);
+    write("source_query", EncodeSourceQuery(sq, 6));
+    CellRequest by_file = blocks;
+    by_file.mode = 2;
+    by_file.blocks[0] = without;
+    by_file.blocks[1].has_data = 2, by_file.blocks[1].raw_size = 0, by_file.blocks[1].data.clear();
+    by_file.source = {"/data/head.nrrd", 1 << 20, 352, 1};
+    write("cell_request_by_file", EncodeCellRequest(by_file, 7));
     write("cache_state", EncodeCacheState({1 << 20, 4096, {1, 0, 1}}, 5));
     Digest nonce{};
     nonce[7] = 7;

@@ -85,6 +85,9 @@ struct Coordinator::Impl {
     const Volume* queried = nullptr;  // the volume whose blocks `held` was last synchronized for
     HeldSet held;
     bool no_source = false;           // it said it cannot read the volume's file: send the data
+    std::string source_note;          // why, when it said so while synchronizing (reported once)
+    bool mapped = false;              // it answered SOURCE_QUERY: it holds the whole volume from the file
+    bool old = false;                 // it does not know SOURCE_QUERY (an older renderd)
     uint32_t next_id = 1;
   };
   DistributedOptions options;
@@ -119,29 +122,75 @@ struct Coordinator::Impl {
     return Status::Ok();
   }
 
-  // Asks the server which of the volume's blocks it already holds (version 2).
+  // Asks the server which of the volume's blocks it already holds (version 2). For a mapped file
+  // the question names the file (SOURCE_QUERY): a server that sees it takes the whole volume from
+  // it at once; one that cannot says why (ERROR 13), is sent the data from then on and asked
+  // again plainly.
   Status Synchronize(Server* sv, bool* woken) {
-    xdr::CacheQuery q;
-    q.block_side = index.side;
-    q.hashes = index.hashes;
-    SHASTRA_RETURN_IF_ERROR(sv->conn->Send(xdr::EncodeCacheQuery(q, sv->next_id++)));
-    auto reply = sv->conn->Receive(wake_fd, woken);
-    if (!reply.ok()) return reply.status();
-    xdr::Decoder d(reply->data(), reply->size());
+    std::vector<uint8_t> reply_body;
+    const auto ask = [&](const std::vector<uint8_t>& body, xdr::Header* h) -> Status {
+      SHASTRA_RETURN_IF_ERROR(sv->conn->Send(body));
+      auto reply = sv->conn->Receive(wake_fd, woken);
+      if (!reply.ok()) return reply.status();
+      reply_body = std::move(reply.value());
+      xdr::Decoder d(reply_body.data(), reply_body.size());
+      if (!xdr::DecodeHeader(&d, h)) return d.status();
+      return Status::Ok();
+    };
     xdr::Header h;
+    bool answered = false;
+    sv->no_source = false;  // asked again for each volume
+    if (mapped && sv->old) sv->no_source = true;
+    if (mapped && !sv->old) {
+      xdr::SourceQuery q;
+      q.block_side = index.side;
+      q.scalar_type = static_cast<uint32_t>(volume->type);
+      for (int a = 0; a < 3; ++a) q.dims[a] = volume->dims[a], q.spacing[a] = volume->spacing[a];
+      q.source = source;
+      q.hashes = index.hashes;
+      SHASTRA_RETURN_IF_ERROR(ask(xdr::EncodeSourceQuery(q, sv->next_id++), &h));
+      if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+        xdr::Decoder d(reply_body.data(), reply_body.size());
+        xdr::Header skip;
+        xdr::Error e;
+        if (!xdr::DecodeHeader(&d, &skip) || !xdr::DecodeError(&d, &e)) return Corrupt("malformed ERROR reply");
+        if (e.code == static_cast<uint32_t>(xdr::WireError::kNoSource)) {
+          sv->no_source = true;
+          sv->source_note = sv->name + ": " + e.text;
+        } else if (e.code == static_cast<uint32_t>(xdr::WireError::kUnknownType)) {
+          // An older renderd: it knows neither this nor mode 2, and closed the connection.
+          sv->old = true;
+          SHASTRA_RETURN_IF_ERROR(Open(sv, woken));
+          sv->no_source = true;
+        } else {
+          return IoError(e.text);
+        }
+      } else {
+        answered = true;
+      }
+    }
+    if (!answered) {
+      xdr::CacheQuery q;
+      q.block_side = index.side;
+      q.hashes = index.hashes;
+      SHASTRA_RETURN_IF_ERROR(ask(xdr::EncodeCacheQuery(q, sv->next_id++), &h));
+    }
+    xdr::Decoder d(reply_body.data(), reply_body.size());
+    xdr::Header skip;
+    xdr::DecodeHeader(&d, &skip);
     xdr::CacheState state;
-    if (!xdr::DecodeHeader(&d, &h)) return d.status();
     if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return IoError(xdr::ErrorText(&d));
     if (h.type != static_cast<uint32_t>(xdr::MsgType::kCacheState) || !xdr::DecodeCacheState(&d, &state) ||
-        state.held.size() != q.hashes.size()) {
+        state.held.size() != index.hashes.size()) {
       return Corrupt("bad CACHE_STATE reply: " + d.status().message());
     }
     sv->held.Reset(state.capacity);
     for (size_t i = 0; i < state.held.size(); ++i) {
       if (state.held[i]) sv->held.Insert(index.hashes[i], 0, BlockBytes(i));
     }
+    // It took the whole volume from the file when it says it holds every block.
+    sv->mapped = answered && std::all_of(state.held.begin(), state.held.end(), [](uint8_t h) { return h != 0; });
     sv->queried = volume.get();
-    sv->no_source = false;
     return Status::Ok();
   }
 
@@ -293,6 +342,7 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
         ++f.stats->resent;
       }
       sv.no_source = true;
+      sv.mapped = false;
       return Send(f, sv, blocks, sent.cell, true, outstanding);
     }
     // This cell failed on this server only: another server gets it; this one goes on.
@@ -347,6 +397,15 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
       drop();
       return woken ? leave() : fail(st.message());
     }
+    if (!sv.source_note.empty()) {
+      std::lock_guard<std::mutex> lock(f.mu);
+      f.stats->source_refused.push_back(std::move(sv.source_note));
+      sv.source_note.clear();
+    }
+  }
+  if (blocks && sv.mapped && mapped) {
+    std::lock_guard<std::mutex> lock(f.mu);
+    ++f.stats->servers_mapped;
   }
   while (true) {
     // Top up to `in_flight` outstanding cells.

@@ -12,6 +12,7 @@
 #include <thread>
 
 #include "base/flags.h"
+#include "base/status.h"
 #include "base/log.h"
 #include "base/parallel.h"
 #include "kernel/link.h"
@@ -62,29 +63,59 @@ struct Server {
   SourceFiles* sources = nullptr;  // the files clients may name (--data-root; loop thread only)
   std::unique_ptr<kernel::Link> kernel;  // with --kernel: the registration (loop thread only)
   uint32_t running = 0;                  // cells being rendered: the load the kernel is told
+  int threads = 1;                       // the workers (a file's blocks are checked on as many)
 
   void LoadChanged() {
     if (kernel) kernel->SetLoad(running);
   }
 };
 
-void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
-  xdr::CacheQuery q;
-  if (!xdr::DecodeCacheQuery(d, &q)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+// CACHE_STATE for these hashes: held in the block cache or in an assembled volume.
+void AnswerCacheState(Server* server, xdr::Connection* c, uint32_t id, const std::vector<xdr::BlockHash>& hashes,
+                      const char* what) {
   xdr::CacheState state;
   state.capacity = server->volumes->capacity();  // the budget: assembled volumes and the cache
 
   // Held in the block cache, or in an assembled volume (which keeps the only copy of its blocks).
-  for (const auto& hash : q.hashes) {
+  for (const auto& hash : hashes) {
     state.held.push_back(server->cache->Get(hash) || server->volumes->HoldsHash(hash) ? 1 : 0);
   }
   state.used = server->cache->used() + server->volumes->used();
   const size_t held = static_cast<size_t>(std::count(state.held.begin(), state.held.end(), 1));
-  char line[160];
-  std::snprintf(line, sizeof line, "cache query %s: %zu of %zu blocks held (%.1f of %.1f MiB used)", c->peer().c_str(),
-                held, q.hashes.size(), state.used / 1048576.0, state.capacity / 1048576.0);
+  char line[200];
+  std::snprintf(line, sizeof line, "%s %s: %zu of %zu blocks held (%.1f of %.1f MiB used)", what, c->peer().c_str(),
+                held, hashes.size(), state.used / 1048576.0, state.capacity / 1048576.0);
   Log(line);
-  c->Send(xdr::EncodeCacheState(state, h.request_id));
+  c->Send(xdr::EncodeCacheState(state, id));
+}
+
+void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  xdr::CacheQuery q;
+  if (!xdr::DecodeCacheQuery(d, &q)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  AnswerCacheState(server, c, h.request_id, q.hashes, "cache query");
+}
+
+// Data by reference: map the named file and take the whole volume from it (its grid is built on
+// the loop thread: a pass over the voxels).
+void HandleSourceQuery(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
+  xdr::SourceQuery q;
+  if (!xdr::DecodeSourceQuery(d, &q)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  server->volumes->DropChanged();
+  auto file = server->sources->Open(q.source);
+  if (!file.ok()) {
+    Log("source query " + c->peer() + " refused: " + file.status().message());
+    c->Send(xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kNoSource), file.status().message()}, h.request_id));
+    return;
+  }
+  const auto t0 = std::chrono::steady_clock::now();
+  const bool adopted = server->volumes->AdoptFile(q, file.value(), server->threads);
+  const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  char what[4200];
+  std::snprintf(what, sizeof what, "source query %s (%s, %.0f ms)", Quote(q.source.path, 200).c_str(),
+                adopted ? "mapped; each block checked against its hash when first named"
+                        : "not used in place: not in this host's byte order, or no room",
+                ms);
+  AnswerCacheState(server, c, h.request_id, q.hashes, what);
 }
 
 // A refusal of the cell (logged, answered as ERROR); the connection stays.
@@ -123,7 +154,8 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
   if (!full.empty()) return RefuseCell(c, id, xdr::WireError::kRefused, full);
   // In message order (on this loop thread), so a block sent with one request is cached before
   // the next request refers to it. A cell-level failure is answered; the connection stays.
-  auto prepared = PrepareCell(std::move(req), server->cache, server->max_brick_bytes, server->volumes, server->sources);
+  auto prepared = PrepareCell(std::move(req), server->cache, server->max_brick_bytes, server->volumes, server->sources,
+                              server->threads);
   if (!prepared.ok()) return RefuseCell(c, id, WireErrorFor(prepared.status().code()), prepared.status().message());
   auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
   uint64_t held = in_bytes + cell->brick_bytes;
@@ -179,6 +211,9 @@ void Accept(Server* server, tcp::acceptor* acceptor, const xdr::NetLimits& limit
       if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && conn->version() >= 2) {
         return HandleCacheQuery(server, conn, h, d);
       }
+      if (h.type == static_cast<uint32_t>(xdr::MsgType::kSourceQuery) && conn->version() >= 2) {
+        return HandleSourceQuery(server, conn, h, d);
+      }
       if (h.type == static_cast<uint32_t>(xdr::MsgType::kCellRequest)) {
         return HandleCell(server, conn, h, d, d->remaining() + 16, queued);
       }
@@ -203,6 +238,7 @@ int renderd::Serve(const Config& config) {
   server.conn.log = [](const std::string& text) { Log(text); };
   server.conn.message_deadline_ms = config.limits.message_deadline_ms;
   server.max_brick_bytes = config.max_brick_bytes;
+  server.threads = config.threads;
   server.max_queued = config.max_queued;
   server.max_queued_total = config.max_queued_total;
   server.max_queued_bytes = config.max_queued_bytes;

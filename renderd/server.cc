@@ -2,7 +2,11 @@
 // (renderd/server.h).
 #include "renderd/server.h"
 
+#include "base/parallel.h"
+
 #include <algorithm>
+#include <atomic>
+#include <bit>
 #include <cstring>
 #include <new>
 #include <stdexcept>
@@ -200,6 +204,14 @@ struct VolumeStore::Slot {
   uint32_t side = 0;
   int64_t grid[3] = {};              // cache blocks per axis
   ZeroedVector<uint8_t> voxels;      // whole volume, x fastest: resident only where blocks arrived
+  // Or (AdoptFile) the voxels of a mapped file the client named, every block checked against its
+  // hash: nothing copied, nothing to arrive. `base` is where the voxels start.
+  // Its blocks are taken as the client's at once (the grid is built whole) and each is checked
+  // against its hash when a request first names it (VerifyFileBlocks), before any cell reads
+  // it: one that differs drops the slot.
+  std::shared_ptr<const MappedFile> file;
+  const uint8_t* base = nullptr;
+  std::vector<uint8_t> verified;     // per cache block, file slots only
   std::vector<xdr::BlockHash> hash;  // per cache block
   std::vector<uint8_t> known;        // per cache block
   std::unordered_map<xdr::BlockHash, size_t, BlockHashOf> where;  // a known block of each hash
@@ -236,9 +248,10 @@ struct VolumeStore::Slot {
     b.type = type;
     b.full_dims = b.dims = {dims[0], dims[1], dims[2]};
     b.spacing = {spacing[0], spacing[1], spacing[2]};
-    b.data = voxels.data();
+    b.data = data();
     return b;
   }
+  const uint8_t* data() const { return base ? base : voxels.data(); }
 };
 
 VolumeStore::~VolumeStore() = default;
@@ -320,6 +333,133 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   return slot;
 }
 
+bool VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const MappedFile> file, int threads) {
+  const ScalarType type = static_cast<ScalarType>(q.scalar_type);
+  const size_t vs = ScalarSize(type);
+  const bool host_big = std::endian::native == std::endian::big;
+  // Used in place only as the host reads it: its byte order, and each value at a multiple of its size.
+  if ((q.source.big_endian != 0) != host_big && vs > 1) return false;
+  if (q.source.offset % vs != 0 || !file || file->size() != q.source.size) return false;
+  const uint8_t* base = file->data() + q.source.offset;
+  int64_t grid[3];
+  for (int a = 0; a < 3; ++a) grid[a] = (q.dims[a] + q.block_side - 1) / q.block_side;
+  const size_t n = static_cast<size_t>(grid[0] * grid[1] * grid[2]);
+  if (q.hashes.size() != n) return false;
+  // A slot of this volume already (made from sent blocks, or adopted before) is replaced.
+  for (auto it = slots_.begin(); it != slots_.end(); ++it) {
+    Slot& old = **it;
+    if (old.type != type || old.side != q.block_side || !std::equal(old.dims, old.dims + 3, q.dims) ||
+        !std::equal(old.spacing, old.spacing + 3, q.spacing)) {
+      continue;
+    }
+    bool other = false;
+    for (size_t p = 0; p < n && !other; ++p) other = old.known[p] && old.hash[p] != q.hashes[p];
+    if (other) continue;
+    if (old.base == base && old.file == file) {
+      old.last_use = ++clock_;
+      return true;
+    }
+    used_ -= old.bytes;
+    slots_.erase(it);
+    break;
+  }
+  xdr::CellRequest shape;
+  shape.scalar_type = q.scalar_type;
+  std::copy(q.dims, q.dims + 3, shape.dims);
+  std::copy(q.spacing, q.spacing + 3, shape.spacing);
+  shape.block_side = q.block_side;
+  const uint64_t voxels = static_cast<uint64_t>(q.dims[0] * q.dims[1] * q.dims[2]);
+  const uint64_t bytes = static_cast<uint64_t>(n) * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;
+  if (!MakeRoom(bytes, nullptr)) return false;
+  auto slot = std::make_shared<Slot>();
+  slot->type = type;
+  std::copy(q.dims, q.dims + 3, slot->dims);
+  std::copy(q.spacing, q.spacing + 3, slot->spacing);
+  slot->side = q.block_side;
+  std::copy(grid, grid + 3, slot->grid);
+  slot->file = std::move(file);
+  slot->base = base;
+  slot->bytes = bytes;
+  slot->hash = q.hashes;
+  slot->verified.assign(n, 0);
+  slot->known.assign(n, 1);
+  slot->in_grid.assign(n, 1);
+  slot->ensured.assign(n, 0);
+  slot->clean = n;
+  for (size_t p = 0; p < n; ++p) slot->where.emplace(q.hashes[p], p);
+  const Brick brick = slot->brick();
+  slot->block_grid = BlockGrid::Build(brick, std::max(1, threads));
+  for (int a = 0; a < 3; ++a) slot->gdims[a] = slot->block_grid->blocks[a];
+  slot->made.assign(static_cast<size_t>(slot->gdims[0] * slot->gdims[1] * slot->gdims[2]), 0);
+  // The records' form from the voxels' range, which the grid has (its blocks cover every voxel).
+  const auto& g = *slot->block_grid;
+  const double lo = *std::min_element(g.min.begin(), g.min.end()), hi = *std::max_element(g.max.begin(), g.max.end());
+  slot->gradients = GradientVolume::Blank(brick);
+  if (!slot->gradients->IncludeRange(type, lo, hi)) {
+    slot->gradients = slot->gradients->Widened();
+    slot->gradients->IncludeRange(type, lo, hi);
+  }
+  slot->last_use = ++clock_;
+  used_ += bytes;
+  slots_.push_back(std::move(slot));
+  return true;
+}
+
+// The voxels of cache block p of a slot, x fastest.
+static std::vector<uint8_t> SlotBlock(const VolumeStore::Slot& slot, size_t p) {
+  VoxelView view{slot.type, {slot.dims[0], slot.dims[1], slot.dims[2]}, {slot.spacing[0], slot.spacing[1], slot.spacing[2]},
+                 slot.data(), false};
+  const auto at = BlockCoords(slot.grid, p);
+  return ExtractBlock(view, slot.side, at[0], at[1], at[2]);
+}
+
+static bool FileBlockMatches(const VolumeStore::Slot& slot, size_t p) {
+  const auto block = SlotBlock(slot, p);
+  const auto at = BlockCoords(slot.grid, p);
+  const auto ext = xdr::BlockExtent(slot.dims, slot.side, static_cast<uint32_t>(at[0]), static_cast<uint32_t>(at[1]),
+                                    static_cast<uint32_t>(at[2]));
+  return HashBlock(slot.type, ext, block.data(), block.size()) == slot.hash[p];
+}
+
+bool VolumeStore::VerifyFileBlocks(Slot* slot, const xdr::CellRequest& m, int threads) {
+  if (!slot->base) return true;
+  std::vector<size_t> todo;
+  for (const auto& b : m.blocks) {
+    const size_t p = slot->at(b.bx, b.by, b.bz);
+    if (!slot->verified[p] && slot->hash[p] == b.hash) todo.push_back(p);
+  }
+  std::sort(todo.begin(), todo.end());
+  todo.erase(std::unique(todo.begin(), todo.end()), todo.end());
+  std::atomic<bool> same{true};
+  ParallelFor(std::max(1, threads), static_cast<int64_t>(todo.size()), [&](int64_t i) {
+    if (same.load(std::memory_order_relaxed) && !FileBlockMatches(*slot, todo[static_cast<size_t>(i)])) same = false;
+  });
+  if (same) {
+    for (size_t p : todo) slot->verified[p] = 1;
+    return true;
+  }
+  for (auto it = slots_.begin(); it != slots_.end(); ++it) {
+    if (it->get() != slot) continue;
+    used_ -= slot->bytes;
+    slots_.erase(it);  // cells in flight keep it alive; none read a block that differs
+    break;
+  }
+  return false;
+}
+
+void VolumeStore::DropChanged() {
+  for (auto it = slots_.begin(); it != slots_.end();) {
+    if ((*it)->file && (*it)->file->Changed()) {
+      used_ -= (*it)->bytes;
+      it = slots_.erase(it);
+    } else {
+      ++it;
+    }
+  }
+}
+
+bool VolumeStore::IsFile(const Slot& slot) { return slot.base != nullptr; }
+
 namespace {
 
 constexpr int64_t kGridBlock = BlockGrid::kBlock;
@@ -342,7 +482,7 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     *hi = {std::min(lo->at(0) + side, m.dims[0]), std::min(lo->at(1) + side, m.dims[1]), std::min(lo->at(2) + side, m.dims[2])};
   };
   size_t added = 0;
-  for (size_t k = 0; k < m.blocks.size(); ++k) {
+  for (size_t k = 0; k < m.blocks.size() && !slot->base; ++k) {  // a file's slot knows every block
     const xdr::WireBlock& b = m.blocks[k];
     const size_t p = slot->at(b.bx, b.by, b.bz);
     if (slot->known[p]) continue;
@@ -493,6 +633,8 @@ Result<BlockData> VolumeStore::Copy(const xdr::BlockHash& hash, const BlockShape
     }
   }
   if (!holder) return BlockData();
+  // A file's block not yet checked is served only when it matches (else: not held here).
+  if (holder->base && !holder->verified[p] && !FileBlockMatches(*holder, p)) return BlockData();
   const auto [bx, by, bz] = BlockCoords(holder->grid, p);
   const int64_t side = holder->side;
   const int64_t lo[3] = {bx * side, by * side, bz * side};
@@ -508,7 +650,7 @@ Result<BlockData> VolumeStore::Copy(const xdr::BlockHash& hash, const BlockShape
   for (int64_t z = 0; z < held.extent[2]; ++z)
     for (int64_t y = 0; y < held.extent[1]; ++y) {
       const size_t src = ((static_cast<size_t>(lo[2] + z) * holder->dims[1] + lo[1] + y) * holder->dims[0] + lo[0]) * vs;
-      std::memcpy(dst, &holder->voxels[src], row);
+      std::memcpy(dst, holder->data() + src, row);
       dst += row;
     }
   return BlockData(std::move(out));
@@ -634,13 +776,24 @@ namespace {
 // in the request's slot or the cache, by hash and shape, reads those of the source file it lacks
 // (mode 2) and verifies them, and admits them all into the slot.
 Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* volumes, SourceFiles* sources,
-                    PreparedCell* p) {
+                    int threads, PreparedCell* p) {
   const ScalarType type = static_cast<ScalarType>(request->scalar_type);
   size_t missing = 0;
   p->blocks.resize(request->blocks.size());
   std::vector<char> fresh(request->blocks.size(), 0);  // decoded or read by this request
   std::shared_ptr<const MappedFile> source;            // mode 2, once a block must be read
+  if (volumes && request->mode == 2) volumes->DropChanged();  // a file's voxels that may have changed
   if (volumes) p->slot = volumes->Find(*request);
+  if (p->slot && VolumeStore::IsFile(*p->slot) && !volumes->VerifyFileBlocks(p->slot.get(), *request, threads)) {
+    // The file differs from the client's copy: its slot is gone. Blocks sent with this request
+    // go into a slot of their own; a request that would read them from the file cannot.
+    if (request->mode == 2) {
+      return Unavailable(Quote(request->source.path, 200) +
+                         ": a block differs here from the client's copy of the file (another version of it?); the "
+                         "client sends the blocks");
+    }
+    p->slot = volumes->Find(*request);
+  }
   // The first block that cannot be used ends the loop; the blocks verified before it are kept
   // all the same (the client counts them as held).
   Status failed = Status::Ok();
@@ -776,7 +929,7 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
 }  // namespace
 
 Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
-                                 VolumeStore* volumes, SourceFiles* sources) {
+                                 VolumeStore* volumes, SourceFiles* sources, int threads) {
   auto settings = SettingsFromWire(request);
   if (!settings.ok()) return settings.status();
   if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(CheckBlocks(request, max_brick_bytes));
@@ -786,7 +939,7 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
     PreparedCell p;
     p.settings = std::move(settings.value());
     p.brick_bytes = brick_bytes.value();
-    if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(GatherBlocks(&request, cache, volumes, sources, &p));
+    if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(GatherBlocks(&request, cache, volumes, sources, threads, &p));
     p.request = std::move(request);
     return p;
   });
@@ -843,7 +996,7 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
       if (empty) continue;
       // From the block's own bytes, or (already in a slot, which never rewrites a known block)
       // from the assembled volume.
-      const uint8_t* data = p.blocks[k] ? p.blocks[k]->data() : p.slot->voxels.data();
+      const uint8_t* data = p.blocks[k] ? p.blocks[k]->data() : p.slot->data();
       const size_t n = static_cast<size_t>(hi[0] - lo[0]) * vs;
       for (int64_t z = lo[2]; z < hi[2]; ++z) {
         for (int64_t y = lo[1]; y < hi[1]; ++y) {

@@ -104,6 +104,20 @@ class VolumeStore {
   bool EnsureRecords(Slot* slot, const RenderSettings& settings, const BlockGrid& grid, const xdr::CellRequest& request);
   static bool Holds(const Slot& slot, const xdr::WireBlock& block);
   static bool InGrid(const Slot& slot, const xdr::WireBlock& block);
+  // Data by reference: a slot whose voxels are those of `file` (mapped, from the query's offset)
+  // when the file holds them in the host's byte order, aligned. It takes every block as the
+  // query's hash says at once (its grid built whole, on up to `threads` threads) and checks each
+  // against its hash when a request first names it (VerifyFileBlocks); it costs only its
+  // bookkeeping and records, and replaces a slot of the same volume made from sent blocks. False
+  // (nothing changed) otherwise: blocks are then read per cell and copied as when sent.
+  bool AdoptFile(const xdr::SourceQuery& query, std::shared_ptr<const MappedFile> file, int threads);
+  // Checks the blocks of `request` that a file's slot has not checked yet against their hashes
+  // (on up to `threads` threads). False when one differs: the slot is dropped. True for other slots.
+  bool VerifyFileBlocks(Slot* slot, const xdr::CellRequest& request, int threads);
+  // Drops the slots of files that have changed since they were mapped (another inode, size or
+  // modification time): their voxels may no longer be the ones checked.
+  void DropChanged();
+  static bool IsFile(const Slot& slot);
   // Whether some slot holds a block of this hash (what a cache query counts as held).
   bool HoldsHash(const xdr::BlockHash& hash) const;
   // A copy of the voxels a slot holds under this hash (`first` looked in first), for a request
@@ -156,7 +170,7 @@ struct PreparedCell {
 // message order, so a block sent in one request is there for the next. An allocation that fails
 // is kTooLarge; here and in RenderPreparedCell nothing throws.
 Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
-                                 VolumeStore* volumes = nullptr, SourceFiles* sources = nullptr);
+                                 VolumeStore* volumes = nullptr, SourceFiles* sources = nullptr, int threads = 1);
 // Assembles the brick (decoding mode 0 data) and casts the cell.
 Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& cell, int threads);
 // Both, without a cache.

@@ -59,46 +59,70 @@ std::string WriteVolume(const TempDir& dir, Volume* volume) {
   return path;
 }
 
-TEST_CASE("Data by reference: servers with --data-root read the blocks from the file, the client sends no voxels, "
+// The same voxels after a header of 301 bytes: not aligned for u16, so not used in place.
+std::string WriteOddVolume(const TempDir& dir, const Volume& v) {
+  std::string header = "NRRD0004\ntype: uint16\ndimension: 3\nsizes: " + std::to_string(v.dims[0]) + " " +
+                       std::to_string(v.dims[1]) + " " + std::to_string(v.dims[2]) + "\nencoding: raw\nendian: little\n";
+  header += "#" + std::string(301 - header.size() - 3, '-') + "\n\n";
+  REQUIRE(header.size() == 301);
+  const std::string path = dir.file("data/odd.nrrd");
+  test::WriteFile(path, header + std::string(v.data.begin(), v.data.end()));
+  return path;
+}
+
+TEST_CASE("Data by reference: servers with --data-root take the volume from the file, the client sends no voxels, "
           "and every frame equals the local render",
           "[reference][renderd][integration]") {
   TempDir dir;
   Volume volume;
-  const std::string path = WriteVolume(dir, &volume);
-  Process a, b;
-  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
-  const std::string sb = StartServer(&b, dir, "b", {"--data-root", dir.file("data")});
-  auto mapped = MappedVolume::Open(path);
-  REQUIRE(mapped.ok());
-  DistributedOptions opt;
-  opt.servers = {sa, sb};
-  opt.cell_size = 16;
-  std::vector<FrameProgress> seen;
-  opt.progress = [&](const FrameProgress& p) { seen.push_back(p); };
-  Coordinator coordinator(opt);
-  const uint64_t volume_bytes = volume.data.size();
-  for (int f = 0; f < 3; ++f) {
-    INFO("frame " << f);
-    const RenderSettings s = Scene(20 + 3 * f);
-    DistributedStats stats;
-    seen.clear();
-    auto img = coordinator.Render(mapped.value(), s, &stats);
-    REQUIRE(img.ok());
-    auto local = RenderImage(volume, s, 1);
-    REQUIRE(local.ok());
-    CHECK(img->rgba == local->rgba);
-    CHECK(stats.source_refused.empty());
-    CHECK(stats.blocks_sent == 0);  // no voxel travels
-    CHECK(stats.raw_bytes == 0);
-    CHECK(stats.bytes_sent * 10 < volume_bytes);
-    if (f == 0) {
-      CHECK(stats.blocks_by_file > 0);
-      REQUIRE_FALSE(seen.empty());
-      CHECK(seen.back().blocks_by_file == stats.blocks_by_file);
+  const std::string aligned = WriteVolume(dir, &volume);
+  const std::string odd = WriteOddVolume(dir, volume);
+  for (const std::string& path : {aligned, odd}) {
+    const bool in_place = path == aligned;
+    INFO(path);
+    Process a, b;  // fresh servers: they hold nothing
+    const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+    const std::string sb = StartServer(&b, dir, "b", {"--data-root", dir.file("data")});
+    auto mapped = MappedVolume::Open(path);
+    REQUIRE(mapped.ok());
+    DistributedOptions opt;
+    opt.servers = {sa, sb};
+    opt.cell_size = 16;
+    std::vector<FrameProgress> seen;
+    opt.progress = [&](const FrameProgress& p) { seen.push_back(p); };
+    Coordinator coordinator(opt);
+    const uint64_t volume_bytes = volume.data.size();
+    for (int f = 0; f < 3; ++f) {
+      INFO("frame " << f);
+      const RenderSettings s = Scene(20 + 3 * f);
+      DistributedStats stats;
+      seen.clear();
+      auto img = coordinator.Render(mapped.value(), s, &stats);
+      REQUIRE(img.ok());
+      auto local = RenderImage(volume, s, 1);
+      REQUIRE(local.ok());
+      CHECK(img->rgba == local->rgba);
+      CHECK(stats.source_refused.empty());
+      CHECK(stats.blocks_sent == 0);  // no voxel travels
+      CHECK(stats.raw_bytes == 0);
+      CHECK(stats.bytes_sent * 10 < volume_bytes);
+      // In place, each server takes the whole volume from the file at once (every block is named
+      // as held); else it reads the blocks it lacks as cells name them.
+      CHECK(stats.servers_mapped == (in_place ? 2u : 0u));
+      if (f == 0) {
+        CHECK((stats.blocks_by_file > 0) == !in_place);
+        REQUIRE_FALSE(seen.empty());
+        CHECK(seen.back().blocks_by_file == stats.blocks_by_file);
+      }
+    }
+    const std::string log = test::ReadFileBytes(dir.file("a.log")) + test::ReadFileBytes(dir.file("b.log"));
+    CHECK_THAT(log, Catch::Contains("reads named files under"));
+    if (in_place) {
+      CHECK_THAT(log, Catch::Contains("mapped; each block checked against its hash when first named"));
+    } else {
+      CHECK_THAT(log, Catch::Contains("not used in place") && Catch::Contains("blocks read from its file"));
     }
   }
-  const std::string log = test::ReadFileBytes(dir.file("a.log")) + test::ReadFileBytes(dir.file("b.log"));
-  CHECK_THAT(log, Catch::Contains("reads named files under") && Catch::Contains("blocks read from its file"));
 }
 
 TEST_CASE("Data by reference: a server that cannot read the file says why and is sent the blocks; the image is the same",
@@ -154,16 +178,19 @@ class Peer {
   }
   ~Peer() { ::close(fd_); }
   // The ERROR a request gets (code 0 when the answer is a result).
-  xdr::Error Ask(const xdr::CellRequest& m, uint32_t id) {
-    Send(xdr::EncodeCellRequest(m, id));
-    const std::vector<uint8_t> reply = Receive();
+  xdr::Error Ask(const xdr::CellRequest& m, uint32_t id) { return AskBody(xdr::EncodeCellRequest(m, id), id); }
+  // The same for any message; *reply gets the answer's body.
+  xdr::Error AskBody(const std::vector<uint8_t>& body, uint32_t id, std::vector<uint8_t>* out = nullptr) {
+    Send(body);
+    std::vector<uint8_t> reply = Receive();
     REQUIRE(!reply.empty());
     xdr::Decoder d(reply.data(), reply.size());
     xdr::Header h;
     REQUIRE(xdr::DecodeHeader(&d, &h));
-    REQUIRE(h.request_id == id);
     xdr::Error e;
     if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) REQUIRE(xdr::DecodeError(&d, &e));
+    if (e.code == 0 || e.code >= 8) REQUIRE(h.request_id == id);  // (a malformed message is answered with id 0)
+    if (out) *out = std::move(reply);
     return e;
   }
 
@@ -274,6 +301,92 @@ TEST_CASE("renderd reads only regular files under its --data-root, of the size t
   CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("blocks read from its file"));
 }
 
+xdr::SourceQuery QueryFor(const Volume& v, const xdr::WireSource& source) {
+  xdr::SourceQuery q;
+  q.block_side = kBlockSide;
+  q.scalar_type = static_cast<uint32_t>(v.type);
+  for (int a = 0; a < 3; ++a) q.dims[a] = v.dims[a], q.spacing[a] = v.spacing[a];
+  q.source = source;
+  q.hashes = BuildBlockIndex(v, kBlockSide, 1).hashes;
+  return q;
+}
+
+TEST_CASE("renderd checks each block of a mapped file against its hash before a cell reads it; one that differs "
+          "drops the file's volume (ERROR 13); a file replaced after it was mapped is read anew",
+          "[reference][renderd][security]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  const uint64_t size = std::filesystem::file_size(path);
+  const uint64_t offset = size - volume.data.size();
+  REQUIRE(offset % 4096 == 0);  // WriteNrrd aligns raw voxels
+  Process a;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+  const uint32_t kNoSource = static_cast<uint32_t>(xdr::WireError::kNoSource);
+  {
+    Peer peer(test::PortOf(sa));
+    // A query whose hash of block 4 is not the file's: the volume is taken (blocks are checked
+    // when first named), and the cell that names block 4 with that hash is refused.
+    xdr::SourceQuery q = QueryFor(volume, {path, size, offset, 0});
+    q.hashes[4][0] ^= 1;
+    std::vector<uint8_t> reply;
+    CHECK(peer.AskBody(xdr::EncodeSourceQuery(q, 2), 2, &reply).code == 0);
+    xdr::CellRequest m = ByFile(volume, {path, size, offset, 0});
+    bool named = false;
+    for (auto& b : m.blocks) {
+      if (b.bx + 3 * (b.by + 3 * b.bz) == 4) b.hash = q.hashes[4], b.has_data = 0, named = true;
+    }
+    REQUIRE(named);
+    const xdr::Error e = peer.Ask(m, 3);
+    CHECK(e.code == kNoSource);
+    CHECK_THAT(e.text, Catch::Contains("a block differs here from the client's copy"));
+    // The right hashes: served (the volume taken again, or its blocks read per cell).
+    CHECK(peer.AskBody(xdr::EncodeSourceQuery(QueryFor(volume, {path, size, offset, 0}), 4), 4).code == 0);
+    CHECK(peer.Ask(ByFile(volume, {path, size, offset, 0}), 5).code == 0);
+    // Outside the data root: ERROR 13, the connection goes on.
+    const xdr::Error outside = peer.AskBody(xdr::EncodeSourceQuery(QueryFor(volume, {"/etc/passwd", size, offset, 0}), 6), 6);
+    CHECK(outside.code == kNoSource);
+    CHECK_THAT(outside.text, Catch::Contains("is not under this server's --data-root"));
+    CHECK(peer.Ask(ByFile(volume, {path, size, offset, 0}), 7).code == 0);
+  }
+  {
+    // Hashes for another number of blocks: malformed.
+    Peer peer(test::PortOf(sa));
+    xdr::SourceQuery q = QueryFor(volume, {path, size, offset, 0});
+    q.hashes.pop_back();
+    const xdr::Error e = peer.AskBody(xdr::EncodeSourceQuery(q, 2), 2);
+    CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kMalformed));
+    CHECK_THAT(e.text, Catch::Contains("source_query.hashes"));
+  }
+  // Render, replace the file (write beside, rename over), render again: the new voxels.
+  DistributedOptions opt;
+  opt.servers = {sa};
+  opt.cell_size = 32;
+  const RenderSettings s = Scene(10);
+  {
+    auto mapped = MappedVolume::Open(path);
+    REQUIRE(mapped.ok());
+    Coordinator coordinator(opt);
+    DistributedStats stats;
+    auto img = coordinator.Render(mapped.value(), s, &stats);
+    REQUIRE(img.ok());
+    CHECK(img->rgba == RenderImage(volume, s, 1)->rgba);
+  }
+  Volume other = MakePhantom(PhantomKind::kSpheres, volume.dims, ScalarType::kU16).value();
+  for (size_t i = 0; i < other.data.size(); i += 2) other.data[i + 1] = static_cast<uint8_t>(other.data[i + 1] | 0x08);
+  REQUIRE(WriteNrrd(other, path, false).ok());
+  auto mapped = MappedVolume::Open(path);
+  REQUIRE(mapped.ok());
+  Coordinator coordinator(opt);
+  DistributedStats stats;
+  auto img = coordinator.Render(mapped.value(), s, &stats);
+  REQUIRE(img.ok());
+  auto local = RenderImage(other, s, 1);
+  REQUIRE(local.ok());
+  CHECK(img->rgba == local->rgba);
+  CHECK(stats.raw_bytes == 0);
+}
+
 TEST_CASE("A mode 2 request round-trips; has_data 2 outside mode 2, a relative path or a file too small for the "
           "voxels are malformed",
           "[reference][xdr]") {
@@ -333,8 +446,7 @@ TEST_CASE("shastra render --servers names a raw NRRD to servers that read it, se
   INFO(by_file.out << by_file.err);
   REQUIRE(by_file.exit_code == 0);
   CHECK(test::ReadFileBytes(dir.file("file.png")) == test::ReadFileBytes(dir.file("local.png")));
-  CHECK_THAT(by_file.out, Catch::Contains("the servers read the voxels from " + std::filesystem::canonical(raw).string()) &&
-                              Catch::Contains("read by the servers from the file"));
+  CHECK_THAT(by_file.out, Catch::Contains("the servers read the voxels from " + std::filesystem::canonical(raw).string()));
   // A gzip file is read here and sent (what a server holds already, from the same voxels, not).
   auto sent = run({"render", gz, "-o", dir.file("gz.png"), "--servers", sa + "," + sb});
   REQUIRE(sent.exit_code == 0);

@@ -253,7 +253,7 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
     if (!st.ok()) return Fail("render", st);
   }
   char voxels[160];
-  if (mapped && ds.raw_bytes == 0 && total.blocks_by_file > 0) {
+  if (mapped && ds.raw_bytes == 0 && (total.blocks_by_file > 0 || ds.servers_mapped > 0)) {
     std::snprintf(voxels, sizeof voxels, "the servers read the voxels from %s", mapped->layout().path.c_str());
   } else if (ds.raw_bytes > 0) {
     std::snprintf(voxels, sizeof voxels, "%.1f MB of voxels, %s %.2f:1", ds.raw_bytes / 1e6, xdr::CodecName(opt.codec),

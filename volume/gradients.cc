@@ -174,6 +174,13 @@ bool GradientVolume::Include(const Brick& b, const Dims& lo, const Dims& hi) {
   return true;
 }
 
+bool GradientVolume::IncludeRange(ScalarType type, double mn, double mx) {
+  if (!compact_ || type == ScalarType::kU8) return true;
+  if (!FitsInt16(std::min(min_, mn), std::max(max_, mx))) return false;
+  min_ = std::min(min_, mn), max_ = std::max(max_, mx);
+  return true;
+}
+
 std::shared_ptr<GradientVolume> GradientVolume::Widened() const {
   auto g = std::make_shared<GradientVolume>();
   g->dims_ = dims_;

@@ -489,6 +489,14 @@ Status WriteNrrd(const Volume& v, const std::string& path, bool gzip, const Writ
     auto slash = data_path.rfind('/');
     header += "data file: " + (slash == std::string::npos ? data_path : data_path.substr(slash + 1)) + "\n";
   } else {
+    if (!gzip) {
+      // Raw voxels start at a multiple of 4096 bytes (a comment line pads the header), so that a
+      // reader can map them in place, each value aligned (volume/mapped.h, renderd --data-root).
+      constexpr size_t kAlign = 4096;
+      const std::string lead = "# the voxels start at a multiple of 4096 bytes";
+      const size_t least = header.size() + lead.size() + 2;  // the comment's newline and the blank line
+      header += lead + std::string((kAlign - least % kAlign) % kAlign, ' ') + "\n";
+    }
     header += "\n";
   }
   std::vector<uint8_t> compressed;

@@ -305,6 +305,8 @@ class GradientVolume {
   // holding this one keep it). Fill makes exactly the records of [lo, hi) from the brick's
   // voxels as they are now; its voxels must have been Included.
   bool Include(const Brick& brick, const Dims& lo, const Dims& hi);
+  // The same for voxels known to lie in [min, max] (a whole brick's BlockGrid says so).
+  bool IncludeRange(ScalarType type, double min, double max);
   std::shared_ptr<GradientVolume> Widened() const;
   void Fill(const Brick& brick, const Dims& lo, const Dims& hi);
   const Dims& dims() const { return dims_; }

@@ -31,6 +31,7 @@ const char* MsgTypeName(uint32_t type) {
     case MsgType::kOk: return "OK";
     case MsgType::kSessionRequest: return "SESSION_REQUEST";
     case MsgType::kSessionEvent: return "SESSION_EVENT";
+    case MsgType::kSourceQuery: return "SOURCE_QUERY";
   }
   return "unknown";
 }
@@ -338,6 +339,57 @@ bool DecodeCacheQuery(Decoder* d, CacheQuery* m) {
     if (!d->FixedOpaque(h.data(), h.size(), "cache_query.hashes")) return false;
   }
   return d->End("cache query");
+}
+
+std::vector<uint8_t> EncodeSourceQuery(const SourceQuery& m, uint32_t request_id) {
+  Encoder e = Start(MsgType::kSourceQuery, request_id);
+  e.U32(m.block_side), e.U32(m.scalar_type);
+  for (int64_t v : m.dims) e.I64(v);
+  for (double v : m.spacing) e.F64(v);
+  e.String(m.source.path);
+  e.U64(m.source.size), e.U64(m.source.offset), e.U32(m.source.big_endian);
+  e.U32(static_cast<uint32_t>(m.hashes.size()));
+  for (const auto& h : m.hashes) e.FixedOpaque(h.data(), h.size());
+  return e.Take();
+}
+
+bool DecodeSourceQuery(Decoder* d, SourceQuery* m) {
+  if (!d->U32(&m->block_side, "source_query.block_side") || !CheckBlockSide(d, m->block_side, "source_query.block_side")) {
+    return false;
+  }
+  if (!d->U32(&m->scalar_type, "source_query.scalar_type")) return false;
+  if (m->scalar_type > 3) return d->Fail("source_query.scalar_type: " + std::to_string(m->scalar_type) + " is not 0..3");
+  for (int64_t& v : m->dims) {
+    if (!d->I64(&v, "source_query.dims")) return false;
+    if (v < 1 || v > (int64_t{1} << 20)) return d->Fail("source_query.dims: " + std::to_string(v) + " is outside 1..2^20");
+  }
+  for (double& v : m->spacing) {
+    if (!d->F64(&v, "source_query.spacing")) return false;
+    if (!(v > 0)) return d->Fail("source_query.spacing: must be positive");
+  }
+  if (!(d->String(&m->source.path, kMaxPathLength, "source_query.path") && d->U64(&m->source.size, "source_query.size") &&
+        d->U64(&m->source.offset, "source_query.offset") && d->U32(&m->source.big_endian, "source_query.big_endian"))) {
+    return false;
+  }
+  if (m->source.path.empty() || m->source.path[0] != '/') return d->Fail("source_query.path: must be an absolute path");
+  if (m->source.big_endian > 1) return d->Fail("source_query.big_endian: " + std::to_string(m->source.big_endian) + " is not 0 or 1");
+  const uint64_t bytes = static_cast<uint64_t>(m->dims[0] * m->dims[1] * m->dims[2]) * ScalarBytes(m->scalar_type);
+  if (m->source.offset > m->source.size || m->source.size - m->source.offset < bytes) {
+    return d->Fail("source_query: a file of " + std::to_string(m->source.size) + " bytes cannot hold " +
+                   std::to_string(bytes) + " bytes of voxels from offset " + std::to_string(m->source.offset));
+  }
+  uint64_t blocks = 1;
+  for (int a = 0; a < 3; ++a) blocks *= static_cast<uint64_t>((m->dims[a] + m->block_side - 1) / m->block_side);
+  uint32_t n;
+  if (!d->Count(&n, kMaxBlocks, kHashSize, "source_query.hashes")) return false;
+  if (n != blocks) {
+    return d->Fail("source_query.hashes: " + std::to_string(n) + " hashes for a volume of " + std::to_string(blocks) + " blocks");
+  }
+  m->hashes.resize(n);
+  for (auto& h : m->hashes) {
+    if (!d->FixedOpaque(h.data(), h.size(), "source_query.hashes")) return false;
+  }
+  return d->End("source query");
 }
 
 std::vector<uint8_t> EncodeCacheState(const CacheState& m, uint32_t request_id) {

@@ -40,6 +40,8 @@ enum class MsgType : uint32_t {
   // The session manager (version 2).
   kSessionRequest = 20,
   kSessionEvent = 21,
+  // Data by reference (version 2): which blocks of this file's volume can you hold?
+  kSourceQuery = 22,
 };
 const char* MsgTypeName(uint32_t type);  // "HELLO", ... or "unknown"
 
@@ -168,6 +170,21 @@ struct CacheQuery {
 };
 std::vector<uint8_t> EncodeCacheQuery(const CacheQuery& m, uint32_t request_id);
 bool DecodeCacheQuery(Decoder* d, CacheQuery* m);
+
+// Version 2, data by reference: CACHE_QUERY for a volume whose voxels lie in a file the server
+// may read itself (renderd --data-root). A server that can maps it, checks every block against its
+// hash and answers CACHE_STATE with the blocks it now holds (all of them when the file is the
+// client's); ERROR 13 when it cannot read the file (the client then asks CACHE_QUERY).
+struct SourceQuery {
+  uint32_t block_side = 0;
+  uint32_t scalar_type = 0;
+  int64_t dims[3] = {};
+  double spacing[3] = {1, 1, 1};
+  WireSource source;
+  std::vector<BlockHash> hashes;  // every block of the volume, x fastest
+};
+std::vector<uint8_t> EncodeSourceQuery(const SourceQuery& m, uint32_t request_id);
+bool DecodeSourceQuery(Decoder* d, SourceQuery* m);
 
 struct CacheState {
   uint64_t capacity = 0, used = 0;  // bytes of the server's block cache
