@@ -186,6 +186,33 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   bool cast = false;
   for (int step = 0; step < 8 && in.remaining_bytes() > 0; ++step) {
     xdr::CellRequest m = Base(in);
+    if (in.ConsumeIntegralInRange(0, 7) == 0) {
+      // SOURCE_QUERY: the file's volume taken whole, with its blocks' hashes or some others.
+      xdr::SourceQuery q;
+      q.block_side = in.ConsumeBool() ? 4 : 8;
+      q.scalar_type = m.scalar_type;
+      std::copy(m.dims, m.dims + 3, q.dims);
+      std::copy(m.spacing, m.spacing + 3, q.spacing);
+      q.source = {Source().path, Source().bytes.size(), static_cast<uint64_t>(in.ConsumeIntegralInRange(0, 16) * 4), 0};
+      xdr::CellRequest shape = m;
+      shape.block_side = q.block_side;
+      shape.source = q.source;
+      int64_t g[3];
+      for (int a = 0; a < 3; ++a) g[a] = (q.dims[a] + q.block_side - 1) / q.block_side;
+      for (size_t i = 0; i < static_cast<size_t>(g[0] * g[1] * g[2]); ++i) {
+        const auto at = BlockCoords(g, i);
+        xdr::WireBlock b;
+        b.bx = static_cast<uint32_t>(at[0]), b.by = static_cast<uint32_t>(at[1]), b.bz = static_cast<uint32_t>(at[2]);
+        const auto there = ReadSourceBlock(Source().bytes.data() + q.source.offset, shape, b);
+        q.hashes.push_back(HashBlock(static_cast<ScalarType>(q.scalar_type),
+                                     xdr::BlockExtent(q.dims, q.block_side, b.bx, b.by, b.bz), there.data(), there.size()));
+        if (in.ConsumeIntegralInRange(0, 15) == 0) q.hashes.back()[0] ^= 1;
+        sent.push_back({q.hashes.back(), {}, 0});  // named later without data
+      }
+      auto file = MappedFile::Open(Source().path);
+      if (file.ok()) volumes.AdoptFile(q, file.value(), 1);
+      continue;
+    }
     if (in.ConsumeBool()) Blocks(in, &sent, &m);
     else Footprint(in, &m);
     // Through the wire as renderd reads it: what the decoder refuses never reaches PrepareCell.
