@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cstring>
 #include <deque>
 #include <mutex>
@@ -14,6 +15,7 @@
 #include "base/parallel.h"
 #include "renderd/assemble.h"
 #include "renderd/cell_scheduler.h"
+#include "renderd/index_cache.h"
 #include "renderd/protocol.h"
 #include "xdr/conn.h"
 #include "xdr/messages.h"
@@ -97,6 +99,8 @@ struct Coordinator::Impl {
   VoxelView voxels;                          // where the voxels lie
   xdr::WireSource source;                    // with `mapped`: what requests name
   BlockIndex index;
+  bool index_cached = false;                 // the mapped file's hashes came from the cache
+  double index_seconds = 0;                  // what making (or loading) them took, not yet reported
   int wake_fd = -1;
   // Seconds each cell took last frame (by rectangle): the next frame's scheduling order.
   static uint64_t Key(const Rect& r) {
@@ -507,6 +511,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
     im.mapped.reset();
     im.voxels = ViewOf(*im.volume);
     im.index = BlockIndex();
+    im.index_cached = false;
   }
   return im.RenderFrame(settings, stats, progress);
 }
@@ -524,7 +529,10 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const MappedVolume> ma
     im.source.offset = mapped->layout().offset;
     im.source.big_endian = mapped->layout().big_endian ? 1 : 0;
     im.mapped = std::move(mapped);
-    im.index = BlockIndex();
+    // Its blocks' hashes, kept between runs (renderd/index_cache.h).
+    const auto t0 = std::chrono::steady_clock::now();
+    im.index = MappedBlockIndex(*im.mapped, kBlockSide, HardwareThreads(), &im.index_cached);
+    im.index_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   }
   return im.RenderFrame(settings, stats, progress);
 }
@@ -537,7 +545,13 @@ Result<RenderedImage> Coordinator::Impl::RenderFrame(const RenderSettings& setti
   if (options.servers.empty()) return InvalidArgument("--servers: no render server given");
   if (im.wake_fd < 0) return IoError(std::string("eventfd: ") + std::strerror(errno));
   *stats = DistributedStats();
-  if (options.cache && im.index.hashes.empty()) im.index = BuildBlockIndex(im.voxels, kBlockSide, HardwareThreads());
+  if (options.cache && im.index.hashes.empty()) {
+    const auto t0 = std::chrono::steady_clock::now();
+    im.index = BuildBlockIndex(im.voxels, kBlockSide, HardwareThreads());
+    im.index_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+  stats->index_seconds = im.index_seconds, stats->index_cached = im.index_cached;
+  im.index_seconds = 0;  // reported once, with the frame that made it
   uint64_t drain;
   while (::read(im.wake_fd, &drain, sizeof drain) > 0) {
   }

@@ -66,6 +66,8 @@ struct DistributedStats {
   size_t blocks_by_file = 0;                   // data by reference: named for the server to read
   std::vector<std::string> source_refused;     // "host:port: why", servers that could not read the file
   size_t servers_mapped = 0;                   // servers that took the whole volume from the file this frame
+  double index_seconds = 0;                    // hashing the volume's blocks (the frame a volume is new)
+  bool index_cached = false;                   // a mapped file's hashes came from the cache instead
   size_t resent = 0;                           // cells sent again because a server lacked blocks
   size_t requeued = 0;
   size_t stolen = 0;                           // cells a free server took from the one holding their blocks

@@ -18,6 +18,8 @@ int main(int argc, char** argv) {
   // $XDG_CONFIG_HOME: give them a directory of this run's own, never the user's.
   std::string config = (std::filesystem::temp_directory_path() / ("shastra-test-config." + std::to_string(::getpid()))).string();
   ::setenv("XDG_CONFIG_HOME", config.c_str(), 1);
+  // And the block hashes `shastra render` keeps of mapped files ($XDG_CACHE_HOME/shastra).
+  ::setenv("XDG_CACHE_HOME", (config + "/cache").c_str(), 1);
   const int failed = Catch::Session().run(argc, argv);
   std::error_code ec;
   std::filesystem::remove_all(config, ec);

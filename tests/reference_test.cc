@@ -16,6 +16,7 @@
 #include <memory>
 
 #include "renderd/client.h"
+#include "renderd/index_cache.h"
 #include "renderd/protocol.h"
 #include "tests/test_util.h"
 #include "volume/mapped.h"
@@ -387,6 +388,52 @@ TEST_CASE("renderd checks each block of a mapped file against its hash before a 
   CHECK(stats.raw_bytes == 0);
 }
 
+TEST_CASE("The block hashes of a mapped file are kept between runs and never used for another file or a damaged entry",
+          "[reference]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  const std::string cache = dir.file("cache");
+  const char* saved = std::getenv("XDG_CACHE_HOME");
+  const std::string before = saved ? saved : "";
+  ::setenv("XDG_CACHE_HOME", cache.c_str(), 1);
+  const BlockIndex truth = BuildBlockIndex(volume, kBlockSide, 1);
+  const auto index_of = [&](bool* cached) {
+    auto mapped = MappedVolume::Open(path);
+    REQUIRE(mapped.ok());
+    return MappedBlockIndex(*mapped.value(), kBlockSide, 1, cached);
+  };
+  bool cached = true;
+  CHECK(index_of(&cached).hashes == truth.hashes);
+  CHECK_FALSE(cached);
+  CHECK(index_of(&cached).hashes == truth.hashes);
+  CHECK(cached);
+  // One entry, private.
+  std::vector<std::filesystem::path> entries;
+  for (const auto& e : std::filesystem::directory_iterator(BlockIndexCacheDir())) entries.push_back(e.path());
+  REQUIRE(entries.size() == 1);
+  CHECK((std::filesystem::status(entries[0]).permissions() & std::filesystem::perms::others_read) ==
+        std::filesystem::perms::none);
+  // A damaged entry (a hash flipped, or cut short) is not used, and is replaced.
+  std::string bytes = test::ReadFileBytes(entries[0].string());
+  bytes[bytes.size() - 40] ^= 1;  // in the last block's hash
+  test::WriteFile(entries[0].string(), bytes);
+  CHECK(index_of(&cached).hashes == truth.hashes);
+  CHECK_FALSE(cached);
+  test::WriteFile(entries[0].string(), test::ReadFileBytes(entries[0].string()).substr(0, bytes.size() - 1));
+  CHECK(index_of(&cached).hashes == truth.hashes);
+  CHECK_FALSE(cached);
+  CHECK(index_of(&cached).hashes == truth.hashes);
+  CHECK(cached);
+  // Another file at the same path (rewritten): computed again.
+  Volume other = MakePhantom(PhantomKind::kSpheres, volume.dims, ScalarType::kU16).value();
+  REQUIRE(WriteNrrd(other, path, false).ok());
+  CHECK(index_of(&cached).hashes == BuildBlockIndex(other, kBlockSide, 1).hashes);
+  CHECK_FALSE(cached);
+  if (saved) ::setenv("XDG_CACHE_HOME", before.c_str(), 1);
+  else ::unsetenv("XDG_CACHE_HOME");
+}
+
 TEST_CASE("A mode 2 request round-trips; has_data 2 outside mode 2, a relative path or a file too small for the "
           "voxels are malformed",
           "[reference][xdr]") {
@@ -445,6 +492,11 @@ TEST_CASE("shastra render --servers names a raw NRRD to servers that read it, se
                       "0", "--stats"});
   INFO(by_file.out << by_file.err);
   REQUIRE(by_file.exit_code == 0);
+  CHECK_THAT(by_file.out, Catch::Contains("block hashes: computed"));
+  auto again = run({"render", raw, "-o", dir.file("again.png"), "--servers", sa + "," + sb, "--stats"});
+  REQUIRE(again.exit_code == 0);
+  CHECK_THAT(again.out, Catch::Contains("block hashes: read from the cache"));
+  CHECK(test::ReadFileBytes(dir.file("again.png")) == test::ReadFileBytes(dir.file("local.png")));
   CHECK(test::ReadFileBytes(dir.file("file.png")) == test::ReadFileBytes(dir.file("local.png")));
   CHECK_THAT(by_file.out, Catch::Contains("the servers read the voxels from " + std::filesystem::canonical(raw).string()));
   // A gzip file is read here and sent (what a server holds already, from the same voxels, not).

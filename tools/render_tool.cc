@@ -233,6 +233,9 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
       std::fprintf(stderr, "shastra render: note: server %s: sending it the blocks instead\n", e.c_str());
     }
     total.blocks_by_file += ds.blocks_by_file;
+    if (args.has("stats") && f == 0 && (ds.index_seconds > 0 || ds.index_cached)) {
+      std::printf("block hashes: %s in %.3f s\n", ds.index_cached ? "read from the cache" : "computed", ds.index_seconds);
+    }
     if (frame_count > 1 && args.has("stats")) {
       std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache%s\n",
                   f, times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.bytes_received / 1e6, ds.blocks_sent,

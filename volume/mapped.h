@@ -59,6 +59,10 @@ class MappedFile {
   // or modification time): its contents may have changed.
   bool Changed() const;
   const std::string& path() const { return path_; }
+  // Which file was mapped, as fstat said when it was opened.
+  dev_t device() const { return dev_; }
+  ino_t inode() const { return ino_; }
+  int64_t mtime_ns() const { return mtime_ns_; }
 
  private:
   MappedFile() = default;
@@ -81,6 +85,7 @@ class MappedVolume {
   // voxel_count * ScalarSize(type) bytes in layout().big_endian order.
   const uint8_t* voxels() const { return file_->data() + layout_.offset; }
   bool swapped() const;  // their byte order is not the host's
+  const MappedFile& file() const { return *file_; }
   // An in-memory copy (in the host's byte order), for what needs the whole volume.
   Result<Volume> Load() const;
 
