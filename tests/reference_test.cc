@@ -3,10 +3,6 @@
 // processes on 127.0.0.1, real files.
 #include <catch2/catch.hpp>
 
-#include <arpa/inet.h>
-#include <netinet/in.h>
-#include <poll.h>
-#include <sys/socket.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -19,6 +15,7 @@
 #include "renderd/index_cache.h"
 #include "renderd/protocol.h"
 #include "tests/test_util.h"
+#include "tests/wire_peer.h"
 #include "volume/mapped.h"
 #include "volume/render.h"
 #include "xdr/messages.h"
@@ -27,6 +24,7 @@
 namespace shastra {
 namespace {
 
+using test::Peer;
 using test::Process;
 using test::TempDir;
 
@@ -163,56 +161,6 @@ TEST_CASE("Data by reference: a server that cannot read the file says why and is
     }
   }
 }
-
-// A raw version-2 connection after its HELLO.
-class Peer {
- public:
-  explicit Peer(int port) {
-    fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
-    sockaddr_in addr{};
-    addr.sin_family = AF_INET;
-    addr.sin_port = htons(static_cast<uint16_t>(port));
-    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    REQUIRE(::connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0);
-    Send(xdr::EncodeHello({1, 2, "client", "hostile"}, 1));
-    REQUIRE(!Receive().empty());
-  }
-  ~Peer() { ::close(fd_); }
-  // The ERROR a request gets (code 0 when the answer is a result).
-  xdr::Error Ask(const xdr::CellRequest& m, uint32_t id) { return AskBody(xdr::EncodeCellRequest(m, id), id); }
-  // The same for any message; *reply gets the answer's body.
-  xdr::Error AskBody(const std::vector<uint8_t>& body, uint32_t id, std::vector<uint8_t>* out = nullptr) {
-    Send(body);
-    std::vector<uint8_t> reply = Receive();
-    REQUIRE(!reply.empty());
-    xdr::Decoder d(reply.data(), reply.size());
-    xdr::Header h;
-    REQUIRE(xdr::DecodeHeader(&d, &h));
-    xdr::Error e;
-    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) REQUIRE(xdr::DecodeError(&d, &e));
-    if (e.code == 0 || e.code >= 8) REQUIRE(h.request_id == id);  // (a malformed message is answered with id 0)
-    if (out) *out = std::move(reply);
-    return e;
-  }
-
- private:
-  void Send(const std::vector<uint8_t>& body) {
-    const auto rec = xdr::FrameRecord(body);
-    REQUIRE(::send(fd_, rec.data(), rec.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(rec.size()));
-  }
-  std::vector<uint8_t> Receive() {
-    xdr::RecordReader reader;
-    uint8_t c;
-    while (!reader.has_record()) {
-      pollfd p{fd_, POLLIN, 0};
-      if (::poll(&p, 1, 20000) <= 0 || ::recv(fd_, &c, 1, 0) != 1) return {};
-      reader.Feed(&c, 1);
-      REQUIRE(reader.status().ok());
-    }
-    return reader.TakeRecord();
-  }
-  int fd_ = -1;
-};
 
 // One cell of the volume's whole box, every block named to be read from `source`.
 xdr::CellRequest ByFile(const Volume& v, const xdr::WireSource& source) {

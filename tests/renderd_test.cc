@@ -21,6 +21,7 @@
 #include "renderd/protocol.h"
 #include "volume/partition.h"
 #include "tests/test_util.h"
+#include "tests/wire_peer.h"
 #include "volume/render.h"
 #include "xdr/messages.h"
 #include "xdr/xdr.h"
@@ -28,7 +29,11 @@
 namespace shastra {
 namespace {
 
+using test::ConnectLoopback;
+using test::HeaderOf;
+using test::Peer;
 using test::Process;
+using test::RawConn;
 using test::TempDir;
 
 std::string StartRenderd(Process* p, const TempDir& dir, const std::string& name, int threads = 1,
@@ -70,17 +75,6 @@ std::vector<uint8_t> NormalRender(const std::string& server) {
   return img->rgba;
 }
 
-// A TCP connection to 127.0.0.1:port (the test fails when there is none).
-int ConnectLoopback(int port) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(static_cast<uint16_t>(port));
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  REQUIRE(::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0);
-  return fd;
-}
-
 // A raw socket to a server: sends bytes, reads whatever comes back until the server closes.
 std::string RawExchange(int port, const std::vector<uint8_t>& bytes, bool close_write) {
   const int fd = ConnectLoopback(port);
@@ -97,42 +91,6 @@ std::string RawExchange(int port, const std::vector<uint8_t>& bytes, bool close_
   }
   ::close(fd);
   return got;
-}
-
-// A blocking client socket that reads whole framed messages.
-class RawConn {
- public:
-  explicit RawConn(int port) : fd_(ConnectLoopback(port)) {}
-  ~RawConn() { ::close(fd_); }
-  void Send(const std::vector<uint8_t>& body) {
-    const auto rec = xdr::FrameRecord(body);
-    REQUIRE(::send(fd_, rec.data(), rec.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(rec.size()));
-  }
-  void SendRaw(const std::vector<uint8_t>& bytes) {
-    REQUIRE(::send(fd_, bytes.data(), bytes.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(bytes.size()));
-  }
-  // The next message body, or empty when the server closed the connection.
-  std::vector<uint8_t> Receive() {
-    xdr::RecordReader reader;
-    uint8_t c;
-    while (!reader.has_record()) {
-      pollfd p{fd_, POLLIN, 0};
-      if (::poll(&p, 1, 20000) <= 0 || ::recv(fd_, &c, 1, 0) != 1) return {};
-      reader.Feed(&c, 1);
-      REQUIRE(reader.status().ok());
-    }
-    return reader.TakeRecord();
-  }
-
- private:
-  int fd_ = -1;
-};
-
-xdr::Header HeaderOf(const std::vector<uint8_t>& body) {
-  xdr::Decoder d(body.data(), body.size());
-  xdr::Header h;
-  REQUIRE(xdr::DecodeHeader(&d, &h));
-  return h;
 }
 
 // The text of the ERROR message inside a framed reply, or "" when there is none.
@@ -533,28 +491,6 @@ std::vector<std::string> RenderdPrefix() {
   for (std::string w; words >> w;) out.push_back(w);
   return out;
 }
-
-// A raw version-2 connection after its HELLO.
-struct Peer {
-  explicit Peer(int port) : conn(port) {
-    conn.Send(xdr::EncodeHello({1, 2, "client", "hostile"}, 1));
-    REQUIRE(!conn.Receive().empty());
-  }
-  // The ERROR a request gets (code 0 and "" when the answer is something else).
-  xdr::Error Ask(const xdr::CellRequest& m, uint32_t id, std::vector<uint8_t>* body = nullptr) {
-    conn.Send(xdr::EncodeCellRequest(m, id));
-    std::vector<uint8_t> reply = conn.Receive();
-    REQUIRE(!reply.empty());
-    REQUIRE(HeaderOf(reply).request_id == id);
-    xdr::Error e;
-    xdr::Decoder d(reply.data(), reply.size());
-    xdr::Header h;
-    if (xdr::DecodeHeader(&d, &h) && h.type == static_cast<uint32_t>(xdr::MsgType::kError)) REQUIRE(xdr::DecodeError(&d, &e));
-    if (body) *body = std::move(reply);
-    return e;
-  }
-  RawConn conn;
-};
 
 // A one-cell request for a volume of `dims` without voxels yet: the view of a 4x4 image.
 xdr::CellRequest HostileBase(int64_t dx, int64_t dy, int64_t dz, ScalarType type = ScalarType::kU8) {

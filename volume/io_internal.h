@@ -10,6 +10,7 @@
 #include <string_view>
 #include <vector>
 
+#include "volume/mapped.h"
 #include "volume/volume.h"
 
 namespace shastra {
@@ -77,10 +78,17 @@ struct Payload {
     if (data) data += n;
   }
 };
+// A detached data file `out->name`, whole: read into out->storage when `read`, else only its
+// size. A failure to find it goes through `missing` (which names it as its header does).
+Status LoadDataFile(bool read, const std::function<Status(const Status&)>& missing, Payload* out);
 
 // Geometry only: checks type, dims and spacing as MakeVolume does (the same errors) and returns a
 // volume with them and no data.
 Result<Volume> MakeGeometry(ScalarType type, const Dims& dims, const Vec3d& spacing, std::string_view what);
+// A raw reader's LocateVoxels answer: the geometry (MakeGeometry, with `origin`) and where the
+// payload `in` lies in its file.
+Status Located(ScalarType type, const Dims& dims, const Vec3d& spacing, const Vec3d& origin, bool big_endian,
+               std::string_view what, const Payload& in, Volume* geometry, VoxelLayout* layout);
 
 // The reader ReadVolume chooses for `path` (is_dir from CheckVolumePath), or its error for a name
 // it does not know. kDicomFile: a .dcm file, read as the series in its directory.

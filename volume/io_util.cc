@@ -346,4 +346,22 @@ bool EndsWith(std::string_view s, std::string_view suffix) {
   return s.size() >= suffix.size() && s.substr(s.size() - suffix.size()) == suffix;
 }
 
+Status LoadDataFile(bool read, const std::function<Status(const Status&)>& missing, Payload* out) {
+  if (read) {
+    auto d = ReadFile(out->name);
+    if (!d.ok()) return missing(d.status());
+    out->storage = std::move(d.value());
+    out->data = out->storage.data();
+    out->size = out->storage.size();
+    return Status::Ok();
+  }
+  const uint64_t size = FileSize(out->name);
+  if (size == UINT64_MAX) {
+    auto probe = ReadFile(out->name, 0, 0);
+    return missing(probe.ok() ? IoError(out->name + ": cannot read") : probe.status());
+  }
+  out->size = size;
+  return Status::Ok();
+}
+
 }  // namespace shastra::io

@@ -156,20 +156,7 @@ Status LocateMetaData(const std::string& path, const MetaLayout& l, const std::v
       // The name as the header gives it: Quote cuts the joined path under a long directory.
       return NotFound(path + ": its data file " + Quote(df) + " does not exist; fix ElementDataFile");
     };
-    if (read) {
-      auto d = io::ReadFile(out->name);
-      if (!d.ok()) return missing(d.status());
-      out->storage = std::move(d.value());
-      out->data = out->storage.data();
-      out->size = out->storage.size();
-    } else {
-      const uint64_t size = io::FileSize(out->name);
-      if (size == UINT64_MAX) {
-        auto probe = io::ReadFile(out->name, 0, 0);
-        return missing(probe.ok() ? IoError(out->name + ": cannot read") : probe.status());
-      }
-      out->size = size;
-    }
+    SHASTRA_RETURN_IF_ERROR(io::LoadDataFile(read, missing, out));
   }
   if (l.header_size == -1 && !l.compressed) {
     if (out->size < payload) return Corrupt(out->name + ": data is truncated");
@@ -252,15 +239,7 @@ Status io::LocateMetaImage(const std::string& path, Volume* geometry, VoxelLayou
   io::Payload in;
   SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, {}, data_start, file_size, payload, false, &in));
   SHASTRA_RETURN_IF_ERROR(CheckMetaSize(in, payload));
-  auto geo = io::MakeGeometry(io::ModelType(l.elem), l.dims, l.spacing, path + ": DimSize");
-  if (!geo.ok()) return geo.status();
-  *geometry = std::move(geo.value());
-  geometry->origin = l.origin;
-  layout->path = in.name;
-  layout->file_size = in.offset + in.size;
-  layout->offset = in.offset;
-  layout->big_endian = l.big;
-  return Status::Ok();
+  return io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": DimSize", in, geometry, layout);
 }
 
 }  // namespace shastra

@@ -279,20 +279,7 @@ Status LocatePayload(const std::string& path, const std::map<std::string, std::s
       return NotFound(path + ": its data file " + Quote(it->second) + " does not exist; " +
                       "keep the .nhdr next to its data or fix 'data file:'");
     };
-    if (read) {
-      auto df = io::ReadFile(out->name);
-      if (!df.ok()) return missing(df.status());
-      out->storage = std::move(df.value());
-      out->data = out->storage.data();
-      out->size = out->storage.size();
-    } else {
-      const uint64_t size = io::FileSize(out->name);
-      if (size == UINT64_MAX) {
-        auto probe = io::ReadFile(out->name, 0, 0);
-        return missing(probe.ok() ? IoError(out->name + ": cannot read") : probe.status());
-      }
-      out->size = size;
-    }
+    SHASTRA_RETURN_IF_ERROR(io::LoadDataFile(read, missing, out));
   } else {
     if (io::EndsWith(io::Lower(path), ".nhdr")) {
       return Corrupt(path + ": a detached header (.nhdr) needs a 'data file:' field");
@@ -452,15 +439,7 @@ Status io::LocateNrrd(const std::string& path, Volume* geometry, VoxelLayout* la
   io::Payload in;
   SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, {}, data_start, file_size, l, false, &in));
   SHASTRA_RETURN_IF_ERROR(FitRawPayload(l, payload, &in));
-  auto geo = io::MakeGeometry(io::ModelType(l.elem), l.dims, l.spacing, path + ": sizes");
-  if (!geo.ok()) return geo.status();
-  *geometry = std::move(geo.value());
-  geometry->origin = l.origin;
-  layout->path = in.name;
-  layout->file_size = in.offset + in.size;
-  layout->offset = in.offset;
-  layout->big_endian = l.big;
-  return Status::Ok();
+  return io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": sizes", in, geometry, layout);
 }
 
 Status WriteNrrd(const Volume& v, const std::string& path, bool gzip, const WriteProgress& progress) {

@@ -87,6 +87,19 @@ Result<Volume> io::MakeGeometry(ScalarType type, const Dims& dims, const Vec3d& 
   return v;
 }
 
+Status io::Located(ScalarType type, const Dims& dims, const Vec3d& spacing, const Vec3d& origin, bool big_endian,
+                   std::string_view what, const Payload& in, Volume* geometry, VoxelLayout* layout) {
+  auto geo = MakeGeometry(type, dims, spacing, what);
+  if (!geo.ok()) return geo.status();
+  *geometry = std::move(geo.value());
+  geometry->origin = origin;
+  layout->path = in.name;
+  layout->file_size = in.offset + in.size;
+  layout->offset = in.offset;
+  layout->big_endian = big_endian;
+  return Status::Ok();
+}
+
 Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
                           std::string_view what) {
   auto v = io::MakeGeometry(type, dims, spacing, what);
