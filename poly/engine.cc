@@ -5,6 +5,7 @@
 #include <sys/stat.h>
 
 #include <algorithm>
+#include <cstring>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -223,6 +224,16 @@ void Engine::Adopt(const std::string& name, const std::string& path, std::shared
   Loaded l;
   l.path = path;
   ComputeRange(*volume, &l.lo, &l.hi);
+  // For render servers that see the same file; only when it holds what was read (the file is
+  // read twice: one replaced in between is not named).
+  auto mapped = MappedVolume::Open(path);
+  if (mapped.ok() && !mapped.value()->swapped()) {
+    const Volume& g = mapped.value()->geometry();
+    if (g.type == volume->type && g.dims == volume->dims && g.spacing == volume->spacing &&
+        std::memcmp(mapped.value()->voxels(), volume->data.data(), volume->data.size()) == 0) {
+      l.mapped = mapped.value();
+    }
+  }
   l.volume = std::move(volume);
   loaded_[name] = std::move(l);
 }
@@ -343,10 +354,13 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
       cells = [this](const FrameProgress& p) {
         progress_detail_ = p.blocks_in_view == 0 ? "" : "blocks sent " + std::to_string(p.blocks_sent) + " (" +
                                                             std::to_string(p.blocks_in_view) + " in view)";
+        if (p.blocks_by_file > 0) progress_detail_ += ", read by the servers " + std::to_string(p.blocks_by_file);
         progress(static_cast<int64_t>(p.cells_done), static_cast<int64_t>(p.cells));
       };
     }
-    auto img = coordinator_->Render(vol.value(), s.value(), &stats, cells);
+    const Loaded& source = loaded_[Value(view, "volume", name)];
+    auto img = source.mapped && options_.cache ? coordinator_->Render(source.mapped, s.value(), &stats, cells)
+                                               : coordinator_->Render(vol.value(), s.value(), &stats, cells);
     if (!img.ok()) return img.status();
     last_cells_ = stats.cell_rects;
     last_cell_servers_ = stats.cell_server;

@@ -22,6 +22,7 @@
 #include "renderd/client.h"
 #include "session/shared_state.h"
 #include "volume/extract.h"
+#include "volume/mapped.h"
 #include "volume/render.h"
 #include "volume/view_spec.h"
 #include "volume/volume.h"
@@ -134,6 +135,9 @@ class Engine {
   struct Loaded {
     std::string path;
     std::shared_ptr<const Volume> volume;
+    // The same voxels mapped from their file when they can be used as they lie: what render
+    // servers are told to read themselves (data by reference) instead of being sent them.
+    std::shared_ptr<const MappedVolume> mapped;
     double lo = 0, hi = 0;
     std::shared_ptr<const BlockGrid> grid;  // built at its first local volume render
     std::shared_ptr<const GradientVolume> gradients;  // at its first local trilinear render

@@ -523,7 +523,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const MappedVolume> ma
   if (im.mapped != mapped) {
     const Volume& g = mapped->geometry();
     im.volume = std::shared_ptr<const Volume>(mapped, &g);  // shares the mapping's lifetime
-    im.voxels = {g.type, g.dims, g.spacing, mapped->voxels(), mapped->swapped()};
+    im.voxels = ViewOf(*mapped);
     im.source.path = mapped->layout().path;
     im.source.size = mapped->layout().file_size;
     im.source.offset = mapped->layout().offset;

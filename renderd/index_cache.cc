@@ -52,7 +52,7 @@ std::string BlockIndexCacheDir() {
 BlockIndex MappedBlockIndex(const MappedVolume& v, uint32_t side, int threads, bool* cached) {
   if (cached) *cached = false;
   const Volume& g = v.geometry();
-  const VoxelView view{g.type, g.dims, g.spacing, v.voxels(), v.swapped()};
+  const VoxelView view = ViewOf(v);
   const std::string dir = BlockIndexCacheDir();
   if (dir.empty()) return BuildBlockIndex(view, side, threads);
   const std::string identity = Identity(v, side);

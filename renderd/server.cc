@@ -204,11 +204,10 @@ struct VolumeStore::Slot {
   uint32_t side = 0;
   int64_t grid[3] = {};              // cache blocks per axis
   ZeroedVector<uint8_t> voxels;      // whole volume, x fastest: resident only where blocks arrived
-  // Or (AdoptFile) the voxels of a mapped file the client named, every block checked against its
-  // hash: nothing copied, nothing to arrive. `base` is where the voxels start.
-  // Its blocks are taken as the client's at once (the grid is built whole) and each is checked
-  // against its hash when a request first names it (VerifyFileBlocks), before any cell reads
-  // it: one that differs drops the slot.
+  // Or (AdoptFile) the voxels of a mapped file the client named, from `base`: nothing copied,
+  // nothing to arrive. Its blocks are taken as the client's at once (the grid is built whole)
+  // and each is checked against its hash when a request first names it (VerifyFileBlocks),
+  // before any cell reads it: one that differs drops the slot.
   std::shared_ptr<const MappedFile> file;
   const uint8_t* base = nullptr;
   std::vector<uint8_t> verified;     // per cache block, file slots only
@@ -363,11 +362,6 @@ bool VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const Map
     slots_.erase(it);
     break;
   }
-  xdr::CellRequest shape;
-  shape.scalar_type = q.scalar_type;
-  std::copy(q.dims, q.dims + 3, shape.dims);
-  std::copy(q.spacing, q.spacing + 3, shape.spacing);
-  shape.block_side = q.block_side;
   const uint64_t voxels = static_cast<uint64_t>(q.dims[0] * q.dims[1] * q.dims[2]);
   const uint64_t bytes = static_cast<uint64_t>(n) * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;
   if (!MakeRoom(bytes, nullptr)) return false;
@@ -782,7 +776,7 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
   p->blocks.resize(request->blocks.size());
   std::vector<char> fresh(request->blocks.size(), 0);  // decoded or read by this request
   std::shared_ptr<const MappedFile> source;            // mode 2, once a block must be read
-  if (volumes && request->mode == 2) volumes->DropChanged();  // a file's voxels that may have changed
+  if (volumes) volumes->DropChanged();  // a file whose voxels may have changed since it was mapped
   if (volumes) p->slot = volumes->Find(*request);
   if (p->slot && VolumeStore::IsFile(*p->slot) && !volumes->VerifyFileBlocks(p->slot.get(), *request, threads)) {
     // The file differs from the client's copy: its slot is gone. Blocks sent with this request

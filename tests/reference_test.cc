@@ -11,6 +11,8 @@
 #include <filesystem>
 #include <memory>
 
+#include "poly/commands.h"
+#include "poly/engine.h"
 #include "renderd/client.h"
 #include "renderd/index_cache.h"
 #include "renderd/protocol.h"
@@ -380,6 +382,23 @@ TEST_CASE("The block hashes of a mapped file are kept between runs and never use
   CHECK_FALSE(cached);
   if (saved) ::setenv("XDG_CACHE_HOME", before.c_str(), 1);
   else ::unsetenv("XDG_CACHE_HOME");
+}
+
+TEST_CASE("POLY names a loaded file to render servers that read it, and renders the same pixels as locally",
+          "[reference][poly][renderd][integration]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  Process a;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE_THAT(in.Execute("load head " + path), Catch::StartsWith("ok head 80x72x56 u16"));
+  REQUIRE_THAT(in.Execute("render head " + dir.file("local.png") + " 96x80"), Catch::StartsWith("ok wrote"));
+  REQUIRE_THAT(in.Execute("render-on servers " + sa), Catch::StartsWith("ok rendering on 1 server"));
+  REQUIRE_THAT(in.Execute("render head " + dir.file("servers.png") + " 96x80"), Catch::StartsWith("ok wrote"));
+  CHECK(test::ReadFileBytes(dir.file("servers.png")) == test::ReadFileBytes(dir.file("local.png")));
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("source query") && Catch::Contains("mapped;"));
 }
 
 TEST_CASE("A mode 2 request round-trips; has_data 2 outside mode 2, a relative path or a file too small for the "

@@ -211,9 +211,7 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
     };
   }
   opt.cache = !args.has("no-cache");
-  const VoxelView view = mapped ? VoxelView{mapped->geometry().type, mapped->geometry().dims, mapped->geometry().spacing,
-                                            mapped->voxels(), mapped->swapped()}
-                                : ViewOf(*volume);
+  const VoxelView view = mapped ? ViewOf(*mapped) : ViewOf(*volume);
   Coordinator coordinator(opt);
   const Camera orbit = settings.camera;
   std::vector<double> times, mbytes;
@@ -395,9 +393,7 @@ int RunRender(int argc, char** argv) {
   if (!mapped) vol = LoadVolume(args, path);
   if (!vol.ok()) return Fail("render", vol.status());
   const double load_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_load).count();
-  const VoxelView view = mapped ? VoxelView{mapped->geometry().type, mapped->geometry().dims, mapped->geometry().spacing,
-                                            mapped->voxels(), mapped->swapped()}
-                                : ViewOf(vol.value());
+  const VoxelView view = mapped ? ViewOf(*mapped) : ViewOf(vol.value());
 
   RenderSettings settings;
   std::string tf_note;

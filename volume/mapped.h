@@ -96,6 +96,12 @@ class MappedVolume {
   std::shared_ptr<const MappedFile> file_;
 };
 
+// Where a mapped volume's voxels lie.
+inline VoxelView ViewOf(const MappedVolume& v) {
+  const Volume& g = v.geometry();
+  return {g.type, g.dims, g.spacing, v.voxels(), v.swapped()};
+}
+
 }  // namespace shastra
 
 #endif  // SHASTRA_VOLUME_MAPPED_H_
