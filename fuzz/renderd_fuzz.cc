@@ -210,7 +210,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
         sent.push_back({q.hashes.back(), {}, 0});  // named later without data
       }
       auto file = MappedFile::Open(Source().path);
-      if (file.ok()) volumes.AdoptFile(q, file.value(), 1);
+      if (file.ok() && volumes.AdoptFile(q, file.value()) == VolumeStore::Adoption::kNeedsGrid) {
+        volumes.AdoptFile(q, file.value(), VolumeStore::FileGrid(q, *file.value(), 1));
+      }
       continue;
     }
     if (in.ConsumeBool()) Blocks(in, &sent, &m);

@@ -64,6 +64,8 @@ struct Server {
   std::unique_ptr<kernel::Link> kernel;  // with --kernel: the registration (loop thread only)
   uint32_t running = 0;                  // cells being rendered: the load the kernel is told
   int threads = 1;                       // the workers (a file's blocks are checked on as many)
+  static constexpr uint32_t kMaxGridBuilds = 2;  // mapped files' grids being built on workers
+  uint32_t grids_building = 0;
 
   void LoadChanged() {
     if (kernel) kernel->SetLoad(running);
@@ -95,27 +97,45 @@ void HandleCacheQuery(Server* server, xdr::Connection* c, const xdr::Header& h, 
   AnswerCacheState(server, c, h.request_id, q.hashes, "cache query");
 }
 
-// Data by reference: map the named file and take the whole volume from it (its grid is built on
-// the loop thread: a pass over the voxels).
+// Data by reference: map the named file and take the whole volume from it. Its grid (a pass
+// over the voxels, seconds for a big scan) is built on a worker, not on this loop thread, so the
+// other connections go on meanwhile; the answer follows when it is done.
 void HandleSourceQuery(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::Decoder* d) {
-  xdr::SourceQuery q;
-  if (!xdr::DecodeSourceQuery(d, &q)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
+  auto q = std::make_shared<xdr::SourceQuery>();
+  if (!xdr::DecodeSourceQuery(d, q.get())) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
   server->volumes->DropChanged();
-  auto file = server->sources->Open(q.source);
+  auto file = server->sources->Open(q->source);
   if (!file.ok()) {
     Log("source query " + c->peer() + " refused: " + file.status().message());
     c->Send(xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kNoSource), file.status().message()}, h.request_id));
     return;
   }
+  const uint32_t id = h.request_id;
+  const auto answer = [server, q, id](xdr::Connection* conn, VolumeStore::Adoption how, double ms) {
+    char what[4200];
+    std::snprintf(what, sizeof what, "source query %s (%s, %.0f ms)", Quote(q->source.path, 200).c_str(),
+                  how == VolumeStore::Adoption::kHeld ? "mapped; each block checked against its hash when first named"
+                                                      : "not used in place: not in this host's byte order, or no room",
+                  ms);
+    AnswerCacheState(server, conn, id, q->hashes, what);
+  };
+  const VolumeStore::Adoption how = server->volumes->AdoptFile(*q, file.value());
+  // At most kMaxGridBuilds at once (a flood of queries must not fill the workers): beyond, the
+  // blocks are read per cell.
+  if (how != VolumeStore::Adoption::kNeedsGrid || server->grids_building >= Server::kMaxGridBuilds) {
+    return answer(c, how == VolumeStore::Adoption::kNeedsGrid ? VolumeStore::Adoption::kNo : how, 0);
+  }
+  ++server->grids_building;
+  auto conn = c->shared_from_this();
   const auto t0 = std::chrono::steady_clock::now();
-  const bool adopted = server->volumes->AdoptFile(q, file.value(), server->threads);
-  const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-  char what[4200];
-  std::snprintf(what, sizeof what, "source query %s (%s, %.0f ms)", Quote(q.source.path, 200).c_str(),
-                adopted ? "mapped; each block checked against its hash when first named"
-                        : "not used in place: not in this host's byte order, or no room",
-                ms);
-  AnswerCacheState(server, c, h.request_id, q.hashes, what);
+  asio::post(*server->pool, [server, conn, q, mapped = file.value(), answer, t0] {
+    auto grid = VolumeStore::FileGrid(*q, *mapped, std::max(1, HardwareThreads()));
+    asio::post(server->io, [server, conn, q, mapped, grid = std::move(grid), answer, t0]() mutable {
+      --server->grids_building;
+      const auto how = grid ? server->volumes->AdoptFile(*q, mapped, std::move(grid)) : VolumeStore::Adoption::kNo;
+      answer(conn.get(), how, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    });
+  });
 }
 
 // A refusal of the cell (logged, answered as ERROR); the connection stays.

@@ -332,19 +332,44 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   return slot;
 }
 
-bool VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const MappedFile> file, int threads) {
-  const ScalarType type = static_cast<ScalarType>(q.scalar_type);
-  const size_t vs = ScalarSize(type);
+namespace {
+
+// Whether the query's volume can be used in place in `file`: the host's byte order, each value
+// at a multiple of its size, the size the client saw.
+bool UsableInPlace(const xdr::SourceQuery& q, const MappedFile* file) {
+  const size_t vs = ScalarSize(static_cast<ScalarType>(q.scalar_type));
   const bool host_big = std::endian::native == std::endian::big;
-  // Used in place only as the host reads it: its byte order, and each value at a multiple of its size.
   if ((q.source.big_endian != 0) != host_big && vs > 1) return false;
-  if (q.source.offset % vs != 0 || !file || file->size() != q.source.size) return false;
+  return q.source.offset % vs == 0 && file && file->size() == q.source.size;
+}
+
+Brick FileBrick(const xdr::SourceQuery& q, const MappedFile& file) {
+  Brick b;
+  b.type = static_cast<ScalarType>(q.scalar_type);
+  b.full_dims = b.dims = {q.dims[0], q.dims[1], q.dims[2]};
+  b.spacing = {q.spacing[0], q.spacing[1], q.spacing[2]};
+  b.data = file.data() + q.source.offset;
+  return b;
+}
+
+}  // namespace
+
+std::shared_ptr<const BlockGrid> VolumeStore::FileGrid(const xdr::SourceQuery& q, const MappedFile& file, int threads) {
+  if (!UsableInPlace(q, &file)) return nullptr;
+  return BlockGrid::Build(FileBrick(q, file), std::max(1, threads));
+}
+
+VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const MappedFile> file,
+                                             std::shared_ptr<const BlockGrid> built) {
+  const ScalarType type = static_cast<ScalarType>(q.scalar_type);
+  if (!UsableInPlace(q, file.get())) return Adoption::kNo;
   const uint8_t* base = file->data() + q.source.offset;
   int64_t grid[3];
   for (int a = 0; a < 3; ++a) grid[a] = (q.dims[a] + q.block_side - 1) / q.block_side;
   const size_t n = static_cast<size_t>(grid[0] * grid[1] * grid[2]);
-  if (q.hashes.size() != n) return false;
-  // A slot of this volume already (made from sent blocks, or adopted before) is replaced.
+  if (q.hashes.size() != n) return Adoption::kNo;
+  // A slot of this volume already: this file's (held), or one made from sent blocks (replaced).
+  auto same = slots_.end();
   for (auto it = slots_.begin(); it != slots_.end(); ++it) {
     Slot& old = **it;
     if (old.type != type || old.side != q.block_side || !std::equal(old.dims, old.dims + 3, q.dims) ||
@@ -356,15 +381,19 @@ bool VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const Map
     if (other) continue;
     if (old.base == base && old.file == file) {
       old.last_use = ++clock_;
-      return true;
+      return Adoption::kHeld;
     }
-    used_ -= old.bytes;
-    slots_.erase(it);
+    same = it;
     break;
+  }
+  if (!built) return Adoption::kNeedsGrid;
+  if (same != slots_.end()) {
+    used_ -= (*same)->bytes;
+    slots_.erase(same);
   }
   const uint64_t voxels = static_cast<uint64_t>(q.dims[0] * q.dims[1] * q.dims[2]);
   const uint64_t bytes = static_cast<uint64_t>(n) * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;
-  if (!MakeRoom(bytes, nullptr)) return false;
+  if (!MakeRoom(bytes, nullptr)) return Adoption::kNo;
   auto slot = std::make_shared<Slot>();
   slot->type = type;
   std::copy(q.dims, q.dims + 3, slot->dims);
@@ -382,7 +411,7 @@ bool VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const Map
   slot->clean = n;
   for (size_t p = 0; p < n; ++p) slot->where.emplace(q.hashes[p], p);
   const Brick brick = slot->brick();
-  slot->block_grid = BlockGrid::Build(brick, std::max(1, threads));
+  slot->block_grid = std::move(built);
   for (int a = 0; a < 3; ++a) slot->gdims[a] = slot->block_grid->blocks[a];
   slot->made.assign(static_cast<size_t>(slot->gdims[0] * slot->gdims[1] * slot->gdims[2]), 0);
   // The records' form from the voxels' range, which the grid has (its blocks cover every voxel).
@@ -396,7 +425,7 @@ bool VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const Map
   slot->last_use = ++clock_;
   used_ += bytes;
   slots_.push_back(std::move(slot));
-  return true;
+  return Adoption::kHeld;
 }
 
 // The voxels of cache block p of a slot, x fastest.

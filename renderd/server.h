@@ -106,11 +106,18 @@ class VolumeStore {
   static bool InGrid(const Slot& slot, const xdr::WireBlock& block);
   // Data by reference: a slot whose voxels are those of `file` (mapped, from the query's offset)
   // when the file holds them in the host's byte order, aligned. It takes every block as the
-  // query's hash says at once (its grid built whole, on up to `threads` threads) and checks each
-  // against its hash when a request first names it (VerifyFileBlocks); it costs only its
-  // bookkeeping and records, and replaces a slot of the same volume made from sent blocks. False
-  // (nothing changed) otherwise: blocks are then read per cell and copied as when sent.
-  bool AdoptFile(const xdr::SourceQuery& query, std::shared_ptr<const MappedFile> file, int threads);
+  // query's hash says at once and checks each against its hash when a request first names it
+  // (VerifyFileBlocks); it costs only its bookkeeping and records, and replaces a slot of the
+  // same volume made from sent blocks. Without `grid`: kHeld when such a slot is there already,
+  // kNeedsGrid when one can be made (build its grid with FileGrid, off the loop thread, then call
+  // again with it), kNo when the file cannot be used in place (blocks are then read per cell and
+  // copied as when sent). With the grid: makes the slot (kHeld), or kNo without room.
+  enum class Adoption { kNo, kHeld, kNeedsGrid };
+  Adoption AdoptFile(const xdr::SourceQuery& query, std::shared_ptr<const MappedFile> file,
+                     std::shared_ptr<const BlockGrid> grid = nullptr);
+  // The grid of the file's volume (a pass over its voxels on `threads` threads; any thread), or
+  // null when it cannot be used in place.
+  static std::shared_ptr<const BlockGrid> FileGrid(const xdr::SourceQuery& query, const MappedFile& file, int threads);
   // Checks the blocks of `request` that a file's slot has not checked yet against their hashes
   // (on up to `threads` threads). False when one differs: the slot is dropped. True for other slots.
   bool VerifyFileBlocks(Slot* slot, const xdr::CellRequest& request, int threads);
