@@ -525,7 +525,7 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const MappedVolume> ma
     im.volume = std::shared_ptr<const Volume>(mapped, &g);  // shares the mapping's lifetime
     im.voxels = ViewOf(*mapped);
     im.source.path = mapped->layout().path;
-    im.source.size = mapped->layout().file_size;
+    im.source.size = mapped->file().size();  // as mapped: the server's file must have this size
     im.source.offset = mapped->layout().offset;
     im.source.big_endian = mapped->layout().big_endian ? 1 : 0;
     im.mapped = std::move(mapped);
