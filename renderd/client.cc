@@ -141,6 +141,13 @@ struct Coordinator::Impl {
       if (!xdr::DecodeHeader(&d, h)) return d.status();
       return Status::Ok();
     };
+    // The last reply's body after its header (which `ask` has decoded).
+    const auto payload = [&] {
+      xdr::Decoder d(reply_body.data(), reply_body.size());
+      xdr::Header skip;
+      xdr::DecodeHeader(&d, &skip);
+      return d;
+    };
     xdr::Header h;
     bool answered = false;
     sv->no_source = false;  // asked again for each volume
@@ -154,10 +161,9 @@ struct Coordinator::Impl {
       q.hashes = index.hashes;
       SHASTRA_RETURN_IF_ERROR(ask(xdr::EncodeSourceQuery(q, sv->next_id++), &h));
       if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
-        xdr::Decoder d(reply_body.data(), reply_body.size());
-        xdr::Header skip;
+        xdr::Decoder d = payload();
         xdr::Error e;
-        if (!xdr::DecodeHeader(&d, &skip) || !xdr::DecodeError(&d, &e)) return Corrupt("malformed ERROR reply");
+        if (!xdr::DecodeError(&d, &e)) return Corrupt("malformed ERROR reply");
         if (e.code == static_cast<uint32_t>(xdr::WireError::kNoSource)) {
           sv->no_source = true;
           sv->source_note = sv->name + ": " + e.text;
@@ -179,9 +185,7 @@ struct Coordinator::Impl {
       q.hashes = index.hashes;
       SHASTRA_RETURN_IF_ERROR(ask(xdr::EncodeCacheQuery(q, sv->next_id++), &h));
     }
-    xdr::Decoder d(reply_body.data(), reply_body.size());
-    xdr::Header skip;
-    xdr::DecodeHeader(&d, &skip);
+    xdr::Decoder d = payload();
     xdr::CacheState state;
     if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) return IoError(xdr::ErrorText(&d));
     if (h.type != static_cast<uint32_t>(xdr::MsgType::kCacheState) || !xdr::DecodeCacheState(&d, &state) ||

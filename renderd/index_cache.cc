@@ -1,6 +1,7 @@
 // renderd/index_cache.cc — block hashes of mapped volumes between runs (renderd/index_cache.h).
 #include "renderd/index_cache.h"
 
+#include <openssl/evp.h>
 #include <sys/stat.h>
 
 #include <cstdlib>
@@ -36,9 +37,12 @@ std::string Hex(const xdr::BlockHash& h) {
   return out;
 }
 
-// A checksum of an entry's bytes (a damaged entry is never used).
-xdr::BlockHash Seal(const char* data, size_t size) {
-  return HashBlock(ScalarType::kU8, {1, 1, 1}, reinterpret_cast<const uint8_t*>(data), size);
+// SHA-256 of bytes: an entry's name (of its identity) and its checksum (a damaged entry is never used).
+xdr::BlockHash Sha256(const char* data, size_t size) {
+  xdr::BlockHash h{};
+  unsigned int len = 0;
+  EVP_Digest(data, size, h.data(), &len, EVP_sha256(), nullptr);
+  return h;
 }
 
 }  // namespace
@@ -56,8 +60,7 @@ BlockIndex MappedBlockIndex(const MappedVolume& v, uint32_t side, int threads, b
   const std::string dir = BlockIndexCacheDir();
   if (dir.empty()) return BuildBlockIndex(view, side, threads);
   const std::string identity = Identity(v, side);
-  const std::string path = dir + "/" + Hex(HashBlock(ScalarType::kU8, {1, 1, 1},
-                                                     reinterpret_cast<const uint8_t*>(identity.data()), identity.size()));
+  const std::string path = dir + "/" + Hex(Sha256(identity.data(), identity.size()));
   BlockIndex index;
   index.side = side;
   for (int a = 0; a < 3; ++a) index.grid[a] = (g.dims[a] + side - 1) / side;
@@ -72,7 +75,7 @@ BlockIndex MappedBlockIndex(const MappedVolume& v, uint32_t side, int threads, b
       std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
       const size_t body = want - xdr::kHashSize;
       if (bytes.size() == want && bytes.compare(0, head.size(), head) == 0 &&
-          std::memcmp(Seal(bytes.data(), body).data(), bytes.data() + body, xdr::kHashSize) == 0) {
+          std::memcmp(Sha256(bytes.data(), body).data(), bytes.data() + body, xdr::kHashSize) == 0) {
         index.hashes.resize(n);
         for (size_t i = 0; i < n; ++i) std::memcpy(index.hashes[i].data(), bytes.data() + head.size() + i * xdr::kHashSize, xdr::kHashSize);
         if (cached) *cached = true;
@@ -83,7 +86,7 @@ BlockIndex MappedBlockIndex(const MappedVolume& v, uint32_t side, int threads, b
   index = BuildBlockIndex(view, side, threads);
   std::string bytes = head;
   for (const auto& h : index.hashes) bytes.append(reinterpret_cast<const char*>(h.data()), h.size());
-  const xdr::BlockHash seal = Seal(bytes.data(), bytes.size());
+  const xdr::BlockHash seal = Sha256(bytes.data(), bytes.size());
   bytes.append(reinterpret_cast<const char*>(seal.data()), seal.size());
   std::error_code ec;
   std::filesystem::create_directories(dir, ec);

@@ -107,34 +107,7 @@ Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacin
   return v;
 }
 
-namespace {
-
-template <typename T>
-void RangeOf(const T* p, uint64_t n, double* lo, double* hi) {
-  T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
-  for (uint64_t i = 0; i < n; ++i) {
-    mn = std::min(mn, p[i]);
-    mx = std::max(mx, p[i]);
-  }
-  *lo = static_cast<double>(mn);
-  *hi = static_cast<double>(mx);
-}
-
-}  // namespace
-
-void ComputeRange(const Volume& v, double* lo, double* hi) {
-  const uint64_t n = v.voxel_count();
-  if (n == 0) {
-    *lo = *hi = 0;
-    return;
-  }
-  switch (v.type) {
-    case ScalarType::kU8: RangeOf(v.as<uint8_t>(), n, lo, hi); break;
-    case ScalarType::kU16: RangeOf(v.as<uint16_t>(), n, lo, hi); break;
-    case ScalarType::kI16: RangeOf(v.as<int16_t>(), n, lo, hi); break;
-    case ScalarType::kF32: RangeOf(v.as<float>(), n, lo, hi); break;
-  }
-}
+void ComputeRange(const Volume& v, double* lo, double* hi) { ComputeRange(ViewOf(v), lo, hi, 1); }
 
 ValueStats ComputeStats(const Volume& v, int bins) {
   ValueStats s;

@@ -11,20 +11,7 @@ namespace shastra {
 
 namespace {
 
-template <typename T>
-T Load(const uint8_t* p, bool swap) {
-  T v;
-  std::memcpy(&v, p, sizeof v);
-  if (swap && sizeof(T) > 1) {
-    uint8_t b[sizeof(T)];
-    std::memcpy(b, &v, sizeof v);
-    std::reverse(b, b + sizeof(T));
-    std::memcpy(&v, b, sizeof v);
-  }
-  return v;
-}
-
-// As volume.cc's RangeOf over a Volume: std::min and std::max in voxel order, per chunk, the
+// std::min and std::max in voxel order, per chunk (swapped into the host's order first), the
 // chunks combined in order.
 template <typename T>
 void ViewRange(const VoxelView& v, double* lo, double* hi, int threads) {
@@ -35,15 +22,15 @@ void ViewRange(const VoxelView& v, double* lo, double* hi, int threads) {
   ParallelFor(threads, chunks, [&](int64_t c) {
     const uint64_t first = static_cast<uint64_t>(c) * kChunk, last = std::min(n, first + kChunk);
     T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
-    if (!v.swapped) {
-      const T* p = reinterpret_cast<const T*>(v.data);
-      for (uint64_t i = first; i < last; ++i) mn = std::min(mn, p[i]), mx = std::max(mx, p[i]);
-    } else {
-      for (uint64_t i = first; i < last; ++i) {
-        const T x = Load<T>(v.data + i * sizeof(T), true);
-        mn = std::min(mn, x), mx = std::max(mx, x);
-      }
+    std::vector<T> host;
+    const T* p = reinterpret_cast<const T*>(v.data) + first;
+    if (v.swapped) {
+      host.resize(static_cast<size_t>(last - first));
+      std::memcpy(host.data(), p, host.size() * sizeof(T));
+      SwapBytes(v.type, reinterpret_cast<uint8_t*>(host.data()), host.size());
+      p = host.data();
     }
+    for (uint64_t i = 0; i < last - first; ++i) mn = std::min(mn, p[i]), mx = std::max(mx, p[i]);
     mins[static_cast<size_t>(c)] = mn, maxs[static_cast<size_t>(c)] = mx;
   });
   T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();

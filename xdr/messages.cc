@@ -53,6 +53,11 @@ bool CheckBlockSide(Decoder* d, uint32_t side, const char* field) {
                  ".." + std::to_string(kMaxBlockSide));
 }
 
+void EncodeSource(Encoder* e, const WireSource& s) {
+  e->String(s.path);
+  e->U64(s.size), e->U64(s.offset), e->U32(s.big_endian);
+}
+
 bool CheckCodec(Decoder* d, uint32_t codec, const char* field) {
   if (codec <= 2) return true;
   return d->Fail(std::string(field) + ": " + std::to_string(codec) + " is not 0 (none), 1 (rle0) or 2 (zstd)");
@@ -146,10 +151,7 @@ std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id
           e.Opaque(b.data.data(), b.data.size());
         }
       }
-      if (m.mode == 2) {
-        e.String(m.source.path);
-        e.U64(m.source.size), e.U64(m.source.offset), e.U32(m.source.big_endian);
-      }
+      if (m.mode == 2) EncodeSource(&e, m.source);
     }
   }
   std::vector<uint8_t> body = e.Take();
@@ -160,6 +162,23 @@ std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id
 namespace {
 
 uint64_t ScalarBytes(uint32_t scalar_type) { return scalar_type == 0 ? 1 : scalar_type == 3 ? 4 : 2; }
+
+// The file a volume lies in (CELL_REQUEST mode 2, SOURCE_QUERY): an absolute path, and a size
+// that holds the volume's voxels from the offset on.
+bool DecodeSource(Decoder* d, const int64_t dims[3], uint32_t scalar_type, const std::string& field, WireSource* s) {
+  if (!(d->String(&s->path, kMaxPathLength, (field + ".path").c_str()) && d->U64(&s->size, (field + ".size").c_str()) &&
+        d->U64(&s->offset, (field + ".offset").c_str()) && d->U32(&s->big_endian, (field + ".big_endian").c_str()))) {
+    return false;
+  }
+  if (s->path.empty() || s->path[0] != '/') return d->Fail(field + ".path: must be an absolute path");
+  if (s->big_endian > 1) return d->Fail(field + ".big_endian: " + std::to_string(s->big_endian) + " is not 0 or 1");
+  const uint64_t bytes = static_cast<uint64_t>(dims[0] * dims[1] * dims[2]) * ScalarBytes(scalar_type);
+  if (s->offset > s->size || s->size - s->offset < bytes) {
+    return d->Fail(field + ": a file of " + std::to_string(s->size) + " bytes cannot hold " + std::to_string(bytes) +
+                   " bytes of voxels from offset " + std::to_string(s->offset));
+  }
+  return true;
+}
 
 bool DecodeBlocks(Decoder* d, CellRequest* m) {
   for (int64_t& v : m->box) {
@@ -304,17 +323,7 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
       if (!DecodeBlocks(d, m)) return false;
     }
     if (m->mode == 2) {
-      if (!(d->String(&m->source.path, kMaxPathLength, "cell.source.path") && d->U64(&m->source.size, "cell.source.size") &&
-            d->U64(&m->source.offset, "cell.source.offset") && d->U32(&m->source.big_endian, "cell.source.big_endian"))) {
-        return false;
-      }
-      if (m->source.path.empty() || m->source.path[0] != '/') return d->Fail("cell.source.path: must be an absolute path");
-      if (m->source.big_endian > 1) return d->Fail("cell.source.big_endian: " + std::to_string(m->source.big_endian) + " is not 0 or 1");
-      const uint64_t bytes = static_cast<uint64_t>(m->dims[0] * m->dims[1] * m->dims[2]) * ScalarBytes(m->scalar_type);
-      if (m->source.offset > m->source.size || m->source.size - m->source.offset < bytes) {
-        return d->Fail("cell.source: a file of " + std::to_string(m->source.size) + " bytes cannot hold " +
-                       std::to_string(bytes) + " bytes of voxels from offset " + std::to_string(m->source.offset));
-      }
+      if (!DecodeSource(d, m->dims, m->scalar_type, "cell.source", &m->source)) return false;
     }
   }
   return d->End("cell request");
@@ -346,8 +355,7 @@ std::vector<uint8_t> EncodeSourceQuery(const SourceQuery& m, uint32_t request_id
   e.U32(m.block_side), e.U32(m.scalar_type);
   for (int64_t v : m.dims) e.I64(v);
   for (double v : m.spacing) e.F64(v);
-  e.String(m.source.path);
-  e.U64(m.source.size), e.U64(m.source.offset), e.U32(m.source.big_endian);
+  EncodeSource(&e, m.source);
   e.U32(static_cast<uint32_t>(m.hashes.size()));
   for (const auto& h : m.hashes) e.FixedOpaque(h.data(), h.size());
   return e.Take();
@@ -367,17 +375,7 @@ bool DecodeSourceQuery(Decoder* d, SourceQuery* m) {
     if (!d->F64(&v, "source_query.spacing")) return false;
     if (!(v > 0)) return d->Fail("source_query.spacing: must be positive");
   }
-  if (!(d->String(&m->source.path, kMaxPathLength, "source_query.path") && d->U64(&m->source.size, "source_query.size") &&
-        d->U64(&m->source.offset, "source_query.offset") && d->U32(&m->source.big_endian, "source_query.big_endian"))) {
-    return false;
-  }
-  if (m->source.path.empty() || m->source.path[0] != '/') return d->Fail("source_query.path: must be an absolute path");
-  if (m->source.big_endian > 1) return d->Fail("source_query.big_endian: " + std::to_string(m->source.big_endian) + " is not 0 or 1");
-  const uint64_t bytes = static_cast<uint64_t>(m->dims[0] * m->dims[1] * m->dims[2]) * ScalarBytes(m->scalar_type);
-  if (m->source.offset > m->source.size || m->source.size - m->source.offset < bytes) {
-    return d->Fail("source_query: a file of " + std::to_string(m->source.size) + " bytes cannot hold " +
-                   std::to_string(bytes) + " bytes of voxels from offset " + std::to_string(m->source.offset));
-  }
+  if (!DecodeSource(d, m->dims, m->scalar_type, "source_query.source", &m->source)) return false;
   uint64_t blocks = 1;
   for (int a = 0; a < 3; ++a) blocks *= static_cast<uint64_t>((m->dims[a] + m->block_side - 1) / m->block_side);
   uint32_t n;
