@@ -56,8 +56,8 @@ Status Engine::Apply(const Action& a) {
   // A removed volume is read again if it comes back; a new path: VolumeOf sees it differs.
   if (a.object.rfind("volume/", 0) == 0) {
     const std::string name = a.object.substr(7);
-    if (a.attr == "*" && a.value.empty()) loaded_.erase(name), setter_.erase(name);
-    if (a.attr == "path" && !a.value.empty()) NoteVolumePath(name, a.user);
+    if (a.attr == "*" && a.value.empty()) loaded_.erase(name);
+    if (a.attr == "path" && !a.value.empty()) NoteVolumePath(name);
   }
   std::string link(reinterpret_cast<const char*>(chain_.data()), chain_.size());
   for (const std::string* f : {&a.user, &a.object, &a.attr, &a.value}) link += std::to_string(f->size()) + ":" + *f;
@@ -117,10 +117,9 @@ std::map<std::string, std::string> Engine::Attributes(const std::string& object)
 void Engine::Reset(SharedState state) {
   state_ = std::move(state);
   loaded_.clear();
-  setter_.clear();
   chain_ = {};
   for (const auto& [object, attrs] : state_.objects) {
-    if (object.rfind("volume/", 0) == 0 && attrs.count("path")) NoteVolumePath(object.substr(7), "");
+    if (object.rfind("volume/", 0) == 0 && attrs.count("path")) NoteVolumePath(object.substr(7));
   }
 }
 
@@ -183,13 +182,12 @@ std::string Engine::RefusalText(const std::string& name, const std::string& path
 }
 
 std::string Engine::SetterOf(const std::string& name) const {
-  auto it = setter_.find(name);
-  return it == setter_.end() ? "" : it->second;
+  auto it = state_.path_setters.find("volume/" + name);
+  return it == state_.path_setters.end() ? "" : it->second;
 }
 
-void Engine::NoteVolumePath(const std::string& name, const std::string& user) {
-  setter_[name] = user;
-  if (!OpenablePath(name).ok()) refusals_.push_back({name, state_.Get("volume/" + name, "path"), user});
+void Engine::NoteVolumePath(const std::string& name) {
+  if (!OpenablePath(name).ok()) refusals_.push_back({name, state_.Get("volume/" + name, "path"), SetterOf(name)});
 }
 
 std::vector<Engine::Refusal> Engine::TakeRefusals() {

@@ -145,9 +145,8 @@ class Engine {
   std::map<std::string, Loaded> loaded_;  // volume name -> what its path held when read
   std::vector<std::string> roots_;        // realpath'd data roots
   std::set<std::string> trusted_;         // paths this user chose
-  std::map<std::string, std::string> setter_;  // volume name -> who set its path
   std::vector<Refusal> refusals_;
-  void NoteVolumePath(const std::string& name, const std::string& user);
+  void NoteVolumePath(const std::string& name);  // queues a refusal when its path may not be opened
   std::unique_ptr<Renderer> last_renderer_;  // the last local render's: its classification is reused
 };
 

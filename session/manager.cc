@@ -17,6 +17,7 @@
 // Version 1 added the member's token; a version 0 file (no tokens) still loads.
 BOOST_CLASS_VERSION(shastra::session::Member, 1)
 BOOST_CLASS_VERSION(shastra::session::Manager::State, 1)
+BOOST_CLASS_VERSION(shastra::session::SharedState, 1)
 
 namespace boost::serialization {
 
@@ -27,8 +28,9 @@ void serialize(Ar& ar, shastra::session::Member& m, unsigned version) {
 }
 
 template <class Ar>
-void serialize(Ar& ar, shastra::session::SharedState& s, unsigned) {
+void serialize(Ar& ar, shastra::session::SharedState& s, unsigned version) {
   ar & s.objects & s.seq;
+  if (version >= 1) ar & s.path_setters;
 }
 
 template <class Ar>

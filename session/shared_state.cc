@@ -44,11 +44,14 @@ Status SharedState::Apply(const Action& a) {
   SHASTRA_RETURN_IF_ERROR(CheckAction(a));
   if (a.attr == "*" && a.value.empty()) {
     objects.erase(a.object);
+    path_setters.erase(a.object);
   } else if (a.value.empty()) {
     auto o = objects.find(a.object);
     if (o != objects.end()) o->second.erase(a.attr);
+    if (a.attr == "path") path_setters.erase(a.object);
   } else {
     objects[a.object][a.attr] = a.value;
+    if (a.attr == "path" && a.object.rfind("volume/", 0) == 0) path_setters[a.object] = a.user;
   }
   if (a.seq != 0) seq = a.seq;
   return Status::Ok();
@@ -77,7 +80,7 @@ std::string SharedState::Save() const {
   std::ostringstream out;
   {
     boost::archive::text_oarchive ar(out);
-    ar << objects << seq;
+    ar << objects << seq << path_setters;
   }
   return out.str();
 }
@@ -88,6 +91,8 @@ Result<SharedState> SharedState::Load(const std::string& archive) {
     std::istringstream in(archive);
     boost::archive::text_iarchive ar(in);
     ar >> s.objects >> s.seq;
+    in >> std::ws;
+    if (!in.eof()) ar >> s.path_setters;
   } catch (const std::exception& e) {
     return Corrupt(std::string("session state: ") + e.what());
   }

@@ -35,11 +35,15 @@ Status CheckAction(const Action& a);
 struct SharedState {
   std::map<std::string, std::map<std::string, std::string>> objects;
   uint64_t seq = 0;  // of the last action applied
+  // Who last set each volume object's path ("volume/NAME" -> user), so that a member who gets the
+  // state from a snapshot can still say whose path it is asked to open. Not part of Digest.
+  std::map<std::string, std::string> path_setters;
   // Checks `a` (CheckAction) and applies it; the state is unchanged on error.
   Status Apply(const Action& a);
   // SHA-256 (hex) of the canonical encoding of `objects`: equal state, equal digest.
   std::string Digest() const;
-  // Boost.Serialization text archive of the whole state (snapshots, session files).
+  // Boost.Serialization text archive of the whole state (snapshots, session files): objects, seq,
+  // then path_setters (an archive written before path_setters existed loads with none).
   std::string Save() const;
   static Result<SharedState> Load(const std::string& archive);
   std::string Get(const std::string& object, const std::string& attr, const std::string& fallback = "") const;

@@ -545,6 +545,13 @@ TEST_CASE("A member's volume path opens in another POLY only under its --data-ro
   // Outside it: only after ana agrees, and only that path.
   PointAt(bo.get(), ana.get(), dir, dir.file("private/secret.nrrd"));
   CHECK(ana->WaitEvent("event volume-refused bo x '" + dir.file("private/secret.nrrd") + "'"));
+  // A late joiner gets the state in a snapshot: it too names bo as the one who set the path.
+  auto carol = std::make_unique<Interactive>();
+  REQUIRE(carol->Start({"poly", "--ascii", "--user", "carol", "--data-root", dir.file("root")}, dir.file("carol.log")));
+  CHECK(Ok(carol->Command("session join " + Invite(ana.get(), "carol", addr))));
+  CHECK(carol->WaitEvent("event volume-refused bo x '" + dir.file("private/secret.nrrd") + "'"));
+  CHECK_THAT(carol->Command("render x " + dir.file("c.png") + " 32x32"),
+             Catch::Contains("'bo' set its path to '" + dir.file("private/secret.nrrd") + "'"));
   CHECK_THAT(ana->Command("allow volume x"), Catch::StartsWith("ok x 16x16x8 u16 from '" + dir.file("private/secret.nrrd") + "' (set by bo)"));
   CHECK(Ok(ana->Command("render x " + dir.file("x.png") + " 32x32")));
   CHECK_THAT(ana->Command("allow volume nothing"), Catch::Contains("no volume 'nothing'"));

@@ -138,6 +138,8 @@ std::vector<int> Run(const std::string& state, FaultEnv* env, std::string* token
     REQUIRE(ana.Ask("create").ok());
     *token = ana.Token();
     REQUIRE(token->size() == 64);
+    // Seq 1: a volume's path, so that the snapshots carry who set it.
+    REQUIRE(ana.Ask("action", "volume/x", "path", "/data/x.nrrd").ok());
     acked = Change(&ana, 0, 3);
     REQUIRE(acked.size() == 3);
     REQUIRE(d.Stop() == 0);
@@ -165,6 +167,7 @@ TEST_CASE("The session journal loses no acknowledged change when any write, sync
     auto state = Recovered(dir.path() + "/s.state", token);
     REQUIRE(state.ok());
     for (int i = 0; i < 9; ++i) CHECK(state->Get("view/v" + std::to_string(i), "azimuth") == std::to_string(i));
+    CHECK(state->path_setters == std::map<std::string, std::string>{{"volume/x", "ana"}});
   }
   REQUIRE(ops >= 20);  // six journal commits and two snapshots at least
   int refused = 0;
@@ -182,10 +185,11 @@ TEST_CASE("The session journal loses no acknowledged change when any write, sync
       auto recovered = Recovered(state, token);
       REQUIRE(recovered.ok());
       for (int i : acked) CHECK(recovered->Get("view/v" + std::to_string(i), "azimuth") == std::to_string(i));
+      CHECK(recovered->path_setters.at("volume/x") == "ana");
       // What was never acknowledged may be there (it reached the disk before the fault), but
-      // nothing else: the sequence counts the actions applied.
-      CHECK(recovered->seq >= acked.size());
-      CHECK(recovered->seq <= 9);
+      // nothing else: the sequence counts the actions applied (the path's, then the azimuths).
+      CHECK(recovered->seq >= acked.size() + 1);
+      CHECK(recovered->seq <= 10);
     }
   }
   // Most faults stop the manager before the last change (a failed snapshot does not).

@@ -6,7 +6,11 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <boost/archive/text_oarchive.hpp>
+#include <boost/serialization/map.hpp>
+#include <boost/serialization/string.hpp>
 #include <cmath>
+#include <sstream>
 
 #include "kernel/kernel.h"
 #include "poly/commands.h"
@@ -263,6 +267,23 @@ TEST_CASE("SharedState: the same actions in the same order give the same digest;
   REQUIRE(restored.ok());
   CHECK(restored->Digest() == a.state().Digest());
   CHECK(restored->seq == 50);
+  // It keeps who set each volume's path; an archive from before path_setters loads with none.
+  session::SharedState paths;
+  REQUIRE(paths.Apply({1, "bo", "volume/x", "path", "/data/x.nrrd"}).ok());
+  REQUIRE(paths.Apply({2, "ana", "volume/y", "path", "/data/y.nrrd"}).ok());
+  REQUIRE(paths.Apply({3, "ana", "volume/y", "*", ""}).ok());
+  auto kept = session::SharedState::Load(paths.Save());
+  REQUIRE(kept.ok());
+  CHECK(kept->path_setters == std::map<std::string, std::string>{{"volume/x", "bo"}});
+  std::ostringstream old_archive;  // objects and seq only, as written before
+  {
+    boost::archive::text_oarchive ar(old_archive);
+    ar << paths.objects << paths.seq;
+  }
+  auto old = session::SharedState::Load(old_archive.str());
+  REQUIRE(old.ok());
+  CHECK(old->Digest() == paths.Digest());
+  CHECK(old->path_setters.empty());
   auto broken = session::SharedState::Load("22 serialization::archive 19 garbage");
   REQUIRE_FALSE(broken.ok());
   CHECK(broken.status().code() == Code::kCorrupt);
