@@ -144,6 +144,84 @@ TEST_CASE("Every SIMD target renders the real-scan translucent scene the same", 
   CheckTargetsAgree(WholeBrick(v.value()), {sc});
 }
 
+RenderedImage RenderWith(const Brick& brick, const Scene& sc, std::shared_ptr<const GradientVolume> g) {
+  auto r = Renderer::Create(brick, sc.settings, nullptr, nullptr, std::move(g));
+  REQUIRE(r.ok());
+  const Rect whole{0, 0, sc.settings.width, sc.settings.height};
+  return r.value()->Render(sc.rect.w ? sc.rect : whole, 2);
+}
+
+Brick SubBrick(const Volume& v, const Dims& lo, const Dims& hi, std::vector<uint8_t>* storage) {
+  Brick b = WholeBrick(v);
+  const size_t bpv = ScalarSize(v.type);
+  storage->clear();
+  for (int64_t z = lo[2]; z < hi[2]; ++z)
+    for (int64_t y = lo[1]; y < hi[1]; ++y) {
+      const uint8_t* row = v.data.data() + ((z * v.dims[1] + y) * v.dims[0] + lo[0]) * bpv;
+      storage->insert(storage->end(), row, row + (hi[0] - lo[0]) * bpv);
+    }
+  b.offset = lo;
+  b.dims = Dims{hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]};
+  b.data = storage->data();
+  return b;
+}
+
+TEST_CASE("A volume without records (GradientVolume::Direct) renders the bytes its records give, on every SIMD "
+          "target, for every voxel type, whole and as a render server's sub-brick", "[render]") {
+  auto u16 = MakePhantom(PhantomKind::kSheppLogan, {37, 44, 40}, ScalarType::kU16);
+  REQUIRE(u16.ok());
+  const int64_t n = u16->dims[0] * u16->dims[1] * u16->dims[2];
+  const uint16_t* src = reinterpret_cast<const uint16_t*>(u16->data.data());
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> noise(-0.37f, 0.37f);
+  std::vector<Volume> volumes;
+  volumes.push_back(u16.value());
+  for (ScalarType t : {ScalarType::kU8, ScalarType::kI16, ScalarType::kF32, ScalarType::kU16}) {
+    auto v = MakeVolume(t, u16->dims, u16->spacing, "phantom");
+    REQUIRE(v.ok());
+    const bool wide = t == ScalarType::kU16;  // values up to 60 000: float records
+    for (int64_t i = 0; i < n; ++i) {
+      switch (t) {
+        case ScalarType::kU8: reinterpret_cast<uint8_t*>(v->data.data())[i] = static_cast<uint8_t>(src[i] / 8); break;
+        case ScalarType::kI16: reinterpret_cast<int16_t*>(v->data.data())[i] = static_cast<int16_t>(src[i] - 1024); break;
+        case ScalarType::kF32: reinterpret_cast<float*>(v->data.data())[i] = src[i] + noise(rng); break;
+        case ScalarType::kU16: reinterpret_cast<uint16_t*>(v->data.data())[i] = static_cast<uint16_t>(wide ? src[i] * 20 : src[i]); break;
+      }
+    }
+    volumes.push_back(std::move(v.value()));
+  }
+  REQUIRE_FALSE(GradientVolume::Build(WholeBrick(volumes.back()), 1)->compact());
+  const std::vector<std::string> targets = SimdTargets();
+  for (const Volume& v : volumes) {
+    double lo = 0, hi = 0;
+    ComputeRange(v, &lo, &hi);
+    TfContext ctx;
+    ctx.data_min = lo, ctx.data_max = hi;
+    auto tf = ParseTransferFunction("units percent\nopacity 0 0\nopacity 20 0\nopacity 35 0.08\nopacity 100 0.9\n"
+                                    "color 0 1 0.5 0.3\ncolor 100 1 1 0.9\n",
+                                    "test", ctx);
+    REQUIRE(tf.ok());
+    std::vector<uint8_t> storage;
+    const Brick whole = WholeBrick(v), sub = SubBrick(v, {9, 5, 7}, {33, 40, 33}, &storage);
+    for (const std::string& t : targets) {
+      ForcedTarget forced(t);
+      for (const Brick* b : {&whole, &sub}) {
+        for (const Scene& sc : Scenes(tf.value(), tf.value())) {
+          INFO("target " << t << ", " << ScalarTypeName(v.type) << (b == &sub ? " sub-brick" : "") << ", scene "
+                         << sc.name);
+          const RenderedImage a = RenderWith(*b, sc, GradientVolume::Build(*b, 1));
+          const RenderedImage d = RenderWith(*b, sc, GradientVolume::Direct(*b));
+          CHECK(d.rgba == a.rgba);
+          CHECK(d.depth == a.depth);
+          size_t lit = 0;
+          for (size_t p = 0; p + 3 < a.rgba.size(); p += 4) lit += a.rgba[p + 3] > 0;
+          CHECK(lit > a.rgba.size() / 4 / 20);
+        }
+      }
+    }
+  }
+}
+
 TEST_CASE("ForceSimdTarget refuses a target this CPU does not have", "[render]") {
   const std::string before = SimdTarget();
   CHECK_FALSE(ForceSimdTarget("avx9000"));

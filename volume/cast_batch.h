@@ -26,6 +26,9 @@ struct TableEntry {
 // What does not change during a Cast.
 struct Context {
   const void* records = nullptr;  // GradientVolume records, 4 per voxel: int16_t or float
+  const void* voxels = nullptr;   // without records (GradientVolume::Direct): the brick's voxels
+  int64_t vsy = 0, vsz = 0;       // their strides in voxels
+  bool voxels32 = false;          // every voxel's offset (in voxels) fits an int32
   int off[3] = {0, 0, 0};         // brick offset in the full volume
   int last[3] = {0, 0, 0};        // brick dims - 1
   int bdim[3] = {1, 1, 1};        // brick dims
@@ -61,7 +64,8 @@ using BatchFn = void (*)(const Context& c, const RayConsts& ray, int32_t k, Batc
 
 struct Kernels {
   const char* name;
-  BatchFn fn[2][2];  // [float records][gradient shading]
+  BatchFn fn[2][2];      // [float records][gradient shading]
+  BatchFn direct[4][2];  // from the voxels: [ScalarType][gradient shading]
 };
 
 const Kernels& Sse2Kernels();

@@ -2,6 +2,7 @@
 // function here has internal linkage, so no target's code can stand in for another's at link time.
 // Uses no standard-library templates for the same reason.
 #include <cstring>
+#include <type_traits>
 
 #if defined(__SSE2__)
 #include <immintrin.h>
@@ -14,9 +15,11 @@ namespace shastra::cast {
 namespace {
 
 #define SHASTRA_KINLINE inline __attribute__((always_inline))
+#define SHASTRA_KINLINE_LAMBDA __attribute__((always_inline))
 
 using V = float __attribute__((vector_size(32)));
 using VI = int32_t __attribute__((vector_size(32)));
+using VU = uint32_t __attribute__((vector_size(32)));
 
 SHASTRA_KINLINE V Splat(float x) { return V{x, x, x, x, x, x, x, x}; }
 SHASTRA_KINLINE VI SplatI(int32_t x) { return VI{x, x, x, x, x, x, x, x}; }
@@ -176,6 +179,71 @@ SHASTRA_KINLINE V Lerp(const VI d[4][8], V vx, V vy, V vz) {
 }
 
 
+// Classification and lighting of eight samples of (unscaled) value v: the table's colour and
+// opacity, and, with gradient shading where a lane has opacity, Blinn-Phong from the gradient
+// channels that grad(&x, &y, &z) gives (unscaled differences; called only then).
+template <bool kGradient, typename Grad>
+SHASTRA_KINLINE void Finish(const Context& c, const RayConsts& ray, V v, Batch* out, Grad&& grad) {
+  // Table index: (v - lo) * scale + 0.5, then max(., 0) and min(., size - 1) as in TableIndex.
+  V t = (v - c.lo) * c.scale + 0.5f;
+  t = t > 0.0f ? t : Splat(0.0f);
+  t = t < static_cast<float>(kTableSize - 1) ? t : Splat(static_cast<float>(kTableSize - 1));
+  const VI idx = __builtin_convertvector(t, VI);
+  VI te[4];
+  {
+    int32_t o[kLanes];
+    const VI ob = idx * static_cast<int32_t>(sizeof(TableEntry));
+    std::memcpy(o, &ob, sizeof o);
+    Load4(reinterpret_cast<const char*>(c.table), o, te);
+  }
+  V er = reinterpret_cast<V>(te[0]), eg = reinterpret_cast<V>(te[1]), eb = reinterpret_cast<V>(te[2]);
+  const V ea = reinterpret_cast<V>(te[3]);
+  // Lanes without opacity keep the table's colour: they change nothing when composited.
+  const unsigned opaque = Bits(ea > 0.0f);
+  out->opaque = opaque;
+  if constexpr (kGradient) if (opaque) {
+    V gx, gy, gz;
+    grad(&gx, &gy, &gz);
+    const V nx = gx * c.gscale[0];
+    const V ny = gy * c.gscale[1];
+    const V nz = gz * c.gscale[2];
+    const V len = Sqrt(nx * nx + ny * ny + nz * nz);
+    const VI lit = len > 1e-6f;
+    V dot = nx * ray.l[0] + ny * ray.l[1] + nz * ray.l[2];
+    dot = reinterpret_cast<V>(reinterpret_cast<VI>(dot) & 0x7FFFFFFF);  // fabs
+    const V diffuse = lit ? dot / len : Splat(1.0f);
+    // Specular(d): f = min(d, 1) * steps, i = min(int(f), steps - 1), lerp between entries.
+    const V dm = 1.0f < diffuse ? Splat(1.0f) : diffuse;
+    const V sf = dm * static_cast<float>(kSpecularTable);
+    VI si = __builtin_convertvector(sf, VI);
+    si = kSpecularTable - 1 < si ? SplatI(kSpecularTable - 1) : si;
+    si = si < 0 ? SplatI(0) : si;  // a NaN gradient (non-finite voxels): stay inside the table
+    const V st = sf - __builtin_convertvector(si, V);
+    VI sp[2];
+    {
+      int32_t o[kLanes];
+      const VI ob = si * static_cast<int32_t>(sizeof(float));
+      std::memcpy(o, &ob, sizeof o);
+      Load2(reinterpret_cast<const char*>(c.spec), o, sp);
+    }
+    const V s0 = reinterpret_cast<V>(sp[0]), s1 = reinterpret_cast<V>(sp[1]);
+    const V spec = lit ? s0 + st * (s1 - s0) : Splat(0.0f);
+    const V fk = c.ambient + c.diffuse * diffuse;
+    const V add = c.specular * spec;
+    V x = er * fk + add;
+    er = x < 1.0f ? x : Splat(1.0f);
+    x = eg * fk + add;
+    eg = x < 1.0f ? x : Splat(1.0f);
+    x = eb * fk + add;
+    eb = x < 1.0f ? x : Splat(1.0f);
+  }
+  std::memcpy(out->v, &v, sizeof v);
+  std::memcpy(out->a, &ea, sizeof ea);
+  std::memcpy(out->r, &er, sizeof er);
+  std::memcpy(out->g, &eg, sizeof eg);
+  std::memcpy(out->b, &eb, sizeof eb);
+}
+
 template <typename S, bool kGradient>
 void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
   const VI lane = {0, 1, 2, 3, 4, 5, 6, 7};
@@ -231,73 +299,180 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
   }
   constexpr float inv = 1.0f / kRecordScale<S>;
   const V v = kRecordScale<S> == 1.0f ? ch[0] : ch[0] * inv;
-  // Table index: (v - lo) * scale + 0.5, then max(., 0) and min(., size - 1) as in TableIndex.
-  V t = (v - c.lo) * c.scale + 0.5f;
-  t = t > 0.0f ? t : Splat(0.0f);
-  t = t < static_cast<float>(kTableSize - 1) ? t : Splat(static_cast<float>(kTableSize - 1));
-  const VI idx = __builtin_convertvector(t, VI);
-  VI te[4];
-  {
-    int32_t o[kLanes];
-    const VI ob = idx * static_cast<int32_t>(sizeof(TableEntry));
-    std::memcpy(o, &ob, sizeof o);
-    Load4(reinterpret_cast<const char*>(c.table), o, te);
-  }
-  V er = reinterpret_cast<V>(te[0]), eg = reinterpret_cast<V>(te[1]), eb = reinterpret_cast<V>(te[2]);
-  const V ea = reinterpret_cast<V>(te[3]);
-  // Lanes without opacity keep the table's colour: they change nothing when composited.
-  const unsigned opaque = Bits(ea > 0.0f);
-  out->opaque = opaque;
-  if constexpr (kGradient) if (opaque) {
+  Finish<kGradient>(c, ray, v, out, [&](V* gx, V* gy, V* gz) SHASTRA_KINLINE_LAMBDA {
     if (all_fast) {
       ch[1] = Lerp<S, 1>(d, f[0], f[1], f[2]);
       ch[2] = Lerp<S, 2>(d, f[0], f[1], f[2]);
       ch[3] = Lerp<S, 3>(d, f[0], f[1], f[2]);
     }
-    const V nx = (kRecordScale<S> == 1.0f ? ch[1] : ch[1] * inv) * c.gscale[0];
-    const V ny = (kRecordScale<S> == 1.0f ? ch[2] : ch[2] * inv) * c.gscale[1];
-    const V nz = (kRecordScale<S> == 1.0f ? ch[3] : ch[3] * inv) * c.gscale[2];
-    const V len = Sqrt(nx * nx + ny * ny + nz * nz);
-    const VI lit = len > 1e-6f;
-    V dot = nx * ray.l[0] + ny * ray.l[1] + nz * ray.l[2];
-    dot = reinterpret_cast<V>(reinterpret_cast<VI>(dot) & 0x7FFFFFFF);  // fabs
-    const V diffuse = lit ? dot / len : Splat(1.0f);
-    // Specular(d): f = min(d, 1) * steps, i = min(int(f), steps - 1), lerp between entries.
-    const V dm = 1.0f < diffuse ? Splat(1.0f) : diffuse;
-    const V sf = dm * static_cast<float>(kSpecularTable);
-    VI si = __builtin_convertvector(sf, VI);
-    si = kSpecularTable - 1 < si ? SplatI(kSpecularTable - 1) : si;
-    si = si < 0 ? SplatI(0) : si;  // a NaN gradient (non-finite voxels): stay inside the table
-    const V st = sf - __builtin_convertvector(si, V);
-    VI sp[2];
-    {
-      int32_t o[kLanes];
-      const VI ob = si * static_cast<int32_t>(sizeof(float));
-      std::memcpy(o, &ob, sizeof o);
-      Load2(reinterpret_cast<const char*>(c.spec), o, sp);
-    }
-    const V s0 = reinterpret_cast<V>(sp[0]), s1 = reinterpret_cast<V>(sp[1]);
-    const V spec = lit ? s0 + st * (s1 - s0) : Splat(0.0f);
-    const V fk = c.ambient + c.diffuse * diffuse;
-    const V add = c.specular * spec;
-    V x = er * fk + add;
-    er = x < 1.0f ? x : Splat(1.0f);
-    x = eg * fk + add;
-    eg = x < 1.0f ? x : Splat(1.0f);
-    x = eb * fk + add;
-    eb = x < 1.0f ? x : Splat(1.0f);
-  }
-  std::memcpy(out->v, &v, sizeof v);
-  std::memcpy(out->a, &ea, sizeof ea);
-  std::memcpy(out->r, &er, sizeof er);
-  std::memcpy(out->g, &eg, sizeof eg);
-  std::memcpy(out->b, &eb, sizeof eb);
+    *gx = kRecordScale<S> == 1.0f ? ch[1] : ch[1] * inv;
+    *gy = kRecordScale<S> == 1.0f ? ch[2] : ch[2] * inv;
+    *gz = kRecordScale<S> == 1.0f ? ch[3] : ch[3] * inv;
+  });
 }
+
+// The batch kernel for a volume without records (GradientVolume::Direct): the eight corners and
+// their neighbours are read from the voxels, the differences taken as GradientVolume's records
+// take them, so that every lane is bit for bit what BatchKernel gives from those records (the
+// int16 records' scale by 65536 commutes exactly with the interpolation). Lanes whose corners or
+// neighbours leave the brick, and offsets beyond 32 bits, go through VoxelTrilinear one position
+// at a time.
+template <typename T>
+struct LanesOf;  // kLanes voxels of type T as one vector
+template <>
+struct LanesOf<uint8_t> { using type = uint8_t __attribute__((vector_size(kLanes))); };
+template <>
+struct LanesOf<uint16_t> { using type = uint16_t __attribute__((vector_size(2 * kLanes))); };
+template <>
+struct LanesOf<int16_t> { using type = int16_t __attribute__((vector_size(2 * kLanes))); };
+template <>
+struct LanesOf<float> { using type = V; };
+template <typename T>
+using Diff = std::conditional_t<std::is_floating_point_v<T>, V, VI>;
+
+// Lane i of the result: voxel p[i] (of type T), widened to int32 (floats stay floats).
+template <typename T>
+SHASTRA_KINLINE Diff<T> Widen(const T (&p)[kLanes]) {
+  typename LanesOf<T>::type t;
+  std::memcpy(&t, p, sizeof t);
+  return __builtin_convertvector(t, Diff<T>);
+}
+
+template <typename T>
+SHASTRA_KINLINE V ToFloat(Diff<T> x) {
+  if constexpr (std::is_floating_point_v<T>) return x;
+  else return __builtin_convertvector(x, V);
+}
+
+template <typename T, bool kGradient>
+void DirectKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
+  const VI lane = {0, 1, 2, 3, 4, 5, 6, 7};
+  const V kk = __builtin_convertvector(lane + k, V) + ray.offset;
+  VI li[3];
+  V f[3];
+  VI fast = SplatI(-1);
+  for (int a = 0; a < 3; ++a) {
+    V q = ray.e[a] + kk * ray.d[a];
+    q = q > 0.0f ? q : Splat(0.0f);           // max(q, 0), as maxps
+    q = q < c.fmax[a] ? q : Splat(c.fmax[a]);  // min(q, fmax), as minps
+    const VI i = __builtin_convertvector(q, VI);  // truncation: q >= 0
+    f[a] = q - __builtin_convertvector(i, V);
+    li[a] = i - c.off[a];
+    fast &= (li[a] >= 1) & (li[a] < c.bdim[a] - 2);
+  }
+  if (!c.voxels32 || !AllSet(fast)) {
+    SampleEight<VoxelTrilinear<T>, kGradient>(VoxelsOf<T>(c), c, ray, k, out);
+    return;
+  }
+  const T* data = static_cast<const T*>(c.voxels);
+  const int32_t sy = static_cast<int32_t>(c.vsy), sz = static_cast<int32_t>(c.vsz);
+  const VI ov = li[2] * sz + li[1] * sy + li[0];
+  int32_t o[kLanes];
+  std::memcpy(o, &ov, sizeof o);
+  // Rows w (y0z0, y1z0, y0z1, y1z1), voxels x0 - 1 .. x0 + 2: xs[w][j] is voxel x0 - 1 + j.
+  const int32_t row[4] = {0, sy, sz, sy + sz};
+  Diff<T> xs[4][4];
+  if constexpr (sizeof(T) == 2) {
+    // Eight bytes a row and lane, transposed: dword 0 holds x0 - 1 (low half) and x0, dword 1
+    // x0 + 1 and x0 + 2 (little-endian).
+    int32_t ob[kLanes];
+    for (int i = 0; i < kLanes; ++i) ob[i] = 2 * (o[i] - 1);
+    for (int w = 0; w < 4; ++w) {
+      VI dw[2];
+      Load2(reinterpret_cast<const char*>(data) + 2 * row[w], ob, dw);
+      for (int h = 0; h < 2; ++h) {
+        if constexpr (std::is_signed_v<T>) {
+          xs[w][2 * h] = (dw[h] << 16) >> 16, xs[w][2 * h + 1] = dw[h] >> 16;
+        } else {
+          xs[w][2 * h] = dw[h] & 0xFFFF;
+          xs[w][2 * h + 1] = reinterpret_cast<VI>(reinterpret_cast<VU>(dw[h]) >> 16);
+        }
+      }
+    }
+  } else {
+    T q[4][4][kLanes];
+    for (int i = 0; i < kLanes; ++i)
+      for (int w = 0; w < 4; ++w) {
+        const T* r = data + o[i] + row[w] - 1;
+        for (int j = 0; j < 4; ++j) q[w][j][i] = r[j];
+      }
+    for (int w = 0; w < 4; ++w)
+      for (int j = 0; j < 4; ++j) xs[w][j] = Widen<T>(q[w][j]);
+  }
+  Diff<T> x0[4], x1[4];  // corners x0 and x1 of each row
+  for (int w = 0; w < 4; ++w) x0[w] = xs[w][1], x1[w] = xs[w][2];
+  auto lerp = [&](const V (&a0)[4], const V (&a1)[4]) SHASTRA_KINLINE_LAMBDA {
+    V a[4];
+    for (int w = 0; w < 4; ++w) a[w] = a0[w] + f[0] * (a1[w] - a0[w]);
+    const V y0 = a[0] + f[1] * (a[1] - a[0]);
+    const V y1 = a[2] + f[1] * (a[3] - a[2]);
+    return y0 + f[2] * (y1 - y0);
+  };
+  V v0[4], v1[4];
+  for (int w = 0; w < 4; ++w) v0[w] = ToFloat<T>(x0[w]), v1[w] = ToFloat<T>(x1[w]);
+  const V v = lerp(v0, v1);
+  Finish<kGradient>(c, ray, v, out, [&](V* gx, V* gy, V* gz) SHASTRA_KINLINE_LAMBDA {
+    // Along x: the row's own voxels. Along y and z: the rows beyond (y0 - 1, y0 + 2, z0 - 1,
+    // z0 + 2), at x0 and x1.
+    const int32_t beyond[8] = {-sy, 2 * sy, sz - sy, sz + 2 * sy, -sz, sy - sz, 2 * sz, sy + 2 * sz};
+    Diff<T> e[8][2];  // row b's voxels x0 and x1
+    if constexpr (sizeof(T) == 2) {
+      for (int b = 0; b < 8; ++b) {
+        const char* r = reinterpret_cast<const char*>(data + beyond[b]);
+        auto at = [&](int i) SHASTRA_KINLINE_LAMBDA {
+          int32_t w;
+          std::memcpy(&w, r + 2 * o[i], sizeof w);
+          return w;
+        };
+        const VI dw = {at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7)};
+        if constexpr (std::is_signed_v<T>) {
+          e[b][0] = (dw << 16) >> 16, e[b][1] = dw >> 16;
+        } else {
+          e[b][0] = dw & 0xFFFF, e[b][1] = reinterpret_cast<VI>(reinterpret_cast<VU>(dw) >> 16);
+        }
+      }
+    } else {
+      T q[8][2][kLanes];
+      for (int i = 0; i < kLanes; ++i)
+        for (int b = 0; b < 8; ++b) {
+          const T* r = data + o[i] + beyond[b];
+          q[b][0][i] = r[0], q[b][1][i] = r[1];
+        }
+      for (int b = 0; b < 8; ++b) e[b][0] = Widen<T>(q[b][0]), e[b][1] = Widen<T>(q[b][1]);
+    }
+    V d0[4], d1[4];
+    for (int w = 0; w < 4; ++w) {
+      d0[w] = ToFloat<T>(xs[w][2] - xs[w][0]);
+      d1[w] = ToFloat<T>(xs[w][3] - xs[w][1]);
+    }
+    *gx = lerp(d0, d1);
+    // y: row y0 takes y0 + 1 (row y1) minus y0 - 1; row y1 takes y0 + 2 minus y0 (row y0).
+    const Diff<T>(&ym0)[2] = e[0], (&yp0)[2] = e[1], (&ym1)[2] = e[2], (&yp1)[2] = e[3];
+    d0[0] = ToFloat<T>(x0[1] - ym0[0]), d1[0] = ToFloat<T>(x1[1] - ym0[1]);
+    d0[1] = ToFloat<T>(yp0[0] - x0[0]), d1[1] = ToFloat<T>(yp0[1] - x1[0]);
+    d0[2] = ToFloat<T>(x0[3] - ym1[0]), d1[2] = ToFloat<T>(x1[3] - ym1[1]);
+    d0[3] = ToFloat<T>(yp1[0] - x0[2]), d1[3] = ToFloat<T>(yp1[1] - x1[2]);
+    *gy = lerp(d0, d1);
+    // z: rows at z0 take z0 + 1 (the rows at z1) minus z0 - 1; rows at z1 take z0 + 2 minus z0.
+    const Diff<T>(&zm0)[2] = e[4], (&zm1)[2] = e[5], (&zp0)[2] = e[6], (&zp1)[2] = e[7];
+    d0[0] = ToFloat<T>(x0[2] - zm0[0]), d1[0] = ToFloat<T>(x1[2] - zm0[1]);
+    d0[1] = ToFloat<T>(x0[3] - zm1[0]), d1[1] = ToFloat<T>(x1[3] - zm1[1]);
+    d0[2] = ToFloat<T>(zp0[0] - x0[0]), d1[2] = ToFloat<T>(zp0[1] - x1[0]);
+    d0[3] = ToFloat<T>(zp1[0] - x0[1]), d1[3] = ToFloat<T>(zp1[1] - x1[1]);
+    *gz = lerp(d0, d1);
+  });
+}
+
+constexpr BatchFn kDirectFns[4][2] = {{DirectKernel<uint8_t, false>, DirectKernel<uint8_t, true>},
+                                      {DirectKernel<uint16_t, false>, DirectKernel<uint16_t, true>},
+                                      {DirectKernel<int16_t, false>, DirectKernel<int16_t, true>},
+                                      {DirectKernel<float, false>, DirectKernel<float, true>}};
 
 constexpr BatchFn kBatchFns[2][2] = {{BatchKernel<int16_t, false>, BatchKernel<int16_t, true>},
                                      {BatchKernel<float, false>, BatchKernel<float, true>}};
 
 #undef SHASTRA_KINLINE
+#undef SHASTRA_KINLINE_LAMBDA
 
 }  // namespace
 }  // namespace shastra::cast

@@ -11,32 +11,17 @@ namespace {
 
 template <typename S, bool kGradient>
 void SampleBatch(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
-  const RecordAccess<S> vox = RecordsOf<S>(c);
-  const F4 e4 = {ray.e[0], ray.e[1], ray.e[2], 0}, d4 = {ray.d[0], ray.d[1], ray.d[2], 0};
-  const F4 gscale = {1.0f, c.gscale[0], c.gscale[1], c.gscale[2]};
-  const Shade shade = {{ray.l[0], ray.l[1], ray.l[2]}, c.ambient, c.diffuse, c.specular, c.spec};
-  unsigned opaque = 0;
-  for (int j = 0; j < kLanes; ++j) {
-    const float kk = static_cast<float>(k + j) + ray.offset;
-    const F4 sample = vox.Sample(e4 + F4{kk, kk, kk, kk} * d4);
-    const float v = sample[0];
-    const TableEntry& e = c.table[TableIndex(v, c.lo, c.scale)];
-    float r = e.r, g = e.g, b = e.b;
-    if (kGradient && e.a > 0.0f) {
-      const F4 n = sample * gscale;
-      Light(shade, n[1], n[2], n[3], &r, &g, &b);
-    }
-    out->v[j] = v, out->a[j] = e.a, out->r[j] = r, out->g[j] = g, out->b[j] = b;
-    opaque |= (e.a > 0.0f ? 1u : 0u) << j;
-  }
-  out->opaque = opaque;
+  SampleEight<RecordAccess<S>, kGradient>(RecordsOf<S>(c), c, ray, k, out);
 }
 
 }  // namespace
 
 const Kernels& Sse2Kernels() {
-  static const Kernels k = {"sse2", {{SampleBatch<int16_t, false>, SampleBatch<int16_t, true>},
-                                     {SampleBatch<float, false>, SampleBatch<float, true>}}};
+  static const Kernels k = {"sse2",
+                            {{SampleBatch<int16_t, false>, SampleBatch<int16_t, true>},
+                             {SampleBatch<float, false>, SampleBatch<float, true>}},
+                            {{kDirectBatchFns[0][0], kDirectBatchFns[0][1]}, {kDirectBatchFns[1][0], kDirectBatchFns[1][1]},
+                             {kDirectBatchFns[2][0], kDirectBatchFns[2][1]}, {kDirectBatchFns[3][0], kDirectBatchFns[3][1]}}};
   return k;
 }
 

@@ -162,7 +162,16 @@ std::shared_ptr<GradientVolume> GradientVolume::Blank(const Brick& b) {
   return g;
 }
 
+std::shared_ptr<GradientVolume> GradientVolume::Direct(const Brick& b) {
+  auto g = std::make_shared<GradientVolume>();
+  g->dims_ = b.dims;
+  g->direct_ = true;
+  g->compact_ = false;
+  return g;
+}
+
 bool GradientVolume::Include(const Brick& b, const Dims& lo, const Dims& hi) {
+  if (direct_) return true;
   for (int a = 0; a < 3; ++a) {
     if (lo[a] >= hi[a]) return true;
   }
@@ -175,7 +184,7 @@ bool GradientVolume::Include(const Brick& b, const Dims& lo, const Dims& hi) {
 }
 
 bool GradientVolume::IncludeRange(ScalarType type, double mn, double mx) {
-  if (!compact_ || type == ScalarType::kU8) return true;
+  if (direct_ || !compact_ || type == ScalarType::kU8) return true;
   if (!FitsInt16(std::min(min_, mn), std::max(max_, mx))) return false;
   min_ = std::min(min_, mn), max_ = std::max(max_, mx);
   return true;
@@ -184,6 +193,10 @@ bool GradientVolume::IncludeRange(ScalarType type, double mn, double mx) {
 std::shared_ptr<GradientVolume> GradientVolume::Widened() const {
   auto g = std::make_shared<GradientVolume>();
   g->dims_ = dims_;
+  if (direct_) {
+    g->direct_ = true, g->compact_ = false;
+    return g;
+  }
   g->compact_ = false;
   g->min_ = min_, g->max_ = max_;
   g->f32_.resize(4 * static_cast<size_t>(dims_[0] * dims_[1] * dims_[2]));
@@ -191,6 +204,7 @@ std::shared_ptr<GradientVolume> GradientVolume::Widened() const {
 }
 
 void GradientVolume::Fill(const Brick& b, const Dims& lo, const Dims& hi) {
+  if (direct_) return;
   for (int a = 0; a < 3; ++a) {
     if (lo[a] >= hi[a] || lo[a] < 0 || hi[a] > dims_[a]) return;
   }

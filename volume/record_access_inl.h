@@ -176,6 +176,97 @@ RecordAccess<S> RecordsOf(const cast::Context& c) {
   return a;
 }
 
+// Trilinear samples straight from a brick's voxels, for a volume without records
+// (GradientVolume::Direct): the channels RecordAccess<S> returns from the records that
+// GradientVolume::Build makes of the same voxels, bit for bit (value, then v(i+1) - v(i-1) per
+// axis with the neighbours clamped into the brick; integer differences are exact in float, and
+// the int16 records' scale by 65536 commutes exactly with the interpolation), with no memory but
+// the voxels'. Each corner's differences are taken from its neighbours at every sample.
+template <typename T>
+struct VoxelTrilinear {
+  const T* data;   // the brick's voxels, x fastest
+  I4 off;          // brick offset in the full volume (lane 3: 0)
+  I4 inner;        // brick dims - 2 (lane 3: 2): corners and their neighbours inside, no clamps
+  F4 fmax;         // full dims - 1: the clamp-to-edge limits (lane 3: 0)
+  int bdim[3];
+  int64_t sy, sz;  // strides in voxels
+
+  using Diff = std::conditional_t<std::is_floating_point_v<T>, float, int32_t>;
+  // The record of the voxel at c, its neighbours at the given offsets (0 where clamped).
+  static SHASTRA_INLINE F4 Record(const T* c, int64_t xm, int64_t xp, int64_t ym, int64_t yp, int64_t zm,
+                                  int64_t zp) {
+    return F4{static_cast<float>(c[0]), static_cast<float>(static_cast<Diff>(c[xp]) - static_cast<Diff>(c[xm])),
+              static_cast<float>(static_cast<Diff>(c[yp]) - static_cast<Diff>(c[ym])),
+              static_cast<float>(static_cast<Diff>(c[zp]) - static_cast<Diff>(c[zm]))};
+  }
+  // The record of brick voxel (x, y, z), which lies inside the brick.
+  SHASTRA_INLINE F4 ClampedRecord(int64_t x, int64_t y, int64_t z) const {
+    return Record(data + z * sz + y * sy + x, x > 0 ? -1 : 0, x < bdim[0] - 1 ? 1 : 0, y > 0 ? -sy : 0,
+                  y < bdim[1] - 1 ? sy : 0, z > 0 ? -sz : 0, z < bdim[2] - 1 ? sz : 0);
+  }
+
+  SHASTRA_INLINE F4 Sample(F4 p) const {
+    p = ClampLanes(p, fmax);
+    const I4 i = __builtin_convertvector(p, I4);  // truncation: p >= 0
+    const F4 f = p - __builtin_convertvector(i, F4);
+    const I4 local = i - off;
+    const int x0 = local[0], y0 = local[1], z0 = local[2];
+    F4 c000, c100, c010, c110, c001, c101, c011, c111;
+    const I4 one = {1, 1, 1, 1};
+    if (All3((local >= one) & (local < inner))) {
+      const T* q = data + z0 * sz + y0 * sy + x0;
+      const int64_t ys = sy, zs = sz;
+      c000 = Record(q, -1, 1, -ys, ys, -zs, zs), c100 = Record(q + 1, -1, 1, -ys, ys, -zs, zs);
+      c010 = Record(q + ys, -1, 1, -ys, ys, -zs, zs), c110 = Record(q + ys + 1, -1, 1, -ys, ys, -zs, zs);
+      q += zs;
+      c001 = Record(q, -1, 1, -ys, ys, -zs, zs), c101 = Record(q + 1, -1, 1, -ys, ys, -zs, zs);
+      c011 = Record(q + ys, -1, 1, -ys, ys, -zs, zs), c111 = Record(q + ys + 1, -1, 1, -ys, ys, -zs, zs);
+    } else {
+      // RecordAccess's corners: clamped into the brick.
+      const int64_t cx = std::clamp(x0, 0, bdim[0] - 1), cy = std::clamp(y0, 0, bdim[1] - 1),
+                    cz = std::clamp(z0, 0, bdim[2] - 1);
+      const int64_t x1 = std::min<int64_t>(cx + 1, bdim[0] - 1), y1 = std::min<int64_t>(cy + 1, bdim[1] - 1),
+                    z1 = std::min<int64_t>(cz + 1, bdim[2] - 1);
+      c000 = ClampedRecord(cx, cy, cz), c100 = ClampedRecord(x1, cy, cz);
+      c010 = ClampedRecord(cx, y1, cz), c110 = ClampedRecord(x1, y1, cz);
+      c001 = ClampedRecord(cx, cy, z1), c101 = ClampedRecord(x1, cy, z1);
+      c011 = ClampedRecord(cx, y1, z1), c111 = ClampedRecord(x1, y1, z1);
+    }
+#if defined(__clang__)
+    const F4 vx = __builtin_shufflevector(f, f, 0, 0, 0, 0);
+    const F4 vy = __builtin_shufflevector(f, f, 1, 1, 1, 1);
+    const F4 vz = __builtin_shufflevector(f, f, 2, 2, 2, 2);
+#else
+    const F4 vx = __builtin_shuffle(f, I4{0, 0, 0, 0});
+    const F4 vy = __builtin_shuffle(f, I4{1, 1, 1, 1});
+    const F4 vz = __builtin_shuffle(f, I4{2, 2, 2, 2});
+#endif
+    const F4 c00 = c000 + vx * (c100 - c000);
+    const F4 c01 = c010 + vx * (c110 - c010);
+    const F4 c10 = c001 + vx * (c101 - c001);
+    const F4 c11 = c011 + vx * (c111 - c011);
+    const F4 c0 = c00 + vy * (c01 - c00);
+    const F4 c1 = c10 + vy * (c11 - c10);
+    return c0 + vz * (c1 - c0);
+  }
+};
+
+// The voxels a batch kernel's context describes, for one position at a time.
+template <typename T>
+VoxelTrilinear<T> VoxelsOf(const cast::Context& c) {
+  VoxelTrilinear<T> a;
+  a.data = static_cast<const T*>(c.voxels);
+  for (int k = 0; k < 3; ++k) {
+    a.off[k] = c.off[k];
+    a.inner[k] = c.bdim[k] - 2;
+    a.fmax[k] = c.fmax[k];
+    a.bdim[k] = c.bdim[k];
+  }
+  a.off[3] = 0, a.inner[3] = 2, a.fmax[3] = 0;
+  a.sy = c.vsy, a.sz = c.vsz;
+  return a;
+}
+
 // The table entry of value v: clamped as a float first, so that every float (the whole range a
 // grid of BlockGrid::Unknown spans, NaN) gives an index inside the table. One max and one min
 // (x > 0 ? x : 0 gives 0 for NaN, as maxss does).
@@ -218,6 +309,42 @@ SHASTRA_INLINE void Light(const Shade& c, float nx, float ny, float nz, float* r
   *g = std::min(1.0f, *g * f + add);
   *b = std::min(1.0f, *b * f + add);
 }
+
+// Eight samples of one ray, one position at a time (Access: RecordAccess<S> or
+// VoxelTrilinear<T>): the SSE2 kernels, and every target's kernels for volumes without records.
+template <typename Access, bool kGradient>
+SHASTRA_INLINE void SampleEight(const Access& vox, const cast::Context& c, const cast::RayConsts& ray, int32_t k,
+                                cast::Batch* out) {
+  const F4 e4 = {ray.e[0], ray.e[1], ray.e[2], 0}, d4 = {ray.d[0], ray.d[1], ray.d[2], 0};
+  const F4 gscale = {1.0f, c.gscale[0], c.gscale[1], c.gscale[2]};
+  const Shade shade = {{ray.l[0], ray.l[1], ray.l[2]}, c.ambient, c.diffuse, c.specular, c.spec};
+  unsigned opaque = 0;
+  for (int j = 0; j < cast::kLanes; ++j) {
+    const float kk = static_cast<float>(k + j) + ray.offset;
+    const F4 sample = vox.Sample(e4 + F4{kk, kk, kk, kk} * d4);
+    const float v = sample[0];
+    const cast::TableEntry& e = c.table[TableIndex(v, c.lo, c.scale)];
+    float r = e.r, g = e.g, b = e.b;
+    if (kGradient && e.a > 0.0f) {
+      const F4 n = sample * gscale;
+      Light(shade, n[1], n[2], n[3], &r, &g, &b);
+    }
+    out->v[j] = v, out->a[j] = e.a, out->r[j] = r, out->g[j] = g, out->b[j] = b;
+    opaque |= (e.a > 0.0f ? 1u : 0u) << j;
+  }
+  out->opaque = opaque;
+}
+
+template <typename T, bool kGradient>
+void DirectBatch(const cast::Context& c, const cast::RayConsts& ray, int32_t k, cast::Batch* out) {
+  SampleEight<VoxelTrilinear<T>, kGradient>(VoxelsOf<T>(c), c, ray, k, out);
+}
+
+// Indexed by ScalarType (u8, u16, i16, f32), then gradient shading.
+constexpr cast::BatchFn kDirectBatchFns[4][2] = {{DirectBatch<uint8_t, false>, DirectBatch<uint8_t, true>},
+                                                 {DirectBatch<uint16_t, false>, DirectBatch<uint16_t, true>},
+                                                 {DirectBatch<int16_t, false>, DirectBatch<int16_t, true>},
+                                                 {DirectBatch<float, false>, DirectBatch<float, true>}};
 
 }  // namespace
 }  // namespace shastra

@@ -298,6 +298,10 @@ class GradientVolume {
   // Zero records for a brick none of whose voxels are known yet (a render server's assembled
   // volume): Fill makes them as they are needed; nothing is resident until then.
   static std::shared_ptr<GradientVolume> Blank(const Brick& brick);
+  // No records at all: the caster samples the brick's voxels and takes their differences as it
+  // goes (the same bytes as Build's records give), holding nothing beside the voxels. Include,
+  // IncludeRange and Fill do nothing; Widened is another one.
+  static std::shared_ptr<GradientVolume> Direct(const Brick& brick);
   // For records made only where they are read (a render server's assembled volume, records
   // made per block of the grid as cells need them): Include takes the voxels of [lo, hi) into
   // the bounds that decide the int16 form, or returns false, changing nothing, when they would
@@ -310,6 +314,7 @@ class GradientVolume {
   std::shared_ptr<GradientVolume> Widened() const;
   void Fill(const Brick& brick, const Dims& lo, const Dims& hi);
   const Dims& dims() const { return dims_; }
+  bool direct() const { return direct_; }
   bool compact() const { return compact_; }
   const int16_t* records16() const { return s16_.data(); }  // 4 per voxel, x fastest, when compact()
   const float* records32() const { return f32_.data(); }    // 4 per voxel otherwise
@@ -318,6 +323,7 @@ class GradientVolume {
  private:
   // Zeros without a pass over them (hundreds of MB): pages are resident only where written.
   Dims dims_{0, 0, 0};
+  bool direct_ = false;
   bool compact_ = true;
   double min_ = 0, max_ = 0;  // of every voxel seen (the int16 form's bounds)
   ZeroedVector<int16_t> s16_;

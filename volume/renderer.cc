@@ -173,6 +173,7 @@ struct Renderer::Impl {
   Vec3 inv_spacing2{};            // 1 / (2 * spacing): central-difference scale
   // Trilinear: the batch kernels of the SIMD target chosen at Create, and what they read.
   cast::BatchFn batch_fn[2][2] = {};
+  cast::BatchFn direct_fn[2] = {};  // without records: the brick's type's, [gradient shading]
   cast::Context batch_ctx;
   int foot_x0 = 0, foot_y0 = 0, foot_x1 = 0, foot_y1 = 0;  // see ViewGeometry::Footprint
   Impl(const Brick& b, const RenderSettings& st)
@@ -248,9 +249,15 @@ struct Renderer::Impl {
   void PrepareBatch() {
     const cast::Kernels* k = ActiveKernels();
     for (int i = 0; i < 2; ++i) for (int j = 0; j < 2; ++j) batch_fn[i][j] = k->fn[i][j];
+    for (int j = 0; j < 2; ++j) direct_fn[j] = k->direct[static_cast<int>(brick.type)][j];
     cast::Context& c = batch_ctx;
     const bool compact = gradients->compact();
-    c.records = compact ? static_cast<const void*>(gradients->records16()) : static_cast<const void*>(gradients->records32());
+    if (gradients->direct()) c.records = nullptr;
+    else c.records = compact ? static_cast<const void*>(gradients->records16()) : static_cast<const void*>(gradients->records32());
+    c.voxels = brick.data;
+    c.vsy = brick.dims[0];
+    c.vsz = brick.dims[0] * brick.dims[1];
+    c.voxels32 = c.vsz * brick.dims[2] + c.vsy + c.vsz < (int64_t{1} << 31);
     for (int a = 0; a < 3; ++a) {
       c.off[a] = static_cast<int>(brick.offset[a]);
       c.last[a] = static_cast<int>(brick.dims[a]) - 1;
@@ -271,8 +278,9 @@ struct Renderer::Impl {
   // Sample k of a ray lies at t0 + (k + offset) * dt; offset is 0.5, or a per-pixel jitter in
   // [0, 1). Samples are computed eight at a time (cast_batch.h) and composited one by one, front
   // to back; a leap over empty space or the ray's termination drops the rest of a batch.
-  template <bool kGradient, typename S>
-  void CastTrilinear(const RecordAccess<S>& vox, const Ray& ray, const float l[3], float offset, PixelResult* out,
+  // Access: RecordAccess<S> (records) or VoxelTrilinear<T> (GradientVolume::Direct).
+  template <bool kGradient, typename Access>
+  void CastTrilinear(const Access& vox, const Ray& ray, const float l[3], float offset, PixelResult* out,
                      RenderStats* st) const {
     const double span = ray.t1 - ray.t0;
     if (!(span > 0)) return;
@@ -355,7 +363,9 @@ struct Renderer::Impl {
     cast::RayConsts rc;
     for (int a = 0; a < 3; ++a) rc.e[a] = e3[a], rc.d[a] = d3f[a], rc.l[a] = l[a];
     rc.offset = offset;
-    const cast::BatchFn kernel = batch_fn[std::is_same_v<S, float> ? 1 : 0][kGradient ? 1 : 0];
+    cast::BatchFn kernel = direct_fn[kGradient ? 1 : 0];
+    if constexpr (std::is_same_v<Access, RecordAccess<float>>) kernel = batch_fn[1][kGradient ? 1 : 0];
+    if constexpr (std::is_same_v<Access, RecordAccess<int16_t>>) kernel = batch_fn[0][kGradient ? 1 : 0];
     const float term_t = term;
     // tr <= 0.5 is tr < the float after 0.5.
     float record_below = std::max(term_t, std::nextafter(0.5f, 1.0f));
@@ -542,7 +552,7 @@ struct Renderer::Impl {
     out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
   }
 
-  // Access is VoxelAccess<T> (nearest) or RecordAccess<S> (trilinear).
+  // Access is VoxelAccess<T> (nearest), RecordAccess<S> or VoxelTrilinear<T> (trilinear).
   template <typename Access, bool kGradient, bool kNearest>
   void CastTile(const Access& vox, const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
     // Pixels outside the volume's footprint keep the "nothing hit" the image starts with.
@@ -582,7 +592,23 @@ struct Renderer::Impl {
     else CastTile<RecordAccess<S>, false, false>(vox, tile, rect, img, st);
   }
 
+  template <typename T>
+  void CastDirectTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
+    const VoxelTrilinear<T> vox = VoxelsOf<T>(batch_ctx);
+    if (s.shading == Shading::kGradient) CastTile<VoxelTrilinear<T>, true, false>(vox, tile, rect, img, st);
+    else CastTile<VoxelTrilinear<T>, false, false>(vox, tile, rect, img, st);
+  }
+
   void CastAnyTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
+    if (s.sampler == Sampler::kTrilinear && gradients->direct()) {
+      switch (brick.type) {
+        case ScalarType::kU8: CastDirectTile<uint8_t>(tile, rect, img, st); break;
+        case ScalarType::kU16: CastDirectTile<uint16_t>(tile, rect, img, st); break;
+        case ScalarType::kI16: CastDirectTile<int16_t>(tile, rect, img, st); break;
+        case ScalarType::kF32: CastDirectTile<float>(tile, rect, img, st); break;
+      }
+      return;
+    }
     if (s.sampler == Sampler::kTrilinear) {
       if (gradients->compact()) CastTrilinearTile<int16_t>(tile, rect, img, st);
       else CastTrilinearTile<float>(tile, rect, img, st);
