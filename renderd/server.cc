@@ -417,7 +417,7 @@ VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::sha
   // The records' form from the voxels' range, which the grid has (its blocks cover every voxel).
   const auto& g = *slot->block_grid;
   const double lo = *std::min_element(g.min.begin(), g.min.end()), hi = *std::max_element(g.max.begin(), g.max.end());
-  slot->gradients = GradientVolume::Blank(brick);
+  slot->gradients = GradientVolume::Direct(brick);
   if (!slot->gradients->IncludeRange(type, lo, hi)) {
     slot->gradients = slot->gradients->Widened();
     slot->gradients->IncludeRange(type, lo, hi);
@@ -498,7 +498,7 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
   const size_t vs = ScalarSize(slot->type);
   const Brick brick = slot->brick();
   const int64_t side = slot->side;
-  if (!slot->gradients) slot->gradients = GradientVolume::Blank(brick);
+  if (!slot->gradients) slot->gradients = GradientVolume::Direct(brick);
   const auto box_of = [&](size_t p, Dims* lo, Dims* hi) {
     const auto [bx, by, bz] = BlockCoords(slot->grid, p);
     *lo = {bx * side, by * side, bz * side};
@@ -682,6 +682,7 @@ Result<BlockData> VolumeStore::Copy(const xdr::BlockHash& hash, const BlockShape
 bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, const BlockGrid& grid,
                                 const xdr::CellRequest& m) {
   if (settings.sampler != Sampler::kTrilinear) return true;  // nearest sampling reads the voxels
+  if (slot->gradients && slot->gradients->direct()) return true;  // so does trilinear, without records
   if (!slot->ranges || !SamePoints(slot->epoch_tf, settings.tf) || slot->epoch_skipping != settings.empty_space_skipping) {
     // Other needs: every cache block is checked again (a grid refresh needs no new epoch: it only
     // makes blocks emptier than the whole range they spanned).
@@ -1056,8 +1057,9 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
     }
   }
   brick.data = box.data();
-  // Create makes the gradient records its rays can read: near the blocks they do not leap over.
-  auto renderer = Renderer::Create(brick, p.settings);
+  // Trilinear sampling reads the box's voxels and their differences as it goes: no records.
+  auto renderer = Renderer::Create(brick, p.settings, nullptr, nullptr,
+                                   p.settings.sampler == Sampler::kTrilinear ? GradientVolume::Direct(brick) : nullptr);
   if (!renderer.ok()) return renderer.status();
   return CastCell(*renderer.value(), m, threads);
 }

@@ -42,42 +42,96 @@ std::array<HalfSpace, 4> Frustum(const ViewGeometry& geo, const Rect& cell) {
   return out;
 }
 
-// The x/y bounding box of { p : every constraint holds } by enumerating the vertices of the
-// polytope (intersections of three constraint planes that satisfy all constraints).
-bool BoundXY(const std::vector<HalfSpace>& cs, double* xmin, double* xmax, double* ymin, double* ymax) {
-  bool any = false;
-  const size_t n = cs.size();
-  for (size_t i = 0; i < n; ++i)
-    for (size_t j = i + 1; j < n; ++j)
-      for (size_t k = j + 1; k < n; ++k) {
-        const Vec3 &a = cs[i].a, &b = cs[j].a, &c = cs[k].a;
-        const Vec3 bc = Cross(b, c);
-        const double det = Dot(a, bc);
-        if (std::fabs(det) < 1e-12) continue;
-        // Cramer: p = (bi (b x c) + bj (c x a) + bk (a x b)) / det
-        const Vec3 ca = Cross(c, a), ab = Cross(a, b);
-        Vec3 p;
-        for (int t = 0; t < 3; ++t) p[t] = (cs[i].b * bc[t] + cs[j].b * ca[t] + cs[k].b * ab[t]) / det;
-        bool inside = true;
-        for (const auto& h : cs) {
-          if (Dot(h.a, p) > h.b + 1e-7 * (1 + std::fabs(h.b))) {
-            inside = false;
-            break;
-          }
+
+// The x/y bounding box of { p : every constraint holds } for the frustum and box constraints
+// `fixed` and a slab zlo <= z <= zhi, slab after slab, by enumerating the vertices of the
+// polytope (intersections of three constraint planes that satisfy all constraints). What does
+// not depend on the slab is computed once: the vertices of three fixed planes and whether they
+// satisfy the fixed constraints, and the cross products with the z planes.
+class SlabBounds {
+ public:
+  explicit SlabBounds(const std::vector<HalfSpace>& fixed) : fixed_(fixed) {
+    const size_t n = fixed_.size();
+    for (size_t i = 0; i < n; ++i)
+      for (size_t j = i + 1; j < n; ++j) {
+        for (size_t k = j + 1; k < n; ++k) {
+          Vertex v;
+          if (!Solve(fixed_[i], fixed_[j], fixed_[k], &v.p)) continue;
+          if (Inside(v.p, fixed_.data(), n)) fixed_vertices_.push_back(v.p);
         }
-        if (!inside) continue;
-        if (!any) {
-          *xmin = *xmax = p[0], *ymin = *ymax = p[1];
-          any = true;
-        } else {
-          *xmin = std::min(*xmin, p[0]), *xmax = std::max(*xmax, p[0]);
-          *ymin = std::min(*ymin, p[1]), *ymax = std::max(*ymax, p[1]);
+        // The two z planes come after the fixed ones: (i, j, z-) and (i, j, z+).
+        for (int side = 0; side < 2; ++side) {
+          const Vec3 c = {0, 0, side == 0 ? -1.0 : 1.0};
+          Pair q;
+          q.i = i, q.j = j, q.side = side;
+          const Vec3 &a = fixed_[i].a, &b = fixed_[j].a;
+          q.bc = Cross(b, c);
+          q.det = Dot(a, q.bc);
+          if (std::fabs(q.det) < 1e-12) continue;
+          q.ca = Cross(c, a), q.ab = Cross(a, b);
+          pairs_.push_back(q);
         }
       }
-  return any;
-}
+  }
+
+  bool Bound(double zlo, double zhi, double* xmin, double* xmax, double* ymin, double* ymax) const {
+    const HalfSpace z[2] = {{{0, 0, -1}, -zlo}, {{0, 0, 1}, zhi}};
+    bool any = false;
+    auto add = [&](const Vec3& p) {
+      if (!any) {
+        *xmin = *xmax = p[0], *ymin = *ymax = p[1];
+        any = true;
+      } else {
+        *xmin = std::min(*xmin, p[0]), *xmax = std::max(*xmax, p[0]);
+        *ymin = std::min(*ymin, p[1]), *ymax = std::max(*ymax, p[1]);
+      }
+    };
+    for (const Vec3& p : fixed_vertices_) {
+      if (Inside(p, z, 2)) add(p);
+    }
+    for (const Pair& q : pairs_) {
+      const double bk = z[q.side].b;
+      Vec3 p;
+      for (int t = 0; t < 3; ++t) p[t] = (fixed_[q.i].b * q.bc[t] + fixed_[q.j].b * q.ca[t] + bk * q.ab[t]) / q.det;
+      if (Inside(p, fixed_.data(), fixed_.size()) && Inside(p, z, 2)) add(p);
+    }
+    return any;
+  }
+
+ private:
+  struct Vertex {
+    Vec3 p;
+  };
+  struct Pair {
+    size_t i, j;
+    int side;
+    Vec3 bc, ca, ab;
+    double det;
+  };
+  // The vertex of three planes by Cramer's rule (false when they do not meet in one point):
+  // p = (bi (b x c) + bj (c x a) + bk (a x b)) / det.
+  static bool Solve(const HalfSpace& hi, const HalfSpace& hj, const HalfSpace& hk, Vec3* p) {
+    const Vec3 &a = hi.a, &b = hj.a, &c = hk.a;
+    const Vec3 bc = Cross(b, c);
+    const double det = Dot(a, bc);
+    if (std::fabs(det) < 1e-12) return false;
+    const Vec3 ca = Cross(c, a), ab = Cross(a, b);
+    for (int t = 0; t < 3; ++t) (*p)[t] = (hi.b * bc[t] + hj.b * ca[t] + hk.b * ab[t]) / det;
+    return true;
+  }
+  static bool Inside(const Vec3& p, const HalfSpace* cs, size_t n) {
+    for (size_t i = 0; i < n; ++i) {
+      if (Dot(cs[i].a, p) > cs[i].b + 1e-7 * (1 + std::fabs(cs[i].b))) return false;
+    }
+    return true;
+  }
+  std::vector<HalfSpace> fixed_;
+  std::vector<Vec3> fixed_vertices_;
+  std::vector<Pair> pairs_;
+};
 
 }  // namespace
+
 
 uint64_t CellFootprint::voxels() const {
   uint64_t n = 0;
@@ -110,6 +164,12 @@ int StencilRadius(const RenderSettings& settings) { return settings.shading == S
 
 CellFootprint ComputeFootprint(const ViewGeometry& geo, const Dims& dims, const Rect& cell, int stencil) {
   const auto frustum = Frustum(geo, cell);
+  std::vector<HalfSpace> fixed(frustum.begin(), frustum.end());
+  fixed.push_back({{-1, 0, 0}, 0.5});
+  fixed.push_back({{1, 0, 0}, dims[0] - 0.5});
+  fixed.push_back({{0, -1, 0}, 0.5});
+  fixed.push_back({{0, 1, 0}, dims[1] - 0.5});
+  const SlabBounds bounds(fixed);
   CellFootprint fp;
   std::vector<SliceRect> all(static_cast<size_t>(dims[2]));
   int64_t first = -1, last = -1;
@@ -118,15 +178,8 @@ CellFootprint ComputeFootprint(const ViewGeometry& geo, const Dims& dims, const 
     // beyond the volume's edge when k is within reach of that edge.
     const double zlo = k - stencil <= 0 ? -0.5 : static_cast<double>(k - stencil);
     const double zhi = k + stencil >= dims[2] - 1 ? dims[2] - 0.5 : static_cast<double>(k + stencil);
-    std::vector<HalfSpace> cs(frustum.begin(), frustum.end());
-    cs.push_back({{-1, 0, 0}, 0.5});
-    cs.push_back({{1, 0, 0}, dims[0] - 0.5});
-    cs.push_back({{0, -1, 0}, 0.5});
-    cs.push_back({{0, 1, 0}, dims[1] - 0.5});
-    cs.push_back({{0, 0, -1}, -zlo});
-    cs.push_back({{0, 0, 1}, zhi});
     double xmin, xmax, ymin, ymax;
-    if (!BoundXY(cs, &xmin, &xmax, &ymin, &ymax)) continue;
+    if (!bounds.Bound(zlo, zhi, &xmin, &xmax, &ymin, &ymax)) continue;
     SliceRect r;
     r.x0 = std::clamp<int64_t>(static_cast<int64_t>(std::floor(xmin)) - (stencil - 1), 0, dims[0]);
     r.x1 = std::clamp<int64_t>(static_cast<int64_t>(std::floor(xmax)) + stencil + 1, 0, dims[0]);
