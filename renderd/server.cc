@@ -277,18 +277,15 @@ bool VolumeStore::Holds(const Slot& slot, const xdr::WireBlock& b) {
 
 std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) {
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
-  // The voxels are resident only where blocks arrived and their gradient records (8 bytes a
-  // voxel as int16, 16 as float) only where cells read them (by the page: rows of records across
-  // the volume); both are counted as they are made (Admit, EnsureRecords), so a server holds in
-  // memory the part it is sent (its band of the image, by cache affinity) and the records near
-  // what the transfer function shows there. A slot stands for a volume whose voxels and records
-  // are up to kMaxSlotRatio times the capacity: records are resident by the page, so a band of
-  // the volume costs about as much as its whole records. What a slot costs at once is its
-  // bookkeeping: per cache block, and per 4^3 voxels the grid's min and max and a flag.
+  // The voxels are resident only where blocks arrived, and counted as they arrive (Admit); cells
+  // take gradients from the voxels as they go (GradientVolume::Direct), so a server holds in
+  // memory the part it is sent (its band of the image, by cache affinity) and nothing per voxel
+  // besides. A slot stands for a volume of up to kMaxSlotRatio times the capacity. What a slot
+  // costs at once is its bookkeeping: per cache block, and per 4^3 voxels the grid's min and max
+  // and a flag.
   const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
-  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 20 bytes would wrap
-  const uint64_t whole = voxels * (ScalarSize(type) + (type == ScalarType::kF32 ? 16 : 8));
-  if (whole > kMaxSlotRatio * capacity_) return nullptr;
+  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 4 bytes would wrap
+  if (voxels * ScalarSize(type) > kMaxSlotRatio * capacity_) return nullptr;
   uint64_t nblocks64 = 1;
   for (int a = 0; a < 3; ++a) nblocks64 *= static_cast<uint64_t>((m.dims[a] + m.block_side - 1) / m.block_side);
   const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;

@@ -137,12 +137,10 @@ class VolumeStore {
   uint64_t record_voxels() const;          // voxels whose gradient records are made, in all slots
   // A slot stands for a volume whose voxels and records are at most this many times the capacity.
   // 1: the whole must fit. Measured with the 482 MB Freddy volume on two servers at the default
-  // --cache-mb 1024 (bench/README.md): letting a slot hold part of a larger volume (16) made later
-  // frames 1.3x faster but the first 1.7x slower and each server 3.5x bigger, because the records
-  // of the blocks admitted are made again in the bricks of every cell that also needs a block
-  // left out. Records are now made only near what the transfer function shows, but they are
-  // resident by the page (a page is a row of records across the volume), so a server's band
-  // costs nearly its whole records all the same: raising this needs records stored by block.
+  // How much larger than the capacity a slot's volume may be. A slot now holds its blocks'
+  // voxels and nothing per voxel besides, so it could hold a band of a larger volume; that waits
+  // for the client's picture of each server's cache to follow a slot that drops blocks (with 16,
+  // a renderd test's client names blocks the server left out).
   static constexpr uint64_t kMaxSlotRatio = 1;
 
  private:

@@ -220,9 +220,10 @@ TEST_CASE("A server's assembled volume counts the blocks it holds, not the volum
   const Volume& other = scene.other;
   RenderSettings s = scene.s;
   s.shading = Shading::kGradient;
-  // Voxels and records: 137 280 voxels x 10 bytes = 1.3 MiB a volume; the store holds 2 MiB.
-  const uint64_t whole = vol->voxel_count() * 10;
-  constexpr uint64_t kStore = 2 << 20;
+  // Voxels only (a server's slot keeps no gradient records): 137 280 voxels x 2 bytes = 268 KiB
+  // a volume; the store holds one, not two.
+  const uint64_t whole = vol->voxel_count() * 2;
+  const uint64_t kStore = whole * 2 - 1;
   BlockCache cache(64 << 20);
   VolumeStore volumes(kStore);
   const ViewGeometry geo(vol->dims, vol->spacing, s.camera, s.width, s.height);
@@ -240,7 +241,7 @@ TEST_CASE("A server's assembled volume counts the blocks it holds, not the volum
                                   0, &volumes);
       REQUIRE(prepared.ok());
       REQUIRE(prepared->slot != nullptr);
-      CHECK(prepared->whole);  // every cell from the assembled volume, records made as blocks came
+      CHECK(prepared->whole);  // every cell from the assembled volume
       CHECK(volumes.used() <= kStore);
       auto res = RenderPreparedCell(prepared.value(), 1);
       REQUIRE(res.ok());
@@ -261,17 +262,15 @@ TEST_CASE("A server's assembled volume counts the blocks it holds, not the volum
   CHECK(img.rgba == local->rgba);
   CHECK(img.depth == local->depth);
   CHECK(volumes.used() > band);
-  CHECK(volumes.used() <= whole + (64 << 10));  // the voxels and records held, and the bookkeeping
+  CHECK(volumes.used() <= whole + (64 << 10));  // the voxels held, and the bookkeeping
   // Another volume of the same shape needs a slot of its own: the first one makes room.
   render(other, 0, s.height);
   CHECK(volumes.slots() == 1);
   CHECK(volumes.used() <= kStore);
 }
 
-TEST_CASE("A server's assembled volume makes records only where the transfer function shows and holds each block once",
+TEST_CASE("A server's assembled volume holds the voxels the view reaches, each block once, and no gradient records",
           "[cell]") {
-  // Large enough that the blocks on the volume's faces (whose records are read whatever they
-  // hold) are a small part of it.
   auto phantom = MakePhantom(PhantomKind::kSheppLogan, {128, 112, 96}, ScalarType::kU16);
   REQUIRE(phantom.ok());
   const Volume& vol = phantom.value();
@@ -282,14 +281,14 @@ TEST_CASE("A server's assembled volume makes records only where the transfer fun
   BlockCache cache(64 << 20);
   VolumeStore volumes(64 << 20);
   const BlockIndex index = BuildBlockIndex(vol, 16, 1);
-  const uint64_t voxels = vol.voxel_count() * 2, records = vol.voxel_count() * 8;
+  const uint64_t voxels = vol.voxel_count() * 2;
   std::set<size_t> seen;  // the blocks cells were sent with or named
   // One frame of every cell, bottom band first (so that blocks arrive beside records already
   // made); returns how many cells were cast from the whole slot, and checks the image.
   auto frame = [&]() {
     const ViewGeometry geo(vol.dims, vol.spacing, s.camera, s.width, s.height);
     // Cells as big against the volume as a server's cells of a big one: each brings a good part
-    // of what it needs, and the grid is refreshed before its records are made.
+    // of what it needs.
     std::vector<Rect> cells = PartitionEqual(s.width, s.height, 36);
     std::reverse(cells.begin(), cells.end());
     std::vector<xdr::CellResult> results;
@@ -316,34 +315,27 @@ TEST_CASE("A server's assembled volume makes records only where the transfer fun
     CHECK(img.depth == local->depth);
     return whole;
   };
-  // Bone only: a thin shell of the head, so most of the records are never made (they are
-  // resident by the page all the same: a page holds rows of records across the head).
+  // Bone only: a thin shell of the head. Trilinear sampling with gradient shading takes the
+  // differences from the voxels as it goes: what the slot holds is the voxels the cells reached.
   s.tf = ResolveTransferFunction("ct-bone", ctx).value();
   CHECK(frame() > 0);
-  const uint64_t bone = volumes.used(), bone_records = volumes.record_voxels();
-  INFO("bone: " << bone << " bytes, records of " << bone_records << " of " << vol.voxel_count() << " voxels");
+  const uint64_t bone = volumes.used();
+  INFO("bone: " << bone << " bytes of " << voxels << " bytes of voxels");
   CHECK(bone > voxels * seen.size() / index.count() * 9 / 10);  // the voxels the view reaches
-  // Fewer than two thirds of the records are made: those near bone, on the faces, and at the
-  // edges of what had arrived when a cell came (its grid blocks there span the whole range).
-  // BuildNearBlocks with the whole volume makes about a third.
-  CHECK(bone_records < vol.voxel_count() * 2 / 3);
-  CHECK(bone <= voxels + records + (256 << 10));
+  CHECK(bone <= voxels * seen.size() / index.count() + (256 << 10));  // and nothing else but bookkeeping
+  CHECK(volumes.record_voxels() == 0);
   CHECK(cache.used() == 0);  // each block once: in the assembled volume, not the cache too
   for (size_t b : seen) CHECK(volumes.HoldsHash(index.hashes[b]));
-  // A second frame turned a little: nothing new to send or make for the blocks already checked.
+  // A second frame turned a little, another transfer function that shows more of the head, and
+  // nearest sampling: the images still match, and still no records.
   s.camera.azimuth += 3;
   CHECK(frame() > 0);
-  // Another transfer function shows more of the head: its records are made then, and the images
-  // still match.
   s.tf = ResolveTransferFunction("grey", ctx).value();
   CHECK(frame() > 0);
-  CHECK(volumes.record_voxels() > bone_records);
-  CHECK(volumes.used() <= voxels + records + (256 << 10));  // and the bookkeeping
-  // Nearest sampling reads no records: nothing more to make.
-  const uint64_t before = volumes.record_voxels();
   s.sampler = Sampler::kNearest;
   CHECK(frame() > 0);
-  CHECK(volumes.record_voxels() == before);
+  CHECK(volumes.record_voxels() == 0);
+  CHECK(volumes.used() <= voxels + (256 << 10));
 }
 
 TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and the type's range elsewhere", "[cell]") {
