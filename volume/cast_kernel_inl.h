@@ -244,13 +244,13 @@ SHASTRA_KINLINE void Finish(const Context& c, const RayConsts& ray, V v, Batch* 
   std::memcpy(out->b, &eb, sizeof eb);
 }
 
-template <typename S, bool kGradient>
-void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
+// Samples k .. k + 7 of the ray, clamped to the volume: positions p, their corners' brick
+// coordinates li and fractions f per axis; returns the lanes whose corners lie in [lo, bdim - hi)
+// on every axis.
+SHASTRA_KINLINE VI Positions(const Context& c, const RayConsts& ray, int32_t k, int lo, int hi, V p[3], VI li[3],
+                             V f[3]) {
   const VI lane = {0, 1, 2, 3, 4, 5, 6, 7};
   const V kk = __builtin_convertvector(lane + k, V) + ray.offset;
-  V p[3];
-  VI li[3];
-  V f[3];
   VI fast = SplatI(-1);
   for (int a = 0; a < 3; ++a) {
     V q = ray.e[a] + kk * ray.d[a];
@@ -260,8 +260,18 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
     const VI i = __builtin_convertvector(q, VI);  // truncation: q >= 0
     f[a] = q - __builtin_convertvector(i, V);
     li[a] = i - c.off[a];
-    fast &= (li[a] >= 0) & (li[a] < c.last[a]);
+    fast &= (li[a] >= lo) & (li[a] < c.bdim[a] - hi);
   }
+  return fast;
+}
+
+template <typename S, bool kGradient>
+void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
+  V p[3];
+  VI li[3];
+  V f[3];
+  // Corners x0 and x0 + 1 inside the brick (last = bdim - 1).
+  const VI fast = Positions(c, ray, k, 0, 1, p, li, f);
   // Channels: value, then the x, y, z differences (times kRecordScale<S>). The differences are
   // interpolated only when a lane has opacity (below): in the air around a head four batches in
   // ten have none.
@@ -346,20 +356,11 @@ SHASTRA_KINLINE V ToFloat(Diff<T> x) {
 
 template <typename T, bool kGradient>
 void DirectKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
-  const VI lane = {0, 1, 2, 3, 4, 5, 6, 7};
-  const V kk = __builtin_convertvector(lane + k, V) + ray.offset;
+  V p[3];
   VI li[3];
   V f[3];
-  VI fast = SplatI(-1);
-  for (int a = 0; a < 3; ++a) {
-    V q = ray.e[a] + kk * ray.d[a];
-    q = q > 0.0f ? q : Splat(0.0f);           // max(q, 0), as maxps
-    q = q < c.fmax[a] ? q : Splat(c.fmax[a]);  // min(q, fmax), as minps
-    const VI i = __builtin_convertvector(q, VI);  // truncation: q >= 0
-    f[a] = q - __builtin_convertvector(i, V);
-    li[a] = i - c.off[a];
-    fast &= (li[a] >= 1) & (li[a] < c.bdim[a] - 2);
-  }
+  // Corners and their neighbours (x0 - 1 .. x0 + 2) inside the brick.
+  const VI fast = Positions(c, ray, k, 1, 2, p, li, f);
   if (!c.voxels32 || !AllSet(fast)) {
     SampleEight<VoxelTrilinear<T>, kGradient>(VoxelsOf<T>(c), c, ray, k, out);
     return;

@@ -99,6 +99,28 @@ SHASTRA_INLINE bool All3(I4 mask) {
 #endif
 }
 
+// The trilinear interpolation of eight corners (cXYZ: the corner at x0 + X, y0 + Y, z0 + Z) at
+// the fractions in lanes 0..2 of f, channel by channel: along x, then y, then z (the scalar order).
+SHASTRA_INLINE F4 Interpolate(F4 f, F4 c000, F4 c100, F4 c010, F4 c110, F4 c001, F4 c101, F4 c011, F4 c111) {
+  // Lane a of f in every lane (clang, which builds the fuzzers, spells GCC's shuffle otherwise).
+#if defined(__clang__)
+  const F4 vx = __builtin_shufflevector(f, f, 0, 0, 0, 0);
+  const F4 vy = __builtin_shufflevector(f, f, 1, 1, 1, 1);
+  const F4 vz = __builtin_shufflevector(f, f, 2, 2, 2, 2);
+#else
+  const F4 vx = __builtin_shuffle(f, I4{0, 0, 0, 0});
+  const F4 vy = __builtin_shuffle(f, I4{1, 1, 1, 1});
+  const F4 vz = __builtin_shuffle(f, I4{2, 2, 2, 2});
+#endif
+  const F4 c00 = c000 + vx * (c100 - c000);
+  const F4 c01 = c010 + vx * (c110 - c010);
+  const F4 c10 = c001 + vx * (c101 - c001);
+  const F4 c11 = c011 + vx * (c111 - c011);
+  const F4 c0 = c00 + vy * (c01 - c00);
+  const F4 c1 = c10 + vy * (c11 - c10);
+  return c0 + vz * (c1 - c0);
+}
+
 // Trilinear samples of a GradientVolume at full-volume positions (x, y, z, 0) (clamp to edge),
 // four lanes at once. The common case, all eight corners inside the brick, takes one branch and
 // no clamps. Lane for lane the scalar arithmetic: x, then y, then z.
@@ -138,23 +160,7 @@ struct RecordAccess {
       c001 = LoadRecord(p1 + cy * sy + 4 * cx), c101 = LoadRecord(p1 + cy * sy + 4 * x1);
       c011 = LoadRecord(p1 + y1 * sy + 4 * cx), c111 = LoadRecord(p1 + y1 * sy + 4 * x1);
     }
-    // Lane a of f in every lane (clang, which builds the fuzzers, spells GCC's shuffle otherwise).
-#if defined(__clang__)
-    const F4 vx = __builtin_shufflevector(f, f, 0, 0, 0, 0);
-    const F4 vy = __builtin_shufflevector(f, f, 1, 1, 1, 1);
-    const F4 vz = __builtin_shufflevector(f, f, 2, 2, 2, 2);
-#else
-    const F4 vx = __builtin_shuffle(f, I4{0, 0, 0, 0});
-    const F4 vy = __builtin_shuffle(f, I4{1, 1, 1, 1});
-    const F4 vz = __builtin_shuffle(f, I4{2, 2, 2, 2});
-#endif
-    const F4 c00 = c000 + vx * (c100 - c000);
-    const F4 c01 = c010 + vx * (c110 - c010);
-    const F4 c10 = c001 + vx * (c101 - c001);
-    const F4 c11 = c011 + vx * (c111 - c011);
-    const F4 c0 = c00 + vy * (c01 - c00);
-    const F4 c1 = c10 + vy * (c11 - c10);
-    const F4 c = c0 + vz * (c1 - c0);
+    const F4 c = Interpolate(f, c000, c100, c010, c110, c001, c101, c011, c111);
     if constexpr (std::is_same_v<S, int16_t>) return c * (1.0f / kRecordScale<S>);
     else return c;
   }
@@ -232,22 +238,7 @@ struct VoxelTrilinear {
       c001 = ClampedRecord(cx, cy, z1), c101 = ClampedRecord(x1, cy, z1);
       c011 = ClampedRecord(cx, y1, z1), c111 = ClampedRecord(x1, y1, z1);
     }
-#if defined(__clang__)
-    const F4 vx = __builtin_shufflevector(f, f, 0, 0, 0, 0);
-    const F4 vy = __builtin_shufflevector(f, f, 1, 1, 1, 1);
-    const F4 vz = __builtin_shufflevector(f, f, 2, 2, 2, 2);
-#else
-    const F4 vx = __builtin_shuffle(f, I4{0, 0, 0, 0});
-    const F4 vy = __builtin_shuffle(f, I4{1, 1, 1, 1});
-    const F4 vz = __builtin_shuffle(f, I4{2, 2, 2, 2});
-#endif
-    const F4 c00 = c000 + vx * (c100 - c000);
-    const F4 c01 = c010 + vx * (c110 - c010);
-    const F4 c10 = c001 + vx * (c101 - c001);
-    const F4 c11 = c011 + vx * (c111 - c011);
-    const F4 c0 = c00 + vy * (c01 - c00);
-    const F4 c1 = c10 + vy * (c11 - c10);
-    return c0 + vz * (c1 - c0);
+    return Interpolate(f, c000, c100, c010, c110, c001, c101, c011, c111);
   }
 };
 
