@@ -28,7 +28,7 @@ struct Context {
   const void* records = nullptr;  // GradientVolume records, 4 per voxel: int16_t or float
   const void* voxels = nullptr;   // without records (GradientVolume::Direct): the brick's voxels
   int64_t vsy = 0, vsz = 0;       // their strides in voxels
-  bool voxels32 = false;          // every voxel's offset (in voxels) fits an int32
+  bool voxels32 = false;          // every voxel's byte offset (and a slice beyond) fits an int32
   int off[3] = {0, 0, 0};         // brick offset in the full volume
   int last[3] = {0, 0, 0};        // brick dims - 1
   int bdim[3] = {1, 1, 1};        // brick dims

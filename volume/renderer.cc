@@ -257,7 +257,9 @@ struct Renderer::Impl {
     c.voxels = brick.data;
     c.vsy = brick.dims[0];
     c.vsz = brick.dims[0] * brick.dims[1];
-    c.voxels32 = c.vsz * brick.dims[2] + c.vsy + c.vsz < (int64_t{1} << 31);
+    // The direct kernel's offsets, in bytes for 16-bit voxels, with a row and a slice of reach.
+    c.voxels32 = (c.vsz * brick.dims[2] + c.vsy + c.vsz) * static_cast<int64_t>(ScalarSize(brick.type)) <
+                 (int64_t{1} << 31);
     for (int a = 0; a < 3; ++a) {
       c.off[a] = static_cast<int>(brick.offset[a]);
       c.last[a] = static_cast<int>(brick.dims[a]) - 1;
