@@ -218,25 +218,9 @@ struct VolumeStore::Slot {
   std::vector<size_t> dirty;         // known blocks not yet in `block_grid`
   size_t clean = 0;                  // known blocks in `block_grid`
   std::shared_ptr<const BlockGrid> block_grid;
-  // The trilinear caster's records of `voxels` (blank at first), made in place, per block of the
-  // grid's layout (4^3 voxels), only where a cell's rays can read them (EnsureRecords: near the
-  // blocks its transfer function does not leave empty, as the local renderer's BuildNearBlocks),
-  // and made again where a block arrives next to them. A cell in flight reads only records made
-  // before it was prepared whose voxels it held, and those are never written again while it
-  // runs. Replaced by a blank float one (Widened) when voxels leave the int16 form; cells
-  // holding the old one keep it.
-  std::shared_ptr<GradientVolume> gradients;
-  int64_t gdims[3] = {};          // grid blocks per axis
-  std::vector<uint8_t> made;      // per grid block: its records are made in `gradients`
-  std::vector<uint8_t> record_pages;  // per page (kPage bytes) of `gradients`' records: resident
-  uint64_t made_voxels = 0;           // voxels whose records are made
-  std::vector<uint32_t> ensured;  // per cache block: `epoch` when every record its cells read was made
-  uint32_t epoch = 0;             // counts the record needs seen: transfer function, skipping
-  std::unique_ptr<OpacityRanges> ranges;  // of the epoch's transfer function
-  TransferFunction epoch_tf;
-  bool epoch_skipping = true;
+  // The trilinear caster's gradients: taken from the voxels as cells sample them (no records).
+  std::shared_ptr<const GradientVolume> gradients;
   uint64_t bytes = 0;  // what this slot counts against the store's capacity
-  uint64_t records_charged = 0;  // of `bytes`, for gradient records
   uint64_t last_use = 0;
   std::mutex mu;
   std::shared_ptr<const Renderer> last;  // guarded by mu
@@ -319,10 +303,8 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   slot->hash.resize(nblocks);
   slot->known.assign(nblocks, 0);
   slot->in_grid.assign(nblocks, 0);
-  slot->ensured.assign(nblocks, 0);
   slot->block_grid = BlockGrid::Unknown(slot->brick());
-  for (int a = 0; a < 3; ++a) slot->gdims[a] = slot->block_grid->blocks[a];
-  slot->made.assign(static_cast<size_t>(slot->gdims[0] * slot->gdims[1] * slot->gdims[2]), 0);
+  slot->gradients = GradientVolume::Direct(slot->brick());
   slot->last_use = ++clock_;
   used_ += bytes;
   slots_.push_back(slot);
@@ -404,21 +386,10 @@ VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::sha
   slot->verified.assign(n, 0);
   slot->known.assign(n, 1);
   slot->in_grid.assign(n, 1);
-  slot->ensured.assign(n, 0);
   slot->clean = n;
   for (size_t p = 0; p < n; ++p) slot->where.emplace(q.hashes[p], p);
-  const Brick brick = slot->brick();
   slot->block_grid = std::move(built);
-  for (int a = 0; a < 3; ++a) slot->gdims[a] = slot->block_grid->blocks[a];
-  slot->made.assign(static_cast<size_t>(slot->gdims[0] * slot->gdims[1] * slot->gdims[2]), 0);
-  // The records' form from the voxels' range, which the grid has (its blocks cover every voxel).
-  const auto& g = *slot->block_grid;
-  const double lo = *std::min_element(g.min.begin(), g.min.end()), hi = *std::max_element(g.max.begin(), g.max.end());
-  slot->gradients = GradientVolume::Direct(brick);
-  if (!slot->gradients->IncludeRange(type, lo, hi)) {
-    slot->gradients = slot->gradients->Widened();
-    slot->gradients->IncludeRange(type, lo, hi);
-  }
+  slot->gradients = GradientVolume::Direct(slot->brick());
   slot->last_use = ++clock_;
   used_ += bytes;
   slots_.push_back(std::move(slot));
@@ -480,22 +451,11 @@ void VolumeStore::DropChanged() {
 
 bool VolumeStore::IsFile(const Slot& slot) { return slot.base != nullptr; }
 
-namespace {
-
-constexpr int64_t kGridBlock = BlockGrid::kBlock;
-constexpr uint64_t kPage = 4096;  // records are resident, and counted, by the page
-
-// The voxel box [lo, hi) of grid block j of the slot.
-void GridBox(const VolumeStore::Slot& slot, size_t j, Dims* lo, Dims* hi);
-
-}  // namespace
-
 std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellRequest& m,
                                                     const std::vector<BlockData>& data) {
   const size_t vs = ScalarSize(slot->type);
   const Brick brick = slot->brick();
   const int64_t side = slot->side;
-  if (!slot->gradients) slot->gradients = GradientVolume::Direct(brick);
   const auto box_of = [&](size_t p, Dims* lo, Dims* hi) {
     const auto [bx, by, bz] = BlockCoords(slot->grid, p);
     *lo = {bx * side, by * side, bz * side};
@@ -524,49 +484,6 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
         std::memcpy(&slot->voxels[dst], src, row);
         src += row;
       }
-    Dims lo, hi;
-    box_of(p, &lo, &hi);
-    if (!slot->gradients->Include(brick, lo, hi)) {
-      // Its values leave the int16 records: float records from now on, made again as cells need
-      // them (cells in flight keep the old ones).
-      slot->gradients = slot->gradients->Widened();
-      slot->gradients->Include(brick, lo, hi);
-      std::fill(slot->made.begin(), slot->made.end(), 0);
-      std::fill(slot->ensured.begin(), slot->ensured.end(), 0);
-      slot->record_pages.clear();
-      slot->made_voxels = 0;
-      slot->bytes -= slot->records_charged;
-      used_ -= slot->records_charged;
-      slot->records_charged = 0;
-    }
-    // The records already made that read the new voxels (the box, and one voxel beyond each
-    // face along that face's axis), and no other: the cells that read them hold this block.
-    Dims g0, g1;
-    for (int a = 0; a < 3; ++a) {
-      g0[a] = std::max<int64_t>(0, lo[a] - 1) / kGridBlock;
-      g1[a] = std::min<int64_t>(m.dims[a] - 1, hi[a]) / kGridBlock;
-    }
-    for (int64_t gz = g0[2]; gz <= g1[2]; ++gz)
-      for (int64_t gy = g0[1]; gy <= g1[1]; ++gy)
-        for (int64_t gx = g0[0]; gx <= g1[0]; ++gx) {
-          const size_t j = static_cast<size_t>((gz * slot->gdims[1] + gy) * slot->gdims[0] + gx);
-          if (!slot->made[j]) continue;
-          Dims jlo, jhi;
-          GridBox(*slot, j, &jlo, &jhi);
-          for (int axis = 0; axis < 3; ++axis) {
-            Dims alo = lo, ahi = hi;
-            alo[axis] = std::max<int64_t>(0, lo[axis] - 1);
-            ahi[axis] = std::min<int64_t>(m.dims[axis], hi[axis] + 1);
-            for (int a = 0; a < 3; ++a) alo[a] = std::max(alo[a], jlo[a]), ahi[a] = std::min(ahi[a], jhi[a]);
-            slot->gradients->Fill(brick, alo, ahi);  // nothing when the arm misses the block
-          }
-        }
-    // Its neighbours' cells may now read records next to it: check them again.
-    for (int64_t z = std::max<int64_t>(0, b.bz - 1); z <= std::min<int64_t>(slot->grid[2] - 1, b.bz + 1); ++z)
-      for (int64_t y = std::max<int64_t>(0, b.by - 1); y <= std::min<int64_t>(slot->grid[1] - 1, b.by + 1); ++y)
-        for (int64_t x = std::max<int64_t>(0, b.bx - 1); x <= std::min<int64_t>(slot->grid[0] - 1, b.bx + 1); ++x) {
-          slot->ensured[slot->at(x, y, z)] = 0;
-        }
     slot->known[p] = 1;
     slot->hash[p] = b.hash;
     slot->where.emplace(b.hash, p);
@@ -575,12 +492,12 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
   }
   // The grid (what empty space is skipped) is refreshed when this request's new blocks reach a
   // sixty-fourth of those already in it (a volume arriving: frame 0, whose cells then skip what
-  // the local renderer skips and make no records the transfer function hides), or the new blocks
+  // the local renderer skips), or the new blocks
   // since the last refresh an eighth, or a sixty-fourth once a request brings nothing new (the
   // volume has settled). Each refresh is a copy of the grid and a new classification for the
   // cells after it (for a big volume, tens of milliseconds), so not for every few blocks at the
   // edge of a turning view. Until then the new blocks' grid entries span the whole range: never
-  // skipped, and their records are made (EnsureRecords) — exact, only slower there.
+  // skipped — exact, only slower there.
   const size_t dirty = slot->dirty.size();
   const bool due = dirty > 0 && (64 * added >= slot->clean || 8 * dirty >= std::max<size_t>(64, slot->clean) ||
                                  (added == 0 && 64 * dirty >= slot->clean));
@@ -605,33 +522,6 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     slot->block_grid = std::move(grid);
   }
   return slot->block_grid;
-}
-
-namespace {
-
-void GridBox(const VolumeStore::Slot& slot, size_t j, Dims* lo, Dims* hi) {
-  const int64_t g[3] = {slot.gdims[0], slot.gdims[1], slot.gdims[2]};
-  const auto [gx, gy, gz] = BlockCoords(g, j);
-  const int64_t at[3] = {gx, gy, gz};
-  for (int a = 0; a < 3; ++a) {
-    (*lo)[a] = at[a] * kGridBlock;
-    (*hi)[a] = std::min((*lo)[a] + kGridBlock, slot.dims[a]);
-  }
-}
-
-bool SamePoints(const TransferFunction& a, const TransferFunction& b) {
-  const auto same = [](const auto& x, const auto& y) {
-    return x.size() == y.size() && std::memcmp(x.data(), y.data(), x.size() * sizeof x[0]) == 0;
-  };
-  return same(a.opacity, b.opacity) && same(a.color, b.color);
-}
-
-}  // namespace
-
-uint64_t VolumeStore::record_voxels() const {
-  uint64_t n = 0;
-  for (const auto& slot : slots_) n += slot->made_voxels;
-  return n;
 }
 
 bool VolumeStore::HoldsHash(const xdr::BlockHash& hash) const {
@@ -674,121 +564,6 @@ Result<BlockData> VolumeStore::Copy(const xdr::BlockHash& hash, const BlockShape
       dst += row;
     }
   return BlockData(std::move(out));
-}
-
-bool VolumeStore::EnsureRecords(Slot* slot, const RenderSettings& settings, const BlockGrid& grid,
-                                const xdr::CellRequest& m) {
-  if (settings.sampler != Sampler::kTrilinear) return true;  // nearest sampling reads the voxels
-  if (slot->gradients && slot->gradients->direct()) return true;  // so does trilinear, without records
-  if (!slot->ranges || !SamePoints(slot->epoch_tf, settings.tf) || slot->epoch_skipping != settings.empty_space_skipping) {
-    // Other needs: every cache block is checked again (a grid refresh needs no new epoch: it only
-    // makes blocks emptier than the whole range they spanned).
-    slot->ranges = std::make_unique<OpacityRanges>(settings.tf);
-    slot->epoch_tf = settings.tf;
-    slot->epoch_skipping = settings.empty_space_skipping;
-    if (++slot->epoch == 0) {
-      std::fill(slot->ensured.begin(), slot->ensured.end(), 0);
-      slot->epoch = 1;
-    }
-  }
-  const int64_t* gd = slot->gdims;
-  const int64_t side = slot->side;
-  const uint64_t per_voxel = slot->gradients->compact() ? 8 : 16;
-  if (slot->record_pages.empty()) {
-    const uint64_t bytes = static_cast<uint64_t>(slot->dims[0] * slot->dims[1] * slot->dims[2]) * per_voxel;
-    slot->record_pages.assign(static_cast<size_t>((bytes + kPage - 1) / kPage), 0);
-  }
-  std::vector<size_t> todo, checked, pages;
-  uint64_t cost = 0;
-  // The pages of grid block j's records that become resident: what making them costs.
-  const auto count_pages = [&](size_t j) {
-    Dims lo, hi;
-    GridBox(*slot, j, &lo, &hi);
-    for (int64_t z = lo[2]; z < hi[2]; ++z)
-      for (int64_t y = lo[1]; y < hi[1]; ++y) {
-        const uint64_t row = static_cast<uint64_t>((z * slot->dims[1] + y) * slot->dims[0]);
-        for (uint64_t pg = (row + lo[0]) * per_voxel / kPage; pg <= ((row + hi[0]) * per_voxel - 1) / kPage; ++pg) {
-          if (slot->record_pages[pg]) continue;
-          slot->record_pages[pg] = 1;
-          pages.push_back(pg);
-          cost += kPage;
-        }
-      }
-  };
-  // Whether any voxel of grid block j is in a block the slot holds (rays read no other).
-  const auto touches_known = [&](size_t j) {
-    Dims lo, hi;
-    GridBox(*slot, j, &lo, &hi);
-    for (int64_t z = lo[2] / side; z <= (hi[2] - 1) / side; ++z)
-      for (int64_t y = lo[1] / side; y <= (hi[1] - 1) / side; ++y)
-        for (int64_t x = lo[0] / side; x <= (hi[0] - 1) / side; ++x) {
-          if (slot->known[slot->at(x, y, z)]) return true;
-        }
-    return false;
-  };
-  for (const auto& b : m.blocks) {
-    const size_t p = slot->at(b.bx, b.by, b.bz);
-    if (slot->ensured[p] == slot->epoch) continue;
-    slot->ensured[p] = slot->epoch;
-    checked.push_back(p);
-    const int64_t at[3] = {int64_t{b.bx}, int64_t{b.by}, int64_t{b.bz}};
-    int64_t k0[3], k1[3];
-    for (int a = 0; a < 3; ++a) {
-      k0[a] = at[a] * side / kGridBlock;
-      k1[a] = (std::min(at[a] * side + side, slot->dims[a]) - 1) / kGridBlock;
-    }
-    for (int64_t kz = k0[2]; kz <= k1[2]; ++kz)
-      for (int64_t ky = k0[1]; ky <= k1[1]; ++ky)
-        for (int64_t kx = k0[0]; kx <= k1[0]; ++kx) {
-          const size_t k = static_cast<size_t>((kz * gd[1] + ky) * gd[0] + kx);
-          // A sample in a block the rays do not leap over reads records up to one voxel before
-          // it and two past it, in the neighbouring grid blocks (GradientVolume::BuildNearBlocks).
-          // The samples beyond the volume's faces are taken without a block lookup and read the
-          // records of the two voxels nearest the face: those of an empty block on a face, and
-          // of its inward neighbour where it is thinner than that.
-          const int64_t kk[3] = {kx, ky, kz};
-          const bool face = kx == 0 || ky == 0 || kz == 0 || kx == gd[0] - 1 || ky == gd[1] - 1 || kz == gd[2] - 1;
-          const bool empty = settings.empty_space_skipping && slot->ranges->Empty(grid.min[k], grid.max[k]);
-          if (empty && !face) continue;
-          int64_t j0[3], j1[3];
-          for (int a = 0; a < 3; ++a) {
-            if (!empty) {
-              j0[a] = std::max<int64_t>(0, kk[a] - 1), j1[a] = std::min(gd[a] - 1, kk[a] + 1);
-            } else {
-              const bool thin_high = kk[a] == gd[a] - 1 && slot->dims[a] - kk[a] * kGridBlock < 2;
-              j0[a] = std::max<int64_t>(0, kk[a] - (thin_high ? 1 : 0)), j1[a] = kk[a];
-            }
-          }
-          for (int64_t jz = j0[2]; jz <= j1[2]; ++jz)
-            for (int64_t jy = j0[1]; jy <= j1[1]; ++jy)
-              for (int64_t jx = j0[0]; jx <= j1[0]; ++jx) {
-                const size_t j = static_cast<size_t>((jz * gd[1] + jy) * gd[0] + jx);
-                if (slot->made[j] || !touches_known(j)) continue;
-                slot->made[j] = 2;  // to be made (listed once)
-                todo.push_back(j);
-                count_pages(j);
-              }
-        }
-  }
-  if (todo.empty()) return true;
-  if (!MakeRoom(cost, slot)) {
-    for (size_t j : todo) slot->made[j] = 0;
-    for (size_t p : checked) slot->ensured[p] = 0;
-    for (size_t pg : pages) slot->record_pages[pg] = 0;
-    return false;
-  }
-  slot->bytes += cost;
-  used_ += cost;
-  slot->records_charged += cost;
-  const Brick brick = slot->brick();
-  for (size_t j : todo) {
-    Dims lo, hi;
-    GridBox(*slot, j, &lo, &hi);
-    slot->gradients->Fill(brick, lo, hi);
-    slot->made[j] = 1;
-    slot->made_voxels += static_cast<uint64_t>((hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]));
-  }
-  return true;
 }
 
 namespace {
@@ -935,11 +710,9 @@ Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* v
                     " volume blocks are not in this server's cache; send them");
   }
   if (p->slot) {
-    // Every block of the cell is in the slot, and the records its rays read are made: render
-    // from the whole volume.
+    // Every block of the cell is in the slot: render from the whole volume.
     p->whole = std::all_of(request->blocks.begin(), request->blocks.end(),
-                           [&](const xdr::WireBlock& b) { return VolumeStore::Holds(*p->slot, b); }) &&
-               volumes->EnsureRecords(p->slot.get(), p->settings, *p->grid, *request);
+                           [&](const xdr::WireBlock& b) { return VolumeStore::Holds(*p->slot, b); });
     p->gradients = p->slot->gradients;
     if (p->whole) p->blocks.clear();
   }

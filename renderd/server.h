@@ -84,9 +84,10 @@ constexpr uint64_t kMaxFillRatio = 4096;
 // rays: no per-cell brick, grid or classification. Blocks not yet received are zero and never
 // read (the footprint guarantee); their grid blocks span the type's range, so nothing is skipped
 // on a guess. Volumes that differ in a block at the same place get separate slots. Bounded by
-// bytes: the bookkeeping of each slot and the voxels and records of the blocks it holds (resident
-// only where blocks arrived), least recently used slots dropped first; a block that does not fit
-// even then stays out of its slot, and the cells that need it are cast from a brick of their own.
+// bytes: the bookkeeping of each slot and the voxels of the blocks it holds (resident only where
+// blocks arrived; cells take gradients from the voxels, GradientVolume::Direct), least recently
+// used slots dropped first; a block that does not fit even then stays out of its slot, and the
+// cells that need it are cast from a brick of their own.
 // Call Admit in message order from one thread.
 class VolumeStore {
  public:
@@ -98,16 +99,12 @@ class VolumeStore {
   std::shared_ptr<Slot> Find(const xdr::CellRequest& request);
   // Copies the blocks the slot lacks, refreshes its grid when due; returns the grid to render with.
   std::shared_ptr<const BlockGrid> Admit(Slot* slot, const xdr::CellRequest& request, const std::vector<BlockData>& data);
-  // Makes the gradient records that the rays of a cell of these settings can read in the blocks
-  // of `request` (held by the slot), as the local renderer would with `grid`; false when there
-  // is no room for them (the cell must then be cast from a brick of its own).
-  bool EnsureRecords(Slot* slot, const RenderSettings& settings, const BlockGrid& grid, const xdr::CellRequest& request);
   static bool Holds(const Slot& slot, const xdr::WireBlock& block);
   static bool InGrid(const Slot& slot, const xdr::WireBlock& block);
   // Data by reference: a slot whose voxels are those of `file` (mapped, from the query's offset)
   // when the file holds them in the host's byte order, aligned. It takes every block as the
   // query's hash says at once and checks each against its hash when a request first names it
-  // (VerifyFileBlocks); it costs only its bookkeeping and records, and replaces a slot of the
+  // (VerifyFileBlocks); it costs only its bookkeeping, and replaces a slot of the
   // same volume made from sent blocks. Without `grid`: kHeld when such a slot is there already,
   // kNeedsGrid when one can be made (build its grid with FileGrid, off the loop thread, then call
   // again with it), kNo when the file cannot be used in place (blocks are then read per cell and
@@ -133,14 +130,11 @@ class VolumeStore {
   Result<BlockData> Copy(const xdr::BlockHash& hash, const BlockShape& shape, const Slot* first) const;
   size_t slots() const { return slots_.size(); }
   uint64_t capacity() const { return capacity_; }
-  uint64_t used() const { return used_; }  // bookkeeping, and the voxels and record pages held
-  uint64_t record_voxels() const;          // voxels whose gradient records are made, in all slots
-  // A slot stands for a volume whose voxels and records are at most this many times the capacity.
-  // 1: the whole must fit. Measured with the 482 MB Freddy volume on two servers at the default
+  uint64_t used() const { return used_; }  // bookkeeping, and the voxels held
   // How much larger than the capacity a slot's volume may be. A slot now holds its blocks'
   // voxels and nothing per voxel besides, so it could hold a band of a larger volume; that waits
   // for the client's picture of each server's cache to follow a slot that drops blocks (with 16,
-  // a renderd test's client names blocks the server left out).
+  // a renderd test's client names blocks the server left out). 1: the whole must fit.
   static constexpr uint64_t kMaxSlotRatio = 1;
 
  private:
@@ -158,7 +152,7 @@ struct PreparedCell {
   std::vector<BlockData> blocks;  // mode 1 without a slot: aligned with request.blocks
   std::shared_ptr<VolumeStore::Slot> slot;  // mode 1 with a slot: render from the whole volume
   std::shared_ptr<const BlockGrid> grid;    // the slot's grid as of this request
-  std::shared_ptr<const GradientVolume> gradients;  // and its gradient records
+  std::shared_ptr<const GradientVolume> gradients;  // its gradients (from the voxels)
   bool whole = false;  // the grid is exact over this cell's blocks: render from the whole slot;
                        // else (a volume still streaming in) from a brick of the cell's own
   size_t blocks_cached = 0, blocks_received = 0, blocks_read = 0;  // read: from the source file

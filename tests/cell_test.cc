@@ -323,18 +323,16 @@ TEST_CASE("A server's assembled volume holds the voxels the view reaches, each b
   INFO("bone: " << bone << " bytes of " << voxels << " bytes of voxels");
   CHECK(bone > voxels * seen.size() / index.count() * 9 / 10);  // the voxels the view reaches
   CHECK(bone <= voxels * seen.size() / index.count() + (256 << 10));  // and nothing else but bookkeeping
-  CHECK(volumes.record_voxels() == 0);
   CHECK(cache.used() == 0);  // each block once: in the assembled volume, not the cache too
   for (size_t b : seen) CHECK(volumes.HoldsHash(index.hashes[b]));
   // A second frame turned a little, another transfer function that shows more of the head, and
-  // nearest sampling: the images still match, and still no records.
+  // nearest sampling: the images still match, and the slot still holds only voxels.
   s.camera.azimuth += 3;
   CHECK(frame() > 0);
   s.tf = ResolveTransferFunction("grey", ctx).value();
   CHECK(frame() > 0);
   s.sampler = Sampler::kNearest;
   CHECK(frame() > 0);
-  CHECK(volumes.record_voxels() == 0);
   CHECK(volumes.used() <= voxels + (256 << 10));
 }
 

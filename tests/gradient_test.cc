@@ -75,14 +75,6 @@ double Trilinear(const Dims& dims, const F& f, double px, double py, double pz) 
   return c0 + fz * (c1 - c0);
 }
 
-void CheckSameRecords(const GradientVolume& a, const GradientVolume& b) {
-  REQUIRE(a.dims() == b.dims());
-  REQUIRE(a.compact() == b.compact());
-  const size_t n = 4 * static_cast<size_t>(a.dims()[0] * a.dims()[1] * a.dims()[2]);
-  if (a.compact()) CHECK(std::memcmp(a.records16(), b.records16(), n * sizeof(int16_t)) == 0);
-  else CHECK(std::memcmp(a.records32(), b.records32(), n * sizeof(float)) == 0);
-}
-
 TEST_CASE("GradientVolume differences interpolate to the difference of the interpolated volume one voxel either side",
           "[render]") {
   const Volume v = RandomVolume(ScalarType::kU16, {23, 19, 17}, 0, 4000, 11);
@@ -133,50 +125,8 @@ TEST_CASE("GradientVolume keeps int16 records only when every value and differen
   CHECK_FALSE(GradientVolume::Build(WholeBrick(RandomVolume(ScalarType::kF32, {9, 8, 7}, -1, 1, 4)), 1)->compact());
 }
 
-TEST_CASE("GradientVolume records made with Include, Fill and Widened as voxels arrive equal a fresh Build",
-          "[render]") {
-  // A render server's assembled volume: blank records, then blocks arriving; the records that
-  // read the new voxels (the box, and one voxel beyond each face along its axis) are made again.
-  Volume v = RandomVolume(ScalarType::kU16, {20, 18, 16}, 0, 0, 1);
-  auto g = GradientVolume::Blank(WholeBrick(v));
-  auto fill = [&](const Dims& lo, const Dims& hi, double value_lo, double value_hi, uint32_t seed) {
-    const Volume src = RandomVolume(ScalarType::kU16, v.dims, value_lo, value_hi, seed);
-    for (int64_t z = lo[2]; z < hi[2]; ++z)
-      for (int64_t y = lo[1]; y < hi[1]; ++y)
-        for (int64_t x = lo[0]; x < hi[0]; ++x) {
-          const size_t i = static_cast<size_t>((z * v.dims[1] + y) * v.dims[0] + x);
-          Voxels<uint16_t>(v)[i] = reinterpret_cast<const uint16_t*>(src.data.data())[i];
-        }
-    const Brick b = WholeBrick(v);
-    if (!g->Include(b, lo, hi)) {
-      // Values that leave int16: float records from now on, every record made again.
-      g = g->Widened();
-      REQUIRE(g->Include(b, lo, hi));
-      g->Fill(b, {0, 0, 0}, v.dims);
-      return;
-    }
-    for (int axis = 0; axis < 3; ++axis) {
-      Dims alo = lo, ahi = hi;
-      alo[axis] = std::max<int64_t>(0, lo[axis] - 1);
-      ahi[axis] = std::min(v.dims[axis], hi[axis] + 1);
-      g->Fill(b, alo, ahi);
-    }
-  };
-  fill({4, 0, 3}, {8, 5, 9}, 0, 3000, 7);
-  CheckSameRecords(*g, *GradientVolume::Build(WholeBrick(v), 2));
-  CHECK(g->compact());
-  fill({16, 14, 12}, {20, 18, 16}, 0, 3000, 8);  // at the far faces
-  CheckSameRecords(*g, *GradientVolume::Build(WholeBrick(v), 2));
-  CHECK(g->compact());
-  fill({0, 9, 0}, {3, 12, 2}, 40000, 65535, 9);
-  CHECK_FALSE(g->compact());
-  CheckSameRecords(*g, *GradientVolume::Build(WholeBrick(v), 2));
-  fill({10, 2, 2}, {14, 6, 6}, 0, 65535, 10);  // float records take any value
-  CheckSameRecords(*g, *GradientVolume::Build(WholeBrick(v), 2));
-}
-
 TEST_CASE("Renderer without records makes them near the non-empty blocks only, with the same pixels", "[render]") {
-  // What a render server's cell brick gets: records only where the rays can read them.
+  // What Renderer::Create makes when given no records: only where the rays can read them.
   auto v = MakePhantom(PhantomKind::kSheppLogan, {40, 36, 32}, ScalarType::kU16);
   REQUIRE(v.ok());
   TfContext ctx;

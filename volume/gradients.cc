@@ -1,6 +1,5 @@
 // GradientVolume (volume/render.h): the trilinear caster's voxels with their central
-// differences, built whole, near a classification's non-empty blocks, or filled box by box where
-// a render server's assembled volume needs them.
+// differences, built whole or near a classification's non-empty blocks; or none (Direct).
 #include <algorithm>
 #include <array>
 #include <cstdint>
@@ -91,18 +90,19 @@ std::shared_ptr<GradientVolume> GradientVolume::Build(const Brick& b, int thread
   g->dims_ = b.dims;
   const int64_t nz = b.dims[2];
   std::vector<double> mn(static_cast<size_t>(nz)), mx(static_cast<size_t>(nz));
+  double vmin = 0, vmax = 0;  // of the voxels: the int16 form's bounds
   if (b.type == ScalarType::kU8) {
-    g->min_ = 0, g->max_ = 255;
+    vmin = 0, vmax = 255;
   } else if (b.type == ScalarType::kF32) {
-    g->min_ = -1e300, g->max_ = 1e300;  // never int16
+    vmin = -1e300, vmax = 1e300;  // never int16
   } else {
     ParallelFor(threads, nz, [&](int64_t z) {
       RangeAny(b, {0, 0, z}, {b.dims[0], b.dims[1], z + 1}, &mn[static_cast<size_t>(z)], &mx[static_cast<size_t>(z)]);
     });
-    g->min_ = *std::min_element(mn.begin(), mn.end());
-    g->max_ = *std::max_element(mx.begin(), mx.end());
+    vmin = *std::min_element(mn.begin(), mn.end());
+    vmax = *std::max_element(mx.begin(), mx.end());
   }
-  g->compact_ = FitsInt16(g->min_, g->max_);
+  g->compact_ = FitsInt16(vmin, vmax);
   const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
   if (g->compact_) g->s16_.resize(n);
   else g->f32_.resize(n);
@@ -118,10 +118,11 @@ std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, 
                                                                 const std::vector<uint8_t>& block_empty) {
   auto g = std::make_shared<GradientVolume>();
   g->dims_ = b.dims;
-  if (b.type == ScalarType::kU8) g->min_ = 0, g->max_ = 255;
-  else if (b.type == ScalarType::kF32) g->min_ = -1e300, g->max_ = 1e300;
-  else RangeAny(b, {0, 0, 0}, b.dims, &g->min_, &g->max_);
-  g->compact_ = FitsInt16(g->min_, g->max_);
+  double vmin = 0, vmax = 0;
+  if (b.type == ScalarType::kU8) vmin = 0, vmax = 255;
+  else if (b.type == ScalarType::kF32) vmin = -1e300, vmax = 1e300;
+  else RangeAny(b, {0, 0, 0}, b.dims, &vmin, &vmax);
+  g->compact_ = FitsInt16(vmin, vmax);
   const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
   if (g->compact_) g->s16_.resize(n);  // zeros, untouched where no block is filled
   else g->f32_.resize(n);
@@ -148,68 +149,12 @@ std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, 
   return g;
 }
 
-std::shared_ptr<GradientVolume> GradientVolume::Blank(const Brick& b) {
-  auto g = std::make_shared<GradientVolume>();
-  g->dims_ = b.dims;
-  // u8 always fits int16; f32 never (as Build decides); u16 and i16 start compact, and Include
-  // says when their voxels need float records (Widened).
-  if (b.type == ScalarType::kU8) g->min_ = 0, g->max_ = 255;
-  else if (b.type == ScalarType::kF32) g->min_ = -1e300, g->max_ = 1e300;
-  g->compact_ = FitsInt16(g->min_, g->max_);
-  const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
-  if (g->compact_) g->s16_.resize(n);
-  else g->f32_.resize(n);
-  return g;
-}
-
 std::shared_ptr<GradientVolume> GradientVolume::Direct(const Brick& b) {
   auto g = std::make_shared<GradientVolume>();
   g->dims_ = b.dims;
   g->direct_ = true;
   g->compact_ = false;
   return g;
-}
-
-bool GradientVolume::Include(const Brick& b, const Dims& lo, const Dims& hi) {
-  if (direct_) return true;
-  for (int a = 0; a < 3; ++a) {
-    if (lo[a] >= hi[a]) return true;
-  }
-  if (!compact_ || b.type == ScalarType::kU8) return true;  // float holds anything; u8 always fits
-  double mn = 0, mx = 0;
-  RangeAny(b, lo, hi, &mn, &mx);
-  if (!FitsInt16(std::min(min_, mn), std::max(max_, mx))) return false;
-  min_ = std::min(min_, mn), max_ = std::max(max_, mx);
-  return true;
-}
-
-bool GradientVolume::IncludeRange(ScalarType type, double mn, double mx) {
-  if (direct_ || !compact_ || type == ScalarType::kU8) return true;
-  if (!FitsInt16(std::min(min_, mn), std::max(max_, mx))) return false;
-  min_ = std::min(min_, mn), max_ = std::max(max_, mx);
-  return true;
-}
-
-std::shared_ptr<GradientVolume> GradientVolume::Widened() const {
-  auto g = std::make_shared<GradientVolume>();
-  g->dims_ = dims_;
-  if (direct_) {
-    g->direct_ = true, g->compact_ = false;
-    return g;
-  }
-  g->compact_ = false;
-  g->min_ = min_, g->max_ = max_;
-  g->f32_.resize(4 * static_cast<size_t>(dims_[0] * dims_[1] * dims_[2]));
-  return g;
-}
-
-void GradientVolume::Fill(const Brick& b, const Dims& lo, const Dims& hi) {
-  if (direct_) return;
-  for (int a = 0; a < 3; ++a) {
-    if (lo[a] >= hi[a] || lo[a] < 0 || hi[a] > dims_[a]) return;
-  }
-  if (compact_) FillAny(b, s16_.data(), lo, hi);
-  else FillAny(b, f32_.data(), lo, hi);
 }
 
 }  // namespace shastra

@@ -286,7 +286,7 @@ class OpacityRanges {
 // same), the gradient the renderer shades with. Kept as int16 when every value and difference fits
 // exactly (u8; i16 and u16 with a range up to 32767, as CT and MRI have), else as float; a
 // renderer's pixels are the same either way. Depends only on the voxels, so one serves every frame
-// and transfer function of the brick (8 or 16 bytes per voxel). Immutable but for Fill; share it.
+// and transfer function of the brick (8 or 16 bytes per voxel). Immutable; share it.
 class GradientVolume {
  public:
   static std::shared_ptr<GradientVolume> Build(const Brick& brick, int threads);
@@ -295,24 +295,10 @@ class GradientVolume {
   // makes these when it is given no records.
   static std::shared_ptr<GradientVolume> BuildNearBlocks(const Brick& brick, const Dims& blocks,
                                                          const std::vector<uint8_t>& block_empty);
-  // Zero records for a brick none of whose voxels are known yet (a render server's assembled
-  // volume): Fill makes them as they are needed; nothing is resident until then.
-  static std::shared_ptr<GradientVolume> Blank(const Brick& brick);
   // No records at all: the caster samples the brick's voxels and takes their differences as it
-  // goes (the same bytes as Build's records give), holding nothing beside the voxels. Include,
-  // IncludeRange and Fill do nothing; Widened is another one.
+  // goes (the same bytes as Build's records give), holding nothing beside the voxels: what a
+  // render server's assembled volumes and cell bricks use.
   static std::shared_ptr<GradientVolume> Direct(const Brick& brick);
-  // For records made only where they are read (a render server's assembled volume, records
-  // made per block of the grid as cells need them): Include takes the voxels of [lo, hi) into
-  // the bounds that decide the int16 form, or returns false, changing nothing, when they would
-  // leave it; Widened is then a blank float copy of the bounds to start over with (renderers
-  // holding this one keep it). Fill makes exactly the records of [lo, hi) from the brick's
-  // voxels as they are now; its voxels must have been Included.
-  bool Include(const Brick& brick, const Dims& lo, const Dims& hi);
-  // The same for voxels known to lie in [min, max] (a whole brick's BlockGrid says so).
-  bool IncludeRange(ScalarType type, double min, double max);
-  std::shared_ptr<GradientVolume> Widened() const;
-  void Fill(const Brick& brick, const Dims& lo, const Dims& hi);
   const Dims& dims() const { return dims_; }
   bool direct() const { return direct_; }
   bool compact() const { return compact_; }
@@ -325,7 +311,6 @@ class GradientVolume {
   Dims dims_{0, 0, 0};
   bool direct_ = false;
   bool compact_ = true;
-  double min_ = 0, max_ = 0;  // of every voxel seen (the int16 form's bounds)
   ZeroedVector<int16_t> s16_;
   ZeroedVector<float> f32_;
 };
