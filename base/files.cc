@@ -4,6 +4,10 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include <cerrno>
+#include <climits>
+#include <cstdlib>
+#include <cstring>
 #include <filesystem>
 
 #include "base/env.h"
@@ -43,6 +47,18 @@ Status ReplaceFile(Env* env, const std::string& path, std::string_view contents,
   if (dfd.ok()) env->Close(dfd.value());
   if (!synced.ok()) return IoError(dir + ": cannot sync the directory: " + synced.message());
   return Status::Ok();
+}
+
+Result<std::string> RealPath(const std::string& path) {
+  char buf[PATH_MAX];
+  if (!::realpath(path.c_str(), buf)) return Status(errno == ENOENT ? Code::kNotFound : Code::kIoError, std::strerror(errno));
+  return std::string(buf);
+}
+
+bool PathUnder(const std::string& path, const std::string& root) {
+  if (root == "/") return !path.empty() && path[0] == '/';
+  return path == root ||
+         (path.size() > root.size() && path.compare(0, root.size(), root) == 0 && path[root.size()] == '/');
 }
 
 }  // namespace shastra

@@ -1,4 +1,5 @@
-// base/files.h — replacing a file so that a crash never leaves half of it.
+// base/files.h — replacing a file so that a crash never leaves half of it; whether a path lies
+// under a directory.
 //
 // ReplaceFile writes the new contents to a temporary file beside the old one (PATH.tmpPID, so two
 // processes replacing the same file do not clash), flushes it to disk, renames it over PATH and
@@ -21,6 +22,14 @@ namespace shastra {
 
 Status ReplaceFile(const std::string& path, std::string_view contents, int mode = 0644);
 Status ReplaceFile(Env* env, const std::string& path, std::string_view contents, int mode = 0644);
+
+// The canonical absolute name of an existing path (every link and ".." resolved: realpath(3)),
+// or the reason alone (kNotFound when something on the way does not exist, else kIoError): the
+// caller names the path, quoted as it must be.
+Result<std::string> RealPath(const std::string& path);
+// Whether the canonical path `path` is the canonical directory `root` or lies below it (data
+// roots: what another participant's or a client's path may reach).
+bool PathUnder(const std::string& path, const std::string& root);
 
 }  // namespace shastra
 

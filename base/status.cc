@@ -45,4 +45,12 @@ std::string Quote(std::string_view text, size_t max_chars) {
   return out;
 }
 
+std::string HexBytes(const uint8_t* data, size_t size) {
+  static const char kHex[] = "0123456789abcdef";
+  std::string out;
+  out.reserve(2 * size);
+  for (size_t i = 0; i < size; ++i) out += kHex[data[i] >> 4], out += kHex[data[i] & 15];
+  return out;
+}
+
 }  // namespace shastra

@@ -7,6 +7,7 @@
 #define SHASTRA_BASE_STATUS_H_
 
 #include <optional>
+#include <cstdint>
 #include <string>
 #include <string_view>
 #include <utility>
@@ -76,6 +77,8 @@ class Result {
 // Quotes user-supplied text for an error message, cut short so that a hostile or huge input
 // cannot flood a log: Quote("abc") == "'abc'".
 std::string Quote(std::string_view text, size_t max_chars = 60);
+// Lower-case hexadecimal of `size` bytes (digests, nonces): two digits a byte.
+std::string HexBytes(const uint8_t* data, size_t size);
 
 }  // namespace shastra
 

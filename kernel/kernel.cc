@@ -125,11 +125,8 @@ using asio::ip::tcp;
 
 // 32 hex digits from OpenSSL's RAND_bytes: names of session files nobody can guess in advance.
 std::string RandomHex() {
-  static const char kHex[] = "0123456789abcdef";
   const auto nonce = xdr::RandomNonce();
-  std::string out;
-  for (size_t i = 0; i < 16; ++i) out += kHex[nonce[i] >> 4], out += kHex[nonce[i] & 15];
-  return out;
+  return HexBytes(nonce.data(), 16);
 }
 
 // The directory for spawned managers' session files: `dir` (empty: /tmp/shastra-UID, created

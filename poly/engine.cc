@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <cstdlib>
 
+#include "base/files.h"
 #include "renderd/client.h"
 #include "volume/extract.h"
 #include "xs/xs.h"
@@ -129,17 +130,8 @@ namespace {
 
 // The canonical absolute name of an existing path ("" when it does not resolve).
 std::string Resolved(const std::string& path) {
-  char* r = ::realpath(path.c_str(), nullptr);
-  if (!r) return "";
-  std::string out(r);
-  std::free(r);
-  return out;
-}
-
-bool Under(const std::string& resolved, const std::string& root) {
-  if (root == "/") return true;
-  return resolved == root || (resolved.size() > root.size() && resolved.compare(0, root.size(), root) == 0 &&
-                              resolved[root.size()] == '/');
+  auto r = RealPath(path);
+  return r.ok() ? r.value() : "";
 }
 
 }  // namespace
@@ -166,7 +158,7 @@ Result<std::string> Engine::OpenablePath(const std::string& name) const {
   const std::string resolved = Resolved(path);
   if (!resolved.empty()) {
     for (const std::string& root : roots_) {
-      if (Under(resolved, root)) return resolved;
+      if (PathUnder(resolved, root)) return resolved;
     }
   }
   return InvalidArgument(RefusalText(name, path));

@@ -228,6 +228,10 @@ struct Coordinator::Impl {
   // needed, keeps `in_flight` cells outstanding, and hands results, refusals and its own failure
   // to the scheduler.
   void Serve(Frame& f, size_t si);
+  // Whether a cell sent to `sv` names the mapped file for the blocks the server lacks (mode 2).
+  bool ByFile(const Server& sv, bool blocks, bool all_data) const {
+    return blocks && mapped && !sv.no_source && !all_data;
+  }
   // Sends one cell: the blocks its footprint needs, with the data of those the server lacks (or
   // of all of them: all_data), or its footprint voxels inline (protocol version 1, no cache).
   Status SendCell(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data);
@@ -270,7 +274,7 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
   if (blocks) {
     const std::vector<size_t>& need = f.blocks[cell];
     // By reference, the blocks the server lacks are named for it to read from the file.
-    const bool by_file = mapped && !sv.no_source && !all_data;
+    const bool by_file = ByFile(sv, blocks, all_data);
     std::vector<bool> send(need.size());
     for (size_t k = 0; k < need.size(); ++k) {
       send[k] = all_data || !sv.held.Find(index.hashes[need[k]]);
@@ -307,7 +311,7 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
 
 Status Coordinator::Impl::Send(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data,
                                std::deque<Sent>* outstanding) {
-  outstanding->push_back({sv.next_id, cell, all_data || !blocks, blocks && mapped && !sv.no_source && !all_data});
+  outstanding->push_back({sv.next_id, cell, all_data || !blocks, ByFile(sv, blocks, all_data)});
   return SendCell(f, sv, blocks, cell, all_data);
 }
 

@@ -30,13 +30,6 @@ std::string Identity(const MappedVolume& v, uint32_t side) {
          std::to_string(g.dims[2]) + "\nblock_side " + std::to_string(side) + "\n\n";
 }
 
-std::string Hex(const xdr::BlockHash& h) {
-  static const char* digits = "0123456789abcdef";
-  std::string out;
-  for (uint8_t b : h) out += digits[b >> 4], out += digits[b & 15];
-  return out;
-}
-
 // SHA-256 of bytes: an entry's name (of its identity) and its checksum (a damaged entry is never used).
 xdr::BlockHash Sha256(const char* data, size_t size) {
   xdr::BlockHash h{};
@@ -60,7 +53,8 @@ BlockIndex MappedBlockIndex(const MappedVolume& v, uint32_t side, int threads, b
   const std::string dir = BlockIndexCacheDir();
   if (dir.empty()) return BuildBlockIndex(view, side, threads);
   const std::string identity = Identity(v, side);
-  const std::string path = dir + "/" + Hex(Sha256(identity.data(), identity.size()));
+  const xdr::BlockHash name = Sha256(identity.data(), identity.size());
+  const std::string path = dir + "/" + HexBytes(name.data(), name.size());
   BlockIndex index;
   index.side = side;
   for (int a = 0; a < 3; ++a) index.grid[a] = (g.dims[a] + side - 1) / side;

@@ -3,28 +3,11 @@
 
 #include <sys/stat.h>
 
-#include <climits>
-#include <cstdlib>
-#include <cstring>
 #include <filesystem>
 
+#include "base/files.h"
+
 namespace shastra {
-
-namespace {
-
-// realpath(3), or the reason it failed.
-Result<std::string> RealPath(const std::string& path) {
-  char buf[PATH_MAX];
-  if (!::realpath(path.c_str(), buf)) return Status(Code::kNotFound, std::strerror(errno));
-  return std::string(buf);
-}
-
-bool Under(const std::string& path, const std::string& dir) {
-  if (dir == "/") return path.size() > 1 && path[0] == '/';
-  return path.size() > dir.size() && path.compare(0, dir.size(), dir) == 0 && path[dir.size()] == '/';
-}
-
-}  // namespace
 
 Result<std::vector<std::string>> SourceFiles::Resolve(const std::vector<std::string>& dirs) {
   std::vector<std::string> out;
@@ -51,7 +34,7 @@ Result<std::shared_ptr<const MappedFile>> SourceFiles::Open(const xdr::WireSourc
   // the same.
   const auto under_dirs = [&](const std::string& path) {
     bool allowed = false;
-    for (const auto& d : dirs_) allowed = allowed || Under(path, d);
+    for (const auto& d : dirs_) allowed = allowed || PathUnder(path, d);
     return allowed;
   };
   const Status outside = Unavailable(named + " is not under this server's --data-root; the client sends the blocks");

@@ -8,7 +8,6 @@
 #include <boost/serialization/string.hpp>
 
 #include <cctype>
-#include <cstdio>
 #include <set>
 #include <sstream>
 
@@ -33,9 +32,7 @@ bool IsNumber(const std::string& s, double* out) {
 }
 
 std::string Hex(const std::array<uint8_t, 32>& digest) {
-  char hex[65];
-  for (size_t i = 0; i < digest.size(); ++i) std::snprintf(hex + 2 * i, 3, "%02x", digest[i]);
-  return std::string(hex, 64);
+  return HexBytes(digest.data(), digest.size());
 }
 
 // ---- SharedState ----------------------------------------------------------------------------------------

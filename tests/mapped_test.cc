@@ -197,26 +197,33 @@ void SwapInPlace(T* v) {
 
 // A NIfTI-1 header for Pattern(type)'s sizes, spacing and origin (qform code 1, identity
 // rotation), stored in the given byte order.
-nifti_1_header Nifti1(short datatype, short bitpix, bool big_endian) {
-  nifti_1_header h;
+// The fields NIfTI-1 and NIfTI-2 headers share, as these tests write them.
+template <typename Header>
+Header NiftiHeader(int sizeof_hdr, short datatype, short bitpix, double vox_offset) {
+  Header h;
   std::memset(&h, 0, sizeof h);
-  h.sizeof_hdr = 348;
+  h.sizeof_hdr = sizeof_hdr;
   h.dim[0] = 3;
-  for (int i = 0; i < 3; ++i) h.dim[i + 1] = static_cast<short>(kDims[i]);
+  for (int i = 0; i < 3; ++i) h.dim[i + 1] = static_cast<std::remove_reference_t<decltype(h.dim[0])>>(kDims[i]);
   for (int i = 4; i < 8; ++i) h.dim[i] = 1;
   h.datatype = datatype;
   h.bitpix = bitpix;
   h.pixdim[0] = 1;
-  h.pixdim[1] = 0.5f;
-  h.pixdim[2] = 0.75f;
+  h.pixdim[1] = 0.5;
+  h.pixdim[2] = 0.75;
   h.pixdim[3] = 2;
-  h.vox_offset = 352;
+  h.vox_offset = static_cast<std::remove_reference_t<decltype(h.vox_offset)>>(vox_offset);
   h.scl_slope = 1;
   h.scl_inter = 0;
   h.qform_code = 1;
-  h.qoffset_x = -10.5f;
-  h.qoffset_y = 3.25f;
+  h.qoffset_x = -10.5;
+  h.qoffset_y = 3.25;
   h.qoffset_z = 7;
+  return h;
+}
+
+nifti_1_header Nifti1(short datatype, short bitpix, bool big_endian) {
+  nifti_1_header h = NiftiHeader<nifti_1_header>(348, datatype, bitpix, 352);
   std::memcpy(h.magic, "n+1\0", 4);
   if (big_endian != HostBig()) {
     SwapInPlace(&h.sizeof_hdr);
@@ -235,36 +242,15 @@ nifti_1_header Nifti1(short datatype, short bitpix, bool big_endian) {
   return h;
 }
 
-// Header, the 4 zero bytes of the (empty) extension flag, then the data.
-std::string NiiFile(const nifti_1_header& h, const std::string& data) {
-  return std::string(reinterpret_cast<const char*>(&h), sizeof h) + std::string(4, '\0') + data;
-}
-
 nifti_2_header Nifti2(short datatype, short bitpix) {
-  nifti_2_header h;
-  std::memset(&h, 0, sizeof h);
-  h.sizeof_hdr = 540;
+  nifti_2_header h = NiftiHeader<nifti_2_header>(540, datatype, bitpix, 544);
   std::memcpy(h.magic, "n+2\0\r\n\032\n", 8);
-  h.dim[0] = 3;
-  for (int i = 0; i < 3; ++i) h.dim[i + 1] = kDims[i];
-  for (int i = 4; i < 8; ++i) h.dim[i] = 1;
-  h.datatype = datatype;
-  h.bitpix = bitpix;
-  h.pixdim[0] = 1;
-  h.pixdim[1] = 0.5;
-  h.pixdim[2] = 0.75;
-  h.pixdim[3] = 2;
-  h.vox_offset = 544;
-  h.scl_slope = 1;
-  h.scl_inter = 0;
-  h.qform_code = 1;
-  h.qoffset_x = -10.5;
-  h.qoffset_y = 3.25;
-  h.qoffset_z = 7;
   return h;
 }
 
-std::string Nii2File(const nifti_2_header& h, const std::string& data) {
+// Header, the 4 zero bytes of the (empty) extension flag, then the data.
+template <typename Header>
+std::string NiiFile(const Header& h, const std::string& data) {
   return std::string(reinterpret_cast<const char*>(&h), sizeof h) + std::string(4, '\0') + data;
 }
 
@@ -468,7 +454,7 @@ TEST_CASE("LocateVoxels maps single-file NIfTI-1 in both byte orders and NIfTI-2
     }
     INFO(ScalarTypeName(type) << " NIfTI-2");
     const std::string path2 = dir.file(std::string("two-") + ScalarTypeName(type) + ".nii");
-    WriteFile(path2, Nii2File(Nifti2(NiftiDatatype(type), bitpix), Stored(v, HostBig())));
+    WriteFile(path2, NiiFile(Nifti2(NiftiDatatype(type), bitpix), Stored(v, HostBig())));
     VoxelLayout l2 = CheckMapsAsRead(path2);
     CHECK(l2.offset == 544);
   }

@@ -51,6 +51,16 @@ RenderSettings Scene(double azimuth) {
   return s;
 }
 
+// `mapped` rendered on the coordinator's servers, which must give the local render of `volume`.
+void CheckRendersAsLocal(Coordinator* coordinator, const std::shared_ptr<const MappedVolume>& mapped,
+                         const Volume& volume, const RenderSettings& s, DistributedStats* stats) {
+  auto img = coordinator->Render(mapped, s, stats);
+  REQUIRE(img.ok());
+  auto local = RenderImage(volume, s, 1);
+  REQUIRE(local.ok());
+  CHECK(img->rgba == local->rgba);
+}
+
 // A 80x72x56 u16 phantom (3 x 3 x 2 blocks of 32^3) as raw NRRD in `dir`/data.
 std::string WriteVolume(const TempDir& dir, Volume* volume) {
   std::filesystem::create_directories(dir.file("data"));
@@ -98,11 +108,7 @@ TEST_CASE("Data by reference: servers with --data-root take the volume from the 
       const RenderSettings s = Scene(20 + 3 * f);
       DistributedStats stats;
       seen.clear();
-      auto img = coordinator.Render(mapped.value(), s, &stats);
-      REQUIRE(img.ok());
-      auto local = RenderImage(volume, s, 1);
-      REQUIRE(local.ok());
-      CHECK(img->rgba == local->rgba);
+      CheckRendersAsLocal(&coordinator, mapped.value(), volume, s, &stats);
       CHECK(stats.source_refused.empty());
       CHECK(stats.blocks_sent == 0);  // no voxel travels
       CHECK(stats.raw_bytes == 0);
@@ -145,11 +151,7 @@ TEST_CASE("Data by reference: a server that cannot read the file says why and is
     INFO("frame " << f);
     const RenderSettings s = Scene(30 + 3 * f);
     DistributedStats stats;
-    auto img = coordinator.Render(mapped.value(), s, &stats);
-    REQUIRE(img.ok());
-    auto local = RenderImage(volume, s, 1);
-    REQUIRE(local.ok());
-    CHECK(img->rgba == local->rgba);
+    CheckRendersAsLocal(&coordinator, mapped.value(), volume, s, &stats);
     CHECK(stats.requeued == 0);
     if (f == 0) {
       // Each server says once why, then gets the data.
@@ -319,9 +321,7 @@ TEST_CASE("renderd checks each block of a mapped file against its hash before a 
     REQUIRE(mapped.ok());
     Coordinator coordinator(opt);
     DistributedStats stats;
-    auto img = coordinator.Render(mapped.value(), s, &stats);
-    REQUIRE(img.ok());
-    CHECK(img->rgba == RenderImage(volume, s, 1)->rgba);
+    CheckRendersAsLocal(&coordinator, mapped.value(), volume, s, &stats);
   }
   Volume other = MakePhantom(PhantomKind::kSpheres, volume.dims, ScalarType::kU16).value();
   for (size_t i = 0; i < other.data.size(); i += 2) other.data[i + 1] = static_cast<uint8_t>(other.data[i + 1] | 0x08);
@@ -330,11 +330,7 @@ TEST_CASE("renderd checks each block of a mapped file against its hash before a 
   REQUIRE(mapped.ok());
   Coordinator coordinator(opt);
   DistributedStats stats;
-  auto img = coordinator.Render(mapped.value(), s, &stats);
-  REQUIRE(img.ok());
-  auto local = RenderImage(other, s, 1);
-  REQUIRE(local.ok());
-  CHECK(img->rgba == local->rgba);
+  CheckRendersAsLocal(&coordinator, mapped.value(), other, s, &stats);
   CHECK(stats.raw_bytes == 0);
 }
 

@@ -10,11 +10,10 @@
 #include <string_view>
 #include <vector>
 
-#include "volume/mapped.h"
 #include "volume/volume.h"
 
 namespace shastra {
-struct VoxelLayout;  // volume/mapped.h
+struct VoxelLayout;  // volume/mapped.h: the Locate functions fill one
 }  // namespace shastra
 
 namespace shastra::io {

@@ -14,23 +14,18 @@
 #include <cstring>
 #include <utility>
 
+#include "base/files.h"
 #include "volume/io_internal.h"
 
 namespace shastra {
 
 namespace {
 
-// Absolute, links resolved.
-Result<std::string> RealPath(const std::string& path) {
-  char* resolved = ::realpath(path.c_str(), nullptr);
-  if (!resolved) {
-    const int err = errno;
-    const std::string why = path + ": cannot resolve the path: " + std::strerror(err);
-    return err == ENOENT ? NotFound(why) : IoError(why);
-  }
-  std::string out(resolved);
-  std::free(resolved);
-  return out;
+// Absolute, links resolved (RealPath), or an error naming the path.
+Result<std::string> Resolve(const std::string& path) {
+  auto real = RealPath(path);
+  if (!real.ok()) return Status(real.status().code(), path + ": cannot resolve the path: " + real.status().message());
+  return real;
 }
 
 int64_t MtimeNs(const struct stat& st) {
@@ -59,7 +54,7 @@ Status LocateVoxels(const std::string& path, const ReadOptions& options, Volume*
   }
   if (options.has_spacing) geo.spacing = options.spacing;
   if (ScalarSize(geo.type) == 1) where.big_endian = false;  // single bytes have no order
-  auto real = RealPath(where.path);
+  auto real = Resolve(where.path);
   if (!real.ok()) return real.status();
   where.path = std::move(real.value());
   *geometry = std::move(geo);
@@ -76,7 +71,7 @@ Result<std::shared_ptr<const MappedFile>> MappedFile::Open(const std::string& pa
     int fd;
     ~Closer() { ::close(fd); }
   } closer{fd};
-  auto real = RealPath(path);
+  auto real = Resolve(path);
   if (!real.ok()) return real.status();
   std::shared_ptr<MappedFile> file(new MappedFile());
   file->path_ = std::move(real.value());
