@@ -335,7 +335,30 @@ Brick FileBrick(const xdr::SourceQuery& q, const MappedFile& file) {
 
 std::shared_ptr<const BlockGrid> VolumeStore::FileGrid(const xdr::SourceQuery& q, const MappedFile& file, int threads) {
   if (!UsableInPlace(q, &file)) return nullptr;
-  return BlockGrid::Build(FileBrick(q, file), std::max(1, threads));
+  // Slab by slab (each slab's grid blocks read one slice beyond it), each slab's pages given back
+  // once read: the pass over a big file does not leave the server holding all of it, only the
+  // blocks its cells go on to read. The same values as one Build of the whole.
+  const Brick whole = FileBrick(q, file);
+  constexpr int64_t B = BlockGrid::kBlock, kSlab = 16 * B;
+  auto grid = std::make_shared<BlockGrid>();
+  for (int a = 0; a < 3; ++a) grid->blocks[a] = (whole.dims[a] + B - 1) / B;
+  const size_t row = static_cast<size_t>(grid->blocks[0] * grid->blocks[1]);
+  grid->min.resize(row * static_cast<size_t>(grid->blocks[2]));
+  grid->max.resize(grid->min.size());
+  const uint64_t slice = static_cast<uint64_t>(whole.dims[0] * whole.dims[1]) * ScalarSize(whole.type);
+  const int64_t nz = whole.dims[2];
+  for (int64_t z0 = 0; z0 < nz; z0 += kSlab) {
+    const int64_t z1 = std::min(nz, z0 + kSlab);
+    Brick part = whole;
+    part.dims[2] = part.full_dims[2] = std::min(nz, z1 + 1) - z0;
+    part.data = static_cast<const uint8_t*>(whole.data) + static_cast<uint64_t>(z0) * slice;
+    const auto slab = BlockGrid::Build(part, std::max(1, threads));
+    const size_t from = static_cast<size_t>(z0 / B) * row, n = static_cast<size_t>((z1 - z0 + B - 1) / B) * row;
+    std::copy(slab->min.begin(), slab->min.begin() + static_cast<std::ptrdiff_t>(n), grid->min.begin() + static_cast<std::ptrdiff_t>(from));
+    std::copy(slab->max.begin(), slab->max.begin() + static_cast<std::ptrdiff_t>(n), grid->max.begin() + static_cast<std::ptrdiff_t>(from));
+    file.Release(q.source.offset + static_cast<uint64_t>(z0) * slice, static_cast<uint64_t>(z1 - z0) * slice);
+  }
+  return grid;
 }
 
 VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::shared_ptr<const MappedFile> file,
@@ -427,6 +450,15 @@ bool VolumeStore::VerifyFileBlocks(Slot* slot, const xdr::CellRequest& m, int th
   });
   if (same) {
     for (size_t p : todo) slot->verified[p] = 1;
+    // Reading them made their pages resident; the cells fault back in only those their rays
+    // reach (empty space is leapt over), so a server holds what it renders, not its footprints.
+    if (!todo.empty()) {
+      const uint64_t slice = static_cast<uint64_t>(slot->dims[0] * slot->dims[1]) * ScalarSize(slot->type);
+      const int64_t z0 = BlockCoords(slot->grid, todo.front())[2] * slot->side;
+      const int64_t z1 = std::min<int64_t>(slot->dims[2], (BlockCoords(slot->grid, todo.back())[2] + 1) * slot->side);
+      const uint64_t at = static_cast<uint64_t>(slot->base - slot->file->data());
+      slot->file->Release(at + static_cast<uint64_t>(z0) * slice, static_cast<uint64_t>(z1 - z0) * slice);
+    }
     return true;
   }
   for (auto it = slots_.begin(); it != slots_.end(); ++it) {

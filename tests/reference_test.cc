@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <memory>
 
@@ -16,6 +17,7 @@
 #include "renderd/client.h"
 #include "renderd/index_cache.h"
 #include "renderd/protocol.h"
+#include "renderd/server.h"
 #include "tests/test_util.h"
 #include "tests/wire_peer.h"
 #include "volume/mapped.h"
@@ -494,4 +496,33 @@ TEST_CASE("shastra render --servers names a raw NRRD to servers that read it, se
 }
 
 }  // namespace
+TEST_CASE("A mapped file's grid, built slab by slab with the pages given back, is the grid of the whole",
+          "[reference]") {
+  TempDir dir;
+  // 150 slices: two whole slabs of 64 and a short one, an odd number of blocks of 4 at the end.
+  const Volume volume = MakePhantom(PhantomKind::kSheppLogan, {37, 30, 150}, ScalarType::kI16).value();
+  const std::string path = dir.file("v.nrrd");
+  REQUIRE(WriteNrrd(volume, path, false).ok());
+  auto mapped = MappedVolume::Open(path);
+  REQUIRE(mapped.ok());
+  xdr::SourceQuery q;
+  q.block_side = 32;
+  q.scalar_type = static_cast<uint32_t>(volume.type);
+  for (int a = 0; a < 3; ++a) q.dims[a] = volume.dims[a], q.spacing[a] = volume.spacing[a];
+  q.source.path = mapped.value()->layout().path;
+  q.source.size = mapped.value()->file().size();
+  q.source.offset = mapped.value()->layout().offset;
+  q.source.big_endian = mapped.value()->layout().big_endian ? 1 : 0;
+  for (int threads : {1, 2}) {
+    auto slabs = VolumeStore::FileGrid(q, mapped.value()->file(), threads);
+    REQUIRE(slabs != nullptr);
+    const auto whole = BlockGrid::Build(WholeBrick(volume), 1);
+    CHECK(slabs->blocks == whole->blocks);
+    CHECK(slabs->min == whole->min);
+    CHECK(slabs->max == whole->max);
+  }
+  // The pages given back are read again as they are needed: the voxels are still there.
+  CHECK(std::memcmp(mapped.value()->voxels(), volume.data.data(), volume.data.size()) == 0);
+}
+
 }  // namespace shastra

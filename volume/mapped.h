@@ -58,6 +58,10 @@ class MappedFile {
   // Whether the file at the mapped path is no longer the one mapped (another inode, another size
   // or modification time): its contents may have changed.
   bool Changed() const;
+  // Gives the pages of [offset, offset + length) back to the page cache (madvise MADV_DONTNEED
+  // on the whole pages inside it): a pass over a big file need not leave all of it resident in
+  // this process. Reading them again faults them back in; safe while other threads read.
+  void Release(uint64_t offset, uint64_t length) const;
   const std::string& path() const { return path_; }
   // Which file was mapped, as fstat said when it was opened.
   dev_t device() const { return dev_; }
