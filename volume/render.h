@@ -263,8 +263,7 @@ class BlockGrid {
 
 // Which value ranges a transfer function leaves fully transparent, as a renderer's classification
 // decides for the blocks of its grid (by its table of the transfer function, whose entries span
-// the opacity and colour points): a render server uses it to make gradient records only near the
-// blocks its cells' rays can read.
+// the opacity and colour points).
 class OpacityRanges {
  public:
   explicit OpacityRanges(const TransferFunction& tf);
