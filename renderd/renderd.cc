@@ -196,13 +196,15 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
     if (result.ok()) {
       result.value().codec = m.codec;  // the pixels go back coded as the voxels came
       reply = xdr::EncodeCellResult(result.value(), id, version);
-      char blocks[96] = "";
+      char blocks[128] = "";
+      // Whether it was cast from a held volume (the fast path) or a brick of its own.
+      const char* from = cell->whole ? "; from the held volume" : "; from a brick of its own";
       if (m.mode == 1) {
-        std::snprintf(blocks, sizeof blocks, " (%zu blocks received, %zu cached)", cell->blocks_received,
-                      cell->blocks_cached);
+        std::snprintf(blocks, sizeof blocks, " (%zu blocks received, %zu cached%s)", cell->blocks_received,
+                      cell->blocks_cached, from);
       } else if (m.mode == 2) {
-        std::snprintf(blocks, sizeof blocks, " (%zu blocks read from its file, %zu cached)", cell->blocks_read,
-                      cell->blocks_cached);
+        std::snprintf(blocks, sizeof blocks, " (%zu blocks read from its file, %zu cached%s)", cell->blocks_read,
+                      cell->blocks_cached, from);
       }
       char text[256];
       std::snprintf(text, sizeof text, "cell %u %s from %s: %.1f ms, %zu bytes in%s, %zu bytes out", id,

@@ -267,13 +267,6 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
   // besides. A slot stands for a volume of up to kMaxSlotRatio times the capacity. What a slot
   // costs at once is its bookkeeping: per cache block, and per 4^3 voxels the grid's min and max
   // and a flag.
-  const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
-  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 4 bytes would wrap
-  if (voxels * ScalarSize(type) > kMaxSlotRatio * capacity_) return nullptr;
-  uint64_t nblocks64 = 1;
-  for (int a = 0; a < 3; ++a) nblocks64 *= static_cast<uint64_t>((m.dims[a] + m.block_side - 1) / m.block_side);
-  const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;
-  if (bytes > capacity_) return nullptr;
   for (auto& slot : slots_) {
     if (slot->type != type || slot->side != m.block_side ||
         !std::equal(slot->dims, slot->dims + 3, m.dims) || !std::equal(slot->spacing, slot->spacing + 3, m.spacing)) {
@@ -288,6 +281,15 @@ std::shared_ptr<VolumeStore::Slot> VolumeStore::Find(const xdr::CellRequest& m) 
     slot->last_use = ++clock_;
     return slot;
   }
+  // A new one. (A file's slot, AdoptFile, may stand for a volume larger than the capacity: its
+  // voxels are the file's pages, not counted here.)
+  const uint64_t voxels = static_cast<uint64_t>(m.dims[0] * m.dims[1] * m.dims[2]);
+  if (voxels > kMaxSlotRatio * capacity_) return nullptr;  // first: 2^60 voxels times 4 bytes would wrap
+  if (voxels * ScalarSize(type) > kMaxSlotRatio * capacity_) return nullptr;
+  uint64_t nblocks64 = 1;
+  for (int a = 0; a < 3; ++a) nblocks64 *= static_cast<uint64_t>((m.dims[a] + m.block_side - 1) / m.block_side);
+  const uint64_t bytes = nblocks64 * (sizeof(xdr::BlockHash) + 3 + 4) + voxels / 64 * 9 + voxels / 256 + 4096;
+  if (bytes > capacity_) return nullptr;
   // A new slot, making room by dropping the least recently used (cells rendering from a dropped
   // slot keep it alive until they finish).
   MakeRoom(bytes, nullptr);

@@ -134,6 +134,35 @@ TEST_CASE("Data by reference: servers with --data-root take the volume from the 
   }
 }
 
+TEST_CASE("Data by reference: a volume larger than a server's --cache-mb is held from its file, on the fast path",
+          "[reference][renderd][integration]") {
+  TempDir dir;
+  std::filesystem::create_directories(dir.file("data"));
+  // 2 MiB of voxels against 1 MiB of cache: too big for a slot of sent blocks, not for the file's.
+  const Volume volume = MakePhantom(PhantomKind::kSheppLogan, {128, 128, 64}, ScalarType::kU16).value();
+  const std::string path = dir.file("data/big.nrrd");
+  REQUIRE(WriteNrrd(volume, path, false).ok());
+  Process a;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data"), "--cache-mb", "1"});
+  auto mapped = MappedVolume::Open(path);
+  REQUIRE(mapped.ok());
+  DistributedOptions opt;
+  opt.servers = {sa};
+  opt.cell_size = 32;
+  Coordinator coordinator(opt);
+  for (int f = 0; f < 2; ++f) {
+    INFO("frame " << f);
+    DistributedStats stats;
+    CheckRendersAsLocal(&coordinator, mapped.value(), volume, Scene(20 + 3 * f), &stats);
+    CHECK(stats.servers_mapped == 1);
+    CHECK(stats.raw_bytes == 0);
+  }
+  // Every cell was cast from the file's slot, none from a brick of its own.
+  const std::string log = test::ReadFileBytes(dir.file("a.log"));
+  CHECK_THAT(log, Catch::Contains("; from the held volume)"));
+  CHECK_THAT(log, !Catch::Contains("from a brick of its own"));
+}
+
 TEST_CASE("Data by reference: a server that cannot read the file says why and is sent the blocks; the image is the same",
           "[reference][renderd][integration]") {
   TempDir dir;
