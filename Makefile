@@ -119,7 +119,7 @@ FUZZ_LIB_SRCS_renderd_fuzz := $(FUZZ_LIB_SRCS_frame_fuzz) renderd/server.cc rend
 # the fuzzers steer by the decoders' and the server's branches, and a cast costs 50 times less.
 $(BUILD)/fuzz/obj/%.o: %.cc
 	@mkdir -p $(dir $@)
-	clang++ $(if $(filter volume/%,$<),$(subst -O1,-O2,$(subst -fsanitize=fuzzer-no-link$(comma),-fsanitize=,$(FUZZ_OBJ_FLAGS))),$(FUZZ_OBJ_FLAGS)) \
+	clang++ $(if $(filter volume/%,$<),$(subst -O1,-O2 -mllvm -inline-threshold=225,$(subst -fsanitize=fuzzer-no-link$(comma),-fsanitize=,$(FUZZ_OBJ_FLAGS))),$(FUZZ_OBJ_FLAGS)) \
 	  $(if $(filter volume/cast_avx2.cc,$<),-mavx2) -MMD -MP -c $< -o $@
 -include $(wildcard $(BUILD)/fuzz/obj/*/*.d)
 fuzz_objs = $(patsubst %.cc,$(BUILD)/fuzz/obj/%.o,$(FUZZ_LIB_SRCS_$(1)))

@@ -1,7 +1,9 @@
 // Ray caster against analytic cases (STYLE.md 13: known answers within a tolerance).
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <functional>
 #include <random>
 #include <set>
@@ -457,6 +459,47 @@ TEST_CASE("Transfer functions: presets shift by the HU offset, files parse, erro
   auto missing = ResolveTransferFunction("no-such-preset", hu);
   REQUIRE_FALSE(missing.ok());
   CHECK_THAT(missing.status().message(), Catch::Contains("ct-bone") && Catch::Contains("no-such-preset"));
+}
+
+TEST_CASE("A transfer function's sweep gives Alpha's and Color's doubles at nondecreasing values", "[render]") {
+  // Presets, and random functions with repeated values (steps) and one-point functions, swept as
+  // a classification table is (4096 steps across and beyond the points) and at the points.
+  std::mt19937 rng(7);
+  std::vector<TransferFunction> tfs;
+  TfContext hu;
+  hu.data_min = -1024, hu.data_max = 2986;
+  for (const auto& name : TransferFunctionPresets()) tfs.push_back(ResolveTransferFunction(name, hu).value());
+  for (int k = 0; k < 200; ++k) {
+    TransferFunction tf;
+    const int no = 1 + static_cast<int>(rng() % 8), nc = 1 + static_cast<int>(rng() % 6);
+    for (int i = 0; i < no; ++i) tf.opacity.push_back({static_cast<double>(rng() % 50) * 3.5 - 60, (rng() % 1000) / 999.0});
+    for (int i = 0; i < nc; ++i) tf.color.push_back({static_cast<double>(rng() % 50) * 3.5 - 60, (rng() % 7) / 6.0, (rng() % 5) / 4.0, 0.25});
+    std::stable_sort(tf.opacity.begin(), tf.opacity.end(), [](auto& a, auto& b) { return a.value < b.value; });
+    std::stable_sort(tf.color.begin(), tf.color.end(), [](auto& a, auto& b) { return a.value < b.value; });
+    tfs.push_back(tf);
+  }
+  size_t compared = 0;
+  for (const auto& tf : tfs) {
+    const double lo = std::min(tf.opacity.front().value, tf.color.front().value) - 20;
+    const double hi = std::max(tf.opacity.back().value, tf.color.back().value) + 20;
+    std::vector<double> values;
+    for (int i = 0; i < 4096; ++i) values.push_back(lo + (hi - lo) * i / 4095);
+    for (const auto& p : tf.opacity) values.push_back(p.value);
+    for (const auto& p : tf.color) values.push_back(p.value);
+    std::sort(values.begin(), values.end());
+    TransferFunction::Sweep sweep(tf);
+    for (double v : values) {
+      const double a = sweep.Alpha(v);
+      const auto c = sweep.Color(v);
+      const double want_a = tf.Alpha(v);
+      const auto want_c = tf.Color(v);
+      if (std::memcmp(&a, &want_a, sizeof a) != 0 || std::memcmp(c.data(), want_c.data(), sizeof c) != 0) {
+        FAIL("sweep differs at " << v << ": alpha " << a << " vs " << want_a);
+      }
+      ++compared;
+    }
+  }
+  CHECK(compared > 200 * 4096);
 }
 
 TEST_CASE("ParseCutaway accepts planes and boxes and names what is wrong", "[render]") {

@@ -47,6 +47,19 @@ struct TransferFunction {
 
   double Alpha(double v) const;
   std::array<double, 3> Color(double v) const;
+
+  // Alpha and Color at nondecreasing values, each in amortised constant time (a table's entries):
+  // the same doubles as Alpha(v) and Color(v), bit for bit. Holds a reference to the function.
+  class Sweep {
+   public:
+    explicit Sweep(const TransferFunction& tf) : tf_(tf) {}
+    double Alpha(double v);
+    std::array<double, 3> Color(double v);
+
+   private:
+    const TransferFunction& tf_;
+    size_t o_ = 0, c_ = 0;  // the first opacity / colour point above the last value asked
+  };
 };
 
 // The named presets: "ct-bone", "ct-skin", "ct-soft", "mri-head", "grey".

@@ -873,9 +873,10 @@ OpacityRanges::OpacityRanges(const TransferFunction& tf) {
   lo_ = static_cast<float>(lo);
   scale_ = static_cast<float>((kTableSize - 1) / (hi - lo));
   nonzero_.assign(kTableSize + 1, 0);
+  TransferFunction::Sweep sweep(tf);
   for (int i = 0; i < kTableSize; ++i) {
     const double v = lo + (hi - lo) * i / (kTableSize - 1);
-    const double a = std::clamp(tf.Alpha(v), 0.0, 1.0);
+    const double a = std::clamp(sweep.Alpha(v), 0.0, 1.0);
     nonzero_[i + 1] = nonzero_[i] + (a > 0 ? 1 : 0);
   }
 }
@@ -960,11 +961,13 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   c.scale = ranges.scale();
   c.table.resize(kTableSize);
   c.sigma.resize(kTableSize);
+  TransferFunction::Sweep sweep(settings.tf);
   for (int i = 0; i < kTableSize; ++i) {
     const double v = lo + (hi - lo) * i / (kTableSize - 1);
-    const double a = std::clamp(settings.tf.Alpha(v), 0.0, 1.0);
-    const auto col = settings.tf.Color(v);
-    const double corrected = a >= 1.0 ? 1.0 : 1.0 - std::pow(1.0 - a, settings.step);
+    const double a = std::clamp(sweep.Alpha(v), 0.0, 1.0);
+    const auto col = sweep.Color(v);
+    // pow(1, step) is 1 for every step: transparent entries (most of a CT preset's) skip it.
+    const double corrected = a >= 1.0 ? 1.0 : a <= 0.0 ? 0.0 : 1.0 - std::pow(1.0 - a, settings.step);
     c.table[i] = {static_cast<float>(col[0]), static_cast<float>(col[1]), static_cast<float>(col[2]),
                   static_cast<float>(corrected)};
     c.sigma[i] = a <= 0 ? 0.0f : a >= 1.0 ? 1e30f : static_cast<float>(-std::log1p(-a) / ref);

@@ -94,6 +94,31 @@ std::array<double, 3> TransferFunction::Color(double v) const {
   return {a.r + f * (b.r - a.r), a.g + f * (b.g - a.g), a.b + f * (b.b - a.b)};
 }
 
+// As Alpha and Color, with the upper_bound found by walking on from the last value's.
+double TransferFunction::Sweep::Alpha(double v) {
+  const auto& pts = tf_.opacity;
+  if (pts.empty()) return 0;
+  if (v <= pts.front().value) return pts.front().alpha;
+  if (v >= pts.back().value) return pts.back().alpha;
+  while (o_ + 1 < pts.size() && !(v < pts[o_].value)) ++o_;
+  const auto& b = pts[o_];
+  const auto& a = pts[o_ - 1];
+  const double f = b.value > a.value ? (v - a.value) / (b.value - a.value) : 1.0;
+  return a.alpha + f * (b.alpha - a.alpha);
+}
+
+std::array<double, 3> TransferFunction::Sweep::Color(double v) {
+  const auto& pts = tf_.color;
+  if (pts.empty()) return {1, 1, 1};
+  if (v <= pts.front().value) return {pts.front().r, pts.front().g, pts.front().b};
+  if (v >= pts.back().value) return {pts.back().r, pts.back().g, pts.back().b};
+  while (c_ + 1 < pts.size() && !(v < pts[c_].value)) ++c_;
+  const auto& b = pts[c_];
+  const auto& a = pts[c_ - 1];
+  const double f = b.value > a.value ? (v - a.value) / (b.value - a.value) : 1.0;
+  return {a.r + f * (b.r - a.r), a.g + f * (b.g - a.g), a.b + f * (b.b - a.b)};
+}
+
 std::vector<std::string> TransferFunctionPresets() {
   std::vector<std::string> out;
   for (const auto& p : Presets()) out.push_back(p.name);
