@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <optional>
 
 #include "base/files.h"
 
@@ -18,16 +19,15 @@ namespace {
 
 constexpr char kMagic[] = "SHASTRA-BLOCK-HASHES 1\n";
 
-// What an entry must say to be this volume's.
-std::string Identity(const MappedVolume& v, uint32_t side) {
-  const MappedFile& f = v.file();
-  const Volume& g = v.geometry();
-  const VoxelLayout& l = v.layout();
-  return "path " + l.path + "\ndevice " + std::to_string(f.device()) + "\ninode " + std::to_string(f.inode()) +
+// What an entry must say to be this volume's: the file as fstat saw it when mapped, and where
+// and how the volume lies in it.
+std::string Identity(const MappedFile& f, const std::string& path, uint64_t offset, bool big_endian, ScalarType type,
+                     const int64_t dims[3], uint32_t side) {
+  return "path " + path + "\ndevice " + std::to_string(f.device()) + "\ninode " + std::to_string(f.inode()) +
          "\nsize " + std::to_string(f.size()) + "\nmtime_ns " + std::to_string(f.mtime_ns()) + "\noffset " +
-         std::to_string(l.offset) + "\nbig_endian " + std::to_string(l.big_endian ? 1 : 0) + "\ntype " +
-         ScalarTypeName(g.type) + "\ndims " + std::to_string(g.dims[0]) + " " + std::to_string(g.dims[1]) + " " +
-         std::to_string(g.dims[2]) + "\nblock_side " + std::to_string(side) + "\n\n";
+         std::to_string(offset) + "\nbig_endian " + std::to_string(big_endian ? 1 : 0) + "\ntype " +
+         ScalarTypeName(type) + "\ndims " + std::to_string(dims[0]) + " " + std::to_string(dims[1]) + " " +
+         std::to_string(dims[2]) + "\nblock_side " + std::to_string(side) + "\n\n";
 }
 
 // SHA-256 of bytes: an entry's name (of its identity) and its checksum (a damaged entry is never used).
@@ -46,49 +46,81 @@ std::string BlockIndexCacheDir() {
   return "";
 }
 
+namespace {
+
+// The entry's path and header for this identity ("" when there is no cache directory).
+struct Entry {
+  std::string dir, path, head;
+};
+Entry EntryFor(const std::string& identity) {
+  Entry e;
+  e.dir = BlockIndexCacheDir();
+  if (e.dir.empty()) return e;
+  const xdr::BlockHash name = Sha256(identity.data(), identity.size());
+  e.path = e.dir + "/" + HexBytes(name.data(), name.size());
+  e.head = std::string(kMagic) + identity;
+  return e;
+}
+
+// The n hashes the entry holds, when it is sound: a regular file of exactly the size an entry of
+// n hashes has (never a FIFO, never more), this identity's header, its checksum right.
+std::optional<std::vector<xdr::BlockHash>> Load(const Entry& e, size_t n) {
+  if (e.path.empty()) return std::nullopt;
+  std::ifstream in(e.path, std::ios::binary);
+  struct stat st;
+  const size_t want = e.head.size() + (n + 1) * xdr::kHashSize;  // the hashes, then a SHA-256 of all before it
+  if (!in || ::stat(e.path.c_str(), &st) != 0 || !S_ISREG(st.st_mode) || static_cast<uint64_t>(st.st_size) != want) {
+    return std::nullopt;
+  }
+  std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const size_t body = want - xdr::kHashSize;
+  if (bytes.size() != want || bytes.compare(0, e.head.size(), e.head) != 0 ||
+      std::memcmp(Sha256(bytes.data(), body).data(), bytes.data() + body, xdr::kHashSize) != 0) {
+    return std::nullopt;
+  }
+  std::vector<xdr::BlockHash> hashes(n);
+  for (size_t i = 0; i < n; ++i) std::memcpy(hashes[i].data(), bytes.data() + e.head.size() + i * xdr::kHashSize, xdr::kHashSize);
+  return hashes;
+}
+
+}  // namespace
+
 BlockIndex MappedBlockIndex(const MappedVolume& v, uint32_t side, int threads, bool* cached) {
   if (cached) *cached = false;
   const Volume& g = v.geometry();
   const VoxelView view = ViewOf(v);
-  const std::string dir = BlockIndexCacheDir();
-  if (dir.empty()) return BuildBlockIndex(view, side, threads);
-  const std::string identity = Identity(v, side);
-  const xdr::BlockHash name = Sha256(identity.data(), identity.size());
-  const std::string path = dir + "/" + HexBytes(name.data(), name.size());
+  const VoxelLayout& l = v.layout();
+  const Entry e = EntryFor(Identity(v.file(), l.path, l.offset, l.big_endian, g.type, g.dims.data(), side));
+  if (e.path.empty()) return BuildBlockIndex(view, side, threads);
   BlockIndex index;
   index.side = side;
   for (int a = 0; a < 3; ++a) index.grid[a] = (g.dims[a] + side - 1) / side;
   const size_t n = static_cast<size_t>(index.grid[0] * index.grid[1] * index.grid[2]);
-  const std::string head = std::string(kMagic) + identity;
-  {
-    std::ifstream in(path, std::ios::binary);
-    struct stat st;
-    // Only a regular file of exactly the size this volume's entry has (never a FIFO, never more).
-    const size_t want = head.size() + (n + 1) * xdr::kHashSize;  // the hashes, then a SHA-256 of all before it
-    if (in && ::stat(path.c_str(), &st) == 0 && S_ISREG(st.st_mode) && static_cast<uint64_t>(st.st_size) == want) {
-      std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-      const size_t body = want - xdr::kHashSize;
-      if (bytes.size() == want && bytes.compare(0, head.size(), head) == 0 &&
-          std::memcmp(Sha256(bytes.data(), body).data(), bytes.data() + body, xdr::kHashSize) == 0) {
-        index.hashes.resize(n);
-        for (size_t i = 0; i < n; ++i) std::memcpy(index.hashes[i].data(), bytes.data() + head.size() + i * xdr::kHashSize, xdr::kHashSize);
-        if (cached) *cached = true;
-        return index;
-      }
-    }
+  if (auto hashes = Load(e, n)) {
+    index.hashes = std::move(*hashes);
+    if (cached) *cached = true;
+    return index;
   }
   index = BuildBlockIndex(view, side, threads);
-  std::string bytes = head;
+  std::string bytes = e.head;
   for (const auto& h : index.hashes) bytes.append(reinterpret_cast<const char*>(h.data()), h.size());
   const xdr::BlockHash seal = Sha256(bytes.data(), bytes.size());
   bytes.append(reinterpret_cast<const char*>(seal.data()), seal.size());
   std::error_code ec;
-  std::filesystem::create_directories(dir, ec);
+  std::filesystem::create_directories(e.dir, ec);
   if (!ec) {
-    ::chmod(dir.c_str(), 0700);
-    (void)ReplaceFile(path, bytes, 0600);  // a cache that cannot be written is only slower
+    ::chmod(e.dir.c_str(), 0700);
+    (void)ReplaceFile(e.path, bytes, 0600);  // a cache that cannot be written is only slower
   }
   return index;
+}
+
+std::optional<std::vector<xdr::BlockHash>> CachedBlockHashes(const MappedFile& file, uint64_t offset, bool big_endian,
+                                                             ScalarType type, const int64_t dims[3], uint32_t side) {
+  if (side == 0) return std::nullopt;
+  uint64_t n = 1;
+  for (int a = 0; a < 3; ++a) n *= static_cast<uint64_t>((dims[a] + side - 1) / side);
+  return Load(EntryFor(Identity(file, file.path(), offset, big_endian, type, dims, side)), static_cast<size_t>(n));
 }
 
 }  // namespace shastra

@@ -171,16 +171,29 @@ BlockIndex BuildBlockIndex(const VoxelView& v, uint32_t side, int threads) {
 }
 
 std::vector<size_t> FootprintBlocks(const CellFootprint& fp, const BlockIndex& index) {
+  // Layer by layer of blocks (side slices each), the blocks some slice's rectangle meets, marked
+  // on the layer's columns and rows, then listed in index order: ascending, each once.
   std::vector<size_t> out;
   const int64_t side = index.side;
-  for (int64_t k = fp.z0; k < fp.z1; ++k) {
-    const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
-    if (r.empty()) continue;
-    for (int64_t by = r.y0 / side; by <= (r.y1 - 1) / side; ++by)
-      for (int64_t bx = r.x0 / side; bx <= (r.x1 - 1) / side; ++bx) out.push_back(index.at(bx, by, k / side));
+  const int64_t gx = index.grid[0], gy = index.grid[1];
+  std::vector<uint8_t> mark;
+  for (int64_t k = fp.z0; k < fp.z1;) {
+    const int64_t bz = k / side, end = std::min(fp.z1, (bz + 1) * side);
+    int64_t lo_y = gy, hi_y = -1, lo_x = gx, hi_x = -1;
+    mark.assign(static_cast<size_t>(gx * gy), 0);
+    for (; k < end; ++k) {
+      const SliceRect& r = fp.slices[static_cast<size_t>(k - fp.z0)];
+      if (r.empty()) continue;
+      const int64_t y0 = r.y0 / side, y1 = (r.y1 - 1) / side, x0 = r.x0 / side, x1 = (r.x1 - 1) / side;
+      lo_y = std::min(lo_y, y0), hi_y = std::max(hi_y, y1), lo_x = std::min(lo_x, x0), hi_x = std::max(hi_x, x1);
+      for (int64_t by = y0; by <= y1; ++by)
+        for (int64_t bx = x0; bx <= x1; ++bx) mark[static_cast<size_t>(by * gx + bx)] = 1;
+    }
+    for (int64_t by = lo_y; by <= hi_y; ++by)
+      for (int64_t bx = lo_x; bx <= hi_x; ++bx) {
+        if (mark[static_cast<size_t>(by * gx + bx)]) out.push_back(index.at(bx, by, bz));
+      }
   }
-  std::sort(out.begin(), out.end());
-  out.erase(std::unique(out.begin(), out.end()), out.end());
   return out;
 }
 

@@ -16,6 +16,7 @@
 #include "base/log.h"
 #include "base/parallel.h"
 #include "kernel/link.h"
+#include "renderd/index_cache.h"
 #include "renderd/server.h"
 #include "renderd/renderd.h"
 #include "xdr/messages.h"
@@ -111,29 +112,41 @@ void HandleSourceQuery(Server* server, xdr::Connection* c, const xdr::Header& h,
     return;
   }
   const uint32_t id = h.request_id;
-  const auto answer = [server, q, id](xdr::Connection* conn, VolumeStore::Adoption how, double ms) {
+  const auto answer = [server, q, id](xdr::Connection* conn, VolumeStore::Adoption how, double ms, size_t trusted) {
     char what[4200];
+    std::string how_text = "not used in place: not in this host's byte order, or no room";
+    if (how == VolumeStore::Adoption::kHeld) {
+      how_text = trusted == 0 ? "mapped; each block checked against its hash when first named"
+                              : "mapped; " + std::to_string(trusted) + " of " + std::to_string(q->hashes.size()) +
+                                    " blocks as this host's block index of the file says, the others checked against "
+                                    "their hash when first named";
+    }
     std::snprintf(what, sizeof what, "source query %s (%s, %.0f ms)", Quote(q->source.path, 200).c_str(),
-                  how == VolumeStore::Adoption::kHeld ? "mapped; each block checked against its hash when first named"
-                                                      : "not used in place: not in this host's byte order, or no room",
-                  ms);
+                  how_text.c_str(), ms);
     AnswerCacheState(server, conn, id, q->hashes, what);
   };
   const VolumeStore::Adoption how = server->volumes->AdoptFile(*q, file.value());
   // At most kMaxGridBuilds at once (a flood of queries must not fill the workers): beyond, the
   // blocks are read per cell.
   if (how != VolumeStore::Adoption::kNeedsGrid || server->grids_building >= Server::kMaxGridBuilds) {
-    return answer(c, how == VolumeStore::Adoption::kNeedsGrid ? VolumeStore::Adoption::kNo : how, 0);
+    return answer(c, how == VolumeStore::Adoption::kNeedsGrid ? VolumeStore::Adoption::kNo : how, 0, 0);
   }
   ++server->grids_building;
   auto conn = c->shared_from_this();
   const auto t0 = std::chrono::steady_clock::now();
   asio::post(*server->pool, [server, conn, q, mapped = file.value(), answer, t0] {
     auto grid = VolumeStore::FileGrid(*q, *mapped, std::max(1, HardwareThreads()));
-    asio::post(server->io, [server, conn, q, mapped, grid = std::move(grid), answer, t0]() mutable {
+    // This host's record of the file's block hashes (index_cache.h), when it has one: the
+    // blocks it agrees on need no reading to be checked.
+    auto known = grid ? CachedBlockHashes(*mapped, q->source.offset, q->source.big_endian != 0,
+                                          static_cast<ScalarType>(q->scalar_type), q->dims, q->block_side)
+                      : std::nullopt;
+    asio::post(server->io, [server, conn, q, mapped, grid = std::move(grid), known = std::move(known), answer, t0]() mutable {
       --server->grids_building;
       const auto how = grid ? server->volumes->AdoptFile(*q, mapped, std::move(grid)) : VolumeStore::Adoption::kNo;
-      answer(conn.get(), how, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      const size_t trusted = how == VolumeStore::Adoption::kHeld && known ? server->volumes->TrustHashes(*q, *mapped, *known) : 0;
+      answer(conn.get(), how, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count(),
+             trusted);
     });
   });
 }

@@ -421,6 +421,26 @@ VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::sha
   return Adoption::kHeld;
 }
 
+size_t VolumeStore::TrustHashes(const xdr::SourceQuery& q, const MappedFile& file, const std::vector<xdr::BlockHash>& hashes) {
+  if (hashes.size() != q.hashes.size()) return 0;
+  // Every slot of this file's volume (one per list of hashes a client named): a block is checked
+  // when its slot's hash is the host's.
+  const uint8_t* base = file.data() + q.source.offset;
+  for (auto& slot : slots_) {
+    if (slot->base != base || slot->file.get() != &file || slot->hash.size() != hashes.size() ||
+        slot->type != static_cast<ScalarType>(q.scalar_type) || slot->side != q.block_side ||
+        !std::equal(slot->dims, slot->dims + 3, q.dims)) {
+      continue;
+    }
+    for (size_t p = 0; p < hashes.size(); ++p) {
+      if (slot->hash[p] == hashes[p]) slot->verified[p] = 1;
+    }
+  }
+  size_t n = 0;
+  for (size_t p = 0; p < hashes.size(); ++p) n += q.hashes[p] == hashes[p] ? 1 : 0;
+  return n;
+}
+
 // The voxels of cache block p of a slot, x fastest.
 static std::vector<uint8_t> SlotBlock(const VolumeStore::Slot& slot, size_t p) {
   VoxelView view{slot.type, {slot.dims[0], slot.dims[1], slot.dims[2]}, {slot.spacing[0], slot.spacing[1], slot.spacing[2]},

@@ -115,6 +115,10 @@ class VolumeStore {
   // The grid of the file's volume (a pass over its voxels on `threads` threads; any thread), or
   // null when it cannot be used in place.
   static std::shared_ptr<const BlockGrid> FileGrid(const xdr::SourceQuery& query, const MappedFile& file, int threads);
+  // Takes the blocks of the file's slot (AdoptFile's, `file` from the query's offset) whose
+  // query hash equals `hashes`' (this host's own record of the file's, index_cache.h's
+  // CachedBlockHashes) as checked: VerifyFileBlocks need not read them. Returns how many.
+  size_t TrustHashes(const xdr::SourceQuery& query, const MappedFile& file, const std::vector<xdr::BlockHash>& hashes);
   // Checks the blocks of `request` that a file's slot has not checked yet against their hashes
   // (on up to `threads` threads). False when one differs: the slot is dropped. True for other slots.
   bool VerifyFileBlocks(Slot* slot, const xdr::CellRequest& request, int threads);

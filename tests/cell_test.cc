@@ -2,6 +2,9 @@
 // to the local render (DESIGN: "byte-identical ... for every partition").
 #include <catch2/catch.hpp>
 
+#include <cstring>
+#include <limits>
+#include <random>
 #include <set>
 
 #include "renderd/assemble.h"
@@ -359,6 +362,86 @@ TEST_CASE("BlockGrid::Refresh gives Build's values where voxels are known and th
       CHECK(part->min[i] == built->min[i]);
     } else {
       CHECK(part->max[i] == 32767.0f);
+    }
+  }
+}
+
+TEST_CASE("FootprintBlocks lists, ascending and once each, every block some slice rectangle of a footprint meets", "[cell]") {
+  std::mt19937 rng(5);
+  for (int trial = 0; trial < 300; ++trial) {
+    const Dims dims = {1 + static_cast<int64_t>(rng() % 150), 1 + static_cast<int64_t>(rng() % 150),
+                       1 + static_cast<int64_t>(rng() % 150)};
+    BlockIndex index;
+    index.side = trial % 2 ? 32 : 16;
+    for (int a = 0; a < 3; ++a) index.grid[a] = (dims[a] + index.side - 1) / index.side;
+    CellFootprint fp;
+    fp.z0 = static_cast<int64_t>(rng() % static_cast<uint64_t>(dims[2]));
+    fp.z1 = fp.z0 + static_cast<int64_t>(rng() % static_cast<uint64_t>(dims[2] - fp.z0 + 1));
+    std::set<size_t> want;
+    for (int64_t k = fp.z0; k < fp.z1; ++k) {
+      SliceRect r;
+      if (rng() % 5 != 0) {
+        r.x0 = static_cast<int64_t>(rng() % static_cast<uint64_t>(dims[0]));
+        r.x1 = r.x0 + 1 + static_cast<int64_t>(rng() % static_cast<uint64_t>(dims[0] - r.x0));
+        r.y0 = static_cast<int64_t>(rng() % static_cast<uint64_t>(dims[1]));
+        r.y1 = r.y0 + 1 + static_cast<int64_t>(rng() % static_cast<uint64_t>(dims[1] - r.y0));
+        for (int64_t y = r.y0; y < r.y1; ++y)
+          for (int64_t x = r.x0; x < r.x1; ++x) want.insert(index.at(x / index.side, y / index.side, k / index.side));
+      }
+      fp.slices.push_back(r);
+    }
+    const std::vector<size_t> got = FootprintBlocks(fp, index);
+    CHECK(got == std::vector<size_t>(want.begin(), want.end()));
+  }
+}
+
+TEST_CASE("BlockGrid::Build and ComputeRange give each block's and the volume's exact min and max for every type", "[cell]") {
+  // Random voxels over each type's whole range (float: with infinities), shapes with rows
+  // shorter and longer than the vector runs and partial blocks on every axis; each block against
+  // its own loop over the same voxels (Refresh), the range against a plain loop.
+  std::mt19937 rng(11);
+  const Dims shapes[] = {{37, 30, 21}, {70, 9, 5}, {1, 1, 1}, {33, 1, 4}, {64, 8, 9}, {5, 66, 3}};
+  for (ScalarType type : {ScalarType::kU8, ScalarType::kU16, ScalarType::kI16, ScalarType::kF32}) {
+    for (const Dims& d : shapes) {
+      Volume vol;
+      vol.type = type, vol.dims = d;
+      const size_t n = static_cast<size_t>(d[0] * d[1] * d[2]);
+      vol.data.resize(n * ScalarSize(type));
+      double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+      for (size_t i = 0; i < n; ++i) {
+        double v = 0;
+        switch (type) {
+          case ScalarType::kU8: vol.data[i] = static_cast<uint8_t>(rng()), v = vol.data[i]; break;
+          case ScalarType::kU16: {
+            const uint16_t x = static_cast<uint16_t>(rng());
+            std::memcpy(vol.data.data() + 2 * i, &x, 2), v = x;
+            break;
+          }
+          case ScalarType::kI16: {
+            const int16_t x = static_cast<int16_t>(rng());
+            std::memcpy(vol.data.data() + 2 * i, &x, 2), v = x;
+            break;
+          }
+          case ScalarType::kF32: {
+            const float x = rng() % 97 == 0 ? std::numeric_limits<float>::infinity()
+                                            : static_cast<float>(static_cast<int32_t>(rng())) / 1024.0f;
+            std::memcpy(vol.data.data() + 4 * i, &x, 4), v = x;
+            break;
+          }
+        }
+        lo = std::min(lo, v), hi = std::max(hi, v);
+      }
+      const Brick brick = WholeBrick(vol);
+      const auto built = BlockGrid::Build(brick, 2);
+      auto each = BlockGrid::Unknown(brick);
+      each->Refresh(brick, {0, 0, 0}, d, [](const Dims&, const Dims&) { return true; });
+      INFO("type " << ScalarTypeName(type) << ", " << d[0] << "x" << d[1] << "x" << d[2]);
+      CHECK(built->min == each->min);
+      CHECK(built->max == each->max);
+      double rlo = 0, rhi = 0;
+      ComputeRange(ViewOf(vol), &rlo, &rhi, 2);
+      CHECK(rlo == lo);
+      CHECK(rhi == hi);
     }
   }
 }

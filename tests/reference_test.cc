@@ -127,7 +127,9 @@ TEST_CASE("Data by reference: servers with --data-root take the volume from the 
     const std::string log = test::ReadFileBytes(dir.file("a.log")) + test::ReadFileBytes(dir.file("b.log"));
     CHECK_THAT(log, Catch::Contains("reads named files under"));
     if (in_place) {
-      CHECK_THAT(log, Catch::Contains("mapped; each block checked against its hash when first named"));
+      // The servers share this process's cache directory, where the client kept the file's
+      // block index: they take its blocks as checked.
+      CHECK_THAT(log, Catch::Contains("mapped; 18 of 18 blocks as this host's block index of the file says"));
     } else {
       CHECK_THAT(log, Catch::Contains("not used in place") && Catch::Contains("blocks read from its file"));
     }
@@ -293,6 +295,60 @@ xdr::SourceQuery QueryFor(const Volume& v, const xdr::WireSource& source) {
   q.source = source;
   q.hashes = BuildBlockIndex(v, kBlockSide, 1).hashes;
   return q;
+}
+
+TEST_CASE("Data by reference: a server takes as checked the blocks its host's block index of the file agrees on, "
+          "checks the others when first named, and renders the same pixels either way",
+          "[reference][renderd][security][integration]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  const uint64_t size = std::filesystem::file_size(path);
+  const uint64_t offset = size - volume.data.size();
+  const char* saved = std::getenv("XDG_CACHE_HOME");
+  const std::string before = saved ? saved : "";
+  // Server a keeps its cache where the client does (one host, one user); b elsewhere, empty.
+  ::setenv("XDG_CACHE_HOME", dir.file("cache-b").c_str(), 1);
+  Process a, b;
+  const std::string sb = StartServer(&b, dir, "b", {"--data-root", dir.file("data")});
+  ::setenv("XDG_CACHE_HOME", dir.file("cache").c_str(), 1);
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+  {
+    // A client whose hash of block 4 is not the file's, after the client's index was kept: the
+    // other 17 are taken as checked, block 4 is read and checked when named, and refused.
+    auto mapped = MappedVolume::Open(path);
+    REQUIRE(mapped.ok());
+    REQUIRE(MappedBlockIndex(*mapped.value(), kBlockSide, 1).hashes == BuildBlockIndex(volume, kBlockSide, 1).hashes);
+    Peer peer(test::PortOf(sa));
+    xdr::SourceQuery q = QueryFor(volume, {path, size, offset, 0});
+    q.hashes[4][0] ^= 1;
+    CHECK(peer.AskBody(xdr::EncodeSourceQuery(q, 2), 2).code == 0);
+    xdr::CellRequest m = ByFile(volume, {path, size, offset, 0});
+    for (auto& blk : m.blocks) {
+      if (blk.bx + 3 * (blk.by + 3 * blk.bz) == 4) blk.hash = q.hashes[4], blk.has_data = 0;
+    }
+    const xdr::Error e = peer.Ask(m, 3);
+    CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kNoSource));
+    CHECK_THAT(e.text, Catch::Contains("a block differs here from the client's copy"));
+  }
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("mapped; 17 of 18 blocks as this host's block index"));
+  // A real client on both: the same pixels as the local render, frame after frame.
+  DistributedOptions opt;
+  opt.servers = {sa, sb};
+  opt.cell_size = 16;
+  auto mapped = MappedVolume::Open(path);
+  REQUIRE(mapped.ok());
+  Coordinator coordinator(opt);
+  for (int f = 0; f < 2; ++f) {
+    DistributedStats stats;
+    CheckRendersAsLocal(&coordinator, mapped.value(), volume, Scene(20 + 3 * f), &stats);
+    CHECK(stats.servers_mapped == 2u);
+    CHECK(stats.blocks_sent == 0);
+  }
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("mapped; 18 of 18 blocks as this host's block index"));
+  CHECK_THAT(test::ReadFileBytes(dir.file("b.log")), Catch::Contains("mapped; each block checked against its hash when first named"));
+  if (saved) ::setenv("XDG_CACHE_HOME", before.c_str(), 1);
+  else ::unsetenv("XDG_CACHE_HOME");
 }
 
 TEST_CASE("renderd checks each block of a mapped file against its hash before a cell reads it; one that differs "

@@ -26,6 +26,7 @@
 
 #include "base/parallel.h"
 #include "volume/cast_batch.h"
+#include "volume/minmax_inl.h"
 #include "volume/record_access_inl.h"
 #include "volume/render.h"
 
@@ -630,7 +631,10 @@ struct Renderer::Impl {
 namespace {
 
 // Min/max of the voxels [bB, bB+B] (one voxel of apron on the high side) of every block, for the
-// blocks of one z-slab `bz`: first per row over x, then over the rows of each block.
+// blocks of one z-slab `bz`. Integers: per row of blocks, the column-wise min/max over its rows
+// (y in [by*B, by*B+B], z in the slab's), vectorised along x, then over each block's columns.
+// Floats: first per row over x, then over the rows of each block, in that order (with NaNs the
+// result depends on the order; this is the order it always had).
 template <typename T>
 void BlockMinMax(const Brick& b, BlockGrid* g, int64_t bz) {
   const T* data = static_cast<const T*>(b.data);
@@ -638,6 +642,31 @@ void BlockMinMax(const Brick& b, BlockGrid* g, int64_t bz) {
   const int64_t gx = g->blocks[0], gy = g->blocks[1];
   constexpr int B = BlockGrid::kBlock;
   const int64_t z0 = bz * B, z1 = std::min(nz - 1, bz * B + B);
+  if constexpr (std::is_integral_v<T>) {
+    std::vector<T> cmin(static_cast<size_t>(nx)), cmax(static_cast<size_t>(nx));
+    for (int64_t by = 0; by < gy; ++by) {
+      const int64_t y0 = by * B, y_end = std::min(ny - 1, by * B + B);
+      const T* first = data + (z0 * ny + y0) * nx;
+      std::copy(first, first + nx, cmin.begin());
+      std::copy(first, first + nx, cmax.begin());
+      for (int64_t z = z0; z <= z1; ++z)
+        for (int64_t y = y0; y <= y_end; ++y) {
+          if (z != z0 || y != y0) minmax::Columns(data + (z * ny + y) * nx, static_cast<size_t>(nx), cmin.data(), cmax.data());
+        }
+      for (int64_t bx = 0; bx < gx; ++bx) {
+        const int64_t x_end = std::min(nx - 1, bx * B + B);
+        T mn = cmin[static_cast<size_t>(bx * B)], mx = cmax[static_cast<size_t>(bx * B)];
+        for (int64_t x = bx * B + 1; x <= x_end; ++x) {
+          mn = std::min(mn, cmin[static_cast<size_t>(x)]);
+          mx = std::max(mx, cmax[static_cast<size_t>(x)]);
+        }
+        const size_t i = static_cast<size_t>((bz * gy + by) * gx + bx);
+        g->min[i] = static_cast<float>(mn);
+        g->max[i] = static_cast<float>(mx);
+      }
+    }
+    return;
+  }
   // Row pass: per (z, y) row and block column, the min/max over x in [bx*B, bx*B+B].
   const int64_t rows = (z1 - z0 + 1) * ny;
   std::vector<T> rmin(static_cast<size_t>(rows * gx)), rmax(static_cast<size_t>(rows * gx));

@@ -2,16 +2,18 @@
 #include <algorithm>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 #include <vector>
 
 #include "base/parallel.h"
+#include "volume/minmax_inl.h"
 #include "volume/volume.h"
 
 namespace shastra {
 
 namespace {
 
-// std::min and std::max in voxel order, per chunk (swapped into the host's order first), the
+// std::min and std::max (for floats in voxel order) per chunk (swapped into the host's order first), the
 // chunks combined in order.
 template <typename T>
 void ViewRange(const VoxelView& v, double* lo, double* hi, int threads) {
@@ -30,7 +32,11 @@ void ViewRange(const VoxelView& v, double* lo, double* hi, int threads) {
       SwapBytes(v.type, reinterpret_cast<uint8_t*>(host.data()), host.size());
       p = host.data();
     }
-    for (uint64_t i = 0; i < last - first; ++i) mn = std::min(mn, p[i]), mx = std::max(mx, p[i]);
+    if constexpr (std::is_integral_v<T>) {
+      minmax::Reduce(p, static_cast<size_t>(last - first), &mn, &mx);
+    } else {
+      for (uint64_t i = 0; i < last - first; ++i) mn = std::min(mn, p[i]), mx = std::max(mx, p[i]);
+    }
     mins[static_cast<size_t>(c)] = mn, maxs[static_cast<size_t>(c)] = mx;
   });
   T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
