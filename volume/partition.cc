@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <limits>
 
 namespace shastra {
 
@@ -69,6 +70,7 @@ class SlabBounds {
           q.det = Dot(a, q.bc);
           if (std::fabs(q.det) < 1e-12) continue;
           q.ca = Cross(c, a), q.ab = Cross(a, b);
+          Reach(&q);
           pairs_.push_back(q);
         }
       }
@@ -91,6 +93,7 @@ class SlabBounds {
     }
     for (const Pair& q : pairs_) {
       const double bk = z[q.side].b;
+      if (bk < q.bk_lo || bk > q.bk_hi) continue;  // the edge meets this z plane outside the fixed constraints
       Vec3 p;
       for (int t = 0; t < 3; ++t) p[t] = (fixed_[q.i].b * q.bc[t] + fixed_[q.j].b * q.ca[t] + bk * q.ab[t]) / q.det;
       if (Inside(p, fixed_.data(), fixed_.size()) && Inside(p, z, 2)) add(p);
@@ -107,7 +110,28 @@ class SlabBounds {
     int side;
     Vec3 bc, ca, ab;
     double det;
+    // The z plane's b for which the vertex can satisfy the fixed constraints: outside, Bound
+    // skips the pair without solving (widened so that rounding never skips a vertex it keeps).
+    double bk_lo = -std::numeric_limits<double>::infinity(), bk_hi = std::numeric_limits<double>::infinity();
   };
+  // The vertex moves along the edge of planes i and j as the z plane's b does: p = p0 + b d.
+  // Each fixed constraint that is not (nearly) parallel to the edge bounds b on one side.
+  void Reach(Pair* q) const {
+    Vec3 p0, d;
+    for (int t = 0; t < 3; ++t) {
+      p0[t] = (fixed_[q->i].b * q->bc[t] + fixed_[q->j].b * q->ca[t]) / q->det;
+      d[t] = q->ab[t] / q->det;
+    }
+    const double dlen = std::sqrt(Dot(d, d));
+    for (const HalfSpace& h : fixed_) {
+      const double sl = Dot(h.a, d);
+      if (std::fabs(sl) <= 1e-6 * std::sqrt(Dot(h.a, h.a)) * dlen) continue;  // parallel: no bound taken
+      const double c = Dot(h.a, p0) - h.b - 1e-7 * (1 + std::fabs(h.b));
+      const double at = -c / sl, margin = 0.5 + 1e-6 * std::fabs(at);
+      if (sl > 0) q->bk_hi = std::min(q->bk_hi, at + margin);
+      else q->bk_lo = std::max(q->bk_lo, at - margin);
+    }
+  }
   // The vertex of three planes by Cramer's rule (false when they do not meet in one point):
   // p = (bi (b x c) + bj (c x a) + bk (a x b)) / det.
   static bool Solve(const HalfSpace& hi, const HalfSpace& hj, const HalfSpace& hk, Vec3* p) {
