@@ -27,7 +27,7 @@ WERROR   := $(if $(filter true,$(CI)),-Werror,)
 override CXXFLAGS += -std=c++20 $(OPT) -Wall -Wextra $(WERROR) -ffp-contract=off -pthread \
   -I. -I/usr/include/tirpc -I/usr/include/nifti -I/usr/include/gdcm-3.0 -MMD -MP
 LDLIBS   := -ltirpc -lzstd -lssl -lcrypto -lpng -lz -lnifti2 -lznz -lgdcmMSFF -lgdcmDSED -lgdcmDICT -lgdcmIOD -lgdcmCommon \
-  -lboost_serialization -lXm -lXt -lXext -lX11 -lOSMesa -pthread
+  -lboost_serialization -lXm -lXt -lXext -lX11 -pthread
 
 LIB_DIRS := base volume xs xdr renderd kernel session poly poly/gui tools
 LIB_SRCS := $(wildcard $(addsuffix /*.cc,$(LIB_DIRS)))

@@ -1,12 +1,55 @@
 // XS's OSMesa backend (xs/xs.h: RenderMesh): meshes drawn off screen with the ray caster's camera.
+// libOSMesa is loaded when the first mesh is drawn, not linked: it brings LLVM (llvmpipe), 45 MB
+// resident in every process that maps it, and only POLY's iso surfaces use it — the daemons and
+// the other tools never do.
 #include <GL/gl.h>
 #include <GL/osmesa.h>
+#include <dlfcn.h>
 
 #include <mutex>
+#include <string>
 
 #include "xs/xs.h"
 
 namespace shastra::xs {
+
+namespace {
+
+#define SHASTRA_OSMESA_FUNCTIONS(X) \
+  X(OSMesaCreateContextExt) X(OSMesaMakeCurrent) X(glViewport) X(glClearColor) X(glClearDepth) X(glClear) X(glMatrixMode) X(glLoadIdentity) X(glOrtho) X(glFrustum) X(glLightfv) X(glLightModeli) X(glMultMatrixd) X(glTranslated) X(glEnable) X(glColorMaterial) X(glEnableClientState) X(glVertexPointer) X(glNormalPointer) X(glDrawElements) X(glFinish) X(glReadPixels) X(glColor3ub)
+
+// The entry points, from the library (none when it cannot be loaded: `error` says why).
+struct OsMesa {
+#define SHASTRA_OSMESA_POINTER(name) decltype(&::name) name = nullptr;
+  SHASTRA_OSMESA_FUNCTIONS(SHASTRA_OSMESA_POINTER)
+#undef SHASTRA_OSMESA_POINTER
+  std::string error;
+};
+
+const OsMesa& Api() {
+  static const OsMesa api = [] {
+    OsMesa a;
+    void* lib = nullptr;
+    for (const char* name : {"libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so"}) {
+      if ((lib = ::dlopen(name, RTLD_NOW | RTLD_LOCAL)) != nullptr) break;
+    }
+    if (!lib) {
+      const char* why = ::dlerror();
+      a.error = std::string("xs: cannot load libOSMesa (") + (why ? why : "not found") +
+                "); install libosmesa6 (scripts/deps.sh) to draw iso surfaces";
+      return a;
+    }
+#define SHASTRA_OSMESA_LOAD(name)                                                   \
+    a.name = reinterpret_cast<decltype(a.name)>(::dlsym(lib, #name));               \
+    if (!a.name && a.error.empty()) a.error = "xs: libOSMesa has no " #name "; reinstall libosmesa6 (scripts/deps.sh)";
+    SHASTRA_OSMESA_FUNCTIONS(SHASTRA_OSMESA_LOAD)
+#undef SHASTRA_OSMESA_LOAD
+    return a;  // the library stays loaded for the process
+  }();
+  return api;
+}
+
+}  // namespace
 
 Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector<float>& normals,
                           const std::vector<uint32_t>& indices, const MeshCamera& cam, const uint8_t rgb[3],
@@ -24,52 +67,54 @@ Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector
   static std::mutex mu;
   static OSMesaContext ctx = nullptr;
   std::lock_guard<std::mutex> lock(mu);
-  if (!ctx) ctx = OSMesaCreateContextExt(OSMESA_RGBA, 24, 0, 0, nullptr);
+  const OsMesa& gl = Api();
+  if (!gl.error.empty()) return Unavailable(gl.error);
+  if (!ctx) ctx = gl.OSMesaCreateContextExt(OSMESA_RGBA, 24, 0, 0, nullptr);
   if (!ctx) return Internal("xs: OSMesa could not create a GL context (libosmesa6 missing or broken? run scripts/deps.sh)");
   std::vector<uint8_t> buffer(static_cast<size_t>(cam.width) * cam.height * 4);
-  if (!OSMesaMakeCurrent(ctx, buffer.data(), GL_UNSIGNED_BYTE, cam.width, cam.height)) {
+  if (!gl.OSMesaMakeCurrent(ctx, buffer.data(), GL_UNSIGNED_BYTE, cam.width, cam.height)) {
     return Internal("xs: OSMesa could not bind a " + std::to_string(cam.width) + "x" + std::to_string(cam.height) + " image (out of memory?); try a smaller view");
   }
-  glViewport(0, 0, cam.width, cam.height);
-  glClearColor(background[0] / 255.0f, background[1] / 255.0f, background[2] / 255.0f, 1);
-  glClearDepth(1);
-  glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
-  glMatrixMode(GL_PROJECTION);
-  glLoadIdentity();
+  gl.glViewport(0, 0, cam.width, cam.height);
+  gl.glClearColor(background[0] / 255.0f, background[1] / 255.0f, background[2] / 255.0f, 1);
+  gl.glClearDepth(1);
+  gl.glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
+  gl.glMatrixMode(GL_PROJECTION);
+  gl.glLoadIdentity();
   const double n = cam.near, f = cam.far;
   if (cam.orthographic) {
-    glOrtho(-cam.half_width, cam.half_width, -cam.half_height, cam.half_height, n, f);
+    gl.glOrtho(-cam.half_width, cam.half_width, -cam.half_height, cam.half_height, n, f);
   } else {
-    glFrustum(-cam.half_width * n, cam.half_width * n, -cam.half_height * n, cam.half_height * n, n, f);
+    gl.glFrustum(-cam.half_width * n, cam.half_width * n, -cam.half_height * n, cam.half_height * n, n, f);
   }
-  glMatrixMode(GL_MODELVIEW);
-  glLoadIdentity();
+  gl.glMatrixMode(GL_MODELVIEW);
+  gl.glLoadIdentity();
   // A headlight at the eye, set before the view transform (eye coordinates).
   const GLfloat light_pos[4] = {0, 0, 0, 1}, white[4] = {0.9f, 0.9f, 0.9f, 1}, ambient[4] = {0.2f, 0.2f, 0.2f, 1};
-  glLightfv(GL_LIGHT0, GL_POSITION, light_pos);
-  glLightfv(GL_LIGHT0, GL_DIFFUSE, white);
-  glLightfv(GL_LIGHT0, GL_AMBIENT, ambient);
-  glLightModeli(GL_LIGHT_MODEL_TWO_SIDE, GL_TRUE);
+  gl.glLightfv(GL_LIGHT0, GL_POSITION, light_pos);
+  gl.glLightfv(GL_LIGHT0, GL_DIFFUSE, white);
+  gl.glLightfv(GL_LIGHT0, GL_AMBIENT, ambient);
+  gl.glLightModeli(GL_LIGHT_MODEL_TWO_SIDE, GL_TRUE);
   // The view: rows right, up, -forward; then the eye to the origin.
   const GLdouble m[16] = {cam.right[0], cam.up[0], -cam.forward[0], 0, cam.right[1], cam.up[1], -cam.forward[1], 0,
                           cam.right[2], cam.up[2], -cam.forward[2], 0, 0, 0, 0, 1};
-  glMultMatrixd(m);
-  glTranslated(-cam.eye[0], -cam.eye[1], -cam.eye[2]);
-  glEnable(GL_DEPTH_TEST);
-  glEnable(GL_LIGHTING);
-  glEnable(GL_LIGHT0);
-  glEnable(GL_NORMALIZE);
-  glEnable(GL_COLOR_MATERIAL);
-  glColorMaterial(GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE);
-  glColor3ub(rgb[0], rgb[1], rgb[2]);
-  glEnableClientState(GL_VERTEX_ARRAY);
-  glEnableClientState(GL_NORMAL_ARRAY);
-  glVertexPointer(3, GL_FLOAT, 0, positions.data());
-  glNormalPointer(GL_FLOAT, 0, normals.data());
-  glDrawElements(GL_TRIANGLES, static_cast<GLsizei>(indices.size()), GL_UNSIGNED_INT, indices.data());
-  glFinish();
+  gl.glMultMatrixd(m);
+  gl.glTranslated(-cam.eye[0], -cam.eye[1], -cam.eye[2]);
+  gl.glEnable(GL_DEPTH_TEST);
+  gl.glEnable(GL_LIGHTING);
+  gl.glEnable(GL_LIGHT0);
+  gl.glEnable(GL_NORMALIZE);
+  gl.glEnable(GL_COLOR_MATERIAL);
+  gl.glColorMaterial(GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE);
+  gl.glColor3ub(rgb[0], rgb[1], rgb[2]);
+  gl.glEnableClientState(GL_VERTEX_ARRAY);
+  gl.glEnableClientState(GL_NORMAL_ARRAY);
+  gl.glVertexPointer(3, GL_FLOAT, 0, positions.data());
+  gl.glNormalPointer(GL_FLOAT, 0, normals.data());
+  gl.glDrawElements(GL_TRIANGLES, static_cast<GLsizei>(indices.size()), GL_UNSIGNED_INT, indices.data());
+  gl.glFinish();
   std::vector<GLfloat> depth(static_cast<size_t>(cam.width) * cam.height);
-  glReadPixels(0, 0, cam.width, cam.height, GL_DEPTH_COMPONENT, GL_FLOAT, depth.data());
+  gl.glReadPixels(0, 0, cam.width, cam.height, GL_DEPTH_COMPONENT, GL_FLOAT, depth.data());
   // GL's rows run bottom up; the canvas's top down.
   Canvas c(cam.width, cam.height);
   c.depth.assign(static_cast<size_t>(cam.width) * cam.height, kNoDepth);
