@@ -541,6 +541,8 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const MappedVolume> ma
     const auto t0 = std::chrono::steady_clock::now();
     im.index = MappedBlockIndex(*im.mapped, kBlockSide, HardwareThreads(), &im.index_cached);
     im.index_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    // Hashing read the whole file: its pages go back (blocks a server cannot read are read again).
+    if (!im.index_cached) im.mapped->file().Release(0, im.mapped->file().size());
   }
   return im.RenderFrame(settings, stats, progress);
 }

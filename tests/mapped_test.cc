@@ -298,6 +298,29 @@ TEST_CASE("LocateVoxels maps WriteNrrd's raw output of every type, attached and 
   CheckMapsAsRead(dir.file("head.nrrd"));
 }
 
+TEST_CASE("A mapped volume's range, read slab by slab and given back, is ComputeRange's of its voxels", "[mapped]") {
+  TempDir dir;
+  for (ScalarType type : kTypes) {
+    INFO(ScalarTypeName(type));
+    const Volume v = Pattern(type);
+    const std::string path = dir.file(std::string("r-") + ScalarTypeName(type) + ".nrrd");
+    REQUIRE(WriteNrrd(v, path, /*gzip=*/false).ok());
+    auto mapped = MappedVolume::Open(path);
+    REQUIRE(mapped.ok());
+    double want_lo = 0, want_hi = 0;
+    ComputeRange(v, &want_lo, &want_hi);
+    const uint64_t slice = static_cast<uint64_t>(v.dims[0] * v.dims[1]) * ScalarSize(type);
+    for (uint64_t slab : {uint64_t{1}, slice, 3 * slice, uint64_t{64} << 20}) {
+      double lo = 1, hi = -1;
+      mapped.value()->Range(&lo, &hi, 2, slab);
+      CHECK(lo == want_lo);
+      CHECK(hi == want_hi);
+    }
+    // Its pages given back, the voxels read again are the same.
+    CHECK(mapped.value()->Load().value().data == v.data);
+  }
+}
+
 TEST_CASE("LocateVoxels maps raw NRRD in both byte orders, with byte skip, byte skip -1 and line skip", "[mapped]") {
   TempDir dir;
   for (ScalarType type : kTypes) {

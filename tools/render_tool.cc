@@ -90,7 +90,9 @@ Camera FrameCamera(const std::vector<double>& pan, const VoxelView& vol, Camera 
   return pan.empty() ? orbit : PanCamera(orbit, vol.dims, vol.spacing, pan[0], pan[1]);
 }
 
-Status Settings(const ParsedArgs& args, const VoxelView& vol, RenderSettings* s, std::string* tf_note) {
+// `lo`..`hi`: the voxels' value range (what the transfer function's presets are placed by).
+Status Settings(const ParsedArgs& args, const VoxelView& vol, double lo, double hi, RenderSettings* s,
+                std::string* tf_note) {
   auto size = ParseSize("--size", args.get("size", "512x512"), 2);
   if (!size.ok()) return size.status();
   s->width = static_cast<int>(size.value()[0]);
@@ -99,7 +101,7 @@ Status Settings(const ParsedArgs& args, const VoxelView& vol, RenderSettings* s,
   // value in turn, or the default; --pan moves each frame's camera (FrameCamera).
   ViewContext ctx;
   ctx.dims = vol.dims, ctx.spacing = vol.spacing;
-  ComputeRange(vol, &ctx.tf.data_min, &ctx.tf.data_max, HardwareThreads());
+  ctx.tf.data_min = lo, ctx.tf.data_max = hi;
   if (args.has("hu-offset")) {
     auto o = args.Double("hu-offset", 0);
     if (!o.ok()) return o.status();
@@ -397,7 +399,10 @@ int RunRender(int argc, char** argv) {
 
   RenderSettings settings;
   std::string tf_note;
-  Status st = Settings(args, view, &settings, &tf_note);
+  double lo = 0, hi = 0;
+  if (mapped) mapped->Range(&lo, &hi, HardwareThreads());  // a pass that leaves no page of it resident
+  else ComputeRange(view, &lo, &hi, HardwareThreads());
+  Status st = Settings(args, view, lo, hi, &settings, &tf_note);
   if (!st.ok()) return Fail("render", st);
   // Applied per frame (FrameCamera), after --rotate has turned the orbit.
   std::vector<double> pan;

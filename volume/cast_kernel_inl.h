@@ -418,14 +418,22 @@ void DirectKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out)
     const int32_t beyond[8] = {-sy, 2 * sy, sz - sy, sz + 2 * sy, -sz, sy - sz, 2 * sz, sy + 2 * sz};
     Diff<T> e[8][2];  // row b's voxels x0 and x1
     if constexpr (sizeof(T) == 2) {
+#if defined(__AVX2__)
+      const __m256i ob2 = reinterpret_cast<__m256i>(ov + ov);  // byte offsets of the lanes' x0
+#endif
       for (int b = 0; b < 8; ++b) {
         const char* r = reinterpret_cast<const char*>(data + beyond[b]);
+#if defined(__AVX2__)
+        // The same four bytes a lane as the loads below, in one gather.
+        const VI dw = reinterpret_cast<VI>(_mm256_i32gather_epi32(reinterpret_cast<const int*>(r), ob2, 1));
+#else
         auto at = [&](int i) SHASTRA_KINLINE_LAMBDA {
           int32_t w;
           std::memcpy(&w, r + 2 * o[i], sizeof w);
           return w;
         };
         const VI dw = {at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7)};
+#endif
         if constexpr (std::is_signed_v<T>) {
           e[b][0] = (dw << 16) >> 16, e[b][1] = dw >> 16;
         } else {

@@ -139,4 +139,24 @@ Result<Volume> MappedVolume::Load() const {
   return volume;
 }
 
+void MappedVolume::Range(double* lo, double* hi, int threads, uint64_t slab_bytes) const {
+  const Volume& g = geometry_;
+  const uint64_t slice = static_cast<uint64_t>(g.dims[0] * g.dims[1]) * ScalarSize(g.type);
+  const int64_t slab = std::max<int64_t>(1, static_cast<int64_t>(slab_bytes / std::max<uint64_t>(1, slice)));
+  bool first = true;
+  *lo = *hi = 0;
+  for (int64_t z0 = 0; z0 < g.dims[2]; z0 += slab) {
+    const int64_t nz = std::min(slab, g.dims[2] - z0);
+    VoxelView part = ViewOf(*this);
+    part.dims[2] = nz;
+    part.data = voxels() + static_cast<uint64_t>(z0) * slice;
+    double a = 0, b = 0;
+    ComputeRange(part, &a, &b, threads);
+    if (first || a < *lo) *lo = a;
+    if (first || b > *hi) *hi = b;
+    first = false;
+    file_->Release(layout_.offset + static_cast<uint64_t>(z0) * slice, static_cast<uint64_t>(nz) * slice);
+  }
+}
+
 }  // namespace shastra

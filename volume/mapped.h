@@ -92,6 +92,9 @@ class MappedVolume {
   const MappedFile& file() const { return *file_; }
   // An in-memory copy (in the host's byte order), for what needs the whole volume.
   Result<Volume> Load() const;
+  // ComputeRange of its voxels, read slab by slab (of about slab_bytes) with each slab's pages
+  // given back once read: a pass over a big file leaves none of it resident.
+  void Range(double* lo, double* hi, int threads, uint64_t slab_bytes = uint64_t{64} << 20) const;
 
  private:
   MappedVolume() = default;
