@@ -72,6 +72,18 @@ class Daemon {
   const std::string& address() const { return address_; }  // "" when it did not start
   // CPU seconds (user + system) it has used so far.
   double CpuSeconds() const { return ReadTaskCpu(pid_, "").total(); }
+  // Its peak resident set so far (VmHWM, kB; 0 when gone).
+  long PeakRssKb() const {
+    FILE* f = std::fopen(("/proc/" + std::to_string(pid_) + "/status").c_str(), "r");
+    if (!f) return 0;
+    char line[256];
+    long kb = 0;
+    while (std::fgets(line, sizeof line, f)) {
+      if (std::sscanf(line, "VmHWM: %ld", &kb) == 1) break;
+    }
+    std::fclose(f);
+    return kb;
+  }
 
  private:
   pid_t pid_ = -1;

@@ -4,9 +4,12 @@
 
 #include "base/parallel.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
 #include <bit>
+#include <cstdio>
 #include <cstring>
 #include <new>
 #include <stdexcept>
@@ -457,6 +460,27 @@ static bool FileBlockMatches(const VolumeStore::Slot& slot, size_t p) {
   return HashBlock(slot.type, ext, block.data(), block.size()) == slot.hash[p];
 }
 
+// The file-backed pages this process has mapped (/proc/self/statm's third field), in bytes.
+static uint64_t ResidentFileBytes() {
+  FILE* f = std::fopen("/proc/self/statm", "r");
+  if (!f) return 0;
+  unsigned long long size = 0, resident = 0, shared = 0;
+  const int n = std::fscanf(f, "%llu %llu %llu", &size, &resident, &shared);
+  std::fclose(f);
+  return n == 3 ? shared * static_cast<uint64_t>(::sysconf(_SC_PAGESIZE)) : 0;
+}
+
+// After a cell cast from a file's slot: when this process has more file pages mapped than a
+// third of the volume, the volume's are all given back, and the next cells fault in again what
+// their rays read. The kernel maps whole page-cache folios around each voxel read (a file
+// written just before comes in folios of up to 2 MB), so what a server maps can exceed what its
+// rays touch many times over; this bounds it. Safe while other cells read (they fault back in).
+static void TrimFilePages(const VolumeStore::Slot& slot) {
+  const uint64_t bytes = static_cast<uint64_t>(slot.dims[0] * slot.dims[1] * slot.dims[2]) * ScalarSize(slot.type);
+  if (ResidentFileBytes() <= bytes / 3) return;
+  slot.file->Release(static_cast<uint64_t>(slot.base - slot.file->data()), bytes);
+}
+
 bool VolumeStore::VerifyFileBlocks(Slot* slot, const xdr::CellRequest& m, int threads) {
   if (!slot->base) return true;
   std::vector<size_t> todo;
@@ -824,7 +848,9 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
       std::lock_guard<std::mutex> lock(p.slot->mu);
       p.slot->last = r;
     }
-    return CastCell(*r, m, threads);
+    auto cast = CastCell(*r, m, threads);
+    if (p.slot->file) TrimFilePages(*p.slot);
+    return cast;
   }
   if (m.mode != 0) {
     // Copy each block's part inside the box; box voxels no block covers are never read.

@@ -1,0 +1,202 @@
+// bench/reference_bench.cc — big volumes named by their file (data by reference) on render servers.
+//
+// The paper's "Freddy" size, a 512x512x920 u16 Shepp-Logan phantom (460 MiB), written as raw NRRD
+// to a temporary directory, rendered to 512x512 (trilinear, gradient shading, ct-bone, camera 10
+// degrees above the horizon) for 6 frames turning 3 degrees: locally on every core (records, as
+// `shastra render` does), then on two fresh `renderd --threads 1 --data-root DIR` ($SHASTRA_BIN,
+// default ./shastra) that read the file themselves — once with the client's block index of the
+// file where the servers look for it (one user on one host), once with the servers' cache
+// directory empty (each block hashed when first named). Every distributed frame is compared byte
+// for byte with the local one. Reported: the first frame and the median of the later ones, their
+// ratios to local, and each server's peak RSS against the volume's size. The targets on
+// this machine: frame 0 <= 3x local's, later frames <= 1.3x, peak RSS <= 0.75x.
+//
+// The client's block index of the file is made before the servers start (a user rendering a file
+// again has it; the first time costs a pass of SHA-256, reported on its own line).
+//
+// Usage: reference_bench [--frames N] [--depth Z] [--elevation DEG]   (Z slices instead of 920)
+#include <signal.h>
+#include <stdlib.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "bench/daemon.h"
+#include "renderd/client.h"
+#include "renderd/index_cache.h"
+#include "volume/mapped.h"
+#include "volume/render.h"
+#include "volume/volume.h"
+
+namespace shastra {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Ms(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); }
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
+double g_elevation = 10;
+
+RenderSettings View(double lo, double hi, double azimuth) {
+  RenderSettings s;
+  s.width = s.height = 512;
+  s.camera.azimuth = azimuth;
+  s.camera.elevation = g_elevation;
+  TfContext ctx;
+  ctx.data_min = lo, ctx.data_max = hi;
+  s.tf = ResolveTransferFunction("ct-bone", ctx).value();
+  return s;
+}
+
+struct Row {
+  std::string name;
+  double first_ms = 0, later_ms = 0;
+  long rss_kb[2] = {0, 0};
+  bool identical = true;
+};
+
+int Main(int argc, char** argv) {
+  int frames = 6;
+  int64_t depth = 920;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--frames" && i + 1 < argc) frames = std::max(2, std::atoi(argv[++i]));
+    else if (a == "--depth" && i + 1 < argc) depth = std::max(8, std::atoi(argv[++i]));
+    else if (a == "--elevation" && i + 1 < argc) g_elevation = std::atof(argv[++i]);
+    else {
+      std::fprintf(stderr, "usage: reference_bench [--frames N] [--depth Z] [--elevation DEG]\n");
+      return a == "--help" ? 0 : 2;
+    }
+  }
+  ::signal(SIGPIPE, SIG_IGN);
+  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  const fs::path dir = fs::temp_directory_path() / ("reference_bench." + std::to_string(::getpid()));
+  fs::create_directories(dir / "data", ec);
+  fs::create_directories(dir / "empty-cache", ec);
+  const std::string path = (dir / "data" / "freddy.nrrd").string();
+  struct Cleanup {
+    fs::path d;
+    ~Cleanup() {
+      std::error_code e;
+      fs::remove_all(d, e);
+    }
+  } cleanup{dir};
+  // The client's (and the first servers') cache of block indexes: this run's own.
+  ::setenv("XDG_CACHE_HOME", (dir / "cache").c_str(), 1);
+  std::vector<std::vector<uint8_t>> reference;
+  Row local;
+  double lo = 0, hi = 0;
+  uint64_t volume_bytes = 0;
+  {
+    auto phantom = MakePhantom(PhantomKind::kSheppLogan, {512, 512, depth}, ScalarType::kU16);
+    if (!phantom.ok() || !WriteNrrd(phantom.value(), path, /*gzip=*/false).ok()) {
+      std::fprintf(stderr, "reference_bench: cannot write %s\n", path.c_str());
+      return 1;
+    }
+    const Volume& v = phantom.value();
+    volume_bytes = v.data.size();
+    ComputeRange(v, &lo, &hi);
+    std::printf("reference_bench: 512x512x%lld u16 phantom (%.0f MiB) -> 512x512, trilinear, gradient, ct-bone, "
+                "elevation %g, %d frames turning 3 deg; local on %d threads\n\n",
+                static_cast<long long>(depth), volume_bytes / 1048576.0, g_elevation, frames, cores);
+    // Local, as shastra render: the grid and records made before the first frame, reported apart.
+    const Brick brick = WholeBrick(v);
+    const auto t0 = Clock::now();
+    auto grid = BlockGrid::Build(brick, cores);
+    auto records = GradientVolume::Build(brick, cores);
+    const double prep_ms = Ms(t0, Clock::now());
+    std::unique_ptr<Renderer> previous;
+    std::vector<double> later;
+    for (int f = 0; f < frames; ++f) {
+      const auto t = Clock::now();
+      auto r = Renderer::Create(brick, View(lo, hi, 3.0 * f), grid, previous.get(), records);
+      if (!r.ok()) return 1;
+      RenderedImage img = r.value()->Render({0, 0, 512, 512}, cores);
+      const double ms = Ms(t, Clock::now());
+      if (f == 0) local.first_ms = ms;
+      else later.push_back(ms);
+      reference.push_back(std::move(img.rgba));
+      previous = std::move(r.value());
+    }
+    local.later_ms = Median(later);
+    local.name = "local-t" + std::to_string(cores) + " (grid+records " + std::to_string(static_cast<int>(prep_ms)) + " ms before)";
+  }
+  {
+    auto mapped = MappedVolume::Open(path);
+    if (!mapped.ok()) return 1;
+    const auto t = Clock::now();
+    MappedBlockIndex(*mapped.value(), kBlockSide, cores);
+    std::printf("the client's block index of the file (SHA-256 of every block, once; kept): %.0f ms\n\n", Ms(t, Clock::now()));
+  }
+  std::vector<Row> rows;
+  int rc = 0;
+  for (const bool host_index : {true, false}) {
+    Row row;
+    row.name = host_index ? "2srv-t1, host index" : "2srv-t1, no host index";
+    if (!host_index) ::setenv("XDG_CACHE_HOME", (dir / "empty-cache").c_str(), 1);
+    bench::Daemon a({"renderd", "--listen", "127.0.0.1:0", "--threads", "1", "--data-root", (dir / "data").string()});
+    bench::Daemon b({"renderd", "--listen", "127.0.0.1:0", "--threads", "1", "--data-root", (dir / "data").string()});
+    ::setenv("XDG_CACHE_HOME", (dir / "cache").c_str(), 1);
+    if (a.address().empty() || b.address().empty()) {
+      std::fprintf(stderr, "reference_bench: renderd did not start (is ./shastra built? set SHASTRA_BIN)\n");
+      return 1;
+    }
+    auto mapped = MappedVolume::Open(path);
+    if (!mapped.ok()) {
+      std::fprintf(stderr, "reference_bench: %s\n", mapped.status().message().c_str());
+      return 1;
+    }
+    DistributedOptions opt;
+    opt.servers = {a.address(), b.address()};
+    Coordinator coordinator(opt);
+    std::vector<double> later;
+    for (int f = 0; f < frames; ++f) {
+      DistributedStats stats;
+      const auto t = Clock::now();
+      auto img = coordinator.Render(mapped.value(), View(lo, hi, 3.0 * f), &stats);
+      const double ms = Ms(t, Clock::now());
+      if (!img.ok()) {
+        std::fprintf(stderr, "reference_bench: %s: %s\n", row.name.c_str(), img.status().message().c_str());
+        rc = 1;
+        break;
+      }
+      row.identical = row.identical && img->rgba == reference[static_cast<size_t>(f)];
+      if (f == 0) row.first_ms = ms;
+      else later.push_back(ms);
+    }
+    row.later_ms = Median(later);
+    row.rss_kb[0] = a.PeakRssKb(), row.rss_kb[1] = b.PeakRssKb();
+    rows.push_back(row);
+  }
+  std::printf("%-44s %9s %9s %8s %8s %17s %s\n", "config", "1st ms", "later ms", "1st x", "later x", "peak RSS / volume",
+              "image");
+  std::printf("%-44s %9.0f %9.1f %8s %8s %17s\n", local.name.c_str(), local.first_ms, local.later_ms, "1", "1", "");
+  for (const Row& r : rows) {
+    char rss[64];
+    std::snprintf(rss, sizeof rss, "%.2f / %.2f", r.rss_kb[0] * 1024.0 / volume_bytes, r.rss_kb[1] * 1024.0 / volume_bytes);
+    std::printf("%-44s %9.0f %9.1f %8.2f %8.2f %17s %s\n", r.name.c_str(), r.first_ms, r.later_ms,
+                r.first_ms / std::max(local.first_ms, 1e-3), r.later_ms / std::max(local.later_ms, 1e-3), rss,
+                r.identical ? "identical" : "DIFFERS");
+    if (!r.identical) rc = 1;
+  }
+  return rc;
+}
+
+}  // namespace
+}  // namespace shastra
+
+int main(int argc, char** argv) { return shastra::Main(argc, argv); }
