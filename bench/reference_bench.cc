@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "bench/daemon.h"
+#include "bench/timing.h"
 #include "renderd/client.h"
 #include "renderd/index_cache.h"
 #include "volume/mapped.h"
@@ -37,15 +38,9 @@
 namespace shastra {
 namespace {
 
-using Clock = std::chrono::steady_clock;
-
-double Ms(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); }
-
-double Median(std::vector<double> v) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  return v[v.size() / 2];
-}
+using bench::Clock;
+using bench::Median;
+using bench::Ms;
 
 double g_elevation = 10;
 
