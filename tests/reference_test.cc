@@ -72,6 +72,34 @@ std::string WriteVolume(const TempDir& dir, Volume* volume) {
   return path;
 }
 
+// WriteVolume's file in a directory of its own, and where its voxels lie in it.
+struct OnDisk {
+  TempDir dir;
+  Volume volume;
+  std::string path = WriteVolume(dir, &volume);
+  uint64_t size = std::filesystem::file_size(path);
+  uint64_t offset = size - volume.data.size();
+};
+
+// XDG_CACHE_HOME (where block indexes are kept) set for a scope, and put back after it, even
+// when an assertion ends the test.
+class CacheHome {
+ public:
+  explicit CacheHome(const std::string& dir) {
+    if (const char* s = std::getenv("XDG_CACHE_HOME")) had_ = true, before_ = s;
+    Set(dir);
+  }
+  ~CacheHome() {
+    if (had_) ::setenv("XDG_CACHE_HOME", before_.c_str(), 1);
+    else ::unsetenv("XDG_CACHE_HOME");
+  }
+  void Set(const std::string& dir) { ::setenv("XDG_CACHE_HOME", dir.c_str(), 1); }
+
+ private:
+  bool had_ = false;
+  std::string before_;
+};
+
 // The same voxels after a header of 301 bytes: not aligned for u16, so not used in place.
 std::string WriteOddVolume(const TempDir& dir, const Volume& v) {
   std::string header = "NRRD0004\ntype: uint16\ndimension: 3\nsizes: " + std::to_string(v.dims[0]) + " " +
@@ -297,21 +325,29 @@ xdr::SourceQuery QueryFor(const Volume& v, const xdr::WireSource& source) {
   return q;
 }
 
+// Names block `at` (index order, WriteVolume's 3 x 3 x 2) of `m` by `hash`, without its data;
+// false when `m` does not name that block.
+bool NameBlock(xdr::CellRequest* m, uint32_t at, const xdr::BlockHash& hash) {
+  bool named = false;
+  for (auto& b : m->blocks) {
+    if (b.bx + 3 * (b.by + 3 * b.bz) == at) b.hash = hash, b.has_data = 0, named = true;
+  }
+  return named;
+}
+
 TEST_CASE("Data by reference: a server takes as checked the blocks its host's block index of the file agrees on, "
           "checks the others when first named, and renders the same pixels either way",
           "[reference][renderd][security][integration]") {
-  TempDir dir;
-  Volume volume;
-  const std::string path = WriteVolume(dir, &volume);
-  const uint64_t size = std::filesystem::file_size(path);
-  const uint64_t offset = size - volume.data.size();
-  const char* saved = std::getenv("XDG_CACHE_HOME");
-  const std::string before = saved ? saved : "";
+  const OnDisk file;
+  const TempDir& dir = file.dir;
+  const Volume& volume = file.volume;
+  const std::string& path = file.path;
+  const uint64_t size = file.size, offset = file.offset;
   // Server a keeps its cache where the client does (one host, one user); b elsewhere, empty.
-  ::setenv("XDG_CACHE_HOME", dir.file("cache-b").c_str(), 1);
+  CacheHome cache_home(dir.file("cache-b"));
   Process a, b;
   const std::string sb = StartServer(&b, dir, "b", {"--data-root", dir.file("data")});
-  ::setenv("XDG_CACHE_HOME", dir.file("cache").c_str(), 1);
+  cache_home.Set(dir.file("cache"));
   const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
   {
     // A client whose hash of block 4 is not the file's, after the client's index was kept: the
@@ -324,9 +360,7 @@ TEST_CASE("Data by reference: a server takes as checked the blocks its host's bl
     q.hashes[4][0] ^= 1;
     CHECK(peer.AskBody(xdr::EncodeSourceQuery(q, 2), 2).code == 0);
     xdr::CellRequest m = ByFile(volume, {path, size, offset, 0});
-    for (auto& blk : m.blocks) {
-      if (blk.bx + 3 * (blk.by + 3 * blk.bz) == 4) blk.hash = q.hashes[4], blk.has_data = 0;
-    }
+    REQUIRE(NameBlock(&m, 4, q.hashes[4]));
     const xdr::Error e = peer.Ask(m, 3);
     CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kNoSource));
     CHECK_THAT(e.text, Catch::Contains("a block differs here from the client's copy"));
@@ -347,18 +381,16 @@ TEST_CASE("Data by reference: a server takes as checked the blocks its host's bl
   }
   CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("mapped; 18 of 18 blocks as this host's block index"));
   CHECK_THAT(test::ReadFileBytes(dir.file("b.log")), Catch::Contains("mapped; each block checked against its hash when first named"));
-  if (saved) ::setenv("XDG_CACHE_HOME", before.c_str(), 1);
-  else ::unsetenv("XDG_CACHE_HOME");
 }
 
 TEST_CASE("renderd checks each block of a mapped file against its hash before a cell reads it; one that differs "
           "drops the file's volume (ERROR 13); a file replaced after it was mapped is read anew",
           "[reference][renderd][security]") {
-  TempDir dir;
-  Volume volume;
-  const std::string path = WriteVolume(dir, &volume);
-  const uint64_t size = std::filesystem::file_size(path);
-  const uint64_t offset = size - volume.data.size();
+  const OnDisk file;
+  const TempDir& dir = file.dir;
+  const Volume& volume = file.volume;
+  const std::string& path = file.path;
+  const uint64_t size = file.size, offset = file.offset;
   REQUIRE(offset % 4096 == 0);  // WriteNrrd aligns raw voxels
   Process a;
   const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
@@ -372,11 +404,7 @@ TEST_CASE("renderd checks each block of a mapped file against its hash before a 
     std::vector<uint8_t> reply;
     CHECK(peer.AskBody(xdr::EncodeSourceQuery(q, 2), 2, &reply).code == 0);
     xdr::CellRequest m = ByFile(volume, {path, size, offset, 0});
-    bool named = false;
-    for (auto& b : m.blocks) {
-      if (b.bx + 3 * (b.by + 3 * b.bz) == 4) b.hash = q.hashes[4], b.has_data = 0, named = true;
-    }
-    REQUIRE(named);
+    REQUIRE(NameBlock(&m, 4, q.hashes[4]));
     const xdr::Error e = peer.Ask(m, 3);
     CHECK(e.code == kNoSource);
     CHECK_THAT(e.text, Catch::Contains("a block differs here from the client's copy"));
@@ -426,10 +454,7 @@ TEST_CASE("The block hashes of a mapped file are kept between runs and never use
   TempDir dir;
   Volume volume;
   const std::string path = WriteVolume(dir, &volume);
-  const std::string cache = dir.file("cache");
-  const char* saved = std::getenv("XDG_CACHE_HOME");
-  const std::string before = saved ? saved : "";
-  ::setenv("XDG_CACHE_HOME", cache.c_str(), 1);
+  const CacheHome cache_home(dir.file("cache"));
   const BlockIndex truth = BuildBlockIndex(volume, kBlockSide, 1);
   const auto index_of = [&](bool* cached) {
     auto mapped = MappedVolume::Open(path);
@@ -463,8 +488,6 @@ TEST_CASE("The block hashes of a mapped file are kept between runs and never use
   REQUIRE(WriteNrrd(other, path, false).ok());
   CHECK(index_of(&cached).hashes == BuildBlockIndex(other, kBlockSide, 1).hashes);
   CHECK_FALSE(cached);
-  if (saved) ::setenv("XDG_CACHE_HOME", before.c_str(), 1);
-  else ::unsetenv("XDG_CACHE_HOME");
 }
 
 TEST_CASE("POLY names a loaded file to render servers that read it, and renders the same pixels as locally",
