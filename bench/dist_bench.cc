@@ -37,6 +37,7 @@
 #include <thread>
 #include <vector>
 
+#include "base/malloc_tuning.h"
 #include "bench/daemon.h"
 #include "bench/timing.h"
 #include "renderd/client.h"
@@ -306,4 +307,7 @@ int Main(int argc, char** argv) {
 }  // namespace
 }  // namespace shastra
 
-int main(int argc, char** argv) { return shastra::Main(argc, argv); }
+int main(int argc, char** argv) {
+  shastra::KeepFrameBuffers();  // as shastra render does
+  return shastra::Main(argc, argv);
+}

@@ -41,6 +41,7 @@
 #include <thread>
 #include <vector>
 
+#include "base/malloc_tuning.h"
 #include "volume/render.h"
 #include "volume/volume.h"
 #include "xs/xs.h"
@@ -1007,4 +1008,7 @@ int Main(int argc, char** argv) {
 
 }  // namespace shastra
 
-int main(int argc, char** argv) { return shastra::Main(argc, argv); }
+int main(int argc, char** argv) {
+  shastra::KeepFrameBuffers();  // as shastra render does
+  return shastra::Main(argc, argv);
+}

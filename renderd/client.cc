@@ -458,21 +458,23 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
       owner[i] = last->second;
       continue;
     }
-    if (!blocks.empty()) {
-      const std::vector<size_t>& need = blocks[i];
-      uint64_t best = 0;
-      for (size_t s = 0; s < n; ++s) {
-        uint64_t held = 0;
-        for (size_t b : need) {
-          if (servers[s].held.Contains(index.hashes[b])) held += BlockBytes(b);
-        }
-        if (held > best) best = held, owner[i] = static_cast<int>(s);
-      }
-      if (owner[i] >= 0) continue;
-    }
     const int64_t centre = work[i].y + work[i].h / 2;
-    owner[i] = static_cast<int>(std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) /
-                                                                                std::max(1, height)));
+    const int band = static_cast<int>(
+        std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) / std::max(1, height)));
+    owner[i] = band;
+    if (blocks.empty()) continue;
+    // The band's server unless another holds more: servers that hold everything (a file each
+    // reads for itself) keep to their bands.
+    uint64_t band_held = 0, best = 0;
+    for (size_t s = 0; s < n; ++s) {
+      uint64_t held = 0;
+      for (size_t b : blocks[i]) {
+        if (servers[s].held.Contains(index.hashes[b])) held += BlockBytes(b);
+      }
+      if (static_cast<int>(s) == band) band_held = held;
+      if (held > best) best = held, owner[i] = static_cast<int>(s);
+    }
+    if (band_held == best) owner[i] = band;
   }
   return owner;
 }

@@ -14,6 +14,7 @@
 #include <memory>
 #include <string>
 
+#include "base/malloc_tuning.h"
 #include "kernel/kernel.h"
 #include "poly/commands.h"
 #include "poly/engine.h"
@@ -25,6 +26,7 @@
 namespace shastra {
 
 int RunPoly(int argc, char** argv) {
+  KeepFrameBuffers();
   static const ToolSpec kSpec = {
       "poly", "[--ascii] [--script FILE] [--user NAME] [--kernel HOST:PORT] [--secret-file F] [--echo] [--position +X+Y] [--data-root DIR]...",
       "POLY, the SHASTRA client: load volumes, set views, render. With --ascii it reads one\n"

@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <thread>
 
+#include "base/malloc_tuning.h"
 #include "base/parallel.h"
 #include "kernel/kernel.h"
 #include "renderd/client.h"
@@ -363,6 +364,7 @@ int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings set
 }  // namespace
 
 int RunRender(int argc, char** argv) {
+  KeepFrameBuffers();
   ParsedArgs args;
   if (auto rc = ParseArgs(Spec(), argc, argv, &args)) return *rc;
   if (!args.has("output")) return UsageError("render", "missing -o OUT.png");
