@@ -37,6 +37,16 @@ Status NameOk(const std::string& name) {
   return Status::Ok();
 }
 
+// The parts of `text` between `sep`s ("a,,b" has an empty one).
+std::vector<std::string> Split(const std::string& text, char sep) {
+  std::vector<std::string> out(1);
+  for (char c : text) {
+    if (c == sep) out.emplace_back();
+    else out.back() += c;
+  }
+  return out;
+}
+
 // "NAME WxHxD TYPE", what load and allow answer.
 std::string Describe(const std::string& name, const Volume& v) {
   char info[128];
@@ -90,6 +100,8 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "remove the view's cutaways", &Interpreter::Cutaway},
       {{"render"}, "render NAME OUT.png [WxH]",
        "render the view to a PNG (default 512x512)", &Interpreter::Render},
+      {{"render"}, "render NAME,NAME,... OUT.png,OUT.png,... [WxH]",
+       "render several views at once: those of one volume that differ only in cutaways share their samples", &Interpreter::Render},
       {{"render-on"}, "render-on local | render-on servers H:P,... | render-on kernel N",
        "where this POLY's renders run (same image)", &Interpreter::RenderOn},
       {{"render-options"}, "render-options [partition equal:SIZE|adaptive:MIN_KB,MAX_KB] [codec rle0|zstd|none] [in-flight N] [cache on|off]",
@@ -657,7 +669,7 @@ Result<std::string> Interpreter::Show(const Words& w) {
 }
 
 Result<std::string> Interpreter::Render(const Words& w) {
-  if (w.size() != 3 && w.size() != 4) return InvalidArgument("usage: render NAME OUT.png [WxH]");
+  if (w.size() != 3 && w.size() != 4) return InvalidArgument("usage: render NAME[,NAME...] OUT.png[,OUT.png...] [WxH]");
   int width = 512, height = 512;
   int used = 0;
   if (w.size() == 4 && (std::sscanf(w[3].c_str(), "%dx%d%n", &width, &height, &used) != 2 ||
@@ -665,16 +677,48 @@ Result<std::string> Interpreter::Render(const Words& w) {
                         height > 16384)) {
     return InvalidArgument("render: " + Quote(w[3], 32) + " is not WxH (1..16384 each)");
   }
+  // Several views: NAME,NAME,... and as many outputs, OUT,OUT,... (one path may hold commas).
+  const std::vector<std::string> names = Split(w[1], ',');
+  std::vector<std::string> outs = {w[2]};
+  if (names.size() > 1) {
+    outs = Split(w[2], ',');
+    if (outs.size() != names.size()) {
+      return InvalidArgument("render: " + std::to_string(names.size()) + " views need as many outputs, comma-separated (got " +
+                             std::to_string(outs.size()) + ")");
+    }
+    for (size_t i = 0; i < names.size(); ++i) {
+      SHASTRA_RETURN_IF_ERROR(NameOk(names[i]));
+      if (outs[i].empty()) return InvalidArgument("render: output " + std::to_string(i + 1) + " is empty");
+      for (size_t j = 0; j < i; ++j) {
+        if (outs[j] == outs[i]) return InvalidArgument("render: two views would write " + Quote(outs[i], 200));
+      }
+    }
+  }
   if (link_) {
     auto copy = link_->Call("copy");  // saving shared objects needs the Copy permission
     if (!copy.ok()) return copy.status();
   }
-  auto img = engine_->Render(w[1], width, height, HardwareThreads());
-  if (!img.ok()) return img.status();
-  xs::Canvas canvas(img->width, img->height);
-  canvas.rgba = img->rgba;
-  SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, w[2], false));
-  return "wrote " + w[2];
+  if (names.size() == 1) {
+    auto img = engine_->Render(w[1], width, height, HardwareThreads());
+    if (!img.ok()) return img.status();
+    xs::Canvas canvas(img->width, img->height);
+    canvas.rgba = img->rgba;
+    SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, w[2], false));
+    return "wrote " + w[2];
+  }
+  SharedSamples shared;
+  auto imgs = engine_->RenderViews(names, width, height, HardwareThreads(), &shared);
+  if (!imgs.ok()) return imgs.status();
+  for (size_t i = 0; i < names.size(); ++i) {
+    xs::Canvas canvas(imgs.value()[i].width, imgs.value()[i].height);
+    canvas.rgba = imgs.value()[i].rgba;
+    SHASTRA_RETURN_IF_ERROR(xs::WritePng(canvas, outs[i], false));
+  }
+  char pct[32];
+  std::snprintf(pct, sizeof pct, "%.0f%%", 100.0 * shared.SharedFraction());
+  std::string wrote;
+  for (const auto& o : outs) wrote += (wrote.empty() ? "" : ", ") + o;
+  return "rendered " + std::to_string(names.size()) + " views: " + pct + " of samples shared; wrote " + wrote;
 }
 
 Result<std::string> Interpreter::PrivateOrShare(const Words& w) {

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <optional>
 
 #include "base/files.h"
 #include "renderd/client.h"
@@ -356,19 +357,69 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     last_cell_servers_ = stats.cell_server;
     return img;
   }
-  // Locally: the volume's block grid is built once, and the classification (tables, empty-block
-  // distances) is the previous frame's while the transfer function stays: a turn costs its rays.
-  Loaded& loaded = loaded_[Value(view, "volume", name)];
-  const Brick brick = WholeBrick(*vol.value());
-  if (!loaded.grid) loaded.grid = BlockGrid::Build(brick, threads);
-  if (!loaded.gradients && s.value().sampler == Sampler::kTrilinear) {
-    loaded.gradients = GradientVolume::Build(brick, threads);
-  }
-  auto renderer = Renderer::Create(brick, s.value(), loaded.grid, last_renderer_.get(), loaded.gradients);
+  auto renderer = LocalRenderer(name, s.value(), *vol.value(), threads);
   if (!renderer.ok()) return renderer.status();
   RenderedImage img = renderer.value()->Render({0, 0, width, height}, threads, progress);
   last_renderer_ = std::move(renderer.value());
   return img;
+}
+
+Result<std::unique_ptr<Renderer>> Engine::LocalRenderer(const std::string& name, const RenderSettings& settings,
+                                                        const Volume& volume, int threads) {
+  // The volume's block grid is built once, and the classification (tables, empty-block
+  // distances) is the previous frame's while the transfer function stays: a turn costs its rays.
+  Loaded& loaded = loaded_[Value("view/" + name, "volume", name)];
+  const Brick brick = WholeBrick(volume);
+  if (!loaded.grid) loaded.grid = BlockGrid::Build(brick, threads);
+  if (!loaded.gradients && settings.sampler == Sampler::kTrilinear) {
+    loaded.gradients = GradientVolume::Build(brick, threads);
+  }
+  return Renderer::Create(brick, settings, loaded.grid, last_renderer_.get(), loaded.gradients);
+}
+
+Result<std::vector<RenderedImage>> Engine::RenderViews(const std::vector<std::string>& names, int width, int height,
+                                                       int threads, SharedSamples* shared) {
+  std::vector<RenderedImage> out(names.size());
+  std::vector<char> done(names.size(), 0);
+  // Volume-mode views and their settings; the others (and distributed renders) go one by one.
+  std::vector<std::optional<RenderSettings>> settings(names.size());
+  std::vector<std::shared_ptr<const Volume>> volumes(names.size());
+  for (size_t i = 0; i < names.size(); ++i) {
+    if (coordinator_ || Value("view/" + names[i], "mode", ViewDefault("mode")) != "volume") continue;
+    auto vol = VolumeOf(names[i]);
+    if (!vol.ok()) return vol.status();
+    auto s = ViewSettings(names[i], width, height);
+    if (!s.ok()) return s.status();
+    volumes[i] = vol.value();
+    settings[i] = std::move(s.value());
+  }
+  for (size_t i = 0; i < names.size(); ++i) {
+    if (done[i]) continue;
+    std::vector<size_t> group = {i};
+    for (size_t j = i + 1; settings[i] && j < names.size(); ++j) {
+      if (!done[j] && settings[j] && volumes[j] == volumes[i] && SameButCutaways(*settings[i], *settings[j])) {
+        group.push_back(j);
+      }
+    }
+    if (group.size() == 1) {
+      auto img = Render(names[i], width, height, threads);
+      if (!img.ok()) return Status(img.status().code(), names[i] + ": " + img.status().message());
+      out[i] = std::move(img.value());
+      done[i] = 1;
+      continue;
+    }
+    auto renderer = LocalRenderer(names[i], *settings[i], *volumes[i], threads);
+    if (!renderer.ok()) return renderer.status();
+    ViewCuts cuts;
+    for (size_t j : group) cuts.push_back(settings[j]->cutaways);
+    std::vector<RenderedImage> imgs = renderer.value()->RenderViews({0, 0, width, height}, cuts, threads, shared, progress);
+    for (size_t k = 0; k < group.size(); ++k) {
+      out[group[k]] = std::move(imgs[k]);
+      done[group[k]] = 1;
+    }
+    last_renderer_ = std::move(renderer.value());
+  }
+  return out;
 }
 
 }  // namespace shastra::poly

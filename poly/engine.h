@@ -89,6 +89,12 @@ class Engine {
   }
 
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
+  // Several views at once, image i of names[i] as Render gives it. Volume-mode views of one
+  // volume whose settings differ only in their cutaways are cast in one pass locally
+  // (Renderer::RenderViews: each sample computed once for all of them); others render one by
+  // one. `shared` (may be null) adds what the passes shared.
+  Result<std::vector<RenderedImage>> RenderViews(const std::vector<std::string>& names, int width, int height,
+                                                 int threads, SharedSamples* shared);
   // A hash chain over every action applied since the last Reset, in order (hex): two engines
   // that applied the same actions in the same order agree.
   std::string History() const;
@@ -147,6 +153,10 @@ class Engine {
   std::set<std::string> trusted_;         // paths this user chose
   std::vector<Refusal> refusals_;
   void NoteVolumePath(const std::string& name);  // queues a refusal when its path may not be opened
+  // A local renderer of `settings` for the volume view `name` shows (its grid and records made
+  // at the first render, the previous render's classification reused).
+  Result<std::unique_ptr<Renderer>> LocalRenderer(const std::string& name, const RenderSettings& settings,
+                                                  const Volume& volume, int threads);
   std::unique_ptr<Renderer> last_renderer_;  // the last local render's: its classification is reused
 };
 

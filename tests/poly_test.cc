@@ -63,6 +63,46 @@ TEST_CASE("Interpreter commands change the view and render what shastra render r
   CHECK(via->rgba == direct->rgba);
 }
 
+TEST_CASE("render NAME,NAME OUT,OUT renders views differing in cutaways in one pass, each as alone", "[poly][views]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load head " + path)));
+  REQUIRE(Ok(in.Execute("view cut of head")));
+  REQUIRE(Ok(in.Execute("view deep of head")));
+  REQUIRE(Ok(in.Execute("view slab of head")));
+  for (const char* v : {"head", "cut", "deep", "slab"}) {
+    REQUIRE(Ok(in.Execute(std::string("view ") + v + " azimuth 30")));
+    REQUIRE(Ok(in.Execute(std::string("tf ") + v + " preset ct-skin")));
+  }
+  REQUIRE(Ok(in.Execute("cutaway cut add box:50%,-1,50%,101%,50%,101%")));
+  REQUIRE(Ok(in.Execute("cutaway deep add plane:0,-1,0,-10")));
+  REQUIRE(Ok(in.Execute("mode slab slice")));  // not a volume render: rendered on its own
+  const std::string all = dir.file("a.png") + "," + dir.file("b.png") + "," + dir.file("c.png") + "," + dir.file("d.png");
+  const std::string r = in.Execute("render head,cut,deep,slab " + all + " 64x48");
+  CHECK_THAT(r, Catch::StartsWith("ok rendered 4 views: ") && Catch::Contains("% of samples shared; wrote "));
+  const int pct = std::atoi(r.c_str() + std::string("ok rendered 4 views: ").size());
+  CHECK(pct > 0);
+  CHECK(pct < 100);  // the cut views see deeper than the uncut one
+  // Each file is the one rendering that view alone writes.
+  const char* alone[] = {"head", "cut", "deep", "slab"};
+  const char* files[] = {"a.png", "b.png", "c.png", "d.png"};
+  for (int i = 0; i < 4; ++i) {
+    INFO(alone[i]);
+    REQUIRE(Ok(in.Execute(std::string("render ") + alone[i] + " " + dir.file("one.png") + " 64x48")));
+    CHECK(test::ReadFileBytes(dir.file("one.png")) == test::ReadFileBytes(dir.file(files[i])));
+  }
+  CHECK(test::ReadFileBytes(dir.file("a.png")) != test::ReadFileBytes(dir.file("b.png")));
+  // Mismatched lists are refused before anything is written.
+  CHECK_THAT(in.Execute("render head,cut " + dir.file("x.png") + " 64x48"),
+             Catch::Contains("2 views need as many outputs"));
+  CHECK_THAT(in.Execute("render head,cut " + dir.file("x.png") + "," + dir.file("x.png")),
+             Catch::Contains("two views would write"));
+  CHECK_THAT(in.Execute("render head,nope " + dir.file("x.png") + "," + dir.file("y.png")), Catch::Contains("nope"));
+  CHECK(::access(dir.file("x.png").c_str(), F_OK) != 0);
+}
+
 TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[poly]") {
   TempDir dir;
   const std::string path = PhantomFile(dir);

@@ -20,7 +20,9 @@
 #ifndef SHASTRA_VOLUME_RENDER_H_
 #define SHASTRA_VOLUME_RENDER_H_
 
+#include <algorithm>
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -39,11 +41,20 @@ namespace shastra {
 // opacity a sample contributes when samples are one (smallest) voxel spacing apart; the renderer
 // corrects it for the actual step: a' = 1 - (1 - a)^(step / spacing).
 struct TransferFunction {
-  struct OpacityPoint { double value; double alpha; };
-  struct ColorPoint { double value; double r, g, b; };
+  struct OpacityPoint {
+    double value;
+    double alpha;
+    bool operator==(const OpacityPoint&) const = default;
+  };
+  struct ColorPoint {
+    double value;
+    double r, g, b;
+    bool operator==(const ColorPoint&) const = default;
+  };
   std::vector<OpacityPoint> opacity;  // sorted by value, at least one point
   std::vector<ColorPoint> color;      // sorted by value, at least one point
   std::string name;                   // preset name or file, for messages
+  bool operator==(const TransferFunction&) const = default;
 
   double Alpha(double v) const;
   std::array<double, 3> Color(double v) const;
@@ -107,6 +118,7 @@ struct Camera {
   double fov = 30;  // vertical field of view in degrees (perspective)
   bool explicit_eye = false;
   Vec3 eye{0, 0, 0}, at{0, 0, 0}, up{0, 0, 1};
+  bool operator==(const Camera&) const = default;
 };
 
 // A cutaway removes part of the volume from rendering: a box removes its inside; a plane
@@ -114,7 +126,34 @@ struct Camera {
 struct Cutaway {
   enum class Kind : uint8_t { kPlane = 0, kBox = 1 } kind = Kind::kPlane;
   std::array<double, 6> v{};  // plane: nx ny nz d; box: x0 y0 z0 x1 y1 z1
-  bool Removes(double x, double y, double z) const;
+  // Inline: the caster asks for every sample of a ray that a cutaway may touch.
+  bool Removes(double x, double y, double z) const {
+    if (kind == Kind::kPlane) return v[0] * x + v[1] * y + v[2] * z > v[3];
+    return x >= v[0] && x <= v[3] && y >= v[1] && y <= v[4] && z >= v[2] && z <= v[5];
+  }
+  // True when Removes is false for every point of the box between `a` and `b` (x, y, z: lanes
+  // 0..2) as the caster computes its samples' positions; false when it may be true for one. A box
+  // beside it on one axis misses it; a plane misses it when both corners are clearly on its kept
+  // side (a margin covers the rounding of n·p).
+  template <typename P>
+  bool Misses(const P& a, const P& b) const {
+    if (kind == Kind::kBox) {
+      for (int k = 0; k < 3; ++k) {
+        const double lo = std::min<double>(a[k], b[k]), hi = std::max<double>(a[k], b[k]);
+        if (hi < v[k] || lo > v[k + 3]) return true;
+      }
+      return false;
+    }
+    // n·p over the box is largest at the corner that picks, per axis, the end n points to.
+    double most = 0, scale = std::abs(v[3]);
+    for (int k = 0; k < 3; ++k) {
+      const double lo = std::min<double>(a[k], b[k]), hi = std::max<double>(a[k], b[k]);
+      most += v[k] * (v[k] >= 0 ? hi : lo);
+      scale += std::abs(v[k]) * std::max(std::abs(lo), std::abs(hi));
+    }
+    return most < v[3] - 1e-9 * (scale + 1);
+  }
+  bool operator==(const Cutaway&) const = default;
 };
 // Parses "plane:nx,ny,nz,d" or "box:x0,y0,z0,x1,y1,z1". Box coordinates may be given in percent
 // of the volume ("box:50%,-1,50%,100%,50%,100%" removes the front-right-top octant): they are
@@ -123,6 +162,7 @@ Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims = {0, 0, 0}
 
 struct Lighting {
   float ambient = 0.3f, diffuse = 0.7f, specular = 0.25f, shininess = 32.0f;
+  bool operator==(const Lighting&) const = default;
 };
 
 struct RenderSettings {
@@ -138,7 +178,11 @@ struct RenderSettings {
   std::array<float, 4> background{0, 0, 0, 1};  // RGBA in 0..1; alpha 0 gives a transparent PNG
   bool empty_space_skipping = true;             // off only to measure what it saves
   bool jitter = true;  // trilinear: offset each pixel's samples by a hash of the pixel (no rings)
+  bool operator==(const RenderSettings&) const = default;
 };
+
+// Whether two views differ in their cutaways at most (what Renderer::CastViews shares).
+bool SameButCutaways(const RenderSettings& a, const RenderSettings& b);
 
 // Checks sizes, step, termination, the transfer function; names the setting that is wrong.
 Status ValidateSettings(const RenderSettings& s);
@@ -327,6 +371,19 @@ class GradientVolume {
   ZeroedVector<float> f32_;
 };
 
+// Views of one camera that differ only in their cutaways: one list of cutaways per view (the
+// paper's §4: collaborators who share camera and data but cut the volume differently).
+using ViewCuts = std::vector<std::vector<Cutaway>>;
+constexpr int kMaxViews = 16;  // views cast in one pass; Renderer::CastViews takes more in groups
+// What one pass over several views shared: the samples it computed, the samples the views alone
+// would have computed (summed over views), and of those the ones it computed once for two or more
+// views.
+struct SharedSamples {
+  uint64_t evaluated = 0, wanted = 0, shared = 0;
+  void Add(const SharedSamples& o) { evaluated += o.evaluated, wanted += o.wanted, shared += o.shared; }
+  double SharedFraction() const { return wanted ? static_cast<double>(shared) / static_cast<double>(wanted) : 0.0; }
+};
+
 class Renderer {
  public:
   // `grid` may be null (it is then built, or taken from `previous`). Pass the previous frame's
@@ -346,6 +403,18 @@ class Renderer {
   CellImage Cast(const Rect& rect, int threads, RenderStats* stats = nullptr, const Progress& progress = nullptr) const;
   // Cast + z-buffer shading (when chosen) + compositing: final pixels of `rect`.
   RenderedImage Render(const Rect& rect, int threads, const Progress& progress = nullptr) const;
+  // Casts `rect` for several views that differ from this renderer's settings only in their
+  // cutaways (its own are ignored), in one pass: each ray's samples are computed once for every
+  // view whose ray goes on and composited per view. Image and stats v are byte for byte those
+  // of Cast by a renderer whose cutaways are views[v]. Nearest sampling casts view by view
+  // (nothing shared). `shared` (may be null) adds what was shared; progress counts the tiles of
+  // every pass.
+  std::vector<CellImage> CastViews(const Rect& rect, const ViewCuts& views, int threads,
+                                   std::vector<RenderStats>* stats = nullptr, SharedSamples* shared = nullptr,
+                                   const Progress& progress = nullptr) const;
+  // CastViews + shading + compositing: image v is Render's for views[v].
+  std::vector<RenderedImage> RenderViews(const Rect& rect, const ViewCuts& views, int threads,
+                                         SharedSamples* shared = nullptr, const Progress& progress = nullptr) const;
 
   const ViewGeometry& geometry() const;
 

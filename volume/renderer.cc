@@ -281,12 +281,20 @@ struct Renderer::Impl {
   // [0, 1). Samples are computed eight at a time (cast_batch.h) and composited one by one, front
   // to back; a leap over empty space or the ray's termination drops the rest of a batch.
   // Access: RecordAccess<S> (records) or VoxelTrilinear<T> (GradientVolume::Direct).
-  template <bool kGradient, typename Access>
+  //
+  // With `views` (ViewCuts: several views of this camera that differ only in their cutaways), one
+  // pass serves them all: each batch of samples is computed once for every view whose ray goes on
+  // (where the ray leaps depends on the classification alone, not on cutaways) and composited per
+  // view as that view alone composites it, so each view's pixel and stats are those of a
+  // renderer with its cutaways. out[v] and st[v] are view v's; without views, out[0] and st[0],
+  // with this renderer's cutaways.
+  template <bool kGradient, typename Access, bool kViews = false>
   void CastTrilinear(const Access& vox, const Ray& ray, const float l[3], float offset, PixelResult* out,
-                     RenderStats* st) const {
+                     RenderStats* st, const ViewCuts* views = nullptr, SharedSamples* shared = nullptr) const {
     const double span = ray.t1 - ray.t0;
     if (!(span > 0)) return;
-    ++st->rays;
+    const int nviews = kViews ? static_cast<int>(views->size()) : 1;
+    for (int v = 0; v < nviews; ++v) ++st[v].rays;
     const int64_t n = static_cast<int64_t>(std::floor(span / dt - offset)) + 1;
     const float ex = static_cast<float>(ray.origin[0] + ray.t0 * ray.dir[0]);
     const float ey = static_cast<float>(ray.origin[1] + ray.t0 * ray.dir[1]);
@@ -294,7 +302,6 @@ struct Renderer::Impl {
     const float dx = static_cast<float>(ray.dir[0] * dt), dy = static_cast<float>(ray.dir[1] * dt),
                 dz = static_cast<float>(ray.dir[2] * dt);
     const bool skip = s.empty_space_skipping;
-    const bool any_cut = !s.cutaways.empty();
     // Per-ray constants of the leap computation: sample index k where the ray crosses the
     // plane x_a = c is (c - e_a) * inv_a - offset.
     const double e3[3] = {ex, ey, ez};
@@ -358,10 +365,6 @@ struct Renderer::Impl {
       known_full_until = last_inside(lo, full * BlockGrid::kBlock);  // no lookups before
       return false;
     };
-    float cr = 0, cg = 0, cb = 0, tr = 1;
-    float depth = kNoDepth, depth_value = 0;
-    bool in_run = false;   // inside a run of samples with opacity
-    double run_entry = 0;  // where that run began (refined between samples)
     cast::RayConsts rc;
     for (int a = 0; a < 3; ++a) rc.e[a] = e3[a], rc.d[a] = d3f[a], rc.l[a] = l[a];
     rc.offset = offset;
@@ -369,28 +372,62 @@ struct Renderer::Impl {
     if constexpr (std::is_same_v<Access, RecordAccess<float>>) kernel = batch_fn[1][kGradient ? 1 : 0];
     if constexpr (std::is_same_v<Access, RecordAccess<int16_t>>) kernel = batch_fn[0][kGradient ? 1 : 0];
     const float term_t = term;
-    // tr <= 0.5 is tr < the float after 0.5.
-    float record_below = std::max(term_t, std::nextafter(0.5f, 1.0f));
-    bool cut_in_run = false;  // with cutaways: in_run, sample by sample
+    // One view's compositing along the ray.
+    // (No member initialisers: only the views in use are set, per ray.)
+    struct ViewRay {
+      const Cutaway* cuts;
+      const Cutaway* cuts_end;
+      bool any_cut;
+      float cr, cg, cb, tr;
+      float depth, depth_value;
+      bool in_run;       // inside a run of samples with opacity
+      double run_entry;  // where that run began (refined between samples)
+      float record_below;
+      bool cut_in_run;  // with cutaways: in_run, sample by sample
+      bool done;
+      uint64_t samples, skipped;  // added to st[v] at the end (no stores to shared lines per sample)
+    };
+    ViewRay vr[kViews ? kMaxViews : 1];
+    for (int v = 0; v < nviews; ++v) {
+      const std::vector<Cutaway>& c = kViews ? (*views)[static_cast<size_t>(v)] : s.cutaways;
+      // tr <= 0.5 is tr < the float after 0.5.
+      vr[v] = {c.data(), c.data() + c.size(), !c.empty(), 0, 0, 0, 1, kNoDepth, 0, false, 0,
+               std::max(term_t, std::nextafter(0.5f, 1.0f)), false, false, 0, 0};
+    }
+    int going = nviews;  // views whose ray has not terminated
+    int group[kViews ? kMaxViews : 1] = {};  // views: which views share a state (below)
+    auto cut = [](const ViewRay& v, float x, float y, float z) __attribute__((always_inline)) {
+      for (const Cutaway* c = v.cuts; c != v.cuts_end; ++c) if (c->Removes(x, y, z)) return true;
+      return false;
+    };
     // A run of samples with opacity begins at sample kj of value v: where it began, refined
     // between the previous sample (re-sampled: it may have been skipped) and this one.
-    auto begin_run = [&](int64_t kj, float v) {
-      run_entry = ray.t0 + (static_cast<float>(kj) + offset) * dt;
+    // Views whose runs begin at the same sample share the refinement (the same value v there).
+    int64_t refined_at = -1;
+    double refined = 0;
+    auto begin_run = [&](ViewRay& w, int64_t kj, float v) __attribute__((always_inline)) {
+      w.run_entry = ray.t0 + (static_cast<float>(kj) + offset) * dt;
       if (kj > 0) {
         const float qk = static_cast<float>(kj) + offset - 1.0f;
         const F4 q = e4 + F4{qk, qk, qk, qk} * d4;
-        if (!(any_cut && Cut(q[0], q[1], q[2]))) run_entry -= dt * (1.0 - EntryFraction(vox.Sample(q)[0], v));
+        if (!(w.any_cut && cut(w, q[0], q[1], q[2]))) {
+          if (!kViews || refined_at != kj) refined = dt * (1.0 - EntryFraction(vox.Sample(q)[0], v)), refined_at = kj;
+          w.run_entry -= refined;
+        }
       }
     };
     cast::Batch b;
-    uint64_t samples = 0;
+    uint64_t evaluated = 0, wanted = 0, shared_samples = 0;  // views: what this ray shared
     int64_t k = 0;
     while (k < n) {
       int64_t to = 0;
       if (skip && k > known_full_until && empty_at(k, &to)) {
-        st->skipped += static_cast<uint64_t>(to - k + 1);
+        for (int v = 0; v < nviews; ++v) {
+          if (vr[v].done) continue;
+          vr[v].skipped += static_cast<uint64_t>(to - k + 1);
+          vr[v].in_run = false;
+        }
         k = to + 1;
-        in_run = false;
         continue;
       }
       kernel(batch_ctx, rc, static_cast<int32_t>(k), &b);
@@ -409,84 +446,130 @@ struct Renderer::Impl {
         }
       }
       const int m = static_cast<int>(end - k);  // samples to composite, 1..8
+      if (kViews) {
+        evaluated += static_cast<uint64_t>(m);
+        wanted += static_cast<uint64_t>(m) * static_cast<uint64_t>(going);
+        if (going > 1) shared_samples += static_cast<uint64_t>(m) * static_cast<uint64_t>(going);
+      }
       // Lanes where a run of samples with opacity begins.
       const unsigned opaque = b.opaque & ((1u << m) - 1);
-      const unsigned entries = opaque & ~((opaque << 1) | (in_run ? 1u : 0u));
-      cut_in_run = in_run;
-      in_run = (opaque >> (m - 1)) & 1u;  // after the batch, unless it is left early
-      bool composited = false;
-      if (!any_cut) {
-        // The common batch: no cutaway. When the transmittance after its samples stays at or
-        // above record_below (it never grows), no depth is recorded and the ray goes on: the
-        // same operations as below without a test per sample.
-        auto fast = [&](auto count) __attribute__((always_inline)) {
-          const int c = count;
-          float trs[cast::kLanes];
-          float t = tr;
-          for (int j = 0; j < c; ++j) {
-            trs[j] = t;
-            t *= 1.0f - b.a[j];
+      // The batch's first and last sample: every sample between lies in their box (positions are
+      // monotonic along each axis), so a cutaway box beside it on one axis cuts none of them.
+      // With views, from the sample before the batch (where a run's start is refined), so that
+      // two views no cutaway touches here do exactly the same.
+      F4 first{}, last{};
+      bool have_ends = false;
+      // Views: per group, the view that composited this batch for all of it (-1: none yet).
+      int rep[kViews ? 2 * kMaxViews : 1];
+      if constexpr (kViews) std::fill_n(rep, 2 * nviews, -1);
+      for (int vi = 0; vi < nviews; ++vi) {
+        ViewRay& w = vr[vi];
+        if (w.done) continue;
+        // Whether a cutaway of this view may remove a sample of the batch: else the batch is
+        // composited as without cutaways (the same operations; only the tests are saved).
+        bool cut_here = false;
+        if (w.any_cut) {
+          if (!have_ends) first = position(kViews ? std::max<int64_t>(k - 1, 0) : k), last = position(end - 1), have_ends = true;
+          for (const Cutaway* c = w.cuts; c != w.cuts_end && !cut_here; ++c) cut_here = !c->Misses(first, last);
+        }
+        if constexpr (kViews) {
+          // Views that began together and that no cutaway has touched since are in the same
+          // state (group[v]): the first of them here composites, the others take its state.
+          if (cut_here) {
+            group[vi] = nviews + vi;  // on its own from now on
+          } else if (rep[group[vi]] >= 0) {
+            const Cutaway* const cuts = w.cuts;
+            const Cutaway* const cuts_end = w.cuts_end;
+            const bool any_cut = w.any_cut;
+            w = vr[rep[group[vi]]];
+            w.cuts = cuts, w.cuts_end = cuts_end, w.any_cut = any_cut;
+            if (w.done) ++st[vi].terminated, --going;
+            continue;
           }
-          if (t < record_below) return false;
-          if (entries) begin_run(k + (31 - std::countl_zero(entries)), b.v[31 - std::countl_zero(entries)]);
-          for (int j = 0; j < c; ++j) {
-            const float w = trs[j] * b.a[j];
-            cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
-          }
-          tr = t;
-          return true;
-        };
-        composited = m == cast::kLanes ? fast(std::integral_constant<int, cast::kLanes>()) : fast(m);
-        if (composited) samples += static_cast<uint64_t>(m);
-      }
-      bool done = false;
-      if (!composited) {
-        for (int64_t kj = k; kj < end; ++kj) {
-          const int j = static_cast<int>(kj - k);
-          if (any_cut) {
-            // Cut samples end a run like samples without opacity (the slow path).
-            const F4 pos = position(kj);
-            const bool cut = Cut(pos[0], pos[1], pos[2]);
-            const bool lit = !cut && b.a[j] > 0.0f;
-            if (lit && !cut_in_run) begin_run(kj, b.v[j]);
-            cut_in_run = lit;
-            if (cut) continue;
-          } else if ((entries >> j) & 1u) {
-            begin_run(kj, b.v[j]);
-          }
-          ++samples;
-          const float a = b.a[j];
-          // Front to back. A sample without opacity changes nothing (w = 0, tr * 1): no branch.
-          const float w = tr * a;
-          cr += w * b.r[j], cg += w * b.g[j], cb += w * b.b[j];
-          tr *= 1.0f - a;
-          // The surface depth (the entry of the current run) when the ray first reaches 50%
-          // opacity (tr <= 0.5, i.e. tr < record_below while no depth is set) and when it ends.
-          if (tr < record_below) {
-            depth = static_cast<float>(run_entry);
-            depth_value = b.v[j];
-            record_below = term_t;
-            if (tr < term_t) {
-              ++st->terminated;
-              done = true;
-              break;
+          rep[group[vi]] = vi;
+        }
+        const unsigned entries = opaque & ~((opaque << 1) | (w.in_run ? 1u : 0u));
+        w.cut_in_run = w.in_run;
+        w.in_run = (opaque >> (m - 1)) & 1u;  // after the batch, unless it is left early
+        bool composited = false;
+        if (!cut_here) {
+          // The common batch: no cutaway. When the transmittance after its samples stays at or
+          // above record_below (it never grows), no depth is recorded and the ray goes on: the
+          // same operations as below without a test per sample.
+          auto fast = [&](auto count) __attribute__((always_inline)) {
+            const int c = count;
+            float trs[cast::kLanes];
+            float t = w.tr;
+            for (int j = 0; j < c; ++j) {
+              trs[j] = t;
+              t *= 1.0f - b.a[j];
+            }
+            if (t < w.record_below) return false;
+            if (entries) begin_run(w, k + (31 - std::countl_zero(entries)), b.v[31 - std::countl_zero(entries)]);
+            for (int j = 0; j < c; ++j) {
+              const float wt = trs[j] * b.a[j];
+              w.cr += wt * b.r[j], w.cg += wt * b.g[j], w.cb += wt * b.b[j];
+            }
+            w.tr = t;
+            return true;
+          };
+          composited = m == cast::kLanes ? fast(std::integral_constant<int, cast::kLanes>()) : fast(m);
+          if (composited) w.samples += static_cast<uint64_t>(m);
+        }
+        if (!composited) {
+          for (int64_t kj = k; kj < end; ++kj) {
+            const int j = static_cast<int>(kj - k);
+            if (cut_here) {
+              // Cut samples end a run like samples without opacity (the slow path).
+              const F4 pos = position(kj);
+              const bool is_cut = cut(w, pos[0], pos[1], pos[2]);
+              const bool lit = !is_cut && b.a[j] > 0.0f;
+              if (lit && !w.cut_in_run) begin_run(w, kj, b.v[j]);
+              w.cut_in_run = lit;
+              if (is_cut) continue;
+            } else if ((entries >> j) & 1u) {
+              begin_run(w, kj, b.v[j]);
+            }
+            ++w.samples;
+            const float a = b.a[j];
+            // Front to back. A sample without opacity changes nothing (w = 0, tr * 1): no branch.
+            const float wt = w.tr * a;
+            w.cr += wt * b.r[j], w.cg += wt * b.g[j], w.cb += wt * b.b[j];
+            w.tr *= 1.0f - a;
+            // The surface depth (the entry of the current run) when the ray first reaches 50%
+            // opacity (tr <= 0.5, i.e. tr < record_below while no depth is set) and when it ends.
+            if (w.tr < w.record_below) {
+              w.depth = static_cast<float>(w.run_entry);
+              w.depth_value = b.v[j];
+              w.record_below = term_t;
+              if (w.tr < term_t) {
+                ++st[vi].terminated;
+                w.done = true;
+                --going;
+                break;
+              }
             }
           }
         }
+        if (w.done) continue;
+        if (cut_here) w.in_run = w.cut_in_run;
+        if (leap_to >= 0) {
+          w.skipped += static_cast<uint64_t>(leap_to - end + 1);
+          w.in_run = false;
+        }
       }
-      if (done) break;
-      if (any_cut) in_run = cut_in_run;
-      if (leap_to >= 0) {
-        st->skipped += static_cast<uint64_t>(leap_to - end + 1);
-        in_run = false;
-        k = leap_to + 1;
-      } else {
-        k = end;
-      }
+      if (going == 0) break;
+      k = leap_to >= 0 ? leap_to + 1 : end;
     }
-    out->depth = depth, out->value = depth_value;
-    st->samples += samples;
-    out->r = cr, out->g = cg, out->b = cb, out->transmittance = tr;
+    if (kViews && shared) {
+      shared->evaluated += evaluated, shared->wanted += wanted, shared->shared += shared_samples;
+    }
+    for (int v = 0; v < nviews; ++v) {
+      const ViewRay& w = vr[v];
+      out[v].depth = w.depth, out[v].value = w.depth_value;
+      st[v].samples += w.samples, st[v].skipped += w.skipped;
+      out[v].r = w.cr, out[v].g = w.cg, out[v].b = w.cb, out[v].transmittance = w.tr;
+    }
   }
 
   template <bool kGradient, typename T>
@@ -555,8 +638,12 @@ struct Renderer::Impl {
   }
 
   // Access is VoxelAccess<T> (nearest), RecordAccess<S> or VoxelTrilinear<T> (trilinear).
-  template <typename Access, bool kGradient, bool kNearest>
-  void CastTile(const Access& vox, const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
+  // With views (trilinear only): img[v] and st[v] per view.
+  template <typename Access, bool kGradient, bool kNearest, bool kViews = false>
+  void CastTile(const Access& vox, const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st,
+                const ViewCuts* views = nullptr, SharedSamples* shared = nullptr) const {
+    const int nviews = kViews ? static_cast<int>(views->size()) : 1;
+    SharedSamples tile_shared;  // on this thread's stack: tiles' counters side by side share cache lines
     // Pixels outside the volume's footprint keep the "nothing hit" the image starts with.
     const int y_begin = std::max(tile.y, foot_y0), y_end = std::min(tile.y + tile.h, foot_y1);
     const int x_begin = std::max(tile.x, foot_x0), x_end = std::min(tile.x + tile.w, foot_x1);
@@ -565,19 +652,24 @@ struct Renderer::Impl {
         const Ray ray = geo.PixelRay(x, y);
         const Vec3& d = ray.world_dir;
         const float l[3] = {static_cast<float>(-d[0]), static_cast<float>(-d[1]), static_cast<float>(-d[2])};
-        PixelResult p;
-        if constexpr (kNearest) CastNearest<kGradient>(vox, ray, l, &p, st);
-        else CastTrilinear<kGradient>(vox, ray, l, s.jitter ? Jitter(x, y) : 0.5f, &p, st);
+        PixelResult px[kViews ? kMaxViews : 1];  // (its initialisers run for every entry: few)
+        if constexpr (kNearest) CastNearest<kGradient>(vox, ray, l, &px[0], st);
+        else CastTrilinear<kGradient, Access, kViews>(vox, ray, l, s.jitter ? Jitter(x, y) : 0.5f, px, st, views, &tile_shared);
         const size_t i = static_cast<size_t>(y - rect.y) * rect.w + (x - rect.x);
         auto q = [](float c) { return static_cast<uint8_t>(std::clamp(c, 0.0f, 1.0f) * 255.0f + 0.5f); };
-        img->rgba[i * 4 + 0] = q(p.r);
-        img->rgba[i * 4 + 1] = q(p.g);
-        img->rgba[i * 4 + 2] = q(p.b);
-        img->rgba[i * 4 + 3] = q(1.0f - p.transmittance);
-        img->depth[i] = p.depth;
-        img->value[i] = p.value;
+        for (int v = 0; v < nviews; ++v) {
+          const PixelResult& p = px[v];
+          CellImage& im = img[v];
+          im.rgba[i * 4 + 0] = q(p.r);
+          im.rgba[i * 4 + 1] = q(p.g);
+          im.rgba[i * 4 + 2] = q(p.b);
+          im.rgba[i * 4 + 3] = q(1.0f - p.transmittance);
+          im.depth[i] = p.depth;
+          im.value[i] = p.value;
+        }
       }
     }
+    if (shared) shared->Add(tile_shared);
   }
 
   template <typename T>
@@ -587,33 +679,47 @@ struct Renderer::Impl {
     else CastTile<VoxelAccess<T>, false, true>(vox, tile, rect, img, st);
   }
 
+  // Trilinear tiles, of one view or (views) of several.
+  template <typename Access>
+  void CastTrilinearAny(const Access& vox, const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st,
+                        const ViewCuts* views, SharedSamples* shared) const {
+    const bool g = s.shading == Shading::kGradient;
+    if (views) {
+      if (g) CastTile<Access, true, false, true>(vox, tile, rect, img, st, views, shared);
+      else CastTile<Access, false, false, true>(vox, tile, rect, img, st, views, shared);
+    } else {
+      if (g) CastTile<Access, true, false>(vox, tile, rect, img, st);
+      else CastTile<Access, false, false>(vox, tile, rect, img, st);
+    }
+  }
+
   template <typename S>
-  void CastTrilinearTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
-    const RecordAccess<S> vox = Records<S>();
-    if (s.shading == Shading::kGradient) CastTile<RecordAccess<S>, true, false>(vox, tile, rect, img, st);
-    else CastTile<RecordAccess<S>, false, false>(vox, tile, rect, img, st);
+  void CastTrilinearTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st, const ViewCuts* views,
+                         SharedSamples* shared) const {
+    CastTrilinearAny(Records<S>(), tile, rect, img, st, views, shared);
   }
 
   template <typename T>
-  void CastDirectTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
-    const VoxelTrilinear<T> vox = VoxelsOf<T>(batch_ctx);
-    if (s.shading == Shading::kGradient) CastTile<VoxelTrilinear<T>, true, false>(vox, tile, rect, img, st);
-    else CastTile<VoxelTrilinear<T>, false, false>(vox, tile, rect, img, st);
+  void CastDirectTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st, const ViewCuts* views,
+                      SharedSamples* shared) const {
+    CastTrilinearAny(VoxelsOf<T>(batch_ctx), tile, rect, img, st, views, shared);
   }
 
-  void CastAnyTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st) const {
+  // views: trilinear only.
+  void CastAnyTile(const Rect& tile, const Rect& rect, CellImage* img, RenderStats* st, const ViewCuts* views = nullptr,
+                   SharedSamples* shared = nullptr) const {
     if (s.sampler == Sampler::kTrilinear && gradients->direct()) {
       switch (brick.type) {
-        case ScalarType::kU8: CastDirectTile<uint8_t>(tile, rect, img, st); break;
-        case ScalarType::kU16: CastDirectTile<uint16_t>(tile, rect, img, st); break;
-        case ScalarType::kI16: CastDirectTile<int16_t>(tile, rect, img, st); break;
-        case ScalarType::kF32: CastDirectTile<float>(tile, rect, img, st); break;
+        case ScalarType::kU8: CastDirectTile<uint8_t>(tile, rect, img, st, views, shared); break;
+        case ScalarType::kU16: CastDirectTile<uint16_t>(tile, rect, img, st, views, shared); break;
+        case ScalarType::kI16: CastDirectTile<int16_t>(tile, rect, img, st, views, shared); break;
+        case ScalarType::kF32: CastDirectTile<float>(tile, rect, img, st, views, shared); break;
       }
       return;
     }
     if (s.sampler == Sampler::kTrilinear) {
-      if (gradients->compact()) CastTrilinearTile<int16_t>(tile, rect, img, st);
-      else CastTrilinearTile<float>(tile, rect, img, st);
+      if (gradients->compact()) CastTrilinearTile<int16_t>(tile, rect, img, st, views, shared);
+      else CastTrilinearTile<float>(tile, rect, img, st, views, shared);
       return;
     }
     switch (brick.type) {
@@ -857,14 +963,20 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 
-CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats, const Progress& progress) const {
-  const auto start = std::chrono::steady_clock::now();
+// "Nothing hit" everywhere in `rect`.
+static CellImage BlankCell(const Rect& rect) {
   CellImage img;
   img.rect = rect;
   const size_t n = static_cast<size_t>(rect.w) * rect.h;
   img.rgba.assign(n * 4, 0);
   img.depth.assign(n, kNoDepth);
   img.value.assign(n, 0);
+  return img;
+}
+
+CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats, const Progress& progress) const {
+  const auto start = std::chrono::steady_clock::now();
+  CellImage img = BlankCell(rect);
   const int tx = (rect.w + kTile - 1) / kTile, ty = (rect.h + kTile - 1) / kTile;
   const int64_t tiles = static_cast<int64_t>(tx) * ty;
   std::vector<RenderStats> per_tile(static_cast<size_t>(tiles));
@@ -881,6 +993,60 @@ CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats, cons
     stats->seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   }
   return img;
+}
+
+std::vector<CellImage> Renderer::CastViews(const Rect& rect, const ViewCuts& views, int threads,
+                                           std::vector<RenderStats>* stats, SharedSamples* shared,
+                                           const Progress& progress) const {
+  const auto start = std::chrono::steady_clock::now();
+  const size_t nv = views.size();
+  std::vector<CellImage> imgs;
+  std::vector<RenderStats> st(nv);
+  if (impl_->s.sampler != Sampler::kTrilinear) {
+    // The nearest caster walks voxels, not batches of samples: view by view, each with this
+    // renderer's classification.
+    for (size_t v = 0; v < nv; ++v) {
+      RenderSettings one = impl_->s;
+      one.cutaways = views[v];
+      auto r = Create(impl_->brick, one, impl_->cls->grid, this, impl_->gradients);
+      imgs.push_back(r.ok() ? r.value()->Cast(rect, threads, &st[v], progress) : BlankCell(rect));
+    }
+  } else {
+    for (size_t v = 0; v < nv; ++v) imgs.push_back(BlankCell(rect));
+    const int tx = (rect.w + kTile - 1) / kTile, ty = (rect.h + kTile - 1) / kTile;
+    const int64_t tiles = static_cast<int64_t>(tx) * ty;
+    const int64_t groups = static_cast<int64_t>((nv + kMaxViews - 1) / kMaxViews);
+    for (int64_t g = 0; g < groups; ++g) {
+      const size_t first = static_cast<size_t>(g) * kMaxViews, count = std::min<size_t>(kMaxViews, nv - first);
+      const ViewCuts group(views.begin() + static_cast<std::ptrdiff_t>(first),
+                           views.begin() + static_cast<std::ptrdiff_t>(first + count));
+      std::vector<RenderStats> per_tile(static_cast<size_t>(tiles) * count);
+      std::vector<SharedSamples> per_tile_shared(static_cast<size_t>(tiles));
+      Progress pass_progress;
+      if (progress) pass_progress = [&](int64_t done, int64_t) { progress(g * tiles + done, groups * tiles); };
+      ParallelFor(threads, tiles, [&](int64_t t) {
+        Rect tile;
+        tile.x = rect.x + static_cast<int>(t % tx) * kTile;
+        tile.y = rect.y + static_cast<int>(t / tx) * kTile;
+        tile.w = std::min(kTile, rect.x + rect.w - tile.x);
+        tile.h = std::min(kTile, rect.y + rect.h - tile.y);
+        const size_t ti = static_cast<size_t>(t);
+        impl_->CastAnyTile(tile, rect, &imgs[first], &per_tile[ti * count], &group, &per_tile_shared[ti]);
+      }, pass_progress);
+      for (int64_t t = 0; t < tiles; ++t) {
+        for (size_t v = 0; v < count; ++v) st[first + v].Add(per_tile[static_cast<size_t>(t) * count + v]);
+        if (shared) shared->Add(per_tile_shared[static_cast<size_t>(t)]);
+      }
+    }
+    // One pass served every view: each took all of it.
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    for (auto& x : st) x.seconds = seconds;
+  }
+  if (stats) {
+    stats->resize(nv);
+    for (size_t v = 0; v < nv; ++v) (*stats)[v].Add(st[v]);
+  }
+  return imgs;
 }
 
 // ---- Z-buffer shading and compositing --------------------------------------------------------------
@@ -979,25 +1145,29 @@ std::vector<uint16_t> DepthTo16(const std::vector<float>& depth, const ViewGeome
   return out;
 }
 
-RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& progress) const {
-  const RenderSettings& settings = impl_->s;
-  RenderedImage out;
-  out.width = rect.w;
-  out.height = rect.h;
-  out.rgba.resize(static_cast<size_t>(rect.w) * rect.h * 4);
-  out.depth.resize(static_cast<size_t>(rect.w) * rect.h);
-  const bool zbuffer = settings.shading == Shading::kZBuffer;
-  // The z-buffer shader needs the depth of the pixels around the region: cast one more each side.
+// The z-buffer shader needs the depth of the pixels around the region: cast one more each side.
+static Rect CastRect(const RenderSettings& settings, const Rect& rect) {
   Rect cast_rect = rect;
-  if (zbuffer) {
+  if (settings.shading == Shading::kZBuffer) {
     cast_rect.x = std::max(0, rect.x - 1);
     cast_rect.y = std::max(0, rect.y - 1);
     cast_rect.w = std::min(settings.width, rect.x + rect.w + 1) - cast_rect.x;
     cast_rect.h = std::min(settings.height, rect.y + rect.h + 1) - cast_rect.y;
   }
-  const CellImage cast = Cast(cast_rect, threads, &out.stats, progress);
-  // Shading and compositing in bands of rows, on the same threads (per pixel, so the bytes do
-  // not depend on the banding).
+  return cast_rect;
+}
+
+// Render's pixels from its cast (of CastRect's rectangle): z-buffer shading (when chosen) and
+// compositing, in bands of rows on `threads` threads (per pixel, so the bytes do not depend on
+// the banding). `out` holds the cast's stats.
+static void ShadeAndComposite(const RenderSettings& settings, const ViewGeometry& geo, const CellImage& cast,
+                              const Rect& rect, int threads, RenderedImage* out) {
+  const Rect& cast_rect = cast.rect;
+  const bool zbuffer = settings.shading == Shading::kZBuffer;
+  out->width = rect.w;
+  out->height = rect.h;
+  out->rgba.resize(static_cast<size_t>(rect.w) * rect.h * 4);
+  out->depth.resize(static_cast<size_t>(rect.w) * rect.h);
   constexpr int kBand = 16;
   const int bands = (rect.h + kBand - 1) / kBand;
   // What shading and compositing each took, summed over the bands, splits the pass's wall time.
@@ -1010,7 +1180,7 @@ RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& pr
     std::vector<uint8_t> pre;
     const auto t0 = std::chrono::steady_clock::now();
     if (zbuffer) {
-      pre = ShadeZBuffer(cast, r, impl_->geo, settings.light);
+      pre = ShadeZBuffer(cast, r, geo, settings.light);
     } else {
       pre.resize(static_cast<size_t>(r.w) * r.h * 4);
       for (int y = 0; y < r.h; ++y) {
@@ -1022,9 +1192,9 @@ RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& pr
     const std::vector<uint8_t> final_rgba = Composite(pre, settings.background);
     for (int y = 0; y < r.h; ++y) {
       const size_t row = static_cast<size_t>(r.y - rect.y + y) * rect.w;
-      std::copy_n(&final_rgba[static_cast<size_t>(y) * r.w * 4], static_cast<size_t>(r.w) * 4, &out.rgba[row * 4]);
+      std::copy_n(&final_rgba[static_cast<size_t>(y) * r.w * 4], static_cast<size_t>(r.w) * 4, &out->rgba[row * 4]);
       const size_t from = static_cast<size_t>(r.y + y - cast_rect.y) * cast_rect.w + (r.x - cast_rect.x);
-      std::copy_n(&cast.depth[from], static_cast<size_t>(r.w), &out.depth[row]);
+      std::copy_n(&cast.depth[from], static_cast<size_t>(r.w), &out->depth[row]);
     }
     const auto t2 = std::chrono::steady_clock::now();
     if (zbuffer) shade_s[static_cast<size_t>(band)] = std::chrono::duration<double>(t1 - t0).count();
@@ -1034,9 +1204,33 @@ RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& pr
   double shade = 0, composite = 0;
   for (int b = 0; b < bands; ++b) shade += shade_s[static_cast<size_t>(b)], composite += composite_s[static_cast<size_t>(b)];
   const double share = shade + composite > 0 ? shade / (shade + composite) : 0;
-  out.stats.shade_seconds = pass * share;
-  out.stats.composite_seconds = pass * (1 - share);
+  out->stats.shade_seconds = pass * share;
+  out->stats.composite_seconds = pass * (1 - share);
+}
+
+RenderedImage Renderer::Render(const Rect& rect, int threads, const Progress& progress) const {
+  RenderedImage out;
+  const CellImage cast = Cast(CastRect(impl_->s, rect), threads, &out.stats, progress);
+  ShadeAndComposite(impl_->s, impl_->geo, cast, rect, threads, &out);
   return out;
+}
+
+std::vector<RenderedImage> Renderer::RenderViews(const Rect& rect, const ViewCuts& views, int threads,
+                                                 SharedSamples* shared, const Progress& progress) const {
+  std::vector<RenderStats> stats;
+  const std::vector<CellImage> casts = CastViews(CastRect(impl_->s, rect), views, threads, &stats, shared, progress);
+  std::vector<RenderedImage> out(views.size());
+  for (size_t v = 0; v < views.size(); ++v) {
+    out[v].stats = stats[v];
+    ShadeAndComposite(impl_->s, impl_->geo, casts[v], rect, threads, &out[v]);
+  }
+  return out;
+}
+
+bool SameButCutaways(const RenderSettings& a, const RenderSettings& b) {
+  RenderSettings c = a;
+  c.cutaways = b.cutaways;
+  return c == b;
 }
 
 std::string RectText(const Rect& r) {

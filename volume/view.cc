@@ -32,11 +32,6 @@ bool ParseShading(std::string_view t, Shading* s) {
   return true;
 }
 
-bool Cutaway::Removes(double x, double y, double z) const {
-  if (kind == Kind::kPlane) return v[0] * x + v[1] * y + v[2] * z > v[3];
-  return x >= v[0] && x <= v[3] && y >= v[1] && y <= v[4] && z >= v[2] && z <= v[5];
-}
-
 Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims) {
   Cutaway c;
   int need;
