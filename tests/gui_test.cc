@@ -240,6 +240,24 @@ TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[
   CHECK(SameAsRender(dir, dir.file("small.png"), {"--azimuth", "60", "--cutaway", "box:50%,-1,50%,101%,50%,101%"}, "300x200"));
 }
 
+TEST_CASE("Panels that differ only in cutaways are rendered in one pass, each as alone (paper §4)", "[gui][integration][views]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  // (One further panel: a second one would open on top of it, and a screenshot reads the screen.)
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\npanel left" +
+                                          "\ncutaway head add plane:0,-1,0,-20" +
+                                          "\ncutaway left add box:50%,-1,50%,101%,50%,101%\nprogress\nscreenshot " +
+                                          dir.file("main.png") + "\nscreenshot " + dir.file("left.png") +
+                                          " panel left\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  CHECK_THAT(gui.out, Catch::Contains("; 2 views in one pass: ") && Catch::Contains("% of samples shared"));
+  CHECK(SameAsRender(dir, dir.file("main.png"), {"--cutaway", "plane:0,-1,0,-20"}));
+  CHECK(SameAsRender(dir, dir.file("left.png"), {"--cutaway", "box:50%,-1,50%,101%,50%,101%"}));
+}
+
 TEST_CASE("The GUI renders on render servers to the same pixels and shows their cells (Figure 3)", "[gui][integration][renderd]") {
   if (!HaveXvfb()) return;
   TempDir dir;

@@ -196,9 +196,8 @@ void App::SessionReadable(XtPointer data, int*, XtInputId*) {
   self->Notices(self->interp_->TakeNotices(0));
   // Someone else's change to the shared state: render it.
   if (self->engine_.state().seq != before && !self->view_.empty()) {
-    self->main_->Redraw(false);
+    self->main_->RedrawAll();
     self->tf_->Draw();
-    self->main_->DrawPanels();
   }
   self->WatchSession();
 }

@@ -260,9 +260,8 @@ std::string Interpreted(App& app, const std::string& line, std::istringstream& i
       }
     }
     app.tf().Forget();
-    app.main().Redraw(false);
+    app.main().RedrawAll();
     app.tf().Draw();
-    app.main().DrawPanels();
   }
   app.Notices(app.interp().TakeNotices(0));
   app.WatchSession();
@@ -274,10 +273,9 @@ std::string Interpreted(App& app, const std::string& line, std::istringstream& i
     const bool extra = app.main().ShowsPanel(shown) || (cmd == "view" && line.find(" of ") != std::string::npos);
     if (!extra) {
       app.set_view(shown);
-      app.main().Redraw(false);
       app.tf().Draw();
     }
-    app.main().DrawPanels();
+    app.main().RedrawAll(!extra);
   }
   app.main().SetStatus(line + "  ->  " + result);
   return result;

@@ -318,7 +318,7 @@ void MainWindow::RenderProgress(int64_t done, int64_t total) {
 std::string MainWindow::Progress() const {
   if (progress_total_ == 0) return "ok progress none";
   return "ok progress " + std::to_string(progress_done_) + "/" + std::to_string(progress_total_) + " " + progress_unit_ +
-         (progress_detail_.empty() ? "" : "; " + progress_detail_);
+         (progress_detail_.empty() ? "" : "; " + progress_detail_) + (last_pass_.empty() ? "" : "; " + last_pass_);
 }
 
 // ---- More view panels --------------------------------------------------------------------------
@@ -342,6 +342,64 @@ void MainWindow::DrawPanel(ViewPanel* p) {
 
 void MainWindow::DrawPanels() {
   for (auto& p : panels_) DrawPanel(p.get());
+}
+
+void MainWindow::RedrawAll(bool main_changed) {
+  std::vector<std::string> names;
+  std::vector<ViewPanel*> together;
+  if (!app_.view().empty() && surface_) {
+    names.push_back(app_.view());
+    for (auto& p : panels_) {
+      int w = 0, h = 0;
+      AreaSize(p->area, &w, &h);
+      if (w == pw_ && h == ph_ && XtIsRealized(p->area) && p->view != app_.view()) {
+        names.push_back(p->view);
+        together.push_back(p.get());
+      }
+    }
+  }
+  if (names.size() < 2) {
+    if (main_changed) Redraw(false);
+    DrawPanels();
+    return;
+  }
+  SharedSamples shared;
+  auto imgs = app_.engine().RenderViews(names, pw_, ph_, HardwareThreads(), &shared);
+  if (!imgs.ok()) {  // one by one: each panel then says what is wrong with its own view
+    Redraw(false);
+    DrawPanels();
+    return;
+  }
+  auto canvas = [&](const RenderedImage& img) {
+    xs::Canvas c(pw_, ph_);
+    const size_t channels = img.rgba.size() / (static_cast<size_t>(pw_) * ph_);
+    for (int y = 0; y < ph_; ++y)
+      for (int x = 0; x < pw_; ++x) {
+        const uint8_t* src = &img.rgba[(static_cast<size_t>(y) * pw_ + x) * channels];
+        uint8_t* dst = c.pixel(x, y);
+        dst[0] = src[0], dst[1] = src[1], dst[2] = src[2], dst[3] = 255;
+      }
+    return c;
+  };
+  shown_ = canvas(imgs.value()[0]);
+  scale_ = 1;
+  Present();
+  for (size_t i = 0; i < together.size(); ++i) {
+    ViewPanel* p = together[i];
+    if (!p->surface) {
+      auto sf = xs::Surface::Attach(XtDisplay(p->area), XtWindow(p->area));
+      if (!sf.ok()) continue;
+      p->surface = std::move(sf.value());
+    }
+    p->surface->Present(canvas(imgs.value()[i + 1]));
+  }
+  for (auto& p : panels_) {
+    if (std::find(together.begin(), together.end(), p.get()) == together.end()) DrawPanel(p.get());
+  }
+  char text[96];
+  std::snprintf(text, sizeof text, "%zu views in one pass: %.0f%% of samples shared", names.size(),
+                100.0 * shared.SharedFraction());
+  last_pass_ = text;
 }
 
 void MainWindow::PanelExpose(Widget, XtPointer data, XtPointer) {

@@ -41,6 +41,11 @@ class MainWindow {
   // Renders the panel's view at its size, or a quarter of it (scaled up) while dragging.
   void Redraw(bool preview);
   void DrawPanels();  // the further panels
+  // The main panel and the further panels: those of the main panel's size whose views differ
+  // from its view only in cutaways (Figure 2: shared camera and data, cutaways of one's own)
+  // in one pass (Engine::RenderViews), the others one by one. `main_changed` false: the main
+  // panel is drawn again only when it shares a pass with a panel.
+  void RedrawAll(bool main_changed = true);
   bool has_surface() const { return surface_ != nullptr; }
   int panel_height() const { return ph_; }
   bool ready() const;  // on screen, with its surface: a script may start
@@ -138,6 +143,7 @@ class MainWindow {
   std::vector<std::string> history_;  // the command field's lines, oldest first
   size_t history_at_ = 0;             // Up/Down position in it (history_.size(): a new line)
   std::vector<std::unique_ptr<ViewPanel>> panels_;
+  std::string last_pass_;  // "2 views in one pass: 71% of samples shared", RedrawAll's last, for `progress`
   std::map<std::string, std::unique_ptr<FilePurpose>> file_dialogs_;
 };
 
