@@ -14,6 +14,7 @@
 #include "base/files.h"
 #include "renderd/client.h"
 #include "volume/extract.h"
+#include "xdr/messages.h"
 #include "xs/xs.h"
 
 namespace shastra::poly {
@@ -385,7 +386,7 @@ Result<std::vector<RenderedImage>> Engine::RenderViews(const std::vector<std::st
   std::vector<std::optional<RenderSettings>> settings(names.size());
   std::vector<std::shared_ptr<const Volume>> volumes(names.size());
   for (size_t i = 0; i < names.size(); ++i) {
-    if (coordinator_ || Value("view/" + names[i], "mode", ViewDefault("mode")) != "volume") continue;
+    if (Value("view/" + names[i], "mode", ViewDefault("mode")) != "volume") continue;
     auto vol = VolumeOf(names[i]);
     if (!vol.ok()) return vol.status();
     auto s = ViewSettings(names[i], width, height);
@@ -408,16 +409,40 @@ Result<std::vector<RenderedImage>> Engine::RenderViews(const std::vector<std::st
       done[i] = 1;
       continue;
     }
-    auto renderer = LocalRenderer(names[i], *settings[i], *volumes[i], threads);
-    if (!renderer.ok()) return renderer.status();
     ViewCuts cuts;
     for (size_t j : group) cuts.push_back(settings[j]->cutaways);
-    std::vector<RenderedImage> imgs = renderer.value()->RenderViews({0, 0, width, height}, cuts, threads, shared, progress);
+    std::vector<RenderedImage> imgs;
+    if (coordinator_) {
+      // On the render servers, a cell cast once for the group (protocol 3), in groups the
+      // protocol takes; should that fail (a server speaking only 2), view by view.
+      if (group.size() > xdr::kMaxCellViews) group.resize(xdr::kMaxCellViews), cuts.resize(xdr::kMaxCellViews);
+      DistributedStats stats;
+      const Loaded& source = loaded_[Value("view/" + names[i], "volume", names[i])];
+      auto got = source.mapped && options_.cache
+                     ? coordinator_->RenderViews(source.mapped, *settings[i], cuts, &stats, shared)
+                     : coordinator_->RenderViews(volumes[i], *settings[i], cuts, &stats, shared);
+      if (!got.ok()) {
+        for (size_t j : group) {
+          auto img = Render(names[j], width, height, threads);
+          if (!img.ok()) return Status(img.status().code(), names[j] + ": " + img.status().message());
+          out[j] = std::move(img.value());
+          done[j] = 1;
+        }
+        continue;
+      }
+      last_cells_ = stats.cell_rects;
+      last_cell_servers_ = stats.cell_server;
+      imgs = std::move(got.value());
+    } else {
+      auto renderer = LocalRenderer(names[i], *settings[i], *volumes[i], threads);
+      if (!renderer.ok()) return renderer.status();
+      imgs = renderer.value()->RenderViews({0, 0, width, height}, cuts, threads, shared, progress);
+      last_renderer_ = std::move(renderer.value());
+    }
     for (size_t k = 0; k < group.size(); ++k) {
       out[group[k]] = std::move(imgs[k]);
       done[group[k]] = 1;
     }
-    last_renderer_ = std::move(renderer.value());
   }
   return out;
 }

@@ -90,8 +90,9 @@ class Engine {
 
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
   // Several views at once, image i of names[i] as Render gives it. Volume-mode views of one
-  // volume whose settings differ only in their cutaways are cast in one pass locally
-  // (Renderer::RenderViews: each sample computed once for all of them); others render one by
+  // volume whose settings differ only in their cutaways are cast in one pass, locally
+  // (Renderer::RenderViews: each sample computed once for all of them) or on the render
+  // servers (Coordinator::RenderViews; view by view when that fails); others render one by
   // one. `shared` (may be null) adds what the passes shared.
   Result<std::vector<RenderedImage>> RenderViews(const std::vector<std::string>& names, int width, int height,
                                                  int threads, SharedSamples* shared);

@@ -218,7 +218,9 @@ struct Coordinator::Impl {
     const std::vector<CellFootprint>& footprints;
     const std::vector<std::vector<size_t>>& blocks;  // each cell's cache blocks (cache mode; else empty)
     CellScheduler& sched;
-    ImageAssembler& assembler;
+    std::vector<ImageAssembler>& assemblers;  // one per view
+    const ViewCuts* views;                     // several views at once (protocol 3), else null
+    SharedSamples* shared;                     // what the servers' passes shared (views)
     DistributedStats* stats;
     std::mutex& mu;                // the byte counters of *stats, the assembler and `seconds`
     std::vector<double>& seconds;  // what each cell took on its server
@@ -235,8 +237,12 @@ struct Coordinator::Impl {
   // Sends one cell: the blocks its footprint needs, with the data of those the server lacks (or
   // of all of them: all_data), or its footprint voxels inline (protocol version 1, no cache).
   Status SendCell(Frame& f, Server& sv, bool blocks, size_t cell, bool all_data);
-  // Both Render overloads.
-  Result<RenderedImage> RenderFrame(const RenderSettings& settings, DistributedStats* stats, const Progress& progress);
+  // The volume (in memory, or mapped from its file) the next frames render.
+  void UseVolume(std::shared_ptr<const Volume> volume);
+  Status UseMapped(std::shared_ptr<const MappedVolume> mapped);
+  // Render (views null) and RenderViews: an image per view.
+  Result<std::vector<RenderedImage>> RenderFrame(const RenderSettings& settings, const ViewCuts* views,
+                                                 DistributedStats* stats, SharedSamples* shared, const Progress& progress);
   // The frame's cells that need a server (their frustum meets the volume), heaviest first, and
   // their footprints.
   void Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo, std::vector<Rect>* work,
@@ -293,6 +299,7 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
   } else {
     req = MakeCellRequest(voxels, f.settings, f.work[cell], f.footprints[cell], options.codec);
   }
+  if (f.views) ViewsToWire(*f.views, &req);
   uint64_t raw = req.raw_size;
   for (const auto& b : req.blocks) raw += b.raw_size;
   const uint32_t id = sv.next_id++;
@@ -369,10 +376,24 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
   }
   const Rect& want = f.work[sent.cell];
   if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return bad("result for the wrong cell");
+  if (res.more.size() + 1 != f.assemblers.size()) {
+    return bad("result with " + std::to_string(res.more.size() + 1) + " views for a request of " +
+               std::to_string(f.assemblers.size()));
+  }
   std::lock_guard<std::mutex> lock(f.mu);
   f.stats->bytes_received += reply.size() + 4;
   if (f.sched.Finish(sent.cell, si)) {
-    f.assembler.Add(res);
+    f.assemblers[0].Add(res);
+    for (size_t v = 1; v < f.assemblers.size(); ++v) {
+      xdr::CellResult one;
+      one.x = res.x, one.y = res.y, one.w = res.w, one.h = res.h;
+      xdr::CellResult::ViewPixels& px = res.more[v - 1];
+      one.rgba = std::move(px.rgba), one.depth = std::move(px.depth);
+      one.rays = px.rays, one.samples = px.samples, one.skipped = px.skipped, one.terminated = px.terminated;
+      one.seconds = res.seconds;
+      f.assemblers[v].Add(one);
+    }
+    if (f.shared) f.shared->Add({res.evaluated, res.wanted, res.shared});
     f.seconds[sent.cell] = res.seconds;
   }
   return Status::Ok();
@@ -402,6 +423,9 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
       // A server that has not even said HELLO when the others are done is noted, not waited for.
       return fail(woken ? "no answer to HELLO before the frame was done" : st.message());
     }
+  }
+  if (f.views && sv.version < 3) {
+    return fail("speaks protocol " + std::to_string(sv.version) + "; several views at once need 3 (upgrade it)");
   }
   const bool blocks = options.cache && sv.version >= 2;
   if (blocks && sv.queried != &f.volume) {
@@ -513,9 +537,8 @@ void Coordinator::Impl::Plan(const Volume& volume, const RenderSettings& setting
   }
 }
 
-Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
-                                          DistributedStats* stats, const Progress& progress) {
-  Impl& im = *impl_;
+void Coordinator::Impl::UseVolume(std::shared_ptr<const Volume> volume_ptr) {
+  Impl& im = *this;
   if (im.volume != volume_ptr || im.mapped) {
     im.volume = std::move(volume_ptr);
     im.mapped.reset();
@@ -523,12 +546,41 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_p
     im.index = BlockIndex();
     im.index_cached = false;
   }
-  return im.RenderFrame(settings, stats, progress);
+}
+
+Result<RenderedImage> Coordinator::Render(std::shared_ptr<const Volume> volume_ptr, const RenderSettings& settings,
+                                          DistributedStats* stats, const Progress& progress) {
+  impl_->UseVolume(std::move(volume_ptr));
+  auto imgs = impl_->RenderFrame(settings, nullptr, stats, nullptr, progress);
+  if (!imgs.ok()) return imgs.status();
+  return std::move(imgs.value()[0]);
+}
+
+Result<std::vector<RenderedImage>> Coordinator::RenderViews(std::shared_ptr<const Volume> volume, const RenderSettings& settings,
+                                                            const ViewCuts& views, DistributedStats* stats,
+                                                            SharedSamples* shared, const Progress& progress) {
+  impl_->UseVolume(std::move(volume));
+  return impl_->RenderFrame(settings, &views, stats, shared, progress);
 }
 
 Result<RenderedImage> Coordinator::Render(std::shared_ptr<const MappedVolume> mapped, const RenderSettings& settings,
                                           DistributedStats* stats, const Progress& progress) {
-  Impl& im = *impl_;
+  SHASTRA_RETURN_IF_ERROR(impl_->UseMapped(std::move(mapped)));
+  auto imgs = impl_->RenderFrame(settings, nullptr, stats, nullptr, progress);
+  if (!imgs.ok()) return imgs.status();
+  return std::move(imgs.value()[0]);
+}
+
+Result<std::vector<RenderedImage>> Coordinator::RenderViews(std::shared_ptr<const MappedVolume> mapped,
+                                                            const RenderSettings& settings, const ViewCuts& views,
+                                                            DistributedStats* stats, SharedSamples* shared,
+                                                            const Progress& progress) {
+  SHASTRA_RETURN_IF_ERROR(impl_->UseMapped(std::move(mapped)));
+  return impl_->RenderFrame(settings, &views, stats, shared, progress);
+}
+
+Status Coordinator::Impl::UseMapped(std::shared_ptr<const MappedVolume> mapped) {
+  Impl& im = *this;
   if (!im.options.cache) return InvalidArgument("a volume named by its file travels as cached blocks: drop --no-cache");
   if (im.mapped != mapped) {
     const Volume& g = mapped->geometry();
@@ -546,11 +598,12 @@ Result<RenderedImage> Coordinator::Render(std::shared_ptr<const MappedVolume> ma
     // Hashing read the whole file: its pages go back (blocks a server cannot read are read again).
     if (!im.index_cached) im.mapped->file().Release(0, im.mapped->file().size());
   }
-  return im.RenderFrame(settings, stats, progress);
+  return Status::Ok();
 }
 
-Result<RenderedImage> Coordinator::Impl::RenderFrame(const RenderSettings& settings, DistributedStats* stats,
-                                                     const Progress& progress) {
+Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSettings& settings, const ViewCuts* views,
+                                                                  DistributedStats* stats, SharedSamples* shared,
+                                                                  const Progress& progress) {
   Impl& im = *this;
   const Volume& volume = *im.volume;
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
@@ -584,8 +637,14 @@ Result<RenderedImage> Coordinator::Impl::RenderFrame(const RenderSettings& setti
   stats->cell_rects = work;
   stats->cell_server.assign(work.size(), -1);
 
-  std::mutex mu;  // the byte counters of *stats, the assembler and `seconds`
-  ImageAssembler assembler(settings, geo, work);
+  if (views && (views->size() < 2 || views->size() > xdr::kMaxCellViews)) {
+    return InvalidArgument("several views at once: 2.." + std::to_string(xdr::kMaxCellViews) + ", not " +
+                           std::to_string(views->size()));
+  }
+  std::mutex mu;  // the byte counters of *stats, the assemblers and `seconds`
+  std::vector<ImageAssembler> assemblers;
+  assemblers.reserve(views ? views->size() : 1);
+  for (size_t v = 0; v < (views ? views->size() : 1); ++v) assemblers.emplace_back(settings, geo, work);
   std::vector<double> seconds(work.size(), 0);
   std::vector<std::string> names;
   for (const Rect& r : work) names.push_back("cell " + RectText(r));
@@ -597,7 +656,7 @@ Result<RenderedImage> Coordinator::Impl::RenderFrame(const RenderSettings& setti
         }
       },
       im.Owners(work, blocks, settings.height));
-  Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assembler, stats, mu, seconds};
+  Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds};
 
   std::vector<std::thread> threads;
   for (size_t i = 0; i < nservers; ++i) {
@@ -652,7 +711,9 @@ Result<RenderedImage> Coordinator::Impl::RenderFrame(const RenderSettings& setti
     return IoError("distributed render failed: " + std::to_string(work.size() - done_count) + " of " +
                    std::to_string(work.size()) + " cells unrendered, no render server left (" + why + ")");
   }
-  return assembler.Finish();
+  std::vector<RenderedImage> out;
+  for (auto& a : assemblers) out.push_back(a.Finish());
+  return out;
 }
 
 void DrawCellOverlay(xs::Canvas* canvas, const std::vector<Rect>& cells, const std::vector<int>& servers, int scale) {

@@ -107,6 +107,17 @@ class Coordinator {
   // only the geometry and the block hashes; the voxels stay in the file. Needs options.cache.
   Result<RenderedImage> Render(std::shared_ptr<const MappedVolume> volume, const RenderSettings& settings,
                                DistributedStats* stats, const Progress& progress = nullptr);
+  // Several views of `settings` that differ only in their cutaways (views[v] in place of
+  // settings.cutaways; 2..xdr::kMaxCellViews of them), each cell cast once for all of them on
+  // its server (Renderer::CastViews; protocol 3: a server that speaks only 2 drops out of the
+  // frame, naming why). Image v is byte for byte Render's of view v. `shared` (may be null)
+  // adds what the servers' passes shared.
+  Result<std::vector<RenderedImage>> RenderViews(std::shared_ptr<const Volume> volume, const RenderSettings& settings,
+                                                 const ViewCuts& views, DistributedStats* stats,
+                                                 SharedSamples* shared = nullptr, const Progress& progress = nullptr);
+  Result<std::vector<RenderedImage>> RenderViews(std::shared_ptr<const MappedVolume> volume, const RenderSettings& settings,
+                                                 const ViewCuts& views, DistributedStats* stats,
+                                                 SharedSamples* shared = nullptr, const Progress& progress = nullptr);
 
  private:
   struct Impl;

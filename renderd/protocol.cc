@@ -39,6 +39,36 @@ void SettingsToWire(const RenderSettings& s, xdr::CellRequest* m) {
   for (const auto& c : s.tf.color) m->color.push_back({c.value, c.r, c.g, c.b});
 }
 
+void ViewsToWire(const ViewCuts& views, xdr::CellRequest* m) {
+  m->views.clear();
+  if (views.size() < 2) return;
+  for (const auto& cuts : views) {
+    std::vector<xdr::WireCutaway> wire;
+    for (const auto& c : cuts) {
+      xdr::WireCutaway w;
+      w.kind = static_cast<uint32_t>(c.kind);
+      std::copy(c.v.begin(), c.v.end(), w.v);
+      wire.push_back(w);
+    }
+    m->views.push_back(std::move(wire));
+  }
+}
+
+ViewCuts ViewsFromWire(const xdr::CellRequest& m) {
+  ViewCuts views;
+  for (const auto& wire : m.views) {
+    std::vector<Cutaway> cuts;
+    for (const auto& w : wire) {
+      Cutaway c;
+      c.kind = static_cast<Cutaway::Kind>(w.kind);
+      std::copy(w.v, w.v + 6, c.v.begin());
+      cuts.push_back(c);
+    }
+    views.push_back(std::move(cuts));
+  }
+  return views;
+}
+
 Result<RenderSettings> SettingsFromWire(const xdr::CellRequest& m) {
   RenderSettings s;
   s.width = static_cast<int>(m.width);

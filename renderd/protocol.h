@@ -30,6 +30,10 @@ namespace shastra {
 // Settings as they travel; SettingsFromWire validates.
 void SettingsToWire(const RenderSettings& s, xdr::CellRequest* m);
 Result<RenderSettings> SettingsFromWire(const xdr::CellRequest& m);
+// Version 3: several views that differ only in cutaways, to and from the request's views (a
+// single view is sent as cutaways, never as one view).
+void ViewsToWire(const ViewCuts& views, xdr::CellRequest* m);
+ViewCuts ViewsFromWire(const xdr::CellRequest& m);
 
 // Mode 0 (protocol version 1 and up): the footprint's voxels travel inline, slice by slice.
 xdr::CellRequest MakeCellRequest(const VoxelView& voxels, const RenderSettings& settings, const Rect& cell,

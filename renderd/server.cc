@@ -140,6 +140,28 @@ Result<T> WithinMemory(const xdr::CellRequest& m, uint64_t brick_bytes, Fn&& fn)
 }
 
 xdr::CellResult CastCell(const Renderer& renderer, const xdr::CellRequest& m, int threads) {
+  if (!m.views.empty()) {
+    // Several views in one pass (version 3): view 0 in the result's own fields, the others after.
+    std::vector<RenderStats> stats;
+    SharedSamples shared;
+    std::vector<CellImage> casts = renderer.CastViews({m.x, m.y, m.w, m.h}, ViewsFromWire(m), threads, &stats, &shared);
+    xdr::CellResult r;
+    r.x = m.x, r.y = m.y, r.w = m.w, r.h = m.h;
+    r.rgba = std::move(casts[0].rgba);
+    r.depth = std::move(casts[0].depth);
+    r.rays = stats[0].rays, r.samples = stats[0].samples, r.skipped = stats[0].skipped;
+    r.terminated = stats[0].terminated, r.seconds = stats[0].seconds;
+    for (size_t v = 1; v < casts.size(); ++v) {
+      xdr::CellResult::ViewPixels px;
+      px.rgba = std::move(casts[v].rgba);
+      px.depth = std::move(casts[v].depth);
+      px.rays = stats[v].rays, px.samples = stats[v].samples, px.skipped = stats[v].skipped;
+      px.terminated = stats[v].terminated;
+      r.more.push_back(std::move(px));
+    }
+    r.evaluated = shared.evaluated, r.wanted = shared.wanted, r.shared = shared.shared;
+    return r;
+  }
   RenderStats stats;
   CellImage cast = renderer.Cast({m.x, m.y, m.w, m.h}, threads, &stats);
   xdr::CellResult r;

@@ -144,7 +144,7 @@ TEST_CASE("Handshake with a secret: the challenge both ways in protocol order, t
   CHECK(p.client.authenticated());
   CHECK(p.server.authenticated());
   REQUIRE(log.size() == 2);
-  CHECK(log[0] == "hello 10.0.0.2:5000 role='client' name='client:2' version=2");
+  CHECK(log[0] == "hello 10.0.0.2:5000 role='client' name='client:2' version=" + std::to_string(kMaxVersion));
   CHECK(log[1] == "auth ok 10.0.0.2:5000");
 }
 
@@ -245,7 +245,7 @@ TEST_CASE("Handshake server negotiates the highest common version or refuses nam
   struct Case {
     uint32_t min, max, chosen;
   };
-  for (const Case& k : {Case{1, 1, 1}, Case{1, 2, 2}, Case{2, 7, 2}, Case{0, 1, 1}}) {
+  for (const Case& k : {Case{1, 1, 1}, Case{1, 2, 2}, Case{2, 7, kMaxVersion}, Case{0, 1, 1}}) {
     Handshake server = Server("");
     auto step = Deliver(&server, HelloBody(k.min, k.max, 3));
     REQUIRE(step.kind == Kind::kDone);
@@ -267,15 +267,16 @@ TEST_CASE("Handshake server negotiates the highest common version or refuses nam
   CHECK(refused.error == WireError::kVersion);
   CHECK(refused.request_id == 8);
   CHECK(refused.reason.message() ==
-        "no common protocol version: you speak 0..0, this kernel speaks 1..2; upgrade the older side");
+        "no common protocol version: you speak 0..0, this kernel speaks 1.." + std::to_string(kMaxVersion) +
+            "; upgrade the older side");
   CHECK(low.version() == 0);  // the ERROR goes out as encoded
   Handshake high = Server("");
-  CHECK(Deliver(&high, HelloBody(3, 5)).error == WireError::kVersion);
+  CHECK(Deliver(&high, HelloBody(kMaxVersion + 1, kMaxVersion + 3)).error == WireError::kVersion);
 }
 
 TEST_CASE("Handshake client refuses a HELLO reply it cannot use", "[xdr][handshake]") {
   Handshake beyond = Client("");
-  auto bad = Deliver(&beyond, HelloBody(3, 3));
+  auto bad = Deliver(&beyond, HelloBody(kMaxVersion + 1, kMaxVersion + 1));
   REQUIRE(bad.kind == Kind::kClose);
   CHECK(bad.reason.message() == "bad HELLO reply");
   // With a secret, version 1 has no authentication: the client stops before sending AUTH_BEGIN.

@@ -103,6 +103,31 @@ TEST_CASE("render NAME,NAME OUT,OUT renders views differing in cutaways in one p
   CHECK(::access(dir.file("x.png").c_str(), F_OK) != 0);
 }
 
+TEST_CASE("render NAME,NAME on render servers casts each cell once for the views, each as alone", "[poly][views][integration]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  test::Process server;
+  const std::string address = test::StartDaemon(&server, "renderd", {"--threads", "1"}, dir.file("r.log"));
+  REQUIRE(!address.empty());
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load head " + path)));
+  REQUIRE(Ok(in.Execute("view cut of head")));
+  REQUIRE(Ok(in.Execute("cutaway cut add box:50%,-1,50%,101%,50%,101%")));
+  REQUIRE(Ok(in.Execute("render-on servers " + address)));
+  SharedSamples shared;
+  auto both = engine.RenderViews({"head", "cut"}, 48, 40, 1, &shared);
+  REQUIRE(both.ok());
+  CHECK(shared.shared > 0);
+  CHECK(!engine.last_cells().empty());  // rendered on the server
+  for (size_t i = 0; i < 2; ++i) {
+    auto alone = engine.Render(i == 0 ? "head" : "cut", 48, 40, 1);
+    REQUIRE(alone.ok());
+    CHECK(both.value()[i].rgba == alone->rgba);
+  }
+  CHECK(both.value()[0].rgba != both.value()[1].rgba);
+}
+
 TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[poly]") {
   TempDir dir;
   const std::string path = PhantomFile(dir);

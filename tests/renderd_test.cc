@@ -135,6 +135,57 @@ TEST_CASE("Distributed render through real renderd processes equals the local re
   CHECK_THAT(log, Catch::Contains("renderd: connect") && Catch::Contains("renderd: cell ") && Catch::Contains("ms,"));
 }
 
+TEST_CASE("Views differing only in cutaways render in one pass per cell on real renderd, each as alone", "[renderd][integration][views]") {
+  TempDir dir;
+  Process a, b;
+  const std::string sa = StartRenderd(&a, dir, "a"), sb = StartRenderd(&b, dir, "b");
+  Cutaway box, plane;
+  box.kind = Cutaway::Kind::kBox;
+  box.v = {31.5, -1, 23.5, 64, 32, 48};
+  plane.kind = Cutaway::Kind::kPlane;
+  plane.v = {0.2, -0.9, 0.3, -8};
+  const ViewCuts views = {{}, {box}, {plane}, {box, plane}};
+  for (Shading shading : {Shading::kZBuffer, Shading::kGradient}) {
+    Scene scene = MakeScene(shading);
+    auto volume = std::make_shared<const Volume>(scene.volume);
+    for (const bool cache : {true, false}) {
+      DistributedOptions opt;
+      opt.servers = {sa, sb};
+      opt.cell_size = 24;
+      opt.cache = cache;
+      Coordinator coordinator(opt);
+      DistributedStats stats;
+      SharedSamples shared;
+      auto imgs = coordinator.RenderViews(volume, scene.settings, views, &stats, &shared);
+      INFO(ShadingName(shading) << (cache ? " blocks" : " footprints"));
+      REQUIRE(imgs.ok());
+      REQUIRE(imgs->size() == views.size());
+      for (size_t v = 0; v < views.size(); ++v) {
+        INFO("view " << v);
+        RenderSettings one = scene.settings;
+        one.cutaways = views[v];
+        auto local = RenderImage(scene.volume, one, 1);
+        REQUIRE(local.ok());
+        CHECK(imgs.value()[v].rgba == local->rgba);
+        CHECK(imgs.value()[v].depth == local->depth);
+        // (A footprint brick has its own grid, so it skips differently: the same pixels, other counts.)
+        if (cache) CHECK(imgs.value()[v].stats.samples == local->stats.samples);
+      }
+      CHECK(shared.shared > 0);
+      CHECK(shared.evaluated < shared.wanted);
+      CHECK(stats.requeued == 0);
+    }
+  }
+  // One view is not "several": refused before anything is sent.
+  Scene scene = MakeScene(Shading::kGradient);
+  DistributedOptions opt;
+  opt.servers = {sa};
+  Coordinator one(opt);
+  DistributedStats stats;
+  auto lone = one.RenderViews(std::make_shared<const Volume>(scene.volume), scene.settings, {{}}, &stats);
+  CHECK_THAT(lone.status().message(), Catch::Contains("several views at once: 2..16, not 1"));
+}
+
 TEST_CASE("Two renderd split a turning view by cache affinity: progress counts blocks, later frames send few",
           "[renderd][integration]") {
   TempDir dir;
@@ -290,6 +341,56 @@ TEST_CASE("renderd answers garbage, oversized and truncated frames with ERROR an
   CHECK(NormalRender(sa) == RenderImage(scene.volume, scene.settings, 1)->rgba);
 }
 
+TEST_CASE("renderd refuses a cell request for too many views or for one view, naming the field, and serves on",
+          "[renderd][integration][security][views]") {
+  TempDir dir;
+  Process a;
+  const std::string server = StartRenderd(&a, dir, "a");
+  const int port = test::PortOf(server);
+  Scene scene = MakeScene(Shading::kGradient);
+  const ViewGeometry geo(scene.volume.dims, scene.volume.spacing, scene.settings.camera, scene.settings.width,
+                         scene.settings.height);
+  const Rect cell{32, 24, 32, 32};
+  auto req = MakeCellRequest(scene.volume, scene.settings, cell, ComputeFootprint(geo, scene.volume.dims, cell, 1),
+                             xdr::Codec::kRle0);
+  for (const size_t n : {size_t{xdr::kMaxCellViews + 1}, size_t{1}, size_t{100000}}) {
+    INFO(n << " views");
+    req.views.assign(n, {});
+    RawConn c(port);
+    c.Send(xdr::EncodeHello({1, 3, "client", "hostile"}, 1));
+    auto hello = c.Receive();
+    REQUIRE(!hello.empty());
+    CHECK(HeaderOf(hello).version == 3);
+    c.Send(xdr::EncodeCellRequest(req, 2, 3));
+    const auto reply = c.Receive();
+    std::string framed(4, '\0');
+    framed.append(reply.begin(), reply.end());
+    CHECK_THAT(ErrorIn(framed), Catch::Contains("cell.views"));
+  }
+  // Two views on a version-3 connection: one result carrying both.
+  req.views.assign(2, {});
+  Cutaway box;
+  box.kind = Cutaway::Kind::kBox;
+  box.v = {31.5, -1, 23.5, 64, 32, 48};
+  ViewsToWire({{}, {box}}, &req);
+  RawConn c(port);
+  c.Send(xdr::EncodeHello({1, 3, "client", "views"}, 1));
+  REQUIRE(!c.Receive().empty());
+  c.Send(xdr::EncodeCellRequest(req, 5, 3));
+  const auto result = c.Receive();
+  REQUIRE(!result.empty());
+  xdr::Decoder d(result.data(), result.size());
+  xdr::Header h;
+  REQUIRE(xdr::DecodeHeader(&d, &h));
+  REQUIRE(h.type == static_cast<uint32_t>(xdr::MsgType::kCellResult));
+  xdr::CellResult res;
+  REQUIRE(xdr::DecodeCellResult(&d, &res, 3));
+  CHECK(res.more.size() == 1);
+  CHECK(res.wanted > res.evaluated);
+  // The daemon is still up and renders as before.
+  CHECK(NormalRender(server) == NormalRender(server));
+}
+
 TEST_CASE("A version-1 client is served at version 1; version-2 messages are refused to it", "[renderd][integration]") {
   TempDir dir;
   Process a;
@@ -376,7 +477,9 @@ TEST_CASE("The block cache: later frames of a rotating view send a fraction of t
   auto img = RenderDistributed(*volume, s, opt, &stats);
   REQUIRE(img.ok());
   CHECK(img->rgba == RenderImage(scene.volume, s, 1)->rgba);
-  CHECK(stats.blocks_sent == 0);
+  // Each cell goes to a server that holds its blocks; only a cell a free server steals from
+  // a busy one (timing) may need a few it lacks. Without the query it would send them all.
+  CHECK(stats.blocks_sent * 20 <= stats.blocks_referenced);
   CHECK(stats.bytes_sent * 5 < bytes[0][0]);
   CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("cache query") && Catch::Contains("blocks held"));
 }

@@ -113,6 +113,12 @@ TEST_CASE("Every SIMD target renders the same bytes (int16 and float records)", 
   const auto scenes = Scenes(soft.value(), bone.value());
   SECTION("int16 records") { CheckTargetsAgree(WholeBrick(u16.value()), scenes); }
   SECTION("float records") { CheckTargetsAgree(WholeBrick(f32.value()), scenes); }
+  SECTION("float voxels whose differences overflow: NaN gradients read the specular table's first entry") {
+    // (A NaN converted to an index was undefined behaviour; renderd_fuzz found it.)
+    float* v = reinterpret_cast<float*>(f32->data.data());
+    for (int64_t i = 0; i < n; i += 3) v[i] = (i / 3) % 2 ? 3e38f : -3e38f;
+    CheckTargetsAgree(WholeBrick(f32.value()), scenes);
+  }
   SECTION("a sub-brick (a render server's cell): lanes clamp at the brick's faces") {
     Brick b = WholeBrick(u16.value());
     const Dims lo{9, 5, 7}, hi{41, 40, 33};

@@ -1,5 +1,5 @@
 // tests/wire_peer.h — raw connections to our daemons for hostile-sequence tests: a blocking
-// socket that reads whole framed messages, and a version-2 client after its HELLO.
+// socket that reads whole framed messages, and a client of this release's version after its HELLO.
 #ifndef SHASTRA_TESTS_WIRE_PEER_H_
 #define SHASTRA_TESTS_WIRE_PEER_H_
 
@@ -66,10 +66,11 @@ inline xdr::Header HeaderOf(const std::vector<uint8_t>& body) {
   return h;
 }
 
-// A raw version-2 connection after its HELLO.
+// A raw connection after its HELLO, at this release's version (xdr::kMaxVersion: the Encode*
+// functions' default).
 struct Peer {
   explicit Peer(int port) : conn(port) {
-    conn.Send(xdr::EncodeHello({1, 2, "client", "hostile"}, 1));
+    conn.Send(xdr::EncodeHello({1, xdr::kMaxVersion, "client", "hostile"}, 1));
     REQUIRE(!conn.Receive().empty());
   }
   // The ERROR a request gets (code 0 and "" when the answer is something else).

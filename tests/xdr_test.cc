@@ -220,6 +220,58 @@ std::string DecodeBody(const std::vector<uint8_t>& bytes, M* m, Dec decode) {
   return decode(&d, m) ? "" : d.status().message();
 }
 
+TEST_CASE("Version 3 carries several views in a CELL_REQUEST and their pixels in its CELL_RESULT", "[xdr][views]") {
+  CellRequest q;
+  q.width = 64, q.height = 48, q.w = 16, q.h = 16;
+  q.opacity = {{0, 0}, {1, 1}};
+  q.color = {{0, 1, 1, 1}};
+  q.dims[0] = q.dims[1] = q.dims[2] = 8;
+  q.views = {{}, {{1, {0, 0, 0, 4, 4, 4}}}, {{0, {0, 0, 1, 3}}, {1, {1, 1, 1, 2, 2, 2}}}};
+  const auto bytes = EncodeCellRequest(q, 7, 3);
+  CellRequest back;
+  CHECK(DecodeBody(bytes, &back, [](Decoder* d, CellRequest* m) { return DecodeCellRequest(d, m, 3); }) == "");
+  REQUIRE(back.views.size() == 3);
+  CHECK(back.views[0].empty());
+  CHECK(back.views[2].size() == 2);
+  CHECK(back.views[2][1].v[5] == 2);
+  // Version 2 has no views: the same request travels without them.
+  CellRequest v2;
+  CHECK(DecodeBody(EncodeCellRequest(q, 7, 2), &v2, [](Decoder* d, CellRequest* m) { return DecodeCellRequest(d, m, 2); }) == "");
+  CHECK(v2.views.empty());
+  // A cutaway kind that is neither plane nor box, in a view, is named.
+  q.views[1][0].kind = 2;
+  CHECK_THAT(DecodeBody(EncodeCellRequest(q, 7, 3), &back, [](Decoder* d, CellRequest* m) { return DecodeCellRequest(d, m, 3); }),
+             Catch::Contains("cell.views.cutaways.kind"));
+  // The result: view 0 in its own fields, the others after, coded alike.
+  CellResult r;
+  r.x = 0, r.y = 0, r.w = 4, r.h = 2;
+  r.codec = 2;
+  r.rgba.assign(32, 7);
+  r.depth.assign(8, 1.5f);
+  r.more.resize(2);
+  for (size_t v = 0; v < 2; ++v) {
+    r.more[v].rgba.assign(32, static_cast<uint8_t>(v + 1));
+    r.more[v].depth.assign(8, 3.0e38f);
+    r.more[v].samples = 10 + v;
+  }
+  r.evaluated = 5, r.wanted = 12, r.shared = 9;
+  const auto rb = EncodeCellResult(r, 9, 3);
+  CellResult rr;
+  CHECK(DecodeBody(rb, &rr, [](Decoder* d, CellResult* m) { return DecodeCellResult(d, m, 3); }) == "");
+  REQUIRE(rr.more.size() == 2);
+  CHECK(rr.more[1].rgba == r.more[1].rgba);
+  CHECK(rr.more[1].depth == r.more[1].depth);
+  CHECK(rr.more[1].samples == 11);
+  CHECK((rr.evaluated == 5 && rr.wanted == 12 && rr.shared == 9));
+  for (size_t n = 0; n + 1 < rb.size(); n += 5) {
+    const std::vector<uint8_t> cut(rb.begin(), rb.begin() + static_cast<std::ptrdiff_t>(n));
+    CHECK(DecodeBody(cut, &rr, [](Decoder* d, CellResult* m) { return DecodeCellResult(d, m, 3); }) != "");
+  }
+  r.more.resize(kMaxCellViews);  // one more than a result can carry
+  CHECK_THAT(DecodeBody(EncodeCellResult(r, 9, 3), &rr, [](Decoder* d, CellResult* m) { return DecodeCellResult(d, m, 3); }),
+             Catch::Contains("result.views"));
+}
+
 TEST_CASE("CACHE_QUERY and CACHE_STATE round-trip, empty and full, and reject what does not fit", "[xdr]") {
   CacheQuery q;
   q.block_side = 32;

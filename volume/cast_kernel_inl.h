@@ -214,10 +214,11 @@ SHASTRA_KINLINE void Finish(const Context& c, const RayConsts& ray, V v, Batch* 
     const V diffuse = lit ? dot / len : Splat(1.0f);
     // Specular(d): f = min(d, 1) * steps, i = min(int(f), steps - 1), lerp between entries.
     const V dm = 1.0f < diffuse ? Splat(1.0f) : diffuse;
-    const V sf = dm * static_cast<float>(kSpecularTable);
+    const V sf0 = dm * static_cast<float>(kSpecularTable);
+    // A NaN gradient (non-finite voxels) reads the table's first entry, as Specular does.
+    const V sf = sf0 > 0.0f ? sf0 : Splat(0.0f);
     VI si = __builtin_convertvector(sf, VI);
     si = kSpecularTable - 1 < si ? SplatI(kSpecularTable - 1) : si;
-    si = si < 0 ? SplatI(0) : si;  // a NaN gradient (non-finite voxels): stay inside the table
     const V st = sf - __builtin_convertvector(si, V);
     VI sp[2];
     {

@@ -278,9 +278,11 @@ struct Shade {
 // Specular highlight d^shininess through the table over d in [0, 1], linearly interpolated: a
 // powf per shaded sample was a sixth of a frame. The error is below 1e-4 for shininess up to 128.
 SHASTRA_INLINE float Specular(const float* table, float d) {
-  const float f = std::min(d, 1.0f) * static_cast<float>(cast::kSpecularTable);
-  int i = std::min(static_cast<int>(f), cast::kSpecularTable - 1);
-  i = i < 0 ? 0 : i;  // a NaN gradient (non-finite voxels): stay inside the table
+  float f = std::min(d, 1.0f) * static_cast<float>(cast::kSpecularTable);
+  // A NaN gradient (non-finite voxels) reads the table's first entry: a NaN must not reach the
+  // conversion to int (undefined; the fuzzer found it).
+  f = f > 0.0f ? f : 0.0f;
+  const int i = std::min(static_cast<int>(f), cast::kSpecularTable - 1);
   const float t = f - static_cast<float>(i);
   return table[i] + t * (table[i + 1] - table[i]);
 }

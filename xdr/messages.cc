@@ -154,6 +154,16 @@ std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id
       if (m.mode == 2) EncodeSource(&e, m.source);
     }
   }
+  if (version >= 3) {
+    e.U32(static_cast<uint32_t>(m.views.size()));
+    for (const auto& view : m.views) {
+      e.U32(static_cast<uint32_t>(view.size()));
+      for (const auto& c : view) {
+        e.U32(c.kind);
+        for (double v : c.v) e.F64(v);
+      }
+    }
+  }
   std::vector<uint8_t> body = e.Take();
   StampVersion(&body, version);
   return body;
@@ -227,6 +237,24 @@ bool DecodeBlocks(Decoder* d, CellRequest* m) {
 
 }  // namespace
 
+namespace {
+
+// A list of cutaways (at most kMaxCutaways), each a kind and six numbers.
+bool DecodeCutaways(Decoder* d, std::vector<WireCutaway>* out, const std::string& field) {
+  uint32_t n;
+  if (!d->Count(&n, kMaxCutaways, 4 + 48, field.c_str())) return false;
+  out->resize(n);
+  for (auto& c : *out) {
+    bool ok = d->U32(&c.kind, (field + ".kind").c_str());
+    for (double& v : c.v) ok = ok && d->F64(&v, (field + ".v").c_str());
+    if (!ok) return false;
+    if (c.kind > 1) return d->Fail(field + ".kind: " + std::to_string(c.kind) + " is not 0 (plane) or 1 (box)");
+  }
+  return true;
+}
+
+}  // namespace
+
 bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
   bool ok = d->U32(&m->width, "cell.width") && d->U32(&m->height, "cell.height") &&
             d->U32(&m->projection, "cell.projection") && d->U32(&m->explicit_eye, "cell.explicit_eye");
@@ -244,14 +272,7 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
   }
   if (m->projection > 1 || m->sampler > 1 || m->shading > 2) return d->Fail("cell: projection, sampler or shading out of range");
   uint32_t n;
-  if (!d->Count(&n, kMaxCutaways, 4 + 48, "cell.cutaways")) return false;
-  m->cutaways.resize(n);
-  for (auto& c : m->cutaways) {
-    ok = d->U32(&c.kind, "cell.cutaways.kind");
-    for (double& v : c.v) ok = ok && d->F64(&v, "cell.cutaways.v");
-    if (!ok) return false;
-    if (c.kind > 1) return d->Fail("cell.cutaways.kind: " + std::to_string(c.kind) + " is not 0 (plane) or 1 (box)");
-  }
+  if (!DecodeCutaways(d, &m->cutaways, "cell.cutaways")) return false;
   if (!d->Count(&n, kMaxTfPoints, 16, "cell.opacity")) return false;
   if (n == 0) return d->Fail("cell.opacity: a transfer function needs at least one point");
   m->opacity.resize(n);
@@ -324,6 +345,16 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
     }
     if (m->mode == 2) {
       if (!DecodeSource(d, m->dims, m->scalar_type, "cell.source", &m->source)) return false;
+    }
+  }
+  m->views.clear();
+  if (version >= 3) {
+    // Each view costs at least its count on the wire: Count bounds the list by what was sent.
+    if (!d->Count(&n, kMaxCellViews, 4, "cell.views")) return false;
+    if (n == 1) return d->Fail("cell.views: one view travels as cutaways, not as views");
+    m->views.resize(n);
+    for (auto& view : m->views) {
+      if (!DecodeCutaways(d, &view, "cell.views.cutaways")) return false;
     }
   }
   return d->End("cell request");
@@ -455,6 +486,19 @@ std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id, 
   }
   e.U64(m.rays), e.U64(m.samples), e.U64(m.skipped), e.U64(m.terminated);
   e.F64(m.seconds);
+  if (version >= 3) {
+    const Codec codec = static_cast<Codec>(m.codec);
+    e.U32(static_cast<uint32_t>(m.more.size()));
+    for (const auto& v : m.more) {
+      const auto rgba = Encode(codec, v.rgba.data(), v.rgba.size(), 1);
+      e.Opaque(rgba.data(), rgba.size());
+      const auto raw = DepthBytes(v.depth);
+      const auto depth = Encode(codec, raw.data(), raw.size(), 4);
+      e.Opaque(depth.data(), depth.size());
+      e.U64(v.rays), e.U64(v.samples), e.U64(v.skipped), e.U64(v.terminated);
+    }
+    e.U64(m.evaluated), e.U64(m.wanted), e.U64(m.shared);
+  }
   std::vector<uint8_t> body = e.Take();
   StampVersion(&body, version);
   return body;
@@ -469,8 +513,8 @@ bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version) {
     return d->Fail("result.rect: size out of range");
   }
   const size_t pixels = static_cast<size_t>(m->w) * static_cast<size_t>(m->h);
-  if (version >= 2) {
-    if (!d->U32(&m->codec, "result.codec") || !CheckCodec(d, m->codec, "result.codec")) return false;
+  // Version 2 and up: one view's colour and depth, coded with the result's codec.
+  auto coded_pixels = [&](std::vector<uint8_t>* rgba_out, std::vector<float>* depth_out) {
     const Codec codec = static_cast<Codec>(m->codec);
     // Coded sizes: rle0 at worst doubles, zstd's bound is a little above the input.
     const size_t bound = 2 * pixels * 4 + 1024;
@@ -478,11 +522,16 @@ bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version) {
     if (!d->Opaque(&coded, bound, "result.rgba")) return false;
     auto rgba = Decode(codec, coded.data(), coded.size(), pixels * 4, 1);
     if (!rgba.ok()) return d->Fail("result.rgba: " + rgba.status().message());
-    m->rgba = std::move(rgba.value());
+    *rgba_out = std::move(rgba.value());
     if (!d->Opaque(&coded, bound, "result.depth")) return false;
     auto depth = Decode(codec, coded.data(), coded.size(), pixels * 4, 4);
     if (!depth.ok()) return d->Fail("result.depth: " + depth.status().message());
-    DepthFromBytes(depth.value(), &m->depth);
+    DepthFromBytes(depth.value(), depth_out);
+    return true;
+  };
+  if (version >= 2) {
+    if (!d->U32(&m->codec, "result.codec") || !CheckCodec(d, m->codec, "result.codec")) return false;
+    if (!coded_pixels(&m->rgba, &m->depth)) return false;
   } else {
     if (!d->Opaque(&m->rgba, pixels * 4, "result.rgba")) return false;
     if (m->rgba.size() != pixels * 4) return d->Fail("result.rgba: " + std::to_string(m->rgba.size()) + " bytes for " + std::to_string(pixels) + " pixels");
@@ -494,8 +543,30 @@ bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version) {
       if (!d->F32(&f, "result.depth")) return false;
     }
   }
-  return d->U64(&m->rays, "result.stats") && d->U64(&m->samples, "result.stats") && d->U64(&m->skipped, "result.stats") &&
-         d->U64(&m->terminated, "result.stats") && d->F64(&m->seconds, "result.stats") && d->End("cell result");
+  if (!(d->U64(&m->rays, "result.stats") && d->U64(&m->samples, "result.stats") && d->U64(&m->skipped, "result.stats") &&
+        d->U64(&m->terminated, "result.stats") && d->F64(&m->seconds, "result.stats"))) {
+    return false;
+  }
+  m->more.clear();
+  m->evaluated = m->wanted = m->shared = 0;
+  if (version >= 3) {
+    uint32_t n;
+    // A view's pixels cost at least their two lengths and its counts on the wire.
+    if (!d->Count(&n, kMaxCellViews - 1, 8 + 32, "result.views")) return false;
+    m->more.resize(n);
+    for (auto& v : m->more) {
+      if (!coded_pixels(&v.rgba, &v.depth)) return false;
+      if (!(d->U64(&v.rays, "result.views.stats") && d->U64(&v.samples, "result.views.stats") &&
+            d->U64(&v.skipped, "result.views.stats") && d->U64(&v.terminated, "result.views.stats"))) {
+        return false;
+      }
+    }
+    if (!(d->U64(&m->evaluated, "result.shared") && d->U64(&m->wanted, "result.shared") &&
+          d->U64(&m->shared, "result.shared"))) {
+      return false;
+    }
+  }
+  return d->End("cell result");
 }
 
 // ---- Authentication ---------------------------------------------------------------------------------

@@ -76,6 +76,7 @@ bool DecodeError(Decoder* d, Error* m);
 
 constexpr uint32_t kMaxImageSide = 16384;
 constexpr uint32_t kMaxCutaways = 64;
+constexpr uint32_t kMaxCellViews = 16;  // views of one cell request (version 3)
 constexpr uint32_t kMaxTfPoints = 4096;
 constexpr uint32_t kMaxSlices = 1 << 16;
 constexpr uint64_t kMaxCellVoxelBytes = uint64_t{4} << 30;
@@ -157,8 +158,13 @@ struct CellRequest {
   // may see too (a shared file system): its voxels, x fastest, start at `offset` of a file of
   // `size` bytes. Blocks with has_data 2 are read from it, and checked against their hashes.
   WireSource source;
+  // Version 3: several views of this camera that differ only in their cutaways, cast in one pass
+  // (`cutaways` is then not used); the result carries an image per view. Empty: the one view of
+  // `cutaways`. At most kMaxCellViews, each of at most kMaxCutaways.
+  std::vector<std::vector<WireCutaway>> views;
 };
-// `version` is the connection's: version 1 has no mode field (and so no blocks).
+// `version` is the connection's: version 1 has no mode field (and so no blocks), version 2 no
+// views.
 std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id, uint32_t version = kMaxVersion);
 bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version = kMaxVersion);
 
@@ -204,6 +210,15 @@ struct CellResult {
   uint64_t rays = 0, samples = 0, skipped = 0, terminated = 0;
   double seconds = 0;
   uint32_t codec = 0;         // version 2: how the pixels travel (Codec)
+  // Version 3, for a request with views: the pixels of views 1.. (view 0's are above), coded the
+  // same way, and what the pass shared (renderer SharedSamples: evaluated, wanted, shared).
+  struct ViewPixels {
+    std::vector<uint8_t> rgba;
+    std::vector<float> depth;
+    uint64_t rays = 0, samples = 0, skipped = 0, terminated = 0;
+  };
+  std::vector<ViewPixels> more;
+  uint64_t evaluated = 0, wanted = 0, shared = 0;
 };
 std::vector<uint8_t> EncodeCellResult(const CellResult& m, uint32_t request_id, uint32_t version = kMaxVersion);
 bool DecodeCellResult(Decoder* d, CellResult* m, uint32_t version = kMaxVersion);
