@@ -14,6 +14,7 @@
 #include <sstream>
 
 #include "base/files.h"
+#include "base/flags.h"
 #include "base/parallel.h"
 #include "kernel/kernel.h"
 #include "poly/network.h"
@@ -180,9 +181,35 @@ std::vector<Notice> Interpreter::TakeNotices(int wait_ms) {
   return out;
 }
 
-Status Interpreter::Change(const std::string& object, const std::string& attr, const std::string& value) {
+Status Interpreter::Change(const std::string& object, const std::string& attr, const std::string& value, bool replay) {
   Action a;
   a.user = user_, a.object = object, a.attr = attr, a.value = value;
+  // A view's attribute needs the view (or a volume of that name, whose view it is): a misspelt
+  // name must not make a new, empty view. `view NAME of VOLUME` (the volume attribute) makes one.
+  if (!replay && object.rfind("view/", 0) == 0 && attr != "volume") {
+    const std::string name = object.substr(5);
+    const auto& objects = engine_->state().objects;
+    if (!objects.count(object) && !objects.count("volume/" + name)) {
+      {
+        SharedState probe = engine_->state();  // what is wrong with the value is said first
+        SHASTRA_RETURN_IF_ERROR(probe.Apply(a));
+      }
+      std::vector<std::string> known;
+      for (const auto& [o, attrs] : objects) {
+        const size_t slash = o.find('/');
+        if (slash == std::string::npos || (o.compare(0, slash, "view") != 0 && o.compare(0, slash, "volume") != 0)) continue;
+        const std::string n = o.substr(slash + 1);
+        if (std::find(known.begin(), known.end(), n) == known.end()) known.push_back(n);
+      }
+      std::sort(known.begin(), known.end());
+      std::string list;
+      for (const auto& n : known) list += (list.empty() ? "" : ", ") + n;
+      const std::string hint = Closest(name, known);
+      return NotFound("no view " + Quote(name, 64) + (hint.empty() ? "" : "; did you mean " + Quote(hint, 64) + "?") +
+                      (known.empty() ? " (no volume is loaded: load NAME PATH)" : " (views: " + list + ")") +
+                      "; to make one: view " + name + " of VOLUME");
+    }
+  }
   if (engine_->IsPrivate(object, attr)) {
     if (link_) {
       auto browse = link_->Call("browse");  // one's own view of the shared data needs Browse
@@ -236,7 +263,7 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
       link_ = std::move(link);
       if (sub == "create") {
         for (const auto& [object, attrs] : local.objects) {
-          for (const auto& [attr, value] : attrs) SHASTRA_RETURN_IF_ERROR(Change(object, attr, value));
+          for (const auto& [attr, value] : attrs) SHASTRA_RETURN_IF_ERROR(Change(object, attr, value, true));
         }
         return "session " + address + " created; you lead it";
       }
@@ -457,20 +484,20 @@ Result<std::string> Interpreter::LoadState(const Words& w) {
   const auto current = engine_->state().objects;
   for (const auto& [object, attrs] : current) {
     if (!wanted.count(object)) {
-      SHASTRA_RETURN_IF_ERROR(Change(object, "*", ""));
+      SHASTRA_RETURN_IF_ERROR(Change(object, "*", "", true));
       ++changes;
       continue;
     }
     for (const auto& [attr, value] : attrs) {
       if (wanted[object].count(attr)) continue;
-      SHASTRA_RETURN_IF_ERROR(Change(object, attr, ""));
+      SHASTRA_RETURN_IF_ERROR(Change(object, attr, "", true));
       ++changes;
     }
   }
   for (const auto& [object, attrs] : wanted) {
     for (const auto& [attr, value] : attrs) {
       if (engine_->state().Get(object, attr) == value) continue;
-      SHASTRA_RETURN_IF_ERROR(Change(object, attr, value));
+      SHASTRA_RETURN_IF_ERROR(Change(object, attr, value, true));
       ++changes;
     }
   }

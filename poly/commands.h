@@ -75,7 +75,10 @@ class Interpreter {
   Result<std::string> Render(const Words& w);
   Result<std::string> PrivateOrShare(const Words& w);
   Result<std::string> RunSession(const Words& w);  // session, baton, take, release, say, pointer, who, ...
-  Status Change(const std::string& object, const std::string& attr, const std::string& value);
+  // Applies (or, in a session, sends) one attribute change. A view's attribute is refused when
+  // there is no such view (a typo must not make one) unless `replay` (load-state, session
+  // create: whole states, whose views may come before their volumes).
+  Status Change(const std::string& object, const std::string& attr, const std::string& value, bool replay = false);
   Engine* engine_;
   std::string user_, kernel_, secret_;
   std::unique_ptr<SessionLink> link_;

@@ -64,6 +64,20 @@ std::pair<std::unique_ptr<Interactive>, std::unique_ptr<Interactive>> AnaInvites
   return {std::move(ana), std::move(bo)};
 }
 
+// `p` loads a small phantom as volume `head` (its view is then there to change; a misspelt or
+// unknown view is an error).
+void LoadHead(Interactive* p, const TempDir& dir) {
+  test::WritePhantom(dir.file("tiny-head.nrrd"), 12, 12, 8);
+  REQUIRE(Ok(p->Command("load head " + dir.file("tiny-head.nrrd"))));
+}
+
+// The sequence number of the last action `p` has seen applied ("ok seq N ...").
+long SeqOf(Interactive* p) {
+  const std::string r = p->Command("sync");
+  REQUIRE(r.rfind("ok seq ", 0) == 0);
+  return std::stol(r.substr(7));
+}
+
 // "digest D" of the shared state after everything ordered so far.
 std::string Digest(Interactive* p) {
   const std::string r = p->Command("sync");
@@ -253,6 +267,12 @@ TEST_CASE("Eight clients, 200 changes each, unregulated: identical state and ord
     clients.push_back(Poly(dir, user));
     REQUIRE(Ok(clients.back()->Command("session join " + at)));
   }
+  LoadHead(lead.get(), dir);
+  for (int k = 0; k < 7; ++k) {
+    if (k < 4) REQUIRE(Ok(lead->Command("view v" + std::to_string(k) + " of head")));
+    REQUIRE(Ok(lead->Command("view w" + std::to_string(k) + " of head")));
+  }
+  const long base = SeqOf(lead.get());
   std::vector<std::thread> threads;
   std::vector<int> oks(8, 0);
   for (int i = 0; i < 8; ++i) {
@@ -268,18 +288,20 @@ TEST_CASE("Eight clients, 200 changes each, unregulated: identical state and ord
   for (auto& t : threads) t.join();
   for (int i = 0; i < 8; ++i) CHECK(oks[static_cast<size_t>(i)] == 200);
   const std::string want = DigestAndOrder(lead.get());
-  CHECK_THAT(lead->Command("sync"), Catch::StartsWith("ok seq 1600 "));
+  CHECK_THAT(lead->Command("sync"), Catch::StartsWith("ok seq " + std::to_string(base + 1600) + " "));
   for (auto& c : clients) CHECK(DigestAndOrder(c.get()) == want);  // same state and the same order
   // 1000 more by one client, then a late joiner gets a snapshot and is identical.
   for (int k = 0; k < 1000; ++k) REQUIRE(clients[0]->Command("view w" + std::to_string(k % 7) + " zoom " + std::to_string(1 + k % 9)) == "ok");
   const std::string late_at = Invite(lead.get(), "late", addr);
   auto late = Poly(dir, "late");
-  CHECK_THAT(late->Command("session join " + late_at), Catch::StartsWith("ok joined " + addr + " at seq 2600"));
+  CHECK_THAT(late->Command("session join " + late_at),
+             Catch::StartsWith("ok joined " + addr + " at seq " + std::to_string(base + 2600)));
   const std::string now = lead->Command("sync");
   const std::string theirs = late->Command("sync");
   // State equal; the order hash starts at the snapshot for the late joiner, so compare the digest.
   CHECK(now.substr(0, now.find(" order")) == theirs.substr(0, theirs.find(" order")));
-  CHECK_THAT(test::ReadFileBytes(dir.file("m.log")), Catch::Contains("late caught up with a snapshot at seq 2600"));
+  CHECK_THAT(test::ReadFileBytes(dir.file("m.log")),
+             Catch::Contains("late caught up with a snapshot at seq " + std::to_string(base + 2600)));
 }
 
 TEST_CASE("SIGKILL of the manager loses no acknowledged change; clients reconnect by themselves", "[session][integration]") {
@@ -289,6 +311,9 @@ TEST_CASE("SIGKILL of the manager loses no acknowledged change; clients reconnec
   const int port = test::PortOf(addr);
   auto ana = Poly(dir, "ana");
   CHECK(Ok(ana->Command("session create " + addr)));
+  LoadHead(ana.get(), dir);
+  for (int k = 0; k < 100; ++k) REQUIRE(Ok(ana->Command("view v" + std::to_string(k) + " of head")));
+  const long base = SeqOf(ana.get());
   std::vector<int> acknowledged;
   auto change = [&](int k) {
     const std::string r = ana->Command("view v" + std::to_string(k) + " azimuth " + std::to_string(k), 90000);
@@ -314,7 +339,7 @@ TEST_CASE("SIGKILL of the manager loses no acknowledged change; clients reconnec
   for (int j : acknowledged) {
     CHECK_THAT(ana->Command("show v" + std::to_string(j)), Catch::Contains("azimuth=" + std::to_string(j)));
   }
-  CHECK_THAT(ana->Command("sync"), Catch::StartsWith("ok seq 100 "));
+  CHECK_THAT(ana->Command("sync"), Catch::StartsWith("ok seq " + std::to_string(base + 100) + " "));
   CHECK_THAT(test::ReadFileBytes(dir.file("m2.log")), Catch::Contains("recovered") && Catch::Contains("journal records replayed"));
 }
 
@@ -385,6 +410,7 @@ TEST_CASE("After SIGKILL the manager remembers the baton, expiries and hot spots
   const int port = test::PortOf(addr);
   auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo"), cy = Poly(dir, "cy");
   CHECK(Ok(ana->Command("session create " + addr)));
+  LoadHead(ana.get(), dir);
   const std::string bo_at = Invite(ana.get(), "bo", addr), cy_at = Invite(ana.get(), "cy", addr);
   CHECK(Ok(bo->Command("session join " + bo_at)));
   CHECK(Ok(cy->Command("session join " + cy_at)));
@@ -416,6 +442,7 @@ TEST_CASE("A client killed while holding the baton and a hot spot releases both 
   Process m;
   const std::string addr = StartManager(&m, dir, "m.log", {"--away-timeout-ms", "300"});
   auto [ana, bo] = AnaInvitesBo(dir, addr);
+  LoadHead(ana.get(), dir);
   CHECK(Ok(ana->Command("baton pass bo")));
   CHECK(Ok(bo->Command("take view/head.tf")));
   CHECK_THAT(ana->Command("who"), Catch::Contains("bo participant access,browse,modify,copy baton holds view/head.tf"));
@@ -433,6 +460,7 @@ TEST_CASE("A second POLY claiming a member's name is refused and never evicts he
   Process m;
   const std::string addr = StartManager(&m, dir, "m.log");
   auto [ana, bo] = AnaInvitesBo(dir, addr);
+  LoadHead(ana.get(), dir);
   const std::string who = ana->Command("who");
   CHECK_THAT(who, Catch::Contains("REGULATED") && Catch::Contains("ana leader"));
   // The issue's sequence: another `poly --user ana` rejoins and gives leader's orders.

@@ -128,6 +128,28 @@ TEST_CASE("render NAME,NAME on render servers casts each cell once for the views
   CHECK(both.value()[0].rgba != both.value()[1].rgba);
 }
 
+TEST_CASE("A misspelt view name is an error naming the views, not a new view", "[poly]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load head " + path)));
+  REQUIRE(Ok(in.Execute("view left of head")));
+  const std::string before = engine.state().Digest();
+  CHECK_THAT(in.Execute("view haed azimuth 30"),
+             Catch::StartsWith("error: no view 'haed'; did you mean 'head'?") && Catch::Contains("views: head, left") &&
+                 Catch::Contains("view haed of VOLUME"));
+  CHECK_THAT(in.Execute("cutaway lfet add box:0,0,0,1,1,1"), Catch::Contains("did you mean 'left'?"));
+  CHECK_THAT(in.Execute("tf nobody preset ct-skin"), Catch::Contains("no view 'nobody'"));
+  // What is wrong with the value is said first.
+  CHECK_THAT(in.Execute("view haed azimuth lots"), Catch::Contains("azimuth: 'lots' is not a number"));
+  CHECK(engine.state().Digest() == before);
+  CHECK(engine.state().objects.count("view/haed") == 0);
+  // The view of a loaded volume and a made view take attributes as before.
+  CHECK(in.Execute("view head azimuth 30") == "ok");
+  CHECK(in.Execute("view left azimuth 60") == "ok");
+}
+
 TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[poly]") {
   TempDir dir;
   const std::string path = PhantomFile(dir);
@@ -251,7 +273,7 @@ TEST_CASE("save-state writes the shared state as text; load-state makes it the s
   CHECK_THAT(test::ReadFileBytes(dir.file("s.state")), Catch::Contains("view/head azimuth 35\n") &&
                                                           Catch::Contains("volume/head path " + path + "\n"));
   REQUIRE(Ok(in.Execute("unload head")));
-  REQUIRE(Ok(in.Execute("view head zoom 2")));
+  REQUIRE(Ok(in.Execute("view side zoom 2")));
   CHECK_THAT(in.Execute("load-state " + dir.file("s.state")), Catch::StartsWith("ok loaded 3 objects from "));
   CHECK(engine.state().Digest() == before);
   auto img = engine.Render("head", 16, 16, 1);
@@ -279,6 +301,8 @@ TEST_CASE("Interpreter errors name what was wrong and change nothing", "[poly]")
   CHECK_THAT(in.Execute("tf head preset rainbow"), Catch::Contains("not ct-bone"));
   CHECK_THAT(in.Execute("cutaway head add box:1,2"), Catch::StartsWith("error: cutaway:"));
   CHECK_THAT(in.Execute("mode head hologram"), Catch::Contains("not volume, iso or slice"));
+  // A view that does not exist is not made by setting one of its attributes (a typo).
+  CHECK_THAT(in.Execute("view head azimuth 30"), Catch::Contains("no view 'head'") && Catch::Contains("load NAME PATH"));
   CHECK_THAT(in.Execute("render head " + dir.file("x.png")), Catch::Contains("no volume 'head' is loaded"));
   CHECK_THAT(in.Execute("frobnicate"), Catch::Contains("unknown command") && Catch::Contains("help"));
   CHECK_THAT(in.Execute("load bad/name " + dir.file("x")), Catch::Contains("is not a name"));
