@@ -963,6 +963,16 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 
+// Tile t of `rect`, `tx` tiles a row (the last ones in a row and column cut at its edges).
+static Rect TileOf(const Rect& rect, int tx, int64_t t) {
+  Rect tile;
+  tile.x = rect.x + static_cast<int>(t % tx) * kTile;
+  tile.y = rect.y + static_cast<int>(t / tx) * kTile;
+  tile.w = std::min(kTile, rect.x + rect.w - tile.x);
+  tile.h = std::min(kTile, rect.y + rect.h - tile.y);
+  return tile;
+}
+
 // "Nothing hit" everywhere in `rect`.
 static CellImage BlankCell(const Rect& rect) {
   CellImage img;
@@ -981,12 +991,7 @@ CellImage Renderer::Cast(const Rect& rect, int threads, RenderStats* stats, cons
   const int64_t tiles = static_cast<int64_t>(tx) * ty;
   std::vector<RenderStats> per_tile(static_cast<size_t>(tiles));
   ParallelFor(threads, tiles, [&](int64_t t) {
-    Rect tile;
-    tile.x = rect.x + static_cast<int>(t % tx) * kTile;
-    tile.y = rect.y + static_cast<int>(t / tx) * kTile;
-    tile.w = std::min(kTile, rect.x + rect.w - tile.x);
-    tile.h = std::min(kTile, rect.y + rect.h - tile.y);
-    impl_->CastAnyTile(tile, rect, &img, &per_tile[static_cast<size_t>(t)]);
+    impl_->CastAnyTile(TileOf(rect, tx, t), rect, &img, &per_tile[static_cast<size_t>(t)]);
   }, progress);
   if (stats) {
     for (const auto& s : per_tile) stats->Add(s);  // per tile: no shared counters while casting
@@ -1025,13 +1030,8 @@ std::vector<CellImage> Renderer::CastViews(const Rect& rect, const ViewCuts& vie
       Progress pass_progress;
       if (progress) pass_progress = [&](int64_t done, int64_t) { progress(g * tiles + done, groups * tiles); };
       ParallelFor(threads, tiles, [&](int64_t t) {
-        Rect tile;
-        tile.x = rect.x + static_cast<int>(t % tx) * kTile;
-        tile.y = rect.y + static_cast<int>(t / tx) * kTile;
-        tile.w = std::min(kTile, rect.x + rect.w - tile.x);
-        tile.h = std::min(kTile, rect.y + rect.h - tile.y);
         const size_t ti = static_cast<size_t>(t);
-        impl_->CastAnyTile(tile, rect, &imgs[first], &per_tile[ti * count], &group, &per_tile_shared[ti]);
+        impl_->CastAnyTile(TileOf(rect, tx, t), rect, &imgs[first], &per_tile[ti * count], &group, &per_tile_shared[ti]);
       }, pass_progress);
       for (int64_t t = 0; t < tiles; ++t) {
         for (size_t v = 0; v < count; ++v) st[first + v].Add(per_tile[static_cast<size_t>(t) * count + v]);
