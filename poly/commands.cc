@@ -192,7 +192,9 @@ Status Interpreter::Change(const std::string& object, const std::string& attr, c
     if (!objects.count(object) && !objects.count("volume/" + name)) {
       {
         SharedState probe = engine_->state();  // what is wrong with the value is said first
-        SHASTRA_RETURN_IF_ERROR(probe.Apply(a));
+        Action p = a;
+        if (p.attr == session::kAppendCutaway) p.attr = "cutaways";
+        SHASTRA_RETURN_IF_ERROR(probe.Apply(p));
       }
       std::vector<std::string> known;
       for (const auto& [o, attrs] : objects) {
@@ -679,6 +681,11 @@ Result<std::string> Interpreter::Cutaway(const Words& w) {
   SHASTRA_RETURN_IF_ERROR(Need(w, 4, "cutaway NAME add box:...|plane:..."));
   if (w[2] != "add") return InvalidArgument("cutaway: " + Quote(w[2], 32) + " is not add or clear");
   if (w[3].find(';') != std::string::npos) return InvalidArgument("cutaway: add one at a time (no ';')");
+  if (link_ && !engine_->IsPrivate("view/" + w[1], "cutaways")) {
+    // Shared, in a session: the manager appends to the list as it holds it (concurrent adds land).
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], session::kAppendCutaway, w[3]));
+    return std::string();
+  }
   std::string cuts = engine_->Value("view/" + w[1], "cutaways");
   cuts += (cuts.empty() ? "" : ";") + w[3];
   SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "cutaways", cuts));

@@ -443,10 +443,24 @@ Result<std::vector<Event>> Manager::Manage(const std::string& user, const std::s
 }
 
 // A change to the shared objects: Modify, the baton in REGULATED mode and the hot spots decide.
-Result<std::vector<Event>> Manager::Act(const std::string& user, const std::string& a, const std::string& b,
-                                        const std::string& c) {
+Result<std::vector<Event>> Manager::Act(const std::string& user, const std::string& a, const std::string& b_in,
+                                        const std::string& c_in) {
   State& s = state_;
   std::vector<Event> ev;
+  // "cutaways+" (POLY's `cutaway NAME add`) appends one cutaway to the list as this manager holds
+  // it now, so that two members adding at once both land; everyone is sent the whole list.
+  std::string b = b_in, c = c_in;
+  if (b == kAppendCutaway) {
+    if (c.empty() || c.find(';') != std::string::npos) {
+      return InvalidArgument("cutaways+: one cutaway (box:... or plane:...) to add, not " + Quote(c, 64));
+    }
+    SHASTRA_RETURN_IF_ERROR(CheckAction({0, user, a, "cutaways", c}));
+    const auto o = s.shared.objects.find(a);
+    const std::string now = o == s.shared.objects.end() || !o->second.count("cutaways") ? "" : o->second.at("cutaways");
+    b = "cutaways";
+    c = now.empty() ? c : now + ";" + c;
+    SHASTRA_RETURN_IF_ERROR(Fits("action", "the cutaways with the one added", c, Caps::kValue, "value"));
+  }
   const uint32_t perms = PermsOf(user);
   if (!(perms & kModify)) {
     return InvalidArgument("you lack Modify permission (you have " + PermissionNames(perms) +

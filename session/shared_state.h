@@ -23,6 +23,11 @@ namespace shastra::session {
 
 // One modifying action. An empty value removes the attribute; attribute "*" with an empty value
 // removes the whole object.
+// The attribute POLY sends for `cutaway NAME add` in a session: the manager appends its one
+// cutaway to the view's list as it holds it then and orders a plain "cutaways" action with the
+// whole list (so that two members adding at once both land). Never in the shared state itself.
+inline constexpr const char* kAppendCutaway = "cutaways+";
+
 struct Action {
   uint64_t seq = 0;       // given by whoever orders actions (the session manager); 0 locally
   std::string user;       // who did it

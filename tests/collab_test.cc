@@ -436,6 +436,38 @@ TEST_CASE("After SIGKILL the manager remembers the baton, expiries and hot spots
   CHECK_THAT(bo->Command("show head"), Catch::Contains("azimuth=20") && Catch::Contains("zoom=2"));  // ... on top of the old
 }
 
+TEST_CASE("Two members adding cutaways at once both land: the manager appends each to its list", "[session][integration]") {
+  TempDir dir;
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto [ana, bo] = AnaInvitesBo(dir, addr);
+  LoadHead(ana.get(), dir);
+  REQUIRE(Ok(ana->Command("session mode unregulated")));
+  REQUIRE(bo->WaitEvent("event mode ana unregulated"));
+  std::vector<std::thread> threads;
+  std::vector<int> oks(2, 0);
+  for (int who = 0; who < 2; ++who) {
+    threads.emplace_back([&, who] {
+      Interactive* p = who == 0 ? ana.get() : bo.get();
+      for (int k = 0; k < 12; ++k) {
+        const int x = 100 * who + k;
+        const std::string box = "box:" + std::to_string(x) + ",0,0," + std::to_string(x + 1) + ",1,1";
+        if (Ok(p->Command("cutaway head add " + box))) ++oks[static_cast<size_t>(who)];
+      }
+    });
+  }
+  for (auto& t : threads) t.join();
+  CHECK(oks[0] == 12);
+  CHECK(oks[1] == 12);
+  REQUIRE(Digest(ana.get()) == Digest(bo.get()));
+  const std::string shown = ana->Command("show head");
+  for (int who = 0; who < 2; ++who)
+    for (int k = 0; k < 12; ++k) {
+      const int x = 100 * who + k;
+      CHECK_THAT(shown, Catch::Contains("box:" + std::to_string(x) + ",0,0," + std::to_string(x + 1) + ",1,1"));
+    }
+}
+
 TEST_CASE("A client killed while holding the baton and a hot spot releases both after the away timeout",
           "[session][integration]") {
   TempDir dir;

@@ -106,6 +106,34 @@ TEST_CASE("SessionManager REGULATED mode: only the baton holder changes shared s
   CHECK(m.shared().seq == 3);
 }
 
+TEST_CASE("SessionManager appends a cutaway to the list it holds (cutaways+), and orders the whole list", "[session]") {
+  Manager m = Trio();
+  REQUIRE(m.Handle("ana", "mode", "unregulated").ok());
+  auto first = m.Handle("bo", "action", "view/head", "cutaways+", "box:0,0,0,1,1,1");
+  REQUIRE(first.ok());
+  auto second = m.Handle("cy", "action", "view/head", "cutaways+", "plane:0,0,1,3");
+  REQUIRE(second.ok());
+  // Both land, in the order the manager took them; what everyone is sent is a plain action.
+  CHECK(m.shared().Get("view/head", "cutaways") == "box:0,0,0,1,1,1;plane:0,0,1,3");
+  CHECK(second->front().kind == "action");
+  CHECK(m.shared().objects.at("view/head").count("cutaways+") == 0);
+  // One cutaway at a time, a valid one; a list too long for the cap is refused whole.
+  CHECK_THAT(m.Handle("bo", "action", "view/head", "cutaways+", "box:0,0,0,1,1,1;box:1,1,1,2,2,2").status().message(),
+             Catch::Contains("one cutaway"));
+  CHECK_FALSE(m.Handle("bo", "action", "view/head", "cutaways+", "cube:1").ok());
+  const uint64_t seq = m.shared().seq;
+  bool capped = false;
+  for (int i = 0; i < 100000 && !capped; ++i) {
+    auto r = m.Handle("bo", "action", "view/head", "cutaways+", "box:1000000,1000000,1000000,2000000,2000000,2000000");
+    if (!r.ok()) {
+      CHECK_THAT(r.status().message(), Catch::Contains("over the cap"));
+      capped = true;
+    }
+  }
+  CHECK(capped);
+  CHECK(m.shared().seq > seq);
+}
+
 TEST_CASE("SessionManager permissions: refused actions name the missing permission; overrides beat the default",
           "[session]") {
   Manager m = Trio();
