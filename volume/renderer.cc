@@ -644,6 +644,7 @@ struct Renderer::Impl {
                 const ViewCuts* views = nullptr, SharedSamples* shared = nullptr) const {
     const int nviews = kViews ? static_cast<int>(views->size()) : 1;
     SharedSamples tile_shared;  // on this thread's stack: tiles' counters side by side share cache lines
+    PixelResult many[kViews ? kMaxViews : 1];  // views: made once a tile, not once a pixel
     // Pixels outside the volume's footprint keep the "nothing hit" the image starts with.
     const int y_begin = std::max(tile.y, foot_y0), y_end = std::min(tile.y + tile.h, foot_y1);
     const int x_begin = std::max(tile.x, foot_x0), x_end = std::min(tile.x + tile.w, foot_x1);
@@ -652,7 +653,9 @@ struct Renderer::Impl {
         const Ray ray = geo.PixelRay(x, y);
         const Vec3& d = ray.world_dir;
         const float l[3] = {static_cast<float>(-d[0]), static_cast<float>(-d[1]), static_cast<float>(-d[2])};
-        PixelResult px[kViews ? kMaxViews : 1];  // (its initialisers run for every entry: few)
+        PixelResult one;  // a view's pixel; with views, those in use of `many` (set per pixel)
+        PixelResult* const px = kViews ? many : &one;
+        if constexpr (kViews) std::fill_n(many, nviews, PixelResult());
         if constexpr (kNearest) CastNearest<kGradient>(vox, ray, l, &px[0], st);
         else CastTrilinear<kGradient, Access, kViews>(vox, ray, l, s.jitter ? Jitter(x, y) : 0.5f, px, st, views, &tile_shared);
         const size_t i = static_cast<size_t>(y - rect.y) * rect.w + (x - rect.x);
