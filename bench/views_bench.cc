@@ -8,7 +8,8 @@
 // towards the eye cut away. Separate renders share the grid, records and classification (as
 // POLY's do from frame to frame): only the casting differs. Each side runs --passes times in
 // turns; its figure is its fastest pass (interference only adds time). Every image is compared
-// byte for byte with its separate render; a difference fails the benchmark.
+// byte for byte with its separate render; a difference fails the benchmark. The last rows do the
+// same on two render servers (2 x renderd --threads 1, $SHASTRA_BIN, default ./shastra).
 // Usage: views_bench [--passes N] [--threads N]
 #include <cstdio>
 #include <cstdlib>
@@ -17,7 +18,9 @@
 #include <vector>
 
 #include "base/malloc_tuning.h"
+#include "bench/daemon.h"
 #include "bench/timing.h"
+#include "renderd/client.h"
 #include "volume/render.h"
 #include "volume/volume.h"
 
@@ -84,6 +87,53 @@ Row Measure(const std::string& name, const Volume& v, const char* tf, const View
   return row;
 }
 
+// The same on two `renderd --threads 1` ($SHASTRA_BIN, default ./shastra): each view's frame on
+// its own (Coordinator::Render, the block cache warm) against the views in one frame
+// (Coordinator::RenderViews: each cell cast once for all of them on its server).
+Row MeasureServers(const std::string& name, const Volume& v, const char* tf, const ViewCuts& views, int passes) {
+  Row row;
+  row.name = name;
+  bench::Daemon a({"renderd", "--listen", "127.0.0.1:0", "--threads", "1"});
+  bench::Daemon b({"renderd", "--listen", "127.0.0.1:0", "--threads", "1"});
+  if (a.address().empty() || b.address().empty()) {
+    std::fprintf(stderr, "views_bench: renderd did not start (is ./shastra built? set SHASTRA_BIN)\n");
+    std::exit(1);
+  }
+  TfContext ctx;
+  ComputeRange(v, &ctx.data_min, &ctx.data_max);
+  RenderSettings s;
+  s.width = s.height = 512;
+  s.camera.elevation = -15;
+  s.camera.roll = 180;
+  s.tf = ResolveTransferFunction(tf, ctx).value();
+  DistributedOptions opt;
+  opt.servers = {a.address(), b.address()};
+  Coordinator coordinator(opt);
+  const auto volume = std::shared_ptr<const Volume>(&v, [](const Volume*) {});
+  DistributedStats stats;
+  (void)coordinator.Render(volume, s, &stats);  // the servers' caches filled first
+  std::vector<std::vector<uint8_t>> reference(views.size());
+  for (int p = 0; p < passes; ++p) {
+    auto t0 = Clock::now();
+    for (size_t i = 0; i < views.size(); ++i) {
+      RenderSettings one = s;
+      one.cutaways = views[i];
+      auto img = coordinator.Render(volume, one, &stats);
+      if (!img.ok()) std::exit(1);
+      reference[i] = img->rgba;
+    }
+    row.separate = std::min(row.separate, Ms(t0, Clock::now()));
+    SharedSamples shared;
+    t0 = Clock::now();
+    auto imgs = coordinator.RenderViews(volume, s, views, &stats, &shared);
+    row.together = std::min(row.together, Ms(t0, Clock::now()));
+    if (!imgs.ok()) std::exit(1);
+    row.shared = shared.SharedFraction();
+    for (size_t i = 0; i < views.size(); ++i) row.identical = row.identical && imgs.value()[i].rgba == reference[i];
+  }
+  return row;
+}
+
 int Main(int argc, char** argv) {
   int passes = 3, threads = 2;
   for (int i = 1; i < argc; ++i) {
@@ -115,6 +165,8 @@ int Main(int argc, char** argv) {
     rows.push_back(Measure(std::string("2 views (none, an octant), ") + tf, v, tf, two, threads, passes));
     rows.push_back(Measure(std::string("4 views (4 octants), ") + tf, v, tf, four, threads, passes));
   }
+  rows.push_back(MeasureServers("2 renderd: 2 views, ct-skin", v, "ct-skin", two, passes));
+  rows.push_back(MeasureServers("2 renderd: 4 octants, ct-skin", v, "ct-skin", four, passes));
   std::printf("%-38s %12s %12s %7s %8s %s\n", "scene", "separate ms", "one pass ms", "ratio", "shared", "images");
   int rc = 0;
   for (const Row& r : rows) {
