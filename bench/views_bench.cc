@@ -45,10 +45,8 @@ struct Row {
   bool identical = true;
 };
 
-Row Measure(const std::string& name, const Volume& v, const char* tf, const ViewCuts& views, int threads, int passes) {
-  Row row;
-  row.name = name;
-  const Brick brick = WholeBrick(v);
+// The scene: 512x512, 15 degrees above the head's horizon, trilinear, gradient shading, `tf`.
+RenderSettings Scene(const Volume& v, const char* tf) {
   TfContext ctx;
   ComputeRange(v, &ctx.data_min, &ctx.data_max);
   RenderSettings s;
@@ -58,6 +56,14 @@ Row Measure(const std::string& name, const Volume& v, const char* tf, const View
   s.sampler = Sampler::kTrilinear;
   s.shading = Shading::kGradient;
   s.tf = ResolveTransferFunction(tf, ctx).value();
+  return s;
+}
+
+Row Measure(const std::string& name, const Volume& v, const char* tf, const ViewCuts& views, int threads, int passes) {
+  Row row;
+  row.name = name;
+  const Brick brick = WholeBrick(v);
+  const RenderSettings s = Scene(v, tf);
   const auto grid = BlockGrid::Build(brick, threads);
   const auto records = GradientVolume::Build(brick, threads);
   auto base = Renderer::Create(brick, s, grid, nullptr, records);
@@ -99,13 +105,7 @@ Row MeasureServers(const std::string& name, const Volume& v, const char* tf, con
     std::fprintf(stderr, "views_bench: renderd did not start (is ./shastra built? set SHASTRA_BIN)\n");
     std::exit(1);
   }
-  TfContext ctx;
-  ComputeRange(v, &ctx.data_min, &ctx.data_max);
-  RenderSettings s;
-  s.width = s.height = 512;
-  s.camera.elevation = -15;
-  s.camera.roll = 180;
-  s.tf = ResolveTransferFunction(tf, ctx).value();
+  const RenderSettings s = Scene(v, tf);
   DistributedOptions opt;
   opt.servers = {a.address(), b.address()};
   Coordinator coordinator(opt);
