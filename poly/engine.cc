@@ -382,7 +382,7 @@ Result<std::vector<RenderedImage>> Engine::RenderViews(const std::vector<std::st
                                                        int threads, SharedSamples* shared) {
   std::vector<RenderedImage> out(names.size());
   std::vector<char> done(names.size(), 0);
-  // Volume-mode views and their settings; the others (and distributed renders) go one by one.
+  // Volume-mode views and their settings (the others render one by one).
   std::vector<std::optional<RenderSettings>> settings(names.size());
   std::vector<std::shared_ptr<const Volume>> volumes(names.size());
   for (size_t i = 0; i < names.size(); ++i) {
