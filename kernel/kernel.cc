@@ -114,7 +114,7 @@ Result<std::vector<xdr::SessionEvent>> ReadNotices(xdr::Client* link) {
   return notices;
 }
 
-std::string Location(const xdr::WireService& s) { return s.host + ":" + std::to_string(s.port); }
+std::string Location(const xdr::WireService& s) { return xdr::JoinHostPort(s.host, s.port); }
 
 }  // namespace kernel
 
@@ -267,7 +267,11 @@ class kernel::Daemon::Impl {
   void ChildExited(pid_t pid, int status);
   void FinishSpawn(const std::shared_ptr<PendingSpawn>& p, Result<Entries> r);
   void Heartbeat();
-  void ScheduleBroadcast();
+  // A changed directory goes to the peers within 50 ms (changes in that time together), or at
+  // once (`soon`) at most every 20 ms: a server that turns busy, which a peer may hold for a client.
+  void ScheduleBroadcast(bool soon = false);
+  void Broadcast();
+  Clock::time_point last_soon_{};
   xdr::Directory OwnDirectory() const;
   xdr::Directory Environment() const;
   uint32_t LocalLoad() const;
@@ -298,6 +302,13 @@ class kernel::Daemon::Impl {
   std::map<std::string, Peer> peers_;
   std::map<std::string, std::unique_ptr<Link>> links_;       // outgoing, by address
   std::set<std::string> undialled_;                          // learned, not dialled (said once)
+  // Render servers handed out by BROKER (or started while one is in flight), by location: not
+  // idle for another BROKER until they report a load (their client came) or the time is up.
+  std::map<std::string, Clock::time_point> reserved_;
+  uint32_t brokering_ = 0;  // BROKER requests still waiting for spawns
+  void Reserve(const xdr::WireService& s);
+  bool Reserved(const xdr::WireService& s);
+  void NoteLoad(const xdr::WireService& s);
   std::map<pid_t, Child> children_;
   std::vector<std::shared_ptr<PendingSpawn>> spawns_;
   std::map<uint32_t, Forward> forwards_;
@@ -349,20 +360,28 @@ xdr::Directory kernel::Daemon::Impl::Environment() const {
   return dir;
 }
 
-void kernel::Daemon::Impl::ScheduleBroadcast() {
+void kernel::Daemon::Impl::ScheduleBroadcast(bool soon) {
+  const auto now = Clock::now();
+  if (soon && now - last_soon_ >= std::chrono::milliseconds(20)) {
+    last_soon_ = now;
+    return Broadcast();  // a pending one still goes: it says the same or newer
+  }
   if (broadcast_pending_) return;
   broadcast_pending_ = true;
   broadcast_.expires_after(std::chrono::milliseconds(50));
   broadcast_.async_wait([this](boost::system::error_code ec) {
     broadcast_pending_ = false;
-    if (ec) return;
-    const auto body = xdr::EncodeDirectory(OwnDirectory(), 0);
-    for (const auto& [c, name] : kernel_of_) conns_[c]->Send(body);
-    // Peers whose name we do not know yet (their DIRECTORY has not arrived) get it too.
-    for (const auto& [c, t] : last_seen_) {
-      if (!kernel_of_.count(c)) conns_[c]->Send(body);
-    }
+    if (!ec) Broadcast();
   });
+}
+
+void kernel::Daemon::Impl::Broadcast() {
+  const auto body = xdr::EncodeDirectory(OwnDirectory(), 0);
+  for (const auto& [c, name] : kernel_of_) conns_[c]->Send(body);
+  // Peers whose name we do not know yet (their DIRECTORY has not arrived) get it too.
+  for (const auto& [c, t] : last_seen_) {
+    if (!kernel_of_.count(c)) conns_[c]->Send(body);
+  }
 }
 
 void kernel::Daemon::Impl::Refuse(xdr::Connection* c, uint32_t id, const std::string& text) {
@@ -405,8 +424,10 @@ void kernel::Daemon::Impl::OnMessage(xdr::Connection* c, const xdr::Header& h, x
     if (!xdr::DecodeLoad(d, &m)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
     auto it = registered_by_.find(c);
     if (it == registered_by_.end()) return Refuse(c, h.request_id, "LOAD from a connection that has not registered");
+    const bool woke = locals_[it->second].s.load == 0 && m.load > 0;
     locals_[it->second].s.load = m.load;
-    return ScheduleBroadcast();
+    NoteLoad(locals_[it->second].s);
+    return ScheduleBroadcast(woke);
   }
   if (Is(h, T::kList)) {
     if (!xdr::DecodeList(d)) return c->Reject(xdr::WireError::kMalformed, h.request_id, d->status().message());
@@ -597,6 +618,13 @@ void kernel::Daemon::Impl::HandleDirectory(xdr::Connection* c, xdr::Decoder* d) 
   if (p.conns.front() == c) p.cpus = std::max(1u, dir.cpus);
   const std::vector<std::string> listed = dir.peers;
   const std::string name = dir.kernel;
+  for (const auto& e : dir.entries) {
+    if (e.service != "renderd") continue;
+    NoteLoad(e);
+    if (brokering_ == 0) continue;
+    const auto& old = p.dirs[c].entries;  // a server new since then may have been started for it
+    if (std::none_of(old.begin(), old.end(), [&](const auto& o) { return Location(o) == Location(e); })) Reserve(e);
+  }
   p.dirs[c] = std::move(dir);
   if (is_new) {
     Log("peer " + name + " joined with " + std::to_string(p.dir().entries.size()) + " services");
@@ -681,6 +709,7 @@ void kernel::Daemon::Impl::HandleRegister(xdr::Connection* c, const xdr::Header&
   const uint64_t id = next_local_++;
   locals_[id] = {s, c, on_host};
   registered_by_[c] = id;
+  if (brokering_ > 0 && s.service == "renderd") Reserve(s);  // likely started for that BROKER
   Log(Describe(s) + (s.user.empty() ? "" : " user " + Quote(s.user, 64)) + " registered" +
       (on_host ? "" : " from another host"));
   c->Send(xdr::EncodeOk({"registered"}, h.request_id));
@@ -739,8 +768,8 @@ void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, x
     // The child registers from the address it listens on; an unspecified one (0.0.0.0) is
     // replaced by this kernel's advertised host when it registers.
     const bool any = listen_ip_ == "0.0.0.0" || listen_ip_ == "::";
-    const std::string self = (any ? "127.0.0.1" : listen_ip_) + ":" + std::to_string(port_);
-    std::vector<std::string> args = {cfg_.self_exe, role, "--listen", listen_ip_ + ":0", "--kernel", self,
+    const std::string self = xdr::JoinHostPort(any ? (listen_ip_ == "::" ? "::1" : "127.0.0.1") : listen_ip_, port_);
+    std::vector<std::string> args = {cfg_.self_exe, role, "--listen", xdr::JoinHostPort(listen_ip_, 0), "--kernel", self,
                                       "--exit-with-parent"};
     if (role == "renderd" && cfg_.renderd_threads > 0) {
       args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});
@@ -852,8 +881,11 @@ void kernel::Daemon::Impl::HandleBroker(xdr::Connection* c, const xdr::Header& h
   }
   const xdr::Directory env = Environment();
   Entries idle;
+  size_t held = 0;
   for (const auto& e : env.entries) {
-    if (e.service == "renderd" && e.load == 0 && hosts.count(e.kernel)) idle.push_back(e);
+    if (e.service != "renderd" || e.load != 0 || !hosts.count(e.kernel)) continue;
+    if (Reserved(e)) ++held;
+    else idle.push_back(e);
   }
   std::stable_sort(idle.begin(), idle.end(), [&](const auto& a, const auto& b) {
     return hosts[a.kernel].load / hosts[a.kernel].cpus < hosts[b.kernel].load / hosts[b.kernel].cpus;
@@ -878,24 +910,48 @@ void kernel::Daemon::Impl::HandleBroker(xdr::Connection* c, const xdr::Header& h
   auto job = std::make_shared<Job>();
   job->got = idle;
   job->outstanding = plan.size();
+  for (const auto& e : idle) Reserve(e);  // before any spawn below can let another BROKER in
   const uint32_t id = h.request_id, wanted = m.count;
-  auto finish = [this, conn, id, job, wanted] {
+  auto finish = [this, conn, id, job, wanted, held] {
+    for (const auto& e : job->got) Reserve(e);
     if (conn->closed()) return;
     std::string why;
     for (const auto& e : job->errors) why += (why.empty() ? "" : "; ") + e;
     if (job->got.empty()) return Refuse(conn.get(), id, "no render server could be found or started: " + why);
     Log("brokered " + std::to_string(job->got.size()) + " of " + std::to_string(wanted) + " renderd for " + conn->peer() +
+        (held ? " (" + std::to_string(held) + " idle ones held for earlier requests)" : "") +
         (why.empty() ? "" : " (" + why + ")"));
     conn->Send(xdr::EncodeSpawnReply({job->got}, id));
   };
   if (plan.empty()) return finish();
+  ++brokering_;
   for (const auto& [kernel, count] : plan) {
-    SpawnOn(kernel, "renderd", count, c, [job, finish](Result<Entries> r) {
+    SpawnOn(kernel, "renderd", count, c, [this, job, finish](Result<Entries> r) {
       if (r.ok()) job->got.insert(job->got.end(), r->begin(), r->end());
       else job->errors.push_back(r.status().message());
-      if (--job->outstanding == 0) finish();
+      if (--job->outstanding > 0) return;
+      --brokering_;
+      finish();
     });
   }
+}
+
+// How long a brokered server waits for the requester to connect before it is idle again.
+constexpr auto kReservation = std::chrono::seconds(10);
+
+void kernel::Daemon::Impl::Reserve(const xdr::WireService& s) { reserved_[Location(s)] = Clock::now() + kReservation; }
+
+bool kernel::Daemon::Impl::Reserved(const xdr::WireService& s) {
+  const auto now = Clock::now();
+  for (auto it = reserved_.begin(); it != reserved_.end();) it = it->second <= now ? reserved_.erase(it) : std::next(it);
+  return reserved_.count(Location(s)) != 0;
+}
+
+// A reserved server that reports a load has been reached by its client; from then on its load says
+// whether it is idle.
+void kernel::Daemon::Impl::NoteLoad(const xdr::WireService& s) {
+  if (s.load > 0 && reserved_.erase(Location(s))) Log("renderd " + Location(s) + " reached by its client (load " +
+                                                       std::to_string(s.load) + "): no longer held");
 }
 
 void kernel::Daemon::Impl::ChildExited(pid_t pid, int status) {
@@ -982,11 +1038,11 @@ Status kernel::Daemon::Impl::Start() {
     ::gethostname(hostname, sizeof hostname - 1);
     host_ = hostname;
   }
-  name_ = host_ + ":" + std::to_string(port_);
+  name_ = xdr::JoinHostPort(host_, port_);
   cpus_ = static_cast<uint32_t>(env_->Cpus());
   started_ = env_->UnixNow();
-  listening_ = address.to_string() + ":" + std::to_string(port_);
-  Log("listening on " + address.to_string() + ":" + std::to_string(port_) + " as " + name_ + ", " +
+  listening_ = xdr::JoinHostPort(address.to_string(), port_);
+  Log("listening on " + listening_ + " as " + name_ + ", " +
       std::to_string(cpus_) + " cpus, protocol " + std::to_string(xdr::kMinVersion) + ".." +
       std::to_string(xdr::kMaxVersion) + (cfg_.secret.empty() ? ", no shared secret" : ", shared secret required") +
       ", heartbeat " + std::to_string(cfg_.heartbeat_ms) + " ms");

@@ -46,6 +46,13 @@ void Link::Connect() {
 
 void Link::SetLoad(uint32_t load) {
   entry_.load = load;  // what the next registration says, too
+  // Busy after idle is said at once: a kernel that holds this server for the client it brokered it
+  // to learns that the client came. Other changes are coalesced over 100 ms.
+  if (reported_ == 0 && load > 0 && up()) {
+    reported_ = load;
+    conn_->Send(xdr::EncodeLoad({load}, 0));
+    return;
+  }
   if (load_pending_) return;
   load_pending_ = true;
   load_timer_.expires_after(std::chrono::milliseconds(100));

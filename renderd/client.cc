@@ -69,8 +69,9 @@ Result<std::vector<std::string>> ParseServerList(const std::string& text) {
   while (start <= text.size()) {
     const size_t comma = text.find(',', start);
     std::string s = text.substr(start, comma == std::string::npos ? std::string::npos : comma - start);
-    if (s.empty() || s.rfind(':') == std::string::npos) {
-      return InvalidArgument("--servers " + Quote(text) + ": each server must be HOST:PORT, comma-separated");
+    if (s.empty()) return InvalidArgument("--servers " + Quote(text) + ": each server must be HOST:PORT, comma-separated");
+    if (auto split = xdr::SplitHostPort(s, "--servers entry"); !split.ok()) {
+      return InvalidArgument(split.status().message() + "; --servers takes HOST:PORT,HOST:PORT,...");
     }
     out.push_back(s);
     if (comma == std::string::npos) break;

@@ -63,13 +63,16 @@ struct Server {
   VolumeStore* volumes = nullptr;  // the volumes assembled from those blocks (loop thread only)
   SourceFiles* sources = nullptr;  // the files clients may name (--data-root; loop thread only)
   std::unique_ptr<kernel::Link> kernel;  // with --kernel: the registration (loop thread only)
-  uint32_t running = 0;                  // cells being rendered: the load the kernel is told
+  // The load the kernel is told: clients connected plus cells being rendered. A connected client
+  // counts even between frames, so a kernel does not broker a server in use as idle.
+  uint32_t running = 0;
+  uint32_t clients = 0;
   int threads = 1;                       // the workers (a file's blocks are checked on as many)
   static constexpr uint32_t kMaxGridBuilds = 2;  // mapped files' grids being built on workers
   uint32_t grids_building = 0;
 
   void LoadChanged() {
-    if (kernel) kernel->SetLoad(running);
+    if (kernel) kernel->SetLoad(clients + running);
   }
 };
 
@@ -241,6 +244,8 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
 void Accept(Server* server, tcp::acceptor* acceptor, const xdr::NetLimits& limits) {
   xdr::AcceptLoop(acceptor, server->conn, [server](const std::shared_ptr<xdr::Connection>& c) {
     Log("connect " + c->peer());
+    ++server->clients;
+    server->LoadChanged();
     auto queued = std::make_shared<uint32_t>(0);  // this connection's cells queued or rendering
     c->on_message = [server, queued](xdr::Connection* conn, const xdr::Header& h, xdr::Decoder* d) {
       if (h.type == static_cast<uint32_t>(xdr::MsgType::kCacheQuery) && conn->version() >= 2) {
@@ -257,7 +262,11 @@ void Accept(Server* server, tcp::acceptor* acceptor, const xdr::NetLimits& limit
                        ") is not served by renderd" +
                        (conn->version() < 2 ? " at protocol version " + std::to_string(conn->version()) : ""));
     };
-    c->on_close = [](xdr::Connection* conn, const std::string& why) { Log("disconnect " + conn->peer() + " (" + why + ")"); };
+    c->on_close = [server](xdr::Connection* conn, const std::string& why) {
+      Log("disconnect " + conn->peer() + " (" + why + ")");
+      --server->clients;
+      server->LoadChanged();
+    };
     c->Start();
   }, limits);
 }
@@ -290,12 +299,12 @@ int renderd::Serve(const Config& config) {
   tcp::acceptor& acceptor = *listening.value();
   const auto bound = acceptor.local_endpoint();
   const std::string host = bound.address().to_string();
-  std::printf("renderd listening on %s:%u\n", host.c_str(), bound.port());
+  std::printf("renderd listening on %s\n", xdr::JoinHostPort(host, bound.port()).c_str());
   std::fflush(stdout);
   LogEvent("renderd",
-           "listening on %s:%u, %lld worker threads, protocol %u..%u, volumes and block cache %lld MiB, cells up to %lld MiB, "
+           "listening on %s, %lld worker threads, protocol %u..%u, volumes and block cache %lld MiB, cells up to %lld MiB, "
            "%u queued per connection and %u in all (%lld MiB)%s%s",
-           host.c_str(), bound.port(), static_cast<long long>(config.threads), xdr::kMinVersion, xdr::kMaxVersion,
+           xdr::JoinHostPort(host, bound.port()).c_str(), static_cast<long long>(config.threads), xdr::kMinVersion, xdr::kMaxVersion,
            static_cast<long long>(config.cache_bytes >> 20), static_cast<long long>(config.max_brick_bytes >> 20),
            config.max_queued, config.max_queued_total, static_cast<long long>(config.max_queued_bytes >> 20),
            config.secret.empty() ? "" : ", shared secret required", RootsText(config.data_roots).c_str());

@@ -620,8 +620,8 @@ Status Daemon::Impl::Start() {
   if (!acceptor.ok()) return acceptor.status();
   acceptor_ = std::move(acceptor.value());
   const auto ep = acceptor_->local_endpoint();
-  address_ = (cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise) + ":" + std::to_string(ep.port());
-  listening_ = ep.address().to_string() + ":" + std::to_string(ep.port());
+  address_ = xdr::JoinHostPort(cfg_.advertise.empty() ? ep.address().to_string() : cfg_.advertise, ep.port());
+  listening_ = xdr::JoinHostPort(ep.address().to_string(), ep.port());
   Log("listening on " + listening_ +
       (cfg_.state_path.empty() ? ", no --state: nothing survives a restart" : ", state in " + cfg_.state_path));
   options_.role = "session";

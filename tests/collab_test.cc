@@ -158,6 +158,26 @@ TEST_CASE("load-state in a session changes the shared state for everyone, within
   CHECK_THAT(bo->Command("show head"), Catch::Contains("azimuth=60") && Catch::Contains("tf=ct-skin") && !Catch::Contains("zoom"));
 }
 
+TEST_CASE("IPv6: a session manager on [::1]: create, invite, join and a shared change", "[session][integration]") {
+  if (!test::HaveIpv6Loopback()) {
+    test::Skip("this host cannot listen on [::1] (IPv6 is off here)");
+    return;
+  }
+  TempDir dir;
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log", {}, "[::1]:0");
+  REQUIRE(addr.rfind("[::1]:", 0) == 0);
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  LoadHead(ana.get(), dir);
+  CHECK(Ok(ana->Command("session create " + addr)));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
+  CHECK(Ok(ana->Command("view head azimuth 75")));
+  CHECK(test::Eventually([&] { return bo->Command("show head").find("azimuth=75") != std::string::npos; }));
+  CHECK(Digest(bo.get()) == Digest(ana.get()));
+  CHECK_THAT(test::ReadFileBytes(dir.file("m.log")), Catch::Contains("listening on " + addr));
+}
+
 TEST_CASE("Regulated mode, permissions, hot spots and shared renders through real processes", "[session][integration]") {
   TempDir dir;
   test::WritePhantom(dir.file("head.nrrd"), 40, 40, 30);

@@ -159,6 +159,30 @@ std::string WriteSecret(const TempDir& dir) {
   return path;
 }
 
+TEST_CASE("Addresses: HOST:PORT, IP:PORT and [IPv6]:PORT split and join; malformed ones are refused", "[xdr]") {
+  auto ok = [](const std::string& text) {
+    auto r = xdr::SplitHostPort(text, "--peer");
+    REQUIRE(r.ok());
+    return r.value().host + "|" + r.value().port;
+  };
+  CHECK(ok("127.0.0.1:7207") == "127.0.0.1|7207");
+  CHECK(ok("myhost.example.org:0") == "myhost.example.org|0");
+  CHECK(ok("[::1]:7207") == "::1|7207");
+  CHECK(ok("[fe80::1%lo]:9") == "fe80::1%lo|9");
+  for (const char* bad : {"", "host", ":7207", "[::1]", "[::1]7207", "[::1:7207", "::1:7207", "h:", "h:x1", "h:123456",
+                          "[]:1", "h:-1"}) {
+    auto r = xdr::SplitHostPort(bad, "--peer");
+    INFO(bad);
+    CHECK_FALSE(r.ok());
+    if (!r.ok()) CHECK_THAT(r.status().message(), Catch::StartsWith("--peer"));
+  }
+  CHECK_THAT(xdr::SplitHostPort("::1:7207", "--peer").status().message(), Catch::Contains("[::1]:7207"));
+  CHECK(xdr::JoinHostPort("::1", 7207) == "[::1]:7207");
+  CHECK(xdr::JoinHostPort("10.0.0.2", 80) == "10.0.0.2:80");
+  CHECK(xdr::JoinHostPort("node7", 0) == "node7:0");
+  CHECK(ok(xdr::JoinHostPort("2001:db8::5", 65535)) == "2001:db8::5|65535");
+}
+
 TEST_CASE("Daemon refuses a 512 MiB record length before the handshake and grows only with what was sent",
           "[security][xdr]") {
   TempDir dir;

@@ -15,6 +15,7 @@
 
 #include "kernel/kernel.h"
 #include "tests/fault_env.h"
+#include "tests/test_util.h"
 #include "xdr/conn.h"
 
 namespace shastra {
@@ -33,12 +34,16 @@ kernel::Config Config(std::vector<std::string> peers = {}) {
   return cfg;
 }
 
-// Registers spawned child `i` of `env` with `kernel`, as the render server it pretends to be.
-std::unique_ptr<xdr::Client> RegisterChild(FakeProcesses* env, size_t i, const std::string& kernel) {
+// Registers spawned child `i` of `env` with `kernel`, as the render server it pretends to be (each
+// on a port of its own).
+std::unique_ptr<xdr::Client> RegisterChild(FakeProcesses* env, size_t i, const std::string& kernel,
+                                           uint32_t* port = nullptr) {
   xdr::WireService s;
   s.service = "renderd";
   s.host = "127.0.0.1";
-  s.port = static_cast<uint32_t>(41000 + i);
+  static uint32_t next_port = 41000;  // a location of its own: fake pids repeat across environments
+  s.port = next_port++;
+  if (port) *port = s.port;
   s.pid = static_cast<uint32_t>(env->PidOf(i));
   auto link = kernel::Register(kernel, "renderd", s, "", 5000);
   REQUIRE(link.ok());
@@ -86,23 +91,49 @@ TEST_CASE("In process: BROKER spawns on the least loaded host per CPU across pee
   CHECK(env_a.SpawnCount() == 1);
   CHECK(env_b.SpawnCount() == 3);
 
-  // Idle servers are handed out before anything is spawned: once B's directory has reached A.
-  REQUIRE(env_a.WaitForLog("registered"));
-  auto dir = kernel::List(a.address(), "", 5000);
-  REQUIRE(dir.ok());
-  size_t renderd = 0;
-  for (const auto& e : dir->entries) renderd += e.service == "renderd";
-  if (renderd == 4) {
-    auto again = kernel::Broker(a.address(), "renderd", 2, "", 20000);
-    REQUIRE(again.ok());
-    CHECK(again->size() == 2);
-    CHECK(env_a.SpawnCount() + env_b.SpawnCount() == 4);
-  }
+  // Handed out, they are held for that requester: a BROKER before its client reaches them gets a
+  // new server, not one of these (two jobs brokered at once never share one).
+  auto where = [](const std::vector<xdr::WireService>& v) {
+    std::vector<std::string> at;
+    for (const auto& e : v) at.push_back(kernel::Location(e));
+    return at;
+  };
+  const auto given = where(got.value());
+  auto is_first = [&](const std::string& at) { return std::count(given.begin(), given.end(), at) == 1; };
+  auto renderd_in_a = [&](uint32_t load) {  // whether A lists the first four with this load
+    auto d = kernel::List(a.address(), "", 5000);
+    if (!d.ok()) return false;
+    size_t n = 0;
+    for (const auto& e : d->entries) n += e.service == "renderd" && e.load == load && is_first(kernel::Location(e));
+    return n == 4;
+  };
+  REQUIRE(test::Eventually([&] { return renderd_in_a(0); }));  // B's three have reached A's directory
+  auto third = std::async(std::launch::async, [&] { return kernel::Broker(a.address(), "renderd", 1, "", 20000); });
+  REQUIRE(test::Eventually([&] { return env_a.SpawnCount() + env_b.SpawnCount() == 5; }));
+  if (env_a.SpawnCount() == 2) links.push_back(RegisterChild(&env_a, 1, a.address()));
+  else links.push_back(RegisterChild(&env_b, 3, b.address()));
+  auto held = third.get();
+  REQUIRE(held.ok());
+  REQUIRE(held->size() == 1);
+  CHECK_FALSE(is_first(kernel::Location(held.value()[0])));
+  CHECK(env_a.WaitForLog("4 idle ones held for earlier requests"));
+
+  // The first job's clients come (each server reports a load) and go: idle again, and handed out
+  // before anything is spawned.
+  for (size_t i = 0; i < 4; ++i) REQUIRE(links[i]->Send(xdr::EncodeLoad({1}, 0)).ok());
+  REQUIRE(test::Eventually([&] { return renderd_in_a(1); }));
+  for (size_t i = 0; i < 4; ++i) REQUIRE(links[i]->Send(xdr::EncodeLoad({0}, 0)).ok());
+  REQUIRE(test::Eventually([&] { return renderd_in_a(0); }));
+  auto again = kernel::Broker(a.address(), "renderd", 2, "", 20000);
+  REQUIRE(again.ok());
+  CHECK(again->size() == 2);
+  for (const auto& at : where(again.value())) CHECK(is_first(at));  // not the fifth: still held
+  CHECK(env_a.SpawnCount() + env_b.SpawnCount() == 5);
 
   // A peer that goes takes its services with it.
   b.Stop();
   REQUIRE(env_a.WaitForLog("peer " + b.daemon().name() + " left"));
-  dir = kernel::List(a.address(), "", 5000);
+  auto dir = kernel::List(a.address(), "", 5000);
   REQUIRE(dir.ok());
   for (const auto& e : dir->entries) CHECK(e.kernel != b.daemon().name());
   CHECK(dir->peers.empty());
@@ -211,13 +242,14 @@ TEST_CASE("In process: only the spawned child itself completes its SPAWN; a remo
   const auto listed = std::find_if(dir->entries.begin(), dir->entries.end(), [](const auto& e) { return e.port == 41999; });
   REQUIRE(listed != dir->entries.end());
   CHECK(listed->host == "127.0.0.1");
-  // The child itself completes it: the entry answered is the child's (port 41000), not one of theirs.
+  // The child itself completes it: the entry answered is the child's (its port), not one of theirs.
   env.SetRemote(false);
-  auto link = RegisterChild(&env, 0, k.address());
+  uint32_t child_port = 0;
+  auto link = RegisterChild(&env, 0, k.address(), &child_port);
   auto r = spawned.get();
   REQUIRE(r.ok());
   REQUIRE(r->size() == 1);
-  CHECK(r.value()[0].port == 41000);
+  CHECK(r.value()[0].port == child_port);
 }
 
 }  // namespace

@@ -9,6 +9,7 @@
 #include <cstdlib>
 
 #include <algorithm>
+#include <future>
 
 #include "kernel/kernel.h"
 #include "tests/test_util.h"
@@ -188,7 +189,16 @@ TEST_CASE("A brokered render equals the local render, and still works after a sp
   REQUIRE(servers.size() == 2);
   CHECK(servers[0].kernel != servers[1].kernel);
   ::kill(static_cast<int>(servers[0].pid), SIGKILL);
-  CHECK(Eventually([&] { return Services(ka, "renderd").size() == 1; }));
+  // The survivor was held for the first render until A heard that its client came (a load); it is
+  // idle again once that client has gone (its load, clients and cells, back to 0).
+  CHECK(Eventually([&] {
+    return test::ReadFileBytes(dir.file("a.log")).find("renderd " + kernel::Location(servers[1]) + " reached by its client") !=
+           std::string::npos;
+  }));
+  CHECK(Eventually([&] {
+    auto left = Services(ka, "renderd");
+    return left.size() == 1 && left[0].load == 0;
+  }));
   r = test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("b2.png"), "--kernel", ka, "--nservers", "2"}));
   INFO(r.err);
   REQUIRE(r.exit_code == 0);
@@ -196,6 +206,92 @@ TEST_CASE("A brokered render equals the local render, and still works after a sp
   auto now = Services(ka, "renderd");
   CHECK(now.size() == 2);  // the survivor reused, one new spawned
   CHECK(std::any_of(now.begin(), now.end(), [&](const auto& e) { return e.pid == servers[1].pid; }));
+}
+
+TEST_CASE("Simultaneous BROKER requests never get the same idle server: each is held until its client comes",
+          "[kernel][integration]") {
+  TempDir dir;
+  Process k;
+  const std::string ka = StartKernel(&k, dir, "k");
+  REQUIRE(test::RunShastra({"spawn", "renderd", "--kernel", ka, "--count", "2"}).exit_code == 0);
+  REQUIRE(Services(ka, "renderd").size() == 2);
+  // Two jobs at once, one server each: two different idle servers, nothing spawned.
+  auto one = std::async(std::launch::async, [&] { return kernel::Broker(ka, "renderd", 1, "", 20000); });
+  auto two = std::async(std::launch::async, [&] { return kernel::Broker(ka, "renderd", 1, "", 20000); });
+  auto a = one.get(), b = two.get();
+  REQUIRE(a.ok());
+  REQUIRE(b.ok());
+  REQUIRE(a->size() == 1);
+  REQUIRE(b->size() == 1);
+  CHECK(kernel::Location(a.value()[0]) != kernel::Location(b.value()[0]));
+  CHECK(Services(ka, "renderd").size() == 2);
+  // Neither client has come yet: a third job gets a new server.
+  auto c = kernel::Broker(ka, "renderd", 1, "", 20000);
+  REQUIRE(c.ok());
+  REQUIRE(c->size() == 1);
+  CHECK(kernel::Location(c.value()[0]) != kernel::Location(a.value()[0]));
+  CHECK(kernel::Location(c.value()[0]) != kernel::Location(b.value()[0]));
+  CHECK(Services(ka, "renderd").size() == 3);
+  // a's client comes (a real render on it) and goes: a is idle again and is what the next job gets.
+  REQUIRE(test::RunShastra({"phantom", "--size", "24x24x16", "-o", dir.file("p.nrrd")}).exit_code == 0);
+  auto r = test::RunShastra({"render", dir.file("p.nrrd"), "-o", dir.file("a.png"), "--size", "48x48", "--servers",
+                             kernel::Location(a.value()[0])});
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK(Eventually([&] {
+    return test::ReadFileBytes(dir.file("k.log")).find("renderd " + kernel::Location(a.value()[0]) +
+                                                        " reached by its client") != std::string::npos;
+  }));
+  CHECK(Eventually([&] {
+    for (const auto& e : Services(ka, "renderd")) {
+      if (kernel::Location(e) == kernel::Location(a.value()[0])) return e.load == 0;
+    }
+    return false;
+  }));
+  auto d = kernel::Broker(ka, "renderd", 1, "", 20000);
+  REQUIRE(d.ok());
+  REQUIRE(d->size() == 1);
+  CHECK(kernel::Location(d.value()[0]) == kernel::Location(a.value()[0]));
+  CHECK(Services(ka, "renderd").size() == 3);
+  CHECK_THAT(test::ReadFileBytes(dir.file("k.log")), Catch::Contains("idle ones held for earlier requests"));
+}
+
+TEST_CASE("IPv6: kernels on [::1] peer, list, spawn and broker a render equal to the local one", "[kernel][integration]") {
+  if (!test::HaveIpv6Loopback()) {
+    test::Skip("this host cannot listen on [::1] (IPv6 is off here)");
+    return;
+  }
+  TempDir dir;
+  Process a, b;
+  const std::string ka = StartKernel(&a, dir, "a", {}, "[::1]:0");
+  REQUIRE(ka.rfind("[::1]:", 0) == 0);
+  const std::string kb = StartKernel(&b, dir, "b", {"--peer", ka}, "[::1]:0");
+  CHECK(Eventually([&] { return Services(ka, "kernel").size() == 2 && Services(kb, "kernel").size() == 2; }));
+  REQUIRE(test::RunShastra({"phantom", "--size", "40x40x24", "-o", dir.file("p.nrrd")}).exit_code == 0);
+  const std::vector<std::string> view = {"--size", "80x64", "--azimuth", "30"};
+  auto with = [&](std::vector<std::string> args) {
+    args.insert(args.end(), view.begin(), view.end());
+    return args;
+  };
+  REQUIRE(test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("local.png")})).exit_code == 0);
+  auto r = test::RunShastra(with({"render", dir.file("p.nrrd"), "-o", dir.file("v6.png"), "--kernel", ka, "--nservers", "2",
+                                  "--partition", "equal:16"}));
+  INFO(r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK_THAT(r.out, Catch::Contains("on 2 servers"));
+  CHECK(test::ReadFileBytes(dir.file("v6.png")) == test::ReadFileBytes(dir.file("local.png")));
+  // Spawned servers listen on the kernel's address too, and every address is listed bracketed.
+  auto ls = test::RunShastra({"ls", "--kernel", kb});
+  REQUIRE(ls.exit_code == 0);
+  CHECK_THAT(ls.out, Catch::Contains(ka) && Catch::Contains(kb) && Catch::Contains("renderd  [::1]:"));
+  for (const auto& e : Services(ka, "renderd")) CHECK(kernel::Location(e).rfind("[::1]:", 0) == 0);
+  // An IPv6 address without brackets is refused with the form to use, naming the flag.
+  auto bad = test::RunShastra({"ls", "--kernel", ka.substr(1, ka.find(']') - 1) + ka.substr(ka.find(']') + 1)});
+  CHECK(bad.exit_code != 0);
+  CHECK_THAT(bad.err, Catch::Contains("goes in brackets") && Catch::Contains(ka));
+  bad = test::RunShastra({"kernel", "--listen", "::1:0"});
+  CHECK(bad.exit_code == 2);
+  CHECK_THAT(bad.err, Catch::Contains("--listen") && Catch::Contains("[::1]:0"));
 }
 
 TEST_CASE("Kernel authentication: the right secret passes; a wrong, missing or replayed one is refused",

@@ -3,7 +3,9 @@
 #include <catch2/catch.hpp>
 
 #include <fcntl.h>
+#include <netinet/in.h>
 #include <poll.h>
+#include <sys/socket.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -198,6 +200,17 @@ std::string StartDaemon(Process* p, const std::string& role, const std::vector<s
   const std::string line = p->Start(all, role + " listening on ", log_path, prefix);
   if (line.empty()) return "";
   return listen.substr(0, listen.rfind(':')) + ":" + std::to_string(PortOf(line));
+}
+
+bool HaveIpv6Loopback() {
+  const int fd = ::socket(AF_INET6, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  if (fd < 0) return false;
+  sockaddr_in6 a{};
+  a.sin6_family = AF_INET6;
+  a.sin6_addr = in6addr_loopback;
+  const bool ok = ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0;
+  ::close(fd);
+  return ok;
 }
 
 bool Eventually(const std::function<bool()>& done, double seconds) {

@@ -137,6 +137,10 @@ std::string StartDaemon(Process* p, const std::string& role, const std::vector<s
                         const std::string& log_path, const std::string& listen = "127.0.0.1:0",
                         const std::vector<std::string>& prefix = {});
 
+// Whether this host can listen on the IPv6 loopback [::1] (a container may have IPv6 off); the
+// IPv6 tests are skipped, saying so, where it cannot.
+bool HaveIpv6Loopback();
+
 // Polls `done` until it holds (daemons converging: directories, heartbeats); false after
 // `seconds`. The pause between polls is not synchronisation: each poll asks the real state.
 bool Eventually(const std::function<bool()>& done, double seconds = 10);

@@ -192,17 +192,48 @@ std::string TlsFailure(const std::string& peer, const std::string& detail) {
 
 }  // namespace
 
+Result<HostPort> SplitHostPort(const std::string& text, const std::string& what) {
+  const std::string example = " (e.g. 127.0.0.1:7207, myhost:7207 or [::1]:7207)";
+  HostPort out;
+  size_t colon = std::string::npos;
+  if (!text.empty() && text[0] == '[') {
+    const size_t close = text.find(']');
+    if (close == std::string::npos || close + 1 >= text.size() || text[close + 1] != ':') {
+      return InvalidArgument(what + " " + Quote(text) + " needs [IPv6]:PORT" + example);
+    }
+    out.host = text.substr(1, close - 1);
+    colon = close + 1;
+  } else {
+    colon = text.rfind(':');
+    if (colon == std::string::npos) return InvalidArgument(what + " " + Quote(text) + " needs HOST:PORT" + example);
+    out.host = text.substr(0, colon);
+    if (out.host.find(':') != std::string::npos) {
+      return InvalidArgument(what + " " + Quote(text) + ": an IPv6 address goes in brackets: [" + out.host +
+                             "]:" + text.substr(colon + 1));
+    }
+  }
+  out.port = text.substr(colon + 1);
+  if (out.host.empty()) return InvalidArgument(what + " " + Quote(text) + " names no host" + example);
+  if (out.port.empty() || out.port.size() > 5 ||
+      out.port.find_first_not_of("0123456789") != std::string::npos) {
+    return InvalidArgument(what + " " + Quote(text) + ": the port must be a number 0..65535" + example);
+  }
+  return out;
+}
+
+std::string JoinHostPort(const std::string& host, unsigned port) {
+  const bool v6 = host.find(':') != std::string::npos;
+  return (v6 ? "[" + host + "]" : host) + ":" + std::to_string(port);
+}
+
 Result<std::unique_ptr<tcp::acceptor>> Listen(asio::io_context& io, const std::string& listen, bool have_secret,
                                               bool insecure, const std::string& what) {
-  const auto colon = listen.rfind(':');
-  if (colon == std::string::npos) return InvalidArgument("--listen " + Quote(listen) + " needs IP:PORT");
-  char* end = nullptr;
-  const long port = std::strtol(listen.c_str() + colon + 1, &end, 10);
-  if (colon + 1 == listen.size() || *end != '\0' || port < 0 || port > 65535) {
-    return InvalidArgument("--listen " + Quote(listen) + ": the port must be 0..65535");
-  }
+  auto split = SplitHostPort(listen, "--listen");
+  if (!split.ok()) return split.status();
+  const long port = std::strtol(split.value().port.c_str(), nullptr, 10);
+  if (port > 65535) return InvalidArgument("--listen " + Quote(listen) + ": the port must be 0..65535");
   boost::system::error_code ec;
-  const auto address = asio::ip::make_address(listen.substr(0, colon), ec);
+  const auto address = asio::ip::make_address(split.value().host, ec);
   if (ec) return InvalidArgument("--listen " + Quote(listen) + ": " + ec.message() + " (give an IP address)");
   if (!address.is_loopback() && !have_secret && !insecure) {
     return InvalidArgument("--listen " + listen + " reaches other hosts, and without --secret-file anyone there could " +
@@ -261,7 +292,7 @@ Connection::~Connection() = default;
 std::shared_ptr<Connection> Connection::Accepted(tcp::socket socket, ConnOptions options) {
   boost::system::error_code ec;
   auto ep = socket.remote_endpoint(ec);
-  std::string peer = ec ? "?" : ep.address().to_string() + ":" + std::to_string(ep.port());
+  std::string peer = ec ? "?" : JoinHostPort(ep.address().to_string(), ep.port());
   socket.set_option(tcp::no_delay(true), ec);
   return std::shared_ptr<Connection>(
       new Connection(std::move(socket), std::move(options), std::move(peer), Handshake::Side::kServer));
@@ -318,10 +349,10 @@ void Connection::StartTls(bool server, std::function<void()> then) {
 void Connection::Connect(const std::string& host_port, int timeout_ms) {
   peer_ = host_port;
   handshake_ = Handshake(Handshake::Side::kClient, ForHandshake(options_, peer_));
-  const auto colon = host_port.rfind(':');
-  if (colon == std::string::npos) {
+  auto split = SplitHostPort(host_port, "the address");
+  if (!split.ok()) {
     auto self = shared_from_this();
-    asio::post(socket_.get_executor(), [this, self] { Close(Quote(peer_) + " is not HOST:PORT"); });
+    asio::post(socket_.get_executor(), [this, self, why = split.status().message()] { Close(why); });
     return;
   }
   auto self = shared_from_this();
@@ -331,7 +362,7 @@ void Connection::Connect(const std::string& host_port, int timeout_ms) {
   });
   auto resolver = std::make_shared<tcp::resolver>(socket_.get_executor());
   resolver->async_resolve(
-      host_port.substr(0, colon), host_port.substr(colon + 1),
+      split.value().host, split.value().port,
       [this, self, resolver](boost::system::error_code ec, tcp::resolver::results_type results) {
         if (closed_) return;
         if (ec) return Close("resolve: " + ec.message());
@@ -622,11 +653,11 @@ bool Client::Buffered() const { return pending_off_ < pending_.size() || (ssl_ &
 
 Status Client::Connect(const std::string& hostport, int timeout_ms) {
   timeout_ms_ = timeout_ms;
-  const auto colon = hostport.rfind(':');
-  if (colon == std::string::npos) return InvalidArgument(Quote(hostport) + " is not HOST:PORT");
+  auto split = SplitHostPort(hostport, "the address");
+  if (!split.ok()) return split.status();
   addrinfo hints{}, *res = nullptr;
   hints.ai_socktype = SOCK_STREAM;
-  const int rc = getaddrinfo(hostport.substr(0, colon).c_str(), hostport.substr(colon + 1).c_str(), &hints, &res);
+  const int rc = getaddrinfo(split.value().host.c_str(), split.value().port.c_str(), &hints, &res);
   if (rc != 0) return NotFound(hostport + ": " + gai_strerror(rc));
   Status st = IoError(hostport + ": no address");
   for (addrinfo* a = res; a; a = a->ai_next) {

@@ -51,7 +51,19 @@ namespace shastra::xdr {
 // read it (mode & 077), with the chmod to run. (The HMAC and the nonces are in xdr/handshake.h.)
 Result<std::string> ReadSecretFile(const std::string& path);
 
-// A listening socket on "IP:PORT" (port 0: the system picks). An address that reaches other hosts
+// ---- Addresses ----------------------------------------------------------------------------------------
+// "HOST:PORT", "IP:PORT" or "[IPv6]:PORT" split at the port's colon. An IPv6 address goes in
+// brackets ("[::1]:7207"); without them ("::1:7207") it is refused, naming the bracketed form.
+// `what` names the text in errors ("--peer"); the port is 1..5 digits, not checked further here.
+struct HostPort {
+  std::string host;  // without the brackets
+  std::string port;
+};
+Result<HostPort> SplitHostPort(const std::string& text, const std::string& what);
+// The inverse: "HOST:PORT", with an IPv6 address (a host that has a ':') in brackets.
+std::string JoinHostPort(const std::string& host, unsigned port);
+
+// A listening socket on "IP:PORT" or "[IPv6]:PORT" (port 0: the system picks). An address that reaches other hosts
 // is refused without a secret unless `insecure` (kInvalidArgument saying what to do); `what` names
 // what others could do with it ("spawn processes as this user").
 Result<std::unique_ptr<boost::asio::ip::tcp::acceptor>> Listen(boost::asio::io_context& io, const std::string& listen,
