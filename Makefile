@@ -57,6 +57,10 @@ endif
 # stays off).
 $(BUILD)/volume/renderer.o $(BUILD)/volume/composite.o $(BUILD)/volume/cast_sse2.o: ISA_FLAGS := -O3
 
+# PMIx's header for the cluster launch (kernel/launch.cc loads libpmix itself, when it is needed).
+PMIX_CFLAGS := $(shell pkg-config --cflags pmix 2>/dev/null)
+$(BUILD)/kernel/launch.o: ISA_FLAGS := $(PMIX_CFLAGS)
+
 $(BUILD)/libshastra.a: $(LIB_OBJS)
 	@rm -f $@
 	ar rcs $@ $^

@@ -14,6 +14,7 @@
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <functional>
 #include <map>
 #include <memory>
@@ -24,6 +25,7 @@
 
 #include "base/env.h"
 #include "base/flags.h"
+#include "kernel/launch.h"
 #include "xdr/handshake.h"
 
 namespace shastra {
@@ -306,6 +308,11 @@ class kernel::Daemon::Impl {
   // idle for another BROKER until they report a load (their client came) or the time is up.
   std::map<std::string, Clock::time_point> reserved_;
   uint32_t brokering_ = 0;  // BROKER requests still waiting for spawns
+  std::unique_ptr<Launch> launch_;  // --peers-from
+  uint16_t slurm_base_port_ = 0;    // slurm by the nodelist: rank 0's port
+  std::string rendezvous_file_;     // this task's, removed at the end
+  Status PrepareLaunch();
+  Status Rendezvous();
   void Reserve(const xdr::WireService& s);
   bool Reserved(const xdr::WireService& s);
   void NoteLoad(const xdr::WireService& s);
@@ -1008,6 +1015,12 @@ void kernel::Daemon::Impl::Heartbeat() {
 
 void kernel::Daemon::Impl::Shutdown() {
   acceptor_->close();
+  // First: a launcher may kill its tasks soon after asking them to stop.
+  if (!rendezvous_file_.empty()) {
+    ::unlink(rendezvous_file_.c_str());
+    ::rmdir(rendezvous_file_.substr(0, rendezvous_file_.rfind('/')).c_str());  // the last task's empties it
+    rendezvous_file_.clear();
+  }
   for (const auto& [pid, child] : children_) env_->Kill(pid, SIGTERM);
   // Give the children a moment to exit cleanly, then make sure.
   for (int round = 0; round < 2 && !children_.empty(); ++round) {
@@ -1022,10 +1035,65 @@ void kernel::Daemon::Impl::Shutdown() {
   io_.stop();
 }
 
+// --peers-from: who this task is, and (slurm by its nodelist) where it listens.
+Status kernel::Daemon::Impl::PrepareLaunch() {
+  auto env = cfg_.launch_env ? cfg_.launch_env : [](const char* name) -> const char* { return std::getenv(name); };
+  auto l = LaunchFromEnv(cfg_.peers_from, env);
+  if (!l.ok()) return Status(l.status().code(), "--peers-from " + cfg_.peers_from + ": " + l.status().message());
+  launch_ = std::make_unique<Launch>(l.value());
+  if (launch_->from != "slurm" || !cfg_.rendezvous.empty() || launch_->pmix) return Status::Ok();
+  // By the nodelist: rank 0 on the first node at the --listen port; each task there and
+  // elsewhere at that port plus its local id.
+  auto split = xdr::SplitHostPort(cfg_.listen, "--listen");
+  if (!split.ok()) return split.status();
+  const long port = std::strtol(split->port.c_str(), nullptr, 10);
+  const std::string why = " (the other tasks find rank 0 on the step's first node at that port); or give --rendezvous DIR";
+  if (port == 0) return InvalidArgument("--peers-from slurm needs a fixed --listen port, e.g. --listen 0.0.0.0:7207" + why);
+  if (cfg_.secret.empty()) {
+    return InvalidArgument("--peers-from slurm without --rendezvous needs --secret-file: the tasks join through rank 0, "
+                           "and kernels dial the peers they learn from a peer only with a shared secret" + why);
+  }
+  if (port + launch_->local_id > 65535) return InvalidArgument("--listen port " + split->port + " + SLURM_LOCALID is past 65535");
+  slurm_base_port_ = static_cast<uint16_t>(port);
+  cfg_.listen = xdr::JoinHostPort(split->host, static_cast<unsigned>(port + launch_->local_id));
+  return Status::Ok();
+}
+
+// After listening: the names of the lower ranks' kernels join the peers.
+Status kernel::Daemon::Impl::Rendezvous() {
+  std::vector<std::string> lower;
+  std::string how;
+  if (!cfg_.rendezvous.empty()) {
+    auto got = ExchangeFiles(*launch_, cfg_.rendezvous, name_, cfg_.rendezvous_timeout_ms,
+                             [this](const std::string& text) { Log(text); });
+    rendezvous_file_ = RendezvousFile(*launch_, cfg_.rendezvous);
+    if (!got.ok()) {
+      ::unlink(rendezvous_file_.c_str());
+      return got.status();
+    }
+    lower = std::move(got.value());
+    how = "through " + cfg_.rendezvous;
+  } else if (launch_->pmix) {
+    auto got = ExchangePmix(*launch_, name_, cfg_.rendezvous_timeout_ms);
+    if (!got.ok()) return got.status();
+    lower = std::move(got.value());
+    how = "through PMIx";
+  } else {
+    if (launch_->rank > 0) lower.push_back(xdr::JoinHostPort(launch_->nodes.at(0), slurm_base_port_));
+    how = "by the nodelist";
+  }
+  std::string list;
+  for (const auto& p : lower) list += (list.empty() ? "" : ", ") + p;
+  Log(launch_->Describe() + " " + how + ": " + (lower.empty() ? "the first; the others join it" : "peering with " + list));
+  cfg_.peers.insert(cfg_.peers.end(), lower.begin(), lower.end());
+  return Status::Ok();
+}
+
 Status kernel::Daemon::Impl::Start() {
   auto dir = PrivateStateDir(cfg_.state_dir);
   if (!dir.ok()) return dir.status();
   cfg_.state_dir = dir.value();
+  if (!cfg_.peers_from.empty()) SHASTRA_RETURN_IF_ERROR(PrepareLaunch());
   auto acceptor = xdr::Listen(io_, cfg_.listen, !cfg_.secret.empty(), cfg_.insecure, "spawn processes as this user");
   if (!acceptor.ok()) return acceptor.status();
   acceptor_ = std::move(acceptor.value());
@@ -1046,6 +1114,7 @@ Status kernel::Daemon::Impl::Start() {
       std::to_string(cpus_) + " cpus, protocol " + std::to_string(xdr::kMinVersion) + ".." +
       std::to_string(xdr::kMaxVersion) + (cfg_.secret.empty() ? ", no shared secret" : ", shared secret required") +
       ", heartbeat " + std::to_string(cfg_.heartbeat_ms) + " ms");
+  if (launch_) SHASTRA_RETURN_IF_ERROR(Rendezvous());
   Reap();
   Accept();
   Heartbeat();

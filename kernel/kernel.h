@@ -31,6 +31,7 @@
 #ifndef SHASTRA_KERNEL_KERNEL_H_
 #define SHASTRA_KERNEL_KERNEL_H_
 
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -84,6 +85,11 @@ struct Config {
   // 0700; Start refuses any other); empty: /tmp/shastra-UID, created so.
   std::string state_dir;
   std::string self_exe;                // this binary, exec'ed to spawn servers
+  // Started by a cluster launcher (kernel/launch.h): "mpi" or "slurm" adds the kernels of the
+  // job's lower ranks to `peers` at Start, through the files in `rendezvous` when it is set.
+  std::string peers_from, rendezvous;
+  int rendezvous_timeout_ms = 60000;
+  std::function<const char*(const char*)> launch_env;  // the launcher's variables; empty: getenv
 };
 
 class Daemon {

@@ -17,6 +17,8 @@ packages=(
   libnifti2-dev libniftiio-dev              # NIfTI-1/2 (nifti2_io.h is in libniftiio-dev)
   libgdcm-dev                               # DICOM series
   libzstd-dev libssl-dev                    # codec, HMAC
+  libpmix-dev openmpi-bin                   # kernels launched by mpiexec/srun find each other (PMIx)
+  slurmctld slurmd slurm-client munge       # the one-node Slurm cluster of the launch tests
   xvfb xauth x11-apps                       # GUI tests
   clang libclang-rt-14-dev                  # make fuzz (libFuzzer)
 )

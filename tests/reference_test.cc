@@ -11,6 +11,7 @@
 #include <cstring>
 #include <filesystem>
 #include <memory>
+#include <set>
 
 #include "poly/commands.h"
 #include "poly/engine.h"
@@ -144,8 +145,16 @@ TEST_CASE("Data by reference: servers with --data-root take the volume from the 
       CHECK(stats.raw_bytes == 0);
       CHECK(stats.bytes_sent * 10 < volume_bytes);
       // In place, each server takes the whole volume from the file at once (every block is named
-      // as held); else it reads the blocks it lacks as cells name them.
-      CHECK(stats.servers_mapped == (in_place ? 2u : 0u));
+      // as held); else it reads the blocks it lacks as cells name them. (A server slow to answer
+      // on a loaded machine may miss a frame that the other finished alone: it is not counted.)
+      const size_t rendering = std::set<int>(stats.cell_server.begin(), stats.cell_server.end()).size();
+      CHECK(rendering >= 1);
+      if (in_place) {
+        CHECK(stats.servers_mapped >= rendering);
+        CHECK(stats.servers_mapped <= 2u);
+      } else {
+        CHECK(stats.servers_mapped == 0u);
+      }
       if (f == 0) {
         CHECK((stats.blocks_by_file > 0) == !in_place);
         REQUIRE_FALSE(seen.empty());

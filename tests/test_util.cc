@@ -129,22 +129,42 @@ void Process::Kill(int sig) {
 
 std::string Process::Start(const std::vector<std::string>& args, const std::string& ready_prefix,
                            const std::string& log_path, const std::vector<std::string>& prefix) {
+  return Launch(args, log_path, prefix) ? WaitLine(ready_prefix, 60000) : "";
+}
+
+bool Process::Launch(const std::vector<std::string>& args, const std::string& log_path,
+                     const std::vector<std::string>& prefix) {
+  std::vector<std::string> argv = prefix;
+  argv.push_back(ShastraBinary());
+  argv.insert(argv.end(), args.begin(), args.end());
+  return LaunchProgram(argv, log_path);
+}
+
+bool Process::LaunchProgram(const std::vector<std::string>& argv, const std::string& log_path) {
   int out_pipe[2];
   if (pipe(out_pipe) != 0) throw std::runtime_error("pipe failed");
   const int log_fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
   std::vector<std::pair<int, int>> fds = {{1, out_pipe[1]}};
   if (log_fd >= 0) fds.emplace_back(2, log_fd);
-  pid_ = SpawnShastra(args, prefix, fds);
+  SpawnOptions options;
+  options.fds = std::move(fds);
+  auto spawned = Spawn(argv, options);
+  pid_ = spawned.ok() ? spawned.value() : -1;
   ::close(out_pipe[1]);
   if (log_fd >= 0) ::close(log_fd);
   if (pid_ < 0) {
     ::close(out_pipe[0]);
-    return "";
+    return false;
   }
   out_fd_ = out_pipe[0];
+  return true;
+}
+
+std::string Process::WaitLine(const std::string& ready_prefix, int timeout_ms) {
+  if (out_fd_ < 0) return "";
   std::string line;
   char c;
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
   while (true) {
     const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
     pollfd p{out_fd_, POLLIN, 0};

@@ -91,7 +91,14 @@ class Process {
   // Returns the readiness line, or "" when the process exited before printing it.
   std::string Start(const std::vector<std::string>& args, const std::string& ready_prefix, const std::string& log_path,
                     const std::vector<std::string>& prefix = {});
-  void Kill(int sig);
+  // Start without waiting: false when it could not be started. WaitLine then waits for its line.
+  bool Launch(const std::vector<std::string>& args, const std::string& log_path, const std::vector<std::string>& prefix = {});
+  // Another program (a launcher's daemon): argv[0] an absolute path; stdout as for Launch.
+  bool LaunchProgram(const std::vector<std::string>& argv, const std::string& log_path);
+  // The next stdout line that begins with `ready_prefix` (a launcher's further tasks), or "" when
+  // none comes within timeout_ms or the output ends.
+  std::string WaitLine(const std::string& ready_prefix, int timeout_ms = 60000);
+  void Kill(int sig);  // and waits for it to exit
   int pid() const { return pid_; }
 
  private:

@@ -1,6 +1,9 @@
 // `shastra kernel` (flags to kernel::Config, then kernel::Serve), and `shastra ls` and `shastra
 // spawn`: the admin's view of, and hand on, a kernel's environment.
+#include <sys/prctl.h>
 #include <unistd.h>
+
+#include <csignal>
 
 #include <algorithm>
 #include <climits>
@@ -101,7 +104,7 @@ int RunSpawn(int argc, char** argv) {
 
 int RunKernel(int argc, char** argv) {
   static const ToolSpec kSpec = WithNetLimits({
-      "kernel", "[--listen HOST:PORT] [--peer HOST:PORT]... [--secret-file F]",
+      "kernel", "[--listen HOST:PORT] [--peer HOST:PORT]... [--peers-from mpi|slurm [--rendezvous DIR]] [--secret-file F]",
       "The per-host SHASTRA daemon: directory and location of the services on this host,\n"
       "distribution (spawns render servers on request), peering with the kernels of other hosts\n"
       "into one environment, and brokering of render servers by load. Prints 'kernel listening on\n"
@@ -113,6 +116,9 @@ int RunKernel(int argc, char** argv) {
       {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:7207; port 0 picks one)"},
           {"peer", "HOST:PORT", "another host's kernel to join (repeatable; theirs are joined too)", true},
+          {"peers-from", "mpi|slurm", "started by mpiexec or srun (one per task): join the job's other kernels"},
+          {"rendezvous", "DIR", "with --peers-from: meet through files in DIR, which every task sees (default: PMIx, or Slurm's nodelist)"},
+          {"rendezvous-timeout", "S", "how long a task waits for the others (default 60)"},
           {"secret-file", "F", "require the HMAC-SHA256 challenge-response on this shared secret (mode 600)"},
           {"insecure", nullptr, "allow a non-loopback --listen without --secret-file (trusted networks only)"},
           {"advertise", "HOST", "address other hosts use to reach this one (default: the --listen host)"},
@@ -129,6 +135,20 @@ int RunKernel(int argc, char** argv) {
   kernel::Config cfg;
   cfg.listen = args.get("listen", cfg.listen);
   cfg.peers = args.all("peer");
+  cfg.peers_from = args.get("peers-from", "");
+  if (!cfg.peers_from.empty() && cfg.peers_from != "mpi" && cfg.peers_from != "slurm") {
+    return Fail("kernel", InvalidArgument("--peers-from " + Quote(cfg.peers_from, 32) +
+                                          ": give mpi (mpiexec, mpirun) or slurm (srun)"));
+  }
+  // A task stops with its launcher (mpiexec, slurmstepd), as the servers a kernel spawns do with it.
+  if (!cfg.peers_from.empty()) ::prctl(PR_SET_PDEATHSIG, SIGTERM);
+  cfg.rendezvous = args.get("rendezvous", "");
+  if (!cfg.rendezvous.empty() && cfg.peers_from.empty()) {
+    return Fail("kernel", InvalidArgument("--rendezvous needs --peers-from mpi|slurm (the launcher says who is which task)"));
+  }
+  auto rt_s = args.Int("rendezvous-timeout", cfg.rendezvous_timeout_ms / 1000, 1, 3600);
+  if (!rt_s.ok()) return Fail("kernel", rt_s.status());
+  cfg.rendezvous_timeout_ms = static_cast<int>(rt_s.value() * 1000);
   cfg.advertise = args.get("advertise", "");
   cfg.insecure = args.has("insecure");
   if (auto rc = ReadSecretFlag("kernel", args, &cfg.secret)) return *rc;
