@@ -4,6 +4,7 @@
 #   make test-long     also the slow stress cases (tagged [long])
 #   make demo          install, build, render the embedded Shepp-Logan phantom to demo.png
 #   make bench         benchmarks in bench/ (not tests), printed as tables
+#   make paper         doc/paper.md: the paper's figures re-rendered, its timing table and RLE claim measured (minutes)
 #   make fuzz          libFuzzer on the message decoders and the render server for FUZZ_SECONDS each (default 60)
 #   make install PREFIX=/usr/local
 # BUILD=dir keeps objects apart (e.g. for a second checkout or a helper's build).
@@ -37,7 +38,7 @@ TEST_OBJS := $(TEST_SRCS:%.cc=$(BUILD)/%.o)
 BENCH_SRCS := $(wildcard bench/*.cc)
 BENCH_BINS := $(BENCH_SRCS:bench/%.cc=$(BUILD)/bench/%)
 
-.PHONY: all test test-long demo bench fuzz install deps clean
+.PHONY: all test test-long demo bench paper fuzz install deps clean
 all: shastra
 
 deps:
@@ -96,6 +97,13 @@ demo: deps
 	./shastra render $(DEMO_DIR)/demo-phantom.nrrd -o $(DEMO_DIR)/demo.png --size 512x512 --tf ct-soft \
 	  --shading gradient --azimuth 30 --elevation 20 --zoom 1.3 --cutaway box:50%,0%,50%,100%,50%,100% --stats
 	@echo "demo: wrote $(DEMO_DIR)/demo.png (open it with any image viewer)"
+
+# The paper reproduced: doc/paper.md with its figures, charts and tables (minutes; progress on
+# stderr). PAPER_ARGS=--quick for a smoke test.
+paper: deps
+	@scripts/deps.sh --paper
+	@$(MAKE) --no-print-directory shastra $(BUILD)/bench/model_bench
+	@scripts/paper.sh $(PAPER_ARGS)
 
 bench: deps
 	@scripts/deps.sh --bench

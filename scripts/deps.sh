@@ -4,6 +4,7 @@
 # `apt-get update` once and install the missing packages without recommends.
 #   scripts/deps.sh          build + test dependencies
 #   scripts/deps.sh --bench  also what `make bench` compares against (VTK, perf tools)
+#   scripts/deps.sh --paper  also what `make paper` draws its charts with (gnuplot)
 set -euo pipefail
 
 packages=(
@@ -24,6 +25,9 @@ packages=(
 )
 if [[ "${1:-}" == "--bench" ]]; then
   packages+=(python3 python3-vtk9 python3-numpy valgrind)
+fi
+if [[ "${1:-}" == "--paper" ]]; then
+  packages+=(gnuplot-nox iproute2)          # make paper: its charts; the netns links (as root)
 fi
 
 missing=()

@@ -19,6 +19,7 @@
 #include <map>
 #include <set>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "kernel/kernel.h"
@@ -245,6 +246,28 @@ void CheckOneEnvironment(const TempDir& dir, const std::vector<std::string>& ker
   CHECK(hosts.size() == 3);  // one server on each kernel: equal hosts, least loaded first
 }
 
+// The pids of a job's kernels and of the servers they spawned, as `kernel` lists them.
+std::vector<int> JobPids(const std::string& kernel) {
+  std::vector<int> pids;
+  for (const char* role : {"kernel", "renderd"}) {
+    for (const auto& e : Services(kernel, role)) pids.push_back(static_cast<int>(e.pid));
+  }
+  return pids;
+}
+
+bool AllGone(const std::vector<int>& pids) {
+  return test::Eventually([&] { return std::none_of(pids.begin(), pids.end(), [](int pid) { return ::kill(pid, 0) == 0; }); });
+}
+
+// A job's shared secret file (mode 600) in `dir`; its secret in *secret.
+std::string JobSecret(const TempDir& dir, std::string* secret) {
+  const std::string file = dir.file("secret");
+  test::WriteFile(file, "one job, one secret, 0123456789\n");
+  ::chmod(file.c_str(), 0600);
+  *secret = xdr::ReadSecretFile(file).value();
+  return file;
+}
+
 std::vector<std::string> StartJob(Process* job, const TempDir& dir, const std::vector<std::string>& extra) {
   const std::string mpiexec = FindProgram("mpiexec");
   const std::vector<std::string> prefix = {"/usr/bin/env", "OMPI_ALLOW_RUN_AS_ROOT=1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1",
@@ -278,14 +301,10 @@ TEST_CASE("mpiexec -n 3 shastra kernel --peers-from mpi: one environment through
   CHECK_THAT(log, Catch::Contains("rank 0 of 3 (mpi job") && Catch::Contains("through PMIx: the first") &&
                       Catch::Contains("rank 2 of 3") && Catch::Contains("through PMIx: peering with 127.0.0.1:"));
   // Stopping the job stops every kernel and the servers they spawned.
-  std::vector<int> pids;
-  for (const auto& e : Services(kernels[0], "kernel")) pids.push_back(static_cast<int>(e.pid));
-  for (const auto& e : Services(kernels[0], "renderd")) pids.push_back(static_cast<int>(e.pid));
+  const std::vector<int> pids = JobPids(kernels[0]);
   REQUIRE(pids.size() == 6);
   job.Kill(SIGTERM);
-  CHECK(test::Eventually([&] {
-    return std::none_of(pids.begin(), pids.end(), [](int pid) { return ::kill(pid, 0) == 0; });
-  }));
+  CHECK(AllGone(pids));
 }
 
 TEST_CASE("mpiexec with --rendezvous DIR: the job meets through files there, removed when it stops",
@@ -344,10 +363,8 @@ TEST_CASE("srun's tasks (its variables, three kernels): by --rendezvous, and by 
     CHECK_THAT(test::ReadFileBytes(dir.file("k2.log")), Catch::Contains("rank 2 of 3 (slurm job 4242.0) through " + meet));
   }
   SECTION("by the nodelist: rank 0 on the first node at the --listen port, the others at port + SLURM_LOCALID") {
-    const std::string secret_file = dir.file("secret");
-    test::WriteFile(secret_file, "one job, one secret, 0123456789\n");
-    ::chmod(secret_file.c_str(), 0600);
-    const std::string secret = xdr::ReadSecretFile(secret_file).value();
+    std::string secret;
+    const std::string secret_file = JobSecret(dir, &secret);
     // A base port the system had free a moment ago (the two above it are taken on trust).
     const int base = FreePort();
     REQUIRE(base > 0);
@@ -450,7 +467,8 @@ struct SlurmCluster {
                           "\nProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\nJobAcctGatherType=jobacct_gather/none\n"
                           "AccountingStorageType=accounting_storage/none\nJobCompType=jobcomp/none\nMpiDefault=none\n"
                           "SchedulerType=sched/builtin\nSelectType=select/cons_tres\nSelectTypeParameters=CR_Core\n"
-                          "ReturnToService=2\nNodeName=localhost NodeAddr=127.0.0.1 CPUs=2 State=UNKNOWN\n"
+                          "ReturnToService=2\nNodeName=localhost NodeAddr=127.0.0.1 CPUs=" +
+                          std::to_string(std::max(1u, std::thread::hardware_concurrency())) + " State=UNKNOWN\n"
                           "PartitionName=debug Nodes=localhost Default=YES MaxTime=INFINITE State=UP OverSubscribe=FORCE\n");
     REQUIRE(ctld.LaunchProgram({sbin("slurmctld"), "-D", "-i", "-f", conf}, dir.file("ctld.out")));
     REQUIRE(slurmd.LaunchProgram({sbin("slurmd"), "-D", "-N", "localhost", "-f", conf}, dir.file("slurmd.out")));
@@ -498,21 +516,15 @@ TEST_CASE("A real Slurm job: srun -n 3 shastra kernel --peers-from slurm forms o
     CHECK_THAT(test::ReadFileBytes(dir.file("job.log")), Catch::Contains("rank 2 of 3 (slurm job ") &&
                                                               Catch::Contains("through " + meet));
     // Cancelling the job stops every task, which removes its file, and the servers they spawned.
-    std::vector<int> pids;
-    for (const auto& e : Services(kernels[0], "kernel")) pids.push_back(static_cast<int>(e.pid));
-    for (const auto& e : Services(kernels[0], "renderd")) pids.push_back(static_cast<int>(e.pid));
+    const std::vector<int> pids = JobPids(kernels[0]);
     CHECK(pids.size() == 6);
     REQUIRE(slurm.CancelAll());
     CHECK(test::Eventually([&] { return std::filesystem::is_empty(meet); }));
-    CHECK(test::Eventually([&] {
-      return std::none_of(pids.begin(), pids.end(), [](int pid) { return ::kill(pid, 0) == 0; });
-    }));
+    CHECK(AllGone(pids));
   }
   SECTION("by the nodelist, with a secret") {
-    const std::string secret_file = dir.file("secret");
-    test::WriteFile(secret_file, "one job, one secret, 0123456789\n");
-    ::chmod(secret_file.c_str(), 0600);
-    const std::string secret = xdr::ReadSecretFile(secret_file).value();
+    std::string secret;
+    const std::string secret_file = JobSecret(dir, &secret);
     const int base = FreePort();
     REQUIRE(base > 0);
     Process p;
