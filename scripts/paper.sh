@@ -419,6 +419,11 @@ later2=$(awk -F, '$1 == 2 && $2 == "equal:64" { print $4 }' "$timing_csv")
   echo "|---|---:|---:|---:|---:|"
   printf "%s" "$rle_rows"
   echo
+  if [[ $real == 0 ]]; then
+    echo "(Only the phantom here: \`$data\` is absent, so the real scans' rows are missing; with them"
+    echo "rle0 gives about 1.0:1.)"
+    echo
+  fi
   echo "Why RLE of zeros fails on real CT: **air is not zero**. A scanner's air is noise around its"
   echo "lowest value (CThead stores 0 … 3272 and most of its air lies in the lowest bin without being"
   echo "exactly 0), so runs of zeros are short or absent and the coder adds its run markers. A"
