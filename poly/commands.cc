@@ -53,7 +53,9 @@ std::string Describe(const std::string& name, const Volume& v) {
   char info[128];
   std::snprintf(info, sizeof info, "%s %lldx%lldx%lld %s", name.c_str(), static_cast<long long>(v.dims[0]),
                 static_cast<long long>(v.dims[1]), static_cast<long long>(v.dims[2]), ScalarTypeName(v.type));
-  return info;
+  std::string out = info;
+  for (const auto& note : v.notes) out += "; note: " + note;  // what the reader changed (DICOM geometry)
+  return out;
 }
 
 }  // namespace

@@ -37,6 +37,7 @@ struct SliceSpec {
   std::string series = kSeriesA;
   double slope = 1, intercept = 0;
   gdcm::TransferSyntax::TSType syntax = gdcm::TransferSyntax::ExplicitVRLittleEndian;
+  bool monochrome1 = false;  // PhotometricInterpretation MONOCHROME1 instead of MONOCHROME2
 };
 
 // The value this suite stores at (x, y) of the slice that belongs at z.
@@ -68,7 +69,8 @@ void WriteSlice(const std::string& path, const SliceSpec& s) {
   image.SetDimension(0, s.cols);
   image.SetDimension(1, s.rows);
   image.SetPixelFormat(s.is_signed ? gdcm::PixelFormat::INT16 : gdcm::PixelFormat::UINT16);
-  image.SetPhotometricInterpretation(gdcm::PhotometricInterpretation::MONOCHROME2);
+  image.SetPhotometricInterpretation(s.monochrome1 ? gdcm::PhotometricInterpretation::MONOCHROME1
+                                                   : gdcm::PhotometricInterpretation::MONOCHROME2);
   image.SetTransferSyntax(gdcm::TransferSyntax::ExplicitVRLittleEndian);
   std::vector<uint8_t> bytes(s.values.size() * 2);
   for (size_t i = 0; i < s.values.size(); ++i) {
@@ -94,7 +96,7 @@ void WriteSlice(const std::string& path, const SliceSpec& s) {
   gdcm::DataSet& ds = writer.GetFile().GetDataSet();
   InsertText(ds, 0x0008, 0x0016, gdcm::VR::UI, kCtImageStorage);
   InsertText(ds, 0x0008, 0x0060, gdcm::VR::CS, "CT");
-  InsertText(ds, 0x0028, 0x0004, gdcm::VR::CS, "MONOCHROME2");
+  InsertText(ds, 0x0028, 0x0004, gdcm::VR::CS, s.monochrome1 ? "MONOCHROME1" : "MONOCHROME2");
   InsertText(ds, 0x0020, 0x000E, gdcm::VR::UI, s.series);
   InsertText(ds, 0x0020, 0x0013, gdcm::VR::IS, std::to_string(s.instance));
 
@@ -244,7 +246,8 @@ TEST_CASE("DicomSeries keeps signed pixels as i16", "[dicom]") {
 TEST_CASE("DicomSeries decodes the common transfer syntaxes", "[dicom]") {
   const auto syntax = GENERATE(gdcm::TransferSyntax::ImplicitVRLittleEndian, gdcm::TransferSyntax::ExplicitVRBigEndian,
                                gdcm::TransferSyntax::RLELossless, gdcm::TransferSyntax::JPEGLosslessProcess14_1,
-                               gdcm::TransferSyntax::JPEGLSLossless, gdcm::TransferSyntax::JPEG2000Lossless);
+                               gdcm::TransferSyntax::JPEGLSLossless, gdcm::TransferSyntax::JPEG2000Lossless,
+                               gdcm::TransferSyntax::DeflatedExplicitVRLittleEndian);
   INFO("transfer syntax " << gdcm::TransferSyntax::GetTSString(syntax));
   test::TempDir dir;
   for (int z = 0; z < 3; ++z) {
@@ -253,6 +256,7 @@ TEST_CASE("DicomSeries decodes the common transfer syntaxes", "[dicom]") {
     WriteSlice(dir.file("c" + std::to_string(z) + ".dcm"), s);
   }
   auto v = ReadDicomSeries(dir.path());
+  INFO((v.ok() ? "" : v.status().message()));
   REQUIRE(v.ok());
   CheckPattern(v.value(), 3, 32, 24);
 }
@@ -396,17 +400,133 @@ TEST_CASE("DicomSeries rejects duplicate slice positions", "[dicom]") {
   CHECK(Contains(m, "own directory"));
 }
 
-TEST_CASE("DicomSeries rejects non-uniform slice gaps", "[dicom]") {
+TEST_CASE("DicomSeries with --no-resample rejects non-uniform slice gaps", "[dicom]") {
   test::TempDir dir;
   const double kZ[5] = {0, 2, 4, 8, 10};  // the slice at 6 mm is missing
   for (int z = 0; z < 5; ++z) WriteSlice(dir.file("g" + std::to_string(z) + ".dcm"), PatternSlice(z, kZ[z]));
-  auto v = ReadDicomSeries(dir.path());
+  auto v = ReadDicomSeries(dir.path(), /*resample=*/false);
   REQUIRE_FALSE(v.ok());
   CHECK(v.status().code() == Code::kUnsupported);
   const std::string& m = v.status().message();
   CHECK(Contains(m, "not uniform (median gap 2 mm)"));
   CHECK(Contains(m, "slices 2 and 3 (g2.dcm, g3.dcm) are 4 mm apart"));
   CHECK_FALSE(Contains(m, "slices 1 and 2"));
+}
+
+TEST_CASE("DicomSeries resamples unevenly spaced slices to even spacing, with a note", "[dicom]") {
+  test::TempDir dir;
+  const double kZ[5] = {0, 2, 4, 8, 10};  // a missing slice at 6 mm, or a scanner's uneven gaps
+  for (int z = 0; z < 5; ++z) WriteSlice(dir.file("g" + std::to_string(z) + ".dcm"), PatternSlice(z, kZ[z]));
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  REQUIRE(v->dims == Dims{4, 3, 6});  // 0, 2, ..., 10 mm: the smallest gap
+  CHECK(v->spacing[2] == Approx(2));
+  for (int y = 0; y < 3; ++y) {
+    for (int x = 0; x < 4; ++x) {
+      CHECK(v->value(x, y, 2) == Pattern(x, y, 2, 4));  // 4 mm: a slice
+      CHECK(v->value(x, y, 3) == Approx((Pattern(x, y, 2, 4) + Pattern(x, y, 3, 4)) / 2.0).margin(0.5));  // 6 mm
+      CHECK(v->value(x, y, 4) == Pattern(x, y, 3, 4));  // 8 mm
+      CHECK(v->value(x, y, 5) == Pattern(x, y, 4, 4));
+    }
+  }
+  REQUIRE(v->notes.size() == 1);
+  CHECK(Contains(v->notes[0], "slice gaps run from 2 to 4 mm: the 5 slices resampled to 6 evenly spaced 2 mm apart"));
+  // The tools say it: info in its report, every tool on stderr.
+  auto info = test::RunShastra({"info", dir.path()});
+  CHECK(info.exit_code == 0);
+  CHECK(Contains(info.out, "note:      " + dir.path() + ": slice gaps run from 2 to 4 mm"));
+  CHECK(Contains(info.err, "note: " + dir.path() + ": slice gaps"));
+  CHECK(Contains(info.out, "dims:      4 x 3 x 6"));
+  auto refused = test::RunShastra({"info", dir.path(), "--no-resample"});
+  CHECK(refused.exit_code != 0);
+  CHECK(Contains(refused.err, "slice spacing is not uniform"));
+}
+
+TEST_CASE("DicomSeries bounds the resampled depth: the median gap when the smallest would quadruple it", "[dicom]") {
+  test::TempDir dir;
+  // Two slices 0.1 mm apart among 10 mm gaps: the smallest gap would make 300-odd planes of 5.
+  const double kZ[5] = {0, 10, 20, 20.1, 30};
+  for (int z = 0; z < 5; ++z) WriteSlice(dir.file("m" + std::to_string(z) + ".dcm"), PatternSlice(z, kZ[z]));
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  CHECK(v->spacing[2] == Approx(9.95));  // the median of 10, 10, 0.1 and 9.9
+  CHECK(v->dims[2] == 4);
+  REQUIRE(v->notes.size() == 1);
+  CHECK(Contains(v->notes[0], "the median gap"));
+}
+
+TEST_CASE("DicomSeries corrects a gantry tilt by shifting each slice back, with a note", "[dicom]") {
+  test::TempDir dir;
+  const int cols = 6, rows = 8;
+  // Axial slices 2 mm apart whose positions move 1 mm (one row) along y per slice: a tilted gantry.
+  for (int z = 0; z < 4; ++z) {
+    SliceSpec s = PatternSlice(z, 2.0 * z, cols, rows);
+    s.row_spacing = 1;
+    s.ipp[1] += z;
+    WriteSlice(dir.file("t" + std::to_string(z) + ".dcm"), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  REQUIRE(v->dims == Dims{cols, rows, 4});
+  CHECK(v->spacing[2] == Approx(2));
+  // Row y of slice z holds what lies at row y + z of slice 0's grid: shifted down by z rows, the
+  // rows it leaves are air (the lowest value).
+  for (int z = 0; z < 4; ++z) {
+    for (int y = 0; y < rows; ++y) {
+      for (int x = 0; x < cols; ++x) {
+        INFO("x " << x << " y " << y << " z " << z);
+        CHECK(v->value(x, y, z) == (y >= z ? Pattern(x, y - z, z, cols) : 0));
+      }
+    }
+  }
+  REQUIRE(v->notes.size() == 1);
+  CHECK(Contains(v->notes[0], "gantry tilt of 26.6 degrees corrected"));
+  // --no-resample keeps the slices as stored and says the anatomy is sheared.
+  auto kept = ReadDicomSeries(dir.path(), false);
+  REQUIRE(kept.ok());
+  CheckPattern(kept.value(), 4, cols, rows);
+  REQUIRE(kept->notes.size() == 1);
+  CHECK(Contains(kept->notes[0], "not corrected (--no-resample): the anatomy is sheared"));
+}
+
+TEST_CASE("DicomSeries inverts MONOCHROME1 so that brighter is denser, with a note", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 3; ++z) {
+    SliceSpec s = PatternSlice(z, 2.0 * z);
+    s.monochrome1 = true;
+    WriteSlice(dir.file("w" + std::to_string(z) + ".dcm"), s);
+  }
+  auto v = ReadDicomSeries(dir.path());
+  REQUIRE(v.ok());
+  const int hi = Pattern(3, 2, 2, 4);  // the largest stored value; the smallest is 0
+  for (int z = 0; z < 3; ++z)
+    for (int y = 0; y < 3; ++y)
+      for (int x = 0; x < 4; ++x) CHECK(v->value(x, y, z) == hi - Pattern(x, y, z, 4));
+  REQUIRE(v->notes.size() == 1);
+  CHECK(Contains(v->notes[0], "MONOCHROME1"));
+}
+
+TEST_CASE("DicomSeries refuses a damaged or cut deflated file, naming it", "[dicom]") {
+  test::TempDir dir;
+  for (int z = 0; z < 2; ++z) {
+    SliceSpec s = PatternSlice(z, 2.0 * z, 32, 24);
+    s.syntax = gdcm::TransferSyntax::DeflatedExplicitVRLittleEndian;
+    WriteSlice(dir.file("d" + std::to_string(z) + ".dcm"), s);
+  }
+  REQUIRE(ReadDicomSeries(dir.path()).ok());
+  const std::string path = dir.file("d1.dcm");
+  const std::string whole = test::ReadFileBytes(path);
+  test::WriteFile(path, whole.substr(0, whole.size() * 2 / 3));  // cut short
+  auto cut = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(cut.ok());
+  CHECK(Contains(cut.status().message(), "d1.dcm"));
+  CHECK(Contains(cut.status().message(), "deflated data set"));
+  std::string garbled = whole;
+  for (size_t i = garbled.size() - 40; i < garbled.size(); ++i) garbled[i] = static_cast<char>(0xFF);
+  test::WriteFile(path, garbled);
+  auto bad = ReadDicomSeries(dir.path());
+  REQUIRE_FALSE(bad.ok());
+  CHECK(Contains(bad.status().message(), "d1.dcm"));
 }
 
 TEST_CASE("DicomSeries rejects a truncated DICOM file without crashing", "[dicom]") {

@@ -1,5 +1,7 @@
 #include "tools/tools.h"
 
+#include <cstdio>
+
 #include "xdr/conn.h"
 
 namespace shastra {
@@ -8,6 +10,7 @@ const std::vector<FlagSpec>& VolumeFlags() {
   static const std::vector<FlagSpec> kFlags = {
       {"raw", "WxHxD:TYPE[:le|be]", "read FILE as a headerless brick, e.g. 512x512x113:u16:be"},
       {"spacing", "SX,SY,SZ", "voxel spacing, overriding the file's (e.g. 0.5,0.5,2)"},
+      {"no-resample", nullptr, "DICOM: refuse unevenly spaced slices and leave a gantry tilt uncorrected"},
   };
   return kFlags;
 }
@@ -20,6 +23,7 @@ Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args) {
     options.raw = true;
     options.raw_layout = layout.value();
   }
+  options.resample = !args.has("no-resample");
   if (args.has("spacing")) {
     auto s = ParseSpacing(args.get("spacing"));
     if (!s.ok()) return s.status();
@@ -32,7 +36,11 @@ Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args) {
 Result<Volume> LoadVolume(const ParsedArgs& args, const std::string& path) {
   auto options = ReadOptionsFrom(args);
   if (!options.ok()) return options.status();
-  return ReadVolume(path, options.value());
+  auto volume = ReadVolume(path, options.value());
+  if (volume.ok()) {
+    for (const auto& note : volume->notes) std::fprintf(stderr, "note: %s\n", note.c_str());
+  }
+  return volume;
 }
 
 const std::vector<FlagSpec>& NetLimitFlags() {

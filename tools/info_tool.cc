@@ -34,6 +34,7 @@ int RunInfo(int argc, char** argv) {
   std::printf("range:     %g .. %g\n", s.min, s.max);
   std::printf("mean:      %g\n", s.mean);
   std::printf("zeros:     %.1f%%\n", 100.0 * s.zero_fraction);
+  for (const auto& note : v.notes) std::printf("note:      %s\n", note.c_str());
   std::printf("histogram:\n");
   uint64_t peak = *std::max_element(s.histogram.begin(), s.histogram.end());
   const double width = (s.max - s.min) / static_cast<double>(s.histogram.size());

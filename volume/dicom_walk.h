@@ -58,6 +58,7 @@ struct Layout {
   bool has_pixel_data = false;  // (7FE0,0010) in the top-level data set
   bool encapsulated = false;    // compressed: pixel data in fragments
   bool deflated = false;        // deflated transfer syntax: the data set was not walked
+  uint64_t data_set_offset = 0; // where the data set begins (after the meta header)
   uint64_t pixel_bytes = 0;     // length of native pixel data
   std::map<uint32_t, Element> elements;  // top-level data set, pixel data excluded
 };
@@ -68,8 +69,9 @@ class Walker {
  public:
   Walker(const uint8_t* data, uint64_t size) : d_(data), size_(size) {}
 
-  // Returns "" when the file is sound, else what is wrong (and where).
-  std::string Check(bool part10, Layout* layout) {
+  // Returns "" when the file is sound, else what is wrong (and where). `inflated`: the bytes after
+  // the meta header of a deflated file have been inflated (they are explicit VR little endian).
+  std::string Check(bool part10, Layout* layout, bool inflated = false) {
     layout_ = layout;
     pos_ = part10 ? 132 : 0;
     explicit_ = true;
@@ -80,12 +82,15 @@ class Walker {
       meta_ = false;
     }
     const std::string& ts = layout->transfer_syntax;
-    if (ts == kDeflated) {
+    layout->data_set_offset = pos_;
+    if (ts == kDeflated && !inflated) {
       layout->deflated = true;
       return "uses the deflated transfer syntax";
     }
     const uint64_t start = pos_;
-    if (ts.empty()) {
+    if (inflated) {
+      explicit_ = true;
+    } else if (ts.empty()) {
       explicit_ = size_ - pos_ >= 6 && (IsVr(d_ + pos_ + 4, kShortVrs) || IsVr(d_ + pos_ + 4, kLongVrs));
     } else {
       explicit_ = ts != kImplicitLittle;

@@ -262,9 +262,9 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
   if (!format.ok()) return format.status();
   switch (format.value()) {
     case io::Format::kRaw: result = ReadRaw(path, options.raw_layout); break;
-    case io::Format::kDicomDir: result = ReadDicomSeries(path); break;
+    case io::Format::kDicomDir: result = ReadDicomSeries(path, options.resample); break;
     case io::Format::kDicomFile:
-      result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path));
+      result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path), options.resample);
       break;
     case io::Format::kNifti: result = ReadNifti(path); break;
     case io::Format::kNrrd: result = ReadNrrd(path); break;

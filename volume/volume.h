@@ -60,6 +60,9 @@ struct Volume {
   Vec3d spacing{1, 1, 1};     // millimetres (or the file's unit) between voxel centres
   Vec3d origin{0, 0, 0};      // position of voxel (0,0,0); kept for writers, not used to render
   std::vector<uint8_t> data;  // native byte order, ScalarSize(type) bytes per voxel
+  // What the reader changed to make the file a volume (DICOM: slices resampled to even spacing,
+  // a gantry tilt corrected, MONOCHROME1 inverted), one sentence each; tools print them.
+  std::vector<std::string> notes;
 
   uint64_t voxel_count() const {
     return static_cast<uint64_t>(dims[0]) * static_cast<uint64_t>(dims[1]) *
@@ -130,6 +133,9 @@ struct ReadOptions {
   RawLayout raw_layout;
   bool has_spacing = false;  // override the file's spacing
   Vec3d spacing{1, 1, 1};
+  // DICOM: unevenly spaced or tilted slices are resampled to a regular grid (a note says so);
+  // false refuses them instead (--no-resample).
+  bool resample = true;
 };
 
 // Reads a volume, choosing the format by name: *.nii, *.nii.gz (NIfTI-1/2), *.nrrd, *.nhdr (NRRD),
@@ -143,7 +149,7 @@ Result<Volume> ReadNrrd(const std::string& path);
 Result<Volume> ReadNifti(const std::string& path);
 Result<Volume> ReadMetaImage(const std::string& path);
 Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout);
-Result<Volume> ReadDicomSeries(const std::string& directory);
+Result<Volume> ReadDicomSeries(const std::string& directory, bool resample = true);
 // The helper process ReadDicomSeries decodes pixels in (GDCM never runs in the caller's process):
 // the same binary started as `BINARY dicom-worker` with its socket on fd 3. Every main() of a
 // binary that reads DICOM dispatches that first argument here (shastra's tool table hides the
