@@ -202,6 +202,29 @@ int FreePort() {
   return port > 65000 ? port - 1000 : port;
 }
 
+// The first of `n` consecutive loopback ports that are all free now (a base port for tasks that
+// listen at base + their local id), or -1.
+int FreePorts(int n) {
+  for (int attempt = 0; attempt < 50; ++attempt) {
+    const int base = FreePort();
+    if (base <= 0 || base + n > 65535) continue;
+    std::vector<int> fds;
+    bool all = true;
+    for (int i = 0; i < n && all; ++i) {
+      const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+      sockaddr_in a{};
+      a.sin_family = AF_INET;
+      a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+      a.sin_port = htons(static_cast<uint16_t>(base + i));
+      all = fd >= 0 && ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0;
+      if (fd >= 0) fds.push_back(fd);
+    }
+    for (int fd : fds) ::close(fd);
+    if (all) return base;
+  }
+  return -1;
+}
+
 std::vector<xdr::WireService> Services(const std::string& kernel, const std::string& role,
                                        const std::string& secret = "") {
   auto dir = kernel::List(kernel, secret, 5000);
@@ -365,8 +388,7 @@ TEST_CASE("srun's tasks (its variables, three kernels): by --rendezvous, and by 
   SECTION("by the nodelist: rank 0 on the first node at the --listen port, the others at port + SLURM_LOCALID") {
     std::string secret;
     const std::string secret_file = JobSecret(dir, &secret);
-    // A base port the system had free a moment ago (the two above it are taken on trust).
-    const int base = FreePort();
+    const int base = FreePorts(3);  // rank 0 there, the others at base + SLURM_LOCALID
     REQUIRE(base > 0);
     const std::string listen = "127.0.0.1:" + std::to_string(base);
     Process a, b, c;
@@ -458,8 +480,10 @@ struct SlurmCluster {
     }
     for (const char* d : {"state", "spool"}) ::mkdir(dir.file(d).c_str(), 0700);
     conf = dir.file("slurm.conf");
+    const int ports = FreePorts(2);  // slurmctld's, then slurmd's
+    REQUIRE(ports > 0);
     test::WriteFile(conf, "ClusterName=shastratest\nSlurmctldHost=localhost(127.0.0.1)\nSlurmUser=root\nSlurmdUser=root\n"
-                          "SlurmctldPort=" + std::to_string(FreePort()) + "\nSlurmdPort=" + std::to_string(FreePort()) +
+                          "SlurmctldPort=" + std::to_string(ports) + "\nSlurmdPort=" + std::to_string(ports + 1) +
                           "\nAuthType=auth/munge\nAuthInfo=socket=" + sock + "\nCredType=cred/munge\n"
                           "StateSaveLocation=" + dir.file("state") + "\nSlurmdSpoolDir=" + dir.file("spool") +
                           "\nSlurmctldPidFile=" + dir.file("ctld.pid") + "\nSlurmdPidFile=" + dir.file("slurmd.pid") +
@@ -525,7 +549,7 @@ TEST_CASE("A real Slurm job: srun -n 3 shastra kernel --peers-from slurm forms o
   SECTION("by the nodelist, with a secret") {
     std::string secret;
     const std::string secret_file = JobSecret(dir, &secret);
-    const int base = FreePort();
+    const int base = FreePorts(3);  // rank 0 there, the others at base + SLURM_LOCALID
     REQUIRE(base > 0);
     Process p;
     const auto kernels =
