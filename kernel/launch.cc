@@ -11,12 +11,12 @@
 #include <cctype>
 #include <cerrno>
 #include <chrono>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <thread>
 #include <type_traits>
 
-#include "base/files.h"
 #include "xdr/conn.h"
 #include "xdr/messages.h"
 
@@ -25,9 +25,9 @@ namespace {
 
 constexpr size_t kMaxName = 512;  // a rendezvous record: one HOST:PORT line
 
-// A decimal count from the environment: nullopt-like error text when absent or malformed.
-Status ReadCount(const EnvFn& env, std::initializer_list<const char*> names, uint32_t* out, const char** used,
-                 const std::string& missing) {
+// A decimal count from the first of `names` that is set; `missing` when none is, an error naming
+// the variable when it is not a number.
+Status ReadCount(const EnvFn& env, std::initializer_list<const char*> names, uint32_t* out, const std::string& missing) {
   for (const char* name : names) {
     const char* v = env(name);
     if (!v) continue;
@@ -38,7 +38,6 @@ Status ReadCount(const EnvFn& env, std::initializer_list<const char*> names, uin
       return InvalidArgument(std::string(name) + "=" + Quote(v, 32) + " is not a number");
     }
     *out = static_cast<uint32_t>(n);
-    *used = name;
     return Status::Ok();
   }
   return InvalidArgument(missing);
@@ -76,14 +75,13 @@ std::string Launch::Describe() const {
 Result<Launch> LaunchFromEnv(const std::string& from, const EnvFn& env) {
   Launch l;
   l.from = from;
-  const char* used = nullptr;
   l.pmix = First(env, {"PMIX_NAMESPACE"}) != nullptr;
   if (from == "slurm") {
     const std::string how = "; start it as: srun shastra kernel --peers-from slurm ...";
-    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"SLURM_PROCID"}, &l.rank, &used, "not started by srun: SLURM_PROCID is not set" + how));
-    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"SLURM_STEP_NUM_TASKS", "SLURM_NTASKS", "SLURM_NPROCS"}, &l.size, &used,
+    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"SLURM_PROCID"}, &l.rank, "not started by srun: SLURM_PROCID is not set" + how));
+    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"SLURM_STEP_NUM_TASKS", "SLURM_NTASKS", "SLURM_NPROCS"}, &l.size,
                                       "not started by srun: SLURM_NTASKS is not set" + how));
-    if (env("SLURM_LOCALID")) SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"SLURM_LOCALID"}, &l.local_id, &used, ""));
+    if (env("SLURM_LOCALID")) SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"SLURM_LOCALID"}, &l.local_id, ""));
     const char* job = First(env, {"SLURM_JOB_ID", "SLURM_JOBID"});
     if (!job) return InvalidArgument("not started by srun: SLURM_JOB_ID is not set" + how);
     l.job = job;
@@ -95,13 +93,13 @@ Result<Launch> LaunchFromEnv(const std::string& from, const EnvFn& env) {
     l.nodes = std::move(list.value());
   } else if (from == "mpi") {
     const std::string how = "; start it as: mpiexec -n N shastra kernel --peers-from mpi ...";
-    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK"}, &l.rank, &used,
+    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK"}, &l.rank,
                                       "not started by an MPI launcher: OMPI_COMM_WORLD_RANK (or PMI_RANK) is not set" + how));
-    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"OMPI_COMM_WORLD_SIZE", "PMI_SIZE"}, &l.size, &used,
+    SHASTRA_RETURN_IF_ERROR(ReadCount(env, {"OMPI_COMM_WORLD_SIZE", "PMI_SIZE"}, &l.size,
                                       "not started by an MPI launcher: OMPI_COMM_WORLD_SIZE (or PMI_SIZE) is not set" + how));
     for (const char* name : {"OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "PMI_LOCAL_RANK"}) {
       if (env(name)) {
-        SHASTRA_RETURN_IF_ERROR(ReadCount(env, {name}, &l.local_id, &used, ""));
+        SHASTRA_RETURN_IF_ERROR(ReadCount(env, {name}, &l.local_id, ""));
         break;
       }
     }
@@ -118,7 +116,15 @@ Result<Launch> LaunchFromEnv(const std::string& from, const EnvFn& env) {
     return InvalidArgument(std::to_string(l.size) + " tasks: an environment holds at most " +
                            std::to_string(xdr::kMaxPeers + 1) + " kernels (one per host); start fewer tasks, one per node");
   }
-  if (!SafeJob(l.job)) l.job = "job";  // only names the rendezvous directory; checked again there
+  if (!SafeJob(l.job)) {
+    // Only names the rendezvous directory: an unfit name becomes its FNV-1a hash, the same in
+    // every task and different for another job (never one shared directory for all of them).
+    uint64_t h = 14695981039346656037ull;
+    for (unsigned char c : l.job) h = (h ^ c) * 1099511628211ull;
+    char hex[24];
+    std::snprintf(hex, sizeof hex, "job-%016llx", static_cast<unsigned long long>(h));
+    l.job = hex;
+  }
   return l;
 }
 

@@ -97,10 +97,19 @@ TEST_CASE("Launchers' environments: srun and mpiexec tasks, and what is missing 
         "at most 65 kernels");
   fails("mpi", {{"OMPI_COMM_WORLD_RANK", "0"}, {"OMPI_COMM_WORLD_SIZE", "2"}}, "names no job");
   fails("pbs", {}, "give mpi (mpiexec, mpirun) or slurm (srun)");
-  // A job name unfit for a file is not used as one.
+  // A job name unfit for a file is not used as one: its hash is, the same for the same name and
+  // another for another job.
   auto odd = kernel::LaunchFromEnv("mpi", EnvOf({{"PMI_RANK", "0"}, {"PMI_SIZE", "1"}, {"PMI_KVSNAME", "../../etc"}}));
+  auto again = kernel::LaunchFromEnv("mpi", EnvOf({{"PMI_RANK", "0"}, {"PMI_SIZE", "1"}, {"PMI_KVSNAME", "../../etc"}}));
+  auto other = kernel::LaunchFromEnv("mpi", EnvOf({{"PMI_RANK", "0"}, {"PMI_SIZE", "1"}, {"PMI_KVSNAME", "../../usr"}}));
   REQUIRE(odd.ok());
-  CHECK(odd->job == "job");
+  REQUIRE(again.ok());
+  REQUIRE(other.ok());
+  CHECK(odd->job.rfind("job-", 0) == 0);
+  CHECK(odd->job.size() == 20);
+  CHECK(odd->job.find('/') == std::string::npos);
+  CHECK(odd->job == again->job);
+  CHECK(odd->job != other->job);
 }
 
 TEST_CASE("Slurm host lists expand as scontrol show hostnames does", "[kernel][launch]") {
