@@ -32,6 +32,7 @@
 #include "bench/timing.h"
 #include "renderd/client.h"
 #include "renderd/index_cache.h"
+#include "volume/bricked_records.h"
 #include "volume/mapped.h"
 #include "volume/render.h"
 #include "volume/volume.h"
@@ -95,6 +96,7 @@ int Main(int argc, char** argv) {
   ::setenv("XDG_CACHE_HOME", (dir / "cache").c_str(), 1);
   std::vector<std::vector<uint8_t>> reference;
   Row local;
+  std::vector<Row> local_rows;
   double lo = 0, hi = 0;
   uint64_t volume_bytes = 0;
   {
@@ -130,6 +132,30 @@ int Main(int argc, char** argv) {
     }
     local.later_ms = Median(later);
     local.name = "local-t" + std::to_string(cores) + " (grid+records " + std::to_string(static_cast<int>(prep_ms)) + " ms before)";
+    // The same frames from records by brick, made as each frame's renderer asks (the first frame
+    // pays for them): what a render server holds for its part of the image.
+    auto store = std::make_shared<BrickedRecords>(v.dims, records->compact(), uint64_t{1} << 31);
+    auto bricked = GradientVolume::Bricked(store);
+    previous.reset();
+    std::vector<double> blater;
+    Row row;
+    for (int f = 0; f < frames; ++f) {
+      const auto t = Clock::now();
+      auto r = Renderer::Create(brick, View(lo, hi, 3.0 * f), grid, previous.get(), bricked);
+      if (!r.ok() || !r.value()->PrepareRecords({})) return 1;
+      RenderedImage img = r.value()->Render({0, 0, 512, 512}, cores);
+      const double ms = Ms(t, Clock::now());
+      if (f == 0) row.first_ms = ms;
+      else blater.push_back(ms);
+      row.identical = row.identical && img.rgba == reference[static_cast<size_t>(f)];
+      previous = std::move(r.value());
+    }
+    row.later_ms = Median(blater);
+    char name[128];
+    std::snprintf(name, sizeof name, "local-t%d, records by brick (%.0f MiB)", cores, store->bytes() / 1048576.0);
+    row.name = name;
+    local_rows.push_back(row);
+    previous.reset();
   }
   {
     auto mapped = MappedVolume::Open(path);
@@ -171,6 +197,7 @@ int Main(int argc, char** argv) {
         break;
       }
       row.identical = row.identical && img->rgba == reference[static_cast<size_t>(f)];
+      if (std::getenv("REFBENCH_VERBOSE")) std::fprintf(stderr, "frame %d: %.1f ms, %zu cells, %zu stolen\n", f, ms, stats.cells, stats.stolen);
       if (f == 0) row.first_ms = ms;
       else later.push_back(ms);
     }
@@ -181,6 +208,12 @@ int Main(int argc, char** argv) {
   std::printf("%-44s %9s %9s %8s %8s %17s %s\n", "config", "1st ms", "later ms", "1st x", "later x", "peak RSS / volume",
               "image");
   std::printf("%-44s %9.0f %9.1f %8s %8s %17s\n", local.name.c_str(), local.first_ms, local.later_ms, "1", "1", "");
+  for (const Row& r : local_rows) {
+    std::printf("%-44s %9.0f %9.1f %8.2f %8.2f %17s %s\n", r.name.c_str(), r.first_ms, r.later_ms,
+                r.first_ms / std::max(local.first_ms, 1e-3), r.later_ms / std::max(local.later_ms, 1e-3), "",
+                r.identical ? "identical" : "DIFFERS");
+    if (!r.identical) rc = 1;
+  }
   for (const Row& r : rows) {
     char rss[64];
     std::snprintf(rss, sizeof rss, "%.2f / %.2f", r.rss_kb[0] * 1024.0 / volume_bytes, r.rss_kb[1] * 1024.0 / volume_bytes);

@@ -1,10 +1,12 @@
 // renderd/cell_scheduler.cc — the queue of a distributed frame's cells (renderd/cell_scheduler.h).
 #include "renderd/cell_scheduler.h"
 
+#include <cmath>
+
 namespace shastra {
 
 CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over,
-                             std::vector<int> owner)
+                             std::vector<int> owner, std::vector<double> place)
     : names_(std::move(names)),
       nservers_(servers),
       on_over_(std::move(on_over)),
@@ -14,10 +16,20 @@ CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std
       done_(names_.size(), 0),
       server_(names_.size(), -1),
       owner_(std::move(owner)),
+      place_(std::move(place)),
       live_(servers) {
   owner_.resize(names_.size(), -1);
   for (int& o : owner_) {
     if (o < 0 || static_cast<size_t>(o) >= servers) o = -1;
+  }
+  if (place_.size() != names_.size()) place_.clear();
+  if (!place_.empty()) {
+    home_.assign(servers, 0);
+    std::vector<size_t> owned(servers, 0);
+    for (size_t i = 0; i < names_.size(); ++i) {
+      if (owner_[i] >= 0) home_[static_cast<size_t>(owner_[i])] += place_[i], ++owned[static_cast<size_t>(owner_[i])];
+    }
+    for (size_t k = 0; k < servers; ++k) home_[k] = owned[k] ? home_[k] / static_cast<double>(owned[k]) : 0;
   }
   for (size_t i = 0; i < names_.size(); ++i) queue_.push_back(i);
 }
@@ -69,6 +81,20 @@ bool CellScheduler::TryTake(size_t s, size_t* cell) {
   const auto most = std::max_element(left.begin(), left.end());
   if (most == left.end() || *most == 0) return false;
   const int victim = static_cast<int>(most - left.begin());
+  if (!place_.empty()) {
+    auto best = queue_.end();
+    double best_d = 0;
+    for (auto it = queue_.begin(); it != queue_.end(); ++it) {
+      if (refused_[*it][s] || owner(*it) != victim) continue;
+      const double d = std::abs(place_[*it] - home_[s]);
+      if (best == queue_.end() || d < best_d) best = it, best_d = d;
+    }
+    if (best != queue_.end()) {
+      ++stolen_;
+      return take(best);
+    }
+    return false;
+  }
   for (auto it = queue_.end(); it != queue_.begin();) {
     --it;
     if (!refused_[*it][s] && owner(*it) == victim) {

@@ -109,10 +109,17 @@ struct Coordinator::Impl {
            static_cast<uint64_t>(r.h);
   }
   std::unordered_map<uint64_t, double> last_seconds;
-  // The server that rendered each cell last frame (by rectangle): it holds that cell's blocks.
-  std::unordered_map<uint64_t, int> last_server;
+  // What the last frame's cells cost, per tile of kCostTile^2 pixels (seconds, each cell's spread
+  // evenly over its pixels), for an image of cost_w x cost_h: where the next frame's bands lie.
+  static constexpr int kCostTile = 16;
+  std::vector<double> cost_tiles;
+  int cost_w = 0, cost_h = 0;
+  void NoteCosts(const std::vector<Rect>& work, const std::vector<double>& seconds, const std::vector<char>& done,
+                 int width, int height);
+  double CostOf(const Rect& r) const;
   // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc).
-  std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<std::vector<size_t>>& blocks, int height) const;
+  std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
+                          const std::vector<std::vector<size_t>>& blocks, int width, int height) const;
 
   // Connects, says HELLO and authenticates, recording the negotiated version. *woken: the frame
   // ended first.
@@ -464,32 +471,51 @@ void Coordinator::Impl::Serve(Frame& f, size_t si) {
   }
 }
 
+// Each cell's place for the scheduler's steals: the row of its centre (owners hold bands of rows).
+static std::vector<double> Places(const std::vector<Rect>& work) {
+  std::vector<double> place;
+  place.reserve(work.size());
+  for (const Rect& r : work) place.push_back(r.y + r.h / 2.0);
+  return place;
+}
+
 // Cache affinity, so that a turning view moves only the blocks at the edges of each server's part:
-// a cell goes to the server that rendered it last frame; else (a new partition, or a server that
-// was not there) to the server that the client's picture says holds most of its blocks' bytes;
-// else by position, one horizontal band of the image per server, so that each server's blocks are
-// one connected part of the volume: with the camera's up near the volume's z (the usual view of
-// a scan), a band is a range of z slices, which is also what a server's memory holds best (its
-// assembled volume is x fastest, resident by the page). The scheduler still lets a free server
-// steal.
-std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<std::vector<size_t>>& blocks,
-                                           int height) const {
+// one horizontal band of the image per server, so that each server's blocks are one connected
+// part of the volume (with the camera's up near the volume's z, the usual view of a scan, a band
+// is a range of z slices: what a server's memory holds best). The bands split the frame's cost
+// evenly: the cells in order of their centre row (then column), each to the band its middle
+// falls in by the running sum of costs, the last frame's where there was one (so the bands move
+// as the view turns and stay put when it does not), else footprint voxels. Then a cell goes to a
+// server that holds more of its blocks' bytes than its band's (the client's picture of each
+// cache), if one does. The scheduler still lets a free server steal, at the border first.
+std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
+                                           const std::vector<std::vector<size_t>>& blocks, int width, int height) const {
   const size_t n = servers.size();
   std::vector<int> owner(work.size(), -1);
-  if (n < 2) return owner;
+  if (n < 2 || work.empty()) return owner;
+  const bool measured = cost_w == width && cost_h == height && !cost_tiles.empty();
+  std::vector<double> cost(work.size());
   for (size_t i = 0; i < work.size(); ++i) {
-    auto last = last_server.find(Key(work[i]));
-    if (last != last_server.end() && last->second >= 0 && static_cast<size_t>(last->second) < n) {
-      owner[i] = last->second;
-      continue;
-    }
-    const int64_t centre = work[i].y + work[i].h / 2;
-    const int band = static_cast<int>(
-        std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) / std::max(1, height)));
-    owner[i] = band;
-    if (blocks.empty()) continue;
-    // The band's server unless another holds more: servers that hold everything (a file each
-    // reads for itself) keep to their bands.
+    cost[i] = measured ? CostOf(work[i]) : static_cast<double>(footprints[i].voxels());
+    cost[i] = std::max(cost[i], 1e-12);
+  }
+  std::vector<size_t> order(work.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  auto centre = [&](size_t i) { return std::make_pair(2 * work[i].y + work[i].h, 2 * work[i].x + work[i].w); };
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return centre(a) < centre(b); });
+  double total = 0;
+  for (double c : cost) total += c;
+  double before = 0;
+  for (size_t i : order) {
+    const double mid = (before + cost[i] / 2) / total;
+    owner[i] = static_cast<int>(std::min<double>(static_cast<double>(n) - 1, std::floor(mid * static_cast<double>(n))));
+    before += cost[i];
+  }
+  if (blocks.empty()) return owner;
+  // The band's server unless another holds more: servers that hold everything (a file each
+  // reads for itself) keep to their bands.
+  for (size_t i = 0; i < work.size(); ++i) {
+    const int band = owner[i];
     uint64_t band_held = 0, best = 0;
     for (size_t s = 0; s < n; ++s) {
       uint64_t held = 0;
@@ -502,6 +528,36 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
     if (band_held == best) owner[i] = band;
   }
   return owner;
+}
+
+void Coordinator::Impl::NoteCosts(const std::vector<Rect>& work, const std::vector<double>& seconds,
+                                  const std::vector<char>& done, int width, int height) {
+  cost_w = width, cost_h = height;
+  const int tw = (width + kCostTile - 1) / kCostTile, th = (height + kCostTile - 1) / kCostTile;
+  cost_tiles.assign(static_cast<size_t>(tw) * static_cast<size_t>(th), 0.0);
+  for (size_t i = 0; i < work.size(); ++i) {
+    const Rect& r = work[i];
+    if (!done[i] || r.w <= 0 || r.h <= 0) continue;
+    const double density = seconds[i] / (static_cast<double>(r.w) * r.h);
+    for (int ty = r.y / kCostTile; ty <= (r.y + r.h - 1) / kCostTile && ty < th; ++ty)
+      for (int tx = r.x / kCostTile; tx <= (r.x + r.w - 1) / kCostTile && tx < tw; ++tx) {
+        const int x0 = std::max(r.x, tx * kCostTile), x1 = std::min(r.x + r.w, (tx + 1) * kCostTile);
+        const int y0 = std::max(r.y, ty * kCostTile), y1 = std::min(r.y + r.h, (ty + 1) * kCostTile);
+        if (x1 > x0 && y1 > y0) cost_tiles[static_cast<size_t>(ty) * tw + tx] += density * (x1 - x0) * (y1 - y0);
+      }
+  }
+}
+
+double Coordinator::Impl::CostOf(const Rect& r) const {
+  const int tw = (cost_w + kCostTile - 1) / kCostTile, th = (cost_h + kCostTile - 1) / kCostTile;
+  double c = 0;
+  for (int ty = std::max(0, r.y / kCostTile); ty <= (r.y + r.h - 1) / kCostTile && ty < th; ++ty)
+    for (int tx = std::max(0, r.x / kCostTile); tx <= (r.x + r.w - 1) / kCostTile && tx < tw; ++tx) {
+      const int x0 = std::max(r.x, tx * kCostTile), x1 = std::min(r.x + r.w, (tx + 1) * kCostTile);
+      const int y0 = std::max(r.y, ty * kCostTile), y1 = std::min(r.y + r.h, (ty + 1) * kCostTile);
+      if (x1 > x0 && y1 > y0) c += cost_tiles[static_cast<size_t>(ty) * tw + tx] * (x1 - x0) * (y1 - y0) / (kCostTile * kCostTile);
+    }
+  return c;
 }
 
 void Coordinator::Impl::Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo,
@@ -656,7 +712,7 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
         if (::write(im.wake_fd, &one, sizeof one) < 0) {
         }
       },
-      im.Owners(work, blocks, settings.height));
+      im.Owners(work, footprints, blocks, settings.width, settings.height), Places(work));
   Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds};
 
   std::vector<std::thread> threads;
@@ -699,12 +755,13 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   for (size_t i = 0; i < work.size(); ++i) stats->cell_server[i] = sched.server_of(i);
   stats->stolen = sched.stolen();
   im.last_seconds.clear();
-  im.last_server.clear();
+  std::vector<char> done(work.size(), 0);
   for (size_t i = 0; i < work.size(); ++i) {
     if (!sched.done(i)) continue;
+    done[i] = 1;
     im.last_seconds[Impl::Key(work[i])] = seconds[i];
-    im.last_server[Impl::Key(work[i])] = sched.server_of(i);
   }
+  im.NoteCosts(work, seconds, done, settings.width, settings.height);
   if (!sched.abort_reason().empty()) return IoError("distributed render failed: " + sched.abort_reason());
   if (done_count != work.size()) {
     std::string why;

@@ -2,6 +2,8 @@
 // (renderd/server.h).
 #include "renderd/server.h"
 
+#include "volume/bricked_records.h"
+
 #include "base/parallel.h"
 
 #include <unistd.h>
@@ -245,6 +247,11 @@ struct VolumeStore::Slot {
   std::shared_ptr<const BlockGrid> block_grid;
   // The trilinear caster's gradients: taken from the voxels as cells sample them (no records).
   std::shared_ptr<const GradientVolume> gradients;
+  // A file's slot of integer voxels: records by brick (volume/bricked_records.h), made as cells
+  // need them near their material, up to the store's capacity; cells with empty-space skipping
+  // cast from them (faster, and without the file's pages), others and any cell they have no
+  // room for from the voxels.
+  std::shared_ptr<const GradientVolume> bricked;
   uint64_t bytes = 0;  // what this slot counts against the store's capacity
   uint64_t last_use = 0;
   std::mutex mu;
@@ -263,6 +270,14 @@ struct VolumeStore::Slot {
 };
 
 VolumeStore::~VolumeStore() = default;
+
+uint64_t VolumeStore::used() const {
+  uint64_t records = 0;
+  for (const auto& slot : slots_) {
+    if (slot->bricked) records += slot->bricked->bricked()->bytes();
+  }
+  return used_ + records;
+}
 
 bool VolumeStore::MakeRoom(uint64_t bytes, const Slot* keep) {
   while (used_ + bytes > capacity_) {
@@ -440,6 +455,14 @@ VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::sha
   for (size_t p = 0; p < n; ++p) slot->where.emplace(q.hashes[p], p);
   slot->block_grid = std::move(built);
   slot->gradients = GradientVolume::Direct(slot->brick());
+  if (type != ScalarType::kF32 && !slot->block_grid->min.empty()) {
+    // int16 records when every value and difference fits (the grid's extremes are the voxels').
+    const float lo = *std::min_element(slot->block_grid->min.begin(), slot->block_grid->min.end());
+    const float hi = *std::max_element(slot->block_grid->max.begin(), slot->block_grid->max.end());
+    const bool compact = lo >= -32768 && hi <= 32767 && hi - lo <= 32767;
+    Dims d = {q.dims[0], q.dims[1], q.dims[2]};
+    slot->bricked = GradientVolume::Bricked(std::make_shared<BrickedRecords>(d, compact, capacity_));
+  }
   slot->last_use = ++clock_;
   used_ += bytes;
   slots_.push_back(std::move(slot));
@@ -497,10 +520,24 @@ static uint64_t ResidentFileBytes() {
 // their rays read. The kernel maps whole page-cache folios around each voxel read (a file
 // written just before comes in folios of up to 2 MB), so what a server maps can exceed what its
 // rays touch many times over; this bounds it. Safe while other cells read (they fault back in).
-static void TrimFilePages(const VolumeStore::Slot& slot) {
+static void TrimFilePages(const VolumeStore::Slot& slot, uint64_t keep = 0) {
   const uint64_t bytes = static_cast<uint64_t>(slot.dims[0] * slot.dims[1] * slot.dims[2]) * ScalarSize(slot.type);
-  if (ResidentFileBytes() <= bytes / 3) return;
+  if (ResidentFileBytes() <= (keep ? keep : bytes / 3)) return;
   slot.file->Release(static_cast<uint64_t>(slot.base - slot.file->data()), bytes);
+}
+
+// The voxel boxes of a request's blocks: where its rays sample.
+static std::vector<Renderer::VoxelBox> BlockBoxes(const xdr::CellRequest& m) {
+  std::vector<Renderer::VoxelBox> boxes;
+  boxes.reserve(m.blocks.size());
+  const int64_t side = m.block_side;
+  for (const auto& b : m.blocks) {
+    const int64_t at[3] = {b.bx * side, b.by * side, b.bz * side};
+    Renderer::VoxelBox box;
+    for (int a = 0; a < 3; ++a) box.lo[a] = at[a], box.hi[a] = std::min(at[a] + side, m.dims[a]);
+    boxes.push_back(box);
+  }
+  return boxes;
 }
 
 bool VolumeStore::VerifyFileBlocks(Slot* slot, const xdr::CellRequest& m, int threads) {
@@ -863,8 +900,21 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
       std::lock_guard<std::mutex> lock(p.slot->mu);
       previous = p.slot->last;
     }
-    auto renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), p.gradients);
+    // From records by brick when the slot keeps them and the store has room for this cell's (made
+    // now: they read the file's pages, given back as they go, and the cast reads none), else
+    // from the voxels.
+    const bool by_brick = p.slot->bricked && p.settings.sampler == Sampler::kTrilinear && p.settings.empty_space_skipping;
+    auto renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), by_brick ? p.slot->bricked : p.gradients);
     if (!renderer.ok()) return renderer.status();
+    if (by_brick) {
+      const uint64_t made = p.slot->bricked->bricked()->made();
+      const bool room = renderer.value()->PrepareRecords(BlockBoxes(m), [&] { TrimFilePages(*p.slot, 32u << 20); });
+      if (p.slot->file && p.slot->bricked->bricked()->made() != made) TrimFilePages(*p.slot, 1);
+      if (!room) {
+        renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), p.gradients);
+        if (!renderer.ok()) return renderer.status();
+      }
+    }
     std::shared_ptr<const Renderer> r(std::move(renderer.value()));
     {
       std::lock_guard<std::mutex> lock(p.slot->mu);

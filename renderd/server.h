@@ -134,7 +134,7 @@ class VolumeStore {
   Result<BlockData> Copy(const xdr::BlockHash& hash, const BlockShape& shape, const Slot* first) const;
   size_t slots() const { return slots_.size(); }
   uint64_t capacity() const { return capacity_; }
-  uint64_t used() const { return used_; }  // bookkeeping, and the voxels held
+  uint64_t used() const;  // bookkeeping, the voxels held, and the records made by brick
   // How much larger than the capacity a slot's volume may be. A slot now holds its blocks'
   // voxels and nothing per voxel besides, so it could hold a band of a larger volume; that waits
   // for the client's picture of each server's cache to follow a slot that drops blocks (with 16,

@@ -8,7 +8,8 @@ namespace shastra::cast {
 const Kernels* Avx2Kernels() {
   static const Kernels k = {"avx2", {{kBatchFns[0][0], kBatchFns[0][1]}, {kBatchFns[1][0], kBatchFns[1][1]}},
                             {{kDirectFns[0][0], kDirectFns[0][1]}, {kDirectFns[1][0], kDirectFns[1][1]},
-                             {kDirectFns[2][0], kDirectFns[2][1]}, {kDirectFns[3][0], kDirectFns[3][1]}}};
+                             {kDirectFns[2][0], kDirectFns[2][1]}, {kDirectFns[3][0], kDirectFns[3][1]}},
+                            {{kBrickedFns[0][0], kBrickedFns[0][1]}, {kBrickedFns[1][0], kBrickedFns[1][1]}}};
   return &k;
 }
 

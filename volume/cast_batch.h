@@ -35,6 +35,11 @@ struct Context {
   float fmax[3] = {0, 0, 0};      // full dims - 1: the clamp-to-edge limits
   int64_t sy = 0, sz = 0;         // strides in record elements (4 per voxel)
   bool offsets32 = false;         // every record's byte offset fits an int32
+  // Records by brick (volume/bricked_records.h; records = the pool): per brick of 8^3 voxels the
+  // byte offset of its 9^3 records, or < 0 for a brick not made, read as the one at `clear_at`.
+  const int32_t* brick_at = nullptr;
+  int32_t nbx = 0, nbxy = 0;      // bricks along x, and per z layer
+  int32_t clear_at = 0;
   const TableEntry* table = nullptr;
   float lo = 0, scale = 1;        // table index = (v - lo) * scale + 0.5, clamped
   float gscale[3] = {1, 1, 1};    // central difference -> gradient (1 / (2 spacing))
@@ -66,6 +71,7 @@ struct Kernels {
   const char* name;
   BatchFn fn[2][2];      // [float records][gradient shading]
   BatchFn direct[4][2];  // from the voxels: [ScalarType][gradient shading]
+  BatchFn bricked[2][2]; // from records by brick: [float records][gradient shading]
 };
 
 const Kernels& Sse2Kernels();

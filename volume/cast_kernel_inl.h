@@ -322,6 +322,41 @@ void BatchKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) 
   });
 }
 
+// The batch kernel for records kept by brick (BrickedAccess): each lane's lower corner picks its
+// brick, whose rows hold both corners of every row, so every lane takes BatchKernel's fast path
+// (the same loads of the same records, the same arithmetic).
+template <typename S, bool kGradient>
+void BrickedKernel(const Context& c, const RayConsts& ray, int32_t k, Batch* out) {
+  V p[3];
+  VI li[3];
+  V f[3];
+  Positions(c, ray, k, 0, 0, p, li, f);  // a whole-volume renderer: li is the lower corner
+  const VI b = (li[2] >> 3) * c.nbxy + (li[1] >> 3) * c.nbx + (li[0] >> 3);
+  const VI local = ((li[2] & 7) * 81 + (li[1] & 7) * 9 + (li[0] & 7)) * static_cast<int32_t>(4 * sizeof(S));
+  int32_t bi[kLanes], lo[kLanes], o32[kLanes];
+  std::memcpy(bi, &b, sizeof bi);
+  std::memcpy(lo, &local, sizeof lo);
+  for (int i = 0; i < kLanes; ++i) {
+    const int32_t at = __atomic_load_n(c.brick_at + bi[i], __ATOMIC_RELAXED);
+    o32[i] = (at < 0 ? c.clear_at : at) + lo[i];
+  }
+  constexpr int64_t kRow = 4 * 9 * sizeof(S), kSlice = 4 * 81 * sizeof(S);
+  const int64_t row[4] = {0, kRow, kSlice, kRow + kSlice};
+  VI d[4][8];
+  LoadRows<S>(static_cast<const char*>(c.records), o32, row, d);
+  constexpr float inv = 1.0f / kRecordScale<S>;
+  const V ch0 = Lerp<S, 0>(d, f[0], f[1], f[2]);
+  const V v = kRecordScale<S> == 1.0f ? ch0 : ch0 * inv;
+  Finish<kGradient>(c, ray, v, out, [&](V* gx, V* gy, V* gz) SHASTRA_KINLINE_LAMBDA {
+    const V c1 = Lerp<S, 1>(d, f[0], f[1], f[2]);
+    const V c2 = Lerp<S, 2>(d, f[0], f[1], f[2]);
+    const V c3 = Lerp<S, 3>(d, f[0], f[1], f[2]);
+    *gx = kRecordScale<S> == 1.0f ? c1 : c1 * inv;
+    *gy = kRecordScale<S> == 1.0f ? c2 : c2 * inv;
+    *gz = kRecordScale<S> == 1.0f ? c3 : c3 * inv;
+  });
+}
+
 // The batch kernel for a volume without records (GradientVolume::Direct): the eight corners and
 // their neighbours are read from the voxels, the differences taken as GradientVolume's records
 // take them, so that every lane is bit for bit what BatchKernel gives from those records (the
@@ -480,6 +515,9 @@ constexpr BatchFn kDirectFns[4][2] = {{DirectKernel<uint8_t, false>, DirectKerne
 
 constexpr BatchFn kBatchFns[2][2] = {{BatchKernel<int16_t, false>, BatchKernel<int16_t, true>},
                                      {BatchKernel<float, false>, BatchKernel<float, true>}};
+
+constexpr BatchFn kBrickedFns[2][2] = {{BrickedKernel<int16_t, false>, BrickedKernel<int16_t, true>},
+                                       {BrickedKernel<float, false>, BrickedKernel<float, true>}};
 
 #undef SHASTRA_KINLINE
 #undef SHASTRA_KINLINE_LAMBDA

@@ -21,7 +21,8 @@ const Kernels& Sse2Kernels() {
                             {{SampleBatch<int16_t, false>, SampleBatch<int16_t, true>},
                              {SampleBatch<float, false>, SampleBatch<float, true>}},
                             {{kDirectBatchFns[0][0], kDirectBatchFns[0][1]}, {kDirectBatchFns[1][0], kDirectBatchFns[1][1]},
-                             {kDirectBatchFns[2][0], kDirectBatchFns[2][1]}, {kDirectBatchFns[3][0], kDirectBatchFns[3][1]}}};
+                             {kDirectBatchFns[2][0], kDirectBatchFns[2][1]}, {kDirectBatchFns[3][0], kDirectBatchFns[3][1]}},
+                            {{kBrickedBatchFns[0][0], kBrickedBatchFns[0][1]}, {kBrickedBatchFns[1][0], kBrickedBatchFns[1][1]}}};
   return k;
 }
 

@@ -6,6 +6,7 @@
 #include <type_traits>
 
 #include "base/parallel.h"
+#include "volume/bricked_records.h"
 #include "volume/render.h"
 
 namespace shastra {
@@ -146,6 +147,14 @@ std::shared_ptr<GradientVolume> GradientVolume::BuildNearBlocks(const Brick& b, 
         if (g->compact_) FillAny(b, g->s16_.data(), lo, hi);
         else FillAny(b, g->f32_.data(), lo, hi);
       }
+  return g;
+}
+
+std::shared_ptr<GradientVolume> GradientVolume::Bricked(std::shared_ptr<BrickedRecords> store) {
+  auto g = std::make_shared<GradientVolume>();
+  g->dims_ = store->dims();
+  g->compact_ = store->compact();
+  g->bricked_ = std::move(store);
   return g;
 }
 

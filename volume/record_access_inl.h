@@ -182,6 +182,53 @@ RecordAccess<S> RecordsOf(const cast::Context& c) {
   return a;
 }
 
+// Trilinear samples of records kept by brick (volume/bricked_records.h) at full-volume positions
+// (clamp to edge), for a renderer of the whole volume: the sample's lower corner picks the brick,
+// whose 9^3 records hold all eight corners (the far faces' clamp included), so there is no edge
+// case; the same corners, in the same rows, as RecordAccess<S> reads from the flat records.
+template <typename S>
+struct BrickedAccess {
+  const char* pool;
+  const int32_t* at;  // per brick: byte offset in pool, < 0: not made (read `clear` instead)
+  int32_t clear;
+  int32_t nbx, nbxy;
+  F4 fmax;  // full dims - 1 (lane 3: 0)
+
+  static constexpr int64_t kSy = 4 * 9, kSz = 4 * 81;  // record strides in elements
+
+  SHASTRA_INLINE F4 Sample(F4 p) const {
+    p = ClampLanes(p, fmax);
+    const I4 i = __builtin_convertvector(p, I4);  // truncation: p >= 0
+    const F4 f = p - __builtin_convertvector(i, F4);
+    const int x0 = i[0], y0 = i[1], z0 = i[2];
+    const int32_t b = (z0 >> 3) * nbxy + (y0 >> 3) * nbx + (x0 >> 3);
+    const int32_t o = __atomic_load_n(at + b, __ATOMIC_RELAXED);
+    const S* q = reinterpret_cast<const S*>(pool + (o < 0 ? clear : o)) +
+                 (((z0 & 7) * 81 + (y0 & 7) * 9 + (x0 & 7)) * 4);
+    F4 c000, c100, c010, c110, c001, c101, c011, c111;
+    LoadPair(q, &c000, &c100);
+    LoadPair(q + kSy, &c010, &c110);
+    q += kSz;
+    LoadPair(q, &c001, &c101);
+    LoadPair(q + kSy, &c011, &c111);
+    const F4 c = Interpolate(f, c000, c100, c010, c110, c001, c101, c011, c111);
+    if constexpr (std::is_same_v<S, int16_t>) return c * (1.0f / kRecordScale<S>);
+    else return c;
+  }
+};
+
+template <typename S>
+BrickedAccess<S> BrickedOf(const cast::Context& c) {
+  BrickedAccess<S> a;
+  a.pool = static_cast<const char*>(c.records);
+  a.at = c.brick_at;
+  a.clear = c.clear_at;
+  a.nbx = c.nbx, a.nbxy = c.nbxy;
+  for (int k = 0; k < 3; ++k) a.fmax[k] = c.fmax[k];
+  a.fmax[3] = 0;
+  return a;
+}
+
 // Trilinear samples straight from a brick's voxels, for a volume without records
 // (GradientVolume::Direct): the channels RecordAccess<S> returns from the records that
 // GradientVolume::Build makes of the same voxels, bit for bit (value, then v(i+1) - v(i-1) per
@@ -332,6 +379,15 @@ template <typename T, bool kGradient>
 void DirectBatch(const cast::Context& c, const cast::RayConsts& ray, int32_t k, cast::Batch* out) {
   SampleEight<VoxelTrilinear<T>, kGradient>(VoxelsOf<T>(c), c, ray, k, out);
 }
+
+template <typename S, bool kGradient>
+void BrickedBatch(const cast::Context& c, const cast::RayConsts& ray, int32_t k, cast::Batch* out) {
+  SampleEight<BrickedAccess<S>, kGradient>(BrickedOf<S>(c), c, ray, k, out);
+}
+
+// Indexed by float records, then gradient shading.
+constexpr cast::BatchFn kBrickedBatchFns[2][2] = {{BrickedBatch<int16_t, false>, BrickedBatch<int16_t, true>},
+                                                  {BrickedBatch<float, false>, BrickedBatch<float, true>}};
 
 // Indexed by ScalarType (u8, u16, i16, f32), then gradient shading.
 constexpr cast::BatchFn kDirectBatchFns[4][2] = {{DirectBatch<uint8_t, false>, DirectBatch<uint8_t, true>},

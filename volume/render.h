@@ -34,6 +34,10 @@
 #include "volume/volume.h"
 
 namespace shastra {
+class BrickedRecords;  // volume/bricked_records.h
+}  // namespace shastra
+
+namespace shastra {
 
 // ---- Transfer functions --------------------------------------------------------------------------
 
@@ -355,8 +359,13 @@ class GradientVolume {
   // goes (the same bytes as Build's records give), holding nothing beside the voxels: what a
   // render server's assembled volumes and cell bricks use.
   static std::shared_ptr<GradientVolume> Direct(const Brick& brick);
+  // Records kept by brick in `store` (volume/bricked_records.h), made as renderers need them
+  // (Renderer::PrepareRecords): only for a renderer of the whole volume with empty-space
+  // skipping, which reads only the bricks near its non-empty blocks.
+  static std::shared_ptr<GradientVolume> Bricked(std::shared_ptr<BrickedRecords> store);
   const Dims& dims() const { return dims_; }
   bool direct() const { return direct_; }
+  BrickedRecords* bricked() const { return bricked_.get(); }
   bool compact() const { return compact_; }
   const int16_t* records16() const { return s16_.data(); }  // 4 per voxel, x fastest, when compact()
   const float* records32() const { return f32_.data(); }    // 4 per voxel otherwise
@@ -367,6 +376,7 @@ class GradientVolume {
   Dims dims_{0, 0, 0};
   bool direct_ = false;
   bool compact_ = true;
+  std::shared_ptr<BrickedRecords> bricked_;
   ZeroedVector<int16_t> s16_;
   ZeroedVector<float> f32_;
 };
@@ -417,6 +427,17 @@ class Renderer {
                                          SharedSamples* shared = nullptr, const Progress& progress = nullptr) const;
 
   const ViewGeometry& geometry() const;
+
+  // A box [lo, hi) of voxels (a cell's footprint block).
+  struct VoxelBox {
+    Dims lo, hi;
+  };
+  // With records kept by brick (GradientVolume::Bricked): makes, from the brick's voxels, the
+  // bricks that this renderer's samples can read inside `boxes` (the whole volume when empty);
+  // `every` as BrickedRecords::Make. False when the store has no room for them: this renderer
+  // must then not cast (cast with one made with GradientVolume::Direct instead). True at once
+  // for other records. Thread-safe.
+  bool PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every = {}) const;
 
  private:
   struct Impl;

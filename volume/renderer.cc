@@ -25,6 +25,7 @@
 #endif
 
 #include "base/parallel.h"
+#include "volume/bricked_records.h"
 #include "volume/cast_batch.h"
 #include "volume/record_access_inl.h"
 #include "volume/render.h"
@@ -128,6 +129,7 @@ bool ForceSimdTarget(const std::string& name) {
 }
 
 static std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims& nb, int octant, bool of_empty);
+static std::vector<uint8_t> NearBrickMap(const std::vector<uint8_t>& empty, const Dims& nb, const Dims& bricks, int reach);
 
 // Everything that depends on the transfer function, the step and the block grid but not on the
 // camera: shared between the renderers of an animation's frames.
@@ -158,6 +160,17 @@ struct Renderer::Classification {
   mutable std::array<std::vector<uint8_t>, 16> ahead;
   std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
   float lo = 0, scale = 1;                    // table index = (v - lo) * scale + 0.5
+  // Records by brick (volume/bricked_records.h): per brick of 8^3 voxels of the brick grid
+  // `bricks`, whether a sample that this classification does not leave transparent can have its
+  // lower corner in it. Such samples lie in non-empty blocks, or (a run's entry, re-sampled one
+  // step back) up to `reach` voxels beside one: a brick is near when a non-empty block lies
+  // within that reach on every axis. Made once, when first asked.
+  const std::vector<uint8_t>& NearBricks(const Dims& bricks, int reach) const {
+    std::call_once(near_once, [&] { near = NearBrickMap(block_empty, grid->blocks, bricks, reach); });
+    return near;
+  }
+  mutable std::once_flag near_once;
+  mutable std::vector<uint8_t> near;
 };
 
 struct Renderer::Impl {
@@ -174,6 +187,8 @@ struct Renderer::Impl {
   // Trilinear: the batch kernels of the SIMD target chosen at Create, and what they read.
   cast::BatchFn batch_fn[2][2] = {};
   cast::BatchFn direct_fn[2] = {};  // without records: the brick's type's, [gradient shading]
+  cast::BatchFn bricked_fn[2][2] = {};  // records by brick: [float records][gradient shading]
+  bool clear_ok = true;             // records by brick: a transparent brick stands for those not made
   cast::Context batch_ctx;
   int foot_x0 = 0, foot_y0 = 0, foot_x1 = 0, foot_y1 = 0;  // see ViewGeometry::Footprint
   Impl(const Brick& b, const RenderSettings& st)
@@ -250,9 +265,11 @@ struct Renderer::Impl {
     const cast::Kernels* k = ActiveKernels();
     for (int i = 0; i < 2; ++i) for (int j = 0; j < 2; ++j) batch_fn[i][j] = k->fn[i][j];
     for (int j = 0; j < 2; ++j) direct_fn[j] = k->direct[static_cast<int>(brick.type)][j];
+    for (int i = 0; i < 2; ++i) for (int j = 0; j < 2; ++j) bricked_fn[i][j] = k->bricked[i][j];
     cast::Context& c = batch_ctx;
     const bool compact = gradients->compact();
     if (gradients->direct()) c.records = nullptr;
+    else if (BrickedRecords* store = gradients->bricked()) PrepareBricked(store);
     else c.records = compact ? static_cast<const void*>(gradients->records16()) : static_cast<const void*>(gradients->records32());
     c.voxels = brick.data;
     c.vsy = brick.dims[0];
@@ -275,6 +292,29 @@ struct Renderer::Impl {
     c.lo = cls->lo, c.scale = cls->scale;
     c.ambient = s.light.ambient, c.diffuse = s.light.diffuse, c.specular = s.light.specular;
     c.spec = specular.empty() ? nullptr : specular.data();
+  }
+
+  // Records by brick: the kernels read the store's pool through its table. A brick nobody made is
+  // read as a brick of one value that this classification leaves transparent (the minimum of an
+  // empty block): only samples whose block is empty, and which would have had no opacity, read
+  // one (see Classification::NearBricks); the others are lanes past a leap, never composited.
+  void PrepareBricked(BrickedRecords* store) {
+    cast::Context& c = batch_ctx;
+    c.records = store->pool();
+    c.brick_at = store->table();
+    c.nbx = static_cast<int32_t>(store->bricks()[0]);
+    c.nbxy = static_cast<int32_t>(store->bricks()[0] * store->bricks()[1]);
+    c.clear_at = 0;
+    clear_ok = store->capacity() > 0;
+    for (size_t b = 0; b < cls->block_empty.size(); ++b) {
+      if (!cls->block_empty[b]) continue;
+      const float v = cls->grid->min[b];
+      const bool exact = !store->compact() || static_cast<float>(static_cast<int16_t>(v)) == v;
+      const int32_t at = exact && cls->table[static_cast<size_t>(Index(v))].a == 0.0f ? store->Constant(v) : -1;
+      clear_ok = clear_ok && at >= 0;
+      c.clear_at = std::max(at, 0);
+      break;
+    }
   }
 
   // Sample k of a ray lies at t0 + (k + offset) * dt; offset is 0.5, or a per-pixel jitter in
@@ -371,6 +411,8 @@ struct Renderer::Impl {
     cast::BatchFn kernel = direct_fn[kGradient ? 1 : 0];
     if constexpr (std::is_same_v<Access, RecordAccess<float>>) kernel = batch_fn[1][kGradient ? 1 : 0];
     if constexpr (std::is_same_v<Access, RecordAccess<int16_t>>) kernel = batch_fn[0][kGradient ? 1 : 0];
+    if constexpr (std::is_same_v<Access, BrickedAccess<float>>) kernel = bricked_fn[1][kGradient ? 1 : 0];
+    if constexpr (std::is_same_v<Access, BrickedAccess<int16_t>>) kernel = bricked_fn[0][kGradient ? 1 : 0];
     const float term_t = term;
     // One view's compositing along the ray.
     // (No member initialisers: only the views in use are set, per ray.)
@@ -720,6 +762,11 @@ struct Renderer::Impl {
       }
       return;
     }
+    if (s.sampler == Sampler::kTrilinear && gradients->bricked()) {
+      if (gradients->compact()) CastTrilinearAny(BrickedOf<int16_t>(batch_ctx), tile, rect, img, st, views, shared);
+      else CastTrilinearAny(BrickedOf<float>(batch_ctx), tile, rect, img, st, views, shared);
+      return;
+    }
     if (s.sampler == Sampler::kTrilinear) {
       if (gradients->compact()) CastTrilinearTile<int16_t>(tile, rect, img, st, views, shared);
       else CastTrilinearTile<float>(tile, rect, img, st, views, shared);
@@ -774,6 +821,58 @@ static std::vector<uint8_t> ChebyshevDistance(const std::vector<uint8_t>& empty,
     for (int64_t y = 0; y < ny; ++y)
       for (int64_t x = 0; x < nx; ++x) out[static_cast<size_t>((z * ny + y) * nx + x)] = d[at(x, y, z)];
   return out;
+}
+
+// Per brick of 8 voxels a side (bricks per axis), whether a block of 4 that is not empty lies
+// within `reach` voxels of it on every axis: brick k covers voxels [8k, 8k + 8), block j
+// [4j, 4j + 4), so j in [ceil((8k - 3 - reach) / 4), floor((8k + 7 + reach) / 4)]. One pass per
+// axis (an OR over each brick's range of blocks), blocks to bricks.
+static std::vector<uint8_t> NearBrickMap(const std::vector<uint8_t>& empty, const Dims& nb, const Dims& bricks,
+                                         int reach) {
+  constexpr int64_t kB = BlockGrid::kBlock, kS = BrickedRecords::kSide;
+  auto range = [&](int64_t k, int a, int64_t* j0, int64_t* j1) {
+    const int64_t lo = kS * k - (kB - 1) - reach, hi = kS * k + (kS - 1) + reach;
+    *j0 = std::max<int64_t>(0, lo >= 0 ? (lo + kB - 1) / kB : -((-lo) / kB));
+    *j1 = std::min<int64_t>(nb[a] - 1, hi / kB);
+  };
+  // Along x: [z][y][kx] from the blocks' [z][y][x].
+  std::vector<uint8_t> ax(static_cast<size_t>(nb[2] * nb[1] * bricks[0]), 0);
+  for (int64_t z = 0; z < nb[2]; ++z)
+    for (int64_t y = 0; y < nb[1]; ++y) {
+      const size_t row = static_cast<size_t>((z * nb[1] + y) * nb[0]);
+      for (int64_t k = 0; k < bricks[0]; ++k) {
+        int64_t j0, j1;
+        range(k, 0, &j0, &j1);
+        uint8_t any = 0;
+        for (int64_t j = j0; j <= j1 && !any; ++j) any = !empty[row + static_cast<size_t>(j)];
+        ax[static_cast<size_t>((z * nb[1] + y) * bricks[0] + k)] = any;
+      }
+    }
+  // Along y: [z][ky][kx].
+  std::vector<uint8_t> ay(static_cast<size_t>(nb[2] * bricks[1] * bricks[0]), 0);
+  for (int64_t z = 0; z < nb[2]; ++z)
+    for (int64_t k = 0; k < bricks[1]; ++k) {
+      int64_t j0, j1;
+      range(k, 1, &j0, &j1);
+      uint8_t* out = &ay[static_cast<size_t>((z * bricks[1] + k) * bricks[0])];
+      for (int64_t j = j0; j <= j1; ++j) {
+        const uint8_t* in = &ax[static_cast<size_t>((z * nb[1] + j) * bricks[0])];
+        for (int64_t x = 0; x < bricks[0]; ++x) out[x] |= in[x];
+      }
+    }
+  // Along z: [kz][ky][kx].
+  const size_t layer = static_cast<size_t>(bricks[1] * bricks[0]);
+  std::vector<uint8_t> near(layer * static_cast<size_t>(bricks[2]), 0);
+  for (int64_t k = 0; k < bricks[2]; ++k) {
+    int64_t j0, j1;
+    range(k, 2, &j0, &j1);
+    uint8_t* out = &near[static_cast<size_t>(k) * layer];
+    for (int64_t j = j0; j <= j1; ++j) {
+      const uint8_t* in = &ay[static_cast<size_t>(j) * layer];
+      for (size_t i = 0; i < layer; ++i) out[i] |= in[i];
+    }
+  }
+  return near;
 }
 
 // For each block: the largest r such that the r x r x r box of blocks starting at it and going
@@ -865,6 +964,40 @@ Renderer::Renderer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Renderer::~Renderer() = default;
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
 
+bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every) const {
+  const Impl& m = *impl_;
+  BrickedRecords* store = m.gradients ? m.gradients->bricked() : nullptr;
+  if (!store) return true;
+  if (!m.clear_ok) return false;
+  // A run's entry is re-sampled one step back: at most `step` voxels on any axis (the step is
+  // in units of the smallest spacing), so the lower corner moves by at most floor(step) + 1.
+  const int reach = static_cast<int>(std::floor(m.s.step)) + 1;
+  const std::vector<uint8_t>& near = m.cls->NearBricks(store->bricks(), reach);
+  const Dims& nk = store->bricks();
+  const int32_t* table = store->table();
+  std::vector<size_t> wanted;
+  auto add = [&](const Dims& lo, const Dims& hi) {
+    int64_t k0[3], k1[3];
+    for (int a = 0; a < 3; ++a) {
+      k0[a] = std::clamp<int64_t>(lo[a], 0, m.brick.dims[a]) / BrickedRecords::kSide;
+      k1[a] = std::min<int64_t>(nk[a], (std::clamp<int64_t>(hi[a], 0, m.brick.dims[a]) + BrickedRecords::kSide - 1) /
+                                           BrickedRecords::kSide);
+    }
+    for (int64_t z = k0[2]; z < k1[2]; ++z)
+      for (int64_t y = k0[1]; y < k1[1]; ++y)
+        for (int64_t x = k0[0]; x < k1[0]; ++x) {
+          const size_t b = static_cast<size_t>((z * nk[1] + y) * nk[0] + x);
+          if (near[b] && __atomic_load_n(table + b, __ATOMIC_ACQUIRE) == BrickedRecords::kNone) wanted.push_back(b);
+        }
+  };
+  if (boxes.empty()) add({0, 0, 0}, m.brick.dims);
+  for (const VoxelBox& box : boxes) add(box.lo, box.hi);
+  if (wanted.empty()) return true;
+  std::sort(wanted.begin(), wanted.end());
+  wanted.erase(std::unique(wanted.begin(), wanted.end()), wanted.end());
+  return store->Make(m.brick, wanted, every);
+}
+
 Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const RenderSettings& settings,
                                                    std::shared_ptr<const BlockGrid> grid, const Renderer* previous,
                                                    std::shared_ptr<const GradientVolume> gradients) {
@@ -890,6 +1023,11 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
       gradients = previous->impl_->gradients;
     }
     if (gradients && gradients->dims() != brick.dims) return InvalidArgument("the gradient volume is not of this brick");
+    if (gradients && gradients->bricked() &&
+        (brick.offset != Dims{0, 0, 0} || brick.dims != brick.full_dims || !settings.empty_space_skipping ||
+         brick.type == ScalarType::kF32)) {
+      return InvalidArgument("records by brick are for a whole integer volume rendered with empty-space skipping");
+    }
     m.gradients = std::move(gradients);
   }
   // Without records given or shared, only those this frame's rays can read are made: near the

@@ -1,0 +1,141 @@
+// BrickedRecords (volume/bricked_records.h): records made by brick, in one reserved pool.
+#include "volume/bricked_records.h"
+
+#include <sys/mman.h>
+
+#include <algorithm>
+#include <type_traits>
+
+#include "volume/render.h"
+
+namespace shastra {
+
+namespace {
+
+constexpr int kS = BrickedRecords::kSide, kR = BrickedRecords::kStore;
+
+// The records of brick (kx, ky, kz): record (i, j, k) is the flat record of voxel
+// (min(8 kx + i, nx - 1), ...): value, then v(x+1) - v(x-1) per axis with the neighbours clamped
+// into the volume, exactly as GradientVolume::Build's FillRecords takes them.
+template <typename T, typename S>
+void FillBrick(const Brick& b, int64_t kx, int64_t ky, int64_t kz, S* out) {
+  const T* d = static_cast<const T*>(b.data);
+  const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
+  using Diff = std::conditional_t<std::is_floating_point_v<T>, float, int32_t>;
+  int64_t xs[kR], xm[kR], xp[kR];
+  for (int i = 0; i < kR; ++i) {
+    xs[i] = std::min(kx * kS + i, nx - 1);
+    xm[i] = std::max<int64_t>(xs[i] - 1, 0), xp[i] = std::min(xs[i] + 1, nx - 1);
+  }
+  for (int k = 0; k < kR; ++k) {
+    const int64_t z = std::min(kz * kS + k, nz - 1);
+    const int64_t zm = std::max<int64_t>(z - 1, 0), zp = std::min(z + 1, nz - 1);
+    for (int j = 0; j < kR; ++j) {
+      const int64_t y = std::min(ky * kS + j, ny - 1);
+      const int64_t ym = std::max<int64_t>(y - 1, 0), yp = std::min(y + 1, ny - 1);
+      const T* row = d + (z * ny + y) * nx;
+      const T* row_ym = d + (z * ny + ym) * nx;
+      const T* row_yp = d + (z * ny + yp) * nx;
+      const T* row_zm = d + (zm * ny + y) * nx;
+      const T* row_zp = d + (zp * ny + y) * nx;
+      S* q = out + 4 * ((k * kR + j) * kR);
+      for (int i = 0; i < kR; ++i, q += 4) {
+        const int64_t x = xs[i];
+        q[0] = static_cast<S>(row[x]);
+        q[1] = static_cast<S>(static_cast<Diff>(row[xp[i]]) - static_cast<Diff>(row[xm[i]]));
+        q[2] = static_cast<S>(static_cast<Diff>(row_yp[x]) - static_cast<Diff>(row_ym[x]));
+        q[3] = static_cast<S>(static_cast<Diff>(row_zp[x]) - static_cast<Diff>(row_zm[x]));
+      }
+    }
+  }
+}
+
+template <typename S>
+void FillAnyBrick(const Brick& b, int64_t kx, int64_t ky, int64_t kz, S* out) {
+  switch (b.type) {
+    case ScalarType::kU8: FillBrick<uint8_t, S>(b, kx, ky, kz, out); break;
+    case ScalarType::kU16: FillBrick<uint16_t, S>(b, kx, ky, kz, out); break;
+    case ScalarType::kI16: FillBrick<int16_t, S>(b, kx, ky, kz, out); break;
+    case ScalarType::kF32: FillBrick<float, S>(b, kx, ky, kz, out); break;
+  }
+}
+
+}  // namespace
+
+BrickedRecords::BrickedRecords(const Dims& dims, bool compact, uint64_t max_bytes) : dims_(dims), compact_(compact) {
+  for (int a = 0; a < 3; ++a) bricks_[a] = std::max<int64_t>(1, (dims[a] + kS - 1) / kS);
+  brick_bytes_ = int64_t{kR} * kR * kR * 4 * (compact ? 2 : 4);
+  // Offsets are int32 bytes: the pool ends below 2 GiB, less a brick's reach.
+  const uint64_t cap = (uint64_t{1} << 31) - 4 * static_cast<uint64_t>(brick_bytes_);
+  capacity_ = std::min(max_bytes, cap) / static_cast<uint64_t>(brick_bytes_) * static_cast<uint64_t>(brick_bytes_);
+  if (capacity_ >= static_cast<uint64_t>(brick_bytes_)) {
+    void* p = ::mmap(nullptr, capacity_, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
+    if (p != MAP_FAILED) pool_ = static_cast<char*>(p);
+  }
+  if (!pool_) capacity_ = 0;
+  table_.assign(static_cast<size_t>(bricks_[0] * bricks_[1] * bricks_[2]), kNone);
+}
+
+BrickedRecords::~BrickedRecords() {
+  if (pool_) ::munmap(pool_, capacity_);
+}
+
+uint64_t BrickedRecords::made() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return made_;
+}
+
+uint64_t BrickedRecords::bytes() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return used_;
+}
+
+int32_t BrickedRecords::Allocate() {
+  if (!pool_ || used_ + static_cast<uint64_t>(brick_bytes_) > capacity_) return -1;
+  const int32_t at = static_cast<int32_t>(used_);
+  used_ += static_cast<uint64_t>(brick_bytes_);
+  return at;
+}
+
+bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every) {
+  std::lock_guard<std::mutex> lock(mu_);
+  int since = 0;
+  for (size_t b : wanted) {
+    if (b >= table_.size() || table_[b] != kNone) continue;
+    const int32_t at = Allocate();
+    if (at < 0) return false;
+    const int64_t kx = static_cast<int64_t>(b) % bricks_[0];
+    const int64_t ky = static_cast<int64_t>(b) / bricks_[0] % bricks_[1];
+    const int64_t kz = static_cast<int64_t>(b) / (bricks_[0] * bricks_[1]);
+    if (compact_) FillAnyBrick(voxels, kx, ky, kz, reinterpret_cast<int16_t*>(pool_ + at));
+    else FillAnyBrick(voxels, kx, ky, kz, reinterpret_cast<float*>(pool_ + at));
+    __atomic_store_n(&table_[b], at, __ATOMIC_RELEASE);
+    ++made_;
+    if (++since == 64) {
+      since = 0;
+      if (every) every();
+    }
+  }
+  return true;
+}
+
+int32_t BrickedRecords::Constant(float value) {
+  std::lock_guard<std::mutex> lock(mu_);
+  for (const auto& [v, at] : constants_) {
+    if (v == value) return at;
+  }
+  const int32_t at = Allocate();
+  if (at < 0) return -1;
+  const int n = kR * kR * kR;
+  if (compact_) {
+    int16_t* q = reinterpret_cast<int16_t*>(pool_ + at);
+    for (int i = 0; i < n; ++i) q[4 * i] = static_cast<int16_t>(value), q[4 * i + 1] = q[4 * i + 2] = q[4 * i + 3] = 0;
+  } else {
+    float* q = reinterpret_cast<float*>(pool_ + at);
+    for (int i = 0; i < n; ++i) q[4 * i] = value, q[4 * i + 1] = q[4 * i + 2] = q[4 * i + 3] = 0;
+  }
+  constants_.emplace_back(value, at);
+  return at;
+}
+
+}  // namespace shastra

@@ -1,0 +1,81 @@
+// volume/bricked_records.h — GradientVolume's records (value and central differences per voxel)
+// kept by brick, made only for the bricks that rays can read: a volume's records cost 4 values a
+// voxel, but a transfer function leaves most blocks of a scan empty and rays leap over them, so a
+// render server (and a local render of a big volume) holds the records near the material only.
+//
+// A brick covers 8^3 voxels and stores 9^3 records: its own and the first of the next brick on
+// each axis (at the volume's far faces, the face voxel's again: the clamp-to-edge the caster
+// applies), so that the eight corners of any trilinear sample whose lower corner lies in the brick
+// are in it, in rows of two neighbouring records as the flat records have them. The records are
+// the flat ones (GradientVolume::Build) bit for bit; the caster reads them through a table of
+// brick offsets (cast_batch.h's Context::brick_at) and gives the same pixels.
+//
+// Which bricks a renderer needs is its classification's business (Renderer::PrepareRecords); this
+// store only makes and keeps them. Bricks are made under the store's lock and never change or
+// move once made (the pool is one reservation, filled in order), so casts that have prepared
+// theirs read them without locks while others are being made.
+#ifndef SHASTRA_VOLUME_BRICKED_RECORDS_H_
+#define SHASTRA_VOLUME_BRICKED_RECORDS_H_
+
+#include <cstdint>
+#include <functional>
+#include <mutex>
+#include <vector>
+
+#include "volume/volume.h"
+
+namespace shastra {
+
+struct Brick;
+
+class BrickedRecords {
+ public:
+  static constexpr int kSide = 8;   // voxels per brick edge
+  static constexpr int kStore = 9;  // records per brick edge
+  static constexpr int32_t kNone = -1;  // table entry of a brick not made
+  // Records of a volume of `dims` voxels (int16 when `compact`, else float), at most `max_bytes`
+  // of them (capped below 2 GiB: offsets are 32-bit). The pool is reserved, not touched: what is
+  // resident is what has been made.
+  BrickedRecords(const Dims& dims, bool compact, uint64_t max_bytes);
+  ~BrickedRecords();
+  BrickedRecords(const BrickedRecords&) = delete;
+  BrickedRecords& operator=(const BrickedRecords&) = delete;
+
+  const Dims& dims() const { return dims_; }
+  const Dims& bricks() const { return bricks_; }  // per axis
+  bool compact() const { return compact_; }
+  int64_t brick_bytes() const { return brick_bytes_; }
+  const char* pool() const { return pool_; }
+  // Per brick (x fastest): byte offset of its records in pool(), or kNone. Read an entry of a
+  // brick that is not surely made with an atomic load (another thread may be making it).
+  const int32_t* table() const { return table_.data(); }
+  uint64_t made() const;      // bricks made so far
+  uint64_t bytes() const;     // their records' bytes (the resident part of the pool)
+  uint64_t capacity() const { return capacity_; }
+
+  // Makes the bricks of `wanted` (indices into table()) that are not made yet, from `voxels` (the
+  // whole volume: dims as this store's, offset 0). False when the pool is full before all are
+  // made (those made stay). `every` is called after each 64 bricks made (a server gives back the
+  // file pages read so far); may be empty.
+  bool Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every = {});
+  // A brick of records all equal to (value, 0, 0, 0), made once per value: where a renderer reads
+  // a brick nobody made (a sample that its classification leaves transparent), what it reads
+  // instead. -1 when the pool is full.
+  int32_t Constant(float value);
+
+ private:
+  int32_t Allocate();  // under mu_: the next brick's offset, or -1
+  Dims dims_, bricks_;
+  bool compact_;
+  int64_t brick_bytes_;
+  uint64_t capacity_;
+  char* pool_ = nullptr;
+  std::vector<int32_t> table_;
+  mutable std::mutex mu_;
+  uint64_t used_ = 0, made_ = 0;  // guarded by mu_
+  std::vector<std::pair<float, int32_t>> constants_;  // guarded by mu_
+};
+
+}  // namespace shastra
+
+#endif  // SHASTRA_VOLUME_BRICKED_RECORDS_H_
