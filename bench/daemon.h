@@ -70,6 +70,7 @@ class Daemon {
   Daemon(const Daemon&) = delete;
   Daemon& operator=(const Daemon&) = delete;
   const std::string& address() const { return address_; }  // "" when it did not start
+  pid_t pid() const { return pid_; }
   // CPU seconds (user + system) it has used so far.
   double CpuSeconds() const { return ReadTaskCpu(pid_, "").total(); }
   // Its peak resident set so far (VmHWM, kB; 0 when gone).

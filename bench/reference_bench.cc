@@ -2,8 +2,10 @@
 //
 // The paper's "Freddy" size, a 512x512x920 u16 Shepp-Logan phantom (460 MiB), written as raw NRRD
 // to a temporary directory, rendered to 512x512 (trilinear, gradient shading, ct-bone, camera 10
-// degrees above the horizon) for 6 frames turning 3 degrees: locally on every core (records, as
-// `shastra render` does), then on two fresh `renderd --threads 1 --data-root DIR` ($SHASTRA_BIN,
+// degrees above the horizon) for 6 frames turning 3 degrees: locally on every core, from the flat
+// records (every voxel's, made before the first frame) and from records by brick (made as the
+// first frame needs them, near the bone: what `shastra render` now uses), then on two fresh
+// `renderd --threads 1 --data-root DIR` ($SHASTRA_BIN,
 // default ./shastra) that read the file themselves — once with the client's block index of the
 // file where the servers look for it (one user on one host), once with the servers' cache
 // directory empty (each block hashed when first named). Every distributed frame is compared byte
@@ -15,6 +17,8 @@
 // again has it; the first time costs a pass of SHA-256, reported on its own line).
 //
 // Usage: reference_bench [--frames N] [--depth Z] [--elevation DEG]   (Z slices instead of 920)
+// REFBENCH_VERBOSE=1 adds each distributed frame's time, cells and steals, and each server's
+// memory at the end, on stderr.
 #include <signal.h>
 #include <stdlib.h>
 
@@ -142,7 +146,7 @@ int Main(int argc, char** argv) {
     for (int f = 0; f < frames; ++f) {
       const auto t = Clock::now();
       auto r = Renderer::Create(brick, View(lo, hi, 3.0 * f), grid, previous.get(), bricked);
-      if (!r.ok() || !r.value()->PrepareRecords({})) return 1;
+      if (!r.ok() || !r.value()->PrepareRecords({}, {}, cores)) return 1;
       RenderedImage img = r.value()->Render({0, 0, 512, 512}, cores);
       const double ms = Ms(t, Clock::now());
       if (f == 0) row.first_ms = ms;
@@ -203,6 +207,12 @@ int Main(int argc, char** argv) {
     }
     row.later_ms = Median(later);
     row.rss_kb[0] = a.PeakRssKb(), row.rss_kb[1] = b.PeakRssKb();
+    if (std::getenv("REFBENCH_VERBOSE")) {
+      for (pid_t pid : {a.pid(), b.pid()}) {
+        const std::string cmd = "grep -E 'VmHWM|RssAnon|RssFile' /proc/" + std::to_string(pid) + "/status | tr '\\n' ' ' >&2; echo >&2";
+        if (std::system(cmd.c_str()) != 0) std::fprintf(stderr, "(no status)\n");
+      }
+    }
     rows.push_back(row);
   }
   std::printf("%-44s %9s %9s %8s %8s %17s %s\n", "config", "1st ms", "later ms", "1st x", "later x", "peak RSS / volume",

@@ -373,9 +373,19 @@ Result<std::unique_ptr<Renderer>> Engine::LocalRenderer(const std::string& name,
   const Brick brick = WholeBrick(volume);
   if (!loaded.grid) loaded.grid = BlockGrid::Build(brick, threads);
   if (!loaded.gradients && settings.sampler == Sampler::kTrilinear) {
+    loaded.gradients = GradientVolume::ForLocal(brick, loaded.grid, settings, threads);
+  }
+  // Records by brick serve only renderers with empty-space skipping, and only as long as they
+  // have room for what a new transfer function shows: else every voxel's, from then on.
+  if (loaded.gradients && loaded.gradients->bricked() && !settings.empty_space_skipping) {
     loaded.gradients = GradientVolume::Build(brick, threads);
   }
-  return Renderer::Create(brick, settings, loaded.grid, last_renderer_.get(), loaded.gradients);
+  auto r = Renderer::Create(brick, settings, loaded.grid, last_renderer_.get(), loaded.gradients);
+  if (r.ok() && !r.value()->PrepareRecords({}, {}, threads)) {
+    loaded.gradients = GradientVolume::Build(brick, threads);
+    r = Renderer::Create(brick, settings, loaded.grid, last_renderer_.get(), loaded.gradients);
+  }
+  return r;
 }
 
 Result<std::vector<RenderedImage>> Engine::RenderViews(const std::vector<std::string>& names, int width, int height,

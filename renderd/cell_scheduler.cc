@@ -6,7 +6,8 @@
 namespace shastra {
 
 CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over,
-                             std::vector<int> owner, std::vector<double> place)
+                             std::vector<int> owner, std::vector<double> place,
+                             std::vector<std::vector<float>> affinity)
     : names_(std::move(names)),
       nservers_(servers),
       on_over_(std::move(on_over)),
@@ -17,12 +18,18 @@ CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std
       server_(names_.size(), -1),
       owner_(std::move(owner)),
       place_(std::move(place)),
+      affinity_(std::move(affinity)),
       live_(servers) {
   owner_.resize(names_.size(), -1);
   for (int& o : owner_) {
     if (o < 0 || static_cast<size_t>(o) >= servers) o = -1;
   }
   if (place_.size() != names_.size()) place_.clear();
+  if (affinity_.size() != names_.size()) affinity_.clear();
+  for (const auto& row : affinity_) {
+    if (row.size() != servers) affinity_.clear();
+    if (affinity_.empty()) break;
+  }
   if (!place_.empty()) {
     home_.assign(servers, 0);
     std::vector<size_t> owned(servers, 0);
@@ -54,55 +61,63 @@ void CellScheduler::CheckEnd() {
   cv_.notify_all();
 }
 
-bool CellScheduler::TryTake(size_t s, size_t* cell) {
-  std::lock_guard<std::mutex> lock(mu_);
-  if (!abort_reason_.empty()) return false;
+std::deque<size_t>::iterator CellScheduler::Pick(size_t s, bool* steal) {
+  *steal = false;
+  if (!abort_reason_.empty()) return queue_.end();
   const int me = static_cast<int>(s);
+  // A cell's live owner that has not refused it; else it is nobody's.
   auto owner = [&](size_t c) {
     const int o = owner_[c];
-    return o >= 0 && alive_[static_cast<size_t>(o)] ? o : -1;
-  };
-  auto take = [&](std::deque<size_t>::iterator it) {
-    *cell = *it;
-    queue_.erase(it);
-    return true;
+    return o >= 0 && alive_[static_cast<size_t>(o)] && !refused_[c][static_cast<size_t>(o)] ? o : -1;
   };
   // Its own, in queue order (heaviest first); then anyone's.
   for (int want : {me, -1}) {
     for (auto it = queue_.begin(); it != queue_.end(); ++it) {
-      if (!refused_[*it][s] && owner(*it) == want) return take(it);
+      if (!refused_[*it][s] && owner(*it) == want) return it;
     }
   }
-  // A steal: the lightest queued cell of the server with the most left.
+  // A steal from the server with the most left.
   std::vector<size_t> left(nservers_, 0);
   for (size_t c : queue_) {
     if (!refused_[c][s] && owner(c) >= 0) ++left[static_cast<size_t>(owner(c))];
   }
   const auto most = std::max_element(left.begin(), left.end());
-  if (most == left.end() || *most == 0) return false;
+  if (most == left.end() || *most == 0) return queue_.end();
   const int victim = static_cast<int>(most - left.begin());
-  if (!place_.empty()) {
-    auto best = queue_.end();
+  auto best = queue_.end();
+  if (!place_.empty() || !affinity_.empty()) {
+    // What the thief has read before, then nearest its own cells (see the header).
+    float best_a = 0;
     double best_d = 0;
     for (auto it = queue_.begin(); it != queue_.end(); ++it) {
       if (refused_[*it][s] || owner(*it) != victim) continue;
-      const double d = std::abs(place_[*it] - home_[s]);
-      if (best == queue_.end() || d < best_d) best = it, best_d = d;
+      const float a = affinity_.empty() ? 0.0f : affinity_[*it][s];
+      const double d = place_.empty() ? 0.0 : std::abs(place_[*it] - home_[s]);
+      if (best == queue_.end() || a > best_a || (a == best_a && d < best_d)) best = it, best_a = a, best_d = d;
     }
-    if (best != queue_.end()) {
-      ++stolen_;
-      return take(best);
-    }
-    return false;
-  }
-  for (auto it = queue_.end(); it != queue_.begin();) {
-    --it;
-    if (!refused_[*it][s] && owner(*it) == victim) {
-      ++stolen_;
-      return take(it);
+  } else {
+    // The lightest: the last queued.
+    for (auto it = queue_.end(); it != queue_.begin();) {
+      --it;
+      if (!refused_[*it][s] && owner(*it) == victim) {
+        best = it;
+        break;
+      }
     }
   }
-  return false;
+  *steal = best != queue_.end();
+  return best;
+}
+
+bool CellScheduler::TryTake(size_t s, size_t* cell) {
+  std::lock_guard<std::mutex> lock(mu_);
+  bool steal = false;
+  const auto it = Pick(s, &steal);
+  if (it == queue_.end()) return false;
+  *cell = *it;
+  queue_.erase(it);
+  if (steal) ++stolen_;
+  return true;
 }
 
 size_t CellScheduler::stolen() const {
@@ -112,12 +127,12 @@ size_t CellScheduler::stolen() const {
 
 bool CellScheduler::WaitForWork(size_t s) {
   std::unique_lock<std::mutex> lock(mu_);
+  // (A cell it may take: what TryTake would give, so that it does not spin on cells it may not
+  // steal; the queue changes only under notifications.)
   cv_.wait(lock, [&] {
     if (done_count_ == names_.size() || live_ == 0 || !abort_reason_.empty()) return true;
-    for (size_t c : queue_) {
-      if (!refused_[c][s]) return true;
-    }
-    return false;
+    bool steal = false;
+    return Pick(s, &steal) != queue_.end();
   });
   return !(done_count_ == names_.size() || !abort_reason_.empty());
 }

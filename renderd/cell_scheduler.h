@@ -11,7 +11,10 @@
 // cell's place (its row in the image), the steal is instead the victim's queued cell nearest to
 // the thief's own cells (the mean place of those it owns): the cells at the border between two
 // servers' parts need much the same volume blocks from both, so what a steal makes the thief
-// fetch or prepare stays small, and the border moves by a cell at a time. A cell that
+// fetch or prepare stays small, and the border moves by a cell at a time. Given each cell's
+// affinity to each server (the part of its blocks the server has read before), a steal takes the
+// victim's queued cell the thief has most of, the nearest of those. A thief always steals when it
+// can: the victim may be slow, or silent until its timeout. A cell that
 // fails on one server (ERROR) goes to the back of the queue for the others; a server that drops
 // out puts its unfinished cells back at the front, owned by nobody. The frame is over when every cell is done, when no server is left, or when a queued cell
 // has been refused by every server still there (the frame then fails naming the cell and why).
@@ -36,7 +39,8 @@ class CellScheduler {
   // `names` are the cells' names for messages ("cell 64x64+0+128"), in queue order; `owner`
   // (empty, or one per cell) each cell's preferred server, -1 for none.
   CellScheduler(std::vector<std::string> names, size_t servers, std::function<void()> on_over,
-                std::vector<int> owner = {}, std::vector<double> place = {});
+                std::vector<int> owner = {}, std::vector<double> place = {},
+                std::vector<std::vector<float>> affinity = {});
 
   // Server `s` takes a queued cell it has not refused (its own first, then nobody's, then a
   // steal; see above): false when there is none now or the frame has failed.
@@ -69,6 +73,8 @@ class CellScheduler {
 
  private:
   void CheckEnd();  // under mu_: is the frame over? (wakes everyone either way)
+  // Under mu_: the queued cell TryTake(s) gives (*steal: taken from another's), or end().
+  std::deque<size_t>::iterator Pick(size_t s, bool* steal);
 
   std::vector<std::string> names_;
   size_t nservers_;
@@ -84,6 +90,7 @@ class CellScheduler {
   std::vector<int> owner_;  // per cell, -1: anyone's
   std::vector<double> place_;  // per cell, or empty
   std::vector<double> home_;   // per server: the mean place of the cells it owns (with place_)
+  std::vector<std::vector<float>> affinity_;  // [cell][server], or empty
   size_t done_count_ = 0, live_ = 0, threads_done_ = 0, requeued_ = 0, stolen_ = 0;
   std::string abort_reason_;
   bool over_signalled_ = false;

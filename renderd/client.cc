@@ -92,6 +92,9 @@ struct Coordinator::Impl {
     bool mapped = false;              // it answered SOURCE_QUERY: it holds the whole volume from the file
     bool old = false;                 // it does not know SOURCE_QUERY (an older renderd)
     uint32_t next_id = 1;
+    // Per block of `index`: a cell it cast read it (what it has prepared for: records by brick,
+    // file pages), for steals. Touched by its own thread during a frame.
+    std::vector<uint8_t> rendered;
   };
   DistributedOptions options;
   std::vector<Server> servers;
@@ -117,6 +120,8 @@ struct Coordinator::Impl {
   void NoteCosts(const std::vector<Rect>& work, const std::vector<double>& seconds, const std::vector<char>& done,
                  int width, int height);
   double CostOf(const Rect& r) const;
+  // Per cell and server, the part of the cell's blocks that cells the server cast have read.
+  std::vector<std::vector<float>> Affinity(const std::vector<std::vector<size_t>>& blocks) const;
   // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc).
   std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
                           const std::vector<std::vector<size_t>>& blocks, int width, int height) const;
@@ -388,6 +393,12 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
     return bad("result with " + std::to_string(res.more.size() + 1) + " views for a request of " +
                std::to_string(f.assemblers.size()));
   }
+  if (sent.cell < f.blocks.size()) {  // (cache mode: blocks per cell)
+    if (sv.rendered.size() != index.hashes.size()) sv.rendered.assign(index.hashes.size(), 0);
+    for (size_t b : f.blocks[sent.cell]) {
+      if (b < sv.rendered.size()) sv.rendered[b] = 1;
+    }
+  }
   std::lock_guard<std::mutex> lock(f.mu);
   f.stats->bytes_received += reply.size() + 4;
   if (f.sched.Finish(sent.cell, si)) {
@@ -512,20 +523,28 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
     before += cost[i];
   }
   if (blocks.empty()) return owner;
-  // The band's server unless another holds more: servers that hold everything (a file each
-  // reads for itself) keep to their bands.
+  // The band's server unless another holds more of the cell's blocks' bytes, or (servers that
+  // hold everything: a file each reads for itself) has read more of them for its cells before
+  // (what it has prepared: records by brick). So a part stays where it was prepared, and moves
+  // where steals take it.
   for (size_t i = 0; i < work.size(); ++i) {
     const int band = owner[i];
     uint64_t band_held = 0, best = 0;
+    size_t band_read = 0, best_read = 0;
+    int by_read = band;
     for (size_t s = 0; s < n; ++s) {
       uint64_t held = 0;
+      size_t read = 0;
+      const std::vector<uint8_t>& r = servers[s].rendered;
       for (size_t b : blocks[i]) {
         if (servers[s].held.Contains(index.hashes[b])) held += BlockBytes(b);
+        if (b < r.size() && r[b]) ++read;
       }
-      if (static_cast<int>(s) == band) band_held = held;
+      if (static_cast<int>(s) == band) band_held = held, band_read = read;
       if (held > best) best = held, owner[i] = static_cast<int>(s);
+      if (read > best_read) best_read = read, by_read = static_cast<int>(s);
     }
-    if (band_held == best) owner[i] = band;
+    if (band_held == best) owner[i] = band_read == best_read ? band : by_read;
   }
   return owner;
 }
@@ -546,6 +565,20 @@ void Coordinator::Impl::NoteCosts(const std::vector<Rect>& work, const std::vect
         if (x1 > x0 && y1 > y0) cost_tiles[static_cast<size_t>(ty) * tw + tx] += density * (x1 - x0) * (y1 - y0);
       }
   }
+}
+
+std::vector<std::vector<float>> Coordinator::Impl::Affinity(const std::vector<std::vector<size_t>>& blocks) const {
+  std::vector<std::vector<float>> a(blocks.size(), std::vector<float>(servers.size(), 0.0f));
+  for (size_t s = 0; s < servers.size(); ++s) {
+    const std::vector<uint8_t>& r = servers[s].rendered;
+    if (r.size() != index.hashes.size()) continue;
+    for (size_t i = 0; i < blocks.size(); ++i) {
+      size_t n = 0;
+      for (size_t b : blocks[i]) n += b < r.size() && r[b];
+      a[i][s] = blocks[i].empty() ? 0.0f : static_cast<float>(n) / static_cast<float>(blocks[i].size());
+    }
+  }
+  return a;
 }
 
 double Coordinator::Impl::CostOf(const Rect& r) const {
@@ -602,6 +635,7 @@ void Coordinator::Impl::UseVolume(std::shared_ptr<const Volume> volume_ptr) {
     im.voxels = ViewOf(*im.volume);
     im.index = BlockIndex();
     im.index_cached = false;
+    for (auto& sv : im.servers) sv.rendered.clear();
   }
 }
 
@@ -648,6 +682,7 @@ Status Coordinator::Impl::UseMapped(std::shared_ptr<const MappedVolume> mapped) 
     im.source.offset = mapped->layout().offset;
     im.source.big_endian = mapped->layout().big_endian ? 1 : 0;
     im.mapped = std::move(mapped);
+    for (auto& sv : im.servers) sv.rendered.clear();
     // Its blocks' hashes, kept between runs (renderd/index_cache.h).
     const auto t0 = std::chrono::steady_clock::now();
     im.index = MappedBlockIndex(*im.mapped, kBlockSide, HardwareThreads(), &im.index_cached);
@@ -712,7 +747,7 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
         if (::write(im.wake_fd, &one, sizeof one) < 0) {
         }
       },
-      im.Owners(work, footprints, blocks, settings.width, settings.height), Places(work));
+      im.Owners(work, footprints, blocks, settings.width, settings.height), Places(work), im.Affinity(blocks));
   Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds};
 
   std::vector<std::thread> threads;

@@ -455,14 +455,7 @@ VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::sha
   for (size_t p = 0; p < n; ++p) slot->where.emplace(q.hashes[p], p);
   slot->block_grid = std::move(built);
   slot->gradients = GradientVolume::Direct(slot->brick());
-  if (type != ScalarType::kF32 && !slot->block_grid->min.empty()) {
-    // int16 records when every value and difference fits (the grid's extremes are the voxels').
-    const float lo = *std::min_element(slot->block_grid->min.begin(), slot->block_grid->min.end());
-    const float hi = *std::max_element(slot->block_grid->max.begin(), slot->block_grid->max.end());
-    const bool compact = lo >= -32768 && hi <= 32767 && hi - lo <= 32767;
-    Dims d = {q.dims[0], q.dims[1], q.dims[2]};
-    slot->bricked = GradientVolume::Bricked(std::make_shared<BrickedRecords>(d, compact, capacity_));
-  }
+  slot->bricked = GradientVolume::BrickedFor(slot->brick(), *slot->block_grid, capacity_);
   slot->last_use = ++clock_;
   used_ += bytes;
   slots_.push_back(std::move(slot));

@@ -68,6 +68,46 @@ TEST_CASE("CellScheduler gives each server its own cells first, then steals the 
   CHECK(s.done_count() == 6);
 }
 
+TEST_CASE("CellScheduler steals at the border: what the thief has read before, then nearest its own cells",
+          "[scheduler]") {
+  // Eight cells in rows 0..7 (their places); 0-3 are server 0's, 4-7 server 1's.
+  const std::vector<int> owner = {0, 0, 0, 0, 1, 1, 1, 1};
+  const std::vector<double> place = {0, 1, 2, 3, 4, 5, 6, 7};
+  size_t c;
+  SECTION("by place: server 0, done with its own, takes row 4, the next to its rows, not the lightest (7)") {
+    CellScheduler s(Names(8), 2, nullptr, owner, place);
+    for (int i = 0; i < 4; ++i) REQUIRE(s.TryTake(0, &c));
+    REQUIRE(s.TryTake(0, &c));
+    CHECK(c == 4);
+    REQUIRE(s.TryTake(0, &c));
+    CHECK(c == 5);
+    CHECK(s.stolen() == 2);
+    REQUIRE(s.TryTake(1, &c));
+    CHECK(c == 6);  // the owner keeps its own order
+  }
+  SECTION("by affinity first: server 0 has read cell 6's blocks before") {
+    std::vector<std::vector<float>> affinity(8, std::vector<float>(2, 0.0f));
+    affinity[6][0] = 0.9f;
+    affinity[5][0] = 0.2f;
+    CellScheduler s(Names(8), 2, nullptr, owner, place, affinity);
+    for (int i = 0; i < 4; ++i) REQUIRE(s.TryTake(0, &c));
+    REQUIRE(s.TryTake(0, &c));
+    CHECK(c == 6);
+    REQUIRE(s.TryTake(0, &c));
+    CHECK(c == 5);  // the most read before
+    REQUIRE(s.TryTake(0, &c));
+    CHECK(c == 4);  // none read before: the nearest
+    REQUIRE(s.TryTake(1, &c));
+    CHECK(c == 7);
+  }
+  SECTION("places or affinities of the wrong length are ignored: the lightest, as without") {
+    CellScheduler s(Names(8), 2, nullptr, owner, {1, 2}, {{0.5f}});
+    for (int i = 0; i < 4; ++i) REQUIRE(s.TryTake(0, &c));
+    REQUIRE(s.TryTake(0, &c));
+    CHECK(c == 7);
+  }
+}
+
 TEST_CASE("CellScheduler: a failed server's cells, and a dead owner's, go to anyone", "[scheduler]") {
   CellScheduler s(Names(4), 2, nullptr, {0, 0, 0, 0});
   size_t a, b;

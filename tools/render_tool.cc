@@ -291,9 +291,9 @@ int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings set
   auto grid = BlockGrid::Build(brick, threads);
   const auto t_gradients = std::chrono::steady_clock::now();
   const double grid_s = std::chrono::duration<double>(t_gradients - t_grid).count();
-  // The trilinear caster's voxels with their central differences: once for every frame.
-  std::shared_ptr<const GradientVolume> gradients;
-  if (settings.sampler == Sampler::kTrilinear) gradients = GradientVolume::Build(brick, threads);
+  // The trilinear caster's voxels with their central differences, once for every frame: by brick,
+  // near what the transfer function shows, when that costs less than for every voxel.
+  std::shared_ptr<const GradientVolume> gradients = GradientVolume::ForLocal(brick, grid, settings, threads);
   const double gradients_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_gradients).count();
   double classify_s = 0;
   const Rect whole{0, 0, settings.width, settings.height};
@@ -306,6 +306,11 @@ int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings set
     const auto t0 = std::chrono::steady_clock::now();
     auto renderer = Renderer::Create(brick, settings, grid, previous.get(), gradients);
     if (!renderer.ok()) return Fail("render", renderer.status());
+    if (!renderer.value()->PrepareRecords({}, {}, threads)) {  // (no room left: every voxel's)
+      gradients = GradientVolume::Build(brick, threads);
+      renderer = Renderer::Create(brick, settings, grid, previous.get(), gradients);
+      if (!renderer.ok()) return Fail("render", renderer.status());
+    }
     classify_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     // Progress on a terminal only: tiles done / total, at most ~20 updates a second.
     Renderer::Progress progress;
@@ -342,8 +347,8 @@ int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings set
   }
   if (args.has("stats")) {
     const double secs = total.seconds;
-    std::printf("load %.3f s, block grid %.3f s, gradients %.3f s (%.0f MB)\n", load_s, grid_s, gradients_s,
-                gradients ? gradients->bytes() / 1e6 : 0.0);
+    std::printf("load %.3f s, block grid %.3f s, gradients %.3f s (%.0f MB%s)\n", load_s, grid_s, gradients_s,
+                gradients ? gradients->bytes() / 1e6 : 0.0, gradients && gradients->bricked() ? ", by brick" : "");
     std::printf("rays %llu  samples %llu  skipped %llu  terminated %llu  time %.3f s  (%.1f Msamples/s)\n",
                 static_cast<unsigned long long>(total.rays), static_cast<unsigned long long>(total.samples),
                 static_cast<unsigned long long>(total.skipped), static_cast<unsigned long long>(total.terminated),

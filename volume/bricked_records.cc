@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <type_traits>
 
+#include "base/parallel.h"
 #include "volume/render.h"
 
 namespace shastra {
@@ -22,6 +23,22 @@ void FillBrick(const Brick& b, int64_t kx, int64_t ky, int64_t kz, S* out) {
   const T* d = static_cast<const T*>(b.data);
   const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
   using Diff = std::conditional_t<std::is_floating_point_v<T>, float, int32_t>;
+  if (kx * kS >= 1 && ky * kS >= 1 && kz * kS >= 1 && kx * kS + kR < nx && ky * kS + kR < ny && kz * kS + kR < nz) {
+    // Inside, neighbours and all: no clamps (the same values).
+    const int64_t sy = nx, sz = nx * ny;
+    for (int k = 0; k < kR; ++k)
+      for (int j = 0; j < kR; ++j) {
+        const T* p = d + (kz * kS + k) * sz + (ky * kS + j) * sy + kx * kS;
+        S* q = out + 4 * ((k * kR + j) * kR);
+        for (int i = 0; i < kR; ++i, q += 4) {
+          q[0] = static_cast<S>(p[i]);
+          q[1] = static_cast<S>(static_cast<Diff>(p[i + 1]) - static_cast<Diff>(p[i - 1]));
+          q[2] = static_cast<S>(static_cast<Diff>(p[i + sy]) - static_cast<Diff>(p[i - sy]));
+          q[3] = static_cast<S>(static_cast<Diff>(p[i + sz]) - static_cast<Diff>(p[i - sz]));
+        }
+      }
+    return;
+  }
   int64_t xs[kR], xm[kR], xp[kR];
   for (int i = 0; i < kR; ++i) {
     xs[i] = std::min(kx * kS + i, nx - 1);
@@ -97,18 +114,41 @@ int32_t BrickedRecords::Allocate() {
   return at;
 }
 
-bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every) {
+bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every,
+                          int threads) {
   std::lock_guard<std::mutex> lock(mu_);
-  int since = 0;
-  for (size_t b : wanted) {
-    if (b >= table_.size() || table_[b] != kNone) continue;
-    const int32_t at = Allocate();
-    if (at < 0) return false;
+  auto fill = [&](size_t b, int32_t at) {
     const int64_t kx = static_cast<int64_t>(b) % bricks_[0];
     const int64_t ky = static_cast<int64_t>(b) / bricks_[0] % bricks_[1];
     const int64_t kz = static_cast<int64_t>(b) / (bricks_[0] * bricks_[1]);
     if (compact_) FillAnyBrick(voxels, kx, ky, kz, reinterpret_cast<int16_t*>(pool_ + at));
     else FillAnyBrick(voxels, kx, ky, kz, reinterpret_cast<float*>(pool_ + at));
+  };
+  if (threads > 1) {
+    // Places first, then the fills side by side, then the table entries.
+    std::vector<std::pair<size_t, int32_t>> todo;
+    bool room = true;
+    for (size_t b : wanted) {
+      if (b >= table_.size() || table_[b] != kNone) continue;
+      const int32_t at = Allocate();
+      if (at < 0) {
+        room = false;
+        break;
+      }
+      todo.emplace_back(b, at);
+    }
+    ParallelFor(threads, static_cast<int64_t>(todo.size()),
+                [&](int64_t i) { fill(todo[static_cast<size_t>(i)].first, todo[static_cast<size_t>(i)].second); });
+    for (const auto& [b, at] : todo) __atomic_store_n(&table_[b], at, __ATOMIC_RELEASE);
+    made_ += todo.size();
+    return room;
+  }
+  int since = 0;
+  for (size_t b : wanted) {
+    if (b >= table_.size() || table_[b] != kNone) continue;
+    const int32_t at = Allocate();
+    if (at < 0) return false;
+    fill(b, at);
     __atomic_store_n(&table_[b], at, __ATOMIC_RELEASE);
     ++made_;
     if (++since == 64) {

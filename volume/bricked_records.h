@@ -57,7 +57,9 @@ class BrickedRecords {
   // whole volume: dims as this store's, offset 0). False when the pool is full before all are
   // made (those made stay). `every` is called after each 64 bricks made (a server gives back the
   // file pages read so far); may be empty.
-  bool Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every = {});
+  // With threads > 1 the bricks are filled in parallel (and `every` is not called).
+  bool Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every = {},
+            int threads = 1);
   // A brick of records all equal to (value, 0, 0, 0), made once per value: where a renderer reads
   // a brick nobody made (a sample that its classification leaves transparent), what it reads
   // instead. -1 when the pool is full.

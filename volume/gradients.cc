@@ -158,6 +158,33 @@ std::shared_ptr<GradientVolume> GradientVolume::Bricked(std::shared_ptr<BrickedR
   return g;
 }
 
+size_t GradientVolume::bytes() const {
+  if (bricked_) return static_cast<size_t>(bricked_->bytes());
+  return s16_.size() * sizeof(int16_t) + f32_.size() * sizeof(float);
+}
+
+std::shared_ptr<GradientVolume> GradientVolume::BrickedFor(const Brick& b, const BlockGrid& grid, uint64_t max_bytes) {
+  if (b.type == ScalarType::kF32 || grid.min.empty()) return nullptr;
+  const float lo = *std::min_element(grid.min.begin(), grid.min.end());
+  const float hi = *std::max_element(grid.max.begin(), grid.max.end());
+  return Bricked(std::make_shared<BrickedRecords>(b.dims, FitsInt16(lo, hi), max_bytes));
+}
+
+std::shared_ptr<const GradientVolume> GradientVolume::ForLocal(const Brick& b, std::shared_ptr<const BlockGrid> grid,
+                                                               const RenderSettings& settings, int threads) {
+  if (settings.sampler != Sampler::kTrilinear) return nullptr;
+  if (settings.empty_space_skipping && b.offset == Dims{0, 0, 0} && b.dims == b.full_dims && grid) {
+    // At most what the flat records would take (8 or 16 bytes a voxel).
+    const uint64_t voxels = static_cast<uint64_t>(b.dims[0] * b.dims[1] * b.dims[2]);
+    auto bricked = BrickedFor(b, *grid, voxels * 8);
+    if (bricked) {
+      auto r = Renderer::Create(b, settings, grid, nullptr, bricked);
+      if (r.ok() && r.value()->PrepareRecords({}, {}, threads)) return bricked;
+    }
+  }
+  return Build(b, threads);
+}
+
 std::shared_ptr<GradientVolume> GradientVolume::Direct(const Brick& b) {
   auto g = std::make_shared<GradientVolume>();
   g->dims_ = b.dims;

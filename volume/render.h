@@ -363,13 +363,22 @@ class GradientVolume {
   // (Renderer::PrepareRecords): only for a renderer of the whole volume with empty-space
   // skipping, which reads only the bricks near its non-empty blocks.
   static std::shared_ptr<GradientVolume> Bricked(std::shared_ptr<BrickedRecords> store);
+  // Records by brick for the whole volume `brick` of integer voxels (int16 when the grid's
+  // extremes let Build's be), in a store of up to `max_bytes`; null for float voxels.
+  static std::shared_ptr<GradientVolume> BrickedFor(const Brick& brick, const BlockGrid& grid, uint64_t max_bytes);
+  // What a local render of the whole volume `brick` casts from: records by brick, made for
+  // `settings` now on `threads` threads, when its voxels are integers, empty-space skipping is on
+  // and they cost less than the flat records; else the flat records (Build). Renderers of later
+  // frames with other settings must still call Renderer::PrepareRecords.
+  static std::shared_ptr<const GradientVolume> ForLocal(const Brick& brick, std::shared_ptr<const BlockGrid> grid,
+                                                        const RenderSettings& settings, int threads);
   const Dims& dims() const { return dims_; }
   bool direct() const { return direct_; }
   BrickedRecords* bricked() const { return bricked_.get(); }
   bool compact() const { return compact_; }
   const int16_t* records16() const { return s16_.data(); }  // 4 per voxel, x fastest, when compact()
   const float* records32() const { return f32_.data(); }    // 4 per voxel otherwise
-  size_t bytes() const { return s16_.size() * sizeof(int16_t) + f32_.size() * sizeof(float); }
+  size_t bytes() const;  // the records' (by brick: those made so far)
 
  private:
   // Zeros without a pass over them (hundreds of MB): pages are resident only where written.
@@ -437,7 +446,8 @@ class Renderer {
   // `every` as BrickedRecords::Make. False when the store has no room for them: this renderer
   // must then not cast (cast with one made with GradientVolume::Direct instead). True at once
   // for other records. Thread-safe.
-  bool PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every = {}) const;
+  bool PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every = {},
+                      int threads = 1) const;
 
  private:
   struct Impl;

@@ -964,7 +964,8 @@ Renderer::Renderer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Renderer::~Renderer() = default;
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
 
-bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every) const {
+bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every,
+                              int threads) const {
   const Impl& m = *impl_;
   BrickedRecords* store = m.gradients ? m.gradients->bricked() : nullptr;
   if (!store) return true;
@@ -995,7 +996,7 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
   if (wanted.empty()) return true;
   std::sort(wanted.begin(), wanted.end());
   wanted.erase(std::unique(wanted.begin(), wanted.end()), wanted.end());
-  return store->Make(m.brick, wanted, every);
+  return store->Make(m.brick, wanted, every, threads);
 }
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const RenderSettings& settings,
