@@ -7,6 +7,7 @@
 #include <type_traits>
 
 #include "base/parallel.h"
+#include "volume/record_fill_inl.h"
 #include "volume/render.h"
 
 namespace shastra {
@@ -22,7 +23,6 @@ template <typename T, typename S>
 void FillBrick(const Brick& b, int64_t kx, int64_t ky, int64_t kz, S* out) {
   const T* d = static_cast<const T*>(b.data);
   const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
-  using Diff = std::conditional_t<std::is_floating_point_v<T>, float, int32_t>;
   if (kx * kS >= 1 && ky * kS >= 1 && kz * kS >= 1 && kx * kS + kR < nx && ky * kS + kR < ny && kz * kS + kR < nz) {
     // Inside, neighbours and all: no clamps (the same values).
     const int64_t sy = nx, sz = nx * ny;
@@ -30,12 +30,7 @@ void FillBrick(const Brick& b, int64_t kx, int64_t ky, int64_t kz, S* out) {
       for (int j = 0; j < kR; ++j) {
         const T* p = d + (kz * kS + k) * sz + (ky * kS + j) * sy + kx * kS;
         S* q = out + 4 * ((k * kR + j) * kR);
-        for (int i = 0; i < kR; ++i, q += 4) {
-          q[0] = static_cast<S>(p[i]);
-          q[1] = static_cast<S>(static_cast<Diff>(p[i + 1]) - static_cast<Diff>(p[i - 1]));
-          q[2] = static_cast<S>(static_cast<Diff>(p[i + sy]) - static_cast<Diff>(p[i - sy]));
-          q[3] = static_cast<S>(static_cast<Diff>(p[i + sz]) - static_cast<Diff>(p[i - sz]));
-        }
+        for (int i = 0; i < kR; ++i, q += 4) PutRecord(q, p, i, i - 1, i + 1, p - sy, p + sy, p - sz, p + sz);
       }
     return;
   }
@@ -56,13 +51,7 @@ void FillBrick(const Brick& b, int64_t kx, int64_t ky, int64_t kz, S* out) {
       const T* row_zm = d + (zm * ny + y) * nx;
       const T* row_zp = d + (zp * ny + y) * nx;
       S* q = out + 4 * ((k * kR + j) * kR);
-      for (int i = 0; i < kR; ++i, q += 4) {
-        const int64_t x = xs[i];
-        q[0] = static_cast<S>(row[x]);
-        q[1] = static_cast<S>(static_cast<Diff>(row[xp[i]]) - static_cast<Diff>(row[xm[i]]));
-        q[2] = static_cast<S>(static_cast<Diff>(row_yp[x]) - static_cast<Diff>(row_ym[x]));
-        q[3] = static_cast<S>(static_cast<Diff>(row_zp[x]) - static_cast<Diff>(row_zm[x]));
-      }
+      for (int i = 0; i < kR; ++i, q += 4) PutRecord(q, row, xs[i], xm[i], xp[i], row_ym, row_yp, row_zm, row_zp);
     }
   }
 }

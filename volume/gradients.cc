@@ -7,6 +7,7 @@
 
 #include "base/parallel.h"
 #include "volume/bricked_records.h"
+#include "volume/record_fill_inl.h"
 #include "volume/render.h"
 
 namespace shastra {
@@ -37,7 +38,6 @@ template <typename T, typename S>
 void FillRecords(const Brick& b, S* out, const Dims& lo, const Dims& hi) {
   const T* d = static_cast<const T*>(b.data);
   const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
-  using Diff = std::conditional_t<std::is_floating_point_v<T>, float, int32_t>;
   for (int64_t z = lo[2]; z < hi[2]; ++z) {
     const int64_t zm = std::max<int64_t>(z - 1, 0), zp = std::min(z + 1, nz - 1);
     for (int64_t y = lo[1]; y < hi[1]; ++y) {
@@ -48,13 +48,7 @@ void FillRecords(const Brick& b, S* out, const Dims& lo, const Dims& hi) {
       const T* row_zm = d + (zm * ny + y) * nx;
       const T* row_zp = d + (zp * ny + y) * nx;
       S* const r = out + 4 * ((z * ny + y) * nx);
-      auto put = [&](int64_t x, int64_t xm, int64_t xp) {
-        S* q = r + 4 * x;
-        q[0] = static_cast<S>(row[x]);
-        q[1] = static_cast<S>(static_cast<Diff>(row[xp]) - static_cast<Diff>(row[xm]));
-        q[2] = static_cast<S>(static_cast<Diff>(row_yp[x]) - static_cast<Diff>(row_ym[x]));
-        q[3] = static_cast<S>(static_cast<Diff>(row_zp[x]) - static_cast<Diff>(row_zm[x]));
-      };
+      auto put = [&](int64_t x, int64_t xm, int64_t xp) { PutRecord(r + 4 * x, row, x, xm, xp, row_ym, row_yp, row_zm, row_zp); };
       // The faces clamp their neighbour; the run between them needs no clamps.
       int64_t x = lo[0];
       const int64_t inner_end = std::min(hi[0], nx - 1);

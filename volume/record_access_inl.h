@@ -121,6 +121,22 @@ SHASTRA_INLINE F4 Interpolate(F4 f, F4 c000, F4 c100, F4 c010, F4 c110, F4 c001,
   return c0 + vz * (c1 - c0);
 }
 
+// The trilinear sample of the records whose corner (x0, y0, z0) is at q, rows sy and slices sz
+// (elements) apart, at the fractions f: the two corners of each of four rows, interpolated, and
+// the int16 records' scale taken back out.
+template <typename S>
+SHASTRA_INLINE F4 SampleRows(const S* q, int64_t sy, int64_t sz, F4 f) {
+  F4 c000, c100, c010, c110, c001, c101, c011, c111;
+  LoadPair(q, &c000, &c100);
+  LoadPair(q + sy, &c010, &c110);
+  q += sz;
+  LoadPair(q, &c001, &c101);
+  LoadPair(q + sy, &c011, &c111);
+  const F4 c = Interpolate(f, c000, c100, c010, c110, c001, c101, c011, c111);
+  if constexpr (std::is_same_v<S, int16_t>) return c * (1.0f / kRecordScale<S>);
+  else return c;
+}
+
 // Trilinear samples of a GradientVolume at full-volume positions (x, y, z, 0) (clamp to edge),
 // four lanes at once. The common case, all eight corners inside the brick, takes one branch and
 // no clamps. Lane for lane the scalar arithmetic: x, then y, then z.
@@ -139,27 +155,18 @@ struct RecordAccess {
     const F4 f = p - __builtin_convertvector(i, F4);
     const I4 local = i - off;
     const int x0 = local[0], y0 = local[1], z0 = local[2];
-    F4 c000, c100, c010, c110, c001, c101, c011, c111;
     const I4 zero = {0, 0, 0, 0};
-    if (All3((local >= zero) & (local < last))) {
-      const S* q = data + z0 * sz + y0 * sy + 4 * x0;
-      LoadPair(q, &c000, &c100);
-      LoadPair(q + sy, &c010, &c110);
-      q += sz;
-      LoadPair(q, &c001, &c101);
-      LoadPair(q + sy, &c011, &c111);
-    } else {
-      const int64_t cx = std::clamp(x0, 0, bdim[0] - 1), cy = std::clamp(y0, 0, bdim[1] - 1),
-                    cz = std::clamp(z0, 0, bdim[2] - 1);
-      const int64_t x1 = std::min<int64_t>(cx + 1, bdim[0] - 1), y1 = std::min<int64_t>(cy + 1, bdim[1] - 1),
-                    z1 = std::min<int64_t>(cz + 1, bdim[2] - 1);
-      const S* p0 = data + cz * sz;
-      const S* p1 = data + z1 * sz;
-      c000 = LoadRecord(p0 + cy * sy + 4 * cx), c100 = LoadRecord(p0 + cy * sy + 4 * x1);
-      c010 = LoadRecord(p0 + y1 * sy + 4 * cx), c110 = LoadRecord(p0 + y1 * sy + 4 * x1);
-      c001 = LoadRecord(p1 + cy * sy + 4 * cx), c101 = LoadRecord(p1 + cy * sy + 4 * x1);
-      c011 = LoadRecord(p1 + y1 * sy + 4 * cx), c111 = LoadRecord(p1 + y1 * sy + 4 * x1);
-    }
+    if (All3((local >= zero) & (local < last))) return SampleRows(data + z0 * sz + y0 * sy + 4 * x0, sy, sz, f);
+    const int64_t cx = std::clamp(x0, 0, bdim[0] - 1), cy = std::clamp(y0, 0, bdim[1] - 1),
+                  cz = std::clamp(z0, 0, bdim[2] - 1);
+    const int64_t x1 = std::min<int64_t>(cx + 1, bdim[0] - 1), y1 = std::min<int64_t>(cy + 1, bdim[1] - 1),
+                  z1 = std::min<int64_t>(cz + 1, bdim[2] - 1);
+    const S* p0 = data + cz * sz;
+    const S* p1 = data + z1 * sz;
+    const F4 c000 = LoadRecord(p0 + cy * sy + 4 * cx), c100 = LoadRecord(p0 + cy * sy + 4 * x1);
+    const F4 c010 = LoadRecord(p0 + y1 * sy + 4 * cx), c110 = LoadRecord(p0 + y1 * sy + 4 * x1);
+    const F4 c001 = LoadRecord(p1 + cy * sy + 4 * cx), c101 = LoadRecord(p1 + cy * sy + 4 * x1);
+    const F4 c011 = LoadRecord(p1 + y1 * sy + 4 * cx), c111 = LoadRecord(p1 + y1 * sy + 4 * x1);
     const F4 c = Interpolate(f, c000, c100, c010, c110, c001, c101, c011, c111);
     if constexpr (std::is_same_v<S, int16_t>) return c * (1.0f / kRecordScale<S>);
     else return c;
@@ -205,15 +212,7 @@ struct BrickedAccess {
     const int32_t o = __atomic_load_n(at + b, __ATOMIC_RELAXED);
     const S* q = reinterpret_cast<const S*>(pool + (o < 0 ? clear : o)) +
                  (((z0 & 7) * 81 + (y0 & 7) * 9 + (x0 & 7)) * 4);
-    F4 c000, c100, c010, c110, c001, c101, c011, c111;
-    LoadPair(q, &c000, &c100);
-    LoadPair(q + kSy, &c010, &c110);
-    q += kSz;
-    LoadPair(q, &c001, &c101);
-    LoadPair(q + kSy, &c011, &c111);
-    const F4 c = Interpolate(f, c000, c100, c010, c110, c001, c101, c011, c111);
-    if constexpr (std::is_same_v<S, int16_t>) return c * (1.0f / kRecordScale<S>);
-    else return c;
+    return SampleRows(q, kSy, kSz, f);
   }
 };
 
