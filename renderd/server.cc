@@ -901,7 +901,9 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
     if (!renderer.ok()) return renderer.status();
     if (by_brick) {
       const uint64_t made = p.slot->bricked->bricked()->made();
-      const bool room = renderer.value()->PrepareRecords(BlockBoxes(m), [&] { TrimFilePages(*p.slot, 32u << 20); });
+      const Rect rays{m.x, m.y, m.w, m.h};
+      const bool room =
+          renderer.value()->PrepareRecords(BlockBoxes(m), [&] { TrimFilePages(*p.slot, 32u << 20); }, 1, &rays);
       if (p.slot->file && p.slot->bricked->bricked()->made() != made) TrimFilePages(*p.slot, 1);
       if (!room) {
         renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), p.gradients);

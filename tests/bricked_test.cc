@@ -186,6 +186,34 @@ TEST_CASE("Records by brick: u8, float records (u16 beyond int16) and data on ev
   }
 }
 
+TEST_CASE("Records by brick: a cell makes only the bricks its rays reach, and casts the same pixels", "[render][bricked]") {
+  const Volume& v = Phantom();
+  const Brick brick = WholeBrick(v);
+  auto grid = BlockGrid::Build(brick, 1);
+  auto flat = GradientVolume::Build(brick, 1);
+  for (const auto& [az, el] : std::vector<std::pair<double, double>>{{30, 20}, {150, -40}}) {
+    RenderSettings s = Scene(v, "ct-skin", az, el);
+    s.camera.projection = el < 0 ? Projection::kOrthographic : Projection::kPerspective;
+    auto whole_store = StoreFor(v, flat->compact());
+    auto whole = Renderer::Create(brick, s, grid, nullptr, GradientVolume::Bricked(whole_store));
+    REQUIRE(whole.ok());
+    REQUIRE(whole.value()->PrepareRecords({}));
+    auto a = Renderer::Create(brick, s, grid, nullptr, flat);
+    REQUIRE(a.ok());
+    for (const Rect& cell : {Rect{0, 0, 36, 32}, Rect{36, 0, 36, 32}, Rect{0, 32, 36, 32}, Rect{36, 32, 36, 32}}) {
+      INFO("azimuth " << az << " cell " << RectText(cell));
+      auto store = StoreFor(v, flat->compact());
+      auto b = Renderer::Create(brick, s, grid, nullptr, GradientVolume::Bricked(store));
+      REQUIRE(b.ok());
+      REQUIRE(b.value()->PrepareRecords({}, {}, 1, &cell));
+      CHECK(store->made() < whole_store->made());
+      const CellImage x = a.value()->Cast(cell, 1), y = b.value()->Cast(cell, 1);
+      CHECK(x.rgba == y.rgba);
+      CHECK(x.depth == y.depth);
+    }
+  }
+}
+
 TEST_CASE("Records by brick: what is made, a full store, and where they may not be used", "[render][bricked]") {
   const Volume& v = Phantom();
   const Brick brick = WholeBrick(v);

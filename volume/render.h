@@ -210,6 +210,10 @@ class ViewGeometry {
   // Pixels outside [x0, x1) x [y0, y1) surely miss the volume box (the projected box corners,
   // grown by two pixels); the whole image when the eye is too close to tell.
   void Footprint(int* x0, int* y0, int* x1, int* y1) const;
+  // Whether the box [lo, hi] of continuous voxel-index space may hold a point of the ray of a
+  // pixel in [x0, x1) x [y0, y1): false only when its projection lies two pixels or more beside
+  // them (true when the eye is too close to tell).
+  bool BoxMayMeet(const Vec3& lo, const Vec3& hi, int x0, int y0, int x1, int y1) const;
   // Where world point `world` (mm, volume centre at 0) is in the image, in ImageRay's continuous
   // coordinates; false when it is beside or behind a perspective eye.
   bool Project(const Vec3& world, double* u, double* v) const;
@@ -446,8 +450,9 @@ class Renderer {
   // `every` as BrickedRecords::Make. False when the store has no room for them: this renderer
   // must then not cast (cast with one made with GradientVolume::Direct instead). True at once
   // for other records. Thread-safe.
+  // With `rays` (the cell's pixels), only the bricks whose voxels those rays can reach.
   bool PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every = {},
-                      int threads = 1) const;
+                      int threads = 1, const Rect* rays = nullptr) const;
 
  private:
   struct Impl;

@@ -965,7 +965,7 @@ Renderer::~Renderer() = default;
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
 
 bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every,
-                              int threads) const {
+                              int threads, const Rect* rays) const {
   const Impl& m = *impl_;
   BrickedRecords* store = m.gradients ? m.gradients->bricked() : nullptr;
   if (!store) return true;
@@ -988,7 +988,15 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
       for (int64_t y = k0[1]; y < k1[1]; ++y)
         for (int64_t x = k0[0]; x < k1[0]; ++x) {
           const size_t b = static_cast<size_t>((z * nk[1] + y) * nk[0] + x);
-          if (near[b] && __atomic_load_n(table + b, __ATOMIC_ACQUIRE) == BrickedRecords::kNone) wanted.push_back(b);
+          if (!near[b] || __atomic_load_n(table + b, __ATOMIC_ACQUIRE) != BrickedRecords::kNone) continue;
+          // A sample whose lower corner is in the brick lies in [8k - 0.5, 8k + 8] (the clamp to
+          // the volume moves it by up to half a voxel), on a ray of one of the cell's pixels.
+          if (rays) {
+            constexpr double kS = BrickedRecords::kSide;
+            const Vec3 blo = {kS * x - 1, kS * y - 1, kS * z - 1}, bhi = {kS * x + kS + 1, kS * y + kS + 1, kS * z + kS + 1};
+            if (!m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h)) continue;
+          }
+          wanted.push_back(b);
         }
   };
   if (boxes.empty()) add({0, 0, 0}, m.brick.dims);

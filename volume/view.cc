@@ -192,6 +192,20 @@ bool ViewGeometry::Project(const Vec3& world, double* u, double* v) const {
   return true;
 }
 
+bool ViewGeometry::BoxMayMeet(const Vec3& lo, const Vec3& hi, int x0, int y0, int x1, int y1) const {
+  double lo_x = 1e300, hi_x = -1e300, lo_y = 1e300, hi_y = -1e300;
+  for (int c = 0; c < 8; ++c) {
+    Vec3 corner;
+    for (int a = 0; a < 3; ++a) corner[a] = (((c >> a) & 1 ? hi[a] : lo[a]) - centre_[a]) * spacing_[a];
+    double u = 0, v = 0;
+    if (!Project(corner, &u, &v)) return true;
+    const double px = u - 0.5, py = v - 0.5;  // pixel index whose centre it is
+    lo_x = std::min(lo_x, px), hi_x = std::max(hi_x, px), lo_y = std::min(lo_y, py), hi_y = std::max(hi_y, py);
+  }
+  // A box's projection lies inside its corners' (every corner before the eye).
+  return hi_x + 2 >= x0 && lo_x - 2 <= x1 - 1 && hi_y + 2 >= y0 && lo_y - 2 <= y1 - 1;
+}
+
 void ViewGeometry::Footprint(int* x0, int* y0, int* x1, int* y1) const {
   *x0 = 0, *y0 = 0, *x1 = width_, *y1 = height_;
   double lo_x = 1e300, hi_x = -1e300, lo_y = 1e300, hi_y = -1e300;
