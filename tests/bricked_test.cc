@@ -186,6 +186,27 @@ TEST_CASE("Records by brick: u8, float records (u16 beyond int16) and data on ev
   }
 }
 
+TEST_CASE("Records near non-empty blocks (a renderer given none) at coarse steps: the flat records' pixels",
+          "[render][bricked]") {
+  const Volume& v = Phantom();
+  const Brick brick = WholeBrick(v);
+  auto grid = BlockGrid::Build(brick, 1);
+  auto flat = GradientVolume::Build(brick, 1);
+  for (double step : {0.5, 1.5, 3.0}) {
+    INFO("step " << step);
+    RenderSettings s = Scene(v, "ct-skin", 40, 30);
+    s.step = step;
+    auto a = Renderer::Create(brick, s, grid, nullptr, flat);
+    auto b = Renderer::Create(brick, s, grid, nullptr, nullptr);  // BuildNearBlocks
+    REQUIRE(a.ok());
+    REQUIRE(b.ok());
+    const Rect all{0, 0, s.width, s.height};
+    const RenderedImage x = a.value()->Render(all, 1), y = b.value()->Render(all, 1);
+    CHECK(x.rgba == y.rgba);
+    CHECK(x.depth == y.depth);
+  }
+}
+
 TEST_CASE("Records by brick: a cell makes only the bricks its rays reach, and casts the same pixels", "[render][bricked]") {
   const Volume& v = Phantom();
   const Brick brick = WholeBrick(v);

@@ -171,6 +171,20 @@ struct Renderer::Classification {
   }
   mutable std::once_flag near_once;
   mutable std::vector<uint8_t> near;
+  // The minimum of the first empty block (a value this classification leaves transparent): false
+  // when no block is empty. Found once.
+  bool ClearValue(float* v) const {
+    std::call_once(clear_once, [&] {
+      for (size_t b = 0; b < block_empty.size() && !has_clear; ++b) {
+        if (block_empty[b]) has_clear = true, clear_value = grid->min[b];
+      }
+    });
+    *v = clear_value;
+    return has_clear;
+  }
+  mutable std::once_flag clear_once;
+  mutable bool has_clear = false;
+  mutable float clear_value = 0;
 };
 
 struct Renderer::Impl {
@@ -306,14 +320,12 @@ struct Renderer::Impl {
     c.nbxy = static_cast<int32_t>(store->bricks()[0] * store->bricks()[1]);
     c.clear_at = 0;
     clear_ok = store->capacity() > 0;
-    for (size_t b = 0; b < cls->block_empty.size(); ++b) {
-      if (!cls->block_empty[b]) continue;
-      const float v = cls->grid->min[b];
+    float v = 0;
+    if (cls->ClearValue(&v)) {
       const bool exact = !store->compact() || static_cast<float>(static_cast<int16_t>(v)) == v;
       const int32_t at = exact && cls->table[static_cast<size_t>(Index(v))].a == 0.0f ? store->Constant(v) : -1;
       clear_ok = clear_ok && at >= 0;
       c.clear_at = std::max(at, 0);
-      break;
     }
   }
 
