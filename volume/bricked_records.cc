@@ -167,4 +167,53 @@ int32_t BrickedRecords::Constant(float value) {
   return at;
 }
 
+// Brick k covers voxels [8k, 8k + 8), block j [4j, 4j + 4): j in [ceil((8k - 3 - reach) / 4),
+// floor((8k + 7 + reach) / 4)]. One pass per axis (an OR over each brick's range of blocks).
+std::vector<uint8_t> NearBricks(const std::vector<uint8_t>& empty, const Dims& nb, const Dims& bricks, int reach) {
+  constexpr int64_t kB = BlockGrid::kBlock, kS = BrickedRecords::kSide;
+  auto range = [&](int64_t k, int a, int64_t* j0, int64_t* j1) {
+    const int64_t lo = kS * k - (kB - 1) - reach, hi = kS * k + (kS - 1) + reach;
+    *j0 = std::max<int64_t>(0, lo >= 0 ? (lo + kB - 1) / kB : -((-lo) / kB));
+    *j1 = std::min<int64_t>(nb[a] - 1, hi / kB);
+  };
+  // Along x: [z][y][kx] from the blocks' [z][y][x].
+  std::vector<uint8_t> ax(static_cast<size_t>(nb[2] * nb[1] * bricks[0]), 0);
+  for (int64_t z = 0; z < nb[2]; ++z)
+    for (int64_t y = 0; y < nb[1]; ++y) {
+      const size_t row = static_cast<size_t>((z * nb[1] + y) * nb[0]);
+      for (int64_t k = 0; k < bricks[0]; ++k) {
+        int64_t j0, j1;
+        range(k, 0, &j0, &j1);
+        uint8_t any = 0;
+        for (int64_t j = j0; j <= j1 && !any; ++j) any = !empty[row + static_cast<size_t>(j)];
+        ax[static_cast<size_t>((z * nb[1] + y) * bricks[0] + k)] = any;
+      }
+    }
+  // Along y: [z][ky][kx].
+  std::vector<uint8_t> ay(static_cast<size_t>(nb[2] * bricks[1] * bricks[0]), 0);
+  for (int64_t z = 0; z < nb[2]; ++z)
+    for (int64_t k = 0; k < bricks[1]; ++k) {
+      int64_t j0, j1;
+      range(k, 1, &j0, &j1);
+      uint8_t* out = &ay[static_cast<size_t>((z * bricks[1] + k) * bricks[0])];
+      for (int64_t j = j0; j <= j1; ++j) {
+        const uint8_t* in = &ax[static_cast<size_t>((z * nb[1] + j) * bricks[0])];
+        for (int64_t x = 0; x < bricks[0]; ++x) out[x] |= in[x];
+      }
+    }
+  // Along z: [kz][ky][kx].
+  const size_t layer = static_cast<size_t>(bricks[1] * bricks[0]);
+  std::vector<uint8_t> near(layer * static_cast<size_t>(bricks[2]), 0);
+  for (int64_t k = 0; k < bricks[2]; ++k) {
+    int64_t j0, j1;
+    range(k, 2, &j0, &j1);
+    uint8_t* out = &near[static_cast<size_t>(k) * layer];
+    for (int64_t j = j0; j <= j1; ++j) {
+      const uint8_t* in = &ay[static_cast<size_t>(j) * layer];
+      for (size_t i = 0; i < layer; ++i) out[i] |= in[i];
+    }
+  }
+  return near;
+}
+
 }  // namespace shastra

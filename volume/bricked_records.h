@@ -78,6 +78,12 @@ class BrickedRecords {
   std::vector<std::pair<float, int32_t>> constants_;  // guarded by mu_
 };
 
+// Per brick of a brick grid (`bricks` per axis, x fastest), whether a block of BlockGrid's
+// layout (`blocks` per axis) that is not empty (`block_empty`, 0) lies within `reach` voxels of
+// it on every axis: the bricks a renderer's samples can read (Renderer::PrepareRecords).
+std::vector<uint8_t> NearBricks(const std::vector<uint8_t>& block_empty, const Dims& blocks, const Dims& bricks,
+                                int reach);
+
 }  // namespace shastra
 
 #endif  // SHASTRA_VOLUME_BRICKED_RECORDS_H_
