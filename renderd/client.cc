@@ -120,6 +120,17 @@ struct Coordinator::Impl {
   void NoteCosts(const std::vector<Rect>& work, const std::vector<double>& seconds, const std::vector<char>& done,
                  int width, int height);
   double CostOf(const Rect& r) const;
+  // Calls visit(tile index, pixels of r in it) for the cost tiles r meets.
+  template <typename Visit>
+  void ForCostTiles(const Rect& r, Visit&& visit) const {
+    const int tw = (cost_w + kCostTile - 1) / kCostTile, th = (cost_h + kCostTile - 1) / kCostTile;
+    for (int ty = std::max(0, r.y / kCostTile); ty <= (r.y + r.h - 1) / kCostTile && ty < th; ++ty)
+      for (int tx = std::max(0, r.x / kCostTile); tx <= (r.x + r.w - 1) / kCostTile && tx < tw; ++tx) {
+        const int x0 = std::max(r.x, tx * kCostTile), x1 = std::min(r.x + r.w, (tx + 1) * kCostTile);
+        const int y0 = std::max(r.y, ty * kCostTile), y1 = std::min(r.y + r.h, (ty + 1) * kCostTile);
+        if (x1 > x0 && y1 > y0) visit(static_cast<size_t>(ty) * static_cast<size_t>(tw) + static_cast<size_t>(tx), (x1 - x0) * (y1 - y0));
+      }
+  }
   // Per cell and server, the part of the cell's blocks that cells the server cast have read.
   std::vector<std::vector<float>> Affinity(const std::vector<std::vector<size_t>>& blocks) const;
   // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc).
@@ -558,12 +569,7 @@ void Coordinator::Impl::NoteCosts(const std::vector<Rect>& work, const std::vect
     const Rect& r = work[i];
     if (!done[i] || r.w <= 0 || r.h <= 0) continue;
     const double density = seconds[i] / (static_cast<double>(r.w) * r.h);
-    for (int ty = r.y / kCostTile; ty <= (r.y + r.h - 1) / kCostTile && ty < th; ++ty)
-      for (int tx = r.x / kCostTile; tx <= (r.x + r.w - 1) / kCostTile && tx < tw; ++tx) {
-        const int x0 = std::max(r.x, tx * kCostTile), x1 = std::min(r.x + r.w, (tx + 1) * kCostTile);
-        const int y0 = std::max(r.y, ty * kCostTile), y1 = std::min(r.y + r.h, (ty + 1) * kCostTile);
-        if (x1 > x0 && y1 > y0) cost_tiles[static_cast<size_t>(ty) * tw + tx] += density * (x1 - x0) * (y1 - y0);
-      }
+    ForCostTiles(r, [&](size_t t, int pixels) { cost_tiles[t] += density * pixels; });
   }
 }
 
@@ -582,14 +588,8 @@ std::vector<std::vector<float>> Coordinator::Impl::Affinity(const std::vector<st
 }
 
 double Coordinator::Impl::CostOf(const Rect& r) const {
-  const int tw = (cost_w + kCostTile - 1) / kCostTile, th = (cost_h + kCostTile - 1) / kCostTile;
   double c = 0;
-  for (int ty = std::max(0, r.y / kCostTile); ty <= (r.y + r.h - 1) / kCostTile && ty < th; ++ty)
-    for (int tx = std::max(0, r.x / kCostTile); tx <= (r.x + r.w - 1) / kCostTile && tx < tw; ++tx) {
-      const int x0 = std::max(r.x, tx * kCostTile), x1 = std::min(r.x + r.w, (tx + 1) * kCostTile);
-      const int y0 = std::max(r.y, ty * kCostTile), y1 = std::min(r.y + r.h, (ty + 1) * kCostTile);
-      if (x1 > x0 && y1 > y0) c += cost_tiles[static_cast<size_t>(ty) * tw + tx] * (x1 - x0) * (y1 - y0) / (kCostTile * kCostTile);
-    }
+  ForCostTiles(r, [&](size_t t, int pixels) { c += cost_tiles[t] * pixels / (kCostTile * kCostTile); });
   return c;
 }
 
