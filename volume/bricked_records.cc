@@ -41,17 +41,10 @@ void FillBrick(const Brick& b, int64_t kx, int64_t ky, int64_t kz, S* out) {
   }
   for (int k = 0; k < kR; ++k) {
     const int64_t z = std::min(kz * kS + k, nz - 1);
-    const int64_t zm = std::max<int64_t>(z - 1, 0), zp = std::min(z + 1, nz - 1);
     for (int j = 0; j < kR; ++j) {
-      const int64_t y = std::min(ky * kS + j, ny - 1);
-      const int64_t ym = std::max<int64_t>(y - 1, 0), yp = std::min(y + 1, ny - 1);
-      const T* row = d + (z * ny + y) * nx;
-      const T* row_ym = d + (z * ny + ym) * nx;
-      const T* row_yp = d + (z * ny + yp) * nx;
-      const T* row_zm = d + (zm * ny + y) * nx;
-      const T* row_zp = d + (zp * ny + y) * nx;
+      const NeighbourRows<T> n = RowsAt(d, nx, ny, nz, std::min(ky * kS + j, ny - 1), z);
       S* q = out + 4 * ((k * kR + j) * kR);
-      for (int i = 0; i < kR; ++i, q += 4) PutRecord(q, row, xs[i], xm[i], xp[i], row_ym, row_yp, row_zm, row_zp);
+      for (int i = 0; i < kR; ++i, q += 4) PutRecord(q, n.row, xs[i], xm[i], xp[i], n.ym, n.yp, n.zm, n.zp);
     }
   }
 }

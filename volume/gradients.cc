@@ -39,16 +39,10 @@ void FillRecords(const Brick& b, S* out, const Dims& lo, const Dims& hi) {
   const T* d = static_cast<const T*>(b.data);
   const int64_t nx = b.dims[0], ny = b.dims[1], nz = b.dims[2];
   for (int64_t z = lo[2]; z < hi[2]; ++z) {
-    const int64_t zm = std::max<int64_t>(z - 1, 0), zp = std::min(z + 1, nz - 1);
     for (int64_t y = lo[1]; y < hi[1]; ++y) {
-      const int64_t ym = std::max<int64_t>(y - 1, 0), yp = std::min(y + 1, ny - 1);
-      const T* row = d + (z * ny + y) * nx;
-      const T* row_ym = d + (z * ny + ym) * nx;
-      const T* row_yp = d + (z * ny + yp) * nx;
-      const T* row_zm = d + (zm * ny + y) * nx;
-      const T* row_zp = d + (zp * ny + y) * nx;
+      const NeighbourRows<T> n = RowsAt(d, nx, ny, nz, y, z);
       S* const r = out + 4 * ((z * ny + y) * nx);
-      auto put = [&](int64_t x, int64_t xm, int64_t xp) { PutRecord(r + 4 * x, row, x, xm, xp, row_ym, row_yp, row_zm, row_zp); };
+      auto put = [&](int64_t x, int64_t xm, int64_t xp) { PutRecord(r + 4 * x, n.row, x, xm, xp, n.ym, n.yp, n.zm, n.zp); };
       // The faces clamp their neighbour; the run between them needs no clamps.
       int64_t x = lo[0];
       const int64_t inner_end = std::min(hi[0], nx - 1);
