@@ -190,8 +190,10 @@ int Main(int argc, char** argv) {
     opt.servers = {a.address(), b.address()};
     Coordinator coordinator(opt);
     std::vector<double> later;
+    const bool verbose = std::getenv("REFBENCH_VERBOSE") != nullptr;
     for (int f = 0; f < frames; ++f) {
       DistributedStats stats;
+      const double cpu0 = bench::ReadTaskCpu(::getpid(), "").total(), cpu_a = a.CpuSeconds(), cpu_b = b.CpuSeconds();
       const auto t = Clock::now();
       auto img = coordinator.Render(mapped.value(), View(lo, hi, 3.0 * f), &stats);
       const double ms = Ms(t, Clock::now());
@@ -201,7 +203,16 @@ int Main(int argc, char** argv) {
         break;
       }
       row.identical = row.identical && img->rgba == reference[static_cast<size_t>(f)];
-      if (std::getenv("REFBENCH_VERBOSE")) std::fprintf(stderr, "frame %d: %.1f ms, %zu cells, %zu stolen\n", f, ms, stats.cells, stats.stolen);
+      if (verbose) {
+        double cast[2] = {0, 0};
+        for (size_t i = 0; i < stats.cell_seconds.size() && i < stats.cell_server.size(); ++i) {
+          if (stats.cell_server[i] == 0 || stats.cell_server[i] == 1) cast[stats.cell_server[i]] += stats.cell_seconds[i];
+        }
+        std::fprintf(stderr,
+                     "frame %d: %.1f ms (plan %.1f), %zu cells, %zu stolen, %zu first read; cpu ms client %.0f, servers %.0f %.0f; cast ms %.1f %.1f\n",
+                     f, ms, 1e3 * stats.plan_seconds, stats.cells, stats.stolen, stats.blocks_first_read, 1e3 * (bench::ReadTaskCpu(::getpid(), "").total() - cpu0),
+                     1e3 * (a.CpuSeconds() - cpu_a), 1e3 * (b.CpuSeconds() - cpu_b), 1e3 * cast[0], 1e3 * cast[1]);
+      }
       if (f == 0) row.first_ms = ms;
       else later.push_back(ms);
     }
@@ -209,7 +220,8 @@ int Main(int argc, char** argv) {
     row.rss_kb[0] = a.PeakRssKb(), row.rss_kb[1] = b.PeakRssKb();
     if (std::getenv("REFBENCH_VERBOSE")) {
       for (pid_t pid : {a.pid(), b.pid()}) {
-        const std::string cmd = "grep -E 'VmHWM|RssAnon|RssFile' /proc/" + std::to_string(pid) + "/status | tr '\\n' ' ' >&2; echo >&2";
+        const std::string cmd = "grep -E 'VmHWM|RssAnon|RssFile' /proc/" + std::to_string(pid) + "/status | tr '\\n' ' ' >&2; echo >&2;"
+                                "awk '/^[0-9a-f]+-/{m=$0} /^Rss:/{if ($2>4096) print $2\" kB \" m}' /proc/" + std::to_string(pid) + "/smaps | sort -rn | head -6 >&2";
         if (std::system(cmd.c_str()) != 0) std::fprintf(stderr, "(no status)\n");
       }
     }

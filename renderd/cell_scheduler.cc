@@ -1,7 +1,10 @@
 // renderd/cell_scheduler.cc — the queue of a distributed frame's cells (renderd/cell_scheduler.h).
 #include "renderd/cell_scheduler.h"
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
+#include <limits>
 
 namespace shastra {
 
@@ -39,6 +42,19 @@ CellScheduler::CellScheduler(std::vector<std::string> names, size_t servers, std
     for (size_t k = 0; k < servers; ++k) home_[k] = owned[k] ? home_[k] / static_cast<double>(owned[k]) : 0;
   }
   for (size_t i = 0; i < names_.size(); ++i) queue_.push_back(i);
+  progress_at_.assign(servers, Now());
+}
+
+double CellScheduler::Now() const {
+  if (clock_) return clock_();
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+void CellScheduler::SetPatience(double seconds, std::function<double()> clock) {
+  std::lock_guard<std::mutex> lock(mu_);
+  patience_ = std::max(0.0, seconds);
+  clock_ = std::move(clock);
+  progress_at_.assign(nservers_, Now());
 }
 
 void CellScheduler::CheckEnd() {
@@ -61,8 +77,9 @@ void CellScheduler::CheckEnd() {
   cv_.notify_all();
 }
 
-std::deque<size_t>::iterator CellScheduler::Pick(size_t s, bool* steal) {
+std::deque<size_t>::iterator CellScheduler::Pick(size_t s, bool* steal, double* retry_in) {
   *steal = false;
+  if (retry_in) *retry_in = -1;
   if (!abort_reason_.empty()) return queue_.end();
   const int me = static_cast<int>(s);
   // A cell's live owner that has not refused it; else it is nobody's.
@@ -86,15 +103,24 @@ std::deque<size_t>::iterator CellScheduler::Pick(size_t s, bool* steal) {
   const int victim = static_cast<int>(most - left.begin());
   auto best = queue_.end();
   if (!place_.empty() || !affinity_.empty()) {
-    // What the thief has read before, then nearest its own cells (see the header).
+    // What the thief has read before, then nearest its own cells (see the header); a costly
+    // steal only once the victim has been silent for the patience.
+    const double waited = patience_ > 0 && !affinity_.empty() ? Now() - progress_at_[static_cast<size_t>(victim)] : 0;
+    const bool costly_ok = patience_ <= 0 || affinity_.empty() || waited >= patience_;
+    bool held_back = false;
     float best_a = 0;
     double best_d = 0;
     for (auto it = queue_.begin(); it != queue_.end(); ++it) {
       if (refused_[*it][s] || owner(*it) != victim) continue;
       const float a = affinity_.empty() ? 0.0f : affinity_[*it][s];
+      if (!costly_ok && a < affinity_[*it][static_cast<size_t>(victim)]) {
+        held_back = true;
+        continue;
+      }
       const double d = place_.empty() ? 0.0 : std::abs(place_[*it] - home_[s]);
       if (best == queue_.end() || a > best_a || (a == best_a && d < best_d)) best = it, best_a = a, best_d = d;
     }
+    if (best == queue_.end() && held_back && retry_in) *retry_in = patience_ - waited;
   } else {
     // The lightest: the last queued.
     for (auto it = queue_.end(); it != queue_.begin();) {
@@ -128,18 +154,25 @@ size_t CellScheduler::stolen() const {
 bool CellScheduler::WaitForWork(size_t s) {
   std::unique_lock<std::mutex> lock(mu_);
   // (A cell it may take: what TryTake would give, so that it does not spin on cells it may not
-  // steal; the queue changes only under notifications.)
-  cv_.wait(lock, [&] {
-    if (done_count_ == names_.size() || live_ == 0 || !abort_reason_.empty()) return true;
+  // steal; the queue changes only under notifications, a patience only with time.)
+  while (true) {
+    if (done_count_ == names_.size() || live_ == 0 || !abort_reason_.empty()) break;
     bool steal = false;
-    return Pick(s, &steal) != queue_.end();
-  });
+    double retry_in = -1;
+    if (Pick(s, &steal, &retry_in) != queue_.end()) break;
+    if (retry_in < 0) {
+      cv_.wait(lock);
+    } else {
+      cv_.wait_for(lock, std::chrono::duration<double>(std::max(retry_in, 1e-4)));
+    }
+  }
   return !(done_count_ == names_.size() || !abort_reason_.empty());
 }
 
 bool CellScheduler::Finish(size_t cell, size_t s) {
   std::lock_guard<std::mutex> lock(mu_);
   const bool first = !done_[cell];
+  progress_at_[s] = Now();
   if (first) {
     done_[cell] = 1;
     ++done_count_;
@@ -154,6 +187,7 @@ void CellScheduler::Refuse(size_t cell, size_t s, const std::string& why) {
   cell_errors_.push_back(why);
   why_[cell].push_back(why);
   refused_[cell][s] = 1;
+  progress_at_[s] = Now();
   if (!done_[cell]) queue_.push_back(cell), ++requeued_;
   CheckEnd();
 }

@@ -13,8 +13,13 @@
 // servers' parts need much the same volume blocks from both, so what a steal makes the thief
 // fetch or prepare stays small, and the border moves by a cell at a time. Given each cell's
 // affinity to each server (the part of its blocks the server has read before), a steal takes the
-// victim's queued cell the thief has most of, the nearest of those. A thief always steals when it
-// can: the victim may be slow, or silent until its timeout. A cell that
+// victim's queued cell the thief has most of, the nearest of those. Such a steal is cheap when the
+// thief has read at least as much of the cell as its owner; a costly one (the thief would fetch or
+// prepare blocks the owner already holds: for a big volume tens of milliseconds a cell, where the
+// owner casts it in one or two) waits, given a patience (SetPatience), until the victim has
+// finished nothing for that long: a server still finishing cells will finish its own sooner, and
+// one that is stopped or silent loses its queue to the others after the patience, not at its
+// timeout. Without a patience (or without affinities) a thief steals as soon as it can. A cell that
 // fails on one server (ERROR) goes to the back of the queue for the others; a server that drops
 // out puts its unfinished cells back at the front, owned by nobody. The frame is over when every cell is done, when no server is left, or when a queued cell
 // has been refused by every server still there (the frame then fails naming the cell and why).
@@ -42,11 +47,17 @@ class CellScheduler {
                 std::vector<int> owner = {}, std::vector<double> place = {},
                 std::vector<std::vector<float>> affinity = {});
 
+  // Costly steals (see above) wait until the victim has finished no cell for `seconds` (0: they
+  // do not wait). `clock` gives seconds on any steady scale (default the steady clock; tests give
+  // their own). Call before any server takes a cell.
+  void SetPatience(double seconds, std::function<double()> clock = {});
+
   // Server `s` takes a queued cell it has not refused (its own first, then nobody's, then a
   // steal; see above): false when there is none now or the frame has failed.
   bool TryTake(size_t s, size_t* cell);
   // Waits until a cell `s` may take is queued (true), or until the frame is over for it: every
-  // cell done or the frame failed (false).
+  // cell done or the frame failed (false). A costly steal's patience running out counts as a
+  // cell to take (it waits on the steady clock for that).
   bool WaitForWork(size_t s);
   // A result for `cell` from `s`: true when it is the first (the caller keeps it).
   bool Finish(size_t cell, size_t s);
@@ -73,8 +84,11 @@ class CellScheduler {
 
  private:
   void CheckEnd();  // under mu_: is the frame over? (wakes everyone either way)
-  // Under mu_: the queued cell TryTake(s) gives (*steal: taken from another's), or end().
-  std::deque<size_t>::iterator Pick(size_t s, bool* steal);
+  // Under mu_: the queued cell TryTake(s) gives (*steal: taken from another's), or end(); then
+  // *retry_in (when given) is the seconds until a costly steal's patience runs out, or a
+  // negative number when none waits.
+  std::deque<size_t>::iterator Pick(size_t s, bool* steal, double* retry_in = nullptr);
+  double Now() const;
 
   std::vector<std::string> names_;
   size_t nservers_;
@@ -91,6 +105,9 @@ class CellScheduler {
   std::vector<double> place_;  // per cell, or empty
   std::vector<double> home_;   // per server: the mean place of the cells it owns (with place_)
   std::vector<std::vector<float>> affinity_;  // [cell][server], or empty
+  double patience_ = 0;
+  std::function<double()> clock_;
+  std::vector<double> progress_at_;  // per server: when it last finished or refused a cell (Now())
   size_t done_count_ = 0, live_ = 0, threads_done_ = 0, requeued_ = 0, stolen_ = 0;
   std::string abort_reason_;
   bool over_signalled_ = false;

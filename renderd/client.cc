@@ -404,13 +404,15 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
     return bad("result with " + std::to_string(res.more.size() + 1) + " views for a request of " +
                std::to_string(f.assemblers.size()));
   }
+  size_t first_read = 0;
   if (sent.cell < f.blocks.size()) {  // (cache mode: blocks per cell)
     if (sv.rendered.size() != index.hashes.size()) sv.rendered.assign(index.hashes.size(), 0);
     for (size_t b : f.blocks[sent.cell]) {
-      if (b < sv.rendered.size()) sv.rendered[b] = 1;
+      if (b < sv.rendered.size()) first_read += !sv.rendered[b], sv.rendered[b] = 1;
     }
   }
   std::lock_guard<std::mutex> lock(f.mu);
+  f.stats->blocks_first_read += first_read;
   f.stats->bytes_received += reply.size() + 4;
   if (f.sched.Finish(sent.cell, si)) {
     f.assemblers[0].Add(res);
@@ -509,7 +511,8 @@ static std::vector<double> Places(const std::vector<Rect>& work) {
 // falls in by the running sum of costs, the last frame's where there was one (so the bands move
 // as the view turns and stay put when it does not), else footprint voxels. Then a cell goes to a
 // server that holds more of its blocks' bytes than its band's (the client's picture of each
-// cache), if one does. The scheduler still lets a free server steal, at the border first.
+// cache), if one does. The scheduler still lets a free server steal, at the border first, and
+// what the thief has read before first.
 std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
                                            const std::vector<std::vector<size_t>>& blocks, int width, int height) const {
   const size_t n = servers.size();
@@ -534,28 +537,24 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
     before += cost[i];
   }
   if (blocks.empty()) return owner;
-  // The band's server unless another holds more of the cell's blocks' bytes, or (servers that
-  // hold everything: a file each reads for itself) has read more of them for its cells before
-  // (what it has prepared: records by brick). So a part stays where it was prepared, and moves
-  // where steals take it.
+  // The band's server unless another holds more of the cell's blocks' bytes (what would
+  // otherwise be sent). Servers that hold everything (a file each reads for itself) keep their
+  // bands: a cell given to the server that has read more of it before, against the bands' even
+  // split, left that server with more than its share frame after frame (bench/reference_bench,
+  // 20 frames: later frames 55-62 ms against 47-55 ms with the bands alone), and what a band's
+  // border moves to a server costs it only the records of that strip.
   for (size_t i = 0; i < work.size(); ++i) {
     const int band = owner[i];
     uint64_t band_held = 0, best = 0;
-    size_t band_read = 0, best_read = 0;
-    int by_read = band;
     for (size_t s = 0; s < n; ++s) {
       uint64_t held = 0;
-      size_t read = 0;
-      const std::vector<uint8_t>& r = servers[s].rendered;
       for (size_t b : blocks[i]) {
         if (servers[s].held.Contains(index.hashes[b])) held += BlockBytes(b);
-        if (b < r.size() && r[b]) ++read;
       }
-      if (static_cast<int>(s) == band) band_held = held, band_read = read;
+      if (static_cast<int>(s) == band) band_held = held;
       if (held > best) best = held, owner[i] = static_cast<int>(s);
-      if (read > best_read) best_read = read, by_read = static_cast<int>(s);
     }
-    if (band_held == best) owner[i] = band_read == best_read ? band : by_read;
+    if (band_held == best) owner[i] = band;
   }
   return owner;
 }
@@ -712,6 +711,7 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   uint64_t drain;
   while (::read(im.wake_fd, &drain, sizeof drain) > 0) {
   }
+  const auto plan_start = std::chrono::steady_clock::now();
   const ViewGeometry geo(volume.dims, volume.spacing, settings.camera, settings.width, settings.height);
   std::vector<Rect> work;
   std::vector<CellFootprint> footprints;
@@ -748,7 +748,15 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
         }
       },
       im.Owners(work, footprints, blocks, settings.width, settings.height), Places(work), im.Affinity(blocks));
+  // A costly steal (the thief lacks blocks the owner has) waits until the owner has been silent
+  // for four of the last frame's longest cells, at least 25 ms and at most a second: making a
+  // big volume's records for a cell takes 15-130 ms on a server that never read its blocks, where
+  // the owner casts it in one or two.
+  double longest = 0;
+  for (const auto& [key, s] : im.last_seconds) longest = std::max(longest, s);
+  if (longest > 0) sched.SetPatience(std::clamp(4 * longest, 0.025, 1.0));
   Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds};
+  stats->plan_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - plan_start).count();
 
   std::vector<std::thread> threads;
   for (size_t i = 0; i < nservers; ++i) {
@@ -788,6 +796,7 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   stats->cell_errors = sched.cell_errors();
   const size_t done_count = sched.done_count();
   for (size_t i = 0; i < work.size(); ++i) stats->cell_server[i] = sched.server_of(i);
+  stats->cell_seconds = seconds;
   stats->stolen = sched.stolen();
   im.last_seconds.clear();
   std::vector<char> done(work.size(), 0);

@@ -64,6 +64,7 @@ struct DistributedStats {
   uint64_t footprint_bytes = 0;                // voxel bytes of the cells' exact footprints
   size_t blocks_sent = 0, blocks_referenced = 0;  // cache mode: data sent vs named as held
   size_t blocks_by_file = 0;                   // data by reference: named for the server to read
+  size_t blocks_first_read = 0;                // blocks in cells a server rendered for the first time
   std::vector<std::string> source_refused;     // "host:port: why", servers that could not read the file
   size_t servers_mapped = 0;                   // servers that took the whole volume from the file this frame
   double index_seconds = 0;                    // hashing the volume's blocks (the frame a volume is new)
@@ -73,6 +74,8 @@ struct DistributedStats {
   size_t stolen = 0;                           // cells a free server took from the one holding their blocks
   std::vector<Rect> cell_rects;
   std::vector<int> cell_server;                // index into servers, per cell
+  std::vector<double> cell_seconds;            // each cell's cast on its server, as it reported
+  double plan_seconds = 0;                     // the client's partition, footprints and owners, before any cell is sent
   std::vector<std::string> server_failures;    // "host:port: why", for servers that dropped out
   std::vector<std::string> cell_errors;        // "host:port: cell WxH+X+Y: why", re-queued elsewhere
 };

@@ -108,6 +108,80 @@ TEST_CASE("CellScheduler steals at the border: what the thief has read before, t
   }
 }
 
+TEST_CASE("CellScheduler: a costly steal waits for the victim's silence, a cheap one does not", "[scheduler]") {
+  // Cells 0-3 are server 0's, 4-7 server 1's; server 0 has read cell 5 as much as server 1 has
+  // (a cheap steal), the others less than their owner (costly).
+  const std::vector<int> owner = {0, 0, 0, 0, 1, 1, 1, 1};
+  const std::vector<double> place = {0, 1, 2, 3, 4, 5, 6, 7};
+  std::vector<std::vector<float>> affinity(8, std::vector<float>{0.0f, 1.0f});
+  for (int i = 0; i < 4; ++i) affinity[static_cast<size_t>(i)] = {1.0f, 0.0f};
+  affinity[5] = {0.5f, 0.5f};
+  double now = 100;
+  CellScheduler s(Names(8), 2, nullptr, owner, place, affinity);
+  s.SetPatience(0.05, [&] { return now; });
+  size_t c;
+  for (int i = 0; i < 4; ++i) {
+    REQUIRE(s.TryTake(0, &c));
+    CHECK(s.Finish(c, 0));
+  }
+  REQUIRE(s.TryTake(0, &c));
+  CHECK(c == 5);  // cheap: at once
+  CHECK(s.Finish(c, 0));
+  CHECK_FALSE(s.TryTake(0, &c));  // 4, 6 and 7 are costly; server 1 finished nothing for 0 s
+  now += 0.049;
+  CHECK_FALSE(s.TryTake(0, &c));
+  REQUIRE(s.TryTake(1, &c));
+  CHECK(c == 4);
+  CHECK(s.Finish(c, 1));  // server 1 is alive: its silence starts again
+  now += 0.03;
+  CHECK_FALSE(s.TryTake(0, &c));
+  now += 0.021;  // 51 ms since server 1's last result
+  REQUIRE(s.TryTake(0, &c));
+  CHECK(c == 6);  // the nearest of the costly ones
+  CHECK(s.stolen() == 2);
+  REQUIRE(s.TryTake(1, &c));
+  CHECK(c == 7);
+  CHECK(s.Finish(6, 0));
+  CHECK(s.Finish(7, 1));
+  CHECK(s.done_count() == 8);
+
+  SECTION("without a patience, or without affinities, a thief steals at once") {
+    CellScheduler t(Names(8), 2, nullptr, owner, place, affinity);
+    for (int i = 0; i < 5; ++i) REQUIRE(t.TryTake(0, &c));
+    REQUIRE(t.TryTake(0, &c));  // cell 5 went in the fifth take; now a costly one, at once
+    CHECK(t.stolen() == 2);
+    CellScheduler u(Names(8), 2, nullptr, owner, place);
+    u.SetPatience(10, [&] { return now; });
+    for (int i = 0; i < 4; ++i) REQUIRE(u.TryTake(0, &c));
+    REQUIRE(u.TryTake(0, &c));
+    CHECK(u.stolen() == 1);
+  }
+}
+
+TEST_CASE("CellScheduler: WaitForWork wakes when a costly steal's patience runs out", "[scheduler]") {
+  // On the steady clock: server 1 holds its cells and says nothing; server 0, done with its own,
+  // waits, then steals.
+  std::vector<std::vector<float>> affinity = {{1.0f, 0.0f}, {0.0f, 1.0f}, {0.0f, 1.0f}};
+  CellScheduler s(Names(3), 2, nullptr, {0, 1, 1}, {0, 1, 2}, affinity);
+  s.SetPatience(0.02);
+  size_t c;
+  REQUIRE(s.TryTake(0, &c));
+  CHECK(s.Finish(c, 0));
+  size_t taken = 0;
+  while (taken < 2) {
+    if (s.TryTake(0, &c)) {
+      CHECK(c != 0);
+      CHECK(s.Finish(c, 0));
+      ++taken;
+      continue;
+    }
+    REQUIRE(s.WaitForWork(0));
+  }
+  CHECK(s.stolen() == 2);
+  CHECK(s.done_count() == 3);
+  CHECK_FALSE(s.WaitForWork(0));  // the frame is over
+}
+
 TEST_CASE("CellScheduler: a failed server's cells, and a dead owner's, go to anyone", "[scheduler]") {
   CellScheduler s(Names(4), 2, nullptr, {0, 0, 0, 0});
   size_t a, b;
