@@ -533,6 +533,50 @@ static std::vector<Renderer::VoxelBox> BlockBoxes(const xdr::CellRequest& m) {
   return boxes;
 }
 
+// Whether the cache blocks `row` of a file's slot (one row of blocks along x: the same by and bz,
+// ascending) hold the voxels their hashes name. Read with pread, a slice's rows of the block row
+// at a time, so that checking a cell's blocks (its whole footprint, empty space included) maps
+// none of the file into this process: a server's memory stays what it renders. A row wider than
+// 8 MiB a slice is read through the mapping instead (*mapped set).
+static bool FileRowMatches(const VolumeStore::Slot& slot, const std::vector<size_t>& row, bool* mapped) {
+  const size_t vs = ScalarSize(slot.type);
+  const auto at = BlockCoords(slot.grid, row.front());
+  const int64_t y0 = at[1] * slot.side, y1 = std::min<int64_t>(slot.dims[1], y0 + slot.side);
+  const int64_t z0 = at[2] * slot.side, z1 = std::min<int64_t>(slot.dims[2], z0 + slot.side);
+  const uint64_t line = static_cast<uint64_t>(slot.dims[0]) * vs, rows = static_cast<uint64_t>(y1 - y0) * line;
+  if (rows > (uint64_t{8} << 20)) {
+    *mapped = true;
+    for (size_t p : row) {
+      if (!FileBlockMatches(slot, p)) return false;
+    }
+    return true;
+  }
+  std::vector<uint8_t> slab(static_cast<size_t>(rows) * static_cast<size_t>(z1 - z0));
+  const uint64_t base = static_cast<uint64_t>(slot.base - slot.file->data());
+  const uint64_t slice = static_cast<uint64_t>(slot.dims[1]) * line;
+  for (int64_t z = z0; z < z1; ++z) {
+    const uint64_t from = base + static_cast<uint64_t>(z) * slice + static_cast<uint64_t>(y0) * line;
+    if (!slot.file->ReadAt(from, slab.data() + static_cast<size_t>(z - z0) * rows, rows)) return false;
+  }
+  std::vector<uint8_t> block;
+  for (size_t p : row) {
+    const auto c = BlockCoords(slot.grid, p);
+    const auto ext = xdr::BlockExtent(slot.dims, slot.side, static_cast<uint32_t>(c[0]), static_cast<uint32_t>(c[1]),
+                                      static_cast<uint32_t>(c[2]));
+    const size_t width = static_cast<size_t>(ext[0]) * vs;
+    block.resize(width * static_cast<size_t>(ext[1] * ext[2]));
+    size_t k = 0;
+    for (int64_t z = 0; z < ext[2]; ++z) {
+      for (int64_t y = 0; y < ext[1]; ++y, k += width) {
+        std::memcpy(&block[k], &slab[static_cast<size_t>(z) * rows + static_cast<size_t>(y) * line + static_cast<size_t>(c[0] * slot.side) * vs],
+                    width);
+      }
+    }
+    if (HashBlock(slot.type, ext, block.data(), block.size()) != slot.hash[p]) return false;
+  }
+  return true;
+}
+
 bool VolumeStore::VerifyFileBlocks(Slot* slot, const xdr::CellRequest& m, int threads) {
   if (!slot->base) return true;
   std::vector<size_t> todo;
@@ -542,15 +586,25 @@ bool VolumeStore::VerifyFileBlocks(Slot* slot, const xdr::CellRequest& m, int th
   }
   std::sort(todo.begin(), todo.end());
   todo.erase(std::unique(todo.begin(), todo.end()), todo.end());
-  std::atomic<bool> same{true};
-  ParallelFor(std::max(1, threads), static_cast<int64_t>(todo.size()), [&](int64_t i) {
-    if (same.load(std::memory_order_relaxed) && !FileBlockMatches(*slot, todo[static_cast<size_t>(i)])) same = false;
+  // Rows of blocks along x (index order is x fastest), each read and checked on one thread.
+  std::vector<std::vector<size_t>> rows;
+  for (size_t p : todo) {
+    if (rows.empty() || p / static_cast<size_t>(slot->grid[0]) != rows.back().front() / static_cast<size_t>(slot->grid[0])) {
+      rows.emplace_back();
+    }
+    rows.back().push_back(p);
+  }
+  std::atomic<bool> same{true}, mapped{false};
+  ParallelFor(std::max(1, threads), static_cast<int64_t>(rows.size()), [&](int64_t i) {
+    bool m = false;
+    if (same.load(std::memory_order_relaxed) && !FileRowMatches(*slot, rows[static_cast<size_t>(i)], &m)) same = false;
+    if (m) mapped = true;
   });
   if (same) {
     for (size_t p : todo) slot->verified[p] = 1;
-    // Reading them made their pages resident; the cells fault back in only those their rays
-    // reach (empty space is leapt over), so a server holds what it renders, not its footprints.
-    if (!todo.empty()) {
+    // Rows read through the mapping made their pages resident; the cells fault back in only
+    // those their rays reach (empty space is leapt over), so a server holds what it renders.
+    if (!todo.empty() && mapped) {
       const uint64_t slice = static_cast<uint64_t>(slot->dims[0] * slot->dims[1]) * ScalarSize(slot->type);
       const int64_t z0 = BlockCoords(slot->grid, todo.front())[2] * slot->side;
       const int64_t z1 = std::min<int64_t>(slot->dims[2], (BlockCoords(slot->grid, todo.back())[2] + 1) * slot->side);

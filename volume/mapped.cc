@@ -67,14 +67,11 @@ Result<std::shared_ptr<const MappedFile>> MappedFile::Open(const std::string& pa
   int fd = -1;
   struct stat st;
   SHASTRA_RETURN_IF_ERROR(io::OpenRegularFile(path, &fd, &st));
-  // The mapping keeps the file; the descriptor is not needed after it.
-  struct Closer {
-    int fd;
-    ~Closer() { ::close(fd); }
-  } closer{fd};
+  // The descriptor stays open with the mapping, for ReadAt.
+  std::shared_ptr<MappedFile> file(new MappedFile());
+  file->fd_ = fd;
   auto real = Resolve(path);
   if (!real.ok()) return real.status();
-  std::shared_ptr<MappedFile> file(new MappedFile());
   file->path_ = std::move(real.value());
   file->size_ = static_cast<uint64_t>(st.st_size);
   file->dev_ = st.st_dev;
@@ -92,6 +89,18 @@ Result<std::shared_ptr<const MappedFile>> MappedFile::Open(const std::string& pa
 
 MappedFile::~MappedFile() {
   if (data_) ::munmap(const_cast<uint8_t*>(data_), static_cast<size_t>(size_));
+  if (fd_ >= 0) ::close(fd_);
+}
+
+bool MappedFile::ReadAt(uint64_t offset, uint8_t* out, uint64_t length) const {
+  if (fd_ < 0 || offset > size_ || length > size_ - offset) return false;
+  while (length > 0) {
+    const ssize_t n = ::pread(fd_, out, static_cast<size_t>(std::min<uint64_t>(length, 1u << 30)), static_cast<off_t>(offset));
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) return false;
+    out += n, offset += static_cast<uint64_t>(n), length -= static_cast<uint64_t>(n);
+  }
+  return true;
 }
 
 void MappedFile::Release(uint64_t offset, uint64_t length) const {

@@ -62,6 +62,10 @@ class MappedFile {
   // on the whole pages inside it): a pass over a big file need not leave all of it resident in
   // this process. Reading them again faults them back in; safe while other threads read.
   void Release(uint64_t offset, uint64_t length) const;
+  // Copies [offset, offset + length) of the file into `out` with pread: through the page cache,
+  // not this process's mapping, so a pass that reads much of a big file once (checking hashes)
+  // leaves none of it resident here. False on an error or a short read (the file shrank).
+  bool ReadAt(uint64_t offset, uint8_t* out, uint64_t length) const;
   const std::string& path() const { return path_; }
   // Which file was mapped, as fstat said when it was opened.
   dev_t device() const { return dev_; }
@@ -71,6 +75,7 @@ class MappedFile {
  private:
   MappedFile() = default;
   std::string path_;
+  int fd_ = -1;  // kept open for ReadAt
   const uint8_t* data_ = nullptr;
   uint64_t size_ = 0;
   dev_t dev_ = 0;
