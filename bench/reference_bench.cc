@@ -16,6 +16,8 @@
 // The client's block index of the file is made before the servers start (a user rendering a file
 // again has it; the first time costs a pass of SHA-256, reported on its own line).
 //
+// Then the same with the host index on two servers whose --cache-mb is half the volume each.
+//
 // Usage: reference_bench [--frames N] [--depth Z] [--elevation DEG]   (Z slices instead of 920)
 // REFBENCH_VERBOSE=1 adds each distributed frame's time, cells and steals, and each server's
 // memory at the end, on stderr.
@@ -170,12 +172,24 @@ int Main(int argc, char** argv) {
   }
   std::vector<Row> rows;
   int rc = 0;
-  for (const bool host_index : {true, false}) {
+  // Two servers with their default budgets, with and without the host index; then two whose
+  // --cache-mb is half the volume each (together they hold it: issue 14's "a volume larger than
+  // a server's --cache-mb still renders on the fast path"), whose records give up what they have
+  // not used lately to make room.
+  const uint64_t half_mb = volume_bytes / 2 >> 20;
+  for (int config = 0; config < 3; ++config) {
+    const bool host_index = config != 1;
     Row row;
     row.name = host_index ? "2srv-t1, host index" : "2srv-t1, no host index";
+    std::vector<std::string> args = {"renderd", "--listen", "127.0.0.1:0", "--threads", "1", "--data-root", (dir / "data").string()};
+    if (config == 2) {
+      row.name += ", --cache-mb " + std::to_string(half_mb);
+      args.push_back("--cache-mb");
+      args.push_back(std::to_string(half_mb));
+    }
     if (!host_index) ::setenv("XDG_CACHE_HOME", (dir / "empty-cache").c_str(), 1);
-    bench::Daemon a({"renderd", "--listen", "127.0.0.1:0", "--threads", "1", "--data-root", (dir / "data").string()});
-    bench::Daemon b({"renderd", "--listen", "127.0.0.1:0", "--threads", "1", "--data-root", (dir / "data").string()});
+    bench::Daemon a(args);
+    bench::Daemon b(args);
     ::setenv("XDG_CACHE_HOME", (dir / "cache").c_str(), 1);
     if (a.address().empty() || b.address().empty()) {
       std::fprintf(stderr, "reference_bench: renderd did not start (is ./shastra built? set SHASTRA_BIN)\n");

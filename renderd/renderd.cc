@@ -204,7 +204,8 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
   server->LoadChanged();
   asio::post(*server->pool, [server, conn, cell, id, in_bytes, held, queued, version = c->version()] {
     const auto t0 = std::chrono::steady_clock::now();
-    auto result = RenderPreparedCell(*cell, server->threads_per_cell);
+    CastNote note;
+    auto result = RenderPreparedCell(*cell, server->threads_per_cell, &note);
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::vector<uint8_t> reply;
     std::string line;
@@ -212,17 +213,22 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
     if (result.ok()) {
       result.value().codec = m.codec;  // the pixels go back coded as the voxels came
       reply = xdr::EncodeCellResult(result.value(), id, version);
-      char blocks[128] = "";
-      // Whether it was cast from a held volume (the fast path) or a brick of its own.
-      const char* from = cell->whole ? "; from the held volume" : "; from a brick of its own";
+      // Whether it was cast from a held volume (the fast path: by brick, or from the voxels when
+      // the records had no room) or a brick of its own.
+      std::string from = !cell->whole ? "; from a brick of its own" : "; from the held volume";
+      if (cell->whole && note.by_brick) {
+        from += ", by brick";
+        if (note.given_up > 0) from += " (" + std::to_string(note.given_up) + " bricks not used lately given up for room)";
+      }
+      char blocks[256] = "";
       if (m.mode == 1) {
         std::snprintf(blocks, sizeof blocks, " (%zu blocks received, %zu cached%s)", cell->blocks_received,
-                      cell->blocks_cached, from);
+                      cell->blocks_cached, from.c_str());
       } else if (m.mode == 2) {
         std::snprintf(blocks, sizeof blocks, " (%zu blocks read from its file, %zu cached%s)", cell->blocks_read,
-                      cell->blocks_cached, from);
+                      cell->blocks_cached, from.c_str());
       }
-      char text[256];
+      char text[512];
       std::snprintf(text, sizeof text, "cell %u %s from %s: %.1f ms, %zu bytes in%s, %zu bytes out", id,
                     RectText({m.x, m.y, m.w, m.h}).c_str(), conn->peer().c_str(), secs * 1e3, in_bytes, blocks,
                     reply.size());

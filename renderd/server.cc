@@ -925,7 +925,7 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
 
 namespace {
 
-Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
+Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads, CastNote* note) {
   const xdr::CellRequest& m = p.request;
   const ScalarType type = static_cast<ScalarType>(m.scalar_type);
   const size_t vs = ScalarSize(type);
@@ -953,12 +953,23 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
     const bool by_brick = p.slot->bricked && p.settings.sampler == Sampler::kTrilinear && p.settings.empty_space_skipping;
     auto renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), by_brick ? p.slot->bricked : p.gradients);
     if (!renderer.ok()) return renderer.status();
+    // The cell's ticket of the slot's records: bricks it reads are not given up for another
+    // cell's room until its cast is done.
+    BrickedRecords* store = by_brick ? p.slot->bricked->bricked() : nullptr;
+    struct Ticket {
+      BrickedRecords* store;
+      uint64_t id;
+      ~Ticket() {
+        if (store) store->End(id);
+      }
+    } ticket{store, store ? store->Begin() : 0};
     if (by_brick) {
-      const uint64_t made = p.slot->bricked->bricked()->made();
+      const uint64_t made = store->made(), given_up = store->given_up();
       const Rect rays{m.x, m.y, m.w, m.h};
-      const bool room =
-          renderer.value()->PrepareRecords(BlockBoxes(m), [&] { TrimFilePages(*p.slot, 32u << 20); }, 1, &rays);
-      if (p.slot->file && p.slot->bricked->bricked()->made() != made) TrimFilePages(*p.slot, 1);
+      const bool room = renderer.value()->PrepareRecords(BlockBoxes(m), [&] { TrimFilePages(*p.slot, 32u << 20); }, 1,
+                                                         &rays, ticket.id);
+      if (p.slot->file && store->made() != made) TrimFilePages(*p.slot, 1);
+      if (note) note->by_brick = room, note->given_up = store->given_up() - given_up;
       if (!room) {
         renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), p.gradients);
         if (!renderer.ok()) return renderer.status();
@@ -1037,8 +1048,8 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads) {
 
 }  // namespace
 
-Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads) {
-  return WithinMemory<xdr::CellResult>(p.request, p.brick_bytes, [&] { return AssembleAndCast(p, threads); });
+Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& p, int threads, CastNote* note) {
+  return WithinMemory<xdr::CellResult>(p.request, p.brick_bytes, [&] { return AssembleAndCast(p, threads, note); });
 }
 
 Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int threads) {

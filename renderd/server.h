@@ -174,8 +174,13 @@ struct PreparedCell {
 // is kTooLarge; here and in RenderPreparedCell nothing throws.
 Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, uint64_t max_brick_bytes,
                                  VolumeStore* volumes = nullptr, SourceFiles* sources = nullptr, int threads = 1);
-// Assembles the brick (decoding mode 0 data) and casts the cell.
-Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& cell, int threads);
+// How a cell was cast, for the server's log line.
+struct CastNote {
+  bool by_brick = false;  // from a file's slot's records by brick (else from the voxels)
+  uint64_t given_up = 0;  // bricks of those records given up to make room for this cell's
+};
+// Assembles the brick (decoding mode 0 data) and casts the cell; `note` (may be null) says how.
+Result<xdr::CellResult> RenderPreparedCell(const PreparedCell& cell, int threads, CastNote* note = nullptr);
 // Both, without a cache.
 Result<xdr::CellResult> RenderCellRequest(const xdr::CellRequest& request, int threads);
 

@@ -4,6 +4,7 @@
 // so instead of rendering wrong.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -232,6 +233,77 @@ TEST_CASE("Records by brick: a cell makes only the bricks its rays reach, and ca
       CHECK(x.rgba == y.rgba);
       CHECK(x.depth == y.depth);
     }
+  }
+}
+
+TEST_CASE("Records by brick: a full store gives up bricks no held ticket reads, never one a cast in flight needs",
+          "[render][bricked]") {
+  const Volume& v = Phantom();
+  const Brick brick = WholeBrick(v);
+  auto grid = BlockGrid::Build(brick, 1);
+  auto flat = GradientVolume::Build(brick, 1);
+  RenderSettings s = Scene(v, "ct-skin", 30, 20);
+  auto a = Renderer::Create(brick, s, grid, nullptr, flat);
+  REQUIRE(a.ok());
+  const std::vector<Rect> cells = {Rect{0, 0, 36, 32}, Rect{36, 0, 36, 32}, Rect{0, 32, 36, 32}, Rect{36, 32, 36, 32}};
+  // How many bricks each cell needs, each in a store of its own; the small store holds the
+  // largest of them and one brick more (the transparent one), less than all four together.
+  uint64_t largest = 0, sum = 0;
+  for (const Rect& cell : cells) {
+    auto own = StoreFor(v, flat->compact());
+    auto b = Renderer::Create(brick, s, grid, nullptr, GradientVolume::Bricked(own));
+    REQUIRE(b.ok());
+    REQUIRE(b.value()->PrepareRecords({}, {}, 1, &cell));
+    largest = std::max(largest, own->made()), sum += own->made();
+  }
+  REQUIRE(largest + 1 < sum);
+  const uint64_t brick_bytes = static_cast<uint64_t>(StoreFor(v, flat->compact(), 0)->brick_bytes());
+  auto store = StoreFor(v, flat->compact(), (largest + 1) * brick_bytes);
+  auto b = Renderer::Create(brick, s, grid, nullptr, GradientVolume::Bricked(store));
+  REQUIRE(b.ok());
+  SECTION("cells one after another, each with its ticket: every one casts the flat records' pixels") {
+    for (int round = 0; round < 2; ++round) {
+      for (const Rect& cell : cells) {
+        INFO("round " << round << " cell " << RectText(cell));
+        const uint64_t t = store->Begin();
+        REQUIRE(b.value()->PrepareRecords({}, {}, 1, &cell, t));
+        const CellImage x = a.value()->Cast(cell, 1), y = b.value()->Cast(cell, 1);
+        store->End(t);
+        CHECK(x.rgba == y.rgba);
+        CHECK(x.depth == y.depth);
+        CHECK(store->bytes() <= store->capacity());
+      }
+    }
+    CHECK(store->given_up() > 0);
+  }
+  SECTION("a ticket still held keeps its bricks: another cell finds no room, and the first still casts right") {
+    const uint64_t t1 = store->Begin();
+    REQUIRE(b.value()->PrepareRecords({}, {}, 1, &cells[0], t1));
+    const uint64_t made = store->made();
+    bool fits_all = true;
+    for (size_t k = 1; k < cells.size(); ++k) {
+      const uint64_t t = store->Begin();
+      fits_all = b.value()->PrepareRecords({}, {}, 1, &cells[k], t) && fits_all;
+      store->End(t);
+    }
+    CHECK_FALSE(fits_all);
+    CHECK(store->made() >= made);
+    const CellImage x = a.value()->Cast(cells[0], 1), y = b.value()->Cast(cells[0], 1);
+    CHECK(x.rgba == y.rgba);
+    store->End(t1);
+    // Released: the next cell gets its room.
+    const uint64_t t2 = store->Begin();
+    CHECK(b.value()->PrepareRecords({}, {}, 1, &cells[3], t2));
+    const CellImage x3 = a.value()->Cast(cells[3], 1), y3 = b.value()->Cast(cells[3], 1);
+    store->End(t2);
+    CHECK(x3.rgba == y3.rgba);
+  }
+  SECTION("without a ticket a full store makes nothing more") {
+    REQUIRE(b.value()->PrepareRecords({}, {}, 1, &cells[0]));
+    bool fits_all = true;
+    for (size_t k = 1; k < cells.size(); ++k) fits_all = b.value()->PrepareRecords({}, {}, 1, &cells[k]) && fits_all;
+    CHECK_FALSE(fits_all);
+    CHECK(store->given_up() == 0);
   }
 }
 

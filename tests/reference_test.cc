@@ -202,6 +202,35 @@ TEST_CASE("Data by reference: a volume larger than a server's --cache-mb is held
   CHECK_THAT(log, !Catch::Contains("from a brick of its own"));
 }
 
+TEST_CASE("Data by reference: records by brick larger than a server's --cache-mb give up what no cell in flight reads, "
+          "and every frame is the local one",
+          "[reference][renderd][integration]") {
+  TempDir dir;
+  std::filesystem::create_directories(dir.file("data"));
+  // 1 MiB of records (about 180 bricks) for a volume whose records near the skin take several
+  // times that; each 16-pixel cell's fit.
+  const Volume volume = MakePhantom(PhantomKind::kSheppLogan, {128, 128, 64}, ScalarType::kU16).value();
+  const std::string path = dir.file("data/big.nrrd");
+  REQUIRE(WriteNrrd(volume, path, false).ok());
+  Process a;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data"), "--cache-mb", "1"});
+  auto mapped = MappedVolume::Open(path);
+  REQUIRE(mapped.ok());
+  DistributedOptions opt;
+  opt.servers = {sa};
+  opt.cell_size = 16;
+  Coordinator coordinator(opt);
+  for (int f = 0; f < 3; ++f) {
+    INFO("frame " << f);
+    DistributedStats stats;
+    CheckRendersAsLocal(&coordinator, mapped.value(), volume, Scene(20 + 40 * f), &stats);
+    CHECK(stats.servers_mapped == 1);
+  }
+  const std::string log = test::ReadFileBytes(dir.file("a.log"));
+  CHECK_THAT(log, Catch::Contains("; from the held volume, by brick"));
+  CHECK_THAT(log, Catch::Contains("bricks not used lately given up for room)"));
+}
+
 TEST_CASE("Data by reference: a server that cannot read the file says why and is sent the blocks; the image is the same",
           "[reference][renderd][integration]") {
   TempDir dir;

@@ -86,19 +86,85 @@ uint64_t BrickedRecords::made() const {
 
 uint64_t BrickedRecords::bytes() const {
   std::lock_guard<std::mutex> lock(mu_);
-  return used_;
+  return used_ - free_.size() * static_cast<uint64_t>(brick_bytes_);
+}
+
+uint64_t BrickedRecords::given_up() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return given_up_;
+}
+
+uint64_t BrickedRecords::Begin() {
+  std::lock_guard<std::mutex> lock(mu_);
+  held_.push_back(next_ticket_);
+  return next_ticket_++;
+}
+
+void BrickedRecords::End(uint64_t ticket) {
+  std::lock_guard<std::mutex> lock(mu_);
+  const auto it = std::find(held_.begin(), held_.end(), ticket);
+  if (it != held_.end()) held_.erase(it);
 }
 
 int32_t BrickedRecords::Allocate() {
+  if (!free_.empty()) {
+    const int32_t at = free_.back();
+    free_.pop_back();
+    return at;
+  }
   if (!pool_ || used_ + static_cast<uint64_t>(brick_bytes_) > capacity_) return -1;
   const int32_t at = static_cast<int32_t>(used_);
   used_ += static_cast<uint64_t>(brick_bytes_);
   return at;
 }
 
+bool BrickedRecords::Reclaim(uint64_t want) {
+  if (stamp_.empty()) return false;
+  const uint64_t oldest_held = held_.empty() ? next_ticket_ : *std::min_element(held_.begin(), held_.end());
+  std::vector<std::pair<uint64_t, size_t>> old;  // (stamp, brick)
+  for (size_t b = 0; b < table_.size(); ++b) {
+    if (table_[b] != kNone && stamp_[b] < oldest_held) old.emplace_back(stamp_[b], b);
+  }
+  if (old.empty()) return false;
+  want = std::max<uint64_t>(want, capacity_ / static_cast<uint64_t>(brick_bytes_) / 8);
+  const size_t n = static_cast<size_t>(std::min<uint64_t>(want, old.size()));
+  std::nth_element(old.begin(), old.begin() + static_cast<std::ptrdiff_t>(n - 1), old.end());
+  for (size_t i = 0; i < n; ++i) {
+    const size_t b = old[i].second;
+    free_.push_back(table_[b]);
+    __atomic_store_n(&table_[b], kNone, __ATOMIC_RELEASE);
+  }
+  made_ -= n, given_up_ += n;
+  return true;
+}
+
 bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every,
-                          int threads) {
+                          int threads, uint64_t ticket, const std::vector<size_t>& keep) {
   std::lock_guard<std::mutex> lock(mu_);
+  std::vector<size_t> again;  // bricks of `keep` given up since the caller looked
+  if (ticket != 0) {
+    if (stamp_.empty()) stamp_.assign(table_.size(), 0);
+    for (size_t b : wanted) {
+      if (b < stamp_.size()) stamp_[b] = ticket;
+    }
+    for (size_t b : keep) {
+      if (b >= stamp_.size()) continue;
+      stamp_[b] = ticket;
+      if (table_[b] == kNone) again.push_back(b);
+    }
+  }
+  if (!again.empty()) {
+    again.insert(again.end(), wanted.begin(), wanted.end());
+    std::sort(again.begin(), again.end());
+    again.erase(std::unique(again.begin(), again.end()), again.end());
+  }
+  const std::vector<size_t>& todo_list = again.empty() ? wanted : again;
+  // The next brick's place, making room (with a ticket) when the pool is full.
+  auto place = [&](size_t left) {
+    int32_t at = Allocate();
+    if (at < 0 && ticket != 0 && Reclaim(left)) at = Allocate();
+    return at;
+  };
   auto fill = [&](size_t b, int32_t at) {
     const int64_t kx = static_cast<int64_t>(b) % bricks_[0];
     const int64_t ky = static_cast<int64_t>(b) / bricks_[0] % bricks_[1];
@@ -110,9 +176,10 @@ bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted
     // Places first, then the fills side by side, then the table entries.
     std::vector<std::pair<size_t, int32_t>> todo;
     bool room = true;
-    for (size_t b : wanted) {
+    for (size_t k = 0; k < todo_list.size(); ++k) {
+      const size_t b = todo_list[k];
       if (b >= table_.size() || table_[b] != kNone) continue;
-      const int32_t at = Allocate();
+      const int32_t at = place(todo_list.size() - k);
       if (at < 0) {
         room = false;
         break;
@@ -126,9 +193,10 @@ bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted
     return room;
   }
   int since = 0;
-  for (size_t b : wanted) {
+  for (size_t k = 0; k < todo_list.size(); ++k) {
+    const size_t b = todo_list[k];
     if (b >= table_.size() || table_[b] != kNone) continue;
-    const int32_t at = Allocate();
+    const int32_t at = place(todo_list.size() - k);
     if (at < 0) return false;
     fill(b, at);
     __atomic_store_n(&table_[b], at, __ATOMIC_RELEASE);

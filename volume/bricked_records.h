@@ -12,8 +12,14 @@
 //
 // Which bricks a renderer needs is its classification's business (Renderer::PrepareRecords); this
 // store only makes and keeps them. Bricks are made under the store's lock and never change or
-// move once made (the pool is one reservation, filled in order), so casts that have prepared
+// move while a cast may read them (the pool is one reservation), so casts that have prepared
 // theirs read them without locks while others are being made.
+//
+// A full store makes room by giving up the least recently used bricks, but only for users that
+// hold a ticket (Begin/End: a render server's cells): each Make with a ticket stamps the bricks
+// it names with it, and a brick is given up only when its stamp is older than every ticket still
+// held, so no cast in flight loses one it prepared. Without tickets (local renders) a full store
+// makes nothing more (Make says so).
 #ifndef SHASTRA_VOLUME_BRICKED_RECORDS_H_
 #define SHASTRA_VOLUME_BRICKED_RECORDS_H_
 
@@ -58,8 +64,15 @@ class BrickedRecords {
   // made (those made stay). `every` is called after each 64 bricks made (a server gives back the
   // file pages read so far); may be empty.
   // With threads > 1 the bricks are filled in parallel (and `every` is not called).
+  // With a `ticket` (Begin), the bricks of `wanted` and of `keep` (made ones the caller reads;
+  // any given up meanwhile are made again) are stamped with it, and a full pool gives up the
+  // least recently stamped bricks that no held ticket stamped.
   bool Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every = {},
-            int threads = 1);
+            int threads = 1, uint64_t ticket = 0, const std::vector<size_t>& keep = {});
+  // A ticket for one cast's Make and reads (nonzero), held until End.
+  uint64_t Begin();
+  void End(uint64_t ticket);
+  uint64_t given_up() const;  // bricks given up for room so far
   // A brick of records all equal to (value, 0, 0, 0), made once per value: where a renderer reads
   // a brick nobody made (a sample that its classification leaves transparent), what it reads
   // instead. -1 when the pool is full.
@@ -67,6 +80,9 @@ class BrickedRecords {
 
  private:
   int32_t Allocate();  // under mu_: the next brick's offset, or -1
+  // Under mu_: gives up at least `want` bricks (an eighth of the pool at least) whose stamps are
+  // older than every held ticket, oldest first; false when none could go.
+  bool Reclaim(uint64_t want);
   Dims dims_, bricks_;
   bool compact_;
   int64_t brick_bytes_;
@@ -74,7 +90,11 @@ class BrickedRecords {
   char* pool_ = nullptr;
   std::vector<int32_t> table_;
   mutable std::mutex mu_;
-  uint64_t used_ = 0, made_ = 0;  // guarded by mu_
+  uint64_t used_ = 0, made_ = 0;  // guarded by mu_ (used_: the pool's high-water mark)
+  std::vector<int32_t> free_;       // guarded by mu_: offsets of bricks given up
+  std::vector<uint64_t> stamp_;     // guarded by mu_: per brick, the last ticket that named it
+  std::vector<uint64_t> held_;      // guarded by mu_: the tickets held (a few)
+  uint64_t next_ticket_ = 1, given_up_ = 0;  // guarded by mu_
   std::vector<std::pair<float, int32_t>> constants_;  // guarded by mu_
 };
 

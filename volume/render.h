@@ -450,9 +450,11 @@ class Renderer {
   // `every` as BrickedRecords::Make. False when the store has no room for them: this renderer
   // must then not cast (cast with one made with GradientVolume::Direct instead). True at once
   // for other records. Thread-safe.
-  // With `rays` (the cell's pixels), only the bricks whose voxels those rays can reach.
+  // With `rays` (the cell's pixels), only the bricks whose voxels those rays can reach. With a
+  // `ticket` of the store's (BrickedRecords::Begin, held until the cast is done), a full store
+  // gives up bricks no held ticket needs to make room (the bricks this one reads are stamped).
   bool PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every = {},
-                      int threads = 1, const Rect* rays = nullptr) const;
+                      int threads = 1, const Rect* rays = nullptr, uint64_t ticket = 0) const;
 
  private:
   struct Impl;

@@ -924,7 +924,7 @@ Renderer::~Renderer() = default;
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
 
 bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every,
-                              int threads, const Rect* rays) const {
+                              int threads, const Rect* rays, uint64_t ticket) const {
   const Impl& m = *impl_;
   BrickedRecords* store = m.gradients ? m.gradients->bricked() : nullptr;
   if (!store) return true;
@@ -935,8 +935,16 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
   const std::vector<uint8_t>& near = m.cls->NearBricks(store->bricks(), reach);
   const Dims& nk = store->bricks();
   const int32_t* table = store->table();
-  std::vector<size_t> wanted;
+  std::vector<size_t> wanted, keep;  // to make; made (stamped, with a ticket)
+  // With a ticket, the made bricks a cell reads are stamped: those of each box its rays can
+  // reach (one test a box: a cell's boxes are its footprint's blocks), or with no boxes those
+  // its rays can reach (one test a brick).
   auto add = [&](const Dims& lo, const Dims& hi) {
+    bool box_meets = true;
+    if (ticket != 0 && rays && !boxes.empty()) {
+      const Vec3 blo = {lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0}, bhi = {hi[0] + 1.0, hi[1] + 1.0, hi[2] + 1.0};
+      box_meets = m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h);
+    }
     int64_t k0[3], k1[3];
     for (int a = 0; a < 3; ++a) {
       k0[a] = std::clamp<int64_t>(lo[a], 0, m.brick.dims[a]) / BrickedRecords::kSide;
@@ -947,7 +955,13 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
       for (int64_t y = k0[1]; y < k1[1]; ++y)
         for (int64_t x = k0[0]; x < k1[0]; ++x) {
           const size_t b = static_cast<size_t>((z * nk[1] + y) * nk[0] + x);
-          if (!near[b] || __atomic_load_n(table + b, __ATOMIC_ACQUIRE) != BrickedRecords::kNone) continue;
+          if (!near[b]) continue;
+          const bool made = __atomic_load_n(table + b, __ATOMIC_ACQUIRE) != BrickedRecords::kNone;
+          if (made && (ticket == 0 || !box_meets)) continue;
+          if (made && !boxes.empty()) {
+            keep.push_back(b);
+            continue;
+          }
           // A sample whose lower corner is in the brick lies in [8k - 0.5, 8k + 8] (the clamp to
           // the volume moves it by up to half a voxel), on a ray of one of the cell's pixels.
           if (rays) {
@@ -955,15 +969,17 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
             const Vec3 blo = {kS * x - 1, kS * y - 1, kS * z - 1}, bhi = {kS * x + kS + 1, kS * y + kS + 1, kS * z + kS + 1};
             if (!m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h)) continue;
           }
-          wanted.push_back(b);
+          (made ? keep : wanted).push_back(b);
         }
   };
   if (boxes.empty()) add({0, 0, 0}, m.brick.dims);
   for (const VoxelBox& box : boxes) add(box.lo, box.hi);
-  if (wanted.empty()) return true;
-  std::sort(wanted.begin(), wanted.end());
-  wanted.erase(std::unique(wanted.begin(), wanted.end()), wanted.end());
-  return store->Make(m.brick, wanted, every, threads);
+  if (wanted.empty() && keep.empty()) return true;
+  for (auto* list : {&wanted, &keep}) {
+    std::sort(list->begin(), list->end());
+    list->erase(std::unique(list->begin(), list->end()), list->end());
+  }
+  return store->Make(m.brick, wanted, every, threads, ticket, keep);
 }
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const RenderSettings& settings,
