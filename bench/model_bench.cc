@@ -11,9 +11,10 @@
 //    copy and gradient records (server), the last spread over the voxels from one PrepareCell
 //    that admits the whole volume. Nothing is scaled: the 460 MB volume is profiled the same way.
 // 2. Model. A discrete-event simulation of Coordinator::Render, frame after frame: the real
-//    CellScheduler (renderd/cell_scheduler.h) hands the cells out, with the owners the
-//    Coordinator computes (last frame's server, else the server holding most of the cell's
-//    bytes, else a horizontal band per server); each server's thread on the client keeps
+//    CellScheduler (renderd/cell_scheduler.h) hands the cells out, with the owners, places,
+//    affinities and patience the Coordinator gives it (bands of rows splitting last frame's cost
+//    evenly, else a server holding more of the cell's bytes; steals by what the thief has
+//    rendered before, costly ones after the patience); each server's thread on the client keeps
 //    `in_flight` cells outstanding; each message crosses its link (bandwidth shared fairly by the
 //    connections on it, then the one-way latency); each server's loop thread prepares cells in
 //    message order (admitting the blocks it lacks, refreshing its grid by the server's rule) and
@@ -26,10 +27,11 @@
 //    root and network namespaces work, behind tc-shaped veth links at 1 Gbit and 10 Mbit (as
 //    scripts/net-bench.sh sets them up), each run --passes times, the fastest pass kept. The model
 //    of a run puts every thread on this machine's 2 vCPUs, less what other work took of them in
-//    that run (/proc/stat; at least half are ours), at the speed our threads had in the run's other
-//    phase (frame 0 / frames 1..: the CPU seconds the model charges, at the profile's speed, over
-//    those our processes were charged; this VM drifts by a third within minutes), so that what a
-//    phase is checked against did not set its speed. Predicted / measured for the first frame and the
+//    that run (/proc/stat; at least half are ours), at a speed measured apart from the phase it
+//    is checked against (this VM drifts by a third within minutes): frame 0 at the speed our
+//    threads had in frames 1.. (the CPU seconds the model charges, at the profile's speed, over
+//    those our processes were charged), frames 1.. at the speed of a fixed piece of work
+//    (Calibrate) timed just before and after the run against its time when profiled. Predicted / measured for the first frame and the
 //    median later frame, and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
 //    exit status is 1.
 // 4. The table: N = 1, 2, 4, ... 64 servers, each on a machine of its own (--server-cores cores of
@@ -265,6 +267,7 @@ struct Profile {
   double query_server = 0;                    // server loop: answering the CACHE_QUERY
   double profile_seconds = 0;                 // how long profiling took
   double others = 0;                          // CPUs' worth other processes kept busy meanwhile (CpuSnapshot)
+  double calibration = 0;                     // Calibrate's time when profiled (this VM's speed then)
   std::shared_ptr<BlockCache> cache;
   std::shared_ptr<VolumeStore> store;
 };
@@ -273,6 +276,30 @@ uint64_t Pad4(uint64_t n) { return (4 - n % 4) % 4; }
 
 // Wire bytes of a message body as the Coordinator counts them (the body and its 4-byte record mark).
 uint64_t WireBytes(const std::vector<uint8_t>& body) { return body.size() + 4; }
+
+// A fixed piece of work on one thread, to tell this VM's speed at one moment against another:
+// casts (most of a frame's work) of a 128x128 image of a 96^3 phantom, prepared once, the
+// fastest of three.
+double Calibrate() {
+  struct Fixed {
+    Volume v = MakePhantom(PhantomKind::kSheppLogan, {96, 96, 96}, ScalarType::kU16).value();
+    std::unique_ptr<Renderer> r;
+    Fixed() {
+      RenderSettings s;
+      s.width = s.height = 128;
+      s.camera.elevation = 10;
+      TfContext ctx;
+      ComputeRange(v, &ctx.data_min, &ctx.data_max);
+      s.tf = ResolveTransferFunction("ct-bone", ctx).value();
+      const Brick b = WholeBrick(v);
+      r = std::move(Renderer::Create(b, s, BlockGrid::Build(b, 1), nullptr, GradientVolume::Build(b, 1)).value());
+    }
+  };
+  static const Fixed fixed;
+  double best = std::numeric_limits<double>::infinity();
+  for (int k = 0; k < 3; ++k) best = std::min(best, Time([&] { fixed.r->Render({0, 0, 128, 128}, 1); }));
+  return best;
+}
 
 Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
   const auto t_start = Clock::now();
@@ -518,6 +545,7 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
   }
   p.profile_seconds = Seconds(t_start, Clock::now());
   p.others = Between(cpu0, CpuSnapshot::Take({::getpid()})).others;
+  p.calibration = Calibrate();
   return p;
 }
 
@@ -703,6 +731,8 @@ class RunModel {
     int outstanding = 0;
     std::deque<size_t> inbox;          // results arrived, not yet read
     std::unordered_set<size_t> held;   // the client's picture of its cache, by hash (= its cache: no eviction)
+    std::vector<char> rendered;        // blocks of the cells it has rendered (the steals' affinity)
+    bool retry_set = false;            // a wake-up for a costly steal's patience is pending
     std::vector<char> known, in_grid;  // its assembled volume
     std::vector<size_t> dirty;
     size_t clean = 0;
@@ -739,6 +769,7 @@ class RunModel {
   std::unique_ptr<CellScheduler> sched_;
   size_t done_ = 0;
   std::unordered_map<size_t, int> last_server_;      // by cell id
+  double patience_ = 0;                              // this frame's, for costly steals
   std::unordered_map<size_t, double> last_seconds_;  // by cell id
   std::unordered_map<size_t, double> seconds_;       // this frame's, by cell id
   FramePrediction cur_;
@@ -816,32 +847,62 @@ void RunModel::StartFrame() {
     return it != last_seconds_.end() ? it->second : 1e-9 * static_cast<double>(fp_->cells[i].voxels);
   };
   std::stable_sort(order_.begin(), order_.end(), [&](size_t a, size_t b) { return cost(a) > cost(b); });
-  // Owners, as Coordinator::Impl::Owners.
+  // Owners, as Coordinator::Impl::Owners: bands of rows that split the cost evenly (last frame's
+  // cast seconds of the same cell, else footprint voxels), in order of the cells' centres; then
+  // the server that holds more of a cell's blocks' bytes than its band's, if one does.
   const size_t n = servers_.size();
   std::vector<int> owner(order_.size(), -1);
   std::vector<std::string> names;
+  std::vector<double> place;
+  std::vector<std::vector<float>> affinity(order_.size(), std::vector<float>(n, 0.0f));
   for (size_t w = 0; w < order_.size(); ++w) {
     const CellProfile& c = fp_->cells[order_[w]];
     names.push_back("cell " + RectText(c.rect));
-    if (n < 2) continue;
-    auto last = last_server_.find(c.id);
-    if (last != last_server_.end() && last->second >= 0) {
-      owner[w] = last->second;
-      continue;
-    }
-    uint64_t best = 0;
+    place.push_back(c.rect.y + c.rect.h / 2.0);
     for (size_t s = 0; s < n; ++s) {
-      uint64_t held = 0;
-      for (size_t b : c.blocks) held += servers_[s].held.count(p_.blocks[b].same) ? p_.blocks[b].raw : 0;
-      if (held > best) best = held, owner[w] = static_cast<int>(s);
+      size_t read = 0;
+      for (size_t b : c.blocks) read += servers_[s].rendered.size() > b && servers_[s].rendered[b];
+      affinity[w][s] = c.blocks.empty() ? 0.0f : static_cast<float>(read) / static_cast<float>(c.blocks.size());
     }
-    if (owner[w] >= 0) continue;
-    const int64_t centre = c.rect.y + c.rect.h / 2;
-    owner[w] = static_cast<int>(
-        std::min<int64_t>(static_cast<int64_t>(n) - 1, centre * static_cast<int64_t>(n) / std::max(1, fp_->height)));
   }
-  sched_ = std::make_unique<CellScheduler>(
-      std::move(names), n, [] {}, owner);
+  if (n >= 2) {
+    std::vector<size_t> by_centre(order_.size());
+    for (size_t w = 0; w < by_centre.size(); ++w) by_centre[w] = w;
+    auto centre = [&](size_t w) {
+      const Rect& r = fp_->cells[order_[w]].rect;
+      return std::make_pair(2 * r.y + r.h, 2 * r.x + r.w);
+    };
+    std::sort(by_centre.begin(), by_centre.end(), [&](size_t a, size_t b) { return centre(a) < centre(b); });
+    double total = 0;
+    for (size_t w = 0; w < order_.size(); ++w) total += std::max(cost(order_[w]), 1e-12);
+    double before = 0;
+    for (size_t w : by_centre) {
+      const double cw = std::max(cost(order_[w]), 1e-12);
+      const double mid = (before + cw / 2) / total;
+      owner[w] = static_cast<int>(std::min<double>(static_cast<double>(n) - 1, std::floor(mid * static_cast<double>(n))));
+      before += cw;
+    }
+    for (size_t w = 0; w < order_.size(); ++w) {
+      const CellProfile& c = fp_->cells[order_[w]];
+      const int band = owner[w];
+      uint64_t band_held = 0, best = 0;
+      for (size_t s = 0; s < n; ++s) {
+        uint64_t held = 0;
+        for (size_t b : c.blocks) held += servers_[s].held.count(p_.blocks[b].same) ? p_.blocks[b].raw : 0;
+        if (static_cast<int>(s) == band) band_held = held;
+        if (held > best) best = held, owner[w] = static_cast<int>(s);
+      }
+      if (band_held == best) owner[w] = band;
+    }
+  }
+  sched_ = std::make_unique<CellScheduler>(std::move(names), n, [] {}, owner, place, affinity);
+  // The Coordinator's patience for costly steals: four of the last frame's longest cells.
+  patience_ = 0;
+  for (const auto& [id, sec] : last_seconds_) patience_ = std::max(patience_, sec);
+  if (patience_ > 0) {
+    patience_ = std::clamp(4 * patience_, 0.025, 1.0);
+    sched_->SetPatience(patience_, [this] { return e_.now(); });
+  }
   const double index = frame_ == 0 ? p_.index : 0;
   const double wall_share = 1.0 / static_cast<double>(main_.size());
   serial_ += (index + fp_->plan) * wall_share;
@@ -888,7 +949,19 @@ void RunModel::Step(size_t s) {
   if (sv.busy || !sv.connected) return;
   size_t w;
   if (sv.outstanding < std::max(1, c_.in_flight) && sched_->TryTake(s, &w)) return Send(s, w);
-  if (sv.inbox.empty()) return;  // waiting for an answer (or, with none outstanding, done with the frame)
+  if (sv.inbox.empty()) {
+    // Waiting for an answer, or (none outstanding) for work: WaitForWork wakes when a costly
+    // steal's patience has run out.
+    if (sv.outstanding == 0 && patience_ > 0 && !sv.retry_set && done_ < fp_->cells.size()) {
+      sv.retry_set = true;
+      const size_t frame = frame_;
+      e_.At(e_.now() + patience_ / 4, [this, s, frame] {
+        servers_[s].retry_set = false;
+        if (frame == frame_) Step(s);
+      });
+    }
+    return;
+  }
   const size_t cell = sv.inbox.front();
   sv.inbox.pop_front();
   sv.busy = true;
@@ -897,6 +970,8 @@ void RunModel::Step(size_t s) {
     e_.Push(mutex_, c.add, [this, s, cell] {
       Server& sv = servers_[s];
       sched_->Finish(cell, s);
+      if (sv.rendered.size() != p_.blocks.size()) sv.rendered.assign(p_.blocks.size(), 0);
+      for (size_t b : fp_->cells[order_[cell]].blocks) sv.rendered[b] = 1;
       --sv.outstanding;
       sv.busy = false;
       CellDone();
@@ -1518,6 +1593,7 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
   c.servers = servers;
   c.passes = passes;
   for (int pass = 0; pass < passes; ++pass) {
+    const double before = Calibrate();
     auto procs = start();
     if (!procs.ok()) return procs.status();
     std::vector<std::string> addresses;
@@ -1542,6 +1618,9 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     };
     const double speed_first = speed_of(at_one.first_charged, cpu_first);
     const double speed_later = speed_of(at_one.later_charged, cpu_later);
+    // This VM's speed around the run: the fixed work's time then against now.
+    const double after = Calibrate();
+    const double speed_now = std::clamp(p.calibration / (0.5 * (before + after)), 0.2, 5.0);
     if (std::getenv("MODEL_BENCH_DEBUG")) {
       std::printf(
           "  [%s %d: frame 0 ours %.2f s in %.2f s, others %.2f, model %.2f s; later ours %.2f s in %.2f s, "
@@ -1563,8 +1642,13 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
       fig.model_profile_speed = first ? at_profile_speed.first : at_profile_speed.later;
       return fig;
     };
+    // Frame 0's model runs at the speed our threads had in frames 1.. (their CPU seconds against
+    // the model's charge); frames 1.. at this VM's speed around the run (the fixed work), not at
+    // frame 0's, whose CPU seconds hold what the profile does not time (a fresh server's first
+    // touches of its memory, its connections) and made later frames look a fifth slower.
+    (void)speed_first;
     if (pass == 0 || real.first < c.first.real) c.first = model(cpu_first, speed_later, true);
-    if (pass == 0 || real.later < c.later.real) c.later = model(cpu_later, speed_first, false);
+    if (pass == 0 || real.later < c.later.real) c.later = model(cpu_later, speed_now, false);
   }
   return c;
 }

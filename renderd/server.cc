@@ -455,7 +455,8 @@ VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::sha
   for (size_t p = 0; p < n; ++p) slot->where.emplace(q.hashes[p], p);
   slot->block_grid = std::move(built);
   slot->gradients = GradientVolume::Direct(slot->brick());
-  slot->bricked = GradientVolume::BrickedFor(slot->brick(), *slot->block_grid, capacity_);
+  // Its records take what --cache-mb leaves beside the slot's own tables (the whole budget).
+  slot->bricked = GradientVolume::BrickedFor(slot->brick(), *slot->block_grid, capacity_ - std::min(capacity_, bytes));
   slot->last_use = ++clock_;
   used_ += bytes;
   slots_.push_back(std::move(slot));
