@@ -301,6 +301,31 @@ double Calibrate() {
   return best;
 }
 
+// `fn`'s result (seconds) as a child process of this one gives it: a fresh address space for
+// what it allocates, as a fresh server has.
+Result<double> TimeInChild(const std::function<double()>& fn) {
+  int fds[2];
+  if (::pipe(fds) != 0) return IoError(std::string("pipe: ") + std::strerror(errno));
+  const pid_t pid = ::fork();
+  if (pid < 0) return IoError(std::string("fork: ") + std::strerror(errno));
+  if (pid == 0) {
+    ::close(fds[0]);
+    const double t = fn();
+    const ssize_t n = ::write(fds[1], &t, sizeof t);
+    ::_exit(n == static_cast<ssize_t>(sizeof t) ? 0 : 1);
+  }
+  ::close(fds[1]);
+  double t = -1;
+  const ssize_t n = ::read(fds[0], &t, sizeof t);
+  ::close(fds[0]);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  if (n != static_cast<ssize_t>(sizeof t) || !WIFEXITED(status) || WEXITSTATUS(status) != 0) {
+    return Internal("the profile's child process did not report");
+  }
+  return t;
+}
+
 Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
   const auto t_start = Clock::now();
   const CpuSnapshot cpu0 = CpuSnapshot::Take({::getpid()});
@@ -342,8 +367,10 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
   }
 
   // The server's store, filled by one request that sends the whole volume: what admitting the
-  // blocks costs besides decoding and checking them is spread over their voxels.
-  // Twice (the faster kept) when the volume is small enough to hold two stores of it at once.
+  // blocks costs besides decoding and checking them is spread over their voxels. Timed in a
+  // child process, as a fresh renderd does it: its store's memory is new to it, and on this VM
+  // first touches of fresh pages cost as much again as the copy (a second pass in this process,
+  // on memory it had freed, took 0.6 of the time and made the model's first frames 20-30% short).
   {
     CellFootprint whole;
     whole.z0 = 0;
@@ -351,9 +378,7 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
     whole.slices.assign(static_cast<size_t>(v.dims[2]), SliceRect{0, 0, v.dims[0], v.dims[1]});
     std::vector<size_t> all(nblocks);
     for (size_t i = 0; i < nblocks; ++i) all[i] = i;
-    const int reps = v.data.size() < (size_t{256} << 20) ? 2 : 1;
-    p.admit_all = std::numeric_limits<double>::infinity();
-    for (int rep = 0; rep < reps; ++rep) {
+    auto admit = [&](std::shared_ptr<BlockCache>* cache_out, std::shared_ptr<VolumeStore>* store_out) -> Result<double> {
       xdr::CellRequest req = MakeBlockCellRequest(v, scene.views[0], {0, 0, 1, 1}, whole, index, all,
                                                   std::vector<bool>(nblocks, true), kCodec);
       auto cache = std::make_shared<BlockCache>(uint64_t{4096} << 20);
@@ -364,10 +389,18 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
         st = prepared.status();
       });
       if (!st.ok()) return st;
-      p.admit_all = std::min(p.admit_all, t);
-      p.cache = std::move(cache);
-      p.store = std::move(store);
-    }
+      if (cache_out) *cache_out = std::move(cache), *store_out = std::move(store);
+      return t;
+    };
+    auto fresh = TimeInChild([&]() -> double {
+      auto t = admit(nullptr, nullptr);
+      return t.ok() ? t.value() : -1;
+    });
+    if (!fresh.ok()) return fresh.status();
+    if (fresh.value() < 0) return Internal("admitting the whole volume failed in the profile's child");
+    p.admit_all = fresh.value();
+    auto here = admit(&p.cache, &p.store);  // what the frames' profile below reads from
+    if (!here.ok()) return here.status();
     // The grid refresh that PrepareCell made at the end, measured alone on a grid of its own.
     const Brick brick = WholeBrick(v);
     auto grid = BlockGrid::Unknown(brick);
@@ -1026,7 +1059,8 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
     ++cur_.blocks_admitted;
   }
   const size_t dirty = sv.dirty.size();
-  if (dirty > 0 && (8 * dirty >= std::max<size_t>(64, sv.clean) || (added == 0 && 64 * dirty >= sv.clean))) {
+  if (dirty > 0 && (64 * added >= sv.clean || 8 * dirty >= std::max<size_t>(64, sv.clean) ||
+                    (added == 0 && 64 * dirty >= sv.clean))) {
     prepare += p_.grid_copy + p_.grid_per_block * static_cast<double>(dirty);
     for (size_t b : sv.dirty) sv.in_grid[b] = 1;
     sv.clean += dirty;
