@@ -975,10 +975,11 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
   if (boxes.empty()) add({0, 0, 0}, m.brick.dims);
   for (const VoxelBox& box : boxes) add(box.lo, box.hi);
   if (wanted.empty() && keep.empty()) return true;
-  for (auto* list : {&wanted, &keep}) {
-    std::sort(list->begin(), list->end());
-    list->erase(std::unique(list->begin(), list->end()), list->end());
-  }
+  // (Boxes may overlap, so a brick may be listed twice: made once, stamped twice. `keep` is
+  // left as it is: a cell names ten thousand made bricks and more, and sorting them for each
+  // cell cost a server a fifth of its frame.)
+  std::sort(wanted.begin(), wanted.end());
+  wanted.erase(std::unique(wanted.begin(), wanted.end()), wanted.end());
   return store->Make(m.brick, wanted, every, threads, ticket, keep);
 }
 
