@@ -4,6 +4,7 @@
 
 #include <array>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
 #include <string>
 #include <vector>
@@ -13,6 +14,7 @@
 #include <gdcmImageChangeTransferSyntax.h>
 #include <gdcmImageWriter.h>
 #include <gdcmReader.h>
+#include <gdcmSequenceOfItems.h>
 #include <gdcmTag.h>
 #include <gdcmWriter.h>
 
@@ -633,6 +635,123 @@ TEST_CASE("DicomSeries reads a multi-frame file as the z stack", "[dicom]") {
   CHECK(v->spacing[2] == Approx(2.5));
   CHECK(v->origin[0] == Approx(-5));
   CHECK(v->origin[2] == Approx(7));
+}
+
+// An enhanced CT multi-frame file of 4x3 pixels and one frame per z in `z` (the pattern of
+// frame i is Pattern(x, y, i, 4)), whose per-frame functional groups give frame i the position
+// (-5, 6, z[i]) (GDCM writes the file; the positions are then set in its Per-frame Functional
+// Groups (5200,9230) > Plane Position (0020,9113) > ImagePositionPatient, as scanners write them).
+void WriteEnhanced(const std::string& path, const std::vector<double>& z) {
+  const unsigned n = static_cast<unsigned>(z.size());
+  {
+    gdcm::ImageWriter writer;
+    gdcm::Image& image = writer.GetImage();
+    image.SetNumberOfDimensions(3);
+    image.SetDimension(0, 4);
+    image.SetDimension(1, 3);
+    image.SetDimension(2, n);
+    image.SetPixelFormat(gdcm::PixelFormat::UINT16);
+    image.SetPhotometricInterpretation(gdcm::PhotometricInterpretation::MONOCHROME2);
+    image.SetTransferSyntax(gdcm::TransferSyntax::ExplicitVRLittleEndian);
+    std::vector<uint16_t> values;
+    for (unsigned i = 0; i < n; ++i)
+      for (int y = 0; y < 3; ++y)
+        for (int x = 0; x < 4; ++x) values.push_back(static_cast<uint16_t>(Pattern(x, y, static_cast<int>(i), 4)));
+    gdcm::DataElement pixels(gdcm::Tag(0x7FE0, 0x0010));
+    pixels.SetByteValue(reinterpret_cast<const char*>(values.data()), static_cast<uint32_t>(values.size() * 2));
+    image.SetDataElement(pixels);
+    const double spacing[3] = {0.5, 0.7, 2.5};
+    for (unsigned i = 0; i < 3; ++i) image.SetSpacing(i, spacing[i]);
+    image.SetOrigin(0, -5);
+    image.SetOrigin(1, 6);
+    image.SetOrigin(2, z[0]);
+    InsertText(writer.GetFile().GetDataSet(), 0x0008, 0x0016, gdcm::VR::UI, "1.2.840.10008.5.1.4.1.1.2.1");
+    InsertText(writer.GetFile().GetDataSet(), 0x0028, 0x0004, gdcm::VR::CS, "MONOCHROME2");
+    writer.SetFileName(path.c_str());
+    REQUIRE(writer.Write());
+  }
+  gdcm::Reader reader;
+  reader.SetFileName(path.c_str());
+  REQUIRE(reader.Read());
+  gdcm::DataSet& ds = reader.GetFile().GetDataSet();
+  gdcm::SmartPointer<gdcm::SequenceOfItems> frames = new gdcm::SequenceOfItems;
+  frames->SetLengthToUndefined();
+  for (unsigned i = 0; i < n; ++i) {
+    gdcm::Item position;
+    position.SetVLToUndefined();
+    char text[64];
+    std::snprintf(text, sizeof text, "-5\\6\\%g", z[i]);
+    InsertText(position.GetNestedDataSet(), 0x0020, 0x0032, gdcm::VR::DS, text);
+    gdcm::SmartPointer<gdcm::SequenceOfItems> plane = new gdcm::SequenceOfItems;
+    plane->SetLengthToUndefined();
+    plane->AddItem(position);
+    gdcm::DataElement plane_de(gdcm::Tag(0x0020, 0x9113));
+    plane_de.SetVR(gdcm::VR::SQ);
+    plane_de.SetValue(*plane);
+    plane_de.SetVLToUndefined();
+    gdcm::Item frame;
+    frame.SetVLToUndefined();
+    frame.GetNestedDataSet().Replace(plane_de);
+    frames->AddItem(frame);
+  }
+  gdcm::DataElement frames_de(gdcm::Tag(0x5200, 0x9230));
+  frames_de.SetVR(gdcm::VR::SQ);
+  frames_de.SetValue(*frames);
+  frames_de.SetVLToUndefined();
+  ds.Replace(frames_de);
+  gdcm::Writer writer;
+  writer.SetFile(reader.GetFile());
+  writer.SetFileName(path.c_str());
+  REQUIRE(writer.Write());
+}
+
+TEST_CASE("DicomSeries orders a multi-frame file's frames by their positions and checks their gaps", "[dicom]") {
+  test::TempDir dir;
+  const std::string path = dir.file("enhanced.dcm");
+  SECTION("evenly spaced, stored from the top down: the planes reversed, no note") {
+    WriteEnhanced(path, {12.5, 10, 7.5, 5, 2.5});
+    auto v = ReadDicomSeries(dir.path());
+    REQUIRE(v.ok());
+    REQUIRE(v->dims == Dims{4, 3, 5});
+    for (int z = 0; z < 5; ++z) CHECK(v->value(1, 2, z) == Pattern(1, 2, 4 - z, 4));
+    CHECK(v->spacing[2] == Approx(2.5));
+    CHECK(v->origin[2] == Approx(2.5));
+    CHECK(v->notes.empty());
+  }
+  SECTION("out of order: sorted, with a note") {
+    WriteEnhanced(path, {0, 5, 2.5, 7.5, 10});
+    auto v = ReadDicomSeries(dir.path());
+    REQUIRE(v.ok());
+    const int stored[5] = {0, 2, 1, 3, 4};  // the frame at each position, ascending
+    for (int z = 0; z < 5; ++z) CHECK(v->value(3, 1, z) == Pattern(3, 1, stored[z], 4));
+    CHECK(v->spacing[2] == Approx(2.5));
+    REQUIRE(v->notes.size() == 1);
+    CHECK(Contains(v->notes[0], "enhanced.dcm: its frames are stored out of order along the slice normal"));
+  }
+  SECTION("uneven gaps: resampled to even spacing, with a note; --no-resample refuses, naming the frames") {
+    WriteEnhanced(path, {0, 2.5, 5, 10, 12.5});  // the frame at 7.5 mm is missing
+    auto v = ReadDicomSeries(dir.path());
+    REQUIRE(v.ok());
+    REQUIRE(v->dims == Dims{4, 3, 6});
+    CHECK(v->spacing[2] == Approx(2.5));
+    for (int x = 0; x < 4; ++x) {
+      CHECK(v->value(x, 1, 2) == Pattern(x, 1, 2, 4));  // 5 mm: a frame
+      CHECK(v->value(x, 1, 3) == Approx((Pattern(x, 1, 2, 4) + Pattern(x, 1, 3, 4)) / 2.0).margin(0.5));  // 7.5 mm
+      CHECK(v->value(x, 1, 4) == Pattern(x, 1, 3, 4));  // 10 mm
+    }
+    REQUIRE(v->notes.size() == 1);
+    CHECK(Contains(v->notes[0], "frame gaps run from 2.5 to 5 mm: the 5 frames resampled to 6 evenly spaced 2.5 mm apart"));
+    auto refused = ReadDicomSeries(dir.path(), /*resample=*/false);
+    REQUIRE_FALSE(refused.ok());
+    CHECK(Contains(refused.status().message(), "not uniform (median gap 2.5 mm)"));
+    CHECK(Contains(refused.status().message(), "(frame 3, frame 4) are 5 mm apart"));
+  }
+  SECTION("two frames at one position (phases or echoes in one file): refused, naming them") {
+    WriteEnhanced(path, {0, 2.5, 2.5, 5});
+    auto v = ReadDicomSeries(dir.path());
+    REQUIRE_FALSE(v.ok());
+    CHECK(Contains(v.status().message(), "frame 2 and frame 3 are at the same position (2.5 mm along the slice normal)"));
+  }
 }
 
 // Overwrites bytes of a sound file one at a time (every `stride`-th byte) and reads it.

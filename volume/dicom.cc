@@ -37,8 +37,10 @@
 #include <streambuf>
 #include <type_traits>
 
+#include <gdcmAttribute.h>
 #include <gdcmImage.h>
 #include <gdcmImageReader.h>
+#include <gdcmSequenceOfItems.h>
 #include <gdcmPixelFormat.h>
 #include <gdcmTrace.h>
 #include <gdcmTransferSyntax.h>
@@ -363,6 +365,11 @@ struct DecodeReply {
   double spacing[3] = {1, 1, 1};
   double origin[3] = {0, 0, 0};
   double slope = 1, intercept = 0;
+  double cosines[6] = {1, 0, 0, 0, 1, 0};  // the image orientation (row, then column direction)
+  // A multi-frame file's per-frame ImagePositionPatient (functional groups), when every frame
+  // has one: 3 doubles each follow the message.
+  uint32_t positions = 0;
+  uint32_t reserved2 = 0;
 };
 
 bool SendAll(int fd, const void* data, size_t n) {
@@ -446,8 +453,35 @@ class MemoryBuf : public std::streambuf {
 };
 
 // In the helper: decodes one file with GDCM, checking that it agrees with the header we read.
+// The per-frame ImagePositionPatient of an enhanced multi-frame file: Per-frame Functional
+// Groups (5200,9230), each item's Plane Position (0020,9113) > (0020,0032). Empty unless every
+// one of `frames` frames has one.
+std::vector<double> FramePositions(const gdcm::DataSet& ds, int64_t frames) {
+  std::vector<double> out;
+  const gdcm::Tag per_frame(0x5200, 0x9230), plane_position(0x0020, 0x9113);
+  if (frames < 2 || !ds.FindDataElement(per_frame)) return out;
+  gdcm::SmartPointer<gdcm::SequenceOfItems> items = ds.GetDataElement(per_frame).GetValueAsSQ();
+  if (!items || static_cast<int64_t>(items->GetNumberOfItems()) != frames) return out;
+  for (gdcm::SequenceOfItems::SizeType i = 1; i <= items->GetNumberOfItems(); ++i) {
+    const gdcm::DataSet& frame = items->GetItem(i).GetNestedDataSet();
+    if (!frame.FindDataElement(plane_position)) return {};
+    gdcm::SmartPointer<gdcm::SequenceOfItems> pp = frame.GetDataElement(plane_position).GetValueAsSQ();
+    if (!pp || pp->GetNumberOfItems() < 1) return {};
+    const gdcm::DataSet& plane = pp->GetItem(1).GetNestedDataSet();
+    gdcm::Attribute<0x0020, 0x0032> ipp;
+    if (!plane.FindDataElement(ipp.GetTag()) || plane.GetDataElement(ipp.GetTag()).IsEmpty()) return {};
+    ipp.SetFromDataElement(plane.GetDataElement(ipp.GetTag()));
+    if (ipp.GetNumberOfValues() != 3) return {};
+    for (unsigned k = 0; k < 3; ++k) {
+      if (!std::isfinite(ipp[k])) return {};
+      out.push_back(ipp[k]);
+    }
+  }
+  return out;
+}
+
 Status DecodeInHelper(const std::string& path, const DecodeRequest& rq, std::vector<uint8_t>* pixels,
-                      DecodeReply* reply) {
+                      DecodeReply* reply, std::vector<double>* positions) {
   auto bytes = io::ReadFile(path);
   if (!bytes.ok()) return bytes.status();
   Layout layout;
@@ -499,6 +533,11 @@ Status DecodeInHelper(const std::string& path, const DecodeRequest& rq, std::vec
     }
     reply->slope = image.GetSlope();
     reply->intercept = image.GetIntercept();
+    if (const double* dc = image.GetDirectionCosines()) {
+      for (int i = 0; i < 6; ++i) reply->cosines[i] = std::isfinite(dc[i]) ? dc[i] : (i == 0 || i == 4 ? 1 : 0);
+    }
+    *positions = FramePositions(reader.GetFile().GetDataSet(), frames);
+    reply->positions = static_cast<uint32_t>(positions->size() / 3);
   } catch (const std::exception& e) {
     return Corrupt(path + ": GDCM failed: " + Quote(e.what(), 120) + "; the file is damaged");
   } catch (...) {
@@ -515,13 +554,16 @@ void ServeDecodeRequests(int fd) {
     std::string path(rq.path_bytes, '\0');
     if (!RecvAll(fd, path.data(), path.size())) return;
     std::vector<uint8_t> pixels;
+    std::vector<double> positions;
     DecodeReply reply;
-    const Status st = DecodeInHelper(path, rq, &pixels, &reply);
+    const Status st = DecodeInHelper(path, rq, &pixels, &reply, &positions);
     const std::string message = st.message().substr(0, kMaxWireText);
     reply.code = static_cast<int32_t>(st.code());
     reply.message_bytes = static_cast<uint32_t>(message.size());
     reply.pixel_bytes = st.ok() ? pixels.size() : 0;
+    if (!st.ok()) reply.positions = 0, positions.clear();
     if (!SendAll(fd, &reply, sizeof reply) || !SendAll(fd, message.data(), message.size()) ||
+        !SendAll(fd, positions.data(), positions.size() * sizeof(double)) ||
         !SendAll(fd, pixels.data(), reply.pixel_bytes)) {
       return;
     }
@@ -577,8 +619,9 @@ class Decoder {
   Decoder(const Decoder&) = delete;
   Decoder& operator=(const Decoder&) = delete;
 
-  // Decodes all of s's frames into dst (SliceBytes(s) bytes, native byte order).
-  Status Decode(const Slice& s, uint8_t* dst, DecodeReply* reply) {
+  // Decodes all of s's frames into dst (SliceBytes(s) bytes, native byte order); `positions`
+  // gets a multi-frame file's per-frame positions (3 per frame) when GDCM found them.
+  Status Decode(const Slice& s, uint8_t* dst, DecodeReply* reply, std::vector<double>* positions) {
     if (pid_ < 0) return Internal(s.path + ": the GDCM helper is gone");
     if (s.path.size() > kMaxWireText) return Unsupported(s.path.substr(0, 80) + "...: path is too long");
     DecodeRequest rq;
@@ -595,11 +638,14 @@ class Decoder {
     }
     const bool ok = reply->code == static_cast<int32_t>(Code::kOk);
     if (reply->magic != kWireMagic || reply->message_bytes > kMaxWireText || reply->code < 0 ||
-        reply->code > static_cast<int32_t>(Code::kInternal) || reply->pixel_bytes != (ok ? rq.pixel_bytes : 0)) {
+        reply->code > static_cast<int32_t>(Code::kInternal) || reply->pixel_bytes != (ok ? rq.pixel_bytes : 0) ||
+        (reply->positions != 0 && (!ok || reply->positions != static_cast<uint64_t>(rq.frames)))) {
       return Died(s);
     }
     std::string message(reply->message_bytes, '\0');
     if (!RecvAll(sock_, message.data(), message.size())) return Died(s);
+    positions->assign(size_t{3} * reply->positions, 0.0);
+    if (!RecvAll(sock_, positions->data(), positions->size() * sizeof(double))) return Died(s);
     if (!ok) return Status(static_cast<Code>(reply->code), message);
     if (!RecvAll(sock_, dst, rq.pixel_bytes)) return Died(s);
     return Status::Ok();
@@ -826,6 +872,62 @@ Status CheckGaps(const std::string& dir, const std::vector<Slice>& slices, doubl
                      "is resampled to even spacing)");
 }
 
+// An enhanced multi-frame file's frames (`positions`: 3 a frame, in the file's order; `iop` the
+// orientation): the planes of `v` put in order along the slice normal (with a note when they were
+// stored out of order, not merely from the top down), `positions` reordered alike and the
+// volume's origin the first's; *keys their positions along the normal; the gaps checked as a
+// series' (CheckGaps: *median the median, *uneven when they differ and `resample`, else an
+// error); two frames at one position are refused (phases, echoes or time points in one file).
+Status OrderFrames(const std::string& dir, const std::string& name, const std::array<double, 6>& iop,
+                   std::vector<double>& positions, bool resample, Volume* v, std::vector<double>* keys,
+                   bool* uneven, double* median, std::vector<std::string>* notes) {
+  const size_t n = positions.size() / 3;
+  const Vec3d normal{iop[1] * iop[5] - iop[2] * iop[4], iop[2] * iop[3] - iop[0] * iop[5],
+                     iop[0] * iop[4] - iop[1] * iop[3]};
+  std::vector<double> key(n);
+  for (size_t i = 0; i < n; ++i) {
+    key[i] = positions[3 * i] * normal[0] + positions[3 * i + 1] * normal[1] + positions[3 * i + 2] * normal[2];
+  }
+  std::vector<size_t> order(n);
+  for (size_t i = 0; i < n; ++i) order[i] = i;
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return key[a] < key[b]; });
+  bool same = true, reversed = true;
+  for (size_t i = 0; i < n; ++i) same = same && order[i] == i, reversed = reversed && order[i] == n - 1 - i;
+  if (!same) {
+    const size_t plane = static_cast<size_t>(v->dims[0] * v->dims[1]) * ScalarSize(v->type);
+    std::vector<uint8_t> sorted(v->data.size());
+    std::vector<double> moved(positions.size());
+    for (size_t j = 0; j < n; ++j) {
+      std::memcpy(sorted.data() + j * plane, v->data.data() + order[j] * plane, plane);
+      for (int a = 0; a < 3; ++a) moved[3 * j + static_cast<size_t>(a)] = positions[3 * order[j] + static_cast<size_t>(a)];
+    }
+    v->data = std::move(sorted);
+    positions = std::move(moved);
+    if (!reversed) {
+      notes->push_back(name + ": its frames are stored out of order along the slice normal; ordered by their "
+                       "positions (Plane Position, per-frame functional groups)");
+    }
+  }
+  std::vector<Slice> frames(n);
+  for (size_t j = 0; j < n; ++j) {
+    frames[j].key = key[order[j]];
+    frames[j].name = "frame " + std::to_string(order[j] + 1);
+    keys->push_back(frames[j].key);
+  }
+  for (size_t j = 0; j + 1 < n; ++j) {
+    if (frames[j + 1].key - frames[j].key < 1e-3) {
+      return Corrupt(dir + ": " + name + ": " + frames[j].name + " and " + frames[j + 1].name +
+                     " are at the same position (" + Num(frames[j].key) +
+                     " mm along the slice normal); the file holds several images per position (phases, echoes or "
+                     "time points?); extract one stack first (e.g. dcm2niix splits them)");
+    }
+  }
+  SHASTRA_RETURN_IF_ERROR(CheckGaps(dir + ": " + name, frames, median, resample ? uneven : nullptr));
+  v->spacing[2] = *median;
+  v->origin = {positions[0], positions[1], positions[2]};
+  return Status::Ok();
+}
+
 // Every file's header, and the series with the most slices (a tie is the user's to settle).
 Result<std::vector<Slice>> ChooseSeries(const std::string& dir, const std::vector<std::string>& names,
                                         bool has_subdirs) {
@@ -1011,12 +1113,17 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample) {
   // Pixels that keep their type go straight into the volume; the others through `converted`.
   const bool direct = io::ElemSize(elem) == ScalarSize(raw->type);
   std::vector<uint8_t> converted(direct ? 0 : SliceBytes(slices[0]));
+  std::vector<double> frame_positions;  // a multi-frame file's, 3 a frame, when it has them
+  std::array<double, 6> frame_iop{1, 0, 0, 0, 1, 0};
   for (size_t z = 0; z < slices.size(); ++z) {
     Slice& s = slices[z];
     DecodeReply reply;
     uint8_t* at = direct ? raw->data.data() + z * file_voxels * ScalarSize(raw->type) : converted.data();
-    SHASTRA_RETURN_IF_ERROR(decoder.value()->Decode(s, at, &reply));
+    std::vector<double> positions;
+    SHASTRA_RETURN_IF_ERROR(decoder.value()->Decode(s, at, &reply, &positions));
     if (multi_frame) {
+      frame_positions = std::move(positions);
+      std::copy(reply.cosines, reply.cosines + 6, frame_iop.begin());
       for (int i = 0; i < 3; ++i) {
         raw->spacing[i] = reply.spacing[i] > 0 && std::isfinite(reply.spacing[i]) ? reply.spacing[i] : 1;
         raw->origin[i] = std::isfinite(reply.origin[i]) ? reply.origin[i] : 0;
@@ -1043,6 +1150,28 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample) {
     notes.push_back("MONOCHROME1 (the lowest value shown white): values inverted so that brighter is denser, "
                     "as in MONOCHROME2");
   }
+  // The planes' positions along the slice normal, ascending (for the resample), and what they are.
+  std::vector<double> keys;
+  const char* planes = "slices";
+  if (multi_frame && slices[0].frames > 1 && frame_positions.size() == size_t{3} * static_cast<size_t>(slices[0].frames)) {
+    // Frames that say where they lie (enhanced multi-frame): ordered along the normal and their
+    // gaps checked as a series' slices are, with its tilt correction.
+    planes = "frames";
+    SHASTRA_RETURN_IF_ERROR(OrderFrames(dir, slices[0].name, frame_iop, frame_positions, resample, &out.value(), &keys,
+                                        &uneven, &spacing[2], &notes));
+    std::vector<Vec3d> positions_mm;  // (in the frames' new order)
+    for (size_t i = 0; i + 2 < frame_positions.size(); i += 3) {
+      positions_mm.push_back({frame_positions[i], frame_positions[i + 1], frame_positions[i + 2]});
+    }
+    tilt = dicom::InPlaneOffsets(frame_iop, positions_mm, out->spacing[1], out->spacing[0], &tilt_degrees);
+    if (!tilt.empty() && !resample) {
+      notes.push_back("the frames are tilted by " + Num(std::round(tilt_degrees * 10) / 10) +
+                      " degrees (gantry tilt) and were not corrected (--no-resample): the anatomy is sheared");
+      tilt.clear();
+    }
+  } else {
+    for (const Slice& s : slices) keys.push_back(s.key);
+  }
   if (!tilt.empty()) {
     dicom::Unshear(&out.value(), tilt);
     notes.push_back("gantry tilt of " + Num(std::round(tilt_degrees * 10) / 10) +
@@ -1050,8 +1179,7 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample) {
                     "--no-resample keeps the tilted slices");
   }
   if (uneven) {
-    std::vector<double> keys, gaps;
-    for (const Slice& s : slices) keys.push_back(s.key);
+    std::vector<double> gaps;
     for (size_t i = 0; i + 1 < keys.size(); ++i) gaps.push_back(keys[i + 1] - keys[i]);
     const double smallest = *std::min_element(gaps.begin(), gaps.end());
     const double largest = *std::max_element(gaps.begin(), gaps.end());
@@ -1067,8 +1195,9 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample) {
     if (!even.ok()) return even.status();
     even->notes = std::move(out->notes);
     out = std::move(even);
-    notes.push_back("slice gaps run from " + Num(smallest) + " to " + Num(largest) + " mm: the " +
-                    std::to_string(keys.size()) + " slices resampled to " + std::to_string(out->dims[2]) +
+    notes.push_back(std::string(planes == std::string("frames") ? "frame" : "slice") + " gaps run from " + Num(smallest) +
+                    " to " + Num(largest) + " mm: the " + std::to_string(keys.size()) + " " + planes +
+                    " resampled to " + std::to_string(out->dims[2]) +
                     " evenly spaced " + Num(step) + " mm apart (" + which +
                     "), interpolating linearly between neighbours; --no-resample refuses such a series instead");
   }
