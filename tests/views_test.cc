@@ -3,7 +3,9 @@
 // it alone, and what the pass shared is counted.
 #include <catch2/catch.hpp>
 
+#include <array>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "volume/render.h"
@@ -87,6 +89,32 @@ void CheckEachViewAlone(const RenderSettings& base, const Brick& brick, std::sha
     CHECK(shared.shared <= shared.wanted);
   } else {
     CHECK(shared.wanted == 0);
+  }
+}
+
+TEST_CASE("A cutaway says when it surely holds or misses every point between two corners", "[render][views]") {
+  using P = std::array<double, 3>;
+  const Cutaway box{Cutaway::Kind::kBox, {0, 0, 0, 10, 10, 10}};
+  CHECK(box.Holds(P{1, 2, 3}, P{9, 8, 7}));
+  CHECK(box.Holds(P{0, 0, 0}, P{10, 10, 10}));  // Removes takes the faces
+  CHECK_FALSE(box.Holds(P{1, 2, 3}, P{9, 8, 10.5}));
+  CHECK_FALSE(box.Misses(P{1, 2, 3}, P{9, 8, 10.5}));
+  CHECK(box.Misses(P{11, 2, 3}, P{12, 8, 7}));
+  const Cutaway plane{Cutaway::Kind::kPlane, {0, 0, 1, 5, 0, 0}};  // removes z > 5
+  CHECK(plane.Holds(P{-3, 4, 6}, P{7, -2, 9}));
+  CHECK_FALSE(plane.Holds(P{-3, 4, 5}, P{7, -2, 9}));  // z = 5 is kept
+  CHECK_FALSE(plane.Holds(P{0, 0, 4}, P{0, 0, 6}));
+  CHECK(plane.Misses(P{0, 0, 1}, P{3, 3, 4}));
+  // Whatever it says of a box, every point in it agrees.
+  for (const Cutaway& c : {box, plane}) {
+    for (const auto& [a, b] : std::vector<std::pair<P, P>>{{{1, 1, 1}, {9, 9, 9}}, {{2, 3, 6}, {4, 4, 8}}, {{5, 5, 2}, {12, 6, 4}}}) {
+      const bool holds = c.Holds(a, b), misses = c.Misses(a, b);
+      for (double t = 0; t <= 1.0; t += 0.125) {
+        const double x = a[0] + t * (b[0] - a[0]), y = a[1] + t * (b[1] - a[1]), z = a[2] + t * (b[2] - a[2]);
+        if (holds) CHECK(c.Removes(x, y, z));
+        if (misses) CHECK_FALSE(c.Removes(x, y, z));
+      }
+    }
   }
 }
 

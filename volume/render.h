@@ -157,6 +157,26 @@ struct Cutaway {
     }
     return most < v[3] - 1e-9 * (scale + 1);
   }
+  // True when Removes is true for every point of the box between `a` and `b` (as Misses): a
+  // box holding it on every axis, or a plane it lies clearly beyond.
+  template <typename P>
+  bool Holds(const P& a, const P& b) const {
+    if (kind == Kind::kBox) {
+      for (int k = 0; k < 3; ++k) {
+        const double lo = std::min<double>(a[k], b[k]), hi = std::max<double>(a[k], b[k]);
+        if (lo < v[k] || hi > v[k + 3]) return false;
+      }
+      return true;
+    }
+    // n·p over the box is smallest at the corner that picks, per axis, the end n points away from.
+    double least = 0, scale = std::abs(v[3]);
+    for (int k = 0; k < 3; ++k) {
+      const double lo = std::min<double>(a[k], b[k]), hi = std::max<double>(a[k], b[k]);
+      least += v[k] * (v[k] >= 0 ? lo : hi);
+      scale += std::abs(v[k]) * std::max(std::abs(lo), std::abs(hi));
+    }
+    return least > v[3] + 1e-9 * (scale + 1);
+  }
   bool operator==(const Cutaway&) const = default;
 };
 // Parses "plane:nx,ny,nz,d" or "box:x0,y0,z0,x1,y1,z1". Box coordinates may be given in percent

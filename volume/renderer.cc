@@ -520,10 +520,14 @@ struct Renderer::Impl {
         if (w.done) continue;
         // Whether a cutaway of this view may remove a sample of the batch: else the batch is
         // composited as without cutaways (the same operations; only the tests are saved).
-        bool cut_here = false;
+        bool cut_here = false, cut_all = false;
         if (w.any_cut) {
           if (!have_ends) first = position(kViews ? std::max<int64_t>(k - 1, 0) : k), last = position(end - 1), have_ends = true;
-          for (const Cutaway* c = w.cuts; c != w.cuts_end && !cut_here; ++c) cut_here = !c->Misses(first, last);
+          for (const Cutaway* c = w.cuts; c != w.cuts_end && !cut_all; ++c) {
+            if (c->Misses(first, last)) continue;
+            cut_here = true;
+            cut_all = c->Holds(first, last);
+          }
         }
         if constexpr (kViews) {
           // Views that began together and that no cutaway has touched since are in the same
@@ -540,6 +544,13 @@ struct Renderer::Impl {
             continue;
           }
           rep[group[vi]] = vi;
+        }
+        if (cut_all) {
+          // A cutaway removes every sample of the batch: what the per-sample loop below does to
+          // each (it ends any run; nothing is composited or counted), without the loop.
+          w.in_run = false;
+          if (leap_to >= 0) w.skipped += static_cast<uint64_t>(leap_to - end + 1);
+          continue;
         }
         const unsigned entries = opaque & ~((opaque << 1) | (w.in_run ? 1u : 0u));
         w.cut_in_run = w.in_run;
