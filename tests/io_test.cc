@@ -18,6 +18,7 @@
 
 #include "base/status.h"
 #include "tests/test_util.h"
+#include "volume/mapped.h"
 #include "volume/volume.h"
 
 namespace Catch {
@@ -794,6 +795,87 @@ TEST_CASE("ReadNifti applies scl_slope and scl_inter", "[io]") {
     REQUIRE(v.ok());
     CHECK(v->type == ScalarType::kU16);
     CHECK(v->value(1) == 60000);
+  }
+}
+
+TEST_CASE("NIfTI-1/2 and ANALYZE 7.5 .hdr/.img pairs open from either file, gzipped or not", "[io]") {
+  TempDir dir;
+  const std::vector<uint16_t> values = {1, 2, 3, 400, 500, 600, 7000, 8000, 9000, 10, 11, 12};
+  nifti_1_header ni1 = Nifti1({3, 3, 2, 2}, DT_UINT16, 16, {0.5, 0.75, 2});
+  std::memcpy(ni1.magic, "ni1\0", 4);
+  ni1.vox_offset = 0;
+  const std::string hdr1(reinterpret_cast<const char*>(&ni1), sizeof ni1);
+  auto check = [&](const std::string& path) {
+    INFO(path);
+    auto v = ReadVolume(path);
+    REQUIRE(v.ok());
+    REQUIRE(v->dims == Dims{3, 2, 2});
+    CHECK(v->type == ScalarType::kU16);
+    for (size_t i = 0; i < values.size(); ++i) CHECK(v->value(i) == values[i]);
+    CHECK(v->spacing[0] == Approx(0.5));
+    CHECK(v->spacing[2] == Approx(2));
+    return v;
+  };
+  SECTION("NIfTI-1 'ni1': by the .hdr and by the .img") {
+    WriteFile(dir.file("a.hdr"), hdr1);
+    WriteFile(dir.file("a.img"), AsBytes(values));
+    check(dir.file("a.hdr"));
+    check(dir.file("a.img"));
+    CHECK(check(dir.file("a.hdr"))->notes.empty());
+  }
+  SECTION("gzipped .hdr.gz and .img.gz") {
+    WriteGz(dir.file("g.hdr.gz"), hdr1);
+    WriteGz(dir.file("g.img.gz"), AsBytes(values));
+    check(dir.file("g.hdr.gz"));
+    check(dir.file("g.img.gz"));
+  }
+  SECTION("NIfTI-2 'ni2'") {
+    nifti_2_header ni2 = Nifti2({3, 3, 2, 2}, DT_UINT16, 16, {0.5, 0.75, 2});
+    std::memcpy(ni2.magic, "ni2\0\r\n\032\n", 8);
+    ni2.vox_offset = 0;
+    WriteFile(dir.file("b.hdr"), std::string(reinterpret_cast<const char*>(&ni2), sizeof ni2));
+    WriteFile(dir.file("b.img"), AsBytes(values));
+    check(dir.file("b.img"));
+  }
+  SECTION("ANALYZE 7.5 (no magic): read as libnifti reads it, with a note") {
+    nifti_1_header an = ni1;
+    std::memset(an.magic, 0, 4);
+    WriteFile(dir.file("an.hdr"), std::string(reinterpret_cast<const char*>(&an), sizeof an));
+    WriteFile(dir.file("an.img"), AsBytes(values));
+    auto v = check(dir.file("an.img"));
+    REQUIRE(v->notes.size() == 1);
+    CHECK_THAT(v->notes[0], Catch::Contains("ANALYZE 7.5"));
+    // A lone .nii without magic is still refused.
+    WriteFile(dir.file("an.nii"), std::string(reinterpret_cast<const char*>(&an), sizeof an) + AsBytes(values));
+    auto nii = ReadVolume(dir.file("an.nii"));
+    REQUIRE_FALSE(nii.ok());
+    CHECK_THAT(nii.status().message(), Catch::Contains("no 'n+1' magic"));
+  }
+  SECTION("a missing or short .img, a missing .hdr: errors naming the file") {
+    WriteFile(dir.file("m.hdr"), hdr1);
+    auto missing = ReadVolume(dir.file("m.hdr"));
+    REQUIRE_FALSE(missing.ok());
+    CHECK_THAT(missing.status().message(), Catch::Contains("its data file " + dir.file("m") + ".img is missing"));
+    WriteFile(dir.file("m.img"), AsBytes(values).substr(0, 10));
+    auto shorter = ReadVolume(dir.file("m.hdr"));
+    REQUIRE_FALSE(shorter.ok());
+    CHECK(shorter.status().code() == Code::kCorrupt);
+    CHECK_THAT(shorter.status().message(),
+               Catch::Contains(dir.file("m.img") + ": data file is too short: 10 bytes, its header " + dir.file("m.hdr") +
+                               " needs 24"));
+    WriteFile(dir.file("lone.img"), AsBytes(values));
+    auto lone = ReadVolume(dir.file("lone.img"));
+    REQUIRE_FALSE(lone.ok());
+    CHECK_THAT(lone.status().message(), Catch::Contains("its header " + dir.file("lone") + ".hdr is missing"));
+  }
+  SECTION("an uncompressed pair maps its .img (data by reference)") {
+    WriteFile(dir.file("r.hdr"), hdr1);
+    WriteFile(dir.file("r.img"), AsBytes(values));
+    auto m = MappedVolume::Open(dir.file("r.hdr"));
+    REQUIRE(m.ok());
+    CHECK(m.value()->layout().path.find("r.img") != std::string::npos);
+    CHECK(m.value()->layout().offset == 0);
+    CHECK(m.value()->geometry().dims == Dims{3, 2, 2});
   }
 }
 

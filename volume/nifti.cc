@@ -4,6 +4,7 @@
 #include <zlib.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -51,6 +52,51 @@ T Swap(T v, bool swap) {
   return v;
 }
 
+// A .hdr/.img pair (NIfTI-1/2 "ni1"/"ni2", or ANALYZE 7.5): both files' names from either one,
+// each gzipped or not. The data file is looked for beside the header, as libnifti looks for it.
+bool IsPairName(const std::string& path) {
+  const std::string l = io::Lower(path);
+  for (const char* ext : {".hdr", ".hdr.gz", ".img", ".img.gz"}) {
+    if (io::EndsWith(l, ext)) return true;
+  }
+  return false;
+}
+
+// `path` less its .hdr/.img[.gz] ending, and whether that ending named the header.
+std::string PairStem(const std::string& path, bool* header) {
+  const std::string l = io::Lower(path);
+  const size_t cut = io::EndsWith(l, ".gz") ? 7 : 4;
+  *header = l.compare(l.size() - cut, 4, ".hdr") == 0;
+  return path.substr(0, path.size() - cut);
+}
+
+// The first of stem + each ending (as written, then upper case) that exists, or "".
+std::string FindBeside(const std::string& stem, const char* ext) {
+  std::string upper = ext;
+  for (char& c : upper) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
+  for (const std::string& e : {std::string(ext), std::string(ext) + ".gz", upper, upper + ".GZ"}) {
+    if (io::FileSize(stem + e) != UINT64_MAX) return stem + e;
+  }
+  return "";
+}
+
+// For a pair named by either file: *hdr and *img, or an error naming the one that is missing.
+Status PairFiles(const std::string& path, std::string* hdr, std::string* img) {
+  bool header = false;
+  const std::string stem = PairStem(path, &header);
+  *hdr = header ? path : FindBeside(stem, ".hdr");
+  if (hdr->empty()) {
+    return NotFound(path + ": its header " + stem + ".hdr is missing; an .img data file is read with the .hdr "
+                           "beside it (NIfTI-1/2 pairs and ANALYZE 7.5)");
+  }
+  *img = header ? FindBeside(stem, ".img") : path;
+  if (img->empty()) {
+    return NotFound(*hdr + ": its data file " + stem + ".img is missing; keep the .img (or .img.gz) beside the "
+                           ".hdr, with the same name");
+  }
+  return Status::Ok();
+}
+
 struct HeaderFacts {
   int version = 0;          // 1 or 2
   int64_t dim[8] = {};
@@ -58,11 +104,13 @@ struct HeaderFacts {
   int bitpix = 0;
   int64_t vox_offset = 0;
   bool single_file = true;  // "n+1"/"n+2" vs "ni1"/"ni2" (.hdr + .img)
+  bool analyze = false;     // ANALYZE 7.5: a 348-byte header without NIfTI's magic (a pair)
   bool gzipped = false;     // the file is a gzip stream (whatever its name)
 };
 
-// Reads the first bytes of the (possibly gzipped) file and checks them.
-Status ReadHeader(const std::string& path, HeaderFacts* h) {
+// Reads the first bytes of the (possibly gzipped) file and checks them; `pair`: the header of a
+// .hdr/.img pair, which may be ANALYZE 7.5.
+Status ReadHeader(const std::string& path, HeaderFacts* h, bool pair = false) {
   gzFile gz = gzopen(path.c_str(), "rb");
   if (!gz) return NotFound(path + ": cannot open (" + std::strerror(errno) + "); check the path");
   unsigned char buf[540];
@@ -83,10 +131,13 @@ Status ReadHeader(const std::string& path, HeaderFacts* h) {
   if (sizeof_hdr == 348) {
     nifti_1_header n1;
     std::memcpy(&n1, buf, sizeof n1);
-    if (std::memcmp(n1.magic, "n+1", 4) != 0 && std::memcmp(n1.magic, "ni1", 4) != 0) {
-      return Corrupt(path + ": NIfTI-1 header has no 'n+1' magic (ANALYZE 7.5 files are not supported)");
+    const bool nifti = std::memcmp(n1.magic, "n+1", 4) == 0 || std::memcmp(n1.magic, "ni1", 4) == 0;
+    if (!nifti && !pair) {
+      return Corrupt(path + ": NIfTI-1 header has no 'n+1' magic (an ANALYZE 7.5 header is read as a .hdr with "
+                            "its .img beside it)");
     }
     h->version = 1;
+    h->analyze = !nifti;
     h->single_file = std::memcmp(n1.magic, "n+1", 4) == 0;
     for (int i = 0; i < 8; ++i) h->dim[i] = Swap(n1.dim[i], swap);
     h->datatype = Swap(n1.datatype, swap);
@@ -124,11 +175,27 @@ Status ReadHeader(const std::string& path, HeaderFacts* h) {
 // The checks ReadNifti makes before libnifti reads the file: a regular file, its header, a
 // supported datatype, at most 3 dimensions, sizes within bounds and (uncompressed single files)
 // no shorter than the header says.
-Status CheckNifti(const std::string& path, HeaderFacts* h, io::Elem* elem, Dims* dims, uint64_t* payload) {
+// `path` may name either file of a pair; *hdr is then its header (what libnifti is given) and
+// *img its data file, else both are `path`.
+Status CheckNifti(const std::string& path, HeaderFacts* h, io::Elem* elem, Dims* dims, uint64_t* payload,
+                  std::string* hdr, std::string* img) {
   bool is_dir = false;  // libnifti and zlib open by name: a FIFO must not get that far
   SHASTRA_RETURN_IF_ERROR(io::CheckVolumePath(path, &is_dir));
   if (is_dir) return InvalidArgument(path + ": is a directory, expected a NIfTI file");
-  SHASTRA_RETURN_IF_ERROR(ReadHeader(path, h));
+  const bool pair = IsPairName(path);
+  *hdr = *img = path;
+  if (pair) {
+    SHASTRA_RETURN_IF_ERROR(PairFiles(path, hdr, img));
+    for (const std::string* f : {hdr, img}) {
+      SHASTRA_RETURN_IF_ERROR(io::CheckVolumePath(*f, &is_dir));
+      if (is_dir) return InvalidArgument(*f + ": is a directory, expected a file of a .hdr/.img pair");
+    }
+  }
+  SHASTRA_RETURN_IF_ERROR(ReadHeader(*hdr, h, pair));
+  if (pair && h->single_file && !h->analyze) {
+    return Corrupt(*hdr + ": its header says the data follow it in the same file ('n+1'/'n+2' magic), not in " +
+                   *img + "; rename it .nii");
+  }
   if (!NiftiElem(h->datatype, elem)) {
     return Unsupported(path + ": NIfTI datatype " + std::to_string(h->datatype) +
                        " is not supported; use an integer or float scalar type");
@@ -150,6 +217,18 @@ Status CheckNifti(const std::string& path, HeaderFacts* h, io::Elem* elem, Dims*
       return Corrupt(path + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
                      std::to_string(h->vox_offset + *payload) + " (vox_offset " + std::to_string(h->vox_offset) +
                      " + data)");
+    }
+  }
+  if (pair && !io::EndsWith(io::Lower(*img), ".gz")) {
+    // The data file's voxels start at vox_offset (0 in most pairs; a negative one, as libnifti
+    // reads it, means they end the file).
+    const uint64_t size = io::FileSize(*img);
+    const uint64_t offset = h->vox_offset > 0 ? static_cast<uint64_t>(h->vox_offset) : 0;
+    if (size != UINT64_MAX && size < offset + *payload) {
+      return Corrupt(*img + ": data file is too short: " + std::to_string(size) + " bytes, its header " + *hdr +
+                     " needs " + std::to_string(offset + *payload) + " (" + std::to_string((*dims)[0]) + "x" +
+                     std::to_string((*dims)[1]) + "x" + std::to_string((*dims)[2]) + " " + io::ElemName(*elem) +
+                     (offset ? " from byte " + std::to_string(offset) : "") + ")");
     }
   }
   return Status::Ok();
@@ -183,15 +262,17 @@ Result<Volume> ReadNifti(const std::string& path) {
   io::Elem elem;
   Dims dims;
   uint64_t payload = 0;
-  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload));
+  std::string hdr, img;
+  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img));
 
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
-  nifti_image* nim = nifti_image_read(path.c_str(), 1);
+  nifti_image* nim = nifti_image_read(hdr.c_str(), 1);
   if (!nim || !nim->data) {
     if (nim) nifti_image_free(nim);
-    return Corrupt(path + ": libnifti could not read the image data; the file is truncated or damaged" +
-                   std::string(h.single_file ? "" : " (or its .img data file is missing)"));
+    if (h.single_file) return Corrupt(path + ": libnifti could not read the image data; the file is truncated or damaged");
+    return Corrupt(hdr + ": libnifti could not read the image data from " + img +
+                   "; the data file is truncated or damaged");
   }
   NiftiFree guard{nim};
   Vec3d spacing, origin;
@@ -203,6 +284,10 @@ Result<Volume> ReadNifti(const std::string& path) {
   if (!raw.ok()) return raw.status();
   io::Convert(static_cast<const uint8_t*>(nim->data), elem, io::HostIsBigEndian(), &raw.value());
   raw->origin = origin;
+  if (h.analyze) {
+    raw->notes.push_back(hdr + ": an ANALYZE 7.5 header (no NIfTI magic): read as libnifti reads it, with no "
+                               "orientation and the voxel sizes of pixdim");
+  }
   if (!scaled) return raw;
 
   // Apply scl_slope/scl_inter. Keep an integer type when the scaled values are whole numbers
@@ -219,6 +304,7 @@ Result<Volume> ReadNifti(const std::string& path) {
   auto out = MakeVolume(out_type, dims, spacing, path + ": dim");
   if (!out.ok()) return out.status();
   out->origin = raw->origin;
+  out->notes = raw->notes;
   const uint64_t n = out->voxel_count();
   for (uint64_t i = 0; i < n; ++i) {
     double v = raw->value(i) * slope + inter;
@@ -237,9 +323,10 @@ Status io::LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* l
   io::Elem elem;
   Dims dims;
   uint64_t payload = 0;
-  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload));
+  std::string hdr, img;
+  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img));
   if (io::EndsWith(io::Lower(path), ".gz") || h.gzipped) return NotMappable(path, "its data is gzip-compressed");
-  if (!h.single_file) return NotMappable(path, "its data is in a separate .img file");
+  if (io::EndsWith(io::Lower(img), ".gz")) return NotMappable(path, "its data file " + img + " is gzip-compressed");
   if (!io::IsModelElem(elem)) {
     return NotMappable(path, std::string("its datatype ") + io::ElemName(elem) + " is converted to " +
                                  ScalarTypeName(io::ModelType(elem)) + " on read");
@@ -247,22 +334,22 @@ Status io::LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* l
   // The header as libnifti reads it for ReadNifti, without the data.
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
-  nifti_image* nim = nifti_image_read(path.c_str(), 0);
-  if (!nim) return Corrupt(path + ": libnifti could not read the header; the file is damaged");
+  nifti_image* nim = nifti_image_read(hdr.c_str(), 0);
+  if (!nim) return Corrupt(hdr + ": libnifti could not read the header; the file is damaged");
   NiftiFree guard{nim};
   if (NiftiScaled(nim)) {
     char scaling[96];
     std::snprintf(scaling, sizeof scaling, "scl_slope %g, scl_inter %g", nim->scl_slope, nim->scl_inter);
     return NotMappable(path, std::string("its values are scaled on read (") + scaling + ")");
   }
-  const uint64_t size = io::FileSize(path);
-  if (size == UINT64_MAX) return IoError(path + ": cannot examine the file");
+  const uint64_t size = io::FileSize(img);  // (the data file: `path` itself unless a pair)
+  if (size == UINT64_MAX) return IoError(img + ": cannot examine the file");
   // As libnifti reads: a negative offset means the data end the file.
   const uint64_t offset = nim->iname_offset >= 0 ? static_cast<uint64_t>(nim->iname_offset)
                           : size >= payload     ? size - payload
                                                 : 0;
   if (size < offset + payload) {
-    return Corrupt(path + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
+    return Corrupt(img + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
                    std::to_string(offset + payload) + " (vox_offset " + std::to_string(offset) + " + data)");
   }
   Vec3d spacing, origin;
@@ -271,7 +358,7 @@ Status io::LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* l
   if (!geo.ok()) return geo.status();
   *geometry = std::move(geo.value());
   geometry->origin = origin;
-  layout->path = path;
+  layout->path = img;
   layout->file_size = size;
   layout->offset = offset;
   // byteorder is the file's, in the library's terms for byte orders (nifti_short_order: the host's).

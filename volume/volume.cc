@@ -246,10 +246,13 @@ Result<io::Format> io::ChooseFormat(const std::string& path, const ReadOptions& 
   if (is_dir) return Format::kDicomDir;
   std::string lower = io::Lower(path);
   if (io::EndsWith(lower, ".nii") || io::EndsWith(lower, ".nii.gz")) return Format::kNifti;
+  for (const char* pair : {".hdr", ".hdr.gz", ".img", ".img.gz"}) {  // NIfTI-1/2 or ANALYZE 7.5 pairs
+    if (io::EndsWith(lower, pair)) return Format::kNifti;
+  }
   if (io::EndsWith(lower, ".nrrd") || io::EndsWith(lower, ".nhdr")) return Format::kNrrd;
   if (io::EndsWith(lower, ".mhd") || io::EndsWith(lower, ".mha")) return Format::kMetaImage;
   if (io::EndsWith(lower, ".dcm")) return Format::kDicomFile;
-  return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .nrrd/.nhdr, .mhd/.mha, "
+  return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .hdr/.img, .nrrd/.nhdr, .mhd/.mha, "
                             "a DICOM directory, or --raw WxHxD:TYPE[:le|be] for a headerless file");
 }
 
