@@ -395,7 +395,7 @@ TEST_CASE("FootprintBlocks lists, ascending and once each, every block some slic
   }
 }
 
-TEST_CASE("BlockGrid::Build and ComputeRange give each block's and the volume's exact min and max for every type", "[cell]") {
+TEST_CASE("BlockGrid::Build and ComputeRange give each block's and the volume's exact min and max for every type (the range of finite voxels)", "[cell]") {
   // Random voxels over each type's whole range (float: with infinities), shapes with rows
   // shorter and longer than the vector runs and partial blocks on every axis; each block against
   // its own loop over the same voxels (Refresh), the range against a plain loop.
@@ -429,7 +429,7 @@ TEST_CASE("BlockGrid::Build and ComputeRange give each block's and the volume's 
             break;
           }
         }
-        lo = std::min(lo, v), hi = std::max(hi, v);
+        if (std::isfinite(v)) lo = std::min(lo, v), hi = std::max(hi, v);  // (the range is of finite voxels)
       }
       const Brick brick = WholeBrick(vol);
       const auto built = BlockGrid::Build(brick, 2);

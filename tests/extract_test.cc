@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <map>
 #include <random>
 #include <set>
@@ -429,6 +430,36 @@ SliceSpec Axis(int axis, int64_t index) {
   return s;
 }
 }  // namespace
+
+TEST_CASE("A slice draws NaN voxels in a colour of their own, apart from what lies outside the volume", "[extract]") {
+  Volume v;
+  v.type = ScalarType::kF32;
+  v.dims = {6, 4, 3};
+  v.spacing = {1, 1, 1};
+  v.data.assign(6 * 4 * 3 * 4, 0);
+  for (int i = 0; i < 6 * 4 * 3; ++i) v.as<float>()[i] = static_cast<float>(i);
+  v.as<float>()[(1 * 4 + 2) * 6 + 3] = std::numeric_limits<float>::quiet_NaN();  // (3, 2, 1)
+  SliceSpec spec = Axis(2, 1);
+  spec.width = 12, spec.height = 12;  // 6 x 4 fitted: margins outside the volume above and below
+  const SliceImage s = Slice(v, spec);
+  REQUIRE_FALSE(s.non_finite.empty());
+  const xs::Canvas c = ApplyWindow(s, FullRangeWindow(v), Colormap::kGrey);
+  size_t magenta = 0, clear = 0, grey = 0;
+  for (int r = 0; r < c.height; ++r) {
+    for (int col = 0; col < c.width; ++col) {
+      const uint8_t* px = c.pixel(col, r);
+      if (px[3] == 0) ++clear;
+      else if (px[0] == kNonFiniteColour[0] && px[1] == kNonFiniteColour[1] && px[2] == kNonFiniteColour[2]) ++magenta;
+      else if (px[0] == px[1] && px[1] == px[2]) ++grey;
+    }
+  }
+  CHECK(magenta > 0);
+  CHECK(clear > 0);  // the margins
+  CHECK(grey > magenta);
+  CHECK(magenta + clear + grey == static_cast<size_t>(c.width * c.height));
+  // The window of the whole range is that of the finite voxels.
+  CHECK(FullRangeWindow(v).width == Approx(71));
+}
 
 TEST_CASE("ExtractSlice axis slices return the voxel values exactly", "[extract]") {
   const Volume v = CodedVolume({7, 5, 4}, {1, 1, 1});

@@ -6,6 +6,7 @@
 #include <zlib.h>
 
 #include <algorithm>
+#include <limits>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -796,6 +797,23 @@ TEST_CASE("ReadNifti applies scl_slope and scl_inter", "[io]") {
     CHECK(v->type == ScalarType::kU16);
     CHECK(v->value(1) == 60000);
   }
+}
+
+TEST_CASE("NIfTI float NaN and infinite voxels are kept as they are, and info counts them apart", "[io]") {
+  TempDir dir;
+  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+  const std::vector<float> values = {409, nan, 1000, 13361, nan, 500, -inf, 700, nan, 800, 900, 1000};
+  WriteFile(dir.file("nan.nii"), NiiFile(Nifti1({3, 3, 2, 2}, DT_FLOAT32, 32, {1, 1, 1}), AsBytes(values)));
+  auto v = ReadVolume(dir.file("nan.nii"));
+  REQUIRE(v.ok());
+  int nans = 0;
+  for (uint64_t i = 0; i < v->voxel_count(); ++i) nans += std::isnan(v->value(i));
+  CHECK(nans == 3);  // (libnifti's own read turns them into 0)
+  auto info = test::RunShastra({"info", dir.file("nan.nii")});
+  CHECK(info.exit_code == 0);
+  CHECK_THAT(info.out, Catch::Contains("range:     409 .. 13361"));
+  CHECK_THAT(info.out, Catch::Contains("non-finite: 3 NaN, 0 +Inf, 1 -Inf"));
+  CHECK_THAT(info.out, Catch::Contains("mean:      2333.75"));  // of the 8 finite ones
 }
 
 TEST_CASE("NIfTI-1/2 and ANALYZE 7.5 .hdr/.img pairs open from either file, gzipped or not", "[io]") {

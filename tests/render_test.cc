@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <functional>
+#include <limits>
 #include <random>
 #include <set>
 #include <tuple>
@@ -50,6 +51,65 @@ RenderedImage Render(const Volume& v, const RenderSettings& s, int threads = 2) 
 }
 
 uint8_t AlphaAt(const RenderedImage& img, int x, int y) { return img.rgba[(static_cast<size_t>(y) * img.width + x) * 4 + 3]; }
+
+TEST_CASE("NaN voxels are fully transparent, whatever the transfer function gives the lowest value", "[render]") {
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  // Every value opaque: a sample that took the table's first entry would show.
+  TransferFunction all;
+  all.opacity = {{0, 0.8}, {1, 0.8}};
+  all.color = {{0, 1, 0.5, 0.25}, {1, 1, 0.5, 0.25}};
+  for (const Sampler sampler : {Sampler::kTrilinear, Sampler::kNearest}) {
+    for (const Shading shading : {Shading::kNone, Shading::kGradient}) {
+     for (const bool skip : {true, false}) {
+      INFO("sampler " << static_cast<int>(sampler) << " shading " << static_cast<int>(shading) << " skipping " << skip);
+      RenderSettings s = OrthoSettings(24, all);
+      s.sampler = sampler;
+      s.shading = shading;
+      s.empty_space_skipping = skip;
+      s.background = {0, 0, 0, 0};
+      {  // a volume of NaN only: nothing but the background
+        const Volume v = MakeF32(32, [&](int, int, int) { return nan; });
+        const RenderedImage img = Render(v, s);
+        for (size_t i = 3; i < img.rgba.size(); i += 4) CHECK(img.rgba[i] == 0);
+      }
+      {  // a NaN slab in front of a solid: the solid shows through, every depth finite
+        // y is the view direction: NaN for y < 8, then a solid of 1.
+        const Volume with = MakeF32(32, [&](int, int y, int) { return y < 8 ? nan : 1.0f; });
+        const Volume without = MakeF32(32, [&](int, int, int) { return 1.0f; });
+        const RenderedImage a = Render(with, s), b = Render(without, s);
+        // The solid behind the slab shows where the solid without it does: nothing of the slab
+        // is composited.
+        size_t lit_a = 0, lit_b = 0;
+        for (size_t i = 3; i < a.rgba.size(); i += 4) lit_a += a.rgba[i] > 0, lit_b += b.rgba[i] > 0;
+        CHECK(lit_b > 0);
+        CHECK(lit_a == lit_b);
+        for (float d : a.depth) CHECK(!std::isnan(d));
+      }
+     }
+    }
+  }
+  SECTION("ComputeStats counts NaN and infinities apart and leaves them out") {
+    const float inf = std::numeric_limits<float>::infinity();
+    const Volume v = MakeF32(2, [&](int x, int y, int z) {
+      const int i = x + 2 * y + 4 * z;
+      return i == 0 ? nan : i == 1 ? inf : i == 2 ? -inf : static_cast<float>(i);  // 3..7 finite
+    });
+    const ValueStats st = ComputeStats(v, 5);
+    CHECK(st.nan == 1);
+    CHECK(st.pos_inf == 1);
+    CHECK(st.neg_inf == 1);
+    CHECK(st.min == 3);
+    CHECK(st.max == 7);
+    CHECK(st.mean == Approx(5));
+    uint64_t counted = 0;
+    for (uint64_t h : st.histogram) counted += h;
+    CHECK(counted == 5);
+    double lo = 0, hi = 0;
+    ComputeRange(v, &lo, &hi);
+    CHECK(lo == 3);
+    CHECK(hi == 7);
+  }
+}
 
 TEST_CASE("RayCaster slab of known opacity gives the predicted transmittance", "[render]") {
   // A slab 20 voxels thick across y (the default view direction): y in [20, 39].

@@ -34,6 +34,13 @@ int RunInfo(int argc, char** argv) {
   std::printf("range:     %g .. %g\n", s.min, s.max);
   std::printf("mean:      %g\n", s.mean);
   std::printf("zeros:     %.1f%%\n", 100.0 * s.zero_fraction);
+  if (s.non_finite() > 0) {
+    std::printf("non-finite: %llu NaN, %llu +Inf, %llu -Inf (%.2f%%; left out of the range, mean, zeros and "
+                "histogram; rendered transparent)\n",
+                static_cast<unsigned long long>(s.nan), static_cast<unsigned long long>(s.pos_inf),
+                static_cast<unsigned long long>(s.neg_inf),
+                100.0 * static_cast<double>(s.non_finite()) / static_cast<double>(std::max<uint64_t>(1, v.voxel_count())));
+  }
   for (const auto& note : v.notes) std::printf("note:      %s\n", note.c_str());
   std::printf("histogram:\n");
   uint64_t peak = *std::max_element(s.histogram.begin(), s.histogram.end());

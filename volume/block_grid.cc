@@ -1,6 +1,7 @@
 // volume/block_grid.cc — BlockGrid (volume/render.h): each 4^3 block's value range, what
 // empty-space skipping classifies; built whole, left unknown, or refreshed where voxels arrived.
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <limits>
 #include <type_traits>
@@ -14,11 +15,23 @@ namespace shastra {
 
 namespace {
 
+// Min and max that pass over NaN (a float block's range is that of its finite voxels; NaN only
+// where every voxel is NaN, which OpacityRanges takes as empty).
+template <typename T>
+inline T Min(T a, T b) {
+  if constexpr (std::is_floating_point_v<T>) return std::fmin(a, b);
+  else return std::min(a, b);
+}
+template <typename T>
+inline T Max(T a, T b) {
+  if constexpr (std::is_floating_point_v<T>) return std::fmax(a, b);
+  else return std::max(a, b);
+}
+
 // Min/max of the voxels [bB, bB+B] (one voxel of apron on the high side) of every block, for the
 // blocks of one z-slab `bz`. Integers: per row of blocks, the column-wise min/max over its rows
 // (y in [by*B, by*B+B], z in the slab's), vectorised along x, then over each block's columns.
-// Floats: first per row over x, then over the rows of each block, in that order (with NaNs the
-// result depends on the order; this is the order it always had).
+// Floats: first per row over x, then over the rows of each block, passing over NaNs.
 template <typename T>
 void BlockMinMax(const Brick& b, BlockGrid* g, int64_t bz) {
   const T* data = static_cast<const T*>(b.data);
@@ -62,8 +75,8 @@ void BlockMinMax(const Brick& b, BlockGrid* g, int64_t bz) {
         const int64_t x_end = std::min(nx - 1, bx * B + B);
         T mn = row[bx * B], mx = row[bx * B];
         for (int64_t x = bx * B + 1; x <= x_end; ++x) {
-          mn = std::min(mn, row[x]);
-          mx = std::max(mx, row[x]);
+          mn = Min(mn, row[x]);
+          mx = Max(mx, row[x]);
         }
         rmin[r + bx] = mn;
         rmax[r + bx] = mx;
@@ -78,8 +91,8 @@ void BlockMinMax(const Brick& b, BlockGrid* g, int64_t bz) {
       for (int64_t z = 0; z <= z1 - z0; ++z) {
         for (int64_t y = by * B; y <= y_end; ++y) {
           const size_t r = static_cast<size_t>((z * ny + y) * gx + bx);
-          mn = std::min(mn, rmin[r]);
-          mx = std::max(mx, rmax[r]);
+          mn = Min(mn, rmin[r]);
+          mx = Max(mx, rmax[r]);
         }
       }
       const size_t i = static_cast<size_t>((bz * gy + by) * gx + bx);
@@ -97,7 +110,7 @@ void OneBlockMinMax(const Brick& b, const Dims& first, const Dims& last, float* 
   for (int64_t z = first[2]; z <= last[2]; ++z)
     for (int64_t y = first[1]; y <= last[1]; ++y) {
       const T* row = data + (z * b.dims[1] + y) * b.dims[0];
-      for (int64_t x = first[0]; x <= last[0]; ++x) mn = std::min(mn, row[x]), mx = std::max(mx, row[x]);
+      for (int64_t x = first[0]; x <= last[0]; ++x) mn = Min(mn, row[x]), mx = Max(mx, row[x]);
     }
   *mn_out = static_cast<float>(mn);
   *mx_out = static_cast<float>(mx);

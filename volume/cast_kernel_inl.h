@@ -197,7 +197,9 @@ SHASTRA_KINLINE void Finish(const Context& c, const RayConsts& ray, V v, Batch* 
     Load4(reinterpret_cast<const char*>(c.table), o, te);
   }
   V er = reinterpret_cast<V>(te[0]), eg = reinterpret_cast<V>(te[1]), eb = reinterpret_cast<V>(te[2]);
-  const V ea = reinterpret_cast<V>(te[3]);
+  // A NaN sample (non-finite voxels nearby) is fully transparent, whatever the table's first
+  // entry (where its index lands) says.
+  const V ea = v == v ? reinterpret_cast<V>(te[3]) : Splat(0.0f);
   // Lanes without opacity keep the table's colour: they change nothing when composited.
   const unsigned opaque = Bits(ea > 0.0f);
   out->opaque = opaque;

@@ -57,6 +57,9 @@ struct SliceImage {
   int width = 0, height = 0;
   // width * height samples, row 0 at the top; NaN where the pixel lies outside the volume.
   std::vector<float> values;
+  // Per pixel, 1 where it lies inside the volume but its value is not finite (NaN or infinite
+  // voxels there); empty when there is none. ApplyWindow draws those in kNonFiniteColour.
+  std::vector<uint8_t> non_finite;
   double pixel_mm = 1;  // edge of one (square) pixel in millimetres
   // Where pixel (c, r)'s centre is, in voxel index coordinates: origin + c * du + r * dv.
   Vec3d origin{0, 0, 0}, du{1, 0, 0}, dv{0, 1, 0};
@@ -92,7 +95,11 @@ Window FullRangeWindow(const Volume& volume);
 Window PercentileWindow(const SliceImage& slice, double lo_percent = 1, double hi_percent = 99);
 // t = (v - (level - width/2)) / width clamped to [0, 1]; byte = round(255 t). Returns 0..255.
 uint8_t WindowByte(const Window& window, double value);
-// The slice as an opaque RGBA8 canvas (no depth plane); NaN pixels are black and transparent.
+// The slice as an RGBA8 canvas (no depth plane): pixels outside the volume black and transparent,
+// those whose value is not finite kNonFiniteColour, the others opaque.
+// Pixels whose value is not finite (NaN or infinite voxels): magenta, opaque, a colour no window
+// or colour map gives a value (pixels outside the volume are transparent).
+inline constexpr uint8_t kNonFiniteColour[3] = {255, 0, 255};
 xs::Canvas ApplyWindow(const SliceImage& slice, const Window& window, Colormap map);
 
 // ---- Isosurfaces -------------------------------------------------------------------------------

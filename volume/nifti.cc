@@ -10,6 +10,8 @@
 #include <cstring>
 #include <limits>
 #include <mutex>
+#include <new>
+#include <vector>
 
 #include <nifti2_io.h>
 
@@ -255,6 +257,52 @@ struct NiftiFree {
   ~NiftiFree() { nifti_image_free(p); }
 };
 
+// Whether the file's data are big-endian (libnifti's byteorder against the host's).
+bool FileBigEndian(const nifti_image& nim) {
+  return nim.byteorder == nifti_short_order() ? io::HostIsBigEndian() : !io::HostIsBigEndian();
+}
+
+// The `payload` bytes of voxels from the data file `img` (gzipped or not) as the header places
+// them: from iname_offset, or (negative, uncompressed) ending the file.
+Result<std::vector<uint8_t>> ReadNiftiData(const nifti_image& nim, const HeaderFacts& h, const std::string& img,
+                                           uint64_t payload) {
+  const std::string what = h.single_file ? img : img + " (the data file of " + std::string(nim.fname ? nim.fname : "its header") + ")";
+  int64_t offset = nim.iname_offset;
+  if (offset < 0) {
+    const uint64_t size = io::FileSize(img);
+    if (size == UINT64_MAX || io::EndsWith(io::Lower(img), ".gz") || size < payload) {
+      return Corrupt(what + ": its header puts the data at the end of the file, which is shorter than them");
+    }
+    offset = static_cast<int64_t>(size - payload);
+  }
+  std::vector<uint8_t> out;
+  try {
+    out.resize(payload);
+  } catch (const std::bad_alloc&) {
+    return TooLarge(what + ": cannot allocate " + std::to_string(payload >> 20) + " MiB for its voxels");
+  }
+  gzFile gz = gzopen(img.c_str(), "rb");
+  if (!gz) return NotFound(what + ": cannot open (" + std::strerror(errno) + ")");
+  gzbuffer(gz, 1 << 18);
+  bool ok = gzseek(gz, static_cast<z_off_t>(offset), SEEK_SET) == static_cast<z_off_t>(offset);
+  uint64_t got = 0;
+  while (ok && got < payload) {
+    const unsigned want = static_cast<unsigned>(std::min<uint64_t>(payload - got, 1u << 30));
+    const int n = gzread(gz, out.data() + got, want);
+    if (n <= 0) break;
+    got += static_cast<uint64_t>(n);
+  }
+  int err = Z_OK;
+  const char* msg = gzerror(gz, &err);
+  const std::string zmsg = err != Z_OK && err != Z_STREAM_END && msg ? std::string(" (zlib: ") + msg + ")" : "";
+  gzclose(gz);
+  if (got < payload) {
+    return Corrupt(what + ": truncated or damaged: " + std::to_string(got) + " of the " + std::to_string(payload) +
+                   " bytes of voxels from byte " + std::to_string(offset) + zmsg);
+  }
+  return out;
+}
+
 }  // namespace
 
 Result<Volume> ReadNifti(const std::string& path) {
@@ -267,14 +315,13 @@ Result<Volume> ReadNifti(const std::string& path) {
 
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
-  nifti_image* nim = nifti_image_read(hdr.c_str(), 1);
-  if (!nim || !nim->data) {
-    if (nim) nifti_image_free(nim);
-    if (h.single_file) return Corrupt(path + ": libnifti could not read the image data; the file is truncated or damaged");
-    return Corrupt(hdr + ": libnifti could not read the image data from " + img +
-                   "; the data file is truncated or damaged");
-  }
+  // libnifti reads the header (geometry, scaling, byte order, where the data are); the data we
+  // read ourselves: its buffer read turns NaN and infinite floats into 0 without a word.
+  nifti_image* nim = nifti_image_read(hdr.c_str(), 0);
+  if (!nim) return Corrupt(hdr + ": libnifti could not read the header; the file is damaged");
   NiftiFree guard{nim};
+  auto bytes = ReadNiftiData(*nim, h, img, payload);
+  if (!bytes.ok()) return bytes.status();
   Vec3d spacing, origin;
   NiftiGeometry(nim, dims, &spacing, &origin);
 
@@ -282,7 +329,7 @@ Result<Volume> ReadNifti(const std::string& path) {
   const bool scaled = NiftiScaled(nim);
   auto raw = MakeVolume(io::ModelType(elem), dims, spacing, path + ": dim");
   if (!raw.ok()) return raw.status();
-  io::Convert(static_cast<const uint8_t*>(nim->data), elem, io::HostIsBigEndian(), &raw.value());
+  io::Convert(bytes->data(), elem, FileBigEndian(*nim), &raw.value());
   raw->origin = origin;
   if (h.analyze) {
     raw->notes.push_back(hdr + ": an ANALYZE 7.5 header (no NIfTI magic): read as libnifti reads it, with no "

@@ -363,13 +363,14 @@ SHASTRA_INLINE void SampleEight(const Access& vox, const cast::Context& c, const
     const F4 sample = vox.Sample(e4 + F4{kk, kk, kk, kk} * d4);
     const float v = sample[0];
     const cast::TableEntry& e = c.table[TableIndex(v, c.lo, c.scale)];
+    const float a = v == v ? e.a : 0.0f;  // a NaN sample is fully transparent (as Finish)
     float r = e.r, g = e.g, b = e.b;
-    if (kGradient && e.a > 0.0f) {
+    if (kGradient && a > 0.0f) {
       const F4 n = sample * gscale;
       Light(shade, n[1], n[2], n[3], &r, &g, &b);
     }
-    out->v[j] = v, out->a[j] = e.a, out->r[j] = r, out->g[j] = g, out->b[j] = b;
-    opaque |= (e.a > 0.0f ? 1u : 0u) << j;
+    out->v[j] = v, out->a[j] = a, out->r[j] = r, out->g[j] = g, out->b[j] = b;
+    opaque |= (a > 0.0f ? 1u : 0u) << j;
   }
   out->opaque = opaque;
 }

@@ -237,6 +237,7 @@ struct Renderer::Impl {
   // the material: the fraction (0..1) at which the linearly interpolated value first reaches a
   // table entry with opacity. Gives sub-step surface depths for the z-buffer shader.
   float EntryFraction(float prev, float cur) const {
+    if (prev != prev) return 1.0f;  // a NaN sample before: transparent, the run begins here
     const int ip = Index(prev), ic = Index(cur);
     float threshold;
     if (ic > ip) {
@@ -678,7 +679,7 @@ struct Renderer::Impl {
       ++st->samples;
       const float v = vox.At(x, y, z);
       const int idx = Index(v);
-      const float sg = cls->sigma[idx];
+      const float sg = v == v ? cls->sigma[idx] : 0.0f;  // a NaN voxel is fully transparent
       if (sg <= 0.0f) {
         in_run = false;
         return 0.0;
@@ -926,6 +927,7 @@ OpacityRanges::OpacityRanges(const TransferFunction& tf) {
 }
 
 bool OpacityRanges::Empty(float lo, float hi) const {
+  if (lo != lo || hi != hi) return true;  // a block of NaN voxels only: transparent
   const int i0 = TableIndex(lo, lo_, scale_), i1 = TableIndex(hi, lo_, scale_);
   return nonzero_[static_cast<size_t>(i1) + 1] == nonzero_[static_cast<size_t>(i0)];
 }

@@ -1,6 +1,7 @@
 // Cross sections: plane sampling, window/level and colour maps (contract in volume/extract.h).
 #include <algorithm>
 #include <cmath>
+#include <type_traits>
 #include <cstdio>
 #include <limits>
 
@@ -61,8 +62,14 @@ void SampleAll(const Volume& volume, SliceImage* image) {
         p[a] = Snap(image->origin[a] + c * image->du[a] + r * image->dv[a]);
         if (p[a] < -0.5 - tol || p[a] > static_cast<double>(volume.dims[a]) - 0.5 + tol) inside = false;
       }
-      image->values[static_cast<size_t>(r) * image->width + c] =
-          inside ? static_cast<float>(Trilinear(data, volume.dims, p)) : kNaN;
+      const size_t at = static_cast<size_t>(r) * image->width + c;
+      image->values[at] = inside ? static_cast<float>(Trilinear(data, volume.dims, p)) : kNaN;
+      if constexpr (std::is_floating_point_v<T>) {
+        if (inside && !std::isfinite(image->values[at])) {
+          if (image->non_finite.empty()) image->non_finite.assign(image->values.size(), 0);
+          image->non_finite[at] = 1;
+        }
+      }
     }
   }
 }
@@ -286,6 +293,10 @@ xs::Canvas ApplyWindow(const SliceImage& slice, const Window& window, Colormap m
     for (int c = 0; c < slice.width; ++c) {
       const float v = slice.at(c, r);
       uint8_t* px = canvas.pixel(c, r);
+      if (!slice.non_finite.empty() && slice.non_finite[static_cast<size_t>(r) * slice.width + c]) {
+        px[0] = kNonFiniteColour[0], px[1] = kNonFiniteColour[1], px[2] = kNonFiniteColour[2], px[3] = 255;
+        continue;
+      }
       if (std::isnan(v)) {
         px[0] = px[1] = px[2] = px[3] = 0;
         continue;

@@ -121,13 +121,18 @@ ValueStats ComputeStats(const Volume& v, int bins) {
   uint64_t zeros = 0;
   for (uint64_t i = 0; i < n; ++i) {
     double x = v.value(i);
+    if (!std::isfinite(x)) {
+      (x != x ? s.nan : x > 0 ? s.pos_inf : s.neg_inf) += 1;
+      continue;
+    }
     sum += x;
     zeros += x == 0;
     int b = static_cast<int>((x - s.min) * scale);
     s.histogram[std::clamp(b, 0, bins - 1)]++;
   }
-  s.mean = sum / static_cast<double>(n);
-  s.zero_fraction = static_cast<double>(zeros) / static_cast<double>(n);
+  const uint64_t finite = n - s.non_finite();
+  s.mean = finite ? sum / static_cast<double>(finite) : 0;
+  s.zero_fraction = finite ? static_cast<double>(zeros) / static_cast<double>(finite) : 0;
   return s;
 }
 

@@ -102,14 +102,18 @@ Status CheckVolumeSize(ScalarType type, const Dims& dims, std::string_view what)
 Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
                           std::string_view what);
 
+// Over the finite voxels: NaN and infinite ones (float volumes) are counted apart and left out of
+// the range, mean, zero fraction and histogram.
 struct ValueStats {
   double min = 0, max = 0;
   double mean = 0;
-  double zero_fraction = 0;       // voxels exactly 0
+  double zero_fraction = 0;       // voxels exactly 0, of the finite ones
   std::vector<uint64_t> histogram;  // `bins` equal bins over [min, max]
+  uint64_t nan = 0, pos_inf = 0, neg_inf = 0;
+  uint64_t non_finite() const { return nan + pos_inf + neg_inf; }
 };
 ValueStats ComputeStats(const Volume& volume, int bins);
-// Min and max only (one pass); cheaper than ComputeStats.
+// Min and max only (one pass); cheaper than ComputeStats. Of the finite voxels (0, 0 when none is).
 void ComputeRange(const Volume& volume, double* min, double* max);
 // The same over voxels where they lie, on up to `threads` threads (the same result).
 void ComputeRange(const VoxelView& voxels, double* min, double* max, int threads = 1);

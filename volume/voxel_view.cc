@@ -1,5 +1,6 @@
 // volume/voxel_view.cc — voxels where they lie (volume/volume.h's VoxelView).
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <limits>
 #include <type_traits>
@@ -35,12 +36,15 @@ void ViewRange(const VoxelView& v, double* lo, double* hi, int threads) {
     if constexpr (std::is_integral_v<T>) {
       minmax::Reduce(p, static_cast<size_t>(last - first), &mn, &mx);
     } else {
-      for (uint64_t i = 0; i < last - first; ++i) mn = std::min(mn, p[i]), mx = std::max(mx, p[i]);
+      for (uint64_t i = 0; i < last - first; ++i) {
+        if (std::isfinite(p[i])) mn = std::min(mn, p[i]), mx = std::max(mx, p[i]);
+      }
     }
     mins[static_cast<size_t>(c)] = mn, maxs[static_cast<size_t>(c)] = mx;
   });
   T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
   for (size_t c = 0; c < mins.size(); ++c) mn = std::min(mn, mins[c]), mx = std::max(mx, maxs[c]);
+  if (mn > mx) mn = mx = 0;  // (floats: no finite voxel)
   *lo = static_cast<double>(mn);
   *hi = static_cast<double>(mx);
 }
