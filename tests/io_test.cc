@@ -799,6 +799,91 @@ TEST_CASE("ReadNifti applies scl_slope and scl_inter", "[io]") {
   }
 }
 
+// A VTK legacy STRUCTURED_POINTS file as vtkStructuredPointsWriter writes it: `head` the lines
+// from the version to LOOKUP_TABLE, `data` what follows.
+std::string VtkFile(const std::string& encoding, const std::string& attributes, const std::string& data,
+                    const std::string& geometry = "DIMENSIONS 3 2 2\nSPACING 0.5 0.75 2\nORIGIN -1 2 3\nPOINT_DATA 12\n") {
+  return "# vtk DataFile Version 3.0\nvtk output\n" + encoding + "\nDATASET STRUCTURED_POINTS\n" + geometry + attributes +
+         data;
+}
+
+template <typename T>
+std::string BigEndian(const std::vector<T>& v) {
+  std::string out = AsBytes(v);
+  for (size_t i = 0; i < out.size(); i += sizeof(T)) std::reverse(out.begin() + static_cast<std::ptrdiff_t>(i),
+                                                                  out.begin() + static_cast<std::ptrdiff_t>(i + sizeof(T)));
+  return out;
+}
+
+TEST_CASE("VTK legacy STRUCTURED_POINTS files (ParaView's .vtk) read in ASCII and BINARY, with their geometry", "[io]") {
+  TempDir dir;
+  const std::vector<uint16_t> u16 = {1, 2, 3, 400, 500, 600, 7000, 8000, 9000, 10, 11, 65535};
+  SECTION("ASCII unsigned_short: values, spacing, origin") {
+    std::string text;
+    for (uint16_t x : u16) text += std::to_string(x) + (x == 600 ? "\n" : " ");
+    WriteFile(dir.file("a.vtk"), VtkFile("ASCII", "SCALARS ImageScalars unsigned_short 1\nLOOKUP_TABLE default\n", text + "\n"));
+    auto v = ReadVolume(dir.file("a.vtk"));
+    REQUIRE(v.ok());
+    REQUIRE(v->dims == Dims{3, 2, 2});
+    CHECK(v->type == ScalarType::kU16);
+    for (size_t i = 0; i < u16.size(); ++i) CHECK(v->value(i) == u16[i]);
+    CHECK(v->spacing[1] == Approx(0.75));
+    CHECK(v->spacing[2] == Approx(2));
+    CHECK(v->origin[0] == Approx(-1));
+    CHECK(v->origin[2] == Approx(3));
+    CHECK(v->notes.empty());
+    auto info = test::RunShastra({"info", dir.file("a.vtk")});
+    CHECK(info.exit_code == 0);
+    CHECK_THAT(info.out, Catch::Contains("dims:      3 x 2 x 2"));
+  }
+  SECTION("BINARY float (big-endian) after a vector array: the scalars, with a note naming the other") {
+    const std::vector<float> f = {-1.5f, 0, 2.25f, 1e6f, 7, 8, 9, 10, 11, 12, 13, 14};
+    std::vector<float> vec(36, 0.5f);
+    const std::string attrs = "VECTORS flow float\n" + BigEndian(vec) + "\nSCALARS density float\nLOOKUP_TABLE default\n";
+    WriteFile(dir.file("b.vtk"), VtkFile("BINARY", attrs, BigEndian(f) + "\n"));
+    auto v = ReadVolume(dir.file("b.vtk"));
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kF32);
+    for (size_t i = 0; i < f.size(); ++i) CHECK(v->value(i) == f[i]);
+    REQUIRE(v->notes.size() == 1);
+    CHECK_THAT(v->notes[0], Catch::Contains("the scalars \"density\" are read; the point data also hold flow (vectors, 3 components)"));
+  }
+  SECTION("BINARY short, two scalar arrays: the first") {
+    const std::vector<int16_t> a = {-1024, -1, 0, 1, 2, 3, 4, 5, 6, 7, 8, 3071}, b(12, 9);
+    const std::string data = BigEndian(a) + "\nSCALARS second short 1\nLOOKUP_TABLE default\n" + BigEndian(b) + "\n";
+    WriteFile(dir.file("c.vtk"), VtkFile("BINARY", "SCALARS first short 1\nLOOKUP_TABLE default\n", data));
+    auto v = ReadVolume(dir.file("c.vtk"));
+    REQUIRE(v.ok());
+    CHECK(v->type == ScalarType::kI16);
+    CHECK(v->value(0) == -1024);
+    CHECK(v->value(11) == 3071);
+    REQUIRE(v->notes.size() == 1);
+    CHECK_THAT(v->notes[0], Catch::Contains("second (scalars, 1 component)"));
+  }
+  SECTION("truncated, lying or other files: errors that say what is wrong") {
+    auto fails = [&](const std::string& name, const std::string& content, const std::string& says) {
+      INFO(name);
+      WriteFile(dir.file(name), content);
+      auto v = ReadVolume(dir.file(name));
+      REQUIRE_FALSE(v.ok());
+      CHECK_THAT(v.status().message(), Catch::Contains(says));
+    };
+    const std::string lut = "SCALARS s unsigned_short 1\nLOOKUP_TABLE default\n";
+    fails("short.vtk", VtkFile("BINARY", lut, AsBytes(u16).substr(0, 7)),
+          "s needs 24 bytes of binary data, the file has 7 after its header; the file is truncated");
+    fails("few.vtk", VtkFile("ASCII", lut, "1 2 3\n"), "s ends after 3 of its 12 values; the file is truncated");
+    fails("word.vtk", VtkFile("ASCII", lut, "1 2 x 4\n"), "value 2 of s is \"x\", not a number");
+    fails("lying.vtk", VtkFile("ASCII", lut, "1\n", "DIMENSIONS 3 2 2\nPOINT_DATA 11\n"),
+          "POINT_DATA 11 does not match DIMENSIONS 3 2 2 (12 points)");
+    fails("huge.vtk", VtkFile("BINARY", lut, "", "DIMENSIONS 100000 100000 100000\nPOINT_DATA 1000000000000000\n"),
+          "DIMENSIONS");
+    fails("grid.vtk", "# vtk DataFile Version 3.0\nt\nASCII\nDATASET RECTILINEAR_GRID\n",
+          "only STRUCTURED_POINTS (image data) is read as a volume");
+    fails("cells.vtk", VtkFile("ASCII", "", "", "DIMENSIONS 3 2 2\nCELL_DATA 2\n"), "cell data");
+    fails("not.vtk", "hello\n", "not a VTK legacy file");
+  }
+}
+
 TEST_CASE("NIfTI float NaN and infinite voxels are kept as they are, and info counts them apart", "[io]") {
   TempDir dir;
   const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();

@@ -52,6 +52,9 @@ Status LocateVoxels(const std::string& path, const ReadOptions& options, Volume*
     case io::Format::kNifti: SHASTRA_RETURN_IF_ERROR(io::LocateNifti(path, &geo, &where)); break;
     case io::Format::kNrrd: SHASTRA_RETURN_IF_ERROR(io::LocateNrrd(path, &geo, &where)); break;
     case io::Format::kMetaImage: SHASTRA_RETURN_IF_ERROR(io::LocateMetaImage(path, &geo, &where)); break;
+    case io::Format::kVtk:
+      return io::NotMappable(path, "VTK legacy files are read and converted, not mapped (shastra convert writes an "
+                                   "mmap-able NRRD of it)");
   }
   if (options.has_spacing) geo.spacing = options.spacing;
   if (ScalarSize(geo.type) == 1) where.big_endian = false;  // single bytes have no order

@@ -257,7 +257,8 @@ Result<io::Format> io::ChooseFormat(const std::string& path, const ReadOptions& 
   if (io::EndsWith(lower, ".nrrd") || io::EndsWith(lower, ".nhdr")) return Format::kNrrd;
   if (io::EndsWith(lower, ".mhd") || io::EndsWith(lower, ".mha")) return Format::kMetaImage;
   if (io::EndsWith(lower, ".dcm")) return Format::kDicomFile;
-  return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .hdr/.img, .nrrd/.nhdr, .mhd/.mha, "
+  if (io::EndsWith(lower, ".vtk")) return Format::kVtk;
+  return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .hdr/.img, .nrrd/.nhdr, .mhd/.mha, .vtk, "
                             "a DICOM directory, or --raw WxHxD:TYPE[:le|be] for a headerless file");
 }
 
@@ -277,6 +278,7 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
     case io::Format::kNifti: result = ReadNifti(path); break;
     case io::Format::kNrrd: result = ReadNrrd(path); break;
     case io::Format::kMetaImage: result = ReadMetaImage(path); break;
+    case io::Format::kVtk: result = ReadVtk(path); break;
   }
   if (result.ok() && options.has_spacing) result->spacing = options.spacing;
   return result;

@@ -152,6 +152,8 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options = 
 Result<Volume> ReadNrrd(const std::string& path);
 Result<Volume> ReadNifti(const std::string& path);
 Result<Volume> ReadMetaImage(const std::string& path);
+// VTK legacy (.vtk): STRUCTURED_POINTS, ASCII or BINARY; the first one-component point SCALARS.
+Result<Volume> ReadVtk(const std::string& path);
 Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout);
 Result<Volume> ReadDicomSeries(const std::string& directory, bool resample = true);
 // The helper process ReadDicomSeries decodes pixels in (GDCM never runs in the caller's process):
