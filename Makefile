@@ -27,7 +27,7 @@ WERROR   := $(if $(filter true,$(CI)),-Werror,)
 # (render servers on different machines must agree with the client to the bit).
 override CXXFLAGS += -std=c++20 $(OPT) -Wall -Wextra $(WERROR) -ffp-contract=off -pthread \
   -I. -I/usr/include/tirpc -I/usr/include/nifti -I/usr/include/gdcm-3.0 -MMD -MP
-LDLIBS   := -ltirpc -lzstd -lssl -lcrypto -lpng -lz -lnifti2 -lznz -lgdcmMSFF -lgdcmDSED -lgdcmDICT -lgdcmIOD -lgdcmCommon \
+LDLIBS   := -ltirpc -lzstd -lssl -lcrypto -lpng -lexpat -lz -lnifti2 -lznz -lgdcmMSFF -lgdcmDSED -lgdcmDICT -lgdcmIOD -lgdcmCommon \
   -lboost_serialization -lXm -lXt -lXext -lX11 -pthread
 
 LIB_DIRS := base volume xs xdr renderd kernel session poly poly/gui tools
@@ -124,7 +124,7 @@ FUZZ_OBJ_FLAGS := $(subst -fsanitize=fuzzer,-fsanitize=fuzzer-no-link,$(FUZZ_FLA
 FUZZ_LIB_SRCS_frame_fuzz := xdr/xdr.cc xdr/messages.cc xdr/codec.cc base/status.cc
 FUZZ_LIB_SRCS_renderd_fuzz := $(FUZZ_LIB_SRCS_frame_fuzz) renderd/server.cc renderd/protocol.cc base/log.cc \
   volume/renderer.cc volume/composite.cc volume/block_grid.cc volume/bricked_records.cc volume/cast_sse2.cc volume/cast_avx2.cc volume/gradients.cc volume/transfer_function.cc \
-  volume/view.cc volume/partition.cc volume/volume.cc volume/io_util.cc volume/nrrd.cc volume/metaimage.cc \
+  volume/view.cc volume/partition.cc volume/volume.cc volume/io_util.cc volume/nrrd.cc volume/metaimage.cc volume/vtk.cc volume/vti.cc \
   volume/nifti.cc volume/dicom.cc volume/dicom_geometry.cc base/subprocess.cc renderd/source.cc volume/mapped.cc volume/voxel_view.cc \
   base/files.cc base/env.cc
 # volume/ (the caster, readers) is checked by the sanitizers but not traced for coverage, at -O2:
@@ -139,7 +139,7 @@ $(BUILD)/fuzz/frame_fuzz: fuzz/frame_fuzz.cc $(call fuzz_objs,frame_fuzz)
 $(BUILD)/fuzz/renderd_fuzz: fuzz/renderd_fuzz.cc $(call fuzz_objs,renderd_fuzz)
 $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGETS)):
 	@mkdir -p $(dir $@)
-	clang++ $(FUZZ_FLAGS) -o $@ $^ -ltirpc -lzstd -lcrypto -lnifti2 -lznz -lz -lgdcmMSFF -lgdcmDSED -lgdcmDICT \
+	clang++ $(FUZZ_FLAGS) -o $@ $^ -ltirpc -lzstd -lcrypto -lnifti2 -lznz -lexpat -lz -lgdcmMSFF -lgdcmDSED -lgdcmDICT \
 	  -lgdcmIOD -lgdcmCommon -pthread
 fuzz: deps $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGET))
 	@for t in $(FUZZ_TARGET); do \

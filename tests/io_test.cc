@@ -884,6 +884,132 @@ TEST_CASE("VTK legacy STRUCTURED_POINTS files (ParaView's .vtk) read in ASCII an
   }
 }
 
+std::string Base64Of(const std::string& in) {
+  static const char* a = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  for (size_t i = 0; i < in.size(); i += 3) {
+    const uint32_t n = static_cast<uint8_t>(in[i]) << 16 | (i + 1 < in.size() ? static_cast<uint8_t>(in[i + 1]) << 8 : 0) |
+                       (i + 2 < in.size() ? static_cast<uint8_t>(in[i + 2]) : 0);
+    out += a[n >> 18 & 63];
+    out += a[n >> 12 & 63];
+    out += i + 1 < in.size() ? a[n >> 6 & 63] : '=';
+    out += i + 2 < in.size() ? a[n & 63] : '=';
+  }
+  return out;
+}
+
+template <typename T>
+std::string Le(T v) {
+  return std::string(reinterpret_cast<const char*>(&v), sizeof v);
+}
+
+// A .vti as vtkXMLImageDataWriter writes it: 3x2x2 points, `arrays` the DataArray elements,
+// `appended` the bytes after the '_' of <AppendedData> (none when empty).
+std::string Vti(const std::string& file_attrs, const std::string& arrays, const std::string& appended = "",
+                const std::string& appended_encoding = "raw") {
+  std::string x = "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"1.0\" " + file_attrs +
+                  ">\n  <ImageData WholeExtent=\"0 2 0 1 0 1\" Origin=\"-1 2 3\" Spacing=\"0.5 0.75 2\">\n"
+                  "    <Piece Extent=\"0 2 0 1 0 1\">\n      <PointData Scalars=\"density\">\n" +
+                  arrays + "      </PointData>\n      <CellData>\n      </CellData>\n    </Piece>\n  </ImageData>\n";
+  if (!appended.empty()) x += "  <AppendedData encoding=\"" + appended_encoding + "\">\n   _" + appended + "\n  </AppendedData>\n";
+  return x + "</VTKFile>\n";
+}
+
+TEST_CASE("VTK XML image data (.vti) read in every data mode ParaView writes", "[io]") {
+  TempDir dir;
+  const std::vector<float> f = {-1.5f, 0, 2.25f, 1e6f, 7, 8, 9, 10, 11, 12, 13, 14};
+  const std::string fb = AsBytes(f);
+  auto check = [&](const std::string& name, const std::string& content, const std::string& array = "") {
+    INFO(name);
+    WriteFile(dir.file(name), content);
+    ReadOptions o;
+    o.array = array;
+    auto v = ReadVolume(dir.file(name), o);
+    INFO(v.status().ToString());
+    REQUIRE(v.ok());
+    REQUIRE(v->dims == Dims{3, 2, 2});
+    CHECK(v->type == ScalarType::kF32);
+    for (size_t i = 0; i < f.size(); ++i) CHECK(v->value(i) == f[i]);
+    CHECK(v->spacing[1] == Approx(0.75));
+    CHECK(v->origin[2] == Approx(3));
+    return v;
+  };
+  SECTION("ascii") {
+    std::string text;
+    for (float x : f) text += std::to_string(x) + " ";
+    check("ascii.vti", Vti("byte_order=\"LittleEndian\"",
+                           "<DataArray type=\"Float32\" Name=\"density\" format=\"ascii\">" + text + "</DataArray>\n"));
+  }
+  SECTION("binary (base64), UInt32 header; and a second array, named with --array") {
+    const std::string density = Base64Of(Le<uint32_t>(48)) + Base64Of(fb);
+    const std::string other = Base64Of(Le<uint32_t>(48)) + Base64Of(AsBytes(std::vector<float>(12, 5)));
+    const std::string xml = Vti("byte_order=\"LittleEndian\" header_type=\"UInt32\"",
+                                "<DataArray type=\"Float32\" Name=\"other\" format=\"binary\">" + other + "</DataArray>\n" +
+                                "<DataArray type=\"Float32\" Name=\"density\" format=\"binary\">\n  " + density + "\n</DataArray>\n");
+    auto v = check("binary.vti", xml);  // the PointData's Scalars: density
+    REQUIRE(v->notes.size() == 1);
+    CHECK_THAT(v->notes[0], Catch::Contains("the array \"density\" is read (--array NAME picks another); the point data also hold other"));
+    WriteFile(dir.file("pick.vti"), xml);
+    ReadOptions o;
+    o.array = "other";
+    auto other_v = ReadVolume(dir.file("pick.vti"), o);
+    REQUIRE(other_v.ok());
+    CHECK(other_v->value(3) == 5);
+    o.array = "nope";
+    auto none = ReadVolume(dir.file("pick.vti"), o);
+    REQUIRE_FALSE(none.ok());
+    CHECK_THAT(none.status().message(), Catch::Contains("no point data array named \"nope\"; it has other, density"));
+  }
+  SECTION("appended raw, zlib in blocks of 20 bytes, UInt64 headers") {
+    std::string blocks, sizes;
+    for (size_t at = 0; at < fb.size(); at += 20) {
+      const std::string part = fb.substr(at, 20);
+      uLongf n = compressBound(part.size());
+      std::string c(n, '\0');
+      REQUIRE(compress2(reinterpret_cast<Bytef*>(c.data()), &n, reinterpret_cast<const Bytef*>(part.data()), part.size(), 6) == Z_OK);
+      c.resize(n);
+      blocks += c;
+      sizes += Le<uint64_t>(n);
+    }
+    const std::string head = Le<uint64_t>(3) + Le<uint64_t>(20) + Le<uint64_t>(8) + sizes;  // 20 + 20 + 8 bytes
+    check("zlib.vti", Vti("byte_order=\"LittleEndian\" header_type=\"UInt64\" compressor=\"vtkZLibDataCompressor\"",
+                          "<DataArray type=\"Float32\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n",
+                          head + blocks));
+  }
+  SECTION("appended base64, big-endian") {
+    std::string be = fb;
+    for (size_t i = 0; i < be.size(); i += 4) std::reverse(be.begin() + static_cast<std::ptrdiff_t>(i), be.begin() + static_cast<std::ptrdiff_t>(i + 4));
+    std::string h = Le<uint32_t>(48);
+    std::reverse(h.begin(), h.end());
+    check("b64.vti", Vti("byte_order=\"BigEndian\" header_type=\"UInt32\"",
+                         "<DataArray type=\"Float32\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n",
+                         Base64Of(h) + Base64Of(be), "base64"));
+  }
+  SECTION("damaged, truncated, lying or other files: errors that say what is wrong") {
+    auto fails = [&](const std::string& name, const std::string& content, const std::string& says) {
+      INFO(name);
+      WriteFile(dir.file(name), content);
+      auto v = ReadVolume(dir.file(name));
+      REQUIRE_FALSE(v.ok());
+      CHECK_THAT(v.status().message(), Catch::Contains(says));
+    };
+    const std::string arr = "<DataArray type=\"Float32\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n";
+    fails("short.vti", Vti("header_type=\"UInt32\"", arr, Le<uint32_t>(48) + fb.substr(0, 20)), "data is cut short");
+    fails("lying.vti", Vti("header_type=\"UInt32\"", arr, Le<uint32_t>(4000) + fb), "its header gives 4000 bytes");
+    fails("zlying.vti", Vti("header_type=\"UInt32\" compressor=\"vtkZLibDataCompressor\"", arr,
+                            Le<uint32_t>(1) + Le<uint32_t>(1u << 30) + Le<uint32_t>(0) + Le<uint32_t>(10) + "0123456789"),
+          "compression header gives");
+    fails("badz.vti", Vti("header_type=\"UInt32\" compressor=\"vtkZLibDataCompressor\"", arr,
+                          Le<uint32_t>(1) + Le<uint32_t>(48) + Le<uint32_t>(48) + Le<uint32_t>(10) + "0123456789"),
+          "does not inflate");
+    fails("lz4.vti", Vti("compressor=\"vtkLZ4DataCompressor\"", arr, "x"), "compressed with vtkLZ4DataCompressor");
+    fails("xml.vti", "<VTKFile type=\"ImageData\"><ImageData>", "not well-formed XML");
+    fails("poly.vti", "<VTKFile type=\"PolyData\"></VTKFile>", "only ImageData (.vti) is read");
+    fails("few.vti", Vti("", "<DataArray type=\"Float32\" Name=\"density\" format=\"ascii\">1 2 3</DataArray>\n"),
+          "has 3 of its 12 ascii values");
+  }
+}
+
 TEST_CASE("NIfTI float NaN and infinite voxels are kept as they are, and info counts them apart", "[io]") {
   TempDir dir;
   const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();

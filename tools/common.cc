@@ -11,6 +11,7 @@ const std::vector<FlagSpec>& VolumeFlags() {
       {"raw", "WxHxD:TYPE[:le|be]", "read FILE as a headerless brick, e.g. 512x512x113:u16:be"},
       {"spacing", "SX,SY,SZ", "voxel spacing, overriding the file's (e.g. 0.5,0.5,2)"},
       {"no-resample", nullptr, "DICOM: refuse unevenly spaced slices and leave a gantry tilt uncorrected"},
+      {"array", "NAME", "VTK .vti: the point data array to read (default: its Scalars, else the first)"},
   };
   return kFlags;
 }
@@ -24,6 +25,7 @@ Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args) {
     options.raw_layout = layout.value();
   }
   options.resample = !args.has("no-resample");
+  if (args.has("array")) options.array = args.get("array");
   if (args.has("spacing")) {
     auto s = ParseSpacing(args.get("spacing"));
     if (!s.ok()) return s.status();

@@ -91,7 +91,7 @@ Status Located(ScalarType type, const Dims& dims, const Vec3d& spacing, const Ve
 
 // The reader ReadVolume chooses for `path` (is_dir from CheckVolumePath), or its error for a name
 // it does not know. kDicomFile: a .dcm file, read as the series in its directory.
-enum class Format { kRaw, kDicomDir, kDicomFile, kNifti, kNrrd, kMetaImage, kVtk };
+enum class Format { kRaw, kDicomDir, kDicomFile, kNifti, kNrrd, kMetaImage, kVtk, kVti };
 Result<Format> ChooseFormat(const std::string& path, const ReadOptions& options, bool is_dir);
 
 // The readers' halves of LocateVoxels (volume/mapped.h): each parses only the header, with its

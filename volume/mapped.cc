@@ -53,7 +53,8 @@ Status LocateVoxels(const std::string& path, const ReadOptions& options, Volume*
     case io::Format::kNrrd: SHASTRA_RETURN_IF_ERROR(io::LocateNrrd(path, &geo, &where)); break;
     case io::Format::kMetaImage: SHASTRA_RETURN_IF_ERROR(io::LocateMetaImage(path, &geo, &where)); break;
     case io::Format::kVtk:
-      return io::NotMappable(path, "VTK legacy files are read and converted, not mapped (shastra convert writes an "
+    case io::Format::kVti:
+      return io::NotMappable(path, "VTK files are read and converted, not mapped (shastra convert writes an "
                                    "mmap-able NRRD of it)");
   }
   if (options.has_spacing) geo.spacing = options.spacing;

@@ -258,7 +258,8 @@ Result<io::Format> io::ChooseFormat(const std::string& path, const ReadOptions& 
   if (io::EndsWith(lower, ".mhd") || io::EndsWith(lower, ".mha")) return Format::kMetaImage;
   if (io::EndsWith(lower, ".dcm")) return Format::kDicomFile;
   if (io::EndsWith(lower, ".vtk")) return Format::kVtk;
-  return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .hdr/.img, .nrrd/.nhdr, .mhd/.mha, .vtk, "
+  if (io::EndsWith(lower, ".vti")) return Format::kVti;
+  return Unsupported(path + ": unknown volume format; use .nii/.nii.gz, .hdr/.img, .nrrd/.nhdr, .mhd/.mha, .vtk, .vti, "
                             "a DICOM directory, or --raw WxHxD:TYPE[:le|be] for a headerless file");
 }
 
@@ -279,6 +280,7 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
     case io::Format::kNrrd: result = ReadNrrd(path); break;
     case io::Format::kMetaImage: result = ReadMetaImage(path); break;
     case io::Format::kVtk: result = ReadVtk(path); break;
+    case io::Format::kVti: result = ReadVti(path, options.array); break;
   }
   if (result.ok() && options.has_spacing) result->spacing = options.spacing;
   return result;

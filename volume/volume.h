@@ -140,10 +140,14 @@ struct ReadOptions {
   // DICOM: unevenly spaced or tilted slices are resampled to a regular grid (a note says so);
   // false refuses them instead (--no-resample).
   bool resample = true;
+  // VTK XML image data (.vti): the point data array of this name (--array), else the one its
+  // Scalars attribute names, else the first with one component.
+  std::string array;
 };
 
-// Reads a volume, choosing the format by name: *.nii, *.nii.gz (NIfTI-1/2), *.nrrd, *.nhdr (NRRD),
-// *.mhd, *.mha (MetaImage), a directory (DICOM series), or a raw brick when options.raw.
+// Reads a volume, choosing the format by name: *.nii, *.nii.gz, *.hdr/*.img (NIfTI-1/2, ANALYZE),
+// *.nrrd, *.nhdr (NRRD), *.mhd, *.mha (MetaImage), *.vtk, *.vti (VTK), a directory (DICOM series),
+// or a raw brick when options.raw.
 // Errors are kNotFound (missing file / data file), kCorrupt (truncated, inconsistent sizes,
 // malformed header), kUnsupported (type, encoding, dimension), kTooLarge (dims overflow).
 Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options = {});
@@ -154,6 +158,9 @@ Result<Volume> ReadNifti(const std::string& path);
 Result<Volume> ReadMetaImage(const std::string& path);
 // VTK legacy (.vtk): STRUCTURED_POINTS, ASCII or BINARY; the first one-component point SCALARS.
 Result<Volume> ReadVtk(const std::string& path);
+// VTK XML ImageData (.vti): ascii, base64 or appended (raw or base64) arrays, zlib-compressed or
+// not; `array` as ReadOptions::array.
+Result<Volume> ReadVti(const std::string& path, const std::string& array = "");
 Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout);
 Result<Volume> ReadDicomSeries(const std::string& directory, bool resample = true);
 // The helper process ReadDicomSeries decodes pixels in (GDCM never runs in the caller's process):
