@@ -799,6 +799,15 @@ TEST_CASE("ReadNifti applies scl_slope and scl_inter", "[io]") {
   }
 }
 
+// `content` written to `name` in `dir` does not read, with an error that says `says`.
+void FailsToRead(const TempDir& dir, const std::string& name, const std::string& content, const std::string& says) {
+  INFO(name);
+  WriteFile(dir.file(name), content);
+  auto v = ReadVolume(dir.file(name));
+  REQUIRE_FALSE(v.ok());
+  CHECK_THAT(v.status().message(), Catch::Contains(says));
+}
+
 // A VTK legacy STRUCTURED_POINTS file as vtkStructuredPointsWriter writes it: `head` the lines
 // from the version to LOOKUP_TABLE, `data` what follows.
 std::string VtkFile(const std::string& encoding, const std::string& attributes, const std::string& data,
@@ -862,11 +871,7 @@ TEST_CASE("VTK legacy STRUCTURED_POINTS files (ParaView's .vtk) read in ASCII an
   }
   SECTION("truncated, lying or other files: errors that say what is wrong") {
     auto fails = [&](const std::string& name, const std::string& content, const std::string& says) {
-      INFO(name);
-      WriteFile(dir.file(name), content);
-      auto v = ReadVolume(dir.file(name));
-      REQUIRE_FALSE(v.ok());
-      CHECK_THAT(v.status().message(), Catch::Contains(says));
+      FailsToRead(dir, name, content, says);
     };
     const std::string lut = "SCALARS s unsigned_short 1\nLOOKUP_TABLE default\n";
     fails("short.vtk", VtkFile("BINARY", lut, AsBytes(u16).substr(0, 7)),
@@ -987,11 +992,7 @@ TEST_CASE("VTK XML image data (.vti) read in every data mode ParaView writes", "
   }
   SECTION("damaged, truncated, lying or other files: errors that say what is wrong") {
     auto fails = [&](const std::string& name, const std::string& content, const std::string& says) {
-      INFO(name);
-      WriteFile(dir.file(name), content);
-      auto v = ReadVolume(dir.file(name));
-      REQUIRE_FALSE(v.ok());
-      CHECK_THAT(v.status().message(), Catch::Contains(says));
+      FailsToRead(dir, name, content, says);
     };
     const std::string arr = "<DataArray type=\"Float32\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n";
     fails("short.vti", Vti("header_type=\"UInt32\"", arr, Le<uint32_t>(48) + fb.substr(0, 20)), "data is cut short");

@@ -173,11 +173,12 @@ TEST_CASE("Data by reference: servers with --data-root take the volume from the 
   }
 }
 
-TEST_CASE("Data by reference: a volume larger than a server's --cache-mb is held from its file, on the fast path",
-          "[reference][renderd][integration]") {
+// A 128x128x64 u16 phantom (2 MiB of voxels) by reference on one renderd with --cache-mb 1,
+// `frames` frames turning `turn` degrees in `cell`-pixel cells, each the local render, the file
+// never sent; returns the server's log.
+std::string RenderWithOneMegabyte(int cell, int frames, double turn) {
   TempDir dir;
   std::filesystem::create_directories(dir.file("data"));
-  // 2 MiB of voxels against 1 MiB of cache: too big for a slot of sent blocks, not for the file's.
   const Volume volume = MakePhantom(PhantomKind::kSheppLogan, {128, 128, 64}, ScalarType::kU16).value();
   const std::string path = dir.file("data/big.nrrd");
   REQUIRE(WriteNrrd(volume, path, false).ok());
@@ -187,46 +188,33 @@ TEST_CASE("Data by reference: a volume larger than a server's --cache-mb is held
   REQUIRE(mapped.ok());
   DistributedOptions opt;
   opt.servers = {sa};
-  opt.cell_size = 32;
+  opt.cell_size = cell;
   Coordinator coordinator(opt);
-  for (int f = 0; f < 2; ++f) {
+  for (int f = 0; f < frames; ++f) {
     INFO("frame " << f);
     DistributedStats stats;
-    CheckRendersAsLocal(&coordinator, mapped.value(), volume, Scene(20 + 3 * f), &stats);
+    CheckRendersAsLocal(&coordinator, mapped.value(), volume, Scene(20 + turn * f), &stats);
     CHECK(stats.servers_mapped == 1);
     CHECK(stats.raw_bytes == 0);
   }
-  // Every cell was cast from the file's slot, none from a brick of its own.
-  const std::string log = test::ReadFileBytes(dir.file("a.log"));
-  CHECK_THAT(log, Catch::Contains("; from the held volume)"));
+  return test::ReadFileBytes(dir.file("a.log"));
+}
+
+TEST_CASE("Data by reference: a volume larger than a server's --cache-mb is held from its file, on the fast path",
+          "[reference][renderd][integration]") {
+  // Too big for a slot of sent blocks, not for the file's: every cell cast from the file's slot,
+  // none from a brick of its own.
+  const std::string log = RenderWithOneMegabyte(32, 2, 3);
+  CHECK_THAT(log, Catch::Contains("; from the held volume"));
   CHECK_THAT(log, !Catch::Contains("from a brick of its own"));
 }
 
 TEST_CASE("Data by reference: records by brick larger than a server's --cache-mb give up what no cell in flight reads, "
           "and every frame is the local one",
           "[reference][renderd][integration]") {
-  TempDir dir;
-  std::filesystem::create_directories(dir.file("data"));
   // 1 MiB of records (about 180 bricks) for a volume whose records near the skin take several
   // times that; each 16-pixel cell's fit.
-  const Volume volume = MakePhantom(PhantomKind::kSheppLogan, {128, 128, 64}, ScalarType::kU16).value();
-  const std::string path = dir.file("data/big.nrrd");
-  REQUIRE(WriteNrrd(volume, path, false).ok());
-  Process a;
-  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data"), "--cache-mb", "1"});
-  auto mapped = MappedVolume::Open(path);
-  REQUIRE(mapped.ok());
-  DistributedOptions opt;
-  opt.servers = {sa};
-  opt.cell_size = 16;
-  Coordinator coordinator(opt);
-  for (int f = 0; f < 3; ++f) {
-    INFO("frame " << f);
-    DistributedStats stats;
-    CheckRendersAsLocal(&coordinator, mapped.value(), volume, Scene(20 + 40 * f), &stats);
-    CHECK(stats.servers_mapped == 1);
-  }
-  const std::string log = test::ReadFileBytes(dir.file("a.log"));
+  const std::string log = RenderWithOneMegabyte(16, 3, 40);
   CHECK_THAT(log, Catch::Contains("; from the held volume, by brick"));
   CHECK_THAT(log, Catch::Contains("bricks not used lately given up for room)"));
 }
