@@ -105,14 +105,16 @@ std::vector<double> Numbers(const std::string& s) {
 // Base64 (RFC 4648, whitespace ignored) decoded from `s` starting at *at: up to `want` bytes
 // (what the caller needs; the stream may hold more). *at moves past the groups read.
 bool Base64(const std::string& s, size_t* at, uint64_t want, std::vector<uint8_t>* out) {
-  static int8_t table[256];
-  static bool init = false;
-  if (!init) {
-    std::fill(std::begin(table), std::end(table), -1);
-    const char* a = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    for (int i = 0; i < 64; ++i) table[static_cast<uint8_t>(a[i])] = static_cast<int8_t>(i);
-    init = true;
-  }
+  struct Table {
+    int8_t v[256];
+    Table() {
+      std::fill(std::begin(v), std::end(v), -1);
+      const char* a = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+      for (int i = 0; i < 64; ++i) v[static_cast<uint8_t>(a[i])] = static_cast<int8_t>(i);
+    }
+  };
+  static const Table kTable;  // (made once, thread-safely)
+  const int8_t* table = kTable.v;
   out->clear();
   uint32_t acc = 0;
   int bits = 0, group = 0;
