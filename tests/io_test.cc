@@ -1011,6 +1011,54 @@ TEST_CASE("VTK XML image data (.vti) read in every data mode ParaView writes", "
   }
 }
 
+TEST_CASE("A 4D NIfTI (dim[4] time steps) reads the step --time names, and info says how many there are", "[io]") {
+  TempDir dir;
+  std::vector<int16_t> values;
+  for (int t = 0; t < 3; ++t)
+    for (int i = 0; i < 12; ++i) values.push_back(static_cast<int16_t>(100 * t + i));
+  nifti_1_header h = Nifti1({4, 3, 2, 2}, DT_INT16, 16, {1, 1, 1});
+  h.dim[4] = 3;
+  WriteFile(dir.file("run.nii"), NiiFile(h, AsBytes(values)));
+  for (int t = 0; t < 3; ++t) {
+    ReadOptions o;
+    o.time = t;
+    auto v = ReadVolume(dir.file("run.nii"), o);
+    REQUIRE(v.ok());
+    CHECK(v->time_steps == 3);
+    CHECK(v->time_index == t);
+    for (int i = 0; i < 12; ++i) CHECK(v->value(static_cast<uint64_t>(i)) == 100 * t + i);
+    auto m = MappedVolume::Open(dir.file("run.nii"), o);  // by reference: the step's bytes
+    REQUIRE(m.ok());
+    CHECK(m.value()->layout().offset == 352 + static_cast<uint64_t>(t) * 24);
+  }
+  ReadOptions past;
+  past.time = 3;
+  auto v = ReadVolume(dir.file("run.nii"), past);
+  REQUIRE_FALSE(v.ok());
+  CHECK_THAT(v.status().message(), Catch::Contains("--time 3 is not one of its 3 time steps (0..2)"));
+  auto info = test::RunShastra({"info", dir.file("run.nii"), "--time", "2"});
+  CHECK(info.exit_code == 0);
+  CHECK_THAT(info.out, Catch::Contains("time:      step 2 of 3 (0..2; --time T picks another)"));
+  CHECK_THAT(info.out, Catch::Contains("range:     200 .. 211"));
+  // A step short: truncated, saying so; a fifth dimension (components): refused.
+  WriteFile(dir.file("short.nii"), NiiFile(h, AsBytes(values).substr(0, 60)));
+  auto cut = ReadVolume(dir.file("short.nii"));
+  REQUIRE_FALSE(cut.ok());
+  CHECK_THAT(cut.status().message(), Catch::Contains("data of 3 time steps"));
+  nifti_1_header h5 = h;
+  h5.dim[0] = 5, h5.dim[5] = 3;
+  WriteFile(dir.file("vec.nii"), NiiFile(h5, AsBytes(values) + AsBytes(values) + AsBytes(values)));
+  auto vec = ReadVolume(dir.file("vec.nii"));
+  REQUIRE_FALSE(vec.ok());
+  CHECK_THAT(vec.status().message(), Catch::Contains("vector or tensor components"));
+  // Other formats hold one step.
+  const Volume one = MakePhantom(PhantomKind::kSheppLogan, {8, 8, 8}, ScalarType::kU8).value();
+  REQUIRE(WriteNrrd(one, dir.file("one.nrrd"), false).ok());
+  ReadOptions o1;
+  o1.time = 1;
+  CHECK_FALSE(ReadVolume(dir.file("one.nrrd"), o1).ok());
+}
+
 TEST_CASE("NIfTI float NaN and infinite voxels are kept as they are, and info counts them apart", "[io]") {
   TempDir dir;
   const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
@@ -1170,11 +1218,11 @@ TEST_CASE("ReadNifti errors name the file and what is wrong", "[io]") {
     WriteFile(path, NiiFile(Nifti1({3, 2, 2, 2}, DT_COMPLEX64, 64, {1, 1, 1}), data + data + data + data));
     CHECK_FAILS_WITH(ReadNifti(path), Code::kUnsupported, "datatype 32", path);
   }
-  SECTION("4D with nt = 3") {
-    nifti_1_header h = Nifti1({4, 2, 2, 2}, DT_INT16, 16, {1, 1, 1});
-    h.dim[4] = 3;
+  SECTION("5D with 3 components (4D reads a time step: its own test case)") {
+    nifti_1_header h = Nifti1({5, 2, 2, 2}, DT_INT16, 16, {1, 1, 1});
+    h.dim[4] = 1, h.dim[5] = 3;
     WriteFile(path, NiiFile(h, data + data + data));
-    CHECK_FAILS_WITH(ReadNifti(path), Code::kUnsupported, "dim[4] = 3", path);
+    CHECK_FAILS_WITH(ReadNifti(path), Code::kUnsupported, "dim[5] = 3", path);
   }
   SECTION("dim[1] = 0") {
     WriteFile(path, NiiFile(Nifti1({3, 0, 2, 2}, DT_INT16, 16, {1, 1, 1}), data));

@@ -12,6 +12,7 @@ const std::vector<FlagSpec>& VolumeFlags() {
       {"spacing", "SX,SY,SZ", "voxel spacing, overriding the file's (e.g. 0.5,0.5,2)"},
       {"no-resample", nullptr, "DICOM: refuse unevenly spaced slices and leave a gantry tilt uncorrected"},
       {"array", "NAME", "VTK .vti: the point data array to read (default: its Scalars, else the first)"},
+      {"time", "T", "a file of several time steps (NIfTI dim[4]): the one to read (default 0, the first)"},
   };
   return kFlags;
 }
@@ -26,6 +27,11 @@ Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args) {
   }
   options.resample = !args.has("no-resample");
   if (args.has("array")) options.array = args.get("array");
+  if (args.has("time")) {
+    auto t = args.Int("time", 0, 0, int64_t{1} << 24);
+    if (!t.ok()) return t.status();
+    options.time = t.value();
+  }
   if (args.has("spacing")) {
     auto s = ParseSpacing(args.get("spacing"));
     if (!s.ok()) return s.status();

@@ -31,6 +31,10 @@ int RunInfo(int argc, char** argv) {
   std::printf("extent:    %g x %g x %g\n", v.spacing[0] * v.dims[0], v.spacing[1] * v.dims[1],
               v.spacing[2] * v.dims[2]);
   std::printf("origin:    %g %g %g\n", v.origin[0], v.origin[1], v.origin[2]);
+  if (v.time_steps > 1) {
+    std::printf("time:      step %lld of %lld (0..%lld; --time T picks another)\n", static_cast<long long>(v.time_index),
+                static_cast<long long>(v.time_steps), static_cast<long long>(v.time_steps - 1));
+  }
   std::printf("range:     %g .. %g\n", s.min, s.max);
   std::printf("mean:      %g\n", s.mean);
   std::printf("zeros:     %.1f%%\n", 100.0 * s.zero_fraction);

@@ -101,7 +101,7 @@ Result<Format> ChooseFormat(const std::string& path, const ReadOptions& options,
 Status LocateRaw(const std::string& path, const RawLayout& raw, Volume* geometry, VoxelLayout* layout);
 Status LocateNrrd(const std::string& path, Volume* geometry, VoxelLayout* layout);
 Status LocateMetaImage(const std::string& path, Volume* geometry, VoxelLayout* layout);
-Status LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* layout);
+Status LocateNifti(const std::string& path, int64_t time, Volume* geometry, VoxelLayout* layout);
 // kUnsupported: "PATH: WHY; `shastra convert PATH COPY.nrrd` writes a mappable copy".
 Status NotMappable(const std::string& path, const std::string& why);
 

@@ -180,7 +180,7 @@ Status ReadHeader(const std::string& path, HeaderFacts* h, bool pair = false) {
 // `path` may name either file of a pair; *hdr is then its header (what libnifti is given) and
 // *img its data file, else both are `path`.
 Status CheckNifti(const std::string& path, HeaderFacts* h, io::Elem* elem, Dims* dims, uint64_t* payload,
-                  std::string* hdr, std::string* img) {
+                  std::string* hdr, std::string* img, int64_t* steps) {
   bool is_dir = false;  // libnifti and zlib open by name: a FIFO must not get that far
   SHASTRA_RETURN_IF_ERROR(io::CheckVolumePath(path, &is_dir));
   if (is_dir) return InvalidArgument(path + ": is a directory, expected a NIfTI file");
@@ -202,23 +202,31 @@ Status CheckNifti(const std::string& path, HeaderFacts* h, io::Elem* elem, Dims*
     return Unsupported(path + ": NIfTI datatype " + std::to_string(h->datatype) +
                        " is not supported; use an integer or float scalar type");
   }
-  for (int i = 4; i <= h->dim[0]; ++i) {
+  // dim[4] is time (fMRI runs, diffusion series, time-varying simulations): one step is read.
+  // dim[5] and above are components (vectors, tensors) or more: refused.
+  for (int i = 5; i <= h->dim[0]; ++i) {
     if (h->dim[i] > 1) {
       return Unsupported(path + ": has " + std::to_string(h->dim[0]) + " dimensions (dim[" + std::to_string(i) +
-                         "] = " + std::to_string(h->dim[i]) + "); extract one 3D volume first (e.g. fslroi)");
+                         "] = " + std::to_string(h->dim[i]) +
+                         ", vector or tensor components); extract one scalar volume first (e.g. fslsplit)");
     }
   }
+  *steps = h->dim[0] >= 4 ? h->dim[4] : 1;
   *dims = Dims{h->dim[1], h->dim[0] >= 2 ? h->dim[2] : 1, h->dim[0] >= 3 ? h->dim[3] : 1};
   // Check the sizes without allocating: a short file whose header claims 4000^3 voxels must
   // fail as truncated below, not allocate 64 GB (or die of bad_alloc) here.
   SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(*elem), *dims, path + ": dim"));
   *payload = static_cast<uint64_t>((*dims)[0]) * (*dims)[1] * (*dims)[2] * io::ElemSize(*elem);
+  if (*steps > (int64_t{1} << 24) || *payload > (uint64_t{1} << 62) / static_cast<uint64_t>(*steps)) {
+    return Corrupt(path + ": dim[4] is " + std::to_string(*steps) + " time steps, more than any file holds");
+  }
+  const uint64_t all = *payload * static_cast<uint64_t>(*steps);  // every time step's voxels
   if (!io::EndsWith(io::Lower(path), ".gz") && h->single_file) {
     uint64_t size = io::FileSize(path);
-    if (size != UINT64_MAX && size < static_cast<uint64_t>(h->vox_offset) + *payload) {
+    if (size != UINT64_MAX && size < static_cast<uint64_t>(h->vox_offset) + all) {
       return Corrupt(path + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
-                     std::to_string(h->vox_offset + *payload) + " (vox_offset " + std::to_string(h->vox_offset) +
-                     " + data)");
+                     std::to_string(h->vox_offset + all) + " (vox_offset " + std::to_string(h->vox_offset) +
+                     " + data" + (*steps > 1 ? " of " + std::to_string(*steps) + " time steps" : std::string()) + ")");
     }
   }
   if (pair && !io::EndsWith(io::Lower(*img), ".gz")) {
@@ -226,10 +234,11 @@ Status CheckNifti(const std::string& path, HeaderFacts* h, io::Elem* elem, Dims*
     // reads it, means they end the file).
     const uint64_t size = io::FileSize(*img);
     const uint64_t offset = h->vox_offset > 0 ? static_cast<uint64_t>(h->vox_offset) : 0;
-    if (size != UINT64_MAX && size < offset + *payload) {
+    if (size != UINT64_MAX && size < offset + all) {
       return Corrupt(*img + ": data file is too short: " + std::to_string(size) + " bytes, its header " + *hdr +
-                     " needs " + std::to_string(offset + *payload) + " (" + std::to_string((*dims)[0]) + "x" +
+                     " needs " + std::to_string(offset + all) + " (" + std::to_string((*dims)[0]) + "x" +
                      std::to_string((*dims)[1]) + "x" + std::to_string((*dims)[2]) + " " + io::ElemName(*elem) +
+                     (*steps > 1 ? " x " + std::to_string(*steps) + " time steps" : std::string()) +
                      (offset ? " from byte " + std::to_string(offset) : "") + ")");
     }
   }
@@ -257,6 +266,14 @@ struct NiftiFree {
   ~NiftiFree() { nifti_image_free(p); }
 };
 
+// `time` of a file's `steps` time steps, or the error that says which there are.
+Status CheckTime(const std::string& path, int64_t steps, int64_t time) {
+  if (time >= 0 && time < steps) return Status::Ok();
+  return InvalidArgument(path + ": --time " + std::to_string(time) + " is not one of its " +
+                         (steps == 1 ? std::string("1 time step (0)") :
+                                       std::to_string(steps) + " time steps (0.." + std::to_string(steps - 1) + ")"));
+}
+
 // Whether the file's data are big-endian (libnifti's byteorder against the host's).
 bool FileBigEndian(const nifti_image& nim) {
   return nim.byteorder == nifti_short_order() ? io::HostIsBigEndian() : !io::HostIsBigEndian();
@@ -265,16 +282,18 @@ bool FileBigEndian(const nifti_image& nim) {
 // The `payload` bytes of voxels from the data file `img` (gzipped or not) as the header places
 // them: from iname_offset, or (negative, uncompressed) ending the file.
 Result<std::vector<uint8_t>> ReadNiftiData(const nifti_image& nim, const HeaderFacts& h, const std::string& img,
-                                           uint64_t payload) {
+                                           uint64_t payload, int64_t time, int64_t steps) {
   const std::string what = h.single_file ? img : img + " (the data file of " + std::string(nim.fname ? nim.fname : "its header") + ")";
   int64_t offset = nim.iname_offset;
+  const uint64_t all = payload * static_cast<uint64_t>(steps);
   if (offset < 0) {
     const uint64_t size = io::FileSize(img);
-    if (size == UINT64_MAX || io::EndsWith(io::Lower(img), ".gz") || size < payload) {
+    if (size == UINT64_MAX || io::EndsWith(io::Lower(img), ".gz") || size < all) {
       return Corrupt(what + ": its header puts the data at the end of the file, which is shorter than them");
     }
-    offset = static_cast<int64_t>(size - payload);
+    offset = static_cast<int64_t>(size - all);
   }
+  offset += static_cast<int64_t>(payload) * time;  // the time step's volume
   std::vector<uint8_t> out;
   try {
     out.resize(payload);
@@ -305,13 +324,15 @@ Result<std::vector<uint8_t>> ReadNiftiData(const nifti_image& nim, const HeaderF
 
 }  // namespace
 
-Result<Volume> ReadNifti(const std::string& path) {
+Result<Volume> ReadNifti(const std::string& path, int64_t time) {
   HeaderFacts h;
   io::Elem elem;
   Dims dims;
   uint64_t payload = 0;
   std::string hdr, img;
-  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img));
+  int64_t steps = 1;
+  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img, &steps));
+  SHASTRA_RETURN_IF_ERROR(CheckTime(path, steps, time));
 
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
@@ -320,7 +341,7 @@ Result<Volume> ReadNifti(const std::string& path) {
   nifti_image* nim = nifti_image_read(hdr.c_str(), 0);
   if (!nim) return Corrupt(hdr + ": libnifti could not read the header; the file is damaged");
   NiftiFree guard{nim};
-  auto bytes = ReadNiftiData(*nim, h, img, payload);
+  auto bytes = ReadNiftiData(*nim, h, img, payload, time, steps);
   if (!bytes.ok()) return bytes.status();
   Vec3d spacing, origin;
   NiftiGeometry(nim, dims, &spacing, &origin);
@@ -331,6 +352,7 @@ Result<Volume> ReadNifti(const std::string& path) {
   if (!raw.ok()) return raw.status();
   io::Convert(bytes->data(), elem, FileBigEndian(*nim), &raw.value());
   raw->origin = origin;
+  raw->time_steps = steps, raw->time_index = time;
   if (h.analyze) {
     raw->notes.push_back(hdr + ": an ANALYZE 7.5 header (no NIfTI magic): read as libnifti reads it, with no "
                                "orientation and the voxel sizes of pixdim");
@@ -352,6 +374,7 @@ Result<Volume> ReadNifti(const std::string& path) {
   if (!out.ok()) return out.status();
   out->origin = raw->origin;
   out->notes = raw->notes;
+  out->time_steps = raw->time_steps, out->time_index = raw->time_index;
   const uint64_t n = out->voxel_count();
   for (uint64_t i = 0; i < n; ++i) {
     double v = raw->value(i) * slope + inter;
@@ -365,13 +388,15 @@ Result<Volume> ReadNifti(const std::string& path) {
   return out;
 }
 
-Status io::LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* layout) {
+Status io::LocateNifti(const std::string& path, int64_t time, Volume* geometry, VoxelLayout* layout) {
   HeaderFacts h;
   io::Elem elem;
   Dims dims;
   uint64_t payload = 0;
   std::string hdr, img;
-  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img));
+  int64_t steps = 1;
+  SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img, &steps));
+  SHASTRA_RETURN_IF_ERROR(CheckTime(path, steps, time));
   if (io::EndsWith(io::Lower(path), ".gz") || h.gzipped) return NotMappable(path, "its data is gzip-compressed");
   if (io::EndsWith(io::Lower(img), ".gz")) return NotMappable(path, "its data file " + img + " is gzip-compressed");
   if (!io::IsModelElem(elem)) {
@@ -391,10 +416,13 @@ Status io::LocateNifti(const std::string& path, Volume* geometry, VoxelLayout* l
   }
   const uint64_t size = io::FileSize(img);  // (the data file: `path` itself unless a pair)
   if (size == UINT64_MAX) return IoError(img + ": cannot examine the file");
-  // As libnifti reads: a negative offset means the data end the file.
-  const uint64_t offset = nim->iname_offset >= 0 ? static_cast<uint64_t>(nim->iname_offset)
-                          : size >= payload     ? size - payload
-                                                : 0;
+  // As libnifti reads: a negative offset means the data (every time step's) end the file; then
+  // the time step's volume.
+  const uint64_t all = payload * static_cast<uint64_t>(steps);
+  const uint64_t offset = (nim->iname_offset >= 0 ? static_cast<uint64_t>(nim->iname_offset)
+                           : size >= all          ? size - all
+                                                  : 0) +
+                          payload * static_cast<uint64_t>(time);
   if (size < offset + payload) {
     return Corrupt(img + ": file is truncated: " + std::to_string(size) + " bytes, the header needs " +
                    std::to_string(offset + payload) + " (vox_offset " + std::to_string(offset) + " + data)");

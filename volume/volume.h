@@ -63,6 +63,8 @@ struct Volume {
   // What the reader changed to make the file a volume (DICOM: slices resampled to even spacing,
   // a gantry tilt corrected, MONOCHROME1 inverted), one sentence each; tools print them.
   std::vector<std::string> notes;
+  // A file of several volumes in time (NIfTI dim[4]): how many, and which one this is.
+  int64_t time_steps = 1, time_index = 0;
 
   uint64_t voxel_count() const {
     return static_cast<uint64_t>(dims[0]) * static_cast<uint64_t>(dims[1]) *
@@ -143,6 +145,8 @@ struct ReadOptions {
   // VTK XML image data (.vti): the point data array of this name (--array), else the one its
   // Scalars attribute names, else the first with one component.
   std::string array;
+  // A file of several time steps (NIfTI dim[4]): the one to read (--time; 0 is the first).
+  int64_t time = 0;
 };
 
 // Reads a volume, choosing the format by name: *.nii, *.nii.gz, *.hdr/*.img (NIfTI-1/2, ANALYZE),
@@ -154,7 +158,7 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options = 
 
 // The individual readers, for tests and for callers that know the format.
 Result<Volume> ReadNrrd(const std::string& path);
-Result<Volume> ReadNifti(const std::string& path);
+Result<Volume> ReadNifti(const std::string& path, int64_t time = 0);
 Result<Volume> ReadMetaImage(const std::string& path);
 // VTK legacy (.vtk): STRUCTURED_POINTS, ASCII or BINARY; the first one-component point SCALARS.
 Result<Volume> ReadVtk(const std::string& path);
