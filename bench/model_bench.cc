@@ -1650,7 +1650,6 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     auto speed_of = [](double charged, const CpuUse& cpu) {
       return cpu.ours >= 0.1 ? std::clamp(charged / cpu.ours, 0.2, 5.0) : 1.0;  // below, 10 ms ticks say too little
     };
-    const double speed_first = speed_of(at_one.first_charged, cpu_first);
     const double speed_later = speed_of(at_one.later_charged, cpu_later);
     // This VM's speed around the run: the fixed work's time then against now.
     const double after = Calibrate();
@@ -1680,7 +1679,6 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     // the model's charge); frames 1.. at this VM's speed around the run (the fixed work), not at
     // frame 0's, whose CPU seconds hold what the profile does not time (a fresh server's first
     // touches of its memory, its connections) and made later frames look a fifth slower.
-    (void)speed_first;
     if (pass == 0 || real.first < c.first.real) c.first = model(cpu_first, speed_later, true);
     if (pass == 0 || real.later < c.later.real) c.later = model(cpu_later, speed_now, false);
   }

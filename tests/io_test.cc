@@ -875,9 +875,14 @@ TEST_CASE("VTK legacy STRUCTURED_POINTS files (ParaView's .vtk) read in ASCII an
     };
     const std::string lut = "SCALARS s unsigned_short 1\nLOOKUP_TABLE default\n";
     fails("short.vtk", VtkFile("BINARY", lut, AsBytes(u16).substr(0, 7)),
-          "s needs 24 bytes of binary data, the file has 7 after its header; the file is truncated");
-    fails("few.vtk", VtkFile("ASCII", lut, "1 2 3\n"), "s ends after 3 of its 12 values; the file is truncated");
-    fails("word.vtk", VtkFile("ASCII", lut, "1 2 x 4\n"), "value 2 of s is \"x\", not a number");
+          "s needs 12 values (24 bytes), the file has 7 bytes after its header; the file is truncated");
+    fails("few.vtk", VtkFile("ASCII", lut, "1 2 3\n"), "s needs 12 values, the file has 6 bytes after its header");
+    fails("spaces.vtk", VtkFile("ASCII", lut, "1 2 3" + std::string(40, ' ') + "\n"),
+          "s ends after 3 of its 12 values; the file is truncated");
+    // A header that claims 1.6 GB of voxels with a few bytes after it: refused before allocating.
+    fails("claims.vtk", VtkFile("BINARY", lut, "0123", "DIMENSIONS 1000 1000 800\nPOINT_DATA 800000000\n"),
+          "the file has 4 bytes after its header");
+    fails("word.vtk", VtkFile("ASCII", lut, "1 2 x 4 5 6 7 8 9 10 11 12\n"), "value 2 of s is \"x\", not a number");
     fails("lying.vtk", VtkFile("ASCII", lut, "1\n", "DIMENSIONS 3 2 2\nPOINT_DATA 11\n"),
           "POINT_DATA 11 does not match DIMENSIONS 3 2 2 (12 points)");
     fails("huge.vtk", VtkFile("BINARY", lut, "", "DIMENSIONS 100000 100000 100000\nPOINT_DATA 1000000000000000\n"),
@@ -1007,7 +1012,13 @@ TEST_CASE("VTK XML image data (.vti) read in every data mode ParaView writes", "
     fails("xml.vti", "<VTKFile type=\"ImageData\"><ImageData>", "not well-formed XML");
     fails("poly.vti", "<VTKFile type=\"PolyData\"></VTKFile>", "only ImageData (.vti) is read");
     fails("few.vti", Vti("", "<DataArray type=\"Float32\" Name=\"density\" format=\"ascii\">1 2 3</DataArray>\n"),
+          "5 characters cannot hold its 12 ascii values");
+    fails("gap.vti", Vti("", "<DataArray type=\"Float32\" Name=\"density\" format=\"ascii\">1 2 3" + std::string(40, ' ') +
+                             "</DataArray>\n"),
           "has 3 of its 12 ascii values");
+    fails("bomb.vti", Vti("header_type=\"UInt32\" compressor=\"vtkZLibDataCompressor\"", arr,
+                          Le<uint32_t>(1) + Le<uint32_t>(48) + Le<uint32_t>(48) + Le<uint32_t>(0) + ""),
+          "0 compressed bytes cannot inflate to 48");
   }
 }
 

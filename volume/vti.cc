@@ -226,11 +226,20 @@ Result<Volume> ReadVti(const std::string& path, const std::string& want_array) {
   const uint64_t n = static_cast<uint64_t>(dims[0]) * static_cast<uint64_t>(dims[1]) * static_cast<uint64_t>(dims[2]);
   const uint64_t raw_bytes = n * io::ElemSize(elem);
   const std::string what = path + ": array \"" + chosen->name() + "\"";
-  auto vol = MakeVolume(io::ModelType(elem), dims, spacing, path + ": WholeExtent");
-  if (!vol.ok()) return vol.status();
-  vol->origin = origin;
+  // The volume is allocated only once the file is known to hold its data (below).
+  const auto make = [&]() -> Result<Volume> {
+    auto vol = MakeVolume(io::ModelType(elem), dims, spacing, path + ": WholeExtent");
+    if (vol.ok()) vol->origin = origin;
+    return vol;
+  };
   const std::string format = chosen->attr.count("format") ? chosen->attr.at("format") : "ascii";
   if (format == "ascii") {
+    if (chosen->text.size() + 1 < 2 * n) {  // at least a digit and a separator a value
+      return Corrupt(what + ": " + std::to_string(chosen->text.size()) + " characters cannot hold its " +
+                     std::to_string(n) + " ascii values; the file is truncated or damaged");
+    }
+    auto vol = make();
+    if (!vol.ok()) return vol.status();
     std::istringstream in(chosen->text);
     for (uint64_t i = 0; i < n; ++i) {
       double v;
@@ -325,6 +334,10 @@ Result<Volume> ReadVti(const std::string& path, const std::string& want_array) {
     for (uint64_t k = 0; k < blocks; ++k) compressed += Header(sizes.data() + k * static_cast<uint64_t>(header), header, big);
     std::vector<uint8_t> comp;
     if (!take(compressed, &comp)) return truncated("compressed data");
+    if (compressed * 1032 < raw_bytes) {  // (zlib inflates at most about 1032 to 1)
+      return Corrupt(what + ": " + std::to_string(compressed) + " compressed bytes cannot inflate to " +
+                     std::to_string(raw_bytes) + "; the file is damaged");
+    }
     try {
       data.resize(raw_bytes);
     } catch (const std::bad_alloc&) {
@@ -342,6 +355,8 @@ Result<Volume> ReadVti(const std::string& path, const std::string& want_array) {
       at += usize, from += csize;
     }
   }
+  auto vol = make();
+  if (!vol.ok()) return vol.status();
   io::Convert(data.data(), elem, big, &vol.value());
   std::string others;
   for (const Array& a : p.point_arrays) {

@@ -96,10 +96,6 @@ bool ParseNumber(const std::string& s, double* v) {
   return !*end;
 }
 
-std::string Lower(std::string s) {
-  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return s;
-}
 
 }  // namespace
 
@@ -114,13 +110,13 @@ Result<Volume> ReadVtk(const std::string& path) {
     return Corrupt(path + ": not a VTK legacy file (its first line is not \"# vtk DataFile Version ...\")");
   }
   w.Line();  // the title
-  const std::string encoding = Lower(w.Word());
+  const std::string encoding = io::Lower(w.Word());
   if (encoding != "ascii" && encoding != "binary") {
     return Corrupt(at_line("the encoding is \"" + encoding + "\", not ASCII or BINARY"));
   }
   const bool binary = encoding == "binary";
-  if (Lower(w.Word()) != "dataset") return Corrupt(at_line("expected DATASET after the encoding"));
-  const std::string kind = Lower(w.Word());
+  if (io::Lower(w.Word()) != "dataset") return Corrupt(at_line("expected DATASET after the encoding"));
+  const std::string kind = io::Lower(w.Word());
   if (kind != "structured_points") {
     return Unsupported(path + ": its data set is " + kind +
                        "; only STRUCTURED_POINTS (image data) is read as a volume (in ParaView, resample it to an "
@@ -132,7 +128,7 @@ Result<Volume> ReadVtk(const std::string& path) {
   int64_t points = -1;
   // The geometry keys, in any order, up to POINT_DATA (or CELL_DATA).
   while (true) {
-    const std::string key = Lower(w.Word());
+    const std::string key = io::Lower(w.Word());
     if (key.empty()) return Corrupt(path + ": the file ends before its POINT_DATA");
     if (key == "dimensions" || key == "spacing" || key == "aspect_ratio" || key == "origin") {
       double v[3];
@@ -178,13 +174,13 @@ Result<Volume> ReadVtk(const std::string& path) {
   std::string chosen;
   std::vector<std::string> others;
   while (true) {
-    const std::string key = Lower(w.Word());
+    const std::string key = io::Lower(w.Word());
     if (key.empty()) break;
     int64_t comps = 1;
     std::string name, type;
     if (key == "scalars") {
       name = w.Word();
-      type = Lower(w.Word());
+      type = io::Lower(w.Word());
       // An optional component count, then an optional LOOKUP_TABLE line.
       const Words::Mark before = w.Here();
       const std::string next = w.Word();
@@ -197,7 +193,7 @@ Result<Volume> ReadVtk(const std::string& path) {
       }
       w.EndLine();
       const Words::Mark before_lut = w.Here();
-      if (Lower(w.Word()) == "lookup_table") {
+      if (io::Lower(w.Word()) == "lookup_table") {
         w.Word();  // its name
         w.EndLine();
       } else {
@@ -205,7 +201,7 @@ Result<Volume> ReadVtk(const std::string& path) {
       }
     } else if (key == "vectors" || key == "normals") {
       name = w.Word();
-      type = Lower(w.Word());
+      type = io::Lower(w.Word());
       comps = 3;
       w.EndLine();
     } else if (key == "field") {
@@ -217,6 +213,14 @@ Result<Volume> ReadVtk(const std::string& path) {
     if (!VtkElem(type, &elem)) return Unsupported(at_line("data type \"" + type + "\" is not supported"));
     const uint64_t values = n * static_cast<uint64_t>(comps);
     const bool take = key == "scalars" && comps == 1 && chosen.empty();
+    // What the file holds after the header, before anything is allocated for the volume: its
+    // bytes for binary data, at least a digit and a separator a value for ASCII.
+    const uint64_t left = bytes.size() - w.at();
+    if (binary ? left < values * io::ElemSize(elem) : left + 1 < 2 * values) {
+      return Corrupt(path + ": " + name + " needs " + std::to_string(values) + " values" +
+                     (binary ? " (" + std::to_string(values * io::ElemSize(elem)) + " bytes)" : std::string()) +
+                     ", the file has " + std::to_string(left) + " bytes after its header; the file is truncated");
+    }
     if (take) {
       auto vol = MakeVolume(io::ModelType(elem), dims, spacing, path + ": DIMENSIONS");
       if (!vol.ok()) return vol.status();
@@ -228,10 +232,6 @@ Result<Volume> ReadVtk(const std::string& path) {
     }
     if (binary) {
       const uint64_t need = values * io::ElemSize(elem);
-      if (bytes.size() - w.at() < need) {
-        return Corrupt(path + ": " + name + " needs " + std::to_string(need) + " bytes of binary data, the file has " +
-                       std::to_string(bytes.size() - w.at()) + " after its header; the file is truncated");
-      }
       if (take) io::Convert(bytes.data() + w.at(), elem, /*big_endian=*/true, &out.value());
       w.Skip(need);
       w.EndLine();
