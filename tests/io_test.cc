@@ -1022,6 +1022,15 @@ TEST_CASE("VTK XML image data (.vti) read in every data mode ParaView writes", "
   }
 }
 
+TEST_CASE("A gzipped NIfTI whose header claims more voxels than the file can hold is refused before allocating", "[io]") {
+  TempDir dir;
+  WriteGz(dir.file("claims.nii.gz"), NiiFile(Nifti1({3, 1024, 1024, 512}, DT_UINT16, 16, {1, 1, 1}), "abcd"));
+  auto v = ReadVolume(dir.file("claims.nii.gz"));
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kCorrupt);
+  CHECK_THAT(v.status().message(), Catch::Contains("gzipped bytes cannot hold the 1073741824 bytes of voxels its header gives"));
+}
+
 TEST_CASE("A 4D NIfTI (dim[4] time steps) reads the step --time names, and info says how many there are", "[io]") {
   TempDir dir;
   std::vector<int16_t> values;

@@ -294,6 +294,14 @@ Result<std::vector<uint8_t>> ReadNiftiData(const nifti_image& nim, const HeaderF
     offset = static_cast<int64_t>(size - all);
   }
   offset += static_cast<int64_t>(payload) * time;  // the time step's volume
+  // A gzipped file cannot hold more than about 1032 times its size: a header that claims more
+  // is refused before its voxels are allocated (uncompressed files were checked against their size).
+  const uint64_t size = io::FileSize(img);
+  const bool gzipped = io::EndsWith(io::Lower(img), ".gz") || (h.single_file && h.gzipped);
+  if (gzipped && size != UINT64_MAX && size * 1032 < static_cast<uint64_t>(offset) + payload) {
+    return Corrupt(what + ": " + std::to_string(size) + " gzipped bytes cannot hold the " +
+                   std::to_string(payload) + " bytes of voxels its header gives; the file is truncated or damaged");
+  }
   std::vector<uint8_t> out;
   try {
     out.resize(payload);
