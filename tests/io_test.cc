@@ -346,9 +346,9 @@ TEST_CASE("ReadNrrd rejects unsupported types, encodings and dimensions", "[io]"
     WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: bzip2\n", data));
     CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "encoding 'bzip2'", "gzip", path);
   }
-  SECTION("dimension 4") {
-    WriteFile(path, Nrrd("type: uint8\ndimension: 4\nsizes: 2 2 1 2\nencoding: raw\n", data));
-    CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "dimension '4'", "3D", path);
+  SECTION("dimension 5") {
+    WriteFile(path, Nrrd("type: uint8\ndimension: 5\nsizes: 2 2 1 1 2\nencoding: raw\n", data));
+    CHECK_FAILS_WITH(ReadNrrd(path), Code::kUnsupported, "dimension '5'", "3D", "time axis last", path);
   }
   SECTION("sizes count differs from dimension") {
     WriteFile(path, Nrrd("type: uint8\ndimension: 3\nsizes: 4 2\nencoding: raw\n", data));
@@ -587,10 +587,10 @@ TEST_CASE("ReadMetaImage errors name the file and what is wrong", "[io]") {
     WriteFile(path, MetaHeader("MET_COMPLEX", "", "LOCAL") + data);
     CHECK_FAILS_WITH(ReadMetaImage(path), Code::kUnsupported, "ElementType 'MET_COMPLEX'", path);
   }
-  SECTION("NDims 4") {
-    const std::string path = dir.file("4d.mha");
-    WriteFile(path, "NDims = 4\nDimSize = 3 2 2 2\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n" + data);
-    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kUnsupported, "NDims '4'", path);
+  SECTION("NDims 5") {
+    const std::string path = dir.file("5d.mha");
+    WriteFile(path, "NDims = 5\nDimSize = 3 2 2 1 2\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n" + data);
+    CHECK_FAILS_WITH(ReadMetaImage(path), Code::kUnsupported, "NDims '5'", "NDims 4", path);
   }
   SECTION("truncated data") {
     const std::string path = dir.file("short.mha");
@@ -1077,6 +1077,122 @@ TEST_CASE("A 4D NIfTI (dim[4] time steps) reads the step --time names, and info 
   ReadOptions o1;
   o1.time = 1;
   CHECK_FALSE(ReadVolume(dir.file("one.nrrd"), o1).ok());
+}
+
+// Three steps of a 3x2x2 i16 volume: step t holds 100 t + i.
+std::string ThreeSteps() {
+  std::vector<int16_t> values;
+  for (int t = 0; t < 3; ++t)
+    for (int i = 0; i < 12; ++i) values.push_back(static_cast<int16_t>(100 * t + i));
+  return AsBytes(values);
+}
+
+// Reads every step of `path` (and maps it when `mapped_offset` gives where step 0 lies), checking
+// its values and its place among the steps.
+void CheckThreeSteps(const std::string& path, uint64_t mapped_offset = UINT64_MAX) {
+  for (int t = 0; t < 3; ++t) {
+    INFO(path << " step " << t);
+    ReadOptions o;
+    o.time = t;
+    auto v = ReadVolume(path, o);
+    REQUIRE(v.ok());
+    CHECK(v->dims == Dims{3, 2, 2});
+    CHECK(v->time_steps == 3);
+    CHECK(v->time_index == t);
+    for (int i = 0; i < 12; ++i) CHECK(v->value(static_cast<uint64_t>(i)) == 100 * t + i);
+    if (mapped_offset == UINT64_MAX) continue;
+    auto m = MappedVolume::Open(path, o);
+    REQUIRE(m.ok());
+    CHECK(m.value()->layout().offset == mapped_offset + static_cast<uint64_t>(t) * 24);
+    CHECK(m.value()->geometry().time_steps == 3);
+  }
+  ReadOptions past;
+  past.time = 3;
+  auto v = ReadVolume(path, past);
+  REQUIRE_FALSE(v.ok());
+  CHECK(v.status().code() == Code::kInvalidArgument);
+  CHECK_THAT(v.status().message(), Catch::Contains("--time 3 is not one of its 3 time steps (0..2)"));
+}
+
+TEST_CASE("A 4D NRRD (time axis last) reads the step --time names, raw, gzip, ascii and detached", "[io]") {
+  TempDir dir;
+  const std::string steps = ThreeSteps();
+  const std::string head = "type: int16\ndimension: 4\nsizes: 3 2 2 3\nendian: little\n";
+  const std::string raw = Nrrd(head + "kinds: domain domain domain time\nencoding: raw\n", steps);
+  WriteFile(dir.file("raw.nrrd"), raw);
+  CheckThreeSteps(dir.file("raw.nrrd"), raw.size() - steps.size());
+  // space directions with 'none' for time; the spacing is the spatial vectors' lengths.
+  WriteFile(dir.file("sd.nrrd"), Nrrd(head + "space: left-posterior-superior\n"
+                                             "space directions: (2,0,0) (0,3,0) (0,0,4) none\nencoding: raw\n", steps));
+  CheckThreeSteps(dir.file("sd.nrrd"));
+  CHECK(ReadVolume(dir.file("sd.nrrd"))->spacing == Vec3d{2, 3, 4});
+  WriteFile(dir.file("gz.nrrd"), Nrrd(head + "encoding: gzip\n", Gzip(steps)));
+  CheckThreeSteps(dir.file("gz.nrrd"));
+  std::string text;
+  for (size_t i = 0; i < steps.size() / 2; ++i) {
+    int16_t x;
+    std::memcpy(&x, steps.data() + 2 * i, 2);
+    text += std::to_string(x) + (i % 3 == 2 ? "\n" : " ");
+  }
+  WriteFile(dir.file("a.nrrd"), Nrrd(head + "encoding: ascii\n", text));
+  CheckThreeSteps(dir.file("a.nrrd"));
+  WriteFile(dir.file("d.raw"), steps);
+  WriteFile(dir.file("d.nhdr"), "NRRD0004\n" + head + "encoding: raw\ndata file: d.raw\n");
+  CheckThreeSteps(dir.file("d.nhdr"), 0);
+
+  // The info tool lists the steps.
+  auto info = test::RunShastra({"info", dir.file("gz.nrrd"), "--time", "1"});
+  CHECK(info.exit_code == 0);
+  CHECK_THAT(info.out, Catch::Contains("time:      step 1 of 3 (0..2; --time T picks another)"));
+  CHECK_THAT(info.out, Catch::Contains("range:     100 .. 111"));
+
+  // Truncated: the steps the file holds read, the missing one is named as truncated.
+  WriteFile(dir.file("cut.nrrd"), Nrrd(head + "encoding: gzip\n", Gzip(steps.substr(0, 48))));
+  ReadOptions o1, o2;
+  o1.time = 1, o2.time = 2;
+  CHECK(ReadVolume(dir.file("cut.nrrd"), o1).ok());
+  CHECK_FAILS_WITH(ReadVolume(dir.file("cut.nrrd"), o2), Code::kCorrupt, "truncated", "48 of the 72 bytes");
+  WriteFile(dir.file("cut-raw.nrrd"), Nrrd(head + "encoding: raw\n", steps.substr(0, 70)));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("cut-raw.nrrd")), Code::kCorrupt, "truncated", "70 bytes", "72");
+  WriteFile(dir.file("cut.txt.nrrd"), Nrrd(head + "encoding: ascii\n", text.substr(0, text.size() / 2)));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("cut.txt.nrrd"), o2), Code::kCorrupt, "ascii data is truncated", "of 36 values");
+
+  // Components, or a non-spatial axis first, are refused with what to do.
+  WriteFile(dir.file("rgb.nrrd"), Nrrd(head + "kinds: domain domain domain RGB-color\nencoding: raw\n", steps));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("rgb.nrrd")), Code::kUnsupported, "axis 3 is 'RGB-color'", "unu slice");
+  WriteFile(dir.file("list.nrrd"), Nrrd("type: int16\ndimension: 4\nsizes: 3 3 2 2\nendian: little\n"
+                                        "kinds: list domain domain domain\nencoding: raw\n", steps));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("list.nrrd")), Code::kUnsupported, "axis 0 is 'list'", "unu permute");
+  WriteFile(dir.file("none0.nrrd"), Nrrd(head + "space directions: none (1,0,0) (0,1,0) (0,0,1)\nencoding: raw\n", steps));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("none0.nrrd")), Code::kUnsupported, "axis 0 has none", "time axis last");
+  WriteFile(dir.file("kinds3.nrrd"), Nrrd(head + "kinds: domain domain time\nencoding: raw\n", steps));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("kinds3.nrrd")), Code::kCorrupt, "'kinds' has 3 words");
+  // A header claiming more steps than any file holds is refused before anything is allocated.
+  WriteFile(dir.file("many.nrrd"), Nrrd("type: int16\ndimension: 4\nsizes: 512 512 512 9000000000\nendian: little\n"
+                                        "encoding: gzip\n", Gzip(steps)));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("many.nrrd")), Code::kTooLarge, "9000000000 time steps");
+}
+
+TEST_CASE("A 4D MetaImage (NDims 4) reads the step --time names, raw, compressed and detached", "[io]") {
+  TempDir dir;
+  const std::string steps = ThreeSteps();
+  const std::string head = "ObjectType = Image\nNDims = 4\nDimSize = 3 2 2 3\nElementSpacing = 2 3 4 0.5\n"
+                           "ElementType = MET_SHORT\n";
+  const std::string local = head + "ElementDataFile = LOCAL\n";
+  WriteFile(dir.file("a.mha"), local + steps);
+  CheckThreeSteps(dir.file("a.mha"), local.size());
+  CHECK(ReadVolume(dir.file("a.mha"))->spacing == Vec3d{2, 3, 4});
+  WriteFile(dir.file("z.mha"), head + "CompressedData = True\nElementDataFile = LOCAL\n" + Zlib(steps));
+  CheckThreeSteps(dir.file("z.mha"));
+  WriteFile(dir.file("b.raw"), steps);
+  WriteFile(dir.file("b.mhd"), head + "ElementDataFile = b.raw\n");
+  CheckThreeSteps(dir.file("b.mhd"), 0);
+  WriteFile(dir.file("cut.mha"), local + steps.substr(0, 60));
+  CHECK_FAILS_WITH(ReadVolume(dir.file("cut.mha")), Code::kCorrupt, "truncated", "60 bytes", "72");
+  WriteFile(dir.file("cutz.mha"), head + "CompressedData = True\nElementDataFile = LOCAL\n" + Zlib(steps.substr(0, 48)));
+  ReadOptions o2;
+  o2.time = 2;
+  CHECK_FAILS_WITH(ReadVolume(dir.file("cutz.mha"), o2), Code::kCorrupt, "truncated", "48 of the 72 bytes");
 }
 
 TEST_CASE("NIfTI float NaN and infinite voxels are kept as they are, and info counts them apart", "[io]") {

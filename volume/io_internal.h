@@ -99,16 +99,22 @@ Result<Format> ChooseFormat(const std::string& path, const ReadOptions& options,
 // header names it, not yet resolved; file_size; offset; byte order), or says with NotMappable why
 // the voxels cannot be used as they lie.
 Status LocateRaw(const std::string& path, const RawLayout& raw, Volume* geometry, VoxelLayout* layout);
-Status LocateNrrd(const std::string& path, Volume* geometry, VoxelLayout* layout);
-Status LocateMetaImage(const std::string& path, Volume* geometry, VoxelLayout* layout);
+Status LocateNrrd(const std::string& path, int64_t time, Volume* geometry, VoxelLayout* layout);
+Status LocateMetaImage(const std::string& path, int64_t time, Volume* geometry, VoxelLayout* layout);
 Status LocateNifti(const std::string& path, int64_t time, Volume* geometry, VoxelLayout* layout);
 // kUnsupported: "PATH: WHY; `shastra convert PATH COPY.nrrd` writes a mappable copy".
 Status NotMappable(const std::string& path, const std::string& why);
 
 // Inflates a gzip or zlib stream that must hold exactly `expected` bytes.
-// `what` names the source in errors ("CThead.raw.gz").
+// `what` names the source in errors ("CThead.raw.gz"). A time step of a 4D file: the stream's
+// bytes [skip, skip + expected), the first `skip` dropped as they come; `more_follows` (not the
+// last step) stops there instead of checking that the stream ends.
 Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t expected,
-                                     const std::string& what);
+                                     const std::string& what, uint64_t skip = 0, bool more_follows = false);
+
+// The time step `time` of a file of `steps` (0 <= time < steps), else kInvalidArgument naming
+// the path and the steps it has ("--time 5 is not one of its 3 time steps (0..2)").
+Status CheckTime(const std::string& path, int64_t steps, int64_t time);
 // Deflates as gzip (level 6) for writers.
 Result<std::vector<uint8_t>> GzipCompress(const uint8_t* data, size_t size);
 

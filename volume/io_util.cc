@@ -206,15 +206,18 @@ Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset, 
 }
 
 Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t expected,
-                                     const std::string& what) {
+                                     const std::string& what, uint64_t skip, bool more_follows) {
   if (expected > kMaxVolumeBytes) return TooLarge(what + ": decompressed size is larger than 64 GiB");
   // The output grows as data arrive rather than trusting `expected` up front: a few bytes whose
   // header claims a huge volume must fail as truncated, not allocate (or die of bad_alloc).
   std::vector<uint8_t> out(std::min<uint64_t>(expected, uint64_t{size} * 4 + (1u << 20)));
+  // The first `skip` bytes (earlier time steps) pass through a small buffer and are dropped.
+  std::vector<uint8_t> discard(skip > 0 ? std::min<uint64_t>(skip, 1u << 18) : 0);
+  const uint64_t end = skip + expected;
   z_stream zs;
   std::memset(&zs, 0, sizeof zs);
   if (inflateInit2(&zs, 15 + 32) != Z_OK) return Internal("zlib inflateInit2 failed");
-  uint64_t produced = 0;
+  uint64_t produced = 0;  // of the whole stream, the skipped bytes included
   size_t consumed = 0;
   // zlib counts in uInt; feed and drain in chunks so that volumes above 4 GiB work.
   const uInt kChunk = 1u << 30;
@@ -222,16 +225,21 @@ Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t 
   bool overflow = false;
   std::string damage;
   while (true) {
+    if (produced >= end && more_follows) break;  // the rest is later time steps'
     if (zs.avail_in == 0 && consumed < size) {
       zs.next_in = const_cast<Bytef*>(data + consumed);
       zs.avail_in = static_cast<uInt>(std::min<size_t>(kChunk, size - consumed));
       consumed += zs.avail_in;
     }
-    const bool into_spill = produced >= expected;
-    if (!into_spill) {
-      if (produced == out.size()) out.resize(std::min<uint64_t>(expected, uint64_t{out.size()} * 2));
-      zs.next_out = out.data() + produced;
-      zs.avail_out = static_cast<uInt>(std::min<uint64_t>(kChunk, out.size() - produced));
+    const bool into_spill = produced >= end;
+    if (produced < skip) {
+      zs.next_out = discard.data();
+      zs.avail_out = static_cast<uInt>(std::min<uint64_t>(discard.size(), skip - produced));
+    } else if (!into_spill) {
+      const uint64_t at = produced - skip;
+      if (at == out.size()) out.resize(std::min<uint64_t>(expected, uint64_t{out.size()} * 2));
+      zs.next_out = out.data() + at;
+      zs.avail_out = static_cast<uInt>(std::min<uint64_t>(kChunk, out.size() - at));
     } else {
       zs.next_out = spill;
       zs.avail_out = sizeof spill;
@@ -246,8 +254,8 @@ Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t 
     produced += got;
     const bool input_done = zs.avail_in == 0 && consumed >= size;
     if (rc == Z_STREAM_END) {
-      if (produced >= expected || input_done) break;  // done (bytes after the stream are ignored)
-      if (inflateReset(&zs) != Z_OK) break;           // a further gzip member follows
+      if (produced >= end || input_done) break;  // done (bytes after the stream are ignored)
+      if (inflateReset(&zs) != Z_OK) break;      // a further gzip member follows
       continue;
     }
     if (rc == Z_OK && got == 0 && input_done) break;  // input ended mid-stream
@@ -260,17 +268,24 @@ Result<std::vector<uint8_t>> Inflate(const uint8_t* data, size_t size, uint64_t 
   inflateEnd(&zs);
   if (!damage.empty()) {
     return Corrupt(what + ": compressed data is damaged (zlib: " + damage + ") after " +
-                   std::to_string(produced) + " of " + std::to_string(expected) + " bytes");
+                   std::to_string(produced) + " of " + std::to_string(end) + " bytes");
   }
   if (overflow) {
-    return Corrupt(what + ": decompresses to more than the " + std::to_string(expected) +
+    return Corrupt(what + ": decompresses to more than the " + std::to_string(end) +
                    " bytes that the header's sizes and type give; check the sizes and type");
   }
-  if (produced < expected) {
+  if (produced < end) {
     return Corrupt(what + ": compressed data is truncated: it holds " + std::to_string(produced) +
-                   " of the " + std::to_string(expected) + " bytes expected");
+                   " of the " + std::to_string(end) + " bytes expected");
   }
   return out;
+}
+
+Status CheckTime(const std::string& path, int64_t steps, int64_t time) {
+  if (time >= 0 && time < steps) return Status::Ok();
+  return InvalidArgument(path + ": --time " + std::to_string(time) + " is not one of its " +
+                         (steps == 1 ? std::string("1 time step (0)") :
+                                       std::to_string(steps) + " time steps (0.." + std::to_string(steps - 1) + ")"));
 }
 
 Result<std::vector<uint8_t>> GzipCompress(const uint8_t* data, size_t size) {

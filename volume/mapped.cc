@@ -50,8 +50,8 @@ Status LocateVoxels(const std::string& path, const ReadOptions& options, Volume*
       return io::NotMappable(path, "it is read as a DICOM series, whose pixels are decoded slice by slice, "
                                    "not stored as one block of voxels");
     case io::Format::kNifti: SHASTRA_RETURN_IF_ERROR(io::LocateNifti(path, options.time, &geo, &where)); break;
-    case io::Format::kNrrd: SHASTRA_RETURN_IF_ERROR(io::LocateNrrd(path, &geo, &where)); break;
-    case io::Format::kMetaImage: SHASTRA_RETURN_IF_ERROR(io::LocateMetaImage(path, &geo, &where)); break;
+    case io::Format::kNrrd: SHASTRA_RETURN_IF_ERROR(io::LocateNrrd(path, options.time, &geo, &where)); break;
+    case io::Format::kMetaImage: SHASTRA_RETURN_IF_ERROR(io::LocateMetaImage(path, options.time, &geo, &where)); break;
     case io::Format::kVtk:
     case io::Format::kVti:
       return io::NotMappable(path, "VTK files are read and converted, not mapped (shastra convert writes an "

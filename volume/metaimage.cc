@@ -86,6 +86,7 @@ struct MetaLayout {
   bool compressed = false;
   long long header_size = 0;
   std::string data_file;  // ElementDataFile as written: LOCAL or a file name
+  int64_t steps = 1;      // NDims 4: the fourth DimSize, time steps stored one after another
 };
 
 Result<MetaLayout> ReadMetaLayout(const std::string& path, std::map<std::string, std::string>& f) {
@@ -93,17 +94,21 @@ Result<MetaLayout> ReadMetaLayout(const std::string& path, std::map<std::string,
     return Corrupt(path + ": no 'ElementDataFile =' line; a MetaImage header must end with it");
   }
   int ndims = f.count("NDims") ? std::atoi(f["NDims"].c_str()) : 0;
-  if (ndims != 3 && ndims != 2) {
-    return Unsupported(path + ": NDims " + Quote(f["NDims"]) + " is not supported; SHASTRA reads 3D volumes");
+  if (ndims < 2 || ndims > 4) {
+    return Unsupported(path + ": NDims " + Quote(f["NDims"]) +
+                       " is not supported; SHASTRA reads 3D volumes, one 2D slice, or 3D volumes in time (NDims 4)");
   }
   auto ds = Numbers(f["DimSize"]);
   if (static_cast<int>(ds.size()) != ndims) {
     return Corrupt(path + ": DimSize " + Quote(f["DimSize"]) + " does not have NDims=" + std::to_string(ndims) + " numbers");
   }
   Dims dims{1, 1, 1};
+  int64_t steps = 1;
   for (int a = 0; a < ndims; ++a) {
-    if (!(ds[a] >= 1) || ds[a] != std::floor(ds[a])) return Corrupt(path + ": DimSize " + Quote(f["DimSize"]) + " is not positive whole numbers");
-    dims[a] = static_cast<int64_t>(ds[a]);
+    if (!(ds[a] >= 1 && ds[a] <= 9e15) || ds[a] != std::floor(ds[a])) {
+      return Corrupt(path + ": DimSize " + Quote(f["DimSize"]) + " is not positive whole numbers");
+    }
+    (a < 3 ? dims[a] : steps) = static_cast<int64_t>(ds[a]);
   }
   io::Elem elem;
   if (!MetElem(f["ElementType"], &elem)) {
@@ -120,7 +125,7 @@ Result<MetaLayout> ReadMetaLayout(const std::string& path, std::map<std::string,
   l.elem = elem;
   l.dims = dims;
   auto sp = Numbers(f.count("ElementSpacing") ? f["ElementSpacing"] : f["ElementSize"]);
-  for (int a = 0; a < ndims && a < static_cast<int>(sp.size()); ++a) if (sp[a] > 0) l.spacing[a] = sp[a];
+  for (int a = 0; a < std::min(ndims, 3) && a < static_cast<int>(sp.size()); ++a) if (sp[a] > 0) l.spacing[a] = sp[a];
   auto off = Numbers(f.count("Offset") ? f["Offset"] : (f.count("Position") ? f["Position"] : f["Origin"]));
   for (int a = 0; a < 3 && a < static_cast<int>(off.size()); ++a) l.origin[a] = off[a];
   l.big = IsTrue(f.count("BinaryDataByteOrderMSB") ? f["BinaryDataByteOrderMSB"] : f["ElementByteOrderMSB"]);
@@ -129,6 +134,12 @@ Result<MetaLayout> ReadMetaLayout(const std::string& path, std::map<std::string,
   // The volume is allocated only once its data are known to be there: a few bytes whose header
   // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
   SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": DimSize"));
+  const uint64_t step_bytes = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem);
+  if (static_cast<uint64_t>(steps) > (uint64_t{1} << 52) / step_bytes) {
+    return TooLarge(path + ": DimSize: " + std::to_string(steps) + " time steps of " + std::to_string(step_bytes) +
+                    " bytes is more than any file holds");
+  }
+  l.steps = steps;
   l.data_file = f["ElementDataFile"];
   l.header_size = f.count("HeaderSize") ? std::atoll(f["HeaderSize"].c_str()) : 0;
   return l;
@@ -177,69 +188,95 @@ Status CheckMetaSize(const io::Payload& in, uint64_t payload) {
   return Status::Ok();
 }
 
-uint64_t PayloadBytes(const MetaLayout& l) {
+uint64_t PayloadBytes(const MetaLayout& l) {  // one time step's
   return static_cast<uint64_t>(l.dims[0]) * l.dims[1] * l.dims[2] * io::ElemSize(l.elem);
+}
+
+// The header, read only as far as its end (ElementDataFile): its keys, where LOCAL data begin and
+// the file's size.
+Status ParseMetaHead(const std::string& path, std::map<std::string, std::string>* f, size_t* data_start,
+                     uint64_t* file_size) {
+  auto parse = [&](const std::vector<uint8_t>& head, bool, bool* ended) -> Status {
+    f->clear();
+    return ReadMetaFields(path, head, f, data_start, ended);
+  };
+  return io::ParseHead(path, parse, file_size);
 }
 
 }  // namespace
 
-Result<Volume> ReadMetaImage(const std::string& path) {
-  auto file = io::ReadFile(path);
-  if (!file.ok()) return file.status();
-  const auto& bytes = file.value();
+Result<Volume> ReadMetaImage(const std::string& path, int64_t time) {
   std::map<std::string, std::string> f;
-  size_t data_start = bytes.size();
-  bool ended = false;
-  SHASTRA_RETURN_IF_ERROR(ReadMetaFields(path, bytes, &f, &data_start, &ended));
+  size_t data_start = 0;
+  uint64_t file_size = 0;
+  SHASTRA_RETURN_IF_ERROR(ParseMetaHead(path, &f, &data_start, &file_size));
   auto layout = ReadMetaLayout(path, f);
   if (!layout.ok()) return layout.status();
   const MetaLayout& l = layout.value();
+  SHASTRA_RETURN_IF_ERROR(io::CheckTime(path, l.steps, time));
   auto make_volume = [&]() -> Result<Volume> {
     auto v = MakeVolume(io::ModelType(l.elem), l.dims, l.spacing, path + ": DimSize");
-    if (v.ok()) v->origin = l.origin;
+    if (v.ok()) {
+      v->origin = l.origin;
+      v->time_steps = l.steps, v->time_index = time;
+    }
     return v;
   };
-  const uint64_t payload = PayloadBytes(l);
+  const uint64_t step = PayloadBytes(l), skip = step * static_cast<uint64_t>(time);
+  const uint64_t all = step * static_cast<uint64_t>(l.steps);
   io::Payload in;
-  SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, bytes, data_start, bytes.size(), payload, true, &in));
-  if (l.compressed) {
-    auto raw = io::Inflate(in.data, in.size, payload, in.name);
-    if (!raw.ok()) return raw.status();
+  if (!l.compressed) {
+    // Only the step's bytes are read (a 4D file's other steps stay on disk).
+    SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, {}, data_start, file_size, all, false, &in));
+    SHASTRA_RETURN_IF_ERROR(CheckMetaSize(in, all));
+    auto bytes = io::ReadFile(in.name, in.offset + skip, step);
+    if (!bytes.ok()) return bytes.status();
     auto vol = make_volume();
     if (!vol.ok()) return vol.status();
-    io::Convert(raw->data(), l.elem, l.big, &vol.value());
+    io::Convert(bytes->data(), l.elem, l.big, &vol.value());
     return vol;
   }
-  SHASTRA_RETURN_IF_ERROR(CheckMetaSize(in, payload));
+  std::vector<uint8_t> bytes;
+  if (l.data_file == "LOCAL") {
+    auto file = io::ReadFile(path);
+    if (!file.ok()) return file.status();
+    bytes = std::move(file.value());
+  }
+  SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, bytes, data_start, bytes.size(), all, true, &in));
+  auto raw = io::Inflate(in.data, in.size, step, in.name, skip, time + 1 < l.steps);
+  if (!raw.ok()) return raw.status();
   auto vol = make_volume();
   if (!vol.ok()) return vol.status();
-  io::Convert(in.data, l.elem, l.big, &vol.value());
+  io::Convert(raw->data(), l.elem, l.big, &vol.value());
   return vol;
 }
 
-Status io::LocateMetaImage(const std::string& path, Volume* geometry, VoxelLayout* layout) {
-  // The header as ReadMetaImage parses it, read only as far as its end.
+Status io::LocateMetaImage(const std::string& path, int64_t time, Volume* geometry, VoxelLayout* layout) {
   std::map<std::string, std::string> f;
   size_t data_start = 0;
-  auto parse = [&](const std::vector<uint8_t>& head, bool, bool* ended) -> Status {
-    f.clear();
-    return ReadMetaFields(path, head, &f, &data_start, ended);
-  };
   uint64_t file_size = 0;
-  SHASTRA_RETURN_IF_ERROR(io::ParseHead(path, parse, &file_size));
+  SHASTRA_RETURN_IF_ERROR(ParseMetaHead(path, &f, &data_start, &file_size));
   auto layout_or = ReadMetaLayout(path, f);
   if (!layout_or.ok()) return layout_or.status();
   const MetaLayout& l = layout_or.value();
+  SHASTRA_RETURN_IF_ERROR(io::CheckTime(path, l.steps, time));
   if (l.compressed) return NotMappable(path, "its data is compressed (CompressedData = True)");
   if (!io::IsModelElem(l.elem)) {
     return NotMappable(path, "its ElementType " + f["ElementType"] + " is converted to " +
                                  ScalarTypeName(io::ModelType(l.elem)) + " on read");
   }
-  const uint64_t payload = PayloadBytes(l);
+  const uint64_t step = PayloadBytes(l), all = step * static_cast<uint64_t>(l.steps);
   io::Payload in;
-  SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, {}, data_start, file_size, payload, false, &in));
-  SHASTRA_RETURN_IF_ERROR(CheckMetaSize(in, payload));
-  return io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": DimSize", in, geometry, layout);
+  SHASTRA_RETURN_IF_ERROR(LocateMetaData(path, l, {}, data_start, file_size, all, false, &in));
+  SHASTRA_RETURN_IF_ERROR(CheckMetaSize(in, all));
+  const uint64_t data_file_size = in.offset + in.size;
+  in.Skip(step * static_cast<uint64_t>(time));
+  in.size = step;
+  SHASTRA_RETURN_IF_ERROR(io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": DimSize",
+                                      in, geometry, layout));
+  geometry->time_steps = l.steps, geometry->time_index = time;
+  layout->file_size = data_file_size;
+  return Status::Ok();
 }
 
 }  // namespace shastra

@@ -267,13 +267,6 @@ struct NiftiFree {
 };
 
 // `time` of a file's `steps` time steps, or the error that says which there are.
-Status CheckTime(const std::string& path, int64_t steps, int64_t time) {
-  if (time >= 0 && time < steps) return Status::Ok();
-  return InvalidArgument(path + ": --time " + std::to_string(time) + " is not one of its " +
-                         (steps == 1 ? std::string("1 time step (0)") :
-                                       std::to_string(steps) + " time steps (0.." + std::to_string(steps - 1) + ")"));
-}
-
 // Whether the file's data are big-endian (libnifti's byteorder against the host's).
 bool FileBigEndian(const nifti_image& nim) {
   return nim.byteorder == nifti_short_order() ? io::HostIsBigEndian() : !io::HostIsBigEndian();
@@ -340,7 +333,7 @@ Result<Volume> ReadNifti(const std::string& path, int64_t time) {
   std::string hdr, img;
   int64_t steps = 1;
   SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img, &steps));
-  SHASTRA_RETURN_IF_ERROR(CheckTime(path, steps, time));
+  SHASTRA_RETURN_IF_ERROR(io::CheckTime(path, steps, time));
 
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
@@ -404,7 +397,7 @@ Status io::LocateNifti(const std::string& path, int64_t time, Volume* geometry, 
   std::string hdr, img;
   int64_t steps = 1;
   SHASTRA_RETURN_IF_ERROR(CheckNifti(path, &h, &elem, &dims, &payload, &hdr, &img, &steps));
-  SHASTRA_RETURN_IF_ERROR(CheckTime(path, steps, time));
+  SHASTRA_RETURN_IF_ERROR(io::CheckTime(path, steps, time));
   if (io::EndsWith(io::Lower(path), ".gz") || h.gzipped) return NotMappable(path, "its data is gzip-compressed");
   if (io::EndsWith(io::Lower(img), ".gz")) return NotMappable(path, "its data file " + img + " is gzip-compressed");
   if (!io::IsModelElem(elem)) {
@@ -441,6 +434,7 @@ Status io::LocateNifti(const std::string& path, int64_t time, Volume* geometry, 
   if (!geo.ok()) return geo.status();
   *geometry = std::move(geo.value());
   geometry->origin = origin;
+  geometry->time_steps = steps, geometry->time_index = time;
   layout->path = img;
   layout->file_size = size;
   layout->offset = offset;

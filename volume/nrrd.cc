@@ -149,7 +149,19 @@ struct NrrdLayout {
   std::string encoding;  // raw, gzip or ascii
   bool big = false;
   long long byte_skip = 0, line_skip = 0;
+  int64_t steps = 1;  // dimension 4: the fourth axis's size, time steps stored one after another
+  uint64_t step_bytes() const { return static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem); }
 };
+
+// NRRD axis kinds (format.html, "kinds") that hold components of one value, not positions.
+bool IsComponentKind(const std::string& kind) {
+  const std::string k = io::Lower(kind);
+  return k != "domain" && k != "space" && k != "time" && k != "list" && k != "none" && k != "???";
+}
+bool IsSpatialKind(const std::string& kind) {
+  const std::string k = io::Lower(kind);
+  return k == "domain" || k == "space" || k == "none" || k == "???";
+}
 
 Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::string, std::string>& fields) {
   auto need = [&](const char* key) -> Result<std::string> {
@@ -168,11 +180,15 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
   auto dim_text = need("dimension");
   if (!dim_text.ok()) return dim_text.status();
   int dimension = 0;
-  if (dim_text.value() == "2" || dim_text.value() == "3") dimension = dim_text.value()[0] - '0';
-  if (dimension != 3 && dimension != 2) {
-    return Unsupported(path + ": dimension " + Quote(dim_text.value()) +
-                       " is not supported; SHASTRA reads 3D scalar volumes (or one 2D slice)");
+  if (dim_text.value() == "2" || dim_text.value() == "3" || dim_text.value() == "4") {
+    dimension = dim_text.value()[0] - '0';
   }
+  if (dimension == 0) {
+    return Unsupported(path + ": dimension " + Quote(dim_text.value()) +
+                       " is not supported; SHASTRA reads 3D scalar volumes, one 2D slice, or 3D volumes in time "
+                       "(dimension 4, the time axis last)");
+  }
+  const int spatial = std::min(dimension, 3);
   auto sizes_text = need("sizes");
   if (!sizes_text.ok()) return sizes_text.status();
   auto sizes = Words(sizes_text.value());
@@ -181,11 +197,36 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
                    std::to_string(dimension));
   }
   Dims dims{1, 1, 1};
+  int64_t steps = 1;
   for (int a = 0; a < dimension; ++a) {
     char* end = nullptr;
-    long long v = std::strtoll(sizes[a].c_str(), &end, 10);
-    if (*end || v < 1) return Corrupt(path + ": sizes: " + Quote(sizes[a]) + " is not a positive whole number");
-    dims[a] = v;
+    long long v = std::strtoll(sizes[a].c_str(), &end, 10);  // (out of range: LLONG_MAX, too large below)
+    if (*end || v < 1) {
+      return Corrupt(path + ": sizes: " + Quote(sizes[a]) + " is not a positive whole number");
+    }
+    (a < 3 ? dims[a] : steps) = v;
+  }
+  if (dimension == 4) {
+    // The fourth axis is time (or a list of volumes); an axis of components (a vector, a colour,
+    // a tensor) is not a scalar volume, and a non-spatial axis first interleaves the steps.
+    if (auto it = fields.find("kinds"); it != fields.end()) {
+      auto kinds = Words(it->second);
+      if (kinds.size() != 4) {
+        return Corrupt(path + ": 'kinds' has " + std::to_string(kinds.size()) + " words but dimension is 4");
+      }
+      for (int a = 0; a < 3; ++a) {
+        if (!IsSpatialKind(kinds[a])) {
+          return Unsupported(path + ": axis " + std::to_string(a) + " is " + Quote(kinds[a]) + " (" + sizes[a] +
+                             " values per voxel); SHASTRA reads 3D volumes in time with the time axis last: "
+                             "permute the axes first (e.g. 'unu permute -p 1 2 3 0')");
+        }
+      }
+      if (IsComponentKind(kinds[3])) {
+        return Unsupported(path + ": axis 3 is " + Quote(kinds[3]) + " (" + sizes[3] +
+                           " components per voxel); SHASTRA reads one scalar per voxel: take one component "
+                           "first (e.g. 'unu slice -a 3 -p 0')");
+      }
+    }
   }
   Vec3d spacing{1, 1, 1}, origin{0, 0, 0};
   if (auto it = fields.find("spacings"); it != fields.end()) {
@@ -194,7 +235,7 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
       return Corrupt(path + ": 'spacings' has " + std::to_string(w.size()) + " numbers, expected " +
                      std::to_string(dimension));
     }
-    for (int a = 0; a < dimension; ++a) {
+    for (int a = 0; a < spatial; ++a) {
       double d = std::strtod(w[a].c_str(), nullptr);
       if (std::isfinite(d) && d != 0) spacing[a] = std::fabs(d);
     }
@@ -205,6 +246,15 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
                      std::to_string(dimension) + " vectors like (1,0,0)");
     }
     for (int a = 0; a < dimension; ++a) {
+      // A 4D file's time axis has no direction ("none"); its three spatial axes each have one.
+      if (dimension == 4 && dirs[a].empty() != (a == 3)) {
+        return Unsupported(path + ": 'space directions' " + Quote(it2->second) + ": axis " + std::to_string(a) +
+                           (a == 3 ? " has a direction, so the file has four spatial axes"
+                                   : " has none (it is not spatial); SHASTRA reads 3D volumes in time with the "
+                                     "time axis last: permute the axes first (e.g. 'unu permute -p 1 2 3 0')"));
+      }
+    }
+    for (int a = 0; a < spatial; ++a) {
       double n = 0;
       for (double c : dirs[a]) n += c * c;
       if (n > 0) spacing[a] = std::sqrt(n);
@@ -217,6 +267,11 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
   // The volume is allocated only once its data are known to be there: a few bytes whose header
   // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
   SHASTRA_RETURN_IF_ERROR(CheckVolumeSize(io::ModelType(elem), dims, path + ": sizes"));
+  const uint64_t step_bytes = static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem);
+  if (static_cast<uint64_t>(steps) > (uint64_t{1} << 52) / step_bytes) {
+    return TooLarge(path + ": sizes: " + std::to_string(steps) + " time steps of " + std::to_string(step_bytes) +
+                    " bytes is more than any file holds");
+  }
 
   std::string encoding = io::Lower(fields.count("encoding") ? fields.at("encoding") : "");
   if (encoding.empty()) return Corrupt(path + ": the header has no 'encoding:' field");
@@ -254,6 +309,7 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
   out.big = big;
   out.byte_skip = byte_skip;
   out.line_skip = line_skip;
+  out.steps = steps;
   return out;
 }
 
@@ -333,24 +389,26 @@ Status FitRawPayload(const NrrdLayout& l, uint64_t payload, io::Payload* in) {
 }
 
 // ascii encoding: `count` numbers separated by white space or commas, saturated to the type.
-Result<Volume> DecodeAscii(const uint8_t* data, size_t data_size, const std::string& data_name, uint64_t count,
-                           const std::function<Result<Volume>()>& make_volume) {
+// A 4D file's step: the `skip` values before it are read and dropped.
+Result<Volume> DecodeAscii(const uint8_t* data, size_t data_size, const std::string& data_name, uint64_t skip,
+                           uint64_t count, const std::function<Result<Volume>()>& make_volume) {
   std::string text(reinterpret_cast<const char*>(data), data_size);
   const char* p = text.c_str();
   std::vector<double> values;
   values.reserve(std::min<uint64_t>(count, data_size / 2 + 1));  // each value takes >= 2 chars
+  uint64_t seen = 0;  // values read, the skipped ones included
   while (values.size() < count) {
     while (*p && (std::isspace(static_cast<unsigned char>(*p)) || *p == ',')) ++p;
     if (!*p) break;
     char* end = nullptr;
     double d = std::strtod(p, &end);
-    if (end == p) return Corrupt(data_name + ": ascii data has a non-number after " + std::to_string(values.size()) + " values");
-    values.push_back(d);
+    if (end == p) return Corrupt(data_name + ": ascii data has a non-number after " + std::to_string(seen) + " values");
+    if (seen++ >= skip) values.push_back(d);
     p = end;
   }
   if (values.size() < count) {
-    return Corrupt(data_name + ": ascii data is truncated: " + std::to_string(values.size()) + " of " +
-                   std::to_string(count) + " values");
+    return Corrupt(data_name + ": ascii data is truncated: " + std::to_string(seen) + " of " +
+                   std::to_string(skip + count) + " values");
   }
   auto vol = make_volume();
   if (!vol.ok()) return vol.status();
@@ -367,67 +425,84 @@ Result<Volume> DecodeAscii(const uint8_t* data, size_t data_size, const std::str
   return vol;
 }
 
+// The header of the NRRD file `path`, read only as far as its end: its fields, where attached
+// data begin, and the file's size.
+Status ParseNrrdHead(const std::string& path, std::map<std::string, std::string>* fields, size_t* data_start,
+                     uint64_t* file_size) {
+  auto parse = [&](const std::vector<uint8_t>& head, bool whole, bool* ended) -> Status {
+    if (head.size() < 8 && !whole) return Status::Ok();  // not yet the magic's 8 bytes
+    if (head.size() < 8 || std::memcmp(head.data(), "NRRD000", 7) != 0) {
+      return Corrupt(path + ": not a NRRD file (it does not start with 'NRRD000')");
+    }
+    fields->clear();
+    *data_start = head.size();
+    return ReadHeaderFields(path, head, fields, data_start, ended);
+  };
+  return io::ParseHead(path, parse, file_size);
+}
+
 }  // namespace
 
-Result<Volume> ReadNrrd(const std::string& path) {
-  auto file = io::ReadFile(path);
-  if (!file.ok()) return file.status();
-  const std::vector<uint8_t>& bytes = file.value();
-  if (bytes.size() < 8 || std::memcmp(bytes.data(), "NRRD000", 7) != 0) {
-    return Corrupt(path + ": not a NRRD file (it does not start with 'NRRD000')");
-  }
+Result<Volume> ReadNrrd(const std::string& path, int64_t time) {
   std::map<std::string, std::string> fields;
-  size_t data_start = bytes.size();
-  SHASTRA_RETURN_IF_ERROR(ReadHeaderFields(path, bytes, &fields, &data_start));
+  size_t data_start = 0;
+  uint64_t file_size = 0;
+  SHASTRA_RETURN_IF_ERROR(ParseNrrdHead(path, &fields, &data_start, &file_size));
   auto layout = ReadLayout(path, fields);
   if (!layout.ok()) return layout.status();
   const NrrdLayout& l = layout.value();
+  SHASTRA_RETURN_IF_ERROR(io::CheckTime(path, l.steps, time));
   const io::Elem elem = l.elem;
   const bool big = l.big;
   const std::string& encoding = l.encoding;
   const uint64_t count = static_cast<uint64_t>(l.dims[0]) * l.dims[1] * l.dims[2];
   auto make_volume = [&]() -> Result<Volume> {
     auto v = MakeVolume(io::ModelType(elem), l.dims, l.spacing, path + ": sizes");
-    if (v.ok()) v->origin = l.origin;
+    if (v.ok()) {
+      v->origin = l.origin;
+      v->time_steps = l.steps, v->time_index = time;
+    }
     return v;
   };
-  const uint64_t payload = count * io::ElemSize(elem);
+  const uint64_t step = l.step_bytes(), skip = step * static_cast<uint64_t>(time);
   io::Payload in;
-  SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, bytes, data_start, bytes.size(), l, true, &in));
-  if (encoding == "ascii") return DecodeAscii(in.data, in.size, in.name, count, make_volume);
-  if (encoding == "gzip") {
-    auto raw = io::Inflate(in.data, in.size, payload, in.name);
-    if (!raw.ok()) return raw.status();
+  if (encoding == "raw") {
+    // Only the step's bytes are read (a 4D file's other steps stay on disk).
+    SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, {}, data_start, file_size, l, false, &in));
+    SHASTRA_RETURN_IF_ERROR(FitRawPayload(l, step * static_cast<uint64_t>(l.steps), &in));
+    auto bytes = io::ReadFile(in.name, in.offset + skip, step);
+    if (!bytes.ok()) return bytes.status();
     auto vol = make_volume();
     if (!vol.ok()) return vol.status();
-    io::Convert(raw->data(), elem, big, &vol.value());
+    io::Convert(bytes->data(), elem, big, &vol.value());
     return vol;
   }
-  SHASTRA_RETURN_IF_ERROR(FitRawPayload(l, payload, &in));
+  // Compressed or text data are read whole (attached: the file; detached: its data file).
+  std::vector<uint8_t> bytes;
+  if (!fields.count("data file")) {
+    auto file = io::ReadFile(path);
+    if (!file.ok()) return file.status();
+    bytes = std::move(file.value());
+  }
+  SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, bytes, data_start, bytes.size(), l, true, &in));
+  if (encoding == "ascii") return DecodeAscii(in.data, in.size, in.name, count * time, count, make_volume);
+  auto raw = io::Inflate(in.data, in.size, step, in.name, skip, time + 1 < l.steps);
+  if (!raw.ok()) return raw.status();
   auto vol = make_volume();
   if (!vol.ok()) return vol.status();
-  io::Convert(in.data, elem, big, &vol.value());
+  io::Convert(raw->data(), elem, big, &vol.value());
   return vol;
 }
 
-Status io::LocateNrrd(const std::string& path, Volume* geometry, VoxelLayout* layout) {
-  // The header as ReadNrrd parses it, read only as far as its end.
+Status io::LocateNrrd(const std::string& path, int64_t time, Volume* geometry, VoxelLayout* layout) {
   std::map<std::string, std::string> fields;
   size_t data_start = 0;
-  auto parse = [&](const std::vector<uint8_t>& head, bool whole, bool* ended) -> Status {
-    if (head.size() < 8 && !whole) return Status::Ok();  // not yet the magic's 8 bytes
-    if (head.size() < 8 || std::memcmp(head.data(), "NRRD000", 7) != 0) {
-      return Corrupt(path + ": not a NRRD file (it does not start with 'NRRD000')");
-    }
-    fields.clear();
-    data_start = head.size();
-    return ReadHeaderFields(path, head, &fields, &data_start, ended);
-  };
   uint64_t file_size = 0;
-  SHASTRA_RETURN_IF_ERROR(io::ParseHead(path, parse, &file_size));
+  SHASTRA_RETURN_IF_ERROR(ParseNrrdHead(path, &fields, &data_start, &file_size));
   auto layout_or = ReadLayout(path, fields);
   if (!layout_or.ok()) return layout_or.status();
   const NrrdLayout& l = layout_or.value();
+  SHASTRA_RETURN_IF_ERROR(io::CheckTime(path, l.steps, time));
   if (l.encoding != "raw") {
     return NotMappable(path, l.encoding == "gzip" ? "its data is gzip-compressed" : "its data is ascii text");
   }
@@ -435,11 +510,18 @@ Status io::LocateNrrd(const std::string& path, Volume* geometry, VoxelLayout* la
     return NotMappable(path, std::string("its type ") + io::ElemName(l.elem) + " is converted to " +
                                  ScalarTypeName(io::ModelType(l.elem)) + " on read");
   }
-  const uint64_t payload = static_cast<uint64_t>(l.dims[0]) * l.dims[1] * l.dims[2] * io::ElemSize(l.elem);
+  const uint64_t step = l.step_bytes();
   io::Payload in;
   SHASTRA_RETURN_IF_ERROR(LocatePayload(path, fields, {}, data_start, file_size, l, false, &in));
-  SHASTRA_RETURN_IF_ERROR(FitRawPayload(l, payload, &in));
-  return io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": sizes", in, geometry, layout);
+  SHASTRA_RETURN_IF_ERROR(FitRawPayload(l, step * static_cast<uint64_t>(l.steps), &in));
+  const uint64_t data_file_size = in.offset + in.size;
+  in.Skip(step * static_cast<uint64_t>(time));
+  in.size = step;
+  SHASTRA_RETURN_IF_ERROR(io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": sizes", in,
+                                      geometry, layout));
+  geometry->time_steps = l.steps, geometry->time_index = time;
+  layout->file_size = data_file_size;
+  return Status::Ok();
 }
 
 Status WriteNrrd(const Volume& v, const std::string& path, bool gzip, const WriteProgress& progress) {

@@ -277,14 +277,14 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
       result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path), options.resample);
       break;
     case io::Format::kNifti: result = ReadNifti(path, options.time); break;
-    case io::Format::kNrrd: result = ReadNrrd(path); break;
-    case io::Format::kMetaImage: result = ReadMetaImage(path); break;
+    case io::Format::kNrrd: result = ReadNrrd(path, options.time); break;
+    case io::Format::kMetaImage: result = ReadMetaImage(path, options.time); break;
     case io::Format::kVtk: result = ReadVtk(path); break;
     case io::Format::kVti: result = ReadVti(path, options.array); break;
   }
   if (result.ok() && options.time != result->time_index) {
     return InvalidArgument(path + ": --time " + std::to_string(options.time) +
-                           " is not one of its 1 time step (0): only NIfTI files with dim[4] hold several");
+                           " is not one of its 1 time step (0): only 4D NIfTI, NRRD and MetaImage files hold several");
   }
   if (result.ok() && options.has_spacing) result->spacing = options.spacing;
   return result;

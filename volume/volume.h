@@ -63,7 +63,8 @@ struct Volume {
   // What the reader changed to make the file a volume (DICOM: slices resampled to even spacing,
   // a gantry tilt corrected, MONOCHROME1 inverted), one sentence each; tools print them.
   std::vector<std::string> notes;
-  // A file of several volumes in time (NIfTI dim[4]): how many, and which one this is.
+  // A file of several volumes in time (NIfTI dim[4], NRRD dimension 4, MetaImage NDims 4): how
+  // many, and which one this is.
   int64_t time_steps = 1, time_index = 0;
 
   uint64_t voxel_count() const {
@@ -145,7 +146,8 @@ struct ReadOptions {
   // VTK XML image data (.vti): the point data array of this name (--array), else the one its
   // Scalars attribute names, else the first with one component.
   std::string array;
-  // A file of several time steps (NIfTI dim[4]): the one to read (--time; 0 is the first).
+  // A file of several time steps (4D NIfTI, NRRD, MetaImage): the one to read (--time; 0 is the
+  // first). Only that step's voxels are read (or mapped).
   int64_t time = 0;
 };
 
@@ -157,9 +159,9 @@ struct ReadOptions {
 Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options = {});
 
 // The individual readers, for tests and for callers that know the format.
-Result<Volume> ReadNrrd(const std::string& path);
+Result<Volume> ReadNrrd(const std::string& path, int64_t time = 0);
 Result<Volume> ReadNifti(const std::string& path, int64_t time = 0);
-Result<Volume> ReadMetaImage(const std::string& path);
+Result<Volume> ReadMetaImage(const std::string& path, int64_t time = 0);
 // VTK legacy (.vtk): STRUCTURED_POINTS, ASCII or BINARY; the first one-component point SCALARS.
 Result<Volume> ReadVtk(const std::string& path);
 // VTK XML ImageData (.vti): ascii, base64 or appended (raw or base64) arrays, zlib-compressed or
