@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -400,6 +401,82 @@ TEST_CASE("DicomSeries rejects duplicate slice positions", "[dicom]") {
   const std::string& m = v.status().message();
   CHECK(Contains(m, "b.dcm and c.dcm are at the same position (2 mm"));
   CHECK(Contains(m, "own directory"));
+}
+
+// A time series: 3 positions x 3 steps, step t's values 1000 t above the pattern; the files are
+// named so that their order is neither the positions' nor the steps'. `tag` sets each image's
+// time: (group, element, VR, text of step t).
+void WriteTimeSeries(const test::TempDir& dir, uint16_t group, uint16_t element, gdcm::VR vr,
+                     const std::function<std::string(int)>& text) {
+  int instance = 1;
+  for (int t : {2, 0, 1}) {
+    for (int z : {1, 0, 2}) {
+      SliceSpec s = PatternSlice(z, 2.0 * z);
+      for (auto& v : s.values) v += 1000 * t;
+      s.instance = instance++;
+      const std::string path = dir.file("im" + std::to_string(s.instance) + ".dcm");
+      WriteSlice(path, s);
+      EditElements(path, {}, {{group, element, vr, text(t)}});
+    }
+  }
+}
+
+void CheckTimeSeries(const std::string& dir, const std::string& tag) {
+  for (int t = 0; t < 3; ++t) {
+    INFO("step " << t);
+    auto v = ReadDicomSeries(dir, true, t);
+    REQUIRE(v.ok());
+    CHECK(v->time_steps == 3);
+    CHECK(v->time_index == t);
+    REQUIRE(v->dims == Dims{4, 3, 3});
+    for (int z = 0; z < 3; ++z)
+      for (int y = 0; y < 3; ++y)
+        for (int x = 0; x < 4; ++x) REQUIRE(v->value(x, y, z) == Pattern(x, y, z, 4) + 1000 * t);
+    REQUIRE(v->notes.size() == 1);
+    CHECK(Contains(v->notes[0], "a time series of 3 steps (3 images each, ordered by " + tag + "): step " +
+                                    std::to_string(t) + " read"));
+  }
+  auto past = ReadDicomSeries(dir, true, 3);
+  REQUIRE_FALSE(past.ok());
+  CHECK(past.status().code() == Code::kInvalidArgument);
+  CHECK(Contains(past.status().message(), "--time 3 is not one of its 3 time steps (0..2)"));
+}
+
+TEST_CASE("DicomSeries reads a time series (several images a position) one step at a time", "[dicom]") {
+  {
+    test::TempDir dir;
+    WriteTimeSeries(dir, 0x0020, 0x0100, gdcm::VR::IS, [](int t) { return std::to_string(t + 1); });
+    CheckTimeSeries(dir.path(), "TemporalPositionIdentifier (0020,0100)");
+    auto info = test::RunShastra({"info", dir.path(), "--time", "2"});
+    CHECK(info.exit_code == 0);
+    CHECK(Contains(info.out, "time:      step 2 of 3"));
+    CHECK(Contains(info.out, "range:     2000 .. 2211"));
+  }
+  {
+    test::TempDir dir;  // only acquisition times, one past midnight's hour in the old colon form
+    WriteTimeSeries(dir, 0x0008, 0x0032, gdcm::VR::TM,
+                    [](int t) { return t == 2 ? std::string("10:00:01.5") : "0959" + std::to_string(50 + t) + ".25"; });
+    CheckTimeSeries(dir.path(), "AcquisitionTime (0008,0032)");
+  }
+  {
+    test::TempDir dir;  // echoes are no time steps: refused as before
+    WriteTimeSeries(dir, 0x0018, 0x0086, gdcm::VR::IS, [](int t) { return std::to_string(t + 1); });
+    for (int i = 1; i <= 9; ++i) {
+      EditElements(dir.file("im" + std::to_string(i) + ".dcm"), {}, {{0x0020, 0x0012, gdcm::VR::IS, std::to_string(i)}});
+    }
+    auto v = ReadDicomSeries(dir.path());
+    REQUIRE_FALSE(v.ok());
+    CHECK(Contains(v.status().message(), "at the same position"));
+    CHECK(Contains(v.status().message(), "not a time series"));
+  }
+  {
+    test::TempDir dir;  // a position short of an image: refused, saying what a time series needs
+    WriteTimeSeries(dir, 0x0020, 0x0100, gdcm::VR::IS, [](int t) { return std::to_string(t + 1); });
+    std::remove(dir.file("im4.dcm").c_str());
+    auto v = ReadDicomSeries(dir.path());
+    REQUIRE_FALSE(v.ok());
+    CHECK(Contains(v.status().message(), "the same number of images at every position"));
+  }
 }
 
 TEST_CASE("DicomSeries with --no-resample rejects non-uniform slice gaps", "[dicom]") {

@@ -4,6 +4,7 @@
 #include <png.h>
 
 #include <cstring>
+#include <fstream>
 
 #include "tests/test_util.h"
 #include "volume/render.h"
@@ -98,6 +99,83 @@ TEST_CASE("shastra render --frames reports per-frame times and writes every fram
                       "--pan", "4,-2"}).exit_code == 0);
   CHECK(test::ReadFileBytes(dir.file("g-01.png")) == test::ReadFileBytes(dir.file("g.png")));
   CHECK(test::ReadFileBytes(dir.file("g-01.png")) != test::ReadFileBytes(dir.file("f-01.png")));
+}
+
+// A 4D NRRD of `steps` time steps of a 48^3 phantom (u16, raw): step t has a bright 8^3 cube at
+// x = 8 t, so that consecutive steps differ only in the blocks the cube leaves and enters.
+std::string WriteMovingCube(const std::string& path, int steps) {
+  Volume v = MakePhantom(PhantomKind::kSheppLogan, {48, 48, 48}, ScalarType::kU16).value();
+  std::string data;
+  for (int t = 0; t < steps; ++t) {
+    Volume step = v;
+    for (int z = 20; z < 28; ++z)
+      for (int y = 20; y < 28; ++y)
+        for (int x = 8 * t; x < 8 * t + 8; ++x) step.as<uint16_t>()[(z * 48 + y) * 48 + x] = 60000;
+    data.append(reinterpret_cast<const char*>(step.data.data()), step.data.size());
+  }
+  std::ofstream(path, std::ios::binary) << ("NRRD0004\ntype: uint16\ndimension: 4\nsizes: 48 48 48 " + std::to_string(steps) +
+                                 "\nkinds: domain domain domain time\nendian: little\nencoding: raw\n\n" + data);
+  return path;
+}
+
+TEST_CASE("shastra render --frames N --time-step K animates through a 4D file's time steps", "[cli]") {
+  TempDir dir;
+  const std::string file = WriteMovingCube(dir.file("run.nrrd"), 4);
+  const std::vector<std::string> look = {"--size", "48x48", "--tf", "grey", "--elevation", "20"};
+  auto with = [&](std::vector<std::string> args) {
+    args.insert(args.end(), look.begin(), look.end());
+    return RunShastra(args);
+  };
+  std::vector<std::string> single;
+  for (int t = 0; t < 4; ++t) {
+    REQUIRE(with({"render", file, "--time", std::to_string(t), "-o", dir.file("t" + std::to_string(t) + ".png")}).exit_code == 0);
+    single.push_back(test::ReadFileBytes(dir.file("t" + std::to_string(t) + ".png")));
+  }
+  CHECK(single[0] != single[1]);
+  // From step 1, 2 steps a frame, wrapping round: 1, 3, 1, 3 (the camera stays: --rotate is 0).
+  auto r = with({"render", file, "--time", "1", "--frames", "4", "--time-step", "2", "-o", dir.file("a-%d.png")});
+  REQUIRE(r.exit_code == 0);
+  CHECK_THAT(r.out, Catch::Contains("showing 2 of 4 time steps (from 1, +2 a frame)"));
+  for (int f = 0; f < 4; ++f) {
+    INFO("frame " << f);
+    CHECK(test::ReadFileBytes(dir.file("a-" + std::to_string(f) + ".png")) == single[f % 2 ? 3 : 1]);
+  }
+  // Backwards, on a render server: every frame as the local step, and only the blocks the cube
+  // moved through are sent again (the server caches blocks by their contents).
+  test::Process server;
+  const std::string addr = test::StartDaemon(&server, "renderd", {"--threads", "1"}, dir.file("r.log"));
+  REQUIRE(!addr.empty());
+  for (const bool send : {true, false}) {
+    INFO((send ? "voxels sent" : "by reference"));
+    std::vector<std::string> args = {"render", file, "--time", "3", "--frames", "4", "--time-step", "-1", "--servers",
+                                     addr, "--stats", "-o", dir.file("s-%d.png")};
+    if (send) args.push_back("--send-data");
+    auto d = with(args);
+    REQUIRE(d.exit_code == 0);
+    for (int f = 0; f < 4; ++f) {
+      INFO("frame " << f);
+      CHECK(test::ReadFileBytes(dir.file("s-" + std::to_string(f) + ".png")) == single[3 - f]);
+    }
+    if (!send) continue;
+    std::vector<double> mb;
+    for (size_t at = d.out.find("frame "); at != std::string::npos; at = d.out.find("\nframe ", at + 1)) {
+      const size_t sent = d.out.find(" cells, ", at);
+      if (sent == std::string::npos) break;
+      mb.push_back(std::atof(d.out.c_str() + sent + 8));
+    }
+    REQUIRE(mb.size() == 4);
+    INFO(d.out);
+    CHECK(mb[0] > 0.05);  // the whole step (48^3 u16 = 0.22 MB before compression)
+    for (int f = 1; f < 4; ++f) CHECK(mb[f] < 0.5 * mb[0]);
+  }
+  // A file of one step, or --time-step without --frames: refused, saying why.
+  REQUIRE(RunShastra({"phantom", "--size", "16x16x16", "-o", dir.file("one.nrrd")}).exit_code == 0);
+  auto one = RunShastra({"render", dir.file("one.nrrd"), "--frames", "2", "--time-step", "1", "-o", dir.file("x.png")});
+  CHECK(one.exit_code != 0);
+  CHECK_THAT(one.err, Catch::Contains("--time-step needs a file of several time steps"));
+  auto lone = RunShastra({"render", file, "--time-step", "1", "-o", dir.file("x.png")});
+  CHECK(lone.exit_code == 2);
+  CHECK_THAT(lone.err, Catch::Contains("--time-step needs --frames N"));
 }
 
 TEST_CASE("shastra render rejects bad options with exit status 2 and names them", "[cli]") {

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <numeric>
 #include <thread>
 
 #include "base/malloc_tuning.h"
@@ -54,7 +55,9 @@ const ToolSpec& Spec() {
             {"depth", "FILE.png", "also write the depth image (16-bit grey; 65535 = nothing hit)"},
             {"stats", nullptr, "print rays, samples, skipped samples, early-terminated rays, time"},
             {"frames", "N", "render N frames, turning the azimuth by --rotate each; prints per-frame times"},
-            {"rotate", "DEG", "azimuth step between frames (default 3)"},
+            {"rotate", "DEG", "azimuth step between frames (default 3; 0 with --time-step)"},
+            {"time-step", "K", "with --frames, move K time steps a frame through a 4D file, from --time, wrapping "
+                               "round at its last step (K may be negative)"},
             {"no-skip", nullptr, "disable empty-space skipping (to measure what it saves)"},
             {"no-jitter", nullptr, "trilinear: sample every ray at the same lattice (shows wood-grain rings)"},
             {"servers", "H:P,H:P", "render on these render servers (shastra renderd) instead of locally"},
@@ -163,12 +166,37 @@ Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const Vie
   return Status::Ok();
 }
 
+// Which time step each frame shows: --time, then --time-step K further each frame, wrapping round.
+struct TimePlan {
+  int64_t first = 0, step = 0, count = 1;
+  int64_t At(long long frame) const {
+    const int64_t t = (first + static_cast<int64_t>(frame % count) * (step % count)) % count;
+    return t < 0 ? t + count : t;
+  }
+  // " over time steps 3..7 of 10" for the summary line ("" without --time-step).
+  std::string Shown(long long frames) const {
+    if (step == 0) return "";
+    const long long distinct = std::min<long long>(frames, count / std::gcd(count, std::abs(step) % count));
+    return ", showing " + std::to_string(distinct) + " of " + std::to_string(count) + " time steps (from " +
+           std::to_string(first) + ", " + (step > 0 ? "+" : "") + std::to_string(step) + " a frame)";
+  }
+};
+
+// Time step `t` of `path`, read as the first was (its notes printed only for the first).
+Result<Volume> LoadStep(const ParsedArgs& args, const std::string& path, int64_t t) {
+  auto options = ReadOptionsFrom(args);
+  if (!options.ok()) return options.status();
+  options->time = t;
+  return ReadVolume(path, options.value());
+}
+
 // On render servers (--servers, or --kernel's): the frames, their files and the line of what was
 // sent.
 // `mapped`, when set, is the volume named by its file (data by reference); else `volume`.
 int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volume,
                       std::shared_ptr<const MappedVolume> mapped, RenderSettings settings, const std::string& tf_note,
-                      const std::vector<double>& pan, long long frame_count, double rotate_deg) {
+                      const std::vector<double>& pan, long long frame_count, double rotate_deg,
+                      const TimePlan& time) {
   Status st;
   DistributedOptions opt;
   if (auto rc = ReadSecretFlag("render", args, &opt.secret)) return *rc;
@@ -214,12 +242,33 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
     };
   }
   opt.cache = !args.has("no-cache");
-  const VoxelView view = mapped ? ViewOf(*mapped) : ViewOf(*volume);
+  VoxelView view = mapped ? ViewOf(*mapped) : ViewOf(*volume);
   Coordinator coordinator(opt);
   const Camera orbit = settings.camera;
   std::vector<double> times, mbytes;
   DistributedStats ds, total;
+  int64_t held = time.first;
+  const std::string path = args.positional()[0];
   for (int f = 0; f < frame_count; ++f) {
+    if (const int64_t t = time.At(f); t != held) {
+      // The next time step: named again by its file, or read and sent; the servers' block caches
+      // keep what the steps share (blocks are named by their contents).
+      if (mapped) {
+        auto options = ReadOptionsFrom(args);
+        if (!options.ok()) return Fail("render", options.status());
+        options->time = t;
+        auto next = MappedVolume::Open(path, options.value());
+        if (!next.ok()) return Fail("render", next.status());
+        mapped = next.value();
+        view = ViewOf(*mapped);
+      } else {
+        auto next = LoadStep(args, path, t);
+        if (!next.ok()) return Fail("render", next.status());
+        volume = std::make_shared<const Volume>(std::move(next.value()));
+        view = ViewOf(*volume);
+      }
+      held = t;
+    }
     settings.camera = FrameCamera(pan, view, orbit, orbit.azimuth + f * rotate_deg);
     const auto t0 = std::chrono::steady_clock::now();
     auto img = mapped ? coordinator.Render(mapped, settings, &ds) : coordinator.Render(volume, settings, &ds);
@@ -275,26 +324,36 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
     std::sort(sorted.begin(), sorted.end());
     std::sort(later.begin(), later.end());
     std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms; MB sent: first frame %.3f, later median %.3f "
-                "(block cache %s)\n",
+                "(block cache %s)%s\n",
                 frame_count, 1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back(),
-                mbytes.front(), later[later.size() / 2], opt.cache ? "on" : "off");
+                mbytes.front(), later[later.size() / 2], opt.cache ? "on" : "off", time.Shown(frame_count).c_str());
   }
   return kExitOk;
 }
 
 // Here, on `threads` threads: the frames, their files and, with --stats, where the time went.
-int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings settings, const std::string& tf_note,
-                const std::vector<double>& pan, long long frame_count, double rotate_deg, int threads, double load_s) {
+int RenderLocal(const ParsedArgs& args, Volume first, RenderSettings settings, const std::string& tf_note,
+                const std::vector<double>& pan, long long frame_count, double rotate_deg, int threads, double load_s,
+                const TimePlan& time) {
   Status st;
-  const Brick brick = WholeBrick(volume);
-  const auto t_grid = std::chrono::steady_clock::now();
-  auto grid = BlockGrid::Build(brick, threads);
-  const auto t_gradients = std::chrono::steady_clock::now();
-  const double grid_s = std::chrono::duration<double>(t_gradients - t_grid).count();
-  // The trilinear caster's voxels with their central differences, once for every frame: by brick,
-  // near what the transfer function shows, when that costs less than for every voxel.
-  std::shared_ptr<const GradientVolume> gradients = GradientVolume::ForLocal(brick, grid, settings, threads);
-  const double gradients_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_gradients).count();
+  Volume volume = std::move(first);
+  int64_t held = time.first;
+  Brick brick = WholeBrick(volume);
+  std::shared_ptr<const BlockGrid> grid;
+  // The trilinear caster's voxels with their central differences, once for every frame (of a
+  // time step): by brick, near what the transfer function shows, when that costs less than for
+  // every voxel.
+  std::shared_ptr<const GradientVolume> gradients;
+  double grid_s = 0, gradients_s = 0;
+  auto prepare = [&]() {
+    const auto t_grid = std::chrono::steady_clock::now();
+    grid = BlockGrid::Build(brick, threads);
+    const auto t_gradients = std::chrono::steady_clock::now();
+    grid_s += std::chrono::duration<double>(t_gradients - t_grid).count();
+    gradients = GradientVolume::ForLocal(brick, grid, settings, threads);
+    gradients_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_gradients).count();
+  };
+  prepare();
   double classify_s = 0;
   const Rect whole{0, 0, settings.width, settings.height};
   std::vector<double> times;
@@ -302,6 +361,18 @@ int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings set
   const Camera orbit = settings.camera;
   std::unique_ptr<Renderer> previous;
   for (int f = 0; f < frame_count; ++f) {
+    if (const int64_t t = time.At(f); t != held) {  // the next time step, and what is made of it
+      const auto t_load = std::chrono::steady_clock::now();
+      previous.reset();
+      gradients.reset();
+      auto next = LoadStep(args, args.positional()[0], t);
+      if (!next.ok()) return Fail("render", next.status());
+      volume = std::move(next.value());
+      brick = WholeBrick(volume);
+      held = t;
+      load_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_load).count();
+      prepare();
+    }
     settings.camera = FrameCamera(pan, ViewOf(volume), orbit, orbit.azimuth + f * rotate_deg);
     const auto t0 = std::chrono::steady_clock::now();
     auto renderer = Renderer::Create(brick, settings, grid, previous.get(), gradients);
@@ -342,8 +413,8 @@ int RenderLocal(const ParsedArgs& args, const Volume& volume, RenderSettings set
   if (frame_count > 1) {
     std::vector<double> sorted = times;
     std::sort(sorted.begin(), sorted.end());
-    std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms\n", frame_count,
-                1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back());
+    std::printf("frames: %lld  median %.1f ms  min %.1f ms  max %.1f ms%s\n", frame_count,
+                1e3 * sorted[sorted.size() / 2], 1e3 * sorted.front(), 1e3 * sorted.back(), time.Shown(frame_count).c_str());
   }
   if (args.has("stats")) {
     const double secs = total.seconds;
@@ -377,8 +448,11 @@ int RunRender(int argc, char** argv) {
   if (!threads.ok()) return Fail("render", threads.status());
   auto frames = args.Int("frames", 1, 1, 100000);
   if (!frames.ok()) return Fail("render", frames.status());
-  auto rotate = args.Double("rotate", 3);
+  auto rotate = args.Double("rotate", args.has("time-step") ? 0 : 3);
   if (!rotate.ok()) return Fail("render", rotate.status());
+  auto time_step = args.Int("time-step", 0, -(int64_t{1} << 24), int64_t{1} << 24);
+  if (!time_step.ok()) return Fail("render", time_step.status());
+  if (args.has("time-step") && !args.has("frames")) return UsageError("render", "--time-step needs --frames N");
 
   const std::string path = args.positional()[0];
   const bool distributed = args.has("servers") || args.has("kernel");
@@ -403,6 +477,14 @@ int RunRender(int argc, char** argv) {
   if (!vol.ok()) return Fail("render", vol.status());
   const double load_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_load).count();
   const VoxelView view = mapped ? ViewOf(*mapped) : ViewOf(vol.value());
+  TimePlan time;
+  time.count = mapped ? mapped->geometry().time_steps : vol->time_steps;
+  time.first = mapped ? mapped->geometry().time_index : vol->time_index;
+  time.step = time_step.value();
+  if (args.has("time-step") && time.count < 2) {
+    return Fail("render", InvalidArgument(path + ": --time-step needs a file of several time steps; it has one "
+                                                 "(4D NIfTI, NRRD and MetaImage files and DICOM time series have several)"));
+  }
 
   RenderSettings settings;
   std::string tf_note;
@@ -427,10 +509,10 @@ int RunRender(int argc, char** argv) {
   if (args.has("send-data") && !distributed) return UsageError("render", "--send-data is for --servers or --kernel");
   if (distributed) {
     return RenderDistributed(args, mapped ? nullptr : std::make_shared<const Volume>(std::move(vol.value())), mapped,
-                             settings, tf_note, pan, frames.value(), rotate.value());
+                             settings, tf_note, pan, frames.value(), rotate.value(), time);
   }
-  return RenderLocal(args, vol.value(), settings, tf_note, pan, frames.value(), rotate.value(),
-                     static_cast<int>(threads.value()), load_s);
+  return RenderLocal(args, std::move(vol.value()), settings, tf_note, pan, frames.value(), rotate.value(),
+                     static_cast<int>(threads.value()), load_s, time);
 }
 
 }  // namespace shastra

@@ -88,7 +88,47 @@ struct Slice {
   Layout layout;
   double key = 0;  // sort key along the slice normal (or InstanceNumber)
   bool monochrome1 = false;  // PhotometricInterpretation MONOCHROME1: the lowest value is white
+  // What tells images at one position apart in a time series (kTimeTags), NaN when absent or
+  // malformed; and EchoNumbers (an echo is no time step).
+  std::array<double, 4> when{NAN, NAN, NAN, NAN};
+  double echo = NAN;
 };
+
+// The tags that order a time series' images at one position, in the order they are tried (the
+// first that every image has and that tells the images at each position apart).
+struct TimeTag {
+  uint32_t tag;
+  const char* name;
+  bool is_time;  // TM (HHMMSS.FFFFFF), else a number (IS, DS)
+};
+constexpr std::array<TimeTag, 4> kTimeTags{{{0x00200100, "TemporalPositionIdentifier (0020,0100)", false},
+                                            {0x00181060, "TriggerTime (0018,1060)", false},
+                                            {0x00200012, "AcquisitionNumber (0020,0012)", false},
+                                            {0x00080032, "AcquisitionTime (0008,0032)", true}}};
+
+// A TM value ("HHMMSS.FFFFFF", or the older "HH:MM:SS.frac") in seconds; NaN when it is not one.
+double TimeOfDay(const std::string& text) {
+  std::string t;
+  for (char c : text) {
+    if (c != ':' && c != ' ' && c != '\0') t += c;
+  }
+  const size_t dot = t.find('.');
+  const std::string whole = t.substr(0, dot);
+  if (whole.empty() || whole.size() > 6 || whole.size() % 2 ||
+      !std::all_of(whole.begin(), whole.end(), [](char c) { return c >= '0' && c <= '9'; })) {
+    return NAN;
+  }
+  double seconds = 0;
+  const double unit[3] = {3600, 60, 1};
+  for (size_t i = 0; i < whole.size(); i += 2) seconds += unit[i / 2] * std::stoi(whole.substr(i, 2));
+  if (dot != std::string::npos) {
+    const std::string frac = t.substr(dot + 1);
+    if (!frac.empty() && frac.size() <= 6 && std::all_of(frac.begin(), frac.end(), [](char c) { return c >= '0' && c <= '9'; })) {
+      seconds += std::stod("0." + frac);
+    }
+  }
+  return seconds;
+}
 
 std::string Stripped(std::string s) {
   while (!s.empty() && (s.back() == '\0' || s.back() == ' ')) s.pop_back();
@@ -234,6 +274,13 @@ Status ExtractHeader(const std::vector<uint8_t>& bytes, Slice* s) {
     s->row_spacing = v[0];
     s->col_spacing = v[1];
   }
+  // Optional: what orders a time series, ignored when malformed (a 3D series never needs it).
+  for (size_t k = 0; k < kTimeTags.size(); ++k) {
+    const std::string text = h.Text(kTimeTags[k].tag);
+    if (kTimeTags[k].is_time) s->when[k] = TimeOfDay(text);
+    else if (ParseNumbers(text, &v) && v.size() == 1) s->when[k] = v[0];
+  }
+  if (ParseNumbers(h.Text(0x00180086), &v) && v.size() == 1) s->echo = v[0];
   // Optional hints for z; ignored when malformed since positions usually decide.
   if (ParseNumbers(h.Text(0x00180050), &v) && v[0] > 0) s->thickness = v[0];
   if (ParseNumbers(h.Text(0x00180088), &v) && v[0] != 0) s->between = std::fabs(v[0]);
@@ -808,6 +855,63 @@ Status CheckConsistent(const std::vector<Slice>& slices) {
   return Status::Ok();
 }
 
+// A time series (dynamic CT, perfusion, cardiac phases, fMRI as DICOM): the same number of images
+// at every position (ImagePositionPatient along the normal), told apart by the first of kTimeTags
+// that every image has and that differs among the images at each position. Keeps the images of
+// step `time` (each position's `time`-th in that tag's order) and sets *steps to how many there
+// are. Anything else (one image a position, positions holding different numbers, images told
+// apart by no time tag, or echoes) is left as it is for SortSlices to accept or refuse.
+Status SelectTimeStep(const std::string& dir, std::vector<Slice>* slices, int64_t time, int64_t* steps,
+                      std::string* tag_name) {
+  *steps = 1;
+  const size_t n = slices->size();
+  const bool positions = n > 1 && std::all_of(slices->begin(), slices->end(),
+                                              [](const Slice& s) { return s.has_ipp && s.has_iop; });
+  if (!positions) return io::CheckTime(dir, 1, time);
+  const auto& r = (*slices)[0].iop;
+  const Vec3d normal{r[1] * r[5] - r[2] * r[4], r[2] * r[3] - r[0] * r[5], r[0] * r[4] - r[1] * r[3]};
+  std::vector<double> key(n);
+  std::vector<size_t> order(n);
+  for (size_t i = 0; i < n; ++i) key[i] = Dot((*slices)[i].ipp, normal), order[i] = i;
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return key[a] < key[b]; });
+  std::vector<std::vector<size_t>> groups;  // the images at each position
+  for (size_t i : order) {
+    if (groups.empty() || key[i] - key[groups.back()[0]] >= 1e-3) groups.emplace_back();
+    groups.back().push_back(i);
+  }
+  const size_t per = groups[0].size();
+  const bool even = std::all_of(groups.begin(), groups.end(), [&](const auto& g) { return g.size() == per; });
+  if (per == 1 || !even) return io::CheckTime(dir, 1, time);
+  for (const auto& g : groups) {
+    for (size_t i : g) {
+      const double e = (*slices)[i].echo, e0 = (*slices)[g[0]].echo;
+      if (std::isfinite(e) && std::isfinite(e0) && e != e0) return io::CheckTime(dir, 1, time);  // echoes
+    }
+  }
+  for (size_t k = 0; k < kTimeTags.size(); ++k) {
+    bool tells = true;
+    for (auto& g : groups) {
+      std::vector<double> seen;
+      for (size_t i : g) seen.push_back((*slices)[i].when[k]);
+      std::sort(seen.begin(), seen.end());
+      tells = tells && std::all_of(seen.begin(), seen.end(), [](double w) { return std::isfinite(w); }) &&
+              std::adjacent_find(seen.begin(), seen.end()) == seen.end();
+    }
+    if (!tells) continue;
+    *steps = static_cast<int64_t>(per);
+    *tag_name = kTimeTags[k].name;
+    SHASTRA_RETURN_IF_ERROR(io::CheckTime(dir, *steps, time));
+    std::vector<Slice> kept;
+    for (auto& g : groups) {
+      std::stable_sort(g.begin(), g.end(), [&](size_t a, size_t b) { return (*slices)[a].when[k] < (*slices)[b].when[k]; });
+      kept.push_back(std::move((*slices)[g[static_cast<size_t>(time)]]));
+    }
+    *slices = std::move(kept);
+    return Status::Ok();
+  }
+  return io::CheckTime(dir, 1, time);
+}
+
 // Orders slices along the normal; sets *positions when the order comes from ImagePositionPatient.
 Status SortSlices(const std::string& dir, std::vector<Slice>* slices, bool* positions) {
   const size_t n = slices->size();
@@ -833,7 +937,9 @@ Status SortSlices(const std::string& dir, std::vector<Slice>* slices, bool* posi
     if (*positions && b.key - a.key < 1e-3) {
       return Corrupt(dir + ": " + a.name + " and " + b.name + " are at the same position (" + Num(a.key) +
                      " mm along the slice normal); the series holds several images per position (echoes, phases, "
-                     "repeated acquisitions?); put each stack in its own directory");
+                     "repeated acquisitions?) that are not a time series (the same number of images at every "
+                     "position, told apart by TemporalPositionIdentifier, TriggerTime, AcquisitionNumber or "
+                     "AcquisitionTime); put each stack in its own directory");
     }
     if (!*positions && b.key == a.key) {
       return Corrupt(dir + ": " + a.name + " and " + b.name + " have the same InstanceNumber " +
@@ -1027,7 +1133,7 @@ int RunDicomWorker(int, char**) {
 // The most files a series directory may hold (real series: a few thousand slices).
 constexpr size_t kMaxSeriesEntries = 20000;
 
-Result<Volume> ReadDicomSeries(const std::string& directory, bool resample) {
+Result<Volume> ReadDicomSeries(const std::string& directory, bool resample, int64_t time) {
   namespace fs = std::filesystem;
   std::string dir = directory;
   while (dir.size() > 1 && dir.back() == '/') dir.pop_back();
@@ -1074,7 +1180,16 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample) {
   std::vector<std::array<double, 2>> tilt;  // per slice, when the stack is tilted
   double tilt_degrees = 0;
   std::vector<std::string> notes;
+  int64_t steps = 1;
+  std::string time_tag;
+  if (multi_frame) SHASTRA_RETURN_IF_ERROR(io::CheckTime(dir, 1, time));
   if (!multi_frame) {  // (a multi-frame file's geometry comes from GDCM, after decoding)
+    SHASTRA_RETURN_IF_ERROR(SelectTimeStep(dir, &slices, time, &steps, &time_tag));
+    if (steps > 1) {
+      notes.push_back("a time series of " + std::to_string(steps) + " steps (" + std::to_string(slices.size()) +
+                      " images each, ordered by " + time_tag + "): step " + std::to_string(time) +
+                      " read; --time T picks another");
+    }
     bool positions = false;
     SHASTRA_RETURN_IF_ERROR(SortSlices(dir, &slices, &positions));
     const Slice& first = slices[0];
@@ -1202,6 +1317,7 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample) {
                     "), interpolating linearly between neighbours; --no-resample refuses such a series instead");
   }
   for (auto& n : notes) out->notes.push_back(dir + ": " + n);
+  out->time_steps = steps, out->time_index = time;
   return out;
 }
 

@@ -272,9 +272,9 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
   if (!format.ok()) return format.status();
   switch (format.value()) {
     case io::Format::kRaw: result = ReadRaw(path, options.raw_layout); break;
-    case io::Format::kDicomDir: result = ReadDicomSeries(path, options.resample); break;
+    case io::Format::kDicomDir: result = ReadDicomSeries(path, options.resample, options.time); break;
     case io::Format::kDicomFile:
-      result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path), options.resample);
+      result = ReadDicomSeries(io::DirName(path).empty() ? "." : io::DirName(path), options.resample, options.time);
       break;
     case io::Format::kNifti: result = ReadNifti(path, options.time); break;
     case io::Format::kNrrd: result = ReadNrrd(path, options.time); break;
@@ -284,7 +284,7 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
   }
   if (result.ok() && options.time != result->time_index) {
     return InvalidArgument(path + ": --time " + std::to_string(options.time) +
-                           " is not one of its 1 time step (0): only 4D NIfTI, NRRD and MetaImage files hold several");
+                           " is not one of its 1 time step (0): only 4D NIfTI, NRRD and MetaImage files and DICOM time series hold several");
   }
   if (result.ok() && options.has_spacing) result->spacing = options.spacing;
   return result;

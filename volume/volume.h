@@ -63,7 +63,8 @@ struct Volume {
   // What the reader changed to make the file a volume (DICOM: slices resampled to even spacing,
   // a gantry tilt corrected, MONOCHROME1 inverted), one sentence each; tools print them.
   std::vector<std::string> notes;
-  // A file of several volumes in time (NIfTI dim[4], NRRD dimension 4, MetaImage NDims 4): how
+  // A file of several volumes in time (NIfTI dim[4], NRRD dimension 4, MetaImage NDims 4, a DICOM
+  // time series): how
   // many, and which one this is.
   int64_t time_steps = 1, time_index = 0;
 
@@ -168,7 +169,9 @@ Result<Volume> ReadVtk(const std::string& path);
 // not; `array` as ReadOptions::array.
 Result<Volume> ReadVti(const std::string& path, const std::string& array = "");
 Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout);
-Result<Volume> ReadDicomSeries(const std::string& directory, bool resample = true);
+// A time series (the same number of images at every position, told apart by a temporal tag):
+// the images of step `time` alone.
+Result<Volume> ReadDicomSeries(const std::string& directory, bool resample = true, int64_t time = 0);
 // The helper process ReadDicomSeries decodes pixels in (GDCM never runs in the caller's process):
 // the same binary started as `BINARY dicom-worker` with its socket on fd 3. Every main() of a
 // binary that reads DICOM dispatches that first argument here (shastra's tool table hides the
