@@ -54,6 +54,10 @@ std::string Describe(const std::string& name, const Volume& v) {
   std::snprintf(info, sizeof info, "%s %lldx%lldx%lld %s", name.c_str(), static_cast<long long>(v.dims[0]),
                 static_cast<long long>(v.dims[1]), static_cast<long long>(v.dims[2]), ScalarTypeName(v.type));
   std::string out = info;
+  if (v.time_steps > 1) {
+    out += "; " + std::to_string(v.time_steps) + " time steps, showing " + std::to_string(v.time_index) + " (time " +
+           name + " T picks one)";
+  }
   for (const auto& note : v.notes) out += "; note: " + note;  // what the reader changed (DICOM geometry)
   return out;
 }
@@ -83,6 +87,9 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "another view of a loaded volume, with its own camera and cutaways", &Interpreter::View},
       {{"tf"}, "tf NAME preset ct-bone|ct-skin|ct-soft|mri-head|grey",
        "the view's transfer function", &Interpreter::Tf},
+      {{"time"}, "time NAME [T|next|previous]",
+       "the time step a 4D volume shows (NAME: the volume or a view of it; shared, or your own after: private "
+       "NAME time); without T: which step it is, of how many", &Interpreter::Time},
       {{"opacity"}, "opacity NAME V:A;V:A;... | opacity NAME preset",
        "an edited opacity curve over the preset's colours, or the preset's again", &Interpreter::Opacity},
       {{"mode"}, "mode NAME volume|iso|slice",
@@ -110,7 +117,8 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
       {{"render-options"}, "render-options [partition equal:SIZE|adaptive:MIN_KB,MAX_KB] [codec rle0|zstd|none] [in-flight N] [cache on|off]",
        "how distributed renders split and code their work (no arguments: show them)", &Interpreter::RenderOptions},
       {{"private", "share"}, "private NAME ATTRIBUTE | share NAME ATTRIBUTE",
-       "keep a view attribute (e.g. cutaways) your own, or share it again", &Interpreter::PrivateOrShare},
+       "keep a view attribute (e.g. cutaways) or a volume's time step your own, or share it again",
+       &Interpreter::PrivateOrShare},
       {{"show"}, "show NAME",
        "print the view's attributes", &Interpreter::Show},
       {{"save-state"}, "save-state FILE | load-state FILE",
@@ -522,6 +530,8 @@ Result<std::string> Interpreter::Loaded(const std::string& name, const std::stri
   SHASTRA_RETURN_IF_ERROR(NameOk(name));
   engine_->Trust(path);  // this user's own choice: opened as it is, also when it comes back to us
   SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "path", path));
+  // A new file starts at its first time step (the one read).
+  if (!engine_->Value("volume/" + name, "time").empty()) SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "time", ""));
   engine_->Adopt(name, path, volume);  // read once, not again at the first render
   return Describe(name, *volume);
 }
@@ -579,6 +589,51 @@ Result<std::string> Interpreter::Tf(const Words& w) {
   if (w[2] != "preset") return InvalidArgument("tf: only presets for now: tf NAME preset ct-bone");
   SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "tf", w[3]));
   return std::string();
+}
+
+std::string Interpreter::VolumeNamed(const std::string& name) const {
+  if (!engine_->state().Get("volume/" + name, "path").empty()) return name;
+  const std::string shown = engine_->Value("view/" + name, "volume");
+  return !shown.empty() && !engine_->state().Get("volume/" + shown, "path").empty() ? shown : "";
+}
+
+Result<std::string> Interpreter::Time(const Words& w) {
+  if (w.size() != 2 && w.size() != 3) return InvalidArgument("usage: time NAME [T|next|previous]");
+  SHASTRA_RETURN_IF_ERROR(NameOk(w[1]));
+  const std::string name = VolumeNamed(w[1]);
+  if (name.empty()) return NotFound("no volume or view " + Quote(w[1], 64) + "; load it with: load " + w[1] + " PATH");
+  auto say = [&](int64_t t, int64_t steps) {
+    return "volume " + name + " at time step " + std::to_string(t) + " of " + std::to_string(steps) +
+           (engine_->IsPrivate("volume/" + name, "time") ? " (private)" : "");
+  };
+  int64_t steps = engine_->StepsOf(name);
+  const int64_t now = engine_->TimeOf(name);
+  Status unread;
+  if (steps == 0) {  // not read yet (or since a session began): read it to know how many
+    auto v = engine_->OpenVolume(name);
+    if (v.ok()) steps = engine_->StepsOf(name);
+    else unread = v.status();
+  }
+  // (A step someone set that the file lacks fails that read: a number still mends it.)
+  const bool number = w.size() == 3 && w[2] != "next" && w[2] != "previous";
+  if (!unread.ok() && !number) return unread;
+  if (w.size() == 2) return say(now, steps);
+  int64_t t = 0;
+  if (w[2] == "next" || w[2] == "previous") {
+    t = ((w[2] == "next" ? now + 1 : now - 1) % steps + steps) % steps;  // wrapping round, as a player does
+  } else {
+    double d = 0;
+    if (!IsNumber(w[2], &d) || d < 0 || d != std::floor(d) || d >= (1 << 24)) {
+      return InvalidArgument("time: " + Quote(w[2], 32) + " is not a time step (0 is the first), next or previous");
+    }
+    t = static_cast<int64_t>(d);
+    if (steps > 0 && t >= steps) {
+      return InvalidArgument("volume " + name + " has " + std::to_string(steps) + " time step" +
+                             (steps == 1 ? " (0)" : "s (0.." + std::to_string(steps - 1) + ")") + ", not " + w[2]);
+    }
+  }
+  SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "time", std::to_string(t)));
+  return steps > 0 ? say(t, steps) : "volume " + name + " at time step " + std::to_string(t);
 }
 
 Result<std::string> Interpreter::RenderOn(const Words& w) {
@@ -701,6 +756,13 @@ Result<std::string> Interpreter::Show(const Words& w) {
   for (const auto& [k, v] : engine_->Attributes("view/" + w[1])) {
     out += " " + k + "=" + v + (engine_->IsPrivate("view/" + w[1], k) ? "(private)" : "");
   }
+  // The time step of its volume, when it has several (or one is chosen).
+  const std::string vol = VolumeNamed(w[1]);
+  if (!vol.empty() && (engine_->StepsOf(vol) > 1 || !engine_->Value("volume/" + vol, "time").empty())) {
+    out += " time=" + std::to_string(engine_->TimeOf(vol)) +
+           (engine_->StepsOf(vol) > 0 ? "/" + std::to_string(engine_->StepsOf(vol)) : "") +
+           (engine_->IsPrivate("volume/" + vol, "time") ? "(private)" : "");
+  }
   return out;
 }
 
@@ -761,7 +823,16 @@ Result<std::string> Interpreter::PrivateOrShare(const Words& w) {
   const std::string& cmd = w[0];
   SHASTRA_RETURN_IF_ERROR(Need(w, 3, (cmd + " NAME ATTRIBUTE (e.g. cutaways, azimuth, tf)").c_str()));
   SHASTRA_RETURN_IF_ERROR(NameOk(w[1]));
-  if (!FindViewAttribute(w[2])) return InvalidArgument(cmd + ": a view has no attribute " + Quote(w[2], 32));
+  if (w[2] == "time") {  // the volume's time step: NAME is the volume or a view of it
+    const std::string vol = VolumeNamed(w[1]);
+    if (vol.empty()) return NotFound(cmd + ": no volume or view " + Quote(w[1], 64));
+    engine_->SetPrivate("volume/" + vol, "time", cmd == "private");
+    return "time of " + vol + (cmd == "private" ? " is private: the steps you choose stay here"
+                                                : " is shared again");
+  }
+  if (!FindViewAttribute(w[2])) {
+    return InvalidArgument(cmd + ": a view has no attribute " + Quote(w[2], 32) + " (a volume's: time)");
+  }
   engine_->SetPrivate("view/" + w[1], w[2], cmd == "private");
   return w[2] + (cmd == "private" ? " of " + w[1] + " is private: your changes stay here"
                                   : " of " + w[1] + " is shared again");

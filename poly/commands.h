@@ -63,6 +63,9 @@ class Interpreter {
   Result<std::string> Loaded(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
   Result<std::string> View(const Words& w);
   Result<std::string> Tf(const Words& w);
+  Result<std::string> Time(const Words& w);
+  // The volume NAME names: volume NAME, else the volume view NAME shows ("" when neither is).
+  std::string VolumeNamed(const std::string& name) const;
   Result<std::string> RenderOn(const Words& w);
   Result<std::string> RenderOptions(const Words& w);
   Result<std::string> Opacity(const Words& w);

@@ -198,14 +198,42 @@ Result<std::shared_ptr<const Volume>> Engine::VolumeOf(const std::string& view) 
   return OpenVolume(Value("view/" + view, "volume", view));
 }
 
+Result<Volume> Engine::Read(const std::string& path, int64_t time) const {
+  if (reader) return reader(path, time);
+  ReadOptions options;
+  options.time = time;
+  return ReadVolume(path, options);
+}
+
+int64_t Engine::TimeOf(const std::string& name) const {
+  const std::string t = Value("volume/" + name, "time");
+  return t.empty() ? 0 : std::stoll(t);  // (CheckAction let only digits in)
+}
+
+int64_t Engine::StepsOf(const std::string& name) const {
+  auto it = loaded_.find(name);
+  return it == loaded_.end() ? 0 : it->second.steps;
+}
+
 Result<std::shared_ptr<const Volume>> Engine::OpenVolume(const std::string& name) {
   const std::string path = state_.Get("volume/" + name, "path");
   if (path.empty()) return NotFound("no volume " + Quote(name, 64) + " is loaded; load it with: load " + name + " PATH");
+  const int64_t time = TimeOf(name);
   auto it = loaded_.find(name);
-  if (it != loaded_.end() && it->second.path == path) return it->second.volume;
+  if (it != loaded_.end() && it->second.path == path && it->second.time == time) return it->second.volume;
   auto openable = OpenablePath(name);  // someone else's path: under a data root, or agreed to
   if (!openable.ok()) return openable.status();
-  auto v = Read(openable.value());
+  if (it != loaded_.end() && it->second.path == path && time >= it->second.steps) {
+    return InvalidArgument("volume " + name + " has " + std::to_string(it->second.steps) + " time step" +
+                           (it->second.steps == 1 ? " (0)" : "s (0.." + std::to_string(it->second.steps - 1) + ")") +
+                           ", not " + std::to_string(time) + "; time " + name + " T picks one");
+  }
+  // Only the step in use is held: the one read before is let go first.
+  if (it != loaded_.end() && it->second.path == path) {
+    it->second.volume.reset(), it->second.mapped.reset(), it->second.grid.reset(), it->second.gradients.reset();
+    last_renderer_.reset();
+  }
+  auto v = Read(openable.value(), time);
   if (!v.ok()) return v.status();
   auto shared = std::make_shared<const Volume>(std::move(v.value()));
   Adopt(name, path, shared);
@@ -215,10 +243,13 @@ Result<std::shared_ptr<const Volume>> Engine::OpenVolume(const std::string& name
 void Engine::Adopt(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume) {
   Loaded l;
   l.path = path;
+  l.time = volume->time_index, l.steps = volume->time_steps;
   ComputeRange(*volume, &l.lo, &l.hi);
   // For render servers that see the same file; only when it holds what was read (the file is
   // read twice: one replaced in between is not named).
-  auto mapped = MappedVolume::Open(path);
+  ReadOptions step;
+  step.time = volume->time_index;
+  auto mapped = MappedVolume::Open(path, step);
   if (mapped.ok() && !mapped.value()->swapped()) {
     const Volume& g = mapped.value()->geometry();
     if (g.type == volume->type && g.dims == volume->dims && g.spacing == volume->spacing &&

@@ -116,8 +116,13 @@ class Engine {
   // How volumes are read (load, allow, a view's first render): ReadVolume unless set. The GUI
   // reads on a worker thread and keeps the X event loop running meanwhile, so other calls may
   // come in during a read (the engine's state is consistent there); it may refuse to nest.
-  std::function<Result<Volume>(const std::string& path)> reader;
-  Result<Volume> Read(const std::string& path) const { return reader ? reader(path) : ReadVolume(path); }
+  // `time`: the time step of a 4D file (ReadOptions::time).
+  std::function<Result<Volume>(const std::string& path, int64_t time)> reader;
+  Result<Volume> Read(const std::string& path, int64_t time = 0) const;
+  // The time step volume NAME shows (its `time` attribute, private or shared; 0 when unset) and,
+  // once it has been read, how many steps its file holds (0 before).
+  int64_t TimeOf(const std::string& name) const;
+  int64_t StepsOf(const std::string& name) const;
   const std::vector<std::string>& servers() const { return servers_; }
   const std::vector<Rect>& last_cells() const { return last_cells_; }
   const std::vector<int>& last_cell_servers() const { return last_cell_servers_; }
@@ -141,6 +146,7 @@ class Engine {
   std::array<uint8_t, 32> chain_{};
   struct Loaded {
     std::string path;
+    int64_t time = 0, steps = 1;  // the step held (only one is) and how many the file has
     std::shared_ptr<const Volume> volume;
     // The same voxels mapped from their file when they can be used as they lie: what render
     // servers are told to read themselves (data by reference) instead of being sent them.

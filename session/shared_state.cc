@@ -7,6 +7,7 @@
 #include <boost/serialization/map.hpp>
 #include <boost/serialization/string.hpp>
 
+#include <algorithm>
 #include <cctype>
 #include <set>
 #include <sstream>
@@ -113,7 +114,17 @@ Status CheckAction(const Action& a) {
   if (a.attr == "*" && a.value.empty()) {
     return Status::Ok();
   } else if (kind == "volume") {
-    if (a.attr != "path") return InvalidArgument("a volume has only a path, not " + Quote(a.attr, 32));
+    if (a.attr == "time") {
+      // The time step everyone sees of a 4D volume: a whole number (the steps are checked where
+      // the volume is read, which knows how many there are).
+      const bool digits = !a.value.empty() && a.value.size() <= 8 &&
+                          std::all_of(a.value.begin(), a.value.end(), [](char c) { return c >= '0' && c <= '9'; });
+      if (!a.value.empty() && (!digits || std::stol(a.value) >= (1L << 24))) {
+        return InvalidArgument("time: " + Quote(a.value, 32) + " is not a time step (a whole number, 0 the first)");
+      }
+    } else if (a.attr != "path") {
+      return InvalidArgument("a volume has a path and a time step, not " + Quote(a.attr, 32));
+    }
   } else {
     const ViewAttribute* k = FindViewAttribute(a.attr);
     if (!k) {

@@ -272,6 +272,45 @@ TEST_CASE("Shared and private attributes: a private cutaway stays with its owner
   CHECK_THAT(bo->Command("view head azimuth 10"), Catch::Contains("lack Browse"));
 }
 
+TEST_CASE("A 4D volume's time step is shared: every member sees the step one chooses, unless made private",
+          "[session][integration]") {
+  TempDir dir;
+  test::WriteMovingCube(dir.file("run.nrrd"), 3);
+  Process m;
+  const std::string addr = StartManager(&m, dir, "m.log");
+  auto ana = Poly(dir, "ana"), bo = Poly(dir, "bo");
+  CHECK(Ok(ana->Command("load run " + dir.file("run.nrrd"))));
+  CHECK(Ok(ana->Command("session create " + addr)));
+  CHECK(Ok(ana->Command("session mode unregulated")));
+  const std::string bo_at = Invite(ana.get(), "bo", addr);
+  CHECK(Ok(bo->Command("session join " + bo_at)));
+  CHECK(Ok(bo->Command("allow volume run")));
+  CHECK(ana->Command("time run 2") == "ok volume run at time step 2 of 3");
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  CHECK(bo->Command("time run") == "ok volume run at time step 2 of 3");
+  CHECK(Ok(ana->Command("render run " + dir.file("ana.png") + " 48x48")));
+  CHECK(Ok(bo->Command("render run " + dir.file("bo.png") + " 48x48")));
+  CHECK(test::ReadFileBytes(dir.file("ana.png")) == test::ReadFileBytes(dir.file("bo.png")));
+  // bo looks at another step alone; ana's stays, and so does the shared state.
+  CHECK_THAT(bo->Command("private run time"), Catch::Contains("is private"));
+  CHECK(bo->Command("time run 0") == "ok volume run at time step 0 of 3 (private)");
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  CHECK(ana->Command("time run") == "ok volume run at time step 2 of 3");
+  CHECK(Ok(bo->Command("render run " + dir.file("bo0.png") + " 48x48")));
+  CHECK(test::ReadFileBytes(dir.file("ana.png")) != test::ReadFileBytes(dir.file("bo0.png")));
+  CHECK(Ok(ana->Command("time run next")));  // 2 -> 0 for everyone sharing it
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  CHECK(bo->Command("time run") == "ok volume run at time step 0 of 3 (private)");
+  CHECK(Ok(bo->Command("share run time")));
+  CHECK(bo->Command("time run") == "ok volume run at time step 0 of 3");
+  CHECK(Ok(ana->Command("time run 1")));
+  CHECK(Digest(ana.get()) == Digest(bo.get()));
+  CHECK(bo->Command("time run") == "ok volume run at time step 1 of 3");
+  // A member's step that is no step: refused by the manager's check, nothing changes.
+  CHECK_THAT(bo->Command("time run 99999999"), Catch::StartsWith("error"));
+  CHECK(ana->Command("time run") == "ok volume run at time step 1 of 3");
+}
+
 TEST_CASE("Eight clients, 200 changes each, unregulated: identical state and order; a late joiner matches",
           "[session][integration]") {
   TempDir dir;

@@ -80,6 +80,34 @@ TEST_CASE("The GUI's view panel equals the ray caster's PNG of the same view; th
   CHECK_THAT(bad.out, Catch::Contains("error: view: 'spin'"));
 }
 
+TEST_CASE("The time bar's slider and Play step through a 4D volume; each step shows what render --time shows",
+          "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  test::WriteMovingCube(dir.file("head.nrrd"), 4);  // (named so SameAsRender renders it)
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\ntf head preset grey\nscreenshot " +
+                                          dir.file("t0.png") + "\ntimeslider 2\nscreenshot " + dir.file("t2.png") +
+                                          "\nplay 3\nscreenshot " + dir.file("t1.png") + "\nscreenshot " +
+                                          dir.file("window.png") + " window\nplay on\nplay off\ntime head\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script"), "--user", "ana"}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  CHECK_THAT(gui.out, Catch::Contains("ok volume head at time step 2 of 4"));
+  CHECK_THAT(gui.out, Catch::Contains("ok played 3 steps: volume head at time step 1 of 4"));  // 2 -> 3, 0, 1
+  CHECK_THAT(gui.out, Catch::Contains("ok play on") && Catch::Contains("ok play off"));
+  for (int t : {0, 2, 1}) {
+    INFO("step " << t);
+    CHECK(SameAsRender(dir, dir.file("t" + std::to_string(t) + ".png"), {"--tf", "grey", "--time", std::to_string(t)}));
+  }
+  CHECK(test::ReadFileBytes(dir.file("t0.png")) != test::ReadFileBytes(dir.file("t2.png")));
+  // A volume of one step: the bar is there but does nothing, and says why when scripted.
+  test::WritePhantom(dir.file("one.nrrd"), 32, 32, 32);
+  test::WriteFile(dir.file("one"), "load one " + dir.file("one.nrrd") + "\nplay 2\nquit\n");
+  auto one = test::RunShastra({"poly", "--script", dir.file("one")}, kXvfb);
+  CHECK(one.exit_code == 1);
+  CHECK_THAT(one.out, Catch::Contains("error: play: the volume shown has one time step"));
+}
+
 TEST_CASE("The TF editor's point colours render as a transfer-function file's colours do", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;

@@ -63,6 +63,56 @@ TEST_CASE("Interpreter commands change the view and render what shastra render r
   CHECK(via->rgba == direct->rgba);
 }
 
+TEST_CASE("time NAME T shows a 4D volume's time step; next and previous wrap round; bad steps are refused", "[poly]") {
+  TempDir dir;
+  const std::string path = test::WriteMovingCube(dir.file("run.nrrd"), 4);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  CHECK_THAT(in.Execute("load run " + path), Catch::StartsWith("ok run 48x48x48 u16") && Catch::Contains("4 time steps"));
+  CHECK(in.Execute("time run") == "ok volume run at time step 0 of 4");
+  CHECK(in.Execute("view side of run") == "ok view side shows run");
+  CHECK(in.Execute("time side 2") == "ok volume run at time step 2 of 4");  // a view names its volume
+  CHECK_THAT(in.Execute("show run"), Catch::Contains("time=2/4"));
+  // What is rendered is that step, as shastra render --time 2 renders it.
+  CHECK_THAT(in.Execute("render run " + dir.file("poly.png") + " 48x48"), Catch::StartsWith("ok wrote"));
+  auto via = engine.Render("run", 48, 48, 1);
+  ReadOptions o;
+  o.time = 2;
+  auto step = ReadVolume(path, o);
+  REQUIRE(step.ok());
+  auto settings = engine.ViewSettings("run", 48, 48);
+  REQUIRE(settings.ok());
+  auto direct = RenderImage(step.value(), settings.value(), 1);
+  REQUIRE(via.ok());
+  REQUIRE(direct.ok());
+  CHECK(via->rgba == direct->rgba);
+  o.time = 0;
+  auto first = RenderImage(ReadVolume(path, o).value(), settings.value(), 1);
+  REQUIRE(first.ok());
+  CHECK(via->rgba != first->rgba);
+  CHECK(engine.VolumeOf("run").value()->time_index == 2);  // only the step in use is held
+  CHECK(in.Execute("time run next") == "ok volume run at time step 3 of 4");
+  CHECK(in.Execute("time run next") == "ok volume run at time step 0 of 4");
+  CHECK(in.Execute("time run previous") == "ok volume run at time step 3 of 4");
+  CHECK_THAT(in.Execute("time run 4"), Catch::StartsWith("error") && Catch::Contains("has 4 time steps (0..3)"));
+  CHECK_THAT(in.Execute("time run -1"), Catch::StartsWith("error") && Catch::Contains("not a time step"));
+  CHECK_THAT(in.Execute("time run 1.5"), Catch::StartsWith("error") && Catch::Contains("not a time step"));
+  CHECK_THAT(in.Execute("time nobody 1"), Catch::StartsWith("error") && Catch::Contains("no volume or view"));
+  CHECK(in.Execute("time run") == "ok volume run at time step 3 of 4");  // unchanged by the errors
+  // A volume of one step has only step 0; loading a new file starts at its first step.
+  CHECK_THAT(in.Execute("load head " + PhantomFile(dir)), Catch::StartsWith("ok"));
+  CHECK_THAT(in.Execute("time head 1"), Catch::StartsWith("error") && Catch::Contains("has 1 time step (0)"));
+  CHECK_THAT(in.Execute("load run " + path), Catch::StartsWith("ok"));
+  CHECK(in.Execute("time run") == "ok volume run at time step 0 of 4");
+  // A state in which someone set a step the file lacks: the render says so.
+  session::Action a;
+  a.user = "bo", a.object = "volume/run", a.attr = "time", a.value = "9";
+  REQUIRE(engine.Apply(a).ok());
+  CHECK_THAT(in.Execute("render run " + dir.file("x.png") + " 16x16"), Catch::Contains("has 4 time steps (0..3), not 9"));
+  a.value = "x";
+  CHECK_FALSE(engine.Apply(a).ok());  // not a step: refused where every action is checked
+}
+
 TEST_CASE("render NAME,NAME OUT,OUT renders views differing in cutaways in one pass, each as alone", "[poly][views]") {
   TempDir dir;
   const std::string path = PhantomFile(dir);

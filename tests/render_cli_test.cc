@@ -4,7 +4,6 @@
 #include <png.h>
 
 #include <cstring>
-#include <fstream>
 
 #include "tests/test_util.h"
 #include "volume/render.h"
@@ -101,26 +100,9 @@ TEST_CASE("shastra render --frames reports per-frame times and writes every fram
   CHECK(test::ReadFileBytes(dir.file("g-01.png")) != test::ReadFileBytes(dir.file("f-01.png")));
 }
 
-// A 4D NRRD of `steps` time steps of a 48^3 phantom (u16, raw): step t has a bright 8^3 cube at
-// x = 8 t, so that consecutive steps differ only in the blocks the cube leaves and enters.
-std::string WriteMovingCube(const std::string& path, int steps) {
-  Volume v = MakePhantom(PhantomKind::kSheppLogan, {48, 48, 48}, ScalarType::kU16).value();
-  std::string data;
-  for (int t = 0; t < steps; ++t) {
-    Volume step = v;
-    for (int z = 20; z < 28; ++z)
-      for (int y = 20; y < 28; ++y)
-        for (int x = 8 * t; x < 8 * t + 8; ++x) step.as<uint16_t>()[(z * 48 + y) * 48 + x] = 60000;
-    data.append(reinterpret_cast<const char*>(step.data.data()), step.data.size());
-  }
-  std::ofstream(path, std::ios::binary) << ("NRRD0004\ntype: uint16\ndimension: 4\nsizes: 48 48 48 " + std::to_string(steps) +
-                                 "\nkinds: domain domain domain time\nendian: little\nencoding: raw\n\n" + data);
-  return path;
-}
-
 TEST_CASE("shastra render --frames N --time-step K animates through a 4D file's time steps", "[cli]") {
   TempDir dir;
-  const std::string file = WriteMovingCube(dir.file("run.nrrd"), 4);
+  const std::string file = test::WriteMovingCube(dir.file("run.nrrd"), 4);
   const std::vector<std::string> look = {"--size", "48x48", "--tf", "grey", "--elevation", "20"};
   auto with = [&](std::vector<std::string> args) {
     args.insert(args.end(), look.begin(), look.end());

@@ -377,6 +377,24 @@ std::string WritePhantom(const std::string& path, int x, int y, int z) {
   return path;
 }
 
+std::string WriteMovingCube(const std::string& path, int steps) {
+  Volume v = MakePhantom(PhantomKind::kSheppLogan, {48, 48, 48}, ScalarType::kU16).value();
+  std::string data;
+  for (int t = 0; t < steps; ++t) {
+    Volume step = v;
+    for (int z = 20; z < 28; ++z)
+      for (int y = 20; y < 28; ++y)
+        for (int x = 8 * t; x < 8 * t + 8; ++x) step.as<uint16_t>()[(z * 48 + y) * 48 + x] = 60000;
+    data.append(reinterpret_cast<const char*>(step.data.data()), step.data.size());
+  }
+  std::ofstream out(path, std::ios::binary);
+  out << "NRRD0004\ntype: uint16\ndimension: 4\nsizes: 48 48 48 " << steps
+      << "\nkinds: domain domain domain time\nendian: little\nencoding: raw\n\n" << data;
+  out.close();
+  REQUIRE(out.good());
+  return path;
+}
+
 const std::vector<std::string> kXvfb = {"/usr/bin/xvfb-run", "-a", "-s", "-screen 0 1280x1024x24"};
 
 void Skip(const std::string& why) { WARN("SKIPPED: " << why); }

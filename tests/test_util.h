@@ -53,6 +53,10 @@ struct RunResult {
 constexpr int kRunLimitSeconds = 300;
 // A Shepp-Logan phantom (u16, x,y,z voxels) written as NRRD to `path`, which it returns.
 std::string WritePhantom(const std::string& path, int x, int y, int z);
+// A 4D NRRD of `steps` time steps (at most 5) of a 48^3 Shepp-Logan phantom (u16, raw, attached):
+// step t has a bright 8^3 cube (60000) at x = 8t..8t+7, y and z 20..27, so that consecutive
+// steps differ only in the blocks the cube leaves and enters. Returns `path`.
+std::string WriteMovingCube(const std::string& path, int steps);
 
 // The prefix that runs a program on a fresh virtual X display (1280x1024, 24-bit colour).
 extern const std::vector<std::string> kXvfb;

@@ -22,6 +22,7 @@
 #include "poly/gui/main_window.h"
 #include "poly/gui/render_options.h"
 #include "poly/gui/tf_editor.h"
+#include "poly/gui/time_bar.h"
 #include "xdr/conn.h"
 
 namespace shastra::poly {
@@ -33,6 +34,7 @@ App::App(const std::string& user, const std::string& kernel, const std::string& 
     : interp_(std::make_unique<Interpreter>(&engine_, user)),
       main_(std::make_unique<MainWindow>(this)),
       tf_(std::make_unique<TfEditor>(this)),
+      time_(std::make_unique<TimeBar>(this)),
       colour_(std::make_unique<ColourDialog>(this)),
       controls_(std::make_unique<Controls>(this)),
       render_(std::make_unique<RenderOptions>(this)),
@@ -143,7 +145,7 @@ void App::ReadTick(XtPointer data, XtIntervalId*) {
   self->read_timer_ = XtAppAddTimeOut(self->context_, 250, ReadTick, self);
 }
 
-Result<Volume> App::ReadOffThread(const std::string& path) {
+Result<Volume> App::ReadOffThread(const std::string& path, int64_t time) {
   if (reading_) {
     return InvalidArgument("still reading " + Quote(reading_path_, 200) + "; try again when it is open");
   }
@@ -158,9 +160,11 @@ Result<Volume> App::ReadOffThread(const std::string& path) {
   if (kernel_input_) XtRemoveInput(kernel_input_);
   kernel_input_ = 0;
   Result<Volume> result = Internal("the reader thread did not report");
-  std::thread worker([&result, path, out = fds[1]] {
+  std::thread worker([&result, path, time, out = fds[1]] {
     try {
-      result = ReadVolume(path);
+      ReadOptions options;
+      options.time = time;
+      result = ReadVolume(path, options);
     } catch (const std::exception& e) {  // bad_alloc of a volume too big for this machine
       result = Internal(Quote(path, 200) + ": reading it failed: " + e.what());
     }
@@ -266,7 +270,7 @@ int App::Run(char* program, const std::string& position, xdr::Client* kernel_lin
   engine_.progress = [this](int64_t done, int64_t total) { main_->RenderProgress(done, total); };
   // Every volume read (load, allow, a view's first render, local or someone else's path) runs
   // on a worker thread: a slow file or a series never freezes the window.
-  engine_.reader = [this](const std::string& path) { return ReadOffThread(path); };
+  engine_.reader = [this](const std::string& path, int64_t time) { return ReadOffThread(path, time); };
   XtRealizeWidget(top_);
   if (!script_.empty()) XtAppAddWorkProc(context_, ScriptStep, this);
   kernel_link_ = kernel_link;

@@ -32,6 +32,7 @@ namespace shastra::poly::gui {
 
 class MainWindow;
 class TfEditor;
+class TimeBar;
 class ColourDialog;
 class Controls;
 class RenderOptions;
@@ -66,7 +67,7 @@ class App {
   // Reads a volume on a worker thread while the X event loop runs (the status line says what is
   // read and for how long); returns when it is read. One at a time: a read asked for during
   // another (an expose's render, a second Open) is refused with a sentence saying so.
-  Result<Volume> ReadOffThread(const std::string& path);
+  Result<Volume> ReadOffThread(const std::string& path, int64_t time);
   bool reading() const { return reading_; }
 
   Engine& engine() { return engine_; }
@@ -83,6 +84,7 @@ class App {
 
   MainWindow& main() { return *main_; }
   TfEditor& tf() { return *tf_; }
+  TimeBar& time() { return *time_; }
   ColourDialog& colour() { return *colour_; }
   Controls& controls() { return *controls_; }
   RenderOptions& render() { return *render_; }
@@ -120,6 +122,7 @@ class App {
   int placed_ = 0;  // windows placed beside the main one so far
   std::unique_ptr<MainWindow> main_;
   std::unique_ptr<TfEditor> tf_;
+  std::unique_ptr<TimeBar> time_;
   std::unique_ptr<ColourDialog> colour_;
   std::unique_ptr<Controls> controls_;
   std::unique_ptr<RenderOptions> render_;

@@ -14,6 +14,7 @@
 #include "poly/gui/main_window.h"
 #include "poly/gui/render_options.h"
 #include "poly/gui/tf_editor.h"
+#include "poly/gui/time_bar.h"
 
 namespace shastra::poly::gui {
 
@@ -53,6 +54,16 @@ std::string GuiSlider(App& app, const std::string&, std::istringstream& in, cons
   std::string value;
   in >> value;
   return app.controls().Slider(name, value);
+}
+
+std::string GuiTimeSlider(App& app, const std::string&, std::istringstream&, const std::string& name) {
+  // timeslider STEP: the main window's time slider dragged to STEP.
+  return app.time().Slider(name);
+}
+
+std::string GuiPlay(App& app, const std::string&, std::istringstream&, const std::string& name) {
+  // play on|off: the time bar's Play toggle; play N: N steps now, one render each.
+  return app.time().Play(name);
 }
 
 std::string GuiDirectory(App& app, const std::string&, std::istringstream& in, const std::string& name) {
@@ -266,7 +277,7 @@ std::string Interpreted(App& app, const std::string& line, std::istringstream& i
   app.Notices(app.interp().TakeNotices(0));
   app.WatchSession();
   static const std::set<std::string> view_commands = {"load", "allow", "view", "tf", "mode", "shading", "sampler", "cutaway",
-                                                      "iso",  "slice", "opacity", "windowlevel"};
+                                                      "iso",  "slice", "opacity", "windowlevel", "time"};
   std::string shown = name;
   if (cmd == "allow") in >> shown;  // allow volume NAME
   if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !shown.empty()) {
@@ -296,6 +307,8 @@ const std::vector<GuiCommand>& GuiCommands() {
       {"window", "window collab|controls|render|help", GuiWindow},
       {"panel", "panel NAME", GuiPanel},
       {"slider", "slider x0|y0|z0|x1|y1|z1|slice|iso|plane|tilt1|tilt2|window|level VALUE", GuiSlider},
+      {"timeslider", "timeslider STEP", GuiTimeSlider},
+      {"play", "play on|off|N", GuiPlay},
       {"directory", "directory [wait USER|invite USER]", GuiDirectory},
       {"collab", "collab create|join|request [HOST:PORT [CODE]] | collab permit USER PERMS | collab default PERMS", GuiCollab},
       {"answer", "answer yes|no", GuiAnswer},

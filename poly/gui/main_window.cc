@@ -17,6 +17,7 @@
 #include "poly/gui/controls.h"
 #include "poly/gui/render_options.h"
 #include "poly/gui/tf_editor.h"
+#include "poly/gui/time_bar.h"
 #include "renderd/client.h"
 #include "volume/view_spec.h"
 
@@ -193,6 +194,7 @@ void MainWindow::Redraw(bool preview) {
   shown_ = std::move(c.value());
   scale_ = f;
   Present();
+  app_.time().Update();  // the step shown, of how many
 }
 
 // ---- The command field ---------------------------------------------------------------------------
@@ -755,8 +757,9 @@ void MainWindow::BuildMenus(Widget bar) {
   XtVaSetValues(bar, XmNmenuHelpWidget, help, nullptr);
 }
 
-// Bottom up: the status line, the command field, the progress bar and the TF editor keep their
-// heights, and the view panel takes what the window has left (it follows when it is resized).
+// Bottom up: the status line, the command field, the progress bar, the TF editor and the time bar
+// keep their heights, and the view panel takes what the window has left (it follows when it is
+// resized).
 void MainWindow::BuildForm(Widget form) {
   status_ = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
                                     XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM,
@@ -775,10 +778,11 @@ void MainWindow::BuildForm(Widget form) {
                                            XmATTACH_FORM, nullptr);
   XtAddCallback(progress_area_, XmNexposeCallback, ProgressExpose, this);
   Widget tf_area = app_.tf().Create(form, progress_area_);
+  Widget time_bar = app_.time().Create(form, tf_area);
   panel_ = XtVaCreateManagedWidget("panel", xmDrawingAreaWidgetClass, form, XmNwidth, kPanel, XmNheight, kPanel,
                                    XmNresizePolicy, XmNONE, XmNtopAttachment, XmATTACH_FORM, XmNleftAttachment,
                                    XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM, XmNbottomAttachment,
-                                   XmATTACH_WIDGET, XmNbottomWidget, tf_area, nullptr);
+                                   XmATTACH_WIDGET, XmNbottomWidget, time_bar, nullptr);
   XtAddCallback(panel_, XmNresizeCallback, PanelResized, this);
   XtAddCallback(panel_, XmNexposeCallback, OnExpose, this);
   XtAddCallback(panel_, XmNinputCallback, OnInput, this);
