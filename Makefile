@@ -27,7 +27,7 @@ WERROR   := $(if $(filter true,$(CI)),-Werror,)
 # (render servers on different machines must agree with the client to the bit).
 override CXXFLAGS += -std=c++20 $(OPT) -Wall -Wextra $(WERROR) -ffp-contract=off -pthread \
   -I. -I/usr/include/tirpc -I/usr/include/nifti -I/usr/include/gdcm-3.0 -MMD -MP
-LDLIBS   := -ltirpc -lzstd -lssl -lcrypto -lpng -lexpat -lz -lnifti2 -lznz -lgdcmMSFF -lgdcmDSED -lgdcmDICT -lgdcmIOD -lgdcmCommon \
+LDLIBS   := -ltirpc -lzstd -lssl -lcrypto -lpng -lexpat -llz4 -lz -lnifti2 -lznz -lgdcmMSFF -lgdcmDSED -lgdcmDICT -lgdcmIOD -lgdcmCommon \
   -lboost_serialization -lXm -lXt -lXext -lX11 -pthread
 
 LIB_DIRS := base volume xs xdr renderd kernel session poly poly/gui tools
@@ -139,7 +139,7 @@ $(BUILD)/fuzz/frame_fuzz: fuzz/frame_fuzz.cc $(call fuzz_objs,frame_fuzz)
 $(BUILD)/fuzz/renderd_fuzz: fuzz/renderd_fuzz.cc $(call fuzz_objs,renderd_fuzz)
 $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGETS)):
 	@mkdir -p $(dir $@)
-	clang++ $(FUZZ_FLAGS) -o $@ $^ -ltirpc -lzstd -lcrypto -lnifti2 -lznz -lexpat -lz -lgdcmMSFF -lgdcmDSED -lgdcmDICT \
+	clang++ $(FUZZ_FLAGS) -o $@ $^ -ltirpc -lzstd -lcrypto -lnifti2 -lznz -lexpat -llz4 -lz -lgdcmMSFF -lgdcmDSED -lgdcmDICT \
 	  -lgdcmIOD -lgdcmCommon -pthread
 fuzz: deps $(addprefix $(BUILD)/fuzz/,$(FUZZ_TARGET))
 	@for t in $(FUZZ_TARGET); do \

@@ -15,7 +15,7 @@ packages=(
   libosmesa6-dev                            # off-screen GL
   catch2                                    # tests (v2)
   libpng-dev zlib1g-dev                     # images, gzip
-  libexpat1-dev                             # VTK XML image data (.vti)
+  libexpat1-dev liblz4-dev                  # VTK XML image data (.vti), its LZ4 compression
   libnifti2-dev libniftiio-dev              # NIfTI-1/2 (nifti2_io.h is in libniftiio-dev)
   libgdcm-dev                               # DICOM series
   libzstd-dev libssl-dev                    # codec, HMAC

@@ -3,6 +3,7 @@
 // Every file is written by the test itself into a TempDir, except the real scans in ../shared/data.
 #include <nifti1.h>
 #include <nifti2.h>
+#include <lz4.h>
 #include <zlib.h>
 
 #include <algorithm>
@@ -986,6 +987,26 @@ TEST_CASE("VTK XML image data (.vti) read in every data mode ParaView writes", "
                           "<DataArray type=\"Float32\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n",
                           head + blocks));
   }
+  SECTION("appended raw, LZ4 in blocks of 16 bytes, UInt32 headers (ParaView's LZ4 compressor)") {
+    std::string blocks, sizes;
+    for (size_t at = 0; at < fb.size(); at += 16) {
+      const std::string part = fb.substr(at, 16);
+      std::string c(static_cast<size_t>(LZ4_compressBound(static_cast<int>(part.size()))), '\0');
+      const int n = LZ4_compress_default(part.data(), c.data(), static_cast<int>(part.size()), static_cast<int>(c.size()));
+      REQUIRE(n > 0);
+      c.resize(static_cast<size_t>(n));
+      blocks += c;
+      sizes += Le<uint32_t>(static_cast<uint32_t>(n));
+    }
+    const std::string head = Le<uint32_t>(3) + Le<uint32_t>(16) + Le<uint32_t>(0) + sizes;  // 3 full blocks
+    check("lz4.vti", Vti("header_type=\"UInt32\" compressor=\"vtkLZ4DataCompressor\"",
+                         "<DataArray type=\"Float32\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n", head + blocks));
+    FailsToRead(dir, "badlz4.vti",
+                Vti("header_type=\"UInt32\" compressor=\"vtkLZ4DataCompressor\"",
+                    "<DataArray type=\"Float32\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n",
+                    Le<uint32_t>(1) + Le<uint32_t>(48) + Le<uint32_t>(48) + Le<uint32_t>(10) + "0123456789"),
+                "does not inflate");
+  }
   SECTION("appended base64, big-endian") {
     std::string be = fb;
     for (size_t i = 0; i < be.size(); i += 4) std::reverse(be.begin() + static_cast<std::ptrdiff_t>(i), be.begin() + static_cast<std::ptrdiff_t>(i + 4));
@@ -1008,7 +1029,7 @@ TEST_CASE("VTK XML image data (.vti) read in every data mode ParaView writes", "
     fails("badz.vti", Vti("header_type=\"UInt32\" compressor=\"vtkZLibDataCompressor\"", arr,
                           Le<uint32_t>(1) + Le<uint32_t>(48) + Le<uint32_t>(48) + Le<uint32_t>(10) + "0123456789"),
           "does not inflate");
-    fails("lz4.vti", Vti("compressor=\"vtkLZ4DataCompressor\"", arr, "x"), "compressed with vtkLZ4DataCompressor");
+    fails("lzma.vti", Vti("compressor=\"vtkLZMADataCompressor\"", arr, "x"), "compressed with vtkLZMADataCompressor");
     fails("xml.vti", "<VTKFile type=\"ImageData\"><ImageData>", "not well-formed XML");
     fails("poly.vti", "<VTKFile type=\"PolyData\"></VTKFile>", "only ImageData (.vti) is read");
     fails("few.vti", Vti("", "<DataArray type=\"Float32\" Name=\"density\" format=\"ascii\">1 2 3</DataArray>\n"),

@@ -1,11 +1,12 @@
 // VTK XML ImageData (.vti): ParaView's and VTK's own image files (vtkXMLImageDataWriter). The
 // XML is parsed with expat up to the raw appended data (which is not XML); the arrays' data may
-// be ascii, base64 ("binary") or appended (raw or base64), each optionally zlib-compressed in
+// be ascii, base64 ("binary") or appended (raw or base64), each optionally zlib- or LZ4-compressed in
 // VTK's blocks, with UInt32 or UInt64 headers, in either byte order. The volume is the point data
 // array named with ReadOptions::array, else the one the PointData's Scalars attribute names, else
 // the first one-component array; a note names the others. One piece covering the whole extent.
 // Every size a header or attribute gives is checked against the bytes there before allocating.
 #include <expat.h>
+#include <lz4.h>
 #include <zlib.h>
 
 #include <algorithm>
@@ -177,9 +178,9 @@ Result<Volume> ReadVti(const std::string& path, const std::string& want_array) {
   const bool big = p.file["byte_order"] == "BigEndian";
   const int header = p.file["header_type"] == "UInt64" ? 8 : 4;
   const std::string compressor = p.file["compressor"];
-  if (!compressor.empty() && compressor != "vtkZLibDataCompressor") {
-    return Unsupported(path + ": compressed with " + compressor + "; re-save it uncompressed or with zlib (ParaView: "
-                       "Data Mode binary, Compressor Type zlib)");
+  if (!compressor.empty() && compressor != "vtkZLibDataCompressor" && compressor != "vtkLZ4DataCompressor") {
+    return Unsupported(path + ": compressed with " + compressor + "; re-save it uncompressed, with zlib or with LZ4 "
+                       "(ParaView: Data Mode binary, Compressor Type zlib or LZ4)");
   }
   const std::vector<double> ext = Numbers(p.image.count("WholeExtent") ? p.image["WholeExtent"] : p.piece["Extent"]);
   if (ext.size() != 6) return Corrupt(path + ": ImageData needs a WholeExtent of six numbers");
@@ -334,7 +335,9 @@ Result<Volume> ReadVti(const std::string& path, const std::string& want_array) {
     for (uint64_t k = 0; k < blocks; ++k) compressed += Header(sizes.data() + k * static_cast<uint64_t>(header), header, big);
     std::vector<uint8_t> comp;
     if (!take(compressed, &comp)) return truncated("compressed data");
-    if (compressed * 1032 < raw_bytes) {  // (zlib inflates at most about 1032 to 1)
+    const bool lz4 = compressor == "vtkLZ4DataCompressor";
+    // zlib inflates at most about 1032 to 1, LZ4 about 255 to 1.
+    if (compressed * (lz4 ? 256 : 1032) < raw_bytes) {
       return Corrupt(what + ": " + std::to_string(compressed) + " compressed bytes cannot inflate to " +
                      std::to_string(raw_bytes) + "; the file is damaged");
     }
@@ -347,8 +350,16 @@ Result<Volume> ReadVti(const std::string& path, const std::string& want_array) {
     for (uint64_t k = 0; k < blocks; ++k) {
       const uint64_t csize = Header(sizes.data() + k * static_cast<uint64_t>(header), header, big);
       const uint64_t usize = k + 1 == blocks && last ? last : block;
-      uLongf out_len = static_cast<uLongf>(usize);
-      if (uncompress(data.data() + at, &out_len, comp.data() + from, static_cast<uLong>(csize)) != Z_OK || out_len != usize) {
+      bool ok = false;
+      if (lz4) {
+        ok = csize <= INT32_MAX && usize <= INT32_MAX &&
+             LZ4_decompress_safe(reinterpret_cast<const char*>(comp.data() + from), reinterpret_cast<char*>(data.data() + at),
+                                 static_cast<int>(csize), static_cast<int>(usize)) == static_cast<int>(usize);
+      } else {
+        uLongf out_len = static_cast<uLongf>(usize);
+        ok = uncompress(data.data() + at, &out_len, comp.data() + from, static_cast<uLong>(csize)) == Z_OK && out_len == usize;
+      }
+      if (!ok) {
         return Corrupt(what + ": its compressed block " + std::to_string(k) + " does not inflate to " +
                        std::to_string(usize) + " bytes; the file is damaged");
       }
