@@ -1595,5 +1595,79 @@ TEST_CASE("ReadVolume loads the real InVesalius cranium scan right", "[io][data]
   CHECK(hi == 2986);
 }
 
+TEST_CASE("The real CThead scan read back from each format the new readers take: pairs, .vtk, .vti, 4D", "[io][data]") {
+  const std::string data = test::SharedDataDir();
+  if (data.empty()) {
+    test::Skip("../shared/data not found: skipping real-scan checks");
+    return;
+  }
+  auto read = ReadVolume(data + "/CThead.nhdr");
+  REQUIRE(read.ok());
+  const Volume& ct = read.value();
+  const std::string voxels(reinterpret_cast<const char*>(ct.data.data()), ct.data.size());  // i16, host order
+  TempDir dir;
+  auto same = [&](const std::string& path, const ReadOptions& o = {}) {
+    INFO(path);
+    auto v = ReadVolume(path, o);
+    INFO(v.status().message());
+    REQUIRE(v.ok());
+    CHECK(v->dims == ct.dims);
+    CHECK(v->type == ScalarType::kI16);
+    CHECK(v->spacing == ct.spacing);
+    CHECK(v->data == ct.data);
+    return v;
+  };
+  // An ANALYZE-style pair: NIfTI-1 'ni1' header, the voxels in the .img.
+  nifti_1_header h = Nifti1({3, 256, 256, 113}, DT_INT16, 16, ct.spacing);
+  std::memcpy(h.magic, "ni1\0", 4);
+  h.vox_offset = 0;
+  WriteFile(dir.file("ct.hdr"), std::string(reinterpret_cast<const char*>(&h), sizeof h));
+  WriteFile(dir.file("ct.img"), voxels);
+  same(dir.file("ct.hdr"));
+  // Legacy VTK, BINARY (big-endian, as VTK writes it).
+  std::string be = voxels;
+  for (size_t i = 0; i < be.size(); i += 2) std::swap(be[i], be[i + 1]);
+  WriteFile(dir.file("ct.vtk"), "# vtk DataFile Version 3.0\nCThead\nBINARY\nDATASET STRUCTURED_POINTS\nDIMENSIONS 256 256 113\n"
+                                "SPACING 1 1 2\nORIGIN 0 0 0\nPOINT_DATA 7405568\nSCALARS density short 1\n"
+                                "LOOKUP_TABLE default\n" + be + "\n");
+  same(dir.file("ct.vtk"));
+  // XML image data, appended raw and zlib-compressed in VTK's 32 KiB blocks, UInt64 headers.
+  std::string blocks, sizes;
+  const size_t kBlock = 32768;
+  for (size_t at = 0; at < voxels.size(); at += kBlock) {
+    const std::string part = voxels.substr(at, kBlock);
+    uLongf n = compressBound(part.size());
+    std::string c(n, '\0');
+    REQUIRE(compress2(reinterpret_cast<Bytef*>(c.data()), &n, reinterpret_cast<const Bytef*>(part.data()), part.size(), 6) == Z_OK);
+    c.resize(n);
+    blocks += c;
+    sizes += Le<uint64_t>(n);
+  }
+  const uint64_t count = (voxels.size() + kBlock - 1) / kBlock, last = voxels.size() % kBlock;
+  WriteFile(dir.file("ct.vti"),
+            "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"1.0\" byte_order=\"LittleEndian\" "
+            "header_type=\"UInt64\" compressor=\"vtkZLibDataCompressor\">\n<ImageData WholeExtent=\"0 255 0 255 0 112\" "
+            "Origin=\"0 0 0\" Spacing=\"1 1 2\">\n<Piece Extent=\"0 255 0 255 0 112\">\n<PointData Scalars=\"density\">\n"
+            "<DataArray type=\"Int16\" Name=\"density\" format=\"appended\" offset=\"0\"/>\n</PointData>\n</Piece>\n"
+            "</ImageData>\n<AppendedData encoding=\"raw\">\n_" +
+                Le<uint64_t>(count) + Le<uint64_t>(kBlock) + Le<uint64_t>(last) + sizes + blocks +
+                "\n</AppendedData>\n</VTKFile>\n");
+  same(dir.file("ct.vti"));
+  // A 4D NRRD of three steps: the scan, the scan with the top half zeroed, the scan again.
+  std::string half = voxels;
+  std::fill(half.begin(), half.begin() + static_cast<std::ptrdiff_t>(half.size() / 2), '\0');
+  WriteFile(dir.file("ct4.nrrd"), "NRRD0004\ntype: int16\ndimension: 4\nsizes: 256 256 113 3\nspacings: 1 1 2 nan\n"
+                                  "kinds: domain domain domain time\nendian: little\nencoding: raw\n\n" + voxels + half + voxels);
+  ReadOptions o;
+  o.time = 2;
+  auto step2 = same(dir.file("ct4.nrrd"), o);
+  CHECK(step2->time_steps == 3);
+  o.time = 1;
+  auto step1 = ReadVolume(dir.file("ct4.nrrd"), o);
+  REQUIRE(step1.ok());
+  CHECK(step1->value(0, 0, 112) == ct.value(0, 0, 112));
+  CHECK(step1->value(128, 128, 20) == 0);
+}
+
 }  // namespace
 }  // namespace shastra
