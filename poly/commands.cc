@@ -81,6 +81,9 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "set a camera attribute of NAME's view", &Interpreter::View},
       {{"view"}, "view NAME pan X,Y",
        "move NAME's camera X mm right and Y mm up in its image (view NAME reset: back)", &Interpreter::View},
+      {{"view"}, "view NAME from anterior|posterior|left|right|superior|inferior",
+       "look at the patient from that side, superior up (the camera's turns start again from there)",
+       &Interpreter::View},
       {{"view"}, "view NAME reset",
        "the default camera again", &Interpreter::View},
       {{"view"}, "view NAME of VOLUME",
@@ -90,6 +93,9 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
       {{"time"}, "time NAME [T|next|previous]",
        "the time step a 4D volume shows (NAME: the volume or a view of it; shared, or your own after: private "
        "NAME time); without T: which step it is, of how many", &Interpreter::Time},
+      {{"orient"}, "orient NAME [CODE|file]",
+       "the patient direction of the volume's voxel axes (e.g. LPS, RAS, LPI), shared; file: as the file says; "
+       "without CODE: which it is", &Interpreter::Orient},
       {{"opacity"}, "opacity NAME V:A;V:A;... | opacity NAME preset",
        "an edited opacity curve over the preset's colours, or the preset's again", &Interpreter::Opacity},
       {{"mode"}, "mode NAME volume|iso|slice",
@@ -559,7 +565,15 @@ Result<std::string> Interpreter::Unload(const Words& w) {
 
 Result<std::string> Interpreter::View(const Words& w) {
   if (w.size() == 3 && w[2] == "reset") {
-    for (const char* a : {"azimuth", "elevation", "roll", "zoom", "fov", "pan"}) SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], a, ""));
+    for (const char* a : {"azimuth", "elevation", "roll", "zoom", "fov", "pan", "from"}) SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], a, ""));
+    return std::string();
+  }
+  if (w.size() == 4 && w[2] == "from") {
+    // A named view: the camera looks from that side, its turns (azimuth, elevation, roll) undone.
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "from", w[3]));
+    for (const char* a : {"azimuth", "elevation", "roll"}) {
+      if (!engine_->Value("view/" + w[1], a).empty()) SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], a, ""));
+    }
     return std::string();
   }
   if (w.size() == 4 && w[2] == "of") {
@@ -634,6 +648,31 @@ Result<std::string> Interpreter::Time(const Words& w) {
   }
   SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "time", std::to_string(t)));
   return steps > 0 ? say(t, steps) : "volume " + name + " at time step " + std::to_string(t);
+}
+
+Result<std::string> Interpreter::Orient(const Words& w) {
+  if (w.size() != 2 && w.size() != 3) return InvalidArgument("usage: orient NAME [CODE|file]");
+  SHASTRA_RETURN_IF_ERROR(NameOk(w[1]));
+  const std::string name = VolumeNamed(w[1]);
+  if (name.empty()) return NotFound("no volume or view " + Quote(w[1], 64) + "; load it with: load " + w[1] + " PATH");
+  if (w.size() == 3) {
+    if (w[2] == "file") {
+      SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "orient", ""));
+    } else {
+      auto axes = ParseOrientation(w[2]);
+      if (!axes.ok()) return InvalidArgument("orient: " + axes.status().message().substr(std::string("--orient ").size()));
+      SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "orient", OrientationCode(axes.value())));
+      // (In a session the change is applied when the manager has ordered it: say what was set.)
+      return "volume " + name + " is " + OrientationCode(axes.value()) + ", " + SlicePlane(axes.value()) +
+             " (set in the session)";
+    }
+  }
+  auto v = engine_->OpenVolume(name);
+  if (!v.ok()) return v.status();
+  const Axes axes = engine_->AxesOf(name, *v.value());
+  const bool set = w.size() == 2 && !engine_->Value("volume/" + name, "orient").empty();
+  return "volume " + name + " is " + OrientationCode(axes) + ", " + SlicePlane(axes) +
+         (set ? " (set in the session)" : v.value()->oriented ? " (from the file)" : " (assumed: the file does not say)");
 }
 
 Result<std::string> Interpreter::RenderOn(const Words& w) {

@@ -210,6 +210,11 @@ int64_t Engine::TimeOf(const std::string& name) const {
   return t.empty() ? 0 : std::stoll(t);  // (CheckAction let only digits in)
 }
 
+Axes Engine::AxesOf(const std::string& name, const Volume& volume) const {
+  auto set = ParseOrientation(Value("volume/" + name, "orient"));
+  return set.ok() ? set.value() : volume.axes;
+}
+
 int64_t Engine::StepsOf(const std::string& name) const {
   auto it = loaded_.find(name);
   return it == loaded_.end() ? 0 : it->second.steps;
@@ -277,6 +282,7 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   s.width = width, s.height = height;
   ViewContext ctx;
   ctx.dims = vol.value()->dims, ctx.spacing = vol.value()->spacing;
+  ctx.axes = AxesOf(Value(view, "volume", name), *vol.value());
   SHASTRA_RETURN_IF_ERROR(RangeOf(name, &ctx.tf.data_min, &ctx.tf.data_max));
   for (const ViewAttribute& a : ViewAttributes()) {
     if (a.name) SHASTRA_RETURN_IF_ERROR(ApplyViewValue(a, Value(view, a.name, a.fallback), ctx, &s));
@@ -286,6 +292,13 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
 }
 
 Result<RenderedImage> Engine::Render(const std::string& name, int width, int height, int threads) {
+  auto img = RenderAsCast(name, width, height, threads);
+  if (img.ok() && mirrored_) MirrorImage(&img.value());  // a left-handed grid: the patient as seen
+  return img;
+}
+
+Result<RenderedImage> Engine::RenderAsCast(const std::string& name, int width, int height, int threads) {
+  mirrored_ = false;
   const std::string view = "view/" + name;
   const std::string mode = Value(view, "mode", ViewDefault("mode"));
   auto vol = VolumeOf(name);
@@ -304,6 +317,8 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
     spec.width = width, spec.height = height;
     auto slice = ExtractSlice(*vol.value(), spec);
     if (!slice.ok()) return slice.status();
+    // Radiological: the patient's right on the image's left.
+    ToReadingConvention(*vol.value(), AxesOf(Value(view, "volume", name), *vol.value()), false, &slice.value());
     // Window/level when the view has them, else the slice's 1st..99th percentile.
     Window win = PercentileWindow(slice.value());
     double wv = 0, lv = 0;
@@ -317,6 +332,7 @@ Result<RenderedImage> Engine::Render(const std::string& name, int width, int hei
   }
   auto s = ViewSettings(name, width, height);
   if (!s.ok()) return s.status();
+  mirrored_ = s->camera.mirrored;
   if (mode == "iso") {
     // The marching-cubes mesh, drawn through XS's OSMesa backend with the ray caster's camera.
     const Volume& v = *vol.value();
@@ -481,6 +497,7 @@ Result<std::vector<RenderedImage>> Engine::RenderViews(const std::vector<std::st
       last_renderer_ = std::move(renderer.value());
     }
     for (size_t k = 0; k < group.size(); ++k) {
+      if (settings[i]->camera.mirrored) MirrorImage(&imgs[k]);  // a left-handed grid: the patient as seen
       out[group[k]] = std::move(imgs[k]);
       done[group[k]] = 1;
     }

@@ -88,6 +88,8 @@ class Engine {
     return "to open it: allow volume " + name + " (or start poly with --data-root DIR)";
   }
 
+  // A view of a volume whose voxel grid is left-handed in patient space is flipped left to right
+  // after casting (Camera::mirrored), so that the patient is shown as seen.
   Result<RenderedImage> Render(const std::string& name, int width, int height, int threads);
   // Several views at once, image i of names[i] as Render gives it. Volume-mode views of one
   // volume whose settings differ only in their cutaways are cast in one pass, locally
@@ -122,6 +124,9 @@ class Engine {
   // The time step volume NAME shows (its `time` attribute, private or shared; 0 when unset) and,
   // once it has been read, how many steps its file holds (0 before).
   int64_t TimeOf(const std::string& name) const;
+  // The patient directions of volume NAME's voxel axes (`volume`, as read): its `orient`
+  // attribute (private or shared) when set, else the file's (or the LPS assumption).
+  Axes AxesOf(const std::string& name, const Volume& volume) const;
   int64_t StepsOf(const std::string& name) const;
   const std::vector<std::string>& servers() const { return servers_; }
   const std::vector<Rect>& last_cells() const { return last_cells_; }
@@ -130,6 +135,8 @@ class Engine {
   Status Check(const Action& a) const { return session::CheckAction(a); }
 
  private:
+  Result<RenderedImage> RenderAsCast(const std::string& name, int width, int height, int threads);
+  bool mirrored_ = false;  // the last RenderAsCast's camera was mirrored
   std::string progress_detail_;
   std::vector<std::string> servers_;
   std::string secret_;

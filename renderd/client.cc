@@ -692,11 +692,15 @@ Status Coordinator::Impl::UseMapped(std::shared_ptr<const MappedVolume> mapped) 
   return Status::Ok();
 }
 
-Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSettings& settings, const ViewCuts* views,
+Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSettings& framed, const ViewCuts* views,
                                                                   DistributedStats* stats, SharedSamples* shared,
                                                                   const Progress& progress) {
   Impl& im = *this;
   const Volume& volume = *im.volume;
+  // A named anatomical view travels as the explicit camera it is (servers know no orientation);
+  // the local renderer resolves it the same way, so the images agree to the bit.
+  RenderSettings settings = framed;
+  settings.camera = ResolveFrame(framed.camera, volume.dims, volume.spacing);
   SHASTRA_RETURN_IF_ERROR(ValidateSettings(settings));
   if (options.servers.empty()) return InvalidArgument("--servers: no render server given");
   if (im.wake_fd < 0) return IoError(std::string("eventfd: ") + std::strerror(errno));

@@ -20,6 +20,7 @@
 #include <gdcmWriter.h>
 
 #include "tests/test_util.h"
+#include "volume/extract.h"
 #include "volume/volume.h"
 
 namespace shastra {
@@ -164,6 +165,10 @@ TEST_CASE("DicomSeries orders slices by position", "[dicom]") {
   CHECK(v->origin[0] == Approx(-10));
   CHECK(v->origin[1] == Approx(20));
   CHECK(v->origin[2] == Approx(5));
+  // The patient orientation: rows toward the left, columns toward posterior, slices upward.
+  CHECK(v->oriented);
+  CHECK(OrientationCode(v->axes) == "LPS");
+  CHECK(SlicePlane(v->axes) == "axial");
 }
 
 TEST_CASE("DicomSeries sorts along the normal of a coronal orientation", "[dicom]") {
@@ -181,6 +186,12 @@ TEST_CASE("DicomSeries sorts along the normal of a coronal orientation", "[dicom
   CheckPattern(v.value(), 4);
   CHECK(v->spacing[2] == Approx(1.25));
   CHECK(v->origin[1] == Approx(-30));
+  // x toward the left, y (the columns) toward inferior, z (the slices) toward posterior.
+  CHECK(v->oriented);
+  CHECK(OrientationCode(v->axes) == "LIP");
+  CHECK(SlicePlane(v->axes) == "coronal");
+  CHECK(SectionAxis(v->axes, "coronal") == 2);
+  CHECK(SectionAxis(v->axes, "axial") == 1);
 }
 
 TEST_CASE("DicomSeries orders by InstanceNumber without ImagePositionPatient", "[dicom]") {
@@ -198,6 +209,7 @@ TEST_CASE("DicomSeries orders by InstanceNumber without ImagePositionPatient", "
   CheckPattern(v.value(), 3);
   CHECK(v->spacing[2] == Approx(3.5));  // SpacingBetweenSlices, as there are no positions
   CHECK(v->origin == Vec3d{0, 0, 0});
+  CHECK_FALSE(v->oriented);  // no positions: which way the slices run is not known
 }
 
 TEST_CASE("DicomSeries applies rescale slope and intercept as i16 Hounsfield units", "[dicom]") {

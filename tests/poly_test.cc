@@ -113,6 +113,38 @@ TEST_CASE("time NAME T shows a 4D volume's time step; next and previous wrap rou
   CHECK_FALSE(engine.Apply(a).ok());  // not a step: refused where every action is checked
 }
 
+TEST_CASE("view NAME from SIDE and orient NAME CODE show the patient as shastra render --view and --orient do",
+          "[poly][orient]") {
+  TempDir dir;
+  const std::string path = PhantomFile(dir);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load head " + path)));
+  CHECK(in.Execute("orient head") == "ok volume head is LPS, axial (assumed: the file does not say)");
+  CHECK(in.Execute("orient head lpi") == "ok volume head is LPI, axial (set in the session)");
+  CHECK(in.Execute("orient head") == "ok volume head is LPI, axial (set in the session)");
+  CHECK(in.Execute("view head azimuth 40") == "ok");
+  CHECK(in.Execute("view head from left") == "ok");  // the turns start again from the named side
+  CHECK_THAT(in.Execute("show head"), Catch::Contains("from=left") && !Catch::Contains("azimuth"));
+  CHECK(in.Execute("view head elevation 15") == "ok");
+  REQUIRE(Ok(in.Execute("render head " + dir.file("poly.png") + " 64x48")));
+  REQUIRE(test::RunShastra({"render", path, "--orient", "LPI", "--view", "left", "--elevation", "15", "--size", "64x48",
+                            "-o", dir.file("cli.png")}).exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("poly.png")) == test::ReadFileBytes(dir.file("cli.png")));
+  // Slices in the reading convention, as shastra slice gives them.
+  CHECK(Ok(in.Execute("mode head slice")));
+  CHECK(Ok(in.Execute("slice head y 20")));
+  auto slice = engine.Render("head", 64, 64, 1);
+  REQUIRE(slice.ok());
+  CHECK(Ok(in.Execute("orient head file")));
+  CHECK(in.Execute("orient head") == "ok volume head is LPS, axial (assumed: the file does not say)");
+  auto plain = engine.Render("head", 64, 64, 1);
+  REQUIRE(plain.ok());
+  CHECK(slice->rgba != plain->rgba);  // LPI's coronal slice is LPS's upside down
+  CHECK_THAT(in.Execute("orient head LLS"), Catch::StartsWith("error") && Catch::Contains("same direction"));
+  CHECK_THAT(in.Execute("view head from front"), Catch::StartsWith("error") && Catch::Contains("anterior, posterior"));
+}
+
 TEST_CASE("render NAME,NAME OUT,OUT renders views differing in cutaways in one pass, each as alone", "[poly][views]") {
   TempDir dir;
   const std::string path = PhantomFile(dir);

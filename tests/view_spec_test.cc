@@ -105,6 +105,7 @@ TEST_CASE("ViewSpec checks good and bad values of every attribute", "[view]") {
       {"roll", {"5", "", "roll: '' is not a number"}},
       {"zoom", {"1000", "1001", "zoom: must be in (0, 1000]"}},
       {"fov", {"169", "0", "fov: must be in (0, 170) degrees"}},
+      {"from", {"superior", "front", "from: 'front' is not anterior, posterior, left, right, superior or inferior"}},
       {"step", {"0.01", "16.5", "step: must be 0.01..16 voxels"}},
       {"sampler", {"nearest", "cubic", "sampler: 'cubic' is not nearest or trilinear"}},
       {"shading", {"zbuffer", "phong", "shading: 'phong' is not none, zbuffer or gradient"}},

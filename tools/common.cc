@@ -12,7 +12,10 @@ const std::vector<FlagSpec>& VolumeFlags() {
       {"spacing", "SX,SY,SZ", "voxel spacing, overriding the file's (e.g. 0.5,0.5,2)"},
       {"no-resample", nullptr, "DICOM: refuse unevenly spaced slices and leave a gantry tilt uncorrected"},
       {"array", "NAME", "VTK .vti: the point data array to read (default: its Scalars, else the first)"},
-      {"time", "T", "a file of several time steps (NIfTI dim[4]): the one to read (default 0, the first)"},
+      {"time", "T", "a file of several time steps (4D NIfTI, NRRD, MetaImage, a DICOM time series): the one to read "
+                    "(default 0, the first)"},
+      {"orient", "CODE", "the patient direction each voxel axis points toward, e.g. LPS, RAS, LPI (default: the "
+                         "file's, else LPS)"},
   };
   return kFlags;
 }
@@ -31,6 +34,11 @@ Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args) {
     auto t = args.Int("time", 0, 0, int64_t{1} << 24);
     if (!t.ok()) return t.status();
     options.time = t.value();
+  }
+  if (args.has("orient")) {
+    auto axes = ParseOrientation(args.get("orient"));
+    if (!axes.ok()) return axes.status();
+    options.orient = args.get("orient");
   }
   if (args.has("spacing")) {
     auto s = ParseSpacing(args.get("spacing"));

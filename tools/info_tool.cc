@@ -31,6 +31,11 @@ int RunInfo(int argc, char** argv) {
   std::printf("extent:    %g x %g x %g\n", v.spacing[0] * v.dims[0], v.spacing[1] * v.dims[1],
               v.spacing[2] * v.dims[2]);
   std::printf("origin:    %g %g %g\n", v.origin[0], v.origin[1], v.origin[2]);
+  // Where the patient is: the voxel axes' directions, from the file, --orient, or assumed.
+  const std::string plane = SlicePlane(v.axes);
+  std::printf("orientation: %s, %s%s (%s)\n", OrientationCode(v.axes).c_str(), plane.c_str(),
+              plane == "oblique" ? "" : " slices", args.has("orient") ? "--orient" : v.oriented ? "from the file"
+                                                                       : "assumed: the file does not say; --orient CODE sets it");
   if (v.time_steps > 1) {
     std::printf("time:      step %lld of %lld (0..%lld; --time T picks another)\n", static_cast<long long>(v.time_index),
                 static_cast<long long>(v.time_steps), static_cast<long long>(v.time_steps - 1));

@@ -40,8 +40,10 @@ const ToolSpec& Spec() {
             {"shading", "KIND", "none, zbuffer (the paper's depth-image normals) or gradient (default)"},
             {"termination", "T", "stop a ray when its transmittance falls below T (default 0.02)"},
             {"cutaway", "SPEC", "plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1 (voxel coordinates; box values may be N%)", true},
-            {"azimuth", "DEG", "turn the camera about the volume's z axis"},
-            {"elevation", "DEG", "raise the camera towards +z"},
+            {"view", "SIDE", "look at the patient from anterior (default), posterior, left, right, superior or "
+                             "inferior, superior up (by the file's orientation, or --orient)"},
+            {"azimuth", "DEG", "turn the camera about the patient's superior axis (the volume's z for LPS)"},
+            {"elevation", "DEG", "raise the camera towards superior"},
             {"roll", "DEG", "turn the image about the view direction"},
             {"zoom", "Z", "magnify (default 1: the whole volume fits)"},
             {"fov", "DEG", "vertical field of view for perspective (default 30)"},
@@ -95,8 +97,8 @@ Camera FrameCamera(const std::vector<double>& pan, const VoxelView& vol, Camera 
 }
 
 // `lo`..`hi`: the voxels' value range (what the transfer function's presets are placed by).
-Status Settings(const ParsedArgs& args, const VoxelView& vol, double lo, double hi, RenderSettings* s,
-                std::string* tf_note) {
+Status Settings(const ParsedArgs& args, const VoxelView& vol, const Axes& axes, double lo, double hi,
+                RenderSettings* s, std::string* tf_note) {
   auto size = ParseSize("--size", args.get("size", "512x512"), 2);
   if (!size.ok()) return size.status();
   s->width = static_cast<int>(size.value()[0]);
@@ -105,6 +107,7 @@ Status Settings(const ParsedArgs& args, const VoxelView& vol, double lo, double 
   // value in turn, or the default; --pan moves each frame's camera (FrameCamera).
   ViewContext ctx;
   ctx.dims = vol.dims, ctx.spacing = vol.spacing;
+  ctx.axes = axes;
   ctx.tf.data_min = lo, ctx.tf.data_max = hi;
   if (args.has("hu-offset")) {
     auto o = args.Double("hu-offset", 0);
@@ -274,6 +277,7 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
     auto img = mapped ? coordinator.Render(mapped, settings, &ds) : coordinator.Render(volume, settings, &ds);
     times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     if (!img.ok()) return Fail("render", img.status());
+    if (settings.camera.mirrored) MirrorImage(&img.value());  // a left-handed grid: the patient as seen
     mbytes.push_back(ds.bytes_sent / 1e6);
     total.bytes_sent += ds.bytes_sent, total.raw_bytes += ds.raw_bytes, total.requeued += ds.requeued;
     total.resent += ds.resent;
@@ -395,6 +399,7 @@ int RenderLocal(const ParsedArgs& args, Volume first, RenderSettings settings, c
       };
     }
     RenderedImage img = renderer.value()->Render(whole, threads, progress);
+    if (settings.camera.mirrored) MirrorImage(&img);  // a left-handed grid: the patient as seen
     times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     total.Add(img.stats);
     const std::string out = FramePath(args.get("output"), f);
@@ -491,7 +496,7 @@ int RunRender(int argc, char** argv) {
   double lo = 0, hi = 0;
   if (mapped) mapped->Range(&lo, &hi, HardwareThreads());  // a pass that leaves no page of it resident
   else ComputeRange(view, &lo, &hi, HardwareThreads());
-  Status st = Settings(args, view, lo, hi, &settings, &tf_note);
+  Status st = Settings(args, view, mapped ? mapped->geometry().axes : vol->axes, lo, hi, &settings, &tf_note);
   if (!st.ok()) return Fail("render", st);
   // Applied per frame (FrameCamera), after --rotate has turned the orbit.
   std::vector<double> pan;

@@ -17,7 +17,11 @@ int RunSlice(int argc, char** argv) {
                    VolumeFlags(), 1, 1, "output"};
   spec.flags.push_back({"output", "OUT.png", "the PNG file to write (required)"});
   spec.flags.push_back({"axis", "x|y|z", "the axis the slice is perpendicular to (default z)"});
+  spec.flags.push_back({"section", "axial|coronal|sagittal", "the slice across the patient's axis nearest that "
+                                                                "plane (by the file's orientation or --orient), instead of --axis"});
   spec.flags.push_back({"index", "I", "which slice along --axis (default: the middle one)"});
+  spec.flags.push_back({"neurological", nullptr, "the patient's right on the image's right (default: radiological, "
+                                                 "on the left)"});
   spec.flags.push_back({"plane", "NX,NY,NZ,D", "an oblique plane instead of --axis/--index"});
   spec.flags.push_back({"window", "W", "width of the value window (default: the volume's range)"});
   spec.flags.push_back({"level", "L", "centre of the value window (default: the range's middle)"});
@@ -36,8 +40,13 @@ int RunSlice(int argc, char** argv) {
   else if (axis_name == "y") slice.axis = 1;
   else if (axis_name == "z") slice.axis = 2;
   else return UsageError("slice", "--axis: " + Quote(axis_name) + " is not x, y or z");
+  if (args.has("section") && args.has("axis")) return UsageError("slice", "give --section or --axis, not both");
+  const std::string section = args.get("section");
+  if (args.has("section") && section != "axial" && section != "coronal" && section != "sagittal") {
+    return UsageError("slice", "--section: " + Quote(section) + " is not axial, coronal or sagittal");
+  }
   if (args.has("plane")) {
-    if (args.has("axis") || args.has("index")) {
+    if (args.has("axis") || args.has("index") || args.has("section")) {
       return UsageError("slice", "--plane cuts an oblique plane; give it without --axis and --index");
     }
     auto p = ParseList("--plane", args.get("plane"), 4);
@@ -90,6 +99,10 @@ int RunSlice(int argc, char** argv) {
   auto vol = LoadVolume(args, path);
   if (!vol.ok()) return Fail("slice", vol.status());
   const Volume& v = vol.value();
+  if (args.has("section")) {
+    slice.axis = SectionAxis(v.axes, section);
+    axis_name = std::string(1, static_cast<char>('x' + slice.axis));
+  }
   if (!slice.oblique) {
     const int64_t count = v.dims[slice.axis];
     if (args.has("index") && (index < 0 || index >= count)) {
@@ -105,6 +118,8 @@ int RunSlice(int argc, char** argv) {
     if (s.code() == Code::kInvalidArgument && slice.oblique) return UsageError("slice", "--plane: " + s.message());
     return Fail("slice", s);
   }
+  // As scans are read: the patient's right on the image's left (or right, --neurological).
+  const std::string plane = ToReadingConvention(v, v.axes, args.has("neurological"), &image.value());
   const SliceImage& img = image.value();
 
   Window win;
@@ -123,8 +138,11 @@ int RunSlice(int argc, char** argv) {
   if (!written.ok()) return Fail("slice", written);
 
   std::string what = slice.oblique ? "oblique plane" : std::string(axis_name) + " slice " + std::to_string(slice.index);
-  std::printf("%s: %dx%d pixels of %g mm, %s, window %g level %g (%s), %s\n", output.c_str(), img.width,
-              img.height, img.pixel_mm, what.c_str(), win.width, win.level, how, ColormapName(colormap));
+  std::printf("%s: %dx%d pixels of %g mm, %s, window %g level %g (%s), %s; %s, %s\n", output.c_str(), img.width,
+              img.height, img.pixel_mm, what.c_str(), win.width, win.level, how, ColormapName(colormap),
+              (plane + (slice.oblique ? " (nearest)" : "")).c_str(),
+              args.has("neurological") ? "neurological (the patient's right on the right)"
+                                       : "radiological (the patient's right on the left)");
   return kExitOk;
 }
 

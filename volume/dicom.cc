@@ -1182,6 +1182,15 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample, int6
   std::vector<std::string> notes;
   int64_t steps = 1;
   std::string time_tag;
+  // The voxel axes' patient directions (LPS): the rows' and columns' cosines and the slice normal
+  // (the order of the sorted slices, or frames), when the images say where they lie.
+  Axes axes = kLpsAxes;
+  bool oriented = false;
+  auto orient = [&](const std::array<double, 6>& iop) {
+    const Vec3d row{iop[0], iop[1], iop[2]}, col{iop[3], iop[4], iop[5]};
+    axes = {row, col, Normalize(Cross(row, col))};
+    oriented = true;
+  };
   if (multi_frame) SHASTRA_RETURN_IF_ERROR(io::CheckTime(dir, 1, time));
   if (!multi_frame) {  // (a multi-frame file's geometry comes from GDCM, after decoding)
     SHASTRA_RETURN_IF_ERROR(SelectTimeStep(dir, &slices, time, &steps, &time_tag));
@@ -1209,6 +1218,7 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample, int6
       spacing[2] = first.thickness;
     }
     if (first.has_ipp) origin = first.ipp;
+    if (positions) orient(first.iop);
   }
 
   io::Elem elem;
@@ -1272,6 +1282,7 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample, int6
     // Frames that say where they lie (enhanced multi-frame): ordered along the normal and their
     // gaps checked as a series' slices are, with its tilt correction.
     planes = "frames";
+    orient(frame_iop);
     SHASTRA_RETURN_IF_ERROR(OrderFrames(dir, slices[0].name, frame_iop, frame_positions, resample, &out.value(), &keys,
                                         &uneven, &spacing[2], &notes));
     std::vector<Vec3d> positions_mm;  // (in the frames' new order)
@@ -1318,6 +1329,7 @@ Result<Volume> ReadDicomSeries(const std::string& directory, bool resample, int6
   }
   for (auto& n : notes) out->notes.push_back(dir + ": " + n);
   out->time_steps = steps, out->time_index = time;
+  out->axes = axes, out->oriented = oriented;
   return out;
 }
 

@@ -76,6 +76,18 @@ struct SliceImage {
 // the volume: the message gives the valid range of d), kTooLarge (a side above kMaxSliceSide).
 Result<SliceImage> ExtractSlice(const Volume& volume, const SliceSpec& spec);
 
+// How a reader of scans expects a cross section, by the plane it is nearest in the patient
+// (`axes`: the voxel axes' patient directions, volume/volume.h): radiological (the default) puts
+// the patient's right on the image's left; axial slices have anterior up, coronal and sagittal
+// slices superior up, sagittal ones anterior on the left. Neurological puts the patient's right
+// on the right (axial and coronal). The image is transposed and flipped into that layout (its
+// origin, du and dv with it, so pixel centres stay where they are). Returns the plane's name:
+// "axial", "coronal" or "sagittal" (nearest, for an oblique plane).
+std::string ToReadingConvention(const Volume& volume, const Axes& axes, bool neurological, SliceImage* image);
+// The voxel axis (0..2) whose slices are nearest the plane `section` ("axial", "coronal" or
+// "sagittal"), by `axes`; -1 for another word.
+int SectionAxis(const Axes& axes, std::string_view section);
+
 enum class Colormap { kGrey, kHot, kBone, kCool };
 // "grey" (also "gray"), "hot", "bone", "cool".
 bool ParseColormap(std::string_view text, Colormap* map);

@@ -58,6 +58,11 @@ Status LocateVoxels(const std::string& path, const ReadOptions& options, Volume*
                                    "mmap-able NRRD of it)");
   }
   if (options.has_spacing) geo.spacing = options.spacing;
+  if (!options.orient.empty()) {
+    auto axes = ParseOrientation(options.orient);
+    if (!axes.ok()) return axes.status();
+    geo.axes = axes.value(), geo.oriented = true;
+  }
   if (ScalarSize(geo.type) == 1) where.big_endian = false;  // single bytes have no order
   auto real = Resolve(where.path);
   if (!real.ok()) return real.status();

@@ -1,6 +1,7 @@
 // MetaImage (ITK's .mhd header + data file, or .mha with the data attached after
 // "ElementDataFile = LOCAL"). Keys per https://itk.org/Wiki/ITK/MetaIO/Documentation.
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstring>
 #include <map>
@@ -87,7 +88,30 @@ struct MetaLayout {
   long long header_size = 0;
   std::string data_file;  // ElementDataFile as written: LOCAL or a file name
   int64_t steps = 1;      // NDims 4: the fourth DimSize, time steps stored one after another
+  Axes axes = kLpsAxes;   // TransformMatrix (ITK's directions, LPS) or AnatomicalOrientation
+  bool oriented = false;
 };
+
+// ITK's AnatomicalOrientation letters name where each axis comes from ("RAI": x from right to
+// left, y from anterior to posterior, z from inferior to superior, the LPS identity).
+bool AxesFromAnatomical(const std::string& text, Axes* axes) {
+  std::string toward;
+  for (char c : io::Trim(text)) {
+    switch (std::toupper(static_cast<unsigned char>(c))) {
+      case 'R': toward += 'L'; break;
+      case 'L': toward += 'R'; break;
+      case 'A': toward += 'P'; break;
+      case 'P': toward += 'A'; break;
+      case 'I': toward += 'S'; break;
+      case 'S': toward += 'I'; break;
+      default: return false;
+    }
+  }
+  auto parsed = ParseOrientation(toward);
+  if (!parsed.ok()) return false;
+  *axes = parsed.value();
+  return true;
+}
 
 Result<MetaLayout> ReadMetaLayout(const std::string& path, std::map<std::string, std::string>& f) {
   if (!f.count("ElementDataFile")) {
@@ -130,6 +154,26 @@ Result<MetaLayout> ReadMetaLayout(const std::string& path, std::map<std::string,
   for (int a = 0; a < 3 && a < static_cast<int>(off.size()); ++a) l.origin[a] = off[a];
   l.big = IsTrue(f.count("BinaryDataByteOrderMSB") ? f["BinaryDataByteOrderMSB"] : f["ElementByteOrderMSB"]);
   l.compressed = f.count("CompressedData") && IsTrue(f["CompressedData"]);
+  // The axes' directions: TransformMatrix (or its older names), three numbers an axis, as ITK
+  // writes them in its LPS space; else AnatomicalOrientation.
+  const char* matrix = f.count("TransformMatrix") ? "TransformMatrix" : f.count("Rotation") ? "Rotation"
+                                                                      : f.count("Orientation") ? "Orientation" : nullptr;
+  if (ndims >= 3 && matrix) {
+    const auto m = Numbers(f[matrix]);
+    if (m.size() == static_cast<size_t>(ndims * ndims)) {
+      l.oriented = true;
+      for (int a = 0; a < 3 && l.oriented; ++a) {
+        const Vec3d d{m[a * ndims], m[a * ndims + 1], m[a * ndims + 2]};
+        const double n = std::sqrt(Dot(d, d));
+        if (!(n > 0) || !std::isfinite(n)) l.oriented = false;
+        else l.axes[a] = Scale(d, 1 / n);
+      }
+      if (!l.oriented) l.axes = kLpsAxes;
+    }
+  }
+  if (ndims >= 3 && !l.oriented && f.count("AnatomicalOrientation")) {
+    l.oriented = AxesFromAnatomical(f["AnatomicalOrientation"].substr(0, 3), &l.axes);
+  }
 
   // The volume is allocated only once its data are known to be there: a few bytes whose header
   // claims 4000^3 voxels must fail as truncated, not allocate 64 GB (or die of bad_alloc).
@@ -219,6 +263,7 @@ Result<Volume> ReadMetaImage(const std::string& path, int64_t time) {
     if (v.ok()) {
       v->origin = l.origin;
       v->time_steps = l.steps, v->time_index = time;
+      v->axes = l.axes, v->oriented = l.oriented;
     }
     return v;
   };
@@ -275,6 +320,7 @@ Status io::LocateMetaImage(const std::string& path, int64_t time, Volume* geomet
   SHASTRA_RETURN_IF_ERROR(io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": DimSize",
                                       in, geometry, layout));
   geometry->time_steps = l.steps, geometry->time_index = time;
+  geometry->axes = l.axes, geometry->oriented = l.oriented;
   layout->file_size = data_file_size;
   return Status::Ok();
 }

@@ -254,6 +254,22 @@ void NiftiGeometry(const nifti_image* nim, const Dims& dims, Vec3d* spacing, Vec
   *origin = {nim->qoffset_x, nim->qoffset_y, nim->qoffset_z};
 }
 
+// The patient directions of the voxel axes: the sform's columns when sform_code says it is set,
+// else the qform's, in NIfTI's RAS turned to LPS; false when neither is (ANALYZE, codes 0).
+bool NiftiAxes(const nifti_image* nim, Axes* axes) {
+  const nifti_dmat44* m = nim->sform_code > 0 ? &nim->sto_xyz : nim->qform_code > 0 ? &nim->qto_xyz : nullptr;
+  if (!m) return false;
+  Axes out{};
+  for (int j = 0; j < 3; ++j) {
+    const Vec3d ras{m->m[0][j], m->m[1][j], m->m[2][j]};
+    const double n = std::sqrt(Dot(ras, ras));
+    if (!(n > 0) || !std::isfinite(n)) return false;
+    out[j] = {-ras[0] / n, -ras[1] / n, ras[2] / n};
+  }
+  *axes = out;
+  return true;
+}
+
 // Whether scl_slope/scl_inter change the stored values.
 bool NiftiScaled(const nifti_image* nim) {
   const double slope = nim->scl_slope, inter = nim->scl_inter;
@@ -266,7 +282,6 @@ struct NiftiFree {
   ~NiftiFree() { nifti_image_free(p); }
 };
 
-// `time` of a file's `steps` time steps, or the error that says which there are.
 // Whether the file's data are big-endian (libnifti's byteorder against the host's).
 bool FileBigEndian(const nifti_image& nim) {
   return nim.byteorder == nifti_short_order() ? io::HostIsBigEndian() : !io::HostIsBigEndian();
@@ -354,6 +369,7 @@ Result<Volume> ReadNifti(const std::string& path, int64_t time) {
   io::Convert(bytes->data(), elem, FileBigEndian(*nim), &raw.value());
   raw->origin = origin;
   raw->time_steps = steps, raw->time_index = time;
+  raw->oriented = NiftiAxes(nim, &raw->axes);
   if (h.analyze) {
     raw->notes.push_back(hdr + ": an ANALYZE 7.5 header (no NIfTI magic): read as libnifti reads it, with no "
                                "orientation and the voxel sizes of pixdim");
@@ -376,6 +392,7 @@ Result<Volume> ReadNifti(const std::string& path, int64_t time) {
   out->origin = raw->origin;
   out->notes = raw->notes;
   out->time_steps = raw->time_steps, out->time_index = raw->time_index;
+  out->axes = raw->axes, out->oriented = raw->oriented;
   const uint64_t n = out->voxel_count();
   for (uint64_t i = 0; i < n; ++i) {
     double v = raw->value(i) * slope + inter;
@@ -435,6 +452,7 @@ Status io::LocateNifti(const std::string& path, int64_t time, Volume* geometry, 
   *geometry = std::move(geo.value());
   geometry->origin = origin;
   geometry->time_steps = steps, geometry->time_index = time;
+  geometry->oriented = NiftiAxes(nim, &geometry->axes);
   layout->path = img;
   layout->file_size = size;
   layout->offset = offset;

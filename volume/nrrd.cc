@@ -150,6 +150,8 @@ struct NrrdLayout {
   bool big = false;
   long long byte_skip = 0, line_skip = 0;
   int64_t steps = 1;  // dimension 4: the fourth axis's size, time steps stored one after another
+  Axes axes = kLpsAxes;  // from a patient `space` and `space directions`
+  bool oriented = false;
   uint64_t step_bytes() const { return static_cast<uint64_t>(dims[0]) * dims[1] * dims[2] * io::ElemSize(elem); }
 };
 
@@ -260,6 +262,37 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
       if (n > 0) spacing[a] = std::sqrt(n);
     }
   }
+  // A patient space (left-posterior-superior, right-anterior-superior, left-anterior-superior or
+  // their short names) makes the axes' directions patient directions, turned to LPS here; any
+  // other space (scanner-xyz, 3D-right-handed, ...) says nothing about the patient.
+  Axes axes = kLpsAxes;
+  bool oriented = false;
+  if (auto it = fields.find("space"); it != fields.end()) {
+    const std::string space = io::Lower(io::Trim(it->second));
+    Vec3d sign{0, 0, 0};
+    if (space == "left-posterior-superior" || space == "lps") sign = {1, 1, 1};
+    if (space == "right-anterior-superior" || space == "ras") sign = {-1, -1, 1};
+    if (space == "left-anterior-superior" || space == "las") sign = {1, -1, 1};
+    if (sign[0] != 0 && spatial == 3) {
+      oriented = true;
+      std::vector<std::vector<double>> dirs;
+      if (auto d = fields.find("space directions");
+          d != fields.end() && ParseVectors(d->second, &dirs) && static_cast<int>(dirs.size()) == dimension) {
+        for (int a = 0; a < 3; ++a) {
+          double n = 0;
+          for (double c : dirs[a]) n += c * c;
+          if (dirs[a].size() != 3 || !(n > 0) || !std::isfinite(n)) {
+            oriented = false;
+            break;
+          }
+          for (int i = 0; i < 3; ++i) axes[a][i] = sign[i] * dirs[a][i] / std::sqrt(n);
+        }
+      } else {
+        for (int a = 0; a < 3; ++a) axes[a] = {a == 0 ? sign[0] : 0, a == 1 ? sign[1] : 0, a == 2 ? sign[2] : 0};
+      }
+      if (!oriented) axes = kLpsAxes;
+    }
+  }
   if (auto it = fields.find("space origin"); it != fields.end()) {
     std::vector<std::vector<double>> o;
     if (ParseVectors(it->second, &o) && o.size() == 1 && o[0].size() == 3) origin = {o[0][0], o[0][1], o[0][2]};
@@ -310,6 +343,7 @@ Result<NrrdLayout> ReadLayout(const std::string& path, const std::map<std::strin
   out.byte_skip = byte_skip;
   out.line_skip = line_skip;
   out.steps = steps;
+  out.axes = axes, out.oriented = oriented;
   return out;
 }
 
@@ -461,6 +495,7 @@ Result<Volume> ReadNrrd(const std::string& path, int64_t time) {
     if (v.ok()) {
       v->origin = l.origin;
       v->time_steps = l.steps, v->time_index = time;
+      v->axes = l.axes, v->oriented = l.oriented;
     }
     return v;
   };
@@ -520,6 +555,7 @@ Status io::LocateNrrd(const std::string& path, int64_t time, Volume* geometry, V
   SHASTRA_RETURN_IF_ERROR(io::Located(io::ModelType(l.elem), l.dims, l.spacing, l.origin, l.big, path + ": sizes", in,
                                       geometry, layout));
   geometry->time_steps = l.steps, geometry->time_index = time;
+  geometry->axes = l.axes, geometry->oriented = l.oriented;
   layout->file_size = data_file_size;
   return Status::Ok();
 }
@@ -536,9 +572,19 @@ Status WriteNrrd(const Volume& v, const std::string& path, bool gzip, const Writ
             std::to_string(v.dims[2]) + "\n";
   // Spacing and origin as a 3D space (so that the origin round-trips; readers such as teem,
   // ITK and Slicer take the spacing from the direction vectors).
-  header += "space dimension: 3\n";
-  header += "space directions: (" + FormatDouble(v.spacing[0]) + ",0,0) (0," + FormatDouble(v.spacing[1]) +
-            ",0) (0,0," + FormatDouble(v.spacing[2]) + ")\n";
+  if (v.oriented) {
+    // The patient directions (LPS) of the axes, each scaled by its spacing.
+    header += "space: left-posterior-superior\nspace directions:";
+    for (int a = 0; a < 3; ++a) {
+      header += " (" + FormatDouble(v.axes[a][0] * v.spacing[a]) + "," + FormatDouble(v.axes[a][1] * v.spacing[a]) + "," +
+                FormatDouble(v.axes[a][2] * v.spacing[a]) + ")";
+    }
+    header += "\n";
+  } else {
+    header += "space dimension: 3\n";
+    header += "space directions: (" + FormatDouble(v.spacing[0]) + ",0,0) (0," + FormatDouble(v.spacing[1]) +
+              ",0) (0,0," + FormatDouble(v.spacing[2]) + ")\n";
+  }
   header += "space origin: (" + FormatDouble(v.origin[0]) + "," + FormatDouble(v.origin[1]) + "," +
             FormatDouble(v.origin[2]) + ")\n";
   header += std::string("encoding: ") + (gzip ? "gzip" : "raw") + "\n";

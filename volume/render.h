@@ -122,6 +122,16 @@ struct Camera {
   double fov = 30;  // vertical field of view in degrees (perspective)
   bool explicit_eye = false;
   Vec3 eye{0, 0, 0}, at{0, 0, 0}, up{0, 0, 1};
+  // The orbit's frame, for a named anatomical view of an oriented volume (AnatomicalFrame):
+  // the direction from the centre to the eye at azimuth 0 and elevation 0, and the axis that
+  // azimuth turns about and elevation rises toward, in world space. Unframed: -y and +z. Not on
+  // the wire: ResolveFrame makes a framed camera an explicit one, on client and server alike.
+  bool framed = false;
+  Vec3 frame_back{0, -1, 0}, frame_up{0, 0, 1};
+  // The voxel grid is the patient's mirror image (its axes' patient directions are left-handed,
+  // e.g. LPI or LAS): the image as rendered must be flipped left to right (MirrorImage) to show
+  // the patient as seen. Not on the wire; the renderer ignores it; its callers flip.
+  bool mirrored = false;
   bool operator==(const Camera&) const = default;
 };
 
@@ -268,6 +278,20 @@ class ViewGeometry {
 // the point it looks at: what dragging with shift (ParaView's and VisIt's pan) does. The result
 // is an explicit-eye camera (so render servers need nothing new); no pan gives `camera` back.
 Camera PanCamera(const Camera& camera, const Dims& dims, const Vec3d& spacing, double pan_x, double pan_y);
+// A framed orbit camera as the explicit one (eye, at the centre, up with the roll in it) that
+// ViewGeometry would make of it; any other camera as it is.
+Camera ResolveFrame(const Camera& camera, const Dims& dims, const Vec3d& spacing);
+// The named anatomical views of `AnatomicalFrame`, as `shastra render --view` spells them.
+enum class AnatomicalView : uint8_t { kAnterior, kPosterior, kLeft, kRight, kSuperior, kInferior };
+bool ParseAnatomicalView(std::string_view text, AnatomicalView* view);
+// Frames `camera` (framed, frame_back, frame_up) so that azimuth 0, elevation 0 looks at the
+// patient from `view` with the patient's superior up (anterior up for the superior and inferior
+// views), for a volume whose voxel axes point along `axes` (patient LPS, volume/volume.h).
+// The anterior view of an LPS volume is the unframed camera, left as it is.
+void AnatomicalFrame(AnatomicalView view, const Axes& axes, Camera* camera);
+struct RenderedImage;
+// Flips an image left to right (pixels and depth), for a camera.mirrored render.
+void MirrorImage(RenderedImage* image);
 // Millimetres that one pixel of a `height`-pixel image spans at the point the camera looks at
 // (what a pan drag of one pixel moves).
 double PanPerPixel(const Camera& camera, const Dims& dims, const Vec3d& spacing, int height);

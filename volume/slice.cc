@@ -205,6 +205,59 @@ Result<SliceImage> ExtractSlice(const Volume& volume, const SliceSpec& spec) {
   return image;
 }
 
+std::string ToReadingConvention(const Volume& volume, const Axes& axes, bool neurological, SliceImage* image) {
+  // The patient directions of one step along the image's columns and rows.
+  auto patient = [&](const Vec3d& d) {
+    Vec3d p{0, 0, 0};
+    for (int j = 0; j < 3; ++j) p = {p[0] + d[j] * volume.spacing[j] * axes[j][0], p[1] + d[j] * volume.spacing[j] * axes[j][1],
+                                     p[2] + d[j] * volume.spacing[j] * axes[j][2]};
+    return Normalize(p);
+  };
+  const Vec3d col = patient(image->du), row = patient(image->dv), normal = Cross(col, row);
+  int k = 0;
+  for (int i = 1; i < 3; ++i) {
+    if (std::fabs(normal[i]) > std::fabs(normal[k])) k = i;
+  }
+  // Where columns and rows should run (LPS): toward the patient's left (radiological) and
+  // posterior (axial) or inferior (coronal, sagittal); sagittal columns toward posterior.
+  const double lr = neurological ? -1 : 1;
+  const char* plane = k == 2 ? "axial" : k == 1 ? "coronal" : "sagittal";
+  const Vec3d want_col = k == 0 ? Vec3d{0, 1, 0} : Vec3d{lr, 0, 0};
+  const Vec3d want_row = k == 2 ? Vec3d{0, 1, 0} : Vec3d{0, 0, -1};
+  const bool transpose = std::fabs(Dot(row, want_col)) > std::fabs(Dot(col, want_col));
+  const Vec3d c2 = transpose ? row : col, r2 = transpose ? col : row;
+  const bool flip_c = Dot(c2, want_col) < 0, flip_r = Dot(r2, want_row) < 0;
+  if (!transpose && !flip_c && !flip_r) return plane;
+  const int w = transpose ? image->height : image->width, h = transpose ? image->width : image->height;
+  SliceImage out = *image;
+  out.width = w, out.height = h;
+  Vec3d du = transpose ? image->dv : image->du, dv = transpose ? image->du : image->dv;
+  Vec3d origin = image->origin;
+  if (flip_c) origin = {origin[0] + (w - 1) * du[0], origin[1] + (w - 1) * du[1], origin[2] + (w - 1) * du[2]}, du = Scale(du, -1);
+  if (flip_r) origin = {origin[0] + (h - 1) * dv[0], origin[1] + (h - 1) * dv[1], origin[2] + (h - 1) * dv[2]}, dv = Scale(dv, -1);
+  out.origin = origin, out.du = du, out.dv = dv;
+  for (int r = 0; r < h; ++r)
+    for (int c = 0; c < w; ++c) {
+      const int cc = flip_c ? w - 1 - c : c, rr = flip_r ? h - 1 - r : r;  // in the transposed image
+      const int sc = transpose ? rr : cc, sr = transpose ? cc : rr;        // in the source
+      const size_t from = static_cast<size_t>(sr) * image->width + sc, to = static_cast<size_t>(r) * w + c;
+      out.values[to] = image->values[from];
+      if (!image->non_finite.empty()) out.non_finite[to] = image->non_finite[from];
+    }
+  *image = std::move(out);
+  return plane;
+}
+
+int SectionAxis(const Axes& axes, std::string_view section) {
+  const int k = section == "axial" ? 2 : section == "coronal" ? 1 : section == "sagittal" ? 0 : -1;
+  if (k < 0) return -1;
+  int best = 0;
+  for (int j = 1; j < 3; ++j) {
+    if (std::fabs(axes[j][k]) > std::fabs(axes[best][k])) best = j;
+  }
+  return best;
+}
+
 bool ParseColormap(std::string_view text, Colormap* map) {
   if (text == "grey" || text == "gray") *map = Colormap::kGrey;
   else if (text == "hot") *map = Colormap::kHot;

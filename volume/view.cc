@@ -121,8 +121,86 @@ double PanPerPixel(const Camera& camera, const Dims& dims, const Vec3d& spacing,
   return 2 * g.half_height() * std::sqrt(Dot(Sub(at, g.eye()), Sub(at, g.eye()))) / height;
 }
 
-ViewGeometry::ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera& cam, int width, int height)
-    : dims_(dims), spacing_(spacing), projection_(cam.projection), width_(width), height_(height) {
+bool ParseAnatomicalView(std::string_view text, AnatomicalView* view) {
+  static const std::pair<const char*, AnatomicalView> kViews[] = {
+      {"anterior", AnatomicalView::kAnterior}, {"posterior", AnatomicalView::kPosterior},
+      {"left", AnatomicalView::kLeft},         {"right", AnatomicalView::kRight},
+      {"superior", AnatomicalView::kSuperior}, {"inferior", AnatomicalView::kInferior}};
+  for (const auto& [name, v] : kViews) {
+    if (text == name) {
+      *view = v;
+      return true;
+    }
+  }
+  return false;
+}
+
+void AnatomicalFrame(AnatomicalView view, const Axes& axes, Camera* camera) {
+  // In patient LPS: where the eye is, seen from the centre, and which way is up.
+  Vec3d back{0, -1, 0}, up{0, 0, 1};
+  switch (view) {
+    case AnatomicalView::kAnterior: break;
+    case AnatomicalView::kPosterior: back = {0, 1, 0}; break;
+    case AnatomicalView::kLeft: back = {1, 0, 0}; break;
+    case AnatomicalView::kRight: back = {-1, 0, 0}; break;
+    case AnatomicalView::kSuperior: back = {0, 0, 1}, up = {0, -1, 0}; break;
+    case AnatomicalView::kInferior: back = {0, 0, -1}, up = {0, -1, 0}; break;
+  }
+  // World coordinate j runs along voxel axis j, whose patient direction is axes[j].
+  const Vec3 b{Dot(back, axes[0]), Dot(back, axes[1]), Dot(back, axes[2])};
+  const Vec3 u{Dot(up, axes[0]), Dot(up, axes[1]), Dot(up, axes[2])};
+  const Camera plain;
+  camera->mirrored = Dot(Cross(axes[0], axes[1]), axes[2]) < 0;
+  camera->framed = !(b == plain.frame_back && u == plain.frame_up);
+  camera->frame_back = camera->framed ? Normalize(b) : plain.frame_back;
+  camera->frame_up = camera->framed ? Normalize(u) : plain.frame_up;
+}
+
+void MirrorImage(RenderedImage* image) {
+  const size_t w = static_cast<size_t>(image->width);
+  for (size_t y = 0; y < static_cast<size_t>(image->height); ++y) {
+    for (size_t x = 0; x < w / 2; ++x) {
+      const size_t a = y * w + x, b = y * w + (w - 1 - x);
+      for (int c = 0; c < 4; ++c) std::swap(image->rgba[a * 4 + c], image->rgba[b * 4 + c]);
+      if (!image->depth.empty()) std::swap(image->depth[a], image->depth[b]);
+    }
+  }
+}
+
+Camera ResolveFrame(const Camera& cam, const Dims& dims, const Vec3d& spacing) {
+  if (!cam.framed || cam.explicit_eye) return cam;
+  const Vec3 extent{dims[0] * spacing[0], dims[1] * spacing[1], dims[2] * spacing[2]};
+  const double radius = 0.5 * std::sqrt(Dot(extent, extent));
+  const double distance = radius / std::sin(0.5 * cam.fov * kPi / 180.0);
+  // The orbit of the unframed camera (ViewGeometry's), in the frame's axes: side (right at
+  // azimuth 0), back and up.
+  const Vec3 B = cam.frame_back, V = cam.frame_up;
+  const Vec3 S = Normalize(Cross({-B[0], -B[1], -B[2]}, V));
+  const double az = cam.azimuth * kPi / 180.0, el = cam.elevation * kPi / 180.0;
+  Vec3 back{}, right{};
+  for (int a = 0; a < 3; ++a) {
+    back[a] = std::cos(el) * std::sin(az) * S[a] + std::cos(el) * std::cos(az) * B[a] + std::sin(el) * V[a];
+    right[a] = std::cos(az) * S[a] - std::sin(az) * B[a];
+  }
+  const Vec3 forward{-back[0], -back[1], -back[2]};
+  Vec3 up = Cross(right, forward);
+  if (cam.roll != 0) {
+    const double r = cam.roll * kPi / 180.0, c = std::cos(r), s = std::sin(r);
+    up = Add({s * right[0], s * right[1], s * right[2]}, up, c);
+  }
+  Camera out = cam;
+  out.explicit_eye = true;
+  out.eye = {distance * back[0], distance * back[1], distance * back[2]};
+  out.at = {0, 0, 0};
+  out.up = up;
+  out.azimuth = out.elevation = out.roll = 0;
+  out.framed = false;
+  return out;
+}
+
+ViewGeometry::ViewGeometry(const Dims& dims, const Vec3d& spacing, const Camera& framed_cam, int width, int height)
+    : dims_(dims), spacing_(spacing), projection_(framed_cam.projection), width_(width), height_(height) {
+  const Camera cam = ResolveFrame(framed_cam, dims, spacing);
   const Vec3 extent{dims[0] * spacing[0], dims[1] * spacing[1], dims[2] * spacing[2]};
   const double radius = 0.5 * std::sqrt(Dot(extent, extent));
   const double half_fov = 0.5 * cam.fov * kPi / 180.0;

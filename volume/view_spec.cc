@@ -121,6 +121,19 @@ const std::vector<ViewAttribute>& ViewAttributes() {
           [](double v) { return v > 0 && v <= 1000; }, "zoom: must be in (0, 1000]"),
       Num("fov", "fov", "30", [](T t, Ctx, RenderSettings* s) { return Number(t, &s->camera.fov); },
           [](double v) { return v > 0 && v < 170; }, "fov: must be in (0, 170) degrees"),
+      // Where the patient is seen from, superior up (anterior up from above and below); azimuth,
+      // elevation and roll turn the camera from there.
+      Word("from", "view", "anterior",
+           [](std::string_view t) {
+             AnatomicalView v;
+             return ParseAnatomicalView(t, &v);
+           },
+           "anterior, posterior, left, right, superior or inferior",
+           [](T t, Ctx ctx, RenderSettings* s) {
+             AnatomicalView v;
+             if (ParseAnatomicalView(t, &v)) AnatomicalFrame(v, ctx.axes, &s->camera);
+             return Status::Ok();
+           }),
       Num("step", "step", "0.5", [](T t, Ctx, RenderSettings* s) { return Number(t, &s->step); },
           [](double v) { return v >= 0.01 && v <= 16; }, "step: must be 0.01..16 voxels"),
       Num(nullptr, "termination", "0.02", [](T t, Ctx, RenderSettings* s) { return Number(t, &s->termination); }),

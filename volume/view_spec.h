@@ -44,6 +44,7 @@ struct ViewContext {
   Dims dims{0, 0, 0};      // cutaway percentages, pan
   Vec3d spacing{1, 1, 1};  // pan
   TfContext tf;            // transfer-function presets
+  Axes axes = kLpsAxes;    // the named anatomical view (`from`): the voxel axes' patient directions
 };
 
 struct ViewAttribute {

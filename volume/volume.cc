@@ -1,6 +1,7 @@
 #include "volume/volume.h"
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <limits>
 
@@ -8,6 +9,51 @@
 #include "volume/mapped.h"
 
 namespace shastra {
+
+std::string OrientationCode(const Axes& axes) {
+  std::string code;
+  for (const Vec3d& a : axes) {
+    int k = 0;
+    for (int i = 1; i < 3; ++i) {
+      if (std::fabs(a[i]) > std::fabs(a[k])) k = i;
+    }
+    static const char kToward[3][2] = {{'L', 'R'}, {'P', 'A'}, {'S', 'I'}};
+    code += kToward[k][a[k] >= 0 ? 0 : 1];
+  }
+  return code;
+}
+
+std::string SlicePlane(const Axes& axes) {
+  const Vec3d& z = axes[2];
+  const double cos20 = std::cos(20.0 * 3.14159265358979323846 / 180.0);
+  if (std::fabs(z[2]) >= cos20) return "axial";
+  if (std::fabs(z[1]) >= cos20) return "coronal";
+  if (std::fabs(z[0]) >= cos20) return "sagittal";
+  return "oblique";
+}
+
+Result<Axes> ParseOrientation(std::string_view code) {
+  auto bad = [&](const std::string& why) {
+    return InvalidArgument("--orient " + Quote(std::string(code), 16) + ": " + why +
+                           "; give three letters, the patient direction each voxel axis x, y, z points toward, one of "
+                           "L/R, A/P and S/I each (e.g. LPS, RAS, LPI)");
+  };
+  if (code.size() != 3) return bad("not three letters");
+  Axes axes{};
+  bool used[3] = {false, false, false};
+  for (int j = 0; j < 3; ++j) {
+    const char c = static_cast<char>(std::toupper(static_cast<unsigned char>(code[j])));
+    const char* letters = "LRPASI";
+    const char* at = std::strchr(letters, c);
+    if (!at || !c) return bad(std::string("'") + code[j] + "' is not L, R, A, P, S or I");
+    const int k = static_cast<int>(at - letters) / 2;
+    if (used[k]) return bad("two letters name the same direction");
+    used[k] = true;
+    axes[j] = {0, 0, 0};
+    axes[j][k] = (at - letters) % 2 == 0 ? 1 : -1;
+  }
+  return axes;
+}
 
 const char* ScalarTypeName(ScalarType type) {
   switch (type) {
@@ -287,6 +333,11 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
                            " is not one of its 1 time step (0): only 4D NIfTI, NRRD and MetaImage files and DICOM time series hold several");
   }
   if (result.ok() && options.has_spacing) result->spacing = options.spacing;
+  if (result.ok() && !options.orient.empty()) {
+    auto axes = ParseOrientation(options.orient);
+    if (!axes.ok()) return axes.status();
+    result->axes = axes.value(), result->oriented = true;
+  }
   return result;
 }
 

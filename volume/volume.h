@@ -54,6 +54,26 @@ inline Vec3d Normalize(const Vec3d& a) {
   return n > 0 ? Vec3d{a[0] / n, a[1] / n, a[2] / n} : a;
 }
 
+// ---- Patient orientation ------------------------------------------------------------------------
+//
+// Patient space is LPS, as DICOM, ITK and NRRD's left-posterior-superior have it: +x toward the
+// patient's left, +y toward posterior, +z toward superior (head). A volume's `axes` are the unit
+// directions, in that space, of its voxel axes x, y, z. A file that gives none (raw bricks, VTK,
+// ANALYZE, NRRD without a patient `space`, the phantoms) is assumed to lie as DICOM's natural
+// layout does: the identity, "LPS" (x toward left, y toward posterior, z toward superior);
+// --orient CODE says otherwise.
+using Axes = std::array<Vec3d, 3>;
+inline constexpr Axes kLpsAxes{{{1, 0, 0}, {0, 1, 0}, {0, 0, 1}}};
+// Three letters, the patient direction each voxel axis points toward (its largest component):
+// L/R, P/A, S/I. "LPS" for kLpsAxes; "LPI" for CThead (z runs from the vertex down).
+std::string OrientationCode(const Axes& axes);
+// The plane of the slices across z: "axial", "coronal" or "sagittal" (z within 20 degrees of
+// superior/inferior, anterior/posterior or left/right), else "oblique".
+std::string SlicePlane(const Axes& axes);
+// "LPS", "ras", "LAI", ...: one letter of each pair L/R, A/P, S/I in any order, any case.
+// Errors name the code and what a code is.
+Result<Axes> ParseOrientation(std::string_view code);
+
 struct Volume {
   ScalarType type = ScalarType::kU8;
   Dims dims{0, 0, 0};         // x, y, z; voxel (x,y,z) is data[(z*dims[1] + y)*dims[0] + x]
@@ -63,6 +83,10 @@ struct Volume {
   // What the reader changed to make the file a volume (DICOM: slices resampled to even spacing,
   // a gantry tilt corrected, MONOCHROME1 inverted), one sentence each; tools print them.
   std::vector<std::string> notes;
+  // The patient directions of the voxel axes (above), and whether the file (or --orient) gave
+  // them; false: the LPS assumption.
+  Axes axes = kLpsAxes;
+  bool oriented = false;
   // A file of several volumes in time (NIfTI dim[4], NRRD dimension 4, MetaImage NDims 4, a DICOM
   // time series): how
   // many, and which one this is.
@@ -147,6 +171,8 @@ struct ReadOptions {
   // VTK XML image data (.vti): the point data array of this name (--array), else the one its
   // Scalars attribute names, else the first with one component.
   std::string array;
+  // --orient: the voxel axes' patient directions, whatever the file says ("" keeps the file's).
+  std::string orient;
   // A file of several time steps (4D NIfTI, NRRD, MetaImage): the one to read (--time; 0 is the
   // first). Only that step's voxels are read (or mapped).
   int64_t time = 0;

@@ -737,7 +737,13 @@ void MainWindow::BuildMenus(Widget bar) {
     Widget b = XtVaCreateManagedWidget(label, xmPushButtonWidgetClass, pulldown, nullptr);
     XtAddCallback(b, XmNactivateCallback, proc, this);
   }
-  Menu(bar, "View", {{"Turn left", nullptr, "view @ azimuth -30"}, {"Turn right", nullptr, "view @ azimuth 30"},
+  Menu(bar, "View", {{"From anterior (face)", nullptr, "view @ from anterior"},
+                     {"From posterior", nullptr, "view @ from posterior"},
+                     {"From the patient's left", nullptr, "view @ from left"},
+                     {"From the patient's right", nullptr, "view @ from right"},
+                     {"From superior (above)", nullptr, "view @ from superior"},
+                     {"From inferior (below)", nullptr, "view @ from inferior"},
+                     {"Turn left", nullptr, "view @ azimuth -30"}, {"Turn right", nullptr, "view @ azimuth 30"},
                      {"Reset", nullptr, "view @ reset"},
                      {"Second view", [](W, P data, P) { auto& m = *static_cast<MainWindow*>(data); m.SetStatus(m.AddPanel("second")); }, nullptr}});
   Menu(bar, "Render", {{"Volume", nullptr, "mode @ volume"}, {"Isosurface", nullptr, "mode @ iso"},
