@@ -15,7 +15,8 @@ void PrintUsage(FILE* out) {
     if (!t.hidden) std::fprintf(out, "  %-10s %s\n", t.name, t.summary);
   }
   std::fprintf(out,
-               "\nRun 'shastra TOOL --help' for a tool's options; 'man shastra' for the tour.\n"
+               "\nRun 'shastra TOOL --help' for a tool's options; 'man shastra' for the tour (before 'make install',\n"
+               "in the source tree: man -l man/shastra.1).\n"
                "Exit status: 0 success, 1 failure, 2 bad usage.\n");
 }
 

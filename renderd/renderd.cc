@@ -30,6 +30,9 @@ namespace asio = boost::asio;
 using asio::ip::tcp;
 
 void Log(const std::string& text) { LogEvent("renderd", "%s", text.c_str()); }
+// Detail (a line per cell, per cache query): --log-level debug.
+void LogDebug(const std::string& text) { LogAt(LogLevel::kDebug, "renderd", "%s", text.c_str()); }
+void LogError(const std::string& text) { LogAt(LogLevel::kError, "renderd", "%s", text.c_str()); }
 
 std::string RootsText(const std::vector<std::string>& roots) {
   if (roots.empty()) return "";
@@ -91,7 +94,7 @@ void AnswerCacheState(Server* server, xdr::Connection* c, uint32_t id, const std
   char line[200];
   std::snprintf(line, sizeof line, "%s %s: %zu of %zu blocks held (%.1f of %.1f MiB used)", what, c->peer().c_str(),
                 held, hashes.size(), state.used / 1048576.0, state.capacity / 1048576.0);
-  Log(line);
+  LogDebug(line);
   c->Send(xdr::EncodeCacheState(state, id));
 }
 
@@ -110,7 +113,7 @@ void HandleSourceQuery(Server* server, xdr::Connection* c, const xdr::Header& h,
   server->volumes->DropChanged();
   auto file = server->sources->Open(q->source);
   if (!file.ok()) {
-    Log("source query " + c->peer() + " refused: " + file.status().message());
+    LogError("source query " + c->peer() + " refused: " + file.status().message());
     c->Send(xdr::EncodeError({static_cast<uint32_t>(xdr::WireError::kNoSource), file.status().message()}, h.request_id));
     return;
   }
@@ -209,6 +212,7 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::vector<uint8_t> reply;
     std::string line;
+    bool failed = false;
     const xdr::CellRequest& m = cell->request;
     if (result.ok()) {
       result.value().codec = m.codec;  // the pixels go back coded as the voxels came
@@ -236,9 +240,11 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
     } else {
       reply = xdr::EncodeError({static_cast<uint32_t>(WireErrorFor(result.status().code())), result.status().message()}, id);
       line = "cell " + std::to_string(id) + " from " + conn->peer() + " failed: " + result.status().message();
+      failed = true;
     }
-    asio::post(server->io, [server, conn, held, queued, reply = std::move(reply), line = std::move(line)]() mutable {
-      Log(line);
+    asio::post(server->io, [server, conn, held, queued, failed, reply = std::move(reply), line = std::move(line)]() mutable {
+      if (failed) LogError(line);
+      else LogDebug(line);
       conn->Send(std::move(reply));
       --server->running;
       --*queued, --server->queued_total, server->queued_bytes -= held;

@@ -36,6 +36,7 @@ using test::TempDir;
 std::string StartServer(Process* p, const TempDir& dir, const std::string& name, const std::vector<std::string>& extra) {
   std::vector<std::string> args = {"--threads", "1"};
   args.insert(args.end(), extra.begin(), extra.end());
+  args.insert(args.end(), {"--log-level", "debug"});  // (the tests read its per-cell lines)
   const std::string address = test::StartDaemon(p, "renderd", args, dir.file(name + ".log"));
   REQUIRE(!address.empty());
   return address;

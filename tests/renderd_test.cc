@@ -40,6 +40,7 @@ std::string StartRenderd(Process* p, const TempDir& dir, const std::string& name
                          const std::vector<std::string>& extra = {}) {
   std::vector<std::string> args = {"--threads", std::to_string(threads)};
   args.insert(args.end(), extra.begin(), extra.end());
+  args.insert(args.end(), {"--log-level", "debug"});  // (the tests read its per-cell lines)
   const std::string address = test::StartDaemon(p, "renderd", args, dir.file(name + ".log"));
   REQUIRE(!address.empty());
   return address;
@@ -133,6 +134,56 @@ TEST_CASE("Distributed render through real renderd processes equals the local re
   // The servers log one line per event.
   const std::string log = test::ReadFileBytes(dir.file("a.log"));
   CHECK_THAT(log, Catch::Contains("renderd: connect") && Catch::Contains("renderd: cell ") && Catch::Contains("ms,"));
+}
+
+TEST_CASE("renderd logs events by default, every cell at --log-level debug, only errors at error, to --log FILE",
+          "[renderd][integration][log]") {
+  TempDir dir;
+  const std::string file = test::WritePhantom(dir.file("p.nrrd"), 48, 48, 32);
+  auto render = [&](const std::string& server) {
+    auto r = test::RunShastra({"render", file, "--servers", server, "--frames", "5", "--size", "64x64", "-o",
+                               dir.file("f-%d.png")});
+    REQUIRE(r.exit_code == 0);
+  };
+  auto lines = [](const std::string& text, const std::string& part) {
+    size_t n = 0;
+    for (size_t at = text.find(part); at != std::string::npos; at = text.find(part, at + 1)) ++n;
+    return n;
+  };
+  {
+    Process p;  // the default: a start, a connection, its end; no line per cell
+    const std::string s = test::StartDaemon(&p, "renderd", {"--threads", "1"}, dir.file("info.log"));
+    REQUIRE(!s.empty());
+    render(s);
+    const std::string log = test::ReadFileBytes(dir.file("info.log"));
+    CHECK(lines(log, "renderd: listening on") == 1);
+    CHECK(lines(log, "renderd: connect ") >= 1);
+    CHECK(lines(log, "renderd: cell ") == 0);
+    CHECK(lines(log, "\n") < 10);
+  }
+  {
+    Process p;  // debug, into a file: every cell there, nothing on stderr
+    const std::string s = test::StartDaemon(&p, "renderd", {"--threads", "1", "--log-level", "debug", "--log",
+                                                            dir.file("debug.log")}, dir.file("stderr.log"));
+    REQUIRE(!s.empty());
+    render(s);
+    CHECK(test::Eventually([&] { return lines(test::ReadFileBytes(dir.file("debug.log")), "renderd: cell ") >= 5; }));
+    CHECK(lines(test::ReadFileBytes(dir.file("debug.log")), "renderd: listening on") == 1);
+    CHECK(test::ReadFileBytes(dir.file("stderr.log")).find("renderd: ") == std::string::npos);
+  }
+  {
+    Process p;  // errors only: not even the start
+    const std::string s = test::StartDaemon(&p, "renderd", {"--threads", "1", "--log-level", "error"}, dir.file("error.log"));
+    REQUIRE(!s.empty());
+    render(s);
+    CHECK(test::ReadFileBytes(dir.file("error.log")).find("renderd: ") == std::string::npos);
+  }
+  auto bad = test::RunShastra({"renderd", "--listen", "127.0.0.1:0", "--log-level", "loud"});
+  CHECK(bad.exit_code == 2);
+  CHECK_THAT(bad.err, Catch::Contains("--log-level 'loud' is not error, info or debug"));
+  auto nowhere = test::RunShastra({"renderd", "--listen", "127.0.0.1:0", "--log", dir.file("no/such/dir/r.log")});
+  CHECK(nowhere.exit_code != 0);
+  CHECK_THAT(nowhere.err, Catch::Contains(dir.file("no/such/dir/r.log")) && Catch::Contains("cannot open it"));
 }
 
 TEST_CASE("Views differing only in cutaways render in one pass per cell on real renderd, each as alone", "[renderd][integration][views]") {

@@ -2,6 +2,7 @@
 
 #include <cstdio>
 
+#include "base/log.h"
 #include "xdr/conn.h"
 
 namespace shastra {
@@ -74,7 +75,27 @@ const std::vector<FlagSpec>& NetLimitFlags() {
 
 ToolSpec WithNetLimits(ToolSpec spec) {
   for (const auto& f : NetLimitFlags()) spec.flags.push_back(f);
+  // Every daemon's log: how much, and where.
+  spec.flags.push_back({"log-level", "error|info|debug",
+                        "errors only; events: starts, connections, stops, errors (default); or also a line per cell "
+                        "and cache query"});
+  spec.flags.push_back({"log", "FILE", "append the log to FILE instead of standard error"});
   return spec;
+}
+
+std::optional<int> ReadLogFlags(const char* tool, const ParsedArgs& args) {
+  if (args.has("log-level")) {
+    LogLevel level;
+    if (!ParseLogLevel(args.get("log-level"), &level)) {
+      return UsageError(tool, "--log-level " + Quote(args.get("log-level")) + " is not error, info or debug");
+    }
+    SetLogLevel(level);
+  }
+  if (args.has("log")) {
+    Status st = SetLogFile(args.get("log"));
+    if (!st.ok()) return Fail(tool, st);
+  }
+  return std::nullopt;
 }
 
 std::optional<int> ReadNetLimits(const char* tool, const ParsedArgs& args, xdr::NetLimits* limits) {

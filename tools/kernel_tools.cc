@@ -174,6 +174,7 @@ int RunKernel(int argc, char** argv) {
   if (!mpc.ok()) return Fail("kernel", mpc.status());
   cfg.max_children_per_connection = static_cast<int>(mpc.value());
   if (auto rc = ReadNetLimits("kernel", args, &cfg.limits)) return *rc;
+  if (auto rc = ReadLogFlags("kernel", args)) return *rc;
   char exe[4096];
   const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
   if (n <= 0) return Fail("kernel", "cannot find its own binary (/proc/self/exe) to spawn servers with");

@@ -93,6 +93,7 @@ int RunRenderd(int argc, char** argv) {
   cfg.insecure = args.has("insecure");
   cfg.kernel = args.get("kernel", "");
   if (auto rc = ReadNetLimits("renderd", args, &cfg.limits)) return *rc;
+  if (auto rc = ReadLogFlags("renderd", args)) return *rc;
   if (args.has("data-root")) {
     auto roots = SourceFiles::Resolve(args.all("data-root"));
     if (!roots.ok()) return UsageError("renderd", roots.status().message());

@@ -57,6 +57,7 @@ int RunSession(int argc, char** argv) {
   cfg.snapshot_bytes = static_cast<size_t>(bytes.value());
   cfg.new_state = args.has("new-state");
   if (auto rc = ReadNetLimits("session", args, &cfg.limits)) return *rc;
+  if (auto rc = ReadLogFlags("session", args)) return *rc;
   if (cfg.new_state && cfg.state_path.empty()) return Fail("session", InvalidArgument("--new-state needs --state FILE"));
   auto changes = args.Int("max-changes-per-s", static_cast<long long>(cfg.changes_per_s), 1, 1000000);
   if (!changes.ok()) return Fail("session", changes.status());

@@ -47,6 +47,9 @@ std::optional<int> ReadSecretFlag(const char* tool, const ParsedArgs& args, std:
 const std::vector<FlagSpec>& NetLimitFlags();
 ToolSpec WithNetLimits(ToolSpec spec);  // spec with NetLimitFlags() added
 std::optional<int> ReadNetLimits(const char* tool, const ParsedArgs& args, xdr::NetLimits* limits);
+// WithNetLimits adds --log-level and --log too; ReadLogFlags applies them (base/log.h): a bad
+// level is a usage error, a file that cannot be opened an error naming it.
+std::optional<int> ReadLogFlags(const char* tool, const ParsedArgs& args);
 
 // The flags every tool that reads a volume accepts: --raw WxHxD:TYPE[:le|be], --spacing sx,sy,sz.
 const std::vector<FlagSpec>& VolumeFlags();
