@@ -168,7 +168,7 @@ Result<std::vector<long long>> ParseSize(std::string_view flag, std::string_view
   std::vector<long long> out;
   size_t start = 0;
   while (true) {
-    size_t x = text.find('x', start);
+    size_t x = text.find_first_of("xX", start);
     auto part = text.substr(start, x == std::string_view::npos ? std::string_view::npos : x - start);
     auto v = ParseInt(flag, part, 1, 1 << 20);
     if (!v.ok()) {

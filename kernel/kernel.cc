@@ -212,6 +212,7 @@ class kernel::Daemon::Impl {
   struct Child {
     std::string role;
     xdr::Connection* requester = nullptr;  // whose quota it counts in; null once that one closed
+    std::string state_file;                // a session manager's (--state): removed when the kernel stops
   };
   struct PendingSpawn {
     uint32_t wanted = 0;
@@ -781,12 +782,13 @@ void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, x
     if (role == "renderd" && cfg_.renderd_threads > 0) {
       args.insert(args.end(), {"--threads", std::to_string(cfg_.renderd_threads)});
     }
+    std::string state_file;
     if (role == "session") {
       // Each manager keeps its session file in the private --state-dir under a random name that
       // nobody can guess in advance, and starts it new (--new-state): an existing file is never adopted.
       const std::string name = "session-" + RandomHex();
-      args.insert(args.end(), {"--state", cfg_.state_dir + "/" + name + ".state", "--new-state", "--name", name,
-                               "--advertise", host_});
+      state_file = cfg_.state_dir + "/" + name + ".state";
+      args.insert(args.end(), {"--state", state_file, "--new-state", "--name", name, "--advertise", host_});
     }
     if (!cfg_.secret_file.empty()) args.insert(args.end(), {"--secret-file", cfg_.secret_file});
     if (cfg_.insecure) args.push_back("--insecure");
@@ -800,7 +802,7 @@ void kernel::Daemon::Impl::SpawnLocal(const std::string& role, uint32_t count, x
       return;
     }
     const pid_t pid = spawned.value();
-    children_[pid] = {role, requester};
+    children_[pid] = {role, requester, state_file};
     p->pids.insert(pid);
     Log("spawned " + role + " pid " + std::to_string(pid));
   }
@@ -1021,7 +1023,11 @@ void kernel::Daemon::Impl::Shutdown() {
     ::rmdir(rendezvous_file_.substr(0, rendezvous_file_.rfind('/')).c_str());  // the last task's empties it
     rendezvous_file_.clear();
   }
-  for (const auto& [pid, child] : children_) env_->Kill(pid, SIGTERM);
+  std::vector<std::string> state_files;  // the spawned managers' session files go with them
+  for (const auto& [pid, child] : children_) {
+    env_->Kill(pid, SIGTERM);
+    if (!child.state_file.empty()) state_files.push_back(child.state_file);
+  }
   // Give the children a moment to exit cleanly, then make sure.
   for (int round = 0; round < 2 && !children_.empty(); ++round) {
     const auto deadline = Clock::now() + std::chrono::seconds(round == 0 ? 3 : 1);
@@ -1032,6 +1038,10 @@ void kernel::Daemon::Impl::Shutdown() {
     }
     for (const auto& [pid, child] : children_) env_->Kill(pid, SIGKILL);
   }
+  for (const std::string& f : state_files) {
+    for (const std::string& file : {f, f + ".journal", f + ".tmp"}) ::unlink(file.c_str());
+  }
+  if (!state_files.empty()) Log("removed the session files of " + std::to_string(state_files.size()) + " managers");
   io_.stop();
 }
 

@@ -408,7 +408,11 @@ Result<std::string> Interpreter::Run(const Words& w) {
   for (const Command& c : Table()) {
     if (std::find(c.names.begin(), c.names.end(), w[0]) != c.names.end()) return (this->*c.run)(w);
   }
-  return InvalidArgument("unknown command " + Quote(w[0], 32) + "; 'help' lists them");
+  std::vector<std::string> names;
+  for (const Command& c : Table()) names.insert(names.end(), c.names.begin(), c.names.end());
+  const std::string hint = Closest(w[0], names);
+  return InvalidArgument("unknown command " + Quote(w[0], 32) + (hint.empty() ? "" : "; did you mean " + hint + "?") +
+                         "; 'help' lists them");
 }
 
 Result<std::string> Interpreter::Help(const Words& w) {

@@ -33,6 +33,43 @@ TEST_CASE("shastra --help exits 0 and lists every tool", "[cli]") {
   }
 }
 
+TEST_CASE("Small things users hit: names in any case, did-you-mean, X in sizes, PNG names, frame lists, --raw on gzip",
+          "[cli]") {
+  TempDir dir;
+  REQUIRE(RunShastra({"phantom", "--size", "24x24x24", "-o", dir.file("p.nrrd")}).exit_code == 0);
+  auto upper = RunShastra({"render", dir.file("p.nrrd"), "--tf", "CT-Bone", "--size", "32X24", "-o", dir.file("a.png")});
+  CHECK(upper.exit_code == 0);
+  CHECK_THAT(upper.out, Catch::Contains("(32x24,"));
+  auto typo = RunShastra({"render", dir.file("p.nrrd"), "--tf", "ct-bones", "-o", dir.file("a.png")});
+  CHECK(typo.exit_code == 2);
+  CHECK_THAT(typo.err, Catch::Contains("did you mean ct-bone?"));
+  auto jpeg = RunShastra({"render", dir.file("p.nrrd"), "-o", dir.file("a.jpg")});
+  CHECK(jpeg.exit_code == 2);
+  CHECK_THAT(jpeg.err, Catch::Contains("SHASTRA writes PNG images; name the file " + dir.file("a") + ".png"));
+  CHECK_FALSE(std::filesystem::exists(dir.file("a.jpg")));
+  auto slice_jpeg = RunShastra({"slice", dir.file("p.nrrd"), "-o", dir.file("s.JPEG")});
+  CHECK(slice_jpeg.exit_code == 2);
+  auto pattern = RunShastra({"render", dir.file("p.nrrd"), "--frames", "2", "-o", dir.file("f-%s.png")});
+  CHECK(pattern.exit_code == 2);
+  CHECK_THAT(pattern.err, Catch::Contains("a frame pattern takes one %d"));
+  auto frames = RunShastra({"render", dir.file("p.nrrd"), "--frames", "3", "--size", "16x16", "-o", dir.file("f-%02d.png")});
+  CHECK(frames.exit_code == 0);
+  CHECK_THAT(frames.out, Catch::Contains("wrote " + dir.file("f-00.png") + " .. " + dir.file("f-02.png") + ", 3 files"));
+  // A gzip file read with --raw says it is compressed and what to do.
+  REQUIRE(RunShastra({"phantom", "--size", "8x8x8", "-o", dir.file("q.nhdr")}).exit_code == 0);
+  auto raw = RunShastra({"info", dir.file("q.raw.gz"), "--raw", "8x8x8:u16"});
+  CHECK(raw.exit_code != 0);
+  CHECK_THAT(raw.err, Catch::Contains("is gzip-compressed") && Catch::Contains("gunzip"));
+  // POLY's command language suggests too; kernel --help says (repeatable) once.
+  test::Interactive poly;
+  REQUIRE(poly.Start({"poly", "--ascii"}, dir.file("poly.log")));
+  CHECK_THAT(poly.Command("rendr x"), Catch::Contains("unknown command 'rendr'; did you mean render?"));
+  CHECK_THAT(poly.Command("tf x preset ct-bonez"), Catch::Contains("did you mean ct-bone?"));
+  auto help = RunShastra({"kernel", "--help"});
+  CHECK(help.out.find("(repeatable) (repeatable)") == std::string::npos);
+  CHECK(help.out.find("(repeatable; ") == std::string::npos);
+}
+
 TEST_CASE("shastra without arguments exits 2 with the usage on stderr", "[cli]") {
   RunResult r = RunShastra({});
   INFO_RUN(r);

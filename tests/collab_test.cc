@@ -441,6 +441,12 @@ TEST_CASE("With a kernel: session create spawns the manager; invitations reach P
     CHECK((st.st_mode & 0777) == 0600);
   }
   CHECK(files >= 1);
+  // When the kernel stops, its managers stop and their files go with them.
+  k.Kill(SIGTERM);
+  int left = 0;
+  for (const auto& f : std::filesystem::directory_iterator(dir.path())) left += f.path().filename().string().rfind("session-", 0) == 0;
+  CHECK(left == 0);
+  CHECK_THAT(test::ReadFileBytes(dir.file("k.log")), Catch::Contains("removed the session files of 1 managers"));
 }
 
 TEST_CASE("The kernel keeps session files only in a private directory: an open one or a link is refused",

@@ -115,7 +115,7 @@ int RunKernel(int argc, char** argv) {
       "SHASTRA_MESSAGE_DEADLINE_MS (ENVIRONMENT in the man page); the flags override them.",
       {
           {"listen", "HOST:PORT", "address to listen on (default 127.0.0.1:7207; port 0 picks one)"},
-          {"peer", "HOST:PORT", "another host's kernel to join (repeatable; theirs are joined too)", true},
+          {"peer", "HOST:PORT", "another host's kernel to join (theirs are joined too)", true},
           {"peers-from", "mpi|slurm", "started by mpiexec or srun (one per task): join the job's other kernels"},
           {"rendezvous", "DIR", "with --peers-from: meet through files in DIR, which every task sees (default: PMIx, or Slurm's nodelist)"},
           {"rendezvous-timeout", "S", "how long a task waits for the others (default 60)"},

@@ -151,11 +151,40 @@ Status Settings(const ParsedArgs& args, const VoxelView& vol, const Axes& axes, 
   return ValidateSettings(*s);
 }
 
+// The pattern with its one %d (an optional 0 and width: %03d) as `frame` and %% as %; false for
+// any other % (never given to printf: "out-%s.png" must not read what is not there).
+bool ExpandFramePattern(const std::string& p, int frame, std::string* out) {
+  out->clear();
+  int conversions = 0;
+  for (size_t i = 0; i < p.size(); ++i) {
+    if (p[i] != '%') {
+      *out += p[i];
+      continue;
+    }
+    if (i + 1 < p.size() && p[i + 1] == '%') {
+      *out += '%';
+      ++i;
+      continue;
+    }
+    size_t j = i + 1;
+    const bool zero = j < p.size() && p[j] == '0';
+    if (zero) ++j;
+    size_t width = 0;
+    while (j < p.size() && p[j] >= '0' && p[j] <= '9' && width <= 64) width = width * 10 + static_cast<size_t>(p[j] - '0'), ++j;
+    if (j >= p.size() || p[j] != 'd' || width > 64) return false;
+    std::string number = std::to_string(frame);
+    if (number.size() < width) number = std::string(width - number.size(), zero ? '0' : ' ') + number;
+    *out += number;
+    i = j;
+    ++conversions;
+  }
+  return conversions <= 1;
+}
+
 std::string FramePath(const std::string& pattern, int frame) {
   if (pattern.find('%') == std::string::npos) return pattern;
-  char buf[4096];
-  std::snprintf(buf, sizeof buf, pattern.c_str(), frame);
-  return buf;
+  std::string out;
+  return ExpandFramePattern(pattern, frame, &out) ? out : pattern;  // (checked by RunRender first)
 }
 
 Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const ViewGeometry& geometry,
@@ -167,6 +196,14 @@ Status WriteOutputs(const RenderedImage& img, const RenderSettings& s, const Vie
     SHASTRA_RETURN_IF_ERROR(xs::WritePng16(DepthTo16(img.depth, geometry), img.width, img.height, depth_path));
   }
   return Status::Ok();
+}
+
+// What the frames were written to: the file, or for a pattern the first and last ("f-00.png ..
+// f-23.png, 24 files"; the last frame only when the pattern has no %).
+std::string Written(const std::string& pattern, long long frames) {
+  if (frames <= 1 || FramePath(pattern, 0) == pattern) return FramePath(pattern, 0);
+  return FramePath(pattern, 0) + " .. " + FramePath(pattern, static_cast<int>(frames - 1)) + ", " +
+         std::to_string(frames) + " files";
 }
 
 // Which time step each frame shows: --time, then --time-step K further each frame, wrapping round.
@@ -320,7 +357,7 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
   }
   std::printf("wrote %s (%dx%d, %s, %s, %s) on %zu servers: %zu cells, %.2f MB sent (%s), %.2f MB back, "
               "%zu re-queued, %.3f s\n",
-              args.get("output").c_str(), settings.width, settings.height, SamplerName(settings.sampler),
+              Written(args.get("output"), frame_count).c_str(), settings.width, settings.height, SamplerName(settings.sampler),
               ShadingName(settings.shading), tf_note.c_str(), opt.servers.size(), ds.cells, ds.bytes_sent / 1e6, voxels,
               ds.bytes_received / 1e6, ds.requeued, times.back());
   if (frame_count > 1) {
@@ -413,7 +450,7 @@ int RenderLocal(const ParsedArgs& args, Volume first, RenderSettings settings, c
     previous = std::move(renderer.value());
   }
   if (isatty(2) && frame_count > 1) std::fprintf(stderr, "\n");
-  std::printf("wrote %s (%dx%d, %s, %s, %s)\n", args.get("output").c_str(), settings.width, settings.height,
+  std::printf("wrote %s (%dx%d, %s, %s, %s)\n", Written(args.get("output"), frame_count).c_str(), settings.width, settings.height,
               SamplerName(settings.sampler), ShadingName(settings.shading), tf_note.c_str());
   if (frame_count > 1) {
     std::vector<double> sorted = times;
@@ -449,6 +486,14 @@ int RunRender(int argc, char** argv) {
   ParsedArgs args;
   if (auto rc = ParseArgs(Spec(), argc, argv, &args)) return *rc;
   if (!args.has("output")) return UsageError("render", "missing -o OUT.png");
+  if (Status st = xs::CheckPngPath(args.get("output")); !st.ok()) return UsageError("render", "-o " + st.message());
+  for (const char* flag : {"output", "depth"}) {
+    std::string expanded;
+    if (args.has(flag) && !ExpandFramePattern(args.get(flag), 0, &expanded)) {
+      return UsageError("render", std::string("--") + flag + " " + Quote(args.get(flag)) +
+                                      ": a frame pattern takes one %d (with a width: %03d), and %% for a percent sign");
+    }
+  }
   auto threads = args.Int("threads", HardwareThreads(), 1, 1024);
   if (!threads.ok()) return Fail("render", threads.status());
   auto frames = args.Int("frames", 1, 1, 100000);

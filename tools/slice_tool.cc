@@ -34,6 +34,7 @@ int RunSlice(int argc, char** argv) {
   // Everything that needs no volume is checked first, so a typo fails at once.
   if (!args.has("output")) return UsageError("slice", "missing -o OUT.png");
   const std::string output = args.get("output");
+  if (Status st = xs::CheckPngPath(output); !st.ok()) return UsageError("slice", "-o " + st.message());
   SliceSpec slice;
   std::string axis_name = args.get("axis", "z");
   if (axis_name == "x") slice.axis = 0;

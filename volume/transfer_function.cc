@@ -3,6 +3,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "base/flags.h"
 #include "volume/io_internal.h"
 #include "volume/render.h"
 
@@ -183,10 +184,11 @@ Result<TransferFunction> ParseTransferFunction(const std::string& text, const st
 }
 
 Result<TransferFunction> ResolveTransferFunction(const std::string& name, const TfContext& ctx) {
+  const std::string lower = io::Lower(name);  // preset names in any case: CT-Bone is ct-bone
   for (const auto& p : Presets()) {
-    if (name != p.name) continue;
+    if (lower != p.name) continue;
     TransferFunction tf;
-    tf.name = name;
+    tf.name = p.name;
     for (const auto& o : p.opacity) tf.opacity.push_back({ToData(p.units, o.value, ctx), o.alpha});
     for (const auto& c : p.color) tf.color.push_back({ToData(p.units, c.value, ctx), c.r, c.g, c.b});
     return tf;
@@ -194,9 +196,11 @@ Result<TransferFunction> ResolveTransferFunction(const std::string& name, const 
   std::ifstream in(name);
   if (!in) {
     std::string list;
-    for (const auto& p : Presets()) list += (list.empty() ? "" : ", ") + std::string(p.name);
-    return NotFound("transfer function " + Quote(name) + " is neither a preset (" + list +
-                    ") nor a readable file");
+    std::vector<std::string> names;
+    for (const auto& p : Presets()) list += (list.empty() ? "" : ", ") + std::string(p.name), names.push_back(p.name);
+    const std::string hint = Closest(lower, names);
+    return NotFound("transfer function " + Quote(name) + " is neither a preset (" + list + ") nor a readable file" +
+                    (hint.empty() ? "" : "; did you mean " + hint + "?"));
   }
   std::stringstream ss;
   ss << in.rdbuf();

@@ -185,10 +185,14 @@ Status CheckViewValue(const ViewAttribute& row, const std::string& text) {
       return Status::Ok();
     case S::kPreset: {
       const std::vector<std::string> presets = TransferFunctionPresets();
-      if (std::find(presets.begin(), presets.end(), text) != presets.end()) return Status::Ok();
+      std::string lower = text;
+      for (char& c : lower) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+      if (std::find(presets.begin(), presets.end(), lower) != presets.end()) return Status::Ok();
       std::string names;
       for (size_t i = 0; i < presets.size(); ++i) names += (i == 0 ? "" : i + 1 == presets.size() ? " or " : ", ") + presets[i];
-      return InvalidArgument(name + ": " + Quote(text, row.quote) + " is not " + names);
+      const std::string hint = Closest(lower, presets);
+      return InvalidArgument(name + ": " + Quote(text, row.quote) + " is not " + names +
+                             (hint.empty() ? "" : "; did you mean " + hint + "?"));
     }
     case S::kCutaways:
       if (text.front() == ';' || text.back() == ';' || text.find(";;") != std::string::npos) {

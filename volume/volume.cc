@@ -259,6 +259,21 @@ Status CheckRaw(const std::string& path, const RawLayout& layout, Volume* geomet
     return probe.ok() ? IoError(path + ": cannot read") : probe.status();
   }
   if (have != need + layout.header_bytes) {
+    // A compressed file is the likely reason: say so, with what to do.
+    auto head = io::ReadFile(path, 0, std::min<uint64_t>(have, 6));
+    if (head.ok() && head->size() >= 3) {
+      const auto& b = head.value();
+      const char* kind = b[0] == 0x1f && b[1] == 0x8b                                  ? "gzip"
+                         : b.size() >= 4 && b[0] == 0x28 && b[1] == 0xb5 && b[2] == 0x2f ? "zstd"
+                         : b[0] == 'B' && b[1] == 'Z' && b[2] == 'h'                     ? "bzip2"
+                         : b.size() >= 6 && b[0] == 0xfd && b[1] == '7' && b[2] == 'z'   ? "xz"
+                                                                                         : nullptr;
+      if (kind) {
+        return Corrupt(path + ": is " + kind + "-compressed (by its first bytes), and --raw reads the voxels as they "
+                       "lie: decompress it first (e.g. " + (std::string(kind) == "gzip" ? "gunzip -k" : std::string(kind) == "zstd" ? "zstd -d" : std::string(kind) == "bzip2" ? "bunzip2 -k" : "unxz -k") +
+                       "), or write a .nhdr header naming it with 'encoding: gzip'");
+      }
+    }
     return Corrupt(path + ": wrong size for --raw " + std::to_string(layout.dims[0]) + "x" +
                    std::to_string(layout.dims[1]) + "x" + std::to_string(layout.dims[2]) + ":" +
                    ScalarTypeName(layout.type) + ": the file has " + std::to_string(have) +

@@ -3,13 +3,30 @@
 #include <png.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cstring>
 
 #include "xs/xs.h"
 
 namespace shastra::xs {
 
+Status CheckPngPath(const std::string& path) {
+  const size_t dot = path.rfind('.'), slash = path.rfind('/');
+  if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return Status::Ok();
+  std::string ext = path.substr(dot + 1);
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  static const char* kOthers[] = {"jpg", "jpeg", "tif", "tiff", "bmp", "gif", "webp", "ppm", "pgm"};
+  for (const char* o : kOthers) {
+    if (ext == o) {
+      return InvalidArgument(path + ": SHASTRA writes PNG images; name the file " + path.substr(0, dot) +
+                             ".png (and convert it afterwards if another format is needed)");
+    }
+  }
+  return Status::Ok();
+}
+
 Status WritePng(const Canvas& canvas, const std::string& path, bool alpha) {
+  SHASTRA_RETURN_IF_ERROR(CheckPngPath(path));
   if (canvas.width <= 0 || canvas.height <= 0) {
     return InvalidArgument(path + ": cannot write an empty image");
   }
@@ -38,6 +55,7 @@ Status WritePng(const Canvas& canvas, const std::string& path, bool alpha) {
 
 Status WritePng16(const std::vector<uint16_t>& values, int width, int height,
                   const std::string& path) {
+  SHASTRA_RETURN_IF_ERROR(CheckPngPath(path));
   png_image image;
   std::memset(&image, 0, sizeof image);
   image.version = PNG_IMAGE_VERSION;

@@ -101,7 +101,12 @@ Result<Canvas> RenderMesh(const std::vector<float>& positions, const std::vector
                           const std::vector<uint32_t>& indices, const MeshCamera& camera, const uint8_t rgb[3],
                           const uint8_t background[3]);
 
-// Writes the canvas as an 8-bit PNG; with alpha=false the alpha channel is dropped (RGB).
+// Whether `path` may be written as a PNG: a name ending in another image format's extension
+// (.jpg, .jpeg, .tif, .tiff, .bmp, .gif, .webp, .ppm, .pgm, any case) is refused, naming the file
+// and what to do, rather than filled with PNG bytes under a misleading name.
+Status CheckPngPath(const std::string& path);
+// Writes the canvas as an 8-bit PNG; with alpha=false the alpha channel is dropped (RGB). Both
+// writers refuse a path CheckPngPath refuses.
 Status WritePng(const Canvas& canvas, const std::string& path, bool alpha);
 // Writes a 16-bit greyscale PNG of `values` (width*height, row 0 at the top).
 Status WritePng16(const std::vector<uint16_t>& values, int width, int height,
