@@ -88,7 +88,7 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "the default camera again", &Interpreter::View},
       {{"view"}, "view NAME of VOLUME",
        "another view of a loaded volume, with its own camera and cutaways", &Interpreter::View},
-      {{"tf"}, "tf NAME preset ct-bone|ct-skin|ct-soft|mri-head|grey",
+      {{"tf"}, "tf NAME preset ct-bone|ct-skin|ct-skin-bone|ct-soft|mri-head|grey",
        "the view's transfer function", &Interpreter::Tf},
       {{"time"}, "time NAME [T|next|previous]",
        "the time step a 4D volume shows (NAME: the volume or a view of it; shared, or your own after: private "
@@ -96,6 +96,9 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
       {{"orient"}, "orient NAME [CODE|file]",
        "the patient direction of the volume's voxel axes (e.g. LPS, RAS, LPI), shared; file: as the file says; "
        "without CODE: which it is", &Interpreter::Orient},
+      {{"remove-table"}, "remove-table NAME on|off",
+       "CT: show only the largest connected body (the table and the head holder dropped), for everyone",
+       &Interpreter::RemoveTable},
       {{"opacity"}, "opacity NAME V:A;V:A;... | opacity NAME preset",
        "an edited opacity curve over the preset's colours, or the preset's again", &Interpreter::Opacity},
       {{"mode"}, "mode NAME volume|iso|slice",
@@ -677,6 +680,15 @@ Result<std::string> Interpreter::Orient(const Words& w) {
   const bool set = w.size() == 2 && !engine_->Value("volume/" + name, "orient").empty();
   return "volume " + name + " is " + OrientationCode(axes) + ", " + SlicePlane(axes) +
          (set ? " (set in the session)" : v.value()->oriented ? " (from the file)" : " (assumed: the file does not say)");
+}
+
+Result<std::string> Interpreter::RemoveTable(const Words& w) {
+  if (w.size() != 3 || (w[2] != "on" && w[2] != "off")) return InvalidArgument("usage: remove-table NAME on|off");
+  SHASTRA_RETURN_IF_ERROR(NameOk(w[1]));
+  const std::string name = VolumeNamed(w[1]);
+  if (name.empty()) return NotFound("no volume or view " + Quote(w[1], 64) + "; load it with: load " + w[1] + " PATH");
+  SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "remove-table", w[2] == "on" ? "on" : ""));
+  return "volume " + name + (w[2] == "on" ? ": only the largest body is shown" : ": every body is shown");
 }
 
 Result<std::string> Interpreter::RenderOn(const Words& w) {

@@ -65,6 +65,7 @@ class Interpreter {
   Result<std::string> Tf(const Words& w);
   Result<std::string> Time(const Words& w);
   Result<std::string> Orient(const Words& w);
+  Result<std::string> RemoveTable(const Words& w);
   // The volume NAME names: volume NAME, else the volume view NAME shows ("" when neither is).
   std::string VolumeNamed(const std::string& name) const;
   Result<std::string> RenderOn(const Words& w);

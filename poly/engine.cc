@@ -224,8 +224,12 @@ Result<std::shared_ptr<const Volume>> Engine::OpenVolume(const std::string& name
   const std::string path = state_.Get("volume/" + name, "path");
   if (path.empty()) return NotFound("no volume " + Quote(name, 64) + " is loaded; load it with: load " + name + " PATH");
   const int64_t time = TimeOf(name);
+  const bool remove_table = Value("volume/" + name, "remove-table") == "on";
   auto it = loaded_.find(name);
-  if (it != loaded_.end() && it->second.path == path && it->second.time == time) return it->second.volume;
+  if (it != loaded_.end() && it->second.path == path && it->second.time == time &&
+      it->second.table_removed == remove_table) {
+    return it->second.volume;
+  }
   auto openable = OpenablePath(name);  // someone else's path: under a data root, or agreed to
   if (!openable.ok()) return openable.status();
   if (it != loaded_.end() && it->second.path == path && time >= it->second.steps) {
@@ -240,8 +244,15 @@ Result<std::shared_ptr<const Volume>> Engine::OpenVolume(const std::string& name
   }
   auto v = Read(openable.value(), time);
   if (!v.ok()) return v.status();
+  if (remove_table) {  // everyone's the same: the attribute is shared
+    std::string note;
+    SHASTRA_RETURN_IF_ERROR(RemoveTable(&v.value(), &note));
+    v->notes.push_back(note);
+  }
   auto shared = std::make_shared<const Volume>(std::move(v.value()));
   Adopt(name, path, shared);
+  loaded_[name].table_removed = remove_table;
+  if (remove_table) loaded_[name].mapped.reset();  // (its voxels are no longer the file's)
   return shared;
 }
 

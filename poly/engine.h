@@ -154,6 +154,7 @@ class Engine {
   struct Loaded {
     std::string path;
     int64_t time = 0, steps = 1;  // the step held (only one is) and how many the file has
+    bool table_removed = false;   // RemoveTable was applied (the volume's remove-table attribute)
     std::shared_ptr<const Volume> volume;
     // The same voxels mapped from their file when they can be used as they lie: what render
     // servers are told to read themselves (data by reference) instead of being sent them.

@@ -122,13 +122,17 @@ Status CheckAction(const Action& a) {
       if (!a.value.empty() && (!digits || std::stol(a.value) >= (1L << 24))) {
         return InvalidArgument("time: " + Quote(a.value, 32) + " is not a time step (a whole number, 0 the first)");
       }
+    } else if (a.attr == "remove-table") {
+      if (!a.value.empty() && a.value != "on" && a.value != "off") {
+        return InvalidArgument("remove-table: " + Quote(a.value, 16) + " is not on or off");
+      }
     } else if (a.attr == "orient") {
       if (!a.value.empty()) {
         auto axes = ParseOrientation(a.value);
         if (!axes.ok()) return InvalidArgument("orient: " + Quote(a.value, 16) + " is not an orientation (e.g. LPS, RAS, LPI)");
       }
     } else if (a.attr != "path") {
-      return InvalidArgument("a volume has a path, a time step and an orientation, not " + Quote(a.attr, 32));
+      return InvalidArgument("a volume has a path, a time step, an orientation and remove-table, not " + Quote(a.attr, 32));
     }
   } else {
     const ViewAttribute* k = FindViewAttribute(a.attr);

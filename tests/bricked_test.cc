@@ -88,7 +88,7 @@ const Volume& Phantom() {
 TEST_CASE("Records by brick: the same pixels as the flat records, on every target", "[render][bricked]") {
   const Volume& v = Phantom();
   const uint64_t total = static_cast<uint64_t>(((61 + 7) / 8) * ((52 + 7) / 8) * ((43 + 7) / 8));
-  for (const char* tf : {"ct-bone", "ct-skin"}) {
+  for (const char* tf : {"ct-bone", "ct-skin-bone"}) {
     for (const auto& [az, el] : std::vector<std::pair<double, double>>{{30, 20}, {200, -70}, {95, 85}, {0, 0}}) {
       INFO(tf << " azimuth " << az << " elevation " << el);
       RenderSettings s = Scene(v, tf, az, el);
@@ -101,7 +101,7 @@ TEST_CASE("Records by brick: the same pixels as the flat records, on every targe
 
 TEST_CASE("Records by brick: steps, jitter, shading, projection and cutaways", "[render][bricked]") {
   const Volume& v = Phantom();
-  RenderSettings s = Scene(v, "ct-skin", 40, 30);
+  RenderSettings s = Scene(v, "ct-skin-bone", 40, 30);
   SECTION("coarse steps re-sample a run's entry farther back") {
     for (double step : {1.0, 2.5, 4.0}) {
       INFO("step " << step);
@@ -195,7 +195,7 @@ TEST_CASE("Records near non-empty blocks (a renderer given none) at coarse steps
   auto flat = GradientVolume::Build(brick, 1);
   for (double step : {0.5, 1.5, 3.0}) {
     INFO("step " << step);
-    RenderSettings s = Scene(v, "ct-skin", 40, 30);
+    RenderSettings s = Scene(v, "ct-skin-bone", 40, 30);
     s.step = step;
     auto a = Renderer::Create(brick, s, grid, nullptr, flat);
     auto b = Renderer::Create(brick, s, grid, nullptr, nullptr);  // BuildNearBlocks
@@ -214,7 +214,7 @@ TEST_CASE("Records by brick: a cell makes only the bricks its rays reach, and ca
   auto grid = BlockGrid::Build(brick, 1);
   auto flat = GradientVolume::Build(brick, 1);
   for (const auto& [az, el] : std::vector<std::pair<double, double>>{{30, 20}, {150, -40}}) {
-    RenderSettings s = Scene(v, "ct-skin", az, el);
+    RenderSettings s = Scene(v, "ct-skin-bone", az, el);
     s.camera.projection = el < 0 ? Projection::kOrthographic : Projection::kPerspective;
     auto whole_store = StoreFor(v, flat->compact());
     auto whole = Renderer::Create(brick, s, grid, nullptr, GradientVolume::Bricked(whole_store));
@@ -242,7 +242,7 @@ TEST_CASE("Records by brick: a full store gives up bricks no held ticket reads, 
   const Brick brick = WholeBrick(v);
   auto grid = BlockGrid::Build(brick, 1);
   auto flat = GradientVolume::Build(brick, 1);
-  RenderSettings s = Scene(v, "ct-skin", 30, 20);
+  RenderSettings s = Scene(v, "ct-skin-bone", 30, 20);
   auto a = Renderer::Create(brick, s, grid, nullptr, flat);
   REQUIRE(a.ok());
   const std::vector<Rect> cells = {Rect{0, 0, 36, 32}, Rect{36, 0, 36, 32}, Rect{0, 32, 36, 32}, Rect{36, 32, 36, 32}};

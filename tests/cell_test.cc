@@ -54,7 +54,7 @@ TEST_CASE("Distributed cells assemble to the local render's bytes", "[cell]") {
       s.width = 80, s.height = 64;
       s.camera.azimuth = 35, s.camera.elevation = 20;
       s.sampler = sampler, s.shading = shading;
-      s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+      s.tf = ResolveTransferFunction("ct-skin-bone", ctx).value();
       s.cutaways = {ParseCutaway("box:24,-1,18,60,22,60").value()};
       auto local = RenderImage(vol.value(), s, 2);
       REQUIRE(local.ok());
@@ -171,7 +171,7 @@ struct SlotScene {
     ComputeRange(vol.value(), &ctx.data_min, &ctx.data_max);
     s.width = 72, s.height = 64;
     s.camera.azimuth = 40, s.camera.elevation = 20;
-    s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+    s.tf = ResolveTransferFunction("ct-skin-bone", ctx).value();
   }
 };
 
@@ -572,7 +572,7 @@ TEST_CASE("ImageAssembler shades cells as they arrive, borders once neighbours a
   s.width = 64, s.height = 48;
   s.shading = Shading::kZBuffer;
   s.camera.zoom = 1.6;  // the volume fills the image: every cell has work
-  s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  s.tf = ResolveTransferFunction("ct-skin-bone", ctx).value();
   auto local = RenderImage(vol.value(), s, 1);
   REQUIRE(local.ok());
   const ViewGeometry geo(vol->dims, vol->spacing, s.camera, s.width, s.height);

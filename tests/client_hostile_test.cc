@@ -81,7 +81,7 @@ TEST_CASE("A render server answering malformed CELL_RESULTs loses none of its ce
   settings.camera.elevation = 15;
   TfContext ctx;
   ctx.data_max = 2500;
-  settings.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  settings.tf = ResolveTransferFunction("ct-skin-bone", ctx).value();
   const auto local = RenderImage(volume, settings, 1);
   REQUIRE(local.ok());
 

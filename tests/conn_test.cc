@@ -120,7 +120,7 @@ Scene SmallScene() {
   s.settings.camera.azimuth = 25;
   TfContext ctx;
   ctx.data_max = 2500;
-  s.settings.tf = ResolveTransferFunction("ct-skin", ctx).value();
+  s.settings.tf = ResolveTransferFunction("ct-skin-bone", ctx).value();
   return s;
 }
 

@@ -145,6 +145,50 @@ TEST_CASE("view NAME from SIDE and orient NAME CODE show the patient as shastra 
   CHECK_THAT(in.Execute("view head from front"), Catch::StartsWith("error") && Catch::Contains("anterior, posterior"));
 }
 
+// A CT in HU (i16, 40^3, 1 mm): air, a head (a ball of 40 HU) and, unless `head_only`, a table
+// (a slab of 300 HU) 4 mm below it.
+std::string WriteHeadOnTable(const std::string& path, bool head_only) {
+  std::vector<int16_t> v(40 * 40 * 40, -1000);
+  for (int z = 0; z < 40; ++z)
+    for (int y = 0; y < 40; ++y)
+      for (int x = 0; x < 40; ++x) {
+        const int dx = x - 20, dy = y - 20, dz = z - 24;
+        int16_t& at = v[static_cast<size_t>((z * 40 + y) * 40 + x)];
+        if (dx * dx + dy * dy + dz * dz <= 100) at = 40;
+        if (!head_only && z >= 6 && z <= 9) at = 300;
+      }
+  test::WriteFile(path, "NRRD0004\ntype: int16\ndimension: 3\nsizes: 40 40 40\nendian: little\nencoding: raw\n\n" +
+                            std::string(reinterpret_cast<const char*>(v.data()), v.size() * 2));
+  return path;
+}
+
+TEST_CASE("remove-table NAME on shows only the largest body, as render --remove-table does", "[poly][presets]") {
+  TempDir dir;
+  const std::string both = WriteHeadOnTable(dir.file("both.nrrd"), false);
+  const std::string head = WriteHeadOnTable(dir.file("head.nrrd"), true);
+  poly::Engine engine;
+  poly::Interpreter in(&engine, "ana");
+  REQUIRE(Ok(in.Execute("load ct " + both)));
+  REQUIRE(Ok(in.Execute("tf ct preset ct-skin")));
+  auto with = engine.Render("ct", 48, 48, 1);
+  CHECK(in.Execute("remove-table ct on") == "ok volume ct: only the largest body is shown");
+  auto without = engine.Render("ct", 48, 48, 1);
+  REQUIRE(Ok(in.Execute("load alone " + head)));
+  REQUIRE(Ok(in.Execute("tf alone preset ct-skin")));
+  auto alone = engine.Render("alone", 48, 48, 1);
+  REQUIRE((with.ok() && without.ok() && alone.ok()));
+  CHECK(with->rgba != without->rgba);
+  CHECK(without->rgba == alone->rgba);  // the table gone, the head as it is
+  CHECK(in.Execute("remove-table ct off") == "ok volume ct: every body is shown");
+  CHECK(engine.Render("ct", 48, 48, 1)->rgba == with->rgba);
+  CHECK_THAT(in.Execute("remove-table ct maybe"), Catch::Contains("usage: remove-table NAME on|off"));
+  // The command line's flag does the same.
+  REQUIRE(test::RunShastra({"render", both, "--remove-table", "--tf", "ct-skin", "--size", "48x48", "-o",
+                            dir.file("cli.png")}).exit_code == 0);
+  REQUIRE(test::RunShastra({"render", head, "--tf", "ct-skin", "--size", "48x48", "-o", dir.file("alone.png")}).exit_code == 0);
+  CHECK(test::ReadFileBytes(dir.file("cli.png")) == test::ReadFileBytes(dir.file("alone.png")));
+}
+
 TEST_CASE("render NAME,NAME OUT,OUT renders views differing in cutaways in one pass, each as alone", "[poly][views]") {
   TempDir dir;
   const std::string path = PhantomFile(dir);

@@ -111,7 +111,7 @@ TEST_CASE("ViewSpec checks good and bad values of every attribute", "[view]") {
       {"shading", {"zbuffer", "phong", "shading: 'phong' is not none, zbuffer or gradient"}},
       {"cutaways", {"box:0,0,0,50%,50%,50%;plane:1,0,0,3", "plane:1,0,0,3;;plane:0,1,0,2",
                     "cutaways: 'plane:1,0,0,3;;plane:0,1,0,2' has an empty entry"}},
-      {"tf", {"mri-head", "my.tf", "tf: 'my.tf' is not ct-bone, ct-skin, ct-soft, mri-head or grey"}},
+      {"tf", {"mri-head", "my.tf", "tf: 'my.tf' is not ct-bone, ct-skin, ct-skin-bone, ct-soft, mri-head or grey"}},
       {"opacity", {"100:0;900:0.5:#ff8000", "100:2", "opacity: '100:2' is not VALUE:ALPHA or VALUE:ALPHA:#RRGGBB"}},
       {"pan", {"10,-5", "10,", "pan: '10,' is not X,Y (millimetres right and up, e.g. 10,-5)"}},
       {"mode", {"slice", "surface", "mode: 'surface' is not volume, iso or slice"}},

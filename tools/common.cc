@@ -15,6 +15,7 @@ const std::vector<FlagSpec>& VolumeFlags() {
       {"array", "NAME", "VTK .vti: the point data array to read (default: its Scalars, else the first)"},
       {"time", "T", "a file of several time steps (4D NIfTI, NRRD, MetaImage, a DICOM time series): the one to read "
                     "(default 0, the first)"},
+      {"remove-table", nullptr, "CT: keep the largest connected body, dropping the table and the head holder"},
       {"orient", "CODE", "the patient direction each voxel axis points toward, e.g. LPS, RAS, LPI (default: the "
                          "file's, else LPS)"},
   };
@@ -36,6 +37,7 @@ Result<ReadOptions> ReadOptionsFrom(const ParsedArgs& args) {
     if (!t.ok()) return t.status();
     options.time = t.value();
   }
+  options.remove_table = args.has("remove-table");
   if (args.has("orient")) {
     auto axes = ParseOrientation(args.get("orient"));
     if (!axes.ok()) return axes.status();

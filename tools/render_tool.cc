@@ -33,7 +33,7 @@ const ToolSpec& Spec() {
         {
             {"output", "OUT.png", "output PNG; with --frames, a printf pattern like out-%03d.png writes every frame"},
             {"size", "WxH", "image size (default 512x512)"},
-            {"tf", "NAME|FILE", "transfer function: ct-bone (default), ct-skin, ct-soft, mri-head, grey, or a file"},
+            {"tf", "NAME|FILE", "transfer function: ct-bone (default), ct-skin (opaque skin), ct-skin-bone (skin faint over bone), ct-soft, mri-head, grey, or a file"},
             {"hu-offset", "N", "CT presets: the file stores HU + N (default: 0 if the data goes below -200, else 1024)"},
             {"sampler", "KIND", "nearest (3D DDA through voxels, as the paper) or trilinear (default)"},
             {"step", "S", "trilinear sample distance in voxels (default 0.5)"},

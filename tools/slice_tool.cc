@@ -26,6 +26,9 @@ int RunSlice(int argc, char** argv) {
   spec.flags.push_back({"window", "W", "width of the value window (default: the volume's range)"});
   spec.flags.push_back({"level", "L", "centre of the value window (default: the range's middle)"});
   spec.flags.push_back({"auto-window", nullptr, "window from the slice's 1st..99th percentile"});
+  spec.flags.push_back({"window-preset", "NAME", "CT window in HU: brain (80/40), subdural (200/75), stroke (40/40), "
+                                                 "bone (2800/600), soft (400/40) or lung (1500/-600); default for a CT "
+                                                 "in HU: brain for a head, else soft"});
   spec.flags.push_back({"colormap", "MAP", "colour map: grey (default), hot, bone or cool"});
   spec.flags.push_back({"size", "WxH", "fit the slice into WxH pixels (square pixels, centred)"});
   ParsedArgs args;
@@ -65,6 +68,13 @@ int RunSlice(int argc, char** argv) {
     auto i = args.Int("index", 0, -(1LL << 62), 1LL << 62);
     if (!i.ok()) return Fail("slice", i.status());
     index = i.value();
+  }
+  if (args.has("window-preset") && (args.has("window") || args.has("level") || args.has("auto-window"))) {
+    return UsageError("slice", "--window-preset sets the window and level; give it without --window, --level and --auto-window");
+  }
+  Window preset_window;
+  if (args.has("window-preset") && !WindowPreset(args.get("window-preset"), 0, &preset_window)) {
+    return UsageError("slice", "--window-preset " + Quote(args.get("window-preset")) + " is not " + kWindowPresets);
   }
   if (args.has("auto-window") && (args.has("window") || args.has("level"))) {
     return UsageError("slice", "--auto-window chooses the window itself; give it without --window and --level");
@@ -124,10 +134,18 @@ int RunSlice(int argc, char** argv) {
   const SliceImage& img = image.value();
 
   Window win;
-  const char* how = "full range";
+  std::string how = "full range";
   if (args.has("auto-window")) {
     win = PercentileWindow(img);
     how = "1st..99th percentile";
+  } else if (args.has("window-preset")) {
+    double lo, hi;
+    ComputeRange(v, &lo, &hi);
+    WindowPreset(args.get("window-preset"), lo < -200 ? 0 : 1024, &win);  // (HU, or HU + 1024 as stored)
+    how = args.get("window-preset") + " window";
+  } else if (std::string ct; !args.has("window") && !args.has("level") && !(ct = DefaultCtWindow(v, &win)).empty()) {
+    how = ct == "brain" ? "brain window, a head CT; --window-preset picks another"
+                        : "soft-tissue window, a CT; --window-preset picks another";
   } else {
     win = FullRangeWindow(v);
     if (args.has("window") || args.has("level")) how = "given";
@@ -140,7 +158,7 @@ int RunSlice(int argc, char** argv) {
 
   std::string what = slice.oblique ? "oblique plane" : std::string(axis_name) + " slice " + std::to_string(slice.index);
   std::printf("%s: %dx%d pixels of %g mm, %s, window %g level %g (%s), %s; %s, %s\n", output.c_str(), img.width,
-              img.height, img.pixel_mm, what.c_str(), win.width, win.level, how, ColormapName(colormap),
+              img.height, img.pixel_mm, what.c_str(), win.width, win.level, how.c_str(), ColormapName(colormap),
               (plane + (slice.oblique ? " (nearest)" : "")).c_str(),
               args.has("neurological") ? "neurological (the patient's right on the right)"
                                        : "radiological (the patient's right on the left)");

@@ -105,6 +105,16 @@ struct Window {
 Window FullRangeWindow(const Volume& volume);
 // From the lo..hi percentiles of the slice's finite values (default 1st..99th).
 Window PercentileWindow(const SliceImage& slice, double lo_percent = 1, double hi_percent = 99);
+// The radiologists' windows, in Hounsfield units (width/level): brain 80/40, subdural 200/75,
+// stroke 40/40, bone 2800/600, soft (tissue) 400/40, lung 1500/-600; moved by `hu_offset` into
+// the stored values (1024 for a CT stored as HU + 1024). The names, "brain, subdural, ...", for
+// errors: kWindowPresets.
+inline constexpr const char* kWindowPresets = "brain, subdural, stroke, bone, soft or lung";
+bool WindowPreset(std::string_view name, double hu_offset, Window* window);
+// A CT in Hounsfield units (values below -200) gets the brain window when its body (voxels above
+// -400 HU) fits in 30 cm every way, as a head does, else soft tissue; returns which ("" and
+// nothing set for other data, whose window stays the caller's).
+std::string DefaultCtWindow(const Volume& volume, Window* window);
 // t = (v - (level - width/2)) / width clamped to [0, 1]; byte = round(255 t). Returns 0..255.
 uint8_t WindowByte(const Window& window, double value);
 // The slice as an RGBA8 canvas (no depth plane): pixels outside the volume black and transparent,

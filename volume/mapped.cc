@@ -57,6 +57,7 @@ Status LocateVoxels(const std::string& path, const ReadOptions& options, Volume*
       return io::NotMappable(path, "VTK files are read and converted, not mapped (shastra convert writes an "
                                    "mmap-able NRRD of it)");
   }
+  if (options.remove_table) return io::NotMappable(path, "--remove-table changes its voxels");
   if (options.has_spacing) geo.spacing = options.spacing;
   if (!options.orient.empty()) {
     auto axes = ParseOrientation(options.orient);

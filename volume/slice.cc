@@ -329,6 +329,40 @@ Window PercentileWindow(const SliceImage& slice, double lo_percent, double hi_pe
   return {0.5 * (lo + hi), hi - lo};
 }
 
+bool WindowPreset(std::string_view name, double hu_offset, Window* window) {
+  static const struct {
+    const char* name;
+    double width, level;
+  } kPresets[] = {{"brain", 80, 40},    {"subdural", 200, 75}, {"stroke", 40, 40},
+                  {"bone", 2800, 600},  {"soft", 400, 40},     {"lung", 1500, -600}};
+  for (const auto& p : kPresets) {
+    if (name == p.name) {
+      *window = {p.level + hu_offset, p.width};
+      return true;
+    }
+  }
+  return false;
+}
+
+std::string DefaultCtWindow(const Volume& volume, Window* window) {
+  double lo, hi;
+  ComputeRange(volume, &lo, &hi);
+  if (!(lo < -200)) return "";
+  int64_t first[3] = {volume.dims[0], volume.dims[1], volume.dims[2]}, last[3] = {-1, -1, -1};
+  for (int64_t z = 0; z < volume.dims[2]; ++z)
+    for (int64_t y = 0; y < volume.dims[1]; ++y)
+      for (int64_t x = 0; x < volume.dims[0]; ++x) {
+        if (!(volume.value(x, y, z) > -400)) continue;
+        const int64_t p[3] = {x, y, z};
+        for (int a = 0; a < 3; ++a) first[a] = std::min(first[a], p[a]), last[a] = std::max(last[a], p[a]);
+      }
+  bool head = last[0] >= 0;
+  for (int a = 0; a < 3 && head; ++a) head = (last[a] - first[a] + 1) * volume.spacing[a] <= 300;
+  const std::string name = head ? "brain" : "soft";
+  WindowPreset(name, 0, window);
+  return name;
+}
+
 uint8_t WindowByte(const Window& window, double value) {
   if (!(window.width > 0)) return value >= window.level ? 255 : 0;
   const double t = (value - (window.level - 0.5 * window.width)) / window.width;

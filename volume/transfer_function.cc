@@ -27,9 +27,14 @@ const std::vector<Preset>& Presets() {
        {{-1024, 0}, {150, 0}, {300, 0.25}, {500, 0.75}, {1000, 0.95}, {3000, 1.0}},
        {{-1024, 0.6, 0.35, 0.25}, {150, 0.75, 0.45, 0.3}, {300, 0.9, 0.8, 0.65}, {700, 1.0, 0.96, 0.88},
         {3000, 1.0, 1.0, 1.0}}},
+      // The skin as an opaque surface: opacity rises across the air/skin boundary, so that rays
+      // stop at the skin and the bone under it is hidden.
+      {"ct-skin", Units::kHu,
+       {{-1024, 0}, {-500, 0}, {-300, 0.5}, {-150, 0.92}, {3000, 1.0}},
+       {{-1024, 0.93, 0.74, 0.62}, {-300, 0.95, 0.78, 0.66}, {200, 0.96, 0.82, 0.72}, {3000, 0.98, 0.9, 0.84}}},
       // Skin as a thin translucent shell (the air/skin boundary), soft tissue nearly clear,
       // bone opaque: the paper's Figure 4.
-      {"ct-skin", Units::kHu,
+      {"ct-skin-bone", Units::kHu,
        {{-1024, 0}, {-700, 0}, {-450, 0.12}, {-250, 0.06}, {-100, 0.004}, {200, 0.004}, {300, 0.3},
         {550, 0.9}, {3000, 1.0}},
        {{-1024, 0.85, 0.55, 0.45}, {-400, 0.95, 0.7, 0.55}, {100, 0.85, 0.45, 0.35}, {300, 0.95, 0.9, 0.8},

@@ -353,6 +353,11 @@ Result<Volume> ReadVolume(const std::string& path, const ReadOptions& options) {
     if (!axes.ok()) return axes.status();
     result->axes = axes.value(), result->oriented = true;
   }
+  if (result.ok() && options.remove_table) {
+    std::string note;
+    SHASTRA_RETURN_IF_ERROR(RemoveTable(&result.value(), &note));
+    result->notes.push_back(path + ": " + note);
+  }
   return result;
 }
 

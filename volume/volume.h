@@ -173,10 +173,19 @@ struct ReadOptions {
   std::string array;
   // --orient: the voxel axes' patient directions, whatever the file says ("" keeps the file's).
   std::string orient;
+  // --remove-table: RemoveTable after reading (the voxels change: never mapped).
+  bool remove_table = false;
   // A file of several time steps (4D NIfTI, NRRD, MetaImage): the one to read (--time; 0 is the
   // first). Only that step's voxels are read (or mapped).
   int64_t time = 0;
 };
+
+// A CT's largest connected body alone: tissue above -400 HU (stored values taken as HU + 1024
+// when the data has no negative values), eroded 3 mm to cut thin contacts (a head resting on its
+// holder), its largest 6-connected part grown back within that tissue; every other voxel above
+// -400 HU (the table, the head holder, cables) becomes the volume's lowest value. *note says what
+// was kept and removed.
+Status RemoveTable(Volume* volume, std::string* note);
 
 // Reads a volume, choosing the format by name: *.nii, *.nii.gz, *.hdr/*.img (NIfTI-1/2, ANALYZE),
 // *.nrrd, *.nhdr (NRRD), *.mhd, *.mha (MetaImage), *.vtk, *.vti (VTK), a directory (DICOM series),

@@ -277,7 +277,7 @@ std::string Interpreted(App& app, const std::string& line, std::istringstream& i
   app.Notices(app.interp().TakeNotices(0));
   app.WatchSession();
   static const std::set<std::string> view_commands = {"load", "allow", "view", "tf", "mode", "shading", "sampler", "cutaway",
-                                                      "iso",  "slice", "opacity", "windowlevel", "time", "orient"};
+                                                      "iso",  "slice", "opacity", "windowlevel", "time", "orient", "remove-table"};
   std::string shown = name;
   if (cmd == "allow") in >> shown;  // allow volume NAME
   if (result.rfind("ok", 0) == 0 && view_commands.count(cmd) && !shown.empty()) {

@@ -748,9 +748,10 @@ void MainWindow::BuildMenus(Widget bar) {
                      {"Second view", [](W, P data, P) { auto& m = *static_cast<MainWindow*>(data); m.SetStatus(m.AddPanel("second")); }, nullptr}});
   Menu(bar, "Render", {{"Volume", nullptr, "mode @ volume"}, {"Isosurface", nullptr, "mode @ iso"},
                        {"Cross section", nullptr, "mode @ slice"}, {"Preset: CT bone", nullptr, "tf @ preset ct-bone"},
-                       {"Preset: CT skin", nullptr, "tf @ preset ct-skin"}, {"Preset: CT soft tissue", nullptr, "tf @ preset ct-soft"},
+                       {"Preset: CT skin", nullptr, "tf @ preset ct-skin"}, {"Preset: CT skin over bone", nullptr, "tf @ preset ct-skin-bone"}, {"Preset: CT soft tissue", nullptr, "tf @ preset ct-soft"},
                        {"Preset: MRI head", nullptr, "tf @ preset mri-head"}, {"Preset: grey ramp", nullptr, "tf @ preset grey"},
                        {"Edited curve: back to the preset", nullptr, "opacity @ preset"},
+                       {"Remove the table (CT)", nullptr, "remove-table @ on"}, {"Show every body", nullptr, "remove-table @ off"},
                        {"Point colour...", [](W, P data, P) { static_cast<MainWindow*>(data)->app_.colour().Show(true); }, nullptr},
                        {"Options...", [](W, P data, P) { static_cast<MainWindow*>(data)->app_.render().Show(); }, nullptr},
                        {"Show cells", nullptr, "overlay on"}, {"Hide cells", nullptr, "overlay off"}});
