@@ -60,6 +60,7 @@ void Controls::CutawayChanged() {
     }
     cuts.push_back(plane);
   }
+  Readout();
   app_.interp().Execute("cutaway " + view + " clear");
   for (size_t i = 0; i < cuts.size(); ++i) {
     const std::string line = "cutaway " + view + " add " + cuts[i];
@@ -80,6 +81,7 @@ void Controls::WindowChanged() {
   char line[160];
   std::snprintf(line, sizeof line, "windowlevel %s %.6g %.6g", view.c_str(), std::max(1e-6, (hi - lo) * width / 100.0),
                 lo + (hi - lo) * level / 100.0);
+  Readout();
   app_.Command(line);
 }
 
@@ -95,6 +97,7 @@ void Controls::SliceChanged() {
     if (slice_axis_[a] && XmToggleButtonGetState(slice_axis_[a])) axis = std::string(1, static_cast<char>('x' + a));
   }
   const int a = axis == "x" ? 0 : axis == "y" ? 1 : 2;
+  Readout();
   app_.Command("slice " + view + " " + axis + " " + std::to_string(index * (vol.value()->dims[a] - 1) / 100));
 }
 
@@ -105,7 +108,43 @@ void Controls::IsoChanged() {
   XmScaleGetValue(iso_value_, &percent);
   double lo = 0, hi = 1;
   if (!app_.engine().RangeOf(view, &lo, &hi).ok()) return;
+  Readout();
   app_.Command("iso " + view + " " + std::to_string(lo + (hi - lo) * percent / 100.0));
+}
+
+void Controls::Readout() {
+  if (!readout_) return;
+  const std::string& view = app_.view();
+  auto vol = view.empty() ? Result<std::shared_ptr<const Volume>>(NotFound("")) : app_.engine().VolumeOf(view);
+  std::string text = "open a volume: the sliders are then shown in mm and HU here";
+  double lo = 0, hi = 1;
+  if (vol.ok() && app_.engine().RangeOf(view, &lo, &hi).ok()) {
+    const Volume& v = *vol.value();
+    const bool hu = app_.engine().Value("view/" + view, "tf", ViewDefault("tf")).rfind("ct-", 0) == 0;
+    TfContext ctx;
+    ctx.data_min = lo, ctx.data_max = hi;
+    const double offset = hu ? HuOffset(ctx) : 0;
+    const char* unit = hu ? " HU" : "";
+    int c[6], plane = 50, width = 100, level = 50, iso = 50, index = 50;
+    for (int i = 0; i < 6; ++i) XmScaleGetValue(cut_[i], &c[i]);
+    XmScaleGetValue(plane_at_, &plane);
+    XmScaleGetValue(window_width_, &width);
+    XmScaleGetValue(window_level_, &level);
+    XmScaleGetValue(iso_value_, &iso);
+    XmScaleGetValue(slice_index_, &index);
+    char line[512];
+    auto mm = [&](int a, int percent) { return percent / 100.0 * v.dims[a] * v.spacing[a]; };
+    std::snprintf(line, sizeof line,
+                  "box x %.0f..%.0f mm, y %.0f..%.0f mm, z %.0f..%.0f mm; plane at %.0f%% of the axis; cross section "
+                  "at %.0f mm of z\nwindow %.0f%s, level %.0f%s; isosurface at %.0f%s",
+                  mm(0, c[0]), mm(0, c[3]), mm(1, c[1]), mm(1, c[4]), mm(2, c[2]), mm(2, c[5]), static_cast<double>(plane),
+                  mm(2, index), (hi - lo) * width / 100.0, unit, lo + (hi - lo) * level / 100.0 - offset, unit,
+                  lo + (hi - lo) * iso / 100.0 - offset, unit);
+    text = line;
+  }
+  XmString s = XmStringCreateLtoR(const_cast<char*>(text.c_str()), const_cast<char*>(XmFONTLIST_DEFAULT_TAG));
+  XtVaSetValues(readout_, XmNlabelString, s, nullptr);
+  XmStringFree(s);
 }
 
 // A cutting plane across one axis: which, where, tilted how, and flipped or not.
@@ -171,6 +210,8 @@ void Controls::Show() {
     XtAddCallback(iso_value_, XmNvalueChangedCallback, OnIso, this);
     BuildPlane(column);
     BuildSlice(column);
+    readout_ = XtVaCreateManagedWidget("readout", xmLabelWidgetClass, column, XmNalignment, XmALIGNMENT_BEGINNING, nullptr);
+    Readout();
   }
   XtManageChild(dialog_);
 }

@@ -35,6 +35,9 @@ class Controls {
   static void OnIso(Widget, XtPointer self, XtPointer) { static_cast<Controls*>(self)->IsoChanged(); }
   void BuildPlane(Widget column);
   void BuildSlice(Widget column);
+  // The sliders' settings in the volume's own terms: millimetres along each axis, values in HU
+  // (a CT, as the transfer function's presets take it) or as stored; on the line under them.
+  void Readout();
 
   App& app_;
   Widget dialog_ = nullptr;
@@ -43,6 +46,7 @@ class Controls {
   Widget plane_axis_[4] = {}, plane_at_ = nullptr, plane_flip_ = nullptr;  // off, x, y, z; % of the axis
   Widget plane_tilt_[2] = {};  // degrees the plane's normal leans toward the next two axes
   Widget slice_axis_[3] = {}, window_width_ = nullptr, window_level_ = nullptr;  // % of the value range
+  Widget readout_ = nullptr;  // what the sliders mean in mm and HU
 };
 
 }  // namespace shastra::poly::gui

@@ -74,7 +74,9 @@ MainWindow::~MainWindow() = default;
 bool MainWindow::ready() const { return surface_ && XtIsRealized(panel_); }
 
 void MainWindow::SetStatus(const std::string& text) {
-  XmString s = XmStringCreateLocalized(const_cast<char*>(text.c_str()));
+  // Until the view is first dragged, the status line also says what the mouse does.
+  const std::string shown = dragged_ ? text : "[drag: turn | shift-drag: pan | wheel: zoom]  " + text;
+  XmString s = XmStringCreateLocalized(const_cast<char*>(shown.c_str()));
   XtVaSetValues(status_, XmNlabelString, s, nullptr);
   XmStringFree(s);
 }
@@ -536,6 +538,7 @@ void MainWindow::FollowDrag(XEvent* ev) {
 void MainWindow::Input(XEvent* ev) {
   if (app_.view().empty() || !ev) return;
   if (ev->type == ButtonPress && ev->xbutton.button >= Button1 && ev->xbutton.button <= Button3) {
+    dragged_ = true;
     StartDrag(ev);
   } else if (ev->type == ButtonPress && (ev->xbutton.button == Button4 || ev->xbutton.button == Button5)) {
     const double zoom = std::atof(app_.engine().Value("view/" + app_.view(), "zoom", ViewDefault("zoom")).c_str()) *
@@ -768,13 +771,18 @@ void MainWindow::BuildMenus(Widget bar) {
 // keep their heights, and the view panel takes what the window has left (it follows when it is
 // resized).
 void MainWindow::BuildForm(Widget form) {
+  // (A long status never widens the window: the label keeps the form's width.)
   status_ = XtVaCreateManagedWidget("status", xmLabelWidgetClass, form, XmNalignment, XmALIGNMENT_BEGINNING,
                                     XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM,
-                                    XmNbottomAttachment, XmATTACH_FORM, nullptr);
+                                    XmNbottomAttachment, XmATTACH_FORM, XmNrecomputeSize, False, nullptr);
   // The command field: any command line, as in a script (Up and Down: the ones typed before).
+  Widget label = XtVaCreateManagedWidget("Command (help lists them):", xmLabelWidgetClass, form, XmNbottomAttachment,
+                                         XmATTACH_WIDGET, XmNbottomWidget, status_, XmNleftAttachment, XmATTACH_FORM,
+                                         nullptr);
   command_ = XtVaCreateManagedWidget("command", xmTextFieldWidgetClass, form, XmNbottomAttachment, XmATTACH_WIDGET,
-                                     XmNbottomWidget, status_, XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment,
-                                     XmATTACH_FORM, XmNuserData, this, nullptr);
+                                     XmNbottomWidget, status_, XmNleftAttachment, XmATTACH_WIDGET, XmNleftWidget, label,
+                                     XmNrightAttachment, XmATTACH_FORM, XmNuserData, this, nullptr);
+  XtVaSetValues(label, XmNtopAttachment, XmATTACH_OPPOSITE_WIDGET, XmNtopWidget, command_, nullptr);
   XtAddCallback(command_, XmNactivateCallback, CommandTyped, this);
   static XtActionsRec actions[] = {{const_cast<char*>("poly-history"), HistoryAction}};
   XtAppAddActions(app_.context(), actions, 1);

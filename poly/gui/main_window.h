@@ -129,6 +129,7 @@ class MainWindow {
   int scale_ = 1;     // panel pixels per rendered pixel (4 while dragging)
   int pw_ = kPanel, ph_ = kPanel;  // the view panel's size now
   bool overlay_ = false;
+  bool dragged_ = false;  // the panel was dragged once: the status line stops saying how
   // A mouse drag on the view panel and the camera it started from.
   DragMode drag_ = DragMode::kNone;
   int drag_x_ = 0, drag_y_ = 0;

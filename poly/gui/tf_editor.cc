@@ -30,7 +30,7 @@ Widget TfEditor::Create(Widget form, Widget below) {
   XtAddCallback(area_, XmNexposeCallback, OnExpose, this);
   XtAddCallback(area_, XmNinputCallback, OnInput, this);
   XtAddCallback(area_, XmNresizeCallback, OnResize, this);
-  XtOverrideTranslations(area_, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()"));
+  XtOverrideTranslations(area_, XtParseTranslationTable("<Btn1Motion>: DrawingAreaInput()\n<Motion>: DrawingAreaInput()"));
   return area_;
 }
 
@@ -99,7 +99,44 @@ void TfEditor::Draw() {
     xs::FillRect(&c, x - 4, y - 4, 9, 9, is_selected ? selected : ring);
     xs::FillRect(&c, x - 3, y - 3, 7, 7, rgb);
   }
+  // The value axis, in the data's units (HU for a CT preset): ticks at round values, labelled.
+  const std::vector<double> ticks = Ticks();
+  const uint8_t tick[3] = {200, 200, 210};
+  for (double t : ticks) xs::FillRect(&c, X(t), kTfHeight - 5, 1, 5, tick);
   surface_->Present(c);
+  const double offset = Offset();
+  for (size_t i = 0; i < ticks.size(); ++i) {
+    char label[32];
+    std::snprintf(label, sizeof label, "%g%s", ticks[i] - offset, i + 1 == ticks.size() ? (Hu() ? " HU" : "") : "");
+    surface_->DrawText(std::min(X(ticks[i]) + 2, width_ - 48), kTfHeight - 7, label, tick);
+  }
+}
+
+bool TfEditor::Hu() const {
+  return app_.engine().Value("view/" + app_.view(), "tf", ViewDefault("tf")).rfind("ct-", 0) == 0;
+}
+
+double TfEditor::Offset() const {
+  if (!Hu()) return 0;
+  TfContext ctx;
+  ctx.data_min = lo_, ctx.data_max = hi_;
+  return HuOffset(ctx);
+}
+
+std::vector<double> TfEditor::Ticks() const {
+  // About one tick per 90 pixels, at 1, 2 or 5 times a power of ten (in the units shown).
+  const double span = hi_ - lo_, want = std::max(2.0, width_ / 90.0);
+  double step = std::pow(10.0, std::floor(std::log10(span / want)));
+  for (double m : {2.0, 5.0, 10.0}) {
+    if (span / step <= want) break;
+    step = std::pow(10.0, std::floor(std::log10(span / want))) * m;
+  }
+  const double offset = Offset();
+  std::vector<double> out;
+  for (double t = std::ceil((lo_ - offset) / step) * step; t <= hi_ - offset + 1e-9 && out.size() < 64; t += step) {
+    out.push_back(t + offset);
+  }
+  return out;
 }
 
 void TfEditor::Preview() {
@@ -178,6 +215,22 @@ void TfEditor::Input(XEvent* ev) {
     if (at != points_.end() && at->value == v) return;
     dragging_ = selected_ = static_cast<int>(points_.insert(at, {v, Alpha(ev->xbutton.y), false, {}}) - points_.begin());
     Draw();
+  } else if (ev->type == MotionNotify && dragging_ < 0) {
+    // Where the mouse is: the value (HU for a CT preset) and the curve's opacity there.
+    const double v = Value(ev->xmotion.x);
+    double alpha = 0;
+    for (size_t i = 0; i + 1 < points_.size(); ++i) {
+      if (v >= points_[i].value && v <= points_[i + 1].value) {
+        const double f = (v - points_[i].value) / std::max(1e-12, points_[i + 1].value - points_[i].value);
+        alpha = points_[i].alpha + f * (points_[i + 1].alpha - points_[i].alpha);
+      }
+    }
+    if (!points_.empty() && v > points_.back().value) alpha = points_.back().alpha;
+    if (!points_.empty() && v < points_.front().value) alpha = points_.front().alpha;
+    char text[128];
+    std::snprintf(text, sizeof text, "transfer function: value %.0f%s, opacity %.2f (drag a point; click adds one, "
+                  "right-click removes it)", v - Offset(), Hu() ? " HU" : "", alpha);
+    app_.main().SetStatus(text);
   } else if (ev->type == MotionNotify && dragging_ >= 0) {
     const size_t d = static_cast<size_t>(dragging_);
     auto& p = points_[d];

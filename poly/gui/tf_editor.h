@@ -42,6 +42,9 @@ class TfEditor {
  private:
   int X(double v) const;
   double Value(int x) const;
+  bool Hu() const;                  // the view's preset is a CT one: values shown in HU
+  double Offset() const;            // stored value - HU (0 unless Hu())
+  std::vector<double> Ticks() const;  // the axis' ticks, as stored values
   void Input(XEvent* ev);
   static void OnExpose(Widget, XtPointer self, XtPointer);
   static void OnInput(Widget, XtPointer self, XtPointer call);
