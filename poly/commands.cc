@@ -107,8 +107,9 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "the isosurface value (iso mode; default the middle of the data range)", &Interpreter::Iso},
       {{"slice"}, "slice NAME x|y|z INDEX",
        "the cross section (slice mode; default the middle z slice)", &Interpreter::Slice},
-      {{"windowlevel"}, "windowlevel NAME WIDTH LEVEL",
-       "the cross section's window and level (default: the slice's 1st..99th percentile)", &Interpreter::WindowLevel},
+      {{"windowlevel"}, "windowlevel NAME WIDTH LEVEL | windowlevel NAME preset brain|subdural|stroke|bone|soft|lung",
+       "the cross section's window and level (default: brain for a head CT in HU, soft tissue for another CT, else "
+       "the slice's 1st..99th percentile)", &Interpreter::WindowLevel},
       {{"shading"}, "shading NAME none|zbuffer|gradient",
        "shading of the view", &Interpreter::ViewWord},
       {{"sampler"}, "sampler NAME nearest|trilinear",
@@ -763,7 +764,22 @@ Result<std::string> Interpreter::Iso(const Words& w) {
 }
 
 Result<std::string> Interpreter::WindowLevel(const Words& w) {
-  SHASTRA_RETURN_IF_ERROR(Need(w, 4, "windowlevel NAME WIDTH LEVEL (cross sections)"));
+  if (w.size() == 4 && w[2] == "preset") {
+    // A radiologist's window in HU, placed in the stored values as the CT presets place theirs.
+    double lo = 0, hi = 0;
+    SHASTRA_RETURN_IF_ERROR(engine_->RangeOf(w[1], &lo, &hi));
+    Window win;
+    if (!WindowPreset(w[3], lo < -200 ? 0 : 1024, &win)) {
+      return InvalidArgument("windowlevel: preset " + Quote(w[3], 16) + " is not " + kWindowPresets);
+    }
+    char width[32], level[32];
+    std::snprintf(width, sizeof width, "%g", win.width);
+    std::snprintf(level, sizeof level, "%g", win.level);
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "window", width));
+    SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "level", level));
+    return std::string("window ") + width + " level " + level + " (" + w[3] + ")";
+  }
+  SHASTRA_RETURN_IF_ERROR(Need(w, 4, "windowlevel NAME WIDTH LEVEL (cross sections) | windowlevel NAME preset NAME"));
   double width = 0;
   if (!IsNumber(w[2], &width) || width <= 0) return InvalidArgument("windowlevel: the width must be a positive number");
   SHASTRA_RETURN_IF_ERROR(Change("view/" + w[1], "window", w[2]));

@@ -330,8 +330,14 @@ Result<RenderedImage> Engine::RenderAsCast(const std::string& name, int width, i
     if (!slice.ok()) return slice.status();
     // Radiological: the patient's right on the image's left.
     ToReadingConvention(*vol.value(), AxesOf(Value(view, "volume", name), *vol.value()), false, &slice.value());
-    // Window/level when the view has them, else the slice's 1st..99th percentile.
-    Window win = PercentileWindow(slice.value());
+    // Window/level when the view has them, else a CT's (brain for a head) or the slice's 1st..99th
+    // percentile.
+    Loaded& held = loaded_[Value(view, "volume", name)];
+    if (!held.ct_window_checked) {
+      held.ct_window_name = DefaultCtWindow(*vol.value(), &held.ct_window);
+      held.ct_window_checked = true;
+    }
+    Window win = held.ct_window_name.empty() ? PercentileWindow(slice.value()) : held.ct_window;
     double wv = 0, lv = 0;
     if (IsNumber(Value(view, "window"), &wv) && wv > 0 && IsNumber(Value(view, "level"), &lv)) win = {lv, wv};
     const xs::Canvas canvas = ApplyWindow(slice.value(), win, Colormap::kGrey);

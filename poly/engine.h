@@ -155,6 +155,10 @@ class Engine {
     std::string path;
     int64_t time = 0, steps = 1;  // the step held (only one is) and how many the file has
     bool table_removed = false;   // RemoveTable was applied (the volume's remove-table attribute)
+    // Slices' default window (DefaultCtWindow: "brain", "soft", or "" for data not in HU), once.
+    bool ct_window_checked = false;
+    std::string ct_window_name;
+    Window ct_window;
     std::shared_ptr<const Volume> volume;
     // The same voxels mapped from their file when they can be used as they lie: what render
     // servers are told to read themselves (data by reference) instead of being sent them.

@@ -182,6 +182,19 @@ TEST_CASE("remove-table NAME on shows only the largest body, as render --remove-
   CHECK(in.Execute("remove-table ct off") == "ok volume ct: every body is shown");
   CHECK(engine.Render("ct", 48, 48, 1)->rgba == with->rgba);
   CHECK_THAT(in.Execute("remove-table ct maybe"), Catch::Contains("usage: remove-table NAME on|off"));
+  // Slices of a CT in HU: the head's brain window by default; a preset by name.
+  REQUIRE(Ok(in.Execute("mode ct slice")));
+  auto brain = engine.Render("ct", 40, 40, 1);
+  CHECK(in.Execute("windowlevel ct preset bone") == "ok window 2800 level 600 (bone)");
+  CHECK_THAT(in.Execute("show ct"), Catch::Contains("level=600") && Catch::Contains("window=2800"));
+  auto bone = engine.Render("ct", 40, 40, 1);
+  CHECK(in.Execute("windowlevel ct preset brain") == "ok window 80 level 40 (brain)");
+  auto brain_again = engine.Render("ct", 40, 40, 1);
+  REQUIRE((brain.ok() && bone.ok() && brain_again.ok()));
+  CHECK(brain->rgba == brain_again->rgba);  // the default was the brain window
+  CHECK(brain->rgba != bone->rgba);
+  CHECK_THAT(in.Execute("windowlevel ct preset liver"), Catch::Contains("is not brain, subdural"));
+  REQUIRE(Ok(in.Execute("mode ct volume")));
   // The command line's flag does the same.
   REQUIRE(test::RunShastra({"render", both, "--remove-table", "--tf", "ct-skin", "--size", "48x48", "-o",
                             dir.file("cli.png")}).exit_code == 0);
