@@ -114,7 +114,7 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
        "shading of the view", &Interpreter::ViewWord},
       {{"sampler"}, "sampler NAME nearest|trilinear",
        "sampler of the view", &Interpreter::ViewWord},
-      {{"cutaway"}, "cutaway NAME add box:x0,y0,z0,x1,y1,z1|plane:nx,ny,nz,d",
+      {{"cutaway"}, "cutaway NAME add box:x0,y0,z0,x1,y1,z1|plane:nx,ny,nz,d|side:anterior|posterior|left|right|superior|inferior[:P%]",
        "add a cutaway (voxel coordinates, box values may be N%)", &Interpreter::Cutaway},
       {{"cutaway"}, "cutaway NAME clear",
        "remove the view's cutaways", &Interpreter::Cutaway},

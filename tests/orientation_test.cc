@@ -207,6 +207,26 @@ TEST_CASE("render --view shows the patient from that side whatever the voxel lay
       }
     }
   }
+  // A cutaway of a patient's side removes that side whatever the layout: the left half takes the
+  // marker (on the left) away, the right half leaves it.
+  for (const std::string& file : files) {
+    INFO(file);
+    const std::string out = dir.file("cut.png");
+    for (const char* side : {"side:left", "side:right:50%", "side:anterior:40%", "side:inferior"}) {
+      INFO(side);
+      REQUIRE(test::RunShastra({"render", file, "--cutaway", side, "--tf", "grey", "--size", "64x64", "-o", out}).exit_code == 0);
+      auto c = xs::ReadPng(out);
+      REQUIRE(c.ok());
+      int bright = 0;
+      for (int y = 0; y < c->height; ++y)
+        for (int x = 0; x < c->width; ++x) bright += c->pixel(x, y)[1] > 150;
+      const bool gone = std::string(side) == "side:left" || std::string(side) == "side:anterior:40%";
+      CHECK((bright == 0) == gone);
+    }
+  }
+  auto bad_side = test::RunShastra({"render", files[0], "--cutaway", "side:front", "-o", dir.file("x.png")});
+  CHECK(bad_side.exit_code == 2);
+  CHECK_THAT(bad_side.err, Catch::Contains("the side is anterior, posterior"));
   // A volume without orientation looks as before: the default view is the unframed camera.
   const std::string plain = dir.file("plain.nrrd");
   test::WriteFile(plain, "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 32 32 32\nencoding: raw\n\n" + Stored(kLpsAxes));

@@ -148,7 +148,8 @@ TEST_CASE("ViewSpec flag errors name the flag as shastra render always has", "[v
   CHECK(ApplyViewFlag(Row("sampler"), "cubic", ctx, &s).message() == "--sampler 'cubic' is not nearest or trilinear");
   CHECK(ApplyViewFlag(Row("shading"), "phong", ctx, &s).message() == "--shading 'phong' is not none, zbuffer or gradient");
   CHECK(ApplyViewFlag(Row("cutaways"), "sphere:1", ctx, &s).message() ==
-        "--cutaway 'sphere:1': expected plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1");
+        "--cutaway 'sphere:1': expected plane:nx,ny,nz,d, box:x0,y0,z0,x1,y1,z1 or "
+        "side:anterior|posterior|left|right|superior|inferior[:P%]");
   const Status tf = ApplyViewFlag(Row("tf"), "nope", ctx, &s);
   CHECK(tf.code() == Code::kInvalidArgument);
   CHECK_THAT(tf.message(), Catch::StartsWith("--tf: transfer function 'nope' is neither a preset"));

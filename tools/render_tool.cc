@@ -39,7 +39,9 @@ const ToolSpec& Spec() {
             {"step", "S", "trilinear sample distance in voxels (default 0.5)"},
             {"shading", "KIND", "none, zbuffer (the paper's depth-image normals) or gradient (default)"},
             {"termination", "T", "stop a ray when its transmittance falls below T (default 0.02)"},
-            {"cutaway", "SPEC", "plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1 (voxel coordinates; box values may be N%)", true},
+            {"cutaway", "SPEC", "plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1 (voxel coordinates; box values may be N%), or "
+                                "side:anterior|posterior|left|right|superior|inferior[:P%] (that part of the patient, "
+                                "default 50%)", true},
             {"view", "SIDE", "look at the patient from anterior (default), posterior, left, right, superior or "
                              "inferior, superior up (by the file's orientation, or --orient)"},
             {"azimuth", "DEG", "turn the camera about the patient's superior axis (the volume's z for LPS)"},

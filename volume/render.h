@@ -191,8 +191,12 @@ struct Cutaway {
 };
 // Parses "plane:nx,ny,nz,d" or "box:x0,y0,z0,x1,y1,z1". Box coordinates may be given in percent
 // of the volume ("box:50%,-1,50%,100%,50%,100%" removes the front-right-top octant): they are
-// converted with `dims` (voxel i is at i; 0% is -0.5, 100% is n-0.5).
-Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims = {0, 0, 0});
+// converted with `dims` (voxel i is at i; 0% is -0.5, 100% is n-0.5). "side:SIDE[:P%]" removes
+// the part of the patient on that side (anterior, posterior, left, right, superior, inferior):
+// the P% (default 50%) of the volume's extent farthest that way, by `axes` (the voxel axes'
+// patient directions) and `spacing`, as a plane.
+Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims = {0, 0, 0}, const Axes& axes = kLpsAxes,
+                             const Vec3d& spacing = {1, 1, 1});
 
 struct Lighting {
   float ambient = 0.3f, diffuse = 0.7f, specular = 0.25f, shininess = 32.0f;

@@ -32,16 +32,52 @@ bool ParseShading(std::string_view t, Shading* s) {
   return true;
 }
 
-Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims) {
+Result<Cutaway> ParseCutaway(std::string_view text, const Dims& dims, const Axes& axes, const Vec3d& spacing) {
   Cutaway c;
   int need;
   std::string_view rest;
+  if (text.rfind("side:", 0) == 0) {
+    // A side of the patient: a plane across the patient's axis, in voxel index coordinates.
+    std::string side(text.substr(5));
+    double percent = 50;
+    if (const size_t colon = side.find(':'); colon != std::string::npos) {
+      std::string p = side.substr(colon + 1);
+      side.resize(colon);
+      if (!p.empty() && p.back() == '%') p.pop_back();
+      char* end = nullptr;
+      percent = std::strtod(p.c_str(), &end);
+      if (p.empty() || *end || !(percent > 0 && percent <= 100)) {
+        return InvalidArgument("--cutaway " + Quote(text) + ": the part removed is a percentage in (0, 100], e.g. side:anterior:40%");
+      }
+    }
+    static const std::pair<const char*, Vec3d> kSides[] = {{"anterior", {0, -1, 0}}, {"posterior", {0, 1, 0}},
+                                                           {"left", {1, 0, 0}},      {"right", {-1, 0, 0}},
+                                                           {"superior", {0, 0, 1}},  {"inferior", {0, 0, -1}}};
+    const Vec3d* toward = nullptr;
+    for (const auto& [name, dir] : kSides) {
+      if (side == name) toward = &dir;
+    }
+    if (!toward) {
+      return InvalidArgument("--cutaway " + Quote(text) + ": the side is anterior, posterior, left, right, superior or inferior");
+    }
+    c.kind = Cutaway::Kind::kPlane;
+    for (int j = 0; j < 3; ++j) c.v[j] = spacing[j] * Dot(axes[j], *toward);
+    double lo = 0, hi = 0;
+    for (int corner = 0; corner < 8; ++corner) {
+      double v = 0;
+      for (int j = 0; j < 3; ++j) v += c.v[j] * ((corner >> j & 1) ? static_cast<double>(std::max<int64_t>(dims[j], 1)) - 0.5 : -0.5);
+      lo = corner == 0 ? v : std::min(lo, v), hi = corner == 0 ? v : std::max(hi, v);
+    }
+    c.v[3] = hi - percent / 100.0 * (hi - lo);
+    return c;
+  }
   if (text.rfind("plane:", 0) == 0) {
     c.kind = Cutaway::Kind::kPlane, need = 4, rest = text.substr(6);
   } else if (text.rfind("box:", 0) == 0) {
     c.kind = Cutaway::Kind::kBox, need = 6, rest = text.substr(4);
   } else {
-    return InvalidArgument("--cutaway " + Quote(text) + ": expected plane:nx,ny,nz,d or box:x0,y0,z0,x1,y1,z1");
+    return InvalidArgument("--cutaway " + Quote(text) + ": expected plane:nx,ny,nz,d, box:x0,y0,z0,x1,y1,z1 or "
+                                                         "side:anterior|posterior|left|right|superior|inferior[:P%]");
   }
   int n = 0;
   size_t start = 0;

@@ -35,7 +35,7 @@ Status Number(const std::string& text, double* out) {
 
 Status Cutaways(const std::string& text, const ViewContext& ctx, RenderSettings* s) {
   for (const auto& c : SplitList(text, ';')) {
-    auto cut = ParseCutaway(c, ctx.dims);
+    auto cut = ParseCutaway(c, ctx.dims, ctx.axes, ctx.spacing);
     if (!cut.ok()) return cut.status();
     s->cutaways.push_back(cut.value());
   }
@@ -240,7 +240,7 @@ Status ApplyViewFlag(const ViewAttribute& row, const std::string& text, const Vi
     }
     case S::kCutaways: {
       // One cutaway per flag: the text is not a list.
-      auto cut = ParseCutaway(text, ctx.dims);
+      auto cut = ParseCutaway(text, ctx.dims, ctx.axes, ctx.spacing);
       if (!cut.ok()) return cut.status();
       s->cutaways.push_back(cut.value());
       return Status::Ok();
