@@ -668,7 +668,12 @@ Result<std::string> Interpreter::Orient(const Words& w) {
       SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "orient", ""));
     } else {
       auto axes = ParseOrientation(w[2]);
-      if (!axes.ok()) return InvalidArgument("orient: " + axes.status().message().substr(std::string("--orient ").size()));
+      if (!axes.ok()) {
+        // (ParseOrientation's sentence names the flag; here it is the command.)
+        std::string why = axes.status().message();
+        if (why.rfind("--orient ", 0) == 0) why.erase(0, 9);
+        return InvalidArgument("orient: " + why);
+      }
       SHASTRA_RETURN_IF_ERROR(Change("volume/" + name, "orient", OrientationCode(axes.value())));
       // (In a session the change is applied when the manager has ordered it: say what was set.)
       return "volume " + name + " is " + OrientationCode(axes.value()) + ", " + SlicePlane(axes.value()) +

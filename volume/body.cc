@@ -39,6 +39,25 @@ void Filter(const std::vector<uint8_t>& in, const Dims& d, int a, int64_t r, boo
   }
 }
 
+// Erodes (or dilates) `m` in place by a box of `r[a] + extra` voxels each side along each axis.
+void Box(std::vector<uint8_t>* m, const Dims& d, const int64_t r[3], int64_t extra, bool erode) {
+  std::vector<uint8_t> t;
+  for (int a = 0; a < 3; ++a) {
+    Filter(*m, d, a, r[a] + extra, erode, &t);
+    m->swap(t);
+  }
+}
+
+// How many voxels carry each label (index: the label).
+std::vector<uint64_t> Sizes(const std::vector<uint32_t>& label) {
+  std::vector<uint64_t> size;
+  for (uint32_t l : label) {
+    if (l >= size.size()) size.resize(l + 1, 0);
+    ++size[l];
+  }
+  return size;
+}
+
 // Labels the 6-connected parts of `set` (1, 2, ...; 0 outside) and returns the largest's label
 // (0 when nothing is set).
 uint32_t Label(const std::vector<uint8_t>& set, const Dims& d, std::vector<uint32_t>* label) {
@@ -86,14 +105,13 @@ Status RemoveTable(Volume* v, std::string* note) {
   // CT transfer functions take them).
   const double offset = lo < -200 ? 0 : 1024;
   const double tissue = -400 + offset;
-  std::vector<uint8_t> mask(n), a, b;
+  std::vector<uint8_t> mask(n);
   for (uint64_t i = 0; i < n; ++i) mask[i] = v->value(i) > tissue ? 1 : 0;
   // Thin contacts (the head on its holder, the back on the table) are cut by eroding 3 mm.
   int64_t r[3];
   for (int k = 0; k < 3; ++k) r[k] = std::max<int64_t>(1, std::lround(3.0 / v->spacing[k]));
-  Filter(mask, v->dims, 0, r[0], true, &a);
-  Filter(a, v->dims, 1, r[1], true, &b);
-  Filter(b, v->dims, 2, r[2], true, &a);
+  std::vector<uint8_t> a = mask;
+  Box(&a, v->dims, r, 0, true);
   // The 6-connected bodies of what is left; the largest is the patient.
   std::vector<uint32_t> label;
   uint32_t best = Label(a, v->dims, &label);
@@ -106,24 +124,14 @@ Status RemoveTable(Volume* v, std::string* note) {
   // erosion took away, belong to no other body and stay.
   // Only sizeable bodies count as others (0.5% of the patient's core and more): a small island
   // (tissue in a sinus, cut off by the erosion) is the patient's.
-  std::vector<uint64_t> size;
-  for (uint64_t i = 0; i < n; ++i) {
-    if (label[i] >= size.size()) size.resize(label[i] + 1, 0);
-    ++size[label[i]];
-  }
+  const std::vector<uint64_t> size = Sizes(label);
   std::vector<uint8_t> patient(n), others(n);
   for (uint64_t i = 0; i < n; ++i) {
     patient[i] = label[i] == best;
     others[i] = label[i] != 0 && label[i] != best && size[label[i]] * 200 >= size[best];
   }
-  Filter(patient, v->dims, 0, r[0], false, &b);
-  Filter(b, v->dims, 1, r[1], false, &patient);
-  Filter(patient, v->dims, 2, r[2], false, &b);
-  patient.swap(b);
-  Filter(others, v->dims, 0, r[0] + 1, false, &b);
-  Filter(b, v->dims, 1, r[1] + 1, false, &others);
-  Filter(others, v->dims, 2, r[2] + 1, false, &b);
-  others.swap(b);
+  Box(&patient, v->dims, r, 0, false);
+  Box(&others, v->dims, r, 1, false);
   std::vector<uint8_t> kept(n);
   uint64_t seed = n;
   for (uint64_t i = 0; i < n; ++i) {
@@ -135,31 +143,22 @@ Status RemoveTable(Volume* v, std::string* note) {
   std::vector<uint32_t> parts;
   Label(kept, v->dims, &parts);
   const uint32_t mine = parts[seed];
-  std::vector<uint64_t> part_size;
-  for (uint64_t i = 0; i < n; ++i) {
-    if (parts[i] >= part_size.size()) part_size.resize(parts[i] + 1, 0);
-    ++part_size[parts[i]];
-  }
+  const std::vector<uint64_t> part_size = Sizes(parts);
+  std::vector<uint8_t> b(n);
   for (uint64_t i = 0; i < n; ++i) b[i] = parts[i] == mine || (parts[i] != 0 && part_size[parts[i]] * 200 < part_size[mine]);
   uint64_t removed = 0;
   const size_t vs = ScalarSize(v->type);
-  std::vector<uint8_t> air(vs);
-  // The lowest value stands for air.
-  {
-    Volume one;
-    one.type = v->type, one.dims = {1, 1, 1};
-    one.data.assign(vs, 0);
-    switch (v->type) {
-      case ScalarType::kU8: one.data[0] = static_cast<uint8_t>(lo); break;
-      case ScalarType::kU16: { const uint16_t x = static_cast<uint16_t>(lo); std::memcpy(one.data.data(), &x, 2); break; }
-      case ScalarType::kI16: { const int16_t x = static_cast<int16_t>(lo); std::memcpy(one.data.data(), &x, 2); break; }
-      case ScalarType::kF32: { const float x = static_cast<float>(lo); std::memcpy(one.data.data(), &x, 4); break; }
-    }
-    air = one.data;
-  }
+  // The lowest value stands for air: its bytes as the volume stores it.
+  uint8_t air[4] = {};
+  const uint8_t u8 = static_cast<uint8_t>(lo);
+  const uint16_t u16 = static_cast<uint16_t>(lo);
+  const int16_t i16 = static_cast<int16_t>(lo);
+  const float f32 = static_cast<float>(lo);
+  std::memcpy(air, v->type == ScalarType::kU8 ? static_cast<const void*>(&u8) : v->type == ScalarType::kU16 ? static_cast<const void*>(&u16)
+                   : v->type == ScalarType::kI16 ? static_cast<const void*>(&i16) : static_cast<const void*>(&f32), vs);
   for (uint64_t i = 0; i < n; ++i) {
     if (mask[i] && !b[i]) {
-      std::memcpy(v->data.data() + i * vs, air.data(), vs);
+      std::memcpy(v->data.data() + i * vs, air, vs);
       ++removed;
     }
   }
