@@ -113,7 +113,7 @@ std::deque<size_t>::iterator CellScheduler::Pick(size_t s, bool* steal, double* 
     for (auto it = queue_.begin(); it != queue_.end(); ++it) {
       if (refused_[*it][s] || owner(*it) != victim) continue;
       const float a = affinity_.empty() ? 0.0f : affinity_[*it][s];
-      if (!costly_ok && a < affinity_[*it][static_cast<size_t>(victim)]) {
+      if (!costly_ok && a <= affinity_[*it][static_cast<size_t>(victim)]) {
         held_back = true;
         continue;
       }

@@ -14,9 +14,11 @@
 // fetch or prepare stays small, and the border moves by a cell at a time. Given each cell's
 // affinity to each server (the part of its blocks the server has read before), a steal takes the
 // victim's queued cell the thief has most of, the nearest of those. Such a steal is cheap when the
-// thief has read at least as much of the cell as its owner; a costly one (the thief would fetch or
-// prepare blocks the owner already holds: for a big volume tens of milliseconds a cell, where the
-// owner casts it in one or two) waits, given a patience (SetPatience), until the victim has
+// thief has read more of the cell than its owner; a costly one (the thief would fetch or prepare
+// blocks the owner already holds: for a big volume tens of milliseconds a cell, where the owner
+// casts it in one or two) waits — and so does one where both have read all of it, since a block
+// read for other rays does not make the records this cell's rays read (bench/reference_bench:
+// servers' peak RSS 0.63-0.75x the volume against 0.63-0.84x, frames as fast) — given a patience (SetPatience), until the victim has
 // finished nothing for that long: a server still finishing cells will finish its own sooner, and
 // one that is stopped or silent loses its queue to the others after the patience, not at its
 // timeout. Without a patience (or without affinities) a thief steals as soon as it can. A cell that

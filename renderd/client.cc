@@ -537,6 +537,9 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
     before += cost[i];
   }
   if (blocks.empty()) return owner;
+  // Servers that each read the whole file hold every block: the bands stand (and the client's
+  // picture of their caches, a lookup per block, need not be asked).
+  if (mapped && std::all_of(servers.begin(), servers.end(), [](const Server& sv) { return sv.mapped; })) return owner;
   // The band's server unless another holds more of the cell's blocks' bytes (what would
   // otherwise be sent). Servers that hold everything (a file each reads for itself) keep their
   // bands: a cell given to the server that has read more of it before, against the bands' even

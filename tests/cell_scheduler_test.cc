@@ -109,13 +109,14 @@ TEST_CASE("CellScheduler steals at the border: what the thief has read before, t
 }
 
 TEST_CASE("CellScheduler: a costly steal waits for the victim's silence, a cheap one does not", "[scheduler]") {
-  // Cells 0-3 are server 0's, 4-7 server 1's; server 0 has read cell 5 as much as server 1 has
-  // (a cheap steal), the others less than their owner (costly).
+  // Cells 0-3 are server 0's, 4-7 server 1's; server 0 has read more of cell 5 than server 1 has
+  // (a cheap steal), the others less than their owner, or (cell 6) as much (costly).
   const std::vector<int> owner = {0, 0, 0, 0, 1, 1, 1, 1};
   const std::vector<double> place = {0, 1, 2, 3, 4, 5, 6, 7};
   std::vector<std::vector<float>> affinity(8, std::vector<float>{0.0f, 1.0f});
   for (int i = 0; i < 4; ++i) affinity[static_cast<size_t>(i)] = {1.0f, 0.0f};
-  affinity[5] = {0.5f, 0.5f};
+  affinity[5] = {0.6f, 0.5f};
+  affinity[6] = {1.0f, 1.0f};
   double now = 100;
   CellScheduler s(Names(8), 2, nullptr, owner, place, affinity);
   s.SetPatience(0.05, [&] { return now; });

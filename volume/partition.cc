@@ -5,6 +5,8 @@
 #include <cmath>
 #include <limits>
 
+#include "base/parallel.h"
+
 namespace shastra {
 
 namespace {
@@ -77,9 +79,8 @@ class SlabBounds {
   }
 
   bool Bound(double zlo, double zhi, double* xmin, double* xmax, double* ymin, double* ymax) const {
-    const HalfSpace z[2] = {{{0, 0, -1}, -zlo}, {{0, 0, 1}, zhi}};
     bool any = false;
-    auto add = [&](const Vec3& p) {
+    Visit(zlo, zhi, [&](const Vec3& p) {
       if (!any) {
         *xmin = *xmax = p[0], *ymin = *ymax = p[1];
         any = true;
@@ -87,21 +88,37 @@ class SlabBounds {
         *xmin = std::min(*xmin, p[0]), *xmax = std::max(*xmax, p[0]);
         *ymin = std::min(*ymin, p[1]), *ymax = std::max(*ymax, p[1]);
       }
-    };
+    });
+    return any;
+  }
+
+  // The z extent of the vertices within the slab zlo <= z <= zhi (false: none).
+  bool ZRange(double zlo, double zhi, double* zmin, double* zmax) const {
+    bool any = false;
+    Visit(zlo, zhi, [&](const Vec3& p) {
+      *zmin = any ? std::min(*zmin, p[2]) : p[2];
+      *zmax = any ? std::max(*zmax, p[2]) : p[2];
+      any = true;
+    });
+    return any;
+  }
+
+ private:
+  // Calls fn(p) for every vertex of the polytope within the slab zlo <= z <= zhi.
+  template <typename Fn>
+  void Visit(double zlo, double zhi, Fn&& fn) const {
+    const HalfSpace z[2] = {{{0, 0, -1}, -zlo}, {{0, 0, 1}, zhi}};
     for (const Vec3& p : fixed_vertices_) {
-      if (Inside(p, z, 2)) add(p);
+      if (Inside(p, z, 2)) fn(p);
     }
     for (const Pair& q : pairs_) {
       const double bk = z[q.side].b;
       if (bk < q.bk_lo || bk > q.bk_hi) continue;  // the edge meets this z plane outside the fixed constraints
       Vec3 p;
       for (int t = 0; t < 3; ++t) p[t] = (fixed_[q.i].b * q.bc[t] + fixed_[q.j].b * q.ca[t] + bk * q.ab[t]) / q.det;
-      if (Inside(p, fixed_.data(), fixed_.size()) && Inside(p, z, 2)) add(p);
+      if (Inside(p, fixed_.data(), fixed_.size()) && Inside(p, z, 2)) fn(p);
     }
-    return any;
   }
-
- private:
   struct Vertex {
     Vec3 p;
   };
@@ -197,11 +214,17 @@ CellFootprint ComputeFootprint(const ViewGeometry& geo, const Dims& dims, const 
   CellFootprint fp;
   std::vector<SliceRect> all(static_cast<size_t>(dims[2]));
   int64_t first = -1, last = -1;
+  // The cell's rays meet the volume's z extent between zmin and zmax: slices whose slab lies
+  // more than half a voxel beyond need no vertex search (a tall volume seen from the side: most
+  // of them), those within get it as before.
+  double zmin = 0, zmax = 0;
+  if (!bounds.ZRange(-0.5, dims[2] - 0.5, &zmin, &zmax)) return fp;
   for (int64_t k = 0; k < dims[2]; ++k) {
     // Sample positions whose (clamped) stencil reads slice k: z within `stencil` of k, and any z
     // beyond the volume's edge when k is within reach of that edge.
     const double zlo = k - stencil <= 0 ? -0.5 : static_cast<double>(k - stencil);
     const double zhi = k + stencil >= dims[2] - 1 ? dims[2] - 0.5 : static_cast<double>(k + stencil);
+    if (zhi < zmin - 0.5 || zlo > zmax + 0.5) continue;
     double xmin, xmax, ymin, ymax;
     if (!bounds.Bound(zlo, zhi, &xmin, &xmax, &ymin, &ymax)) continue;
     SliceRect r;
@@ -242,34 +265,53 @@ std::vector<Rect> PartitionAdaptive(const ViewGeometry& geo, const Dims& dims, S
     c.weight = c.footprint.voxels() * vsize;
     return c;
   };
-  // Cells still to decide, each with its footprint (a child's is known from its parent's decision).
-  std::vector<Cell> todo, out;
-  todo.push_back(cell({0, 0, width, height}));
-  while (!todo.empty()) {
-    Cell c = std::move(todo.back());
-    todo.pop_back();
-    if (c.weight == 0) continue;  // no ray of this cell meets the volume: nothing to render
-    const Rect& r = c.rect;
-    const bool can_split = r.w >= 2 * bounds.min_side && r.h >= 2 * bounds.min_side;
-    if (c.weight > bounds.max_bytes && can_split) {
+  // Level by level: the cells still to decide, each with its footprint (a child's is known from
+  // its parent's decision); the children of every cell that may split are found together, their
+  // footprints on every core (a client's plan holds up every render server while it runs).
+  const int threads = std::min(HardwareThreads(), 8);
+  std::vector<Cell> level, out;
+  level.push_back(cell({0, 0, width, height}));
+  while (!level.empty()) {
+    std::vector<size_t> parents;  // cells of `level` that may split, in order
+    std::vector<Cell> kids;       // their children, four each
+    for (size_t i = 0; i < level.size(); ++i) {
+      const Cell& c = level[i];
+      if (c.weight == 0) continue;  // no ray of this cell meets the volume: nothing to render
+      const Rect& r = c.rect;
+      const bool can_split = r.w >= 2 * bounds.min_side && r.h >= 2 * bounds.min_side;
+      if (c.weight <= bounds.max_bytes || !can_split) continue;
+      parents.push_back(i);
       const int hw = r.w / 2, hh = r.h / 2;
-      std::vector<Cell> kids;
       for (const Rect& k : {Rect{r.x, r.y, hw, hh}, Rect{r.x + hw, r.y, r.w - hw, hh}, Rect{r.x, r.y + hh, hw, r.h - hh},
                             Rect{r.x + hw, r.y + hh, r.w - hw, r.h - hh}}) {
-        kids.push_back(cell(k));
-      }
-      // The lower bound: do not split into children that would each carry too little to be
-      // worth a round trip.
-      uint64_t lightest = UINT64_MAX;
-      for (const Cell& k : kids) {
-        if (k.weight > 0) lightest = std::min(lightest, k.weight);
-      }
-      if (lightest != UINT64_MAX && lightest >= bounds.min_bytes) {
-        for (int i = 3; i >= 0; --i) todo.push_back(std::move(kids[static_cast<size_t>(i)]));
-        continue;
+        kids.push_back({k, {}, 0});
       }
     }
-    out.push_back(std::move(c));
+    ParallelFor(threads, static_cast<int64_t>(kids.size()), [&](int64_t k) {
+      Cell& c = kids[static_cast<size_t>(k)];
+      c = cell(c.rect);
+    });
+    std::vector<Cell> next;
+    size_t p = 0;
+    for (size_t i = 0; i < level.size(); ++i) {
+      Cell& c = level[i];
+      if (c.weight == 0) continue;
+      if (p < parents.size() && parents[p] == i) {
+        // The lower bound: do not split into children that would each carry too little to be
+        // worth a round trip.
+        Cell* four = &kids[4 * p++];
+        uint64_t lightest = UINT64_MAX;
+        for (int k = 0; k < 4; ++k) {
+          if (four[k].weight > 0) lightest = std::min(lightest, four[k].weight);
+        }
+        if (lightest != UINT64_MAX && lightest >= bounds.min_bytes) {
+          for (int k = 0; k < 4; ++k) next.push_back(std::move(four[k]));
+          continue;
+        }
+      }
+      out.push_back(std::move(c));
+    }
+    level = std::move(next);
   }
   std::sort(out.begin(), out.end(),
             [](const Cell& a, const Cell& b) { return a.rect.y != b.rect.y ? a.rect.y < b.rect.y : a.rect.x < b.rect.x; });

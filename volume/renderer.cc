@@ -1039,7 +1039,10 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
                                              : GradientVolume::Build(brick, 1);
     }
   };
-  if (settings.shading == Shading::kGradient) {
+  if (settings.shading == Shading::kGradient && previous && previous->impl_->specular.size() == kSpecularTable + 1 &&
+      previous->impl_->s.light.shininess == settings.light.shininess) {
+    m.specular = previous->impl_->specular;  // the same table (a render server makes a renderer per cell)
+  } else if (settings.shading == Shading::kGradient) {
     m.specular.resize(kSpecularTable + 1);
     for (int i = 0; i <= kSpecularTable; ++i) {
       m.specular[i] = static_cast<float>(std::pow(static_cast<double>(i) / kSpecularTable, settings.light.shininess));
