@@ -19,8 +19,9 @@
 // Then the same with the host index on two servers whose --cache-mb is half the volume each.
 //
 // Usage: reference_bench [--frames N] [--depth Z] [--elevation DEG]   (Z slices instead of 920)
-// REFBENCH_VERBOSE=1 adds each distributed frame's time, cells and steals, and each server's
-// memory at the end, on stderr.
+// REFBENCH_VERBOSE=1 adds each distributed frame's time, cells and steals, each server's cast
+// time and when its last result came (after the plan), and each server's memory at the end, on
+// stderr.
 #include <signal.h>
 #include <stdlib.h>
 
@@ -223,9 +224,10 @@ int Main(int argc, char** argv) {
           if (stats.cell_server[i] == 0 || stats.cell_server[i] == 1) cast[stats.cell_server[i]] += stats.cell_seconds[i];
         }
         std::fprintf(stderr,
-                     "frame %d: %.1f ms (plan %.1f), %zu cells, %zu stolen, %zu first read; cpu ms client %.0f, servers %.0f %.0f; cast ms %.1f %.1f\n",
+                     "frame %d: %.1f ms (plan %.1f), %zu cells, %zu stolen, %zu first read; cpu ms client %.0f, servers %.0f %.0f; cast ms %.1f %.1f; last result ms %.1f %.1f\n",
                      f, ms, 1e3 * stats.plan_seconds, stats.cells, stats.stolen, stats.blocks_first_read, 1e3 * (bench::ReadTaskCpu(::getpid(), "").total() - cpu0),
-                     1e3 * (a.CpuSeconds() - cpu_a), 1e3 * (b.CpuSeconds() - cpu_b), 1e3 * cast[0], 1e3 * cast[1]);
+                     1e3 * (a.CpuSeconds() - cpu_a), 1e3 * (b.CpuSeconds() - cpu_b), 1e3 * cast[0], 1e3 * cast[1],
+                     1e3 * stats.server_done_seconds[0], 1e3 * stats.server_done_seconds[1]);
       }
       if (f == 0) row.first_ms = ms;
       else later.push_back(ms);

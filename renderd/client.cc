@@ -248,6 +248,7 @@ struct Coordinator::Impl {
     DistributedStats* stats;
     std::mutex& mu;                // the byte counters of *stats, the assembler and `seconds`
     std::vector<double>& seconds;  // what each cell took on its server
+    std::chrono::steady_clock::time_point sent_from;  // the plan's end: the first cell is sent
   };
 
   // The thread of server si for one frame: connects (and synchronizes its cache picture) if
@@ -427,6 +428,8 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
     }
     if (f.shared) f.shared->Add({res.evaluated, res.wanted, res.shared});
     f.seconds[sent.cell] = res.seconds;
+    f.stats->server_done_seconds[si] =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - f.sent_from).count();
   }
   return Status::Ok();
 }
@@ -762,8 +765,10 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   double longest = 0;
   for (const auto& [key, s] : im.last_seconds) longest = std::max(longest, s);
   if (longest > 0) sched.SetPatience(std::clamp(4 * longest, 0.025, 1.0));
-  Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds};
-  stats->plan_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - plan_start).count();
+  stats->server_done_seconds.assign(nservers, 0.0);
+  Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds,
+                    std::chrono::steady_clock::now()};
+  stats->plan_seconds = std::chrono::duration<double>(frame.sent_from - plan_start).count();
 
   std::vector<std::thread> threads;
   for (size_t i = 0; i < nservers; ++i) {

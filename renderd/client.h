@@ -76,6 +76,7 @@ struct DistributedStats {
   std::vector<int> cell_server;                // index into servers, per cell
   std::vector<double> cell_seconds;            // each cell's cast on its server, as it reported
   double plan_seconds = 0;                     // the client's partition, footprints and owners, before any cell is sent
+  std::vector<double> server_done_seconds;     // per server: its last result of the frame, seconds after the plan
   std::vector<std::string> server_failures;    // "host:port: why", for servers that dropped out
   std::vector<std::string> cell_errors;        // "host:port: cell WxH+X+Y: why", re-queued elsewhere
 };
