@@ -13,6 +13,12 @@ ImageAssembler::ImageAssembler(const RenderSettings& s, const ViewGeometry& geo,
   whole_.rgba.assign(n * 4, 0);
   whole_.depth.assign(n, kNoDepth);
   shaded_rgba_.assign(n * 4, 0);
+  // "Nothing hit" over the background, everywhere until shaded.
+  const uint8_t none[4] = {0, 0, 0, 0};
+  uint8_t bg[4];
+  CompositeInto(none, 1, s.background, bg);
+  final_rgba_.resize(n * 4);
+  for (size_t i = 0; i < n; ++i) std::memcpy(&final_rgba_[i * 4], bg, 4);
   known_.assign(n, 1);
   shaded_.assign(n, 1);
   for (const Rect& r : expected) {
@@ -43,6 +49,7 @@ void ImageAssembler::ShadeRun(int y, int x0, int x1) {
   } else {
     std::memcpy(&shaded_rgba_[at * 4], &whole_.rgba[at * 4], n * 4);
   }
+  CompositeInto(&shaded_rgba_[at * 4], n, settings_.background, &final_rgba_[at * 4]);
   std::fill_n(&shaded_[at], n, 1);
   shaded_count_ += n;
 }
@@ -78,7 +85,7 @@ RenderedImage ImageAssembler::Finish() {
   out.width = settings_.width;
   out.height = settings_.height;
   out.stats = stats_;
-  out.rgba = Composite(shaded_rgba_, settings_.background);
+  out.rgba = std::move(final_rgba_);
   out.depth = std::move(whole_.depth);
   return out;
 }

@@ -22,8 +22,9 @@ namespace shastra {
 // Builds the image as cells arrive in any order: each cell is pasted and, with z-buffer shading,
 // every pixel whose own and neighbours' depths are now all known is shaded at once — a cell's
 // interior on arrival, its border pixels when the neighbouring cells are in (paper §2.6). Pixels
-// of no expected cell are "nothing hit" from the start. Finish() composites; the result is the
-// same pixels as RenderImage. Not thread-safe: the caller serializes Add.
+// of no expected cell are "nothing hit" from the start. Each shaded pixel is composited over the
+// background as it is shaded, so that Finish() only hands the image over; the result is the same
+// pixels as RenderImage. Not thread-safe: the caller serializes Add.
 class ImageAssembler {
  public:
   ImageAssembler(const RenderSettings& settings, const ViewGeometry& geometry, const std::vector<Rect>& expected);
@@ -38,6 +39,7 @@ class ImageAssembler {
   const ViewGeometry& geometry_;
   CellImage whole_;
   std::vector<uint8_t> shaded_rgba_;          // premultiplied, after shading
+  std::vector<uint8_t> final_rgba_;           // composited over the background, as shaded
   std::vector<uint8_t> known_, shaded_;       // per pixel
   size_t shaded_count_ = 0;
   RenderStats stats_;

@@ -72,8 +72,13 @@ std::vector<uint8_t> ShadeZBuffer(const CellImage& cast, const Rect& region, con
 
 std::vector<uint8_t> Composite(const std::vector<uint8_t>& pre, const std::array<float, 4>& bg) {
   std::vector<uint8_t> out(pre.size());
+  CompositeInto(pre.data(), pre.size() / 4, bg, out.data());
+  return out;
+}
+
+void CompositeInto(const uint8_t* pre, size_t pixels, const std::array<float, 4>& bg, uint8_t* out) {
   const bool opaque = bg[3] >= 1.0f;
-  for (size_t i = 0; i < pre.size(); i += 4) {
+  for (size_t i = 0; i < 4 * pixels; i += 4) {
     const float a = pre[i + 3] / 255.0f;
     if (opaque) {
       for (int k = 0; k < 3; ++k) {
@@ -91,7 +96,6 @@ std::vector<uint8_t> Composite(const std::vector<uint8_t>& pre, const std::array
       out[i + 3] = static_cast<uint8_t>(std::clamp(oa, 0.0f, 1.0f) * 255.0f + 0.5f);
     }
   }
-  return out;
 }
 
 std::vector<uint16_t> DepthTo16(const std::vector<float>& depth, const ViewGeometry& geo) {

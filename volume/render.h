@@ -522,6 +522,8 @@ std::vector<uint8_t> ShadeZBuffer(const CellImage& cast, const Rect& region, con
 // Composites premultiplied RGBA8 over the background: opaque RGB when background alpha is 1,
 // else straight-alpha RGBA (transparent where nothing was hit).
 std::vector<uint8_t> Composite(const std::vector<uint8_t>& premultiplied, const std::array<float, 4>& background);
+// The same for `pixels` pixels from `premultiplied` into `out` (a part of an image at a time).
+void CompositeInto(const uint8_t* premultiplied, size_t pixels, const std::array<float, 4>& background, uint8_t* out);
 
 
 // The instruction sets the trilinear ray caster has kernels for on this CPU, in order: "sse2"
