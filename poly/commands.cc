@@ -357,9 +357,18 @@ Result<std::string> Interpreter::RunSession(const Words& w) {
     return std::string();
   }
   if (cmd == "who") {
-    auto r = call("who");  // others' names and viewing positions: printed escaped
+    // The mode and the count, then each member on a line of its own, indented: names and
+    // viewing positions others chose, printed escaped (a newline of theirs cannot start a line).
+    auto r = call("who");
     if (!r.ok()) return r.status();
-    return Printable(r.value());
+    std::vector<std::string> lines;
+    std::stringstream in(r.value());
+    for (std::string l; std::getline(in, l, '\n');) lines.push_back(l);
+    if (lines.empty()) return IoError("who: the session manager sent an empty answer");
+    const size_t n = lines.size() - 1;
+    std::string out = Printable(lines[0]) + ", " + std::to_string(n) + (n == 1 ? " member" : " members");
+    for (size_t i = 1; i < lines.size(); ++i) out += "\n  " + Printable(lines[i]);
+    return out;
   }
   if (cmd == "users") {
     // Who could be invited: the POLYs in the kernel directory of the whole environment.

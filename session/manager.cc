@@ -251,6 +251,24 @@ bool Manager::ActionsSince(uint64_t seq, std::vector<session::Action>* out) cons
   return true;
 }
 
+// Text a member chose, kept on its line: control characters as \xHH (a newline would start a
+// forged member's line in who).
+static std::string OneLine(const std::string& text) {
+  static const char kHex[] = "0123456789abcdef";
+  std::string out;
+  for (const char ch : text) {
+    const auto u = static_cast<unsigned char>(ch);
+    if (u < 0x20 || u == 0x7f) {
+      out += "\\x";
+      out += kHex[u >> 4];
+      out += kHex[u & 15];
+    } else {
+      out += ch;
+    }
+  }
+  return out;
+}
+
 std::string Manager::Who() const {
   std::string out;
   for (const auto& [u, m] : state_.members) {
@@ -260,11 +278,12 @@ std::string Manager::Who() const {
       if (who == u) holds += (holds.empty() ? "" : ",") + item;
     }
     auto at = viewpos_.find(u);
-    out += (out.empty() ? "" : "; ") + u + " " + role + " " + PermissionNames(PermsOf(u)) + (m.present ? "" : " away") +
-           (state_.regulated && state_.baton == u ? " baton" : "") + (holds.empty() ? "" : " holds " + holds) +
-           (at == viewpos_.end() ? "" : " at " + at->second);
+    out += "\n" + u + " " + role + " " + PermissionNames(PermsOf(u)) + (m.present ? "" : " away") +
+           (state_.regulated && state_.baton == u ? " baton" : "") + (holds.empty() ? "" : " holds " + OneLine(holds)) +
+           (at == viewpos_.end() ? "" : " at " + OneLine(at->second));
   }
-  return (state_.regulated ? "REGULATED: " : "UNREGULATED: ") + out;
+  // The mode, then a line per member (POLY prints each on its own line).
+  return (state_.regulated ? "REGULATED" : "UNREGULATED") + out;
 }
 
 Status Manager::RequireMember(const std::string& u) const {

@@ -118,6 +118,10 @@ TEST_CASE("Session membership through real processes: invite, accept, decline, a
   CHECK(dee->WaitEvent("event refused ana"));
   const std::string who = ana->Command("who");
   CHECK_THAT(who, Catch::Contains("ana leader") && Catch::Contains("bo participant") && Catch::Contains("cy participant"));
+  // The mode and the count, then a line per member, indented (in the manager's order).
+  CHECK_THAT(who, Catch::StartsWith("ok REGULATED, 3 members\n  ana leader ") && Catch::Contains("\n  bo participant ") &&
+                      Catch::Contains("\n  cy participant "));
+  CHECK(std::count(who.begin(), who.end(), '\n') == 3);
   CHECK_THAT(bo->Command("session invite dee"), Catch::Contains("only the leader"));
   CHECK(Ok(ana->Command("session remove cy")));
   CHECK(cy->WaitEvent("event left cy removed by ana"));

@@ -3,6 +3,7 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <sstream>
 
 #include "poly/engine.h"
 #include "session/session.h"
@@ -150,6 +151,23 @@ TEST_CASE("SessionManager permissions: refused actions name the missing permissi
   CHECK_FALSE(m.Handle("bo", "permit", "cy", "all").ok());
   CHECK_FALSE(m.Handle("ana", "permit", "bo", "fly").ok());
   CHECK_THAT(m.Who(), Catch::Contains("ana leader access,browse,modify,copy") && Catch::Contains("bo participant access,browse,modify"));
+}
+
+TEST_CASE("SessionManager who: the mode, then a line per member; text a member chose cannot start a line", "[session]") {
+  Manager m = Trio();
+  // bo's viewing position and hot spot, with newlines of its own: shown escaped on bo's line.
+  m.SetViewpos("bo", "view head azimuth 3\ncy leader all");
+  REQUIRE(m.Handle("bo", "take", "view/head.tf\nana designee").ok());
+  const std::string who = m.Who();
+  std::vector<std::string> lines;
+  std::stringstream in(who);
+  for (std::string l; std::getline(in, l);) lines.push_back(l);
+  REQUIRE(lines.size() == 4);  // the mode and ana, bo, cy
+  CHECK(lines[0] == "REGULATED");  // a new session's mode
+  CHECK(lines[1].rfind("ana leader ", 0) == 0);
+  CHECK_THAT(lines[2], Catch::StartsWith("bo participant") && Catch::Contains("holds view/head.tf\\x0aana designee") &&
+                           Catch::EndsWith("at view head azimuth 3\\x0acy leader all"));
+  CHECK(lines[3].rfind("cy participant ", 0) == 0);
 }
 
 TEST_CASE("SessionManager hot spots: first come first served; released on release, leave or expiry", "[session]") {

@@ -17,6 +17,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <regex>
 #include <sstream>
 #include <stdexcept>
 #include <thread>
@@ -343,6 +344,16 @@ std::string Interactive::Command(const std::string& line, int timeout_ms) {
     if (l.rfind("event ", 0) == 0) {
       events.push_back(l);
       continue;
+    }
+    // `who` continues on a line per member ("ok MODE, N members", then N lines indented).
+    static const std::regex kCounted("^ok (UN)?REGULATED, ([0-9]+) members?$");
+    std::smatch m;
+    if (std::regex_match(l, m, kCounted)) {
+      for (int n = std::stoi(m[2].str()); n > 0; --n) {
+        const std::string more = ReadLine(timeout_ms);
+        if (more.empty()) break;
+        l += "\n" + more;
+      }
     }
     return l;
   }

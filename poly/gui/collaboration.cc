@@ -46,11 +46,15 @@ bool Collaboration::WhoRows(std::string* mode, std::vector<std::string>* rows) {
   if (app_.interp().session_fd() < 0) return false;
   std::string who = app_.interp().Execute("who");
   if (who.rfind("ok ", 0) != 0) return false;
-  who = who.substr(3);
-  const auto colon = who.find(": ");
-  *mode = who.substr(0, colon);
-  std::stringstream in(colon == std::string::npos ? "" : who.substr(colon + 2));
-  for (std::string row; std::getline(in, row, ';');) rows->push_back(row.substr(row.find_first_not_of(' ')));
+  // "ok MODE, N members", then each member on a line of its own, indented.
+  std::stringstream in(who.substr(3));
+  std::string first;
+  std::getline(in, first);
+  *mode = first.substr(0, first.find(", "));
+  for (std::string row; std::getline(in, row);) {
+    const auto at = row.find_first_not_of(' ');
+    if (at != std::string::npos) rows->push_back(row.substr(at));
+  }
   return true;
 }
 
