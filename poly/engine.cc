@@ -420,6 +420,7 @@ Result<RenderedImage> Engine::RenderAsCast(const std::string& name, int width, i
     if (!img.ok()) return img.status();
     last_cells_ = stats.cell_rects;
     last_cell_servers_ = stats.cell_server;
+    if (mirrored_) MirrorRects(&last_cells_, width);  // as Render shows the image
     return img;
   }
   auto renderer = LocalRenderer(name, s.value(), *vol.value(), threads);
@@ -506,6 +507,7 @@ Result<std::vector<RenderedImage>> Engine::RenderViews(const std::vector<std::st
       }
       last_cells_ = stats.cell_rects;
       last_cell_servers_ = stats.cell_server;
+      if (settings[i]->camera.mirrored) MirrorRects(&last_cells_, width);  // as the images are shown
       imgs = std::move(got.value());
     } else {
       auto renderer = LocalRenderer(names[i], *settings[i], *volumes[i], threads);

@@ -394,6 +394,34 @@ TEST_CASE("The view panel's mouse: drag turns, shift-drag pans with the mouse, r
   CHECK_THAT(bad.out, Catch::Contains("error: usage: drag X0 Y0 X1 Y1"));
 }
 
+TEST_CASE("On a mirrored grid (left-handed in the patient) the panel's drags still follow the mouse", "[gui][integration]") {
+  if (!HaveXvfb()) return;
+  TempDir dir;
+  MakeHead(dir);
+  // RPS: the grid's x runs to the patient's right, so its image is shown flipped left to right.
+  test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") + "\norient head RPS\nscreenshot " +
+                                          dir.file("a.png") + "\ndrag 256 256 306 256 shift\nscreenshot " +
+                                          dir.file("panned.png") + "\ndrag 200 200 240 200\nscreenshot " +
+                                          dir.file("turned.png") + "\noverlay on\nquit\n");
+  auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
+  INFO(gui.out << gui.err);
+  REQUIRE(gui.exit_code == 0);
+  // Shift-drag 50 pixels right: what is shown moves 50 pixels right, as on a right-handed grid.
+  const Lit a = LitPixels(dir.file("a.png")), panned = LitPixels(dir.file("panned.png"));
+  REQUIRE(a.count > 1000);
+  CHECK(panned.x - a.x == Approx(50).margin(1.5));
+  CHECK(panned.y - a.y == Approx(0).margin(1.5));
+  std::vector<std::string> view = DragCamera(gui.out, 0);
+  view.insert(view.end(), {"--orient", "RPS"});
+  CHECK(SameAsRender(dir, dir.file("panned.png"), view));
+  // A drag 40 pixels right turns the camera the other way round the grid than on a right-handed
+  // one (20 degrees back), which is the same way round the patient.
+  CHECK_THAT(gui.out, Catch::Contains("ok drag azimuth=-20.000000 elevation=0.000000"));
+  view = DragCamera(gui.out, 1);
+  view.insert(view.end(), {"--orient", "RPS"});
+  CHECK(SameAsRender(dir, dir.file("turned.png"), view));
+}
+
 // A saturated participant colour (the palette's), not part of a grey-to-white render.
 bool Participant(const xs::Canvas& c, int x, int y) {
   const uint8_t* p = c.pixel(x, y);

@@ -989,5 +989,37 @@ TEST_CASE("shastra render --servers writes the local render's PNG, the partition
   CHECK_THAT(bad.err, Catch::Contains("127.0.0.1:1") && Catch::Contains("no render server left"));
 }
 
+TEST_CASE("shastra render --show-partition on a mirrored grid tints the cells where the image shows them", "[renderd][integration][cli]") {
+  TempDir dir;
+  Process a;
+  const std::string sa = StartRenderd(&a, dir, "a");
+  auto ph = test::RunShastra({"phantom", "--size", "48x48x32", "-o", dir.file("p.nrrd")});
+  REQUIRE(ph.exit_code == 0);
+  // Panned so that the volume lies in one side of the image: its cells are on that side of the
+  // cast, and on the other side of the image a left-handed grid (RPS) is shown flipped.
+  const std::vector<std::string> view = {"--size", "160x100", "--pan", "-40,0", "--orient", "RPS"};
+  std::vector<std::string> args = {"render", dir.file("p.nrrd"), "-o", dir.file("d.png"), "--servers", sa,
+                                   "--show-partition", dir.file("cells.png")};
+  args.insert(args.end(), view.begin(), view.end());
+  auto dist = test::RunShastra(args);
+  INFO(dist.err);
+  REQUIRE(dist.exit_code == 0);
+  auto shown = xs::ReadPng(dir.file("d.png")), cells = xs::ReadPng(dir.file("cells.png"));
+  REQUIRE((shown.ok() && cells.ok()));
+  // Every pixel where the volume is shown lies in a tinted cell; the lit part is to one side.
+  size_t lit = 0, untinted = 0;
+  double sum_x = 0;
+  for (int y = 0; y < shown->height; ++y)
+    for (int x = 0; x < shown->width; ++x) {
+      const uint8_t* p = shown->pixel(x, y);
+      if (p[0] + p[1] + p[2] < 30) continue;
+      ++lit, sum_x += x;
+      if (std::memcmp(p, cells->pixel(x, y), 3) == 0) ++untinted;
+    }
+  REQUIRE(lit > 100);
+  CHECK(std::abs(sum_x / static_cast<double>(lit) - shown->width / 2.0) > 20);
+  CHECK(untinted == 0);
+}
+
 }  // namespace
 }  // namespace shastra

@@ -343,7 +343,9 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
     if (st.ok() && last && args.has("show-partition")) {
       xs::Canvas shown(img->width, img->height);
       shown.rgba = img->rgba;
-      DrawCellOverlay(&shown, ds.cell_rects, ds.cell_server);
+      std::vector<Rect> cells = ds.cell_rects;
+      if (settings.camera.mirrored) MirrorRects(&cells, img->width);  // as the image is shown
+      DrawCellOverlay(&shown, cells, ds.cell_server);
       st = xs::WritePng(shown, args.get("show-partition"), false);
     }
     if (!st.ok()) return Fail("render", st);

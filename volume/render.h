@@ -294,8 +294,11 @@ bool ParseAnatomicalView(std::string_view text, AnatomicalView* view);
 // The anterior view of an LPS volume is the unframed camera, left as it is.
 void AnatomicalFrame(AnatomicalView view, const Axes& axes, Camera* camera);
 struct RenderedImage;
+struct Rect;
 // Flips an image left to right (pixels and depth), for a camera.mirrored render.
 void MirrorImage(RenderedImage* image);
+// The same for rectangles of a `width`-pixel image (a mirrored render's cells, as shown).
+void MirrorRects(std::vector<Rect>* rects, int width);
 // Millimetres that one pixel of a `height`-pixel image spans at the point the camera looks at
 // (what a pan drag of one pixel moves).
 double PanPerPixel(const Camera& camera, const Dims& dims, const Vec3d& spacing, int height);

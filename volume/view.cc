@@ -203,6 +203,10 @@ void MirrorImage(RenderedImage* image) {
   }
 }
 
+void MirrorRects(std::vector<Rect>* rects, int width) {
+  for (Rect& r : *rects) r.x = width - r.x - r.w;
+}
+
 Camera ResolveFrame(const Camera& cam, const Dims& dims, const Vec3d& spacing) {
   if (!cam.framed || cam.explicit_eye) return cam;
   const Vec3 extent{dims[0] * spacing[0], dims[1] * spacing[1], dims[2] * spacing[2]};

@@ -110,6 +110,7 @@ void MainWindow::Present() {
   std::unique_ptr<ViewGeometry> mine;
   std::shared_ptr<const Volume> volume;
   double zoom = 1;
+  bool mine_flipped = false;  // our image is shown flipped left to right (a left-handed grid)
   if (std::any_of(remotes_.begin(), remotes_.end(), [](const auto& r) { return r.second.has_view; })) {
     auto s = engine.ViewSettings(view, pw_, ph_);
     auto vol = engine.VolumeOf(view);
@@ -117,6 +118,7 @@ void MainWindow::Present() {
       volume = vol.value();
       mine = std::make_unique<ViewGeometry>(volume->dims, volume->spacing, s->camera, pw_, ph_);
       zoom = s->camera.zoom;
+      mine_flipped = s->camera.mirrored;
     }
   }
   struct Label {
@@ -142,7 +144,9 @@ void MainWindow::Present() {
       double cu = pw_ / 2.0, cv = ph_ / 2.0;
       mine->Project({0, 0, 0}, &cu, &cv);
       const double orbit = 0.42 * std::min(pw_, ph_) * zoom;
-      const int cx = std::clamp(static_cast<int>(std::lround(cu + orbit * Dot(back, mine->right()))), 12, pw_ - 12);
+      double ox = cu + orbit * Dot(back, mine->right());
+      if (mine_flipped) ox = pw_ - ox, cu = pw_ - cu;  // where the flipped image shows it
+      const int cx = std::clamp(static_cast<int>(std::lround(ox)), 12, pw_ - 12);
       const int cy = std::clamp(static_cast<int>(std::lround(cv - orbit * Dot(back, mine->up()))), 12, ph_ - 12);
       const bool in_front = Dot(back, mine->forward()) <= 0;
       if (in_front) {
@@ -490,8 +494,11 @@ void MainWindow::StartDrag(XEvent* ev) {
   drag_pan_x_ = drag_pan_y_ = 0;
   std::sscanf(engine.Value(v, "pan", "0,0").c_str(), "%lf,%lf", &drag_pan_x_, &drag_pan_y_);
   drag_mm_ = 0;
+  auto s = engine.ViewSettings(app_.view(), pw_, ph_);
+  // A left-handed grid's image is shown flipped left to right (the patient as seen): a drag to
+  // the right turns and pans what is shown to the right, so the camera moves the other way.
+  drag_flip_ = s.ok() && s->camera.mirrored;
   if (drag_ == DragMode::kPan) {
-    auto s = engine.ViewSettings(app_.view(), pw_, ph_);
     auto vol = engine.VolumeOf(app_.view());
     if (s.ok() && vol.ok()) drag_mm_ = PanPerPixel(s->camera, vol.value()->dims, vol.value()->spacing, ph_);
   }
@@ -499,7 +506,7 @@ void MainWindow::StartDrag(XEvent* ev) {
 
 // The mouse moved (or let go) in a drag: the camera follows, a preview until the release.
 void MainWindow::FollowDrag(XEvent* ev) {
-  const int dx = (ev->type == MotionNotify ? ev->xmotion.x : ev->xbutton.x) - drag_x_;
+  const int dx = ((ev->type == MotionNotify ? ev->xmotion.x : ev->xbutton.x) - drag_x_) * (drag_flip_ ? -1 : 1);
   const int dy = (ev->type == MotionNotify ? ev->xmotion.y : ev->xbutton.y) - drag_y_;
   std::vector<std::string> changes;
   char text[96];

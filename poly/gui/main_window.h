@@ -135,6 +135,7 @@ class MainWindow {
   int drag_x_ = 0, drag_y_ = 0;
   double drag_azimuth_ = 0, drag_elevation_ = 0, drag_zoom_ = 1, drag_pan_x_ = 0, drag_pan_y_ = 0;
   double drag_mm_ = 0;  // millimetres per pixel of a pan
+  bool drag_flip_ = false;  // the view's image is shown mirrored: horizontal moves go the other way
   std::map<std::string, Remote> remotes_;
   std::chrono::steady_clock::time_point last_pointer_{}, last_progress_{};
   // The last progress report (the `progress` command).
