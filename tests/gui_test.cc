@@ -216,29 +216,32 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
   if (!HaveXvfb()) return;
   TempDir dir;
   MakeHead(dir);
+  // The sliders speak millimetres from each axis' first face (1 mm voxels here), HU (the default
+  // CT preset: stored - 1024) and slice numbers; a value past a slider's end stops there.
   test::WriteFile(dir.file("script"), "load head " + dir.file("head.nrrd") +
-                                          "\nview head azimuth 30\nwindow controls\nslider x0 50\nslider z0 50\n"
-                                          "slider x1 101\nslider y1 101\nslider z1 101\nscreenshot " + dir.file("cut.png") +
-                                          "\nchoose plane y\nslider plane 75\nscreenshot " + dir.file("plane.png") +
+                                          "\nview head azimuth 30\nwindow controls\nslider x0 32\nslider z0 24\n"
+                                          "slider x1 1000\nslider y1 1000\nslider z1 1000\nscreenshot " + dir.file("cut.png") +
+                                          "\nchoose plane y\nslider plane 48\nscreenshot " + dir.file("plane.png") +
                                           "\nchoose flip on\nscreenshot " + dir.file("flipped.png") +
-                                          "\nchoose flip off\nchoose plane x\nslider plane 50\nslider tilt1 30\nscreenshot " +
-                                          dir.file("tilted.png") +
-                                          "\nmode head slice\nchoose axis x\nslider slice 25\nslider window 50\nslider level 40"
-                                          "\nscreenshot " + dir.file("slice.png") + "\nmode head iso\nslider iso 20\nshow head\nquit\n");
+                                          "\nchoose flip off\nchoose plane x\nslider plane 32\nslider tilt1 30\nscreenshot " +
+                                          dir.file("tilted.png") + "\nscreenshot " + dir.file("controls.png") + " controls" +
+                                          "\nmode head slice\nchoose axis x\nslider slice 15\nslider window 1250\nslider level -24"
+                                          "\nscreenshot " + dir.file("slice.png") + "\nmode head iso\nslider iso -524\nshow head\nquit\n");
   auto gui = test::RunShastra({"poly", "--script", dir.file("script")}, kXvfb);
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
+  // x from 32 mm (voxel 31.5, the middle of 64), z from 24 mm (23.5), the far ends a millimetre
+  // past the last faces; the same octant as box:50%,0%,50%,101%,101%,101%.
+  const std::string box = "box:31.5,-0.5,23.5,64.5,64.5,48.5";
+  CHECK(SameAsRender(dir, dir.file("cut.png"), {"--azimuth", "30", "--cutaway", box}));
   CHECK(SameAsRender(dir, dir.file("cut.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%"}));
-  // A plane across y at 75% (0.75 * 64 - 0.5 = 47.5) with the box, then the other side of it.
-  CHECK(SameAsRender(dir, dir.file("plane.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%",
-                                                  "--cutaway", "plane:0,1,0,47.5"}));
-  CHECK(SameAsRender(dir, dir.file("flipped.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%",
-                                                    "--cutaway", "plane:0,-1,0,-47.5"}));
+  // A plane across y 48 mm in (voxel 47.5) with the box, then the other side of it.
+  CHECK(SameAsRender(dir, dir.file("plane.png"), {"--azimuth", "30", "--cutaway", box, "--cutaway", "plane:0,1,0,47.5"}));
+  CHECK(SameAsRender(dir, dir.file("flipped.png"), {"--azimuth", "30", "--cutaway", box, "--cutaway", "plane:0,-1,0,-47.5"}));
   // Tilted 30 degrees from x toward y through the centre (31.5, 31.5, 23.5): n = (cos 30, sin 30, 0).
-  CHECK(SameAsRender(dir, dir.file("tilted.png"), {"--azimuth", "30", "--cutaway", "box:50%,0%,50%,101%,101%,101%",
-                                                   "--cutaway", "plane:0.866025,0.5,0,43.0298"}));
-  CHECK_THAT(gui.out, Catch::Contains("cutaways=box:50%,0%,50%,101%,101%,101%;plane:0.866025,0.5,0,43.0298"));
-  // The cross section across x at 25% (of 0..63: 15), with a window of half the value range.
+  CHECK(SameAsRender(dir, dir.file("tilted.png"), {"--azimuth", "30", "--cutaway", box, "--cutaway", "plane:0.866025,0.5,0,43.0298"}));
+  CHECK_THAT(gui.out, Catch::Contains("cutaways=" + box + ";plane:0.866025,0.5,0,43.0298"));
+  // The cross section across x at slice 15, windowed 1250 HU wide at -24 HU (stored 1000).
   CHECK_THAT(gui.out, Catch::Contains("axis=x") && Catch::Contains("index=15") && Catch::Contains("mode=iso"));
   auto slice = test::RunShastra({"slice", dir.file("head.nrrd"), "--axis", "x", "--index", "15", "--size", "512x512",
                                  "--window", "1250", "--level", "1000", "-o", dir.file("slice.ref.png")});
@@ -246,7 +249,13 @@ TEST_CASE("The GUI's cutaway sliders cut the view as the command line's --cutawa
   auto a = xs::ReadPng(dir.file("slice.png")), b = xs::ReadPng(dir.file("slice.ref.png"));
   REQUIRE((a.ok() && b.ok()));
   CHECK(a->rgba == b->rgba);
-  CHECK_THAT(gui.out, Catch::Contains("iso=500"));  // 20% of the phantom's 0..2500
+  CHECK_THAT(gui.out, Catch::Contains("iso=500"));  // -524 HU: stored 500
+  auto shot = xs::ReadPng(dir.file("controls.png"));
+  REQUIRE(shot.ok());
+  CHECK(shot->height > 300);
+  test::WriteFile(dir.file("bad"), "load head " + dir.file("head.nrrd") + "\nslider level 40HU\nquit\n");
+  auto bad = test::RunShastra({"poly", "--script", dir.file("bad")}, kXvfb);
+  CHECK_THAT(bad.out, Catch::Contains("error: slider level: '40HU' is not a number"));
 }
 
 TEST_CASE("Two view panels of one volume show different cutaways (Figure 2)", "[gui][integration]") {

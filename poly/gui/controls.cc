@@ -14,28 +14,148 @@
 
 namespace shastra::poly::gui {
 
+namespace {
+
+double Pow10(int d) { return d == 0 ? 1 : d == 1 ? 10 : d == 2 ? 100 : 1000; }
+
+// Decimals a scale over `span` units needs for about 200 steps or more (0..3).
+int DecimalsFor(double span) {
+  int d = 0;
+  while (d < 3 && span * Pow10(d) < 200) ++d;
+  return d;
+}
+
+// A scale over lo..hi with `dec` decimals (Motif scales hold whole numbers: the value times
+// 10^dec), at `value` (clamped), titled `title`.
+void Range(Widget w, double lo, double hi, double value, int dec, const std::string& title) {
+  const double f = Pow10(dec);
+  const int mn = static_cast<int>(std::floor(lo * f)), mx = std::max(mn + 1, static_cast<int>(std::ceil(hi * f)));
+  const int v = std::clamp(static_cast<int>(std::lround(value * f)), mn, mx);
+  XmString t = XmStringCreateLocalized(const_cast<char*>(title.c_str()));
+  XtVaSetValues(w, XmNdecimalPoints, dec, XmNminimum, mn, XmNmaximum, mx, XmNvalue, v, XmNtitleString, t, nullptr);
+  XmStringFree(t);
+}
+
+double Get(Widget w) {
+  int v = 0;
+  short dec = 0;
+  XmScaleGetValue(w, &v);
+  XtVaGetValues(w, XmNdecimalPoints, &dec, nullptr);
+  return v / Pow10(dec);
+}
+
+// "x (toward L)": a voxel axis and the patient direction it runs toward.
+std::string AxisName(int a, const Axes& axes) {
+  return std::string(1, static_cast<char>('x' + a)) + " (toward " + OrientationCode(axes).substr(static_cast<size_t>(a), 1) +
+         ")";
+}
+
+}  // namespace
+
+bool Controls::GetUnits(Units* u) const {
+  const std::string& view = app_.view();
+  if (view.empty()) return false;
+  auto vol = app_.engine().VolumeOf(view);
+  if (!vol.ok() || !app_.engine().RangeOf(view, &u->lo, &u->hi).ok()) return false;
+  u->volume = vol.value();
+  u->axes = app_.engine().AxesOf(app_.engine().Value("view/" + view, "volume", view), *vol.value());
+  u->hu = app_.engine().Value("view/" + view, "tf", ViewDefault("tf")).rfind("ct-", 0) == 0;
+  TfContext ctx;
+  ctx.data_min = u->lo, ctx.data_max = u->hi;
+  u->offset = u->hu ? HuOffset(ctx) : 0;
+  return true;
+}
+
+void Controls::Sync() {
+  if (!dialog_) return;
+  Units u;
+  if (!GetUnits(&u)) return;
+  const Volume& v = *u.volume;
+  char key[256];
+  std::snprintf(key, sizeof key, "%p %lld %lld %lld %g %g %g %s %d %g %g", static_cast<const void*>(u.volume.get()),
+                static_cast<long long>(v.dims[0]), static_cast<long long>(v.dims[1]), static_cast<long long>(v.dims[2]),
+                v.spacing[0], v.spacing[1], v.spacing[2], OrientationCode(u.axes).c_str(), u.hu ? 1 : 0, u.lo, u.hi);
+  if (synced_ == key) return;
+  synced_ = key;
+  static const char* kEnds[2] = {"from", "to"};
+  for (int i = 0; i < 6; ++i) {
+    const int a = i % 3;
+    const double extent = v.dims[a] * v.spacing[a];
+    // Up to a millimetre past the far face, so that "to" can take the last voxel whole.
+    Range(cut_[i], 0, extent + 1, 0, DecimalsFor(extent), "cut " + AxisName(a, u.axes) + " " + kEnds[i / 3] + ", mm");
+  }
+  const double span = u.hi - u.lo;
+  const int dec = DecimalsFor(span);
+  Range(window_width_, std::max(1 / Pow10(dec), span / 1000), span, span, dec, std::string("window width") + (u.hu ? ", HU" : ""));
+  Range(window_level_, u.lo - u.offset, u.hi - u.offset, (u.lo + u.hi) / 2 - u.offset, dec,
+        std::string("window level") + (u.hu ? ", HU" : ""));
+  Range(iso_value_, u.lo - u.offset, u.hi - u.offset, (u.lo + u.hi) / 2 - u.offset, dec,
+        std::string("isosurface") + (u.hu ? ", HU" : ""));
+  plane_axis_ranged_ = slice_axis_ranged_ = -1;
+  RangePlane(PlaneAxis() < 0 ? 0 : PlaneAxis(), u);
+  RangeSlice(SliceAxis(), u);
+}
+
+int Controls::PlaneAxis() const {
+  for (int a = 1; a < 4; ++a) {
+    if (plane_axis_[a] && XmToggleButtonGetState(plane_axis_[a])) return a - 1;
+  }
+  return -1;
+}
+
+int Controls::SliceAxis() const {
+  std::string axis = app_.view().empty() ? "z" : app_.engine().Value("view/" + app_.view(), "axis", "z");
+  for (int a = 0; a < 3; ++a) {
+    if (slice_axis_[a] && XmToggleButtonGetState(slice_axis_[a])) axis = std::string(1, static_cast<char>('x' + a));
+  }
+  return axis == "x" ? 0 : axis == "y" ? 1 : 2;
+}
+
+// The plane's position along `axis`, in mm from the volume's face there; the middle at first.
+void Controls::RangePlane(int axis, const Units& u) {
+  if (plane_axis_ranged_ == axis) return;
+  plane_axis_ranged_ = axis;
+  const double extent = u.volume->dims[axis] * u.volume->spacing[axis];
+  Range(plane_at_, 0, extent, extent / 2, DecimalsFor(extent), "plane along " + AxisName(axis, u.axes) + ", mm");
+}
+
+// The cross section's slice number along `axis` (0 .. n-1); the view's when it has one.
+void Controls::RangeSlice(int axis, const Units& u) {
+  if (slice_axis_ranged_ == axis) return;
+  slice_axis_ranged_ = axis;
+  const int64_t n = u.volume->dims[axis];
+  double index = static_cast<double>((n - 1) / 2);
+  const std::string at = app_.engine().Value("view/" + app_.view(), "index");
+  if (!at.empty() && app_.engine().Value("view/" + app_.view(), "axis", "z") == std::string(1, static_cast<char>('x' + axis))) {
+    index = std::atof(at.c_str());
+  }
+  Range(slice_index_, 0, static_cast<double>(n - 1), index, 0,
+        "cross section across " + AxisName(axis, u.axes) + ", slice (of " + std::to_string(n) + ")");
+}
+
 void Controls::CutawayChanged() {
   const std::string& view = app_.view();
-  if (view.empty()) return;
-  int v[6];
-  for (int i = 0; i < 6; ++i) XmScaleGetValue(cut_[i], &v[i]);
+  Units u;
+  if (view.empty() || !GetUnits(&u)) return;
+  const Volume& vol = *u.volume;
+  // The box's corners in voxel coordinates: a millimetre from a face is spacing-many voxels in
+  // from its -0.5.
+  double mm[6];
+  for (int i = 0; i < 6; ++i) mm[i] = Get(cut_[i]);
   std::vector<std::string> cuts;
-  if (v[0] < v[3] && v[1] < v[4] && v[2] < v[5] && !(v[0] == 0 && v[1] == 0 && v[2] == 0 && v[3] == 0)) {
-    char box[128];
-    std::snprintf(box, sizeof box, "box:%d%%,%d%%,%d%%,%d%%,%d%%,%d%%", v[0], v[1], v[2], v[3], v[4], v[5]);
+  if (mm[0] < mm[3] && mm[1] < mm[4] && mm[2] < mm[5] && !(mm[0] == 0 && mm[1] == 0 && mm[2] == 0 && mm[3] == 0)) {
+    char box[192];
+    double c[6];
+    for (int i = 0; i < 6; ++i) c[i] = mm[i] / vol.spacing[i % 3] - 0.5;
+    std::snprintf(box, sizeof box, "box:%.6g,%.6g,%.6g,%.6g,%.6g,%.6g", c[0], c[1], c[2], c[3], c[4], c[5]);
     cuts.push_back(box);
   }
-  int axis = -1;
-  for (int a = 1; a < 4; ++a) {
-    if (plane_axis_[a] && XmToggleButtonGetState(plane_axis_[a])) axis = a - 1;
-  }
-  auto vol = app_.engine().VolumeOf(view);
-  if (axis >= 0 && vol.ok()) {
-    // The plane across `axis` at that percent of it (0% is -0.5, 100% is n-0.5, as for boxes);
-    // it removes the part beyond, or with Flip the part before.
-    int at = 50;
-    XmScaleGetValue(plane_at_, &at);
-    const double d = at / 100.0 * vol.value()->dims[axis] - 0.5;
+  const int axis = PlaneAxis();
+  if (axis >= 0) {
+    RangePlane(axis, u);
+    // The plane across `axis` at that many mm from its face (voxel -0.5); it removes the part
+    // beyond, or with Flip the part before.
+    const double d = Get(plane_at_) / vol.spacing[axis] - 0.5;
     const bool flip = XmToggleButtonGetState(plane_flip_);
     int tilt[2] = {0, 0};
     for (int i = 0; i < 2; ++i) XmScaleGetValue(plane_tilt_[i], &tilt[i]);
@@ -48,13 +168,13 @@ void Controls::CutawayChanged() {
       // Tilted: the normal leans tilt[0] degrees toward the next axis and tilt[1] toward the one
       // after, in millimetres (so the angles are the ones seen), through the point at `at` on the
       // axis at the centre of the other two; in voxel indices n_i = n_mm * spacing.
-      const int u = (axis + 1) % 3, w = (axis + 2) % 3;
-      const double a = tilt[0] * std::numbers::pi / 180, b = tilt[1] * std::numbers::pi / 180;
+      const int ua = (axis + 1) % 3, wa = (axis + 2) % 3;
+      const double ta = tilt[0] * std::numbers::pi / 180, tb = tilt[1] * std::numbers::pi / 180;
       double n[3] = {0, 0, 0}, p[3] = {0, 0, 0};
-      n[axis] = std::cos(a) * std::cos(b), n[u] = std::sin(a), n[w] = std::cos(a) * std::sin(b);
+      n[axis] = std::cos(ta) * std::cos(tb), n[ua] = std::sin(ta), n[wa] = std::cos(ta) * std::sin(tb);
       for (int k = 0; k < 3; ++k) {
-        n[k] *= vol.value()->spacing[k] * (flip ? -1 : 1);
-        p[k] = k == axis ? d : 0.5 * (vol.value()->dims[k] - 1);
+        n[k] *= vol.spacing[k] * (flip ? -1 : 1);
+        p[k] = k == axis ? d : 0.5 * (vol.dims[k] - 1);
       }
       std::snprintf(plane, sizeof plane, "plane:%.6g,%.6g,%.6g,%.6g", n[0], n[1], n[2], n[0] * p[0] + n[1] * p[1] + n[2] * p[2]);
     }
@@ -69,77 +189,54 @@ void Controls::CutawayChanged() {
   if (cuts.empty()) app_.main().Redraw(false);
 }
 
-// The cross section's window and level, in percent of the volume's value range.
+// The cross section's window and level, in the volume's units (HU for a CT).
 void Controls::WindowChanged() {
   const std::string& view = app_.view();
-  if (view.empty()) return;
-  int width = 100, level = 50;
-  XmScaleGetValue(window_width_, &width);
-  XmScaleGetValue(window_level_, &level);
-  double lo = 0, hi = 1;
-  if (!app_.engine().RangeOf(view, &lo, &hi).ok()) return;
+  Units u;
+  if (view.empty() || !GetUnits(&u)) return;
   char line[160];
-  std::snprintf(line, sizeof line, "windowlevel %s %.6g %.6g", view.c_str(), std::max(1e-6, (hi - lo) * width / 100.0),
-                lo + (hi - lo) * level / 100.0);
+  std::snprintf(line, sizeof line, "windowlevel %s %.6g %.6g", view.c_str(), std::max(1e-6, Get(window_width_)),
+                Get(window_level_) + u.offset);
   Readout();
   app_.Command(line);
 }
 
 void Controls::SliceChanged() {
   const std::string& view = app_.view();
-  if (view.empty()) return;
-  int index = 0;
-  XmScaleGetValue(slice_index_, &index);
-  auto vol = app_.engine().VolumeOf(view);
-  if (!vol.ok()) return;
-  std::string axis = app_.engine().Value("view/" + view, "axis", "z");
-  for (int a = 0; a < 3; ++a) {
-    if (slice_axis_[a] && XmToggleButtonGetState(slice_axis_[a])) axis = std::string(1, static_cast<char>('x' + a));
-  }
-  const int a = axis == "x" ? 0 : axis == "y" ? 1 : 2;
+  Units u;
+  if (view.empty() || !GetUnits(&u)) return;
+  const int a = SliceAxis();
+  RangeSlice(a, u);
+  const int64_t index = std::clamp<int64_t>(std::lround(Get(slice_index_)), 0, u.volume->dims[a] - 1);
   Readout();
-  app_.Command("slice " + view + " " + axis + " " + std::to_string(index * (vol.value()->dims[a] - 1) / 100));
+  app_.Command("slice " + view + " " + std::string(1, static_cast<char>('x' + a)) + " " + std::to_string(index));
 }
 
 void Controls::IsoChanged() {
   const std::string& view = app_.view();
-  if (view.empty()) return;
-  int percent = 50;
-  XmScaleGetValue(iso_value_, &percent);
-  double lo = 0, hi = 1;
-  if (!app_.engine().RangeOf(view, &lo, &hi).ok()) return;
+  Units u;
+  if (view.empty() || !GetUnits(&u)) return;
   Readout();
-  app_.Command("iso " + view + " " + std::to_string(lo + (hi - lo) * percent / 100.0));
+  char line[160];
+  std::snprintf(line, sizeof line, "iso %s %.6g", view.c_str(), Get(iso_value_) + u.offset);
+  app_.Command(line);
 }
 
 void Controls::Readout() {
   if (!readout_) return;
-  const std::string& view = app_.view();
-  auto vol = view.empty() ? Result<std::shared_ptr<const Volume>>(NotFound("")) : app_.engine().VolumeOf(view);
-  std::string text = "open a volume: the sliders are then shown in mm and HU here";
-  double lo = 0, hi = 1;
-  if (vol.ok() && app_.engine().RangeOf(view, &lo, &hi).ok()) {
-    const Volume& v = *vol.value();
-    const bool hu = app_.engine().Value("view/" + view, "tf", ViewDefault("tf")).rfind("ct-", 0) == 0;
-    TfContext ctx;
-    ctx.data_min = lo, ctx.data_max = hi;
-    const double offset = hu ? HuOffset(ctx) : 0;
-    const char* unit = hu ? " HU" : "";
-    int c[6], plane = 50, width = 100, level = 50, iso = 50, index = 50;
-    for (int i = 0; i < 6; ++i) XmScaleGetValue(cut_[i], &c[i]);
-    XmScaleGetValue(plane_at_, &plane);
-    XmScaleGetValue(window_width_, &width);
-    XmScaleGetValue(window_level_, &level);
-    XmScaleGetValue(iso_value_, &iso);
-    XmScaleGetValue(slice_index_, &index);
-    char line[512];
-    auto mm = [&](int a, int percent) { return percent / 100.0 * v.dims[a] * v.spacing[a]; };
+  Units u;
+  std::string text = "open a volume: the sliders then speak its millimetres and values";
+  if (GetUnits(&u)) {
+    const Volume& v = *u.volume;
+    char units[96], line[512];
+    if (u.hu) std::snprintf(units, sizeof units, "values in HU (stored - %g)", u.offset);
+    else std::snprintf(units, sizeof units, "values as stored");
     std::snprintf(line, sizeof line,
-                  "box x %.0f..%.0f mm, y %.0f..%.0f mm, z %.0f..%.0f mm; plane at %.0f%% of the axis; cross section "
-                  "at %.0f mm of z\nwindow %.0f%s, level %.0f%s; isosurface at %.0f%s",
-                  mm(0, c[0]), mm(0, c[3]), mm(1, c[1]), mm(1, c[4]), mm(2, c[2]), mm(2, c[5]), static_cast<double>(plane),
-                  mm(2, index), (hi - lo) * width / 100.0, unit, lo + (hi - lo) * level / 100.0 - offset, unit,
-                  lo + (hi - lo) * iso / 100.0 - offset, unit);
+                  "%s, %s: millimetres from each axis' first face, %s\n"
+                  "voxels %lldx%lldx%lld of %.4gx%.4gx%.4g mm; values %.6g..%.6g%s",
+                  OrientationCode(u.axes).c_str(), SlicePlane(u.axes).c_str(), units, static_cast<long long>(v.dims[0]),
+                  static_cast<long long>(v.dims[1]), static_cast<long long>(v.dims[2]), v.spacing[0], v.spacing[1],
+                  v.spacing[2], u.lo - u.offset, u.hi - u.offset, u.hu ? " HU" : "");
     text = line;
   }
   XmString s = XmStringCreateLtoR(const_cast<char*>(text.c_str()), const_cast<char*>(XmFONTLIST_DEFAULT_TAG));
@@ -155,7 +252,7 @@ void Controls::BuildPlane(Widget column) {
   std::copy(t.begin(), t.end(), plane_axis_);
   XmToggleButtonSetState(plane_axis_[0], True, False);
   for (Widget w : t) XtAddCallback(w, XmNvalueChangedCallback, OnCutaway, this);
-  plane_at_ = LabelledScale(column, "plane at % of the axis", 0, 100, 50);
+  plane_at_ = LabelledScale(column, "plane along the axis, mm", 0, 100, 50);
   XtAddCallback(plane_at_, XmNvalueChangedCallback, OnCutaway, this);
   plane_tilt_[0] = LabelledScale(column, "tilt toward the next axis, degrees", -80, 80, 0);
   plane_tilt_[1] = LabelledScale(column, "tilt toward the axis after, degrees", -80, 80, 0);
@@ -173,8 +270,8 @@ void Controls::BuildSlice(Widget column) {
   const std::string axis = app_.view().empty() ? "z" : app_.engine().Value("view/" + app_.view(), "axis", "z");
   XmToggleButtonSetState(slice_axis_[axis == "x" ? 0 : axis == "y" ? 1 : 2], True, False);
   for (Widget w : t) XtAddCallback(w, XmNvalueChangedCallback, OnSlice, this);
-  window_width_ = LabelledScale(column, "window width, % of the value range", 1, 100, 100);
-  window_level_ = LabelledScale(column, "window level, % of the value range", 0, 100, 50);
+  window_width_ = LabelledScale(column, "window width", 1, 100, 100);
+  window_level_ = LabelledScale(column, "window level", 0, 100, 50);
   XtAddCallback(window_width_, XmNvalueChangedCallback, OnWindow, this);
   XtAddCallback(window_level_, XmNvalueChangedCallback, OnWindow, this);
 }
@@ -187,7 +284,9 @@ void Controls::Show() {
     Widget column = XtVaCreateManagedWidget("column", xmRowColumnWidgetClass, dialog_, XmNtopAttachment, XmATTACH_FORM,
                                             XmNleftAttachment, XmATTACH_FORM, XmNrightAttachment, XmATTACH_FORM,
                                             XmNbottomAttachment, XmATTACH_FORM, nullptr);
-    const char* names[6] = {"cut x from %", "cut y from %", "cut z from %", "cut x to %", "cut y to %", "cut z to %"};
+    // Ranged and titled in the volume's millimetres and values by Sync (here, and when the view's
+    // volume changes).
+    const char* names[6] = {"cut x from", "cut y from", "cut z from", "cut x to", "cut y to", "cut z to"};
     for (int i = 0; i < 6; ++i) {
       XmString title = XmStringCreateLocalized(const_cast<char*>(names[i]));
       cut_[i] = XtVaCreateManagedWidget(names[i], xmScaleWidgetClass, column, XmNorientation, XmHORIZONTAL, XmNminimum,
@@ -196,13 +295,13 @@ void Controls::Show() {
       XmStringFree(title);
       XtAddCallback(cut_[i], XmNvalueChangedCallback, OnCutaway, this);
     }
-    XmString title = XmStringCreateLocalized(const_cast<char*>("cross section, % of the axis"));
+    XmString title = XmStringCreateLocalized(const_cast<char*>("cross section"));
     slice_index_ = XtVaCreateManagedWidget("slice", xmScaleWidgetClass, column, XmNorientation, XmHORIZONTAL, XmNminimum,
                                            0, XmNmaximum, 100, XmNvalue, 50, XmNshowValue, True, XmNtitleString, title,
                                            XmNscaleWidth, 300, nullptr);
     XmStringFree(title);
     XtAddCallback(slice_index_, XmNvalueChangedCallback, OnSlice, this);
-    XmString iso_title = XmStringCreateLocalized(const_cast<char*>("isosurface, % of the value range"));
+    XmString iso_title = XmStringCreateLocalized(const_cast<char*>("isosurface"));
     iso_value_ = XtVaCreateManagedWidget("iso", xmScaleWidgetClass, column, XmNorientation, XmHORIZONTAL, XmNminimum, 0,
                                          XmNmaximum, 100, XmNvalue, 50, XmNshowValue, True, XmNtitleString, iso_title,
                                          XmNscaleWidth, 300, nullptr);
@@ -211,43 +310,54 @@ void Controls::Show() {
     BuildPlane(column);
     BuildSlice(column);
     readout_ = XtVaCreateManagedWidget("readout", xmLabelWidgetClass, column, XmNalignment, XmALIGNMENT_BEGINNING, nullptr);
-    Readout();
   }
+  Sync();
+  Readout();
   XtManageChild(dialog_);
 }
 
 std::string Controls::Slider(const std::string& name, const std::string& value) {
   if (!dialog_) Show();
+  Sync();
   static const std::map<std::string, int> which = {{"x0", 0}, {"y0", 1}, {"z0", 2}, {"x1", 3}, {"y1", 4}, {"z1", 5}};
   char* end = nullptr;
-  const long parsed = std::strtol(value.c_str(), &end, 10);
-  if (value.empty() || *end != '\0') return "error: slider " + name + ": " + Quote(value, 32) + " is not a whole number (percent)";
-  const int v = static_cast<int>(std::clamp(parsed, -1000L, 1000L));
+  const double parsed = std::strtod(value.c_str(), &end);
+  if (value.empty() || *end != '\0' || !std::isfinite(parsed)) {
+    return "error: slider " + name + ": " + Quote(value, 32) + " is not a number (in the slider's units: mm, HU, a slice, degrees)";
+  }
+  // Set as a drag would leave it: within the slider's ends, to its step.
+  auto set = [&](Widget w) {
+    int mn = 0, mx = 0;
+    short dec = 0;
+    XtVaGetValues(w, XmNminimum, &mn, XmNmaximum, &mx, XmNdecimalPoints, &dec, nullptr);
+    const double scaled = std::clamp(parsed * Pow10(dec), static_cast<double>(mn), static_cast<double>(mx));
+    XmScaleSetValue(w, static_cast<int>(std::lround(scaled)));
+  };
   if (name == "slice") {
-    XmScaleSetValue(slice_index_, std::clamp(v, 0, 100));
+    Units u;
+    if (GetUnits(&u)) RangeSlice(SliceAxis(), u);
+    set(slice_index_);
     SliceChanged();
-    return "ok slider slice " + value;
-  }
-  if (name == "iso") {
-    XmScaleSetValue(iso_value_, std::clamp(v, 0, 100));
+  } else if (name == "iso") {
+    set(iso_value_);
     IsoChanged();
-    return "ok slider iso " + value;
-  }
-  if (name == "tilt1" || name == "tilt2") {
-    XmScaleSetValue(plane_tilt_[name == "tilt1" ? 0 : 1], std::clamp(v, -80, 80));
+  } else if (name == "tilt1" || name == "tilt2") {
+    set(plane_tilt_[name == "tilt1" ? 0 : 1]);
     CutawayChanged();
-    return "ok slider " + name + " " + value;
+  } else if (name == "plane") {
+    Units u;
+    if (GetUnits(&u) && PlaneAxis() >= 0) RangePlane(PlaneAxis(), u);
+    set(plane_at_);
+    CutawayChanged();
+  } else if (name == "window" || name == "level") {
+    set(name == "window" ? window_width_ : window_level_);
+    WindowChanged();
+  } else {
+    auto it = which.find(name);
+    if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice|iso|plane|tilt1|tilt2|window|level VALUE";
+    set(cut_[it->second]);
+    CutawayChanged();
   }
-  if (name == "plane" || name == "window" || name == "level") {
-    Widget w = name == "plane" ? plane_at_ : name == "window" ? window_width_ : window_level_;
-    XmScaleSetValue(w, std::clamp(v, name == "window" ? 1 : 0, 100));
-    if (name == "plane") CutawayChanged(); else WindowChanged();
-    return "ok slider " + name + " " + value;
-  }
-  auto it = which.find(name);
-  if (it == which.end()) return "error: usage: slider x0|y0|z0|x1|y1|z1|slice|iso|plane|tilt1|tilt2|window|level VALUE";
-  XmScaleSetValue(cut_[it->second], std::clamp(v, 0, 101));
-  CutawayChanged();
   return "ok slider " + name + " " + value;
 }
 

@@ -201,6 +201,7 @@ void MainWindow::Redraw(bool preview) {
   scale_ = f;
   Present();
   app_.time().Update();  // the step shown, of how many
+  if (!preview) app_.controls().Sync();  // its sliders in this volume's millimetres and values
 }
 
 // ---- The command field ---------------------------------------------------------------------------
