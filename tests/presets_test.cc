@@ -138,5 +138,80 @@ TEST_CASE("--remove-table drops InVesalius' head holder and keeps the head; the 
   CHECK_THAT(slice.out, Catch::Contains("window 80 level 40 (brain window, a head CT"));
 }
 
+TEST_CASE("--remove-table drops CThead's thin head rest and the faint cushion behind the head, and keeps the head",
+          "[render][data][presets]") {
+  const std::string data = test::SharedDataDir();
+  if (data.empty()) {
+    test::Skip("../shared/data not found: the head rest is in the real scan");
+    return;
+  }
+  ReadOptions o;
+  o.orient = "LPI";
+  auto with = ReadVolume(data + "/CThead.nhdr", o);
+  o.remove_table = true;
+  auto without = ReadVolume(data + "/CThead.nhdr", o);
+  REQUIRE((with.ok() && without.ok()));
+  // Seen from behind with ct-skin: the pixels anything shows in (a tenth opaque or more). The rest
+  // and its cushion spread as a translucent sheet beside and under the head.
+  auto shown = [](const Volume& v, AnatomicalView side, int alpha = 25) {
+    RenderSettings s;
+    s.width = s.height = 128;
+    TfContext ctx;
+    ComputeRange(v, &ctx.data_min, &ctx.data_max);
+    s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+    s.background = {0, 0, 0, 0};  // the pixels' own opacity
+    AnatomicalFrame(side, v.axes, &s.camera);
+    auto img = RenderImage(v, s, 2);
+    REQUIRE(img.ok());
+    size_t n = 0;
+    for (size_t i = 0; i < img->rgba.size(); i += 4) n += img->rgba[i + 3] > alpha;
+    return n;
+  };
+  const size_t behind_with = shown(with.value(), AnatomicalView::kPosterior);
+  const size_t behind_without = shown(without.value(), AnatomicalView::kPosterior);
+  const size_t side_with = shown(with.value(), AnatomicalView::kLeft), side_without = shown(without.value(), AnatomicalView::kLeft);
+  INFO("posterior " << behind_with << " -> " << behind_without << ", left " << side_with << " -> " << side_without);
+  CHECK(behind_without < 0.85 * static_cast<double>(behind_with));
+  CHECK(side_without < 0.97 * static_cast<double>(side_with));
+  CHECK(behind_without > 0.1 * 128 * 128);  // the head is there
+  // The face and the ears: every pixel where the anterior view's skin is opaque in front of the
+  // head's centre is so still, at the same depth (the rest and the cushion lie behind the head).
+  auto front = [](const Volume& v) {
+    RenderSettings s;
+    s.width = s.height = 128;
+    TfContext ctx;
+    ComputeRange(v, &ctx.data_min, &ctx.data_max);
+    s.tf = ResolveTransferFunction("ct-skin", ctx).value();
+    s.background = {0, 0, 0, 0};
+    AnatomicalFrame(AnatomicalView::kAnterior, v.axes, &s.camera);
+    auto img = RenderImage(v, s, 2);
+    REQUIRE(img.ok());
+    const ViewGeometry geo(v.dims, v.spacing, s.camera, s.width, s.height);
+    const double centre = std::sqrt(Dot(geo.eye(), geo.eye()));  // the volume's centre is the origin
+    std::vector<float> depth(img->depth.size(), kNoDepth);
+    for (size_t i = 0; i < depth.size(); ++i) {
+      if (img->rgba[i * 4 + 3] >= 128 && img->depth[i] != kNoDepth && img->depth[i] < centre) depth[i] = img->depth[i];
+    }
+    return depth;
+  };
+  const std::vector<float> face_with = front(with.value()), face_without = front(without.value());
+  size_t face = 0, kept = 0;
+  for (size_t i = 0; i < face_with.size(); ++i) {
+    if (face_with[i] == kNoDepth) continue;
+    ++face;
+    kept += face_without[i] != kNoDepth && std::abs(face_without[i] - face_with[i]) < 0.5f;
+  }
+  INFO("face pixels " << face << ", kept " << kept);
+  CHECK(face > 1500);
+  CHECK(kept >= face - face / 100);
+  // Nothing of the head's centre changed.
+  const Dims& d = with->dims;
+  int64_t changed = 0;
+  for (int64_t z = d[2] / 2 - 20; z < d[2] / 2 + 20; ++z)
+    for (int64_t y = d[1] / 2 - 40; y < d[1] / 2 + 40; ++y)
+      for (int64_t x = d[0] / 2 - 40; x < d[0] / 2 + 40; ++x) changed += with->value(x, y, z) != without->value(x, y, z);
+  CHECK(changed == 0);
+}
+
 }  // namespace
 }  // namespace shastra

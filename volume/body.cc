@@ -138,14 +138,53 @@ Status RemoveTable(Volume* v, std::string* note) {
     kept[i] = mask[i] && !(others[i] && !patient[i]);
     if (seed == n && label[i] == best) seed = i;
   }
+  // A thin table or head rest (a sheet under 6 mm, which the erosion took whole, so no body of
+  // its own) that touches the patient: of what is thin (kept, outside the patient's grown-back
+  // core), a part that reaches more than 30 mm from the patient goes, but for its rim on the
+  // patient. The thin parts of the patient stay: the ears and the nose reach out 25 mm at most.
+  {
+    std::vector<uint8_t> thin(n), near = patient, skin = patient;
+    for (uint64_t i = 0; i < n; ++i) thin[i] = kept[i] && !patient[i];
+    int64_t reach[3], rim[3];
+    for (int k = 0; k < 3; ++k) {
+      reach[k] = std::max<int64_t>(1, std::lround(30.0 / v->spacing[k]));
+      rim[k] = std::max<int64_t>(1, std::lround(4.0 / v->spacing[k]));
+    }
+    Box(&near, v->dims, reach, 0, false);
+    Box(&skin, v->dims, rim, 0, false);
+    std::vector<uint32_t> sheets;
+    const uint32_t any = Label(thin, v->dims, &sheets);
+    if (any != 0) {
+      std::vector<uint8_t> far(Sizes(sheets).size(), 0);
+      for (uint64_t i = 0; i < n; ++i) {
+        if (sheets[i] != 0 && !near[i]) far[sheets[i]] = 1;
+      }
+      // (Its part within 4 mm of the patient stays: where the head lies on it, the skin.)
+      for (uint64_t i = 0; i < n; ++i) {
+        if (sheets[i] != 0 && far[sheets[i]] && !skin[i]) kept[i] = 0;
+      }
+    }
+  }
   // Of that, the body the patient's core is in, and whatever small is apart from it (an island
   // of tissue in a sinus is the patient's); sizeable bodies apart from it go too.
   std::vector<uint32_t> parts;
   Label(kept, v->dims, &parts);
   const uint32_t mine = parts[seed];
   const std::vector<uint64_t> part_size = Sizes(parts);
+  // A small part apart from the patient stays only where it lies within 10 mm of the patient's
+  // core (in a sinus, beside the skin): a sheet of the head rest a few cm behind the head goes.
+  std::vector<uint8_t> inside = patient;
+  int64_t ten[3];
+  for (int k = 0; k < 3; ++k) ten[k] = std::max<int64_t>(1, std::lround(10.0 / v->spacing[k]));
+  Box(&inside, v->dims, ten, 0, false);
+  std::vector<uint8_t> strays(part_size.size(), 0);
+  for (uint64_t i = 0; i < n; ++i) {
+    if (parts[i] != 0 && parts[i] != mine && !inside[i]) strays[parts[i]] = 1;
+  }
   std::vector<uint8_t> b(n);
-  for (uint64_t i = 0; i < n; ++i) b[i] = parts[i] == mine || (parts[i] != 0 && part_size[parts[i]] * 200 < part_size[mine]);
+  for (uint64_t i = 0; i < n; ++i) {
+    b[i] = parts[i] == mine || (parts[i] != 0 && part_size[parts[i]] * 200 < part_size[mine] && !strays[parts[i]]);
+  }
   uint64_t removed = 0;
   const size_t vs = ScalarSize(v->type);
   // The lowest value stands for air: its bytes as the volume stores it.
@@ -156,8 +195,14 @@ Status RemoveTable(Volume* v, std::string* note) {
   const float f32 = static_cast<float>(lo);
   std::memcpy(air, v->type == ScalarType::kU8 ? static_cast<const void*>(&u8) : v->type == ScalarType::kU16 ? static_cast<const void*>(&u16)
                    : v->type == ScalarType::kI16 ? static_cast<const void*>(&i16) : static_cast<const void*>(&f32), vs);
+  // Faint material (-700 to -400 HU, which the skin presets begin to show: a foam head rest, a
+  // cushion) goes too where it lies more than 3 mm from the body kept.
+  std::vector<uint8_t> body(n);
+  for (uint64_t i = 0; i < n; ++i) body[i] = mask[i] && b[i];
+  Box(&body, v->dims, r, 0, false);
+  const double faint = -700 + offset;
   for (uint64_t i = 0; i < n; ++i) {
-    if (mask[i] && !b[i]) {
+    if ((mask[i] && !b[i]) || (!mask[i] && !body[i] && v->value(i) > faint)) {
       std::memcpy(v->data.data() + i * vs, air, vs);
       ++removed;
     }
