@@ -108,7 +108,7 @@ const std::vector<Interpreter::Command>& Interpreter::Table() {
       {{"slice"}, "slice NAME x|y|z INDEX",
        "the cross section (slice mode; default the middle z slice)", &Interpreter::Slice},
       {{"windowlevel"}, "windowlevel NAME WIDTH LEVEL | windowlevel NAME preset brain|subdural|stroke|bone|soft|lung",
-       "the cross section's window and level (default: brain for a head CT in HU, soft tissue for another CT, else "
+       "the cross section's window and level (default: brain for a head CT, soft tissue for another CT, else "
        "the slice's 1st..99th percentile)", &Interpreter::WindowLevel},
       {{"shading"}, "shading NAME none|zbuffer|gradient",
        "shading of the view", &Interpreter::ViewWord},

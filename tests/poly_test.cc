@@ -304,8 +304,21 @@ TEST_CASE("Interpreter renders cross sections and isosurfaces of a view too", "[
   spec.axis = 1, spec.index = 17, spec.width = 40, spec.height = 30;
   auto direct = ExtractSlice(vol.value(), spec);
   REQUIRE(direct.ok());
-  CHECK(slice->rgba == ApplyWindow(direct.value(), PercentileWindow(direct.value()), Colormap::kGrey).rgba);
-  // Window/level instead of the percentile window.
+  // The phantom is a head CT stored as HU + 1024: the brain window, as shastra slice gives it.
+  Window brain;
+  REQUIRE(DefaultCtWindow(vol.value(), &brain) == "brain");
+  CHECK(brain.level == 1064);
+  CHECK(slice->rgba == ApplyWindow(direct.value(), brain, Colormap::kGrey).rgba);
+  // Data that is no CT (8-bit values) gets the slice's 1st..99th percentile.
+  Volume mri = vol.value();
+  mri.type = ScalarType::kU8;
+  mri.data.resize(mri.voxel_count());
+  for (uint64_t i = 0; i < mri.voxel_count(); ++i) mri.data[i] = static_cast<uint8_t>(vol->value(i) / 10);
+  Window none;
+  CHECK(DefaultCtWindow(mri, &none).empty());
+  CHECK(CtOffset(mri) == -1);
+  CHECK(CtOffset(vol.value()) == 1024);
+  // Window/level instead of the default window.
   CHECK(in.Execute("windowlevel head 500 1000") == "ok");
   auto windowed = engine.Render("head", 40, 30, 1);
   REQUIRE(windowed.ok());

@@ -136,6 +136,10 @@ TEST_CASE("--remove-table drops InVesalius' head holder and keeps the head; the 
   auto slice = test::RunShastra({"slice", data + "/InVesalius_Cranium.nhdr", "--orient", "LAS", "--section", "axial",
                                  "--index", "60", "-o", test::TempDir().file("x.png")});
   CHECK_THAT(slice.out, Catch::Contains("window 80 level 40 (brain window, a head CT"));
+  // CThead stores HU + 1024 (no negative values): the same brain window, moved by the offset.
+  auto ct = test::RunShastra({"slice", data + "/CThead.nhdr", "--orient", "LPI", "--section", "axial", "-o",
+                              test::TempDir().file("y.png")});
+  CHECK_THAT(ct.out, Catch::Contains("window 80 level 1064 (brain window, a head CT"));
 }
 
 TEST_CASE("--remove-table drops CThead's thin head rest and the faint cushion behind the head, and keeps the head",

@@ -111,9 +111,14 @@ Window PercentileWindow(const SliceImage& slice, double lo_percent = 1, double h
 // errors: kWindowPresets.
 inline constexpr const char* kWindowPresets = "brain, subdural, stroke, bone, soft or lung";
 bool WindowPreset(std::string_view name, double hu_offset, Window* window);
-// A CT in Hounsfield units (values below -200) gets the brain window when its body (voxels above
-// -400 HU) fits in 30 cm every way, as a head does, else soft tissue; returns which ("" and
-// nothing set for other data, whose window stays the caller's).
+// Whether the volume is a CT and how its values are stored: 0 when in Hounsfield units (values
+// below -200), 1024 when as HU + 1024 (no negative values, air at the bottom, much of the rest
+// within 100 HU of water and little between, as CThead), -1 for other data (an MRI's tissue
+// spreads over the range).
+double CtOffset(const Volume& volume);
+// A CT (CtOffset) gets the brain window when its body (voxels above -400 HU) fits in 30 cm every
+// way, as a head does, else soft tissue; returns which ("" and nothing set for other data, whose
+// window stays the caller's).
 std::string DefaultCtWindow(const Volume& volume, Window* window);
 // t = (v - (level - width/2)) / width clamped to [0, 1]; byte = round(255 t). Returns 0..255.
 uint8_t WindowByte(const Window& window, double value);

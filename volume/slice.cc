@@ -344,22 +344,43 @@ bool WindowPreset(std::string_view name, double hu_offset, Window* window) {
   return false;
 }
 
-std::string DefaultCtWindow(const Volume& volume, Window* window) {
+double CtOffset(const Volume& volume) {
   double lo, hi;
   ComputeRange(volume, &lo, &hi);
-  if (!(lo < -200)) return "";
+  if (lo < -200) return 0;  // in HU
+  if (volume.type == ScalarType::kF32 || lo < 0 || hi > 1024 + 4000) return -1;
+  // HU + 1024 as stored: air at the bottom (below -824 HU), much of the rest within 100 HU of
+  // water (soft tissue, brain), little between (-724..-124 HU: fat and lung are scarce in a head
+  // and lie apart from muscle in a body), where an MRI's tissue spreads.
+  uint64_t n = 0, air = 0, soft = 0, between = 0;
+  const uint64_t count = volume.voxel_count(), step = std::max<uint64_t>(1, count / 2000000);
+  for (uint64_t i = 0; i < count; i += step) {
+    const double v = volume.value(i);
+    ++n;
+    air += v < 200;
+    soft += v >= 924 && v <= 1124;
+    between += v >= 300 && v < 900;
+  }
+  if (n == 0) return -1;
+  const bool ct = air * 10 >= n && soft * 100 >= 8 * n && between * 2 < soft;
+  return ct ? 1024 : -1;
+}
+
+std::string DefaultCtWindow(const Volume& volume, Window* window) {
+  const double offset = CtOffset(volume);
+  if (offset < 0) return "";
   int64_t first[3] = {volume.dims[0], volume.dims[1], volume.dims[2]}, last[3] = {-1, -1, -1};
   for (int64_t z = 0; z < volume.dims[2]; ++z)
     for (int64_t y = 0; y < volume.dims[1]; ++y)
       for (int64_t x = 0; x < volume.dims[0]; ++x) {
-        if (!(volume.value(x, y, z) > -400)) continue;
+        if (!(volume.value(x, y, z) - offset > -400)) continue;
         const int64_t p[3] = {x, y, z};
         for (int a = 0; a < 3; ++a) first[a] = std::min(first[a], p[a]), last[a] = std::max(last[a], p[a]);
       }
   bool head = last[0] >= 0;
   for (int a = 0; a < 3 && head; ++a) head = (last[a] - first[a] + 1) * volume.spacing[a] <= 300;
   const std::string name = head ? "brain" : "soft";
-  WindowPreset(name, 0, window);
+  WindowPreset(name, offset, window);
   return name;
 }
 
