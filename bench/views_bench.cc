@@ -3,7 +3,7 @@
 // against rendering each view on its own, on CThead (../shared/data, or $SHASTRA_DATA; the
 // 256^3 Shepp-Logan phantom when it is absent, said so): 512x512, trilinear, gradient shading,
 // the camera 15 degrees above the head's horizon (CThead's z runs from the top of the head down:
-// roll 180), a translucent skin over bone (ct-skin) and bone (ct-bone). Two views: the whole head
+// roll 180), a translucent skin over bone (ct-skin-bone; ct-skin is now an opaque skin) and bone (ct-bone). Two views: the whole head
 // and the head with the octant towards the eye cut away; four views: four different octants
 // towards the eye cut away. Separate renders share the grid, records and classification (as
 // POLY's do from frame to frame): only the casting differs. Each side runs --passes times in
@@ -161,12 +161,12 @@ int Main(int argc, char** argv) {
   const ViewCuts four = {{Octant(v.dims, false, false)}, {Octant(v.dims, true, false)}, {Octant(v.dims, false, true)},
                          {Octant(v.dims, true, true)}};
   std::vector<Row> rows;
-  for (const char* tf : {"ct-skin", "ct-bone"}) {
+  for (const char* tf : {"ct-skin-bone", "ct-bone"}) {
     rows.push_back(Measure(std::string("2 views (none, an octant), ") + tf, v, tf, two, threads, passes));
     rows.push_back(Measure(std::string("4 views (4 octants), ") + tf, v, tf, four, threads, passes));
   }
-  rows.push_back(MeasureServers("2 renderd: 2 views, ct-skin", v, "ct-skin", two, passes));
-  rows.push_back(MeasureServers("2 renderd: 4 octants, ct-skin", v, "ct-skin", four, passes));
+  rows.push_back(MeasureServers("2 renderd: 2 views, ct-skin-bone", v, "ct-skin-bone", two, passes));
+  rows.push_back(MeasureServers("2 renderd: 4 octants, ct-skin-bone", v, "ct-skin-bone", four, passes));
   std::printf("%-38s %12s %12s %7s %8s %s\n", "scene", "separate ms", "one pass ms", "ratio", "shared", "images");
   int rc = 0;
   for (const Row& r : rows) {

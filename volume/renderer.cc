@@ -442,10 +442,42 @@ struct Renderer::Impl {
       uint64_t samples, skipped;  // added to st[v] at the end (no stores to shared lines per sample)
     };
     ViewRay vr[kViews ? kMaxViews : 1];
+    // Whether a cutaway can touch this ray's samples (positions of samples 0..n-1) at all: a box
+    // the segment passes beside (its slab interval, grown by a hundredth of a voxel, is empty)
+    // or a plane it stays clear of at both ends cannot, and the view composites the ray as one
+    // without cutaways (the same operations: no sample of it is cut), sharing its state with the
+    // other views that do so.
+    auto may_touch = [&](const Cutaway& c) {
+      const double k0 = offset, k1 = static_cast<double>(n - 1) + offset;  // sample k at e + (k + offset) d
+      if (c.kind == Cutaway::Kind::kPlane) {
+        const double scale = 1e-6 * (1 + std::abs(c.v[3]) + std::abs(c.v[0]) + std::abs(c.v[1]) + std::abs(c.v[2]));
+        for (const double kk : {k0, k1}) {
+          double np = 0;
+          for (int a = 0; a < 3; ++a) np += c.v[a] * (e3[a] + kk * d3f[a]);
+          if (np > c.v[3] - scale - 0.01 * (std::abs(c.v[0]) + std::abs(c.v[1]) + std::abs(c.v[2]))) return true;
+        }
+        return false;
+      }
+      double lo = k0, hi = k1;
+      for (int a = 0; a < 3; ++a) {
+        const double blo = c.v[a] - 0.01, bhi = c.v[a + 3] + 0.01;
+        if (d3f[a] == 0) {
+          if (e3[a] < blo || e3[a] > bhi) return false;
+          continue;
+        }
+        double ta = (blo - e3[a]) * inv3[a], tb = (bhi - e3[a]) * inv3[a];
+        if (ta > tb) std::swap(ta, tb);
+        lo = std::max(lo, ta), hi = std::min(hi, tb);
+        if (lo > hi) return false;
+      }
+      return true;
+    };
     for (int v = 0; v < nviews; ++v) {
       const std::vector<Cutaway>& c = kViews ? (*views)[static_cast<size_t>(v)] : s.cutaways;
+      bool touched = false;
+      for (const Cutaway& one : c) touched = touched || may_touch(one);
       // tr <= 0.5 is tr < the float after 0.5.
-      vr[v] = {c.data(), c.data() + c.size(), !c.empty(), 0, 0, 0, 1, kNoDepth, 0, false, 0,
+      vr[v] = {c.data(), c.data() + c.size(), touched, 0, 0, 0, 1, kNoDepth, 0, false, 0,
                std::max(term_t, std::nextafter(0.5f, 1.0f)), false, false, 0, 0};
     }
     int going = nviews;  // views whose ray has not terminated
