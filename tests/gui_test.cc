@@ -371,6 +371,16 @@ std::vector<std::string> DragCamera(const std::string& out, int n) {
   return args;
 }
 
+// The lit part of `after` lies `dx` pixels right of `before`'s and not up or down (a pan that
+// followed the mouse); `after`'s lit pixels.
+Lit CheckFollowed(const std::string& before, const std::string& after, double dx) {
+  const Lit a = LitPixels(before), b = LitPixels(after);
+  REQUIRE(a.count > 1000);
+  CHECK(b.x - a.x == Approx(dx).margin(1.5));
+  CHECK(b.y - a.y == Approx(0).margin(1.5));
+  return b;
+}
+
 TEST_CASE("The view panel's mouse: drag turns, shift-drag pans with the mouse, right-drag zooms", "[gui][integration]") {
   if (!HaveXvfb()) return;
   TempDir dir;
@@ -384,10 +394,7 @@ TEST_CASE("The view panel's mouse: drag turns, shift-drag pans with the mouse, r
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   // Shift-drag 50 pixels right: the volume follows the mouse, 50 pixels right, not up or down.
-  const Lit a = LitPixels(dir.file("a.png")), panned = LitPixels(dir.file("panned.png"));
-  REQUIRE(a.count > 1000);
-  CHECK(panned.x - a.x == Approx(50).margin(1.5));
-  CHECK(panned.y - a.y == Approx(0).margin(1.5));
+  const Lit panned = CheckFollowed(dir.file("a.png"), dir.file("panned.png"), 50);
   CHECK(SameAsRender(dir, dir.file("panned.png"), DragCamera(gui.out, 0)));
   // Right-drag 50 pixels up: closer, so more of the panel is lit.
   CHECK(LitPixels(dir.file("zoomed.png")).count > panned.count * 1.2);
@@ -416,10 +423,7 @@ TEST_CASE("On a mirrored grid (left-handed in the patient) the panel's drags sti
   INFO(gui.out << gui.err);
   REQUIRE(gui.exit_code == 0);
   // Shift-drag 50 pixels right: what is shown moves 50 pixels right, as on a right-handed grid.
-  const Lit a = LitPixels(dir.file("a.png")), panned = LitPixels(dir.file("panned.png"));
-  REQUIRE(a.count > 1000);
-  CHECK(panned.x - a.x == Approx(50).margin(1.5));
-  CHECK(panned.y - a.y == Approx(0).margin(1.5));
+  CheckFollowed(dir.file("a.png"), dir.file("panned.png"), 50);
   std::vector<std::string> view = DragCamera(gui.out, 0);
   view.insert(view.end(), {"--orient", "RPS"});
   CHECK(SameAsRender(dir, dir.file("panned.png"), view));

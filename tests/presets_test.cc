@@ -30,15 +30,57 @@ struct Seen {
   double red = 0, blue = 0;           // mean colour of the covered pixels
 };
 
-Seen Look(const Volume& v, const std::string& tf) {
+// A 128x128 render of `v` with preset `tf` from `side`: over black, or with the pixels' own
+// opacity (`own_alpha`).
+RenderSettings LookSettings(const Volume& v, const std::string& tf, AnatomicalView side, bool own_alpha = false) {
   RenderSettings s;
   s.width = s.height = 128;
   TfContext ctx;
   ComputeRange(v, &ctx.data_min, &ctx.data_max);
   s.tf = ResolveTransferFunction(tf, ctx).value();
-  AnatomicalFrame(AnatomicalView::kAnterior, v.axes, &s.camera);
+  if (own_alpha) s.background = {0, 0, 0, 0};
+  AnatomicalFrame(side, v.axes, &s.camera);
+  return s;
+}
+
+RenderedImage LookFrom(const Volume& v, const RenderSettings& s) {
   auto img = RenderImage(v, s, 2);
   REQUIRE(img.ok());
+  return std::move(img.value());
+}
+
+// A real scan read as it lies and with --remove-table.
+struct WithAndWithout {
+  Volume with, without;
+};
+WithAndWithout ReadTableless(const std::string& path, const std::string& orient) {
+  ReadOptions o;
+  o.orient = orient;
+  auto with = ReadVolume(path, o);
+  o.remove_table = true;
+  auto without = ReadVolume(path, o);
+  REQUIRE((with.ok() && without.ok()));
+  REQUIRE(!without->notes.empty());
+  CHECK_THAT(without->notes.back(), Catch::Contains("kept the largest body"));
+  return {std::move(with.value()), std::move(without.value())};
+}
+
+// Voxels within 40 mm (of 1 mm voxels) across and 20 slices of the middle that differ.
+int64_t CentreChanged(const Volume& a, const Volume& b) {
+  const Dims& d = a.dims;
+  int64_t changed = 0;
+  for (int64_t z = d[2] / 2 - 20; z < d[2] / 2 + 20; ++z)
+    for (int64_t y = d[1] / 2 - 40; y < d[1] / 2 + 40; ++y)
+      for (int64_t x = d[0] / 2 - 40; x < d[0] / 2 + 40; ++x) changed += a.value(x, y, z) != b.value(x, y, z);
+  return changed;
+}
+
+Seen Look(const Volume& v, const std::string& tf) {
+  const RenderSettings s = LookSettings(v, tf, AnatomicalView::kAnterior);
+  const RenderedImage rendered = LookFrom(v, s);
+  const RenderedImage* img = &rendered;
+  TfContext ctx;
+  ComputeRange(v, &ctx.data_min, &ctx.data_max);
   const ViewGeometry geo(v.dims, v.spacing, s.camera, s.width, s.height);
   const double offset = HuOffset(ctx);
   Seen out;
@@ -115,24 +157,12 @@ TEST_CASE("--remove-table drops InVesalius' head holder and keeps the head; the 
     test::Skip("../shared/data not found: the head holder is in the real scan");
     return;
   }
-  ReadOptions o;
-  o.orient = "LAS";
-  auto with = ReadVolume(data + "/InVesalius_Cranium.nhdr", o);
-  o.remove_table = true;
-  auto without = ReadVolume(data + "/InVesalius_Cranium.nhdr", o);
-  REQUIRE((with.ok() && without.ok()));
-  REQUIRE(!without->notes.empty());
-  CHECK_THAT(without->notes.back(), Catch::Contains("kept the largest body"));
-  const Seen a = Look(with.value(), "ct-skin"), b = Look(without.value(), "ct-skin");
+  const WithAndWithout scan = ReadTableless(data + "/InVesalius_Cranium.nhdr", "LAS");
+  const Seen a = Look(scan.with, "ct-skin"), b = Look(scan.without, "ct-skin");
   CHECK(b.covered < 0.9 * a.covered);  // the holder's shell beside the head is gone
   CHECK(b.covered > 0.1);              // the head is not
   // Nothing of the head's centre changed: the voxels within 40 mm of the middle are the same.
-  const Dims& d = with->dims;
-  int64_t changed = 0;
-  for (int64_t z = d[2] / 2 - 20; z < d[2] / 2 + 20; ++z)
-    for (int64_t y = d[1] / 2 - 40; y < d[1] / 2 + 40; ++y)
-      for (int64_t x = d[0] / 2 - 40; x < d[0] / 2 + 40; ++x) changed += with->value(x, y, z) != without->value(x, y, z);
-  CHECK(changed == 0);
+  CHECK(CentreChanged(scan.with, scan.without) == 0);
   auto slice = test::RunShastra({"slice", data + "/InVesalius_Cranium.nhdr", "--orient", "LAS", "--section", "axial",
                                  "--index", "60", "-o", test::TempDir().file("x.png")});
   CHECK_THAT(slice.out, Catch::Contains("window 80 level 40 (brain window, a head CT"));
@@ -149,31 +179,18 @@ TEST_CASE("--remove-table drops CThead's thin head rest and the faint cushion be
     test::Skip("../shared/data not found: the head rest is in the real scan");
     return;
   }
-  ReadOptions o;
-  o.orient = "LPI";
-  auto with = ReadVolume(data + "/CThead.nhdr", o);
-  o.remove_table = true;
-  auto without = ReadVolume(data + "/CThead.nhdr", o);
-  REQUIRE((with.ok() && without.ok()));
+  const WithAndWithout scan = ReadTableless(data + "/CThead.nhdr", "LPI");
   // Seen from behind with ct-skin: the pixels anything shows in (a tenth opaque or more). The rest
   // and its cushion spread as a translucent sheet beside and under the head.
-  auto shown = [](const Volume& v, AnatomicalView side, int alpha = 25) {
-    RenderSettings s;
-    s.width = s.height = 128;
-    TfContext ctx;
-    ComputeRange(v, &ctx.data_min, &ctx.data_max);
-    s.tf = ResolveTransferFunction("ct-skin", ctx).value();
-    s.background = {0, 0, 0, 0};  // the pixels' own opacity
-    AnatomicalFrame(side, v.axes, &s.camera);
-    auto img = RenderImage(v, s, 2);
-    REQUIRE(img.ok());
+  auto shown = [](const Volume& v, AnatomicalView side) {
+    const RenderedImage img = LookFrom(v, LookSettings(v, "ct-skin", side, true));
     size_t n = 0;
-    for (size_t i = 0; i < img->rgba.size(); i += 4) n += img->rgba[i + 3] > alpha;
+    for (size_t i = 0; i < img.rgba.size(); i += 4) n += img.rgba[i + 3] > 25;
     return n;
   };
-  const size_t behind_with = shown(with.value(), AnatomicalView::kPosterior);
-  const size_t behind_without = shown(without.value(), AnatomicalView::kPosterior);
-  const size_t side_with = shown(with.value(), AnatomicalView::kLeft), side_without = shown(without.value(), AnatomicalView::kLeft);
+  const size_t behind_with = shown(scan.with, AnatomicalView::kPosterior);
+  const size_t behind_without = shown(scan.without, AnatomicalView::kPosterior);
+  const size_t side_with = shown(scan.with, AnatomicalView::kLeft), side_without = shown(scan.without, AnatomicalView::kLeft);
   INFO("posterior " << behind_with << " -> " << behind_without << ", left " << side_with << " -> " << side_without);
   CHECK(behind_without < 0.85 * static_cast<double>(behind_with));
   CHECK(side_without < 0.97 * static_cast<double>(side_with));
@@ -181,24 +198,17 @@ TEST_CASE("--remove-table drops CThead's thin head rest and the faint cushion be
   // The face and the ears: every pixel where the anterior view's skin is opaque in front of the
   // head's centre is so still, at the same depth (the rest and the cushion lie behind the head).
   auto front = [](const Volume& v) {
-    RenderSettings s;
-    s.width = s.height = 128;
-    TfContext ctx;
-    ComputeRange(v, &ctx.data_min, &ctx.data_max);
-    s.tf = ResolveTransferFunction("ct-skin", ctx).value();
-    s.background = {0, 0, 0, 0};
-    AnatomicalFrame(AnatomicalView::kAnterior, v.axes, &s.camera);
-    auto img = RenderImage(v, s, 2);
-    REQUIRE(img.ok());
+    const RenderSettings s = LookSettings(v, "ct-skin", AnatomicalView::kAnterior, true);
+    const RenderedImage img = LookFrom(v, s);
     const ViewGeometry geo(v.dims, v.spacing, s.camera, s.width, s.height);
     const double centre = std::sqrt(Dot(geo.eye(), geo.eye()));  // the volume's centre is the origin
-    std::vector<float> depth(img->depth.size(), kNoDepth);
+    std::vector<float> depth(img.depth.size(), kNoDepth);
     for (size_t i = 0; i < depth.size(); ++i) {
-      if (img->rgba[i * 4 + 3] >= 128 && img->depth[i] != kNoDepth && img->depth[i] < centre) depth[i] = img->depth[i];
+      if (img.rgba[i * 4 + 3] >= 128 && img.depth[i] != kNoDepth && img.depth[i] < centre) depth[i] = img.depth[i];
     }
     return depth;
   };
-  const std::vector<float> face_with = front(with.value()), face_without = front(without.value());
+  const std::vector<float> face_with = front(scan.with), face_without = front(scan.without);
   size_t face = 0, kept = 0;
   for (size_t i = 0; i < face_with.size(); ++i) {
     if (face_with[i] == kNoDepth) continue;
@@ -209,12 +219,7 @@ TEST_CASE("--remove-table drops CThead's thin head rest and the faint cushion be
   CHECK(face > 1500);
   CHECK(kept >= face - face / 100);
   // Nothing of the head's centre changed.
-  const Dims& d = with->dims;
-  int64_t changed = 0;
-  for (int64_t z = d[2] / 2 - 20; z < d[2] / 2 + 20; ++z)
-    for (int64_t y = d[1] / 2 - 40; y < d[1] / 2 + 40; ++y)
-      for (int64_t x = d[0] / 2 - 40; x < d[0] / 2 + 40; ++x) changed += with->value(x, y, z) != without->value(x, y, z);
-  CHECK(changed == 0);
+  CHECK(CentreChanged(scan.with, scan.without) == 0);
 }
 
 }  // namespace
