@@ -56,7 +56,7 @@ endif
 # The caster's hot loops at -O3 (GCC 12's -O2 keeps their short per-axis loops as loops over
 # arrays in memory): 14% fewer instructions a frame, the same bytes (no fast-math; FP contraction
 # stays off).
-$(BUILD)/volume/renderer.o $(BUILD)/volume/composite.o $(BUILD)/volume/cast_sse2.o: ISA_FLAGS := -O3
+$(BUILD)/volume/renderer.o $(BUILD)/volume/block_distance.o $(BUILD)/volume/composite.o $(BUILD)/volume/cast_sse2.o: ISA_FLAGS := -O3
 
 # PMIx's header for the cluster launch (kernel/launch.cc loads libpmix itself, when it is needed).
 PMIX_CFLAGS := $(shell pkg-config --cflags pmix 2>/dev/null)
@@ -123,7 +123,7 @@ FUZZ_FLAGS := -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -ffp-contrac
 FUZZ_OBJ_FLAGS := $(subst -fsanitize=fuzzer,-fsanitize=fuzzer-no-link,$(FUZZ_FLAGS))
 FUZZ_LIB_SRCS_frame_fuzz := xdr/xdr.cc xdr/messages.cc xdr/codec.cc base/status.cc
 FUZZ_LIB_SRCS_renderd_fuzz := $(FUZZ_LIB_SRCS_frame_fuzz) renderd/server.cc renderd/protocol.cc base/log.cc \
-  volume/renderer.cc volume/composite.cc volume/block_grid.cc volume/bricked_records.cc volume/cast_sse2.cc volume/cast_avx2.cc volume/gradients.cc volume/transfer_function.cc \
+  volume/renderer.cc volume/block_distance.cc volume/composite.cc volume/block_grid.cc volume/bricked_records.cc volume/cast_sse2.cc volume/cast_avx2.cc volume/gradients.cc volume/transfer_function.cc \
   volume/view.cc volume/partition.cc volume/volume.cc volume/io_util.cc volume/nrrd.cc volume/metaimage.cc volume/vtk.cc volume/vti.cc \
   volume/nifti.cc volume/dicom.cc volume/dicom_geometry.cc base/subprocess.cc renderd/source.cc volume/mapped.cc volume/voxel_view.cc \
   base/files.cc base/env.cc base/flags.cc volume/body.cc
