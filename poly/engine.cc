@@ -302,6 +302,17 @@ Result<RenderSettings> Engine::ViewSettings(const std::string& name, int width, 
   return s;
 }
 
+bool Engine::ShowsHu(const std::string& view) const {
+  return Value("view/" + view, "tf", ViewDefault("tf")).rfind("ct-", 0) == 0;
+}
+
+double Engine::ShownOffset(const std::string& view, double data_min) const {
+  if (!ShowsHu(view)) return 0;
+  TfContext ctx;
+  ctx.data_min = data_min;
+  return HuOffset(ctx);
+}
+
 Result<RenderedImage> Engine::Render(const std::string& name, int width, int height, int threads) {
   auto img = RenderAsCast(name, width, height, threads);
   if (img.ok() && mirrored_) MirrorImage(&img.value());  // a left-handed grid: the patient as seen

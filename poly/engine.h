@@ -58,6 +58,11 @@ class Engine {
   Result<std::shared_ptr<const Volume>> OpenVolume(const std::string& name);  // volume NAME, read if need be
   // Its value range, computed once per loaded volume (not per render).
   Status RangeOf(const std::string& view, double* lo, double* hi);
+  // How the GUI shows view NAME's values: in HU when its transfer function is a CT preset
+  // ("ct-..."), as the presets take them; the stored value less the offset HuOffset gives for
+  // data whose smallest value is `data_min` (0 when not in HU).
+  bool ShowsHu(const std::string& view) const;
+  double ShownOffset(const std::string& view, double data_min) const;
   // A volume already read (by `load`) for `name` at `path`: kept so it is not read again.
   void Adopt(const std::string& name, const std::string& path, std::shared_ptr<const Volume> volume);
 

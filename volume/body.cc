@@ -152,7 +152,7 @@ Status RemoveTable(Volume* v, std::string* note) {
     }
     Box(&near, v->dims, reach, 0, false);
     Box(&skin, v->dims, rim, 0, false);
-    std::vector<uint32_t> sheets;
+    std::vector<uint32_t> sheets = std::move(label);  // (the cores' labels are used up: their memory serves)
     const uint32_t any = Label(thin, v->dims, &sheets);
     if (any != 0) {
       std::vector<uint8_t> far(Sizes(sheets).size(), 0);

@@ -59,10 +59,8 @@ bool Controls::GetUnits(Units* u) const {
   if (!vol.ok() || !app_.engine().RangeOf(view, &u->lo, &u->hi).ok()) return false;
   u->volume = vol.value();
   u->axes = app_.engine().AxesOf(app_.engine().Value("view/" + view, "volume", view), *vol.value());
-  u->hu = app_.engine().Value("view/" + view, "tf", ViewDefault("tf")).rfind("ct-", 0) == 0;
-  TfContext ctx;
-  ctx.data_min = u->lo, ctx.data_max = u->hi;
-  u->offset = u->hu ? HuOffset(ctx) : 0;
+  u->hu = app_.engine().ShowsHu(view);
+  u->offset = app_.engine().ShownOffset(view, u->lo);
   return true;
 }
 

@@ -112,15 +112,10 @@ void TfEditor::Draw() {
   }
 }
 
-bool TfEditor::Hu() const {
-  return app_.engine().Value("view/" + app_.view(), "tf", ViewDefault("tf")).rfind("ct-", 0) == 0;
-}
+bool TfEditor::Hu() const { return app_.engine().ShowsHu(app_.view()); }
 
 double TfEditor::Offset() const {
-  if (!Hu()) return 0;
-  TfContext ctx;
-  ctx.data_min = lo_, ctx.data_max = hi_;
-  return HuOffset(ctx);
+  return app_.engine().ShownOffset(app_.view(), lo_);
 }
 
 std::vector<double> TfEditor::Ticks() const {
