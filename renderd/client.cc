@@ -103,6 +103,7 @@ struct Coordinator::Impl {
   VoxelView voxels;                          // where the voxels lie
   xdr::WireSource source;                    // with `mapped`: what requests name
   BlockIndex index;
+  xdr::BlockHash index_digest{};             // with `mapped`: BlockListDigest(index.hashes), for mode 3
   bool index_cached = false;                 // the mapped file's hashes came from the cache
   double index_seconds = 0;                  // what making (or loading) them took, not yet reported
   int wake_fd = -1;
@@ -306,20 +307,28 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
     const std::vector<size_t>& need = f.blocks[cell];
     // By reference, the blocks the server lacks are named for it to read from the file.
     const bool by_file = ByFile(sv, blocks, all_data);
-    std::vector<bool> send(need.size());
-    for (size_t k = 0; k < need.size(); ++k) {
-      send[k] = all_data || !sv.held.Find(index.hashes[need[k]]);
-      if (send[k]) sv.held.Insert(index.hashes[need[k]], 0, BlockBytes(need[k]));
-      (send[k] ? (by_file ? nfile : nsent) : nref) += 1;
-    }
-    if (by_file) {
-      std::vector<bool> held(need.size());
-      for (size_t k = 0; k < need.size(); ++k) held[k] = !send[k];
-      req = MakeSourceCellRequest(voxels, source, f.settings, f.work[cell], f.footprints[cell], index, need, held,
-                                  options.codec);
+    if (by_file && sv.mapped && sv.version >= 4) {
+      // It took the whole file and holds every block: they are named by place (mode 3), not
+      // one by one by hash (24 KB a cell of a big volume, and a lookup each on both sides).
+      req = MakePlacedCellRequest(voxels, source, index_digest, f.settings, f.work[cell], f.footprints[cell], index,
+                                  need, options.codec);
+      nref = need.size();
     } else {
-      req = MakeBlockCellRequest(voxels, f.settings, f.work[cell], f.footprints[cell], index, need, send,
-                                 options.codec);
+      std::vector<bool> send(need.size());
+      for (size_t k = 0; k < need.size(); ++k) {
+        send[k] = all_data || !sv.held.Find(index.hashes[need[k]]);
+        if (send[k]) sv.held.Insert(index.hashes[need[k]], 0, BlockBytes(need[k]));
+        (send[k] ? (by_file ? nfile : nsent) : nref) += 1;
+      }
+      if (by_file) {
+        std::vector<bool> held(need.size());
+        for (size_t k = 0; k < need.size(); ++k) held[k] = !send[k];
+        req = MakeSourceCellRequest(voxels, source, f.settings, f.work[cell], f.footprints[cell], index, need, held,
+                                    options.codec);
+      } else {
+        req = MakeBlockCellRequest(voxels, f.settings, f.work[cell], f.footprints[cell], index, need, send,
+                                   options.codec);
+      }
     }
   } else {
     req = MakeCellRequest(voxels, f.settings, f.work[cell], f.footprints[cell], options.codec);
@@ -336,6 +345,7 @@ Status Coordinator::Impl::SendCell(Frame& f, Server& sv, bool blocks, size_t cel
     f.stats->blocks_sent += nsent;
     f.stats->blocks_referenced += nref;
     f.stats->blocks_by_file += nfile;
+    if (req.mode == 3) f.stats->blocks_by_place += nref;
     if (!all_data) f.stats->footprint_bytes += f.footprints[cell].voxels() * ScalarSize(f.volume.type);
   }
   return sv.conn->Send(body);
@@ -370,6 +380,12 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
     if (e.code == static_cast<uint32_t>(xdr::WireError::kMissingData) && !sent.all_data) {
       // The server evicted (or never had) blocks we named: send this cell again with all its data.
       for (size_t b : f.blocks[sent.cell]) sv.held.Erase(index.hashes[b]);
+      if (sent.by_file && sv.mapped) {
+        // It no longer holds the file's volume (mode 3 named it): blocks by hash from now on, and
+        // the next frame asks it again.
+        sv.mapped = false;
+        sv.queried = nullptr;
+      }
       {
         std::lock_guard<std::mutex> lock(f.mu);
         ++f.stats->resent;
@@ -691,6 +707,7 @@ Status Coordinator::Impl::UseMapped(std::shared_ptr<const MappedVolume> mapped) 
     // Its blocks' hashes, kept between runs (renderd/index_cache.h).
     const auto t0 = std::chrono::steady_clock::now();
     im.index = MappedBlockIndex(*im.mapped, kBlockSide, HardwareThreads(), &im.index_cached);
+    im.index_digest = BlockListDigest(im.index.hashes);
     im.index_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     // Hashing read the whole file: its pages go back (blocks a server cannot read are read again).
     if (!im.index_cached) im.mapped->file().Release(0, im.mapped->file().size());

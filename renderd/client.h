@@ -64,6 +64,7 @@ struct DistributedStats {
   uint64_t footprint_bytes = 0;                // voxel bytes of the cells' exact footprints
   size_t blocks_sent = 0, blocks_referenced = 0;  // cache mode: data sent vs named as held
   size_t blocks_by_file = 0;                   // data by reference: named for the server to read
+  size_t blocks_by_place = 0;                  // of blocks_referenced, named by place (mode 3: the server took the file)
   size_t blocks_first_read = 0;                // blocks in cells a server rendered for the first time
   std::vector<std::string> source_refused;     // "host:port: why", servers that could not read the file
   size_t servers_mapped = 0;                   // servers that took the whole volume from the file this frame

@@ -154,6 +154,17 @@ xdr::BlockHash HashBlock(ScalarType type, const std::array<int64_t, 3>& extent, 
   return h;
 }
 
+xdr::BlockHash BlockListDigest(const std::vector<xdr::BlockHash>& hashes) {
+  xdr::BlockHash h{};
+  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
+  unsigned int len = 0;
+  EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr);
+  if (!hashes.empty()) EVP_DigestUpdate(ctx, hashes.data(), hashes.size() * sizeof(xdr::BlockHash));
+  EVP_DigestFinal_ex(ctx, h.data(), &len);
+  EVP_MD_CTX_free(ctx);
+  return h;
+}
+
 std::vector<uint8_t> ExtractBlock(const VoxelView& v, uint32_t side, int64_t bx, int64_t by, int64_t bz) {
   const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
   const auto ext = xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
@@ -263,6 +274,43 @@ xdr::CellRequest MakeSourceCellRequest(const VoxelView& v, const xdr::WireSource
   m.source = source;
   for (size_t k = 0; k < blocks.size(); ++k) m.blocks[k].has_data = held[k] ? 0 : 2;
   return m;
+}
+
+xdr::CellRequest MakePlacedCellRequest(const VoxelView& v, const xdr::WireSource& source, const xdr::BlockHash& volume,
+                                       const RenderSettings& settings, const Rect& cell, const CellFootprint& fp,
+                                       const BlockIndex& index, const std::vector<size_t>& blocks, xdr::Codec codec) {
+  xdr::CellRequest m = RequestFor(v, settings, cell, codec);
+  m.mode = 3;
+  const Dims off = fp.box_offset(), dims = fp.box_dims();
+  for (int a = 0; a < 3; ++a) m.box[a] = off[a], m.box[a + 3] = off[a] + dims[a];
+  m.block_side = index.side;
+  m.volume = volume;
+  m.source = source;
+  for (size_t k = 0; k < blocks.size();) {
+    // A run: the blocks after this one at the next places of the same row.
+    const size_t first = blocks[k];
+    const auto at = index.coords(first);
+    size_t n = 1;
+    while (k + n < blocks.size() && blocks[k + n] == first + n && at[0] + static_cast<int64_t>(n) < index.grid[0]) ++n;
+    m.runs.push_back({static_cast<uint32_t>(at[0]), static_cast<uint32_t>(at[0] + static_cast<int64_t>(n)),
+                      static_cast<uint32_t>(at[1]), static_cast<uint32_t>(at[2])});
+    k += n;
+  }
+  return m;
+}
+
+std::vector<xdr::WireBlock> PlacedBlocks(const xdr::CellRequest& m, const std::vector<xdr::BlockHash>& hashes,
+                                         const int64_t grid[3]) {
+  std::vector<xdr::WireBlock> out;
+  for (const auto& r : m.runs) {
+    for (uint32_t bx = r.bx0; bx < r.bx1; ++bx) {
+      xdr::WireBlock b;
+      b.bx = bx, b.by = r.by, b.bz = r.bz;
+      b.hash = hashes[BlockAt(grid, bx, r.by, r.bz)];
+      out.push_back(b);
+    }
+  }
+  return out;
 }
 
 size_t BlockHashOf::operator()(const xdr::BlockHash& h) const {

@@ -104,6 +104,18 @@ xdr::CellRequest MakeSourceCellRequest(const VoxelView& voxels, const xdr::WireS
                                        const RenderSettings& settings, const Rect& cell, const CellFootprint& footprint,
                                        const BlockIndex& index, const std::vector<size_t>& blocks,
                                        const std::vector<bool>& held, xdr::Codec codec);
+// Version 4, mode 3 (data by reference to a server that took the whole file from a SOURCE_QUERY
+// naming `index`'s hashes): the blocks named by place, in runs along x, the file's volume by the
+// SHA-256 of its list of hashes (BlockListDigest). `blocks` ascend.
+xdr::CellRequest MakePlacedCellRequest(const VoxelView& voxels, const xdr::WireSource& source, const xdr::BlockHash& volume,
+                                       const RenderSettings& settings, const Rect& cell, const CellFootprint& footprint,
+                                       const BlockIndex& index, const std::vector<size_t>& blocks, xdr::Codec codec);
+xdr::BlockHash BlockListDigest(const std::vector<xdr::BlockHash>& hashes);
+// A mode 3 request's blocks as named ones (has_data 0), each with its hash from `hashes`, the
+// volume's list (a grid of grid[0] x grid[1] x grid[2] blocks that the request's runs lie in:
+// xdr's decoder checked them against the request's dims).
+std::vector<xdr::WireBlock> PlacedBlocks(const xdr::CellRequest& request, const std::vector<xdr::BlockHash>& hashes,
+                                         const int64_t grid[3]);
 // Block (bx, by, bz) of `side` read from a request's source voxels at `base` (the file's bytes
 // from the source offset on), in the host's byte order.
 std::vector<uint8_t> ReadSourceBlock(const uint8_t* base, const xdr::CellRequest& request, const xdr::WireBlock& block);

@@ -239,6 +239,7 @@ struct VolumeStore::Slot {
   const uint8_t* base = nullptr;
   std::vector<uint8_t> verified;     // per cache block, file slots only
   std::vector<xdr::BlockHash> hash;  // per cache block
+  xdr::BlockHash digest{};           // file slots: BlockListDigest(hash), what mode 3 requests name
   std::vector<uint8_t> known;        // per cache block
   std::unordered_map<xdr::BlockHash, size_t, BlockHashOf> where;  // a known block of each hash
   std::vector<uint8_t> in_grid;      // per cache block: its voxels are in `block_grid`
@@ -448,6 +449,7 @@ VolumeStore::Adoption VolumeStore::AdoptFile(const xdr::SourceQuery& q, std::sha
   slot->base = base;
   slot->bytes = bytes;
   slot->hash = q.hashes;
+  slot->digest = BlockListDigest(q.hashes);
   slot->verified.assign(n, 0);
   slot->known.assign(n, 1);
   slot->in_grid.assign(n, 1);
@@ -635,6 +637,22 @@ void VolumeStore::DropChanged() {
 }
 
 bool VolumeStore::IsFile(const Slot& slot) { return slot.base != nullptr; }
+
+Status VolumeStore::NameByPlace(xdr::CellRequest* m) {
+  const ScalarType type = static_cast<ScalarType>(m->scalar_type);
+  for (const auto& slot : slots_) {
+    if (!IsFile(*slot) || slot->digest != m->volume || slot->type != type || slot->side != m->block_side ||
+        !std::equal(slot->dims, slot->dims + 3, m->dims) || !std::equal(slot->spacing, slot->spacing + 3, m->spacing)) {
+      continue;
+    }
+    m->blocks = PlacedBlocks(*m, slot->hash, slot->grid);
+    m->runs.clear();
+    m->mode = 2;  // blocks named as held, of the file the request names
+    return Status::Ok();
+  }
+  return NotFound("this server holds no file's volume of that list of block hashes (given up, or the file changed); "
+                  "name the cell's blocks by hash");
+}
 
 std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellRequest& m,
                                                     const std::vector<BlockData>& data) {
@@ -911,6 +929,11 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
                                  VolumeStore* volumes, SourceFiles* sources, int threads) {
   auto settings = SettingsFromWire(request);
   if (!settings.ok()) return settings.status();
+  if (request.mode == 3) {
+    if (!volumes) return NotFound("this server keeps no volumes; name the cell's blocks by hash");
+    volumes->DropChanged();
+    SHASTRA_RETURN_IF_ERROR(volumes->NameByPlace(&request));
+  }
   if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(CheckBlocks(request, max_brick_bytes));
   auto brick_bytes = CheckBrick(request, max_brick_bytes);
   if (!brick_bytes.ok()) return brick_bytes.status();

@@ -126,6 +126,9 @@ class VolumeStore {
   // modification time): their voxels may no longer be the ones checked.
   void DropChanged();
   static bool IsFile(const Slot& slot);
+  // A mode 3 request (a file's blocks by place) made a mode 2 one: its blocks named as held, with
+  // the hashes of the file slot whose list of hashes it names. kNotFound when there is none.
+  Status NameByPlace(xdr::CellRequest* request);
   // Whether some slot holds a block of this hash (what a cache query counts as held).
   bool HoldsHash(const xdr::BlockHash& hash) const;
   // A copy of the voxels a slot holds under this hash (`first` looked in first), for a request

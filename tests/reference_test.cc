@@ -570,6 +570,204 @@ TEST_CASE("A mode 2 request round-trips; has_data 2 outside mode 2, a relative p
   CHECK_THAT(broken([](xdr::CellRequest* b) { b->source.big_endian = 2; }), Catch::Contains("big_endian"));
 }
 
+// ByFile's cell as a mode 3 request: its blocks by place, of the volume whose hashes are `hashes`.
+xdr::CellRequest ByPlace(const Volume& v, const xdr::WireSource& source, const std::vector<xdr::BlockHash>& hashes) {
+  const RenderSettings s = Scene(0);
+  const ViewGeometry geo(v.dims, v.spacing, s.camera, s.width, s.height);
+  const Rect cell{0, 0, s.width, s.height};
+  const CellFootprint fp = ComputeFootprint(geo, v.dims, cell, StencilRadius(s));
+  const BlockIndex index = BuildBlockIndex(v, kBlockSide, 1);
+  return MakePlacedCellRequest(ViewOf(v), source, BlockListDigest(hashes), s, cell, fp, index, FootprintBlocks(fp, index),
+                               xdr::Codec::kNone);
+}
+
+TEST_CASE("A mode 3 request names a file's blocks by place in runs: it round-trips and names ByFile's blocks; runs "
+          "outside the grid, empty, out of order or overlapping, and mode 3 below version 4 are malformed",
+          "[reference][xdr]") {
+  // 200 x 180 x 100: 7 x 6 x 4 blocks, a whole view names most of them.
+  const Volume v = MakePhantom(PhantomKind::kSheppLogan, {200, 180, 100}, ScalarType::kI16).value();
+  const xdr::WireSource source{"/data/head.nrrd", 8000000, 352, 0};
+  const BlockIndex index = BuildBlockIndex(v, kBlockSide, 1);
+  const xdr::CellRequest m = ByPlace(v, source, index.hashes);
+  const xdr::CellRequest named = ByFile(v, source);
+  CHECK(m.mode == 3);
+  CHECK(m.volume == BlockListDigest(index.hashes));
+  CHECK(m.volume != BlockListDigest({index.hashes.begin(), index.hashes.end() - 1}));
+  REQUIRE(named.blocks.size() > 40);
+  CHECK(m.runs.size() * 4 < named.blocks.size());  // rows of the footprint, not blocks
+  // The runs name the same blocks, with the same hashes once the list is known.
+  const auto placed = PlacedBlocks(m, index.hashes, index.grid);
+  REQUIRE(placed.size() == named.blocks.size());
+  for (size_t k = 0; k < placed.size(); ++k) {
+    INFO("block " << k);
+    CHECK(placed[k].bx == named.blocks[k].bx);
+    CHECK(placed[k].by == named.blocks[k].by);
+    CHECK(placed[k].bz == named.blocks[k].bz);
+    CHECK(placed[k].hash == named.blocks[k].hash);
+    CHECK(placed[k].has_data == 0);
+  }
+  const auto body = xdr::EncodeCellRequest(m, 7);
+  CHECK(body.size() * 10 < xdr::EncodeCellRequest(named, 7).size() * 3);
+  const auto decode = [](const std::vector<uint8_t>& b, xdr::CellRequest* out, uint32_t version) {
+    xdr::Decoder d(b.data(), b.size());
+    xdr::Header h;
+    REQUIRE(xdr::DecodeHeader(&d, &h));
+    const bool ok = xdr::DecodeCellRequest(&d, out, version);
+    return ok ? std::string() : d.status().message();
+  };
+  xdr::CellRequest out;
+  REQUIRE(decode(body, &out, xdr::kMaxVersion).empty());
+  CHECK(out.mode == 3);
+  CHECK(out.blocks.empty());
+  CHECK(out.volume == m.volume);
+  CHECK(out.source.path == source.path);
+  REQUIRE(out.runs.size() == m.runs.size());
+  CHECK(xdr::EncodeCellRequest(out, 7) == body);
+  const auto broken = [&](auto change, uint32_t version = xdr::kMaxVersion) {
+    xdr::CellRequest b = m;
+    change(&b);
+    xdr::CellRequest o;
+    return decode(xdr::EncodeCellRequest(b, 7, version), &o, version);
+  };
+  CHECK_THAT(broken([](xdr::CellRequest*) {}, 3), Catch::Contains("mode 3") && Catch::Contains("version 4"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->runs[0].bx1 = 8; }), Catch::Contains("outside the volume's 7x6x4 blocks"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->runs[0].by = 6; }), Catch::Contains("outside the volume"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->runs[0].bz = 4; }), Catch::Contains("outside the volume"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->runs[0].bx1 = b->runs[0].bx0; }), Catch::Contains("empty"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { std::swap(b->runs[0], b->runs[1]); }), Catch::Contains("runs ascend"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->runs.push_back(b->runs.back()); }), Catch::Contains("none overlaps"));
+  CHECK_THAT(broken([](xdr::CellRequest* b) { b->source.path = "head.nrrd"; }), Catch::Contains("absolute"));
+  // A count of runs the message does not hold is refused before anything is allocated.
+  std::vector<uint8_t> lying = body;
+  const auto runs_at = std::search(lying.begin(), lying.end(), m.volume.begin(), m.volume.end()) - lying.begin() + 32;
+  lying[static_cast<size_t>(runs_at)] = 0x7f;
+  CHECK_THAT(decode(lying, &out, xdr::kMaxVersion), Catch::Contains("cell.runs"));
+}
+
+// The ERROR code of a reply (0 for a CELL_RESULT), and the result's pixels.
+uint32_t ResultOf(const std::vector<uint8_t>& reply, std::vector<uint8_t>* rgba) {
+  xdr::Decoder d(reply.data(), reply.size());
+  xdr::Header h;
+  REQUIRE(xdr::DecodeHeader(&d, &h));
+  if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+    xdr::Error e;
+    REQUIRE(xdr::DecodeError(&d, &e));
+    return e.code;
+  }
+  xdr::CellResult r;
+  REQUIRE(xdr::DecodeCellResult(&d, &r));
+  *rgba = std::move(r.rgba);
+  return 0;
+}
+
+TEST_CASE("renderd casts a mode 3 request only from the file volume its list of hashes names: none yet, another "
+          "list or a dropped volume is ERROR 11; a block that differs is ERROR 13; a version 3 peer cannot send it",
+          "[reference][renderd][security]") {
+  const OnDisk file;
+  const TempDir& dir = file.dir;
+  const Volume& volume = file.volume;
+  const xdr::WireSource source{file.path, file.size, file.offset, 0};
+  Process a;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+  const uint32_t kMissing = static_cast<uint32_t>(xdr::WireError::kMissingData);
+  const uint32_t kNoSource = static_cast<uint32_t>(xdr::WireError::kNoSource);
+  const xdr::SourceQuery q = QueryFor(volume, source);
+  {
+    Peer peer(test::PortOf(sa));
+    // Before any SOURCE_QUERY: nothing to name by place.
+    xdr::Error e = peer.Ask(ByPlace(volume, source, q.hashes), 2);
+    CHECK(e.code == kMissing);
+    CHECK_THAT(e.text, Catch::Contains("holds no file's volume of that list of block hashes"));
+    REQUIRE(peer.AskBody(xdr::EncodeSourceQuery(q, 3), 3).code == 0);
+    // The same pixels as the request that names every block by hash.
+    std::vector<uint8_t> by_hash, by_place, reply;
+    peer.Ask(ByFile(volume, source), 4, &reply);
+    REQUIRE(ResultOf(reply, &by_hash) == 0);
+    peer.Ask(ByPlace(volume, source, q.hashes), 5, &reply);
+    REQUIRE(ResultOf(reply, &by_place) == 0);
+    CHECK(by_place == by_hash);
+    // Another list of hashes (a client that saw another version of the file): not this volume.
+    std::vector<xdr::BlockHash> other = q.hashes;
+    other[4][0] ^= 1;
+    e = peer.Ask(ByPlace(volume, source, other), 6);
+    CHECK(e.code == kMissing);
+    // A client that names that list: its block 4 is checked against the file when first named,
+    // differs, and its volume is dropped; by place it is then gone too.
+    xdr::SourceQuery bad = q;
+    bad.hashes = other;
+    REQUIRE(peer.AskBody(xdr::EncodeSourceQuery(bad, 7), 7).code == 0);
+    e = peer.Ask(ByPlace(volume, source, other), 8);
+    CHECK(e.code == kNoSource);
+    CHECK_THAT(e.text, Catch::Contains("a block differs here from the client's copy"));
+    CHECK(peer.Ask(ByPlace(volume, source, other), 9).code == kMissing);
+    // The right list still renders.
+    peer.Ask(ByPlace(volume, source, q.hashes), 10, &reply);
+    REQUIRE(ResultOf(reply, &by_place) == 0);
+    CHECK(by_place == by_hash);
+  }
+  {
+    // A peer of version 3: mode 3 is malformed there, and the server goes on.
+    test::RawConn conn(test::PortOf(sa));
+    conn.Send(xdr::EncodeHello({1, 3, "client", "old"}, 1));
+    REQUIRE(!conn.Receive().empty());
+    conn.Send(xdr::EncodeCellRequest(ByPlace(volume, source, q.hashes), 2, 3));
+    const auto reply = conn.Receive();
+    REQUIRE(!reply.empty());
+    std::vector<uint8_t> rgba;
+    CHECK(ResultOf(reply, &rgba) == static_cast<uint32_t>(xdr::WireError::kMalformed));
+  }
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("name='old' version=3"));
+  // Served on: a new connection names the volume by place (it outlives the connections).
+  Peer peer(test::PortOf(sa));
+  std::vector<uint8_t> reply, rgba;
+  peer.Ask(ByPlace(volume, source, q.hashes), 2, &reply);
+  CHECK(ResultOf(reply, &rgba) == 0);
+}
+
+TEST_CASE("Data by reference: servers that took the file are named each cell's blocks by place; when the file is "
+          "replaced under them mid-session, every frame still equals the local render of the client's voxels",
+          "[reference][renderd][integration]") {
+  const OnDisk file;
+  const TempDir& dir = file.dir;
+  Process a;
+  const std::string sa = StartServer(&a, dir, "a", {"--data-root", dir.file("data")});
+  auto mapped = MappedVolume::Open(file.path);
+  REQUIRE(mapped.ok());
+  DistributedOptions opt;
+  opt.servers = {sa};
+  opt.cell_size = 32;
+  Coordinator coordinator(opt);
+  for (int f = 0; f < 2; ++f) {
+    DistributedStats stats;
+    CheckRendersAsLocal(&coordinator, mapped.value(), file.volume, Scene(20 + 3 * f), &stats);
+    CHECK(stats.servers_mapped == 1);
+    CHECK(stats.blocks_referenced > 0);
+    CHECK(stats.blocks_by_place == stats.blocks_referenced);
+    CHECK(stats.raw_bytes == 0);
+  }
+  // Another volume renamed over the file: the server drops the volume it mapped (the file
+  // changed) and answers the cells named by place with ERROR 11; asked again, it maps the new file
+  // and finds its blocks differ from the client's (ERROR 13); from then on it is sent the client's
+  // voxels.
+  Volume other = MakePhantom(PhantomKind::kSpheres, file.volume.dims, ScalarType::kU16).value();
+  const std::string beside = dir.file("data/beside.nrrd");
+  REQUIRE(WriteNrrd(other, beside, false).ok());
+  std::filesystem::rename(beside, file.path);
+  size_t resent = 0;
+  for (int f = 2; f < 5; ++f) {
+    INFO("frame " << f);
+    DistributedStats stats;
+    CheckRendersAsLocal(&coordinator, mapped.value(), file.volume, Scene(20 + 3 * f), &stats);
+    resent += stats.resent;
+    if (f == 4) {
+      CHECK(stats.blocks_by_place == 0);
+      CHECK(stats.servers_mapped == 0);
+    }
+  }
+  CHECK(resent > 0);
+  CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("holds no file's volume"));
+}
+
 TEST_CASE("shastra render --servers names a raw NRRD to servers that read it, sends a gzip one, and both equal the "
           "local render",
           "[reference][renderd][integration][cli]") {

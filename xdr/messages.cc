@@ -152,6 +152,13 @@ std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id
         }
       }
       if (m.mode == 2) EncodeSource(&e, m.source);
+    } else if (m.mode == 3) {
+      for (int64_t v : m.box) e.I64(v);
+      e.U32(m.block_side);
+      e.FixedOpaque(m.volume.data(), m.volume.size());
+      e.U32(static_cast<uint32_t>(m.runs.size()));
+      for (const auto& r : m.runs) e.U32(r.bx0), e.U32(r.bx1), e.U32(r.by), e.U32(r.bz);
+      EncodeSource(&e, m.source);
     }
   }
   if (version >= 3) {
@@ -190,7 +197,8 @@ bool DecodeSource(Decoder* d, const int64_t dims[3], uint32_t scalar_type, const
   return true;
 }
 
-bool DecodeBlocks(Decoder* d, CellRequest* m) {
+// Modes 1 to 3: the brick's box inside the volume and the block side.
+bool DecodeBox(Decoder* d, CellRequest* m) {
   for (int64_t& v : m->box) {
     if (!d->I64(&v, "cell.box")) return false;
   }
@@ -200,7 +208,41 @@ bool DecodeBlocks(Decoder* d, CellRequest* m) {
                      std::to_string(a) + " is empty or outside the volume");
     }
   }
-  if (!d->U32(&m->block_side, "cell.block_side") || !CheckBlockSide(d, m->block_side, "cell.block_side")) return false;
+  return d->U32(&m->block_side, "cell.block_side") && CheckBlockSide(d, m->block_side, "cell.block_side");
+}
+
+// Mode 3: the runs, each inside the volume's block grid, in ascending order of place (x
+// fastest) and apart, at most kMaxBlocks blocks in all. Nothing is allocated beyond the runs the
+// sender sent (16 bytes each).
+bool DecodeRuns(Decoder* d, CellRequest* m) {
+  if (!DecodeBox(d, m) || !d->FixedOpaque(m->volume.data(), m->volume.size(), "cell.volume")) return false;
+  uint32_t n;
+  if (!d->Count(&n, kMaxBlocks, 16, "cell.runs")) return false;
+  m->runs.resize(n);
+  uint64_t grid[3], total = 0, next = 0;  // `next`: the first place the next run may start at
+  for (int a = 0; a < 3; ++a) grid[a] = static_cast<uint64_t>((m->dims[a] + m->block_side - 1) / m->block_side);
+  for (auto& r : m->runs) {
+    if (!(d->U32(&r.bx0, "cell.runs.bx0") && d->U32(&r.bx1, "cell.runs.bx1") && d->U32(&r.by, "cell.runs.by") &&
+          d->U32(&r.bz, "cell.runs.bz"))) {
+      return false;
+    }
+    const std::string name = "cell.runs: blocks " + std::to_string(r.bx0) + ".." + std::to_string(r.bx1) + " of row " +
+                             std::to_string(r.by) + "," + std::to_string(r.bz);
+    if (r.bx0 >= r.bx1 || r.bx1 > grid[0] || r.by >= grid[1] || r.bz >= grid[2]) {
+      return d->Fail(name + ": empty or outside the volume's " + std::to_string(grid[0]) + "x" + std::to_string(grid[1]) +
+                     "x" + std::to_string(grid[2]) + " blocks");
+    }
+    const uint64_t at = (r.bz * grid[1] + r.by) * grid[0] + r.bx0;
+    if (at < next) return d->Fail(name + ": not after the run before it (runs ascend, none overlaps)");
+    next = at + (r.bx1 - r.bx0);
+    total += r.bx1 - r.bx0;
+    if (total > kMaxBlocks) return d->Fail("cell.runs: more than " + std::to_string(kMaxBlocks) + " blocks");
+  }
+  return true;
+}
+
+bool DecodeBlocks(Decoder* d, CellRequest* m) {
+  if (!DecodeBox(d, m)) return false;
   uint32_t n;
   if (!d->Count(&n, kMaxBlocks, 12 + kHashSize + 4, "cell.blocks")) return false;
   m->blocks.resize(n);
@@ -334,16 +376,23 @@ bool DecodeCellRequest(Decoder* d, CellRequest* m, uint32_t version) {
   }
   if (!d->Opaque(&m->data, kMaxCellVoxelBytes, "cell.data")) return false;
   m->mode = 0;
+  m->blocks.clear();
+  m->runs.clear();
   if (version >= 2) {
     if (!d->U32(&m->mode, "cell.mode")) return false;
-    if (m->mode > 2) {
-      return d->Fail("cell.mode: " + std::to_string(m->mode) + " is not 0 (footprint), 1 (blocks) or 2 (blocks and a file)");
+    if (m->mode > 3) {
+      return d->Fail("cell.mode: " + std::to_string(m->mode) +
+                     " is not 0 (footprint), 1 (blocks), 2 (blocks and a file) or 3 (a file's blocks by place)");
+    }
+    if (m->mode == 3 && version < 4) {
+      return d->Fail("cell.mode 3 (a file's blocks by place) needs protocol version 4; this connection speaks " +
+                     std::to_string(version));
     }
     if (m->mode != 0) {
       if (!m->slices.empty() || m->raw_size != 0) return d->Fail("cell.mode " + std::to_string(m->mode) + ": slices and data must be empty");
-      if (!DecodeBlocks(d, m)) return false;
+      if (!(m->mode == 3 ? DecodeRuns(d, m) : DecodeBlocks(d, m))) return false;
     }
-    if (m->mode == 2) {
+    if (m->mode == 2 || m->mode == 3) {
       if (!DecodeSource(d, m->dims, m->scalar_type, "cell.source", &m->source)) return false;
     }
   }

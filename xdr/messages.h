@@ -114,6 +114,11 @@ struct WireBlock {
   std::vector<uint8_t> data;
 };
 
+// Version 4, mode 3: blocks bx0..bx1-1 of row (by, bz), x fastest.
+struct WireRun {
+  uint32_t bx0 = 0, bx1 = 0, by = 0, bz = 0;
+};
+
 constexpr size_t kMaxPathLength = 4096;
 struct WireSource {
   std::string path;          // absolute
@@ -150,10 +155,16 @@ struct CellRequest {
   uint64_t raw_size = 0;     // bytes of voxels before coding
   std::vector<uint8_t> data;
   // version 2 only: mode 1 leaves slices/data empty and sends the brick's box and its blocks.
-  uint32_t mode = 0;         // 0 footprint inline, 1 blocks, 2 blocks and a source file
+  uint32_t mode = 0;         // 0 footprint inline, 1 blocks, 2 blocks and a source file, 3 runs of a file's
   int64_t box[6] = {};       // x0, y0, z0, x1, y1, z1: the brick the server assembles
   uint32_t block_side = 0;
   std::vector<WireBlock> blocks;
+  // Version 4, mode 3 (data by reference to a server that took the whole file): the blocks are
+  // named by their place only, in runs along x (ascending, none twice), instead of `blocks`; their
+  // hashes are those of the SOURCE_QUERY whose list of hashes has the SHA-256 `volume`
+  // (BlockListDigest). A server without that file's volume answers ERROR 11 (missing data).
+  BlockHash volume{};
+  std::vector<WireRun> runs;
   // Mode 2 only (data by reference): the file the client read the volume from, which the server
   // may see too (a shared file system): its voxels, x fastest, start at `offset` of a file of
   // `size` bytes. Blocks with has_data 2 are read from it, and checked against their hashes.

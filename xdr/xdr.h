@@ -27,7 +27,9 @@ constexpr uint32_t kMagic = 0x53485354;  // "SHST"
 //   1: HELLO, ERROR, CELL_REQUEST with the footprint's voxels inline, CELL_RESULT.
 //   2: adds CACHE_QUERY / CACHE_STATE and CELL_REQUEST mode 1 (volume blocks by content hash).
 constexpr uint32_t kMinVersion = 1;
-constexpr uint32_t kMaxVersion = 3;  // 3: cell requests for several views at once
+//   3: cell requests for several views at once.
+//   4: CELL_REQUEST mode 3 (a mapped file's blocks named by their place, in runs).
+constexpr uint32_t kMaxVersion = 4;
 // Default ceiling on one record (all fragments together); daemons may lower or raise it.
 constexpr uint32_t kDefaultMaxRecord = 512u << 20;
 // The ceiling until the peer is authenticated (without a secret: until its HELLO is answered):
