@@ -64,6 +64,20 @@ void ImageAssembler::Add(const xdr::CellResult& c) {
   }
   stats_.rays += c.rays, stats_.samples += c.samples, stats_.skipped += c.skipped;
   stats_.terminated += c.terminated, stats_.seconds += c.seconds;
+  if (settings_.shading != Shading::kZBuffer) {
+    // A pixel needs only itself: the cell's pixels are final now, its neighbours unchanged.
+    for (int y = 0; y < c.h; ++y) {
+      const size_t row = static_cast<size_t>(c.y + y) * w;
+      for (int x = c.x, end = c.x + c.w; x < end;) {
+        while (x < end && shaded_[row + x]) ++x;
+        int run_end = x;
+        while (run_end < end && !shaded_[row + run_end]) ++run_end;
+        if (run_end > x) ShadeRun(c.y + y, x, run_end);
+        x = run_end;
+      }
+    }
+    return;
+  }
   // Candidates: the cell and the one-pixel ring around it (neighbours waiting for this cell).
   const int x0 = std::max(0, c.x - 1), x1 = std::min(w, c.x + c.w + 1);
   const int y0 = std::max(0, c.y - 1), y1 = std::min(settings_.height, c.y + c.h + 1);

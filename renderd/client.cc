@@ -807,8 +807,8 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
       }
     }
     size_t reported = 0;
-    while (sched.WaitProgress(reported, &reported)) {
-      if (!report) continue;
+    // (Without a report, the server threads are only joined: no wake-up per cell.)
+    while (report && sched.WaitProgress(reported, &reported)) {
       {
         std::lock_guard<std::mutex> lock(mu);
         at.bytes_sent = stats->bytes_sent;

@@ -987,6 +987,7 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads, Cast
         if (store) store->End(id);
       }
     } ticket{store, store ? store->Begin() : 0};
+    bool read_file = !by_brick;  // whether this cell may have mapped the file's pages
     if (by_brick) {
       const uint64_t made = store->made(), given_up = store->given_up();
       const Rect rays{m.x, m.y, m.w, m.h};
@@ -994,6 +995,7 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads, Cast
                                                          &rays, ticket.id);
       if (p.slot->file && store->made() != made) TrimFilePages(*p.slot, 1);
       if (note) note->by_brick = room, note->given_up = store->given_up() - given_up;
+      read_file = !room;
       if (!room) {
         renderer = Renderer::Create(p.slot->brick(), p.settings, p.grid, previous.get(), p.gradients);
         if (!renderer.ok()) return renderer.status();
@@ -1005,7 +1007,8 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads, Cast
       p.slot->last = r;
     }
     auto cast = CastCell(*r, m, threads);
-    if (p.slot->file) TrimFilePages(*p.slot);
+    // (A cast from records by brick reads none of the file's pages.)
+    if (p.slot->file && read_file) TrimFilePages(*p.slot);
     return cast;
   }
   if (m.mode != 0) {

@@ -77,24 +77,28 @@ std::vector<uint8_t> Composite(const std::vector<uint8_t>& pre, const std::array
 }
 
 void CompositeInto(const uint8_t* pre, size_t pixels, const std::array<float, 4>& bg, uint8_t* out) {
-  const bool opaque = bg[3] >= 1.0f;
+  if (bg[3] >= 1.0f) {
+    // An opaque background (the usual one): the same arithmetic, in a loop the compiler can
+    // vectorize.
+    const float b0 = bg[0], b1 = bg[1], b2 = bg[2];
+    for (size_t i = 0; i < 4 * pixels; i += 4) {
+      const float a = 1.0f - pre[i + 3] / 255.0f;
+      out[i + 0] = static_cast<uint8_t>(std::clamp(pre[i + 0] / 255.0f + a * b0, 0.0f, 1.0f) * 255.0f + 0.5f);
+      out[i + 1] = static_cast<uint8_t>(std::clamp(pre[i + 1] / 255.0f + a * b1, 0.0f, 1.0f) * 255.0f + 0.5f);
+      out[i + 2] = static_cast<uint8_t>(std::clamp(pre[i + 2] / 255.0f + a * b2, 0.0f, 1.0f) * 255.0f + 0.5f);
+      out[i + 3] = 255;
+    }
+    return;
+  }
   for (size_t i = 0; i < 4 * pixels; i += 4) {
     const float a = pre[i + 3] / 255.0f;
-    if (opaque) {
-      for (int k = 0; k < 3; ++k) {
-        const float v = pre[i + k] / 255.0f + (1.0f - a) * bg[k];
-        out[i + k] = static_cast<uint8_t>(std::clamp(v, 0.0f, 1.0f) * 255.0f + 0.5f);
-      }
-      out[i + 3] = 255;
-    } else {
-      const float ba = bg[3] * (1.0f - a);
-      const float oa = a + ba;
-      for (int k = 0; k < 3; ++k) {
-        const float v = oa > 0 ? (pre[i + k] / 255.0f + ba * bg[k]) / oa : 0.0f;
-        out[i + k] = static_cast<uint8_t>(std::clamp(v, 0.0f, 1.0f) * 255.0f + 0.5f);
-      }
-      out[i + 3] = static_cast<uint8_t>(std::clamp(oa, 0.0f, 1.0f) * 255.0f + 0.5f);
+    const float ba = bg[3] * (1.0f - a);
+    const float oa = a + ba;
+    for (int k = 0; k < 3; ++k) {
+      const float v = oa > 0 ? (pre[i + k] / 255.0f + ba * bg[k]) / oa : 0.0f;
+      out[i + k] = static_cast<uint8_t>(std::clamp(v, 0.0f, 1.0f) * 255.0f + 0.5f);
     }
+    out[i + 3] = static_cast<uint8_t>(std::clamp(oa, 0.0f, 1.0f) * 255.0f + 0.5f);
   }
 }
 
