@@ -8,10 +8,14 @@
 // `renderd --threads 1 --data-root DIR` ($SHASTRA_BIN,
 // default ./shastra) that read the file themselves — once with the client's block index of the
 // file where the servers look for it (one user on one host), once with the servers' cache
-// directory empty (each block hashed when first named). Every distributed frame is compared byte
-// for byte with the local one. Reported: the first frame and the median of the later ones, their
-// ratios to local, and each server's peak RSS against the volume's size. The issue's targets on
-// this machine: frame 0 <= 3x local's, later frames <= 1.3x, peak RSS <= 0.75x.
+// directory empty (each block hashed when first named). Every frame is rendered by each config
+// in turn (local flat, local by brick, then each pair of servers), so that each frame's figures
+// come from the same moment of a machine whose speed drifts, and is compared byte for byte with
+// the local one. Reported: the first frame and the median of the later ones, and against the
+// local renders (flat: x; by brick, what `shastra render` does: xb) the first frame's ratio and
+// the median of the later frames' ratios to the same frame's, and each server's peak RSS against
+// the volume's size. The issue's targets on this machine: frame 0 <= 3x local's, later frames <=
+// 1.3x, peak RSS <= 0.75x.
 //
 // The client's block index of the file is made before the servers start (a user rendering a file
 // again has it; the first time costs a pass of SHA-256, reported on its own line).
@@ -64,13 +68,6 @@ RenderSettings View(double lo, double hi, double azimuth) {
   return s;
 }
 
-struct Row {
-  std::string name;
-  double first_ms = 0, later_ms = 0;
-  long rss_kb[2] = {0, 0};
-  bool identical = true;
-};
-
 int Main(int argc, char** argv) {
   int frames = 6;
   int64_t depth = 920;
@@ -101,69 +98,30 @@ int Main(int argc, char** argv) {
   } cleanup{dir};
   // The client's (and the first servers') cache of block indexes: this run's own.
   ::setenv("XDG_CACHE_HOME", (dir / "cache").c_str(), 1);
-  std::vector<std::vector<uint8_t>> reference;
-  Row local;
-  std::vector<Row> local_rows;
   double lo = 0, hi = 0;
   uint64_t volume_bytes = 0;
-  {
-    auto phantom = MakePhantom(PhantomKind::kSheppLogan, {512, 512, depth}, ScalarType::kU16);
-    if (!phantom.ok() || !WriteNrrd(phantom.value(), path, /*gzip=*/false).ok()) {
-      std::fprintf(stderr, "reference_bench: cannot write %s\n", path.c_str());
-      return 1;
-    }
-    const Volume& v = phantom.value();
-    volume_bytes = v.data.size();
-    ComputeRange(v, &lo, &hi);
-    std::printf("reference_bench: 512x512x%lld u16 phantom (%.0f MiB) -> 512x512, trilinear, gradient, ct-bone, "
-                "elevation %g, %d frames turning 3 deg; local on %d threads\n\n",
-                static_cast<long long>(depth), volume_bytes / 1048576.0, g_elevation, frames, cores);
-    // Local, as shastra render: the grid and records made before the first frame, reported apart.
-    const Brick brick = WholeBrick(v);
-    const auto t0 = Clock::now();
-    auto grid = BlockGrid::Build(brick, cores);
-    auto records = GradientVolume::Build(brick, cores);
-    const double prep_ms = Ms(t0, Clock::now());
-    std::unique_ptr<Renderer> previous;
-    std::vector<double> later;
-    for (int f = 0; f < frames; ++f) {
-      const auto t = Clock::now();
-      auto r = Renderer::Create(brick, View(lo, hi, 3.0 * f), grid, previous.get(), records);
-      if (!r.ok()) return 1;
-      RenderedImage img = r.value()->Render({0, 0, 512, 512}, cores);
-      const double ms = Ms(t, Clock::now());
-      if (f == 0) local.first_ms = ms;
-      else later.push_back(ms);
-      reference.push_back(std::move(img.rgba));
-      previous = std::move(r.value());
-    }
-    local.later_ms = Median(later);
-    local.name = "local-t" + std::to_string(cores) + " (grid+records " + std::to_string(static_cast<int>(prep_ms)) + " ms before)";
-    // The same frames from records by brick, made as each frame's renderer asks (the first frame
-    // pays for them): what a render server holds for its part of the image.
-    auto store = std::make_shared<BrickedRecords>(v.dims, records->compact(), uint64_t{1} << 31);
-    auto bricked = GradientVolume::Bricked(store);
-    previous.reset();
-    std::vector<double> blater;
-    Row row;
-    for (int f = 0; f < frames; ++f) {
-      const auto t = Clock::now();
-      auto r = Renderer::Create(brick, View(lo, hi, 3.0 * f), grid, previous.get(), bricked);
-      if (!r.ok() || !r.value()->PrepareRecords({}, {}, cores)) return 1;
-      RenderedImage img = r.value()->Render({0, 0, 512, 512}, cores);
-      const double ms = Ms(t, Clock::now());
-      if (f == 0) row.first_ms = ms;
-      else blater.push_back(ms);
-      row.identical = row.identical && img.rgba == reference[static_cast<size_t>(f)];
-      previous = std::move(r.value());
-    }
-    row.later_ms = Median(blater);
-    char name[128];
-    std::snprintf(name, sizeof name, "local-t%d, records by brick (%.0f MiB)", cores, store->bytes() / 1048576.0);
-    row.name = name;
-    local_rows.push_back(row);
-    previous.reset();
+  auto phantom = MakePhantom(PhantomKind::kSheppLogan, {512, 512, depth}, ScalarType::kU16);
+  if (!phantom.ok() || !WriteNrrd(phantom.value(), path, /*gzip=*/false).ok()) {
+    std::fprintf(stderr, "reference_bench: cannot write %s\n", path.c_str());
+    return 1;
   }
+  const Volume& v = phantom.value();
+  volume_bytes = v.data.size();
+  ComputeRange(v, &lo, &hi);
+  std::printf("reference_bench: 512x512x%lld u16 phantom (%.0f MiB) -> 512x512, trilinear, gradient, ct-bone, "
+              "elevation %g, %d frames turning 3 deg; local on %d threads; each frame rendered by every config in "
+              "turn\n\n",
+              static_cast<long long>(depth), volume_bytes / 1048576.0, g_elevation, frames, cores);
+  // Local, as before records by brick: the grid and every voxel's records made before the first
+  // frame (reported apart); and from records by brick, made as each frame's renderer asks (the
+  // first frame pays for them), as `shastra render` does and as a render server holds its part.
+  const Brick brick = WholeBrick(v);
+  const auto t0 = Clock::now();
+  auto grid = BlockGrid::Build(brick, cores);
+  auto records = GradientVolume::Build(brick, cores);
+  const double prep_ms = Ms(t0, Clock::now());
+  auto store = std::make_shared<BrickedRecords>(v.dims, records->compact(), uint64_t{1} << 31);
+  auto bricked = GradientVolume::Bricked(store);
   {
     auto mapped = MappedVolume::Open(path);
     if (!mapped.ok()) return 1;
@@ -171,94 +129,132 @@ int Main(int argc, char** argv) {
     MappedBlockIndex(*mapped.value(), kBlockSide, cores);
     std::printf("the client's block index of the file (SHA-256 of every block, once; kept): %.0f ms\n\n", Ms(t, Clock::now()));
   }
-  std::vector<Row> rows;
-  int rc = 0;
   // Two servers with their default budgets, with and without the host index; then two whose
   // --cache-mb is half the volume each (together they hold it: issue 14's "a volume larger than
   // a server's --cache-mb still renders on the fast path"), whose records give up what they have
   // not used lately to make room.
   const uint64_t half_mb = volume_bytes / 2 >> 20;
+  struct Config {
+    std::string name;
+    std::unique_ptr<bench::Daemon> a, b;
+    std::unique_ptr<Coordinator> coordinator;
+    bool failed = false;
+  };
+  std::vector<Config> configs(3);
+  auto mapped = MappedVolume::Open(path);
+  if (!mapped.ok()) {
+    std::fprintf(stderr, "reference_bench: %s\n", mapped.status().message().c_str());
+    return 1;
+  }
   for (int config = 0; config < 3; ++config) {
+    Config& c = configs[static_cast<size_t>(config)];
     const bool host_index = config != 1;
-    Row row;
-    row.name = host_index ? "2srv-t1, host index" : "2srv-t1, no host index";
+    c.name = host_index ? "2srv-t1, host index" : "2srv-t1, no host index";
     std::vector<std::string> args = {"renderd", "--listen", "127.0.0.1:0", "--threads", "1", "--data-root", (dir / "data").string()};
     if (config == 2) {
-      row.name += ", --cache-mb " + std::to_string(half_mb);
+      c.name += ", --cache-mb " + std::to_string(half_mb);
       args.push_back("--cache-mb");
       args.push_back(std::to_string(half_mb));
     }
     if (!host_index) ::setenv("XDG_CACHE_HOME", (dir / "empty-cache").c_str(), 1);
-    bench::Daemon a(args);
-    bench::Daemon b(args);
+    c.a = std::make_unique<bench::Daemon>(args);
+    c.b = std::make_unique<bench::Daemon>(args);
     ::setenv("XDG_CACHE_HOME", (dir / "cache").c_str(), 1);
-    if (a.address().empty() || b.address().empty()) {
+    if (c.a->address().empty() || c.b->address().empty()) {
       std::fprintf(stderr, "reference_bench: renderd did not start (is ./shastra built? set SHASTRA_BIN)\n");
       return 1;
     }
-    auto mapped = MappedVolume::Open(path);
-    if (!mapped.ok()) {
-      std::fprintf(stderr, "reference_bench: %s\n", mapped.status().message().c_str());
-      return 1;
-    }
     DistributedOptions opt;
-    opt.servers = {a.address(), b.address()};
-    Coordinator coordinator(opt);
-    std::vector<double> later;
-    const bool verbose = std::getenv("REFBENCH_VERBOSE") != nullptr;
-    for (int f = 0; f < frames; ++f) {
+    opt.servers = {c.a->address(), c.b->address()};
+    c.coordinator = std::make_unique<Coordinator>(opt);
+  }
+  // Frame by frame, every config in turn: each frame's figures of all configs come from the
+  // same moment of this machine, whose speed drifts by a fifth between runs.
+  const bool verbose = std::getenv("REFBENCH_VERBOSE") != nullptr;
+  const size_t nrows = 2 + configs.size();
+  std::vector<std::vector<double>> ms(nrows, std::vector<double>(static_cast<size_t>(frames), 0));
+  std::vector<bool> identical(nrows, true);
+  std::unique_ptr<Renderer> previous_flat, previous_brick;
+  int rc = 0;
+  for (int f = 0; f < frames; ++f) {
+    const size_t fi = static_cast<size_t>(f);
+    const RenderSettings view = View(lo, hi, 3.0 * f);
+    auto t = Clock::now();
+    auto r = Renderer::Create(brick, view, grid, previous_flat.get(), records);
+    if (!r.ok()) return 1;
+    const std::vector<uint8_t> reference = r.value()->Render({0, 0, 512, 512}, cores).rgba;
+    ms[0][fi] = Ms(t, Clock::now());
+    previous_flat = std::move(r.value());
+    t = Clock::now();
+    r = Renderer::Create(brick, view, grid, previous_brick.get(), bricked);
+    if (!r.ok() || !r.value()->PrepareRecords({}, {}, cores)) return 1;
+    identical[1] = identical[1] && r.value()->Render({0, 0, 512, 512}, cores).rgba == reference;
+    ms[1][fi] = Ms(t, Clock::now());
+    previous_brick = std::move(r.value());
+    for (size_t k = 0; k < configs.size(); ++k) {
+      Config& c = configs[k];
+      if (c.failed) continue;
       DistributedStats stats;
-      const double cpu0 = bench::ReadTaskCpu(::getpid(), "").total(), cpu_a = a.CpuSeconds(), cpu_b = b.CpuSeconds();
-      const auto t = Clock::now();
-      auto img = coordinator.Render(mapped.value(), View(lo, hi, 3.0 * f), &stats);
-      const double ms = Ms(t, Clock::now());
+      const double cpu0 = bench::ReadTaskCpu(::getpid(), "").total(), cpu_a = c.a->CpuSeconds(), cpu_b = c.b->CpuSeconds();
+      t = Clock::now();
+      auto img = c.coordinator->Render(mapped.value(), view, &stats);
+      ms[2 + k][fi] = Ms(t, Clock::now());
       if (!img.ok()) {
-        std::fprintf(stderr, "reference_bench: %s: %s\n", row.name.c_str(), img.status().message().c_str());
+        std::fprintf(stderr, "reference_bench: %s: %s\n", c.name.c_str(), img.status().message().c_str());
+        c.failed = true;
         rc = 1;
-        break;
+        continue;
       }
-      row.identical = row.identical && img->rgba == reference[static_cast<size_t>(f)];
+      identical[2 + k] = identical[2 + k] && img->rgba == reference;
       if (verbose) {
         double cast[2] = {0, 0};
         for (size_t i = 0; i < stats.cell_seconds.size() && i < stats.cell_server.size(); ++i) {
           if (stats.cell_server[i] == 0 || stats.cell_server[i] == 1) cast[stats.cell_server[i]] += stats.cell_seconds[i];
         }
         std::fprintf(stderr,
-                     "frame %d: %.1f ms (plan %.1f), %zu cells, %zu stolen, %zu first read; cpu ms client %.0f, servers %.0f %.0f; cast ms %.1f %.1f; last result ms %.1f %.1f\n",
-                     f, ms, 1e3 * stats.plan_seconds, stats.cells, stats.stolen, stats.blocks_first_read, 1e3 * (bench::ReadTaskCpu(::getpid(), "").total() - cpu0),
-                     1e3 * (a.CpuSeconds() - cpu_a), 1e3 * (b.CpuSeconds() - cpu_b), 1e3 * cast[0], 1e3 * cast[1],
+                     "%s, frame %d: %.1f ms (plan %.1f), %zu cells, %zu stolen, %zu first read; cpu ms client %.0f, servers %.0f %.0f; cast ms %.1f %.1f; last result ms %.1f %.1f\n",
+                     c.name.c_str(), f, ms[2 + k][fi], 1e3 * stats.plan_seconds, stats.cells, stats.stolen,
+                     stats.blocks_first_read, 1e3 * (bench::ReadTaskCpu(::getpid(), "").total() - cpu0),
+                     1e3 * (c.a->CpuSeconds() - cpu_a), 1e3 * (c.b->CpuSeconds() - cpu_b), 1e3 * cast[0], 1e3 * cast[1],
                      1e3 * stats.server_done_seconds[0], 1e3 * stats.server_done_seconds[1]);
       }
-      if (f == 0) row.first_ms = ms;
-      else later.push_back(ms);
     }
-    row.later_ms = Median(later);
-    row.rss_kb[0] = a.PeakRssKb(), row.rss_kb[1] = b.PeakRssKb();
-    if (std::getenv("REFBENCH_VERBOSE")) {
-      for (pid_t pid : {a.pid(), b.pid()}) {
+  }
+  if (verbose) {
+    for (const Config& c : configs) {
+      for (pid_t pid : {c.a->pid(), c.b->pid()}) {
         const std::string cmd = "grep -E 'VmHWM|RssAnon|RssFile' /proc/" + std::to_string(pid) + "/status | tr '\\n' ' ' >&2; echo >&2;"
                                 "awk '/^[0-9a-f]+-/{m=$0} /^Rss:/{if ($2>4096) print $2\" kB \" m}' /proc/" + std::to_string(pid) + "/smaps | sort -rn | head -6 >&2";
         if (std::system(cmd.c_str()) != 0) std::fprintf(stderr, "(no status)\n");
       }
     }
-    rows.push_back(row);
   }
-  std::printf("%-44s %9s %9s %8s %8s %17s %s\n", "config", "1st ms", "later ms", "1st x", "later x", "peak RSS / volume",
-              "image");
-  std::printf("%-44s %9.0f %9.1f %8s %8s %17s\n", local.name.c_str(), local.first_ms, local.later_ms, "1", "1", "");
-  for (const Row& r : local_rows) {
-    std::printf("%-44s %9.0f %9.1f %8.2f %8.2f %17s %s\n", r.name.c_str(), r.first_ms, r.later_ms,
-                r.first_ms / std::max(local.first_ms, 1e-3), r.later_ms / std::max(local.later_ms, 1e-3), "",
-                r.identical ? "identical" : "DIFFERS");
-    if (!r.identical) rc = 1;
-  }
-  for (const Row& r : rows) {
+  // Per row: the first frame, the median of the later ones, and the median over the later
+  // frames of each frame's ratio to the same frame's local renders (flat, by brick).
+  const auto later = [&](size_t row) { return Median(std::vector<double>(ms[row].begin() + 1, ms[row].end())); };
+  const auto paired = [&](size_t row, size_t base) {
+    std::vector<double> q;
+    for (size_t f = 1; f < ms[row].size(); ++f) q.push_back(ms[row][f] / std::max(ms[base][f], 1e-3));
+    return Median(q);
+  };
+  char name[128];
+  std::snprintf(name, sizeof name, "local-t%d (grid+records %d ms before)", cores, static_cast<int>(prep_ms));
+  std::printf("%-44s %7s %8s %6s %7s %7s %7s %17s %s\n", "config", "1st ms", "later ms", "1st x", "later x",
+              "1st xb", "later xb", "peak RSS / volume", "image");
+  std::printf("%-44s %7.0f %8.1f %6s %7s %7s %7s %17s\n", name, ms[0][0], later(0), "1", "1", "", "", "");
+  std::snprintf(name, sizeof name, "local-t%d, records by brick (%.0f MiB)", cores, store->bytes() / 1048576.0);
+  std::printf("%-44s %7.0f %8.1f %6.2f %7.2f %7s %7s %17s %s\n", name, ms[1][0], later(1), ms[1][0] / std::max(ms[0][0], 1e-3),
+              paired(1, 0), "1", "1", "", identical[1] ? "identical" : "DIFFERS");
+  if (!identical[1]) rc = 1;
+  for (size_t k = 0; k < configs.size(); ++k) {
+    const Config& c = configs[k];
+    const size_t row = 2 + k;
     char rss[64];
-    std::snprintf(rss, sizeof rss, "%.2f / %.2f", r.rss_kb[0] * 1024.0 / volume_bytes, r.rss_kb[1] * 1024.0 / volume_bytes);
-    std::printf("%-44s %9.0f %9.1f %8.2f %8.2f %17s %s\n", r.name.c_str(), r.first_ms, r.later_ms,
-                r.first_ms / std::max(local.first_ms, 1e-3), r.later_ms / std::max(local.later_ms, 1e-3), rss,
-                r.identical ? "identical" : "DIFFERS");
-    if (!r.identical) rc = 1;
+    std::snprintf(rss, sizeof rss, "%.2f / %.2f", c.a->PeakRssKb() * 1024.0 / volume_bytes, c.b->PeakRssKb() * 1024.0 / volume_bytes);
+    std::printf("%-44s %7.0f %8.1f %6.2f %7.2f %7.2f %7.2f %17s %s\n", c.name.c_str(), ms[row][0], later(row),
+                ms[row][0] / std::max(ms[0][0], 1e-3), paired(row, 0), ms[row][0] / std::max(ms[1][0], 1e-3), paired(row, 1), rss,
+                c.failed ? "FAILED" : identical[row] ? "identical" : "DIFFERS");
+    if (!identical[row]) rc = 1;
   }
   return rc;
 }

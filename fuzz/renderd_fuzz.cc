@@ -6,7 +6,9 @@
 // when that succeeds, RenderPreparedCell. Blocks reuse hashes sent earlier in the same input, at
 // other positions, with other types and extents; coded data is either right or the fuzzer's
 // bytes. Mode 2 names a small file under the run's --data-root (right or wrong size, offset and
-// byte order, its blocks' right hashes or others) or a path outside it. Volumes and images are tiny, and at most one cell an input (the one it picks) is cast, so
+// byte order, its blocks' right hashes or others) or a path outside it; mode 3 names blocks by
+// place in runs (inside or not, ascending or not) of the last SOURCE_QUERY's list of hashes (or
+// another). Volumes and images are tiny, and at most one cell an input (the one it picks) is cast, so
 // that an input costs little more than one small cast. It must never crash, read out of bounds,
 // leak, or return a result of the wrong size.
 #include <fuzzer/FuzzedDataProvider.h>
@@ -123,9 +125,10 @@ void Footprint(FuzzedDataProvider& in, xdr::CellRequest* m) {
   }
 }
 
-void Blocks(FuzzedDataProvider& in, std::vector<Sent>* sent, xdr::CellRequest* m) {
-  m->mode = in.ConsumeIntegralInRange(0, 3) == 0 ? 2 : 1;
-  if (m->mode == 2) {
+void Blocks(FuzzedDataProvider& in, std::vector<Sent>* sent, const xdr::BlockHash& digest, xdr::CellRequest* m) {
+  const int pick = in.ConsumeIntegralInRange(0, 7);
+  m->mode = pick < 2 ? 2 : pick == 2 ? 3 : 1;
+  if (m->mode >= 2) {
     const SourceFile& f = Source();
     const int where = in.ConsumeIntegralInRange(0, 7);
     m->source.path = where == 0 ? "/etc/passwd" : where == 1 ? f.dir + "/../volume.raw" : where == 2 ? f.dir + "/none" : f.path;
@@ -138,6 +141,22 @@ void Blocks(FuzzedDataProvider& in, std::vector<Sent>* sent, xdr::CellRequest* m
     m->box[a + 3] = in.ConsumeIntegralInRange<int64_t>(m->box[a] + 1, m->dims[a]);
   }
   m->block_side = in.ConsumeBool() ? 4 : 8;
+  if (m->mode == 3) {
+    // By place: mostly the last SOURCE_QUERY's list of hashes, runs mostly ascending and inside.
+    m->volume = digest;
+    if (in.ConsumeIntegralInRange(0, 7) == 0) m->volume[in.ConsumeIntegralInRange(0, 31)] ^= 1;
+    const int runs = in.ConsumeIntegralInRange(0, 5);
+    uint32_t by = 0, bz = 0;
+    for (int k = 0; k < runs; ++k) {
+      xdr::WireRun r;
+      by += in.ConsumeIntegralInRange(0, 1), bz += in.ConsumeIntegralInRange(0, 1);
+      r.by = by, r.bz = bz;
+      r.bx0 = in.ConsumeIntegralInRange(0, 3);
+      r.bx1 = r.bx0 + in.ConsumeIntegralInRange(0, 3);
+      m->runs.push_back(r);
+    }
+    return;
+  }
   const int n = in.ConsumeIntegralInRange(0, 6);
   for (int k = 0; k < n; ++k) {
     xdr::WireBlock b;
@@ -183,6 +202,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   VolumeStore volumes(kCache);
   SourceFiles sources({Source().dir});
   std::vector<Sent> sent;
+  xdr::BlockHash digest{};  // of the last SOURCE_QUERY's hashes
   bool cast = false;
   for (int step = 0; step < 8 && in.remaining_bytes() > 0; ++step) {
     xdr::CellRequest m = Base(in);
@@ -209,13 +229,14 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
         if (in.ConsumeIntegralInRange(0, 15) == 0) q.hashes.back()[0] ^= 1;
         sent.push_back({q.hashes.back(), {}, 0});  // named later without data
       }
+      digest = BlockListDigest(q.hashes);
       auto file = MappedFile::Open(Source().path);
       if (file.ok() && volumes.AdoptFile(q, file.value()) == VolumeStore::Adoption::kNeedsGrid) {
         volumes.AdoptFile(q, file.value(), VolumeStore::FileGrid(q, *file.value(), 1));
       }
       continue;
     }
-    if (in.ConsumeBool()) Blocks(in, &sent, &m);
+    if (in.ConsumeBool()) Blocks(in, &sent, digest, &m);
     else Footprint(in, &m);
     // Through the wire as renderd reads it: what the decoder refuses never reaches PrepareCell.
     const std::vector<uint8_t> body = xdr::EncodeCellRequest(m, 1);

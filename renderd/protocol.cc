@@ -302,6 +302,9 @@ xdr::CellRequest MakePlacedCellRequest(const VoxelView& v, const xdr::WireSource
 std::vector<xdr::WireBlock> PlacedBlocks(const xdr::CellRequest& m, const std::vector<xdr::BlockHash>& hashes,
                                          const int64_t grid[3]) {
   std::vector<xdr::WireBlock> out;
+  size_t n = 0;
+  for (const auto& r : m.runs) n += r.bx1 - r.bx0;
+  out.reserve(n);
   for (const auto& r : m.runs) {
     for (uint32_t bx = r.bx0; bx < r.bx1; ++bx) {
       xdr::WireBlock b;

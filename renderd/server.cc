@@ -775,13 +775,14 @@ namespace {
 // in the request's slot or the cache, by hash and shape, reads those of the source file it lacks
 // (mode 2) and verifies them, and admits them all into the slot.
 Status GatherBlocks(xdr::CellRequest* request, BlockCache* cache, VolumeStore* volumes, SourceFiles* sources,
-                    int threads, PreparedCell* p) {
+                    int threads, bool checked_files, PreparedCell* p) {
   const ScalarType type = static_cast<ScalarType>(request->scalar_type);
   size_t missing = 0;
   p->blocks.resize(request->blocks.size());
   std::vector<char> fresh(request->blocks.size(), 0);  // decoded or read by this request
   std::shared_ptr<const MappedFile> source;            // mode 2, once a block must be read
-  if (volumes) volumes->DropChanged();  // a file whose voxels may have changed since it was mapped
+  // A file whose voxels may have changed since it was mapped (checked_files: done for this request).
+  if (volumes && !checked_files) volumes->DropChanged();
   if (volumes) p->slot = volumes->Find(*request);
   if (p->slot && VolumeStore::IsFile(*p->slot) && !volumes->VerifyFileBlocks(p->slot.get(), *request, threads)) {
     // The file differs from the client's copy: its slot is gone. Blocks sent with this request
@@ -929,9 +930,10 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
                                  VolumeStore* volumes, SourceFiles* sources, int threads) {
   auto settings = SettingsFromWire(request);
   if (!settings.ok()) return settings.status();
-  if (request.mode == 3) {
+  const bool by_place = request.mode == 3;
+  if (by_place) {
     if (!volumes) return NotFound("this server keeps no volumes; name the cell's blocks by hash");
-    volumes->DropChanged();
+    volumes->DropChanged();  // (not a changed file's volume)
     SHASTRA_RETURN_IF_ERROR(volumes->NameByPlace(&request));
   }
   if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(CheckBlocks(request, max_brick_bytes));
@@ -941,7 +943,7 @@ Result<PreparedCell> PrepareCell(xdr::CellRequest request, BlockCache* cache, ui
     PreparedCell p;
     p.settings = std::move(settings.value());
     p.brick_bytes = brick_bytes.value();
-    if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(GatherBlocks(&request, cache, volumes, sources, threads, &p));
+    if (request.mode != 0) SHASTRA_RETURN_IF_ERROR(GatherBlocks(&request, cache, volumes, sources, threads, by_place, &p));
     p.request = std::move(request);
     return p;
   });
