@@ -126,7 +126,7 @@ FUZZ_LIB_SRCS_renderd_fuzz := $(FUZZ_LIB_SRCS_frame_fuzz) renderd/server.cc rend
   volume/renderer.cc volume/block_distance.cc volume/composite.cc volume/block_grid.cc volume/bricked_records.cc volume/cast_sse2.cc volume/cast_avx2.cc volume/gradients.cc volume/transfer_function.cc \
   volume/view.cc volume/partition.cc volume/volume.cc volume/io_util.cc volume/nrrd.cc volume/metaimage.cc volume/vtk.cc volume/vti.cc \
   volume/nifti.cc volume/dicom.cc volume/dicom_geometry.cc base/subprocess.cc renderd/source.cc volume/mapped.cc volume/voxel_view.cc \
-  base/files.cc base/env.cc base/flags.cc volume/body.cc
+  base/files.cc base/env.cc base/flags.cc base/populate.cc volume/body.cc
 # volume/ (the caster, readers) is checked by the sanitizers but not traced for coverage, at -O2:
 # the fuzzers steer by the decoders' and the server's branches, and a cast costs 50 times less.
 $(BUILD)/fuzz/obj/%.o: %.cc

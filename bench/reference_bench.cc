@@ -116,12 +116,12 @@ int Main(int argc, char** argv) {
   // frame (reported apart); and from records by brick, made as each frame's renderer asks (the
   // first frame pays for them), as `shastra render` does and as a render server holds its part.
   const Brick brick = WholeBrick(v);
-  const auto t0 = Clock::now();
+  auto t0 = Clock::now();
   auto grid = BlockGrid::Build(brick, cores);
-  auto records = GradientVolume::Build(brick, cores);
-  const double prep_ms = Ms(t0, Clock::now());
-  auto store = std::make_shared<BrickedRecords>(v.dims, records->compact(), uint64_t{1} << 31);
-  auto bricked = GradientVolume::Bricked(store);
+  double prep_ms = Ms(t0, Clock::now());
+  std::shared_ptr<GradientVolume> records;  // made after the first frame by brick (see below)
+  auto bricked = GradientVolume::BrickedFor(brick, *grid, uint64_t{1} << 31);
+  const BrickedRecords* store = bricked->bricked();
   {
     auto mapped = MappedVolume::Open(path);
     if (!mapped.ok()) return 1;
@@ -179,18 +179,26 @@ int Main(int argc, char** argv) {
   for (int f = 0; f < frames; ++f) {
     const size_t fi = static_cast<size_t>(f);
     const RenderSettings view = View(lo, hi, 3.0 * f);
+    // By brick first: its first frame makes its records before the flat ones exist (with 1.9 GB
+    // of them resident, the same frame took twice as long here).
     auto t = Clock::now();
-    auto r = Renderer::Create(brick, view, grid, previous_flat.get(), records);
+    auto r = Renderer::Create(brick, view, grid, previous_brick.get(), bricked);
+    if (!r.ok() || !r.value()->PrepareRecords({}, {}, cores)) return 1;
+    const std::vector<uint8_t> by_brick = r.value()->Render({0, 0, 512, 512}, cores).rgba;
+    ms[1][fi] = Ms(t, Clock::now());
+    previous_brick = std::move(r.value());
+    if (!records) {
+      t0 = Clock::now();
+      records = GradientVolume::Build(brick, cores);
+      prep_ms += Ms(t0, Clock::now());
+    }
+    t = Clock::now();
+    r = Renderer::Create(brick, view, grid, previous_flat.get(), records);
     if (!r.ok()) return 1;
     const std::vector<uint8_t> reference = r.value()->Render({0, 0, 512, 512}, cores).rgba;
     ms[0][fi] = Ms(t, Clock::now());
     previous_flat = std::move(r.value());
-    t = Clock::now();
-    r = Renderer::Create(brick, view, grid, previous_brick.get(), bricked);
-    if (!r.ok() || !r.value()->PrepareRecords({}, {}, cores)) return 1;
-    identical[1] = identical[1] && r.value()->Render({0, 0, 512, 512}, cores).rgba == reference;
-    ms[1][fi] = Ms(t, Clock::now());
-    previous_brick = std::move(r.value());
+    identical[1] = identical[1] && by_brick == reference;
     for (size_t k = 0; k < configs.size(); ++k) {
       Config& c = configs[k];
       if (c.failed) continue;

@@ -5,6 +5,7 @@
 #include "volume/bricked_records.h"
 
 #include "base/parallel.h"
+#include "base/populate.h"
 
 #include <unistd.h>
 
@@ -395,6 +396,7 @@ std::shared_ptr<const BlockGrid> VolumeStore::FileGrid(const xdr::SourceQuery& q
     Brick part = whole;
     part.dims[2] = part.full_dims[2] = std::min(nz, z1 + 1) - z0;
     part.data = static_cast<const uint8_t*>(whole.data) + static_cast<uint64_t>(z0) * slice;
+    PopulateForRead(part.data, static_cast<size_t>(part.dims[2]) * slice);  // at once, not a fault per 64 KiB
     const auto slab = BlockGrid::Build(part, std::max(1, threads));
     const size_t from = static_cast<size_t>(z0 / B) * row, n = static_cast<size_t>((z1 - z0 + B - 1) / B) * row;
     std::copy(slab->min.begin(), slab->min.begin() + static_cast<std::ptrdiff_t>(n), grid->min.begin() + static_cast<std::ptrdiff_t>(from));

@@ -7,6 +7,7 @@
 #include <type_traits>
 
 #include "base/parallel.h"
+#include "base/populate.h"
 #include "volume/record_fill_inl.h"
 #include "volume/render.h"
 
@@ -115,6 +116,12 @@ int32_t BrickedRecords::Allocate() {
   if (!pool_ || used_ + static_cast<uint64_t>(brick_bytes_) > capacity_) return -1;
   const int32_t at = static_cast<int32_t>(used_);
   used_ += static_cast<uint64_t>(brick_bytes_);
+  if (used_ > populated_) {
+    // The pool's next pages at once, a few MiB at a time, not a fault per page as bricks fill.
+    const uint64_t to = std::min(capacity_, std::max(used_, populated_ + kPopulateStep));
+    PopulateForWrite(pool_ + populated_, static_cast<size_t>(to - populated_));
+    populated_ = to;
+  }
   return at;
 }
 
@@ -136,6 +143,19 @@ bool BrickedRecords::Reclaim(uint64_t want) {
   }
   made_ -= n, given_up_ += n;
   return true;
+}
+
+void BrickedRecords::PrefaultRows(const Brick& voxels, int64_t kz, int64_t ky0, int64_t ky1) const {
+  if (ky1 < ky0) return;
+  const size_t vs = ScalarSize(voxels.type);
+  // A brick's records are its 9^3 voxels' values and central differences: one more each side.
+  const int64_t y0 = std::max<int64_t>(0, ky0 * kS - 1), y1 = std::min(voxels.dims[1], ky1 * kS + kR + 1);
+  const int64_t z0 = std::max<int64_t>(0, kz * kS - 1), z1 = std::min(voxels.dims[2], kz * kS + kR + 1);
+  const size_t row = static_cast<size_t>(voxels.dims[0]) * vs;
+  for (int64_t z = z0; z < z1; ++z) {
+    const size_t at = (static_cast<size_t>(z) * static_cast<size_t>(voxels.dims[1]) + static_cast<size_t>(y0)) * row;
+    PopulateForRead(static_cast<const uint8_t*>(voxels.data) + at, static_cast<size_t>(y1 - y0) * row);
+  }
 }
 
 bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every,
@@ -193,9 +213,22 @@ bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted
     return room;
   }
   int since = 0;
+  int64_t slab = -1;  // the z row of bricks whose voxels were last made resident
   for (size_t k = 0; k < todo_list.size(); ++k) {
     const size_t b = todo_list[k];
     if (b >= table_.size() || table_[b] != kNone) continue;
+    const int64_t kz = static_cast<int64_t>(b) / (bricks_[0] * bricks_[1]);
+    if (kz != slab) {
+      // The voxels this z row's bricks read (ascending, so together), mapped at once rather than
+      // a fault at a time (a server's mapped file; cheap where they are resident already).
+      slab = kz;
+      int64_t ky0 = bricks_[1], ky1 = -1;
+      for (size_t j = k; j < todo_list.size() && static_cast<int64_t>(todo_list[j]) / (bricks_[0] * bricks_[1]) == kz; ++j) {
+        const int64_t ky = static_cast<int64_t>(todo_list[j]) / bricks_[0] % bricks_[1];
+        ky0 = std::min(ky0, ky), ky1 = std::max(ky1, ky);
+      }
+      PrefaultRows(voxels, kz, ky0, ky1);
+    }
     const int32_t at = place(todo_list.size() - k);
     if (at < 0) return false;
     fill(b, at);

@@ -80,6 +80,8 @@ class BrickedRecords {
 
  private:
   int32_t Allocate();  // under mu_: the next brick's offset, or -1
+  // Makes resident at once the voxels that bricks (ky0..ky1, kz) read (their rows of all x).
+  void PrefaultRows(const Brick& voxels, int64_t kz, int64_t ky0, int64_t ky1) const;
   // Under mu_: gives up at least `want` bricks (an eighth of the pool at least) whose stamps are
   // older than every held ticket, oldest first; false when none could go.
   bool Reclaim(uint64_t want);
@@ -91,6 +93,8 @@ class BrickedRecords {
   std::vector<int32_t> table_;
   mutable std::mutex mu_;
   uint64_t used_ = 0, made_ = 0;  // guarded by mu_ (used_: the pool's high-water mark)
+  uint64_t populated_ = 0;        // guarded by mu_: the pool's bytes made resident (PopulateForWrite)
+  static constexpr uint64_t kPopulateStep = 4u << 20;
   std::vector<int32_t> free_;       // guarded by mu_: offsets of bricks given up
   std::vector<uint64_t> stamp_;     // guarded by mu_: per brick, the last ticket that named it
   std::vector<uint64_t> held_;      // guarded by mu_: the tickets held (a few)

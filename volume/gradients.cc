@@ -6,6 +6,7 @@
 #include <type_traits>
 
 #include "base/parallel.h"
+#include "base/populate.h"
 #include "volume/bricked_records.h"
 #include "volume/record_fill_inl.h"
 #include "volume/render.h"
@@ -95,6 +96,14 @@ std::shared_ptr<GradientVolume> GradientVolume::Build(const Brick& b, int thread
   const size_t n = 4 * static_cast<size_t>(b.dims[0] * b.dims[1] * b.dims[2]);
   if (g->compact_) g->s16_.resize(n);
   else g->f32_.resize(n);
+  // Every record is written: the pages resident at once, 64 MiB at a time on every thread.
+  char* at = g->compact_ ? reinterpret_cast<char*>(g->s16_.data()) : reinterpret_cast<char*>(g->f32_.data());
+  const size_t bytes = n * (g->compact_ ? sizeof(int16_t) : sizeof(float));
+  constexpr size_t kChunk = size_t{64} << 20;
+  ParallelFor(threads, static_cast<int64_t>((bytes + kChunk - 1) / kChunk), [&](int64_t i) {
+    const size_t from = static_cast<size_t>(i) * kChunk;
+    PopulateForWrite(at + from, std::min(kChunk, bytes - from));
+  });
   ParallelFor(threads, nz, [&](int64_t z) {
     const Dims lo = {0, 0, z}, hi = {b.dims[0], b.dims[1], z + 1};
     if (g->compact_) FillAny(b, g->s16_.data(), lo, hi);
