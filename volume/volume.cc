@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 
+#include "base/populate.h"
 #include "volume/io_internal.h"
 #include "volume/mapped.h"
 
@@ -149,7 +150,12 @@ Status io::Located(ScalarType type, const Dims& dims, const Vec3d& spacing, cons
 Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacing,
                           std::string_view what) {
   auto v = io::MakeGeometry(type, dims, spacing, what);
-  if (v.ok()) v->data.assign(v->voxel_count() * ScalarSize(type), 0);
+  if (v.ok()) {
+    const size_t bytes = v->voxel_count() * ScalarSize(type);
+    v->data.reserve(bytes);
+    PopulateForWrite(v->data.data(), bytes);  // resident at once, not a fault per page as it fills
+    v->data.assign(bytes, 0);
+  }
   return v;
 }
 
@@ -294,6 +300,8 @@ Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout) {
   const uint64_t need = vol.voxel_count() * ScalarSize(layout.type);
   auto bytes = io::ReadFile(path, layout.header_bytes, need);
   if (!bytes.ok()) return bytes.status();
+  vol.data.reserve(need);
+  PopulateForWrite(vol.data.data(), need);
   vol.data.assign(need, 0);
   io::Convert(bytes->data(), io::ElemOf(layout.type), layout.big_endian, &vol);
   return vol;
