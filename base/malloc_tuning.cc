@@ -10,4 +10,9 @@ void KeepFrameBuffers() {
   mallopt(M_TRIM_THRESHOLD, 64 << 20);
 }
 
+void KeepCellBuffers() {
+  mallopt(M_MMAP_THRESHOLD, 4 << 20);
+  mallopt(M_TRIM_THRESHOLD, 16 << 20);
+}
+
 }  // namespace shastra

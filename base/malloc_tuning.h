@@ -10,9 +10,13 @@ namespace shastra {
 // page in again: a fifth of a distributed frame's client CPU. After this, blocks under 32 MB come
 // from the heap and up to 64 MB of freed heap is kept; volumes (larger) are still mapped apart and
 // given back when freed. Called by the roles that make frames (render, poly) before their
-// threads start; not by the daemons: a render server's per-cell buffers are small, and what it
-// would keep counts against its memory.
+// threads start.
 void KeepFrameBuffers();
+// A render server's: its per-cell buffers (requests, their blocks named or sent, results, the
+// lists of bricks a cell reads) are tens to hundreds of KB each; with glibc's defaults the heap
+// top they free is trimmed and grown again cell after cell, a page fault a page (10 us each on a
+// VM). After this, blocks under 4 MB come from the heap and up to 16 MB of freed heap is kept.
+void KeepCellBuffers();
 
 }  // namespace shastra
 

@@ -8,6 +8,7 @@
 #include <fstream>
 #include <string>
 
+#include "base/malloc_tuning.h"
 #include "base/parallel.h"
 #include "renderd/renderd.h"
 #include "renderd/source.h"
@@ -39,6 +40,7 @@ int64_t DefaultCacheMb() {
 }  // namespace
 
 int RunRenderd(int argc, char** argv) {
+  KeepCellBuffers();
   static const ToolSpec kSpec = WithNetLimits({
       "renderd", "[--listen HOST:PORT] [--threads N] [--secret-file F] [--kernel HOST:PORT] [--data-root DIR]...",
       "The headless render server: casts the image cells that clients (shastra render --servers)\n"

@@ -220,7 +220,8 @@ bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted
     const int64_t kz = static_cast<int64_t>(b) / (bricks_[0] * bricks_[1]);
     if (kz != slab) {
       // The voxels this z row's bricks read (ascending, so together), mapped at once rather than
-      // a fault at a time (a server's mapped file; cheap where they are resident already).
+      // a fault at a time (a server's mapped file; cheap where they are resident already). Again
+      // after `every`, which may have given the file's pages back.
       slab = kz;
       int64_t ky0 = bricks_[1], ky1 = -1;
       for (size_t j = k; j < todo_list.size() && static_cast<int64_t>(todo_list[j]) / (bricks_[0] * bricks_[1]) == kz; ++j) {
@@ -236,7 +237,7 @@ bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted
     ++made_;
     if (++since == 64) {
       since = 0;
-      if (every) every();
+      if (every) every(), slab = -1;
     }
   }
   return true;
