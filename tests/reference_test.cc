@@ -646,18 +646,7 @@ TEST_CASE("A mode 3 request names a file's blocks by place in runs: it round-tri
 
 // The ERROR code of a reply (0 for a CELL_RESULT), and the result's pixels.
 uint32_t ResultOf(const std::vector<uint8_t>& reply, std::vector<uint8_t>* rgba) {
-  xdr::Decoder d(reply.data(), reply.size());
-  xdr::Header h;
-  REQUIRE(xdr::DecodeHeader(&d, &h));
-  if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
-    xdr::Error e;
-    REQUIRE(xdr::DecodeError(&d, &e));
-    return e.code;
-  }
-  xdr::CellResult r;
-  REQUIRE(xdr::DecodeCellResult(&d, &r));
-  *rgba = std::move(r.rgba);
-  return 0;
+  return test::ErrorOf(reply, rgba).code;
 }
 
 TEST_CASE("renderd casts a mode 3 request only from the file volume its list of hashes names: none yet, another "

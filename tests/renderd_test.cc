@@ -873,12 +873,7 @@ TEST_CASE("renderd refuses cells beyond --max-queued per connection with ERROR 1
   for (int k = 0; k < 24; ++k) {
     const auto reply = peer.conn.Receive();
     REQUIRE(!reply.empty());
-    xdr::Decoder d(reply.data(), reply.size());
-    xdr::Header h;
-    REQUIRE(xdr::DecodeHeader(&d, &h));
-    if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
-      xdr::Error e;
-      REQUIRE(xdr::DecodeError(&d, &e));
+    if (const xdr::Error e = test::ErrorOf(reply); e.code != 0) {
       CHECK(e.code == static_cast<uint32_t>(xdr::WireError::kRefused));
       CHECK_THAT(e.text, Catch::Contains("--max-queued 2") && Catch::Contains("wait for their results"));
       ++refused;

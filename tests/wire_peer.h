@@ -66,6 +66,23 @@ inline xdr::Header HeaderOf(const std::vector<uint8_t>& body) {
   return h;
 }
 
+// The ERROR a reply carries (code 0 and "" when it is another message); a CELL_RESULT's pixels
+// into *rgba when given.
+inline xdr::Error ErrorOf(const std::vector<uint8_t>& reply, std::vector<uint8_t>* rgba = nullptr) {
+  xdr::Decoder d(reply.data(), reply.size());
+  xdr::Header h;
+  REQUIRE(xdr::DecodeHeader(&d, &h));
+  xdr::Error e;
+  if (h.type == static_cast<uint32_t>(xdr::MsgType::kError)) {
+    REQUIRE(xdr::DecodeError(&d, &e));
+  } else if (rgba && h.type == static_cast<uint32_t>(xdr::MsgType::kCellResult)) {
+    xdr::CellResult r;
+    REQUIRE(xdr::DecodeCellResult(&d, &r));
+    *rgba = std::move(r.rgba);
+  }
+  return e;
+}
+
 // A raw connection after its HELLO, at this release's version (xdr::kMaxVersion: the Encode*
 // functions' default).
 struct Peer {
