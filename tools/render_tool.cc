@@ -330,9 +330,10 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
       std::printf("block hashes: %s in %.3f s\n", ds.index_cached ? "read from the cache" : "computed", ds.index_seconds);
     }
     if (frame_count > 1 && args.has("stats")) {
-      std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache%s\n",
+      std::printf("frame %d: %.1f ms, %zu cells, %.3f MB sent, %.3f MB back, %zu blocks sent, %zu named from the cache%s%s\n",
                   f, times.back() * 1e3, ds.cells, ds.bytes_sent / 1e6, ds.bytes_received / 1e6, ds.blocks_sent,
                   ds.blocks_referenced,
+                  ds.blocks_by_place ? (" (" + std::to_string(ds.blocks_by_place) + " by place)").c_str() : "",
                   ds.blocks_by_file ? (", " + std::to_string(ds.blocks_by_file) + " read by the servers from the file").c_str() : "");
     }
     const std::string out = FramePath(args.get("output"), f);
