@@ -262,11 +262,21 @@ TEST_CASE("Records by brick: a full store gives up bricks no held ticket reads, 
   auto b = Renderer::Create(brick, s, grid, nullptr, GradientVolume::Bricked(store));
   REQUIRE(b.ok());
   SECTION("cells one after another, each with its ticket: every one casts the flat records' pixels") {
+    // Until the store is first full no cell stamps what it reads; the cell that finds it full
+    // first is refused room (a server casts it from the voxels), and every later one stamps and
+    // gets room.
+    int refused = 0;
     for (int round = 0; round < 2; ++round) {
       for (const Rect& cell : cells) {
         INFO("round " << round << " cell " << RectText(cell));
         const uint64_t t = store->Begin();
-        REQUIRE(b.value()->PrepareRecords({}, {}, 1, &cell, t));
+        CHECK(store->MustStamp(t) == (refused > 0));  // unstamped until the store was first full
+        if (!b.value()->PrepareRecords({}, {}, 1, &cell, t)) {
+          ++refused;
+          CHECK(store->given_up() == 0);
+          store->End(t);
+          continue;
+        }
         const CellImage x = a.value()->Cast(cell, 1), y = b.value()->Cast(cell, 1);
         store->End(t);
         CHECK(x.rgba == y.rgba);
@@ -274,6 +284,7 @@ TEST_CASE("Records by brick: a full store gives up bricks no held ticket reads, 
         CHECK(store->bytes() <= store->capacity());
       }
     }
+    CHECK(refused == 1);
     CHECK(store->given_up() > 0);
   }
   SECTION("a ticket still held keeps its bricks: another cell finds no room, and the first still casts right") {

@@ -101,6 +101,11 @@ uint64_t BrickedRecords::Begin() {
   return next_ticket_++;
 }
 
+bool BrickedRecords::MustStamp(uint64_t ticket) const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return first_stamped_ != 0 && ticket >= first_stamped_;
+}
+
 void BrickedRecords::End(uint64_t ticket) {
   std::lock_guard<std::mutex> lock(mu_);
   const auto it = std::find(held_.begin(), held_.end(), ticket);
@@ -126,8 +131,11 @@ int32_t BrickedRecords::Allocate() {
 }
 
 bool BrickedRecords::Reclaim(uint64_t want) {
+  if (first_stamped_ == 0) first_stamped_ = next_ticket_;  // the pool is full: tickets from now on stamp
   if (stamp_.empty()) return false;
   const uint64_t oldest_held = held_.empty() ? next_ticket_ : *std::min_element(held_.begin(), held_.end());
+  // A ticket begun before stamping started may read any made brick: nothing goes while it is held.
+  if (oldest_held < first_stamped_) return false;
   std::vector<std::pair<uint64_t, size_t>> old;  // (stamp, brick)
   for (size_t b = 0; b < table_.size(); ++b) {
     if (table_[b] != kNone && stamp_[b] < oldest_held) old.emplace_back(stamp_[b], b);

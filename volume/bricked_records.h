@@ -72,6 +72,12 @@ class BrickedRecords {
   // A ticket for one cast's Make and reads (nonzero), held until End.
   uint64_t Begin();
   void End(uint64_t ticket);
+  // Whether the holder of `ticket` must stamp the made bricks it reads (pass them as Make's
+  // `keep`). Not until the pool has first been full: till then a cell's reads go unstamped (a
+  // server's cell names ten thousand made bricks and more), and the first Reclaim gives up nothing
+  // while a ticket begun before it is held (its bricks may be any), so that a full pool then
+  // refuses that cell room (it casts from the voxels) and later tickets stamp.
+  bool MustStamp(uint64_t ticket) const;
   uint64_t given_up() const;  // bricks given up for room so far
   // A brick of records all equal to (value, 0, 0, 0), made once per value: where a renderer reads
   // a brick nobody made (a sample that its classification leaves transparent), what it reads
@@ -99,6 +105,7 @@ class BrickedRecords {
   std::vector<uint64_t> stamp_;     // guarded by mu_: per brick, the last ticket that named it
   std::vector<uint64_t> held_;      // guarded by mu_: the tickets held (a few)
   uint64_t next_ticket_ = 1, given_up_ = 0;  // guarded by mu_
+  uint64_t first_stamped_ = 0;  // guarded by mu_: 0 until the pool was first full, then the first ticket that stamps
   std::vector<std::pair<float, int32_t>> constants_;  // guarded by mu_
 };
 

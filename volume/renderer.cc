@@ -169,6 +169,20 @@ struct Renderer::Classification {
   }
   mutable std::once_flag near_once;
   mutable std::vector<uint8_t> near;
+  // Records by brick, per region of 4^3 bricks (a 32^3 cache block, what a render server's cell
+  // names): the store's given_up() + 1 when every near brick in it was found made, so that a
+  // cell need not look at them again until the store gives a brick up. Written by any thread.
+  uint64_t* RegionsDone(const Dims& bricks) const {
+    std::call_once(done_once, [&] {
+      size_t n = 1;
+      for (int a = 0; a < 3; ++a) n *= static_cast<size_t>((bricks[a] + kRegion - 1) / kRegion);
+      regions_done.assign(n, 0);
+    });
+    return regions_done.data();
+  }
+  static constexpr int64_t kRegion = 4;
+  mutable std::once_flag done_once;
+  mutable std::vector<uint64_t> regions_done;
   // The minimum of the first empty block (a value this classification leaves transparent): false
   // when no block is empty. Found once.
   bool ClearValue(float* v) const {
@@ -900,12 +914,18 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
   const Dims& nk = store->bricks();
   const int32_t* table = store->table();
   std::vector<size_t> wanted, keep;  // to make; made (stamped, with a ticket)
-  // With a ticket, the made bricks a cell reads are stamped: those of each box its rays can
-  // reach (one test a box: a cell's boxes are its footprint's blocks), or with no boxes those
-  // its rays can reach (one test a brick).
+  // With a ticket, once the store stamps (BrickedRecords::MustStamp), the made bricks a cell reads
+  // are stamped: those of each box its rays can reach (one test a box: a cell's boxes are its
+  // footprint's blocks), or with no boxes those its rays can reach (one test a brick).
+  const bool stamp = ticket != 0 && store->MustStamp(ticket);
+  // Unstamped, a box that is one region whose near bricks were all made is passed over.
+  uint64_t* done = stamp || boxes.empty() ? nullptr : m.cls->RegionsDone(nk);
+  const uint64_t generation = done ? store->given_up() + 1 : 0;
+  const int64_t R = Classification::kRegion;
+  const int64_t rx = (nk[0] + R - 1) / R, ry = (nk[1] + R - 1) / R;
   auto add = [&](const Dims& lo, const Dims& hi) {
     bool box_meets = true;
-    if (ticket != 0 && rays && !boxes.empty()) {
+    if (stamp && rays && !boxes.empty()) {
       const Vec3 blo = {lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0}, bhi = {hi[0] + 1.0, hi[1] + 1.0, hi[2] + 1.0};
       box_meets = m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h);
     }
@@ -915,13 +935,21 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
       k1[a] = std::min<int64_t>(nk[a], (std::clamp<int64_t>(hi[a], 0, m.brick.dims[a]) + BrickedRecords::kSide - 1) /
                                            BrickedRecords::kSide);
     }
+    size_t region = SIZE_MAX;
+    if (done && k0[0] % R == 0 && k0[1] % R == 0 && k0[2] % R == 0 && k1[0] - k0[0] <= R && k1[1] - k0[1] <= R &&
+        k1[2] - k0[2] <= R) {
+      region = static_cast<size_t>((k0[2] / R * ry + k0[1] / R) * rx + k0[0] / R);
+      if (__atomic_load_n(done + region, __ATOMIC_RELAXED) == generation) return;
+    }
+    bool all_made = true;
     for (int64_t z = k0[2]; z < k1[2]; ++z)
       for (int64_t y = k0[1]; y < k1[1]; ++y)
         for (int64_t x = k0[0]; x < k1[0]; ++x) {
           const size_t b = static_cast<size_t>((z * nk[1] + y) * nk[0] + x);
           if (!near[b]) continue;
           const bool made = __atomic_load_n(table + b, __ATOMIC_ACQUIRE) != BrickedRecords::kNone;
-          if (made && (ticket == 0 || !box_meets)) continue;
+          all_made = all_made && made;
+          if (made && (!stamp || !box_meets)) continue;
           if (made && !boxes.empty()) {
             keep.push_back(b);
             continue;
@@ -935,6 +963,7 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
           }
           (made ? keep : wanted).push_back(b);
         }
+    if (region != SIZE_MAX && all_made) __atomic_store_n(done + region, generation, __ATOMIC_RELAXED);
   };
   if (boxes.empty()) add({0, 0, 0}, m.brick.dims);
   for (const VoxelBox& box : boxes) add(box.lo, box.hi);
