@@ -15,7 +15,7 @@ void KeepFrameBuffers();
 // A render server's: its per-cell buffers (requests, their blocks named or sent, results, the
 // lists of bricks a cell reads) are tens to hundreds of KB each; with glibc's defaults the heap
 // top they free is trimmed and grown again cell after cell, a page fault a page (10 us each on a
-// VM). After this, blocks under 4 MB come from the heap and up to 16 MB of freed heap is kept.
+// VM). After this, blocks under 1 MB come from the heap and up to 2 MB of freed heap is kept.
 void KeepCellBuffers();
 
 }  // namespace shastra
