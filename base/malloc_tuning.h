@@ -15,7 +15,10 @@ void KeepFrameBuffers();
 // A render server's: its per-cell buffers (requests, their blocks named or sent, results, the
 // lists of bricks a cell reads) are tens to hundreds of KB each; with glibc's defaults the heap
 // top they free is trimmed and grown again cell after cell, a page fault a page (10 us each on a
-// VM). After this, blocks under 1 MB come from the heap and up to 2 MB of freed heap is kept.
+// VM). After this, blocks under 8 MB (a hash check's 1 MB slabs among them) come from the heap
+// and up to 4 MB of freed heap is kept. (A fixed threshold also ends glibc's own raising of it,
+// so it must be above every per-cell buffer: at 1 MB, frame 0 without a host index took 3x as
+// long.)
 void KeepCellBuffers();
 
 }  // namespace shastra

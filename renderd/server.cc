@@ -1011,8 +1011,9 @@ Result<xdr::CellResult> AssembleAndCast(const PreparedCell& p, int threads, Cast
       p.slot->last = r;
     }
     auto cast = CastCell(*r, m, threads);
-    // (A cast from records by brick reads none of the file's pages.)
-    if (p.slot->file && read_file) TrimFilePages(*p.slot);
+    // (A cast from records by brick reads none of the file's pages; one the records had no room
+    // for keeps no more of them than a cell making records may: it is the exception there.)
+    if (p.slot->file && read_file) TrimFilePages(*p.slot, by_brick ? (32u << 20) : 0);
     return cast;
   }
   if (m.mode != 0) {
