@@ -263,20 +263,15 @@ TEST_CASE("Records by brick: a full store gives up bricks no held ticket reads, 
   REQUIRE(b.ok());
   SECTION("cells one after another, each with its ticket: every one casts the flat records' pixels") {
     // Until the store is first full no cell stamps what it reads; the cell that finds it full
-    // first is refused room (a server casts it from the voxels), and every later one stamps and
-    // gets room.
-    int refused = 0;
+    // first is asked again with its reads stamped, and every later one stamps.
+    bool full = false;
     for (int round = 0; round < 2; ++round) {
       for (const Rect& cell : cells) {
         INFO("round " << round << " cell " << RectText(cell));
         const uint64_t t = store->Begin();
-        CHECK(store->MustStamp(t) == (refused > 0));  // unstamped until the store was first full
-        if (!b.value()->PrepareRecords({}, {}, 1, &cell, t)) {
-          ++refused;
-          CHECK(store->given_up() == 0);
-          store->End(t);
-          continue;
-        }
+        CHECK(store->MustStamp() == full);
+        REQUIRE(b.value()->PrepareRecords({}, {}, 1, &cell, t));
+        full = full || store->given_up() > 0;
         const CellImage x = a.value()->Cast(cell, 1), y = b.value()->Cast(cell, 1);
         store->End(t);
         CHECK(x.rgba == y.rgba);
@@ -284,7 +279,7 @@ TEST_CASE("Records by brick: a full store gives up bricks no held ticket reads, 
         CHECK(store->bytes() <= store->capacity());
       }
     }
-    CHECK(refused == 1);
+    CHECK(full);
     CHECK(store->given_up() > 0);
   }
   SECTION("a ticket still held keeps its bricks: another cell finds no room, and the first still casts right") {

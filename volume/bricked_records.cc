@@ -97,18 +97,18 @@ uint64_t BrickedRecords::given_up() const {
 
 uint64_t BrickedRecords::Begin() {
   std::lock_guard<std::mutex> lock(mu_);
-  held_.push_back(next_ticket_);
+  held_.emplace_back(next_ticket_, false);
   return next_ticket_++;
 }
 
-bool BrickedRecords::MustStamp(uint64_t ticket) const {
+bool BrickedRecords::MustStamp() const {
   std::lock_guard<std::mutex> lock(mu_);
-  return first_stamped_ != 0 && ticket >= first_stamped_;
+  return pressure_;
 }
 
 void BrickedRecords::End(uint64_t ticket) {
   std::lock_guard<std::mutex> lock(mu_);
-  const auto it = std::find(held_.begin(), held_.end(), ticket);
+  const auto it = std::find_if(held_.begin(), held_.end(), [&](const auto& h) { return h.first == ticket; });
   if (it != held_.end()) held_.erase(it);
 }
 
@@ -131,11 +131,14 @@ int32_t BrickedRecords::Allocate() {
 }
 
 bool BrickedRecords::Reclaim(uint64_t want) {
-  if (first_stamped_ == 0) first_stamped_ = next_ticket_;  // the pool is full: tickets from now on stamp
+  pressure_ = true;  // the pool is full: tickets stamp from now on
   if (stamp_.empty()) return false;
-  const uint64_t oldest_held = held_.empty() ? next_ticket_ : *std::min_element(held_.begin(), held_.end());
-  // A ticket begun before stamping started may read any made brick: nothing goes while it is held.
-  if (oldest_held < first_stamped_) return false;
+  // A ticket that has not stamped may read any made brick: nothing goes while one is held.
+  uint64_t oldest_held = next_ticket_;
+  for (const auto& [t, stamped] : held_) {
+    if (!stamped) return false;
+    oldest_held = std::min(oldest_held, t);
+  }
   std::vector<std::pair<uint64_t, size_t>> old;  // (stamp, brick)
   for (size_t b = 0; b < table_.size(); ++b) {
     if (table_[b] != kNone && stamp_[b] < oldest_held) old.emplace_back(stamp_[b], b);
@@ -167,8 +170,11 @@ void BrickedRecords::PrefaultRows(const Brick& voxels, int64_t kz, int64_t ky0, 
 }
 
 bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every,
-                          int threads, uint64_t ticket, const std::vector<size_t>& keep) {
+                          int threads, uint64_t ticket, const std::vector<size_t>& keep, bool stamped) {
   std::lock_guard<std::mutex> lock(mu_);
+  if (stamped) {
+    for (auto& h : held_) h.second = h.second || h.first == ticket;
+  }
   std::vector<size_t> again;  // bricks of `keep` given up since the caller looked
   if (ticket != 0) {
     if (stamp_.empty()) stamp_.assign(table_.size(), 0);

@@ -67,17 +67,18 @@ class BrickedRecords {
   // With a `ticket` (Begin), the bricks of `wanted` and of `keep` (made ones the caller reads;
   // any given up meanwhile are made again) are stamped with it, and a full pool gives up the
   // least recently stamped bricks that no held ticket stamped.
+  // `stamped`: `keep` lists every made brick the ticket's holder reads (MustStamp said so).
   bool Make(const Brick& voxels, const std::vector<size_t>& wanted, const std::function<void()>& every = {},
-            int threads = 1, uint64_t ticket = 0, const std::vector<size_t>& keep = {});
+            int threads = 1, uint64_t ticket = 0, const std::vector<size_t>& keep = {}, bool stamped = false);
   // A ticket for one cast's Make and reads (nonzero), held until End.
   uint64_t Begin();
   void End(uint64_t ticket);
-  // Whether the holder of `ticket` must stamp the made bricks it reads (pass them as Make's
-  // `keep`). Not until the pool has first been full: till then a cell's reads go unstamped (a
-  // server's cell names ten thousand made bricks and more), and the first Reclaim gives up nothing
-  // while a ticket begun before it is held (its bricks may be any), so that a full pool then
-  // refuses that cell room (it casts from the voxels) and later tickets stamp.
-  bool MustStamp(uint64_t ticket) const;
+  // Whether the holder of a ticket must stamp the made bricks it reads (pass them all as Make's
+  // `keep`, with `stamped`). Not until the pool has first been full: till then a cell's reads go
+  // unstamped (a server's cell names ten thousand made bricks and more). Reclaim gives up nothing
+  // while a ticket that has not stamped is held (its bricks may be any): the Make that finds the
+  // pool full first fails, and its caller asks again with its reads stamped (PrepareRecords does).
+  bool MustStamp() const;
   uint64_t given_up() const;  // bricks given up for room so far
   // A brick of records all equal to (value, 0, 0, 0), made once per value: where a renderer reads
   // a brick nobody made (a sample that its classification leaves transparent), what it reads
@@ -103,9 +104,9 @@ class BrickedRecords {
   static constexpr uint64_t kPopulateStep = 4u << 20;
   std::vector<int32_t> free_;       // guarded by mu_: offsets of bricks given up
   std::vector<uint64_t> stamp_;     // guarded by mu_: per brick, the last ticket that named it
-  std::vector<uint64_t> held_;      // guarded by mu_: the tickets held (a few)
+  std::vector<std::pair<uint64_t, bool>> held_;  // guarded by mu_: the tickets held (a few), and whether each stamped
   uint64_t next_ticket_ = 1, given_up_ = 0;  // guarded by mu_
-  uint64_t first_stamped_ = 0;  // guarded by mu_: 0 until the pool was first full, then the first ticket that stamps
+  bool pressure_ = false;  // guarded by mu_: the pool has been full (from then on, tickets stamp)
   std::vector<std::pair<float, int32_t>> constants_;  // guarded by mu_
 };
 

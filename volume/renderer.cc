@@ -913,67 +913,73 @@ bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::fun
   const std::vector<uint8_t>& near = m.cls->NearBricks(store->bricks(), reach);
   const Dims& nk = store->bricks();
   const int32_t* table = store->table();
-  std::vector<size_t> wanted, keep;  // to make; made (stamped, with a ticket)
   // With a ticket, once the store stamps (BrickedRecords::MustStamp), the made bricks a cell reads
   // are stamped: those of each box its rays can reach (one test a box: a cell's boxes are its
   // footprint's blocks), or with no boxes those its rays can reach (one test a brick).
-  const bool stamp = ticket != 0 && store->MustStamp(ticket);
-  // Unstamped, a box that is one region whose near bricks were all made is passed over.
-  uint64_t* done = stamp || boxes.empty() ? nullptr : m.cls->RegionsDone(nk);
-  const uint64_t generation = done ? store->given_up() + 1 : 0;
-  const int64_t R = Classification::kRegion;
-  const int64_t rx = (nk[0] + R - 1) / R, ry = (nk[1] + R - 1) / R;
-  auto add = [&](const Dims& lo, const Dims& hi) {
-    bool box_meets = true;
-    if (stamp && rays && !boxes.empty()) {
-      const Vec3 blo = {lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0}, bhi = {hi[0] + 1.0, hi[1] + 1.0, hi[2] + 1.0};
-      box_meets = m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h);
-    }
-    int64_t k0[3], k1[3];
-    for (int a = 0; a < 3; ++a) {
-      k0[a] = std::clamp<int64_t>(lo[a], 0, m.brick.dims[a]) / BrickedRecords::kSide;
-      k1[a] = std::min<int64_t>(nk[a], (std::clamp<int64_t>(hi[a], 0, m.brick.dims[a]) + BrickedRecords::kSide - 1) /
-                                           BrickedRecords::kSide);
-    }
-    size_t region = SIZE_MAX;
-    if (done && k0[0] % R == 0 && k0[1] % R == 0 && k0[2] % R == 0 && k1[0] - k0[0] <= R && k1[1] - k0[1] <= R &&
-        k1[2] - k0[2] <= R) {
-      region = static_cast<size_t>((k0[2] / R * ry + k0[1] / R) * rx + k0[0] / R);
-      if (__atomic_load_n(done + region, __ATOMIC_RELAXED) == generation) return;
-    }
-    bool all_made = true;
-    for (int64_t z = k0[2]; z < k1[2]; ++z)
-      for (int64_t y = k0[1]; y < k1[1]; ++y)
-        for (int64_t x = k0[0]; x < k1[0]; ++x) {
-          const size_t b = static_cast<size_t>((z * nk[1] + y) * nk[0] + x);
-          if (!near[b]) continue;
-          const bool made = __atomic_load_n(table + b, __ATOMIC_ACQUIRE) != BrickedRecords::kNone;
-          all_made = all_made && made;
-          if (made && (!stamp || !box_meets)) continue;
-          if (made && !boxes.empty()) {
-            keep.push_back(b);
-            continue;
+  const auto attempt = [&](bool stamp) {
+    std::vector<size_t> wanted, keep;  // to make; made (stamped, with a ticket)
+    // Unstamped, a box that is one region whose near bricks were all made is passed over.
+    uint64_t* done = stamp || boxes.empty() ? nullptr : m.cls->RegionsDone(nk);
+    const uint64_t generation = done ? store->given_up() + 1 : 0;
+    const int64_t R = Classification::kRegion;
+    const int64_t rx = (nk[0] + R - 1) / R, ry = (nk[1] + R - 1) / R;
+    auto add = [&](const Dims& lo, const Dims& hi) {
+      bool box_meets = true;
+      if (stamp && rays && !boxes.empty()) {
+        const Vec3 blo = {lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0}, bhi = {hi[0] + 1.0, hi[1] + 1.0, hi[2] + 1.0};
+        box_meets = m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h);
+      }
+      int64_t k0[3], k1[3];
+      for (int a = 0; a < 3; ++a) {
+        k0[a] = std::clamp<int64_t>(lo[a], 0, m.brick.dims[a]) / BrickedRecords::kSide;
+        k1[a] = std::min<int64_t>(nk[a], (std::clamp<int64_t>(hi[a], 0, m.brick.dims[a]) + BrickedRecords::kSide - 1) /
+                                             BrickedRecords::kSide);
+      }
+      size_t region = SIZE_MAX;
+      if (done && k0[0] % R == 0 && k0[1] % R == 0 && k0[2] % R == 0 && k1[0] - k0[0] <= R && k1[1] - k0[1] <= R &&
+          k1[2] - k0[2] <= R) {
+        region = static_cast<size_t>((k0[2] / R * ry + k0[1] / R) * rx + k0[0] / R);
+        if (__atomic_load_n(done + region, __ATOMIC_RELAXED) == generation) return;
+      }
+      bool all_made = true;
+      for (int64_t z = k0[2]; z < k1[2]; ++z)
+        for (int64_t y = k0[1]; y < k1[1]; ++y)
+          for (int64_t x = k0[0]; x < k1[0]; ++x) {
+            const size_t b = static_cast<size_t>((z * nk[1] + y) * nk[0] + x);
+            if (!near[b]) continue;
+            const bool made = __atomic_load_n(table + b, __ATOMIC_ACQUIRE) != BrickedRecords::kNone;
+            all_made = all_made && made;
+            if (made && (!stamp || !box_meets)) continue;
+            if (made && !boxes.empty()) {
+              keep.push_back(b);
+              continue;
+            }
+            // A sample whose lower corner is in the brick lies in [8k - 0.5, 8k + 8] (the clamp to
+            // the volume moves it by up to half a voxel), on a ray of one of the cell's pixels.
+            if (rays) {
+              constexpr double kS = BrickedRecords::kSide;
+              const Vec3 blo = {kS * x - 1, kS * y - 1, kS * z - 1}, bhi = {kS * x + kS + 1, kS * y + kS + 1, kS * z + kS + 1};
+              if (!m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h)) continue;
+            }
+            (made ? keep : wanted).push_back(b);
           }
-          // A sample whose lower corner is in the brick lies in [8k - 0.5, 8k + 8] (the clamp to
-          // the volume moves it by up to half a voxel), on a ray of one of the cell's pixels.
-          if (rays) {
-            constexpr double kS = BrickedRecords::kSide;
-            const Vec3 blo = {kS * x - 1, kS * y - 1, kS * z - 1}, bhi = {kS * x + kS + 1, kS * y + kS + 1, kS * z + kS + 1};
-            if (!m.geo.BoxMayMeet(blo, bhi, rays->x, rays->y, rays->x + rays->w, rays->y + rays->h)) continue;
-          }
-          (made ? keep : wanted).push_back(b);
-        }
-    if (region != SIZE_MAX && all_made) __atomic_store_n(done + region, generation, __ATOMIC_RELAXED);
+      if (region != SIZE_MAX && all_made) __atomic_store_n(done + region, generation, __ATOMIC_RELAXED);
+    };
+    if (boxes.empty()) add({0, 0, 0}, m.brick.dims);
+    for (const VoxelBox& box : boxes) add(box.lo, box.hi);
+    if (wanted.empty() && keep.empty()) return true;
+    // (Boxes may overlap, so a brick may be listed twice: made once, stamped twice. `keep` is
+    // left as it is: a cell names ten thousand made bricks and more, and sorting them for each
+    // cell cost a server a fifth of its frame.)
+    std::sort(wanted.begin(), wanted.end());
+    wanted.erase(std::unique(wanted.begin(), wanted.end()), wanted.end());
+    return store->Make(m.brick, wanted, every, threads, ticket, keep, stamp);
   };
-  if (boxes.empty()) add({0, 0, 0}, m.brick.dims);
-  for (const VoxelBox& box : boxes) add(box.lo, box.hi);
-  if (wanted.empty() && keep.empty()) return true;
-  // (Boxes may overlap, so a brick may be listed twice: made once, stamped twice. `keep` is
-  // left as it is: a cell names ten thousand made bricks and more, and sorting them for each
-  // cell cost a server a fifth of its frame.)
-  std::sort(wanted.begin(), wanted.end());
-  wanted.erase(std::unique(wanted.begin(), wanted.end()), wanted.end());
-  return store->Make(m.brick, wanted, every, threads, ticket, keep);
+  const bool stamp = ticket != 0 && store->MustStamp();
+  if (attempt(stamp)) return true;
+  // The store was full for the first time (nothing is given up while a ticket that has not
+  // stamped is held): again, with this cell's reads stamped.
+  return !stamp && ticket != 0 && store->MustStamp() && attempt(true);
 }
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const RenderSettings& settings,
