@@ -199,6 +199,8 @@ void HandleCell(Server* server, xdr::Connection* c, const xdr::Header& h, xdr::D
   auto cell = std::make_shared<PreparedCell>(std::move(prepared.value()));
   uint64_t held = in_bytes + cell->brick_bytes;
   for (const auto& b : cell->blocks) held += b ? b->size() : 0;  // decoded or cached: held until cast
+  // The blocks a request names (a mode 3 request's runs expanded: many per byte sent) count too.
+  held += cell->request.blocks.size() * sizeof(xdr::WireBlock);
   full = QueueFull(*server, *queued, held);
   if (!full.empty()) return RefuseCell(c, id, xdr::WireError::kRefused, full);
   auto conn = c->shared_from_this();
