@@ -22,6 +22,14 @@ void PopulateForWrite(void* p, size_t bytes) {
   if (hi > lo) (void)::madvise(reinterpret_cast<void*>(lo), hi - lo, MADV_POPULATE_WRITE);
 }
 
+std::vector<uint8_t> ResidentZeros(size_t n) {
+  std::vector<uint8_t> v;
+  v.reserve(n);
+  PopulateForWrite(v.data(), n);
+  v.resize(n);
+  return v;
+}
+
 void PopulateForRead(const void* p, size_t bytes) {
   static const uintptr_t page = static_cast<uintptr_t>(::sysconf(_SC_PAGESIZE));
   if (bytes == 0) return;

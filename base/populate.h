@@ -10,6 +10,8 @@
 #define SHASTRA_BASE_POPULATE_H_
 
 #include <cstddef>
+#include <cstdint>
+#include <vector>
 
 namespace shastra {
 
@@ -21,6 +23,9 @@ void PopulateForWrite(void* p, size_t bytes);
 // memory already resident costs a walk of its page tables. The pages touched by the range, part
 // pages included (reading maps nothing that was not readable already).
 void PopulateForRead(const void* p, size_t bytes);
+// n zero bytes whose pages were made resident before they were zeroed (a volume's voxels, a file's
+// bytes about to be read into them, a grid-sized array).
+std::vector<uint8_t> ResidentZeros(size_t n);
 
 }  // namespace shastra
 

@@ -4,6 +4,7 @@
 #include <sys/mman.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <cstdio>
 #include <vector>
@@ -51,6 +52,17 @@ TEST_CASE("PopulateForWrite makes the whole pages of a fresh range resident, lea
   PopulateForWrite(p + 10, page - 20);  // no whole page
   CHECK(p[5 * page] == 7);
   ::munmap(map, pages * page);
+}
+
+TEST_CASE("ResidentZeros is n zero bytes, resident", "[populate]") {
+  const size_t page = static_cast<size_t>(::sysconf(_SC_PAGESIZE));
+  const std::vector<uint8_t> v = ResidentZeros(300 * page + 5);
+  REQUIRE(v.size() == 300 * page + 5);
+  CHECK(std::all_of(v.begin(), v.end(), [](uint8_t b) { return b == 0; }));
+  // Its whole pages (a malloc'd block starts inside a page) are all resident.
+  const uintptr_t first = (reinterpret_cast<uintptr_t>(v.data()) + page - 1) / page * page;
+  CHECK(Resident(reinterpret_cast<void*>(first), 299) == 299);
+  CHECK(ResidentZeros(0).empty());
 }
 
 TEST_CASE("PopulateForRead maps a file's pages and part pages, and reads the same bytes", "[populate]") {

@@ -644,11 +644,6 @@ TEST_CASE("A mode 3 request names a file's blocks by place in runs: it round-tri
   CHECK_THAT(decode(lying, &out, xdr::kMaxVersion), Catch::Contains("cell.runs"));
 }
 
-// The ERROR code of a reply (0 for a CELL_RESULT), and the result's pixels.
-uint32_t ResultOf(const std::vector<uint8_t>& reply, std::vector<uint8_t>* rgba) {
-  return test::ErrorOf(reply, rgba).code;
-}
-
 TEST_CASE("renderd casts a mode 3 request only from the file volume its list of hashes names: none yet, another "
           "list or a dropped volume is ERROR 11; a block that differs is ERROR 13; a version 3 peer cannot send it",
           "[reference][renderd][security]") {
@@ -671,9 +666,9 @@ TEST_CASE("renderd casts a mode 3 request only from the file volume its list of 
     // The same pixels as the request that names every block by hash.
     std::vector<uint8_t> by_hash, by_place, reply;
     peer.Ask(ByFile(volume, source), 4, &reply);
-    REQUIRE(ResultOf(reply, &by_hash) == 0);
+    REQUIRE(test::ErrorOf(reply, &by_hash).code == 0);
     peer.Ask(ByPlace(volume, source, q.hashes), 5, &reply);
-    REQUIRE(ResultOf(reply, &by_place) == 0);
+    REQUIRE(test::ErrorOf(reply, &by_place).code == 0);
     CHECK(by_place == by_hash);
     // Another list of hashes (a client that saw another version of the file): not this volume.
     std::vector<xdr::BlockHash> other = q.hashes;
@@ -691,7 +686,7 @@ TEST_CASE("renderd casts a mode 3 request only from the file volume its list of 
     CHECK(peer.Ask(ByPlace(volume, source, other), 9).code == kMissing);
     // The right list still renders.
     peer.Ask(ByPlace(volume, source, q.hashes), 10, &reply);
-    REQUIRE(ResultOf(reply, &by_place) == 0);
+    REQUIRE(test::ErrorOf(reply, &by_place).code == 0);
     CHECK(by_place == by_hash);
   }
   {
@@ -703,14 +698,14 @@ TEST_CASE("renderd casts a mode 3 request only from the file volume its list of 
     const auto reply = conn.Receive();
     REQUIRE(!reply.empty());
     std::vector<uint8_t> rgba;
-    CHECK(ResultOf(reply, &rgba) == static_cast<uint32_t>(xdr::WireError::kMalformed));
+    CHECK(test::ErrorOf(reply, &rgba).code == static_cast<uint32_t>(xdr::WireError::kMalformed));
   }
   CHECK_THAT(test::ReadFileBytes(dir.file("a.log")), Catch::Contains("name='old' version=3"));
   // Served on: a new connection names the volume by place (it outlives the connections).
   Peer peer(test::PortOf(sa));
   std::vector<uint8_t> reply, rgba;
   peer.Ask(ByPlace(volume, source, q.hashes), 2, &reply);
-  CHECK(ResultOf(reply, &rgba) == 0);
+  CHECK(test::ErrorOf(reply, &rgba).code == 0);
 }
 
 TEST_CASE("Data by reference: servers that took the file are named each cell's blocks by place; when the file is "

@@ -12,15 +12,6 @@ namespace shastra {
 
 namespace {
 
-// n zero bytes whose pages are resident at once (base/populate.h), not a fault per page.
-std::vector<uint8_t> FreshBytes(size_t n) {
-  std::vector<uint8_t> v;
-  v.reserve(n);
-  PopulateForWrite(v.data(), n);
-  v.resize(n);
-  return v;
-}
-
 // Rows of a block grid held in place, read with a border of 255 all round: Row(y, z) is row y
 // of plane z with one 255 before and after it (all 255 outside the grid). Each call copies into
 // its own slot (0..3); a pointer stays good until that slot is asked again.
@@ -54,7 +45,7 @@ class BorderedRows {
 std::vector<uint8_t> ChebyshevDistance(const std::vector<uint8_t>& empty, const Dims& nb) {
   const int64_t nx = nb[0], ny = nb[1], nz = nb[2];
   constexpr uint8_t kFar = 255;
-  std::vector<uint8_t> d = FreshBytes(empty.size());
+  std::vector<uint8_t> d = ResidentZeros(empty.size());
   for (size_t i = 0; i < d.size(); ++i) d[i] = empty[i] ? kFar : 0;
   // Two passes, in raster order (z, then y, then x) and back: each block takes the least of the
   // 13 neighbours that precede it in the pass's order, plus one. A row at a time: the least of
@@ -103,7 +94,7 @@ std::vector<uint8_t> AheadDistance(const std::vector<uint8_t>& empty, const Dims
                                           bool of_empty) {
   const int64_t nx = nb[0], ny = nb[1], nz = nb[2];
   const int s[3] = {octant & 1 ? 1 : -1, octant & 2 ? 1 : -1, octant & 4 ? 1 : -1};
-  std::vector<uint8_t> d = FreshBytes(empty.size());
+  std::vector<uint8_t> d = ResidentZeros(empty.size());
   // Visit blocks so that those ahead come first, a row at a time: the six neighbours ahead in
   // other rows (done already) first for the whole row, then along the row the one ahead in it.
   std::vector<uint8_t> pre(static_cast<size_t>(nx));

@@ -192,10 +192,7 @@ Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t offset, 
                    " data bytes, expected " + std::to_string(length));
   }
   if (length > kMaxVolumeBytes) return TooLarge(path + ": file is larger than 64 GiB");
-  std::vector<uint8_t> buf;
-  buf.reserve(length);
-  PopulateForWrite(buf.data(), length);  // resident at once, not a fault per page as it is read
-  buf.resize(length);
+  std::vector<uint8_t> buf = ResidentZeros(length);  // not a fault per page as it is read
   uint64_t got = 0;
   while (got < length) {
     const ssize_t n = ::pread(fd.fd, buf.data() + got, length - got, static_cast<off_t>(offset + got));

@@ -151,10 +151,7 @@ Result<Volume> MakeVolume(ScalarType type, const Dims& dims, const Vec3d& spacin
                           std::string_view what) {
   auto v = io::MakeGeometry(type, dims, spacing, what);
   if (v.ok()) {
-    const size_t bytes = v->voxel_count() * ScalarSize(type);
-    v->data.reserve(bytes);
-    PopulateForWrite(v->data.data(), bytes);  // resident at once, not a fault per page as it fills
-    v->data.assign(bytes, 0);
+    v->data = ResidentZeros(v->voxel_count() * ScalarSize(type));  // not a fault per page as it fills
   }
   return v;
 }
@@ -300,9 +297,7 @@ Result<Volume> ReadRaw(const std::string& path, const RawLayout& layout) {
   const uint64_t need = vol.voxel_count() * ScalarSize(layout.type);
   auto bytes = io::ReadFile(path, layout.header_bytes, need);
   if (!bytes.ok()) return bytes.status();
-  vol.data.reserve(need);
-  PopulateForWrite(vol.data.data(), need);
-  vol.data.assign(need, 0);
+  vol.data = ResidentZeros(need);
   io::Convert(bytes->data(), io::ElemOf(layout.type), layout.big_endian, &vol);
   return vol;
 }
