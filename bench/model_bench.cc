@@ -32,7 +32,7 @@
 //    threads had in frames 1.. (the CPU seconds the model charges, at the profile's speed, over
 //    those our processes were charged), frames 1.. at the speed of a fixed piece of work
 //    (Calibrate) timed just before and after the run against its time when profiled. Predicted / measured for the first frame and the
-//    median later frame, and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
+//    mean of the later frames (Summarize says why not their median), and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
 //    exit status is 1.
 // 4. The table: N = 1, 2, 4, ... 64 servers, each on a machine of its own (--server-cores cores of
 //    this machine's speed), the client on one of --client-cores, at loopback speed, 1 Gbit and
@@ -68,6 +68,7 @@
 #include <functional>
 #include <future>
 #include <limits>
+#include <map>
 #include <memory>
 #include <queue>
 #include <string>
@@ -215,6 +216,36 @@ CpuUse Between(const CpuSnapshot& a, const CpuSnapshot& b) {
                       (b.system.system - a.system.system) + (b.system.steal - a.system.steal);
   u.others = std::max(0.0, (busy - u.ours) / std::max(u.wall, 1e-3));
   return u;
+}
+
+// MODEL_BENCH_DEBUG: every thread of our processes, its CPU seconds (user, system) by "pid/tid comm".
+std::map<std::string, TaskCpu> TaskTable(const std::vector<pid_t>& pids) {
+  std::map<std::string, TaskCpu> t;
+  for (pid_t pid : pids) {
+    const std::string dir = "/proc/" + std::to_string(pid) + "/task";
+    std::error_code ec;
+    for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+      const std::string tid = e.path().filename().string();
+      std::string comm;
+      if (FILE* f = std::fopen((e.path() / "comm").c_str(), "r")) {
+        char b[64] = {};
+        if (std::fgets(b, sizeof b, f)) comm = b;
+        std::fclose(f);
+        if (!comm.empty() && comm.back() == '\n') comm.pop_back();
+      }
+      t[std::to_string(pid) + "/" + tid + " " + comm] = ReadTaskCpu(pid, tid);
+    }
+  }
+  return t;
+}
+void PrintTaskDiff(const std::map<std::string, TaskCpu>& a, const std::map<std::string, TaskCpu>& b, int frames) {
+  for (const auto& [k, v] : b) {
+    auto it = a.find(k);
+    const double u = v.user - (it == a.end() ? 0 : it->second.user);
+    const double s = v.system - (it == a.end() ? 0 : it->second.system);
+    if (u + s < 0.005) continue;
+    std::printf("    %-32s user %6.1f sys %6.1f ms a frame\n", k.c_str(), 1e3 * u / frames, 1e3 * s / frames);
+  }
 }
 
 // ---- 1. The profile -----------------------------------------------------------------------------
@@ -880,9 +911,8 @@ void RunModel::StartFrame() {
     return it != last_seconds_.end() ? it->second : 1e-9 * static_cast<double>(fp_->cells[i].voxels);
   };
   std::stable_sort(order_.begin(), order_.end(), [&](size_t a, size_t b) { return cost(a) > cost(b); });
-  // Owners, as Coordinator::Impl::Owners: bands of rows that split the cost evenly (last frame's
-  // cast seconds of the same cell, else footprint voxels), in order of the cells' centres; then
-  // the server that holds more of a cell's blocks' bytes than its band's, if one does.
+  // Owners, as Coordinator::Impl::Owners: BandOwners (renderd/cell_scheduler.h) of last frame's
+  // cast seconds of the same cell, else footprint voxels, and the bytes each server holds.
   const size_t n = servers_.size();
   std::vector<int> owner(order_.size(), -1);
   std::vector<std::string> names;
@@ -899,34 +929,18 @@ void RunModel::StartFrame() {
     }
   }
   if (n >= 2) {
-    std::vector<size_t> by_centre(order_.size());
-    for (size_t w = 0; w < by_centre.size(); ++w) by_centre[w] = w;
-    auto centre = [&](size_t w) {
-      const Rect& r = fp_->cells[order_[w]].rect;
-      return std::make_pair(2 * r.y + r.h, 2 * r.x + r.w);
-    };
-    std::sort(by_centre.begin(), by_centre.end(), [&](size_t a, size_t b) { return centre(a) < centre(b); });
-    double total = 0;
-    for (size_t w = 0; w < order_.size(); ++w) total += std::max(cost(order_[w]), 1e-12);
-    double before = 0;
-    for (size_t w : by_centre) {
-      const double cw = std::max(cost(order_[w]), 1e-12);
-      const double mid = (before + cw / 2) / total;
-      owner[w] = static_cast<int>(std::min<double>(static_cast<double>(n) - 1, std::floor(mid * static_cast<double>(n))));
-      before += cw;
-    }
+    std::vector<int> row(order_.size()), column(order_.size());
+    std::vector<double> costs(order_.size());
+    std::vector<std::vector<uint64_t>> held(order_.size(), std::vector<uint64_t>(n, 0));
     for (size_t w = 0; w < order_.size(); ++w) {
       const CellProfile& c = fp_->cells[order_[w]];
-      const int band = owner[w];
-      uint64_t band_held = 0, best = 0;
+      row[w] = 2 * c.rect.y + c.rect.h, column[w] = 2 * c.rect.x + c.rect.w;
+      costs[w] = cost(order_[w]);
       for (size_t s = 0; s < n; ++s) {
-        uint64_t held = 0;
-        for (size_t b : c.blocks) held += servers_[s].held.count(p_.blocks[b].same) ? p_.blocks[b].raw : 0;
-        if (static_cast<int>(s) == band) band_held = held;
-        if (held > best) best = held, owner[w] = static_cast<int>(s);
+        for (size_t b : c.blocks) held[w][s] += servers_[s].held.count(p_.blocks[b].same) ? p_.blocks[b].raw : 0;
       }
-      if (band_held == best) owner[w] = band;
     }
+    owner = BandOwners(row, column, costs, n, held);
   }
   sched_ = std::make_unique<CellScheduler>(std::move(names), n, [] {}, owner, place, affinity);
   // The Coordinator's patience for costly steals: four of the last frame's longest cells.
@@ -1148,12 +1162,18 @@ void RunModel::EndFrame() {
 
 struct Summary {
   double first_charged = 0, later_charged = 0;  // CPU seconds of every thread: frame 0, frames 1..
-  double first = 0, later = 0;                  // seconds
-  double first_mb = 0, later_mb = 0;            // sent
+  double first = 0, later = 0;                  // seconds (later: the mean of frames 1..)
+  double later_median = 0;                      // seconds
+  double first_mb = 0, later_mb = 0;            // sent (later: the mean)
   double later_back_mb = 0;
-  FramePrediction first_frame, later_frame;  // the frames themselves (later: the median one)
+  FramePrediction first_frame, later_frame;  // the frames themselves (later: the one nearest the mean)
 };
 
+// Later frames by their mean: which later frame pays for moving blocks between servers (the
+// bands following the turn, a steal) follows cast times measured to the tenth of a millisecond,
+// so a real run and its model put that cost in different frames (model_bench --frames 13, two
+// servers: frame 1 at 115 ms in the model, 44-120 ms in three real runs, the others 18-47 ms in
+// both); their medians then compare different frames, their means the same work.
 Summary Summarize(const std::vector<FramePrediction>& frames) {
   Summary s;
   if (frames.empty()) return s;
@@ -1162,13 +1182,16 @@ Summary Summarize(const std::vector<FramePrediction>& frames) {
   s.first_frame = frames[0];
   std::vector<FramePrediction> later(frames.begin() + 1, frames.end());
   if (later.empty()) return s;
-  std::sort(later.begin(), later.end(), [](const auto& a, const auto& b) { return a.seconds < b.seconds; });
-  std::vector<double> ms, mb, back;
-  for (const auto& f : later) ms.push_back(f.seconds), mb.push_back(f.sent / 1e6), back.push_back(f.received / 1e6);
-  s.later = Median(ms);
-  s.later_mb = Median(mb);
-  s.later_back_mb = Median(back);
-  s.later_frame = later[later.size() / 2];
+  std::vector<double> ms;
+  const double n = static_cast<double>(later.size());
+  for (const auto& f : later) {
+    ms.push_back(f.seconds);
+    s.later += f.seconds / n, s.later_mb += f.sent / 1e6 / n, s.later_back_mb += f.received / 1e6 / n;
+  }
+  s.later_median = Median(ms);
+  s.later_frame = *std::min_element(later.begin(), later.end(), [&](const auto& a, const auto& b) {
+    return std::abs(a.seconds - s.later) < std::abs(b.seconds - s.later);
+  });
   return s;
 }
 
@@ -1206,6 +1229,20 @@ Result<Measured> RunReal(const Scene& scene, const std::vector<std::string>& ser
     const double t = Time([&] { img = coordinator.Render(scene.volume, s, &stats); });
     if (!img.ok()) return img.status();
     if (after_frame) after_frame(frames.size());
+    if (std::getenv("MODEL_BENCH_DEBUG")) {
+      std::printf("  [real %zu servers, frame %zu: %.1f ms; plan %.1f", servers.size(), frames.size(), 1e3 * t,
+                  1e3 * stats.plan_seconds);
+      for (size_t k = 0; k < servers.size(); ++k) {
+        double cast = 0;
+        int cells = 0;
+        for (size_t i = 0; i < stats.cell_server.size(); ++i) {
+          if (stats.cell_server[i] == static_cast<int>(k)) cast += stats.cell_seconds[i], ++cells;
+        }
+        std::printf(" | %d cells cast %.1f done %.1f", cells, 1e3 * cast,
+                    k < stats.server_done_seconds.size() ? 1e3 * stats.server_done_seconds[k] : -1.0);
+      }
+      std::printf("; stolen %zu, blocks %zu]\n", stats.stolen, stats.blocks_sent);
+    }
     FramePrediction f;
     f.seconds = t;
     f.sent = stats.bytes_sent;
@@ -1326,6 +1363,7 @@ class Renderd {
       argv.insert(argv.begin(), {"ip", "netns", "exec", ns});
       argv.push_back("--insecure");  // not loopback: it would want a secret
     }
+    if (!log.empty()) argv.insert(argv.end(), {"--log-level", "debug"});  // a line per cell
     int out[2];
     if (::pipe(out) != 0) return;
     const int err = log.empty() ? kDevNull : ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
@@ -1633,15 +1671,26 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     std::vector<std::string> addresses;
     std::vector<pid_t> ours = {::getpid()};
     for (const auto& r : procs.value()) addresses.push_back(r->address()), ours.push_back(r->pid());
+    const bool debug = std::getenv("MODEL_BENCH_DEBUG") != nullptr;
     const CpuSnapshot s0 = CpuSnapshot::Take(ours);
     CpuSnapshot s1;
+    std::map<std::string, TaskCpu> t0, t1, t2;
+    if (debug) t0 = TaskTable(ours);
     auto m = InNetns<Measured>(client_ns, [&] {
       return RunReal(scene, addresses, opt, [&](size_t f) {
         if (f == 0) s1 = CpuSnapshot::Take(ours);
+        if (f == 0 && debug) t1 = TaskTable(ours);
+        if (f + 1 == scene.views.size() && debug) t2 = TaskTable(ours);
       });
     });
     if (!m.ok()) return m.status();
     const CpuSnapshot s2 = CpuSnapshot::Take(ours);
+    if (debug) {
+      std::printf("  [%s %d: frame 0, each thread]\n", link_name.c_str(), servers);
+      PrintTaskDiff(t0, t1, 1);
+      std::printf("  [%s %d: later frames, each thread]\n", link_name.c_str(), servers);
+      PrintTaskDiff(t1, t2, std::max(1, static_cast<int>(scene.views.size()) - 1));
+    }
     const Summary& real = m->summary;
     const CpuUse cpu_first = Between(s0, s1), cpu_later = Between(s1, s2);
     // Each phase's CPU seconds at the profile's speed (what the model charges does not depend on
@@ -1986,7 +2035,7 @@ int Main(int argc, char** argv) {
       "its loop on another), the client on %.0f; one link per machine, so the client's link carries every "
       "server's traffic: loopback speed (%.0f MB/s), 1 Gbit and 10 Mbit Ethernet (TCP goodput %.1f and %.2f "
       "MB/s, 0.1 ms round trip). 'first': the first frame, fresh servers, the volume sent as blocks; 'later': the "
-      "median of frames 1..%d, turning 3 degrees a frame.\n",
+      "mean of frames 1..%d, turning 3 degrees a frame.\n",
       opt.server_cores, opt.client_cores, loop_link->bytes_per_s / 1e6, links[1].bytes_per_s / 1e6,
       links[2].bytes_per_s / 1e6, opt.frames - 1);
   PrintTable(curves);

@@ -36,6 +36,7 @@
 #include <deque>
 #include <functional>
 #include <mutex>
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -115,6 +116,22 @@ class CellScheduler {
   bool over_signalled_ = false;
   std::vector<std::string> failures_, cell_errors_;
 };
+
+// Each cell's owner for a CellScheduler (cache affinity, so that a turning view moves only the
+// blocks at the edges of each server's part): one horizontal band of the image per server, each
+// server's blocks one connected part of the volume (with the camera's up near the volume's z, the
+// usual view of a scan, a band is a range of z slices). The bands split `cost` evenly: the cells
+// in order of their centre row (then column), each to the band its middle falls in by the running
+// sum of costs. Then, given `held` ([cell][server]: the bytes of the cell's blocks each server
+// holds, or empty), a cell goes to a server that holds more of them than its band's server —
+// while that server's cost stays within kOwnerSlack of an even share: the cells that would send
+// most bytes first. Without that bound, cells stayed with whoever had cast them, and the bands'
+// split by cost stopped mattering: model_bench's 2 servers cast 25-35 ms and 13-21 ms of each
+// later frame, the second idle for a third of it. `cost` and the rows are per cell; with fewer
+// than 2 servers every owner is -1 (anyone's).
+inline constexpr double kOwnerSlack = 0.10;
+std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column, const std::vector<double>& cost,
+                            size_t servers, const std::vector<std::vector<uint64_t>>& held = {});
 
 }  // namespace shastra
 

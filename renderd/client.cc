@@ -522,63 +522,37 @@ static std::vector<double> Places(const std::vector<Rect>& work) {
   return place;
 }
 
-// Cache affinity, so that a turning view moves only the blocks at the edges of each server's part:
-// one horizontal band of the image per server, so that each server's blocks are one connected
-// part of the volume (with the camera's up near the volume's z, the usual view of a scan, a band
-// is a range of z slices: what a server's memory holds best). The bands split the frame's cost
-// evenly: the cells in order of their centre row (then column), each to the band its middle
-// falls in by the running sum of costs, the last frame's where there was one (so the bands move
-// as the view turns and stay put when it does not), else footprint voxels. Then a cell goes to a
-// server that holds more of its blocks' bytes than its band's (the client's picture of each
-// cache), if one does. The scheduler still lets a free server steal, at the border first, and
-// what the thief has read before first.
+// Each cell's owner (cache affinity: BandOwners in renderd/cell_scheduler.h): bands splitting the
+// last frame's cost where there was one (so the bands move as the view turns and stay put when it
+// does not), else footprint voxels; then what each server holds of a cell's blocks' bytes (the
+// client's picture of each cache). The scheduler still lets a free server steal, at the border
+// first, and what the thief has read before first.
 std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
                                            const std::vector<std::vector<size_t>>& blocks, int width, int height) const {
   const size_t n = servers.size();
-  std::vector<int> owner(work.size(), -1);
-  if (n < 2 || work.empty()) return owner;
+  if (n < 2 || work.empty()) return std::vector<int>(work.size(), -1);
   const bool measured = cost_w == width && cost_h == height && !cost_tiles.empty();
   std::vector<double> cost(work.size());
+  std::vector<int> row(work.size()), column(work.size());
   for (size_t i = 0; i < work.size(); ++i) {
     cost[i] = measured ? CostOf(work[i]) : static_cast<double>(footprints[i].voxels());
-    cost[i] = std::max(cost[i], 1e-12);
+    row[i] = 2 * work[i].y + work[i].h, column[i] = 2 * work[i].x + work[i].w;
   }
-  std::vector<size_t> order(work.size());
-  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
-  auto centre = [&](size_t i) { return std::make_pair(2 * work[i].y + work[i].h, 2 * work[i].x + work[i].w); };
-  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return centre(a) < centre(b); });
-  double total = 0;
-  for (double c : cost) total += c;
-  double before = 0;
-  for (size_t i : order) {
-    const double mid = (before + cost[i] / 2) / total;
-    owner[i] = static_cast<int>(std::min<double>(static_cast<double>(n) - 1, std::floor(mid * static_cast<double>(n))));
-    before += cost[i];
-  }
-  if (blocks.empty()) return owner;
   // Servers that each read the whole file hold every block: the bands stand (and the client's
-  // picture of their caches, a lookup per block, need not be asked).
-  if (mapped && std::all_of(servers.begin(), servers.end(), [](const Server& sv) { return sv.mapped; })) return owner;
-  // The band's server unless another holds more of the cell's blocks' bytes (what would
-  // otherwise be sent). Servers that hold everything (a file each reads for itself) keep their
-  // bands: a cell given to the server that has read more of it before, against the bands' even
-  // split, left that server with more than its share frame after frame (bench/reference_bench,
-  // 20 frames: later frames 55-62 ms against 47-55 ms with the bands alone), and what a band's
-  // border moves to a server costs it only the records of that strip.
+  // picture of their caches, a lookup per block, need not be asked). What a band's border moves
+  // to such a server costs it only the records of that strip.
+  if (blocks.empty() ||
+      (mapped && std::all_of(servers.begin(), servers.end(), [](const Server& sv) { return sv.mapped; })))
+    return BandOwners(row, column, cost, n);
+  std::vector<std::vector<uint64_t>> held(work.size(), std::vector<uint64_t>(n, 0));
   for (size_t i = 0; i < work.size(); ++i) {
-    const int band = owner[i];
-    uint64_t band_held = 0, best = 0;
     for (size_t s = 0; s < n; ++s) {
-      uint64_t held = 0;
       for (size_t b : blocks[i]) {
-        if (servers[s].held.Contains(index.hashes[b])) held += BlockBytes(b);
+        if (servers[s].held.Contains(index.hashes[b])) held[i][s] += BlockBytes(b);
       }
-      if (static_cast<int>(s) == band) band_held = held;
-      if (held > best) best = held, owner[i] = static_cast<int>(s);
     }
-    if (band_held == best) owner[i] = band;
   }
-  return owner;
+  return BandOwners(row, column, cost, n, held);
 }
 
 void Coordinator::Impl::NoteCosts(const std::vector<Rect>& work, const std::vector<double>& seconds,

@@ -322,5 +322,43 @@ TEST_CASE("CellScheduler under server threads: every cell once, progress seen to
   CHECK(s.abort_reason().empty());
 }
 
+// Eight cells in a column, rows 0..7, costs given; `held[i][s]` bytes.
+std::vector<int> Rows(size_t n) {
+  std::vector<int> r;
+  for (size_t i = 0; i < n; ++i) r.push_back(static_cast<int>(i));
+  return r;
+}
+
+TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the holder of a cell's blocks within its share",
+          "[scheduler]") {
+  const std::vector<int> rows = Rows(8), cols(8, 0);
+  // Even costs: the top four rows to server 0, the rest to 1.
+  CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 2) == std::vector<int>{0, 0, 0, 0, 1, 1, 1, 1});
+  // Uneven: the first two cells hold half the cost.
+  CHECK(BandOwners(rows, cols, {3, 3, 1, 1, 1, 1, 1, 1}, 2) == std::vector<int>{0, 0, 1, 1, 1, 1, 1, 1});
+  // Rows, not the given order, decide the bands.
+  CHECK(BandOwners({7, 6, 5, 4, 3, 2, 1, 0}, cols, std::vector<double>(8, 1.0), 2) ==
+        std::vector<int>{1, 1, 1, 1, 0, 0, 0, 0});
+  CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 1) == std::vector<int>(8, -1));
+
+  // Server 0 holds all of cells 4 and 5 (server 1 nothing). Costs 1 x4, 0.3 x2, 1.7 x2: bands of
+  // 4 each; within 10% of an even share (4.4), only one of them may move: the one that saves more
+  // bytes.
+  const std::vector<double> cost = {1, 1, 1, 1, 0.3, 0.3, 1.7, 1.7};
+  std::vector<std::vector<uint64_t>> held(8, std::vector<uint64_t>(2, 0));
+  held[4] = {100, 0};
+  held[5] = {200, 0};
+  CHECK(BandOwners(rows, cols, cost, 2) == std::vector<int>{0, 0, 0, 0, 1, 1, 1, 1});
+  CHECK(BandOwners(rows, cols, cost, 2, held) == std::vector<int>{0, 0, 0, 0, 1, 0, 1, 1});
+  // A cheap cell fits beside it: cell 4 at 0.05 moves as well.
+  CHECK(BandOwners(rows, cols, {1, 1, 1, 1, 0.05, 0.3, 1.825, 1.825}, 2, held) ==
+        std::vector<int>{0, 0, 0, 0, 0, 0, 1, 1});
+  // A server that holds as much as the band's does not take the cell; then the other one fits.
+  held[5] = {200, 200};
+  CHECK(BandOwners(rows, cols, cost, 2, held) == std::vector<int>{0, 0, 0, 0, 0, 1, 1, 1});
+  // Held bytes of the wrong shape are ignored.
+  CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 2, {{1, 0}}) == std::vector<int>{0, 0, 0, 0, 1, 1, 1, 1});
+}
+
 }  // namespace
 }  // namespace shastra
