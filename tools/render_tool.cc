@@ -322,9 +322,8 @@ int RenderDistributed(const ParsedArgs& args, std::shared_ptr<const Volume> volu
     total.resent += ds.resent;
     for (const auto& e : ds.cell_errors) std::fprintf(stderr, "shastra render: warning: %s (re-queued)\n", e.c_str());
     for (const auto& e : ds.server_failures) std::fprintf(stderr, "shastra render: warning: server %s\n", e.c_str());
-    for (const auto& e : ds.source_refused) {
-      std::fprintf(stderr, "shastra render: note: server %s: sending it the blocks instead\n", e.c_str());
-    }
+    // (Each server's reason ends "; the client sends the blocks".)
+    for (const auto& e : ds.source_refused) std::fprintf(stderr, "shastra render: note: server %s\n", e.c_str());
     total.blocks_by_file += ds.blocks_by_file;
     if (args.has("stats") && f == 0 && (ds.index_seconds > 0 || ds.index_cached)) {
       std::printf("block hashes: %s in %.3f s\n", ds.index_cached ? "read from the cache" : "computed", ds.index_seconds);
