@@ -77,6 +77,7 @@
 #include <unordered_set>
 #include <vector>
 
+#include "base/malloc_tuning.h"
 #include "base/parallel.h"
 #include "base/subprocess.h"
 #include "bench/daemon.h"
@@ -294,6 +295,7 @@ struct Profile {
   double grid_per_block = 0;      // server loop: BlockGrid::Refresh over one cache block
   double records_per_mvoxel = 0;  // server loop: copy + gradient records per million voxels (for the report)
   double admit_all = 0;           // server loop: PrepareCell of the whole volume (for the report)
+  double slot_setup = 0;          // server loop: a server's first request of the volume, besides its blocks
   uint64_t query_bytes = 0, state_bytes = 0;  // CACHE_QUERY and CACHE_STATE on the wire
   double query_server = 0;                    // server loop: answering the CACHE_QUERY
   double profile_seconds = 0;                 // how long profiling took
@@ -341,6 +343,7 @@ Result<double> TimeInChild(const std::function<double()>& fn) {
   if (pid < 0) return IoError(std::string("fork: ") + std::strerror(errno));
   if (pid == 0) {
     ::close(fds[0]);
+    KeepCellBuffers();  // as shastra renderd does
     const double t = fn();
     const ssize_t n = ::write(fds[1], &t, sizeof t);
     ::_exit(n == static_cast<ssize_t>(sizeof t) ? 0 : 1);
@@ -423,13 +426,45 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
       if (cache_out) *cache_out = std::move(cache), *store_out = std::move(store);
       return t;
     };
-    auto fresh = TimeInChild([&]() -> double {
-      auto t = admit(nullptr, nullptr);
-      return t.ok() ? t.value() : -1;
-    });
-    if (!fresh.ok()) return fresh.status();
-    if (fresh.value() < 0) return Internal("admitting the whole volume failed in the profile's child");
-    p.admit_all = fresh.value();
+    // The fastest of three children: one alone varied by a fifth between runs of the bench.
+    p.admit_all = std::numeric_limits<double>::infinity();
+    for (int k = 0; k < 3; ++k) {
+      auto fresh = TimeInChild([&]() -> double {
+        auto t = admit(nullptr, nullptr);
+        return t.ok() ? t.value() : -1;
+      });
+      if (!fresh.ok()) return fresh.status();
+      if (fresh.value() < 0) return Internal("admitting the whole volume failed in the profile's child");
+      p.admit_all = std::min(p.admit_all, fresh.value());
+    }
+    // What a server's first request of a volume costs whatever it brings (the slot, its grid
+    // and bookkeeping for the whole volume): one block of the middle of it, in fresh children.
+    {
+      const size_t mid = nblocks / 2;
+      const auto [bx, by, bz] = index.coords(mid);
+      CellFootprint one;
+      one.z0 = bz * kBlockSide;
+      one.z1 = std::min<int64_t>(one.z0 + kBlockSide, v.dims[2]);
+      one.slices.assign(static_cast<size_t>(one.z1 - one.z0),
+                        SliceRect{bx * kBlockSide, by * kBlockSide, std::min<int64_t>((bx + 1) * kBlockSide, v.dims[0]),
+                                  std::min<int64_t>((by + 1) * kBlockSide, v.dims[1])});
+      p.slot_setup = std::numeric_limits<double>::infinity();
+      for (int k = 0; k < 3; ++k) {
+        auto t = TimeInChild([&]() -> double {
+          xdr::CellRequest req =
+              MakeBlockCellRequest(v, scene.views[0], {0, 0, 1, 1}, one, index, {mid}, {true}, kCodec);
+          BlockCache cache(uint64_t{4096} << 20);
+          VolumeStore store(uint64_t{4096} << 20);
+          bool ok = false;
+          const double seconds = Time([&] { ok = PrepareCell(std::move(req), &cache, 0, &store).ok(); });
+          return ok ? seconds : -1;
+        });
+        if (!t.ok()) return t.status();
+        if (t.value() < 0) return Internal("admitting one block failed in the profile's child");
+        p.slot_setup = std::min(p.slot_setup, t.value());
+      }
+      p.slot_setup = std::max(0.0, p.slot_setup - p.blocks[mid].admit);
+    }
     auto here = admit(&p.cache, &p.store);  // what the frames' profile below reads from
     if (!here.ok()) return here.status();
     // The grid refresh that PrepareCell made at the end, measured alone on a grid of its own.
@@ -447,7 +482,7 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
       }
     });
     p.grid_per_block = refresh / static_cast<double>(nblocks);
-    const double rest = std::max(0.0, p.admit_all - sum_decode_hash - refresh - p.grid_copy);
+    const double rest = std::max(0.0, p.admit_all - p.slot_setup - sum_decode_hash - refresh - p.grid_copy);
     p.records_per_mvoxel = rest / (static_cast<double>(all_voxels) / 1e6);
     for (size_t i = 0; i < nblocks; ++i) {
       p.blocks[i].admit_cached =
@@ -801,6 +836,7 @@ class RunModel {
     std::vector<size_t> dirty;
     size_t clean = 0;
     int grid_version = 0, worker_version = -1;  // the grid of the last renderer its worker made
+    bool has_slot = false;                      // its store has a slot for the volume
   };
   void StartFrame();
   void Connect(size_t s);
@@ -1060,6 +1096,7 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   Server& sv = servers_[s];
   const CellProfile& c = fp_->cells[order_[cell]];
   double prepare = c.prepare;
+  if (!sv.has_slot && !c.blocks.empty()) prepare += p_.slot_setup, sv.has_slot = true;
   size_t added = 0;
   // Every block of the cell its assembled volume lacks: decoded and checked when its data came with
   // this request, else (its hash was sent before, for another place) taken from the cache.
@@ -1867,14 +1904,16 @@ void PrintProfile(const Profile& p) {
       request_bytes / later / 1e6, result_bytes / later / 1e6);
   std::printf(
       "  first frame: block index %.0f ms; %zu blocks, %.1f MB raw, %.1f MB coded; coding %.0f ms (client), "
-      "admitting %.0f ms (server: decode + SHA-256 + copy + records; PrepareCell of the whole volume took %.0f ms); "
+      "admitting %.0f ms (server: decode + SHA-256 + copy + records; PrepareCell of the whole volume took %.0f ms, "
+      "%.1f ms of it a server's first request of the volume whatever it brings); "
       "frame 0 casts %.1f ms, %.1f ms without skipping; a new classification %.1f ms; a grid refresh %.2f ms + "
       "%.3f ms a block\n",
       p.index * 1e3, p.blocks.size(), raw / 1e6, wire / 1e6, block_encode * 1e3, block_admit * 1e3, p.admit_all * 1e3,
-      cast0 * 1e3, noskip * 1e3, p.classify * 1e3, p.grid_copy * 1e3, p.grid_per_block * 1e3);
+      p.slot_setup * 1e3, cast0 * 1e3, noskip * 1e3, p.classify * 1e3, p.grid_copy * 1e3, p.grid_per_block * 1e3);
 }
 
 int Main(int argc, char** argv) {
+  KeepFrameBuffers();  // the client's heap as shastra render has it
   Options opt;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
