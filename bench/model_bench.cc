@@ -31,7 +31,7 @@
 //    is checked against (this VM drifts by a third within minutes): frame 0 at the speed our
 //    threads had in frames 1.. (the CPU seconds the model charges, at the profile's speed, over
 //    those our processes were charged), frames 1.. at the speed of a fixed piece of work
-//    (Calibrate) timed just before and after the run against its time when profiled. Predicted / measured for the first frame and the
+//    (Calibrate: frame 1's casts) timed just before and after the run against its time when profiled. Predicted / measured for the first frame and the
 //    mean of the later frames (Summarize says why not their median), and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
 //    exit status is 1.
 // 4. The table: N = 1, 2, 4, ... 64 servers, each on a machine of its own (--server-cores cores of
@@ -301,6 +301,7 @@ struct Profile {
   double profile_seconds = 0;                 // how long profiling took
   double others = 0;                          // CPUs' worth other processes kept busy meanwhile (CpuSnapshot)
   double calibration = 0;                     // Calibrate's time when profiled (this VM's speed then)
+  std::vector<PreparedCell> calibration_cells;  // frame 1's cells, prepared (Calibrate casts them)
   std::shared_ptr<BlockCache> cache;
   std::shared_ptr<VolumeStore> store;
 };
@@ -311,26 +312,17 @@ uint64_t Pad4(uint64_t n) { return (4 - n % 4) % 4; }
 uint64_t WireBytes(const std::vector<uint8_t>& body) { return body.size() + 4; }
 
 // A fixed piece of work on one thread, to tell this VM's speed at one moment against another:
-// casts (most of a frame's work) of a 128x128 image of a 96^3 phantom, prepared once, the
-// fastest of three.
-double Calibrate() {
-  struct Fixed {
-    Volume v = MakePhantom(PhantomKind::kSheppLogan, {96, 96, 96}, ScalarType::kU16).value();
-    std::unique_ptr<Renderer> r;
-    Fixed() {
-      RenderSettings s;
-      s.width = s.height = 128;
-      s.camera.elevation = 10;
-      TfContext ctx;
-      ComputeRange(v, &ctx.data_min, &ctx.data_max);
-      s.tf = ResolveTransferFunction("ct-bone", ctx).value();
-      const Brick b = WholeBrick(v);
-      r = std::move(Renderer::Create(b, s, BlockGrid::Build(b, 1), nullptr, GradientVolume::Build(b, 1)).value());
-    }
-  };
-  static const Fixed fixed;
+// the casts of frame 1's cells from the profile's assembled volume (most of a later frame's work,
+// memory-bound as it is), the faster of two. (A cache-resident 128x128 cast of a 96^3 phantom
+// was used before: it said this VM ran 1.23-1.39x faster during a run whose real frames matched
+// the profile's speed within 11%.)
+double Calibrate(const Profile& p) {
   double best = std::numeric_limits<double>::infinity();
-  for (int k = 0; k < 3; ++k) best = std::min(best, Time([&] { fixed.r->Render({0, 0, 128, 128}, 1); }));
+  for (int k = 0; k < 2; ++k) {
+    double t = 0;
+    for (const PreparedCell& c : p.calibration_cells) t += Time([&] { (void)RenderPreparedCell(c, 1); });
+    best = std::min(best, t);
+  }
   return best;
 }
 
@@ -571,6 +563,7 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
         if (!r.ok()) return r.status();
         if (t < c.cast) c.cast = t, result = std::move(r);
       }
+      if (pass == 2) p.calibration_cells.push_back(prepared.value());
       c.cast_seconds = result->seconds;
       c.samples = result->samples;
       result->codec = static_cast<uint32_t>(kCodec);
@@ -644,7 +637,16 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
   }
   p.profile_seconds = Seconds(t_start, Clock::now());
   p.others = Between(cpu0, CpuSnapshot::Take({::getpid()})).others;
-  p.calibration = Calibrate();
+  p.calibration = Calibrate(p);
+  if (std::getenv("MODEL_BENCH_DEBUG")) {
+    std::printf("  [the cells' own cast seconds by frame:");
+    for (const auto& f : p.frames) {
+      double all = 0;
+      for (const auto& c : f.cells) all += c.cast_seconds;
+      std::printf(" %.1f", 1e3 * all);
+    }
+    std::printf(" ms]\n");
+  }
   return p;
 }
 
@@ -1278,7 +1280,9 @@ Result<Measured> RunReal(const Scene& scene, const std::vector<std::string>& ser
         std::printf(" | %d cells cast %.1f done %.1f", cells, 1e3 * cast,
                     k < stats.server_done_seconds.size() ? 1e3 * stats.server_done_seconds[k] : -1.0);
       }
-      std::printf("; stolen %zu, blocks %zu]\n", stats.stolen, stats.blocks_sent);
+      double all = 0;
+      for (double c : stats.cell_seconds) all += c;
+      std::printf("; stolen %zu, blocks %zu; cells cast %.1f ms in all]\n", stats.stolen, stats.blocks_sent, 1e3 * all);
     }
     FramePrediction f;
     f.seconds = t;
@@ -1702,7 +1706,7 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
   c.servers = servers;
   c.passes = passes;
   for (int pass = 0; pass < passes; ++pass) {
-    const double before = Calibrate();
+    const double before = Calibrate(p);
     auto procs = start();
     if (!procs.ok()) return procs.status();
     std::vector<std::string> addresses;
@@ -1738,8 +1742,12 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     };
     const double speed_later = speed_of(at_one.later_charged, cpu_later);
     // This VM's speed around the run: the fixed work's time then against now.
-    const double after = Calibrate();
+    const double after = Calibrate(p);
     const double speed_now = std::clamp(p.calibration / (0.5 * (before + after)), 0.2, 5.0);
+    if (std::getenv("MODEL_BENCH_DEBUG")) {
+      std::printf("  [calibration: profiled %.1f ms, before %.1f, after %.1f]\n", 1e3 * p.calibration, 1e3 * before,
+                  1e3 * after);
+    }
     if (std::getenv("MODEL_BENCH_DEBUG")) {
       std::printf(
           "  [%s %d: frame 0 ours %.2f s in %.2f s, others %.2f, model %.2f s; later ours %.2f s in %.2f s, "
