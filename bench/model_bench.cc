@@ -53,6 +53,7 @@
 #include <sched.h>
 #include <signal.h>
 #include <sys/mount.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -302,6 +303,10 @@ struct Profile {
   double others = 0;                          // CPUs' worth other processes kept busy meanwhile (CpuSnapshot)
   double calibration = 0;                     // Calibrate's time when profiled (this VM's speed then)
   std::vector<PreparedCell> calibration_cells;  // frame 1's cells, prepared (Calibrate casts them)
+  // What a cell costs a real renderd and client besides the work timed above (sockets, the asio
+  // loop's reads and wake-ups, hand-offs between threads, a frame's threads): CPU seconds a cell,
+  // from MeasureOverheads. Zero until measured (the table's machines get them as well).
+  double cell_loop = 0, cell_worker = 0, cell_client = 0;
   std::shared_ptr<BlockCache> cache;
   std::shared_ptr<VolumeStore> store;
 };
@@ -1051,7 +1056,7 @@ void RunModel::Step(size_t s) {
   sv.inbox.pop_front();
   sv.busy = true;
   const CellProfile& c = fp_->cells[order_[cell]];
-  e_.Push(sv.ct, c.result_decode, [this, s, cell, &c] {
+  e_.Push(sv.ct, c.result_decode + p_.cell_client, [this, s, cell, &c] {
     e_.Push(mutex_, c.add, [this, s, cell] {
       Server& sv = servers_[s];
       sched_->Finish(cell, s);
@@ -1099,6 +1104,7 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   const CellProfile& c = fp_->cells[order_[cell]];
   double prepare = c.prepare;
   if (!sv.has_slot && !c.blocks.empty()) prepare += p_.slot_setup, sv.has_slot = true;
+  prepare += p_.cell_loop;
   size_t added = 0;
   // Every block of the cell its assembled volume lacks: decoded and checked when its data came with
   // this request, else (its hash was sent before, for another place) taken from the cache.
@@ -1123,16 +1129,21 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   size_t unknown = 0;
   for (size_t b : c.blocks) unknown += sv.in_grid[b] ? 0 : 1;
   const double u = c.blocks.empty() ? 0 : static_cast<double>(unknown) / static_cast<double>(c.blocks.size());
-  double cast = c.cast * (1 + u * (c.noskip - 1)) + c.result_encode;
-  // What its CellResult says it took: the next frame's order (heaviest first) goes by it.
-  seconds_[c.id] = c.cast_seconds * (1 + u * (c.noskip - 1));
+  double cast = c.cast * (1 + u * (c.noskip - 1)) + c.result_encode + p_.cell_worker;
+  const double own = c.cast_seconds * (1 + u * (c.noskip - 1));  // the cast's own work, as its server times it
   if (sv.grid_version != sv.worker_version) {
     cast += p_.classify;
     sv.worker_version = sv.grid_version;
   }
   cur_.largest_cell = std::max(cur_.largest_cell, prepare + cast);
-  e_.Push(sv.loop, prepare, [this, s, cell, cast, &c] {
-    e_.Push(servers_[s].worker, cast, [this, s, cell, &c] {
+  e_.Push(sv.loop, prepare, [this, s, cell, cast, own, &c] {
+    // What its CellResult says it took, as a server measures it: the cast's wall time, so with
+    // whatever the threads sharing the CPUs took from it meanwhile (a quarter more on this VM's 2
+    // vCPUs with two servers and the client). The next frame's order and bands go by it.
+    auto start = std::make_shared<double>(0);
+    e_.Push(servers_[s].worker, 0, [this, start] { *start = e_.now(); });
+    e_.Push(servers_[s].worker, cast, [this, s, cell, cast, own, start, &c] {
+      seconds_[c.id] = (e_.now() - *start) * own / std::max(cast, 1e-12);
       // The answer goes out from the loop thread, behind whatever it is preparing.
       e_.Push(servers_[s].loop, 0, [this, s, cell, &c] {
         cur_.received += c.result_bytes;
@@ -1667,6 +1678,72 @@ void PrintCheck(const Check& c) {
   std::fflush(stdout);
 }
 
+// Per-cell overheads (Profile::cell_loop, cell_worker, cell_client): one fresh renderd renders
+// frame 1's view `kOverheadFrames` times over (every block held after the first, nothing moves),
+// and the CPU seconds its loop thread, its worker and this process's threads (the Coordinator's)
+// used in those frames, less what the profile charges them for the same cells, over the cells.
+// Not a validation run: the view does not turn and the first frame is not counted.
+constexpr int kOverheadFrames = 30;
+// CPU seconds of a process's threads to the nanosecond (/proc/PID/task/TID/schedstat; /proc's stat
+// counts 10 ms ticks): its main thread's (`main`), else all the others'.
+double ScheduledSeconds(pid_t pid, bool main) {
+  double total = 0;
+  std::error_code ec;
+  for (const auto& e : std::filesystem::directory_iterator("/proc/" + std::to_string(pid) + "/task", ec)) {
+    const bool is_main = e.path().filename().string() == std::to_string(pid);
+    if (is_main != main) continue;
+    if (FILE* f = std::fopen((e.path() / "schedstat").c_str(), "r")) {
+      unsigned long long ns = 0;
+      if (std::fscanf(f, "%llu", &ns) == 1) total += 1e-9 * static_cast<double>(ns);
+      std::fclose(f);
+    }
+  }
+  return total;
+}
+Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
+  auto procs = StartServers(1, "overheads", [](size_t) { return std::string(); },
+                            [](size_t) { return std::string("127.0.0.1"); });
+  if (!procs.ok()) return procs.status();
+  const Renderd& r = *procs.value()[0];
+  Scene repeat = scene;
+  repeat.views.assign(kOverheadFrames + 1, scene.views[1]);
+  TaskCpu client0;
+  double loop0 = 0, worker0 = 0;
+  auto self = [] {
+    struct rusage u;
+    ::getrusage(RUSAGE_SELF, &u);
+    TaskCpu c;
+    c.user = static_cast<double>(u.ru_utime.tv_sec) + 1e-6 * static_cast<double>(u.ru_utime.tv_usec);
+    c.system = static_cast<double>(u.ru_stime.tv_sec) + 1e-6 * static_cast<double>(u.ru_stime.tv_usec);
+    return c;
+  };
+  auto m = RunReal(repeat, {r.address()}, opt, [&](size_t f) {
+    if (f != 0) return;
+    loop0 = ScheduledSeconds(r.pid(), true);
+    worker0 = ScheduledSeconds(r.pid(), false);
+    client0 = self();
+  });
+  if (!m.ok()) return m.status();
+  const double loop = ScheduledSeconds(r.pid(), true) - loop0;
+  const double worker = ScheduledSeconds(r.pid(), false) - worker0;
+  const double client = self().total() - client0.total();
+  const FrameProfile& fp = p->frames[1];
+  double c_loop = 0, c_worker = 0, c_client = fp.plan + fp.finish;
+  for (const CellProfile& c : fp.cells) {
+    c_loop += c.prepare, c_worker += c.cast + c.result_encode, c_client += c.encode + c.result_decode + c.add;
+  }
+  const double cells = static_cast<double>(fp.cells.size()) * kOverheadFrames;
+  p->cell_loop = std::max(0.0, (loop - kOverheadFrames * c_loop) / cells);
+  p->cell_worker = std::max(0.0, (worker - kOverheadFrames * c_worker) / cells);
+  p->cell_client = std::max(0.0, (client - kOverheadFrames * c_client) / cells);
+  std::printf(
+      "per-cell overheads (one renderd, frame 1's view %d times): loop %.3f ms, worker %.3f ms, client %.3f ms a cell "
+      "(CPU: loop %.1f, worker %.1f, client %.1f ms a frame; the profile charges %.1f, %.1f, %.1f)\n",
+      kOverheadFrames, 1e3 * p->cell_loop, 1e3 * p->cell_worker, 1e3 * p->cell_client, 1e3 * loop / kOverheadFrames,
+      1e3 * worker / kOverheadFrames, 1e3 * client / kOverheadFrames, 1e3 * c_loop, 1e3 * c_worker, 1e3 * c_client);
+  return Status::Ok();
+}
+
 void PrintCheckHeader() {
   std::printf("%-9s %7s %6s %6s %6s  %-6s %9s %9s %9s %7s %8s %8s   %s\n", "link", "servers", "passes", "others",
               "speed", "frame", "real ms", "model ms", "(at 1.0)", "ratio", "real MB", "model MB", "verdict");
@@ -1970,6 +2047,7 @@ int Main(int argc, char** argv) {
   auto profile = MeasureProfile(skull.value(), opt);
   if (!profile.ok()) return fail("profile", profile.status());
   PrintProfile(profile.value());
+  if (Status st = MeasureOverheads(skull.value(), opt, &profile.value()); !st.ok()) return fail("overheads", st);
 
   // Validation on loopback.
   std::printf(
@@ -2043,6 +2121,9 @@ int Main(int argc, char** argv) {
     if (!freddy.ok()) return fail("phantom 512x512x920", freddy.status());
     auto fp = MeasureProfile(freddy.value(), fopt);
     if (!fp.ok()) return fail("profile 512x512x920", fp.status());
+    // The per-cell overheads are the skull's: the same messages, the same threads.
+    fp->cell_loop = profiles[0].cell_loop, fp->cell_worker = profiles[0].cell_worker;
+    fp->cell_client = profiles[0].cell_client;
     fp->store.reset();
     fp->cache.reset();
     PrintProfile(fp.value());
