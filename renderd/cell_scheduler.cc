@@ -251,37 +251,20 @@ std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>&
   std::sort(order.begin(), order.end(),
             [&](size_t a, size_t b) { return std::make_pair(row[a], column[a]) < std::make_pair(row[b], column[b]); });
   const double n = static_cast<double>(servers);
-  std::vector<double> load(servers, 0);
   double before = 0;
   for (size_t i : order) {
     const double mid = (before + c[i] / 2) / total;
     owner[i] = static_cast<int>(std::min(n - 1, std::floor(mid * n)));
-    load[static_cast<size_t>(owner[i])] += c[i];
     before += c[i];
   }
   if (held.size() != cells) return owner;
-  // The cells some other server holds more of, those that would send most first.
-  struct Move {
-    uint64_t saved;
-    size_t cell, to;
-  };
-  std::vector<Move> moves;
   for (size_t i = 0; i < cells; ++i) {
     if (held[i].size() != servers) continue;
-    const size_t band = static_cast<size_t>(owner[i]);
-    size_t best = band;
+    size_t best = static_cast<size_t>(owner[i]);
     for (size_t s = 0; s < servers; ++s) {
       if (held[i][s] > held[i][best]) best = s;
     }
-    if (best != band) moves.push_back({held[i][best] - held[i][band], i, best});
-  }
-  std::stable_sort(moves.begin(), moves.end(), [](const Move& a, const Move& b) { return a.saved > b.saved; });
-  const double cap = (1 + kOwnerSlack) * total / n;
-  for (const Move& m : moves) {
-    if (load[m.to] + c[m.cell] > cap) continue;
-    load[static_cast<size_t>(owner[m.cell])] -= c[m.cell];
-    load[m.to] += c[m.cell];
-    owner[m.cell] = static_cast<int>(m.to);
+    owner[i] = static_cast<int>(best);
   }
   return owner;
 }

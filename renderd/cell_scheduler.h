@@ -123,13 +123,13 @@ class CellScheduler {
 // usual view of a scan, a band is a range of z slices). The bands split `cost` evenly: the cells
 // in order of their centre row (then column), each to the band its middle falls in by the running
 // sum of costs. Then, given `held` ([cell][server]: the bytes of the cell's blocks each server
-// holds, or empty), a cell goes to a server that holds more of them than its band's server —
-// while that server's cost stays within kOwnerSlack of an even share: the cells that would send
-// most bytes first. Without that bound, cells stayed with whoever had cast them, and the bands'
-// split by cost stopped mattering: model_bench's 2 servers cast 25-35 ms and 13-21 ms of each
-// later frame, the second idle for a third of it. `cost` and the rows are per cell; with fewer
-// than 2 servers every owner is -1 (anyone's).
-inline constexpr double kOwnerSlack = 0.10;
+// holds, or empty), a cell goes to a server that holds more of them than its band's server (the
+// first such of those holding most). Not bounded by a share of the cost: with the cell bound to
+// 10% above an even share, model_bench's later frames of the skull took 0.055-0.136 s on 4-64
+// servers against 0.031-0.045 s without (a cell moved to balance the bands costs its new server
+// the admission and unskipped casts of its blocks, more than the imbalance it saves), and 2
+// servers gained nothing measurable. `cost` and the rows are per cell; with fewer than 2
+// servers every owner is -1 (anyone's).
 std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column, const std::vector<double>& cost,
                             size_t servers, const std::vector<std::vector<uint64_t>>& held = {});
 

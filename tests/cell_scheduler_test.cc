@@ -329,7 +329,7 @@ std::vector<int> Rows(size_t n) {
   return r;
 }
 
-TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the holder of a cell's blocks within its share",
+TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the server holding most of a cell's blocks",
           "[scheduler]") {
   const std::vector<int> rows = Rows(8), cols(8, 0);
   // Even costs: the top four rows to server 0, the rest to 1.
@@ -341,21 +341,18 @@ TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the holder 
         std::vector<int>{1, 1, 1, 1, 0, 0, 0, 0});
   CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 1) == std::vector<int>(8, -1));
 
-  // Server 0 holds all of cells 4 and 5 (server 1 nothing). Costs 1 x4, 0.3 x2, 1.7 x2: bands of
-  // 4 each; within 10% of an even share (4.4), only one of them may move: the one that saves more
-  // bytes.
-  const std::vector<double> cost = {1, 1, 1, 1, 0.3, 0.3, 1.7, 1.7};
+  // Server 0 holds all of cells 4 and 5 (server 1 nothing): they go to it, out of server 1's band.
   std::vector<std::vector<uint64_t>> held(8, std::vector<uint64_t>(2, 0));
   held[4] = {100, 0};
   held[5] = {200, 0};
-  CHECK(BandOwners(rows, cols, cost, 2) == std::vector<int>{0, 0, 0, 0, 1, 1, 1, 1});
-  CHECK(BandOwners(rows, cols, cost, 2, held) == std::vector<int>{0, 0, 0, 0, 1, 0, 1, 1});
-  // A cheap cell fits beside it: cell 4 at 0.05 moves as well.
-  CHECK(BandOwners(rows, cols, {1, 1, 1, 1, 0.05, 0.3, 1.825, 1.825}, 2, held) ==
-        std::vector<int>{0, 0, 0, 0, 0, 0, 1, 1});
-  // A server that holds as much as the band's does not take the cell; then the other one fits.
+  CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 2, held) == std::vector<int>{0, 0, 0, 0, 0, 0, 1, 1});
+  // A server that holds as much as the band's does not take the cell.
   held[5] = {200, 200};
-  CHECK(BandOwners(rows, cols, cost, 2, held) == std::vector<int>{0, 0, 0, 0, 0, 1, 1, 1});
+  CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 2, held) == std::vector<int>{0, 0, 0, 0, 0, 1, 1, 1});
+  // Of three (bands 0,0,0,1,1,2,2,2): the band's server where it holds most, else the first that does.
+  const std::vector<std::vector<uint64_t>> three(8, std::vector<uint64_t>{5, 9, 9});
+  CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 3) == std::vector<int>{0, 0, 0, 1, 1, 2, 2, 2});
+  CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 3, three) == std::vector<int>{1, 1, 1, 1, 1, 2, 2, 2});
   // Held bytes of the wrong shape are ignored.
   CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 2, {{1, 0}}) == std::vector<int>{0, 0, 0, 0, 1, 1, 1, 1});
 }
