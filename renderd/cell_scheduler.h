@@ -33,10 +33,10 @@
 
 #include <condition_variable>
 #include <cstddef>
+#include <cstdint>
 #include <deque>
 #include <functional>
 #include <mutex>
-#include <cstdint>
 #include <string>
 #include <vector>
 

@@ -539,8 +539,11 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
     row[i] = 2 * work[i].y + work[i].h, column[i] = 2 * work[i].x + work[i].w;
   }
   // Servers that each read the whole file hold every block: the bands stand (and the client's
-  // picture of their caches, a lookup per block, need not be asked). What a band's border moves
-  // to such a server costs it only the records of that strip.
+  // picture of their caches, a lookup per block, need not be asked). A cell given to the server
+  // that had read more of it before, against the bands' even split, left that server with more
+  // than its share frame after frame (bench/reference_bench, 20 frames: later frames 55-62 ms
+  // against 47-55 ms with the bands alone); what a band's border moves to such a server costs it
+  // only the records of that strip.
   if (blocks.empty() ||
       (mapped && std::all_of(servers.begin(), servers.end(), [](const Server& sv) { return sv.mapped; })))
     return BandOwners(row, column, cost, n);

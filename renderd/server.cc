@@ -682,10 +682,12 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
     slot->bytes += cost;
     used_ += cost;
     const uint8_t* src = data[k]->data();
-    // Each slice's rows of the block in one call, the pages they touch made resident at once
-    // (they are the slot's own, part pages included): one fault per 4 KiB, 256 a 32^3 block of
-    // u16 on a 512-wide volume, was a third of a fresh server's loop in frame 0.
-    const size_t page = 4096, span = static_cast<size_t>(ext[1] - 1) * static_cast<size_t>(m.dims[0]) * vs + row;
+    // Slice by slice: the pages the slice's rows of the block touch made resident in one call
+    // (they are the slot's own, part pages included), then the rows copied. A fault a page was
+    // 256 a 32^3 block of u16 on a 512-wide volume: a fresh server's frame 0 of the skull took
+    // 25 200 faults and 563 ms of CPU, and takes 10 200 and 529 ms.
+    const size_t page = 4096, pitch = static_cast<size_t>(m.dims[0]) * vs;
+    const size_t span = static_cast<size_t>(ext[1] - 1) * pitch + row;
     const uintptr_t begin = reinterpret_cast<uintptr_t>(slot->voxels.data()), end = begin + slot->voxels.size();
     for (int64_t z = 0; z < ext[2]; ++z) {
       const size_t dst = ((static_cast<size_t>(b.bz * m.block_side + z) * m.dims[1] + b.by * m.block_side) * m.dims[0] +
@@ -693,14 +695,11 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
       const uintptr_t lo = std::max(begin, (begin + dst) / page * page);
       const uintptr_t hi = std::min(end, (begin + dst + span + page - 1) / page * page);
       PopulateForWrite(reinterpret_cast<void*>(lo), hi - lo);
-    }
-    for (int64_t z = 0; z < ext[2]; ++z)
       for (int64_t y = 0; y < ext[1]; ++y) {
-        const size_t dst = ((static_cast<size_t>(b.bz * m.block_side + z) * m.dims[1] + b.by * m.block_side + y) * m.dims[0] +
-                            static_cast<size_t>(b.bx) * m.block_side) * vs;
-        std::memcpy(&slot->voxels[dst], src, row);
+        std::memcpy(&slot->voxels[dst + static_cast<size_t>(y) * pitch], src, row);
         src += row;
       }
+    }
     slot->known[p] = 1;
     slot->hash[p] = b.hash;
     slot->where.emplace(b.hash, p);
