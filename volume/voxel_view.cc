@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "base/parallel.h"
+#include "base/populate.h"
 #include "volume/minmax_inl.h"
 #include "volume/volume.h"
 
@@ -27,6 +28,8 @@ void ViewRange(const VoxelView& v, double* lo, double* hi, int threads) {
     T mn = std::numeric_limits<T>::max(), mx = std::numeric_limits<T>::lowest();
     std::vector<T> host;
     const T* p = reinterpret_cast<const T*>(v.data) + first;
+    // A mapped file's pages in one call, not a fault every 64 KiB (base/populate.h).
+    PopulateForRead(p, static_cast<size_t>(last - first) * sizeof(T));
     if (v.swapped) {
       host.resize(static_cast<size_t>(last - first));
       std::memcpy(host.data(), p, host.size() * sizeof(T));
