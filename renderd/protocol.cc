@@ -8,6 +8,7 @@
 #include <cstring>
 
 #include "base/parallel.h"
+#include "base/populate.h"
 
 namespace shastra {
 
@@ -199,14 +200,35 @@ BlockIndex BuildBlockIndex(const VoxelView& v, uint32_t side, int threads) {
   for (int a = 0; a < 3; ++a) index.grid[a] = (v.dims[a] + side - 1) / side;
   index.hashes.resize(static_cast<size_t>(index.grid[0] * index.grid[1] * index.grid[2]));
   const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
-  ParallelFor(threads, static_cast<int64_t>(index.hashes.size()), [&](int64_t item) {
-      const size_t i = static_cast<size_t>(item);
-      const auto [bx, by, bz] = index.coords(i);
-      const auto block = ExtractBlock(v, side, bx, by, bz);
-      index.hashes[i] = HashBlock(v.type,
-                                  xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
-                                                   static_cast<uint32_t>(bz)),
-                                  block.data(), block.size());
+  // A row of blocks (fixed by, bz) at a time: its slices' rows, each slice's a contiguous run,
+  // copied into one strip (their pages made resident in one call, a mapped file's not faulted
+  // in 64 KiB at a time), then each block taken from the strip, which stays in the cache. Taking
+  // each block's 64-byte rows from the whole volume instead, a slice apart, was most of the time
+  // (Freddy by reference without the host cache: 0.50-0.52 s on 2 threads).
+  const size_t vs = ScalarSize(v.type);
+  const uint64_t slice = static_cast<uint64_t>(v.dims[0] * v.dims[1]) * vs;
+  const int64_t rows_of_blocks = index.grid[1] * index.grid[2];
+  ParallelFor(threads, rows_of_blocks, [&](int64_t item) {
+    const int64_t by = item % index.grid[1], bz = item / index.grid[1];
+    VoxelView strip = v;
+    strip.dims = {v.dims[0], std::min<int64_t>(side, v.dims[1] - by * side), std::min<int64_t>(side, v.dims[2] - bz * side)};
+    const size_t run = static_cast<size_t>(strip.dims[0] * strip.dims[1]) * vs;  // a slice's rows of the strip
+    std::vector<uint8_t> copy(run * static_cast<size_t>(strip.dims[2]));
+    for (int64_t z = 0; z < strip.dims[2]; ++z) {
+      const uint8_t* from = v.data + static_cast<uint64_t>(bz * side + z) * slice +
+                            static_cast<uint64_t>(by * side) * static_cast<uint64_t>(v.dims[0]) * vs;
+      PopulateForRead(from, run);
+      std::memcpy(copy.data() + static_cast<size_t>(z) * run, from, run);
+    }
+    strip.data = copy.data();
+    for (int64_t bx = 0; bx < index.grid[0]; ++bx) {
+      const auto block = ExtractBlock(strip, side, bx, 0, 0);
+      index.hashes[index.at(bx, by, bz)] =
+          HashBlock(v.type,
+                    xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
+                                     static_cast<uint32_t>(bz)),
+                    block.data(), block.size());
+    }
   });
   return index;
 }

@@ -42,6 +42,35 @@ M RoundTrip(const M& m, Enc encode, Dec decode) {
   return back;
 }
 
+TEST_CASE("BuildBlockIndex hashes each block as ExtractBlock and HashBlock do, partial and byte-swapped blocks too",
+          "[cell]") {
+  std::mt19937 rng(7);
+  std::vector<uint8_t> data(static_cast<size_t>(37 * 21 * 19) * 2);
+  for (auto& b : data) b = static_cast<uint8_t>(rng());
+  for (bool swapped : {false, true}) {
+    VoxelView v;
+    v.type = ScalarType::kU16;
+    v.dims = {37, 21, 19};  // 3 x 2 x 2 blocks of 16, the last of each axis partial
+    v.data = data.data();
+    v.swapped = swapped;
+    for (int threads : {1, 3}) {
+      const BlockIndex index = BuildBlockIndex(v, 16, threads);
+      REQUIRE(index.count() == 12);
+      const int64_t dims[3] = {37, 21, 19};
+      std::set<xdr::BlockHash> distinct;
+      for (size_t i = 0; i < index.count(); ++i) {
+        const auto [bx, by, bz] = index.coords(i);
+        const auto block = ExtractBlock(v, 16, bx, by, bz);
+        const auto ext = xdr::BlockExtent(dims, 16, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
+                                          static_cast<uint32_t>(bz));
+        CHECK(index.hashes[i] == HashBlock(v.type, ext, block.data(), block.size()));
+        distinct.insert(index.hashes[i]);
+      }
+      CHECK(distinct.size() == 12);  // random voxels: a hash each
+    }
+  }
+}
+
 TEST_CASE("Distributed cells assemble to the local render's bytes", "[cell]") {
   auto vol = MakePhantom(PhantomKind::kSheppLogan, {48, 44, 36}, ScalarType::kU16);
   REQUIRE(vol.ok());
