@@ -4,12 +4,14 @@
 #include <openssl/evp.h>
 #include <sys/stat.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
 #include <optional>
+#include <string_view>
 
 #include "base/files.h"
 
@@ -62,13 +64,13 @@ Entry EntryFor(const std::string& identity) {
   return e;
 }
 
-// The n hashes the entry holds, when it is sound: a regular file of exactly the size an entry of
-// n hashes has (never a FIFO, never more), this identity's header, its checksum right.
-std::optional<std::vector<xdr::BlockHash>> Load(const Entry& e, size_t n) {
+// The `size` bytes after the header of a sound entry: a regular file of exactly the size such an
+// entry has (never a FIFO, never more), this identity's header, its checksum right.
+std::optional<std::string> LoadPayload(const Entry& e, size_t size) {
   if (e.path.empty()) return std::nullopt;
   std::ifstream in(e.path, std::ios::binary);
   struct stat st;
-  const size_t want = e.head.size() + (n + 1) * xdr::kHashSize;  // the hashes, then a SHA-256 of all before it
+  const size_t want = e.head.size() + size + xdr::kHashSize;  // the payload, then a SHA-256 of all before it
   if (!in || ::stat(e.path.c_str(), &st) != 0 || !S_ISREG(st.st_mode) || static_cast<uint64_t>(st.st_size) != want) {
     return std::nullopt;
   }
@@ -78,8 +80,30 @@ std::optional<std::vector<xdr::BlockHash>> Load(const Entry& e, size_t n) {
       std::memcmp(Sha256(bytes.data(), body).data(), bytes.data() + body, xdr::kHashSize) != 0) {
     return std::nullopt;
   }
+  return bytes.substr(e.head.size(), size);
+}
+
+// Writes the entry: header, payload, checksum (mode 600, in a directory of mode 700). A cache that
+// cannot be written is only slower.
+void StorePayload(const Entry& e, std::string_view payload) {
+  if (e.path.empty()) return;
+  std::string bytes = e.head;
+  bytes.append(payload);
+  const xdr::BlockHash seal = Sha256(bytes.data(), bytes.size());
+  bytes.append(reinterpret_cast<const char*>(seal.data()), seal.size());
+  std::error_code ec;
+  std::filesystem::create_directories(e.dir, ec);
+  if (ec) return;
+  ::chmod(e.dir.c_str(), 0700);
+  (void)ReplaceFile(e.path, bytes, 0600);
+}
+
+// The n hashes the entry holds, when it is sound.
+std::optional<std::vector<xdr::BlockHash>> Load(const Entry& e, size_t n) {
+  auto payload = LoadPayload(e, n * xdr::kHashSize);
+  if (!payload) return std::nullopt;
   std::vector<xdr::BlockHash> hashes(n);
-  for (size_t i = 0; i < n; ++i) std::memcpy(hashes[i].data(), bytes.data() + e.head.size() + i * xdr::kHashSize, xdr::kHashSize);
+  for (size_t i = 0; i < n; ++i) std::memcpy(hashes[i].data(), payload->data() + i * xdr::kHashSize, xdr::kHashSize);
   return hashes;
 }
 
@@ -102,17 +126,31 @@ BlockIndex MappedBlockIndex(const MappedVolume& v, uint32_t side, int threads, b
     return index;
   }
   index = BuildBlockIndex(view, side, threads);
-  std::string bytes = e.head;
-  for (const auto& h : index.hashes) bytes.append(reinterpret_cast<const char*>(h.data()), h.size());
-  const xdr::BlockHash seal = Sha256(bytes.data(), bytes.size());
-  bytes.append(reinterpret_cast<const char*>(seal.data()), seal.size());
-  std::error_code ec;
-  std::filesystem::create_directories(e.dir, ec);
-  if (!ec) {
-    ::chmod(e.dir.c_str(), 0700);
-    (void)ReplaceFile(e.path, bytes, 0600);  // a cache that cannot be written is only slower
-  }
+  std::string payload;
+  for (const auto& h : index.hashes) payload.append(reinterpret_cast<const char*>(h.data()), h.size());
+  StorePayload(e, payload);
   return index;
+}
+
+void MappedRange(const MappedVolume& v, double* lo, double* hi, int threads, bool* cached) {
+  if (cached) *cached = false;
+  const Volume& g = v.geometry();
+  const VoxelLayout& l = v.layout();
+  // The same identity as the volume's hashes (any block side), its own entry.
+  const Entry e = EntryFor("range\n" + Identity(v.file(), l.path, l.offset, l.big_endian, g.type, g.dims.data(), 0));
+  if (auto payload = LoadPayload(e, 2 * sizeof(double))) {
+    std::memcpy(lo, payload->data(), sizeof(double));
+    std::memcpy(hi, payload->data() + sizeof(double), sizeof(double));
+    if (std::isfinite(*lo) && std::isfinite(*hi) && *lo <= *hi) {
+      if (cached) *cached = true;
+      return;
+    }
+  }
+  v.Range(lo, hi, threads);
+  char payload[2 * sizeof(double)];
+  std::memcpy(payload, lo, sizeof(double));
+  std::memcpy(payload + sizeof(double), hi, sizeof(double));
+  StorePayload(e, std::string_view(payload, sizeof payload));
 }
 
 std::optional<std::vector<xdr::BlockHash>> CachedBlockHashes(const MappedFile& file, uint64_t offset, bool big_endian,

@@ -1,4 +1,5 @@
-// renderd/index_cache.h — the block hashes of a mapped volume, kept between runs.
+// renderd/index_cache.h — the block hashes (and the range of values) of a mapped volume, kept
+// between runs.
 //
 // Naming a file to render servers (data by reference) needs the SHA-256 of each of its blocks,
 // which for a big scan takes seconds (about 3 s for 482 MB on this project's 2-core VM). They are
@@ -25,6 +26,10 @@ namespace shastra {
 // The volume's block index: from the cache when it holds this file's, else computed on
 // `threads` threads and stored. *cached says which.
 BlockIndex MappedBlockIndex(const MappedVolume& volume, uint32_t side, int threads, bool* cached = nullptr);
+// The volume's range of values (MappedVolume::Range, a pass over the whole file: 0.3 s of CPU for
+// a 460 MB scan here): from the cache when it holds this file's, else computed on `threads`
+// threads and stored, in an entry of its own under the same identity. *cached says which.
+void MappedRange(const MappedVolume& volume, double* lo, double* hi, int threads, bool* cached = nullptr);
 // The hashes the cache holds for the volume of `type` and `dims` at `offset` in `file` (as it
 // was when mapped: its real path, device, inode, size and modification time), in blocks of
 // `side`: none when there is no sound entry. Nothing is computed. A render server compares them

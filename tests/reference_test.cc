@@ -517,6 +517,49 @@ TEST_CASE("The block hashes of a mapped file are kept between runs and never use
   CHECK_FALSE(cached);
 }
 
+TEST_CASE("The range of a mapped file is kept between runs and never used for another file or a damaged entry",
+          "[reference]") {
+  TempDir dir;
+  Volume volume;
+  const std::string path = WriteVolume(dir, &volume);
+  const CacheHome cache_home(dir.file("cache"));
+  double tlo = 0, thi = 0;
+  ComputeRange(volume, &tlo, &thi);
+  REQUIRE(tlo < thi);
+  const auto range_of = [&](bool* cached) {
+    auto mapped = MappedVolume::Open(path);
+    REQUIRE(mapped.ok());
+    std::pair<double, double> r;
+    MappedRange(*mapped.value(), &r.first, &r.second, 1, cached);
+    return r;
+  };
+  bool cached = true;
+  CHECK(range_of(&cached) == std::make_pair(tlo, thi));
+  CHECK_FALSE(cached);
+  CHECK(range_of(&cached) == std::make_pair(tlo, thi));
+  CHECK(cached);
+  std::vector<std::filesystem::path> entries;
+  for (const auto& e : std::filesystem::directory_iterator(BlockIndexCacheDir())) entries.push_back(e.path());
+  REQUIRE(entries.size() == 1);
+  // A damaged entry (a bit of the range flipped) is not used, and is replaced.
+  std::string bytes = test::ReadFileBytes(entries[0].string());
+  bytes[bytes.size() - 40] ^= 1;
+  test::WriteFile(entries[0].string(), bytes);
+  CHECK(range_of(&cached) == std::make_pair(tlo, thi));
+  CHECK_FALSE(cached);
+  CHECK(range_of(&cached) == std::make_pair(tlo, thi));
+  CHECK(cached);
+  // Another file at the same path (rewritten, another range): computed again.
+  Volume other = MakePhantom(PhantomKind::kSpheres, volume.dims, ScalarType::kU16).value();
+  for (size_t i = 0; i < other.data.size(); i += 2) other.data[i + 1] = static_cast<uint8_t>(other.data[i + 1] | 0x40);
+  REQUIRE(WriteNrrd(other, path, false).ok());
+  double olo = 0, ohi = 0;
+  ComputeRange(other, &olo, &ohi);
+  REQUIRE(std::make_pair(olo, ohi) != std::make_pair(tlo, thi));
+  CHECK(range_of(&cached) == std::make_pair(olo, ohi));
+  CHECK_FALSE(cached);
+}
+
 TEST_CASE("POLY names a loaded file to render servers that read it, and renders the same pixels as locally",
           "[reference][poly][renderd][integration]") {
   TempDir dir;

@@ -11,6 +11,7 @@
 #include "base/parallel.h"
 #include "kernel/kernel.h"
 #include "renderd/client.h"
+#include "renderd/index_cache.h"
 #include "tools/tools.h"
 #include "volume/mapped.h"
 #include "volume/render.h"
@@ -543,7 +544,7 @@ int RunRender(int argc, char** argv) {
   RenderSettings settings;
   std::string tf_note;
   double lo = 0, hi = 0;
-  if (mapped) mapped->Range(&lo, &hi, HardwareThreads());  // a pass that leaves no page of it resident
+  if (mapped) MappedRange(*mapped, &lo, &hi, HardwareThreads());  // cached; else a pass that leaves no page resident
   else ComputeRange(view, &lo, &hi, HardwareThreads());
   Status st = Settings(args, view, mapped ? mapped->geometry().axes : vol->axes, lo, hi, &settings, &tf_note);
   if (!st.ok()) return Fail("render", st);
