@@ -694,7 +694,7 @@ std::shared_ptr<const BlockGrid> VolumeStore::Admit(Slot* slot, const xdr::CellR
                           static_cast<size_t>(b.bx) * m.block_side) * vs;
       const uintptr_t lo = std::max(begin, (begin + dst) / page * page);
       const uintptr_t hi = std::min(end, (begin + dst + span + page - 1) / page * page);
-      PopulateForWrite(reinterpret_cast<void*>(lo), hi - lo);
+      if (hi > lo) PopulateForWrite(reinterpret_cast<void*>(lo), hi - lo);
       for (int64_t y = 0; y < ext[1]; ++y) {
         std::memcpy(&slot->voxels[dst + static_cast<size_t>(y) * pitch], src, row);
         src += row;
