@@ -476,6 +476,13 @@ TEST_CASE("renderd checks each block of a mapped file against its hash before a 
   CHECK(stats.raw_bytes == 0);
 }
 
+// The files in the block cache's directory (renderd/index_cache.h).
+std::vector<std::filesystem::path> CacheEntries() {
+  std::vector<std::filesystem::path> entries;
+  for (const auto& e : std::filesystem::directory_iterator(BlockIndexCacheDir())) entries.push_back(e.path());
+  return entries;
+}
+
 TEST_CASE("The block hashes of a mapped file are kept between runs and never used for another file or a damaged entry",
           "[reference]") {
   TempDir dir;
@@ -494,8 +501,7 @@ TEST_CASE("The block hashes of a mapped file are kept between runs and never use
   CHECK(index_of(&cached).hashes == truth.hashes);
   CHECK(cached);
   // One entry, private.
-  std::vector<std::filesystem::path> entries;
-  for (const auto& e : std::filesystem::directory_iterator(BlockIndexCacheDir())) entries.push_back(e.path());
+  const std::vector<std::filesystem::path> entries = CacheEntries();
   REQUIRE(entries.size() == 1);
   CHECK((std::filesystem::status(entries[0]).permissions() & std::filesystem::perms::others_read) ==
         std::filesystem::perms::none);
@@ -538,8 +544,7 @@ TEST_CASE("The range of a mapped file is kept between runs and never used for an
   CHECK_FALSE(cached);
   CHECK(range_of(&cached) == std::make_pair(tlo, thi));
   CHECK(cached);
-  std::vector<std::filesystem::path> entries;
-  for (const auto& e : std::filesystem::directory_iterator(BlockIndexCacheDir())) entries.push_back(e.path());
+  const std::vector<std::filesystem::path> entries = CacheEntries();
   REQUIRE(entries.size() == 1);
   // A damaged entry (a bit of the range flipped) is not used, and is replaced.
   std::string bytes = test::ReadFileBytes(entries[0].string());
