@@ -202,9 +202,9 @@ BlockIndex BuildBlockIndex(const VoxelView& v, uint32_t side, int threads) {
   const int64_t dims[3] = {v.dims[0], v.dims[1], v.dims[2]};
   // A row of blocks (fixed by, bz) at a time: its slices' rows, each slice's a contiguous run,
   // copied into one strip (their pages made resident in one call, a mapped file's not faulted
-  // in 64 KiB at a time), then each block taken from the strip, which stays in the cache. Taking
-  // each block's 64-byte rows from the whole volume instead, a slice apart, was most of the time
-  // (Freddy by reference without the host cache: 0.50-0.52 s on 2 threads).
+  // in 64 KiB at a time), then each block taken from the strip, which stays in the cache, instead
+  // of each block's 64-byte rows a slice apart in the whole volume (Freddy by reference without the
+  // host cache: 0.46-0.55 s of hashing on 2 threads before, 0.40-0.49 s so).
   const size_t vs = ScalarSize(v.type);
   const uint64_t slice = static_cast<uint64_t>(v.dims[0] * v.dims[1]) * vs;
   const int64_t rows_of_blocks = index.grid[1] * index.grid[2];
