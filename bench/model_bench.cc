@@ -10,6 +10,8 @@
 //    frame, per volume block. Blocks: the rle0 coding (client) and the decoding, SHA-256 check,
 //    copy and gradient records (server), the last spread over the voxels from one PrepareCell
 //    that admits the whole volume. Nothing is scaled: the 460 MB volume is profiled the same way.
+//    Then what the profile cannot time (sockets, wake-ups, hand-offs between threads) per cell,
+//    from one real renderd rendering one view over and over (MeasureOverheads).
 // 2. Model. A discrete-event simulation of Coordinator::Render, frame after frame: the real
 //    CellScheduler (renderd/cell_scheduler.h) hands the cells out, with the owners, places,
 //    affinities and patience the Coordinator gives it (bands of rows splitting last frame's cost
@@ -31,9 +33,10 @@
 //    is checked against (this VM drifts by a third within minutes): frame 0 at the speed our
 //    threads had in frames 1.. (the CPU seconds the model charges, at the profile's speed, over
 //    those our processes were charged), frames 1.. at the speed of a fixed piece of work
-//    (Calibrate: frame 1's casts) timed just before and after the run against its time when profiled. Predicted / measured for the first frame and the
-//    mean of the later frames (Summarize says why not their median), and the bytes sent; above 15% off it prints "MODEL OFF BY X%" and the
-//    exit status is 1.
+//    (Calibrate: frame 1's casts) timed just before and after the run against its time when
+//    profiled. Predicted / measured for the first frame and the mean of the later frames
+//    (Summarize says why not their median), and the bytes sent; above 15% off it prints "MODEL
+//    OFF BY X%" and the exit status is 1.
 // 4. The table: N = 1, 2, 4, ... 64 servers, each on a machine of its own (--server-cores cores of
 //    this machine's speed), the client on one of --client-cores, at loopback speed, 1 Gbit and
 //    10 Mbit (one link per machine: the client's link carries every server's traffic), first
@@ -1444,18 +1447,6 @@ class Renderd {
   Renderd& operator=(const Renderd&) = delete;
   const std::string& address() const { return address_; }
   pid_t pid() const { return pid_; }
-  // CPU seconds of its threads other than the event loop's (the main thread): the worker pool.
-  double WorkerCpuSeconds() const {
-    double cpu = 0;
-    const std::string dir = "/proc/" + std::to_string(pid_) + "/task";
-    for (const auto& e :
-         std::filesystem::directory_iterator(dir, std::filesystem::directory_options::skip_permission_denied)) {
-      const std::string tid = e.path().filename().string();
-      if (tid == std::to_string(pid_)) continue;
-      cpu += ReadTaskCpu(pid_, tid).total();
-    }
-    return cpu;
-  }
 
  private:
   pid_t pid_ = -1;

@@ -238,8 +238,9 @@ int CellScheduler::server_of(size_t cell) const {
   return server_[cell];
 }
 
-std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column, const std::vector<double>& cost,
-                            size_t servers, const std::vector<std::vector<uint64_t>>& held) {
+std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column,
+                            const std::vector<double>& cost, size_t servers,
+                            const std::vector<std::vector<uint64_t>>& held) {
   const size_t cells = cost.size();
   std::vector<int> owner(cells, -1);
   if (servers < 2 || cells == 0 || row.size() != cells || column.size() != cells) return owner;

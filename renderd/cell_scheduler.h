@@ -130,8 +130,9 @@ class CellScheduler {
 // the admission and unskipped casts of its blocks, more than the imbalance it saves), and 2
 // servers gained nothing measurable. `cost` and the rows are per cell; with fewer than 2
 // servers every owner is -1 (anyone's).
-std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column, const std::vector<double>& cost,
-                            size_t servers, const std::vector<std::vector<uint64_t>>& held = {});
+std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column,
+                            const std::vector<double>& cost, size_t servers,
+                            const std::vector<std::vector<uint64_t>>& held = {});
 
 }  // namespace shastra
 

@@ -211,7 +211,8 @@ BlockIndex BuildBlockIndex(const VoxelView& v, uint32_t side, int threads) {
   ParallelFor(threads, rows_of_blocks, [&](int64_t item) {
     const int64_t by = item % index.grid[1], bz = item / index.grid[1];
     VoxelView strip = v;
-    strip.dims = {v.dims[0], std::min<int64_t>(side, v.dims[1] - by * side), std::min<int64_t>(side, v.dims[2] - bz * side)};
+    strip.dims = {v.dims[0], std::min<int64_t>(side, v.dims[1] - by * side),
+                  std::min<int64_t>(side, v.dims[2] - bz * side)};
     const size_t run = static_cast<size_t>(strip.dims[0] * strip.dims[1]) * vs;  // a slice's rows of the strip
     std::vector<uint8_t> copy(run * static_cast<size_t>(strip.dims[2]));
     for (int64_t z = 0; z < strip.dims[2]; ++z) {
