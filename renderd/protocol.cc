@@ -171,14 +171,13 @@ std::vector<uint8_t> ExtractBlock(const VoxelView& v, uint32_t side, int64_t bx,
   const auto ext = xdr::BlockExtent(dims, side, static_cast<uint32_t>(bx), static_cast<uint32_t>(by),
                                     static_cast<uint32_t>(bz));
   const size_t vs = ScalarSize(v.type);
-  std::vector<uint8_t> out(static_cast<size_t>(ext[0] * ext[1] * ext[2]) * vs);
-  size_t at = 0;
+  std::vector<uint8_t> out;
+  out.reserve(static_cast<size_t>(ext[0] * ext[1] * ext[2]) * vs);  // filled row by row, not zeroed first
   const size_t row = static_cast<size_t>(ext[0]) * vs;
   for (int64_t z = 0; z < ext[2]; ++z) {
     for (int64_t y = 0; y < ext[1]; ++y) {
       const size_t src = ((static_cast<size_t>(bz * side + z) * v.dims[1] + by * side + y) * v.dims[0] + bx * side) * vs;
-      std::memcpy(&out[at], v.data + src, row);
-      at += row;
+      out.insert(out.end(), v.data + src, v.data + src + row);
     }
   }
   if (v.swapped) SwapBytes(v.type, out.data(), out.size() / vs);

@@ -1,5 +1,6 @@
 // The SHASTRA layer's codec: XDR primitives, record marking, messages, payload codecs.
 #include <catch2/catch.hpp>
+#include <rpc/xdr.h>
 
 #include <cstring>
 #include <random>
@@ -58,6 +59,29 @@ TEST_CASE("XdrEncoder writes big-endian XDR that the Decoder reads back", "[xdr]
   CHECK(t);
   CHECK(s == "abc");
   CHECK(o == std::vector<uint8_t>(blob, blob + 5));
+}
+
+TEST_CASE("XdrEncoder's opaque bytes and padding are what libtirpc's xdr_opaque writes", "[xdr]") {
+  // FixedOpaque appends the bytes itself (no zero-filled room first); the wire must not change.
+  for (size_t n = 0; n <= 9; ++n) {
+    std::vector<uint8_t> data(n);
+    for (size_t k = 0; k < n; ++k) data[k] = static_cast<uint8_t>(0xA0 + k);
+    Encoder e;
+    e.U32(7);
+    e.FixedOpaque(data.data(), n);
+    e.Opaque(data.data(), n);
+    std::vector<uint8_t> want(4 + 2 * ((n + 3) / 4 * 4) + 4, 0xEE);  // 0xEE: any byte not written shows
+    XDR x;
+    xdrmem_create(&x, reinterpret_cast<char*>(want.data()), static_cast<u_int>(want.size()), XDR_ENCODE);
+    u_int seven = 7, len = static_cast<u_int>(n);
+    REQUIRE(xdr_u_int(&x, &seven));
+    REQUIRE(xdr_opaque(&x, reinterpret_cast<char*>(data.data()), len));
+    REQUIRE(xdr_u_int(&x, &len));
+    REQUIRE(xdr_opaque(&x, reinterpret_cast<char*>(data.data()), len));
+    CHECK(xdr_getpos(&x) == want.size());
+    xdr_destroy(&x);
+    CHECK(e.bytes() == want);
+  }
 }
 
 TEST_CASE("XdrDecoder names the field that is truncated, too long or left over", "[xdr]") {

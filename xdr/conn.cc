@@ -10,6 +10,7 @@
 #include <poll.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
+#include <sys/uio.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -765,31 +766,45 @@ Status Client::Open(const std::string& host_port, const std::string& role, const
 Status Client::Send(std::vector<uint8_t> body) {
   if (fd_ < 0) return IoError("not connected");
   if (version_ != 0) StampVersion(&body, version_);
-  const auto rec = FrameRecord(body);
-  if (ssl_) {
-    const auto deadline = Clock::now() + std::chrono::milliseconds(timeout_ms_);
-    bool woken = false;
+  if (!ssl_) {
+    // The record mark and the body from where they lie (one gathered write): a frame-0 request
+    // is megabytes of blocks, not copied again behind a 4-byte mark.
+    const uint32_t mark = 0x80000000u | static_cast<uint32_t>(body.size());
+    const uint8_t head[4] = {static_cast<uint8_t>(mark >> 24), static_cast<uint8_t>(mark >> 16),
+                             static_cast<uint8_t>(mark >> 8), static_cast<uint8_t>(mark)};
+    const size_t total = sizeof head + body.size();
     size_t off = 0;
-    while (off < rec.size()) {
+    while (off < total) {
+      iovec iov[2];
       size_t n = 0;
-      const int r = SSL_write_ex(ssl_, rec.data() + off, rec.size() - off, &n);
-      if (r == 1) {
-        off += n;
-        continue;
-      }
-      const int err = SSL_get_error(ssl_, r);
-      if (err != SSL_ERROR_WANT_READ && err != SSL_ERROR_WANT_WRITE) return IoError("send (TLS): " + OpenSslError());
-      if (!Wait(err == SSL_ERROR_WANT_READ ? POLLIN : POLLOUT, deadline, -1, &woken).ok()) {
-        return IoError("send: the peer took nothing for " + std::to_string(timeout_ms_) + " ms");
-      }
+      if (off < sizeof head) iov[n++] = {const_cast<uint8_t*>(head + off), sizeof head - off};
+      const size_t in_body = off < sizeof head ? 0 : off - sizeof head;
+      if (in_body < body.size()) iov[n++] = {body.data() + in_body, body.size() - in_body};
+      msghdr mh{};
+      mh.msg_iov = iov;
+      mh.msg_iovlen = n;
+      const ssize_t sent = ::sendmsg(fd_, &mh, MSG_NOSIGNAL);
+      if (sent <= 0) return IoError(std::string("send: ") + std::strerror(errno));
+      off += static_cast<size_t>(sent);
     }
     return Status::Ok();
   }
+  const auto rec = FrameRecord(body);  // TLS: one record for SSL_write
+  const auto deadline = Clock::now() + std::chrono::milliseconds(timeout_ms_);
+  bool woken = false;
   size_t off = 0;
   while (off < rec.size()) {
-    const ssize_t n = ::send(fd_, rec.data() + off, rec.size() - off, MSG_NOSIGNAL);
-    if (n <= 0) return IoError(std::string("send: ") + std::strerror(errno));
-    off += static_cast<size_t>(n);
+    size_t n = 0;
+    const int r = SSL_write_ex(ssl_, rec.data() + off, rec.size() - off, &n);
+    if (r == 1) {
+      off += n;
+      continue;
+    }
+    const int err = SSL_get_error(ssl_, r);
+    if (err != SSL_ERROR_WANT_READ && err != SSL_ERROR_WANT_WRITE) return IoError("send (TLS): " + OpenSslError());
+    if (!Wait(err == SSL_ERROR_WANT_READ ? POLLIN : POLLOUT, deadline, -1, &woken).ok()) {
+      return IoError("send: the peer took nothing for " + std::to_string(timeout_ms_) + " ms");
+    }
   }
   return Status::Ok();
 }

@@ -110,6 +110,12 @@ std::array<int64_t, 3> BlockExtent(const int64_t dims[3], uint32_t side, uint32_
 
 std::vector<uint8_t> EncodeCellRequest(const CellRequest& m, uint32_t request_id, uint32_t version) {
   Encoder e = Start(MsgType::kCellRequest, request_id);
+  // Its size, near enough (a frame-0 request carries megabytes of blocks): one allocation.
+  size_t size = 1024 + 64 * (m.cutaways.size() + m.slices.size() + m.runs.size()) + 32 * m.color.size() +
+                16 * m.opacity.size() + m.data.size() + m.source.path.size();
+  for (const auto& b : m.blocks) size += 64 + b.data.size();
+  for (const auto& view : m.views) size += 4 + 64 * view.size();
+  e.Reserve(size);
   e.U32(m.width), e.U32(m.height), e.U32(m.projection), e.U32(m.explicit_eye);
   for (double v : {m.azimuth, m.elevation, m.roll, m.zoom, m.fov}) e.F64(v);
   for (const double* v : {m.eye, m.at, m.up})

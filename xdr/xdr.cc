@@ -48,10 +48,12 @@ void Encoder::Opaque(const void* data, size_t size) {
   FixedOpaque(data, size);
 }
 
+// The bytes as they are, then zeros to a multiple of 4 (RFC 4506 §4.9, what xdr_opaque writes),
+// appended without first zero-filling the room: a block's data is the bulk of a frame-0 request.
 void Encoder::FixedOpaque(const void* data, size_t size) {
-  Put(Padded(size), [&](XDR* x) {
-    return xdr_opaque(x, const_cast<char*>(static_cast<const char*>(data)), static_cast<u_int>(size));
-  });
+  const auto* p = static_cast<const uint8_t*>(data);
+  buf_.insert(buf_.end(), p, p + size);
+  buf_.insert(buf_.end(), Padded(size) - size, uint8_t{0});
 }
 
 // ---- Decoder -----------------------------------------------------------------------------------------

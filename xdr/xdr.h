@@ -68,6 +68,9 @@ class Encoder {
   void String(std::string_view s);                 // u32 length + bytes + padding
   void Opaque(const void* data, size_t size);      // u32 length + bytes + padding
   void FixedOpaque(const void* data, size_t size);  // bytes + padding, no length
+  // Room for `more` bytes after those encoded so far (a message that knows its size: one
+  // allocation, not a copy per doubling).
+  void Reserve(size_t more) { buf_.reserve(buf_.size() + more); }
   const std::vector<uint8_t>& bytes() const { return buf_; }
   std::vector<uint8_t> Take() { return std::move(buf_); }
 
