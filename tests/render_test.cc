@@ -627,6 +627,94 @@ TEST_CASE("Renderer reuses the previous frame's classification without changing 
   CHECK(changed.value()->Render(all, 1).rgba != fresh.value()->Render(all, 1).rgba);
 }
 
+TEST_CASE("A grid that knows a few more blocks keeps the previous distances and changes no pixel", "[render]") {
+  // A render server's grid refresh: blocks whose voxels were unknown (every value) now known.
+  const Volume v = MakeF32(48, [](int x, int y, int z) {
+    float f = 0;
+    for (int i = 0; i < 9; ++i) {
+      const float cx = 6.0f + (i * 17) % 37, cy = 6.0f + (i * 23) % 37, cz = 6.0f + (i * 29) % 37;
+      const float d2 = (x - cx) * (x - cx) + (y - cy) * (y - cy) + (z - cz) * (z - cz);
+      if (d2 < 16) f = std::max(f, i % 2 ? 1.0f : 0.5f);
+    }
+    return f;
+  });
+  const Brick brick = WholeBrick(v);
+  const auto built = BlockGrid::Build(brick, 1);
+  RenderSettings s;
+  s.width = 72, s.height = 64;
+  s.tf.opacity = {{0.0, 0.0}, {0.3, 0.0}, {0.4, 0.05}, {0.8, 0.05}, {0.9, 0.6}, {1.0, 0.6}};
+  s.tf.color = {{0.0, 1, 1, 1}, {1.0, 1, 0.5, 0.2}};
+  s.camera.azimuth = 35, s.camera.elevation = 25;
+  const OpacityRanges ranges(s.tf);
+  // Unknown at first: 80 empty blocks beside non-empty ones (a leap from them must stop at the
+  // next block), spread over the grid; then ten more known each time.
+  const auto& nb = built->blocks;
+  auto empty_at = [&](int64_t x, int64_t y, int64_t z) {
+    if (x < 0 || y < 0 || z < 0 || x >= nb[0] || y >= nb[1] || z >= nb[2]) return true;
+    const size_t b = static_cast<size_t>((z * nb[1] + y) * nb[0] + x);
+    return ranges.Empty(built->min[b], built->max[b]);
+  };
+  std::vector<size_t> unknown;
+  size_t beside = 0;
+  for (int64_t z = 0; z < nb[2]; ++z)
+    for (int64_t y = 0; y < nb[1]; ++y)
+      for (int64_t x = 0; x < nb[0]; ++x) {
+        if (!empty_at(x, y, z)) continue;
+        bool near = false;
+        for (int dz = -1; dz <= 1; ++dz)
+          for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) near = near || !empty_at(x + dx, y + dy, z + dz);
+        if (near && beside++ % 3 == 1 && unknown.size() < 80) unknown.push_back(static_cast<size_t>((z * nb[1] + y) * nb[0] + x));
+      }
+  REQUIRE(unknown.size() == 80);
+  auto grid_knowing = [&](size_t known_of_them) {
+    auto g = BlockGrid::Unknown(brick);
+    g->Refresh(brick, {0, 0, 0}, brick.dims, [&](const Dims& first, const Dims&) {
+      const auto& nb = g->blocks;
+      const size_t b = static_cast<size_t>(((first[2] / BlockGrid::kBlock) * nb[1] + first[1] / BlockGrid::kBlock) * nb[0] +
+                                           first[0] / BlockGrid::kBlock);
+      const auto at = std::find(unknown.begin(), unknown.end(), b);
+      return at == unknown.end() || static_cast<size_t>(at - unknown.begin()) < known_of_them;
+    });
+    return std::shared_ptr<const BlockGrid>(std::move(g));
+  };
+  const Rect all{0, 0, s.width, s.height};
+  const auto whole = Renderer::Create(brick, s, built);
+  REQUIRE(whole.ok());
+  const RenderedImage want = whole.value()->Render(all, 1);
+  for (Sampler sampler : {Sampler::kTrilinear, Sampler::kNearest}) {
+    s.sampler = sampler;
+    INFO(SamplerName(sampler));
+    auto previous = Renderer::Create(brick, s, grid_knowing(0));
+    REQUIRE(previous.ok());
+    CHECK(previous.value()->stale_blocks() == 0);
+    size_t derived = 0;
+    for (size_t k = 10; k <= unknown.size(); k += 10) {
+      const auto grid = grid_knowing(k);
+      auto next = Renderer::Create(brick, s, grid, previous.value().get());
+      auto fresh = Renderer::Create(brick, s, grid);
+      REQUIRE(next.ok());
+      REQUIRE(fresh.ok());
+      INFO("known " << k << " of " << unknown.size());
+      const RenderedImage got = next.value()->Render(all, 1), anew = fresh.value()->Render(all, 1);
+      CHECK(got.rgba == anew.rgba);
+      CHECK(got.depth == anew.depth);
+      if (sampler == Sampler::kTrilinear && k == unknown.size()) CHECK(got.rgba == want.rgba);
+      CHECK(fresh.value()->stale_blocks() == 0);
+      derived += next.value()->stale_blocks() > 0;
+      previous = std::move(next);
+    }
+    CHECK(derived > 0);  // the previous distances were kept at least once
+  }
+  // A block found empty before but not now is no refinement: classified anew.
+  s.sampler = Sampler::kTrilinear;
+  auto known = Renderer::Create(brick, s, grid_knowing(unknown.size()));
+  auto back = Renderer::Create(brick, s, grid_knowing(0), known.value().get());
+  REQUIRE(back.ok());
+  CHECK(back.value()->stale_blocks() == 0);
+  CHECK(back.value()->Render(all, 1).rgba == want.rgba);
+}
+
 }  // namespace
 }  // namespace shastra
 

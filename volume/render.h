@@ -491,6 +491,12 @@ class Renderer {
                                          SharedSamples* shared = nullptr, const Progress& progress = nullptr) const;
 
   const ViewGeometry& geometry() const;
+  // Blocks of this renderer's grid found empty since its empty-space distances were last made
+  // from the whole grid: when `previous` had the same transfer function and step and this grid
+  // only knows more blocks than its grid did (a render server's grid refresh), the previous
+  // distances are kept and only such blocks get theirs (the least that is true), until they pass
+  // a sixteenth of the empty blocks. The pixels are the same either way.
+  size_t stale_blocks() const;
 
   // A box [lo, hi) of voxels (a cell's footprint block).
   struct VoxelBox {

@@ -137,7 +137,12 @@ struct Renderer::Classification {
   double step = 0, ref = 0;
   std::vector<TableEntry> table;  // trilinear: opacity corrected for the step
   std::vector<float> sigma;       // nearest: extinction per millimetre
+  std::shared_ptr<const OpacityRanges> ranges;  // which blocks the transfer function leaves empty
   std::vector<uint8_t> block_empty;
+  // Blocks found empty since this classification's distances were last made exactly: derived
+  // from an earlier one (Derive), their distances are the least that is true (1) and others' are
+  // the earlier ones, true still but shorter than they could be.
+  size_t stale = 0;
   // Chebyshev distance, in blocks, from each empty block to the nearest non-empty one (0 for
   // non-empty blocks): every block within distance-1 of an empty block is empty too, so a ray
   // can leap across that whole cube of blocks at once.
@@ -151,11 +156,15 @@ struct Renderer::Classification {
   const uint8_t* FullAhead(int octant) const { return AheadOf(octant, false); }
   const uint8_t* AheadOf(int octant, bool of_empty) const {
     const int i = octant + (of_empty ? 0 : 8);
-    std::call_once(ahead_once[i], [&] { ahead[i] = AheadDistance(block_empty, grid->blocks, octant, of_empty); });
+    std::call_once(ahead_once[i], [&] {
+      ahead[i] = AheadDistance(block_empty, grid->blocks, octant, of_empty);
+      ahead_made[i].store(true, std::memory_order_release);
+    });
     return ahead[i].data();
   }
   mutable std::array<std::once_flag, 16> ahead_once;
   mutable std::array<std::vector<uint8_t>, 16> ahead;
+  mutable std::array<std::atomic<bool>, 16> ahead_made{};  // ahead[i] is made (read by Derive)
   std::vector<int> nonzero_up, nonzero_down;  // nearest index >= i / <= i with opacity > 0
   float lo = 0, scale = 1;                    // table index = (v - lo) * scale + 0.5
   // Records by brick (volume/bricked_records.h): per brick of 8^3 voxels of the brick grid
@@ -197,6 +206,55 @@ struct Renderer::Classification {
   mutable std::once_flag clear_once;
   mutable bool has_clear = false;
   mutable float clear_value = 0;
+
+  // The classification of the same transfer function, step and grid layout for `g`, a grid that
+  // only knows more than p's: no block p found empty is non-empty in g (a render server's grid
+  // refresh: blocks whose voxels were unknown, taken as holding every value, now hold what
+  // arrived). The tables are p's; a block found empty now gets the least true distances (1 for
+  // its empty ones, 0 for its non-empty ones), and every other block keeps p's, which stay true
+  // with fewer non-empty blocks (a leap stops sooner; sampling a block that is in fact empty
+  // composites nothing, so the pixels are the same). Made fresh instead (null) when g is not such
+  // a grid or blocks would stay stale beyond a sixteenth of the empty ones: distances that short
+  // would cost casts more than making them (a grid refresh at the edge of a turning view finds a
+  // few; the first ones of an arriving volume find most).
+  static std::shared_ptr<Classification> Derive(const Classification& p, std::shared_ptr<const BlockGrid> g) {
+    if (!p.ranges || !p.grid || !g || p.grid->blocks != g->blocks || p.grid->min.size() != g->min.size()) return nullptr;
+    std::vector<size_t> found;  // blocks empty in g, not in p
+    size_t empty = 0;
+    for (size_t b = 0; b < g->min.size(); ++b) {
+      empty += p.block_empty[b];
+      if (g->min[b] == p.grid->min[b] && g->max[b] == p.grid->max[b]) continue;
+      const bool now = p.ranges->Empty(g->min[b], g->max[b]);
+      if (now == (p.block_empty[b] != 0)) continue;
+      if (!now) return nullptr;  // a block p skips holds voxels g does not: anew
+      found.push_back(b);
+    }
+    empty += found.size();
+    if (16 * (p.stale + found.size()) > empty) return nullptr;
+    auto c = std::make_shared<Classification>();
+    c->grid = std::move(g);
+    c->tf = p.tf;
+    c->step = p.step, c->ref = p.ref;
+    c->table = p.table, c->sigma = p.sigma;
+    c->nonzero_up = p.nonzero_up, c->nonzero_down = p.nonzero_down;
+    c->lo = p.lo, c->scale = p.scale;
+    c->ranges = p.ranges;
+    c->block_empty = p.block_empty;
+    c->block_dist = p.block_dist;
+    for (size_t b : found) c->block_empty[b] = 1, c->block_dist[b] = 1;
+    c->stale = p.stale + found.size();
+    for (int i = 0; i < 16; ++i) {
+      if (!p.ahead_made[static_cast<size_t>(i)].load(std::memory_order_acquire)) continue;  // made when asked
+      const bool of_empty = i < 8;
+      std::call_once(c->ahead_once[static_cast<size_t>(i)], [&] {
+        std::vector<uint8_t>& a = c->ahead[static_cast<size_t>(i)];
+        a = p.ahead[static_cast<size_t>(i)];
+        for (size_t b : found) a[b] = of_empty ? 1 : 0;
+        c->ahead_made[static_cast<size_t>(i)].store(true, std::memory_order_release);
+      });
+    }
+    return c;
+  }
 };
 
 struct Renderer::Impl {
@@ -900,6 +958,7 @@ bool OpacityRanges::Empty(float lo, float hi) const {
 Renderer::Renderer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Renderer::~Renderer() = default;
 const ViewGeometry& Renderer::geometry() const { return impl_->geo; }
+size_t Renderer::stale_blocks() const { return impl_->cls->stale; }
 
 bool Renderer::PrepareRecords(const std::vector<VoxelBox>& boxes, const std::function<void()>& every,
                               int threads, const Rect* rays, uint64_t ticket) const {
@@ -1041,11 +1100,14 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
                return std::memcmp(&x, &y, sizeof x) == 0;
              });
     };
-    if (p.grid == grid && p.step == settings.step && p.ref == ref && same_o(p.tf.opacity, settings.tf.opacity) &&
+    if (p.step == settings.step && p.ref == ref && same_o(p.tf.opacity, settings.tf.opacity) &&
         same_o(p.tf.color, settings.tf.color)) {
-      m.cls = previous->impl_->cls;
-      if (trilinear) make_records(), m.PrepareBatch();
-      return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
+      std::shared_ptr<const Classification> same = p.grid == grid ? previous->impl_->cls : Classification::Derive(p, grid);
+      if (same) {
+        m.cls = std::move(same);
+        if (trilinear) make_records(), m.PrepareBatch();
+        return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
+      }
     }
   }
   auto cls = std::make_shared<Classification>();
@@ -1056,7 +1118,8 @@ Result<std::unique_ptr<Renderer>> Renderer::Create(const Brick& brick, const Ren
   c.ref = ref;
   double lo = 0, hi = 0;
   TableSpan(settings.tf, &lo, &hi);
-  const OpacityRanges ranges(settings.tf);
+  c.ranges = std::make_shared<const OpacityRanges>(settings.tf);
+  const OpacityRanges& ranges = *c.ranges;
   c.lo = ranges.lo();
   c.scale = ranges.scale();
   c.table.resize(kTableSize);
