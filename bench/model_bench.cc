@@ -11,7 +11,8 @@
 //    copy and gradient records (server), the last spread over the voxels from one PrepareCell
 //    that admits the whole volume. Nothing is scaled: the 460 MB volume is profiled the same way.
 //    Then what the profile cannot time (sockets, wake-ups, hand-offs between threads) per cell,
-//    from one real renderd rendering one view over and over (MeasureOverheads).
+//    from one real renderd rendering one view over and over, and per block sent, from that
+//    renderd's first frame (MeasureOverheads).
 // 2. Model. A discrete-event simulation of Coordinator::Render, frame after frame: the real
 //    CellScheduler (renderd/cell_scheduler.h) hands the cells out, with the owners, places,
 //    affinities and patience the Coordinator gives it (bands of rows splitting last frame's cost
@@ -310,6 +311,10 @@ struct Profile {
   // loop's reads and wake-ups, hand-offs between threads, a frame's threads): CPU seconds a cell,
   // from MeasureOverheads. Zero until measured (the table's machines get them as well).
   double cell_loop = 0, cell_worker = 0, cell_client = 0;
+  // The same for a block sent with a request (the client's request copies and its socket write of
+  // the block's bytes; the server's read and decode of them): CPU seconds a block, from the first
+  // frame of the same renderd.
+  double block_loop = 0, block_client = 0;
   std::shared_ptr<BlockCache> cache;
   std::shared_ptr<VolumeStore> store;
 };
@@ -386,7 +391,11 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
     BlockProfile& b = p.blocks[i];
     b.raw = raw.size();
     std::vector<uint8_t> coded;
-    b.encode = Time([&] { coded = xdr::Encode(kCodec, raw.data(), raw.size(), vs); });
+    // What MakeBlockCellRequest does for a block it sends: take it out of the volume, code it.
+    b.encode = Time([&] {
+      const std::vector<uint8_t> taken = ExtractBlock(v, kBlockSide, bx, by, bz);
+      coded = xdr::Encode(kCodec, taken.data(), taken.size(), vs);
+    });
     // In a request a block with data carries has_data, raw_size and the coded bytes as opaque.
     b.wire = 8 + 4 + coded.size() + Pad4(coded.size());
     bool same = false;
@@ -813,6 +822,8 @@ struct FramePrediction {
   double client_serial = 0;   // index + plan + finish (one thread's wall at client_threads) + the paste mutex
   double link_busiest = 0;    // the busiest link, either direction
   double worker_charged = 0;  // CPU seconds of the servers' workers in this frame
+  double loop_charged = 0;    // CPU seconds of the servers' loop threads in this frame
+  double client_charged = 0;  // CPU seconds of the client's threads in this frame
   double cpu_charged = 0;     // CPU seconds of every thread in this frame
 };
 
@@ -830,6 +841,17 @@ class RunModel {
   double worker_charged() const {
     double w = 0;
     for (const Server& sv : servers_) w += e_.queue_charged(sv.worker);
+    return w;
+  }
+  double loop_charged() const {
+    double w = 0;
+    for (const Server& sv : servers_) w += e_.queue_charged(sv.loop);
+    return w;
+  }
+  double client_charged() const {
+    double w = e_.queue_charged(mutex_);
+    for (int q : main_) w += e_.queue_charged(q);
+    for (const Server& sv : servers_) w += e_.queue_charged(sv.ct);
     return w;
   }
 
@@ -871,7 +893,7 @@ class RunModel {
   int mutex_ = 0;
   std::vector<int> link_queues_;
   std::vector<int> cpus_;  // the CPU resources
-  double workers_before_ = 0, cpu_before_ = 0;
+  double workers_before_ = 0, loops_before_ = 0, client_before_ = 0, cpu_before_ = 0;
   size_t frame_ = 0;
   double frame_start_ = 0;
   const FrameProfile* fp_ = nullptr;
@@ -1082,7 +1104,7 @@ void RunModel::Send(size_t s, size_t cell) {
   for (size_t b : c.blocks) {
     if (sv.held.insert(p_.blocks[b].same).second) {
       fresh.push_back(b);
-      encode += p_.blocks[b].encode;
+      encode += p_.blocks[b].encode + p_.block_client;
       bytes += p_.blocks[b].wire;
     }
   }
@@ -1107,7 +1129,7 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   const CellProfile& c = fp_->cells[order_[cell]];
   double prepare = c.prepare;
   if (!sv.has_slot && !c.blocks.empty()) prepare += p_.slot_setup, sv.has_slot = true;
-  prepare += p_.cell_loop;
+  prepare += p_.cell_loop + p_.block_loop * static_cast<double>(fresh.size());
   size_t added = 0;
   // Every block of the cell its assembled volume lacks: decoded and checked when its data came with
   // this request, else (its hash was sent before, for another place) taken from the cache.
@@ -1178,10 +1200,14 @@ void RunModel::EndFrame() {
   for (const CellProfile& c : fp_->cells) cur_.cast_share += c.cast;
   cur_.cast_share /= static_cast<double>(servers_.size());
   for (int q : link_queues_) cur_.link_busiest = std::max(cur_.link_busiest, e_.busy(q));
-  const double workers = worker_charged(), cpu = cpu_charged();
+  const double workers = worker_charged(), cpu = cpu_charged(), loops = loop_charged(), client = client_charged();
   cur_.worker_charged = workers - workers_before_;
+  cur_.loop_charged = loops - loops_before_;
+  cur_.client_charged = client - client_before_;
   cur_.cpu_charged = cpu - cpu_before_;
   workers_before_ = workers;
+  loops_before_ = loops;
+  client_before_ = client;
   cpu_before_ = cpu;
   for (size_t w = 0; w < order_.size(); ++w) {
     const CellProfile& c = fp_->cells[order_[w]];
@@ -1670,10 +1696,13 @@ void PrintCheck(const Check& c) {
 }
 
 // Per-cell overheads (Profile::cell_loop, cell_worker, cell_client): one fresh renderd renders
-// frame 1's view `kOverheadFrames` times over (every block held after the first, nothing moves),
-// and the CPU seconds its loop thread, its worker and this process's threads (the Coordinator's)
-// used in those frames, less what the profile charges them for the same cells, over the cells.
-// Not a validation run: the view does not turn and the first frame is not counted.
+// frame 0's view, then frame 1's view `kOverheadFrames` times over (every block held after the
+// first, nothing moves), and the CPU seconds its loop thread, its worker and this process's threads
+// (the Coordinator's) used in those frames, less what the profile charges them for the same cells,
+// over the cells. Then the per-block overheads (Profile::block_loop, block_client) from frame 0,
+// which sends every block its cells need: the CPU seconds of its loop thread and of the client in
+// it, less what the model of that frame charges them (the per-cell overheads included), over the
+// blocks sent. Not a validation run: the view does not turn.
 constexpr int kOverheadFrames = 30;
 // CPU seconds of a process's threads to the nanosecond (/proc/PID/task/TID/schedstat; /proc's stat
 // counts 10 ms ticks): its main thread's (`main`), else all the others'.
@@ -1691,6 +1720,9 @@ double ScheduledSeconds(pid_t pid, bool main) {
   }
   return total;
 }
+ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::string& name, double others, double speed,
+                             const Options& opt);
+
 Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
   auto procs = StartServers(1, "overheads", [](size_t) { return std::string(); },
                             [](size_t) { return std::string("127.0.0.1"); });
@@ -1698,26 +1730,25 @@ Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
   const Renderd& r = *procs.value()[0];
   Scene repeat = scene;
   repeat.views.assign(kOverheadFrames + 1, scene.views[1]);
-  TaskCpu client0;
-  double loop0 = 0, worker0 = 0;
+  repeat.views[0] = scene.views[0];
   auto self = [] {
     struct rusage u;
     ::getrusage(RUSAGE_SELF, &u);
-    TaskCpu c;
-    c.user = static_cast<double>(u.ru_utime.tv_sec) + 1e-6 * static_cast<double>(u.ru_utime.tv_usec);
-    c.system = static_cast<double>(u.ru_stime.tv_sec) + 1e-6 * static_cast<double>(u.ru_stime.tv_usec);
-    return c;
+    return static_cast<double>(u.ru_utime.tv_sec + u.ru_stime.tv_sec) +
+           1e-6 * static_cast<double>(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
   };
+  struct Mark {
+    double loop = 0, worker = 0, client = 0;
+  };
+  auto mark = [&] { return Mark{ScheduledSeconds(r.pid(), true), ScheduledSeconds(r.pid(), false), self()}; };
+  const Mark start = mark();
+  Mark after0;
   auto m = RunReal(repeat, {r.address()}, opt, [&](size_t f) {
-    if (f != 0) return;
-    loop0 = ScheduledSeconds(r.pid(), true);
-    worker0 = ScheduledSeconds(r.pid(), false);
-    client0 = self();
+    if (f == 0) after0 = mark();
   });
   if (!m.ok()) return m.status();
-  const double loop = ScheduledSeconds(r.pid(), true) - loop0;
-  const double worker = ScheduledSeconds(r.pid(), false) - worker0;
-  const double client = self().total() - client0.total();
+  const Mark end = mark();
+  const double loop = end.loop - after0.loop, worker = end.worker - after0.worker, client = end.client - after0.client;
   const FrameProfile& fp = p->frames[1];
   double c_loop = 0, c_worker = 0, c_client = fp.plan + fp.finish;
   for (const CellProfile& c : fp.cells) {
@@ -1732,6 +1763,20 @@ Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
       "(CPU: loop %.1f, worker %.1f, client %.1f ms a frame; the profile charges %.1f, %.1f, %.1f)\n",
       kOverheadFrames, 1e3 * p->cell_loop, 1e3 * p->cell_worker, 1e3 * p->cell_client, 1e3 * loop / kOverheadFrames,
       1e3 * worker / kOverheadFrames, 1e3 * client / kOverheadFrames, 1e3 * c_loop, 1e3 * c_worker, 1e3 * c_client);
+  // Frame 0 against its model (the link does not change what the threads are charged).
+  p->block_loop = p->block_client = 0;
+  ModelConfig c = ValidationConfig(1, LinkMeasure{1e9, 50e-6}, "loopback", 0, 1, opt);
+  const FramePrediction f0 = Predict(*p, c).first_frame;
+  const double loop0 = after0.loop - start.loop, worker0 = after0.worker - start.worker;
+  const double client0 = after0.client - start.client;
+  const double blocks = static_cast<double>(std::max<size_t>(1, f0.blocks_sent));
+  p->block_loop = std::max(0.0, (loop0 - f0.loop_charged) / blocks);
+  p->block_client = std::max(0.0, (client0 - f0.client_charged) / blocks);
+  std::printf(
+      "per-block overheads (its first frame, %zu blocks sent): loop %.1f us, client %.1f us a block (CPU: loop %.0f, "
+      "worker %.0f, client %.0f ms; the model charges %.0f, %.0f, %.0f)\n",
+      f0.blocks_sent, 1e6 * p->block_loop, 1e6 * p->block_client, 1e3 * loop0, 1e3 * worker0, 1e3 * client0,
+      1e3 * f0.loop_charged, 1e3 * f0.worker_charged, 1e3 * f0.client_charged);
   return Status::Ok();
 }
 
@@ -2115,6 +2160,7 @@ int Main(int argc, char** argv) {
     // The per-cell overheads are the skull's: the same messages, the same threads.
     fp->cell_loop = profiles[0].cell_loop, fp->cell_worker = profiles[0].cell_worker;
     fp->cell_client = profiles[0].cell_client;
+    fp->block_loop = profiles[0].block_loop, fp->block_client = profiles[0].block_client;
     fp->store.reset();
     fp->cache.reset();
     PrintProfile(fp.value());
