@@ -902,6 +902,8 @@ class RunModel {
   size_t done_ = 0;
   std::unordered_map<size_t, int> last_server_;      // by cell id
   double patience_ = 0;                              // this frame's, for costly steals
+  double last_gap_ = 0;             // the longest time between two results from one server (this frame so far)
+  std::vector<double> result_at_;  // per server: when its last result came this frame (negative: none)
   std::unordered_map<size_t, double> last_seconds_;  // by cell id
   std::unordered_map<size_t, double> seconds_;       // this frame's, by cell id
   FramePrediction cur_;
@@ -1011,13 +1013,14 @@ void RunModel::StartFrame() {
     owner = BandOwners(row, column, costs, n, held);
   }
   sched_ = std::make_unique<CellScheduler>(std::move(names), n, [] {}, owner, place, affinity);
-  // The Coordinator's patience for costly steals: four of the last frame's longest cells.
-  patience_ = 0;
-  for (const auto& [id, sec] : last_seconds_) patience_ = std::max(patience_, sec);
-  if (patience_ > 0) {
-    patience_ = std::clamp(4 * patience_, 0.025, 1.0);
-    sched_->SetPatience(patience_, [this] { return e_.now(); });
-  }
+  // The Coordinator's patience for costly steals: four of the last frame's longest cells or gaps
+  // between two results from one server.
+  double longest = 0;
+  for (const auto& [id, sec] : last_seconds_) longest = std::max(longest, sec);
+  patience_ = StealPatience(longest, last_gap_);
+  if (patience_ > 0) sched_->SetPatience(patience_, [this] { return e_.now(); });
+  last_gap_ = 0;
+  result_at_.assign(servers_.size(), -1.0);
   const double index = frame_ == 0 ? p_.index : 0;
   const double wall_share = 1.0 / static_cast<double>(main_.size());
   serial_ += (index + fp_->plan) * wall_share;
@@ -1085,6 +1088,8 @@ void RunModel::Step(size_t s) {
     e_.Push(mutex_, c.add, [this, s, cell] {
       Server& sv = servers_[s];
       sched_->Finish(cell, s);
+      if (result_at_[s] >= 0) last_gap_ = std::max(last_gap_, e_.now() - result_at_[s]);
+      result_at_[s] = e_.now();
       if (sv.rendered.size() != p_.blocks.size()) sv.rendered.assign(p_.blocks.size(), 0);
       for (size_t b : fp_->cells[order_[cell]].blocks) sv.rendered[b] = 1;
       --sv.outstanding;

@@ -238,6 +238,11 @@ int CellScheduler::server_of(size_t cell) const {
   return server_[cell];
 }
 
+double StealPatience(double longest_cast, double longest_gap) {
+  const double longest = std::max(longest_cast, longest_gap);
+  return longest > 0 ? std::clamp(4 * longest, 0.025, 1.0) : 0.0;
+}
+
 std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column,
                             const std::vector<double>& cost, size_t servers,
                             const std::vector<std::vector<uint64_t>>& held) {

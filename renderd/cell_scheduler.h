@@ -117,6 +117,15 @@ class CellScheduler {
   std::vector<std::string> failures_, cell_errors_;
 };
 
+// The patience (CellScheduler::SetPatience) the Coordinator gives a frame's costly steals: four of
+// the last frame's longest waits for a server's next result, whichever was longer: the longest
+// cell's cast, or the longest time between two results from one server (a slow link, or blocks
+// to admit: a server answering every 10-40 ms over 10 Mbit Ethernet is not silent, and a thief
+// that takes its cells fetches their blocks over the same link, 1-3 s a frame in model_bench
+// against 90-100 ms without steals). At least 25 ms and at most a second; 0 (no patience: steals
+// at once) when neither is known yet.
+double StealPatience(double longest_cast, double longest_gap);
+
 // Each cell's owner for a CellScheduler (cache affinity, so that a turning view moves only the
 // blocks at the edges of each server's part): one horizontal band of the image per server, each
 // server's blocks one connected part of the volume (with the camera's up near the volume's z, the

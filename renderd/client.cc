@@ -113,6 +113,7 @@ struct Coordinator::Impl {
            static_cast<uint64_t>(r.h);
   }
   std::unordered_map<uint64_t, double> last_seconds;
+  double last_gap = 0;  // the last frame's longest time between two results from one server
   // What the last frame's cells cost, per tile of kCostTile^2 pixels (seconds, each cell's spread
   // evenly over its pixels), for an image of cost_w x cost_h: where the next frame's bands lie.
   static constexpr int kCostTile = 16;
@@ -250,6 +251,10 @@ struct Coordinator::Impl {
     std::mutex& mu;                // the byte counters of *stats, the assembler and `seconds`
     std::vector<double>& seconds;  // what each cell took on its server
     std::chrono::steady_clock::time_point sent_from;  // the plan's end: the first cell is sent
+    // Under mu: when each server's last result came (seconds from sent_from; negative: none yet),
+    // and the longest time between two results from one server (StealPatience).
+    std::vector<double> result_at = {};
+    double longest_gap = 0;
   };
 
   // The thread of server si for one frame: connects (and synchronizes its cache picture) if
@@ -444,8 +449,12 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
     }
     if (f.shared) f.shared->Add({res.evaluated, res.wanted, res.shared});
     f.seconds[sent.cell] = res.seconds;
-    f.stats->server_done_seconds[si] =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - f.sent_from).count();
+    const double at = std::chrono::duration<double>(std::chrono::steady_clock::now() - f.sent_from).count();
+    f.stats->server_done_seconds[si] = at;
+    if (si < f.result_at.size()) {
+      if (f.result_at[si] >= 0) f.longest_gap = std::max(f.longest_gap, at - f.result_at[si]);
+      f.result_at[si] = at;
+    }
   }
   return Status::Ok();
 }
@@ -753,15 +762,16 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
       },
       im.Owners(work, footprints, blocks, settings.width, settings.height), Places(work), im.Affinity(blocks));
   // A costly steal (the thief lacks blocks the owner has) waits until the owner has been silent
-  // for four of the last frame's longest cells, at least 25 ms and at most a second: making a
+  // for four of the last frame's longest cells or gaps between results (StealPatience): making a
   // big volume's records for a cell takes 15-130 ms on a server that never read its blocks, where
   // the owner casts it in one or two.
   double longest = 0;
   for (const auto& [key, s] : im.last_seconds) longest = std::max(longest, s);
-  if (longest > 0) sched.SetPatience(std::clamp(4 * longest, 0.025, 1.0));
+  if (const double patience = StealPatience(longest, im.last_gap); patience > 0) sched.SetPatience(patience);
   stats->server_done_seconds.assign(nservers, 0.0);
   Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds,
                     std::chrono::steady_clock::now()};
+  frame.result_at.assign(nservers, -1.0);
   stats->plan_seconds = std::chrono::duration<double>(frame.sent_from - plan_start).count();
 
   std::vector<std::thread> threads;
@@ -805,6 +815,7 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   stats->cell_seconds = seconds;
   stats->stolen = sched.stolen();
   im.last_seconds.clear();
+  im.last_gap = frame.longest_gap;
   std::vector<char> done(work.size(), 0);
   for (size_t i = 0; i < work.size(); ++i) {
     if (!sched.done(i)) continue;

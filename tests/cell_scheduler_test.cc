@@ -357,5 +357,13 @@ TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the server 
   CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 2, {{1, 0}}) == std::vector<int>{0, 0, 0, 0, 1, 1, 1, 1});
 }
 
+TEST_CASE("StealPatience: four of the longer of the longest cast and result gap, 25 ms to 1 s", "[scheduler]") {
+  CHECK(StealPatience(0, 0) == 0);              // nothing known: steals at once
+  CHECK(StealPatience(0.002, 0) == 0.025);      // a fast cell on a fast link: the floor
+  CHECK(StealPatience(0.010, 0.004) == Approx(0.040));
+  CHECK(StealPatience(0.004, 0.030) == Approx(0.120));  // a slow link: results 30 ms apart
+  CHECK(StealPatience(0.004, 3.0) == 1.0);      // the ceiling
+}
+
 }  // namespace
 }  // namespace shastra
