@@ -999,18 +999,19 @@ void RunModel::StartFrame() {
     }
   }
   if (n >= 2) {
-    std::vector<int> row(order_.size()), column(order_.size());
+    std::vector<int> row(order_.size()), column(order_.size()), previous(order_.size(), -1);
     std::vector<double> costs(order_.size());
     std::vector<std::vector<uint64_t>> held(order_.size(), std::vector<uint64_t>(n, 0));
     for (size_t w = 0; w < order_.size(); ++w) {
       const CellProfile& c = fp_->cells[order_[w]];
       row[w] = 2 * c.rect.y + c.rect.h, column[w] = 2 * c.rect.x + c.rect.w;
       costs[w] = cost(order_[w]);
+      if (auto it = last_server_.find(c.id); it != last_server_.end()) previous[w] = it->second;
       for (size_t s = 0; s < n; ++s) {
         for (size_t b : c.blocks) held[w][s] += servers_[s].held.count(p_.blocks[b].same) ? p_.blocks[b].raw : 0;
       }
     }
-    owner = BandOwners(row, column, costs, n, held);
+    owner = BandOwners(row, column, costs, n, held, previous);
   }
   sched_ = std::make_unique<CellScheduler>(std::move(names), n, [] {}, owner, place, affinity);
   // The Coordinator's patience for costly steals: four of the last frame's longest cells or gaps

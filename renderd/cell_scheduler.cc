@@ -245,7 +245,7 @@ double StealPatience(double longest_cast, double longest_gap) {
 
 std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column,
                             const std::vector<double>& cost, size_t servers,
-                            const std::vector<std::vector<uint64_t>>& held) {
+                            const std::vector<std::vector<uint64_t>>& held, const std::vector<int>& previous) {
   const size_t cells = cost.size();
   std::vector<int> owner(cells, -1);
   if (servers < 2 || cells == 0 || row.size() != cells || column.size() != cells) return owner;
@@ -258,10 +258,16 @@ std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>&
             [&](size_t a, size_t b) { return std::make_pair(row[a], column[a]) < std::make_pair(row[b], column[b]); });
   const double n = static_cast<double>(servers);
   double before = 0;
+  const bool sticky = previous.size() == cells;
   for (size_t i : order) {
-    const double mid = (before + c[i] / 2) / total;
-    owner[i] = static_cast<int>(std::min(n - 1, std::floor(mid * n)));
+    const double at = (before + c[i] / 2) / total * n;  // in shares
+    const int band = static_cast<int>(std::min(n - 1, std::floor(at)));
+    owner[i] = band;
     before += c[i];
+    if (!sticky) continue;
+    const int p = previous[i];
+    if (p < 0) continue;
+    if ((p == band - 1 && at - band <= kBandSlack) || (p == band + 1 && band + 1 - at <= kBandSlack)) owner[i] = p;
   }
   if (held.size() != cells) return owner;
   for (size_t i = 0; i < cells; ++i) {

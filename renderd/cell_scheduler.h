@@ -139,9 +139,16 @@ double StealPatience(double longest_cast, double longest_gap);
 // the admission and unskipped casts of its blocks, more than the imbalance it saves), and 2
 // servers gained nothing measurable. `cost` and the rows are per cell; with fewer than 2
 // servers every owner is -1 (anyone's).
+// Given `previous` (per cell, the server that rendered it last frame, -1 for none), a cell whose
+// middle lies within kBandSlack of a share of the border with that server's band stays with it:
+// the border moves only once the drift passes that, not with every frame's noise in the costs (a
+// cell that moves costs its new server the records or blocks its old one had: for the 460 MB
+// volume by reference, 40-100 ms where it casts in 2-5).
+constexpr double kBandSlack = 0.05;
 std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column,
                             const std::vector<double>& cost, size_t servers,
-                            const std::vector<std::vector<uint64_t>>& held = {});
+                            const std::vector<std::vector<uint64_t>>& held = {},
+                            const std::vector<int>& previous = {});
 
 }  // namespace shastra
 

@@ -114,6 +114,7 @@ struct Coordinator::Impl {
   }
   std::unordered_map<uint64_t, double> last_seconds;
   double last_gap = 0;  // the last frame's longest time between two results from one server
+  std::unordered_map<uint64_t, int> last_server;  // which server rendered each cell last frame
   // What the last frame's cells cost, per tile of kCostTile^2 pixels (seconds, each cell's spread
   // evenly over its pixels), for an image of cost_w x cost_h: where the next frame's bands lie.
   static constexpr int kCostTile = 16;
@@ -542,10 +543,11 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
   if (n < 2 || work.empty()) return std::vector<int>(work.size(), -1);
   const bool measured = cost_w == width && cost_h == height && !cost_tiles.empty();
   std::vector<double> cost(work.size());
-  std::vector<int> row(work.size()), column(work.size());
+  std::vector<int> row(work.size()), column(work.size()), previous(work.size(), -1);
   for (size_t i = 0; i < work.size(); ++i) {
     cost[i] = measured ? CostOf(work[i]) : static_cast<double>(footprints[i].voxels());
     row[i] = 2 * work[i].y + work[i].h, column[i] = 2 * work[i].x + work[i].w;
+    if (auto it = last_server.find(Key(work[i])); it != last_server.end()) previous[i] = it->second;
   }
   // Servers that each read the whole file hold every block: the bands stand (and the client's
   // picture of their caches, a lookup per block, need not be asked). A cell given to the server
@@ -555,7 +557,7 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
   // only the records of that strip.
   if (blocks.empty() ||
       (mapped && std::all_of(servers.begin(), servers.end(), [](const Server& sv) { return sv.mapped; })))
-    return BandOwners(row, column, cost, n);
+    return BandOwners(row, column, cost, n, {}, previous);
   std::vector<std::vector<uint64_t>> held(work.size(), std::vector<uint64_t>(n, 0));
   for (size_t i = 0; i < work.size(); ++i) {
     for (size_t s = 0; s < n; ++s) {
@@ -564,7 +566,7 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
       }
     }
   }
-  return BandOwners(row, column, cost, n, held);
+  return BandOwners(row, column, cost, n, held, previous);
 }
 
 void Coordinator::Impl::NoteCosts(const std::vector<Rect>& work, const std::vector<double>& seconds,
@@ -815,12 +817,14 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   stats->cell_seconds = seconds;
   stats->stolen = sched.stolen();
   im.last_seconds.clear();
+  im.last_server.clear();
   im.last_gap = frame.longest_gap;
   std::vector<char> done(work.size(), 0);
   for (size_t i = 0; i < work.size(); ++i) {
     if (!sched.done(i)) continue;
     done[i] = 1;
     im.last_seconds[Impl::Key(work[i])] = seconds[i];
+    im.last_server[Impl::Key(work[i])] = sched.server_of(i);
   }
   im.NoteCosts(work, seconds, done, settings.width, settings.height);
   if (!sched.abort_reason().empty()) return IoError("distributed render failed: " + sched.abort_reason());

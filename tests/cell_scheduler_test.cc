@@ -357,6 +357,40 @@ TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the server 
   CHECK(BandOwners(rows, cols, std::vector<double>(8, 1.0), 2, {{1, 0}}) == std::vector<int>{0, 0, 0, 0, 1, 1, 1, 1});
 }
 
+TEST_CASE("BandOwners keeps a cell with last frame's server while its middle is within the slack of the border",
+          "[scheduler]") {
+  // 40 cells of even cost on 2 servers: each is a twentieth of a share; the border lies between
+  // cells 19 (middle 0.025 of a share before it) and 20 (0.025 after), cells 18 and 21 are 0.075 off.
+  const std::vector<int> rows = Rows(40), cols(40, 0);
+  const std::vector<double> even(40, 1.0);
+  std::vector<int> want(40, 0);
+  for (size_t i = 20; i < 40; ++i) want[i] = 1;
+  CHECK(BandOwners(rows, cols, even, 2) == want);
+  std::vector<int> previous = want;
+  previous[20] = previous[21] = 0;  // the border was two cells lower
+  std::vector<int> kept = want;
+  kept[20] = 0;  // within the slack: stays; cell 21 is past it
+  CHECK(BandOwners(rows, cols, even, 2, {}, previous) == kept);
+  previous = want;
+  previous[18] = previous[19] = 1;  // two cells higher
+  kept = want;
+  kept[19] = 1;
+  CHECK(BandOwners(rows, cols, even, 2, {}, previous) == kept);
+  // Only a neighbouring band's server keeps it; -1 (not rendered) and a wrong shape change nothing.
+  const std::vector<int> three = BandOwners(rows, cols, even, 3);
+  std::vector<int> far = three;
+  for (size_t i = 0; i < 40; ++i) far[i] = three[i] == 0 ? 2 : three[i];
+  CHECK(BandOwners(rows, cols, even, 3, {}, far) == three);
+  CHECK(BandOwners(rows, cols, even, 2, {}, std::vector<int>(40, -1)) == want);
+  CHECK(BandOwners(rows, cols, even, 2, {}, {0, 0}) == want);
+  // The server holding more of a cell's blocks still takes it.
+  std::vector<std::vector<uint64_t>> held(40, std::vector<uint64_t>(2, 0));
+  held[20] = {0, 100};
+  previous = want;
+  previous[20] = 0;
+  CHECK(BandOwners(rows, cols, even, 2, held, previous) == want);
+}
+
 TEST_CASE("StealPatience: four of the longer of the longest cast and result gap, 25 ms to 1 s", "[scheduler]") {
   CHECK(StealPatience(0, 0) == 0);              // nothing known: steals at once
   CHECK(StealPatience(0.002, 0) == 0.025);      // a fast cell on a fast link: the floor
