@@ -388,10 +388,10 @@ TEST_CASE("Empty-space skipping changes no pixel and skips samples", "[render]")
   }
 }
 
-TEST_CASE("Trilinear leaps over empty space change no pixel whichever way the rays go", "[render]") {
-  // Scattered opaque and translucent balls in empty space: rays leap between them in every
-  // octant of directions (each has its own leap distances), and along the axes.
-  const Volume v = MakeF32(48, [](int x, int y, int z) {
+// Scattered opaque and translucent balls in empty space (48^3), and a 72x64 view of them whose
+// transfer function leaves the space between them empty.
+Volume ScatteredBalls() {
+  return MakeF32(48, [](int x, int y, int z) {
     float f = 0;
     for (int i = 0; i < 9; ++i) {
       const float cx = 6.0f + (i * 17) % 37, cy = 6.0f + (i * 23) % 37, cz = 6.0f + (i * 29) % 37;
@@ -400,10 +400,20 @@ TEST_CASE("Trilinear leaps over empty space change no pixel whichever way the ra
     }
     return f;
   });
+}
+RenderSettings BallsSettings() {
   RenderSettings s;
   s.width = 72, s.height = 64;
   s.tf.opacity = {{0.0, 0.0}, {0.3, 0.0}, {0.4, 0.05}, {0.8, 0.05}, {0.9, 0.6}, {1.0, 0.6}};
   s.tf.color = {{0.0, 1, 1, 1}, {1.0, 1, 0.5, 0.2}};
+  return s;
+}
+
+TEST_CASE("Trilinear leaps over empty space change no pixel whichever way the rays go", "[render]") {
+  // Scattered opaque and translucent balls in empty space: rays leap between them in every
+  // octant of directions (each has its own leap distances), and along the axes.
+  const Volume v = ScatteredBalls();
+  RenderSettings s = BallsSettings();
   int views = 0;
   for (double azimuth : {0.0, 45.0, 135.0, 225.0, 315.0, 90.0}) {
     for (double elevation : {-35.0, 0.0, 35.0}) {
@@ -629,21 +639,10 @@ TEST_CASE("Renderer reuses the previous frame's classification without changing 
 
 TEST_CASE("A grid that knows a few more blocks keeps the previous distances and changes no pixel", "[render]") {
   // A render server's grid refresh: blocks whose voxels were unknown (every value) now known.
-  const Volume v = MakeF32(48, [](int x, int y, int z) {
-    float f = 0;
-    for (int i = 0; i < 9; ++i) {
-      const float cx = 6.0f + (i * 17) % 37, cy = 6.0f + (i * 23) % 37, cz = 6.0f + (i * 29) % 37;
-      const float d2 = (x - cx) * (x - cx) + (y - cy) * (y - cy) + (z - cz) * (z - cz);
-      if (d2 < 16) f = std::max(f, i % 2 ? 1.0f : 0.5f);
-    }
-    return f;
-  });
+  const Volume v = ScatteredBalls();
   const Brick brick = WholeBrick(v);
   const auto built = BlockGrid::Build(brick, 1);
-  RenderSettings s;
-  s.width = 72, s.height = 64;
-  s.tf.opacity = {{0.0, 0.0}, {0.3, 0.0}, {0.4, 0.05}, {0.8, 0.05}, {0.9, 0.6}, {1.0, 0.6}};
-  s.tf.color = {{0.0, 1, 1, 1}, {1.0, 1, 0.5, 0.2}};
+  RenderSettings s = BallsSettings();
   s.camera.azimuth = 35, s.camera.elevation = 25;
   const OpacityRanges ranges(s.tf);
   // Unknown at first: 80 empty blocks beside non-empty ones (a leap from them must stop at the
