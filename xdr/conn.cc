@@ -769,16 +769,14 @@ Status Client::Send(std::vector<uint8_t> body) {
   if (!ssl_) {
     // The record mark and the body from where they lie (one gathered write): a frame-0 request
     // is megabytes of blocks, not copied again behind a 4-byte mark.
-    const uint32_t mark = 0x80000000u | static_cast<uint32_t>(body.size());
-    const uint8_t head[4] = {static_cast<uint8_t>(mark >> 24), static_cast<uint8_t>(mark >> 16),
-                             static_cast<uint8_t>(mark >> 8), static_cast<uint8_t>(mark)};
-    const size_t total = sizeof head + body.size();
+    const std::array<uint8_t, 4> head = RecordMark(body.size());
+    const size_t total = head.size() + body.size();
     size_t off = 0;
     while (off < total) {
       iovec iov[2];
       size_t n = 0;
-      if (off < sizeof head) iov[n++] = {const_cast<uint8_t*>(head + off), sizeof head - off};
-      const size_t in_body = off < sizeof head ? 0 : off - sizeof head;
+      if (off < head.size()) iov[n++] = {const_cast<uint8_t*>(head.data() + off), head.size() - off};
+      const size_t in_body = off < head.size() ? 0 : off - head.size();
       if (in_body < body.size()) iov[n++] = {body.data() + in_body, body.size() - in_body};
       msghdr mh{};
       mh.msg_iov = iov;

@@ -178,13 +178,16 @@ bool Decoder::End(const char* what) {
 
 // ---- Record marking ------------------------------------------------------------------------------------
 
+std::array<uint8_t, 4> RecordMark(size_t body_size) {
+  const uint32_t mark = 0x80000000u | static_cast<uint32_t>(body_size);
+  return {static_cast<uint8_t>(mark >> 24), static_cast<uint8_t>(mark >> 16), static_cast<uint8_t>(mark >> 8),
+          static_cast<uint8_t>(mark)};
+}
+
 std::vector<uint8_t> FrameRecord(const std::vector<uint8_t>& body) {
   std::vector<uint8_t> out(4 + body.size());
-  const uint32_t mark = 0x80000000u | static_cast<uint32_t>(body.size());
-  out[0] = static_cast<uint8_t>(mark >> 24);
-  out[1] = static_cast<uint8_t>(mark >> 16);
-  out[2] = static_cast<uint8_t>(mark >> 8);
-  out[3] = static_cast<uint8_t>(mark);
+  const auto mark = RecordMark(body.size());
+  std::memcpy(out.data(), mark.data(), mark.size());
   std::memcpy(out.data() + 4, body.data(), body.size());
   return out;
 }

@@ -13,6 +13,7 @@
 #ifndef SHASTRA_XDR_XDR_H_
 #define SHASTRA_XDR_XDR_H_
 
+#include <array>
 #include <cstdint>
 #include <string>
 #include <string_view>
@@ -119,6 +120,8 @@ class Decoder {
 // ---- Record marking ------------------------------------------------------------------------------
 
 // Wraps one message body as a single-fragment record.
+// The 4-byte mark of a one-fragment record of `body_size` bytes (RFC 5531 §11: last fragment).
+std::array<uint8_t, 4> RecordMark(size_t body_size);
 std::vector<uint8_t> FrameRecord(const std::vector<uint8_t>& body);
 
 // Incremental record reader for a byte stream: feed bytes as they arrive; complete records
