@@ -483,18 +483,31 @@ std::vector<std::filesystem::path> CacheEntries() {
   return entries;
 }
 
-TEST_CASE("The block hashes of a mapped file are kept between runs and never used for another file or a damaged entry",
-          "[reference]") {
+// For the cache tests: a volume written as a mappable file, under a cache directory of its own.
+struct CachedFile {
   TempDir dir;
   Volume volume;
-  const std::string path = WriteVolume(dir, &volume);
-  const CacheHome cache_home(dir.file("cache"));
-  const BlockIndex truth = BuildBlockIndex(volume, kBlockSide, 1);
-  const auto index_of = [&](bool* cached) {
+  std::string path = WriteVolume(dir, &volume);
+  CacheHome cache_home{dir.file("cache")};
+  std::shared_ptr<const MappedVolume> Open() const {
     auto mapped = MappedVolume::Open(path);
     REQUIRE(mapped.ok());
-    return MappedBlockIndex(*mapped.value(), kBlockSide, 1, cached);
-  };
+    return mapped.value();
+  }
+  // Flips a bit near the end of a cache entry (in what it keeps, after its identity checks).
+  static void Damage(const std::filesystem::path& entry) {
+    std::string bytes = test::ReadFileBytes(entry.string());
+    bytes[bytes.size() - 40] ^= 1;
+    test::WriteFile(entry.string(), bytes);
+  }
+};
+
+TEST_CASE("The block hashes of a mapped file are kept between runs and never used for another file or a damaged entry",
+          "[reference]") {
+  CachedFile file;
+  const Volume& volume = file.volume;
+  const BlockIndex truth = BuildBlockIndex(volume, kBlockSide, 1);
+  const auto index_of = [&](bool* cached) { return MappedBlockIndex(*file.Open(), kBlockSide, 1, cached); };
   bool cached = true;
   CHECK(index_of(&cached).hashes == truth.hashes);
   CHECK_FALSE(cached);
@@ -506,37 +519,32 @@ TEST_CASE("The block hashes of a mapped file are kept between runs and never use
   CHECK((std::filesystem::status(entries[0]).permissions() & std::filesystem::perms::others_read) ==
         std::filesystem::perms::none);
   // A damaged entry (a hash flipped, or cut short) is not used, and is replaced.
-  std::string bytes = test::ReadFileBytes(entries[0].string());
-  bytes[bytes.size() - 40] ^= 1;  // in the last block's hash
-  test::WriteFile(entries[0].string(), bytes);
+  CachedFile::Damage(entries[0]);  // in the last block's hash
   CHECK(index_of(&cached).hashes == truth.hashes);
   CHECK_FALSE(cached);
-  test::WriteFile(entries[0].string(), test::ReadFileBytes(entries[0].string()).substr(0, bytes.size() - 1));
+  const std::string bytes = test::ReadFileBytes(entries[0].string());
+  test::WriteFile(entries[0].string(), bytes.substr(0, bytes.size() - 1));
   CHECK(index_of(&cached).hashes == truth.hashes);
   CHECK_FALSE(cached);
   CHECK(index_of(&cached).hashes == truth.hashes);
   CHECK(cached);
   // Another file at the same path (rewritten): computed again.
   Volume other = MakePhantom(PhantomKind::kSpheres, volume.dims, ScalarType::kU16).value();
-  REQUIRE(WriteNrrd(other, path, false).ok());
+  REQUIRE(WriteNrrd(other, file.path, false).ok());
   CHECK(index_of(&cached).hashes == BuildBlockIndex(other, kBlockSide, 1).hashes);
   CHECK_FALSE(cached);
 }
 
 TEST_CASE("The range of a mapped file is kept between runs and never used for another file or a damaged entry",
           "[reference]") {
-  TempDir dir;
-  Volume volume;
-  const std::string path = WriteVolume(dir, &volume);
-  const CacheHome cache_home(dir.file("cache"));
+  CachedFile file;
+  const Volume& volume = file.volume;
   double tlo = 0, thi = 0;
   ComputeRange(volume, &tlo, &thi);
   REQUIRE(tlo < thi);
   const auto range_of = [&](bool* cached) {
-    auto mapped = MappedVolume::Open(path);
-    REQUIRE(mapped.ok());
     std::pair<double, double> r;
-    MappedRange(*mapped.value(), &r.first, &r.second, 1, cached);
+    MappedRange(*file.Open(), &r.first, &r.second, 1, cached);
     return r;
   };
   bool cached = true;
@@ -547,9 +555,7 @@ TEST_CASE("The range of a mapped file is kept between runs and never used for an
   const std::vector<std::filesystem::path> entries = CacheEntries();
   REQUIRE(entries.size() == 1);
   // A damaged entry (a bit of the range flipped) is not used, and is replaced.
-  std::string bytes = test::ReadFileBytes(entries[0].string());
-  bytes[bytes.size() - 40] ^= 1;
-  test::WriteFile(entries[0].string(), bytes);
+  CachedFile::Damage(entries[0]);
   CHECK(range_of(&cached) == std::make_pair(tlo, thi));
   CHECK_FALSE(cached);
   CHECK(range_of(&cached) == std::make_pair(tlo, thi));
@@ -557,7 +563,7 @@ TEST_CASE("The range of a mapped file is kept between runs and never used for an
   // Another file at the same path (rewritten, another range): computed again.
   Volume other = MakePhantom(PhantomKind::kSpheres, volume.dims, ScalarType::kU16).value();
   for (size_t i = 0; i < other.data.size(); i += 2) other.data[i + 1] = static_cast<uint8_t>(other.data[i + 1] | 0x40);
-  REQUIRE(WriteNrrd(other, path, false).ok());
+  REQUIRE(WriteNrrd(other, file.path, false).ok());
   double olo = 0, ohi = 0;
   ComputeRange(other, &olo, &ohi);
   REQUIRE(std::make_pair(olo, ohi) != std::make_pair(tlo, thi));
