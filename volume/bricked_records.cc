@@ -235,14 +235,25 @@ bool BrickedRecords::Make(const Brick& voxels, const std::vector<size_t>& wanted
     if (kz != slab) {
       // The voxels this z row's bricks read (ascending, so together), mapped at once rather than
       // a fault at a time (a server's mapped file; cheap where they are resident already). Again
-      // after `every`, which may have given the file's pages back.
+      // after `every`, which may have given the file's pages back. Only the rows of the y rows
+      // of bricks still to make (each run of neighbouring ones at once), not every row between
+      // the first and the last: a turning view's few new bricks a frame lie apart, at the edges
+      // of what the cell sees (a render server's mapping over frames 1-19 of the 460 MB volume,
+      // 20 frames turning 3 degrees, `shastra render` on 2 renderd: 28-35 ms against 37-48 ms).
       slab = kz;
-      int64_t ky0 = bricks_[1], ky1 = -1;
+      int64_t run0 = -1, run1 = -2;
       for (size_t j = k; j < todo_list.size() && static_cast<int64_t>(todo_list[j]) / (bricks_[0] * bricks_[1]) == kz; ++j) {
-        const int64_t ky = static_cast<int64_t>(todo_list[j]) / bricks_[0] % bricks_[1];
-        ky0 = std::min(ky0, ky), ky1 = std::max(ky1, ky);
+        const size_t bj = todo_list[j];
+        if (bj >= table_.size() || table_[bj] != kNone) continue;
+        const int64_t ky = static_cast<int64_t>(bj) / bricks_[0] % bricks_[1];
+        if (ky <= run1 + 1) {
+          run1 = std::max(run1, ky);
+          continue;
+        }
+        if (run0 >= 0) PrefaultRows(voxels, kz, run0, run1);
+        run0 = run1 = ky;
       }
-      PrefaultRows(voxels, kz, ky0, ky1);
+      if (run0 >= 0) PrefaultRows(voxels, kz, run0, run1);
     }
     const int32_t at = place(todo_list.size() - k);
     if (at < 0) return false;
