@@ -28,7 +28,9 @@
 //    picture of each server's cache, as in the Coordinator.
 // 3. Validation. Real renderds (--threads 1), 1 and 2 of them, on loopback and, when this runs as
 //    root and network namespaces work, behind tc-shaped veth links at 1 Gbit and 10 Mbit (as
-//    scripts/net-bench.sh sets them up), each run --passes times, the fastest pass kept. The model
+//    scripts/net-bench.sh sets them up), each run --passes times (3), the fastest pass kept of
+//    those through which this VM kept its speed (Steady: the fixed work below took within 10% as
+//    long before the run as after; any pass when none did; 'passes' says how many of all). The model
 //    of a run puts every thread on this machine's 2 vCPUs, less what other work took of them in
 //    that run (/proc/stat; at least half are ours), at a speed measured apart from the phase it
 //    is checked against (this VM drifts by a third within minutes): frame 0 at the speed our
@@ -127,7 +129,7 @@ struct Options {
   int frames = 10;
   int cell = 64;
   int in_flight = 3;
-  int passes = 2;  // of each validation run
+  int passes = 3;  // of each validation run
   bool net = true;
   bool freddy = true;
   double client_cores = 2, server_cores = 2;
@@ -1670,8 +1672,10 @@ struct Check {
   std::string link;
   int servers = 0;
   int passes = 1;
-  // Each figure from the fastest pass (interference only ever adds time), with the model of that
-  // pass, what the others took of the CPUs and the speed our threads had.
+  int steady = 0;  // passes through which this VM kept its speed (Steady)
+  // Each figure from the fastest steady pass (interference only ever adds time; any pass when
+  // none was steady), with the model of that pass, what the others took of the CPUs and the speed
+  // our threads had.
   struct Figure {
     double real = 0, model = 0, model_profile_speed = 0, real_mb = 0, model_mb = 0;
     double others = 0;
@@ -1692,8 +1696,10 @@ void PrintCheck(const Check& c) {
     }
     char speed[16];
     std::snprintf(speed, sizeof speed, "%.2f", f.speed);
-    std::printf("%-9s %7d %6d %6.2f %6s  %-6s %9.1f %9.1f %9.1f %7.3f %8.3f %8.3f   %s\n", c.link.c_str(), c.servers,
-                c.passes, f.others, speed, kind, f.real * 1e3, f.model * 1e3, f.model_profile_speed * 1e3, ratio,
+    char passes[16];
+    std::snprintf(passes, sizeof passes, "%d/%d", c.steady, c.passes);
+    std::printf("%-9s %7d %6s %6.2f %6s  %-6s %9.1f %9.1f %9.1f %7.3f %8.3f %8.3f   %s\n", c.link.c_str(), c.servers,
+                passes, f.others, speed, kind, f.real * 1e3, f.model * 1e3, f.model_profile_speed * 1e3, ratio,
                 f.real_mb, f.model_mb, verdict);
   };
   line("first", c.first);
@@ -1809,6 +1815,14 @@ ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::st
   return c;
 }
 
+// Whether this VM kept its speed through a run: the fixed work (Calibrate) took within 10% as long
+// before it as after. This VM runs at two speeds about a quarter apart (the fixed work took
+// 29.5-31 or 37-38.5 ms in one stop, nothing between) and goes from one to the other within
+// seconds; a pass across such a change has no one speed for its model.
+bool Steady(double before, double after) {
+  return before > 0 && after > 0 && std::fabs(before - after) <= 0.1 * std::min(before, after);
+}
+
 // One validation: `passes` times fresh renderds, the run, and the model of the run. This VM's speed
 // drifts by a third within minutes (other tenants of the host; other work here), so the model of a
 // phase (frame 0; frames 1..) is given what our threads had: the CPUs less what the others took in
@@ -1824,6 +1838,7 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
   c.link = link_name;
   c.servers = servers;
   c.passes = passes;
+  bool kept_steady = false;  // whether the figures kept are a steady pass's
   for (int pass = 0; pass < passes; ++pass) {
     const double before = Calibrate(p);
     auto procs = start();
@@ -1892,8 +1907,14 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     // the model's charge); frames 1.. at this VM's speed around the run (the fixed work), not at
     // frame 0's, whose CPU seconds hold what the profile does not time (a fresh server's first
     // touches of its memory, its connections) and made later frames look a fifth slower.
-    if (pass == 0 || real.first < c.first.real) c.first = model(cpu_first, speed_later, true);
-    if (pass == 0 || real.later < c.later.real) c.later = model(cpu_later, speed_now, false);
+    // A pass through which this VM changed speed has no speed that holds for both phases: a steady
+    // one is kept before it (at this stop, 15-24% misses of first frames came from such passes).
+    const bool steady = Steady(before, after);
+    c.steady += steady ? 1 : 0;
+    const bool better = pass == 0 || (steady && !kept_steady);
+    if (better || (steady == kept_steady && real.first < c.first.real)) c.first = model(cpu_first, speed_later, true);
+    if (better || (steady == kept_steady && real.later < c.later.real)) c.later = model(cpu_later, speed_now, false);
+    kept_steady = kept_steady || steady;
   }
   return c;
 }
