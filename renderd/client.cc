@@ -9,6 +9,7 @@
 #include <cstring>
 #include <deque>
 #include <mutex>
+#include <latch>
 #include <thread>
 #include <unordered_map>
 
@@ -245,7 +246,9 @@ struct Coordinator::Impl {
     const std::vector<CellFootprint>& footprints;
     const std::vector<std::vector<size_t>>& blocks;  // each cell's cache blocks (cache mode; else empty)
     CellScheduler& sched;
-    std::vector<ImageAssembler>& assemblers;  // one per view
+    std::vector<ImageAssembler>& assemblers;  // one per view: built while the first cells go (assembled)
+    std::latch& assembled;                    // counted down once `assemblers` are built
+    size_t nviews;                            // assemblers.size() once built
     const ViewCuts* views;                     // several views at once (protocol 3), else null
     SharedSamples* shared;                     // what the servers' passes shared (views)
     DistributedStats* stats;
@@ -278,7 +281,7 @@ struct Coordinator::Impl {
   // The frame's cells that need a server (their frustum meets the volume), heaviest first, and
   // their footprints.
   void Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo, std::vector<Rect>* work,
-            std::vector<CellFootprint>* footprints) const;
+            std::vector<CellFootprint>* footprints, std::vector<std::vector<size_t>>* blocks) const;
   // A cell sent and not yet answered.
   struct Sent {
     uint32_t id;
@@ -423,9 +426,9 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
   }
   const Rect& want = f.work[sent.cell];
   if (res.x != want.x || res.y != want.y || res.w != want.w || res.h != want.h) return bad("result for the wrong cell");
-  if (res.more.size() + 1 != f.assemblers.size()) {
+  if (res.more.size() + 1 != f.nviews) {
     return bad("result with " + std::to_string(res.more.size() + 1) + " views for a request of " +
-               std::to_string(f.assemblers.size()));
+               std::to_string(f.nviews));
   }
   size_t first_read = 0;
   if (sent.cell < f.blocks.size()) {  // (cache mode: blocks per cell)
@@ -434,6 +437,8 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
       if (b < sv.rendered.size()) first_read += !sv.rendered[b], sv.rendered[b] = 1;
     }
   }
+  f.assembled.wait();
+  if (f.assemblers.size() != f.nviews) return IoError("no image to paste results into (out of memory?)");
   std::lock_guard<std::mutex> lock(f.mu);
   f.stats->blocks_first_read += first_read;
   f.stats->bytes_received += reply.size() + 4;
@@ -603,19 +608,33 @@ double Coordinator::Impl::CostOf(const Rect& r) const {
 }
 
 void Coordinator::Impl::Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo,
-                             std::vector<Rect>* work, std::vector<CellFootprint>* footprints) const {
+                             std::vector<Rect>* work, std::vector<CellFootprint>* footprints,
+                             std::vector<std::vector<size_t>>* blocks) const {
   const int stencil = StencilRadius(settings);
+  const bool cached = options.cache && !index.hashes.empty();
   std::vector<Rect> cells;
-  std::vector<CellFootprint> all;  // each cell's footprint
+  std::vector<CellFootprint> all;           // each cell's footprint
+  std::vector<std::vector<size_t>> needs;  // and its cache blocks (cache mode)
   if (options.partition == DistributedOptions::Partition::kEqual) {
     cells = PartitionEqual(settings.width, settings.height, options.cell_size);
     all.resize(cells.size());
+    if (cached) needs.resize(cells.size());
+    // (The blocks on the same threads: one round of threads a frame, not two.)
     ParallelFor(std::min(HardwareThreads(), 8), static_cast<int64_t>(cells.size()), [&](int64_t i) {
-      all[static_cast<size_t>(i)] = ComputeFootprint(geo, volume.dims, cells[static_cast<size_t>(i)], stencil);
+      const size_t k = static_cast<size_t>(i);
+      all[k] = ComputeFootprint(geo, volume.dims, cells[k], stencil);
+      if (cached && all[k].voxels() > 0) needs[k] = FootprintBlocks(all[k], index);
     });
   } else {
     cells = PartitionAdaptive(geo, volume.dims, volume.type, settings.width, settings.height, stencil, options.bounds,
                               &all);
+    if (cached) {
+      needs.resize(cells.size());
+      ParallelFor(std::min(HardwareThreads(), 8), static_cast<int64_t>(cells.size()), [&](int64_t i) {
+        const size_t k = static_cast<size_t>(i);
+        if (all[k].voxels() > 0) needs[k] = FootprintBlocks(all[k], index);
+      });
+    }
   }
   // Cells whose frustum misses the volume need no server: their pixels are "nothing hit".
   // Heaviest first (longest-processing-time order), so that no server is left with a big cell
@@ -633,6 +652,7 @@ void Coordinator::Impl::Plan(const Volume& volume, const RenderSettings& setting
   for (size_t i : order) {
     work->push_back(cells[i]);
     footprints->push_back(std::move(all[i]));
+    if (cached) blocks->push_back(std::move(needs[i]));
   }
 }
 
@@ -730,15 +750,9 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   const ViewGeometry geo(volume.dims, volume.spacing, settings.camera, settings.width, settings.height);
   std::vector<Rect> work;
   std::vector<CellFootprint> footprints;
-  im.Plan(volume, settings, geo, &work, &footprints);
   // Each cell's cache blocks, once for the frame: its owner, its requests, the progress.
   std::vector<std::vector<size_t>> blocks;
-  if (options.cache && !im.index.hashes.empty()) {
-    blocks.resize(work.size());
-    ParallelFor(std::min(HardwareThreads(), 8), static_cast<int64_t>(work.size()), [&](int64_t i) {
-      blocks[static_cast<size_t>(i)] = FootprintBlocks(footprints[static_cast<size_t>(i)], im.index);
-    });
-  }
+  im.Plan(volume, settings, geo, &work, &footprints, &blocks);
   const size_t nservers = im.servers.size();
   stats->cells = work.size();
   stats->cell_rects = work;
@@ -749,9 +763,12 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
                            std::to_string(views->size()));
   }
   std::mutex mu;  // the byte counters of *stats, the assemblers and `seconds`
+  // The assemblers (4-5 MB a view to set out: 0.3 ms of a 512x512 frame) are built once the
+  // server threads have started sending: no result can come back before that is done.
+  const size_t nviews = views ? views->size() : 1;
   std::vector<ImageAssembler> assemblers;
-  assemblers.reserve(views ? views->size() : 1);
-  for (size_t v = 0; v < (views ? views->size() : 1); ++v) assemblers.emplace_back(settings, geo, work);
+  assemblers.reserve(nviews);
+  std::latch assembled(1);
   std::vector<double> seconds(work.size(), 0);
   std::vector<std::string> names;
   for (const Rect& r : work) names.push_back("cell " + RectText(r));
@@ -771,8 +788,8 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   for (const auto& [key, s] : im.last_seconds) longest = std::max(longest, s);
   if (const double patience = StealPatience(longest, im.last_gap); patience > 0) sched.SetPatience(patience);
   stats->server_done_seconds.assign(nservers, 0.0);
-  Impl::Frame frame{settings, volume, work, footprints, blocks, sched, assemblers, views, shared, stats, mu, seconds,
-                    std::chrono::steady_clock::now()};
+  Impl::Frame frame{settings, volume,  work,   footprints, blocks, sched, assemblers,
+                    assembled, nviews, views, shared, stats, mu, seconds, std::chrono::steady_clock::now()};
   frame.result_at.assign(nservers, -1.0);
   stats->plan_seconds = std::chrono::duration<double>(frame.sent_from - plan_start).count();
 
@@ -782,6 +799,14 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
       im.Serve(frame, i);
       sched.ThreadDone();
     });
+  }
+  {
+    // Counted down however the building ends, so that no server thread waits for ever.
+    struct CountDown {
+      std::latch& latch;
+      ~CountDown() { latch.count_down(); }
+    } done{assembled};
+    for (size_t v = 0; v < nviews; ++v) assemblers.emplace_back(settings, geo, work);
   }
   // This thread reports progress as cells arrive until every server thread is done; progress
   // callbacks therefore run on the caller's thread.
