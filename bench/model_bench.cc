@@ -1908,7 +1908,8 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
     // frame 0's, whose CPU seconds hold what the profile does not time (a fresh server's first
     // touches of its memory, its connections) and made later frames look a fifth slower.
     // A pass through which this VM changed speed has no speed that holds for both phases: a steady
-    // one is kept before it (at this stop, 15-24% misses of first frames came from such passes).
+    // one is kept before it (the stop before this rule put its 15-24% misses of first frames down
+    // to such passes).
     const bool steady = Steady(before, after);
     c.steady += steady ? 1 : 0;
     const bool better = pass == 0 || (steady && !kept_steady);

@@ -8,8 +8,8 @@
 #include <chrono>
 #include <cstring>
 #include <deque>
-#include <mutex>
 #include <latch>
+#include <mutex>
 #include <thread>
 #include <unordered_map>
 
@@ -278,8 +278,8 @@ struct Coordinator::Impl {
   // Render (views null) and RenderViews: an image per view.
   Result<std::vector<RenderedImage>> RenderFrame(const RenderSettings& settings, const ViewCuts* views,
                                                  DistributedStats* stats, SharedSamples* shared, const Progress& progress);
-  // The frame's cells that need a server (their frustum meets the volume), heaviest first, and
-  // their footprints.
+  // The frame's cells that need a server (their frustum meets the volume), heaviest first, their
+  // footprints and (cache mode) their cache blocks.
   void Plan(const Volume& volume, const RenderSettings& settings, const ViewGeometry& geo, std::vector<Rect>* work,
             std::vector<CellFootprint>* footprints, std::vector<std::vector<size_t>>* blocks) const;
   // A cell sent and not yet answered.
@@ -788,8 +788,8 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   for (const auto& [key, s] : im.last_seconds) longest = std::max(longest, s);
   if (const double patience = StealPatience(longest, im.last_gap); patience > 0) sched.SetPatience(patience);
   stats->server_done_seconds.assign(nservers, 0.0);
-  Impl::Frame frame{settings, volume,  work,   footprints, blocks, sched, assemblers,
-                    assembled, nviews, views, shared, stats, mu, seconds, std::chrono::steady_clock::now()};
+  Impl::Frame frame{settings, volume, work,  footprints, blocks, sched,   assemblers, assembled,
+                    nviews,   views,  shared, stats,     mu,     seconds, std::chrono::steady_clock::now()};
   frame.result_at.assign(nservers, -1.0);
   stats->plan_seconds = std::chrono::duration<double>(frame.sent_from - plan_start).count();
 
