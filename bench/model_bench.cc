@@ -313,6 +313,12 @@ struct Profile {
   // loop's reads and wake-ups, hand-offs between threads, a frame's threads): CPU seconds a cell,
   // from MeasureOverheads. Zero until measured (the table's machines get them as well).
   double cell_loop = 0, cell_worker = 0, cell_client = 0;
+  // The same with two renderds sharing this machine's CPUs (the 2-server validation runs): each
+  // result and request then wakes a thread that takes a CPU from the other server's cast, and the
+  // switches cost CPU too. Zero until measured; used only for models of two or more servers on one
+  // machine (the table's servers have machines of their own).
+  double shared_cell_loop = 0, shared_cell_worker = 0, shared_cell_client = 0;
+  bool shared_measured = false;
   // The same for a block sent with a request (the client's request copies and its socket write of
   // the block's bytes; the server's read and decode of them): CPU seconds a block, from the first
   // frame of the same renderd.
@@ -832,7 +838,12 @@ struct FramePrediction {
 // One simulated run: the frames of a profile, one after the other, with fresh servers.
 class RunModel {
  public:
-  RunModel(const Profile& p, const ModelConfig& c) : p_(p), c_(c) {}
+  RunModel(const Profile& p, const ModelConfig& c) : p_(p), c_(c) {
+    const bool shared = c_.one_machine && c_.servers >= 2 && p_.shared_measured;
+    cell_loop_ = shared ? p_.shared_cell_loop : p_.cell_loop;
+    cell_worker_ = shared ? p_.shared_cell_worker : p_.cell_worker;
+    cell_client_ = shared ? p_.shared_cell_client : p_.cell_client;
+  }
   std::vector<FramePrediction> Run();
   // The CPU seconds the run's threads were charged, and its servers' workers alone.
   double cpu_charged() const {
@@ -890,6 +901,7 @@ class RunModel {
   const Profile& p_;
   const ModelConfig& c_;
   Engine e_;
+  double cell_loop_ = 0, cell_worker_ = 0, cell_client_ = 0;  // the per-cell overheads for this config
   std::vector<Server> servers_;
   std::vector<int> main_;  // the client's ParallelFor threads (main_[0]: the caller's)
   int mutex_ = 0;
@@ -1087,7 +1099,7 @@ void RunModel::Step(size_t s) {
   sv.inbox.pop_front();
   sv.busy = true;
   const CellProfile& c = fp_->cells[order_[cell]];
-  e_.Push(sv.ct, c.result_decode + p_.cell_client, [this, s, cell, &c] {
+  e_.Push(sv.ct, c.result_decode + cell_client_, [this, s, cell, &c] {
     e_.Push(mutex_, c.add, [this, s, cell] {
       Server& sv = servers_[s];
       sched_->Finish(cell, s);
@@ -1137,7 +1149,7 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   const CellProfile& c = fp_->cells[order_[cell]];
   double prepare = c.prepare;
   if (!sv.has_slot && !c.blocks.empty()) prepare += p_.slot_setup, sv.has_slot = true;
-  prepare += p_.cell_loop + p_.block_loop * static_cast<double>(fresh.size());
+  prepare += cell_loop_ + p_.block_loop * static_cast<double>(fresh.size());
   size_t added = 0;
   // Every block of the cell its assembled volume lacks: decoded and checked when its data came with
   // this request, else (its hash was sent before, for another place) taken from the cache.
@@ -1162,7 +1174,7 @@ void RunModel::Arrive(size_t s, size_t cell, const std::vector<size_t>& fresh) {
   size_t unknown = 0;
   for (size_t b : c.blocks) unknown += sv.in_grid[b] ? 0 : 1;
   const double u = c.blocks.empty() ? 0 : static_cast<double>(unknown) / static_cast<double>(c.blocks.size());
-  double cast = c.cast * (1 + u * (c.noskip - 1)) + c.result_encode + p_.cell_worker;
+  double cast = c.cast * (1 + u * (c.noskip - 1)) + c.result_encode + cell_worker_;
   const double own = c.cast_seconds * (1 + u * (c.noskip - 1));  // the cast's own work, as its server times it
   if (sv.grid_version != sv.worker_version) {
     cast += p_.classify;
@@ -1789,6 +1801,36 @@ Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
       "worker %.0f, client %.0f ms; the model charges %.0f, %.0f, %.0f)\n",
       f0.blocks_sent, 1e6 * p->block_loop, 1e6 * p->block_client, 1e3 * loop0, 1e3 * worker0, 1e3 * client0,
       1e3 * f0.loop_charged, 1e3 * f0.worker_charged, 1e3 * f0.client_charged);
+  // The per-cell overheads again with two renderds on this machine: every cell is charged once,
+  // whichever server cast it, so the same charges are taken from the two servers' threads summed.
+  {
+    procs.value().clear();
+    auto pair = StartServers(2, "overheads", [](size_t) { return std::string(); },
+                             [](size_t) { return std::string("127.0.0.1"); });
+    if (!pair.ok()) return pair.status();
+    const auto& rs = pair.value();
+    auto mark2 = [&] {
+      Mark m{0, 0, self()};
+      for (const auto& rp : rs) m.loop += ScheduledSeconds(rp->pid(), true), m.worker += ScheduledSeconds(rp->pid(), false);
+      return m;
+    };
+    Mark from;
+    auto m2 = RunReal(repeat, {rs[0]->address(), rs[1]->address()}, opt, [&](size_t f) {
+      if (f == 0) from = mark2();
+    });
+    if (!m2.ok()) return m2.status();
+    const Mark to = mark2();
+    const double l2 = to.loop - from.loop, w2 = to.worker - from.worker, k2 = to.client - from.client;
+    p->shared_cell_loop = std::max(0.0, (l2 - kOverheadFrames * c_loop) / cells);
+    p->shared_cell_worker = std::max(0.0, (w2 - kOverheadFrames * c_worker) / cells);
+    p->shared_cell_client = std::max(0.0, (k2 - kOverheadFrames * c_client) / cells);
+    p->shared_measured = true;
+    std::printf(
+        "per-cell overheads with two renderds on this machine (the 2-server validations' model): loop %.3f ms, "
+        "worker %.3f ms, client %.3f ms a cell (CPU: loops %.1f, workers %.1f, client %.1f ms a frame)\n",
+        1e3 * p->shared_cell_loop, 1e3 * p->shared_cell_worker, 1e3 * p->shared_cell_client, 1e3 * l2 / kOverheadFrames,
+        1e3 * w2 / kOverheadFrames, 1e3 * k2 / kOverheadFrames);
+  }
   return Status::Ok();
 }
 
@@ -2188,6 +2230,8 @@ int Main(int argc, char** argv) {
     // The per-cell overheads are the skull's: the same messages, the same threads.
     fp->cell_loop = profiles[0].cell_loop, fp->cell_worker = profiles[0].cell_worker;
     fp->cell_client = profiles[0].cell_client;
+    fp->shared_cell_loop = profiles[0].shared_cell_loop, fp->shared_cell_worker = profiles[0].shared_cell_worker;
+    fp->shared_cell_client = profiles[0].shared_cell_client, fp->shared_measured = profiles[0].shared_measured;
     fp->block_loop = profiles[0].block_loop, fp->block_client = profiles[0].block_client;
     fp->store.reset();
     fp->cache.reset();
