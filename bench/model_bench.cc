@@ -12,7 +12,8 @@
 //    that admits the whole volume. Nothing is scaled: the 460 MB volume is profiled the same way.
 //    Then what the profile cannot time (sockets, wake-ups, hand-offs between threads) per cell,
 //    from one real renderd rendering one view over and over, and per block sent, from that
-//    renderd's first frame (MeasureOverheads).
+//    renderd's first frame (MeasureOverheads); the per-cell ones again with two renderds sharing
+//    this machine, for the models of the 2-server validations.
 // 2. Model. A discrete-event simulation of Coordinator::Render, frame after frame: the real
 //    CellScheduler (renderd/cell_scheduler.h) hands the cells out, with the owners, places,
 //    affinities and patience the Coordinator gives it (bands of rows splitting last frame's cost
