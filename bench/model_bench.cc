@@ -25,7 +25,8 @@
 //    its worker casts them (a new classification after a grid refresh; the part of a cell whose
 //    blocks are not yet in the grid cast as without skipping); results are decoded on the server's
 //    client thread and pasted under the client's one mutex. CPUs are shared by the threads that
-//    are busy on them (processor sharing). The per-server block traffic comes out of the client's
+//    are busy on them; with more busy than CPUs, the one busy the longest keeps a CPU and the
+//    others share the rest (Engine::Share). The per-server block traffic comes out of the client's
 //    picture of each server's cache, as in the Coordinator.
 // 3. Validation. Real renderds (--threads 1), 1 and 2 of them, on loopback and, when this runs as
 //    root and network namespaces work, behind tc-shaped veth links at 1 Gbit and 10 Mbit (as
@@ -679,8 +680,9 @@ Result<Profile> MeasureProfile(const Scene& scene, const Options& opt) {
 // ---- 2. The model ---------------------------------------------------------------------------------
 
 // Work in FIFO queues (threads, connections) on resources shared by the queues busy on them at
-// the moment (processor sharing): a CPU with `capacity(k)` threads' worth for k busy threads, a
-// link with its bandwidth in bytes per second whatever k. Time is simulated; nothing sleeps.
+// the moment: a CPU with `capacity(k)` threads' worth for k busy threads (see Share for how), a
+// link with its bandwidth in bytes per second whatever k, evenly. Time is simulated; nothing
+// sleeps.
 class Engine {
  public:
   using Capacity = std::function<double(int busy)>;
@@ -703,6 +705,7 @@ class Engine {
   // `work` in the resource's units (seconds of one thread, bytes); `done` runs when it is finished.
   void Push(int queue, double work, std::function<void()> done) {
     Queue& q = queues_[static_cast<size_t>(queue)];
+    if (q.jobs.empty()) q.since = now_;
     q.jobs.push_back({std::max(0.0, work), std::max(0.0, work), std::move(done)});
     resources_[static_cast<size_t>(q.resource)].pushed += std::max(0.0, work);
   }
@@ -716,6 +719,7 @@ class Engine {
   void Run();
 
  private:
+  void Share();
   struct Job {
     double work, remaining;
     std::function<void()> done;
@@ -723,6 +727,8 @@ class Engine {
   struct Queue {
     int resource = 0;
     std::deque<Job> jobs;
+    double since = 0;    // when it last went from idle to busy
+    double rate = 0;     // its share of its resource now
     double busy = 0;     // time with a job at its head
     double charged = 0;  // CPU seconds (its share of the CPUs its resource's busy threads occupy)
   };
@@ -747,6 +753,32 @@ class Engine {
   uint64_t seq_ = 0;
 };
 
+// Each busy queue's share of its resource. A link's bandwidth is shared evenly. A CPU resource's
+// is not, when more threads are busy than it has CPUs: the thread busy the longest keeps a whole
+// CPU and those that woke since share the rest, as the kernel leaves a running thread its CPU
+// and puts the one that wakes on the other. Measured: a fresh renderd's loop thread, busy
+// through a first frame while the client's thread and the worker come and go, ran 97% of it
+// where the model's, shared evenly, ran 88%; and with two servers and the client on the two
+// vCPUs the model's later frames were 5-20% short (two full runs with this rule: every later
+// frame within 15%, 20 of 24 checks against 26 of 36 in three runs without it).
+void Engine::Share() {
+  for (auto& q : queues_) q.rate = resources_[static_cast<size_t>(q.resource)].rate;
+  for (size_t ri = 0; ri < resources_.size(); ++ri) {
+    Resource& r = resources_[ri];
+    if (!r.occupied || r.active < 2) continue;
+    const double whole = r.capacity(r.active), one = r.capacity(1);
+    if (whole >= one * r.active - 1e-12) continue;  // a CPU each
+    Queue* first = nullptr;
+    for (auto& q : queues_) {
+      if (q.resource == static_cast<int>(ri) && !q.jobs.empty() && (!first || q.since < first->since)) first = &q;
+    }
+    const double rest = (whole - one) / (r.active - 1);
+    for (auto& q : queues_) {
+      if (q.resource == static_cast<int>(ri) && !q.jobs.empty()) q.rate = &q == first ? one : rest;
+    }
+  }
+}
+
 void Engine::Run() {
   constexpr double kInf = std::numeric_limits<double>::infinity();
   while (true) {
@@ -755,17 +787,17 @@ void Engine::Run() {
       if (!q.jobs.empty()) ++resources_[static_cast<size_t>(q.resource)].active;
     }
     for (auto& r : resources_) r.rate = r.active ? r.capacity(r.active) / r.active : 0;
+    Share();
     double dt = kInf;
     for (const auto& q : queues_) {
-      if (!q.jobs.empty())
-        dt = std::min(dt, q.jobs.front().remaining / resources_[static_cast<size_t>(q.resource)].rate);
+      if (!q.jobs.empty()) dt = std::min(dt, q.jobs.front().remaining / q.rate);
     }
     const bool event_first = !events_.empty() && events_.top().t <= now_ + dt;
     if (!event_first && dt == kInf) return;
     const double step = event_first ? std::max(0.0, events_.top().t - now_) : dt;
     for (auto& q : queues_) {
       if (q.jobs.empty()) continue;
-      q.jobs.front().remaining -= step * resources_[static_cast<size_t>(q.resource)].rate;
+      q.jobs.front().remaining -= step * q.rate;
       q.busy += step;
     }
     for (auto& r : resources_) {
@@ -773,7 +805,7 @@ void Engine::Run() {
     }
     for (auto& q : queues_) {
       const Resource& r = resources_[static_cast<size_t>(q.resource)];
-      if (!q.jobs.empty() && r.occupied) q.charged += step * r.occupied(r.active) / r.active;
+      if (!q.jobs.empty() && r.occupied) q.charged += step * r.occupied(r.active) * q.rate / (r.rate * r.active);
     }
     now_ += step;
     if (event_first) {
