@@ -35,11 +35,11 @@
 //    long before the run as after; any pass when none did; 'passes' says how many of all). The model
 //    of a run puts every thread on this machine's 2 vCPUs, less what other work took of them in
 //    that run (/proc/stat; at least half are ours), at a speed measured apart from the phase it
-//    is checked against (this VM drifts by a third within minutes): frame 0 at the speed our
-//    threads had in frames 1.. (the CPU seconds the model charges, at the profile's speed, over
-//    those our processes were charged), frames 1.. at the speed of a fixed piece of work
-//    (Calibrate: frame 1's casts) timed just before and after the run against its time when
-//    profiled. Predicted / measured for the first frame and the mean of the later frames
+//    is checked against (this VM drifts by a third within minutes): the speed of a fixed piece
+//    of work (Calibrate: frame 1's casts) timed just before and after the run against its time
+//    when profiled (frame 0 of a pass the VM did not keep its speed through at the speed our
+//    threads had in frames 1..: the CPU seconds the model charges, at the profile's speed, over
+//    those our processes were charged). Predicted / measured for the first frame and the mean of the later frames
 //    (Summarize says why not their median), and the bytes sent; above 15% off it prints "MODEL
 //    OFF BY X%" and the exit status is 1.
 // 4. The table: N = 1, 2, 4, ... 64 servers, each on a machine of its own (--server-cores cores of
@@ -1964,7 +1964,8 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
           link_name.c_str(), servers, cpu_first.ours, cpu_first.wall, cpu_first.others, at_one.first_charged,
           cpu_later.ours, cpu_later.wall, cpu_later.others, at_one.later_charged);
     }
-    // A phase's model gets the other phase's speed: the time it is checked against is not what set it.
+    // A phase's model gets a speed measured apart from it: the time it is checked against is not
+    // what set it.
     auto model = [&](const CpuUse& cpu, double speed, bool first) {
       Check::Figure fig;
       fig.others = cpu.others;
@@ -1978,17 +1979,21 @@ Result<Check> Validate(const std::string& link_name, int servers, int passes, co
       fig.model_profile_speed = first ? at_profile_speed.first : at_profile_speed.later;
       return fig;
     };
-    // Frame 0's model runs at the speed our threads had in frames 1.. (their CPU seconds against
-    // the model's charge); frames 1.. at this VM's speed around the run (the fixed work), not at
-    // frame 0's, whose CPU seconds hold what the profile does not time (a fresh server's first
-    // touches of its memory, its connections) and made later frames look a fifth slower.
-    // A pass through which this VM changed speed has no speed that holds for both phases: a steady
-    // one is kept before it (the stop before this rule put its 15-24% misses of first frames down
-    // to such passes).
+    // Frames 1.. run at this VM's speed around the run (the fixed work), not at frame 0's CPU
+    // seconds against the model's charge, which hold what the profile does not time (a fresh
+    // server's first touches of its memory, its connections) and made later frames look a fifth
+    // slower. A pass through which this VM changed speed has no speed that holds for both phases:
+    // a steady one is kept before it (the stop before this rule put its 15-24% misses of first
+    // frames down to such passes). In a steady pass frame 0 runs at the fixed work's speed too;
+    // in another at the speed our threads had in frames 1.. (their CPU seconds against the
+    // model's charge), which also holds what the model does not charge those frames: used for
+    // both, it made every 1-server first frame 14-22% slow in the model where the fixed work's
+    // speed gave 4-11% (two full runs).
     const bool steady = Steady(before, after);
     c.steady += steady ? 1 : 0;
+    const double speed_first = steady ? speed_now : speed_later;
     const bool better = pass == 0 || (steady && !kept_steady);
-    if (better || (steady == kept_steady && real.first < c.first.real)) c.first = model(cpu_first, speed_later, true);
+    if (better || (steady == kept_steady && real.first < c.first.real)) c.first = model(cpu_first, speed_first, true);
     if (better || (steady == kept_steady && real.later < c.later.real)) c.later = model(cpu_later, speed_now, false);
     kept_steady = kept_steady || steady;
   }
