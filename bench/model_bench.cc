@@ -39,9 +39,9 @@
 //    of work (Calibrate: frame 1's casts) timed just before and after the run against its time
 //    when profiled (frame 0 of a pass the VM did not keep its speed through at the speed our
 //    threads had in frames 1..: the CPU seconds the model charges, at the profile's speed, over
-//    those our processes were charged). Predicted / measured for the first frame and the mean of the later frames
-//    (Summarize says why not their median), and the bytes sent; above 15% off it prints "MODEL
-//    OFF BY X%" and the exit status is 1.
+//    those our processes were charged). Predicted / measured for the first frame and the mean
+//    of the later frames (Summarize says why not their median), and the bytes sent; above 15%
+//    off it prints "MODEL OFF BY X%" and the exit status is 1.
 // 4. The table: N = 1, 2, 4, ... 64 servers, each on a machine of its own (--server-cores cores of
 //    this machine's speed), the client on one of --client-cores, at loopback speed, 1 Gbit and
 //    10 Mbit (one link per machine: the client's link carries every server's traffic), first
@@ -754,9 +754,10 @@ class Engine {
 };
 
 // Each busy queue's share of its resource. A link's bandwidth is shared evenly. A CPU resource's
-// is not, when more threads are busy than it has CPUs: the thread busy the longest keeps a whole
-// CPU and those that woke since share the rest, as the kernel leaves a running thread its CPU
-// and puts the one that wakes on the other. Measured: a fresh renderd's loop thread, busy
+// is not, when more threads are busy than it has CPUs (and it has a CPU and a half or more; less
+// is time-sliced evenly): the thread busy the longest keeps a whole CPU and those that woke since
+// share the rest, as the kernel leaves a running thread its CPU and puts the one that wakes on
+// the other. Measured: a fresh renderd's loop thread, busy
 // through a first frame while the client's thread and the worker come and go, ran 97% of it
 // where the model's, shared evenly, ran 88%; and with two servers and the client on the two
 // vCPUs the model's later frames were 5-20% short (two full runs with this rule: every later
@@ -768,6 +769,7 @@ void Engine::Share() {
     if (!r.occupied || r.active < 2) continue;
     const double whole = r.capacity(r.active), one = r.capacity(1);
     if (whole >= one * r.active - 1e-12) continue;  // a CPU each
+    if (whole < 1.5 * one) continue;                 // under a CPU and a half: time slices, evenly
     Queue* first = nullptr;
     for (auto& q : queues_) {
       if (q.resource == static_cast<int>(ri) && !q.jobs.empty() && (!first || q.since < first->since)) first = &q;
