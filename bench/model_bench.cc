@@ -1783,10 +1783,6 @@ ModelConfig ValidationConfig(int servers, const LinkMeasure& link, const std::st
                              const Options& opt);
 
 Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
-  auto procs = StartServers(1, "overheads", [](size_t) { return std::string(); },
-                            [](size_t) { return std::string("127.0.0.1"); });
-  if (!procs.ok()) return procs.status();
-  const Renderd& r = *procs.value()[0];
   Scene repeat = scene;
   repeat.views.assign(kOverheadFrames + 1, scene.views[1]);
   repeat.views[0] = scene.views[0];
@@ -1799,35 +1795,60 @@ Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
   struct Mark {
     double loop = 0, worker = 0, client = 0;
   };
-  auto mark = [&] { return Mark{ScheduledSeconds(r.pid(), true), ScheduledSeconds(r.pid(), false), self()}; };
-  const Mark start = mark();
-  Mark after0;
-  auto m = RunReal(repeat, {r.address()}, opt, [&](size_t f) {
-    if (f == 0) after0 = mark();
-  });
-  if (!m.ok()) return m.status();
-  const Mark end = mark();
-  const double loop = end.loop - after0.loop, worker = end.worker - after0.worker, client = end.client - after0.client;
+  // The CPU seconds so far of the renderds' loop threads, of their workers, and of this process.
+  auto mark = [&](const std::vector<std::unique_ptr<Renderd>>& rs) {
+    Mark m{0, 0, self()};
+    for (const auto& r : rs) m.loop += ScheduledSeconds(r->pid(), true), m.worker += ScheduledSeconds(r->pid(), false);
+    return m;
+  };
   const FrameProfile& fp = p->frames[1];
   double c_loop = 0, c_worker = 0, c_client = fp.plan + fp.finish;
   for (const CellProfile& c : fp.cells) {
     c_loop += c.prepare, c_worker += c.cast + c.result_encode, c_client += c.encode + c.result_decode + c.add;
   }
   const double cells = static_cast<double>(fp.cells.size()) * kOverheadFrames;
-  p->cell_loop = std::max(0.0, (loop - kOverheadFrames * c_loop) / cells);
-  p->cell_worker = std::max(0.0, (worker - kOverheadFrames * c_worker) / cells);
-  p->cell_client = std::max(0.0, (client - kOverheadFrames * c_client) / cells);
+  // `repeat` on n fresh renderds: the marks before it, after its frame 0 and at its end. Every cell
+  // is charged once, whichever server cast it, so with two the charges come from their sums.
+  struct Run {
+    Mark start, after0, end;
+  };
+  auto run = [&](int n) -> Result<Run> {
+    auto procs = StartServers(n, "overheads", [](size_t) { return std::string(); },
+                              [](size_t) { return std::string("127.0.0.1"); });
+    if (!procs.ok()) return procs.status();
+    std::vector<std::string> addresses;
+    for (const auto& r : procs.value()) addresses.push_back(r->address());
+    Run out;
+    out.start = mark(procs.value());
+    auto m = RunReal(repeat, addresses, opt, [&](size_t f) {
+      if (f == 0) out.after0 = mark(procs.value());
+    });
+    if (!m.ok()) return m.status();
+    out.end = mark(procs.value());
+    return out;
+  };
+  // Per cell: the later frames' CPU seconds less the profile's charges for their cells.
+  auto per_cell = [&](const Run& r, double* loop, double* worker, double* client) {
+    *loop = std::max(0.0, (r.end.loop - r.after0.loop - kOverheadFrames * c_loop) / cells);
+    *worker = std::max(0.0, (r.end.worker - r.after0.worker - kOverheadFrames * c_worker) / cells);
+    *client = std::max(0.0, (r.end.client - r.after0.client - kOverheadFrames * c_client) / cells);
+  };
+  auto one = run(1);
+  if (!one.ok()) return one.status();
+  const Run& r1 = one.value();
+  per_cell(r1, &p->cell_loop, &p->cell_worker, &p->cell_client);
   std::printf(
       "per-cell overheads (one renderd, frame 1's view %d times): loop %.3f ms, worker %.3f ms, client %.3f ms a cell "
       "(CPU: loop %.1f, worker %.1f, client %.1f ms a frame; the profile charges %.1f, %.1f, %.1f)\n",
-      kOverheadFrames, 1e3 * p->cell_loop, 1e3 * p->cell_worker, 1e3 * p->cell_client, 1e3 * loop / kOverheadFrames,
-      1e3 * worker / kOverheadFrames, 1e3 * client / kOverheadFrames, 1e3 * c_loop, 1e3 * c_worker, 1e3 * c_client);
+      kOverheadFrames, 1e3 * p->cell_loop, 1e3 * p->cell_worker, 1e3 * p->cell_client,
+      1e3 * (r1.end.loop - r1.after0.loop) / kOverheadFrames, 1e3 * (r1.end.worker - r1.after0.worker) / kOverheadFrames,
+      1e3 * (r1.end.client - r1.after0.client) / kOverheadFrames, 1e3 * c_loop, 1e3 * c_worker, 1e3 * c_client);
   // Frame 0 against its model (the link does not change what the threads are charged).
   p->block_loop = p->block_client = 0;
   ModelConfig c = ValidationConfig(1, LinkMeasure{1e9, 50e-6}, "loopback", 0, 1, opt);
   const FramePrediction f0 = Predict(*p, c).first_frame;
-  const double loop0 = after0.loop - start.loop, worker0 = after0.worker - start.worker;
-  const double client0 = after0.client - start.client;
+  const double loop0 = r1.after0.loop - r1.start.loop, worker0 = r1.after0.worker - r1.start.worker;
+  const double client0 = r1.after0.client - r1.start.client;
   const double blocks = static_cast<double>(std::max<size_t>(1, f0.blocks_sent));
   p->block_loop = std::max(0.0, (loop0 - f0.loop_charged) / blocks);
   p->block_client = std::max(0.0, (client0 - f0.client_charged) / blocks);
@@ -1836,36 +1857,18 @@ Status MeasureOverheads(const Scene& scene, const Options& opt, Profile* p) {
       "worker %.0f, client %.0f ms; the model charges %.0f, %.0f, %.0f)\n",
       f0.blocks_sent, 1e6 * p->block_loop, 1e6 * p->block_client, 1e3 * loop0, 1e3 * worker0, 1e3 * client0,
       1e3 * f0.loop_charged, 1e3 * f0.worker_charged, 1e3 * f0.client_charged);
-  // The per-cell overheads again with two renderds on this machine: every cell is charged once,
-  // whichever server cast it, so the same charges are taken from the two servers' threads summed.
-  {
-    procs.value().clear();
-    auto pair = StartServers(2, "overheads", [](size_t) { return std::string(); },
-                             [](size_t) { return std::string("127.0.0.1"); });
-    if (!pair.ok()) return pair.status();
-    const auto& rs = pair.value();
-    auto mark2 = [&] {
-      Mark m{0, 0, self()};
-      for (const auto& rp : rs) m.loop += ScheduledSeconds(rp->pid(), true), m.worker += ScheduledSeconds(rp->pid(), false);
-      return m;
-    };
-    Mark from;
-    auto m2 = RunReal(repeat, {rs[0]->address(), rs[1]->address()}, opt, [&](size_t f) {
-      if (f == 0) from = mark2();
-    });
-    if (!m2.ok()) return m2.status();
-    const Mark to = mark2();
-    const double l2 = to.loop - from.loop, w2 = to.worker - from.worker, k2 = to.client - from.client;
-    p->shared_cell_loop = std::max(0.0, (l2 - kOverheadFrames * c_loop) / cells);
-    p->shared_cell_worker = std::max(0.0, (w2 - kOverheadFrames * c_worker) / cells);
-    p->shared_cell_client = std::max(0.0, (k2 - kOverheadFrames * c_client) / cells);
-    p->shared_measured = true;
-    std::printf(
-        "per-cell overheads with two renderds on this machine (the 2-server validations' model): loop %.3f ms, "
-        "worker %.3f ms, client %.3f ms a cell (CPU: loops %.1f, workers %.1f, client %.1f ms a frame)\n",
-        1e3 * p->shared_cell_loop, 1e3 * p->shared_cell_worker, 1e3 * p->shared_cell_client, 1e3 * l2 / kOverheadFrames,
-        1e3 * w2 / kOverheadFrames, 1e3 * k2 / kOverheadFrames);
-  }
+  // The per-cell overheads again with two renderds on this machine.
+  auto two = run(2);
+  if (!two.ok()) return two.status();
+  const Run& r2 = two.value();
+  per_cell(r2, &p->shared_cell_loop, &p->shared_cell_worker, &p->shared_cell_client);
+  p->shared_measured = true;
+  std::printf(
+      "per-cell overheads with two renderds on this machine (the 2-server validations' model): loop %.3f ms, "
+      "worker %.3f ms, client %.3f ms a cell (CPU: loops %.1f, workers %.1f, client %.1f ms a frame)\n",
+      1e3 * p->shared_cell_loop, 1e3 * p->shared_cell_worker, 1e3 * p->shared_cell_client,
+      1e3 * (r2.end.loop - r2.after0.loop) / kOverheadFrames, 1e3 * (r2.end.worker - r2.after0.worker) / kOverheadFrames,
+      1e3 * (r2.end.client - r2.after0.client) / kOverheadFrames);
   return Status::Ok();
 }
 

@@ -10,6 +10,7 @@
 #include <deque>
 #include <latch>
 #include <mutex>
+#include <new>
 #include <thread>
 #include <unordered_map>
 
@@ -438,7 +439,7 @@ Status Coordinator::Impl::Answer(Frame& f, size_t si, bool blocks, const std::ve
     }
   }
   f.assembled.wait();
-  if (f.assemblers.size() != f.nviews) return IoError("no image to paste results into (out of memory?)");
+  if (f.assemblers.size() != f.nviews) return IoError("no image to paste results into (out of memory)");
   std::lock_guard<std::mutex> lock(f.mu);
   f.stats->blocks_first_read += first_read;
   f.stats->bytes_received += reply.size() + 4;
@@ -800,14 +801,16 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
       sched.ThreadDone();
     });
   }
-  {
-    // Counted down however the building ends, so that no server thread waits for ever.
-    struct CountDown {
-      std::latch& latch;
-      ~CountDown() { latch.count_down(); }
-    } done{assembled};
+  // Counted down however the building ends, so that no server thread waits for ever; a build that
+  // runs out of memory fails the frame (each server's first answer finds no image to paste into)
+  // rather than the process.
+  bool image_built = true;
+  try {
     for (size_t v = 0; v < nviews; ++v) assemblers.emplace_back(settings, geo, work);
+  } catch (const std::bad_alloc&) {
+    image_built = false;
   }
+  assembled.count_down();
   // This thread reports progress as cells arrive until every server thread is done; progress
   // callbacks therefore run on the caller's thread.
   {
@@ -852,6 +855,10 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
     im.last_server[Impl::Key(work[i])] = sched.server_of(i);
   }
   im.NoteCosts(work, seconds, done, settings.width, settings.height);
+  if (!image_built) {
+    return TooLarge("distributed render failed: no memory for the " + std::to_string(settings.width) + "x" +
+                             std::to_string(settings.height) + " image; free memory or render a smaller image");
+  }
   if (!sched.abort_reason().empty()) return IoError("distributed render failed: " + sched.abort_reason());
   if (done_count != work.size()) {
     std::string why;
