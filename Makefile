@@ -161,4 +161,4 @@ install: shastra
 clean:
 	rm -rf $(BUILD) shastra
 
--include $(LIB_OBJS:.o=.d) $(TEST_OBJS:.o=.d) $(BUILD)/main.d
+-include $(LIB_OBJS:.o=.d) $(TEST_OBJS:.o=.d) $(BUILD)/main.d $(BENCH_BINS:=.d)
