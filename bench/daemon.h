@@ -3,6 +3,7 @@
 #ifndef SHASTRA_BENCH_DAEMON_H_
 #define SHASTRA_BENCH_DAEMON_H_
 
+#include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -43,7 +44,8 @@ inline TaskCpu ReadTaskCpu(pid_t pid, const std::string& tid) {
 class Daemon {
  public:
   // Runs `$SHASTRA_BIN args...` (default ./shastra) with stderr to /dev/null (a log line per
-  // event would drown the table) and waits for the line "ROLE listening on HOST:PORT".
+  // event would drown the table; see BENCH_DAEMON_LOG below) and waits for the line "ROLE
+  // listening on HOST:PORT".
   explicit Daemon(std::vector<std::string> args) {
     const char* bin = std::getenv("SHASTRA_BIN");
     args.insert(args.begin(), bin ? bin : "./shastra");
@@ -51,9 +53,19 @@ class Daemon {
     int out[2];
     if (::pipe(out) != 0) return;
     SpawnOptions options;
-    options.fds = {{1, out[1]}, {2, kDevNull}};
+    // BENCH_DAEMON_LOG=DIR: each daemon's log, at debug level (a line per cell), to DIR/dN.log
+    // (N counting the daemons this process started) instead of /dev/null.
+    int log = -1;
+    static int started = 0;
+    if (const char* dir = std::getenv("BENCH_DAEMON_LOG")) {
+      log = ::open((std::string(dir) + "/d" + std::to_string(started++) + ".log").c_str(),
+                   O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+      if (log >= 0) args.insert(args.end(), {"--log-level", "debug"});
+    }
+    options.fds = {{1, out[1]}, {2, log >= 0 ? log : kDevNull}};
     auto pid = Spawn(args, options);
     pid_ = pid.ok() ? pid.value() : -1;
+    if (log >= 0) ::close(log);
     ::close(out[1]);
     std::string line;
     char c;

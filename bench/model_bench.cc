@@ -950,6 +950,7 @@ class RunModel {
   std::unique_ptr<CellScheduler> sched_;
   size_t done_ = 0;
   std::unordered_map<size_t, int> last_server_;      // by cell id
+  std::unordered_map<size_t, int> last_wanted_;      // by cell id: its band in last frame's split
   double patience_ = 0;                              // this frame's, for costly steals
   double last_gap_ = 0;             // the longest time between two results from one server (this frame so far)
   std::vector<double> result_at_;  // per server: when its last result came this frame (negative: none)
@@ -1031,7 +1032,8 @@ void RunModel::StartFrame() {
   };
   std::stable_sort(order_.begin(), order_.end(), [&](size_t a, size_t b) { return cost(a) > cost(b); });
   // Owners, as Coordinator::Impl::Owners: BandOwners (renderd/cell_scheduler.h) of last frame's
-  // cast seconds of the same cell, else footprint voxels, and the bytes each server holds.
+  // cast seconds of the same cell, else footprint voxels, and the bytes each server holds; a move
+  // the last frame's split did not make too waits a frame (BandOwners' wanted_before).
   const size_t n = servers_.size();
   std::vector<int> owner(order_.size(), -1);
   std::vector<std::string> names;
@@ -1048,7 +1050,7 @@ void RunModel::StartFrame() {
     }
   }
   if (n >= 2) {
-    std::vector<int> row(order_.size()), column(order_.size()), previous(order_.size(), -1);
+    std::vector<int> row(order_.size()), column(order_.size()), previous(order_.size(), -1), before(order_.size(), -1);
     std::vector<double> costs(order_.size());
     std::vector<std::vector<uint64_t>> held(order_.size(), std::vector<uint64_t>(n, 0));
     for (size_t w = 0; w < order_.size(); ++w) {
@@ -1056,11 +1058,15 @@ void RunModel::StartFrame() {
       row[w] = 2 * c.rect.y + c.rect.h, column[w] = 2 * c.rect.x + c.rect.w;
       costs[w] = cost(order_[w]);
       if (auto it = last_server_.find(c.id); it != last_server_.end()) previous[w] = it->second;
+      if (auto it = last_wanted_.find(c.id); it != last_wanted_.end()) before[w] = it->second;
       for (size_t s = 0; s < n; ++s) {
         for (size_t b : c.blocks) held[w][s] += servers_[s].held.count(p_.blocks[b].same) ? p_.blocks[b].raw : 0;
       }
     }
-    owner = BandOwners(row, column, costs, n, held, previous);
+    std::vector<int> wanted;
+    owner = BandOwners(row, column, costs, n, held, previous, before, &wanted);
+    last_wanted_.clear();
+    for (size_t w = 0; w < order_.size() && w < wanted.size(); ++w) last_wanted_[fp_->cells[order_[w]].id] = wanted[w];
   }
   sched_ = std::make_unique<CellScheduler>(std::move(names), n, [] {}, owner, place, affinity);
   // The Coordinator's patience for costly steals: four of the last frame's longest cells or gaps

@@ -33,6 +33,8 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <map>
+#include <tuple>
 #include <memory>
 #include <string>
 #include <thread>
@@ -139,6 +141,7 @@ int Main(int argc, char** argv) {
     std::unique_ptr<bench::Daemon> a, b;
     std::unique_ptr<Coordinator> coordinator;
     bool failed = false;
+    std::map<std::tuple<int, int, int, int>, int> last_server;  // per cell rectangle, last frame's server
   };
   std::vector<Config> configs(3);
   auto mapped = MappedVolume::Open(path);
@@ -214,14 +217,25 @@ int Main(int argc, char** argv) {
         continue;
       }
       identical[2 + k] = identical[2 + k] && img->rgba == reference;
+      // Cells rendered on another server than last frame's (a band border that moved, a steal):
+      // each costs its new server the records its old one had.
+      size_t moved = 0;
+      std::map<std::tuple<int, int, int, int>, int> now;
+      for (size_t i = 0; i < stats.cell_rects.size() && i < stats.cell_server.size(); ++i) {
+        const Rect& r = stats.cell_rects[i];
+        const auto key = std::make_tuple(r.x, r.y, r.w, r.h);
+        now[key] = stats.cell_server[i];
+        if (auto it = c.last_server.find(key); it != c.last_server.end() && it->second != stats.cell_server[i]) ++moved;
+      }
+      c.last_server = std::move(now);
       if (verbose) {
         double cast[2] = {0, 0};
         for (size_t i = 0; i < stats.cell_seconds.size() && i < stats.cell_server.size(); ++i) {
           if (stats.cell_server[i] == 0 || stats.cell_server[i] == 1) cast[stats.cell_server[i]] += stats.cell_seconds[i];
         }
         std::fprintf(stderr,
-                     "%s, frame %d: %.1f ms (plan %.1f), %zu cells, %zu stolen, %zu first read; cpu ms client %.0f, servers %.0f %.0f; cast ms %.1f %.1f; last result ms %.1f %.1f\n",
-                     c.name.c_str(), f, ms[2 + k][fi], 1e3 * stats.plan_seconds, stats.cells, stats.stolen,
+                     "%s, frame %d: %.1f ms (plan %.1f), %zu cells, %zu stolen, %zu moved, %zu first read; cpu ms client %.0f, servers %.0f %.0f; cast ms %.1f %.1f; last result ms %.1f %.1f\n",
+                     c.name.c_str(), f, ms[2 + k][fi], 1e3 * stats.plan_seconds, stats.cells, stats.stolen, moved,
                      stats.blocks_first_read, 1e3 * (bench::ReadTaskCpu(::getpid(), "").total() - cpu0),
                      1e3 * (c.a->CpuSeconds() - cpu_a), 1e3 * (c.b->CpuSeconds() - cpu_b), 1e3 * cast[0], 1e3 * cast[1],
                      1e3 * stats.server_done_seconds[0], 1e3 * stats.server_done_seconds[1]);
@@ -240,6 +254,11 @@ int Main(int argc, char** argv) {
   // Per row: the first frame, the median of the later ones, and the median over the later
   // frames of each frame's ratio to the same frame's local renders (flat, by brick).
   const auto later = [&](size_t row) { return Median(std::vector<double>(ms[row].begin() + 1, ms[row].end())); };
+  const auto mean = [&](size_t row) {  // of the later frames: what the median leaves out, the stalls
+    double sum = 0;
+    for (size_t f = 1; f < ms[row].size(); ++f) sum += ms[row][f];
+    return ms[row].size() > 1 ? sum / static_cast<double>(ms[row].size() - 1) : 0.0;
+  };
   const auto paired = [&](size_t row, size_t base) {
     std::vector<double> q;
     for (size_t f = 1; f < ms[row].size(); ++f) q.push_back(ms[row][f] / std::max(ms[base][f], 1e-3));
@@ -247,11 +266,12 @@ int Main(int argc, char** argv) {
   };
   char name[128];
   std::snprintf(name, sizeof name, "local-t%d (grid+records %d ms before)", cores, static_cast<int>(prep_ms));
-  std::printf("%-44s %7s %8s %6s %7s %7s %7s %17s %s\n", "config", "1st ms", "later ms", "1st x", "later x",
-              "1st xb", "later xb", "peak RSS / volume", "image");
-  std::printf("%-44s %7.0f %8.1f %6s %7s %7s %7s %17s\n", name, ms[0][0], later(0), "1", "1", "", "", "");
+  std::printf("%-44s %7s %8s %6s %6s %7s %7s %7s %17s %s\n", "config", "1st ms", "later ms", "mean", "1st x",
+              "later x", "1st xb", "later xb", "peak RSS / volume", "image");
+  std::printf("%-44s %7.0f %8.1f %6.1f %6s %7s %7s %7s %17s\n", name, ms[0][0], later(0), mean(0), "1", "1", "", "", "");
   std::snprintf(name, sizeof name, "local-t%d, records by brick (%.0f MiB)", cores, store->bytes() / 1048576.0);
-  std::printf("%-44s %7.0f %8.1f %6.2f %7.2f %7s %7s %17s %s\n", name, ms[1][0], later(1), ms[1][0] / std::max(ms[0][0], 1e-3),
+  std::printf("%-44s %7.0f %8.1f %6.1f %6.2f %7.2f %7s %7s %17s %s\n", name, ms[1][0], later(1), mean(1),
+              ms[1][0] / std::max(ms[0][0], 1e-3),
               paired(1, 0), "1", "1", "", identical[1] ? "identical" : "DIFFERS");
   if (!identical[1]) rc = 1;
   for (size_t k = 0; k < configs.size(); ++k) {
@@ -259,7 +279,7 @@ int Main(int argc, char** argv) {
     const size_t row = 2 + k;
     char rss[64];
     std::snprintf(rss, sizeof rss, "%.2f / %.2f", c.a->PeakRssKb() * 1024.0 / volume_bytes, c.b->PeakRssKb() * 1024.0 / volume_bytes);
-    std::printf("%-44s %7.0f %8.1f %6.2f %7.2f %7.2f %7.2f %17s %s\n", c.name.c_str(), ms[row][0], later(row),
+    std::printf("%-44s %7.0f %8.1f %6.1f %6.2f %7.2f %7.2f %7.2f %17s %s\n", c.name.c_str(), ms[row][0], later(row), mean(row),
                 ms[row][0] / std::max(ms[0][0], 1e-3), paired(row, 0), ms[row][0] / std::max(ms[1][0], 1e-3), paired(row, 1), rss,
                 c.failed ? "FAILED" : identical[row] ? "identical" : "DIFFERS");
     if (!identical[row]) rc = 1;

@@ -245,9 +245,11 @@ double StealPatience(double longest_cast, double longest_gap) {
 
 std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column,
                             const std::vector<double>& cost, size_t servers,
-                            const std::vector<std::vector<uint64_t>>& held, const std::vector<int>& previous) {
+                            const std::vector<std::vector<uint64_t>>& held, const std::vector<int>& previous,
+                            const std::vector<int>& wanted_before, std::vector<int>* wanted) {
   const size_t cells = cost.size();
   std::vector<int> owner(cells, -1);
+  if (wanted) wanted->assign(cells, -1);
   if (servers < 2 || cells == 0 || row.size() != cells || column.size() != cells) return owner;
   std::vector<double> c(cells);
   double total = 0;
@@ -263,11 +265,15 @@ std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>&
     const double at = (before + c[i] / 2) / total * n;  // in shares
     const int band = static_cast<int>(std::min(n - 1, std::floor(at)));
     owner[i] = band;
+    if (wanted) (*wanted)[i] = band;
     before += c[i];
     if (!sticky) continue;
     const int p = previous[i];
-    if (p < 0) continue;
-    if ((p == band - 1 && at - band <= kBandSlack) || (p == band + 1 && band + 1 - at <= kBandSlack)) owner[i] = p;
+    if (p != band - 1 && p != band + 1) continue;  // (-1: not rendered; a band not beside this one)
+    if (p < 0 || p >= static_cast<int>(servers)) continue;  // (a server no longer there)
+    // A move to this band that last frame's split did not make too waits a frame.
+    const bool confirmed = wanted_before.size() != cells || wanted_before[i] < 0 || wanted_before[i] == band;
+    if (!confirmed || (p == band - 1 && at - band <= kBandSlack) || (p == band + 1 && band + 1 - at <= kBandSlack)) owner[i] = p;
   }
   if (held.size() != cells) return owner;
   for (size_t i = 0; i < cells; ++i) {

@@ -144,11 +144,19 @@ double StealPatience(double longest_cast, double longest_gap);
 // the border moves only once the drift passes that, not with every frame's noise in the costs (a
 // cell that moves costs its new server the records or blocks its old one had: for the 460 MB
 // volume by reference, 40-100 ms where it casts in 2-5).
+// Given also `wanted_before` (per cell, the band the last frame's split gave it, -1 for none), a
+// cell leaves last frame's server for a neighbouring band only when the split gave it that band
+// the frame before too: one frame's costs that move a border (a server that shared its CPU for a
+// frame reports all its cells slower; reference_bench, 460 MB by reference on 2 renderd: one
+// server's cells 1.6x their last figures, the loads 20 and 35 ms the next frame and back the
+// frame after) move no cell; a drift that lasts moves it one frame later. `wanted` (when given)
+// is set to this frame's split, for the next frame's `wanted_before`.
 constexpr double kBandSlack = 0.05;
 std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>& column,
                             const std::vector<double>& cost, size_t servers,
                             const std::vector<std::vector<uint64_t>>& held = {},
-                            const std::vector<int>& previous = {});
+                            const std::vector<int>& previous = {}, const std::vector<int>& wanted_before = {},
+                            std::vector<int>* wanted = nullptr);
 
 }  // namespace shastra
 

@@ -117,6 +117,7 @@ struct Coordinator::Impl {
   std::unordered_map<uint64_t, double> last_seconds;
   double last_gap = 0;  // the last frame's longest time between two results from one server
   std::unordered_map<uint64_t, int> last_server;  // which server rendered each cell last frame
+  std::unordered_map<uint64_t, int> last_wanted;  // each cell's band in last frame's split (BandOwners)
   // What the last frame's cells cost, per tile of kCostTile^2 pixels (seconds, each cell's spread
   // evenly over its pixels), for an image of cost_w x cost_h: where the next frame's bands lie.
   static constexpr int kCostTile = 16;
@@ -138,9 +139,11 @@ struct Coordinator::Impl {
   }
   // Per cell and server, the part of the cell's blocks that cells the server cast have read.
   std::vector<std::vector<float>> Affinity(const std::vector<std::vector<size_t>>& blocks) const;
-  // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc).
+  // Each cell's owner for the scheduler (cache affinity; see Owners in client.cc); *wanted: each
+  // cell's band in this frame's split (for the next frame's, BandOwners' wanted_before).
   std::vector<int> Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
-                          const std::vector<std::vector<size_t>>& blocks, int width, int height) const;
+                          const std::vector<std::vector<size_t>>& blocks, int width, int height,
+                          std::vector<int>* wanted) const;
 
   // Connects, says HELLO and authenticates, recording the negotiated version. *woken: the frame
   // ended first.
@@ -542,18 +545,24 @@ static std::vector<double> Places(const std::vector<Rect>& work) {
 // last frame's cost where there was one (so the bands move as the view turns and stay put when it
 // does not), else footprint voxels; then what each server holds of a cell's blocks' bytes (the
 // client's picture of each cache). The scheduler still lets a free server steal, at the border
-// first, and what the thief has read before first.
+// first, and what the thief has read before first. A cell changes server only when two frames'
+// splits in a row give it the new band (last_wanted): with the split of one frame's costs
+// alone, reference_bench (460 MB by reference on 2 renderd, 20 frames, five runs of each) moved
+// 5-72 cells a run and its later frames took 46-66 ms on average; with two, 1-8 and 38-47 ms
+// (medians 36.8-42.6 ms against 37.1-45.0).
 std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
-                                           const std::vector<std::vector<size_t>>& blocks, int width, int height) const {
+                                           const std::vector<std::vector<size_t>>& blocks, int width, int height,
+                                           std::vector<int>* wanted) const {
   const size_t n = servers.size();
   if (n < 2 || work.empty()) return std::vector<int>(work.size(), -1);
   const bool measured = cost_w == width && cost_h == height && !cost_tiles.empty();
   std::vector<double> cost(work.size());
-  std::vector<int> row(work.size()), column(work.size()), previous(work.size(), -1);
+  std::vector<int> row(work.size()), column(work.size()), previous(work.size(), -1), before(work.size(), -1);
   for (size_t i = 0; i < work.size(); ++i) {
     cost[i] = measured ? CostOf(work[i]) : static_cast<double>(footprints[i].voxels());
     row[i] = 2 * work[i].y + work[i].h, column[i] = 2 * work[i].x + work[i].w;
     if (auto it = last_server.find(Key(work[i])); it != last_server.end()) previous[i] = it->second;
+    if (auto it = last_wanted.find(Key(work[i])); it != last_wanted.end()) before[i] = it->second;
   }
   // Servers that each read the whole file hold every block: the bands stand (and the client's
   // picture of their caches, a lookup per block, need not be asked). A cell given to the server
@@ -563,7 +572,7 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
   // only the records of that strip.
   if (blocks.empty() ||
       (mapped && std::all_of(servers.begin(), servers.end(), [](const Server& sv) { return sv.mapped; })))
-    return BandOwners(row, column, cost, n, {}, previous);
+    return BandOwners(row, column, cost, n, {}, previous, before, wanted);
   std::vector<std::vector<uint64_t>> held(work.size(), std::vector<uint64_t>(n, 0));
   for (size_t i = 0; i < work.size(); ++i) {
     for (size_t s = 0; s < n; ++s) {
@@ -572,7 +581,7 @@ std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const 
       }
     }
   }
-  return BandOwners(row, column, cost, n, held, previous);
+  return BandOwners(row, column, cost, n, held, previous, before, wanted);
 }
 
 void Coordinator::Impl::NoteCosts(const std::vector<Rect>& work, const std::vector<double>& seconds,
@@ -773,6 +782,7 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   std::vector<double> seconds(work.size(), 0);
   std::vector<std::string> names;
   for (const Rect& r : work) names.push_back("cell " + RectText(r));
+  std::vector<int> wanted;  // each cell's band in this frame's split
   CellScheduler sched(
       std::move(names), nservers,
       [&im] {
@@ -780,7 +790,7 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
         if (::write(im.wake_fd, &one, sizeof one) < 0) {
         }
       },
-      im.Owners(work, footprints, blocks, settings.width, settings.height), Places(work), im.Affinity(blocks));
+      im.Owners(work, footprints, blocks, settings.width, settings.height, &wanted), Places(work), im.Affinity(blocks));
   // A costly steal (the thief lacks blocks the owner has) waits until the owner has been silent
   // for four of the last frame's longest cells or gaps between results (StealPatience): making a
   // big volume's records for a cell takes 15-130 ms on a server that never read its blocks, where
@@ -846,6 +856,8 @@ Result<std::vector<RenderedImage>> Coordinator::Impl::RenderFrame(const RenderSe
   stats->stolen = sched.stolen();
   im.last_seconds.clear();
   im.last_server.clear();
+  im.last_wanted.clear();
+  for (size_t i = 0; i < work.size() && i < wanted.size(); ++i) im.last_wanted[Impl::Key(work[i])] = wanted[i];
   im.last_gap = frame.longest_gap;
   std::vector<char> done(work.size(), 0);
   for (size_t i = 0; i < work.size(); ++i) {

@@ -391,6 +391,43 @@ TEST_CASE("BandOwners keeps a cell with last frame's server while its middle is 
   CHECK(BandOwners(rows, cols, even, 2, held, previous) == want);
 }
 
+TEST_CASE("BandOwners moves a cell to another band only when last frame's split gave it that band too",
+          "[scheduler]") {
+  // 40 cells of even cost on 2 servers, the border between cells 19 and 20; last frame it lay
+  // four cells lower (cells 20-23 on server 0), far past the slack for cells 22 and 23.
+  const std::vector<int> rows = Rows(40), cols(40, 0);
+  const std::vector<double> even(40, 1.0);
+  std::vector<int> want(40, 0);
+  for (size_t i = 20; i < 40; ++i) want[i] = 1;
+  std::vector<int> previous = want;
+  for (size_t i = 20; i < 24; ++i) previous[i] = 0;
+  // Last frame's split put them on server 0 as well (one frame's costs moved the border): all stay.
+  std::vector<int> wanted;
+  CHECK(BandOwners(rows, cols, even, 2, {}, previous, previous, &wanted) == previous);
+  CHECK(wanted == want);  // this frame's split, for the next frame
+  // The next frame's split agrees with this one: the cells past the slack go (20 stays within it).
+  std::vector<int> kept = want;
+  kept[20] = 0;
+  CHECK(BandOwners(rows, cols, even, 2, {}, previous, wanted) == kept);
+  // Unknown (-1) or a wrong shape: as without it.
+  CHECK(BandOwners(rows, cols, even, 2, {}, previous, std::vector<int>(40, -1)) == kept);
+  CHECK(BandOwners(rows, cols, even, 2, {}, previous, {1, 1}) == kept);
+  // Only a neighbouring band's server keeps an unconfirmed cell, and not one beyond the servers.
+  std::vector<int> beyond = want;
+  beyond[39] = 2;
+  CHECK(BandOwners(rows, cols, even, 2, {}, beyond, std::vector<int>(40, 0)) == want);
+  const std::vector<int> three = BandOwners(rows, cols, even, 3);
+  std::vector<int> far = three;
+  for (size_t i = 0; i < 40; ++i) far[i] = three[i] == 0 ? 2 : three[i];
+  CHECK(BandOwners(rows, cols, even, 3, {}, far, far) == three);
+  // The server holding more of a cell's blocks still takes it.
+  std::vector<std::vector<uint64_t>> held(40, std::vector<uint64_t>(2, 0));
+  held[22] = {0, 100};
+  std::vector<int> with_held = previous;
+  with_held[22] = 1;
+  CHECK(BandOwners(rows, cols, even, 2, held, previous, previous) == with_held);
+}
+
 TEST_CASE("StealPatience: four of the longer of the longest cast and result gap, 25 ms to 1 s", "[scheduler]") {
   CHECK(StealPatience(0, 0) == 0);              // nothing known: steals at once
   CHECK(StealPatience(0.002, 0) == 0.025);      // a fast cell on a fast link: the floor
