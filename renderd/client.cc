@@ -547,9 +547,9 @@ static std::vector<double> Places(const std::vector<Rect>& work) {
 // client's picture of each cache). The scheduler still lets a free server steal, at the border
 // first, and what the thief has read before first. A cell changes server only when two frames'
 // splits in a row give it the new band (last_wanted): with the split of one frame's costs
-// alone, reference_bench (460 MB by reference on 2 renderd, 20 frames, five runs of each) moved
-// 5-72 cells a run and its later frames took 46-66 ms on average; with two, 1-8 and 38-47 ms
-// (medians 36.8-42.6 ms against 37.1-45.0).
+// alone, reference_bench (460 MB by reference on 2 renderd, 20 frames, five alternating runs of
+// each) moved 7-72 cells a run and its later frames took 48-61 ms on average; with two, 1-8 and
+// 38-47 ms (medians 36.8-42.6 ms against 36.4-45.0).
 std::vector<int> Coordinator::Impl::Owners(const std::vector<Rect>& work, const std::vector<CellFootprint>& footprints,
                                            const std::vector<std::vector<size_t>>& blocks, int width, int height,
                                            std::vector<int>* wanted) const {
