@@ -34,10 +34,10 @@
 #include <cstdio>
 #include <filesystem>
 #include <map>
-#include <tuple>
 #include <memory>
 #include <string>
 #include <thread>
+#include <tuple>
 #include <vector>
 
 #include "base/malloc_tuning.h"
