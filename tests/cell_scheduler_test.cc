@@ -322,12 +322,23 @@ TEST_CASE("CellScheduler under server threads: every cell once, progress seen to
   CHECK(s.abort_reason().empty());
 }
 
-// Eight cells in a column, rows 0..7, costs given; `held[i][s]` bytes.
+// `n` cells in a column: their rows 0..n-1.
 std::vector<int> Rows(size_t n) {
   std::vector<int> r;
   for (size_t i = 0; i < n; ++i) r.push_back(static_cast<int>(i));
   return r;
 }
+
+// 40 cells of even cost in a column on 2 servers: each is a twentieth of a share, and the bands
+// split them 20 and 20 (`want`).
+struct FortyCells {
+  const std::vector<int> rows = Rows(40), cols = std::vector<int>(40, 0);
+  const std::vector<double> even = std::vector<double>(40, 1.0);
+  std::vector<int> want = std::vector<int>(40, 0);
+  FortyCells() {
+    for (size_t i = 20; i < 40; ++i) want[i] = 1;
+  }
+};
 
 TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the server holding most of a cell's blocks",
           "[scheduler]") {
@@ -359,12 +370,10 @@ TEST_CASE("BandOwners: bands of rows splitting the cost evenly, then the server 
 
 TEST_CASE("BandOwners keeps a cell with last frame's server while its middle is within the slack of the border",
           "[scheduler]") {
-  // 40 cells of even cost on 2 servers: each is a twentieth of a share; the border lies between
-  // cells 19 (middle 0.025 of a share before it) and 20 (0.025 after), cells 18 and 21 are 0.075 off.
-  const std::vector<int> rows = Rows(40), cols(40, 0);
-  const std::vector<double> even(40, 1.0);
-  std::vector<int> want(40, 0);
-  for (size_t i = 20; i < 40; ++i) want[i] = 1;
+  // The border lies between cells 19 (middle 0.025 of a share before it) and 20 (0.025 after),
+  // cells 18 and 21 are 0.075 off.
+  const FortyCells f;
+  const auto& [rows, cols, even, want] = f;
   CHECK(BandOwners(rows, cols, even, 2) == want);
   std::vector<int> previous = want;
   previous[20] = previous[21] = 0;  // the border was two cells lower
@@ -393,12 +402,10 @@ TEST_CASE("BandOwners keeps a cell with last frame's server while its middle is 
 
 TEST_CASE("BandOwners moves a cell to another band only when last frame's split gave it that band too",
           "[scheduler]") {
-  // 40 cells of even cost on 2 servers, the border between cells 19 and 20; last frame it lay
-  // four cells lower (cells 20-23 on server 0), far past the slack for cells 22 and 23.
-  const std::vector<int> rows = Rows(40), cols(40, 0);
-  const std::vector<double> even(40, 1.0);
-  std::vector<int> want(40, 0);
-  for (size_t i = 20; i < 40; ++i) want[i] = 1;
+  // The border between cells 19 and 20; last frame it lay four cells lower (cells 20-23 on
+  // server 0), far past the slack for cells 22 and 23.
+  const FortyCells f;
+  const auto& [rows, cols, even, want] = f;
   std::vector<int> previous = want;
   for (size_t i = 20; i < 24; ++i) previous[i] = 0;
   // Last frame's split put them on server 0 as well (one frame's costs moved the border): all stay.
