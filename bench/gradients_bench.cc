@@ -89,7 +89,7 @@ int Main(int argc, char** argv) {
   auto head = ReadVolume(data + "/CThead.nhdr");
   if (head.ok()) {
     rows.push_back(Measure("CThead, ct-bone", head.value(), "ct-bone", repeat));
-    rows.push_back(Measure("CThead, ct-skin (translucent skin over bone)", head.value(), "ct-skin", repeat));
+    rows.push_back(Measure("CThead, ct-skin-bone (translucent skin over bone)", head.value(), "ct-skin-bone", repeat));
   } else {
     std::printf("(CThead not read: %s; the scans are skipped)\n", head.status().message().c_str());
   }

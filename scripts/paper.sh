@@ -142,9 +142,9 @@ figure() {  # figure OUT.png FILE ARGS...: rendered on the servers (with ${overl
   echo "paper:   $out: $(sed -n 's/^wrote [^ ]* //p' "$work/$out.txt" | head -1)" >&2
 }
 figure fig1-skull.png "$skull" --tf ct-bone "${skull_view[@]}"
-figure fig2-cutaway.png "$head" --tf ct-skin "${head_view[@]}" --cutaway box:50%,0%,40%,100%,50%,100%
+figure fig2-cutaway.png "$head" --tf ct-skin-bone "${head_view[@]}" --cutaway box:50%,0%,40%,100%,50%,100%
 overlay=(--show-partition "$img/fig3-partition-cells.png")
-figure fig3-partition.png "$skull" --tf ct-skin "${skull_view[@]}" --partition adaptive:32,512
+figure fig3-partition.png "$skull" --tf ct-skin-bone "${skull_view[@]}" --partition adaptive:32,512
 overlay=()
 for level in 1 2 3; do
   figure "fig4-skin$level-front.png" "$skull" --tf "$work/skin$level.tf" "${skull_view[@]}"
@@ -161,7 +161,7 @@ echo "servers,partition,first_ms,later_ms,first_mb,later_mb" >"$timing_csv"
 run_timed() {  # run_timed LABEL ARGS...: "max_ms median_ms first_mb later_mb" of one run
   local txt=$work/run.txt
   "$shastra" render "$skull" -o "$work/t-%02d.png" --size "$size" --frames "$frames" --rotate 3 \
-    --tf ct-skin "${skull_view[@]}" "$@" >"$txt" 2>&1 || { cat "$txt" >&2; exit 1; }
+    --tf ct-skin-bone "${skull_view[@]}" "$@" >"$txt" 2>&1 || { cat "$txt" >&2; exit 1; }
   # "frames: 6  median 134.9 ms  min 103.6 ms  max 501.3 ms; MB sent: first frame 19.193, later median 1.514 ..."
   awk '/^frames:/ {
          for (i = 1; i <= NF; i++) {
@@ -320,7 +320,7 @@ later2=$(awk -F, '$1 == 2 && $2 == "equal:64" { print $4 }' "$timing_csv")
   echo
   echo "![Figure 2](paper/fig2-cutaway.png)"
   echo
-  echo "Skin over bone (\`--tf ct-skin\`) with a box cut away (\`--cutaway box:50%,0%,40%,100%,50%,100%\`)."
+  echo "Skin over bone (\`--tf ct-skin-bone\`) with a box cut away (\`--cutaway box:50%,0%,40%,100%,50%,100%\`)."
   echo
   echo "## Figure 3 — the image partition"
   echo
