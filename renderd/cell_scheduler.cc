@@ -269,8 +269,8 @@ std::vector<int> BandOwners(const std::vector<int>& row, const std::vector<int>&
     before += c[i];
     if (!sticky) continue;
     const int p = previous[i];
-    if (p != band - 1 && p != band + 1) continue;  // (-1: not rendered; a band not beside this one)
-    if (p < 0 || p >= static_cast<int>(servers)) continue;  // (a server no longer there)
+    // Only a neighbouring band's server keeps a cell (not -1, none; not one past the last).
+    if ((p != band - 1 && p != band + 1) || p < 0 || p >= static_cast<int>(servers)) continue;
     // A move to this band that last frame's split did not make too waits a frame.
     const bool confirmed = wanted_before.size() != cells || wanted_before[i] < 0 || wanted_before[i] == band;
     if (!confirmed || (p == band - 1 && at - band <= kBandSlack) || (p == band + 1 && band + 1 - at <= kBandSlack)) owner[i] = p;
